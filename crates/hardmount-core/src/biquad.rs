@@ -1,0 +1,261 @@
+//! Second-order sections in direct form II transposed, and cascades of them.
+
+use alloc::{vec, vec::Vec};
+
+use crate::{first_non_finite, FilterError};
+
+/// One second-order section `H(z) = (b0 + b1 z^-1 + b2 z^-2) / (1 + a1 z^-1 + a2 z^-2)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Biquad {
+    /// `[b0, b1, b2, a1, a2]`. The denominator is `1 + a1 z^-1 + a2 z^-2` (scipy's sign,
+    /// `a0 = 1`): the recursion subtracts `a1 y[k-1] + a2 y[k-2]`.
+    ba: [f64; 5],
+}
+
+impl Biquad {
+    /// Pass-through, `H(z) = 1`.
+    pub const IDENTITY: Self = Self {
+        ba: [1.0, 0.0, 0.0, 0.0, 0.0],
+    };
+
+    /// From `[b0, b1, b2, a1, a2]` with the sign convention of [`Biquad`]; must be finite.
+    pub fn new(ba: [f64; 5]) -> Result<Self, FilterError> {
+        match first_non_finite(&ba) {
+            Some(index) => Err(FilterError::NonFinite {
+                what: "biquad",
+                index,
+            }),
+            None => Ok(Self { ba }),
+        }
+    }
+
+    /// `[b0, b1, b2, a1, a2]`.
+    pub fn ba(&self) -> &[f64; 5] {
+        &self.ba
+    }
+
+    /// One sample in DF2T. `state` is scipy's `zi` for this section: `s[0]` is added to
+    /// the next output, `s[1]` to the next `s[0]`.
+    #[inline]
+    pub fn process(&self, state: &mut [f64; 2], x: f64) -> f64 {
+        let [b0, b1, b2, a1, a2] = self.ba;
+        let y = b0 * x + state[0];
+        state[0] = b1 * x - a1 * y + state[1];
+        state[1] = b2 * x - a2 * y;
+        y
+    }
+}
+
+impl Default for Biquad {
+    fn default() -> Self {
+        Self::IDENTITY
+    }
+}
+
+/// From a scipy `sos` row `[b0, b1, b2, a0, a1, a2]`; requires `a0 == 1` exactly, since
+/// silently normalising would change the gain the caller designed.
+impl TryFrom<[f64; 6]> for Biquad {
+    type Error = FilterError;
+
+    fn try_from(sos: [f64; 6]) -> Result<Self, FilterError> {
+        let [b0, b1, b2, a0, a1, a2] = sos;
+        if let Some(index) = first_non_finite(&sos) {
+            return Err(FilterError::NonFinite { what: "sos", index });
+        }
+        if a0 != 1.0 {
+            return Err(FilterError::NotNormalized { section: 0 });
+        }
+        Self::new([b0, b1, b2, a1, a2])
+    }
+}
+
+/// Back to a scipy `sos` row.
+impl From<Biquad> for [f64; 6] {
+    fn from(bq: Biquad) -> Self {
+        let [b0, b1, b2, a1, a2] = bq.ba;
+        [b0, b1, b2, 1.0, a1, a2]
+    }
+}
+
+/// Series connection of [`Biquad`]s. Its state is one `[f64; 2]` per section; a bank of
+/// channels is `n_channels` such states back to back, all driven by the same coefficients.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cascade {
+    sections: Vec<Biquad>,
+}
+
+impl Cascade {
+    /// Sections applied first to last.
+    pub fn new(sections: Vec<Biquad>) -> Self {
+        Self { sections }
+    }
+
+    /// From scipy's `sos` array (n_sections, 6); errors carry the section or flat index.
+    pub fn from_sos(sos: &[[f64; 6]]) -> Result<Self, FilterError> {
+        let sections = sos
+            .iter()
+            .enumerate()
+            .map(|(i, row)| {
+                Biquad::try_from(*row).map_err(|e| match e {
+                    FilterError::NonFinite { what, index } => FilterError::NonFinite {
+                        what,
+                        index: 6 * i + index,
+                    },
+                    FilterError::NotNormalized { .. } => FilterError::NotNormalized { section: i },
+                    e => e,
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Self { sections })
+    }
+
+    /// The sections, first to last.
+    pub fn sections(&self) -> &[Biquad] {
+        &self.sections
+    }
+
+    /// Zero state for `n_channels` channels, channel `ch` at `[ch * n_sections..][..n_sections]`.
+    pub fn new_state(&self, n_channels: usize) -> Vec<[f64; 2]> {
+        vec![[0.0; 2]; n_channels * self.sections.len()]
+    }
+
+    /// One sample of one channel; `state` has one entry per section.
+    #[inline]
+    pub fn process(&self, state: &mut [[f64; 2]], x: f64) -> f64 {
+        debug_assert_eq!(state.len(), self.sections.len());
+        self.sections
+            .iter()
+            .zip(state)
+            .fold(x, |x, (s, z)| s.process(z, x))
+    }
+
+    /// A block of one channel: `y[k]` from `x[k]`.
+    pub fn process_block(&self, state: &mut [[f64; 2]], x: &[f64], y: &mut [f64]) {
+        debug_assert_eq!(x.len(), y.len());
+        for (x, y) in x.iter().zip(y) {
+            *y = self.process(state, *x);
+        }
+    }
+
+    /// A bank of independent channels sharing these coefficients. `x` and `y` are
+    /// channel-major, `x[ch * n_samples + k]`; `states` as from [`Self::new_state`].
+    pub fn process_bank(
+        &self,
+        states: &mut [[f64; 2]],
+        x: &[f64],
+        y: &mut [f64],
+        n_samples: usize,
+    ) {
+        let ns = self.sections.len();
+        debug_assert_eq!(x.len(), y.len());
+        debug_assert_eq!(x.len() * ns, states.len() * n_samples);
+        // From `x`, not `states`: an empty cascade has no state but still passes channels through.
+        let n_channels = x.len().checked_div(n_samples).unwrap_or(0);
+        for ch in 0..n_channels {
+            let lane = ch * n_samples..(ch + 1) * n_samples;
+            self.process_block(
+                &mut states[ch * ns..(ch + 1) * ns],
+                &x[lane.clone()],
+                &mut y[lane],
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_noise;
+
+    const LOWPASS: [f64; 5] = [0.0201, 0.0402, 0.0201, -1.561, 0.6414];
+    const NOTCH: [f64; 5] = [0.97, -1.85, 0.97, -1.85, 0.94];
+
+    #[test]
+    fn identity_passes_through() {
+        let mut z = [0.0; 2];
+        for x in test_noise(1, 100) {
+            assert_eq!(Biquad::IDENTITY.process(&mut z, x), x);
+        }
+    }
+
+    #[test]
+    fn impulse_response_matches_difference_equation() {
+        // DF2T vs direct form I: y[k] = sum b_i x[k-i] - a1 y[k-1] - a2 y[k-2].
+        let bq = Biquad::new(NOTCH).unwrap();
+        let [b0, b1, b2, a1, a2] = NOTCH;
+        let (mut z, mut y1, mut y2) = ([0.0; 2], 0.0, 0.0);
+        for k in 0..200 {
+            let xk = |i: usize| if k == i { 1.0 } else { 0.0 };
+            let df1 = b0 * xk(0) + b1 * xk(1) + b2 * xk(2) - a1 * y1 - a2 * y2;
+            let y = bq.process(&mut z, xk(0));
+            assert!((y - df1).abs() < 1e-12, "k={k}");
+            (y2, y1) = (y1, df1);
+        }
+    }
+
+    #[test]
+    fn sos_row_round_trip_and_validation() {
+        let row = [0.0201, 0.0402, 0.0201, 1.0, -1.561, 0.6414];
+        let bq = Biquad::try_from(row).unwrap();
+        assert_eq!(bq.ba(), &LOWPASS);
+        assert_eq!(<[f64; 6]>::from(bq), row);
+        let mut bad = row;
+        bad[3] = 2.0;
+        assert_eq!(
+            Cascade::from_sos(&[row, bad]).unwrap_err(),
+            FilterError::NotNormalized { section: 1 }
+        );
+        bad[3] = 1.0;
+        bad[5] = f64::NAN;
+        assert_eq!(
+            Cascade::from_sos(&[row, bad]).unwrap_err(),
+            FilterError::NonFinite {
+                what: "sos",
+                index: 11
+            }
+        );
+        assert!(Biquad::new([0.0, 0.0, f64::INFINITY, 0.0, 0.0]).is_err());
+    }
+
+    #[test]
+    fn cascade_is_repeated_stage() {
+        let (lp, notch) = (Biquad::new(LOWPASS).unwrap(), Biquad::new(NOTCH).unwrap());
+        let cascade = Cascade::new(vec![lp, notch]);
+        let mut s = cascade.new_state(1);
+        let (mut z1, mut z2) = ([0.0; 2], [0.0; 2]);
+        for x in test_noise(5, 500) {
+            let expected = notch.process(&mut z2, lp.process(&mut z1, x));
+            assert_eq!(cascade.process(&mut s, x), expected);
+        }
+        assert_eq!(s, [z1, z2]);
+    }
+
+    #[test]
+    fn bank_is_bitwise_per_channel() {
+        let cascade = Cascade::new(vec![
+            Biquad::new(LOWPASS).unwrap(),
+            Biquad::new(NOTCH).unwrap(),
+        ]);
+        let (n_ch, n) = (3, 300);
+        let x = test_noise(9, n_ch * n);
+        let mut states = cascade.new_state(n_ch);
+        let mut y = vec![0.0; n_ch * n];
+        cascade.process_bank(&mut states, &x, &mut y, n);
+        for ch in 0..n_ch {
+            let mut s = cascade.new_state(1);
+            for k in 0..n {
+                assert_eq!(y[ch * n + k], cascade.process(&mut s, x[ch * n + k]));
+            }
+            assert_eq!(&states[2 * ch..2 * ch + 2], &s[..]);
+        }
+    }
+
+    #[test]
+    fn empty_cascade_passes_through() {
+        let cascade = Cascade::new(Vec::new());
+        let x = test_noise(2, 20);
+        let mut y = vec![0.0; 20];
+        cascade.process_bank(&mut [], &x, &mut y, 10);
+        assert_eq!(x, y);
+    }
+}

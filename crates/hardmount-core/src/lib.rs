@@ -1,0 +1,38 @@
+//! Real-time core of hardmount: the filters that run once per sample.
+//!
+//! Configuration (coefficients) is split from state, as in `idsp`: every filter has
+//! `process(&self, state: &mut S, ..)`, so one coefficient set can drive many channels and
+//! coefficients can be swapped between samples without touching the state. Constructors
+//! validate and allocate; `process*` methods do neither.
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
+#![forbid(unsafe_code)]
+
+extern crate alloc;
+
+mod biquad;
+mod error;
+mod state_space;
+
+pub use biquad::{Biquad, Cascade};
+pub use error::FilterError;
+pub use state_space::{Layout, StateSpace, StateSpaceState};
+
+/// Index of the first non-finite value in `v`, for validation.
+fn first_non_finite(v: &[f64]) -> Option<usize> {
+    v.iter().position(|x| !x.is_finite())
+}
+
+/// Deterministic xorshift64* noise in [-1, 1) so tests need no dependencies.
+#[cfg(test)]
+pub(crate) fn test_noise(seed: u64, n: usize) -> alloc::vec::Vec<f64> {
+    let mut s = seed.max(1);
+    (0..n)
+        .map(|_| {
+            s ^= s >> 12;
+            s ^= s << 25;
+            s ^= s >> 27;
+            let r = s.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11;
+            r as f64 / (1u64 << 52) as f64 - 1.0
+        })
+        .collect()
+}

@@ -1,0 +1,251 @@
+//! C ABI for hardmount-core: a discrete state-space filter behind an opaque handle.
+//!
+//! Conventions: matrices are row-major `double` arrays with python-control's shapes
+//! (A n x n, B n x p, C q x n, D q x p). A pointer may be NULL only where its array has zero
+//! elements. Every function that can fail returns a status code (`HM_OK` on success) and
+//! leaves its outputs untouched on failure. A handle may be used by one thread at a time.
+//! No Rust panic crosses the boundary; it is reported as `HM_ERR_PANIC`.
+
+use std::{
+    ffi::c_char,
+    panic::{catch_unwind, AssertUnwindSafe},
+    ptr, slice,
+};
+
+use hardmount_core::{FilterError, StateSpace, StateSpaceState};
+
+/// Success.
+pub const HM_OK: i32 = 0;
+/// A required pointer was NULL.
+pub const HM_ERR_NULL: i32 = 1;
+/// The dimensions overflow `size_t` or do not describe a valid system.
+pub const HM_ERR_DIMENSION: i32 = 2;
+/// A coefficient or input sample is NaN or infinite.
+pub const HM_ERR_NONFINITE: i32 = 3;
+/// Internal error (a Rust panic was caught); please report it.
+pub const HM_ERR_PANIC: i32 = 4;
+
+/// Opaque state-space filter: coefficients plus one state vector.
+pub struct HmStateSpace {
+    sys: StateSpace,
+    state: StateSpaceState,
+}
+
+fn code(e: FilterError) -> i32 {
+    match e {
+        FilterError::DimensionMismatch { .. } | FilterError::NotNormalized { .. } => {
+            HM_ERR_DIMENSION
+        }
+        FilterError::NonFinite { .. } => HM_ERR_NONFINITE,
+    }
+}
+
+/// Run `f`, turning a panic into `HM_ERR_PANIC`.
+fn guard<T>(f: impl FnOnce() -> Result<T, i32>) -> Result<T, i32> {
+    catch_unwind(AssertUnwindSafe(f)).unwrap_or(Err(HM_ERR_PANIC))
+}
+
+fn status(r: Result<(), i32>) -> i32 {
+    r.err().unwrap_or(HM_OK)
+}
+
+/// Element count of a `rows x cols` matrix that a slice can hold.
+fn len(rows: usize, cols: usize) -> Result<usize, i32> {
+    rows.checked_mul(cols)
+        .filter(|&n| n <= isize::MAX as usize / size_of::<f64>())
+        .ok_or(HM_ERR_DIMENSION)
+}
+
+/// Borrow `len` doubles at `p`.
+///
+/// # Safety
+/// If `len > 0` and `p` is non-null, `p` must point to `len` aligned, initialised doubles
+/// that nothing writes while the borrow lives.
+unsafe fn input<'a>(p: *const f64, len: usize) -> Result<&'a [f64], i32> {
+    match (len, p.is_null()) {
+        (0, _) => Ok(&[]),
+        (_, true) => Err(HM_ERR_NULL),
+        // SAFETY: non-null, and the caller guarantees `len` valid doubles (`len` bounded by `len()`).
+        _ => Ok(unsafe { slice::from_raw_parts(p, len) }),
+    }
+}
+
+/// Mutably borrow `len` doubles at `p`.
+///
+/// # Safety
+/// As [`input`], and nothing else may read or write them while the borrow lives.
+unsafe fn output<'a>(p: *mut f64, len: usize) -> Result<&'a mut [f64], i32> {
+    match (len, p.is_null()) {
+        (0, _) => Ok(&mut []),
+        (_, true) => Err(HM_ERR_NULL),
+        // SAFETY: non-null, and the caller guarantees `len` exclusive, valid doubles.
+        _ => Ok(unsafe { slice::from_raw_parts_mut(p, len) }),
+    }
+}
+
+/// Create a filter `x[k+1] = A x[k] + B u[k]`, `y[k] = C x[k] + D u[k]` with zero state.
+///
+/// The coefficients are copied. Returns NULL on error; `*status_out` (if `status_out` is
+/// not NULL) receives `HM_OK` or the error code.
+///
+/// # Safety
+/// `a`, `b`, `c`, `d` must point to `n*n`, `n*p`, `q*n`, `q*p` doubles (or be NULL where
+/// that count is 0); `status_out` must be NULL or point to a writable `int32_t`.
+#[no_mangle]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn hm_ss_create(
+    n_states: usize,
+    n_inputs: usize,
+    n_outputs: usize,
+    a: *const f64,
+    b: *const f64,
+    c: *const f64,
+    d: *const f64,
+    status_out: *mut i32,
+) -> *mut HmStateSpace {
+    let (n, p, q) = (n_states, n_inputs, n_outputs);
+    let made = guard(|| {
+        // SAFETY: the caller guarantees each array holds the count `len` computes.
+        let (a, b, c, d) = unsafe {
+            (
+                input(a, len(n, n)?)?,
+                input(b, len(n, p)?)?,
+                input(c, len(q, n)?)?,
+                input(d, len(q, p)?)?,
+            )
+        };
+        let sys = StateSpace::new(n, p, q, a, b, c, d).map_err(code)?;
+        let state = sys.new_state();
+        Ok(Box::into_raw(Box::new(HmStateSpace { sys, state })))
+    });
+    // SAFETY: the caller guarantees `status_out` is NULL or writable.
+    if let Some(s) = unsafe { status_out.as_mut() } {
+        *s = made.err().unwrap_or(HM_OK);
+    }
+    made.unwrap_or(ptr::null_mut())
+}
+
+/// Advance one sample: write `y[k]` (`n_outputs` doubles) from `u[k]` (`n_inputs` doubles).
+///
+/// A non-finite `u` returns `HM_ERR_NONFINITE` and leaves state and `y` unchanged, so one
+/// bad sample cannot poison the state.
+///
+/// # Safety
+/// `h` must be NULL or a live handle from `hm_ss_create` used by no other thread; `u` and
+/// `y` must hold `n_inputs` and `n_outputs` doubles (or be NULL where that count is 0) and
+/// must not overlap.
+#[no_mangle]
+pub unsafe extern "C" fn hm_ss_step(h: *mut HmStateSpace, u: *const f64, y: *mut f64) -> i32 {
+    // SAFETY: the caller guarantees `h` is NULL or a live, unshared handle.
+    let Some(h) = (unsafe { h.as_mut() }) else {
+        return HM_ERR_NULL;
+    };
+    status(guard(|| {
+        // SAFETY: the caller guarantees the lengths and that `u` and `y` do not overlap.
+        let (u, y) = unsafe { (input(u, h.sys.n_inputs())?, output(y, h.sys.n_outputs())?) };
+        if u.iter().any(|v| !v.is_finite()) {
+            return Err(HM_ERR_NONFINITE);
+        }
+        h.sys.process(&mut h.state, u, y);
+        Ok(())
+    }))
+}
+
+/// Set the state to zero.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread.
+#[no_mangle]
+pub unsafe extern "C" fn hm_ss_reset(h: *mut HmStateSpace) -> i32 {
+    // SAFETY: the caller guarantees `h` is NULL or a live, unshared handle.
+    match unsafe { h.as_mut() } {
+        Some(h) => {
+            h.state.reset();
+            HM_OK
+        }
+        None => HM_ERR_NULL,
+    }
+}
+
+/// Free a handle. NULL is ignored, as by `free`.
+///
+/// # Safety
+/// `h` must be NULL or a live handle from `hm_ss_create`; it is invalid afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn hm_ss_destroy(h: *mut HmStateSpace) {
+    if !h.is_null() {
+        // SAFETY: `h` came from `Box::into_raw` in `hm_ss_create` and is freed only once.
+        drop(unsafe { Box::from_raw(h) });
+    }
+}
+
+/// Library version, e.g. "0.1.0"; a static string the caller must not free.
+#[no_mangle]
+pub extern "C" fn hm_version() -> *const c_char {
+    concat!(env!("CARGO_PKG_VERSION"), "\0").as_ptr().cast()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_errors() {
+        let mut st = -1;
+        // SAFETY: all arrays have the lengths the dimensions call for.
+        unsafe {
+            let h = hm_ss_create(1, 1, 1, &0.5, &1.0, &2.0, &0.0, &mut st);
+            assert_eq!(st, HM_OK);
+            let mut y = 0.0;
+            assert_eq!(hm_ss_step(h, &1.0, &mut y), HM_OK);
+            assert_eq!(y, 0.0);
+            assert_eq!(hm_ss_step(h, &0.0, &mut y), HM_OK);
+            assert_eq!(y, 2.0);
+            assert_eq!(hm_ss_step(h, &f64::NAN, &mut y), HM_ERR_NONFINITE);
+            assert_eq!(hm_ss_step(h, ptr::null(), &mut y), HM_ERR_NULL);
+            assert_eq!(hm_ss_step(ptr::null_mut(), &0.0, &mut y), HM_ERR_NULL);
+            assert_eq!(hm_ss_step(h, &0.0, &mut y), HM_OK);
+            assert_eq!(y, 1.0, "state survived the rejected calls");
+            assert_eq!(hm_ss_reset(h), HM_OK);
+            hm_ss_destroy(h);
+
+            let h = hm_ss_create(1, 1, 1, &f64::INFINITY, &1.0, &2.0, &0.0, &mut st);
+            assert!(h.is_null());
+            assert_eq!(st, HM_ERR_NONFINITE);
+            let h = hm_ss_create(
+                usize::MAX,
+                0,
+                0,
+                &0.0,
+                ptr::null(),
+                ptr::null(),
+                ptr::null(),
+                &mut st,
+            );
+            assert!(h.is_null());
+            assert_eq!(st, HM_ERR_DIMENSION);
+            // Pure gain: no state arrays needed.
+            let h = hm_ss_create(
+                0,
+                1,
+                1,
+                ptr::null(),
+                ptr::null(),
+                ptr::null(),
+                &3.0,
+                ptr::null_mut(),
+            );
+            let mut y = 0.0;
+            assert_eq!(hm_ss_step(h, &2.0, &mut y), HM_OK);
+            assert_eq!(y, 6.0);
+            hm_ss_destroy(h);
+        }
+    }
+
+    #[test]
+    fn version_is_the_crate_version() {
+        // SAFETY: hm_version returns a static NUL-terminated string.
+        let v = unsafe { std::ffi::CStr::from_ptr(hm_version()) };
+        assert_eq!(v.to_str().unwrap(), env!("CARGO_PKG_VERSION"));
+    }
+}

@@ -1,0 +1,235 @@
+//! `hardmount._core`: thin bindings over `hardmount-core`.
+//!
+//! Each function checks shapes, fills a core configuration, and runs the core loop with the
+//! GIL released. Shapes follow python-control (A (n, n), B (n, p), C (q, n), D (q, p)) with
+//! time on the last axis; second-order sections follow scipy (`a0 = 1`, DF2T state `zi`).
+#![forbid(unsafe_code)]
+
+use std::{borrow::Cow, fmt};
+
+use hardmount_core::{Cascade, FilterError, Layout, StateSpace};
+use numpy::{
+    AllowTypeChange, PyArray1, PyArray2, PyArray3, PyArrayLikeDyn, PyArrayMethods,
+    PyUntypedArrayMethods,
+};
+use pyo3::{exceptions::PyValueError, prelude::*};
+
+/// Anything numpy can turn into a float64 array.
+type ArrayLike<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
+
+/// Every error this module raises.
+enum Error {
+    Filter(FilterError),
+    Shape(String),
+}
+
+impl From<FilterError> for Error {
+    fn from(e: FilterError) -> Self {
+        Self::Filter(e)
+    }
+}
+
+/// The one place errors become Python exceptions.
+impl From<Error> for PyErr {
+    fn from(e: Error) -> Self {
+        match e {
+            Error::Filter(e) => PyValueError::new_err(e.to_string()),
+            Error::Shape(msg) => PyValueError::new_err(msg),
+        }
+    }
+}
+
+/// Extent expected along one axis: fixed by an earlier argument, or free.
+#[derive(Clone, Copy)]
+enum Dim {
+    Is(usize),
+    Any,
+}
+
+/// A shape as Python prints it: `(3,)`, `(4, 2)`.
+struct Shape<'a, T>(&'a [T]);
+
+impl<T: fmt::Display> fmt::Display for Shape<'_, T> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("(")?;
+        for (i, v) in self.0.iter().enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            write!(f, "{v}")?;
+        }
+        f.write_str(if self.0.len() == 1 { ",)" } else { ")" })
+    }
+}
+
+/// Check `arr` against `want` (axes named by `labels`) and return its data in C order,
+/// borrowed when it already is C-contiguous.
+fn view<'a>(
+    name: &str,
+    arr: &'a ArrayLike<'_>,
+    labels: &[&str],
+    want: &[Dim],
+) -> Result<Cow<'a, [f64]>, Error> {
+    let got = arr.shape();
+    let fits = got.len() == want.len()
+        && got.iter().zip(want).all(|(&g, w)| match *w {
+            Dim::Is(v) => v == g,
+            Dim::Any => true,
+        });
+    if !fits {
+        let named: Vec<String> = want
+            .iter()
+            .zip(labels)
+            .map(|(w, l)| match w {
+                Dim::Is(v) => v.to_string(),
+                Dim::Any => l.to_string(),
+            })
+            .collect();
+        let (labels, named) = (Shape(labels).to_string(), Shape(&named).to_string());
+        let value = if named == labels {
+            String::new()
+        } else {
+            format!(" = {named}")
+        };
+        return Err(Error::Shape(format!(
+            "{name} must have shape {labels}{value}, got {}",
+            Shape(got)
+        )));
+    }
+    // Not `as_slice`: it also accepts Fortran order, whose memory order is not C order.
+    let view = arr.as_array();
+    Ok(match view.to_slice() {
+        Some(s) => Cow::Borrowed(s),
+        None => Cow::Owned(view.iter().copied().collect()),
+    })
+}
+
+/// Simulate the discrete system x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k].
+///
+/// Parameters
+/// ----------
+/// a, b, c, d : array_like
+///     Shapes (n_states, n_states), (n_states, n_inputs), (n_outputs, n_states),
+///     (n_outputs, n_inputs). n_states may be 0 (pure gain y = D u).
+/// u : array_like, shape (n_inputs, n_samples)
+///     Input, time on the last axis.
+/// x0 : array_like, shape (n_states,), optional
+///     Initial state x[0]; zero if omitted.
+///
+/// Returns
+/// -------
+/// y : ndarray, shape (n_outputs, n_samples)
+/// x_final : ndarray, shape (n_states,)
+///     State after the last sample, x[n_samples]; pass it as x0 to continue.
+#[pyfunction]
+#[pyo3(signature = (a, b, c, d, u, *, x0 = None))]
+#[allow(clippy::type_complexity)]
+fn ss_filter<'py>(
+    py: Python<'py>,
+    a: ArrayLike<'py>,
+    b: ArrayLike<'py>,
+    c: ArrayLike<'py>,
+    d: ArrayLike<'py>,
+    u: ArrayLike<'py>,
+    x0: Option<ArrayLike<'py>>,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
+    use Dim::{Any, Is};
+    let n = a.shape().first().copied().unwrap_or(0);
+    let a_ = view("a", &a, &["n_states", "n_states"], &[Is(n), Is(n)])?;
+    let d_ = view("d", &d, &["n_outputs", "n_inputs"], &[Any, Any])?;
+    let (q, p) = (d.shape()[0], d.shape()[1]);
+    let b_ = view("b", &b, &["n_states", "n_inputs"], &[Is(n), Is(p)])?;
+    let c_ = view("c", &c, &["n_outputs", "n_states"], &[Is(q), Is(n)])?;
+    let u_ = view("u", &u, &["n_inputs", "n_samples"], &[Is(p), Any])?;
+    let n_samples = u.shape()[1];
+
+    let sys = StateSpace::new(n, p, q, &a_, &b_, &c_, &d_).map_err(Error::from)?;
+    let mut state = sys.new_state();
+    if let Some(x0) = &x0 {
+        state
+            .x_mut()
+            .copy_from_slice(&view("x0", x0, &["n_states"], &[Is(n)])?);
+    }
+    let y = py.detach(|| {
+        let mut y = vec![0.0; q * n_samples];
+        sys.process_block(&mut state, &u_, &mut y, n_samples, Layout::ChannelMajor);
+        y
+    });
+    Ok((
+        PyArray1::from_vec(py, y).reshape([q, n_samples])?,
+        PyArray1::from_slice(py, state.x()),
+    ))
+}
+
+/// Filter every channel through the same cascade of second-order sections.
+///
+/// Equals scipy.signal.sosfilt(sos, x, axis=-1, zi=zi) for 2-D x.
+///
+/// Parameters
+/// ----------
+/// sos : array_like, shape (n_sections, 6)
+///     Rows [b0, b1, b2, a0, a1, a2] with a0 == 1 (scipy's convention).
+/// x : array_like, shape (n_channels, n_samples)
+///     Input, time on the last axis.
+/// zi : array_like, shape (n_sections, n_channels, 2), optional
+///     Initial DF2T state, scipy's zi layout; zero if omitted.
+///
+/// Returns
+/// -------
+/// y : ndarray, shape (n_channels, n_samples)
+/// zf : ndarray, shape (n_sections, n_channels, 2)
+///     Final state; pass it as zi to continue.
+#[pyfunction]
+#[pyo3(signature = (sos, x, *, zi = None))]
+#[allow(clippy::type_complexity)]
+fn sos_filter<'py>(
+    py: Python<'py>,
+    sos: ArrayLike<'py>,
+    x: ArrayLike<'py>,
+    zi: Option<ArrayLike<'py>>,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray3<f64>>)> {
+    use Dim::{Any, Is};
+    let sos_ = view("sos", &sos, &["n_sections", "6"], &[Any, Is(6)])?;
+    let x_ = view("x", &x, &["n_channels", "n_samples"], &[Any, Any])?;
+    let (ns, (nc, n_samples)) = (sos.shape()[0], (x.shape()[0], x.shape()[1]));
+
+    let cascade = Cascade::from_sos(sos_.as_chunks::<6>().0).map_err(Error::from)?;
+    let mut states = cascade.new_state(nc);
+    // Core keeps each channel's sections together; scipy's zi is section-major.
+    let at = |s: usize, ch: usize| 2 * (s * nc + ch);
+    if let Some(zi) = &zi {
+        let zi = view(
+            "zi",
+            zi,
+            &["n_sections", "n_channels", "2"],
+            &[Is(ns), Is(nc), Is(2)],
+        )?;
+        for (i, z) in states.iter_mut().enumerate() {
+            let k = at(i % ns, i / ns);
+            *z = [zi[k], zi[k + 1]];
+        }
+    }
+    let y = py.detach(|| {
+        let mut y = vec![0.0; x_.len()];
+        cascade.process_bank(&mut states, &x_, &mut y, n_samples);
+        y
+    });
+    let mut zf = vec![0.0; 2 * ns * nc];
+    for (i, z) in states.iter().enumerate() {
+        let k = at(i % ns, i / ns);
+        zf[k..k + 2].copy_from_slice(z);
+    }
+    Ok((
+        PyArray1::from_vec(py, y).reshape([nc, n_samples])?,
+        PyArray1::from_vec(py, zf).reshape([ns, nc, 2])?,
+    ))
+}
+
+/// Real-time kernels of hardmount, implemented in Rust.
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(ss_filter, m)?)?;
+    m.add_function(wrap_pyfunction!(sos_filter, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,258 @@
+"""Linear second-order MIMO mechanical models of hard-mounted isolators, eq. (1) and (3).
+
+    M q'' + D q' + K q = [D0 x0' + K0 x0 + B u; 0],   x1 = R1 q1
+
+q holds ``n_platform`` platform coordinates x1 first, then any internal
+coordinates (the paper's leaf-spring deformations). Floor motion x0 and actuator
+forces u act on x1 only.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "MechanicalModel",
+    "ModelError",
+    "stewart_flexible",
+    "stewart_rigid",
+    "load_model",
+]
+
+MATRIX_NAMES = ("M", "D", "K", "D0", "K0", "B", "R1")
+# Names accepted on load: the paper writes Mf (flexible) and Mr (rigid).
+_ALIASES = {"M": ("M", "Mf", "Mr"), "D": ("D", "Df", "Dr"), "K": ("K", "Kf", "Kr")}
+
+
+class ModelError(ValueError):
+    """A mechanical model or model file is invalid; the message says which matrix and why."""
+
+
+def _matrix(name: str, value) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{name} must be a numeric matrix (rows of equal length): {exc}") from None
+    if arr.ndim != 2:
+        raise ModelError(f"{name} must be a 2-D matrix, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ModelError(f"{name} contains NaN or Inf")
+    return arr
+
+
+def _check_symmetric(name: str, X: np.ndarray) -> None:
+    if X.shape[0] != X.shape[1]:
+        raise ModelError(f"{name} must be square, got shape {X.shape}")
+    scale = max(np.max(np.abs(X)), np.finfo(float).tiny)
+    asym = np.max(np.abs(X - X.T)) / scale
+    if asym > 1e-9:
+        i, j = np.unravel_index(np.argmax(np.abs(X - X.T)), X.shape)
+        raise ModelError(
+            f"{name} must be symmetric: {name}[{i},{j}] = {X[i, j]:g} but {name}[{j},{i}] = {X[j, i]:g}"
+        )
+
+
+def _check_definite(name: str, X: np.ndarray, strict: bool) -> None:
+    eig = np.linalg.eigvalsh(X)
+    tol = 1e-12 * max(np.max(np.abs(eig)), np.finfo(float).tiny)
+    if strict and eig[0] <= tol:
+        raise ModelError(f"{name} must be positive definite; its smallest eigenvalue is {eig[0]:.6g}")
+    if not strict and eig[0] < -tol:
+        raise ModelError(f"{name} must be positive semi-definite; its smallest eigenvalue is {eig[0]:.6g}")
+
+
+def _check_invertible(name: str, X: np.ndarray, role: str) -> None:
+    if X.shape[0] != X.shape[1]:
+        raise ModelError(f"{name} must be square ({role}), got shape {X.shape}")
+    cond = np.linalg.cond(X)
+    if not np.isfinite(cond) or cond > 1e12:
+        raise ModelError(f"{name} must be invertible ({role}); its condition number is {cond:.3g}")
+
+
+@dataclass(frozen=True, eq=False)
+class MechanicalModel:
+    """M, D, K (n_dof x n_dof); D0, K0 (n_platform x n_floor); B, R1 (n_platform x n_platform).
+
+    Validated when built: symmetric M (positive definite), D and K (positive
+    semi-definite), invertible B (needed by the Wiener feedforward, eq. (13))
+    and invertible R1. Nothing half-built escapes: a bad matrix raises ModelError.
+    """
+
+    M: np.ndarray
+    D: np.ndarray
+    K: np.ndarray
+    D0: np.ndarray
+    K0: np.ndarray
+    B: np.ndarray
+    R1: np.ndarray | None = None
+    name: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        mats = {k: _matrix(k, getattr(self, k)) for k in ("M", "D", "K", "D0", "K0", "B")}
+        n_p = mats["B"].shape[0]
+        R1 = np.eye(n_p) if self.R1 is None else self.R1
+        mats["R1"] = _matrix("R1", R1)
+        n = mats["M"].shape[0]
+        for k in ("M", "D", "K"):
+            _check_symmetric(k, mats[k])
+            if mats[k].shape != (n, n):
+                raise ModelError(f"{k} must have shape ({n}, {n}) like M, got {mats[k].shape}")
+        if n_p > n:
+            raise ModelError(f"B has {n_p} rows (platform coordinates) but M has only {n} degrees of freedom")
+        _check_definite("M", mats["M"], strict=True)
+        _check_definite("D", mats["D"], strict=False)
+        _check_definite("K", mats["K"], strict=False)
+        for k in ("D0", "K0"):
+            if mats[k].shape[0] != n_p:
+                raise ModelError(
+                    f"{k} must have {n_p} rows (one per platform coordinate, like B), got shape {mats[k].shape}"
+                )
+        if mats["D0"].shape != mats["K0"].shape:
+            raise ModelError(f"D0 and K0 must have the same shape, got {mats['D0'].shape} and {mats['K0'].shape}")
+        _check_invertible("B", mats["B"], "one actuator per platform coordinate")
+        if mats["R1"].shape != (n_p, n_p):
+            raise ModelError(f"R1 must have shape ({n_p}, {n_p}), got {mats['R1'].shape}")
+        _check_invertible("R1", mats["R1"], "sensor coordinates must determine x1")
+        for k, v in mats.items():
+            v.setflags(write=False)
+            object.__setattr__(self, k, v)
+
+    # -- sizes -----------------------------------------------------------------
+    @property
+    def n_dof(self) -> int:
+        return self.M.shape[0]
+
+    @property
+    def n_platform(self) -> int:
+        return self.B.shape[0]
+
+    @property
+    def n_internal(self) -> int:
+        return self.n_dof - self.n_platform
+
+    @property
+    def n_floor(self) -> int:
+        return self.D0.shape[1]
+
+    @property
+    def n_actuators(self) -> int:
+        return self.B.shape[1]
+
+    def __repr__(self) -> str:
+        label = f" {self.name!r}" if self.name else ""
+        return (
+            f"MechanicalModel{label}(n_dof={self.n_dof}, n_platform={self.n_platform}, "
+            f"n_floor={self.n_floor}, n_actuators={self.n_actuators})"
+        )
+
+    # -- derived ---------------------------------------------------------------
+    def rigid(self, name: str | None = None) -> "MechanicalModel":
+        """The rigid-body version, eq. (1): internal coordinates clamped (top-left blocks)."""
+        p = self.n_platform
+        return MechanicalModel(
+            self.M[:p, :p], self.D[:p, :p], self.K[:p, :p], self.D0, self.K0, self.B, self.R1,
+            name=name if name is not None else f"{self.name} (rigid)",
+        )
+
+    def natural_frequencies_hz(self) -> np.ndarray:
+        """Undamped natural frequencies (Hz), ascending: sqrt(eig(K, M)) / 2 pi."""
+        import scipy.linalg
+
+        lam = scipy.linalg.eigh(self.K, self.M, eigvals_only=True)
+        return np.sqrt(np.clip(lam, 0, None)) / (2 * np.pi)
+
+    def with_matrices(self, **changes) -> "MechanicalModel":
+        """A copy with some matrices replaced (validated again)."""
+        kw = {k: getattr(self, k) for k in MATRIX_NAMES}
+        kw.update(changes)
+        return MechanicalModel(**kw, name=self.name)
+
+    # -- files -----------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {k: np.array(getattr(self, k)) for k in MATRIX_NAMES}
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write to .toml, .npz or .mat (chosen by the extension)."""
+        path = Path(path)
+        ext = path.suffix.lower()
+        data = self.to_dict()
+        if ext == ".toml":
+            import tomli_w
+
+            doc = {"name": self.name} if self.name else {}
+            doc.update({k: v.tolist() for k, v in data.items()})
+            path.write_text(tomli_w.dumps(doc))
+        elif ext == ".npz":
+            np.savez(path, name=np.array(self.name), **data)
+        elif ext == ".mat":
+            import scipy.io
+
+            scipy.io.savemat(path, {"name": self.name, **data})
+        else:
+            raise ModelError(f"unknown model file type {ext!r}: use .toml, .npz or .mat")
+        return path
+
+    @classmethod
+    def from_dict(cls, data: dict, name: str = "", source: str = "") -> "MechanicalModel":
+        where = f" in {source}" if source else ""
+        kw = {}
+        for key in MATRIX_NAMES:
+            names = _ALIASES.get(key, (key,))
+            found = [n for n in names if n in data]
+            if len(found) > 1:
+                raise ModelError(f"both {found[0]} and {found[1]} given{where}: give one")
+            if not found:
+                if key == "R1":
+                    continue
+                raise ModelError(f"matrix {key} (or {' / '.join(names[1:])}) is missing{where}" if len(names) > 1
+                                 else f"matrix {key} is missing{where}")
+            kw[key] = _matrix(found[0] + where, data[found[0]])
+        return cls(**kw, name=name)
+
+
+def load_model(path: str | os.PathLike) -> MechanicalModel:
+    """Load a model from .toml, .npz or .mat; keys M/Mf/Mr, D/Df/Dr, K/Kf/Kr, D0, K0, B, R1."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    if not path.is_file():
+        raise ModelError(f"model file {str(path)!r} does not exist")
+    try:
+        if ext == ".toml":
+            data = tomllib.loads(path.read_text())
+        elif ext == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        elif ext == ".mat":
+            import scipy.io
+
+            data = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
+        else:
+            raise ModelError(f"unknown model file type {ext!r}: use .toml, .npz or .mat")
+    except ModelError:
+        raise
+    except Exception as exc:  # parse errors of three formats; re-raised with the file name
+        raise ModelError(f"cannot read model file {str(path)!r}: {exc}") from None
+    name = data.pop("name", path.stem)
+    name = str(np.asarray(name).squeeze()) if not isinstance(name, str) else name
+    return MechanicalModel.from_dict(data, name=name, source=path.name)
+
+
+def stewart_flexible() -> MechanicalModel:
+    """The paper's 12-DOF flexible Stewart platform (Appendix E)."""
+    text = resources.files("hardmount").joinpath("data/appendix_e.toml").read_text()
+    data = tomllib.loads(text)
+    return MechanicalModel.from_dict(data, name="Stewart platform, flexible (Appendix E)")
+
+
+def stewart_rigid() -> MechanicalModel:
+    """The paper's rigid 6-DOF Stewart platform, eq. (1)."""
+    return stewart_flexible().rigid(name="Stewart platform, rigid (eq. 1)")

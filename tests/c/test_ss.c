@@ -1,0 +1,115 @@
+/* C ABI test for hardmount: a damped resonator through hm_ss_* against its closed form. */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "hardmount.h"
+
+static int passed, failed;
+
+#define CHECK(cond, ...)                                                     \
+    do {                                                                     \
+        if (cond) {                                                          \
+            passed++;                                                        \
+        } else {                                                             \
+            failed++;                                                        \
+            fprintf(stderr, "FAIL %s:%d: ", __FILE__, __LINE__);             \
+            fprintf(stderr, __VA_ARGS__);                                    \
+            fputc('\n', stderr);                                             \
+        }                                                                    \
+    } while (0)
+
+/* Poles r e^{+-j theta}: x1[k+1] = 2 r cos(theta) x1 - r^2 x2 + u, x2[k+1] = x1.
+ * Outputs y0 = x1, y1 = x2 + 0.5 u. Impulse response in closed form:
+ * h0[k] = r^(k-1) sin(k theta) / sin(theta), h1[k] = h0[k-1] (k >= 1), h1[0] = 0.5. */
+enum { N = 2, P = 1, Q = 2, STEPS = 300 };
+static const double R = 0.95, THETA = 0.3;
+
+static double h0(int k) { return k < 1 ? 0.0 : pow(R, k - 1) * sin(k * THETA) / sin(THETA); }
+
+static void resonator(double a[N * N], double b[N * P], double c[Q * N], double d[Q * P]) {
+    const double a_[] = {2 * R * cos(THETA), -R * R, 1, 0}, b_[] = {1, 0};
+    const double c_[] = {1, 0, 0, 1}, d_[] = {0, 0.5};
+    memcpy(a, a_, sizeof a_), memcpy(b, b_, sizeof b_);
+    memcpy(c, c_, sizeof c_), memcpy(d, d_, sizeof d_);
+}
+
+static void test_impulse_response(void) {
+    double a[N * N], b[N * P], c[Q * N], d[Q * P];
+    resonator(a, b, c, d);
+    int32_t status = -1;
+    HmStateSpace *h = hm_ss_create(N, P, Q, a, b, c, d, &status);
+    CHECK(h != NULL && status == HM_OK, "create: status %d", status);
+    if (!h) return;
+
+    double x[N] = {0, 0}; /* the recursion itself, written out */
+    double worst_rec = 0, worst_closed = 0;
+    for (int pass = 0; pass < 2; pass++) { /* second pass checks hm_ss_reset */
+        x[0] = x[1] = 0;
+        for (int k = 0; k < STEPS; k++) {
+            double u = k == 0 ? 1.0 : 0.0, y[Q];
+            int32_t s = hm_ss_step(h, &u, y);
+            if (s != HM_OK) {
+                CHECK(0, "step %d: status %d", k, s);
+                break;
+            }
+            double r0 = c[0] * x[0] + c[1] * x[1] + d[0] * u;
+            double r1 = c[2] * x[0] + c[3] * x[1] + d[1] * u;
+            double x0 = a[0] * x[0] + a[1] * x[1] + b[0] * u;
+            x[1] = a[2] * x[0] + a[3] * x[1] + b[1] * u;
+            x[0] = x0;
+            worst_rec = fmax(worst_rec, fmax(fabs(y[0] - r0), fabs(y[1] - r1)));
+            double c1 = k == 0 ? 0.5 : h0(k - 1);
+            worst_closed = fmax(worst_closed, fmax(fabs(y[0] - h0(k)), fabs(y[1] - c1)));
+        }
+        CHECK(worst_rec <= 1e-12, "pass %d: recursion error %g", pass, worst_rec);
+        CHECK(worst_closed <= 1e-12, "pass %d: closed-form error %g", pass, worst_closed);
+        CHECK(hm_ss_reset(h) == HM_OK, "reset");
+    }
+    hm_ss_destroy(h);
+}
+
+static void test_errors(void) {
+    double a[N * N], b[N * P], c[Q * N], d[Q * P], u = 1.0, y[Q] = {42, 42};
+    resonator(a, b, c, d);
+    int32_t status = -1;
+
+    CHECK(hm_ss_create(N, P, Q, NULL, b, c, d, &status) == NULL && status == HM_ERR_NULL,
+          "NULL a: status %d", status);
+    a[3] = NAN;
+    CHECK(hm_ss_create(N, P, Q, a, b, c, d, &status) == NULL && status == HM_ERR_NONFINITE,
+          "NaN a: status %d", status);
+    a[3] = 0;
+    d[1] = INFINITY;
+    CHECK(hm_ss_create(N, P, Q, a, b, c, d, NULL) == NULL, "inf d, no status_out");
+    d[1] = 0.5;
+    CHECK(hm_ss_create(SIZE_MAX, P, Q, a, b, c, d, &status) == NULL && status == HM_ERR_DIMENSION,
+          "overflowing n_states: status %d", status);
+
+    HmStateSpace *h = hm_ss_create(N, P, Q, a, b, c, d, &status);
+    CHECK(h != NULL && status == HM_OK, "create: status %d", status);
+    CHECK(hm_ss_step(NULL, &u, y) == HM_ERR_NULL, "step NULL handle");
+    CHECK(hm_ss_step(h, NULL, y) == HM_ERR_NULL, "step NULL u");
+    CHECK(hm_ss_step(h, &u, NULL) == HM_ERR_NULL, "step NULL y");
+    double bad = NAN;
+    CHECK(hm_ss_step(h, &bad, y) == HM_ERR_NONFINITE, "step NaN u");
+    CHECK(y[0] == 42 && y[1] == 42, "y written on error");
+    CHECK(hm_ss_reset(NULL) == HM_ERR_NULL, "reset NULL");
+    hm_ss_destroy(h);
+    hm_ss_destroy(NULL);
+
+    /* n_states = 0 is a pure gain and needs no A, B, C. */
+    h = hm_ss_create(0, P, Q, NULL, NULL, NULL, d, &status);
+    CHECK(h != NULL && status == HM_OK, "gain create: status %d", status);
+    CHECK(h && hm_ss_step(h, &u, y) == HM_OK && y[0] == 0 && y[1] == 0.5, "gain step");
+    hm_ss_destroy(h);
+}
+
+int main(void) {
+    const char *v = hm_version();
+    CHECK(v != NULL && strlen(v) > 0, "version");
+    test_impulse_response();
+    test_errors();
+    printf("hardmount %s C ABI: %d passed, %d failed\n", v ? v : "?", passed, failed);
+    return failed != 0;
+}
