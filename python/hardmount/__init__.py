@@ -9,6 +9,7 @@ from ._core import __version__
 from .analysis import (
     FrequencyResponse,
     log_frequencies,
+    model_based_transmissibility,
     noise_sensitivities,
     process_sensitivity,
     sensitivity,
@@ -55,6 +56,7 @@ __all__ = [
     "load_model",
     "log_frequencies",
     "lsim_discrete",
+    "model_based_transmissibility",
     "noise_sensitivities",
     "noise_shaping_filter",
     "primary_path_direct",

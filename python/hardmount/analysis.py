@@ -19,6 +19,7 @@ __all__ = [
     "sensitivity",
     "process_sensitivity",
     "transmissibility",
+    "model_based_transmissibility",
     "noise_sensitivities",
     "log_frequencies",
 ]
@@ -110,6 +111,19 @@ def transmissibility(P1, P2, freq_hz, C_FB=None, C_FF=None, name: str = "T") -> 
         T = np.linalg.solve(np.moveaxis(_eye_like(L) + L, -1, 0), np.moveaxis(T, -1, 0))
         T = np.moveaxis(T, 0, -1)
     return FrequencyResponse(freq_hz, T, name)
+
+
+def model_based_transmissibility(P1, P2, feedforward, freq_hz, C_FB=None,
+                                 name: str = "T") -> FrequencyResponse:
+    """T = (1 - (1 + e)(1 - L)^2) S_FB P1, eqs. (19)-(20), for the approximate feedforward (15)
+    built from the same plant as P1, P2 (parameter error e = feedforward.rel_error).
+
+    Equal to ``transmissibility(P1, P2, f, C_FB, feedforward)``, but without subtracting
+    P2 C_FF from P1 in floating point: that form bottoms out near 1e-13 |P1|, which the
+    n = 5 curve reaches above about 1 kHz.
+    """
+    T = transmissibility(P1, P2, freq_hz, C_FB=C_FB).response
+    return FrequencyResponse(freq_hz, T * feedforward.residual_factor(freq_hz), name)
 
 
 def noise_sensitivities(P2, C_FB, C_FF, freq_hz) -> tuple[FrequencyResponse, FrequencyResponse]:

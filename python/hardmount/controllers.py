@@ -174,6 +174,13 @@ class ApproximateFeedforward:
         """C_FF,n(0) = -(n/a)^2 Kbar, eq. (21)."""
         return -self.scale * self.weak_integrator.static_gain**2 * self.Kbar
 
+    def residual_factor(self, freq_hz) -> np.ndarray:
+        """1 - (1 + rel_error) (1 - L)^2: T = this x S_FB P1 when P1, P2 are the plant the
+        parameters came from (eqs. 19-20). Written as -rel_error + (1 + rel_error) L (2 - L), so it
+        keeps full relative precision where L is tiny and P1 + P2 C_FF would cancel."""
+        L = self.weak_integrator.L(_s(freq_hz))
+        return -self.rel_error + self.scale * L * (2 - L)
+
     def freqresp(self, freq_hz) -> np.ndarray:
         s = _s(freq_hz)
         H2 = self.weak_integrator.H(s) ** 2

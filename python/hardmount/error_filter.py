@@ -136,6 +136,18 @@ class ErrorFilter:
     def is_stable(self) -> bool:
         return all(q.is_stable() for q in self.derivative_filters) and self.mixing.is_stable()
 
+    def apply(self, a1) -> np.ndarray:
+        """Filter a recording a1 (p, n_samples) from rest: e = F(q) a1, in the Rust core."""
+        from .filtering import lsim_discrete
+
+        if self.dt == 0:
+            raise ValueError("apply needs a discrete error filter: call .discretize(dt, method) first")
+        a1 = np.asarray(a1, dtype=float)
+        if a1.ndim != 2 or a1.shape[0] != self.n_channels:
+            raise ValueError(f"a1 must have shape (n_channels, n_samples) = ({self.n_channels}, N), got {a1.shape}")
+        v = [lsim_discrete(q, a1[j:j + 1])[0][0] for q in self.derivative_filters for j in range(self.n_channels)]
+        return lsim_discrete(self.mixing, np.vstack(v))[0]
+
     def discretize(self, dt: float, method: str = "zoh") -> "ErrorFilter":
         """Each block discretized with ``method``. With "bilinear" this equals discretizing F
         as a whole (the bilinear map preserves products); with "zoh" the blocks are held

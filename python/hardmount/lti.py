@@ -33,7 +33,7 @@ def _as_matrix(name: str, value, shape: tuple[int | None, int | None]) -> np.nda
     for axis, want in enumerate(shape):
         if want is not None and arr.shape[axis] != want:
             raise ValueError(
-                f"{name} must have shape {tuple('*' if s is None else s for s in shape)}, got {arr.shape}"
+                f"{name} must have shape ({', '.join('*' if s is None else str(s) for s in shape)}), got {arr.shape}"
             )
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains non-finite values")

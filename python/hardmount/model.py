@@ -37,7 +37,17 @@ class ModelError(ValueError):
     """A mechanical model or model file is invalid; the message says which matrix and why."""
 
 
+def _has_bool(value) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_has_bool(v) for v in value)
+    return isinstance(value, np.ndarray) and value.dtype.kind == "b"
+
+
 def _matrix(name: str, value) -> np.ndarray:
+    if _has_bool(value):
+        raise ModelError(f"{name} must be a numeric matrix, got true/false entries")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -229,6 +239,10 @@ def load_model(path: str | os.PathLike) -> MechanicalModel:
         if ext == ".toml":
             data = tomllib.loads(path.read_text())
         elif ext == ".npz":
+            import zipfile
+
+            if not zipfile.is_zipfile(path):
+                raise ModelError(f"model file {str(path)!r} is not an NPZ archive (numpy.savez writes one)")
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
         elif ext == ".mat":
@@ -242,7 +256,9 @@ def load_model(path: str | os.PathLike) -> MechanicalModel:
     except Exception as exc:  # parse errors of three formats; re-raised with the file name
         raise ModelError(f"cannot read model file {str(path)!r}: {exc}") from None
     name = data.pop("name", path.stem)
-    name = str(np.asarray(name).squeeze()) if not isinstance(name, str) else name
+    if not isinstance(name, str):  # .npz and .mat store strings as arrays; "" as an empty one
+        arr = np.asarray(name)
+        name = str(arr.squeeze()) if arr.size else ""
     return MechanicalModel.from_dict(data, name=name, source=path.name)
 
 

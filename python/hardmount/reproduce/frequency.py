@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..analysis import log_frequencies, transmissibility
+from ..analysis import log_frequencies, model_based_transmissibility, transmissibility
 from ..controllers import (
     ApproximateFeedforward,
     SkyhookFeedback,
@@ -70,8 +70,11 @@ def run_frequency_study(model: MechanicalModel | None = None, a: float = 2 * 2 *
     step("Fig. 3: transmissibility, passive / feedback / feedforward n = 1, 3, 5")
     curves = {"passive": sv_db(P2), "feedback": sv_db(P2, fb)}
     ffs = {n: ApproximateFeedforward.for_model(model, a, n) for n in ORDERS}
+    def model_based_db(ff):
+        return model_based_transmissibility(P1, P2, ff, f, C_FB=fb).max_singular_value_db()
+
     for n in ORDERS:
-        curves[f"ff_n{n}"] = sv_db(P2, fb, ffs[n])
+        curves[f"ff_n{n}"] = model_based_db(ffs[n])
 
     step("Fig. 4: Bode plots of C_FF,n(1,1) and the Wiener controller")
     wiener = WienerFeedforward.for_model(model)
@@ -85,8 +88,8 @@ def run_frequency_study(model: MechanicalModel | None = None, a: float = 2 * 2 *
     curves["ff_n5_sensor_filter"] = sv_db(P2_filtered, fb, ffs[5])
 
     step("Fig. 6: 1 % and 10 % parameter errors")
-    curves["ff_n5_err1"] = sv_db(P2, fb, ApproximateFeedforward.for_model(model, a, 5, rel_error=-0.01))
-    curves["ff_n5_err10"] = sv_db(P2, fb, ApproximateFeedforward.for_model(model, a, 5, rel_error=-0.1))
+    curves["ff_n5_err1"] = model_based_db(ApproximateFeedforward.for_model(model, a, 5, rel_error=-0.01))
+    curves["ff_n5_err10"] = model_based_db(ApproximateFeedforward.for_model(model, a, 5, rel_error=-0.1))
 
     fig4_json = {"freq_hz": f}
     for k in ("wiener", *(f"ff_n{n}" for n in ORDERS)):

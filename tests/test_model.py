@@ -1,0 +1,232 @@
+"""MechanicalModel: the built-in Stewart platform, validation, generic sizes, model files."""
+import re
+import shutil
+from importlib import resources
+
+import numpy as np
+import pytest
+import scipy.io
+import tomli_w
+
+import hardmount as hm
+from hardmount import MechanicalModel, ModelError, load_model
+
+NAMES = ("M", "D", "K", "D0", "K0", "B", "R1")
+EXTS = (".toml", ".npz", ".mat")
+
+
+@pytest.fixture(scope="module")
+def flexible12():
+    return hm.stewart_flexible()
+
+
+@pytest.fixture(scope="module")
+def rigid6():
+    return hm.stewart_rigid()
+
+
+@pytest.fixture
+def matrices_3dof():
+    """2 platform coordinates + 1 internal coordinate, 1 floor input, 2 actuators."""
+    return dict(
+        M=np.array([[2.0, 0.0, 0.1], [0.0, 2.0, 0.1], [0.1, 0.1, 1.0]]),
+        D=np.diag([0.3, 0.3, 0.1]),
+        K=np.array([[100.0, 0.0, -10.0], [0.0, 100.0, -10.0], [-10.0, -10.0, 50.0]]),
+        D0=np.array([[0.3], [0.3]]),
+        K0=np.array([[100.0], [100.0]]),
+        B=np.array([[1.0, 0.5], [0.0, 1.0]]),
+    )
+
+
+@pytest.fixture
+def model_3dof(matrices_3dof):
+    return MechanicalModel(**matrices_3dof, name="three dof")
+
+
+@pytest.fixture
+def model_1dof():
+    return MechanicalModel([[2.0]], [[0.1]], [[50.0]], [[0.1]], [[50.0]], [[1.0]], name="one dof")
+
+
+def assert_same_matrices(model, ref, rtol=0.0):
+    for k in NAMES:
+        np.testing.assert_allclose(getattr(model, k), getattr(ref, k), rtol=rtol, atol=0, err_msg=k)
+
+
+# -- the paper's Stewart platform ----------------------------------------------------------
+
+
+def test_flexible_sizes(flexible12):
+    m = flexible12
+    assert (m.n_dof, m.n_platform, m.n_internal, m.n_floor, m.n_actuators) == (12, 6, 6, 6, 6)
+
+
+def test_flexible_natural_frequencies_match_appendix_e(flexible12):
+    f = flexible12.natural_frequencies_hz()
+    # Suspension modes are printed to 3 significant digits: half a unit in the last digit.
+    np.testing.assert_allclose(f[:6], [16.5, 16.5, 21.8, 26.3, 26.3, 38.3], atol=0.05)
+    # Payload-internal modes to 1 % (the data file's header lists them rounded).
+    np.testing.assert_allclose(f[6:], [228, 238, 400, 1740, 3993, 4046], rtol=0.01)
+
+
+def test_rigid_is_top_left_block_of_flexible(flexible12, rigid6):
+    assert (rigid6.n_dof, rigid6.n_platform, rigid6.n_internal) == (6, 6, 0)
+    for k in ("M", "D", "K"):
+        np.testing.assert_array_equal(getattr(rigid6, k), getattr(flexible12, k)[:6, :6])
+    for k in ("D0", "K0", "B", "R1"):
+        np.testing.assert_array_equal(getattr(rigid6, k), getattr(flexible12, k))
+
+
+def test_clamping_internal_coordinates_interlaces_frequencies(flexible12, rigid6):
+    """Rayleigh's constraint theorem: clamping 6 DOFs moves each mode up, but not past mode i + 6."""
+    f_flex, f_rigid = flexible12.natural_frequencies_hz(), rigid6.natural_frequencies_hz()
+    assert np.all(f_flex[:6] <= f_rigid * (1 + 1e-12))
+    assert np.all(f_rigid <= f_flex[6:] * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_matrices_are_read_only(flexible12, name):
+    with pytest.raises(ValueError, match="read-only"):
+        getattr(flexible12, name)[0, 0] = 1.0
+
+
+def test_model_copies_its_inputs(matrices_3dof):
+    model = MechanicalModel(**matrices_3dof)
+    matrices_3dof["K"][0, 0] = -1e9
+    assert model.K[0, 0] == 100.0
+
+
+# -- validation ----------------------------------------------------------------------------
+
+SINGULAR_2X2 = [[1.0, 2.0], [2.0, 4.0]]
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"M": [[2.0, 0.5, 0.1], [0.0, 2.0, 0.1], [0.1, 0.1, 1.0]]}, r"M must be symmetric: M\[0,1\] = 0\.5"),
+        ({"M": np.diag([2.0, -1.0, 1.0])}, r"M must be positive definite; its smallest eigenvalue is -1"),
+        ({"K": np.diag([100.0, -5.0, 50.0])}, r"K must be positive semi-definite; its smallest eigenvalue is -5"),
+        ({"D": np.eye(2)}, r"D must have shape \(3, 3\) like M, got \(2, 2\)"),
+        ({"D0": np.ones((3, 1))}, r"D0 must have 2 rows .*got shape \(3, 1\)"),
+        ({"K0": np.ones((2, 2))}, r"D0 and K0 must have the same shape, got \(2, 1\) and \(2, 2\)"),
+        ({"R1": np.eye(3)}, r"R1 must have shape \(2, 2\), got \(3, 3\)"),
+        ({"B": SINGULAR_2X2}, r"B must be invertible"),
+        ({"R1": SINGULAR_2X2}, r"R1 must be invertible"),
+        ({"K": np.diag([100.0, np.nan, 50.0])}, r"K contains NaN or Inf"),
+        ({"M": [[2.0, 0.0, 0.1], [0.0, 2.0], [0.1, 0.1, 1.0]]}, r"M must be a numeric matrix"),
+        ({"D0": [0.3, 0.3]}, r"D0 must be a 2-D matrix, got shape \(2,\)"),
+        ({"B": np.eye(4), "D0": np.ones((4, 1)), "K0": np.ones((4, 1))},
+         r"B has 4 rows \(platform coordinates\) but M has only 3 degrees of freedom"),
+    ],
+    ids=["M-asymmetric", "M-indefinite", "K-indefinite", "D-shape", "D0-rows", "K0-vs-D0",
+         "R1-shape", "B-singular", "R1-singular", "K-nan", "M-ragged", "D0-1d", "B-too-many-rows"],
+)
+def test_invalid_matrices_are_named(matrices_3dof, changes, match):
+    with pytest.raises(ModelError, match=match):
+        MechanicalModel(**{**matrices_3dof, **changes})
+
+
+def test_model_error_is_a_value_error():
+    assert issubclass(ModelError, ValueError)
+
+
+# -- generic sizes -------------------------------------------------------------------------
+
+
+def test_one_dof_frequency_is_sqrt_k_over_m(model_1dof):
+    assert (model_1dof.n_dof, model_1dof.n_platform, model_1dof.n_internal) == (1, 1, 0)
+    np.testing.assert_allclose(model_1dof.natural_frequencies_hz(), [np.sqrt(50.0 / 2.0) / (2 * np.pi)], rtol=1e-14)
+    np.testing.assert_array_equal(model_1dof.R1, [[1.0]])
+
+
+def test_three_dof_frequencies_match_eig_of_inverse_m_times_k(model_3dof):
+    m = model_3dof
+    assert (m.n_dof, m.n_platform, m.n_internal, m.n_floor, m.n_actuators) == (3, 2, 1, 1, 2)
+    lam = np.sort(np.linalg.eigvals(np.linalg.solve(m.M, m.K)).real)
+    np.testing.assert_allclose(m.natural_frequencies_hz(), np.sqrt(lam) / (2 * np.pi), rtol=1e-12)
+
+
+def test_with_matrices_replaces_and_revalidates(model_3dof):
+    stiffer = model_3dof.with_matrices(K=2 * model_3dof.K)
+    np.testing.assert_allclose(stiffer.natural_frequencies_hz(), np.sqrt(2) * model_3dof.natural_frequencies_hz(),
+                               rtol=1e-12)
+    assert stiffer.name == model_3dof.name
+    np.testing.assert_array_equal(stiffer.M, model_3dof.M)
+    with pytest.raises(ModelError, match="K must be positive semi-definite"):
+        model_3dof.with_matrices(K=-model_3dof.K)
+
+
+# -- files ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("ext", EXTS)
+@pytest.mark.parametrize("which", ["flexible12", "model_3dof", "model_1dof"])
+def test_save_load_round_trip(tmp_path, request, which, ext):
+    model = request.getfixturevalue(which)
+    loaded = load_model(model.save(tmp_path / f"model{ext}"))
+    assert_same_matrices(loaded, model, rtol=1e-15 if ext == ".toml" else 0.0)
+    assert loaded.name == model.name
+
+
+@pytest.mark.parametrize("ext", EXTS)
+def test_unnamed_model_loads_with_empty_or_file_name(tmp_path, matrices_3dof, ext):
+    loaded = load_model(MechanicalModel(**matrices_3dof).save(tmp_path / f"small{ext}"))
+    assert loaded.name in ("", "small")
+
+
+def test_shipped_appendix_file_loads_with_paper_aliases(tmp_path, flexible12):
+    with resources.as_file(resources.files("hardmount").joinpath("data/appendix_e.toml")) as src:
+        text = src.read_text()
+        path = shutil.copy(src, tmp_path / "appendix_e.toml")
+    assert all(re.search(rf"^{k} = ", text, re.M) for k in ("Mf", "Df", "Kf"))
+    loaded = load_model(path)
+    assert_same_matrices(loaded, flexible12)
+    assert loaded.name == "appendix_e"
+
+
+@pytest.mark.parametrize("suffix", ["f", "r"])
+def test_aliases_for_m_d_k(tmp_path, model_3dof, suffix):
+    data = {(k + suffix if k in "MDK" else k): v for k, v in model_3dof.to_dict().items()}
+    np.savez(tmp_path / "alias.npz", **data)
+    assert_same_matrices(load_model(tmp_path / "alias.npz"), model_3dof)
+
+
+def _write_toml(path, data):
+    path.write_text(tomli_w.dumps({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in data.items()}))
+
+
+def _without(data, key):
+    return {k: v for k, v in data.items() if k != key}
+
+
+BAD_FILES = {
+    "no-K0": ("m.toml", lambda p, d: _write_toml(p, _without(d, "K0")), r"matrix K0 is missing in m\.toml"),
+    "no-M": ("m.npz", lambda p, d: np.savez(p, **_without(d, "M")), r"matrix M \(or Mf / Mr\) is missing in m\.npz"),
+    "M-and-Mf": ("m.npz", lambda p, d: np.savez(p, Mf=d["M"], **d), r"both M and Mf given in m\.npz"),
+    "json": ("m.json", lambda p, d: p.write_text("{}"), r"unknown model file type '\.json': use \.toml, \.npz or \.mat"),
+    "missing-file": ("m.toml", lambda p, d: None, r"model file '.*m\.toml' does not exist"),
+    "toml-syntax": ("m.toml", lambda p, d: p.write_text("M = [[1, 2]\n"), r"cannot read model file '.*m\.toml'"),
+    "npz-not-zip": ("m.npz", lambda p, d: p.write_text("not a zip"), r"model file '.*m\.npz' is not an NPZ archive"),
+    "mat-string": ("m.mat", lambda p, d: scipy.io.savemat(p, {**d, "K": "stiff"}),
+                   r"K in m\.mat must be a numeric matrix"),
+    "toml-string-entry": ("m.toml", lambda p, d: _write_toml(p, {**d, "D": [["x", 0, 0], [0, 1, 0], [0, 0, 1]]}),
+                          r"D in m\.toml must be a numeric matrix"),
+    "toml-bool-entry": ("m.toml", lambda p, d: _write_toml(p, {**d, "B": [[True, False], [False, True]]}),
+                        r"B in m\.toml must be a numeric matrix"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_FILES))
+def test_malformed_file_raises_model_error(tmp_path, matrices_3dof, case):
+    filename, write, match = BAD_FILES[case]
+    path = tmp_path / filename
+    write(path, matrices_3dof)
+    with pytest.raises(ModelError, match=match):
+        load_model(path)
+
+
+def test_save_unknown_extension_writes_nothing(tmp_path, model_3dof):
+    with pytest.raises(ModelError, match=r"unknown model file type '\.json'"):
+        model_3dof.save(tmp_path / "m.json")
+    assert not (tmp_path / "m.json").exists()

@@ -1,0 +1,73 @@
+"""End to end: the `hardmount reproduce` command, shortened, as a user runs it."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+FIG_KEYS = {
+    "fig3": {"freq_hz", "passive_db", "feedback_db", "ff_n1_db", "ff_n3_db", "ff_n5_db"},
+    "fig5": {"freq_hz", "ff_n5_sensor_filter_db"},
+    "fig6": {"freq_hz", "ff_n5_err1_db", "ff_n5_err10_db"},
+}
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    proc = subprocess.run(
+        [sys.executable, "-m", "hardmount.cli", "reproduce", "--quick", "--out", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return out, proc
+
+
+def test_writes_report_figures_and_results(report):
+    out, proc = report
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 4  # self-contained: figures embedded
+    assert "src='http" not in html and 'src="http' not in html
+    for name in ("fig3", "fig4", "fig5", "fig6"):
+        png = (out / "figures" / f"{name}.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert "report.html" in proc.stdout
+    assert "4/5" in proc.stderr  # progress display
+
+
+def test_results_schema(report):
+    out, _ = report
+    results = json.loads((out / "results.json").read_text())
+    assert results["schema_version"] == 1
+    for fig, keys in FIG_KEYS.items():
+        assert keys <= set(results[fig])
+        n = len(results[fig]["freq_hz"])
+        assert n >= 200
+        assert all(len(results[fig][k]) == n for k in keys)
+    f = results["fig3"]["freq_hz"]
+    assert f[0] == pytest.approx(0.1) and f[-1] == pytest.approx(3000.0)
+    for claim in results["claims"]:
+        assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
+
+
+def test_claims_of_sections_2_to_4_hold(report):
+    out, _ = report
+    claims = {c["id"]: c for c in json.loads((out / "results.json").read_text())["claims"]}
+    expected = {"suspension_modes", "rolloff_n1", "rolloff_n3", "rolloff_n5", "static_gain",
+                "parameter_error_1pct", "parameter_error_10pct", "sensor_filter_onset"}
+    assert expected <= set(claims)
+    failed = [k for k, c in claims.items() if not c["pass"]]
+    assert not failed, failed
+
+
+def test_feedforward_orders_are_ordered(report):
+    """Physics, not golden numbers: at 20 Hz a higher order n transmits less."""
+    out, _ = report
+    r = json.loads((out / "results.json").read_text())["fig3"]
+    i = min(range(len(r["freq_hz"])), key=lambda k: abs(r["freq_hz"][k] - 20.0))
+    assert r["passive_db"][i] > r["feedback_db"][i] > r["ff_n1_db"][i] > r["ff_n3_db"][i] > r["ff_n5_db"][i]
+
+
+def test_cli_errors_cleanly():
+    proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "frobnicate"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr
