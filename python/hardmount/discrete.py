@@ -1,0 +1,184 @@
+"""Discrete-time forms the real-time core runs: second-order sections and real modal state space.
+
+- ``zpk_to_sos``: a continuous SISO Zpk, section by section, into scipy ``sos`` rows.
+  Bilinear per section equals bilinear of the whole filter (the map preserves
+  products); "zoh" holds each section separately (the zero-order-hold equivalent of
+  every first- or second-order section), which differs from a ZOH of the whole filter
+  by O(dt) and keeps zeros at s = 0 exactly at z = 1.
+- ``modal_form`` / ``discretize_modal``: block-diagonal A (1x1 and 2x2 real blocks),
+  discretized block by block so that the zero pattern the core relies on is exact.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+from .lti import DISCRETIZATION_METHODS, StateSpace, Zpk, _pair_sections, _section_ss
+
+__all__ = ["zpk_to_sos", "sos_freqresp", "sos_to_ss", "modal_form", "discretize_modal", "block_sizes",
+           "modal_freqresp"]
+
+
+def _check_method(method: str) -> None:
+    if method not in DISCRETIZATION_METHODS:
+        raise ValueError(f"method must be one of {DISCRETIZATION_METHODS}, got {method!r}")
+
+
+def _section_to_z(num: np.ndarray, den: np.ndarray, dt: float, method: str):
+    """One section (order 1 or 2) to [b0, b1, b2], [1, a1, a2]."""
+    if method == "bilinear":
+        b, a = scipy.signal.bilinear(num, den, fs=1.0 / dt)
+        b, a = b / a[0], a / a[0]
+        return np.pad(b, (0, 3 - len(b))), np.pad(a, (0, 3 - len(a)))
+    # zoh: exact discretization of the section's state space, written back as a ratio
+    sec = _section_ss(num, den).discretize(dt, "zoh")
+    A, B, C, D = sec.A, sec.B[:, 0], sec.C[0], sec.D[0, 0]
+    if A.shape[0] == 1:
+        a1 = -A[0, 0]
+        return np.array([D, C[0] * B[0] + D * a1, 0.0]), np.array([1.0, a1, 0.0])
+    a1, a2 = -np.trace(A), np.linalg.det(A)
+    adj_const = np.array([[-A[1, 1], A[0, 1]], [A[1, 0], -A[0, 0]]])
+    b = np.array([D, C @ B + D * a1, C @ adj_const @ B + D * a2])
+    return b, np.array([1.0, a1, a2])
+
+
+def zpk_to_sos(zpk: Zpk, dt: float, method: str = "bilinear") -> np.ndarray:
+    """Discretize a continuous Zpk into (n_sections, 6) second-order sections, a0 = 1."""
+    _check_method(method)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive sample time, got {dt}")
+    if zpk.relative_degree < 0:
+        raise ValueError("an improper transfer function cannot be discretized")
+    sections = _pair_sections(zpk.zeros, zpk.poles)
+    if not sections:
+        return np.array([[zpk.gain, 0.0, 0.0, 1.0, 0.0, 0.0]])
+    rows = []
+    for num, den in sections:
+        b, a = _section_to_z(np.atleast_1d(num), den, dt, method)
+        rows.append(np.concatenate([b, a]))
+    sos = np.array(rows)
+    sos[0, :3] *= zpk.gain
+    return sos
+
+
+def sos_freqresp(sos: np.ndarray, freq_hz, dt: float) -> np.ndarray:
+    """H(exp(j w dt)) of a cascade, shape (n_freq,)."""
+    w = 2 * np.pi * np.atleast_1d(np.asarray(freq_hz, dtype=float)) * dt
+    _, h = scipy.signal.sosfreqz(sos, worN=w)
+    return h
+
+
+def sos_to_ss(sos: np.ndarray, dt: float, method: str) -> StateSpace:
+    """The cascade as a discrete SISO StateSpace (sections in series)."""
+    sys = StateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[1.0]], dt, method)
+    for row in np.atleast_2d(sos):
+        b, a = row[:3], row[3:]
+        d = b[0]
+        r = b - d * a  # strictly proper remainder, r[0] == 0
+        if a[2] == 0 and b[2] == 0:  # first-order section
+            sec = StateSpace([[-a[1]]], [[1.0]], [[r[1]]], [[d]], dt, method)
+        else:
+            sec = StateSpace([[-a[1], -a[2]], [1.0, 0.0]], [[1.0], [0.0]], [r[1:]], [[d]], dt, method)
+        sys = sec * sys
+    return sys
+
+
+def block_sizes(A: np.ndarray) -> list[int]:
+    """Sizes of the 1x1 / 2x2 diagonal blocks of a block-diagonal A (exact zero pattern)."""
+    n = A.shape[0]
+    sizes, i = [], 0
+    while i < n:
+        size = 2 if i + 1 < n and (A[i, i + 1] != 0 or A[i + 1, i] != 0) else 1
+        sizes.append(size)
+        i += size
+    mask = scipy.linalg.block_diag(*(np.ones((s, s)) for s in sizes)) if sizes else np.zeros((0, 0))
+    if np.any(A[mask == 0] != 0):
+        raise ValueError("A is not block diagonal with 1x1 and 2x2 blocks")
+    return sizes
+
+
+def modal_form(sys: StateSpace, max_condition: float = 1e10) -> StateSpace:
+    """Real modal realization of a continuous system: A with 2x2 blocks [[s, w], [-w, s]] per
+    complex pair and 1x1 blocks per real pole. Refuses defective or ill-conditioned A."""
+    if sys.is_discrete:
+        raise ValueError("modal_form takes a continuous system; discretize the result")
+    n = sys.n_states
+    if n == 0:
+        return sys
+    lam, V = np.linalg.eig(sys.A)
+    order = np.lexsort((lam.imag, np.abs(lam)))
+    lam, V = lam[order], V[:, order]
+    cols, blocks, used = [], [], np.zeros(n, bool)
+    for i in range(n):
+        if used[i]:
+            continue
+        if abs(lam[i].imag) <= 1e-12 * max(abs(lam[i]), 1.0):
+            cols.append(np.real(V[:, i]))
+            blocks.append(np.array([[lam[i].real]]))
+            used[i] = True
+            continue
+        j = next(j for j in range(n) if not used[j] and j != i and np.isclose(lam[j], np.conj(lam[i]), rtol=1e-9, atol=1e-12))
+        v = V[:, i] if lam[i].imag > 0 else V[:, j]
+        s, w = lam[i].real, abs(lam[i].imag)
+        cols += [np.real(v), np.imag(v)]
+        blocks.append(np.array([[s, w], [-w, s]]))
+        used[i] = used[j] = True
+    T = np.column_stack(cols)
+    cond = np.linalg.cond(T)
+    if not np.isfinite(cond) or cond > max_condition:
+        raise ValueError(f"A is defective or nearly so (modal basis condition number {cond:.3g})")
+    Tinv = np.linalg.inv(T)
+    return StateSpace(scipy.linalg.block_diag(*blocks), Tinv @ sys.B, sys.C @ T, sys.D, name=sys.name)
+
+
+def discretize_modal(sys: StateSpace, dt: float, method: str) -> StateSpace:
+    """Discretize a block-diagonal continuous system block by block (exact zeros off the blocks).
+
+    zoh: Ad = expm(A dt), Bd = int_0^dt expm(A t) dt B. bilinear: Ad = (I - A dt/2)^-1 (I + A dt/2),
+    Bd = (I - A dt/2)^-1 B dt, Cd = C (I - A dt/2)^-1, Dd = D + C (I - A dt/2)^-1 B dt/2 (the
+    scipy.signal.cont2discrete gbt form with alpha = 1/2).
+    """
+    _check_method(method)
+    sizes = block_sizes(sys.A)
+    n, p = sys.n_states, sys.n_inputs
+    Ad, Bd, Cd = np.zeros((n, n)), np.zeros((n, p)), np.zeros_like(sys.C)
+    Dd = sys.D.copy()
+    i = 0
+    for s in sizes:
+        sl = slice(i, i + s)
+        A, B, C = sys.A[sl, sl], sys.B[sl], sys.C[:, sl]
+        if method == "zoh":
+            M = np.zeros((s + p, s + p))
+            M[:s, :s], M[:s, s:] = A, B
+            E = scipy.linalg.expm(M * dt)
+            Ad[sl, sl], Bd[sl] = E[:s, :s], E[:s, s:]
+            Cd[:, sl] = C
+        else:
+            Q = np.linalg.inv(np.eye(s) - A * dt / 2)
+            Ad[sl, sl] = Q @ (np.eye(s) + A * dt / 2)
+            Bd[sl] = Q @ B * dt
+            Cd[:, sl] = C @ Q
+            Dd += C @ Q @ B * (dt / 2)
+        i += s
+    return StateSpace(Ad, Bd, Cd, Dd, dt, method, sys.name)
+
+
+def modal_freqresp(sys: StateSpace, freq_hz) -> np.ndarray:
+    """Frequency response of a block-diagonal (modal) system, block by block: O(n) per
+    frequency instead of a dense solve; shape (n_outputs, n_inputs, n_freq)."""
+    f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+    z = np.exp(2j * np.pi * f * sys.dt) if sys.is_discrete else 2j * np.pi * f
+    X = np.empty((f.size, sys.n_states, sys.n_inputs), dtype=complex)  # (zI - A)^-1 B
+    i = 0
+    for s in block_sizes(sys.A):
+        A, B = sys.A[i:i + s, i:i + s], sys.B[i:i + s]
+        if s == 1:
+            X[:, i, :] = B[0][None, :] / (z - A[0, 0])[:, None]
+        else:
+            d11, d12, d21, d22 = z - A[0, 0], -A[0, 1], -A[1, 0], z - A[1, 1]
+            det = (d11 * d22 - d12 * d21)[:, None]
+            X[:, i, :] = (d22[:, None] * B[0] - d12 * B[1]) / det
+            X[:, i + 1, :] = (-d21 * B[0] + d11[:, None] * B[1]) / det
+        i += s
+    return np.moveaxis(np.einsum("qn,fnp->fqp", sys.C, X) + sys.D, 0, -1)

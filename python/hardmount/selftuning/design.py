@@ -1,0 +1,151 @@
+"""Every discrete filter of the self-tuning controller (Sec. 5), built from a model.
+
+``design_self_tuning`` turns a nominal model (P2hat) and the tuning choices into the
+coefficient arrays the Rust core runs (docs/kernel.md); ``discrete_plant`` does the
+same for the plant that a simulation closes the loop around.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..controllers import SkyhookFeedback, WeakIntegrator, WienerFeedforward, noise_shaping_filter
+from ..discrete import discretize_modal, modal_form, sos_freqresp, sos_to_ss, zpk_to_sos
+from ..error_filter import ErrorFilter, error_filter
+from ..lti import DISCRETIZATION_METHODS, StateSpace, Zpk
+from ..model import MechanicalModel
+from ..plant import primary_path_ss, secondary_path_ss
+
+__all__ = ["SelfTuningDesign", "design_self_tuning", "discrete_plant", "skyhook_sos"]
+
+
+@dataclass(frozen=True, eq=False)
+class SelfTuningDesign:
+    """The configured controller: coefficients (discrete), tuning and the model they came from."""
+
+    model: MechanicalModel
+    weak_integrator: WeakIntegrator
+    noise_shaping: Zpk
+    feedback: SkyhookFeedback | None
+    fs: float
+    method: str
+    mu_bar: float
+    eps: float
+    h_sos: np.ndarray
+    beta: float
+    n_sos: np.ndarray
+    error_filter: ErrorFilter  # discrete, mixing in modal form
+    fb_sos: np.ndarray | None
+    fb_gain: np.ndarray | None
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.fs
+
+    @property
+    def n_ref(self) -> int:
+        return self.model.n_floor
+
+    @property
+    def n_act(self) -> int:
+        return self.model.n_actuators
+
+    @property
+    def n_sens(self) -> int:
+        return self.model.n_platform
+
+    @property
+    def n_weights(self) -> int:
+        return self.n_act * 2 * self.n_ref
+
+    def w_star(self) -> np.ndarray:
+        """Model-based weights: W* = [-Dbar, -Kbar / beta] row by row (eqs. 25-27)."""
+        wiener = WienerFeedforward.for_model(self.model)
+        return np.hstack([-wiener.Dbar, -wiener.Kbar / self.beta]).ravel()
+
+    def weights_matrix(self, w) -> np.ndarray:
+        return np.asarray(w, dtype=float).reshape(self.n_act, 2 * self.n_ref)
+
+    def kernel_arguments(self) -> dict:
+        """Keyword arguments of hardmount._core.SelfTuningController."""
+        mix = self.error_filter.mixing
+        return dict(
+            n_ref=self.n_ref, n_sens=self.n_sens, n_act=self.n_act,
+            h_sos=self.h_sos, beta=self.beta, n_sos=self.n_sos,
+            deriv_sos=[self._derivative_sos(k) for k in range(3)],
+            mix_a=mix.A, mix_b=mix.B, mix_c=mix.C, mix_d=mix.D,
+            fb_sos=self.fb_sos, fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps,
+        )
+
+    def _derivative_sos(self, k: int) -> np.ndarray:
+        psi_k = self.error_filter.psi * Zpk(np.zeros(k), [], 1.0)
+        return zpk_to_sos(psi_k, self.dt, self.method)
+
+    # -- frequency responses of the discrete filters (for w_opt and checks) --------------
+    def h_freqresp(self, freq_hz) -> np.ndarray:
+        return sos_freqresp(self.h_sos, freq_hz, self.dt)
+
+    def n_freqresp(self, freq_hz) -> np.ndarray:
+        return sos_freqresp(self.n_sos, freq_hz, self.dt)
+
+    def feedback_freqresp(self, freq_hz) -> np.ndarray:
+        if self.fb_sos is None:
+            return np.zeros((self.n_act, self.n_sens, np.size(freq_hz)), dtype=complex)
+        return sos_freqresp(self.fb_sos, freq_hz, self.dt) * self.fb_gain[:, :, None]
+
+
+def skyhook_sos(feedback: SkyhookFeedback, dt: float, method: str) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (5) as one first-order section per sensor channel, then the gain R1^-1."""
+    return zpk_to_sos(feedback.scalar(), dt, method), feedback.gain_matrix
+
+
+def design_self_tuning(model: MechanicalModel, *, a: float = 2 * 2 * np.pi, n: int = 5,
+                       fs: float = 6400.0, method: str = "bilinear",
+                       noise_shaping: Zpk | None = None,
+                       feedback: SkyhookFeedback | None | str = "skyhook",
+                       mu_bar: float = 1e-3, eps: float = 1e-3) -> SelfTuningDesign:
+    """Discretize H (16)-(17), N (48), the error filter F (31) and the skyhook feedback (5).
+
+    ``model`` is the nominal model P2hat comes from. ``feedback="skyhook"`` builds eq. (5)
+    with kv = 2000, wi = 1 for the model's R1; pass a SkyhookFeedback to choose, or None.
+    ``method`` ("bilinear" or "zoh") is used for every filter.
+    """
+    if method not in DISCRETIZATION_METHODS:
+        raise ValueError(f"method must be one of {DISCRETIZATION_METHODS}, got {method!r}")
+    if not (np.isfinite(fs) and fs > 0):
+        raise ValueError(f"fs must be a positive sample rate in Hz, got {fs}")
+    if not (0 < mu_bar < 2):
+        raise ValueError(f"mu_bar must lie in (0, 2) (eq. 45), got {mu_bar}")
+    if not (np.isfinite(eps) and eps > 0):
+        raise ValueError(f"eps must be positive, got {eps}")
+    if isinstance(feedback, str):
+        if feedback != "skyhook":
+            raise ValueError(f"feedback must be 'skyhook', a SkyhookFeedback or None, got {feedback!r}")
+        feedback = SkyhookFeedback.for_model(model)
+    dt = 1.0 / fs
+    w = WeakIntegrator(a, n)
+    N = noise_shaping if noise_shaping is not None else noise_shaping_filter(a)
+    F = error_filter(model, w, N, feedback)
+    mixing = discretize_modal(modal_form(F.mixing), dt, method)
+    derivs = tuple(sos_to_ss(zpk_to_sos(F.psi * Zpk(np.zeros(k), [], 1.0), dt, method), dt, method)
+                   for k in range(3))
+    F_d = ErrorFilter(F.psi, derivs, mixing, F.n_channels)
+    h_sos = zpk_to_sos(w.H_zpk(), dt, method)
+    beta = 1.0 / sos_to_ss(h_sos, dt, method).h2norm()  # eq. (46)
+    fb_sos, fb_gain = skyhook_sos(feedback, dt, method) if feedback is not None else (None, None)
+    return SelfTuningDesign(model, w, N, feedback, float(fs), method, float(mu_bar), float(eps),
+                            h_sos, beta, zpk_to_sos(N, dt, method), F_d, fb_sos, fb_gain)
+
+
+def discrete_plant(model: MechanicalModel, fs: float, method: str) -> StateSpace:
+    """P1 and P2 (eq. 7) of ``model`` as one system [a0; u] -> a1, real modal form, discretized."""
+    P1, P2 = modal_form(primary_path_ss(model)), modal_form(secondary_path_ss(model))
+    import scipy.linalg
+
+    plant = StateSpace(
+        scipy.linalg.block_diag(P1.A, P2.A),
+        scipy.linalg.block_diag(P1.B, P2.B),
+        np.hstack([P1.C, P2.C]), np.hstack([P1.D, P2.D]), name="P1, P2",
+    )
+    return discretize_modal(plant, 1.0 / fs, method)
