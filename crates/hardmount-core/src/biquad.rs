@@ -34,6 +34,18 @@ impl Biquad {
         &self.ba
     }
 
+    /// Both poles strictly inside the unit circle: `|a2| < 1` and `|a1| < 1 + a2` (Jury).
+    pub fn is_stable(&self) -> bool {
+        let [_, _, _, a1, a2] = self.ba;
+        a2.abs() < 1.0 && a1.abs() < 1.0 + a2
+    }
+
+    /// Output for zero input without touching the state: `s[0]`.
+    #[inline]
+    pub fn free_output(&self, state: &[f64; 2]) -> f64 {
+        state[0]
+    }
+
     /// One sample in DF2T. `state` is scipy's `zi` for this section: `s[0]` is added to
     /// the next output, `s[1]` to the next `s[0]`.
     #[inline]
@@ -112,6 +124,90 @@ impl Cascade {
     /// The sections, first to last.
     pub fn sections(&self) -> &[Biquad] {
         &self.sections
+    }
+
+    /// Number of sections.
+    pub fn len(&self) -> usize {
+        self.sections.len()
+    }
+
+    /// No sections: the identity.
+    pub fn is_empty(&self) -> bool {
+        self.sections.is_empty()
+    }
+
+    /// `Err(UnstableSection)` for the first section with a pole on or outside the unit
+    /// circle. Cascades themselves may be unstable (`sos_filter` runs any); the controller
+    /// builder calls this.
+    pub fn check_stable(&self) -> Result<(), FilterError> {
+        match self.sections.iter().position(|s| !s.is_stable()) {
+            Some(section) => {
+                let [_, _, _, a1, a2] = self.sections[section].ba;
+                Err(FilterError::UnstableSection { section, a1, a2 })
+            }
+            None => Ok(()),
+        }
+    }
+
+    /// Direct feedthrough `H(z = inf)`: the product of the sections' `b0` (1 when empty).
+    pub fn direct_gain(&self) -> f64 {
+        self.sections.iter().map(|s| s.ba[0]).product()
+    }
+
+    /// Output of one channel for zero input, state untouched. With
+    /// [`Self::direct_gain`] `d`, [`Self::process`] of `x` returns `free_output + d x`
+    /// (up to rounding): the split the closed loop needs to solve its algebraic loop.
+    #[inline]
+    pub fn free_output(&self, state: &[[f64; 2]]) -> f64 {
+        debug_assert_eq!(state.len(), self.sections.len());
+        self.sections
+            .iter()
+            .zip(state)
+            .fold(0.0, |y, (s, z)| s.ba[0] * y + s.free_output(z))
+    }
+
+    /// One sample of a bank: `y[ch]` from `x[ch]` for every channel, `states` as from
+    /// [`Self::new_state`] (channel-major). No allocation.
+    #[inline]
+    pub fn process_lanes(&self, states: &mut [[f64; 2]], x: &[f64], y: &mut [f64]) {
+        let ns = self.sections.len();
+        debug_assert_eq!(x.len(), y.len());
+        debug_assert_eq!(states.len(), ns * x.len());
+        if ns == 0 {
+            for (y, x) in y.iter_mut().zip(x) {
+                *y = *x;
+            }
+            return;
+        }
+        for ((z, x), y) in states.chunks_exact_mut(ns).zip(x).zip(y) {
+            *y = self.process(z, *x);
+        }
+    }
+
+    /// [`Self::process_lanes`] in place: `xy[ch]` is replaced by the channel's output.
+    #[inline]
+    pub fn process_lanes_in_place(&self, states: &mut [[f64; 2]], xy: &mut [f64]) {
+        let ns = self.sections.len();
+        debug_assert_eq!(states.len(), ns * xy.len());
+        if ns == 0 {
+            return;
+        }
+        for (z, v) in states.chunks_exact_mut(ns).zip(xy) {
+            *v = self.process(z, *v);
+        }
+    }
+
+    /// Advance a bank's states by one sample of `x` without producing outputs.
+    #[inline]
+    pub fn update_lanes(&self, states: &mut [[f64; 2]], x: &[f64]) {
+        let ns = self.sections.len();
+        debug_assert_eq!(states.len(), ns * x.len());
+        if ns == 0 {
+            return;
+        }
+        for (z, x) in states.chunks_exact_mut(ns).zip(x) {
+            self.process(z, *x);
+        }
     }
 
     /// Zero state for `n_channels` channels, channel `ch` at `[ch * n_sections..][..n_sections]`.
@@ -248,6 +344,83 @@ mod tests {
             }
             assert_eq!(&states[2 * ch..2 * ch + 2], &s[..]);
         }
+    }
+
+    #[test]
+    fn lanes_are_per_channel_process() {
+        let cascade = Cascade::new(vec![
+            Biquad::new(LOWPASS).unwrap(),
+            Biquad::new(NOTCH).unwrap(),
+        ]);
+        let n_ch = 4;
+        let (mut lanes, mut inplace, mut upd) = (
+            cascade.new_state(n_ch),
+            cascade.new_state(n_ch),
+            cascade.new_state(n_ch),
+        );
+        let mut single: Vec<_> = (0..n_ch).map(|_| cascade.new_state(1)).collect();
+        let mut y = [0.0; 4];
+        for x in test_noise(13, 200 * n_ch).chunks_exact(n_ch) {
+            cascade.process_lanes(&mut lanes, x, &mut y);
+            let mut xy = [x[0], x[1], x[2], x[3]];
+            cascade.process_lanes_in_place(&mut inplace, &mut xy);
+            cascade.update_lanes(&mut upd, x);
+            for ch in 0..n_ch {
+                assert_eq!(y[ch], cascade.process(&mut single[ch], x[ch]));
+            }
+            assert_eq!(xy, y);
+        }
+        assert_eq!(lanes, single.concat());
+        assert_eq!(lanes, inplace);
+        assert_eq!(lanes, upd);
+    }
+
+    #[test]
+    fn free_output_plus_direct_gain_is_process() {
+        let cascade = Cascade::new(vec![
+            Biquad::new(LOWPASS).unwrap(),
+            Biquad::new(NOTCH).unwrap(),
+            Biquad::new([0.5, 0.1, 0.0, -0.3, 0.0]).unwrap(),
+        ]);
+        let d = cascade.direct_gain();
+        assert_eq!(d, 0.0201 * 0.97 * 0.5);
+        let mut s = cascade.new_state(1);
+        for x in test_noise(17, 300) {
+            let (before, free) = (s.clone(), cascade.free_output(&s));
+            assert_eq!(s, before, "free_output leaves the state alone");
+            let y = cascade.process(&mut s, x);
+            assert!(
+                (y - (free + d * x)).abs() < 1e-14,
+                "{y} vs {}",
+                free + d * x
+            );
+        }
+        assert_eq!(Cascade::new(Vec::new()).direct_gain(), 1.0);
+        assert_eq!(Cascade::new(Vec::new()).free_output(&[]), 0.0);
+    }
+
+    #[test]
+    fn stability_is_jury() {
+        let stable = |a1: f64, a2: f64| Biquad::new([1.0, 0.0, 0.0, a1, a2]).unwrap().is_stable();
+        assert!(stable(-1.561, 0.6414) && stable(0.0, 0.0) && stable(-1.99, 0.995));
+        // Pole at z = 1, at z = -1, on |z| = 1, real pole outside.
+        assert!(!stable(-1.0, 0.0) && !stable(1.0, 0.0) && !stable(0.0, 1.0));
+        assert!(!stable(-1.96, 0.95));
+        let c = Cascade::new(vec![
+            Biquad::new(LOWPASS).unwrap(),
+            Biquad::new([1.0, 0.0, 0.0, -1.96, 0.95]).unwrap(),
+        ]);
+        assert_eq!(
+            c.check_stable(),
+            Err(FilterError::UnstableSection {
+                section: 1,
+                a1: -1.96,
+                a2: 0.95
+            })
+        );
+        assert!(Cascade::new(vec![Biquad::new(NOTCH).unwrap()])
+            .check_stable()
+            .is_ok());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 use core::fmt;
 
 /// Why a filter could not be built. Returned by constructors only, never by `process`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FilterError {
     /// A coefficient slice has the wrong length for the declared dimensions.
     DimensionMismatch {
@@ -24,6 +24,33 @@ pub enum FilterError {
         /// Index of the section in the cascade.
         section: usize,
     },
+    /// `A[row, col]` is nonzero but lies outside every 1x1 or 2x2 diagonal block.
+    NotBlockDiagonal {
+        /// Row of the offending entry.
+        row: usize,
+        /// Column of the offending entry.
+        col: usize,
+    },
+    /// A diagonal block of `A` has an eigenvalue on or outside the unit circle.
+    UnstableBlock {
+        /// First state of the block.
+        state: usize,
+        /// 1 or 2.
+        size: usize,
+        /// Trace of the block (its value for a 1x1 block).
+        trace: f64,
+        /// Determinant of the block (0 for a 1x1 block).
+        det: f64,
+    },
+    /// A second-order section has a pole on or outside the unit circle.
+    UnstableSection {
+        /// Index of the section in the cascade.
+        section: usize,
+        /// Its `a1` (denominator `1 + a1 z^-1 + a2 z^-2`).
+        a1: f64,
+        /// Its `a2`.
+        a2: f64,
+    },
 }
 
 impl fmt::Display for FilterError {
@@ -42,8 +69,251 @@ impl fmt::Display for FilterError {
             Self::NotNormalized { section } => {
                 write!(f, "section {section}: a0 must be 1 (divide the row by a0)")
             }
+            Self::NotBlockDiagonal { row, col } => write!(
+                f,
+                "a[{row}, {col}] is nonzero outside the 1x1/2x2 diagonal blocks \
+                 (a must be block diagonal, e.g. a real modal form)"
+            ),
+            Self::UnstableBlock {
+                state,
+                size: 1,
+                trace,
+                ..
+            } => write!(
+                f,
+                "a[{state}, {state}] = {trace}: pole on or outside the unit circle (need |a| < 1)"
+            ),
+            Self::UnstableBlock {
+                state, trace, det, ..
+            } => write!(
+                f,
+                "2x2 block at states {state}..{}: trace {trace}, det {det} put a pole on or \
+                 outside the unit circle (need |det| < 1 and |trace| < 1 + det)",
+                state + 1
+            ),
+            Self::UnstableSection { section, a1, a2 } => write!(
+                f,
+                "section {section}: a1 = {a1}, a2 = {a2} put a pole on or outside the unit \
+                 circle (need |a2| < 1 and |a1| < 1 + a2)"
+            ),
         }
     }
 }
 
 impl core::error::Error for FilterError {}
+
+/// Why a controller or closed loop could not be built. `what` names the argument as the
+/// Python bindings spell it (`"h_sos"`, `"mix_b"`, `"plant_a"`, ...).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ConfigError {
+    /// A length or size does not match what the other sizes call for.
+    Size {
+        /// The argument.
+        what: &'static str,
+        /// What the other sizes call for.
+        expected: usize,
+        /// What was given.
+        got: usize,
+    },
+    /// A size that must be at least 1 is 0.
+    Empty {
+        /// The size, e.g. `"n_ref"`.
+        what: &'static str,
+    },
+    /// A coefficient is NaN or infinite.
+    NonFinite {
+        /// The argument.
+        what: &'static str,
+        /// Flat (row-major) index of the value.
+        index: usize,
+    },
+    /// A second-order section of a cascade has `a0 != 1`.
+    NotNormalized {
+        /// The cascade.
+        what: &'static str,
+        /// The section.
+        section: usize,
+    },
+    /// A second-order section has a pole on or outside the unit circle.
+    UnstableSection {
+        /// The cascade.
+        what: &'static str,
+        /// The section.
+        section: usize,
+        /// Its `a1`.
+        a1: f64,
+        /// Its `a2`.
+        a2: f64,
+    },
+    /// A state matrix is not block diagonal in 1x1 and 2x2 blocks.
+    NotBlockDiagonal {
+        /// The matrix.
+        what: &'static str,
+        /// Row of the entry outside the blocks.
+        row: usize,
+        /// Its column.
+        col: usize,
+    },
+    /// A diagonal block of a state matrix has an eigenvalue on or outside the unit circle.
+    UnstableBlock {
+        /// The matrix.
+        what: &'static str,
+        /// First state of the block.
+        state: usize,
+        /// 1 or 2.
+        size: usize,
+        /// Trace (the value for a 1x1 block).
+        trace: f64,
+        /// Determinant (0 for a 1x1 block).
+        det: f64,
+    },
+    /// `mu_bar` outside the open interval (0, 2) of eq. (45).
+    MuBar {
+        /// The value given.
+        got: f64,
+    },
+    /// `eps` of eq. (45) not a finite positive number.
+    Eps {
+        /// The value given.
+        got: f64,
+    },
+    /// The algebraic loop `I + d_fb D_u fb_gain` of the closed loop is singular.
+    SingularLoop {
+        /// Elimination step at which no usable pivot was left.
+        step: usize,
+        /// Largest remaining pivot magnitude.
+        pivot: f64,
+    },
+}
+
+impl ConfigError {
+    /// Name a [`FilterError`] of a cascade `what`.
+    pub(crate) fn cascade(what: &'static str) -> impl Fn(FilterError) -> Self {
+        move |e| Self::from_filter(e, [what; 4])
+    }
+
+    /// Name a [`FilterError`] of a state-space system whose `[a, b, c, d]` are `names`.
+    pub(crate) fn matrices(names: [&'static str; 4]) -> impl Fn(FilterError) -> Self {
+        move |e| Self::from_filter(e, names)
+    }
+
+    fn from_filter(e: FilterError, names: [&'static str; 4]) -> Self {
+        let name = |what: &str| match what {
+            "b" => names[1],
+            "c" => names[2],
+            "d" => names[3],
+            _ => names[0],
+        };
+        match e {
+            FilterError::DimensionMismatch {
+                what,
+                expected,
+                got,
+            } => Self::Size {
+                what: name(what),
+                expected,
+                got,
+            },
+            FilterError::NonFinite { what, index } => Self::NonFinite {
+                what: name(what),
+                index,
+            },
+            FilterError::NotNormalized { section } => Self::NotNormalized {
+                what: names[0],
+                section,
+            },
+            FilterError::NotBlockDiagonal { row, col } => Self::NotBlockDiagonal {
+                what: names[0],
+                row,
+                col,
+            },
+            FilterError::UnstableBlock {
+                state,
+                size,
+                trace,
+                det,
+            } => Self::UnstableBlock {
+                what: names[0],
+                state,
+                size,
+                trace,
+                det,
+            },
+            FilterError::UnstableSection { section, a1, a2 } => Self::UnstableSection {
+                what: names[0],
+                section,
+                a1,
+                a2,
+            },
+        }
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::Size {
+                what,
+                expected,
+                got,
+            } => write!(f, "{what}: expected {expected} values, got {got}"),
+            Self::Empty { what } => write!(f, "{what} must be at least 1, got 0"),
+            Self::NonFinite { what, index } => {
+                write!(f, "{what}[{index}] (row-major) is not finite")
+            }
+            Self::NotNormalized { what, section } => write!(
+                f,
+                "{what}: section {section} must have a0 = 1 (divide the row by a0)"
+            ),
+            Self::UnstableSection {
+                what,
+                section,
+                a1,
+                a2,
+            } => write!(
+                f,
+                "{what}: section {section} has a1 = {a1}, a2 = {a2}, a pole on or outside the \
+                 unit circle (need |a2| < 1 and |a1| < 1 + a2)"
+            ),
+            Self::NotBlockDiagonal { what, row, col } => write!(
+                f,
+                "{what}[{row}, {col}] is nonzero outside the 1x1/2x2 diagonal blocks \
+                 ({what} must be block diagonal, e.g. a real modal form)"
+            ),
+            Self::UnstableBlock {
+                what,
+                state,
+                size: 1,
+                trace,
+                ..
+            } => write!(
+                f,
+                "{what}[{state}, {state}] = {trace}: pole on or outside the unit circle \
+                 (need |a| < 1)"
+            ),
+            Self::UnstableBlock {
+                what,
+                state,
+                trace,
+                det,
+                ..
+            } => write!(
+                f,
+                "{what}: 2x2 block at states {state}..{} has trace {trace}, det {det}, a pole on \
+                 or outside the unit circle (need |det| < 1 and |trace| < 1 + det)",
+                state + 1
+            ),
+            Self::MuBar { got } => {
+                write!(f, "mu_bar must lie in the open interval (0, 2), got {got}")
+            }
+            Self::Eps { got } => write!(f, "eps must be finite and > 0, got {got}"),
+            Self::SingularLoop { step, pivot } => write!(
+                f,
+                "the algebraic loop I + d_fb D_u fb_gain is singular (pivot {pivot} at step \
+                 {step}); the loop must be invertible (e.g. d_fb = 0 or D_u = 0)"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for ConfigError {}

@@ -4,17 +4,31 @@
 //! `process(&self, state: &mut S, ..)`, so one coefficient set can drive many channels and
 //! coefficients can be swapped between samples without touching the state. Constructors
 //! validate and allocate; `process*` methods do neither.
+//!
+//! - [`Biquad`], [`Cascade`]: second-order sections (DF2T) and banks of channels.
+//! - [`StateSpace`] (dense) and [`BlockDiagonal`] (`A` in 1x1/2x2 blocks, the real modal form).
+//! - [`selftuning`]: the self-tuning feedforward of Beijen et al. (2018), Sec. 5: the
+//!   generalized FIR filter, the filtered-error LMS update (`selftuning/felms.rs`), skyhook
+//!   feedback and the closed-loop simulation (docs/kernel.md gives the per-sample order).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
 
 extern crate alloc;
 
 mod biquad;
+mod block_diagonal;
 mod error;
+mod linalg;
+pub mod selftuning;
 mod state_space;
 
 pub use biquad::{Biquad, Cascade};
-pub use error::FilterError;
+pub use block_diagonal::BlockDiagonal;
+pub use error::{ConfigError, FilterError};
+pub use selftuning::{
+    closed_loop::{ClosedLoopConfig, ClosedLoopState},
+    SelfTuningConfig, SelfTuningSpec, SelfTuningState, SsMatrices,
+};
 pub use state_space::{Layout, StateSpace, StateSpaceState};
 
 /// Index of the first non-finite value in `v`, for validation.

@@ -20,12 +20,20 @@ pub struct StateSpace {
 /// State of one [`StateSpace`] lane; build it with [`StateSpace::new_state`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct StateSpaceState {
-    x: Vec<f64>,
+    pub(crate) x: Vec<f64>,
     /// Holds `A x + B u` while `x` is still needed; swapped with `x` after each step.
-    scratch: Vec<f64>,
+    pub(crate) scratch: Vec<f64>,
 }
 
 impl StateSpaceState {
+    /// Zero state of `n` states (shared with [`crate::BlockDiagonal`]).
+    pub(crate) fn zeros(n: usize) -> Self {
+        Self {
+            x: vec![0.0; n],
+            scratch: vec![0.0; n],
+        }
+    }
+
     /// Current state vector `x[k]`.
     pub fn x(&self) -> &[f64] {
         &self.x
@@ -52,7 +60,12 @@ pub enum Layout {
 }
 
 /// Check that `v` is a finite row-major `rows x cols` matrix; errors name it `what`.
-fn check(what: &'static str, rows: usize, cols: usize, v: &[f64]) -> Result<(), FilterError> {
+pub(crate) fn check(
+    what: &'static str,
+    rows: usize,
+    cols: usize,
+    v: &[f64],
+) -> Result<(), FilterError> {
     // A slice longer than the product cannot exist if it overflows, so saturate.
     let expected = rows.saturating_mul(cols);
     if rows.checked_mul(cols) != Some(v.len()) {
@@ -117,10 +130,7 @@ impl StateSpace {
 
     /// A zero state sized for this system. Allocates; call it before run time.
     pub fn new_state(&self) -> StateSpaceState {
-        StateSpaceState {
-            x: vec![0.0; self.n_states],
-            scratch: vec![0.0; self.n_states],
-        }
+        StateSpaceState::zeros(self.n_states)
     }
 
     /// One sample: writes `y[k]` from `x[k]` and `u[k]`, then advances `x` to `x[k+1]`.

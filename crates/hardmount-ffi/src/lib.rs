@@ -33,9 +33,13 @@ pub struct HmStateSpace {
 
 fn code(e: FilterError) -> i32 {
     match e {
-        FilterError::DimensionMismatch { .. } | FilterError::NotNormalized { .. } => {
-            HM_ERR_DIMENSION
-        }
+        // The block-diagonal and stability variants come from filters this ABI does not
+        // build; they would describe an invalid system.
+        FilterError::DimensionMismatch { .. }
+        | FilterError::NotNormalized { .. }
+        | FilterError::NotBlockDiagonal { .. }
+        | FilterError::UnstableBlock { .. }
+        | FilterError::UnstableSection { .. } => HM_ERR_DIMENSION,
         FilterError::NonFinite { .. } => HM_ERR_NONFINITE,
     }
 }

@@ -7,7 +7,7 @@
 
 use std::{borrow::Cow, fmt};
 
-use hardmount_core::{Cascade, FilterError, Layout, StateSpace};
+use hardmount_core::{Cascade, ConfigError, FilterError, Layout, StateSpace};
 use numpy::{
     AllowTypeChange, PyArray1, PyArray2, PyArray3, PyArrayLikeDyn, PyArrayMethods,
     PyUntypedArrayMethods,
@@ -17,9 +17,12 @@ use pyo3::{exceptions::PyValueError, prelude::*};
 /// Anything numpy can turn into a float64 array.
 type ArrayLike<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
 
+mod selftuning;
+
 /// Every error this module raises.
 enum Error {
     Filter(FilterError),
+    Config(ConfigError),
     Shape(String),
 }
 
@@ -29,11 +32,18 @@ impl From<FilterError> for Error {
     }
 }
 
+impl From<ConfigError> for Error {
+    fn from(e: ConfigError) -> Self {
+        Self::Config(e)
+    }
+}
+
 /// The one place errors become Python exceptions.
 impl From<Error> for PyErr {
     fn from(e: Error) -> Self {
         match e {
             Error::Filter(e) => PyValueError::new_err(e.to_string()),
+            Error::Config(e) => PyValueError::new_err(e.to_string()),
             Error::Shape(msg) => PyValueError::new_err(msg),
         }
     }
@@ -231,5 +241,5 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(ss_filter, m)?)?;
     m.add_function(wrap_pyfunction!(sos_filter, m)?)?;
-    Ok(())
+    selftuning::register(m)
 }

@@ -1,0 +1,454 @@
+//! State space with `A` block diagonal in 1x1 and 2x2 blocks (a real modal form).
+//!
+//! `x[k+1] = A x[k] + B u[k]`, `y[k] = C x[k] + D u[k]`, the output computed from the old
+//! state. `A` costs three multiply-adds per state (a tridiagonal sweep) instead of `n`.
+//! `[C D]` and `B` are repacked in panels of four rows, column after column, so the products
+//! stream through memory once with the four row sums held in registers (SIMD lanes): a
+//! dot product's strict float order cannot be vectorized, and a column axpy reloads and
+//! stores the output for every column.
+
+use alloc::vec::Vec;
+
+use crate::{state_space::check, FilterError, StateSpaceState};
+
+/// Coefficients of a block-diagonal state-space system; shapes as [`crate::StateSpace`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlockDiagonal {
+    n_states: usize,
+    n_inputs: usize,
+    n_outputs: usize,
+    /// `A[i, i]`.
+    diag: Vec<f64>,
+    /// `A[i, i + 1]`, zero unless states `i, i + 1` form a 2x2 block (`n - 1` values).
+    upper: Vec<f64>,
+    /// `A[i + 1, i]`, likewise.
+    lower: Vec<f64>,
+    /// First state of every 2x2 block.
+    pairs: Vec<usize>,
+    /// `B` (n x p) in panels.
+    b: Panels,
+    /// `[C D]` (q x (n + p)) in panels.
+    cd: Panels,
+    /// `D` column-major, for [`Self::d_column`].
+    d_cols: Vec<f64>,
+}
+
+/// Rows per panel.
+const PANEL: usize = 4;
+
+/// A row-major `rows x cols` matrix in panels of [`PANEL`] rows (the last one padded with
+/// zeros): panel `b` holds column `j` of rows `4b..4b+4` at `[(b * cols + j) * 4..][..4]`.
+#[derive(Debug, Clone, PartialEq)]
+struct Panels {
+    cols: usize,
+    data: Vec<f64>,
+}
+
+impl Panels {
+    fn new(rows: usize, cols: usize, m: &[f64]) -> Self {
+        let mut data = alloc::vec![0.0; rows.div_ceil(PANEL) * PANEL * cols];
+        for r in 0..rows {
+            for j in 0..cols {
+                data[((r / PANEL) * cols + j) * PANEL + r % PANEL] = m[r * cols + j];
+            }
+        }
+        Self { cols, data }
+    }
+
+    /// `y = M[:, ..x.len() + u.len()] [x; u]`: the leading columns times `x`, the next ones
+    /// times `u`, any further columns taken as zero.
+    #[inline(always)]
+    fn mul(&self, x: &[f64], u: &[f64], y: &mut [f64]) {
+        let cols = self.cols;
+        if cols == 0 {
+            y.fill(0.0);
+            return;
+        }
+        debug_assert!(x.len() + u.len() <= cols);
+        for (panel, y) in self
+            .data
+            .chunks_exact(PANEL * cols)
+            .zip(y.chunks_mut(PANEL))
+        {
+            let mut acc = [[0.0; PANEL]; 2];
+            let (px, pu) = panel.split_at((PANEL * x.len()).min(panel.len()));
+            accumulate(px, x, &mut acc);
+            accumulate(pu, u, &mut acc);
+            for ((y, a0), a1) in y.iter_mut().zip(acc[0]).zip(acc[1]) {
+                *y = a0 + a1;
+            }
+        }
+    }
+}
+
+/// `acc += panel[:, ..x.len()] x`, two columns at a time into two sets of sums so that
+/// consecutive additions do not wait on each other.
+#[inline(always)]
+fn accumulate(panel: &[f64], x: &[f64], acc: &mut [[f64; PANEL]; 2]) {
+    let mut pairs = panel.chunks_exact(2 * PANEL).zip(x.chunks_exact(2));
+    for (c, x) in &mut pairs {
+        for i in 0..PANEL {
+            acc[0][i] += c[i] * x[0];
+            acc[1][i] += c[PANEL + i] * x[1];
+        }
+    }
+    if x.len() % 2 == 1 {
+        let j = x.len() - 1;
+        if let Some(c) = panel.get(PANEL * j..PANEL * (j + 1)) {
+            for i in 0..PANEL {
+                acc[0][i] += c[i] * x[j];
+            }
+        }
+    }
+}
+
+/// Column-major copy of a row-major `rows x cols` matrix.
+fn columns(rows: usize, cols: usize, m: &[f64]) -> Vec<f64> {
+    (0..rows * cols)
+        .map(|i| m[(i % rows) * cols + i / rows])
+        .collect()
+}
+
+/// `[C D]` row-major from row-major `C` (q x n) and `D` (q x p).
+fn cd_rows(n: usize, p: usize, q: usize, c: &[f64], d: &[f64]) -> Vec<f64> {
+    (0..q)
+        .flat_map(|r| c[r * n..(r + 1) * n].iter().chain(&d[r * p..(r + 1) * p]))
+        .copied()
+        .collect()
+}
+
+/// `y += M x` for `M` column-major with `y.len()` rows. Each column is one contiguous axpy.
+#[inline(always)]
+pub(crate) fn add_mul(m_cols: &[f64], x: &[f64], y: &mut [f64]) {
+    let rows = y.len();
+    if rows == 0 {
+        return;
+    }
+    debug_assert_eq!(m_cols.len(), rows * x.len());
+    for (col, &xi) in m_cols.chunks_exact(rows).zip(x) {
+        for (y, &m) in y.iter_mut().zip(col) {
+            *y += m * xi;
+        }
+    }
+}
+
+impl BlockDiagonal {
+    /// Validate and copy row-major coefficients (shapes of [`crate::StateSpace::new`]).
+    ///
+    /// `A` must be zero outside 1x1 and 2x2 diagonal blocks, found from its zero pattern:
+    /// states `i, i + 1` form a block when `A[i, i+1]` or `A[i+1, i]` is nonzero. Every block
+    /// must be stable: `|a| < 1`, or for 2x2 `|det| < 1` and `|trace| < 1 + det`.
+    pub fn new(
+        n_states: usize,
+        n_inputs: usize,
+        n_outputs: usize,
+        a: &[f64],
+        b: &[f64],
+        c: &[f64],
+        d: &[f64],
+    ) -> Result<Self, FilterError> {
+        let (n, p, q) = (n_states, n_inputs, n_outputs);
+        check("a", n, n, a)?;
+        check("b", n, p, b)?;
+        check("c", q, n, c)?;
+        check("d", q, p, d)?;
+        let at = |i: usize, j: usize| a[i * n + j];
+        if let Some(k) = (0..n * n).find(|&k| (k / n).abs_diff(k % n) > 1 && a[k] != 0.0) {
+            return Err(FilterError::NotBlockDiagonal {
+                row: k / n,
+                col: k % n,
+            });
+        }
+        let coupled = |i: usize| i + 1 < n && (at(i, i + 1) != 0.0 || at(i + 1, i) != 0.0);
+        let (mut diag, mut upper, mut lower) = (
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        );
+        let mut pairs = Vec::new();
+        let mut i = 0;
+        while i < n {
+            if coupled(i) {
+                if coupled(i + 1) {
+                    // States i, i+1, i+2 chained: a 3x3 (or larger) block.
+                    let (row, col) = if at(i + 1, i + 2) != 0.0 {
+                        (i + 1, i + 2)
+                    } else {
+                        (i + 2, i + 1)
+                    };
+                    return Err(FilterError::NotBlockDiagonal { row, col });
+                }
+                let (trace, det) = (
+                    at(i, i) + at(i + 1, i + 1),
+                    at(i, i) * at(i + 1, i + 1) - at(i, i + 1) * at(i + 1, i),
+                );
+                if !(det.abs() < 1.0 && trace.abs() < 1.0 + det) {
+                    return Err(FilterError::UnstableBlock {
+                        state: i,
+                        size: 2,
+                        trace,
+                        det,
+                    });
+                }
+                pairs.push(i);
+                diag.extend([at(i, i), at(i + 1, i + 1)]);
+                upper.extend([at(i, i + 1), 0.0]);
+                lower.extend([at(i + 1, i), 0.0]);
+                i += 2;
+            } else {
+                if at(i, i).abs() >= 1.0 {
+                    return Err(FilterError::UnstableBlock {
+                        state: i,
+                        size: 1,
+                        trace: at(i, i),
+                        det: 0.0,
+                    });
+                }
+                diag.push(at(i, i));
+                upper.push(0.0);
+                lower.push(0.0);
+                i += 1;
+            }
+        }
+        // `upper`/`lower` hold n - 1 couplings; the last pushed entry is a padding zero.
+        upper.truncate(n.saturating_sub(1));
+        lower.truncate(n.saturating_sub(1));
+        Ok(Self {
+            n_states: n,
+            n_inputs: p,
+            n_outputs: q,
+            diag,
+            upper,
+            lower,
+            pairs,
+            b: Panels::new(n, p, b),
+            cd: Panels::new(q, n + p, &cd_rows(n, p, q, c, d)),
+            d_cols: columns(q, p, d),
+        })
+    }
+
+    /// Number of states `n`.
+    pub fn n_states(&self) -> usize {
+        self.n_states
+    }
+
+    /// Number of inputs `p`.
+    pub fn n_inputs(&self) -> usize {
+        self.n_inputs
+    }
+
+    /// Number of outputs `q`.
+    pub fn n_outputs(&self) -> usize {
+        self.n_outputs
+    }
+
+    /// First state of every 2x2 block; every other state is a 1x1 block.
+    pub fn pairs(&self) -> &[usize] {
+        &self.pairs
+    }
+
+    /// Column `l` of `D` (`n_outputs` values), e.g. to split the feedthrough of one input
+    /// group from another.
+    pub fn d_column(&self, l: usize) -> &[f64] {
+        let q = self.n_outputs;
+        &self.d_cols[l * q..(l + 1) * q]
+    }
+
+    /// A zero state sized for this system. Allocates; call it before run time.
+    pub fn new_state(&self) -> StateSpaceState {
+        StateSpaceState::zeros(self.n_states)
+    }
+
+    /// One sample: writes `y[k]` from `x[k]` and `u[k]`, then advances `x` to `x[k+1]`.
+    #[inline]
+    pub fn process(&self, state: &mut StateSpaceState, u: &[f64], y: &mut [f64]) {
+        self.output(state, u, y);
+        self.update(state, u);
+    }
+
+    /// `y = C x + D u` from the current state, which is not changed.
+    #[inline]
+    pub fn output(&self, state: &StateSpaceState, u: &[f64], y: &mut [f64]) {
+        debug_assert_eq!(u.len(), self.n_inputs);
+        self.free_output(state, u, y);
+    }
+
+    /// `y = C x + D[:, ..m] u_head` with `m = u_head.len()`: the output for the leading
+    /// inputs given and the trailing ones zero, state unchanged. The closed loop uses it for
+    /// the part of the plant output that does not depend on the actuator input.
+    #[inline]
+    pub fn free_output(&self, state: &StateSpaceState, u_head: &[f64], y: &mut [f64]) {
+        debug_assert_eq!(y.len(), self.n_outputs);
+        debug_assert!(u_head.len() <= self.n_inputs);
+        debug_assert_eq!(state.x.len(), self.n_states);
+        self.cd.mul(&state.x, u_head, y);
+    }
+
+    /// `x <- A x + B u`.
+    #[inline]
+    pub fn update(&self, state: &mut StateSpaceState, u: &[f64]) {
+        debug_assert_eq!(u.len(), self.n_inputs);
+        debug_assert_eq!(state.x.len(), self.n_states);
+        let StateSpaceState { x, scratch } = state;
+        if x.is_empty() {
+            return;
+        }
+        self.b.mul(u, &[], scratch);
+        for ((s, &a), &x) in scratch.iter_mut().zip(&self.diag).zip(x.iter()) {
+            *s += a * x;
+        }
+        for ((s, &a), &x) in scratch.iter_mut().zip(&self.upper).zip(&x[1..]) {
+            *s += a * x;
+        }
+        for ((s, &a), &x) in scratch[1..].iter_mut().zip(&self.lower).zip(x.iter()) {
+            *s += a * x;
+        }
+        core::mem::swap(x, scratch);
+    }
+
+    /// Multiply-adds per [`Self::process`] of the structure: `q (n + p)` for the output,
+    /// `n p` for `B u` and `3 n - 2` for the tridiagonal `A x`. (The panels pad `q` and `n`
+    /// to multiples of 4 rows; the padding rows run in otherwise idle SIMD lanes.)
+    pub fn macs_per_sample(&self) -> usize {
+        let (n, p, q) = (self.n_states, self.n_inputs, self.n_outputs);
+        q * (n + p) + n * p + (3 * n).saturating_sub(2)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{test_noise, StateSpace};
+    use alloc::vec;
+
+    /// Rotation-like 2x2 block with radius `r` and angle `t`, plus one 1x1 block, in the
+    /// order [1x1, 2x2, 2x2, 1x1]: 6 states.
+    fn modal_a() -> Vec<f64> {
+        let n = 6;
+        let mut a = vec![0.0; n * n];
+        a[0] = 0.5;
+        for (i, (r, t)) in [(1usize, (0.95f64, 0.3f64)), (3, (0.8, 1.2))] {
+            let (c, s) = (r * t.cos(), r * t.sin());
+            a[i * n + i] = c;
+            a[i * n + i + 1] = -s * 0.5;
+            a[(i + 1) * n + i] = s * 2.0;
+            a[(i + 1) * n + i + 1] = c;
+        }
+        a[35] = -0.9;
+        a
+    }
+
+    #[test]
+    fn matches_dense_state_space() {
+        let (n, p, q) = (6, 3, 2);
+        let a = modal_a();
+        let (b, c, d) = (
+            test_noise(1, n * p),
+            test_noise(2, q * n),
+            test_noise(3, q * p),
+        );
+        let bd = BlockDiagonal::new(n, p, q, &a, &b, &c, &d).unwrap();
+        assert_eq!(bd.pairs(), &[1, 3]);
+        let ss = StateSpace::new(n, p, q, &a, &b, &c, &d).unwrap();
+        let (mut s1, mut s2) = (bd.new_state(), ss.new_state());
+        let (mut y1, mut y2) = ([0.0; 2], [0.0; 2]);
+        let u = test_noise(4, 3 * 3000);
+        for u in u.chunks_exact(3) {
+            bd.process(&mut s1, u, &mut y1);
+            ss.process(&mut s2, u, &mut y2);
+            for (y1, y2) in y1.iter().zip(&y2) {
+                assert!((y1 - y2).abs() < 1e-13, "{y1} vs {y2}");
+            }
+        }
+        for (x1, x2) in s1.x().iter().zip(s2.x()) {
+            assert!((x1 - x2).abs() < 1e-13);
+        }
+    }
+
+    #[test]
+    fn free_output_is_output_with_trailing_inputs_zero() {
+        let (n, p, q) = (6, 3, 2);
+        let (b, c, d) = (
+            test_noise(1, n * p),
+            test_noise(2, q * n),
+            test_noise(3, q * p),
+        );
+        let bd = BlockDiagonal::new(n, p, q, &modal_a(), &b, &c, &d).unwrap();
+        let mut s = bd.new_state();
+        s.x_mut().copy_from_slice(&test_noise(5, n));
+        let (mut y1, mut y2) = ([0.0; 2], [0.0; 2]);
+        bd.free_output(&s, &[0.3], &mut y1);
+        bd.output(&s, &[0.3, 0.0, 0.0], &mut y2);
+        assert_eq!(y1, y2);
+        assert_eq!(bd.d_column(2), &[d[2], d[5]]);
+    }
+
+    #[test]
+    fn zero_states_is_a_gain() {
+        let bd = BlockDiagonal::new(0, 2, 1, &[], &[], &[], &[2.0, -1.0]).unwrap();
+        let mut s = bd.new_state();
+        let mut y = [0.0];
+        bd.process(&mut s, &[3.0, 1.0], &mut y);
+        assert_eq!(y, [5.0]);
+        assert_eq!(bd.macs_per_sample(), 2);
+    }
+
+    #[test]
+    fn refuses_dense_and_unstable() {
+        let d3 = |a: &[f64]| BlockDiagonal::new(3, 1, 1, a, &[0.0; 3], &[0.0; 3], &[0.0]);
+        // Far off-diagonal entry.
+        let e = d3(&[0.5, 0.0, 0.1, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5]).unwrap_err();
+        assert_eq!(e, FilterError::NotBlockDiagonal { row: 0, col: 2 });
+        // Tridiagonal chain 0-1-2: a 3x3 block.
+        let e = d3(&[0.5, 0.1, 0.0, 0.0, 0.5, 0.0, 0.0, 0.2, 0.5]).unwrap_err();
+        assert_eq!(e, FilterError::NotBlockDiagonal { row: 2, col: 1 });
+        // A dense random matrix.
+        let e = d3(&test_noise(8, 9)).unwrap_err();
+        assert_eq!(e, FilterError::NotBlockDiagonal { row: 0, col: 2 });
+        // Unstable 1x1.
+        let e = d3(&[0.5, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.5]).unwrap_err();
+        assert!(matches!(
+            e,
+            FilterError::UnstableBlock {
+                state: 1,
+                size: 1,
+                ..
+            }
+        ));
+        // 2x2 with complex poles of radius 1.1 (det 1.21).
+        let (c, s) = (1.1 * 0.3f64.cos(), 1.1 * 0.3f64.sin());
+        let e = d3(&[0.5, 0.0, 0.0, 0.0, c, -s, 0.0, s, c]).unwrap_err();
+        assert!(matches!(
+            e,
+            FilterError::UnstableBlock {
+                state: 1,
+                size: 2,
+                ..
+            }
+        ));
+        assert!(e.to_string().contains("|det| < 1"), "{e}");
+        // 2x2 with real poles 0.5 and -1.2 (trace -0.7, det -0.6: |trace| < 1 + det fails).
+        let e = d3(&[0.5, 0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, -1.2]).unwrap_err();
+        assert!(matches!(
+            e,
+            FilterError::UnstableBlock {
+                state: 1,
+                size: 2,
+                ..
+            }
+        ));
+        // Stable real 2x2 (upper triangular: poles 0.5, -0.9) is accepted.
+        assert!(d3(&[0.5, 0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, -0.9]).is_ok());
+        assert!(matches!(
+            BlockDiagonal::new(2, 1, 1, &[0.0; 4], &[0.0; 3], &[0.0; 2], &[0.0]),
+            Err(FilterError::DimensionMismatch { what: "b", .. })
+        ));
+        assert!(matches!(
+            BlockDiagonal::new(1, 1, 1, &[f64::NAN], &[0.0], &[0.0], &[0.0]),
+            Err(FilterError::NonFinite {
+                what: "a",
+                index: 0
+            })
+        ));
+    }
+}

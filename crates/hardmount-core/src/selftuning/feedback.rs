@@ -1,0 +1,66 @@
+//! Skyhook feedback (5): `u_FB = fb_gain @ bank(fb_cascade)(a1)`.
+
+use alloc::vec::Vec;
+
+use crate::{block_diagonal::add_mul, Cascade};
+
+/// The feedback path of Fig. 2, subtracted from the feedforward: `u = u_FF - u_FB`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SkyhookFeedback {
+    /// Applied to every `a1` channel (for the paper `kv wi / (s + wi)`, discretized).
+    pub(crate) cascade: Cascade,
+    /// `-fb_gain` column-major (`n_act x n_sens`), negated so `u_FF - G f` is one `y += M x`.
+    pub(crate) neg_gain: Vec<f64>,
+    /// `fb_gain` row-major, as given.
+    pub(crate) gain: Vec<f64>,
+    /// The cascade's direct gain `d_fb` (product of its `b0`).
+    pub(crate) d_fb: f64,
+}
+
+impl SkyhookFeedback {
+    /// The cascade applied per sensor channel.
+    pub fn cascade(&self) -> &Cascade {
+        &self.cascade
+    }
+
+    /// `fb_gain`, row-major `n_act x n_sens`.
+    pub fn gain(&self) -> &[f64] {
+        &self.gain
+    }
+
+    /// Direct gain of the cascade.
+    pub fn direct_gain(&self) -> f64 {
+        self.d_fb
+    }
+
+    /// `u -= fb_gain bank(a1)`, advancing the bank; `f` is `n_sens` scratch.
+    #[inline]
+    pub(crate) fn subtract(
+        &self,
+        states: &mut [[f64; 2]],
+        a1: &[f64],
+        f: &mut [f64],
+        u: &mut [f64],
+    ) {
+        self.cascade.process_lanes(states, a1, f);
+        add_mul(&self.neg_gain, f, u);
+    }
+
+    /// `f0[ch]`: the bank's output for zero input, state unchanged.
+    #[inline]
+    pub(crate) fn free_output(&self, states: &[[f64; 2]], f0: &mut [f64]) {
+        let ns = self.cascade.len();
+        if ns == 0 {
+            f0.fill(0.0);
+            return;
+        }
+        for (f, z) in f0.iter_mut().zip(states.chunks_exact(ns)) {
+            *f = self.cascade.free_output(z);
+        }
+    }
+
+    /// Multiply-adds of [`Self::subtract`] per sample.
+    pub(crate) fn macs(&self, n_sens: usize, n_act: usize) -> usize {
+        n_sens * 5 * self.cascade.len() + n_act * n_sens
+    }
+}

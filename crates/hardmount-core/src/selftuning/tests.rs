@@ -1,0 +1,749 @@
+use super::*;
+use crate::{test_noise, ClosedLoopConfig, StateSpace};
+
+/// `n` stable sections with poles of radius 0.3..0.9 and random zeros.
+fn stable_sos(seed: u64, n: usize) -> Vec<[f64; 6]> {
+    let r = test_noise(seed, 5 * n);
+    r.chunks_exact(5)
+        .map(|v| {
+            let (rad, ang) = (0.6 + 0.3 * v[3], 1.5 + 1.5 * v[4]);
+            [
+                1.0 + 0.3 * v[0],
+                0.5 * v[1],
+                0.3 * v[2],
+                1.0,
+                -2.0 * rad * ang.cos(),
+                rad * rad,
+            ]
+        })
+        .collect()
+}
+
+/// Row-major `n x n` block-diagonal A of 2x2 rotations scaled by radius 0.5..0.9 (and one
+/// 1x1 block when `n` is odd).
+fn modal_a(seed: u64, n: usize) -> Vec<f64> {
+    let r = test_noise(seed, n);
+    let mut a = vec![0.0; n * n];
+    let mut i = 0;
+    while i + 1 < n {
+        let (rad, ang) = (0.7 + 0.2 * r[i], 1.0 + 0.8 * r[i + 1]);
+        a[i * n + i] = rad * ang.cos();
+        a[i * n + i + 1] = -rad * ang.sin();
+        a[(i + 1) * n + i] = rad * ang.sin();
+        a[(i + 1) * n + i + 1] = rad * ang.cos();
+        i += 2;
+    }
+    if i < n {
+        a[i * n + i] = 0.5;
+    }
+    a
+}
+
+/// Owned data behind a [`SelfTuningSpec`], so tests can break one field at a time.
+#[derive(Clone)]
+struct Owned {
+    sizes: (usize, usize, usize),
+    h: Vec<[f64; 6]>,
+    beta: f64,
+    n: Vec<[f64; 6]>,
+    derivs: [Vec<[f64; 6]>; 3],
+    mix_n: usize,
+    mix: [Vec<f64>; 4],
+    fb_sos: Option<Vec<[f64; 6]>>,
+    fb_gain: Option<Vec<f64>>,
+    mu_bar: f64,
+    eps: f64,
+}
+
+impl Owned {
+    fn spec(&self) -> SelfTuningSpec<'_> {
+        let (n_ref, n_sens, n_act) = self.sizes;
+        SelfTuningSpec {
+            n_ref,
+            n_sens,
+            n_act,
+            h_sos: &self.h,
+            beta: self.beta,
+            n_sos: &self.n,
+            deriv_sos: [&self.derivs[0], &self.derivs[1], &self.derivs[2]],
+            mixing: SsMatrices {
+                n_states: self.mix_n,
+                a: &self.mix[0],
+                b: &self.mix[1],
+                c: &self.mix[2],
+                d: &self.mix[3],
+            },
+            fb_sos: self.fb_sos.as_deref(),
+            fb_gain: self.fb_gain.as_deref(),
+            mu_bar: self.mu_bar,
+            eps: self.eps,
+        }
+    }
+
+    fn build(&self) -> Result<SelfTuningConfig, ConfigError> {
+        SelfTuningConfig::new(&self.spec())
+    }
+}
+
+/// A MIMO controller with every part present: 3 floor sensors, 2 platform sensors, 2
+/// actuators, feedback with a direct term.
+fn mimo() -> Owned {
+    let (nr, ns, na, nm) = (3, 2, 2, 5);
+    Owned {
+        sizes: (nr, ns, na),
+        h: stable_sos(1, 2),
+        beta: 0.7,
+        n: stable_sos(2, 2),
+        derivs: [stable_sos(3, 2), stable_sos(4, 1), stable_sos(5, 3)],
+        mix_n: nm,
+        mix: [
+            modal_a(6, nm),
+            test_noise(7, nm * 3 * ns),
+            test_noise(8, na * nm),
+            test_noise(9, na * 3 * ns).iter().map(|v| 0.3 * v).collect(),
+        ],
+        fb_sos: Some(vec![[0.2, 0.2, 0.0, 1.0, -0.8, 0.0]]),
+        fb_gain: Some(test_noise(10, na * ns).iter().map(|v| 0.5 * v).collect()),
+        mu_bar: 0.01,
+        eps: 1e-3,
+    }
+}
+
+/// A stable plant `[a0 (3); u (2)] -> a1 (2)` with 6 states and nonzero `D_u`.
+fn mimo_plant() -> [Vec<f64>; 4] {
+    let (n, p, q) = (6, 5, 2);
+    [
+        modal_a(11, n),
+        test_noise(12, n * p),
+        test_noise(13, q * n),
+        test_noise(14, q * p).iter().map(|v| 0.5 * v).collect(),
+    ]
+}
+
+fn matrices(m: &[Vec<f64>; 4], n_states: usize) -> SsMatrices<'_> {
+    SsMatrices {
+        n_states,
+        a: &m[0],
+        b: &m[1],
+        c: &m[2],
+        d: &m[3],
+    }
+}
+
+fn assert_close(a: &[f64], b: &[f64], tol: f64) {
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!((x - y).abs() <= tol * (1.0 + y.abs()), "[{i}]: {x} vs {y}");
+    }
+}
+
+/// SISO problem with a known optimum. `H = (1 - 0.5 q^-1) / (1 - 0.9 q^-1)`, `N = 1`, the
+/// error filter `H^-1` (derivs[0]; mixing `e = v0`), plant `a1 = P1 a0 + u` with
+/// `P1 = H (c0 + c1 beta H)`, i.e. in the span of the controller output `H (W psi)`. Then
+/// `e = H^-1 a1 = (W + c) psi` exactly, and `w` must converge to `-c`.
+#[test]
+fn felms_converges_to_wiener_solution() {
+    let (c0, c1, beta) = (0.8, -1.7, 0.4);
+    let h = [1.0, -0.5, 0.0, 1.0, -0.9, 0.0];
+    let h_inv = [1.0, -0.9, 0.0, 1.0, -0.5, 0.0];
+    let owned = Owned {
+        sizes: (1, 1, 1),
+        h: vec![h],
+        beta,
+        n: vec![],
+        derivs: [vec![h_inv], vec![], vec![]],
+        mix_n: 0,
+        mix: [vec![], vec![], vec![], vec![1.0, 0.0, 0.0]],
+        fb_sos: None,
+        fb_gain: None,
+        mu_bar: 0.5,
+        eps: 1e-3,
+    };
+    let ctrl = owned.build().unwrap();
+    // H = 1 + 0.4 G with G = 1 / (z - 0.9), so P1 = (c0 + c1 b) + (0.4 c0 + 0.8 c1 b) G
+    // + 0.16 c1 b G^2: x2 = G a0, x1 = G x2 (a Jordan block, a valid 2x2 block).
+    let cb = c1 * beta;
+    let plant = [
+        vec![0.9, 1.0, 0.0, 0.9],
+        vec![0.0, 0.0, 1.0, 0.0],
+        vec![0.16 * cb, 0.4 * c0 + 0.8 * cb],
+        vec![c0 + cb, 1.0],
+    ];
+    let cl = ClosedLoopConfig::new(ctrl, 1, matrices(&plant, 2)).unwrap();
+    let mut st = cl.new_state();
+    let n = 20_010;
+    let a0 = test_noise(21, n);
+    let mut j = vec![0.0; n];
+    // The first 10 samples with a snapshot after each, then the rest with one per 1000.
+    let (j_a, j_b) = j.split_at_mut(10);
+    let mut w_a = vec![0.0; 10 * 2];
+    cl.run(&mut st, &a0[..10], None, None, j_a, &mut w_a, 1)
+        .unwrap();
+    let mut w_b = vec![0.0; n_snapshots(n - 10, 1000) * 2];
+    cl.run(&mut st, &a0[10..], None, None, j_b, &mut w_b, 1000)
+        .unwrap();
+    let w = st.controller().weights();
+    assert!(
+        (w[0] + c0).abs() < 1e-9 && (w[1] + c1).abs() < 1e-9,
+        "{w:?}"
+    );
+    let j_start = j[..10].iter().fold(0.0f64, |m, &j| m.max(j));
+    assert!(
+        j[n - 1] < 1e-18 && j_start > 1e-2,
+        "J: {j_start} -> {}",
+        j[n - 1]
+    );
+    // The history starts away from the optimum and ends at the final weights.
+    assert!((w_a[0] + c0).abs() > 1e-2, "{w_a:?}");
+    assert_eq!(&w_b[w_b.len() - 2..], w);
+}
+
+/// Same SISO problem, but with an added disturbance that no weight can cancel (white noise
+/// entering a1 directly): the Wiener solution is still `-c`, reached in the mean.
+#[test]
+fn felms_is_unbiased_with_uncorrelated_disturbance() {
+    let (c0, c1, beta) = (0.8, -1.7, 0.4);
+    let h = [1.0, -0.5, 0.0, 1.0, -0.9, 0.0];
+    let owned = Owned {
+        sizes: (1, 1, 1),
+        h: vec![h],
+        beta,
+        n: vec![],
+        derivs: [vec![[1.0, -0.9, 0.0, 1.0, -0.5, 0.0]], vec![], vec![]],
+        mix_n: 0,
+        mix: [vec![], vec![], vec![], vec![1.0, 0.0, 0.0]],
+        fb_sos: None,
+        fb_gain: None,
+        mu_bar: 0.01,
+        eps: 1e-3,
+    };
+    let cb = c1 * beta;
+    let plant = [
+        vec![0.9, 1.0, 0.0, 0.9],
+        vec![0.0, 0.0, 1.0, 0.0],
+        vec![0.16 * cb, 0.4 * c0 + 0.8 * cb],
+        vec![c0 + cb, 1.0],
+    ];
+    let cl = ClosedLoopConfig::new(owned.build().unwrap(), 1, matrices(&plant, 2)).unwrap();
+    let mut st = cl.new_state();
+    let n = 200_000;
+    let a0 = test_noise(31, n);
+    // Sensor noise n1 on a1 is seen by the error but is uncorrelated with psi.
+    let n1: Vec<f64> = test_noise(32, n).iter().map(|v| 0.3 * v).collect();
+    let mut j = vec![0.0; n];
+    let mut w_hist = vec![0.0; n_snapshots(n, 100) * 2];
+    cl.run(&mut st, &a0, None, Some(&n1), &mut j, &mut w_hist, 100)
+        .unwrap();
+    let tail = &w_hist[w_hist.len() / 2..];
+    let mean = |i: usize| tail.iter().skip(i).step_by(2).sum::<f64>() / (tail.len() / 2) as f64;
+    assert!((mean(0) + c0).abs() < 5e-3, "{}", mean(0));
+    assert!((mean(1) + c1).abs() < 5e-3, "{}", mean(1));
+}
+
+/// Closed loop, one sample at a time, against its parts: the controller's own `step` fed
+/// the measured signals reproduces `u`, `J` and `w`, and a dense plant fed `[a0; u]`
+/// reproduces `a1`: the algebraic loop is solved, not approximated.
+#[test]
+fn closed_loop_matches_controller_step_and_dense_plant() {
+    let owned = mimo();
+    let ctrl = owned.build().unwrap();
+    assert!(ctrl.feedback().unwrap().direct_gain() != 0.0);
+    let plant = mimo_plant();
+    let cl = ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&plant, 6)).unwrap();
+    assert!(cl.has_algebraic_loop());
+    let dense = StateSpace::new(6, 5, 2, &plant[0], &plant[1], &plant[2], &plant[3]).unwrap();
+    let (mut cst, mut ost, mut dst) = (cl.new_state(), ctrl.new_state(), dense.new_state());
+    let w0: Vec<f64> = test_noise(15, ctrl.n_weights())
+        .iter()
+        .map(|v| 0.1 * v)
+        .collect();
+    cst.controller_mut().set_weights(&w0).unwrap();
+    ost.set_weights(&w0).unwrap();
+    let n = 3000;
+    let (a0, n0, n1) = (
+        test_noise(16, 3 * n),
+        test_noise(17, 3 * n),
+        test_noise(18, 2 * n),
+    );
+    let (mut u, mut y) = ([0.0; 2], [0.0; 2]);
+    for k in 0..n {
+        let (a0k, n0k, n1k) = (
+            &a0[3 * k..3 * k + 3],
+            &n0[3 * k..3 * k + 3],
+            &n1[2 * k..2 * k + 2],
+        );
+        let j = cl.step(&mut cst, a0k, Some(n0k), Some(n1k));
+        let a0m: Vec<f64> = a0k.iter().zip(n0k).map(|(a, n)| a + n).collect();
+        let a1m: Vec<f64> = cst.a1().iter().zip(n1k).map(|(a, n)| a + n).collect();
+        let j_ref = ctrl.step(&mut ost, &a0m, &a1m, &mut u);
+        assert_close(cst.u(), &u, 1e-11);
+        assert!(
+            (j - j_ref).abs() <= 1e-11 * (1.0 + j_ref),
+            "k={k}: {j} vs {j_ref}"
+        );
+        let input = [a0k, cst.u()].concat();
+        dense.process(&mut dst, &input, &mut y);
+        assert_close(cst.a1(), &y, 1e-11);
+        assert!(j.is_finite() && j < 1e6, "k={k}: J = {j}");
+    }
+    assert_close(cst.controller().weights(), ost.weights(), 1e-11);
+    assert!(cst.controller().weights() != &w0[..]);
+}
+
+/// Without any direct path (no feedback) the closed loop is the plain composition: plant
+/// output first, then the controller, then the plant update.
+#[test]
+fn closed_loop_without_feedback_is_plain_composition() {
+    let mut owned = mimo();
+    (owned.fb_sos, owned.fb_gain) = (None, None);
+    let ctrl = owned.build().unwrap();
+    let mut plant = mimo_plant();
+    for (i, d) in plant[3].iter_mut().enumerate() {
+        if i % 5 >= 3 {
+            *d = 0.0; // D_u = 0: a1 does not depend on u(k)
+        }
+    }
+    let cl = ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&plant, 6)).unwrap();
+    assert!(!cl.has_algebraic_loop());
+    let bd = BlockDiagonal::new(6, 5, 2, &plant[0], &plant[1], &plant[2], &plant[3]).unwrap();
+    let (mut cst, mut ost, mut pst) = (cl.new_state(), ctrl.new_state(), bd.new_state());
+    let n = 500;
+    let a0 = test_noise(19, 3 * n);
+    let mut j = vec![0.0; n];
+    cl.run(&mut cst, &a0, None, None, &mut j, &mut [], 0)
+        .unwrap();
+    let (mut u, mut a1) = ([0.0; 2], [0.0; 2]);
+    for k in 0..n {
+        let a0k: Vec<f64> = (0..3).map(|ch| a0[ch * n + k]).collect();
+        bd.free_output(&pst, &a0k, &mut a1);
+        let jk = ctrl.step(&mut ost, &a0k, &a1, &mut u);
+        assert_eq!(jk, j[k], "k={k}");
+        bd.update(&mut pst, &[&a0k[..], &u].concat());
+    }
+    assert_eq!(cst.controller().weights(), ost.weights());
+    assert_eq!(cst.plant().x(), pst.x());
+}
+
+#[test]
+fn run_is_bitwise_per_sample_step() {
+    let ctrl = mimo().build().unwrap();
+    let n = 700;
+    let (a0, a1) = (test_noise(40, 3 * n), test_noise(41, 2 * n));
+    let mut s1 = ctrl.new_state();
+    let (mut u, mut j) = (vec![0.0; 2 * n], vec![0.0; n]);
+    let mut w_hist = vec![0.0; (n / 64) * ctrl.n_weights()];
+    ctrl.run(&mut s1, &a0, &a1, &mut u, &mut j, &mut w_hist, 64)
+        .unwrap();
+    let mut s2 = ctrl.new_state();
+    let mut uk = [0.0; 2];
+    let nw = ctrl.n_weights();
+    for k in 0..n {
+        let a0k: Vec<f64> = (0..3).map(|ch| a0[ch * n + k]).collect();
+        let a1k: Vec<f64> = (0..2).map(|ch| a1[ch * n + k]).collect();
+        assert_eq!(ctrl.step(&mut s2, &a0k, &a1k, &mut uk), j[k]);
+        assert_eq!(uk, [u[k], u[n + k]]);
+        if (k + 1) % 64 == 0 {
+            let s = (k + 1) / 64 - 1;
+            assert_eq!(&w_hist[s * nw..(s + 1) * nw], s2.weights(), "snapshot {s}");
+        }
+    }
+    // Scratch frames differ only in what was last gathered.
+    assert_eq!(s1.weights(), s2.weights());
+    assert_eq!(s1.mixing, s2.mixing);
+}
+
+#[test]
+fn chunked_closed_loop_runs_continue_the_state() {
+    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), 3, matrices(&mimo_plant(), 6)).unwrap();
+    let nw = cl.controller().n_weights();
+    let (n, d, split) = (640, 32, 320);
+    let a0 = test_noise(50, 3 * n);
+    let n1 = test_noise(51, 2 * n);
+    let mut s1 = cl.new_state();
+    let (mut j1, mut w1) = (vec![0.0; n], vec![0.0; (n / d) * nw]);
+    cl.run(&mut s1, &a0, None, Some(&n1), &mut j1, &mut w1, d)
+        .unwrap();
+    // Two chunks along time (channel-major, so split every row).
+    let part = |x: &[f64], ch: usize, r: core::ops::Range<usize>| -> Vec<f64> {
+        (0..ch)
+            .flat_map(|c| x[c * n + r.start..c * n + r.end].to_vec())
+            .collect()
+    };
+    let mut s2 = cl.new_state();
+    let (mut j2, mut w2) = (vec![0.0; n], vec![0.0; (n / d) * nw]);
+    let (ja, jb) = j2.split_at_mut(split);
+    let (wa, wb) = w2.split_at_mut((split / d) * nw);
+    cl.run(
+        &mut s2,
+        &part(&a0, 3, 0..split),
+        None,
+        Some(&part(&n1, 2, 0..split)),
+        ja,
+        wa,
+        d,
+    )
+    .unwrap();
+    cl.run(
+        &mut s2,
+        &part(&a0, 3, split..n),
+        None,
+        Some(&part(&n1, 2, split..n)),
+        jb,
+        wb,
+        d,
+    )
+    .unwrap();
+    assert_eq!(j1, j2);
+    assert_eq!(w1, w2);
+    assert_eq!(s1, s2);
+}
+
+#[test]
+fn frozen_weights_stay_bit_identical_while_filters_run() {
+    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), 3, matrices(&mimo_plant(), 6)).unwrap();
+    let mut st = cl.new_state();
+    let n = 400;
+    let a0 = test_noise(60, 3 * n);
+    let mut j = vec![0.0; n];
+    cl.run(&mut st, &a0, None, None, &mut j, &mut [], 0)
+        .unwrap();
+    let w = st.controller().weights().to_vec();
+    assert!(w.iter().any(|&v| v != 0.0));
+    st.controller_mut().freeze();
+    assert!(!st.controller().is_adapting());
+    let x = st.plant().x().to_vec();
+    let e = st.controller().error().to_vec();
+    let nw = w.len();
+    let mut w_hist = vec![0.0; (n / 50) * nw];
+    cl.run(&mut st, &a0, None, None, &mut j, &mut w_hist, 50)
+        .unwrap();
+    assert_eq!(st.controller().weights(), &w[..]);
+    for snap in w_hist.chunks_exact(nw) {
+        assert_eq!(snap, &w[..]);
+    }
+    assert!(st.plant().x() != &x[..] && st.controller().error() != &e[..]);
+    assert!(j.iter().all(|&j| j > 0.0));
+    st.controller_mut().resume();
+    cl.run(&mut st, &a0, None, None, &mut j, &mut [], 0)
+        .unwrap();
+    assert!(st.controller().weights() != &w[..]);
+}
+
+#[test]
+fn running_allocates_nothing() {
+    let ctrl = mimo().build().unwrap();
+    let cl = ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&mimo_plant(), 6)).unwrap();
+    let mut st = cl.new_state();
+    let before = st.buffers();
+    let n = 300;
+    let mut j = vec![0.0; n];
+    let mut w = vec![0.0; (n / 10) * ctrl.n_weights()];
+    let a0 = test_noise(70, 3 * n);
+    cl.run(&mut st, &a0, Some(&a0), None, &mut j, &mut w, 10)
+        .unwrap();
+    assert_eq!(st.buffers(), before);
+
+    let mut s = ctrl.new_state();
+    let before = s.buffers();
+    let mut u = vec![0.0; 2 * n];
+    ctrl.run(&mut s, &a0, &a0[..2 * n], &mut u, &mut j, &mut w, 10)
+        .unwrap();
+    assert_eq!(s.buffers(), before);
+}
+
+#[test]
+fn reset_and_weights() {
+    let ctrl = mimo().build().unwrap();
+    let mut s = ctrl.new_state();
+    let fresh = s.clone();
+    let mut u = [0.0; 2];
+    for k in 0..50 {
+        ctrl.step(&mut s, &[1.0, -0.5, k as f64 * 0.01], &[0.3, 0.2], &mut u);
+    }
+    let w = s.weights().to_vec();
+    s.reset();
+    assert_eq!(s.weights(), &w[..]);
+    s.set_weights(&[0.0; 12]).unwrap();
+    assert_eq!(s, fresh);
+    assert_eq!(
+        s.set_weights(&[0.0; 11]).unwrap_err(),
+        ConfigError::Size {
+            what: "w",
+            expected: 12,
+            got: 11
+        }
+    );
+    let mut bad = vec![0.0; 12];
+    bad[4] = f64::NAN;
+    assert_eq!(
+        s.set_weights(&bad).unwrap_err(),
+        ConfigError::NonFinite {
+            what: "w",
+            index: 4
+        }
+    );
+    assert_eq!(s, fresh, "a refused set_weights changes nothing");
+}
+
+#[test]
+fn run_refuses_wrong_buffer_sizes() {
+    let ctrl = mimo().build().unwrap();
+    let mut s = ctrl.new_state();
+    let (a0, a1, mut u, mut j) = (vec![0.0; 30], vec![0.0; 20], vec![0.0; 20], vec![0.0; 10]);
+    let e = ctrl
+        .run(&mut s, &a0, &a1, &mut u, &mut j, &mut [0.0; 12], 3)
+        .unwrap_err();
+    assert_eq!(
+        e,
+        ConfigError::Size {
+            what: "w_hist",
+            expected: 36,
+            got: 12
+        }
+    );
+    let e = ctrl
+        .run(&mut s, &a0[..29], &a1, &mut u, &mut j, &mut [], 0)
+        .unwrap_err();
+    assert!(matches!(e, ConfigError::Size { what: "a0", .. }));
+    let cl = ClosedLoopConfig::new(ctrl, 3, matrices(&mimo_plant(), 6)).unwrap();
+    let mut st = cl.new_state();
+    let e = cl
+        .run(&mut st, &a0, None, Some(&a1[..5]), &mut j, &mut [], 0)
+        .unwrap_err();
+    assert!(matches!(e, ConfigError::Size { what: "n1", .. }));
+}
+
+#[test]
+fn builder_refuses_each_bad_input() {
+    let good = mimo();
+    assert!(good.build().is_ok());
+    let err = |f: &dyn Fn(&mut Owned)| {
+        let mut o = good.clone();
+        f(&mut o);
+        o.build().unwrap_err()
+    };
+    assert_eq!(
+        err(&|o| o.sizes.0 = 0),
+        ConfigError::Empty { what: "n_ref" }
+    );
+    assert!(matches!(
+        err(&|o| o.mu_bar = 2.0),
+        ConfigError::MuBar { got } if got == 2.0
+    ));
+    assert!(matches!(
+        err(&|o| o.mu_bar = 0.0),
+        ConfigError::MuBar { .. }
+    ));
+    assert!(matches!(
+        err(&|o| o.mu_bar = f64::NAN),
+        ConfigError::MuBar { .. }
+    ));
+    assert!(matches!(err(&|o| o.eps = 0.0), ConfigError::Eps { .. }));
+    assert!(matches!(err(&|o| o.eps = -1.0), ConfigError::Eps { .. }));
+    assert_eq!(
+        err(&|o| o.beta = f64::INFINITY),
+        ConfigError::NonFinite {
+            what: "beta",
+            index: 0
+        }
+    );
+    // Unstable sections, each cascade named.
+    let unstable = [1.0, 0.0, 0.0, 1.0, -1.96, 0.95]; // |a1| = 1.96 > 1 + a2
+    assert!(matches!(
+        err(&|o| o.h[1] = unstable),
+        ConfigError::UnstableSection {
+            what: "h_sos",
+            section: 1,
+            ..
+        }
+    ));
+    assert!(matches!(
+        err(&|o| o.n[0] = [1.0, 0.0, 0.0, 1.0, 0.0, -1.0]),
+        ConfigError::UnstableSection {
+            what: "n_sos",
+            section: 0,
+            ..
+        }
+    ));
+    assert!(matches!(
+        err(&|o| o.derivs[2][2] = unstable),
+        ConfigError::UnstableSection {
+            what: "deriv_sos[2]",
+            section: 2,
+            ..
+        }
+    ));
+    assert!(matches!(
+        err(&|o| o.fb_sos = Some(vec![[1.0, 0.0, 0.0, 1.0, -1.0, 0.0]])),
+        ConfigError::UnstableSection {
+            what: "fb_sos",
+            section: 0,
+            ..
+        }
+    ));
+    let e = err(&|o| o.h[1] = unstable);
+    assert!(
+        e.to_string().contains("h_sos") && e.to_string().contains("-1.96"),
+        "{e}"
+    );
+    // Non-finite and non-normalized coefficients.
+    assert_eq!(
+        err(&|o| o.derivs[1][0][2] = f64::NAN),
+        ConfigError::NonFinite {
+            what: "deriv_sos[1]",
+            index: 2
+        }
+    );
+    assert_eq!(
+        err(&|o| o.n[1][3] = 2.0),
+        ConfigError::NotNormalized {
+            what: "n_sos",
+            section: 1
+        }
+    );
+    assert_eq!(
+        err(&|o| o.mix[2][3] = f64::NAN),
+        ConfigError::NonFinite {
+            what: "mix_c",
+            index: 3
+        }
+    );
+    assert_eq!(
+        err(&|o| o.fb_gain.as_mut().unwrap()[1] = f64::NEG_INFINITY),
+        ConfigError::NonFinite {
+            what: "fb_gain",
+            index: 1
+        }
+    );
+    // Sizes.
+    assert_eq!(
+        err(&|o| o.mix[1].pop().map(drop).unwrap()),
+        ConfigError::Size {
+            what: "mix_b",
+            expected: 30,
+            got: 29
+        }
+    );
+    assert_eq!(
+        err(&|o| o.mix[3] = vec![0.0; 2 * 4]),
+        ConfigError::Size {
+            what: "mix_d",
+            expected: 12,
+            got: 8
+        }
+    );
+    assert_eq!(
+        err(&|o| o.fb_gain = Some(vec![0.0; 3])),
+        ConfigError::Size {
+            what: "fb_gain",
+            expected: 4,
+            got: 3
+        }
+    );
+    assert!(matches!(
+        err(&|o| {
+            o.sizes.2 = 3;
+            o.mix[2] = vec![0.0; 15];
+            o.mix[3] = vec![0.0; 18];
+            o.fb_gain = None;
+        }),
+        ConfigError::Size {
+            what: "fb_gain",
+            ..
+        }
+    ));
+    // Mixing A: not block diagonal, and an unstable block.
+    assert!(matches!(
+        err(&|o| o.mix[0][4] = 0.1),
+        ConfigError::NotBlockDiagonal {
+            what: "mix_a",
+            row: 0,
+            col: 4
+        }
+    ));
+    assert!(matches!(
+        err(&|o| o.mix[0][24] = 1.0),
+        ConfigError::UnstableBlock {
+            what: "mix_a",
+            state: 4,
+            size: 1,
+            ..
+        }
+    ));
+    // Feedback: gain without cascade is a pure gain; cascade without gain is identity.
+    let mut o = good.clone();
+    o.fb_sos = None;
+    assert_eq!(o.build().unwrap().feedback().unwrap().direct_gain(), 1.0);
+    let mut o = good.clone();
+    o.fb_gain = None;
+    assert_eq!(
+        o.build().unwrap().feedback().unwrap().gain(),
+        &[1.0, 0.0, 0.0, 1.0]
+    );
+}
+
+#[test]
+fn closed_loop_builder_errors() {
+    let ctrl = mimo().build().unwrap();
+    let plant = mimo_plant();
+    assert_eq!(
+        ClosedLoopConfig::new(ctrl.clone(), 2, matrices(&plant, 6)).unwrap_err(),
+        ConfigError::Size {
+            what: "n_floor",
+            expected: 3,
+            got: 2
+        }
+    );
+    let mut bad = plant.clone();
+    bad[0][5] = 0.3; // A[0, 5]
+    assert!(matches!(
+        ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&bad, 6)).unwrap_err(),
+        ConfigError::NotBlockDiagonal {
+            what: "plant_a",
+            row: 0,
+            col: 5
+        }
+    ));
+    let mut bad = plant.clone();
+    bad[1].push(0.0);
+    assert!(matches!(
+        ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&bad, 6)).unwrap_err(),
+        ConfigError::Size {
+            what: "plant_b",
+            ..
+        }
+    ));
+    // A singular loop: fb_gain = I, d_fb = 1, D_u = -I gives I + d_fb D_u G = 0.
+    let mut o = mimo();
+    o.fb_sos = Some(vec![]);
+    o.fb_gain = Some(vec![1.0, 0.0, 0.0, 1.0]);
+    let mut sing = plant.clone();
+    sing[3] = vec![0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
+    let e = ClosedLoopConfig::new(o.build().unwrap(), 3, matrices(&sing, 6)).unwrap_err();
+    assert!(
+        matches!(e, ConfigError::SingularLoop { step: 0, .. }),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("singular"));
+}
+
+#[test]
+fn macs_count_the_structure() {
+    // SISO without mixing states: H 1 section, N none, derivs 1 + 0 + 0 sections, no fb.
+    let o = Owned {
+        sizes: (1, 1, 1),
+        h: vec![[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]],
+        beta: 1.0,
+        n: vec![],
+        derivs: [vec![[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]], vec![], vec![]],
+        mix_n: 0,
+        mix: [vec![], vec![], vec![], vec![1.0, 0.0, 0.0]],
+        fb_sos: None,
+        fb_gain: None,
+        mu_bar: 0.5,
+        eps: 1.0,
+    };
+    let c = o.build().unwrap();
+    // h bank 5 + beta 1; W psi 2 + u_FF bank 5; derivs 5; mixing D 3; update 2 + 1 * 3; J 1.
+    assert_eq!(c.macs_per_sample(), 6 + 7 + 5 + 3 + 5 + 1);
+}

@@ -1,0 +1,143 @@
+//! The hot path allocates nothing: a counting global allocator around controller steps and
+//! closed-loop runs.
+
+use std::{
+    alloc::{GlobalAlloc, Layout, System},
+    cell::Cell,
+};
+
+use hardmount_core::{ClosedLoopConfig, SelfTuningConfig, SelfTuningSpec, SsMatrices};
+
+thread_local! {
+    // Per thread, so the test harness's own threads do not count.
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+struct Counting;
+
+// SAFETY: forwards every call unchanged to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `System.alloc` with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCS.with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> usize {
+    ALLOCS.with(Cell::get)
+}
+
+fn noise(seed: u64, n: usize) -> Vec<f64> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        })
+        .collect()
+}
+
+#[test]
+fn steps_and_runs_do_not_allocate() {
+    let sec = |p: f64| [0.5, 0.1, 0.0, 1.0, -p, 0.2];
+    let (h, n, d) = (vec![sec(0.9); 2], vec![sec(0.5); 3], vec![sec(0.3); 2]);
+    let (nr, ns, na, nm) = (2, 2, 2, 4);
+    let mut a = vec![0.0; nm * nm];
+    for (i, v) in [
+        (0, 0.5),
+        (nm + 1, 0.5),
+        (1, -0.3),
+        (nm, 0.3),
+        (2 * nm + 2, -0.4),
+        (3 * nm + 3, 0.6),
+    ] {
+        a[i] = v;
+    }
+    let (b, c, dd) = (
+        noise(1, nm * 3 * ns),
+        noise(2, na * nm),
+        noise(3, na * 3 * ns),
+    );
+    let fb = [[0.1, 0.1, 0.0, 1.0, -0.9, 0.0]];
+    let gain = noise(4, na * ns);
+    let spec = SelfTuningSpec {
+        n_ref: nr,
+        n_sens: ns,
+        n_act: na,
+        h_sos: &h,
+        beta: 0.5,
+        n_sos: &n,
+        deriv_sos: [&d, &d, &d],
+        mixing: SsMatrices {
+            n_states: nm,
+            a: &a,
+            b: &b,
+            c: &c,
+            d: &dd,
+        },
+        fb_sos: Some(&fb),
+        fb_gain: Some(&gain),
+        mu_bar: 0.01,
+        eps: 1e-3,
+    };
+    let ctrl = SelfTuningConfig::new(&spec).unwrap();
+    let plant_a = vec![0.9, 0.0, 0.0, -0.5];
+    let (pb, pc, pd) = (
+        noise(5, 2 * (nr + na)),
+        noise(6, ns * 2),
+        noise(7, ns * (nr + na)),
+    );
+    let plant = SsMatrices {
+        n_states: 2,
+        a: &plant_a,
+        b: &pb,
+        c: &pc,
+        d: &pd,
+    };
+    let cl = ClosedLoopConfig::new(ctrl.clone(), nr, plant).unwrap();
+
+    let k = 500;
+    let (a0, a1) = (noise(8, nr * k), noise(9, ns * k));
+    let (mut u, mut j) = (vec![0.0; na * k], vec![0.0; k]);
+    let mut w = vec![0.0; (k / 10) * ctrl.n_weights()];
+    let mut st = ctrl.new_state();
+    let mut cst = cl.new_state();
+    let mut uk = [0.0; 2];
+
+    let before = allocations();
+    for i in 0..k {
+        ctrl.step(
+            &mut st,
+            &a0[2 * i..2 * i + 2],
+            &a1[2 * i..2 * i + 2],
+            &mut uk,
+        );
+    }
+    ctrl.run(&mut st, &a0, &a1, &mut u, &mut j, &mut w, 10)
+        .unwrap();
+    cl.run(&mut cst, &a0, Some(&a0), Some(&a1), &mut j, &mut w, 10)
+        .unwrap();
+    cl.step(&mut cst, &[0.1, 0.2], None, None);
+    st.freeze();
+    st.set_weights(&[0.0; 8]).unwrap();
+    st.reset();
+    assert_eq!(allocations(), before, "the hot path allocated");
+    assert!(j.iter().all(|j| j.is_finite()));
+}

@@ -1,0 +1,584 @@
+//! `SelfTuningController`, `ClosedLoop` and the timing helpers: shapes are checked here,
+//! everything else in `hardmount_core`.
+
+use std::{borrow::Cow, hint::black_box, time::Instant};
+
+use hardmount_core::{
+    selftuning::n_snapshots, ClosedLoopConfig, ClosedLoopState, SelfTuningConfig, SelfTuningSpec,
+    SelfTuningState, SsMatrices,
+};
+use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::{prelude::*, types::PyDict};
+
+use crate::{view, ArrayLike, Dim, Error};
+
+/// `sos` as rows `[b0, b1, b2, a0, a1, a2]`, checked to be `(n_sections, 6)`.
+fn sos_rows(name: &str, sos: &ArrayLike<'_>) -> Result<Vec<[f64; 6]>, Error> {
+    let v = view(name, sos, &["n_sections", "6"], &[Dim::Any, Dim::Is(6)])?;
+    Ok(v.as_chunks::<6>().0.to_vec())
+}
+
+/// First axis of `arr`, 0 for a 0-d array (which `view` then refuses).
+fn rows(arr: &ArrayLike<'_>) -> usize {
+    arr.shape().first().copied().unwrap_or(0)
+}
+
+/// Refuse NaN and infinity in a signal (channels x n_samples, C order): one would poison
+/// every state and weight.
+fn finite(name: &str, x: &[f64], n_samples: usize) -> Result<(), Error> {
+    let n = n_samples.max(1);
+    match x.iter().position(|v| !v.is_finite()) {
+        Some(i) if n_samples == 1 => Err(Error::Shape(format!("{name}[{i}] is not finite"))),
+        Some(i) => Err(Error::Shape(format!(
+            "{name}[{}, {}] is not finite",
+            i / n,
+            i % n
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// An optional `(channels, n_samples)` signal, checked for shape and finiteness.
+fn optional_signal<'a>(
+    name: &str,
+    x: &'a Option<ArrayLike<'_>>,
+    label: &str,
+    channels: usize,
+    n_samples: usize,
+) -> Result<Option<Cow<'a, [f64]>>, Error> {
+    let Some(x) = x else { return Ok(None) };
+    let want = [Dim::Is(channels), Dim::Is(n_samples)];
+    let v = view(name, x, &[label, "n_samples"], &want)?;
+    finite(name, &v, n_samples)?;
+    Ok(Some(v))
+}
+
+/// Self-tuning feedforward controller (generalized FIR filter + filtered-error LMS, Sec. 5
+/// of Beijen et al. 2018) with optional skyhook feedback, running in Rust.
+///
+/// All arguments are keyword-only. Second-order sections are scipy's (n_sections, 6) with
+/// a0 = 1. ``deriv_sos`` holds the three cascades psi, s psi, s^2 psi of the error filter;
+/// ``mix_a`` .. ``mix_d`` map their 3 n_sens channels to the n_act filtered errors, with
+/// ``mix_a`` block diagonal in 1x1 and 2x2 blocks. ``fb_sos``/``fb_gain`` give
+/// u_FB = fb_gain @ sosfilt(fb_sos, a1); either may be None (identity gain, resp. no
+/// cascade), both None means no feedback. ``w0`` (n_act * 2 n_ref,) are the initial weights
+/// (zero if omitted), W stored row by row.
+#[pyclass(module = "hardmount._core")]
+pub struct SelfTuningController {
+    config: SelfTuningConfig,
+    state: SelfTuningState,
+    w0: Vec<f64>,
+}
+
+#[pymethods]
+impl SelfTuningController {
+    #[new]
+    #[pyo3(signature = (
+        *, n_ref, n_sens, n_act, h_sos, beta, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
+        fb_sos = None, fb_gain = None, mu_bar, eps, w0 = None
+    ))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        n_ref: usize,
+        n_sens: usize,
+        n_act: usize,
+        h_sos: ArrayLike<'_>,
+        beta: f64,
+        n_sos: ArrayLike<'_>,
+        deriv_sos: Vec<ArrayLike<'_>>,
+        mix_a: ArrayLike<'_>,
+        mix_b: ArrayLike<'_>,
+        mix_c: ArrayLike<'_>,
+        mix_d: ArrayLike<'_>,
+        fb_sos: Option<ArrayLike<'_>>,
+        fb_gain: Option<ArrayLike<'_>>,
+        mu_bar: f64,
+        eps: f64,
+        w0: Option<ArrayLike<'_>>,
+    ) -> PyResult<Self> {
+        use Dim::Is;
+        let h = sos_rows("h_sos", &h_sos)?;
+        let n = sos_rows("n_sos", &n_sos)?;
+        if deriv_sos.len() != 3 {
+            return Err(Error::Shape(format!(
+                "deriv_sos must be a list of 3 sos arrays (psi, s psi, s^2 psi), got {}",
+                deriv_sos.len()
+            ))
+            .into());
+        }
+        let names = ["deriv_sos[0]", "deriv_sos[1]", "deriv_sos[2]"];
+        let d: Vec<Vec<[f64; 6]>> = deriv_sos
+            .iter()
+            .zip(names)
+            .map(|(s, name)| sos_rows(name, s))
+            .collect::<Result<_, _>>()?;
+        let nm = rows(&mix_a);
+        let m_a = view("mix_a", &mix_a, &["n_mix", "n_mix"], &[Is(nm), Is(nm)])?;
+        let m_b = view(
+            "mix_b",
+            &mix_b,
+            &["n_mix", "3 n_sens"],
+            &[Is(nm), Is(3 * n_sens)],
+        )?;
+        let m_c = view("mix_c", &mix_c, &["n_act", "n_mix"], &[Is(n_act), Is(nm)])?;
+        let m_d = view(
+            "mix_d",
+            &mix_d,
+            &["n_act", "3 n_sens"],
+            &[Is(n_act), Is(3 * n_sens)],
+        )?;
+        let fb = fb_sos.as_ref().map(|s| sos_rows("fb_sos", s)).transpose()?;
+        let g = fb_gain
+            .as_ref()
+            .map(|g| view("fb_gain", g, &["n_act", "n_sens"], &[Is(n_act), Is(n_sens)]))
+            .transpose()?;
+        let spec = SelfTuningSpec {
+            n_ref,
+            n_sens,
+            n_act,
+            h_sos: &h,
+            beta,
+            n_sos: &n,
+            deriv_sos: [&d[0], &d[1], &d[2]],
+            mixing: SsMatrices {
+                n_states: nm,
+                a: &m_a,
+                b: &m_b,
+                c: &m_c,
+                d: &m_d,
+            },
+            fb_sos: fb.as_deref(),
+            fb_gain: g.as_deref(),
+            mu_bar,
+            eps,
+        };
+        let config = SelfTuningConfig::new(&spec).map_err(Error::from)?;
+        let mut state = config.new_state();
+        let nw = config.n_weights();
+        let w0 = match &w0 {
+            Some(w) => view("w0", w, &["n_act * 2 n_ref"], &[Is(nw)])?.into_owned(),
+            None => vec![0.0; nw],
+        };
+        state.set_weights(&w0).map_err(|e| {
+            Error::from(match e {
+                hardmount_core::ConfigError::NonFinite { index, .. } => {
+                    hardmount_core::ConfigError::NonFinite { what: "w0", index }
+                }
+                e => e,
+            })
+        })?;
+        Ok(Self { config, state, w0 })
+    }
+
+    /// One sample: a0 (n_ref,), a1 (n_sens,) measured; returns (u (n_act,), J = e^T e).
+    /// W is updated after u_FF is formed (eqs. 27, 34); a frozen controller keeps W.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        a0: ArrayLike<'py>,
+        a1: ArrayLike<'py>,
+    ) -> PyResult<(Bound<'py, PyArray1<f64>>, f64)> {
+        let c = &self.config;
+        let a0 = view("a0", &a0, &["n_ref"], &[Dim::Is(c.n_ref())])?;
+        let a1 = view("a1", &a1, &["n_sens"], &[Dim::Is(c.n_sens())])?;
+        finite("a0", &a0, 1)?;
+        finite("a1", &a1, 1)?;
+        let mut u = vec![0.0; c.n_act()];
+        let j = c.step(&mut self.state, &a0, &a1, &mut u);
+        Ok((PyArray1::from_vec(py, u), j))
+    }
+
+    /// Process recorded signals open loop: a0 (n_ref, N), a1 (n_sens, N), time last.
+    ///
+    /// Returns dict(u=(n_act, N), J=(N,), w_hist=(N // decimate, n_w)); w_hist row s is w
+    /// after the update of sample k = (s + 1) * decimate - 1 (none when decimate = 0).
+    /// The state carries over to the next call.
+    #[pyo3(signature = (a0, a1, *, decimate = 0))]
+    fn run<'py>(
+        &mut self,
+        py: Python<'py>,
+        a0: ArrayLike<'py>,
+        a1: ArrayLike<'py>,
+        decimate: usize,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let c = &self.config;
+        let a0_ = view(
+            "a0",
+            &a0,
+            &["n_ref", "n_samples"],
+            &[Dim::Is(c.n_ref()), Dim::Any],
+        )?;
+        let n = a0.shape()[1];
+        let a1_ = view(
+            "a1",
+            &a1,
+            &["n_sens", "n_samples"],
+            &[Dim::Is(c.n_sens()), Dim::Is(n)],
+        )?;
+        finite("a0", &a0_, n)?;
+        finite("a1", &a1_, n)?;
+        let (nw, na) = (c.n_weights(), c.n_act());
+        let snaps = n_snapshots(n, decimate);
+        let state = &mut self.state;
+        let (u, j, w) = py
+            .detach(|| {
+                let (mut u, mut j, mut w) =
+                    (vec![0.0; na * n], vec![0.0; n], vec![0.0; snaps * nw]);
+                c.run(state, &a0_, &a1_, &mut u, &mut j, &mut w, decimate)
+                    .map(|()| (u, j, w))
+            })
+            .map_err(Error::from)?;
+        let out = PyDict::new(py);
+        out.set_item("u", PyArray1::from_vec(py, u).reshape([na, n])?)?;
+        out.set_item("J", PyArray1::from_vec(py, j))?;
+        out.set_item("w_hist", PyArray1::from_vec(py, w).reshape([snaps, nw])?)?;
+        Ok(out)
+    }
+
+    /// The weights w (n_act * 2 n_ref,), W row by row; setting checks length and finiteness
+    /// and leaves the filter states alone.
+    #[getter]
+    fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.state.weights())
+    }
+
+    #[setter]
+    fn set_weights(&mut self, w: ArrayLike<'_>) -> PyResult<()> {
+        let nw = self.config.n_weights();
+        let w = view("weights", &w, &["n_act * 2 n_ref"], &[Dim::Is(nw)])?;
+        Ok(self.state.set_weights(&w).map_err(Error::from)?)
+    }
+
+    /// Stop adapting: W stays bit-identical while every filter keeps running.
+    fn freeze(&mut self) {
+        self.state.freeze();
+    }
+
+    /// Adapt again from the current W.
+    fn resume(&mut self) {
+        self.state.resume();
+    }
+
+    /// Whether W is being adapted.
+    #[getter]
+    fn adapting(&self) -> bool {
+        self.state.is_adapting()
+    }
+
+    /// Zero every filter state and set the weights back to w0; the adapt flag is kept.
+    fn reset(&mut self) {
+        self.state.reset();
+        self.state
+            .set_weights(&self.w0)
+            .expect("w0 was validated when built");
+    }
+
+    /// Multiply-adds per controller step of the implemented structure.
+    fn macs_per_sample(&self) -> usize {
+        self.config.macs_per_sample()
+    }
+
+    /// Number of floor sensors.
+    #[getter]
+    fn n_ref(&self) -> usize {
+        self.config.n_ref()
+    }
+
+    /// Number of platform sensors.
+    #[getter]
+    fn n_sens(&self) -> usize {
+        self.config.n_sens()
+    }
+
+    /// Number of actuators.
+    #[getter]
+    fn n_act(&self) -> usize {
+        self.config.n_act()
+    }
+
+    /// Number of weights, n_act * 2 n_ref.
+    #[getter]
+    fn n_weights(&self) -> usize {
+        self.config.n_weights()
+    }
+}
+
+/// Closed-loop simulation of a controller with a plant [a0 (n_floor); u (n_act)] -> a1
+/// (n_sens), A block diagonal in 1x1 and 2x2 blocks. Copies the controller's configuration,
+/// current weights and adapt flag; the filter states start at zero. n_floor must equal the
+/// controller's n_ref.
+#[pyclass(module = "hardmount._core")]
+pub struct ClosedLoop {
+    config: ClosedLoopConfig,
+    state: ClosedLoopState,
+    w0: Vec<f64>,
+}
+
+#[pymethods]
+impl ClosedLoop {
+    #[new]
+    #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d, n_floor))]
+    fn new(
+        controller: PyRef<'_, SelfTuningController>,
+        plant_a: ArrayLike<'_>,
+        plant_b: ArrayLike<'_>,
+        plant_c: ArrayLike<'_>,
+        plant_d: ArrayLike<'_>,
+        n_floor: usize,
+    ) -> PyResult<Self> {
+        use Dim::Is;
+        let c = &controller.config;
+        let (np, nin, ns) = (rows(&plant_a), n_floor + c.n_act(), c.n_sens());
+        let a = view(
+            "plant_a",
+            &plant_a,
+            &["n_plant", "n_plant"],
+            &[Is(np), Is(np)],
+        )?;
+        let b = view(
+            "plant_b",
+            &plant_b,
+            &["n_plant", "n_floor + n_act"],
+            &[Is(np), Is(nin)],
+        )?;
+        let cc = view(
+            "plant_c",
+            &plant_c,
+            &["n_sens", "n_plant"],
+            &[Is(ns), Is(np)],
+        )?;
+        let d = view(
+            "plant_d",
+            &plant_d,
+            &["n_sens", "n_floor + n_act"],
+            &[Is(ns), Is(nin)],
+        )?;
+        let plant = SsMatrices {
+            n_states: np,
+            a: &a,
+            b: &b,
+            c: &cc,
+            d: &d,
+        };
+        let config = ClosedLoopConfig::new(c.clone(), n_floor, plant).map_err(Error::from)?;
+        let mut state = config.new_state();
+        let w0 = controller.state.weights().to_vec();
+        let ctrl = state.controller_mut();
+        ctrl.set_weights(&w0)
+            .expect("the controller's weights are valid");
+        if !controller.state.is_adapting() {
+            ctrl.freeze();
+        }
+        Ok(Self { config, state, w0 })
+    }
+
+    /// Simulate a0 (n_floor, N) with optional sensor noises n0 (n_ref, N) on the measured
+    /// a0 and n1 (n_sens, N) on the measured a1.
+    ///
+    /// Returns dict(J=(N,), w_hist=(N // decimate, n_w), w_final=(n_w,)); w_hist row s is w
+    /// after the update of sample k = (s + 1) * decimate - 1 of this call (none when
+    /// decimate = 0). Chunked calls continue from the state.
+    #[pyo3(signature = (a0, *, n0 = None, n1 = None, decimate = 64))]
+    fn run<'py>(
+        &mut self,
+        py: Python<'py>,
+        a0: ArrayLike<'py>,
+        n0: Option<ArrayLike<'py>>,
+        n1: Option<ArrayLike<'py>>,
+        decimate: usize,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let c = &self.config;
+        let ctrl = c.controller();
+        let a0_ = view(
+            "a0",
+            &a0,
+            &["n_floor", "n_samples"],
+            &[Dim::Is(c.n_floor()), Dim::Any],
+        )?;
+        let n = a0.shape()[1];
+        finite("a0", &a0_, n)?;
+        let n0_ = optional_signal("n0", &n0, "n_ref", ctrl.n_ref(), n)?;
+        let n1_ = optional_signal("n1", &n1, "n_sens", ctrl.n_sens(), n)?;
+        let nw = ctrl.n_weights();
+        let snaps = n_snapshots(n, decimate);
+        let state = &mut self.state;
+        let (j, w) = py
+            .detach(|| {
+                let (mut j, mut w) = (vec![0.0; n], vec![0.0; snaps * nw]);
+                c.run(
+                    state,
+                    &a0_,
+                    n0_.as_deref(),
+                    n1_.as_deref(),
+                    &mut j,
+                    &mut w,
+                    decimate,
+                )
+                .map(|()| (j, w))
+            })
+            .map_err(Error::from)?;
+        let out = PyDict::new(py);
+        out.set_item("J", PyArray1::from_vec(py, j))?;
+        out.set_item("w_hist", PyArray1::from_vec(py, w).reshape([snaps, nw])?)?;
+        out.set_item(
+            "w_final",
+            PyArray1::from_slice(py, self.state.controller().weights()),
+        )?;
+        Ok(out)
+    }
+
+    /// The controller's weights w (n_w,); setting checks length and finiteness.
+    #[getter]
+    fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.state.controller().weights())
+    }
+
+    #[setter]
+    fn set_weights(&mut self, w: ArrayLike<'_>) -> PyResult<()> {
+        let nw = self.config.controller().n_weights();
+        let w = view("weights", &w, &["n_w"], &[Dim::Is(nw)])?;
+        Ok(self
+            .state
+            .controller_mut()
+            .set_weights(&w)
+            .map_err(Error::from)?)
+    }
+
+    /// Stop adapting (W kept bit-identical; plant and filters keep running).
+    fn freeze(&mut self) {
+        self.state.controller_mut().freeze();
+    }
+
+    /// Adapt again from the current W.
+    fn resume(&mut self) {
+        self.state.controller_mut().resume();
+    }
+
+    /// Whether W is being adapted.
+    #[getter]
+    fn adapting(&self) -> bool {
+        self.state.controller().is_adapting()
+    }
+
+    /// Zero the plant and all filter states and set the weights back to those copied from
+    /// the controller at construction; the adapt flag is kept.
+    fn reset(&mut self) {
+        self.state.reset();
+        self.state
+            .controller_mut()
+            .set_weights(&self.w0)
+            .expect("w0 was validated when built");
+    }
+
+    /// Multiply-adds per closed-loop sample (controller, plant and loop solve).
+    fn macs_per_sample(&self) -> usize {
+        self.config.macs_per_sample()
+    }
+}
+
+/// Deterministic xorshift64* noise in [-1, 1).
+fn noise(seed: u64, n: usize) -> Vec<f64> {
+    let mut s = seed ^ 0x9e37_79b9_7f4a_7c15;
+    if s == 0 {
+        s = 1;
+    }
+    (0..n)
+        .map(|_| {
+            s ^= s >> 12;
+            s ^= s << 25;
+            s ^= s >> 27;
+            (s.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        })
+        .collect()
+}
+
+/// Nanoseconds of each of n_samples controller steps, timed one by one in Rust.
+///
+/// Runs on a copy of the controller's state (the controller is unchanged), driven by
+/// deterministic uniform noise in [-1, 1) from ``seed``, generated before timing. Each step
+/// is bracketed by two ``Instant::now()`` calls; the median cost of an empty pair (measured
+/// just before) is subtracted, so single entries may be slightly negative.
+#[pyfunction]
+#[pyo3(signature = (controller, n_samples, *, seed = 0))]
+fn bench_controller_step<'py>(
+    py: Python<'py>,
+    controller: PyRef<'py, SelfTuningController>,
+    n_samples: usize,
+    seed: u64,
+) -> Bound<'py, PyArray1<f64>> {
+    let c = &controller.config;
+    let mut state = controller.state.clone();
+    let (nr, ns) = (c.n_ref(), c.n_sens());
+    let times = py.detach(|| {
+        let inputs = noise(seed, (nr + ns) * n_samples);
+        let mut u = vec![0.0; c.n_act()];
+        let mut empty: Vec<f64> = (0..1001)
+            .map(|_| {
+                let t = Instant::now();
+                black_box(&t);
+                t.elapsed().as_nanos() as f64
+            })
+            .collect();
+        empty.sort_by(f64::total_cmp);
+        let overhead = empty[empty.len() / 2];
+        let mut times = Vec::with_capacity(n_samples);
+        if nr + ns > 0 {
+            for x in inputs.chunks_exact(nr + ns) {
+                let (a0, a1) = x.split_at(nr);
+                let t = Instant::now();
+                black_box(c.step(&mut state, black_box(a0), black_box(a1), &mut u));
+                times.push(t.elapsed().as_nanos() as f64 - overhead);
+            }
+        }
+        times
+    });
+    PyArray1::from_vec(py, times)
+}
+
+/// Best wall-clock seconds of ``closed_loop.run(a0)`` (decimate = 64) over ``repeats``
+/// runs, each on a fresh copy of the current state, so the object is unchanged.
+#[pyfunction]
+#[pyo3(signature = (closed_loop, a0, *, repeats = 3))]
+fn bench_closed_loop(
+    py: Python<'_>,
+    closed_loop: PyRef<'_, ClosedLoop>,
+    a0: ArrayLike<'_>,
+    repeats: usize,
+) -> PyResult<f64> {
+    let c = &closed_loop.config;
+    let a0_ = view(
+        "a0",
+        &a0,
+        &["n_floor", "n_samples"],
+        &[Dim::Is(c.n_floor()), Dim::Any],
+    )?;
+    let n = a0.shape()[1];
+    finite("a0", &a0_, n)?;
+    let decimate = 64;
+    let nw = c.controller().n_weights();
+    let base = &closed_loop.state;
+    let best = py
+        .detach(|| {
+            let (mut j, mut w) = (vec![0.0; n], vec![0.0; n_snapshots(n, decimate) * nw]);
+            let mut best = f64::INFINITY;
+            for _ in 0..repeats.max(1) {
+                let mut state = base.clone();
+                let t = Instant::now();
+                c.run(&mut state, &a0_, None, None, &mut j, &mut w, decimate)?;
+                best = best.min(t.elapsed().as_secs_f64());
+                black_box(&j);
+            }
+            Ok::<_, hardmount_core::ConfigError>(best)
+        })
+        .map_err(Error::from)?;
+    Ok(best)
+}
+
+/// Add the classes and functions of this file to the module.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<SelfTuningController>()?;
+    m.add_class::<ClosedLoop>()?;
+    m.add_function(wrap_pyfunction!(bench_controller_step, m)?)?;
+    m.add_function(wrap_pyfunction!(bench_closed_loop, m)?)?;
+    Ok(())
+}
