@@ -10,6 +10,8 @@ FIG_KEYS = {
     "fig5": {"freq_hz", "ff_n5_sensor_filter_db"},
     "fig6": {"freq_hz", "ff_n5_err1_db", "ff_n5_err10_db"},
 }
+FIG8_KEYS = {"t_s", "J_n1", "J_n3", "J_n5", "J_model_based_n5"}
+FIG9_KEYS = {"discretization", "duration_s", "bias_n1", "bias_n3", "bias_n5", "bias_n5_noise", "bias_vs_wopt_n5"}
 
 
 @pytest.fixture(scope="module")
@@ -26,13 +28,13 @@ def report(tmp_path_factory):
 def test_writes_report_figures_and_results(report):
     out, proc = report
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 4  # self-contained: figures embedded
+    assert html.count("data:image/png;base64,") == 7  # self-contained: figures embedded
     assert "src='http" not in html and 'src="http' not in html
-    for name in ("fig3", "fig4", "fig5", "fig6"):
+    for name in ("fig3", "fig4", "fig5", "fig6", "fig8", "fig9", "spr"):
         png = (out / "figures" / f"{name}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "report.html" in proc.stdout
-    assert "4/5" in proc.stderr  # progress display
+    assert "4/11" in proc.stderr  # progress display
 
 
 def test_results_schema(report):
@@ -46,6 +48,10 @@ def test_results_schema(report):
         assert all(len(results[fig][k]) == n for k in keys)
     f = results["fig3"]["freq_hz"]
     assert f[0] == pytest.approx(0.1) and f[-1] == pytest.approx(3000.0)
+    assert FIG8_KEYS <= set(results["fig8"])
+    assert all(len(results["fig8"][k]) == len(results["fig8"]["t_s"]) for k in FIG8_KEYS)
+    assert FIG9_KEYS <= set(results["fig9"]) and results["fig9"]["discretization"] == "bilinear"
+    assert all(results["fig9"][k] > 0 for k in FIG9_KEYS if k.startswith("bias"))
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
 
@@ -55,8 +61,10 @@ def test_claims_of_sections_2_to_4_hold(report):
     claims = {c["id"]: c for c in json.loads((out / "results.json").read_text())["claims"]}
     expected = {"suspension_modes", "rolloff_n1", "rolloff_n3", "rolloff_n5", "static_gain",
                 "parameter_error_1pct", "parameter_error_10pct", "sensor_filter_onset"}
+    # the time-domain claims need the full run (minutes); the quick run only checks they are reported
+    assert {"bias_decreases_with_n", "bias_n5_below_1e-4", "bias_n5_noise", "n5_reaches_model_based"} <= set(claims)
     assert expected <= set(claims)
-    failed = [k for k, c in claims.items() if not c["pass"]]
+    failed = [k for k in expected if not claims[k]["pass"]]
     assert not failed, failed
 
 

@@ -33,7 +33,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a shortened run (for tests)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.set_defaults(func=_reproduce)
+    b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation")
+    b.add_argument("--json", metavar="FILE", help="also write the measurements as JSON")
+    b.add_argument("--samples", type=int, default=200_000, help="controller steps to time (default 200000)")
+    b.add_argument("--seconds", type=float, default=40.0, help="simulated seconds of the closed loop (default 40)")
+    b.set_defaults(func=_bench)
     return parser
+
+
+def _bench(args) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(args)
 
 
 def main(argv=None) -> int:

@@ -9,12 +9,29 @@ from pathlib import Path
 from ..progress import Progress
 from .claims import Claim
 from .frequency import run_frequency_study
+from .simulation import run_simulation_study
 from .report import figure_png, render_html
 
 __all__ = ["reproduce", "Claim", "SCHEMA_VERSION"]
 
 # results.json schema version; docs/results-schema.md describes every key.
 SCHEMA_VERSION = 1
+
+
+def _simulation_intro(fig9: dict) -> str:
+    z = fig9["zoh"]
+    return (
+        f"Closed loop of the flexible model (P2hat = P2), skyhook feedback closed, six white floor "
+        f"accelerations of variance 1, mu_bar = 1e-3, eps = 1e-3, fs = 6400 Hz, w(0) = 0, "
+        f"{fig9['duration_s']:g} s per run, run in the Rust core. Plant and controller are discretized with "
+        f"the bilinear map, which preserves products of transfer functions, so the discrete optimum w_opt "
+        f"equals the paper's w* up to the weak-integrator residual. Biases are given against w* (the paper's "
+        f"measure) and against w_opt (what FeLMS can reach). With zero-order hold on plant and controller "
+        f"instead, the feedforward acts late and the optimum itself moves: w_opt lies "
+        f"{z['wopt_vs_wstar']:.3g} from w* (damping half {z['bias_halves_vs_wstar']['damping']:.3g}, "
+        f"stiffness half {z['bias_halves_vs_wstar']['stiffness']:.3g} for the run), and the run reaches "
+        f"{z['bias_vs_wopt']:.3g} from w_opt: the right answer for a sampled machine, not the paper's Fig. 9."
+    )
 
 
 def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, show_progress: bool = True) -> dict:
@@ -27,15 +44,16 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     n_freq = 200 if quick else 400
-    with Progress(5, "hardmount reproduce", enabled=show_progress) as progress:
+    with Progress(11, "hardmount reproduce", enabled=show_progress) as progress:
         freq = run_frequency_study(n_freq=n_freq, progress=progress)
+        sim = run_simulation_study(quick=quick, progress=progress)
         progress.step("writing report")
         figures = {}
-        for name, (fig, caption) in freq.figures.items():
+        for name, (fig, caption) in {**freq.figures, **sim.figures}.items():
             png = figure_png(fig)
             (out / "figures" / f"{name}.png").write_bytes(png)
             figures[name] = (png, caption)
-        claims = freq.claims
+        claims = freq.claims + sim.claims
         results = {
             "schema_version": SCHEMA_VERSION,
             "meta": {
@@ -49,6 +67,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
                 "n_freq": n_freq,
             },
             **freq.results(),
+            **sim.results(),
             "claims": [c.to_json() for c in claims],
         }
         (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False))
@@ -60,6 +79,10 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "Largest singular value of the 6x6 transmissibility T = S_FB (P1 + P2 C_FF) (eq. 10) of the "
             "flexible 12-DOF model, skyhook feedback (5) closed with kv = 2000 N s/m and wi = 1 rad/s.",
             [(name, figures[name][0], figures[name][1]) for name in ("fig3", "fig4", "fig5", "fig6")],
+        ), (
+            "Section 5.4: self-tuning feedforward in simulation",
+            _simulation_intro(results["fig9"]),
+            [(name, figures[name][0], figures[name][1]) for name in ("fig8", "fig9", "spr")],
         )]
         html_text = render_html("hardmount: reproduction of Beijen et al. (2018)", meta, claims, sections)
         (out / "report.html").write_text(html_text, encoding="utf-8")

@@ -1,0 +1,135 @@
+"""Closed-loop simulation of the self-tuning controller (Sec. 5.4), run in the Rust core."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import _core
+from ..model import MechanicalModel
+from ..progress import Progress
+from .analysis import average_relative_bias
+from .design import SelfTuningDesign, discrete_plant
+
+__all__ = ["SimulationResult", "simulate", "build_controller", "build_closed_loop"]
+
+
+def build_controller(design: SelfTuningDesign, w0=None):
+    """The real-time controller of ``design`` (hardmount._core.SelfTuningController)."""
+    kw = design.kernel_arguments()
+    if w0 is not None:
+        kw["w0"] = np.asarray(w0, dtype=float)
+    return _core.SelfTuningController(**kw)
+
+
+def build_closed_loop(design: SelfTuningDesign, plant: MechanicalModel | None = None, w0=None):
+    """Controller of ``design`` around the discrete ``plant`` (default: the design's own model)."""
+    plant = plant or design.model
+    if (plant.n_floor, plant.n_platform, plant.n_actuators) != (design.n_ref, design.n_sens, design.n_act):
+        raise ValueError(
+            f"plant has {plant.n_floor} floor inputs, {plant.n_platform} sensors, {plant.n_actuators} actuators; "
+            f"the design expects {design.n_ref}, {design.n_sens}, {design.n_act}"
+        )
+    P = discrete_plant(plant, design.fs, design.method)
+    return _core.ClosedLoop(controller=build_controller(design, w0), plant_a=P.A, plant_b=P.B,
+                            plant_c=P.C, plant_d=P.D, n_floor=plant.n_floor)
+
+
+@dataclass(eq=False)
+class SimulationResult:
+    """Learning curve and weights of one run. ``J`` is e^T e averaged over each ``decimate``
+    block; ``w_hist[i]`` is w after sample (i + 1) * decimate - 1."""
+
+    t_s: np.ndarray
+    J: np.ndarray
+    w_hist: np.ndarray
+    w_final: np.ndarray
+    w_star: np.ndarray
+    method: str
+    fs: float
+    duration_s: float
+    n: int
+    n_ref: int
+    adapting: bool
+    w_opt: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def w_mean_tail(self) -> np.ndarray:
+        """w averaged over the last 10 % of the run (SPEC section 7)."""
+        k = max(1, int(round(0.1 * len(self.w_hist))))
+        return self.w_hist[-k:].mean(axis=0)
+
+    def bias(self, reference: str = "w_star", half: str | None = None) -> float:
+        """Average relative bias of w_mean_tail against w* or w_opt; ``half`` "damping"/"stiffness"."""
+        ref = self.w_star if reference == "w_star" else self.w_opt
+        if ref is None:
+            raise ValueError("w_opt was not computed for this run")
+        w = self.w_mean_tail
+        if half is not None:
+            if half not in ("damping", "stiffness"):
+                raise ValueError(f"half must be 'damping' or 'stiffness', got {half!r}")
+            cols = np.arange(w.size) % (2 * self.n_ref)  # W is n_act x 2 n_ref, row by row
+            keep = cols < self.n_ref if half == "damping" else cols >= self.n_ref
+            w, ref = w[keep], ref[keep]
+        return average_relative_bias(w, ref)
+
+    def plot(self, ax=None, label: str | None = None, **style):
+        from ..plots import new_figure
+
+        if ax is None:
+            fig, ax = new_figure()
+        else:
+            fig = ax.figure
+        ax.semilogy(self.t_s, self.J, label=label or f"S-T, n = {self.n}", **style)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(r"$J = e^T e$")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize="small")
+        return fig, ax
+
+
+def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant: MechanicalModel | None = None,
+             sigma_a0: float = 1.0, sigma_n0: float = 0.0, sigma_n1: float = 0.0, seed: int = 0,
+             w0=None, adapt: bool = True, decimate: int = 64, chunk_s: float = 5.0,
+             progress: bool | Progress = False, label: str = "simulate") -> SimulationResult:
+    """Sec. 5.4: white floor accelerations (six uncorrelated channels, variance sigma_a0^2),
+    optional white sensor noises n0, n1, w(0) = w0 (zeros by default); ``adapt=False`` freezes
+    the weights (e.g. w0 = w* for the model-based reference of Fig. 8)."""
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration_s must be positive, got {duration_s}")
+    if int(decimate) != decimate or decimate < 1:
+        raise ValueError(f"decimate must be a positive integer, got {decimate}")
+    loop = build_closed_loop(design, plant, w0)
+    if not adapt:
+        loop.freeze()
+    rng = np.random.default_rng(seed)
+    n_total = int(round(duration_s * design.fs))
+    chunk = max(decimate, int(round(chunk_s * design.fs)) // decimate * decimate)
+    J_blocks, w_blocks = [], []
+    n_chunks = -(-n_total // chunk)
+    bar = progress if isinstance(progress, Progress) else Progress(n_chunks, label, enabled=bool(progress))
+    done = 0
+    while done < n_total:
+        m = min(chunk, n_total - done)
+        if isinstance(progress, Progress) or progress:
+            bar.step(f"{done / design.fs:.0f}-{(done + m) / design.fs:.0f} s")
+        a0 = sigma_a0 * rng.standard_normal((design.n_ref, m))
+        n0 = sigma_n0 * rng.standard_normal((design.n_ref, m)) if sigma_n0 else None
+        n1 = sigma_n1 * rng.standard_normal((design.n_sens, m)) if sigma_n1 else None
+        out = loop.run(a0, n0=n0, n1=n1, decimate=decimate)
+        J = np.asarray(out["J"])
+        usable = J.size // decimate * decimate
+        J_blocks.append(J[:usable].reshape(-1, decimate).mean(axis=1))
+        w_blocks.append(np.asarray(out["w_hist"]))
+        done += m
+    J = np.concatenate(J_blocks)
+    w_hist = np.concatenate(w_blocks, axis=0)
+    t = (np.arange(J.size) + 1) * decimate / design.fs
+    return SimulationResult(
+        t_s=t, J=J, w_hist=w_hist, w_final=np.asarray(loop.weights), w_star=design.w_star(),
+        method=design.method, fs=design.fs, duration_s=n_total / design.fs, n=design.weak_integrator.n,
+        n_ref=design.n_ref, adapting=adapt,
+        meta={"sigma_a0": sigma_a0, "sigma_n0": sigma_n0, "sigma_n1": sigma_n1, "seed": seed,
+              "mu_bar": design.mu_bar, "eps": design.eps, "decimate": decimate},
+    )
