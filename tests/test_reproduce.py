@@ -3,6 +3,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 FIG_KEYS = {
@@ -28,13 +29,13 @@ def report(tmp_path_factory):
 def test_writes_report_figures_and_results(report):
     out, proc = report
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 7  # self-contained: figures embedded
+    assert html.count("data:image/png;base64,") == 9  # self-contained: figures embedded
     assert "src='http" not in html and 'src="http' not in html
-    for name in ("fig3", "fig4", "fig5", "fig6", "fig8", "fig9", "spr"):
+    for name in ("fig3", "fig4", "fig5", "fig6", "fig8", "fig9", "spr", "fig10", "fig11"):
         png = (out / "figures" / f"{name}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "report.html" in proc.stdout
-    assert "4/11" in proc.stderr  # progress display
+    assert "4/16" in proc.stderr  # progress display
 
 
 def test_results_schema(report):
@@ -52,6 +53,12 @@ def test_results_schema(report):
     assert all(len(results["fig8"][k]) == len(results["fig8"]["t_s"]) for k in FIG8_KEYS)
     assert FIG9_KEYS <= set(results["fig9"]) and results["fig9"]["discretization"] == "bilinear"
     assert all(results["fig9"][k] > 0 for k in FIG9_KEYS if k.startswith("bias"))
+    fig10 = {"freq_hz", "passive_db", "feedback_db", "ff_n1_db", "ff_n3_db", "ff_n5_db", "model_based_nominal_db"}
+    assert fig10 <= set(results["fig10"])
+    assert results["fig11"]["axes"] == ["z", "Rx", "Ry"]
+    n = len(results["fig11"]["freq_hz"])
+    for k in ("passive_db", "feedback_db", "ff_n5_db"):
+        assert np.shape(results["fig11"][k]) == (3, 3, n)
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
 

@@ -33,12 +33,74 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a shortened run (for tests)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.set_defaults(func=_reproduce)
+    f = sub.add_parser("frf", help="estimate transmissibility FRFs (H1) from a recording")
+    f.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1 and fs")
+    f.add_argument("--out", default="hardmount-frf", help="output folder (default: ./hardmount-frf)")
+    f.add_argument("--nperseg", type=int, default=2**14, help="Welch segment length (default 16384)")
+    f.add_argument("--inputs", nargs="+", metavar="NAME", help="a0 channels to use (default: all)")
+    f.add_argument("--outputs", nargs="+", metavar="NAME", help="a1 channels to use (default: all)")
+    f.set_defaults(func=_frf)
+    t = sub.add_parser("tune", help="least-squares weights from a recording made with feedforward off")
+    t.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1 and fs")
+    t.add_argument("--model", help="model file of the plant (P2hat); default: the paper's Appendix E model")
+    t.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
+    t.add_argument("--a", type=float, default=4 * 3.141592653589793, help="weak-integrator cut-off, rad/s")
+    t.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear")
+    t.add_argument("--out", default="weights.npz", help="where to write the weights (default weights.npz)")
+    t.set_defaults(func=_tune)
     b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation")
     b.add_argument("--json", metavar="FILE", help="also write the measurements as JSON")
     b.add_argument("--samples", type=int, default=200_000, help="controller steps to time (default 200000)")
     b.add_argument("--seconds", type=float, default=40.0, help="simulated seconds of the closed loop (default 40)")
     b.set_defaults(func=_bench)
     return parser
+
+
+def _frf(args) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from .frf import estimate_frf
+    from .recording import load_recording
+
+    rec = load_recording(args.file)
+    names0, names1 = list(rec.a0_names), list(rec.a1_names)
+    ins = [names0.index(c) for c in args.inputs] if args.inputs else list(range(len(names0)))
+    outs = [names1.index(c) for c in args.outputs] if args.outputs else list(range(len(names1)))
+    nperseg = min(args.nperseg, rec.a0.shape[1] // 4)
+    est = estimate_frf(rec.a0[ins], rec.a1[outs], rec.fs, nperseg=nperseg, noverlap=nperseg // 2,
+                       input_names=[names0[i] for i in ins], output_names=[names1[i] for i in outs])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig, _ = est.plot()
+    fig.savefig(out / "frf.png", dpi=110)
+    np.savez(out / "frf.npz", freq_hz=est.freq_hz, H=est.H, coherence=est.coherence, bound=est.bound,
+             inputs=np.array(est.input_names), outputs=np.array(est.output_names))
+    print(f"{len(outs)}x{len(ins)} transmissibility from {args.file}: {est.n_averages:.0f} averages, "
+          f"{est.freq_hz[1] - est.freq_hz[0]:.3g} Hz resolution, median coherence {np.median(est.coherence):.3f}")
+    print(f"wrote {out / 'frf.png'} and {out / 'frf.npz'}")
+    return 0
+
+
+def _tune(args) -> int:
+    import numpy as np
+
+    from .model import load_model, stewart_flexible
+    from .offline import offline_weights
+    from .recording import load_recording
+    from .selftuning.design import design_self_tuning
+
+    rec = load_recording(args.file)
+    model = load_model(args.model) if args.model else stewart_flexible()
+    design = design_self_tuning(model, a=args.a, n=args.n, fs=rec.fs, method=args.method)
+    est = offline_weights(rec, design)
+    np.savez(args.out, w=est.w, w_star=design.w_star(), n_act=design.n_act, n_ref=design.n_ref, n=args.n,
+             a=args.a, fs=rec.fs, method=args.method, model=model.name)
+    reduction = 10 * np.log10(est.initial_cost / est.residual_cost)
+    print(f"least-squares weights from {est.n_samples} samples: filtered-error power down {reduction:.1f} dB")
+    print(f"wrote {args.out} (w, row by row: W is {design.n_act} x {2 * design.n_ref})")
+    return 0
 
 
 def _bench(args) -> int:
@@ -48,8 +110,15 @@ def _bench(args) -> int:
 
 
 def main(argv=None) -> int:
+    from .model import ModelError
+    from .recording import RecordingError
+
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except (ModelError, RecordingError, FileNotFoundError) as exc:
+        print(f"hardmount {args.command}: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

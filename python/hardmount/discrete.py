@@ -17,7 +17,7 @@ import scipy.signal
 from .lti import DISCRETIZATION_METHODS, StateSpace, Zpk, _pair_sections, _section_ss
 
 __all__ = ["zpk_to_sos", "sos_freqresp", "sos_to_ss", "modal_form", "discretize_modal", "block_sizes",
-           "modal_freqresp"]
+           "modal_freqresp", "series_modal"]
 
 
 def _check_method(method: str) -> None:
@@ -182,3 +182,19 @@ def modal_freqresp(sys: StateSpace, freq_hz) -> np.ndarray:
             X[:, i + 1, :] = (-d21 * B[0] + d11[:, None] * B[1]) / det
         i += s
     return np.moveaxis(np.einsum("qn,fnp->fqp", sys.C, X) + sys.D, 0, -1)
+
+
+def series_modal(first: StateSpace, second: StateSpace) -> StateSpace:
+    """``second * first`` (first acts first) for two continuous systems in modal form, kept
+    block diagonal: the coupling B2 C1 is removed by z = x2 + X x1 with A2 X - X A1 = B2 C1
+    (a Sylvester equation, solvable when the two spectra are disjoint)."""
+    if first.is_discrete or second.is_discrete:
+        raise ValueError("series_modal takes continuous systems; discretize the result")
+    if first.n_outputs != second.n_inputs:
+        raise ValueError(f"first has {first.n_outputs} outputs but second has {second.n_inputs} inputs")
+    block_sizes(first.A), block_sizes(second.A)
+    X = scipy.linalg.solve_sylvester(second.A, -first.A, second.B @ first.C)
+    A = scipy.linalg.block_diag(first.A, second.A)
+    B = np.vstack([first.B, second.B @ first.D + X @ first.B])
+    C = np.hstack([second.D @ first.C - second.C @ X, second.C])
+    return StateSpace(A, B, C, second.D @ first.D, name=f"{second.name} * {first.name}".strip(" *"))

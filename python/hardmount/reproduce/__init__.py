@@ -9,6 +9,7 @@ from pathlib import Path
 from ..progress import Progress
 from .claims import Claim
 from .frequency import run_frequency_study
+from .experiment import run_experiment_study
 from .simulation import run_simulation_study
 from .report import figure_png, render_html
 
@@ -44,16 +45,17 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     n_freq = 200 if quick else 400
-    with Progress(11, "hardmount reproduce", enabled=show_progress) as progress:
+    with Progress(16, "hardmount reproduce", enabled=show_progress) as progress:
         freq = run_frequency_study(n_freq=n_freq, progress=progress)
         sim = run_simulation_study(quick=quick, progress=progress)
+        exp = run_experiment_study(quick=quick, progress=progress)
         progress.step("writing report")
         figures = {}
-        for name, (fig, caption) in {**freq.figures, **sim.figures}.items():
+        for name, (fig, caption) in {**freq.figures, **sim.figures, **exp.figures}.items():
             png = figure_png(fig)
             (out / "figures" / f"{name}.png").write_bytes(png)
             figures[name] = (png, caption)
-        claims = freq.claims + sim.claims
+        claims = freq.claims + sim.claims + exp.claims
         results = {
             "schema_version": SCHEMA_VERSION,
             "meta": {
@@ -68,6 +70,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             },
             **freq.results(),
             **sim.results(),
+            **exp.results(),
             "claims": [c.to_json() for c in claims],
         }
         (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False))
@@ -83,6 +86,15 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "Section 5.4: self-tuning feedforward in simulation",
             _simulation_intro(results["fig9"]),
             [(name, figures[name][0], figures[name][1]) for name in ("fig8", "fig9", "spr")],
+        ), (
+            "Section 6: the experiment on a virtual rig",
+            "The true plant is the Appendix E model with hard-mount stiffness and damping and the moving mass "
+            f"off nominal ({exp.rig.true.name}; hardmount.experiment.perturbed_model documents the draw); the "
+            "controller knows only the nominal model (P2hat and the model-based feedforward come from it). Both "
+            "sensor sets have the conditioning filters of Sec. 4.2.2 and white noise. The protocol is the paper's: "
+            "tune until converged, freeze (mu_bar = 0), then measure the transmissibility as frequency response "
+            "functions with a MIMO H1 estimator.",
+            [(name, figures[name][0], figures[name][1]) for name in ("fig10", "fig11")],
         )]
         html_text = render_html("hardmount: reproduction of Beijen et al. (2018)", meta, claims, sections)
         (out / "report.html").write_text(html_text, encoding="utf-8")

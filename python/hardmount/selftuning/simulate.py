@@ -11,7 +11,7 @@ from ..progress import Progress
 from .analysis import average_relative_bias
 from .design import SelfTuningDesign, discrete_plant
 
-__all__ = ["SimulationResult", "simulate", "build_controller", "build_closed_loop"]
+__all__ = ["SimulationResult", "simulate", "white_excitation", "build_controller", "build_closed_loop"]
 
 
 def build_controller(design: SelfTuningDesign, w0=None):
@@ -22,17 +22,28 @@ def build_controller(design: SelfTuningDesign, w0=None):
     return _core.SelfTuningController(**kw)
 
 
-def build_closed_loop(design: SelfTuningDesign, plant: MechanicalModel | None = None, w0=None):
-    """Controller of ``design`` around the discrete ``plant`` (default: the design's own model)."""
-    plant = plant or design.model
-    if (plant.n_floor, plant.n_platform, plant.n_actuators) != (design.n_ref, design.n_sens, design.n_act):
+def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
+    """Controller of ``design`` around ``plant``: a MechanicalModel (discretized here like the
+    design, default: the design's own model) or a discrete StateSpace [a0; u] -> a1 in modal
+    form (e.g. a virtual rig with sensor filters folded into its outputs)."""
+    plant = plant if plant is not None else design.model
+    if isinstance(plant, MechanicalModel):
+        dims = (plant.n_floor, plant.n_platform, plant.n_actuators)
+        P = None
+    else:
+        P = plant
+        if not P.is_discrete or abs(P.dt - design.dt) > 1e-15 * design.dt:
+            raise ValueError(f"plant must be discrete with dt = {design.dt:g} s, got dt = {P.dt:g}")
+        dims = (P.n_inputs - design.n_act, P.n_outputs, design.n_act)
+    if dims != (design.n_ref, design.n_sens, design.n_act):
         raise ValueError(
-            f"plant has {plant.n_floor} floor inputs, {plant.n_platform} sensors, {plant.n_actuators} actuators; "
+            f"plant has {dims[0]} floor inputs, {dims[1]} sensors, {dims[2]} actuators; "
             f"the design expects {design.n_ref}, {design.n_sens}, {design.n_act}"
         )
-    P = discrete_plant(plant, design.fs, design.method)
+    if P is None:
+        P = discrete_plant(plant, design.fs, design.method)
     return _core.ClosedLoop(controller=build_controller(design, w0), plant_a=P.A, plant_b=P.B,
-                            plant_c=P.C, plant_d=P.D, n_floor=plant.n_floor)
+                            plant_c=P.C, plant_d=P.D, n_floor=design.n_ref)
 
 
 @dataclass(eq=False)
@@ -89,13 +100,30 @@ class SimulationResult:
         return fig, ax
 
 
-def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant: MechanicalModel | None = None,
+def white_excitation(design: SelfTuningDesign, sigma_a0: float = 1.0, sigma_n0: float = 0.0,
+                     sigma_n1: float = 0.0, seed: int = 0):
+    """The white signals of Sec. 5.4 as an ``excitation`` for :func:`simulate`."""
+    rng = np.random.default_rng(seed)
+
+    def next_chunk(m: int):
+        a0 = sigma_a0 * rng.standard_normal((design.n_ref, m))
+        n0 = sigma_n0 * rng.standard_normal((design.n_ref, m)) if sigma_n0 else None
+        n1 = sigma_n1 * rng.standard_normal((design.n_sens, m)) if sigma_n1 else None
+        return a0, n0, n1
+
+    return next_chunk
+
+
+def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
              sigma_a0: float = 1.0, sigma_n0: float = 0.0, sigma_n1: float = 0.0, seed: int = 0,
              w0=None, adapt: bool = True, decimate: int = 64, chunk_s: float = 5.0,
-             progress: bool | Progress = False, label: str = "simulate") -> SimulationResult:
+             excitation=None, progress: bool | Progress = False, label: str = "simulate") -> SimulationResult:
     """Sec. 5.4: white floor accelerations (six uncorrelated channels, variance sigma_a0^2),
     optional white sensor noises n0, n1, w(0) = w0 (zeros by default); ``adapt=False`` freezes
-    the weights (e.g. w0 = w* for the model-based reference of Fig. 8)."""
+    the weights (e.g. w0 = w* for the model-based reference of Fig. 8).
+
+    ``excitation(m) -> (a0, n0, n1)`` replaces the white signals: called once per chunk
+    with the chunk length, it returns the next m samples of each (n0, n1 may be None)."""
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration_s must be positive, got {duration_s}")
     if int(decimate) != decimate or decimate < 1:
@@ -103,7 +131,8 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant: Mecha
     loop = build_closed_loop(design, plant, w0)
     if not adapt:
         loop.freeze()
-    rng = np.random.default_rng(seed)
+    if excitation is None:
+        excitation = white_excitation(design, sigma_a0, sigma_n0, sigma_n1, seed)
     n_total = int(round(duration_s * design.fs))
     chunk = max(decimate, int(round(chunk_s * design.fs)) // decimate * decimate)
     J_blocks, w_blocks = [], []
@@ -114,9 +143,7 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant: Mecha
         m = min(chunk, n_total - done)
         if isinstance(progress, Progress) or progress:
             bar.step(f"{done / design.fs:.0f}-{(done + m) / design.fs:.0f} s")
-        a0 = sigma_a0 * rng.standard_normal((design.n_ref, m))
-        n0 = sigma_n0 * rng.standard_normal((design.n_ref, m)) if sigma_n0 else None
-        n1 = sigma_n1 * rng.standard_normal((design.n_sens, m)) if sigma_n1 else None
+        a0, n0, n1 = excitation(m)
         out = loop.run(a0, n0=n0, n1=n1, decimate=decimate)
         J = np.asarray(out["J"])
         usable = J.size // decimate * decimate

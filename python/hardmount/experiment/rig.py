@@ -1,0 +1,110 @@
+"""A virtual test rig that behaves like the paper's (Sec. 6).
+
+The true plant differs from the nominal model the controller is designed from; both
+sensor sets see the conditioning filters of Sec. 4.2.2 and additive white noise; the
+floor is shaken by PRBS (or any signal) in chosen directions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from ..controllers import sensor_conditioning_filter
+from ..discrete import discretize_modal, modal_form, series_modal, zpk_to_sos
+from ..filtering import sosfilt
+from ..lti import StateSpace, Zpk, siso_bank
+from ..model import MechanicalModel
+from ..plant import primary_path_ss, secondary_path_ss
+from ..signals import prbs_channels
+
+__all__ = ["VirtualRig", "perturbed_model", "AXES"]
+
+AXES = ("x", "y", "z", "Rx", "Ry", "Rz")
+
+
+def perturbed_model(model: MechanicalModel, rel: float = 0.05, seed: int = 0) -> MechanicalModel:
+    """The 'true' plant: hard-mount stiffness and damping and the moving mass off nominal.
+
+    With a seeded generator, each diagonal entry i of K0 and D0 is scaled by (1 + d_i),
+    d_i ~ U(-rel, rel) independently for K0 and D0 (as S K0 S with S = diag(sqrt(1 + d)),
+    which keeps symmetry and definiteness), the same increments are added to the platform
+    block of K and D (the mounts are part of both), and M is scaled by (1 + d_M),
+    d_M ~ U(-rel/2, rel/2). The leaf springs, B and R1 are unchanged.
+    """
+    if not (0 <= rel < 1):
+        raise ValueError(f"rel must lie in [0, 1), got {rel}")
+    rng = np.random.default_rng(seed)
+    p = model.n_platform
+    Sk = np.diag(np.sqrt(1 + rng.uniform(-rel, rel, p)))
+    Sd = np.diag(np.sqrt(1 + rng.uniform(-rel, rel, p)))
+    mass = 1 + rng.uniform(-rel / 2, rel / 2)
+    K0, D0 = Sk @ model.K0 @ Sk, Sd @ model.D0 @ Sd
+    K, D = model.K.copy(), model.D.copy()
+    K[:p, :p] += K0 - model.K0
+    D[:p, :p] += D0 - model.D0
+    return MechanicalModel(model.M * mass, D, K, D0, K0, model.B, model.R1,
+                           name=f"{model.name} perturbed (rel={rel:g}, seed={seed})")
+
+
+@dataclass(frozen=True, eq=False)
+class VirtualRig:
+    """True plant, sensor filters and noise; ``nominal`` is what the controller knows."""
+
+    nominal: MechanicalModel
+    true: MechanicalModel
+    fs: float = 6400.0
+    method: str = "bilinear"
+    sensor_filter: Zpk | None = field(default_factory=sensor_conditioning_filter)
+    sigma_n0: float = 1e-3
+    sigma_n1: float = 1e-3
+
+    @classmethod
+    def paper(cls, nominal: MechanicalModel, rel: float = 0.05, seed: int = 0, **kw) -> "VirtualRig":
+        return cls(nominal, perturbed_model(nominal, rel, seed), **kw)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.fs
+
+    def plant(self) -> StateSpace:
+        """[a0; u] -> measured a1 before noise (sensor filter included), discrete, modal form."""
+        P1, P2 = modal_form(primary_path_ss(self.true)), modal_form(secondary_path_ss(self.true))
+        P = StateSpace(scipy.linalg.block_diag(P1.A, P2.A), scipy.linalg.block_diag(P1.B, P2.B),
+                       np.hstack([P1.C, P2.C]), np.hstack([P1.D, P2.D]))
+        if self.sensor_filter is not None:
+            P = series_modal(P, siso_bank(modal_form(self.sensor_filter.ss()), self.true.n_platform))
+        return discretize_modal(P, self.dt, self.method)
+
+    def prbs_excitation(self, axes=("z", "Rx", "Ry"), amplitude: float = 1.0, order: int = 23, seed: int = 0,
+                        signal=None):
+        """An ``excitation`` for hardmount.selftuning.simulate: uncorrelated PRBS on ``axes``
+        (three shifted copies of one maximum-length sequence, 2^order - 1 samples long),
+        or ``signal(m) -> (n_axes, m)`` for white or recorded floor motion instead."""
+        idx = [AXES.index(a) for a in axes]
+        rng = np.random.default_rng(seed)
+        n_floor = self.true.n_floor
+        state = {"done": 0, "zi": None, "buf": np.zeros((len(idx), 0))}
+        sos = None if self.sensor_filter is None else zpk_to_sos(self.sensor_filter, self.dt, self.method)
+
+        def next_chunk(m: int):
+            start = state["done"]
+            a0 = np.zeros((n_floor, m))
+            if signal is None:
+                if state["buf"].shape[1] < start + m:  # grow geometrically: O(N) overall
+                    n = max(2 * state["buf"].shape[1], start + m, 1 << 16)
+                    state["buf"] = prbs_channels(len(idx), order, n, amplitude=amplitude, seed=1)
+                a0[idx] = state["buf"][:, start:start + m]
+            else:
+                a0[idx] = signal(m)
+            if sos is None:
+                a0m = a0
+            else:
+                a0m, state["zi"] = sosfilt(sos, a0, zi=state["zi"])
+            n0 = a0m - a0 + self.sigma_n0 * rng.standard_normal(a0.shape)
+            n1 = self.sigma_n1 * rng.standard_normal((self.true.n_platform, m))
+            state["done"] = start + m
+            return a0, n0, n1
+
+        return next_chunk

@@ -1,0 +1,167 @@
+"""Section 6 of the paper on the virtual rig: Figs. 10 and 11 and their claims."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.ndimage
+
+from ..experiment import VirtualRig, run_experiment
+from ..model import stewart_flexible
+from ..plots import new_figure
+from .claims import Claim
+
+__all__ = ["ExperimentStudy", "run_experiment_study"]
+
+ORDERS = (1, 3, 5)
+CONFIGS = ("passive", "feedback", "ff_n1", "ff_n3", "ff_n5", "model_based_nominal")
+LABELS = {"passive": "passive", "feedback": "feedback (5)", "ff_n1": "FB + self-tuned FF, n = 1",
+          "ff_n3": "FB + self-tuned FF, n = 3", "ff_n5": "FB + self-tuned FF, n = 5",
+          "model_based_nominal": "FB + model-based FF (nominal), n = 5"}
+STYLES = {"passive": {"color": "tab:blue", "linestyle": "--"}, "feedback": {"color": "tab:blue"},
+          "ff_n1": {"color": "k", "linestyle": ":"}, "ff_n3": {"color": "k", "linestyle": "-."},
+          "ff_n5": {"color": "k"}, "model_based_nominal": {"color": "tab:red", "linestyle": "--"}}
+F_PLOT = (0.5, 3000.0)
+
+
+@dataclass
+class ExperimentStudy:
+    result: object
+    rig: VirtualRig
+    claims: list = field(default_factory=list)
+    figures: dict = field(default_factory=dict)
+
+    def _f(self):
+        f = self.result.frf["passive"].freq_hz
+        return (f >= F_PLOT[0]) & (f <= F_PLOT[1])
+
+    def results(self) -> dict:
+        keep = self._f()
+        frf = self.result.frf
+        f = frf["passive"].freq_hz[keep]
+
+        def db(name):
+            return 20 * np.log10(np.abs(frf[name].H[:, :, keep]))
+
+        fig10 = {"freq_hz": f.tolist()}
+        for c in CONFIGS:
+            fig10[f"{c}_db"] = db(c)[0, 0].tolist()
+            fig10[f"coherence_{c}"] = frf[c].coherence[0, keep].tolist()
+        fig11 = {"freq_hz": f.tolist(), "axes": list(self.result.axes)}
+        for c in ("passive", "feedback", "ff_n5"):
+            fig11[f"{c}_db"] = db(c).tolist()
+            fig11[f"coherence_{c}"] = frf[c].coherence[:, keep].tolist()
+        meta = dict(self.result.meta)
+        meta.update({"perturbation": self.rig.true.name, "n_averages": float(frf["passive"].n_averages),
+                     "resolution_hz": float(f[1] - f[0])})
+        return {"fig10": fig10, "fig11": fig11, "experiment": meta}
+
+
+def _db(est, i, j):
+    return 20 * np.log10(np.abs(est.H[i, j]))
+
+
+def _smooth(x, bins=9):
+    """Running median over ``bins`` frequency bins: H1 estimates scatter from bin to bin."""
+    return scipy.ndimage.median_filter(x, size=bins, mode="nearest")
+
+
+def run_experiment_study(quick: bool = False, progress=None) -> ExperimentStudy:
+    model = stewart_flexible()
+    rig = VirtualRig.paper(model)
+    tune_s, measure_s = (10.0, 8.0) if quick else (200.0, 60.0)
+    res = run_experiment(rig, orders=ORDERS, tune_s=tune_s, measure_s=measure_s, progress=progress)
+    study = ExperimentStudy(res, rig)
+    study.claims = _claims(study, quick)
+    study.figures = _figures(study)
+    return study
+
+
+def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
+    frf = s.result.frf
+    f = frf["passive"].freq_hz
+    band = (f >= 2) & (f <= 300)
+    note_q = " (quick run: short tuning and measurement)" if quick else ""
+    reduction, median = [], []
+    for i in range(3):
+        red = _db(frf["feedback"], i, i) - _db(frf["ff_n5"], i, i)
+        reduction.append(float(_smooth(red)[band].max()))
+        median.append(float(np.median(red[band])))
+    claims = [Claim(
+        "exp_reduction_up_to_40db",
+        "On the diagonal (z, Rx, Ry) the transmissibility drops up to 40 dB below feedback only between 2 and "
+        "300 Hz, a limit attributed to sensor filtering (Figs. 5, 10-11).",
+        {"largest": dict(zip(s.result.axes, [round(r, 1) for r in reduction])),
+         "median": dict(zip(s.result.axes, [round(m, 1) for m in median]))},
+        "largest reduction 40 dB +- 8 dB on each axis", bool(all(abs(r - 40) <= 8 for r in reduction)), "Sec. 6",
+        "Largest 9-bin running median of |T_FB| / |T_FF,n=5| in dB over 2-300 Hz, and the plain median, from H1 "
+        "estimates of measured (filtered, noisy) a0 and a1. Where the virtual rig goes deeper than 40 dB, the "
+        "self-tuned weights have absorbed part of the sensor filters' phase in the band N weights (10-160 Hz): "
+        "both sensor sets carry the same filters, and with sensor noise 60 dB below the floor motion nothing "
+        "else limits the cancellation there. Fig. 5's floor (filters in P2 only, model-based weights) is not "
+        "a hard limit for a tuned controller; the real rig's 40 dB must then include effects this rig leaves "
+        "out (noisier sensors, unmodeled dynamics, nonlinearity)." + note_q)]
+    low = f < 2.0
+    excess = [float(np.max(_db(frf["ff_n5"], i, i)[low] - _db(frf["passive"], i, i)[low])) for i in range(3)]
+    claims.append(Claim(
+        "exp_low_frequency_worse_than_passive",
+        "Below 2 Hz the controlled system is slightly worse than passive (weak integrators, Sec. 6).",
+        dict(zip(s.result.axes, [round(e, 2) for e in excess])), "0 < largest excess over passive below 2 Hz < 6 dB",
+        bool(all(0 < e < 6 for e in excess)), "Sec. 6",
+        f"Largest excess over the H1 bins below 2 Hz (resolution {f[1] - f[0]:.2f} Hz), n = 5; the same statistic "
+        "as the model-based claim of Fig. 3, which peaks near 0.7 Hz and turns negative above about 1.3 Hz."
+        + note_q))
+    better = [float(np.median((_db(frf["ff_n5"], i, i) - _db(frf["model_based_nominal"], i, i))[band]))
+              for i in range(3)]
+    claims.append(Claim(
+        "exp_self_tuned_beats_model_based",
+        "Self-tuned feedforward outperforms model-based feedforward built from the nominal parameters (Sec. 6).",
+        dict(zip(s.result.axes, [round(b, 1) for b in better])), "median of |T_ST| - |T_MB| over 2-300 Hz < 0 dB",
+        bool(all(b < 0 for b in better)), "Sec. 6",
+        f"True plant: {s.rig.true.name}; the model-based controller uses the nominal Appendix E values." + note_q))
+    mid = (f >= 3) & (f <= 10)
+    level = {n: float(np.median(_db(frf[f"ff_n{n}"], 0, 0)[mid])) for n in ORDERS}
+    claims.append(Claim(
+        "exp_higher_n_more_rolloff", "Higher-order weak integrators give stronger roll-off beyond a = 2 Hz (Fig. 10).",
+        {f"n{n}": round(v, 1) for n, v in level.items()}, "|T_zz| over 3-10 Hz: n = 1 > n = 3 > n = 5",
+        bool(level[1] > level[3] > level[5]), "Sec. 6", "Median of |T_zz| in dB over 3-10 Hz." + note_q))
+    return claims
+
+
+def _figures(s: ExperimentStudy) -> dict:
+    frf = s.result.frf
+    keep = s._f()
+    f = frf["passive"].freq_hz[keep]
+    fig, (ax, axc) = new_figure(2, 1, figsize=(7.0, 6.0), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    for c in CONFIGS:
+        ax.semilogx(f, _db(frf[c], 0, 0)[keep], label=LABELS[c], **STYLES[c])
+        axc.semilogx(f, frf[c].coherence[0, keep], **STYLES[c])
+    ax.set_ylabel("|T_zz| [dB]")
+    ax.set_title("Fig. 10: measured transmissibility in z (virtual rig)")
+    ax.legend(fontsize="x-small", loc="lower left")
+    axc.set_ylabel("coherence")
+    axc.set_xlabel("frequency [Hz]")
+    axc.set_ylim(0, 1.05)
+    for a in (ax, axc):
+        a.grid(True, which="both", alpha=0.3)
+    m = s.result.meta
+    figs = {"fig10": (fig, f"H1 estimates (Welch, {frf['passive'].n_averages:.0f} averages, "
+                           f"{f[1] - f[0]:.2f} Hz resolution) from measured a0 to measured a1, three uncorrelated "
+                           f"PRBS on z, Rx, Ry, sensor filters and white sensor noise (std {m['sigma_n0']:g}); "
+                           f"tuned {m['tune_s']:g} s, then frozen. Lower panel: multiple coherence of z.")}
+    fig, axes = new_figure(3, 3, figsize=(9.0, 7.5), sharex=True)
+    names = s.result.axes
+    for i in range(3):
+        for j in range(3):
+            a = axes[i, j]
+            for c in ("passive", "feedback", "ff_n5"):
+                a.semilogx(f, _db(frf[c], i, j)[keep], label=LABELS[c], **STYLES[c])
+            a.set_title(f"{names[i]} / {names[j]}", fontsize="small")
+            a.grid(True, which="both", alpha=0.3)
+            if i == 2:
+                a.set_xlabel("frequency [Hz]")
+    axes[0, 0].legend(fontsize="xx-small", loc="lower left")
+    fig.suptitle("Fig. 11: measured 3x3 transmissibility (output / input), n = 5")
+    figs["fig11"] = (fig, "Rows are the measured platform axes, columns the floor axes; dB of the H1 estimate. "
+                          "Off-diagonal terms mix units (m vs rad).")
+    return figs
