@@ -106,6 +106,8 @@ def test_small_siso_plant_converges_to_wiener():
 
 def test_simulation_result_object(design_n5):
     r = simulate(design_n5, 1.0, seed=0, decimate=32)
+    assert set(r.tail_drift()) == {"damping", "stiffness"}
+    assert simulate(design_n5, 0.2, seed=0, compute_w_opt=True).w_opt.shape == (72,)
     assert r.method == "bilinear" and r.fs == 6400.0 and r.duration_s == 1.0
     assert r.w_hist.shape == (200, 72) and r.J.shape == (200,)
     fig, ax = r.plot()

@@ -93,7 +93,8 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "controller knows only the nominal model (P2hat and the model-based feedforward come from it). Both "
             "sensor sets have the conditioning filters of Sec. 4.2.2 and white noise. The protocol is the paper's: "
             "tune until converged, freeze (mu_bar = 0), then measure the transmissibility as frequency response "
-            "functions with a MIMO H1 estimator.",
+            "functions with a MIMO H1 estimator. The bilinear map puts the payload's 4 kHz internal modes at about "
+            "2.2 kHz, which is where all curves rise near the top of the plots.",
             [(name, figures[name][0], figures[name][1]) for name in ("fig10", "fig11")],
         )]
         html_text = render_html("hardmount: reproduction of Beijen et al. (2018)", meta, claims, sections)

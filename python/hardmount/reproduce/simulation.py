@@ -55,6 +55,7 @@ class SimulationStudy:
             "cost_simulated_tail": {k: float(np.mean(v.J[-max(1, len(v.J) // 10):])) for k, v in r.items()},
             "zoh": self.zoh,
             "slowest_time_constant_s_n5": self.slowest_time_constant_s,
+            "tail_drift": {k: r[k].tail_drift() for k in ("n1", "n3", "n5", "n5_noise")},
         }
         spr = {"freq_hz": next(iter(self.spr.values())).freq_hz.tolist(), "closed_loop": True, "cases": {
             name: {"min_eigenvalue": res.min_eigenvalue.tolist(), "satisfied": res.satisfied,

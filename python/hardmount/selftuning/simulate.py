@@ -85,6 +85,18 @@ class SimulationResult:
             w, ref = w[keep], ref[keep]
         return average_relative_bias(w, ref)
 
+    def tail_drift(self) -> dict:
+        """Relative change of the mean weights between the last two 10 % windows, per half of W
+        (damping: the a0 columns, stiffness: the H a0 columns). Small means converged; the
+        damping half settles last (SPEC section 7)."""
+        k = max(1, int(round(0.1 * len(self.w_hist))))
+        last, prev = self.w_hist[-k:].mean(axis=0), self.w_hist[-2 * k:-k].mean(axis=0)
+        cols = np.arange(last.size) % (2 * self.n_ref)
+        out = {}
+        for name, keep in (("damping", cols < self.n_ref), ("stiffness", cols >= self.n_ref)):
+            out[name] = float(np.mean(np.abs(last[keep] - prev[keep])) / np.mean(np.abs(last[keep])))
+        return out
+
     def plot(self, ax=None, label: str | None = None, **style):
         from ..plots import new_figure
 
@@ -117,13 +129,15 @@ def white_excitation(design: SelfTuningDesign, sigma_a0: float = 1.0, sigma_n0: 
 def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
              sigma_a0: float = 1.0, sigma_n0: float = 0.0, sigma_n1: float = 0.0, seed: int = 0,
              w0=None, adapt: bool = True, decimate: int = 64, chunk_s: float = 5.0,
-             excitation=None, progress: bool | Progress = False, label: str = "simulate") -> SimulationResult:
+             excitation=None, compute_w_opt: bool = False, progress: bool | Progress = False,
+             label: str = "simulate") -> SimulationResult:
     """Sec. 5.4: white floor accelerations (six uncorrelated channels, variance sigma_a0^2),
     optional white sensor noises n0, n1, w(0) = w0 (zeros by default); ``adapt=False`` freezes
     the weights (e.g. w0 = w* for the model-based reference of Fig. 8).
 
     ``excitation(m) -> (a0, n0, n1)`` replaces the white signals: called once per chunk
-    with the chunk length, it returns the next m samples of each (n0, n1 may be None)."""
+    with the chunk length, it returns the next m samples of each (n0, n1 may be None).
+    ``compute_w_opt`` fills ``result.w_opt`` (white signals and a MechanicalModel plant only)."""
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration_s must be positive, got {duration_s}")
     if int(decimate) != decimate or decimate < 1:
@@ -131,6 +145,7 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     loop = build_closed_loop(design, plant, w0)
     if not adapt:
         loop.freeze()
+    excitation_given = excitation is not None
     if excitation is None:
         excitation = white_excitation(design, sigma_a0, sigma_n0, sigma_n1, seed)
     n_total = int(round(duration_s * design.fs))
@@ -153,8 +168,15 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     J = np.concatenate(J_blocks)
     w_hist = np.concatenate(w_blocks, axis=0)
     t = (np.arange(J.size) + 1) * decimate / design.fs
+    w_opt = None
+    if compute_w_opt:
+        if excitation_given or not (plant is None or isinstance(plant, MechanicalModel)):
+            raise ValueError("compute_w_opt needs the white excitation and a MechanicalModel plant")
+        from .wopt import optimal_weights
+
+        w_opt = optimal_weights(design, plant, sigma_a0=sigma_a0, sigma_n0=sigma_n0, sigma_n1=sigma_n1).w_opt
     return SimulationResult(
-        t_s=t, J=J, w_hist=w_hist, w_final=np.asarray(loop.weights), w_star=design.w_star(),
+        t_s=t, J=J, w_hist=w_hist, w_opt=w_opt, w_final=np.asarray(loop.weights), w_star=design.w_star(),
         method=design.method, fs=design.fs, duration_s=n_total / design.fs, n=design.weak_integrator.n,
         n_ref=design.n_ref, adapting=adapt,
         meta={"sigma_a0": sigma_a0, "sigma_n0": sigma_n0, "sigma_n1": sigma_n1, "seed": seed,
