@@ -4,7 +4,10 @@
   Bilinear per section equals bilinear of the whole filter (the map preserves
   products); "zoh" holds each section separately (the zero-order-hold equivalent of
   every first- or second-order section), which differs from a ZOH of the whole filter
-  by O(dt) and keeps zeros at s = 0 exactly at z = 1.
+  by O(dt) and keeps zeros at s = 0 exactly at z = 1. (The whole-filter ZOH, with zeros
+  from the Rosenbrock pencil, gives the same w_opt bias for the paper's design, 38 % on
+  the damping half for n = 5, but its sampling zeros come out of an ill-conditioned
+  eigenproblem when poles repeat; the section form is exact.)
 - ``modal_form`` / ``discretize_modal``: block-diagonal A (1x1 and 2x2 real blocks),
   discretized block by block so that the zero pattern the core relies on is exact.
 """
