@@ -177,6 +177,15 @@ pub enum ConfigError {
         /// The value given.
         got: f64,
     },
+    /// A guard parameter (docs/guard-rails.md) is out of its range.
+    Guard {
+        /// The parameter, e.g. `"u_max"`.
+        what: &'static str,
+        /// The value given.
+        got: f64,
+        /// What it must be.
+        need: &'static str,
+    },
     /// The algebraic loop `I + d_fb D_u fb_gain` of the closed loop is singular.
     SingularLoop {
         /// Elimination step at which no usable pivot was left.
@@ -307,6 +316,9 @@ impl fmt::Display for ConfigError {
                 write!(f, "mu_bar must lie in the open interval (0, 2), got {got}")
             }
             Self::Eps { got } => write!(f, "eps must be finite and > 0, got {got}"),
+            Self::Guard { what, got, need } => {
+                write!(f, "guard parameter {what} must be {need}, got {got}")
+            }
             Self::SingularLoop { step, pivot } => write!(
                 f,
                 "the algebraic loop I + d_fb D_u fb_gain is singular (pivot {pivot} at step \

@@ -9,7 +9,10 @@
 //! - [`StateSpace`] (dense) and [`BlockDiagonal`] (`A` in 1x1/2x2 blocks, the real modal form).
 //! - [`selftuning`]: the self-tuning feedforward of Beijen et al. (2018), Sec. 5: the
 //!   generalized FIR filter, the filtered-error LMS update (`selftuning/felms.rs`), skyhook
-//!   feedback and the closed-loop simulation (docs/kernel.md gives the per-sample order).
+//!   feedback and the closed-loop simulation (docs/kernel.md gives the per-sample order),
+//!   with guard rails on by default (`selftuning/guard.rs`, docs/guard-rails.md).
+//! - [`container`] and [`selftuning::file`]: the versioned controller file and weight
+//!   checkpoint (docs/export-format.md), parsed without panics.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
 
@@ -17,6 +20,7 @@ extern crate alloc;
 
 mod biquad;
 mod block_diagonal;
+pub mod container;
 mod error;
 mod linalg;
 pub mod selftuning;
@@ -24,9 +28,11 @@ mod state_space;
 
 pub use biquad::{Biquad, Cascade};
 pub use block_diagonal::BlockDiagonal;
+pub use container::FormatError;
 pub use error::{ConfigError, FilterError};
 pub use selftuning::{
-    closed_loop::{ClosedLoopConfig, ClosedLoopState},
+    closed_loop::{ClosedLoopConfig, ClosedLoopState, Injection, Record, RunStats},
+    guard::{flags, BadDataPolicy, GuardConfig, GuardState},
     SelfTuningConfig, SelfTuningSpec, SelfTuningState, SsMatrices,
 };
 pub use state_space::{Layout, StateSpace, StateSpaceState};

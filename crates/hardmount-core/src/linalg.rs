@@ -45,6 +45,48 @@ pub(crate) fn invert(n: usize, m: &[f64]) -> Result<Vec<f64>, (usize, f64)> {
     Ok(inv)
 }
 
+/// Solve `m x = b` for the row-major `n x n` matrix `m` in place (Gaussian elimination with
+/// partial pivoting; `m` is destroyed, `b` becomes `x`). No allocation, for the per-sample
+/// loop solve when some signals are fixed. Returns false, with `b` partly eliminated, when a
+/// pivot is no more than `n * EPSILON` times the largest entry (or not finite).
+pub(crate) fn solve_in_place(n: usize, m: &mut [f64], b: &mut [f64]) -> bool {
+    debug_assert!(m.len() >= n * n && b.len() >= n);
+    let scale = m[..n * n].iter().fold(0.0f64, |s, v| s.max(v.abs()));
+    let tol = n as f64 * f64::EPSILON * scale;
+    for col in 0..n {
+        let (piv, best) = (col..n)
+            .map(|r| (r, m[r * n + col].abs()))
+            .fold((col, -1.0), |b, c| if c.1 > b.1 { c } else { b });
+        if !(best > tol && best.is_finite()) {
+            return false;
+        }
+        if piv != col {
+            for j in 0..n {
+                m.swap(piv * n + j, col * n + j);
+            }
+            b.swap(piv, col);
+        }
+        let p = m[col * n + col];
+        for r in col + 1..n {
+            let f = m[r * n + col] / p;
+            if f != 0.0 {
+                for j in col..n {
+                    m[r * n + j] -= f * m[col * n + j];
+                }
+                b[r] -= f * b[col];
+            }
+        }
+    }
+    for col in (0..n).rev() {
+        let mut v = b[col];
+        for j in col + 1..n {
+            v -= m[col * n + j] * b[j];
+        }
+        b[col] = v / m[col * n + col];
+    }
+    true
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -68,6 +110,30 @@ mod tests {
                 assert!((v - want).abs() < 1e-13, "({i}, {j}): {v}");
             }
         }
+    }
+
+    #[test]
+    fn solve_matches_inverse() {
+        let n = 5;
+        let mut m = test_noise(7, n * n);
+        for i in 0..n {
+            m[i * n + i] += 2.0;
+        }
+        m[0] = 0.0;
+        let b = test_noise(8, n);
+        let inv = invert(n, &m).unwrap();
+        let (mut mm, mut x) = (m.clone(), b.clone());
+        assert!(solve_in_place(n, &mut mm, &mut x));
+        for i in 0..n {
+            let want: f64 = (0..n).map(|k| inv[i * n + k] * b[k]).sum();
+            assert!((x[i] - want).abs() < 1e-12, "{i}: {} vs {want}", x[i]);
+        }
+        assert!(!solve_in_place(
+            2,
+            &mut [1.0, 2.0, 2.0, 4.0],
+            &mut [1.0, 1.0]
+        ));
+        assert!(!solve_in_place(1, &mut [f64::NAN], &mut [1.0]));
     }
 
     #[test]

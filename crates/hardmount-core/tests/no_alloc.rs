@@ -6,7 +6,9 @@ use std::{
     cell::Cell,
 };
 
-use hardmount_core::{ClosedLoopConfig, SelfTuningConfig, SelfTuningSpec, SsMatrices};
+use hardmount_core::{
+    ClosedLoopConfig, GuardConfig, Injection, Record, SelfTuningConfig, SelfTuningSpec, SsMatrices,
+};
 
 thread_local! {
     // Per thread, so the test harness's own threads do not count.
@@ -112,6 +114,16 @@ fn steps_and_runs_do_not_allocate() {
         d: &pd,
     };
     let cl = ClosedLoopConfig::new(ctrl.clone(), nr, plant).unwrap();
+    // The same loop with actuator limits, so that the clamped loop solve runs too.
+    let limited = ctrl
+        .clone()
+        .with_guard(GuardConfig {
+            u_max: vec![0.05; na],
+            stuck_after: 3,
+            ..GuardConfig::default()
+        })
+        .unwrap();
+    let cl_lim = ClosedLoopConfig::new(limited, nr, plant).unwrap();
 
     let k = 500;
     let (a0, a1) = (noise(8, nr * k), noise(9, ns * k));
@@ -120,6 +132,20 @@ fn steps_and_runs_do_not_allocate() {
     let mut st = ctrl.new_state();
     let mut cst = cl.new_state();
     let mut uk = [0.0; 2];
+    let mut lst = cl_lim.new_state();
+    let mut bad_a1 = a1.clone();
+    for v in bad_a1.iter_mut().step_by(7) {
+        *v = f64::NAN;
+    }
+    let overrides: Vec<f64> = (0..nr * k)
+        .map(|i| if i % 5 == 0 { 0.3 } else { f64::NAN })
+        .collect();
+    let (mut u_rec, mut a1m_rec, mut masks, mut peak) = (
+        vec![0.0; na * k],
+        vec![0.0; ns * k],
+        vec![0u32; k],
+        vec![0.0; na],
+    );
 
     let before = allocations();
     for i in 0..k {
@@ -135,9 +161,33 @@ fn steps_and_runs_do_not_allocate() {
     cl.run(&mut cst, &a0, Some(&a0), Some(&a1), &mut j, &mut w, 10)
         .unwrap();
     cl.step(&mut cst, &[0.1, 0.2], None, None);
+    let stats = cl_lim
+        .run_with(
+            &mut lst,
+            &a0,
+            &Injection {
+                n0: None,
+                n1: Some(&bad_a1),
+                a0_override: None,
+                a1_override: Some(&overrides[..ns * k]),
+            },
+            &mut j,
+            &mut w,
+            10,
+            &mut Record {
+                u: Some(&mut u_rec),
+                a1m: Some(&mut a1m_rec),
+                faults: Some(&mut masks),
+                u_max_abs: Some(&mut peak),
+            },
+        )
+        .unwrap();
+    ctrl.step(&mut st, &[f64::NAN, 0.0], &[0.0, f64::INFINITY], &mut uk);
     st.freeze();
     st.set_weights(&[0.0; 8]).unwrap();
     st.reset();
     assert_eq!(allocations(), before, "the hot path allocated");
+    assert_eq!(stats.nonfinite_u, 0);
+    assert!(masks.iter().any(|&m| m != 0), "faults were injected");
     assert!(j.iter().all(|j| j.is_finite()));
 }

@@ -27,18 +27,321 @@
 #define HM_ERR_NONFINITE 3
 
 /*
- Internal error (a Rust panic was caught); please report it.
+ Internal error (a Rust panic was caught); please report it. A controller handle that
+ panicked refuses further steps (its outputs are set to zero).
  */
 #define HM_ERR_PANIC 4
+
+/*
+ A file could not be read or written (see `hm_last_error`).
+ */
+#define HM_ERR_IO 5
+
+/*
+ Not a hardmount file, corrupt (checksum mismatch), truncated or malformed.
+ */
+#define HM_ERR_FORMAT 6
+
+/*
+ A hardmount file of a format version this library does not read.
+ */
+#define HM_ERR_VERSION 7
+
+/*
+ Well-formed arrays that do not make a valid controller (unstable filter, size
+ mismatch, guard parameter out of range, non-finite coefficient).
+ */
+#define HM_ERR_CONFIG 8
+
+/*
+ A checkpoint that does not belong to this controller (sizes or controller CRC differ).
+ */
+#define HM_ERR_MISMATCH 9
+
+/*
+ A sensor sample was NaN or infinite (the sample was skipped).
+ */
+#define HM_FAULT_NONFINITE_INPUT (1 << 0)
+
+/*
+ A sensor sample exceeded its range `a0_max` / `a1_max` (the sample was skipped).
+ */
+#define HM_FAULT_OUT_OF_RANGE (1 << 1)
+
+/*
+ A sensor channel repeated one value `stuck_after` times (off unless configured).
+ */
+#define HM_FAULT_STUCK_INPUT (1 << 2)
+
+/*
+ An output was clamped to its actuator limit; no adaptation on that sample.
+ */
+#define HM_FAULT_SATURATED (1 << 3)
+
+/*
+ The weights diverged (non-finite, norm or cost bound).
+ */
+#define HM_FAULT_DIVERGED (1 << 4)
+
+/*
+ The weights were restored from the last good snapshot.
+ */
+#define HM_FAULT_ROLLED_BACK (1 << 5)
+
+/*
+ A computed output was not finite; filter states were reset.
+ */
+#define HM_FAULT_NONFINITE_OUTPUT (1 << 6)
+
+/*
+ The output is the bad-data policy's (held or ramping to zero).
+ */
+#define HM_FAULT_HOLDING (1 << 7)
+
+/*
+ Adaptation is suspended until enough good samples have passed.
+ */
+#define HM_FAULT_RECOVERING (1 << 8)
+
+/*
+ Bad-data policy: hold the last good output.
+ */
+#define HM_BAD_DATA_HOLD 0
+
+/*
+ Bad-data policy: ramp the last good output to zero over `ramp_samples`.
+ */
+#define HM_BAD_DATA_RAMP_TO_ZERO 1
+
+/*
+ Opaque self-tuning controller: configuration, state and guard rails.
+ */
+typedef struct HmController HmController;
 
 /*
  Opaque state-space filter: coefficients plus one state vector.
  */
 typedef struct HmStateSpace HmStateSpace;
 
+/*
+ Guard-rail parameters (docs/guard-rails.md); `hm_guard_defaults` fills the defaults.
+ */
+typedef struct HmGuardParams {
+  /*
+   Good sample: every `|a0_i| <= a0_max` (> 0, `INFINITY`: finiteness only).
+   */
+  double a0_max;
+  /*
+   Good sample: every `|a1_i| <= a1_max`.
+   */
+  double a1_max;
+  /*
+   `n_act` actuator limits `|u_i| <= u_max[i]` (each > 0), or NULL for none.
+   */
+  const double *u_max;
+  /*
+   `HM_BAD_DATA_HOLD` or `HM_BAD_DATA_RAMP_TO_ZERO`.
+   */
+  int32_t on_bad_data;
+  /*
+   Ramp length in samples (>= 1) for `HM_BAD_DATA_RAMP_TO_ZERO`.
+   */
+  uint32_t ramp_samples;
+  /*
+   Divergence when `||w||_2 > w_norm_max` (`INFINITY`: off).
+   */
+  double w_norm_max;
+  /*
+   Divergence when the averaged normalized cost exceeds this times its reference (> 1).
+   */
+  double cost_ratio;
+  /*
+   Samples of the cost average (>= 1).
+   */
+  uint32_t cost_window;
+  /*
+   The cost test needs the weights moved by this fraction of the last good ones (>= 0).
+   */
+  double cost_min_drift;
+  /*
+   Samples of high cost with unmoved weights after which the reference is renewed.
+   */
+  uint32_t cost_settle;
+  /*
+   The cost reference may double once per this many samples (>= 1).
+   */
+  uint32_t cost_drift;
+  /*
+   Samples between weight snapshots (>= 1).
+   */
+  uint32_t snapshot_every;
+  /*
+   Good samples before adaptation resumes after a fault.
+   */
+  uint32_t recover_after;
+  /*
+   Repeats of one value that make a channel stuck (0: off).
+   */
+  uint32_t stuck_after;
+} HmGuardParams;
+
+/*
+ Every array of a controller, as `hardmount.selftuning.design.SelfTuningDesign.
+ kernel_arguments()` gives them: sections are rows `[b0, b1, b2, 1, a1, a2]` (scipy sos),
+ matrices row-major.
+ */
+typedef struct HmControllerParams {
+  /*
+   Floor sensors a0.
+   */
+  size_t n_ref;
+  /*
+   Platform sensors a1.
+   */
+  size_t n_sens;
+  /*
+   Actuators u.
+   */
+  size_t n_act;
+  /*
+   Weak integrator H(q): `h_sections x 6`.
+   */
+  const double *h_sos;
+  /*
+   Sections of `h_sos`.
+   */
+  size_t h_sections;
+  /*
+   Scaling (46).
+   */
+  double beta;
+  /*
+   Noise shaping N(q): `n_sections x 6`.
+   */
+  const double *n_sos;
+  /*
+   Sections of `n_sos`.
+   */
+  size_t n_sections;
+  /*
+   psi, s psi, s^2 psi of the error filter, `deriv_sections[k] x 6` each.
+   */
+  const double *deriv_sos[3];
+  /*
+   Sections of each `deriv_sos[k]`.
+   */
+  size_t deriv_sections[3];
+  /*
+   States of the mixing system.
+   */
+  size_t mix_states;
+  /*
+   `mix_states x mix_states`, block diagonal in 1x1 and 2x2 blocks.
+   */
+  const double *mix_a;
+  /*
+   `mix_states x 3 n_sens`.
+   */
+  const double *mix_b;
+  /*
+   `n_act x mix_states`.
+   */
+  const double *mix_c;
+  /*
+   `n_act x 3 n_sens`.
+   */
+  const double *mix_d;
+  /*
+   Skyhook cascade `fb_sections x 6`, or NULL with `fb_sections` 0.
+   */
+  const double *fb_sos;
+  /*
+   Sections of `fb_sos`.
+   */
+  size_t fb_sections;
+  /*
+   `n_act x n_sens` feedback gain, or NULL (identity when `fb_sos` is given).
+   */
+  const double *fb_gain;
+  /*
+   Normalized step (45), in (0, 2).
+   */
+  double mu_bar;
+  /*
+   Regularization (45), > 0.
+   */
+  double eps;
+  /*
+   `n_act * 2 n_ref` initial weights, or NULL for zeros.
+   */
+  const double *w0;
+  /*
+   Sample rate in Hz the filters were designed for (informational; 0 if unknown).
+   */
+  double fs;
+  /*
+   Guard rails, or NULL for the defaults.
+   */
+  const struct HmGuardParams *guard;
+} HmControllerParams;
+
+/*
+ Status of a controller, filled by `hm_controller_status`.
+ */
+typedef struct HmStatus {
+  /*
+   Fault bits of the last sample (`HM_FAULT_*`).
+   */
+  uint32_t faults;
+  /*
+   Fault bits raised since the last `hm_controller_clear_faults`.
+   */
+  uint32_t faults_latched;
+  /*
+   1 unless frozen by `hm_controller_freeze`.
+   */
+  int32_t adapting;
+  /*
+   1 while the guard suspends adaptation after a fault.
+   */
+  int32_t recovering;
+  /*
+   Samples stepped since creation or reset.
+   */
+  uint64_t samples;
+  /*
+   Samples with bad sensor data (skipped).
+   */
+  uint64_t bad_samples;
+  /*
+   Samples with a clamped output.
+   */
+  uint64_t saturated_samples;
+  /*
+   Rollbacks to the last good weights.
+   */
+  uint64_t rollbacks;
+} HmStatus;
+
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus
+
+/*
+ Copy the message of the last failed call on this thread into `buf` (NUL-terminated,
+ truncated to `len - 1` bytes) and return the length of the whole message plus one (the
+ size `buf` needs). With `buf` NULL or `len` 0 only the size is returned; an empty
+ message means no call has failed on this thread.
+
+ # Safety
+ `buf` must be NULL or point to `len` writable bytes.
+ */
+size_t hm_last_error(char *buf, size_t len);
+
+/*
+ A static English description of a status code (never NULL, never to be freed).
+ */
+const char *hm_status_message(int32_t status);
 
 /*
  Create a filter `x[k+1] = A x[k] + B u[k]`, `y[k] = C x[k] + D u[k]` with zero state.
@@ -92,6 +395,210 @@ void hm_ss_destroy(struct HmStateSpace *h);
  Library version, e.g. "0.1.0"; a static string the caller must not free.
  */
 const char *hm_version(void);
+
+/*
+ Load a controller from an exported controller file (`hardmount export`). The checksum,
+ version and every array are checked; returns NULL on error with `*status_out` set
+ (`HM_ERR_IO`, `HM_ERR_FORMAT`, `HM_ERR_VERSION`, `HM_ERR_CONFIG`) and the reason in
+ `hm_last_error`.
+
+ # Safety
+ `path` must be NULL or a NUL-terminated string; `status_out` must be NULL or point to a
+ writable `int32_t`.
+ */
+struct HmController *hm_controller_create_from_file(const char *path, int32_t *status_out);
+
+/*
+ Load a controller from the `len` bytes of a controller file at `data` (copied).
+
+ # Safety
+ `data` must point to `len` readable bytes (or be NULL with `len` 0); `status_out` must
+ be NULL or point to a writable `int32_t`.
+ */
+struct HmController *hm_controller_create_from_bytes(const uint8_t *data,
+                                                     size_t len,
+                                                     int32_t *status_out);
+
+/*
+ Fill `out` with the default guard parameters (no actuator limits).
+
+ # Safety
+ `out` must be NULL or point to a writable `HmGuardParams`.
+ */
+int32_t hm_guard_defaults(struct HmGuardParams *out);
+
+/*
+ Build a controller from its arrays (copied), validated as the Python constructor does.
+ Returns NULL on error with `*status_out` set (`HM_ERR_NULL`, `HM_ERR_DIMENSION`,
+ `HM_ERR_CONFIG`) and the reason in `hm_last_error`.
+
+ # Safety
+ `params` must be NULL or point to a valid `HmControllerParams` whose pointers hold the
+ counts documented on its fields; `status_out` must be NULL or point to a writable
+ `int32_t`.
+ */
+struct HmController *hm_controller_create(const struct HmControllerParams *params,
+                                          int32_t *status_out);
+
+/*
+ One sample: measured `a0` (`n_ref` doubles) and `a1` (`n_sens` doubles) in, `u`
+ (`n_act` doubles) out. Returns `HM_OK` for every sample, also a bad one: NaN, infinite
+ or out-of-range inputs are handled by the guard rails (see `hm_controller_faults`) and
+ `u` is always finite. `HM_ERR_NULL` for a NULL pointer (nothing is changed);
+ `HM_ERR_PANIC` (with `u` zeroed) for an internal error.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread; `a0`, `a1`, `u` must be NULL
+ or hold `n_ref`, `n_sens`, `n_act` doubles, and `u` must not overlap them.
+ */
+int32_t hm_controller_step(struct HmController *h, const double *a0, const double *a1, double *u);
+
+/*
+ Stop adapting: the weights stay bit-identical while every filter keeps running.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread.
+ */
+int32_t hm_controller_freeze(struct HmController *h);
+
+/*
+ Adapt again from the current weights.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread.
+ */
+int32_t hm_controller_resume(struct HmController *h);
+
+/*
+ Zero every filter state and the guard's flags and counters; the weights and the
+ adapt flag are kept.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread.
+ */
+int32_t hm_controller_reset(struct HmController *h);
+
+/*
+ Copy the weights (`W` row by row, `n_act * 2 n_ref` values) into `out`; `len` must be
+ `hm_controller_n_weights(h)` (`HM_ERR_DIMENSION` otherwise).
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread; `out` must hold `len`
+ doubles.
+ */
+int32_t hm_controller_get_weights(struct HmController *h, double *out, size_t len);
+
+/*
+ Replace the weights between samples (bumpless; they become the last good weights).
+ `HM_ERR_DIMENSION` when `len` is not `n_weights`, `HM_ERR_NONFINITE` for a NaN or
+ infinity (nothing changed).
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread; `w` must hold `len` doubles.
+ */
+int32_t hm_controller_set_weights(struct HmController *h, const double *w, size_t len);
+
+/*
+ Fault bits of the last sample (`HM_FAULT_*`); 0 for NULL.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread.
+ */
+uint32_t hm_controller_faults(const struct HmController *h);
+
+/*
+ Fault bits raised since the last `hm_controller_clear_faults`; 0 for NULL.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread.
+ */
+uint32_t hm_controller_faults_latched(const struct HmController *h);
+
+/*
+ Clear the latched fault bits.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread.
+ */
+int32_t hm_controller_clear_faults(struct HmController *h);
+
+/*
+ Fill `out` with the controller's status.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread; `out` must be NULL or point
+ to a writable `HmStatus`.
+ */
+int32_t hm_controller_status(const struct HmController *h, struct HmStatus *out);
+
+/*
+ Number of floor sensors (`a0`); 0 for NULL.
+
+ # Safety
+ `h` must be NULL or a live handle.
+ */
+size_t hm_controller_n_ref(const struct HmController *h);
+
+/*
+ Number of platform sensors (`a1`); 0 for NULL.
+
+ # Safety
+ `h` must be NULL or a live handle.
+ */
+size_t hm_controller_n_sens(const struct HmController *h);
+
+/*
+ Number of actuators (`u`); 0 for NULL.
+
+ # Safety
+ `h` must be NULL or a live handle.
+ */
+size_t hm_controller_n_act(const struct HmController *h);
+
+/*
+ Number of weights, `n_act * 2 n_ref`; 0 for NULL.
+
+ # Safety
+ `h` must be NULL or a live handle.
+ */
+size_t hm_controller_n_weights(const struct HmController *h);
+
+/*
+ Sample rate in Hz recorded in the controller file (0 if unknown or NULL).
+
+ # Safety
+ `h` must be NULL or a live handle.
+ */
+double hm_controller_fs(const struct HmController *h);
+
+/*
+ Free a handle. NULL is ignored.
+
+ # Safety
+ `h` must be NULL or a live handle from `hm_controller_create*`; it is invalid afterwards.
+ */
+void hm_controller_destroy(struct HmController *h);
+
+/*
+ Save the current weights as a checkpoint file (docs/export-format.md, kind 2),
+ atomically: a crash at any moment leaves the previous checkpoint loadable.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread; `path` must be NULL or a
+ NUL-terminated string.
+ */
+int32_t hm_checkpoint_save(struct HmController *h, const char *path);
+
+/*
+ Load weights from a checkpoint file: checksum and version checked, sizes must match
+ (`HM_ERR_MISMATCH`), and so must the controller file's CRC when both are known. The
+ weights become the last good weights. Nothing changes on error.
+
+ # Safety
+ `h` must be NULL or a live handle used by no other thread; `path` must be NULL or a
+ NUL-terminated string.
+ */
+int32_t hm_checkpoint_load(struct HmController *h, const char *path);
 
 #ifdef __cplusplus
 }  // extern "C"

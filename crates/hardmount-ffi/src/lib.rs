@@ -1,12 +1,17 @@
-//! C ABI for hardmount-core: a discrete state-space filter behind an opaque handle.
+//! C ABI for hardmount-core: the self-tuning controller (`hm_controller_*`, loaded from an
+//! exported controller file or built from arrays, with its guard rails and weight
+//! checkpoints, `controller.rs`) and a discrete state-space filter (`hm_ss_*`), each behind
+//! an opaque handle.
 //!
 //! Conventions: matrices are row-major `double` arrays with python-control's shapes
 //! (A n x n, B n x p, C q x n, D q x p). A pointer may be NULL only where its array has zero
 //! elements. Every function that can fail returns a status code (`HM_OK` on success) and
-//! leaves its outputs untouched on failure. A handle may be used by one thread at a time.
+//! leaves its outputs untouched on failure; `hm_last_error` gives the message of the last
+//! failure on the calling thread. A handle may be used by one thread at a time.
 //! No Rust panic crosses the boundary; it is reported as `HM_ERR_PANIC`.
 
 use std::{
+    cell::RefCell,
     ffi::c_char,
     panic::{catch_unwind, AssertUnwindSafe},
     ptr, slice,
@@ -22,8 +27,23 @@ pub const HM_ERR_NULL: i32 = 1;
 pub const HM_ERR_DIMENSION: i32 = 2;
 /// A coefficient or input sample is NaN or infinite.
 pub const HM_ERR_NONFINITE: i32 = 3;
-/// Internal error (a Rust panic was caught); please report it.
+/// Internal error (a Rust panic was caught); please report it. A controller handle that
+/// panicked refuses further steps (its outputs are set to zero).
 pub const HM_ERR_PANIC: i32 = 4;
+/// A file could not be read or written (see `hm_last_error`).
+pub const HM_ERR_IO: i32 = 5;
+/// Not a hardmount file, corrupt (checksum mismatch), truncated or malformed.
+pub const HM_ERR_FORMAT: i32 = 6;
+/// A hardmount file of a format version this library does not read.
+pub const HM_ERR_VERSION: i32 = 7;
+/// Well-formed arrays that do not make a valid controller (unstable filter, size
+/// mismatch, guard parameter out of range, non-finite coefficient).
+pub const HM_ERR_CONFIG: i32 = 8;
+/// A checkpoint that does not belong to this controller (sizes or controller CRC differ).
+pub const HM_ERR_MISMATCH: i32 = 9;
+
+mod controller;
+pub use controller::*;
 
 /// Opaque state-space filter: coefficients plus one state vector.
 pub struct HmStateSpace {
@@ -44,9 +64,66 @@ fn code(e: FilterError) -> i32 {
     }
 }
 
+thread_local! {
+    static LAST_ERROR: RefCell<String> = const { RefCell::new(String::new()) };
+}
+
+/// Remember `msg` as this thread's last error and return `code`.
+fn fail(code: i32, msg: impl std::fmt::Display) -> i32 {
+    LAST_ERROR.with(|e| *e.borrow_mut() = msg.to_string());
+    code
+}
+
 /// Run `f`, turning a panic into `HM_ERR_PANIC`.
 fn guard<T>(f: impl FnOnce() -> Result<T, i32>) -> Result<T, i32> {
-    catch_unwind(AssertUnwindSafe(f)).unwrap_or(Err(HM_ERR_PANIC))
+    catch_unwind(AssertUnwindSafe(f)).unwrap_or_else(|_| {
+        Err(fail(
+            HM_ERR_PANIC,
+            "internal error: a Rust panic was caught",
+        ))
+    })
+}
+
+/// Copy the message of the last failed call on this thread into `buf` (NUL-terminated,
+/// truncated to `len - 1` bytes) and return the length of the whole message plus one (the
+/// size `buf` needs). With `buf` NULL or `len` 0 only the size is returned; an empty
+/// message means no call has failed on this thread.
+///
+/// # Safety
+/// `buf` must be NULL or point to `len` writable bytes.
+#[no_mangle]
+pub unsafe extern "C" fn hm_last_error(buf: *mut c_char, len: usize) -> usize {
+    LAST_ERROR.with(|e| {
+        let e = e.borrow();
+        let bytes = e.as_bytes();
+        if !buf.is_null() && len > 0 {
+            let n = bytes.len().min(len - 1);
+            // SAFETY: the caller guarantees `len` writable bytes at `buf`; n + 1 <= len.
+            let out = unsafe { slice::from_raw_parts_mut(buf.cast::<u8>(), n + 1) };
+            out[..n].copy_from_slice(&bytes[..n]);
+            out[n] = 0;
+        }
+        bytes.len() + 1
+    })
+}
+
+/// A static English description of a status code (never NULL, never to be freed).
+#[no_mangle]
+pub extern "C" fn hm_status_message(status: i32) -> *const c_char {
+    let s: &'static str = match status {
+        HM_OK => "ok\0",
+        HM_ERR_NULL => "a required pointer was NULL\0",
+        HM_ERR_DIMENSION => "wrong dimensions or length\0",
+        HM_ERR_NONFINITE => "a value is NaN or infinite\0",
+        HM_ERR_PANIC => "internal error (Rust panic caught)\0",
+        HM_ERR_IO => "file could not be read or written\0",
+        HM_ERR_FORMAT => "not a hardmount file, corrupt or truncated\0",
+        HM_ERR_VERSION => "unsupported file format version\0",
+        HM_ERR_CONFIG => "not a valid controller\0",
+        HM_ERR_MISMATCH => "checkpoint does not fit this controller\0",
+        _ => "unknown status\0",
+    };
+    s.as_ptr().cast()
 }
 
 fn status(r: Result<(), i32>) -> i32 {

@@ -7,7 +7,7 @@
 
 use std::{borrow::Cow, fmt};
 
-use hardmount_core::{Cascade, ConfigError, FilterError, Layout, StateSpace};
+use hardmount_core::{Cascade, ConfigError, FilterError, FormatError, Layout, StateSpace};
 use numpy::{
     AllowTypeChange, PyArray1, PyArray2, PyArray3, PyArrayLikeDyn, PyArrayMethods,
     PyUntypedArrayMethods,
@@ -17,13 +17,22 @@ use pyo3::{exceptions::PyValueError, prelude::*};
 /// Anything numpy can turn into a float64 array.
 type ArrayLike<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
 
+mod file;
+mod guard;
 mod selftuning;
 
 /// Every error this module raises.
 enum Error {
     Filter(FilterError),
     Config(ConfigError),
+    Format(FormatError),
     Shape(String),
+}
+
+impl From<FormatError> for Error {
+    fn from(e: FormatError) -> Self {
+        Self::Format(e)
+    }
 }
 
 impl From<FilterError> for Error {
@@ -44,6 +53,7 @@ impl From<Error> for PyErr {
         match e {
             Error::Filter(e) => PyValueError::new_err(e.to_string()),
             Error::Config(e) => PyValueError::new_err(e.to_string()),
+            Error::Format(e) => PyValueError::new_err(e.to_string()),
             Error::Shape(msg) => PyValueError::new_err(msg),
         }
     }
@@ -241,5 +251,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(ss_filter, m)?)?;
     m.add_function(wrap_pyfunction!(sos_filter, m)?)?;
-    selftuning::register(m)
+    selftuning::register(m)?;
+    guard::register(m)?;
+    file::register(m)
 }

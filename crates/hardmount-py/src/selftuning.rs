@@ -4,13 +4,14 @@
 use std::{borrow::Cow, hint::black_box, time::Instant};
 
 use hardmount_core::{
-    selftuning::n_snapshots, ClosedLoopConfig, ClosedLoopState, SelfTuningConfig, SelfTuningSpec,
+    selftuning::{file::ControllerFile, n_snapshots},
+    ClosedLoopConfig, ClosedLoopState, Injection, Record, SelfTuningConfig, SelfTuningSpec,
     SelfTuningState, SsMatrices,
 };
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::{prelude::*, types::PyDict};
 
-use crate::{view, ArrayLike, Dim, Error};
+use crate::{guard, view, ArrayLike, Dim, Error};
 
 /// `sos` as rows `[b0, b1, b2, a0, a1, a2]`, checked to be `(n_sections, 6)`.
 fn sos_rows(name: &str, sos: &ArrayLike<'_>) -> Result<Vec<[f64; 6]>, Error> {
@@ -38,7 +39,8 @@ fn finite(name: &str, x: &[f64], n_samples: usize) -> Result<(), Error> {
     }
 }
 
-/// An optional `(channels, n_samples)` signal, checked for shape and finiteness.
+/// An optional `(channels, n_samples)` signal, checked for shape (not for finiteness: a
+/// NaN in a measured signal is a fault the guard handles).
 fn optional_signal<'a>(
     name: &str,
     x: &'a Option<ArrayLike<'_>>,
@@ -48,9 +50,12 @@ fn optional_signal<'a>(
 ) -> Result<Option<Cow<'a, [f64]>>, Error> {
     let Some(x) = x else { return Ok(None) };
     let want = [Dim::Is(channels), Dim::Is(n_samples)];
-    let v = view(name, x, &[label, "n_samples"], &want)?;
-    finite(name, &v, n_samples)?;
-    Ok(Some(v))
+    Ok(Some(view(name, x, &[label, "n_samples"], &want)?))
+}
+
+/// The guard's view of a controller state, shared by both classes.
+fn fault_counts<'py>(py: Python<'py>, s: &SelfTuningState) -> PyResult<Bound<'py, PyDict>> {
+    guard::counts_dict(py, s.guard().counts())
 }
 
 /// Self-tuning feedforward controller (generalized FIR filter + filtered-error LMS, Sec. 5
@@ -62,12 +67,32 @@ fn optional_signal<'a>(
 /// ``mix_a`` block diagonal in 1x1 and 2x2 blocks. ``fb_sos``/``fb_gain`` give
 /// u_FB = fb_gain @ sosfilt(fb_sos, a1); either may be None (identity gain, resp. no
 /// cascade), both None means no feedback. ``w0`` (n_act * 2 n_ref,) are the initial weights
-/// (zero if omitted), W stored row by row.
+/// (zero if omitted), W stored row by row. ``guard`` (dict, optional) sets guard-rail
+/// parameters (docs/guard-rails.md); the rest keep the defaults of ``guard_defaults()``.
+/// Non-finite or out-of-range measurements are handled by the guard, not refused.
 #[pyclass(module = "hardmount._core")]
 pub struct SelfTuningController {
     config: SelfTuningConfig,
     state: SelfTuningState,
     w0: Vec<f64>,
+    /// CRC-32 of the controller file it was loaded from (0: built from arrays).
+    crc: u32,
+    /// Sample rate recorded in the file, if loaded from one.
+    fs: Option<f64>,
+}
+
+impl SelfTuningController {
+    /// From a parsed controller file: its weights become `w0`.
+    pub(crate) fn from_file(f: ControllerFile) -> Self {
+        let state = f.new_state();
+        Self {
+            config: f.config,
+            state,
+            w0: f.weights,
+            crc: f.crc,
+            fs: Some(f.fs),
+        }
+    }
 }
 
 #[pymethods]
@@ -75,7 +100,7 @@ impl SelfTuningController {
     #[new]
     #[pyo3(signature = (
         *, n_ref, n_sens, n_act, h_sos, beta, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
-        fb_sos = None, fb_gain = None, mu_bar, eps, w0 = None
+        fb_sos = None, fb_gain = None, mu_bar, eps, w0 = None, guard = None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -95,6 +120,7 @@ impl SelfTuningController {
         mu_bar: f64,
         eps: f64,
         w0: Option<ArrayLike<'_>>,
+        guard: Option<Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
         use Dim::Is;
         let h = sos_rows("h_sos", &h_sos)?;
@@ -152,7 +178,10 @@ impl SelfTuningController {
             mu_bar,
             eps,
         };
-        let config = SelfTuningConfig::new(&spec).map_err(Error::from)?;
+        let g = guard::from_dict(guard.as_ref(), n_act)?;
+        let config = SelfTuningConfig::new(&spec)
+            .and_then(|c| c.with_guard(g))
+            .map_err(Error::from)?;
         let mut state = config.new_state();
         let nw = config.n_weights();
         let w0 = match &w0 {
@@ -167,11 +196,18 @@ impl SelfTuningController {
                 e => e,
             })
         })?;
-        Ok(Self { config, state, w0 })
+        Ok(Self {
+            config,
+            state,
+            w0,
+            crc: 0,
+            fs: None,
+        })
     }
 
     /// One sample: a0 (n_ref,), a1 (n_sens,) measured; returns (u (n_act,), J = e^T e).
-    /// W is updated after u_FF is formed (eqs. 27, 34); a frozen controller keeps W.
+    /// W is updated after u_FF is formed (eqs. 27, 34); a frozen controller keeps W. A
+    /// non-finite or out-of-range sample is a fault: u follows the guard's bad-data policy.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -181,8 +217,6 @@ impl SelfTuningController {
         let c = &self.config;
         let a0 = view("a0", &a0, &["n_ref"], &[Dim::Is(c.n_ref())])?;
         let a1 = view("a1", &a1, &["n_sens"], &[Dim::Is(c.n_sens())])?;
-        finite("a0", &a0, 1)?;
-        finite("a1", &a1, 1)?;
         let mut u = vec![0.0; c.n_act()];
         let j = c.step(&mut self.state, &a0, &a1, &mut u);
         Ok((PyArray1::from_vec(py, u), j))
@@ -215,8 +249,6 @@ impl SelfTuningController {
             &["n_sens", "n_samples"],
             &[Dim::Is(c.n_sens()), Dim::Is(n)],
         )?;
-        finite("a0", &a0_, n)?;
-        finite("a1", &a1_, n)?;
         let (nw, na) = (c.n_weights(), c.n_act());
         let snaps = n_snapshots(n, decimate);
         let state = &mut self.state;
@@ -301,6 +333,59 @@ impl SelfTuningController {
     fn n_weights(&self) -> usize {
         self.config.n_weights()
     }
+
+    /// The guard-rail parameters (dict; u_max per actuator, inf where none).
+    #[getter]
+    fn guard<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        guard::to_dict(py, self.config.guard(), self.config.u_max())
+    }
+
+    /// Fault bits of the last sample (see FAULT_FLAGS).
+    #[getter]
+    fn faults(&self) -> u32 {
+        self.state.faults()
+    }
+
+    /// Fault bits raised since the last clear_faults().
+    #[getter]
+    fn faults_latched(&self) -> u32 {
+        self.state.faults_latched()
+    }
+
+    /// Clear the latched fault bits.
+    fn clear_faults(&mut self) {
+        self.state.clear_faults();
+    }
+
+    /// Samples on which each flag was raised since construction or reset, {name: count}.
+    #[getter]
+    fn fault_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        fault_counts(py, &self.state)
+    }
+
+    /// The weights a rollback would restore (n_w,).
+    #[getter]
+    fn last_good_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.state.guard().last_good_weights())
+    }
+
+    /// Samples stepped since construction or reset.
+    #[getter]
+    fn samples(&self) -> u64 {
+        self.state.guard().samples()
+    }
+
+    /// CRC-32 of the controller file this was loaded from (0 when built from arrays).
+    #[getter]
+    fn file_crc(&self) -> u32 {
+        self.crc
+    }
+
+    /// Sample rate recorded in the controller file, None when built from arrays.
+    #[getter]
+    fn fs(&self) -> Option<f64> {
+        self.fs
+    }
 }
 
 /// Closed-loop simulation of a controller with a plant [a0 (n_floor); u (n_act)] -> a1
@@ -375,17 +460,30 @@ impl ClosedLoop {
     /// Simulate a0 (n_floor, N) with optional sensor noises n0 (n_ref, N) on the measured
     /// a0 and n1 (n_sens, N) on the measured a1.
     ///
-    /// Returns dict(J=(N,), w_hist=(N // decimate, n_w), w_final=(n_w,)); w_hist row s is w
-    /// after the update of sample k = (s + 1) * decimate - 1 of this call (none when
-    /// decimate = 0). Chunked calls continue from the state.
-    #[pyo3(signature = (a0, *, n0 = None, n1 = None, decimate = 64))]
+    /// Fault injection (docs/guard-rails.md): a NaN or inf in n0/n1 makes that measurement
+    /// non-finite; a0_override (n_ref, N) and a1_override (n_sens, N) replace the measured
+    /// value wherever they are finite (NaN: use the true value plus noise), e.g. a stuck
+    /// sensor. a0, the true floor motion, must be finite.
+    ///
+    /// Returns dict(J=(N,), w_hist=(N // decimate, n_w), w_final=(n_w,),
+    /// u_max_abs=(n_act,), nonfinite_u=int, fault_counts={flag: samples in this call},
+    /// faults=int, faults_latched=int), plus u=(n_act, N), a1m=(n_sens, N) and
+    /// fault_mask=(N,) uint32 when record=True. w_hist row s is w after the update of sample
+    /// k = (s + 1) * decimate - 1 of this call (none when decimate = 0). Chunked calls
+    /// continue from the state.
+    #[pyo3(signature = (a0, *, n0 = None, n1 = None, a0_override = None, a1_override = None,
+                        decimate = 64, record = false))]
+    #[allow(clippy::too_many_arguments)]
     fn run<'py>(
         &mut self,
         py: Python<'py>,
         a0: ArrayLike<'py>,
         n0: Option<ArrayLike<'py>>,
         n1: Option<ArrayLike<'py>>,
+        a0_override: Option<ArrayLike<'py>>,
+        a1_override: Option<ArrayLike<'py>>,
         decimate: usize,
+        record: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let c = &self.config;
         let ctrl = c.controller();
@@ -397,34 +495,150 @@ impl ClosedLoop {
         )?;
         let n = a0.shape()[1];
         finite("a0", &a0_, n)?;
-        let n0_ = optional_signal("n0", &n0, "n_ref", ctrl.n_ref(), n)?;
-        let n1_ = optional_signal("n1", &n1, "n_sens", ctrl.n_sens(), n)?;
+        let (nr, ns, na) = (ctrl.n_ref(), ctrl.n_sens(), ctrl.n_act());
+        let n0_ = optional_signal("n0", &n0, "n_ref", nr, n)?;
+        let n1_ = optional_signal("n1", &n1, "n_sens", ns, n)?;
+        let o0_ = optional_signal("a0_override", &a0_override, "n_ref", nr, n)?;
+        let o1_ = optional_signal("a1_override", &a1_override, "n_sens", ns, n)?;
         let nw = ctrl.n_weights();
         let snaps = n_snapshots(n, decimate);
+        let counts_before = *self.state.controller().guard().counts();
         let state = &mut self.state;
-        let (j, w) = py
+        let rec_n = if record { n } else { 0 };
+        let (j, w, peak, u, a1m, masks, stats) = py
             .detach(|| {
                 let (mut j, mut w) = (vec![0.0; n], vec![0.0; snaps * nw]);
-                c.run(
-                    state,
-                    &a0_,
-                    n0_.as_deref(),
-                    n1_.as_deref(),
-                    &mut j,
-                    &mut w,
-                    decimate,
-                )
-                .map(|()| (j, w))
+                let mut peak = vec![0.0; na];
+                let (mut u, mut a1m, mut masks) = (
+                    vec![0.0; na * rec_n],
+                    vec![0.0; ns * rec_n],
+                    vec![0u32; rec_n],
+                );
+                let inj = Injection {
+                    n0: n0_.as_deref(),
+                    n1: n1_.as_deref(),
+                    a0_override: o0_.as_deref(),
+                    a1_override: o1_.as_deref(),
+                };
+                let mut rec = Record {
+                    u: record.then_some(&mut u[..]),
+                    a1m: record.then_some(&mut a1m[..]),
+                    faults: record.then_some(&mut masks[..]),
+                    u_max_abs: Some(&mut peak),
+                };
+                let stats = c.run_with(state, &a0_, &inj, &mut j, &mut w, decimate, &mut rec)?;
+                Ok::<_, hardmount_core::ConfigError>((j, w, peak, u, a1m, masks, stats))
             })
             .map_err(Error::from)?;
+        let cs = self.state.controller();
+        let delta: Vec<u64> = cs
+            .guard()
+            .counts()
+            .iter()
+            .zip(&counts_before)
+            .map(|(a, b)| a - b)
+            .collect();
         let out = PyDict::new(py);
         out.set_item("J", PyArray1::from_vec(py, j))?;
         out.set_item("w_hist", PyArray1::from_vec(py, w).reshape([snaps, nw])?)?;
-        out.set_item(
-            "w_final",
-            PyArray1::from_slice(py, self.state.controller().weights()),
-        )?;
+        out.set_item("w_final", PyArray1::from_slice(py, cs.weights()))?;
+        out.set_item("u_max_abs", PyArray1::from_vec(py, peak))?;
+        out.set_item("nonfinite_u", stats.nonfinite_u)?;
+        out.set_item("fault_counts", guard::counts_dict(py, &delta)?)?;
+        out.set_item("faults", cs.faults())?;
+        out.set_item("faults_latched", cs.faults_latched())?;
+        if record {
+            out.set_item("u", PyArray1::from_vec(py, u).reshape([na, n])?)?;
+            out.set_item("a1m", PyArray1::from_vec(py, a1m).reshape([ns, n])?)?;
+            out.set_item("fault_mask", PyArray1::from_vec(py, masks))?;
+        }
         Ok(out)
+    }
+
+    /// Swap the plant for another with as many states (a step change of the plant's
+    /// parameters); the controller, its guard and every state carry on (the plant state is
+    /// read in the new plant's coordinates). Shapes as in the constructor.
+    #[pyo3(signature = (*, plant_a, plant_b, plant_c, plant_d))]
+    fn set_plant(
+        &mut self,
+        plant_a: ArrayLike<'_>,
+        plant_b: ArrayLike<'_>,
+        plant_c: ArrayLike<'_>,
+        plant_d: ArrayLike<'_>,
+    ) -> PyResult<()> {
+        use Dim::Is;
+        let c = self.config.controller();
+        let np = self.config.plant().n_states();
+        let (nin, ns) = (self.config.n_floor() + c.n_act(), c.n_sens());
+        let a = view(
+            "plant_a",
+            &plant_a,
+            &["n_plant", "n_plant"],
+            &[Is(np), Is(np)],
+        )?;
+        let b = view(
+            "plant_b",
+            &plant_b,
+            &["n_plant", "n_floor + n_act"],
+            &[Is(np), Is(nin)],
+        )?;
+        let cc = view(
+            "plant_c",
+            &plant_c,
+            &["n_sens", "n_plant"],
+            &[Is(ns), Is(np)],
+        )?;
+        let d = view(
+            "plant_d",
+            &plant_d,
+            &["n_sens", "n_floor + n_act"],
+            &[Is(ns), Is(nin)],
+        )?;
+        let plant = SsMatrices {
+            n_states: np,
+            a: &a,
+            b: &b,
+            c: &cc,
+            d: &d,
+        };
+        self.config = self.config.with_plant(plant).map_err(Error::from)?;
+        Ok(())
+    }
+
+    /// Fault bits of the last sample (see FAULT_FLAGS).
+    #[getter]
+    fn faults(&self) -> u32 {
+        self.state.controller().faults()
+    }
+
+    /// Fault bits raised since the last clear_faults().
+    #[getter]
+    fn faults_latched(&self) -> u32 {
+        self.state.controller().faults_latched()
+    }
+
+    /// Clear the latched fault bits.
+    fn clear_faults(&mut self) {
+        self.state.controller_mut().clear_faults();
+    }
+
+    /// Samples on which each flag was raised since construction or reset, {name: count}.
+    #[getter]
+    fn fault_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        fault_counts(py, self.state.controller())
+    }
+
+    /// The weights a rollback would restore (n_w,).
+    #[getter]
+    fn last_good_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.state.controller().guard().last_good_weights())
+    }
+
+    /// The guard-rail parameters of the controller (dict).
+    #[getter]
+    fn guard<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let c = self.config.controller();
+        guard::to_dict(py, c.guard(), c.u_max())
     }
 
     /// The controller's weights w (n_w,); setting checks length and finiteness.

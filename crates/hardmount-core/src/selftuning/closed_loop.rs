@@ -3,7 +3,7 @@
 
 use alloc::{vec, vec::Vec};
 
-use super::{copy, gather, n_snapshots, SelfTuningConfig, SelfTuningState, SsMatrices};
+use super::{copy, gather, guard, n_snapshots, SelfTuningConfig, SelfTuningState, SsMatrices};
 use crate::{block_diagonal::add_mul, linalg, BlockDiagonal, ConfigError, StateSpaceState};
 
 /// Validated controller plus plant (P1 and P2 of eq. (7), discretized, inputs
@@ -17,6 +17,41 @@ pub struct ClosedLoopConfig {
     d_u: Vec<f64>,
     /// `(I + d_fb D_u fb_gain)^-1` column-major; `None` when the loop has no direct path.
     loop_inv: Option<Vec<f64>>,
+}
+
+/// Measured-signal faults for [`ClosedLoopConfig::run_with`], each channel-major
+/// (channels x N) and optional.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Injection<'a> {
+    /// Sensor noise added to the measured `a0` (`n_ref x N`); a NaN or infinity in it makes
+    /// that measurement non-finite.
+    pub n0: Option<&'a [f64]>,
+    /// Sensor noise added to the measured `a1` (`n_sens x N`), likewise.
+    pub n1: Option<&'a [f64]>,
+    /// Replaces the measured `a0` where finite (a stuck or wrong sensor); NaN: no override.
+    pub a0_override: Option<&'a [f64]>,
+    /// Replaces the measured `a1` where finite; NaN: no override.
+    pub a1_override: Option<&'a [f64]>,
+}
+
+/// Optional records of [`ClosedLoopConfig::run_with`]; `None` records nothing.
+#[derive(Debug, Default)]
+pub struct Record<'a> {
+    /// `u(k)` given to the plant (`n_act x N`).
+    pub u: Option<&'a mut [f64]>,
+    /// The measured `a1m(k)` the controller saw (`n_sens x N`).
+    pub a1m: Option<&'a mut [f64]>,
+    /// The fault bits of every sample (`N`).
+    pub faults: Option<&'a mut [u32]>,
+    /// Running maximum of `|u_i|` (`n_act`): each entry is raised, never lowered.
+    pub u_max_abs: Option<&'a mut [f64]>,
+}
+
+/// Statistics of one [`ClosedLoopConfig::run_with`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunStats {
+    /// Samples on which some `u_i` given to the plant was not finite (the guard keeps it 0).
+    pub nonfinite_u: u64,
 }
 
 /// Controller state, plant state and the per-sample scratch of one closed loop.
@@ -33,19 +68,30 @@ struct Scratch {
     a0: Vec<f64>,
     n0: Vec<f64>,
     n1: Vec<f64>,
-    /// `a0m = a0 + n0`.
+    /// Overrides of the measured `a0`, `a1` (non-finite: none; infinity when unset) (`n_ref`, `n_sens`).
+    o0: Vec<f64>,
+    o1: Vec<f64>,
+    /// Measured `a0m`: the override where finite, else `a0 + n0`.
     a0m: Vec<f64>,
-    /// Plant free output `y0`, then `y0 + D_u t` (`n_sens`).
+    /// Plant free output `y0 = C x + D_a0 a0` (`n_sens`).
     y0: Vec<f64>,
+    /// `y0 + D_u t` (`n_sens`).
+    y: Vec<f64>,
     /// Feedback bank free output `f0`, then `f0 + d_fb (.)` (`n_sens`).
     f0: Vec<f64>,
-    /// `u_FF - fb_gain (f0 + d_fb n1)` (`n_act`).
+    /// `u_FF - fb_gain (f0 + d_fb n1)`, after a general solve the control law
+    /// `u_FF - fb_gain (f0 + d_fb a1m)` (`n_act`).
     t: Vec<f64>,
     /// True and measured platform acceleration (`n_sens`).
     a1: Vec<f64>,
     a1m: Vec<f64>,
     /// Plant input `[a0(k); u(k)]`.
     plant_in: Vec<f64>,
+    /// The general loop solve: which `u` are fixed (clamped) and to what, the matrix and
+    /// right-hand side.
+    fixed: Vec<bool>,
+    uc: Vec<f64>,
+    mat: Vec<f64>,
 }
 
 impl ClosedLoopState {
@@ -69,6 +115,16 @@ impl ClosedLoopState {
         &self.s.a1
     }
 
+    /// Measured `a0m(k)` of the last sample, as the controller saw it.
+    pub fn a0m(&self) -> &[f64] {
+        &self.s.a0m
+    }
+
+    /// Measured `a1m(k)` of the last sample, as the controller saw it.
+    pub fn a1m(&self) -> &[f64] {
+        &self.s.a1m
+    }
+
     /// `u(k)` of the last sample, the actuator input given to the plant.
     pub fn u(&self) -> &[f64] {
         let nf = self.s.a0.len();
@@ -87,14 +143,20 @@ impl ClosedLoopState {
             &mut s.n1,
             &mut s.a0m,
             &mut s.y0,
+            &mut s.y,
             &mut s.f0,
             &mut s.t,
             &mut s.a1,
             &mut s.a1m,
             &mut s.plant_in,
+            &mut s.uc,
+            &mut s.mat,
         ] {
             v.fill(0.0);
         }
+        s.o0.fill(f64::INFINITY);
+        s.o1.fill(f64::INFINITY);
+        s.fixed.fill(false);
     }
 
     #[cfg(test)]
@@ -107,17 +169,26 @@ impl ClosedLoopState {
                 &s.n0,
                 &s.n1,
                 &s.a0m,
+                &s.o0,
+                &s.o1,
                 &s.y0,
+                &s.y,
                 &s.f0,
                 &s.t,
                 &s.a1,
                 &s.a1m,
                 &s.plant_in,
+                &s.uc,
+                &s.mat,
                 &self.plant.x,
                 &self.plant.scratch,
             ]
             .into_iter()
-            .map(|v| (v.as_ptr() as usize, v.capacity())),
+            .map(|v| (v.as_ptr() as usize, v.capacity()))
+            .chain(core::iter::once((
+                s.fixed.as_ptr() as usize,
+                s.fixed.capacity(),
+            ))),
         );
         b.sort_unstable();
         b
@@ -194,6 +265,20 @@ impl ClosedLoopConfig {
         self.n_floor
     }
 
+    /// The same loop around another plant with as many states (e.g. a step change of the
+    /// plant's parameters mid-run): a [`ClosedLoopState`] of `self` runs on the result as it
+    /// is, the plant state carried over in the new plant's coordinates.
+    pub fn with_plant(&self, plant: SsMatrices<'_>) -> Result<Self, ConfigError> {
+        if plant.n_states != self.plant.n_states() {
+            return Err(ConfigError::Size {
+                what: "plant_a",
+                expected: self.plant.n_states() * self.plant.n_states(),
+                got: plant.a.len(),
+            });
+        }
+        Self::new(self.controller.clone(), self.n_floor, plant)
+    }
+
     /// Zero states, `w = 0`, adapting.
     pub fn new_state(&self) -> ClosedLoopState {
         let c = &self.controller;
@@ -205,13 +290,19 @@ impl ClosedLoopConfig {
                 a0: vec![0.0; nf],
                 n0: vec![0.0; c.n_ref],
                 n1: vec![0.0; ns],
+                o0: vec![f64::INFINITY; c.n_ref],
+                o1: vec![f64::INFINITY; ns],
                 a0m: vec![0.0; c.n_ref],
                 y0: vec![0.0; ns],
+                y: vec![0.0; ns],
                 f0: vec![0.0; ns],
                 t: vec![0.0; na],
                 a1: vec![0.0; ns],
                 a1m: vec![0.0; ns],
                 plant_in: vec![0.0; nf + na],
+                fixed: vec![false; na],
+                uc: vec![0.0; na],
+                mat: vec![0.0; ns * ns],
             },
         }
     }
@@ -236,30 +327,126 @@ impl ClosedLoopConfig {
             Some(n1) => copy(&mut s.n1, n1),
             None => s.n1.fill(0.0),
         }
+        s.o0.fill(f64::INFINITY);
+        s.o1.fill(f64::INFINITY);
         self.sample(state)
     }
 
-    /// The sample order of docs/kernel.md, from the frames in `state.s`:
-    /// 1. controller steps 1-2 with `a0m = a0 + n0` give `u_FF`;
+    /// The sample order of docs/kernel.md, guarded (docs/guard-rails.md), from the frames in
+    /// `state.s`:
+    /// 1. `a0m` (override or `a0 + n0`) checked; controller steps 1-2 give `u_FF`;
     /// 2. plant free output `y0 = C x + D_a0 a0`, feedback bank free output `f0`;
-    /// 3. `a1 = (I + d_fb D_u G)^-1 (y0 + D_u (u_FF - G (f0 + d_fb n1)))`, `a1m = a1 + n1`,
-    ///    `u = u_FF - G (f0 + d_fb a1m)`;
-    /// 4. controller steps 3-5 with `a1m`, and the feedback bank advanced with `a1m`;
+    /// 3. the loop solved for `a1`, `a1m` (override or `a1 + n1`) and `u`; `a1m` checked;
+    ///    `u` clamped, the loop solved again with the clamped channels fixed;
+    /// 4. controller steps 3-6 with `a1m`, and the feedback bank advanced with `a1m`;
     /// 5. plant update with `[a0; u]`.
+    ///
+    /// A bad `a0m` or `a1m` makes `u` the bad-data policy's output and `a1 = y0 + D_u u`.
     #[inline]
     fn sample(&self, state: &mut ClosedLoopState) -> f64 {
         let c = &self.controller;
+        let g = &c.guard;
         let ClosedLoopState {
             controller: cs,
             plant: ps,
             s,
         } = state;
-        for ((m, a), n) in s.a0m.iter_mut().zip(&s.a0).zip(&s.n0) {
-            *m = a + n;
+        for (((m, a), n), o) in s.a0m.iter_mut().zip(&s.a0).zip(&s.n0).zip(&s.o0) {
+            *m = if o.is_finite() { *o } else { a + n };
         }
-        c.feedforward(cs, &s.a0m);
         self.plant.free_output(ps, &s.a0, &mut s.y0);
+        let bad = g.check_input(&mut cs.guard, &s.a0m, 0);
+        let j = if bad != 0 {
+            let j = g.hold(&mut cs.guard, bad, &mut s.plant_in[self.n_floor..]);
+            self.open_response(s);
+            j
+        } else {
+            c.feedforward(cs, &s.a0m);
+            let overridden = s.o1.iter().any(|o| o.is_finite());
+            s.fixed.fill(false);
+            if overridden {
+                self.solve_general(cs, s);
+            } else {
+                self.solve(cs, s);
+            }
+            let bad = g.check_input(&mut cs.guard, &s.a1m, 1);
+            if bad != 0 {
+                let j = g.hold(&mut cs.guard, bad, &mut s.plant_in[self.n_floor..]);
+                self.open_response(s);
+                j
+            } else {
+                self.good_sample(cs, s)
+            }
+        };
+        s.plant_in[..self.n_floor].copy_from_slice(&s.a0);
+        self.plant.update(ps, &s.plant_in);
+        j
+    }
+
+    /// Steps 3-4 of [`Self::sample`] after a good `a1m`: limits, update, feedback bank.
+    #[inline]
+    fn good_sample(&self, cs: &mut SelfTuningState, s: &mut Scratch) -> f64 {
+        let c = &self.controller;
+        let g = &c.guard;
+        let nf = self.n_floor;
+        // Clamp: fix the channels whose control law exceeds its limit at the limit, solve
+        // the loop again, and repeat until the set of fixed channels and their values
+        // settle (the law `s.t` is then within limits on every free channel). Bounded, as
+        // a pathological loop could cycle; the last solve stands.
+        let mut saturated = false;
+        let mut law_in_u = true;
+        let passes = if g.has_limits() { 2 * c.n_act + 2 } else { 0 };
+        for _ in 0..passes {
+            let law: &[f64] = if law_in_u { &s.plant_in[nf..] } else { &s.t };
+            let mut changed = false;
+            for (((&v, &m), f), uc) in law
+                .iter()
+                .zip(g.u_max())
+                .zip(s.fixed.iter_mut())
+                .zip(s.uc.iter_mut())
+            {
+                let fix = v.abs() > m;
+                let val = if fix { v.clamp(-m, m) } else { 0.0 };
+                changed |= fix != *f || (fix && val != *uc);
+                (*f, *uc) = (fix, val);
+            }
+            if !changed {
+                break;
+            }
+            saturated = s.fixed.iter().any(|&f| f);
+            self.solve_general(cs, s);
+            law_in_u = false;
+        }
+        let u = &mut s.plant_in[nf..];
+        // `a1m` passed the input check; `u` is checked here rather than in `finish` so that
+        // the plant still gets an answer to the policy's output.
+        if u.iter().any(|v| !v.is_finite()) {
+            cs.reset_filters();
+            g.roll_back(&mut cs.guard, &mut cs.w);
+            let j = g.hold(
+                &mut cs.guard,
+                guard::flags::NONFINITE_OUTPUT | guard::flags::ROLLED_BACK,
+                u,
+            );
+            self.open_response(s);
+            return j;
+        }
+        let (j, mu) = c.filter_error(cs, &s.a1m);
+        let j = c.finish(cs, u, j, mu, saturated);
+        if let Some(fb) = c.feedback() {
+            fb.cascade.update_lanes(&mut cs.fb, &s.a1m);
+        }
+        j
+    }
+
+    /// The loop of docs/kernel.md with nothing fixed:
+    /// `a1 = (I + d_fb D_u G)^-1 (y0 + D_u (u_FF - G (f0 + d_fb n1)))`, `a1m = a1 + n1`,
+    /// `u = u_FF - G (f0 + d_fb a1m)`.
+    #[inline]
+    fn solve(&self, cs: &SelfTuningState, s: &mut Scratch) {
+        let c = &self.controller;
         let (_, u) = s.plant_in.split_at_mut(self.n_floor);
+        s.y.copy_from_slice(&s.y0);
         match c.feedback() {
             Some(fb) => {
                 fb.free_output(&cs.fb, &mut s.f0);
@@ -270,13 +457,13 @@ impl ClosedLoopConfig {
                 }
                 s.t.copy_from_slice(&cs.u_ff);
                 add_mul(&fb.neg_gain, &s.a1m, &mut s.t);
-                add_mul(&self.d_u, &s.t, &mut s.y0);
+                add_mul(&self.d_u, &s.t, &mut s.y);
                 match &self.loop_inv {
                     Some(inv) => {
                         s.a1.fill(0.0);
-                        add_mul(inv, &s.y0, &mut s.a1);
+                        add_mul(inv, &s.y, &mut s.a1);
                     }
-                    None => s.a1.copy_from_slice(&s.y0),
+                    None => s.a1.copy_from_slice(&s.y),
                 }
                 for ((m, a), n) in s.a1m.iter_mut().zip(&s.a1).zip(&s.n1) {
                     *m = a + n;
@@ -289,21 +476,89 @@ impl ClosedLoopConfig {
                 add_mul(&fb.neg_gain, &s.f0, u);
             }
             None => {
-                add_mul(&self.d_u, &cs.u_ff, &mut s.y0);
-                s.a1.copy_from_slice(&s.y0);
+                add_mul(&self.d_u, &cs.u_ff, &mut s.y);
+                s.a1.copy_from_slice(&s.y);
                 for ((m, a), n) in s.a1m.iter_mut().zip(&s.a1).zip(&s.n1) {
                     *m = a + n;
                 }
                 u.copy_from_slice(&cs.u_ff);
             }
         }
-        let j = c.adapt(cs, &s.a1m);
-        if let Some(fb) = c.feedback() {
-            fb.cascade.update_lanes(&mut cs.fb, &s.a1m);
+    }
+
+    /// The loop with the channels of `s.o1` that are finite overriding `a1m`, and the
+    /// actuators marked in `s.fixed` held at `s.uc` (`F` free actuators, `P` free sensors):
+    /// `(I + d D_u F G P) a1 = y0 + D_u (F (u_FF - G (f0 + d m0)) + (I - F) uc)` with `m0`
+    /// the override where given, else `n1`. Solved by elimination in place; a numerically
+    /// singular system falls back to `a1 = ` the right-hand side.
+    fn solve_general(&self, cs: &SelfTuningState, s: &mut Scratch) {
+        let c = &self.controller;
+        let (ns, na) = (c.n_sens, c.n_act);
+        let (_, u) = s.plant_in.split_at_mut(self.n_floor);
+        let fb = c.feedback();
+        let d = fb.map_or(0.0, |f| f.d_fb);
+        match fb {
+            Some(fb) => fb.free_output(&cs.fb, &mut s.f0),
+            None => s.f0.fill(0.0),
         }
-        s.plant_in[..self.n_floor].copy_from_slice(&s.a0);
-        self.plant.update(ps, &s.plant_in);
-        j
+        // m0 into a1m (scratch), then t = F (u_FF - G (f0 + d m0)) + (I - F) uc.
+        for (((m, f), n), o) in s.a1m.iter_mut().zip(&s.f0).zip(&s.n1).zip(&s.o1) {
+            *m = f + d * if o.is_finite() { *o } else { *n };
+        }
+        s.t.copy_from_slice(&cs.u_ff);
+        if let Some(fb) = fb {
+            add_mul(&fb.neg_gain, &s.a1m, &mut s.t);
+        }
+        for ((t, &f), &uc) in s.t.iter_mut().zip(&s.fixed).zip(&s.uc) {
+            if f {
+                *t = uc;
+            }
+        }
+        s.y.copy_from_slice(&s.y0);
+        add_mul(&self.d_u, &s.t, &mut s.y);
+        // M = I + d D_u F G P, row-major.
+        let m = &mut s.mat;
+        for i in 0..ns {
+            for j in 0..ns {
+                let mut v = f64::from(i == j);
+                if let (Some(fb), false) = (fb, s.o1[j].is_finite()) {
+                    let dg: f64 = (0..na)
+                        .filter(|&l| !s.fixed[l])
+                        .map(|l| self.d_u[l * ns + i] * fb.gain[l * ns + j])
+                        .sum();
+                    v += d * dg;
+                }
+                m[i * ns + j] = v;
+            }
+        }
+        s.a1.copy_from_slice(&s.y);
+        if !linalg::solve_in_place(ns, m, &mut s.a1) {
+            s.a1.copy_from_slice(&s.y);
+        }
+        for (((m, a), n), o) in s.a1m.iter_mut().zip(&s.a1).zip(&s.n1).zip(&s.o1) {
+            *m = if o.is_finite() { *o } else { a + n };
+        }
+        // The law t = u_FF - G (f0 + d a1m) on every channel; u = F t + (I - F) uc.
+        for (f, m) in s.f0.iter_mut().zip(&s.a1m) {
+            *f += d * m;
+        }
+        s.t.copy_from_slice(&cs.u_ff);
+        if let Some(fb) = fb {
+            add_mul(&fb.neg_gain, &s.f0, &mut s.t);
+        }
+        for (((u, &t), &f), &uc) in u.iter_mut().zip(&s.t).zip(&s.fixed).zip(&s.uc) {
+            *u = if f { uc } else { t };
+        }
+    }
+
+    /// With `u` given (the controller is not looking at `a1`): `a1 = y0 + D_u u` and the
+    /// measured `a1m` (override or `a1 + n1`), for the record.
+    fn open_response(&self, s: &mut Scratch) {
+        s.a1.copy_from_slice(&s.y0);
+        add_mul(&self.d_u, &s.plant_in[self.n_floor..], &mut s.a1);
+        for (((m, a), n), o) in s.a1m.iter_mut().zip(&s.a1).zip(&s.n1).zip(&s.o1) {
+            *m = if o.is_finite() { *o } else { a + n };
+        }
     }
 
     /// [`Self::step`] over a block: `a0` (`n_floor x N`), `n0` (`n_ref x N`), `n1`
@@ -323,14 +578,59 @@ impl ClosedLoopConfig {
         w_out: &mut [f64],
         decimate: usize,
     ) -> Result<(), ConfigError> {
+        let inj = Injection {
+            n0,
+            n1,
+            ..Injection::default()
+        };
+        self.run_with(
+            state,
+            a0,
+            &inj,
+            j_out,
+            w_out,
+            decimate,
+            &mut Record::default(),
+        )
+        .map(|_| ())
+    }
+
+    /// [`Self::run`] with measured-signal faults injected (`inj`) and optional per-sample
+    /// records (`rec`); returns the run's statistics. Every array is channel-major
+    /// (channels x N) like `a0`; sizes are checked before the loop.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_with(
+        &self,
+        state: &mut ClosedLoopState,
+        a0: &[f64],
+        inj: &Injection<'_>,
+        j_out: &mut [f64],
+        w_out: &mut [f64],
+        decimate: usize,
+        rec: &mut Record<'_>,
+    ) -> Result<RunStats, ConfigError> {
         let n = j_out.len();
         let c = &self.controller;
+        let (nr, ns, na) = (c.n_ref, c.n_sens, c.n_act);
         let nw = c.n_weights();
+        let opt = |x: Option<&[f64]>, rows: usize| x.map_or(rows * n, <[f64]>::len);
+        let opt_mut =
+            |x: &Option<&mut [f64]>, rows: usize| x.as_ref().map_or(rows * n, |v| v.len());
         for (what, expected, got) in [
             ("a0", self.n_floor * n, a0.len()),
-            ("n0", c.n_ref * n, n0.map_or(c.n_ref * n, <[f64]>::len)),
-            ("n1", c.n_sens * n, n1.map_or(c.n_sens * n, <[f64]>::len)),
+            ("n0", nr * n, opt(inj.n0, nr)),
+            ("n1", ns * n, opt(inj.n1, ns)),
+            ("a0_override", nr * n, opt(inj.a0_override, nr)),
+            ("a1_override", ns * n, opt(inj.a1_override, ns)),
             ("w_hist", n_snapshots(n, decimate) * nw, w_out.len()),
+            ("u", na * n, opt_mut(&rec.u, na)),
+            ("a1m", ns * n, opt_mut(&rec.a1m, ns)),
+            ("faults", n, rec.faults.as_ref().map_or(n, |v| v.len())),
+            (
+                "u_max_abs",
+                na,
+                rec.u_max_abs.as_ref().map_or(na, |v| v.len()),
+            ),
         ] {
             if expected != got {
                 return Err(ConfigError::Size {
@@ -340,28 +640,59 @@ impl ClosedLoopConfig {
                 });
             }
         }
+        let mut stats = RunStats::default();
         if n == 0 {
-            return Ok(());
+            return Ok(stats);
         }
-        state.s.n0.fill(0.0);
-        state.s.n1.fill(0.0);
+        let s = &mut state.s;
+        s.n0.fill(0.0);
+        s.n1.fill(0.0);
+        s.o0.fill(f64::INFINITY);
+        s.o1.fill(f64::INFINITY);
         let mut snaps = w_out.chunks_exact_mut(nw);
         for (k, j) in j_out.iter_mut().enumerate() {
-            gather(a0, n, k, &mut state.s.a0);
-            if let Some(n0) = n0 {
-                gather(n0, n, k, &mut state.s.n0);
-            }
-            if let Some(n1) = n1 {
-                gather(n1, n, k, &mut state.s.n1);
+            let s = &mut state.s;
+            gather(a0, n, k, &mut s.a0);
+            for (src, dst) in [
+                (inj.n0, &mut s.n0),
+                (inj.n1, &mut s.n1),
+                (inj.a0_override, &mut s.o0),
+                (inj.a1_override, &mut s.o1),
+            ] {
+                if let Some(src) = src {
+                    gather(src, n, k, dst);
+                }
             }
             *j = self.sample(state);
+            let u = state.u();
+            if u.iter().any(|v| !v.is_finite()) {
+                stats.nonfinite_u += 1;
+            }
+            if let Some(peak) = rec.u_max_abs.as_deref_mut() {
+                for (p, u) in peak.iter_mut().zip(u) {
+                    *p = p.max(u.abs());
+                }
+            }
+            if let Some(out) = rec.u.as_deref_mut() {
+                for (v, row) in u.iter().zip(out.chunks_exact_mut(n)) {
+                    row[k] = *v;
+                }
+            }
+            if let Some(out) = rec.a1m.as_deref_mut() {
+                for (v, row) in state.s.a1m.iter().zip(out.chunks_exact_mut(n)) {
+                    row[k] = *v;
+                }
+            }
+            if let Some(out) = rec.faults.as_deref_mut() {
+                out[k] = state.controller.faults();
+            }
             if decimate != 0 && (k + 1) % decimate == 0 {
                 if let Some(s) = snaps.next() {
                     s.copy_from_slice(&state.controller.w);
                 }
             }
         }
-        Ok(())
+        Ok(stats)
     }
 
     /// Multiply-adds per closed-loop sample as implemented: the controller without its

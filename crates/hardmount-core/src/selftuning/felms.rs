@@ -71,22 +71,28 @@ impl FilteredError {
     }
 }
 
-/// Eqs. (34) and (45): `W <- W - mu e phi^T` with `mu = mu_bar / (eps + phi^T phi)`, `W`
-/// row-major in `w` (`e.len()` rows of `phi.len()`).
+/// Eq. (45): `mu = mu_bar / (eps + phi^T phi)`.
 #[inline]
-pub(crate) fn update(w: &mut [f64], e: &[f64], phi: &[f64], mu_bar: f64, eps: f64) {
+pub(crate) fn step_size(phi: &[f64], mu_bar: f64, eps: f64) -> f64 {
+    mu_bar / (eps + super::generalized_fir::dot(phi, phi))
+}
+
+/// Eq. (34): `W <- W - mu e phi^T`, `W` row-major in `w` (`e.len()` rows of `phi.len()`).
+/// Returns `||W||^2` after the update (for the guard).
+#[inline]
+pub(crate) fn update(w: &mut [f64], e: &[f64], phi: &[f64], mu: f64) -> f64 {
     let n = phi.len();
     debug_assert_eq!(w.len(), n * e.len());
     if n == 0 {
-        return;
+        return 0.0;
     }
-    let mu = mu_bar / (eps + super::generalized_fir::dot(phi, phi));
     for (row, &e) in w.chunks_exact_mut(n).zip(e) {
         let g = mu * e;
         for (w, &p) in row.iter_mut().zip(phi) {
             *w -= g * p;
         }
     }
+    super::generalized_fir::dot(w, w)
 }
 
 /// Multiply-adds of [`update`]: `phi^T phi`, one `mu e_i` per row and the rank-one update.

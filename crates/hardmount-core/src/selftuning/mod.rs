@@ -6,12 +6,15 @@
 //! [`SelfTuningConfig`] holds every coefficient and is validated once when built;
 //! [`SelfTuningState`] holds every filter state, the weights `w` and the scratch vectors,
 //! allocated once by [`SelfTuningConfig::new_state`]. [`SelfTuningConfig::step`] neither
-//! allocates nor fails. See `docs/kernel.md` for the step order.
+//! allocates nor fails. See `docs/kernel.md` for the step order. The guard rails
+//! ([`guard`], docs/guard-rails.md) are part of the configuration and on by default.
 
 pub mod closed_loop;
 pub mod feedback;
 pub mod felms;
+pub mod file;
 pub mod generalized_fir;
+pub mod guard;
 
 use alloc::{vec, vec::Vec};
 
@@ -19,6 +22,7 @@ use crate::{first_non_finite, BlockDiagonal, Cascade, ConfigError, StateSpaceSta
 use feedback::SkyhookFeedback;
 use felms::FilteredError;
 use generalized_fir::GeneralizedFir;
+use guard::{flags, Guard, GuardConfig, GuardState};
 
 /// Row-major matrices of a state-space system with `n_states` states; the input and output
 /// counts are fixed by where it is used.
@@ -81,6 +85,7 @@ pub struct SelfTuningConfig {
     feedback: Option<SkyhookFeedback>,
     mu_bar: f64,
     eps: f64,
+    guard: Guard,
 }
 
 /// Filter states, weights and scratch of one controller; see [`SelfTuningConfig::new_state`].
@@ -111,6 +116,8 @@ pub struct SelfTuningState {
     frame_a0: Vec<f64>,
     frame_a1: Vec<f64>,
     frame_u: Vec<f64>,
+    /// Fault flags, snapshots and counters of the guard rails.
+    guard: GuardState,
 }
 
 impl SelfTuningState {
@@ -120,6 +127,7 @@ impl SelfTuningState {
     }
 
     /// Replace the weights between samples; the filter states are untouched (bumpless).
+    /// The new weights are trusted: a rollback of the guard returns to them.
     pub fn set_weights(&mut self, w: &[f64]) -> Result<(), ConfigError> {
         if w.len() != self.w.len() {
             return Err(ConfigError::Size {
@@ -132,7 +140,28 @@ impl SelfTuningState {
             return Err(ConfigError::NonFinite { what: "w", index });
         }
         self.w.copy_from_slice(w);
+        self.guard.trust(w);
         Ok(())
+    }
+
+    /// The guard's state: fault flags, counters, last good weights.
+    pub fn guard(&self) -> &GuardState {
+        &self.guard
+    }
+
+    /// Fault bits of the last sample ([`guard::flags`]).
+    pub fn faults(&self) -> u32 {
+        self.guard.faults()
+    }
+
+    /// Fault bits raised since the last [`Self::clear_faults`].
+    pub fn faults_latched(&self) -> u32 {
+        self.guard.latched()
+    }
+
+    /// Clear the latched fault bits.
+    pub fn clear_faults(&mut self) {
+        self.guard.clear_latched();
     }
 
     /// Stop adapting: `W` is kept bit for bit while every filter keeps running.
@@ -150,8 +179,16 @@ impl SelfTuningState {
         self.adapting
     }
 
-    /// Zero every filter state and scratch value; the weights and the adapt flag are kept.
+    /// Zero every filter state and scratch value and the guard's flags, counters and
+    /// detectors, as in a new state; the weights, the last good weights and the adapt flag
+    /// are kept.
     pub fn reset(&mut self) {
+        self.reset_filters();
+        self.guard.reset();
+    }
+
+    /// Zero every filter state and scratch value.
+    pub(crate) fn reset_filters(&mut self) {
         let zero = |v: &mut Vec<[f64; 2]>| v.fill([0.0; 2]);
         zero(&mut self.h);
         zero(&mut self.uff);
@@ -212,7 +249,8 @@ impl SelfTuningState {
             &self.mixing.scratch,
         ]
         .into_iter()
-        .map(|v| (v.as_ptr() as usize, v.capacity()));
+        .map(|v| (v.as_ptr() as usize, v.capacity()))
+        .chain(self.guard.buffers());
         // The state-space swaps x and scratch each step: compare them as a set.
         let mut all: Vec<_> = pairs.chain(flat).collect();
         all.sort_unstable();
@@ -330,7 +368,24 @@ impl SelfTuningConfig {
             feedback,
             mu_bar: spec.mu_bar,
             eps: spec.eps,
+            guard: Guard::new(GuardConfig::default(), n_act)?,
         })
+    }
+
+    /// The same controller with the guard rails `guard` (docs/guard-rails.md), validated.
+    pub fn with_guard(mut self, guard: GuardConfig) -> Result<Self, ConfigError> {
+        self.guard = Guard::new(guard, self.n_act)?;
+        Ok(self)
+    }
+
+    /// The guard rails as configured.
+    pub fn guard(&self) -> &GuardConfig {
+        &self.guard.config
+    }
+
+    /// Actuator limits, one per actuator (infinity where none).
+    pub fn u_max(&self) -> &[f64] {
+        self.guard.u_max()
     }
 
     /// Floor sensors.
@@ -401,6 +456,7 @@ impl SelfTuningConfig {
             frame_a0: vec![0.0; nr],
             frame_a1: vec![0.0; ns],
             frame_u: vec![0.0; na],
+            guard: self.guard.new_state(nr, ns, na, self.n_weights()),
         }
     }
 
@@ -411,18 +467,31 @@ impl SelfTuningConfig {
     /// 2. `u_FF = H (W(k) psi)`, eq. (27), with `W(k)` before the update;
     /// 3. `phi = N psi`;
     /// 4. `e = mixing([d0 a1; d1 a1; d2 a1])`, eq. (31);
-    /// 5. if adapting, `W(k+1) = W(k) - mu e phi^T` (34), `mu = mu_bar / (eps + phi^T phi)` (45);
-    /// 6. `u = u_FF - fb_gain bank(fb)(a1)`.
+    /// 5. `u = u_FF - fb_gain bank(fb)(a1)`, clamped to `u_max`;
+    /// 6. if adapting, `W(k+1) = W(k) - mu e phi^T` (34), `mu = mu_bar / (eps + phi^T phi)` (45).
+    ///
+    /// The guard (docs/guard-rails.md) checks `a0` before step 1 and `a1` before step 3; a bad
+    /// frame skips the rest of the sample and `u` follows the bad-data policy (`J` is then
+    /// the last good one). `u` is always finite.
     #[inline]
     pub fn step(&self, state: &mut SelfTuningState, a0: &[f64], a1: &[f64], u: &mut [f64]) -> f64 {
         debug_assert_eq!(u.len(), self.n_act);
+        let g = &self.guard;
+        let bad = g.check_input(&mut state.guard, a0, 0);
+        if bad != 0 {
+            return g.hold(&mut state.guard, bad, u);
+        }
         self.feedforward(state, a0);
-        let j = self.adapt(state, a1);
+        let bad = g.check_input(&mut state.guard, a1, 1);
+        if bad != 0 {
+            return g.hold(&mut state.guard, bad, u);
+        }
+        let (j, mu) = self.filter_error(state, a1);
         copy(u, &state.u_ff);
         if let Some(fb) = &self.feedback {
             fb.subtract(&mut state.fb, a1, &mut state.f, u);
         }
-        j
+        self.finish(state, u, j, mu, false)
     }
 
     /// Steps 1-2: the regressor and `u_FF` (kept in the state).
@@ -433,17 +502,60 @@ impl SelfTuningConfig {
         self.fir.output(&mut st.uff, &st.w, &st.psi, &mut st.u_ff);
     }
 
-    /// Steps 3-5 with the measured `a1`; returns `J`.
+    /// Steps 3-4 with the measured `a1`; returns `J` and the step size `mu` of (45).
     #[inline]
-    pub(crate) fn adapt(&self, st: &mut SelfTuningState, a1: &[f64]) -> f64 {
+    pub(crate) fn filter_error(&self, st: &mut SelfTuningState, a1: &[f64]) -> (f64, f64) {
         debug_assert_eq!(a1.len(), self.n_sens);
         let e = &self.error;
         e.filtered_regressor(&mut st.n, &st.psi, &mut st.phi);
         e.error(&mut st.derivs, &mut st.mixing, a1, &mut st.v, &mut st.e);
-        if st.adapting {
-            felms::update(&mut st.w, &st.e, &st.phi, self.mu_bar, self.eps);
+        let mu = felms::step_size(&st.phi, self.mu_bar, self.eps);
+        (generalized_fir::dot(&st.e, &st.e), mu)
+    }
+
+    /// After `u` is formed: clamp it, update `W` (step 6) unless frozen, saturated
+    /// (`saturated` or clamped here) or recovering, then the guard's divergence test and
+    /// snapshots. A non-finite `u` resets the filters, rolls back and holds. Returns `J`.
+    #[inline]
+    pub(crate) fn finish(
+        &self,
+        st: &mut SelfTuningState,
+        u: &mut [f64],
+        j: f64,
+        mu: f64,
+        saturated: bool,
+    ) -> f64 {
+        let g = &self.guard;
+        let (clamped, nonfinite) = g.limit(u);
+        if nonfinite {
+            st.reset_filters();
+            g.roll_back(&mut st.guard, &mut st.w);
+            return g.hold(
+                &mut st.guard,
+                flags::NONFINITE_OUTPUT | flags::ROLLED_BACK,
+                u,
+            );
         }
-        generalized_fir::dot(&st.e, &st.e)
+        let sat = saturated || clamped;
+        // Normalized cost: the same for any disturbance level.
+        g.observe(&mut st.guard, j * mu);
+        let adapt = st.adapting && g.may_adapt(&st.guard, sat);
+        let norm2 = if adapt {
+            felms::update(&mut st.w, &st.e, &st.phi, mu)
+        } else {
+            0.0
+        };
+        g.good(
+            &mut st.guard,
+            &mut st.w,
+            u,
+            j,
+            norm2,
+            st.adapting,
+            adapt,
+            sat,
+        );
+        j
     }
 
     /// [`Self::step`] over a recorded block: `a0` (`n_ref x N`), `a1` (`n_sens x N`) and

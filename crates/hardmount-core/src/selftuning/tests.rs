@@ -1,6 +1,8 @@
 use super::*;
 use crate::{test_noise, ClosedLoopConfig, StateSpace};
 
+mod faults;
+
 /// `n` stable sections with poles of radius 0.3..0.9 and random zeros.
 fn stable_sos(seed: u64, n: usize) -> Vec<[f64; 6]> {
     let r = test_noise(seed, 5 * n);

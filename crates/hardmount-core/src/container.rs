@@ -1,0 +1,687 @@
+//! The versioned binary container of controller files and weight checkpoints
+//! (docs/export-format.md): a little-endian header, named typed arrays, a CRC-32 trailer.
+//!
+//! [`Container::parse`] checks every length before it reads and never panics: a short,
+//! corrupt, truncated or foreign file is an `Err` that says what is wrong.
+
+use alloc::vec::Vec;
+use core::fmt;
+
+use crate::ConfigError;
+
+/// First eight bytes of every file.
+pub const MAGIC: [u8; 8] = *b"HRDMOUNT";
+/// The format version this build reads and writes.
+pub const VERSION: u32 = 1;
+/// `kind` of a controller file.
+pub const KIND_CONTROLLER: u32 = 1;
+/// `kind` of a weight checkpoint.
+pub const KIND_WEIGHTS: u32 = 2;
+/// Bytes of the header: magic, version, kind, total length, entry count, reserved.
+pub const HEADER_LEN: usize = 32;
+/// Bytes of the trailer (CRC-32).
+pub const TRAILER_LEN: usize = 4;
+/// Most entries a file may have.
+pub const MAX_ENTRIES: u32 = 1024;
+/// Most dimensions of an array.
+pub const MAX_NDIM: usize = 4;
+
+/// Element type of an entry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dtype {
+    /// IEEE 754 binary64, little-endian (code 1).
+    F64,
+    /// Two's-complement 64-bit integer, little-endian (code 2).
+    I64,
+    /// UTF-8 text, one-dimensional, shape = byte count (code 3).
+    Text,
+}
+
+impl Dtype {
+    fn from_code(c: u8) -> Option<Self> {
+        match c {
+            1 => Some(Self::F64),
+            2 => Some(Self::I64),
+            3 => Some(Self::Text),
+            _ => None,
+        }
+    }
+
+    fn code(self) -> u8 {
+        match self {
+            Self::F64 => 1,
+            Self::I64 => 2,
+            Self::Text => 3,
+        }
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Self::F64 | Self::I64 => 8,
+            Self::Text => 1,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Self::F64 => "f64",
+            Self::I64 => "i64",
+            Self::Text => "text",
+        }
+    }
+}
+
+/// A shape of up to [`MAX_NDIM`] dimensions; in an expected shape [`Shape::ANY`] matches
+/// every extent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shape {
+    ndim: u8,
+    dims: [u64; MAX_NDIM],
+}
+
+impl Shape {
+    /// Wildcard extent in an expected shape.
+    pub const ANY: u64 = u64::MAX;
+
+    /// From `dims` (at most [`MAX_NDIM`]; extra ones are dropped).
+    pub fn new(dims: &[u64]) -> Self {
+        let mut d = [0; MAX_NDIM];
+        let ndim = dims.len().min(MAX_NDIM);
+        d[..ndim].copy_from_slice(&dims[..ndim]);
+        Self {
+            ndim: ndim as u8,
+            dims: d,
+        }
+    }
+
+    /// The extents.
+    pub fn dims(&self) -> &[u64] {
+        &self.dims[..usize::from(self.ndim)]
+    }
+
+    fn matches(&self, want: &Shape) -> bool {
+        self.ndim == want.ndim
+            && self
+                .dims()
+                .iter()
+                .zip(want.dims())
+                .all(|(&g, &w)| w == Self::ANY || g == w)
+    }
+}
+
+impl fmt::Display for Shape {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("(")?;
+        for (i, &d) in self.dims().iter().enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            if d == Self::ANY {
+                f.write_str("any")?;
+            } else {
+                write!(f, "{d}")?;
+            }
+        }
+        f.write_str(if self.ndim == 1 { ",)" } else { ")" })
+    }
+}
+
+/// Why a file was refused.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FormatError {
+    /// Shorter than a header and a trailer.
+    TooShort {
+        /// Bytes given.
+        len: usize,
+    },
+    /// The first eight bytes are not [`MAGIC`].
+    BadMagic,
+    /// A format version this build does not read.
+    UnsupportedVersion {
+        /// The file's version.
+        got: u32,
+    },
+    /// A file of another kind (controller vs checkpoint).
+    WrongKind {
+        /// The kind wanted.
+        expected: u32,
+        /// The file's kind.
+        got: u32,
+    },
+    /// The header's total length differs from the bytes given (truncated or padded).
+    Length {
+        /// Length recorded in the header.
+        header: u64,
+        /// Bytes given.
+        actual: usize,
+    },
+    /// The CRC-32 over the file does not match the trailer.
+    Checksum {
+        /// Trailer value.
+        stored: u32,
+        /// CRC-32 of the bytes before the trailer.
+        computed: u32,
+    },
+    /// The entry table is inconsistent (checked after the checksum, so only a file written
+    /// wrongly gets here).
+    Malformed {
+        /// Byte offset where parsing stopped.
+        offset: usize,
+        /// What was wrong.
+        what: &'static str,
+    },
+    /// A required entry is absent.
+    Missing {
+        /// Its name.
+        name: &'static str,
+    },
+    /// An entry has another element type.
+    WrongType {
+        /// Its name.
+        name: &'static str,
+        /// The type wanted.
+        expected: Dtype,
+        /// The file's type.
+        got: Dtype,
+    },
+    /// An entry has another shape.
+    WrongShape {
+        /// Its name.
+        name: &'static str,
+        /// The shape wanted (`any` where free).
+        expected: Shape,
+        /// The file's shape.
+        got: Shape,
+    },
+    /// An integer entry is out of its range.
+    Value {
+        /// Its name.
+        name: &'static str,
+        /// What it must be.
+        need: &'static str,
+    },
+    /// The arrays are well formed but do not make a valid controller.
+    Config(ConfigError),
+}
+
+impl From<ConfigError> for FormatError {
+    fn from(e: ConfigError) -> Self {
+        Self::Config(e)
+    }
+}
+
+impl fmt::Display for FormatError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::TooShort { len } => write!(
+                f,
+                "not a hardmount file: {len} bytes, shorter than the {} of header and checksum",
+                HEADER_LEN + TRAILER_LEN
+            ),
+            Self::BadMagic => write!(
+                f,
+                "not a hardmount file: it does not start with \"HRDMOUNT\""
+            ),
+            Self::UnsupportedVersion { got } => write!(
+                f,
+                "unsupported file format version {got}: this build reads version {VERSION}"
+            ),
+            Self::WrongKind { expected, got } => write!(
+                f,
+                "wrong kind of file: expected {} (kind {expected}), got kind {got}",
+                kind_name(expected)
+            ),
+            Self::Length { header, actual } if (actual as u64) < header => write!(
+                f,
+                "file is truncated: the header says {header} bytes, got {actual}"
+            ),
+            Self::Length { header, actual } => write!(
+                f,
+                "file has trailing bytes: the header says {header} bytes, got {actual}"
+            ),
+            Self::Checksum { stored, computed } => write!(
+                f,
+                "checksum mismatch (file corrupt): stored CRC-32 {stored:#010x}, computed \
+                 {computed:#010x}"
+            ),
+            Self::Malformed { offset, what } => {
+                write!(f, "malformed file at byte {offset}: {what}")
+            }
+            Self::Missing { name } => write!(f, "entry {name:?} is missing"),
+            Self::WrongType {
+                name,
+                expected,
+                got,
+            } => write!(
+                f,
+                "entry {name:?} must be {}, got {}",
+                expected.name(),
+                got.name()
+            ),
+            Self::WrongShape {
+                name,
+                expected,
+                got,
+            } => write!(f, "entry {name:?} must have shape {expected}, got {got}"),
+            Self::Value { name, need } => write!(f, "entry {name:?} must be {need}"),
+            Self::Config(e) => write!(f, "invalid controller: {e}"),
+        }
+    }
+}
+
+impl core::error::Error for FormatError {}
+
+fn kind_name(kind: u32) -> &'static str {
+    match kind {
+        KIND_CONTROLLER => "a controller file",
+        KIND_WEIGHTS => "a weight checkpoint",
+        _ => "an unknown kind",
+    }
+}
+
+/// CRC-32 (ISO-HDLC, as zlib's `crc32`) table.
+const CRC_TABLE: [u32; 256] = {
+    let mut t = [0u32; 256];
+    let mut i = 0;
+    while i < 256 {
+        let mut c = i as u32;
+        let mut k = 0;
+        while k < 8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+            k += 1;
+        }
+        t[i] = c;
+        i += 1;
+    }
+    t
+};
+
+/// CRC-32 of `data` (the same as Python's `zlib.crc32`).
+pub fn crc32(data: &[u8]) -> u32 {
+    !data.iter().fold(!0u32, |c, &b| {
+        CRC_TABLE[usize::from((c as u8) ^ b)] ^ (c >> 8)
+    })
+}
+
+/// One named array of a parsed file, borrowing its bytes.
+#[derive(Debug, Clone, Copy)]
+pub struct Entry<'a> {
+    name: &'a str,
+    dtype: Dtype,
+    shape: Shape,
+    len: usize,
+    data: &'a [u8],
+}
+
+impl<'a> Entry<'a> {
+    /// Its name.
+    pub fn name(&self) -> &'a str {
+        self.name
+    }
+
+    /// Its element type.
+    pub fn dtype(&self) -> Dtype {
+        self.dtype
+    }
+
+    /// Its shape.
+    pub fn shape(&self) -> Shape {
+        self.shape
+    }
+
+    /// Number of elements (bytes for text).
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether it has no elements.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    fn words(&self) -> impl Iterator<Item = [u8; 8]> + 'a {
+        self.data.chunks_exact(8).map(|c| {
+            let mut w = [0; 8];
+            w.copy_from_slice(c);
+            w
+        })
+    }
+
+    /// The values of an `f64` entry, C order.
+    pub fn f64_values(&self) -> Option<Vec<f64>> {
+        (self.dtype == Dtype::F64).then(|| self.words().map(f64::from_le_bytes).collect())
+    }
+
+    /// The values of an `i64` entry, C order.
+    pub fn i64_values(&self) -> Option<Vec<i64>> {
+        (self.dtype == Dtype::I64).then(|| self.words().map(i64::from_le_bytes).collect())
+    }
+
+    /// The text of a text entry (`None` for another type or invalid UTF-8).
+    pub fn text(&self) -> Option<&'a str> {
+        match self.dtype {
+            Dtype::Text => core::str::from_utf8(self.data).ok(),
+            _ => None,
+        }
+    }
+}
+
+/// A parsed file: its kind and its entries, in file order.
+#[derive(Debug, Clone)]
+pub struct Container<'a> {
+    kind: u32,
+    entries: Vec<Entry<'a>>,
+}
+
+/// Little-endian reader over a byte slice that refuses to run past the end.
+struct Cursor<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Cursor<'a> {
+    fn take(&mut self, n: usize, what: &'static str) -> Result<&'a [u8], FormatError> {
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|&e| e <= self.bytes.len())
+            .ok_or(FormatError::Malformed {
+                offset: self.at,
+                what,
+            })?;
+        let s = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(s)
+    }
+
+    fn array<const N: usize>(&mut self, what: &'static str) -> Result<[u8; N], FormatError> {
+        let mut a = [0; N];
+        a.copy_from_slice(self.take(N, what)?);
+        Ok(a)
+    }
+}
+
+fn valid_name(name: &[u8]) -> bool {
+    !name.is_empty()
+        && name
+            .iter()
+            .all(|&b| b.is_ascii_alphanumeric() || b == b'_' || b == b'.')
+}
+
+impl<'a> Container<'a> {
+    /// Parse and verify `bytes`: magic, version, length, checksum, then the entry table
+    /// (names `[A-Za-z0-9_.]+`, unique; at most [`MAX_NDIM`] dimensions; every size within
+    /// the file).
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, FormatError> {
+        let n = bytes.len();
+        if n < HEADER_LEN + TRAILER_LEN {
+            return Err(FormatError::TooShort { len: n });
+        }
+        let mut c = Cursor { bytes, at: 0 };
+        if c.array::<8>("magic")? != MAGIC {
+            return Err(FormatError::BadMagic);
+        }
+        let version = u32::from_le_bytes(c.array("version")?);
+        if version != VERSION {
+            return Err(FormatError::UnsupportedVersion { got: version });
+        }
+        let kind = u32::from_le_bytes(c.array("kind")?);
+        let length = u64::from_le_bytes(c.array("length")?);
+        if length != n as u64 {
+            return Err(FormatError::Length {
+                header: length,
+                actual: n,
+            });
+        }
+        let body = n - TRAILER_LEN;
+        let mut trailer = [0; 4];
+        trailer.copy_from_slice(&bytes[body..]);
+        let (stored, computed) = (u32::from_le_bytes(trailer), crc32(&bytes[..body]));
+        if stored != computed {
+            return Err(FormatError::Checksum { stored, computed });
+        }
+        let count = u32::from_le_bytes(c.array("entry count")?);
+        if count > MAX_ENTRIES {
+            return Err(FormatError::Malformed {
+                offset: 24,
+                what: "more than 1024 entries",
+            });
+        }
+        if u32::from_le_bytes(c.array("reserved")?) != 0 {
+            return Err(FormatError::Malformed {
+                offset: 28,
+                what: "reserved header word is not 0",
+            });
+        }
+        let mut c = Cursor {
+            bytes: &bytes[..body],
+            at: HEADER_LEN,
+        };
+        let mut entries = Vec::new();
+        for _ in 0..count {
+            let start = c.at;
+            let name_len = usize::from(u16::from_le_bytes(c.array("entry header")?));
+            let [code, ndim] = c.array::<2>("entry header")?;
+            let dtype = Dtype::from_code(code).ok_or(FormatError::Malformed {
+                offset: start + 2,
+                what: "unknown element type",
+            })?;
+            let ndim = usize::from(ndim);
+            if ndim > MAX_NDIM || (dtype == Dtype::Text && ndim != 1) {
+                return Err(FormatError::Malformed {
+                    offset: start + 3,
+                    what: "too many dimensions (text needs exactly 1)",
+                });
+            }
+            let name = c.take(name_len, "entry name")?;
+            if !valid_name(name) {
+                return Err(FormatError::Malformed {
+                    offset: start + 4,
+                    what: "entry name must be 1-65535 of [A-Za-z0-9_.]",
+                });
+            }
+            // Checked to be ASCII just above.
+            let name = core::str::from_utf8(name).map_err(|_| FormatError::Malformed {
+                offset: start + 4,
+                what: "entry name is not ASCII",
+            })?;
+            let mut dims = [0u64; MAX_NDIM];
+            let mut len = 1usize;
+            for d in dims.iter_mut().take(ndim) {
+                *d = u64::from_le_bytes(c.array("dimensions")?);
+                len = usize::try_from(*d)
+                    .ok()
+                    .and_then(|d| len.checked_mul(d))
+                    .ok_or(FormatError::Malformed {
+                        offset: c.at - 8,
+                        what: "array size overflows",
+                    })?;
+            }
+            let size = len
+                .checked_mul(dtype.size())
+                .ok_or(FormatError::Malformed {
+                    offset: c.at,
+                    what: "array size overflows",
+                })?;
+            let data = c.take(size, "array data runs past the end")?;
+            if entries.iter().any(|e: &Entry<'_>| e.name == name) {
+                return Err(FormatError::Malformed {
+                    offset: start,
+                    what: "duplicate entry name",
+                });
+            }
+            entries.push(Entry {
+                name,
+                dtype,
+                shape: Shape::new(&dims[..ndim]),
+                len,
+                data,
+            });
+        }
+        if c.at != body {
+            return Err(FormatError::Malformed {
+                offset: c.at,
+                what: "bytes left after the last entry",
+            });
+        }
+        Ok(Self { kind, entries })
+    }
+
+    /// [`Self::parse`], refusing a file of another kind.
+    pub fn parse_kind(bytes: &'a [u8], kind: u32) -> Result<Self, FormatError> {
+        let c = Self::parse(bytes)?;
+        if c.kind != kind {
+            return Err(FormatError::WrongKind {
+                expected: kind,
+                got: c.kind,
+            });
+        }
+        Ok(c)
+    }
+
+    /// The file's kind ([`KIND_CONTROLLER`], [`KIND_WEIGHTS`], ...).
+    pub fn kind(&self) -> u32 {
+        self.kind
+    }
+
+    /// Every entry, in file order.
+    pub fn entries(&self) -> &[Entry<'a>] {
+        &self.entries
+    }
+
+    /// The entry `name`, if present.
+    pub fn get(&self, name: &str) -> Option<&Entry<'a>> {
+        self.entries.iter().find(|e| e.name == name)
+    }
+
+    /// The `f64` entry `name` with a shape matching `shape` ([`Shape::ANY`] for free
+    /// extents); returns its values and its shape.
+    pub fn f64_array(
+        &self,
+        name: &'static str,
+        shape: &[u64],
+    ) -> Result<(Vec<f64>, Shape), FormatError> {
+        let e = self.typed(name, Dtype::F64, shape)?;
+        Ok((e.f64_values().unwrap_or_default(), e.shape))
+    }
+
+    /// The `f64` scalar (shape `()`) `name`.
+    pub fn f64_scalar(&self, name: &'static str) -> Result<f64, FormatError> {
+        let (v, _) = self.f64_array(name, &[])?;
+        v.first().copied().ok_or(FormatError::Missing { name })
+    }
+
+    /// The `i64` scalar `name`, which must lie in `[0, max]`.
+    pub fn count(&self, name: &'static str, max: u64) -> Result<u64, FormatError> {
+        let e = self.typed(name, Dtype::I64, &[])?;
+        let v = e
+            .i64_values()
+            .and_then(|v| v.first().copied())
+            .ok_or(FormatError::Missing { name })?;
+        u64::try_from(v)
+            .ok()
+            .filter(|&v| v <= max)
+            .ok_or(FormatError::Value {
+                name,
+                need: "a non-negative integer in range",
+            })
+    }
+
+    fn typed(
+        &self,
+        name: &'static str,
+        dtype: Dtype,
+        shape: &[u64],
+    ) -> Result<&Entry<'a>, FormatError> {
+        let e = self.get(name).ok_or(FormatError::Missing { name })?;
+        if e.dtype != dtype {
+            return Err(FormatError::WrongType {
+                name,
+                expected: dtype,
+                got: e.dtype,
+            });
+        }
+        let want = Shape::new(shape);
+        if shape.len() > MAX_NDIM || !e.shape.matches(&want) {
+            return Err(FormatError::WrongShape {
+                name,
+                expected: want,
+                got: e.shape,
+            });
+        }
+        Ok(e)
+    }
+}
+
+/// Builds a file entry by entry; [`Writer::finish`] writes the header's length and count
+/// and appends the checksum.
+#[derive(Debug, Clone)]
+pub struct Writer {
+    buf: Vec<u8>,
+    count: u32,
+}
+
+impl Writer {
+    /// An empty file of `kind`.
+    pub fn new(kind: u32) -> Self {
+        let mut buf = Vec::with_capacity(4096);
+        buf.extend_from_slice(&MAGIC);
+        buf.extend_from_slice(&VERSION.to_le_bytes());
+        buf.extend_from_slice(&kind.to_le_bytes());
+        buf.extend_from_slice(&[0; 16]);
+        Self { buf, count: 0 }
+    }
+
+    fn head(&mut self, name: &str, dtype: Dtype, shape: &[u64]) {
+        debug_assert!(valid_name(name.as_bytes()) && shape.len() <= MAX_NDIM);
+        self.buf
+            .extend_from_slice(&(name.len() as u16).to_le_bytes());
+        self.buf.push(dtype.code());
+        self.buf.push(shape.len() as u8);
+        self.buf.extend_from_slice(name.as_bytes());
+        for d in shape {
+            self.buf.extend_from_slice(&d.to_le_bytes());
+        }
+        self.count += 1;
+    }
+
+    /// An `f64` array of `shape` (C order); `data.len()` must be the product of `shape`.
+    pub fn f64(&mut self, name: &str, shape: &[u64], data: &[f64]) -> &mut Self {
+        self.head(name, Dtype::F64, shape);
+        for v in data {
+            self.buf.extend_from_slice(&v.to_le_bytes());
+        }
+        self
+    }
+
+    /// An `i64` scalar.
+    pub fn i64(&mut self, name: &str, v: i64) -> &mut Self {
+        self.head(name, Dtype::I64, &[]);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+        self
+    }
+
+    /// A text entry.
+    pub fn text(&mut self, name: &str, text: &str) -> &mut Self {
+        self.head(name, Dtype::Text, &[text.len() as u64]);
+        self.buf.extend_from_slice(text.as_bytes());
+        self
+    }
+
+    /// The finished file.
+    pub fn finish(mut self) -> Vec<u8> {
+        let len = (self.buf.len() + TRAILER_LEN) as u64;
+        self.buf[16..24].copy_from_slice(&len.to_le_bytes());
+        self.buf[24..28].copy_from_slice(&self.count.to_le_bytes());
+        let crc = crc32(&self.buf);
+        self.buf.extend_from_slice(&crc.to_le_bytes());
+        self.buf
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,253 @@
+//! The container and the controller file: round trips, every refusal, and proptests that
+//! arbitrary, truncated, bit-flipped and re-sealed files give `Err`, never a panic.
+
+use alloc::{vec, vec::Vec};
+
+use proptest::prelude::*;
+
+use super::*;
+use crate::selftuning::file::{self, Checkpoint};
+use crate::{test_noise, GuardConfig, SelfTuningConfig, SelfTuningSpec, SsMatrices};
+
+#[test]
+fn crc32_is_zlibs() {
+    assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+    assert_eq!(crc32(b""), 0);
+}
+
+fn sample_file() -> Vec<u8> {
+    let mut w = Writer::new(KIND_CONTROLLER);
+    w.i64("n", 5)
+        .f64("x", &[2, 3], &[1.0, 2.0, 3.0, 4.0, 5.0, f64::INFINITY])
+        .f64("s", &[], &[0.5])
+        .text("meta.model", "Stewart platform");
+    w.finish()
+}
+
+#[test]
+fn round_trip() {
+    let b = sample_file();
+    let c = Container::parse(&b).unwrap();
+    assert_eq!(c.kind(), KIND_CONTROLLER);
+    assert_eq!(c.entries().len(), 4);
+    assert_eq!(c.count("n", 10).unwrap(), 5);
+    let (x, shape) = c.f64_array("x", &[Shape::ANY, 3]).unwrap();
+    assert_eq!(shape.dims(), &[2, 3]);
+    assert_eq!(x[5], f64::INFINITY);
+    assert_eq!(c.f64_scalar("s").unwrap(), 0.5);
+    assert_eq!(
+        c.get("meta.model").unwrap().text(),
+        Some("Stewart platform")
+    );
+    assert_eq!(
+        c.f64_array("x", &[3, 2]).unwrap_err().to_string(),
+        "entry \"x\" must have shape (3, 2), got (2, 3)"
+    );
+    assert!(matches!(c.count("n", 4), Err(FormatError::Value { .. })));
+    assert!(matches!(
+        c.f64_scalar("n"),
+        Err(FormatError::WrongType { .. })
+    ));
+    assert_eq!(
+        c.f64_scalar("nope"),
+        Err(FormatError::Missing { name: "nope" })
+    );
+    assert!(matches!(
+        Container::parse_kind(&b, KIND_WEIGHTS),
+        Err(FormatError::WrongKind { .. })
+    ));
+}
+
+#[test]
+fn refusals_say_what_is_wrong() {
+    let b = sample_file();
+    let msg = |bytes: &[u8]| Container::parse(bytes).unwrap_err().to_string();
+    assert!(msg(&b[..10]).contains("not a hardmount file"));
+    let mut m = b.clone();
+    m[0] = b'X';
+    assert!(msg(&m).contains("does not start with"));
+    let mut v = b.clone();
+    v[8] = 9;
+    assert_eq!(
+        msg(&v),
+        "unsupported file format version 9: this build reads version 1"
+    );
+    assert!(msg(&b[..b.len() - 1]).contains("truncated"));
+    let mut long = b.clone();
+    long.push(0);
+    assert!(msg(&long).contains("trailing bytes"));
+    let mut flip = b.clone();
+    flip[40] ^= 4;
+    assert!(msg(&flip).starts_with("checksum mismatch"));
+}
+
+/// Re-seal `body` (header + entries) with a correct length and CRC, so that the parser
+/// gets past the checksum and its entry table is exercised.
+fn seal(mut body: Vec<u8>) -> Vec<u8> {
+    if body.len() < HEADER_LEN {
+        body.resize(HEADER_LEN, 0);
+    }
+    body[..8].copy_from_slice(&MAGIC);
+    body[8..12].copy_from_slice(&VERSION.to_le_bytes());
+    let len = (body.len() + TRAILER_LEN) as u64;
+    body[16..24].copy_from_slice(&len.to_le_bytes());
+    let crc = crc32(&body);
+    body.extend_from_slice(&crc.to_le_bytes());
+    body
+}
+
+fn spec_bytes() -> Vec<u8> {
+    let sec = |p: f64| [0.5, 0.1, 0.0, 1.0, -p, 0.2];
+    let (h, n, d) = (vec![sec(0.9); 2], vec![sec(0.5)], vec![sec(0.3); 2]);
+    let mut a = vec![0.0; 9];
+    a[0] = 0.5;
+    a[4] = -0.3;
+    a[8] = 0.2;
+    let (b, c, dd) = (test_noise(1, 18), test_noise(2, 6), test_noise(3, 12));
+    let gain = [1.0, 0.0, 0.0, 1.0];
+    let fb = [[0.1, 0.1, 0.0, 1.0, -0.9, 0.0]];
+    let spec = SelfTuningSpec {
+        n_ref: 2,
+        n_sens: 2,
+        n_act: 2,
+        h_sos: &h,
+        beta: 0.5,
+        n_sos: &n,
+        deriv_sos: [&d, &d, &d],
+        mixing: SsMatrices {
+            n_states: 3,
+            a: &a,
+            b: &b,
+            c: &c,
+            d: &dd,
+        },
+        fb_sos: Some(&fb),
+        fb_gain: Some(&gain),
+        mu_bar: 0.01,
+        eps: 1e-3,
+    };
+    let w = test_noise(4, 8);
+    let bytes = file::controller_bytes(&spec, &GuardConfig::default(), 6400.0, &w);
+    let f = file::load_controller(&bytes).unwrap();
+    let direct = SelfTuningConfig::new(&spec).unwrap();
+    assert_eq!(f.weights, w);
+    assert_eq!(f.fs, 6400.0);
+    let (mut s1, mut s2) = (f.new_state(), direct.new_state());
+    s2.set_weights(&w).unwrap();
+    let (mut u1, mut u2) = ([0.0; 2], [0.0; 2]);
+    for k in 0..200 {
+        let x = [(k as f64 * 0.3).sin(), (k as f64 * 0.2).cos()];
+        f.config.step(&mut s1, &x, &[x[1], -x[0]], &mut u1);
+        direct.step(&mut s2, &x, &[x[1], -x[0]], &mut u2);
+        assert_eq!(u1, u2);
+    }
+    bytes
+}
+
+#[test]
+fn controller_file_round_trip_and_missing_entries() {
+    let bytes = spec_bytes();
+    let c = Container::parse(&bytes).unwrap();
+    // Drop one required entry at a time: each is named in the error.
+    for skip in 0..c.entries().len() {
+        let name = c.entries()[skip].name();
+        let mut w = Writer::new(KIND_CONTROLLER);
+        for (i, e) in c.entries().iter().enumerate() {
+            if i == skip {
+                continue;
+            }
+            let shape = e.shape();
+            let dims = shape.dims();
+            match e.dtype() {
+                Dtype::F64 => w.f64(e.name(), dims, &e.f64_values().unwrap()),
+                Dtype::I64 => w.i64(e.name(), e.i64_values().unwrap()[0]),
+                Dtype::Text => w.text(e.name(), e.text().unwrap()),
+            };
+        }
+        let r = file::load_controller(&w.finish());
+        match name {
+            // Optional: a pure-gain or a pure-cascade feedback; the ramp length is only
+            // read for the ramp policy (the default).
+            "fb_sos" | "fb_gain" => assert!(r.is_ok(), "{name}"),
+            _ => {
+                let err = r.unwrap_err();
+                assert!(err.to_string().contains(name), "{name}: {err}");
+            }
+        }
+    }
+}
+
+#[test]
+fn checkpoint_round_trip() {
+    let cp = Checkpoint {
+        weights: test_noise(5, 12),
+        n_ref: 3,
+        n_act: 2,
+        samples: 1234,
+        faults_latched: 5,
+        controller_crc: 0xdead_beef,
+    };
+    let b = file::checkpoint_bytes(&cp);
+    assert_eq!(file::load_checkpoint(&b).unwrap(), cp);
+    assert!(matches!(
+        file::load_controller(&b),
+        Err(FormatError::WrongKind {
+            expected: 1,
+            got: 2
+        })
+    ));
+    let mut nan = cp.clone();
+    nan.weights[2] = f64::NAN;
+    assert!(file::load_checkpoint(&file::checkpoint_bytes(&nan)).is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+
+    #[test]
+    fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        prop_assert!(Container::parse(&bytes).is_err());
+        prop_assert!(file::load_controller(&bytes).is_err());
+        prop_assert!(file::load_checkpoint(&bytes).is_err());
+    }
+
+    /// Arbitrary entry tables behind a valid header and checksum: the parser refuses or
+    /// accepts without panicking, and the loaders never panic on what it accepts.
+    #[test]
+    fn resealed_garbage_never_panics(body in proptest::collection::vec(any::<u8>(), 0..400)) {
+        let f = seal(body);
+        if let Ok(c) = Container::parse(&f) {
+            for e in c.entries() {
+                let _ = (e.f64_values(), e.i64_values(), e.text());
+            }
+        }
+        let _ = file::load_controller(&f);
+        let _ = file::load_checkpoint(&f);
+    }
+
+    /// Truncations and single bit flips of a valid controller file are refused.
+    #[test]
+    fn damaged_controller_files_are_refused(cut in 0usize..100_000, bit in 0usize..1_000_000) {
+        let good = spec_bytes();
+        prop_assert!(file::load_controller(&good[..cut % good.len()]).is_err());
+        let mut flipped = good.clone();
+        let i = bit % (8 * good.len());
+        flipped[i / 8] ^= 1 << (i % 8);
+        prop_assert!(file::load_controller(&flipped).is_err());
+    }
+
+    /// Valid files with their body mutated and re-sealed (so only the entry checks stand
+    /// between the bytes and the controller) never panic the loader.
+    #[test]
+    fn mutated_resealed_controller_files_never_panic(
+        edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..8)
+    ) {
+        let good = spec_bytes();
+        let mut body = good[..good.len() - TRAILER_LEN].to_vec();
+        for (at, v) in edits {
+            let i = HEADER_LEN + at % (body.len() - HEADER_LEN);
+            body[i] = v;
+        }
+        let _ = file::load_controller(&seal(body));
+    }
+}

@@ -1,0 +1,638 @@
+//! Guard rails around the self-tuning controller (docs/guard-rails.md): bad sensor data,
+//! actuator limits and divergence of the weights.
+//!
+//! [`GuardConfig`] is part of the controller configuration and on by default; its state
+//! ([`GuardState`]) lives in the controller state. Per sample the guard costs a range check
+//! of the inputs, a clamp of the outputs, `||w||^2` (fused with the update) and a running
+//! normalized cost; no allocation and no failure.
+//!
+//! - A non-finite, out-of-range (or, if enabled, stuck) sensor sample skips the sample: no
+//!   filter sees it, `W` is kept, and `u` follows [`BadDataPolicy`].
+//! - `u` is clamped to `+-u_max`; `W` is not updated on a saturated sample.
+//! - Divergence (a non-finite weight, `||w|| > w_norm_max`, or the normalized cost growing
+//!   past `cost_ratio` times its running reference) restores the last good weights.
+//! - After any of these, adaptation waits for `recover_after` consecutive good samples.
+
+// `!(x <= bound)` is meant: NaN must fail every test, which `x > bound` would let pass.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use alloc::{vec, vec::Vec};
+
+use crate::ConfigError;
+
+/// Fault bits: [`GuardState::faults`] holds those of the last sample, [`GuardState::latched`]
+/// every bit raised since the last [`GuardState::clear_latched`].
+pub mod flags {
+    /// A sensor sample was NaN or infinite.
+    pub const NONFINITE_INPUT: u32 = 1 << 0;
+    /// A finite sensor sample exceeded `a0_max` or `a1_max`.
+    pub const OUT_OF_RANGE: u32 = 1 << 1;
+    /// A sensor channel repeated the same value for `stuck_after` samples (off by default).
+    pub const STUCK_INPUT: u32 = 1 << 2;
+    /// An output was clamped to its actuator limit (no update on this sample).
+    pub const SATURATED: u32 = 1 << 3;
+    /// The weights diverged: non-finite, above `w_norm_max`, or the cost test tripped.
+    pub const DIVERGED: u32 = 1 << 4;
+    /// The weights were restored from the last good snapshot.
+    pub const ROLLED_BACK: u32 = 1 << 5;
+    /// A computed output was not finite (filter states were reset); never reached with
+    /// finite weights and bounded inputs, kept as the last line of defence.
+    pub const NONFINITE_OUTPUT: u32 = 1 << 6;
+    /// `u` is the bad-data policy's output (held or ramping), not the controller's.
+    pub const HOLDING: u32 = 1 << 7;
+    /// Adaptation is suspended by the guard until `recover_after` good samples have passed.
+    pub const RECOVERING: u32 = 1 << 8;
+    /// Number of flags.
+    pub const COUNT: usize = 9;
+    /// Names, indexed by bit.
+    pub const NAMES: [&str; COUNT] = [
+        "NONFINITE_INPUT",
+        "OUT_OF_RANGE",
+        "STUCK_INPUT",
+        "SATURATED",
+        "DIVERGED",
+        "ROLLED_BACK",
+        "NONFINITE_OUTPUT",
+        "HOLDING",
+        "RECOVERING",
+    ];
+}
+
+/// What `u` does while the sensor data is bad.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BadDataPolicy {
+    /// Keep the last good `u`.
+    Hold,
+    /// Ramp the last good `u` linearly to zero over `samples` bad samples, then hold zero.
+    RampToZero {
+        /// Length of the ramp, >= 1.
+        samples: u32,
+    },
+}
+
+/// Guard parameters; see the module docs. [`Default`] is on, with limits that only catch
+/// what is certainly wrong (non-finite data, `|a| > 1e6`, runaway weights).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GuardConfig {
+    /// `|a0_i| <= a0_max` for a good sample (> 0; infinity: only finiteness is checked).
+    pub a0_max: f64,
+    /// `|a1_i| <= a1_max`, likewise.
+    pub a1_max: f64,
+    /// Actuator limits `|u_i| <= u_max[i]` (each > 0, infinity = none); empty: no limits.
+    pub u_max: Vec<f64>,
+    /// The output while the data is bad.
+    pub on_bad_data: BadDataPolicy,
+    /// Divergence when `||w||_2 > w_norm_max` (> 0; infinity: off).
+    pub w_norm_max: f64,
+    /// Divergence when the normalized cost `J / (eps + phi^T phi)`, averaged over
+    /// `cost_window` samples, exceeds `cost_ratio` times its reference (> 1; infinity: off).
+    pub cost_ratio: f64,
+    /// Samples of the running average of the normalized cost (>= 1).
+    pub cost_window: u32,
+    /// A cost above the bound for this many samples with the weights unmoved is a changed
+    /// plant or disturbance: the reference is taken afresh and adaptation resumes.
+    pub cost_settle: u32,
+    /// The cost test only trips once the weights have also moved from the last good ones
+    /// by more than `cost_min_drift * ||w_good||` (>= 0): a high cost with unmoved weights
+    /// is a transient of the plant (after a fault, a bump), not a divergence.
+    pub cost_min_drift: f64,
+    /// The reference follows the average down at once and up at most by a factor 2 per
+    /// `cost_drift` samples (>= 1), so slow changes are tracked and growth is caught.
+    pub cost_drift: u32,
+    /// A snapshot of the weights is promoted to "last good" every `snapshot_every` samples
+    /// (>= 1) when the whole window was clean; a rollback restores it.
+    pub snapshot_every: u32,
+    /// Consecutive good samples before adaptation resumes after a fault.
+    pub recover_after: u32,
+    /// A channel repeating exactly the same value this many samples is stuck (0: off).
+    pub stuck_after: u32,
+}
+
+impl Default for GuardConfig {
+    fn default() -> Self {
+        Self {
+            a0_max: 1e6,
+            a1_max: 1e6,
+            u_max: Vec::new(),
+            on_bad_data: BadDataPolicy::RampToZero { samples: 1024 },
+            w_norm_max: f64::INFINITY,
+            cost_ratio: 100.0,
+            cost_window: 256,
+            cost_settle: 32768,
+            cost_min_drift: 0.02,
+            cost_drift: 65536,
+            snapshot_every: 4096,
+            recover_after: 64,
+            stuck_after: 0,
+        }
+    }
+}
+
+/// A validated [`GuardConfig`] with the per-sample constants precomputed.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Guard {
+    pub(crate) config: GuardConfig,
+    /// `a0_max`, `a1_max` with infinity replaced by `f64::MAX` (so infinity fails the test).
+    a0_max: f64,
+    a1_max: f64,
+    /// `u_max` per actuator (infinity where none).
+    u_max: Vec<f64>,
+    /// Some `u_max` is finite.
+    has_limits: bool,
+    /// `w_norm_max^2`.
+    w_norm2_max: f64,
+    /// `cost_min_drift^2`.
+    drift2: f64,
+    /// `1 / cost_window`.
+    alpha: f64,
+    /// `2^(1 / cost_drift)`.
+    leak: f64,
+    /// Samples of cost averaging before the reference is armed.
+    warmup: u32,
+}
+
+fn positive(what: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::Guard {
+            what,
+            got: v,
+            need: "> 0 (infinity for no limit)",
+        })
+    }
+}
+
+fn at_least_one(what: &'static str, v: u32) -> Result<(), ConfigError> {
+    if v >= 1 {
+        Ok(())
+    } else {
+        Err(ConfigError::Guard {
+            what,
+            got: f64::from(v),
+            need: ">= 1",
+        })
+    }
+}
+
+impl Guard {
+    /// Validate `config` for `n_act` actuators.
+    pub(crate) fn new(config: GuardConfig, n_act: usize) -> Result<Self, ConfigError> {
+        let c = &config;
+        positive("a0_max", c.a0_max)?;
+        positive("a1_max", c.a1_max)?;
+        positive("w_norm_max", c.w_norm_max)?;
+        if !(c.cost_ratio > 1.0) {
+            return Err(ConfigError::Guard {
+                what: "cost_ratio",
+                got: c.cost_ratio,
+                need: "> 1 (infinity for off)",
+            });
+        }
+        at_least_one("cost_window", c.cost_window)?;
+        if !(c.cost_min_drift >= 0.0 && c.cost_min_drift.is_finite()) {
+            return Err(ConfigError::Guard {
+                what: "cost_min_drift",
+                got: c.cost_min_drift,
+                need: "finite and >= 0",
+            });
+        }
+        at_least_one("cost_drift", c.cost_drift)?;
+        at_least_one("snapshot_every", c.snapshot_every)?;
+        if let BadDataPolicy::RampToZero { samples } = c.on_bad_data {
+            at_least_one("ramp_samples", samples)?;
+        }
+        let u_max = match c.u_max.len() {
+            0 => vec![f64::INFINITY; n_act],
+            n if n == n_act => {
+                for &u in &c.u_max {
+                    positive("u_max", u)?;
+                }
+                c.u_max.clone()
+            }
+            got => {
+                return Err(ConfigError::Size {
+                    what: "u_max",
+                    expected: n_act,
+                    got,
+                })
+            }
+        };
+        let finite_max = |v: f64| if v.is_finite() { v } else { f64::MAX };
+        Ok(Self {
+            a0_max: finite_max(c.a0_max),
+            a1_max: finite_max(c.a1_max),
+            w_norm2_max: c.w_norm_max * c.w_norm_max,
+            drift2: c.cost_min_drift * c.cost_min_drift,
+            alpha: 1.0 / f64::from(c.cost_window),
+            leak: exp2_small(1.0 / f64::from(c.cost_drift)),
+            warmup: c.cost_window.saturating_mul(4),
+            has_limits: u_max.iter().any(|u| u.is_finite()),
+            u_max,
+            config,
+        })
+    }
+
+    pub(crate) fn new_state(
+        &self,
+        n_ref: usize,
+        n_sens: usize,
+        n_act: usize,
+        n_w: usize,
+    ) -> GuardState {
+        GuardState {
+            faults: 0,
+            latched: 0,
+            counts: [0; flags::COUNT],
+            u_good: vec![0.0; n_act],
+            bad_run: 0,
+            good_run: u32::MAX,
+            w_good: vec![0.0; n_w],
+            w_cand: vec![0.0; n_w],
+            w_trusted: vec![0.0; n_w],
+            probation: Probation::None,
+            since_snapshot: 0,
+            window_clean: true,
+            cost_fast: 0.0,
+            cost_ref: f64::INFINITY,
+            high_run: 0,
+            warmup: self.warmup,
+            warmup_len: self.warmup,
+            last_j: 0.0,
+            prev: vec![0.0; n_ref + n_sens],
+            stuck: vec![0; n_ref + n_sens],
+            samples: 0,
+        }
+    }
+
+    /// Fault bits of one sensor frame `x` of signal `which` (0: a0, 1: a1). `offset` locates
+    /// its channels in the stuck counters.
+    #[inline]
+    pub(crate) fn check_input(&self, gs: &mut GuardState, x: &[f64], which: usize) -> u32 {
+        let max = if which == 0 { self.a0_max } else { self.a1_max };
+        let (mut nonfinite, mut out) = (false, false);
+        for &v in x {
+            nonfinite |= !v.is_finite();
+            out |= v.abs() > max;
+        }
+        let mut bits = (u32::from(nonfinite) * flags::NONFINITE_INPUT)
+            | (u32::from(out && !nonfinite) * flags::OUT_OF_RANGE);
+        let after = self.config.stuck_after;
+        if after > 0 {
+            let offset = if which == 0 {
+                0
+            } else {
+                gs.prev.len() - x.len()
+            };
+            let mut stuck = false;
+            let prev = &mut gs.prev[offset..offset + x.len()];
+            let counts = &mut gs.stuck[offset..offset + x.len()];
+            for ((&v, p), c) in x.iter().zip(prev).zip(counts) {
+                *c = if v == *p { c.saturating_add(1) } else { 0 };
+                *p = v;
+                stuck |= *c >= after;
+            }
+            bits |= u32::from(stuck) * flags::STUCK_INPUT;
+        }
+        bits
+    }
+
+    /// The output of a bad sample (`bits` say why): the bad-data policy applied to the last
+    /// good `u`. Adaptation is suspended; returns the last good `J`.
+    #[cold]
+    pub(crate) fn hold(&self, gs: &mut GuardState, bits: u32, u: &mut [f64]) -> f64 {
+        gs.bad_run = gs.bad_run.saturating_add(1);
+        gs.good_run = 0;
+        gs.window_clean = false;
+        let scale = match self.config.on_bad_data {
+            BadDataPolicy::Hold => 1.0,
+            BadDataPolicy::RampToZero { samples } => {
+                (1.0 - f64::from(gs.bad_run) / f64::from(samples)).max(0.0)
+            }
+        };
+        for (u, g) in u.iter_mut().zip(&gs.u_good) {
+            *u = scale * g;
+        }
+        gs.record(bits | flags::HOLDING | flags::RECOVERING);
+        gs.last_j
+    }
+
+    /// Clamp `u` to the actuator limits; returns (saturated, any non-finite).
+    #[inline]
+    pub(crate) fn limit(&self, u: &mut [f64]) -> (bool, bool) {
+        let (mut sat, mut nonfinite) = (false, false);
+        for (u, &m) in u.iter_mut().zip(&self.u_max) {
+            nonfinite |= !u.is_finite();
+            let c = u.clamp(-m, m);
+            sat |= c != *u;
+            *u = c;
+        }
+        (sat, nonfinite)
+    }
+
+    /// Add this sample's normalized cost `jn` to the running average.
+    #[inline]
+    pub(crate) fn observe(&self, gs: &mut GuardState, jn: f64) {
+        gs.cost_fast += self.alpha * (jn - gs.cost_fast);
+    }
+
+    /// Whether `W` may be updated on this good sample (after [`Self::limit`] and
+    /// [`Self::observe`]). With the averaged cost far above its reference, `e` is not to be
+    /// trusted (a transient after a fault or a bump, or a changed plant) and `W` is kept.
+    #[inline]
+    pub(crate) fn may_adapt(&self, gs: &GuardState, saturated: bool) -> bool {
+        !saturated
+            && gs.good_run.saturating_add(1) >= self.config.recover_after
+            && gs.probation == Probation::None
+            && !(gs.cost_fast > self.config.cost_ratio * gs.cost_ref)
+    }
+
+    /// Book-keeping of a good sample after the update: `u` (clamped, finite) becomes the
+    /// last good output; the cost test, the weight test and the snapshots run. `norm2` is
+    /// `||w||^2` after the update (only looked at when `adapted`), `adapting` the user's adapt flag, `adapted` whether `W` was updated on this sample.
+    /// Returns true when the weights were rolled back.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn good(
+        &self,
+        gs: &mut GuardState,
+        w: &mut [f64],
+        u: &[f64],
+        j: f64,
+        norm2: f64,
+        adapting: bool,
+        adapted: bool,
+        saturated: bool,
+    ) -> bool {
+        gs.bad_run = 0;
+        gs.good_run = gs.good_run.saturating_add(1);
+        gs.last_j = j;
+        gs.u_good.copy_from_slice(u);
+        let mut bits = u32::from(saturated) * flags::SATURATED;
+        let mut diverged = adapted && !(norm2 <= self.w_norm2_max);
+        if gs.warmup > 0 {
+            gs.warmup -= 1;
+            if gs.warmup == 0 && gs.probation != Probation::None {
+                bits |= self.end_probation(gs, w);
+            }
+        } else {
+            gs.cost_ref = (gs.cost_ref * self.leak).min(gs.cost_fast);
+            let high = gs.cost_fast > self.config.cost_ratio * gs.cost_ref;
+            gs.high_run = if high {
+                gs.high_run.saturating_add(1)
+            } else {
+                0
+            };
+            if high && adapting {
+                if self.moved(gs, w) {
+                    diverged = true;
+                } else if gs.high_run >= self.config.cost_settle {
+                    // High for long with the weights where they were: the plant or the
+                    // disturbance changed. Take the reference afresh.
+                    gs.cost_ref = f64::INFINITY;
+                    gs.warmup = self.warmup;
+                    gs.high_run = 0;
+                }
+            }
+        }
+        if diverged {
+            self.roll_back(gs, w);
+            bits |= flags::DIVERGED | flags::ROLLED_BACK;
+        }
+        if !adapted && adapting && !saturated {
+            bits |= flags::RECOVERING;
+        }
+        gs.since_snapshot += 1;
+        if gs.since_snapshot >= self.config.snapshot_every {
+            gs.snapshot(w);
+        }
+        gs.record(bits);
+        diverged
+    }
+
+    /// Whether `w` lies farther than `cost_min_drift ||w_good||` from the last good weights.
+    #[cold]
+    fn moved(&self, gs: &GuardState, w: &[f64]) -> bool {
+        let (mut d2, mut g2) = (0.0, 0.0);
+        for (w, g) in w.iter().zip(&gs.w_good) {
+            d2 += (w - g) * (w - g);
+            g2 += g * g;
+        }
+        !(d2 <= self.drift2 * g2)
+    }
+
+    /// Restore the last good weights and suspend adaptation for a probation of one warm-up,
+    /// with the cost reference kept: see [`Self::end_probation`].
+    #[cold]
+    pub(crate) fn roll_back(&self, gs: &mut GuardState, w: &mut [f64]) {
+        w.copy_from_slice(&gs.w_good);
+        gs.w_cand.copy_from_slice(&gs.w_good);
+        gs.good_run = 0;
+        gs.window_clean = false;
+        gs.since_snapshot = 0;
+        gs.warmup = self.warmup;
+        gs.probation = Probation::LastGood;
+    }
+
+    /// After a rollback the cost is watched with the restored weights for one warm-up.
+    /// Back below the bound: the weights were at fault, adaptation resumes. Still above
+    /// with the last good weights: try the trusted ones (last set by the user). Above with
+    /// those too: the plant or the disturbance changed, not the weights; the last good
+    /// weights return and the reference is taken afresh. Returns the bits to raise.
+    #[cold]
+    fn end_probation(&self, gs: &mut GuardState, w: &mut [f64]) -> u32 {
+        let high = !(gs.cost_fast <= self.config.cost_ratio * gs.cost_ref);
+        match (gs.probation, high) {
+            (_, false) => {
+                gs.probation = Probation::None;
+                0
+            }
+            (Probation::LastGood, true) => {
+                w.copy_from_slice(&gs.w_trusted);
+                gs.warmup = self.warmup;
+                gs.probation = Probation::Trusted;
+                flags::ROLLED_BACK
+            }
+            (_, true) => {
+                w.copy_from_slice(&gs.w_good);
+                gs.cost_ref = f64::INFINITY;
+                gs.warmup = self.warmup;
+                gs.probation = Probation::None;
+                flags::ROLLED_BACK
+            }
+        }
+    }
+
+    /// Whether any actuator has a finite limit.
+    #[inline]
+    pub(crate) fn has_limits(&self) -> bool {
+        self.has_limits
+    }
+
+    /// Actuator limits, one per actuator (infinity where none).
+    pub(crate) fn u_max(&self) -> &[f64] {
+        &self.u_max
+    }
+}
+
+/// `2^x` for small `x` without `std` (series of `exp(x ln 2)`; `x <= 1` here).
+fn exp2_small(x: f64) -> f64 {
+    let y = x * core::f64::consts::LN_2;
+    let (mut term, mut sum) = (1.0, 1.0);
+    for k in 1..30 {
+        term *= y / f64::from(k);
+        sum += term;
+    }
+    sum
+}
+
+/// Where the guard stands after a rollback.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Probation {
+    /// Normal operation.
+    None,
+    /// Running on the last good weights, adaptation suspended.
+    LastGood,
+    /// Running on the trusted weights, adaptation suspended.
+    Trusted,
+}
+
+/// Run-time state of the guard, inside the controller state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GuardState {
+    faults: u32,
+    latched: u32,
+    counts: [u64; flags::COUNT],
+    /// Last output of a good sample.
+    pub(crate) u_good: Vec<f64>,
+    /// Consecutive bad samples (for the ramp).
+    bad_run: u32,
+    /// Consecutive good samples since the last fault.
+    good_run: u32,
+    /// The last good weights, and the candidate promoted at the next clean snapshot.
+    pub(crate) w_good: Vec<f64>,
+    pub(crate) w_cand: Vec<f64>,
+    /// The weights last set by the user (the fallback when the last good ones fail).
+    w_trusted: Vec<f64>,
+    probation: Probation,
+    since_snapshot: u32,
+    window_clean: bool,
+    cost_fast: f64,
+    cost_ref: f64,
+    /// Consecutive samples with the averaged cost above the bound.
+    high_run: u32,
+    warmup: u32,
+    warmup_len: u32,
+    last_j: f64,
+    /// Previous value and repeat count of every sensor channel (`a0` then `a1`).
+    prev: Vec<f64>,
+    stuck: Vec<u32>,
+    samples: u64,
+}
+
+impl GuardState {
+    /// End of a snapshot window: after a clean window (and an armed cost test) the
+    /// candidate becomes the last good weights and `w` the next candidate.
+    #[cold]
+    fn snapshot(&mut self, w: &[f64]) {
+        self.since_snapshot = 0;
+        if self.window_clean && self.warmup == 0 && self.probation == Probation::None {
+            self.w_good.copy_from_slice(&self.w_cand);
+            self.w_cand.copy_from_slice(w);
+        }
+        self.window_clean = true;
+    }
+
+    #[inline]
+    fn record(&mut self, bits: u32) {
+        self.faults = bits;
+        self.latched |= bits;
+        self.samples += 1;
+        if bits != 0 {
+            for (b, c) in self.counts.iter_mut().enumerate() {
+                *c += u64::from((bits >> b) & 1);
+            }
+        }
+    }
+
+    /// Fault bits of the last sample ([`flags`]).
+    pub fn faults(&self) -> u32 {
+        self.faults
+    }
+
+    /// Every fault bit raised since the last [`Self::clear_latched`].
+    pub fn latched(&self) -> u32 {
+        self.latched
+    }
+
+    /// Clear the latched bits (the current ones are recomputed every sample).
+    pub fn clear_latched(&mut self) {
+        self.latched = 0;
+    }
+
+    /// Samples on which each flag was raised, indexed by bit, since the state was made.
+    pub fn counts(&self) -> &[u64; flags::COUNT] {
+        &self.counts
+    }
+
+    /// Samples the guard has seen.
+    pub fn samples(&self) -> u64 {
+        self.samples
+    }
+
+    /// The weights a rollback would restore.
+    pub fn last_good_weights(&self) -> &[f64] {
+        &self.w_good
+    }
+
+    /// Whether adaptation is suspended by the guard (waiting for good samples).
+    pub fn recovering(&self, recover_after: u32) -> bool {
+        self.good_run < recover_after || self.probation != Probation::None
+    }
+
+    /// New trusted weights (set by the user): both snapshots take them.
+    pub(crate) fn trust(&mut self, w: &[f64]) {
+        self.w_good.copy_from_slice(w);
+        self.w_cand.copy_from_slice(w);
+        self.w_trusted.copy_from_slice(w);
+        self.probation = Probation::None;
+    }
+
+    /// Back to the state after construction, except the snapshots (the last good weights).
+    pub(crate) fn reset(&mut self) {
+        self.faults = 0;
+        self.latched = 0;
+        self.counts = [0; flags::COUNT];
+        self.u_good.fill(0.0);
+        self.bad_run = 0;
+        self.good_run = u32::MAX;
+        self.since_snapshot = 0;
+        self.window_clean = true;
+        self.cost_fast = 0.0;
+        self.cost_ref = f64::INFINITY;
+        self.high_run = 0;
+        self.warmup = self.warmup_len;
+        self.probation = Probation::None;
+        self.last_j = 0.0;
+        self.prev.fill(0.0);
+        self.stuck.fill(0);
+        self.samples = 0;
+    }
+
+    #[cfg(test)]
+    pub(crate) fn buffers(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        [
+            &self.u_good,
+            &self.w_good,
+            &self.w_cand,
+            &self.w_trusted,
+            &self.prev,
+        ]
+        .into_iter()
+        .map(|v| (v.as_ptr() as usize, v.capacity()))
+        .chain(core::iter::once((
+            self.stuck.as_ptr() as usize,
+            self.stuck.capacity(),
+        )))
+    }
+}

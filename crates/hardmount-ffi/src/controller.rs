@@ -1,0 +1,884 @@
+//! `hm_controller_*` and `hm_checkpoint_*`: the self-tuning controller with its guard rails
+//! behind an opaque handle, loaded from an exported controller file (docs/export-format.md)
+//! or built from arrays, and its weights saved atomically.
+
+use std::{
+    ffi::{c_char, CStr},
+    fs::{self, File, OpenOptions},
+    io::{self, Write},
+    path::{Path, PathBuf},
+    ptr,
+};
+
+use hardmount_core::{
+    flags,
+    selftuning::file::{self, Checkpoint},
+    BadDataPolicy, ConfigError, FormatError, GuardConfig, SelfTuningConfig, SelfTuningSpec,
+    SelfTuningState, SsMatrices,
+};
+
+use crate::{
+    fail, guard, input, len, output, HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT, HM_ERR_IO,
+    HM_ERR_MISMATCH, HM_ERR_NONFINITE, HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
+};
+
+/// A sensor sample was NaN or infinite (the sample was skipped).
+pub const HM_FAULT_NONFINITE_INPUT: u32 = 1 << 0;
+/// A sensor sample exceeded its range `a0_max` / `a1_max` (the sample was skipped).
+pub const HM_FAULT_OUT_OF_RANGE: u32 = 1 << 1;
+/// A sensor channel repeated one value `stuck_after` times (off unless configured).
+pub const HM_FAULT_STUCK_INPUT: u32 = 1 << 2;
+/// An output was clamped to its actuator limit; no adaptation on that sample.
+pub const HM_FAULT_SATURATED: u32 = 1 << 3;
+/// The weights diverged (non-finite, norm or cost bound).
+pub const HM_FAULT_DIVERGED: u32 = 1 << 4;
+/// The weights were restored from the last good snapshot.
+pub const HM_FAULT_ROLLED_BACK: u32 = 1 << 5;
+/// A computed output was not finite; filter states were reset.
+pub const HM_FAULT_NONFINITE_OUTPUT: u32 = 1 << 6;
+/// The output is the bad-data policy's (held or ramping to zero).
+pub const HM_FAULT_HOLDING: u32 = 1 << 7;
+/// Adaptation is suspended until enough good samples have passed.
+pub const HM_FAULT_RECOVERING: u32 = 1 << 8;
+
+/// Bad-data policy: hold the last good output.
+pub const HM_BAD_DATA_HOLD: i32 = 0;
+/// Bad-data policy: ramp the last good output to zero over `ramp_samples`.
+pub const HM_BAD_DATA_RAMP_TO_ZERO: i32 = 1;
+
+/// Guard-rail parameters (docs/guard-rails.md); `hm_guard_defaults` fills the defaults.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct HmGuardParams {
+    /// Good sample: every `|a0_i| <= a0_max` (> 0, `INFINITY`: finiteness only).
+    pub a0_max: f64,
+    /// Good sample: every `|a1_i| <= a1_max`.
+    pub a1_max: f64,
+    /// `n_act` actuator limits `|u_i| <= u_max[i]` (each > 0), or NULL for none.
+    pub u_max: *const f64,
+    /// `HM_BAD_DATA_HOLD` or `HM_BAD_DATA_RAMP_TO_ZERO`.
+    pub on_bad_data: i32,
+    /// Ramp length in samples (>= 1) for `HM_BAD_DATA_RAMP_TO_ZERO`.
+    pub ramp_samples: u32,
+    /// Divergence when `||w||_2 > w_norm_max` (`INFINITY`: off).
+    pub w_norm_max: f64,
+    /// Divergence when the averaged normalized cost exceeds this times its reference (> 1).
+    pub cost_ratio: f64,
+    /// Samples of the cost average (>= 1).
+    pub cost_window: u32,
+    /// The cost test needs the weights moved by this fraction of the last good ones (>= 0).
+    pub cost_min_drift: f64,
+    /// Samples of high cost with unmoved weights after which the reference is renewed.
+    pub cost_settle: u32,
+    /// The cost reference may double once per this many samples (>= 1).
+    pub cost_drift: u32,
+    /// Samples between weight snapshots (>= 1).
+    pub snapshot_every: u32,
+    /// Good samples before adaptation resumes after a fault.
+    pub recover_after: u32,
+    /// Repeats of one value that make a channel stuck (0: off).
+    pub stuck_after: u32,
+}
+
+/// Every array of a controller, as `hardmount.selftuning.design.SelfTuningDesign.
+/// kernel_arguments()` gives them: sections are rows `[b0, b1, b2, 1, a1, a2]` (scipy sos),
+/// matrices row-major.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct HmControllerParams {
+    /// Floor sensors a0.
+    pub n_ref: usize,
+    /// Platform sensors a1.
+    pub n_sens: usize,
+    /// Actuators u.
+    pub n_act: usize,
+    /// Weak integrator H(q): `h_sections x 6`.
+    pub h_sos: *const f64,
+    /// Sections of `h_sos`.
+    pub h_sections: usize,
+    /// Scaling (46).
+    pub beta: f64,
+    /// Noise shaping N(q): `n_sections x 6`.
+    pub n_sos: *const f64,
+    /// Sections of `n_sos`.
+    pub n_sections: usize,
+    /// psi, s psi, s^2 psi of the error filter, `deriv_sections[k] x 6` each.
+    pub deriv_sos: [*const f64; 3],
+    /// Sections of each `deriv_sos[k]`.
+    pub deriv_sections: [usize; 3],
+    /// States of the mixing system.
+    pub mix_states: usize,
+    /// `mix_states x mix_states`, block diagonal in 1x1 and 2x2 blocks.
+    pub mix_a: *const f64,
+    /// `mix_states x 3 n_sens`.
+    pub mix_b: *const f64,
+    /// `n_act x mix_states`.
+    pub mix_c: *const f64,
+    /// `n_act x 3 n_sens`.
+    pub mix_d: *const f64,
+    /// Skyhook cascade `fb_sections x 6`, or NULL with `fb_sections` 0.
+    pub fb_sos: *const f64,
+    /// Sections of `fb_sos`.
+    pub fb_sections: usize,
+    /// `n_act x n_sens` feedback gain, or NULL (identity when `fb_sos` is given).
+    pub fb_gain: *const f64,
+    /// Normalized step (45), in (0, 2).
+    pub mu_bar: f64,
+    /// Regularization (45), > 0.
+    pub eps: f64,
+    /// `n_act * 2 n_ref` initial weights, or NULL for zeros.
+    pub w0: *const f64,
+    /// Sample rate in Hz the filters were designed for (informational; 0 if unknown).
+    pub fs: f64,
+    /// Guard rails, or NULL for the defaults.
+    pub guard: *const HmGuardParams,
+}
+
+/// Status of a controller, filled by `hm_controller_status`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default)]
+pub struct HmStatus {
+    /// Fault bits of the last sample (`HM_FAULT_*`).
+    pub faults: u32,
+    /// Fault bits raised since the last `hm_controller_clear_faults`.
+    pub faults_latched: u32,
+    /// 1 unless frozen by `hm_controller_freeze`.
+    pub adapting: i32,
+    /// 1 while the guard suspends adaptation after a fault.
+    pub recovering: i32,
+    /// Samples stepped since creation or reset.
+    pub samples: u64,
+    /// Samples with bad sensor data (skipped).
+    pub bad_samples: u64,
+    /// Samples with a clamped output.
+    pub saturated_samples: u64,
+    /// Rollbacks to the last good weights.
+    pub rollbacks: u64,
+}
+
+/// Opaque self-tuning controller: configuration, state and guard rails.
+pub struct HmController {
+    config: SelfTuningConfig,
+    state: SelfTuningState,
+    fs: f64,
+    /// CRC-32 of the controller file it came from (0: built from arrays).
+    crc: u32,
+    /// Set when a panic was caught inside a call: the state may be inconsistent.
+    poisoned: bool,
+}
+
+fn format_code(e: &FormatError) -> i32 {
+    match e {
+        FormatError::UnsupportedVersion { .. } => HM_ERR_VERSION,
+        FormatError::Config(_) => HM_ERR_CONFIG,
+        _ => HM_ERR_FORMAT,
+    }
+}
+
+fn config_err(e: ConfigError) -> i32 {
+    fail(HM_ERR_CONFIG, e)
+}
+
+/// Write `out` (if not NULL) and return the handle, or NULL on error.
+///
+/// # Safety
+/// `status_out` must be NULL or point to a writable `int32_t`.
+unsafe fn finish_create(
+    made: Result<HmController, i32>,
+    status_out: *mut i32,
+) -> *mut HmController {
+    // SAFETY: the caller guarantees `status_out` is NULL or writable.
+    if let Some(s) = unsafe { status_out.as_mut() } {
+        *s = made.as_ref().err().copied().unwrap_or(HM_OK);
+    }
+    made.map_or(ptr::null_mut(), |c| Box::into_raw(Box::new(c)))
+}
+
+fn from_bytes(bytes: &[u8]) -> Result<HmController, i32> {
+    let f = file::load_controller(bytes).map_err(|e| fail(format_code(&e), e))?;
+    let state = f.new_state();
+    Ok(HmController {
+        config: f.config,
+        state,
+        fs: f.fs,
+        crc: f.crc,
+        poisoned: false,
+    })
+}
+
+/// A Rust path from a C string.
+///
+/// # Safety
+/// `path` must be NULL or a NUL-terminated string.
+unsafe fn path_of(path: *const c_char) -> Result<PathBuf, i32> {
+    if path.is_null() {
+        return Err(fail(HM_ERR_NULL, "path is NULL"));
+    }
+    // SAFETY: non-null and NUL-terminated by the caller's guarantee.
+    let s = unsafe { CStr::from_ptr(path) };
+    let s = s
+        .to_str()
+        .map_err(|_| fail(HM_ERR_IO, "path is not valid UTF-8"))?;
+    Ok(PathBuf::from(s))
+}
+
+/// Load a controller from an exported controller file (`hardmount export`). The checksum,
+/// version and every array are checked; returns NULL on error with `*status_out` set
+/// (`HM_ERR_IO`, `HM_ERR_FORMAT`, `HM_ERR_VERSION`, `HM_ERR_CONFIG`) and the reason in
+/// `hm_last_error`.
+///
+/// # Safety
+/// `path` must be NULL or a NUL-terminated string; `status_out` must be NULL or point to a
+/// writable `int32_t`.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_create_from_file(
+    path: *const c_char,
+    status_out: *mut i32,
+) -> *mut HmController {
+    let made = guard(|| {
+        // SAFETY: forwarded from the caller.
+        let path = unsafe { path_of(path) }?;
+        let bytes =
+            fs::read(&path).map_err(|e| fail(HM_ERR_IO, format!("{}: {e}", path.display())))?;
+        from_bytes(&bytes)
+    });
+    // SAFETY: forwarded from the caller.
+    unsafe { finish_create(made, status_out) }
+}
+
+/// Load a controller from the `len` bytes of a controller file at `data` (copied).
+///
+/// # Safety
+/// `data` must point to `len` readable bytes (or be NULL with `len` 0); `status_out` must
+/// be NULL or point to a writable `int32_t`.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_create_from_bytes(
+    data: *const u8,
+    len: usize,
+    status_out: *mut i32,
+) -> *mut HmController {
+    let made = guard(|| {
+        let bytes = match (len, data.is_null()) {
+            (0, _) => &[][..],
+            (_, true) => return Err(fail(HM_ERR_NULL, "data is NULL")),
+            // SAFETY: non-null with `len` readable bytes by the caller's guarantee.
+            _ => unsafe { std::slice::from_raw_parts(data, len) },
+        };
+        from_bytes(bytes)
+    });
+    // SAFETY: forwarded from the caller.
+    unsafe { finish_create(made, status_out) }
+}
+
+/// Fill `out` with the default guard parameters (no actuator limits).
+///
+/// # Safety
+/// `out` must be NULL or point to a writable `HmGuardParams`.
+#[no_mangle]
+pub unsafe extern "C" fn hm_guard_defaults(out: *mut HmGuardParams) -> i32 {
+    // SAFETY: the caller guarantees `out` is NULL or writable.
+    let Some(out) = (unsafe { out.as_mut() }) else {
+        return fail(HM_ERR_NULL, "out is NULL");
+    };
+    let g = GuardConfig::default();
+    let (on_bad_data, ramp_samples) = match g.on_bad_data {
+        BadDataPolicy::Hold => (HM_BAD_DATA_HOLD, 0),
+        BadDataPolicy::RampToZero { samples } => (HM_BAD_DATA_RAMP_TO_ZERO, samples),
+    };
+    *out = HmGuardParams {
+        a0_max: g.a0_max,
+        a1_max: g.a1_max,
+        u_max: ptr::null(),
+        on_bad_data,
+        ramp_samples,
+        w_norm_max: g.w_norm_max,
+        cost_ratio: g.cost_ratio,
+        cost_window: g.cost_window,
+        cost_min_drift: g.cost_min_drift,
+        cost_settle: g.cost_settle,
+        cost_drift: g.cost_drift,
+        snapshot_every: g.snapshot_every,
+        recover_after: g.recover_after,
+        stuck_after: g.stuck_after,
+    };
+    HM_OK
+}
+
+/// `n_sections` rows of six at `p`.
+///
+/// # Safety
+/// As [`input`] for `6 n` doubles.
+unsafe fn sos_rows(what: &str, p: *const f64, n: usize) -> Result<Vec<[f64; 6]>, i32> {
+    // SAFETY: forwarded from the caller.
+    let v = unsafe { input(p, len(n, 6)?) }.map_err(|c| fail(c, format!("{what} is NULL")))?;
+    Ok(v.as_chunks::<6>().0.to_vec())
+}
+
+/// # Safety
+/// As [`input`] for `rows * cols` doubles.
+unsafe fn matrix<'a>(
+    what: &str,
+    p: *const f64,
+    rows: usize,
+    cols: usize,
+) -> Result<&'a [f64], i32> {
+    let n = len(rows, cols).map_err(|c| fail(c, format!("{what}: size overflows")))?;
+    // SAFETY: forwarded from the caller.
+    unsafe { input(p, n) }.map_err(|c| fail(c, format!("{what} is NULL")))
+}
+
+/// # Safety
+/// `g` must be NULL or point to a valid `HmGuardParams` whose `u_max` is NULL or holds
+/// `n_act` doubles.
+unsafe fn guard_config(g: *const HmGuardParams, n_act: usize) -> Result<GuardConfig, i32> {
+    // SAFETY: the caller guarantees `g` is NULL or valid.
+    let Some(g) = (unsafe { g.as_ref() }) else {
+        return Ok(GuardConfig::default());
+    };
+    let u_max = if g.u_max.is_null() {
+        Vec::new()
+    } else {
+        // SAFETY: non-null with `n_act` doubles by the caller's guarantee.
+        unsafe { input(g.u_max, n_act) }?.to_vec()
+    };
+    let on_bad_data = match g.on_bad_data {
+        HM_BAD_DATA_HOLD => BadDataPolicy::Hold,
+        HM_BAD_DATA_RAMP_TO_ZERO => BadDataPolicy::RampToZero {
+            samples: g.ramp_samples,
+        },
+        other => {
+            return Err(fail(
+                HM_ERR_CONFIG,
+                format!(
+                    "on_bad_data must be HM_BAD_DATA_HOLD or HM_BAD_DATA_RAMP_TO_ZERO, got {other}"
+                ),
+            ))
+        }
+    };
+    Ok(GuardConfig {
+        a0_max: g.a0_max,
+        a1_max: g.a1_max,
+        u_max,
+        on_bad_data,
+        w_norm_max: g.w_norm_max,
+        cost_ratio: g.cost_ratio,
+        cost_window: g.cost_window,
+        cost_min_drift: g.cost_min_drift,
+        cost_settle: g.cost_settle,
+        cost_drift: g.cost_drift,
+        snapshot_every: g.snapshot_every,
+        recover_after: g.recover_after,
+        stuck_after: g.stuck_after,
+    })
+}
+
+/// Build a controller from its arrays (copied), validated as the Python constructor does.
+/// Returns NULL on error with `*status_out` set (`HM_ERR_NULL`, `HM_ERR_DIMENSION`,
+/// `HM_ERR_CONFIG`) and the reason in `hm_last_error`.
+///
+/// # Safety
+/// `params` must be NULL or point to a valid `HmControllerParams` whose pointers hold the
+/// counts documented on its fields; `status_out` must be NULL or point to a writable
+/// `int32_t`.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_create(
+    params: *const HmControllerParams,
+    status_out: *mut i32,
+) -> *mut HmController {
+    let made = guard(|| {
+        // SAFETY: the caller guarantees `params` is NULL or valid.
+        let p = unsafe { params.as_ref() }.ok_or_else(|| fail(HM_ERR_NULL, "params is NULL"))?;
+        let (nr, ns, na, nm) = (p.n_ref, p.n_sens, p.n_act, p.mix_states);
+        let ns3 = ns
+            .checked_mul(3)
+            .ok_or_else(|| fail(HM_ERR_DIMENSION, "n_sens overflows"))?;
+        // SAFETY: the caller guarantees each pointer holds the documented count.
+        let (h, n, d, ma, mb, mc, md, fb, g, w0, gc) = unsafe {
+            (
+                sos_rows("h_sos", p.h_sos, p.h_sections)?,
+                sos_rows("n_sos", p.n_sos, p.n_sections)?,
+                [
+                    sos_rows("deriv_sos[0]", p.deriv_sos[0], p.deriv_sections[0])?,
+                    sos_rows("deriv_sos[1]", p.deriv_sos[1], p.deriv_sections[1])?,
+                    sos_rows("deriv_sos[2]", p.deriv_sos[2], p.deriv_sections[2])?,
+                ],
+                matrix("mix_a", p.mix_a, nm, nm)?,
+                matrix("mix_b", p.mix_b, nm, ns3)?,
+                matrix("mix_c", p.mix_c, na, nm)?,
+                matrix("mix_d", p.mix_d, na, ns3)?,
+                match (p.fb_sos.is_null(), p.fb_sections) {
+                    (true, 0) => None,
+                    _ => Some(sos_rows("fb_sos", p.fb_sos, p.fb_sections)?),
+                },
+                match p.fb_gain.is_null() {
+                    true => None,
+                    false => Some(matrix("fb_gain", p.fb_gain, na, ns)?),
+                },
+                match p.w0.is_null() {
+                    true => None,
+                    false => Some(matrix("w0", p.w0, na, 2usize.saturating_mul(nr))?),
+                },
+                guard_config(p.guard, na)?,
+            )
+        };
+        let spec = SelfTuningSpec {
+            n_ref: nr,
+            n_sens: ns,
+            n_act: na,
+            h_sos: &h,
+            beta: p.beta,
+            n_sos: &n,
+            deriv_sos: [&d[0], &d[1], &d[2]],
+            mixing: SsMatrices {
+                n_states: nm,
+                a: ma,
+                b: mb,
+                c: mc,
+                d: md,
+            },
+            fb_sos: fb.as_deref(),
+            fb_gain: g,
+            mu_bar: p.mu_bar,
+            eps: p.eps,
+        };
+        let config = SelfTuningConfig::new(&spec)
+            .and_then(|c| c.with_guard(gc))
+            .map_err(config_err)?;
+        let mut state = config.new_state();
+        if let Some(w0) = w0 {
+            state.set_weights(w0).map_err(config_err)?;
+        }
+        Ok(HmController {
+            config,
+            state,
+            fs: if p.fs.is_finite() { p.fs } else { 0.0 },
+            crc: 0,
+            poisoned: false,
+        })
+    });
+    // SAFETY: forwarded from the caller.
+    unsafe { finish_create(made, status_out) }
+}
+
+/// Borrow a live handle.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread.
+unsafe fn handle<'a>(h: *mut HmController) -> Result<&'a mut HmController, i32> {
+    // SAFETY: the caller guarantees `h` is NULL or a live, unshared handle.
+    unsafe { h.as_mut() }.ok_or_else(|| fail(HM_ERR_NULL, "controller handle is NULL"))
+}
+
+/// Run `f` on the handle, catching panics (which poison it).
+///
+/// # Safety
+/// As [`handle`].
+unsafe fn with(h: *mut HmController, f: impl FnOnce(&mut HmController) -> Result<(), i32>) -> i32 {
+    if h.is_null() {
+        return fail(HM_ERR_NULL, "controller handle is NULL");
+    }
+    // SAFETY: non-null, and live and unshared by the caller's guarantee.
+    if unsafe { (*h).poisoned } {
+        return fail(
+            HM_ERR_PANIC,
+            "controller handle is unusable after an internal error",
+        );
+    }
+    // SAFETY: as above; the borrow ends with the closure.
+    let r = guard(|| f(unsafe { &mut *h }));
+    if r == Err(HM_ERR_PANIC) {
+        // SAFETY: as above; the closure's borrow has ended.
+        unsafe { (*h).poisoned = true };
+    }
+    r.err().unwrap_or(HM_OK)
+}
+
+/// One sample: measured `a0` (`n_ref` doubles) and `a1` (`n_sens` doubles) in, `u`
+/// (`n_act` doubles) out. Returns `HM_OK` for every sample, also a bad one: NaN, infinite
+/// or out-of-range inputs are handled by the guard rails (see `hm_controller_faults`) and
+/// `u` is always finite. `HM_ERR_NULL` for a NULL pointer (nothing is changed);
+/// `HM_ERR_PANIC` (with `u` zeroed) for an internal error.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread; `a0`, `a1`, `u` must be NULL
+/// or hold `n_ref`, `n_sens`, `n_act` doubles, and `u` must not overlap them.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_step(
+    h: *mut HmController,
+    a0: *const f64,
+    a1: *const f64,
+    u: *mut f64,
+) -> i32 {
+    // SAFETY: forwarded from the caller.
+    let (nr, ns, na) = match unsafe { handle(h) } {
+        Ok(c) => (c.config.n_ref(), c.config.n_sens(), c.config.n_act()),
+        Err(c) => return c,
+    };
+    if (nr > 0 && a0.is_null()) || (ns > 0 && a1.is_null()) || (na > 0 && u.is_null()) {
+        return fail(HM_ERR_NULL, "a0, a1 or u is NULL");
+    }
+    // SAFETY: forwarded from the caller.
+    let r = unsafe {
+        with(h, |c| {
+            // SAFETY: non-null (checked above) with the lengths the caller guarantees; `u`
+            // overlaps neither input.
+            let (a0, a1, u) = (input(a0, nr)?, input(a1, ns)?, output(u, na)?);
+            c.config.step(&mut c.state, a0, a1, u);
+            Ok(())
+        })
+    };
+    if r == HM_ERR_PANIC && na > 0 {
+        // SAFETY: non-null with `na` doubles by the caller's guarantee; no borrow is live.
+        unsafe { std::slice::from_raw_parts_mut(u, na) }.fill(0.0);
+    }
+    r
+}
+
+/// Stop adapting: the weights stay bit-identical while every filter keeps running.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_freeze(h: *mut HmController) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            c.state.freeze();
+            Ok(())
+        })
+    }
+}
+
+/// Adapt again from the current weights.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_resume(h: *mut HmController) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            c.state.resume();
+            Ok(())
+        })
+    }
+}
+
+/// Zero every filter state and the guard's flags and counters; the weights and the
+/// adapt flag are kept.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_reset(h: *mut HmController) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            c.state.reset();
+            Ok(())
+        })
+    }
+}
+
+/// Copy the weights (`W` row by row, `n_act * 2 n_ref` values) into `out`; `len` must be
+/// `hm_controller_n_weights(h)` (`HM_ERR_DIMENSION` otherwise).
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread; `out` must hold `len`
+/// doubles.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_get_weights(
+    h: *mut HmController,
+    out: *mut f64,
+    len: usize,
+) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            let nw = c.config.n_weights();
+            if len != nw {
+                return Err(fail(
+                    HM_ERR_DIMENSION,
+                    format!("len must be {nw}, got {len}"),
+                ));
+            }
+            let out = output(out, len).map_err(|e| fail(e, "out is NULL"))?;
+            out.copy_from_slice(c.state.weights());
+            Ok(())
+        })
+    }
+}
+
+/// Replace the weights between samples (bumpless; they become the last good weights).
+/// `HM_ERR_DIMENSION` when `len` is not `n_weights`, `HM_ERR_NONFINITE` for a NaN or
+/// infinity (nothing changed).
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread; `w` must hold `len` doubles.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_set_weights(
+    h: *mut HmController,
+    w: *const f64,
+    len: usize,
+) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            let nw = c.config.n_weights();
+            if len != nw {
+                return Err(fail(
+                    HM_ERR_DIMENSION,
+                    format!("len must be {nw}, got {len}"),
+                ));
+            }
+            let w = input(w, len).map_err(|e| fail(e, "w is NULL"))?;
+            c.state
+                .set_weights(w)
+                .map_err(|e| fail(HM_ERR_NONFINITE, e))
+        })
+    }
+}
+
+/// Fault bits of the last sample (`HM_FAULT_*`); 0 for NULL.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_faults(h: *const HmController) -> u32 {
+    // SAFETY: the caller guarantees `h` is NULL or live.
+    unsafe { h.as_ref() }.map_or(0, |c| c.state.faults())
+}
+
+/// Fault bits raised since the last `hm_controller_clear_faults`; 0 for NULL.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_faults_latched(h: *const HmController) -> u32 {
+    // SAFETY: the caller guarantees `h` is NULL or live.
+    unsafe { h.as_ref() }.map_or(0, |c| c.state.faults_latched())
+}
+
+/// Clear the latched fault bits.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_clear_faults(h: *mut HmController) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            c.state.clear_faults();
+            Ok(())
+        })
+    }
+}
+
+/// Fill `out` with the controller's status.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread; `out` must be NULL or point
+/// to a writable `HmStatus`.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_status(h: *const HmController, out: *mut HmStatus) -> i32 {
+    // SAFETY: the caller guarantees `h` is NULL or live and `out` NULL or writable.
+    let (Some(c), Some(out)) = (unsafe { h.as_ref() }, unsafe { out.as_mut() }) else {
+        return fail(HM_ERR_NULL, "controller handle or out is NULL");
+    };
+    let g = c.state.guard();
+    let n = g.counts();
+    let bit = |f: u32| n[f.trailing_zeros() as usize];
+    *out = HmStatus {
+        faults: g.faults(),
+        faults_latched: g.latched(),
+        adapting: i32::from(c.state.is_adapting()),
+        recovering: i32::from(g.recovering(c.config.guard().recover_after)),
+        samples: g.samples(),
+        bad_samples: bit(flags::HOLDING),
+        saturated_samples: bit(flags::SATURATED),
+        rollbacks: bit(flags::ROLLED_BACK),
+    };
+    HM_OK
+}
+
+/// Number of floor sensors (`a0`); 0 for NULL.
+///
+/// # Safety
+/// `h` must be NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_n_ref(h: *const HmController) -> usize {
+    // SAFETY: the caller guarantees `h` is NULL or live.
+    unsafe { h.as_ref() }.map_or(0, |c| c.config.n_ref())
+}
+
+/// Number of platform sensors (`a1`); 0 for NULL.
+///
+/// # Safety
+/// `h` must be NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_n_sens(h: *const HmController) -> usize {
+    // SAFETY: the caller guarantees `h` is NULL or live.
+    unsafe { h.as_ref() }.map_or(0, |c| c.config.n_sens())
+}
+
+/// Number of actuators (`u`); 0 for NULL.
+///
+/// # Safety
+/// `h` must be NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_n_act(h: *const HmController) -> usize {
+    // SAFETY: the caller guarantees `h` is NULL or live.
+    unsafe { h.as_ref() }.map_or(0, |c| c.config.n_act())
+}
+
+/// Number of weights, `n_act * 2 n_ref`; 0 for NULL.
+///
+/// # Safety
+/// `h` must be NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_n_weights(h: *const HmController) -> usize {
+    // SAFETY: the caller guarantees `h` is NULL or live.
+    unsafe { h.as_ref() }.map_or(0, |c| c.config.n_weights())
+}
+
+/// Sample rate in Hz recorded in the controller file (0 if unknown or NULL).
+///
+/// # Safety
+/// `h` must be NULL or a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_fs(h: *const HmController) -> f64 {
+    // SAFETY: the caller guarantees `h` is NULL or live.
+    unsafe { h.as_ref() }.map_or(0.0, |c| c.fs)
+}
+
+/// Free a handle. NULL is ignored.
+///
+/// # Safety
+/// `h` must be NULL or a live handle from `hm_controller_create*`; it is invalid afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn hm_controller_destroy(h: *mut HmController) {
+    if !h.is_null() {
+        // SAFETY: `h` came from `Box::into_raw` in `finish_create` and is freed only once.
+        drop(unsafe { Box::from_raw(h) });
+    }
+}
+
+/// Write `bytes` to `path` so that a crash at any moment leaves either the old file or
+/// the new one: write a temporary file in the same folder, fsync it, rename it over
+/// `path`, fsync the folder. `before_rename` runs between fsync and rename (tests inject
+/// a failure there). On error the temporary file is removed and `path` is untouched.
+pub fn atomic_write(
+    path: &Path,
+    bytes: &[u8],
+    before_rename: impl FnOnce() -> io::Result<()>,
+) -> io::Result<()> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let tmp = dir.join(format!(
+        ".{}.tmp{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let written = (|| {
+        let mut f = OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        before_rename()?;
+        fs::rename(&tmp, path)
+    })();
+    if written.is_err() {
+        let _ = fs::remove_file(&tmp);
+        return written;
+    }
+    // The rename is durable once the folder's entry is on disk; not every platform lets a
+    // folder be opened for that, so a failure here is not an error of the write.
+    if let Ok(d) = File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// The checkpoint of `c`'s current weights.
+fn checkpoint_of(c: &HmController) -> Vec<u8> {
+    file::checkpoint_bytes(&Checkpoint {
+        weights: c.state.weights().to_vec(),
+        n_ref: c.config.n_ref(),
+        n_act: c.config.n_act(),
+        samples: c.state.guard().samples(),
+        faults_latched: c.state.faults_latched(),
+        controller_crc: c.crc,
+    })
+}
+
+/// Save the current weights as a checkpoint file (docs/export-format.md, kind 2),
+/// atomically: a crash at any moment leaves the previous checkpoint loadable.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread; `path` must be NULL or a
+/// NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn hm_checkpoint_save(h: *mut HmController, path: *const c_char) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            let path = path_of(path)?;
+            atomic_write(&path, &checkpoint_of(c), || Ok(()))
+                .map_err(|e| fail(HM_ERR_IO, format!("{}: {e}", path.display())))
+        })
+    }
+}
+
+/// Load weights from a checkpoint file: checksum and version checked, sizes must match
+/// (`HM_ERR_MISMATCH`), and so must the controller file's CRC when both are known. The
+/// weights become the last good weights. Nothing changes on error.
+///
+/// # Safety
+/// `h` must be NULL or a live handle used by no other thread; `path` must be NULL or a
+/// NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn hm_checkpoint_load(h: *mut HmController, path: *const c_char) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            let path = path_of(path)?;
+            let bytes =
+                fs::read(&path).map_err(|e| fail(HM_ERR_IO, format!("{}: {e}", path.display())))?;
+            let cp = file::load_checkpoint(&bytes).map_err(|e| fail(format_code(&e), e))?;
+            let (nr, na) = (c.config.n_ref(), c.config.n_act());
+            if (cp.n_ref, cp.n_act) != (nr, na) {
+                return Err(fail(
+                    HM_ERR_MISMATCH,
+                    format!(
+                        "checkpoint is for n_ref = {}, n_act = {}; this controller has {nr}, {na}",
+                        cp.n_ref, cp.n_act
+                    ),
+                ));
+            }
+            if cp.controller_crc != 0 && c.crc != 0 && cp.controller_crc != c.crc {
+                return Err(fail(
+                    HM_ERR_MISMATCH,
+                    format!(
+                        "checkpoint belongs to controller file {:#010x}, this is {:#010x}",
+                        cp.controller_crc, c.crc
+                    ),
+                ));
+            }
+            c.state
+                .set_weights(&cp.weights)
+                .map_err(|e| fail(HM_ERR_NONFINITE, e))
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,38 @@
+"""Fixture of tests/c/test_controller.c: the paper's controller (n = 5) exported with
+hardmount.export, closed-loop measurements to drive it, and the outputs and final weights of
+the Python/Rust path (build_controller(design).run) on them.
+
+Writes into the folder given as argv[1]: paper.hmc, inputs.csv (k, a0[6], a1[6]),
+expected_u.csv (k, u[6]), expected_w.csv (72 values, one a line).
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import hardmount as hm
+from hardmount import export
+from hardmount.selftuning.design import design_self_tuning
+from hardmount.selftuning.simulate import build_closed_loop, build_controller
+
+N = 2000
+out = Path(sys.argv[1])
+out.mkdir(parents=True, exist_ok=True)
+design = design_self_tuning(hm.stewart_flexible(), n=5, method="bilinear", mu_bar=0.05)
+w0 = 0.5 * design.w_star()
+export.export_controller(design, out / "paper.hmc", weights=w0)
+rng = np.random.default_rng(11)
+a0 = rng.standard_normal((design.n_ref, N))
+rec = build_closed_loop(design, w0=w0).run(a0, decimate=0, record=True)
+a1 = np.asarray(rec["a1m"])
+ctrl = build_controller(design, w0)
+ref = ctrl.run(a0, a1)
+u = np.asarray(ref["u"])
+loaded = export.controller_from_file(out / "paper.hmc").run(a0, a1)
+assert np.array_equal(np.asarray(loaded["u"]), u), "file and design controllers differ"
+fmt = "%.17g"
+k = np.arange(N)[:, None]
+np.savetxt(out / "inputs.csv", np.hstack([k, a0.T, a1.T]), fmt=fmt, delimiter=",")
+np.savetxt(out / "expected_u.csv", np.hstack([k, u.T]), fmt=fmt, delimiter=",")
+np.savetxt(out / "expected_w.csv", np.asarray(ctrl.weights), fmt=fmt)
+print(f"fixture: {out}/paper.hmc, {N} samples, max |u| = {np.max(np.abs(u)):.3g}")

@@ -1,0 +1,184 @@
+"""Controller files and checkpoints: Python writes, the Rust parser (shared with the C ABI)
+reads; corrupt, truncated and unknown files are refused; checkpoints survive a crash."""
+import os
+import struct
+import zlib
+
+import numpy as np
+import pytest
+
+from hardmount import _core, export
+from hardmount.selftuning.design import design_self_tuning
+from hardmount.selftuning.simulate import build_controller
+
+
+@pytest.fixture(scope="module")
+def design_n5(flexible12):
+    return design_self_tuning(flexible12, n=5, method="bilinear")
+
+
+@pytest.fixture(scope="module")
+def paper_bytes(design_n5):
+    return export.controller_bytes(design_n5, weights=0.5 * design_n5.w_star())
+
+
+def _signals(n=1500, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal((6, n)), 0.1 * rng.standard_normal((6, n))
+
+
+def _reseal(data: bytes) -> bytes:
+    """The same bytes with the CRC recomputed (to get past the checksum)."""
+    body = data[:-4]
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+def test_round_trip_gives_the_design_controller(design_n5, tmp_path):
+    """Python writes, Rust loads: the same outputs and weights as the controller built from
+    the design's arrays with the same guard, bit for bit."""
+    w0 = 0.5 * design_n5.w_star()
+    path = export.export_controller(design_n5, tmp_path / "paper.hmc", weights=w0, guard={"u_max": 30.0})
+    loaded = export.controller_from_file(path)
+    direct = _core.SelfTuningController(**design_n5.kernel_arguments(), w0=w0, guard={"u_max": 30.0})
+    a0, a1 = _signals()
+    out_file, out_direct = loaded.run(a0, a1), direct.run(a0, a1)
+    assert np.array_equal(np.asarray(out_file["u"]), np.asarray(out_direct["u"]))
+    assert np.max(np.abs(out_file["u"])) == 30.0  # the limit was in the file and is active
+    assert np.array_equal(np.asarray(loaded.weights), np.asarray(direct.weights))
+    assert loaded.guard["u_max"] == [30.0] * 6
+    assert loaded.fs == design_n5.fs and loaded.file_crc != 0
+
+
+def test_round_trip_bit_identical_with_default_guard(design_n5, paper_bytes):
+    ctrl = export.controller_from_bytes(paper_bytes)
+    direct = build_controller(design_n5, 0.5 * design_n5.w_star())
+    a0, a1 = _signals(seed=1)
+    assert np.array_equal(np.asarray(ctrl.run(a0, a1)["u"]), np.asarray(direct.run(a0, a1)["u"]))
+    assert np.array_equal(np.asarray(ctrl.weights), np.asarray(direct.weights))
+    assert ctrl.guard == {**_core.guard_defaults(), "u_max": [float("inf")] * 6}
+
+
+def test_file_holds_everything_the_kernel_needs(design_n5, paper_bytes, tmp_path):
+    path = tmp_path / "c.hmc"
+    path.write_bytes(paper_bytes)
+    entries = export.load_controller_file(path)
+    kw = design_n5.kernel_arguments()
+    for name in ("h_sos", "n_sos", "mix_a", "mix_b", "mix_c", "mix_d", "fb_sos", "fb_gain"):
+        assert np.array_equal(entries[name], kw[name]), name
+    for k in range(3):
+        assert np.array_equal(entries[f"deriv_sos.{k}"], kw["deriv_sos"][k])
+    for name in ("beta", "mu_bar", "eps", "n_ref", "n_sens", "n_act"):
+        assert entries[name] == kw[name], name
+    assert entries["fs"] == 6400.0
+    assert entries["meta.method"] == "bilinear" and entries["meta.n"] == 5
+    assert entries["meta.a"] == design_n5.weak_integrator.a
+    assert "Stewart" in entries["meta.model"]
+    assert np.array_equal(entries["w"].ravel(), 0.5 * design_n5.w_star())
+    assert np.array_equal(entries["w_star"].ravel(), design_n5.w_star())
+    assert entries["guard.a0_max"] == 1e6 and np.all(np.isinf(entries["guard.u_max"]))
+    assert entries["file_crc"] == zlib.crc32(paper_bytes[:-4])
+
+
+@pytest.mark.parametrize("where", [40, 500, 5000, -10])
+def test_corrupt_byte_is_refused(paper_bytes, where):
+    bad = bytearray(paper_bytes)
+    bad[where] ^= 0x01
+    with pytest.raises(ValueError, match="checksum mismatch"):
+        export.controller_from_bytes(bytes(bad))
+
+
+def test_unknown_version_is_refused(paper_bytes, tmp_path):
+    bad = bytearray(paper_bytes)
+    bad[8:12] = struct.pack("<I", 2)
+    path = tmp_path / "v2.hmc"
+    path.write_bytes(_reseal(bytes(bad)))
+    with pytest.raises(ValueError, match="unsupported file format version 2: this build reads version 1"):
+        export.controller_from_file(path)
+    with pytest.raises(ValueError, match="version 2"):
+        export.load_controller_file(path)
+
+
+@pytest.mark.parametrize("keep", [0, 10, 35, 1000, -1])
+def test_truncated_file_is_refused(paper_bytes, keep):
+    data = paper_bytes[:keep] if keep >= 0 else paper_bytes[:-1]
+    with pytest.raises(ValueError, match="truncated|not a hardmount file"):
+        export.controller_from_bytes(data)
+
+
+def test_foreign_and_malformed_files_are_refused(paper_bytes, tmp_path):
+    with pytest.raises(ValueError, match="not a hardmount file"):
+        export.controller_from_bytes(b"PK\x03\x04" + bytes(100))
+    # A valid container whose entries do not make a controller: named in the error.
+    bad = bytearray(paper_bytes)
+    i = paper_bytes.index(b"mu_bar") + len("mu_bar")  # an f64 scalar right after its name
+    bad[i:i + 8] = struct.pack("<d", 5.0)
+    with pytest.raises(ValueError, match="mu_bar"):
+        export.controller_from_bytes(_reseal(bytes(bad)))
+    ck = export.save_weights_checkpoint(tmp_path / "w.hmw", np.ones((6, 12)))
+    with pytest.raises(ValueError, match="wrong kind"):
+        export.controller_from_file(ck)
+
+
+def test_export_refuses_bad_arguments(design_n5, tmp_path):
+    with pytest.raises(ValueError, match="unknown guard"):
+        export.controller_bytes(design_n5, guard={"u_limit": 1.0})
+    with pytest.raises(ValueError, match="weights"):
+        export.controller_bytes(design_n5, weights=np.zeros(5))
+    with pytest.raises(ValueError, match="u_max"):
+        export.controller_bytes(design_n5, guard={"u_max": -1.0})
+    assert not list(tmp_path.iterdir())
+
+
+def test_checkpoint_round_trip(tmp_path, paper_bytes):
+    ctrl = export.controller_from_bytes(paper_bytes)
+    a0, a1 = _signals(300)
+    ctrl.run(a0, a1)
+    path = export.save_controller_checkpoint(tmp_path / "w.hmw", ctrl)
+    cp = export.load_weights_checkpoint(path)
+    assert np.array_equal(cp["w"].ravel(), np.asarray(ctrl.weights))
+    assert cp["samples"] == 300 and cp["controller_crc"] == ctrl.file_crc
+    flat = export.save_weights_checkpoint(tmp_path / "f.hmw", np.arange(24.0), n_ref=2)
+    assert export.load_weights_checkpoint(flat)["w"].shape == (6, 4)
+    with pytest.raises(ValueError, match="n_ref"):
+        export.save_weights_checkpoint(tmp_path / "g.hmw", np.arange(24.0))
+    with pytest.raises(ValueError, match="finite"):
+        export.save_weights_checkpoint(tmp_path / "g.hmw", np.full((2, 4), np.nan))
+
+
+def test_checkpoint_survives_a_crash_between_write_and_rename(tmp_path, monkeypatch):
+    path = tmp_path / "w.hmw"
+    old = np.ones((6, 12))
+    export.save_weights_checkpoint(path, old)
+
+    def crash(src, dst):
+        raise OSError("power lost")
+
+    monkeypatch.setattr(os, "replace", crash)
+    with pytest.raises(OSError, match="power lost"):
+        export.save_weights_checkpoint(path, 2 * old)
+    monkeypatch.undo()
+    assert np.array_equal(export.load_weights_checkpoint(path)["w"], old)
+    assert [p.name for p in tmp_path.iterdir()] == ["w.hmw"], "the temporary file is removed"
+    # A half-written temporary file left by a killed process changes nothing either.
+    data = export._checkpoint_bytes(3 * old)
+    (tmp_path / f".w.hmw.tmp{os.getpid() + 1}").write_bytes(data[: len(data) // 2])
+    assert np.array_equal(export.load_weights_checkpoint(path)["w"], old)
+    export.save_weights_checkpoint(path, 3 * old)
+    assert np.array_equal(export.load_weights_checkpoint(path)["w"], 3 * old)
+
+
+def test_half_written_checkpoint_is_refused(tmp_path):
+    data = export._checkpoint_bytes(np.ones((6, 12)))
+    for cut in (10, len(data) // 2, len(data) - 1):
+        p = tmp_path / f"cut{cut}.hmw"
+        p.write_bytes(data[:cut])
+        with pytest.raises(ValueError, match="truncated|not a hardmount file"):
+            export.load_weights_checkpoint(p)
+
+
+def test_cli_writes_a_loadable_file(tmp_path, capsys):
+    out = tmp_path / "cli.hmc"
+    assert export.main([str(out), "--weights", "w_star", "--u-max", "800", "--on-bad-data", "hold"]) == 0
+    assert "format version 1" in capsys.readouterr().out
+    ctrl = export.controller_from_file(out)
+    assert ctrl.guard["on_bad_data"] == "hold" and ctrl.guard["u_max"] == [800.0] * 6
