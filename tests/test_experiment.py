@@ -105,10 +105,13 @@ def test_frf_and_tune_commands(tmp_path, flexible12):
     assert p.returncode == 0, p.stderr
     z = np.load(tmp_path / "frf" / "frf.npz")
     assert z["H"].shape[:2] == (6, 6) and (tmp_path / "frf" / "frf.png").stat().st_size > 10_000
-    p = run("tune", str(path), "--n", "3", "--out", str(tmp_path / "w.npz"))
+    p = run("tune", str(path), "--n", "3", "--out", str(tmp_path / "w.npz"), "--export", str(tmp_path / "c.hmc"))
     assert p.returncode == 0, p.stderr
     w = np.load(tmp_path / "w.npz")
     assert w["w"].shape == (72,) and "filtered-error power down" in p.stdout
+    from hardmount.export import controller_from_file
+
+    assert np.array_equal(np.asarray(controller_from_file(tmp_path / "c.hmc").weights), w["w"])
     (tmp_path / "bad.csv").write_text("t,a0:x\n0,1\n")
     p = run("tune", str(tmp_path / "bad.csv"))
     assert p.returncode == 1 and "hardmount tune:" in p.stderr and "Traceback" not in p.stderr

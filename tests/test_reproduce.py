@@ -35,7 +35,7 @@ def test_writes_report_figures_and_results(report):
         png = (out / "figures" / f"{name}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "report.html" in proc.stdout
-    assert "4/16" in proc.stderr  # progress display
+    assert "4/17" in proc.stderr  # progress display
 
 
 def test_results_schema(report):
@@ -59,6 +59,11 @@ def test_results_schema(report):
     n = len(results["fig11"]["freq_hz"])
     for k in ("passive_db", "feedback_db", "ff_n5_db"):
         assert np.shape(results["fig11"][k]) == (3, 3, n)
+    rel = results["reliability"]
+    assert {"nan_burst", "stuck_sensor", "saturation", "plant_step_change", "p2hat_30pct_off"} <= set(rel)
+    for r in rel.values():
+        assert {"nonfinite_outputs", "max_abs_u", "fault_flags", "weights_recovered", "final_bias"} <= set(r)
+        assert r["nonfinite_outputs"] == 0
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
 

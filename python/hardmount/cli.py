@@ -47,7 +47,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--a", type=float, default=4 * 3.141592653589793, help="weak-integrator cut-off, rad/s")
     t.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear")
     t.add_argument("--out", default="weights.npz", help="where to write the weights (default weights.npz)")
+    t.add_argument("--export", metavar="FILE", help="also write a controller file with these weights (hardmount export format)")
     t.set_defaults(func=_tune)
+    x = sub.add_parser("export", help="write the real-time controller (coefficients, weights, limits) to one file")
+    from .export import add_arguments as export_arguments
+
+    export_arguments(x)
+    x.set_defaults(func=_export)
     b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation")
     b.add_argument("--json", metavar="FILE", help="also write the measurements as JSON")
     b.add_argument("--samples", type=int, default=200_000, help="controller steps to time (default 200000)")
@@ -100,7 +106,18 @@ def _tune(args) -> int:
     reduction = 10 * np.log10(est.initial_cost / est.residual_cost)
     print(f"least-squares weights from {est.n_samples} samples: filtered-error power down {reduction:.1f} dB")
     print(f"wrote {args.out} (w, row by row: W is {design.n_act} x {2 * design.n_ref})")
+    if args.export:
+        from .export import export_controller
+
+        path = export_controller(design, args.export, weights=est.w)
+        print(f"wrote {path}: load it with hm_controller_create_from_file or hardmount.export.controller_from_file")
     return 0
+
+
+def _export(args) -> int:
+    from .export import run
+
+    return run(args)
 
 
 def _bench(args) -> int:

@@ -9,6 +9,7 @@ from pathlib import Path
 from ..progress import Progress
 from .claims import Claim
 from .frequency import run_frequency_study
+from .reliability import run_reliability_study
 from .experiment import run_experiment_study
 from .simulation import run_simulation_study
 from .report import figure_png, render_html
@@ -45,17 +46,18 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     n_freq = 200 if quick else 400
-    with Progress(16, "hardmount reproduce", enabled=show_progress) as progress:
+    with Progress(17, "hardmount reproduce", enabled=show_progress) as progress:
         freq = run_frequency_study(n_freq=n_freq, progress=progress)
         sim = run_simulation_study(quick=quick, progress=progress)
         exp = run_experiment_study(quick=quick, progress=progress)
+        rel = run_reliability_study(quick=quick, progress=progress)
         progress.step("writing report")
         figures = {}
         for name, (fig, caption) in {**freq.figures, **sim.figures, **exp.figures}.items():
             png = figure_png(fig)
             (out / "figures" / f"{name}.png").write_bytes(png)
             figures[name] = (png, caption)
-        claims = freq.claims + sim.claims + exp.claims
+        claims = freq.claims + sim.claims + exp.claims + rel.claims
         results = {
             "schema_version": SCHEMA_VERSION,
             "meta": {
@@ -71,6 +73,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             **freq.results(),
             **sim.results(),
             **exp.results(),
+            **rel.results(),
             "claims": [c.to_json() for c in claims],
         }
         (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False))
@@ -96,6 +99,12 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "functions with a MIMO H1 estimator. The bilinear map puts the payload's 4 kHz internal modes at about "
             "2.2 kHz, which is where all curves rise near the top of the plots.",
             [(name, figures[name][0], figures[name][1]) for name in ("fig10", "fig11")],
+        ), (
+            "Reliability: fault injection on the guarded controller",
+            "The paper's controller (n = 5, bilinear) with the default guard rails of docs/guard-rails.md in the "
+            "Rust closed loop; faults are injected into the measured signals or the plant. Each run checks that "
+            "no non-finite value reaches the actuators and that the weights recover.",
+            [], rel.table(),
         )]
         html_text = render_html("hardmount: reproduction of Beijen et al. (2018)", meta, claims, sections)
         (out / "report.html").write_text(html_text, encoding="utf-8")

@@ -34,7 +34,8 @@ def _fmt(x) -> str:
 
 
 def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
-    """``sections``: (heading, intro_text, [(name, png_bytes, caption), ...]); ``claims``: Claim objects."""
+    """``sections``: (heading, intro_text, [(name, png_bytes, caption), ...][, (header, rows)]);
+    ``claims``: Claim objects."""
     e = html.escape
     n_pass = sum(c.passed for c in claims)
     rows = "\n".join(
@@ -53,10 +54,17 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
         "<table><tr><th>id</th><th>claim</th><th>measured</th><th>target</th><th>result</th><th>how measured</th></tr>",
         rows, "</table>",
     ]
-    for heading, intro, figs in sections:
+    for section in sections:
+        heading, intro, figs = section[:3]
+        table = section[3] if len(section) > 3 else None
         parts.append(f"<h2>{e(heading)}</h2>")
         if intro:
             parts.append(f"<p>{e(intro)}</p>")
+        if table is not None:
+            head, body = table
+            parts.append("<table><tr>" + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr>")
+            parts += ["<tr>" + "".join(f"<td>{e(c)}</td>" for c in row) + "</tr>" for row in body]
+            parts.append("</table>")
         for name, png, caption in figs:
             b64 = base64.b64encode(png).decode("ascii")
             parts.append(f"<figure id='{e(name)}'><img alt='{e(name)}' src='data:image/png;base64,{b64}'>"

@@ -1,0 +1,58 @@
+"""Fault injection on the guarded controller: the reliability section of the report."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..selftuning.faults import SCENARIOS, run_fault_scenarios
+from .claims import Claim
+
+__all__ = ["ReliabilityStudy", "run_reliability_study"]
+
+DESCRIPTIONS = {
+    "nan_burst": "NaN bursts on the platform sensors and +inf on the floor sensors",
+    "stuck_sensor": "a platform sensor stuck at its last value for 0.5 s",
+    "saturation": "floor motion at 4x for 0.5 s against actuator limits",
+    "plant_step_change": "hard-mount stiffness and damping step by +20 % mid-run",
+    "p2hat_30pct_off": "P2hat (and the error filter) from a model with 30 % too much mass",
+}
+
+
+@dataclass
+class ReliabilityStudy:
+    scenarios: dict
+    timings: dict
+    claims: list = field(default_factory=list)
+
+    def results(self) -> dict:
+        return {"reliability": self.scenarios}
+
+    def table(self):
+        head = ["scenario", "fault", "non-finite outputs", "max |u| [N]", "flags raised", "weights recovered",
+                "final bias"]
+        rows = []
+        for name, r in self.scenarios.items():
+            rows.append([name, DESCRIPTIONS.get(name, ""), str(r["nonfinite_outputs"]), f"{r['max_abs_u']:.3g}",
+                         ", ".join(r["fault_flags"]) or "none", "yes" if r["weights_recovered"] else "NO",
+                         f"{r['final_bias']:.3g}"])
+        return head, rows
+
+
+def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStudy:
+    if progress is not None:
+        progress.step("reliability: fault injection on the guarded controller")
+    timings: dict = {}
+    scenarios = run_fault_scenarios(quick, timings=timings)
+    study = ReliabilityStudy(scenarios, timings)
+    study.claims = [Claim(
+        f"reliability_{name}",
+        f"Guard rails: {DESCRIPTIONS.get(name, name)}; no NaN or Inf reaches the actuators and the weights "
+        "recover (issue requirement, not a claim of the paper).",
+        {"nonfinite_outputs": r["nonfinite_outputs"], "max_abs_u": float(f"{r['max_abs_u']:.4g}"),
+         "weights_recovered": r["weights_recovered"]},
+        "0 non-finite outputs, weights recovered", bool(r["nonfinite_outputs"] == 0 and r["weights_recovered"]),
+        "reliability", "hardmount.selftuning.faults documents each scenario and its recovery test.")
+        for name, r in scenarios.items()]
+    return study
+
+
+assert set(DESCRIPTIONS) == set(SCENARIOS)
