@@ -115,3 +115,18 @@ def test_frf_and_tune_commands(tmp_path, flexible12):
     (tmp_path / "bad.csv").write_text("t,a0:x\n0,1\n")
     p = run("tune", str(tmp_path / "bad.csv"))
     assert p.returncode == 1 and "hardmount tune:" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_coloured_sensor_noise(flexible12):
+    """noise_shape colours both sensor noises, continuing the filter state across chunks."""
+    shape = hm.Zpk([], [-2 * np.pi * 50.0], 2 * np.pi * 50.0)  # 50 Hz low-pass
+    rig = VirtualRig(flexible12, flexible12, sensor_filter=None, sigma_n0=1.0, sigma_n1=1.0, noise_shape=shape)
+    ex = rig.prbs_excitation(seed=3)
+    parts = [ex(4096) for _ in range(4)]
+    n1 = np.hstack([p[2] for p in parts])
+    spec = np.abs(np.fft.rfft(n1[0])) ** 2
+    f = np.fft.rfftfreq(n1.shape[1], rig.dt)
+    assert spec[(f > 5) & (f < 20)].mean() > 30 * spec[(f > 1000) & (f < 2000)].mean()
+    # filter state carried across chunks: no jump at the boundaries beyond the sample-to-sample spread
+    steps = np.abs(np.diff(n1[0]))
+    assert np.max(steps[[4095, 8191, 12287]]) < 6 * np.std(steps)

@@ -50,7 +50,12 @@ def perturbed_model(model: MechanicalModel, rel: float = 0.05, seed: int = 0) ->
 
 @dataclass(frozen=True, eq=False)
 class VirtualRig:
-    """True plant, sensor filters and noise; ``nominal`` is what the controller knows."""
+    """True plant, sensor filters and noise; ``nominal`` is what the controller knows.
+
+    Sensor noise is white with standard deviation ``sigma_n0`` (floor) and ``sigma_n1``
+    (platform), or, with ``noise_shape``, that white noise passed through the filter (e.g. a
+    1/f-like or band-limited accelerometer noise spectrum).
+    """
 
     nominal: MechanicalModel
     true: MechanicalModel
@@ -59,6 +64,7 @@ class VirtualRig:
     sensor_filter: Zpk | None = field(default_factory=sensor_conditioning_filter)
     sigma_n0: float = 1e-3
     sigma_n1: float = 1e-3
+    noise_shape: Zpk | None = None  # colours both sensor noises: white of std sigma through this filter
 
     @classmethod
     def paper(cls, nominal: MechanicalModel, rel: float = 0.05, seed: int = 0, **kw) -> "VirtualRig":
@@ -85,8 +91,16 @@ class VirtualRig:
         idx = [AXES.index(a) for a in axes]
         rng = np.random.default_rng(seed)
         n_floor = self.true.n_floor
-        state = {"done": 0, "zi": None, "buf": np.zeros((len(idx), 0))}
+        state = {"done": 0, "zi": None, "buf": np.zeros((len(idx), 0)), "z0": None, "z1": None}
         sos = None if self.sensor_filter is None else zpk_to_sos(self.sensor_filter, self.dt, self.method)
+        shape = None if self.noise_shape is None else zpk_to_sos(self.noise_shape, self.dt, self.method)
+
+        def noise(sigma, rows, m, key):
+            white = sigma * rng.standard_normal((rows, m))
+            if shape is None:
+                return white
+            out, state[key] = sosfilt(shape, white, zi=state[key])
+            return out
 
         def next_chunk(m: int):
             start = state["done"]
@@ -102,8 +116,8 @@ class VirtualRig:
                 a0m = a0
             else:
                 a0m, state["zi"] = sosfilt(sos, a0, zi=state["zi"])
-            n0 = a0m - a0 + self.sigma_n0 * rng.standard_normal(a0.shape)
-            n1 = self.sigma_n1 * rng.standard_normal((self.true.n_platform, m))
+            n0 = a0m - a0 + noise(self.sigma_n0, n_floor, m, "z0")
+            n1 = noise(self.sigma_n1, self.true.n_platform, m, "z1")
             state["done"] = start + m
             return a0, n0, n1
 
