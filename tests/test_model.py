@@ -15,16 +15,6 @@ NAMES = ("M", "D", "K", "D0", "K0", "B", "R1")
 EXTS = (".toml", ".npz", ".mat")
 
 
-@pytest.fixture(scope="module")
-def flexible12():
-    return hm.stewart_flexible()
-
-
-@pytest.fixture(scope="module")
-def rigid6():
-    return hm.stewart_rigid()
-
-
 @pytest.fixture
 def matrices_3dof():
     """2 platform coordinates + 1 internal coordinate, 1 floor input, 2 actuators."""
