@@ -69,3 +69,14 @@ def test_clamped_antiresonances(flexible12):
     f = np.sqrt(lam) / (2 * np.pi)
     for expected in (131, 137, 298):
         assert np.min(np.abs(f - expected)) / expected < 0.02
+
+
+@pytest.mark.parametrize("model_name", ["flexible12", "rigid6"])
+def test_shared_state_paths(request, model_name, freq_0p1_3k):
+    """[P1 P2] on one state vector equals the two realizations side by side."""
+    model = request.getfixturevalue(model_name)
+    P = hm.plant.paths_ss(model)
+    assert P.n_states == 2 * model.n_dof
+    R = P.freqresp(freq_0p1_3k)
+    assert rel_err(R[:, :model.n_floor], hm.primary_path_direct(model, freq_0p1_3k)) < 1e-8
+    assert rel_err(R[:, model.n_floor:], hm.secondary_path_direct(model, freq_0p1_3k)) < 1e-9

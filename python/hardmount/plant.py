@@ -18,6 +18,7 @@ __all__ = [
     "compliance_ss",
     "primary_path_ss",
     "secondary_path_ss",
+    "paths_ss",
     "compliance_direct",
     "primary_path_direct",
     "secondary_path_direct",
@@ -65,6 +66,18 @@ def secondary_path_ss(model: MechanicalModel) -> StateSpace:
     C = E.T @ np.hstack([-Minv @ model.K, -Minv @ model.D])
     D = E.T @ Minv @ E @ model.B
     return StateSpace(A, B, C, D, name="P2")
+
+
+def paths_ss(model: MechanicalModel) -> StateSpace:
+    """[P1 P2]: [a0; u] -> a1 with the 2 n_dof states of the mechanics shared by both paths.
+
+    P2's output is C2 = C1 A^2 with C1 = [E^T 0] the position output of P1's realization
+    (same A), so P1 = C1 (sI - A)^-1 B1 = C2 (sI - A)^-1 A^-2 B1: one state vector serves
+    both inputs, half the states of stacking the two realizations.
+    """
+    P1, P2 = primary_path_ss(model), secondary_path_ss(model)
+    B1 = np.linalg.solve(P2.A, np.linalg.solve(P2.A, P1.B))
+    return StateSpace(P2.A, np.hstack([B1, P2.B]), P2.C, np.hstack([P1.D, P2.D]), name="[P1 P2]")
 
 
 def _s_points(freq_hz) -> np.ndarray:

@@ -9,14 +9,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from ..controllers import sensor_conditioning_filter
 from ..discrete import discretize_modal, modal_form, series_modal, zpk_to_sos
 from ..filtering import sosfilt
 from ..lti import StateSpace, Zpk, siso_bank
 from ..model import MechanicalModel
-from ..plant import primary_path_ss, secondary_path_ss
+from ..plant import paths_ss
 from ..signals import prbs_channels
 
 __all__ = ["VirtualRig", "perturbed_model", "AXES"]
@@ -76,9 +75,7 @@ class VirtualRig:
 
     def plant(self) -> StateSpace:
         """[a0; u] -> measured a1 before noise (sensor filter included), discrete, modal form."""
-        P1, P2 = modal_form(primary_path_ss(self.true)), modal_form(secondary_path_ss(self.true))
-        P = StateSpace(scipy.linalg.block_diag(P1.A, P2.A), scipy.linalg.block_diag(P1.B, P2.B),
-                       np.hstack([P1.C, P2.C]), np.hstack([P1.D, P2.D]))
+        P = modal_form(paths_ss(self.true))
         if self.sensor_filter is not None:
             P = series_modal(P, siso_bank(modal_form(self.sensor_filter.ss()), self.true.n_platform))
         return discretize_modal(P, self.dt, self.method)

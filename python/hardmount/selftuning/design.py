@@ -15,7 +15,7 @@ from ..discrete import discretize_modal, modal_form, sos_freqresp, sos_to_ss, zp
 from ..error_filter import ErrorFilter, error_filter
 from ..lti import DISCRETIZATION_METHODS, StateSpace, Zpk
 from ..model import MechanicalModel
-from ..plant import primary_path_ss, secondary_path_ss
+from ..plant import paths_ss
 
 __all__ = ["SelfTuningDesign", "design_self_tuning", "discrete_plant", "skyhook_sos"]
 
@@ -139,13 +139,6 @@ def design_self_tuning(model: MechanicalModel, *, a: float = 2 * 2 * np.pi, n: i
 
 
 def discrete_plant(model: MechanicalModel, fs: float, method: str) -> StateSpace:
-    """P1 and P2 (eq. 7) of ``model`` as one system [a0; u] -> a1, real modal form, discretized."""
-    P1, P2 = modal_form(primary_path_ss(model)), modal_form(secondary_path_ss(model))
-    import scipy.linalg
-
-    plant = StateSpace(
-        scipy.linalg.block_diag(P1.A, P2.A),
-        scipy.linalg.block_diag(P1.B, P2.B),
-        np.hstack([P1.C, P2.C]), np.hstack([P1.D, P2.D]), name="P1, P2",
-    )
-    return discretize_modal(plant, 1.0 / fs, method)
+    """P1 and P2 (eq. 7) of ``model`` as one system [a0; u] -> a1 with shared states
+    (hardmount.plant.paths_ss), real modal form, discretized."""
+    return discretize_modal(modal_form(paths_ss(model)), 1.0 / fs, method)
