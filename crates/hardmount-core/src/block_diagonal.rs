@@ -9,7 +9,10 @@
 
 use alloc::vec::Vec;
 
-use crate::{state_space::check, FilterError, StateSpaceState};
+use crate::{
+    state_space::{check_abcd, dimensions},
+    FilterError, StateSpaceState,
+};
 
 /// Coefficients of a block-diagonal state-space system; shapes as [`crate::StateSpace`].
 #[derive(Debug, Clone, PartialEq)]
@@ -148,10 +151,7 @@ impl BlockDiagonal {
         d: &[f64],
     ) -> Result<Self, FilterError> {
         let (n, p, q) = (n_states, n_inputs, n_outputs);
-        check("a", n, n, a)?;
-        check("b", n, p, b)?;
-        check("c", q, n, c)?;
-        check("d", q, p, d)?;
+        check_abcd((n, p, q), a, b, c, d)?;
         let at = |i: usize, j: usize| a[i * n + j];
         if let Some(k) = (0..n * n).find(|&k| (k / n).abs_diff(k % n) > 1 && a[k] != 0.0) {
             return Err(FilterError::NotBlockDiagonal {
@@ -227,20 +227,7 @@ impl BlockDiagonal {
         })
     }
 
-    /// Number of states `n`.
-    pub fn n_states(&self) -> usize {
-        self.n_states
-    }
-
-    /// Number of inputs `p`.
-    pub fn n_inputs(&self) -> usize {
-        self.n_inputs
-    }
-
-    /// Number of outputs `q`.
-    pub fn n_outputs(&self) -> usize {
-        self.n_outputs
-    }
+    dimensions!();
 
     /// First state of every 2x2 block; every other state is a 1x1 block.
     pub fn pairs(&self) -> &[usize] {
@@ -252,11 +239,6 @@ impl BlockDiagonal {
     pub fn d_column(&self, l: usize) -> &[f64] {
         let q = self.n_outputs;
         &self.d_cols[l * q..(l + 1) * q]
-    }
-
-    /// A zero state sized for this system. Allocates; call it before run time.
-    pub fn new_state(&self) -> StateSpaceState {
-        StateSpaceState::zeros(self.n_states)
     }
 
     /// One sample: writes `y[k]` from `x[k]` and `u[k]`, then advances `x` to `x[k+1]`.

@@ -81,6 +81,47 @@ pub(crate) fn check(
     }
 }
 
+/// [`check`] `A` (n x n), `B` (n x p), `C` (q x n) and `D` (q x p), in that order.
+pub(crate) fn check_abcd(
+    (n, p, q): (usize, usize, usize),
+    a: &[f64],
+    b: &[f64],
+    c: &[f64],
+    d: &[f64],
+) -> Result<(), FilterError> {
+    check("a", n, n, a)?;
+    check("b", n, p, b)?;
+    check("c", q, n, c)?;
+    check("d", q, p, d)
+}
+
+/// The dimension getters and `new_state` of a system with fields `n_states`, `n_inputs`
+/// and `n_outputs`, for an `impl` block of [`StateSpace`] or [`crate::BlockDiagonal`].
+macro_rules! dimensions {
+    () => {
+        /// Number of states `n`.
+        pub fn n_states(&self) -> usize {
+            self.n_states
+        }
+
+        /// Number of inputs `p`.
+        pub fn n_inputs(&self) -> usize {
+            self.n_inputs
+        }
+
+        /// Number of outputs `q`.
+        pub fn n_outputs(&self) -> usize {
+            self.n_outputs
+        }
+
+        /// A zero state sized for this system. Allocates; call it before run time.
+        pub fn new_state(&self) -> $crate::StateSpaceState {
+            $crate::StateSpaceState::zeros(self.n_states)
+        }
+    };
+}
+pub(crate) use dimensions;
+
 impl StateSpace {
     /// Validate and copy row-major coefficients. Any dimension may be zero
     /// (`n_states == 0` is a pure gain `y = D u`).
@@ -93,10 +134,7 @@ impl StateSpace {
         c: &[f64],
         d: &[f64],
     ) -> Result<Self, FilterError> {
-        check("a", n_states, n_states, a)?;
-        check("b", n_states, n_inputs, b)?;
-        check("c", n_outputs, n_states, c)?;
-        check("d", n_outputs, n_inputs, d)?;
+        check_abcd((n_states, n_inputs, n_outputs), a, b, c, d)?;
         Ok(Self {
             n_states,
             n_inputs,
@@ -108,29 +146,11 @@ impl StateSpace {
         })
     }
 
-    /// Number of states `n`.
-    pub fn n_states(&self) -> usize {
-        self.n_states
-    }
-
-    /// Number of inputs `p`.
-    pub fn n_inputs(&self) -> usize {
-        self.n_inputs
-    }
-
-    /// Number of outputs `q`.
-    pub fn n_outputs(&self) -> usize {
-        self.n_outputs
-    }
+    dimensions!();
 
     /// `(A, B, C, D)`, row-major.
     pub fn matrices(&self) -> (&[f64], &[f64], &[f64], &[f64]) {
         (&self.a, &self.b, &self.c, &self.d)
-    }
-
-    /// A zero state sized for this system. Allocates; call it before run time.
-    pub fn new_state(&self) -> StateSpaceState {
-        StateSpaceState::zeros(self.n_states)
     }
 
     /// One sample: writes `y[k]` from `x[k]` and `u[k]`, then advances `x` to `x[k+1]`.

@@ -18,8 +18,8 @@ use hardmount_core::{
 };
 
 use crate::{
-    fail, guard, input, len, output, HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT, HM_ERR_IO,
-    HM_ERR_MISMATCH, HM_ERR_NONFINITE, HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
+    fail, guard, input, len, new_handle, output, HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT,
+    HM_ERR_IO, HM_ERR_MISMATCH, HM_ERR_NONFINITE, HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
 };
 
 /// A sensor sample was NaN or infinite (the sample was skipped).
@@ -167,35 +167,26 @@ pub struct HmController {
     poisoned: bool,
 }
 
-fn format_code(e: &FormatError) -> i32 {
-    match e {
+fn format_err(e: FormatError) -> i32 {
+    let code = match e {
         FormatError::UnsupportedVersion { .. } => HM_ERR_VERSION,
         FormatError::Config(_) => HM_ERR_CONFIG,
         _ => HM_ERR_FORMAT,
-    }
+    };
+    fail(code, e)
 }
 
 fn config_err(e: ConfigError) -> i32 {
     fail(HM_ERR_CONFIG, e)
 }
 
-/// Write `out` (if not NULL) and return the handle, or NULL on error.
-///
-/// # Safety
-/// `status_out` must be NULL or point to a writable `int32_t`.
-unsafe fn finish_create(
-    made: Result<HmController, i32>,
-    status_out: *mut i32,
-) -> *mut HmController {
-    // SAFETY: the caller guarantees `status_out` is NULL or writable.
-    if let Some(s) = unsafe { status_out.as_mut() } {
-        *s = made.as_ref().err().copied().unwrap_or(HM_OK);
-    }
-    made.map_or(ptr::null_mut(), |c| Box::into_raw(Box::new(c)))
+/// `HM_ERR_IO` for an error reading or writing `path`.
+fn io_err(path: &Path) -> impl FnOnce(io::Error) -> i32 + '_ {
+    move |e| fail(HM_ERR_IO, format!("{}: {e}", path.display()))
 }
 
 fn from_bytes(bytes: &[u8]) -> Result<HmController, i32> {
-    let f = file::load_controller(bytes).map_err(|e| fail(format_code(&e), e))?;
+    let f = file::load_controller(bytes).map_err(format_err)?;
     let state = f.new_state();
     Ok(HmController {
         config: f.config,
@@ -222,6 +213,16 @@ unsafe fn path_of(path: *const c_char) -> Result<PathBuf, i32> {
     Ok(PathBuf::from(s))
 }
 
+/// The bytes of the file at the C string `path`.
+///
+/// # Safety
+/// As [`path_of`].
+unsafe fn read_path(path: *const c_char) -> Result<Vec<u8>, i32> {
+    // SAFETY: forwarded from the caller.
+    let path = unsafe { path_of(path) }?;
+    fs::read(&path).map_err(io_err(&path))
+}
+
 /// Load a controller from an exported controller file (`hardmount export`). The checksum,
 /// version and every array are checked; returns NULL on error with `*status_out` set
 /// (`HM_ERR_IO`, `HM_ERR_FORMAT`, `HM_ERR_VERSION`, `HM_ERR_CONFIG`) and the reason in
@@ -235,15 +236,10 @@ pub unsafe extern "C" fn hm_controller_create_from_file(
     path: *const c_char,
     status_out: *mut i32,
 ) -> *mut HmController {
-    let made = guard(|| {
-        // SAFETY: forwarded from the caller.
-        let path = unsafe { path_of(path) }?;
-        let bytes =
-            fs::read(&path).map_err(|e| fail(HM_ERR_IO, format!("{}: {e}", path.display())))?;
-        from_bytes(&bytes)
-    });
     // SAFETY: forwarded from the caller.
-    unsafe { finish_create(made, status_out) }
+    let made = || from_bytes(&unsafe { read_path(path) }?);
+    // SAFETY: forwarded from the caller.
+    unsafe { new_handle(status_out, made) }
 }
 
 /// Load a controller from the `len` bytes of a controller file at `data` (copied).
@@ -257,7 +253,7 @@ pub unsafe extern "C" fn hm_controller_create_from_bytes(
     len: usize,
     status_out: *mut i32,
 ) -> *mut HmController {
-    let made = guard(|| {
+    let made = || {
         let bytes = match (len, data.is_null()) {
             (0, _) => &[][..],
             (_, true) => return Err(fail(HM_ERR_NULL, "data is NULL")),
@@ -265,9 +261,9 @@ pub unsafe extern "C" fn hm_controller_create_from_bytes(
             _ => unsafe { std::slice::from_raw_parts(data, len) },
         };
         from_bytes(bytes)
-    });
+    };
     // SAFETY: forwarded from the caller.
-    unsafe { finish_create(made, status_out) }
+    unsafe { new_handle(status_out, made) }
 }
 
 /// Fill `out` with the default guard parameters (no actuator limits).
@@ -385,7 +381,7 @@ pub unsafe extern "C" fn hm_controller_create(
     params: *const HmControllerParams,
     status_out: *mut i32,
 ) -> *mut HmController {
-    let made = guard(|| {
+    let made = || {
         // SAFETY: the caller guarantees `params` is NULL or valid.
         let p = unsafe { params.as_ref() }.ok_or_else(|| fail(HM_ERR_NULL, "params is NULL"))?;
         let (nr, ns, na, nm) = (p.n_ref, p.n_sens, p.n_act, p.mix_states);
@@ -455,9 +451,9 @@ pub unsafe extern "C" fn hm_controller_create(
             crc: 0,
             poisoned: false,
         })
-    });
+    };
     // SAFETY: forwarded from the caller.
-    unsafe { finish_create(made, status_out) }
+    unsafe { new_handle(status_out, made) }
 }
 
 /// Borrow a live handle.
@@ -491,6 +487,32 @@ unsafe fn with(h: *mut HmController, f: impl FnOnce(&mut HmController) -> Result
         unsafe { (*h).poisoned = true };
     }
     r.err().unwrap_or(HM_OK)
+}
+
+/// [`with`] for a change of the state that cannot fail.
+///
+/// # Safety
+/// As [`handle`].
+unsafe fn with_state(h: *mut HmController, f: impl FnOnce(&mut SelfTuningState)) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        with(h, |c| {
+            f(&mut c.state);
+            Ok(())
+        })
+    }
+}
+
+/// `HM_ERR_DIMENSION` unless `len` is the number of weights of `c`.
+fn check_weights_len(c: &HmController, len: usize) -> Result<(), i32> {
+    let nw = c.config.n_weights();
+    if len != nw {
+        return Err(fail(
+            HM_ERR_DIMENSION,
+            format!("len must be {nw}, got {len}"),
+        ));
+    }
+    Ok(())
 }
 
 /// One sample: measured `a0` (`n_ref` doubles) and `a1` (`n_sens` doubles) in, `u`
@@ -541,12 +563,7 @@ pub unsafe extern "C" fn hm_controller_step(
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_freeze(h: *mut HmController) -> i32 {
     // SAFETY: forwarded from the caller.
-    unsafe {
-        with(h, |c| {
-            c.state.freeze();
-            Ok(())
-        })
-    }
+    unsafe { with_state(h, SelfTuningState::freeze) }
 }
 
 /// Adapt again from the current weights.
@@ -556,12 +573,7 @@ pub unsafe extern "C" fn hm_controller_freeze(h: *mut HmController) -> i32 {
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_resume(h: *mut HmController) -> i32 {
     // SAFETY: forwarded from the caller.
-    unsafe {
-        with(h, |c| {
-            c.state.resume();
-            Ok(())
-        })
-    }
+    unsafe { with_state(h, SelfTuningState::resume) }
 }
 
 /// Zero every filter state and the guard's flags and counters; the weights and the
@@ -572,12 +584,7 @@ pub unsafe extern "C" fn hm_controller_resume(h: *mut HmController) -> i32 {
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_reset(h: *mut HmController) -> i32 {
     // SAFETY: forwarded from the caller.
-    unsafe {
-        with(h, |c| {
-            c.state.reset();
-            Ok(())
-        })
-    }
+    unsafe { with_state(h, SelfTuningState::reset) }
 }
 
 /// Copy the weights (`W` row by row, `n_act * 2 n_ref` values) into `out`; `len` must be
@@ -595,13 +602,7 @@ pub unsafe extern "C" fn hm_controller_get_weights(
     // SAFETY: forwarded from the caller.
     unsafe {
         with(h, |c| {
-            let nw = c.config.n_weights();
-            if len != nw {
-                return Err(fail(
-                    HM_ERR_DIMENSION,
-                    format!("len must be {nw}, got {len}"),
-                ));
-            }
+            check_weights_len(c, len)?;
             let out = output(out, len).map_err(|e| fail(e, "out is NULL"))?;
             out.copy_from_slice(c.state.weights());
             Ok(())
@@ -624,13 +625,7 @@ pub unsafe extern "C" fn hm_controller_set_weights(
     // SAFETY: forwarded from the caller.
     unsafe {
         with(h, |c| {
-            let nw = c.config.n_weights();
-            if len != nw {
-                return Err(fail(
-                    HM_ERR_DIMENSION,
-                    format!("len must be {nw}, got {len}"),
-                ));
-            }
+            check_weights_len(c, len)?;
             let w = input(w, len).map_err(|e| fail(e, "w is NULL"))?;
             c.state
                 .set_weights(w)
@@ -666,12 +661,7 @@ pub unsafe extern "C" fn hm_controller_faults_latched(h: *const HmController) ->
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_clear_faults(h: *mut HmController) -> i32 {
     // SAFETY: forwarded from the caller.
-    unsafe {
-        with(h, |c| {
-            c.state.clear_faults();
-            Ok(())
-        })
-    }
+    unsafe { with_state(h, SelfTuningState::clear_faults) }
 }
 
 /// Fill `out` with the controller's status.
@@ -758,7 +748,7 @@ pub unsafe extern "C" fn hm_controller_fs(h: *const HmController) -> f64 {
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_destroy(h: *mut HmController) {
     if !h.is_null() {
-        // SAFETY: `h` came from `Box::into_raw` in `finish_create` and is freed only once.
+        // SAFETY: `h` came from `Box::into_raw` in `new_handle` and is freed only once.
         drop(unsafe { Box::from_raw(h) });
     }
 }
@@ -832,8 +822,7 @@ pub unsafe extern "C" fn hm_checkpoint_save(h: *mut HmController, path: *const c
     unsafe {
         with(h, |c| {
             let path = path_of(path)?;
-            atomic_write(&path, &checkpoint_of(c), || Ok(()))
-                .map_err(|e| fail(HM_ERR_IO, format!("{}: {e}", path.display())))
+            atomic_write(&path, &checkpoint_of(c), || Ok(())).map_err(io_err(&path))
         })
     }
 }
@@ -850,10 +839,7 @@ pub unsafe extern "C" fn hm_checkpoint_load(h: *mut HmController, path: *const c
     // SAFETY: forwarded from the caller.
     unsafe {
         with(h, |c| {
-            let path = path_of(path)?;
-            let bytes =
-                fs::read(&path).map_err(|e| fail(HM_ERR_IO, format!("{}: {e}", path.display())))?;
-            let cp = file::load_checkpoint(&bytes).map_err(|e| fail(format_code(&e), e))?;
+            let cp = file::load_checkpoint(&read_path(path)?).map_err(format_err)?;
             let (nr, na) = (c.config.n_ref(), c.config.n_act());
             if (cp.n_ref, cp.n_act) != (nr, na) {
                 return Err(fail(

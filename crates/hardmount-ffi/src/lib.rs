@@ -130,6 +130,20 @@ fn status(r: Result<(), i32>) -> i32 {
     r.err().unwrap_or(HM_OK)
 }
 
+/// Build a handle with `f` under [`guard`]: write the status to `*status_out` (if not
+/// NULL) and return the boxed value, or NULL on error.
+///
+/// # Safety
+/// `status_out` must be NULL or point to a writable `int32_t`.
+unsafe fn new_handle<T>(status_out: *mut i32, f: impl FnOnce() -> Result<T, i32>) -> *mut T {
+    let made = guard(f);
+    // SAFETY: the caller guarantees `status_out` is NULL or writable.
+    if let Some(s) = unsafe { status_out.as_mut() } {
+        *s = made.as_ref().err().copied().unwrap_or(HM_OK);
+    }
+    made.map_or(ptr::null_mut(), |h| Box::into_raw(Box::new(h)))
+}
+
 /// Element count of a `rows x cols` matrix that a slice can hold.
 fn len(rows: usize, cols: usize) -> Result<usize, i32> {
     rows.checked_mul(cols)
@@ -185,7 +199,7 @@ pub unsafe extern "C" fn hm_ss_create(
     status_out: *mut i32,
 ) -> *mut HmStateSpace {
     let (n, p, q) = (n_states, n_inputs, n_outputs);
-    let made = guard(|| {
+    let made = || {
         // SAFETY: the caller guarantees each array holds the count `len` computes.
         let (a, b, c, d) = unsafe {
             (
@@ -197,13 +211,10 @@ pub unsafe extern "C" fn hm_ss_create(
         };
         let sys = StateSpace::new(n, p, q, a, b, c, d).map_err(code)?;
         let state = sys.new_state();
-        Ok(Box::into_raw(Box::new(HmStateSpace { sys, state })))
-    });
+        Ok(HmStateSpace { sys, state })
+    };
     // SAFETY: the caller guarantees `status_out` is NULL or writable.
-    if let Some(s) = unsafe { status_out.as_mut() } {
-        *s = made.err().unwrap_or(HM_OK);
-    }
-    made.unwrap_or(ptr::null_mut())
+    unsafe { new_handle(status_out, made) }
 }
 
 /// Advance one sample: write `y[k]` (`n_outputs` doubles) from `u[k]` (`n_inputs` doubles).
@@ -255,7 +266,7 @@ pub unsafe extern "C" fn hm_ss_reset(h: *mut HmStateSpace) -> i32 {
 #[no_mangle]
 pub unsafe extern "C" fn hm_ss_destroy(h: *mut HmStateSpace) {
     if !h.is_null() {
-        // SAFETY: `h` came from `Box::into_raw` in `hm_ss_create` and is freed only once.
+        // SAFETY: `h` came from `Box::into_raw` in `new_handle` and is freed only once.
         drop(unsafe { Box::from_raw(h) });
     }
 }

@@ -53,9 +53,204 @@ fn optional_signal<'a>(
     Ok(Some(view(name, x, &[label, "n_samples"], &want)?))
 }
 
-/// The guard's view of a controller state, shared by both classes.
-fn fault_counts<'py>(py: Python<'py>, s: &SelfTuningState) -> PyResult<Bound<'py, PyDict>> {
-    guard::counts_dict(py, s.guard().counts())
+/// The floor motion a0 (n_floor, N) of a closed loop, checked for shape and finiteness,
+/// with its N.
+fn floor_motion<'a>(
+    c: &ClosedLoopConfig,
+    a0: &'a ArrayLike<'_>,
+) -> Result<(Cow<'a, [f64]>, usize), Error> {
+    let a0_ = view(
+        "a0",
+        a0,
+        &["n_floor", "n_samples"],
+        &[Dim::Is(c.n_floor()), Dim::Any],
+    )?;
+    let n = a0.shape()[1];
+    finite("a0", &a0_, n)?;
+    Ok((a0_, n))
+}
+
+/// A closed loop's plant (A, B, C, D), checked to be n_plant x n_plant,
+/// n_plant x (n_floor + n_act), n_sens x n_plant and n_sens x (n_floor + n_act).
+struct Plant<'a> {
+    n_plant: usize,
+    abcd: [Cow<'a, [f64]>; 4],
+}
+
+impl<'a> Plant<'a> {
+    fn new(
+        [a, b, c, d]: [&'a ArrayLike<'_>; 4],
+        n_plant: usize,
+        n_in: usize,
+        n_sens: usize,
+    ) -> Result<Self, Error> {
+        const IN: &str = "n_floor + n_act";
+        let (np, ni, ns) = (Dim::Is(n_plant), Dim::Is(n_in), Dim::Is(n_sens));
+        let abcd = [
+            view("plant_a", a, &["n_plant", "n_plant"], &[np, np])?,
+            view("plant_b", b, &["n_plant", IN], &[np, ni])?,
+            view("plant_c", c, &["n_sens", "n_plant"], &[ns, np])?,
+            view("plant_d", d, &["n_sens", IN], &[ns, ni])?,
+        ];
+        Ok(Self { n_plant, abcd })
+    }
+
+    fn matrices(&self) -> SsMatrices<'_> {
+        let [a, b, c, d] = &self.abcd;
+        SsMatrices {
+            n_states: self.n_plant,
+            a,
+            b,
+            c,
+            d,
+        }
+    }
+}
+
+/// The self-tuning controller's configuration in a class's `config` field: the field itself
+/// for `SelfTuningController`, the closed loop's controller for `ClosedLoop`.
+trait ControllerConfig {
+    fn ctl(&self) -> &SelfTuningConfig;
+}
+
+impl ControllerConfig for SelfTuningConfig {
+    fn ctl(&self) -> &SelfTuningConfig {
+        self
+    }
+}
+
+impl ControllerConfig for ClosedLoopConfig {
+    fn ctl(&self) -> &SelfTuningConfig {
+        self.controller()
+    }
+}
+
+/// The self-tuning controller's state in a class's `state` field, as [`ControllerConfig`].
+trait ControllerState {
+    fn ctl(&self) -> &SelfTuningState;
+    fn ctl_mut(&mut self) -> &mut SelfTuningState;
+}
+
+impl ControllerState for SelfTuningState {
+    fn ctl(&self) -> &SelfTuningState {
+        self
+    }
+
+    fn ctl_mut(&mut self) -> &mut SelfTuningState {
+        self
+    }
+}
+
+impl ControllerState for ClosedLoopState {
+    fn ctl(&self) -> &SelfTuningState {
+        self.controller()
+    }
+
+    fn ctl_mut(&mut self) -> &mut SelfTuningState {
+        self.controller_mut()
+    }
+}
+
+/// The `#[pymethods]` block of a class with fields `config`, `state` (see
+/// [`ControllerConfig`], [`ControllerState`]) and `w0`: the methods in braces, then those
+/// both classes share, written once here. PyO3 takes a single `#[pymethods]` block per class
+/// (short of its `multiple-pymethods` feature), hence a macro. The call gives the doc
+/// comments that differ between the classes and the label of the weights' length in shape
+/// errors.
+macro_rules! controller_pymethods {
+    (
+        $class:ident, weights_len = $n_w:literal;
+        $(#[doc = $weights_doc:tt])* weights;
+        $(#[doc = $freeze_doc:tt])* freeze;
+        $(#[doc = $reset_doc:tt])* reset;
+        $(#[doc = $macs_doc:tt])* macs_per_sample;
+        $(#[doc = $guard_doc:tt])* guard;
+        { $($own:tt)* }
+    ) => {
+        #[pymethods]
+        impl $class {
+            $($own)*
+
+            $(#[doc = $weights_doc])*
+            #[getter]
+            fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+                PyArray1::from_slice(py, self.state.ctl().weights())
+            }
+
+            #[setter]
+            fn set_weights(&mut self, w: ArrayLike<'_>) -> PyResult<()> {
+                let nw = self.config.ctl().n_weights();
+                let w = view("weights", &w, &[$n_w], &[Dim::Is(nw)])?;
+                Ok(self.state.ctl_mut().set_weights(&w).map_err(Error::from)?)
+            }
+
+            $(#[doc = $freeze_doc])*
+            fn freeze(&mut self) {
+                self.state.ctl_mut().freeze();
+            }
+
+            /// Adapt again from the current W.
+            fn resume(&mut self) {
+                self.state.ctl_mut().resume();
+            }
+
+            /// Whether W is being adapted.
+            #[getter]
+            fn adapting(&self) -> bool {
+                self.state.ctl().is_adapting()
+            }
+
+            $(#[doc = $reset_doc])*
+            fn reset(&mut self) {
+                self.state.reset();
+                self.state
+                    .ctl_mut()
+                    .set_weights(&self.w0)
+                    .expect("w0 was validated when built");
+            }
+
+            $(#[doc = $macs_doc])*
+            fn macs_per_sample(&self) -> usize {
+                self.config.macs_per_sample()
+            }
+
+            $(#[doc = $guard_doc])*
+            #[getter]
+            fn guard<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+                let c = self.config.ctl();
+                guard::to_dict(py, c.guard(), c.u_max())
+            }
+
+            /// Fault bits of the last sample (see FAULT_FLAGS).
+            #[getter]
+            fn faults(&self) -> u32 {
+                self.state.ctl().faults()
+            }
+
+            /// Fault bits raised since the last clear_faults().
+            #[getter]
+            fn faults_latched(&self) -> u32 {
+                self.state.ctl().faults_latched()
+            }
+
+            /// Clear the latched fault bits.
+            fn clear_faults(&mut self) {
+                self.state.ctl_mut().clear_faults();
+            }
+
+            /// Samples on which each flag was raised since construction or reset, {name: count}.
+            #[getter]
+            fn fault_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+                guard::counts_dict(py, self.state.ctl().guard().counts())
+            }
+
+            /// The weights a rollback would restore (n_w,).
+            #[getter]
+            fn last_good_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+                PyArray1::from_slice(py, self.state.ctl().guard().last_good_weights())
+            }
+        }
+    };
 }
 
 /// Self-tuning feedforward controller (generalized FIR filter + filtered-error LMS, Sec. 5
@@ -95,8 +290,20 @@ impl SelfTuningController {
     }
 }
 
-#[pymethods]
-impl SelfTuningController {
+controller_pymethods! {
+    SelfTuningController, weights_len = "n_act * 2 n_ref";
+    /// The weights w (n_act * 2 n_ref,), W row by row; setting checks length and finiteness
+    /// and leaves the filter states alone.
+    weights;
+    /// Stop adapting: W stays bit-identical while every filter keeps running.
+    freeze;
+    /// Zero every filter state and set the weights back to w0; the adapt flag is kept.
+    reset;
+    /// Multiply-adds per controller step of the implemented structure.
+    macs_per_sample;
+    /// The guard-rail parameters (dict; u_max per actuator, inf where none).
+    guard;
+{
     #[new]
     #[pyo3(signature = (
         *, n_ref, n_sens, n_act, h_sos, beta, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
@@ -267,49 +474,6 @@ impl SelfTuningController {
         Ok(out)
     }
 
-    /// The weights w (n_act * 2 n_ref,), W row by row; setting checks length and finiteness
-    /// and leaves the filter states alone.
-    #[getter]
-    fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(py, self.state.weights())
-    }
-
-    #[setter]
-    fn set_weights(&mut self, w: ArrayLike<'_>) -> PyResult<()> {
-        let nw = self.config.n_weights();
-        let w = view("weights", &w, &["n_act * 2 n_ref"], &[Dim::Is(nw)])?;
-        Ok(self.state.set_weights(&w).map_err(Error::from)?)
-    }
-
-    /// Stop adapting: W stays bit-identical while every filter keeps running.
-    fn freeze(&mut self) {
-        self.state.freeze();
-    }
-
-    /// Adapt again from the current W.
-    fn resume(&mut self) {
-        self.state.resume();
-    }
-
-    /// Whether W is being adapted.
-    #[getter]
-    fn adapting(&self) -> bool {
-        self.state.is_adapting()
-    }
-
-    /// Zero every filter state and set the weights back to w0; the adapt flag is kept.
-    fn reset(&mut self) {
-        self.state.reset();
-        self.state
-            .set_weights(&self.w0)
-            .expect("w0 was validated when built");
-    }
-
-    /// Multiply-adds per controller step of the implemented structure.
-    fn macs_per_sample(&self) -> usize {
-        self.config.macs_per_sample()
-    }
-
     /// Number of floor sensors.
     #[getter]
     fn n_ref(&self) -> usize {
@@ -334,41 +498,6 @@ impl SelfTuningController {
         self.config.n_weights()
     }
 
-    /// The guard-rail parameters (dict; u_max per actuator, inf where none).
-    #[getter]
-    fn guard<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        guard::to_dict(py, self.config.guard(), self.config.u_max())
-    }
-
-    /// Fault bits of the last sample (see FAULT_FLAGS).
-    #[getter]
-    fn faults(&self) -> u32 {
-        self.state.faults()
-    }
-
-    /// Fault bits raised since the last clear_faults().
-    #[getter]
-    fn faults_latched(&self) -> u32 {
-        self.state.faults_latched()
-    }
-
-    /// Clear the latched fault bits.
-    fn clear_faults(&mut self) {
-        self.state.clear_faults();
-    }
-
-    /// Samples on which each flag was raised since construction or reset, {name: count}.
-    #[getter]
-    fn fault_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        fault_counts(py, &self.state)
-    }
-
-    /// The weights a rollback would restore (n_w,).
-    #[getter]
-    fn last_good_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(py, self.state.guard().last_good_weights())
-    }
-
     /// Samples stepped since construction or reset.
     #[getter]
     fn samples(&self) -> u64 {
@@ -387,6 +516,7 @@ impl SelfTuningController {
         self.fs
     }
 }
+}
 
 /// Closed-loop simulation of a controller with a plant [a0 (n_floor); u (n_act)] -> a1
 /// (n_sens), A block diagonal in 1x1 and 2x2 blocks. Copies the controller's configuration,
@@ -399,8 +529,20 @@ pub struct ClosedLoop {
     w0: Vec<f64>,
 }
 
-#[pymethods]
-impl ClosedLoop {
+controller_pymethods! {
+    ClosedLoop, weights_len = "n_w";
+    /// The controller's weights w (n_w,); setting checks length and finiteness.
+    weights;
+    /// Stop adapting (W kept bit-identical; plant and filters keep running).
+    freeze;
+    /// Zero the plant and all filter states and set the weights back to those copied from
+    /// the controller at construction; the adapt flag is kept.
+    reset;
+    /// Multiply-adds per closed-loop sample (controller, plant and loop solve).
+    macs_per_sample;
+    /// The guard-rail parameters of the controller (dict).
+    guard;
+{
     #[new]
     #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d, n_floor))]
     fn new(
@@ -411,41 +553,15 @@ impl ClosedLoop {
         plant_d: ArrayLike<'_>,
         n_floor: usize,
     ) -> PyResult<Self> {
-        use Dim::Is;
         let c = &controller.config;
-        let (np, nin, ns) = (rows(&plant_a), n_floor + c.n_act(), c.n_sens());
-        let a = view(
-            "plant_a",
-            &plant_a,
-            &["n_plant", "n_plant"],
-            &[Is(np), Is(np)],
+        let plant = Plant::new(
+            [&plant_a, &plant_b, &plant_c, &plant_d],
+            rows(&plant_a),
+            n_floor + c.n_act(),
+            c.n_sens(),
         )?;
-        let b = view(
-            "plant_b",
-            &plant_b,
-            &["n_plant", "n_floor + n_act"],
-            &[Is(np), Is(nin)],
-        )?;
-        let cc = view(
-            "plant_c",
-            &plant_c,
-            &["n_sens", "n_plant"],
-            &[Is(ns), Is(np)],
-        )?;
-        let d = view(
-            "plant_d",
-            &plant_d,
-            &["n_sens", "n_floor + n_act"],
-            &[Is(ns), Is(nin)],
-        )?;
-        let plant = SsMatrices {
-            n_states: np,
-            a: &a,
-            b: &b,
-            c: &cc,
-            d: &d,
-        };
-        let config = ClosedLoopConfig::new(c.clone(), n_floor, plant).map_err(Error::from)?;
+        let config =
+            ClosedLoopConfig::new(c.clone(), n_floor, plant.matrices()).map_err(Error::from)?;
         let mut state = config.new_state();
         let w0 = controller.state.weights().to_vec();
         let ctrl = state.controller_mut();
@@ -487,14 +603,7 @@ impl ClosedLoop {
     ) -> PyResult<Bound<'py, PyDict>> {
         let c = &self.config;
         let ctrl = c.controller();
-        let a0_ = view(
-            "a0",
-            &a0,
-            &["n_floor", "n_samples"],
-            &[Dim::Is(c.n_floor()), Dim::Any],
-        )?;
-        let n = a0.shape()[1];
-        finite("a0", &a0_, n)?;
+        let (a0_, n) = floor_motion(c, &a0)?;
         let (nr, ns, na) = (ctrl.n_ref(), ctrl.n_sens(), ctrl.n_act());
         let n0_ = optional_signal("n0", &n0, "n_ref", nr, n)?;
         let n1_ = optional_signal("n1", &n1, "n_sens", ns, n)?;
@@ -566,128 +675,17 @@ impl ClosedLoop {
         plant_c: ArrayLike<'_>,
         plant_d: ArrayLike<'_>,
     ) -> PyResult<()> {
-        use Dim::Is;
         let c = self.config.controller();
-        let np = self.config.plant().n_states();
-        let (nin, ns) = (self.config.n_floor() + c.n_act(), c.n_sens());
-        let a = view(
-            "plant_a",
-            &plant_a,
-            &["n_plant", "n_plant"],
-            &[Is(np), Is(np)],
+        let plant = Plant::new(
+            [&plant_a, &plant_b, &plant_c, &plant_d],
+            self.config.plant().n_states(),
+            self.config.n_floor() + c.n_act(),
+            c.n_sens(),
         )?;
-        let b = view(
-            "plant_b",
-            &plant_b,
-            &["n_plant", "n_floor + n_act"],
-            &[Is(np), Is(nin)],
-        )?;
-        let cc = view(
-            "plant_c",
-            &plant_c,
-            &["n_sens", "n_plant"],
-            &[Is(ns), Is(np)],
-        )?;
-        let d = view(
-            "plant_d",
-            &plant_d,
-            &["n_sens", "n_floor + n_act"],
-            &[Is(ns), Is(nin)],
-        )?;
-        let plant = SsMatrices {
-            n_states: np,
-            a: &a,
-            b: &b,
-            c: &cc,
-            d: &d,
-        };
-        self.config = self.config.with_plant(plant).map_err(Error::from)?;
+        self.config = self.config.with_plant(plant.matrices()).map_err(Error::from)?;
         Ok(())
     }
-
-    /// Fault bits of the last sample (see FAULT_FLAGS).
-    #[getter]
-    fn faults(&self) -> u32 {
-        self.state.controller().faults()
-    }
-
-    /// Fault bits raised since the last clear_faults().
-    #[getter]
-    fn faults_latched(&self) -> u32 {
-        self.state.controller().faults_latched()
-    }
-
-    /// Clear the latched fault bits.
-    fn clear_faults(&mut self) {
-        self.state.controller_mut().clear_faults();
-    }
-
-    /// Samples on which each flag was raised since construction or reset, {name: count}.
-    #[getter]
-    fn fault_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        fault_counts(py, self.state.controller())
-    }
-
-    /// The weights a rollback would restore (n_w,).
-    #[getter]
-    fn last_good_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(py, self.state.controller().guard().last_good_weights())
-    }
-
-    /// The guard-rail parameters of the controller (dict).
-    #[getter]
-    fn guard<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let c = self.config.controller();
-        guard::to_dict(py, c.guard(), c.u_max())
-    }
-
-    /// The controller's weights w (n_w,); setting checks length and finiteness.
-    #[getter]
-    fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(py, self.state.controller().weights())
-    }
-
-    #[setter]
-    fn set_weights(&mut self, w: ArrayLike<'_>) -> PyResult<()> {
-        let nw = self.config.controller().n_weights();
-        let w = view("weights", &w, &["n_w"], &[Dim::Is(nw)])?;
-        Ok(self
-            .state
-            .controller_mut()
-            .set_weights(&w)
-            .map_err(Error::from)?)
-    }
-
-    /// Stop adapting (W kept bit-identical; plant and filters keep running).
-    fn freeze(&mut self) {
-        self.state.controller_mut().freeze();
-    }
-
-    /// Adapt again from the current W.
-    fn resume(&mut self) {
-        self.state.controller_mut().resume();
-    }
-
-    /// Whether W is being adapted.
-    #[getter]
-    fn adapting(&self) -> bool {
-        self.state.controller().is_adapting()
-    }
-
-    /// Zero the plant and all filter states and set the weights back to those copied from
-    /// the controller at construction; the adapt flag is kept.
-    fn reset(&mut self) {
-        self.state.reset();
-        self.state
-            .controller_mut()
-            .set_weights(&self.w0)
-            .expect("w0 was validated when built");
-    }
-
-    /// Multiply-adds per closed-loop sample (controller, plant and loop solve).
-    fn macs_per_sample(&self) -> usize {
-        self.config.macs_per_sample()
-    }
+}
 }
 
 /// Deterministic xorshift64* noise in [-1, 1).
@@ -760,14 +758,7 @@ fn bench_closed_loop(
     repeats: usize,
 ) -> PyResult<f64> {
     let c = &closed_loop.config;
-    let a0_ = view(
-        "a0",
-        &a0,
-        &["n_floor", "n_samples"],
-        &[Dim::Is(c.n_floor()), Dim::Any],
-    )?;
-    let n = a0.shape()[1];
-    finite("a0", &a0_, n)?;
+    let (a0_, n) = floor_motion(c, &a0)?;
     let decimate = 64;
     let nw = c.controller().n_weights();
     let base = &closed_loop.state;
