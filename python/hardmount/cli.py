@@ -13,9 +13,9 @@ def _reproduce(args) -> int:
     results = reproduce(args.out, quick=args.quick, show_progress=not args.no_progress)
     failed = [c["id"] for c in results["claims"] if not c["pass"]]
     n = len(results["claims"])
-    print(f"report: {args.out}/report.html ({n - len(failed)} of {n} claims reproduced)")
+    print(f"report: {args.out}/report.html ({n - len(failed)} of {n} claims and checks hold)")
     if failed:
-        print("not reproduced: " + ", ".join(failed) + " (see the report for why)")
+        print("not holding: " + ", ".join(failed) + " (the report says why)")
     return 0
 
 

@@ -39,7 +39,8 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
     e = html.escape
     n_pass = sum(c.passed for c in claims)
     rows = "\n".join(
-        f"<tr><td><code>{e(c.id)}</code></td><td>{e(c.statement)}</td><td>{_fmt(c.measured)}</td>"
+        f"<tr><td><code>{e(c.id)}</code><br><small>{e(c.section)}</small></td><td>{e(c.statement)}</td>"
+        f"<td>{_fmt(c.measured)}</td>"
         f"<td>{e(c.target)}</td><td class='{'pass' if c.passed else 'fail'}'>{'pass' if c.passed else 'FAIL'}</td>"
         f"<td>{e(c.note)}</td></tr>"
         for c in claims
@@ -49,8 +50,9 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
         f"<title>{e(title)}</title><style>{_CSS}</style></head><body>",
         f"<h1>{e(title)}</h1>",
         "<p class='meta'>" + " &middot; ".join(f"{e(k)}: {e(str(v))}" for k, v in meta.items()) + "</p>",
-        f"<h2>Claims of the paper</h2><p>{n_pass} of {len(claims)} claims reproduced. Every value was "
-        "measured by this run; the numbers are also in <code>results.json</code>.</p>",
+        f"<h2>Claims of the paper</h2><p>{n_pass} of {len(claims)} hold: the paper's claims, plus checks of this "
+        "implementation (section 'validation' and 'reliability'). Every value was measured by this run; the "
+        "numbers are also in <code>results.json</code>. Where a claim does not hold, the last column says why.</p>",
         "<table><tr><th>id</th><th>claim</th><th>measured</th><th>target</th><th>result</th><th>how measured</th></tr>",
         rows, "</table>",
     ]
