@@ -25,7 +25,7 @@ def test_bilinear_design_is_consistent(flexible12, designs):
     P2 = P[:, 6:]
     S = np.moveaxis(np.linalg.inv(np.moveaxis(np.eye(6)[:, :, None] + _mm(P2, d.feedback_freqresp(f)), -1, 0)), 0, -1)
     mix = modal_freqresp(d.error_filter.mixing, f)
-    F = sum(mix[:, 6 * k:6 * (k + 1)] * sos_freqresp(s, f, d.dt) for k, s in enumerate(d.kernel_arguments()["deriv_sos"]))
+    F = sum(mix[:, 6 * k:6 * (k + 1)] * sos_freqresp(s, f, d.dt) for k, s in enumerate(d.deriv_sos))
     G = _mm(_mm(F, S), P2) * d.h_freqresp(f)
     assert np.allclose(G, d.n_freqresp(f) * np.eye(6)[:, :, None], rtol=0, atol=1e-9 * np.abs(d.n_freqresp(f)).max())
 

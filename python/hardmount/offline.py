@@ -38,7 +38,7 @@ def filtered_signals(design: SelfTuningDesign, a0: np.ndarray, a1: np.ndarray):
     h, _ = sosfilt(design.h_sos, a0)
     psi = np.vstack([a0, design.beta * h])
     phi, _ = sosfilt(design.n_sos, psi)
-    v = np.vstack([sosfilt(s, a1)[0] for s in design.kernel_arguments()["deriv_sos"]])
+    v = np.vstack([sosfilt(s, a1)[0] for s in design.deriv_sos])
     e0, _ = lsim_discrete(design.error_filter.mixing, v)
     return np.asarray(phi), np.asarray(e0)
 

@@ -36,6 +36,7 @@ class SelfTuningDesign:
     beta: float
     n_sos: np.ndarray
     error_filter: ErrorFilter  # discrete, mixing in modal form
+    deriv_sos: tuple  # sections of psi, s psi, s^2 psi (the error filter's derivative_filters)
     fb_sos: np.ndarray | None
     fb_gain: np.ndarray | None
 
@@ -73,14 +74,10 @@ class SelfTuningDesign:
         return dict(
             n_ref=self.n_ref, n_sens=self.n_sens, n_act=self.n_act,
             h_sos=self.h_sos, beta=self.beta, n_sos=self.n_sos,
-            deriv_sos=[self._derivative_sos(k) for k in range(3)],
+            deriv_sos=list(self.deriv_sos),
             mix_a=mix.A, mix_b=mix.B, mix_c=mix.C, mix_d=mix.D,
             fb_sos=self.fb_sos, fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps,
         )
-
-    def _derivative_sos(self, k: int) -> np.ndarray:
-        psi_k = self.error_filter.psi * Zpk(np.zeros(k), [], 1.0)
-        return zpk_to_sos(psi_k, self.dt, self.method)
 
     # -- frequency responses of the discrete filters (for w_opt and checks) --------------
     def h_freqresp(self, freq_hz) -> np.ndarray:
@@ -128,14 +125,13 @@ def design_self_tuning(model: MechanicalModel, *, a: float = 2 * 2 * np.pi, n: i
     N = noise_shaping if noise_shaping is not None else noise_shaping_filter(a)
     F = error_filter(model, w, N, feedback)
     mixing = discretize_modal(modal_form(F.mixing), dt, method)
-    derivs = tuple(sos_to_ss(zpk_to_sos(F.psi * Zpk(np.zeros(k), [], 1.0), dt, method), dt, method)
-                   for k in range(3))
-    F_d = ErrorFilter(F.psi, derivs, mixing, F.n_channels)
+    deriv_sos = tuple(zpk_to_sos(F.psi * Zpk(np.zeros(k), [], 1.0), dt, method) for k in range(3))
+    F_d = ErrorFilter(F.psi, tuple(sos_to_ss(sos, dt, method) for sos in deriv_sos), mixing, F.n_channels)
     h_sos = zpk_to_sos(w.H_zpk(), dt, method)
     beta = 1.0 / sos_to_ss(h_sos, dt, method).h2norm()  # eq. (46)
     fb_sos, fb_gain = skyhook_sos(feedback, dt, method) if feedback is not None else (None, None)
     return SelfTuningDesign(model, w, N, feedback, float(fs), method, float(mu_bar), float(eps),
-                            h_sos, beta, zpk_to_sos(N, dt, method), F_d, fb_sos, fb_gain)
+                            h_sos, beta, zpk_to_sos(N, dt, method), F_d, deriv_sos, fb_sos, fb_gain)
 
 
 def discrete_plant(model: MechanicalModel, fs: float, method: str) -> StateSpace:
