@@ -11,11 +11,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..controllers import sensor_conditioning_filter
-from ..discrete import discretize_modal, modal_form, series_modal, zpk_to_sos
+from ..discrete import zpk_to_sos
 from ..filtering import sosfilt
-from ..lti import StateSpace, Zpk, siso_bank
+from ..lti import StateSpace, Zpk
 from ..model import MechanicalModel
-from ..plant import paths_ss
+from ..selftuning.design import discrete_plant
 from ..signals import prbs_channels
 
 __all__ = ["VirtualRig", "perturbed_model", "AXES"]
@@ -75,10 +75,7 @@ class VirtualRig:
 
     def plant(self) -> StateSpace:
         """[a0; u] -> measured a1 before noise (sensor filter included), discrete, modal form."""
-        P = modal_form(paths_ss(self.true))
-        if self.sensor_filter is not None:
-            P = series_modal(P, siso_bank(modal_form(self.sensor_filter.ss()), self.true.n_platform))
-        return discretize_modal(P, self.dt, self.method)
+        return discrete_plant(self.true, self.fs, self.method, self.sensor_filter)
 
     def prbs_excitation(self, axes=("z", "Rx", "Ry"), amplitude: float = 1.0, order: int = 23, seed: int = 0,
                         signal=None):

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..controllers import SkyhookFeedback, WeakIntegrator, WienerFeedforward, noise_shaping_filter
-from ..discrete import discretize_modal, modal_form, sos_freqresp, sos_to_ss, zpk_to_sos
+from ..discrete import discretize_modal, modal_form, series_modal, sos_freqresp, sos_to_ss, zpk_to_sos
 from ..error_filter import ErrorFilter, error_filter
-from ..lti import DISCRETIZATION_METHODS, StateSpace, Zpk
+from ..lti import DISCRETIZATION_METHODS, StateSpace, Zpk, siso_bank
 from ..model import MechanicalModel
 from ..plant import paths_ss
 
@@ -134,7 +134,11 @@ def design_self_tuning(model: MechanicalModel, *, a: float = 2 * 2 * np.pi, n: i
                             h_sos, beta, zpk_to_sos(N, dt, method), F_d, deriv_sos, fb_sos, fb_gain)
 
 
-def discrete_plant(model: MechanicalModel, fs: float, method: str) -> StateSpace:
+def discrete_plant(model: MechanicalModel, fs: float, method: str, sensor_filter: Zpk | None = None) -> StateSpace:
     """P1 and P2 (eq. 7) of ``model`` as one system [a0; u] -> a1 with shared states
-    (hardmount.plant.paths_ss), real modal form, discretized."""
-    return discretize_modal(modal_form(paths_ss(model)), 1.0 / fs, method)
+    (hardmount.plant.paths_ss), real modal form, discretized; with ``sensor_filter`` the
+    outputs are what the platform accelerometers report (kept block diagonal)."""
+    P = modal_form(paths_ss(model))
+    if sensor_filter is not None:
+        P = series_modal(P, siso_bank(modal_form(sensor_filter.ss()), model.n_platform))
+    return discretize_modal(P, 1.0 / fs, method)
