@@ -54,6 +54,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     export_arguments(x)
     x.set_defaults(func=_export)
+    w = sub.add_parser("sweep", help="robustness sweep over perturbed plants, on Dask")
+    w.add_argument("--cases", type=int, default=16, help="number of perturbed plants (default 16)")
+    w.add_argument("--rel", type=float, default=0.1, help="largest relative mount/mass error (default 0.1)")
+    w.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
+    w.add_argument("--duration", type=float, default=60.0, help="tuning time per case in s (default 60)")
+    w.add_argument("--scheduler", default="processes",
+                   help="processes (default), threads, synchronous, or a Dask scheduler address host:port")
+    w.add_argument("--out", default="hardmount-sweep", help="output folder (default ./hardmount-sweep)")
+    w.set_defaults(func=_sweep)
     b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation")
     b.add_argument("--json", metavar="FILE", help="also write the measurements as JSON")
     b.add_argument("--samples", type=int, default=200_000, help="controller steps to time (default 200000)")
@@ -118,6 +127,29 @@ def _export(args) -> int:
     from .export import run
 
     return run(args)
+
+
+def _sweep(args) -> int:
+    import json
+    from pathlib import Path
+
+    from .sweep import make_cases, run_sweep
+
+    result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration),
+                       scheduler=args.scheduler)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result.to_csv(out / "sweep.csv")
+    fig, _ = result.plot()
+    fig.savefig(out / "sweep.png", dpi=110)
+    summary = result.summary()
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"{summary['finite']} of {summary['cases']} cases stayed finite; median bias vs the true w* "
+          f"{summary['bias_vs_true_wstar']['median']:.3g} (worst {summary['bias_vs_true_wstar']['worst']:.3g}); "
+          f"median reduction self-tuned {summary['reduction_db_selftuned']['median']:.1f} dB vs model-based "
+          f"{summary['reduction_db_model_based']['median']:.1f} dB")
+    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.png'}, {out / 'summary.json'}")
+    return 0
 
 
 def _bench(args) -> int:
