@@ -3,21 +3,9 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "check.h"
 #include "hardmount.h"
 
-static int passed, failed;
-
-#define CHECK(cond, ...)                                                     \
-    do {                                                                     \
-        if (cond) {                                                          \
-            passed++;                                                        \
-        } else {                                                             \
-            failed++;                                                        \
-            fprintf(stderr, "FAIL %s:%d: ", __FILE__, __LINE__);             \
-            fprintf(stderr, __VA_ARGS__);                                    \
-            fputc('\n', stderr);                                             \
-        }                                                                    \
-    } while (0)
 
 /* Poles r e^{+-j theta}: x1[k+1] = 2 r cos(theta) x1 - r^2 x2 + u, x2[k+1] = x1.
  * Outputs y0 = x1, y1 = x2 + 0.5 u. Impulse response in closed form:
