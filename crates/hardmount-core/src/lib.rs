@@ -13,6 +13,7 @@
 //!   with guard rails on by default (`selftuning/guard.rs`, docs/guard-rails.md).
 //! - [`container`] and [`selftuning::file`]: the versioned controller file and weight
 //!   checkpoint (docs/export-format.md), parsed without panics.
+//! - [`fsio`] (feature `std`): the atomic writer and the bounded reader of those files.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
 
@@ -22,6 +23,8 @@ mod biquad;
 mod block_diagonal;
 pub mod container;
 mod error;
+#[cfg(any(test, feature = "std"))]
+pub mod fsio;
 mod linalg;
 pub mod selftuning;
 mod state_space;
