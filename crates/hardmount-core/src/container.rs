@@ -2,7 +2,10 @@
 //! (docs/export-format.md): a little-endian header, named typed arrays, a CRC-32 trailer.
 //!
 //! [`Container::parse`] checks every length before it reads and never panics: a short,
-//! corrupt, truncated or foreign file is an `Err` that says what is wrong.
+//! corrupt, truncated or foreign file is an `Err` that says what is wrong. Every size a
+//! file declares is checked against [`Limits`] before anything of that size is allocated,
+//! and allocations of declared sizes are fallible, so a hostile file is an error, never an
+//! abort.
 
 use alloc::vec::Vec;
 use core::fmt;
@@ -21,7 +24,7 @@ pub const KIND_WEIGHTS: u32 = 2;
 pub const HEADER_LEN: usize = 32;
 /// Bytes of the trailer (CRC-32).
 pub const TRAILER_LEN: usize = 4;
-/// Most entries a file may have.
+/// Most entries a file may have by default ([`Limits::max_entries`]).
 pub const MAX_ENTRIES: u32 = 1024;
 /// Most dimensions of an array.
 pub const MAX_NDIM: usize = 4;
@@ -126,6 +129,158 @@ impl fmt::Display for Shape {
     }
 }
 
+/// The bounds of [`Limits`], to name one in an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Limit {
+    /// [`Limits::max_file_bytes`].
+    FileBytes,
+    /// [`Limits::max_entries`].
+    Entries,
+    /// [`Limits::max_name_len`].
+    NameLen,
+    /// [`Limits::max_elements`].
+    Elements,
+    /// [`Limits::max_channels`].
+    Channels,
+    /// [`Limits::max_sections`].
+    Sections,
+    /// [`Limits::max_states`].
+    States,
+    /// [`Limits::max_state_values`].
+    StateValues,
+}
+
+impl Limit {
+    /// The field of [`Limits`] that holds it.
+    pub fn field(self) -> &'static str {
+        match self {
+            Self::FileBytes => "max_file_bytes",
+            Self::Entries => "max_entries",
+            Self::NameLen => "max_name_len",
+            Self::Elements => "max_elements",
+            Self::Channels => "max_channels",
+            Self::Sections => "max_sections",
+            Self::States => "max_states",
+            Self::StateValues => "max_state_values",
+        }
+    }
+
+    fn unit(self) -> &'static str {
+        match self {
+            Self::FileBytes | Self::NameLen => "bytes",
+            Self::Entries => "entries",
+            Self::Elements => "elements",
+            Self::Channels => "channels",
+            Self::Sections => "sections",
+            Self::States => "states",
+            Self::StateValues => "values",
+        }
+    }
+}
+
+/// Sizes a file may declare (docs/export-format.md, "Limits"). The parser checks each
+/// against its bound before it allocates anything of that size; the loaders of controller
+/// files and checkpoints check the channel, section and state counts before they build
+/// filters. The defaults fit a real isolator with room to spare (the paper's controller
+/// has 6 channels of each kind and is about 10.6 kB).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest file, in bytes (readers refuse a larger file before reading it).
+    pub max_file_bytes: u64,
+    /// Most entries of one file.
+    pub max_entries: u32,
+    /// Longest entry name, in bytes.
+    pub max_name_len: usize,
+    /// Most elements of all arrays of one file together (bytes for text).
+    pub max_elements: u64,
+    /// Most channels of one kind: `n_ref`, `n_sens`, `n_act`.
+    pub max_channels: u64,
+    /// Most second-order sections of one cascade (`h_sos`, `n_sos`, ...).
+    pub max_sections: u64,
+    /// Most states of one state-space block (`mix_a` is `m x m`).
+    pub max_states: u64,
+    /// Most `f64` values of coefficients and state a controller may need, as its loader
+    /// computes it from the declared sizes (see [`Limits::product`]).
+    pub max_state_values: u64,
+}
+
+impl Limits {
+    /// The defaults: 16 MiB, 1024 entries, names of 128 bytes, 2 Mi elements (16 MiB of
+    /// `f64`), 64 channels, 512 sections, 4096 states, 4 Mi state values (32 MiB).
+    pub const DEFAULT: Self = Self {
+        max_file_bytes: 16 << 20,
+        max_entries: MAX_ENTRIES,
+        max_name_len: 128,
+        max_elements: 2 << 20,
+        max_channels: 64,
+        max_sections: 512,
+        max_states: 4096,
+        max_state_values: 4 << 20,
+    };
+
+    /// The value of bound `limit`.
+    pub fn get(&self, limit: Limit) -> u64 {
+        match limit {
+            Limit::FileBytes => self.max_file_bytes,
+            Limit::Entries => u64::from(self.max_entries),
+            Limit::NameLen => self.max_name_len as u64,
+            Limit::Elements => self.max_elements,
+            Limit::Channels => self.max_channels,
+            Limit::Sections => self.max_sections,
+            Limit::States => self.max_states,
+            Limit::StateValues => self.max_state_values,
+        }
+    }
+
+    /// `declared` if it is within `limit`, else [`FormatError::TooLarge`] naming `what`
+    /// (an entry name, or e.g. "the file") and the bound.
+    pub fn check(
+        &self,
+        limit: Limit,
+        what: &'static str,
+        declared: u64,
+    ) -> Result<u64, FormatError> {
+        let max = self.get(limit);
+        if declared > max {
+            return Err(FormatError::TooLarge {
+                what,
+                declared,
+                limit,
+                max,
+            });
+        }
+        Ok(declared)
+    }
+
+    /// The product of `factors` if it is within [`Limits::max_state_values`] (an overflow
+    /// is refused as too large): a loader's bound on what the declared sizes will make it
+    /// allocate, checked before it allocates.
+    pub fn product(&self, what: &'static str, factors: &[u64]) -> Result<u64, FormatError> {
+        let p = factors
+            .iter()
+            .try_fold(1u64, |p, &f| p.checked_mul(f))
+            .unwrap_or(u64::MAX);
+        self.check(Limit::StateValues, what, p)
+    }
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// An empty vector with room for `n` values, or [`FormatError::OutOfMemory`].
+pub fn try_vec<T>(n: usize, what: &'static str) -> Result<Vec<T>, FormatError> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(n)
+        .map_err(|_| FormatError::OutOfMemory {
+            what,
+            bytes: (n as u64).saturating_mul(core::mem::size_of::<T>() as u64),
+        })?;
+    Ok(v)
+}
+
 /// Why a file was refused.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FormatError {
@@ -200,6 +355,24 @@ pub enum FormatError {
         /// What it must be.
         need: &'static str,
     },
+    /// A declared size exceeds its bound in [`Limits`].
+    TooLarge {
+        /// What declared it: an entry name, "the file", "the entry table", ...
+        what: &'static str,
+        /// The size declared.
+        declared: u64,
+        /// The bound it exceeds.
+        limit: Limit,
+        /// The bound's value.
+        max: u64,
+    },
+    /// Memory for a declared size could not be allocated.
+    OutOfMemory {
+        /// What it was for.
+        what: &'static str,
+        /// Bytes asked for.
+        bytes: u64,
+    },
     /// The arrays are well formed but do not make a valid controller.
     Config(ConfigError),
 }
@@ -264,6 +437,22 @@ impl fmt::Display for FormatError {
                 got,
             } => write!(f, "entry {name:?} must have shape {expected}, got {got}"),
             Self::Value { name, need } => write!(f, "entry {name:?} must be {need}"),
+            Self::TooLarge {
+                what,
+                declared,
+                limit,
+                max,
+            } => write!(
+                f,
+                "{what} is {declared} {unit}, more than the limit of {max} {unit} \
+                 (Limits::{field}); a larger file needs a larger limit",
+                unit = limit.unit(),
+                field = limit.field()
+            ),
+            Self::OutOfMemory { what, bytes } => write!(
+                f,
+                "out of memory: could not allocate {bytes} bytes for {what}"
+            ),
             Self::Config(e) => write!(f, "invalid controller: {e}"),
         }
     }
@@ -279,32 +468,9 @@ fn kind_name(kind: u32) -> &'static str {
     }
 }
 
-/// CRC-32 (ISO-HDLC, as zlib's `crc32`) table.
-const CRC_TABLE: [u32; 256] = {
-    let mut t = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-            k += 1;
-        }
-        t[i] = c;
-        i += 1;
-    }
-    t
-};
-
-/// CRC-32 of `data` (the same as Python's `zlib.crc32`).
+/// CRC-32 of `data` (ISO-HDLC, the same as Python's `zlib.crc32`).
 pub fn crc32(data: &[u8]) -> u32 {
-    !data.iter().fold(!0u32, |c, &b| {
-        CRC_TABLE[usize::from((c as u8) ^ b)] ^ (c >> 8)
-    })
+    crc32fast::hash(data)
 }
 
 /// One named array of a parsed file, borrowing its bytes.
@@ -351,14 +517,34 @@ impl<'a> Entry<'a> {
         })
     }
 
-    /// The values of an `f64` entry, C order.
+    /// The values of an `f64` entry, C order (`None` for another type, or if memory for
+    /// them cannot be allocated: [`Container::f64_array`] says which).
     pub fn f64_values(&self) -> Option<Vec<f64>> {
-        (self.dtype == Dtype::F64).then(|| self.words().map(f64::from_le_bytes).collect())
+        self.values(Dtype::F64, f64::from_le_bytes).ok()?
     }
 
-    /// The values of an `i64` entry, C order.
+    /// The values of an `i64` entry, C order (`None` as for [`Self::f64_values`]).
     pub fn i64_values(&self) -> Option<Vec<i64>> {
-        (self.dtype == Dtype::I64).then(|| self.words().map(i64::from_le_bytes).collect())
+        self.values(Dtype::I64, i64::from_le_bytes).ok()?
+    }
+
+    /// The first element of an 8-byte entry, without allocating.
+    fn first_word(&self) -> Option<[u8; 8]> {
+        self.words().next()
+    }
+
+    /// The values, if the entry is of `dtype`, in memory reserved fallibly.
+    fn values<T>(
+        &self,
+        dtype: Dtype,
+        from: fn([u8; 8]) -> T,
+    ) -> Result<Option<Vec<T>>, FormatError> {
+        if self.dtype != dtype {
+            return Ok(None);
+        }
+        let mut v = try_vec(self.len, "the values of an entry")?;
+        v.extend(self.words().map(from));
+        Ok(Some(v))
     }
 
     /// The text of a text entry (`None` for another type or invalid UTF-8).
@@ -375,6 +561,7 @@ impl<'a> Entry<'a> {
 pub struct Container<'a> {
     kind: u32,
     entries: Vec<Entry<'a>>,
+    limits: Limits,
 }
 
 /// Little-endian reader over a byte slice that refuses to run past the end.
@@ -413,10 +600,16 @@ fn valid_name(name: &[u8]) -> bool {
 }
 
 impl<'a> Container<'a> {
+    /// Parse and verify `bytes` within the default [`Limits`]; see [`Self::parse_with`].
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, FormatError> {
+        Self::parse_with(bytes, &Limits::DEFAULT)
+    }
+
     /// Parse and verify `bytes`: magic, version, length, checksum, then the entry table
     /// (names `[A-Za-z0-9_.]+`, unique; at most [`MAX_NDIM`] dimensions; every size within
-    /// the file).
-    pub fn parse(bytes: &'a [u8]) -> Result<Self, FormatError> {
+    /// the file). The file's length, entry count, name lengths and element counts are
+    /// checked against `limits` before anything is read or allocated for them.
+    pub fn parse_with(bytes: &'a [u8], limits: &Limits) -> Result<Self, FormatError> {
         let n = bytes.len();
         if n < HEADER_LEN + TRAILER_LEN {
             return Err(FormatError::TooShort { len: n });
@@ -431,6 +624,8 @@ impl<'a> Container<'a> {
         }
         let kind = u32::from_le_bytes(c.array("kind")?);
         let length = u64::from_le_bytes(c.array("length")?);
+        limits.check(Limit::FileBytes, "the file", length)?;
+        limits.check(Limit::FileBytes, "the file", n as u64)?;
         if length != n as u64 {
             return Err(FormatError::Length {
                 header: length,
@@ -445,12 +640,7 @@ impl<'a> Container<'a> {
             return Err(FormatError::Checksum { stored, computed });
         }
         let count = u32::from_le_bytes(c.array("entry count")?);
-        if count > MAX_ENTRIES {
-            return Err(FormatError::Malformed {
-                offset: 24,
-                what: "more than 1024 entries",
-            });
-        }
+        limits.check(Limit::Entries, "the entry table", u64::from(count))?;
         if u32::from_le_bytes(c.array("reserved")?) != 0 {
             return Err(FormatError::Malformed {
                 offset: 28,
@@ -461,7 +651,8 @@ impl<'a> Container<'a> {
             bytes: &bytes[..body],
             at: HEADER_LEN,
         };
-        let mut entries = Vec::new();
+        let mut entries = try_vec(count as usize, "the entry table")?;
+        let mut elements = 0u64;
         for _ in 0..count {
             let start = c.at;
             let name_len = usize::from(u16::from_le_bytes(c.array("entry header")?));
@@ -477,6 +668,7 @@ impl<'a> Container<'a> {
                     what: "too many dimensions (text needs exactly 1)",
                 });
             }
+            limits.check(Limit::NameLen, "an entry name", name_len as u64)?;
             let name = c.take(name_len, "entry name")?;
             if !valid_name(name) {
                 return Err(FormatError::Malformed {
@@ -501,6 +693,10 @@ impl<'a> Container<'a> {
                         what: "array size overflows",
                     })?;
             }
+            // Before the data is looked at: a declared size beyond the limit is refused as
+            // such, not as running past the end.
+            elements = elements.saturating_add(len as u64);
+            limits.check(Limit::Elements, "the arrays together", elements)?;
             let size = len
                 .checked_mul(dtype.size())
                 .ok_or(FormatError::Malformed {
@@ -528,12 +724,25 @@ impl<'a> Container<'a> {
                 what: "bytes left after the last entry",
             });
         }
-        Ok(Self { kind, entries })
+        Ok(Self {
+            kind,
+            entries,
+            limits: *limits,
+        })
     }
 
     /// [`Self::parse`], refusing a file of another kind.
     pub fn parse_kind(bytes: &'a [u8], kind: u32) -> Result<Self, FormatError> {
-        let c = Self::parse(bytes)?;
+        Self::parse_kind_with(bytes, kind, &Limits::DEFAULT)
+    }
+
+    /// [`Self::parse_with`], refusing a file of another kind.
+    pub fn parse_kind_with(
+        bytes: &'a [u8],
+        kind: u32,
+        limits: &Limits,
+    ) -> Result<Self, FormatError> {
+        let c = Self::parse_with(bytes, limits)?;
         if c.kind != kind {
             return Err(FormatError::WrongKind {
                 expected: kind,
@@ -541,6 +750,11 @@ impl<'a> Container<'a> {
             });
         }
         Ok(c)
+    }
+
+    /// The limits it was parsed with, for the loaders' own checks.
+    pub fn limits(&self) -> &Limits {
+        &self.limits
     }
 
     /// The file's kind ([`KIND_CONTROLLER`], [`KIND_WEIGHTS`], ...).
@@ -566,7 +780,34 @@ impl<'a> Container<'a> {
         shape: &[u64],
     ) -> Result<(Vec<f64>, Shape), FormatError> {
         let e = self.typed(name, Dtype::F64, shape)?;
-        Ok((e.f64_values().unwrap_or_default(), e.shape))
+        let v = e.values(Dtype::F64, f64::from_le_bytes)?;
+        Ok((v.unwrap_or_default(), e.shape))
+    }
+
+    /// The `f64` entry `name` of shape `(k, 6)`: `k` second-order sections (scipy `sos`
+    /// rows), `k` at most [`Limits::max_sections`].
+    pub fn sos(&self, name: &'static str) -> Result<Vec<[f64; 6]>, FormatError> {
+        let e = self.typed(name, Dtype::F64, &[Shape::ANY, 6])?;
+        let k = self
+            .limits
+            .check(Limit::Sections, name, e.shape.dims()[0])?;
+        let mut v = try_vec(k as usize, "second-order sections")?;
+        v.extend(e.data.chunks_exact(48).map(|row| {
+            let mut s = [0.0; 6];
+            for (x, w) in s.iter_mut().zip(row.chunks_exact(8)) {
+                let mut b = [0; 8];
+                b.copy_from_slice(w);
+                *x = f64::from_le_bytes(b);
+            }
+            s
+        }));
+        Ok(v)
+    }
+
+    /// The `i64` scalar `name` as a channel count: in `[0, max_channels]`.
+    pub fn channels(&self, name: &'static str) -> Result<usize, FormatError> {
+        let v = self.count(name, u64::MAX)?;
+        Ok(self.limits.check(Limit::Channels, name, v)? as usize)
     }
 
     /// The `f64` scalar (shape `()`) `name`.
@@ -579,8 +820,8 @@ impl<'a> Container<'a> {
     pub fn count(&self, name: &'static str, max: u64) -> Result<u64, FormatError> {
         let e = self.typed(name, Dtype::I64, &[])?;
         let v = e
-            .i64_values()
-            .and_then(|v| v.first().copied())
+            .first_word()
+            .map(i64::from_le_bytes)
             .ok_or(FormatError::Missing { name })?;
         u64::try_from(v)
             .ok()

@@ -13,6 +13,11 @@ use crate::{test_noise, GuardConfig, SelfTuningConfig, SelfTuningSpec, SsMatrice
 fn crc32_is_zlibs() {
     assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
     assert_eq!(crc32(b""), 0);
+    // zlib.crc32(b"The quick brown fox jumps over the lazy dog")
+    assert_eq!(
+        crc32(b"The quick brown fox jumps over the lazy dog"),
+        0x414F_A339
+    );
 }
 
 fn sample_file() -> Vec<u8> {
@@ -79,6 +84,138 @@ fn refusals_say_what_is_wrong() {
     let mut flip = b.clone();
     flip[40] ^= 4;
     assert!(msg(&flip).starts_with("checksum mismatch"));
+}
+
+/// The message of a [`FormatError::TooLarge`] naming `field`, or a panic.
+fn too_large(r: Result<impl core::fmt::Debug, FormatError>, field: &str) -> alloc::string::String {
+    match r {
+        Err(e @ FormatError::TooLarge { limit, .. }) if limit.field() == field => e.to_string(),
+        other => panic!("expected a {field} refusal, got {other:?}"),
+    }
+}
+
+#[test]
+fn declared_sizes_beyond_the_limits_are_refused_before_reading() {
+    let b = sample_file();
+    let small = Limits {
+        max_file_bytes: b.len() as u64 - 1,
+        ..Limits::DEFAULT
+    };
+    let msg = too_large(Container::parse_with(&b, &small), "max_file_bytes");
+    assert_eq!(
+        msg,
+        format!(
+            "the file is {} bytes, more than the limit of {} bytes (Limits::max_file_bytes); \
+             a larger file needs a larger limit",
+            b.len(),
+            b.len() - 1
+        )
+    );
+    // A file over the default 16 MiB is refused before its checksum is computed.
+    let mut huge = vec![0u8; (16 << 20) + 1];
+    huge[..HEADER_LEN].copy_from_slice(&b[..HEADER_LEN]);
+    let n = huge.len() as u64;
+    huge[16..24].copy_from_slice(&n.to_le_bytes());
+    too_large(Container::parse(&huge), "max_file_bytes");
+    // ... and so is a short file whose header claims more, before the length check.
+    let mut claims = b.clone();
+    claims[16..24].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    too_large(Container::parse(&claims), "max_file_bytes");
+
+    let mut many = b[..b.len() - TRAILER_LEN].to_vec();
+    many[24..28].copy_from_slice(&5000u32.to_le_bytes());
+    too_large(Container::parse(&seal(many)), "max_entries");
+
+    let short_names = Limits {
+        max_name_len: 4,
+        ..Limits::DEFAULT
+    };
+    too_large(Container::parse_with(&b, &short_names), "max_name_len");
+    assert!(Container::parse_with(
+        &b,
+        &Limits {
+            max_name_len: 10,
+            ..Limits::DEFAULT
+        }
+    )
+    .is_ok());
+
+    // 10^6 sections declared in a 100-byte file: refused by the element bound, not by
+    // running past the end.
+    let mut w = Writer::new(KIND_CONTROLLER);
+    w.head("h_sos", Dtype::F64, &[1_000_000, 6]);
+    let msg = too_large(Container::parse(&w.finish()), "max_elements");
+    assert!(
+        msg.starts_with("the arrays together is 6000000 elements"),
+        "{msg}"
+    );
+    let few = Limits {
+        max_elements: 23,
+        ..Limits::DEFAULT
+    };
+    too_large(Container::parse_with(&b, &few), "max_elements");
+    assert!(Container::parse_with(
+        &b,
+        &Limits {
+            max_elements: 24,
+            ..Limits::DEFAULT
+        }
+    )
+    .is_ok());
+}
+
+/// A well-formed file of 4096 reference channels and 3200 sections (about 547 kB): the
+/// container reads it, and the channel and section accessors refuse it by name.
+#[test]
+fn controller_sized_beyond_the_limits_is_refused_by_name() {
+    let mut w = Writer::new(KIND_CONTROLLER);
+    w.i64("n_ref", 4096).i64("n_sens", 6).i64("n_act", 6);
+    let rows: Vec<f64> = (0..19_200).map(f64::from).collect();
+    w.f64("h_sos", &[3200, 6], &rows);
+    w.f64("w", &[6, 8192], &vec![0.0; 6 * 8192]);
+    let b = w.finish();
+    assert!((540_000..560_000).contains(&b.len()), "{} bytes", b.len());
+    let c = Container::parse(&b).unwrap();
+    assert_eq!(
+        c.channels("n_ref").unwrap_err().to_string(),
+        "n_ref is 4096 channels, more than the limit of 64 channels (Limits::max_channels); \
+         a larger file needs a larger limit"
+    );
+    assert_eq!(c.channels("n_sens").unwrap(), 6);
+    too_large(c.sos("h_sos"), "max_sections");
+    let wide = Limits {
+        max_channels: 4096,
+        max_sections: 3200,
+        ..Limits::DEFAULT
+    };
+    let c = Container::parse_with(&b, &wide).unwrap();
+    assert_eq!(c.limits(), &wide);
+    assert_eq!(c.channels("n_ref").unwrap(), 4096);
+    let sos = c.sos("h_sos").unwrap();
+    assert_eq!(sos.len(), 3200);
+    assert_eq!(sos[1], [6.0, 7.0, 8.0, 9.0, 10.0, 11.0]);
+    assert_eq!(sos[3199][5], 19_199.0);
+    assert!(matches!(c.sos("w"), Err(FormatError::WrongShape { .. })));
+
+    let l = Limits::DEFAULT;
+    assert_eq!(l.product("state", &[64, 128, 512]).unwrap(), 64 * 128 * 512);
+    too_large(
+        l.product("state", &[4096, 8192, 1_000_000]),
+        "max_state_values",
+    );
+    too_large(l.product("state", &[u64::MAX, 3]), "max_state_values");
+}
+
+#[test]
+fn allocation_failure_is_an_error() {
+    assert_eq!(
+        try_vec::<f64>(usize::MAX / 4, "the test").unwrap_err(),
+        FormatError::OutOfMemory {
+            what: "the test",
+            bytes: u64::MAX
+        }
+    );
+    assert!(try_vec::<f64>(16, "the test").unwrap().capacity() >= 16);
 }
 
 /// Re-seal `body` (header + entries) with a correct length and CRC, so that the parser
