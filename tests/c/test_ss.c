@@ -1,4 +1,5 @@
-/* C ABI test for hardmount: a damped resonator through hm_ss_* against its closed form. */
+/* C ABI test for hardmount: a damped resonator through hm_ss_* against its closed form;
+ * every failure's hm_last_error; destroyed, double-destroyed and foreign handles. */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
@@ -93,11 +94,87 @@ static void test_errors(void) {
     hm_ss_destroy(h);
 }
 
-int main(void) {
+/* hm_last_error after the call just made: every failure replaces the message. */
+static int last_error_has(const char *part) {
+    char msg[512];
+    hm_last_error(msg, sizeof msg);
+    return strstr(msg, part) != NULL;
+}
+
+static void test_every_failure_sets_last_error(void) {
+    double a[N * N], b[N * P], c[Q * N], d[Q * P], u = 1.0, y[Q];
+    resonator(a, b, c, d);
+    int32_t status = -1;
+
+    CHECK(hm_ss_create(N, P, Q, a, NULL, c, d, &status) == NULL && status == HM_ERR_NULL &&
+              last_error_has("b (n_states x n_inputs) is NULL but must point to 2 x 1 = 2"),
+          "NULL b: status %d", status);
+    c[1] = NAN;
+    CHECK(hm_ss_create(N, P, Q, a, b, c, d, &status) == NULL && status == HM_ERR_NONFINITE &&
+              last_error_has("c[1] (row-major) is not finite"),
+          "NaN c: status %d", status);
+    c[1] = 0;
+    CHECK(hm_ss_create(SIZE_MAX, P, Q, a, b, c, d, &status) == NULL &&
+              last_error_has("more than fit in memory"),
+          "overflow: status %d", status);
+
+    HmStateSpace *h = hm_ss_create(N, P, Q, a, b, c, d, &status);
+    CHECK(h != NULL, "create: status %d", status);
+    CHECK(hm_ss_step(NULL, &u, y) == HM_ERR_NULL && last_error_has("state-space handle is NULL"),
+          "step NULL handle");
+    CHECK(hm_ss_step(h, NULL, y) == HM_ERR_NULL && last_error_has("u is NULL"), "step NULL u");
+    CHECK(hm_ss_step(h, &u, NULL) == HM_ERR_NULL && last_error_has("y is NULL"), "step NULL y");
+    double bad = -INFINITY;
+    CHECK(hm_ss_step(h, &bad, y) == HM_ERR_NONFINITE && last_error_has("u[0] is -inf"),
+          "step -inf u");
+    CHECK(hm_ss_reset(NULL) == HM_ERR_NULL && last_error_has("state-space handle is NULL"),
+          "reset NULL");
+    CHECK(hm_ss_destroy(h) == HM_OK, "destroy");
+}
+
+/* A destroyed, double-destroyed or foreign handle is refused with HM_ERR_HANDLE (no
+ * handle of the same type is created in between, so the memory is not handed out again:
+ * the case the header calls detectable). */
+static void test_bad_handles(const char *fixtures) {
+    double a[N * N], b[N * P], c[Q * N], d[Q * P], u = 1.0, y[Q] = {42, 42};
+    resonator(a, b, c, d);
+    int32_t status = -1;
+    HmStateSpace *h = hm_ss_create(N, P, Q, a, b, c, d, &status);
+    CHECK(h != NULL, "create: status %d", status);
+    CHECK(hm_ss_destroy(h) == HM_OK, "first destroy");
+    CHECK(hm_ss_step(h, &u, y) == HM_ERR_HANDLE && last_error_has("not a live state-space handle"),
+          "step after destroy");
+    CHECK(y[0] == 42 && y[1] == 42, "y written through a destroyed handle");
+    CHECK(hm_ss_reset(h) == HM_ERR_HANDLE, "reset after destroy");
+    CHECK(hm_ss_destroy(h) == HM_ERR_HANDLE, "double destroy");
+    CHECK(hm_ss_destroy(NULL) == HM_OK, "destroy NULL");
+
+    uint64_t zeros[8] = {0};
+    CHECK(hm_ss_step((HmStateSpace *)zeros, &u, y) == HM_ERR_HANDLE, "zeros as a handle");
+    CHECK(hm_ss_destroy((HmStateSpace *)zeros) == HM_ERR_HANDLE, "destroy zeros");
+
+    if (fixtures) { /* a controller handle is not a state-space handle */
+        char path[4096];
+        snprintf(path, sizeof path, "%s/paper.hmc", fixtures);
+        HmController *ctl = hm_controller_create_from_file(path, &status);
+        CHECK(ctl != NULL, "controller %s: status %d", path, status);
+        if (ctl) {
+            CHECK(hm_ss_step((HmStateSpace *)ctl, &u, y) == HM_ERR_HANDLE, "foreign step");
+            CHECK(hm_ss_destroy((HmStateSpace *)ctl) == HM_ERR_HANDLE, "foreign destroy");
+            CHECK(hm_controller_n_act(ctl) == 6, "the controller survived the refusals");
+            hm_controller_destroy(ctl);
+        }
+    }
+    CHECK(strcmp(hm_status_message(HM_ERR_HANDLE), "unknown status") != 0, "HM_ERR_HANDLE message");
+}
+
+int main(int argc, char **argv) {
     const char *v = hm_version();
     CHECK(v != NULL && strlen(v) > 0, "version");
     test_impulse_response();
     test_errors();
+    test_every_failure_sets_last_error();
+    test_bad_handles(argc > 1 ? argv[1] : NULL);
     printf("hardmount %s C ABI: %d passed, %d failed\n", v ? v : "?", passed, failed);
     return failed != 0;
 }

@@ -59,6 +59,22 @@
 #define HM_ERR_MISMATCH 9
 
 /*
+ Not a live handle of the function's type: destroyed already, or a handle of another
+ type (an `HmController *` given to `hm_ss_step`), or not a handle at all.
+
+ State-space handles (`hm_ss_*`) carry a check word that create sets and destroy clears,
+ and every call checks it first: a call on a destroyed handle, a second destroy and a
+ foreign handle are refused with this code (and `hm_last_error` says so) while the
+ handle's memory has not been reused. What stays undefined behaviour, as in C: a
+ destroyed handle whose memory the allocator has since handed out again (to a new handle
+ of the same type it then refers to that one; to anything else it is refused only if
+ the bytes there differ from the check word); a pointer to fewer than 8 readable bytes
+ (NULL excepted); one handle used by two threads at once, or destroyed while another
+ thread uses it.
+ */
+#define HM_ERR_HANDLE 10
+
+/*
  A sensor sample was NaN or infinite (the sample was skipped).
  */
 #define HM_FAULT_NONFINITE_INPUT (1 << 0)
@@ -366,12 +382,14 @@ struct HmStateSpace *hm_ss_create(size_t n_states,
  Advance one sample: write `y[k]` (`n_outputs` doubles) from `u[k]` (`n_inputs` doubles).
 
  A non-finite `u` returns `HM_ERR_NONFINITE` and leaves state and `y` unchanged, so one
- bad sample cannot poison the state.
+ bad sample cannot poison the state. A NULL handle is `HM_ERR_NULL`; a destroyed or
+ foreign one `HM_ERR_HANDLE`.
 
  # Safety
- `h` must be NULL or a live handle from `hm_ss_create` used by no other thread; `u` and
- `y` must hold `n_inputs` and `n_outputs` doubles (or be NULL where that count is 0) and
- must not overlap.
+ `h` must be NULL or a handle from `hm_ss_create` used by no other thread (see
+ `HM_ERR_HANDLE` for what is detected once it is destroyed); `u` and `y` must hold
+ `n_inputs` and `n_outputs` doubles (or be NULL where that count is 0) and must not
+ overlap.
  */
 int32_t hm_ss_step(struct HmStateSpace *h, const double *u, double *y);
 
@@ -379,17 +397,20 @@ int32_t hm_ss_step(struct HmStateSpace *h, const double *u, double *y);
  Set the state to zero.
 
  # Safety
- `h` must be NULL or a live handle used by no other thread.
+ As `hm_ss_step`.
  */
 int32_t hm_ss_reset(struct HmStateSpace *h);
 
 /*
- Free a handle. NULL is ignored, as by `free`.
+ Free a handle and return `HM_OK`; NULL is ignored, as by `free`. A handle destroyed
+ already, or of another type, is refused with `HM_ERR_HANDLE` and nothing is freed
+ (see `HM_ERR_HANDLE` for what cannot be detected).
 
  # Safety
- `h` must be NULL or a live handle from `hm_ss_create`; it is invalid afterwards.
+ `h` must be NULL or a handle from `hm_ss_create` that no other thread uses; it is
+ invalid afterwards.
  */
-void hm_ss_destroy(struct HmStateSpace *h);
+int32_t hm_ss_destroy(struct HmStateSpace *h);
 
 /*
  Library version, e.g. "0.1.0"; a static string the caller must not free.

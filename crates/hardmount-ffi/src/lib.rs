@@ -7,12 +7,17 @@
 //! (A n x n, B n x p, C q x n, D q x p). A pointer may be NULL only where its array has zero
 //! elements. Every function that can fail returns a status code (`HM_OK` on success) and
 //! leaves its outputs untouched on failure; `hm_last_error` gives the message of the last
-//! failure on the calling thread. A handle may be used by one thread at a time.
-//! No Rust panic crosses the boundary; it is reported as `HM_ERR_PANIC`.
+//! failure on the calling thread (every failing call sets it). A handle may be used by one
+//! thread at a time. No Rust panic crosses the boundary; it is reported as `HM_ERR_PANIC`.
+//!
+//! Handles made with [`create_handle`] carry a check word (see [`Handle`]): a destroyed,
+//! foreign or double-destroyed handle is refused with `HM_ERR_HANDLE` where that can be
+//! detected.
 
 use std::{
     cell::RefCell,
     ffi::c_char,
+    fmt::Write as _,
     panic::{catch_unwind, AssertUnwindSafe},
     ptr, slice,
 };
@@ -41,6 +46,19 @@ pub const HM_ERR_VERSION: i32 = 7;
 pub const HM_ERR_CONFIG: i32 = 8;
 /// A checkpoint that does not belong to this controller (sizes or controller CRC differ).
 pub const HM_ERR_MISMATCH: i32 = 9;
+/// Not a live handle of the function's type: destroyed already, or a handle of another
+/// type (an `HmController *` given to `hm_ss_step`), or not a handle at all.
+///
+/// State-space handles (`hm_ss_*`) carry a check word that create sets and destroy clears,
+/// and every call checks it first: a call on a destroyed handle, a second destroy and a
+/// foreign handle are refused with this code (and `hm_last_error` says so) while the
+/// handle's memory has not been reused. What stays undefined behaviour, as in C: a
+/// destroyed handle whose memory the allocator has since handed out again (to a new handle
+/// of the same type it then refers to that one; to anything else it is refused only if
+/// the bytes there differ from the check word); a pointer to fewer than 8 readable bytes
+/// (NULL excepted); one handle used by two threads at once, or destroyed while another
+/// thread uses it.
+pub const HM_ERR_HANDLE: i32 = 10;
 
 mod controller;
 pub use controller::*;
@@ -49,6 +67,31 @@ pub use controller::*;
 pub struct HmStateSpace {
     sys: StateSpace,
     state: StateSpaceState,
+}
+
+impl Handle for HmStateSpace {
+    const MAGIC: u64 = u64::from_le_bytes(*b"hm:ss:v1");
+    const WHAT: &'static str = "state-space";
+}
+
+/// Borrow the `rows x cols` array `what` at `p`, with a message on failure.
+///
+/// # Safety
+/// As [`input`].
+unsafe fn array<'a>(what: &str, p: *const f64, rows: usize, cols: usize) -> Result<&'a [f64], i32> {
+    let n = len(rows, cols).map_err(|c| {
+        fail(
+            c,
+            format_args!("{what} would have {rows} x {cols} values: more than fit in memory"),
+        )
+    })?;
+    // SAFETY: forwarded from the caller.
+    unsafe { input(p, n) }.map_err(|c| {
+        fail(
+            c,
+            format_args!("{what} is NULL but must point to {rows} x {cols} = {n} doubles"),
+        )
+    })
 }
 
 fn code(e: FilterError) -> i32 {
@@ -68,9 +111,14 @@ thread_local! {
     static LAST_ERROR: RefCell<String> = const { RefCell::new(String::new()) };
 }
 
-/// Remember `msg` as this thread's last error and return `code`.
+/// Remember `msg` as this thread's last error and return `code`. The message buffer is
+/// reused, so a failing call allocates only when its message is longer than any before.
 fn fail(code: i32, msg: impl std::fmt::Display) -> i32 {
-    LAST_ERROR.with(|e| *e.borrow_mut() = msg.to_string());
+    LAST_ERROR.with(|e| {
+        let mut e = e.borrow_mut();
+        e.clear();
+        let _ = write!(e, "{msg}");
+    });
     code
 }
 
@@ -121,6 +169,7 @@ pub extern "C" fn hm_status_message(status: i32) -> *const c_char {
         HM_ERR_VERSION => "unsupported file format version\0",
         HM_ERR_CONFIG => "not a valid controller\0",
         HM_ERR_MISMATCH => "checkpoint does not fit this controller\0",
+        HM_ERR_HANDLE => "not a live handle of this type (destroyed or foreign)\0",
         _ => "unknown status\0",
     };
     s.as_ptr().cast()
@@ -130,18 +179,155 @@ fn status(r: Result<(), i32>) -> i32 {
     r.err().unwrap_or(HM_OK)
 }
 
-/// Build a handle with `f` under [`guard`]: write the status to `*status_out` (if not
-/// NULL) and return the boxed value, or NULL on error.
+/// Build with `f` under [`guard`], write the status to `*status_out` (if not NULL) and
+/// return `wrap` of the value, or NULL on error.
 ///
 /// # Safety
 /// `status_out` must be NULL or point to a writable `int32_t`.
-unsafe fn new_handle<T>(status_out: *mut i32, f: impl FnOnce() -> Result<T, i32>) -> *mut T {
+unsafe fn build<T, H>(
+    status_out: *mut i32,
+    f: impl FnOnce() -> Result<T, i32>,
+    wrap: impl FnOnce(T) -> *mut H,
+) -> *mut H {
     let made = guard(f);
     // SAFETY: the caller guarantees `status_out` is NULL or writable.
     if let Some(s) = unsafe { status_out.as_mut() } {
         *s = made.as_ref().err().copied().unwrap_or(HM_OK);
     }
-    made.map_or(ptr::null_mut(), |h| Box::into_raw(Box::new(h)))
+    made.map_or(ptr::null_mut(), wrap)
+}
+
+/// A plain boxed handle without a check word, freed with `Box::from_raw`: what
+/// `controller.rs` uses until its handle implements [`Handle`] and moves to
+/// [`create_handle`], [`handle_mut`], [`handle_ref`] and [`destroy_handle`].
+///
+/// # Safety
+/// As [`build`].
+unsafe fn new_handle<T>(status_out: *mut i32, f: impl FnOnce() -> Result<T, i32>) -> *mut T {
+    // SAFETY: forwarded from the caller.
+    unsafe { build(status_out, f, |h| Box::into_raw(Box::new(h))) }
+}
+
+/// A type C holds behind an opaque pointer, with the check word its live handles carry.
+///
+/// The box C holds is a [`Checked<T>`]: the check word at offset 0, then the value.
+/// [`create_handle`] sets the word to `MAGIC`, [`destroy_handle`] overwrites it before it
+/// frees the box, and [`handle_mut`]/[`handle_ref`] refuse a pointer whose word is not
+/// `MAGIC` (so every handle type needs its own `MAGIC`). `HM_ERR_HANDLE` says what remains
+/// undetectable.
+pub(crate) trait Handle: Sized {
+    /// Check word of a live handle of this type; unique among handle types.
+    const MAGIC: u64;
+    /// What it is, in messages: "state-space".
+    const WHAT: &'static str;
+}
+
+/// The check word a destroyed handle is left with (until the allocator reuses it).
+const DESTROYED: u64 = u64::from_le_bytes(*b"hm:freed");
+
+/// The allocation behind a [`Handle`]: `repr(C)` so that the check word is at offset 0
+/// in every handle type, and a foreign handle's word is read from the same place.
+#[repr(C)]
+pub(crate) struct Checked<T> {
+    check: u64,
+    value: T,
+}
+
+/// [`new_handle`] for a [`Handle`]: the box carries `T::MAGIC`.
+///
+/// # Safety
+/// As [`build`].
+pub(crate) unsafe fn create_handle<T: Handle>(
+    status_out: *mut i32,
+    f: impl FnOnce() -> Result<T, i32>,
+) -> *mut T {
+    let wrap = |value| {
+        Box::into_raw(Box::new(Checked {
+            check: T::MAGIC,
+            value,
+        }))
+        .cast::<T>()
+    };
+    // SAFETY: forwarded from the caller.
+    unsafe { build(status_out, f, wrap) }
+}
+
+/// The box behind `h` if its check word is `T::MAGIC`; else `HM_ERR_NULL` (NULL) or
+/// `HM_ERR_HANDLE` (misaligned, destroyed, foreign), with `hm_last_error` set.
+///
+/// # Safety
+/// `h` must be NULL or point to at least 8 readable bytes.
+unsafe fn checked<T: Handle>(h: *const T) -> Result<*mut Checked<T>, i32> {
+    if h.is_null() {
+        return Err(fail(
+            HM_ERR_NULL,
+            format_args!("{} handle is NULL", T::WHAT),
+        ));
+    }
+    let c = h.cast::<Checked<T>>().cast_mut();
+    // Misaligned: no handle of this library, and reading it would be undefined.
+    let live = c.is_aligned()
+        // SAFETY: aligned, and at least 8 readable bytes by the caller's guarantee.
+        && unsafe { (&raw const (*c).check).read_volatile() } == T::MAGIC;
+    if !live {
+        return Err(fail(
+            HM_ERR_HANDLE,
+            format_args!(
+                "not a live {} handle: destroyed already, or a handle of another type",
+                T::WHAT
+            ),
+        ));
+    }
+    Ok(c)
+}
+
+/// Borrow the live handle `h` mutably; refusals as [`checked`].
+///
+/// # Safety
+/// `h` must be NULL or point to at least 8 readable bytes; if it is a live handle of `T`,
+/// no other thread may use it while the borrow lives.
+pub(crate) unsafe fn handle_mut<'a, T: Handle>(h: *mut T) -> Result<&'a mut T, i32> {
+    // SAFETY: forwarded from the caller; a matching check word means a live `Checked<T>`.
+    unsafe { checked(h).map(|c| &mut (*c).value) }
+}
+
+/// Borrow the live handle `h`; refusals as [`checked`].
+///
+/// # Safety
+/// As [`handle_mut`].
+#[allow(
+    dead_code,
+    reason = "for the getters of handles that take `const` pointers"
+)]
+pub(crate) unsafe fn handle_ref<'a, T: Handle>(h: *const T) -> Result<&'a T, i32> {
+    // SAFETY: forwarded from the caller; a matching check word means a live `Checked<T>`.
+    unsafe { checked(h).map(|c| &(*c).value) }
+}
+
+/// Free the handle `h`: `HM_OK` (NULL is ignored, as by `free`), or the refusal of
+/// [`checked`], in which case nothing is freed.
+///
+/// # Safety
+/// As [`handle_mut`]; `h` is invalid afterwards.
+pub(crate) unsafe fn destroy_handle<T: Handle>(h: *mut T) -> i32 {
+    if h.is_null() {
+        return HM_OK;
+    }
+    // SAFETY: forwarded from the caller.
+    match unsafe { checked(h) } {
+        Ok(c) => {
+            // SAFETY: a live `Checked<T>` from `Box::into_raw` in `create_handle`; the word
+            // is cleared (volatile, so the store is not elided) before the one free.
+            unsafe {
+                (&raw mut (*c).check).write_volatile(DESTROYED);
+                status(guard(|| {
+                    drop(Box::from_raw(c));
+                    Ok(())
+                }))
+            }
+        }
+        Err(code) => code,
+    }
 }
 
 /// Element count of a `rows x cols` matrix that a slice can hold.
@@ -200,43 +386,62 @@ pub unsafe extern "C" fn hm_ss_create(
 ) -> *mut HmStateSpace {
     let (n, p, q) = (n_states, n_inputs, n_outputs);
     let made = || {
-        // SAFETY: the caller guarantees each array holds the count `len` computes.
+        // SAFETY: the caller guarantees each array holds the count its dimensions give.
         let (a, b, c, d) = unsafe {
             (
-                input(a, len(n, n)?)?,
-                input(b, len(n, p)?)?,
-                input(c, len(q, n)?)?,
-                input(d, len(q, p)?)?,
+                array("a (n_states x n_states)", a, n, n)?,
+                array("b (n_states x n_inputs)", b, n, p)?,
+                array("c (n_outputs x n_states)", c, q, n)?,
+                array("d (n_outputs x n_inputs)", d, q, p)?,
             )
         };
-        let sys = StateSpace::new(n, p, q, a, b, c, d).map_err(code)?;
+        let sys = StateSpace::new(n, p, q, a, b, c, d).map_err(|e| fail(code(e), e))?;
         let state = sys.new_state();
         Ok(HmStateSpace { sys, state })
     };
     // SAFETY: the caller guarantees `status_out` is NULL or writable.
-    unsafe { new_handle(status_out, made) }
+    unsafe { create_handle(status_out, made) }
 }
 
 /// Advance one sample: write `y[k]` (`n_outputs` doubles) from `u[k]` (`n_inputs` doubles).
 ///
 /// A non-finite `u` returns `HM_ERR_NONFINITE` and leaves state and `y` unchanged, so one
-/// bad sample cannot poison the state.
+/// bad sample cannot poison the state. A NULL handle is `HM_ERR_NULL`; a destroyed or
+/// foreign one `HM_ERR_HANDLE`.
 ///
 /// # Safety
-/// `h` must be NULL or a live handle from `hm_ss_create` used by no other thread; `u` and
-/// `y` must hold `n_inputs` and `n_outputs` doubles (or be NULL where that count is 0) and
-/// must not overlap.
+/// `h` must be NULL or a handle from `hm_ss_create` used by no other thread (see
+/// `HM_ERR_HANDLE` for what is detected once it is destroyed); `u` and `y` must hold
+/// `n_inputs` and `n_outputs` doubles (or be NULL where that count is 0) and must not
+/// overlap.
 #[no_mangle]
 pub unsafe extern "C" fn hm_ss_step(h: *mut HmStateSpace, u: *const f64, y: *mut f64) -> i32 {
-    // SAFETY: the caller guarantees `h` is NULL or a live, unshared handle.
-    let Some(h) = (unsafe { h.as_mut() }) else {
-        return HM_ERR_NULL;
+    // SAFETY: the caller guarantees `h` is NULL or a handle, used by no other thread.
+    let h = match unsafe { handle_mut(h) } {
+        Ok(h) => h,
+        Err(code) => return code,
     };
     status(guard(|| {
+        let (p, q) = (h.sys.n_inputs(), h.sys.n_outputs());
         // SAFETY: the caller guarantees the lengths and that `u` and `y` do not overlap.
-        let (u, y) = unsafe { (input(u, h.sys.n_inputs())?, output(y, h.sys.n_outputs())?) };
-        if u.iter().any(|v| !v.is_finite()) {
-            return Err(HM_ERR_NONFINITE);
+        let (u, y) = unsafe {
+            (
+                input(u, p).map_err(|c| {
+                    fail(c, format_args!("u is NULL but must point to {p} doubles"))
+                })?,
+                output(y, q).map_err(|c| {
+                    fail(c, format_args!("y is NULL but must point to {q} doubles"))
+                })?,
+            )
+        };
+        if let Some(i) = u.iter().position(|v| !v.is_finite()) {
+            return Err(fail(
+                HM_ERR_NONFINITE,
+                format_args!(
+                    "u[{i}] is {}: inputs must be finite; the state and y are unchanged",
+                    u[i]
+                ),
+            ));
         }
         h.sys.process(&mut h.state, u, y);
         Ok(())
@@ -246,29 +451,30 @@ pub unsafe extern "C" fn hm_ss_step(h: *mut HmStateSpace, u: *const f64, y: *mut
 /// Set the state to zero.
 ///
 /// # Safety
-/// `h` must be NULL or a live handle used by no other thread.
+/// As `hm_ss_step`.
 #[no_mangle]
 pub unsafe extern "C" fn hm_ss_reset(h: *mut HmStateSpace) -> i32 {
-    // SAFETY: the caller guarantees `h` is NULL or a live, unshared handle.
-    match unsafe { h.as_mut() } {
-        Some(h) => {
+    // SAFETY: the caller guarantees `h` is NULL or a handle, used by no other thread.
+    match unsafe { handle_mut(h) } {
+        Ok(h) => {
             h.state.reset();
             HM_OK
         }
-        None => HM_ERR_NULL,
+        Err(code) => code,
     }
 }
 
-/// Free a handle. NULL is ignored, as by `free`.
+/// Free a handle and return `HM_OK`; NULL is ignored, as by `free`. A handle destroyed
+/// already, or of another type, is refused with `HM_ERR_HANDLE` and nothing is freed
+/// (see `HM_ERR_HANDLE` for what cannot be detected).
 ///
 /// # Safety
-/// `h` must be NULL or a live handle from `hm_ss_create`; it is invalid afterwards.
+/// `h` must be NULL or a handle from `hm_ss_create` that no other thread uses; it is
+/// invalid afterwards.
 #[no_mangle]
-pub unsafe extern "C" fn hm_ss_destroy(h: *mut HmStateSpace) {
-    if !h.is_null() {
-        // SAFETY: `h` came from `Box::into_raw` in `new_handle` and is freed only once.
-        drop(unsafe { Box::from_raw(h) });
-    }
+pub unsafe extern "C" fn hm_ss_destroy(h: *mut HmStateSpace) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe { destroy_handle(h) }
 }
 
 /// Library version, e.g. "0.1.0"; a static string the caller must not free.
@@ -331,6 +537,147 @@ mod tests {
             assert_eq!(hm_ss_step(h, &2.0, &mut y), HM_OK);
             assert_eq!(y, 6.0);
             hm_ss_destroy(h);
+        }
+    }
+
+    fn last_error() -> String {
+        LAST_ERROR.with(|e| e.borrow().clone())
+    }
+
+    /// Every failing `hm_ss_*` call replaces the previous message with its own.
+    #[test]
+    fn every_failure_sets_its_own_message() {
+        let mut st = -1;
+        let stale = || {
+            fail(HM_ERR_IO, "stale");
+        };
+        // SAFETY: all arrays have the lengths the dimensions call for, or are NULL.
+        unsafe {
+            let h = hm_ss_create(1, 1, 1, &0.5, &1.0, &2.0, &0.0, &mut st);
+            let mut y = 0.0;
+            type Call = Box<dyn Fn() -> i32>;
+            let cases: [(&str, Call, i32, &str); 8] = [
+                (
+                    "create, NULL b",
+                    Box::new(|| {
+                        let mut st = -1;
+                        hm_ss_create(1, 1, 1, &0.5, ptr::null(), &2.0, &0.0, &mut st);
+                        st
+                    }),
+                    HM_ERR_NULL,
+                    "b (n_states x n_inputs) is NULL but must point to 1 x 1 = 1 doubles",
+                ),
+                (
+                    "create, NaN a",
+                    Box::new(|| {
+                        let mut st = -1;
+                        hm_ss_create(1, 1, 1, &f64::NAN, &1.0, &2.0, &0.0, &mut st);
+                        st
+                    }),
+                    HM_ERR_NONFINITE,
+                    "a[0] (row-major) is not finite",
+                ),
+                (
+                    "create, overflow",
+                    Box::new(|| {
+                        let mut st = -1;
+                        let z = ptr::null();
+                        hm_ss_create(usize::MAX, 0, 0, z, z, z, z, &mut st);
+                        st
+                    }),
+                    HM_ERR_DIMENSION,
+                    "more than fit in memory",
+                ),
+                (
+                    "step, NULL handle",
+                    Box::new(|| hm_ss_step(ptr::null_mut(), &0.0, ptr::null_mut())),
+                    HM_ERR_NULL,
+                    "state-space handle is NULL",
+                ),
+                (
+                    "step, NULL u",
+                    Box::new(move || hm_ss_step(h, ptr::null(), &mut 0.0)),
+                    HM_ERR_NULL,
+                    "u is NULL but must point to 1 doubles",
+                ),
+                (
+                    "step, NULL y",
+                    Box::new(move || hm_ss_step(h, &0.0, ptr::null_mut())),
+                    HM_ERR_NULL,
+                    "y is NULL but must point to 1 doubles",
+                ),
+                (
+                    "step, inf u",
+                    Box::new(move || hm_ss_step(h, &f64::INFINITY, &mut 0.0)),
+                    HM_ERR_NONFINITE,
+                    "u[0] is inf: inputs must be finite",
+                ),
+                (
+                    "reset, NULL",
+                    Box::new(|| hm_ss_reset(ptr::null_mut())),
+                    HM_ERR_NULL,
+                    "state-space handle is NULL",
+                ),
+            ];
+            for (what, call, want, msg) in cases {
+                stale();
+                assert_eq!(call(), want, "{what}");
+                let got = last_error();
+                assert!(got != "stale" && got.contains(msg), "{what}: {got:?}");
+            }
+            assert_eq!(hm_ss_step(h, &1.0, &mut y), HM_OK);
+            assert_eq!(hm_ss_destroy(h), HM_OK);
+        }
+    }
+
+    /// A handle type of its own, to stand for a foreign handle.
+    struct Other(#[allow(dead_code)] u64);
+
+    impl Handle for Other {
+        const MAGIC: u64 = u64::from_le_bytes(*b"hm:test1");
+        const WHAT: &'static str = "test";
+    }
+
+    #[test]
+    fn destroyed_double_destroyed_and_foreign_handles_are_refused() {
+        let mut st = -1;
+        // SAFETY: the handles passed after their destroy have not been reused: no handle
+        // of their type is made in between (what HM_ERR_HANDLE documents as detectable).
+        unsafe {
+            let h = hm_ss_create(1, 1, 1, &0.5, &1.0, &2.0, &0.0, &mut st);
+            assert_eq!(hm_ss_destroy(h), HM_OK);
+            let mut y = 0.0;
+            assert_eq!(hm_ss_step(h, &1.0, &mut y), HM_ERR_HANDLE);
+            assert!(last_error().starts_with("not a live state-space handle"));
+            assert_eq!(hm_ss_reset(h), HM_ERR_HANDLE);
+            assert_eq!(hm_ss_destroy(h), HM_ERR_HANDLE);
+            assert_eq!(hm_ss_destroy(ptr::null_mut()), HM_OK);
+
+            let other = create_handle(&mut st, || Ok(Other(7)));
+            assert_eq!(st, HM_OK);
+            assert_eq!(handle_ref(other).map(|o| o.0), Ok(7));
+            let foreign = other.cast::<HmStateSpace>();
+            assert_eq!(hm_ss_step(foreign, &1.0, &mut y), HM_ERR_HANDLE);
+            assert_eq!(hm_ss_destroy(foreign), HM_ERR_HANDLE);
+            assert_eq!(
+                handle_ref(other).map(|o| o.0),
+                Ok(7),
+                "survived the refusals"
+            );
+            assert_eq!(destroy_handle(other), HM_OK);
+
+            // Not a handle at all: zeros, and a misaligned pointer.
+            let mut zeros = [0u64; 8];
+            let fake = zeros.as_mut_ptr().cast::<HmStateSpace>();
+            assert_eq!(hm_ss_step(fake, &1.0, &mut y), HM_ERR_HANDLE);
+            let odd = zeros
+                .as_mut_ptr()
+                .cast::<u8>()
+                .wrapping_add(1)
+                .cast::<HmStateSpace>();
+            assert_eq!(hm_ss_step(odd, &1.0, &mut y), HM_ERR_HANDLE);
+            assert_eq!(zeros, [0; 8], "nothing written through a refused handle");
+            assert_eq!(y, 0.0);
         }
     }
 
