@@ -138,10 +138,10 @@ pub fn is_temporary(file_name: &OsStr) -> bool {
 }
 
 /// Refuse a target that exists and is not a regular file (a device, fifo, folder or
-/// symbolic link is never replaced).
-fn check_target(path: &Path) -> io::Result<()> {
+/// symbolic link is never replaced); the permissions of one that is.
+fn check_target(path: &Path) -> io::Result<Option<fs::Permissions>> {
     match fs::symlink_metadata(path) {
-        Ok(m) if m.file_type().is_file() => Ok(()),
+        Ok(m) if m.file_type().is_file() => Ok(Some(m.permissions())),
         Ok(m) => Err(invalid(
             io::ErrorKind::InvalidInput,
             format!(
@@ -150,7 +150,7 @@ fn check_target(path: &Path) -> io::Result<()> {
                 type_name(m.file_type())
             ),
         )),
-        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(()),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
         Err(e) => Err(e),
     }
 }
@@ -162,7 +162,8 @@ fn check_target(path: &Path) -> io::Result<()> {
 /// Refuses a `path` that exists and is not a regular file. The temporary (named by
 /// [`temporary_name`], in `path`'s folder) is created exclusively (`O_EXCL`), written,
 /// fsynced and renamed over `path`; then the folder is fsynced. On an error before the
-/// rename the temporary is removed and `path` is untouched. An error from the folder's
+/// rename the temporary is removed and `path` is untouched. The new file keeps the
+/// permissions of the one it replaces. An error from the folder's
 /// fsync comes after the rename: the new file is in place but might not survive a power
 /// loss. (The type check and the rename are two steps: something that replaces `path`
 /// in between is replaced in turn.)
@@ -178,9 +179,12 @@ pub fn write_atomic_with(
     before_rename: impl FnOnce(&Path) -> io::Result<()>,
 ) -> io::Result<()> {
     let (name, dir) = name_and_dir(path)?;
-    check_target(path)?;
+    let permissions = check_target(path)?;
     let (tmp, mut f) = create_temporary(dir, name)?;
     let written = (|| {
+        if let Some(p) = permissions {
+            f.set_permissions(p)?;
+        }
         f.write_all(bytes)?;
         f.sync_all()?;
         drop(f);

@@ -85,6 +85,14 @@ fn round_trip_and_temporary_names() {
         "file is too large: 14 bytes, at most 13 allowed"
     );
     assert_eq!(temporaries(&d), 0);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        fs::set_permissions(&p, fs::Permissions::from_mode(0o640)).unwrap();
+        write_atomic(&p, b"third").unwrap();
+        let mode = fs::metadata(&p).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o640, "{mode:o}");
+    }
 
     let (a, b) = (
         temporary_name(OsStr::new("w.hmw")),
