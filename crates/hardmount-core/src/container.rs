@@ -206,7 +206,7 @@ pub struct Limits {
 
 impl Limits {
     /// The defaults: 16 MiB, 1024 entries, names of 128 bytes, 2 Mi elements (16 MiB of
-    /// `f64`), 64 channels, 512 sections, 4096 states, 4 Mi state values (32 MiB).
+    /// `f64`), 64 channels, 512 sections, 1024 states, 4 Mi state values (32 MiB).
     pub const DEFAULT: Self = Self {
         max_file_bytes: 16 << 20,
         max_entries: MAX_ENTRIES,
@@ -214,7 +214,7 @@ impl Limits {
         max_elements: 2 << 20,
         max_channels: 64,
         max_sections: 512,
-        max_states: 4096,
+        max_states: 1024,
         max_state_values: 4 << 20,
     };
 
