@@ -74,7 +74,7 @@ def test_file_holds_everything_the_kernel_needs(design_n5, paper_bytes, tmp_path
     assert entries["meta.a"] == design_n5.weak_integrator.a
     assert "Stewart" in entries["meta.model"]
     assert np.array_equal(entries["w"].ravel(), 0.5 * design_n5.w_star())
-    assert np.array_equal(entries["w_star"].ravel(), design_n5.w_star())
+    assert np.array_equal(entries["meta.w_star"].ravel(), design_n5.w_star())
     assert entries["guard.a0_max"] == 1e6 and np.all(np.isinf(entries["guard.u_max"]))
     assert entries["file_crc"] == zlib.crc32(paper_bytes[:-4])
 
@@ -145,30 +145,32 @@ def test_checkpoint_round_trip(tmp_path, paper_bytes):
         export.save_weights_checkpoint(tmp_path / "g.hmw", np.full((2, 4), np.nan))
 
 
-def test_checkpoint_survives_a_crash_between_write_and_rename(tmp_path, monkeypatch):
+def test_failed_checkpoint_write_keeps_the_old_file(tmp_path):
+    """The writer is the core's (its crash and kill tests are in fsio/tests.rs); from Python:
+    a write that cannot finish leaves the previous checkpoint, and a crashed writer's
+    half-written temporary is ignored by readers and cleaned up by the next writer."""
     path = tmp_path / "w.hmw"
     old = np.ones((6, 12))
     export.save_weights_checkpoint(path, old)
-
-    def crash(src, dst):
-        raise OSError("power lost")
-
-    monkeypatch.setattr(os, "replace", crash)
-    with pytest.raises(OSError, match="power lost"):
-        export.save_weights_checkpoint(path, 2 * old)
-    monkeypatch.undo()
-    assert np.array_equal(export.load_weights_checkpoint(path)["w"], old)
-    assert [p.name for p in tmp_path.iterdir()] == ["w.hmw"], "the temporary file is removed"
-    # A half-written temporary file left by a killed process changes nothing either.
-    data = export._checkpoint_bytes(3 * old)
-    (tmp_path / f".w.hmw.tmp{os.getpid() + 1}").write_bytes(data[: len(data) // 2])
+    with pytest.raises(OSError):
+        export.save_weights_checkpoint(tmp_path / "no" / "such" / "dir.hmw", old)
+    (tmp_path / "dir.hmw").mkdir()
+    with pytest.raises(OSError, match="refusing to replace a directory"):
+        export.save_weights_checkpoint(tmp_path / "dir.hmw", old)
+    assert (tmp_path / "dir.hmw").is_dir(), "what is not a regular file is never replaced"
+    # A half-written temporary left by a killed process (pid 2**22 + 1 does not exist).
+    data = _core.checkpoint_bytes(3 * old)
+    stale = tmp_path / f".w.hmw.hm-tmp.{2**22 + 1}.1.0.0000000000000000"
+    stale.write_bytes(data[: len(data) // 2])
     assert np.array_equal(export.load_weights_checkpoint(path)["w"], old)
     export.save_weights_checkpoint(path, 3 * old)
     assert np.array_equal(export.load_weights_checkpoint(path)["w"], 3 * old)
+    assert not stale.exists(), "the stale temporary is cleaned up"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.hmw", "w.hmw"]
 
 
 def test_half_written_checkpoint_is_refused(tmp_path):
-    data = export._checkpoint_bytes(np.ones((6, 12)))
+    data = _core.checkpoint_bytes(np.ones((6, 12)))
     for cut in (10, len(data) // 2, len(data) - 1):
         p = tmp_path / f"cut{cut}.hmw"
         p.write_bytes(data[:cut])

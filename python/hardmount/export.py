@@ -5,21 +5,17 @@ coefficient (``SelfTuningDesign.kernel_arguments()``), the weights, the guard-ra
 (docs/guard-rails.md), the sample rate and metadata (method, n, a, model name). It is a
 little-endian binary container with a format version and a CRC-32 over the whole file.
 
-The writer here is plain Python; reading goes through the Rust parser
-(``hardmount._core.read_container`` / ``controller_from_bytes``), the same code the C ABI
-(``hm_controller_create_from_file``) runs, so Python and C load a file identically, and
-refuse unknown versions and corrupt or truncated files with the same message.
-
-Checkpoints are written atomically (temporary file in the same folder, fsync, rename, fsync
-of the folder): a crash at any moment leaves the previous checkpoint loadable.
+Reading and writing both go through the Rust core (``hardmount._core``): the same parser and
+the same writer the C ABI (``hm_controller_create_from_file``, ``hm_checkpoint_save``) runs,
+so Python and C load and save a file identically, refuse unknown versions and corrupt or
+truncated files with the same message, and write atomically (a temporary file unique to the
+write, fsync, rename, fsync of the folder): a crash at any moment leaves the previous file
+loadable.
 """
 from __future__ import annotations
 
 import argparse
-import os
-import struct
 import sys
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -40,64 +36,9 @@ __all__ = [
     "main",
 ]
 
-MAGIC = b"HRDMOUNT"
-FORMAT_VERSION = 1
+FORMAT_VERSION = _core.FORMAT_VERSION
 KIND_CONTROLLER = 1
 KIND_WEIGHTS = 2
-_F64, _I64, _TEXT = 1, 2, 3
-_GUARD_INTS = ("cost_window", "cost_settle", "cost_drift", "snapshot_every", "recover_after", "stuck_after")
-
-
-class _Writer:
-    """Entries of one file; ``finish`` writes the header's length and count and the CRC."""
-
-    def __init__(self, kind: int):
-        self.kind = kind
-        self.parts: list[bytes] = []
-
-    def _head(self, name: str, dtype: int, shape: tuple[int, ...]) -> None:
-        raw = name.encode("ascii")
-        self.parts.append(struct.pack("<HBB", len(raw), dtype, len(shape)) + raw
-                          + struct.pack(f"<{len(shape)}Q", *shape))
-
-    def f64(self, name: str, value) -> None:
-        a = np.array(value, dtype="<f8", order="C")
-        if a.ndim > 4:
-            raise ValueError(f"{name}: at most 4 dimensions, got shape {a.shape}")
-        self._head(name, _F64, a.shape)
-        self.parts.append(a.tobytes())
-
-    def i64(self, name: str, value: int) -> None:
-        self._head(name, _I64, ())
-        self.parts.append(struct.pack("<q", int(value)))
-
-    def text(self, name: str, value: str) -> None:
-        raw = str(value).encode("utf-8")
-        self._head(name, _TEXT, (len(raw),))
-        self.parts.append(raw)
-
-    def finish(self) -> bytes:
-        body = b"".join(self.parts)
-        length = 32 + len(body) + 4
-        head = MAGIC + struct.pack("<IIQII", FORMAT_VERSION, self.kind, length, len(self.parts) // 2, 0)
-        data = head + body
-        return data + struct.pack("<I", zlib.crc32(data))
-
-
-def _guard_dict(guard: dict | None, n_act: int) -> dict:
-    """The defaults of ``_core.guard_defaults()`` with ``guard``'s keys replaced, u_max per actuator."""
-    g = dict(_core.guard_defaults())
-    unknown = set(guard or {}) - set(g)
-    if unknown:
-        raise ValueError(f"unknown guard parameter(s) {sorted(unknown)}; expected some of {sorted(g)}")
-    g.update(guard or {})
-    u = g["u_max"]
-    g["u_max"] = np.full(n_act, np.inf) if u is None else np.broadcast_to(np.asarray(u, dtype=float), (n_act,))
-    if g["on_bad_data"] not in ("hold", "ramp_to_zero"):
-        raise ValueError(f"guard on_bad_data must be 'hold' or 'ramp_to_zero', got {g['on_bad_data']!r}")
-    if g["on_bad_data"] == "ramp_to_zero" and g["ramp_samples"] is None:
-        g["ramp_samples"] = 1024
-    return g
 
 
 def controller_bytes(design, *, weights=None, guard: dict | None = None) -> bytes:
@@ -105,79 +46,26 @@ def controller_bytes(design, *, weights=None, guard: dict | None = None) -> byte
 
     ``weights`` (n_w,) or (n_act, 2 n_ref) are the initial weights (zeros by default);
     ``guard`` overrides guard-rail parameters (keys of ``hardmount._core.guard_defaults()``).
-    The file is checked by loading it with the Rust parser before it is returned.
+    The controller is built by the Rust core, which writes the file.
     """
     kw = design.kernel_arguments()
-    n_ref, n_sens, n_act = kw["n_ref"], kw["n_sens"], kw["n_act"]
-    w = np.zeros((n_act, 2 * n_ref)) if weights is None else np.asarray(weights, dtype=float)
-    if w.size != n_act * 2 * n_ref:
-        raise ValueError(f"weights must have n_act * 2 n_ref = {n_act * 2 * n_ref} values, got shape {w.shape}")
-    g = _guard_dict(guard, n_act)
-    f = _Writer(KIND_CONTROLLER)
-    f.i64("n_ref", n_ref)
-    f.i64("n_sens", n_sens)
-    f.i64("n_act", n_act)
-    f.f64("fs", design.fs)
-    f.f64("beta", kw["beta"])
-    f.f64("mu_bar", kw["mu_bar"])
-    f.f64("eps", kw["eps"])
-    f.f64("h_sos", kw["h_sos"])
-    f.f64("n_sos", kw["n_sos"])
-    for k, sos in enumerate(kw["deriv_sos"]):
-        f.f64(f"deriv_sos.{k}", sos)
-    for name in ("mix_a", "mix_b", "mix_c", "mix_d"):
-        f.f64(name, kw[name])
-    if kw["fb_sos"] is not None:
-        f.f64("fb_sos", kw["fb_sos"])
-    if kw["fb_gain"] is not None:
-        f.f64("fb_gain", kw["fb_gain"])
-    f.f64("w", w.reshape(n_act, 2 * n_ref))
-    f.f64("guard.a0_max", g["a0_max"])
-    f.f64("guard.a1_max", g["a1_max"])
-    f.f64("guard.u_max", g["u_max"])
-    f.i64("guard.on_bad_data", 0 if g["on_bad_data"] == "hold" else 1)
-    f.i64("guard.ramp_samples", g["ramp_samples"] or 0)
-    f.f64("guard.w_norm_max", g["w_norm_max"])
-    f.f64("guard.cost_ratio", g["cost_ratio"])
-    f.f64("guard.cost_min_drift", g["cost_min_drift"])
-    for k in _GUARD_INTS:
-        f.i64(f"guard.{k}", g[k])
-    f.text("meta.method", design.method)
-    f.i64("meta.n", design.weak_integrator.n)
-    f.f64("meta.a", design.weak_integrator.a)
-    f.text("meta.model", design.model.name or "unnamed")
-    f.text("meta.hardmount_version", _core.__version__)
-    f.f64("w_star", design.w_star().reshape(n_act, 2 * n_ref))
-    data = f.finish()
-    _core.controller_from_bytes(data)  # refuse to write what the real-time side would refuse
-    return data
+    n_w = design.n_act * 2 * design.n_ref
+    w = None if weights is None else np.asarray(weights, dtype=float)
+    if w is not None and w.size != n_w:
+        raise ValueError(f"weights must have n_act * 2 n_ref = {n_w} values, got shape {w.shape}")
+    ctrl = _core.SelfTuningController(**kw, guard=guard, fs=design.fs)
+    wi = design.weak_integrator
+    meta = {"method": design.method, "n": int(wi.n), "a": float(wi.a), "model": design.model.name or "unnamed",
+            "hardmount_version": _core.__version__, "w_star": design.w_star().reshape(design.n_act, 2 * design.n_ref)}
+    return bytes(ctrl.to_bytes(weights=None if w is None else w.ravel(), meta=meta))
 
 
 def atomic_write(path, data: bytes) -> Path:
     """Write ``data`` to ``path`` so that a crash leaves the old file or the new one, never a
-    mix: a temporary file in the same folder, fsync, ``os.replace``, fsync of the folder."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-    except OSError:  # not every platform opens folders
-        return path
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-    return path
+    mix (the core's writer: a temporary name unique to this write, fsync, rename, fsync of
+    the folder); a path that is not a regular file is refused. Returns the path."""
+    _core.write_atomic(str(path), bytes(data))
+    return Path(path)
 
 
 def export_controller(design, path, *, weights=None, guard: dict | None = None) -> Path:
@@ -188,16 +76,11 @@ def export_controller(design, path, *, weights=None, guard: dict | None = None) 
     return atomic_write(path, controller_bytes(design, weights=weights, guard=guard))
 
 
-def _read(path) -> bytes:
-    with open(path, "rb") as fh:
-        return fh.read()
-
-
 def load_controller_file(path) -> dict:
     """Every entry of a controller file, verified by the Rust parser (checksum, version,
     shapes, and that it builds a valid controller): {name: ndarray | float | int | str},
     plus "file_crc". Raises ValueError saying what is wrong."""
-    data = _read(path)
+    data = _core.read_file(str(path))
     parsed = _core.read_container(data)
     if parsed["kind"] != KIND_CONTROLLER:
         raise ValueError(f"{path}: wrong kind of file: expected a controller file (kind 1), got kind {parsed['kind']}")
@@ -214,13 +97,13 @@ def controller_from_bytes(data: bytes):
 
 def controller_from_file(path):
     """hardmount._core.SelfTuningController from a controller file (the C ABI's loader)."""
-    try:
-        return _core.controller_from_bytes(_read(path))
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
+    return _core.controller_from_file(str(path))
 
 
-def _checkpoint_bytes(w, *, n_ref=None, samples=0, faults_latched=0, controller_crc=0) -> bytes:
+def save_weights_checkpoint(path, w, *, n_ref: int | None = None, samples: int = 0, faults_latched: int = 0,
+                            controller_crc: int = 0) -> Path:
+    """Save weights ``w`` ((n_act, n_regressor), or flat with ``n_ref`` for the paper's
+    2 n_ref regressor) as a checkpoint, atomically."""
     w = np.asarray(w, dtype=float)
     if w.ndim == 1:
         if n_ref is None:
@@ -228,38 +111,22 @@ def _checkpoint_bytes(w, *, n_ref=None, samples=0, faults_latched=0, controller_
         if w.size % (2 * n_ref):
             raise ValueError(f"w has {w.size} values, not a multiple of 2 n_ref = {2 * n_ref}")
         w = w.reshape(-1, 2 * n_ref)
-    if w.ndim != 2 or w.shape[1] % 2 or 0 in w.shape:
-        raise ValueError(f"w must have shape (n_act, 2 n_ref), got {w.shape}")
-    if not np.all(np.isfinite(w)):
-        raise ValueError("w must be finite")
-    f = _Writer(KIND_WEIGHTS)
-    f.f64("w", w)
-    f.i64("samples", samples)
-    f.i64("faults_latched", faults_latched)
-    f.i64("controller_crc", controller_crc)
-    return f.finish()
-
-
-def save_weights_checkpoint(path, w, *, n_ref: int | None = None, samples: int = 0, faults_latched: int = 0,
-                            controller_crc: int = 0) -> Path:
-    """Save weights ``w`` ((n_act, 2 n_ref), or flat with ``n_ref``) as a checkpoint, atomically."""
-    return atomic_write(path, _checkpoint_bytes(w, n_ref=n_ref, samples=samples, faults_latched=faults_latched,
-                                                controller_crc=controller_crc))
+    data = _core.checkpoint_bytes(w, samples=samples, faults_latched=faults_latched, controller_crc=controller_crc)
+    return atomic_write(path, data)
 
 
 def save_controller_checkpoint(path, controller) -> Path:
-    """Checkpoint of a SelfTuningController's current weights, tied to its controller file."""
-    c = controller
-    return save_weights_checkpoint(path, np.asarray(c.weights).reshape(c.n_act, 2 * c.n_ref),
-                                   samples=c.samples, faults_latched=c.faults_latched,
-                                   controller_crc=c.file_crc)
+    """Checkpoint of a SelfTuningController's current weights, tied to its identity."""
+    controller.save_checkpoint(str(path))
+    return Path(path)
 
 
 def load_weights_checkpoint(path) -> dict:
-    """A checkpoint, verified by the Rust parser: dict(w=(n_act, 2 n_ref), samples, faults_latched,
-    controller_crc). Raises ValueError for corrupt, truncated or foreign files."""
+    """A checkpoint, verified by the Rust parser: dict(w=(n_act, n_regressor), samples,
+    faults_latched, controller_crc). Raises ValueError for corrupt, truncated or foreign files."""
+    data = _core.read_file(str(path))
     try:
-        return dict(_core.checkpoint_from_bytes(_read(path)))
+        return dict(_core.checkpoint_from_bytes(data))
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
 

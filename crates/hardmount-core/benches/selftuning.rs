@@ -6,7 +6,12 @@
 
 use std::{hint::black_box, time::Instant};
 
-use hardmount_core::{ClosedLoopConfig, SelfTuningConfig, SelfTuningSpec, SsMatrices};
+use hardmount_core::selftuning::{
+    basis::BasisSpec, felms::FeLmsSpec, generalized_fir::GeneralizedFirSpec, update::UpdateSpec,
+};
+use hardmount_core::{
+    ClosedLoopConfig, ControllerSpec, Dims, FeedbackSpec, Matrices, SelfTuningConfig, SsMatrices,
+};
 
 const FS: f64 = 6400.0;
 
@@ -63,32 +68,40 @@ fn main() {
     let mut rng = Rng(0x5eed);
     let (nr, ns, na, nm) = (6, 6, 6, 18);
     let (h, n) = (rng.sos(3), rng.sos(4));
-    let derivs = [rng.sos(6), rng.sos(6), rng.sos(6)];
-    let mix = [
+    let derivs = vec![rng.sos(6), rng.sos(6), rng.sos(6)];
+    let [a, b, c, d] = [
         rng.modal(nm),
         rng.vec(nm * 3 * ns, 0.3),
         rng.vec(na * nm, 0.3),
         rng.vec(na * 3 * ns, 0.1),
     ];
-    let fb_sos = [[0.05, 0.05, 0.0, 1.0, -0.9, 0.0]];
+    let fb_sos = vec![[0.05, 0.05, 0.0, 1.0, -0.9, 0.0]];
     let fb_gain = rng.vec(na * ns, 0.2);
-    let spec = SelfTuningSpec {
-        n_ref: nr,
-        n_sens: ns,
-        n_act: na,
-        h_sos: &h,
-        beta: 0.5,
-        n_sos: &n,
-        deriv_sos: [&derivs[0], &derivs[1], &derivs[2]],
-        mixing: SsMatrices {
-            n_states: nm,
-            a: &mix[0],
-            b: &mix[1],
-            c: &mix[2],
-            d: &mix[3],
+    let spec = ControllerSpec {
+        dims: Dims {
+            n_ref: nr,
+            n_sens: ns,
+            n_act: na,
         },
-        fb_sos: Some(&fb_sos),
-        fb_gain: Some(&fb_gain),
+        basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
+            h_sos: h,
+            beta: 0.5,
+        }),
+        update: UpdateSpec::FeLms(FeLmsSpec {
+            n_sos: n,
+            deriv_sos: derivs,
+            mixing: Matrices {
+                n_states: nm,
+                a,
+                b,
+                c,
+                d,
+            },
+        }),
+        feedback: Some(FeedbackSpec {
+            fb_sos,
+            fb_gain: Some(fb_gain),
+        }),
         // The synthetic error filter is no inverse of the synthetic plant, so adaptation
         // does not converge; a small step keeps the closed loop's signals bounded over the
         // run while the update still runs every sample at full cost.

@@ -186,6 +186,33 @@ pub enum ConfigError {
         /// What it must be.
         need: &'static str,
     },
+    /// A guard parameter name that does not exist, or a value of the wrong kind for it.
+    UnknownGuard,
+    /// A feedforward basis or update algorithm name this build does not know.
+    UnknownName {
+        /// `"basis"` or `"update"`.
+        what: &'static str,
+        /// The names it knows, comma-separated.
+        known: &'static str,
+    },
+    /// A checkpoint of another controller's sizes.
+    CheckpointSizes {
+        /// Its actuators.
+        n_act: usize,
+        /// Its regressor length.
+        n_regressor: usize,
+        /// This controller's actuators.
+        want_n_act: usize,
+        /// This controller's regressor length.
+        want_n_regressor: usize,
+    },
+    /// A checkpoint of another controller (its identity differs).
+    CheckpointIdentity {
+        /// The identity it records.
+        got: u32,
+        /// This controller's identity.
+        want: u32,
+    },
     /// The algebraic loop `I + d_fb D_u fb_gain` of the closed loop is singular.
     SingularLoop {
         /// Elimination step at which no usable pivot was left.
@@ -319,6 +346,28 @@ impl fmt::Display for ConfigError {
             Self::Guard { what, got, need } => {
                 write!(f, "guard parameter {what} must be {need}, got {got}")
             }
+            Self::UnknownGuard => write!(
+                f,
+                "unknown guard parameter (see docs/guard-rails.md for the names)"
+            ),
+            Self::UnknownName { what, known } => {
+                write!(f, "unknown {what}; this build knows {known}")
+            }
+            Self::CheckpointSizes {
+                n_act,
+                n_regressor,
+                want_n_act,
+                want_n_regressor,
+            } => write!(
+                f,
+                "checkpoint is for n_act = {n_act}, n_regressor = {n_regressor}; this controller \
+                 has {want_n_act}, {want_n_regressor}"
+            ),
+            Self::CheckpointIdentity { got, want } => write!(
+                f,
+                "checkpoint belongs to controller file {got:#010x}, this is {want:#010x} \
+                 (load it into the controller it was saved from)"
+            ),
             Self::SingularLoop { step, pivot } => write!(
                 f,
                 "the algebraic loop I + d_fb D_u fb_gain is singular (pivot {pivot} at step \

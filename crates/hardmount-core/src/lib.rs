@@ -7,12 +7,14 @@
 //!
 //! - [`Biquad`], [`Cascade`]: second-order sections (DF2T) and banks of channels.
 //! - [`StateSpace`] (dense) and [`BlockDiagonal`] (`A` in 1x1/2x2 blocks, the real modal form).
-//! - [`selftuning`]: the self-tuning feedforward of Beijen et al. (2018), Sec. 5: the
-//!   generalized FIR filter, the filtered-error LMS update (`selftuning/felms.rs`), skyhook
-//!   feedback and the closed-loop simulation (docs/kernel.md gives the per-sample order),
-//!   with guard rails on by default (`selftuning/guard.rs`, docs/guard-rails.md).
-//! - [`container`] and [`selftuning::file`]: the versioned controller file and weight
-//!   checkpoint (docs/export-format.md), parsed without panics.
+//! - [`selftuning`]: the self-tuning feedforward of Beijen et al. (2018), Sec. 5: feedforward
+//!   bases (`selftuning/basis.rs`; the generalized FIR filter), update algorithms
+//!   (`selftuning/update.rs`; the filtered-error LMS update in `selftuning/felms.rs`, FxLMS),
+//!   skyhook feedback and the closed-loop simulation (docs/kernel.md gives the per-sample
+//!   order), with guard rails on by default (`selftuning/guard.rs`, docs/guard-rails.md).
+//! - [`Controller`]: the deployable controller that both bindings wrap; [`container`] and
+//!   [`selftuning::file`]: the versioned controller file and weight checkpoint
+//!   (docs/export-format.md), parsed without panics.
 //! - [`fsio`] (feature `std`): the atomic writer and the bounded reader of those files.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
@@ -35,8 +37,9 @@ pub use container::FormatError;
 pub use error::{ConfigError, FilterError};
 pub use selftuning::{
     closed_loop::{ClosedLoopConfig, ClosedLoopState, Injection, Record, RunStats},
+    controller::Controller,
     guard::{flags, BadDataPolicy, GuardConfig, GuardState},
-    SelfTuningConfig, SelfTuningSpec, SelfTuningState, SsMatrices,
+    ControllerSpec, Dims, FeedbackSpec, Matrices, SelfTuningConfig, SelfTuningState, SsMatrices,
 };
 pub use state_space::{Layout, StateSpace, StateSpaceState};
 

@@ -6,8 +6,13 @@ use std::{
     cell::Cell,
 };
 
+use hardmount_core::selftuning::{
+    basis::BasisSpec, felms::FeLmsSpec, fxlms::FxLmsSpec, generalized_fir::GeneralizedFirSpec,
+    update::UpdateSpec,
+};
 use hardmount_core::{
-    ClosedLoopConfig, GuardConfig, Injection, Record, SelfTuningConfig, SelfTuningSpec, SsMatrices,
+    ClosedLoopConfig, Controller, ControllerSpec, Dims, FeedbackSpec, GuardConfig, Injection,
+    Matrices, Record, SelfTuningConfig, SsMatrices,
 };
 
 thread_local! {
@@ -79,26 +84,46 @@ fn steps_and_runs_do_not_allocate() {
     );
     let fb = [[0.1, 0.1, 0.0, 1.0, -0.9, 0.0]];
     let gain = noise(4, na * ns);
-    let spec = SelfTuningSpec {
-        n_ref: nr,
-        n_sens: ns,
-        n_act: na,
-        h_sos: &h,
-        beta: 0.5,
-        n_sos: &n,
-        deriv_sos: [&d, &d, &d],
-        mixing: SsMatrices {
-            n_states: nm,
-            a: &a,
-            b: &b,
-            c: &c,
-            d: &dd,
+    let spec = ControllerSpec {
+        dims: Dims {
+            n_ref: nr,
+            n_sens: ns,
+            n_act: na,
         },
-        fb_sos: Some(&fb),
-        fb_gain: Some(&gain),
+        basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
+            h_sos: h.clone(),
+            beta: 0.5,
+        }),
+        update: UpdateSpec::FeLms(FeLmsSpec {
+            n_sos: n.clone(),
+            deriv_sos: vec![d.clone(), d.clone(), d.clone()],
+            mixing: Matrices {
+                n_states: nm,
+                a: a.clone(),
+                b: b.clone(),
+                c: c.clone(),
+                d: dd.clone(),
+            },
+        }),
+        feedback: Some(FeedbackSpec {
+            fb_sos: fb.to_vec(),
+            fb_gain: Some(gain.clone()),
+        }),
         mu_bar: 0.01,
         eps: 1e-3,
     };
+    // The same structure tuned by FxLMS through a 2-section secondary path per element.
+    let fx_spec = ControllerSpec {
+        update: UpdateSpec::FxLms(FxLmsSpec {
+            n_sections: 2,
+            sec_sos: (0..ns * na * 2).flat_map(|_| sec(0.4)).collect(),
+        }),
+        ..spec.clone()
+    };
+    let fx = SelfTuningConfig::new(&fx_spec).unwrap();
+    let mut fx_st = fx.new_state();
+    let mut deployed =
+        Controller::new(spec.clone(), GuardConfig::default(), None, Some(6400.0)).unwrap();
     let ctrl = SelfTuningConfig::new(&spec).unwrap();
     let plant_a = vec![0.9, 0.0, 0.0, -0.5];
     let (pb, pc, pd) = (
@@ -158,6 +183,12 @@ fn steps_and_runs_do_not_allocate() {
     }
     ctrl.run(&mut st, &a0, &a1, &mut u, &mut j, &mut w, 10)
         .unwrap();
+    fx.run(&mut fx_st, &a0, &a1, &mut u, &mut j, &mut w, 10)
+        .unwrap();
+    for i in 0..k {
+        deployed.step(&a0[2 * i..2 * i + 2], &a1[2 * i..2 * i + 2], &mut uk);
+    }
+    deployed.reset();
     cl.run(&mut cst, &a0, Some(&a0), Some(&a1), &mut j, &mut w, 10)
         .unwrap();
     cl.step(&mut cst, &[0.1, 0.2], None, None);

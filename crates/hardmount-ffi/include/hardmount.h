@@ -130,7 +130,8 @@
 #define HM_BAD_DATA_RAMP_TO_ZERO 1
 
 /*
- Opaque self-tuning controller: configuration, state and guard rails.
+ Opaque self-tuning controller: the core's deployable controller (configuration, state,
+ initial weights, guard rails and identity).
  */
 typedef struct HmController HmController;
 
@@ -199,12 +200,18 @@ typedef struct HmGuardParams {
    Repeats of one value that make a channel stuck (0: off).
    */
   uint32_t stuck_after;
+  /*
+   Samples over which the output returns to the control law after bad data (0: at once).
+   */
+  uint32_t resume_samples;
 } HmGuardParams;
 
 /*
- Every array of a controller, as `hardmount.selftuning.design.SelfTuningDesign.
+ Every array of the paper's controller (generalized FIR basis, filtered-error LMS with
+ three error-filter banks), as `hardmount.selftuning.design.SelfTuningDesign.
  kernel_arguments()` gives them: sections are rows `[b0, b1, b2, 1, a1, a2]` (scipy sos),
- matrices row-major.
+ matrices row-major. Any other controller (another basis, update algorithm or number of
+ banks) is built from its controller file (`hm_controller_create_from_file`).
  */
 typedef struct HmControllerParams {
   /*
@@ -491,8 +498,9 @@ int32_t hm_controller_freeze(struct HmController *h);
 int32_t hm_controller_resume(struct HmController *h);
 
 /*
- Zero every filter state and the guard's flags and counters; the weights and the
- adapt flag are kept.
+ Back to how it was created: every filter state and the guard's flags and counters
+ zeroed, the weights back to the initial weights (the file's, or `w0`); the adapt flag is
+ kept. The same meaning as `reset()` in Python.
 
  # Safety
  `h` must be NULL or a live handle used by no other thread.
@@ -593,12 +601,14 @@ size_t hm_controller_n_weights(const struct HmController *h);
 double hm_controller_fs(const struct HmController *h);
 
 /*
- Free a handle. NULL is ignored.
+ Free a handle: `HM_OK`; NULL is ignored. A destroyed (double destroy) or foreign handle
+ is refused with `HM_ERR_HANDLE` and nothing is freed.
 
  # Safety
- `h` must be NULL or a live handle from `hm_controller_create*`; it is invalid afterwards.
+ `h` must be NULL or point to at least 8 readable bytes (see `HM_ERR_HANDLE` for what
+ remains undefined); it is invalid afterwards.
  */
-void hm_controller_destroy(struct HmController *h);
+int32_t hm_controller_destroy(struct HmController *h);
 
 /*
  Save the current weights as a checkpoint file (docs/export-format.md, kind 2),

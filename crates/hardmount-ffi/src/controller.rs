@@ -4,22 +4,25 @@
 
 use std::{
     ffi::{c_char, CStr},
-    fs::{self, File, OpenOptions},
-    io::{self, Write},
+    io,
     path::{Path, PathBuf},
     ptr,
 };
 
 use hardmount_core::{
-    flags,
-    selftuning::file::{self, Checkpoint},
-    BadDataPolicy, ConfigError, FormatError, GuardConfig, SelfTuningConfig, SelfTuningSpec,
-    SelfTuningState, SsMatrices,
+    container::Limits,
+    flags, fsio,
+    selftuning::{
+        basis::BasisSpec, felms::FeLmsSpec, generalized_fir::GeneralizedFirSpec, update::UpdateSpec,
+    },
+    BadDataPolicy, ConfigError, Controller, ControllerSpec, Dims, FeedbackSpec, FormatError,
+    GuardConfig, Matrices, SelfTuningState,
 };
 
 use crate::{
-    fail, guard, input, len, new_handle, output, HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT,
-    HM_ERR_IO, HM_ERR_MISMATCH, HM_ERR_NONFINITE, HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
+    create_handle, destroy_handle, fail, guard, handle_mut, handle_ref, input, len, output, Handle,
+    HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT, HM_ERR_IO, HM_ERR_MISMATCH, HM_ERR_NONFINITE,
+    HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
 };
 
 /// A sensor sample was NaN or infinite (the sample was skipped).
@@ -78,11 +81,15 @@ pub struct HmGuardParams {
     pub recover_after: u32,
     /// Repeats of one value that make a channel stuck (0: off).
     pub stuck_after: u32,
+    /// Samples over which the output returns to the control law after bad data (0: at once).
+    pub resume_samples: u32,
 }
 
-/// Every array of a controller, as `hardmount.selftuning.design.SelfTuningDesign.
+/// Every array of the paper's controller (generalized FIR basis, filtered-error LMS with
+/// three error-filter banks), as `hardmount.selftuning.design.SelfTuningDesign.
 /// kernel_arguments()` gives them: sections are rows `[b0, b1, b2, 1, a1, a2]` (scipy sos),
-/// matrices row-major.
+/// matrices row-major. Any other controller (another basis, update algorithm or number of
+/// banks) is built from its controller file (`hm_controller_create_from_file`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy)]
 pub struct HmControllerParams {
@@ -156,28 +163,29 @@ pub struct HmStatus {
     pub rollbacks: u64,
 }
 
-/// Opaque self-tuning controller: configuration, state and guard rails.
+/// Opaque self-tuning controller: the core's deployable controller (configuration, state,
+/// initial weights, guard rails and identity).
 pub struct HmController {
-    config: SelfTuningConfig,
-    state: SelfTuningState,
-    fs: f64,
-    /// CRC-32 of the controller file it came from (0: built from arrays).
-    crc: u32,
+    ctl: Controller,
     /// Set when a panic was caught inside a call: the state may be inconsistent.
     poisoned: bool,
+}
+
+impl Handle for HmController {
+    const MAGIC: u64 = u64::from_le_bytes(*b"hm:ctl:1");
+    const WHAT: &'static str = "controller";
 }
 
 fn format_err(e: FormatError) -> i32 {
     let code = match e {
         FormatError::UnsupportedVersion { .. } => HM_ERR_VERSION,
+        FormatError::Config(
+            ConfigError::CheckpointSizes { .. } | ConfigError::CheckpointIdentity { .. },
+        ) => HM_ERR_MISMATCH,
         FormatError::Config(_) => HM_ERR_CONFIG,
         _ => HM_ERR_FORMAT,
     };
     fail(code, e)
-}
-
-fn config_err(e: ConfigError) -> i32 {
-    fail(HM_ERR_CONFIG, e)
 }
 
 /// `HM_ERR_IO` for an error reading or writing `path`.
@@ -186,13 +194,8 @@ fn io_err(path: &Path) -> impl FnOnce(io::Error) -> i32 + '_ {
 }
 
 fn from_bytes(bytes: &[u8]) -> Result<HmController, i32> {
-    let f = file::load_controller(bytes).map_err(format_err)?;
-    let state = f.new_state();
     Ok(HmController {
-        config: f.config,
-        state,
-        fs: f.fs,
-        crc: f.crc,
+        ctl: Controller::from_bytes(bytes).map_err(format_err)?,
         poisoned: false,
     })
 }
@@ -220,7 +223,7 @@ unsafe fn path_of(path: *const c_char) -> Result<PathBuf, i32> {
 unsafe fn read_path(path: *const c_char) -> Result<Vec<u8>, i32> {
     // SAFETY: forwarded from the caller.
     let path = unsafe { path_of(path) }?;
-    fs::read(&path).map_err(io_err(&path))
+    fsio::read_bounded(&path, Limits::DEFAULT.max_file_bytes).map_err(io_err(&path))
 }
 
 /// Load a controller from an exported controller file (`hardmount export`). The checksum,
@@ -239,7 +242,7 @@ pub unsafe extern "C" fn hm_controller_create_from_file(
     // SAFETY: forwarded from the caller.
     let made = || from_bytes(&unsafe { read_path(path) }?);
     // SAFETY: forwarded from the caller.
-    unsafe { new_handle(status_out, made) }
+    unsafe { create_handle(status_out, made) }
 }
 
 /// Load a controller from the `len` bytes of a controller file at `data` (copied).
@@ -254,6 +257,13 @@ pub unsafe extern "C" fn hm_controller_create_from_bytes(
     status_out: *mut i32,
 ) -> *mut HmController {
     let made = || {
+        let max = Limits::DEFAULT.max_file_bytes;
+        if len as u64 > max {
+            return Err(fail(
+                HM_ERR_FORMAT,
+                format!("{len} bytes is larger than a controller file may be ({max} bytes)"),
+            ));
+        }
         let bytes = match (len, data.is_null()) {
             (0, _) => &[][..],
             (_, true) => return Err(fail(HM_ERR_NULL, "data is NULL")),
@@ -263,7 +273,7 @@ pub unsafe extern "C" fn hm_controller_create_from_bytes(
         from_bytes(bytes)
     };
     // SAFETY: forwarded from the caller.
-    unsafe { new_handle(status_out, made) }
+    unsafe { create_handle(status_out, made) }
 }
 
 /// Fill `out` with the default guard parameters (no actuator limits).
@@ -276,17 +286,23 @@ pub unsafe extern "C" fn hm_guard_defaults(out: *mut HmGuardParams) -> i32 {
     let Some(out) = (unsafe { out.as_mut() }) else {
         return fail(HM_ERR_NULL, "out is NULL");
     };
-    let g = GuardConfig::default();
-    let (on_bad_data, ramp_samples) = match g.on_bad_data {
-        BadDataPolicy::Hold => (HM_BAD_DATA_HOLD, 0),
-        BadDataPolicy::RampToZero { samples } => (HM_BAD_DATA_RAMP_TO_ZERO, samples),
-    };
-    *out = HmGuardParams {
+    *out = guard_params(&GuardConfig::default());
+    HM_OK
+}
+
+/// `g` as C parameters (`u_max` NULL: none; the pointer of `g`'s own limits otherwise,
+/// valid while `g` lives).
+fn guard_params(g: &GuardConfig) -> HmGuardParams {
+    HmGuardParams {
         a0_max: g.a0_max,
         a1_max: g.a1_max,
-        u_max: ptr::null(),
-        on_bad_data,
-        ramp_samples,
+        u_max: if g.u_max.is_empty() {
+            ptr::null()
+        } else {
+            g.u_max.as_ptr()
+        },
+        on_bad_data: g.on_bad_data.code() as i32,
+        ramp_samples: g.ramp_samples,
         w_norm_max: g.w_norm_max,
         cost_ratio: g.cost_ratio,
         cost_window: g.cost_window,
@@ -296,8 +312,8 @@ pub unsafe extern "C" fn hm_guard_defaults(out: *mut HmGuardParams) -> i32 {
         snapshot_every: g.snapshot_every,
         recover_after: g.recover_after,
         stuck_after: g.stuck_after,
-    };
-    HM_OK
+        resume_samples: g.resume_samples,
+    }
 }
 
 /// `n_sections` rows of six at `p`.
@@ -337,25 +353,24 @@ unsafe fn guard_config(g: *const HmGuardParams, n_act: usize) -> Result<GuardCon
         // SAFETY: non-null with `n_act` doubles by the caller's guarantee.
         unsafe { input(g.u_max, n_act) }?.to_vec()
     };
-    let on_bad_data = match g.on_bad_data {
-        HM_BAD_DATA_HOLD => BadDataPolicy::Hold,
-        HM_BAD_DATA_RAMP_TO_ZERO => BadDataPolicy::RampToZero {
-            samples: g.ramp_samples,
-        },
-        other => {
-            return Err(fail(
+    let on_bad_data = u64::try_from(g.on_bad_data)
+        .ok()
+        .and_then(BadDataPolicy::from_code)
+        .ok_or_else(|| {
+            fail(
                 HM_ERR_CONFIG,
                 format!(
-                    "on_bad_data must be HM_BAD_DATA_HOLD or HM_BAD_DATA_RAMP_TO_ZERO, got {other}"
+                    "on_bad_data must be HM_BAD_DATA_HOLD or HM_BAD_DATA_RAMP_TO_ZERO, got {}",
+                    g.on_bad_data
                 ),
-            ))
-        }
-    };
+            )
+        })?;
     Ok(GuardConfig {
         a0_max: g.a0_max,
         a1_max: g.a1_max,
         u_max,
         on_bad_data,
+        ramp_samples: g.ramp_samples,
         w_norm_max: g.w_norm_max,
         cost_ratio: g.cost_ratio,
         cost_window: g.cost_window,
@@ -365,6 +380,7 @@ unsafe fn guard_config(g: *const HmGuardParams, n_act: usize) -> Result<GuardCon
         snapshot_every: g.snapshot_every,
         recover_after: g.recover_after,
         stuck_after: g.stuck_after,
+        resume_samples: g.resume_samples,
     })
 }
 
@@ -417,52 +433,57 @@ pub unsafe extern "C" fn hm_controller_create(
                 guard_config(p.guard, na)?,
             )
         };
-        let spec = SelfTuningSpec {
-            n_ref: nr,
-            n_sens: ns,
-            n_act: na,
-            h_sos: &h,
-            beta: p.beta,
-            n_sos: &n,
-            deriv_sos: [&d[0], &d[1], &d[2]],
-            mixing: SsMatrices {
-                n_states: nm,
-                a: ma,
-                b: mb,
-                c: mc,
-                d: md,
+        let spec = ControllerSpec {
+            dims: Dims {
+                n_ref: nr,
+                n_sens: ns,
+                n_act: na,
             },
-            fb_sos: fb.as_deref(),
-            fb_gain: g,
+            basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
+                h_sos: h,
+                beta: p.beta,
+            }),
+            update: UpdateSpec::FeLms(FeLmsSpec {
+                n_sos: n,
+                deriv_sos: d.to_vec(),
+                mixing: Matrices {
+                    n_states: nm,
+                    a: ma.to_vec(),
+                    b: mb.to_vec(),
+                    c: mc.to_vec(),
+                    d: md.to_vec(),
+                },
+            }),
+            feedback: match (fb, g) {
+                (None, None) => None,
+                (sos, gain) => Some(FeedbackSpec {
+                    fb_sos: sos.unwrap_or_default(),
+                    fb_gain: gain.map(<[f64]>::to_vec),
+                }),
+            },
             mu_bar: p.mu_bar,
             eps: p.eps,
         };
-        let config = SelfTuningConfig::new(&spec)
-            .and_then(|c| c.with_guard(gc))
-            .map_err(config_err)?;
-        let mut state = config.new_state();
-        if let Some(w0) = w0 {
-            state.set_weights(w0).map_err(config_err)?;
-        }
+        let fs = (p.fs.is_finite() && p.fs > 0.0).then_some(p.fs);
+        let ctl = Controller::new(spec, gc, w0, fs).map_err(format_err)?;
         Ok(HmController {
-            config,
-            state,
-            fs: if p.fs.is_finite() { p.fs } else { 0.0 },
-            crc: 0,
+            ctl,
             poisoned: false,
         })
     };
     // SAFETY: forwarded from the caller.
-    unsafe { new_handle(status_out, made) }
+    unsafe { create_handle(status_out, made) }
 }
 
-/// Borrow a live handle.
+/// Borrow a live handle (`HM_ERR_NULL`, or `HM_ERR_HANDLE` for a destroyed or foreign
+/// one).
 ///
 /// # Safety
-/// `h` must be NULL or a live handle used by no other thread.
+/// `h` must be NULL or point to at least 8 readable bytes; if it is a live handle, no other
+/// thread may use it meanwhile.
 unsafe fn handle<'a>(h: *mut HmController) -> Result<&'a mut HmController, i32> {
-    // SAFETY: the caller guarantees `h` is NULL or a live, unshared handle.
-    unsafe { h.as_mut() }.ok_or_else(|| fail(HM_ERR_NULL, "controller handle is NULL"))
+    // SAFETY: forwarded from the caller.
+    unsafe { handle_mut(h) }
 }
 
 /// Run `f` on the handle, catching panics (which poison it).
@@ -470,23 +491,31 @@ unsafe fn handle<'a>(h: *mut HmController) -> Result<&'a mut HmController, i32> 
 /// # Safety
 /// As [`handle`].
 unsafe fn with(h: *mut HmController, f: impl FnOnce(&mut HmController) -> Result<(), i32>) -> i32 {
-    if h.is_null() {
-        return fail(HM_ERR_NULL, "controller handle is NULL");
-    }
-    // SAFETY: non-null, and live and unshared by the caller's guarantee.
-    if unsafe { (*h).poisoned } {
+    // SAFETY: forwarded from the caller.
+    let c = match unsafe { handle(h) } {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    if c.poisoned {
         return fail(
             HM_ERR_PANIC,
             "controller handle is unusable after an internal error",
         );
     }
-    // SAFETY: as above; the borrow ends with the closure.
-    let r = guard(|| f(unsafe { &mut *h }));
+    let r = guard(|| f(&mut *c));
     if r == Err(HM_ERR_PANIC) {
-        // SAFETY: as above; the closure's borrow has ended.
-        unsafe { (*h).poisoned = true };
+        c.poisoned = true;
     }
     r.err().unwrap_or(HM_OK)
+}
+
+/// A getter's view of a live handle, or `None` (with `hm_last_error` set).
+///
+/// # Safety
+/// As [`handle`].
+unsafe fn peek<'a>(h: *const HmController) -> Option<&'a HmController> {
+    // SAFETY: forwarded from the caller.
+    unsafe { handle_ref(h) }.ok()
 }
 
 /// [`with`] for a change of the state that cannot fail.
@@ -497,7 +526,7 @@ unsafe fn with_state(h: *mut HmController, f: impl FnOnce(&mut SelfTuningState))
     // SAFETY: forwarded from the caller.
     unsafe {
         with(h, |c| {
-            f(&mut c.state);
+            f(c.ctl.state_mut());
             Ok(())
         })
     }
@@ -505,7 +534,7 @@ unsafe fn with_state(h: *mut HmController, f: impl FnOnce(&mut SelfTuningState))
 
 /// `HM_ERR_DIMENSION` unless `len` is the number of weights of `c`.
 fn check_weights_len(c: &HmController, len: usize) -> Result<(), i32> {
-    let nw = c.config.n_weights();
+    let nw = c.ctl.config().n_weights();
     if len != nw {
         return Err(fail(
             HM_ERR_DIMENSION,
@@ -533,7 +562,10 @@ pub unsafe extern "C" fn hm_controller_step(
 ) -> i32 {
     // SAFETY: forwarded from the caller.
     let (nr, ns, na) = match unsafe { handle(h) } {
-        Ok(c) => (c.config.n_ref(), c.config.n_sens(), c.config.n_act()),
+        Ok(c) => {
+            let cfg = c.ctl.config();
+            (cfg.n_ref(), cfg.n_sens(), cfg.n_act())
+        }
         Err(c) => return c,
     };
     if (nr > 0 && a0.is_null()) || (ns > 0 && a1.is_null()) || (na > 0 && u.is_null()) {
@@ -545,7 +577,7 @@ pub unsafe extern "C" fn hm_controller_step(
             // SAFETY: non-null (checked above) with the lengths the caller guarantees; `u`
             // overlaps neither input.
             let (a0, a1, u) = (input(a0, nr)?, input(a1, ns)?, output(u, na)?);
-            c.config.step(&mut c.state, a0, a1, u);
+            c.ctl.step(a0, a1, u);
             Ok(())
         })
     };
@@ -576,15 +608,21 @@ pub unsafe extern "C" fn hm_controller_resume(h: *mut HmController) -> i32 {
     unsafe { with_state(h, SelfTuningState::resume) }
 }
 
-/// Zero every filter state and the guard's flags and counters; the weights and the
-/// adapt flag are kept.
+/// Back to how it was created: every filter state and the guard's flags and counters
+/// zeroed, the weights back to the initial weights (the file's, or `w0`); the adapt flag is
+/// kept. The same meaning as `reset()` in Python.
 ///
 /// # Safety
 /// `h` must be NULL or a live handle used by no other thread.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_reset(h: *mut HmController) -> i32 {
     // SAFETY: forwarded from the caller.
-    unsafe { with_state(h, SelfTuningState::reset) }
+    unsafe {
+        with(h, |c| {
+            c.ctl.reset();
+            Ok(())
+        })
+    }
 }
 
 /// Copy the weights (`W` row by row, `n_act * 2 n_ref` values) into `out`; `len` must be
@@ -604,7 +642,7 @@ pub unsafe extern "C" fn hm_controller_get_weights(
         with(h, |c| {
             check_weights_len(c, len)?;
             let out = output(out, len).map_err(|e| fail(e, "out is NULL"))?;
-            out.copy_from_slice(c.state.weights());
+            out.copy_from_slice(c.ctl.state().weights());
             Ok(())
         })
     }
@@ -627,7 +665,8 @@ pub unsafe extern "C" fn hm_controller_set_weights(
         with(h, |c| {
             check_weights_len(c, len)?;
             let w = input(w, len).map_err(|e| fail(e, "w is NULL"))?;
-            c.state
+            c.ctl
+                .state_mut()
                 .set_weights(w)
                 .map_err(|e| fail(HM_ERR_NONFINITE, e))
         })
@@ -640,8 +679,8 @@ pub unsafe extern "C" fn hm_controller_set_weights(
 /// `h` must be NULL or a live handle used by no other thread.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_faults(h: *const HmController) -> u32 {
-    // SAFETY: the caller guarantees `h` is NULL or live.
-    unsafe { h.as_ref() }.map_or(0, |c| c.state.faults())
+    // SAFETY: forwarded from the caller.
+    unsafe { peek(h) }.map_or(0, |c| c.ctl.state().faults())
 }
 
 /// Fault bits raised since the last `hm_controller_clear_faults`; 0 for NULL.
@@ -650,8 +689,8 @@ pub unsafe extern "C" fn hm_controller_faults(h: *const HmController) -> u32 {
 /// `h` must be NULL or a live handle used by no other thread.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_faults_latched(h: *const HmController) -> u32 {
-    // SAFETY: the caller guarantees `h` is NULL or live.
-    unsafe { h.as_ref() }.map_or(0, |c| c.state.faults_latched())
+    // SAFETY: forwarded from the caller.
+    unsafe { peek(h) }.map_or(0, |c| c.ctl.state().faults_latched())
 }
 
 /// Clear the latched fault bits.
@@ -671,18 +710,23 @@ pub unsafe extern "C" fn hm_controller_clear_faults(h: *mut HmController) -> i32
 /// to a writable `HmStatus`.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_status(h: *const HmController, out: *mut HmStatus) -> i32 {
-    // SAFETY: the caller guarantees `h` is NULL or live and `out` NULL or writable.
-    let (Some(c), Some(out)) = (unsafe { h.as_ref() }, unsafe { out.as_mut() }) else {
-        return fail(HM_ERR_NULL, "controller handle or out is NULL");
+    // SAFETY: forwarded from the caller.
+    let c = match unsafe { handle_ref(h) } {
+        Ok(c) => c,
+        Err(code) => return code,
     };
-    let g = c.state.guard();
+    // SAFETY: the caller guarantees `out` is NULL or writable.
+    let Some(out) = (unsafe { out.as_mut() }) else {
+        return fail(HM_ERR_NULL, "out is NULL");
+    };
+    let g = c.ctl.state().guard();
     let n = g.counts();
     let bit = |f: u32| n[f.trailing_zeros() as usize];
     *out = HmStatus {
         faults: g.faults(),
         faults_latched: g.latched(),
-        adapting: i32::from(c.state.is_adapting()),
-        recovering: i32::from(g.recovering(c.config.guard().recover_after)),
+        adapting: i32::from(c.ctl.state().is_adapting()),
+        recovering: i32::from(g.recovering(c.ctl.config().guard().recover_after)),
         samples: g.samples(),
         bad_samples: bit(flags::HOLDING),
         saturated_samples: bit(flags::SATURATED),
@@ -697,8 +741,8 @@ pub unsafe extern "C" fn hm_controller_status(h: *const HmController, out: *mut 
 /// `h` must be NULL or a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_n_ref(h: *const HmController) -> usize {
-    // SAFETY: the caller guarantees `h` is NULL or live.
-    unsafe { h.as_ref() }.map_or(0, |c| c.config.n_ref())
+    // SAFETY: forwarded from the caller.
+    unsafe { peek(h) }.map_or(0, |c| c.ctl.config().n_ref())
 }
 
 /// Number of platform sensors (`a1`); 0 for NULL.
@@ -707,8 +751,8 @@ pub unsafe extern "C" fn hm_controller_n_ref(h: *const HmController) -> usize {
 /// `h` must be NULL or a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_n_sens(h: *const HmController) -> usize {
-    // SAFETY: the caller guarantees `h` is NULL or live.
-    unsafe { h.as_ref() }.map_or(0, |c| c.config.n_sens())
+    // SAFETY: forwarded from the caller.
+    unsafe { peek(h) }.map_or(0, |c| c.ctl.config().n_sens())
 }
 
 /// Number of actuators (`u`); 0 for NULL.
@@ -717,8 +761,8 @@ pub unsafe extern "C" fn hm_controller_n_sens(h: *const HmController) -> usize {
 /// `h` must be NULL or a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_n_act(h: *const HmController) -> usize {
-    // SAFETY: the caller guarantees `h` is NULL or live.
-    unsafe { h.as_ref() }.map_or(0, |c| c.config.n_act())
+    // SAFETY: forwarded from the caller.
+    unsafe { peek(h) }.map_or(0, |c| c.ctl.config().n_act())
 }
 
 /// Number of weights, `n_act * 2 n_ref`; 0 for NULL.
@@ -727,8 +771,8 @@ pub unsafe extern "C" fn hm_controller_n_act(h: *const HmController) -> usize {
 /// `h` must be NULL or a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_n_weights(h: *const HmController) -> usize {
-    // SAFETY: the caller guarantees `h` is NULL or live.
-    unsafe { h.as_ref() }.map_or(0, |c| c.config.n_weights())
+    // SAFETY: forwarded from the caller.
+    unsafe { peek(h) }.map_or(0, |c| c.ctl.config().n_weights())
 }
 
 /// Sample rate in Hz recorded in the controller file (0 if unknown or NULL).
@@ -737,77 +781,20 @@ pub unsafe extern "C" fn hm_controller_n_weights(h: *const HmController) -> usiz
 /// `h` must be NULL or a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn hm_controller_fs(h: *const HmController) -> f64 {
-    // SAFETY: the caller guarantees `h` is NULL or live.
-    unsafe { h.as_ref() }.map_or(0.0, |c| c.fs)
+    // SAFETY: forwarded from the caller.
+    unsafe { peek(h) }.map_or(0.0, |c| c.ctl.fs().unwrap_or(0.0))
 }
 
-/// Free a handle. NULL is ignored.
+/// Free a handle: `HM_OK`; NULL is ignored. A destroyed (double destroy) or foreign handle
+/// is refused with `HM_ERR_HANDLE` and nothing is freed.
 ///
 /// # Safety
-/// `h` must be NULL or a live handle from `hm_controller_create*`; it is invalid afterwards.
+/// `h` must be NULL or point to at least 8 readable bytes (see `HM_ERR_HANDLE` for what
+/// remains undefined); it is invalid afterwards.
 #[no_mangle]
-pub unsafe extern "C" fn hm_controller_destroy(h: *mut HmController) {
-    if !h.is_null() {
-        // SAFETY: `h` came from `Box::into_raw` in `new_handle` and is freed only once.
-        drop(unsafe { Box::from_raw(h) });
-    }
-}
-
-/// Write `bytes` to `path` so that a crash at any moment leaves either the old file or
-/// the new one: write a temporary file in the same folder, fsync it, rename it over
-/// `path`, fsync the folder. `before_rename` runs between fsync and rename (tests inject
-/// a failure there). On error the temporary file is removed and `path` is untouched.
-pub fn atomic_write(
-    path: &Path,
-    bytes: &[u8],
-    before_rename: impl FnOnce() -> io::Result<()>,
-) -> io::Result<()> {
-    let name = path
-        .file_name()
-        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "path has no file name"))?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let written = (|| {
-        let mut f = OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        drop(f);
-        before_rename()?;
-        fs::rename(&tmp, path)
-    })();
-    if written.is_err() {
-        let _ = fs::remove_file(&tmp);
-        return written;
-    }
-    // The rename is durable once the folder's entry is on disk; not every platform lets a
-    // folder be opened for that, so a failure here is not an error of the write.
-    if let Ok(d) = File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
-}
-
-/// The checkpoint of `c`'s current weights.
-fn checkpoint_of(c: &HmController) -> Vec<u8> {
-    file::checkpoint_bytes(&Checkpoint {
-        weights: c.state.weights().to_vec(),
-        n_ref: c.config.n_ref(),
-        n_act: c.config.n_act(),
-        samples: c.state.guard().samples(),
-        faults_latched: c.state.faults_latched(),
-        controller_crc: c.crc,
-    })
+pub unsafe extern "C" fn hm_controller_destroy(h: *mut HmController) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe { destroy_handle(h) }
 }
 
 /// Save the current weights as a checkpoint file (docs/export-format.md, kind 2),
@@ -822,7 +809,8 @@ pub unsafe extern "C" fn hm_checkpoint_save(h: *mut HmController, path: *const c
     unsafe {
         with(h, |c| {
             let path = path_of(path)?;
-            atomic_write(&path, &checkpoint_of(c), || Ok(())).map_err(io_err(&path))
+            let _ = fsio::clean_stale_temporaries(&path);
+            fsio::write_atomic(&path, &c.ctl.checkpoint()).map_err(io_err(&path))
         })
     }
 }
@@ -839,29 +827,8 @@ pub unsafe extern "C" fn hm_checkpoint_load(h: *mut HmController, path: *const c
     // SAFETY: forwarded from the caller.
     unsafe {
         with(h, |c| {
-            let cp = file::load_checkpoint(&read_path(path)?).map_err(format_err)?;
-            let (nr, na) = (c.config.n_ref(), c.config.n_act());
-            if (cp.n_ref, cp.n_act) != (nr, na) {
-                return Err(fail(
-                    HM_ERR_MISMATCH,
-                    format!(
-                        "checkpoint is for n_ref = {}, n_act = {}; this controller has {nr}, {na}",
-                        cp.n_ref, cp.n_act
-                    ),
-                ));
-            }
-            if cp.controller_crc != 0 && c.crc != 0 && cp.controller_crc != c.crc {
-                return Err(fail(
-                    HM_ERR_MISMATCH,
-                    format!(
-                        "checkpoint belongs to controller file {:#010x}, this is {:#010x}",
-                        cp.controller_crc, c.crc
-                    ),
-                ));
-            }
-            c.state
-                .set_weights(&cp.weights)
-                .map_err(|e| fail(HM_ERR_NONFINITE, e))
+            let bytes = read_path(path)?;
+            c.ctl.restore(&bytes).map_err(format_err)
         })
     }
 }

@@ -197,17 +197,6 @@ unsafe fn build<T, H>(
     made.map_or(ptr::null_mut(), wrap)
 }
 
-/// A plain boxed handle without a check word, freed with `Box::from_raw`: what
-/// `controller.rs` uses until its handle implements [`Handle`] and moves to
-/// [`create_handle`], [`handle_mut`], [`handle_ref`] and [`destroy_handle`].
-///
-/// # Safety
-/// As [`build`].
-unsafe fn new_handle<T>(status_out: *mut i32, f: impl FnOnce() -> Result<T, i32>) -> *mut T {
-    // SAFETY: forwarded from the caller.
-    unsafe { build(status_out, f, |h| Box::into_raw(Box::new(h))) }
-}
-
 /// A type C holds behind an opaque pointer, with the check word its live handles carry.
 ///
 /// The box C holds is a [`Checked<T>`]: the check word at offset 0, then the value.

@@ -1,20 +1,55 @@
-//! Controller files and checkpoints (docs/export-format.md) through the core's one parser,
-//! so that Python and the C ABI load the same way.
+//! Controller files and checkpoints (docs/export-format.md) through the core's one parser
+//! and one writer, so that Python and the C ABI load and save the same way.
+
+use std::path::PathBuf;
 
 use hardmount_core::container::{Container, Dtype};
-use hardmount_core::selftuning::file;
-use numpy::{PyArray1, PyArrayMethods};
-use pyo3::{prelude::*, types::PyDict};
+use hardmount_core::selftuning::{basis::BasisSpec, file, spec::SpecKind, update::UpdateSpec};
+use hardmount_core::{fsio, Controller, ControllerSpec};
+use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::{
+    prelude::*,
+    types::{PyDict, PyList},
+};
 
-use crate::{selftuning::SelfTuningController, Error};
+use crate::{
+    selftuning::{SelfTuningController, LIMITS},
+    Error,
+};
 
 /// A SelfTuningController from the bytes of a controller file (``hardmount.export``):
-/// checksum, version, every array and the guard parameters are checked by the same Rust
-/// parser the C ABI uses. Raises ValueError saying what is wrong.
+/// checksum, version, limits, every array and the guard parameters are checked by the same
+/// Rust parser the C ABI uses. Raises ValueError saying what is wrong.
 #[pyfunction]
 fn controller_from_bytes(data: &[u8]) -> PyResult<SelfTuningController> {
-    let f = file::load_controller(data).map_err(Error::from)?;
-    Ok(SelfTuningController::from_file(f))
+    let c = Controller::from_bytes_with(data, &LIMITS).map_err(Error::from)?;
+    Ok(SelfTuningController::from_core(c))
+}
+
+/// A SelfTuningController from the controller file at ``path`` (a regular file within the
+/// size limit; read as the C ABI's ``hm_controller_create_from_file`` reads it).
+#[pyfunction]
+fn controller_from_file(path: PathBuf) -> PyResult<SelfTuningController> {
+    let data = fsio::read_bounded(&path, LIMITS.max_file_bytes).map_err(Error::io(&path))?;
+    let c = Controller::from_bytes_with(&data, &LIMITS)
+        .map_err(|e| Error::Shape(format!("{}: {e}", path.display())))?;
+    Ok(SelfTuningController::from_core(c))
+}
+
+/// The bytes of the file at ``path``: a regular file of at most the limit's size.
+#[pyfunction]
+fn read_file(path: PathBuf) -> PyResult<Vec<u8>> {
+    Ok(fsio::read_bounded(&path, LIMITS.max_file_bytes).map_err(Error::io(&path))?)
+}
+
+/// Write ``data`` to ``path`` atomically (a temporary file unique to this write, fsync,
+/// rename, fsync of the folder): a crash leaves the old file or the new one, and a path
+/// that exists but is not a regular file is refused. Stale temporaries of crashed writers
+/// are removed.
+#[pyfunction]
+fn write_atomic(path: PathBuf, data: &[u8]) -> PyResult<()> {
+    let _ = fsio::clean_stale_temporaries(&path);
+    Ok(fsio::write_atomic(&path, data).map_err(Error::io(&path))?)
 }
 
 /// Every entry of a hardmount file, parsed and verified by the Rust parser:
@@ -22,7 +57,7 @@ fn controller_from_bytes(data: &[u8]) -> PyResult<SelfTuningController> {
 /// (scalars as float), i64 scalars as int (arrays as int64 ndarrays), text as str.
 #[pyfunction]
 fn read_container<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
-    let c = Container::parse(data).map_err(Error::from)?;
+    let c = Container::parse_with(data, &LIMITS).map_err(Error::from)?;
     let entries = PyDict::new(py);
     for e in c.entries() {
         let dims: Vec<usize> = e.shape().dims().iter().map(|&d| d as usize).collect();
@@ -62,7 +97,7 @@ fn read_container<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDi
     Ok(out)
 }
 
-/// A weight checkpoint's contents: dict(w=(n_act, 2 n_ref), samples, faults_latched,
+/// A weight checkpoint's contents: dict(w=(n_act, n_regressor), samples, faults_latched,
 /// controller_crc), verified by the Rust parser (finite weights, checksum, version).
 #[pyfunction]
 fn checkpoint_from_bytes<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
@@ -70,7 +105,7 @@ fn checkpoint_from_bytes<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'p
     let out = PyDict::new(py);
     out.set_item(
         "w",
-        PyArray1::from_vec(py, cp.weights).reshape([cp.n_act, 2 * cp.n_ref])?,
+        PyArray1::from_vec(py, cp.weights).reshape([cp.n_act, cp.n_regressor])?,
     )?;
     out.set_item("samples", cp.samples)?;
     out.set_item("faults_latched", cp.faults_latched)?;
@@ -78,11 +113,99 @@ fn checkpoint_from_bytes<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'p
     Ok(out)
 }
 
+/// The bytes of a weight checkpoint of ``w`` (n_act, n_regressor), finite.
+#[pyfunction]
+#[pyo3(signature = (w, *, samples = 0, faults_latched = 0, controller_crc = 0))]
+fn checkpoint_bytes<'py>(
+    py: Python<'py>,
+    w: &Bound<'py, PyAny>,
+    samples: u64,
+    faults_latched: u32,
+    controller_crc: u32,
+) -> PyResult<Bound<'py, pyo3::types::PyBytes>> {
+    let a = crate::float_array("w", w)?;
+    let shape = a.shape().to_vec();
+    if shape.len() != 2 || shape.contains(&0) {
+        return Err(Error::Shape(format!(
+            "w must have shape (n_act, n_regressor), both at least 1, got {}",
+            crate::Shape(&shape)
+        ))
+        .into());
+    }
+    let weights: Vec<f64> = a.as_array().iter().copied().collect();
+    if let Some(i) = weights.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Shape(format!("w must be finite (entry {i} is not)")).into());
+    }
+    let cp = file::Checkpoint {
+        weights,
+        n_regressor: shape[1],
+        n_act: shape[0],
+        samples,
+        faults_latched,
+        controller_crc,
+    };
+    Ok(pyo3::types::PyBytes::new(py, &file::checkpoint_bytes(&cp)))
+}
+
+fn kind_name(k: SpecKind) -> &'static str {
+    match k {
+        SpecKind::Count => "count",
+        SpecKind::Scalar => "scalar",
+        SpecKind::Array => "array",
+        SpecKind::ArrayList => "array list",
+        SpecKind::Text => "text",
+    }
+}
+
+/// The core's table of controller entries, as a list of dicts (name, kind, shape,
+/// optional, doc, owner: "controller", "basis=<name>" or "update=<name>").
+fn spec_fields(py: Python<'_>) -> PyResult<Bound<'_, PyList>> {
+    let out = PyList::empty(py);
+    let owners = std::iter::once((
+        "controller".to_string(),
+        hardmount_core::selftuning::spec::FIELDS,
+    ))
+    .chain(
+        BasisSpec::NAMES
+            .iter()
+            .zip(BasisSpec::FIELDS)
+            .map(|(n, f)| (format!("basis={n}"), *f)),
+    )
+    .chain(
+        UpdateSpec::NAMES
+            .iter()
+            .zip(UpdateSpec::FIELDS)
+            .map(|(n, f)| (format!("update={n}"), *f)),
+    );
+    for (owner, fields) in owners {
+        for f in fields {
+            let d = PyDict::new(py);
+            d.set_item("name", f.name)?;
+            d.set_item("kind", kind_name(f.kind))?;
+            d.set_item("shape", f.shape)?;
+            d.set_item("optional", f.optional)?;
+            d.set_item("doc", f.doc)?;
+            d.set_item("owner", &owner)?;
+            out.append(d)?;
+        }
+    }
+    debug_assert_eq!(out.len(), ControllerSpec::fields().count());
+    Ok(out)
+}
+
 /// Add the functions of this file to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(controller_from_bytes, m)?)?;
+    m.add_function(wrap_pyfunction!(controller_from_file, m)?)?;
+    m.add_function(wrap_pyfunction!(read_file, m)?)?;
+    m.add_function(wrap_pyfunction!(write_atomic, m)?)?;
     m.add_function(wrap_pyfunction!(read_container, m)?)?;
     m.add_function(wrap_pyfunction!(checkpoint_from_bytes, m)?)?;
+    m.add_function(wrap_pyfunction!(checkpoint_bytes, m)?)?;
     m.add("FORMAT_VERSION", hardmount_core::container::VERSION)?;
+    m.add("SPEC_FIELDS", spec_fields(m.py())?)?;
+    m.add("BASES", BasisSpec::NAMES.to_vec())?;
+    m.add("UPDATES", UpdateSpec::NAMES.to_vec())?;
+    m.add("MAX_FILE_BYTES", LIMITS.max_file_bytes)?;
     Ok(())
 }

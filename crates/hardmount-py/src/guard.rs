@@ -1,122 +1,89 @@
 //! Guard rails (docs/guard-rails.md) between Python dicts and `hardmount_core::GuardConfig`,
-//! and the fault flags by name.
+//! following the core's table of parameters (`GuardConfig::FIELDS`), and the fault flags by
+//! name.
 
-use hardmount_core::{flags, BadDataPolicy, GuardConfig};
-use pyo3::{exceptions::PyValueError, prelude::*, types::PyDict};
+use hardmount_core::{
+    flags,
+    selftuning::guard::{FieldKind, GuardValue},
+    BadDataPolicy, GuardConfig,
+};
+use pyo3::{
+    exceptions::PyValueError,
+    prelude::*,
+    types::{PyDict, PyList},
+};
 
-/// Every key of a guard dict, in documentation order.
-pub const KEYS: [&str; 14] = [
-    "a0_max",
-    "a1_max",
-    "u_max",
-    "on_bad_data",
-    "ramp_samples",
-    "w_norm_max",
-    "cost_ratio",
-    "cost_window",
-    "cost_min_drift",
-    "cost_settle",
-    "cost_drift",
-    "snapshot_every",
-    "recover_after",
-    "stuck_after",
-];
+use crate::{count, float_array, real, Error};
 
-fn param<'a, 'py, T: FromPyObject<'a, 'py>>(key: &str, v: &'a Bound<'py, PyAny>) -> PyResult<T> {
-    v.extract::<T>().map_err(|e| {
-        let e: PyErr = e.into();
-        PyValueError::new_err(format!("guard parameter {key}: {}", e.value(v.py())))
-    })
+fn names() -> String {
+    GuardConfig::FIELDS
+        .iter()
+        .map(|f| f.name)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// The defaults of `hardmount_core::GuardConfig` with the keys of `guard` replaced;
-/// `u_max` may be one number for every actuator or one per actuator.
+/// `u_max` may be one number for every actuator, one per actuator, or None for none.
 pub fn from_dict(guard: Option<&Bound<'_, PyDict>>, n_act: usize) -> PyResult<GuardConfig> {
     let mut g = GuardConfig::default();
     let Some(d) = guard else { return Ok(g) };
-    let (mut policy, mut ramp) = (None::<String>, None::<u32>);
     for (k, v) in d.iter() {
         let key: String = k.extract()?;
-        match key.as_str() {
-            "a0_max" => g.a0_max = param(&key, &v)?,
-            "a1_max" => g.a1_max = param(&key, &v)?,
-            "u_max" => {
-                g.u_max = match v.extract::<f64>() {
-                    Ok(x) => vec![x; n_act],
-                    Err(_) => param::<Vec<f64>>(&key, &v)?,
-                }
-            }
-            "on_bad_data" => policy = Some(param(&key, &v)?),
-            "ramp_samples" => ramp = Some(param(&key, &v)?),
-            "w_norm_max" => g.w_norm_max = param(&key, &v)?,
-            "cost_ratio" => g.cost_ratio = param(&key, &v)?,
-            "cost_window" => g.cost_window = param(&key, &v)?,
-            "cost_min_drift" => g.cost_min_drift = param(&key, &v)?,
-            "cost_settle" => g.cost_settle = param(&key, &v)?,
-            "cost_drift" => g.cost_drift = param(&key, &v)?,
-            "snapshot_every" => g.snapshot_every = param(&key, &v)?,
-            "recover_after" => g.recover_after = param(&key, &v)?,
-            "stuck_after" => g.stuck_after = param(&key, &v)?,
-            other => {
-                return Err(PyValueError::new_err(format!(
-                    "unknown guard parameter {other:?}; expected one of {}",
-                    KEYS.join(", ")
-                )))
-            }
-        }
-    }
-    let default_ramp = match g.on_bad_data {
-        BadDataPolicy::RampToZero { samples } => samples,
-        BadDataPolicy::Hold => 1024,
-    };
-    g.on_bad_data = match policy.as_deref() {
-        Some("hold") => BadDataPolicy::Hold,
-        Some("ramp_to_zero") | None => BadDataPolicy::RampToZero {
-            samples: ramp.unwrap_or(default_ramp),
-        },
-        Some(other) => {
+        let Some(f) = GuardConfig::FIELDS.iter().find(|f| f.name == key) else {
             return Err(PyValueError::new_err(format!(
-                "guard parameter on_bad_data must be 'hold' or 'ramp_to_zero', got {other:?}"
-            )))
-        }
-    };
-    if policy.as_deref() == Some("hold") && ramp.is_some() {
-        return Err(PyValueError::new_err(
-            "guard parameter ramp_samples needs on_bad_data='ramp_to_zero'",
-        ));
+                "unknown guard parameter {key:?}; expected one of {}",
+                names()
+            )));
+        };
+        let what = format!("guard parameter {}", f.name);
+        let value = match f.kind {
+            FieldKind::F64 => GuardValue::F64(real(&what, &v)?),
+            FieldKind::U32 => {
+                let n = count(&what, &v)?;
+                GuardValue::U32(u32::try_from(n).map_err(|_| {
+                    Error::Shape(format!("{what} must be at most {}, got {n}", u32::MAX))
+                })?)
+            }
+            FieldKind::PerActuator if v.is_none() => GuardValue::PerActuator(Vec::new()),
+            FieldKind::PerActuator if v.cast::<PyList>().is_err() && v.len().is_err() => {
+                GuardValue::PerActuator(vec![real(&what, &v)?; n_act])
+            }
+            FieldKind::PerActuator => GuardValue::PerActuator(
+                float_array(&what, &v)?.as_array().iter().copied().collect(),
+            ),
+            FieldKind::Policy => {
+                let name: String = v.extract().map_err(|_| {
+                    Error::Shape(format!("{what} must be 'hold' or 'ramp_to_zero'"))
+                })?;
+                GuardValue::Policy(BadDataPolicy::from_name(&name).ok_or_else(|| {
+                    Error::Shape(format!(
+                        "{what} must be 'hold' or 'ramp_to_zero', got {name:?}"
+                    ))
+                })?)
+            }
+        };
+        g.set(f.name, value).map_err(Error::from)?;
     }
     Ok(g)
 }
 
-/// `guard` as a dict of the keys in [`KEYS`]; `u_max` is the effective per-actuator list.
+/// `guard` as a dict of every parameter; `u_max` is the effective per-actuator list.
 pub fn to_dict<'py>(
     py: Python<'py>,
     g: &GuardConfig,
     u_max: &[f64],
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("a0_max", g.a0_max)?;
-    d.set_item("a1_max", g.a1_max)?;
-    d.set_item("u_max", u_max.to_vec())?;
-    match g.on_bad_data {
-        BadDataPolicy::Hold => {
-            d.set_item("on_bad_data", "hold")?;
-            d.set_item("ramp_samples", py.None())?;
-        }
-        BadDataPolicy::RampToZero { samples } => {
-            d.set_item("on_bad_data", "ramp_to_zero")?;
-            d.set_item("ramp_samples", samples)?;
+    for f in GuardConfig::FIELDS {
+        match g.get(f.name) {
+            Some(GuardValue::F64(v)) => d.set_item(f.name, v)?,
+            Some(GuardValue::U32(v)) => d.set_item(f.name, v)?,
+            Some(GuardValue::PerActuator(_)) => d.set_item(f.name, u_max.to_vec())?,
+            Some(GuardValue::Policy(p)) => d.set_item(f.name, p.name())?,
+            None => {}
         }
     }
-    d.set_item("w_norm_max", g.w_norm_max)?;
-    d.set_item("cost_ratio", g.cost_ratio)?;
-    d.set_item("cost_window", g.cost_window)?;
-    d.set_item("cost_min_drift", g.cost_min_drift)?;
-    d.set_item("cost_settle", g.cost_settle)?;
-    d.set_item("cost_drift", g.cost_drift)?;
-    d.set_item("snapshot_every", g.snapshot_every)?;
-    d.set_item("recover_after", g.recover_after)?;
-    d.set_item("stuck_after", g.stuck_after)?;
     Ok(d)
 }
 
@@ -149,7 +116,7 @@ pub fn guard_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     Ok(d)
 }
 
-/// Add the flags and functions of this file to the module.
+/// Add the flags, the parameter table and the functions of this file to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     let f = PyDict::new(py);
@@ -157,6 +124,15 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         f.set_item(*name, 1u32 << b)?;
     }
     m.add("FAULT_FLAGS", f)?;
+    let fields = PyList::empty(py);
+    for g in GuardConfig::FIELDS {
+        let d = PyDict::new(py);
+        d.set_item("name", g.name)?;
+        d.set_item("kind", format!("{:?}", g.kind))?;
+        d.set_item("doc", g.doc.trim())?;
+        fields.append(d)?;
+    }
+    m.add("GUARD_FIELDS", fields)?;
     m.add_function(wrap_pyfunction!(fault_names, m)?)?;
     m.add_function(wrap_pyfunction!(guard_defaults, m)?)?;
     Ok(())

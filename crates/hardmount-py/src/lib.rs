@@ -5,14 +5,20 @@
 //! time on the last axis; second-order sections follow scipy (`a0 = 1`, DF2T state `zi`).
 #![forbid(unsafe_code)]
 
-use std::{borrow::Cow, fmt};
+use std::{borrow::Cow, fmt, path::Path};
 
-use hardmount_core::{Cascade, ConfigError, FilterError, FormatError, Layout, StateSpace};
-use numpy::{
-    AllowTypeChange, PyArray1, PyArray2, PyArray3, PyArrayLikeDyn, PyArrayMethods,
-    PyUntypedArrayMethods,
+use hardmount_core::{
+    container::Writer, Cascade, ConfigError, FilterError, FormatError, Layout, StateSpace,
 };
-use pyo3::{exceptions::PyValueError, prelude::*};
+use numpy::{
+    AllowTypeChange, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayLikeDyn,
+    PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::{
+    exceptions::{PyOSError, PyValueError},
+    prelude::*,
+    types::{PyBool, PyFloat, PyInt, PyString},
+};
 
 /// Anything numpy can turn into a float64 array.
 type ArrayLike<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
@@ -27,6 +33,14 @@ enum Error {
     Config(ConfigError),
     Format(FormatError),
     Shape(String),
+    Io(String),
+}
+
+impl Error {
+    /// An I/O error on `path`, as one line naming it.
+    fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Self + '_ {
+        move |e| Self::Io(format!("{}: {e}", path.display()))
+    }
 }
 
 impl From<FormatError> for Error {
@@ -55,6 +69,7 @@ impl From<Error> for PyErr {
             Error::Config(e) => PyValueError::new_err(e.to_string()),
             Error::Format(e) => PyValueError::new_err(e.to_string()),
             Error::Shape(msg) => PyValueError::new_err(msg),
+            Error::Io(msg) => PyOSError::new_err(msg),
         }
     }
 }
@@ -79,6 +94,125 @@ impl<T: fmt::Display> fmt::Display for Shape<'_, T> {
             write!(f, "{v}")?;
         }
         f.write_str(if self.0.len() == 1 { ",)" } else { ")" })
+    }
+}
+
+/// What a numpy dtype kind is, for an error.
+fn kind_refused(kind: u8) -> Option<&'static str> {
+    match kind {
+        b'f' | b'i' | b'u' => None,
+        b'b' => Some("booleans"),
+        b'c' => Some("complex numbers"),
+        b'U' | b'S' => Some("strings"),
+        b'M' | b'm' => Some("dates or times"),
+        b'V' => Some("a structured array"),
+        _ => Some("Python objects"),
+    }
+}
+
+/// An array argument as float64, refusing what numpy would otherwise coerce silently:
+/// booleans, strings, complex numbers, dates, objects, structured and masked arrays.
+fn float_array<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<ArrayLike<'py>> {
+    let py = obj.py();
+    if obj.hasattr("mask")? && obj.hasattr("filled")? {
+        return Err(Error::Shape(format!(
+            "{name} is a masked array; pass the data (e.g. x.filled(np.nan)) so that \
+             masked samples are seen as missing"
+        ))
+        .into());
+    }
+    let arr = match obj.cast::<PyUntypedArray>() {
+        Ok(a) => a.clone(),
+        Err(_) => py
+            .import("numpy")?
+            .getattr("asarray")?
+            .call1((obj,))?
+            .cast_into::<PyUntypedArray>()
+            .map_err(PyErr::from)?,
+    };
+    if let Some(what) = kind_refused(arr.dtype().kind()) {
+        return Err(Error::Shape(format!(
+            "{name} must hold real numbers, got {what} (dtype {})",
+            arr.dtype()
+        ))
+        .into());
+    }
+    arr.extract::<ArrayLike<'py>>()
+}
+
+/// A real number argument (int or float, not bool, not complex, not a string).
+fn real(name: &str, v: &Bound<'_, PyAny>) -> PyResult<f64> {
+    if v.is_instance_of::<PyBool>() || v.is_instance_of::<PyString>() {
+        return Err(
+            Error::Shape(format!("{name} must be a real number, got {}", v.repr()?)).into(),
+        );
+    }
+    if let Ok(a) = v.cast::<PyUntypedArray>() {
+        if let Some(what) = kind_refused(a.dtype().kind()) {
+            return Err(Error::Shape(format!("{name} must be a real number, got {what}")).into());
+        }
+    }
+    v.extract::<f64>().map_err(|_| {
+        Error::Shape(format!(
+            "{name} must be a real number, got {}",
+            v.repr().map(|r| r.to_string()).unwrap_or_default()
+        ))
+        .into()
+    })
+}
+
+/// A count argument (a non-negative int, not bool, not a float).
+fn count(name: &str, v: &Bound<'_, PyAny>) -> PyResult<u64> {
+    let is_int = v.is_instance_of::<PyInt>() && !v.is_instance_of::<PyBool>();
+    let np_int = v
+        .cast::<PyUntypedArray>()
+        .map(|a| a.ndim() == 0 && matches!(a.dtype().kind(), b'i' | b'u'))
+        .unwrap_or(false)
+        || v.hasattr("__index__").unwrap_or(false)
+            && !v.is_instance_of::<PyBool>()
+            && !v.is_instance_of::<PyFloat>();
+    if !(is_int || np_int) {
+        return Err(Error::Shape(format!(
+            "{name} must be a non-negative integer, got {}",
+            v.repr()?
+        ))
+        .into());
+    }
+    v.extract::<u64>().map_err(|_| {
+        Error::Shape(format!(
+            "{name} must be a non-negative integer, got {}",
+            v.repr().map(|r| r.to_string()).unwrap_or_default()
+        ))
+        .into()
+    })
+}
+
+/// A `meta.*` entry's value: text, an integer, a float or a float array.
+enum MetaValue {
+    Text(String),
+    Int(i64),
+    Array(Vec<u64>, Vec<f64>),
+}
+
+impl MetaValue {
+    fn from_py(key: &str, v: &Bound<'_, PyAny>) -> PyResult<Self> {
+        if let Ok(s) = v.extract::<String>() {
+            return Ok(Self::Text(s));
+        }
+        if v.is_instance_of::<PyInt>() && !v.is_instance_of::<PyBool>() {
+            return Ok(Self::Int(v.extract()?));
+        }
+        let a = float_array(&format!("meta {key}"), v)?;
+        let dims = a.shape().iter().map(|&d| d as u64).collect();
+        Ok(Self::Array(dims, a.as_array().iter().copied().collect()))
+    }
+
+    fn write(&self, f: &mut Writer, name: &str) {
+        match self {
+            Self::Text(s) => f.text(name, s),
+            Self::Int(i) => f.i64(name, *i),
+            Self::Array(dims, v) => f.f64(name, dims, v),
+        };
     }
 }
 

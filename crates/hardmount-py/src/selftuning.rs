@@ -1,74 +1,28 @@
-//! `SelfTuningController`, `ClosedLoop` and the timing helpers: shapes are checked here,
-//! everything else in `hardmount_core`.
+//! `SelfTuningController` (the core's deployable [`Controller`]), `ClosedLoop` and the
+//! timing helpers: arguments are converted and checked for shape here, everything else is
+//! the core's.
 
-use std::{borrow::Cow, hint::black_box, time::Instant};
+use std::{borrow::Cow, hint::black_box, path::PathBuf, time::Instant};
 
 use hardmount_core::{
-    selftuning::{file::ControllerFile, n_snapshots},
-    ClosedLoopConfig, ClosedLoopState, Injection, Record, SelfTuningConfig, SelfTuningSpec,
-    SelfTuningState, SsMatrices,
+    container::{Container, Limits, Writer, KIND_CONTROLLER},
+    fsio,
+    selftuning::{
+        basis::BasisSpec,
+        n_snapshots,
+        spec::{self, SpecKind},
+        update::UpdateSpec,
+    },
+    ClosedLoopConfig, ClosedLoopState, Controller, ControllerSpec, Injection, Record,
+    SelfTuningConfig, SelfTuningState, SsMatrices,
 };
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
-use pyo3::{prelude::*, types::PyDict};
+use pyo3::{
+    prelude::*,
+    types::{PyBytes, PyDict, PyList},
+};
 
-use crate::{guard, view, ArrayLike, Dim, Error};
-
-/// `sos` as rows `[b0, b1, b2, a0, a1, a2]`, checked to be `(n_sections, 6)`.
-fn sos_rows(name: &str, sos: &ArrayLike<'_>) -> Result<Vec<[f64; 6]>, Error> {
-    let v = view(name, sos, &["n_sections", "6"], &[Dim::Any, Dim::Is(6)])?;
-    Ok(v.as_chunks::<6>().0.to_vec())
-}
-
-/// First axis of `arr`, 0 for a 0-d array (which `view` then refuses).
-fn rows(arr: &ArrayLike<'_>) -> usize {
-    arr.shape().first().copied().unwrap_or(0)
-}
-
-/// Refuse NaN and infinity in a signal (channels x n_samples, C order): one would poison
-/// every state and weight.
-fn finite(name: &str, x: &[f64], n_samples: usize) -> Result<(), Error> {
-    let n = n_samples.max(1);
-    match x.iter().position(|v| !v.is_finite()) {
-        Some(i) if n_samples == 1 => Err(Error::Shape(format!("{name}[{i}] is not finite"))),
-        Some(i) => Err(Error::Shape(format!(
-            "{name}[{}, {}] is not finite",
-            i / n,
-            i % n
-        ))),
-        None => Ok(()),
-    }
-}
-
-/// An optional `(channels, n_samples)` signal, checked for shape (not for finiteness: a
-/// NaN in a measured signal is a fault the guard handles).
-fn optional_signal<'a>(
-    name: &str,
-    x: &'a Option<ArrayLike<'_>>,
-    label: &str,
-    channels: usize,
-    n_samples: usize,
-) -> Result<Option<Cow<'a, [f64]>>, Error> {
-    let Some(x) = x else { return Ok(None) };
-    let want = [Dim::Is(channels), Dim::Is(n_samples)];
-    Ok(Some(view(name, x, &[label, "n_samples"], &want)?))
-}
-
-/// The floor motion a0 (n_floor, N) of a closed loop, checked for shape and finiteness,
-/// with its N.
-fn floor_motion<'a>(
-    c: &ClosedLoopConfig,
-    a0: &'a ArrayLike<'_>,
-) -> Result<(Cow<'a, [f64]>, usize), Error> {
-    let a0_ = view(
-        "a0",
-        a0,
-        &["n_floor", "n_samples"],
-        &[Dim::Is(c.n_floor()), Dim::Any],
-    )?;
-    let n = a0.shape()[1];
-    finite("a0", &a0_, n)?;
-    Ok((a0_, n))
-}
+use crate::{count, float_array, guard, real, view, ArrayLike, Dim, Error};
 
 /// A closed loop's plant (A, B, C, D), checked to be n_plant x n_plant,
 /// n_plant x (n_floor + n_act), n_sens x n_plant and n_sens x (n_floor + n_act).
@@ -107,325 +61,330 @@ impl<'a> Plant<'a> {
     }
 }
 
-/// The self-tuning controller's configuration in a class's `config` field: the field itself
-/// for `SelfTuningController`, the closed loop's controller for `ClosedLoop`.
-trait ControllerConfig {
-    fn ctl(&self) -> &SelfTuningConfig;
-}
-
-impl ControllerConfig for SelfTuningConfig {
-    fn ctl(&self) -> &SelfTuningConfig {
-        self
+/// Refuse NaN and infinity in a signal (channels x n_samples, C order): one would poison
+/// every state and weight.
+fn finite(name: &str, x: &[f64], n_samples: usize) -> Result<(), Error> {
+    let n = n_samples.max(1);
+    match x.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(Error::Shape(format!(
+            "{name}[{}, {}] is not finite",
+            i / n,
+            i % n
+        ))),
+        None => Ok(()),
     }
 }
 
-impl ControllerConfig for ClosedLoopConfig {
-    fn ctl(&self) -> &SelfTuningConfig {
-        self.controller()
+/// An optional `(channels, n_samples)` signal, checked for shape (not for finiteness: a
+/// NaN in a measured signal is a fault the guard handles).
+fn optional_signal<'a>(
+    name: &str,
+    x: &'a Option<ArrayLike<'_>>,
+    label: &str,
+    channels: usize,
+    n_samples: usize,
+) -> Result<Option<Cow<'a, [f64]>>, Error> {
+    let Some(x) = x else { return Ok(None) };
+    let want = [Dim::Is(channels), Dim::Is(n_samples)];
+    Ok(Some(view(name, x, &[label, "n_samples"], &want)?))
+}
+
+/// An optional array argument, converted strictly.
+fn opt_array<'py>(name: &str, x: Option<&Bound<'py, PyAny>>) -> PyResult<Option<ArrayLike<'py>>> {
+    match x {
+        Some(x) if !x.is_none() => Ok(Some(float_array(name, x)?)),
+        _ => Ok(None),
     }
 }
 
-/// The self-tuning controller's state in a class's `state` field, as [`ControllerConfig`].
-trait ControllerState {
-    fn ctl(&self) -> &SelfTuningState;
-    fn ctl_mut(&mut self) -> &mut SelfTuningState;
+/// The keyword arguments of a controller as the entries of a controller file, following
+/// the core's table of fields ([`ControllerSpec::fields`]); `w0`, `guard` and `fs` are
+/// taken out. Refuses unknown names and the arguments of an algorithm not chosen.
+fn controller_from_kwargs(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Controller> {
+    let mut f = Writer::new(KIND_CONTROLLER);
+    let (mut w0, mut guard, mut fs, mut given) = (None, None, None, Vec::new());
+    let mut n_act = 0usize;
+    let mut choice = [None::<String>, None::<String>];
+    if let Some(kw) = kwargs {
+        for (k, v) in kw.iter() {
+            let key: String = k.extract()?;
+            match key.as_str() {
+                "w0" => {
+                    if !v.is_none() {
+                        w0 = Some(
+                            float_array("w0", &v)?
+                                .as_array()
+                                .iter()
+                                .copied()
+                                .collect::<Vec<_>>(),
+                        );
+                    }
+                    continue;
+                }
+                "guard" => {
+                    if !v.is_none() {
+                        guard = Some(
+                            v.cast::<PyDict>()
+                                .map_err(|_| {
+                                    Error::Shape("guard must be a dict of guard parameters".into())
+                                })?
+                                .clone(),
+                        );
+                    }
+                    continue;
+                }
+                "fs" => {
+                    if !v.is_none() {
+                        fs = Some(real("fs", &v)?);
+                    }
+                    continue;
+                }
+                _ => {}
+            }
+            let Some(field) = ControllerSpec::fields().find(|f| f.name == key) else {
+                let names: Vec<&str> = ControllerSpec::fields().map(|f| f.name).collect();
+                return Err(Error::Shape(format!(
+                    "unknown argument {key:?}; the controller takes {}, w0, guard, fs",
+                    names.join(", ")
+                ))
+                .into());
+            };
+            if v.is_none() {
+                continue;
+            }
+            given.push(field.name);
+            match field.kind {
+                SpecKind::Count => {
+                    let n = count(field.name, &v)?;
+                    if field.name == "n_act" {
+                        n_act = n as usize;
+                    }
+                    f.i64(field.name, i64::try_from(n).unwrap_or(i64::MAX));
+                }
+                SpecKind::Scalar => {
+                    f.f64(field.name, &[], &[real(field.name, &v)?]);
+                }
+                SpecKind::Array => {
+                    let a = float_array(field.name, &v)?;
+                    write_array(&mut f, field.name, &a);
+                }
+                SpecKind::ArrayList => {
+                    let list = v.cast::<PyList>().map_err(|_| {
+                        Error::Shape(format!(
+                            "{} must be a list of arrays ({})",
+                            field.name, field.shape
+                        ))
+                    })?;
+                    for (i, item) in list.iter().enumerate() {
+                        let name = format!("{}.{i}", field.name);
+                        let a = float_array(&name, &item)?;
+                        write_array(&mut f, &name, &a);
+                    }
+                }
+                SpecKind::Text => {
+                    let t: String = v
+                        .extract()
+                        .map_err(|_| Error::Shape(format!("{} must be a string", field.name)))?;
+                    choice[usize::from(field.name == "update")] = Some(t.clone());
+                    f.text(field.name, &t);
+                }
+            }
+        }
+    }
+    refuse_other_algorithms(&given, &choice)?;
+    let bytes = f.finish();
+    let c = Container::parse_kind(&bytes, KIND_CONTROLLER).map_err(Error::from)?;
+    let spec = ControllerSpec::read(&c).map_err(Error::from)?;
+    let g = guard::from_dict(guard.as_ref(), n_act)?;
+    Ok(Controller::new(spec, g, w0.as_deref(), fs).map_err(Error::from)?)
 }
 
-impl ControllerState for SelfTuningState {
-    fn ctl(&self) -> &SelfTuningState {
-        self
-    }
-
-    fn ctl_mut(&mut self) -> &mut SelfTuningState {
-        self
-    }
+/// An array entry of its own shape (at most 4 axes, as files hold).
+fn write_array(f: &mut Writer, name: &str, a: &ArrayLike<'_>) {
+    let dims: Vec<u64> = a.shape().iter().map(|&d| d as u64).collect();
+    let data: Vec<f64> = a.as_array().iter().copied().collect();
+    f.f64(name, &dims, &data);
 }
 
-impl ControllerState for ClosedLoopState {
-    fn ctl(&self) -> &SelfTuningState {
-        self.controller()
+/// Each given argument must belong to the controller, the chosen basis or the chosen update.
+fn refuse_other_algorithms(given: &[&str], choice: &[Option<String>; 2]) -> Result<(), Error> {
+    let pick = |names: &[&str], chosen: &Option<String>| {
+        let name = chosen.as_deref().unwrap_or(names[0]);
+        names.iter().position(|n| *n == name)
+    };
+    let (Some(b), Some(u)) = (
+        pick(BasisSpec::NAMES, &choice[0]),
+        pick(UpdateSpec::NAMES, &choice[1]),
+    ) else {
+        return Ok(()); // an unknown name: the core's reader says which names exist
+    };
+    for name in given {
+        let own = spec::FIELDS.iter().any(|f| f.name == *name)
+            || BasisSpec::FIELDS[b].iter().any(|f| f.name == *name)
+            || UpdateSpec::FIELDS[u].iter().any(|f| f.name == *name);
+        if !own {
+            return Err(Error::Shape(format!(
+                "{name} is not an argument of basis={:?} with update={:?}",
+                BasisSpec::NAMES[b],
+                UpdateSpec::NAMES[u]
+            )));
+        }
     }
-
-    fn ctl_mut(&mut self) -> &mut SelfTuningState {
-        self.controller_mut()
-    }
+    Ok(())
 }
 
-/// The `#[pymethods]` block of a class with fields `config`, `state` (see
-/// [`ControllerConfig`], [`ControllerState`]) and `w0`: the methods in braces, then those
-/// both classes share, written once here. PyO3 takes a single `#[pymethods]` block per class
-/// (short of its `multiple-pymethods` feature), hence a macro. The call gives the doc
-/// comments that differ between the classes and the label of the weights' length in shape
-/// errors.
+/// The controller's configuration and state in a class's fields, for the shared methods.
+trait Parts {
+    fn config(&self) -> &SelfTuningConfig;
+    fn state(&self) -> &SelfTuningState;
+    fn state_mut(&mut self) -> &mut SelfTuningState;
+    /// Multiply-adds per sample (the controller's, or the closed loop's).
+    fn macs(&self) -> usize;
+}
+
+/// The `#[pymethods]` block of a class implementing [`Parts`]: the methods in braces, then
+/// those both classes share, written once here (PyO3 takes one `#[pymethods]` block per
+/// class short of its `multiple-pymethods` feature, hence a macro).
 macro_rules! controller_pymethods {
-    (
-        $class:ident, weights_len = $n_w:literal;
-        $(#[doc = $weights_doc:tt])* weights;
-        $(#[doc = $freeze_doc:tt])* freeze;
-        $(#[doc = $reset_doc:tt])* reset;
-        $(#[doc = $macs_doc:tt])* macs_per_sample;
-        $(#[doc = $guard_doc:tt])* guard;
-        { $($own:tt)* }
-    ) => {
+    ($class:ident, { $($own:tt)* }) => {
         #[pymethods]
         impl $class {
             $($own)*
 
-            $(#[doc = $weights_doc])*
+            /// The weights w (n_w,), W row by row; setting checks length and finiteness and
+            /// leaves the filter states alone (the new weights become the last good ones).
             #[getter]
             fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-                PyArray1::from_slice(py, self.state.ctl().weights())
+                PyArray1::from_slice(py, self.state().weights())
             }
 
             #[setter]
-            fn set_weights(&mut self, w: ArrayLike<'_>) -> PyResult<()> {
-                let nw = self.config.ctl().n_weights();
-                let w = view("weights", &w, &[$n_w], &[Dim::Is(nw)])?;
-                Ok(self.state.ctl_mut().set_weights(&w).map_err(Error::from)?)
+            fn set_weights(&mut self, w: &Bound<'_, PyAny>) -> PyResult<()> {
+                let nw = self.config().n_weights();
+                let w = float_array("weights", w)?;
+                let w = view("weights", &w, &["n_w"], &[Dim::Is(nw)])?;
+                Ok(self.state_mut().set_weights(&w).map_err(Error::from)?)
             }
 
-            $(#[doc = $freeze_doc])*
+            /// Stop adapting: W stays bit-identical while every filter keeps running.
             fn freeze(&mut self) {
-                self.state.ctl_mut().freeze();
+                self.state_mut().freeze();
             }
 
             /// Adapt again from the current W.
             fn resume(&mut self) {
-                self.state.ctl_mut().resume();
+                self.state_mut().resume();
             }
 
             /// Whether W is being adapted.
             #[getter]
             fn adapting(&self) -> bool {
-                self.state.ctl().is_adapting()
+                self.state().is_adapting()
             }
 
-            $(#[doc = $reset_doc])*
-            fn reset(&mut self) {
-                self.state.reset();
-                self.state
-                    .ctl_mut()
-                    .set_weights(&self.w0)
-                    .expect("w0 was validated when built");
-            }
-
-            $(#[doc = $macs_doc])*
+            /// Multiply-adds per sample of the implemented structure.
             fn macs_per_sample(&self) -> usize {
-                self.config.macs_per_sample()
+                Parts::macs(self)
             }
 
-            $(#[doc = $guard_doc])*
+            /// The guard-rail parameters (dict; u_max per actuator, inf where none).
             #[getter]
             fn guard<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-                let c = self.config.ctl();
+                let c = self.config();
                 guard::to_dict(py, c.guard(), c.u_max())
             }
 
             /// Fault bits of the last sample (see FAULT_FLAGS).
             #[getter]
             fn faults(&self) -> u32 {
-                self.state.ctl().faults()
+                self.state().faults()
             }
 
             /// Fault bits raised since the last clear_faults().
             #[getter]
             fn faults_latched(&self) -> u32 {
-                self.state.ctl().faults_latched()
+                self.state().faults_latched()
             }
 
             /// Clear the latched fault bits.
             fn clear_faults(&mut self) {
-                self.state.ctl_mut().clear_faults();
+                self.state_mut().clear_faults();
             }
 
             /// Samples on which each flag was raised since construction or reset, {name: count}.
             #[getter]
             fn fault_counts<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-                guard::counts_dict(py, self.state.ctl().guard().counts())
+                guard::counts_dict(py, self.state().guard().counts())
             }
 
             /// The weights a rollback would restore (n_w,).
             #[getter]
             fn last_good_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-                PyArray1::from_slice(py, self.state.ctl().guard().last_good_weights())
+                PyArray1::from_slice(py, self.state().guard().last_good_weights())
             }
         }
     };
 }
 
-/// Self-tuning feedforward controller (generalized FIR filter + filtered-error LMS, Sec. 5
-/// of Beijen et al. 2018) with optional skyhook feedback, running in Rust.
-///
-/// All arguments are keyword-only. Second-order sections are scipy's (n_sections, 6) with
-/// a0 = 1. ``deriv_sos`` holds the three cascades psi, s psi, s^2 psi of the error filter;
-/// ``mix_a`` .. ``mix_d`` map their 3 n_sens channels to the n_act filtered errors, with
-/// ``mix_a`` block diagonal in 1x1 and 2x2 blocks. ``fb_sos``/``fb_gain`` give
-/// u_FB = fb_gain @ sosfilt(fb_sos, a1); either may be None (identity gain, resp. no
-/// cascade), both None means no feedback. ``w0`` (n_act * 2 n_ref,) are the initial weights
-/// (zero if omitted), W stored row by row. ``guard`` (dict, optional) sets guard-rail
-/// parameters (docs/guard-rails.md); the rest keep the defaults of ``guard_defaults()``.
-/// Non-finite or out-of-range measurements are handled by the guard, not refused.
+/// Self-tuning feedforward controller, running in Rust: a feedforward basis whose weights an
+/// update algorithm tunes with the normalized step (45), optional skyhook feedback, and the
+/// guard rails. All arguments are keyword-only and are the entries of a controller file
+/// (docs/export-format.md, ``SPEC_FIELDS``), plus ``w0`` (initial weights, zeros if
+/// omitted), ``guard`` (dict of guard parameters, ``GUARD_FIELDS``) and ``fs`` (Hz).
 #[pyclass(module = "hardmount._core")]
 pub struct SelfTuningController {
-    config: SelfTuningConfig,
-    state: SelfTuningState,
-    w0: Vec<f64>,
-    /// CRC-32 of the controller file it was loaded from (0: built from arrays).
-    crc: u32,
-    /// Sample rate recorded in the file, if loaded from one.
-    fs: Option<f64>,
+    ctl: Controller,
+}
+
+impl Parts for SelfTuningController {
+    fn config(&self) -> &SelfTuningConfig {
+        self.ctl.config()
+    }
+    fn state(&self) -> &SelfTuningState {
+        self.ctl.state()
+    }
+    fn state_mut(&mut self) -> &mut SelfTuningState {
+        self.ctl.state_mut()
+    }
+    fn macs(&self) -> usize {
+        self.ctl.config().macs_per_sample()
+    }
 }
 
 impl SelfTuningController {
-    /// From a parsed controller file: its weights become `w0`.
-    pub(crate) fn from_file(f: ControllerFile) -> Self {
-        let state = f.new_state();
-        Self {
-            config: f.config,
-            state,
-            w0: f.weights,
-            crc: f.crc,
-            fs: Some(f.fs),
-        }
+    pub(crate) fn from_core(ctl: Controller) -> Self {
+        Self { ctl }
     }
 }
 
+/// The file-reading limits of the bindings: the core's defaults.
+pub(crate) const LIMITS: Limits = Limits::DEFAULT;
+
 controller_pymethods! {
-    SelfTuningController, weights_len = "n_act * 2 n_ref";
-    /// The weights w (n_act * 2 n_ref,), W row by row; setting checks length and finiteness
-    /// and leaves the filter states alone.
-    weights;
-    /// Stop adapting: W stays bit-identical while every filter keeps running.
-    freeze;
-    /// Zero every filter state and set the weights back to w0; the adapt flag is kept.
-    reset;
-    /// Multiply-adds per controller step of the implemented structure.
-    macs_per_sample;
-    /// The guard-rail parameters (dict; u_max per actuator, inf where none).
-    guard;
-{
+    SelfTuningController, {
     #[new]
-    #[pyo3(signature = (
-        *, n_ref, n_sens, n_act, h_sos, beta, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
-        fb_sos = None, fb_gain = None, mu_bar, eps, w0 = None, guard = None
-    ))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        n_ref: usize,
-        n_sens: usize,
-        n_act: usize,
-        h_sos: ArrayLike<'_>,
-        beta: f64,
-        n_sos: ArrayLike<'_>,
-        deriv_sos: Vec<ArrayLike<'_>>,
-        mix_a: ArrayLike<'_>,
-        mix_b: ArrayLike<'_>,
-        mix_c: ArrayLike<'_>,
-        mix_d: ArrayLike<'_>,
-        fb_sos: Option<ArrayLike<'_>>,
-        fb_gain: Option<ArrayLike<'_>>,
-        mu_bar: f64,
-        eps: f64,
-        w0: Option<ArrayLike<'_>>,
-        guard: Option<Bound<'_, PyDict>>,
-    ) -> PyResult<Self> {
-        use Dim::Is;
-        let h = sos_rows("h_sos", &h_sos)?;
-        let n = sos_rows("n_sos", &n_sos)?;
-        if deriv_sos.len() != 3 {
-            return Err(Error::Shape(format!(
-                "deriv_sos must be a list of 3 sos arrays (psi, s psi, s^2 psi), got {}",
-                deriv_sos.len()
-            ))
-            .into());
-        }
-        let names = ["deriv_sos[0]", "deriv_sos[1]", "deriv_sos[2]"];
-        let d: Vec<Vec<[f64; 6]>> = deriv_sos
-            .iter()
-            .zip(names)
-            .map(|(s, name)| sos_rows(name, s))
-            .collect::<Result<_, _>>()?;
-        let nm = rows(&mix_a);
-        let m_a = view("mix_a", &mix_a, &["n_mix", "n_mix"], &[Is(nm), Is(nm)])?;
-        let m_b = view(
-            "mix_b",
-            &mix_b,
-            &["n_mix", "3 n_sens"],
-            &[Is(nm), Is(3 * n_sens)],
-        )?;
-        let m_c = view("mix_c", &mix_c, &["n_act", "n_mix"], &[Is(n_act), Is(nm)])?;
-        let m_d = view(
-            "mix_d",
-            &mix_d,
-            &["n_act", "3 n_sens"],
-            &[Is(n_act), Is(3 * n_sens)],
-        )?;
-        let fb = fb_sos.as_ref().map(|s| sos_rows("fb_sos", s)).transpose()?;
-        let g = fb_gain
-            .as_ref()
-            .map(|g| view("fb_gain", g, &["n_act", "n_sens"], &[Is(n_act), Is(n_sens)]))
-            .transpose()?;
-        let spec = SelfTuningSpec {
-            n_ref,
-            n_sens,
-            n_act,
-            h_sos: &h,
-            beta,
-            n_sos: &n,
-            deriv_sos: [&d[0], &d[1], &d[2]],
-            mixing: SsMatrices {
-                n_states: nm,
-                a: &m_a,
-                b: &m_b,
-                c: &m_c,
-                d: &m_d,
-            },
-            fb_sos: fb.as_deref(),
-            fb_gain: g.as_deref(),
-            mu_bar,
-            eps,
-        };
-        let g = guard::from_dict(guard.as_ref(), n_act)?;
-        let config = SelfTuningConfig::new(&spec)
-            .and_then(|c| c.with_guard(g))
-            .map_err(Error::from)?;
-        let mut state = config.new_state();
-        let nw = config.n_weights();
-        let w0 = match &w0 {
-            Some(w) => view("w0", w, &["n_act * 2 n_ref"], &[Is(nw)])?.into_owned(),
-            None => vec![0.0; nw],
-        };
-        state.set_weights(&w0).map_err(|e| {
-            Error::from(match e {
-                hardmount_core::ConfigError::NonFinite { index, .. } => {
-                    hardmount_core::ConfigError::NonFinite { what: "w0", index }
-                }
-                e => e,
-            })
-        })?;
+    #[pyo3(signature = (**kwargs))]
+    fn new(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         Ok(Self {
-            config,
-            state,
-            w0,
-            crc: 0,
-            fs: None,
+            ctl: controller_from_kwargs(kwargs)?,
         })
     }
 
-    /// One sample: a0 (n_ref,), a1 (n_sens,) measured; returns (u (n_act,), J = e^T e).
-    /// W is updated after u_FF is formed (eqs. 27, 34); a frozen controller keeps W. A
-    /// non-finite or out-of-range sample is a fault: u follows the guard's bad-data policy.
+    /// One sample: a0 (n_ref,), a1 (n_sens,) measured; returns (u (n_act,), J). u is always
+    /// finite: a non-finite or out-of-range sample is a fault, and u follows the guard's
+    /// bad-data policy.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        a0: ArrayLike<'py>,
-        a1: ArrayLike<'py>,
+        a0: &Bound<'py, PyAny>,
+        a1: &Bound<'py, PyAny>,
     ) -> PyResult<(Bound<'py, PyArray1<f64>>, f64)> {
-        let c = &self.config;
+        let c = self.ctl.config();
+        let (a0, a1) = (float_array("a0", a0)?, float_array("a1", a1)?);
         let a0 = view("a0", &a0, &["n_ref"], &[Dim::Is(c.n_ref())])?;
         let a1 = view("a1", &a1, &["n_sens"], &[Dim::Is(c.n_sens())])?;
         let mut u = vec![0.0; c.n_act()];
-        let j = c.step(&mut self.state, &a0, &a1, &mut u);
+        let j = self.ctl.step(&a0, &a1, &mut u);
         Ok((PyArray1::from_vec(py, u), j))
     }
 
@@ -438,27 +397,17 @@ controller_pymethods! {
     fn run<'py>(
         &mut self,
         py: Python<'py>,
-        a0: ArrayLike<'py>,
-        a1: ArrayLike<'py>,
+        a0: &Bound<'py, PyAny>,
+        a1: &Bound<'py, PyAny>,
         decimate: usize,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let c = &self.config;
-        let a0_ = view(
-            "a0",
-            &a0,
-            &["n_ref", "n_samples"],
-            &[Dim::Is(c.n_ref()), Dim::Any],
-        )?;
+        let (a0, a1) = (float_array("a0", a0)?, float_array("a1", a1)?);
+        let (c, state) = self.ctl.parts_mut();
+        let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &[Dim::Is(c.n_ref()), Dim::Any])?;
         let n = a0.shape()[1];
-        let a1_ = view(
-            "a1",
-            &a1,
-            &["n_sens", "n_samples"],
-            &[Dim::Is(c.n_sens()), Dim::Is(n)],
-        )?;
+        let a1_ = view("a1", &a1, &["n_sens", "n_samples"], &[Dim::Is(c.n_sens()), Dim::Is(n)])?;
         let (nw, na) = (c.n_weights(), c.n_act());
         let snaps = n_snapshots(n, decimate);
-        let state = &mut self.state;
         let (u, j, w) = py
             .detach(|| {
                 let (mut u, mut j, mut w) =
@@ -474,103 +423,223 @@ controller_pymethods! {
         Ok(out)
     }
 
-    /// Number of floor sensors.
-    #[getter]
-    fn n_ref(&self) -> usize {
-        self.config.n_ref()
+    /// Back to how it was built (or loaded): every filter state and the guard zeroed, the
+    /// weights back to the initial weights w0; the adapt flag is kept.
+    fn reset(&mut self) {
+        self.ctl.reset();
     }
 
-    /// Number of platform sensors.
+    /// The controller file of this controller (its initial weights, or ``weights`` (n_w,)
+    /// instead), with ``meta`` entries {name: str | int | float | array} written as
+    /// ``meta.<name>``.
+    #[pyo3(signature = (*, weights = None, meta = None))]
+    fn to_bytes<'py>(
+        &self,
+        py: Python<'py>,
+        weights: Option<&Bound<'py, PyAny>>,
+        meta: Option<&Bound<'py, PyDict>>,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let nw = self.ctl.config().n_weights();
+        let w = match opt_array("weights", weights)? {
+            Some(w) => view("weights", &w, &["n_w"], &[Dim::Is(nw)])?.into_owned(),
+            None => self.ctl.initial_weights().to_vec(),
+        };
+        if let Some(i) = w.iter().position(|v| !v.is_finite()) {
+            return Err(Error::Shape(format!("weights[{i}] is not finite")).into());
+        }
+        let mut entries = Vec::new();
+        if let Some(m) = meta {
+            for (k, v) in m.iter() {
+                let key: String = k.extract()?;
+                if key.is_empty() || !key.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_') {
+                    return Err(Error::Shape(format!(
+                        "meta key {key:?} must be letters, digits and '_'"
+                    ))
+                    .into());
+                }
+                entries.push((format!("meta.{key}"), crate::MetaValue::from_py(&key, &v)?));
+            }
+        }
+        let bytes = self.ctl.file_bytes(&w, |f| {
+            for (name, v) in &entries {
+                v.write(f, name);
+            }
+        });
+        Ok(PyBytes::new(py, &bytes))
+    }
+
+    /// Write the controller file (as ``to_bytes()``) to ``path`` atomically: a crash leaves
+    /// the old file or the new one; a path that is not a regular file is refused.
+    fn save(&self, path: PathBuf) -> PyResult<()> {
+        let bytes = self.ctl.to_bytes();
+        Ok(fsio::write_atomic(&path, &bytes).map_err(Error::io(&path))?)
+    }
+
+    /// A checkpoint of the current weights (bytes), tied to this controller's identity.
+    fn checkpoint<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        PyBytes::new(py, &self.ctl.checkpoint())
+    }
+
+    /// Load the weights of a checkpoint (bytes): refused when it is corrupt, of other sizes
+    /// or of another controller; nothing changes then.
+    fn restore(&mut self, data: &[u8]) -> PyResult<()> {
+        Ok(self.ctl.restore(data).map_err(Error::from)?)
+    }
+
+    /// Save a checkpoint of the current weights to ``path`` atomically.
+    fn save_checkpoint(&self, path: PathBuf) -> PyResult<()> {
+        let bytes = self.ctl.checkpoint();
+        Ok(fsio::write_atomic(&path, &bytes).map_err(Error::io(&path))?)
+    }
+
+    /// Load the weights of the checkpoint file at ``path`` (see ``restore``).
+    fn load_checkpoint(&mut self, path: PathBuf) -> PyResult<()> {
+        let data = fsio::read_bounded(&path, LIMITS.max_file_bytes).map_err(Error::io(&path))?;
+        self.ctl
+            .restore(&data)
+            .map_err(|e| Error::Shape(format!("{}: {e}", path.display())).into())
+    }
+
+    fn __repr__(&self) -> String {
+        let c = self.ctl.config();
+        format!(
+            "SelfTuningController(n_ref={}, n_sens={}, n_act={}, basis={:?}, update={:?}, \
+             n_weights={}, fs={}, adapting={}, samples={}, faults_latched={:#x}, identity={:#010x})",
+            c.n_ref(),
+            c.n_sens(),
+            c.n_act(),
+            c.basis().name(),
+            c.update().name(),
+            c.n_weights(),
+            self.ctl.fs().map_or("None".to_string(), |f| format!("{f}")),
+            self.ctl.state().is_adapting(),
+            self.ctl.state().guard().samples(),
+            self.ctl.state().faults_latched(),
+            self.ctl.identity(),
+        )
+    }
+
+    /// Number of reference sensors a0.
+    #[getter]
+    fn n_ref(&self) -> usize {
+        self.ctl.config().n_ref()
+    }
+
+    /// Number of error sensors a1.
     #[getter]
     fn n_sens(&self) -> usize {
-        self.config.n_sens()
+        self.ctl.config().n_sens()
     }
 
     /// Number of actuators.
     #[getter]
     fn n_act(&self) -> usize {
-        self.config.n_act()
+        self.ctl.config().n_act()
     }
 
-    /// Number of weights, n_act * 2 n_ref.
+    /// Length of the regressor psi.
+    #[getter]
+    fn n_regressor(&self) -> usize {
+        self.ctl.config().n_regressor()
+    }
+
+    /// Number of weights, n_act * n_regressor.
     #[getter]
     fn n_weights(&self) -> usize {
-        self.config.n_weights()
+        self.ctl.config().n_weights()
+    }
+
+    /// The feedforward basis's name.
+    #[getter]
+    fn basis(&self) -> &'static str {
+        self.ctl.config().basis().name()
+    }
+
+    /// The update algorithm's name.
+    #[getter]
+    fn update(&self) -> &'static str {
+        self.ctl.config().update().name()
+    }
+
+    /// The initial weights (n_w,): what reset() returns to.
+    #[getter]
+    fn initial_weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.ctl.initial_weights())
     }
 
     /// Samples stepped since construction or reset.
     #[getter]
     fn samples(&self) -> u64 {
-        self.state.guard().samples()
+        self.ctl.state().guard().samples()
     }
 
-    /// CRC-32 of the controller file this was loaded from (0 when built from arrays).
+    /// The controller's identity: the CRC-32 of the controller file it was loaded from, or
+    /// of its own file (to_bytes()) when built from arrays. Checkpoints carry it.
     #[getter]
     fn file_crc(&self) -> u32 {
-        self.crc
+        self.ctl.identity()
     }
 
-    /// Sample rate recorded in the controller file, None when built from arrays.
+    /// Sample rate the filters were designed for, Hz (None when not given).
     #[getter]
     fn fs(&self) -> Option<f64> {
-        self.fs
+        self.ctl.fs()
     }
 }
 }
 
 /// Closed-loop simulation of a controller with a plant [a0 (n_floor); u (n_act)] -> a1
 /// (n_sens), A block diagonal in 1x1 and 2x2 blocks. Copies the controller's configuration,
-/// current weights and adapt flag; the filter states start at zero. n_floor must equal the
-/// controller's n_ref.
+/// current weights (its initial weights here) and adapt flag; the filter states start at
+/// zero. n_floor must equal the controller's n_ref.
 #[pyclass(module = "hardmount._core")]
 pub struct ClosedLoop {
     config: ClosedLoopConfig,
     state: ClosedLoopState,
-    w0: Vec<f64>,
+}
+
+impl Parts for ClosedLoop {
+    fn config(&self) -> &SelfTuningConfig {
+        self.config.controller()
+    }
+    fn state(&self) -> &SelfTuningState {
+        self.state.controller()
+    }
+    fn state_mut(&mut self) -> &mut SelfTuningState {
+        self.state.controller_mut()
+    }
+    fn macs(&self) -> usize {
+        self.config.macs_per_sample()
+    }
 }
 
 controller_pymethods! {
-    ClosedLoop, weights_len = "n_w";
-    /// The controller's weights w (n_w,); setting checks length and finiteness.
-    weights;
-    /// Stop adapting (W kept bit-identical; plant and filters keep running).
-    freeze;
-    /// Zero the plant and all filter states and set the weights back to those copied from
-    /// the controller at construction; the adapt flag is kept.
-    reset;
-    /// Multiply-adds per closed-loop sample (controller, plant and loop solve).
-    macs_per_sample;
-    /// The guard-rail parameters of the controller (dict).
-    guard;
-{
+    ClosedLoop, {
     #[new]
     #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d, n_floor))]
     fn new(
         controller: PyRef<'_, SelfTuningController>,
-        plant_a: ArrayLike<'_>,
-        plant_b: ArrayLike<'_>,
-        plant_c: ArrayLike<'_>,
-        plant_d: ArrayLike<'_>,
+        plant_a: &Bound<'_, PyAny>,
+        plant_b: &Bound<'_, PyAny>,
+        plant_c: &Bound<'_, PyAny>,
+        plant_d: &Bound<'_, PyAny>,
         n_floor: usize,
     ) -> PyResult<Self> {
-        let c = &controller.config;
-        let plant = Plant::new(
-            [&plant_a, &plant_b, &plant_c, &plant_d],
-            rows(&plant_a),
-            n_floor + c.n_act(),
-            c.n_sens(),
-        )?;
+        let c = controller.ctl.config();
+        let m = [
+            float_array("plant_a", plant_a)?,
+            float_array("plant_b", plant_b)?,
+            float_array("plant_c", plant_c)?,
+            float_array("plant_d", plant_d)?,
+        ];
+        let rows = m[0].shape().first().copied().unwrap_or(0);
+        let plant = Plant::new([&m[0], &m[1], &m[2], &m[3]], rows, n_floor + c.n_act(), c.n_sens())?;
         let config =
             ClosedLoopConfig::new(c.clone(), n_floor, plant.matrices()).map_err(Error::from)?;
-        let mut state = config.new_state();
-        let w0 = controller.state.weights().to_vec();
-        let ctrl = state.controller_mut();
-        ctrl.set_weights(&w0)
-            .expect("the controller's weights are valid");
-        if !controller.state.is_adapting() {
-            ctrl.freeze();
-        }
-        Ok(Self { config, state, w0 })
+        let state = config
+            .state_from(controller.ctl.state())
+            .map_err(Error::from)?;
+        Ok(Self { config, state })
     }
 
     /// Simulate a0 (n_floor, N) with optional sensor noises n0 (n_ref, N) on the measured
@@ -584,31 +653,34 @@ controller_pymethods! {
     /// Returns dict(J=(N,), w_hist=(N // decimate, n_w), w_final=(n_w,),
     /// u_max_abs=(n_act,), nonfinite_u=int, fault_counts={flag: samples in this call},
     /// faults=int, faults_latched=int), plus u=(n_act, N), a1m=(n_sens, N) and
-    /// fault_mask=(N,) uint32 when record=True. w_hist row s is w after the update of sample
-    /// k = (s + 1) * decimate - 1 of this call (none when decimate = 0). Chunked calls
-    /// continue from the state.
+    /// fault_mask=(N,) uint32 when record=True. Chunked calls continue from the state.
     #[pyo3(signature = (a0, *, n0 = None, n1 = None, a0_override = None, a1_override = None,
                         decimate = 64, record = false))]
     #[allow(clippy::too_many_arguments)]
     fn run<'py>(
         &mut self,
         py: Python<'py>,
-        a0: ArrayLike<'py>,
-        n0: Option<ArrayLike<'py>>,
-        n1: Option<ArrayLike<'py>>,
-        a0_override: Option<ArrayLike<'py>>,
-        a1_override: Option<ArrayLike<'py>>,
+        a0: &Bound<'py, PyAny>,
+        n0: Option<&Bound<'py, PyAny>>,
+        n1: Option<&Bound<'py, PyAny>>,
+        a0_override: Option<&Bound<'py, PyAny>>,
+        a1_override: Option<&Bound<'py, PyAny>>,
         decimate: usize,
         record: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let c = &self.config;
         let ctrl = c.controller();
-        let (a0_, n) = floor_motion(c, &a0)?;
+        let a0 = float_array("a0", a0)?;
+        let (n0, n1) = (opt_array("n0", n0)?, opt_array("n1", n1)?);
+        let (o0, o1) = (opt_array("a0_override", a0_override)?, opt_array("a1_override", a1_override)?);
+        let a0_ = view("a0", &a0, &["n_floor", "n_samples"], &[Dim::Is(c.n_floor()), Dim::Any])?;
+        let n = a0.shape()[1];
+        finite("a0", &a0_, n)?;
         let (nr, ns, na) = (ctrl.n_ref(), ctrl.n_sens(), ctrl.n_act());
         let n0_ = optional_signal("n0", &n0, "n_ref", nr, n)?;
         let n1_ = optional_signal("n1", &n1, "n_sens", ns, n)?;
-        let o0_ = optional_signal("a0_override", &a0_override, "n_ref", nr, n)?;
-        let o1_ = optional_signal("a1_override", &a1_override, "n_sens", ns, n)?;
+        let o0_ = optional_signal("a0_override", &o0, "n_ref", nr, n)?;
+        let o1_ = optional_signal("a1_override", &o1, "n_sens", ns, n)?;
         let nw = ctrl.n_weights();
         let snaps = n_snapshots(n, decimate);
         let counts_before = *self.state.controller().guard().counts();
@@ -664,26 +736,52 @@ controller_pymethods! {
         Ok(out)
     }
 
+    /// Back to how it was built: plant and every filter state zeroed, the weights back to
+    /// those copied from the controller; the adapt flag is kept.
+    fn reset(&mut self) {
+        self.state.reset();
+    }
+
     /// Swap the plant for another with as many states (a step change of the plant's
     /// parameters); the controller, its guard and every state carry on (the plant state is
     /// read in the new plant's coordinates). Shapes as in the constructor.
     #[pyo3(signature = (*, plant_a, plant_b, plant_c, plant_d))]
     fn set_plant(
         &mut self,
-        plant_a: ArrayLike<'_>,
-        plant_b: ArrayLike<'_>,
-        plant_c: ArrayLike<'_>,
-        plant_d: ArrayLike<'_>,
+        plant_a: &Bound<'_, PyAny>,
+        plant_b: &Bound<'_, PyAny>,
+        plant_c: &Bound<'_, PyAny>,
+        plant_d: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
         let c = self.config.controller();
+        let m = [
+            float_array("plant_a", plant_a)?,
+            float_array("plant_b", plant_b)?,
+            float_array("plant_c", plant_c)?,
+            float_array("plant_d", plant_d)?,
+        ];
         let plant = Plant::new(
-            [&plant_a, &plant_b, &plant_c, &plant_d],
+            [&m[0], &m[1], &m[2], &m[3]],
             self.config.plant().n_states(),
             self.config.n_floor() + c.n_act(),
             c.n_sens(),
         )?;
         self.config = self.config.with_plant(plant.matrices()).map_err(Error::from)?;
         Ok(())
+    }
+
+    fn __repr__(&self) -> String {
+        let c = self.config.controller();
+        format!(
+            "ClosedLoop(n_floor={}, n_sens={}, n_act={}, plant_states={}, update={:?}, adapting={}, samples={})",
+            self.config.n_floor(),
+            c.n_sens(),
+            c.n_act(),
+            self.config.plant().n_states(),
+            c.update().name(),
+            self.state.controller().is_adapting(),
+            self.state.controller().guard().samples(),
+        )
     }
 }
 }
@@ -718,8 +816,8 @@ fn bench_controller_step<'py>(
     n_samples: usize,
     seed: u64,
 ) -> Bound<'py, PyArray1<f64>> {
-    let c = &controller.config;
-    let mut state = controller.state.clone();
+    let c = controller.ctl.config();
+    let mut state = controller.ctl.state().clone();
     let (nr, ns) = (c.n_ref(), c.n_sens());
     let times = py.detach(|| {
         let inputs = noise(seed, (nr + ns) * n_samples);
@@ -754,11 +852,19 @@ fn bench_controller_step<'py>(
 fn bench_closed_loop(
     py: Python<'_>,
     closed_loop: PyRef<'_, ClosedLoop>,
-    a0: ArrayLike<'_>,
+    a0: &Bound<'_, PyAny>,
     repeats: usize,
 ) -> PyResult<f64> {
     let c = &closed_loop.config;
-    let (a0_, n) = floor_motion(c, &a0)?;
+    let a0 = float_array("a0", a0)?;
+    let a0_ = view(
+        "a0",
+        &a0,
+        &["n_floor", "n_samples"],
+        &[Dim::Is(c.n_floor()), Dim::Any],
+    )?;
+    let n = a0.shape()[1];
+    finite("a0", &a0_, n)?;
     let decimate = 64;
     let nw = c.controller().n_weights();
     let base = &closed_loop.state;

@@ -7,7 +7,13 @@ use proptest::prelude::*;
 
 use super::*;
 use crate::selftuning::file::{self, Checkpoint};
-use crate::{test_noise, GuardConfig, SelfTuningConfig, SelfTuningSpec, SsMatrices};
+use crate::selftuning::{
+    basis::BasisSpec, felms::FeLmsSpec, generalized_fir::GeneralizedFirSpec, update::UpdateSpec,
+};
+use crate::{
+    test_noise, Controller, ControllerSpec, Dims, FeedbackSpec, GuardConfig, Matrices,
+    SelfTuningConfig,
+};
 
 #[test]
 fn crc32_is_zlibs() {
@@ -243,38 +249,53 @@ fn spec_bytes() -> Vec<u8> {
     let (b, c, dd) = (test_noise(1, 18), test_noise(2, 6), test_noise(3, 12));
     let gain = [1.0, 0.0, 0.0, 1.0];
     let fb = [[0.1, 0.1, 0.0, 1.0, -0.9, 0.0]];
-    let spec = SelfTuningSpec {
-        n_ref: 2,
-        n_sens: 2,
-        n_act: 2,
-        h_sos: &h,
-        beta: 0.5,
-        n_sos: &n,
-        deriv_sos: [&d, &d, &d],
-        mixing: SsMatrices {
-            n_states: 3,
-            a: &a,
-            b: &b,
-            c: &c,
-            d: &dd,
+    let spec = ControllerSpec {
+        dims: Dims {
+            n_ref: 2,
+            n_sens: 2,
+            n_act: 2,
         },
-        fb_sos: Some(&fb),
-        fb_gain: Some(&gain),
+        basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
+            h_sos: h,
+            beta: 0.5,
+        }),
+        update: UpdateSpec::FeLms(FeLmsSpec {
+            n_sos: n,
+            deriv_sos: vec![d.clone(), d.clone(), d],
+            mixing: Matrices {
+                n_states: 3,
+                a,
+                b,
+                c,
+                d: dd,
+            },
+        }),
+        feedback: Some(FeedbackSpec {
+            fb_sos: fb.to_vec(),
+            fb_gain: Some(gain.to_vec()),
+        }),
         mu_bar: 0.01,
         eps: 1e-3,
     };
     let w = test_noise(4, 8);
-    let bytes = file::controller_bytes(&spec, &GuardConfig::default(), 6400.0, &w);
-    let f = file::load_controller(&bytes).unwrap();
+    let built =
+        Controller::new(spec.clone(), GuardConfig::default(), Some(&w), Some(6400.0)).unwrap();
+    let bytes = built.to_bytes();
+    let mut f = Controller::from_bytes(&bytes).unwrap();
+    assert_eq!(
+        f, built,
+        "a controller file reads back as the controller that wrote it"
+    );
+    assert_eq!(f.identity(), crc32(&bytes[..bytes.len() - 4]));
     let direct = SelfTuningConfig::new(&spec).unwrap();
-    assert_eq!(f.weights, w);
-    assert_eq!(f.fs, 6400.0);
-    let (mut s1, mut s2) = (f.new_state(), direct.new_state());
+    assert_eq!(f.initial_weights(), &w[..]);
+    assert_eq!(f.fs(), Some(6400.0));
+    let mut s2 = direct.new_state();
     s2.set_weights(&w).unwrap();
     let (mut u1, mut u2) = ([0.0; 2], [0.0; 2]);
     for k in 0..200 {
         let x = [(k as f64 * 0.3).sin(), (k as f64 * 0.2).cos()];
-        f.config.step(&mut s1, &x, &[x[1], -x[0]], &mut u1);
+        f.step(&x, &[x[1], -x[0]], &mut u1);
         direct.step(&mut s2, &x, &[x[1], -x[0]], &mut u2);
         assert_eq!(u1, u2);
     }
@@ -301,11 +322,17 @@ fn controller_file_round_trip_and_missing_entries() {
                 Dtype::Text => w.text(e.name(), e.text().unwrap()),
             };
         }
-        let r = file::load_controller(&w.finish());
+        let r = Controller::from_bytes(&w.finish());
         match name {
             // Optional: a pure-gain or a pure-cascade feedback; the ramp length is only
             // read for the ramp policy (the default).
-            "fb_sos" | "fb_gain" => assert!(r.is_ok(), "{name}"),
+            "fb_sos" | "fb_gain" | "fs" | "guard.resume_samples" => assert!(r.is_ok(), "{name}"),
+            // Without its last bank the error filter has two: the mixing system's inputs
+            // no longer fit, and that is what the error names.
+            "deriv_sos.2" => {
+                let err = r.unwrap_err().to_string();
+                assert!(err.contains("mix_b"), "{name}: {err}");
+            }
             _ => {
                 let err = r.unwrap_err();
                 assert!(err.to_string().contains(name), "{name}: {err}");
@@ -318,7 +345,7 @@ fn controller_file_round_trip_and_missing_entries() {
 fn checkpoint_round_trip() {
     let cp = Checkpoint {
         weights: test_noise(5, 12),
-        n_ref: 3,
+        n_regressor: 6,
         n_act: 2,
         samples: 1234,
         faults_latched: 5,
@@ -327,7 +354,7 @@ fn checkpoint_round_trip() {
     let b = file::checkpoint_bytes(&cp);
     assert_eq!(file::load_checkpoint(&b).unwrap(), cp);
     assert!(matches!(
-        file::load_controller(&b),
+        Controller::from_bytes(&b),
         Err(FormatError::WrongKind {
             expected: 1,
             got: 2
@@ -344,7 +371,7 @@ proptest! {
     #[test]
     fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
         prop_assert!(Container::parse(&bytes).is_err());
-        prop_assert!(file::load_controller(&bytes).is_err());
+        prop_assert!(Controller::from_bytes(&bytes).is_err());
         prop_assert!(file::load_checkpoint(&bytes).is_err());
     }
 
@@ -358,7 +385,7 @@ proptest! {
                 let _ = (e.f64_values(), e.i64_values(), e.text());
             }
         }
-        let _ = file::load_controller(&f);
+        let _ = Controller::from_bytes(&f);
         let _ = file::load_checkpoint(&f);
     }
 
@@ -366,11 +393,11 @@ proptest! {
     #[test]
     fn damaged_controller_files_are_refused(cut in 0usize..100_000, bit in 0usize..1_000_000) {
         let good = spec_bytes();
-        prop_assert!(file::load_controller(&good[..cut % good.len()]).is_err());
+        prop_assert!(Controller::from_bytes(&good[..cut % good.len()]).is_err());
         let mut flipped = good.clone();
         let i = bit % (8 * good.len());
         flipped[i / 8] ^= 1 << (i % 8);
-        prop_assert!(file::load_controller(&flipped).is_err());
+        prop_assert!(Controller::from_bytes(&flipped).is_err());
     }
 
     /// Valid files with their body mutated and re-sealed (so only the entry checks stand
@@ -385,6 +412,6 @@ proptest! {
             let i = HEADER_LEN + at % (body.len() - HEADER_LEN);
             body[i] = v;
         }
-        let _ = file::load_controller(&seal(body));
+        let _ = Controller::from_bytes(&seal(body));
     }
 }

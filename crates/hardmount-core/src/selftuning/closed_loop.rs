@@ -58,6 +58,8 @@ pub struct RunStats {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClosedLoopState {
     controller: SelfTuningState,
+    /// The weights it started from: [`ClosedLoopState::reset`] returns to them.
+    w0: Vec<f64>,
     plant: StateSpaceState,
     s: Scratch,
 }
@@ -131,9 +133,12 @@ impl ClosedLoopState {
         &self.s.plant_in[nf..]
     }
 
-    /// Zero the plant and every controller filter state; weights and adapt flag are kept.
+    /// Back to how it started: the plant and every controller filter state zeroed, the
+    /// weights back to the initial ones; the adapt flag is kept.
     pub fn reset(&mut self) {
         self.controller.reset();
+        // Length and finiteness were checked when the state was made.
+        let _ = self.controller.set_weights(&self.w0);
         self.plant.reset();
         self.plant.scratch.fill(0.0);
         let s = &mut self.s;
@@ -158,40 +163,13 @@ impl ClosedLoopState {
         s.o1.fill(f64::INFINITY);
         s.fixed.fill(false);
     }
+}
 
-    #[cfg(test)]
-    pub(crate) fn buffers(&self) -> Vec<(usize, usize)> {
-        let s = &self.s;
-        let mut b = self.controller.buffers();
-        b.extend(
-            [
-                &s.a0,
-                &s.n0,
-                &s.n1,
-                &s.a0m,
-                &s.o0,
-                &s.o1,
-                &s.y0,
-                &s.y,
-                &s.f0,
-                &s.t,
-                &s.a1,
-                &s.a1m,
-                &s.plant_in,
-                &s.uc,
-                &s.mat,
-                &self.plant.x,
-                &self.plant.scratch,
-            ]
-            .into_iter()
-            .map(|v| (v.as_ptr() as usize, v.capacity()))
-            .chain(core::iter::once((
-                s.fixed.as_ptr() as usize,
-                s.fixed.capacity(),
-            ))),
-        );
-        b.sort_unstable();
-        b
+/// The measured signal: the override where it is finite, else the true value plus noise.
+#[inline(always)]
+fn measured(m: &mut [f64], over: &[f64], truth: &[f64], noise: &[f64]) {
+    for (((m, o), a), n) in m.iter_mut().zip(over).zip(truth).zip(noise) {
+        *m = if o.is_finite() { *o } else { a + n };
     }
 }
 
@@ -204,14 +182,14 @@ impl ClosedLoopConfig {
         n_floor: usize,
         plant: SsMatrices<'_>,
     ) -> Result<Self, ConfigError> {
-        if n_floor != controller.n_ref {
+        if n_floor != controller.dims.n_ref {
             return Err(ConfigError::Size {
                 what: "n_floor",
-                expected: controller.n_ref,
+                expected: controller.dims.n_ref,
                 got: n_floor,
             });
         }
-        let (ns, na) = (controller.n_sens, controller.n_act);
+        let (ns, na) = (controller.dims.n_sens, controller.dims.n_act);
         let p = plant;
         let plant = BlockDiagonal::new(p.n_states, n_floor + na, ns, p.a, p.b, p.c, p.d).map_err(
             ConfigError::matrices(["plant_a", "plant_b", "plant_c", "plant_d"]),
@@ -282,17 +260,18 @@ impl ClosedLoopConfig {
     /// Zero states, `w = 0`, adapting.
     pub fn new_state(&self) -> ClosedLoopState {
         let c = &self.controller;
-        let (nf, ns, na) = (self.n_floor, c.n_sens, c.n_act);
+        let (nf, ns, na) = (self.n_floor, c.dims.n_sens, c.dims.n_act);
         ClosedLoopState {
             controller: c.new_state(),
+            w0: vec![0.0; c.n_weights()],
             plant: self.plant.new_state(),
             s: Scratch {
                 a0: vec![0.0; nf],
-                n0: vec![0.0; c.n_ref],
+                n0: vec![0.0; c.dims.n_ref],
                 n1: vec![0.0; ns],
-                o0: vec![f64::INFINITY; c.n_ref],
+                o0: vec![f64::INFINITY; c.dims.n_ref],
                 o1: vec![f64::INFINITY; ns],
-                a0m: vec![0.0; c.n_ref],
+                a0m: vec![0.0; c.dims.n_ref],
                 y0: vec![0.0; ns],
                 y: vec![0.0; ns],
                 f0: vec![0.0; ns],
@@ -305,6 +284,18 @@ impl ClosedLoopConfig {
                 mat: vec![0.0; ns * ns],
             },
         }
+    }
+
+    /// Zero states starting from a controller's weights and adapt flag (`controller` must
+    /// be a state of this loop's controller configuration); they are the initial weights.
+    pub fn state_from(&self, controller: &SelfTuningState) -> Result<ClosedLoopState, ConfigError> {
+        let mut st = self.new_state();
+        st.controller.set_weights(controller.weights())?;
+        st.w0.copy_from_slice(controller.weights());
+        if !controller.is_adapting() {
+            st.controller.freeze();
+        }
+        Ok(st)
     }
 
     /// One closed-loop sample from the true floor motion `a0(k)` and optional sensor noises
@@ -334,49 +325,38 @@ impl ClosedLoopConfig {
 
     /// The sample order of docs/kernel.md, guarded (docs/guard-rails.md), from the frames in
     /// `state.s`:
-    /// 1. `a0m` (override or `a0 + n0`) checked; controller steps 1-2 give `u_FF`;
+    /// 1. `a0m` (override or `a0 + n0`) checked; the controller's feedforward gives `u_FF`;
     /// 2. plant free output `y0 = C x + D_a0 a0`, feedback bank free output `f0`;
     /// 3. the loop solved for `a1`, `a1m` (override or `a1 + n1`) and `u`; `a1m` checked;
     ///    `u` clamped, the loop solved again with the clamped channels fixed;
-    /// 4. controller steps 3-6 with `a1m`, and the feedback bank advanced with `a1m`;
+    /// 4. the controller's update with `a1m`, and the feedback bank advanced with `a1m`;
     /// 5. plant update with `[a0; u]`.
     ///
     /// A bad `a0m` or `a1m` makes `u` the bad-data policy's output and `a1 = y0 + D_u u`.
     #[inline]
     fn sample(&self, state: &mut ClosedLoopState) -> f64 {
         let c = &self.controller;
-        let g = &c.guard;
         let ClosedLoopState {
             controller: cs,
             plant: ps,
             s,
+            ..
         } = state;
-        for (((m, a), n), o) in s.a0m.iter_mut().zip(&s.a0).zip(&s.n0).zip(&s.o0) {
-            *m = if o.is_finite() { *o } else { a + n };
-        }
+        measured(&mut s.a0m, &s.o0, &s.a0, &s.n0);
         self.plant.free_output(ps, &s.a0, &mut s.y0);
-        let bad = g.check_input(&mut cs.guard, &s.a0m, 0);
+        let mut bad = c.feedforward(cs, &s.a0m);
+        if bad == 0 {
+            s.fixed.fill(false);
+            let scale = c.guard.resume_scale(&cs.guard);
+            self.solve(cs, s, scale);
+            bad = c.check_measurement(cs, &s.a1m);
+        }
         let j = if bad != 0 {
-            let j = g.hold(&mut cs.guard, bad, &mut s.plant_in[self.n_floor..]);
+            let j = c.hold(cs, bad, &mut s.plant_in[self.n_floor..]);
             self.open_response(s);
             j
         } else {
-            c.feedforward(cs, &s.a0m);
-            let overridden = s.o1.iter().any(|o| o.is_finite());
-            s.fixed.fill(false);
-            if overridden {
-                self.solve_general(cs, s);
-            } else {
-                self.solve(cs, s);
-            }
-            let bad = g.check_input(&mut cs.guard, &s.a1m, 1);
-            if bad != 0 {
-                let j = g.hold(&mut cs.guard, bad, &mut s.plant_in[self.n_floor..]);
-                self.open_response(s);
-                j
-            } else {
-                self.good_sample(cs, s)
-            }
+            self.good_sample(cs, s)
         };
         s.plant_in[..self.n_floor].copy_from_slice(&s.a0);
         self.plant.update(ps, &s.plant_in);
@@ -389,21 +369,24 @@ impl ClosedLoopConfig {
         let c = &self.controller;
         let g = &c.guard;
         let nf = self.n_floor;
-        // Clamp: fix the channels whose control law exceeds its limit at the limit, solve
-        // the loop again, and repeat until the set of fixed channels and their values
-        // settle (the law `s.t` is then within limits on every free channel). Bounded, as
-        // a pathological loop could cycle; the last solve stands.
+        let scale = g.resume_scale(&cs.guard);
+        // Clamp: fix the channels whose output exceeds its limit at the limit, solve the
+        // loop again, and repeat until the set of fixed channels and their values settle
+        // (the output `s.t` is then within limits on every free channel). Bounded, as a
+        // pathological loop could cycle; the last solve stands.
         let mut saturated = false;
-        let mut law_in_u = true;
-        let passes = if g.has_limits() { 2 * c.n_act + 2 } else { 0 };
+        let passes = if g.has_limits() {
+            2 * c.dims.n_act + 2
+        } else {
+            0
+        };
         for _ in 0..passes {
-            let law: &[f64] = if law_in_u { &s.plant_in[nf..] } else { &s.t };
             let mut changed = false;
-            for (((&v, &m), f), uc) in law
-                .iter()
-                .zip(g.u_max())
-                .zip(s.fixed.iter_mut())
-                .zip(s.uc.iter_mut())
+            for (((&v, &m), f), uc) in
+                s.t.iter()
+                    .zip(g.u_max())
+                    .zip(s.fixed.iter_mut())
+                    .zip(s.uc.iter_mut())
             {
                 let fix = v.abs() > m;
                 let val = if fix { v.clamp(-m, m) } else { 0.0 };
@@ -414,138 +397,100 @@ impl ClosedLoopConfig {
                 break;
             }
             saturated = s.fixed.iter().any(|&f| f);
-            self.solve_general(cs, s);
-            law_in_u = false;
+            self.solve(cs, s, scale);
         }
+        g.resumed(&mut cs.guard);
         let u = &mut s.plant_in[nf..];
-        // `a1m` passed the input check; `u` is checked here rather than in `finish` so that
-        // the plant still gets an answer to the policy's output.
-        if u.iter().any(|v| !v.is_finite()) {
-            cs.reset_filters();
-            g.roll_back(&mut cs.guard, &mut cs.w);
-            let j = g.hold(
-                &mut cs.guard,
-                guard::flags::NONFINITE_OUTPUT | guard::flags::ROLLED_BACK,
-                u,
-            );
+        let j = c.adapt(cs, &s.a1m, u, saturated);
+        if cs.guard.faults() & guard::flags::NONFINITE_OUTPUT != 0 {
+            // `u` is the policy's output now: the plant answers to it.
             self.open_response(s);
             return j;
         }
-        let (j, mu) = c.filter_error(cs, &s.a1m);
-        let j = c.finish(cs, u, j, mu, saturated);
         if let Some(fb) = c.feedback() {
             fb.cascade.update_lanes(&mut cs.fb, &s.a1m);
         }
         j
     }
 
-    /// The loop of docs/kernel.md with nothing fixed:
-    /// `a1 = (I + d_fb D_u G)^-1 (y0 + D_u (u_FF - G (f0 + d_fb n1)))`, `a1m = a1 + n1`,
-    /// `u = u_FF - G (f0 + d_fb a1m)`.
+    /// The loop of docs/kernel.md: with `F` the free actuators (not in `s.fixed`, which are
+    /// held at `s.uc`), `P` the sensors without an override in `s.o1`, `s` the weight of the
+    /// control law in a bumpless resume (1 otherwise) and `u_from` where the resume started,
+    /// `u = F (s (u_FF - G (f0 + d a1m)) + (1 - s) u_from) + (I - F) uc` and
+    /// `(I + s d D_u F G P) a1 = y0 + D_u (F (s (u_FF - G (f0 + d m0)) + (1 - s) u_from)
+    /// + (I - F) uc)`, `m0` the override where given, else `n1`. With everything free, no
+    /// override and `s = 1` the inverse built once solves it; otherwise elimination in place
+    /// (a numerically singular system falls back to `a1 = ` the right-hand side).
     #[inline]
-    fn solve(&self, cs: &SelfTuningState, s: &mut Scratch) {
+    fn solve(&self, cs: &SelfTuningState, s: &mut Scratch, scale: f64) {
         let c = &self.controller;
-        let (_, u) = s.plant_in.split_at_mut(self.n_floor);
-        s.y.copy_from_slice(&s.y0);
-        match c.feedback() {
-            Some(fb) => {
-                fb.free_output(&cs.fb, &mut s.f0);
-                let d = fb.d_fb;
-                // t = u_FF - G (f0 + d n1), with a1m as scratch for f0 + d n1.
-                for ((g, f), n) in s.a1m.iter_mut().zip(&s.f0).zip(&s.n1) {
-                    *g = f + d * n;
-                }
-                s.t.copy_from_slice(&cs.u_ff);
-                add_mul(&fb.neg_gain, &s.a1m, &mut s.t);
-                add_mul(&self.d_u, &s.t, &mut s.y);
-                match &self.loop_inv {
-                    Some(inv) => {
-                        s.a1.fill(0.0);
-                        add_mul(inv, &s.y, &mut s.a1);
-                    }
-                    None => s.a1.copy_from_slice(&s.y),
-                }
-                for ((m, a), n) in s.a1m.iter_mut().zip(&s.a1).zip(&s.n1) {
-                    *m = a + n;
-                }
-                // u = u_FF - G (f0 + d a1m).
-                for (f, m) in s.f0.iter_mut().zip(&s.a1m) {
-                    *f += d * m;
-                }
-                u.copy_from_slice(&cs.u_ff);
-                add_mul(&fb.neg_gain, &s.f0, u);
-            }
-            None => {
-                add_mul(&self.d_u, &cs.u_ff, &mut s.y);
-                s.a1.copy_from_slice(&s.y);
-                for ((m, a), n) in s.a1m.iter_mut().zip(&s.a1).zip(&s.n1) {
-                    *m = a + n;
-                }
-                u.copy_from_slice(&cs.u_ff);
-            }
-        }
-    }
-
-    /// The loop with the channels of `s.o1` that are finite overriding `a1m`, and the
-    /// actuators marked in `s.fixed` held at `s.uc` (`F` free actuators, `P` free sensors):
-    /// `(I + d D_u F G P) a1 = y0 + D_u (F (u_FF - G (f0 + d m0)) + (I - F) uc)` with `m0`
-    /// the override where given, else `n1`. Solved by elimination in place; a numerically
-    /// singular system falls back to `a1 = ` the right-hand side.
-    fn solve_general(&self, cs: &SelfTuningState, s: &mut Scratch) {
-        let c = &self.controller;
-        let (ns, na) = (c.n_sens, c.n_act);
-        let (_, u) = s.plant_in.split_at_mut(self.n_floor);
+        let (ns, na) = (c.dims.n_sens, c.dims.n_act);
         let fb = c.feedback();
         let d = fb.map_or(0.0, |f| f.d_fb);
         match fb {
             Some(fb) => fb.free_output(&cs.fb, &mut s.f0),
             None => s.f0.fill(0.0),
         }
-        // m0 into a1m (scratch), then t = F (u_FF - G (f0 + d m0)) + (I - F) uc.
+        let overridden = s.o1.iter().any(|o| o.is_finite());
+        let shaped = scale != 1.0 || s.fixed.iter().any(|&f| f);
+        // f0 + d m0 (m0 = override or n1) into a1m (scratch); t = the output with it.
         for (((m, f), n), o) in s.a1m.iter_mut().zip(&s.f0).zip(&s.n1).zip(&s.o1) {
             *m = f + d * if o.is_finite() { *o } else { *n };
         }
-        s.t.copy_from_slice(&cs.u_ff);
-        if let Some(fb) = fb {
-            add_mul(&fb.neg_gain, &s.a1m, &mut s.t);
-        }
-        for ((t, &f), &uc) in s.t.iter_mut().zip(&s.fixed).zip(&s.uc) {
-            if f {
-                *t = uc;
-            }
-        }
+        self.output(cs, s, scale, false);
         s.y.copy_from_slice(&s.y0);
-        add_mul(&self.d_u, &s.t, &mut s.y);
-        // M = I + d D_u F G P, row-major.
-        let m = &mut s.mat;
-        for i in 0..ns {
-            for j in 0..ns {
-                let mut v = f64::from(i == j);
-                if let (Some(fb), false) = (fb, s.o1[j].is_finite()) {
-                    let dg: f64 = (0..na)
-                        .filter(|&l| !s.fixed[l])
-                        .map(|l| self.d_u[l * ns + i] * fb.gain[l * ns + j])
-                        .sum();
-                    v += d * dg;
+        add_mul(&self.d_u, &s.plant_in[self.n_floor..], &mut s.y);
+        if overridden || shaped {
+            // M = I + s d D_u F G P, row-major.
+            let m = &mut s.mat;
+            for i in 0..ns {
+                for j in 0..ns {
+                    let mut v = f64::from(i == j);
+                    if let (Some(fb), false) = (fb, s.o1[j].is_finite()) {
+                        let dg: f64 = (0..na)
+                            .filter(|&l| !s.fixed[l])
+                            .map(|l| self.d_u[l * ns + i] * fb.gain[l * ns + j])
+                            .sum();
+                        v += scale * d * dg;
+                    }
+                    m[i * ns + j] = v;
                 }
-                m[i * ns + j] = v;
+            }
+            s.a1.copy_from_slice(&s.y);
+            if !linalg::solve_in_place(ns, m, &mut s.a1) {
+                s.a1.copy_from_slice(&s.y);
+            }
+        } else {
+            match &self.loop_inv {
+                Some(inv) => {
+                    s.a1.fill(0.0);
+                    add_mul(inv, &s.y, &mut s.a1);
+                }
+                None => s.a1.copy_from_slice(&s.y),
             }
         }
-        s.a1.copy_from_slice(&s.y);
-        if !linalg::solve_in_place(ns, m, &mut s.a1) {
-            s.a1.copy_from_slice(&s.y);
-        }
-        for (((m, a), n), o) in s.a1m.iter_mut().zip(&s.a1).zip(&s.n1).zip(&s.o1) {
-            *m = if o.is_finite() { *o } else { a + n };
-        }
-        // The law t = u_FF - G (f0 + d a1m) on every channel; u = F t + (I - F) uc.
+        measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
+        // The output with f0 + d a1m.
         for (f, m) in s.f0.iter_mut().zip(&s.a1m) {
             *f += d * m;
         }
+        self.output(cs, s, scale, true);
+    }
+
+    /// The control law `t = s (u_FF - G m) + (1 - s) u_from` with `m = s.f0` (`final`) or
+    /// `m = s.a1m`, and the output `u = F t + (I - F) uc` into the plant input.
+    #[inline]
+    fn output(&self, cs: &SelfTuningState, s: &mut Scratch, scale: f64, final_: bool) {
         s.t.copy_from_slice(&cs.u_ff);
-        if let Some(fb) = fb {
-            add_mul(&fb.neg_gain, &s.f0, &mut s.t);
+        if let Some(fb) = self.controller.feedback() {
+            add_mul(&fb.neg_gain, if final_ { &s.f0 } else { &s.a1m }, &mut s.t);
         }
+        if scale != 1.0 {
+            for (t, &from) in s.t.iter_mut().zip(&cs.guard.u_from) {
+                *t = from + scale * (*t - from);
+            }
+        }
+        let u = &mut s.plant_in[self.n_floor..];
         for (((u, &t), &f), &uc) in u.iter_mut().zip(&s.t).zip(&s.fixed).zip(&s.uc) {
             *u = if f { uc } else { t };
         }
@@ -556,9 +501,7 @@ impl ClosedLoopConfig {
     fn open_response(&self, s: &mut Scratch) {
         s.a1.copy_from_slice(&s.y0);
         add_mul(&self.d_u, &s.plant_in[self.n_floor..], &mut s.a1);
-        for (((m, a), n), o) in s.a1m.iter_mut().zip(&s.a1).zip(&s.n1).zip(&s.o1) {
-            *m = if o.is_finite() { *o } else { a + n };
-        }
+        measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
     }
 
     /// [`Self::step`] over a block: `a0` (`n_floor x N`), `n0` (`n_ref x N`), `n1`
@@ -611,7 +554,7 @@ impl ClosedLoopConfig {
     ) -> Result<RunStats, ConfigError> {
         let n = j_out.len();
         let c = &self.controller;
-        let (nr, ns, na) = (c.n_ref, c.n_sens, c.n_act);
+        let (nr, ns, na) = (c.dims.n_ref, c.dims.n_sens, c.dims.n_act);
         let nw = c.n_weights();
         let opt = |x: Option<&[f64]>, rows: usize| x.map_or(rows * n, <[f64]>::len);
         let opt_mut =
@@ -699,7 +642,7 @@ impl ClosedLoopConfig {
     /// feedback output, the plant, the feedback free output and the loop solve.
     pub fn macs_per_sample(&self) -> usize {
         let c = &self.controller;
-        let (nr, ns, na) = (c.n_ref, c.n_sens, c.n_act);
+        let (nr, ns, na) = (c.dims.n_ref, c.dims.n_sens, c.dims.n_act);
         let ctrl = c.macs_per_sample() - c.feedback().map_or(0, |f| f.macs(ns, na));
         let loop_ = match c.feedback() {
             Some(fb) => {

@@ -2,7 +2,8 @@
 
 use alloc::vec::Vec;
 
-use crate::{block_diagonal::add_mul, Cascade};
+use super::spec::{Dims, FeedbackSpec};
+use crate::{block_diagonal::add_mul, Cascade, ConfigError};
 
 /// The feedback path of Fig. 2, subtracted from the feedforward: `u = u_FF - u_FB`.
 #[derive(Debug, Clone, PartialEq)]
@@ -18,6 +19,39 @@ pub struct SkyhookFeedback {
 }
 
 impl SkyhookFeedback {
+    /// Validate `spec` for `dims`: a stable cascade, an `n_act x n_sens` finite gain (the
+    /// identity when absent, which needs `n_act == n_sens`).
+    pub fn new(spec: &FeedbackSpec, dims: Dims) -> Result<Self, ConfigError> {
+        let Dims { n_sens, n_act, .. } = dims;
+        let cascade = super::stable_cascade("fb_sos", &spec.fb_sos)?;
+        let gain = match &spec.fb_gain {
+            Some(g) => {
+                crate::state_space::check("fb_gain", n_act, n_sens, g)
+                    .map_err(ConfigError::cascade("fb_gain"))?;
+                g.clone()
+            }
+            None if n_act == n_sens => (0..n_act * n_sens)
+                .map(|k| f64::from(k % (n_sens + 1) == 0))
+                .collect(),
+            None => {
+                return Err(ConfigError::Size {
+                    what: "fb_gain",
+                    expected: n_act * n_sens,
+                    got: 0,
+                })
+            }
+        };
+        let neg_gain = (0..n_act * n_sens)
+            .map(|i| -gain[(i % n_act) * n_sens + i / n_act])
+            .collect();
+        Ok(Self {
+            d_fb: cascade.direct_gain(),
+            cascade,
+            neg_gain,
+            gain,
+        })
+    }
+
     /// The cascade applied per sensor channel.
     pub fn cascade(&self) -> &Cascade {
         &self.cascade

@@ -1,90 +1,300 @@
-//! Filtered-error LMS: the filtered error (31) and the normalized update (34), (45).
+//! Filtered-error LMS: the filtered error (31) and the update (34), the paper's algorithm.
+//!
+//! The error filter `F = H^-1 N P2hat^-1` (closed-loop form with the feedback, eq. (31)) is
+//! realized as banks of second-order sections, each applied to every `a1` channel, whose
+//! `K n_sens` outputs a block-diagonal state-space system mixes into the `n_act` filtered
+//! errors. For the paper `K = 3`: `psi`, `s psi`, `s^2 psi` with `psi = H^-1 N / s^2`, so
+//! that the `s^2` of `P2hat^-1` cancels exactly; any discrete `F` fits with `K = 1`.
 
-use crate::{block_diagonal::BlockDiagonal, Cascade, StateSpaceState};
+use alloc::{vec, vec::Vec};
 
-/// The filters of the update: `N(q)` for the regressor and `H^-1 N P2hat^-1` for the error.
+use super::spec::{read_sos, write_sos, Dims, Matrices, SpecField, SpecKind};
+use super::update::{norm2, Update, UpdateCtx};
+use crate::container::{Container, FormatError, Limit, Shape, Writer};
+use crate::{BlockDiagonal, Cascade, ConfigError, StateSpaceState};
+
+/// Largest number of error-filter banks.
+pub const MAX_BANKS: usize = 8;
+const BANK_NAMES: [&str; MAX_BANKS] = [
+    "deriv_sos.0",
+    "deriv_sos.1",
+    "deriv_sos.2",
+    "deriv_sos.3",
+    "deriv_sos.4",
+    "deriv_sos.5",
+    "deriv_sos.6",
+    "deriv_sos.7",
+];
+
+/// The filters of the update: `N(q)` for the regressor and `F` for the error.
 #[derive(Debug, Clone, PartialEq)]
-pub struct FilteredError {
+pub struct FeLms {
     /// The noise-shaping filter `N(q)`, eq. (48), scalar and applied per channel.
     pub(crate) n_filter: Cascade,
-    /// `psi`, `s psi`, `s^2 psi` of the error filter (`psi = H^-1 N / s^2`), each applied to
-    /// every `a1` channel.
-    pub(crate) derivs: [Cascade; 3],
-    /// Combines the `3 n_sens` derivative channels into the `n_act` filtered errors.
+    /// The error filter's banks, each applied to every `a1` channel.
+    pub(crate) banks: Vec<Cascade>,
+    /// Mixes the `K n_sens` bank outputs into the `n_act` filtered errors.
     pub(crate) mixing: BlockDiagonal,
 }
 
-impl FilteredError {
+/// The coefficients of [`FeLms`] as a file holds them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeLmsSpec {
+    /// `N(q)` as sections.
+    pub n_sos: Vec<[f64; 6]>,
+    /// The `K` error-filter banks (`deriv_sos.0` ... in files).
+    pub deriv_sos: Vec<Vec<[f64; 6]>>,
+    /// The mixing system: `K n_sens` inputs (all channels of bank 0, then of bank 1, ...)
+    /// to `n_act` outputs, `A` block diagonal in 1x1 and 2x2 blocks.
+    pub mixing: Matrices,
+}
+
+/// States and scratch of [`FeLms`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeLmsState {
+    n: Vec<[f64; 2]>,
+    banks: Vec<Vec<[f64; 2]>>,
+    mixing: StateSpaceState,
+    /// `phi(k) = N psi(k)`.
+    phi: Vec<f64>,
+    /// Bank outputs (`K n_sens`).
+    v: Vec<f64>,
+    /// `e(k)`, eq. (31) (`n_act`).
+    e: Vec<f64>,
+}
+
+impl FeLms {
     /// The noise-shaping filter `N(q)`.
     pub fn n_filter(&self) -> &Cascade {
         &self.n_filter
     }
 
-    /// The three derivative cascades.
-    pub fn derivs(&self) -> &[Cascade; 3] {
-        &self.derivs
+    /// The error filter's banks.
+    pub fn banks(&self) -> &[Cascade] {
+        &self.banks
     }
 
     /// The mixing state space.
     pub fn mixing(&self) -> &BlockDiagonal {
         &self.mixing
     }
+}
 
-    /// The filtered regressor `phi = N(q) psi(k)` of eq. (34).
-    #[inline]
-    pub(crate) fn filtered_regressor(
-        &self,
-        n_state: &mut [[f64; 2]],
-        psi: &[f64],
-        phi: &mut [f64],
-    ) {
-        self.n_filter.process_lanes(n_state, psi, phi);
-    }
+impl Update for FeLms {
+    type Spec = FeLmsSpec;
+    type State = FeLmsState;
+    const NAME: &'static str = "felms";
+    const FIELDS: &'static [SpecField] = &[
+        SpecField {
+            name: "n_sos",
+            kind: SpecKind::Array,
+            shape: "(n_sections, 6)",
+            optional: None,
+            doc: "the noise-shaping filter N(q), eq. (48), applied to every regressor entry",
+        },
+        SpecField {
+            name: "deriv_sos",
+            kind: SpecKind::ArrayList,
+            shape: "K x (n_sections, 6)",
+            optional: None,
+            doc: "the error filter's K <= 8 banks (the paper: psi, s psi, s^2 psi), each applied to every a1 channel",
+        },
+        SpecField {
+            name: "mix_a",
+            kind: SpecKind::Array,
+            shape: "(n_mix, n_mix)",
+            optional: None,
+            doc: "mixing system A, block diagonal in 1x1 and 2x2 blocks",
+        },
+        SpecField {
+            name: "mix_b",
+            kind: SpecKind::Array,
+            shape: "(n_mix, K n_sens)",
+            optional: None,
+            doc: "mixing system B (inputs: every channel of bank 0, then bank 1, ...)",
+        },
+        SpecField {
+            name: "mix_c",
+            kind: SpecKind::Array,
+            shape: "(n_act, n_mix)",
+            optional: None,
+            doc: "mixing system C",
+        },
+        SpecField {
+            name: "mix_d",
+            kind: SpecKind::Array,
+            shape: "(n_act, K n_sens)",
+            optional: None,
+            doc: "mixing system D",
+        },
+    ];
 
-    /// Eq. (31): `e = H^-1 N P2hat^-1 a1`, as `mixing([d0 a1; d1 a1; d2 a1])`; `v` is the
-    /// `3 n_sens` scratch of derivative channels.
-    #[inline]
-    pub(crate) fn error(
-        &self,
-        deriv_states: &mut [alloc::vec::Vec<[f64; 2]>; 3],
-        mix_state: &mut StateSpaceState,
-        a1: &[f64],
-        v: &mut [f64],
-        e: &mut [f64],
-    ) {
-        let p = a1.len();
-        for ((d, z), v) in self
-            .derivs
-            .iter()
-            .zip(deriv_states)
-            .zip(v.chunks_exact_mut(p))
-        {
-            d.process_lanes(z, a1, v);
+    fn read(c: &Container<'_>, dims: Dims) -> Result<Self::Spec, FormatError> {
+        let mut deriv_sos = Vec::new();
+        for name in BANK_NAMES {
+            if c.get(name).is_none() {
+                break;
+            }
+            deriv_sos.push(read_sos(c, name)?);
         }
-        self.mixing.process(mix_state, v, e);
+        // A gap (bank k missing, a later one present) is a missing bank k.
+        let k = deriv_sos.len();
+        if k == 0 || BANK_NAMES[k..].iter().any(|n| c.get(n).is_some()) {
+            return Err(FormatError::Missing {
+                name: BANK_NAMES[k.min(MAX_BANKS - 1)],
+            });
+        }
+        let inputs = (deriv_sos.len() * dims.n_sens) as u64;
+        let (a, sa) = c.f64_array("mix_a", &[Shape::ANY, Shape::ANY])?;
+        let nm = sa.dims()[0];
+        c.limits().check(Limit::States, "mix_a", nm)?;
+        if sa.dims()[1] != nm {
+            return Err(FormatError::WrongShape {
+                name: "mix_a",
+                expected: Shape::new(&[nm, nm]),
+                got: sa,
+            });
+        }
+        let na = dims.n_act as u64;
+        Ok(FeLmsSpec {
+            n_sos: read_sos(c, "n_sos")?,
+            deriv_sos,
+            mixing: Matrices {
+                n_states: nm as usize,
+                a,
+                b: c.f64_array("mix_b", &[nm, inputs])?.0,
+                c: c.f64_array("mix_c", &[na, nm])?.0,
+                d: c.f64_array("mix_d", &[na, inputs])?.0,
+            },
+        })
     }
 
-    /// Multiply-adds of [`Self::filtered_regressor`] and [`Self::error`] per sample.
-    pub(crate) fn macs(&self, n_ref: usize, n_sens: usize) -> usize {
-        let derivs: usize = self.derivs.iter().map(Cascade::len).sum();
-        2 * n_ref * 5 * self.n_filter.len() + n_sens * 5 * derivs + self.mixing.macs_per_sample()
+    fn write(spec: &Self::Spec, f: &mut Writer, dims: Dims) {
+        write_sos(f, "n_sos", &spec.n_sos);
+        for (sos, name) in spec.deriv_sos.iter().zip(BANK_NAMES) {
+            write_sos(f, name, sos);
+        }
+        let m = &spec.mixing;
+        let (nm, na) = (m.n_states as u64, dims.n_act as u64);
+        let inputs = (spec.deriv_sos.len() * dims.n_sens) as u64;
+        f.f64("mix_a", &[nm, nm], &m.a)
+            .f64("mix_b", &[nm, inputs], &m.b)
+            .f64("mix_c", &[na, nm], &m.c)
+            .f64("mix_d", &[na, inputs], &m.d);
+    }
+
+    fn state_values(spec: &Self::Spec, dims: Dims) -> u64 {
+        let (nr, ns, na) = (2 * dims.n_ref as u64, dims.n_sens as u64, dims.n_act as u64);
+        let banks: u64 = spec.deriv_sos.iter().map(|b| b.len() as u64).sum();
+        let k = spec.deriv_sos.len() as u64;
+        2 * spec.n_sos.len() as u64 * nr
+            + 2 * banks * ns
+            + 2 * spec.mixing.n_states as u64
+            + nr
+            + k * ns
+            + na
+    }
+
+    fn build(spec: &Self::Spec, ctx: UpdateCtx) -> Result<Self, ConfigError> {
+        let k = spec.deriv_sos.len();
+        if k == 0 || k > MAX_BANKS {
+            return Err(ConfigError::Size {
+                what: "deriv_sos",
+                expected: MAX_BANKS,
+                got: k,
+            });
+        }
+        let banks = spec
+            .deriv_sos
+            .iter()
+            .zip(BANK_NAMES)
+            .map(|(sos, name)| super::stable_cascade(name, sos))
+            .collect::<Result<Vec<_>, _>>()?;
+        let m = &spec.mixing;
+        let (ns, na) = (ctx.dims.n_sens, ctx.dims.n_act);
+        let mixing = BlockDiagonal::new(m.n_states, k * ns, na, &m.a, &m.b, &m.c, &m.d)
+            .map_err(ConfigError::matrices(["mix_a", "mix_b", "mix_c", "mix_d"]))?;
+        Ok(Self {
+            n_filter: super::stable_cascade("n_sos", &spec.n_sos)?,
+            banks,
+            mixing,
+        })
+    }
+
+    fn new_state(&self, ctx: UpdateCtx) -> Self::State {
+        let ns = ctx.dims.n_sens;
+        FeLmsState {
+            n: self.n_filter.new_state(ctx.n_regressor),
+            banks: self.banks.iter().map(|b| b.new_state(ns)).collect(),
+            mixing: self.mixing.new_state(),
+            phi: vec![0.0; ctx.n_regressor],
+            v: vec![0.0; self.banks.len() * ns],
+            e: vec![0.0; ctx.dims.n_act],
+        }
+    }
+
+    fn reset(s: &mut Self::State) {
+        s.n.fill([0.0; 2]);
+        s.banks.iter_mut().for_each(|b| b.fill([0.0; 2]));
+        s.mixing.reset();
+        s.mixing.scratch.fill(0.0);
+        s.phi.fill(0.0);
+        s.v.fill(0.0);
+        s.e.fill(0.0);
+    }
+
+    /// `phi = N psi` and eq. (31): `e = mixing([bank_0 a1; ...; bank_{K-1} a1])`;
+    /// `J = e^T e`, `p = phi^T phi`.
+    #[inline]
+    fn measure(&self, s: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64) {
+        self.n_filter.process_lanes(&mut s.n, psi, &mut s.phi);
+        let p = a1.len();
+        for ((bank, z), v) in self
+            .banks
+            .iter()
+            .zip(&mut s.banks)
+            .zip(s.v.chunks_exact_mut(p))
+        {
+            bank.process_lanes(z, a1, v);
+        }
+        self.mixing.process(&mut s.mixing, &s.v, &mut s.e);
+        (super::dot(&s.e, &s.e), super::dot(&s.phi, &s.phi))
+    }
+
+    /// Eq. (34): `W <- W - mu e phi^T`.
+    #[inline]
+    fn update(&self, s: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+        rank_one_update(w, &s.e, &s.phi, mu);
+        norm2(w)
+    }
+
+    fn error<'s>(&self, s: &'s Self::State) -> &'s [f64] {
+        &s.e
+    }
+
+    fn filtered_regressor<'s>(&self, s: &'s Self::State) -> &'s [f64] {
+        &s.phi
+    }
+
+    fn macs(&self, ctx: UpdateCtx) -> usize {
+        let (nr, ns, na) = (ctx.n_regressor, ctx.dims.n_sens, ctx.dims.n_act);
+        let banks: usize = self.banks.iter().map(Cascade::len).sum();
+        nr * 5 * self.n_filter.len()
+            + ns * 5 * banks
+            + self.mixing.macs_per_sample()
+            + na
+            + nr
+            + na * (1 + nr)
     }
 }
 
-/// Eq. (45): `mu = mu_bar / (eps + phi^T phi)`.
+/// `W <- W - mu e phi^T`, `W` row-major (`e.len()` rows of `phi.len()`).
 #[inline]
-pub(crate) fn step_size(phi: &[f64], mu_bar: f64, eps: f64) -> f64 {
-    mu_bar / (eps + super::generalized_fir::dot(phi, phi))
-}
-
-/// Eq. (34): `W <- W - mu e phi^T`, `W` row-major in `w` (`e.len()` rows of `phi.len()`).
-/// Returns `||W||^2` after the update (for the guard).
-#[inline]
-pub(crate) fn update(w: &mut [f64], e: &[f64], phi: &[f64], mu: f64) -> f64 {
+pub(crate) fn rank_one_update(w: &mut [f64], e: &[f64], phi: &[f64], mu: f64) {
     let n = phi.len();
     debug_assert_eq!(w.len(), n * e.len());
     if n == 0 {
-        return 0.0;
+        return;
     }
     for (row, &e) in w.chunks_exact_mut(n).zip(e) {
         let g = mu * e;
@@ -92,10 +302,4 @@ pub(crate) fn update(w: &mut [f64], e: &[f64], phi: &[f64], mu: f64) -> f64 {
             *w -= g * p;
         }
     }
-    super::generalized_fir::dot(w, w)
-}
-
-/// Multiply-adds of [`update`]: `phi^T phi`, one `mu e_i` per row and the rank-one update.
-pub(crate) fn update_macs(n_phi: usize, n_act: usize) -> usize {
-    n_phi + n_act * (1 + n_phi)
 }

@@ -1,15 +1,37 @@
 //! The generalized FIR filter, eqs. (23)-(27): fixed poles in the weak integrator `H(q)`,
-//! tuned zeros in `W`.
+//! tuned zeros in `W`. The paper's feedforward basis.
 
-use crate::Cascade;
+use alloc::vec::Vec;
 
-/// `u_FF(k) = H(q) (W(k) psi(k))` with the regressor `psi(k) = [a0(k); beta H(q) a0(k)]`.
+use super::basis::Basis;
+use super::spec::{read_sos, write_sos, Dims, SpecField, SpecKind};
+use crate::container::{Container, FormatError, Writer};
+use crate::{Cascade, ConfigError};
+
+/// `u_FF(k) = H(q) (W(k) psi(k))` with the regressor `psi(k) = [a0(k); beta H(q) a0(k)]`
+/// (`2 n_ref` entries).
 #[derive(Debug, Clone, PartialEq)]
 pub struct GeneralizedFir {
     /// The weak integrator `H(q)`, eqs. (16)-(17), applied per channel.
     pub(crate) h: Cascade,
     /// Scaling of eq. (46), `1 / ||H(q)||_2`, so both halves of `psi` have similar power.
     pub(crate) beta: f64,
+}
+
+/// The coefficients of a [`GeneralizedFir`] as a file holds them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GeneralizedFirSpec {
+    /// `H(q)` as sections `[b0, b1, b2, 1, a1, a2]`.
+    pub h_sos: Vec<[f64; 6]>,
+    /// `beta` of eq. (46).
+    pub beta: f64,
+}
+
+/// `H` bank states over the `n_ref` reference channels and over the `n_act` outputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GeneralizedFirState {
+    h: Vec<[f64; 2]>,
+    uff: Vec<[f64; 2]>,
 }
 
 impl GeneralizedFir {
@@ -22,61 +44,97 @@ impl GeneralizedFir {
     pub fn beta(&self) -> f64 {
         self.beta
     }
+}
+
+impl Basis for GeneralizedFir {
+    type Spec = GeneralizedFirSpec;
+    type State = GeneralizedFirState;
+    const NAME: &'static str = "generalized_fir";
+    const FIELDS: &'static [SpecField] = &[
+        SpecField {
+            name: "h_sos",
+            kind: SpecKind::Array,
+            shape: "(n_sections, 6)",
+            optional: None,
+            doc: "the weak integrator H(q), eqs. (16)-(17)",
+        },
+        SpecField {
+            name: "beta",
+            kind: SpecKind::Scalar,
+            shape: "()",
+            optional: None,
+            doc: "scaling of eq. (46), 1 / ||H(q)||_2",
+        },
+    ];
+
+    fn read(c: &Container<'_>, _: Dims) -> Result<Self::Spec, FormatError> {
+        Ok(GeneralizedFirSpec {
+            h_sos: read_sos(c, "h_sos")?,
+            beta: c.f64_scalar("beta")?,
+        })
+    }
+
+    fn write(spec: &Self::Spec, f: &mut Writer, _: Dims) {
+        write_sos(f, "h_sos", &spec.h_sos);
+        f.f64("beta", &[], &[spec.beta]);
+    }
+
+    fn state_values(spec: &Self::Spec, dims: Dims) -> u64 {
+        let sections = spec.h_sos.len() as u64;
+        let (nr, na) = (dims.n_ref as u64, dims.n_act as u64);
+        2 * sections * (nr + na) + 2 * nr + na
+    }
+
+    fn build(spec: &Self::Spec, _: Dims) -> Result<Self, ConfigError> {
+        if !spec.beta.is_finite() {
+            return Err(ConfigError::NonFinite {
+                what: "beta",
+                index: 0,
+            });
+        }
+        Ok(Self {
+            h: super::stable_cascade("h_sos", &spec.h_sos)?,
+            beta: spec.beta,
+        })
+    }
+
+    fn n_regressor(&self, dims: Dims) -> usize {
+        2 * dims.n_ref
+    }
+
+    fn new_state(&self, dims: Dims) -> Self::State {
+        GeneralizedFirState {
+            h: self.h.new_state(dims.n_ref),
+            uff: self.h.new_state(dims.n_act),
+        }
+    }
+
+    fn reset(state: &mut Self::State) {
+        state.h.fill([0.0; 2]);
+        state.uff.fill([0.0; 2]);
+    }
 
     /// Eq. (25): `psi = [a0; beta H a0]`, advancing the `H` bank over the `n_ref` channels.
     #[inline]
-    pub(crate) fn regressor(&self, h_state: &mut [[f64; 2]], a0: &[f64], psi: &mut [f64]) {
+    fn regressor(&self, state: &mut Self::State, a0: &[f64], psi: &mut [f64]) {
         debug_assert_eq!(psi.len(), 2 * a0.len());
         let (head, tail) = psi.split_at_mut(psi.len() / 2);
         super::copy(head, a0);
-        self.h.process_lanes(h_state, a0, tail);
+        self.h.process_lanes(&mut state.h, a0, tail);
         for v in tail {
             *v *= self.beta;
         }
     }
 
-    /// Eq. (27): `u_FF = H (W psi)`, `W` row-major in `w` (`u_ff.len()` rows of
-    /// `psi.len()`), advancing the `H` bank over the `n_act` channels.
+    /// Eq. (27): `u_FF = H (W psi)`, advancing the `H` bank over the `n_act` channels.
     #[inline]
-    pub(crate) fn output(
-        &self,
-        uff_state: &mut [[f64; 2]],
-        w: &[f64],
-        psi: &[f64],
-        u_ff: &mut [f64],
-    ) {
-        let n = psi.len();
-        debug_assert_eq!(w.len(), n * u_ff.len());
-        if n > 0 {
-            for (r, row) in u_ff.iter_mut().zip(w.chunks_exact(n)) {
-                *r = dot(row, psi);
-            }
-        }
-        self.h.process_lanes_in_place(uff_state, u_ff);
+    fn output(&self, state: &mut Self::State, w: &[f64], psi: &[f64], u_ff: &mut [f64]) {
+        super::mat_vec(w, psi, u_ff);
+        self.h.process_lanes_in_place(&mut state.uff, u_ff);
     }
 
-    /// Multiply-adds of [`Self::regressor`] and [`Self::output`] per sample.
-    pub(crate) fn macs(&self, n_ref: usize, n_act: usize) -> usize {
+    fn macs(&self, dims: Dims) -> usize {
         let bank = 5 * self.h.len();
-        n_ref * (bank + 1) + n_act * (2 * n_ref + bank)
+        dims.n_ref * (bank + 1) + dims.n_act * (2 * dims.n_ref + bank)
     }
-}
-
-/// Dot product with four partial sums, so that the compiler can keep several lanes busy
-/// (a single running sum fixes the order of the additions and cannot be vectorized).
-#[inline(always)]
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ra, rb) = (a4.remainder(), b4.remainder());
-    for (a, b) in a4.zip(b4) {
-        for l in 0..4 {
-            acc[l] += a[l] * b[l];
-        }
-    }
-    let mut tail = 0.0;
-    for (a, b) in ra.iter().zip(rb) {
-        tail += a * b;
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }

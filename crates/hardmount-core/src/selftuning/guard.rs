@@ -63,69 +63,196 @@ pub mod flags {
 pub enum BadDataPolicy {
     /// Keep the last good `u`.
     Hold,
-    /// Ramp the last good `u` linearly to zero over `samples` bad samples, then hold zero.
-    RampToZero {
-        /// Length of the ramp, >= 1.
-        samples: u32,
-    },
+    /// Ramp the last good `u` linearly to zero over `ramp_samples` bad samples, then hold
+    /// zero.
+    RampToZero,
 }
 
-/// Guard parameters; see the module docs. [`Default`] is on, with limits that only catch
-/// what is certainly wrong (non-finite data, `|a| > 1e6`, runaway weights).
+impl BadDataPolicy {
+    /// Every policy, indexed by its code in files and the C ABI.
+    pub const ALL: [Self; 2] = [Self::Hold, Self::RampToZero];
+
+    /// The name used by Python and the docs.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Hold => "hold",
+            Self::RampToZero => "ramp_to_zero",
+        }
+    }
+
+    /// The code in controller files and the C ABI (`HM_BAD_DATA_*`).
+    pub const fn code(self) -> u32 {
+        match self {
+            Self::Hold => 0,
+            Self::RampToZero => 1,
+        }
+    }
+
+    /// The policy of a code, if any.
+    pub fn from_code(code: u64) -> Option<Self> {
+        Self::ALL.into_iter().find(|p| u64::from(p.code()) == code)
+    }
+
+    /// The policy of a name, if any.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|p| p.name() == name)
+    }
+}
+
+/// How a guard parameter is stored, in files and in the bindings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FieldKind {
+    /// A float (`f64` scalar entry; Python float; C `double`).
+    F64,
+    /// A sample count (`i64` entry in 0..=u32::MAX; Python int; C `uint32_t`).
+    U32,
+    /// One float per actuator (`f64` array of `n_act`; Python float or list; C pointer).
+    PerActuator,
+    /// A [`BadDataPolicy`] (`i64` code; Python name; C `HM_BAD_DATA_*`).
+    Policy,
+}
+
+/// One guard parameter: the single description the file format, both bindings, the stubs
+/// and the docs follow (tests check each of them against [`GuardConfig::FIELDS`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GuardField {
+    /// Its name (Python key, C field, file entry `guard.<name>`).
+    pub name: &'static str,
+    /// Its file entry, `guard.<name>`.
+    pub key: &'static str,
+    /// How it is stored.
+    pub kind: FieldKind,
+    /// What it does (the doc comment of the field).
+    pub doc: &'static str,
+    /// Files of format version 1 written before this parameter existed lack it; reading
+    /// such a file gives the default.
+    pub optional_in_files: bool,
+}
+
+/// A guard parameter's value, as [`GuardConfig::get`] gives it and [`GuardConfig::set`]
+/// takes it.
 #[derive(Debug, Clone, PartialEq)]
-pub struct GuardConfig {
+pub enum GuardValue {
+    /// [`FieldKind::F64`].
+    F64(f64),
+    /// [`FieldKind::U32`].
+    U32(u32),
+    /// [`FieldKind::PerActuator`]: one value per actuator, or empty for none.
+    PerActuator(Vec<f64>),
+    /// [`FieldKind::Policy`].
+    Policy(BadDataPolicy),
+}
+
+macro_rules! guard_type {
+    (F64) => { f64 };
+    (U32) => { u32 };
+    (PerActuator) => { Vec<f64> };
+    (Policy) => { BadDataPolicy };
+}
+
+/// The guard parameters, described once: the struct, its defaults, the field table and the
+/// access by name are all generated from this list.
+macro_rules! guard_config {
+    ($(
+        $(#[doc = $doc:literal])+
+        $name:ident: $kind:ident = $default:expr $(, $optional:ident)?;
+    )+) => {
+        /// Guard parameters; see the module docs. [`Default`] is on, with limits that only
+        /// catch what is certainly wrong (non-finite data, `|a| > 1e6`, runaway weights).
+        #[derive(Debug, Clone, PartialEq)]
+        pub struct GuardConfig {
+            $($(#[doc = $doc])+ pub $name: guard_type!($kind),)+
+        }
+
+        impl Default for GuardConfig {
+            fn default() -> Self {
+                Self { $($name: $default,)+ }
+            }
+        }
+
+        impl GuardConfig {
+            /// Every parameter, in documentation order.
+            pub const FIELDS: &'static [GuardField] = &[$(GuardField {
+                name: stringify!($name),
+                key: concat!("guard.", stringify!($name)),
+                kind: FieldKind::$kind,
+                doc: concat!($($doc, "\n"),+),
+                optional_in_files: guard_config!(@optional $($optional)?),
+            },)+];
+
+            /// The parameter `name`, or `None` if there is none of that name.
+            pub fn get(&self, name: &str) -> Option<GuardValue> {
+                match name {
+                    $(stringify!($name) => Some(GuardValue::$kind(self.$name.clone())),)+
+                    _ => None,
+                }
+            }
+
+            /// Set the parameter `name` (unvalidated: [`SelfTuningConfig::with_guard`]
+            /// validates the whole set). Fails for an unknown name or a value of the wrong
+            /// kind.
+            ///
+            /// [`SelfTuningConfig::with_guard`]: super::SelfTuningConfig::with_guard
+            pub fn set(&mut self, name: &str, value: GuardValue) -> Result<(), ConfigError> {
+                match (name, value) {
+                    $((stringify!($name), GuardValue::$kind(v)) => self.$name = v,)+
+                    (name, _) => {
+                        return Err(match Self::FIELDS.iter().find(|f| f.name == name) {
+                            Some(f) => ConfigError::Guard {
+                                what: f.name,
+                                got: f64::NAN,
+                                need: "a value of its kind (docs/guard-rails.md)",
+                            },
+                            None => ConfigError::UnknownGuard,
+                        })
+                    }
+                }
+                Ok(())
+            }
+        }
+    };
+    (@optional) => { false };
+    (@optional optional) => { true };
+}
+
+guard_config! {
     /// `|a0_i| <= a0_max` for a good sample (> 0; infinity: only finiteness is checked).
-    pub a0_max: f64,
+    a0_max: F64 = 1e6;
     /// `|a1_i| <= a1_max`, likewise.
-    pub a1_max: f64,
+    a1_max: F64 = 1e6;
     /// Actuator limits `|u_i| <= u_max[i]` (each > 0, infinity = none); empty: no limits.
-    pub u_max: Vec<f64>,
-    /// The output while the data is bad.
-    pub on_bad_data: BadDataPolicy,
+    u_max: PerActuator = Vec::new();
+    /// The output while the data is bad: `hold` or `ramp_to_zero`.
+    on_bad_data: Policy = BadDataPolicy::RampToZero;
+    /// Length of the ramp of `ramp_to_zero`, in samples (>= 1).
+    ramp_samples: U32 = 1024;
     /// Divergence when `||w||_2 > w_norm_max` (> 0; infinity: off).
-    pub w_norm_max: f64,
+    w_norm_max: F64 = f64::INFINITY;
     /// Divergence when the normalized cost `J / (eps + phi^T phi)`, averaged over
     /// `cost_window` samples, exceeds `cost_ratio` times its reference (> 1; infinity: off).
-    pub cost_ratio: f64,
+    cost_ratio: F64 = 100.0;
     /// Samples of the running average of the normalized cost (>= 1).
-    pub cost_window: u32,
-    /// A cost above the bound for this many samples with the weights unmoved is a changed
-    /// plant or disturbance: the reference is taken afresh and adaptation resumes.
-    pub cost_settle: u32,
+    cost_window: U32 = 256;
     /// The cost test only trips once the weights have also moved from the last good ones
     /// by more than `cost_min_drift * ||w_good||` (>= 0): a high cost with unmoved weights
     /// is a transient of the plant (after a fault, a bump), not a divergence.
-    pub cost_min_drift: f64,
+    cost_min_drift: F64 = 0.02;
+    /// A cost above the bound for this many samples with the weights unmoved is a changed
+    /// plant or disturbance: the reference is taken afresh and adaptation resumes.
+    cost_settle: U32 = 32768;
     /// The reference follows the average down at once and up at most by a factor 2 per
     /// `cost_drift` samples (>= 1), so slow changes are tracked and growth is caught.
-    pub cost_drift: u32,
+    cost_drift: U32 = 65536;
     /// A snapshot of the weights is promoted to "last good" every `snapshot_every` samples
     /// (>= 1) when the whole window was clean; a rollback restores it.
-    pub snapshot_every: u32,
+    snapshot_every: U32 = 4096;
     /// Consecutive good samples before adaptation resumes after a fault.
-    pub recover_after: u32,
+    recover_after: U32 = 64;
     /// A channel repeating exactly the same value this many samples is stuck (0: off).
-    pub stuck_after: u32,
-}
-
-impl Default for GuardConfig {
-    fn default() -> Self {
-        Self {
-            a0_max: 1e6,
-            a1_max: 1e6,
-            u_max: Vec::new(),
-            on_bad_data: BadDataPolicy::RampToZero { samples: 1024 },
-            w_norm_max: f64::INFINITY,
-            cost_ratio: 100.0,
-            cost_window: 256,
-            cost_settle: 32768,
-            cost_min_drift: 0.02,
-            cost_drift: 65536,
-            snapshot_every: 4096,
-            recover_after: 64,
-            stuck_after: 0,
-        }
-    }
+    stuck_after: U32 = 0;
+    /// Samples over which the output returns from the bad-data policy's value to the
+    /// control law when the data is good again (bumpless resume; 0: at once).
+    resume_samples: U32 = 512, optional;
 }
 
 /// A validated [`GuardConfig`] with the per-sample constants precomputed.
@@ -177,7 +304,11 @@ fn at_least_one(what: &'static str, v: u32) -> Result<(), ConfigError> {
 
 impl Guard {
     /// Validate `config` for `n_act` actuators.
-    pub(crate) fn new(config: GuardConfig, n_act: usize) -> Result<Self, ConfigError> {
+    pub(crate) fn new(mut config: GuardConfig, n_act: usize) -> Result<Self, ConfigError> {
+        // No finite limit is no limit: one form, so that configs compare equal.
+        if config.u_max.iter().all(|u| *u == f64::INFINITY) {
+            config.u_max.clear();
+        }
         let c = &config;
         positive("a0_max", c.a0_max)?;
         positive("a1_max", c.a1_max)?;
@@ -199,8 +330,8 @@ impl Guard {
         }
         at_least_one("cost_drift", c.cost_drift)?;
         at_least_one("snapshot_every", c.snapshot_every)?;
-        if let BadDataPolicy::RampToZero { samples } = c.on_bad_data {
-            at_least_one("ramp_samples", samples)?;
+        if c.on_bad_data == BadDataPolicy::RampToZero {
+            at_least_one("ramp_samples", c.ramp_samples)?;
         }
         let u_max = match c.u_max.len() {
             0 => vec![f64::INFINITY; n_act],
@@ -225,7 +356,7 @@ impl Guard {
             w_norm2_max: c.w_norm_max * c.w_norm_max,
             drift2: c.cost_min_drift * c.cost_min_drift,
             alpha: 1.0 / f64::from(c.cost_window),
-            leak: exp2_small(1.0 / f64::from(c.cost_drift)),
+            leak: libm::exp2(1.0 / f64::from(c.cost_drift)),
             warmup: c.cost_window.saturating_mul(4),
             has_limits: u_max.iter().any(|u| u.is_finite()),
             u_max,
@@ -245,6 +376,8 @@ impl Guard {
             latched: 0,
             counts: [0; flags::COUNT],
             u_good: vec![0.0; n_act],
+            u_from: vec![0.0; n_act],
+            resume_left: 0,
             bad_run: 0,
             good_run: u32::MAX,
             w_good: vec![0.0; n_w],
@@ -306,13 +439,15 @@ impl Guard {
         gs.window_clean = false;
         let scale = match self.config.on_bad_data {
             BadDataPolicy::Hold => 1.0,
-            BadDataPolicy::RampToZero { samples } => {
-                (1.0 - f64::from(gs.bad_run) / f64::from(samples)).max(0.0)
+            BadDataPolicy::RampToZero => {
+                (1.0 - f64::from(gs.bad_run) / f64::from(self.config.ramp_samples)).max(0.0)
             }
         };
-        for (u, g) in u.iter_mut().zip(&gs.u_good) {
+        for ((u, g), f) in u.iter_mut().zip(&gs.u_good).zip(&mut gs.u_from) {
             *u = scale * g;
+            *f = *u;
         }
+        gs.resume_left = self.config.resume_samples;
         gs.record(bits | flags::HOLDING | flags::RECOVERING);
         gs.last_j
     }
@@ -463,6 +598,37 @@ impl Guard {
         }
     }
 
+    /// The weight of the control law in the output on this good sample: below 1 while the
+    /// output returns from the bad-data policy's value (bumpless resume), else 1.
+    #[inline]
+    pub(crate) fn resume_scale(&self, gs: &GuardState) -> f64 {
+        if gs.resume_left == 0 {
+            return 1.0;
+        }
+        let r = f64::from(self.config.resume_samples);
+        (r - f64::from(gs.resume_left) + 1.0) / r
+    }
+
+    /// `u = u_from + s (u - u_from)` with `s` of [`Self::resume_scale`], and one step of
+    /// the resume counted. Nothing while no resume runs.
+    #[inline]
+    pub(crate) fn blend(&self, gs: &mut GuardState, u: &mut [f64]) {
+        if gs.resume_left == 0 {
+            return;
+        }
+        let s = self.resume_scale(gs);
+        for (u, f) in u.iter_mut().zip(&gs.u_from) {
+            *u = f + s * (*u - f);
+        }
+        gs.resume_left -= 1;
+    }
+
+    /// One step of the resume counted (the closed loop blends inside its loop solve).
+    #[inline]
+    pub(crate) fn resumed(&self, gs: &mut GuardState) {
+        gs.resume_left = gs.resume_left.saturating_sub(1);
+    }
+
     /// Whether any actuator has a finite limit.
     #[inline]
     pub(crate) fn has_limits(&self) -> bool {
@@ -473,17 +639,6 @@ impl Guard {
     pub(crate) fn u_max(&self) -> &[f64] {
         &self.u_max
     }
-}
-
-/// `2^x` for small `x` without `std` (series of `exp(x ln 2)`; `x <= 1` here).
-fn exp2_small(x: f64) -> f64 {
-    let y = x * core::f64::consts::LN_2;
-    let (mut term, mut sum) = (1.0, 1.0);
-    for k in 1..30 {
-        term *= y / f64::from(k);
-        sum += term;
-    }
-    sum
 }
 
 /// Where the guard stands after a rollback.
@@ -505,6 +660,10 @@ pub struct GuardState {
     counts: [u64; flags::COUNT],
     /// Last output of a good sample.
     pub(crate) u_good: Vec<f64>,
+    /// Last output of the bad-data policy: where a bumpless resume starts.
+    pub(crate) u_from: Vec<f64>,
+    /// Good samples left in the resume.
+    resume_left: u32,
     /// Consecutive bad samples (for the ramp).
     bad_run: u32,
     /// Consecutive good samples since the last fault.
@@ -604,6 +763,8 @@ impl GuardState {
         self.latched = 0;
         self.counts = [0; flags::COUNT];
         self.u_good.fill(0.0);
+        self.u_from.fill(0.0);
+        self.resume_left = 0;
         self.bad_run = 0;
         self.good_run = u32::MAX;
         self.since_snapshot = 0;
@@ -617,22 +778,5 @@ impl GuardState {
         self.prev.fill(0.0);
         self.stuck.fill(0);
         self.samples = 0;
-    }
-
-    #[cfg(test)]
-    pub(crate) fn buffers(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        [
-            &self.u_good,
-            &self.w_good,
-            &self.w_cand,
-            &self.w_trusted,
-            &self.prev,
-        ]
-        .into_iter()
-        .map(|v| (v.as_ptr() as usize, v.capacity()))
-        .chain(core::iter::once((
-            self.stuck.as_ptr() as usize,
-            self.stuck.capacity(),
-        )))
     }
 }

@@ -1,31 +1,148 @@
-//! Self-tuning MIMO disturbance feedforward (Sec. 5): the generalized FIR filter
-//! ([`generalized_fir`], eqs. (25), (27)) tuned by filtered-error LMS ([`felms`], eqs. (31),
-//! (34), (45)), optional skyhook feedback ([`feedback`], eq. (5)), and the closed-loop
-//! simulation with a plant ([`closed_loop`]).
+//! Self-tuning MIMO disturbance feedforward (Sec. 5): a feedforward basis ([`basis`]; the
+//! paper's generalized FIR filter, [`generalized_fir`], eqs. (25), (27)) whose weights an
+//! update algorithm tunes ([`update`]; the paper's filtered-error LMS, [`felms`], eqs. (31),
+//! (34), and filtered-reference LMS, [`fxlms`]), with the normalized step (45), optional
+//! skyhook feedback ([`feedback`], eq. (5)), guard rails ([`guard`], docs/guard-rails.md),
+//! the deployable controller with its file and checkpoints ([`controller`], [`file`]) and
+//! the closed-loop simulation with a plant ([`closed_loop`]).
 //!
-//! [`SelfTuningConfig`] holds every coefficient and is validated once when built;
-//! [`SelfTuningState`] holds every filter state, the weights `w` and the scratch vectors,
-//! allocated once by [`SelfTuningConfig::new_state`]. [`SelfTuningConfig::step`] neither
-//! allocates nor fails. See `docs/kernel.md` for the step order. The guard rails
-//! ([`guard`], docs/guard-rails.md) are part of the configuration and on by default.
+//! [`SelfTuningConfig`] holds every coefficient and is validated once when built from a
+//! [`ControllerSpec`]; [`SelfTuningState`] holds every filter state, the weights `w` and the
+//! scratch vectors, allocated once by [`SelfTuningConfig::new_state`]. A sample is split at
+//! the plant: [`SelfTuningConfig::feedforward`] before it, [`SelfTuningConfig::adapt`]
+//! after the measurement; [`SelfTuningConfig::step`] runs both for a controller that reads
+//! `a1` at the same instant. None of them allocates or fails. See `docs/kernel.md`.
 
+/// The registry of one kind of algorithm (feedforward bases, update algorithms): the enums
+/// of their specs, validated configurations and states, dispatch by name, and a local
+/// macro `$each` to call a method on whichever is present. Adding an algorithm is one line
+/// in the invocation.
+macro_rules! registry {
+    ($d:tt $Trait:ident($Ctx:ty); $(#[doc = $doc:literal])* $Spec:ident, $Algo:ident, $State:ident, $each:ident;
+     $($(#[doc = $vdoc:literal])* $Variant:ident => $ty:ty),+ $(,)?) => {
+        $(#[doc = $doc])*
+        /// (The spec, as a file holds it.)
+        #[derive(Debug, Clone, PartialEq)]
+        pub enum $Spec { $($(#[doc = $vdoc])* $Variant(<$ty as $Trait>::Spec),)+ }
+
+        $(#[doc = $doc])*
+        /// (Validated.)
+        // One per controller, built once: the size of the largest variant does not matter.
+        #[allow(clippy::large_enum_variant)]
+        #[derive(Debug, Clone, PartialEq)]
+        pub enum $Algo { $($(#[doc = $vdoc])* $Variant($ty),)+ }
+
+        /// The states of whichever algorithm is configured.
+        #[derive(Debug, Clone, PartialEq)]
+        pub enum $State { $($(#[doc = $vdoc])* $Variant(<$ty as $Trait>::State),)+ }
+
+        impl $Spec {
+            /// Every registered name; the first is the default.
+            pub const NAMES: &'static [&'static str] = &[$(<$ty as $Trait>::NAME,)+];
+            /// The file entries of each registered algorithm, in the order of `NAMES`.
+            pub const FIELDS: &'static [&'static [$crate::selftuning::spec::SpecField]] =
+                &[$(<$ty as $Trait>::FIELDS,)+];
+            const KNOWN: &'static str = concat!($(stringify!($Variant), " "),+);
+
+            /// Its name.
+            pub fn name(&self) -> &'static str {
+                match self { $(Self::$Variant(_) => <$ty as $Trait>::NAME,)+ }
+            }
+
+            /// Read the entries of the algorithm `name` (`None`: the default).
+            pub fn read(
+                name: Option<&str>,
+                c: &$crate::container::Container<'_>,
+                dims: $crate::selftuning::spec::Dims,
+            ) -> Result<Self, $crate::container::FormatError> {
+                let name = name.unwrap_or(Self::NAMES[0]);
+                $(if name == <$ty as $Trait>::NAME {
+                    return Ok(Self::$Variant(<$ty as $Trait>::read(c, dims)?));
+                })+
+                Err($crate::ConfigError::UnknownName { what: stringify!($Trait), known: Self::KNOWN }.into())
+            }
+
+            /// Write its entries.
+            pub fn write(&self, f: &mut $crate::container::Writer, dims: $crate::selftuning::spec::Dims) {
+                match self { $(Self::$Variant(s) => <$ty as $Trait>::write(s, f, dims),)+ }
+            }
+
+            /// Run-time state and scratch values it calls for (an upper bound, checked
+            /// against the limits before anything is built).
+            pub fn state_values(&self, dims: $crate::selftuning::spec::Dims) -> u64 {
+                match self { $(Self::$Variant(s) => <$ty as $Trait>::state_values(s, dims),)+ }
+            }
+        }
+
+        impl $Algo {
+            /// Its name.
+            pub fn name(&self) -> &'static str {
+                match self { $(Self::$Variant(_) => <$ty as $Trait>::NAME,)+ }
+            }
+
+            /// Validate `spec`.
+            pub fn build(spec: &$Spec, ctx: $Ctx) -> Result<Self, $crate::ConfigError> {
+                Ok(match spec { $($Spec::$Variant(s) => Self::$Variant(<$ty as $Trait>::build(s, ctx)?),)+ })
+            }
+
+            /// Zero states.
+            pub fn new_state(&self, ctx: $Ctx) -> $State {
+                match self { $(Self::$Variant(a) => $State::$Variant(a.new_state(ctx)),)+ }
+            }
+
+            /// Multiply-adds per sample.
+            pub fn macs(&self, ctx: $Ctx) -> usize {
+                match self { $(Self::$Variant(a) => a.macs(ctx),)+ }
+            }
+        }
+
+        impl $State {
+            /// Zero every state in place.
+            pub fn reset(&mut self) {
+                match self { $(Self::$Variant(s) => <$ty as $Trait>::reset(s),)+ }
+            }
+        }
+
+        /// `$each!(algo, a => expr)` or `$each!(algo, state, (a, s) => expr, default)`.
+        macro_rules! $each {
+            ($d x:expr, $d a:ident => $d e:expr) => {
+                match $d x { $($Algo::$Variant($d a) => $d e,)+ }
+            };
+            ($d x:expr, $d st:expr, ($d a:ident, $d s:ident) => $d e:expr, $d default:expr) => {
+                #[allow(unreachable_patterns)]
+                match ($d x, $d st) {
+                    $(($Algo::$Variant($d a), $State::$Variant($d s)) => $d e,)+
+                    // A state of another algorithm: never built by `new_state`.
+                    _ => $d default,
+                }
+            };
+        }
+    };
+}
+
+pub mod basis;
 pub mod closed_loop;
+pub mod controller;
 pub mod feedback;
 pub mod felms;
 pub mod file;
+pub mod fxlms;
 pub mod generalized_fir;
 pub mod guard;
+pub mod spec;
+pub mod update;
 
 use alloc::{vec, vec::Vec};
 
-use crate::{first_non_finite, BlockDiagonal, Cascade, ConfigError, StateSpaceState};
+use crate::{first_non_finite, Cascade, ConfigError};
+use basis::{BasisState, FeedforwardBasis};
 use feedback::SkyhookFeedback;
-use felms::FilteredError;
-use generalized_fir::GeneralizedFir;
 use guard::{flags, Guard, GuardConfig, GuardState};
+pub use spec::{ControllerSpec, Dims, FeedbackSpec, Matrices};
+use update::{UpdateAlgorithm, UpdateCtx, UpdateState};
 
-/// Row-major matrices of a state-space system with `n_states` states; the input and output
-/// counts are fixed by where it is used.
+/// Row-major matrices of a state-space system with `n_states` states, borrowed; the input
+/// and output counts are fixed by where it is used.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SsMatrices<'a> {
     /// Number of states `n`.
@@ -40,76 +157,46 @@ pub struct SsMatrices<'a> {
     pub d: &'a [f64],
 }
 
-/// Everything [`SelfTuningConfig::new`] validates, as the design code produces it
-/// (scipy `sos` rows `[b0, b1, b2, 1, a1, a2]`, row-major matrices). Field names follow the
-/// Python keywords, and errors name them.
-#[derive(Debug, Clone, Copy)]
-pub struct SelfTuningSpec<'a> {
-    /// Floor sensors `a0` (6 in the paper).
-    pub n_ref: usize,
-    /// Platform sensors `a1`.
-    pub n_sens: usize,
-    /// Actuators `u`.
-    pub n_act: usize,
-    /// The weak integrator `H(q)`, eqs. (16)-(17).
-    pub h_sos: &'a [[f64; 6]],
-    /// Scaling (46), `1 / ||H(q)||_2`.
-    pub beta: f64,
-    /// The noise-shaping filter `N(q)`, eq. (48).
-    pub n_sos: &'a [[f64; 6]],
-    /// `psi`, `s psi`, `s^2 psi` of the error filter.
-    pub deriv_sos: [&'a [[f64; 6]]; 3],
-    /// `3 n_sens` inputs (all channels of `deriv_sos[0]`, then `[1]`, then `[2]`) to `n_act`
-    /// outputs; `A` block diagonal in 1x1 and 2x2 blocks.
-    pub mixing: SsMatrices<'a>,
-    /// Skyhook cascade per sensor channel; `None` with `fb_gain` given is a pure gain.
-    pub fb_sos: Option<&'a [[f64; 6]]>,
-    /// `n_act x n_sens` row-major; `None` with `fb_sos` given is the identity (needs
-    /// `n_act == n_sens`). Both `None`: no feedback.
-    pub fb_gain: Option<&'a [f64]>,
-    /// Normalized step of eq. (45), in (0, 2).
-    pub mu_bar: f64,
-    /// Regularization of eq. (45), > 0.
-    pub eps: f64,
+impl Matrices {
+    /// Borrowed.
+    pub fn view(&self) -> SsMatrices<'_> {
+        SsMatrices {
+            n_states: self.n_states,
+            a: &self.a,
+            b: &self.b,
+            c: &self.c,
+            d: &self.d,
+        }
+    }
 }
 
 /// Validated coefficients of the self-tuning controller. Immutable at run time; one config
 /// can drive several [`SelfTuningState`]s.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SelfTuningConfig {
-    n_ref: usize,
-    n_sens: usize,
-    n_act: usize,
-    fir: GeneralizedFir,
-    error: FilteredError,
+    dims: Dims,
+    n_regressor: usize,
+    basis: FeedforwardBasis,
+    update: UpdateAlgorithm,
     feedback: Option<SkyhookFeedback>,
     mu_bar: f64,
     eps: f64,
-    guard: Guard,
+    pub(crate) guard: Guard,
 }
 
 /// Filter states, weights and scratch of one controller; see [`SelfTuningConfig::new_state`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct SelfTuningState {
-    h: Vec<[f64; 2]>,
-    uff: Vec<[f64; 2]>,
-    n: Vec<[f64; 2]>,
-    derivs: [Vec<[f64; 2]>; 3],
-    mixing: StateSpaceState,
+    basis: BasisState,
+    update: UpdateState,
     fb: Vec<[f64; 2]>,
-    /// `W` row by row: `w[i * 2 n_ref + j] = W[i, j]`.
-    w: Vec<f64>,
+    /// `W` row by row: `w[i * n_regressor + j] = W[i, j]`.
+    pub(crate) w: Vec<f64>,
     adapting: bool,
-    /// `psi(k)`, eq. (25) (`2 n_ref`).
+    /// `psi(k)` (`n_regressor`).
     psi: Vec<f64>,
-    /// `phi(k) = N psi(k)` (`2 n_ref`).
-    phi: Vec<f64>,
     /// `u_FF(k)` (`n_act`).
     u_ff: Vec<f64>,
-    /// Derivative channels `[d0 a1; d1 a1; d2 a1]` (`3 n_sens`).
-    v: Vec<f64>,
-    /// `e(k)`, eq. (31) (`n_act`).
-    e: Vec<f64>,
     /// Feedback bank output (`n_sens`).
     f: Vec<f64>,
     /// Input frames gathered by [`SelfTuningConfig::run`] (`n_ref`, `n_sens`, `n_act`).
@@ -117,11 +204,11 @@ pub struct SelfTuningState {
     frame_a1: Vec<f64>,
     frame_u: Vec<f64>,
     /// Fault flags, snapshots and counters of the guard rails.
-    guard: GuardState,
+    pub(crate) guard: GuardState,
 }
 
 impl SelfTuningState {
-    /// The weights `w` (`n_act * 2 n_ref`), `w[i * 2 n_ref + j] = W[i, j]`.
+    /// The weights `w` (`n_act * n_regressor`), `w[i * n_regressor + j] = W[i, j]`.
     pub fn weights(&self) -> &[f64] {
         &self.w
     }
@@ -174,14 +261,14 @@ impl SelfTuningState {
         self.adapting = true;
     }
 
-    /// Whether step 5 (the update) runs.
+    /// Whether the update runs.
     pub fn is_adapting(&self) -> bool {
         self.adapting
     }
 
     /// Zero every filter state and scratch value and the guard's flags, counters and
     /// detectors, as in a new state; the weights, the last good weights and the adapt flag
-    /// are kept.
+    /// are kept. ([`controller::Controller::reset`] also restores the initial weights.)
     pub fn reset(&mut self) {
         self.reset_filters();
         self.guard.reset();
@@ -189,20 +276,12 @@ impl SelfTuningState {
 
     /// Zero every filter state and scratch value.
     pub(crate) fn reset_filters(&mut self) {
-        let zero = |v: &mut Vec<[f64; 2]>| v.fill([0.0; 2]);
-        zero(&mut self.h);
-        zero(&mut self.uff);
-        zero(&mut self.n);
-        self.derivs.iter_mut().for_each(zero);
-        zero(&mut self.fb);
-        self.mixing.reset();
-        self.mixing.scratch.fill(0.0);
+        self.basis.reset();
+        self.update.reset();
+        self.fb.fill([0.0; 2]);
         for v in [
             &mut self.psi,
-            &mut self.phi,
             &mut self.u_ff,
-            &mut self.v,
-            &mut self.e,
             &mut self.f,
             &mut self.frame_a0,
             &mut self.frame_a1,
@@ -212,69 +291,28 @@ impl SelfTuningState {
         }
     }
 
-    /// `e(k)` of the last step, eq. (31).
-    pub fn error(&self) -> &[f64] {
-        &self.e
+    /// `psi(k)` of the last sample.
+    pub fn regressor(&self) -> &[f64] {
+        &self.psi
     }
 
-    /// `N psi(k)` of the last step.
-    pub fn filtered_regressor(&self) -> &[f64] {
-        &self.phi
-    }
-
-    /// `u_FF(k)` of the last step.
+    /// `u_FF(k)` of the last sample.
     pub fn u_ff(&self) -> &[f64] {
         &self.u_ff
     }
 
-    /// `(address, capacity)` of every buffer, to check that running allocates nothing.
-    #[cfg(test)]
-    pub(crate) fn buffers(&self) -> Vec<(usize, usize)> {
-        let pairs = [&self.h, &self.uff, &self.n, &self.fb]
-            .into_iter()
-            .chain(&self.derivs)
-            .map(|v| (v.as_ptr() as usize, v.capacity()));
-        let flat = [
-            &self.w,
-            &self.psi,
-            &self.phi,
-            &self.u_ff,
-            &self.v,
-            &self.e,
-            &self.f,
-            &self.frame_a0,
-            &self.frame_a1,
-            &self.frame_u,
-            &self.mixing.x,
-            &self.mixing.scratch,
-        ]
-        .into_iter()
-        .map(|v| (v.as_ptr() as usize, v.capacity()))
-        .chain(self.guard.buffers());
-        // The state-space swaps x and scratch each step: compare them as a set.
-        let mut all: Vec<_> = pairs.chain(flat).collect();
-        all.sort_unstable();
-        all
+    /// The update algorithm's state (its error and filtered regressor through
+    /// [`SelfTuningConfig::error`] and [`SelfTuningConfig::filtered_regressor`]).
+    pub fn update_state(&self) -> &UpdateState {
+        &self.update
     }
 }
 
-const DERIV_NAMES: [&str; 3] = ["deriv_sos[0]", "deriv_sos[1]", "deriv_sos[2]"];
-
 /// A cascade from `sos`, validated and stable; errors name it `what`.
-fn stable_cascade(what: &'static str, sos: &[[f64; 6]]) -> Result<Cascade, ConfigError> {
+pub(crate) fn stable_cascade(what: &'static str, sos: &[[f64; 6]]) -> Result<Cascade, ConfigError> {
     let c = Cascade::from_sos(sos).map_err(ConfigError::cascade(what))?;
     c.check_stable().map_err(ConfigError::cascade(what))?;
     Ok(c)
-}
-
-/// Check that a row-major `rows x cols` matrix has the right length and finite entries.
-fn check_matrix(
-    what: &'static str,
-    rows: usize,
-    cols: usize,
-    m: &[f64],
-) -> Result<(), ConfigError> {
-    crate::state_space::check(what, rows, cols, m).map_err(ConfigError::cascade(what))
 }
 
 /// Number of weight snapshots a run of `n_samples` records: `n_samples / decimate`, none
@@ -284,71 +322,31 @@ pub fn n_snapshots(n_samples: usize, decimate: usize) -> usize {
 }
 
 impl SelfTuningConfig {
-    /// Validate `spec` and build the filters: every size consistent, every coefficient
-    /// finite, every cascade section and every mixing block stable, `mu_bar` in (0, 2),
-    /// `eps > 0`.
-    pub fn new(spec: &SelfTuningSpec<'_>) -> Result<Self, ConfigError> {
-        let SelfTuningSpec {
+    /// Validate `spec` and build the filters: every size consistent and at least 1, every
+    /// coefficient finite, every cascade section and every block of a block-diagonal system
+    /// stable, `mu_bar` in (0, 2), `eps > 0`. The guard rails are the defaults
+    /// ([`Self::with_guard`] sets others).
+    pub fn new(spec: &ControllerSpec) -> Result<Self, ConfigError> {
+        let dims = spec.dims;
+        let Dims {
             n_ref,
             n_sens,
             n_act,
-            ..
-        } = *spec;
+        } = dims;
         for (what, n) in [("n_ref", n_ref), ("n_sens", n_sens), ("n_act", n_act)] {
             if n == 0 {
                 return Err(ConfigError::Empty { what });
             }
         }
-        let h = stable_cascade("h_sos", spec.h_sos)?;
-        if !spec.beta.is_finite() {
-            return Err(ConfigError::NonFinite {
-                what: "beta",
-                index: 0,
-            });
-        }
-        let n_filter = stable_cascade("n_sos", spec.n_sos)?;
-        let mut derivs = [
-            Cascade::new(Vec::new()),
-            Cascade::new(Vec::new()),
-            Cascade::new(Vec::new()),
-        ];
-        for ((d, sos), what) in derivs.iter_mut().zip(spec.deriv_sos).zip(DERIV_NAMES) {
-            *d = stable_cascade(what, sos)?;
-        }
-        let m = spec.mixing;
-        let mixing = BlockDiagonal::new(m.n_states, 3 * n_sens, n_act, m.a, m.b, m.c, m.d)
-            .map_err(ConfigError::matrices(["mix_a", "mix_b", "mix_c", "mix_d"]))?;
-        let feedback = match (spec.fb_sos, spec.fb_gain) {
-            (None, None) => None,
-            (sos, gain) => {
-                let cascade = stable_cascade("fb_sos", sos.unwrap_or(&[]))?;
-                let gain = match gain {
-                    Some(g) => {
-                        check_matrix("fb_gain", n_act, n_sens, g)?;
-                        g.to_vec()
-                    }
-                    None if n_act == n_sens => (0..n_act * n_sens)
-                        .map(|k| f64::from(k % (n_sens + 1) == 0))
-                        .collect(),
-                    None => {
-                        return Err(ConfigError::Size {
-                            what: "fb_gain",
-                            expected: n_act * n_sens,
-                            got: 0,
-                        })
-                    }
-                };
-                let neg_gain = (0..n_act * n_sens)
-                    .map(|i| -gain[(i % n_act) * n_sens + i / n_act])
-                    .collect();
-                Some(SkyhookFeedback {
-                    d_fb: cascade.direct_gain(),
-                    cascade,
-                    neg_gain,
-                    gain,
-                })
-            }
-        };
+        let basis = FeedforwardBasis::build(&spec.basis, dims)?;
+        let n_regressor = basis.n_regressor(dims);
+        let ctx = UpdateCtx { dims, n_regressor };
+        let update = UpdateAlgorithm::build(&spec.update, ctx)?;
+        let feedback = spec
+            .feedback
+            .as_ref()
+            .map(|fb| SkyhookFeedback::new(fb, dims))
+            .transpose()?;
         if !(spec.mu_bar > 0.0 && spec.mu_bar < 2.0) {
             return Err(ConfigError::MuBar { got: spec.mu_bar });
         }
@@ -356,15 +354,10 @@ impl SelfTuningConfig {
             return Err(ConfigError::Eps { got: spec.eps });
         }
         Ok(Self {
-            n_ref,
-            n_sens,
-            n_act,
-            fir: GeneralizedFir { h, beta: spec.beta },
-            error: FilteredError {
-                n_filter,
-                derivs,
-                mixing,
-            },
+            dims,
+            n_regressor,
+            basis,
+            update,
             feedback,
             mu_bar: spec.mu_bar,
             eps: spec.eps,
@@ -374,7 +367,7 @@ impl SelfTuningConfig {
 
     /// The same controller with the guard rails `guard` (docs/guard-rails.md), validated.
     pub fn with_guard(mut self, guard: GuardConfig) -> Result<Self, ConfigError> {
-        self.guard = Guard::new(guard, self.n_act)?;
+        self.guard = Guard::new(guard, self.dims.n_act)?;
         Ok(self)
     }
 
@@ -388,24 +381,34 @@ impl SelfTuningConfig {
         self.guard.u_max()
     }
 
-    /// Floor sensors.
-    pub fn n_ref(&self) -> usize {
-        self.n_ref
+    /// Sizes.
+    pub fn dims(&self) -> Dims {
+        self.dims
     }
 
-    /// Platform sensors.
+    /// Reference sensors `a0`.
+    pub fn n_ref(&self) -> usize {
+        self.dims.n_ref
+    }
+
+    /// Error sensors `a1`.
     pub fn n_sens(&self) -> usize {
-        self.n_sens
+        self.dims.n_sens
     }
 
     /// Actuators.
     pub fn n_act(&self) -> usize {
-        self.n_act
+        self.dims.n_act
     }
 
-    /// Number of weights, `n_act * 2 n_ref`.
+    /// Length of the regressor `psi`.
+    pub fn n_regressor(&self) -> usize {
+        self.n_regressor
+    }
+
+    /// Number of weights, `n_act * n_regressor`.
     pub fn n_weights(&self) -> usize {
-        2 * self.n_ref * self.n_act
+        self.dims.n_act * self.n_regressor
     }
 
     /// `mu_bar` of eq. (45).
@@ -418,14 +421,14 @@ impl SelfTuningConfig {
         self.eps
     }
 
-    /// The generalized FIR filter (`H`, `beta`).
-    pub fn generalized_fir(&self) -> &GeneralizedFir {
-        &self.fir
+    /// The feedforward basis.
+    pub fn basis(&self) -> &FeedforwardBasis {
+        &self.basis
     }
 
-    /// The filters of the FeLMS update (`N`, derivatives, mixing).
-    pub fn filtered_error(&self) -> &FilteredError {
-        &self.error
+    /// The update algorithm.
+    pub fn update(&self) -> &UpdateAlgorithm {
+        &self.update
     }
 
     /// The skyhook feedback, if any.
@@ -433,98 +436,117 @@ impl SelfTuningConfig {
         self.feedback.as_ref()
     }
 
+    /// The update algorithm's error of the last sample (FeLMS: `e(k)` of eq. (31)).
+    pub fn error<'s>(&self, state: &'s SelfTuningState) -> &'s [f64] {
+        self.update.error(&state.update)
+    }
+
+    /// The filtered regressor of the last sample (FeLMS: `N psi(k)`).
+    pub fn filtered_regressor<'s>(&self, state: &'s SelfTuningState) -> &'s [f64] {
+        self.update.filtered_regressor(&state.update)
+    }
+
+    fn update_ctx(&self) -> UpdateCtx {
+        UpdateCtx {
+            dims: self.dims,
+            n_regressor: self.n_regressor,
+        }
+    }
+
     /// Zero filter states, `w = 0`, adapting. Allocates every buffer the steps use.
     pub fn new_state(&self) -> SelfTuningState {
-        let (nr, ns, na) = (self.n_ref, self.n_sens, self.n_act);
-        let e = &self.error;
+        let Dims {
+            n_ref,
+            n_sens,
+            n_act,
+        } = self.dims;
         let nfb = self.feedback.as_ref().map_or(0, |f| f.cascade.len());
         SelfTuningState {
-            h: self.fir.h.new_state(nr),
-            uff: self.fir.h.new_state(na),
-            n: e.n_filter.new_state(2 * nr),
-            derivs: [0, 1, 2].map(|i| e.derivs[i].new_state(ns)),
-            mixing: e.mixing.new_state(),
-            fb: vec![[0.0; 2]; nfb * ns],
+            basis: self.basis.new_state(self.dims),
+            update: self.update.new_state(self.update_ctx()),
+            fb: vec![[0.0; 2]; nfb * n_sens],
             w: vec![0.0; self.n_weights()],
             adapting: true,
-            psi: vec![0.0; 2 * nr],
-            phi: vec![0.0; 2 * nr],
-            u_ff: vec![0.0; na],
-            v: vec![0.0; 3 * ns],
-            e: vec![0.0; na],
-            f: vec![0.0; ns],
-            frame_a0: vec![0.0; nr],
-            frame_a1: vec![0.0; ns],
-            frame_u: vec![0.0; na],
-            guard: self.guard.new_state(nr, ns, na, self.n_weights()),
+            psi: vec![0.0; self.n_regressor],
+            u_ff: vec![0.0; n_act],
+            f: vec![0.0; n_sens],
+            frame_a0: vec![0.0; n_ref],
+            frame_a1: vec![0.0; n_sens],
+            frame_u: vec![0.0; n_act],
+            guard: self.guard.new_state(n_ref, n_sens, n_act, self.n_weights()),
         }
     }
 
     /// One controller sample `k` (docs/kernel.md): from the measured `a0(k)` (`n_ref`) and
-    /// `a1(k)` (`n_sens`) write `u(k)` (`n_act`) and return `J(k) = e(k)^T e(k)`.
-    ///
-    /// 1. `psi = [a0; beta H a0]`, eq. (25);
-    /// 2. `u_FF = H (W(k) psi)`, eq. (27), with `W(k)` before the update;
-    /// 3. `phi = N psi`;
-    /// 4. `e = mixing([d0 a1; d1 a1; d2 a1])`, eq. (31);
-    /// 5. `u = u_FF - fb_gain bank(fb)(a1)`, clamped to `u_max`;
-    /// 6. if adapting, `W(k+1) = W(k) - mu e phi^T` (34), `mu = mu_bar / (eps + phi^T phi)` (45).
-    ///
-    /// The guard (docs/guard-rails.md) checks `a0` before step 1 and `a1` before step 3; a bad
-    /// frame skips the rest of the sample and `u` follows the bad-data policy (`J` is then
-    /// the last good one). `u` is always finite.
+    /// `a1(k)` (`n_sens`) write `u(k)` (`n_act`) and return `J(k)`:
+    /// [`Self::feedforward`], then `u = u_FF - u_FB(a1)` (feedback bank advanced), then
+    /// [`Self::adapt`]. `u` is always finite.
     #[inline]
     pub fn step(&self, state: &mut SelfTuningState, a0: &[f64], a1: &[f64], u: &mut [f64]) -> f64 {
-        debug_assert_eq!(u.len(), self.n_act);
+        debug_assert_eq!(u.len(), self.dims.n_act);
         let g = &self.guard;
-        let bad = g.check_input(&mut state.guard, a0, 0);
+        let bad = self.feedforward(state, a0);
         if bad != 0 {
             return g.hold(&mut state.guard, bad, u);
         }
-        self.feedforward(state, a0);
         let bad = g.check_input(&mut state.guard, a1, 1);
         if bad != 0 {
             return g.hold(&mut state.guard, bad, u);
         }
-        let (j, mu) = self.filter_error(state, a1);
         copy(u, &state.u_ff);
         if let Some(fb) = &self.feedback {
             fb.subtract(&mut state.fb, a1, &mut state.f, u);
         }
-        self.finish(state, u, j, mu, false)
+        g.blend(&mut state.guard, u);
+        self.adapt(state, a1, u, false)
     }
 
-    /// Steps 1-2: the regressor and `u_FF` (kept in the state).
+    /// The part of a sample before the plant: the guard's check of `a0(k)`, then the
+    /// basis's regressor `psi(k)` and `u_FF(k)` with `W(k)` ([`SelfTuningState::u_ff`]).
+    /// Returns the fault bits of a bad `a0` (nothing else is done then: the sample's output
+    /// is the bad-data policy's, see [`Self::hold`]), or 0.
     #[inline]
-    pub(crate) fn feedforward(&self, st: &mut SelfTuningState, a0: &[f64]) {
-        debug_assert_eq!(a0.len(), self.n_ref);
-        self.fir.regressor(&mut st.h, a0, &mut st.psi);
-        self.fir.output(&mut st.uff, &st.w, &st.psi, &mut st.u_ff);
+    pub fn feedforward(&self, st: &mut SelfTuningState, a0: &[f64]) -> u32 {
+        debug_assert_eq!(a0.len(), self.dims.n_ref);
+        let bad = self.guard.check_input(&mut st.guard, a0, 0);
+        if bad != 0 {
+            return bad;
+        }
+        self.basis.regressor(&mut st.basis, a0, &mut st.psi);
+        self.basis
+            .output(&mut st.basis, &st.w, &st.psi, &mut st.u_ff);
+        0
     }
 
-    /// Steps 3-4 with the measured `a1`; returns `J` and the step size `mu` of (45).
+    /// Whether `a1(k)` is good data for [`Self::adapt`]; the fault bits if not (then
+    /// [`Self::hold`] gives the output).
     #[inline]
-    pub(crate) fn filter_error(&self, st: &mut SelfTuningState, a1: &[f64]) -> (f64, f64) {
-        debug_assert_eq!(a1.len(), self.n_sens);
-        let e = &self.error;
-        e.filtered_regressor(&mut st.n, &st.psi, &mut st.phi);
-        e.error(&mut st.derivs, &mut st.mixing, a1, &mut st.v, &mut st.e);
-        let mu = felms::step_size(&st.phi, self.mu_bar, self.eps);
-        (generalized_fir::dot(&st.e, &st.e), mu)
+    pub fn check_measurement(&self, st: &mut SelfTuningState, a1: &[f64]) -> u32 {
+        self.guard.check_input(&mut st.guard, a1, 1)
     }
 
-    /// After `u` is formed: clamp it, update `W` (step 6) unless frozen, saturated
-    /// (`saturated` or clamped here) or recovering, then the guard's divergence test and
-    /// snapshots. A non-finite `u` resets the filters, rolls back and holds. Returns `J`.
+    /// The output of a bad sample (`bits` from [`Self::feedforward`] or
+    /// [`Self::check_measurement`]): the bad-data policy applied to the last good `u`;
+    /// returns the last good `J`.
     #[inline]
-    pub(crate) fn finish(
+    pub fn hold(&self, st: &mut SelfTuningState, bits: u32, u: &mut [f64]) -> f64 {
+        self.guard.hold(&mut st.guard, bits, u)
+    }
+
+    /// The part of a sample after the measurement `a1(k)` (good data), with `u` the output
+    /// given to the actuators (`saturated` if a caller clamped it): `u` is clamped to the
+    /// limits, the update algorithm measures, `W` is updated unless frozen, saturated or
+    /// recovering, and the guard's divergence test and snapshots run. A non-finite `u`
+    /// resets the filters, rolls back and holds. Returns `J(k)`.
+    #[inline]
+    pub fn adapt(
         &self,
         st: &mut SelfTuningState,
+        a1: &[f64],
         u: &mut [f64],
-        j: f64,
-        mu: f64,
         saturated: bool,
     ) -> f64 {
+        debug_assert_eq!(a1.len(), self.dims.n_sens);
         let g = &self.guard;
         let (clamped, nonfinite) = g.limit(u);
         if nonfinite {
@@ -536,12 +558,14 @@ impl SelfTuningConfig {
                 u,
             );
         }
+        let (j, power) = self.update.measure(&mut st.update, &st.psi, a1);
+        let mu = self.mu_bar / (self.eps + power);
         let sat = saturated || clamped;
         // Normalized cost: the same for any disturbance level.
         g.observe(&mut st.guard, j * mu);
         let adapt = st.adapting && g.may_adapt(&st.guard, sat);
         let norm2 = if adapt {
-            felms::update(&mut st.w, &st.e, &st.phi, mu)
+            self.update.update(&st.update, &mut st.w, mu)
         } else {
             0.0
         };
@@ -577,9 +601,9 @@ impl SelfTuningConfig {
         let n = j_out.len();
         let nw = self.n_weights();
         for (what, expected, got) in [
-            ("a0", self.n_ref * n, a0.len()),
-            ("a1", self.n_sens * n, a1.len()),
-            ("u", self.n_act * n, u_out.len()),
+            ("a0", self.dims.n_ref * n, a0.len()),
+            ("a1", self.dims.n_sens * n, a1.len()),
+            ("u", self.dims.n_act * n, u_out.len()),
             ("w_hist", n_snapshots(n, decimate) * nw, w_out.len()),
         ] {
             if expected != got {
@@ -618,12 +642,10 @@ impl SelfTuningConfig {
 
     /// Multiply-adds per [`Self::step`] of the implemented structure (a biquad counts 5).
     pub fn macs_per_sample(&self) -> usize {
-        let (nr, ns, na) = (self.n_ref, self.n_sens, self.n_act);
-        self.fir.macs(nr, na)
-            + self.error.macs(nr, ns)
-            + felms::update_macs(2 * nr, na)
-            + na
-            + self.feedback.as_ref().map_or(0, |f| f.macs(ns, na))
+        let Dims { n_sens, n_act, .. } = self.dims;
+        self.basis.macs(self.dims)
+            + self.update.macs(self.update_ctx())
+            + self.feedback.as_ref().map_or(0, |f| f.macs(n_sens, n_act))
     }
 }
 
@@ -642,6 +664,37 @@ fn gather(src: &[f64], n: usize, k: usize, dst: &mut [f64]) {
     for (d, row) in dst.iter_mut().zip(src.chunks_exact(n)) {
         *d = row[k];
     }
+}
+
+/// `y = M x` with `M` row-major (`y.len()` rows of `x.len()`).
+#[inline(always)]
+pub(crate) fn mat_vec(m: &[f64], x: &[f64], y: &mut [f64]) {
+    let n = x.len();
+    debug_assert_eq!(m.len(), n * y.len());
+    if n > 0 {
+        for (r, row) in y.iter_mut().zip(m.chunks_exact(n)) {
+            *r = dot(row, x);
+        }
+    }
+}
+
+/// Dot product with four partial sums, so that the compiler can keep several lanes busy
+/// (a single running sum fixes the order of the additions and cannot be vectorized).
+#[inline(always)]
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    for (a, b) in a4.zip(b4) {
+        for l in 0..4 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    let mut tail = 0.0;
+    for (a, b) in ra.iter().zip(rb) {
+        tail += a * b;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[cfg(test)]

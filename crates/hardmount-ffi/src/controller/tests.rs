@@ -1,8 +1,13 @@
 //! The controller ABI against the core, its error paths, checkpoints, and proptests of
 //! every entry point with arbitrary bytes, lengths and samples.
 
-use std::ffi::CString;
+use std::{ffi::CString, fs};
 
+use hardmount_core::selftuning::{
+    file::{self, Checkpoint},
+    guard::{FieldKind, GuardValue},
+};
+use hardmount_core::SelfTuningConfig;
 use proptest::prelude::*;
 
 use super::*;
@@ -49,24 +54,32 @@ fn arrays() -> Arrays {
 }
 
 impl Arrays {
-    fn spec(&self) -> SelfTuningSpec<'_> {
-        SelfTuningSpec {
-            n_ref: 2,
-            n_sens: 2,
-            n_act: 2,
-            h_sos: &self.h,
-            beta: 0.5,
-            n_sos: &self.n,
-            deriv_sos: [&self.d, &self.d, &self.d],
-            mixing: SsMatrices {
-                n_states: 3,
-                a: &self.a,
-                b: &self.b,
-                c: &self.c,
-                d: &self.dd,
+    fn spec(&self) -> ControllerSpec {
+        ControllerSpec {
+            dims: Dims {
+                n_ref: 2,
+                n_sens: 2,
+                n_act: 2,
             },
-            fb_sos: Some(&self.fb),
-            fb_gain: Some(&self.gain),
+            basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
+                h_sos: self.h.clone(),
+                beta: 0.5,
+            }),
+            update: UpdateSpec::FeLms(FeLmsSpec {
+                n_sos: self.n.clone(),
+                deriv_sos: vec![self.d.clone(), self.d.clone(), self.d.clone()],
+                mixing: Matrices {
+                    n_states: 3,
+                    a: self.a.clone(),
+                    b: self.b.clone(),
+                    c: self.c.clone(),
+                    d: self.dd.clone(),
+                },
+            }),
+            feedback: Some(FeedbackSpec {
+                fb_sos: self.fb.clone(),
+                fb_gain: Some(self.gain.clone()),
+            }),
             mu_bar: 0.05,
             eps: 1e-3,
         }
@@ -84,7 +97,9 @@ const W0: [f64; 8] = [0.1, -0.2, 0.3, 0.0, -0.1, 0.05, 0.2, -0.3];
 
 fn file_bytes() -> Vec<u8> {
     let a = arrays();
-    file::controller_bytes(&a.spec(), &guard_cfg(), 1000.0, &W0)
+    Controller::new(a.spec(), guard_cfg(), Some(&W0), Some(1000.0))
+        .unwrap()
+        .to_bytes()
 }
 
 fn from(bytes: &[u8]) -> (*mut HmController, i32) {
@@ -174,6 +189,7 @@ fn params_controller_equals_file_controller() {
         snapshot_every: 0,
         recover_after: 0,
         stuck_after: 0,
+        resume_samples: 0,
     };
     let u_max = [5.0, 5.0];
     // SAFETY: `g0` is writable.
@@ -393,6 +409,8 @@ fn freeze_weights_reset_and_null_checks() {
         let mut s = HmStatus::default();
         hm_controller_status(h, &mut s);
         assert_eq!((s.samples, s.adapting), (0, 1));
+        hm_controller_get_weights(h, w.as_mut_ptr(), 8);
+        assert_eq!(w, W0, "reset returns to the initial weights, as in Python");
 
         let n = ptr::null_mut();
         assert_eq!(
@@ -426,8 +444,83 @@ fn freeze_weights_reset_and_null_checks() {
         assert_eq!(hm_checkpoint_save(n, c"x".as_ptr()), HM_ERR_NULL);
         assert_eq!(hm_checkpoint_save(h, ptr::null()), HM_ERR_NULL);
         assert_eq!(hm_checkpoint_load(h, ptr::null()), HM_ERR_NULL);
-        hm_controller_destroy(n);
-        hm_controller_destroy(h);
+        assert_eq!(hm_controller_destroy(n), HM_OK);
+        assert_eq!(hm_controller_destroy(h), HM_OK);
+    }
+}
+
+#[test]
+fn destroyed_and_foreign_handles_are_refused() {
+    let (h, _) = from(&file_bytes());
+    let mut ss_status = -1;
+    let (a, b, c, d) = ([0.5], [1.0], [1.0], [0.0]);
+    // SAFETY: valid 1x1 matrices; `ss_status` is writable.
+    let ss = unsafe {
+        crate::hm_ss_create(
+            1,
+            1,
+            1,
+            a.as_ptr(),
+            b.as_ptr(),
+            c.as_ptr(),
+            d.as_ptr(),
+            &mut ss_status,
+        )
+    };
+    assert_eq!(ss_status, HM_OK);
+    let (a0, a1, mut u) = ([0.1, 0.2], [0.0, 0.1], [0.0; 2]);
+    // SAFETY: `h` and `ss` are live handles of at least 8 bytes; after the destroy `h`'s box
+    // is freed but its check word is cleared first and nothing reuses the memory meanwhile
+    // (the single-threaded test allocates nothing between the two calls).
+    unsafe {
+        let foreign = ss.cast::<HmController>();
+        assert_eq!(
+            hm_controller_step(foreign, a0.as_ptr(), a1.as_ptr(), u.as_mut_ptr()),
+            crate::HM_ERR_HANDLE
+        );
+        assert!(last_error().contains("controller"), "{}", last_error());
+        assert_eq!(hm_controller_n_weights(foreign), 0);
+        assert_eq!(hm_controller_destroy(foreign), crate::HM_ERR_HANDLE);
+        assert_eq!(hm_controller_destroy(h), HM_OK);
+        assert_eq!(
+            hm_controller_destroy(h),
+            crate::HM_ERR_HANDLE,
+            "double destroy"
+        );
+        assert_eq!(
+            hm_controller_step(h, a0.as_ptr(), a1.as_ptr(), u.as_mut_ptr()),
+            crate::HM_ERR_HANDLE,
+            "a destroyed handle does not step"
+        );
+        assert_eq!(crate::hm_ss_destroy(ss), HM_OK);
+    }
+}
+
+/// The C guard parameters carry every parameter of the core's table: a distinctive value
+/// in each survives the round trip through `HmGuardParams` (a field added to the core but
+/// not to the C struct fails here).
+#[test]
+fn guard_params_carry_every_field_of_the_core() {
+    for f in GuardConfig::FIELDS {
+        let mut g = GuardConfig::default();
+        let v = match f.kind {
+            FieldKind::F64 => GuardValue::F64(12345.5),
+            FieldKind::U32 => GuardValue::U32(4321),
+            FieldKind::PerActuator => GuardValue::PerActuator(vec![3.0, 4.0]),
+            FieldKind::Policy => GuardValue::Policy(BadDataPolicy::Hold),
+        };
+        g.set(f.name, v.clone()).unwrap();
+        assert_ne!(g, GuardConfig::default(), "{}", f.name);
+        let p = guard_params(&g);
+        // SAFETY: `p` points into `g` (u_max), which lives to the end of the scope.
+        let back = unsafe { guard_config(&p, 2) }.unwrap();
+        assert_eq!(
+            back.get(f.name),
+            Some(v),
+            "{} is lost in HmGuardParams",
+            f.name
+        );
+        assert_eq!(back, g, "{}", f.name);
     }
 }
 
@@ -464,13 +557,13 @@ fn checkpoints_round_trip_and_survive_a_crash() {
         // A crash between fsync and rename: the old checkpoint stays, no temporary file.
         let other = file::checkpoint_bytes(&Checkpoint {
             weights: vec![9.0; 8],
-            n_ref: 2,
+            n_regressor: 4,
             n_act: 2,
             samples: 0,
             faults_latched: 0,
             controller_crc: 0,
         });
-        let crash = atomic_write(&path, &other, || Err(io::Error::other("crash")));
+        let crash = fsio::write_atomic_with(&path, &other, |_| Err(io::Error::other("crash")));
         assert!(crash.is_err());
         assert_eq!(fs::read(&path).unwrap(), saved);
         assert_eq!(
@@ -479,7 +572,11 @@ fn checkpoints_round_trip_and_survive_a_crash() {
             "temporary file removed"
         );
         // A half-written temporary file left by a killed process does not matter either.
-        fs::write(dir.join(".w.hmw.tmp999999"), &other[..other.len() / 2]).unwrap();
+        fs::write(
+            dir.join(".w.hmw.hm-tmp.4194305.1.0.0000000000000000"),
+            &other[..other.len() / 2],
+        )
+        .unwrap();
 
         let zeros = [0.0; 8];
         hm_controller_set_weights(h, zeros.as_ptr(), 8);
@@ -500,7 +597,7 @@ fn checkpoints_round_trip_and_survive_a_crash() {
         assert_eq!(hm_checkpoint_load(h, cpath.as_ptr()), HM_ERR_FORMAT);
         let wrong_size = file::checkpoint_bytes(&Checkpoint {
             weights: vec![0.0; 12],
-            n_ref: 3,
+            n_regressor: 6,
             n_act: 2,
             samples: 0,
             faults_latched: 0,
@@ -510,7 +607,7 @@ fn checkpoints_round_trip_and_survive_a_crash() {
         assert_eq!(hm_checkpoint_load(h, cpath.as_ptr()), HM_ERR_MISMATCH);
         let wrong_crc = file::checkpoint_bytes(&Checkpoint {
             weights: vec![0.0; 8],
-            n_ref: 2,
+            n_regressor: 4,
             n_act: 2,
             samples: 0,
             faults_latched: 0,

@@ -85,7 +85,8 @@ fn guard_parameters_are_validated() {
         ),
         (
             GuardConfig {
-                on_bad_data: BadDataPolicy::RampToZero { samples: 0 },
+                on_bad_data: BadDataPolicy::RampToZero,
+                ramp_samples: 0,
                 ..GuardConfig::default()
             },
             "ramp_samples",
@@ -133,12 +134,11 @@ fn default_guard_is_transparent_on_good_data() {
 
 #[test]
 fn bad_samples_hold_or_ramp_and_recover() {
-    for policy in [
-        BadDataPolicy::Hold,
-        BadDataPolicy::RampToZero { samples: 4 },
-    ] {
+    for policy in [BadDataPolicy::Hold, BadDataPolicy::RampToZero] {
+        let samples = 4;
         let c = guarded(GuardConfig {
             on_bad_data: policy,
+            ramp_samples: samples,
             recover_after: 10,
             ..GuardConfig::default()
         });
@@ -155,7 +155,7 @@ fn bad_samples_hold_or_ramp_and_recover() {
             c.step(&mut s, &bad, &a1, &mut u);
             let scale = match policy {
                 BadDataPolicy::Hold => 1.0,
-                BadDataPolicy::RampToZero { samples } => (1.0 - i as f64 / samples as f64).max(0.0),
+                BadDataPolicy::RampToZero => (1.0 - i as f64 / samples as f64).max(0.0),
             };
             assert_eq!(u, [good[0] * scale, good[1] * scale]);
             assert_eq!(
@@ -440,7 +440,7 @@ fn faulted_closed_loop_matches_controller_step_and_dense_plant() {
             let uk = [u_rec[k], u_rec[n + k]];
             ctrl.step(&mut ost, &a0m, &a1m, &mut u);
             assert_close(&uk, &u, 1e-10);
-            assert_eq!(masks[k], ost.faults(), "{case:?} k = {k}");
+            assert_eq!(masks[k], ost.faults(), "{case:?} k = {k} u {uk:?} {u:?}");
             let input = [a0k, &uk[..]].concat();
             dense.process(&mut dst, &input, &mut y);
             // The measured a1 is the true one plus noise, unless overridden or non-finite.

@@ -1,0 +1,67 @@
+//! Feedforward bases: how the reference `a0` becomes the regressor `psi` and how the
+//! weights `W` and `psi` become `u_FF`. A basis is one file implementing [`Basis`] plus
+//! one line in [`registry!`](crate::selftuning::registry) below.
+
+use super::spec::{Dims, SpecField};
+use crate::container::{Container, FormatError, Writer};
+use crate::ConfigError;
+
+/// A feedforward basis: `psi(k)` from `a0(k)` and `u_FF(k)` from `W(k)` and `psi(k)`.
+/// Coefficients live in `Self`, filter states in `Self::State` (allocated by `new_state`,
+/// never per sample).
+pub trait Basis: Sized + Clone + core::fmt::Debug + PartialEq {
+    /// Its coefficients as a file holds them.
+    type Spec: Clone + core::fmt::Debug + PartialEq;
+    /// Its filter states.
+    type State: Clone + core::fmt::Debug + PartialEq;
+    /// Its name in files and the bindings.
+    const NAME: &'static str;
+    /// Its file entries (docs/export-format.md).
+    const FIELDS: &'static [SpecField];
+
+    /// Its entries from a controller file.
+    fn read(c: &Container<'_>, dims: Dims) -> Result<Self::Spec, FormatError>;
+    /// Its entries into a controller file.
+    fn write(spec: &Self::Spec, f: &mut Writer, dims: Dims);
+    /// Run-time state values `spec` calls for (an upper bound), checked before building.
+    fn state_values(spec: &Self::Spec, dims: Dims) -> u64;
+    /// Validate `spec` for `dims`.
+    fn build(spec: &Self::Spec, dims: Dims) -> Result<Self, ConfigError>;
+    /// Length of `psi`.
+    fn n_regressor(&self, dims: Dims) -> usize;
+    /// Zero states.
+    fn new_state(&self, dims: Dims) -> Self::State;
+    /// Zero the states in place.
+    fn reset(state: &mut Self::State);
+    /// `psi(k)` from `a0(k)`, advancing the states.
+    fn regressor(&self, state: &mut Self::State, a0: &[f64], psi: &mut [f64]);
+    /// `u_FF(k)` from `W` (row-major, `n_act` rows of `n_regressor`) and `psi(k)`.
+    fn output(&self, state: &mut Self::State, w: &[f64], psi: &[f64], u_ff: &mut [f64]);
+    /// Multiply-adds of `regressor` and `output` per sample.
+    fn macs(&self, dims: Dims) -> usize;
+}
+
+registry! {
+    $ Basis(Dims);
+    /// The feedforward basis of a controller, by name.
+    BasisSpec, FeedforwardBasis, BasisState, each_basis;
+    /// The paper's generalized FIR filter with weak integrators, eqs. (23)-(27).
+    GeneralizedFir => super::generalized_fir::GeneralizedFir,
+}
+
+impl FeedforwardBasis {
+    /// Length of `psi`.
+    pub fn n_regressor(&self, dims: Dims) -> usize {
+        each_basis!(self, b => b.n_regressor(dims))
+    }
+
+    #[inline]
+    pub(crate) fn regressor(&self, st: &mut BasisState, a0: &[f64], psi: &mut [f64]) {
+        each_basis!(self, st, (b, s) => b.regressor(s, a0, psi), ())
+    }
+
+    #[inline]
+    pub(crate) fn output(&self, st: &mut BasisState, w: &[f64], psi: &[f64], u_ff: &mut [f64]) {
+        each_basis!(self, st, (b, s) => b.output(s, w, psi, u_ff), ())
+    }
+}

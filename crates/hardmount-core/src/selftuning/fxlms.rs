@@ -1,0 +1,176 @@
+//! Filtered-reference LMS (FxLMS), MIMO: every regressor entry filtered by every element
+//! of the secondary path `S` (for the generalized FIR, `S = P2hat H` in closed-loop form
+//! with the feedback), and the measured error `a1` itself as the error. The baseline that
+//! control engineers know; it needs a model of `S` but no inverse of it, so it also works
+//! for a non-minimum-phase plant, at the cost of slower convergence and
+//! `n_sens n_act n_regressor` filters per sample.
+
+use alloc::{vec, vec::Vec};
+
+use super::spec::{Dims, SpecField, SpecKind};
+use super::update::{norm2, Update, UpdateCtx};
+use crate::container::{Container, FormatError, Limit, Shape, Writer};
+use crate::{Cascade, ConfigError};
+
+/// The secondary-path model, one cascade per element `S[s, j]` (sensor `s`, actuator `j`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FxLms {
+    /// `S[s, j]` at index `s n_act + j`.
+    pub(crate) sec: Vec<Cascade>,
+}
+
+/// The coefficients of [`FxLms`] as a file holds them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FxLmsSpec {
+    /// Sections per element (every element has as many; pad with `[1, 0, 0, 1, 0, 0]`).
+    pub n_sections: usize,
+    /// `(n_sens, n_act, n_sections, 6)` row-major: element `[s, j]`'s sections.
+    pub sec_sos: Vec<f64>,
+}
+
+/// States and scratch of [`FxLms`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FxLmsState {
+    /// Per element, per regressor entry, the cascade's states.
+    z: Vec<[f64; 2]>,
+    /// Filtered reference `r[s, j, i] = S[s, j] psi_i` (`n_sens n_act n_regressor`).
+    r: Vec<f64>,
+    /// The error, `a1(k)`.
+    e: Vec<f64>,
+}
+
+impl FxLms {
+    /// The secondary-path elements, `S[s, j]` at `s n_act + j`.
+    pub fn secondary_path(&self) -> &[Cascade] {
+        &self.sec
+    }
+}
+
+impl Update for FxLms {
+    type Spec = FxLmsSpec;
+    type State = FxLmsState;
+    const NAME: &'static str = "fxlms";
+    const FIELDS: &'static [SpecField] = &[SpecField {
+        name: "sec_sos",
+        kind: SpecKind::Array,
+        shape: "(n_sens, n_act, n_sections, 6)",
+        optional: None,
+        doc: "the secondary path S = P2hat H (closed loop) as one cascade per element",
+    }];
+
+    fn read(c: &Container<'_>, dims: Dims) -> Result<Self::Spec, FormatError> {
+        let (ns, na) = (dims.n_sens as u64, dims.n_act as u64);
+        let declared = c
+            .get("sec_sos")
+            .map_or(0, |e| e.shape().dims().get(2).copied().unwrap_or(0));
+        c.limits().check(Limit::Sections, "sec_sos", declared)?;
+        let (sec_sos, shape) = c.f64_array("sec_sos", &[ns, na, Shape::ANY, 6])?;
+        Ok(FxLmsSpec {
+            n_sections: shape.dims()[2] as usize,
+            sec_sos,
+        })
+    }
+
+    fn write(spec: &Self::Spec, f: &mut Writer, dims: Dims) {
+        let shape = [
+            dims.n_sens as u64,
+            dims.n_act as u64,
+            spec.n_sections as u64,
+            6,
+        ];
+        f.f64("sec_sos", &shape, &spec.sec_sos);
+    }
+
+    fn state_values(spec: &Self::Spec, dims: Dims) -> u64 {
+        // The regressor of the paper's basis is 2 n_ref long; other bases are bounded by
+        // the same limits through their own entries.
+        let n = (dims.n_sens * dims.n_act) as u64 * 2 * dims.n_ref as u64;
+        n * (2 * spec.n_sections as u64 + 1) + dims.n_sens as u64
+    }
+
+    fn build(spec: &Self::Spec, ctx: UpdateCtx) -> Result<Self, ConfigError> {
+        let (ns, na) = (ctx.dims.n_sens, ctx.dims.n_act);
+        let per = 6 * spec.n_sections;
+        if spec.sec_sos.len() != ns * na * per {
+            return Err(ConfigError::Size {
+                what: "sec_sos",
+                expected: ns * na * per,
+                got: spec.sec_sos.len(),
+            });
+        }
+        let rows = spec.sec_sos.as_chunks::<6>().0;
+        let sec = (0..ns * na)
+            .map(|k| {
+                super::stable_cascade("sec_sos", &rows[k * spec.n_sections..][..spec.n_sections])
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { sec })
+    }
+
+    fn new_state(&self, ctx: UpdateCtx) -> Self::State {
+        let n = self.sec.len() * ctx.n_regressor;
+        let sections = self.sec.first().map_or(0, Cascade::len);
+        FxLmsState {
+            z: vec![[0.0; 2]; n * sections],
+            r: vec![0.0; n],
+            e: vec![0.0; ctx.dims.n_sens],
+        }
+    }
+
+    fn reset(s: &mut Self::State) {
+        s.z.fill([0.0; 2]);
+        s.r.fill(0.0);
+        s.e.fill(0.0);
+    }
+
+    /// `r[s, j, :] = S[s, j] psi`, `e = a1`; `J = e^T e`, `p = r^T r`.
+    #[inline]
+    fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64) {
+        let nr = psi.len();
+        let sections = self.sec.first().map_or(0, Cascade::len);
+        for ((s, z), r) in self
+            .sec
+            .iter()
+            .zip(st.z.chunks_exact_mut((nr * sections).max(1)))
+            .zip(st.r.chunks_exact_mut(nr.max(1)))
+        {
+            s.process_lanes(z, psi, r);
+        }
+        super::copy(&mut st.e, a1);
+        (super::dot(&st.e, &st.e), super::dot(&st.r, &st.r))
+    }
+
+    /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
+    #[inline]
+    fn update(&self, st: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+        let na = self.sec.len() / st.e.len().max(1);
+        let nr = w.len() / na.max(1);
+        if nr == 0 {
+            return 0.0;
+        }
+        for (s, &e) in st.e.iter().enumerate() {
+            let g = mu * e;
+            let rows = st.r[s * na * nr..(s + 1) * na * nr].chunks_exact(nr);
+            for (wrow, rrow) in w.chunks_exact_mut(nr).zip(rows) {
+                for (w, &r) in wrow.iter_mut().zip(rrow) {
+                    *w -= g * r;
+                }
+            }
+        }
+        norm2(w)
+    }
+
+    fn error<'s>(&self, st: &'s Self::State) -> &'s [f64] {
+        &st.e
+    }
+
+    fn filtered_regressor<'s>(&self, st: &'s Self::State) -> &'s [f64] {
+        &st.r
+    }
+
+    fn macs(&self, ctx: UpdateCtx) -> usize {
+        let n = self.sec.len() * ctx.n_regressor;
+        let sections = self.sec.first().map_or(0, Cascade::len);
+        n * 5 * sections + ctx.dims.n_sens + n + ctx.dims.n_sens * (1 + ctx.n_weights())
+    }
+}

@@ -1,0 +1,101 @@
+//! Update (gradient) algorithms: how the measurement `a1(k)` and the regressor `psi(k)`
+//! move the weights `W`. Every algorithm takes the normalized step of eq. (45),
+//! `mu = mu_bar / (eps + p)` with the power `p` it reports, and runs inside the guard
+//! rails. An algorithm is one file implementing [`Update`] plus one line in the
+//! [`registry!`] below.
+
+use super::spec::{Dims, SpecField};
+use crate::container::{Container, FormatError, Writer};
+use crate::ConfigError;
+
+/// Sizes an update algorithm is built for: the controller's and the basis's regressor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UpdateCtx {
+    /// The controller's sizes.
+    pub dims: Dims,
+    /// Length of `psi` (from the basis).
+    pub n_regressor: usize,
+}
+
+impl UpdateCtx {
+    /// Number of weights, `n_act * n_regressor`.
+    pub fn n_weights(&self) -> usize {
+        self.dims.n_act * self.n_regressor
+    }
+}
+
+/// An update algorithm. Coefficients live in `Self`, filter states and scratch in
+/// `Self::State` (allocated by `new_state`, never per sample).
+pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
+    /// Its coefficients as a file holds them.
+    type Spec: Clone + core::fmt::Debug + PartialEq;
+    /// Its filter states and scratch.
+    type State: Clone + core::fmt::Debug + PartialEq;
+    /// Its name in files and the bindings.
+    const NAME: &'static str;
+    /// Its file entries (docs/export-format.md).
+    const FIELDS: &'static [SpecField];
+
+    /// Its entries from a controller file.
+    fn read(c: &Container<'_>, dims: Dims) -> Result<Self::Spec, FormatError>;
+    /// Its entries into a controller file.
+    fn write(spec: &Self::Spec, f: &mut Writer, dims: Dims);
+    /// Run-time state values `spec` calls for (an upper bound), checked before building.
+    fn state_values(spec: &Self::Spec, dims: Dims) -> u64;
+    /// Validate `spec`.
+    fn build(spec: &Self::Spec, ctx: UpdateCtx) -> Result<Self, ConfigError>;
+    /// Zero states.
+    fn new_state(&self, ctx: UpdateCtx) -> Self::State;
+    /// Zero the states in place.
+    fn reset(state: &mut Self::State);
+    /// After the measurement `a1(k)`, with the regressor `psi(k)`: filter what the gradient
+    /// needs. Returns `J(k)`, the cost the algorithm minimizes, and the power `p` of the
+    /// step normalization (45).
+    fn measure(&self, state: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64);
+    /// `W <- W - mu * gradient` (row-major `W`); returns `||W||^2` after the update.
+    fn update(&self, state: &Self::State, w: &mut [f64], mu: f64) -> f64;
+    /// The error of the last [`Self::measure`].
+    fn error<'s>(&self, state: &'s Self::State) -> &'s [f64];
+    /// The filtered regressor of the last [`Self::measure`].
+    fn filtered_regressor<'s>(&self, state: &'s Self::State) -> &'s [f64];
+    /// Multiply-adds of `measure` and `update` per sample.
+    fn macs(&self, ctx: UpdateCtx) -> usize;
+}
+
+registry! {
+    $ Update(UpdateCtx);
+    /// The update algorithm of a controller, by name.
+    UpdateSpec, UpdateAlgorithm, UpdateState, each_update;
+    /// Filtered-error LMS, eqs. (31), (34): the paper's.
+    FeLms => super::felms::FeLms,
+    /// Filtered-reference LMS: the reference filtered by every secondary-path element.
+    FxLms => super::fxlms::FxLms,
+}
+
+impl UpdateAlgorithm {
+    #[inline]
+    pub(crate) fn measure(&self, st: &mut UpdateState, psi: &[f64], a1: &[f64]) -> (f64, f64) {
+        each_update!(self, st, (a, s) => a.measure(s, psi, a1), (0.0, 0.0))
+    }
+
+    #[inline]
+    pub(crate) fn update(&self, st: &UpdateState, w: &mut [f64], mu: f64) -> f64 {
+        each_update!(self, st, (a, s) => a.update(s, w, mu), 0.0)
+    }
+
+    /// The error of the last measurement.
+    pub fn error<'s>(&self, st: &'s UpdateState) -> &'s [f64] {
+        each_update!(self, st, (a, s) => a.error(s), &[])
+    }
+
+    /// The filtered regressor of the last measurement.
+    pub fn filtered_regressor<'s>(&self, st: &'s UpdateState) -> &'s [f64] {
+        each_update!(self, st, (a, s) => a.filtered_regressor(s), &[])
+    }
+}
+
+/// `||w||^2` with four partial sums.
+#[inline]
+pub(crate) fn norm2(w: &[f64]) -> f64 {
+    super::dot(w, w)
+}
