@@ -1,21 +1,57 @@
-"""A plain NumPy, sample-by-sample implementation of docs/kernel.md.
+"""A plain NumPy, sample-by-sample implementation of docs/kernel.md and docs/guard-rails.md.
 
-The correctness oracle for the Rust core (the tests compare w(k) to 1e-9 relative) and
-the baseline `hardmount bench` times beside it. Deliberately simple: dense matrices,
-Python loops, no tricks. It takes the same keyword arguments as
-hardmount._core.SelfTuningController and ClosedLoop.
+The correctness oracle for the Rust core (tests/test_reference_paths.py compares every path
+to 1e-9 relative) and the baseline `hardmount bench` times beside it. Deliberately simple:
+dense matrices, Python loops, no tricks. It follows the core's structure:
+
+- :class:`GeneralizedFirBasis` (crates/hardmount-core/src/selftuning/generalized_fir.rs),
+- :class:`FilteredErrorLms` (felms.rs),
+- :class:`Guard` (guard.rs),
+- :class:`ReferenceController` (``SelfTuningConfig::step``, mod.rs),
+- :class:`ReferenceClosedLoop` (closed_loop.rs),
+
+and takes the same keyword arguments as hardmount._core.SelfTuningController and ClosedLoop.
 """
 from __future__ import annotations
 
 import numpy as np
 
+FLAG_NAMES = ("NONFINITE_INPUT", "OUT_OF_RANGE", "STUCK_INPUT", "SATURATED", "DIVERGED",
+              "ROLLED_BACK", "NONFINITE_OUTPUT", "HOLDING", "RECOVERING")
+FLAGS = {name: 1 << bit for bit, name in enumerate(FLAG_NAMES)}
+NONFINITE_INPUT, OUT_OF_RANGE, STUCK_INPUT, SATURATED, DIVERGED, ROLLED_BACK, NONFINITE_OUTPUT, \
+    HOLDING, RECOVERING = (FLAGS[n] for n in FLAG_NAMES)
+
+U32_MAX = 2**32 - 1
+F64_MAX = float(np.finfo(float).max)
+
+
+def _fmin(a: float, b: float) -> float:
+    """`f64::min`: a NaN loses to a number."""
+    if np.isnan(a):
+        return b
+    if np.isnan(b):
+        return a
+    return a if a < b else b
+
+
+def _sat_add(n: int) -> int:
+    """`u32::saturating_add(1)`."""
+    return min(n + 1, U32_MAX)
+
+
+# -- building blocks ---------------------------------------------------------------------
 
 class SosBank:
-    """One cascade of second-order sections (DF2T) applied to m channels."""
+    """One cascade of second-order sections (DF2T) applied to m channels; no sections is
+    the identity."""
 
     def __init__(self, sos, m):
-        self.sos = np.atleast_2d(np.asarray(sos, dtype=float))
+        self.sos = np.asarray(sos, dtype=float).reshape(-1, 6)
         self.z = np.zeros((m, self.sos.shape[0], 2))
+
+    def reset(self):
+        self.z[:] = 0.0
 
     def direct_gain(self):
         return float(np.prod(self.sos[:, 0]))
@@ -38,9 +74,14 @@ class SosBank:
 
 
 class Dense:
+    """`x[k+1] = A x + B u`, `y = C x + D u`, output from the old state."""
+
     def __init__(self, a, b, c, d):
-        self.A, self.B, self.C, self.D = (np.asarray(m, dtype=float) for m in (a, b, c, d))
+        self.A, self.B, self.C, self.D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (a, b, c, d))
         self.x = np.zeros(self.A.shape[0])
+
+    def reset(self):
+        self.x[:] = 0.0
 
     def step(self, u):
         y = self.C @ self.x + self.D @ u
@@ -48,76 +89,657 @@ class Dense:
         return y
 
 
-class ReferenceController:
-    def __init__(self, *, n_ref, n_sens, n_act, h_sos, beta, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
-                 fb_sos=None, fb_gain=None, mu_bar, eps, w0=None):
-        self.n_ref, self.n_sens, self.n_act = n_ref, n_sens, n_act
+# -- the feedforward basis and the update ---------------------------------------------------
+
+class GeneralizedFirBasis:
+    """Eqs. (25), (27): `psi = [a0; beta H a0]`, `u_FF = H (W psi)`."""
+
+    def __init__(self, h_sos, beta, n_ref, n_act):
+        self.beta = float(beta)
+        self.n_regressor = 2 * n_ref
         self.h_in, self.h_out = SosBank(h_sos, n_ref), SosBank(h_sos, n_act)
-        self.beta, self.mu_bar, self.eps = beta, mu_bar, eps
-        self.n_bank = SosBank(n_sos, 2 * n_ref)
+
+    def reset(self):
+        self.h_in.reset()
+        self.h_out.reset()
+
+    def regressor(self, a0):
+        return np.concatenate([a0, self.beta * self.h_in.step(a0)])
+
+    def output(self, W, psi):
+        return self.h_out.step(W @ psi)
+
+
+class FilteredErrorLms:
+    """Filtered-error LMS, eqs. (31), (34), (45): `phi = N psi`, `e = mixing([bank_0 a1; ..;
+    bank_{K-1} a1])` for the K cascades of `deriv_sos`, `W -= mu e phi^T`."""
+
+    def __init__(self, *, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d, n_regressor, n_sens, mu_bar, eps):
+        self.mu_bar, self.eps = float(mu_bar), float(eps)
+        self.n_bank = SosBank(n_sos, n_regressor)
         self.derivs = [SosBank(s, n_sens) for s in deriv_sos]
         self.mixing = Dense(mix_a, mix_b, mix_c, mix_d)
-        self.fb = SosBank(fb_sos, n_sens) if fb_sos is not None else None
-        self.fb_gain = None if fb_gain is None else np.asarray(fb_gain, dtype=float)
-        self.W = np.zeros((n_act, 2 * n_ref)) if w0 is None else np.array(w0, dtype=float).reshape(n_act, 2 * n_ref)
-        self.adapting = True
+        k = len(self.derivs) * n_sens
+        if self.mixing.B.shape[1] != k or self.mixing.D.shape[1] != k:
+            raise ValueError(f"mix_b and mix_d must have {len(self.derivs)} * n_sens = {k} columns "
+                             f"(one per channel of each deriv_sos bank), got {self.mixing.B.shape[1]}")
+        self.phi = np.zeros(n_regressor)
+        self.e = np.zeros(self.mixing.C.shape[0])
 
+    def reset(self):
+        self.n_bank.reset()
+        for d in self.derivs:
+            d.reset()
+        self.mixing.reset()
+        self.phi = np.zeros_like(self.phi)
+        self.e = np.zeros_like(self.e)
+
+    def measure(self, psi, a1):
+        """Steps 3-4: returns `(J, mu)` with `J = e^T e`, `mu = mu_bar / (eps + phi^T phi)`."""
+        self.phi = self.n_bank.step(psi)
+        v = np.concatenate([d.step(a1) for d in self.derivs])
+        self.e = self.mixing.step(v)
+        mu = self.mu_bar / (self.eps + self.phi @ self.phi)
+        return float(self.e @ self.e), float(mu)
+
+    def update(self, W, mu):
+        """Step 6 in place, `W -= mu e phi^T`; returns `||W||^2`."""
+        W -= mu * np.outer(self.e, self.phi)
+        return float(np.sum(W * W))
+
+
+# -- the guard rails -------------------------------------------------------------------------
+
+def guard_config(guard: dict | None, n_act: int) -> dict:
+    """The guard dict of hardmount._core.SelfTuningController(guard=...) filled with the
+    defaults of hardmount._core.guard_defaults(), checked as the core checks it."""
+    from .. import _core
+
+    g = dict(_core.guard_defaults())
+    guard = dict(guard or {})
+    unknown = set(guard) - set(g)
+    if unknown:
+        raise ValueError(f"unknown guard parameter {sorted(unknown)[0]!r}; expected one of {', '.join(g)}")
+    policy, ramp = guard.pop("on_bad_data", None), guard.pop("ramp_samples", None)
+    g.update(guard)
+    if policy not in (None, "hold", "ramp_to_zero"):
+        raise ValueError(f"guard parameter on_bad_data must be 'hold' or 'ramp_to_zero', got {policy!r}")
+    if policy == "hold" and ramp is not None:
+        raise ValueError("guard parameter ramp_samples needs on_bad_data='ramp_to_zero'")
+    g["on_bad_data"] = policy or "ramp_to_zero"
+    g["ramp_samples"] = None if policy == "hold" else int(ramp if ramp is not None else g["ramp_samples"])
+    u_max = g["u_max"]
+    if u_max is None:
+        u_max = [np.inf] * n_act
+    elif np.ndim(u_max) == 0:
+        u_max = [float(u_max)] * n_act
+    u_max = np.asarray(u_max, dtype=float)
+    if u_max.shape != (n_act,):
+        raise ValueError(f"u_max must have {n_act} entries (one per actuator), got {u_max.size}")
+    g["u_max"] = u_max
+    for key in ("a0_max", "a1_max", "w_norm_max"):
+        if not g[key] > 0:
+            raise ValueError(f"guard parameter {key} must be > 0 (infinity for no limit), got {g[key]}")
+    if not np.all(u_max > 0):
+        raise ValueError(f"guard parameter u_max must be > 0 (infinity for no limit), got {u_max}")
+    if not g["cost_ratio"] > 1:
+        raise ValueError(f"guard parameter cost_ratio must be > 1 (infinity for off), got {g['cost_ratio']}")
+    if not (np.isfinite(g["cost_min_drift"]) and g["cost_min_drift"] >= 0):
+        raise ValueError(f"guard parameter cost_min_drift must be finite and >= 0, got {g['cost_min_drift']}")
+    for key in ("cost_window", "cost_drift", "snapshot_every") + (("ramp_samples",) if policy != "hold" else ()):
+        if not int(g[key]) >= 1:
+            raise ValueError(f"guard parameter {key} must be >= 1, got {g[key]}")
+    for key in ("cost_settle", "recover_after", "stuck_after"):
+        if not int(g[key]) >= 0:
+            raise ValueError(f"guard parameter {key} must be >= 0, got {g[key]}")
+    return g
+
+
+class Guard:
+    """crates/hardmount-core/src/selftuning/guard.rs: `Guard` (the constants) and its
+    `GuardState` (everything else) in one object."""
+
+    NONE, LAST_GOOD, TRUSTED = "none", "last_good", "trusted"
+
+    def __init__(self, guard: dict | None, *, n_ref, n_sens, n_act, n_w):
+        self.config = c = guard_config(guard, n_act)
+        self.a0_max = c["a0_max"] if np.isfinite(c["a0_max"]) else F64_MAX
+        self.a1_max = c["a1_max"] if np.isfinite(c["a1_max"]) else F64_MAX
+        self.u_max = c["u_max"]
+        self.has_limits = bool(np.any(np.isfinite(self.u_max)))
+        self.w_norm2_max = c["w_norm_max"] * c["w_norm_max"]
+        self.drift2 = c["cost_min_drift"] * c["cost_min_drift"]
+        self.alpha = 1.0 / c["cost_window"]
+        self.leak = float(np.exp2(1.0 / c["cost_drift"]))
+        self.warmup_len = min(4 * int(c["cost_window"]), U32_MAX)
+        self.n_ref, self.n_sens = n_ref, n_sens
+        self.u_good = np.zeros(n_act)
+        self.w_good, self.w_cand, self.w_trusted = np.zeros(n_w), np.zeros(n_w), np.zeros(n_w)
+        self.reset()
+
+    def reset(self):
+        """As after construction, except the snapshots (`GuardState::reset`)."""
+        self.faults = 0
+        self.latched = 0
+        self.counts = [0] * len(FLAG_NAMES)
+        self.u_good = np.zeros_like(self.u_good)
+        self.bad_run = 0
+        self.good_run = U32_MAX
+        self.since_snapshot = 0
+        self.window_clean = True
+        self.cost_fast = 0.0
+        self.cost_ref = np.inf
+        self.high_run = 0
+        self.warmup = self.warmup_len
+        self.probation = self.NONE
+        self.last_j = 0.0
+        self.prev = np.zeros(self.n_ref + self.n_sens)
+        self.stuck = [0] * (self.n_ref + self.n_sens)
+        self.samples = 0
+
+    def trust(self, w):
+        """Weights set by the user: the last good, the candidate and the trusted ones."""
+        self.w_good = np.array(w, dtype=float)
+        self.w_cand = np.array(w, dtype=float)
+        self.w_trusted = np.array(w, dtype=float)
+        self.probation = self.NONE
+
+    def check_input(self, x, which):
+        """Fault bits of one frame of a0 (`which` 0) or a1 (1)."""
+        limit = self.a0_max if which == 0 else self.a1_max
+        nonfinite = bool(np.any(~np.isfinite(x)))
+        out = bool(np.any(np.abs(x) > limit))
+        bits = (NONFINITE_INPUT if nonfinite else 0) | (OUT_OF_RANGE if out and not nonfinite else 0)
+        after = self.config["stuck_after"]
+        if after > 0:
+            offset = 0 if which == 0 else self.n_ref
+            stuck = False
+            for i, v in enumerate(x):
+                ch = offset + i
+                self.stuck[ch] = _sat_add(self.stuck[ch]) if v == self.prev[ch] else 0
+                self.prev[ch] = v
+                stuck |= self.stuck[ch] >= after
+            bits |= STUCK_INPUT if stuck else 0
+        return bits
+
+    def hold(self, bits, u):
+        """A bad sample: `u` (written in place) is the bad-data policy's; returns the last
+        good J."""
+        self.bad_run = _sat_add(self.bad_run)
+        self.good_run = 0
+        self.window_clean = False
+        if self.config["on_bad_data"] == "hold":
+            scale = 1.0
+        else:
+            scale = max(1.0 - self.bad_run / self.config["ramp_samples"], 0.0)
+        u[:] = scale * self.u_good
+        self.record(bits | HOLDING | RECOVERING)
+        return self.last_j
+
+    def limit(self, u):
+        """Clamp `u` in place to the actuator limits; returns (saturated, any non-finite)."""
+        sat, nonfinite = False, False
+        for i, m in enumerate(self.u_max):
+            nonfinite |= not np.isfinite(u[i])
+            c = min(max(u[i], -m), m)
+            sat |= c != u[i]
+            u[i] = c
+        return sat, nonfinite
+
+    def observe(self, jn):
+        self.cost_fast += self.alpha * (jn - self.cost_fast)
+
+    def high(self):
+        return self.cost_fast > self.config["cost_ratio"] * self.cost_ref
+
+    def may_adapt(self, saturated):
+        return (not saturated
+                and _sat_add(self.good_run) >= self.config["recover_after"]
+                and self.probation == self.NONE
+                and not self.high())
+
+    def good(self, w, u, j, norm2, adapting, adapted, saturated):
+        """Book-keeping of a good sample after the update; `w` may be rolled back in place.
+        Returns whether it was."""
+        self.bad_run = 0
+        self.good_run = _sat_add(self.good_run)
+        self.last_j = j
+        self.u_good = np.array(u, dtype=float)
+        bits = SATURATED if saturated else 0
+        diverged = adapted and not norm2 <= self.w_norm2_max
+        if self.warmup > 0:
+            self.warmup -= 1
+            if self.warmup == 0 and self.probation != self.NONE:
+                bits |= self.end_probation(w)
+        else:
+            self.cost_ref = _fmin(self.cost_ref * self.leak, self.cost_fast)
+            high = self.high()
+            self.high_run = _sat_add(self.high_run) if high else 0
+            if high and adapting:
+                if self.moved(w):
+                    diverged = True
+                elif self.high_run >= self.config["cost_settle"]:
+                    self.cost_ref = np.inf
+                    self.warmup = self.warmup_len
+                    self.high_run = 0
+        if diverged:
+            self.roll_back(w)
+            bits |= DIVERGED | ROLLED_BACK
+        if not adapted and adapting and not saturated:
+            bits |= RECOVERING
+        self.since_snapshot += 1
+        if self.since_snapshot >= self.config["snapshot_every"]:
+            self.snapshot(w)
+        self.record(bits)
+        return diverged
+
+    def moved(self, w):
+        d2 = float(np.sum((w - self.w_good) ** 2))
+        g2 = float(np.sum(self.w_good ** 2))
+        return not d2 <= self.drift2 * g2
+
+    def roll_back(self, w):
+        w[:] = self.w_good
+        self.w_cand = self.w_good.copy()
+        self.good_run = 0
+        self.window_clean = False
+        self.since_snapshot = 0
+        self.warmup = self.warmup_len
+        self.probation = self.LAST_GOOD
+
+    def end_probation(self, w):
+        high = not self.cost_fast <= self.config["cost_ratio"] * self.cost_ref
+        if not high:
+            self.probation = self.NONE
+            return 0
+        if self.probation == self.LAST_GOOD:
+            w[:] = self.w_trusted
+            self.warmup = self.warmup_len
+            self.probation = self.TRUSTED
+            return ROLLED_BACK
+        w[:] = self.w_good
+        self.cost_ref = np.inf
+        self.warmup = self.warmup_len
+        self.probation = self.NONE
+        return ROLLED_BACK
+
+    def snapshot(self, w):
+        self.since_snapshot = 0
+        if self.window_clean and self.warmup == 0 and self.probation == self.NONE:
+            self.w_good = self.w_cand.copy()
+            self.w_cand = np.array(w, dtype=float)
+        self.window_clean = True
+
+    def record(self, bits):
+        self.faults = bits
+        self.latched |= bits
+        self.samples += 1
+        for b in range(len(FLAG_NAMES)):
+            self.counts[b] += (bits >> b) & 1
+
+    def counts_dict(self):
+        return dict(zip(FLAG_NAMES, self.counts))
+
+
+# -- the controller ----------------------------------------------------------------------------
+
+class ReferenceController:
+    """`SelfTuningConfig` and its state: one :meth:`step` is `SelfTuningConfig::step`."""
+
+    def __init__(self, *, n_ref, n_sens, n_act, h_sos, beta, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
+                 fb_sos=None, fb_gain=None, mu_bar, eps, w0=None, guard=None):
+        self._arguments = dict(n_ref=n_ref, n_sens=n_sens, n_act=n_act, h_sos=h_sos, beta=beta, n_sos=n_sos,
+                               deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c, mix_d=mix_d,
+                               fb_sos=fb_sos, fb_gain=fb_gain, mu_bar=mu_bar, eps=eps, guard=guard)
+        if not 0 < mu_bar < 2:
+            raise ValueError(f"mu_bar must be in (0, 2), got {mu_bar}")
+        if not (0 < eps < np.inf):
+            raise ValueError(f"eps must be finite and > 0, got {eps}")
+        self.n_ref, self.n_sens, self.n_act = n_ref, n_sens, n_act
+        self.basis = GeneralizedFirBasis(h_sos, beta, n_ref, n_act)
+        n_w = n_act * self.basis.n_regressor
+        self.lms = FilteredErrorLms(n_sos=n_sos, deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c,
+                                    mix_d=mix_d, n_regressor=self.basis.n_regressor, n_sens=n_sens,
+                                    mu_bar=mu_bar, eps=eps)
+        if fb_sos is None and fb_gain is None:
+            self.fb, self.fb_gain = None, None
+        else:
+            self.fb = SosBank(np.zeros((0, 6)) if fb_sos is None else fb_sos, n_sens)
+            if fb_gain is None:
+                if n_act != n_sens:
+                    raise ValueError("fb_gain is needed when n_act != n_sens")
+                fb_gain = np.eye(n_act)
+            self.fb_gain = np.asarray(fb_gain, dtype=float).reshape(n_act, n_sens)
+        self.guard = Guard(guard, n_ref=n_ref, n_sens=n_sens, n_act=n_act, n_w=n_w)
+        self.w0 = np.zeros(n_w) if w0 is None else np.array(w0, dtype=float).reshape(n_w)
+        self.W = np.zeros((n_act, self.basis.n_regressor))
+        self.weights = self.w0
+        self.adapting = True
+        self.psi = np.zeros(self.basis.n_regressor)
+        self.u_ff = np.zeros(n_act)
+
+    # -- the Python API of hardmount._core.SelfTuningController -------------------------------
     @property
     def weights(self):
         return self.W.ravel().copy()
 
+    @weights.setter
+    def weights(self, w):
+        w = np.array(w, dtype=float).reshape(self.W.size)
+        if not np.all(np.isfinite(w)):
+            raise ValueError("weights must be finite")
+        self.W = w.reshape(self.W.shape).copy()
+        self.guard.trust(w)
+
+    @property
+    def faults(self):
+        return self.guard.faults
+
+    @property
+    def faults_latched(self):
+        return self.guard.latched
+
+    @property
+    def fault_counts(self):
+        return self.guard.counts_dict()
+
+    @property
+    def last_good_weights(self):
+        return self.guard.w_good.copy()
+
+    @property
+    def samples(self):
+        return self.guard.samples
+
+    def clear_faults(self):
+        self.guard.latched = 0
+
+    def freeze(self):
+        self.adapting = False
+
+    def resume(self):
+        self.adapting = True
+
+    def reset(self):
+        """Filters, flags and counters zeroed, weights back to w0, adapt flag kept."""
+        self.reset_filters()
+        self.guard.reset()
+        self.weights = self.w0
+
+    def reset_filters(self):
+        self.basis.reset()
+        self.lms.reset()
+        if self.fb is not None:
+            self.fb.reset()
+        self.psi = np.zeros_like(self.psi)
+        self.u_ff = np.zeros_like(self.u_ff)
+
+    def fresh_copy(self):
+        """Same configuration, the current weights (trusted) and adapt flag, every state new:
+        what hardmount._core.ClosedLoop copies from its controller."""
+        c = ReferenceController(**self._arguments, w0=self.weights)
+        c.adapting = self.adapting
+        return c
+
+    # -- the kernel ---------------------------------------------------------------------------
     def feedforward(self, a0):
         """Steps 1-2: regressor and u_FF with W(k)."""
-        self.psi = np.concatenate([a0, self.beta * self.h_in.step(a0)])
-        return self.h_out.step(self.W @ self.psi)
-
-    def adapt(self, a1):
-        """Steps 3-5: filtered regressor, filtered error, update. Returns J."""
-        phi = self.n_bank.step(self.psi)
-        v = np.concatenate([d.step(a1) for d in self.derivs])
-        e = self.mixing.step(v)
-        if self.adapting:
-            mu = self.mu_bar / (self.eps + phi @ phi)
-            self.W -= mu * np.outer(e, phi)
-        return float(e @ e)
-
-    def feedback(self, a1):
-        return np.zeros(self.n_act) if self.fb is None else self.fb_gain @ self.fb.step(a1)
+        self.psi = self.basis.regressor(a0)
+        self.u_ff = self.basis.output(self.W, self.psi)
 
     def step(self, a0, a1):
-        u_ff = self.feedforward(np.asarray(a0, dtype=float))
-        J = self.adapt(np.asarray(a1, dtype=float))
-        return u_ff - self.feedback(np.asarray(a1, dtype=float)), J
+        """`SelfTuningConfig::step`: returns (u, J)."""
+        a0, a1 = np.asarray(a0, dtype=float), np.asarray(a1, dtype=float)
+        u = np.zeros(self.n_act)
+        g = self.guard
+        bad = g.check_input(a0, 0)
+        if bad:
+            return u, g.hold(bad, u)
+        self.feedforward(a0)
+        bad = g.check_input(a1, 1)
+        if bad:
+            return u, g.hold(bad, u)
+        j, mu = self.lms.measure(self.psi, a1)
+        u[:] = self.u_ff
+        if self.fb is not None:
+            u -= self.fb_gain @ self.fb.step(a1)
+        return u, self.finish(u, j, mu, False)
+
+    def finish(self, u, j, mu, saturated):
+        """`SelfTuningConfig::finish`: clamp `u` in place, update unless frozen, saturated or
+        recovering, then the guard's tests and snapshots. Returns J."""
+        g = self.guard
+        clamped, nonfinite = g.limit(u)
+        if nonfinite:
+            self.reset_filters()
+            w = self.W.ravel()
+            g.roll_back(w)
+            self.W = w.reshape(self.W.shape)
+            return g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
+        sat = saturated or clamped
+        g.observe(j * mu)
+        adapt = self.adapting and g.may_adapt(sat)
+        norm2 = self.lms.update(self.W, mu) if adapt else 0.0
+        w = self.W.ravel()
+        g.good(w, u, j, norm2, self.adapting, adapt, sat)
+        self.W = w.reshape(self.W.shape)
+        return j
+
+    def run(self, a0, a1, *, decimate=0):
+        """`SelfTuningConfig::run`: dict(u, J, w_hist) as hardmount._core.SelfTuningController.run."""
+        a0, a1 = np.asarray(a0, dtype=float), np.asarray(a1, dtype=float)
+        n = a0.shape[1]
+        u_out, J = np.zeros((self.n_act, n)), np.zeros(n)
+        w_hist = []
+        for k in range(n):
+            u_out[:, k], J[k] = self.step(a0[:, k], a1[:, k])
+            if decimate and (k + 1) % decimate == 0:
+                w_hist.append(self.weights)
+        return {"u": u_out, "J": J, "w_hist": np.array(w_hist).reshape(-1, self.W.size)}
+
+
+# -- the closed loop ----------------------------------------------------------------------------
+
+def _solve(m, b):
+    """`linalg::solve_in_place`: Gaussian elimination with partial pivoting; None when a
+    pivot is no more than `n * EPSILON` times the largest entry (or not finite)."""
+    m, b = np.array(m, dtype=float), np.array(b, dtype=float)
+    n = len(b)
+    tol = n * np.finfo(float).eps * np.max(np.abs(m))
+    for col in range(n):
+        piv = col + int(np.argmax(np.abs(m[col:, col])))
+        best = abs(m[piv, col])
+        if not (best > tol and np.isfinite(best)):
+            return None
+        m[[col, piv]], b[[col, piv]] = m[[piv, col]], b[[piv, col]]
+        for r in range(col + 1, n):
+            f = m[r, col] / m[col, col]
+            m[r, col:] -= f * m[col, col:]
+            b[r] -= f * b[col]
+    for col in reversed(range(n)):
+        b[col] = (b[col] - m[col, col + 1:] @ b[col + 1:]) / m[col, col]
+    return b
 
 
 class ReferenceClosedLoop:
+    """`ClosedLoopConfig` and its state (closed_loop.rs) around a copy of `controller`
+    (its configuration, current weights and adapt flag; every state starts at zero)."""
+
     def __init__(self, *, controller: ReferenceController, plant_a, plant_b, plant_c, plant_d, n_floor):
-        self.c = controller
+        self.c = c = controller.fresh_copy()
+        if n_floor != c.n_ref:
+            raise ValueError(f"n_floor must equal the controller's n_ref = {c.n_ref}, got {n_floor}")
         self.plant = Dense(plant_a, plant_b, plant_c, plant_d)
         self.n_floor = n_floor
         self.D_a0, self.D_u = self.plant.D[:, :n_floor], self.plant.D[:, n_floor:]
-        c = controller
         self.d_fb = c.fb.direct_gain() if c.fb is not None else 0.0
-        G = c.fb_gain if c.fb is not None else np.zeros((c.n_act, c.n_sens))
-        self.G = G
-        self.loop_inv = np.linalg.inv(np.eye(c.n_sens) + self.d_fb * self.D_u @ G)
+        self.G = c.fb_gain if c.fb is not None else np.zeros((c.n_act, c.n_sens))
+        if c.fb is not None and self.d_fb != 0.0 and np.any(self.D_u != 0.0):
+            self.loop_inv = np.linalg.inv(np.eye(c.n_sens) + self.d_fb * self.D_u @ self.G)
+        else:
+            self.loop_inv = None
+        # Scratch that carries over between samples as in the core.
+        self.fixed = np.zeros(c.n_act, dtype=bool)
+        self.uc = np.zeros(c.n_act)
+        self.t = np.zeros(c.n_act)
 
-    def run(self, a0, *, n0=None, n1=None, decimate=64):
-        c, N = self.c, a0.shape[1]
+    @property
+    def controller(self):
+        return self.c
+
+    @property
+    def weights(self):
+        return self.c.weights
+
+    def freeze(self):
+        self.c.freeze()
+
+    def resume(self):
+        self.c.resume()
+
+    def _f0(self):
+        return self.c.fb.free_output() if self.c.fb is not None else np.zeros(self.c.n_sens)
+
+    def solve(self, y0, n1):
+        """The loop with nothing fixed: returns (a1, a1m, u)."""
+        c = self.c
+        if c.fb is not None:
+            f0 = self._f0()
+            self.t = c.u_ff - self.G @ (f0 + self.d_fb * n1)
+            y = y0 + self.D_u @ self.t
+            a1 = self.loop_inv @ y if self.loop_inv is not None else y
+            a1m = a1 + n1
+            u = c.u_ff - self.G @ (f0 + self.d_fb * a1m)
+        else:
+            a1 = y0 + self.D_u @ c.u_ff
+            a1m = a1 + n1
+            u = c.u_ff.copy()
+        return a1, a1m, u
+
+    def solve_general(self, y0, n1, o1):
+        """The loop with `a1m` overridden where `o1` is finite and the actuators in
+        `self.fixed` held at `self.uc`: returns (a1, a1m, u); `self.t` is the control law."""
+        c = self.c
+        ns, na = c.n_sens, c.n_act
+        given = np.isfinite(o1)
+        d = self.d_fb
+        f0 = self._f0()
+        m0 = f0 + d * np.where(given, o1, n1)
+        t = c.u_ff.copy()
+        if c.fb is not None:
+            t = t - self.G @ m0
+        t = np.where(self.fixed, self.uc, t)
+        y = y0 + self.D_u @ t
+        M = np.eye(ns)
+        if c.fb is not None:
+            for i in range(ns):
+                for j in range(ns):
+                    if not given[j]:
+                        M[i, j] += d * sum(self.D_u[i, l] * self.G[l, j] for l in range(na) if not self.fixed[l])
+        a1 = _solve(M, y)
+        if a1 is None:
+            a1 = y
+        a1m = np.where(given, o1, a1 + n1)
+        self.t = c.u_ff.copy()
+        if c.fb is not None:
+            self.t = self.t - self.G @ (f0 + d * a1m)
+        u = np.where(self.fixed, self.uc, self.t)
+        return a1, a1m, u
+
+    def open_response(self, y0, u, n1, o1):
+        """With `u` given: `a1 = y0 + D_u u` and the measured `a1m`."""
+        a1 = y0 + self.D_u @ u
+        return a1, np.where(np.isfinite(o1), o1, a1 + n1)
+
+    def good_sample(self, y0, n1, o1, a1, a1m, u):
+        """After a good `a1m`: the clamp iteration, the update and the feedback bank.
+        Returns (J, a1m, u)."""
+        c, g = self.c, self.c.guard
+        saturated, law_in_u = False, True
+        passes = 2 * c.n_act + 2 if g.has_limits else 0
+        for _ in range(passes):
+            law = u if law_in_u else self.t
+            changed = False
+            for i, m in enumerate(g.u_max):
+                fix = abs(law[i]) > m
+                val = min(max(law[i], -m), m) if fix else 0.0
+                changed |= fix != self.fixed[i] or (fix and val != self.uc[i])
+                self.fixed[i], self.uc[i] = fix, val
+            if not changed:
+                break
+            saturated = bool(np.any(self.fixed))
+            a1, a1m, u = self.solve_general(y0, n1, o1)
+            law_in_u = False
+        if not np.all(np.isfinite(u)):
+            c.reset_filters()
+            w = c.W.ravel()
+            g.roll_back(w)
+            c.W = w.reshape(c.W.shape)
+            j = g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
+            _, a1m = self.open_response(y0, u, n1, o1)
+            return j, a1m, u
+        j, mu = c.lms.measure(c.psi, a1m)
+        j = c.finish(u, j, mu, saturated)
+        if c.fb is not None:
+            c.fb.step(a1m)
+        return j, a1m, u
+
+    def sample(self, a0, n0, n1, o0, o1):
+        """`ClosedLoopConfig::sample`: one guarded closed-loop sample. Returns (J, a1m, u)."""
+        c, g = self.c, self.c.guard
+        a0m = np.where(np.isfinite(o0), o0, a0 + n0)
+        y0 = self.plant.C @ self.plant.x + self.D_a0 @ a0
+        u = np.zeros(c.n_act)
+        bad = g.check_input(a0m, 0)
+        if bad:
+            j = g.hold(bad, u)
+            _, a1m = self.open_response(y0, u, n1, o1)
+        else:
+            c.feedforward(a0m)
+            self.fixed[:] = False
+            if np.any(np.isfinite(o1)):
+                a1, a1m, u = self.solve_general(y0, n1, o1)
+            else:
+                a1, a1m, u = self.solve(y0, n1)
+            bad = g.check_input(a1m, 1)
+            if bad:
+                j = g.hold(bad, u)
+                _, a1m = self.open_response(y0, u, n1, o1)
+            else:
+                j, a1m, u = self.good_sample(y0, n1, o1, a1, a1m, u)
+        self.plant.x = self.plant.A @ self.plant.x + self.plant.B @ np.concatenate([a0, u])
+        return j, a1m, u
+
+    def run(self, a0, *, n0=None, n1=None, a0_override=None, a1_override=None, decimate=64, record=False):
+        """`ClosedLoopConfig::run_with`; the same dict as hardmount._core.ClosedLoop.run."""
+        c = self.c
+        a0 = np.asarray(a0, dtype=float)
+        N = a0.shape[1]
+
+        def frames(x, rows, fill):
+            return np.full((rows, N), fill) if x is None else np.asarray(x, dtype=float).reshape(rows, N)
+
+        n0, n1 = frames(n0, c.n_ref, 0.0), frames(n1, c.n_sens, 0.0)
+        o0, o1 = frames(a0_override, c.n_ref, np.inf), frames(a1_override, c.n_sens, np.inf)
+        counts_before = list(c.guard.counts)
         J = np.empty(N)
+        u_rec, a1m_rec, masks = np.zeros((c.n_act, N)), np.zeros((c.n_sens, N)), np.zeros(N, dtype=np.uint32)
+        peak = np.zeros(c.n_act)
+        nonfinite_u = 0
         w_hist = []
         for k in range(N):
-            a0k = a0[:, k]
-            a0m = a0k + (n0[:, k] if n0 is not None else 0.0)
-            n1k = n1[:, k] if n1 is not None else np.zeros(c.n_sens)
-            u_ff = c.feedforward(a0m)
-            y0 = self.plant.C @ self.plant.x + self.D_a0 @ a0k
-            f0 = c.fb.free_output() if c.fb is not None else np.zeros(c.n_sens)
-            a1 = self.loop_inv @ (y0 + self.D_u @ (u_ff - self.G @ f0 - self.d_fb * self.G @ n1k))
-            a1m = a1 + n1k
-            J[k] = c.adapt(a1m)
-            u = u_ff - c.feedback(a1m)
-            self.plant.x = self.plant.A @ self.plant.x + self.plant.B @ np.concatenate([a0k, u])
-            if (k + 1) % decimate == 0:
+            J[k], a1m, u = self.sample(a0[:, k], n0[:, k], n1[:, k], o0[:, k], o1[:, k])
+            nonfinite_u += int(not np.all(np.isfinite(u)))
+            peak = np.fmax(peak, np.abs(u))
+            u_rec[:, k], a1m_rec[:, k], masks[k] = u, a1m, c.faults
+            if decimate and (k + 1) % decimate == 0:
                 w_hist.append(c.weights)
-        return {"J": J, "w_hist": np.array(w_hist).reshape(-1, c.W.size), "w_final": c.weights}
+        out = {
+            "J": J, "w_hist": np.array(w_hist).reshape(-1, c.W.size), "w_final": c.weights,
+            "u_max_abs": peak, "nonfinite_u": nonfinite_u,
+            "fault_counts": {name: n - b for (name, n), b in zip(c.fault_counts.items(), counts_before)},
+            "faults": c.faults, "faults_latched": c.faults_latched,
+        }
+        if record:
+            out.update(u=u_rec, a1m=a1m_rec, fault_mask=masks)
+        return out
