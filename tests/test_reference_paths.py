@@ -51,7 +51,6 @@ def _relative(x, ref):
 
 
 def _assert_agree(rust, ref):
-    assert set(rust) == set(ref)
     for key in ("u", "a1m", "J", "w_hist", "w_final", "u_max_abs"):
         assert _relative(rust[key], ref[key]) < TOL, key
     assert np.array_equal(np.asarray(rust["fault_mask"]), ref["fault_mask"])
@@ -60,10 +59,29 @@ def _assert_agree(rust, ref):
         assert rust[key] == ref[key], key
 
 
-def _run(rust, ref, a0, **injection):
-    out = rust.run(a0, record=True, decimate=32, **injection)
-    expected = ref.run(a0, record=True, decimate=32, **injection)
-    _assert_agree(out, expected)
+def _joined(parts):
+    """The results of consecutive run() calls as one run's."""
+    out = {k: np.concatenate([np.asarray(p[k]) for p in parts], axis=-1) for k in ("u", "a1m", "J", "fault_mask")}
+    out["w_hist"] = np.concatenate([np.asarray(p["w_hist"]) for p in parts])
+    out["w_final"], out["faults"], out["faults_latched"] = (parts[-1][k] for k in ("w_final", "faults", "faults_latched"))
+    out["u_max_abs"] = np.max([np.asarray(p["u_max_abs"]) for p in parts], axis=0)
+    out["nonfinite_u"] = sum(p["nonfinite_u"] for p in parts)
+    out["fault_counts"] = {k: sum(p["fault_counts"][k] for p in parts) for k in parts[0]["fault_counts"]}
+    return out
+
+
+def _run(rust, ref, a0, chunk=320, **injection):
+    """Both loops over `a0` in chunks (the state carries over); the last good weights are
+    compared after each chunk, the signals over the whole run. Returns the Rust result."""
+    got, expected = [], []
+    for start in range(0, a0.shape[1], chunk):
+        part = slice(start, start + chunk)
+        inj = {k: v[:, part] for k, v in injection.items()}
+        got.append(rust.run(a0[:, part], record=True, decimate=32, **inj))
+        expected.append(ref.run(a0[:, part], record=True, decimate=32, **inj))
+        assert _relative(rust.last_good_weights, ref.controller.last_good_weights) < TOL, start
+    out = _joined(got)
+    _assert_agree(out, _joined(expected))
     return out
 
 
@@ -71,8 +89,12 @@ def _has(mask, name):
     return (np.asarray(mask) & FLAGS[name]) != 0
 
 
-def test_flags_are_the_cores():
+def test_flags_and_result_keys_are_the_cores(design, plant):
     assert FLAGS == dict(_core.FAULT_FLAGS)
+    rust, ref = _loops(design, plant)
+    a0 = np.random.default_rng(12).standard_normal((6, 64))
+    for record in (False, True):
+        assert set(rust.run(a0, record=record)) == set(ref.run(a0, record=record))
 
 
 @pytest.mark.parametrize("variant", ["bilinear", "zoh", "no_feedback"])
@@ -106,13 +128,14 @@ def test_nan_in_a0_and_a1(design, plant, policy):
     rng = np.random.default_rng(1)
     rust, ref = _loops(design, plant, w0=0.8 * design.w_star(), guard=guard)
     n0, n1 = np.zeros((6, N)), np.zeros((6, N))
-    n0[2, 1400:1420] = np.nan
-    n1[4, 2200:2300] = np.inf
+    n0[2, 1400:1420] = -np.inf  # a0m infinite: beyond a0_max too, but only NONFINITE_INPUT
+    n1[4, 2200:2300] = np.nan
     out = _run(rust, ref, rng.standard_normal((6, N)), n0=n0, n1=n1)
     bad = np.zeros(N, bool)
     bad[1400:1420] = bad[2200:2300] = True
     assert np.array_equal(_has(out["fault_mask"], "NONFINITE_INPUT"), bad)
     assert np.array_equal(_has(out["fault_mask"], "HOLDING"), bad)
+    assert not _has(out["fault_mask"], "OUT_OF_RANGE").any()
     assert out["fault_counts"]["RECOVERING"] > 2 * bad.sum()
     u = np.asarray(out["u"])
     if policy == "hold":
@@ -194,11 +217,13 @@ def test_weight_norm_divergence_is_rolled_back(design, plant):
     assert np.all(np.linalg.norm(np.asarray(out["w_hist"]), axis=1) <= bound)
 
 
-@pytest.mark.parametrize("sign, mu_bar, noise", [(-1.0, 0.05, 0.0), (1.0, 1.9, 0.0), (1.0, 0.5, 0.5)])
-def test_cost_divergence_is_rolled_back(design, plant, sign, mu_bar, noise):
+@pytest.mark.parametrize("sign, mu_bar, noise, start", [
+    (-1.0, 0.05, 0.0, 0), (1.0, 1.9, 0.0, 0), (1.0, 0.5, 0.5, 1500), (1.0, 0.05, 0.5, 2000)])
+def test_cost_divergence_is_rolled_back(design, plant, sign, mu_bar, noise, start):
     """The cost test: an error filter of the wrong sign, a step near the stability limit, or
-    platform sensor noise switched on at sample 1500 (a changed disturbance: the cost stays
-    high with the last good and with the trusted weights, and the reference is renewed).
+    platform sensor noise switched on at `start` (a changed disturbance: the cost stays high
+    with the last good and with the trusted weights, and the reference is renewed; started
+    late, after clean snapshots, the last good weights differ from the trusted ones).
     Rollbacks without DIVERGED are the probation's."""
     kw = design.kernel_arguments()
     guard = {"snapshot_every": 256, "cost_window": 32, "cost_ratio": 4.0, "cost_min_drift": 0.005}
@@ -206,7 +231,7 @@ def test_cost_divergence_is_rolled_back(design, plant, sign, mu_bar, noise):
                        mix_c=sign * kw["mix_c"], mix_d=sign * kw["mix_d"])
     rng = np.random.default_rng(7)
     a0, n1 = rng.standard_normal((6, N)), np.zeros((6, N))
-    n1[:, 1500:] = noise * rng.standard_normal((6, N - 1500))
+    n1[:, start:] = noise * rng.standard_normal((6, N - start))
     out = _run(rust, ref, a0, n1=n1)
     c = out["fault_counts"]
     assert c["DIVERGED"] > 0 and c["ROLLED_BACK"] > c["DIVERGED"]
