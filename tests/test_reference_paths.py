@@ -316,3 +316,27 @@ def test_any_number_of_error_filter_banks(design):
         assert _relative(out[key], ref[key]) < TOL, key
     with pytest.raises(ValueError, match="mix_b"):
         ReferenceController(**{**kw4, "mix_b": kw["mix_b"]})
+
+
+@pytest.mark.parametrize("guard, match", [
+    ({"u_max": -1.0}, "u_max"),
+    ({"u_max": [1.0, 2.0]}, "u_max"),
+    ({"cost_ratio": 0.5}, "cost_ratio"),
+    ({"on_bad_data": "explode"}, "on_bad_data"),
+    ({"ramp_samples": 0}, "ramp_samples"),
+    ({"on_bad_data": "hold", "ramp_samples": 8}, "ramp_samples"),
+    ({"recover": 3}, "unknown guard parameter"),
+    ({"stuck_after": -1}, "stuck_after"),
+])
+def test_guard_parameters_are_refused_alike(design, guard, match):
+    for build in (_core.SelfTuningController, ReferenceController):
+        with pytest.raises(ValueError, match=match):
+            build(**design.kernel_arguments(), guard=guard)
+
+
+def test_guard_parameters_are_read_alike(design):
+    guard = {"u_max": 50.0, "on_bad_data": "hold", "cost_window": 16}
+    rust = _core.SelfTuningController(**design.kernel_arguments(), guard=guard)
+    ref = ReferenceController(**design.kernel_arguments(), guard=guard)
+    for key, value in rust.guard.items():
+        assert np.array_equal(ref.guard.config[key], value) if key == "u_max" else ref.guard.config[key] == value, key
