@@ -33,19 +33,28 @@ File formats, chosen by the extension:
 
 Every problem with a file raises ``RecordingError`` (a ValueError) naming the file,
 what was wrong and where; nothing is returned until the whole file has checked out.
+
+Limits (``RecordingLimits``, passed to ``load_recording``): at most 64 channels per group,
+2**26 samples per channel (2.9 h at 6400 Hz) and 2**28 values in all (2 GiB as float64).
+Sizes are checked before the data is read: .npz from the .npy headers, .mat from
+``scipy.io.whosmat``, CSV from the header line, the line count and the longest line. Only
+regular files are read; booleans, strings, complex, masked and structured arrays are
+refused, not converted.
 """
 from __future__ import annotations
 
 import json
 import math
 import types
-import zipfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Recording", "RecordingError", "save_recording", "load_recording", "GROUPS"]
+from ._files import check_regular_file, mat_declared, npz_declared
+
+__all__ = ["Recording", "RecordingError", "RecordingLimits", "save_recording", "load_recording", "GROUPS"]
 
 GROUPS = ("a0", "a1", "u")
 _FORBIDDEN = set(',"\n\r')
@@ -54,6 +63,25 @@ _T_RTOL = 1e-9
 
 class RecordingError(ValueError):
     """A recording or recording file is malformed; the message says what and where."""
+
+
+@dataclass(frozen=True)
+class RecordingLimits:
+    """What ``load_recording`` accepts, checked before the data is read."""
+
+    max_channels: int = 64          # per group (a0, a1, u)
+    max_samples: int = 2**26        # per channel: 2.9 h at 6400 Hz
+    max_values: int = 2**28         # all groups together: 2 GiB as float64
+    max_name_chars: int = 256       # one channel name
+    max_metadata_chars: int = 2**20
+
+    @property
+    def max_file_bytes(self) -> int:
+        """Largest file read at all: every value as 32 characters of text, plus 1 MiB."""
+        return 32 * self.max_values + 2**20
+
+
+DEFAULT_LIMITS = RecordingLimits()
 
 
 def _default_names(n: int) -> tuple[str, ...]:
@@ -137,8 +165,10 @@ class Recording:
 
 
 def _signal_array(g: str, x) -> np.ndarray:
+    if isinstance(x, np.ma.MaskedArray):
+        raise RecordingError(f"{g} is a masked array; give a plain array (a mask would be ignored)")
     a = np.asarray(x)
-    if a.dtype.kind not in "biuf":
+    if a.dtype.kind not in "iuf":
         raise RecordingError(f"{g} must be a real numeric array (n_channels, n_samples), got dtype {a.dtype}")
     if a.ndim != 2:
         raise RecordingError(f"{g} must be 2-D (n_channels, n_samples) with time on the last axis, "
@@ -195,8 +225,8 @@ def save_recording(rec: Recording, path, *, time_column: bool = True) -> Path:
             if rec.metadata:
                 fh.write(f"# metadata = {meta}\n")
             fh.write(",".join(cols) + "\n")
-            for row in data.tolist():
-                fh.write(",".join(map(repr, row)) + "\n")
+            # "%s" of a float64 is its shortest round-trip form (repr), so reading back is exact
+            np.savetxt(fh, data, fmt="%s", delimiter=",")
         return path
     arrays = {"fs": np.float64(rec.fs), "metadata": np.str_(meta)}
     for g in groups:
@@ -213,13 +243,23 @@ def save_recording(rec: Recording, path, *, time_column: bool = True) -> Path:
     return path
 
 
-def load_recording(path) -> Recording:
-    """Read a recording written by ``save_recording`` (or by hand in the same format)."""
+def load_recording(path, *, limits: RecordingLimits | None = None) -> Recording:
+    """Read a recording written by ``save_recording`` (or by hand in the same format).
+
+    ``limits`` (default ``RecordingLimits()``) bounds channels and samples; they are checked
+    from the file's headers before its data is read. A missing file raises FileNotFoundError,
+    everything else RecordingError.
+    """
     path = Path(path)
     ext = _format(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no recording file at {path}")
-    parts = {".csv": _read_csv, ".npz": _read_npz, ".mat": _read_mat}[ext](path)
+    lim = DEFAULT_LIMITS if limits is None else limits
+    try:
+        check_regular_file(path, "recording file", lim.max_file_bytes)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no recording file at {path}") from None
+    except ValueError as exc:
+        raise RecordingError(str(exc)) from None
+    parts = {".csv": _read_csv, ".npz": _read_npz, ".mat": _read_mat}[ext](path, lim)
     try:
         return Recording(**parts)
     except RecordingError as exc:
@@ -228,18 +268,58 @@ def load_recording(path) -> Recording:
 
 # --- CSV --------------------------------------------------------------------------------
 
-def _read_csv(path: Path) -> dict:
+_CHARS_PER_VALUE = 40  # a float in repr form takes at most 24, plus the comma and blanks
+
+
+def _scan_lines(fh, chunk: int = 1 << 24) -> tuple[int, int, int]:
+    """(lines, longest line in bytes, its index) of the rest of ``fh``, in bounded memory."""
+    n = longest = at = carry = 0
+    while True:
+        buf = fh.read(chunk)
+        if not buf:
+            break
+        nl = np.flatnonzero(np.frombuffer(buf, np.uint8) == 10)
+        if nl.size == 0:
+            carry += len(buf)
+            continue
+        lengths = np.diff(nl, prepend=-1)
+        lengths[0] += carry
+        k = int(np.argmax(lengths))
+        if lengths[k] > longest:
+            longest, at = int(lengths[k]), n + k
+        n += nl.size
+        carry = len(buf) - int(nl[-1]) - 1
+    if carry:
+        if carry > longest:
+            longest, at = carry, n
+        n += 1
+    return n, longest, at
+
+
+def _read_csv(path: Path, lim: RecordingLimits) -> dict:
     def fail(msg):
         raise RecordingError(f"{path}: {msg}")
 
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except UnicodeDecodeError as exc:
-        fail(f"not UTF-8 text ({exc})")
+    max_head = 4 * lim.max_metadata_chars + 1024
+    head = []  # the comment lines and the header line
+    with open(path, "rb") as fh:
+        while True:
+            raw = fh.readline(max_head + 1)
+            if not raw:
+                break
+            if len(raw) > max_head:
+                fail(f"line {len(head) + 1} is longer than {max_head} bytes: not a recording header")
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                fail(f"not UTF-8 text ({exc})")
+            head.append(line.rstrip("\r\n"))
+            if not line.lstrip().startswith("#"):
+                break
+        n_lines, longest, longest_at = _scan_lines(fh)
     fs = meta = None
-    i = 0
-    while i < len(lines) and lines[i].lstrip().startswith("#"):
-        body = lines[i].lstrip()[1:].strip()
+    for i, line in enumerate(head[:-1] if head and not head[-1].lstrip().startswith("#") else head):
+        body = line.lstrip()[1:].strip()
         key, sep, value = body.partition("=")
         key = key.strip()
         if sep and key in ("fs", "metadata"):
@@ -257,20 +337,14 @@ def _read_csv(path: Path) -> dict:
                     fail(f"line {i + 1}: metadata is not valid JSON ({exc})")
                 if not isinstance(meta, dict):
                     fail(f"line {i + 1}: metadata must be a JSON object, got {type(meta).__name__}")
-        i += 1
     if fs is None:
         fail("missing sampling frequency: expected a comment line '# fs = <Hz>' before the header")
     if not (math.isfinite(fs) and fs > 0):
         fail(f"fs must be finite and > 0 Hz, got {fs!r}")
-    if i == len(lines):
+    if not head or head[-1].lstrip().startswith("#"):
         fail("no header line: expected column names such as 't,a0:z,a1:z' after the comments")
-    header_line = i + 1
-    cols = [c.strip() for c in lines[i].split(",")]
-    rows = lines[i + 1:]
-    while rows and not rows[-1].strip():
-        rows.pop()
-    if not rows:
-        fail("no data rows after the header")
+    header_line = len(head)
+    cols = [c.strip() for c in head[-1].split(",")]
 
     has_t = cols[0] == "t"
     names = {g: [] for g in GROUPS}
@@ -290,24 +364,28 @@ def _read_csv(path: Path) -> dict:
         dup = sorted({s for s in names[g] if names[g].count(s) > 1})
         if dup:
             fail(f"line {header_line}: duplicate {g} channel names {dup}")
-
-    fields = [r.split(",") for r in rows]
-    for k, fl in enumerate(fields):
-        if len(fl) != len(cols):
-            fail(f"line {header_line + 1 + k}: {len(fl)} values, but the header has {len(cols)} "
-                 "columns (every row must hold one value per column)")
+        if len(names[g]) > lim.max_channels:
+            fail(f"line {header_line}: {len(names[g])} {g} columns, more than the limit of {lim.max_channels}")
+    # sizes before parsing: rows from the line count, row length from the longest line
+    if n_lines > lim.max_samples:
+        fail(f"{n_lines} data lines, more than the limit of {lim.max_samples} samples")
+    if n_lines * len(cols) > lim.max_values:
+        fail(f"{n_lines} data lines of {len(cols)} columns, more than the limit of {lim.max_values} values")
+    if longest > _CHARS_PER_VALUE * len(cols) + 64:
+        fail(f"line {header_line + 1 + longest_at} has {longest} bytes, too long for {len(cols)} numbers")
     try:
-        data = np.array(fields, dtype=float)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data": refused below
+            data = np.loadtxt(path, dtype=np.float64, delimiter=",", comments=None, skiprows=header_line,
+                              ndmin=2, encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        fail(f"not UTF-8 text ({exc})")
     except ValueError:
-        data = None  # located cell by cell below, for the message
-    if data is None:
-        for k, fl in enumerate(fields):
-            for c, s in enumerate(fl):
-                try:
-                    float(s)
-                except ValueError:
-                    fail(f"line {header_line + 1 + k}, column {cols[c]!r}: cannot parse {s.strip()!r} "
-                         "as a number")
+        data = None
+    if data is not None and data.size == 0:
+        fail("no data rows after the header")
+    if data is None or data.shape[1] != len(cols):
+        _locate_bad_cell(path, header_line, cols, fail)
         fail("could not parse the data rows as numbers")  # pragma: no cover - numpy/float disagree
     data = data.T
     if has_t:
@@ -330,9 +408,66 @@ def _read_csv(path: Path) -> dict:
     return out
 
 
+def _locate_bad_cell(path: Path, header_line: int, cols: list, fail) -> None:
+    """After numpy refused the data rows: find the first bad row or cell, for the message."""
+    with open(path, encoding="utf-8") as fh:
+        for _ in range(header_line):
+            fh.readline()
+        for k, line in enumerate(fh):
+            if not line.strip():
+                continue
+            fl = line.rstrip("\r\n").split(",")
+            if len(fl) != len(cols):
+                fail(f"line {header_line + 1 + k}: {len(fl)} values, but the header has {len(cols)} "
+                     "columns (every row must hold one value per column)")
+            for c, s in enumerate(fl):
+                try:
+                    if "_" in s:
+                        raise ValueError(s)
+                    float(s)
+                except ValueError:
+                    fail(f"line {header_line + 1 + k}, column {cols[c]!r}: cannot parse {s.strip()!r} "
+                         "as a number")
+
+
 # --- npz and mat ------------------------------------------------------------------------
 
 _KEYS = {"a0", "a1", "u", "fs", "a0_names", "a1_names", "u_names", "metadata"}
+
+
+def _check_declared(path: Path, declared: dict, lim: RecordingLimits) -> None:
+    """Refuse by the headers alone: unknown variables, non-numeric signals, sizes over ``lim``."""
+    def fail(msg):
+        raise RecordingError(f"{path}: {msg}")
+
+    extra = sorted(set(declared) - _KEYS)
+    if extra:
+        fail(f"unexpected variables {extra}; a recording holds {sorted(_KEYS)}")
+    total = 0
+    for key, d in declared.items():
+        what = d.mclass or f"dtype kind {d.kind!r}"
+        if key in GROUPS or key == "fs":
+            if d.kind not in "iuf" or not d.kind:
+                got = "booleans" if d.kind == "b" or d.mclass == "logical" else what
+                fail(f"fs must be one number in Hz, got {got}" if key == "fs"
+                     else f"{key} must be a real numeric array, got {got}")
+        if key == "fs" and d.size != 1:
+            fail(f"fs must be one number in Hz, got an array of shape {d.shape}")
+        if key in GROUPS:
+            if len(d.shape) == 2:
+                if d.shape[0] > lim.max_channels:
+                    fail(f"{key} declares {d.shape[0]} channels, more than the limit of {lim.max_channels}")
+                if d.shape[1] > lim.max_samples:
+                    fail(f"{key} declares {d.shape[1]} samples, more than the limit of {lim.max_samples}")
+            total += d.size
+            if total > lim.max_values:
+                fail(f"the signals declare {total} values in all, more than the limit of {lim.max_values}")
+        elif key.endswith("_names"):
+            if d.size > lim.max_channels or (d.kind == "U" and d.itemsize > 4 * lim.max_name_chars):
+                fail(f"{key} declares shape {d.shape}: more than {lim.max_channels} names or names longer "
+                     f"than {lim.max_name_chars} characters")
+        elif key == "metadata" and d.size * d.itemsize > 4 * lim.max_metadata_chars:
+            fail(f"metadata declares more than {lim.max_metadata_chars} characters")
 
 
 def _collect(path: Path, get, keys) -> dict:
@@ -349,7 +484,7 @@ def _collect(path: Path, get, keys) -> dict:
     if "fs" not in keys:
         fail("missing sampling frequency: no variable 'fs'")
     fs_arr = np.asarray(get("fs"))
-    if fs_arr.size != 1 or fs_arr.dtype.kind not in "biuf":
+    if fs_arr.size != 1 or fs_arr.dtype.kind not in "iuf":
         fail(f"fs must be one number in Hz, got {fs_arr.dtype} array of shape {fs_arr.shape}")
     fs = float(fs_arr.reshape(()))
     if not (math.isfinite(fs) and fs > 0):
@@ -361,7 +496,7 @@ def _collect(path: Path, get, keys) -> dict:
                 fail(f"{g}_names present without {g}")
             continue
         a = np.asarray(get(g))
-        if a.dtype.kind not in "biuf":
+        if a.dtype.kind not in "iuf":
             fail(f"{g} must be a real numeric array, got dtype {a.dtype}")
         if a.ndim != 2:
             fail(f"{g} must be 2-D (n_channels, n_samples), got shape {a.shape}")
@@ -408,23 +543,31 @@ def _names_from(path: Path, g: str, x) -> list[str]:
                          f"array), got dtype {a.dtype}")
 
 
-def _read_npz(path: Path) -> dict:
+def _read_npz(path: Path, lim: RecordingLimits) -> dict:
+    try:
+        declared = npz_declared(path)
+    except ValueError as exc:
+        raise RecordingError(f"{path}: not a readable .npz archive without pickles ({exc})") from None
+    _check_declared(path, declared, lim)
     try:
         with np.load(path, allow_pickle=False) as z:
-            keys = list(z.files)
-            store = {k: z[k] for k in keys}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            store = {k: z[k] for k in declared}
+    except (OSError, ValueError, EOFError, KeyError) as exc:
         raise RecordingError(f"{path}: not a readable .npz archive without pickles ({exc})") from None
-    return _collect(path, store.__getitem__, keys)
+    return _collect(path, store.__getitem__, list(store))
 
 
-def _read_mat(path: Path) -> dict:
+def _read_mat(path: Path, lim: RecordingLimits) -> dict:
     from scipy.io import loadmat
-    from scipy.io.matlab import MatReadError
 
     try:
+        declared = mat_declared(path)
+    except ValueError as exc:
+        raise RecordingError(f"{path}: {exc}") from None
+    _check_declared(path, declared, lim)
+    try:
         store = loadmat(path, squeeze_me=False, chars_as_strings=True)
-    except (MatReadError, OSError, ValueError, TypeError) as exc:
-        raise RecordingError(f"{path}: not a readable MATLAB file ({exc})") from None
+    except Exception as exc:  # scipy raises several types for corrupt files
+        raise RecordingError(f"{path}: not a readable MATLAB file ({type(exc).__name__}: {exc})") from None
     keys = [k for k in store if not k.startswith("__")]
     return _collect(path, store.__getitem__, keys)
