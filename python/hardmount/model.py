@@ -5,6 +5,11 @@
 q holds ``n_platform`` platform coordinates x1 first, then any internal
 coordinates (the paper's leaf-spring deformations). Floor motion x0 and actuator
 forces u act on x1 only.
+
+Model files are bounded (``ModelLimits``: 256 degrees of freedom, 64 platform, floor and
+actuator channels, 64 MiB, TOML 16 MiB) and checked from their headers before any matrix is
+read. Matrices must hold real numbers: booleans, strings, complex, masked and structured
+arrays are refused, not converted.
 """
 from __future__ import annotations
 
@@ -23,6 +28,7 @@ except ModuleNotFoundError:  # pragma: no cover
 __all__ = [
     "MechanicalModel",
     "ModelError",
+    "ModelLimits",
     "stewart_flexible",
     "stewart_rigid",
     "load_model",
@@ -37,17 +43,49 @@ class ModelError(ValueError):
     """A mechanical model or model file is invalid; the message says which matrix and why."""
 
 
-def _has_bool(value) -> bool:
-    if isinstance(value, (bool, np.bool_)):
-        return True
+@dataclass(frozen=True)
+class ModelLimits:
+    """What ``load_model`` accepts, checked before the matrices are read."""
+
+    max_dof: int = 256
+    max_channels: int = 64            # platform coordinates, floor inputs, actuators
+    max_file_bytes: int = 64 * 2**20
+    max_toml_bytes: int = 16 * 2**20  # parsed TOML takes some 30 bytes per number
+
+
+DEFAULT_LIMITS = ModelLimits()
+
+_KIND_WORDS = {"b": "true/false entries", "c": "complex entries", "U": "strings", "S": "strings",
+               "O": "objects", "V": "structured records", "M": "dates", "m": "time spans"}
+
+
+def _entry_problem(value) -> str | None:
+    """What is not a real number in ``value`` (a scalar, a list of rows or an array), or None."""
+    if isinstance(value, np.ma.MaskedArray):
+        return "a masked array (the mask would be ignored)"
+    if isinstance(value, np.ndarray):
+        return None if value.dtype.kind in "iuf" else _KIND_WORDS.get(value.dtype.kind, f"dtype {value.dtype}")
     if isinstance(value, (list, tuple)):
-        return any(_has_bool(v) for v in value)
-    return isinstance(value, np.ndarray) and value.dtype.kind == "b"
+        for v in value:
+            problem = _entry_problem(v)
+            if problem:
+                return problem
+        return None
+    if isinstance(value, (bool, np.bool_)):
+        return "true/false entries"
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        return None
+    if isinstance(value, (complex, np.complexfloating)):
+        return "complex entries"
+    if isinstance(value, (str, bytes)):
+        return "strings"
+    return f"entries of type {type(value).__name__}"
 
 
 def _matrix(name: str, value) -> np.ndarray:
-    if _has_bool(value):
-        raise ModelError(f"{name} must be a numeric matrix, got true/false entries")
+    problem = _entry_problem(value)
+    if problem:
+        raise ModelError(f"{name} must be a numeric matrix, got {problem}; give real numbers")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -196,11 +234,7 @@ class MechanicalModel:
         ext = path.suffix.lower()
         data = self.to_dict()
         if ext == ".toml":
-            import tomli_w
-
-            doc = {"name": self.name} if self.name else {}
-            doc.update({k: v.tolist() for k, v in data.items()})
-            path.write_text(tomli_w.dumps(doc))
+            path.write_text(self._toml(data))
         elif ext == ".npz":
             np.savez(path, name=np.array(self.name), **data)
         elif ext == ".mat":
@@ -210,6 +244,16 @@ class MechanicalModel:
         else:
             raise ModelError(f"unknown model file type {ext!r}: use .toml, .npz or .mat")
         return path
+
+    def _toml(self, data: dict) -> str:
+        """TOML text: one array per matrix row, numbers in repr form (a reload is exact)."""
+        import tomli_w
+
+        parts = [tomli_w.dumps({"name": self.name})] if self.name else []
+        for k, v in data.items():
+            rows = ",\n".join("  [" + ", ".join(repr(float(x)) for x in row) + "]" for row in v)
+            parts.append(f"# {v.shape[0]}x{v.shape[1]}\n{k} = [\n{rows},\n]\n")
+        return "\n".join(parts)
 
     @classmethod
     def from_dict(cls, data: dict, name: str = "", source: str = "") -> "MechanicalModel":
@@ -229,28 +273,77 @@ class MechanicalModel:
         return cls(**kw, name=name)
 
 
-def load_model(path: str | os.PathLike) -> MechanicalModel:
-    """Load a model from .toml, .npz or .mat; keys M/Mf/Mr, D/Df/Dr, K/Kf/Kr, D0, K0, B, R1."""
+_LOAD_NAMES = {n for key in MATRIX_NAMES for n in _ALIASES.get(key, (key,))}
+
+
+def _check_declared(where: str, declared: dict, lim: ModelLimits) -> None:
+    """Shapes and types of a .npz or .mat model from its headers, before anything is read."""
+    for key, d in declared.items():
+        if key == "name":
+            if d.kind != "U" or d.size > 1 or d.itemsize > 4 * 1024:
+                raise ModelError(f"name in {where} must be one string of at most 1024 characters")
+            continue
+        if key not in _LOAD_NAMES:
+            continue  # ignored on load, but still bounded
+        if not d.kind or d.kind not in "iuf":
+            got = "true/false entries" if d.mclass == "logical" else (
+                d.mclass or _KIND_WORDS.get(d.kind, f"dtype kind {d.kind!r}"))
+            raise ModelError(f"{key} in {where} must be a numeric matrix, got {got}; give real numbers")
+        if len(d.shape) != 2:
+            raise ModelError(f"{key} in {where} must be a 2-D matrix, got shape {d.shape}")
+    for key, d in declared.items():
+        if key != "name" and (len(d.shape) > 2 or any(s > lim.max_dof for s in d.shape)):
+            raise ModelError(f"{key} in {where} declares shape {d.shape}; the limit is {lim.max_dof} "
+                             f"per dimension (ModelLimits.max_dof)")
+
+
+def _check_toml_sizes(where: str, data: dict, lim: ModelLimits) -> None:
+    for key, v in data.items():
+        if isinstance(v, list) and (len(v) > lim.max_dof
+                                    or any(isinstance(r, list) and len(r) > lim.max_dof for r in v)):
+            raise ModelError(f"{key} in {where} has more than {lim.max_dof} rows or columns "
+                             "(ModelLimits.max_dof)")
+
+
+def load_model(path: str | os.PathLike, *, limits: ModelLimits | None = None) -> MechanicalModel:
+    """Load a model from .toml, .npz or .mat; keys M/Mf/Mr, D/Df/Dr, K/Kf/Kr, D0, K0, B, R1.
+
+    ``limits`` (default ``ModelLimits()``) bounds the file and the matrix sizes; they are
+    checked from the file's headers before the matrices are read.
+    """
+    from ._files import check_regular_file, mat_declared, npz_declared
+
     path = Path(path)
     ext = path.suffix.lower()
-    if not path.is_file():
-        raise ModelError(f"model file {str(path)!r} does not exist")
+    lim = DEFAULT_LIMITS if limits is None else limits
+    if ext not in (".toml", ".npz", ".mat"):
+        raise ModelError(f"unknown model file type {ext!r}: use .toml, .npz or .mat")
+    try:
+        check_regular_file(path, "model file", lim.max_toml_bytes if ext == ".toml" else lim.max_file_bytes)
+    except (FileNotFoundError, ValueError) as exc:
+        raise ModelError(str(exc)) from None
     try:
         if ext == ".toml":
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+            _check_toml_sizes(path.name, data, lim)
         elif ext == ".npz":
-            import zipfile
-
-            if not zipfile.is_zipfile(path):
-                raise ModelError(f"model file {str(path)!r} is not an NPZ archive (numpy.savez writes one)")
+            try:
+                declared = npz_declared(path)
+            except ValueError as exc:
+                raise ModelError(f"model file {str(path)!r} is not an NPZ archive numpy.load can read "
+                                 f"without pickles: {exc}") from None
+            _check_declared(path.name, declared, lim)
             with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        elif ext == ".mat":
+                data = {k: z[k] for k in declared}
+        else:
             import scipy.io
 
+            try:
+                declared = mat_declared(path)
+            except ValueError as exc:
+                raise ModelError(f"cannot read model file {str(path)!r}: {exc}") from None
+            _check_declared(path.name, declared, lim)
             data = {k: v for k, v in scipy.io.loadmat(path).items() if not k.startswith("__")}
-        else:
-            raise ModelError(f"unknown model file type {ext!r}: use .toml, .npz or .mat")
     except ModelError:
         raise
     except Exception as exc:  # parse errors of three formats; re-raised with the file name
@@ -258,8 +351,17 @@ def load_model(path: str | os.PathLike) -> MechanicalModel:
     name = data.pop("name", path.stem)
     if not isinstance(name, str):  # .npz and .mat store strings as arrays; "" as an empty one
         arr = np.asarray(name)
+        if arr.dtype.kind != "U" or arr.size > 1:
+            raise ModelError(f"name in {path.name} must be a string, got {arr.dtype} of shape {arr.shape}")
         name = str(arr.squeeze()) if arr.size else ""
-    return MechanicalModel.from_dict(data, name=name, source=path.name)
+    for key in [k for k in data if k not in _LOAD_NAMES]:
+        del data[key]
+    model = MechanicalModel.from_dict(data, name=name, source=path.name)
+    n = max(model.n_platform, model.n_floor, model.n_actuators)
+    if n > lim.max_channels:
+        raise ModelError(f"{path.name} has {n} platform coordinates, floor inputs or actuators; the limit is "
+                         f"{lim.max_channels} (ModelLimits.max_channels)")
+    return model
 
 
 def stewart_flexible() -> MechanicalModel:
