@@ -1,10 +1,144 @@
-"""The ``hardmount`` command line."""
+"""The ``hardmount`` command line.
+
+Every error is one line on stderr, ``hardmount <command>: <what was wrong and what would be
+right>``, with exit code 2 for a bad command line (options are checked when parsed), 1 for
+input refused at run time (a file, a model, a recording) and 3 for an unexpected failure.
+``--debug`` shows the traceback instead.
+"""
 from __future__ import annotations
 
 import argparse
+import errno
+import math
+import os
 import sys
+from pathlib import Path
 
-__all__ = ["main"]
+__all__ = ["main", "positive_int", "int_range", "float_range", "input_file", "output_file", "output_dir"]
+
+
+# -- option types: each checks its value when the command line is parsed ----------------------
+def _named(fn, name: str):
+    fn.__name__ = name
+    return fn
+
+
+def int_range(lo: int, hi: int):
+    """An argparse type: an integer in [lo, hi]."""
+    span = f"a whole number >= {lo}" if hi == 2**31 - 1 else f"a whole number from {lo} to {hi}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text.strip(), 10)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text!r}")
+        return value
+    return _named(parse, f"int in [{lo}, {hi}]")
+
+
+positive_int = int_range(1, 2**31 - 1)
+
+
+def float_range(lo: float, hi: float, *, lo_open: bool = True, hi_open: bool = False):
+    """An argparse type: a finite number between lo and hi (open or closed ends)."""
+    left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+    span = f"a finite number in {left}{lo:g}, {hi:g}{right}"
+    if hi == sys.float_info.max:
+        span = f"a finite number {'>' if lo_open else '>='} {lo:g}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text!r}") from None
+        inside = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+        if not (math.isfinite(value) and inside):
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text!r}")
+        return value
+    return _named(parse, span)
+
+
+positive_float = float_range(0.0, sys.float_info.max)
+
+
+def input_file(text: str) -> str:
+    """An argparse type: an existing, readable regular file."""
+    from ._files import check_regular_file
+
+    try:
+        check_regular_file(Path(text), "file", 2**62)
+    except (OSError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _writable_folder(folder: Path, text: str) -> None:
+    """The nearest existing ancestor of ``folder`` must be a writable folder."""
+    probe = folder
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: {str(probe)!r} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: the folder {str(probe)!r} is not writable")
+    try:
+        fs = os.statvfs(probe)
+    except OSError:  # not every platform has statvfs
+        return
+    if fs.f_flag & os.ST_RDONLY:
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: {str(probe)!r} is on a read-only file system")
+    if fs.f_blocks == 0:  # /proc, /sys: files there are the kernel's, not storage
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: {str(probe)!r} is on a virtual file system "
+                                         "with no storage (such as /proc or /sys)")
+
+
+def output_file(text: str) -> str:
+    """An argparse type: a file that can be written, or replaced if it is a regular file."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must be a file name, got an empty string")
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder; give a file name")
+    if path.exists() and not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text!r} exists and is not a regular file (a device, FIFO or "
+                                         "socket); give a file name")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text!r} is read-only; give a writable file")
+    _writable_folder(path.parent if str(path.parent) else Path("."), text)
+    return text
+
+
+def output_dir(text: str) -> str:
+    """An argparse type: a folder that exists or can be made, and written into."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must be a folder name, got an empty string")
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} exists and is not a folder; give a folder name")
+    _writable_folder(path, text)
+    return text
+
+
+_WEIGHT_SUFFIXES = (".npz", ".txt", ".csv")
+
+
+def weights_file(text: str) -> str:
+    """An argparse type: an output file for weights, the format named by its suffix."""
+    if Path(text).suffix.lower() not in _WEIGHT_SUFFIXES:
+        raise argparse.ArgumentTypeError(f"{text!r}: the suffix must name the format, one of "
+                                         f"{', '.join(_WEIGHT_SUFFIXES)}")
+    return output_file(text)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose errors are one line: the command, what was wrong, where to look."""
+
+    def error(self, message):  # noqa: D102 - argparse API
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 
 def _reproduce(args) -> int:
@@ -22,7 +156,7 @@ def _reproduce(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hardmount",
         description="Self-tuning MIMO disturbance feedforward for hard-mounted vibration isolators.",
     )
@@ -68,7 +202,41 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--samples", type=int, default=200_000, help="controller steps to time (default 200000)")
     b.add_argument("--seconds", type=float, default=40.0, help="simulated seconds of the closed loop (default 40)")
     b.set_defaults(func=_bench)
+    _check_when_parsed(parser, sub)
     return parser
+
+
+# Options whose values have a range of their own; every other int option must be a positive
+# integer, every other float option a finite positive number.
+_OPTION_TYPES = {
+    ("frf", "file"): input_file, ("frf", "out"): output_dir, ("frf", "nperseg"): int_range(16, 2**24),
+    ("tune", "file"): input_file, ("tune", "model"): input_file, ("tune", "out"): weights_file,
+    ("tune", "export"): output_file, ("tune", "n"): int_range(1, 20),
+    ("sweep", "cases"): int_range(1, 100_000), ("sweep", "n"): int_range(1, 20),
+    ("sweep", "rel"): float_range(0.0, 1.0, lo_open=False, hi_open=True),
+    ("sweep", "duration"): float_range(0.0, 86_400.0), ("sweep", "out"): output_dir,
+    ("bench", "json"): output_file, ("bench", "samples"): int_range(1, 10**9),
+    ("bench", "seconds"): float_range(0.0, 3600.0), ("reproduce", "out"): output_dir,
+}
+
+
+def _check_when_parsed(parser: argparse.ArgumentParser, sub) -> None:
+    """Give every option of every command its checking type (``_OPTION_TYPES``) and --debug."""
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    unused = set(_OPTION_TYPES)
+    for command, p in sub.choices.items():
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show the traceback of an error")
+        for action in p._actions:
+            key = (command, action.dest)
+            if key in _OPTION_TYPES:
+                action.type = _OPTION_TYPES[key]
+                unused.discard(key)
+            elif action.type is int:
+                action.type = positive_int
+            elif action.type is float:
+                action.type = positive_float
+    assert not unused, f"_OPTION_TYPES names options that do not exist: {sorted(unused)}"
 
 
 def _frf(args) -> int:
@@ -80,12 +248,18 @@ def _frf(args) -> int:
     from .recording import load_recording
 
     rec = load_recording(args.file)
+    _check_scale(rec)
     names0, names1 = list(rec.a0_names), list(rec.a1_names)
-    ins = [names0.index(c) for c in args.inputs] if args.inputs else list(range(len(names0)))
-    outs = [names1.index(c) for c in args.outputs] if args.outputs else list(range(len(names1)))
+    ins = _channels("--inputs", "a0", args.inputs, names0)
+    outs = _channels("--outputs", "a1", args.outputs, names1)
+    if rec.n_samples < 64:
+        raise ValueError(f"{args.file} has {rec.n_samples} samples; an FRF needs at least 64 (4 segments of 16)")
     nperseg = min(args.nperseg, rec.a0.shape[1] // 4)
     est = estimate_frf(rec.a0[ins], rec.a1[outs], rec.fs, nperseg=nperseg, noverlap=nperseg // 2,
                        input_names=[names0[i] for i in ins], output_names=[names1[i] for i in outs])
+    if not (np.all(np.isfinite(est.H)) and np.all(np.isfinite(est.coherence))):
+        raise ValueError(f"the FRF of {args.file} is not finite: a0 does not excite every input channel "
+                         "(a constant or dependent channel); drop it with --inputs")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     fig, _ = est.plot()
@@ -107,10 +281,11 @@ def _tune(args) -> int:
     from .selftuning.design import design_self_tuning
 
     rec = load_recording(args.file)
+    _check_scale(rec)
     model = load_model(args.model) if args.model else stewart_flexible()
     design = design_self_tuning(model, a=args.a, n=args.n, fs=rec.fs, method=args.method)
     est = offline_weights(rec, design)
-    np.savez(args.out, w=est.w, w_star=design.w_star(), n_act=design.n_act, n_ref=design.n_ref, n=args.n,
+    _save_weights(args.out, w=est.w, w_star=design.w_star(), n_act=design.n_act, n_ref=design.n_ref, n=args.n,
              a=args.a, fs=rec.fs, method=args.method, model=model.name)
     reduction = 10 * np.log10(est.initial_cost / est.residual_cost)
     print(f"least-squares weights from {est.n_samples} samples: filtered-error power down {reduction:.1f} dB")
@@ -121,6 +296,49 @@ def _tune(args) -> int:
         path = export_controller(design, args.export, weights=est.w)
         print(f"wrote {path}: load it with hm_controller_create_from_file or hardmount.export.controller_from_file")
     return 0
+
+
+def _channels(option: str, group: str, chosen, names: list) -> list:
+    """Row indices of the ``chosen`` channel names (all by default)."""
+    if not chosen:
+        return list(range(len(names)))
+    unknown = [c for c in chosen if c not in names]
+    if unknown:
+        raise ValueError(f"{option}: no {group} channel {unknown[0]!r} in the recording; it has {', '.join(names)}")
+    if len(set(chosen)) != len(chosen):
+        raise ValueError(f"{option}: a channel is named twice ({' '.join(chosen)}); name each once")
+    return [names.index(c) for c in chosen]
+
+
+# Products and sums of squares of a recording must stay finite in float64.
+_MAX_ABS_SIGNAL = 1e100
+
+
+def _check_scale(rec) -> None:
+    import numpy as np
+
+    for g in ("a0", "a1"):
+        peak = float(np.max(np.abs(getattr(rec, g))))
+        if peak > _MAX_ABS_SIGNAL:
+            raise ValueError(f"{g} reaches {peak:.3g}: too large for sums of squares in float64; record in units "
+                             f"that keep |{g}| below {_MAX_ABS_SIGNAL:g}")
+        if peak == 0.0:
+            raise ValueError(f"{g} is zero everywhere: nothing to estimate from; check the recording")
+
+
+def _save_weights(path: str, **arrays) -> None:
+    """Write the weights to exactly ``path``, in the format its suffix names (.npz, .txt, .csv)."""
+    import numpy as np
+
+    suffix = Path(path).suffix.lower()
+    if suffix == ".npz":
+        with open(path, "wb") as fh:  # a file object: numpy appends no .npz to the name
+            np.savez(fh, **arrays)
+        return
+    W = np.asarray(arrays["w"]).reshape(int(arrays["n_act"]), -1)
+    about = ", ".join(f"{k} = {v}" for k, v in arrays.items() if k != "n_act" and np.ndim(v) == 0)
+    np.savetxt(path, W, delimiter="," if suffix == ".csv" else " ", fmt="%s",
+               header=f"hardmount weights W ({W.shape[0]} x {W.shape[1]}), row by row; {about}")
 
 
 def _export(args) -> int:
@@ -158,16 +376,52 @@ def _bench(args) -> int:
     return bench_main(args)
 
 
-def main(argv=None) -> int:
-    from .model import ModelError
-    from .recording import RecordingError
+def _one_line(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        where = f"{exc.filename}: " if exc.filename else ""
+        hint = {errno.ENOSPC: "free some space or write elsewhere", errno.EISDIR: "give a file name, not a folder",
+                errno.ENOENT: "check the path", errno.EACCES: "choose a writable location",
+                errno.EROFS: "choose a writable location", errno.EPERM: "choose a writable location"}
+        text = f"{where}{exc.strerror}" + (f"; {hint[exc.errno]}" if exc.errno in hint else "")
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(text.split())
 
-    args = build_parser().parse_args(argv)
+
+def _refused_by_hardmount(exc: BaseException) -> bool:
+    """A refusal is an OSError, or a ValueError raised by hardmount's own checks (the last
+    frame of its traceback is in this package); anything else is an unexpected failure."""
+    if isinstance(exc, OSError):
+        return True
+    if not isinstance(exc, ValueError):
+        return False
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    here = os.path.dirname(os.path.abspath(__file__))
+    return tb is not None and os.path.abspath(tb.tb_frame.f_code.co_filename).startswith(here + os.sep)
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit code (0 done, 1 refused, 2 bad usage, 3 failed)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help, --version and usage errors: argparse has printed them
+        return exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 2
     try:
         return args.func(args)
-    except (ModelError, RecordingError, FileNotFoundError) as exc:
-        print(f"hardmount {args.command}: {exc}", file=sys.stderr)
-        return 1
+    except KeyboardInterrupt:
+        print(f"hardmount {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if args.debug:
+            raise
+        if _refused_by_hardmount(exc):
+            print(f"hardmount {args.command}: {_one_line(exc)}", file=sys.stderr)
+            return 1
+        print(f"hardmount {args.command}: unexpected {type(exc).__name__}: {_one_line(exc)} "
+              "(run again with --debug for the traceback, and please report it)", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":  # pragma: no cover

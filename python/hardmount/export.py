@@ -266,16 +266,22 @@ def load_weights_checkpoint(path) -> dict:
 
 # -- command line: `hardmount export` ---------------------------------------------------------
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    p.add_argument("out", help="controller file to write (e.g. paper.hmc)")
-    p.add_argument("--model", help="model file (.toml/.npz/.mat); default: the paper's flexible Stewart platform")
-    p.add_argument("--n", type=int, default=5, help="order n of the weak integrator (default 5)")
-    p.add_argument("--fs", type=float, default=6400.0, help="sample rate in Hz (default 6400)")
+    from .cli import float_range, input_file, int_range, output_file
+
+    p.add_argument("out", type=output_file, help="controller file to write (e.g. paper.hmc)")
+    p.add_argument("--model", type=input_file,
+                   help="model file (.toml/.npz/.mat); default: the paper's flexible Stewart platform")
+    p.add_argument("--n", type=int_range(1, 20), default=5, help="order n of the weak integrator (default 5)")
+    p.add_argument("--fs", type=float_range(0.0, 1e6), default=6400.0, help="sample rate in Hz (default 6400)")
     p.add_argument("--method", default="bilinear", choices=["bilinear", "zoh"], help="discretization")
-    p.add_argument("--mu-bar", type=float, default=1e-3, help="normalized step (45) (default 1e-3)")
+    p.add_argument("--mu-bar", type=float_range(0.0, 2.0, hi_open=True), default=1e-3,
+                   help="normalized step (45), in (0, 2) (default 1e-3)")
     p.add_argument("--weights", choices=["zero", "w_star"], default="zero",
                    help="initial weights: zeros (self-tune from scratch) or the model-based W*")
-    p.add_argument("--u-max", type=float, help="actuator limit |u_i| <= U_MAX for every actuator (default: none)")
-    p.add_argument("--sensor-max", type=float, help="sensor range |a0|, |a1| <= SENSOR_MAX (default 1e6)")
+    p.add_argument("--u-max", type=float_range(0.0, 1e12),
+                   help="actuator limit |u_i| <= U_MAX for every actuator (default: none)")
+    p.add_argument("--sensor-max", type=float_range(0.0, 1e12),
+                   help="sensor range |a0|, |a1| <= SENSOR_MAX (default 1e6)")
     p.add_argument("--on-bad-data", choices=["hold", "ramp_to_zero"], help="output policy on bad sensor data")
     return p
 
@@ -301,8 +307,10 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    p = add_arguments(argparse.ArgumentParser(prog="hardmount export", description=__doc__.splitlines()[0]))
-    return run(p.parse_args(argv))
+    """``hardmount export``, with the command line's one-line errors."""
+    from .cli import main as cli_main
+
+    return cli_main(["export", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":  # pragma: no cover
