@@ -37,6 +37,12 @@ class Declared:
         return math.prod(self.shape)
 
 
+def _show(path) -> str:
+    """The path for a message, quoted, shortened in the middle past 160 characters."""
+    text = str(path)
+    return repr(text if len(text) <= 160 else text[:80] + "..." + text[-60:])
+
+
 def check_regular_file(path: Path, what: str, max_bytes: int) -> int:
     """The size of ``path`` in bytes; FileNotFoundError if it does not exist, ValueError unless
     it is a regular file of at most ``max_bytes`` (device nodes, folders and FIFOs are refused
@@ -44,16 +50,16 @@ def check_regular_file(path: Path, what: str, max_bytes: int) -> int:
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise FileNotFoundError(f"{what} {str(path)!r} does not exist") from None
+        raise FileNotFoundError(f"{what} {_show(path)} does not exist") from None
     except OSError as exc:
-        raise ValueError(f"cannot read {what} {str(path)!r}: {exc.strerror}") from None
+        raise ValueError(f"cannot read {what} {_show(path)}: {exc.strerror}") from None
     if not stat.S_ISREG(st.st_mode):
         kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
-        raise ValueError(f"{what} {str(path)!r} is {kind}; give a regular file")
+        raise ValueError(f"{what} {_show(path)} is {kind}; give a regular file")
     if st.st_size > max_bytes:
-        raise ValueError(f"{what} {str(path)!r} has {st.st_size} bytes, more than the limit of {max_bytes}")
+        raise ValueError(f"{what} {_show(path)} has {st.st_size} bytes, more than the limit of {max_bytes}")
     if not os.access(path, os.R_OK):
-        raise ValueError(f"{what} {str(path)!r} is not readable (permission denied)")
+        raise ValueError(f"{what} {_show(path)} is not readable (permission denied)")
     return st.st_size
 
 

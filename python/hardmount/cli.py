@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import io
 import math
 import os
 import sys
@@ -67,6 +68,8 @@ def input_file(text: str) -> str:
     """An argparse type: an existing, readable regular file."""
     from ._files import check_regular_file
 
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must be a file name, got an empty string")
     try:
         check_regular_file(Path(text), "file", 2**62)
     except (OSError, ValueError) as exc:
@@ -108,7 +111,9 @@ def output_file(text: str) -> str:
                                          "socket); give a file name")
     if path.exists() and not os.access(path, os.W_OK):
         raise argparse.ArgumentTypeError(f"{text!r} is read-only; give a writable file")
-    _writable_folder(path.parent if str(path.parent) else Path("."), text)
+    if not path.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: the folder {str(path.parent)!r} does not exist")
+    _writable_folder(path.parent, text)
     return text
 
 
@@ -128,10 +133,11 @@ _WEIGHT_SUFFIXES = (".npz", ".txt", ".csv")
 
 def weights_file(text: str) -> str:
     """An argparse type: an output file for weights, the format named by its suffix."""
+    output_file(text)
     if Path(text).suffix.lower() not in _WEIGHT_SUFFIXES:
         raise argparse.ArgumentTypeError(f"{text!r}: the suffix must name the format, one of "
                                          f"{', '.join(_WEIGHT_SUFFIXES)}")
-    return output_file(text)
+    return text
 
 
 class _Parser(argparse.ArgumentParser):
@@ -253,7 +259,7 @@ def _frf(args) -> int:
     ins = _channels("--inputs", "a0", args.inputs, names0)
     outs = _channels("--outputs", "a1", args.outputs, names1)
     if rec.n_samples < 64:
-        raise ValueError(f"{args.file} has {rec.n_samples} samples; an FRF needs at least 64 (4 segments of 16)")
+        raise ValueError(f"{args.file} has {rec.n_samples} sample(s); an FRF needs at least 64 (4 segments of 16)")
     nperseg = min(args.nperseg, rec.a0.shape[1] // 4)
     est = estimate_frf(rec.a0[ins], rec.a1[outs], rec.fs, nperseg=nperseg, noverlap=nperseg // 2,
                        input_names=[names0[i] for i in ins], output_names=[names1[i] for i in outs])
@@ -263,9 +269,12 @@ def _frf(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     fig, _ = est.plot()
-    fig.savefig(out / "frf.png", dpi=110)
-    np.savez(out / "frf.npz", freq_hz=est.freq_hz, H=est.H, coherence=est.coherence, bound=est.bound,
+    png, arrays = io.BytesIO(), io.BytesIO()
+    fig.savefig(png, format="png", dpi=110)
+    np.savez(arrays, freq_hz=est.freq_hz, H=est.H, coherence=est.coherence, bound=est.bound,
              inputs=np.array(est.input_names), outputs=np.array(est.output_names))
+    _write(out / "frf.png", png.getvalue())
+    _write(out / "frf.npz", arrays.getvalue())
     print(f"{len(outs)}x{len(ins)} transmissibility from {args.file}: {est.n_averages:.0f} averages, "
           f"{est.freq_hz[1] - est.freq_hz[0]:.3g} Hz resolution, median coherence {np.median(est.coherence):.3f}")
     print(f"wrote {out / 'frf.png'} and {out / 'frf.npz'}")
@@ -326,19 +335,30 @@ def _check_scale(rec) -> None:
             raise ValueError(f"{g} is zero everywhere: nothing to estimate from; check the recording")
 
 
+def _write(path, data: bytes) -> None:
+    """Write ``data`` to exactly ``path``, whole or not at all (a failed write leaves no partial
+    file), an OSError naming ``path``."""
+    from .export import atomic_write
+
+    try:
+        atomic_write(path, data)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
+
+
 def _save_weights(path: str, **arrays) -> None:
     """Write the weights to exactly ``path``, in the format its suffix names (.npz, .txt, .csv)."""
     import numpy as np
 
-    suffix = Path(path).suffix.lower()
-    if suffix == ".npz":
-        with open(path, "wb") as fh:  # a file object: numpy appends no .npz to the name
-            np.savez(fh, **arrays)
-        return
-    W = np.asarray(arrays["w"]).reshape(int(arrays["n_act"]), -1)
-    about = ", ".join(f"{k} = {v}" for k, v in arrays.items() if k != "n_act" and np.ndim(v) == 0)
-    np.savetxt(path, W, delimiter="," if suffix == ".csv" else " ", fmt="%s",
-               header=f"hardmount weights W ({W.shape[0]} x {W.shape[1]}), row by row; {about}")
+    buf = io.BytesIO()
+    if Path(path).suffix.lower() == ".npz":
+        np.savez(buf, **arrays)  # to a file object: numpy appends no .npz to the name
+    else:
+        W = np.asarray(arrays["w"]).reshape(int(arrays["n_act"]), -1)
+        about = ", ".join(f"{k} = {v}" for k, v in arrays.items() if k != "n_act" and np.ndim(v) == 0)
+        np.savetxt(buf, W, delimiter="," if path.lower().endswith(".csv") else " ", fmt="%s",
+                   header=f"hardmount weights W ({W.shape[0]} x {W.shape[1]}), row by row; {about}")
+    _write(path, buf.getvalue())
 
 
 def _export(args) -> int:
@@ -379,7 +399,8 @@ def _bench(args) -> int:
 def _one_line(exc: BaseException) -> str:
     if isinstance(exc, OSError) and exc.strerror:
         where = f"{exc.filename}: " if exc.filename else ""
-        hint = {errno.ENOSPC: "free some space or write elsewhere", errno.EISDIR: "give a file name, not a folder",
+        hint = {errno.ENOSPC: "free some space or write elsewhere", errno.EFBIG: "free some space or write elsewhere",
+                errno.EISDIR: "give a file name, not a folder",
                 errno.ENOENT: "check the path", errno.EACCES: "choose a writable location",
                 errno.EROFS: "choose a writable location", errno.EPERM: "choose a writable location"}
         text = f"{where}{exc.strerror}" + (f"; {hint[exc.errno]}" if exc.errno in hint else "")

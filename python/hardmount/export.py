@@ -300,7 +300,10 @@ def run(args) -> int:
     if args.on_bad_data is not None:
         guard["on_bad_data"] = args.on_bad_data
     w = design.w_star() if args.weights == "w_star" else None
-    path = export_controller(design, args.out, weights=w, guard=guard)
+    try:
+        path = export_controller(design, args.out, weights=w, guard=guard)
+    except OSError as exc:  # a failed write names the temporary file, or none: name the target
+        raise OSError(exc.errno, exc.strerror, str(args.out)) from None
     print(f"wrote {path} ({path.stat().st_size} bytes, format version {FORMAT_VERSION}, "
           f"{design.n_act}x{2 * design.n_ref} weights, fs = {design.fs:g} Hz)")
     return 0

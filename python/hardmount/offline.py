@@ -56,7 +56,8 @@ def offline_weights(recording: Recording, design: SelfTuningDesign, *, skip_s: f
     phi, e0 = filtered_signals(design, recording.a0, recording.a1)
     k0 = int(round(skip_s * design.fs))
     if phi.shape[1] - k0 < 10 * phi.shape[0]:
-        raise ValueError(f"the recording is too short: {phi.shape[1]} samples, need well over {k0 + 10 * phi.shape[0]}")
+        raise ValueError(f"the recording is too short: {phi.shape[1]} sample(s), need well over "
+                         f"{k0 + 10 * phi.shape[0]} ({skip_s:g} s to settle, then 10 per regressor)")
     phi, e0 = phi[:, k0:], e0[:, k0:]
     R = phi @ phi.T
     cond = float(np.linalg.cond(R))

@@ -398,7 +398,7 @@ def _read_csv(path: Path, lim: RecordingLimits) -> dict:
         if np.any(err > tol):
             j = int(np.argmax(err > tol))
             fail(f"the time column disagrees with fs = {fs:g} Hz at data row {j} (line "
-                 f"{header_line + 1 + j}): t = {t[j]!r} s, expected k/fs = {j / fs!r} s to "
+                 f"{header_line + 1 + j}): t = {float(t[j])!r} s, expected k/fs = {j / fs!r} s to "
                  f"{_T_RTOL:g} relative; fix fs or the time column")
     out = {"fs": fs, "metadata": meta or {}}
     for g in GROUPS:
@@ -433,6 +433,8 @@ def _locate_bad_cell(path: Path, header_line: int, cols: list, fail) -> None:
 # --- npz and mat ------------------------------------------------------------------------
 
 _KEYS = {"a0", "a1", "u", "fs", "a0_names", "a1_names", "u_names", "metadata"}
+_KIND_WORDS = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes", "M": "dates",
+               "m": "time spans", "O": "objects", "V": "structured records"}
 
 
 def _check_declared(path: Path, declared: dict, lim: RecordingLimits) -> None:
@@ -445,7 +447,7 @@ def _check_declared(path: Path, declared: dict, lim: RecordingLimits) -> None:
         fail(f"unexpected variables {extra}; a recording holds {sorted(_KEYS)}")
     total = 0
     for key, d in declared.items():
-        what = d.mclass or f"dtype kind {d.kind!r}"
+        what = d.mclass or _KIND_WORDS.get(d.kind, f"dtype kind {d.kind!r}")
         if key in GROUPS or key == "fs":
             if d.kind not in "iuf" or not d.kind:
                 got = "booleans" if d.kind == "b" or d.mclass == "logical" else what
