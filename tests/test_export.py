@@ -182,3 +182,27 @@ def test_cli_writes_a_loadable_file(tmp_path, capsys):
     assert "format version 1" in capsys.readouterr().out
     ctrl = export.controller_from_file(out)
     assert ctrl.guard["on_bad_data"] == "hold" and ctrl.guard["u_max"] == [800.0] * 6
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--fs", "0", "--fs: must be a finite number in (0, 1e+06]"),
+    ("--n", "0", "--n: must be a whole number from 1 to 20"),
+    ("--mu-bar", "2", "--mu-bar: must be a finite number in (0, 2)"),
+    ("--u-max", "-5", "--u-max: must be a finite number in (0, 1e+12]"),
+    ("--sensor-max", "nan", "--sensor-max: must be a finite number in (0, 1e+12]"),
+])
+def test_cli_refuses_bad_options_when_parsed(tmp_path, capsys, option, value, message):
+    out = tmp_path / "x.hmc"
+    assert export.main([str(out), option, value]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_cli_refuses_to_write_onto_a_device_or_folder(tmp_path, capsys):
+    """Run as root, a rename onto /dev/null would replace the device node with a regular file."""
+    assert export.main(["/dev/null"]) == 2
+    assert "not a regular file" in capsys.readouterr().err
+    assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
+    assert export.main([str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err

@@ -1,6 +1,8 @@
 """MechanicalModel: the built-in Stewart platform, validation, generic sizes, model files."""
+import os
 import re
 import shutil
+import warnings
 from importlib import resources
 
 import numpy as np
@@ -220,3 +222,96 @@ def test_save_unknown_extension_writes_nothing(tmp_path, model_3dof):
     with pytest.raises(ModelError, match=r"unknown model file type '\.json'"):
         model_3dof.save(tmp_path / "m.json")
     assert not (tmp_path / "m.json").exists()
+
+
+# -- hostile files: refused, not coerced; sizes checked before reading ------------------------
+
+
+def test_toml_is_written_one_array_per_matrix_row(tmp_path, flexible12):
+    text = flexible12.save(tmp_path / "m.toml").read_text()
+    rows = re.search(r"^M = \[\n((?:  \[[^\n]*\],\n)+)\]$", text, re.M)
+    assert rows is not None, text[:400]
+    lines = rows.group(1).splitlines()
+    assert len(lines) == 12 and all(line.count(",") == 12 for line in lines)  # 11 between, 1 after
+    assert_same_matrices(load_model(tmp_path / "m.toml"), flexible12, rtol=0.0)
+
+
+@pytest.mark.parametrize("ext", [".npz", ".mat"])
+def test_complex_b_is_refused_without_a_warning(tmp_path, matrices_3dof, ext):
+    data = {**matrices_3dof, "B": matrices_3dof["B"] * (1 + 0.5j)}
+    path = tmp_path / f"m{ext}"
+    np.savez(path, **data) if ext == ".npz" else scipy.io.savemat(path, data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ModelError, match=rf"B in m\{ext} must be a numeric matrix, got complex entries"):
+            load_model(path)
+
+
+@pytest.mark.parametrize("value, word", [
+    (np.array([["2", "0", "0.1"], ["0", "2", "0.1"], ["0.1", "0.1", "1"]]), "strings"),
+    (np.eye(3) > 0, "true/false entries"),
+    (np.ma.masked_array(np.eye(3), mask=np.eye(3) == 0), "a masked array"),
+    (np.zeros((3, 3), dtype=[("a", "<f8")]), "structured records"),
+    ([[2.0, 0.0, 0.1], [0.0, 2.0, 0.1], [0.1, 0.1, 1 + 1j]], "complex entries"),
+    ([[2.0, 0.0, 0.1], [0.0, 2.0, 0.1], [0.1, 0.1, "1"]], "strings"),
+])
+def test_non_real_matrices_are_refused(matrices_3dof, value, word):
+    with pytest.raises(ModelError, match=rf"M must be a numeric matrix, got {re.escape(word)}"):
+        MechanicalModel(**{**matrices_3dof, "M": value})
+
+
+def test_strings_in_npz_are_refused_not_parsed(tmp_path, matrices_3dof):
+    np.savez(tmp_path / "m.npz", **{**matrices_3dof, "K": matrices_3dof["K"].astype(str)})
+    with pytest.raises(ModelError, match=r"K in m\.npz must be a numeric matrix, got strings"):
+        load_model(tmp_path / "m.npz")
+
+
+def _npz_declaring(path, name, shape):
+    import io
+    import zipfile
+
+    fh = io.BytesIO()
+    np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": shape})
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr(f"{name}.npy", fh.getvalue() + b"\0" * 8)
+    return path
+
+
+def test_declared_shape_is_checked_before_loading(tmp_path, monkeypatch):
+    path = _npz_declaring(tmp_path / "m.npz", "M", (10**6, 10**6))
+
+    def no_load(*a, **k):
+        raise AssertionError("np.load called before the declared shape was checked")
+
+    monkeypatch.setattr(np, "load", no_load)
+    with pytest.raises(ModelError, match=r"M declares shape \(1000000, 1000000\) .* but holds only 8 bytes"):
+        load_model(path)
+
+
+def test_limits_on_dimensions_and_channels(tmp_path, flexible12):
+    flexible12.save(tmp_path / "m.npz")
+    flexible12.save(tmp_path / "m.toml")
+    from hardmount.model import ModelLimits
+
+    for ext in (".npz", ".toml"):
+        with pytest.raises(ModelError, match=r"the limit is 8|more than 8 rows"):
+            load_model(tmp_path / f"m{ext}", limits=ModelLimits(max_dof=8))
+
+    with pytest.raises(ModelError, match=r"6 platform coordinates, floor inputs or actuators; the limit is 4"):
+        load_model(tmp_path / "m.npz", limits=ModelLimits(max_channels=4))
+    assert load_model(tmp_path / "m.npz").n_dof == 12  # the defaults fit the paper's plant
+
+
+def test_non_regular_files_are_refused(tmp_path):
+    (tmp_path / "folder.toml").mkdir()
+    with pytest.raises(ModelError, match=r"is a folder; give a regular file"):
+        load_model(tmp_path / "folder.toml")
+    os.mkfifo(tmp_path / "pipe.npz")
+    with pytest.raises(ModelError, match=r"is not a regular file"):
+        load_model(tmp_path / "pipe.npz")  # would block forever if it were opened
+
+
+def test_name_must_be_a_string(tmp_path, matrices_3dof):
+    _write_toml(tmp_path / "m.toml", {**matrices_3dof, "name": 5})
+    with pytest.raises(ModelError, match=r"name in m\.toml must be a string"):
+        load_model(tmp_path / "m.toml")

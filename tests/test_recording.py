@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 from scipy import io as sio
@@ -267,3 +269,106 @@ def test_npz_with_pickled_objects_is_refused(tmp_path):
     np.savez(path, **_with(a0=np.array([[1, "a"]], dtype=object)))
     with pytest.raises(RecordingError, match="without pickles"):
         load_recording(path)
+
+
+# --- hostile files: refused, not coerced; sizes checked before the data is read -------------
+
+def test_npz_fs_true_is_refused(tmp_path):
+    write(tmp_path / "b.npz", _with(fs=np.bool_(True)))
+    with pytest.raises(RecordingError, match=r"fs must be one number in Hz, got booleans"):
+        load_recording(tmp_path / "b.npz")
+
+
+@pytest.mark.parametrize("ext", [".npz", ".mat"])
+def test_boolean_and_complex_signals_are_refused(tmp_path, ext):
+    for name, a0, word in (("bool", np.ones((2, 5), dtype=bool), "booleans"),
+                           ("complex", np.ones((2, 5)) + 1j, "complex")):
+        write(tmp_path / f"{name}{ext}", _with(a0=a0))
+        with pytest.raises(RecordingError, match=rf"a0 must be a real numeric array, got .*{word}"):
+            load_recording(tmp_path / f"{name}{ext}")
+
+
+@pytest.mark.parametrize("a0, message", [
+    (np.ones((1, 3), dtype=bool), "real numeric array"),
+    (np.ma.masked_array(np.ones((1, 3)), mask=[[0, 1, 0]]), "masked array"),
+    (np.ones((1, 3)) + 0j, "real numeric array"),
+    (np.array([["1", "2", "3"]]), "real numeric array"),
+    (np.zeros((1, 3), dtype=[("x", "<f8")]), "real numeric array"),
+])
+def test_recording_refuses_non_real_arrays(a0, message):
+    with pytest.raises(RecordingError, match=message):
+        Recording(a0=a0, a1=np.ones((1, 3)), fs=1.0)
+
+
+def _npz_declaring(path, shape):
+    import io
+    import zipfile
+
+    fh = io.BytesIO()
+    np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": shape})
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("a0.npy", fh.getvalue() + b"\0" * 8)
+        z.writestr("a1.npy", fh.getvalue() + b"\0" * 8)
+        buf = io.BytesIO()
+        np.save(buf, np.float64(100.0))
+        z.writestr("fs.npy", buf.getvalue())
+    return path
+
+
+def test_npz_declared_shape_is_checked_before_loading(tmp_path, monkeypatch):
+    path = _npz_declaring(tmp_path / "huge.npz", (6, 10**11))
+    monkeypatch.setattr(np, "load", lambda *a, **k: pytest.fail("np.load before the header check"))
+    with pytest.raises(RecordingError, match=r"a0 declares shape \(6, 100000000000\) .* holds only 8 bytes"):
+        load_recording(path)
+
+
+@pytest.mark.parametrize("ext", [".csv", ".npz", ".mat"])
+def test_limits_are_checked_from_headers(tmp_path, monkeypatch, ext):
+    from hardmount.recording import RecordingLimits
+
+    rec = Recording(a0=np.ones((3, 40)), a1=np.ones((2, 40)), fs=100.0)
+    path = save_recording(rec, tmp_path / f"r{ext}")
+    assert load_recording(path).n_samples == 40
+    monkeypatch.setattr(np, "loadtxt", lambda *a, **k: pytest.fail("loadtxt before the size check"))
+    monkeypatch.setattr(np, "load", lambda *a, **k: pytest.fail("np.load before the size check"))
+    import scipy.io
+
+    monkeypatch.setattr(scipy.io, "loadmat", lambda *a, **k: pytest.fail("loadmat before the size check"))
+    with pytest.raises(RecordingError, match=r"(40 data lines|declares 40 samples), more than the limit of 39"):
+        load_recording(path, limits=RecordingLimits(max_samples=39))
+    with pytest.raises(RecordingError, match=r"(3 a0 columns|a0 declares 3 channels), more than the limit of 2"):
+        load_recording(path, limits=RecordingLimits(max_channels=2))
+    with pytest.raises(RecordingError, match=r"more than the limit of 100 values"):
+        load_recording(path, limits=RecordingLimits(max_values=100))
+
+
+def test_csv_line_longer_than_its_columns_is_refused(tmp_path):
+    (tmp_path / "long.csv").write_text("# fs = 10\na0:x,a1:x\n" + "1" * 10_000 + ",2\n")
+    with pytest.raises(RecordingError, match=r"line 3 has 10003 bytes, too long for 2 numbers"):
+        load_recording(tmp_path / "long.csv")
+
+
+def test_csv_is_written_by_savetxt_and_read_by_loadtxt(tmp_path, rec_3_2_2, monkeypatch):
+    calls = []
+    for name in ("savetxt", "loadtxt"):
+        real = getattr(np, name)
+        monkeypatch.setattr(np, name, lambda *a, _real=real, _name=name, **k: calls.append(_name) or _real(*a, **k))
+    assert_same(rec_3_2_2, load_recording(save_recording(rec_3_2_2, tmp_path / "r.csv")))
+    assert calls == ["savetxt", "loadtxt"]
+
+
+@pytest.mark.parametrize("ext", [".csv", ".npz", ".mat"])
+def test_non_regular_files_are_refused(tmp_path, ext):
+    (tmp_path / f"folder{ext}").mkdir()
+    with pytest.raises(RecordingError, match="is a folder"):
+        load_recording(tmp_path / f"folder{ext}")
+    os.mkfifo(tmp_path / f"pipe{ext}")
+    with pytest.raises(RecordingError, match="not a regular file"):
+        load_recording(tmp_path / f"pipe{ext}")
+
+
+def test_mat_v73_is_refused_with_a_way_out(tmp_path):
+    head = b"MATLAB 7.3 MAT-file, Platform: GLNXA64".ljust(116, b" ") + b"\0" * 8 + b"\x00\x02IM"
+    (tmp_path / "v73.mat").write_bytes(head + b"\0" * 512)
+    with pytest.raises(RecordingError, match=r"v7\.3 \(HDF5\) file; save with -v7"):
+        load_recording(tmp_path / "v73.mat")

@@ -463,7 +463,7 @@ def _check_declared(path: Path, declared: dict, lim: RecordingLimits) -> None:
                     fail(f"{key} declares {d.shape[1]} samples, more than the limit of {lim.max_samples}")
             total += d.size
             if total > lim.max_values:
-                fail(f"the signals declare {total} values in all, more than the limit of {lim.max_values}")
+                fail(f"the signals declare {total} values in all, more than the limit of {lim.max_values} values")
         elif key.endswith("_names"):
             if d.size > lim.max_channels or (d.kind == "U" and d.itemsize > 4 * lim.max_name_chars):
                 fail(f"{key} declares shape {d.shape}: more than {lim.max_channels} names or names longer "
