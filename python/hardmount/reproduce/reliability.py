@@ -22,9 +22,10 @@ class ReliabilityStudy:
     scenarios: dict
     timings: dict
     claims: list = field(default_factory=list)
+    hostile_inputs: dict = field(default_factory=dict)
 
     def results(self) -> dict:
-        return {"reliability": self.scenarios}
+        return {"reliability": self.scenarios, "hostile_inputs": self.hostile_inputs}
 
     def table(self):
         head = ["scenario", "fault", "non-finite outputs", "max |u| [N]", "flags raised", "weights recovered",
@@ -42,7 +43,10 @@ def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStud
         progress.step("reliability: fault injection on the guarded controller")
     timings: dict = {}
     scenarios = run_fault_scenarios(quick, timings=timings)
-    study = ReliabilityStudy(scenarios, timings)
+    from ..hostile import run_corpus  # the command line on bad options, paths, models, recordings
+
+    hostile = run_corpus(subprocesses=not quick)
+    study = ReliabilityStudy(scenarios, timings, hostile_inputs={k: hostile[k] for k in HOSTILE_KEYS})
     study.claims = [Claim(
         f"reliability_{name}",
         f"Guard rails: {DESCRIPTIONS.get(name, name)}; no NaN or Inf reaches the actuators and the weights "
@@ -52,7 +56,16 @@ def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStud
         "0 non-finite outputs, weights recovered", bool(r["nonfinite_outputs"] == 0 and r["weights_recovered"]),
         "reliability", "hardmount.selftuning.faults documents each scenario and its recovery test.")
         for name, r in scenarios.items()]
+    study.claims.append(Claim(
+        "hostile_inputs", "The command line refuses hostile input (bad options, paths, models, recordings; "
+        "hardmount.hostile) with one line on stderr and a non-zero exit (a robustness requirement, not a claim of the paper).",
+        study.hostile_inputs, "every case refused cleanly, 0 crashes, 0 tracebacks",
+        bool(hostile["refused_cleanly"] == hostile["tried"] and hostile["crashes"] == 0 and hostile["tracebacks"] == 0),
+        "reliability", "Not refused: " + (", ".join(hostile["not_refused"]) or "none") + "."))
     return study
+
+
+HOSTILE_KEYS = ("tried", "refused_cleanly", "crashes", "tracebacks")
 
 
 assert set(DESCRIPTIONS) == set(SCENARIOS)
