@@ -140,6 +140,18 @@ def weights_file(text: str) -> str:
     return text
 
 
+def scheduler(text: str) -> str:
+    """An argparse type: processes, threads, synchronous, or a Dask scheduler address host:port."""
+    if text in ("processes", "threads", "synchronous"):
+        return text
+    host, sep, port = text.rpartition(":")
+    host = host.split("://", 1)[-1]
+    if not (sep and host and port.isdigit() and 1 <= int(port) <= 65535):
+        raise argparse.ArgumentTypeError(f"must be processes, threads, synchronous or a scheduler address "
+                                         f"host:port (port 1-65535, e.g. tcp://10.0.0.5:8786), got {text!r}")
+    return text
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse whose errors are one line: the command, what was wrong, where to look."""
 
@@ -220,7 +232,7 @@ _OPTION_TYPES = {
     ("tune", "export"): output_file, ("tune", "n"): int_range(1, 20),
     ("sweep", "cases"): int_range(1, 100_000), ("sweep", "n"): int_range(1, 20),
     ("sweep", "rel"): float_range(0.0, 1.0, lo_open=False, hi_open=True),
-    ("sweep", "duration"): float_range(0.0, 86_400.0), ("sweep", "out"): output_dir,
+    ("sweep", "duration"): float_range(0.0, 86_400.0), ("sweep", "out"): output_dir, ("sweep", "scheduler"): scheduler,
     ("bench", "json"): output_file, ("bench", "samples"): int_range(1, 10**9),
     ("bench", "seconds"): float_range(0.0, 3600.0), ("reproduce", "out"): output_dir,
 }

@@ -378,6 +378,8 @@ def build_cases(d: Path) -> list[Case]:
                         "--duration": ("0", "-1", "inf"), "--n": ("0",)}.items():
         for v in values:
             add(f"sweep{opt}={v!r}", "sweep", f"{opt}={v}", "--out", d / "sweep")
+    for v in ("nosuch", "host:0", "host:99999", "tcp://:8786", "host:port", ""):
+        add(f"sweep--scheduler={v!r}", "sweep", f"--scheduler={v}", "--out", d / "sweep")
     for opt, values in {"--samples": ("0", "-1", "1.5", str(10**10)),
                         "--seconds": ("0", "-1", "nan", "inf", "1e9")}.items():
         for v in values:
@@ -476,10 +478,6 @@ def run_case(case: Case, timeout: float = 120.0) -> Outcome:
         if isinstance(exc, KeyboardInterrupt):
             raise
         return Outcome(None, err.getvalue() + f"Traceback (escaped main): {type(exc).__name__}: {exc}", crashed=True)
-    finally:
-        import matplotlib.pyplot as plt
-
-        plt.close("all")
     return Outcome(rc, err.getvalue(), crashed=rc == 3)
 
 
