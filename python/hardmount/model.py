@@ -292,9 +292,11 @@ def _check_declared(where: str, declared: dict, lim: ModelLimits) -> None:
         if len(d.shape) != 2:
             raise ModelError(f"{key} in {where} must be a 2-D matrix, got shape {d.shape}")
     for key, d in declared.items():
-        if key != "name" and (len(d.shape) > 2 or any(s > lim.max_dof for s in d.shape)):
+        if key in _LOAD_NAMES and any(s > lim.max_dof for s in d.shape):
             raise ModelError(f"{key} in {where} declares shape {d.shape}; the limit is {lim.max_dof} "
                              f"per dimension (ModelLimits.max_dof)")
+        if key != "name" and d.size > lim.max_dof**2:  # ignored on load, but not read unbounded
+            raise ModelError(f"{key} in {where} declares {d.size} values, more than {lim.max_dof**2}")
 
 
 def _check_toml_sizes(where: str, data: dict, lim: ModelLimits) -> None:
@@ -334,7 +336,7 @@ def load_model(path: str | os.PathLike, *, limits: ModelLimits | None = None) ->
                                  f"without pickles: {exc}") from None
             _check_declared(path.name, declared, lim)
             with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in declared}
+                data = {k: z[k] for k in declared if k in _LOAD_NAMES or k == "name"}
         else:
             import scipy.io
 
