@@ -324,7 +324,6 @@ def test_any_number_of_error_filter_banks(design):
     ({"cost_ratio": 0.5}, "cost_ratio"),
     ({"on_bad_data": "explode"}, "on_bad_data"),
     ({"ramp_samples": 0}, "ramp_samples"),
-    ({"on_bad_data": "hold", "ramp_samples": 8}, "ramp_samples"),
     ({"recover": 3}, "unknown guard parameter"),
     ({"stuck_after": -1}, "stuck_after"),
 ])

@@ -33,13 +33,23 @@ enum Error {
     Config(ConfigError),
     Format(FormatError),
     Shape(String),
-    Io(String),
+    /// errno (if any), the reason, the path.
+    Io(Option<i32>, String, String),
 }
 
 impl Error {
     /// An I/O error on `path`, as one line naming it.
     fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Self + '_ {
-        move |e| Self::Io(format!("{}: {e}", path.display()))
+        move |e| {
+            let errno = e.raw_os_error();
+            // The reason without Rust's " (os error N)" suffix, as Python's strerror.
+            let reason = e.to_string();
+            let reason = match reason.find(" (os error") {
+                Some(i) => reason[..i].to_string(),
+                None => reason,
+            };
+            Self::Io(errno, reason, path.display().to_string())
+        }
     }
 }
 
@@ -69,7 +79,11 @@ impl From<Error> for PyErr {
             Error::Config(e) => PyValueError::new_err(e.to_string()),
             Error::Format(e) => PyValueError::new_err(e.to_string()),
             Error::Shape(msg) => PyValueError::new_err(msg),
-            Error::Io(msg) => PyOSError::new_err(msg),
+            // OSError(errno, strerror, filename), as Python's own I/O errors.
+            Error::Io(errno, reason, path) => match errno {
+                Some(n) => PyOSError::new_err((n, reason, path)),
+                None => PyOSError::new_err(format!("{path}: {reason}")),
+            },
         }
     }
 }

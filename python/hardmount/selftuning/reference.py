@@ -160,14 +160,11 @@ def guard_config(guard: dict | None, n_act: int) -> dict:
     unknown = set(guard) - set(g)
     if unknown:
         raise ValueError(f"unknown guard parameter {sorted(unknown)[0]!r}; expected one of {', '.join(g)}")
-    policy, ramp = guard.pop("on_bad_data", None), guard.pop("ramp_samples", None)
     g.update(guard)
-    if policy not in (None, "hold", "ramp_to_zero"):
+    policy = g["on_bad_data"]
+    if policy not in ("hold", "ramp_to_zero"):
         raise ValueError(f"guard parameter on_bad_data must be 'hold' or 'ramp_to_zero', got {policy!r}")
-    if policy == "hold" and ramp is not None:
-        raise ValueError("guard parameter ramp_samples needs on_bad_data='ramp_to_zero'")
-    g["on_bad_data"] = policy or "ramp_to_zero"
-    g["ramp_samples"] = None if policy == "hold" else int(ramp if ramp is not None else g["ramp_samples"])
+    g["ramp_samples"] = int(g["ramp_samples"])
     u_max = g["u_max"]
     if u_max is None:
         u_max = [np.inf] * n_act
@@ -189,7 +186,7 @@ def guard_config(guard: dict | None, n_act: int) -> dict:
     for key in ("cost_window", "cost_drift", "snapshot_every") + (("ramp_samples",) if policy != "hold" else ()):
         if not int(g[key]) >= 1:
             raise ValueError(f"guard parameter {key} must be >= 1, got {g[key]}")
-    for key in ("cost_settle", "recover_after", "stuck_after"):
+    for key in ("cost_settle", "recover_after", "stuck_after", "resume_samples"):
         if not int(g[key]) >= 0:
             raise ValueError(f"guard parameter {key} must be >= 0, got {g[key]}")
     return g
@@ -214,6 +211,7 @@ class Guard:
         self.warmup_len = min(4 * int(c["cost_window"]), U32_MAX)
         self.n_ref, self.n_sens = n_ref, n_sens
         self.u_good = np.zeros(n_act)
+        self.u_from = np.zeros(n_act)
         self.w_good, self.w_cand, self.w_trusted = np.zeros(n_w), np.zeros(n_w), np.zeros(n_w)
         self.reset()
 
@@ -223,6 +221,8 @@ class Guard:
         self.latched = 0
         self.counts = [0] * len(FLAG_NAMES)
         self.u_good = np.zeros_like(self.u_good)
+        self.u_from = np.zeros_like(self.u_from)
+        self.resume_left = 0
         self.bad_run = 0
         self.good_run = U32_MAX
         self.since_snapshot = 0
@@ -273,8 +273,28 @@ class Guard:
         else:
             scale = max(1.0 - self.bad_run / self.config["ramp_samples"], 0.0)
         u[:] = scale * self.u_good
+        self.u_from = np.array(u, dtype=float)
+        self.resume_left = self.config["resume_samples"]
         self.record(bits | HOLDING | RECOVERING)
         return self.last_j
+
+    def resume_scale(self):
+        """Weight of the control law in the output during a bumpless resume (1: none)."""
+        if self.resume_left == 0:
+            return 1.0
+        r = float(self.config["resume_samples"])
+        return (r - self.resume_left + 1.0) / r
+
+    def blend(self, u):
+        """`u = u_from + s (u - u_from)` in place, and one step of the resume counted."""
+        if self.resume_left == 0:
+            return
+        s = self.resume_scale()
+        u[:] = self.u_from + s * (u - self.u_from)
+        self.resume_left -= 1
+
+    def resumed(self):
+        self.resume_left = max(self.resume_left - 1, 0)
 
     def limit(self, u):
         """Clamp `u` in place to the actuator limits; returns (saturated, any non-finite)."""
@@ -503,6 +523,7 @@ class ReferenceController:
         u[:] = self.u_ff
         if self.fb is not None:
             u -= self.fb_gain @ self.fb.step(a1)
+        g.blend(u)
         return u, self.finish(u, j, mu, False)
 
     def finish(self, u, j, mu, saturated):
@@ -511,6 +532,14 @@ class ReferenceController:
         g = self.guard
         clamped, nonfinite = g.limit(u)
         if nonfinite:
+            self.reset_filters()
+            w = self.W.ravel()
+            g.roll_back(w)
+            self.W = w.reshape(self.W.shape)
+            return g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
+        if not (np.isfinite(j) and np.isfinite(mu) and mu > 0.0):
+            # The error filter overflowed (a non-finite J or step): treated as a non-finite
+            # output.
             self.reset_filters()
             w = self.W.ravel()
             g.roll_back(w)
@@ -616,9 +645,17 @@ class ReferenceClosedLoop:
             u = c.u_ff.copy()
         return a1, a1m, u
 
-    def solve_general(self, y0, n1, o1):
-        """The loop with `a1m` overridden where `o1` is finite and the actuators in
-        `self.fixed` held at `self.uc`: returns (a1, a1m, u); `self.t` is the control law."""
+    def solve_any(self, y0, n1, o1, scale):
+        """The one loop solve of the core: the inverse built once when nothing is fixed, no
+        sensor overridden and no resume under way, else the general solve."""
+        if np.any(np.isfinite(o1)) or scale != 1.0 or np.any(self.fixed):
+            return self.solve_general(y0, n1, o1, scale)
+        return self.solve(y0, n1)
+
+    def solve_general(self, y0, n1, o1, scale=1.0):
+        """The loop with `a1m` overridden where `o1` is finite, the actuators in `self.fixed`
+        held at `self.uc` and the law weighted by `scale` against where a bumpless resume
+        started: returns (a1, a1m, u); `self.t` is the (weighted) control law."""
         c = self.c
         ns, na = c.n_sens, c.n_act
         given = np.isfinite(o1)
@@ -628,6 +665,9 @@ class ReferenceClosedLoop:
         t = c.u_ff.copy()
         if c.fb is not None:
             t = t - self.G @ m0
+        u_from = c.guard.u_from
+        if scale != 1.0:
+            t = u_from + scale * (t - u_from)
         t = np.where(self.fixed, self.uc, t)
         y = y0 + self.D_u @ t
         M = np.eye(ns)
@@ -635,7 +675,8 @@ class ReferenceClosedLoop:
             for i in range(ns):
                 for j in range(ns):
                     if not given[j]:
-                        M[i, j] += d * sum(self.D_u[i, l] * self.G[l, j] for l in range(na) if not self.fixed[l])
+                        M[i, j] += scale * d * sum(self.D_u[i, l] * self.G[l, j] for l in range(na)
+                                                   if not self.fixed[l])
         a1 = _solve(M, y)
         if a1 is None:
             a1 = y
@@ -643,6 +684,8 @@ class ReferenceClosedLoop:
         self.t = c.u_ff.copy()
         if c.fb is not None:
             self.t = self.t - self.G @ (f0 + d * a1m)
+        if scale != 1.0:
+            self.t = u_from + scale * (self.t - u_from)
         u = np.where(self.fixed, self.uc, self.t)
         return a1, a1m, u
 
@@ -655,6 +698,7 @@ class ReferenceClosedLoop:
         """After a good `a1m`: the clamp iteration, the update and the feedback bank.
         Returns (J, a1m, u)."""
         c, g = self.c, self.c.guard
+        scale = g.resume_scale()
         saturated, law_in_u = False, True
         passes = 2 * c.n_act + 2 if g.has_limits else 0
         for _ in range(passes):
@@ -668,8 +712,9 @@ class ReferenceClosedLoop:
             if not changed:
                 break
             saturated = bool(np.any(self.fixed))
-            a1, a1m, u = self.solve_general(y0, n1, o1)
+            a1, a1m, u = self.solve_general(y0, n1, o1, scale)
             law_in_u = False
+        g.resumed()
         if not np.all(np.isfinite(u)):
             c.reset_filters()
             w = c.W.ravel()
@@ -680,6 +725,9 @@ class ReferenceClosedLoop:
             return j, a1m, u
         j, mu = c.lms.measure(c.psi, a1m)
         j = c.finish(u, j, mu, saturated)
+        if c.faults & NONFINITE_OUTPUT:
+            _, a1m = self.open_response(y0, u, n1, o1)
+            return j, a1m, u
         if c.fb is not None:
             c.fb.step(a1m)
         return j, a1m, u
@@ -697,10 +745,7 @@ class ReferenceClosedLoop:
         else:
             c.feedforward(a0m)
             self.fixed[:] = False
-            if np.any(np.isfinite(o1)):
-                a1, a1m, u = self.solve_general(y0, n1, o1)
-            else:
-                a1, a1m, u = self.solve(y0, n1)
+            a1, a1m, u = self.solve_any(y0, n1, o1, g.resume_scale())
             bad = g.check_input(a1m, 1)
             if bad:
                 j = g.hold(bad, u)

@@ -536,8 +536,9 @@ impl SelfTuningConfig {
     /// The part of a sample after the measurement `a1(k)` (good data), with `u` the output
     /// given to the actuators (`saturated` if a caller clamped it): `u` is clamped to the
     /// limits, the update algorithm measures, `W` is updated unless frozen, saturated or
-    /// recovering, and the guard's divergence test and snapshots run. A non-finite `u`
-    /// resets the filters, rolls back and holds. Returns `J(k)`.
+    /// recovering, and the guard's divergence test and snapshots run. A non-finite `u`, or a
+    /// non-finite `J` or step (an overflowing error filter), resets the filters, rolls back
+    /// and holds (`NONFINITE_OUTPUT`). Returns `J(k)`.
     #[inline]
     pub fn adapt(
         &self,
@@ -560,6 +561,16 @@ impl SelfTuningConfig {
         }
         let (j, power) = self.update.measure(&mut st.update, &st.psi, a1);
         let mu = self.mu_bar / (self.eps + power);
+        if !(j.is_finite() && mu.is_finite() && mu > 0.0) {
+            // The error filter or the regressor overflowed: as a non-finite output.
+            st.reset_filters();
+            g.roll_back(&mut st.guard, &mut st.w);
+            return g.hold(
+                &mut st.guard,
+                flags::NONFINITE_OUTPUT | flags::ROLLED_BACK,
+                u,
+            );
+        }
         let sat = saturated || clamped;
         // Normalized cost: the same for any disturbance level.
         g.observe(&mut st.guard, j * mu);
