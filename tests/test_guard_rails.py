@@ -33,7 +33,7 @@ def _loop(design, plant=None, w0=None, guard=None):
         kw["guard"] = guard
     P = discrete_plant(plant or design.model, design.fs, design.method)
     return _core.ClosedLoop(controller=_core.SelfTuningController(**kw), plant_a=P.A, plant_b=P.B,
-                            plant_c=P.C, plant_d=P.D, n_floor=6)
+                            plant_c=P.C, plant_d=P.D)
 
 
 def test_reliability_has_the_results_json_shape(reliability):
@@ -145,7 +145,7 @@ def test_divergence_is_rolled_back(design_n5):
 
     def run(guard):
         c = _core.SelfTuningController(**kw, w0=design_n5.w_star(), guard=guard)
-        loop = _core.ClosedLoop(controller=c, plant_a=P.A, plant_b=P.B, plant_c=P.C, plant_d=P.D, n_floor=6)
+        loop = _core.ClosedLoop(controller=c, plant_a=P.A, plant_b=P.B, plant_c=P.C, plant_d=P.D)
         out = loop.run(a0, decimate=64)
         w = np.asarray(out["w_hist"])
         return loop, out, np.max(np.linalg.norm(w - design_n5.w_star(), axis=1)) / np.linalg.norm(design_n5.w_star())

@@ -26,7 +26,7 @@ def plant(design):
 def _loops(design, plant, *, w0=None, guard=None, frozen=False, **changes):
     """The Rust closed loop and the reference one, built from the same arguments."""
     kw = {**design.kernel_arguments(), **changes, "w0": w0, "guard": guard}
-    matrices = dict(plant_a=plant.A, plant_b=plant.B, plant_c=plant.C, plant_d=plant.D, n_floor=design.n_ref)
+    matrices = dict(plant_a=plant.A, plant_b=plant.B, plant_c=plant.C, plant_d=plant.D)
     rust = _core.ClosedLoop(controller=_core.SelfTuningController(**kw), **matrices)
     ref = ReferenceClosedLoop(controller=ReferenceController(**kw), **matrices)
     if frozen:
@@ -191,7 +191,7 @@ def test_overrides_wrong_and_stuck_sensors(design, plant, u_max):
     rng = np.random.default_rng(5)
     a0 = rng.standard_normal((6, N))
     clean = _core.ClosedLoop(controller=_core.SelfTuningController(**design.kernel_arguments(), w0=design.w_star()),
-                             plant_a=plant.A, plant_b=plant.B, plant_c=plant.C, plant_d=plant.D, n_floor=6)
+                             plant_a=plant.A, plant_b=plant.B, plant_c=plant.C, plant_d=plant.D)
     a1m = np.asarray(clean.run(a0, record=True)["a1m"])
     o0, o1 = np.full((6, N), np.nan), np.full((6, N), np.nan)
     o0[0, 800:2400] = rng.standard_normal(1600)

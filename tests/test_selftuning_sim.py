@@ -28,7 +28,7 @@ def test_rust_matches_numpy_reference(flexible12, method, seconds):
     N = int(seconds * d.fs)
     a0, n0, n1 = rng.standard_normal((6, N)), 0.1 * rng.standard_normal((6, N)), 1e-3 * rng.standard_normal((6, N))
     ref = ReferenceClosedLoop(controller=ReferenceController(**d.kernel_arguments()), plant_a=P.A, plant_b=P.B,
-                              plant_c=P.C, plant_d=P.D, n_floor=6).run(a0, n0=n0, n1=n1, decimate=32)
+                              plant_c=P.C, plant_d=P.D).run(a0, n0=n0, n1=n1, decimate=32)
     rust = build_closed_loop(d).run(a0, n0=n0, n1=n1, decimate=32)
     assert np.max(np.abs(ref["w_final"])) > 1.0  # the weights did adapt
     assert _relative(np.asarray(rust["w_hist"]), ref["w_hist"]) < 1e-9

@@ -57,7 +57,7 @@ def minimum_macs(design) -> dict:
 def _reference_time_per_sample(design, plant, a0) -> float:
     ctrl = ReferenceController(**design.kernel_arguments())
     loop = ReferenceClosedLoop(controller=ctrl, plant_a=plant.A, plant_b=plant.B, plant_c=plant.C,
-                               plant_d=plant.D, n_floor=design.n_ref)
+                               plant_d=plant.D)
     t0 = time.perf_counter()
     loop.run(a0, decimate=64)
     return (time.perf_counter() - t0) / a0.shape[1]

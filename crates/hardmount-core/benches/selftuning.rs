@@ -162,7 +162,6 @@ fn main() {
     ];
     let cl = ClosedLoopConfig::new(
         ctrl.clone(),
-        nr,
         SsMatrices {
             n_states: np,
             a: &plant[0],

@@ -138,7 +138,7 @@ fn steps_and_runs_do_not_allocate() {
         c: &pc,
         d: &pd,
     };
-    let cl = ClosedLoopConfig::new(ctrl.clone(), nr, plant).unwrap();
+    let cl = ClosedLoopConfig::new(ctrl.clone(), plant).unwrap();
     // The same loop with actuator limits, so that the clamped loop solve runs too.
     let limited = ctrl
         .clone()
@@ -148,7 +148,7 @@ fn steps_and_runs_do_not_allocate() {
             ..GuardConfig::default()
         })
         .unwrap();
-    let cl_lim = ClosedLoopConfig::new(limited, nr, plant).unwrap();
+    let cl_lim = ClosedLoopConfig::new(limited, plant).unwrap();
 
     let k = 500;
     let (a0, a1) = (noise(8, nr * k), noise(9, ns * k));

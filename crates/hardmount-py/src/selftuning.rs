@@ -25,7 +25,7 @@ use pyo3::{
 use crate::{count, float_array, guard, real, view, ArrayLike, Dim, Error};
 
 /// A closed loop's plant (A, B, C, D), checked to be n_plant x n_plant,
-/// n_plant x (n_floor + n_act), n_sens x n_plant and n_sens x (n_floor + n_act).
+/// n_plant x (n_ref + n_act), n_sens x n_plant and n_sens x (n_ref + n_act).
 struct Plant<'a> {
     n_plant: usize,
     abcd: [Cow<'a, [f64]>; 4],
@@ -38,7 +38,7 @@ impl<'a> Plant<'a> {
         n_in: usize,
         n_sens: usize,
     ) -> Result<Self, Error> {
-        const IN: &str = "n_floor + n_act";
+        const IN: &str = "n_ref + n_act";
         let (np, ni, ns) = (Dim::Is(n_plant), Dim::Is(n_in), Dim::Is(n_sens));
         let abcd = [
             view("plant_a", a, &["n_plant", "n_plant"], &[np, np])?,
@@ -588,10 +588,10 @@ controller_pymethods! {
 }
 }
 
-/// Closed-loop simulation of a controller with a plant [a0 (n_floor); u (n_act)] -> a1
-/// (n_sens), A block diagonal in 1x1 and 2x2 blocks. Copies the controller's configuration,
-/// current weights (its initial weights here) and adapt flag; the filter states start at
-/// zero. n_floor must equal the controller's n_ref.
+/// Closed-loop simulation of a controller with a plant [a0 (n_ref); u (n_act)] -> a1
+/// (n_sens) driven by the floor motion the controller measures, A block diagonal in 1x1
+/// and 2x2 blocks. Copies the controller's configuration, current weights (its initial
+/// weights here) and adapt flag; the filter states start at zero.
 #[pyclass(module = "hardmount._core")]
 pub struct ClosedLoop {
     config: ClosedLoopConfig,
@@ -616,16 +616,16 @@ impl Parts for ClosedLoop {
 controller_pymethods! {
     ClosedLoop, {
     #[new]
-    #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d, n_floor))]
+    #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d))]
     fn new(
         controller: PyRef<'_, SelfTuningController>,
         plant_a: &Bound<'_, PyAny>,
         plant_b: &Bound<'_, PyAny>,
         plant_c: &Bound<'_, PyAny>,
         plant_d: &Bound<'_, PyAny>,
-        n_floor: usize,
     ) -> PyResult<Self> {
         let c = controller.ctl.config();
+        let n_floor = c.n_ref();
         let m = [
             float_array("plant_a", plant_a)?,
             float_array("plant_b", plant_b)?,
@@ -635,14 +635,14 @@ controller_pymethods! {
         let rows = m[0].shape().first().copied().unwrap_or(0);
         let plant = Plant::new([&m[0], &m[1], &m[2], &m[3]], rows, n_floor + c.n_act(), c.n_sens())?;
         let config =
-            ClosedLoopConfig::new(c.clone(), n_floor, plant.matrices()).map_err(Error::from)?;
+            ClosedLoopConfig::new(c.clone(), plant.matrices()).map_err(Error::from)?;
         let state = config
             .state_from(controller.ctl.state())
             .map_err(Error::from)?;
         Ok(Self { config, state })
     }
 
-    /// Simulate a0 (n_floor, N) with optional sensor noises n0 (n_ref, N) on the measured
+    /// Simulate a0 (n_ref, N) with optional sensor noises n0 (n_ref, N) on the measured
     /// a0 and n1 (n_sens, N) on the measured a1.
     ///
     /// Fault injection (docs/guard-rails.md): a NaN or inf in n0/n1 makes that measurement
@@ -673,7 +673,7 @@ controller_pymethods! {
         let a0 = float_array("a0", a0)?;
         let (n0, n1) = (opt_array("n0", n0)?, opt_array("n1", n1)?);
         let (o0, o1) = (opt_array("a0_override", a0_override)?, opt_array("a1_override", a1_override)?);
-        let a0_ = view("a0", &a0, &["n_floor", "n_samples"], &[Dim::Is(c.n_floor()), Dim::Any])?;
+        let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &[Dim::Is(c.n_floor()), Dim::Any])?;
         let n = a0.shape()[1];
         finite("a0", &a0_, n)?;
         let (nr, ns, na) = (ctrl.n_ref(), ctrl.n_sens(), ctrl.n_act());
@@ -773,7 +773,7 @@ controller_pymethods! {
     fn __repr__(&self) -> String {
         let c = self.config.controller();
         format!(
-            "ClosedLoop(n_floor={}, n_sens={}, n_act={}, plant_states={}, update={:?}, adapting={}, samples={})",
+            "ClosedLoop(n_ref={}, n_sens={}, n_act={}, plant_states={}, update={:?}, adapting={}, samples={})",
             self.config.n_floor(),
             c.n_sens(),
             c.n_act(),
@@ -860,7 +860,7 @@ fn bench_closed_loop(
     let a0_ = view(
         "a0",
         &a0,
-        &["n_floor", "n_samples"],
+        &["n_ref", "n_samples"],
         &[Dim::Is(c.n_floor()), Dim::Any],
     )?;
     let n = a0.shape()[1];

@@ -54,7 +54,7 @@ def _loop(design, plant_model, *, w0=None, guard=None):
         kw["guard"] = dict(guard)
     P = discrete_plant(plant_model, design.fs, design.method)
     return _core.ClosedLoop(controller=_core.SelfTuningController(**kw), plant_a=P.A, plant_b=P.B,
-                            plant_c=P.C, plant_d=P.D, n_floor=design.n_ref)
+                            plant_c=P.C, plant_d=P.D)
 
 
 class _Run:

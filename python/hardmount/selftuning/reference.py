@@ -594,12 +594,10 @@ class ReferenceClosedLoop:
     """`ClosedLoopConfig` and its state (closed_loop.rs) around a copy of `controller`
     (its configuration, current weights and adapt flag; every state starts at zero)."""
 
-    def __init__(self, *, controller: ReferenceController, plant_a, plant_b, plant_c, plant_d, n_floor):
+    def __init__(self, *, controller: ReferenceController, plant_a, plant_b, plant_c, plant_d):
         self.c = c = controller.fresh_copy()
-        if n_floor != c.n_ref:
-            raise ValueError(f"n_floor must equal the controller's n_ref = {c.n_ref}, got {n_floor}")
         self.plant = Dense(plant_a, plant_b, plant_c, plant_d)
-        self.n_floor = n_floor
+        n_floor = self.n_floor = c.n_ref
         self.D_a0, self.D_u = self.plant.D[:, :n_floor], self.plant.D[:, n_floor:]
         self.d_fb = c.fb.direct_gain() if c.fb is not None else 0.0
         self.G = c.fb_gain if c.fb is not None else np.zeros((c.n_act, c.n_sens))

@@ -43,7 +43,7 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
     if P is None:
         P = discrete_plant(plant, design.fs, design.method)
     return _core.ClosedLoop(controller=build_controller(design, w0), plant_a=P.A, plant_b=P.B,
-                            plant_c=P.C, plant_d=P.D, n_floor=design.n_ref)
+                            plant_c=P.C, plant_d=P.D)
 
 
 @dataclass(eq=False)

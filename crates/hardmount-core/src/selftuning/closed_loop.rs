@@ -174,21 +174,11 @@ fn measured(m: &mut [f64], over: &[f64], truth: &[f64], noise: &[f64]) {
 }
 
 impl ClosedLoopConfig {
-    /// Combine `controller` with the plant; requires `n_floor == n_ref` (the controller
-    /// measures the same floor signals the plant is driven by), a block-diagonal stable
-    /// plant `A`, and an invertible loop `I + d_fb D_u fb_gain`.
-    pub fn new(
-        controller: SelfTuningConfig,
-        n_floor: usize,
-        plant: SsMatrices<'_>,
-    ) -> Result<Self, ConfigError> {
-        if n_floor != controller.dims.n_ref {
-            return Err(ConfigError::Size {
-                what: "n_floor",
-                expected: controller.dims.n_ref,
-                got: n_floor,
-            });
-        }
+    /// Combine `controller` with the plant `[a0 (n_ref); u (n_act)] -> a1 (n_sens)` (the
+    /// controller measures the floor signals the plant is driven by): a block-diagonal
+    /// stable plant `A`, and an invertible loop `I + d_fb D_u fb_gain`.
+    pub fn new(controller: SelfTuningConfig, plant: SsMatrices<'_>) -> Result<Self, ConfigError> {
+        let n_floor = controller.dims.n_ref;
         let (ns, na) = (controller.dims.n_sens, controller.dims.n_act);
         let p = plant;
         let plant = BlockDiagonal::new(p.n_states, n_floor + na, ns, p.a, p.b, p.c, p.d).map_err(
@@ -238,7 +228,7 @@ impl ClosedLoopConfig {
         self.loop_inv.is_some()
     }
 
-    /// Floor channels driving the plant.
+    /// Floor channels driving the plant: the controller's `n_ref`.
     pub fn n_floor(&self) -> usize {
         self.n_floor
     }
@@ -254,7 +244,7 @@ impl ClosedLoopConfig {
                 got: plant.a.len(),
             });
         }
-        Self::new(self.controller.clone(), self.n_floor, plant)
+        Self::new(self.controller.clone(), plant)
     }
 
     /// Zero states, `w = 0`, adapting.

@@ -184,7 +184,7 @@ fn felms_converges_to_wiener_solution() {
         vec![0.16 * cb, 0.4 * c0 + 0.8 * cb],
         vec![c0 + cb, 1.0],
     ];
-    let cl = ClosedLoopConfig::new(ctrl, 1, matrices(&plant, 2)).unwrap();
+    let cl = ClosedLoopConfig::new(ctrl, matrices(&plant, 2)).unwrap();
     let mut st = cl.new_state();
     let n = 20_010;
     let a0 = test_noise(21, n);
@@ -239,7 +239,7 @@ fn felms_is_unbiased_with_uncorrelated_disturbance() {
         vec![0.16 * cb, 0.4 * c0 + 0.8 * cb],
         vec![c0 + cb, 1.0],
     ];
-    let cl = ClosedLoopConfig::new(owned.build().unwrap(), 1, matrices(&plant, 2)).unwrap();
+    let cl = ClosedLoopConfig::new(owned.build().unwrap(), matrices(&plant, 2)).unwrap();
     let mut st = cl.new_state();
     let n = 200_000;
     let a0 = test_noise(31, n);
@@ -264,7 +264,7 @@ fn closed_loop_matches_controller_step_and_dense_plant() {
     let ctrl = owned.build().unwrap();
     assert!(ctrl.feedback().unwrap().direct_gain() != 0.0);
     let plant = mimo_plant();
-    let cl = ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&plant, 6)).unwrap();
+    let cl = ClosedLoopConfig::new(ctrl.clone(), matrices(&plant, 6)).unwrap();
     assert!(cl.has_algebraic_loop());
     let dense = StateSpace::new(6, 5, 2, &plant[0], &plant[1], &plant[2], &plant[3]).unwrap();
     let (mut cst, mut ost, mut dst) = (cl.new_state(), ctrl.new_state(), dense.new_state());
@@ -318,7 +318,7 @@ fn closed_loop_without_feedback_is_plain_composition() {
             *d = 0.0; // D_u = 0: a1 does not depend on u(k)
         }
     }
-    let cl = ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&plant, 6)).unwrap();
+    let cl = ClosedLoopConfig::new(ctrl.clone(), matrices(&plant, 6)).unwrap();
     assert!(!cl.has_algebraic_loop());
     let bd = BlockDiagonal::new(6, 5, 2, &plant[0], &plant[1], &plant[2], &plant[3]).unwrap();
     let (mut cst, mut ost, mut pst) = (cl.new_state(), ctrl.new_state(), bd.new_state());
@@ -369,7 +369,7 @@ fn run_is_bitwise_per_sample_step() {
 
 #[test]
 fn chunked_closed_loop_runs_continue_the_state() {
-    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), 3, matrices(&mimo_plant(), 6)).unwrap();
+    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), matrices(&mimo_plant(), 6)).unwrap();
     let nw = cl.controller().n_weights();
     let (n, d, split) = (640, 32, 320);
     let a0 = test_noise(50, 3 * n);
@@ -415,7 +415,7 @@ fn chunked_closed_loop_runs_continue_the_state() {
 
 #[test]
 fn frozen_weights_stay_bit_identical_while_filters_run() {
-    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), 3, matrices(&mimo_plant(), 6)).unwrap();
+    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), matrices(&mimo_plant(), 6)).unwrap();
     let mut st = cl.new_state();
     let n = 400;
     let a0 = test_noise(60, 3 * n);
@@ -498,7 +498,7 @@ fn run_refuses_wrong_buffer_sizes() {
         .run(&mut s, &a0[..29], &a1, &mut u, &mut j, &mut [], 0)
         .unwrap_err();
     assert!(matches!(e, ConfigError::Size { what: "a0", .. }));
-    let cl = ClosedLoopConfig::new(ctrl, 3, matrices(&mimo_plant(), 6)).unwrap();
+    let cl = ClosedLoopConfig::new(ctrl, matrices(&mimo_plant(), 6)).unwrap();
     let mut st = cl.new_state();
     let e = cl
         .run(&mut st, &a0, None, Some(&a1[..5]), &mut j, &mut [], 0)
@@ -679,18 +679,25 @@ fn builder_refuses_each_bad_input() {
 fn closed_loop_builder_errors() {
     let ctrl = mimo().build().unwrap();
     let plant = mimo_plant();
-    assert_eq!(
-        ClosedLoopConfig::new(ctrl.clone(), 2, matrices(&plant, 6)).unwrap_err(),
+    // A plant with 4 inputs is driven by fewer floor channels than the controller's 3 plus
+    // its 2 actuators.
+    let narrow = [
+        plant[0].clone(),
+        plant[1][..6 * 4].to_vec(),
+        plant[2].clone(),
+        plant[3][..2 * 4].to_vec(),
+    ];
+    assert!(matches!(
+        ClosedLoopConfig::new(ctrl.clone(), matrices(&narrow, 6)).unwrap_err(),
         ConfigError::Size {
-            what: "n_floor",
-            expected: 3,
-            got: 2
+            what: "plant_b",
+            ..
         }
-    );
+    ));
     let mut bad = plant.clone();
     bad[0][5] = 0.3; // A[0, 5]
     assert!(matches!(
-        ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&bad, 6)).unwrap_err(),
+        ClosedLoopConfig::new(ctrl.clone(), matrices(&bad, 6)).unwrap_err(),
         ConfigError::NotBlockDiagonal {
             what: "plant_a",
             row: 0,
@@ -700,7 +707,7 @@ fn closed_loop_builder_errors() {
     let mut bad = plant.clone();
     bad[1].push(0.0);
     assert!(matches!(
-        ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&bad, 6)).unwrap_err(),
+        ClosedLoopConfig::new(ctrl.clone(), matrices(&bad, 6)).unwrap_err(),
         ConfigError::Size {
             what: "plant_b",
             ..
@@ -712,7 +719,7 @@ fn closed_loop_builder_errors() {
     o.fb_gain = Some(vec![1.0, 0.0, 0.0, 1.0]);
     let mut sing = plant.clone();
     sing[3] = vec![0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0];
-    let e = ClosedLoopConfig::new(o.build().unwrap(), 3, matrices(&sing, 6)).unwrap_err();
+    let e = ClosedLoopConfig::new(o.build().unwrap(), matrices(&sing, 6)).unwrap_err();
     assert!(
         matches!(e, ConfigError::SingularLoop { step: 0, .. }),
         "{e:?}"

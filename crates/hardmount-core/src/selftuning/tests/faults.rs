@@ -267,7 +267,7 @@ fn divergence_rolls_back_to_the_last_good_weights() {
         .unwrap();
     let plant = mimo_plant();
     let run = |ctrl: SelfTuningConfig| {
-        let cl = ClosedLoopConfig::new(ctrl, 3, matrices(&plant, 6)).unwrap();
+        let cl = ClosedLoopConfig::new(ctrl, matrices(&plant, 6)).unwrap();
         let mut st = cl.new_state();
         let n = 20_000;
         let a0 = test_noise(21, 3 * n);
@@ -372,7 +372,7 @@ fn faulted_closed_loop_matches_controller_step_and_dense_plant() {
         }
         let ctrl = guarded(g);
         let plant = mimo_plant();
-        let cl = ClosedLoopConfig::new(ctrl.clone(), 3, matrices(&plant, 6)).unwrap();
+        let cl = ClosedLoopConfig::new(ctrl.clone(), matrices(&plant, 6)).unwrap();
         let dense = StateSpace::new(6, 5, 2, &plant[0], &plant[1], &plant[2], &plant[3]).unwrap();
         let (mut cst, mut ost, mut dst) = (cl.new_state(), ctrl.new_state(), dense.new_state());
         let w0: Vec<f64> = test_noise(15, 12).iter().map(|v| 0.3 * v).collect();
@@ -478,7 +478,7 @@ fn faulted_closed_loop_matches_controller_step_and_dense_plant() {
 fn swapped_plant_keeps_the_states() {
     let ctrl = mimo().build().unwrap();
     let plant = mimo_plant();
-    let cl = ClosedLoopConfig::new(ctrl, 3, matrices(&plant, 6)).unwrap();
+    let cl = ClosedLoopConfig::new(ctrl, matrices(&plant, 6)).unwrap();
     let mut other = plant.clone();
     other[3].iter_mut().for_each(|v| *v *= 1.3);
     let cl2 = cl.with_plant(matrices(&other, 6)).unwrap();
