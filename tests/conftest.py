@@ -20,7 +20,8 @@ def freq_0p1_3k():
     return hm.log_frequencies(0.1, 3000.0, 400)
 
 
-A_PAPER = 2 * 2 * np.pi  # a = 2 Hz
+A_HZ = 2.0  # the paper's weak-integrator corner a = 2 Hz
+A_PAPER = 2 * np.pi * A_HZ  # the same in rad/s, for the formulas
 
 
 def rel_err(x, ref):

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import hardmount as hm
-from conftest import A_PAPER, rel_err
+from conftest import A_HZ, A_PAPER, rel_err
 
 
 @pytest.fixture(scope="module")
@@ -22,10 +22,10 @@ def test_model_based_feedforward_closed_form(flexible12, paths, freq_0p1_3k, n, 
     """eqs. (19)-(20): with C_FF,n the transmissibility is (1 - (1+e)(1 - L)^2) S_FB P1; the
     generic S_FB (P1 + P2 C_FF) agrees wherever its cancellation leaves digits."""
     P1, P2, fb = paths
-    ff = hm.ApproximateFeedforward.for_model(flexible12, A_PAPER, n, rel_error=rel_error)
+    ff = hm.ApproximateFeedforward.for_model(flexible12, A_HZ, n, rel_error=rel_error)
     T = hm.transmissibility(P1, P2, freq_0p1_3k, C_FB=fb, C_FF=ff).response
     T_fb = hm.transmissibility(P1, P2, freq_0p1_3k, C_FB=fb).response
-    L = hm.WeakIntegrator(A_PAPER, n).L(2j * np.pi * freq_0p1_3k)
+    L = hm.WeakIntegrator(A_HZ, n).L(2j * np.pi * freq_0p1_3k)
     # (2 - L) L keeps its digits where L is tiny; with |e| >= 1 % the plain form is well conditioned
     exact = ((2 - L) * L if rel_error == 0 else 1 - (1 + rel_error) * (1 - L) ** 2) * T_fb
     T_mb = hm.model_based_transmissibility(P1, P2, ff, freq_0p1_3k, C_FB=fb).response
@@ -38,7 +38,7 @@ def test_model_based_feedforward_closed_form(flexible12, paths, freq_0p1_3k, n, 
 def test_noise_sensitivities_add_up(flexible12, paths, freq_0p1_3k):
     """T = S_FB P1 + T0, and T1 = S_FB - I (eq. 10 with 11)."""
     P1, P2, fb = paths
-    ff = hm.ApproximateFeedforward.for_model(flexible12, A_PAPER, 3)
+    ff = hm.ApproximateFeedforward.for_model(flexible12, A_HZ, 3)
     T = hm.transmissibility(P1, P2, freq_0p1_3k, C_FB=fb, C_FF=ff).response
     T0, T1 = hm.noise_sensitivities(P2, fb, ff, freq_0p1_3k)
     S = hm.sensitivity(P2, fb, freq_0p1_3k).response

@@ -2,14 +2,15 @@ import numpy as np
 import pytest
 
 import hardmount as hm
-from conftest import A_PAPER, rel_err
+from conftest import A_HZ, A_PAPER, rel_err
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 8])
 @pytest.mark.parametrize("a", [0.5, A_PAPER, 300.0])
 def test_weak_integrator_realizations(a, n, freq_0p1_3k):
     """eqs. (16)-(17): L = (a/(s+a))^n, H = (1 - L)/s, from the realization and the formulas."""
-    w = hm.WeakIntegrator(a, n)
+    w = hm.WeakIntegrator(a / (2 * np.pi), n)  # a in rad/s here, the constructor takes Hz
+    assert w.a == pytest.approx(a, rel=1e-15)
     s = 2j * np.pi * freq_0p1_3k
     L = (a / (s + a)) ** n
     assert rel_err(w.L_ss().freqresp(freq_0p1_3k)[0, 0], L) < 1e-12
@@ -25,12 +26,12 @@ def test_weak_integrator_realizations(a, n, freq_0p1_3k):
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "3"])
 def test_weak_integrator_rejects_bad_order(bad):
     with pytest.raises(ValueError, match="n must be an integer >= 1"):
-        hm.WeakIntegrator(A_PAPER, bad)
+        hm.WeakIntegrator(A_HZ, bad)
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, np.nan, np.inf])
 def test_weak_integrator_rejects_bad_cutoff(bad):
-    with pytest.raises(ValueError, match="a must be a positive"):
+    with pytest.raises(ValueError, match="a_hz must be a positive"):
         hm.WeakIntegrator(bad, 3)
 
 
@@ -43,6 +44,8 @@ def test_skyhook(flexible12, freq_0p1_3k):
     assert rel_err(fb.ss().freqresp(freq_0p1_3k), expected) < 1e-10
     with pytest.raises(ValueError, match="kv must be"):
         hm.SkyhookFeedback(flexible12.R1, kv=-1.0)
+    assert fb.wi == pytest.approx(1.0, rel=1e-15)  # wi_hz defaults to the paper's 1 rad/s
+    assert repr(fb) == "SkyhookFeedback(kv=2000, wi_hz=0.1592, 6 sensors)"
 
 
 def test_wiener_parameters(flexible12):
@@ -60,7 +63,7 @@ def test_wiener_parameters(flexible12):
 @pytest.mark.parametrize("n", [1, 3, 5])
 def test_approximate_feedforward(flexible12, freq_0p1_3k, n):
     """eq. (15) from formula and realization; static gain (21); convergence to Wiener beyond a."""
-    ff = hm.ApproximateFeedforward.for_model(flexible12, A_PAPER, n)
+    ff = hm.ApproximateFeedforward.for_model(flexible12, A_HZ, n)
     assert rel_err(ff.ss().freqresp(freq_0p1_3k), ff.freqresp(freq_0p1_3k)) < 1e-9
     Kbar = hm.WienerFeedforward.for_model(flexible12).Kbar
     assert np.allclose(ff.static_gain(), -((n / A_PAPER) ** 2) * Kbar)
@@ -72,11 +75,11 @@ def test_approximate_feedforward(flexible12, freq_0p1_3k, n):
 
 def test_parameter_error_scales_parameters(flexible12):
     f = np.array([1.0, 10.0])
-    ff = hm.ApproximateFeedforward.for_model(flexible12, A_PAPER, 5)
-    ff_err = hm.ApproximateFeedforward.for_model(flexible12, A_PAPER, 5, rel_error=-0.1)
+    ff = hm.ApproximateFeedforward.for_model(flexible12, A_HZ, 5)
+    ff_err = hm.ApproximateFeedforward.for_model(flexible12, A_HZ, 5, rel_error=-0.1)
     assert np.allclose(ff_err.freqresp(f), 0.9 * ff.freqresp(f))
     with pytest.raises(ValueError, match="rel_error"):
-        hm.ApproximateFeedforward.for_model(flexible12, A_PAPER, 5, rel_error=-1.0)
+        hm.ApproximateFeedforward.for_model(flexible12, A_HZ, 5, rel_error=-1.0)
 
 
 def test_sensor_conditioning_filter():
@@ -92,7 +95,7 @@ def test_sensor_conditioning_filter():
 
 def test_noise_shaping_filter():
     """eq. (48): (s/(s + 5a))^5 (1000/(s + 1000))^2."""
-    N = hm.noise_shaping_filter(A_PAPER)
+    N = hm.noise_shaping_filter(A_HZ)
     s = 2j * np.pi * np.array([0.5, 10.0, 500.0])
     expected = (s / (s + 5 * A_PAPER)) ** 5 * (1000 / (s + 1000)) ** 2
     assert rel_err(N.evaluate(s), expected) < 1e-12

@@ -5,7 +5,7 @@ import pytest
 import scipy.signal
 
 import hardmount as hm
-from conftest import A_PAPER
+from conftest import A_HZ, A_PAPER
 from hardmount.selftuning import analysis as sa
 
 FS = 6400.0
@@ -13,7 +13,7 @@ DT = 1.0 / FS
 
 
 def _H(n, method="bilinear", a=A_PAPER):
-    return hm.WeakIntegrator(a, n).H_ss().discretize(DT, method)
+    return hm.WeakIntegrator(a / (2 * np.pi), n).H_ss().discretize(DT, method)
 
 
 class _Scaled:
@@ -57,7 +57,7 @@ def test_beta_zoh_first_order_closed_form():
 @pytest.mark.parametrize("n", [1, 3, 5])
 def test_beta_matches_continuous_norm_and_falls_with_n(n):
     """h_k ~ dt h(k dt), so ||H(q)||_2 ~ sqrt(dt) ||H(s)||_2; H(0) = n/a grows, so beta falls with n."""
-    Hc = hm.WeakIntegrator(A_PAPER, n).H_ss()
+    Hc = hm.WeakIntegrator(A_HZ, n).H_ss()
     assert sa.beta_scaling(_H(n, "zoh")) * np.sqrt(DT) * Hc.h2norm() == pytest.approx(1.0, abs=1e-6)
     if n > 1:
         assert sa.beta_scaling(_H(n)) < sa.beta_scaling(_H(n - 2))
@@ -65,7 +65,7 @@ def test_beta_matches_continuous_norm_and_falls_with_n(n):
 
 def test_beta_refuses_continuous_and_banks():
     with pytest.raises(ValueError, match="discrete"):
-        sa.beta_scaling(hm.WeakIntegrator(A_PAPER, 1).H_ss())
+        sa.beta_scaling(hm.WeakIntegrator(A_HZ, 1).H_ss())
     with pytest.raises(ValueError, match="1x1"):
         sa.beta_scaling(hm.siso_bank(_H(1), 6))
 
@@ -224,7 +224,7 @@ def test_white_regressor_is_decorrelated_by_beta(n):
 def test_white_regressor_with_noise_shaping_norms():
     """With N: E[psi_N psi_N^T] per channel = [||N||^2, beta <N, N H>; ., beta^2 ||N H||^2]."""
     H = _H(3)
-    N = hm.noise_shaping_filter(A_PAPER).ss().discretize(DT, "bilinear")
+    N = hm.noise_shaping_filter(A_HZ).ss().discretize(DT, "bilinear")
     beta = sa.beta_scaling(H)
     R = sa.regressor_correlation_white(H, beta, 2.0, noise_shaping=N, n_channels=6)
     assert R[0, 0] == pytest.approx(2.0 * N.h2norm() ** 2, rel=1e-9)
@@ -341,7 +341,7 @@ def test_matrix_bias_reduces_to_eq_47(flexible12):
     assert sa.average_relative_bias(w + dw, w) == pytest.approx(sa.bias_prediction(1.0, 0.01), rel=1e-12)
     # a0, n0 of one spectrum: the same relative bias for any N and beta
     H = _H(5)
-    N = hm.noise_shaping_filter(A_PAPER).ss().discretize(DT, "bilinear")
+    N = hm.noise_shaping_filter(A_HZ).ss().discretize(DT, "bilinear")
     Ra = sa.regressor_correlation_white(H, sa.beta_scaling(H), 1.0, noise_shaping=N)
     dw = sa.bias_prediction_from_regressor(Ra, 0.01 * Ra, w)
     assert np.allclose(dw, -0.01 / 1.01 * w, rtol=1e-9)

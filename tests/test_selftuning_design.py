@@ -38,6 +38,16 @@ def test_design_refuses_bad_tuning(flexible12):
             design_self_tuning(flexible12, **kw)
 
 
+def test_corner_is_given_in_hz_and_the_rad_s_keyword_still_works(flexible12, designs):
+    d = designs[(5, "bilinear")]
+    assert d.weak_integrator.a_hz == 2.0
+    assert d.weak_integrator.a == pytest.approx(4 * np.pi, rel=1e-15)
+    with pytest.warns(DeprecationWarning, match="a_hz=2"):
+        old = design_self_tuning(flexible12, a=4 * np.pi, n=5)
+    np.testing.assert_allclose(old.h_sos, d.h_sos, rtol=1e-12)
+    assert design_self_tuning(flexible12, a_hz=4.0, n=5).weak_integrator.a_hz == 4.0
+
+
 def test_beta_normalizes_h(designs):
     from hardmount.discrete import sos_to_ss
 

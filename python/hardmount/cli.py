@@ -7,6 +7,16 @@ import sys
 __all__ = ["main"]
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows every option's default once: appended unless the help text already states one."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
+
+
 def _reproduce(args) -> int:
     from .reproduce import reproduce
 
@@ -24,37 +34,46 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(
         prog="hardmount",
-        description="Self-tuning MIMO disturbance feedforward for hard-mounted vibration isolators.",
+        description="Self-tuning MIMO disturbance feedforward for hard-mounted vibration isolators. "
+                    "Frequencies are in Hz.",
+        formatter_class=_HelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"hardmount {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("reproduce", help="run the paper's study and write the report")
+    p = sub.add_parser("reproduce", help="run the paper's study and write the report", formatter_class=_HelpFormatter)
     p.add_argument("--out", default="hardmount-report", help="output folder (default: ./hardmount-report)")
     p.add_argument("--quick", action="store_true", help="a shortened run (for tests)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.set_defaults(func=_reproduce)
-    f = sub.add_parser("frf", help="estimate transmissibility FRFs (H1) from a recording")
+    f = sub.add_parser("frf", help="estimate transmissibility FRFs (H1) from a recording", formatter_class=_HelpFormatter)
     f.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1 and fs")
     f.add_argument("--out", default="hardmount-frf", help="output folder (default: ./hardmount-frf)")
     f.add_argument("--nperseg", type=int, default=2**14, help="Welch segment length (default 16384)")
     f.add_argument("--inputs", nargs="+", metavar="NAME", help="a0 channels to use (default: all)")
     f.add_argument("--outputs", nargs="+", metavar="NAME", help="a1 channels to use (default: all)")
     f.set_defaults(func=_frf)
-    t = sub.add_parser("tune", help="least-squares weights from a recording made with feedforward off")
+    t = sub.add_parser("tune", help="least-squares weights from a recording made with feedforward off",
+                       formatter_class=_HelpFormatter)
     t.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1 and fs")
     t.add_argument("--model", help="model file of the plant (P2hat); default: the paper's Appendix E model")
     t.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
-    t.add_argument("--a", type=float, default=4 * 3.141592653589793, help="weak-integrator cut-off, rad/s")
-    t.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear")
+    # --a-hz is read in Hz and handed on in rad/s (args.a), the unit the design's formulas use
+    t.add_argument("--a-hz", dest="a", type=lambda v: 2 * 3.141592653589793 * float(v), default="2.0",
+                   metavar="HZ", help="weak-integrator corner a in Hz (default 2.0, the paper's)")
+    t.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear", help="discretization of every filter")
     t.add_argument("--out", default="weights.npz", help="where to write the weights (default weights.npz)")
     t.add_argument("--export", metavar="FILE", help="also write a controller file with these weights (hardmount export format)")
     t.set_defaults(func=_tune)
-    x = sub.add_parser("export", help="write the real-time controller (coefficients, weights, limits) to one file")
+    x = sub.add_parser("export", help="write the real-time controller (coefficients, weights, limits) to one file",
+                       formatter_class=_HelpFormatter)
     from .export import add_arguments as export_arguments
 
     export_arguments(x)
+    for action in x._actions:
+        if action.dest == "on_bad_data":  # None leaves the guard rails' default (docs/guard-rails.md)
+            action.help = "output policy on bad sensor data (default: ramp_to_zero, over 1024 samples)"
     x.set_defaults(func=_export)
-    w = sub.add_parser("sweep", help="robustness sweep over perturbed plants, on Dask")
+    w = sub.add_parser("sweep", help="robustness sweep over perturbed plants, on Dask", formatter_class=_HelpFormatter)
     w.add_argument("--cases", type=int, default=16, help="number of perturbed plants (default 16)")
     w.add_argument("--rel", type=float, default=0.1, help="largest relative mount/mass error (default 0.1)")
     w.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
@@ -63,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes (default), threads, synchronous, or a Dask scheduler address host:port")
     w.add_argument("--out", default="hardmount-sweep", help="output folder (default ./hardmount-sweep)")
     w.set_defaults(func=_sweep)
-    b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation")
+    b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation",
+                       formatter_class=_HelpFormatter)
     b.add_argument("--json", metavar="FILE", help="also write the measurements as JSON")
     b.add_argument("--samples", type=int, default=200_000, help="controller steps to time (default 200000)")
     b.add_argument("--seconds", type=float, default=40.0, help="simulated seconds of the closed loop (default 40)")

@@ -3,6 +3,9 @@
 Every controller is an LTI object with ``.freqresp(freq_hz)`` evaluated from its
 formula and ``.ss()`` giving a continuous state-space realization; tests check
 that the two agree.
+
+Frequencies that a user passes are in Hz (``a_hz``, ``wi_hz``, ``lowpass_hz``); the
+rad/s values the formulas use are read-only properties (``a``, ``wi``).
 """
 from __future__ import annotations
 
@@ -27,6 +30,9 @@ def _s(freq_hz) -> np.ndarray:
     return 2j * np.pi * np.atleast_1d(np.asarray(freq_hz, dtype=float))
 
 
+TWO_PI = 2 * np.pi
+
+
 def _positive(name: str, value: float) -> float:
     value = float(value)
     if not (np.isfinite(value) and value > 0):
@@ -34,25 +40,41 @@ def _positive(name: str, value: float) -> float:
     return value
 
 
+WI_HZ_PAPER = 1.0 / TWO_PI  # the paper's wi = 1 rad/s
+
+
 @dataclass(frozen=True)
 class SkyhookFeedback:
-    """C_FB(s) = kv wi/(s + wi) R1^-1, eq. (5); acts on a1 (platform acceleration), u = -C_FB a1."""
+    """C_FB(s) = kv wi/(s + wi) R1^-1, eq. (5); acts on a1 (platform acceleration), u = -C_FB a1.
+
+    ``kv`` in N s/m; ``wi_hz`` is the integrator's corner in Hz (default 1/(2 pi) Hz, the
+    paper's wi = 1 rad/s); ``wi`` gives it in rad/s.
+    """
 
     R1: np.ndarray
     kv: float = 2000.0
-    wi: float = 1.0
+    wi_hz: float = WI_HZ_PAPER
 
     def __post_init__(self):
         _positive("kv", self.kv)
-        _positive("wi", self.wi)
+        _positive("wi_hz", self.wi_hz)
         R1 = np.atleast_2d(np.asarray(self.R1, dtype=float))
         if R1.shape[0] != R1.shape[1]:
             raise ValueError(f"R1 must be square, got shape {R1.shape}")
         object.__setattr__(self, "R1", R1)
 
+    @property
+    def wi(self) -> float:
+        """The corner in rad/s, as eq. (5) writes it."""
+        return TWO_PI * self.wi_hz
+
+    def __repr__(self) -> str:
+        return f"SkyhookFeedback(kv={self.kv:g}, wi_hz={self.wi_hz:.4g}, {self.R1.shape[0]} sensors)"
+
     @classmethod
-    def for_model(cls, model: MechanicalModel, kv: float = 2000.0, wi: float = 1.0) -> "SkyhookFeedback":
-        return cls(model.R1, kv, wi)
+    def for_model(cls, model: MechanicalModel, kv: float = 2000.0,
+                  wi_hz: float = WI_HZ_PAPER) -> "SkyhookFeedback":
+        return cls(model.R1, kv, wi_hz)
 
     @property
     def gain_matrix(self) -> np.ndarray:
@@ -73,18 +95,26 @@ class SkyhookFeedback:
 class WeakIntegrator:
     """L(a, n) = (a/(s + a))^n and H(a, n) = (1 - L)/s, eqs. (16)-(17).
 
+    ``a_hz`` is the corner in Hz (the paper's a = 2 Hz is ``WeakIntegrator(2.0, n)``);
+    ``a`` gives it in rad/s, the unit of the formulas.
     H = 1/(s + a) * sum_{k<n} (a/(s + a))^k, so both share one chain of n
     first-order lags and H(0) = n/a (eq. 22) holds without cancelling s = 0.
     """
 
-    a: float
+    a_hz: float
     n: int
 
     def __post_init__(self):
-        _positive("a", self.a)
+        _positive("a_hz", self.a_hz)
         if isinstance(self.n, bool) or int(self.n) != self.n or self.n < 1:
             raise ValueError(f"n must be an integer >= 1, got {self.n!r}")
+        object.__setattr__(self, "a_hz", float(self.a_hz))
         object.__setattr__(self, "n", int(self.n))
+
+    @property
+    def a(self) -> float:
+        """The corner in rad/s."""
+        return TWO_PI * self.a_hz
 
     @property
     def static_gain(self) -> float:
@@ -122,11 +152,11 @@ class WeakIntegrator:
         A, B = self._chain()
         C = np.zeros((1, self.n))
         C[0, -1] = self.a
-        return StateSpace(A, B, C, [[0.0]], name=f"L(a={self.a:g}, n={self.n})")
+        return StateSpace(A, B, C, [[0.0]], name=f"L(a={self.a_hz:g} Hz, n={self.n})")
 
     def H_ss(self) -> StateSpace:
         A, B = self._chain()
-        return StateSpace(A, B, np.ones((1, self.n)), [[0.0]], name=f"H(a={self.a:g}, n={self.n})")
+        return StateSpace(A, B, np.ones((1, self.n)), [[0.0]], name=f"H(a={self.a_hz:g} Hz, n={self.n})")
 
 
 @dataclass(frozen=True)
@@ -160,11 +190,17 @@ class ApproximateFeedforward:
     rel_error: float = 0.0
 
     @classmethod
-    def for_model(cls, model: MechanicalModel, a: float, n: int, rel_error: float = 0.0):
+    def for_model(cls, model: MechanicalModel, a_hz: float, n: int, rel_error: float = 0.0):
+        """Eq. (15) for ``model`` with the weak integrator H(a, n), corner ``a_hz`` in Hz."""
         w = WienerFeedforward.for_model(model)
         if not np.isfinite(rel_error) or rel_error <= -1:
             raise ValueError(f"rel_error must be a finite number > -1, got {rel_error}")
-        return cls(w.Dbar, w.Kbar, WeakIntegrator(a, n), float(rel_error))
+        return cls(w.Dbar, w.Kbar, WeakIntegrator(a_hz, n), float(rel_error))
+
+    def __repr__(self) -> str:
+        w = self.weak_integrator
+        return (f"ApproximateFeedforward(n={w.n}, a_hz={w.a_hz:g}, rel_error={self.rel_error:g}, "
+                f"{self.Dbar.shape[0]}x{self.Dbar.shape[1]})")
 
     @property
     def scale(self) -> float:
@@ -214,12 +250,19 @@ def sensor_conditioning_filter(f_highpass: float = 0.1, f_lowpass: float = 3000.
     return Zpk([0.0, 0.0], np.concatenate([pair(w1), pair(w2)]), w2 * w2)
 
 
-def noise_shaping_filter(a: float, highpass_factor: float = 5.0, highpass_order: int = 5,
-                         lowpass_pole: float = 1000.0, lowpass_order: int = 2) -> Zpk:
-    """N(s) = (s/(s + 5a))^5 (1000/(s + 1000))^2, eq. (48) (scalar; N = this times I)."""
-    _positive("a", a)
+LOWPASS_HZ_PAPER = 1000.0 / TWO_PI  # eq. (48)'s low-pass pole at 1000 rad/s
+
+
+def noise_shaping_filter(a_hz: float, highpass_factor: float = 5.0, highpass_order: int = 5,
+                         lowpass_hz: float = LOWPASS_HZ_PAPER, lowpass_order: int = 2) -> Zpk:
+    """N(s) = (s/(s + 5a))^5 (1000/(s + 1000))^2, eq. (48) (scalar; N = this times I).
+
+    ``a_hz``: the weak integrator's corner in Hz; ``lowpass_hz``: the low-pass pole in Hz
+    (default 1000/(2 pi) Hz, the paper's 1000 rad/s).
+    """
+    a = TWO_PI * _positive("a_hz", a_hz)
     wh = _positive("highpass_factor", highpass_factor) * a
-    wl = _positive("lowpass_pole", lowpass_pole)
+    wl = TWO_PI * _positive("lowpass_hz", lowpass_hz)
     for name, order in (("highpass_order", highpass_order), ("lowpass_order", lowpass_order)):
         if int(order) != order or order < 0:
             raise ValueError(f"{name} must be a non-negative integer, got {order}")

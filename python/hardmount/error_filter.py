@@ -171,7 +171,7 @@ def error_filter(model: MechanicalModel, weak_integrator: WeakIntegrator,
             f"exactly; got {type(model).__name__}. Fit a mechanical model to an identified plant first."
         )
     if noise_shaping is None:
-        noise_shaping = noise_shaping_filter(weak_integrator.a)
+        noise_shaping = noise_shaping_filter(weak_integrator.a_hz)
     psi = error_filter_scalar(weak_integrator, noise_shaping)
     # v, v', v'' from three strictly proper cascades psi, s psi, s^2 psi. Taking C A x and
     # C A^2 x of one cascade instead cancels catastrophically at low frequency.

@@ -54,22 +54,22 @@ def _band(f, lo, hi):
     return (f >= lo) & (f <= hi)
 
 
-def run_frequency_study(model: MechanicalModel | None = None, a: float = 2 * 2 * np.pi,
-                        kv: float = 2000.0, wi: float = 1.0, n_freq: int = 400,
+def run_frequency_study(model: MechanicalModel | None = None, a_hz: float = 2.0,
+                        kv: float = 2000.0, wi_hz: float = 1 / (2 * np.pi), n_freq: int = 400,
                         progress=None) -> FrequencyStudy:
     """Transmissibilities of Figs. 3, 5, 6, the controller Bode plot of Fig. 4, and the claims."""
     model = model or stewart_flexible()
     step = progress.step if progress is not None else (lambda _: None)
     f = log_frequencies(0.1, 3000.0, n_freq)
     P1, P2 = primary_path_ss(model), secondary_path_ss(model)
-    fb = SkyhookFeedback.for_model(model, kv, wi)
+    fb = SkyhookFeedback.for_model(model, kv, wi_hz)
 
     def sv_db(P2_, C_FB=None, C_FF=None):
         return transmissibility(P1, P2_, f, C_FB=C_FB, C_FF=C_FF).max_singular_value_db()
 
     step("Fig. 3: transmissibility, passive / feedback / feedforward n = 1, 3, 5")
     curves = {"passive": sv_db(P2), "feedback": sv_db(P2, fb)}
-    ffs = {n: ApproximateFeedforward.for_model(model, a, n) for n in ORDERS}
+    ffs = {n: ApproximateFeedforward.for_model(model, a_hz, n) for n in ORDERS}
     def model_based_db(ff):
         return model_based_transmissibility(P1, P2, ff, f, C_FB=fb).max_singular_value_db()
 
@@ -88,20 +88,20 @@ def run_frequency_study(model: MechanicalModel | None = None, a: float = 2 * 2 *
     curves["ff_n5_sensor_filter"] = sv_db(P2_filtered, fb, ffs[5])
 
     step("Fig. 6: 1 % and 10 % parameter errors")
-    curves["ff_n5_err1"] = model_based_db(ApproximateFeedforward.for_model(model, a, 5, rel_error=-0.01))
-    curves["ff_n5_err10"] = model_based_db(ApproximateFeedforward.for_model(model, a, 5, rel_error=-0.1))
+    curves["ff_n5_err1"] = model_based_db(ApproximateFeedforward.for_model(model, a_hz, 5, rel_error=-0.01))
+    curves["ff_n5_err10"] = model_based_db(ApproximateFeedforward.for_model(model, a_hz, 5, rel_error=-0.1))
 
     fig4_json = {"freq_hz": f}
     for k in ("wiener", *(f"ff_n{n}" for n in ORDERS)):
         fig4_json[f"{k}_mag_db"] = 20 * np.log10(np.abs(fig4[k]))
         fig4_json[f"{k}_phase_deg"] = np.degrees(np.unwrap(np.angle(fig4[k])))
     study = FrequencyStudy(f, curves, fig4_json)
-    study.claims = _claims(model, f, curves, ffs, a)
+    study.claims = _claims(model, f, curves, ffs, a_hz)
     study.figures = _figures(f, curves, fig4)
     return study
 
 
-def _claims(model, f, c, ffs, a) -> list[Claim]:
+def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
     claims = []
     modes = model.natural_frequencies_hz()[: model.n_platform]
     claims.append(Claim(
@@ -110,7 +110,7 @@ def _claims(model, f, c, ffs, a) -> list[Claim]:
         bool(modes.min() >= 15 and modes.max() <= 45), "Sec. 2",
         "Undamped natural frequencies of the flexible model, sqrt(eig(Kf, Mf)).",
     ))
-    band = _band(f, 10 * a / (2 * np.pi), 100 * a / (2 * np.pi))
+    band = _band(f, 10 * a_hz, 100 * a_hz)
     for n in ORDERS:
         slope = np.polyfit(np.log10(f[band]), (c[f"ff_n{n}"] - c["feedback"])[band], 1)[0]
         claims.append(Claim(
@@ -125,14 +125,15 @@ def _claims(model, f, c, ffs, a) -> list[Claim]:
         ff = ffs[n]
         from_realization = ff.ss().dcgain()
         errs.append(np.max(np.abs(from_realization - ff.static_gain())) / np.max(np.abs(ff.static_gain())))
-        h0 = WeakIntegrator(a, n).H_ss().dcgain()[0, 0]
-        errs.append(abs(h0 - n / a) / (n / a))
+        w = WeakIntegrator(a_hz, n)
+        h0 = w.H_ss().dcgain()[0, 0]
+        errs.append(abs(h0 - n / w.a) / (n / w.a))
     claims.append(Claim(
         "static_gain", "Static gains C_FF,n(0) = -(n/a)^2 Kbar (21) and H(0) = n/a (22), n = 1, 3, 5.",
         float(f"{max(errs):.3g}"), "relative error < 1e-9", bool(max(errs) < 1e-9), "Sec. 4.1",
         "DC gain of the state-space realizations against the closed forms.",
     ))
-    low = f < a / (2 * np.pi)
+    low = f < a_hz
     worse = [float((c[f"ff_n{n}"] - c["passive"])[low].max()) for n in ORDERS]
     claims.append(Claim(
         "low_frequency_deterioration",
@@ -152,7 +153,7 @@ def _claims(model, f, c, ffs, a) -> list[Claim]:
             "Median over 10-300 Hz of sigma_max(T) with the scaled parameters minus feedback only, n = 5.",
         ))
     dev = c["ff_n5_sensor_filter"] - c["ff_n5"]
-    above = (dev > 3) & (f > a / (2 * np.pi))
+    above = (dev > 3) & (f > a_hz)
     onset = float(f[np.argmax(above)]) if above.any() else float("nan")
     claims.append(Claim(
         "sensor_filter_onset",

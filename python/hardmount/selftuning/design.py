@@ -6,6 +6,7 @@ same for the plant that a simulation closes the loop around.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,17 +98,23 @@ def skyhook_sos(feedback: SkyhookFeedback, dt: float, method: str) -> tuple[np.n
     return zpk_to_sos(feedback.scalar(), dt, method), feedback.gain_matrix
 
 
-def design_self_tuning(model: MechanicalModel, *, a: float = 2 * 2 * np.pi, n: int = 5,
+def design_self_tuning(model: MechanicalModel, *, a_hz: float = 2.0, n: int = 5,
                        fs: float = 6400.0, method: str = "bilinear",
                        noise_shaping: Zpk | None = None,
                        feedback: SkyhookFeedback | None | str = "skyhook",
-                       mu_bar: float = 1e-3, eps: float = 1e-3) -> SelfTuningDesign:
+                       mu_bar: float = 1e-3, eps: float = 1e-3, a: float | None = None) -> SelfTuningDesign:
     """Discretize H (16)-(17), N (48), the error filter F (31) and the skyhook feedback (5).
 
-    ``model`` is the nominal model P2hat comes from. ``feedback="skyhook"`` builds eq. (5)
-    with kv = 2000, wi = 1 for the model's R1; pass a SkyhookFeedback to choose, or None.
-    ``method`` ("bilinear" or "zoh") is used for every filter.
+    ``model`` is the nominal model P2hat comes from. ``a_hz`` is the weak integrator's
+    corner in Hz (the paper's 2 Hz), ``fs`` the sample rate in Hz. ``feedback="skyhook"``
+    builds eq. (5) with kv = 2000 N s/m, wi = 1 rad/s for the model's R1; pass a
+    SkyhookFeedback to choose, or None. ``method`` ("bilinear" or "zoh") is used for every
+    filter. ``a`` (rad/s) is the former name of the corner, kept for old callers.
     """
+    if a is not None:
+        warnings.warn("design_self_tuning(a=...) in rad/s is deprecated: pass a_hz= in Hz "
+                      f"(a_hz={a / (2 * np.pi):g} for a={a:g} rad/s)", DeprecationWarning, stacklevel=2)
+        a_hz = a / (2 * np.pi)
     if method not in DISCRETIZATION_METHODS:
         raise ValueError(f"method must be one of {DISCRETIZATION_METHODS}, got {method!r}")
     if not (np.isfinite(fs) and fs > 0):
@@ -121,8 +128,8 @@ def design_self_tuning(model: MechanicalModel, *, a: float = 2 * 2 * np.pi, n: i
             raise ValueError(f"feedback must be 'skyhook', a SkyhookFeedback or None, got {feedback!r}")
         feedback = SkyhookFeedback.for_model(model)
     dt = 1.0 / fs
-    w = WeakIntegrator(a, n)
-    N = noise_shaping if noise_shaping is not None else noise_shaping_filter(a)
+    w = WeakIntegrator(a_hz, n)
+    N = noise_shaping if noise_shaping is not None else noise_shaping_filter(a_hz)
     F = error_filter(model, w, N, feedback)
     mixing = discretize_modal(modal_form(F.mixing), dt, method)
     deriv_sos = tuple(zpk_to_sos(F.psi * Zpk(np.zeros(k), [], 1.0), dt, method) for k in range(3))
