@@ -4,7 +4,19 @@ An implementation of Beijen, Heertjes, van Dijk and Hakvoort, "Self-tuning MIMO
 disturbance feedforward control for active hard-mounted vibration isolators",
 Control Engineering Practice 72 (2018) 90-103. Equation numbers in docstrings are
 the paper's.
+
+The main workflow needs this one import::
+
+    import hardmount as hm
+    model = hm.load_model(hm.example_model_path())     # or your own .toml / .npz / .mat
+    design = hm.design_self_tuning(model, a_hz=2.0, n=5)
+    result = hm.simulate(design, 60.0)
+
+Frequencies that a user passes or reads are in Hz (names end in ``_hz``).
 """
+from importlib import resources as _resources
+from pathlib import Path as _Path
+
 from ._core import __version__
 from .analysis import (
     FrequencyResponse,
@@ -27,6 +39,12 @@ from .error_filter import ErrorFilter, RemarkOneError, error_filter
 from .filtering import lsim_discrete, sosfilt
 from .lti import StateSpace, Zpk, as_state_space, siso_bank
 from .model import MechanicalModel, ModelError, load_model, stewart_flexible, stewart_rigid
+from .frf import FrfEstimate, estimate_frf
+from .recording import Recording, load_recording, save_recording
+from .selftuning.analysis import SprResult, spr_check
+from .selftuning.design import SelfTuningDesign, design_self_tuning, discrete_plant
+from .selftuning.simulate import SimulationResult, build_closed_loop, build_controller, simulate
+from .selftuning.wopt import OptimalWeights, optimal_weights
 from .plant import (
     compliance_direct,
     compliance_ss,
@@ -36,8 +54,33 @@ from .plant import (
     secondary_path_ss,
 )
 
+
+
+def example_model_path() -> _Path:
+    """The example isolator model that ships with hardmount (data/three_mount_table.toml):
+    a 25 kg table on three hard mounts with a payload; a template for your own file."""
+    return _Path(str(_resources.files("hardmount").joinpath("data/three_mount_table.toml")))
+
+
 __all__ = [
     "__version__",
+    "FrfEstimate",
+    "OptimalWeights",
+    "Recording",
+    "SelfTuningDesign",
+    "SimulationResult",
+    "SprResult",
+    "build_closed_loop",
+    "build_controller",
+    "design_self_tuning",
+    "discrete_plant",
+    "estimate_frf",
+    "example_model_path",
+    "load_recording",
+    "optimal_weights",
+    "save_recording",
+    "simulate",
+    "spr_check",
     "ApproximateFeedforward",
     "ErrorFilter",
     "FrequencyResponse",

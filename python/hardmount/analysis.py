@@ -59,10 +59,19 @@ class FrequencyResponse:
     def magnitude_db(self) -> np.ndarray:
         return 20 * np.log10(np.abs(self.response))
 
-    def plot(self, ax=None, **kwargs):
+    def __repr__(self) -> str:
+        n_out, n_in, n_f = self.response.shape
+        label = f" {self.name!r}" if self.name else ""
+        span = f"{self.freq_hz[0]:.3g}-{self.freq_hz[-1]:.3g} Hz" if n_f else "no frequencies"
+        return f"FrequencyResponse{label}({n_out}x{n_in}, {n_f} frequencies, {span})"
+
+    def plot(self, ax=None, label: str | None = None, **kwargs):
+        """Largest singular value in dB (Figs. 3, 5, 6). ``label`` names the curve (default:
+        the response's name); ``title=``, ``ylim=``, ``legend=`` and matplotlib line keywords
+        (``color=``, ``lw=``, ...) pass on. Returns (fig, ax)."""
         from .plots import plot_max_singular_value
 
-        return plot_max_singular_value([self], ax=ax, **kwargs)
+        return plot_max_singular_value([self], ax=ax, label=label, **kwargs)
 
 
 def frequency_response(sys, freq_hz) -> np.ndarray:
@@ -100,8 +109,17 @@ def process_sensitivity(P2, C_FB, freq_hz) -> FrequencyResponse:
     return FrequencyResponse(freq_hz, _mm(S, frequency_response(P2, freq_hz)), "S_FB P2")
 
 
-def transmissibility(P1, P2, freq_hz, C_FB=None, C_FF=None, name: str = "T") -> FrequencyResponse:
-    """T = S_FB (P1 + P2 C_FF), eq. (10); T = P1 without control."""
+def _loop_name(C_FB, C_FF) -> str:
+    closed = [n for n, c in (("feedback", C_FB), ("feedforward", C_FF)) if c is not None]
+    return "T, " + (" + ".join(closed) if closed else "passive")
+
+
+def transmissibility(P1, P2, freq_hz, C_FB=None, C_FF=None, name: str | None = None) -> FrequencyResponse:
+    """T = S_FB (P1 + P2 C_FF), eq. (10); T = P1 without control.
+
+    ``name`` defaults to what is closed: "T, passive", "T, feedback", "T, feedback + feedforward".
+    """
+    name = _loop_name(C_FB, C_FF) if name is None else name
     T = frequency_response(P1, freq_hz)
     P2f = frequency_response(P2, freq_hz) if (C_FF is not None or C_FB is not None) else None
     if C_FF is not None:
@@ -114,7 +132,7 @@ def transmissibility(P1, P2, freq_hz, C_FB=None, C_FF=None, name: str = "T") -> 
 
 
 def model_based_transmissibility(P1, P2, feedforward, freq_hz, C_FB=None,
-                                 name: str = "T") -> FrequencyResponse:
+                                 name: str | None = None) -> FrequencyResponse:
     """T = (1 - (1 + e)(1 - L)^2) S_FB P1, eqs. (19)-(20), for the approximate feedforward (15)
     built from the same plant as P1, P2 (parameter error e = feedforward.rel_error).
 
@@ -122,6 +140,7 @@ def model_based_transmissibility(P1, P2, feedforward, freq_hz, C_FB=None,
     P2 C_FF from P1 in floating point: that form bottoms out near 1e-13 |P1|, which the
     n = 5 curve reaches above about 1 kHz.
     """
+    name = _loop_name(C_FB, feedforward) if name is None else name
     T = transmissibility(P1, P2, freq_hz, C_FB=C_FB).response
     return FrequencyResponse(freq_hz, T * feedforward.residual_factor(freq_hz), name)
 

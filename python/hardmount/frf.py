@@ -103,6 +103,14 @@ class FrfEstimate:
                 raise ValueError(f"{name} must have {n} entries, got {len(names)}")
             object.__setattr__(self, name, names)
 
+    def __repr__(self) -> str:
+        n_out, n_in, n_f = self.H.shape
+        f = self.freq_hz
+        span = f"{f[0]:.3g}-{f[-1]:.4g} Hz" if n_f else "no frequencies"
+        res = f", {f[1] - f[0]:.3g} Hz resolution" if n_f > 1 else ""
+        return (f"FrfEstimate({n_out}x{n_in} H1, {n_f} frequencies, {span}{res}, "
+                f"{self.n_averages:.0f} averages, median coherence {np.median(self.coherence):.3f})")
+
     @property
     def shape(self) -> tuple[int, int]:
         """(n_outputs, n_inputs)."""
@@ -130,12 +138,14 @@ class FrfEstimate:
             Syy=self.Syy[np.ix_(o, o)], input_names=tuple(self.input_names[k] for k in i),
             output_names=tuple(self.output_names[k] for k in o))
 
-    def plot(self, axes=None, channels=None):
+    def plot(self, axes=None, channels=None, label: str = "H1 estimate", **kwargs):
         """Grid of |H| in dB against log frequency, one panel per (output, input), with the
         confidence band shaded and the output's multiple coherence on a right-hand axis.
 
         channels: optional (outputs, inputs) as for ``select``. axes: an existing
-        (n_out, n_in) array of axes. Returns (fig, axes), axes shaped (n_out, n_in).
+        (n_out, n_in) array of axes. ``label`` names the estimate's curve; matplotlib line
+        keywords (``color=``, ``lw=``, ...) apply to it. Returns (fig, axes), axes shaped
+        (n_out, n_in).
         """
         from .plots import new_figure
 
@@ -160,13 +170,15 @@ class FrfEstimate:
             for i in range(n_in):
                 ax = axes[o, i]
                 lo = np.maximum(mag[o, i] - r[o, i], floor)
+                line = {"color": "C0", "lw": 1.0, **kwargs}
                 ax.fill_between(f, 20 * np.log10(lo), 20 * np.log10(mag[o, i] + r[o, i]),
-                                color="C0", alpha=0.25, lw=0, label=f"{est.confidence:.0%} bound")
-                ax.semilogx(f, 20 * np.log10(np.maximum(mag[o, i], floor)), color="C0", lw=1.0,
-                            label="H1")
+                                color=line["color"], alpha=0.25, lw=0,
+                                label=f"{est.confidence:.0%} confidence bound")
+                ax.semilogx(f, 20 * np.log10(np.maximum(mag[o, i], floor)), label=label, **line)
                 ax.grid(True, which="both", alpha=0.3)
                 tw = ax.twinx()
-                tw.semilogx(f, est.coherence[o, keep], color="0.45", lw=0.7, ls="--")
+                tw.semilogx(f, est.coherence[o, keep], color="0.45", lw=0.7, ls="--",
+                            label="multiple coherence (right axis)")
                 tw.set_ylim(0.0, 1.05)
                 if i == n_in - 1:
                     tw.set_ylabel(r"$\gamma^2$ (multiple)", fontsize="small")
@@ -177,7 +189,9 @@ class FrfEstimate:
                     ax.set_ylabel("magnitude [dB]")
                 if o == n_out - 1:
                     ax.set_xlabel("frequency [Hz]")
-        axes[0, 0].legend(loc="lower left", fontsize="x-small")
+        h, lab = axes[0, 0].get_legend_handles_labels()
+        th, tlab = tw.get_legend_handles_labels()
+        fig.legend(h + th, lab + tlab, loc="outside lower center", ncols=3, fontsize="small", frameon=False)
         return fig, axes
 
 

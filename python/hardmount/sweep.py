@@ -96,6 +96,10 @@ class SweepResult:
     scheduler: str
     meta: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        finite = sum(bool(r["finite"]) for r in self.rows)
+        return f"SweepResult({len(self.rows)} cases, {finite} finite, scheduler {self.scheduler!r})"
+
     def column(self, name: str) -> np.ndarray:
         return np.array([r[name] for r in self.rows], dtype=float)
 

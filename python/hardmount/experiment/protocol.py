@@ -102,6 +102,10 @@ class ExperimentResult:
     axes: tuple
     meta: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        return (f"ExperimentResult(axes={'/'.join(self.axes)}, configurations {', '.join(self.frf)}; "
+                f"orders {', '.join(str(n) for n in self.designs)})")
+
 
 def run_experiment(rig: VirtualRig, *, orders=(1, 3, 5), tune_s: float = 200.0, measure_s: float = 60.0,
                    nperseg: int = 2**14, progress=None, seed: int = 5) -> ExperimentResult:

@@ -138,8 +138,16 @@ class SprResult:
     def describe_bands(self) -> str:
         return ", ".join(f"{lo:.4g} Hz" if lo == hi else f"{lo:.4g}-{hi:.4g} Hz" for lo, hi in self.bands)
 
-    def plot(self, ax=None):
-        """Normalized smallest eigenvalue against log frequency; violating bands shaded."""
+    def __repr__(self) -> str:
+        f = self.freq_hz
+        verdict = "satisfied" if self.satisfied else f"fails at {self.describe_bands()}"
+        loop = ", feedback closed" if self.closed_loop else ""
+        return (f"SprResult({verdict}; min {self.min_eigenvalue.min():.3g} over {f.size} frequencies, "
+                f"{f[0]:.3g}-{f[-1]:.3g} Hz{loop})")
+
+    def plot(self, ax=None, label: str | None = None, **kwargs):
+        """Normalized smallest eigenvalue against log frequency; violating bands shaded.
+        ``label`` names the curve; matplotlib line keywords pass on. Returns (fig, ax)."""
         from ..plots import new_figure
 
         if ax is None:
@@ -147,7 +155,9 @@ class SprResult:
         else:
             fig = ax.figure
         f = self.freq_hz
-        ax.semilogx(f, self.min_eigenvalue, label="SPR (43), closed loop" if self.closed_loop else "SPR (43)")
+        if label is None:
+            label = "SPR (43), closed loop" if self.closed_loop else "SPR (43)"
+        ax.semilogx(f, self.min_eigenvalue, label=label, **kwargs)
         ax.axhline(0.0, color="k", lw=0.8)
         for i, j in _runs(self.min_eigenvalue <= 0):
             # shade to the geometric midpoints with the neighbouring (satisfied) grid points

@@ -41,6 +41,13 @@ class SelfTuningDesign:
     fb_sos: np.ndarray | None
     fb_gain: np.ndarray | None
 
+    def __repr__(self) -> str:
+        w = self.weak_integrator
+        fb = "skyhook" if self.feedback is not None else "no feedback"
+        label = f" for {self.model.name!r}" if self.model.name else ""
+        return (f"SelfTuningDesign{label}(n={w.n}, a_hz={w.a_hz:g}, fs={self.fs:g} Hz, {self.method}, "
+                f"{self.n_act}x{2 * self.n_ref} weights, mu_bar={self.mu_bar:g}, {fb})")
+
     @property
     def dt(self) -> float:
         return 1.0 / self.fs
