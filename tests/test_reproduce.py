@@ -35,7 +35,8 @@ def test_writes_report_figures_and_results(report):
         png = (out / "figures" / f"{name}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "report.html" in proc.stdout
-    assert "4/17" in proc.stderr  # progress display
+    lines = proc.stderr.splitlines()  # not a terminal: one plain line per step
+    assert "\r" not in proc.stderr and lines[-1].startswith("hardmount reproduce: 16/16") and "done" in lines[-1]
 
 
 def test_results_schema(report):

@@ -1,46 +1,118 @@
-"""A dependency-free progress display for long runs (stderr; a bar on a terminal, lines otherwise)."""
+"""Progress of long runs, on tqdm: a bar on a terminal, one plain line per step otherwise.
+
+In a log file a live bar is noise (a carriage-return update every few milliseconds on one
+endless line), so when the stream is not a terminal each step is written as its own line.
+"""
 from __future__ import annotations
 
+import io
 import sys
-import time
 
-__all__ = ["Progress"]
+from tqdm import tqdm
+
+__all__ = ["Progress", "DaskProgress"]
+
+
+class _Lines(io.TextIOBase):
+    """A file for tqdm that turns its carriage-return redraws into separate lines."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, text: str) -> int:
+        for part in text.replace("\x1b[A", "").split("\r"):
+            part = part.strip("\n")
+            if part.strip():
+                self.stream.write(part.rstrip() + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
 
 
 class Progress:
-    """Steps of a known total: ``with Progress(5, "reproduce") as p: p.step("Fig. 3")``."""
+    """Steps of a known total: ``with Progress(5, "reproduce") as p: p.step("Fig. 3")``.
+
+    ``step(what)`` marks the previous step done and shows ``what`` as running; leaving the
+    ``with`` block without an error completes the bar (n = total).
+    """
 
     def __init__(self, total: int, label: str = "", stream=None, enabled: bool = True):
         self.total = max(int(total), 1)
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = enabled
-        self.done = 0
-        self._t0 = time.perf_counter()
-        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.done = 0  # steps announced
+        self._bar = None
+
+    def _open(self, what: str, initial: int):
+        """The tqdm bar, made at the first step so that its first line already says what runs."""
+        tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        kw = {} if tty else {"bar_format": "{desc}: {n_fmt}/{total_fmt} [{elapsed}]{postfix}",
+                             "mininterval": 0.0}
+        self._bar = tqdm(total=self.total, desc=self.label, initial=initial, postfix=what,
+                         file=self.stream if tty else _Lines(self.stream), dynamic_ncols=tty, leave=True, **kw)
 
     def __enter__(self) -> "Progress":
-        self._t0 = time.perf_counter()
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if self.enabled and exc_type is None:
-            self._write(f"{self.label}: done in {time.perf_counter() - self._t0:.1f} s", final=True)
+        self.close(complete=exc_type is None)
 
     def step(self, what: str) -> None:
-        """Announce the step about to run."""
+        """Announce the step about to run (the previous one is done)."""
         self.done += 1
         if not self.enabled:
             return
-        width = 24
-        filled = int(width * (self.done - 1) / self.total)
-        bar = "#" * filled + "-" * (width - filled)
-        elapsed = time.perf_counter() - self._t0
-        self._write(f"{self.label} [{bar}] {self.done}/{self.total} {what} ({elapsed:.1f} s)")
+        if self._bar is None:
+            self._open(what, 0)
+            return
+        self._bar.set_postfix_str(what, refresh=False)
+        self._bar.update(1)
 
-    def _write(self, text: str, final: bool = False) -> None:
-        if self._tty:
-            self.stream.write("\r\x1b[2K" + text + ("\n" if final else ""))
-        else:
-            self.stream.write(text + "\n")
-        self.stream.flush()
+    def advance(self, what: str = "") -> None:
+        """Count one unit of work as done (for totals counted in finished items)."""
+        self.done += 1
+        if not self.enabled:
+            return
+        if self._bar is None:
+            self._open(what, 1)
+            return
+        self._bar.set_postfix_str(what, refresh=False)
+        self._bar.update(1)
+
+    def close(self, complete: bool = True) -> None:
+        if self._bar is None:
+            return
+        if complete:
+            self._bar.set_postfix_str("done", refresh=False)
+            self._bar.n = self.total  # close() draws the last line once
+        self._bar.close()
+        self._bar = None
+
+
+class DaskProgress:
+    """A dask.diagnostics callback that counts finished tasks whose key starts with
+    ``prefix`` on a Progress: ``with DaskProgress(n, "sweep", "evaluate_case"): dask.compute(...)``."""
+
+    def __init__(self, total: int, label: str, prefix: str, enabled: bool = True):
+        from dask.callbacks import Callback
+
+        progress = Progress(total, label, enabled=enabled)
+        self.progress = progress
+
+        class _Count(Callback):
+            def _posttask(self, key, result, dsk, state, worker_id):
+                name = key[0] if isinstance(key, tuple) else key
+                if str(name).startswith(prefix):
+                    progress.advance(f"{progress.done + 1} of {progress.total} done")
+
+        self._callback = _Count()
+
+    def __enter__(self) -> "DaskProgress":
+        self._callback.__enter__()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._callback.__exit__(exc_type, exc, tb)
+        self.progress.close(complete=exc_type is None)

@@ -145,13 +145,12 @@ def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True) -> 
         raise ValueError("no cases to run")
     if scheduler in ("processes", "threads", "synchronous"):
         import dask
-        from dask.diagnostics import ProgressBar
+
+        from .progress import DaskProgress
 
         tasks = [dask.delayed(evaluate_case)(c) for c in cases]
-        if progress:
-            with ProgressBar():
-                rows = list(dask.compute(*tasks, scheduler=scheduler))
-        else:
+        # counts finished cases (one line each in a log), not Dask's 0.1 s redraws
+        with DaskProgress(len(cases), "hardmount sweep", "evaluate_case", enabled=progress):
             rows = list(dask.compute(*tasks, scheduler=scheduler))
     elif ":" in scheduler:
         from distributed import Client, as_completed
@@ -160,9 +159,9 @@ def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True) -> 
 
         with Client(scheduler) as client:
             futures = client.map(evaluate_case, cases, pure=False)
-            bar = Progress(len(cases), "hardmount sweep", enabled=progress)
-            for n_done, _ in enumerate(as_completed(futures), 1):
-                bar.step(f"{n_done} cases done")
+            with Progress(len(cases), "hardmount sweep", enabled=progress) as bar:
+                for n_done, _ in enumerate(as_completed(futures), 1):
+                    bar.advance(f"{n_done} of {len(cases)} done")
             rows = client.gather(futures)
     else:
         raise ValueError(f"scheduler must be processes, threads, synchronous or a scheduler address "

@@ -10,7 +10,7 @@ from ..progress import Progress
 from .claims import Claim
 from .frequency import run_frequency_study
 from .reliability import run_reliability_study
-from .experiment import run_experiment_study
+from .experiment import ORDERS as EXPERIMENT_ORDERS, run_experiment_study
 from .simulation import run_simulation_study
 from .report import figure_png, render_html
 
@@ -46,7 +46,10 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     n_freq = 200 if quick else 400
-    with Progress(17, "hardmount reproduce", enabled=show_progress) as progress:
+    # steps: 4 frequency-domain figures, 6 simulation runs, the rig (passive and feedback,
+    # then one per order), fault injection, writing the report
+    n_steps = 4 + 6 + 1 + len(EXPERIMENT_ORDERS) + 1 + 1
+    with Progress(n_steps, "hardmount reproduce", enabled=show_progress) as progress:
         freq = run_frequency_study(n_freq=n_freq, progress=progress)
         sim = run_simulation_study(quick=quick, progress=progress)
         exp = run_experiment_study(quick=quick, progress=progress)
