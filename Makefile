@@ -5,7 +5,9 @@ PIP ?= $(PYTHON) -m pip
 
 test: install-test test-rust test-c test-python
 
+# Chromium (Debian's package) runs tests/test_report_browser.py; installed when missing.
 install-test:
+	command -v chromium >/dev/null 2>&1 || { apt-get update && apt-get install -y chromium; }
 	$(PIP) install --quiet --upgrade ".[test]"
 
 test-rust:

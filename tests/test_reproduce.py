@@ -92,3 +92,25 @@ def test_feedforward_orders_are_ordered(report):
 def test_cli_errors_cleanly():
     proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "frobnicate"], capture_output=True, text=True)
     assert proc.returncode == 2 and "invalid choice" in proc.stderr
+
+
+def test_results_json_is_small_and_the_npz_holds_full_resolution(report):
+    out, _ = report
+    assert (out / "results.json").stat().st_size < 1_000_000
+    results = json.loads((out / "results.json").read_text())
+    with np.load(out / "results.npz") as z:
+        full_f = z["fig10/freq_hz"]
+        assert z["fig11/ff_n5_db"].shape == (3, 3, full_f.size)
+        np.testing.assert_array_equal(z["fig3/passive_db"], results["fig3"]["passive_db"])
+    f = np.array(results["fig10"]["freq_hz"])
+    assert 100 <= f.size <= 300 < full_f.size
+    # a log grid: the decimated frequencies are bins of the full estimate, spread over decades
+    assert np.all(np.isin(f, full_f)) and np.all(np.diff(f) > 0)
+    assert np.median(np.diff(np.log10(f[f > 10]))) < 2 * np.log10(f[-1] / f[0]) / f.size
+
+
+def test_claims_table_gives_units(report):
+    out, _ = report
+    html = (out / "report.html").read_text()
+    assert "{&quot;" not in html and '{"' not in html.split("<table")[1]  # no raw JSON in the table
+    assert "passive peak: " in html and "&nbsp;dB" in html and "&nbsp;Hz" in html

@@ -1,10 +1,13 @@
-"""``hardmount reproduce``: run the paper's study and write report.html, figures/*.png, results.json."""
+"""``hardmount reproduce``: run the paper's study and write report.html, figures/*.png, results.json
+(curves on a log grid, under 1 MB) and results.npz (the same curves at full resolution)."""
 from __future__ import annotations
 
 import datetime as _dt
 import json
 import platform
 from pathlib import Path
+
+import numpy as np
 
 from ..progress import Progress
 from .claims import Claim
@@ -34,6 +37,20 @@ def _simulation_intro(fig9: dict) -> str:
         f"stiffness half {z['bias_halves_vs_wstar']['stiffness']:.3g} for the run), and the run reaches "
         f"{z['bias_vs_wopt']:.3g} from w_opt: the right answer for a sampled machine, not the paper's Fig. 9."
     )
+
+
+def _arrays(results: dict) -> dict:
+    """Every numeric list of the figures' sections as an array named "section/key" (NPZ)."""
+    out = {}
+    for section, value in results.items():
+        if section in ("meta", "claims") or not isinstance(value, dict):
+            continue
+        for key, v in value.items():
+            if isinstance(v, list) and v and not isinstance(v[0], str):
+                arr = np.asarray(v)
+                if arr.dtype.kind in "fiu":
+                    out[f"{section}/{key}"] = arr
+    return out
 
 
 def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, show_progress: bool = True) -> dict:
@@ -69,8 +86,8 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
                 "python": platform.python_version(),
                 "quick": quick,
                 "model": "Stewart platform, flexible (Appendix E)",
-                "a_rad_s": 2 * 2 * 3.141592653589793,
-                "feedback": {"kv": 2000.0, "wi": 1.0},
+                "a_hz": 2.0,
+                "feedback": {"kv": 2000.0, "wi_hz": 1 / (2 * np.pi)},
                 "n_freq": n_freq,
             },
             **freq.results(),
@@ -80,8 +97,10 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "claims": [c.to_json() for c in claims],
         }
         (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False))
+        full = {**results, **exp.results(decimate=False)}
+        np.savez_compressed(out / "results.npz", **_arrays(full))
         meta = {"hardmount": __version__, "created (UTC)": results["meta"]["created_utc"],
-                "model": results["meta"]["model"], "a": "2 Hz", "kv": 2000, "wi": "1 rad/s",
+                "model": results["meta"]["model"], "a": "2 Hz", "kv": "2000 N s/m", "wi": "1 rad/s (0.159 Hz)",
                 "mode": "quick" if quick else "full"}
         sections = [(
             "Sections 2-4: model-based feedforward in the frequency domain",

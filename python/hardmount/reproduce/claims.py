@@ -17,6 +17,7 @@ class Claim:
     passed: bool
     section: str = ""
     note: str = ""
+    unit: str = ""  # of every number in ``measured``; dict keys ending in _db, _hz, _s carry their own
 
     def to_json(self) -> dict:
         d = asdict(self)

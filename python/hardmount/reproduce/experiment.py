@@ -8,7 +8,7 @@ import scipy.ndimage
 
 from ..experiment import VirtualRig, run_experiment
 from ..model import stewart_flexible
-from ..plots import new_figure
+from ..plots import legend_outside, new_figure
 from .claims import Claim
 
 __all__ = ["ExperimentStudy", "run_experiment_study"]
@@ -22,6 +22,16 @@ STYLES = {"passive": {"color": "tab:blue", "linestyle": "--"}, "feedback": {"col
           "ff_n1": {"color": "k", "linestyle": ":"}, "ff_n3": {"color": "k", "linestyle": "-."},
           "ff_n5": {"color": "k"}, "model_based_nominal": {"color": "tab:red", "linestyle": "--"}}
 F_PLOT = (0.5, 3000.0)
+COHERENCE_MIN = 0.8  # H1 estimates with a lower multiple coherence are drawn faint, not as data
+N_LOG_GRID = 300  # results.json keeps the curves at about this many log-spaced frequencies
+
+
+def log_grid_indices(f: np.ndarray, n: int = N_LOG_GRID) -> np.ndarray:
+    """Indices of the bins nearest to ``n`` log-spaced frequencies over f[0]..f[-1] (each once)."""
+    grid = np.geomspace(f[0], f[-1], n)
+    idx = np.searchsorted(f, grid).clip(1, f.size - 1)
+    idx = np.where(np.abs(f[idx - 1] - grid) < np.abs(f[idx] - grid), idx - 1, idx)
+    return np.unique(idx)
 
 
 @dataclass
@@ -35,9 +45,13 @@ class ExperimentStudy:
         f = self.result.frf["passive"].freq_hz
         return (f >= F_PLOT[0]) & (f <= F_PLOT[1])
 
-    def results(self) -> dict:
-        keep = self._f()
+    def results(self, decimate: bool = True) -> dict:
+        """Figs. 10 and 11 as lists; with ``decimate`` on a log grid of about N_LOG_GRID
+        frequencies (results.json), else at every FFT bin (results.npz)."""
         frf = self.result.frf
+        keep = np.flatnonzero(self._f())
+        if decimate:
+            keep = keep[log_grid_indices(frf["passive"].freq_hz[keep])]
         f = frf["passive"].freq_hz[keep]
 
         def db(name):
@@ -52,8 +66,9 @@ class ExperimentStudy:
             fig11[f"{c}_db"] = db(c).tolist()
             fig11[f"coherence_{c}"] = frf[c].coherence[:, keep].tolist()
         meta = dict(self.result.meta)
+        full = frf["passive"].freq_hz
         meta.update({"perturbation": self.rig.true.name, "n_averages": float(frf["passive"].n_averages),
-                     "resolution_hz": float(f[1] - f[0])})
+                     "resolution_hz": float(full[1] - full[0]), "coherence_min": COHERENCE_MIN})
         return {"fig10": fig10, "fig11": fig11, "experiment": meta}
 
 
@@ -100,7 +115,7 @@ def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
         "both sensor sets carry the same filters, and with sensor noise 60 dB below the floor motion nothing "
         "else limits the cancellation there. Fig. 5's floor (filters in P2 only, model-based weights) is not "
         "a hard limit for a tuned controller; the real rig's 40 dB must then include effects this rig leaves "
-        "out (noisier sensors, unmodeled dynamics, nonlinearity)." + note_q)]
+        "out (noisier sensors, unmodeled dynamics, nonlinearity)." + note_q, unit="dB")]
     low = f < 2.0
     excess = [float(np.max(_db(frf["ff_n5"], i, i)[low] - _db(frf["passive"], i, i)[low])) for i in range(3)]
     claims.append(Claim(
@@ -110,7 +125,7 @@ def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
         bool(all(0 < e < 6 for e in excess)), "Sec. 6",
         f"Largest excess over the H1 bins below 2 Hz (resolution {f[1] - f[0]:.2f} Hz), n = 5; the same statistic "
         "as the model-based claim of Fig. 3, which peaks near 0.7 Hz and turns negative above about 1.3 Hz."
-        + note_q))
+        + note_q, unit="dB"))
     better = [float(np.median((_db(frf["ff_n5"], i, i) - _db(frf["model_based_nominal"], i, i))[band]))
               for i in range(3)]
     claims.append(Claim(
@@ -118,50 +133,80 @@ def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
         "Self-tuned feedforward outperforms model-based feedforward built from the nominal parameters (Sec. 6).",
         dict(zip(s.result.axes, [round(b, 1) for b in better])), "median of |T_ST| - |T_MB| over 2-300 Hz < 0 dB",
         bool(all(b < 0 for b in better)), "Sec. 6",
-        f"True plant: {s.rig.true.name}; the model-based controller uses the nominal Appendix E values." + note_q))
+        f"True plant: {s.rig.true.name}; the model-based controller uses the nominal Appendix E values." + note_q,
+        unit="dB"))
     mid = (f >= 3) & (f <= 10)
     level = {n: float(np.median(_db(frf[f"ff_n{n}"], 0, 0)[mid])) for n in ORDERS}
     claims.append(Claim(
         "exp_higher_n_more_rolloff", "Higher-order weak integrators give stronger roll-off beyond a = 2 Hz (Fig. 10).",
         {f"n{n}": round(v, 1) for n, v in level.items()}, "|T_zz| over 3-10 Hz: n = 1 > n = 3 > n = 5",
-        bool(level[1] > level[3] > level[5]), "Sec. 6", "Median of |T_zz| in dB over 3-10 Hz." + note_q))
+        bool(level[1] > level[3] > level[5]), "Sec. 6", "Median of |T_zz| in dB over 3-10 Hz." + note_q, unit="dB"))
     return claims
+
+
+def _masked(db: np.ndarray, coherence: np.ndarray):
+    """(good, poor): the curve where the coherence reaches COHERENCE_MIN and where it does not
+    (NaN elsewhere); the poor piece extends one bin into the good one so that the two join."""
+    def widen(m):
+        return m | np.r_[m[1:], False] | np.r_[False, m[:-1]]
+
+    ok = coherence >= COHERENCE_MIN
+    return np.where(ok, db, np.nan), np.where(widen(~ok), db, np.nan)
+
+
+def _draw(ax, f, db, coherence, label, style):
+    good, poor = _masked(db, coherence)
+    ax.semilogx(f, good, label=label, **style)
+    ax.semilogx(f, poor, **{**style, "alpha": 0.2, "lw": 0.8})
 
 
 def _figures(s: ExperimentStudy) -> dict:
     frf = s.result.frf
     keep = s._f()
     f = frf["passive"].freq_hz[keep]
-    fig, (ax, axc) = new_figure(2, 1, figsize=(7.0, 6.0), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    fig, (ax, axc) = new_figure(2, 1, figsize=(8.0, 6.0), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     for c in CONFIGS:
-        ax.semilogx(f, _db(frf[c], 0, 0)[keep], label=LABELS[c], **STYLES[c])
+        _draw(ax, f, _db(frf[c], 0, 0)[keep], frf[c].coherence[0, keep], LABELS[c], STYLES[c])
         axc.semilogx(f, frf[c].coherence[0, keep], **STYLES[c])
-    ax.set_ylabel("|T_zz| [dB]")
+    axc.axhline(COHERENCE_MIN, color="tab:red", lw=0.8, label=f"threshold {COHERENCE_MIN:g}")
+    ax.set_ylabel(r"$|T_{zz}|$ [dB]")
     ax.set_title("Fig. 10: measured transmissibility in z (virtual rig)")
-    ax.legend(fontsize="x-small", loc="lower left")
-    axc.set_ylabel("coherence")
+    legend_outside(ax)
+    axc.set_ylabel(r"coherence $\gamma^2$")
     axc.set_xlabel("frequency [Hz]")
     axc.set_ylim(0, 1.05)
+    legend_outside(axc)
     for a in (ax, axc):
         a.grid(True, which="both", alpha=0.3)
     m = s.result.meta
     figs = {"fig10": (fig, f"H1 estimates (Welch, {frf['passive'].n_averages:.0f} averages, "
                            f"{f[1] - f[0]:.2f} Hz resolution) from measured a0 to measured a1, three uncorrelated "
                            f"PRBS on z, Rx, Ry, sensor filters and white sensor noise (std {m['sigma_n0']:g}); "
-                           f"tuned {m['tune_s']:g} s, then frozen. Lower panel: multiple coherence of z.")}
-    fig, axes = new_figure(3, 3, figsize=(9.0, 7.5), sharex=True)
+                           f"tuned {m['tune_s']:g} s, then frozen. Where the multiple coherence of z is below "
+                           f"{COHERENCE_MIN:g} the estimate is drawn faint: it is not a measurement there. "
+                           "Lower panel: that coherence.")}
     names = s.result.axes
+    dbs = {c: np.stack([[_db(frf[c], i, j)[keep] for j in range(3)] for i in range(3)])
+           for c in ("passive", "feedback", "ff_n5")}
+    good = np.concatenate([_masked(dbs[c][i, j], frf[c].coherence[i, keep])[0]
+                           for c in dbs for i in range(3) for j in range(3)])
+    lo, hi = np.nanpercentile(good, 0.5), np.nanmax(good)
+    fig, axes = new_figure(3, 3, figsize=(10.0, 8.0), sharex=True, sharey=True)
     for i in range(3):
         for j in range(3):
             a = axes[i, j]
             for c in ("passive", "feedback", "ff_n5"):
-                a.semilogx(f, _db(frf[c], i, j)[keep], label=LABELS[c], **STYLES[c])
-            a.set_title(f"{names[i]} / {names[j]}", fontsize="small")
+                _draw(a, f, dbs[c][i, j], frf[c].coherence[i, keep], LABELS[c], STYLES[c])
+            a.set_title(f"{names[i]} / {names[j]}")
             a.grid(True, which="both", alpha=0.3)
+            if j == 0:
+                a.set_ylabel(f"|T| to {names[i]} [dB]")
             if i == 2:
                 a.set_xlabel("frequency [Hz]")
-    axes[0, 0].legend(fontsize="xx-small", loc="lower left")
+    axes[0, 0].set_ylim(10 * np.floor(lo / 10) - 10, 10 * np.ceil(hi / 10) + 10)
+    legend_outside(fig, where="below")
     fig.suptitle("Fig. 11: measured 3x3 transmissibility (output / input), n = 5")
-    figs["fig11"] = (fig, "Rows are the measured platform axes, columns the floor axes; dB of the H1 estimate. "
-                          "Off-diagonal terms mix units (m vs rad).")
+    figs["fig11"] = (fig, "Rows are the measured platform axes, columns the floor axes; dB of the H1 estimate, "
+                          "one y-range for all panels. Off-diagonal terms mix units (m vs rad). Where the "
+                          f"output's multiple coherence is below {COHERENCE_MIN:g} the estimate is drawn faint.")
     return figs

@@ -108,7 +108,7 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
         "suspension_modes", "The six suspension modes lie between 15 and 45 Hz (Sec. 2).",
         [round(float(modes.min()), 2), round(float(modes.max()), 2)], "15 Hz <= modes <= 45 Hz",
         bool(modes.min() >= 15 and modes.max() <= 45), "Sec. 2",
-        "Undamped natural frequencies of the flexible model, sqrt(eig(Kf, Mf)).",
+        "Undamped natural frequencies of the flexible model, sqrt(eig(Kf, Mf)).", unit="Hz",
     ))
     band = _band(f, 10 * a_hz, 100 * a_hz)
     for n in ORDERS:
@@ -119,6 +119,7 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
             round(float(slope), 2), f"{-20 * n} dB/decade +- 5 %",
             bool(abs(slope + 20 * n) <= 0.05 * 20 * n), "Sec. 4.1",
             "Least-squares slope of sigma_max(T_FF) - sigma_max(T_FB) in dB over log10 f, 10a to 100a (20-200 Hz).",
+            unit="dB/decade",
         ))
     errs = []
     for n in ORDERS:
@@ -131,7 +132,7 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
     claims.append(Claim(
         "static_gain", "Static gains C_FF,n(0) = -(n/a)^2 Kbar (21) and H(0) = n/a (22), n = 1, 3, 5.",
         float(f"{max(errs):.3g}"), "relative error < 1e-9", bool(max(errs) < 1e-9), "Sec. 4.1",
-        "DC gain of the state-space realizations against the closed forms.",
+        "DC gain of the state-space realizations against the closed forms (largest relative error).",
     ))
     low = f < a_hz
     worse = [float((c[f"ff_n{n}"] - c["passive"])[low].max()) for n in ORDERS]
@@ -140,7 +141,7 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
         "Below a (2 Hz) the feedforward makes T slightly worse than passive (Fig. 3).",
         [round(w, 2) for w in worse], "0 < excess over passive < 6 dB for n = 1, 3, 5",
         bool(all(0 < w < 6 for w in worse)), "Sec. 4.1",
-        "Largest excess of sigma_max(T_FF,n) over sigma_max(T_passive) below 2 Hz, in dB.",
+        "Largest excess of sigma_max(T_FF,n) over sigma_max(T_passive) below 2 Hz, for n = 1, 3, 5.", unit="dB",
     ))
     band = _band(f, 10.0, 300.0)
     for key, level in (("ff_n5_err1", -40.0), ("ff_n5_err10", -20.0)):
@@ -151,6 +152,7 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
             f"A {pct} % error in Dbar, Kbar limits the reduction to about {level:.0f} dB relative to feedback only (Fig. 6).",
             round(rel, 2), f"{level:.0f} dB +- 2 dB", bool(abs(rel - level) <= 2), "Sec. 4.2.3",
             "Median over 10-300 Hz of sigma_max(T) with the scaled parameters minus feedback only, n = 5.",
+            unit="dB",
         ))
     dev = c["ff_n5_sensor_filter"] - c["ff_n5"]
     above = (dev > 3) & (f > a_hz)
@@ -159,7 +161,7 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
         "sensor_filter_onset",
         "Sensor filtering limits the reduction beyond about 4 Hz (Fig. 5).",
         round(onset, 2), "onset between 2 and 8 Hz", bool(2 <= onset <= 8), "Sec. 4.2.2",
-        "First frequency above a where the filtered n = 5 curve lies 3 dB above the unfiltered one.",
+        "First frequency above a where the filtered n = 5 curve lies 3 dB above the unfiltered one.", unit="Hz",
     ))
     band = _band(f, 4.0, 300.0)
     floor = float(np.median((c["ff_n5_sensor_filter"] - c["feedback"])[band]))
@@ -168,7 +170,7 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
         "With sensor filtering the reduction saturates near 40 dB relative to feedback only (Sec. 6, Fig. 5).",
         round(floor, 2), "median -40 dB +- 10 dB over 4-300 Hz", bool(abs(floor + 40) <= 10), "Sec. 4.2.2 / 6",
         "The residual 1 - F_hp F_lp has a notch at sqrt(f_hp f_lp) = 17 Hz, where the two filter phase "
-        "errors cancel, so the floor is not flat; the median over the band is reported.",
+        "errors cancel, so the floor is not flat; the median over the band is reported.", unit="dB",
     ))
     peak_p, peak_fb = float(c["passive"].max()), float(c["feedback"].max())
     claims.append(Claim(
@@ -181,11 +183,19 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
     return claims
 
 
+def _ylim(*curves, top: float = 40.0) -> tuple[float, float]:
+    """From 10 dB below the lowest curve's floor (rounded to 20 dB) to ``top``: every curve,
+    the n = 5 one included, stays visible down to its floor."""
+    low = min(float(np.min(c)) for c in curves)
+    return (20.0 * np.floor((low - 10.0) / 20.0), top)
+
+
 def _figures(f, c, fig4) -> dict:
     base = [(f, c["passive"], "passive", PASSIVE), (f, c["feedback"], "feedback (5)", FEEDBACK)]
     ff = [(f, c[f"ff_n{n}"], f"FB + FF (15), n = {n}", FF_STYLES[n]) for n in ORDERS]
     figs = {}
-    fig, _ = plot_max_singular_value(base + ff, title="Fig. 3: transmissibility", ylim=(-220, 40))
+    fig, _ = plot_max_singular_value(base + ff, title="Fig. 3: transmissibility",
+                                     ylim=_ylim(*(x[1] for x in base + ff)))
     figs["fig3"] = (fig, "Largest singular value of T, a = 2 Hz. Feedforward adds n x 20 dB/decade "
                          "of roll-off beyond a.")
     styles = [{"color": "tab:red", "linestyle": "--"}] + [FF_STYLES[n] for n in ORDERS]
@@ -196,13 +206,15 @@ def _figures(f, c, fig4) -> dict:
                          "gain (n/a)^2 Kbar.")
     fig, _ = plot_max_singular_value(
         base + [ff[-1], (f, c["ff_n5_sensor_filter"], "n = 5 with sensor filtering", {"color": "m", "linestyle": ":"})],
-        title="Fig. 5: effect of sensor filtering", ylim=(-220, 40))
+        title="Fig. 5: effect of sensor filtering", ylim=_ylim(*(x[1] for x in base + ff[-1:]),
+                                                              c["ff_n5_sensor_filter"]))
     figs["fig5"] = (fig, "0.1 Hz high-pass and 3 kHz low-pass (2nd order, damping 0.7) in P2 limit the "
                          "reduction beyond about 4 Hz.")
     fig, _ = plot_max_singular_value(
         base + ff + [(f, c["ff_n5_err1"], "n = 5, 1 % parameter error", {"color": "tab:red"}),
                      (f, c["ff_n5_err10"], "n = 5, 10 % parameter error", {"color": "tab:red", "linestyle": "--"})],
-        title="Fig. 6: effect of parameter errors", ylim=(-220, 40))
+        title="Fig. 6: effect of parameter errors",
+        ylim=_ylim(*(x[1] for x in base + ff), c["ff_n5_err1"], c["ff_n5_err10"]))
     figs["fig6"] = (fig, "Dbar, Kbar scaled by 0.99 and 0.9: the reduction relative to feedback only "
                          "saturates at the parameter error, -40 and -20 dB.")
     return figs

@@ -4,22 +4,35 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 
 __all__ = ["render_html", "figure_png"]
 
 _CSS = """
+*{box-sizing:border-box}
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1200px;margin:2em auto;
-padding:0 1em;color:#222;line-height:1.45}
+padding:0 1em;color:#222;line-height:1.45;overflow-wrap:break-word}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:2em}
 table{border-collapse:collapse;width:100%;font-size:.9em}th,td{border:1px solid #ddd;padding:.35em .5em;
 vertical-align:top;text-align:left}th{background:#f4f4f4}td.pass{background:#e6f4ea;color:#137333;font-weight:600}
-td.fail{background:#fce8e6;color:#a50e0e;font-weight:600}figure{margin:1.2em 0}figure img{max-width:100%}
-figcaption{font-size:.9em;color:#555}code{background:#f4f4f4;padding:0 .2em;word-break:break-all}
-.meta{font-size:.85em;color:#555}table.claims{table-layout:fixed}table.claims th:nth-child(1){width:13%}
-table.claims th:nth-child(2){width:30%}table.claims th:nth-child(3){width:15%}table.claims th:nth-child(4){width:12%}
-table.claims th:nth-child(5){width:6%}nav li{margin:.1em 0}
+td.fail{background:#fce8e6;color:#a50e0e;font-weight:600}figure{margin:1.2em 0}
+figure img{max-width:100%;height:auto;display:block}
+figcaption{font-size:.9em;color:#555}code{background:#f4f4f4;padding:0 .2em;overflow-wrap:anywhere}
+td code.id{overflow-wrap:normal;word-break:normal}
+details summary{cursor:pointer;color:#555;font-size:.9em}details p{margin:.3em 0;color:#444}
+.meta{font-size:.85em;color:#555}table.claims{table-layout:fixed}
+table.claims col.id{width:17%}table.claims col.claim{width:41%}table.claims col.measured{width:18%}
+table.claims col.target{width:15%}table.claims col.result{width:9%}nav li{margin:.1em 0}
+@media (max-width:760px){
+ table.cards,table.cards tbody,table.cards tr,table.cards td{display:block;width:100%}
+ table.cards tr:first-child{display:none}
+ table.cards tr{border:1px solid #ccc;margin:0 0 .8em 0}
+ table.cards td{border:none;border-bottom:1px solid #eee}
+ table.cards td::before{content:attr(data-label);display:block;font-size:.75em;color:#777;
+  text-transform:uppercase;letter-spacing:.03em}
+}
 """
+
+_UNITS = (("_db", "dB"), ("_hz", "Hz"), ("_s", "s"))
 
 
 def figure_png(fig, dpi: int = 110) -> bytes:
@@ -28,12 +41,44 @@ def figure_png(fig, dpi: int = 110) -> bytes:
     return buf.getvalue()
 
 
-def _fmt(x) -> str:
+def _number(x, unit: str = "") -> str:
+    if isinstance(x, bool):
+        return "yes" if x else "no"
     if isinstance(x, float):
-        return f"{x:.4g}"
-    if isinstance(x, (list, dict)):
-        return html.escape(json.dumps(x))
-    return html.escape(str(x))
+        text = f"{x:.4g}"
+    elif isinstance(x, int):
+        text = str(x)
+    else:
+        return html.escape(str(x))
+    return f"{text}&nbsp;{html.escape(unit)}" if unit else text
+
+
+def _key(k: str, unit: str) -> tuple[str, str]:
+    """A dict key as words, and the unit its suffix names (passive_peak_db -> 'passive peak', dB)."""
+    for suffix, u in _UNITS:
+        if k.endswith(suffix):
+            return k[: -len(suffix)].replace("_", " "), u
+    return k.replace("_", " "), unit
+
+
+def format_measured(x, unit: str = "") -> str:
+    """A measured value as HTML with its unit: numbers, lists of them, dicts as 'key: value'."""
+    if isinstance(x, dict):
+        lines = []
+        for k, v in x.items():
+            name, u = _key(str(k), unit)
+            lines.append(f"{html.escape(name)}: {format_measured(v, u)}")
+        return "<br>".join(lines)
+    if isinstance(x, (list, tuple)):
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in x):
+            return ", ".join(_number(v) for v in x) + (f"&nbsp;{html.escape(unit)}" if unit else "")
+        return ", ".join(format_measured(v, unit) for v in x)
+    return _number(x, unit)
+
+
+def _id(text: str) -> str:
+    """An id that may break after underscores only, never inside a word."""
+    return "_<wbr>".join(html.escape(part) for part in text.split("_"))
 
 
 def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
@@ -42,24 +87,30 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
     e = html.escape
     n_pass = sum(c.passed for c in claims)
     rows = "\n".join(
-        f"<tr><td><code>{e(c.id)}</code><br><small>{e(c.section)}</small></td><td>{e(c.statement)}</td>"
-        f"<td>{_fmt(c.measured)}</td>"
-        f"<td>{e(c.target)}</td><td class='{'pass' if c.passed else 'fail'}'>{'pass' if c.passed else 'FAIL'}</td>"
-        f"<td>{e(c.note)}</td></tr>"
+        f"<tr><td data-label='id'><code class='id'>{_id(c.id)}</code><br><small>{e(c.section)}</small></td>"
+        f"<td data-label='claim'>{e(c.statement)}"
+        + (f"<details{'' if c.passed else ' open'}><summary>how measured</summary><p>{e(c.note)}</p></details>"
+           if c.note else "")
+        + f"</td><td data-label='measured'>{format_measured(c.measured, c.unit)}</td>"
+        f"<td data-label='target'>{e(c.target)}</td>"
+        f"<td data-label='result' class='{'pass' if c.passed else 'fail'}'>{'pass' if c.passed else 'FAIL'}</td></tr>"
         for c in claims
     )
     parts = [
-        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+        "<meta name='viewport' content='width=device-width, initial-scale=1'>",
         f"<title>{e(title)}</title><style>{_CSS}</style></head><body>",
         f"<h1>{e(title)}</h1>",
         "<p class='meta'>" + " &middot; ".join(f"{e(k)}: {e(str(v))}" for k, v in meta.items()) + "</p>",
         f"<h2>Claims of the paper</h2><p>{n_pass} of {len(claims)} hold: the paper's claims, plus checks of this "
         "implementation (section 'validation' and 'reliability'). Every value was measured by this run; the "
-        "numbers are also in <code>results.json</code>. Where a claim does not hold, the last column says why.</p>",
+        "numbers are also in <code>results.json</code> (curves on a log grid; full resolution in "
+        "<code>results.npz</code>). Where a claim does not hold, 'how measured' under it says why.</p>",
         "<nav><ul>" + "".join(f"<li><a href='#s{i}'>{e(sec[0])}</a></li>" for i, sec in enumerate(sections))
         + "</ul></nav>",
-        "<table class='claims'><tr><th>id</th><th>claim</th><th>measured</th><th>target</th><th>result</th>"
-        "<th>how measured</th></tr>",
+        "<table class='claims cards' id='claims'><colgroup><col class='id'><col class='claim'><col class='measured'>"
+        "<col class='target'><col class='result'></colgroup>"
+        "<tr><th>id</th><th>claim</th><th>measured</th><th>target</th><th>result</th></tr>",
         rows, "</table>",
     ]
     for i, section in enumerate(sections):
@@ -70,8 +121,9 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
             parts.append(f"<p>{e(intro)}</p>")
         if table is not None:
             head, body = table
-            parts.append("<table><tr>" + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr>")
-            parts += ["<tr>" + "".join(f"<td>{e(c)}</td>" for c in row) + "</tr>" for row in body]
+            parts.append("<table class='cards'><tr>" + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr>")
+            parts += ["<tr>" + "".join(f"<td data-label='{e(h)}'>{e(c)}</td>" for h, c in zip(head, row)) + "</tr>"
+                      for row in body]
             parts.append("</table>")
         for name, png, caption in figs:
             b64 = base64.b64encode(png).decode("ascii")

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model import stewart_flexible
-from ..plots import new_figure
+from ..plots import legend_outside, new_figure
 from ..selftuning.analysis import bias_prediction
 from ..selftuning.design import design_self_tuning
 from ..selftuning.simulate import simulate
@@ -210,7 +210,7 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
     tau = s.slowest_time_constant_s
     claims.append(Claim(
         "n5_converges_in_20s", "Even for n = 5 the algorithm needs only about 20 s to converge (Sec. 5.4).",
-        round(t_conv, 1), "<= 30 s", bool(t_conv <= 30), "Sec. 5.4",
+        round(t_conv, 1), "<= 30 s", bool(t_conv <= 30), "Sec. 5.4", unit="s", note=
         "First time the 1 s mean of J falls below twice its mean over the last 10 % of the run. "
         f"The mean update (41) with the N-filtered regressor of this design has its slowest weight time constant "
         f"at {tau:.1f} s (J decays twice as fast), so the {np.log10(r['n5'].J[:10].mean() / _tail(r['n5'].J)):.1f} "
@@ -235,15 +235,15 @@ def _figures(s: SimulationStudy) -> dict:
     r = s.runs
     fig, ax = new_figure()
     styles = {1: {"color": "k", "linestyle": ":"}, 3: {"color": "k", "linestyle": "-."}, 5: {"color": "k"}}
-    for key, label, style in [(f"n{n}", f"S-T, n = {n}", styles[n]) for n in ORDERS] + [
-            ("model_based_n5", "M-B, n = 5", {"color": "tab:red", "linestyle": "--"})]:
+    for key, label, style in [(f"n{n}", f"self-tuned, n = {n}", styles[n]) for n in ORDERS] + [
+            ("model_based_n5", "model-based (w = w*), n = 5", {"color": "tab:red", "linestyle": "--"})]:
         t, J = _block_mean(r[key], 0.25)
         ax.semilogy(t, J, label=label, **style)
     ax.set_xlim(0, min(80.0, s.duration_s))
     ax.set_xlabel("time [s]")
     ax.set_ylabel(r"$J = e^T e$ (0.25 s means)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize="small")
+    legend_outside(ax)
     ax.set_title("Fig. 8: learning curves")
     figs = {"fig8": (fig, f"J = e^T e averaged over 0.25 s, bilinear discretization, white a0 of variance 1, "
                           f"mu_bar = 1e-3, w(0) = 0; the first 80 s of {s.duration_s:g} s runs.")}
@@ -258,7 +258,7 @@ def _figures(s: SimulationStudy) -> dict:
     ax.set_xticks(x, labels)
     ax.set_ylabel("average relative bias")
     ax.set_title("Fig. 9: average relative bias after convergence")
-    ax.legend(fontsize="small")
+    legend_outside(ax)
     figs["fig9"] = (fig, "Mean over the 72 weights of |w - w_ref|/|w_ref|, w averaged over the last 10 % of the run.")
     fig, ax = new_figure()
     for (name, res), style in zip(s.spr.items(), ({"color": "k"}, {"color": "tab:red"}, {"color": "tab:blue", "linestyle": "--"})):
@@ -268,7 +268,7 @@ def _figures(s: SimulationStudy) -> dict:
     ax.set_ylabel("smallest eigenvalue of He(P2hat^-1 P2) / max sv")
     ax.set_ylim(-1.05, 1.05)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize="small", loc="lower left")
+    legend_outside(ax, where="below")
     ax.set_title("SPR condition (43), feedback closed")
     bands = "; ".join(f"{name}: fails at {res.describe_bands()}" for name, res in s.spr.items() if not res.satisfied)
     figs["spr"] = (fig, "Below zero the sufficient condition (43) for convergence fails. " + (bands or "It holds for all cases."))

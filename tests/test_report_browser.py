@@ -1,0 +1,111 @@
+"""The report in a real browser (headless Chromium) at 1400, 800 and 420 px: every image
+decodes, nothing overflows horizontally, and the claims table is whole (every cell inside
+the viewport, none of its content cut). Screenshots and the checked DOM are kept under
+test-artifacts/report-browser/ (gitignored)."""
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "test-artifacts" / "report-browser"
+WIDTHS = (1400, 800, 420)
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None, reason="needs Chromium: apt-get install -y chromium (make install-test does it)")
+
+# Runs in the page once every image has been decoded (or failed to) and writes its findings
+# into the DOM, which --dump-dom then prints.
+CHECKS = """
+<script>
+window.addEventListener('load', () => {
+  // after 'load' every image has loaded; a PNG that does not decode has naturalWidth 0
+  const imgs = [...document.images];
+  const decoded = imgs.map(i => i.complete && i.naturalWidth > 0 && i.naturalHeight > 0);
+  const vw = document.documentElement.clientWidth;
+  const outside = [...document.querySelectorAll('body *')].filter(e => {
+    const r = e.getBoundingClientRect();
+    return r.width > 0 && (r.right > vw + 1 || r.left < -1);
+  }).map(e => e.tagName + (e.id ? '#' + e.id : '') + (e.className ? '.' + e.className : ''));
+  const cells = [...document.querySelectorAll('#claims td')];
+  const res = {
+    viewport: vw,
+    scroll_width: document.documentElement.scrollWidth,
+    images: imgs.length,
+    decoded: decoded.filter(Boolean).length,
+    outside: outside.slice(0, 20),
+    claim_rows: document.querySelectorAll('#claims tr').length - 1,
+    cells: cells.length,
+    cells_visible: cells.filter(td => { const r = td.getBoundingClientRect();
+      return r.width > 0 && r.height > 0 && r.left >= -1 && r.right <= vw + 1; }).length,
+    cells_cut: cells.filter(td => td.scrollWidth > td.clientWidth + 1).map(td => td.textContent.slice(0, 40)),
+  };
+  window.parent.postMessage(JSON.stringify(res), '*');
+});
+</script>
+"""
+
+# Chromium's headless window is at least 500 px wide, so the report is opened in an iframe
+# of exactly the width under test; the iframe's viewport (and its media queries) is that width.
+FRAME = """<!DOCTYPE html><html><head><meta charset='utf-8'><style>body{{margin:0}}
+iframe{{border:0;width:{width}px;height:2400px;display:block}}</style></head><body>
+<iframe src="{src}"></iframe>
+<script>
+window.addEventListener('message', ev => {{
+  const pre = document.createElement('pre');
+  pre.id = 'browser-checks';
+  pre.textContent = ev.data;
+  document.body.appendChild(pre);
+}});
+</script></body></html>
+"""
+
+
+def _chromium(*args, timeout=120):
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+           "--virtual-time-budget=20000", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("browser-report")
+    proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "reproduce", "--quick", "--no-progress",
+                           "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads((out / "results.json").read_text())
+    checked = out / "report-checked.html"
+    checked.write_text((out / "report.html").read_text().replace("</body>", CHECKS + "</body>"))
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    return out, checked, results
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_report_in_chromium(report, width):
+    out, checked, results = report
+    frame = out / f"frame-{width}.html"
+    frame.write_text(FRAME.format(width=width, src=checked.name))
+    window = f"--window-size={max(width, 500)},2400"
+    shot = ARTIFACTS / f"report-{width}px.png"
+    proc = _chromium(window, f"--screenshot={shot}", frame.as_uri())
+    assert shot.exists() and shot.stat().st_size > 10_000, proc.stderr[-2000:]
+    proc = _chromium(window, "--dump-dom", frame.as_uri())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (ARTIFACTS / f"frame-{width}px.dom.html").write_text(proc.stdout)
+    m = re.search(r"<pre id=\"browser-checks\">(.*?)</pre>", proc.stdout, flags=re.S)
+    assert m, "the check script did not run"
+    res = json.loads(m.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+    (ARTIFACTS / f"report-{width}px.checks.json").write_text(json.dumps(res, indent=1))
+    assert res["viewport"] == width, res
+    assert res["images"] == 9 and res["decoded"] == 9, res
+    assert res["scroll_width"] <= res["viewport"], res  # no horizontal scrolling
+    assert res["outside"] == [], res
+    n_claims = len(results["claims"])
+    assert res["claim_rows"] == n_claims and res["cells"] == 5 * n_claims, res
+    assert res["cells_visible"] == res["cells"], res
+    assert res["cells_cut"] == [], res
