@@ -42,7 +42,7 @@ def test_writes_report_figures_and_results(report):
 def test_results_schema(report):
     out, _ = report
     results = json.loads((out / "results.json").read_text())
-    assert results["schema_version"] == 1
+    assert results["schema_version"] == 2
     for fig, keys in FIG_KEYS.items():
         assert keys <= set(results[fig])
         n = len(results[fig]["freq_hz"])

@@ -20,7 +20,7 @@ from .report import figure_png, render_html
 __all__ = ["reproduce", "Claim", "SCHEMA_VERSION"]
 
 # results.json schema version; docs/results-schema.md describes every key.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 def _simulation_intro(fig9: dict) -> str:
