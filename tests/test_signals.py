@@ -58,7 +58,7 @@ def test_primitivity_test_agrees_with_brute_force_period():
 
 
 @pytest.mark.parametrize("order", [2, 3, 5, 8, 12, 16, 26, 27, 30, 31])
-def test_block_generator_matches_literal_register(order):
+def test_generator_matches_literal_register(order):
     taps = PRIMITIVE_TAPS[order]
     n_bits = min(2 ** order - 1, 3000) + 7
     for seed in (1, 2 ** order - 1, (0x5A5A5A5A % (2 ** order - 1)) + 1):

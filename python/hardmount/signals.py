@@ -13,6 +13,10 @@ so one period holds 2^(n-1) positive and 2^(n-1) - 1 negative values, its circul
 autocorrelation is N a^2 at lag 0 and -a^2 at every other lag (N = 2^n - 1), and
 its periodogram is flat at every nonzero bin.
 
+The bits come from scipy.signal.max_len_seq. GF(2) arithmetic is kept for two things
+scipy does not do: refusing taps whose polynomial is not primitive, and jumping ahead
+(``shift``, the channel offsets of ``prbs_channels``) without generating the bits skipped.
+
 All signals are (n_channels, n_samples) arrays with time on the last axis, except
 ``prbs`` which returns one channel as a 1-D array.
 """
@@ -33,8 +37,8 @@ __all__ = [
 # two-, four-tap table of Xilinx XAPP052 (Alfke, 1996) as reprinted on Wikipedia's
 # "Linear-feedback shift register" page. Where that table has a lowest tap of 1
 # (n = 26, 27, 30) the reciprocal polynomial is listed instead: equally primitive
-# (it gives the time-reversed sequence) and its larger lowest tap lets the
-# generator work in larger blocks. tests/test_signals.py checks every entry.
+# (it gives the time-reversed sequence); kept so that every sequence stays what it
+# was. tests/test_signals.py checks every entry.
 PRIMITIVE_TAPS: dict[int, tuple[int, ...]] = {
     2: (2, 1),
     3: (3, 2),
@@ -136,25 +140,18 @@ def is_maximal_length(taps) -> bool:
 
 # --- generator ------------------------------------------------------------------------
 
-def _extend(bits: np.ndarray, start: int, stop: int, taps: tuple[int, ...]) -> None:
-    """Fill bits[start:stop] from the recurrence, in place, in blocks.
+def _register(taps: tuple[int, ...], state: np.ndarray, n_bits: int) -> np.ndarray:
+    """o[0..n_bits-1] from o[0..n-1] = ``state``, by scipy.signal.max_len_seq.
 
-    Over GF(2) q(D)^2 = q(D^2) for q(D) = 1 + sum D^t, so o[k] = XOR_t o[k - 2^j t] too,
-    valid once k >= 2^j n. Doubling j as k grows makes the blocks (<= 2^j min(taps))
-    grow with the sequence: a few hundred numpy operations even for 10^8 bits.
+    scipy's register obeys s[k + n] = s[k] XOR_{t'} s[k + t'] for its taps t'; with
+    t' = n - t this is the recurrence above, o[k] = XOR_{t in taps} o[k - t].
     """
-    n, t_min = taps[0], taps[-1]
-    k, j = start, 0
-    while k < stop:
-        while (n << (j + 1)) <= k:
-            j += 1
-        s = 1 << j
-        b = min(t_min * s, stop - k)
-        acc = bits[k - taps[0] * s: k - taps[0] * s + b].copy()
-        for t in taps[1:]:
-            acc ^= bits[k - t * s: k - t * s + b]
-        bits[k: k + b] = acc
-        k += b
+    import scipy.signal
+
+    n = taps[0]
+    seq, _ = scipy.signal.max_len_seq(n, state=state.astype(np.int8), length=n_bits,
+                                      taps=[n - t for t in taps[1:]])
+    return seq.astype(np.uint8)
 
 
 def _mls_bits(taps: tuple[int, ...], seed: int, shift: int, n_bits: int) -> np.ndarray:
@@ -163,12 +160,12 @@ def _mls_bits(taps: tuple[int, ...], seed: int, shift: int, n_bits: int) -> np.n
     period = (1 << n) - 1
     shift %= period
     # o[0..n-1] is the initial register read from position n down to 1 (bit j-1 of seed = position j)
-    head = np.empty(2 * n - 1, dtype=np.uint8)
-    head[:n] = (seed >> np.arange(n - 1, -1, -1)) & 1
-    _extend(head, n, 2 * n - 1, taps)
+    state = ((seed >> np.arange(n - 1, -1, -1)) & 1).astype(np.uint8)
     if shift:
-        # jump ahead: with x^shift = sum_j r_j x^j modulo the characteristic polynomial
-        # chi(x) = x^n + sum_t x^(n-t), o[shift + i] = XOR_j r_j o[j + i]
+        # Jump ahead instead of generating and dropping ``shift`` bits (up to 2^31 for
+        # prbs_channels): with x^shift = sum_j r_j x^j modulo the characteristic polynomial
+        # chi(x) = x^n + sum_t x^(n-t), o[shift + i] = XOR_j r_j o[j + i].
+        head = _register(taps, state, 2 * n - 1)
         chi = 1 << n
         for t in taps:
             chi |= 1 << (n - t)
@@ -176,16 +173,7 @@ def _mls_bits(taps: tuple[int, ...], seed: int, shift: int, n_bits: int) -> np.n
         coef = np.array([(r >> j) & 1 for j in range(n)], dtype=bool)
         state = np.array([np.bitwise_xor.reduce(head[i: i + n][coef]) if coef.any() else 0
                           for i in range(n)], dtype=np.uint8)
-    else:
-        state = head[:n]
-    m = min(n_bits, period)
-    out = np.empty(max(m, n), dtype=np.uint8)
-    out[:n] = state
-    _extend(out, n, m, taps)
-    out = out[:m]
-    if n_bits > period:
-        out = np.tile(out, -(-n_bits // period))[:n_bits]
-    return out
+    return _register(taps, state, n_bits)
 
 
 def _resolve(order: int, taps, seed, n_samples: int, samples_per_bit: int):
