@@ -3,6 +3,7 @@ import pytest
 
 import hardmount as hm
 from conftest import A_HZ, A_PAPER, rel_err
+from hardmount.plots import plot_max_singular_value
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +73,24 @@ def test_frequency_response_object(paths):
     assert ax.get_xscale() == "log"
     with pytest.raises(ValueError, match="response must have shape"):
         hm.FrequencyResponse(f, np.ones((2, 2, 3)))
+    assert repr(fr) == "FrequencyResponse 'P1'(6x6, 2 frequencies, 1-10 Hz)"
+
+
+def test_curves_are_named_and_plots_take_label_and_line_keywords(paths, freq_0p1_3k):
+    P1, P2, fb = paths
+    assert hm.transmissibility(P1, P2, freq_0p1_3k).name == "T, passive"
+    T = hm.transmissibility(P1, P2, freq_0p1_3k, C_FB=fb)
+    assert T.name == "T, feedback"
+    fig, ax = T.plot()
+    assert ax.get_lines()[0].get_label() == r"$\bar\sigma$(T, feedback)"
+    fig2, ax2 = T.plot(ax=ax, label="mine", color="tab:red", lw=2.5, linestyle="--")
+    assert fig2 is fig and ax2 is ax
+    line = ax.get_lines()[1]
+    assert (line.get_label(), line.get_color(), line.get_linewidth(), line.get_linestyle()) == (
+        "mine", "tab:red", 2.5, "--")
+    # the legend sits outside the axes: its box starts right of the data area
+    fig.canvas.draw()
+    legend = ax.get_legend().get_window_extent()
+    assert legend.x0 >= ax.get_window_extent().x1
+    with pytest.raises(ValueError, match="one label per curve"):
+        plot_max_singular_value([T, T], label=["only one"])

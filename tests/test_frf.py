@@ -241,6 +241,17 @@ def test_plot_grid_headless(noisy_2x2):
     assert fig2 is fig
     with pytest.raises(ValueError, match="axes must hold 2 x 2"):
         est.plot(axes=axes1)
+    fig3, axes3 = est.plot(label="rig A", color="k", lw=2.0)
+    lines = [ln for ln in axes3[0, 0].get_lines() if ln.get_label() == "rig A"]
+    assert len(lines) == 1 and lines[0].get_color() == "k" and lines[0].get_linewidth() == 2.0
+
+
+def test_repr_is_one_line(noisy_2x2):
+    _, u, y = noisy_2x2
+    est = estimate_frf(u, y, FS, nperseg=256)
+    text = repr(est)
+    assert "\n" not in text and len(text) < 200
+    assert text.startswith("FrfEstimate(2x2 H1, 129 frequencies")
 
 
 def test_errors():

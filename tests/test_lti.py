@@ -108,6 +108,11 @@ def test_zpk_realization(zeros, poles):
     assert z.relative_degree == len(poles) - len(zeros)
 
 
+def test_zpk_repr_gives_corners_in_hz():
+    z = hm.Zpk([0.0], [-2 * np.pi * 2.0, -2 * np.pi * 2.0, -2 * np.pi * 50.0], 3.0)
+    assert repr(z) == "Zpk(1 zeros, 3 poles, gain 3; poles at 2 (x2), 50 Hz)"
+
+
 def test_zpk_errors():
     with pytest.raises(ValueError, match="conjugate"):
         hm.Zpk([1j], [-1, -2], 1.0)

@@ -125,6 +125,7 @@ def test_spr_sign_error_violates_everywhere(P2, freq_0p1_3k):
     assert np.allclose(r.min_eigenvalue, -1.0, atol=1e-9)
     assert r.violating_freq_hz.size == freq_0p1_3k.size
     assert r.bands == ((freq_0p1_3k[0], freq_0p1_3k[-1]),)
+    assert repr(r) == "SprResult(fails at 0.1-3000 Hz; min -1 over 400 frequencies, 0.1-3e+03 Hz)"
 
 
 def test_spr_rigid_model_fails_from_first_antiresonance(flexible12, rigid6, skyhook):

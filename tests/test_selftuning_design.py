@@ -99,3 +99,9 @@ def test_input_noise_shrinks_w_opt(designs):
     w0 = optimal_weights(d, n_freq=2**12).w_opt
     wn = optimal_weights(d, sigma_n0=0.1, n_freq=2**12).w_opt
     assert np.allclose(wn, w0 / 1.01, rtol=1e-9)
+
+
+def test_design_repr_is_one_line(designs):
+    assert repr(designs[(5, "bilinear")]) == (
+        "SelfTuningDesign for 'Stewart platform, flexible (Appendix E)'(n=5, a_hz=2, fs=6400 Hz, bilinear, "
+        "6x12 weights, mu_bar=0.001, skyhook)")

@@ -315,6 +315,15 @@ class Zpk:
         object.__setattr__(self, "poles", p)
         object.__setattr__(self, "gain", float(self.gain))
 
+    def __repr__(self) -> str:
+        corners: dict = {}  # pole magnitudes as corner frequencies in Hz, with multiplicity
+        for x in self.poles:
+            key = f"{abs(x) / (2 * np.pi):.3g}"
+            corners[key] = corners.get(key, 0) + 1
+        listed = ", ".join(k + (f" (x{m})" if m > 1 else "") for k, m in corners.items())
+        return (f"Zpk({self.zeros.size} zeros, {self.poles.size} poles, gain {self.gain:.4g}"
+                + (f"; poles at {listed} Hz" if listed else "") + ")")
+
     @property
     def relative_degree(self) -> int:
         return self.poles.size - self.zeros.size
