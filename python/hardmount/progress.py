@@ -18,12 +18,14 @@ class _Lines(io.TextIOBase):
 
     def __init__(self, stream):
         self.stream = stream
+        self.last = None
 
     def write(self, text: str) -> int:
         for part in text.replace("\x1b[A", "").split("\r"):
-            part = part.strip("\n")
-            if part.strip():
-                self.stream.write(part.rstrip() + "\n")
+            part = part.strip("\n").rstrip()
+            if part.strip() and part != self.last:  # a redraw of the same state is not news
+                self.stream.write(part + "\n")
+                self.last = part
         return len(text)
 
     def flush(self) -> None:
