@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import sys
+import time
 
 from tqdm import tqdm
 
@@ -19,8 +20,11 @@ class _Lines(io.TextIOBase):
     def __init__(self, stream):
         self.stream = stream
         self.last = None
+        self.mute = False
 
     def write(self, text: str) -> int:
+        if self.mute:
+            return len(text)
         for part in text.replace("\x1b[A", "").split("\r"):
             part = part.strip("\n").rstrip()
             if part.strip() and part != self.last:  # a redraw of the same state is not news
@@ -46,14 +50,22 @@ class Progress:
         self.enabled = enabled
         self.done = 0  # steps announced
         self._bar = None
+        self._t0 = time.time()
 
     def _open(self, what: str, initial: int):
         """The tqdm bar, made at the first step so that its first line already says what runs."""
         tty = bool(getattr(self.stream, "isatty", lambda: False)())
         kw = {} if tty else {"bar_format": "{desc}: {n_fmt}/{total_fmt} [{elapsed}]{postfix}",
                              "mininterval": 0.0}
+        out = self.stream if tty else _Lines(self.stream)
+        if not tty:
+            out.mute = True  # tqdm draws once when made; the first line waits for the real start time
         self._bar = tqdm(total=self.total, desc=self.label, initial=initial, postfix=what,
-                         file=self.stream if tty else _Lines(self.stream), dynamic_ncols=tty, leave=True, **kw)
+                         file=out, dynamic_ncols=tty, leave=True, **kw)
+        self._bar.start_t = self._t0  # elapsed time counts from the start of the work, not the first step
+        if not tty:
+            out.mute = False
+        self._bar.refresh()
 
     def __enter__(self) -> "Progress":
         return self
