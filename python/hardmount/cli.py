@@ -17,6 +17,17 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+def _hz_as_rad_s(text: str) -> float:
+    """A corner frequency given in Hz on the command line, as the rad/s the design takes."""
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = float("nan")
+    if not (hz > 0 and hz != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive frequency in Hz, e.g. 2.0; got {text!r}")
+    return 2 * 3.141592653589793 * hz
+
+
 def _reproduce(args) -> int:
     from .reproduce import reproduce
 
@@ -58,8 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--model", help="model file of the plant (P2hat); default: the paper's Appendix E model")
     t.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
     # --a-hz is read in Hz and handed on in rad/s (args.a), the unit the design's formulas use
-    t.add_argument("--a-hz", dest="a", type=lambda v: 2 * 3.141592653589793 * float(v), default="2.0",
-                   metavar="HZ", help="weak-integrator corner a in Hz (default 2.0, the paper's)")
+    t.add_argument("--a-hz", dest="a", type=_hz_as_rad_s, default="2.0", metavar="HZ",
+                   help="weak-integrator corner a in Hz (default 2.0, the paper's)")
     t.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear", help="discretization of every filter")
     t.add_argument("--out", default="weights.npz", help="where to write the weights (default weights.npz)")
     t.add_argument("--export", metavar="FILE", help="also write a controller file with these weights (hardmount export format)")
