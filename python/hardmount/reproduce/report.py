@@ -22,7 +22,8 @@ details summary{cursor:pointer;color:#555;font-size:.9em}details p{margin:.3em 0
 .meta{font-size:.85em;color:#555}table.claims{table-layout:fixed}
 table.claims col.id{width:17%}table.claims col.claim{width:41%}table.claims col.measured{width:18%}
 table.claims col.target{width:15%}table.claims col.result{width:9%}nav li{margin:.1em 0}
-@media (max-width:760px){
+span.v{white-space:nowrap}
+@media (max-width:900px){
  table.cards,table.cards tbody,table.cards tr,table.cards td{display:block;width:100%}
  table.cards tr:first-child{display:none}
  table.cards tr{border:1px solid #ccc;margin:0 0 .8em 0}
@@ -50,7 +51,7 @@ def _number(x, unit: str = "") -> str:
         text = str(x)
     else:
         return html.escape(str(x))
-    return f"{text}&nbsp;{html.escape(unit)}" if unit else text
+    return f"<span class='v'>{text}&nbsp;{html.escape(unit)}</span>" if unit else text
 
 
 def _key(k: str, unit: str) -> tuple[str, str]:
@@ -71,7 +72,8 @@ def format_measured(x, unit: str = "") -> str:
         return "<br>".join(lines)
     if isinstance(x, (list, tuple)):
         if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in x):
-            return ", ".join(_number(v) for v in x) + (f"&nbsp;{html.escape(unit)}" if unit else "")
+            text = ", ".join(_number(v) for v in x)
+            return f"{text}&nbsp;<span class='v'>{html.escape(unit)}</span>" if unit else text
         return ", ".join(format_measured(v, unit) for v in x)
     return _number(x, unit)
 
