@@ -25,7 +25,10 @@ def test_schedulers_agree(two_cases):
     assert sync.rows == threads.rows
     s = sync.summary()
     assert s["cases"] == 2 and s["finite"] == 2
-    fig, _ = sync.plot()
+    fig, (_, ax) = sync.plot(label="two cases", color="tab:red")
+    points = ax.collections[0]
+    assert points.get_label() == "two cases" and len(points.get_offsets()) == 2
+    assert repr(sync) == "SweepResult(2 cases, 2 finite, scheduler 'synchronous')"
 
 
 def test_refuses_unknown_scheduler(two_cases):

@@ -118,21 +118,25 @@ class SweepResult:
             w.writerows(self.rows)
         return path
 
-    def plot(self):
-        from .plots import new_figure
+    def plot(self, label: str = "perturbed plants", **kwargs):
+        """Histogram of the bias and self-tuned against model-based reduction, one point per
+        case; ``label`` names the points, keywords go to the scatter call. Returns (fig, (ax_bias, ax_db))."""
+        from .plots import legend_outside, new_figure
 
         fig, (a, b) = new_figure(1, 2, figsize=(9.0, 3.8))
         a.hist(self.column("bias_vs_true_wstar"), bins=max(5, len(self.rows) // 3), color="0.3")
         a.set_xlabel("average relative bias vs the true w*")
         a.set_ylabel("cases")
-        b.scatter(self.column("reduction_db_model_based"), self.column("reduction_db_selftuned"), s=12, color="k")
+        b.scatter(self.column("reduction_db_model_based"), self.column("reduction_db_selftuned"),
+                  **{"s": 12, "color": "k", "label": label, **kwargs})
         lo = float(np.nanmin([self.column("reduction_db_model_based").min(), 0.0]))
         hi = float(np.nanmax(self.column("reduction_db_selftuned")))
-        b.plot([lo, hi], [lo, hi], color="0.6", lw=0.8)
+        b.plot([lo, hi], [lo, hi], color="0.6", lw=0.8, label="equal reduction")
         b.set_xlabel("reduction, model-based (nominal) [dB]")
         b.set_ylabel("reduction, self-tuned [dB]")
         for ax in (a, b):
             ax.grid(True, alpha=0.3)
+        legend_outside(b, where="below")
         fig.suptitle(f"Robustness sweep: {len(self.rows)} perturbed plants (median 10-100 Hz vs feedback only)")
         return fig, (a, b)
 
