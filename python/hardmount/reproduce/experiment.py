@@ -102,6 +102,9 @@ def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
         red = _db(frf["feedback"], i, i) - _db(frf["ff_n5"], i, i)
         reduction.append(float(_smooth(red)[band].max()))
         median.append(float(np.median(red[band])))
+    poor = {name: float(np.mean(frf["ff_n5"].coherence[i, band] < COHERENCE_MIN))
+            for i, name in enumerate(s.result.axes)}
+    poor_text = ", ".join(f"{k} {100 * v:.0f} %" for k, v in poor.items())
     claims = [Claim(
         "exp_reduction_up_to_40db",
         "On the diagonal (z, Rx, Ry) the transmissibility drops up to 40 dB below feedback only between 2 and "
@@ -115,7 +118,10 @@ def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
         "both sensor sets carry the same filters, and with sensor noise 60 dB below the floor motion nothing "
         "else limits the cancellation there. Fig. 5's floor (filters in P2 only, model-based weights) is not "
         "a hard limit for a tuned controller; the real rig's 40 dB must then include effects this rig leaves "
-        "out (noisier sensors, unmodeled dynamics, nonlinearity)." + note_q, unit="dB")]
+        "out (noisier sensors, unmodeled dynamics, nonlinearity). Share of the 2-300 Hz bins where the n = 5 "
+        f"estimate's multiple coherence is below {COHERENCE_MIN:g} (drawn faint in Figs. 10-11): {poor_text}; "
+        "there the output is mostly sensor noise and a single bin says little, hence the running median."
+        + note_q, unit="dB")]
     low = f < 2.0
     excess = [float(np.max(_db(frf["ff_n5"], i, i)[low] - _db(frf["passive"], i, i)[low])) for i in range(3)]
     claims.append(Claim(
