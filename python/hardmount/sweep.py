@@ -96,6 +96,10 @@ class SweepResult:
     scheduler: str
     meta: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        finite = sum(bool(r["finite"]) for r in self.rows)
+        return f"SweepResult({len(self.rows)} cases, {finite} finite, scheduler {self.scheduler!r})"
+
     def column(self, name: str) -> np.ndarray:
         return np.array([r[name] for r in self.rows], dtype=float)
 
@@ -114,21 +118,25 @@ class SweepResult:
             w.writerows(self.rows)
         return path
 
-    def plot(self):
-        from .plots import new_figure
+    def plot(self, label: str = "perturbed plants", **kwargs):
+        """Histogram of the bias and self-tuned against model-based reduction, one point per
+        case; ``label`` names the points, keywords go to the scatter call. Returns (fig, (ax_bias, ax_db))."""
+        from .plots import legend_outside, new_figure
 
         fig, (a, b) = new_figure(1, 2, figsize=(9.0, 3.8))
         a.hist(self.column("bias_vs_true_wstar"), bins=max(5, len(self.rows) // 3), color="0.3")
         a.set_xlabel("average relative bias vs the true w*")
         a.set_ylabel("cases")
-        b.scatter(self.column("reduction_db_model_based"), self.column("reduction_db_selftuned"), s=12, color="k")
+        b.scatter(self.column("reduction_db_model_based"), self.column("reduction_db_selftuned"),
+                  **{"s": 12, "color": "k", "label": label, **kwargs})
         lo = float(np.nanmin([self.column("reduction_db_model_based").min(), 0.0]))
         hi = float(np.nanmax(self.column("reduction_db_selftuned")))
-        b.plot([lo, hi], [lo, hi], color="0.6", lw=0.8)
+        b.plot([lo, hi], [lo, hi], color="0.6", lw=0.8, label="equal reduction")
         b.set_xlabel("reduction, model-based (nominal) [dB]")
         b.set_ylabel("reduction, self-tuned [dB]")
         for ax in (a, b):
             ax.grid(True, alpha=0.3)
+        legend_outside(b, where="below")
         fig.suptitle(f"Robustness sweep: {len(self.rows)} perturbed plants (median 10-100 Hz vs feedback only)")
         return fig, (a, b)
 
@@ -141,13 +149,12 @@ def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True) -> 
         raise ValueError("no cases to run")
     if scheduler in ("processes", "threads", "synchronous"):
         import dask
-        from dask.diagnostics import ProgressBar
+
+        from .progress import DaskProgress
 
         tasks = [dask.delayed(evaluate_case)(c) for c in cases]
-        if progress:
-            with ProgressBar():
-                rows = list(dask.compute(*tasks, scheduler=scheduler))
-        else:
+        # counts finished cases (one line each in a log), not Dask's 0.1 s redraws
+        with DaskProgress(len(cases), "hardmount sweep", "evaluate_case", enabled=progress):
             rows = list(dask.compute(*tasks, scheduler=scheduler))
     elif ":" in scheduler:
         from distributed import Client, as_completed
@@ -156,9 +163,9 @@ def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True) -> 
 
         with Client(scheduler) as client:
             futures = client.map(evaluate_case, cases, pure=False)
-            bar = Progress(len(cases), "hardmount sweep", enabled=progress)
-            for n_done, _ in enumerate(as_completed(futures), 1):
-                bar.step(f"{n_done} cases done")
+            with Progress(len(cases), "hardmount sweep", enabled=progress) as bar:
+                for n_done, _ in enumerate(as_completed(futures), 1):
+                    bar.advance(f"{n_done} of {len(cases)} done")
             rows = client.gather(futures)
     else:
         raise ValueError(f"scheduler must be processes, threads, synchronous or a scheduler address "

@@ -1,4 +1,5 @@
-"""``hardmount reproduce``: run the paper's study and write report.html, figures/*.png, results.json."""
+"""``hardmount reproduce``: run the paper's study and write report.html, figures/*.png, results.json
+(curves on a log grid, under 1 MB) and results.npz (the same curves at full resolution)."""
 from __future__ import annotations
 
 import datetime as _dt
@@ -6,18 +7,20 @@ import json
 import platform
 from pathlib import Path
 
+import numpy as np
+
 from ..progress import Progress
 from .claims import Claim
 from .frequency import run_frequency_study
 from .reliability import run_reliability_study
-from .experiment import run_experiment_study
+from .experiment import ORDERS as EXPERIMENT_ORDERS, run_experiment_study
 from .simulation import run_simulation_study
 from .report import figure_png, render_html
 
 __all__ = ["reproduce", "Claim", "SCHEMA_VERSION"]
 
 # results.json schema version; docs/results-schema.md describes every key.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 def _simulation_intro(fig9: dict) -> str:
@@ -36,6 +39,20 @@ def _simulation_intro(fig9: dict) -> str:
     )
 
 
+def _arrays(results: dict) -> dict:
+    """Every numeric list of the figures' sections as an array named "section/key" (NPZ)."""
+    out = {}
+    for section, value in results.items():
+        if section in ("meta", "claims") or not isinstance(value, dict):
+            continue
+        for key, v in value.items():
+            if isinstance(v, list) and v and not isinstance(v[0], str):
+                arr = np.asarray(v)
+                if arr.dtype.kind in "fiu":
+                    out[f"{section}/{key}"] = arr
+    return out
+
+
 def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, show_progress: bool = True) -> dict:
     """Run the study, write the report into ``out_dir`` and return the results dict.
 
@@ -46,7 +63,10 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     n_freq = 200 if quick else 400
-    with Progress(17, "hardmount reproduce", enabled=show_progress) as progress:
+    # steps: 4 frequency-domain figures, 6 simulation runs, the rig (passive and feedback,
+    # then one per order), fault injection, writing the report
+    n_steps = 4 + 6 + 1 + len(EXPERIMENT_ORDERS) + 1 + 1
+    with Progress(n_steps, "hardmount reproduce", enabled=show_progress) as progress:
         freq = run_frequency_study(n_freq=n_freq, progress=progress)
         sim = run_simulation_study(quick=quick, progress=progress)
         exp = run_experiment_study(quick=quick, progress=progress)
@@ -66,8 +86,8 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
                 "python": platform.python_version(),
                 "quick": quick,
                 "model": "Stewart platform, flexible (Appendix E)",
-                "a_rad_s": 2 * 2 * 3.141592653589793,
-                "feedback": {"kv": 2000.0, "wi": 1.0},
+                "a_hz": 2.0,
+                "feedback": {"kv": 2000.0, "wi_hz": 1 / (2 * np.pi)},
                 "n_freq": n_freq,
             },
             **freq.results(),
@@ -77,8 +97,10 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "claims": [c.to_json() for c in claims],
         }
         (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False))
+        full = {**results, **exp.results(decimate=False)}
+        np.savez_compressed(out / "results.npz", **_arrays(full))
         meta = {"hardmount": __version__, "created (UTC)": results["meta"]["created_utc"],
-                "model": results["meta"]["model"], "a": "2 Hz", "kv": 2000, "wi": "1 rad/s",
+                "model": results["meta"]["model"], "a": "2 Hz", "kv": "2000 N s/m", "wi": "1 rad/s (0.159 Hz)",
                 "mode": "quick" if quick else "full"}
         sections = [(
             "Sections 2-4: model-based feedforward in the frequency domain",
