@@ -26,17 +26,20 @@ def test_every_option_with_a_default_shows_it(command):
     assert "rad/s" not in text
 
 
-def test_tune_takes_the_corner_in_hz():
+def test_tune_takes_the_corner_in_hz(tmp_path):
     tune = _subparsers()["tune"]
     assert "--a-hz" in tune.format_help() and "--a " not in tune.format_help()
-    args = build_parser().parse_args(["tune", "rec.csv", "--a-hz", "4"])
-    assert args.a == pytest.approx(8 * 3.141592653589793)  # handed on in rad/s
-    assert build_parser().parse_args(["tune", "rec.csv"]).a == pytest.approx(4 * 3.141592653589793)
+    rec = tmp_path / "rec.csv"
+    rec.write_text("t,a0\n")  # options are checked when parsed: the file must exist
+    assert build_parser().parse_args(["tune", str(rec), "--a-hz", "4"]).a_hz == 4.0
+    assert build_parser().parse_args(["tune", str(rec)]).a_hz == 2.0
 
 
 @pytest.mark.parametrize("bad", ["-1", "0", "fast", "inf"])
-def test_a_bad_corner_is_one_line(bad):
-    p = subprocess.run([sys.executable, "-m", "hardmount.cli", "tune", "rec.csv", f"--a-hz={bad}"],
+def test_a_bad_corner_is_one_line(bad, tmp_path):
+    rec = tmp_path / "rec.csv"
+    rec.write_text("t,a0\n")
+    p = subprocess.run([sys.executable, "-m", "hardmount.cli", "tune", str(rec), f"--a-hz={bad}"],
                        capture_output=True, text=True)
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert "--a-hz: must be a positive frequency in Hz" in p.stderr.splitlines()[-1]

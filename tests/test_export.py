@@ -71,7 +71,7 @@ def test_file_holds_everything_the_kernel_needs(design_n5, paper_bytes, tmp_path
         assert entries[name] == kw[name], name
     assert entries["fs"] == 6400.0
     assert entries["meta.method"] == "bilinear" and entries["meta.n"] == 5
-    assert entries["meta.a"] == design_n5.weak_integrator.a
+    assert entries["meta.a_hz"] == design_n5.weak_integrator.a_hz
     assert "Stewart" in entries["meta.model"]
     assert np.array_equal(entries["w"].ravel(), 0.5 * design_n5.w_star())
     assert np.array_equal(entries["meta.w_star"].ravel(), design_n5.w_star())

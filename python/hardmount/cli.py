@@ -169,15 +169,15 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def _hz_as_rad_s(text: str) -> float:
-    """A corner frequency given in Hz on the command line, as the rad/s the design takes."""
+def _positive_hz(text: str) -> float:
+    """A corner frequency in Hz: finite and > 0."""
     try:
         hz = float(text)
     except ValueError:
         hz = float("nan")
     if not (hz > 0 and hz != float("inf")):
         raise argparse.ArgumentTypeError(f"must be a positive frequency in Hz, e.g. 2.0; got {text!r}")
-    return 2 * 3.141592653589793 * hz
+    return hz
 
 
 def _reproduce(args) -> int:
@@ -220,8 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1 and fs")
     t.add_argument("--model", help="model file of the plant (P2hat); default: the paper's Appendix E model")
     t.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
-    # --a-hz is read in Hz and handed on in rad/s (args.a), the unit the design's formulas use
-    t.add_argument("--a-hz", dest="a", type=_hz_as_rad_s, default="2.0", metavar="HZ",
+    t.add_argument("--a-hz", type=_positive_hz, default="2.0", metavar="HZ",
                    help="weak-integrator corner a in Hz (default 2.0, the paper's)")
     t.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear", help="discretization of every filter")
     t.add_argument("--out", default="weights.npz", help="where to write the weights (default weights.npz)")
@@ -335,10 +334,10 @@ def _tune(args) -> int:
     rec = load_recording(args.file)
     _check_scale(rec)
     model = load_model(args.model) if args.model else stewart_flexible()
-    design = design_self_tuning(model, a=args.a, n=args.n, fs=rec.fs, method=args.method)
+    design = design_self_tuning(model, a_hz=args.a_hz, n=args.n, fs=rec.fs, method=args.method)
     est = offline_weights(rec, design)
     _save_weights(args.out, w=est.w, w_star=design.w_star(), n_act=design.n_act, n_ref=design.n_ref, n=args.n,
-             a=args.a, fs=rec.fs, method=args.method, model=model.name)
+             a_hz=args.a_hz, fs=rec.fs, method=args.method, model=model.name)
     reduction = 10 * np.log10(est.initial_cost / est.residual_cost)
     print(f"least-squares weights from {est.n_samples} samples: filtered-error power down {reduction:.1f} dB")
     print(f"wrote {args.out} (w, row by row: W is {design.n_act} x {2 * design.n_ref})")

@@ -55,7 +55,7 @@ def controller_bytes(design, *, weights=None, guard: dict | None = None) -> byte
         raise ValueError(f"weights must have n_act * 2 n_ref = {n_w} values, got shape {w.shape}")
     ctrl = _core.SelfTuningController(**kw, guard=guard, fs=design.fs)
     wi = design.weak_integrator
-    meta = {"method": design.method, "n": int(wi.n), "a": float(wi.a), "model": design.model.name or "unnamed",
+    meta = {"method": design.method, "n": int(wi.n), "a_hz": float(wi.a_hz), "model": design.model.name or "unnamed",
             "hardmount_version": _core.__version__, "w_star": design.w_star().reshape(design.n_act, 2 * design.n_ref)}
     return bytes(ctrl.to_bytes(weights=None if w is None else w.ravel(), meta=meta))
 

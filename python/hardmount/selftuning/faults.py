@@ -154,7 +154,7 @@ def _saturation(design, model, rng, quick):
 def _plant_step_change(design, model, rng, quick):
     pre, post = (2.0, 20.0) if quick else (5.0, 40.0)
     changed = model.with_matrices(D0=1.2 * model.D0, K0=1.2 * model.K0)
-    w_ref = design_self_tuning(changed, n=design.weak_integrator.n, a=design.weak_integrator.a, fs=design.fs,
+    w_ref = design_self_tuning(changed, n=design.weak_integrator.n, a_hz=design.weak_integrator.a_hz, fs=design.fs,
                                method=design.method).w_star()
     run = _Run(_loop(design, model, w0=design.w_star()))
     for a0 in _segments(rng, design.n_ref, design.fs, (pre,)):
@@ -172,7 +172,7 @@ def _plant_step_change(design, model, rng, quick):
 def _p2hat_off(design, model, rng, quick):
     duration = 10.0 if quick else 40.0
     wrong = model.with_matrices(M=1.3 * model.M)
-    d_wrong = design_self_tuning(wrong, n=design.weak_integrator.n, a=design.weak_integrator.a, fs=design.fs,
+    d_wrong = design_self_tuning(wrong, n=design.weak_integrator.n, a_hz=design.weak_integrator.a_hz, fs=design.fs,
                                  method=design.method, mu_bar=design.mu_bar, eps=design.eps)
     run = _Run(_loop(d_wrong, model))
     chunks = int(duration // 5)
