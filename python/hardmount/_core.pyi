@@ -17,15 +17,48 @@ def fault_names(mask: int) -> list[str]:
 def guard_defaults() -> dict[str, Any]:
     """The guard parameters used when none are given (u_max None: no actuator limits)."""
 
+GUARD_FIELDS: list[dict[str, Any]]
+"""The guard parameters, described once in the core (GuardConfig::FIELDS): dicts of name,
+kind and doc, in documentation order: a0_max, a1_max, u_max, on_bad_data, ramp_samples,
+w_norm_max, cost_ratio, cost_window, cost_min_drift, cost_settle, cost_drift,
+snapshot_every, recover_after, stuck_after, resume_samples."""
+SPEC_FIELDS: list[dict[str, Any]]
+"""Every entry of a controller's specification, described once in the core: dicts of name,
+kind (count, scalar, array, array list, text), shape, optional (what absence means, or
+None), doc and owner ("controller", "basis=<name>", "update=<name>"). The controller-level
+ones: n_ref, n_sens, n_act, basis, update, fb_sos, fb_gain, mu_bar, eps; basis
+generalized_fir: h_sos, beta; update felms: n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d;
+update fxlms: sec_sos."""
+BASES: list[str]
+"""Registered feedforward bases; the first is the default."""
+UPDATES: list[str]
+"""Registered update algorithms; the first is the default."""
+MAX_FILE_BYTES: int
+"""Largest controller file or checkpoint the readers accept (Limits::max_file_bytes)."""
+
 def controller_from_bytes(data: bytes) -> "SelfTuningController":
     """A controller from the bytes of a controller file, through the Rust parser the C ABI uses;
     ValueError for corrupt, truncated or unknown-version files or invalid contents."""
+
+def controller_from_file(path: str) -> "SelfTuningController":
+    """A controller from a controller file (a regular file of at most MAX_FILE_BYTES);
+    OSError if it cannot be read, ValueError if it is refused."""
+
+def read_file(path: str) -> bytes:
+    """The bytes of a regular file of at most MAX_FILE_BYTES (OSError otherwise)."""
+
+def write_atomic(path: str, data: bytes) -> None:
+    """Write data to path atomically (unique temporary, fsync, rename, fsync of the folder);
+    a path that exists and is not a regular file is refused (OSError)."""
+
+def checkpoint_bytes(w: ArrayLike, *, samples: int = 0, faults_latched: int = 0, controller_crc: int = 0) -> bytes:
+    """The bytes of a weight checkpoint of w (n_act, n_regressor), finite."""
 
 def read_container(data: bytes) -> dict[str, Any]:
     """Every entry of a hardmount file, verified: dict(kind=int, entries={name: value})."""
 
 def checkpoint_from_bytes(data: bytes) -> dict[str, Any]:
-    """A weight checkpoint: dict(w=(n_act, 2 n_ref), samples, faults_latched, controller_crc)."""
+    """A weight checkpoint: dict(w=(n_act, n_regressor), samples, faults_latched, controller_crc)."""
 
 def ss_filter(
     a: ArrayLike, b: ArrayLike, c: ArrayLike, d: ArrayLike, u: ArrayLike, *, x0: ArrayLike | None = None
@@ -36,21 +69,23 @@ def sos_filter(sos: ArrayLike, x: ArrayLike, *, zi: ArrayLike | None = None) -> 
     """scipy.signal.sosfilt(sos, x, axis=-1, zi=zi) for 2-D x; returns (y, zf), zf (n_sections, n_channels, 2)."""
 
 class SelfTuningController:
-    """Self-tuning feedforward (generalized FIR + filtered-error LMS, Sec. 5) with optional
-    skyhook feedback; the per-sample kernel of docs/kernel.md, in Rust.
+    """The core's deployable controller (crates/hardmount-core/src/selftuning/controller.rs):
+    a feedforward basis whose weights an update algorithm tunes with the normalized step
+    (45), optional skyhook feedback and the guard rails; docs/kernel.md gives the sample.
 
-    Second-order sections are scipy's (n_sections, 6) with a0 = 1. ``deriv_sos`` is the list
-    [psi, s psi, s^2 psi] of the error filter; ``mix_a`` (n_mix, n_mix, block diagonal in 1x1
-    and 2x2 blocks), ``mix_b`` (n_mix, 3 n_sens), ``mix_c`` (n_act, n_mix), ``mix_d``
-    (n_act, 3 n_sens) map their channels to the filtered error e. u_FB = fb_gain @
-    sosfilt(fb_sos, a1): fb_gain (n_act, n_sens) defaults to the identity when only fb_sos
-    is given, fb_sos to no cascade when only fb_gain is given; both None: no feedback.
-    ``w0`` (n_act * 2 n_ref,) initial weights, W row by row (zero if None). ``guard`` sets
-    guard-rail parameters (keys of ``guard_defaults()``; docs/guard-rails.md), the rest keep
-    their defaults; the guard is always on. Raises ValueError naming the argument for wrong
-    shapes, non-finite coefficients, unstable sections or blocks, mu_bar outside (0, 2),
-    eps <= 0, guard parameters out of range. Non-finite or out-of-range *measurements* are
-    not errors: the guard handles them (see ``faults``).
+    All arguments are keyword-only and are the entries of a controller file
+    (docs/export-format.md; the table is SPEC_FIELDS): n_ref, n_sens, n_act; basis
+    ("generalized_fir": h_sos, beta) and update ("felms": n_sos, deriv_sos as a list of K
+    sos arrays, mix_a, mix_b, mix_c, mix_d; "fxlms": sec_sos); fb_sos, fb_gain (optional;
+    fb_gain defaults to the identity when only fb_sos is given, fb_sos to no cascade when only
+    fb_gain is; both absent: no feedback); mu_bar, eps. Second-order sections are scipy's
+    (n_sections, 6) with a0 = 1. Besides them: ``w0`` (n_act * n_regressor,) initial weights,
+    W row by row (zeros if omitted), ``guard`` (dict of GUARD_FIELDS; the rest keep their
+    defaults; u_max one number, one per actuator or None) and ``fs`` (Hz). Raises ValueError
+    naming the argument for unknown names, an argument of another algorithm, booleans,
+    strings, complex or masked arrays, wrong shapes, non-finite coefficients, unstable
+    sections or blocks, mu_bar outside (0, 2), eps <= 0, guard parameters out of range.
+    Non-finite or out-of-range *measurements* are not errors: the guard handles them.
     """
 
     def __init__(
@@ -59,20 +94,24 @@ class SelfTuningController:
         n_ref: int,
         n_sens: int,
         n_act: int,
-        h_sos: ArrayLike,
-        beta: float,
-        n_sos: ArrayLike,
-        deriv_sos: list[ArrayLike],
-        mix_a: ArrayLike,
-        mix_b: ArrayLike,
-        mix_c: ArrayLike,
-        mix_d: ArrayLike,
-        fb_sos: ArrayLike | None = None,
-        fb_gain: ArrayLike | None = None,
         mu_bar: float,
         eps: float,
+        basis: str = "generalized_fir",
+        update: str = "felms",
+        h_sos: ArrayLike = ...,
+        beta: float = ...,
+        n_sos: ArrayLike = ...,
+        deriv_sos: list[ArrayLike] = ...,
+        mix_a: ArrayLike = ...,
+        mix_b: ArrayLike = ...,
+        mix_c: ArrayLike = ...,
+        mix_d: ArrayLike = ...,
+        sec_sos: ArrayLike = ...,
+        fb_sos: ArrayLike | None = None,
+        fb_gain: ArrayLike | None = None,
         w0: ArrayLike | None = None,
         guard: dict[str, Any] | None = None,
+        fs: float | None = None,
     ) -> None: ...
     def step(self, a0: ArrayLike, a1: ArrayLike) -> tuple[np.ndarray, float]:
         """One sample: a0 (n_ref,), a1 (n_sens,) measured -> (u (n_act,), J = e^T e); u is
@@ -94,9 +133,35 @@ class SelfTuningController:
     def adapting(self) -> bool:
         """Whether W is being adapted."""
     def reset(self) -> None:
-        """Zero all filter states and set w back to w0; the adapt flag is kept."""
+        """Back to how it was built or loaded: every filter state and the guard zeroed, w back
+        to the initial weights; the adapt flag is kept (the same meaning in C)."""
     def macs_per_sample(self) -> int:
         """Multiply-adds per step of the implemented structure."""
+    def to_bytes(self, *, weights: ArrayLike | None = None, meta: dict[str, Any] | None = None) -> bytes:
+        """The controller file (its initial weights, or ``weights``), with ``meta`` entries
+        {name: str | int | float | array} written as meta.<name>."""
+    def save(self, path: str) -> None:
+        """Write the controller file atomically (OSError for a path that is not a regular file)."""
+    def checkpoint(self) -> bytes:
+        """A checkpoint of the current weights, tied to this controller's identity."""
+    def restore(self, data: bytes) -> None:
+        """Load a checkpoint's weights; ValueError for a corrupt one or one of another controller."""
+    def save_checkpoint(self, path: str) -> None:
+        """Save a checkpoint of the current weights atomically."""
+    def load_checkpoint(self, path: str) -> None:
+        """Load the checkpoint file at path (see restore)."""
+    @property
+    def basis(self) -> str:
+        """The feedforward basis's name."""
+    @property
+    def update(self) -> str:
+        """The update algorithm's name."""
+    @property
+    def n_regressor(self) -> int:
+        """Length of the regressor psi."""
+    @property
+    def initial_weights(self) -> np.ndarray:
+        """The initial weights: what reset() returns to."""
     @property
     def n_ref(self) -> int: ...
     @property
@@ -105,7 +170,7 @@ class SelfTuningController:
     def n_act(self) -> int: ...
     @property
     def n_weights(self) -> int:
-        """n_act * 2 n_ref."""
+        """n_act * n_regressor."""
     @property
     def guard(self) -> dict[str, Any]:
         """The guard parameters (u_max per actuator, inf where none)."""
@@ -128,16 +193,17 @@ class SelfTuningController:
         """Samples stepped since construction or reset."""
     @property
     def file_crc(self) -> int:
-        """CRC-32 of the controller file it was loaded from (0 when built from arrays)."""
+        """The identity: CRC-32 of the controller file it was loaded from, or of its own file
+        (to_bytes()) when built from arrays; checkpoints carry it."""
     @property
     def fs(self) -> float | None:
-        """Sample rate recorded in the controller file (None when built from arrays)."""
+        """Sample rate the filters were designed for, Hz (None when not given)."""
 
 class ClosedLoop:
-    """Controller plus plant [a0 (n_floor); u (n_act)] -> a1 (n_sens) (plant_a block diagonal
-    in 1x1 and 2x2 blocks, stable), with the algebraic loop through D_u and the feedback's
-    direct gain solved exactly. Copies the controller's configuration, current weights and
-    adapt flag; states start at zero. n_floor must equal the controller's n_ref."""
+    """Controller plus plant [a0 (n_ref); u (n_act)] -> a1 (n_sens) (plant_a block diagonal
+    in 1x1 and 2x2 blocks, stable), driven by the floor motion the controller measures, with
+    the algebraic loop through D_u and the feedback's direct gain solved exactly. Copies the
+    controller's configuration, current weights and adapt flag; states start at zero."""
 
     def __init__(
         self,
@@ -147,7 +213,6 @@ class ClosedLoop:
         plant_b: ArrayLike,
         plant_c: ArrayLike,
         plant_d: ArrayLike,
-        n_floor: int,
     ) -> None: ...
     def run(
         self,
@@ -160,7 +225,7 @@ class ClosedLoop:
         decimate: int = 64,
         record: bool = False,
     ) -> dict[str, Any]:
-        """Simulate a0 (n_floor, N) with sensor noises n0 (n_ref, N), n1 (n_sens, N) ->
+        """Simulate a0 (n_ref, N) with sensor noises n0 (n_ref, N), n1 (n_sens, N) ->
         dict(J=(N,), w_hist=(N // decimate, n_w), w_final=(n_w,), u_max_abs=(n_act,),
         nonfinite_u=int, fault_counts={flag: samples}, faults=int, faults_latched=int), plus
         u=(n_act, N), a1m=(n_sens, N), fault_mask=(N,) uint32 when record=True; w_hist[s] is

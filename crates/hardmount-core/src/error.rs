@@ -192,8 +192,8 @@ pub enum ConfigError {
     UnknownName {
         /// `"basis"` or `"update"`.
         what: &'static str,
-        /// The names it knows, comma-separated.
-        known: &'static str,
+        /// The names it knows.
+        known: &'static [&'static str],
     },
     /// A checkpoint of another controller's sizes.
     CheckpointSizes {
@@ -351,7 +351,11 @@ impl fmt::Display for ConfigError {
                 "unknown guard parameter (see docs/guard-rails.md for the names)"
             ),
             Self::UnknownName { what, known } => {
-                write!(f, "unknown {what}; this build knows {known}")
+                write!(f, "unknown {what}; this build knows")?;
+                for (i, k) in known.iter().enumerate() {
+                    write!(f, "{} {k:?}", if i == 0 { "" } else { "," })?;
+                }
+                Ok(())
             }
             Self::CheckpointSizes {
                 n_act,

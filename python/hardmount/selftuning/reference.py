@@ -148,6 +148,44 @@ class FilteredErrorLms:
         return float(np.sum(W * W))
 
 
+class FilteredReferenceLms:
+    """Filtered-reference LMS (crates/hardmount-core/src/selftuning/fxlms.rs): every regressor
+    entry filtered by every secondary-path element, `r[s, j, i] = S[s, j] psi_i`, the error
+    `e = a1`, `W[j, i] -= mu sum_s e[s] r[s, j, i]`, `mu = mu_bar / (eps + r^T r)`."""
+
+    def __init__(self, *, sec_sos, n_regressor, n_sens, n_act, mu_bar, eps):
+        self.mu_bar, self.eps = float(mu_bar), float(eps)
+        sec = np.asarray(sec_sos, dtype=float)
+        if sec.ndim != 4 or sec.shape[:2] != (n_sens, n_act) or sec.shape[3] != 6:
+            raise ValueError(f"sec_sos must have shape (n_sens, n_act, n_sections, 6) = "
+                             f"({n_sens}, {n_act}, n_sections, 6), got {sec.shape}")
+        self.banks = [[SosBank(sec[s, j], n_regressor) for j in range(n_act)] for s in range(n_sens)]
+        self.r = np.zeros((n_sens, n_act, n_regressor))
+        self.e = np.zeros(n_sens)
+
+    def reset(self):
+        for row in self.banks:
+            for b in row:
+                b.reset()
+        self.r = np.zeros_like(self.r)
+        self.e = np.zeros_like(self.e)
+
+    def measure(self, psi, a1):
+        for s, row in enumerate(self.banks):
+            for j, bank in enumerate(row):
+                self.r[s, j] = bank.step(psi)
+        self.e = np.array(a1, dtype=float)
+        mu = self.mu_bar / (self.eps + np.sum(self.r * self.r))
+        return float(self.e @ self.e), float(mu)
+
+    def update(self, W, mu):
+        n_sens, n_act, n_reg = self.r.shape
+        for j in range(n_act):
+            for i in range(n_reg):
+                W[j, i] -= mu * sum(self.e[s] * self.r[s, j, i] for s in range(n_sens))
+        return float(np.sum(W * W))
+
+
 # -- the guard rails -------------------------------------------------------------------------
 
 def guard_config(guard: dict | None, n_act: int) -> dict:
@@ -406,11 +444,13 @@ class Guard:
 class ReferenceController:
     """`SelfTuningConfig` and its state: one :meth:`step` is `SelfTuningConfig::step`."""
 
-    def __init__(self, *, n_ref, n_sens, n_act, h_sos, beta, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
-                 fb_sos=None, fb_gain=None, mu_bar, eps, w0=None, guard=None):
+    def __init__(self, *, n_ref, n_sens, n_act, h_sos, beta, n_sos=None, deriv_sos=None, mix_a=None, mix_b=None,
+                 mix_c=None, mix_d=None, fb_sos=None, fb_gain=None, mu_bar, eps, w0=None, guard=None,
+                 update="felms", sec_sos=None):
         self._arguments = dict(n_ref=n_ref, n_sens=n_sens, n_act=n_act, h_sos=h_sos, beta=beta, n_sos=n_sos,
                                deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c, mix_d=mix_d,
-                               fb_sos=fb_sos, fb_gain=fb_gain, mu_bar=mu_bar, eps=eps, guard=guard)
+                               fb_sos=fb_sos, fb_gain=fb_gain, mu_bar=mu_bar, eps=eps, guard=guard,
+                               update=update, sec_sos=sec_sos)
         if not 0 < mu_bar < 2:
             raise ValueError(f"mu_bar must be in (0, 2), got {mu_bar}")
         if not (0 < eps < np.inf):
@@ -418,9 +458,15 @@ class ReferenceController:
         self.n_ref, self.n_sens, self.n_act = n_ref, n_sens, n_act
         self.basis = GeneralizedFirBasis(h_sos, beta, n_ref, n_act)
         n_w = n_act * self.basis.n_regressor
-        self.lms = FilteredErrorLms(n_sos=n_sos, deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c,
-                                    mix_d=mix_d, n_regressor=self.basis.n_regressor, n_sens=n_sens,
-                                    mu_bar=mu_bar, eps=eps)
+        if update == "felms":
+            self.lms = FilteredErrorLms(n_sos=n_sos, deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c,
+                                        mix_d=mix_d, n_regressor=self.basis.n_regressor, n_sens=n_sens,
+                                        mu_bar=mu_bar, eps=eps)
+        elif update == "fxlms":
+            self.lms = FilteredReferenceLms(sec_sos=sec_sos, n_regressor=self.basis.n_regressor, n_sens=n_sens,
+                                            n_act=n_act, mu_bar=mu_bar, eps=eps)
+        else:
+            raise ValueError(f"unknown update {update!r}; the reference knows 'felms', 'fxlms'")
         if fb_sos is None and fb_gain is None:
             self.fb, self.fb_gain = None, None
         else:

@@ -42,7 +42,7 @@ pub trait Basis: Sized + Clone + core::fmt::Debug + PartialEq {
 }
 
 registry! {
-    $ Basis(Dims);
+    $ Basis(Dims, "basis");
     /// The feedforward basis of a controller, by name.
     BasisSpec, FeedforwardBasis, BasisState, each_basis;
     /// The paper's generalized FIR filter with weak integrators, eqs. (23)-(27).

@@ -18,7 +18,7 @@
 /// macro `$each` to call a method on whichever is present. Adding an algorithm is one line
 /// in the invocation.
 macro_rules! registry {
-    ($d:tt $Trait:ident($Ctx:ty); $(#[doc = $doc:literal])* $Spec:ident, $Algo:ident, $State:ident, $each:ident;
+    ($d:tt $Trait:ident($Ctx:ty, $entry:literal); $(#[doc = $doc:literal])* $Spec:ident, $Algo:ident, $State:ident, $each:ident;
      $($(#[doc = $vdoc:literal])* $Variant:ident => $ty:ty),+ $(,)?) => {
         $(#[doc = $doc])*
         /// (The spec, as a file holds it.)
@@ -42,7 +42,6 @@ macro_rules! registry {
             /// The file entries of each registered algorithm, in the order of `NAMES`.
             pub const FIELDS: &'static [&'static [$crate::selftuning::spec::SpecField]] =
                 &[$(<$ty as $Trait>::FIELDS,)+];
-            const KNOWN: &'static str = concat!($(stringify!($Variant), " "),+);
 
             /// Its name.
             pub fn name(&self) -> &'static str {
@@ -59,7 +58,7 @@ macro_rules! registry {
                 $(if name == <$ty as $Trait>::NAME {
                     return Ok(Self::$Variant(<$ty as $Trait>::read(c, dims)?));
                 })+
-                Err($crate::ConfigError::UnknownName { what: stringify!($Trait), known: Self::KNOWN }.into())
+                Err($crate::ConfigError::UnknownName { what: $entry, known: Self::NAMES }.into())
             }
 
             /// Write its entries.

@@ -63,7 +63,7 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
 }
 
 registry! {
-    $ Update(UpdateCtx);
+    $ Update(UpdateCtx, "update");
     /// The update algorithm of a controller, by name.
     UpdateSpec, UpdateAlgorithm, UpdateState, each_update;
     /// Filtered-error LMS, eqs. (31), (34): the paper's.
