@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ..selftuning.faults import SCENARIOS, run_fault_scenarios
+from ..selftuning.faults import RESUME_STEP_LIMIT, SCENARIOS, run_fault_scenarios
 from .claims import Claim
 
 __all__ = ["ReliabilityStudy", "run_reliability_study"]
@@ -11,6 +11,7 @@ __all__ = ["ReliabilityStudy", "run_reliability_study"]
 DESCRIPTIONS = {
     "nan_burst": "NaN bursts on the platform sensors and +inf on the floor sensors",
     "stuck_sensor": "a platform sensor stuck at its last value for 0.5 s",
+    "sensor_outage": "every platform sensor NaN for 1-2 s (the output ramps to zero), then good data",
     "saturation": "floor motion at 4x for 0.5 s against actuator limits",
     "plant_step_change": "hard-mount stiffness and damping step by +20 % mid-run",
     "p2hat_30pct_off": "P2hat (and the error filter) from a model with 30 % too much mass",
@@ -50,12 +51,23 @@ def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStud
     study.claims = [Claim(
         f"reliability_{name}",
         f"Guard rails: {DESCRIPTIONS.get(name, name)}; no NaN or Inf reaches the actuators and the weights "
-        "recover (issue requirement, not a claim of the paper).",
+        "recover (a robustness requirement, not a claim of the paper).",
         {"nonfinite_outputs": r["nonfinite_outputs"], "max_abs_u": float(f"{r['max_abs_u']:.4g}"),
          "weights_recovered": r["weights_recovered"]},
         "0 non-finite outputs, weights recovered", bool(r["nonfinite_outputs"] == 0 and r["weights_recovered"]),
         "reliability", "hardmount.selftuning.faults documents each scenario and its recovery test.")
         for name, r in scenarios.items()]
+    resume = scenarios.get("sensor_outage", {}).get("resume")
+    if resume is not None:
+        study.claims.append(Claim(
+            "bumpless_resume", "After bad data the output returns to the control law gradually: the largest "
+            "per-sample change of u on resume stays within 10x of the normal 99th-percentile change "
+            "(a robustness requirement, not a claim of the paper).",
+            {"max_step": float(f"{resume['max_step']:.4g}"), "normal_p99_step": float(f"{resume['normal_p99_step']:.4g}"),
+             "ratio": float(f"{resume['ratio']:.3g}"), "without_blend_max_step": float(f"{resume['without_blend_max_step']:.4g}")},
+            f"ratio <= {RESUME_STEP_LIMIT:g}", bool(resume["ratio"] <= RESUME_STEP_LIMIT), "reliability",
+            f"Scenario sensor_outage: the blend runs over resume_samples = {resume['resume_samples']} samples; "
+            "without it (resume_samples = 0) the first good sample jumps by without_blend_max_step."))
     study.claims.append(Claim(
         "hostile_inputs", "The command line refuses hostile input (bad options, paths, models, recordings; "
         "hardmount.hostile) with one line on stderr and a non-zero exit (a robustness requirement, not a claim of the paper).",

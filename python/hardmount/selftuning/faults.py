@@ -17,6 +17,13 @@ Scenarios (durations: quick / full):
 - ``saturation``: actuator limits at 1.2 x the peak |u| of a normal run; a 0.5 s burst of
   the floor motion at 4x drives the actuators into them. Recovered: as nan_burst, the twin
   running without limits.
+- ``sensor_outage``: every platform sensor NaN for 2 s (quick: 1 s), so that the default
+  ``ramp_to_zero`` takes the output to zero, then good data again. Besides the recovery test
+  of nan_burst it measures the bumpless resume (docs/guard-rails.md): ``resume`` holds the
+  largest per-sample change of u in the samples after the outage (``max_step``), the 99th
+  percentile of the per-sample change of a normal run before it (``normal_p99_step``),
+  their ratio (at most 10 passes), and the largest step of the same run with the resume
+  switched off (``resume_samples = 0``: the jump the blend removes).
 - ``plant_step_change``: converged on the nominal plant, the plant's floor coupling D0, K0
   steps by +20 % (``ClosedLoop.set_plant``: states, weights and guard carry on).
   Recovered: the weights converge to the new plant's W* (final bias against it < 5 %).
@@ -42,7 +49,9 @@ from .design import design_self_tuning, discrete_plant
 
 __all__ = ["run_fault_scenarios", "SCENARIOS"]
 
-SCENARIOS = ("nan_burst", "stuck_sensor", "saturation", "plant_step_change", "p2hat_30pct_off")
+SCENARIOS = ("nan_burst", "stuck_sensor", "sensor_outage", "saturation", "plant_step_change", "p2hat_30pct_off")
+#: The largest per-sample change of u on resume, relative to the normal 99th percentile.
+RESUME_STEP_LIMIT = 10.0
 DECIMATE = 64
 
 
@@ -140,6 +149,38 @@ def _stuck_sensor(design, model, rng, quick):
     return loop.result(design.w_star(), ok)
 
 
+def _steps(u) -> np.ndarray:
+    """Largest per-sample change over the actuators, |u(k) - u(k-1)|, for each k >= 1."""
+    return np.max(np.abs(np.diff(np.asarray(u), axis=1)), axis=0)
+
+
+def _sensor_outage(design, model, rng, quick):
+    pre, out_, post = _segments(rng, design.n_ref, design.fs, (1.0, 1.0, 4.0) if quick else (5.0, 2.0, 10.0))
+    n1 = np.full((design.n_sens, out_.shape[1]), np.nan)
+    runs = {}
+    for name, guard in (("blend", None), ("no_blend", {"resume_samples": 0})):
+        run = _Run(_loop(design, model, w0=design.w_star(), guard=guard))
+        u_pre = run.run(pre, record=True)["u"]
+        run.run(out_, n1=n1)
+        u_post = run.run(post, record=True)["u"]
+        runs[name] = (run, u_pre, u_post)
+    run, u_pre, u_post = runs["blend"]
+    clean = _loop(design, model, w0=design.w_star())
+    for a0 in (pre, out_, post):
+        clean.run(a0, decimate=DECIMATE)
+    held_u = np.zeros((design.n_act, 1))  # the ramp has ended at zero: the output resumes from 0
+    window = int(run.loop.guard["resume_samples"]) + 64
+    max_step = float(np.max(_steps(np.hstack([held_u, u_post[:, :window]]))))
+    normal = float(np.percentile(_steps(u_pre), 99))
+    jump = float(np.max(_steps(np.hstack([held_u, runs["no_blend"][2][:, :window]]))))
+    ok = _relative(run.loop.weights, np.asarray(clean.weights)) < 0.01 and _adapting_again(run.loop)
+    out = run.result(design.w_star(), ok)
+    out["resume"] = {"max_step": max_step, "normal_p99_step": normal, "ratio": max_step / normal,
+                     "without_blend_max_step": jump, "resume_samples": int(run.loop.guard["resume_samples"])}
+    out["weights_recovered"] = bool(ok and max_step / normal <= RESUME_STEP_LIMIT)
+    return out
+
+
 def _saturation(design, model, rng, quick):
     pre, burst, post = _segments(rng, design.n_ref, design.fs, (1.0, 0.5, 4.0) if quick else (5.0, 0.5, 10.0))
     probe = _loop(design, model, w0=design.w_star())
@@ -187,6 +228,7 @@ def _p2hat_off(design, model, rng, quick):
 _RUNNERS = {
     "nan_burst": _nan_burst,
     "stuck_sensor": _stuck_sensor,
+    "sensor_outage": _sensor_outage,
     "saturation": _saturation,
     "plant_step_change": _plant_step_change,
     "p2hat_30pct_off": _p2hat_off,
