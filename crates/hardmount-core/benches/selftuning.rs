@@ -1,10 +1,10 @@
 //! `cargo bench -p hardmount-core`: the paper-sized controller step (6x6, n = 5) and the
-//! closed loop with a 48-state plant, on synthetic stable coefficients.
-//!
-//! Per-step times are measured one step at a time with `Instant` and the median cost of an
-//! empty `Instant` pair is subtracted; the closed loop is timed as whole runs (best of 5).
+//! closed loop with a 48-state plant, on synthetic stable coefficients, timed by divan
+//! (`hardmount bench` gives the same figures on the design's real coefficients, with the
+//! ratios the report needs). The multiply-adds per sample are printed first; ns per sample
+//! over them is the distance to the machine's multiply-add rate.
 
-use std::{hint::black_box, time::Instant};
+use std::hint::black_box;
 
 use hardmount_core::selftuning::{
     basis::BasisSpec, felms::FeLmsSpec, generalized_fir::GeneralizedFirSpec, update::UpdateSpec,
@@ -12,18 +12,22 @@ use hardmount_core::selftuning::{
 use hardmount_core::{
     ClosedLoopConfig, ControllerSpec, Dims, FeedbackSpec, Matrices, SelfTuningConfig, SsMatrices,
 };
+use rand::{RngExt, SeedableRng};
+use rand_xorshift::XorShiftRng;
 
-const FS: f64 = 6400.0;
+/// Samples of one closed-loop run.
+const N_LOOP: usize = 6400;
 
-struct Rng(u64);
+struct Rng(XorShiftRng);
 
 impl Rng {
+    fn new(seed: u64) -> Self {
+        Self(XorShiftRng::seed_from_u64(seed))
+    }
+
     /// Uniform in [-1, 1).
     fn next(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        self.0.random_range(-1.0..1.0)
     }
 
     fn vec(&mut self, n: usize, scale: f64) -> Vec<f64> {
@@ -59,13 +63,9 @@ impl Rng {
     }
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-fn main() {
-    let mut rng = Rng(0x5eed);
+/// The paper-sized controller and a 48-state closed loop around it.
+fn setup() -> (SelfTuningConfig, ClosedLoopConfig) {
+    let mut rng = Rng::new(0x5eed);
     let (nr, ns, na, nm) = (6, 6, 6, 18);
     let (h, n) = (rng.sos(3), rng.sos(4));
     let derivs = vec![rng.sos(6), rng.sos(6), rng.sos(6)];
@@ -109,50 +109,6 @@ fn main() {
         eps: 1e-3,
     };
     let ctrl = SelfTuningConfig::new(&spec).expect("synthetic controller is valid");
-
-    // Controller step, one sample at a time.
-    let steps = 200_000;
-    let inputs = rng.vec((nr + ns) * steps, 1.0);
-    let mut st = ctrl.new_state();
-    let mut u = [0.0; 6];
-    let mut empty: Vec<f64> = (0..10_001)
-        .map(|_| {
-            let t = Instant::now();
-            black_box(&t);
-            t.elapsed().as_nanos() as f64
-        })
-        .collect();
-    let overhead = median(&mut empty);
-    let mut ns_step = Vec::with_capacity(steps);
-    let t_all = Instant::now();
-    for x in inputs.chunks_exact(nr + ns) {
-        let (a0, a1) = x.split_at(nr);
-        let t = Instant::now();
-        black_box(ctrl.step(&mut st, black_box(a0), black_box(a1), &mut u));
-        ns_step.push(t.elapsed().as_nanos() as f64 - overhead);
-    }
-    let wall = t_all.elapsed().as_secs_f64();
-    let med = median(&mut ns_step);
-    let p99 = ns_step[ns_step.len() * 99 / 100];
-    println!(
-        "controller step (6x6, n=5, {} MACs): median {med:.0} ns, p99 {p99:.0} ns \
-         (timer pair {overhead:.0} ns subtracted; {:.0} ns/step with timing, wall)",
-        ctrl.macs_per_sample(),
-        wall * 1e9 / steps as f64
-    );
-    // Amortized, without a timer per step.
-    let mut st = ctrl.new_state();
-    let t = Instant::now();
-    for x in inputs.chunks_exact(nr + ns) {
-        let (a0, a1) = x.split_at(nr);
-        black_box(ctrl.step(&mut st, black_box(a0), black_box(a1), &mut u));
-    }
-    println!(
-        "controller step, amortized over {steps} steps: {:.0} ns",
-        t.elapsed().as_secs_f64() * 1e9 / steps as f64
-    );
-
-    // Closed loop with a 48-state plant [a0 (6); u (6)] -> a1 (6).
     let (np, nin) = (48, nr + na);
     let plant = [
         rng.modal(np),
@@ -172,26 +128,49 @@ fn main() {
     )
     .expect("synthetic closed loop is valid");
     assert!(cl.has_algebraic_loop());
-    let n = 64_000;
-    let a0 = rng.vec(nr * n, 1.0);
-    let mut j = vec![0.0; n];
-    let mut w = vec![0.0; (n / 64) * ctrl.n_weights()];
-    let mut best = f64::INFINITY;
-    for _ in 0..5 {
-        let mut st = cl.new_state();
-        let t = Instant::now();
+    (ctrl, cl)
+}
+
+fn main() {
+    let (ctrl, cl) = setup();
+    println!(
+        "multiply-adds per sample: controller step {}, closed loop {} (48-state plant)",
+        ctrl.macs_per_sample(),
+        cl.macs_per_sample()
+    );
+    divan::main();
+}
+
+/// One controller step (6x6, n = 5) on fresh noise inputs.
+#[divan::bench]
+fn controller_step(bencher: divan::Bencher) {
+    let (ctrl, _) = setup();
+    let mut st = ctrl.new_state();
+    let mut rng = Rng::new(7);
+    let inputs = rng.vec(12 * 4096, 1.0);
+    let mut u = [0.0; 6];
+    let mut k = 0;
+    bencher.bench_local(|| {
+        let x = &inputs[12 * (k % 4096)..][..12];
+        k += 1;
+        let (a0, a1) = x.split_at(6);
+        black_box(ctrl.step(&mut st, black_box(a0), black_box(a1), &mut u))
+    });
+}
+
+/// The closed loop over 6400 samples (one second at the paper's rate): divide by 6400 for
+/// ns per sample, 1e9 / that / 6400 is the real-time factor.
+#[divan::bench(sample_count = 20)]
+fn closed_loop_one_second(bencher: divan::Bencher) {
+    let (ctrl, cl) = setup();
+    let mut rng = Rng::new(11);
+    let a0 = rng.vec(6 * N_LOOP, 1.0);
+    let mut j = vec![0.0; N_LOOP];
+    let mut w = vec![0.0; (N_LOOP / 64) * ctrl.n_weights()];
+    let mut st = cl.new_state();
+    bencher.bench_local(|| {
         cl.run(&mut st, black_box(&a0), None, None, &mut j, &mut w, 64)
             .expect("sizes match");
-        best = best.min(t.elapsed().as_secs_f64());
-        assert!(j.iter().all(|j| j.is_finite()));
-    }
-    let per = best / n as f64;
-    println!(
-        "closed loop (48-state plant, {} MACs): {:.3} us/sample, {:.0}x real time at {FS} Hz \
-         (best of 5 runs of {n} samples; J[end] = {:.3e})",
-        cl.macs_per_sample(),
-        per * 1e6,
-        1.0 / (per * FS),
-        j[n - 1]
-    );
+        black_box(j[N_LOOP - 1])
+    });
 }

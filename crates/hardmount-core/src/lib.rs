@@ -48,17 +48,10 @@ fn first_non_finite(v: &[f64]) -> Option<usize> {
     v.iter().position(|x| !x.is_finite())
 }
 
-/// Deterministic xorshift64* noise in [-1, 1) so tests need no dependencies.
+/// Reproducible uniform noise in [-1, 1) from `seed`, for tests.
 #[cfg(test)]
 pub(crate) fn test_noise(seed: u64, n: usize) -> alloc::vec::Vec<f64> {
-    let mut s = seed.max(1);
-    (0..n)
-        .map(|_| {
-            s ^= s >> 12;
-            s ^= s << 25;
-            s ^= s >> 27;
-            let r = s.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11;
-            r as f64 / (1u64 << 52) as f64 - 1.0
-        })
-        .collect()
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_xorshift::XorShiftRng::seed_from_u64(seed);
+    (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
 }

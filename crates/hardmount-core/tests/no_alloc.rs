@@ -49,16 +49,11 @@ fn allocations() -> usize {
     ALLOCS.with(Cell::get)
 }
 
+/// Reproducible uniform noise in [-0.5, 0.5).
 fn noise(seed: u64, n: usize) -> Vec<f64> {
-    let mut s = seed;
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        })
-        .collect()
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_xorshift::XorShiftRng::seed_from_u64(seed);
+    (0..n).map(|_| rng.random_range(-0.5..0.5)).collect()
 }
 
 #[test]
