@@ -25,6 +25,9 @@ pub trait Basis: Sized + Clone + core::fmt::Debug + PartialEq {
     fn write(spec: &Self::Spec, f: &mut Writer, dims: Dims);
     /// Run-time state values `spec` calls for (an upper bound), checked before building.
     fn state_values(spec: &Self::Spec, dims: Dims) -> u64;
+    /// Length of `psi` that `spec` calls for, from its declared sizes (saturating: checked
+    /// against the limits before anything of that length is allocated).
+    fn regressor_len(spec: &Self::Spec, dims: Dims) -> u64;
     /// Validate `spec` for `dims`.
     fn build(spec: &Self::Spec, dims: Dims) -> Result<Self, ConfigError>;
     /// Length of `psi`.
@@ -47,6 +50,13 @@ registry! {
     BasisSpec, FeedforwardBasis, BasisState, each_basis;
     /// The paper's generalized FIR filter with weak integrators, eqs. (23)-(27).
     GeneralizedFir => super::generalized_fir::GeneralizedFir,
+}
+
+impl BasisSpec {
+    /// Length of `psi` the spec calls for (saturating), before it is built.
+    pub fn n_regressor(&self, dims: Dims) -> u64 {
+        each_basis!(spec self, s: T => <T as Basis>::regressor_len(s, dims))
+    }
 }
 
 impl FeedforwardBasis {

@@ -183,8 +183,13 @@ impl Update for FeLms {
             .f64("mix_d", &[na, inputs], &m.d);
     }
 
-    fn state_values(spec: &Self::Spec, dims: Dims) -> u64 {
-        let (nr, ns, na) = (2 * dims.n_ref as u64, dims.n_sens as u64, dims.n_act as u64);
+    fn state_values(spec: &Self::Spec, ctx: UpdateCtx) -> u64 {
+        let dims = ctx.dims;
+        let (nr, ns, na) = (
+            ctx.n_regressor as u64,
+            dims.n_sens as u64,
+            dims.n_act as u64,
+        );
         let banks: u64 = spec.deriv_sos.iter().map(|b| b.len() as u64).sum();
         let k = spec.deriv_sos.len() as u64;
         2 * spec.n_sos.len() as u64 * nr

@@ -81,11 +81,12 @@ impl Update for FxLms {
         f.f64("sec_sos", &shape, &spec.sec_sos);
     }
 
-    fn state_values(spec: &Self::Spec, dims: Dims) -> u64 {
-        // The regressor of the paper's basis is 2 n_ref long; other bases are bounded by
-        // the same limits through their own entries.
-        let n = (dims.n_sens * dims.n_act) as u64 * 2 * dims.n_ref as u64;
-        n * (2 * spec.n_sections as u64 + 1) + dims.n_sens as u64
+    fn state_values(spec: &Self::Spec, ctx: UpdateCtx) -> u64 {
+        let ns = ctx.dims.n_sens as u64;
+        // Declared sizes may be huge: saturate, the limit check refuses the result.
+        let n = (ns * ctx.dims.n_act as u64).saturating_mul(ctx.n_regressor as u64);
+        n.saturating_mul(2 * spec.n_sections as u64 + 1)
+            .saturating_add(ns)
     }
 
     fn build(spec: &Self::Spec, ctx: UpdateCtx) -> Result<Self, ConfigError> {

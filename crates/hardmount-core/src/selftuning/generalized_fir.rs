@@ -85,6 +85,10 @@ impl Basis for GeneralizedFir {
         2 * sections * (nr + na) + 2 * nr + na
     }
 
+    fn regressor_len(_: &Self::Spec, dims: Dims) -> u64 {
+        2 * dims.n_ref as u64
+    }
+
     fn build(spec: &Self::Spec, _: Dims) -> Result<Self, ConfigError> {
         if !spec.beta.is_finite() {
             return Err(ConfigError::NonFinite {

@@ -69,8 +69,8 @@ macro_rules! registry {
 
             /// Run-time state and scratch values it calls for (an upper bound, checked
             /// against the limits before anything is built).
-            pub fn state_values(&self, dims: $crate::selftuning::spec::Dims) -> u64 {
-                match self { $(Self::$Variant(s) => <$ty as $Trait>::state_values(s, dims),)+ }
+            pub fn state_values(&self, ctx: $Ctx) -> u64 {
+                match self { $(Self::$Variant(s) => <$ty as $Trait>::state_values(s, ctx),)+ }
             }
         }
 
@@ -103,8 +103,13 @@ macro_rules! registry {
             }
         }
 
-        /// `$each!(algo, a => expr)` or `$each!(algo, state, (a, s) => expr, default)`.
+        /// `$each!(algo, a => expr)`, `$each!(algo, state, (a, s) => expr, default)`, or
+        /// `$each!(spec spec, s: T => expr)` with `T` the spec's algorithm type.
+        #[allow(unused_macros)]
         macro_rules! $each {
+            (spec $d x:expr, $d s:ident : $d t:ident => $d e:expr) => {
+                match $d x { $($Spec::$Variant($d s) => { type $d t = $ty; $d e })+ }
+            };
             ($d x:expr, $d a:ident => $d e:expr) => {
                 match $d x { $($Algo::$Variant($d a) => $d e,)+ }
             };

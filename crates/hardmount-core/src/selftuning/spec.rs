@@ -9,7 +9,7 @@
 use alloc::vec::Vec;
 
 use super::basis::BasisSpec;
-use super::update::UpdateSpec;
+use super::update::{UpdateCtx, UpdateSpec};
 use crate::container::{Container, FormatError, Limit, Limits, Writer};
 
 /// How an entry is stored, and so how a binding converts its argument.
@@ -244,11 +244,20 @@ impl ControllerSpec {
     /// weights, their snapshots, every filter state and scratch vector).
     pub fn check_state_size(&self, limits: &Limits) -> Result<(), FormatError> {
         let d = self.dims;
-        let weights = limits.product("weights", &[d.n_act as u64, 2 * d.n_ref as u64])?;
+        let n_regressor = limits.check(
+            Limit::StateValues,
+            "the regressor",
+            self.basis.n_regressor(d),
+        )?;
+        let weights = limits.product("weights", &[d.n_act as u64, n_regressor])?;
+        let ctx = UpdateCtx {
+            dims: d,
+            n_regressor: n_regressor as usize,
+        };
         let total = self
             .basis
             .state_values(d)
-            .saturating_add(self.update.state_values(d))
+            .saturating_add(self.update.state_values(ctx))
             .saturating_add(weights.saturating_mul(5));
         limits.check(Limit::StateValues, "controller state", total)?;
         Ok(())

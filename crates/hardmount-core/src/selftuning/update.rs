@@ -40,8 +40,9 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
     fn read(c: &Container<'_>, dims: Dims) -> Result<Self::Spec, FormatError>;
     /// Its entries into a controller file.
     fn write(spec: &Self::Spec, f: &mut Writer, dims: Dims);
-    /// Run-time state values `spec` calls for (an upper bound), checked before building.
-    fn state_values(spec: &Self::Spec, dims: Dims) -> u64;
+    /// Run-time state values `spec` calls for with the basis's regressor (an upper bound),
+    /// checked before building.
+    fn state_values(spec: &Self::Spec, ctx: UpdateCtx) -> u64;
     /// Validate `spec`.
     fn build(spec: &Self::Spec, ctx: UpdateCtx) -> Result<Self, ConfigError>;
     /// Zero states.
