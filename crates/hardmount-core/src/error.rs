@@ -188,6 +188,18 @@ pub enum ConfigError {
     },
     /// A guard parameter name that does not exist, or a value of the wrong kind for it.
     UnknownGuard,
+    /// A coefficient of a feedforward basis is out of its range (a pole on or outside the
+    /// unit circle, ...).
+    OutOfRange {
+        /// The argument, e.g. `"laguerre_pole"`.
+        what: &'static str,
+        /// Flat (row-major) index of the value.
+        index: usize,
+        /// The value given (the pole's radius for a complex pole).
+        got: f64,
+        /// What it must be.
+        need: &'static str,
+    },
     /// A feedforward basis or update algorithm name this build does not know.
     UnknownName {
         /// `"basis"` or `"update"`.
@@ -349,6 +361,15 @@ impl fmt::Display for ConfigError {
             Self::UnknownGuard => write!(
                 f,
                 "unknown guard parameter (see docs/guard-rails.md for the names)"
+            ),
+            Self::OutOfRange {
+                what,
+                index,
+                got,
+                need,
+            } => write!(
+                f,
+                "{what}[{index}] (row-major): {got} is out of range; it must be {need}"
             ),
             Self::UnknownName { what, known } => {
                 write!(f, "unknown {what}; this build knows {known}")

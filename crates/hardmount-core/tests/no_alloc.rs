@@ -8,7 +8,7 @@ use std::{
 
 use hardmount_core::selftuning::{
     basis::BasisSpec, felms::FeLmsSpec, fxlms::FxLmsSpec, generalized_fir::GeneralizedFirSpec,
-    update::UpdateSpec,
+    kautz::KautzSpec, laguerre::LaguerreSpec, tapped_delay::TappedDelaySpec, update::UpdateSpec,
 };
 use hardmount_core::{
     ClosedLoopConfig, Controller, ControllerSpec, Dims, FeedbackSpec, GuardConfig, Injection,
@@ -150,10 +150,39 @@ fn steps_and_runs_do_not_allocate() {
         .unwrap();
     let cl_lim = ClosedLoopConfig::new(limited, plant).unwrap();
 
+    // Every other feedforward basis, tuned by FeLMS and by FxLMS.
+    let other_bases = [
+        BasisSpec::TappedDelay(TappedDelaySpec { taps: 12 }),
+        BasisSpec::Laguerre(LaguerreSpec {
+            pole: 0.8,
+            order: 5,
+        }),
+        BasisSpec::Kautz(KautzSpec {
+            poles: vec![[0.6, 0.5], [0.3, 0.0]],
+        }),
+    ];
+    let with_basis = |s: &ControllerSpec, b: &BasisSpec| {
+        SelfTuningConfig::new(&ControllerSpec {
+            basis: b.clone(),
+            ..s.clone()
+        })
+        .unwrap()
+    };
+    let bases: Vec<_> = other_bases.iter().map(|b| with_basis(&spec, b)).collect();
+    let fx_bases: Vec<_> = other_bases
+        .iter()
+        .map(|b| with_basis(&fx_spec, b))
+        .collect();
+    let mut basis_states: Vec<_> = bases.iter().map(SelfTuningConfig::new_state).collect();
+    let mut fx_basis_states: Vec<_> = fx_bases.iter().map(SelfTuningConfig::new_state).collect();
     let k = 500;
     let (a0, a1) = (noise(8, nr * k), noise(9, ns * k));
     let (mut u, mut j) = (vec![0.0; na * k], vec![0.0; k]);
     let mut w = vec![0.0; (k / 10) * ctrl.n_weights()];
+    let mut basis_w: Vec<_> = bases
+        .iter()
+        .map(|b| vec![0.0; (k / 10) * b.n_weights()])
+        .collect();
     let mut st = ctrl.new_state();
     let mut cst = cl.new_state();
     let mut uk = [0.0; 2];
@@ -213,6 +242,14 @@ fn steps_and_runs_do_not_allocate() {
             },
         )
         .unwrap();
+    for ((b, c), w) in bases.iter().zip(&mut basis_states).zip(&mut basis_w) {
+        b.run(c, &a0, &a1, &mut u, &mut j, w, 10).unwrap();
+        b.step(c, &[0.3, -0.2], &[0.1, 0.0], &mut uk);
+        c.reset();
+    }
+    for ((b, c), w) in fx_bases.iter().zip(&mut fx_basis_states).zip(&mut basis_w) {
+        b.run(c, &a0, &a1, &mut u, &mut j, w, 10).unwrap();
+    }
     ctrl.step(&mut st, &[f64::NAN, 0.0], &[0.0, f64::INFINITY], &mut uk);
     st.freeze();
     st.set_weights(&[0.0; 8]).unwrap();

@@ -50,6 +50,12 @@ registry! {
     BasisSpec, FeedforwardBasis, BasisState, each_basis;
     /// The paper's generalized FIR filter with weak integrators, eqs. (23)-(27).
     GeneralizedFir => super::generalized_fir::GeneralizedFir,
+    /// A tapped-delay FIR filter of `fir_taps` taps per reference channel.
+    TappedDelay => super::tapped_delay::TappedDelay,
+    /// Laguerre functions of one real pole, `laguerre_order` per reference channel.
+    Laguerre => super::laguerre::Laguerre,
+    /// Kautz functions, two per complex pole pair of `kautz_poles`, per reference channel.
+    Kautz => super::kautz::Kautz,
 }
 
 impl BasisSpec {

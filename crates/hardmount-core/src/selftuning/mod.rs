@@ -134,7 +134,10 @@ pub mod file;
 pub mod fxlms;
 pub mod generalized_fir;
 pub mod guard;
+pub mod kautz;
+pub mod laguerre;
 pub mod spec;
+pub mod tapped_delay;
 pub mod update;
 
 use alloc::{vec, vec::Vec};

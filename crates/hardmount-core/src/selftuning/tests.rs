@@ -1,6 +1,7 @@
 use super::*;
 use crate::{test_noise, BlockDiagonal, ClosedLoopConfig, StateSpace};
 
+mod bases;
 mod faults;
 
 /// `n` stable sections with poles of radius 0.3..0.9 and random zeros.
