@@ -4,7 +4,9 @@ The correctness oracle for the Rust core (tests/test_reference_paths.py compares
 to 1e-9 relative) and the baseline `hardmount bench` times beside it. Deliberately simple:
 dense matrices, Python loops, no tricks. It follows the core's structure:
 
-- :class:`GeneralizedFirBasis` (crates/hardmount-core/src/selftuning/generalized_fir.rs),
+- the feedforward bases :class:`GeneralizedFirBasis` (crates/hardmount-core/src/selftuning/
+  generalized_fir.rs), :class:`TappedDelayBasis` (tapped_delay.rs), :class:`LaguerreBasis`
+  (laguerre.rs) and :class:`KautzBasis` (kautz.rs), picked by the ``basis`` keyword,
 - :class:`FilteredErrorLms` (felms.rs),
 - :class:`Guard` (guard.rs),
 - :class:`ReferenceController` (``SelfTuningConfig::step``, mod.rs),
@@ -108,6 +110,133 @@ class GeneralizedFirBasis:
 
     def output(self, W, psi):
         return self.h_out.step(W @ psi)
+
+
+class TappedDelayBasis:
+    """`psi[r L + i] = a0_r(k - i)` over `L = fir_taps` taps, `u_FF = W psi`."""
+
+    def __init__(self, fir_taps, n_ref):
+        taps = _count("fir_taps", fir_taps)
+        self.n_regressor = n_ref * taps
+        self.history = np.zeros((n_ref, taps))
+
+    def reset(self):
+        self.history[:] = 0.0
+
+    def regressor(self, a0):
+        self.history = np.roll(self.history, 1, axis=1)
+        self.history[:, 0] = a0
+        return self.history.ravel().copy()
+
+    def output(self, W, psi):
+        return W @ psi
+
+
+class LaguerreBasis:
+    """`psi[r L + i] = L_{i+1}(q) a0_r`: `L_1 = sqrt(1 - p^2) / (1 - p z^-1)`, `L_i = L_{i-1}
+    (z^-1 - p) / (1 - p z^-1)`, as a first-order section and a chain of all-pass sections;
+    `u_FF = W psi`."""
+
+    def __init__(self, laguerre_pole, laguerre_order, n_ref):
+        order = _count("laguerre_order", laguerre_order)
+        p = float(laguerre_pole)
+        if not np.isfinite(p):
+            raise ValueError("laguerre_pole[0] (row-major) is not finite")
+        if not abs(p) < 1.0:
+            raise ValueError(f"laguerre_pole: {p} is out of range; it must be inside the unit circle, -1 < p < 1")
+        g = np.sqrt(1.0 - p * p)
+        self.n_regressor = n_ref * order
+        self.first = SosBank([[g, 0.0, 0.0, 1.0, -p, 0.0]], n_ref)
+        self.allpass = [SosBank([[-p, 1.0, 0.0, 1.0, -p, 0.0]], n_ref) for _ in range(order - 1)]
+
+    def reset(self):
+        for bank in [self.first, *self.allpass]:
+            bank.reset()
+
+    def regressor(self, a0):
+        out = [self.first.step(a0)]
+        for bank in self.allpass:
+            out.append(bank.step(out[-1]))
+        return np.stack(out, axis=1).ravel()
+
+    def output(self, W, psi):
+        return W @ psi
+
+
+class KautzBasis:
+    """Per pole pair `beta = re + j im` of `kautz_poles` (n_pairs, 2), with `b = 2 re / (1 +
+    |beta|^2)`, `c = -|beta|^2` and `D = 1 - 2 re z^-1 + |beta|^2 z^-2`: the functions
+    `sqrt(1 - c^2) (1 - b z^-1) / D` and `sqrt((1 - c^2)(1 - b^2)) z^-1 / D` of the input, and
+    the all-pass `z^-2 D(z^-1) / D(z)` of it as the next pair's input, each as its own
+    section. `psi[r 2 n_pairs + 2 j + f]`; `u_FF = W psi`."""
+
+    def __init__(self, kautz_poles, n_ref):
+        poles = np.asarray(kautz_poles, dtype=float)
+        if poles.ndim != 2 or poles.shape[1] != 2:
+            raise ValueError(f"kautz_poles must have shape (n_pairs, 2), got {poles.shape}")
+        if poles.shape[0] == 0:
+            raise ValueError("kautz_poles must be at least 1, got 0")
+        if not np.all(np.isfinite(poles)):
+            raise ValueError(f"kautz_poles[{int(np.argmin(np.isfinite(poles).ravel()))}] (row-major) is not finite")
+        self.n_regressor = 2 * poles.shape[0] * n_ref
+        self.stages = []
+        for i, (re, im) in enumerate(poles):
+            r2 = re * re + im * im
+            if not r2 < 1.0:
+                raise ValueError(f"kautz_poles[{2 * i}] (row-major): {np.sqrt(r2)} is out of range; it must be a "
+                                 "pole [re, im] whose radius (the value given) is below 1")
+            b, c = 2.0 * re / (1.0 + r2), -r2
+            g1, g2 = np.sqrt(1.0 - c * c), np.sqrt((1.0 - c * c) * (1.0 - b * b))
+            d1, d2 = -2.0 * re, r2
+            self.stages.append((SosBank([[g1, -g1 * b, 0.0, 1.0, d1, d2]], n_ref),
+                                SosBank([[0.0, g2, 0.0, 1.0, d1, d2]], n_ref),
+                                SosBank([[d2, d1, 1.0, 1.0, d1, d2]], n_ref)))
+
+    def reset(self):
+        for stage in self.stages:
+            for bank in stage:
+                bank.reset()
+
+    def regressor(self, a0):
+        x, out = np.asarray(a0, dtype=float), []
+        for odd, even, allpass in self.stages:
+            out += [odd.step(x), even.step(x)]
+            x = allpass.step(x)
+        return np.stack(out, axis=1).ravel()
+
+    def output(self, W, psi):
+        return W @ psi
+
+
+def _count(name, v):
+    if v is None or int(v) != v or v < 1:
+        raise ValueError(f"{name} must be at least 1, got {v}")
+    return int(v)
+
+
+BASES = {
+    "generalized_fir": (lambda kw, n_ref, n_act: GeneralizedFirBasis(kw["h_sos"], kw["beta"], n_ref, n_act),
+                        ("h_sos", "beta")),
+    "tapped_delay": (lambda kw, n_ref, n_act: TappedDelayBasis(kw["fir_taps"], n_ref), ("fir_taps",)),
+    "laguerre": (lambda kw, n_ref, n_act: LaguerreBasis(kw["laguerre_pole"], kw["laguerre_order"], n_ref),
+                 ("laguerre_pole", "laguerre_order")),
+    "kautz": (lambda kw, n_ref, n_act: KautzBasis(kw["kautz_poles"], n_ref), ("kautz_poles",)),
+}
+
+
+def make_basis(basis, n_ref, n_act, **entries):
+    """The basis named `basis` from its entries (None: not given); the entries of another
+    basis are refused, as the core's bindings refuse them."""
+    if basis not in BASES:
+        raise ValueError(f"unknown basis; this build knows {', '.join(BASES)}")
+    build, own = BASES[basis]
+    for name, v in entries.items():
+        if v is not None and name not in own:
+            raise ValueError(f"{name} is not an argument of basis={basis!r}")
+    for name in own:
+        if entries.get(name) is None:
+            raise ValueError(f"entry {name!r} is missing")
+    return build(entries, n_ref, n_act)
 
 
 class FilteredErrorLms:
@@ -406,9 +535,12 @@ class Guard:
 class ReferenceController:
     """`SelfTuningConfig` and its state: one :meth:`step` is `SelfTuningConfig::step`."""
 
-    def __init__(self, *, n_ref, n_sens, n_act, h_sos, beta, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
-                 fb_sos=None, fb_gain=None, mu_bar, eps, w0=None, guard=None):
-        self._arguments = dict(n_ref=n_ref, n_sens=n_sens, n_act=n_act, h_sos=h_sos, beta=beta, n_sos=n_sos,
+    def __init__(self, *, n_ref, n_sens, n_act, basis="generalized_fir", h_sos=None, beta=None, fir_taps=None,
+                 laguerre_pole=None, laguerre_order=None, kautz_poles=None, n_sos, deriv_sos, mix_a, mix_b,
+                 mix_c, mix_d, fb_sos=None, fb_gain=None, mu_bar, eps, w0=None, guard=None):
+        entries = dict(h_sos=h_sos, beta=beta, fir_taps=fir_taps, laguerre_pole=laguerre_pole,
+                       laguerre_order=laguerre_order, kautz_poles=kautz_poles)
+        self._arguments = dict(n_ref=n_ref, n_sens=n_sens, n_act=n_act, basis=basis, **entries, n_sos=n_sos,
                                deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c, mix_d=mix_d,
                                fb_sos=fb_sos, fb_gain=fb_gain, mu_bar=mu_bar, eps=eps, guard=guard)
         if not 0 < mu_bar < 2:
@@ -416,7 +548,7 @@ class ReferenceController:
         if not (0 < eps < np.inf):
             raise ValueError(f"eps must be finite and > 0, got {eps}")
         self.n_ref, self.n_sens, self.n_act = n_ref, n_sens, n_act
-        self.basis = GeneralizedFirBasis(h_sos, beta, n_ref, n_act)
+        self.basis = make_basis(basis, n_ref, n_act, **entries)
         n_w = n_act * self.basis.n_regressor
         self.lms = FilteredErrorLms(n_sos=n_sos, deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c,
                                     mix_d=mix_d, n_regressor=self.basis.n_regressor, n_sens=n_sens,
