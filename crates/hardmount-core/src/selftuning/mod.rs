@@ -105,7 +105,6 @@ macro_rules! registry {
 
         /// `$each!(algo, a => expr)`, `$each!(algo, state, (a, s) => expr, default)`, or
         /// `$each!(spec spec, s: T => expr)` with `T` the spec's algorithm type.
-        #[allow(unused_macros)]
         macro_rules! $each {
             (spec $d x:expr, $d s:ident : $d t:ident => $d e:expr) => {
                 match $d x { $($Spec::$Variant($d s) => { type $d t = $ty; $d e })+ }

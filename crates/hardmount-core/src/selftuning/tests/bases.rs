@@ -394,3 +394,23 @@ fn macs_count_each_basis() {
     assert_eq!(lag, 3 * (2 + 2 * 3) + 2 * 12);
     assert_eq!(kz, 3 * 7 * 2 + 2 * 12);
 }
+
+#[test]
+fn laguerre_of_pole_zero_is_the_tapped_delay() {
+    let dims = Dims {
+        n_ref: 2,
+        n_sens: 1,
+        n_act: 1,
+    };
+    let x = test_noise(5, 2 * 50);
+    let fir = TappedDelay::build(&TappedDelaySpec { taps: 6 }, dims).unwrap();
+    let lag = Laguerre::build(
+        &LaguerreSpec {
+            pole: 0.0,
+            order: 6,
+        },
+        dims,
+    )
+    .unwrap();
+    assert_eq!(responses(&lag, dims, &x), responses(&fir, dims, &x));
+}
