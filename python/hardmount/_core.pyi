@@ -27,8 +27,9 @@ SPEC_FIELDS: list[dict[str, Any]]
 kind (count, scalar, array, array list, text), shape, optional (what absence means, or
 None), doc and owner ("controller", "basis=<name>", "update=<name>"). The controller-level
 ones: n_ref, n_sens, n_act, basis, update, fb_sos, fb_gain, mu_bar, eps; basis
-generalized_fir: h_sos, beta; update felms: n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d;
-update fxlms: sec_sos."""
+generalized_fir: h_sos, beta; basis tapped_delay: fir_taps; basis laguerre: laguerre_pole,
+laguerre_order; basis kautz: kautz_poles; update felms: n_sos, deriv_sos, mix_a, mix_b, mix_c,
+mix_d; update fxlms: sec_sos."""
 BASES: list[str]
 """Registered feedforward bases; the first is the default."""
 UPDATES: list[str]
@@ -75,7 +76,8 @@ class SelfTuningController:
 
     All arguments are keyword-only and are the entries of a controller file
     (docs/export-format.md; the table is SPEC_FIELDS): n_ref, n_sens, n_act; basis
-    ("generalized_fir": h_sos, beta) and update ("felms": n_sos, deriv_sos as a list of K
+    ("generalized_fir": h_sos, beta; "tapped_delay": fir_taps; "laguerre": laguerre_pole,
+    laguerre_order; "kautz": kautz_poles; docs/kernel.md) and update ("felms": n_sos, deriv_sos as a list of K
     sos arrays, mix_a, mix_b, mix_c, mix_d; "fxlms": sec_sos); fb_sos, fb_gain (optional;
     fb_gain defaults to the identity when only fb_sos is given, fb_sos to no cascade when only
     fb_gain is; both absent: no feedback); mu_bar, eps. Second-order sections are scipy's
@@ -100,6 +102,10 @@ class SelfTuningController:
         update: str = "felms",
         h_sos: ArrayLike = ...,
         beta: float = ...,
+        fir_taps: int = ...,
+        laguerre_pole: float = ...,
+        laguerre_order: int = ...,
+        kautz_poles: ArrayLike = ...,
         n_sos: ArrayLike = ...,
         deriv_sos: list[ArrayLike] = ...,
         mix_a: ArrayLike = ...,

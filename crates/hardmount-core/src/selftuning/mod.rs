@@ -68,8 +68,8 @@ macro_rules! registry {
 
             /// Run-time state and scratch values it calls for (an upper bound, checked
             /// against the limits before anything is built).
-            pub fn state_values(&self, dims: $crate::selftuning::spec::Dims) -> u64 {
-                match self { $(Self::$Variant(s) => <$ty as $Trait>::state_values(s, dims),)+ }
+            pub fn state_values(&self, ctx: $Ctx) -> u64 {
+                match self { $(Self::$Variant(s) => <$ty as $Trait>::state_values(s, ctx),)+ }
             }
         }
 
@@ -102,8 +102,12 @@ macro_rules! registry {
             }
         }
 
-        /// `$each!(algo, a => expr)` or `$each!(algo, state, (a, s) => expr, default)`.
+        /// `$each!(algo, a => expr)`, `$each!(algo, state, (a, s) => expr, default)`, or
+        /// `$each!(spec spec, s: T => expr)` with `T` the spec's algorithm type.
         macro_rules! $each {
+            (spec $d x:expr, $d s:ident : $d t:ident => $d e:expr) => {
+                match $d x { $($Spec::$Variant($d s) => { type $d t = $ty; $d e })+ }
+            };
             ($d x:expr, $d a:ident => $d e:expr) => {
                 match $d x { $($Algo::$Variant($d a) => $d e,)+ }
             };
@@ -128,7 +132,10 @@ pub mod file;
 pub mod fxlms;
 pub mod generalized_fir;
 pub mod guard;
+pub mod kautz;
+pub mod laguerre;
 pub mod spec;
+pub mod tapped_delay;
 pub mod update;
 
 use alloc::{vec, vec::Vec};
