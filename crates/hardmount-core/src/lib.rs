@@ -15,7 +15,7 @@
 //! - [`Controller`]: the deployable controller that both bindings wrap; [`container`] and
 //!   [`selftuning::file`]: the versioned controller file and weight checkpoint
 //!   (docs/export-format.md), parsed without panics.
-//! - [`fsio`] (feature `std`): the atomic writer and the bounded reader of those files.
+//! - `fsio` (feature `std`): the atomic writer and the bounded reader of those files.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
 

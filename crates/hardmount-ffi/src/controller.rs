@@ -133,7 +133,7 @@ pub struct HmControllerParams {
     pub mu_bar: f64,
     /// Regularization (45), > 0.
     pub eps: f64,
-    /// `n_act * 2 n_ref` initial weights, or NULL for zeros.
+    /// `n_act * 2 n_ref` initial weights (the generalized FIR's regressor), or NULL for zeros.
     pub w0: *const f64,
     /// Sample rate in Hz the filters were designed for (informational; 0 if unknown).
     pub fs: f64,
@@ -625,7 +625,7 @@ pub unsafe extern "C" fn hm_controller_reset(h: *mut HmController) -> i32 {
     }
 }
 
-/// Copy the weights (`W` row by row, `n_act * 2 n_ref` values) into `out`; `len` must be
+/// Copy the weights (`W` row by row, `n_act * n_regressor` values) into `out`; `len` must be
 /// `hm_controller_n_weights(h)` (`HM_ERR_DIMENSION` otherwise).
 ///
 /// # Safety
@@ -765,7 +765,7 @@ pub unsafe extern "C" fn hm_controller_n_act(h: *const HmController) -> usize {
     unsafe { peek(h) }.map_or(0, |c| c.ctl.config().n_act())
 }
 
-/// Number of weights, `n_act * 2 n_ref`; 0 for NULL.
+/// Number of weights, `n_act * n_regressor` (`2 n_ref` for the paper's basis); 0 for NULL.
 ///
 /// # Safety
 /// `h` must be NULL or a live handle.

@@ -512,7 +512,7 @@ controller_pymethods! {
             c.update().name(),
             c.n_weights(),
             self.ctl.fs().map_or("None".to_string(), |f| format!("{f}")),
-            self.ctl.state().is_adapting(),
+            py_bool(self.ctl.state().is_adapting()),
             self.ctl.state().guard().samples(),
             self.ctl.state().faults_latched(),
             self.ctl.identity(),
@@ -779,11 +779,20 @@ controller_pymethods! {
             c.n_act(),
             self.config.plant().n_states(),
             c.update().name(),
-            self.state.controller().is_adapting(),
+            py_bool(self.state.controller().is_adapting()),
             self.state.controller().guard().samples(),
         )
     }
 }
+}
+
+/// `True` / `False`, as Python prints a bool.
+fn py_bool(b: bool) -> &'static str {
+    if b {
+        "True"
+    } else {
+        "False"
+    }
 }
 
 /// Deterministic xorshift64* noise in [-1, 1).

@@ -19,7 +19,7 @@ def build_controller(design: SelfTuningDesign, w0=None):
     kw = design.kernel_arguments()
     if w0 is not None:
         kw["w0"] = np.asarray(w0, dtype=float)
-    return _core.SelfTuningController(**kw)
+    return _core.SelfTuningController(**kw, fs=design.fs)
 
 
 def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
@@ -64,6 +64,12 @@ class SimulationResult:
     adapting: bool
     w_opt: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        tail = float(np.mean(self.J[-max(1, self.J.size // 10):])) if self.J.size else float("nan")
+        return (f"SimulationResult({self.duration_s:g} s at {self.fs:g} Hz, n={self.n}, {self.method}, "
+                f"{self.w_final.size} weights, adapting={self.adapting}, J tail mean {tail:.3g}, "
+                f"bias vs w* {self.bias('w_star'):.3g}{'' if self.w_opt is None else ', w_opt known'})")
 
     @property
     def w_mean_tail(self) -> np.ndarray:
@@ -165,6 +171,8 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
         J_blocks.append(J[:usable].reshape(-1, decimate).mean(axis=1))
         w_blocks.append(np.asarray(out["w_hist"]))
         done += m
+    if not isinstance(progress, Progress):
+        bar.close()  # the run's own bar ends at n/n; a caller's bar is the caller's to close
     J = np.concatenate(J_blocks)
     w_hist = np.concatenate(w_blocks, axis=0)
     t = (np.arange(J.size) + 1) * decimate / design.fs

@@ -46,6 +46,10 @@ class OptimalWeights:
     def cost_min(self) -> float:
         return self.cost(self.w_opt)
 
+    def __repr__(self) -> str:
+        return (f"OptimalWeights({self.w_opt.size} weights, predicted J(w_opt) {self.cost_min:.4g}, "
+                f"J(0) {self.c:.4g}, {self.n_freq} frequencies)")
+
 
 def _mm(X, Y):
     return np.einsum("fij,fjk->fik", X, Y)

@@ -1,6 +1,6 @@
 //! Feedforward bases: how the reference `a0` becomes the regressor `psi` and how the
 //! weights `W` and `psi` become `u_FF`. A basis is one file implementing [`Basis`] plus
-//! one line in [`registry!`](crate::selftuning::registry) below.
+//! one line in the `registry!` below.
 
 use super::spec::{Dims, SpecField};
 use crate::container::{Container, FormatError, Writer};

@@ -3,7 +3,7 @@
 //! update algorithm tunes ([`update`]; the paper's filtered-error LMS, [`felms`], eqs. (31),
 //! (34), and filtered-reference LMS, [`fxlms`]), with the normalized step (45), optional
 //! skyhook feedback ([`feedback`], eq. (5)), guard rails ([`guard`], docs/guard-rails.md),
-//! the deployable controller with its file and checkpoints ([`controller`], [`file`]) and
+//! the deployable controller with its file and checkpoints ([`controller`], [`mod@file`]) and
 //! the closed-loop simulation with a plant ([`closed_loop`]).
 //!
 //! [`SelfTuningConfig`] holds every coefficient and is validated once when built from a

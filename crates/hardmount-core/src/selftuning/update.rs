@@ -2,7 +2,7 @@
 //! move the weights `W`. Every algorithm takes the normalized step of eq. (45),
 //! `mu = mu_bar / (eps + p)` with the power `p` it reports, and runs inside the guard
 //! rails. An algorithm is one file implementing [`Update`] plus one line in the
-//! [`registry!`] below.
+//! `registry!` below.
 
 use super::spec::{Dims, SpecField};
 use crate::container::{Container, FormatError, Writer};
