@@ -38,6 +38,7 @@ from .controllers import (
 from .error_filter import ErrorFilter, RemarkOneError, error_filter
 from .filtering import lsim_discrete, sosfilt
 from .lti import StateSpace, Zpk, as_state_space, siso_bank
+from .plant_forms import DiscreteTf, FrfFit, as_state_space, discrete_tf, discrete_tf_matrix, fit_frf, to_modal
 from .model import MechanicalModel, ModelError, load_model, stewart_flexible, stewart_rigid
 from .frf import FrfEstimate, estimate_frf
 from .recording import Recording, load_recording, save_recording
@@ -71,6 +72,12 @@ __all__ = [
     "SimulationResult",
     "SprResult",
     "build_closed_loop",
+    "DiscreteTf",
+    "FrfFit",
+    "discrete_tf",
+    "discrete_tf_matrix",
+    "fit_frf",
+    "to_modal",
     "build_controller",
     "design_self_tuning",
     "discrete_plant",

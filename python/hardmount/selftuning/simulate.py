@@ -6,7 +6,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _core
+from ..discrete import discretize_modal
 from ..model import MechanicalModel
+from ..plant_forms import as_state_space, to_modal
 from ..progress import Progress
 from .analysis import average_relative_bias
 from .design import SelfTuningDesign, discrete_plant
@@ -23,17 +25,20 @@ def build_controller(design: SelfTuningDesign, w0=None):
 
 
 def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
-    """Controller of ``design`` around ``plant``: a MechanicalModel (discretized here like the
-    design, default: the design's own model) or a discrete StateSpace [a0; u] -> a1 in modal
-    form (e.g. a virtual rig with sensor filters folded into its outputs)."""
+    """Controller of ``design`` around ``plant`` [a0; u] -> a1: a MechanicalModel (discretized
+    here like the design, default: the design's own model), or any stable system
+    hardmount.as_state_space takes (hardmount or python-control state space or transfer
+    function, a DiscreteTf from identification): a continuous one is discretized with the
+    design's method, a discrete one must have the design's dt, and either is brought to
+    the real modal form the core runs (hardmount.to_modal)."""
     plant = plant if plant is not None else design.model
     if isinstance(plant, MechanicalModel):
         dims = (plant.n_floor, plant.n_platform, plant.n_actuators)
         P = None
     else:
-        P = plant
-        if not P.is_discrete or abs(P.dt - design.dt) > 1e-15 * design.dt:
-            raise ValueError(f"plant must be discrete with dt = {design.dt:g} s, got dt = {P.dt:g}")
+        P = as_state_space(plant)
+        if P.is_discrete and abs(P.dt - design.dt) > 1e-15 * design.dt:
+            raise ValueError(f"plant must be discrete with dt = {design.dt:g} s (or continuous), got dt = {P.dt:g}")
         dims = (P.n_inputs - design.n_act, P.n_outputs, design.n_act)
     if dims != (design.n_ref, design.n_sens, design.n_act):
         raise ValueError(
@@ -42,6 +47,10 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
         )
     if P is None:
         P = discrete_plant(plant, design.fs, design.method)
+    elif P.is_discrete:
+        P = to_modal(P)
+    else:
+        P = discretize_modal(to_modal(P), design.dt, design.method)
     return _core.ClosedLoop(controller=build_controller(design, w0), plant_a=P.A, plant_b=P.B,
                             plant_c=P.C, plant_d=P.D)
 

@@ -1,0 +1,566 @@
+"""Plants from the forms a user has, and the real modal form the core's closed loop runs.
+
+- ``discrete_tf`` / ``discrete_tf_matrix``: transfer functions in z^-1 as identified from
+  data, b(z^-1) / a(z^-1), with an explicit input delay of ``delay`` samples, SISO or a
+  matrix of them. The delay and the gain are kept: H = gain z^-delay prod(sos).
+- ``as_state_space``: a hardmount StateSpace from hardmount's StateSpace or DiscreteTf, or
+  python-control's StateSpace or TransferFunction (continuous or discrete).
+- ``to_modal``: any stable realization in the real block-diagonal form (1x1 and 2x2 blocks)
+  that the core's closed loop requires.
+- ``fit_frf``: a state-space model fitted to a measured frequency response (vector fitting).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+from scipy.sparse.csgraph import connected_components
+
+from .discrete import block_sizes, sos_to_ss
+from .lti import StateSpace, _import_control
+
+__all__ = ["DiscreteTf", "FrfFit", "as_state_space", "discrete_tf", "discrete_tf_matrix", "fit_frf",
+           "to_modal"]
+
+
+# -- discrete transfer functions in z^-1 -------------------------------------------------
+def _poly(name: str, value) -> np.ndarray:
+    c = np.atleast_1d(np.asarray(value, dtype=float))
+    if c.ndim != 1 or c.size == 0:
+        raise ValueError(f"{name} must be a non-empty 1-D coefficient list in powers of z^-1, got shape {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ValueError(f"{name} contains non-finite coefficients")
+    return c
+
+
+def _trim_trailing(c: np.ndarray) -> np.ndarray:
+    nz = np.flatnonzero(c)
+    return c[: nz[-1] + 1] if nz.size else c[:1] * 0.0
+
+
+@dataclass(frozen=True)
+class _Element:
+    """b(z^-1) z^-delay / a(z^-1) with b's leading zeros moved into ``delay``, a[0] = 1."""
+
+    b: np.ndarray
+    a: np.ndarray
+    delay: int
+
+    @classmethod
+    def make(cls, b, a, delay, where: str) -> "_Element":
+        b, a = _poly(f"b{where}", b), _poly(f"a{where}", a)
+        if a[0] == 0:
+            raise ValueError(f"a{where}[0] must be nonzero (a causal denominator 1 + a1 z^-1 + ...), got {a.tolist()}")
+        if int(delay) != delay or delay < 0:
+            raise ValueError(f"delay{where} must be a whole number of samples >= 0, got {delay}")
+        b, a = b / a[0], _trim_trailing(a / a[0])
+        nz = np.flatnonzero(b)
+        if nz.size == 0:
+            return cls(np.zeros(1), np.ones(1), 0)
+        return cls(_trim_trailing(b[nz[0]:]), a, int(delay) + int(nz[0]))
+
+    @property
+    def gain(self) -> float:
+        return float(self.b[0])
+
+    def zeros(self) -> np.ndarray:
+        return np.roots(self.b) if self.b.size > 1 else np.empty(0, complex)
+
+    def poles(self) -> np.ndarray:
+        return np.roots(self.a) if self.a.size > 1 else np.empty(0, complex)
+
+    def sos(self) -> np.ndarray:
+        """Sections with monic numerators: b/a = gain * prod(sos) (scipy rows, z^-1, a0 = 1)."""
+        if self.gain == 0 or (self.b.size == 1 and self.a.size == 1):
+            return np.array([[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]])
+        return scipy.signal.zpk2sos(self.zeros(), self.poles(), 1.0)
+
+    def evaluate(self, zinv: np.ndarray) -> np.ndarray:
+        # np.polyval takes the highest power first: b in ascending powers of z^-1, reversed
+        return zinv ** self.delay * np.polyval(self.b[::-1], zinv) / np.polyval(self.a[::-1], zinv)
+
+    def to_state_space(self, dt: float) -> StateSpace:
+        """A minimal realization: Q(z^-1) + R(z^-1)/a(z^-1) from z^-delay b = Q a + R, deg R < deg a.
+        R/a is a cascade of sections; the FIR part Q is a shift register of its own (states
+        z^-1 u, z^-2 u, ...), so that the states at z = 0 form a separate block."""
+        if self.gain == 0:
+            return StateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[0.0]], dt, "direct")
+        num = np.concatenate([np.zeros(self.delay), self.b])
+        n = self.a.size - 1
+        if n == 0:
+            Q, R = num, np.zeros(0)
+        else:
+            q, r = np.polydiv(num[::-1], self.a[::-1])  # polynomials in x = z^-1, highest first
+            Q, R = q[::-1], _trim_trailing(r[::-1])
+            Q = Q if num.size > n else np.zeros(1)
+        parts = [_fir_ss(Q, dt)]
+        if n and np.any(R):
+            parts.append(_ratio_ss(R, self.a, dt))
+        sys = parts[0]
+        for p in parts[1:]:
+            sys = sys + p
+        return sys
+
+
+def _fir_ss(q: np.ndarray, dt: float) -> StateSpace:
+    """q0 + q1 z^-1 + ... + qK z^-K as a shift register: x_i[k] = u[k - i]."""
+    K = q.size - 1
+    A = np.diag(np.ones(K - 1), -1) if K else np.zeros((0, 0))
+    B = np.zeros((K, 1))
+    if K:
+        B[0, 0] = 1.0
+    return StateSpace(A, B, q[1:].reshape(1, K), [[q[0]]], dt, "direct")
+
+
+def _ratio_ss(R: np.ndarray, a: np.ndarray, dt: float) -> StateSpace:
+    """R(z^-1)/a(z^-1), deg R < deg a, as a cascade of sections with deg a states: R's
+    leading zeros (pure delays) go into the sections' spare numerator slots."""
+    lead = int(np.flatnonzero(R)[0])
+    Rs = R[lead:]
+    sos = scipy.signal.zpk2sos(np.roots(Rs) if Rs.size > 1 else [], np.roots(a), 1.0)
+    for row in sos:
+        order = 1 if row[5] == 0 and row[2] == 0 else 2
+        while lead and row[order] == 0:
+            row[:3] = np.concatenate([[0.0], row[:2]])
+            lead -= 1
+    if lead:  # cannot happen: deg R < deg a leaves at least `lead` free slots
+        raise AssertionError("no room for the numerator's delay in the sections")
+    sys = sos_to_ss(sos, dt, "direct")
+    return StateSpace(sys.A, sys.B, Rs[0] * sys.C, Rs[0] * sys.D, dt, "direct")
+
+
+@dataclass(frozen=True, eq=False)
+class DiscreteTf:
+    """A matrix of discrete transfer functions H_ij = b_ij(z^-1) z^-delay_ij / a_ij(z^-1).
+
+    ``delay`` counts every sample of pure delay: the explicit input delay plus any leading
+    zeros of b. ``gain`` is b's first nonzero coefficient over a0, so that
+    H_ij = gain_ij z^-delay_ij prod(sos_ij) with monic second-order sections.
+    """
+
+    elements: tuple  # rows of _Element
+    dt: float
+    input_names: tuple | None = None
+    output_names: tuple | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.elements), len(self.elements[0])
+
+    @property
+    def n_outputs(self) -> int:
+        return self.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        return self.shape[1]
+
+    def _map(self, f):
+        return [[f(e) for e in row] for row in self.elements]
+
+    @property
+    def sos(self) -> list:
+        """Second-order sections per element, (n_sections, 6) each, numerators monic."""
+        return self._map(_Element.sos)
+
+    @property
+    def gain(self) -> np.ndarray:
+        return np.array(self._map(lambda e: e.gain))
+
+    @property
+    def delay(self) -> np.ndarray:
+        return np.array(self._map(lambda e: e.delay), dtype=int)
+
+    def zeros(self) -> list:
+        return self._map(_Element.zeros)
+
+    def poles(self) -> list:
+        return self._map(_Element.poles)
+
+    @property
+    def nonminimum_phase_zeros(self) -> list:
+        """(output, input, zero) for every zero on or outside the unit circle."""
+        return [(i, j, complex(z)) for i, row in enumerate(self.zeros()) for j, zs in enumerate(row)
+                for z in zs if abs(z) >= 1.0]
+
+    @property
+    def is_minimum_phase(self) -> bool:
+        return not self.nonminimum_phase_zeros
+
+    def is_stable(self) -> bool:
+        return all(np.all(np.abs(p) < 1) for row in self.poles() for p in row)
+
+    def freqresp(self, freq_hz) -> np.ndarray:
+        """H(exp(j 2 pi f dt)) from b, a and the delay directly; (n_outputs, n_inputs, n_freq)."""
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+        zinv = np.exp(-2j * np.pi * f * self.dt)
+        return np.array(self._map(lambda e: e.evaluate(zinv)))
+
+    def dcgain(self) -> np.ndarray:
+        return np.array(self._map(lambda e: e.evaluate(np.ones(1))[0].real))
+
+    def to_state_space(self) -> StateSpace:
+        """A discrete hardmount StateSpace (method "direct") with the delays as states; each
+        element is realized minimally and on its own states."""
+        return _assemble(self._map(lambda e: e.to_state_space(self.dt)), self.dt, "direct")
+
+    def __repr__(self) -> str:
+        q, p = self.shape
+        nmp = "" if self.is_minimum_phase else f", {len(self.nonminimum_phase_zeros)} zeros outside the unit circle"
+        return f"DiscreteTf({q}x{p}, dt={self.dt:g}, delay {self.delay.tolist()}{nmp})"
+
+
+def _names(name: str, names, n: int):
+    if names is None:
+        return None
+    names = tuple(str(x) for x in names)
+    if len(names) != n:
+        raise ValueError(f"{name} must have {n} names, got {len(names)}")
+    return names
+
+
+def _check_dt(dt) -> float:
+    if dt is None or not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be the positive sample time in seconds of the identified model, got {dt}")
+    return float(dt)
+
+
+def discrete_tf(b, a, *, dt: float, delay: int = 0, input_names=None, output_names=None) -> DiscreteTf:
+    """SISO H(z) = z^-delay (b0 + b1 z^-1 + ...) / (a0 + a1 z^-1 + ...), sample time ``dt`` s."""
+    return DiscreteTf(((_Element.make(b, a, delay, ""),),), _check_dt(dt), _names("input_names", input_names, 1),
+                      _names("output_names", output_names, 1))
+
+
+def discrete_tf_matrix(B, A, *, dt: float, delay=0, input_names=None, output_names=None) -> DiscreteTf:
+    """A q x p matrix of discrete transfer functions: ``B[i][j]``, ``A[i][j]`` coefficient lists
+    in z^-1 (an element with b = [0] is absent), ``delay`` one number or a q x p matrix."""
+    if not (isinstance(B, (list, tuple)) and B and all(isinstance(r, (list, tuple)) for r in B)):
+        raise ValueError("B must be a list of rows, each a list of numerator coefficient lists")
+    q, p = len(B), len(B[0])
+    if any(len(r) != p for r in B):
+        raise ValueError(f"every row of B must have {p} elements, got {[len(r) for r in B]}")
+    if not isinstance(A, (list, tuple)) or len(A) != q or any(len(r) != p for r in A):
+        raise ValueError(f"A must be a {q} x {p} list of lists of denominator coefficient lists, like B")
+    D = np.asarray(delay)
+    if D.ndim == 0:
+        D = np.full((q, p), delay)
+    if D.shape != (q, p):
+        raise ValueError(f"delay must be one number or a {q} x {p} matrix, got shape {D.shape}")
+    els = tuple(tuple(_Element.make(B[i][j], A[i][j], D[i, j], f"[{i}][{j}]") for j in range(p)) for i in range(q))
+    return DiscreteTf(els, _check_dt(dt), _names("input_names", input_names, p),
+                      _names("output_names", output_names, q))
+
+
+def _assemble(systems: list, dt: float, method) -> StateSpace:
+    """A q x p matrix of SISO systems on separate states: A block diagonal, B column j and
+    C row i carry element (i, j)."""
+    q, p = len(systems), len(systems[0])
+    flat = [s for row in systems for s in row]
+    n = sum(s.n_states for s in flat)
+    A, B, C, D = np.zeros((n, n)), np.zeros((n, p)), np.zeros((q, n)), np.zeros((q, p))
+    k = 0
+    for i, row in enumerate(systems):
+        for j, s in enumerate(row):
+            sl = slice(k, k + s.n_states)
+            A[sl, sl], B[sl, j], C[i, sl], D[i, j] = s.A, s.B[:, 0], s.C[0], s.D[0, 0]
+            k += s.n_states
+    return StateSpace(A, B, C, D, dt, method)
+
+
+# -- any form to a hardmount StateSpace --------------------------------------------------
+_ACCEPTED = ("a hardmount StateSpace or DiscreteTf (hm.discrete_tf, hm.discrete_tf_matrix), "
+             "or a python-control StateSpace or TransferFunction")
+
+
+def as_state_space(sys) -> StateSpace:
+    """A hardmount StateSpace from hardmount's StateSpace or DiscreteTf, or python-control's
+    StateSpace or TransferFunction (continuous or discrete). python-control is imported
+    only when one of its systems is given."""
+    if isinstance(sys, StateSpace):
+        return sys
+    if isinstance(sys, DiscreteTf):
+        return sys.to_state_space()
+    if type(sys).__module__.split(".")[0] == "control":
+        control = _import_control()
+        if isinstance(sys, control.StateSpace):
+            return StateSpace.from_control(sys)
+        if isinstance(sys, control.TransferFunction):
+            return _from_control_tf(sys, control)
+    raise TypeError(f"cannot make a state-space plant from a {type(sys).__name__}; accepted: {_ACCEPTED}")
+
+
+def _from_control_tf(tf, control) -> StateSpace:
+    if tf.dt is True:
+        raise ValueError("python-control system has unspecified sample time (dt=True); set dt")
+    num, den = tf.num, tf.den
+    q, p = len(num), len(num[0])
+    if tf.dt:
+        # H = N(z)/D(z) in descending powers of z = z^-(deg D - deg N) N/D in z^-1
+        B = [[np.trim_zeros(np.atleast_1d(num[i][j]), "f") for j in range(p)] for i in range(q)]
+        for i in range(q):
+            for j in range(p):
+                lag = len(den[i][j]) - len(B[i][j])
+                if lag < 0 and np.any(B[i][j]):
+                    raise ValueError(f"element [{i}][{j}] of the transfer function is improper (not causal)")
+                B[i][j] = np.concatenate([np.zeros(max(lag, 0)), B[i][j]]) if np.any(B[i][j]) else [0.0]
+        return discrete_tf_matrix(B, [[den[i][j] for j in range(p)] for i in range(q)], dt=float(tf.dt)).to_state_space()
+    elements = [[StateSpace.from_control(control.ss(control.tf(num[i][j], den[i][j]))) for j in range(p)]
+                for i in range(q)]
+    return _assemble(elements, 0.0, None)
+
+
+# -- real modal form ---------------------------------------------------------------------
+def _unstable(sys: StateSpace) -> np.ndarray:
+    p = sys.poles()
+    bad = np.abs(p) >= 1 if sys.is_discrete else p.real >= 0
+    return p[bad]
+
+
+def to_modal(sys, max_condition: float = 1e8) -> StateSpace:
+    """The real modal form the core's closed loop runs: A block diagonal in 1x1 blocks (real
+    poles) and 2x2 blocks [[s, w], [-w, s]] (pole pairs s +- j w), continuous or discrete.
+
+    States already coupled in groups of at most two are kept as they are (a delay of up to
+    two samples is such a group); each larger group is transformed with its real
+    eigenvectors, which needs distinct, or at least non-defective, eigenvalues.
+    """
+    sys = as_state_space(sys)
+    bad = _unstable(sys)
+    if bad.size:
+        where = "on or outside the unit circle" if sys.is_discrete else "in the closed right half-plane"
+        listed = ", ".join(f"{x:.6g}" for x in bad)
+        raise ValueError(f"to_modal needs a stable system; poles {where}: {listed}")
+    n = sys.n_states
+    if n == 0:
+        return sys
+    try:
+        block_sizes(sys.A)
+        return sys
+    except ValueError:
+        pass
+    n_groups, label = connected_components((sys.A != 0) | (sys.A != 0).T, directed=False)
+    blocks, T_parts, perm = [], [], []
+    for g in range(n_groups):
+        idx = np.flatnonzero(label == g)
+        perm.extend(idx)
+        Ag = sys.A[np.ix_(idx, idx)]
+        if idx.size <= 2:
+            blocks.append(Ag)
+            T_parts.append(np.eye(idx.size))
+        elif sys.is_discrete and not np.any(np.linalg.matrix_power(Ag, idx.size)):
+            raise ValueError(
+                f"A holds a chain of {idx.size} states at z = 0 (a pure delay of {idx.size} samples beyond what "
+                "the poles carry); 1x1 and 2x2 blocks hold at most 2: shorten the delay to "
+                "deg(a) - deg(b) + 2 samples or less, or approximate the rest (e.g. by an all-pass)")
+        else:
+            b, T = _modal_group(Ag, sys.is_discrete, max_condition)
+            blocks += b
+            T_parts.append(T)
+    perm = np.array(perm)
+    T = scipy.linalg.block_diag(*T_parts)
+    Bp, Cp = sys.B[perm], sys.C[:, perm]
+    return StateSpace(scipy.linalg.block_diag(*blocks), np.linalg.solve(T, Bp), Cp @ T, sys.D, sys.dt,
+                      sys.method, sys.name)
+
+
+def _modal_group(A: np.ndarray, discrete: bool, max_condition: float):
+    """Real eigenvector basis T and the 1x1 / 2x2 blocks of T^-1 A T."""
+    _, scale = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    s = scale[0] if isinstance(scale, tuple) else np.asarray(scale)
+    lam, V = np.linalg.eig(A * (s[None, :] / s[:, None]))
+    V = s[:, None] * V  # eigenvectors of D^-1 A D, back to A's coordinates
+    cols, blocks, i = [], [], 0
+    while i < lam.size:  # LAPACK returns a pair as (s + jw, s - jw) with conjugate vectors
+        if lam[i].imag == 0:
+            v = V[:, i].real
+            cols.append(v / np.linalg.norm(v))
+            blocks.append(np.array([[lam[i].real]]))
+            i += 1
+        else:  # one scale for both columns of a pair keeps its block [[s, w], [-w, s]]
+            v, sr, w = V[:, i], lam[i].real, abs(lam[i].imag)
+            v = (v if lam[i].imag > 0 else v.conj()) / np.linalg.norm(v)
+            cols += [v.real, v.imag]
+            blocks.append(np.array([[sr, w], [-w, sr]]))
+            i += 2
+    T = np.column_stack(cols)
+    cond = np.linalg.cond(T)
+    L = scipy.linalg.block_diag(*blocks)
+    residual = np.linalg.norm(A @ T - T @ L) / max(np.linalg.norm(A), 1e-300)
+    if not np.isfinite(cond) or cond > max_condition or residual > 1e-10:
+        where = "z" if discrete else "s"
+        near = _repeated(lam)
+        rep = f" (repeated: {where} = {', '.join(f'{x:.6g}' for x in near)})" if near.size else ""
+        raise ValueError(
+            f"A has defective or nearly repeated eigenvalues{rep}, modal basis condition number {cond:.3g}: "
+            "perturb the repeated poles, reduce to a balanced minimal realization first "
+            "(control.minreal or control.balred), or give a delay as hm.discrete_tf(b, a, delay=...), "
+            "which keeps it on states of its own")
+    return blocks, T
+
+
+def _repeated(lam: np.ndarray) -> np.ndarray:
+    out = [lam[i] for i in range(lam.size) for j in range(i)
+           if abs(lam[i] - lam[j]) <= 1e-6 * max(abs(lam[i]), 1e-3) and lam[i].imag >= 0]
+    return np.unique(np.round(np.array(out, dtype=complex), 9))
+
+
+# -- FRF fitting -------------------------------------------------------------------------
+class FrfFit(NamedTuple):
+    """A fitted model and its weighted relative RMS error against the data."""
+
+    sys: StateSpace
+    error: float
+
+
+def fit_frf(freq_hz, H, *, order: int, dt: float | None = None, weights=None, n_iter: int = 30) -> FrfFit:
+    """A state-space model of ``order`` poles (common to all elements) fitted to a measured
+    frequency response ``H`` (n_freq,) or (n_outputs, n_inputs, n_freq) at ``freq_hz`` (Hz);
+    continuous with ``dt`` None, else discrete with sample time ``dt``.
+
+    Method: vector fitting (Gustavsen and Semlyen, "Rational approximation of frequency
+    domain responses by vector fitting", IEEE Trans. Power Delivery 14(3), 1999, 1052-1061),
+    a Sanathanan-Koerner iteration (IEEE Trans. Autom. Control 8(1), 1963, 56-58) in a
+    partial-fraction basis. With the poles a_k of the last step, one linear least-squares
+    problem over all elements at once gives residues of H sigma and of a shared
+    sigma = 1 + sum c~_k / (x - a_k) from sum c_k / (x - a_k) + d - H sigma~ = H (x = s or
+    z); the zeros of sigma, eig(A - b c~^T), are the next poles, unstable ones reflected
+    (s -> -conj(s), z -> 1/conj(z)). The last step fits the residues with the poles fixed.
+    Rows are weighted by ``weights`` ((n_freq,) or H's shape); the default 1/max_ij |H_ij|
+    per frequency fits the relative error, as a response over several decades needs.
+
+    Starting poles: pairs with damping 0.01 at log-spaced frequencies over the data's band.
+    The result is in real modal form (states per input column), ``error`` is
+    sqrt(sum |w (H_fit - H)|^2 / sum |w H|^2).
+    """
+    f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+    Hd = np.asarray(H, dtype=complex)
+    if Hd.ndim == 1:
+        Hd = Hd[None, None, :]
+    if f.ndim != 1 or Hd.ndim != 3 or Hd.shape[2] != f.size:
+        raise ValueError(f"H must have shape (n_freq,) or (n_outputs, n_inputs, n_freq) with n_freq = {f.size}, "
+                         f"got {np.shape(H)}")
+    if not (np.all(np.isfinite(f)) and np.all(f > 0) and np.all(np.isfinite(Hd))):
+        raise ValueError("freq_hz must be positive and finite and H finite")
+    if dt is not None:
+        dt = _check_dt(dt)
+        if np.any(f >= 0.5 / dt):
+            raise ValueError(f"freq_hz must stay below the Nyquist frequency {0.5 / dt:g} Hz for dt = {dt:g} s")
+    if int(order) != order or order < 1:
+        raise ValueError(f"order must be a positive whole number of poles, got {order}")
+    q, p, nf = Hd.shape
+    if 2 * nf * q * p < q * p * (order + 1) + order:
+        raise ValueError(f"{nf} frequencies are too few to fit {order} poles; give at least {order + 1}")
+    W = (1 / np.maximum(np.abs(Hd).max(axis=(0, 1)), 1e-300))[None, None, :] * np.ones(Hd.shape) \
+        if weights is None else np.broadcast_to(np.asarray(weights, dtype=float), Hd.shape)
+    if np.any(W < 0) or not np.all(np.isfinite(W)):
+        raise ValueError("weights must be finite and >= 0")
+    x = np.exp(2j * np.pi * f * dt) if dt else 2j * np.pi * f
+    poles = _start_poles(f, int(order), dt)
+    Hf, Wf = Hd.reshape(q * p, nf), W.reshape(q * p, nf)
+    for _ in range(n_iter):
+        new = _relocate(x, Hf, Wf, poles, dt)
+        done = new.size == poles.size and np.max(np.abs(new - poles)) <= 1e-12 * np.max(np.abs(new))
+        poles = new
+        if done:
+            break
+    R, d = _residues(x, Hf, Wf, poles)
+    sys = _modal_ss(poles, R.reshape(-1, q, p), d.reshape(q, p), dt)
+    fit = sys.evaluate(x)
+    err = float(np.sqrt(np.sum(np.abs(W * (fit - Hd)) ** 2) / np.sum(np.abs(W * Hd) ** 2)))
+    return FrfFit(sys, err)
+
+
+def _start_poles(f: np.ndarray, order: int, dt):
+    """order // 2 lightly damped pairs over the band, plus one real pole for an odd order;
+    kept as [real..., pairs (positive imaginary part)...]."""
+    n_pairs = order // 2
+    w = 2 * np.pi * np.geomspace(f.min(), f.max(), n_pairs + 2)[1:-1] if n_pairs else np.empty(0)
+    s = list(-0.01 * w + 1j * w)
+    if order % 2:
+        s = [-2 * np.pi * np.sqrt(f.min() * f.max()) + 0j] + s
+    s = np.array(s, dtype=complex)
+    return np.exp(s * dt) if dt else s
+
+
+def _basis(x: np.ndarray, poles: np.ndarray) -> np.ndarray:
+    """Real-parameter partial fractions, (n_freq, order): 1/(x - a) for a real pole; for a pair
+    1/(x - a) + 1/(x - a*) and j/(x - a) - j/(x - a*)."""
+    cols = []
+    for a in poles:
+        if a.imag == 0:
+            cols.append(1 / (x - a.real))
+        else:
+            u, v = 1 / (x - a), 1 / (x - np.conj(a))
+            cols += [u + v, 1j * u - 1j * v]
+    return np.column_stack(cols)
+
+
+def _real_form(poles: np.ndarray):
+    blocks, b = [], []
+    for a in poles:
+        if a.imag == 0:
+            blocks.append(np.array([[a.real]]))
+            b.append(1.0)
+        else:
+            blocks.append(np.array([[a.real, a.imag], [-a.imag, a.real]]))
+            b += [2.0, 0.0]
+    return scipy.linalg.block_diag(*blocks), np.array(b)
+
+
+def _lstsq(M: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    Mr, rr = np.vstack([M.real, M.imag]), np.concatenate([rhs.real, rhs.imag])
+    scale = np.linalg.norm(Mr, axis=0)
+    scale[scale == 0] = 1.0
+    return np.linalg.lstsq(Mr / scale, rr, rcond=None)[0] / scale
+
+
+def _relocate(x, Hf, Wf, poles, dt):
+    Phi = _basis(x, poles)
+    n_el, nf = Hf.shape
+    N = Phi.shape[1]
+    M = np.zeros((n_el * nf, n_el * (N + 1) + N), dtype=complex)
+    rhs = np.zeros(n_el * nf, dtype=complex)
+    for e in range(n_el):
+        rows = slice(e * nf, (e + 1) * nf)
+        w = Wf[e][:, None]
+        M[rows, e * (N + 1):e * (N + 1) + N] = w * Phi
+        M[rows, e * (N + 1) + N] = Wf[e]
+        M[rows, n_el * (N + 1):] = -w * Hf[e][:, None] * Phi
+        rhs[rows] = Wf[e] * Hf[e]
+    ct = _lstsq(M, rhs)[n_el * (N + 1):]
+    A, b = _real_form(poles)
+    z = np.linalg.eigvals(A - np.outer(b, ct))
+    if dt:
+        z = np.where(np.abs(z) >= 1, 1 / np.conj(z), z)
+    else:
+        z = np.where(z.real > 0, -np.conj(z), z)
+    real = np.sort(z[np.abs(z.imag) <= 1e-12 * np.abs(z)].real)
+    pairs = z[z.imag > 1e-12 * np.abs(z)]
+    return np.concatenate([real.astype(complex), pairs[np.argsort(np.abs(pairs))]])
+
+
+def _residues(x, Hf, Wf, poles):
+    Phi = np.column_stack([_basis(x, poles), np.ones_like(x)])
+    sol = np.array([_lstsq(Wf[e][:, None] * Phi, Wf[e] * Hf[e]) for e in range(Hf.shape[0])])
+    return sol[:, :-1].T, sol[:, -1]
+
+
+def _modal_ss(poles, R, d, dt) -> StateSpace:
+    """Real modal realization, one copy of the poles per input: for a pair with residue
+    c' + j c'', A = [[s, w], [-w, s]], B = [1, 0]^T, C = [2 c', 2 c'']."""
+    A1, _ = _real_form(poles)
+    N, q, p = R.shape
+    b1 = np.zeros((N, 1))
+    k = 0
+    for a in poles:
+        b1[k, 0] = 1.0
+        k += 1 if a.imag == 0 else 2
+    # the residue parameters of a pair are (c', c''): the C entries are 2 c', 2 c''
+    gainC = np.array([1.0 if a.imag == 0 else 2.0 for a in poles for _ in range(1 if a.imag == 0 else 2)])
+    A = np.kron(np.eye(p), A1)
+    B = np.kron(np.eye(p), b1)
+    C = np.hstack([(R[:, :, j] * gainC[:, None]).T for j in range(p)])
+    return StateSpace(A, B, C, d, dt or 0.0, "direct" if dt else None)
