@@ -320,12 +320,16 @@ def _unstable(sys: StateSpace) -> np.ndarray:
 
 
 def to_modal(sys, max_condition: float = 1e8) -> StateSpace:
-    """The real modal form the core's closed loop runs: A block diagonal in 1x1 blocks (real
-    poles) and 2x2 blocks [[s, w], [-w, s]] (pole pairs s +- j w), continuous or discrete.
+    """The real modal form the core's closed loop runs: A block diagonal in 1x1 and 2x2
+    blocks, continuous or discrete, the frequency response unchanged to rounding.
 
     States already coupled in groups of at most two are kept as they are (a delay of up to
     two samples is such a group); each larger group is transformed with its real
-    eigenvectors, which needs distinct, or at least non-defective, eigenvalues.
+    eigenvectors into 1x1 blocks (real poles) and 2x2 blocks [[s, w], [-w, s]] (pairs
+    s +- j w), which needs eigenvalues that are not defective. Refused, with what would
+    work: unstable poles, defective or nearly repeated eigenvalues within one coupled group
+    (modal basis condition number above ``max_condition``), a chain of more than two states
+    at z = 0 (a pole of order three or more at z = 0, which 2x2 blocks cannot hold).
     """
     sys = as_state_space(sys)
     bad = _unstable(sys)
@@ -518,19 +522,21 @@ def _lstsq(M: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 def _relocate(x, Hf, Wf, poles, dt):
+    """One pole relocation. The shared sigma is solved element by element (Deschrijver et al.,
+    "Macromodeling of multiport systems using a fast implementation of the vector fitting
+    method", IEEE Microw. Wireless Compon. Lett. 18(6), 2008): a QR of each element's
+    columns [Phi, 1 | -H Phi] leaves rows that involve sigma's residues only."""
     Phi = _basis(x, poles)
-    n_el, nf = Hf.shape
     N = Phi.shape[1]
-    M = np.zeros((n_el * nf, n_el * (N + 1) + N), dtype=complex)
-    rhs = np.zeros(n_el * nf, dtype=complex)
-    for e in range(n_el):
-        rows = slice(e * nf, (e + 1) * nf)
-        w = Wf[e][:, None]
-        M[rows, e * (N + 1):e * (N + 1) + N] = w * Phi
-        M[rows, e * (N + 1) + N] = Wf[e]
-        M[rows, n_el * (N + 1):] = -w * Hf[e][:, None] * Phi
-        rhs[rows] = Wf[e] * Hf[e]
-    ct = _lstsq(M, rhs)[n_el * (N + 1):]
+    rows, rhs = [], []
+    for h, w in zip(Hf, Wf):
+        M = np.column_stack([w[:, None] * Phi, w, -(w * h)[:, None] * Phi])
+        Mr = np.vstack([M.real, M.imag])
+        r = np.concatenate([(w * h).real, (w * h).imag])
+        Q, R = np.linalg.qr(Mr)
+        rows.append(R[N + 1:, N + 1:])
+        rhs.append((Q.T @ r)[N + 1:])
+    ct = _lstsq(np.vstack(rows), np.concatenate(rhs))
     A, b = _real_form(poles)
     z = np.linalg.eigvals(A - np.outer(b, ct))
     if dt:
