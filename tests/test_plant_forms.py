@@ -194,6 +194,8 @@ def test_as_state_space_refuses_other_things():
     control = pytest.importorskip("control")
     with pytest.raises(ValueError, match="dt=True"):
         hm.as_state_space(control.tf([1.0], [1.0, -0.5], True))
+    with pytest.raises(ValueError, match=r"element \[0\]\[0\] of the transfer function is improper"):
+        hm.as_state_space(control.tf([1.0, 0.0, 0.0], [1.0, -0.5], DT))
 
 
 # -- to_modal ------------------------------------------------------------------------
@@ -285,6 +287,19 @@ def test_fit_frf_noisy_error_at_noise_level(mimo_2x2):
     assert 0.8 * level < fit.error < 1.1 * level
     truth = np.abs(fit.sys.freqresp(f) - H).max(axis=(0, 1)) / np.abs(H).max(axis=(0, 1))
     assert np.sqrt(np.mean(truth ** 2)) < 0.5 * sigma  # the fit averages the noise out
+
+
+def test_fit_frf_weights_leave_out_a_corrupted_band(siso_delay3_nmp):
+    """Weight 0 on a band of corrupted data: the fit follows the rest, exactly."""
+    f = np.linspace(2.0, 3100.0, 400)
+    H = siso_delay3_nmp.freqresp(f)[0, 0]
+    bad = (f > 500) & (f < 700)
+    Hc = np.where(bad, 10 * H, H)
+    w = np.where(bad, 0.0, 1 / np.abs(H))
+    assert hm.fit_frf(f, Hc, order=5, dt=DT).error > 0.1
+    fit = hm.fit_frf(f, Hc, order=5, dt=DT, weights=w)
+    assert fit.error < 1e-6
+    assert _rel(fit.sys.freqresp(f[bad])[0, 0], H[bad]) < 1e-6
 
 
 def test_fit_frf_refusals():

@@ -304,9 +304,11 @@ def _from_control_tf(tf, control) -> StateSpace:
             for j in range(p):
                 lag = len(den[i][j]) - len(B[i][j])
                 if lag < 0 and np.any(B[i][j]):
-                    raise ValueError(f"element [{i}][{j}] of the transfer function is improper (not causal)")
+                    raise ValueError(f"element [{i}][{j}] of the transfer function is improper: a causal plant "
+                                     "needs a numerator degree in z no higher than the denominator's")
                 B[i][j] = np.concatenate([np.zeros(max(lag, 0)), B[i][j]]) if np.any(B[i][j]) else [0.0]
-        return discrete_tf_matrix(B, [[den[i][j] for j in range(p)] for i in range(q)], dt=float(tf.dt)).to_state_space()
+        A = [[den[i][j] for j in range(p)] for i in range(q)]
+        return discrete_tf_matrix(B, A, dt=float(tf.dt)).to_state_space()
     elements = [[StateSpace.from_control(control.ss(control.tf(num[i][j], den[i][j]))) for j in range(p)]
                 for i in range(q)]
     return _assemble(elements, 0.0, None)
