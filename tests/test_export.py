@@ -3,6 +3,7 @@ reads; corrupt, truncated and unknown files are refused; checkpoints survive a c
 import os
 import struct
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -208,3 +209,33 @@ def test_cli_refuses_to_write_onto_a_device_or_folder(tmp_path, capsys):
     assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
     assert export.main([str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
+
+
+def test_files_of_the_first_writer_still_load(tmp_path):
+    """tests/data/controller_format1_v0.1.hmc was written by hardmount 0.1.0 before the
+    controller's entries were described by the core's field tables (w_star at the top level,
+    no guard.resume_samples, no basis or update entry, the Python writer): it still loads,
+    with the defaults for what it lacks, and steps exactly like the controller built today
+    from the same design."""
+    import hardmount as hm
+
+    path = Path(__file__).parent / "data" / "controller_format1_v0.1.hmc"
+    old = export.controller_from_file(path)
+    entries = export.load_controller_file(path)
+    assert "w_star" in entries and "guard.resume_samples" not in entries and "update" not in entries
+    assert (old.basis, old.update, old.fs) == ("generalized_fir", "felms", 6400.0)
+    assert old.guard["resume_samples"] == _core.guard_defaults()["resume_samples"]
+    assert old.guard["on_bad_data"] == "hold" and old.guard["u_max"] == [800.0] * 6
+    d = design_self_tuning(hm.stewart_flexible(), n=3)
+    new = _core.SelfTuningController(**d.kernel_arguments(), w0=0.5 * d.w_star(), fs=d.fs,
+                                     guard={"u_max": 800.0, "on_bad_data": "hold"})
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        a0, a1 = rng.standard_normal(6), 1e-3 * rng.standard_normal(6)
+        u_old, j_old = old.step(a0, a1)
+        u_new, j_new = new.step(a0, a1)
+        assert np.array_equal(u_old, u_new) and j_old == j_new
+    # Saved again, it is a file of today's writer that reads back as the same controller.
+    again = tmp_path / "again.hmc"
+    old.save(str(again))
+    assert np.array_equal(export.controller_from_file(again).initial_weights, old.initial_weights)

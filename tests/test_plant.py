@@ -62,7 +62,7 @@ def test_dynamic_stiffness_inverse(flexible12, freq_0p1_3k):
 
 
 def test_clamped_antiresonances(flexible12):
-    """Zeros of G are the internal modes with x1 clamped: about 131, 137 and 298 Hz (SPEC section 1)."""
+    """Zeros of G are the internal modes with x1 clamped: about 131, 137 and 298 Hz."""
     import scipy.linalg
 
     lam = scipy.linalg.eigh(flexible12.K[6:, 6:], flexible12.M[6:, 6:], eigvals_only=True)

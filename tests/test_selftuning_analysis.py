@@ -129,7 +129,7 @@ def test_spr_sign_error_violates_everywhere(P2, freq_0p1_3k):
 
 
 def test_spr_rigid_model_fails_from_first_antiresonance(flexible12, rigid6, skyhook):
-    """A rigid P2hat misses the anti-resonances of G (first near 131 Hz, SPEC 1): beyond it the
+    """A rigid P2hat misses the anti-resonances of G (first near 131 Hz): beyond it the
     flexible P2 turns by 180 degrees in some direction and (43) fails; below 120 Hz it holds."""
     f = hm.log_frequencies(1.0, 3000.0, 2000)
     with pytest.warns(sa.SprWarning):

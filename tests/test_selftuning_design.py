@@ -84,7 +84,7 @@ def test_w_opt_approaches_w_star_with_n(designs):
 
 
 def test_zoh_damping_bias(designs):
-    """zoh: the feedforward acts late, and the damping weights absorb it (SPEC section 7)."""
+    """zoh: the feedforward acts late, and the damping weights absorb it."""
     d = designs[(5, "zoh")]
     W = d.weights_matrix(optimal_weights(d, n_freq=2**12).w_opt)
     Ws = d.weights_matrix(d.w_star())

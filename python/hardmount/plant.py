@@ -108,7 +108,7 @@ def secondary_path_direct(model: MechanicalModel, freq_hz) -> np.ndarray:
 
 
 def dynamic_stiffness_inverse(model: MechanicalModel, freq_hz) -> np.ndarray:
-    """G^-1(j w) = Z11 - Z12 Z22^-1 Z21 (the identity of SPEC section 1); shape (p, p, n_freq)."""
+    """G^-1(j w) = Z11 - Z12 Z22^-1 Z21 (the Schur complement of the partitioned dynamic stiffness); shape (p, p, n_freq)."""
     s = _s_points(freq_hz)[:, None, None]
     Z = model.M * s**2 + model.D * s + model.K
     p = model.n_platform

@@ -170,21 +170,17 @@ impl Cascade {
     /// [`Self::new_state`] (channel-major). No allocation.
     #[inline]
     pub fn process_lanes(&self, states: &mut [[f64; 2]], x: &[f64], y: &mut [f64]) {
-        let ns = self.sections.len();
         debug_assert_eq!(x.len(), y.len());
-        debug_assert_eq!(states.len(), ns * x.len());
-        if ns == 0 {
-            for (y, x) in y.iter_mut().zip(x) {
-                *y = *x;
-            }
-            return;
+        for (y, x) in y.iter_mut().zip(x) {
+            *y = *x;
         }
-        for ((z, x), y) in states.chunks_exact_mut(ns).zip(x).zip(y) {
-            *y = self.process(z, *x);
-        }
+        self.process_lanes_in_place(states, y);
     }
 
     /// [`Self::process_lanes`] in place: `xy[ch]` is replaced by the channel's output.
+    /// Channels run four at a time, section by section, so that the four independent
+    /// recursions overlap in the pipeline (each channel's arithmetic, and so its result,
+    /// is exactly that of [`Self::process`]).
     #[inline]
     pub fn process_lanes_in_place(&self, states: &mut [[f64; 2]], xy: &mut [f64]) {
         let ns = self.sections.len();
@@ -192,12 +188,32 @@ impl Cascade {
         if ns == 0 {
             return;
         }
-        for (z, v) in states.chunks_exact_mut(ns).zip(xy) {
+        let mut z4 = states.chunks_exact_mut(4 * ns);
+        let mut v4 = xy.chunks_exact_mut(4);
+        for (z, v) in (&mut z4).zip(&mut v4) {
+            let (z0, rest) = z.split_at_mut(ns);
+            let (z1, rest) = rest.split_at_mut(ns);
+            let (z2, z3) = rest.split_at_mut(ns);
+            let (mut a, mut b, mut c, mut d) = (v[0], v[1], v[2], v[3]);
+            for ((((s, s0), s1), s2), s3) in self.sections.iter().zip(z0).zip(z1).zip(z2).zip(z3) {
+                a = s.process(s0, a);
+                b = s.process(s1, b);
+                c = s.process(s2, c);
+                d = s.process(s3, d);
+            }
+            (v[0], v[1], v[2], v[3]) = (a, b, c, d);
+        }
+        for (z, v) in z4
+            .into_remainder()
+            .chunks_exact_mut(ns)
+            .zip(v4.into_remainder())
+        {
             *v = self.process(z, *v);
         }
     }
 
-    /// Advance a bank's states by one sample of `x` without producing outputs.
+    /// Advance a bank's states by one sample of `x` without producing outputs (four
+    /// channels at a time, as [`Self::process_lanes_in_place`]).
     #[inline]
     pub fn update_lanes(&self, states: &mut [[f64; 2]], x: &[f64]) {
         let ns = self.sections.len();
@@ -205,7 +221,21 @@ impl Cascade {
         if ns == 0 {
             return;
         }
-        for (z, x) in states.chunks_exact_mut(ns).zip(x) {
+        let mut z4 = states.chunks_exact_mut(4 * ns);
+        let mut x4 = x.chunks_exact(4);
+        for (z, v) in (&mut z4).zip(&mut x4) {
+            let (z0, rest) = z.split_at_mut(ns);
+            let (z1, rest) = rest.split_at_mut(ns);
+            let (z2, z3) = rest.split_at_mut(ns);
+            let (mut a, mut b, mut c, mut d) = (v[0], v[1], v[2], v[3]);
+            for ((((s, s0), s1), s2), s3) in self.sections.iter().zip(z0).zip(z1).zip(z2).zip(z3) {
+                a = s.process(s0, a);
+                b = s.process(s1, b);
+                c = s.process(s2, c);
+                d = s.process(s3, d);
+            }
+        }
+        for (z, x) in z4.into_remainder().chunks_exact_mut(ns).zip(x4.remainder()) {
             self.process(z, *x);
         }
     }

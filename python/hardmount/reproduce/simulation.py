@@ -64,8 +64,8 @@ class SimulationStudy:
 
 
 def _durations(quick: bool):
-    """(run length, noise-run length, chunk) in seconds. The damping half of W converges last
-    (SPEC section 7). Under input-sensor noise the weights jitter by about 7 % (std) around
+    """(run length, noise-run length, chunk) in seconds. The damping half of W converges last.
+    Under input-sensor noise the weights jitter by about 7 % (std) around
     their mean, so the mean over the last 10 % needs a long run to settle at its bias."""
     return (6.0, 6.0, 1.0) if quick else (200.0, 2000.0, 10.0)
 

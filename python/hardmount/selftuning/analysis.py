@@ -453,10 +453,10 @@ def bias_prediction_from_regressor(R_a, R_n, w_ref, *, g3=None) -> np.ndarray:
     return dW.reshape(w.shape)
 
 
-# -- average relative bias (SPEC section 7) and the w <-> W layout ------------------
+# -- average relative bias (Fig. 9) and the w <-> W layout ------------------
 
 def average_relative_bias(w, w_ref) -> float:
-    """mean_i |w_i - w_ref_i| / |w_ref_i| over all weights (SPEC section 7, Fig. 9)."""
+    """mean_i |w_i - w_ref_i| / |w_ref_i| over all weights (Fig. 9)."""
     w, ref = np.asarray(w, dtype=float), np.asarray(w_ref, dtype=float)
     if w.shape != ref.shape:
         raise ValueError(f"w and w_ref must have one shape, got {w.shape} and {ref.shape}")

@@ -82,7 +82,7 @@ class SimulationResult:
 
     @property
     def w_mean_tail(self) -> np.ndarray:
-        """w averaged over the last 10 % of the run (SPEC section 7)."""
+        """w averaged over the last 10 % of the run."""
         k = max(1, int(round(0.1 * len(self.w_hist))))
         return self.w_hist[-k:].mean(axis=0)
 
@@ -103,7 +103,7 @@ class SimulationResult:
     def tail_drift(self) -> dict:
         """Relative change of the mean weights between the last two 10 % windows, per half of W
         (damping: the a0 columns, stiffness: the H a0 columns). Small means converged; the
-        damping half settles last (SPEC section 7)."""
+        damping half settles last."""
         k = max(1, int(round(0.1 * len(self.w_hist))))
         last, prev = self.w_hist[-k:].mean(axis=0), self.w_hist[-2 * k:-k].mean(axis=0)
         cols = np.arange(last.size) % (2 * self.n_ref)

@@ -1,4 +1,4 @@
-"""w_opt: the exact minimizer of E[e^T e] for the configured discrete system (Sec. 5, SPEC section 7).
+"""w_opt: the exact minimizer of E[e^T e] for the configured discrete system (Sec. 5).
 
 With the weights frozen the loop is linear time-invariant, so for stationary white
 excitation (a0 variance sigma_a0^2 per channel, input-sensor noise n0 and output-sensor

@@ -71,12 +71,12 @@ impl FeedforwardBasis {
         each_basis!(self, b => b.n_regressor(dims))
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn regressor(&self, st: &mut BasisState, a0: &[f64], psi: &mut [f64]) {
         each_basis!(self, st, (b, s) => b.regressor(s, a0, psi), ())
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn output(&self, st: &mut BasisState, w: &[f64], psi: &[f64], u_ff: &mut [f64]) {
         each_basis!(self, st, (b, s) => b.output(s, w, psi, u_ff), ())
     }

@@ -335,10 +335,11 @@ impl ClosedLoopConfig {
         measured(&mut s.a0m, &s.o0, &s.a0, &s.n0);
         self.plant.free_output(ps, &s.a0, &mut s.y0);
         let mut bad = c.feedforward(cs, &s.a0m);
+        let overridden = s.o1.iter().any(|o| o.is_finite());
         if bad == 0 {
             s.fixed.fill(false);
             let scale = c.guard.resume_scale(&cs.guard);
-            self.solve(cs, s, scale);
+            self.solve(cs, s, scale, overridden || scale != 1.0);
             bad = c.check_measurement(cs, &s.a1m);
         }
         let j = if bad != 0 {
@@ -346,7 +347,7 @@ impl ClosedLoopConfig {
             self.open_response(s);
             j
         } else {
-            self.good_sample(cs, s)
+            self.good_sample(cs, s, overridden)
         };
         s.plant_in[..self.n_floor].copy_from_slice(&s.a0);
         self.plant.update(ps, &s.plant_in);
@@ -355,7 +356,7 @@ impl ClosedLoopConfig {
 
     /// Steps 3-4 of [`Self::sample`] after a good `a1m`: limits, update, feedback bank.
     #[inline]
-    fn good_sample(&self, cs: &mut SelfTuningState, s: &mut Scratch) -> f64 {
+    fn good_sample(&self, cs: &mut SelfTuningState, s: &mut Scratch, overridden: bool) -> f64 {
         let c = &self.controller;
         let g = &c.guard;
         let nf = self.n_floor;
@@ -387,7 +388,7 @@ impl ClosedLoopConfig {
                 break;
             }
             saturated = s.fixed.iter().any(|&f| f);
-            self.solve(cs, s, scale);
+            self.solve(cs, s, scale, overridden || saturated || scale != 1.0);
         }
         g.resumed(&mut cs.guard);
         let u = &mut s.plant_in[nf..];
@@ -410,9 +411,10 @@ impl ClosedLoopConfig {
     /// `(I + s d D_u F G P) a1 = y0 + D_u (F (s (u_FF - G (f0 + d m0)) + (1 - s) u_from)
     /// + (I - F) uc)`, `m0` the override where given, else `n1`. With everything free, no
     /// override and `s = 1` the inverse built once solves it; otherwise elimination in place
-    /// (a numerically singular system falls back to `a1 = ` the right-hand side).
-    #[inline]
-    fn solve(&self, cs: &SelfTuningState, s: &mut Scratch, scale: f64) {
+    /// (a numerically singular system falls back to `a1 = ` the right-hand side). `general`
+    /// says which: some actuator fixed, some sensor overridden or `s < 1`.
+    #[inline(always)]
+    fn solve(&self, cs: &SelfTuningState, s: &mut Scratch, scale: f64, general: bool) {
         let c = &self.controller;
         let (ns, na) = (c.dims.n_sens, c.dims.n_act);
         let fb = c.feedback();
@@ -421,16 +423,14 @@ impl ClosedLoopConfig {
             Some(fb) => fb.free_output(&cs.fb, &mut s.f0),
             None => s.f0.fill(0.0),
         }
-        let overridden = s.o1.iter().any(|o| o.is_finite());
-        let shaped = scale != 1.0 || s.fixed.iter().any(|&f| f);
         // f0 + d m0 (m0 = override or n1) into a1m (scratch); t = the output with it.
         for (((m, f), n), o) in s.a1m.iter_mut().zip(&s.f0).zip(&s.n1).zip(&s.o1) {
             *m = f + d * if o.is_finite() { *o } else { *n };
         }
-        self.output(cs, s, scale, false);
+        self.output(cs, s, scale, false, general);
         s.y.copy_from_slice(&s.y0);
         add_mul(&self.d_u, &s.plant_in[self.n_floor..], &mut s.y);
-        if overridden || shaped {
+        if general {
             // M = I + s d D_u F G P, row-major.
             let m = &mut s.mat;
             for i in 0..ns {
@@ -464,23 +464,35 @@ impl ClosedLoopConfig {
         for (f, m) in s.f0.iter_mut().zip(&s.a1m) {
             *f += d * m;
         }
-        self.output(cs, s, scale, true);
+        self.output(cs, s, scale, true, general);
     }
 
     /// The control law `t = s (u_FF - G m) + (1 - s) u_from` with `m = s.f0` (`final`) or
     /// `m = s.a1m`, and the output `u = F t + (I - F) uc` into the plant input.
-    #[inline]
-    fn output(&self, cs: &SelfTuningState, s: &mut Scratch, scale: f64, final_: bool) {
+    #[inline(always)]
+    fn output(
+        &self,
+        cs: &SelfTuningState,
+        s: &mut Scratch,
+        scale: f64,
+        final_: bool,
+        shaped: bool,
+    ) {
         s.t.copy_from_slice(&cs.u_ff);
         if let Some(fb) = self.controller.feedback() {
             add_mul(&fb.neg_gain, if final_ { &s.f0 } else { &s.a1m }, &mut s.t);
+        }
+        let u = &mut s.plant_in[self.n_floor..];
+        if !shaped {
+            // Nothing clamped, no resume: the output is the law.
+            u.copy_from_slice(&s.t);
+            return;
         }
         if scale != 1.0 {
             for (t, &from) in s.t.iter_mut().zip(&cs.guard.u_from) {
                 *t = from + scale * (*t - from);
             }
         }
-        let u = &mut s.plant_in[self.n_floor..];
         for (((u, &t), &f), &uc) in u.iter_mut().zip(&s.t).zip(&s.fixed).zip(&s.uc) {
             *u = if f { uc } else { t };
         }
@@ -542,23 +554,27 @@ impl ClosedLoopConfig {
         decimate: usize,
         rec: &mut Record<'_>,
     ) -> Result<RunStats, ConfigError> {
-        let n = j_out.len();
+        let n_samples = j_out.len();
         let c = &self.controller;
         let (nr, ns, na) = (c.dims.n_ref, c.dims.n_sens, c.dims.n_act);
         let nw = c.n_weights();
-        let opt = |x: Option<&[f64]>, rows: usize| x.map_or(rows * n, <[f64]>::len);
+        let opt = |x: Option<&[f64]>, rows: usize| x.map_or(rows * n_samples, <[f64]>::len);
         let opt_mut =
-            |x: &Option<&mut [f64]>, rows: usize| x.as_ref().map_or(rows * n, |v| v.len());
+            |x: &Option<&mut [f64]>, rows: usize| x.as_ref().map_or(rows * n_samples, |v| v.len());
         for (what, expected, got) in [
-            ("a0", self.n_floor * n, a0.len()),
-            ("n0", nr * n, opt(inj.n0, nr)),
-            ("n1", ns * n, opt(inj.n1, ns)),
-            ("a0_override", nr * n, opt(inj.a0_override, nr)),
-            ("a1_override", ns * n, opt(inj.a1_override, ns)),
-            ("w_hist", n_snapshots(n, decimate) * nw, w_out.len()),
-            ("u", na * n, opt_mut(&rec.u, na)),
-            ("a1m", ns * n, opt_mut(&rec.a1m, ns)),
-            ("faults", n, rec.faults.as_ref().map_or(n, |v| v.len())),
+            ("a0", self.n_floor * n_samples, a0.len()),
+            ("n0", nr * n_samples, opt(inj.n0, nr)),
+            ("n1", ns * n_samples, opt(inj.n1, ns)),
+            ("a0_override", nr * n_samples, opt(inj.a0_override, nr)),
+            ("a1_override", ns * n_samples, opt(inj.a1_override, ns)),
+            ("w_hist", n_snapshots(n_samples, decimate) * nw, w_out.len()),
+            ("u", na * n_samples, opt_mut(&rec.u, na)),
+            ("a1m", ns * n_samples, opt_mut(&rec.a1m, ns)),
+            (
+                "faults",
+                n_samples,
+                rec.faults.as_ref().map_or(n_samples, |v| v.len()),
+            ),
             (
                 "u_max_abs",
                 na,
@@ -574,7 +590,7 @@ impl ClosedLoopConfig {
             }
         }
         let mut stats = RunStats::default();
-        if n == 0 {
+        if n_samples == 0 {
             return Ok(stats);
         }
         let s = &mut state.s;
@@ -585,7 +601,7 @@ impl ClosedLoopConfig {
         let mut snaps = w_out.chunks_exact_mut(nw);
         for (k, j) in j_out.iter_mut().enumerate() {
             let s = &mut state.s;
-            gather(a0, n, k, &mut s.a0);
+            gather(a0, n_samples, k, &mut s.a0);
             for (src, dst) in [
                 (inj.n0, &mut s.n0),
                 (inj.n1, &mut s.n1),
@@ -593,7 +609,7 @@ impl ClosedLoopConfig {
                 (inj.a1_override, &mut s.o1),
             ] {
                 if let Some(src) = src {
-                    gather(src, n, k, dst);
+                    gather(src, n_samples, k, dst);
                 }
             }
             *j = self.sample(state);
@@ -607,12 +623,12 @@ impl ClosedLoopConfig {
                 }
             }
             if let Some(out) = rec.u.as_deref_mut() {
-                for (v, row) in u.iter().zip(out.chunks_exact_mut(n)) {
+                for (v, row) in u.iter().zip(out.chunks_exact_mut(n_samples)) {
                     row[k] = *v;
                 }
             }
             if let Some(out) = rec.a1m.as_deref_mut() {
-                for (v, row) in state.s.a1m.iter().zip(out.chunks_exact_mut(n)) {
+                for (v, row) in state.s.a1m.iter().zip(out.chunks_exact_mut(n_samples)) {
                     row[k] = *v;
                 }
             }

@@ -615,13 +615,13 @@ impl SelfTuningConfig {
         w_out: &mut [f64],
         decimate: usize,
     ) -> Result<(), ConfigError> {
-        let n = j_out.len();
+        let n_samples = j_out.len();
         let nw = self.n_weights();
         for (what, expected, got) in [
-            ("a0", self.dims.n_ref * n, a0.len()),
-            ("a1", self.dims.n_sens * n, a1.len()),
-            ("u", self.dims.n_act * n, u_out.len()),
-            ("w_hist", n_snapshots(n, decimate) * nw, w_out.len()),
+            ("a0", self.dims.n_ref * n_samples, a0.len()),
+            ("a1", self.dims.n_sens * n_samples, a1.len()),
+            ("u", self.dims.n_act * n_samples, u_out.len()),
+            ("w_hist", n_snapshots(n_samples, decimate) * nw, w_out.len()),
         ] {
             if expected != got {
                 return Err(ConfigError::Size {
@@ -631,7 +631,7 @@ impl SelfTuningConfig {
                 });
             }
         }
-        if n == 0 {
+        if n_samples == 0 {
             return Ok(());
         }
         let mut snaps = w_out.chunks_exact_mut(nw);
@@ -641,10 +641,10 @@ impl SelfTuningConfig {
             core::mem::take(&mut state.frame_u),
         );
         for (k, j) in j_out.iter_mut().enumerate() {
-            gather(a0, n, k, &mut fa0);
-            gather(a1, n, k, &mut fa1);
+            gather(a0, n_samples, k, &mut fa0);
+            gather(a1, n_samples, k, &mut fa1);
             *j = self.step(state, &fa0, &fa1, &mut fu);
-            for (u, row) in fu.iter().zip(u_out.chunks_exact_mut(n)) {
+            for (u, row) in fu.iter().zip(u_out.chunks_exact_mut(n_samples)) {
                 row[k] = *u;
             }
             if decimate != 0 && (k + 1) % decimate == 0 {

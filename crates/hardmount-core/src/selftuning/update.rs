@@ -74,12 +74,12 @@ registry! {
 }
 
 impl UpdateAlgorithm {
-    #[inline]
+    #[inline(always)]
     pub(crate) fn measure(&self, st: &mut UpdateState, psi: &[f64], a1: &[f64]) -> (f64, f64) {
         each_update!(self, st, (a, s) => a.measure(s, psi, a1), (0.0, 0.0))
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn update(&self, st: &UpdateState, w: &mut [f64], mu: f64) -> f64 {
         each_update!(self, st, (a, s) => a.update(s, w, mu), 0.0)
     }

@@ -499,3 +499,30 @@ fn swapped_plant_keeps_the_states() {
     ];
     assert!(cl.with_plant(matrices(&short, 4)).is_err());
 }
+
+/// Coefficients so large that the filtered error overflows: J would be infinite. That is a
+/// non-finite output of the update: flagged, the filters reset, the weights rolled back, and
+/// `u` stays finite.
+#[test]
+fn overflowing_cost_is_a_fault_not_an_infinity() {
+    let mut o = mimo();
+    for v in &mut o.mix[3] {
+        *v *= 1e300;
+    }
+    let c = o.build().unwrap();
+    let mut s = c.new_state();
+    let mut u = [0.0; 2];
+    let mut flagged = 0;
+    for k in 0..200 {
+        let (a0, a1) = frame(k);
+        let j = c.step(&mut s, &a0, &a1, &mut u);
+        assert!(j.is_finite(), "k = {k}: J = {j}");
+        assert!(u.iter().all(|v| v.is_finite()), "k = {k}");
+        if s.faults() & flags::NONFINITE_OUTPUT != 0 {
+            flagged += 1;
+            assert_ne!(s.faults() & flags::ROLLED_BACK, 0);
+        }
+    }
+    assert!(flagged > 0, "the overflow was flagged");
+    assert!(s.weights().iter().all(|w| w.is_finite()));
+}
