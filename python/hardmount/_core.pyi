@@ -276,9 +276,9 @@ class ClosedLoop:
     def macs_per_sample(self) -> int:
         """Multiply-adds per closed-loop sample (controller, plant, loop solve)."""
 
-def bench_controller_step(controller: SelfTuningController, n_samples: int, *, seed: int = 0) -> np.ndarray:
-    """Nanoseconds of each of n_samples steps (n_samples,), timed one by one in Rust on a copy of
-    the controller's state with deterministic noise inputs; the median cost of an empty
+def bench_controller_step(controller: SelfTuningController, inputs: ArrayLike) -> np.ndarray:
+    """Nanoseconds of each step over inputs (n_samples, n_ref + n_sens), row k = [a0(k), a1(k)],
+    timed one by one in Rust on a copy of the controller's state; the median cost of an empty
     Instant pair is subtracted (single entries may be slightly negative)."""
 
 def bench_closed_loop(closed_loop: ClosedLoop, a0: ArrayLike, *, repeats: int = 3) -> float:

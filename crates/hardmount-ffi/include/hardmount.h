@@ -295,7 +295,7 @@ typedef struct HmControllerParams {
    */
   double eps;
   /*
-   `n_act * 2 n_ref` initial weights, or NULL for zeros.
+   `n_act * 2 n_ref` initial weights (the generalized FIR's regressor), or NULL for zeros.
    */
   const double *w0;
   /*
@@ -508,7 +508,7 @@ int32_t hm_controller_resume(struct HmController *h);
 int32_t hm_controller_reset(struct HmController *h);
 
 /*
- Copy the weights (`W` row by row, `n_act * 2 n_ref` values) into `out`; `len` must be
+ Copy the weights (`W` row by row, `n_act * n_regressor` values) into `out`; `len` must be
  `hm_controller_n_weights(h)` (`HM_ERR_DIMENSION` otherwise).
 
  # Safety
@@ -585,7 +585,7 @@ size_t hm_controller_n_sens(const struct HmController *h);
 size_t hm_controller_n_act(const struct HmController *h);
 
 /*
- Number of weights, `n_act * 2 n_ref`; 0 for NULL.
+ Number of weights, `n_act * n_regressor` (`2 n_ref` for the paper's basis); 0 for NULL.
 
  # Safety
  `h` must be NULL or a live handle.

@@ -795,41 +795,29 @@ fn py_bool(b: bool) -> &'static str {
     }
 }
 
-/// Deterministic xorshift64* noise in [-1, 1).
-fn noise(seed: u64, n: usize) -> Vec<f64> {
-    let mut s = seed ^ 0x9e37_79b9_7f4a_7c15;
-    if s == 0 {
-        s = 1;
-    }
-    (0..n)
-        .map(|_| {
-            s ^= s >> 12;
-            s ^= s << 25;
-            s ^= s >> 27;
-            (s.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-        })
-        .collect()
-}
-
-/// Nanoseconds of each of n_samples controller steps, timed one by one in Rust.
+/// Nanoseconds of each controller step over ``inputs`` (n_samples, n_ref + n_sens): row k is
+/// [a0(k), a1(k)], timed one by one in Rust.
 ///
-/// Runs on a copy of the controller's state (the controller is unchanged), driven by
-/// deterministic uniform noise in [-1, 1) from ``seed``, generated before timing. Each step
-/// is bracketed by two ``Instant::now()`` calls; the median cost of an empty pair (measured
+/// Runs on a copy of the controller's state (the controller is unchanged). Each step is
+/// bracketed by two ``Instant::now()`` calls; the median cost of an empty pair (measured
 /// just before) is subtracted, so single entries may be slightly negative.
 #[pyfunction]
-#[pyo3(signature = (controller, n_samples, *, seed = 0))]
 fn bench_controller_step<'py>(
     py: Python<'py>,
     controller: PyRef<'py, SelfTuningController>,
-    n_samples: usize,
-    seed: u64,
-) -> Bound<'py, PyArray1<f64>> {
+    inputs: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let c = controller.ctl.config();
     let mut state = controller.ctl.state().clone();
     let (nr, ns) = (c.n_ref(), c.n_sens());
+    let x = float_array("inputs", inputs)?;
+    let x = view(
+        "inputs",
+        &x,
+        &["n_samples", "n_ref + n_sens"],
+        &[Dim::Any, Dim::Is(nr + ns)],
+    )?;
     let times = py.detach(|| {
-        let inputs = noise(seed, (nr + ns) * n_samples);
         let mut u = vec![0.0; c.n_act()];
         let mut empty: Vec<f64> = (0..1001)
             .map(|_| {
@@ -840,18 +828,16 @@ fn bench_controller_step<'py>(
             .collect();
         empty.sort_by(f64::total_cmp);
         let overhead = empty[empty.len() / 2];
-        let mut times = Vec::with_capacity(n_samples);
-        if nr + ns > 0 {
-            for x in inputs.chunks_exact(nr + ns) {
-                let (a0, a1) = x.split_at(nr);
-                let t = Instant::now();
-                black_box(c.step(&mut state, black_box(a0), black_box(a1), &mut u));
-                times.push(t.elapsed().as_nanos() as f64 - overhead);
-            }
+        let mut times = Vec::with_capacity(x.len() / (nr + ns));
+        for x in x.chunks_exact(nr + ns) {
+            let (a0, a1) = x.split_at(nr);
+            let t = Instant::now();
+            black_box(c.step(&mut state, black_box(a0), black_box(a1), &mut u));
+            times.push(t.elapsed().as_nanos() as f64 - overhead);
         }
         times
     });
-    PyArray1::from_vec(py, times)
+    Ok(PyArray1::from_vec(py, times))
 }
 
 /// Best wall-clock seconds of ``closed_loop.run(a0)`` (decimate = 64) over ``repeats``
