@@ -115,7 +115,15 @@ static void test_matches_python(void) {
             same &= memcmp(u, &u_all[k * NA], sizeof u) == 0;
         }
         CHECK(same, "from bytes differs from from file");
-        hm_controller_destroy(g);
+        CHECK(hm_controller_destroy(g) == HM_OK, "destroy");
+        /* A destroyed handle is refused, not used (the memory is not reused in between:
+           nothing is allocated here; hardmount.h says what stays undefined). */
+        double a[NR] = {0}, b[NS] = {0};
+        CHECK(hm_controller_step(g, a, b, u) == HM_ERR_HANDLE, "a destroyed handle still steps");
+        char msg[256];
+        hm_last_error(msg, sizeof msg);
+        CHECK(strstr(msg, "not a live controller handle") != NULL, "message: %s", msg);
+        CHECK(hm_controller_destroy(g) == HM_ERR_HANDLE, "double destroy is not refused");
     }
 
     /* Corrupt, truncated and unknown-version files are refused with a clear error. */
