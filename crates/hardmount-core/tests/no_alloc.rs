@@ -7,8 +7,8 @@ use std::{
 };
 
 use hardmount_core::selftuning::{
-    basis::BasisSpec, felms::FeLmsSpec, fxlms::FxLmsSpec, generalized_fir::GeneralizedFirSpec,
-    kautz::KautzSpec, laguerre::LaguerreSpec, tapped_delay::TappedDelaySpec, update::UpdateSpec,
+    basis::BasisSpec, fxlms::FxLmsSpec, kautz::KautzSpec, laguerre::LaguerreSpec,
+    tapped_delay::TappedDelaySpec, update::UpdateSpec,
 };
 use hardmount_core::{
     ClosedLoopConfig, Controller, ControllerSpec, Dims, FeedbackSpec, GuardConfig, Injection,
@@ -79,34 +79,30 @@ fn steps_and_runs_do_not_allocate() {
     );
     let fb = [[0.1, 0.1, 0.0, 1.0, -0.9, 0.0]];
     let gain = noise(4, na * ns);
-    let spec = ControllerSpec {
-        dims: Dims {
+    let spec = ControllerSpec::generalized_fir_felms(
+        Dims {
             n_ref: nr,
             n_sens: ns,
             n_act: na,
         },
-        basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
-            h_sos: h.clone(),
-            beta: 0.5,
-        }),
-        update: UpdateSpec::FeLms(FeLmsSpec {
-            n_sos: n.clone(),
-            deriv_sos: vec![d.clone(), d.clone(), d.clone()],
-            mixing: Matrices {
-                n_states: nm,
-                a: a.clone(),
-                b: b.clone(),
-                c: c.clone(),
-                d: dd.clone(),
-            },
-        }),
-        feedback: Some(FeedbackSpec {
+        h.clone(),
+        0.5,
+        n.clone(),
+        vec![d.clone(), d.clone(), d.clone()],
+        Matrices {
+            n_states: nm,
+            a: a.clone(),
+            b: b.clone(),
+            c: c.clone(),
+            d: dd.clone(),
+        },
+        Some(FeedbackSpec {
             fb_sos: fb.to_vec(),
             fb_gain: Some(gain.clone()),
         }),
-        mu_bar: 0.01,
-        eps: 1e-3,
-    };
+        0.01,
+        1e-3,
+    );
     // The same structure tuned by FxLMS through a 2-section secondary path per element.
     let fx_spec = ControllerSpec {
         update: UpdateSpec::FxLms(FxLmsSpec {

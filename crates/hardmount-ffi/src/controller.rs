@@ -10,13 +10,8 @@ use std::{
 };
 
 use hardmount_core::{
-    container::Limits,
-    flags, fsio,
-    selftuning::{
-        basis::BasisSpec, felms::FeLmsSpec, generalized_fir::GeneralizedFirSpec, update::UpdateSpec,
-    },
-    BadDataPolicy, ConfigError, Controller, ControllerSpec, Dims, FeedbackSpec, FormatError,
-    GuardConfig, Matrices, SelfTuningState,
+    container::Limits, flags, fsio, BadDataPolicy, ConfigError, Controller, ControllerSpec, Dims,
+    FeedbackSpec, FormatError, GuardConfig, Matrices, SelfTuningState,
 };
 
 use crate::{
@@ -433,37 +428,27 @@ pub unsafe extern "C" fn hm_controller_create(
                 guard_config(p.guard, na)?,
             )
         };
-        let spec = ControllerSpec {
-            dims: Dims {
+        let spec = ControllerSpec::generalized_fir_felms(
+            Dims {
                 n_ref: nr,
                 n_sens: ns,
                 n_act: na,
             },
-            basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
-                h_sos: h,
-                beta: p.beta,
-            }),
-            update: UpdateSpec::FeLms(FeLmsSpec {
-                n_sos: n,
-                deriv_sos: d.to_vec(),
-                mixing: Matrices {
-                    n_states: nm,
-                    a: ma.to_vec(),
-                    b: mb.to_vec(),
-                    c: mc.to_vec(),
-                    d: md.to_vec(),
-                },
-            }),
-            feedback: match (fb, g) {
-                (None, None) => None,
-                (sos, gain) => Some(FeedbackSpec {
-                    fb_sos: sos.unwrap_or_default(),
-                    fb_gain: gain.map(<[f64]>::to_vec),
-                }),
+            h,
+            p.beta,
+            n,
+            d.to_vec(),
+            Matrices {
+                n_states: nm,
+                a: ma.to_vec(),
+                b: mb.to_vec(),
+                c: mc.to_vec(),
+                d: md.to_vec(),
             },
-            mu_bar: p.mu_bar,
-            eps: p.eps,
-        };
+            FeedbackSpec::from_parts(fb, g.map(<[f64]>::to_vec)),
+            p.mu_bar,
+            p.eps,
+        );
         let fs = (p.fs.is_finite() && p.fs > 0.0).then_some(p.fs);
         let ctl = Controller::new(spec, gc, w0, fs).map_err(format_err)?;
         Ok(HmController {

@@ -7,9 +7,6 @@ use proptest::prelude::*;
 
 use super::*;
 use crate::selftuning::file::{self, Checkpoint};
-use crate::selftuning::{
-    basis::BasisSpec, felms::FeLmsSpec, generalized_fir::GeneralizedFirSpec, update::UpdateSpec,
-};
 use crate::{
     test_noise, Controller, ControllerSpec, Dims, FeedbackSpec, GuardConfig, Matrices,
     SelfTuningConfig,
@@ -249,34 +246,30 @@ fn spec_bytes() -> Vec<u8> {
     let (b, c, dd) = (test_noise(1, 18), test_noise(2, 6), test_noise(3, 12));
     let gain = [1.0, 0.0, 0.0, 1.0];
     let fb = [[0.1, 0.1, 0.0, 1.0, -0.9, 0.0]];
-    let spec = ControllerSpec {
-        dims: Dims {
+    let spec = ControllerSpec::generalized_fir_felms(
+        Dims {
             n_ref: 2,
             n_sens: 2,
             n_act: 2,
         },
-        basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
-            h_sos: h,
-            beta: 0.5,
-        }),
-        update: UpdateSpec::FeLms(FeLmsSpec {
-            n_sos: n,
-            deriv_sos: vec![d.clone(), d.clone(), d],
-            mixing: Matrices {
-                n_states: 3,
-                a,
-                b,
-                c,
-                d: dd,
-            },
-        }),
-        feedback: Some(FeedbackSpec {
+        h,
+        0.5,
+        n,
+        vec![d.clone(), d.clone(), d],
+        Matrices {
+            n_states: 3,
+            a,
+            b,
+            c,
+            d: dd,
+        },
+        Some(FeedbackSpec {
             fb_sos: fb.to_vec(),
             fb_gain: Some(gain.to_vec()),
         }),
-        mu_bar: 0.01,
-        eps: 1e-3,
-    };
+        0.01,
+        1e-3,
+    );
     let w = test_noise(4, 8);
     let built =
         Controller::new(spec.clone(), GuardConfig::default(), Some(&w), Some(6400.0)).unwrap();

@@ -77,6 +77,20 @@ pub struct FeedbackSpec {
     pub fb_gain: Option<Vec<f64>>,
 }
 
+impl FeedbackSpec {
+    /// Feedback from its optional parts: both absent is no feedback; a cascade alone has the
+    /// identity gain, a gain alone no cascade.
+    pub fn from_parts(fb_sos: Option<Vec<[f64; 6]>>, fb_gain: Option<Vec<f64>>) -> Option<Self> {
+        match (fb_sos, fb_gain) {
+            (None, None) => None,
+            (sos, gain) => Some(Self {
+                fb_sos: sos.unwrap_or_default(),
+                fb_gain: gain,
+            }),
+        }
+    }
+}
+
 /// Everything [`super::SelfTuningConfig::new`] validates, owned, as a controller file holds
 /// it (without the weights, the guard and the sample rate, which the deployable
 /// [`super::controller::Controller`] adds). Sections are scipy's rows
@@ -223,13 +237,7 @@ impl ControllerSpec {
             ),
             None => None,
         };
-        let feedback = match (fb_sos, fb_gain) {
-            (None, None) => None,
-            (sos, gain) => Some(FeedbackSpec {
-                fb_sos: sos.unwrap_or_default(),
-                fb_gain: gain,
-            }),
-        };
+        let feedback = FeedbackSpec::from_parts(fb_sos, fb_gain);
         Ok(Self {
             dims,
             basis,
@@ -238,6 +246,36 @@ impl ControllerSpec {
             mu_bar: c.f64_scalar("mu_bar")?,
             eps: c.f64_scalar("eps")?,
         })
+    }
+
+    /// The paper's structure: the generalized FIR basis (`h_sos`, `beta` of eqs. (16)-(17),
+    /// (46)) tuned by filtered-error LMS (`n_sos` of eq. (48), the error filter's banks and
+    /// mixing system of eq. (31)).
+    #[allow(clippy::too_many_arguments)]
+    pub fn generalized_fir_felms(
+        dims: Dims,
+        h_sos: Vec<[f64; 6]>,
+        beta: f64,
+        n_sos: Vec<[f64; 6]>,
+        deriv_sos: Vec<Vec<[f64; 6]>>,
+        mixing: Matrices,
+        feedback: Option<FeedbackSpec>,
+        mu_bar: f64,
+        eps: f64,
+    ) -> Self {
+        use super::{felms::FeLmsSpec, generalized_fir::GeneralizedFirSpec};
+        Self {
+            dims,
+            basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec { h_sos, beta }),
+            update: UpdateSpec::FeLms(FeLmsSpec {
+                n_sos,
+                deriv_sos,
+                mixing,
+            }),
+            feedback,
+            mu_bar,
+            eps,
+        }
     }
 
     /// Refuse a spec whose run-time state would exceed `limits.max_state_values` (the

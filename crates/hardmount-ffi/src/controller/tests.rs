@@ -55,34 +55,30 @@ fn arrays() -> Arrays {
 
 impl Arrays {
     fn spec(&self) -> ControllerSpec {
-        ControllerSpec {
-            dims: Dims {
+        ControllerSpec::generalized_fir_felms(
+            Dims {
                 n_ref: 2,
                 n_sens: 2,
                 n_act: 2,
             },
-            basis: BasisSpec::GeneralizedFir(GeneralizedFirSpec {
-                h_sos: self.h.clone(),
-                beta: 0.5,
-            }),
-            update: UpdateSpec::FeLms(FeLmsSpec {
-                n_sos: self.n.clone(),
-                deriv_sos: vec![self.d.clone(), self.d.clone(), self.d.clone()],
-                mixing: Matrices {
-                    n_states: 3,
-                    a: self.a.clone(),
-                    b: self.b.clone(),
-                    c: self.c.clone(),
-                    d: self.dd.clone(),
-                },
-            }),
-            feedback: Some(FeedbackSpec {
+            self.h.clone(),
+            0.5,
+            self.n.clone(),
+            vec![self.d.clone(), self.d.clone(), self.d.clone()],
+            Matrices {
+                n_states: 3,
+                a: self.a.clone(),
+                b: self.b.clone(),
+                c: self.c.clone(),
+                d: self.dd.clone(),
+            },
+            Some(FeedbackSpec {
                 fb_sos: self.fb.clone(),
                 fb_gain: Some(self.gain.clone()),
             }),
-            mu_bar: 0.05,
-            eps: 1e-3,
-        }
+            0.05,
+            1e-3,
+        )
     }
 }
 
