@@ -43,6 +43,7 @@ from .model import MechanicalModel, ModelError, load_model, stewart_flexible, st
 from .frf import FrfEstimate, estimate_frf
 from .recording import Recording, load_recording, save_recording
 from .selftuning.analysis import SprResult, spr_check
+from .selftuning.checks import DesignCheck, DesignCheckError, check_design
 from .selftuning.design import SelfTuningDesign, design_self_tuning, discrete_plant
 from .selftuning.simulate import SimulationResult, build_closed_loop, build_controller, simulate
 from .selftuning.wopt import OptimalWeights, optimal_weights
@@ -72,6 +73,9 @@ __all__ = [
     "SimulationResult",
     "SprResult",
     "build_closed_loop",
+    "check_design",
+    "DesignCheck",
+    "DesignCheckError",
     "DiscreteTf",
     "FrfFit",
     "discrete_tf",

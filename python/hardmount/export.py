@@ -46,8 +46,13 @@ def controller_bytes(design, *, weights=None, guard: dict | None = None) -> byte
 
     ``weights`` (n_w,) or (n_act, 2 n_ref) are the initial weights (zeros by default);
     ``guard`` overrides guard-rail parameters (keys of ``hardmount._core.guard_defaults()``).
-    The controller is built by the Rust core, which writes the file.
+    The controller is built by the Rust core, which writes the file. A design that fails
+    its design-time checks (hardmount.check_design: an unstable skyhook loop around P2hat,
+    a non-minimum-phase P2hat) is refused with DesignCheckError before anything is written.
     """
+    from .selftuning.checks import check_nominal
+
+    check_nominal(design).raise_if_failed()
     kw = design.kernel_arguments()
     n_w = design.n_act * 2 * design.n_ref
     w = None if weights is None else np.asarray(weights, dtype=float)

@@ -11,6 +11,7 @@ from ..model import MechanicalModel
 from ..plant_forms import as_state_space, to_modal
 from ..progress import Progress
 from .analysis import average_relative_bias
+from .checks import check_nominal
 from .design import SelfTuningDesign, discrete_plant
 
 __all__ = ["SimulationResult", "simulate", "white_excitation", "build_controller", "build_closed_loop"]
@@ -30,7 +31,11 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
     hardmount.as_state_space takes (hardmount or python-control state space or transfer
     function, a DiscreteTf from identification): a continuous one is discretized with the
     design's method, a discrete one must have the design's dt, and either is brought to
-    the real modal form the core runs (hardmount.to_modal)."""
+    the real modal form the core runs (hardmount.to_modal).
+
+    The design is checked first (hardmount.check_design, once per design): an unstable
+    skyhook loop around P2hat or a non-minimum-phase P2hat raises DesignCheckError."""
+    check_nominal(design).raise_if_failed()
     plant = plant if plant is not None else design.model
     if isinstance(plant, MechanicalModel):
         dims = (plant.n_floor, plant.n_platform, plant.n_actuators)
