@@ -168,6 +168,34 @@ def test_plant_loop_is_checked_against_a_true_plant(paper):
     assert not result.spr.satisfied and result.spr.bands[0][0] == pytest.approx(0.1)
 
 
+def test_sweep_plants_keep_the_loop_stable():
+    """The sweep's perturbed plants (mounts and mass off by up to 10 %): every feedback loop
+    stays stable, so nothing the sweep runs is refused."""
+    from hardmount.experiment.rig import perturbed_model
+
+    nominal = hm.stewart_flexible()
+    design = hm.design_self_tuning(nominal)
+    for seed in range(4):
+        result = check_design(design, perturbed_model(nominal, 0.1, seed))
+        assert all(c.ok for c in result.loops), (seed, result.problems)
+
+
+def test_virtual_rig_fails_spr_only_near_the_sensor_low_pass():
+    """The rig's sensor conditioning (Sec. 4.2.2: low-pass at 3 kHz) turns the phase of
+    P2hat^-1 P2 past 90 degrees near its corner; in 1-1000 Hz (43) holds (Remark 2: N
+    suppresses the rest)."""
+    from hardmount.experiment.rig import VirtualRig
+
+    rig = VirtualRig.paper(hm.stewart_flexible())
+    design = hm.design_self_tuning(rig.nominal, fs=rig.fs, method=rig.method)
+    result = check_design(design, rig.plant())
+    assert all(c.ok for c in result.loops) and len(result.loops) == 3  # a discrete plant: no continuous loop
+    f, lam = result.spr.freq_hz, result.spr.min_eigenvalue
+    assert np.all(lam[(f > 1.0) & (f < 1000.0)] > 0)
+    lo, hi = result.spr.bands[-1]
+    assert 1000.0 < lo and hi == pytest.approx(rig.fs / 2)
+
+
 # -- SPR (43) against an FRF ---------------------------------------------------------------
 def test_spr_against_a_delayed_frf_fails_where_cos_w_tau_is_negative():
     """Without feedback, P2hat^-1 P2 = e^{-j w tau} I: (43) fails where cos(w tau) <= 0,

@@ -57,19 +57,21 @@ def _hz(root: complex, dt: float) -> float:
     return abs(s) / (2 * np.pi)
 
 
-def _upper(r: np.ndarray) -> np.ndarray:
-    """One root of each complex pair (Im >= 0), largest real part (|z|) first."""
+def _upper(r: np.ndarray, dt: float) -> np.ndarray:
+    """One root of each complex pair (Im >= 0), the least stable first (largest Re s or |z|)."""
     r = r[r.imag >= -1e-12 * np.maximum(np.abs(r), 1.0)]
-    return r[np.argsort(-np.abs(r))] if r.size else r
+    return r[np.argsort(-(np.abs(r) if dt else r.real))] if r.size else r
 
 
 def _roots_text(r: np.ndarray, dt: float) -> str:
-    r = _upper(np.asarray(r, dtype=complex))
+    r = _upper(np.asarray(r, dtype=complex), dt)
     items = []
     for x in r[:_LISTED]:
         value = f"{x.real:.4g}{x.imag:+.4g}j" if abs(x.imag) > 0 else f"{x.real:.4g}"
-        where = f"|z| = {abs(x):.6g}, " if dt else ""
-        items.append(f"{value} ({where}{_hz(x, dt):.4g} Hz)")
+        if dt:
+            items.append(f"z = {value} (|z| = {abs(x):.6g}, {_hz(x, dt):.4g} Hz)")
+        else:
+            items.append(f"s = {value} rad/s ({_hz(x, dt):.4g} Hz)")
     more = f" and {r.size - _LISTED} more" if r.size > _LISTED else ""
     return ", ".join(items) + more
 
