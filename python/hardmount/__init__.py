@@ -47,6 +47,7 @@ from .selftuning.checks import DesignCheck, DesignCheckError, check_design
 from .selftuning.design import SelfTuningDesign, design_self_tuning, discrete_plant
 from .selftuning.simulate import SimulationResult, build_closed_loop, build_controller, simulate
 from .selftuning.wopt import OptimalWeights, optimal_weights
+from .selftuning.wiener import WienerWeights, basis_freqresp, wiener_weights
 from .plant import (
     compliance_direct,
     compliance_ss,
@@ -89,6 +90,9 @@ __all__ = [
     "example_model_path",
     "load_recording",
     "optimal_weights",
+    "WienerWeights",
+    "basis_freqresp",
+    "wiener_weights",
     "save_recording",
     "simulate",
     "spr_check",
