@@ -101,6 +101,10 @@ def test_tapped_delay_finds_an_fir_it_can_represent():
     r = wiener_weights(kw, P1=P1, S=_siso_s, dt=DT, n_freq=4096)
     assert np.allclose(r.w, [*g, 0.0, 0.0], atol=1e-9)
     assert r.cost_min < 1e-12 * r.J0 and r.attenuation_db > 100
+    doubled = wiener_weights(kw, P1=P1, S=_siso_s, dt=DT, n_freq=4096, cost=[[2.0]])  # E = 2: J times 4
+    assert np.allclose(doubled.w, r.w, atol=1e-9) and doubled.J0 == pytest.approx(4 * r.J0, rel=1e-12)
+    with pytest.raises(ValueError, match=r"S must be a frequency response of shape \(1, 1, 4096\)"):
+        wiener_weights(kw, P1=P1, S=np.ones((2, 1, 4096)), dt=DT, n_freq=4096)
 
 
 @pytest.mark.parametrize("Phi", [None, "colored"])

@@ -188,6 +188,8 @@ def wiener_weights(kernel_arguments: dict, *, P1, S, Phi_a0=None, dt: float, fre
         raise ValueError(f"cost must be 'plant', 'felms' or a filter E (n_e, n_sens), got {cost!r}")
     else:
         E = _evaluate(cost, f)
+        if E.ndim == 2:  # a constant weighting of the sensors
+            E = np.broadcast_to(E[:, :, None], (*E.shape, nf))
         E = _response("cost", E, f, (E.shape[0] if E.ndim == 3 else 1, ns, nf))
     if Phi_a0 is None or (not callable(Phi_a0) and np.ndim(Phi_a0) == 0):
         s2 = 1.0 if Phi_a0 is None else float(Phi_a0)
