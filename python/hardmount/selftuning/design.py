@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,7 +19,8 @@ from ..lti import DISCRETIZATION_METHODS, StateSpace, Zpk, siso_bank
 from ..model import MechanicalModel
 from ..plant import paths_ss
 
-__all__ = ["SelfTuningDesign", "design_self_tuning", "discrete_plant", "skyhook_sos"]
+__all__ = ["SelfTuningDesign", "WeakIntegratorBasis", "design_self_tuning", "discrete_plant", "skyhook_sos",
+           "weak_integrator_basis"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,6 +102,39 @@ class SelfTuningDesign:
         return sos_freqresp(self.fb_sos, freq_hz, self.dt) * self.fb_gain[:, :, None]
 
 
+class WeakIntegratorBasis(NamedTuple):
+    """The generalized FIR basis's filters, discrete: H (16)-(17), beta (46) and N (48)."""
+
+    weak_integrator: WeakIntegrator
+    noise_shaping: Zpk
+    h_sos: np.ndarray
+    beta: float
+    n_sos: np.ndarray
+
+
+def check_tuning(fs: float, method: str, mu_bar: float, eps: float) -> None:
+    """The sample rate, discretization method and normalized step (45) every design takes."""
+    if method not in DISCRETIZATION_METHODS:
+        raise ValueError(f"method must be one of {DISCRETIZATION_METHODS}, got {method!r}")
+    if not (np.isfinite(fs) and fs > 0):
+        raise ValueError(f"fs must be a positive sample rate in Hz, got {fs}")
+    if not (0 < mu_bar < 2):
+        raise ValueError(f"mu_bar must lie in (0, 2) (eq. 45), got {mu_bar}")
+    if not (np.isfinite(eps) and eps > 0):
+        raise ValueError(f"eps must be positive, got {eps}")
+
+
+def weak_integrator_basis(a_hz: float, n: int, noise_shaping: Zpk | None, dt: float,
+                          method: str) -> WeakIntegratorBasis:
+    """H (16)-(17) and N (48, the default for ``a_hz`` when ``noise_shaping`` is None) as
+    sections, and beta = 1 / ||H(q)||_2 (46), for any plant."""
+    w = WeakIntegrator(a_hz, n)
+    N = noise_shaping if noise_shaping is not None else noise_shaping_filter(a_hz)
+    h_sos = zpk_to_sos(w.H_zpk(), dt, method)
+    beta = 1.0 / sos_to_ss(h_sos, dt, method).h2norm()  # eq. (46)
+    return WeakIntegratorBasis(w, N, h_sos, beta, zpk_to_sos(N, dt, method))
+
+
 def skyhook_sos(feedback: SkyhookFeedback, dt: float, method: str) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (5) as one first-order section per sensor channel, then the gain R1^-1."""
     return zpk_to_sos(feedback.scalar(), dt, method), feedback.gain_matrix
@@ -122,30 +157,21 @@ def design_self_tuning(model: MechanicalModel, *, a_hz: float = 2.0, n: int = 5,
         warnings.warn("design_self_tuning(a=...) in rad/s is deprecated: pass a_hz= in Hz "
                       f"(a_hz={a / (2 * np.pi):g} for a={a:g} rad/s)", DeprecationWarning, stacklevel=2)
         a_hz = a / (2 * np.pi)
-    if method not in DISCRETIZATION_METHODS:
-        raise ValueError(f"method must be one of {DISCRETIZATION_METHODS}, got {method!r}")
-    if not (np.isfinite(fs) and fs > 0):
-        raise ValueError(f"fs must be a positive sample rate in Hz, got {fs}")
-    if not (0 < mu_bar < 2):
-        raise ValueError(f"mu_bar must lie in (0, 2) (eq. 45), got {mu_bar}")
-    if not (np.isfinite(eps) and eps > 0):
-        raise ValueError(f"eps must be positive, got {eps}")
+    check_tuning(fs, method, mu_bar, eps)
     if isinstance(feedback, str):
         if feedback != "skyhook":
             raise ValueError(f"feedback must be 'skyhook', a SkyhookFeedback or None, got {feedback!r}")
         feedback = SkyhookFeedback.for_model(model)
     dt = 1.0 / fs
-    w = WeakIntegrator(a_hz, n)
-    N = noise_shaping if noise_shaping is not None else noise_shaping_filter(a_hz)
+    basis = weak_integrator_basis(a_hz, n, noise_shaping, dt, method)
+    w, N = basis.weak_integrator, basis.noise_shaping
     F = error_filter(model, w, N, feedback)
     mixing = discretize_modal(modal_form(F.mixing), dt, method)
     deriv_sos = tuple(zpk_to_sos(F.psi * Zpk(np.zeros(k), [], 1.0), dt, method) for k in range(3))
     F_d = ErrorFilter(F.psi, tuple(sos_to_ss(sos, dt, method) for sos in deriv_sos), mixing, F.n_channels)
-    h_sos = zpk_to_sos(w.H_zpk(), dt, method)
-    beta = 1.0 / sos_to_ss(h_sos, dt, method).h2norm()  # eq. (46)
     fb_sos, fb_gain = skyhook_sos(feedback, dt, method) if feedback is not None else (None, None)
     return SelfTuningDesign(model, w, N, feedback, float(fs), method, float(mu_bar), float(eps),
-                            h_sos, beta, zpk_to_sos(N, dt, method), F_d, deriv_sos, fb_sos, fb_gain)
+                            basis.h_sos, basis.beta, basis.n_sos, F_d, deriv_sos, fb_sos, fb_gain)
 
 
 def discrete_plant(model: MechanicalModel, fs: float, method: str, sensor_filter: Zpk | None = None) -> StateSpace:
