@@ -1,0 +1,346 @@
+"""Self-tuning feedforward for a plant that is not a MechanicalModel (Sec. 5, any P2hat).
+
+``design_general`` takes the secondary path P2hat (u -> a1, n_sens x n_act) in any form
+hardmount.as_state_space accepts, continuous or discrete, and fills the core's
+generalized FIR basis (H (16)-(17), beta (46), as design_self_tuning computes them) with
+one of two update algorithms:
+
+- ``"felms"``: the error filter F = N H^-1 P2cl^-1 of eq. (31), P2cl = (I + P2hat C_FB)^-1
+  P2hat the closed-loop secondary path, so that F P2cl = N H^-1 I. The scalar N H^-1 is
+  the core's one bank (K = 1, applied to every a1 channel) and P2cl^-1 = P2hat^-1 + C_FB
+  the mixing system in real modal form. Inverting P2cl needs it square, biproper
+  (invertible D) and minimum phase (Remark 1).
+- ``"fxlms"``: the secondary path S = P2cl H, one cascade per element, for any P2hat
+  (non-minimum phase and delays included).
+
+``general_closed_loop`` closes the core's loop around a true plant [a0; u] -> a1.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+from .. import _core
+from ..controllers import SkyhookFeedback, WeakIntegrator
+from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
+from ..lti import StateSpace, Zpk, siso_bank
+from ..plant_forms import as_state_space, to_modal
+from .design import check_tuning, skyhook_sos, weak_integrator_basis
+
+__all__ = ["GeneralDesign", "design_general", "general_closed_loop"]
+
+UPDATES = ("felms", "fxlms")
+IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
+
+
+@dataclass(frozen=True, eq=False)
+class GeneralDesign:
+    """A self-tuning controller for any P2hat: the discrete filters and where they came from."""
+
+    p2hat: StateSpace  # discrete, dt = 1 / fs
+    update: str
+    weak_integrator: WeakIntegrator
+    noise_shaping: Zpk
+    n_ref: int
+    fs: float
+    method: str
+    mu_bar: float
+    eps: float
+    h_sos: np.ndarray
+    beta: float
+    n_sos: np.ndarray
+    fb_sos: np.ndarray | None
+    fb_gain: np.ndarray | None
+    nh_sos: np.ndarray | None = None  # felms: N H^-1, the one bank
+    mixing: StateSpace | None = None  # felms: P2cl^-1 in real modal form
+    sec_sos: np.ndarray | None = None  # fxlms: (n_sens, n_act, n_sections, 6)
+
+    def __repr__(self) -> str:
+        w = self.weak_integrator
+        fb = "feedback" if self.fb_gain is not None else "no feedback"
+        return (f"GeneralDesign({self.update}, {self.n_sens}x{self.n_act} P2hat, n_ref={self.n_ref}, n={w.n}, "
+                f"a_hz={w.a_hz:g}, fs={self.fs:g} Hz, {self.method}, mu_bar={self.mu_bar:g}, {fb})")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.fs
+
+    @property
+    def n_sens(self) -> int:
+        return self.p2hat.n_outputs
+
+    @property
+    def n_act(self) -> int:
+        return self.p2hat.n_inputs
+
+    @property
+    def n_weights(self) -> int:
+        return self.n_act * 2 * self.n_ref
+
+    def kernel_arguments(self) -> dict:
+        """Keyword arguments of hardmount._core.SelfTuningController."""
+        kw = dict(n_ref=self.n_ref, n_sens=self.n_sens, n_act=self.n_act, basis="generalized_fir",
+                  update=self.update, h_sos=self.h_sos, beta=self.beta, fb_sos=self.fb_sos,
+                  fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps)
+        if self.update == "felms":
+            m = self.mixing
+            kw.update(n_sos=self.n_sos, deriv_sos=[self.nh_sos], mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
+        else:
+            kw.update(sec_sos=self.sec_sos)
+        return kw
+
+    # -- frequency responses, each from its own pieces ----------------------------------
+    def feedback_freqresp(self, freq_hz) -> np.ndarray:
+        """C_FB(e^jw), u_FB = C_FB a1; (n_act, n_sens, n_freq)."""
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+        if self.fb_gain is None:
+            return np.zeros((self.n_act, self.n_sens, f.size), dtype=complex)
+        scalar = sos_freqresp(self.fb_sos, f, self.dt) if self.fb_sos is not None else np.ones(f.size)
+        return scalar * self.fb_gain[:, :, None]
+
+    def p2cl_freqresp(self, freq_hz) -> np.ndarray:
+        """(I + P2hat C_FB)^-1 P2hat, evaluated pointwise; (n_sens, n_act, n_freq)."""
+        P = np.moveaxis(self.p2hat.freqresp(freq_hz), -1, 0)
+        C = np.moveaxis(self.feedback_freqresp(freq_hz), -1, 0)
+        eye = np.eye(self.n_sens)
+        return np.moveaxis(np.linalg.solve(eye + P @ C, P), 0, -1)
+
+    def error_filter_freqresp(self, freq_hz) -> np.ndarray:
+        """F(e^jw) as the core runs it: the mixing system after the bank N H^-1."""
+        if self.update != "felms":
+            raise ValueError("only update='felms' has an error filter; this design filters the reference (fxlms)")
+        return self.mixing.freqresp(freq_hz) * sos_freqresp(self.nh_sos, freq_hz, self.dt)
+
+    def secondary_path_freqresp(self, freq_hz) -> np.ndarray:
+        """S(e^jw) from sec_sos, element by element (fxlms)."""
+        if self.update != "fxlms":
+            raise ValueError("only update='fxlms' has secondary-path filters; this design filters the error (felms)")
+        return np.array([[sos_freqresp(sec, freq_hz, self.dt) for sec in row] for row in self.sec_sos])
+
+    def check_frequency(self, freq_hz=None) -> float:
+        """Largest relative error, per frequency against the largest element, of F P2cl
+        against N H^-1 I (felms) or of S against P2cl H (fxlms); 0.1 Hz to fs/2 by default."""
+        f = np.geomspace(0.1, self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
+        P2cl, H = self.p2cl_freqresp(f), sos_freqresp(self.h_sos, f, self.dt)
+        if self.update == "felms":
+            got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
+            nh = sos_freqresp(self.n_sos, f, self.dt) / H
+            want = nh * np.eye(self.n_act)[:, :, None]
+        else:
+            got, want = self.secondary_path_freqresp(f), P2cl * H
+        scale = np.max(np.abs(want), axis=(0, 1))
+        return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
+
+
+def _discrete_p2(p2hat, dt: float, method: str) -> StateSpace:
+    P = as_state_space(p2hat)
+    if P.is_discrete:
+        if abs(P.dt - dt) > 1e-12 * dt:
+            raise ValueError(f"p2hat is discrete with dt = {P.dt:g} s; the design runs at dt = 1/fs = {dt:g} s: "
+                             "give fs = 1/p2hat.dt or a continuous p2hat")
+        return P
+    return discretize_modal(to_modal(P), dt, method)
+
+
+def _feedback(feedback, dt: float, method: str, n_sens: int, n_act: int):
+    """(fb_sos, fb_gain) of u_FB = fb_gain bank(fb_sos)(a1), the form the core runs."""
+    if feedback is None:
+        return None, None
+    if isinstance(feedback, SkyhookFeedback):
+        fb_sos, fb_gain = skyhook_sos(feedback, dt, method)
+    elif isinstance(feedback, tuple) and len(feedback) == 2:
+        scalar, fb_gain = feedback
+        fb_sos = zpk_to_sos(scalar, dt, method) if isinstance(scalar, Zpk) else np.atleast_2d(
+            np.asarray(scalar, dtype=float))
+        fb_gain = np.atleast_2d(np.asarray(fb_gain, dtype=float))
+    else:
+        sys = as_state_space(feedback)
+        if sys.n_states:
+            raise ValueError("the core runs feedback as one SISO cascade on every sensor channel times a gain: give "
+                             "feedback as a SkyhookFeedback, a tuple (Zpk or discrete sos, gain n_act x n_sens), or a "
+                             f"static gain; got a state space with {sys.n_states} states")
+        fb_sos, fb_gain = None, sys.D
+    if fb_gain.shape != (n_act, n_sens):
+        raise ValueError(f"the feedback gain must be n_act x n_sens = {n_act} x {n_sens}, got {fb_gain.shape}")
+    if fb_sos is not None and (fb_sos.ndim != 2 or fb_sos.shape[1] != 6):
+        raise ValueError(f"the feedback cascade must be (n_sections, 6) sections, got shape {fb_sos.shape}")
+    return fb_sos, fb_gain
+
+
+def _feedback_ss(fb_sos, fb_gain, dt: float, n_sens: int) -> StateSpace:
+    bank = siso_bank(sos_to_ss(fb_sos, dt, "direct"), n_sens) if fb_sos is not None else StateSpace(
+        np.zeros((0, 0)), np.zeros((0, n_sens)), np.zeros((n_sens, 0)), np.eye(n_sens), dt, "direct")
+    return fb_gain * bank
+
+
+def _closed_loop_p2(P: StateSpace, C: StateSpace) -> StateSpace:
+    """(I + P C)^-1 P with the algebraic loop through D_P D_C solved: u -> a1."""
+    E = np.linalg.inv(np.eye(P.n_outputs) + P.D @ C.D)
+    Cy = E @ np.hstack([P.C, -P.D @ C.C])  # a1 = Cy x + Dy u
+    Dy = E @ P.D
+    Cw = np.hstack([np.zeros((C.n_outputs, P.n_states)), -C.C]) - C.D @ Cy  # plant input u - u_FB
+    Dw = np.eye(P.n_inputs) - C.D @ Dy
+    A = np.block([[P.A, np.zeros((P.n_states, C.n_states))], [np.zeros((C.n_states, P.n_states)), C.A]])
+    A = A + np.vstack([P.B @ Cw, C.B @ Cy])
+    B = np.vstack([P.B @ Dw, C.B @ Dy])
+    return StateSpace(A, B, Cy, Dy, P.dt, "direct")
+
+
+def _zeros_outside(points: np.ndarray) -> str:
+    return ", ".join(f"z = {z:.6g} (|z| = {abs(z):.6g})" for z in points)
+
+
+def _inverse_p2cl(P: StateSpace, C: StateSpace | None) -> StateSpace:
+    """P2cl^-1 = P2hat^-1 + C_FB in real modal form; refused unless square, biproper and
+    minimum phase."""
+    q, p = P.n_outputs, P.n_inputs
+    if q != p:
+        raise ValueError(f"update='felms' inverts P2hat and needs it square; it is {q} x {p} (sensors x actuators): "
+                         "use update='fxlms'")
+    s = np.linalg.svd(P.D, compute_uv=False)
+    if s[-1] <= 1e-12 * max(s[0], 1e-300):
+        raise ValueError("update='felms' needs a biproper discrete P2hat (invertible D), but its D is singular "
+                         f"(singular values {np.array2string(s, precision=3)}): discretize a biproper continuous "
+                         "P2hat (acceleration outputs) with method='bilinear', or use update='fxlms'")
+    Dinv = np.linalg.inv(P.D)
+    inv = StateSpace(P.A - P.B @ Dinv @ P.C, P.B @ Dinv, -Dinv @ P.C, Dinv, P.dt, "direct")
+    if C is not None:
+        inv = inv + C
+    zeros = inv.poles()
+    bad = zeros[np.abs(zeros) >= 1.0]
+    if bad.size:
+        raise ValueError("update='felms' inverts P2cl and needs it minimum phase (Remark 1), but it has zeros on or "
+                         f"outside the unit circle at {_zeros_outside(bad)}: use update='fxlms'")
+    return to_modal(inv)
+
+
+def _delay_sections(d: int) -> list:
+    rows = [np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0])] * (d // 2)
+    return rows + ([np.array([0.0, 1.0, 0.0, 1.0, 0.0, 0.0])] if d % 2 else [])
+
+
+def _element_zpk_sos(A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float):
+    """One element c (zI - A)^-1 b + d as sections (z^-1, monic numerators), its delay and
+    gain: H = gain z^-delay prod(sections). Zeros from the Rosenbrock pencil, which keeps
+    zeros near z = 1 accurate where the expanded polynomials of ss2tf lose them."""
+    n = A.shape[0]
+    if n:  # a diagonal similarity that equalizes row and column norms: accurate roots near z = 1
+        _, (t, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+        A, b, c = A * (t[None, :] / t[:, None]), b / t, c * t
+    poles = np.linalg.eigvals(A) if n else np.empty(0, complex)
+    if n == 0 or (d == 0 and not np.any(c) and not np.any(b)):
+        zeros = np.empty(0, complex)
+    else:
+        M = np.block([[A, b[:, None]], [c[None, :], np.array([[d]])]])
+        E = np.zeros((n + 1, n + 1))
+        E[:n, :n] = np.eye(n)
+        lam = scipy.linalg.eigvals(M, E)
+        zeros = lam[np.isfinite(lam) & (np.abs(lam) < 1e8)]
+    zeros = zeros[np.argsort(np.abs(zeros))]
+    zeros = _conjugate_closed(zeros)
+    delay = poles.size - zeros.size
+    sec = scipy.signal.zpk2sos(zeros, poles, 1.0) if poles.size else IDENTITY_SECTION[None, :].copy()
+    z0 = np.exp(1j * np.linspace(0.3, 2.8, 7))  # points on the unit circle for the gain
+    h = np.array([c @ np.linalg.solve(z * np.eye(n) - A, b) + d if n else d for z in z0])
+    _, g = scipy.signal.sosfreqz(sec, worN=np.angle(z0))
+    g = g * z0 ** -delay
+    gain = float(np.real(np.vdot(g, h)) / np.real(np.vdot(g, g)))
+    return sec, delay, gain
+
+
+def _conjugate_closed(z: np.ndarray) -> np.ndarray:
+    """Zeros of a real system, their pairs made exact conjugates (rounding leaves them close)."""
+    real = z[np.abs(z.imag) <= 1e-9 * np.maximum(np.abs(z), 1.0)].real
+    upper = z[z.imag > 1e-9 * np.maximum(np.abs(z), 1.0)]
+    return np.concatenate([real, upper, upper.conj()])
+
+
+def _element_sos(A, b, c, d, h_sos: np.ndarray) -> list:
+    """gain z^-delay prod(sections) of one element, times H; the gain and the delay kept."""
+    sec, delay, gain = _element_zpk_sos(A, b, c, d)
+    rows = [r.copy() for r in sec] + _delay_sections(delay) + [r for r in np.atleast_2d(h_sos)]
+    rows[0][:3] *= gain
+    return rows
+
+
+def _secondary_sos(P2cl: StateSpace, h_sos: np.ndarray) -> np.ndarray:
+    """S = P2cl H element by element as (n_sens, n_act, n_sections, 6), padded with identities."""
+    q, p = P2cl.n_outputs, P2cl.n_inputs
+    rows = [[_element_sos(P2cl.A, P2cl.B[:, j], P2cl.C[i], P2cl.D[i, j], h_sos) for j in range(p)]
+            for i in range(q)]
+    k = max(len(s) for row in rows for s in row)
+    sec = np.tile(IDENTITY_SECTION, (q, p, k, 1))
+    for i, row in enumerate(rows):
+        for j, s in enumerate(row):
+            sec[i, j, :len(s)] = s
+    return sec
+
+
+def design_general(p2hat, *, update: str = "felms", a_hz: float = 2.0, n: int = 5, fs: float,
+                   method: str = "bilinear", noise_shaping: Zpk | None = None, feedback=None,
+                   n_ref: int | None = None, mu_bar: float = 1e-3, eps: float = 1e-3) -> GeneralDesign:
+    """The self-tuning controller for the secondary path ``p2hat`` (u -> a1, n_sens x n_act;
+    any form hardmount.as_state_space accepts, continuous: discretized with ``method``, or
+    discrete with dt = 1/fs).
+
+    ``update`` "felms" (error filter F = N H^-1 P2cl^-1, eq. 31: P2cl square, biproper,
+    minimum phase) or "fxlms" (S = P2cl H, any P2cl). ``feedback`` None, a
+    SkyhookFeedback, a tuple (scalar Zpk or discrete sos, gain n_act x n_sens) or a static
+    gain: u = u_FF - C_FB a1, C_FB = gain * scalar on every sensor channel. ``n_ref``
+    reference channels (default n_sens). The design checks its filters against the
+    pieces' frequency responses (GeneralDesign.check_frequency) and refuses a miss above
+    1e-8.
+    """
+    if update not in UPDATES:
+        raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
+    check_tuning(fs, method, mu_bar, eps)
+    dt = 1.0 / fs
+    P = _discrete_p2(p2hat, dt, method)
+    if not P.is_stable():
+        raise ValueError("p2hat must be stable: stabilize the plant with feedback first and give the stable loop")
+    n_ref = P.n_outputs if n_ref is None else n_ref
+    if int(n_ref) != n_ref or n_ref < 1:
+        raise ValueError(f"n_ref must be a positive number of reference channels, got {n_ref}")
+    basis = weak_integrator_basis(a_hz, n, noise_shaping, dt, method)
+    fb_sos, fb_gain = _feedback(feedback, dt, method, P.n_outputs, P.n_inputs)
+    C = _feedback_ss(fb_sos, fb_gain, dt, P.n_outputs) if fb_gain is not None else None
+    common = dict(p2hat=P, update=update, weak_integrator=basis.weak_integrator, noise_shaping=basis.noise_shaping,
+                  n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar), eps=float(eps),
+                  h_sos=basis.h_sos, beta=basis.beta, n_sos=basis.n_sos, fb_sos=fb_sos, fb_gain=fb_gain)
+    if update == "felms":
+        nh = basis.weak_integrator.H_inverse_zpk() * basis.noise_shaping
+        design = GeneralDesign(**common, nh_sos=zpk_to_sos(nh, dt, method), mixing=_inverse_p2cl(P, C))
+    else:
+        P2cl = _closed_loop_p2(P, C) if C is not None else P
+        bad = P2cl.poles()[np.abs(P2cl.poles()) >= 1.0]
+        if bad.size:
+            raise ValueError(f"the feedback loop around P2hat is unstable (poles {_zeros_outside(bad)}): "
+                             "lower the feedback gain or give feedback=None")
+        design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, basis.h_sos))
+    miss = design.check_frequency()
+    if not miss <= CHECK_TOLERANCE:
+        what = "F P2cl misses N H^-1" if update == "felms" else "S misses P2cl H"
+        raise ValueError(f"the realized filters are inaccurate: {what} by {miss:.3g} (relative) between 0.1 Hz and "
+                         "fs/2: give a balanced minimal realization of p2hat (control.minreal or control.balred)")
+    return design
+
+
+def general_closed_loop(design: GeneralDesign, plant, w0=None):
+    """The core's ClosedLoop of ``design`` around ``plant`` [a0 (n_ref); u (n_act)] -> a1 (n_sens),
+    any stable system hardmount.as_state_space takes: a continuous one is discretized with
+    the design's method, either brought to the real modal form (hardmount.to_modal)."""
+    P = _discrete_p2(plant, design.dt, design.method)
+    P = to_modal(P) if P.is_discrete else P
+    want = (design.n_ref + design.n_act, design.n_sens)
+    if (P.n_inputs, P.n_outputs) != want:
+        raise ValueError(f"plant must map [a0 ({design.n_ref}); u ({design.n_act})] to a1 ({design.n_sens}): "
+                         f"{want[0]} inputs and {want[1]} outputs, got {P.n_inputs} and {P.n_outputs}")
+    kw = design.kernel_arguments()
+    if w0 is not None:
+        kw["w0"] = np.asarray(w0, dtype=float)
+    controller = _core.SelfTuningController(**kw, fs=design.fs)
+    return _core.ClosedLoop(controller=controller, plant_a=P.A, plant_b=P.B, plant_c=P.C, plant_d=P.D)

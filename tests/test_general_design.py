@@ -1,0 +1,144 @@
+"""design_general: the self-tuning controller for a P2hat that is not a MechanicalModel.
+
+The filters are checked against the continuous pieces evaluated at the bilinear map's
+warped frequency (an independent form: no discrete realization is involved), and the
+closed loop runs in the core around example plants made here.
+
+The 2x2 example is a rigid platform (heave, pitch) on two stiff mounts with actuators at
+the mounts. Its error signal blends each axis's absolute acceleration with the relative
+motion across the mounts below a corner f_b, a1 = q'' + a0 + 2 zeta_b w_b q' + w_b^2 q
+(q the motion relative to the floor), so that P2hat = (s^2 + 2 zeta_b w_b s + w_b^2) G B
+is biproper and minimum phase. (The platform's plain acceleration has P2hat = s^2 G B,
+whose double zero at s = 0 the general inversion cannot take; the MechanicalModel path of
+design_self_tuning cancels it symbolically.)
+"""
+import numpy as np
+import pytest
+
+from hardmount import _core
+from hardmount.controllers import SkyhookFeedback
+from hardmount.lti import StateSpace, Zpk
+from hardmount.plant_forms import discrete_tf
+from hardmount.selftuning.general import design_general, general_closed_loop
+
+FS = 2000.0
+A_HZ = 0.5  # weak integrator corner; the blend corners lie below it
+PLATFORM = dict(m=20.0, J=1.2, k=(1e6, 1.5e6), l=(-0.4, 0.6), zeta=0.05, blend_hz=(0.2, 0.3))
+
+
+def platform(m, J, k, l, zeta, blend_hz, actuator_delay_s=0.0):
+    """[a0 (n); u (n)] -> a1 (n), continuous, in the coordinates q = x - x0; n = len(k):
+    2 is heave and pitch of a platform on mounts at l, 1 is heave of a mass on one mount.
+    ``actuator_delay_s``: each actuator's force lags by a first-order Pade delay
+    (1 - s tau/2)/(1 + s tau/2), a zero in the right half-plane."""
+    n = len(k)
+    T = np.vstack([np.ones(n), l]) if n == 2 else np.ones((1, 1))
+    M = np.diag([m, J]) if n == 2 else np.array([[m]])
+    K = T @ np.diag(k) @ T.T
+    C = 2 * zeta / (2 * np.pi * 50.0) * K  # stiffness-proportional damping, zeta at 50 Hz
+    Mi = np.linalg.inv(M)
+    wb = 2 * np.pi * np.asarray(blend_hz[:n])
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Mi @ K, -Mi @ C]])
+    B = np.hstack([np.vstack([np.zeros((n, n)), -np.eye(n)]), np.vstack([np.zeros((n, n)), Mi @ T])])
+    Cy = np.hstack([-Mi @ K + np.diag(wb**2), -Mi @ C + np.diag(2 * 0.7 * wb)])
+    D = np.hstack([np.zeros((n, n)), Mi @ T])  # q'' = -a0 + ..., a1 = q'' + a0 + ...
+    sys = StateSpace(A, B, Cy, D)
+    if actuator_delay_s:
+        p = 2.0 / actuator_delay_s  # (p - s)/(p + s) = -1 + 2p/(s + p)
+        act = StateSpace(-p * np.eye(n), np.eye(n), 2 * p * np.eye(n), -np.eye(n))
+        pass_a0 = StateSpace(np.zeros((0, 0)), np.zeros((0, n)), np.zeros((n, 0)), np.eye(n))
+        inputs = StateSpace(act.A, np.hstack([np.zeros((n, n)), act.B]),
+                            np.vstack([np.zeros((n, n)), act.C]),
+                            np.block([[pass_a0.D, np.zeros((n, n))], [np.zeros((n, n)), act.D]]))
+        sys = sys * inputs
+    return sys
+
+
+def secondary(plant: StateSpace, n_ref: int) -> StateSpace:
+    return StateSpace(plant.A, plant.B[:, n_ref:], plant.C, plant.D[:, n_ref:])
+
+
+def warped(freq_hz):
+    """s at which a continuous system equals its bilinear discretization at freq_hz."""
+    return 2j * FS * np.tan(np.pi * np.asarray(freq_hz) / FS)
+
+
+def cont_at(sys: StateSpace, s):
+    return sys.evaluate(s)
+
+
+def rel_miss(got, want):
+    scale = np.max(np.abs(want), axis=(0, 1))
+    return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
+
+
+def sos_at(sos, f):
+    from hardmount.discrete import sos_freqresp
+
+    return sos_freqresp(np.asarray(sos), f, 1 / FS)
+
+
+@pytest.fixture(scope="module")
+def plant_2x2():
+    return platform(**PLATFORM)
+
+
+SKYHOOK = SkyhookFeedback(np.eye(2), kv=2000.0)
+F_CHECK = np.linspace(0.05, FS / 2 - 1.0, 333)  # a grid of its own, not the design's
+
+
+@pytest.mark.parametrize("feedback", [None, SKYHOOK], ids=["open loop", "skyhook"])
+def test_felms_error_filter_inverts_the_closed_loop_secondary_path(plant_2x2, feedback):
+    P2 = secondary(plant_2x2, 2)
+    d = design_general(P2, update="felms", fs=FS, a_hz=A_HZ, feedback=feedback)
+    kw = d.kernel_arguments()
+    assert kw["basis"] == "generalized_fir" and len(kw["deriv_sos"]) == 1
+    mix = StateSpace(kw["mix_a"], kw["mix_b"], kw["mix_c"], kw["mix_d"], 1 / FS, "direct")
+    F = mix.freqresp(F_CHECK) * sos_at(kw["deriv_sos"][0], F_CHECK)
+    s = warped(F_CHECK)
+    P = np.moveaxis(cont_at(P2, s), -1, 0)
+    C = np.zeros((F_CHECK.size, 2, 2)) if feedback is None else np.moveaxis(
+        feedback.scalar().evaluate(s)[None, None, :] * feedback.gain_matrix[:, :, None], -1, 0)
+    P2cl = np.moveaxis(np.linalg.solve(np.eye(2) + P @ C, P), 0, -1)
+    NHinv = d.noise_shaping.evaluate(s) / d.weak_integrator.H(s)
+    assert rel_miss(np.einsum("ijf,jkf->ikf", F, P2cl), NHinv * np.eye(2)[:, :, None]) < 1e-8
+    assert d.check_frequency() < 1e-8
+    controller = _core.SelfTuningController(**kw, fs=FS)
+    assert controller.update == "felms" and controller.n_regressor == 4
+
+
+def test_fxlms_secondary_path_is_p2cl_times_h(plant_2x2):
+    P2 = secondary(plant_2x2, 2)
+    d = design_general(P2, update="fxlms", fs=FS, a_hz=A_HZ, feedback=SKYHOOK)
+    sec = d.kernel_arguments()["sec_sos"]
+    assert sec.shape[:2] == (2, 2) and sec.shape[3] == 6
+    S = np.array([[sos_at(sec[i, j], F_CHECK) for j in range(2)] for i in range(2)])
+    s = warped(F_CHECK)
+    P = np.moveaxis(cont_at(P2, s), -1, 0)
+    C = np.moveaxis(SKYHOOK.scalar().evaluate(s)[None, None, :] * np.eye(2)[:, :, None], -1, 0)
+    P2cl = np.moveaxis(np.linalg.solve(np.eye(2) + P @ C, P), 0, -1)
+    assert rel_miss(S, P2cl * d.weak_integrator.H(s)) < 1e-8
+    assert _core.SelfTuningController(**d.kernel_arguments(), fs=FS).update == "fxlms"
+
+
+def test_fxlms_keeps_the_delay_and_gain_of_an_identified_plant():
+    p2 = discrete_tf([0.5, -0.2], [1.0, -1.2, 0.5], dt=1 / FS, delay=3)
+    d = design_general(p2, update="fxlms", fs=FS, a_hz=A_HZ)
+    S = sos_at(d.sec_sos[0, 0], F_CHECK)
+    want = p2.freqresp(F_CHECK)[0, 0] * sos_at(d.h_sos, F_CHECK)
+    assert np.max(np.abs(S - want) / np.abs(want)) < 1e-8
+    with pytest.raises(ValueError, match="biproper.*fxlms"):
+        design_general(p2, update="felms", fs=FS)
+
+
+def test_felms_refusals_say_what_would_work(plant_2x2):
+    P2 = secondary(plant_2x2, 2)
+    with pytest.raises(ValueError, match="square.*2 x 1.*fxlms"):
+        design_general(StateSpace(P2.A, P2.B[:, :1], P2.C, P2.D[:, :1]), update="felms", fs=FS)
+    with pytest.raises(ValueError, match="biproper.*fxlms"):
+        design_general(StateSpace(P2.A, P2.B, P2.C, 0 * P2.D), update="felms", fs=FS, method="zoh")
+    nmp = secondary(platform(**{**PLATFORM, "k": PLATFORM["k"][:1]}, actuator_delay_s=1e-3), 1)
+    with pytest.raises(ValueError, match=r"minimum phase.*\|z\| = 3.*update='fxlms'"):
+        design_general(nmp, update="felms", fs=FS)
+    with pytest.raises(ValueError, match="update must be one of"):
+        design_general(P2, update="lms", fs=FS)
