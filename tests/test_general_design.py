@@ -142,3 +142,56 @@ def test_felms_refusals_say_what_would_work(plant_2x2):
         design_general(nmp, update="felms", fs=FS)
     with pytest.raises(ValueError, match="update must be one of"):
         design_general(P2, update="lms", fs=FS)
+
+
+def learning_curve(design, plant, seconds, seed=0, block=2000):
+    """J = a1^T a1 (the physical cost, the same for both updates): untuned mean, mean over the
+    last 10 % of an adapting run, and the samples until a block mean (1 s) first lies within
+    3 dB of that final J."""
+    a0 = np.random.default_rng(seed).standard_normal((design.n_ref, int(seconds * FS)))
+    frozen = general_closed_loop(design, plant)
+    frozen.freeze()
+    J0 = np.mean(np.sum(frozen.run(a0[:, :40000], record=True, decimate=0)["a1m"] ** 2, axis=0)[4000:])
+    out = general_closed_loop(design, plant).run(a0, record=True, decimate=0)
+    J = np.sum(out["a1m"] ** 2, axis=0)
+    tail = float(np.mean(J[-J.size // 10:]))
+    blocks = J[: J.size // block * block].reshape(-1, block).mean(axis=1)
+    reached = np.flatnonzero(blocks <= 10 ** 0.3 * tail)
+    assert out["faults_latched"] & _core.FAULT_FLAGS["DIVERGED"] == 0
+    return J0, tail, int((reached[0] + 1) * block)
+
+
+def test_felms_and_fxlms_tune_the_2x2_platform_and_felms_is_faster(plant_2x2):
+    """Measured (2000 Hz, white a0, seed 0): FeLMS (mu_bar 1e-3) -21.2 dB, within 3 dB of its final
+    J after 38 000 samples; FxLMS needs a larger step (mu_bar 1.8; at 1e-3 it gains 0.1 dB in
+    30 s, 1 dB at mu_bar 1: the filtered regressor's eigenvalue spread, which F whitens for
+    FeLMS) and reaches -21.7 dB after 1 272 000 samples, 33.5 times as many."""
+    P2 = secondary(plant_2x2, 2)
+    fe = design_general(P2, update="felms", fs=FS, a_hz=A_HZ, mu_bar=1e-3)
+    fx = design_general(P2, update="fxlms", fs=FS, a_hz=A_HZ, mu_bar=1.8)
+    J0, J_fe, n_fe = learning_curve(fe, plant_2x2, 300.0)
+    J0x, J_fx, n_fx = learning_curve(fx, plant_2x2, 1000.0)
+    db_fe, db_fx = 10 * np.log10(J_fe / J0), 10 * np.log10(J_fx / J0x)
+    print(f"\n2x2 FeLMS {db_fe:.1f} dB in {n_fe} samples; FxLMS {db_fx:.1f} dB in {n_fx} samples; "
+          f"ratio {n_fx / n_fe:.1f}")
+    assert db_fe <= -20.0 and db_fx <= -20.0
+    assert n_fe < n_fx
+
+
+def test_nonminimum_phase_plant_tunes_with_fxlms():
+    """A heave mass whose actuator lags by a Pade delay of 1 ms: P2hat has a zero at z = 3.
+    FeLMS is refused; FxLMS (mu_bar 1.8) reduces J, measured -10.8 dB in 300 s."""
+    plant = platform(**{**PLATFORM, "k": PLATFORM["k"][:1]}, actuator_delay_s=1e-3)
+    P2 = secondary(plant, 1)
+    with pytest.raises(ValueError, match="minimum phase"):
+        design_general(P2, update="felms", fs=FS, a_hz=A_HZ)
+    d = design_general(P2, update="fxlms", fs=FS, a_hz=A_HZ, mu_bar=1.8)
+    J0, tail, _ = learning_curve(d, plant, 300.0)
+    print(f"\nSISO NMP FxLMS {10 * np.log10(tail / J0):.1f} dB")
+    assert 10 * np.log10(tail / J0) <= -6.0
+
+
+def test_closed_loop_refuses_a_plant_of_other_sizes(plant_2x2):
+    d = design_general(secondary(plant_2x2, 2), update="felms", fs=FS, a_hz=A_HZ)
+    with pytest.raises(ValueError, match=r"\[a0 \(2\); u \(2\)\] to a1 \(2\): 4 inputs and 2 outputs, got 3"):
+        general_closed_loop(d, StateSpace(plant_2x2.A, plant_2x2.B[:, 1:], plant_2x2.C, plant_2x2.D[:, 1:]))

@@ -45,6 +45,7 @@ from .recording import Recording, load_recording, save_recording
 from .selftuning.analysis import SprResult, spr_check
 from .selftuning.checks import DesignCheck, DesignCheckError, check_design
 from .selftuning.design import SelfTuningDesign, design_self_tuning, discrete_plant
+from .selftuning.general import GeneralDesign, design_general, general_closed_loop
 from .selftuning.simulate import SimulationResult, build_closed_loop, build_controller, simulate
 from .selftuning.wopt import OptimalWeights, optimal_weights
 from .plant import (
@@ -84,6 +85,7 @@ __all__ = [
     "to_modal",
     "build_controller",
     "design_self_tuning",
+    "GeneralDesign", "design_general", "general_closed_loop",
     "discrete_plant",
     "estimate_frf",
     "example_model_path",
