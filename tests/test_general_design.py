@@ -195,3 +195,12 @@ def test_closed_loop_refuses_a_plant_of_other_sizes(plant_2x2):
     d = design_general(secondary(plant_2x2, 2), update="felms", fs=FS, a_hz=A_HZ)
     with pytest.raises(ValueError, match=r"\[a0 \(2\); u \(2\)\] to a1 \(2\): 4 inputs and 2 outputs, got 3"):
         general_closed_loop(d, StateSpace(plant_2x2.A, plant_2x2.B[:, 1:], plant_2x2.C, plant_2x2.D[:, 1:]))
+
+
+def test_an_unstable_feedback_loop_is_refused(plant_2x2):
+    P2 = secondary(plant_2x2, 2)
+    positive = (Zpk([], [-2 * np.pi], -1e3), np.eye(2))  # the skyhook's cascade with its sign flipped
+    design_general(P2, update="fxlms", fs=FS, feedback=(Zpk([], [-2 * np.pi], 1e3), np.eye(2)))
+    for update in ("felms", "fxlms"):
+        with pytest.raises(ValueError, match=r"feedback loop around P2hat is unstable \(poles z = .*\|z\| = 1\.07"):
+            design_general(P2, update=update, fs=FS, feedback=positive)

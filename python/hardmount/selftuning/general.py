@@ -311,15 +311,15 @@ def design_general(p2hat, *, update: str = "felms", a_hz: float = 2.0, n: int = 
     common = dict(p2hat=P, update=update, weak_integrator=basis.weak_integrator, noise_shaping=basis.noise_shaping,
                   n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar), eps=float(eps),
                   h_sos=basis.h_sos, beta=basis.beta, n_sos=basis.n_sos, fb_sos=fb_sos, fb_gain=fb_gain)
+    P2cl = _closed_loop_p2(P, C) if C is not None else P
+    bad = P2cl.poles()[np.abs(P2cl.poles()) >= 1.0]
+    if bad.size:
+        raise ValueError(f"the feedback loop around P2hat is unstable (poles {_zeros_outside(bad)}): "
+                         "lower the feedback gain or give feedback=None")
     if update == "felms":
         nh = basis.weak_integrator.H_inverse_zpk() * basis.noise_shaping
         design = GeneralDesign(**common, nh_sos=zpk_to_sos(nh, dt, method), mixing=_inverse_p2cl(P, C))
     else:
-        P2cl = _closed_loop_p2(P, C) if C is not None else P
-        bad = P2cl.poles()[np.abs(P2cl.poles()) >= 1.0]
-        if bad.size:
-            raise ValueError(f"the feedback loop around P2hat is unstable (poles {_zeros_outside(bad)}): "
-                             "lower the feedback gain or give feedback=None")
         design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, basis.h_sos))
     miss = design.check_frequency()
     if not miss <= CHECK_TOLERANCE:
@@ -333,8 +333,7 @@ def general_closed_loop(design: GeneralDesign, plant, w0=None):
     """The core's ClosedLoop of ``design`` around ``plant`` [a0 (n_ref); u (n_act)] -> a1 (n_sens),
     any stable system hardmount.as_state_space takes: a continuous one is discretized with
     the design's method, either brought to the real modal form (hardmount.to_modal)."""
-    P = _discrete_p2(plant, design.dt, design.method)
-    P = to_modal(P) if P.is_discrete else P
+    P = to_modal(_discrete_p2(plant, design.dt, design.method))
     want = (design.n_ref + design.n_act, design.n_sens)
     if (P.n_inputs, P.n_outputs) != want:
         raise ValueError(f"plant must map [a0 ({design.n_ref}); u ({design.n_act})] to a1 ({design.n_sens}): "
