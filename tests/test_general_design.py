@@ -204,3 +204,16 @@ def test_an_unstable_feedback_loop_is_refused(plant_2x2):
     for update in ("felms", "fxlms"):
         with pytest.raises(ValueError, match=r"feedback loop around P2hat is unstable \(poles z = .*\|z\| = 1\.07"):
             design_general(P2, update=update, fs=FS, feedback=positive)
+
+
+def test_any_form_of_p2hat_gives_the_same_filters(plant_2x2):
+    """Continuous, discretized beforehand (bilinear) and python-control's form of one P2hat."""
+    control = pytest.importorskip("control")
+    P2 = secondary(plant_2x2, 2)
+    ref = design_general(P2, update="felms", fs=FS, a_hz=A_HZ)
+    f = np.geomspace(0.1, FS / 2, 50)
+    for form in (P2.discretize(1 / FS, "bilinear"), control.ss(P2.A, P2.B, P2.C, P2.D)):
+        d = design_general(form, update="felms", fs=FS, a_hz=A_HZ)
+        assert rel_miss(d.error_filter_freqresp(f), ref.error_filter_freqresp(f)) < 1e-8
+    with pytest.raises(ValueError, match=r"dt = 0.001 s.*1/fs = 0.0005 s"):
+        design_general(P2.discretize(1e-3, "bilinear"), update="felms", fs=FS)
