@@ -23,8 +23,35 @@ __all__ = ["SelfTuningDesign", "WeakIntegratorBasis", "design_self_tuning", "dis
            "weak_integrator_basis"]
 
 
+class WeakIntegratorDesign:
+    """What every design of the generalized FIR basis shares (needs the attributes ``fs``,
+    ``h_sos``, ``n_sos``, ``fb_sos``, ``fb_gain``, ``n_ref``, ``n_sens``, ``n_act``)."""
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.fs
+
+    @property
+    def n_weights(self) -> int:
+        return self.n_act * 2 * self.n_ref
+
+    def h_freqresp(self, freq_hz) -> np.ndarray:
+        return sos_freqresp(self.h_sos, freq_hz, self.dt)
+
+    def n_freqresp(self, freq_hz) -> np.ndarray:
+        return sos_freqresp(self.n_sos, freq_hz, self.dt)
+
+    def feedback_freqresp(self, freq_hz) -> np.ndarray:
+        """C_FB(e^jw), u_FB = C_FB a1; (n_act, n_sens, n_freq)."""
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+        if self.fb_gain is None:
+            return np.zeros((self.n_act, self.n_sens, f.size), dtype=complex)
+        scalar = sos_freqresp(self.fb_sos, f, self.dt) if self.fb_sos is not None else np.ones(f.size)
+        return scalar * self.fb_gain[:, :, None]
+
+
 @dataclass(frozen=True, eq=False)
-class SelfTuningDesign:
+class SelfTuningDesign(WeakIntegratorDesign):
     """The configured controller: coefficients (discrete), tuning and the model they came from."""
 
     model: MechanicalModel
@@ -51,10 +78,6 @@ class SelfTuningDesign:
                 f"{self.n_act}x{2 * self.n_ref} weights, mu_bar={self.mu_bar:g}, {fb})")
 
     @property
-    def dt(self) -> float:
-        return 1.0 / self.fs
-
-    @property
     def n_ref(self) -> int:
         return self.model.n_floor
 
@@ -65,10 +88,6 @@ class SelfTuningDesign:
     @property
     def n_sens(self) -> int:
         return self.model.n_platform
-
-    @property
-    def n_weights(self) -> int:
-        return self.n_act * 2 * self.n_ref
 
     def w_star(self) -> np.ndarray:
         """Model-based weights: W* = [-Dbar, -Kbar / beta] row by row (eqs. 25-27)."""
@@ -90,16 +109,6 @@ class SelfTuningDesign:
         )
 
     # -- frequency responses of the discrete filters (for w_opt and checks) --------------
-    def h_freqresp(self, freq_hz) -> np.ndarray:
-        return sos_freqresp(self.h_sos, freq_hz, self.dt)
-
-    def n_freqresp(self, freq_hz) -> np.ndarray:
-        return sos_freqresp(self.n_sos, freq_hz, self.dt)
-
-    def feedback_freqresp(self, freq_hz) -> np.ndarray:
-        if self.fb_sos is None:
-            return np.zeros((self.n_act, self.n_sens, np.size(freq_hz)), dtype=complex)
-        return sos_freqresp(self.fb_sos, freq_hz, self.dt) * self.fb_gain[:, :, None]
 
 
 class WeakIntegratorBasis(NamedTuple):

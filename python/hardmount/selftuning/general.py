@@ -28,7 +28,7 @@ from ..controllers import SkyhookFeedback, WeakIntegrator
 from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
 from ..lti import StateSpace, Zpk, siso_bank
 from ..plant_forms import as_state_space, to_modal
-from .design import check_tuning, skyhook_sos, weak_integrator_basis
+from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
 
 __all__ = ["GeneralDesign", "design_general", "general_closed_loop"]
 
@@ -38,7 +38,7 @@ CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
 
 
 @dataclass(frozen=True, eq=False)
-class GeneralDesign:
+class GeneralDesign(WeakIntegratorDesign):
     """A self-tuning controller for any P2hat: the discrete filters and where they came from."""
 
     p2hat: StateSpace  # discrete, dt = 1 / fs
@@ -66,20 +66,12 @@ class GeneralDesign:
                 f"a_hz={w.a_hz:g}, fs={self.fs:g} Hz, {self.method}, mu_bar={self.mu_bar:g}, {fb})")
 
     @property
-    def dt(self) -> float:
-        return 1.0 / self.fs
-
-    @property
     def n_sens(self) -> int:
         return self.p2hat.n_outputs
 
     @property
     def n_act(self) -> int:
         return self.p2hat.n_inputs
-
-    @property
-    def n_weights(self) -> int:
-        return self.n_act * 2 * self.n_ref
 
     def kernel_arguments(self) -> dict:
         """Keyword arguments of hardmount._core.SelfTuningController."""
@@ -94,14 +86,6 @@ class GeneralDesign:
         return kw
 
     # -- frequency responses, each from its own pieces ----------------------------------
-    def feedback_freqresp(self, freq_hz) -> np.ndarray:
-        """C_FB(e^jw), u_FB = C_FB a1; (n_act, n_sens, n_freq)."""
-        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
-        if self.fb_gain is None:
-            return np.zeros((self.n_act, self.n_sens, f.size), dtype=complex)
-        scalar = sos_freqresp(self.fb_sos, f, self.dt) if self.fb_sos is not None else np.ones(f.size)
-        return scalar * self.fb_gain[:, :, None]
-
     def p2cl_freqresp(self, freq_hz) -> np.ndarray:
         """(I + P2hat C_FB)^-1 P2hat, evaluated pointwise; (n_sens, n_act, n_freq)."""
         P = np.moveaxis(self.p2hat.freqresp(freq_hz), -1, 0)
