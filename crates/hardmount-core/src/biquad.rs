@@ -191,17 +191,8 @@ impl Cascade {
         let mut z4 = states.chunks_exact_mut(4 * ns);
         let mut v4 = xy.chunks_exact_mut(4);
         for (z, v) in (&mut z4).zip(&mut v4) {
-            let (z0, rest) = z.split_at_mut(ns);
-            let (z1, rest) = rest.split_at_mut(ns);
-            let (z2, z3) = rest.split_at_mut(ns);
-            let (mut a, mut b, mut c, mut d) = (v[0], v[1], v[2], v[3]);
-            for ((((s, s0), s1), s2), s3) in self.sections.iter().zip(z0).zip(z1).zip(z2).zip(z3) {
-                a = s.process(s0, a);
-                b = s.process(s1, b);
-                c = s.process(s2, c);
-                d = s.process(s3, d);
-            }
-            (v[0], v[1], v[2], v[3]) = (a, b, c, d);
+            let y = self.four(z, [v[0], v[1], v[2], v[3]]);
+            v.copy_from_slice(&y);
         }
         for (z, v) in z4
             .into_remainder()
@@ -210,6 +201,24 @@ impl Cascade {
         {
             *v = self.process(z, *v);
         }
+    }
+
+    /// Four channels (`z`: their states, channel after channel) one sample on, section by
+    /// section: the four recursions are independent and overlap in the pipeline.
+    #[inline(always)]
+    fn four(&self, z: &mut [[f64; 2]], v: [f64; 4]) -> [f64; 4] {
+        let ns = self.sections.len();
+        let (z0, rest) = z.split_at_mut(ns);
+        let (z1, rest) = rest.split_at_mut(ns);
+        let (z2, z3) = rest.split_at_mut(ns);
+        let [mut a, mut b, mut c, mut d] = v;
+        for ((((s, s0), s1), s2), s3) in self.sections.iter().zip(z0).zip(z1).zip(z2).zip(z3) {
+            a = s.process(s0, a);
+            b = s.process(s1, b);
+            c = s.process(s2, c);
+            d = s.process(s3, d);
+        }
+        [a, b, c, d]
     }
 
     /// Advance a bank's states by one sample of `x` without producing outputs (four
@@ -224,16 +233,7 @@ impl Cascade {
         let mut z4 = states.chunks_exact_mut(4 * ns);
         let mut x4 = x.chunks_exact(4);
         for (z, v) in (&mut z4).zip(&mut x4) {
-            let (z0, rest) = z.split_at_mut(ns);
-            let (z1, rest) = rest.split_at_mut(ns);
-            let (z2, z3) = rest.split_at_mut(ns);
-            let (mut a, mut b, mut c, mut d) = (v[0], v[1], v[2], v[3]);
-            for ((((s, s0), s1), s2), s3) in self.sections.iter().zip(z0).zip(z1).zip(z2).zip(z3) {
-                a = s.process(s0, a);
-                b = s.process(s1, b);
-                c = s.process(s2, c);
-                d = s.process(s3, d);
-            }
+            self.four(z, [v[0], v[1], v[2], v[3]]);
         }
         for (z, x) in z4.into_remainder().chunks_exact_mut(ns).zip(x4.remainder()) {
             self.process(z, *x);
