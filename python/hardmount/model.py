@@ -6,6 +6,11 @@ q holds ``n_platform`` platform coordinates x1 first, then any internal
 coordinates (the paper's leaf-spring deformations). Floor motion x0 and actuator
 forces u act on x1 only.
 
+The coordinates are named: ``platform_axes`` (one name per platform coordinate, the
+sensor channels a1 and the actuator-side coordinates x1) and ``floor_axes`` (one per floor
+coordinate x0), given in the file or derived (``x1_1, x1_2, ...`` and ``x0_1, ...``; the floor
+takes the platform's names when it has as many coordinates and only one side is named).
+
 Model files are bounded (``ModelLimits``: 256 degrees of freedom, 64 platform, floor and
 actuator channels, 64 MiB, TOML 16 MiB) and checked from their headers before any matrix is
 read. Matrices must hold real numbers: booleans, strings, complex, masked and structured
@@ -35,6 +40,8 @@ __all__ = [
 ]
 
 MATRIX_NAMES = ("M", "D", "K", "D0", "K0", "B", "R1")
+AXIS_KEYS = ("platform_axes", "floor_axes")
+_MAX_AXIS_NAME = 32
 # Names accepted on load: the paper writes Mf (flexible) and Mr (rigid).
 _ALIASES = {"M": ("M", "Mf", "Mr"), "D": ("D", "Df", "Dr"), "K": ("K", "Kf", "Kr")}
 
@@ -97,6 +104,30 @@ def _matrix(name: str, value) -> np.ndarray:
     return arr
 
 
+def _axis_names(key: str, value, n: int, where: str = "") -> tuple[str, ...]:
+    """``value`` as ``n`` unique axis names (short words without blanks, commas or quotes)."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind != "U" or value.ndim > 1:
+            raise ModelError(f"{key}{where} must be a list of {n} names (strings), got an array of "
+                             f"{_KIND_WORDS.get(value.dtype.kind, value.dtype)} with shape {value.shape}")
+        value = [str(v).rstrip() for v in np.atleast_1d(value)]  # MAT pads char rows with blanks
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise ModelError(f"{key}{where} must be a list of {n} names such as [\"z\", \"Rx\"], got {value!r:.60}")
+    names = tuple(value)
+    if len(names) != n:
+        raise ModelError(f"{key}{where} must name {n} coordinates (one per {'row of B' if key == 'platform_axes' else 'column of D0'}), "
+                         f"got {len(names)}")
+    for v in names:
+        if not isinstance(v, str) or not v or len(v) > _MAX_AXIS_NAME or any(c in v for c in " \t\r\n,'\"") \
+                or not v.isprintable():
+            raise ModelError(f"{key}{where}: {v!r:.40} is not an axis name; give a word of 1 to {_MAX_AXIS_NAME} "
+                             "characters without blanks, commas or quotes, e.g. \"Rx\"")
+    dup = sorted({v for v in names if names.count(v) > 1})
+    if dup:
+        raise ModelError(f"{key}{where} names {dup[0]!r} twice; give each coordinate its own name")
+    return names
+
+
 def _check_symmetric(name: str, X: np.ndarray) -> None:
     if X.shape[0] != X.shape[1]:
         raise ModelError(f"{name} must be square, got shape {X.shape}")
@@ -133,6 +164,8 @@ class MechanicalModel:
     Validated when built: symmetric M (positive definite), D and K (positive
     semi-definite), invertible B (needed by the Wiener feedforward, eq. (13))
     and invertible R1. Nothing half-built escapes: a bad matrix raises ModelError.
+    ``platform_axes`` and ``floor_axes`` name the coordinates (module docstring); left
+    out, they are derived.
     """
 
     M: np.ndarray
@@ -143,6 +176,8 @@ class MechanicalModel:
     B: np.ndarray
     R1: np.ndarray | None = None
     name: str = field(default="", compare=False)
+    platform_axes: tuple | None = field(default=None, compare=False)
+    floor_axes: tuple | None = field(default=None, compare=False)
 
     def __post_init__(self):
         mats = {k: _matrix(k, getattr(self, k)) for k in ("M", "D", "K", "D0", "K0", "B")}
@@ -173,6 +208,17 @@ class MechanicalModel:
         for k, v in mats.items():
             v.setflags(write=False)
             object.__setattr__(self, k, v)
+        n_f = mats["D0"].shape[1]
+        given = {k: getattr(self, k) for k in AXIS_KEYS}
+        p_axes = (_axis_names("platform_axes", given["platform_axes"], n_p)
+                  if given["platform_axes"] is not None else None)
+        f_axes = _axis_names("floor_axes", given["floor_axes"], n_f) if given["floor_axes"] is not None else None
+        if p_axes is None:
+            p_axes = f_axes if f_axes is not None and n_f == n_p else tuple(f"x1_{k + 1}" for k in range(n_p))
+        if f_axes is None:
+            f_axes = p_axes if n_f == n_p else tuple(f"x0_{k + 1}" for k in range(n_f))
+        object.__setattr__(self, "platform_axes", p_axes)
+        object.__setattr__(self, "floor_axes", f_axes)
 
     # -- sizes -----------------------------------------------------------------
     @property
@@ -209,6 +255,7 @@ class MechanicalModel:
         return MechanicalModel(
             self.M[:p, :p], self.D[:p, :p], self.K[:p, :p], self.D0, self.K0, self.B, self.R1,
             name=name if name is not None else f"{self.name} (rigid)",
+            platform_axes=self.platform_axes, floor_axes=self.floor_axes,
         )
 
     def natural_frequencies_hz(self) -> np.ndarray:
@@ -220,12 +267,27 @@ class MechanicalModel:
 
     def with_matrices(self, **changes) -> "MechanicalModel":
         """A copy with some matrices replaced (validated again)."""
-        kw = {k: getattr(self, k) for k in MATRIX_NAMES}
+        kw = {k: getattr(self, k) for k in MATRIX_NAMES + AXIS_KEYS}
         kw.update(changes)
         return MechanicalModel(**kw, name=self.name)
 
+    def axis_index(self, side: str, names) -> list[int]:
+        """Indices of the named ``side`` ("platform" or "floor") coordinates; an unknown name
+        is a one-line ModelError that lists the axes the model has."""
+        axes = self.platform_axes if side == "platform" else self.floor_axes
+        out = []
+        for a in names:
+            if a not in axes:
+                label = f" {self.name!r}" if self.name else ""
+                raise ModelError(f"model{label} has no {side} axis {a!r}; its {side} axes are {', '.join(axes)}")
+            out.append(axes.index(a))
+        if len(set(out)) != len(out):
+            raise ModelError(f"{side} axes {', '.join(names)}: an axis is named twice; name each once")
+        return out
+
     # -- files -----------------------------------------------------------------
     def to_dict(self) -> dict:
+        """The matrices by key (the axis names are ``platform_axes`` and ``floor_axes``)."""
         return {k: np.array(getattr(self, k)) for k in MATRIX_NAMES}
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -233,14 +295,15 @@ class MechanicalModel:
         path = Path(path)
         ext = path.suffix.lower()
         data = self.to_dict()
+        axes = {k: np.array(getattr(self, k)) for k in AXIS_KEYS}
         if ext == ".toml":
             path.write_text(self._toml(data))
         elif ext == ".npz":
-            np.savez(path, name=np.array(self.name), **data)
+            np.savez(path, name=np.array(self.name), **data, **axes)
         elif ext == ".mat":
             import scipy.io
 
-            scipy.io.savemat(path, {"name": self.name, **data})
+            scipy.io.savemat(path, {"name": self.name, **data, **axes})
         else:
             raise ModelError(f"unknown model file type {ext!r}: use .toml, .npz or .mat")
         return path
@@ -250,6 +313,7 @@ class MechanicalModel:
         import tomli_w
 
         parts = [tomli_w.dumps({"name": self.name})] if self.name else []
+        parts.append(tomli_w.dumps({k: list(getattr(self, k)) for k in AXIS_KEYS}))
         for k, v in data.items():
             rows = ",\n".join("  [" + ", ".join(repr(float(x)) for x in row) + "]" for row in v)
             parts.append(f"# {v.shape[0]}x{v.shape[1]}\n{k} = [\n{rows},\n]\n")
@@ -270,10 +334,14 @@ class MechanicalModel:
                 raise ModelError(f"matrix {key} (or {' / '.join(names[1:])}) is missing{where}" if len(names) > 1
                                  else f"matrix {key} is missing{where}")
             kw[key] = _matrix(found[0] + where, data[found[0]])
-        return cls(**kw, name=name)
+        model = cls(**kw, name=name)  # the matrices first: their shapes say how many names
+        axes = {k: _axis_names(k, data[k], getattr(model, "n_platform" if k == "platform_axes" else "n_floor"),
+                               where) for k in AXIS_KEYS if k in data}
+        return model.with_matrices(**axes) if axes else model
 
 
 _LOAD_NAMES = {n for key in MATRIX_NAMES for n in _ALIASES.get(key, (key,))}
+_TEXT_KEYS = {"name", *AXIS_KEYS}
 
 
 def _check_declared(where: str, declared: dict, lim: ModelLimits) -> None:
@@ -282,6 +350,12 @@ def _check_declared(where: str, declared: dict, lim: ModelLimits) -> None:
         if key == "name":
             if d.kind != "U" or d.size > 1 or d.itemsize > 4 * 1024:
                 raise ModelError(f"name in {where} must be one string of at most 1024 characters")
+            continue
+        if key in AXIS_KEYS:
+            if d.kind != "U" or len(d.shape) > 2 or d.size > lim.max_channels * _MAX_AXIS_NAME \
+                    or d.itemsize > 4 * _MAX_AXIS_NAME:
+                raise ModelError(f"{key} in {where} must be a list of at most {lim.max_channels} names of at most "
+                                 f"{_MAX_AXIS_NAME} characters")
             continue
         if key not in _LOAD_NAMES:
             continue  # ignored on load, but still bounded
@@ -295,7 +369,7 @@ def _check_declared(where: str, declared: dict, lim: ModelLimits) -> None:
         if key in _LOAD_NAMES and any(s > lim.max_dof for s in d.shape):
             raise ModelError(f"{key} in {where} declares shape {d.shape}; the limit is {lim.max_dof} "
                              f"per dimension (ModelLimits.max_dof)")
-        if key != "name" and d.size > lim.max_dof**2:  # ignored on load, but not read unbounded
+        if key not in _TEXT_KEYS and d.size > lim.max_dof**2:  # ignored on load, but not read unbounded
             raise ModelError(f"{key} in {where} declares {d.size} values, more than {lim.max_dof**2}")
 
 
@@ -336,7 +410,7 @@ def load_model(path: str | os.PathLike, *, limits: ModelLimits | None = None) ->
                                  f"without pickles: {exc}") from None
             _check_declared(path.name, declared, lim)
             with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in declared if k in _LOAD_NAMES or k == "name"}
+                data = {k: z[k] for k in declared if k in _LOAD_NAMES or k in _TEXT_KEYS}
         else:
             import scipy.io
 
@@ -356,7 +430,7 @@ def load_model(path: str | os.PathLike, *, limits: ModelLimits | None = None) ->
         if arr.dtype.kind != "U" or arr.size > 1:
             raise ModelError(f"name in {path.name} must be a string, got {arr.dtype} of shape {arr.shape}")
         name = str(arr.squeeze()) if arr.size else ""
-    for key in [k for k in data if k not in _LOAD_NAMES]:
+    for key in [k for k in data if k not in _LOAD_NAMES and k not in AXIS_KEYS]:
         del data[key]
     model = MechanicalModel.from_dict(data, name=name, source=path.name)
     n = max(model.n_platform, model.n_floor, model.n_actuators)

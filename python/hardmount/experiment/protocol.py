@@ -17,7 +17,7 @@ from ..frf import FrfEstimate, estimate_frf
 from ..lti import StateSpace, siso_bank
 from ..selftuning.design import SelfTuningDesign, design_self_tuning
 from ..selftuning.simulate import SimulationResult, simulate
-from .rig import AXES, VirtualRig
+from .rig import VirtualRig
 
 __all__ = ["frozen_controller", "close_loop", "measure_transmissibility", "run_experiment", "ExperimentResult"]
 
@@ -70,13 +70,18 @@ def close_loop(plant: StateSpace, controller: StateSpace, n_floor: int) -> State
 
 
 def measure_transmissibility(rig: VirtualRig, controller: StateSpace, duration_s: float, *,
-                             axes=("z", "Rx", "Ry"), nperseg: int = 2**14, seed: int = 11,
+                             axes=None, outputs=None, nperseg: int = 2**14, seed: int = 11,
                              chunk_s: float = 10.0) -> FrfEstimate:
-    """Shake the floor with PRBS on ``axes`` and estimate T from measured a0 to measured a1."""
-    idx = [AXES.index(a) for a in axes]
+    """Shake the floor with PRBS on the floor ``axes`` (default: the rig's ``excited``) and
+    estimate T from measured a0 on those axes to measured a1 on the platform ``outputs``
+    (default: the rig's ``measured``): an (n_outputs, n_axes) H1 estimate named by the axes."""
+    axes = rig.excited if axes is None else rig._names("axes", axes)
+    outputs = rig.measured if outputs is None else rig._names("outputs", outputs)
+    idx = rig.true.axis_index("floor", axes)
+    out_idx = rig.true.axis_index("platform", outputs)
     cl = close_loop(rig.plant(), controller, rig.true.n_floor)
     nf = rig.true.n_floor
-    rows = idx + [nf + i for i in idx]
+    rows = idx + [nf + i for i in out_idx]
     cl = StateSpace(cl.A, cl.B, cl.C[rows], cl.D[rows], cl.dt, cl.method)
     excitation = rig.prbs_excitation(axes, seed=seed)
     n_total = int(round(duration_s * rig.fs))
@@ -91,26 +96,36 @@ def measure_transmissibility(rig: VirtualRig, controller: StateSpace, duration_s
     y = np.hstack(outs)
     k = len(idx)
     return estimate_frf(y[:k], y[k:], rig.fs, nperseg=nperseg, noverlap=nperseg // 2,
-                        input_names=list(axes), output_names=list(axes))
+                        input_names=list(axes), output_names=list(outputs))
 
 
 @dataclass
 class ExperimentResult:
+    """The estimates by configuration; ``axes`` are the excited floor axes (the inputs of every
+    estimate), ``outputs`` the measured platform axes (default: the same names)."""
+
     frf: dict
     tuning: dict
     designs: dict
     axes: tuple
     meta: dict = field(default_factory=dict)
+    outputs: tuple = ()
+
+    def __post_init__(self):
+        self.outputs = tuple(self.outputs) or tuple(self.axes)
 
     def __repr__(self) -> str:
-        return (f"ExperimentResult(axes={'/'.join(self.axes)}, configurations {', '.join(self.frf)}; "
+        outs = "" if self.outputs == tuple(self.axes) else f" -> {'/'.join(self.outputs)}"
+        return (f"ExperimentResult(axes={'/'.join(self.axes)}{outs}, configurations {', '.join(self.frf)}; "
                 f"orders {', '.join(str(n) for n in self.designs)})")
 
 
 def run_experiment(rig: VirtualRig, *, orders=(1, 3, 5), tune_s: float = 200.0, measure_s: float = 60.0,
                    nperseg: int = 2**14, progress=None, seed: int = 5) -> ExperimentResult:
     """Sec. 6: passive, feedback only, feedback + self-tuned feedforward (n in ``orders``) and
-    feedback + model-based feedforward from the nominal parameters (n = max(orders))."""
+    feedback + model-based feedforward from the nominal parameters (n = max(orders)).
+    The floor axes shaken and the platform axes measured are the rig's (``excited``,
+    ``measured``), for any model."""
     step = progress.step if progress is not None else (lambda _: None)
     designs = {n: design_self_tuning(rig.nominal, n=n, fs=rig.fs, method=rig.method) for n in orders}
     plant = rig.plant()
@@ -130,6 +145,7 @@ def run_experiment(rig: VirtualRig, *, orders=(1, 3, 5), tune_s: float = 200.0, 
                                                    measure_s, nperseg=nperseg)
     frf["model_based_nominal"] = measure_transmissibility(
         rig, frozen_controller(d_top, d_top.w_star()), measure_s, nperseg=nperseg)
-    return ExperimentResult(frf, tuning, designs, ("z", "Rx", "Ry"),
+    return ExperimentResult(frf, tuning, designs, tuple(rig.excited),
                             {"tune_s": tune_s, "measure_s": measure_s, "nperseg": nperseg,
-                             "sigma_n0": rig.sigma_n0, "sigma_n1": rig.sigma_n1, "method": rig.method})
+                             "sigma_n0": rig.sigma_n0, "sigma_n1": rig.sigma_n1, "method": rig.method},
+                            outputs=tuple(rig.measured))
