@@ -315,3 +315,58 @@ def test_name_must_be_a_string(tmp_path, matrices_3dof):
     _write_toml(tmp_path / "m.toml", {**matrices_3dof, "name": 5})
     with pytest.raises(ModelError, match=r"name in m\.toml must be a string"):
         load_model(tmp_path / "m.toml")
+
+
+# -- axis names ---------------------------------------------------------------------------------
+def test_axes_are_derived_when_not_named(model_3dof, model_1dof):
+    assert model_3dof.platform_axes == ("x1_1", "x1_2") and model_3dof.floor_axes == ("x0_1",)
+    assert model_1dof.platform_axes == model_1dof.floor_axes == ("x1_1",)  # same size: the floor takes them
+    named = model_3dof.with_matrices(platform_axes=["z", "Ry"])
+    assert named.platform_axes == ("z", "Ry") and named.floor_axes == ("x0_1",)
+    assert named.rigid().platform_axes == ("z", "Ry")
+    square = MechanicalModel([[2.0]], [[0.1]], [[50.0]], [[0.1]], [[50.0]], [[1.0]], floor_axes=["z"])
+    assert square.platform_axes == ("z",)  # one side named, same size: both
+
+
+@pytest.mark.parametrize("ext", EXTS)
+def test_axes_survive_every_file_format(tmp_path, model_3dof, ext):
+    model = model_3dof.with_matrices(platform_axes=("z", "Ry"), floor_axes=("z0",))
+    loaded = load_model(model.save(tmp_path / f"m{ext}"))
+    assert loaded.platform_axes == ("z", "Ry") and loaded.floor_axes == ("z0",)
+
+
+def test_shipped_models_name_their_axes(flexible12):
+    assert flexible12.platform_axes == flexible12.floor_axes == ("x", "y", "z", "Rx", "Ry", "Rz")
+    example = load_model(hm.example_model_path())
+    assert example.platform_axes == example.floor_axes == ("z", "Rx", "Ry")
+
+
+@pytest.mark.parametrize("axes, message", [
+    (["z"], r"platform_axes must name 2 coordinates \(one per row of B\), got 1"),
+    (["z", "z"], "names 'z' twice"),
+    (["z", "R y"], "'R y' is not an axis name"),
+    (["z", ""], "'' is not an axis name"),
+    (["z", 3], "3 is not an axis name"),
+    ("zRy", "must be a list of 2 names"),
+    (["z", "x" * 33], "is not an axis name; give a word of 1 to 32 characters"),
+])
+def test_bad_axis_names_are_refused(model_3dof, axes, message):
+    with pytest.raises(ModelError, match=message):
+        model_3dof.with_matrices(platform_axes=axes)
+
+
+def test_bad_axis_names_in_a_file_name_the_file(tmp_path, model_3dof):
+    data = {k: v.tolist() for k, v in model_3dof.to_dict().items()}
+    (tmp_path / "m.toml").write_text(tomli_w.dumps({**data, "floor_axes": ["a", "b"]}))
+    with pytest.raises(ModelError, match=r"floor_axes in m\.toml must name 1 coordinates \(one per column of D0\)"):
+        load_model(tmp_path / "m.toml")
+    np.savez(tmp_path / "m.npz", **model_3dof.to_dict(), platform_axes=np.array([1.0, 2.0]))
+    with pytest.raises(ModelError, match="platform_axes in m.npz must be a list"):
+        load_model(tmp_path / "m.npz")
+
+
+def test_axis_index_names_the_axes_the_model_has(model_3dof):
+    m = model_3dof.with_matrices(platform_axes=("z", "Ry"))
+    assert m.axis_index("platform", ["Ry", "z"]) == [1, 0]
+    with pytest.raises(ModelError, match=r"model 'three dof' has no platform axis 'Rx'; its platform axes are z, Ry"):
+        m.axis_index("platform", ["Rx"])

@@ -54,7 +54,10 @@ def perturbed_model(model: MechanicalModel, rel: float = 0.05, seed: int = 0) ->
     d_i ~ U(-rel, rel) independently for K0 and D0 (as S K0 S with S = diag(sqrt(1 + d)),
     which keeps symmetry and definiteness), the same increments are added to the platform
     block of K and D (the mounts are part of both), and M is scaled by (1 + d_M),
-    d_M ~ U(-rel/2, rel/2). The leaf springs, B and R1 are unchanged.
+    d_M ~ U(-rel/2, rel/2). The leaf springs, B and R1 are unchanged. Where the floor has
+    another number of coordinates than the platform (K0 not square), the same draws scale
+    row i of K0 and D0 by sqrt(1 + d_i) and K and D as T K T with T = diag(S, I) (platform
+    rows and columns scaled, a congruence: definiteness is kept).
     """
     if not (0 <= rel < 1):
         raise ValueError(f"rel must lie in [0, 1), got {rel}")
@@ -63,10 +66,16 @@ def perturbed_model(model: MechanicalModel, rel: float = 0.05, seed: int = 0) ->
     Sk = np.diag(np.sqrt(1 + rng.uniform(-rel, rel, p)))
     Sd = np.diag(np.sqrt(1 + rng.uniform(-rel, rel, p)))
     mass = 1 + rng.uniform(-rel / 2, rel / 2)
-    K0, D0 = Sk @ model.K0 @ Sk, Sd @ model.D0 @ Sd
     K, D = model.K.copy(), model.D.copy()
-    K[:p, :p] += K0 - model.K0
-    D[:p, :p] += D0 - model.D0
+    if model.n_floor == p:
+        K0, D0 = Sk @ model.K0 @ Sk, Sd @ model.D0 @ Sd
+        K[:p, :p] += K0 - model.K0
+        D[:p, :p] += D0 - model.D0
+    else:
+        K0, D0 = Sk @ model.K0, Sd @ model.D0
+        Tk, Td = np.eye(model.n_dof), np.eye(model.n_dof)
+        Tk[:p, :p], Td[:p, :p] = Sk, Sd
+        K, D = Tk @ K @ Tk, Td @ D @ Td
     return MechanicalModel(model.M * mass, D, K, D0, K0, model.B, model.R1,
                            name=f"{model.name} perturbed (rel={rel:g}, seed={seed})",
                            platform_axes=model.platform_axes, floor_axes=model.floor_axes)
