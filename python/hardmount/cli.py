@@ -15,7 +15,8 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["main", "positive_int", "int_range", "float_range", "input_file", "output_file", "output_dir"]
+__all__ = ["main", "positive_int", "int_range", "float_range", "input_file", "model_file", "output_file",
+           "output_dir"]
 
 
 # -- option types: each checks its value when the command line is parsed ----------------------
@@ -75,6 +76,32 @@ def input_file(text: str) -> str:
     except (OSError, ValueError) as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return text
+
+
+def model_file(text: str):
+    """An argparse type: a model file (.toml, .npz, .mat) that loads and passes every check of
+    hardmount.load_model; the parsed value is the MechanicalModel. A missing, unreadable or
+    invalid file is a usage error (exit 2) before anything runs."""
+    from .model import ModelError, load_model
+
+    input_file(text)
+    try:
+        return load_model(text)
+    except ModelError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+MODEL_HELP = ("model file (.toml, .npz or .mat; docs/model-format.md), checked when the command line is read; "
+              "default: the paper's flexible Stewart platform (Appendix E)")
+
+
+def the_model(value):
+    """The MechanicalModel of a --model option: as parsed, loaded from a path, or the paper's."""
+    from .model import MechanicalModel, load_model, stewart_flexible
+
+    if value is None:
+        return stewart_flexible()
+    return value if isinstance(value, MechanicalModel) else load_model(value)
 
 
 def _writable_folder(folder: Path, text: str) -> None:
@@ -183,10 +210,15 @@ def _positive_hz(text: str) -> float:
 def _reproduce(args) -> int:
     from .reproduce import reproduce
 
-    results = reproduce(args.out, quick=args.quick, show_progress=not args.no_progress)
-    failed = [c["id"] for c in results["claims"] if not c["pass"]]
-    n = len(results["claims"])
+    results = reproduce(args.out, quick=args.quick, show_progress=not args.no_progress, model=the_model(args.model))
+    judged = [c for c in results["claims"] if c["pass"] is not None]
+    failed = [c["id"] for c in judged if not c["pass"]]
+    na = [c["id"] for c in results["claims"] if c["pass"] is None]
+    n = len(judged)
     print(f"report: {args.out}/report.html ({n - len(failed)} of {n} claims and checks hold)")
+    if na:
+        print(f"not applying to {results['meta']['model']}: " + ", ".join(na)
+              + " (they compare with the paper's numbers for its own plant)")
     if failed:
         print("not holding: " + ", ".join(failed) + " (the report says why)")
     return 0
@@ -207,6 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="hardmount-report", help="output folder (default: ./hardmount-report)")
     p.add_argument("--quick", action="store_true", help="a shortened run (for tests)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
+    p.add_argument("--model", metavar="FILE", help=MODEL_HELP + "; with another model the claims that compare with "
+                   "the paper's numbers are reported as not applying")
     p.set_defaults(func=_reproduce)
     f = sub.add_parser("frf", help="estimate transmissibility FRFs (H1) from a recording", formatter_class=_HelpFormatter)
     f.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1 and fs")
@@ -214,11 +248,14 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--nperseg", type=int, default=2**14, help="Welch segment length (default 16384)")
     f.add_argument("--inputs", nargs="+", metavar="NAME", help="a0 channels to use (default: all)")
     f.add_argument("--outputs", nargs="+", metavar="NAME", help="a1 channels to use (default: all)")
+    f.add_argument("--model", metavar="FILE", help="model file (.toml, .npz or .mat) of the isolator recorded, checked "
+                   "when the command line is read: the recording must have one a0 channel per floor axis and one a1 "
+                   "channel per platform axis, and the channels are named by the model's axes")
     f.set_defaults(func=_frf)
     t = sub.add_parser("tune", help="least-squares weights from a recording made with feedforward off",
                        formatter_class=_HelpFormatter)
     t.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1 and fs")
-    t.add_argument("--model", help="model file of the plant (P2hat); default: the paper's Appendix E model")
+    t.add_argument("--model", metavar="FILE", help=MODEL_HELP + "; the design's P2hat comes from it")
     t.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
     t.add_argument("--a-hz", type=_positive_hz, default="2.0", metavar="HZ",
                    help="weak-integrator corner a in Hz (default 2.0, the paper's)")
@@ -243,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--scheduler", default="processes",
                    help="processes (default), threads, synchronous, or a Dask scheduler address host:port")
     w.add_argument("--out", default="hardmount-sweep", help="output folder (default ./hardmount-sweep)")
+    w.add_argument("--model", metavar="FILE", help=MODEL_HELP + "; the nominal model the plants are drawn around")
     w.set_defaults(func=_sweep)
     b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation",
                        formatter_class=_HelpFormatter)
@@ -258,7 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
 # integer, every other float option a finite positive number.
 _OPTION_TYPES = {
     ("frf", "file"): input_file, ("frf", "out"): output_dir, ("frf", "nperseg"): int_range(16, 2**24),
-    ("tune", "file"): input_file, ("tune", "model"): input_file, ("tune", "out"): weights_file,
+    ("tune", "file"): input_file, ("tune", "model"): model_file, ("tune", "out"): weights_file,
+    ("reproduce", "model"): model_file, ("sweep", "model"): model_file, ("frf", "model"): model_file,
+    ("export", "model"): model_file,
     ("tune", "export"): output_file, ("tune", "n"): int_range(1, 20),
     ("sweep", "cases"): int_range(1, 100_000), ("sweep", "n"): int_range(1, 20),
     ("sweep", "rel"): float_range(0.0, 1.0, lo_open=False, hi_open=True),
@@ -298,6 +338,8 @@ def _frf(args) -> int:
     rec = load_recording(args.file)
     _check_scale(rec)
     names0, names1 = list(rec.a0_names), list(rec.a1_names)
+    if args.model is not None:
+        names0, names1 = _model_channels(args.file, rec, the_model(args.model))
     ins = _channels("--inputs", "a0", args.inputs, names0)
     outs = _channels("--outputs", "a1", args.outputs, names1)
     if rec.n_samples < 64:
@@ -323,17 +365,35 @@ def _frf(args) -> int:
     return 0
 
 
+def _model_channels(file: str, rec, model) -> tuple[list, list]:
+    """The recording's channels named by the model's axes: a0 by the floor axes, a1 by the
+    platform axes, in order. Channels the recording names itself must carry those names."""
+    from .recording import _default_names
+
+    label = f"model {model.name!r}" if model.name else "the model"
+    out = []
+    for g, axes, side in (("a0", model.floor_axes, "floor"), ("a1", model.platform_axes, "platform")):
+        names = tuple(rec.names(g))
+        if len(names) != len(axes):
+            raise ValueError(f"{file} has {len(names)} {g} channel(s) but {label} has {len(axes)} {side} axes "
+                             f"({', '.join(axes)}); record one {g} channel per {side} axis, in that order")
+        if names not in (tuple(axes), _default_names(len(names))):
+            raise ValueError(f"{file} names its {g} channels {', '.join(names)} but the {side} axes of {label} are "
+                             f"{', '.join(axes)}; name them so (or ch0, ch1, ...), in that order")
+        out.append(list(axes))
+    return out[0], out[1]
+
+
 def _tune(args) -> int:
     import numpy as np
 
-    from .model import load_model, stewart_flexible
     from .offline import offline_weights
     from .recording import load_recording
     from .selftuning.design import design_self_tuning
 
     rec = load_recording(args.file)
     _check_scale(rec)
-    model = load_model(args.model) if args.model else stewart_flexible()
+    model = the_model(args.model)
     design = design_self_tuning(model, a_hz=args.a_hz, n=args.n, fs=rec.fs, method=args.method)
     est = offline_weights(rec, design)
     _save_weights(args.out, w=est.w, w_star=design.w_star(), n_act=design.n_act, n_ref=design.n_ref, n=args.n,
@@ -415,7 +475,8 @@ def _sweep(args) -> int:
 
     from .sweep import make_cases, run_sweep
 
-    result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration),
+    result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration,
+                                  model=the_model(args.model) if args.model is not None else None),
                        scheduler=args.scheduler)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

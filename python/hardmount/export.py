@@ -138,11 +138,10 @@ def load_weights_checkpoint(path) -> dict:
 
 # -- command line: `hardmount export` ---------------------------------------------------------
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    from .cli import float_range, input_file, int_range, output_file
+    from .cli import MODEL_HELP, float_range, int_range, model_file, output_file
 
     p.add_argument("out", type=output_file, help="controller file to write (e.g. paper.hmc)")
-    p.add_argument("--model", type=input_file,
-                   help="model file (.toml/.npz/.mat); default: the paper's flexible Stewart platform")
+    p.add_argument("--model", type=model_file, metavar="FILE", help=MODEL_HELP)
     p.add_argument("--n", type=int_range(1, 20), default=5, help="order n of the weak integrator (default 5)")
     p.add_argument("--fs", type=float_range(0.0, 1e6), default=6400.0, help="sample rate in Hz (default 6400)")
     p.add_argument("--method", default="bilinear", choices=["bilinear", "zoh"], help="discretization")
@@ -159,10 +158,10 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from .model import load_model, stewart_flexible
+    from .cli import the_model
     from .selftuning.design import design_self_tuning
 
-    model = load_model(args.model) if args.model else stewart_flexible()
+    model = the_model(args.model)
     design = design_self_tuning(model, n=args.n, fs=args.fs, method=args.method, mu_bar=args.mu_bar)
     guard = {}
     if args.u_max is not None:

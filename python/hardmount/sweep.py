@@ -7,6 +7,9 @@ Sec. 5.4) and reports: the bias against the true plant's w* and against its disc
 optimum w_opt, the tail cost, whether the run stayed finite, and the transmissibility
 reduction of the frozen controller against feedback only on the true plant.
 
+The nominal model is the paper's Appendix E model unless a case carries another
+(``make_cases(..., model=...)``, ``hardmount sweep --model FILE``).
+
 Cases run on Dask: local processes by default, or a Dask scheduler address for a cluster
 (``scheduler="tcp://host:8786"``); "threads" and "synchronous" are there for tests and
 debugging. Every case is independent and seeded, so results do not depend on the scheduler.
@@ -14,7 +17,7 @@ debugging. Every case is independent and seeded, so results do not depend on the
 from __future__ import annotations
 
 import csv
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -30,13 +33,26 @@ class SweepCase:
     duration_s: float = 60.0
     mu_bar: float = 1e-3
     method: str = "bilinear"
+    model: object = field(default=None, compare=False)  # nominal MechanicalModel; None: the paper's
+
+    def row(self) -> dict:
+        """The case's settings as a result row: the model by its name."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "model"}
+        out["model"] = self.nominal().name
+        return out
+
+    def nominal(self):
+        from .model import stewart_flexible
+
+        return self.model if self.model is not None else stewart_flexible()
 
 
 def make_cases(n_cases: int, *, rel: float = 0.1, n: int = 5, duration_s: float = 60.0,
-               mu_bar: float = 1e-3, method: str = "bilinear", first_seed: int = 0) -> list[SweepCase]:
+               mu_bar: float = 1e-3, method: str = "bilinear", first_seed: int = 0, model=None) -> list[SweepCase]:
+    """``n_cases`` seeded cases around the nominal ``model`` (default: the paper's)."""
     if n_cases < 1:
         raise ValueError(f"n_cases must be >= 1, got {n_cases}")
-    return [SweepCase(first_seed + i, rel, n, duration_s, mu_bar, method) for i in range(n_cases)]
+    return [SweepCase(first_seed + i, rel, n, duration_s, mu_bar, method, model) for i in range(n_cases)]
 
 
 def _reduction_db(design, true_model, w) -> float:
@@ -63,13 +79,12 @@ def _reduction_db(design, true_model, w) -> float:
 def evaluate_case(case: SweepCase) -> dict:
     """One case, from its seed alone (so it can run on any worker)."""
     from .experiment.rig import perturbed_model
-    from .model import stewart_flexible
     from .selftuning.analysis import average_relative_bias
     from .selftuning.design import design_self_tuning
     from .selftuning.simulate import simulate
     from .selftuning.wopt import optimal_weights
 
-    nominal = stewart_flexible()
+    nominal = case.nominal()
     true = perturbed_model(nominal, case.rel, case.seed)
     design = design_self_tuning(nominal, n=case.n, mu_bar=case.mu_bar, method=case.method)
     true_design = design_self_tuning(true, n=case.n, mu_bar=case.mu_bar, method=case.method)
@@ -77,7 +92,7 @@ def evaluate_case(case: SweepCase) -> dict:
     finite = bool(np.all(np.isfinite(run.J)) and np.all(np.isfinite(run.w_final)))
     w = run.w_mean_tail
     w_opt = optimal_weights(design, true, n_freq=2**13).w_opt
-    out = asdict(case)
+    out = case.row()
     out.update(
         finite=finite,
         bias_vs_true_wstar=average_relative_bias(w, true_design.w_star()) if finite else float("nan"),

@@ -1,11 +1,25 @@
 """A claim of the paper next to what this code measured."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-__all__ = ["Claim"]
+__all__ = ["Claim", "count_word", "is_paper_model"]
+
+
+def count_word(n: int) -> str:
+    """A small count as a word (the report's sentences), larger ones as digits."""
+    return {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six"}.get(n, str(n))
+
+
+def is_paper_model(model) -> bool:
+    """Whether ``model`` has the matrices of the paper's Appendix E model (whatever its name)."""
+    from ..model import stewart_flexible
+
+    paper = stewart_flexible()
+    return all(np.shape(getattr(model, k)) == np.shape(getattr(paper, k))
+               and np.array_equal(getattr(model, k), getattr(paper, k)) for k in ("M", "D", "K", "D0", "K0", "B", "R1"))
 
 
 @dataclass(frozen=True)
@@ -18,10 +32,29 @@ class Claim:
     section: str = ""
     note: str = ""
     unit: str = ""  # of every number in ``measured``; dict keys ending in _db, _hz, _s carry their own
+    # the target is a number of the paper's own plant (its modes, levels, times): it says
+    # nothing about another model, where the claim is measured but reported as not applying
+    paper_only: bool = False
+    not_applicable: str = ""  # why the claim does not apply to the model of this run; "" where it does
+
+    @property
+    def applies(self) -> bool:
+        return not self.not_applicable
+
+    def for_model(self, model_name: str, paper: bool) -> "Claim":
+        """This claim for a run on ``model_name``: a paper-only claim does not apply to another model."""
+        if paper or not self.paper_only:
+            return self
+        return replace(self, not_applicable=f"the target is a number of the paper's Stewart platform; "
+                                            f"{model_name} is another plant, so the value is reported, not judged")
 
     def to_json(self) -> dict:
         d = asdict(self)
-        d["pass"] = bool(d.pop("passed"))
+        passed = bool(d.pop("passed"))
+        d.pop("paper_only")
+        d["pass"] = passed if self.applies else None
+        if self.applies:
+            d.pop("not_applicable")
         d["measured"] = _plain(self.measured)
         return d
 

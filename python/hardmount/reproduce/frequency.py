@@ -108,7 +108,7 @@ def _claims(model, f, c, ffs, a_hz) -> list[Claim]:
         "suspension_modes", "The six suspension modes lie between 15 and 45 Hz (Sec. 2).",
         [round(float(modes.min()), 2), round(float(modes.max()), 2)], "15 Hz <= modes <= 45 Hz",
         bool(modes.min() >= 15 and modes.max() <= 45), "Sec. 2",
-        "Undamped natural frequencies of the flexible model, sqrt(eig(Kf, Mf)).", unit="Hz",
+        "Undamped natural frequencies of the flexible model, sqrt(eig(Kf, Mf)).", unit="Hz", paper_only=True,
     ))
     band = _band(f, 10 * a_hz, 100 * a_hz)
     for n in ORDERS:

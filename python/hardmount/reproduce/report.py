@@ -87,27 +87,41 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
     """``sections``: (heading, intro_text, [(name, png_bytes, caption), ...][, (header, rows)]);
     ``claims``: Claim objects."""
     e = html.escape
-    n_pass = sum(c.passed for c in claims)
+    judged = [c for c in claims if getattr(c, "applies", True)]  # a claim that does not apply is not counted
+    n_pass = sum(c.passed for c in judged)
+    n_na = len(claims) - len(judged)
+
+    def result(c) -> str:
+        if not getattr(c, "applies", True):
+            return ("<td data-label='result' style='background:#eef0f4;color:#555;font-weight:600' "
+                    f"title='{e(c.not_applicable)}'>n/a</td>")
+        return f"<td data-label='result' class='{'pass' if c.passed else 'fail'}'>{'pass' if c.passed else 'FAIL'}</td>"
+
+    def note(c) -> str:
+        text = c.note if getattr(c, "applies", True) else f"Does not apply: {c.not_applicable}. {c.note}".strip()
+        opened = "" if c.passed or not getattr(c, "applies", True) else " open"
+        return f"<details{opened}><summary>how measured</summary><p>{e(text)}</p></details>" if text else ""
+
     rows = "\n".join(
         f"<tr><td data-label='id'><code class='id'>{_id(c.id)}</code><br><small>{e(c.section)}</small></td>"
-        f"<td data-label='claim'>{e(c.statement)}"
-        + (f"<details{'' if c.passed else ' open'}><summary>how measured</summary><p>{e(c.note)}</p></details>"
-           if c.note else "")
+        f"<td data-label='claim'>{e(c.statement)}" + note(c)
         + f"</td><td data-label='measured'>{format_measured(c.measured, c.unit)}</td>"
-        f"<td data-label='target'>{e(c.target)}</td>"
-        f"<td data-label='result' class='{'pass' if c.passed else 'fail'}'>{'pass' if c.passed else 'FAIL'}</td></tr>"
+        f"<td data-label='target'>{e(c.target)}</td>" + result(c) + "</tr>"
         for c in claims
     )
+    not_applying = (f" {n_na} of the paper's claims do not apply to this model (marked n/a): their targets are "
+                    "numbers of the paper's own plant, so the value measured here is given but not judged."
+                    if n_na else "")
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
         "<meta name='viewport' content='width=device-width, initial-scale=1'>",
         f"<title>{e(title)}</title><style>{_CSS}</style></head><body>",
         f"<h1>{e(title)}</h1>",
         "<p class='meta'>" + " &middot; ".join(f"{e(k)}: {e(str(v))}" for k, v in meta.items()) + "</p>",
-        f"<h2>Claims of the paper</h2><p>{n_pass} of {len(claims)} hold: the paper's claims, plus checks of this "
+        f"<h2>Claims of the paper</h2><p>{n_pass} of {len(judged)} hold: the paper's claims, plus checks of this "
         "implementation (section 'validation' and 'reliability'). Every value was measured by this run; the "
         "numbers are also in <code>results.json</code> (curves on a log grid; full resolution in "
-        "<code>results.npz</code>). Where a claim does not hold, 'how measured' under it says why.</p>",
+        f"<code>results.npz</code>). Where a claim does not hold, 'how measured' under it says why.{e(not_applying)}</p>",
         "<nav><ul>" + "".join(f"<li><a href='#s{i}'>{e(sec[0])}</a></li>" for i, sec in enumerate(sections))
         + "</ul></nav>",
         "<table class='claims cards' id='claims'><colgroup><col class='id'><col class='claim'><col class='measured'>"

@@ -11,7 +11,7 @@ from ..selftuning.analysis import bias_prediction
 from ..selftuning.design import design_self_tuning
 from ..selftuning.simulate import simulate
 from ..selftuning.wopt import optimal_weights
-from .claims import Claim
+from .claims import Claim, count_word
 
 __all__ = ["SimulationStudy", "run_simulation_study"]
 
@@ -71,9 +71,10 @@ def _durations(quick: bool):
 
 
 def run_simulation_study(quick: bool = False, progress=None, method: str = "bilinear",
-                         seed: int = 1) -> SimulationStudy:
-    """Fig. 8 learning curves (n = 1, 3, 5 and the model-based n = 5), Fig. 9 biases."""
-    model = stewart_flexible()
+                         seed: int = 1, model=None) -> SimulationStudy:
+    """Fig. 8 learning curves (n = 1, 3, 5 and the model-based n = 5), Fig. 9 biases, for
+    ``model`` (default: the paper's Appendix E model)."""
+    model = model or stewart_flexible()
     step = progress.step if progress is not None else (lambda _: None)
     duration, noise_duration, chunk = _durations(quick)
     runs, w_opt, cost = {}, {}, {}
@@ -185,11 +186,13 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
         Claim("bias_decreases_with_n", "The average relative bias decreases as n grows (Fig. 9).",
               [float(f"{bias[n]:.3g}") for n in ORDERS], "bias(n=1) > bias(n=3) > bias(n=5)",
               bool(bias[1] > bias[3] > bias[5]), "Sec. 5.4",
-              "Mean |w - w*|/|w*| over the 72 weights, w averaged over the last 10 % of the run." + note_q),
+              f"Mean |w - w*|/|w*| over the {r['n1'].w_final.size} weights, w averaged over the last 10 % of the "
+              "run." + note_q),
         Claim("bias_n5_below_1e-4", "For n = 5 the average relative bias is below 0.01 % (Fig. 9).",
               float(f"{bias[5]:.3g}"), "< 1e-4", bool(bias[5] < 1e-4), "Sec. 5.4",
               f"bilinear discretization of plant and controller; w_opt itself lies "
-              f"{np.mean(np.abs(s.w_opt['n5'] - r['n5'].w_star) / np.abs(r['n5'].w_star)):.2g} from w*." + note_q),
+              f"{np.mean(np.abs(s.w_opt['n5'] - r['n5'].w_star) / np.abs(r['n5'].w_star)):.2g} from w*." + note_q,
+              paper_only=True),
     ]
     b_noise = r["n5_noise"].bias("w_star")
     predicted = bias_prediction(1.0, SIGMA_N0**2)
@@ -197,7 +200,7 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
         "bias_n5_noise", "With input-sensor noise of variance 0.01 the bias rises to about 1e-2 (Fig. 9, eq. 47).",
         float(f"{b_noise:.3g}"), f"between 5e-3 and 2e-2 (eq. 47 predicts {predicted:.4f})",
         bool(5e-3 <= b_noise <= 2e-2), "Sec. 5.4",
-        f"n = 5, six white n0 channels of variance 0.01 added to a0, {s.noise_duration_s:g} s run (mean w over "
+        f"n = 5, {count_word(r['n5'].n_ref)} white n0 channels of variance 0.01 added to a0, {s.noise_duration_s:g} s run (mean w over "
         f"the last 10 %); the discrete optimum with this noise lies "
         f"{np.mean(np.abs(s.w_opt['n5_noise'] - r['n5'].w_star) / np.abs(r['n5'].w_star)):.4f} from w*." + note_q))
     J_st, J_mb = _tail(r["n5"].J), _tail(r["model_based_n5"].J)
@@ -216,7 +219,8 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
         f"at {tau:.1f} s (J decays twice as fast), so the {np.log10(r['n5'].J[:10].mean() / _tail(r['n5'].J)):.1f} "
         "decades of Fig. 8 take about "
         f"{0.5 * tau * np.log(r['n5'].J[:10].mean() / _tail(r['n5'].J)):.0f} s: the simulation follows the "
-        "analysis, and the paper's 20 s would need a regressor with half the eigenvalue spread." + note_q))
+        "analysis, and the paper's 20 s would need a regressor with half the eigenvalue spread." + note_q,
+        paper_only=True))
     j1, j3, j5 = (_tail(r[f"n{n}"].J) for n in ORDERS)
     claims.append(Claim(
         "larger_n_lower_cost", "Larger n converges to a lower cost (Fig. 8).",
@@ -259,7 +263,8 @@ def _figures(s: SimulationStudy) -> dict:
     ax.set_ylabel("average relative bias")
     ax.set_title("Fig. 9: average relative bias after convergence")
     legend_outside(ax)
-    figs["fig9"] = (fig, "Mean over the 72 weights of |w - w_ref|/|w_ref|, w averaged over the last 10 % of the run.")
+    figs["fig9"] = (fig, f"Mean over the {r['n1'].w_final.size} weights of |w - w_ref|/|w_ref|, w averaged over "
+                         "the last 10 % of the run.")
     fig, ax = new_figure()
     for (name, res), style in zip(s.spr.items(), ({"color": "k"}, {"color": "tab:red"}, {"color": "tab:blue", "linestyle": "--"})):
         ax.semilogx(res.freq_hz, res.min_eigenvalue, label=name, **style)
