@@ -27,6 +27,8 @@ NOT_RUN = {
     "make test": "the whole test suite, this test included",
     "hardmount sweep --cases 64 --rel 0.1": "minutes of Dask work; tests/test_sweep.py runs a small sweep",
     "hardmount sweep --cases 1000 --scheduler tcp://host:8786": "needs a Dask cluster",
+    "hardmount reproduce --model my.toml --out my-report": "the full study (a minute); "
+                                                           "tests/test_cli_model.py runs it --quick on a model",
 }
 
 
@@ -48,8 +50,9 @@ def test_python_block_runs(index, workdir):
     assert proc.returncode == 0, f"README python block {index + 1} failed:\n{code}\n{proc.stderr}"
 
 
-def test_shell_lines_run(workdir):
+def test_shell_lines_run(workdir, monkeypatch):
     """After the Python blocks (which write recording.csv and my.toml), the commands run."""
+    monkeypatch.chdir(workdir)  # the lines not run are still parsed, and --model reads its file then
     if not (workdir / "recording.csv").exists():
         for code in PYTHON:
             subprocess.run([sys.executable, "-c", code], cwd=workdir, check=True, capture_output=True, env=ENV)

@@ -325,6 +325,13 @@ def _models(d: Path) -> dict[str, Path]:
     out["garbage.mat"] = d / "model-garbage.mat"
     (d / "model.json").write_text("{}")
     out["json"] = d / "model.json"
+    axes = {"axes-count": doc(platform_axes=["x", "y", "z"]),
+            "axes-duplicate": doc(floor_axes=["x", "x", "z", "Rx", "Ry", "Rz"])}
+    for name, data in axes.items():
+        (d / f"model-{name}.toml").write_text(tomli_w.dumps(data))
+        out[f"{name}.toml"] = d / f"model-{name}.toml"
+    out["axes-blank.npz"] = _npz(d / "model-axes-blank.npz", **good,
+                                 platform_axes=np.array(["x", "y", "z", "R x", "Ry", "Rz"]))
     return out
 
 
@@ -434,6 +441,35 @@ def build_cases(d: Path) -> list[Case]:
         add(f"export-model-{key}", "export", hmc, "--model", path)
     for key in ("K-and-D-zero.toml", "complex-B.npz", "string-M.npz", "declares-huge.npz", "huge-values.toml"):
         add(f"tune-model-{key}", "tune", good, "--model", models[key], "--out", d / "w.npz")
+    # --model on every command that takes one: refused when the command line is read
+    model_commands = {"reproduce": ("reproduce", "--quick", "--no-progress", "--out", d / "rep"),
+                      "sweep": ("sweep", "--cases", "1", "--duration", "1", "--scheduler", "synchronous",
+                                "--out", d / "sweep"),
+                      "frf": ("frf", good, "--out", d / "frf"), "tune": ("tune", good, "--out", d / "w.npz")}
+    model_paths = {"missing": d / "missing.toml", "folder": folder, "dev-zero": "/dev/zero", "fifo": fifo,
+                   "empty-name": "", "syntax.toml": models["syntax.toml"], "singular-B.toml": models["singular-B.toml"],
+                   "no-K0.toml": models["no-K0.toml"], "json": models["json"], "no-B.npz": models["no-B.npz"],
+                   "garbage.mat": models["garbage.mat"], "axes-count.toml": models["axes-count.toml"],
+                   "axes-duplicate.toml": models["axes-duplicate.toml"], "axes-blank.npz": models["axes-blank.npz"]}
+    for command, argv in model_commands.items():
+        for label, path in model_paths.items():
+            if command == "tune" and label == "missing":
+                continue  # tune-model-missing above
+            add(f"{command}-model-{label}", *argv, "--model", path)
+    example = d / "example-model.toml"
+    from . import example_model_path
+    from .recording import Recording, save_recording
+
+    example.write_text(example_model_path().read_text())
+    # a valid model whose sizes do not match the recording (6 channels, the example has 3 axes)
+    add("frf-model-channels-differ", "frf", good, "--model", example, "--out", d / "frf")
+    add("tune-model-channels-differ", "tune", good, "--model", example, "--out", d / "w.npz")
+    a0, a1 = _good_signals(channels=3)
+    named = save_recording(Recording(a0=a0, a1=a1, fs=6400.0, a0_names=list("xyz"), a1_names=list("xyz")),
+                           d / "named-xyz.npz")
+    add("frf-model-names-differ", "frf", named, "--model", example, "--out", d / "frf")
+    add("frf-model-unknown-axis", "frf", rec["three-channels.npz"], "--model", example, "--inputs", "x",
+        "--out", d / "frf")
 
     # -- a sample as a user runs it, in subprocesses; some with writes cut off as on a full disk
     add("subprocess-export-fs-0", "export", hmc, "--fs", "0", subprocess=True)
