@@ -77,8 +77,8 @@ def measure_transmissibility(rig: VirtualRig, controller: StateSpace, duration_s
     (default: the rig's ``measured``): an (n_outputs, n_axes) H1 estimate named by the axes."""
     axes = rig.excited if axes is None else rig._names("axes", axes)
     outputs = rig.measured if outputs is None else rig._names("outputs", outputs)
-    idx = rig.true.axis_index("floor", axes)
-    out_idx = rig.true.axis_index("platform", outputs)
+    idx = rig.nominal.axis_index("floor", axes)
+    out_idx = rig.nominal.axis_index("platform", outputs)
     cl = close_loop(rig.plant(), controller, rig.true.n_floor)
     nf = rig.true.n_floor
     rows = idx + [nf + i for i in out_idx]

@@ -118,10 +118,10 @@ class VirtualRig:
                              f"{', '.join(t.platform_axes)}) differ from the nominal model's (floor "
                              f"{', '.join(n.floor_axes)}; platform {', '.join(n.platform_axes)})")
         excited = default_excited_axes(t) if self.excited is None else self._names("excited", self.excited)
-        t.axis_index("floor", excited)
+        n.axis_index("floor", excited)  # errors name the nominal model, as the user gave it
         measured = (default_measured_axes(t, excited) if self.measured is None
                     else self._names("measured", self.measured))
-        t.axis_index("platform", measured)
+        n.axis_index("platform", measured)
         object.__setattr__(self, "excited", excited)
         object.__setattr__(self, "measured", measured)
 
@@ -150,7 +150,7 @@ class VirtualRig:
         sequence, 2^order - 1 samples long, per axis), or ``signal(m) -> (n_axes, m)`` for
         white or recorded floor motion instead."""
         axes = self.excited if axes is None else self._names("axes", axes)
-        idx = self.true.axis_index("floor", axes)
+        idx = self.nominal.axis_index("floor", axes)
         rng = np.random.default_rng(seed)
         n_floor = self.true.n_floor
         state = {"done": 0, "zi": None, "buf": np.zeros((len(idx), 0)), "z0": None, "z1": None}
