@@ -1,18 +1,53 @@
-"""`hardmount bench` runs and reports every key (a smoke test: timings are not asserted)."""
+"""`hardmount bench` runs and reports every key (a smoke test: timings are not asserted), and
+the numba comparison is defined as documented: numba's ns per sample over Rust's, both from
+the same run; absent, with its table rows, when numba is not importable."""
+import importlib.util
 import json
 import subprocess
 import sys
+from pathlib import Path
 
-KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor",
+import pytest
+
+from hardmount import bench
+
+KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor", "sim_ns_per_sample",
         "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum"}
+NUMBA_KEYS = {"numba_ns_per_sample", "numba_speed_ratio", "numba_compile_seconds", "numba_version"}
+HAVE_NUMBA = importlib.util.find_spec("numba") is not None
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_bench_writes_json(tmp_path):
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "bench", "--samples", "2000", "--seconds", "0.5",
-                           "--json", str(out)], capture_output=True, text=True, timeout=300)
+                           "--json", str(out)], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     r = json.loads(out.read_text())
     assert KEYS <= set(r)
     assert r["macs_per_sample"] >= r["macs_per_sample_minimum"] > 0
     assert "real-time factor" in proc.stdout
+    n_sim = round(r["sim_seconds_simulated"] * 6400)
+    assert r["sim_ns_per_sample"] == pytest.approx(r["sim_wall_seconds"] / n_sim * 1e9, rel=1e-12)
+    if HAVE_NUMBA:
+        assert NUMBA_KEYS <= set(r)
+        assert r["numba_speed_ratio"] == pytest.approx(r["numba_ns_per_sample"] / r["sim_ns_per_sample"], rel=1e-12)
+        assert r["numba_compile_seconds"] > 0
+        assert "numba / Rust closed loop" in proc.stdout
+    else:
+        assert not NUMBA_KEYS & set(r)
+
+
+def test_without_numba_the_comparison_is_absent(monkeypatch):
+    monkeypatch.setitem(sys.modules, "numba", None)  # as if not installed
+    assert bench.numba_kernel() is None
+    r = bench.run_bench(controller_samples=200, sim_seconds=0.05, reference_seconds=0.01)
+    assert KEYS <= set(r) and not NUMBA_KEYS & set(r)
+    table = bench.format_table(r)
+    assert "closed loop, ns per sample" in table and "numba" not in table
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed")
+def test_numba_kernel_is_the_tests_one():
+    kernel = bench.numba_kernel()
+    assert Path(kernel.__file__).resolve() == ROOT / "tests" / "numba_kernel.py"

@@ -4,15 +4,21 @@ Everything is measured side by side in one run on this machine, one core:
 - the controller step (feedforward + error filter + adaptation, 6x6, n = 5), timed per
   sample inside Rust (median and 99.9th percentile);
 - the closed-loop simulation of the paper's plant, as a real-time factor at 6400 Hz;
+- the same closed loop written per sample in numba (tests/numba_kernel.py, when numba is
+  installed), timed alternately with the Rust one on the same input after its compile, as
+  the ratio of their ns per sample;
 - the same closed loop in the plain NumPy reference (hardmount.selftuning.reference),
   timed on a shorter span, as a speed ratio;
 - multiply-adds per sample of the implemented structure beside a lower bound.
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import platform
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -22,7 +28,7 @@ from .selftuning.design import design_self_tuning, discrete_plant
 from .selftuning.reference import ReferenceClosedLoop, ReferenceController
 from .selftuning.simulate import build_closed_loop, build_controller
 
-__all__ = ["run_bench", "minimum_macs"]
+__all__ = ["run_bench", "minimum_macs", "numba_kernel", "format_table"]
 
 
 def minimum_macs(design) -> dict:
@@ -54,68 +60,147 @@ def minimum_macs(design) -> dict:
     return {"total": int(sum(parts.values())), "parts": parts}
 
 
-def _reference_time_per_sample(design, plant, a0) -> float:
-    ctrl = ReferenceController(**design.kernel_arguments())
+@dataclass
+class _Run:
+    """What every measurement of one bench run shares."""
+
+    model: object
+    design: object
+    a0: np.ndarray  # the closed loop's floor motion, (n_ref, sim_seconds * fs)
+    controller_samples: int
+    reference_seconds: float
+    seed: int
+
+
+def numba_kernel():
+    """The numba closed loop the bench compares against (tests/numba_kernel.py of the source
+    tree, or of the working directory: a comparison, not part of the package), or None when
+    numba is not importable or the file is not there."""
+    if importlib.util.find_spec("numba") is None:
+        return None
+    for root in (Path(__file__).resolve().parents[2], Path.cwd()):
+        path = root / "tests" / "numba_kernel.py"
+        if path.is_file():
+            spec = importlib.util.spec_from_file_location("hardmount_bench_numba_kernel", path)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            return module
+    return None
+
+
+def _controller_step(b: _Run) -> dict:
+    ctrl = build_controller(b.design)
+    inputs = np.random.default_rng(b.seed).uniform(-1.0, 1.0, (b.controller_samples, ctrl.n_ref + ctrl.n_sens))
+    ns = np.asarray(_core.bench_controller_step(ctrl, inputs))
+    return {
+        "controller_step_ns_median": float(np.median(ns)),
+        "controller_step_ns_p999": float(np.percentile(ns, 99.9)),
+        "controller_step_ns_mean": float(np.mean(ns)),
+        "controller_samples": int(b.controller_samples),
+        "macs_per_sample": int(ctrl.macs_per_sample()),
+    }
+
+
+def _closed_loop(b: _Run, repeats: int = 3) -> dict:
+    """The Rust closed loop, and the numba one where available, timed alternately on the same
+    a0 (best of `repeats` each, numba's compile time excluded)."""
+    loop = build_closed_loop(b.design, b.model)
+    n_sim = b.a0.shape[1]
+    kernel = numba_kernel()
+    if kernel is None:
+        sim_wall = float(_core.bench_closed_loop(loop, b.a0, repeats=repeats))
+        numba_wall = None
+    else:
+        plant = discrete_plant(b.model, b.design.fs, b.design.method)
+        nb = kernel.NumbaClosedLoop(b.design.kernel_arguments(), plant_a=plant.A, plant_b=plant.B,
+                                    plant_c=plant.C, plant_d=plant.D)
+        compile_s = nb.compile()
+        sim_wall = numba_wall = np.inf
+        for _ in range(repeats):
+            sim_wall = min(sim_wall, float(_core.bench_closed_loop(loop, b.a0, repeats=1)))
+            numba_wall = min(numba_wall, nb.time_run(b.a0))
+    out = {
+        "sim_seconds_simulated": n_sim / b.design.fs,
+        "sim_wall_seconds": sim_wall,
+        "sim_realtime_factor": (n_sim / b.design.fs) / sim_wall,
+        "sim_ns_per_sample": sim_wall / n_sim * 1e9,
+        "macs_per_sample_closed_loop": int(loop.macs_per_sample()),
+    }
+    if numba_wall is not None:
+        import numba
+
+        out.update({
+            "numba_ns_per_sample": numba_wall / n_sim * 1e9,
+            "numba_speed_ratio": numba_wall / sim_wall,
+            "numba_compile_seconds": compile_s,
+            "numba_version": numba.__version__,
+        })
+    return out
+
+
+def _numpy_reference(b: _Run) -> dict:
+    """The plain NumPy loop on the first `reference_seconds` of a0 (it is slow)."""
+    ctrl = ReferenceController(**b.design.kernel_arguments())
+    plant = discrete_plant(b.model, b.design.fs, b.design.method)
     loop = ReferenceClosedLoop(controller=ctrl, plant_a=plant.A, plant_b=plant.B, plant_c=plant.C,
                                plant_d=plant.D)
+    n = max(64, int(round(b.reference_seconds * b.design.fs)))
     t0 = time.perf_counter()
-    loop.run(a0, decimate=64)
-    return (time.perf_counter() - t0) / a0.shape[1]
+    loop.run(b.a0[:, :n], decimate=64)
+    return {"numpy_reference_ns_per_sample": (time.perf_counter() - t0) / n * 1e9, "numpy_reference_samples": n}
+
+
+def _macs_minimum(b: _Run) -> dict:
+    lower = minimum_macs(b.design)
+    return {"macs_per_sample_minimum": lower["total"], "macs_minimum_parts": lower["parts"]}
+
+
+# Each measurement adds its keys to the result, in this order.
+MEASUREMENTS = (_controller_step, _closed_loop, _numpy_reference, _macs_minimum)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
               reference_seconds: float = 0.25, seed: int = 0) -> dict:
     model = stewart_flexible()
     design = design_self_tuning(model, n=5, method="bilinear")
-    ctrl = build_controller(design)
-    inputs = np.random.default_rng(seed).uniform(-1.0, 1.0, (controller_samples, ctrl.n_ref + ctrl.n_sens))
-    ns = np.asarray(_core.bench_controller_step(ctrl, inputs))
-    loop = build_closed_loop(design, model)
-    rng = np.random.default_rng(seed)
-    n_sim = int(round(sim_seconds * design.fs))
-    a0 = rng.standard_normal((design.n_ref, n_sim))
-    sim_wall = float(_core.bench_closed_loop(loop, a0, repeats=3))
-    rust_per_sample = sim_wall / n_sim
-    plant = discrete_plant(model, design.fs, design.method)
-    n_ref_samples = max(64, int(round(reference_seconds * design.fs)))
-    numpy_per_sample = _reference_time_per_sample(design, plant, a0[:, :n_ref_samples])
-    lower = minimum_macs(design)
-    return {
+    a0 = np.random.default_rng(seed).standard_normal((design.n_ref, int(round(sim_seconds * design.fs))))
+    b = _Run(model=model, design=design, a0=a0, controller_samples=controller_samples,
+             reference_seconds=reference_seconds, seed=seed)
+    r = {
         "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version(),
                     "hardmount": _core.__version__},
         "controller": "6x6, n = 5, bilinear, fs = 6400 Hz",
-        "controller_step_ns_median": float(np.median(ns)),
-        "controller_step_ns_p999": float(np.percentile(ns, 99.9)),
-        "controller_step_ns_mean": float(np.mean(ns)),
-        "controller_samples": int(controller_samples),
-        "sim_seconds_simulated": n_sim / design.fs,
-        "sim_wall_seconds": sim_wall,
-        "sim_realtime_factor": (n_sim / design.fs) / sim_wall,
-        "sim_ns_per_sample": rust_per_sample * 1e9,
-        "numpy_reference_ns_per_sample": numpy_per_sample * 1e9,
-        "numpy_reference_samples": n_ref_samples,
-        "numpy_reference_speed_ratio": numpy_per_sample / rust_per_sample,
-        "macs_per_sample": int(ctrl.macs_per_sample()),
-        "macs_per_sample_closed_loop": int(loop.macs_per_sample()),
-        "macs_per_sample_minimum": lower["total"],
-        "macs_minimum_parts": lower["parts"],
-        "targets": {"controller_step_ns_median_max": 500.0, "sim_realtime_factor_min": 200.0,
-                    "sim_realtime_factor_stretch": 500.0},
     }
+    for measure in MEASUREMENTS:
+        r.update(measure(b))
+    r["numpy_reference_speed_ratio"] = r["numpy_reference_ns_per_sample"] / r["sim_ns_per_sample"]
+    r["targets"] = {"controller_step_ns_median_max": 500.0, "sim_realtime_factor_min": 200.0,
+                    "sim_realtime_factor_stretch": 500.0}
+    return r
+
+
+# The table: (key, label, value, note), value and note formatted with the result's keys; a
+# row whose key is absent (numba not installed) is left out.
+ROWS = (
+    ("controller_step_ns_median", "controller step, median", "{controller_step_ns_median:.0f} ns", "<= 500 ns"),
+    ("controller_step_ns_p999", "controller step, 99.9th percentile", "{controller_step_ns_p999:.0f} ns", ""),
+    ("macs_per_sample", "multiply-adds per controller sample", "{macs_per_sample}",
+     "lower bound {macs_per_sample_minimum}"),
+    ("sim_ns_per_sample", "closed loop, ns per sample", "{sim_ns_per_sample:.0f} ns",
+     "{macs_per_sample_closed_loop} multiply-adds"),
+    ("sim_realtime_factor", "closed loop, real-time factor at 6400 Hz", "{sim_realtime_factor:.0f}x",
+     ">= 200x (stretch 500x)"),
+    ("numba_ns_per_sample", "numba closed loop, ns per sample", "{numba_ns_per_sample:.0f} ns",
+     "numba {numba_version}, compile {numba_compile_seconds:.1f} s excluded"),
+    ("numba_speed_ratio", "numba / Rust closed loop, ns per sample", "{numba_speed_ratio:.2f}x",
+     "same run, alternated (above 1: Rust is faster)"),
+    ("numpy_reference_ns_per_sample", "NumPy reference, ns per sample", "{numpy_reference_ns_per_sample:.0f} ns", ""),
+    ("numpy_reference_speed_ratio", "Rust / NumPy speed ratio", "{numpy_reference_speed_ratio:.0f}x", "same run"),
+)
 
 
 def format_table(r: dict) -> str:
-    rows = [
-        ("controller step, median", f"{r['controller_step_ns_median']:.0f} ns", "<= 500 ns"),
-        ("controller step, 99.9th percentile", f"{r['controller_step_ns_p999']:.0f} ns", ""),
-        ("multiply-adds per controller sample", f"{r['macs_per_sample']}",
-         f"lower bound {r['macs_per_sample_minimum']}"),
-        ("closed loop, ns per sample", f"{r['sim_ns_per_sample']:.0f} ns",
-         f"{r['macs_per_sample_closed_loop']} multiply-adds"),
-        ("closed loop, real-time factor at 6400 Hz", f"{r['sim_realtime_factor']:.0f}x", ">= 200x (stretch 500x)"),
-        ("NumPy reference, ns per sample", f"{r['numpy_reference_ns_per_sample']:.0f} ns", ""),
-        ("Rust / NumPy speed ratio", f"{r['numpy_reference_speed_ratio']:.0f}x", "same run"),
-    ]
+    rows = [(label, value.format(**r), note.format(**r)) for key, label, value, note in ROWS if key in r]
     w = max(len(a) for a, _, _ in rows)
     lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']})"]
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]
