@@ -13,6 +13,7 @@ from numba_kernel import NumbaClosedLoop  # noqa: E402
 
 from hardmount import _core  # noqa: E402
 from hardmount.selftuning.design import design_self_tuning, discrete_plant  # noqa: E402
+from hardmount.selftuning.reference import FLAGS  # noqa: E402
 
 TOL = 1e-9
 N = 5000  # past the guard's warm-up (1024) and its first snapshot (4096)
@@ -28,11 +29,11 @@ def plant(design):
     return discrete_plant(design.model, design.fs, design.method)
 
 
-def _loops(design, plant, w0=None):
-    kw = {**design.kernel_arguments(), "w0": w0}
+def _loops(design, plant, w0=None, guard=None):
+    kw = {**design.kernel_arguments(), "guard": guard}
     matrices = dict(plant_a=plant.A, plant_b=plant.B, plant_c=plant.C, plant_d=plant.D)
-    rust = _core.ClosedLoop(controller=_core.SelfTuningController(**kw), **matrices)
-    return rust, NumbaClosedLoop(design.kernel_arguments(), w0=w0, **matrices)
+    rust = _core.ClosedLoop(controller=_core.SelfTuningController(**kw, w0=w0), **matrices)
+    return rust, NumbaClosedLoop(kw, w0=w0, **matrices)
 
 
 def _relative(x, ref):
@@ -57,6 +58,32 @@ def test_numba_loop_matches_rust(design, plant, start):
     # The weights moved (the update ran) and the loop did something to a1.
     assert _relative(r["w_final"], r["w_hist"][0]) > 1e-3
     assert np.all(np.isfinite(n["a1m"])) and np.std(n["a1m"]) > 0
+
+
+def test_numba_loop_matches_rust_n3_zoh(flexible12):
+    """Other section counts, and no algebraic loop (zoh: the feedback has no direct gain)."""
+    design = design_self_tuning(flexible12, n=3, method="zoh")
+    plant = discrete_plant(design.model, design.fs, design.method)
+    assert np.prod(np.asarray(design.kernel_arguments()["fb_sos"])[:, 0]) == 0.0
+    rust, nb = _loops(design, plant)
+    a0 = np.random.default_rng(7).standard_normal((design.n_ref, 3000))
+    _assert_agree(rust.run(a0, decimate=64, record=True), nb.run(a0, decimate=64))
+
+
+def test_cost_guard_gates_the_update_alike(design, plant):
+    """The guard's cost test on healthy samples: with a tight cost_ratio the averaged cost goes
+    above its reference and the update is skipped (Rust flags those samples RECOVERING); with
+    cost_min_drift large the weights
+    never count as moved from w0 = w* / 2, so no rollback is due."""
+    guard = {"cost_ratio": 1.05, "cost_window": 16, "cost_min_drift": 1e6, "cost_settle": 200,
+             "snapshot_every": 256}
+    rust, nb = _loops(design, plant, 0.5 * design.w_star(), guard=guard)
+    a0 = np.random.default_rng(8).standard_normal((design.n_ref, 4000))
+    r = rust.run(a0, decimate=64, record=True)
+    _assert_agree(r, nb.run(a0, decimate=64))
+    skipped = (np.asarray(r["fault_mask"]) & FLAGS["RECOVERING"]) != 0
+    assert 0 < np.count_nonzero(skipped) < skipped.size
+    assert r["fault_counts"]["ROLLED_BACK"] == 0
 
 
 def test_numba_loop_state_carries_over(design, plant):
