@@ -13,10 +13,11 @@ Written as a capable user would: one @njit function over typed float64 arrays, f
 off, nopython mode, no allocation in the loop.
 
 The guard rails: every check the core's guard runs on a healthy sample runs here too (a0
-and a1 finite and in range, u finite (with no limits the clamp changes nothing), J and the step finite, the averaged cost
-against its reference, which also gates the update, the weight norm, the snapshots), so
-that both loops do the same work per sample. What the guard does on a fault (hold, ramp,
-roll back, resume) is not written: the run stops at that sample and `run` raises, naming it.
+and a1 finite and in range, u finite, J and the step finite, the averaged cost against its
+reference, which also gates the update, the weight norm, the snapshots), so that both loops
+do the same work per sample; with no actuator limits the clamp changes nothing and is left
+out. What the guard does on a fault (hold, ramp, roll back, resume) is not written: the run
+stops at that sample and `run` raises, naming it.
 Sensor noise, overrides, actuator limits (`u_max`) and stuck-input detection
 (`stuck_after`) are not supported and refused when configured.
 """
