@@ -10,7 +10,8 @@ inverse built once. The same structures as the core: DF2T cascades, block-diagon
 space (a tridiagonal sweep for A), no dense A.
 
 Written as a capable user would: one @njit function over typed float64 arrays, fastmath
-off, nopython mode, no allocation in the loop.
+off, nopython mode, no allocation in the loop, the small helpers inlined by numba
+(`inline="always"`: 10-15 % faster here than leaving it to LLVM).
 
 The guard rails: every check the core's guard runs on a healthy sample runs here too (a0
 and a1 finite and in range, u finite, J and the step finite, the averaged cost against its
@@ -43,7 +44,7 @@ STOP_REASONS = {1: "a0 not finite or out of range", 2: "a1 not finite or out of 
                 3: "u not finite", 4: "J or the step size not finite", 5: "the weights diverged"}
 
 
-@njit
+@njit(inline="always")
 def _bank_free(sos, z, y):
     """`y`: the outputs of a bank (one cascade on every channel) for zero input, the state
     `z` (n_sections, 2, channels) unchanged."""
@@ -55,7 +56,7 @@ def _bank_free(sos, z, y):
             y[ch] = b0 * y[ch] + z[i, 0, ch]
 
 
-@njit
+@njit(inline="always")
 def _bank_step(sos, z, xy):
     """One sample of a bank of DF2T sections `[b0, b1, b2, 1, a1, a2]`, in place: `xy[ch]`
     becomes channel ch's output. Section by section over all channels (the channels are
@@ -70,7 +71,7 @@ def _bank_step(sos, z, xy):
             xy[ch] = y
 
 
-@njit
+@njit(inline="always")
 def _add_mul(mt, x, y):
     """`y += M x` with `mt = M^T` (C order): one contiguous axpy per column of M."""
     for j in range(x.shape[0]):
@@ -79,7 +80,7 @@ def _add_mul(mt, x, y):
             y[r] += mt[j, r] * xj
 
 
-@njit
+@njit(inline="always")
 def _ss_output(cdt, x, u, n_u, y):
     """`y = C x + D[:, :n_u] u[:n_u]` (the later inputs taken as zero), `cdt = [C D]^T`."""
     n = x.shape[0]
@@ -95,7 +96,7 @@ def _ss_output(cdt, x, u, n_u, y):
             y[r] += cdt[n + j, r] * uj
 
 
-@njit
+@njit(inline="always")
 def _ss_update(diag, upper, lower, bt, x, u, scratch):
     """`x <- A x + B u` with A block diagonal in 1x1 and 2x2 blocks (`A[i, i]`, `A[i, i + 1]`,
     `A[i + 1, i]`: three multiply-adds per state), `bt = B^T`."""
@@ -110,7 +111,7 @@ def _ss_update(diag, upper, lower, bt, x, u, scratch):
         x[i] = scratch[i]
 
 
-@njit
+@njit(inline="always")
 def _bad(x, limit):
     for v in x:
         if not np.isfinite(v) or abs(v) > limit:
