@@ -29,7 +29,8 @@ None), doc and owner ("controller", "basis=<name>", "update=<name>"). The contro
 ones: n_ref, n_sens, n_act, basis, update, fb_sos, fb_gain, mu_bar, eps; basis
 generalized_fir: h_sos, beta; basis tapped_delay: fir_taps; basis laguerre: laguerre_pole,
 laguerre_order; basis kautz: kautz_poles; update felms: n_sos, deriv_sos, mix_a, mix_b, mix_c,
-mix_d; update fxlms: sec_sos."""
+mix_d; update fxlms: sec_sos; update hybrid: n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
+sec_sos."""
 BASES: list[str]
 """Registered feedforward bases; the first is the default."""
 UPDATES: list[str]
@@ -78,7 +79,8 @@ class SelfTuningController:
     (docs/export-format.md; the table is SPEC_FIELDS): n_ref, n_sens, n_act; basis
     ("generalized_fir": h_sos, beta; "tapped_delay": fir_taps; "laguerre": laguerre_pole,
     laguerre_order; "kautz": kautz_poles; docs/kernel.md) and update ("felms": n_sos, deriv_sos as a list of K
-    sos arrays, mix_a, mix_b, mix_c, mix_d; "fxlms": sec_sos); fb_sos, fb_gain (optional;
+    sos arrays, mix_a, mix_b, mix_c, mix_d; "fxlms": sec_sos; "hybrid": the felms entries for N, N Hout^-1
+    and Po^-1, and sec_sos for the inner factor Pi); fb_sos, fb_gain (optional;
     fb_gain defaults to the identity when only fb_sos is given, fb_sos to no cascade when only
     fb_gain is; both absent: no feedback); mu_bar, eps. Second-order sections are scipy's
     (n_sections, 6) with a0 = 1. Besides them: ``w0`` (n_act * n_regressor,) initial weights,

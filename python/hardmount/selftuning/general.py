@@ -3,15 +3,20 @@
 ``design_general`` takes the secondary path P2hat (u -> a1, n_sens x n_act) in any form
 hardmount.as_state_space accepts, continuous or discrete, and fills the core's
 generalized FIR basis (H (16)-(17), beta (46), as design_self_tuning computes them) with
-one of two update algorithms:
+one of three update algorithms (and the generalized FIR or any other basis of the core,
+``basis=``; Hout below is H for the generalized FIR, 1 for the others):
 
 - ``"felms"``: the error filter F = N H^-1 P2cl^-1 of eq. (31), P2cl = (I + P2hat C_FB)^-1
   P2hat the closed-loop secondary path, so that F P2cl = N H^-1 I. The scalar N H^-1 is
   the core's one bank (K = 1, applied to every a1 channel) and P2cl^-1 = P2hat^-1 + C_FB
   the mixing system in real modal form. Inverting P2cl needs it square, biproper
   (invertible D) and minimum phase (Remark 1).
-- ``"fxlms"``: the secondary path S = P2cl H, one cascade per element, for any P2hat
+- ``"fxlms"``: the secondary path S = P2cl Hout, one cascade per element, for any P2hat
   (non-minimum phase and delays included).
+- ``"hybrid"``: P2cl = Po Pi (selftuning/inner_outer.py), the error filter
+  F = N Hout^-1 Po^-1 (bank N Hout^-1, mixing Po^-1) and the inner factor Pi on the
+  regressor N psi, one cascade per element: square P2cl without zeros on the unit circle,
+  non-minimum phase and delays included (Remark 1).
 
 ``general_closed_loop`` closes the core's loop around a true plant [a0; u] -> a1.
 """
@@ -29,10 +34,15 @@ from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
 from ..lti import StateSpace, Zpk, siso_bank
 from ..plant_forms import as_state_space, to_modal
 from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
+from .inner_outer import InnerOuter, inner_outer
+from .wiener import basis_freqresp
 
-__all__ = ["GeneralDesign", "design_general", "general_closed_loop"]
+__all__ = ["GeneralDesign", "design_general", "general_closed_loop", "transmission_zeros"]
 
-UPDATES = ("felms", "fxlms")
+UPDATES = ("felms", "fxlms", "hybrid")
+BASES = ("generalized_fir", "tapped_delay", "laguerre", "kautz")
+BASIS_ENTRIES = {"generalized_fir": (), "tapped_delay": ("fir_taps",), "laguerre": ("laguerre_pole", "laguerre_order"),
+                 "kautz": ("kautz_poles",)}
 IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
 CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
 
@@ -43,27 +53,60 @@ class GeneralDesign(WeakIntegratorDesign):
 
     p2hat: StateSpace  # discrete, dt = 1 / fs
     update: str
-    weak_integrator: WeakIntegrator
-    noise_shaping: Zpk
+    weak_integrator: WeakIntegrator | None  # generalized_fir's H; None for the other bases
+    noise_shaping: Zpk | None  # None: N = 1 (a basis other than generalized_fir)
     n_ref: int
     fs: float
     method: str
     mu_bar: float
     eps: float
-    h_sos: np.ndarray
-    beta: float
+    h_sos: np.ndarray | None  # generalized_fir: H; None for the other bases
+    beta: float | None
     n_sos: np.ndarray
     fb_sos: np.ndarray | None
     fb_gain: np.ndarray | None
-    nh_sos: np.ndarray | None = None  # felms: N H^-1, the one bank
-    mixing: StateSpace | None = None  # felms: P2cl^-1 in real modal form
-    sec_sos: np.ndarray | None = None  # fxlms: (n_sens, n_act, n_sections, 6)
+    nh_sos: np.ndarray | None = None  # felms, hybrid: N Hout^-1, the one bank
+    mixing: StateSpace | None = None  # felms: P2cl^-1, hybrid: Po^-1, in real modal form
+    sec_sos: np.ndarray | None = None  # fxlms: P2cl Hout, hybrid: Pi; (n_sens, n_act, n_sections, 6)
+    basis: str = "generalized_fir"
+    basis_entries: dict | None = None  # the basis's kernel entries (fir_taps, ...) other than h_sos, beta
+    factors: InnerOuter | None = None  # hybrid: P2cl = Po Pi
+    picked: str = ""  # why this update and basis (hardmount.design says it)
 
     def __repr__(self) -> str:
         w = self.weak_integrator
         fb = "feedback" if self.fb_gain is not None else "no feedback"
-        return (f"GeneralDesign({self.update}, {self.n_sens}x{self.n_act} P2hat, n_ref={self.n_ref}, n={w.n}, "
-                f"a_hz={w.a_hz:g}, fs={self.fs:g} Hz, {self.method}, mu_bar={self.mu_bar:g}, {fb})")
+        b = f"n={w.n}, a_hz={w.a_hz:g}" if self.basis == "generalized_fir" else \
+            ", ".join(f"{k}={np.asarray(v).tolist()}" for k, v in self.basis_entries.items())
+        return (f"GeneralDesign({self.update}, {self.basis} {b}, {self.n_sens}x{self.n_act} P2hat, "
+                f"n_ref={self.n_ref}, {self.n_weights} weights, fs={self.fs:g} Hz, {self.method}, "
+                f"mu_bar={self.mu_bar:g}, {fb})")
+
+    @property
+    def algorithm(self) -> str:
+        """The update algorithm (hardmount.design's ``algorithm``)."""
+        return self.update
+
+    @property
+    def n_regressor(self) -> int:
+        return basis_freqresp(self._basis_kw(), [1.0], self.dt).psi.shape[0]
+
+    @property
+    def n_weights(self) -> int:
+        return self.n_act * self.n_regressor
+
+    def _basis_kw(self) -> dict:
+        kw = dict(n_ref=self.n_ref, basis=self.basis)
+        if self.basis == "generalized_fir":
+            kw.update(h_sos=self.h_sos, beta=self.beta)
+        else:
+            kw.update(self.basis_entries)
+        return kw
+
+    def hout_freqresp(self, freq_hz) -> np.ndarray:
+        """Hout, the filter after W psi: H for generalized_fir, 1 for the other bases."""
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+        return self.h_freqresp(f) if self.basis == "generalized_fir" else np.ones(f.size, dtype=complex)
 
     @property
     def n_sens(self) -> int:
@@ -75,13 +118,12 @@ class GeneralDesign(WeakIntegratorDesign):
 
     def kernel_arguments(self) -> dict:
         """Keyword arguments of hardmount._core.SelfTuningController."""
-        kw = dict(n_ref=self.n_ref, n_sens=self.n_sens, n_act=self.n_act, basis="generalized_fir",
-                  update=self.update, h_sos=self.h_sos, beta=self.beta, fb_sos=self.fb_sos,
-                  fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps)
-        if self.update == "felms":
+        kw = dict(n_sens=self.n_sens, n_act=self.n_act, **self._basis_kw(), update=self.update,
+                  fb_sos=self.fb_sos, fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps)
+        if self.update in ("felms", "hybrid"):
             m = self.mixing
             kw.update(n_sos=self.n_sos, deriv_sos=[self.nh_sos], mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
-        else:
+        if self.update in ("fxlms", "hybrid"):
             kw.update(sec_sos=self.sec_sos)
         return kw
 
@@ -94,30 +136,41 @@ class GeneralDesign(WeakIntegratorDesign):
         return np.moveaxis(np.linalg.solve(eye + P @ C, P), 0, -1)
 
     def error_filter_freqresp(self, freq_hz) -> np.ndarray:
-        """F(e^jw) as the core runs it: the mixing system after the bank N H^-1."""
-        if self.update != "felms":
+        """F(e^jw) as the core runs it: the mixing system after the bank N Hout^-1."""
+        if self.update not in ("felms", "hybrid"):
             raise ValueError("only update='felms' has an error filter; this design filters the reference (fxlms)")
         return self.mixing.freqresp(freq_hz) * sos_freqresp(self.nh_sos, freq_hz, self.dt)
 
     def secondary_path_freqresp(self, freq_hz) -> np.ndarray:
-        """S(e^jw) from sec_sos, element by element (fxlms)."""
-        if self.update != "fxlms":
+        """S(e^jw) (fxlms) or Pi(e^jw) (hybrid) from sec_sos, element by element."""
+        if self.update not in ("fxlms", "hybrid"):
             raise ValueError("only update='fxlms' has secondary-path filters; this design filters the error (felms)")
         return np.array([[sos_freqresp(sec, freq_hz, self.dt) for sec in row] for row in self.sec_sos])
 
     def check_frequency(self, freq_hz=None) -> float:
         """Largest relative error, per frequency against the largest element, of F P2cl
-        against N H^-1 I (felms) or of S against P2cl H (fxlms); 0.1 Hz to fs/2 by default."""
+        against N Hout^-1 I (felms), of S against P2cl Hout (fxlms), or of F P2cl against
+        N Hout^-1 Pi and of Pi Pi^H against I (hybrid); 0.1 Hz to fs/2 by default."""
         f = np.geomspace(0.1, self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
-        P2cl, H = self.p2cl_freqresp(f), sos_freqresp(self.h_sos, f, self.dt)
+        P2cl, H = self.p2cl_freqresp(f), self.hout_freqresp(f)
+        nh = sos_freqresp(self.n_sos, f, self.dt) / H
         if self.update == "felms":
             got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
-            nh = sos_freqresp(self.n_sos, f, self.dt) / H
             want = nh * np.eye(self.n_act)[:, :, None]
-        else:
+        elif self.update == "fxlms":
             got, want = self.secondary_path_freqresp(f), P2cl * H
-        scale = np.max(np.abs(want), axis=(0, 1))
-        return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
+        else:
+            Pi = self.secondary_path_freqresp(f)
+            got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
+            want = nh * Pi
+            inner = np.einsum("ijf,kjf->ikf", Pi, Pi.conj()) - np.eye(self.n_sens)[:, :, None]
+            return float(max(_miss(got, want), np.max(np.abs(inner))))
+        return _miss(got, want)
+
+
+def _miss(got: np.ndarray, want: np.ndarray) -> float:
+    scale = np.max(np.abs(want), axis=(0, 1))
+    return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
 
 
 def _discrete_p2(p2hat, dt: float, method: str) -> StateSpace:
@@ -188,8 +241,9 @@ def _inverse_p2cl(P: StateSpace, C: StateSpace | None) -> StateSpace:
     s = np.linalg.svd(P.D, compute_uv=False)
     if s[-1] <= 1e-12 * max(s[0], 1e-300):
         raise ValueError("update='felms' needs a biproper discrete P2hat (invertible D), but its D is singular "
-                         f"(singular values {np.array2string(s, precision=3)}): discretize a biproper continuous "
-                         "P2hat (acceleration outputs) with method='bilinear', or use update='fxlms'")
+                         f"(singular values {np.array2string(s, precision=3)}, a delay): discretize a biproper "
+                         "continuous P2hat (acceleration outputs) with method='bilinear', or use update='hybrid' "
+                         "(which keeps a delay in its inner factor) or update='fxlms'")
     Dinv = np.linalg.inv(P.D)
     inv = StateSpace(P.A - P.B @ Dinv @ P.C, P.B @ Dinv, -Dinv @ P.C, Dinv, P.dt, "direct")
     if C is not None:
@@ -197,8 +251,10 @@ def _inverse_p2cl(P: StateSpace, C: StateSpace | None) -> StateSpace:
     zeros = inv.poles()
     bad = zeros[np.abs(zeros) >= 1.0]
     if bad.size:
+        on = bad[np.abs(np.abs(bad) - 1.0) < 1e-6]
+        works = "update='fxlms'" if on.size else "update='hybrid' (inner-outer factorization) or update='fxlms'"
         raise ValueError("update='felms' inverts P2cl and needs it minimum phase (Remark 1), but it has zeros on or "
-                         f"outside the unit circle at {_zeros_outside(bad)}: use update='fxlms'")
+                         f"outside the unit circle at {_zeros_outside(bad)}: use {works}")
     return to_modal(inv)
 
 
@@ -264,23 +320,48 @@ def _secondary_sos(P2cl: StateSpace, h_sos: np.ndarray) -> np.ndarray:
     return sec
 
 
-def design_general(p2hat, *, update: str = "felms", a_hz: float = 2.0, n: int = 5, fs: float,
-                   method: str = "bilinear", noise_shaping: Zpk | None = None, feedback=None,
-                   n_ref: int | None = None, mu_bar: float = 1e-3, eps: float = 1e-3) -> GeneralDesign:
+def _basis_entries(basis: str, fir_taps, laguerre_pole, laguerre_order, kautz_poles) -> dict:
+    if basis not in BASES:
+        raise ValueError(f"basis must be one of {BASES}, got {basis!r}")
+    given = dict(fir_taps=fir_taps, laguerre_pole=laguerre_pole, laguerre_order=laguerre_order,
+                 kautz_poles=kautz_poles)
+    need = BASIS_ENTRIES[basis]
+    missing = [k for k in need if given[k] is None]
+    extra = [k for k, v in given.items() if v is not None and k not in need]
+    if missing or extra:
+        what = f"needs {', '.join(need)}" if need else "takes none of fir_taps, laguerre_*, kautz_poles"
+        raise ValueError(f"basis={basis!r} {what}; got {', '.join(k for k, v in given.items() if v is not None) or 'none'}")
+    out = {}
+    for k in need:
+        v = np.asarray(given[k], dtype=float)
+        out[k] = int(v) if k in ("fir_taps", "laguerre_order") else (float(v) if v.ndim == 0 else v.reshape(-1, 2))
+    return out
+
+
+def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fir", a_hz: float = 2.0, n: int = 5,
+                   fs: float, method: str = "bilinear", noise_shaping: Zpk | None = None, feedback=None,
+                   n_ref: int | None = None, mu_bar: float = 1e-3, eps: float = 1e-3, fir_taps: int | None = None,
+                   laguerre_pole: float | None = None, laguerre_order: int | None = None,
+                   kautz_poles=None) -> GeneralDesign:
     """The self-tuning controller for the secondary path ``p2hat`` (u -> a1, n_sens x n_act;
     any form hardmount.as_state_space accepts, continuous: discretized with ``method``, or
     discrete with dt = 1/fs).
 
-    ``update`` "felms" (error filter F = N H^-1 P2cl^-1, eq. 31: P2cl square, biproper,
-    minimum phase) or "fxlms" (S = P2cl H, any P2cl). ``feedback`` None, a
-    SkyhookFeedback, a tuple (scalar Zpk or discrete sos, gain n_act x n_sens) or a static
-    gain: u = u_FF - C_FB a1, C_FB = gain * scalar on every sensor channel. ``n_ref``
-    reference channels (default n_sens). The design checks its filters against the
-    pieces' frequency responses (GeneralDesign.check_frequency) and refuses a miss above
-    1e-8.
+    ``update`` "felms" (error filter F = N Hout^-1 P2cl^-1, eq. 31: P2cl square, biproper,
+    minimum phase), "fxlms" (S = P2cl Hout, any P2cl) or "hybrid" (P2cl = Po Pi, F = N
+    Hout^-1 Po^-1 and Pi on N psi: square P2cl without zeros on the unit circle).
+    ``basis`` "generalized_fir" (H and N from ``a_hz``, ``n``, ``noise_shaping``, Hout = H)
+    or "tapped_delay" (``fir_taps``), "laguerre" (``laguerre_pole``, ``laguerre_order``),
+    "kautz" (``kautz_poles``), for which Hout = 1 and N = ``noise_shaping`` (default 1).
+    ``feedback`` None, a SkyhookFeedback, a tuple (scalar Zpk or discrete sos, gain n_act x
+    n_sens) or a static gain: u = u_FF - C_FB a1, C_FB = gain * scalar on every sensor
+    channel. ``n_ref`` reference channels (default n_sens). The design checks its filters
+    against the pieces' frequency responses (GeneralDesign.check_frequency) and refuses a
+    miss above 1e-8.
     """
     if update not in UPDATES:
         raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
+    entries = _basis_entries(basis, fir_taps, laguerre_pole, laguerre_order, kautz_poles)
     check_tuning(fs, method, mu_bar, eps)
     dt = 1.0 / fs
     P = _discrete_p2(p2hat, dt, method)
@@ -289,28 +370,67 @@ def design_general(p2hat, *, update: str = "felms", a_hz: float = 2.0, n: int = 
     n_ref = P.n_outputs if n_ref is None else n_ref
     if int(n_ref) != n_ref or n_ref < 1:
         raise ValueError(f"n_ref must be a positive number of reference channels, got {n_ref}")
-    basis = weak_integrator_basis(a_hz, n, noise_shaping, dt, method)
     fb_sos, fb_gain = _feedback(feedback, dt, method, P.n_outputs, P.n_inputs)
     C = _feedback_ss(fb_sos, fb_gain, dt, P.n_outputs) if fb_gain is not None else None
-    common = dict(p2hat=P, update=update, weak_integrator=basis.weak_integrator, noise_shaping=basis.noise_shaping,
-                  n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar), eps=float(eps),
-                  h_sos=basis.h_sos, beta=basis.beta, n_sos=basis.n_sos, fb_sos=fb_sos, fb_gain=fb_gain)
+    common = dict(p2hat=P, update=update, n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar),
+                  eps=float(eps), fb_sos=fb_sos, fb_gain=fb_gain, basis=basis, basis_entries=entries)
+    no_sections = np.zeros((0, 6))
+    if basis == "generalized_fir":
+        wb = weak_integrator_basis(a_hz, n, noise_shaping, dt, method)
+        common.update(weak_integrator=wb.weak_integrator, noise_shaping=wb.noise_shaping, h_sos=wb.h_sos,
+                      beta=wb.beta, n_sos=wb.n_sos)
+        hout_sos = wb.h_sos
+        nh = zpk_to_sos(wb.weak_integrator.H_inverse_zpk() * wb.noise_shaping, dt, method)
+    else:
+        n_sos = zpk_to_sos(noise_shaping, dt, method) if noise_shaping is not None else IDENTITY_SECTION[None].copy()
+        common.update(weak_integrator=None, noise_shaping=noise_shaping, h_sos=None, beta=None, n_sos=n_sos)
+        hout_sos, nh = no_sections, n_sos
     P2cl = _closed_loop_p2(P, C) if C is not None else P
     bad = P2cl.poles()[np.abs(P2cl.poles()) >= 1.0]
     if bad.size:
         raise ValueError(f"the feedback loop around P2hat is unstable (poles {_zeros_outside(bad)}): "
                          "lower the feedback gain or give feedback=None")
     if update == "felms":
-        nh = basis.weak_integrator.H_inverse_zpk() * basis.noise_shaping
-        design = GeneralDesign(**common, nh_sos=zpk_to_sos(nh, dt, method), mixing=_inverse_p2cl(P, C))
+        design = GeneralDesign(**common, nh_sos=nh, mixing=_inverse_p2cl(P, C))
+    elif update == "fxlms":
+        design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
     else:
-        design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, basis.h_sos))
+        io = _factor(P2cl)
+        design = GeneralDesign(**common, nh_sos=nh, mixing=to_modal(io.outer_inverse),
+                               sec_sos=_secondary_sos(io.inner, no_sections), factors=io)
     miss = design.check_frequency()
     if not miss <= CHECK_TOLERANCE:
-        what = "F P2cl misses N H^-1" if update == "felms" else "S misses P2cl H"
+        what = {"felms": "F P2cl misses N Hout^-1", "fxlms": "S misses P2cl Hout",
+                "hybrid": "F P2cl misses N Hout^-1 Pi, or Pi is not all-pass,"}[update]
         raise ValueError(f"the realized filters are inaccurate: {what} by {miss:.3g} (relative) between 0.1 Hz and "
                          "fs/2: give a balanced minimal realization of p2hat (control.minreal or control.balred)")
     return design
+
+
+def _factor(P2cl: StateSpace) -> InnerOuter:
+    """P2cl = Po Pi for the hybrid; refused, naming the zeros, where it cannot be."""
+    q, p = P2cl.n_outputs, P2cl.n_inputs
+    if q != p:
+        raise ValueError(f"update='hybrid' factors P2cl and needs it square; it is {q} x {p} (sensors x actuators): "
+                         "use update='fxlms'")
+    try:
+        return inner_outer(P2cl)
+    except ValueError as err:
+        z = transmission_zeros(P2cl)
+        on = z[np.abs(np.abs(z) - 1.0) < 1e-6]
+        where = f" at {_zeros_outside(on)}" if on.size else ""
+        raise ValueError(f"update='hybrid' cannot factor P2cl: it has zeros on the unit circle{where} ({err}); "
+                         "use update='fxlms', or for a MechanicalModel the paper's design_self_tuning") from None
+
+
+def transmission_zeros(P: StateSpace) -> np.ndarray:
+    """Finite transmission zeros of a square system from its Rosenbrock pencil."""
+    n, m = P.n_states, P.n_inputs
+    M = np.block([[P.A, P.B], [P.C, P.D]])
+    E = np.zeros_like(M)
+    E[:n, :n] = np.eye(n)
+    lam = scipy.linalg.eigvals(M, E)
+    return lam[np.isfinite(lam) & (np.abs(lam) < 1e8)]
 
 
 def general_closed_loop(design: GeneralDesign, plant, w0=None):

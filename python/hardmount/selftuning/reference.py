@@ -7,7 +7,8 @@ dense matrices, Python loops, no tricks. It follows the core's structure:
 - the feedforward bases :class:`GeneralizedFirBasis` (crates/hardmount-core/src/selftuning/
   generalized_fir.rs), :class:`TappedDelayBasis` (tapped_delay.rs), :class:`LaguerreBasis`
   (laguerre.rs) and :class:`KautzBasis` (kautz.rs), picked by the ``basis`` keyword,
-- :class:`FilteredErrorLms` (felms.rs),
+- :class:`FilteredErrorLms` (felms.rs), :class:`FilteredReferenceLms` (fxlms.rs) and
+  :class:`HybridLms` (hybrid.rs), picked by the ``update`` keyword,
 - :class:`Guard` (guard.rs),
 - :class:`ReferenceController` (``SelfTuningConfig::step``, mod.rs),
 - :class:`ReferenceClosedLoop` (closed_loop.rs),
@@ -315,6 +316,39 @@ class FilteredReferenceLms:
         return float(np.sum(W * W))
 
 
+class HybridLms:
+    """Hybrid Fx-Fe-LMS (crates/hardmount-core/src/selftuning/hybrid.rs): FeLMS's filters give
+    `phi = N psi` and the filtered error `e = mixing(bank a1)` (N Hout^-1 Po^-1 a1), the inner
+    factor filters phi, `r[s, j, i] = Pi[s, j] phi_i`, and `W[j, i] -= mu sum_s e[s] r[s, j, i]`,
+    `mu = mu_bar / (eps + r^T r)`."""
+
+    def __init__(self, *, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d, sec_sos, n_regressor, n_sens, n_act,
+                 mu_bar, eps):
+        if n_act != n_sens:
+            raise ValueError(f"update='hybrid' needs as many actuators as sensors, got n_act={n_act}, n_sens={n_sens}")
+        self.mu_bar, self.eps = float(mu_bar), float(eps)
+        self.outer = FilteredErrorLms(n_sos=n_sos, deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c,
+                                      mix_d=mix_d, n_regressor=n_regressor, n_sens=n_sens, mu_bar=mu_bar, eps=eps)
+        self.inner = FilteredReferenceLms(sec_sos=sec_sos, n_regressor=n_regressor, n_sens=n_sens, n_act=n_act,
+                                          mu_bar=mu_bar, eps=eps)
+
+    def reset(self):
+        self.outer.reset()
+        self.inner.reset()
+
+    @property
+    def e(self):
+        return self.outer.e
+
+    def measure(self, psi, a1):
+        j, _ = self.outer.measure(psi, a1)
+        _, mu = self.inner.measure(self.outer.phi, self.outer.e)
+        return j, mu
+
+    def update(self, W, mu):
+        return self.inner.update(W, mu)
+
+
 # -- the guard rails -------------------------------------------------------------------------
 
 def guard_config(guard: dict | None, n_act: int) -> dict:
@@ -597,8 +631,12 @@ class ReferenceController:
         elif update == "fxlms":
             self.lms = FilteredReferenceLms(sec_sos=sec_sos, n_regressor=self.basis.n_regressor, n_sens=n_sens,
                                             n_act=n_act, mu_bar=mu_bar, eps=eps)
+        elif update == "hybrid":
+            self.lms = HybridLms(n_sos=n_sos, deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c,
+                                 mix_d=mix_d, sec_sos=sec_sos, n_regressor=self.basis.n_regressor, n_sens=n_sens,
+                                 n_act=n_act, mu_bar=mu_bar, eps=eps)
         else:
-            raise ValueError(f"unknown update {update!r}; the reference knows 'felms', 'fxlms'")
+            raise ValueError(f"unknown update {update!r}; the reference knows 'felms', 'fxlms', 'hybrid'")
         if fb_sos is None and fb_gain is None:
             self.fb, self.fb_gain = None, None
         else:

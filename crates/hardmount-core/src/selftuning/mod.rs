@@ -132,6 +132,7 @@ pub mod file;
 pub mod fxlms;
 pub mod generalized_fir;
 pub mod guard;
+pub mod hybrid;
 pub mod kautz;
 pub mod laguerre;
 pub mod spec;

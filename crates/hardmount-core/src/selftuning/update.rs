@@ -71,6 +71,9 @@ registry! {
     FeLms => super::felms::FeLms,
     /// Filtered-reference LMS: the reference filtered by every secondary-path element.
     FxLms => super::fxlms::FxLms,
+    /// Hybrid Fx-Fe-LMS: the outer factor of P2cl inverted in the error, the inner factor
+    /// filtering the regressor (Remark 1, non-minimum-phase P2hat).
+    Hybrid => super::hybrid::Hybrid,
 }
 
 impl UpdateAlgorithm {

@@ -1,0 +1,174 @@
+//! Hybrid filtered-error / filtered-reference LMS (Fx-Fe-LMS) for a non-minimum-phase
+//! secondary path (Remark 1): the closed-loop secondary path is factored as
+//! `P2cl = Po Pi`, `Po` outer (minimum phase, stably invertible) and `Pi` inner (all-pass,
+//! carrying the non-minimum-phase zeros and the delay). The outer part is inverted in the
+//! error filter, `e = N H^-1 Po^-1 a1` (FeLMS's banks and mixing system, eq. (31) with
+//! `Po` for `P2cl`), and the inner part filters the regressor, `r[s, j, :] = Pi[s, j] N psi`
+//! (FxLMS's secondary-path filter). Then `e = d + sum_(j,i) W[j, i] r[:, j, i]` exactly,
+//! and the update `W[j, i] -= mu sum_s e_s r[s, j, i]` is the true gradient of `e^T e`,
+//! which for an inner `Pi` is FeLMS's cost `|N H^-1 P2cl^-1 a1|^2` as if `P2cl^-1` existed.
+//! `Po` on the left is what makes this hold for MIMO: `Po^-1 P2cl = Pi` needs no commuting.
+//! The pieces are those of [`FeLms`] and [`FxLms`], run through their public methods.
+
+use super::felms::{FeLms, FeLmsSpec, FeLmsState};
+use super::fxlms::{FxLms, FxLmsSpec, FxLmsState};
+use super::spec::{Dims, SpecField, SpecKind};
+use super::update::{Update, UpdateCtx};
+use crate::container::{Container, FormatError, Writer};
+use crate::{Cascade, ConfigError};
+
+/// The outer inverse in the error and the inner factor on the regressor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hybrid {
+    /// `N(q)` on the regressor and the error filter `N H^-1 Po^-1` (banks and mixing).
+    pub(crate) outer: FeLms,
+    /// The inner factor `Pi`, one cascade per element, on `N psi`.
+    pub(crate) inner: FxLms,
+}
+
+/// The coefficients of [`Hybrid`] as a file holds them: FeLMS's entries for the outer
+/// inverse, `sec_sos` for the inner factor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HybridSpec {
+    /// `n_sos`, `deriv_sos.*` (`N H^-1`) and `mix_*` (`Po^-1`).
+    pub outer: FeLmsSpec,
+    /// `sec_sos`: `Pi`, `(n_sens, n_act, n_sections, 6)`.
+    pub inner: FxLmsSpec,
+}
+
+/// States and scratch of [`Hybrid`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct HybridState {
+    outer: FeLmsState,
+    inner: FxLmsState,
+}
+
+impl Hybrid {
+    /// `N(q)` and the error filter `N H^-1 Po^-1`.
+    pub fn outer(&self) -> &FeLms {
+        &self.outer
+    }
+
+    /// The inner factor, `Pi[s, j]` at `s n_act + j`.
+    pub fn inner(&self) -> &FxLms {
+        &self.inner
+    }
+}
+
+const FE: &[SpecField] = <FeLms as Update>::FIELDS;
+
+impl Update for Hybrid {
+    type Spec = HybridSpec;
+    type State = HybridState;
+    const NAME: &'static str = "hybrid";
+    const FIELDS: &'static [SpecField] = &[
+        FE[0],
+        SpecField {
+            name: "deriv_sos",
+            kind: SpecKind::ArrayList,
+            shape: "K x (n_sections, 6)",
+            optional: None,
+            doc: "the error filter's K <= 8 banks (N H^-1 for the hybrid: K = 1), each applied to every a1 channel",
+        },
+        SpecField {
+            name: "mix_a",
+            kind: SpecKind::Array,
+            shape: "(n_mix, n_mix)",
+            optional: None,
+            doc: "mixing system A of Po^-1, the inverse of the outer factor of P2cl = Po Pi, block diagonal in 1x1 and 2x2 blocks",
+        },
+        FE[3],
+        FE[4],
+        FE[5],
+        SpecField {
+            name: "sec_sos",
+            kind: SpecKind::Array,
+            shape: "(n_sens, n_act, n_sections, 6)",
+            optional: None,
+            doc: "the inner (all-pass) factor Pi of P2cl = Po Pi, one cascade per element, applied to N psi",
+        },
+    ];
+
+    fn read(c: &Container<'_>, dims: Dims) -> Result<Self::Spec, FormatError> {
+        Ok(HybridSpec {
+            outer: FeLms::read(c, dims)?,
+            inner: FxLms::read(c, dims)?,
+        })
+    }
+
+    fn write(spec: &Self::Spec, f: &mut Writer, dims: Dims) {
+        FeLms::write(&spec.outer, f, dims);
+        FxLms::write(&spec.inner, f, dims);
+    }
+
+    fn state_values(spec: &Self::Spec, ctx: UpdateCtx) -> u64 {
+        FeLms::state_values(&spec.outer, ctx).saturating_add(FxLms::state_values(&spec.inner, ctx))
+    }
+
+    fn build(spec: &Self::Spec, ctx: UpdateCtx) -> Result<Self, ConfigError> {
+        // The filtered error (n_act entries) is the inner factor's output (n_sens).
+        if ctx.dims.n_act != ctx.dims.n_sens {
+            return Err(ConfigError::Size {
+                what: "n_act (the hybrid update needs as many actuators as sensors)",
+                expected: ctx.dims.n_sens,
+                got: ctx.dims.n_act,
+            });
+        }
+        Ok(Self {
+            outer: FeLms::build(&spec.outer, ctx)?,
+            inner: FxLms::build(&spec.inner, ctx)?,
+        })
+    }
+
+    fn new_state(&self, ctx: UpdateCtx) -> Self::State {
+        HybridState {
+            outer: self.outer.new_state(ctx),
+            inner: self.inner.new_state(ctx),
+        }
+    }
+
+    fn reset(s: &mut Self::State) {
+        FeLms::reset(&mut s.outer);
+        FxLms::reset(&mut s.inner);
+    }
+
+    /// `phi = N psi`, `e = mixing(bank a1)` (`N H^-1 Po^-1 a1`), `r[s, j, :] = Pi[s, j] phi`;
+    /// `J = e^T e`, `p = r^T r`.
+    #[inline]
+    fn measure(&self, s: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64) {
+        let (j, _) = self.outer.measure(&mut s.outer, psi, a1);
+        let (phi, e) = (
+            self.outer.filtered_regressor(&s.outer),
+            self.outer.error(&s.outer),
+        );
+        let (_, p) = self.inner.measure(&mut s.inner, phi, e);
+        (j, p)
+    }
+
+    /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
+    #[inline]
+    fn update(&self, s: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+        self.inner.update(&s.inner, w, mu)
+    }
+
+    fn error<'s>(&self, s: &'s Self::State) -> &'s [f64] {
+        self.outer.error(&s.outer)
+    }
+
+    fn filtered_regressor<'s>(&self, s: &'s Self::State) -> &'s [f64] {
+        self.inner.filtered_regressor(&s.inner)
+    }
+
+    /// FeLMS's filters (without its update) and FxLMS's on the `n_regressor` entries of
+    /// `N psi` (with its update).
+    fn macs(&self, ctx: UpdateCtx) -> usize {
+        let (nr, ns, na) = (ctx.n_regressor, ctx.dims.n_sens, ctx.dims.n_act);
+        let banks: usize = self.outer.banks().iter().map(Cascade::len).sum();
+        nr * 5 * self.outer.n_filter().len()
+            + ns * 5 * banks
+            + self.outer.mixing().macs_per_sample()
+            + na
+            + nr
+            + self.inner.macs(ctx)
+    }
+}
