@@ -46,6 +46,7 @@ from .selftuning.analysis import SprResult, spr_check
 from .selftuning.checks import DesignCheck, DesignCheckError, check_design
 from .selftuning.design import SelfTuningDesign, design_self_tuning, discrete_plant
 from .selftuning.general import GeneralDesign, design_general, general_closed_loop
+from .selftuning.entry import design
 from .selftuning.simulate import SimulationResult, build_closed_loop, build_controller, simulate
 from .selftuning.wopt import OptimalWeights, optimal_weights
 from .selftuning.wiener import WienerWeights, basis_freqresp, wiener_weights
@@ -76,6 +77,7 @@ __all__ = [
     "SprResult",
     "build_closed_loop",
     "check_design",
+    "design",
     "DesignCheck",
     "DesignCheckError",
     "DiscreteTf",

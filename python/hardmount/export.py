@@ -42,7 +42,8 @@ KIND_WEIGHTS = 2
 
 
 def controller_bytes(design, *, weights=None, guard: dict | None = None) -> bytes:
-    """The bytes of the controller file of ``design`` (a SelfTuningDesign).
+    """The bytes of the controller file of ``design`` (a SelfTuningDesign, or a GeneralDesign
+    of hardmount.design / design_general for a P2hat).
 
     ``weights`` (n_w,) or (n_act, 2 n_ref) are the initial weights (zeros by default);
     ``guard`` overrides guard-rail parameters (keys of ``hardmount._core.guard_defaults()``).
@@ -52,16 +53,24 @@ def controller_bytes(design, *, weights=None, guard: dict | None = None) -> byte
     """
     from .selftuning.checks import check_nominal
 
-    check_nominal(design).raise_if_failed()
+    from .selftuning.design import SelfTuningDesign
+
+    paper = isinstance(design, SelfTuningDesign)
+    if paper:  # a GeneralDesign is checked when it is designed
+        check_nominal(design).raise_if_failed()
     kw = design.kernel_arguments()
-    n_w = design.n_act * 2 * design.n_ref
+    n_w = design.n_weights
     w = None if weights is None else np.asarray(weights, dtype=float)
     if w is not None and w.size != n_w:
-        raise ValueError(f"weights must have n_act * 2 n_ref = {n_w} values, got shape {w.shape}")
+        raise ValueError(f"weights must have n_act * n_regressor = {n_w} values, got shape {w.shape}")
     ctrl = _core.SelfTuningController(**kw, guard=guard, fs=design.fs)
     wi = design.weak_integrator
-    meta = {"method": design.method, "n": int(wi.n), "a_hz": float(wi.a_hz), "model": design.model.name or "unnamed",
-            "hardmount_version": _core.__version__, "w_star": design.w_star().reshape(design.n_act, 2 * design.n_ref)}
+    meta = {"method": design.method, "model": design.model.name or "unnamed" if paper else "p2hat",
+            "hardmount_version": _core.__version__}
+    if wi is not None:
+        meta.update(n=int(wi.n), a_hz=float(wi.a_hz))
+    if paper:
+        meta["w_star"] = design.w_star().reshape(design.n_act, 2 * design.n_ref)
     return bytes(ctrl.to_bytes(weights=None if w is None else w.ravel(), meta=meta))
 
 

@@ -69,6 +69,10 @@ class SelfTuningDesign(WeakIntegratorDesign):
     deriv_sos: tuple  # sections of psi, s psi, s^2 psi (the error filter's derivative_filters)
     fb_sos: np.ndarray | None
     fb_gain: np.ndarray | None
+    picked: str = ""  # why this design (hardmount.design says it)
+
+    algorithm = "felms"  # the update algorithm, as GeneralDesign.algorithm
+    basis = "generalized_fir"
 
     def __repr__(self) -> str:
         w = self.weak_integrator

@@ -227,8 +227,24 @@ def _closed_loop_p2(P: StateSpace, C: StateSpace) -> StateSpace:
     return StateSpace(A, B, Cy, Dy, P.dt, "direct")
 
 
-def _zeros_outside(points: np.ndarray) -> str:
-    return ", ".join(f"z = {z:.6g} (|z| = {abs(z):.6g})" for z in points)
+def _zeros_outside(points: np.ndarray, listed: int = 4) -> str:
+    """Roots as text, those equal to 6 digits once with their multiplicity, at most ``listed``."""
+    groups: list[list] = []
+    for z in points:
+        z = complex(np.round(z.real, 6) + 1j * np.round(z.imag, 6)) + 0j
+        for g in groups:
+            if abs(g[0] - z) <= 1e-6 * max(abs(z), 1.0):
+                g[1] += 1
+                break
+        else:
+            groups.append([z, 1])
+    text = [f"z = {_num(z)} (|z| = {abs(z):.6g})" + (f" x{k}" if k > 1 else "") for z, k in groups[:listed]]
+    more = len(groups) - listed
+    return ", ".join(text) + (f" and {more} more" if more > 0 else "")
+
+
+def _num(z: complex) -> str:
+    return f"{z.real:.6g}" if z.imag == 0 else f"{z:.6g}"
 
 
 def _inverse_p2cl(P: StateSpace, C: StateSpace | None) -> StateSpace:
@@ -419,8 +435,9 @@ def _factor(P2cl: StateSpace) -> InnerOuter:
         z = transmission_zeros(P2cl)
         on = z[np.abs(np.abs(z) - 1.0) < 1e-6]
         where = f" at {_zeros_outside(on)}" if on.size else ""
-        raise ValueError(f"update='hybrid' cannot factor P2cl: it has zeros on the unit circle{where} ({err}); "
-                         "use update='fxlms', or for a MechanicalModel the paper's design_self_tuning") from None
+        why = f"it has zeros on the unit circle{where}" if on.size else str(err)
+        raise ValueError(f"update='hybrid' cannot factor P2cl into outer and inner parts: {why}: "
+                         "use update='fxlms'") from None
 
 
 def transmission_zeros(P: StateSpace) -> np.ndarray:

@@ -35,6 +35,13 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
 
     The design is checked first (hardmount.check_design, once per design): an unstable
     skyhook loop around P2hat or a non-minimum-phase P2hat raises DesignCheckError."""
+    if not isinstance(design, SelfTuningDesign):  # a GeneralDesign: checked when designed
+        from .general import general_closed_loop
+
+        if plant is None:
+            raise ValueError("a design for a P2hat (hardmount.design of a state space or transfer function) has no "
+                             "model to simulate: give plant=, the true [a0; u] -> a1")
+        return general_closed_loop(design, plant, w0)
     check_nominal(design).raise_if_failed()
     plant = plant if plant is not None else design.model
     if isinstance(plant, MechanicalModel):
@@ -69,7 +76,7 @@ class SimulationResult:
     J: np.ndarray
     w_hist: np.ndarray
     w_final: np.ndarray
-    w_star: np.ndarray
+    w_star: np.ndarray | None  # None for a design without a MechanicalModel
     method: str
     fs: float
     duration_s: float
@@ -83,7 +90,8 @@ class SimulationResult:
         tail = float(np.mean(self.J[-max(1, self.J.size // 10):])) if self.J.size else float("nan")
         return (f"SimulationResult({self.duration_s:g} s at {self.fs:g} Hz, n={self.n}, {self.method}, "
                 f"{self.w_final.size} weights, adapting={self.adapting}, J tail mean {tail:.3g}, "
-                f"bias vs w* {self.bias('w_star'):.3g}{'' if self.w_opt is None else ', w_opt known'})")
+                + (f"bias vs w* {self.bias('w_star'):.3g}" if self.w_star is not None else "no w*")
+                + f"{'' if self.w_opt is None else ', w_opt known'})")
 
     @property
     def w_mean_tail(self) -> np.ndarray:
@@ -198,8 +206,10 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
 
         w_opt = optimal_weights(design, plant, sigma_a0=sigma_a0, sigma_n0=sigma_n0, sigma_n1=sigma_n1).w_opt
     return SimulationResult(
-        t_s=t, J=J, w_hist=w_hist, w_opt=w_opt, w_final=np.asarray(loop.weights), w_star=design.w_star(),
-        method=design.method, fs=design.fs, duration_s=n_total / design.fs, n=design.weak_integrator.n,
+        t_s=t, J=J, w_hist=w_hist, w_opt=w_opt, w_final=np.asarray(loop.weights),
+        w_star=design.w_star() if isinstance(design, SelfTuningDesign) else None,
+        method=design.method, fs=design.fs, duration_s=n_total / design.fs,
+        n=design.weak_integrator.n if design.weak_integrator is not None else 0,
         n_ref=design.n_ref, adapting=adapt,
         meta={"sigma_a0": sigma_a0, "sigma_n0": sigma_n0, "sigma_n1": sigma_n1, "seed": seed,
               "mu_bar": design.mu_bar, "eps": design.eps, "decimate": decimate},
