@@ -218,3 +218,50 @@ def test_colored_correlated_reference_costs_what_is_predicted():
         J = _core.ClosedLoop(controller=c, **plant).run(a0, decimate=0)["J"][2000:]
         assert np.mean(J) == pytest.approx(r.cost(w), rel=0.05)
     assert r.cost(0.5 * r.w) > 1.3 * r.cost_min
+
+
+@pytest.mark.parametrize("update, cost", [("fxlms", "plant"), ("hybrid", "felms")])
+def test_sensor_noise_in_the_cost_matches_a_simulated_frozen_run(update, cost):
+    """Reference noise n0 (enters the regressor) and error-sensor noise n1 (fed back through
+    a static feedback gain, so Sn = 1 / (1 + g P2)): the predicted E[e^T e] for frozen weights
+    against the mean J of a long closed-loop run of the core with those noises, at w = 0 and
+    at the noisy optimum; and n0 moves the optimum (it regularizes) while n1 only adds."""
+    from hardmount.plant_forms import as_state_space, discrete_tf, to_modal
+    from hardmount.selftuning.general import design_general, general_closed_loop
+
+    fs, g = 1000.0, 0.1
+    P2 = as_state_space(discrete_tf(np.poly([2.0, 0.5]), np.poly([0.8, -0.3]), dt=1 / fs, delay=1))
+    P1o = as_state_space(discrete_tf([0.5, 0.2], np.poly([0.9, 0.4]), dt=1 / fs, delay=2))
+    d = design_general(P2, update=update, fs=fs, basis="tapped_delay", fir_taps=6, mu_bar=0.1,
+                       feedback=(np.array([[1.0, 0, 0, 1, 0, 0]]), np.array([[g]])))
+    kw = d.kernel_arguments()
+    p1m, p2m = to_modal(P1o), to_modal(P2)
+    n1s, n2s = p1m.n_states, p2m.n_states
+    plant = StateSpace(np.block([[p1m.A, np.zeros((n1s, n2s))], [np.zeros((n2s, n1s)), p2m.A]]),
+                       np.block([[p1m.B, np.zeros((n1s, 1))], [np.zeros((n2s, 1)), p2m.B]]),
+                       np.hstack([p1m.C, p2m.C]), np.hstack([p1m.D, p2m.D]), 1 / fs, "direct")
+
+    def sens(f):
+        return 1.0 / (1.0 + g * P2.freqresp(f))
+
+    def p1cl(f):
+        return sens(f) * P1o.freqresp(f)
+
+    s0, s1 = 0.3**2, 0.2**2
+    common = dict(P1=p1cl, S=lambda f: sens(f) * P2.freqresp(f), dt=1 / fs, cost=cost, n_freq=2**14)
+    noisy = wiener_weights(kw, **common, Phi_n0=s0, Phi_n1=s1, Sn=sens)
+    clean = wiener_weights(kw, **common)
+    only_n1 = wiener_weights(kw, **common, Phi_n1=s1, Sn=sens)
+    assert np.allclose(only_n1.w, clean.w, rtol=1e-10, atol=1e-12) and only_n1.c > clean.c
+    assert np.max(np.abs(noisy.w - clean.w)) > 1e-2 * np.max(np.abs(clean.w))
+    rng = np.random.default_rng(11)
+    n = 400_000
+    a0 = rng.standard_normal((1, n))
+    n0 = np.sqrt(s0) * rng.standard_normal((1, n))
+    n1 = np.sqrt(s1) * rng.standard_normal((1, n))
+    for w in (np.zeros_like(noisy.w), noisy.w):
+        loop = general_closed_loop(d, plant, w0=w)
+        loop.freeze()
+        J = np.asarray(loop.run(a0, n0=n0, n1=n1, decimate=0)["J"])[1000:]
+        assert np.mean(J) == pytest.approx(noisy.cost(w), rel=0.02), (update, np.mean(J), noisy.cost(w))
+    assert noisy.cost_min == pytest.approx(noisy.cost(noisy.w), rel=1e-9)

@@ -20,6 +20,19 @@ sigma^2 has Phi = sigma^2 I), the cost E[e^T e] is quadratic in w (W row by row)
 where <X> = (2 / fs) integral_0^{fs/2} X(f) df (the mean over (0, fs/2); the integrand of a
 real system at -f is the conjugate of that at f). The optimum of the structure is the
 solution of the normal equations A w = -b, at which J = c + b^T w; J(0) = c.
+
+Sensor noise (Sec. 5.4; what the noise-shaping filter N of eq. (48) is designed against):
+the controller measures a0m = a0 + n0 and a1m = a1 + n1, independent of a0 and of each
+other, with densities Phi_n0 and Phi_n1. The regressor is built from a0m, so
+psi = Psi (a0 + n0), and the update's error is e = E a1m, with n1 reaching a1m through
+Sn = (I + P2 C_FB)^-1 (the identity without feedback: the noise is fed back too):
+
+    e = (D + G W Psi) a0 + G W Psi n0 + E Sn n1,
+    A = <Re kron(G^T conj(G), Psi (Phi + Phi_n0) Psi^H)>,  b as above,
+    c = <tr(D Phi D^H)> + <tr(E Sn Phi_n1 Sn^H E^H)>.
+
+Reference noise regularizes the optimum (it is noise the weights pass on); error-sensor
+noise is a floor no weights remove.
 """
 from __future__ import annotations
 
@@ -158,8 +171,19 @@ def _response(name: str, X, f: np.ndarray, shape: tuple) -> np.ndarray:
     return X
 
 
+def _density(name: str, Phi, f: np.ndarray, n: int, default: float) -> np.ndarray:
+    """A two-sided density per sample: None (``default`` sigma^2, white), a scalar sigma^2
+    (white), or (n, n, n_freq) on the grid, a callable or a system."""
+    if Phi is None or (not callable(Phi) and not hasattr(Phi, "freqresp") and np.ndim(Phi) == 0):
+        s2 = default if Phi is None else float(Phi)
+        if not (np.isfinite(s2) and s2 >= 0):
+            raise ValueError(f"{name} as a scalar is a variance sigma^2 >= 0, got {s2}")
+        return np.broadcast_to((s2 * np.eye(n))[:, :, None], (n, n, f.size))
+    return _response(name, Phi, f, (n, n, f.size))
+
+
 def wiener_weights(kernel_arguments: dict, *, P1, S, Phi_a0=None, dt: float, freq_hz=None,
-                   cost="plant", n_freq: int = 2**15) -> WienerWeights:
+                   cost="plant", n_freq: int = 2**15, Phi_n0=None, Phi_n1=None, Sn=None) -> WienerWeights:
     """The causal Wiener optimum of the structure in ``kernel_arguments`` (its basis and
     sizes) on a plant: the w that minimizes E[|E (P1 a0 + S Hout W psi)|^2] (module doc).
 
@@ -171,6 +195,11 @@ def wiener_weights(kernel_arguments: dict, *, P1, S, Phi_a0=None, dt: float, fre
     FxLMS cost a1^T a1), "felms" (E the filtered error of the felms entries of
     ``kernel_arguments``, eq. 31) or E itself (n_e, n_sens). ``freq_hz`` defaults to the
     midpoint grid of ``n_freq`` points on (0, fs/2).
+
+    Sensor noise (module doc): ``Phi_n0`` on the reference sensors (n_ref, n_ref, n_freq)
+    and ``Phi_n1`` on the error sensors (n_sens, n_sens, n_freq), each None (none), a scalar
+    sigma^2 (white) or a density as ``Phi_a0``; ``Sn`` the path from n1 to the measured a1,
+    (I + P2 C_FB)^-1 with feedback (default the identity), in the forms of ``S``.
     """
     kw = kernel_arguments
     fs = 1.0 / dt
@@ -191,17 +220,16 @@ def wiener_weights(kernel_arguments: dict, *, P1, S, Phi_a0=None, dt: float, fre
         if E.ndim == 2:  # a constant weighting of the sensors
             E = np.broadcast_to(E[:, :, None], (*E.shape, nf))
         E = _response("cost", E, f, (E.shape[0] if E.ndim == 3 else 1, ns, nf))
-    if Phi_a0 is None or (not callable(Phi_a0) and np.ndim(Phi_a0) == 0):
-        s2 = 1.0 if Phi_a0 is None else float(Phi_a0)
-        Phi = np.broadcast_to((s2 * np.eye(nr))[:, :, None], (nr, nr, nf))
-    else:
-        Phi = _response("Phi_a0", Phi_a0, f, (nr, nr, nf))
+    Phi = _density("Phi_a0", Phi_a0, f, nr, 1.0)
+    Phi0 = _density("Phi_n0", Phi_n0, f, nr, 0.0)
+    Phi1 = _density("Phi_n1", Phi_n1, f, ns, 0.0)
+    Sn = np.broadcast_to(np.eye(ns)[:, :, None], (ns, ns, nf)) if Sn is None else _response("Sn", Sn, f, (ns, ns, nf))
     # frequency first for the products
-    E, P1, S, Psi, Phi = (np.moveaxis(x, -1, 0) for x in (E, P1, S, Psi, Phi))
+    E, P1, S, Psi, Phi, Phi0, Phi1, Sn = (np.moveaxis(x, -1, 0) for x in (E, P1, S, Psi, Phi, Phi0, Phi1, Sn))
     D = E @ P1
     G = (E @ S) * Hout[:, None, None]
     GtG = np.swapaxes(G, 1, 2) @ np.conj(G)                   # G^T conj(G)  (n_act, n_act)
-    PPP = Psi @ Phi @ np.conj(np.swapaxes(Psi, 1, 2))          # Psi Phi Psi^H (n_reg, n_reg)
+    PPP = Psi @ (Phi + Phi0) @ np.conj(np.swapaxes(Psi, 1, 2))  # Psi (Phi + Phi_n0) Psi^H (n_reg, n_reg)
     n_reg = Psi.shape[1]
     # A = sum_f q_f kron(GtG_f, PPP_f): one matrix product over the frequencies
     A4 = (GtG.reshape(nf, -1).T @ (q[:, None] * PPP.reshape(nf, -1))).real
@@ -209,8 +237,12 @@ def wiener_weights(kernel_arguments: dict, *, P1, S, Phi_a0=None, dt: float, fre
     A = 0.5 * (A + A.T)
     Bm = np.conj(np.swapaxes(G, 1, 2)) @ D @ Phi @ np.conj(np.swapaxes(Psi, 1, 2))
     b = np.einsum("f,fij->ij", q, Bm).real.ravel()
-    c = float(np.einsum("f,fii->", q, D @ Phi @ np.conj(np.swapaxes(D, 1, 2))).real)
+    Dn = E @ Sn
+    floor = float(np.einsum("f,fii->", q, Dn @ Phi1 @ np.conj(np.swapaxes(Dn, 1, 2))).real)
+    c = float(np.einsum("f,fii->", q, D @ Phi @ np.conj(np.swapaxes(D, 1, 2))).real) + floor
     w = -np.linalg.solve(A, b)
-    T = D + G @ w.reshape(na, n_reg) @ Psi  # the residual e / a0 at the optimum
-    j_min = float(np.einsum("f,fii->", q, T @ Phi @ np.conj(np.swapaxes(T, 1, 2))).real)
+    GW = G @ w.reshape(na, n_reg) @ Psi
+    T = D + GW  # the residual e / a0 at the optimum
+    j_min = float(np.einsum("f,fii->", q, T @ Phi @ np.conj(np.swapaxes(T, 1, 2))).real) + floor + float(
+        np.einsum("f,fii->", q, GW @ Phi0 @ np.conj(np.swapaxes(GW, 1, 2))).real)
     return WienerWeights(w, A, b, c, j_min, f)
