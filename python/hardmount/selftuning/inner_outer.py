@@ -27,7 +27,7 @@ import scipy.linalg
 
 from ..lti import StateSpace
 
-__all__ = ["InnerOuter", "inner_outer", "minimal"]
+__all__ = ["InnerOuter", "column_delays", "inner_outer", "minimal"]
 
 
 class InnerOuter(NamedTuple):
@@ -38,20 +38,37 @@ class InnerOuter(NamedTuple):
     outer_inverse: StateSpace
 
 
-def minimal(sys: StateSpace, rtol: float = 1e-10) -> StateSpace:
-    """A balanced minimal realization of a stable discrete system: the states whose Hankel
-    singular values are below ``rtol`` times the largest are cut (square-root balanced
-    truncation). Uncontrollable or unobservable modes (a delay's states at z = 0 that a
-    factor cannot see, cancelled pole-zero pairs) go."""
+def minimal(sys: StateSpace, tol: float = 1e-9) -> StateSpace:
+    """A balanced minimal realization of a stable discrete system: square-root balanced
+    truncation of the states with small Hankel singular values (uncontrollable or
+    unobservable modes: a delay's states that a factor cannot see, cancelled pole-zero
+    pairs). Rounding in the Gramians of lightly damped systems leaves such modes at 1e-6
+    of the largest value rather than 1e-16, so the order is the smallest whose frequency
+    response stays within ``tol`` of the full realization's, relative at each frequency
+    (2048 linear and 512 logarithmic points of the unit circle); the full one if none does."""
     n = sys.n_states
     if n == 0:
         return sys
     Wc = scipy.linalg.solve_discrete_lyapunov(sys.A, sys.B @ sys.B.T)
     Wo = scipy.linalg.solve_discrete_lyapunov(sys.A.T, sys.C.T @ sys.C)
-    Lc = _psd_sqrt(Wc)
-    Lo = _psd_sqrt(Wo)
+    Lc, Lo = _psd_sqrt(Wc), _psd_sqrt(Wo)
     U, s, Vt = np.linalg.svd(Lo.T @ Lc)
-    keep = int(np.sum(s > rtol * max(s[0], 1e-300))) if s.size else 0
+    w = np.unique(np.concatenate([np.pi * (np.arange(2048) + 0.5) / 2048, np.geomspace(1e-6, np.pi, 512)]))
+    z = np.exp(1j * w)
+    full = sys.evaluate(z)
+    # per frequency: an inverse filter's error matters where its response is small
+    scale = np.maximum(np.max(np.abs(full), axis=(0, 1)), 1e-300)
+    for rtol in (1e-4, 1e-6, 1e-8, 1e-10, 1e-12):
+        keep = int(np.sum(s > rtol * max(s[0], 1e-300)))
+        if keep == n:
+            break
+        red = _truncate(sys, Lc, Lo, U, s, Vt, keep)
+        if np.max(np.max(np.abs(red.evaluate(z) - full), axis=(0, 1)) / scale) <= tol:
+            return red
+    return sys
+
+
+def _truncate(sys, Lc, Lo, U, s, Vt, keep: int) -> StateSpace:
     if keep == 0:
         return StateSpace(np.zeros((0, 0)), np.zeros((0, sys.n_inputs)), np.zeros((sys.n_outputs, 0)), sys.D,
                           sys.dt, "direct")
@@ -68,7 +85,63 @@ def _psd_sqrt(W: np.ndarray) -> np.ndarray:
     return V * np.sqrt(np.clip(lam, 0.0, None))
 
 
-def inner_outer(G: StateSpace, rtol: float = 1e-10) -> InnerOuter:
+def column_delays(G: StateSpace, rtol: float = 1e-10) -> np.ndarray:
+    """Per input j, the number of leading Markov parameters of column j that are zero (its
+    delay in samples): D, C B, C A B, ... below ``rtol`` times the column's largest of the
+    first n + 1."""
+    n, p = G.n_states, G.n_inputs
+    M = [G.D]
+    X = G.B
+    for _ in range(n):
+        M.append(G.C @ X)
+        X = G.A @ X
+    norms = np.array([[np.linalg.norm(Mk[:, j]) for j in range(p)] for Mk in M])  # (n + 1, p)
+    d = np.zeros(p, dtype=int)
+    for j in range(p):
+        big = norms[:, j] > rtol * max(norms[:, j].max(), 1e-300)
+        d[j] = int(np.argmax(big)) if big.any() else 0
+    return d
+
+
+def _advance(G: StateSpace, d: np.ndarray) -> StateSpace:
+    """G diag(z^d_j): column j's realization C (zI - A)^-1 A^d_j b_j + C A^(d_j - 1) b_j."""
+    B0, D0 = G.B.copy(), G.D.copy()
+    for j, dj in enumerate(d):
+        if dj:
+            Ad = np.linalg.matrix_power(G.A, dj - 1)
+            D0[:, j] = G.C @ Ad @ G.B[:, j]
+            B0[:, j] = G.A @ Ad @ G.B[:, j]
+    return StateSpace(G.A, B0, G.C, D0, G.dt, "direct")
+
+
+def _delayed(P: StateSpace, d: np.ndarray) -> StateSpace:
+    """P diag(z^-d_j): each input through a shift register of d_j states first."""
+    if not np.any(d):
+        return P
+    p, n = P.n_inputs, P.n_states
+    nd = int(np.sum(d))
+    A = np.zeros((n + nd, n + nd))
+    B = np.zeros((n + nd, p))
+    C = np.hstack([P.C, np.zeros((P.n_outputs, nd))])
+    D = np.zeros_like(P.D)
+    A[:n, :n] = P.A
+    k = n
+    for j, dj in enumerate(d):
+        if dj == 0:
+            B[:n, j] += P.B[:, j]
+            D[:, j] = P.D[:, j]
+            continue
+        B[k, j] = 1.0  # x_k = u_j delayed by one, then down the chain
+        for i in range(1, dj):
+            A[k + i, k + i - 1] = 1.0
+        last = k + dj - 1
+        A[:n, last] = P.B[:, j]  # the factor's state sees u_j(k - d_j)
+        C[:, last] = P.D[:, j]
+        k += dj
+    return StateSpace(A, B, C, D, P.dt, "direct")
+
+
+def inner_outer(G: StateSpace, tol: float = 1e-9) -> InnerOuter:
     """G = Po Pi for a stable, square, discrete G without zeros on the unit circle (module
     doc); refused with the reason otherwise."""
     if not G.is_discrete:
@@ -78,7 +151,13 @@ def inner_outer(G: StateSpace, rtol: float = 1e-10) -> InnerOuter:
         raise ValueError(f"inner_outer needs a square system; it is {q} x {p}")
     if not G.is_stable():
         raise ValueError("inner_outer needs a stable system")
-    A, B, C, D = G.A, G.B, G.C, G.D
+    # Delays are inner: take them out first (per input), so that the Riccati equation sees a
+    # biproper system and the outer factor holds no delay states.
+    d = column_delays(G)
+    G0 = minimal(_advance(G, d), tol) if np.any(d) else G
+    if np.linalg.matrix_rank(G0.D) < q:
+        G0, d = G, np.zeros(p, dtype=int)
+    A, B, C, D = G0.A, G0.B, G0.C, G0.D
     n = A.shape[0]
     if n == 0:
         Re = D @ D.T
@@ -104,7 +183,7 @@ def inner_outer(G: StateSpace, rtol: float = 1e-10) -> InnerOuter:
         raise ValueError("no inner-outer factorization: G has a zero on the unit circle, which neither factor "
                          "can hold (the outer one would not be stably invertible)")
     dt = G.dt
-    outer = minimal(StateSpace(A, K @ R_half, C, R_half, dt, "direct"), rtol)
-    outer_inverse = minimal(StateSpace(Af, K, -R_ihalf @ C, R_ihalf, dt, "direct"), rtol)
-    inner = minimal(StateSpace(Af, B - K @ D, R_ihalf @ C, R_ihalf @ D, dt, "direct"), rtol)
+    outer = minimal(StateSpace(A, K @ R_half, C, R_half, dt, "direct"), tol)
+    outer_inverse = minimal(StateSpace(Af, K, -R_ihalf @ C, R_ihalf, dt, "direct"), tol)
+    inner = _delayed(minimal(StateSpace(Af, B - K @ D, R_ihalf @ C, R_ihalf @ D, dt, "direct"), tol), d)
     return InnerOuter(outer, inner, outer_inverse)
