@@ -45,6 +45,7 @@ BASIS_ENTRIES = {"generalized_fir": (), "tapped_delay": ("fir_taps",), "laguerre
                  "kautz": ("kautz_poles",)}
 IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
 CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
+INNER_TOLERANCE = 1e-4  # hybrid: |Pi Pi^H - I|, which only sets how close its cost is to FeLMS's
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,7 +151,7 @@ class GeneralDesign(WeakIntegratorDesign):
     def check_frequency(self, freq_hz=None) -> float:
         """Largest relative error, per frequency against the largest element, of F P2cl
         against N Hout^-1 I (felms), of S against P2cl Hout (fxlms), or of F P2cl against
-        N Hout^-1 Pi and of Pi Pi^H against I (hybrid); 0.1 Hz to fs/2 by default."""
+        N Hout^-1 Pi (hybrid: the gradient is exact when it holds); 0.1 Hz to fs/2 by default."""
         f = np.geomspace(0.1, self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
         P2cl, H = self.p2cl_freqresp(f), self.hout_freqresp(f)
         nh = sos_freqresp(self.n_sos, f, self.dt) / H
@@ -160,12 +161,17 @@ class GeneralDesign(WeakIntegratorDesign):
         elif self.update == "fxlms":
             got, want = self.secondary_path_freqresp(f), P2cl * H
         else:
-            Pi = self.secondary_path_freqresp(f)
             got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
-            want = nh * Pi
-            inner = np.einsum("ijf,kjf->ikf", Pi, Pi.conj()) - np.eye(self.n_sens)[:, :, None]
-            return float(max(_miss(got, want), np.max(np.abs(inner))))
+            want = nh * self.secondary_path_freqresp(f)
         return _miss(got, want)
+
+    def inner_deviation(self, freq_hz=None) -> float:
+        """Hybrid: the largest |Pi Pi^H - I| of the realized inner factor, 0.1 Hz to fs/2. It
+        sets how closely the hybrid's cost |N Hout^-1 Po^-1 a1|^2 is FeLMS's; zeros near the
+        unit circle make the Riccati solution, and so this, less accurate than 1e-8."""
+        f = np.geomspace(0.1, self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
+        Pi = self.secondary_path_freqresp(f)
+        return float(np.max(np.abs(np.einsum("ijf,kjf->ikf", Pi, Pi.conj()) - np.eye(self.n_sens)[:, :, None])))
 
 
 def _miss(got: np.ndarray, want: np.ndarray) -> float:
@@ -414,10 +420,13 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
         io = _factor(P2cl)
         design = GeneralDesign(**common, nh_sos=nh, mixing=to_modal(io.outer_inverse),
                                sec_sos=_secondary_sos(io.inner, no_sections), factors=io)
+    if update == "hybrid" and not design.inner_deviation() <= INNER_TOLERANCE:
+        raise ValueError(f"the inner factor of P2cl is not all-pass: |Pi Pi^H - I| reaches {design.inner_deviation():.3g} "
+                         "(zeros too close to the unit circle for the Riccati equation): use update='fxlms'")
     miss = design.check_frequency()
     if not miss <= CHECK_TOLERANCE:
         what = {"felms": "F P2cl misses N Hout^-1", "fxlms": "S misses P2cl Hout",
-                "hybrid": "F P2cl misses N Hout^-1 Pi, or Pi is not all-pass,"}[update]
+                "hybrid": "F P2cl misses N Hout^-1 Pi"}[update]
         raise ValueError(f"the realized filters are inaccurate: {what} by {miss:.3g} (relative) between 0.1 Hz and "
                          "fs/2: give a balanced minimal realization of p2hat (control.minreal or control.balred)")
     return design

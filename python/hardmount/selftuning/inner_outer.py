@@ -141,6 +141,29 @@ def _delayed(P: StateSpace, d: np.ndarray) -> StateSpace:
     return StateSpace(A, B, C, D, P.dt, "direct")
 
 
+def _refine(A, B, C, D, P, steps: int = 8):
+    """Newton steps (Hewer's iteration: one Lyapunov equation of the closed loop each) on the
+    filter Riccati equation from scipy's solution; zeros near the unit circle (a sensor blend
+    at 0.2 Hz of a 2 kHz loop) leave the latter 1e-5 from all-pass."""
+    def residual(X):
+        M = A @ X @ C.T + B @ D.T
+        return A @ X @ A.T + B @ B.T - M @ np.linalg.solve(C @ X @ C.T + D @ D.T, M.T) - X
+
+    best, r_best = P, np.linalg.norm(residual(P))
+    for _ in range(steps):
+        K = (A @ P @ C.T + B @ D.T) @ np.linalg.inv(C @ P @ C.T + D @ D.T)
+        Ak, Bk = A - K @ C, B - K @ D
+        if np.max(np.abs(np.linalg.eigvals(Ak))) >= 1.0:
+            break
+        P = scipy.linalg.solve_discrete_lyapunov(Ak, Bk @ Bk.T)
+        P = 0.5 * (P + P.T)
+        r = np.linalg.norm(residual(P))
+        if not r < r_best:
+            break
+        best, r_best = P, r
+    return best
+
+
 def inner_outer(G: StateSpace, tol: float = 1e-9) -> InnerOuter:
     """G = Po Pi for a stable, square, discrete G without zeros on the unit circle (module
     doc); refused with the reason otherwise."""
@@ -169,6 +192,7 @@ def inner_outer(G: StateSpace, tol: float = 1e-9) -> InnerOuter:
             raise ValueError(f"no inner-outer factorization: the filter Riccati equation has no stabilizing "
                              f"solution ({err}); a zero on the unit circle (z = 1 of an accelerometer on a "
                              "hard-mounted machine) cannot be factored out") from None
+        P = _refine(A, B, C, D, P)
         Re = C @ P @ C.T + D @ D.T
         K = (A @ P @ C.T + B @ D.T) @ np.linalg.inv(Re)
     s = np.linalg.svd(Re, compute_uv=False)

@@ -229,10 +229,15 @@ def wiener_weights(kernel_arguments: dict, *, P1, S, Phi_a0=None, dt: float, fre
     D = E @ P1
     G = (E @ S) * Hout[:, None, None]
     GtG = np.swapaxes(G, 1, 2) @ np.conj(G)                   # G^T conj(G)  (n_act, n_act)
-    PPP = Psi @ (Phi + Phi0) @ np.conj(np.swapaxes(Psi, 1, 2))  # Psi (Phi + Phi_n0) Psi^H (n_reg, n_reg)
     n_reg = Psi.shape[1]
-    # A = sum_f q_f kron(GtG_f, PPP_f): one matrix product over the frequencies
-    A4 = (GtG.reshape(nf, -1).T @ (q[:, None] * PPP.reshape(nf, -1))).real
+    # A = sum_f q_f kron(GtG_f, PPP_f), PPP = Psi (Phi + Phi_n0) Psi^H: one matrix product per
+    # block of frequencies (a block's PPP holds at most 2^22 values: L = 200 taps fit)
+    A4 = np.zeros((na * na, n_reg * n_reg))
+    step = max(1, 2**22 // (n_reg * n_reg))
+    for k in range(0, nf, step):
+        sl = slice(k, k + step)
+        PPP = Psi[sl] @ (Phi[sl] + Phi0[sl]) @ np.conj(np.swapaxes(Psi[sl], 1, 2))
+        A4 += (GtG[sl].reshape(PPP.shape[0], -1).T @ (q[sl, None] * PPP.reshape(PPP.shape[0], -1))).real
     A = A4.reshape(na, na, n_reg, n_reg).transpose(0, 2, 1, 3).reshape(na * n_reg, na * n_reg)
     A = 0.5 * (A + A.T)
     Bm = np.conj(np.swapaxes(G, 1, 2)) @ D @ Phi @ np.conj(np.swapaxes(Psi, 1, 2))

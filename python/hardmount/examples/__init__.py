@@ -1,0 +1,1 @@
+"""Shipped examples (python/hardmount/examples/any_plant.py)."""

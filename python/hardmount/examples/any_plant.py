@@ -1,0 +1,190 @@
+"""Shipped examples beyond the paper: plants that are not a MechanicalModel.
+
+Parameters: python/hardmount/data/any_plant_examples.toml. Each example builds its plant
+here, lets hardmount.design pick the algorithm (the hybrid Fx-Fe-LMS for both: their
+P2hat are non-minimum phase), records the one-line refusal of FeLMS, tunes the picked
+design and FxLMS on the same plant and basis in the core's closed loop (white a0, unit
+variance), and compares each with the causal Wiener optimum of the cost it minimizes
+(hardmount.wiener_weights: the filtered error N Hout^-1 Po^-1 a1 for the hybrid, a1 itself
+for FxLMS).
+
+- ``nmp_beam`` (SISO): a non-collocated beam, a zero pair in the right half-plane, an
+  actuator delay of 2 samples, a tapped-delay basis of L = 200;
+- ``coupled_2x2`` (MIMO): a platform whose two actuators lag by Pade delays, the paper's
+  generalized FIR basis.
+
+Convergence is counted as the samples until a block mean of the learning curve J (the
+algorithm's own cost) first lies within 3 dB of that cost's Wiener optimum; attenuations
+are those of the final weights, frozen, predicted exactly by the Wiener quadratic.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+
+import numpy as np
+import scipy.signal
+
+from ..lti import StateSpace
+from ..plant_forms import as_state_space, discrete_tf_matrix, to_modal
+from ..selftuning.entry import design
+from ..selftuning.general import general_closed_loop
+from ..selftuning.wiener import wiener_weights
+
+__all__ = ["EXAMPLES", "ExampleResult", "example_parameters", "run_example", "beam_paths", "platform"]
+
+EXAMPLES = ("nmp_beam", "coupled_2x2")
+
+
+def example_parameters() -> dict:
+    """The parameters of every example (data/any_plant_examples.toml)."""
+    text = resources.files("hardmount").joinpath("data/any_plant_examples.toml").read_text()
+    return tomllib.loads(text)
+
+
+# -- the plants ---------------------------------------------------------------------------
+def _beam_tf(p: dict, x_in: float):
+    """Continuous (b, a) from a force at x_in to the blended sensor signal at x_sensor."""
+    wb = 2 * np.pi * p["blend_hz"]
+    num, den = np.zeros(1), np.ones(1)
+    for i in range(1, p["n_modes"] + 1):
+        wi = 2 * np.pi * p["f1_hz"] * i * i
+        gain = np.sin(i * np.pi * x_in) * np.sin(i * np.pi * p["x_sensor"])  # modal mass 1 kg
+        d = np.array([1.0, 2 * p["zeta"] * wi, wi * wi])
+        num, den = np.polyadd(np.polymul(num, d), gain * den), np.polymul(den, d)
+    return np.polymul([1.0, 2 * p["blend_zeta"] * wb, wb * wb], num), den
+
+
+def beam_paths(p: dict):
+    """(P1, P2) of the beam, discrete (bilinear), each delayed by ``delay_samples``: P1 from
+    the disturbance force at x_disturbance, P2 from the actuator force; DiscreteTf 1 x 1."""
+    fs, out = p["fs"], []
+    for x in (p["x_disturbance"], p["x_actuator"]):
+        b, a = scipy.signal.bilinear(*_beam_tf(p, x), fs)
+        out.append(discrete_tf_matrix([[list(b / a[0])]], [[list(a / a[0])]], dt=1 / fs, delay=p["delay_samples"]))
+    return tuple(out)
+
+
+def platform(m, J, k, l, zeta, blend_hz, actuator_delay_s=None) -> StateSpace:
+    """[a0 (n); u (n)] -> a1 (n), continuous, q = x - x0, n = len(k): heave and pitch of a
+    platform on mounts at l, a1 = q'' + a0 + 2 0.7 w_b q' + w_b^2 q (biproper); each
+    actuator's force lags by a first-order Pade delay of actuator_delay_s[j]."""
+    n = len(k)
+    T = np.vstack([np.ones(n), l]) if n == 2 else np.ones((1, 1))
+    M = np.diag([m, J]) if n == 2 else np.array([[m]])
+    K = T @ np.diag(k) @ T.T
+    C = 2 * zeta / (2 * np.pi * 50.0) * K  # stiffness-proportional damping, zeta at 50 Hz
+    Mi = np.linalg.inv(M)
+    wb = 2 * np.pi * np.asarray(blend_hz[:n])
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Mi @ K, -Mi @ C]])
+    B = np.hstack([np.vstack([np.zeros((n, n)), -np.eye(n)]), np.vstack([np.zeros((n, n)), Mi @ T])])
+    Cy = np.hstack([-Mi @ K + np.diag(wb**2), -Mi @ C + np.diag(2 * 0.7 * wb)])
+    D = np.hstack([np.zeros((n, n)), Mi @ T])
+    sys = StateSpace(A, B, Cy, D)
+    if actuator_delay_s is not None:
+        p = 2.0 / np.asarray(actuator_delay_s, dtype=float)  # (p - s)/(p + s) = -1 + 2p/(s + p)
+        Z = np.zeros((n, n))
+        inputs = StateSpace(-np.diag(p), np.hstack([Z, np.eye(n)]), np.vstack([Z, np.diag(2 * p)]),
+                            np.block([[np.eye(n), Z], [Z, -np.eye(n)]]))
+        sys = sys * inputs
+    return sys
+
+
+# -- running an example --------------------------------------------------------------------
+@dataclass(eq=False)
+class ExampleResult:
+    """What the report shows: the results.json entry and the two learning curves."""
+
+    name: str
+    summary: dict
+    t_samples: np.ndarray  # block ends
+    J: dict = field(default_factory=dict)  # algorithm -> block means / its Wiener optimum
+
+
+def _blocks(J: np.ndarray, block: int) -> np.ndarray:
+    return J[: J.size // block * block].reshape(-1, block).mean(axis=1)
+
+
+def _samples_to_3db(blocks: np.ndarray, j_opt: float, block: int):
+    hit = np.flatnonzero(blocks <= 10**0.3 * j_opt)
+    return int((hit[0] + 1) * block) if hit.size else None
+
+
+def _setup(name: str, p: dict):
+    """(p2hat, plant for the closed loop, P1 and S responses, lookahead, design options)."""
+    fs = p["fs"]
+    if name == "nmp_beam":
+        p1, p2 = beam_paths(p)
+        la = int(p["lookahead_samples"])
+        plant = to_modal(as_state_space(discrete_tf_matrix(
+            [[p1.elements[0][0].b.tolist(), p2.elements[0][0].b.tolist()]],
+            [[p1.elements[0][0].a.tolist(), p2.elements[0][0].a.tolist()]], dt=1 / fs, delay=p["delay_samples"])))
+
+        def P1(f):
+            return p1.freqresp(f) * np.exp(-2j * np.pi * np.asarray(f) / fs * la)
+
+        return p2, plant, P1, p2.freqresp, la, dict(basis="tapped_delay", fir_taps=int(p["fir_taps"]))
+    cont = platform(p["m"], p["J"], p["k"], p["l"], p["zeta"], p["blend_hz"], p["actuator_delay_s"])
+    n = len(p["k"])
+    plant = to_modal(cont.discretize(1 / fs, "bilinear"))
+    p2 = StateSpace(cont.A, cont.B[:, n:], cont.C, cont.D[:, n:])
+    P1 = StateSpace(plant.A, plant.B[:, :n], plant.C, plant.D[:, :n], plant.dt, "direct")
+    S = StateSpace(plant.A, plant.B[:, n:], plant.C, plant.D[:, n:], plant.dt, "direct")
+    return p2, plant, P1.freqresp, S.freqresp, 0, dict(a_hz=p["a_hz"], n=int(p["n"]))
+
+
+def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
+    """Design, refusal, tuning and optimum of example ``name`` (one of EXAMPLES)."""
+    if name not in EXAMPLES:
+        raise ValueError(f"unknown example {name!r}; the examples are {EXAMPLES}")
+    p = example_parameters()[name]
+    fs, block = p["fs"], int(p["block"])
+    p2hat, plant, P1, S, la, opts = _setup(name, p)
+    picked = design(p2hat, fs=fs, mu_bar=p["mu_bar"], **opts)
+    fx = design(p2hat, fs=fs, algorithm="fxlms", mu_bar=p["fxlms_mu_bar"], **opts)
+    try:
+        design(p2hat, fs=fs, algorithm="felms", **opts)
+        refusal = None
+    except ValueError as err:
+        refusal = str(err)
+    n = int(p["quick_samples"] if quick else p["samples"])
+    x = np.random.default_rng(seed).standard_normal((picked.n_ref, n + la))
+    a0_plant, a0_meas = (x[:, :n], x[:, la:]) if la else (x, None)
+    out, curves = {}, {}
+    for d, cost in ((picked, "felms" if picked.algorithm != "fxlms" else "plant"), (fx, "plant")):
+        kw = d.kernel_arguments()
+        opt = wiener_weights(kw, P1=P1, S=S, dt=1 / fs, cost=cost, n_freq=2**14)
+        run = general_closed_loop(d, plant).run(a0_plant, a0_override=a0_meas, decimate=0)
+        blocks = _blocks(np.asarray(run["J"]), block)
+        w = np.asarray(run["w_final"])
+        out[d.algorithm] = dict(opt=opt, w=w, to_3db=_samples_to_3db(blocks, opt.cost_min, block),
+                                att=float(10 * np.log10(opt.J0 / opt.cost(w))))
+        curves[d.algorithm] = blocks / opt.J0
+    plant_opt = wiener_weights(picked.kernel_arguments(), P1=P1, S=S, dt=1 / fs, cost="plant", n_freq=2**14)
+    a, b = out[picked.algorithm], out["fxlms"]
+    summary = {
+        "algorithm": picked.algorithm,
+        "basis": picked.basis,
+        "n_weights": int(picked.n_weights),
+        "attenuation_db": a["att"],
+        "wiener_db": a["opt"].attenuation_db,
+        "fxlms_attenuation_db": b["att"],
+        "fxlms_wiener_db": b["opt"].attenuation_db,
+        "samples_to_3db": a["to_3db"],
+        "fxlms_samples_to_3db": b["to_3db"],
+        "samples_run": n,
+        "plant_attenuation_db": float(10 * np.log10(plant_opt.J0 / plant_opt.cost(a["w"]))),
+        "picked": picked.picked,
+        "felms_refusal": refusal,
+        "macs_per_sample": int(_core_macs(picked)),
+        "fxlms_macs_per_sample": int(_core_macs(fx)),
+    }
+    t = (np.arange(curves[picked.algorithm].size) + 1) * block
+    return ExampleResult(name, summary, t, curves)
+
+
+def _core_macs(d) -> int:
+    from .. import _core
+
+    return _core.SelfTuningController(**d.kernel_arguments()).macs_per_sample()
