@@ -35,6 +35,7 @@ from ..selftuning.wiener import wiener_weights
 __all__ = ["EXAMPLES", "ExampleResult", "example_parameters", "run_example", "beam_paths", "platform"]
 
 EXAMPLES = ("nmp_beam", "coupled_2x2")
+N_FREQ = 2**12  # Wiener grid: 0.24 Hz at 2 kHz, against the beam modes 1.8 Hz wide
 
 
 def example_parameters() -> dict:
@@ -154,14 +155,14 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     out, curves = {}, {}
     for d, cost in ((picked, "felms" if picked.algorithm != "fxlms" else "plant"), (fx, "plant")):
         kw = d.kernel_arguments()
-        opt = wiener_weights(kw, P1=P1, S=S, dt=1 / fs, cost=cost, n_freq=2**14)
+        opt = wiener_weights(kw, P1=P1, S=S, dt=1 / fs, cost=cost, n_freq=N_FREQ)
         run = general_closed_loop(d, plant).run(a0_plant, a0_override=a0_meas, decimate=0)
         blocks = _blocks(np.asarray(run["J"]), block)
         w = np.asarray(run["w_final"])
         out[d.algorithm] = dict(opt=opt, w=w, to_3db=_samples_to_3db(blocks, opt.cost_min, block),
                                 att=float(10 * np.log10(opt.J0 / opt.cost(w))))
         curves[d.algorithm] = blocks / opt.J0
-    plant_opt = wiener_weights(picked.kernel_arguments(), P1=P1, S=S, dt=1 / fs, cost="plant", n_freq=2**14)
+    plant_opt = wiener_weights(picked.kernel_arguments(), P1=P1, S=S, dt=1 / fs, cost="plant", n_freq=N_FREQ)
     a, b = out[picked.algorithm], out["fxlms"]
     summary = {
         "algorithm": picked.algorithm,
