@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..progress import Progress
+from .any_plant import EXAMPLES as ANY_PLANT_EXAMPLES, INTRO as ANY_PLANT_INTRO, run_any_plant_study
 from .claims import Claim
 from .frequency import run_frequency_study
 from .reliability import run_reliability_study
@@ -65,19 +66,20 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     n_freq = 200 if quick else 400
     # steps: 4 frequency-domain figures, 6 simulation runs, the rig (passive and feedback,
     # then one per order), fault injection, writing the report
-    n_steps = 4 + 6 + 1 + len(EXPERIMENT_ORDERS) + 1 + 1
+    n_steps = 4 + 6 + 1 + len(EXPERIMENT_ORDERS) + 1 + len(ANY_PLANT_EXAMPLES) + 1
     with Progress(n_steps, "hardmount reproduce", enabled=show_progress) as progress:
         freq = run_frequency_study(n_freq=n_freq, progress=progress)
         sim = run_simulation_study(quick=quick, progress=progress)
         exp = run_experiment_study(quick=quick, progress=progress)
         rel = run_reliability_study(quick=quick, progress=progress)
+        anyp = run_any_plant_study(quick=quick, progress=progress)
         progress.step("writing report")
         figures = {}
-        for name, (fig, caption) in {**freq.figures, **sim.figures, **exp.figures}.items():
+        for name, (fig, caption) in {**freq.figures, **sim.figures, **exp.figures, **anyp.figures}.items():
             png = figure_png(fig)
             (out / "figures" / f"{name}.png").write_bytes(png)
             figures[name] = (png, caption)
-        claims = freq.claims + sim.claims + exp.claims + rel.claims
+        claims = freq.claims + sim.claims + exp.claims + rel.claims + anyp.claims
         results = {
             "schema_version": SCHEMA_VERSION,
             "meta": {
@@ -94,6 +96,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             **sim.results(),
             **exp.results(),
             **rel.results(),
+            **anyp.results(),
             "claims": [c.to_json() for c in claims],
         }
         (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False))
@@ -127,6 +130,10 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "Rust closed loop; faults are injected into the measured signals or the plant. Each run checks that "
             "no non-finite value reaches the actuators and that the weights recover.",
             [], rel.table(),
+        ), (
+            "Beyond the paper: any plant, non-minimum phase",
+            ANY_PLANT_INTRO,
+            [("any_plant", figures["any_plant"][0], figures["any_plant"][1])], anyp.table(),
         )]
         html_text = render_html("hardmount: reproduction of Beijen et al. (2018)", meta, claims, sections)
         (out / "report.html").write_text(html_text, encoding="utf-8")

@@ -1,0 +1,106 @@
+"""Beyond the paper: the shipped examples for plants that are not a MechanicalModel
+(python/hardmount/examples/any_plant.py), as a report section and results.json "any_plant"."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..examples.any_plant import EXAMPLES, run_example
+from .claims import Claim
+
+__all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO"]
+
+TITLES = {
+    "nmp_beam": "SISO beam, non-collocated (a zero pair in the right half-plane), 2-sample actuator delay",
+    "coupled_2x2": "2x2 coupled platform, actuators lagging by Pade delays (zeros at z = 3 and 2)",
+}
+
+INTRO = (
+    "Plants that are not a MechanicalModel, built in code from python/hardmount/data/any_plant_examples.toml. "
+    "hardmount.design picks the algorithm from the plant: both P2hat are non-minimum phase, so FeLMS cannot "
+    "invert them (its one-line refusal is in the table) and the hybrid Fx-Fe-LMS is picked: P2cl = Po Pi, the "
+    "outer factor Po inverted in the error filter, the inner (all-pass) factor Pi filtering the regressor "
+    "(docs/kernel.md, 'Non-minimum-phase P2hat'). FxLMS tunes the same basis on the same plant for comparison. "
+    "White a0 of unit variance; each algorithm is compared with the causal Wiener optimum of the cost it "
+    "minimizes (the hybrid: the filtered error N Hout^-1 Po^-1 a1; FxLMS: a1 itself), and its convergence "
+    "time is the samples until a block mean of its learning curve first lies within 3 dB of that optimum. "
+    "'a1 dB' is what the hybrid's final weights remove from a1 itself. The beam's reference sensor measures "
+    "the disturbance 10 samples before it reaches the beam."
+)
+
+
+@dataclass
+class AnyPlantStudy:
+    examples: dict
+    figures: dict = field(default_factory=dict)
+    claims: list = field(default_factory=list)
+
+    def results(self) -> dict:
+        return {"any_plant": self.examples}
+
+    def table(self):
+        head = ["example", "picked", "basis, weights", "attenuation / Wiener [dB]", "a1 [dB]",
+                "FxLMS / Wiener [dB]", "samples to 3 dB: picked, FxLMS", "FeLMS refused"]
+        rows = []
+        for name, r in self.examples.items():
+            fx = r["fxlms_samples_to_3db"]
+            fx_text = f"{fx}" if fx is not None else f"not within {r['samples_run']}"
+            rows.append([f"{name}: {TITLES[name]}", r["algorithm"], f"{r['basis']}, {r['n_weights']}",
+                         f"{r['attenuation_db']:.1f} / {r['wiener_db']:.1f}", f"{r['plant_attenuation_db']:.1f}",
+                         f"{r['fxlms_attenuation_db']:.1f} / {r['fxlms_wiener_db']:.1f}",
+                         f"{r['samples_to_3db']}, {fx_text}", r["felms_refusal"] or "no"])
+        return head, rows
+
+
+def _ratio(r: dict):
+    """FxLMS's samples over the picked algorithm's, or its lower bound when FxLMS did not get there."""
+    if r["samples_to_3db"] is None:
+        return None, None
+    if r["fxlms_samples_to_3db"] is not None:
+        return r["fxlms_samples_to_3db"] / r["samples_to_3db"], None
+    return None, r["samples_run"] / r["samples_to_3db"]
+
+
+def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
+    from ..plots import new_figure
+
+    examples, curves = {}, {}
+    for name in EXAMPLES:
+        if progress is not None:
+            progress.step(f"beyond the paper: {name}")
+        res = run_example(name, quick=quick)
+        r = dict(res.summary)
+        r["fxlms_ratio"], r["fxlms_ratio_lower_bound"] = _ratio(r)
+        examples[name] = r
+        curves[name] = res
+    fig, axes = new_figure(ncols=len(EXAMPLES), figsize=(10, 3.6))
+    for ax, name in zip(np.atleast_1d(axes), EXAMPLES):
+        res, r = curves[name], examples[name]
+        for alg, style in ((r["algorithm"], dict(color="C0")), ("fxlms", dict(color="C3"))):
+            ax.semilogx(res.t_samples, 10 * np.log10(res.J[alg]), label=alg, **style)
+            opt = r["wiener_db"] if alg == r["algorithm"] else r["fxlms_wiener_db"]
+            ax.axhline(-opt, ls="--", lw=0.8, **style)
+        ax.set_title(name, fontsize="small")
+        ax.set_xlabel("samples")
+        ax.set_ylabel("J / J(0) [dB] (own cost)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize="small")
+    caption = ("Learning curves (block means of each algorithm's own cost, relative to its untuned value) of the "
+               "picked hybrid and of FxLMS on the same plant and basis; dashed: the causal Wiener optimum of "
+               "each cost.")
+    claims = []
+    for name, r in examples.items():
+        gap = r["wiener_db"] - r["attenuation_db"]
+        claims.append(Claim(f"any_plant_{name}_wiener", f"{name}: the tuned {r['algorithm']} lies within 1 dB of "
+                            "the causal Wiener optimum of its cost", {"gap_db": gap}, "gap_db <= 1",
+                            bool(gap <= 1.0), "Beyond the paper"))
+        faster = r["samples_to_3db"] is not None and (
+            r["fxlms_samples_to_3db"] is None or r["samples_to_3db"] < r["fxlms_samples_to_3db"])
+        claims.append(Claim(f"any_plant_{name}_faster", f"{name}: the {r['algorithm']} converges faster than "
+                            "FxLMS on the same plant and basis", {
+                                "samples_to_3db": r["samples_to_3db"], "fxlms_samples_to_3db":
+                                r["fxlms_samples_to_3db"], "samples_run": r["samples_run"]},
+                            "samples_to_3db < fxlms_samples_to_3db (FxLMS: none within the run counts as more)",
+                            bool(faster), "Beyond the paper", unit="samples"))
+    return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims)
