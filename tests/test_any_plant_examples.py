@@ -41,3 +41,13 @@ def test_the_beam_is_non_minimum_phase_with_a_delay():
     G = as_state_space(p2)
     assert np.allclose(G.D, 0) and np.any(np.abs(transmission_zeros(
         as_state_space(beam_paths({**p, "delay_samples": 0})[1]))) > 1.0)
+
+
+def test_bench_reports_both_examples():
+    from hardmount.bench import any_plant_speed
+
+    r = any_plant_speed(samples=1000)
+    assert set(r) == set(EXAMPLES)
+    for b in r.values():
+        assert b["algorithm"] == "hybrid" and b["controller_step_ns_median"] > 0
+        assert b["macs_per_sample"] >= b["macs_per_sample_minimum"] > 0

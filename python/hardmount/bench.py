@@ -22,7 +22,7 @@ from .selftuning.design import design_self_tuning, discrete_plant
 from .selftuning.reference import ReferenceClosedLoop, ReferenceController
 from .selftuning.simulate import build_closed_loop, build_controller
 
-__all__ = ["run_bench", "minimum_macs"]
+__all__ = ["run_bench", "minimum_macs", "any_plant_speed"]
 
 
 def minimum_macs(design) -> dict:
@@ -54,6 +54,42 @@ def minimum_macs(design) -> dict:
     return {"total": int(sum(parts.values())), "parts": parts}
 
 
+def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
+    """The controller step of the shipped examples beyond the paper (hardmount.examples.
+    any_plant: nmp_beam, the hybrid with a 200-tap delay line; coupled_2x2, the hybrid with
+    the generalized FIR): ns per sample (median, timed inside Rust), multiply-adds per
+    sample and a lower bound for the same algorithm: W psi and the gradient once each, the
+    error filter N Hout^-1 Po^-1 as one state space of its McMillan degree in modal form,
+    each column of the inner factor Pi at its degree (as one state space with n_sens
+    outputs) on each entry of N psi, the basis's own filters at their order."""
+    from .examples.any_plant import EXAMPLES, _setup, example_parameters
+    from .selftuning.entry import design as pick
+
+    out = {}
+    for name in EXAMPLES:
+        p = example_parameters()[name]
+        p2hat, *_, opts = _setup(name, p)
+        d = pick(p2hat, fs=p["fs"], mu_bar=p["mu_bar"], **opts)
+        ctrl = _core.SelfTuningController(**d.kernel_arguments())
+        x = np.random.default_rng(seed).uniform(-1.0, 1.0, (samples, ctrl.n_ref + ctrl.n_sens))
+        ns = np.asarray(_core.bench_controller_step(ctrl, x))
+        nr, na, nsn, n_reg = d.n_ref, d.n_act, d.n_sens, ctrl.n_regressor
+        n_f = d.mixing.n_states + (d.nh_sos.shape[0] * 2 if np.any(d.nh_sos[:, 1:3] != 0) else 0)
+        n_pi = d.factors.inner.n_states
+        basis = 0 if d.basis != "generalized_fir" else (nr + na) * (2 * d.weak_integrator.n + d.weak_integrator.n)
+        parts = {
+            "basis filters": basis,
+            "W psi": na * n_reg,
+            "error filter (modal, McMillan degree)": 2 * n_f + n_f * nsn + na * n_f + na * nsn,
+            "inner factor on N psi": n_reg * na * (2 * n_pi + n_pi + nsn * n_pi + nsn),
+            "gradient and step": na * n_reg * nsn + na * n_reg + 1,
+        }
+        out[name] = {"algorithm": d.algorithm, "basis": d.basis, "n_weights": int(d.n_weights),
+                     "controller_step_ns_median": float(np.median(ns)), "macs_per_sample": int(ctrl.macs_per_sample()),
+                     "macs_per_sample_minimum": int(sum(parts.values())), "macs_minimum_parts": parts}
+    return out
+
+
 def _reference_time_per_sample(design, plant, a0) -> float:
     ctrl = ReferenceController(**design.kernel_arguments())
     loop = ReferenceClosedLoop(controller=ctrl, plant_a=plant.A, plant_b=plant.B, plant_c=plant.C,
@@ -80,6 +116,7 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
     n_ref_samples = max(64, int(round(reference_seconds * design.fs)))
     numpy_per_sample = _reference_time_per_sample(design, plant, a0[:, :n_ref_samples])
     lower = minimum_macs(design)
+    beyond = any_plant_speed(max(1000, controller_samples // 10), seed)
     return {
         "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version(),
                     "hardmount": _core.__version__},
@@ -99,6 +136,7 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
         "macs_per_sample_closed_loop": int(loop.macs_per_sample()),
         "macs_per_sample_minimum": lower["total"],
         "macs_minimum_parts": lower["parts"],
+        "any_plant": beyond,
         "targets": {"controller_step_ns_median_max": 500.0, "sim_realtime_factor_min": 200.0,
                     "sim_realtime_factor_stretch": 500.0},
     }
@@ -116,6 +154,9 @@ def format_table(r: dict) -> str:
         ("NumPy reference, ns per sample", f"{r['numpy_reference_ns_per_sample']:.0f} ns", ""),
         ("Rust / NumPy speed ratio", f"{r['numpy_reference_speed_ratio']:.0f}x", "same run"),
     ]
+    for name, b in r.get("any_plant", {}).items():
+        rows.append((f"{name} ({b['algorithm']}, {b['basis']}), step median", f"{b['controller_step_ns_median']:.0f} ns",
+                     f"{b['macs_per_sample']} multiply-adds, lower bound {b['macs_per_sample_minimum']}"))
     w = max(len(a) for a, _, _ in rows)
     lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']})"]
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]
