@@ -73,6 +73,7 @@ class GeneralDesign(WeakIntegratorDesign):
     basis_entries: dict | None = None  # the basis's kernel entries (fir_taps, ...) other than h_sos, beta
     factors: InnerOuter | None = None  # hybrid: P2cl = Po Pi
     picked: str = ""  # why this update and basis (hardmount.design says it)
+    deriv_sos: tuple | None = None  # felms for a double zero at s = 0: psi, s psi, s^2 psi (eq. 31)
 
     def __repr__(self) -> str:
         w = self.weak_integrator
@@ -123,7 +124,8 @@ class GeneralDesign(WeakIntegratorDesign):
                   fb_sos=self.fb_sos, fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps)
         if self.update in ("felms", "hybrid"):
             m = self.mixing
-            kw.update(n_sos=self.n_sos, deriv_sos=[self.nh_sos], mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
+            banks = list(self.deriv_sos) if self.deriv_sos is not None else [self.nh_sos]
+            kw.update(n_sos=self.n_sos, deriv_sos=banks, mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
         if self.update in ("fxlms", "hybrid"):
             kw.update(sec_sos=self.sec_sos)
         return kw
@@ -140,7 +142,10 @@ class GeneralDesign(WeakIntegratorDesign):
         """F(e^jw) as the core runs it: the mixing system after the bank N Hout^-1."""
         if self.update not in ("felms", "hybrid"):
             raise ValueError("only update='felms' has an error filter; this design filters the reference (fxlms)")
-        return self.mixing.freqresp(freq_hz) * sos_freqresp(self.nh_sos, freq_hz, self.dt)
+        if self.deriv_sos is None:
+            return self.mixing.freqresp(freq_hz) * sos_freqresp(self.nh_sos, freq_hz, self.dt)
+        M, p = self.mixing.freqresp(freq_hz), self.n_sens
+        return sum(M[:, k * p:(k + 1) * p] * sos_freqresp(b, freq_hz, self.dt) for k, b in enumerate(self.deriv_sos))
 
     def secondary_path_freqresp(self, freq_hz) -> np.ndarray:
         """S(e^jw) (fxlms) or Pi(e^jw) (hybrid) from sec_sos, element by element."""
@@ -151,8 +156,9 @@ class GeneralDesign(WeakIntegratorDesign):
     def check_frequency(self, freq_hz=None) -> float:
         """Largest relative error, per frequency against the largest element, of F P2cl
         against N Hout^-1 I (felms), of S against P2cl Hout (fxlms), or of F P2cl against
-        N Hout^-1 Pi (hybrid: the gradient is exact when it holds); 0.1 Hz to fs/2 by default."""
-        f = np.geomspace(0.1, self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
+        N Hout^-1 Pi (hybrid: the gradient is exact when it holds); 0.1 Hz (1 Hz for a P2hat
+        with zeros at z = 1) to fs/2 by default."""
+        f = np.geomspace(self._check_from_hz(), self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
         P2cl, H = self.p2cl_freqresp(f), self.hout_freqresp(f)
         nh = sos_freqresp(self.n_sos, f, self.dt) / H
         if self.update == "felms":
@@ -164,6 +170,15 @@ class GeneralDesign(WeakIntegratorDesign):
             got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
             want = nh * self.secondary_path_freqresp(f)
         return _miss(got, want)
+
+    def _check_from_hz(self) -> float:
+        """0.1 Hz, or 1 Hz for a P2hat with zeros at z = 1 (accelerometers on a hard-mounted
+        machine), whose pointwise response near DC is a difference of large numbers: its
+        relative rounding grows as (f_max / f)^2 and reaches 1e-8 at 0.1 Hz."""
+        if self.deriv_sos is not None:
+            return 1.0
+        z = transmission_zeros(self.p2hat) if self.p2hat.n_inputs == self.p2hat.n_outputs else np.empty(0)
+        return 1.0 if np.any(np.abs(z - 1.0) < 1e-6) else 0.1
 
     def inner_deviation(self, freq_hz=None) -> float:
         """Hybrid: the largest |Pi Pi^H - I| of the realized inner factor, 0.1 Hz to fs/2. It
@@ -412,7 +427,11 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
     if bad.size:
         raise ValueError(f"the feedback loop around P2hat is unstable (poles {_zeros_outside(bad)}): "
                          "lower the feedback gain or give feedback=None")
-    if update == "felms":
+    banks = _double_zero_banks(p2hat, basis, feedback, common, wb if basis == "generalized_fir" else None, dt, method) \
+        if update == "felms" else None
+    if banks is not None:
+        design = GeneralDesign(**common, nh_sos=nh, deriv_sos=banks[0], mixing=banks[1])
+    elif update == "felms":
         design = GeneralDesign(**common, nh_sos=nh, mixing=_inverse_p2cl(P, C))
     elif update == "fxlms":
         design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
@@ -430,6 +449,69 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
         raise ValueError(f"the realized filters are inaccurate: {what} by {miss:.3g} (relative) between 0.1 Hz and "
                          "fs/2: give a balanced minimal realization of p2hat (control.minreal or control.balred)")
     return design
+
+
+def _double_zero_banks(p2hat, basis, feedback, common, wb, dt, method):
+    """FeLMS for a continuous P2hat with a double zero at s = 0 per channel (accelerometers on
+    a hard-mounted machine, P2hat = s^2 G B): the error filter of eq. (31) as the paper builds
+    it, three banks psi, s psi, s^2 psi with psi = N H^-1 / s^2 and the mixing system
+    [L2, L1, R + C_FB] from the Laurent expansion P2hat^-1 = L2 / s^2 + L1 / s + R(s) (R
+    stable: the other zeros), so that F = psi L2 + s psi L1 + s^2 psi (R + C_FB) = N H^-1
+    P2cl^-1 with nothing unstable left to cancel. None where it does not apply (a discrete
+    or non-square P2hat, no double zero at s = 0, another basis)."""
+    P = as_state_space(p2hat)
+    if P.is_discrete or basis != "generalized_fir" or P.n_outputs != P.n_inputs or P.n_states == 0:
+        return None
+    q = P.n_outputs
+    if np.linalg.matrix_rank(P.D) < q:
+        return None
+    Dinv = np.linalg.inv(P.D)
+    Ai, Bi, Ci = P.A - P.B @ Dinv @ P.C, P.B @ Dinv, -Dinv @ P.C
+    lam = np.linalg.eigvals(Ai)
+    scale = max(float(np.max(np.abs(lam))), 1e-300)
+    small = np.abs(lam) < 1e-6 * scale
+    if int(np.sum(small)) != 2 * q:
+        return None
+    # Ai block-diagonalized: the zeros at s = 0 (first), the rest (stable where minimum phase).
+    # The double zeros make Ai defective at 0, whose Schur vectors are sensitive (1e-8); the
+    # kernel and the range of Ai^2 (index 2) are a well-conditioned SVD instead.
+    n0 = 2 * q
+    U, sv, Vt = np.linalg.svd(Ai @ Ai)
+    n = Ai.shape[0]
+    if not sv[n - n0 - 1] > 1e6 * max(sv[n - n0], 1e-300):
+        return None
+    Zs = np.hstack([Vt[n - n0:].T, U[:, :n - n0]])  # x = Zs xi: [ker Ai^2, range Ai^2]
+    Zsi = np.linalg.inv(Zs)
+    A11 = (Zsi @ Ai @ Zs)[n0:, n0:]
+    B_, C_ = Zsi @ Bi, Ci @ Zs
+    Bs, Cs = B_[n0:], C_[:, n0:]
+    # The principal part C0 (sI - A00)^-1 B0 = L2 / s^2 + L1 / s from P2hat's own moments,
+    # P2hat = T2 s^2 + T3 s^3 + ..., T_k = -C A^-(k+1) B: A00 is nilpotent only to rounding
+    # (its eigenvalues 1e-6 rad/s would leave 1e-6 of error at 0.1 Hz).
+    Ainv = np.linalg.inv(P.A)
+    AiB = Ainv @ Ainv @ Ainv @ P.B
+    T2, T3 = -P.C @ AiB, -P.C @ Ainv @ AiB
+    L2 = np.linalg.inv(T2)
+    L1 = -L2 @ T3 @ L2
+    if np.any(np.linalg.eigvals(A11).real >= 0):
+        return None  # non-minimum phase besides the double zero: felms's usual refusal says so
+    R = StateSpace(A11, Bs, Cs, Dinv)
+    if feedback is not None:
+        if isinstance(feedback, SkyhookFeedback):
+            Cc = feedback.ss()
+        elif isinstance(feedback, tuple) and len(feedback) == 2 and isinstance(feedback[0], Zpk):
+            Cc = siso_bank(feedback[0].ss(), q) * np.atleast_2d(np.asarray(feedback[1], dtype=float))
+        else:
+            return None
+        R = R + Cc
+    Z2 = np.zeros((R.n_states, q))
+    mixing_c = StateSpace(R.A, np.hstack([Z2, Z2, R.B]), R.C, np.hstack([L2, L1, R.D]))
+    from ..discrete import modal_form
+
+    mixing = discretize_modal(modal_form(mixing_c), dt, method)
+    psi = (wb.weak_integrator.H_inverse_zpk() * wb.noise_shaping).divide_by_s(2)
+    deriv = tuple(zpk_to_sos(psi * Zpk(np.zeros(j), [], 1.0), dt, method) for j in range(3))
+    return deriv, mixing
 
 
 def _factor(P2cl: StateSpace) -> InnerOuter:

@@ -41,6 +41,8 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
         if plant is None:
             raise ValueError("a design for a P2hat (hardmount.design of a state space or transfer function) has no "
                              "model to simulate: give plant=, the true [a0; u] -> a1")
+        if isinstance(plant, MechanicalModel):
+            plant = discrete_plant(plant, design.fs, design.method)
         return general_closed_loop(design, plant, w0)
     check_nominal(design).raise_if_failed()
     plant = plant if plant is not None else design.model
