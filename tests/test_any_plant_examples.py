@@ -6,7 +6,7 @@ within 3 dB of it sooner than FxLMS on the same plant and basis."""
 import numpy as np
 import pytest
 
-from hardmount.examples.any_plant import EXAMPLES, beam_paths, example_parameters, run_example
+from hardmount.examples.any_plant import REPORTED as EXAMPLES, beam_paths, example_parameters, run_example
 from hardmount.selftuning.general import transmission_zeros
 from hardmount.plant_forms import as_state_space
 
@@ -20,11 +20,11 @@ def test_the_hybrid_is_picked_and_felms_refused_with_the_reason(result):
     r = result.summary
     assert r["algorithm"] == "hybrid" and "felms was refused" in r["picked"]
     if result.name == "nmp_beam":
-        assert "singular" in r["felms_refusal"] and "delay" in r["felms_refusal"] and r["basis"] == "tapped_delay"
+        assert "singular" in r["refusal"] and "delay" in r["refusal"] and r["basis"] == "tapped_delay"
         assert r["n_weights"] == 200
     else:
-        assert "|z| = 3" in r["felms_refusal"] and "|z| = 2" in r["felms_refusal"]
-    assert "algorithm='hybrid'" in r["felms_refusal"]
+        assert "|z| = 3" in r["refusal"] and "|z| = 2" in r["refusal"]
+    assert r["refused_algorithm"] == "felms" and "algorithm='hybrid'" in r["refusal"]
 
 
 def test_the_hybrid_reaches_its_optimum_sooner_than_fxlms(result):

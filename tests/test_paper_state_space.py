@@ -50,3 +50,9 @@ def test_same_weights_and_same_bias(both, flexible12):
         bias_r = average_relative_bias(r.w_final, ref.w_star())
         bias_s = average_relative_bias(s.w_final, ref.w_star())
         assert bias_s == pytest.approx(bias_r, rel=1e-6)
+
+
+def test_the_hybrid_is_refused_naming_the_zeros_at_one(flexible12):
+    with pytest.raises(ValueError, match=r"algorithm='hybrid' cannot factor.*z = 1 \(\|z\| = 1\) x12: use algorithm='fxlms'"):
+        hm.design(hm.secondary_path_ss(flexible12), fs=6400.0, feedback=hm.SkyhookFeedback.for_model(flexible12),
+                  n_ref=flexible12.n_floor, algorithm="hybrid")

@@ -1,8 +1,9 @@
 """Shipped examples beyond the paper: plants that are not a MechanicalModel.
 
 Parameters: python/hardmount/data/any_plant_examples.toml. Each example builds its plant
-here, lets hardmount.design pick the algorithm (the hybrid Fx-Fe-LMS for both: their
-P2hat are non-minimum phase), records the one-line refusal of FeLMS, tunes the picked
+here, lets hardmount.design pick the algorithm (the hybrid Fx-Fe-LMS for the two
+non-minimum-phase P2hat, FeLMS for the paper's), records the one-line refusal of the
+algorithm that cannot handle the plant (FeLMS, or the hybrid for the paper's), tunes the picked
 design and FxLMS on the same plant and basis in the core's closed loop (white a0, unit
 variance), and compares each with the causal Wiener optimum of the cost it minimizes
 (hardmount.wiener_weights: the filtered error N Hout^-1 Po^-1 a1 for the hybrid, a1 itself
@@ -11,7 +12,10 @@ for FxLMS).
 - ``nmp_beam`` (SISO): a non-collocated beam, a zero pair in the right half-plane, an
   actuator delay of 2 samples, a tapped-delay basis of L = 200;
 - ``coupled_2x2`` (MIMO): a platform whose two actuators lag by Pade delays, the paper's
-  generalized FIR basis.
+  generalized FIR basis;
+- ``paper_state_space`` (6x6): the paper's plant given as a plain state space, for which
+  the design finds the double zero at s = 0 and builds the paper's FeLMS (the hybrid is
+  refused: it cannot factor zeros on the unit circle).
 
 Convergence is counted as the samples until a block mean of the learning curve J (the
 algorithm's own cost) first lies within 3 dB of that cost's Wiener optimum; attenuations
@@ -32,9 +36,12 @@ from ..selftuning.entry import design
 from ..selftuning.general import general_closed_loop
 from ..selftuning.wiener import wiener_weights
 
-__all__ = ["EXAMPLES", "ExampleResult", "example_parameters", "run_example", "beam_paths", "platform"]
+__all__ = ["EXAMPLES", "REPORTED", "ExampleResult", "example_parameters", "run_example", "beam_paths", "platform"]
 
-EXAMPLES = ("nmp_beam", "coupled_2x2")
+EXAMPLES = ("nmp_beam", "coupled_2x2", "paper_state_space")
+# In the report and the bench: the paper's plant tunes for minutes (its structure's optimum
+# is 63 dB down, Fig. 8) and its FxLMS costs 40 000 multiply-adds a sample.
+REPORTED = EXAMPLES[:2]
 N_FREQ = 2**12  # Wiener grid: 0.24 Hz at 2 kHz, against the beam modes 1.8 Hz wide
 
 
@@ -126,6 +133,29 @@ def _setup(name: str, p: dict):
             return p1.freqresp(f) * np.exp(-2j * np.pi * np.asarray(f) / fs * la)
 
         return p2, plant, P1, p2.freqresp, la, dict(basis="tapped_delay", fir_taps=int(p["fir_taps"]))
+    if name == "paper_state_space":
+        from ..controllers import SkyhookFeedback
+        from ..model import stewart_flexible
+        from ..plant import secondary_path_ss
+        from ..selftuning.design import discrete_plant
+
+        model = stewart_flexible()
+        fb = SkyhookFeedback.for_model(model)
+        plant = discrete_plant(model, fs, "bilinear")
+        nr = model.n_floor
+        opts = dict(a_hz=p["a_hz"], n=int(p["n"]), feedback=fb, n_ref=nr)
+        probe = design(secondary_path_ss(model), fs=fs, **opts)
+        P1o = StateSpace(plant.A, plant.B[:, :nr], plant.C, plant.D[:, :nr], plant.dt, "direct")
+        P2o = StateSpace(plant.A, plant.B[:, nr:], plant.C, plant.D[:, nr:], plant.dt, "direct")
+
+        def closed(X):
+            def response(f):
+                P2f, Cf = np.moveaxis(P2o.freqresp(f), -1, 0), np.moveaxis(probe.feedback_freqresp(f), -1, 0)
+                Xf = np.moveaxis(X.freqresp(f), -1, 0)
+                return np.moveaxis(np.linalg.solve(np.eye(P2f.shape[1]) + P2f @ Cf, Xf), 0, -1)
+            return response
+
+        return secondary_path_ss(model), plant, closed(P1o), closed(P2o), 0, opts
     cont = platform(p["m"], p["J"], p["k"], p["l"], p["zeta"], p["blend_hz"], p["actuator_delay_s"])
     n = len(p["k"])
     plant = to_modal(cont.discretize(1 / fs, "bilinear"))
@@ -144,8 +174,9 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     p2hat, plant, P1, S, la, opts = _setup(name, p)
     picked = design(p2hat, fs=fs, mu_bar=p["mu_bar"], **opts)
     fx = design(p2hat, fs=fs, algorithm="fxlms", mu_bar=p["fxlms_mu_bar"], **opts)
+    refused = "hybrid" if picked.algorithm == "felms" else "felms"
     try:
-        design(p2hat, fs=fs, algorithm="felms", **opts)
+        design(p2hat, fs=fs, algorithm=refused, **opts)
         refusal = None
     except ValueError as err:
         refusal = str(err)
@@ -177,7 +208,8 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         "samples_run": n,
         "plant_attenuation_db": float(10 * np.log10(plant_opt.J0 / plant_opt.cost(a["w"]))),
         "picked": picked.picked,
-        "felms_refusal": refusal,
+        "refused_algorithm": refused,
+        "refusal": refusal,
         "macs_per_sample": int(_core_macs(picked)),
         "fxlms_macs_per_sample": int(_core_macs(fx)),
     }

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..examples.any_plant import EXAMPLES, run_example
+from ..examples.any_plant import REPORTED as EXAMPLES, run_example
 from .claims import Claim
 
 __all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO"]
@@ -26,7 +26,10 @@ INTRO = (
     "minimizes (the hybrid: the filtered error N Hout^-1 Po^-1 a1; FxLMS: a1 itself), and its convergence "
     "time is the samples until a block mean of its learning curve first lies within 3 dB of that optimum. "
     "'a1 dB' is what the hybrid's final weights remove from a1 itself. The beam's reference sensor measures "
-    "the disturbance 10 samples before it reaches the beam."
+    "the disturbance 10 samples before it reaches the beam. The paper's own plant given as a plain state space "
+    "(hardmount.examples.any_plant, 'paper_state_space') gets the paper's FeLMS with its three banks from the "
+    "state-space path, the same error filter, weights and bias as the MechanicalModel path "
+    "(tests/test_paper_state_space.py); its learning curve is Fig. 8's."
 )
 
 
@@ -41,15 +44,15 @@ class AnyPlantStudy:
 
     def table(self):
         head = ["example", "picked", "basis, weights", "attenuation / Wiener [dB]", "a1 [dB]",
-                "FxLMS / Wiener [dB]", "samples to 3 dB: picked, FxLMS", "FeLMS refused"]
+                "FxLMS / Wiener [dB]", "samples to 3 dB: picked, FxLMS", "refused"]
         rows = []
-        for name, r in self.examples.items():
+        for name, r in self.examples.items():  # noqa: B007
             fx = r["fxlms_samples_to_3db"]
             fx_text = f"{fx}" if fx is not None else f"not within {r['samples_run']}"
             rows.append([f"{name}: {TITLES[name]}", r["algorithm"], f"{r['basis']}, {r['n_weights']}",
                          f"{r['attenuation_db']:.1f} / {r['wiener_db']:.1f}", f"{r['plant_attenuation_db']:.1f}",
                          f"{r['fxlms_attenuation_db']:.1f} / {r['fxlms_wiener_db']:.1f}",
-                         f"{r['samples_to_3db']}, {fx_text}", r["felms_refusal"] or "no"])
+                         f"{r['samples_to_3db']}, {fx_text}", r["refusal"] or "no"])
         return head, rows
 
 
