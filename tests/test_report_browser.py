@@ -102,7 +102,7 @@ def test_report_in_chromium(report, width):
     res = json.loads(m.group(1).replace("&quot;", '"').replace("&amp;", "&"))
     (ARTIFACTS / f"report-{width}px.checks.json").write_text(json.dumps(res, indent=1))
     assert res["viewport"] == width, res
-    assert res["images"] == 9 and res["decoded"] == 9, res
+    assert res["images"] == 10 and res["decoded"] == 10, res  # 9 of the paper, 1 beyond it
     assert res["scroll_width"] <= res["viewport"], res  # no horizontal scrolling
     assert res["outside"] == [], res
     n_claims = len(results["claims"])
