@@ -29,14 +29,14 @@ def report(tmp_path_factory):
 def test_writes_report_figures_and_results(report):
     out, proc = report
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 9  # self-contained: figures embedded
+    assert html.count("data:image/png;base64,") == 10  # self-contained: figures embedded
     assert "src='http" not in html and 'src="http' not in html
-    for name in ("fig3", "fig4", "fig5", "fig6", "fig8", "fig9", "spr", "fig10", "fig11"):
+    for name in ("fig3", "fig4", "fig5", "fig6", "fig8", "fig9", "spr", "fig10", "fig11", "any_plant"):
         png = (out / "figures" / f"{name}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "report.html" in proc.stdout
     lines = proc.stderr.splitlines()  # not a terminal: one plain line per step
-    assert "\r" not in proc.stderr and lines[-1].startswith("hardmount reproduce: 16/16") and "done" in lines[-1]
+    assert "\r" not in proc.stderr and lines[-1].startswith("hardmount reproduce: 18/18") and "done" in lines[-1]
 
 
 def test_results_schema(report):
@@ -67,6 +67,12 @@ def test_results_schema(report):
         assert r["nonfinite_outputs"] == 0
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
+    beyond = results["any_plant"]
+    assert set(beyond) == {"nmp_beam", "coupled_2x2"}
+    for r in beyond.values():
+        assert {"algorithm", "basis", "n_weights", "attenuation_db", "wiener_db", "fxlms_attenuation_db",
+                "samples_to_3db", "fxlms_samples_to_3db"} <= set(r)
+        assert r["algorithm"] == "hybrid" and r["attenuation_db"] <= r["wiener_db"] + 1e-9
 
 
 def test_claims_of_sections_2_to_4_hold(report):
