@@ -46,7 +46,7 @@ class AnyPlantStudy:
         head = ["example", "picked", "basis, weights", "attenuation / Wiener [dB]", "a1 [dB]",
                 "FxLMS / Wiener [dB]", "samples to 3 dB: picked, FxLMS", "refused"]
         rows = []
-        for name, r in self.examples.items():  # noqa: B007
+        for name, r in self.examples.items():
             fx = r["fxlms_samples_to_3db"]
             fx_text = f"{fx}" if fx is not None else f"not within {r['samples_run']}"
             rows.append([f"{name}: {TITLES[name]}", r["algorithm"], f"{r['basis']}, {r['n_weights']}",
