@@ -28,7 +28,7 @@ from .selftuning.design import design_self_tuning, discrete_plant
 from .selftuning.reference import ReferenceClosedLoop, ReferenceController
 from .selftuning.simulate import build_closed_loop, build_controller
 
-__all__ = ["run_bench", "minimum_macs", "numba_kernel", "format_table"]
+__all__ = ["run_bench", "minimum_macs", "numba_kernel", "format_table", "any_plant_speed"]
 
 
 def minimum_macs(design) -> dict:
@@ -138,6 +138,46 @@ def _closed_loop(b: _Run, repeats: int = 3) -> dict:
     return out
 
 
+def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
+    """The controller step of the shipped examples beyond the paper (hardmount.examples.
+    any_plant: nmp_beam, the hybrid with a 200-tap delay line; coupled_2x2, the hybrid with
+    the generalized FIR): ns per sample (median, timed inside Rust), multiply-adds per
+    sample and a lower bound for the same algorithm: W psi and the gradient once each, the
+    error filter N Hout^-1 Po^-1 as one state space of its McMillan degree in modal form,
+    each column of the inner factor Pi at its degree (as one state space with n_sens
+    outputs) on each entry of N psi, the basis's own filters at their order."""
+    from .examples.any_plant import REPORTED, _setup, example_parameters
+    from .selftuning.entry import design as pick
+
+    out = {}
+    for name in REPORTED:
+        p = example_parameters()[name]
+        p2hat, *_, opts = _setup(name, p)
+        d = pick(p2hat, fs=p["fs"], mu_bar=p["mu_bar"], **opts)
+        ctrl = _core.SelfTuningController(**d.kernel_arguments())
+        x = np.random.default_rng(seed).uniform(-1.0, 1.0, (samples, ctrl.n_ref + ctrl.n_sens))
+        ns = np.asarray(_core.bench_controller_step(ctrl, x))
+        nr, na, nsn, n_reg = d.n_ref, d.n_act, d.n_sens, ctrl.n_regressor
+        n_f = d.mixing.n_states + (d.nh_sos.shape[0] * 2 if np.any(d.nh_sos[:, 1:3] != 0) else 0)
+        n_pi = d.factors.inner.n_states
+        basis = 0 if d.basis != "generalized_fir" else (nr + na) * (2 * d.weak_integrator.n + d.weak_integrator.n)
+        parts = {
+            "basis filters": basis,
+            "W psi": na * n_reg,
+            "error filter (modal, McMillan degree)": 2 * n_f + n_f * nsn + na * n_f + na * nsn,
+            "inner factor on N psi": n_reg * na * (2 * n_pi + n_pi + nsn * n_pi + nsn),
+            "gradient and step": na * n_reg * nsn + na * n_reg + 1,
+        }
+        out[name] = {"algorithm": d.algorithm, "basis": d.basis, "n_weights": int(d.n_weights),
+                     "controller_step_ns_median": float(np.median(ns)), "macs_per_sample": int(ctrl.macs_per_sample()),
+                     "macs_per_sample_minimum": int(sum(parts.values())), "macs_minimum_parts": parts}
+    return out
+
+
+def _any_plant(b: _Run) -> dict:
+    return {"any_plant": any_plant_speed(max(1000, b.controller_samples // 10), b.seed)}
+
+
 def _numpy_reference(b: _Run) -> dict:
     """The plain NumPy loop on the first `reference_seconds` of a0 (it is slow)."""
     ctrl = ReferenceController(**b.design.kernel_arguments())
@@ -156,7 +196,7 @@ def _macs_minimum(b: _Run) -> dict:
 
 
 # Each measurement adds its keys to the result, in this order.
-MEASUREMENTS = (_controller_step, _closed_loop, _numpy_reference, _macs_minimum)
+MEASUREMENTS = (_controller_step, _closed_loop, _numpy_reference, _macs_minimum, _any_plant)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
@@ -201,6 +241,9 @@ ROWS = (
 
 def format_table(r: dict) -> str:
     rows = [(label, value.format(**r), note.format(**r)) for key, label, value, note in ROWS if key in r]
+    for name, e in r.get("any_plant", {}).items():
+        rows.append((f"{name} ({e['algorithm']}, {e['basis']}), step median", f"{e['controller_step_ns_median']:.0f} ns",
+                     f"{e['macs_per_sample']} multiply-adds, lower bound {e['macs_per_sample_minimum']}"))
     w = max(len(a) for a, _, _ in rows)
     lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']})"]
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]

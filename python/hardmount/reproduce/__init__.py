@@ -15,6 +15,7 @@ import numpy as np
 
 from ..model import MechanicalModel, stewart_flexible
 from ..progress import Progress
+from .any_plant import EXAMPLES as ANY_PLANT_EXAMPLES, INTRO as ANY_PLANT_INTRO, run_any_plant_study
 from .claims import Claim, count_word, is_paper_model
 from .frequency import run_frequency_study
 from .reliability import run_reliability_study
@@ -78,20 +79,22 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     n_freq = 200 if quick else 400
     # steps: 4 frequency-domain figures, 6 simulation runs, the rig (passive and feedback,
     # then one per order), fault injection, writing the report
-    n_steps = 4 + 6 + 1 + len(EXPERIMENT_ORDERS) + 1 + 1
+    n_steps = 4 + 6 + 1 + len(EXPERIMENT_ORDERS) + 1 + len(ANY_PLANT_EXAMPLES) + 1
     with Progress(n_steps, "hardmount reproduce", enabled=show_progress) as progress:
         freq = run_frequency_study(model, n_freq=n_freq, progress=progress)
         sim = run_simulation_study(quick=quick, progress=progress, model=model)
         exp = run_experiment_study(quick=quick, progress=progress, model=model)
         rel = run_reliability_study(quick=quick, progress=progress)
+        anyp = run_any_plant_study(quick=quick, progress=progress)
         progress.step("writing report")
         figures = {}
-        for name, (fig, caption) in {**freq.figures, **sim.figures, **exp.figures}.items():
+        for name, (fig, caption) in {**freq.figures, **sim.figures, **exp.figures, **anyp.figures}.items():
             png = figure_png(fig)
             (out / "figures" / f"{name}.png").write_bytes(png)
             figures[name] = (png, caption)
+        # the shipped examples are plants of their own: their claims hold whatever the model
         claims = [c.for_model(model.name or "this model", paper)
-                  for c in freq.claims + sim.claims + exp.claims + rel.claims]
+                  for c in freq.claims + sim.claims + exp.claims + rel.claims] + anyp.claims
         results = {
             "schema_version": SCHEMA_VERSION,
             "meta": {
@@ -108,6 +111,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             **sim.results(),
             **exp.results(),
             **rel.results(),
+            **anyp.results(),
             "claims": [c.to_json() for c in claims],
         }
         (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False))
@@ -149,6 +153,10 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             + ("" if paper else " These runs use the paper's model whatever the model of the other sections: "
                                 "they check the controller's guard rails, not a plant."),
             [], rel.table(),
+        ), (
+            "Beyond the paper: any plant, non-minimum phase",
+            ANY_PLANT_INTRO,
+            [("any_plant", figures["any_plant"][0], figures["any_plant"][1])], anyp.table(),
         )]
         title = ("hardmount: reproduction of Beijen et al. (2018)" if paper
                  else f"hardmount: the study of Beijen et al. (2018) on {model.name}")

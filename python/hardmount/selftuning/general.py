@@ -3,15 +3,20 @@
 ``design_general`` takes the secondary path P2hat (u -> a1, n_sens x n_act) in any form
 hardmount.as_state_space accepts, continuous or discrete, and fills the core's
 generalized FIR basis (H (16)-(17), beta (46), as design_self_tuning computes them) with
-one of two update algorithms:
+one of three update algorithms (and the generalized FIR or any other basis of the core,
+``basis=``; Hout below is H for the generalized FIR, 1 for the others):
 
 - ``"felms"``: the error filter F = N H^-1 P2cl^-1 of eq. (31), P2cl = (I + P2hat C_FB)^-1
   P2hat the closed-loop secondary path, so that F P2cl = N H^-1 I. The scalar N H^-1 is
   the core's one bank (K = 1, applied to every a1 channel) and P2cl^-1 = P2hat^-1 + C_FB
   the mixing system in real modal form. Inverting P2cl needs it square, biproper
   (invertible D) and minimum phase (Remark 1).
-- ``"fxlms"``: the secondary path S = P2cl H, one cascade per element, for any P2hat
+- ``"fxlms"``: the secondary path S = P2cl Hout, one cascade per element, for any P2hat
   (non-minimum phase and delays included).
+- ``"hybrid"``: P2cl = Po Pi (selftuning/inner_outer.py), the error filter
+  F = N Hout^-1 Po^-1 (bank N Hout^-1, mixing Po^-1) and the inner factor Pi on the
+  regressor N psi, one cascade per element: square P2cl without zeros on the unit circle,
+  non-minimum phase and delays included (Remark 1).
 
 ``general_closed_loop`` closes the core's loop around a true plant [a0; u] -> a1.
 """
@@ -29,12 +34,18 @@ from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
 from ..lti import StateSpace, Zpk, siso_bank
 from ..plant_forms import as_state_space, to_modal
 from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
+from .inner_outer import InnerOuter, inner_outer
+from .wiener import basis_freqresp
 
-__all__ = ["GeneralDesign", "design_general", "general_closed_loop"]
+__all__ = ["GeneralDesign", "design_general", "general_closed_loop", "transmission_zeros"]
 
-UPDATES = ("felms", "fxlms")
+UPDATES = ("felms", "fxlms", "hybrid")
+BASES = ("generalized_fir", "tapped_delay", "laguerre", "kautz")
+BASIS_ENTRIES = {"generalized_fir": (), "tapped_delay": ("fir_taps",), "laguerre": ("laguerre_pole", "laguerre_order"),
+                 "kautz": ("kautz_poles",)}
 IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
 CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
+INNER_TOLERANCE = 1e-4  # hybrid: |Pi Pi^H - I|, which only sets how close its cost is to FeLMS's
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,27 +54,61 @@ class GeneralDesign(WeakIntegratorDesign):
 
     p2hat: StateSpace  # discrete, dt = 1 / fs
     update: str
-    weak_integrator: WeakIntegrator
-    noise_shaping: Zpk
+    weak_integrator: WeakIntegrator | None  # generalized_fir's H; None for the other bases
+    noise_shaping: Zpk | None  # None: N = 1 (a basis other than generalized_fir)
     n_ref: int
     fs: float
     method: str
     mu_bar: float
     eps: float
-    h_sos: np.ndarray
-    beta: float
+    h_sos: np.ndarray | None  # generalized_fir: H; None for the other bases
+    beta: float | None
     n_sos: np.ndarray
     fb_sos: np.ndarray | None
     fb_gain: np.ndarray | None
-    nh_sos: np.ndarray | None = None  # felms: N H^-1, the one bank
-    mixing: StateSpace | None = None  # felms: P2cl^-1 in real modal form
-    sec_sos: np.ndarray | None = None  # fxlms: (n_sens, n_act, n_sections, 6)
+    nh_sos: np.ndarray | None = None  # felms, hybrid: N Hout^-1, the one bank
+    mixing: StateSpace | None = None  # felms: P2cl^-1, hybrid: Po^-1, in real modal form
+    sec_sos: np.ndarray | None = None  # fxlms: P2cl Hout, hybrid: Pi; (n_sens, n_act, n_sections, 6)
+    basis: str = "generalized_fir"
+    basis_entries: dict | None = None  # the basis's kernel entries (fir_taps, ...) other than h_sos, beta
+    factors: InnerOuter | None = None  # hybrid: P2cl = Po Pi
+    picked: str = ""  # why this update and basis (hardmount.design says it)
+    deriv_sos: tuple | None = None  # felms for a double zero at s = 0: psi, s psi, s^2 psi (eq. 31)
 
     def __repr__(self) -> str:
         w = self.weak_integrator
         fb = "feedback" if self.fb_gain is not None else "no feedback"
-        return (f"GeneralDesign({self.update}, {self.n_sens}x{self.n_act} P2hat, n_ref={self.n_ref}, n={w.n}, "
-                f"a_hz={w.a_hz:g}, fs={self.fs:g} Hz, {self.method}, mu_bar={self.mu_bar:g}, {fb})")
+        b = f"n={w.n}, a_hz={w.a_hz:g}" if self.basis == "generalized_fir" else \
+            ", ".join(f"{k}={np.asarray(v).tolist()}" for k, v in self.basis_entries.items())
+        return (f"GeneralDesign({self.update}, {self.basis} {b}, {self.n_sens}x{self.n_act} P2hat, "
+                f"n_ref={self.n_ref}, {self.n_weights} weights, fs={self.fs:g} Hz, {self.method}, "
+                f"mu_bar={self.mu_bar:g}, {fb})")
+
+    @property
+    def algorithm(self) -> str:
+        """The update algorithm (hardmount.design's ``algorithm``)."""
+        return self.update
+
+    @property
+    def n_regressor(self) -> int:
+        return basis_freqresp(self._basis_kw(), [1.0], self.dt).psi.shape[0]
+
+    @property
+    def n_weights(self) -> int:
+        return self.n_act * self.n_regressor
+
+    def _basis_kw(self) -> dict:
+        kw = dict(n_ref=self.n_ref, basis=self.basis)
+        if self.basis == "generalized_fir":
+            kw.update(h_sos=self.h_sos, beta=self.beta)
+        else:
+            kw.update(self.basis_entries)
+        return kw
+
+    def hout_freqresp(self, freq_hz) -> np.ndarray:
+        """Hout, the filter after W psi: H for generalized_fir, 1 for the other bases."""
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+        return self.h_freqresp(f) if self.basis == "generalized_fir" else np.ones(f.size, dtype=complex)
 
     @property
     def n_sens(self) -> int:
@@ -75,13 +120,13 @@ class GeneralDesign(WeakIntegratorDesign):
 
     def kernel_arguments(self) -> dict:
         """Keyword arguments of hardmount._core.SelfTuningController."""
-        kw = dict(n_ref=self.n_ref, n_sens=self.n_sens, n_act=self.n_act, basis="generalized_fir",
-                  update=self.update, h_sos=self.h_sos, beta=self.beta, fb_sos=self.fb_sos,
-                  fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps)
-        if self.update == "felms":
+        kw = dict(n_sens=self.n_sens, n_act=self.n_act, **self._basis_kw(), update=self.update,
+                  fb_sos=self.fb_sos, fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps)
+        if self.update in ("felms", "hybrid"):
             m = self.mixing
-            kw.update(n_sos=self.n_sos, deriv_sos=[self.nh_sos], mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
-        else:
+            banks = list(self.deriv_sos) if self.deriv_sos is not None else [self.nh_sos]
+            kw.update(n_sos=self.n_sos, deriv_sos=banks, mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
+        if self.update in ("fxlms", "hybrid"):
             kw.update(sec_sos=self.sec_sos)
         return kw
 
@@ -94,30 +139,59 @@ class GeneralDesign(WeakIntegratorDesign):
         return np.moveaxis(np.linalg.solve(eye + P @ C, P), 0, -1)
 
     def error_filter_freqresp(self, freq_hz) -> np.ndarray:
-        """F(e^jw) as the core runs it: the mixing system after the bank N H^-1."""
-        if self.update != "felms":
+        """F(e^jw) as the core runs it: the mixing system after the bank N Hout^-1."""
+        if self.update not in ("felms", "hybrid"):
             raise ValueError("only update='felms' has an error filter; this design filters the reference (fxlms)")
-        return self.mixing.freqresp(freq_hz) * sos_freqresp(self.nh_sos, freq_hz, self.dt)
+        if self.deriv_sos is None:
+            return self.mixing.freqresp(freq_hz) * sos_freqresp(self.nh_sos, freq_hz, self.dt)
+        M, p = self.mixing.freqresp(freq_hz), self.n_sens
+        return sum(M[:, k * p:(k + 1) * p] * sos_freqresp(b, freq_hz, self.dt) for k, b in enumerate(self.deriv_sos))
 
     def secondary_path_freqresp(self, freq_hz) -> np.ndarray:
-        """S(e^jw) from sec_sos, element by element (fxlms)."""
-        if self.update != "fxlms":
+        """S(e^jw) (fxlms) or Pi(e^jw) (hybrid) from sec_sos, element by element."""
+        if self.update not in ("fxlms", "hybrid"):
             raise ValueError("only update='fxlms' has secondary-path filters; this design filters the error (felms)")
         return np.array([[sos_freqresp(sec, freq_hz, self.dt) for sec in row] for row in self.sec_sos])
 
     def check_frequency(self, freq_hz=None) -> float:
         """Largest relative error, per frequency against the largest element, of F P2cl
-        against N H^-1 I (felms) or of S against P2cl H (fxlms); 0.1 Hz to fs/2 by default."""
-        f = np.geomspace(0.1, self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
-        P2cl, H = self.p2cl_freqresp(f), sos_freqresp(self.h_sos, f, self.dt)
+        against N Hout^-1 I (felms), of S against P2cl Hout (fxlms), or of F P2cl against
+        N Hout^-1 Pi (hybrid: the gradient is exact when it holds); 0.1 Hz (1 Hz for a P2hat
+        with zeros at z = 1) to fs/2 by default."""
+        f = np.geomspace(self._check_from_hz(), self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
+        P2cl, H = self.p2cl_freqresp(f), self.hout_freqresp(f)
+        nh = sos_freqresp(self.n_sos, f, self.dt) / H
         if self.update == "felms":
             got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
-            nh = sos_freqresp(self.n_sos, f, self.dt) / H
             want = nh * np.eye(self.n_act)[:, :, None]
-        else:
+        elif self.update == "fxlms":
             got, want = self.secondary_path_freqresp(f), P2cl * H
-        scale = np.max(np.abs(want), axis=(0, 1))
-        return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
+        else:
+            got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
+            want = nh * self.secondary_path_freqresp(f)
+        return _miss(got, want)
+
+    def _check_from_hz(self) -> float:
+        """0.1 Hz, or 1 Hz for a P2hat with zeros at z = 1 (accelerometers on a hard-mounted
+        machine), whose pointwise response near DC is a difference of large numbers: its
+        relative rounding grows as (f_max / f)^2 and reaches 1e-8 at 0.1 Hz."""
+        if self.deriv_sos is not None:
+            return 1.0
+        z = transmission_zeros(self.p2hat) if self.p2hat.n_inputs == self.p2hat.n_outputs else np.empty(0)
+        return 1.0 if np.any(np.abs(z - 1.0) < 1e-6) else 0.1
+
+    def inner_deviation(self, freq_hz=None) -> float:
+        """Hybrid: the largest |Pi Pi^H - I| of the realized inner factor, 0.1 Hz to fs/2. It
+        sets how closely the hybrid's cost |N Hout^-1 Po^-1 a1|^2 is FeLMS's; zeros near the
+        unit circle make the Riccati solution, and so this, less accurate than 1e-8."""
+        f = np.geomspace(0.1, self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
+        Pi = self.secondary_path_freqresp(f)
+        return float(np.max(np.abs(np.einsum("ijf,kjf->ikf", Pi, Pi.conj()) - np.eye(self.n_sens)[:, :, None])))
+
+
+def _miss(got: np.ndarray, want: np.ndarray) -> float:
+    scale = np.max(np.abs(want), axis=(0, 1))
+    return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
 
 
 def _discrete_p2(p2hat, dt: float, method: str) -> StateSpace:
@@ -174,8 +248,24 @@ def _closed_loop_p2(P: StateSpace, C: StateSpace) -> StateSpace:
     return StateSpace(A, B, Cy, Dy, P.dt, "direct")
 
 
-def _zeros_outside(points: np.ndarray) -> str:
-    return ", ".join(f"z = {z:.6g} (|z| = {abs(z):.6g})" for z in points)
+def _zeros_outside(points: np.ndarray, listed: int = 4) -> str:
+    """Roots as text, those equal to 6 digits once with their multiplicity, at most ``listed``."""
+    groups: list[list] = []
+    for z in points:
+        z = complex(np.round(z.real, 6) + 1j * np.round(z.imag, 6)) + 0j
+        for g in groups:
+            if abs(g[0] - z) <= 1e-6 * max(abs(z), 1.0):
+                g[1] += 1
+                break
+        else:
+            groups.append([z, 1])
+    text = [f"z = {_num(z)} (|z| = {abs(z):.6g})" + (f" x{k}" if k > 1 else "") for z, k in groups[:listed]]
+    more = len(groups) - listed
+    return ", ".join(text) + (f" and {more} more" if more > 0 else "")
+
+
+def _num(z: complex) -> str:
+    return f"{z.real:.6g}" if z.imag == 0 else f"{z:.6g}"
 
 
 def _inverse_p2cl(P: StateSpace, C: StateSpace | None) -> StateSpace:
@@ -188,8 +278,9 @@ def _inverse_p2cl(P: StateSpace, C: StateSpace | None) -> StateSpace:
     s = np.linalg.svd(P.D, compute_uv=False)
     if s[-1] <= 1e-12 * max(s[0], 1e-300):
         raise ValueError("update='felms' needs a biproper discrete P2hat (invertible D), but its D is singular "
-                         f"(singular values {np.array2string(s, precision=3)}): discretize a biproper continuous "
-                         "P2hat (acceleration outputs) with method='bilinear', or use update='fxlms'")
+                         f"(singular values {np.array2string(s, precision=3)}, a delay): discretize a biproper "
+                         "continuous P2hat (acceleration outputs) with method='bilinear', or use update='hybrid' "
+                         "(which keeps a delay in its inner factor) or update='fxlms'")
     Dinv = np.linalg.inv(P.D)
     inv = StateSpace(P.A - P.B @ Dinv @ P.C, P.B @ Dinv, -Dinv @ P.C, Dinv, P.dt, "direct")
     if C is not None:
@@ -197,8 +288,10 @@ def _inverse_p2cl(P: StateSpace, C: StateSpace | None) -> StateSpace:
     zeros = inv.poles()
     bad = zeros[np.abs(zeros) >= 1.0]
     if bad.size:
+        on = bad[np.abs(np.abs(bad) - 1.0) < 1e-6]
+        works = "update='fxlms'" if on.size else "update='hybrid' (inner-outer factorization) or update='fxlms'"
         raise ValueError("update='felms' inverts P2cl and needs it minimum phase (Remark 1), but it has zeros on or "
-                         f"outside the unit circle at {_zeros_outside(bad)}: use update='fxlms'")
+                         f"outside the unit circle at {_zeros_outside(bad)}: use {works}")
     return to_modal(inv)
 
 
@@ -264,23 +357,48 @@ def _secondary_sos(P2cl: StateSpace, h_sos: np.ndarray) -> np.ndarray:
     return sec
 
 
-def design_general(p2hat, *, update: str = "felms", a_hz: float = 2.0, n: int = 5, fs: float,
-                   method: str = "bilinear", noise_shaping: Zpk | None = None, feedback=None,
-                   n_ref: int | None = None, mu_bar: float = 1e-3, eps: float = 1e-3) -> GeneralDesign:
+def _basis_entries(basis: str, fir_taps, laguerre_pole, laguerre_order, kautz_poles) -> dict:
+    if basis not in BASES:
+        raise ValueError(f"basis must be one of {BASES}, got {basis!r}")
+    given = dict(fir_taps=fir_taps, laguerre_pole=laguerre_pole, laguerre_order=laguerre_order,
+                 kautz_poles=kautz_poles)
+    need = BASIS_ENTRIES[basis]
+    missing = [k for k in need if given[k] is None]
+    extra = [k for k, v in given.items() if v is not None and k not in need]
+    if missing or extra:
+        what = f"needs {', '.join(need)}" if need else "takes none of fir_taps, laguerre_*, kautz_poles"
+        raise ValueError(f"basis={basis!r} {what}; got {', '.join(k for k, v in given.items() if v is not None) or 'none'}")
+    out = {}
+    for k in need:
+        v = np.asarray(given[k], dtype=float)
+        out[k] = int(v) if k in ("fir_taps", "laguerre_order") else (float(v) if v.ndim == 0 else v.reshape(-1, 2))
+    return out
+
+
+def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fir", a_hz: float = 2.0, n: int = 5,
+                   fs: float, method: str = "bilinear", noise_shaping: Zpk | None = None, feedback=None,
+                   n_ref: int | None = None, mu_bar: float = 1e-3, eps: float = 1e-3, fir_taps: int | None = None,
+                   laguerre_pole: float | None = None, laguerre_order: int | None = None,
+                   kautz_poles=None) -> GeneralDesign:
     """The self-tuning controller for the secondary path ``p2hat`` (u -> a1, n_sens x n_act;
     any form hardmount.as_state_space accepts, continuous: discretized with ``method``, or
     discrete with dt = 1/fs).
 
-    ``update`` "felms" (error filter F = N H^-1 P2cl^-1, eq. 31: P2cl square, biproper,
-    minimum phase) or "fxlms" (S = P2cl H, any P2cl). ``feedback`` None, a
-    SkyhookFeedback, a tuple (scalar Zpk or discrete sos, gain n_act x n_sens) or a static
-    gain: u = u_FF - C_FB a1, C_FB = gain * scalar on every sensor channel. ``n_ref``
-    reference channels (default n_sens). The design checks its filters against the
-    pieces' frequency responses (GeneralDesign.check_frequency) and refuses a miss above
-    1e-8.
+    ``update`` "felms" (error filter F = N Hout^-1 P2cl^-1, eq. 31: P2cl square, biproper,
+    minimum phase), "fxlms" (S = P2cl Hout, any P2cl) or "hybrid" (P2cl = Po Pi, F = N
+    Hout^-1 Po^-1 and Pi on N psi: square P2cl without zeros on the unit circle).
+    ``basis`` "generalized_fir" (H and N from ``a_hz``, ``n``, ``noise_shaping``, Hout = H)
+    or "tapped_delay" (``fir_taps``), "laguerre" (``laguerre_pole``, ``laguerre_order``),
+    "kautz" (``kautz_poles``), for which Hout = 1 and N = ``noise_shaping`` (default 1).
+    ``feedback`` None, a SkyhookFeedback, a tuple (scalar Zpk or discrete sos, gain n_act x
+    n_sens) or a static gain: u = u_FF - C_FB a1, C_FB = gain * scalar on every sensor
+    channel. ``n_ref`` reference channels (default n_sens). The design checks its filters
+    against the pieces' frequency responses (GeneralDesign.check_frequency) and refuses a
+    miss above 1e-8.
     """
     if update not in UPDATES:
         raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
+    entries = _basis_entries(basis, fir_taps, laguerre_pole, laguerre_order, kautz_poles)
     check_tuning(fs, method, mu_bar, eps)
     dt = 1.0 / fs
     P = _discrete_p2(p2hat, dt, method)
@@ -289,28 +407,138 @@ def design_general(p2hat, *, update: str = "felms", a_hz: float = 2.0, n: int = 
     n_ref = P.n_outputs if n_ref is None else n_ref
     if int(n_ref) != n_ref or n_ref < 1:
         raise ValueError(f"n_ref must be a positive number of reference channels, got {n_ref}")
-    basis = weak_integrator_basis(a_hz, n, noise_shaping, dt, method)
     fb_sos, fb_gain = _feedback(feedback, dt, method, P.n_outputs, P.n_inputs)
     C = _feedback_ss(fb_sos, fb_gain, dt, P.n_outputs) if fb_gain is not None else None
-    common = dict(p2hat=P, update=update, weak_integrator=basis.weak_integrator, noise_shaping=basis.noise_shaping,
-                  n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar), eps=float(eps),
-                  h_sos=basis.h_sos, beta=basis.beta, n_sos=basis.n_sos, fb_sos=fb_sos, fb_gain=fb_gain)
+    common = dict(p2hat=P, update=update, n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar),
+                  eps=float(eps), fb_sos=fb_sos, fb_gain=fb_gain, basis=basis, basis_entries=entries)
+    no_sections = np.zeros((0, 6))
+    if basis == "generalized_fir":
+        wb = weak_integrator_basis(a_hz, n, noise_shaping, dt, method)
+        common.update(weak_integrator=wb.weak_integrator, noise_shaping=wb.noise_shaping, h_sos=wb.h_sos,
+                      beta=wb.beta, n_sos=wb.n_sos)
+        hout_sos = wb.h_sos
+        nh = zpk_to_sos(wb.weak_integrator.H_inverse_zpk() * wb.noise_shaping, dt, method)
+    else:
+        n_sos = zpk_to_sos(noise_shaping, dt, method) if noise_shaping is not None else IDENTITY_SECTION[None].copy()
+        common.update(weak_integrator=None, noise_shaping=noise_shaping, h_sos=None, beta=None, n_sos=n_sos)
+        hout_sos, nh = no_sections, n_sos
     P2cl = _closed_loop_p2(P, C) if C is not None else P
     bad = P2cl.poles()[np.abs(P2cl.poles()) >= 1.0]
     if bad.size:
         raise ValueError(f"the feedback loop around P2hat is unstable (poles {_zeros_outside(bad)}): "
                          "lower the feedback gain or give feedback=None")
-    if update == "felms":
-        nh = basis.weak_integrator.H_inverse_zpk() * basis.noise_shaping
-        design = GeneralDesign(**common, nh_sos=zpk_to_sos(nh, dt, method), mixing=_inverse_p2cl(P, C))
+    banks = _double_zero_banks(p2hat, basis, feedback, common, wb if basis == "generalized_fir" else None, dt, method) \
+        if update == "felms" else None
+    if banks is not None:
+        design = GeneralDesign(**common, nh_sos=nh, deriv_sos=banks[0], mixing=banks[1])
+    elif update == "felms":
+        design = GeneralDesign(**common, nh_sos=nh, mixing=_inverse_p2cl(P, C))
+    elif update == "fxlms":
+        design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
     else:
-        design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, basis.h_sos))
+        io = _factor(P2cl)
+        design = GeneralDesign(**common, nh_sos=nh, mixing=to_modal(io.outer_inverse),
+                               sec_sos=_secondary_sos(io.inner, no_sections), factors=io)
+    if update == "hybrid" and not design.inner_deviation() <= INNER_TOLERANCE:
+        raise ValueError(f"the inner factor of P2cl is not all-pass: |Pi Pi^H - I| reaches {design.inner_deviation():.3g} "
+                         "(zeros too close to the unit circle for the Riccati equation): use update='fxlms'")
     miss = design.check_frequency()
     if not miss <= CHECK_TOLERANCE:
-        what = "F P2cl misses N H^-1" if update == "felms" else "S misses P2cl H"
+        what = {"felms": "F P2cl misses N Hout^-1", "fxlms": "S misses P2cl Hout",
+                "hybrid": "F P2cl misses N Hout^-1 Pi"}[update]
         raise ValueError(f"the realized filters are inaccurate: {what} by {miss:.3g} (relative) between 0.1 Hz and "
                          "fs/2: give a balanced minimal realization of p2hat (control.minreal or control.balred)")
     return design
+
+
+def _double_zero_banks(p2hat, basis, feedback, common, wb, dt, method):
+    """FeLMS for a continuous P2hat with a double zero at s = 0 per channel (accelerometers on
+    a hard-mounted machine, P2hat = s^2 G B): the error filter of eq. (31) as the paper builds
+    it, three banks psi, s psi, s^2 psi with psi = N H^-1 / s^2 and the mixing system
+    [L2, L1, R + C_FB] from the Laurent expansion P2hat^-1 = L2 / s^2 + L1 / s + R(s) (R
+    stable: the other zeros), so that F = psi L2 + s psi L1 + s^2 psi (R + C_FB) = N H^-1
+    P2cl^-1 with nothing unstable left to cancel. None where it does not apply (a discrete
+    or non-square P2hat, no double zero at s = 0, another basis)."""
+    P = as_state_space(p2hat)
+    if P.is_discrete or basis != "generalized_fir" or P.n_outputs != P.n_inputs or P.n_states == 0:
+        return None
+    q = P.n_outputs
+    if np.linalg.matrix_rank(P.D) < q:
+        return None
+    Dinv = np.linalg.inv(P.D)
+    Ai, Bi, Ci = P.A - P.B @ Dinv @ P.C, P.B @ Dinv, -Dinv @ P.C
+    lam = np.linalg.eigvals(Ai)
+    scale = max(float(np.max(np.abs(lam))), 1e-300)
+    small = np.abs(lam) < 1e-6 * scale
+    if int(np.sum(small)) != 2 * q:
+        return None
+    # Ai block-diagonalized: the zeros at s = 0 (first), the rest (stable where minimum phase).
+    # The double zeros make Ai defective at 0, whose Schur vectors are sensitive (1e-8); the
+    # kernel and the range of Ai^2 (index 2) are a well-conditioned SVD instead.
+    n0 = 2 * q
+    U, sv, Vt = np.linalg.svd(Ai @ Ai)
+    n = Ai.shape[0]
+    if not sv[n - n0 - 1] > 1e6 * max(sv[n - n0], 1e-300):
+        return None
+    Zs = np.hstack([Vt[n - n0:].T, U[:, :n - n0]])  # x = Zs xi: [ker Ai^2, range Ai^2]
+    Zsi = np.linalg.inv(Zs)
+    A11 = (Zsi @ Ai @ Zs)[n0:, n0:]
+    B_, C_ = Zsi @ Bi, Ci @ Zs
+    Bs, Cs = B_[n0:], C_[:, n0:]
+    # The principal part C0 (sI - A00)^-1 B0 = L2 / s^2 + L1 / s from P2hat's own moments,
+    # P2hat = T2 s^2 + T3 s^3 + ..., T_k = -C A^-(k+1) B: A00 is nilpotent only to rounding
+    # (its eigenvalues 1e-6 rad/s would leave 1e-6 of error at 0.1 Hz).
+    Ainv = np.linalg.inv(P.A)
+    AiB = Ainv @ Ainv @ Ainv @ P.B
+    T2, T3 = -P.C @ AiB, -P.C @ Ainv @ AiB
+    L2 = np.linalg.inv(T2)
+    L1 = -L2 @ T3 @ L2
+    if np.any(np.linalg.eigvals(A11).real >= 0):
+        return None  # non-minimum phase besides the double zero: felms's usual refusal says so
+    R = StateSpace(A11, Bs, Cs, Dinv)
+    if feedback is not None:
+        if isinstance(feedback, SkyhookFeedback):
+            Cc = feedback.ss()
+        elif isinstance(feedback, tuple) and len(feedback) == 2 and isinstance(feedback[0], Zpk):
+            Cc = siso_bank(feedback[0].ss(), q) * np.atleast_2d(np.asarray(feedback[1], dtype=float))
+        else:
+            return None
+        R = R + Cc
+    Z2 = np.zeros((R.n_states, q))
+    mixing_c = StateSpace(R.A, np.hstack([Z2, Z2, R.B]), R.C, np.hstack([L2, L1, R.D]))
+    from ..discrete import modal_form
+
+    mixing = discretize_modal(modal_form(mixing_c), dt, method)
+    psi = (wb.weak_integrator.H_inverse_zpk() * wb.noise_shaping).divide_by_s(2)
+    deriv = tuple(zpk_to_sos(psi * Zpk(np.zeros(j), [], 1.0), dt, method) for j in range(3))
+    return deriv, mixing
+
+
+def _factor(P2cl: StateSpace) -> InnerOuter:
+    """P2cl = Po Pi for the hybrid; refused, naming the zeros, where it cannot be."""
+    q, p = P2cl.n_outputs, P2cl.n_inputs
+    if q != p:
+        raise ValueError(f"update='hybrid' factors P2cl and needs it square; it is {q} x {p} (sensors x actuators): "
+                         "use update='fxlms'")
+    try:
+        return inner_outer(P2cl)
+    except ValueError as err:
+        z = transmission_zeros(P2cl)
+        on = z[np.abs(np.abs(z) - 1.0) < 1e-6]
+        where = f" at {_zeros_outside(on)}" if on.size else ""
+        why = f"it has zeros on the unit circle{where}" if on.size else str(err)
+        raise ValueError(f"update='hybrid' cannot factor P2cl into outer and inner parts: {why}: "
+                         "use update='fxlms'") from None
+
+
+def transmission_zeros(P: StateSpace) -> np.ndarray:
+    """Finite transmission zeros of a square system from its Rosenbrock pencil."""
+    n, m = P.n_states, P.n_inputs
+    M = np.block([[P.A, P.B], [P.C, P.D]])
+    E = np.zeros_like(M)
+    E[:n, :n] = np.eye(n)
+    lam = scipy.linalg.eigvals(M, E)
+    return lam[np.isfinite(lam) & (np.abs(lam) < 1e8)]
 
 
 def general_closed_loop(design: GeneralDesign, plant, w0=None):
