@@ -25,6 +25,7 @@ mod biquad;
 mod block_diagonal;
 pub mod container;
 mod error;
+pub mod excitation;
 #[cfg(any(test, feature = "std"))]
 pub mod fsio;
 mod linalg;

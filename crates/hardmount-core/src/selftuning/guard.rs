@@ -255,6 +255,48 @@ guard_config! {
     resume_samples: U32 = 512, optional;
 }
 
+/// Where the guard reads and restores the weights: a plain slice, or one lane of the
+/// lane-interleaved weights of [`super::lanes`]. Only the rare paths (drift test,
+/// snapshot, rollback) touch them, so a lane's weights need not be contiguous.
+pub(crate) trait Weights {
+    /// Weight `i`.
+    fn at(&self, i: usize) -> f64;
+    /// Overwrite every weight with `src`.
+    fn load(&mut self, src: &[f64]);
+    /// Copy every weight into `dst`.
+    fn store(&self, dst: &mut [f64]);
+}
+
+impl Weights for [f64] {
+    #[inline]
+    fn at(&self, i: usize) -> f64 {
+        self[i]
+    }
+    #[inline]
+    fn load(&mut self, src: &[f64]) {
+        self.copy_from_slice(src);
+    }
+    #[inline]
+    fn store(&self, dst: &mut [f64]) {
+        dst.copy_from_slice(self);
+    }
+}
+
+impl Weights for Vec<f64> {
+    #[inline]
+    fn at(&self, i: usize) -> f64 {
+        self[i]
+    }
+    #[inline]
+    fn load(&mut self, src: &[f64]) {
+        self.copy_from_slice(src);
+    }
+    #[inline]
+    fn store(&self, dst: &mut [f64]) {
+        dst.copy_from_slice(self);
+    }
+}
+
 /// A validated [`GuardConfig`] with the per-sample constants precomputed.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Guard {
@@ -488,10 +530,10 @@ impl Guard {
     /// Returns true when the weights were rolled back.
     #[inline]
     #[allow(clippy::too_many_arguments)]
-    pub(crate) fn good(
+    pub(crate) fn good<W: Weights + ?Sized>(
         &self,
         gs: &mut GuardState,
-        w: &mut [f64],
+        w: &mut W,
         u: &[f64],
         j: f64,
         norm2: f64,
@@ -547,9 +589,10 @@ impl Guard {
 
     /// Whether `w` lies farther than `cost_min_drift ||w_good||` from the last good weights.
     #[cold]
-    fn moved(&self, gs: &GuardState, w: &[f64]) -> bool {
+    fn moved<W: Weights + ?Sized>(&self, gs: &GuardState, w: &W) -> bool {
         let (mut d2, mut g2) = (0.0, 0.0);
-        for (w, g) in w.iter().zip(&gs.w_good) {
+        for (i, g) in gs.w_good.iter().enumerate() {
+            let w = w.at(i);
             d2 += (w - g) * (w - g);
             g2 += g * g;
         }
@@ -559,8 +602,8 @@ impl Guard {
     /// Restore the last good weights and suspend adaptation for a probation of one warm-up,
     /// with the cost reference kept: see [`Self::end_probation`].
     #[cold]
-    pub(crate) fn roll_back(&self, gs: &mut GuardState, w: &mut [f64]) {
-        w.copy_from_slice(&gs.w_good);
+    pub(crate) fn roll_back<W: Weights + ?Sized>(&self, gs: &mut GuardState, w: &mut W) {
+        w.load(&gs.w_good);
         gs.w_cand.copy_from_slice(&gs.w_good);
         gs.good_run = 0;
         gs.window_clean = false;
@@ -575,7 +618,7 @@ impl Guard {
     /// those too: the plant or the disturbance changed, not the weights; the last good
     /// weights return and the reference is taken afresh. Returns the bits to raise.
     #[cold]
-    fn end_probation(&self, gs: &mut GuardState, w: &mut [f64]) -> u32 {
+    fn end_probation<W: Weights + ?Sized>(&self, gs: &mut GuardState, w: &mut W) -> u32 {
         let high = !(gs.cost_fast <= self.config.cost_ratio * gs.cost_ref);
         match (gs.probation, high) {
             (_, false) => {
@@ -583,13 +626,13 @@ impl Guard {
                 0
             }
             (Probation::LastGood, true) => {
-                w.copy_from_slice(&gs.w_trusted);
+                w.load(&gs.w_trusted);
                 gs.warmup = self.warmup;
                 gs.probation = Probation::Trusted;
                 flags::ROLLED_BACK
             }
             (_, true) => {
-                w.copy_from_slice(&gs.w_good);
+                w.load(&gs.w_good);
                 gs.cost_ref = f64::INFINITY;
                 gs.warmup = self.warmup;
                 gs.probation = Probation::None;
@@ -693,11 +736,11 @@ impl GuardState {
     /// End of a snapshot window: after a clean window (and an armed cost test) the
     /// candidate becomes the last good weights and `w` the next candidate.
     #[cold]
-    fn snapshot(&mut self, w: &[f64]) {
+    fn snapshot<W: Weights + ?Sized>(&mut self, w: &W) {
         self.since_snapshot = 0;
         if self.window_clean && self.warmup == 0 && self.probation == Probation::None {
             self.w_good.copy_from_slice(&self.w_cand);
-            self.w_cand.copy_from_slice(w);
+            w.store(&mut self.w_cand);
         }
         self.window_clean = true;
     }

@@ -134,6 +134,7 @@ pub mod generalized_fir;
 pub mod guard;
 pub mod kautz;
 pub mod laguerre;
+pub mod lanes;
 pub mod spec;
 pub mod tapped_delay;
 pub mod update;

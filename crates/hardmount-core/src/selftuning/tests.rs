@@ -3,6 +3,7 @@ use crate::{test_noise, BlockDiagonal, ClosedLoopConfig, StateSpace};
 
 mod bases;
 mod faults;
+mod lanes;
 
 /// `n` stable sections with poles of radius 0.3..0.9 and random zeros.
 fn stable_sos(seed: u64, n: usize) -> Vec<[f64; 6]> {

@@ -1,0 +1,1205 @@
+//! K closed loops per call: one controller design (the same basis, update filters and
+//! feedback) around K plants of the same structure and sizes but their own coefficients
+//! (a sweep's perturbed plants), each driven by its own seeded excitation
+//! ([`crate::excitation`]).
+//!
+//! The lanes are run in groups of `L` (4: one AVX2 register of `f64`; 8 for AVX-512), the
+//! lane index innermost in every state and coefficient (`[f64; L]` per value), so that each
+//! step of the per-sample order of docs/kernel.md is one loop over `L` independent lanes
+//! that the compiler vectorizes. K need not be a multiple of `L`: the last group is padded
+//! with copies of its first lane, whose results are dropped.
+//!
+//! Per lane the result is that of [`super::closed_loop::ClosedLoopConfig`] with that lane's
+//! plant and the signals of its seed: the same operations in the same order (so the same
+//! numbers), the guard rails included. The lane-wide steps run for every lane; a lane whose
+//! sample takes a guard path (bad data, a bumpless resume, a non-finite output) has that
+//! step undone or redone on its own, with the scalar guard code, so the common sample costs
+//! nothing extra. Supported: the generalized FIR basis, the FeLMS update, skyhook feedback
+//! or none, every guard rail except actuator limits. Allocates in [`LanesConfig::new`] and
+//! [`LanesConfig::new_state`], never in [`LanesConfig::run`].
+
+// Lane loops index `[f64; L]` arrays side by side on purpose: one `for l in 0..L` per
+// operation is the form the compiler vectorizes.
+#![allow(clippy::needless_range_loop)]
+
+use alloc::{vec, vec::Vec};
+
+use super::basis::FeedforwardBasis;
+use super::controller::Controller;
+use super::guard::{flags, Guard, GuardState, Weights};
+use super::update::{UpdateAlgorithm, UpdateSpec};
+use super::{n_snapshots, SsMatrices};
+use crate::excitation::LoopExcitation;
+use crate::{linalg, BlockDiagonal, Cascade, ConfigError};
+
+/// Lanes per group of the bindings: 4 `f64`, one AVX2 register.
+pub const LANES: usize = 4;
+
+type V<const L: usize> = [f64; L];
+
+/// Sections `[b0, b1, b2, a1, a2]` of a cascade shared by every lane.
+fn sections(c: &Cascade) -> Vec<[f64; 5]> {
+    c.sections().iter().map(|s| *s.ba()).collect()
+}
+
+/// One DF2T section on `L` lanes, the operations of `Biquad::process`.
+#[inline(always)]
+fn biquad<const L: usize>(ba: &[f64; 5], z: &mut [V<L>; 2], x: V<L>) -> V<L> {
+    let [b0, b1, b2, a1, a2] = *ba;
+    let mut y = [0.0; L];
+    for l in 0..L {
+        y[l] = b0 * x[l] + z[0][l];
+        z[0][l] = b1 * x[l] - a1 * y[l] + z[1][l];
+        z[1][l] = b2 * x[l] - a2 * y[l];
+    }
+    y
+}
+
+/// `y[ch] = cascade(x[ch])` for every channel, states `channels x sections`.
+#[inline(always)]
+fn bank<const L: usize>(s: &[[f64; 5]], z: &mut [[V<L>; 2]], x: &[V<L>], y: &mut [V<L>]) {
+    y.copy_from_slice(x);
+    bank_in_place(s, z, y);
+}
+
+/// [`bank`] in place.
+#[inline(always)]
+fn bank_in_place<const L: usize>(s: &[[f64; 5]], z: &mut [[V<L>; 2]], xy: &mut [V<L>]) {
+    let ns = s.len();
+    if ns == 0 {
+        return;
+    }
+    for (v, z) in xy.iter_mut().zip(z.chunks_exact_mut(ns)) {
+        for (ba, z) in s.iter().zip(z) {
+            *v = biquad(ba, z, *v);
+        }
+    }
+}
+
+/// The bank's output for zero input (`Cascade::free_output` per channel).
+#[inline(always)]
+fn bank_free<const L: usize>(s: &[[f64; 5]], z: &[[V<L>; 2]], f: &mut [V<L>]) {
+    let ns = s.len();
+    if ns == 0 {
+        f.fill([0.0; L]);
+        return;
+    }
+    for (f, z) in f.iter_mut().zip(z.chunks_exact(ns)) {
+        let mut y = [0.0; L];
+        for (ba, z) in s.iter().zip(z) {
+            for l in 0..L {
+                y[l] = ba[0] * y[l] + z[0][l];
+            }
+        }
+        *f = y;
+    }
+}
+
+/// `acc += row . x` in the order of the core's panel product: even columns into `acc[0]`,
+/// odd into `acc[1]`, an odd last column into `acc[0]`.
+#[inline(always)]
+fn accumulate<const L: usize>(acc: &mut [V<L>; 2], c: &[V<L>], x: &[V<L>]) {
+    for (c, x) in c.chunks_exact(2).zip(x.chunks_exact(2)) {
+        for l in 0..L {
+            acc[0][l] += c[0][l] * x[0][l];
+            acc[1][l] += c[1][l] * x[1][l];
+        }
+    }
+    if x.len() % 2 == 1 {
+        let j = x.len() - 1;
+        for l in 0..L {
+            acc[0][l] += c[j][l] * x[j][l];
+        }
+    }
+}
+
+/// `y += M x`, `M` column-major (`add_mul` of the core).
+#[inline(always)]
+fn add_mul<const L: usize>(m_cols: &[V<L>], x: &[V<L>], y: &mut [V<L>]) {
+    let rows = y.len();
+    if rows == 0 {
+        return;
+    }
+    for (col, xi) in m_cols.chunks_exact(rows).zip(x) {
+        for (y, m) in y.iter_mut().zip(col) {
+            for l in 0..L {
+                y[l] += m[l] * xi[l];
+            }
+        }
+    }
+}
+
+/// Dot product with four partial sums, the order of the core's `dot`.
+#[inline(always)]
+fn dot<const L: usize>(a: &[V<L>], b: &[V<L>]) -> V<L> {
+    let mut acc = [[0.0; L]; 4];
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    for (a, b) in a4.zip(b4) {
+        for (k, acc) in acc.iter_mut().enumerate() {
+            for l in 0..L {
+                acc[l] += a[k][l] * b[k][l];
+            }
+        }
+    }
+    let mut tail = [0.0; L];
+    for (a, b) in ra.iter().zip(rb) {
+        for l in 0..L {
+            tail[l] += a[l] * b[l];
+        }
+    }
+    let mut out = [0.0; L];
+    for l in 0..L {
+        out[l] = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]) + tail[l];
+    }
+    out
+}
+
+/// A block-diagonal (real modal) system with per-lane coefficients, the operations of
+/// [`BlockDiagonal`]: `A` as diagonal, upper and lower couplings, `B` and `[C D]` by rows.
+#[derive(Debug, Clone, PartialEq)]
+struct LaneModal<const L: usize> {
+    n: usize,
+    p: usize,
+    q: usize,
+    diag: Vec<V<L>>,
+    upper: Vec<V<L>>,
+    lower: Vec<V<L>>,
+    /// `B` row-major (`n x p`).
+    b: Vec<V<L>>,
+    /// `[C D]` row-major (`q x (n + p)`).
+    cd: Vec<V<L>>,
+}
+
+impl<const L: usize> LaneModal<L> {
+    /// Lane `l` from `lanes[l]`, each checked as [`BlockDiagonal::new`] checks it.
+    fn new(
+        lanes: &[SsMatrices<'_>],
+        p: usize,
+        q: usize,
+        names: [&'static str; 4],
+    ) -> Result<Self, ConfigError> {
+        let n = lanes[0].n_states;
+        let mut s = Self {
+            n,
+            p,
+            q,
+            diag: vec![[0.0; L]; n],
+            upper: vec![[0.0; L]; n.saturating_sub(1)],
+            lower: vec![[0.0; L]; n.saturating_sub(1)],
+            b: vec![[0.0; L]; n * p],
+            cd: vec![[0.0; L]; q * (n + p)],
+        };
+        for (l, m) in lanes.iter().enumerate() {
+            if m.n_states != n {
+                return Err(ConfigError::Size {
+                    what: names[0],
+                    expected: n * n,
+                    got: m.n_states * m.n_states,
+                });
+            }
+            BlockDiagonal::new(n, p, q, m.a, m.b, m.c, m.d)
+                .map_err(ConfigError::matrices(names))?;
+            // Outside the blocks A is zero, so the couplings are the off-diagonals.
+            for i in 0..n {
+                s.diag[i][l] = m.a[i * n + i];
+                if i + 1 < n {
+                    s.upper[i][l] = m.a[i * n + i + 1];
+                    s.lower[i][l] = m.a[(i + 1) * n + i];
+                }
+            }
+            for (k, v) in m.b.iter().enumerate() {
+                s.b[k][l] = *v;
+            }
+            for r in 0..q {
+                for j in 0..n {
+                    s.cd[r * (n + p) + j][l] = m.c[r * n + j];
+                }
+                for j in 0..p {
+                    s.cd[r * (n + p) + n + j][l] = m.d[r * p + j];
+                }
+            }
+        }
+        Ok(s)
+    }
+
+    /// `y = C x + D[:, ..u_head.len()] u_head`.
+    #[inline(always)]
+    fn free_output(&self, x: &[V<L>], u_head: &[V<L>], y: &mut [V<L>]) {
+        let cols = self.n + self.p;
+        if cols == 0 {
+            y.fill([0.0; L]);
+            return;
+        }
+        for (y, row) in y.iter_mut().zip(self.cd.chunks_exact(cols)) {
+            let mut acc = [[0.0; L]; 2];
+            accumulate(&mut acc, &row[..self.n], x);
+            accumulate(&mut acc, &row[self.n..], u_head);
+            for l in 0..L {
+                y[l] = acc[0][l] + acc[1][l];
+            }
+        }
+    }
+
+    /// `x = A x + B u` (`scratch`: `n`).
+    #[inline(always)]
+    fn update(&self, x: &mut [V<L>], scratch: &mut [V<L>], u: &[V<L>]) {
+        let n = self.n;
+        if n == 0 {
+            return;
+        }
+        if self.p == 0 {
+            scratch.fill([0.0; L]);
+        } else {
+            for (s, row) in scratch.iter_mut().zip(self.b.chunks_exact(self.p)) {
+                let mut acc = [[0.0; L]; 2];
+                accumulate(&mut acc, row, u);
+                for l in 0..L {
+                    s[l] = acc[0][l] + acc[1][l];
+                }
+            }
+        }
+        for i in 0..n {
+            for l in 0..L {
+                scratch[i][l] += self.diag[i][l] * x[i][l];
+            }
+        }
+        for i in 0..n - 1 {
+            for l in 0..L {
+                scratch[i][l] += self.upper[i][l] * x[i + 1][l];
+            }
+        }
+        for i in 0..n - 1 {
+            for l in 0..L {
+                scratch[i + 1][l] += self.lower[i][l] * x[i][l];
+            }
+        }
+        x.copy_from_slice(scratch);
+    }
+}
+
+/// The plant of one group: its system, `D_u` (column-major `n_sens x n_act`) and the loop
+/// inverse `(I + d_fb D_u G)^-1` (column-major) when the loop has a direct path.
+#[derive(Debug, Clone, PartialEq)]
+struct GroupPlant<const L: usize> {
+    ss: LaneModal<L>,
+    d_u: Vec<V<L>>,
+    loop_inv: Option<Vec<V<L>>>,
+}
+
+/// The skyhook feedback's coefficients.
+#[derive(Debug, Clone, PartialEq)]
+struct Feedback {
+    sections: Vec<[f64; 5]>,
+    /// `-fb_gain` column-major (`n_act x n_sens`).
+    neg_gain: Vec<f64>,
+    /// `fb_gain` row-major.
+    gain: Vec<f64>,
+    d_fb: f64,
+}
+
+/// The controller design shared by every lane and the K plants, validated.
+#[derive(Debug, Clone)]
+pub struct LanesConfig<const L: usize = LANES> {
+    controller: Controller,
+    guard: Guard,
+    n_lanes: usize,
+    nr: usize,
+    ns: usize,
+    na: usize,
+    h: Vec<[f64; 5]>,
+    beta: f64,
+    n_filter: Vec<[f64; 5]>,
+    banks: Vec<Vec<[f64; 5]>>,
+    mixing: LaneModal<L>,
+    fb: Option<Feedback>,
+    neg_gain: Vec<V<L>>,
+    groups: Vec<GroupPlant<L>>,
+}
+
+/// The states of one group of `L` lanes.
+#[derive(Debug, Clone)]
+struct GroupState<const L: usize> {
+    x: Vec<V<L>>,
+    x_scratch: Vec<V<L>>,
+    h_z: Vec<[V<L>; 2]>,
+    uff_z: Vec<[V<L>; 2]>,
+    n_z: Vec<[V<L>; 2]>,
+    bank_z: Vec<Vec<[V<L>; 2]>>,
+    mix_x: Vec<V<L>>,
+    mix_scratch: Vec<V<L>>,
+    phi: Vec<V<L>>,
+    v: Vec<V<L>>,
+    e: Vec<V<L>>,
+    fb_z: Vec<[V<L>; 2]>,
+    w: Vec<V<L>>,
+    psi: Vec<V<L>>,
+    u_ff: Vec<V<L>>,
+    a0: Vec<V<L>>,
+    n0: Vec<V<L>>,
+    n1: Vec<V<L>>,
+    a0m: Vec<V<L>>,
+    y0: Vec<V<L>>,
+    y: Vec<V<L>>,
+    f0: Vec<V<L>>,
+    t: Vec<V<L>>,
+    a1: Vec<V<L>>,
+    a1m: Vec<V<L>>,
+    /// `[a0; u]`.
+    plant_in: Vec<V<L>>,
+    guard: Vec<GuardState>,
+    exc: Vec<LoopExcitation>,
+}
+
+/// The states of every lane, the excitation generators included; made by
+/// [`LanesConfig::new_state`].
+#[derive(Debug, Clone)]
+pub struct LanesState<const L: usize = LANES> {
+    groups: Vec<GroupState<L>>,
+    adapting: bool,
+    /// Per-lane scalar scratch: a frame, the saved states of a lane, the general solve.
+    frame: Vec<f64>,
+    saved: Vec<f64>,
+    lane: LaneScratch,
+}
+
+#[derive(Debug, Clone, Default)]
+struct LaneScratch {
+    u: Vec<f64>,
+    y: Vec<f64>,
+    a1: Vec<f64>,
+    a1m: Vec<f64>,
+    f0: Vec<f64>,
+    t: Vec<f64>,
+    mat: Vec<f64>,
+}
+
+/// One lane of lane-interleaved weights, as the guard reads and restores them.
+struct LaneWeights<'a, const L: usize> {
+    w: &'a mut [V<L>],
+    l: usize,
+}
+
+impl<const L: usize> Weights for LaneWeights<'_, L> {
+    #[inline]
+    fn at(&self, i: usize) -> f64 {
+        self.w[i][self.l]
+    }
+    #[inline]
+    fn load(&mut self, src: &[f64]) {
+        for (w, s) in self.w.iter_mut().zip(src) {
+            w[self.l] = *s;
+        }
+    }
+    #[inline]
+    fn store(&self, dst: &mut [f64]) {
+        for (d, w) in dst.iter_mut().zip(self.w.iter()) {
+            *d = w[self.l];
+        }
+    }
+}
+
+#[inline(always)]
+fn get_lane<const L: usize>(src: &[V<L>], l: usize, dst: &mut [f64]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = s[l];
+    }
+}
+
+#[inline(always)]
+fn set_lane<const L: usize>(dst: &mut [V<L>], l: usize, src: &[f64]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        d[l] = *s;
+    }
+}
+
+impl<const L: usize> GroupState<L> {
+    /// `f` on every state array of the step `what`, in one order.
+    fn visit(&mut self, what: Skip, f: &mut dyn FnMut(&mut [V<L>])) {
+        match what {
+            Skip::Basis => {
+                f(self.h_z.as_flattened_mut());
+                f(self.uff_z.as_flattened_mut());
+                f(&mut self.psi);
+                f(&mut self.u_ff);
+            }
+            Skip::Update => {
+                f(self.n_z.as_flattened_mut());
+                for b in &mut self.bank_z {
+                    f(b.as_flattened_mut());
+                }
+                f(&mut self.mix_x);
+                f(&mut self.phi);
+                f(&mut self.v);
+                f(&mut self.e);
+            }
+            Skip::Feedback => f(self.fb_z.as_flattened_mut()),
+        }
+    }
+
+    /// Values of one lane in the arrays of `what`.
+    fn count(&mut self, what: Skip) -> usize {
+        let mut n = 0;
+        self.visit(what, &mut |a| n += a.len());
+        n
+    }
+
+    /// Save (`true`) or restore lane `l` of the arrays of `what` into/from `buf`.
+    fn keep(&mut self, what: Skip, l: usize, buf: &mut [f64], save: bool) {
+        let mut k = 0;
+        self.visit(what, &mut |a| {
+            for v in a.iter_mut() {
+                if save {
+                    buf[k] = v[l];
+                } else {
+                    v[l] = buf[k];
+                }
+                k += 1;
+            }
+        });
+    }
+
+    /// `reset_filters` of the scalar controller for lane `l`: every filter state zeroed.
+    fn reset_lane(&mut self, l: usize) {
+        for what in [Skip::Basis, Skip::Update, Skip::Feedback] {
+            self.visit(what, &mut |a| a.iter_mut().for_each(|v| v[l] = 0.0));
+        }
+    }
+}
+
+/// Which step of a sample a lane skips (the scalar loop does not run it for that lane).
+#[derive(Clone, Copy, PartialEq)]
+enum Skip {
+    Basis,
+    Update,
+    Feedback,
+}
+
+impl<const L: usize> LanesConfig<L> {
+    /// `controller` (its design, guard rails, initial weights and adapt flag) around each of
+    /// `plants` (`[a0 (n_ref); u (n_act)] -> a1 (n_sens)`, block-diagonal stable `A`, the
+    /// same number of states for all).
+    pub fn new(controller: &Controller, plants: &[SsMatrices<'_>]) -> Result<Self, ConfigError> {
+        let c = controller.config();
+        let (nr, ns, na) = (c.n_ref(), c.n_sens(), c.n_act());
+        if plants.is_empty() {
+            return Err(ConfigError::Empty { what: "plants" });
+        }
+        let FeedforwardBasis::GeneralizedFir(basis) = c.basis() else {
+            return Err(ConfigError::UnknownName {
+                what: "basis for lanes",
+                known: &["generalized_fir"],
+            });
+        };
+        let (UpdateAlgorithm::FeLms(felms), UpdateSpec::FeLms(felms_spec)) =
+            (c.update(), &controller.spec().update)
+        else {
+            return Err(ConfigError::UnknownName {
+                what: "update for lanes",
+                known: &["felms"],
+            });
+        };
+        if c.guard.has_limits() {
+            return Err(ConfigError::OutOfRange {
+                what: "u_max",
+                index: 0,
+                got: c
+                    .guard
+                    .u_max()
+                    .iter()
+                    .copied()
+                    .fold(f64::INFINITY, f64::min),
+                need: "no actuator limits in lanes (a limited loop runs in ClosedLoop)",
+            });
+        }
+        let m = &felms_spec.mixing;
+        let k = felms.banks().len();
+        let mix = SsMatrices {
+            n_states: m.n_states,
+            a: &m.a,
+            b: &m.b,
+            c: &m.c,
+            d: &m.d,
+        };
+        let mixing = LaneModal::new(
+            &vec![mix; L],
+            k * ns,
+            na,
+            ["mix_a", "mix_b", "mix_c", "mix_d"],
+        )?;
+        let fb = c.feedback().map(|f| Feedback {
+            sections: sections(f.cascade()),
+            neg_gain: f.neg_gain.clone(),
+            gain: f.gain.clone(),
+            d_fb: f.d_fb,
+        });
+        let neg_gain = fb
+            .as_ref()
+            .map_or_else(Vec::new, |f| f.neg_gain.iter().map(|g| [*g; L]).collect());
+        let names = ["plant_a", "plant_b", "plant_c", "plant_d"];
+        let mut groups = Vec::new();
+        let mut direct = None;
+        for chunk in plants.chunks(L) {
+            let lanes: Vec<SsMatrices<'_>> =
+                (0..L).map(|l| chunk[l.min(chunk.len() - 1)]).collect();
+            if lanes.iter().any(|p| p.n_states != plants[0].n_states) {
+                return Err(ConfigError::Size {
+                    what: "plant_a",
+                    expected: plants[0].n_states * plants[0].n_states,
+                    got: lanes
+                        .iter()
+                        .map(|p| p.n_states)
+                        .find(|&n| n != plants[0].n_states)
+                        .unwrap_or(0)
+                        .pow(2),
+                });
+            }
+            let ss = LaneModal::new(&lanes, nr + na, ns, names)?;
+            let mut d_u = vec![[0.0; L]; ns * na];
+            let mut invs: Vec<Option<Vec<f64>>> = Vec::with_capacity(L);
+            for (l, p) in lanes.iter().enumerate() {
+                // D_u column-major, as ClosedLoopConfig builds it.
+                let du: Vec<f64> = (nr..nr + na)
+                    .flat_map(|j| (0..ns).map(move |i| p.d[i * (nr + na) + j]))
+                    .collect();
+                set_lane(&mut d_u, l, &du);
+                invs.push(loop_inverse(
+                    c.feedback().map(|f| (f.d_fb, &f.gain[..])),
+                    &du,
+                    ns,
+                    na,
+                )?);
+            }
+            let has = invs[0].is_some();
+            if invs.iter().any(|i| i.is_some() != has) || direct.is_some_and(|d| d != has) {
+                return Err(ConfigError::OutOfRange {
+                    what: "plant_d",
+                    index: 0,
+                    got: 0.0,
+                    need: "the same direct path from u to a1 in every plant (all D_u zero or all nonzero)",
+                });
+            }
+            direct = Some(has);
+            let loop_inv = has.then(|| {
+                let mut inv = vec![[0.0; L]; ns * ns];
+                for (l, i) in invs.iter().enumerate() {
+                    set_lane(&mut inv, l, i.as_deref().unwrap_or(&[]));
+                }
+                inv
+            });
+            groups.push(GroupPlant { ss, d_u, loop_inv });
+        }
+        Ok(Self {
+            guard: c.guard.clone(),
+            n_lanes: plants.len(),
+            nr,
+            ns,
+            na,
+            h: sections(basis.h()),
+            beta: basis.beta(),
+            n_filter: sections(felms.n_filter()),
+            banks: felms.banks().iter().map(sections).collect(),
+            mixing,
+            fb,
+            neg_gain,
+            groups,
+            controller: controller.clone(),
+        })
+    }
+
+    /// Number of lanes K.
+    pub fn n_lanes(&self) -> usize {
+        self.n_lanes
+    }
+
+    /// Number of weights per lane.
+    pub fn n_weights(&self) -> usize {
+        self.na * 2 * self.nr
+    }
+
+    /// The controller all lanes share.
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// Every lane at the controller's state (weights, adapt flag), plant and filters at
+    /// zero, lane `i` driven by [`LoopExcitation::new`] of `seeds[i]` with standard
+    /// deviations `sigmas = [a0, n0, n1]` and `a0` optionally shaped by `shape`.
+    pub fn new_state(
+        &self,
+        seeds: &[u64],
+        sigmas: [f64; 3],
+        shape: Option<&Cascade>,
+    ) -> Result<LanesState<L>, ConfigError> {
+        if seeds.len() != self.n_lanes {
+            return Err(ConfigError::Size {
+                what: "seeds",
+                expected: self.n_lanes,
+                got: seeds.len(),
+            });
+        }
+        let (nr, ns, na) = (self.nr, self.ns, self.na);
+        let nreg = 2 * nr;
+        let nw = self.n_weights();
+        let cs = self.controller.state();
+        let zeros = |n: usize| vec![[0.0; L]; n];
+        let zz = |n: usize| vec![[[0.0; L]; 2]; n];
+        let mut groups = Vec::with_capacity(self.groups.len());
+        for (g, chunk) in self.groups.iter().zip(seeds.chunks(L)) {
+            let mut guard = Vec::with_capacity(L);
+            let mut exc = Vec::with_capacity(L);
+            let mut w = zeros(nw);
+            for l in 0..L {
+                let mut gs = self.guard.new_state(nr, ns, na, nw);
+                gs.trust(cs.weights());
+                guard.push(gs);
+                set_lane(&mut w, l, cs.weights());
+                let seed = chunk[l.min(chunk.len() - 1)];
+                exc.push(LoopExcitation::new(nr, ns, sigmas, seed, shape.cloned())?);
+            }
+            groups.push(GroupState {
+                x: zeros(g.ss.n),
+                x_scratch: zeros(g.ss.n),
+                h_z: zz(nr * self.h.len()),
+                uff_z: zz(na * self.h.len()),
+                n_z: zz(nreg * self.n_filter.len()),
+                bank_z: self.banks.iter().map(|b| zz(ns * b.len())).collect(),
+                mix_x: zeros(self.mixing.n),
+                mix_scratch: zeros(self.mixing.n),
+                phi: zeros(nreg),
+                v: zeros(self.banks.len() * ns),
+                e: zeros(na),
+                fb_z: zz(ns * self.fb.as_ref().map_or(0, |f| f.sections.len())),
+                w,
+                psi: zeros(nreg),
+                u_ff: zeros(na),
+                a0: zeros(nr),
+                n0: zeros(nr),
+                n1: zeros(ns),
+                a0m: zeros(nr),
+                y0: zeros(ns),
+                y: zeros(ns),
+                f0: zeros(ns),
+                t: zeros(na),
+                a1: zeros(ns),
+                a1m: zeros(ns),
+                plant_in: zeros(nr + na),
+                guard,
+                exc,
+            });
+        }
+        let saved = groups.first_mut().map_or(0, |g: &mut GroupState<L>| {
+            let per_lane = [Skip::Basis, Skip::Update, Skip::Feedback]
+                .into_iter()
+                .map(|w| g.count(w))
+                .max()
+                .unwrap_or(0);
+            L * per_lane
+        });
+        let big = nr.max(ns).max(na);
+        Ok(LanesState {
+            groups,
+            adapting: cs.is_adapting(),
+            frame: vec![0.0; big],
+            saved: vec![0.0; saved],
+            lane: LaneScratch {
+                u: vec![0.0; na],
+                y: vec![0.0; ns],
+                a1: vec![0.0; ns],
+                a1m: vec![0.0; ns],
+                f0: vec![0.0; ns],
+                t: vec![0.0; na],
+                mat: vec![0.0; ns * ns],
+            },
+        })
+    }
+
+    /// Run every lane `n_samples` samples on: `j_out` (`K x N`) gets `J(k)` of each lane,
+    /// `w_out` (`K x n_snapshots(N, decimate) x n_weights`) the weights after sample `k`
+    /// whenever `(k + 1) % decimate == 0` (as [`super::closed_loop::ClosedLoopConfig::run`]).
+    /// The states and the excitation carry over between calls.
+    pub fn run(
+        &self,
+        state: &mut LanesState<L>,
+        j_out: &mut [f64],
+        w_out: &mut [f64],
+        n_samples: usize,
+        decimate: usize,
+    ) -> Result<(), ConfigError> {
+        let (k, nw) = (self.n_lanes, self.n_weights());
+        let n_snap = n_snapshots(n_samples, decimate);
+        for (what, expected, got) in [
+            ("j_out", k * n_samples, j_out.len()),
+            ("w_out", k * n_snap * nw, w_out.len()),
+            ("state", self.groups.len(), state.groups.len()),
+        ] {
+            if expected != got {
+                return Err(ConfigError::Size {
+                    what,
+                    expected,
+                    got,
+                });
+            }
+        }
+        let LanesState {
+            groups,
+            adapting,
+            frame,
+            saved,
+            lane,
+        } = state;
+        for (gi, (g, st)) in self.groups.iter().zip(groups.iter_mut()).enumerate() {
+            let real = (k - gi * L).min(L);
+            let mut snap = 0;
+            for s in 0..n_samples {
+                let j = self.sample(g, st, *adapting, frame, saved, lane);
+                for (l, j) in j.iter().take(real).enumerate() {
+                    j_out[(gi * L + l) * n_samples + s] = *j;
+                }
+                if decimate != 0 && (s + 1) % decimate == 0 && snap < n_snap {
+                    for l in 0..real {
+                        let row = ((gi * L + l) * n_snap + snap) * nw;
+                        get_lane(&st.w, l, &mut w_out[row..row + nw]);
+                    }
+                    snap += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The weights of lane `lane` now.
+    pub fn weights(&self, state: &LanesState<L>, lane: usize) -> Vec<f64> {
+        let mut w = vec![0.0; self.n_weights()];
+        get_lane(&state.groups[lane / L].w, lane % L, &mut w);
+        w
+    }
+
+    /// The guard state of lane `lane` (fault counts, latched bits).
+    pub fn guard_state<'s>(&self, state: &'s LanesState<L>, lane: usize) -> &'s GuardState {
+        &state.groups[lane / L].guard[lane % L]
+    }
+
+    /// Lane-wide step `f` on every lane, with the lanes that skip it (`what`) put back as
+    /// they were: the basis is skipped by lanes with a bad `a0`, the update and the
+    /// feedback bank by every lane on a guard path.
+    #[inline(always)]
+    fn masked(
+        st: &mut GroupState<L>,
+        skips: &[Option<Skip>; L],
+        what: Skip,
+        saved: &mut [f64],
+        f: impl FnOnce(&mut GroupState<L>),
+    ) {
+        let hit = |s: Option<Skip>| match what {
+            Skip::Basis => s == Some(Skip::Basis),
+            _ => s.is_some(),
+        };
+        if !skips.iter().any(|s| hit(*s)) {
+            f(st);
+            return;
+        }
+        // Rare: a guard path on some lane.
+        let n = st.count(what);
+        for l in (0..L).filter(|&l| hit(skips[l])) {
+            st.keep(what, l, &mut saved[l * n..(l + 1) * n], true);
+        }
+        f(st);
+        for l in (0..L).filter(|&l| hit(skips[l])) {
+            st.keep(what, l, &mut saved[l * n..(l + 1) * n], false);
+        }
+    }
+
+    /// One sample of a group: the order of `ClosedLoopConfig::sample` on every lane.
+    #[inline(always)]
+    fn sample(
+        &self,
+        g: &GroupPlant<L>,
+        st: &mut GroupState<L>,
+        adapting: bool,
+        frame: &mut [f64],
+        saved: &mut [f64],
+        ls: &mut LaneScratch,
+    ) -> [f64; L] {
+        let (nr, ns) = (self.nr, self.ns);
+        let guard = &self.guard;
+        // The signals of this sample.
+        for l in 0..L {
+            let e = &mut st.exc[l];
+            e.a0.frame(&mut frame[..nr]);
+            set_lane(&mut st.a0, l, &frame[..nr]);
+            if let Some(n0) = &mut e.n0 {
+                n0.frame(&mut frame[..nr]);
+                set_lane(&mut st.n0, l, &frame[..nr]);
+            }
+            if let Some(n1) = &mut e.n1 {
+                n1.frame(&mut frame[..ns]);
+                set_lane(&mut st.n1, l, &frame[..ns]);
+            }
+        }
+        for ((m, a), n) in st.a0m.iter_mut().zip(&st.a0).zip(&st.n0) {
+            for l in 0..L {
+                m[l] = a[l] + n[l];
+            }
+        }
+        g.ss.free_output(&st.x, &st.a0, &mut st.y0);
+        // 1. a0m checked; the basis gives u_FF where it is good.
+        let mut skip = [None; L];
+        let mut bits = [0u32; L];
+        for l in 0..L {
+            get_lane(&st.a0m, l, &mut frame[..nr]);
+            bits[l] = guard.check_input(&mut st.guard[l], &frame[..nr], 0);
+            if bits[l] != 0 {
+                skip[l] = Some(Skip::Basis);
+            }
+        }
+        Self::masked(st, &skip, Skip::Basis, saved, |st| self.basis(st));
+        // 2-3. The loop solved on every lane; a resuming lane solves it on its own.
+        self.solve(g, st);
+        for l in 0..L {
+            if bits[l] != 0 {
+                continue;
+            }
+            let scale = guard.resume_scale(&st.guard[l]);
+            if scale != 1.0 {
+                self.solve_general(g, st, l, scale, ls);
+            }
+            get_lane(&st.a1m, l, &mut frame[..ns]);
+            bits[l] = guard.check_input(&mut st.guard[l], &frame[..ns], 1);
+        }
+        // Bad data: the policy's output, the plant's answer to it.
+        let mut j = [0.0; L];
+        for l in 0..L {
+            if bits[l] != 0 {
+                skip[l] = Some(skip[l].unwrap_or(Skip::Update));
+                get_lane(&st.plant_in[nr..], l, &mut ls.u);
+                j[l] = guard.hold(&mut st.guard[l], bits[l], &mut ls.u);
+                set_lane(&mut st.plant_in[nr..], l, &ls.u);
+                self.open_response(g, st, l, ls);
+                continue;
+            }
+            guard.resumed(&mut st.guard[l]);
+            get_lane(&st.plant_in[nr..], l, &mut ls.u);
+            let (_, nonfinite) = guard.limit(&mut ls.u);
+            if nonfinite {
+                j[l] = self.fail(g, st, l, ls);
+                skip[l] = Some(Skip::Update);
+            }
+        }
+        // 4. The update algorithm measures on the good lanes.
+        Self::masked(st, &skip, Skip::Update, saved, |st| self.measure(st));
+        let jj = dot(&st.e, &st.e);
+        let power = dot(&st.phi, &st.phi);
+        let mut mu = [0.0; L];
+        let mut adapt = [false; L];
+        let c = self.controller.config();
+        for l in 0..L {
+            if skip[l].is_some() {
+                continue;
+            }
+            let m = c.mu_bar() / (c.eps() + power[l]);
+            if !(jj[l].is_finite() && m.is_finite() && m > 0.0) {
+                j[l] = self.fail(g, st, l, ls);
+                skip[l] = Some(Skip::Feedback);
+                continue;
+            }
+            guard.observe(&mut st.guard[l], jj[l] * m);
+            adapt[l] = adapting && guard.may_adapt(&st.guard[l], false);
+            mu[l] = m;
+            j[l] = jj[l];
+        }
+        // The rank-one update (34) on the adapting lanes, ||w||^2 for the guard.
+        if adapt.iter().any(|a| *a) {
+            let nreg = 2 * nr;
+            for (row, e) in st.w.chunks_exact_mut(nreg).zip(&st.e) {
+                let mut gm = [0.0; L];
+                for l in 0..L {
+                    gm[l] = mu[l] * e[l];
+                }
+                for (w, p) in row.iter_mut().zip(&st.phi) {
+                    for l in 0..L {
+                        let new = w[l] - gm[l] * p[l];
+                        w[l] = if adapt[l] { new } else { w[l] };
+                    }
+                }
+            }
+        }
+        let norm2 = dot(&st.w, &st.w);
+        for l in 0..L {
+            if skip[l].is_some() {
+                continue;
+            }
+            get_lane(&st.plant_in[nr..], l, &mut ls.u);
+            let mut w = LaneWeights { w: &mut st.w, l };
+            guard.good(
+                &mut st.guard[l],
+                &mut w,
+                &ls.u,
+                jj[l],
+                norm2[l],
+                adapting,
+                adapt[l],
+                false,
+            );
+        }
+        // 5. The feedback bank advanced with a1m on the good lanes.
+        if let Some(fb) = &self.fb {
+            Self::masked(st, &skip, Skip::Feedback, saved, |st| {
+                let n = fb.sections.len();
+                if n > 0 {
+                    for (z, x) in st.fb_z.chunks_exact_mut(n).zip(&st.a1m) {
+                        let mut v = *x;
+                        for (ba, z) in fb.sections.iter().zip(z) {
+                            v = biquad(ba, z, v);
+                        }
+                    }
+                }
+            });
+        }
+        // 6. The plant with [a0; u].
+        st.plant_in[..nr].copy_from_slice(&st.a0);
+        g.ss.update(&mut st.x, &mut st.x_scratch, &st.plant_in);
+        j
+    }
+
+    /// Eq. (25) and (27) on every lane: `psi = [a0m; beta H a0m]`, `u_FF = H (W psi)`.
+    #[inline(always)]
+    fn basis(&self, st: &mut GroupState<L>) {
+        let nr = self.nr;
+        let (head, tail) = st.psi.split_at_mut(nr);
+        head.copy_from_slice(&st.a0m);
+        bank(&self.h, &mut st.h_z, &st.a0m, tail);
+        for v in tail.iter_mut() {
+            for l in 0..L {
+                v[l] *= self.beta;
+            }
+        }
+        let nreg = 2 * nr;
+        for (u, row) in st.u_ff.iter_mut().zip(st.w.chunks_exact(nreg)) {
+            *u = dot(row, &st.psi);
+        }
+        bank_in_place(&self.h, &mut st.uff_z, &mut st.u_ff);
+    }
+
+    /// The FeLMS measurement (31) on every lane: `phi = N psi`, `e = F a1m`.
+    #[inline(always)]
+    fn measure(&self, st: &mut GroupState<L>) {
+        bank(&self.n_filter, &mut st.n_z, &st.psi, &mut st.phi);
+        let ns = self.ns;
+        for ((b, z), v) in self
+            .banks
+            .iter()
+            .zip(&mut st.bank_z)
+            .zip(st.v.chunks_exact_mut(ns))
+        {
+            bank(b, z, &st.a1m, v);
+        }
+        self.mixing.free_output(&st.mix_x, &st.v, &mut st.e);
+        self.mixing
+            .update(&mut st.mix_x, &mut st.mix_scratch, &st.v);
+    }
+
+    /// The control law `t = u_FF - G m` into `u` (no clamp, no resume).
+    #[inline(always)]
+    fn law(&self, st: &mut GroupState<L>, from_f0: bool) {
+        let nr = self.nr;
+        st.t.copy_from_slice(&st.u_ff);
+        if self.fb.is_some() {
+            add_mul(
+                &self.neg_gain,
+                if from_f0 { &st.f0 } else { &st.a1m },
+                &mut st.t,
+            );
+        }
+        st.plant_in[nr..].copy_from_slice(&st.t);
+    }
+
+    /// The loop of `ClosedLoopConfig::solve` with every actuator free, no override, `s = 1`.
+    #[inline(always)]
+    fn solve(&self, g: &GroupPlant<L>, st: &mut GroupState<L>) {
+        let nr = self.nr;
+        let d = self.fb.as_ref().map_or(0.0, |f| f.d_fb);
+        match &self.fb {
+            Some(fb) => bank_free(&fb.sections, &st.fb_z, &mut st.f0),
+            None => st.f0.fill([0.0; L]),
+        }
+        for ((m, f), n) in st.a1m.iter_mut().zip(&st.f0).zip(&st.n1) {
+            for l in 0..L {
+                m[l] = f[l] + d * n[l];
+            }
+        }
+        self.law(st, false);
+        st.y.copy_from_slice(&st.y0);
+        add_mul(&g.d_u, &st.plant_in[nr..], &mut st.y);
+        match &g.loop_inv {
+            Some(inv) => {
+                st.a1.fill([0.0; L]);
+                add_mul(inv, &st.y, &mut st.a1);
+            }
+            None => st.a1.copy_from_slice(&st.y),
+        }
+        for ((m, a), n) in st.a1m.iter_mut().zip(&st.a1).zip(&st.n1) {
+            for l in 0..L {
+                m[l] = a[l] + n[l];
+            }
+        }
+        for (f, m) in st.f0.iter_mut().zip(&st.a1m) {
+            for l in 0..L {
+                f[l] += d * m[l];
+            }
+        }
+        self.law(st, true);
+    }
+
+    /// `ClosedLoopConfig::solve` for lane `l` alone with the resume weight `scale < 1`
+    /// (every actuator free, no override): elimination in place.
+    fn solve_general(
+        &self,
+        g: &GroupPlant<L>,
+        st: &mut GroupState<L>,
+        l: usize,
+        scale: f64,
+        ls: &mut LaneScratch,
+    ) {
+        let (nr, ns, na) = (self.nr, self.ns, self.na);
+        let fb = self.fb.as_ref();
+        let d = fb.map_or(0.0, |f| f.d_fb);
+        let at = |v: &[V<L>], i: usize| v[i][l];
+        match fb {
+            Some(fb) => {
+                let n = fb.sections.len();
+                let mut f = [[0.0; L]; 1];
+                for i in 0..ns {
+                    bank_free(&fb.sections, &st.fb_z[i * n..(i + 1) * n], &mut f);
+                    ls.f0[i] = f[0][l];
+                }
+            }
+            None => ls.f0.fill(0.0),
+        }
+        for i in 0..ns {
+            ls.a1m[i] = ls.f0[i] + d * at(&st.n1, i);
+        }
+        let u_from = &st.guard[l].u_from;
+        let law = |m: &[f64], t: &mut [f64], u: &mut [f64]| {
+            for i in 0..na {
+                t[i] = at(&st.u_ff, i);
+            }
+            if let Some(fb) = fb {
+                crate::block_diagonal::add_mul(&fb.neg_gain, m, t);
+            }
+            for (t, &from) in t.iter_mut().zip(u_from) {
+                *t = from + scale * (*t - from);
+            }
+            u.copy_from_slice(t);
+        };
+        law(&ls.a1m, &mut ls.t, &mut ls.u);
+        for i in 0..ns {
+            ls.y[i] = at(&st.y0, i);
+        }
+        for (j, &u) in ls.u.iter().enumerate() {
+            for i in 0..ns {
+                ls.y[i] += g.d_u[j * ns + i][l] * u;
+            }
+        }
+        let m = &mut ls.mat;
+        for i in 0..ns {
+            for j in 0..ns {
+                let mut v = f64::from(i == j);
+                if let Some(fb) = fb {
+                    let dg: f64 = (0..na)
+                        .map(|k| g.d_u[k * ns + i][l] * fb.gain[k * ns + j])
+                        .sum();
+                    v += scale * d * dg;
+                }
+                m[i * ns + j] = v;
+            }
+        }
+        ls.a1.copy_from_slice(&ls.y);
+        if !linalg::solve_in_place(ns, m, &mut ls.a1) {
+            ls.a1.copy_from_slice(&ls.y);
+        }
+        for i in 0..ns {
+            ls.a1m[i] = ls.a1[i] + at(&st.n1, i);
+            ls.f0[i] += d * ls.a1m[i];
+        }
+        law(&ls.f0, &mut ls.t, &mut ls.u);
+        set_lane(&mut st.a1, l, &ls.a1);
+        set_lane(&mut st.a1m, l, &ls.a1m);
+        set_lane(&mut st.f0, l, &ls.f0);
+        set_lane(&mut st.t, l, &ls.t);
+        set_lane(&mut st.plant_in[nr..], l, &ls.u);
+    }
+
+    /// With `u` given: `a1 = y0 + D_u u`, `a1m = a1 + n1` for lane `l`.
+    fn open_response(
+        &self,
+        g: &GroupPlant<L>,
+        st: &mut GroupState<L>,
+        l: usize,
+        ls: &mut LaneScratch,
+    ) {
+        let (nr, ns) = (self.nr, self.ns);
+        get_lane(&st.y0, l, &mut ls.a1);
+        get_lane(&st.plant_in[nr..], l, &mut ls.u);
+        for (j, &u) in ls.u.iter().enumerate() {
+            for i in 0..ns {
+                ls.a1[i] += g.d_u[j * ns + i][l] * u;
+            }
+        }
+        for i in 0..ns {
+            ls.a1m[i] = ls.a1[i] + st.n1[i][l];
+        }
+        set_lane(&mut st.a1, l, &ls.a1);
+        set_lane(&mut st.a1m, l, &ls.a1m);
+    }
+
+    /// A non-finite output on lane `l`: filters reset, weights rolled back, the policy's
+    /// output held and the plant's answer to it; returns `J`.
+    fn fail(
+        &self,
+        g: &GroupPlant<L>,
+        st: &mut GroupState<L>,
+        l: usize,
+        ls: &mut LaneScratch,
+    ) -> f64 {
+        let nr = self.nr;
+        st.reset_lane(l);
+        let gs = &mut st.guard[l];
+        self.guard
+            .roll_back(gs, &mut LaneWeights { w: &mut st.w, l });
+        get_lane(&st.plant_in[nr..], l, &mut ls.u);
+        let j = self
+            .guard
+            .hold(gs, flags::NONFINITE_OUTPUT | flags::ROLLED_BACK, &mut ls.u);
+        set_lane(&mut st.plant_in[nr..], l, &ls.u);
+        self.open_response(g, st, l, ls);
+        j
+    }
+}
+
+/// `(I + d_fb D_u G)^-1` column-major, as `ClosedLoopConfig::new` builds it; `None` without
+/// a direct path.
+fn loop_inverse(
+    fb: Option<(f64, &[f64])>,
+    d_u: &[f64],
+    ns: usize,
+    na: usize,
+) -> Result<Option<Vec<f64>>, ConfigError> {
+    match fb {
+        Some((d_fb, gain)) if d_fb != 0.0 && d_u.iter().any(|&v| v != 0.0) => {
+            let mut m = vec![0.0; ns * ns];
+            for i in 0..ns {
+                for j in 0..ns {
+                    let dg: f64 = (0..na).map(|l| d_u[l * ns + i] * gain[l * ns + j]).sum();
+                    m[i * ns + j] = f64::from(i == j) + d_fb * dg;
+                }
+            }
+            let inv = linalg::invert(ns, &m)
+                .map_err(|(step, pivot)| ConfigError::SingularLoop { step, pivot })?;
+            Ok(Some(
+                (0..ns * ns).map(|k| inv[(k % ns) * ns + k / ns]).collect(),
+            ))
+        }
+        _ => Ok(None),
+    }
+}

@@ -1,0 +1,206 @@
+//! K lanes against K single closed loops: every lane must be the run of
+//! `ClosedLoopConfig` with its plant and the signals of its seed.
+
+use super::*;
+use crate::excitation::LoopExcitation;
+use crate::selftuning::lanes::LanesConfig;
+use crate::{ClosedLoopConfig, Controller, GuardConfig};
+
+/// `mimo_plant` with lane `i`'s coefficients moved off nominal (same structure and sizes).
+fn perturbed(i: usize) -> [Vec<f64>; 4] {
+    let [a, b, c, d] = mimo_plant();
+    let f = 1.0 + 0.07 * i as f64;
+    let r = test_noise(100 + i as u64, a.len());
+    // Scale each 2x2 rotation block's radius a little: still block diagonal and stable.
+    let a = a
+        .iter()
+        .enumerate()
+        .map(|(k, v)| v * (1.0 - 0.05 * r[k].abs()).min(1.0) * if k % 7 == 0 { 0.98 } else { 1.0 })
+        .collect();
+    [
+        a,
+        b.iter().map(|v| v * f).collect(),
+        c.iter().map(|v| v / f.sqrt()).collect(),
+        d.iter().map(|v| v * (2.0 - f)).collect(),
+    ]
+}
+
+fn controller(guard: GuardConfig, w0: Option<&[f64]>) -> Controller {
+    Controller::new(mimo().spec(), guard, w0, None).unwrap()
+}
+
+/// The single loop of lane `i`: its plant, the signals of its seed, J and the snapshots.
+fn single(
+    ctl: &Controller,
+    plant: &[Vec<f64>; 4],
+    seed: u64,
+    sigmas: [f64; 3],
+    n: usize,
+    dec: usize,
+) -> (Vec<f64>, Vec<f64>, u32) {
+    let cl = ClosedLoopConfig::new(ctl.config().clone(), matrices(plant, 6)).unwrap();
+    let mut st = cl.state_from(ctl.state()).unwrap();
+    let c = ctl.config();
+    let mut ex = LoopExcitation::new(c.n_ref(), c.n_sens(), sigmas, seed, None).unwrap();
+    let mut a0 = vec![0.0; c.n_ref() * n];
+    ex.a0.fill(&mut a0, n).unwrap();
+    let noise = |e: &mut Option<crate::excitation::Excitation>, ch: usize| {
+        e.as_mut().map(|e| {
+            let mut x = vec![0.0; ch * n];
+            e.fill(&mut x, n).unwrap();
+            x
+        })
+    };
+    let n0 = noise(&mut ex.n0, c.n_ref());
+    let n1 = noise(&mut ex.n1, c.n_sens());
+    let mut j = vec![0.0; n];
+    let mut w = vec![0.0; n_snapshots(n, dec) * c.n_weights()];
+    cl.run(
+        &mut st,
+        &a0,
+        n0.as_deref(),
+        n1.as_deref(),
+        &mut j,
+        &mut w,
+        dec,
+    )
+    .unwrap();
+    (j, w, st.controller().faults_latched())
+}
+
+fn close(a: &[f64], b: &[f64], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= 1e-12 * x.abs().max(y.abs()).max(1e-300),
+            "{what}[{i}]: {x} vs {y}"
+        );
+    }
+}
+
+/// Run K lanes in `chunks` calls and compare each with its single loop.
+fn check<const L: usize>(
+    ctl: &Controller,
+    k: usize,
+    sigmas: [f64; 3],
+    n: usize,
+    chunks: usize,
+) -> Vec<u32> {
+    let plants: Vec<_> = (0..k).map(perturbed).collect();
+    let views: Vec<_> = plants.iter().map(|p| matrices(p, 6)).collect();
+    let seeds: Vec<u64> = (0..k as u64).map(|i| 1000 + 17 * i).collect();
+    let lanes = LanesConfig::<L>::new(ctl, &views).unwrap();
+    let mut st = lanes.new_state(&seeds, sigmas, None).unwrap();
+    let (dec, nw) = (8, lanes.n_weights());
+    let m = n / chunks;
+    let mut j = vec![vec![]; k];
+    let mut w = vec![vec![]; k];
+    for _ in 0..chunks {
+        let mut jc = vec![0.0; k * m];
+        let mut wc = vec![0.0; k * n_snapshots(m, dec) * nw];
+        lanes.run(&mut st, &mut jc, &mut wc, m, dec).unwrap();
+        for i in 0..k {
+            j[i].extend_from_slice(&jc[i * m..(i + 1) * m]);
+            let s = n_snapshots(m, dec) * nw;
+            w[i].extend_from_slice(&wc[i * s..(i + 1) * s]);
+        }
+    }
+    let mut latched = Vec::new();
+    for i in 0..k {
+        let (js, ws, faults) = single(ctl, &plants[i], seeds[i], sigmas, n, dec);
+        close(&j[i], &js, &format!("lane {i} J"));
+        close(&w[i], &ws, &format!("lane {i} w_hist"));
+        close(
+            &lanes.weights(&st, i),
+            &ws[ws.len() - nw..],
+            &format!("lane {i} w"),
+        );
+        assert_eq!(
+            lanes.guard_state(&st, i).latched(),
+            faults,
+            "lane {i} faults"
+        );
+        latched.push(faults);
+    }
+    latched
+}
+
+#[test]
+fn every_lane_is_its_single_loop() {
+    let ctl = controller(GuardConfig::default(), None);
+    // K = 6: one full group of 4 and a padded one; noises on both measurements.
+    let faults = check::<4>(&ctl, 6, [1.0, 0.05, 0.02], 3000, 3);
+    assert!(faults.iter().all(|&f| f == 0), "{faults:?}");
+    // Eight lanes per group, K = 3 (one padded group), white floor motion only.
+    check::<8>(&ctl, 3, [1.0, 0.0, 0.0], 2000, 1);
+}
+
+#[test]
+fn lanes_start_from_the_controllers_weights_and_adapt_flag() {
+    let w0: Vec<f64> = test_noise(5, 2 * 2 * 3).iter().map(|v| 0.1 * v).collect();
+    let mut ctl = controller(GuardConfig::default(), Some(&w0));
+    check::<4>(&ctl, 5, [1.0, 0.0, 0.01], 1504, 1);
+    ctl.state_mut().freeze();
+    let plants: Vec<_> = (0..2).map(perturbed).collect();
+    let views: Vec<_> = plants.iter().map(|p| matrices(p, 6)).collect();
+    let lanes = LanesConfig::<4>::new(&ctl, &views).unwrap();
+    let mut st = lanes.new_state(&[1, 2], [1.0, 0.0, 0.0], None).unwrap();
+    let mut j = vec![0.0; 2 * 500];
+    lanes.run(&mut st, &mut j, &mut [], 500, 0).unwrap();
+    assert_eq!(lanes.weights(&st, 1), w0, "frozen weights move");
+    check::<4>(&ctl, 2, [1.0, 0.0, 0.0], 800, 1);
+}
+
+#[test]
+fn guard_paths_per_lane_match() {
+    // Tight sensor ranges: some samples of some lanes are bad (a0 or a1 out of range), so
+    // lanes hold, ramp and resume on their own while the others adapt.
+    let guard = GuardConfig {
+        a0_max: 2.6,
+        a1_max: 3.0,
+        resume_samples: 24,
+        recover_after: 16,
+        ramp_samples: 50,
+        snapshot_every: 256,
+        cost_window: 32,
+        ..GuardConfig::default()
+    };
+    let ctl = controller(guard, None);
+    let faults = check::<4>(&ctl, 7, [1.0, 0.0, 0.3], 4000, 2);
+    let out = flags::OUT_OF_RANGE | flags::HOLDING;
+    assert!(faults.iter().all(|f| f & out == out), "{faults:?}");
+}
+
+#[test]
+fn builder_refuses_what_lanes_cannot_run() {
+    let ctl = controller(GuardConfig::default(), None);
+    assert!(matches!(
+        LanesConfig::<4>::new(&ctl, &[]).unwrap_err(),
+        ConfigError::Empty { what: "plants" }
+    ));
+    let limited = controller(
+        GuardConfig {
+            u_max: vec![1.0, 2.0],
+            ..GuardConfig::default()
+        },
+        None,
+    );
+    let p = perturbed(0);
+    assert!(matches!(
+        LanesConfig::<4>::new(&limited, &[matrices(&p, 6)]).unwrap_err(),
+        ConfigError::OutOfRange { what: "u_max", .. }
+    ));
+    let mut bad = perturbed(1);
+    bad[0][2] = 0.3; // outside the 2x2 blocks
+    assert!(matches!(
+        LanesConfig::<4>::new(&ctl, &[matrices(&p, 6), matrices(&bad, 6)]).unwrap_err(),
+        ConfigError::NotBlockDiagonal {
+            what: "plant_a",
+            ..
+        }
+    ));
+    let lanes = LanesConfig::<4>::new(&ctl, &[matrices(&p, 6)]).unwrap();
+    assert!(lanes.new_state(&[1, 2], [1.0, 0.0, 0.0], None).is_err());
+    let mut st = lanes.new_state(&[1], [1.0, 0.0, 0.0], None).unwrap();
+    assert!(lanes.run(&mut st, &mut [0.0; 3], &mut [], 4, 0).is_err());
+}
