@@ -25,6 +25,7 @@ type ArrayLike<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
 
 mod file;
 mod guard;
+mod lanes;
 mod selftuning;
 
 /// Every error this module raises.
@@ -401,5 +402,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sos_filter, m)?)?;
     selftuning::register(m)?;
     guard::register(m)?;
+    lanes::register(m)?;
     file::register(m)
 }

@@ -336,6 +336,13 @@ pub struct SelfTuningController {
     ctl: Controller,
 }
 
+impl SelfTuningController {
+    /// The core's controller (for the lanes binding).
+    pub(crate) fn core(&self) -> &Controller {
+        &self.ctl
+    }
+}
+
 impl Parts for SelfTuningController {
     fn config(&self) -> &SelfTuningConfig {
         self.ctl.config()

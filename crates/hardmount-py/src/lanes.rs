@@ -1,0 +1,229 @@
+//! `Lanes` (K closed loops per call, the core's `LanesConfig`) and `Excitation` (the
+//! core's seeded white or shaped noise): arguments converted and checked for shape here,
+//! everything else is the core's.
+
+use hardmount_core::{
+    excitation,
+    selftuning::{
+        lanes::{LanesConfig, LanesState, LANES},
+        n_snapshots,
+    },
+    Cascade, SsMatrices,
+};
+use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::{prelude::*, types::PyDict};
+
+use crate::{float_array, selftuning::SelfTuningController, view, ArrayLike, Dim, Error};
+
+/// A cascade from an optional `(n_sections, 6)` argument.
+fn shape_cascade(name: &str, sos: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Cascade>> {
+    let Some(sos) = sos.filter(|s| !s.is_none()) else {
+        return Ok(None);
+    };
+    let a = float_array(name, sos)?;
+    let flat = view(name, &a, &["n_sections", "6"], &[Dim::Any, Dim::Is(6)])?;
+    let rows: Vec<[f64; 6]> = flat
+        .chunks_exact(6)
+        .map(|r| [r[0], r[1], r[2], r[3], r[4], r[5]])
+        .collect();
+    Ok(Some(Cascade::from_sos(&rows).map_err(Error::from)?))
+}
+
+/// Seeded Gaussian noise of standard deviation ``sigma`` on ``n_channels`` channels, from
+/// stream ``stream`` of ``seed`` (hardmount-core excitation.rs: xoshiro256++, ziggurat),
+/// optionally shaped by ``shape_sos`` (n_sections, 6) on every channel. ``next(m)``
+/// returns the next m samples, (n_channels, m); chunks of any length concatenate to the
+/// same signal.
+#[pyclass(module = "hardmount._core")]
+pub struct Excitation {
+    inner: excitation::Excitation,
+}
+
+#[pymethods]
+impl Excitation {
+    #[new]
+    #[pyo3(signature = (*, n_channels, sigma = 1.0, seed = 0, stream = 0, shape_sos = None))]
+    fn new(
+        n_channels: usize,
+        sigma: f64,
+        seed: u64,
+        stream: u32,
+        shape_sos: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let shape = shape_cascade("shape_sos", shape_sos)?;
+        let inner = excitation::Excitation::new(n_channels, sigma, seed, stream, shape)
+            .map_err(Error::from)?;
+        Ok(Self { inner })
+    }
+
+    /// The next ``n_samples`` samples, (n_channels, n_samples).
+    fn next<'py>(&mut self, py: Python<'py>, n_samples: usize) -> PyResult<Bound<'py, PyAny>> {
+        let n = self.inner.n_channels();
+        let mut out = vec![0.0; n * n_samples];
+        let inner = &mut self.inner;
+        py.detach(|| inner.fill(&mut out, n_samples))
+            .map_err(Error::from)?;
+        Ok(PyArray1::from_vec(py, out)
+            .reshape([n, n_samples])?
+            .into_any())
+    }
+
+    #[getter]
+    fn n_channels(&self) -> usize {
+        self.inner.n_channels()
+    }
+}
+
+/// K closed loops sharing ``controller`` (its design, guard rails, weights and adapt flag)
+/// around K plants of the same sizes: ``plant_a`` (K, n_plant, n_plant), ``plant_b`` (K,
+/// n_plant, n_ref + n_act), ``plant_c`` (K, n_sens, n_plant), ``plant_d`` (K, n_sens, n_ref
+/// + n_act), each block-diagonal stable (a real modal form). Lane i is driven by the
+/// signals of ``seeds[i]`` (streams 0, 1, 2: a0 with ``sigma_a0``, optionally shaped by
+/// ``shape_sos``, n0 with ``sigma_n0``, n1 with ``sigma_n1``), generated in the core.
+/// Per lane the result is that of ``ClosedLoop`` with that plant and those signals.
+#[pyclass(module = "hardmount._core")]
+pub struct Lanes {
+    config: LanesConfig<LANES>,
+    state: LanesState<LANES>,
+}
+
+#[pymethods]
+impl Lanes {
+    #[new]
+    #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d, seeds,
+                        sigma_a0 = 1.0, sigma_n0 = 0.0, sigma_n1 = 0.0, shape_sos = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        controller: PyRef<'_, SelfTuningController>,
+        plant_a: &Bound<'_, PyAny>,
+        plant_b: &Bound<'_, PyAny>,
+        plant_c: &Bound<'_, PyAny>,
+        plant_d: &Bound<'_, PyAny>,
+        seeds: Vec<u64>,
+        sigma_a0: f64,
+        sigma_n0: f64,
+        sigma_n1: f64,
+        shape_sos: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let ctl = controller.core();
+        let c = ctl.config();
+        let (nr, ns, na) = (c.n_ref(), c.n_sens(), c.n_act());
+        let m: [ArrayLike<'_>; 4] = [
+            float_array("plant_a", plant_a)?,
+            float_array("plant_b", plant_b)?,
+            float_array("plant_c", plant_c)?,
+            float_array("plant_d", plant_d)?,
+        ];
+        let k = m[0].shape().first().copied().unwrap_or(0);
+        let n = m[0].shape().get(1).copied().unwrap_or(0);
+        let (kk, np, ni, nsd) = (Dim::Is(k), Dim::Is(n), Dim::Is(nr + na), Dim::Is(ns));
+        const IN: &str = "n_ref + n_act";
+        let abcd = [
+            view(
+                "plant_a",
+                &m[0],
+                &["K", "n_plant", "n_plant"],
+                &[kk, np, np],
+            )?,
+            view("plant_b", &m[1], &["K", "n_plant", IN], &[kk, np, ni])?,
+            view(
+                "plant_c",
+                &m[2],
+                &["K", "n_sens", "n_plant"],
+                &[kk, nsd, np],
+            )?,
+            view("plant_d", &m[3], &["K", "n_sens", IN], &[kk, nsd, ni])?,
+        ];
+        let sizes = [n * n, n * (nr + na), ns * n, ns * (nr + na)];
+        let plants: Vec<SsMatrices<'_>> = (0..k)
+            .map(|i| {
+                let part = |j: usize| &abcd[j][i * sizes[j]..(i + 1) * sizes[j]];
+                SsMatrices {
+                    n_states: n,
+                    a: part(0),
+                    b: part(1),
+                    c: part(2),
+                    d: part(3),
+                }
+            })
+            .collect();
+        let config = LanesConfig::new(ctl, &plants).map_err(Error::from)?;
+        let sigmas = [sigma_a0, sigma_n0, sigma_n1];
+        let shape = shape_cascade("shape_sos", shape_sos)?;
+        let state = config
+            .new_state(&seeds, sigmas, shape.as_ref())
+            .map_err(Error::from)?;
+        Ok(Self { config, state })
+    }
+
+    /// Run every lane ``n_samples`` samples on. Returns dict(J=(K, N), w_hist=(K, N //
+    /// decimate, n_w)); ``w_hist[i, s]`` is lane i's w after sample (s + 1) decimate - 1 of
+    /// this call. Chunked calls continue from the state.
+    #[pyo3(signature = (n_samples, *, decimate = 64))]
+    fn run<'py>(
+        &mut self,
+        py: Python<'py>,
+        n_samples: usize,
+        decimate: usize,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let (k, nw) = (self.config.n_lanes(), self.config.n_weights());
+        let snaps = n_snapshots(n_samples, decimate);
+        let (config, state) = (&self.config, &mut self.state);
+        let (j, w) = py
+            .detach(|| {
+                let (mut j, mut w) = (vec![0.0; k * n_samples], vec![0.0; k * snaps * nw]);
+                config.run(state, &mut j, &mut w, n_samples, decimate)?;
+                Ok::<_, hardmount_core::ConfigError>((j, w))
+            })
+            .map_err(Error::from)?;
+        let out = PyDict::new(py);
+        out.set_item("J", PyArray1::from_vec(py, j).reshape([k, n_samples])?)?;
+        out.set_item("w_hist", PyArray1::from_vec(py, w).reshape([k, snaps, nw])?)?;
+        Ok(out)
+    }
+
+    /// The weights of every lane now, (K, n_w).
+    #[getter]
+    fn weights<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let (k, nw) = (self.config.n_lanes(), self.config.n_weights());
+        let w: Vec<f64> = (0..k)
+            .flat_map(|i| self.config.weights(&self.state, i))
+            .collect();
+        Ok(PyArray1::from_vec(py, w).reshape([k, nw])?.into_any())
+    }
+
+    /// Fault bits raised on each lane since it started (K,).
+    #[getter]
+    fn faults_latched(&self) -> Vec<u32> {
+        (0..self.config.n_lanes())
+            .map(|i| self.config.guard_state(&self.state, i).latched())
+            .collect()
+    }
+
+    /// Number of lanes K.
+    #[getter]
+    fn n_lanes(&self) -> usize {
+        self.config.n_lanes()
+    }
+
+    /// Lanes per group of the kernel (the SIMD width it is written for).
+    #[classattr]
+    fn group_lanes() -> usize {
+        LANES
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Lanes(K={}, n_weights={}, group={})",
+            self.config.n_lanes(),
+            self.config.n_weights(),
+            LANES
+        )
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Excitation>()?;
+    m.add_class::<Lanes>()?;
+    Ok(())
+}
