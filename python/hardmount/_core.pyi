@@ -276,6 +276,59 @@ class ClosedLoop:
     def macs_per_sample(self) -> int:
         """Multiply-adds per closed-loop sample (controller, plant, loop solve)."""
 
+class Excitation:
+    """Seeded Gaussian noise of standard deviation sigma on n_channels channels, from stream
+    `stream` of `seed` (xoshiro256++, ziggurat; hardmount-core excitation.rs), optionally
+    shaped by shape_sos (n_sections, 6) on every channel. Sample k of channel c is draw
+    k * n_channels + c of the stream, so chunks of any length concatenate to one signal."""
+
+    def __init__(
+        self, *, n_channels: int, sigma: float = 1.0, seed: int = 0, stream: int = 0,
+        shape_sos: ArrayLike | None = None,
+    ) -> None: ...
+    def next(self, n_samples: int) -> np.ndarray:
+        """The next n_samples samples, (n_channels, n_samples)."""
+    @property
+    def n_channels(self) -> int: ...
+
+class Lanes:
+    """K closed loops sharing one controller (design, guard rails, weights, adapt flag)
+    around K plants of the same sizes, stacked on the first axis: plant_a (K, n_plant,
+    n_plant), plant_b (K, n_plant, n_ref + n_act), plant_c (K, n_sens, n_plant), plant_d
+    (K, n_sens, n_ref + n_act), each block diagonal and stable. Lane i is driven by the
+    signals of seeds[i] generated in the core (streams 0, 1, 2 of Excitation: a0 with
+    sigma_a0, optionally shaped by shape_sos, n0 with sigma_n0, n1 with sigma_n1); per lane
+    the result is ClosedLoop's with that plant and those signals. Runs the lanes in groups
+    of group_lanes, the lane index innermost (SIMD); no actuator limits (u_max)."""
+
+    group_lanes: int
+
+    def __init__(
+        self,
+        *,
+        controller: SelfTuningController,
+        plant_a: ArrayLike,
+        plant_b: ArrayLike,
+        plant_c: ArrayLike,
+        plant_d: ArrayLike,
+        seeds: list[int],
+        sigma_a0: float = 1.0,
+        sigma_n0: float = 0.0,
+        sigma_n1: float = 0.0,
+        shape_sos: ArrayLike | None = None,
+    ) -> None: ...
+    def run(self, n_samples: int, *, decimate: int = 64) -> dict[str, np.ndarray]:
+        """Every lane n_samples on: dict(J=(K, N), w_hist=(K, N // decimate, n_w)); w_hist[i, s]
+        is lane i's w after sample (s + 1) * decimate - 1 of this call. Chunked calls continue."""
+    @property
+    def weights(self) -> np.ndarray:
+        """Every lane's weights now, (K, n_w)."""
+    @property
+    def faults_latched(self) -> list[int]:
+        """Fault bits raised on each lane since it started (K,)."""
+    @property
+    def n_lanes(self) -> int: ...
+
 def bench_controller_step(controller: SelfTuningController, inputs: ArrayLike) -> np.ndarray:
     """Nanoseconds of each step over inputs (n_samples, n_ref + n_sens), row k = [a0(k), a1(k)],
     timed one by one in Rust on a copy of the controller's state; the median cost of an empty

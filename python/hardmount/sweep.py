@@ -7,19 +7,27 @@ Sec. 5.4) and reports: the bias against the true plant's w* and against its disc
 optimum w_opt, the tail cost, whether the run stayed finite, and the transmissibility
 reduction of the frozen controller against feedback only on the true plant.
 
-Cases run on Dask: local processes by default, or a Dask scheduler address for a cluster
-(``scheduler="tcp://host:8786"``); "threads" and "synchronous" are there for tests and
-debugging. Every case is independent and seeded, so results do not depend on the scheduler.
+Cases run in batches (``batch`` per task): the nominal design is done once per worker
+process, the per-plant work (the true plant's design, its w_opt) once per plant, and the
+batch's closed loops are tuned together in the core's lanes (hardmount._core.Lanes: one
+kernel call runs every plant of the batch, each lane exactly the run ``simulate`` would
+give for that plant and seed). Batches run on Dask: local processes by default (one BLAS
+thread each), or a Dask scheduler address for a cluster (``scheduler="tcp://host:8786"``);
+"threads" and "synchronous" are there for tests and debugging. Every case is independent
+and seeded, so results depend neither on the scheduler nor on the batching.
 """
 from __future__ import annotations
 
 import csv
+import os
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SweepCase", "SweepResult", "evaluate_case", "run_sweep", "make_cases"]
+__all__ = ["SweepCase", "SweepResult", "evaluate_case", "evaluate_batch", "run_sweep", "make_cases", "batches",
+           "tune_lanes", "lanes_realtime_factor_per_core"]
 
 
 @dataclass(frozen=True)
@@ -60,34 +68,125 @@ def _reduction_db(design, true_model, w) -> float:
     return float(np.median(20 * np.log10(sv(mm(S, P1)) / sv(mm(S, P1 + mm(P2, C_ff))))))
 
 
-def evaluate_case(case: SweepCase) -> dict:
-    """One case, from its seed alone (so it can run on any worker)."""
-    from .experiment.rig import perturbed_model
+#: Cases per task: a multiple of the kernel's lane group (4), small enough that 64 cases
+#: give every one of a few workers several tasks.
+BATCH = 8
+#: Environment of worker processes: one BLAS/OpenMP thread each (a worker per core).
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@lru_cache(maxsize=8)
+def _shared(n: int, mu_bar: float, method: str):
+    """Design work shared by every case (once per worker process): the nominal model, the
+    controller designed from it, checked (hardmount.check_design), and its real-time
+    controller."""
     from .model import stewart_flexible
-    from .selftuning.analysis import average_relative_bias
+    from .selftuning.checks import check_nominal
     from .selftuning.design import design_self_tuning
-    from .selftuning.simulate import simulate
-    from .selftuning.wopt import optimal_weights
+    from .selftuning.simulate import build_controller
 
     nominal = stewart_flexible()
+    design = design_self_tuning(nominal, n=n, mu_bar=mu_bar, method=method)
+    check_nominal(design).raise_if_failed()
+    return nominal, design, build_controller(design)
+
+
+def _plant_work(design, nominal, case: SweepCase) -> dict:
+    """Design work once per plant: the true plant, its own design's w*, its discrete modal
+    form (what the lanes run) and the discrete optimum w_opt of the nominal design on it."""
+    from .experiment.rig import perturbed_model
+    from .selftuning.design import design_self_tuning, discrete_plant
+    from .selftuning.wopt import optimal_weights
+
     true = perturbed_model(nominal, case.rel, case.seed)
-    design = design_self_tuning(nominal, n=case.n, mu_bar=case.mu_bar, method=case.method)
-    true_design = design_self_tuning(true, n=case.n, mu_bar=case.mu_bar, method=case.method)
-    run = simulate(design, case.duration_s, plant=true, seed=case.seed)
-    finite = bool(np.all(np.isfinite(run.J)) and np.all(np.isfinite(run.w_final)))
-    w = run.w_mean_tail
-    w_opt = optimal_weights(design, true, n_freq=2**13).w_opt
-    out = asdict(case)
-    out.update(
-        finite=finite,
-        bias_vs_true_wstar=average_relative_bias(w, true_design.w_star()) if finite else float("nan"),
-        bias_vs_wopt=average_relative_bias(w, w_opt) if finite else float("nan"),
-        nominal_error=average_relative_bias(design.w_star(), true_design.w_star()),
-        J_tail=float(np.mean(run.J[-max(1, len(run.J) // 10):])),
-        reduction_db_selftuned=_reduction_db(design, true, w) if finite else float("nan"),
-        reduction_db_model_based=_reduction_db(design, true, design.w_star()),
-    )
-    return out
+    return {
+        "true": true,
+        "w_star_true": design_self_tuning(true, n=case.n, mu_bar=case.mu_bar, method=case.method).w_star(),
+        "P": discrete_plant(true, design.fs, design.method),
+        "w_opt": optimal_weights(design, true, n_freq=2**13).w_opt,
+    }
+
+
+def tune_lanes(design, controller, plants, seeds, duration_s: float, *, decimate: int = 64,
+               chunk_s: float = 5.0):
+    """Tune ``controller`` on every plant of ``plants`` (discrete modal StateSpace, the
+    design's dt) at once in the core's lanes (hardmount._core.Lanes), lane i driven by the
+    white floor motion of ``seeds[i]``: the same runs as ``simulate(design, duration_s,
+    plant=..., seed=seeds[i])``, chunk for chunk. Returns (J, w_hist, w_final): J (K,
+    n_blocks) e^T e averaged over each ``decimate`` block, w_hist (K, n_blocks, n_w),
+    w_final (K, n_w)."""
+    from . import _core
+
+    stack = lambda name: np.stack([np.asarray(getattr(P, name), dtype=float) for P in plants])  # noqa: E731
+    lanes = _core.Lanes(controller=controller, plant_a=stack("A"), plant_b=stack("B"), plant_c=stack("C"),
+                        plant_d=stack("D"), seeds=[int(s) for s in seeds])
+    n_total = int(round(duration_s * design.fs))
+    chunk = max(decimate, int(round(chunk_s * design.fs)) // decimate * decimate)
+    J_blocks, w_blocks, done = [], [], 0
+    while done < n_total:
+        m = min(chunk, n_total - done)
+        out = lanes.run(m, decimate=decimate)
+        J = out["J"]
+        usable = J.shape[1] // decimate * decimate
+        J_blocks.append(J[:, :usable].reshape(J.shape[0], -1, decimate).mean(axis=2))
+        w_blocks.append(out["w_hist"])
+        done += m
+    return np.concatenate(J_blocks, axis=1), np.concatenate(w_blocks, axis=1), lanes.weights
+
+
+def evaluate_batch(cases) -> list[dict]:
+    """Cases from their seeds alone (so a batch can run on any worker): the shared design
+    once per process, the per-plant work once per plant, and every case of equal tuning
+    (n, mu_bar, method, duration) tuned together in the lanes."""
+    from .selftuning.analysis import average_relative_bias
+
+    cases = list(cases)
+    rows = {}
+    groups: dict[tuple, list[SweepCase]] = {}
+    for c in cases:
+        groups.setdefault((c.n, c.mu_bar, c.method, c.duration_s), []).append(c)
+    for (n, mu_bar, method, duration_s), group in groups.items():
+        nominal, design, controller = _shared(n, mu_bar, method)
+        work = [_plant_work(design, nominal, c) for c in group]
+        J, w_hist, w_final = tune_lanes(design, controller, [p["P"] for p in work], [c.seed for c in group],
+                                        duration_s)
+        w_star = design.w_star()
+        for i, (case, p) in enumerate(zip(group, work)):
+            finite = bool(np.all(np.isfinite(J[i])) and np.all(np.isfinite(w_final[i])))
+            k = max(1, int(round(0.1 * w_hist.shape[1])))
+            w = w_hist[i, -k:].mean(axis=0)  # SimulationResult.w_mean_tail
+            out = asdict(case)
+            out.update(
+                finite=finite,
+                bias_vs_true_wstar=average_relative_bias(w, p["w_star_true"]) if finite else float("nan"),
+                bias_vs_wopt=average_relative_bias(w, p["w_opt"]) if finite else float("nan"),
+                nominal_error=average_relative_bias(w_star, p["w_star_true"]),
+                J_tail=float(np.mean(J[i, -max(1, J.shape[1] // 10):])),
+                reduction_db_selftuned=_reduction_db(design, p["true"], w) if finite else float("nan"),
+                reduction_db_model_based=_reduction_db(design, p["true"], w_star),
+            )
+            rows[id(case)] = out
+    return [rows[id(c)] for c in cases]
+
+
+def evaluate_case(case: SweepCase) -> dict:
+    """One case, from its seed alone (a batch of one)."""
+    return evaluate_batch([case])[0]
+
+
+def batches(cases, size: int = BATCH) -> list[list[SweepCase]]:
+    """``cases`` in tasks of ``size``, cases of equal tuning together (they share lanes)."""
+    if int(size) != size or size < 1:
+        raise ValueError(f"batch size must be a positive integer, got {size!r}")
+    key = lambda c: (c.n, c.mu_bar, c.method, c.duration_s)  # noqa: E731
+    order = sorted(cases, key=lambda c: (str(key(c)), c.seed))
+    out, cur = [], []
+    for c in order:
+        if cur and (len(cur) == size or key(cur[0]) != key(c)):
+            out.append(cur)
+            cur = []
+        cur.append(c)
+    return out + [cur] if cur else out
 
 
 @dataclass
@@ -141,34 +240,99 @@ class SweepResult:
         return fig, (a, b)
 
 
-def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True) -> SweepResult:
-    """Evaluate ``cases`` on Dask. ``scheduler``: "processes" (local, default), "threads",
-    "synchronous", or the address of a Dask scheduler (e.g. "tcp://10.0.0.5:8786")."""
+def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True, workers: int | None = None,
+              batch: int = BATCH) -> SweepResult:
+    """Evaluate ``cases`` on Dask, ``batch`` cases per task (:func:`evaluate_batch`).
+    ``scheduler``: "processes" (local, default; ``workers`` processes, default one per core,
+    each with one BLAS thread), "threads", "synchronous", or the address of a Dask scheduler
+    (e.g. "tcp://10.0.0.5:8786"; start its workers with OMP_NUM_THREADS=1)."""
     cases = list(cases)
     if not cases:
         raise ValueError("no cases to run")
+    if workers is not None and (int(workers) != workers or workers < 1):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    tasks = batches(cases, batch)
     if scheduler in ("processes", "threads", "synchronous"):
         import dask
 
         from .progress import DaskProgress
 
-        tasks = [dask.delayed(evaluate_case)(c) for c in cases]
-        # counts finished cases (one line each in a log), not Dask's 0.1 s redraws
-        with DaskProgress(len(cases), "hardmount sweep", "evaluate_case", enabled=progress):
-            rows = list(dask.compute(*tasks, scheduler=scheduler))
+        delayed = [dask.delayed(evaluate_batch)(t) for t in tasks]
+        saved = {k: os.environ.get(k) for k in WORKER_ENV}
+        if scheduler == "processes":
+            os.environ.update(WORKER_ENV)  # inherited by the worker processes dask starts
+        try:
+            # counts finished tasks (one line each in a log), not Dask's 0.1 s redraws
+            with DaskProgress(len(tasks), f"hardmount sweep ({len(cases)} cases)", "evaluate_batch",
+                              enabled=progress):
+                parts = dask.compute(*delayed, scheduler=scheduler, num_workers=workers)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
     elif ":" in scheduler:
         from distributed import Client, as_completed
 
         from .progress import Progress
 
         with Client(scheduler) as client:
-            futures = client.map(evaluate_case, cases, pure=False)
-            with Progress(len(cases), "hardmount sweep", enabled=progress) as bar:
-                for n_done, _ in enumerate(as_completed(futures), 1):
-                    bar.advance(f"{n_done} of {len(cases)} done")
-            rows = client.gather(futures)
+            futures = client.map(evaluate_batch, tasks, pure=False)
+            with Progress(len(tasks), f"hardmount sweep ({len(cases)} cases)", enabled=progress) as bar:
+                n_done = 0
+                for fut in as_completed(futures):
+                    n_done += len(tasks[futures.index(fut)])
+                    bar.advance(f"{n_done} of {len(cases)} cases done")
+            parts = client.gather(futures)
     else:
         raise ValueError(f"scheduler must be processes, threads, synchronous or a scheduler address "
                          f"(host:port), got {scheduler!r}")
+    rows = [r for part in parts for r in part]
     rows.sort(key=lambda r: r["seed"])
-    return SweepResult(rows, scheduler)
+    return SweepResult(rows, scheduler, meta={"tasks": len(tasks), "batch": batch, "workers": workers})
+
+
+def lanes_realtime_factor_per_core(*, n_lanes: int = 16, seconds: float = 2.0, n: int = 5,
+                                   rel: float = 0.1, repeats: int = 3) -> dict:
+    """Throughput of the core's lanes for the paper's plant (6x6, weak integrator of order
+    ``n``, fs 6400 Hz): ``n_lanes`` perturbed plants tuned for ``seconds`` each in one
+    hardmount._core.Lanes call on one thread, best of ``repeats``, in plant-seconds per wall
+    second (``lanes_realtime_factor_per_core``); with, timed alternately in the same run, the
+    single closed loop's (``ClosedLoop.run``) for comparison."""
+    import time
+
+    from . import _core
+    from .experiment.rig import perturbed_model
+    from .selftuning.design import discrete_plant
+    from .selftuning.simulate import build_closed_loop, white_excitation
+
+    if int(n_lanes) != n_lanes or n_lanes < 1:
+        raise ValueError(f"n_lanes must be a positive integer, got {n_lanes!r}")
+    if not (np.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds must be positive, got {seconds}")
+    nominal, design, controller = _shared(n, 1e-3, "bilinear")
+    models = [perturbed_model(nominal, rel, s) for s in range(n_lanes)]
+    plants = [discrete_plant(m, design.fs, design.method) for m in models]
+    m = int(round(seconds * design.fs))
+    stack = lambda name: np.stack([np.asarray(getattr(P, name), dtype=float) for P in plants])  # noqa: E731
+    a0, _, _ = white_excitation(design, seed=0)(m)
+    lanes_t, single_t = [], []
+    for _ in range(max(1, int(repeats))):
+        lanes = _core.Lanes(controller=controller, plant_a=stack("A"), plant_b=stack("B"), plant_c=stack("C"),
+                            plant_d=stack("D"), seeds=list(range(n_lanes)))
+        t = time.perf_counter()
+        lanes.run(m, decimate=64)
+        lanes_t.append(time.perf_counter() - t)
+        loop = build_closed_loop(design, models[0])
+        t = time.perf_counter()
+        loop.run(a0, decimate=64)
+        single_t.append(time.perf_counter() - t)
+    return {
+        "lanes_realtime_factor_per_core": n_lanes * m / design.fs / min(lanes_t),
+        "single_loop_realtime_factor": m / design.fs / min(single_t),
+        "n_lanes": int(n_lanes),
+        "group_lanes": int(_core.Lanes.group_lanes),
+        "seconds": m / design.fs,
+        "macs_per_lane_sample": int(loop.macs_per_sample()),
+    }

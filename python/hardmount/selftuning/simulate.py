@@ -134,14 +134,24 @@ class SimulationResult:
 
 def white_excitation(design: SelfTuningDesign, sigma_a0: float = 1.0, sigma_n0: float = 0.0,
                      sigma_n1: float = 0.0, seed: int = 0):
-    """The white signals of Sec. 5.4 as an ``excitation`` for :func:`simulate`."""
-    rng = np.random.default_rng(seed)
+    """The white signals of Sec. 5.4 as an ``excitation`` for :func:`simulate`, generated in
+    the core (``hardmount._core.Excitation``): a0, n0 and n1 are streams 0, 1 and 2 of
+    ``seed``, the same signals ``hardmount._core.Lanes`` draws for a lane of that seed."""
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    for name, v in (("sigma_a0", sigma_a0), ("sigma_n0", sigma_n0), ("sigma_n1", sigma_n1)):
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be finite and >= 0, got {v}")
+
+    def stream(n: int, sigma: float, k: int):
+        return _core.Excitation(n_channels=n, sigma=float(sigma), seed=int(seed), stream=k) if sigma else None
+
+    a0s, n0s, n1s = stream(design.n_ref, sigma_a0 or 0.0, 0), stream(design.n_ref, sigma_n0, 1), \
+        stream(design.n_sens, sigma_n1, 2)
 
     def next_chunk(m: int):
-        a0 = sigma_a0 * rng.standard_normal((design.n_ref, m))
-        n0 = sigma_n0 * rng.standard_normal((design.n_ref, m)) if sigma_n0 else None
-        n1 = sigma_n1 * rng.standard_normal((design.n_sens, m)) if sigma_n1 else None
-        return a0, n0, n1
+        a0 = a0s.next(m) if a0s is not None else np.zeros((design.n_ref, m))
+        return a0, None if n0s is None else n0s.next(m), None if n1s is None else n1s.next(m)
 
     return next_chunk
 

@@ -19,6 +19,7 @@ exactly the first term of the bias (47).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -52,7 +53,26 @@ class OptimalWeights:
 
 
 def _mm(X, Y):
-    return np.einsum("fij,fjk->fik", X, Y)
+    return np.matmul(X, Y)
+
+
+@lru_cache(maxsize=4)
+def _design_response(design: SelfTuningDesign, n_freq: int):
+    """What depends on the design alone (a sweep evaluates many plants against one design):
+    the midpoint frequencies, the feedback C, the error filter F, H, Psi and conj(Psi) Psi^T."""
+    dt, p, nr = design.dt, design.n_sens, design.n_ref
+    f = (np.arange(n_freq) + 0.5) / n_freq * (0.5 / dt)  # midpoint rule on (0, fs/2)
+    C = np.moveaxis(design.feedback_freqresp(f), -1, 0)
+    mix = np.moveaxis(modal_freqresp(design.error_filter.mixing, f), -1, 0)
+    derivs = [sos_freqresp(s, f, dt) for s in design.deriv_sos]
+    F = sum(mix[:, :, k * p:(k + 1) * p] * d[:, None, None] for k, d in enumerate(derivs))
+    H = design.h_freqresp(f)
+    eye = np.eye(nr)
+    Psi = np.concatenate([np.broadcast_to(eye, (n_freq, nr, nr)), design.beta * H[:, None, None] * eye], axis=1)
+    Pm = _mm(np.conj(Psi), np.swapaxes(Psi, 1, 2))  # conj(Psi) Psi^T
+    for a in (f, C, F, H, Psi, Pm):
+        a.setflags(write=False)
+    return f, C, F, H, Psi, Pm
 
 
 def optimal_weights(design: SelfTuningDesign, plant: MechanicalModel | None = None, *,
@@ -60,26 +80,20 @@ def optimal_weights(design: SelfTuningDesign, plant: MechanicalModel | None = No
                     n_freq: int = 2**15) -> OptimalWeights:
     """w_opt for ``design`` running on ``plant`` (default: the design's own model, P2hat = P2)."""
     plant = plant or design.model
-    dt, p, nr = design.dt, design.n_sens, design.n_ref
-    f = (np.arange(n_freq) + 0.5) / n_freq * (0.5 / dt)  # midpoint rule on (0, fs/2)
+    p, nr = design.n_sens, design.n_ref
+    f, C, F, H, Psi, Pm = _design_response(design, int(n_freq))
     P = np.moveaxis(modal_freqresp(discrete_plant(plant, design.fs, design.method), f), -1, 0)
     P1, P2 = P[:, :, :nr], P[:, :, nr:]
-    C = np.moveaxis(design.feedback_freqresp(f), -1, 0)
     S = np.linalg.inv(np.eye(p) + _mm(P2, C))
-    mix = np.moveaxis(modal_freqresp(design.error_filter.mixing, f), -1, 0)
-    derivs = [sos_freqresp(s, f, dt) for s in design.deriv_sos]
-    F = sum(mix[:, :, k * p:(k + 1) * p] * d[:, None, None] for k, d in enumerate(derivs))
     FS = _mm(F, S)
-    H = design.h_freqresp(f)
     G = _mm(FS, P2) * H[:, None, None]
     E0 = _mm(FS, P1)
-    eye = np.eye(nr)
-    Psi = np.concatenate([np.broadcast_to(eye, (n_freq, nr, nr)), design.beta * H[:, None, None] * eye], axis=1)
     sa2, sn2, s12 = sigma_a0**2, sigma_n0**2, sigma_n1**2
     Q = _mm(np.conj(np.swapaxes(G, 1, 2)), G)  # G^H G
-    Pm = _mm(np.conj(Psi), np.swapaxes(Psi, 1, 2))  # conj(Psi) Psi^T
-    n_act = G.shape[2]
-    A = (sa2 + sn2) * np.einsum("fik,fjl->ijkl", Q, Pm).real.reshape(n_act * 2 * nr, n_act * 2 * nr) / n_freq
+    n_act, nq = G.shape[2], 2 * nr
+    # sum over f of Q[f, i, k] Pm[f, j, l]: one matrix product over f, then axes (i, j, k, l)
+    QP = (Q.reshape(n_freq, -1).T @ Pm.reshape(n_freq, -1)).real.reshape(n_act, n_act, nq, nq)
+    A = (sa2 + sn2) * QP.transpose(0, 2, 1, 3).reshape(n_act * nq, n_act * nq) / n_freq
     Bm = _mm(_mm(np.conj(np.swapaxes(G, 1, 2)), E0), np.conj(np.swapaxes(Psi, 1, 2)))
     b = sa2 * Bm.real.mean(axis=0).ravel()
     c = sa2 * float(np.mean(np.sum(np.abs(E0) ** 2, axis=(1, 2))))
