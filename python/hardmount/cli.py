@@ -242,6 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--duration", type=float, default=60.0, help="tuning time per case in s (default 60)")
     w.add_argument("--scheduler", default="processes",
                    help="processes (default), threads, synchronous, or a Dask scheduler address host:port")
+    w.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: one per core; --scheduler processes only)")
+    w.add_argument("--batch", type=int, default=8,
+                   help="cases per task, tuned together in the core's lanes (default 8)")
     w.add_argument("--out", default="hardmount-sweep", help="output folder (default ./hardmount-sweep)")
     w.set_defaults(func=_sweep)
     b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation",
@@ -262,7 +266,8 @@ _OPTION_TYPES = {
     ("tune", "export"): output_file, ("tune", "n"): int_range(1, 20),
     ("sweep", "cases"): int_range(1, 100_000), ("sweep", "n"): int_range(1, 20),
     ("sweep", "rel"): float_range(0.0, 1.0, lo_open=False, hi_open=True),
-    ("sweep", "duration"): float_range(0.0, 86_400.0), ("sweep", "out"): output_dir, ("sweep", "scheduler"): scheduler,
+    ("sweep", "duration"): float_range(0.0, 86_400.0), ("sweep", "workers"): int_range(1, 4096),
+    ("sweep", "batch"): int_range(1, 4096), ("sweep", "out"): output_dir, ("sweep", "scheduler"): scheduler,
     ("bench", "json"): output_file, ("bench", "samples"): int_range(1, 10**9),
     ("bench", "seconds"): float_range(0.0, 3600.0), ("reproduce", "out"): output_dir,
 }
@@ -416,7 +421,7 @@ def _sweep(args) -> int:
     from .sweep import make_cases, run_sweep
 
     result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration),
-                       scheduler=args.scheduler)
+                       scheduler=args.scheduler, workers=args.workers, batch=args.batch)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result.to_csv(out / "sweep.csv")

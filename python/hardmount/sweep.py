@@ -297,9 +297,11 @@ def lanes_realtime_factor_per_core(*, n_lanes: int = 16, seconds: float = 2.0, n
                                    rel: float = 0.1, repeats: int = 3) -> dict:
     """Throughput of the core's lanes for the paper's plant (6x6, weak integrator of order
     ``n``, fs 6400 Hz): ``n_lanes`` perturbed plants tuned for ``seconds`` each in one
-    hardmount._core.Lanes call on one thread, best of ``repeats``, in plant-seconds per wall
-    second (``lanes_realtime_factor_per_core``); with, timed alternately in the same run, the
-    single closed loop's (``ClosedLoop.run``) for comparison."""
+    hardmount._core.Lanes call (one thread), best of ``repeats``, in plant-seconds per
+    second of that thread's CPU time (``lanes_realtime_factor_per_core``; on an idle core
+    the same as per wall second, which ``lanes_realtime_factor_wall`` gives), with the
+    single closed loop's (``ClosedLoop.run`` of one of the plants) timed alternately in the
+    same run for comparison."""
     import time
 
     from . import _core
@@ -317,20 +319,24 @@ def lanes_realtime_factor_per_core(*, n_lanes: int = 16, seconds: float = 2.0, n
     m = int(round(seconds * design.fs))
     stack = lambda name: np.stack([np.asarray(getattr(P, name), dtype=float) for P in plants])  # noqa: E731
     a0, _, _ = white_excitation(design, seed=0)(m)
+
+    def timed(f):
+        t, c = time.perf_counter(), time.thread_time()
+        f()
+        return time.thread_time() - c, time.perf_counter() - t
+
     lanes_t, single_t = [], []
     for _ in range(max(1, int(repeats))):
         lanes = _core.Lanes(controller=controller, plant_a=stack("A"), plant_b=stack("B"), plant_c=stack("C"),
                             plant_d=stack("D"), seeds=list(range(n_lanes)))
-        t = time.perf_counter()
-        lanes.run(m, decimate=64)
-        lanes_t.append(time.perf_counter() - t)
+        lanes_t.append(timed(lambda: lanes.run(m, decimate=64)))
         loop = build_closed_loop(design, models[0])
-        t = time.perf_counter()
-        loop.run(a0, decimate=64)
-        single_t.append(time.perf_counter() - t)
+        single_t.append(timed(lambda: loop.run(a0, decimate=64)))
+    plant_s = n_lanes * m / design.fs
     return {
-        "lanes_realtime_factor_per_core": n_lanes * m / design.fs / min(lanes_t),
-        "single_loop_realtime_factor": m / design.fs / min(single_t),
+        "lanes_realtime_factor_per_core": plant_s / min(t[0] for t in lanes_t),
+        "lanes_realtime_factor_wall": plant_s / min(t[1] for t in lanes_t),
+        "single_loop_realtime_factor_per_core": (m / design.fs) / min(t[0] for t in single_t),
         "n_lanes": int(n_lanes),
         "group_lanes": int(_core.Lanes.group_lanes),
         "seconds": m / design.fs,

@@ -1,0 +1,146 @@
+"""K closed loops per call (hardmount._core.Lanes) against K single loops, the core's
+seeded excitation against NumPy and scipy, and the sweep on lanes against case-by-case runs."""
+import numpy as np
+import pytest
+import scipy.signal
+
+from hardmount import _core
+from hardmount.experiment.rig import perturbed_model
+from hardmount.selftuning.design import design_self_tuning, discrete_plant
+from hardmount.selftuning.simulate import build_closed_loop, build_controller, simulate, white_excitation
+from hardmount.sweep import batches, evaluate_batch, evaluate_case, lanes_realtime_factor_per_core, make_cases, \
+    tune_lanes
+
+
+@pytest.fixture(scope="module")
+def design(flexible12):
+    return design_self_tuning(flexible12, n=5, method="bilinear", mu_bar=0.02)  # a large step: w moves
+
+
+def _white(seed, stream, n_channels, n):
+    return _core.Excitation(n_channels=n_channels, seed=seed, stream=stream).next(n)
+
+
+def test_white_statistics():
+    """Mean 0, variance sigma^2, no correlation over lags, Gaussian fourth moment."""
+    n = 200_000
+    x = 2.0 * _white(5, 0, 1, n)[0]
+    y = _core.Excitation(n_channels=1, sigma=2.0, seed=5).next(n)[0]
+    assert np.array_equal(x, y)  # sigma scales the same draws
+    se = 1 / np.sqrt(n)
+    assert abs(x.mean()) < 5 * 2 * se
+    assert abs(x.var() / 4 - 1) < 5 * np.sqrt(2) * se
+    xc = (x - x.mean()) / x.std()
+    for lag in range(1, 17):
+        assert abs(np.mean(xc[:-lag] * xc[lag:])) < 5 * se, lag
+    assert abs(np.mean(xc**4) - 3) < 0.1
+
+
+def test_streams_seeds_and_chunks():
+    """Per-lane independence (seeds, streams), reproducibility, chunks of any length."""
+    n = 100_000
+    se = 1 / np.sqrt(n)
+    a, b, c = _white(1, 0, 1, n)[0], _white(2, 0, 1, n)[0], _white(1, 1, 1, n)[0]
+    for u, v in ((a, b), (a, c), (b, c)):
+        assert abs(np.corrcoef(u, v)[0, 1]) < 5 * se
+    assert np.array_equal(a, _white(1, 0, 1, n)[0])
+    e = _core.Excitation(n_channels=3, seed=9)
+    parts = np.concatenate([e.next(m) for m in (1, 999, 0, 4000)], axis=1)
+    one = _white(9, 0, 3, 5000)
+    assert np.array_equal(parts, one)
+    # channel c, sample k is draw k * n_channels + c of the stream
+    assert np.array_equal(one.T.ravel(), _white(9, 0, 1, 15000)[0])
+    with pytest.raises(ValueError, match="sigma"):
+        _core.Excitation(n_channels=2, sigma=float("nan"))
+    with pytest.raises(ValueError, match="n_channels"):
+        _core.Excitation(n_channels=0)
+
+
+def test_shaped_is_sosfilt_of_the_white_sequence():
+    sos = scipy.signal.butter(4, 0.1, output="sos")
+    shaped = _core.Excitation(n_channels=2, sigma=0.5, seed=4, shape_sos=sos).next(3000)
+    white = 0.5 * _white(4, 0, 2, 3000)
+    ref = scipy.signal.sosfilt(sos, white, axis=1)
+    assert np.max(np.abs(shaped - ref)) < 1e-12 * np.max(np.abs(ref))
+    with pytest.raises(ValueError, match="shape_sos"):
+        _core.Excitation(n_channels=1, shape_sos=[[1, 0, 0, 1, 0, 1.5]])
+
+
+def _plants(flexible12, design, k):
+    models = [perturbed_model(flexible12, 0.1, s) for s in range(k)]
+    return models, [discrete_plant(m, design.fs, design.method) for m in models]
+
+
+@pytest.mark.parametrize("sigmas", [(1.0, 0.0, 0.0), (1.0, 0.1, 0.01)])
+def test_every_lane_is_its_closed_loop(flexible12, design, sigmas):
+    """K = 5 (not a multiple of the lane group): each lane against ClosedLoop with that
+    plant and the signals of its seed, to 1e-12 relative, over chunked calls."""
+    k, n = 5, 3200
+    models, plants = _plants(flexible12, design, k)
+    seeds = [11, 3, 7, 100, 5]
+    stack = lambda name: np.stack([getattr(P, name) for P in plants])  # noqa: E731
+    lanes = _core.Lanes(controller=build_controller(design), plant_a=stack("A"), plant_b=stack("B"),
+                        plant_c=stack("C"), plant_d=stack("D"), seeds=seeds, sigma_a0=sigmas[0],
+                        sigma_n0=sigmas[1], sigma_n1=sigmas[2])
+    outs = [lanes.run(m, decimate=32) for m in (1600, 1600)]
+    J = np.concatenate([o["J"] for o in outs], axis=1)
+    w = np.concatenate([o["w_hist"] for o in outs], axis=1)
+    assert J.shape == (k, n) and w.shape == (k, n // 32, design.w_star().size)
+    for i in range(k):
+        a0, n0, n1 = white_excitation(design, *sigmas, seed=seeds[i])(n)
+        ref = build_closed_loop(design, models[i]).run(a0, n0=n0, n1=n1, decimate=32)
+        assert np.max(np.abs(J[i] - ref["J"])) <= 1e-12 * np.max(np.abs(ref["J"]))
+        assert np.max(np.abs(w[i] - ref["w_hist"])) <= 1e-12 * np.max(np.abs(ref["w_hist"]))
+        assert np.max(np.abs(lanes.weights[i] - ref["w_final"])) <= 1e-12 * np.max(np.abs(ref["w_final"]))
+        assert np.max(np.abs(ref["w_final"])) > 0.1  # the weights did adapt
+    assert lanes.faults_latched == [0] * k
+
+
+def test_lanes_refuse_bad_plants(flexible12, design):
+    _, plants = _plants(flexible12, design, 2)
+    A = np.stack([P.A for P in plants])
+    B, C, D = (np.stack([getattr(P, x) for P in plants]) for x in "BCD")
+    ctl = build_controller(design)
+    with pytest.raises(ValueError, match="plant_b must have shape"):
+        _core.Lanes(controller=ctl, plant_a=A, plant_b=B[:, :, :3], plant_c=C, plant_d=D, seeds=[1, 2])
+    with pytest.raises(ValueError, match="seeds"):
+        _core.Lanes(controller=ctl, plant_a=A, plant_b=B, plant_c=C, plant_d=D, seeds=[1])
+    bad = A.copy()
+    bad[1, 0, 5] = 0.1
+    with pytest.raises(ValueError, match="plant_a"):
+        _core.Lanes(controller=ctl, plant_a=bad, plant_b=B, plant_c=C, plant_d=D, seeds=[1, 2])
+
+
+def test_tune_lanes_is_simulate(flexible12, design):
+    """The sweep's lane runs are simulate's runs, block for block."""
+    models, plants = _plants(flexible12, design, 3)
+    J, w_hist, w_final = tune_lanes(design, build_controller(design), plants, [4, 5, 6], 0.6, chunk_s=0.25)
+    for i, s in enumerate([4, 5, 6]):
+        r = simulate(design, 0.6, plant=models[i], seed=s, chunk_s=0.25)
+        assert np.max(np.abs(J[i] - r.J)) <= 1e-12 * np.max(np.abs(r.J))
+        assert np.max(np.abs(w_hist[i] - r.w_hist)) <= 1e-12 * np.max(np.abs(r.w_hist))
+        assert np.max(np.abs(w_final[i] - r.w_final)) <= 1e-12 * np.max(np.abs(r.w_final))
+
+
+def test_batches_do_not_change_results():
+    cases = make_cases(3, duration_s=0.5) + make_cases(1, duration_s=0.25, first_seed=10)
+    tasks = batches(cases, 2)
+    assert sorted(len(t) for t in tasks) == [1, 1, 2]  # equal tuning together, at most 2
+    assert all(len({c.duration_s for c in t}) == 1 for t in tasks)
+    together = evaluate_batch(cases)
+    for case, row in zip(cases, together):
+        alone = evaluate_case(case)
+        assert alone.keys() == row.keys()
+        for key, v in alone.items():
+            if isinstance(v, float):
+                assert row[key] == pytest.approx(v, rel=1e-9, abs=0), key
+            else:
+                assert row[key] == v, key
+    with pytest.raises(ValueError, match="batch size"):
+        batches(cases, 0)
+
+
+def test_lanes_realtime_factor_runs():
+    r = lanes_realtime_factor_per_core(n_lanes=5, seconds=0.05, repeats=1)
+    assert r["n_lanes"] == 5 and r["group_lanes"] == 4 and r["macs_per_lane_sample"] > 1000
+    assert r["lanes_realtime_factor_per_core"] > 0 and r["single_loop_realtime_factor_per_core"] > 0
