@@ -37,6 +37,39 @@ pub const LANES: usize = 4;
 
 type V<const L: usize> = [f64; L];
 
+/// A coefficient of a lane kernel: one per lane (`[f64; L]`, a plant's) or shared by every
+/// lane (`f64`, the controller's, broadcast; stored once so the group's working set stays
+/// in L1).
+trait Coef<const L: usize>: Copy {
+    fn at(self, l: usize) -> f64;
+    fn set(&mut self, l: usize, v: f64);
+    const ZERO: Self;
+}
+
+impl<const L: usize> Coef<L> for f64 {
+    #[inline(always)]
+    fn at(self, _: usize) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn set(&mut self, _: usize, v: f64) {
+        *self = v;
+    }
+    const ZERO: Self = 0.0;
+}
+
+impl<const L: usize> Coef<L> for [f64; L] {
+    #[inline(always)]
+    fn at(self, l: usize) -> f64 {
+        self[l]
+    }
+    #[inline(always)]
+    fn set(&mut self, l: usize, v: f64) {
+        self[l] = v;
+    }
+    const ZERO: Self = [0.0; L];
+}
+
 /// Sections `[b0, b1, b2, a1, a2]` of a cascade shared by every lane.
 fn sections(c: &Cascade) -> Vec<[f64; 5]> {
     c.sections().iter().map(|s| *s.ba()).collect()
@@ -98,33 +131,38 @@ fn bank_free<const L: usize>(s: &[[f64; 5]], z: &[[V<L>; 2]], f: &mut [V<L>]) {
 /// `acc += row . x` in the order of the core's panel product: even columns into `acc[0]`,
 /// odd into `acc[1]`, an odd last column into `acc[0]`.
 #[inline(always)]
-fn accumulate<const L: usize>(acc: &mut [V<L>; 2], c: &[V<L>], x: &[V<L>]) {
+fn accumulate<const L: usize, C: Coef<L>>(acc: &mut [V<L>; 2], c: &[C], x: &[V<L>]) {
     for (c, x) in c.chunks_exact(2).zip(x.chunks_exact(2)) {
+        let (c0, c1) = (c[0], c[1]);
         for l in 0..L {
-            acc[0][l] += c[0][l] * x[0][l];
-            acc[1][l] += c[1][l] * x[1][l];
+            acc[0][l] += c0.at(l) * x[0][l];
+            acc[1][l] += c1.at(l) * x[1][l];
         }
     }
     if x.len() % 2 == 1 {
         let j = x.len() - 1;
+        let cj = c[j];
         for l in 0..L {
-            acc[0][l] += c[j][l] * x[j][l];
+            acc[0][l] += cj.at(l) * x[j][l];
         }
     }
 }
 
 /// `y += M x`, `M` column-major (`add_mul` of the core).
 #[inline(always)]
-fn add_mul<const L: usize>(m_cols: &[V<L>], x: &[V<L>], y: &mut [V<L>]) {
+fn add_mul<const L: usize, C: Coef<L>>(m_cols: &[C], x: &[V<L>], y: &mut [V<L>]) {
     let rows = y.len();
     if rows == 0 {
         return;
     }
     for (col, xi) in m_cols.chunks_exact(rows).zip(x) {
+        let xi = *xi;
         for (y, m) in y.iter_mut().zip(col) {
+            let (mut v, m) = (*y, *m);
             for l in 0..L {
-                y[l] += m[l] * xi[l];
+                v[l] += m.at(l) * xi[l];
             }
+            *y = v;
         }
     }
 }
@@ -158,20 +196,20 @@ fn dot<const L: usize>(a: &[V<L>], b: &[V<L>]) -> V<L> {
 /// A block-diagonal (real modal) system with per-lane coefficients, the operations of
 /// [`BlockDiagonal`]: `A` as diagonal, upper and lower couplings, `B` and `[C D]` by rows.
 #[derive(Debug, Clone, PartialEq)]
-struct LaneModal<const L: usize> {
+struct LaneModal<const L: usize, C> {
     n: usize,
     p: usize,
     q: usize,
-    diag: Vec<V<L>>,
-    upper: Vec<V<L>>,
-    lower: Vec<V<L>>,
+    diag: Vec<C>,
+    upper: Vec<C>,
+    lower: Vec<C>,
     /// `B` row-major (`n x p`).
-    b: Vec<V<L>>,
+    b: Vec<C>,
     /// `[C D]` row-major (`q x (n + p)`).
-    cd: Vec<V<L>>,
+    cd: Vec<C>,
 }
 
-impl<const L: usize> LaneModal<L> {
+impl<const L: usize, C: Coef<L>> LaneModal<L, C> {
     /// Lane `l` from `lanes[l]`, each checked as [`BlockDiagonal::new`] checks it.
     fn new(
         lanes: &[SsMatrices<'_>],
@@ -180,15 +218,16 @@ impl<const L: usize> LaneModal<L> {
         names: [&'static str; 4],
     ) -> Result<Self, ConfigError> {
         let n = lanes[0].n_states;
+        let zeros = |k: usize| vec![C::ZERO; k];
         let mut s = Self {
             n,
             p,
             q,
-            diag: vec![[0.0; L]; n],
-            upper: vec![[0.0; L]; n.saturating_sub(1)],
-            lower: vec![[0.0; L]; n.saturating_sub(1)],
-            b: vec![[0.0; L]; n * p],
-            cd: vec![[0.0; L]; q * (n + p)],
+            diag: zeros(n),
+            upper: zeros(n.saturating_sub(1)),
+            lower: zeros(n.saturating_sub(1)),
+            b: zeros(n * p),
+            cd: zeros(q * (n + p)),
         };
         for (l, m) in lanes.iter().enumerate() {
             if m.n_states != n {
@@ -202,21 +241,21 @@ impl<const L: usize> LaneModal<L> {
                 .map_err(ConfigError::matrices(names))?;
             // Outside the blocks A is zero, so the couplings are the off-diagonals.
             for i in 0..n {
-                s.diag[i][l] = m.a[i * n + i];
+                s.diag[i].set(l, m.a[i * n + i]);
                 if i + 1 < n {
-                    s.upper[i][l] = m.a[i * n + i + 1];
-                    s.lower[i][l] = m.a[(i + 1) * n + i];
+                    s.upper[i].set(l, m.a[i * n + i + 1]);
+                    s.lower[i].set(l, m.a[(i + 1) * n + i]);
                 }
             }
             for (k, v) in m.b.iter().enumerate() {
-                s.b[k][l] = *v;
+                s.b[k].set(l, *v);
             }
             for r in 0..q {
                 for j in 0..n {
-                    s.cd[r * (n + p) + j][l] = m.c[r * n + j];
+                    s.cd[r * (n + p) + j].set(l, m.c[r * n + j]);
                 }
                 for j in 0..p {
-                    s.cd[r * (n + p) + n + j][l] = m.d[r * p + j];
+                    s.cd[r * (n + p) + n + j].set(l, m.d[r * p + j]);
                 }
             }
         }
@@ -260,18 +299,21 @@ impl<const L: usize> LaneModal<L> {
             }
         }
         for i in 0..n {
+            let a = self.diag[i];
             for l in 0..L {
-                scratch[i][l] += self.diag[i][l] * x[i][l];
+                scratch[i][l] += a.at(l) * x[i][l];
             }
         }
         for i in 0..n - 1 {
+            let a = self.upper[i];
             for l in 0..L {
-                scratch[i][l] += self.upper[i][l] * x[i + 1][l];
+                scratch[i][l] += a.at(l) * x[i + 1][l];
             }
         }
         for i in 0..n - 1 {
+            let a = self.lower[i];
             for l in 0..L {
-                scratch[i + 1][l] += self.lower[i][l] * x[i][l];
+                scratch[i + 1][l] += a.at(l) * x[i][l];
             }
         }
         x.copy_from_slice(scratch);
@@ -282,7 +324,7 @@ impl<const L: usize> LaneModal<L> {
 /// inverse `(I + d_fb D_u G)^-1` (column-major) when the loop has a direct path.
 #[derive(Debug, Clone, PartialEq)]
 struct GroupPlant<const L: usize> {
-    ss: LaneModal<L>,
+    ss: LaneModal<L, V<L>>,
     d_u: Vec<V<L>>,
     loop_inv: Option<Vec<V<L>>>,
 }
@@ -311,9 +353,8 @@ pub struct LanesConfig<const L: usize = LANES> {
     beta: f64,
     n_filter: Vec<[f64; 5]>,
     banks: Vec<Vec<[f64; 5]>>,
-    mixing: LaneModal<L>,
+    mixing: LaneModal<L, f64>,
     fb: Option<Feedback>,
-    neg_gain: Vec<V<L>>,
     groups: Vec<GroupPlant<L>>,
 }
 
@@ -521,21 +562,13 @@ impl<const L: usize> LanesConfig<L> {
             c: &m.c,
             d: &m.d,
         };
-        let mixing = LaneModal::new(
-            &vec![mix; L],
-            k * ns,
-            na,
-            ["mix_a", "mix_b", "mix_c", "mix_d"],
-        )?;
+        let mixing = LaneModal::new(&[mix], k * ns, na, ["mix_a", "mix_b", "mix_c", "mix_d"])?;
         let fb = c.feedback().map(|f| Feedback {
             sections: sections(f.cascade()),
             neg_gain: f.neg_gain.clone(),
             gain: f.gain.clone(),
             d_fb: f.d_fb,
         });
-        let neg_gain = fb
-            .as_ref()
-            .map_or_else(Vec::new, |f| f.neg_gain.iter().map(|g| [*g; L]).collect());
         let names = ["plant_a", "plant_b", "plant_c", "plant_d"];
         let mut groups = Vec::new();
         let mut direct = None;
@@ -601,7 +634,6 @@ impl<const L: usize> LanesConfig<L> {
             banks: felms.banks().iter().map(sections).collect(),
             mixing,
             fb,
-            neg_gain,
             groups,
             controller: controller.clone(),
         })
@@ -1004,9 +1036,9 @@ impl<const L: usize> LanesConfig<L> {
     fn law(&self, st: &mut GroupState<L>, from_f0: bool) {
         let nr = self.nr;
         st.t.copy_from_slice(&st.u_ff);
-        if self.fb.is_some() {
+        if let Some(fb) = &self.fb {
             add_mul(
-                &self.neg_gain,
+                &fb.neg_gain,
                 if from_f0 { &st.f0 } else { &st.a1m },
                 &mut st.t,
             );
