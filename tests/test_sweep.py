@@ -60,3 +60,12 @@ def test_scheduler_address(two_cases):
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         remote = run_sweep(two_cases, scheduler=cluster.scheduler_address, progress=False)
     assert remote.rows == run_sweep(two_cases, scheduler="synchronous", progress=False).rows
+
+
+def test_local_processes_and_batches_agree(two_cases):
+    """Two worker processes, one case per task: the rows of the synchronous run."""
+    procs = run_sweep(two_cases, scheduler="processes", workers=2, batch=1, progress=False)
+    assert procs.rows == run_sweep(two_cases, scheduler="synchronous", progress=False).rows
+    assert procs.meta == {"tasks": 2, "batch": 1, "workers": 2}
+    with pytest.raises(ValueError, match="workers"):
+        run_sweep(two_cases, workers=0)

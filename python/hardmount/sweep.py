@@ -265,7 +265,10 @@ def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True, wor
             # counts finished tasks (one line each in a log), not Dask's 0.1 s redraws
             with DaskProgress(len(tasks), f"hardmount sweep ({len(cases)} cases)", "evaluate_batch",
                               enabled=progress):
-                parts = dask.compute(*delayed, scheduler=scheduler, num_workers=workers)
+                # chunksize=1: dask's process pool otherwise hands out tasks six at a time, so
+                # with a few tasks one worker gets most of them
+                extra = {"chunksize": 1} if scheduler == "processes" else {}
+                parts = dask.compute(*delayed, scheduler=scheduler, num_workers=workers, **extra)
         finally:
             for k, v in saved.items():
                 if v is None:

@@ -7,7 +7,7 @@
 //! lane index innermost in every state and coefficient (`[f64; L]` per value), so that each
 //! step of the per-sample order of docs/kernel.md is one loop over `L` independent lanes
 //! that the compiler vectorizes. K need not be a multiple of `L`: the last group is padded
-//! with copies of its first lane, whose results are dropped.
+//! with copies of its last lane, whose results are dropped.
 //!
 //! Per lane the result is that of [`super::closed_loop::ClosedLoopConfig`] with that lane's
 //! plant and the signals of its seed: the same operations in the same order (so the same
