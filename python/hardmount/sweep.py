@@ -7,6 +7,9 @@ Sec. 5.4) and reports: the bias against the true plant's w* and against its disc
 optimum w_opt, the tail cost, whether the run stayed finite, and the transmissibility
 reduction of the frozen controller against feedback only on the true plant.
 
+The nominal model is the paper's Appendix E model unless a case carries another
+(``make_cases(..., model=...)``, ``hardmount sweep --model FILE``).
+
 Cases run in batches (``batch`` per task): the nominal design is done once per worker
 process, the per-plant work (the true plant's design, its w_opt) once per plant, and the
 batch's closed loops are tuned together in the core's lanes (hardmount._core.Lanes: one
@@ -20,7 +23,7 @@ from __future__ import annotations
 
 import csv
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
 
@@ -38,13 +41,26 @@ class SweepCase:
     duration_s: float = 60.0
     mu_bar: float = 1e-3
     method: str = "bilinear"
+    model: object = field(default=None, compare=False)  # nominal MechanicalModel; None: the paper's
+
+    def row(self) -> dict:
+        """The case's settings as a result row: the model by its name."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "model"}
+        out["model"] = self.nominal().name
+        return out
+
+    def nominal(self):
+        from .model import stewart_flexible
+
+        return self.model if self.model is not None else stewart_flexible()
 
 
 def make_cases(n_cases: int, *, rel: float = 0.1, n: int = 5, duration_s: float = 60.0,
-               mu_bar: float = 1e-3, method: str = "bilinear", first_seed: int = 0) -> list[SweepCase]:
+               mu_bar: float = 1e-3, method: str = "bilinear", first_seed: int = 0, model=None) -> list[SweepCase]:
+    """``n_cases`` seeded cases around the nominal ``model`` (default: the paper's)."""
     if n_cases < 1:
         raise ValueError(f"n_cases must be >= 1, got {n_cases}")
-    return [SweepCase(first_seed + i, rel, n, duration_s, mu_bar, method) for i in range(n_cases)]
+    return [SweepCase(first_seed + i, rel, n, duration_s, mu_bar, method, model) for i in range(n_cases)]
 
 
 def _reduction_db(design, true_model, w) -> float:
@@ -75,20 +91,31 @@ BATCH = 8
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-@lru_cache(maxsize=8)
-def _shared(n: int, mu_bar: float, method: str):
-    """Design work shared by every case (once per worker process): the nominal model, the
-    controller designed from it, checked (hardmount.check_design), and its real-time
+def _design(nominal, n: int, mu_bar: float, method: str):
+    """Design work shared by every case of one nominal model and tuning: the controller
+    designed from the nominal model, checked (hardmount.check_design), and its real-time
     controller."""
-    from .model import stewart_flexible
     from .selftuning.checks import check_nominal
     from .selftuning.design import design_self_tuning
     from .selftuning.simulate import build_controller
 
-    nominal = stewart_flexible()
     design = design_self_tuning(nominal, n=n, mu_bar=mu_bar, method=method)
     check_nominal(design).raise_if_failed()
     return nominal, design, build_controller(design)
+
+
+@lru_cache(maxsize=8)
+def _shared(n: int, mu_bar: float, method: str):
+    """:func:`_design` for the paper's model, once per worker process."""
+    from .model import stewart_flexible
+
+    return _design(stewart_flexible(), n, mu_bar, method)
+
+
+def _tuning(c: SweepCase) -> tuple:
+    """What cases must share to be tuned together: the nominal model (the same object:
+    cases of one task unpickle to one model) and the tuning."""
+    return (None if c.model is None else id(c.model), c.n, c.mu_bar, c.method, c.duration_s)
 
 
 def _plant_work(design, nominal, case: SweepCase) -> dict:
@@ -144,9 +171,11 @@ def evaluate_batch(cases) -> list[dict]:
     rows = {}
     groups: dict[tuple, list[SweepCase]] = {}
     for c in cases:
-        groups.setdefault((c.n, c.mu_bar, c.method, c.duration_s), []).append(c)
-    for (n, mu_bar, method, duration_s), group in groups.items():
-        nominal, design, controller = _shared(n, mu_bar, method)
+        groups.setdefault(_tuning(c), []).append(c)
+    for (_, n, mu_bar, method, duration_s), group in groups.items():
+        model = group[0].model
+        nominal, design, controller = (_shared(n, mu_bar, method) if model is None
+                                       else _design(model, n, mu_bar, method))
         work = [_plant_work(design, nominal, c) for c in group]
         J, w_hist, w_final = tune_lanes(design, controller, [p["P"] for p in work], [c.seed for c in group],
                                         duration_s)
@@ -155,7 +184,7 @@ def evaluate_batch(cases) -> list[dict]:
             finite = bool(np.all(np.isfinite(J[i])) and np.all(np.isfinite(w_final[i])))
             k = max(1, int(round(0.1 * w_hist.shape[1])))
             w = w_hist[i, -k:].mean(axis=0)  # SimulationResult.w_mean_tail
-            out = asdict(case)
+            out = case.row()
             out.update(
                 finite=finite,
                 bias_vs_true_wstar=average_relative_bias(w, p["w_star_true"]) if finite else float("nan"),
@@ -178,7 +207,7 @@ def batches(cases, size: int = BATCH) -> list[list[SweepCase]]:
     """``cases`` in tasks of ``size``, cases of equal tuning together (they share lanes)."""
     if int(size) != size or size < 1:
         raise ValueError(f"batch size must be a positive integer, got {size!r}")
-    key = lambda c: (c.n, c.mu_bar, c.method, c.duration_s)  # noqa: E731
+    key = _tuning
     order = sorted(cases, key=lambda c: (str(key(c)), c.seed))
     out, cur = [], []
     for c in order:
