@@ -135,6 +135,7 @@ pub mod guard;
 pub mod hybrid;
 pub mod kautz;
 pub mod laguerre;
+pub mod lanes;
 pub mod spec;
 pub mod tapped_delay;
 pub mod update;
