@@ -178,6 +178,14 @@ def _any_plant(b: _Run) -> dict:
     return {"any_plant": any_plant_speed(max(1000, b.controller_samples // 10), b.seed)}
 
 
+def _lanes(b: _Run) -> dict:
+    """K perturbed plants per kernel call (hardmount.sweep's lanes), plant-seconds per second of CPU."""
+    from .sweep import lanes_realtime_factor_per_core
+
+    r = lanes_realtime_factor_per_core()
+    return {"lanes_realtime_factor_per_core": r["lanes_realtime_factor_per_core"], "lanes": r}
+
+
 def _numpy_reference(b: _Run) -> dict:
     """The plain NumPy loop on the first `reference_seconds` of a0 (it is slow)."""
     ctrl = ReferenceController(**b.design.kernel_arguments())
@@ -196,7 +204,7 @@ def _macs_minimum(b: _Run) -> dict:
 
 
 # Each measurement adds its keys to the result, in this order.
-MEASUREMENTS = (_controller_step, _closed_loop, _numpy_reference, _macs_minimum, _any_plant)
+MEASUREMENTS = (_controller_step, _closed_loop, _lanes, _numpy_reference, _macs_minimum, _any_plant)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
@@ -234,6 +242,8 @@ ROWS = (
      "numba {numba_version}, compile {numba_compile_seconds:.1f} s excluded"),
     ("numba_speed_ratio", "numba / Rust closed loop, ns per sample", "{numba_speed_ratio:.2f}x",
      "same run, alternated (above 1: Rust is faster)"),
+    ("lanes_realtime_factor_per_core", "lanes (16 perturbed plants per call), real time per core",
+     "{lanes_realtime_factor_per_core:.0f}x", "plant-seconds per CPU second"),
     ("numpy_reference_ns_per_sample", "NumPy reference, ns per sample", "{numpy_reference_ns_per_sample:.0f} ns", ""),
     ("numpy_reference_speed_ratio", "Rust / NumPy speed ratio", "{numpy_reference_speed_ratio:.0f}x", "same run"),
 )
