@@ -12,7 +12,8 @@ import pytest
 from hardmount import bench
 
 KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor", "sim_ns_per_sample",
-        "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum"}
+        "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum",
+        "lanes_realtime_factor_per_core", "any_plant"}
 NUMBA_KEYS = {"numba_ns_per_sample", "numba_speed_ratio", "numba_compile_seconds", "numba_version"}
 HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,6 +28,13 @@ def test_bench_writes_json(tmp_path):
     assert KEYS <= set(r)
     assert r["macs_per_sample"] >= r["macs_per_sample_minimum"] > 0
     assert "real-time factor" in proc.stdout
+    lanes = r["lanes"]
+    plant_seconds = lanes["n_lanes"] * lanes["seconds"]
+    assert r["lanes_realtime_factor_per_core"] == lanes["lanes_realtime_factor_per_core"]
+    assert plant_seconds / r["lanes_realtime_factor_per_core"] > 0  # CPU seconds of the call
+    for name, e in r["any_plant"].items():
+        assert e["macs_per_sample"] >= e["macs_per_sample_minimum"] > 0, name
+        assert f"{name} ({e['algorithm']}" in proc.stdout
     n_sim = round(r["sim_seconds_simulated"] * 6400)
     assert r["sim_ns_per_sample"] == pytest.approx(r["sim_wall_seconds"] / n_sim * 1e9, rel=1e-12)
     if HAVE_NUMBA:
