@@ -6,7 +6,7 @@ within 3 dB of it sooner than FxLMS on the same plant and basis."""
 import numpy as np
 import pytest
 
-from hardmount.examples.any_plant import REPORTED as EXAMPLES, beam_paths, example_parameters, run_example
+from hardmount.examples.any_plant import NON_MINIMUM_PHASE as EXAMPLES, beam_paths, example_parameters, run_example
 from hardmount.selftuning.general import transmission_zeros
 from hardmount.plant_forms import as_state_space
 

@@ -1,5 +1,6 @@
 """End to end: the `hardmount reproduce` command, shortened, as a user runs it."""
 import json
+import re
 import subprocess
 import sys
 
@@ -36,7 +37,10 @@ def test_writes_report_figures_and_results(report):
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert "report.html" in proc.stdout
     lines = proc.stderr.splitlines()  # not a terminal: one plain line per step
-    assert "\r" not in proc.stderr and lines[-1].startswith("hardmount reproduce: 18/18") and "done" in lines[-1]
+    assert "\r" not in proc.stderr and "done" in lines[-1]
+    # the bar ends at n/n: every announced step was taken (one per example beyond the paper among them)
+    ends = re.match(r"hardmount reproduce: (\d+)/(\d+) ", lines[-1])
+    assert ends and ends[1] == ends[2] and sum("beyond the paper" in line for line in lines) == 3, lines
 
 
 def test_results_schema(report):
@@ -68,11 +72,12 @@ def test_results_schema(report):
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
     beyond = results["any_plant"]
-    assert set(beyond) == {"nmp_beam", "coupled_2x2"}
-    for r in beyond.values():
+    assert set(beyond) == {"nmp_beam", "coupled_2x2", "paper_state_space"}
+    for name, r in beyond.items():
         assert {"algorithm", "basis", "n_weights", "attenuation_db", "wiener_db", "fxlms_attenuation_db",
                 "samples_to_3db", "fxlms_samples_to_3db"} <= set(r)
-        assert r["algorithm"] == "hybrid" and r["attenuation_db"] <= r["wiener_db"] + 1e-9
+        assert r["algorithm"] == ("felms" if name == "paper_state_space" else "hybrid")
+        assert r["attenuation_db"] <= r["wiener_db"] + 1e-9
 
 
 def test_claims_of_sections_2_to_4_hold(report):

@@ -146,11 +146,11 @@ def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
     error filter N Hout^-1 Po^-1 as one state space of its McMillan degree in modal form,
     each column of the inner factor Pi at its degree (as one state space with n_sens
     outputs) on each entry of N psi, the basis's own filters at their order."""
-    from .examples.any_plant import REPORTED, _setup, example_parameters
+    from .examples.any_plant import NON_MINIMUM_PHASE, _setup, example_parameters
     from .selftuning.entry import design as pick
 
     out = {}
-    for name in REPORTED:
+    for name in NON_MINIMUM_PHASE:
         p = example_parameters()[name]
         p2hat, *_, opts = _setup(name, p)
         d = pick(p2hat, fs=p["fs"], mu_bar=p["mu_bar"], **opts)

@@ -36,12 +36,12 @@ from ..selftuning.entry import design
 from ..selftuning.general import general_closed_loop
 from ..selftuning.wiener import wiener_weights
 
-__all__ = ["EXAMPLES", "REPORTED", "ExampleResult", "example_parameters", "run_example", "beam_paths", "platform"]
+__all__ = ["EXAMPLES", "NON_MINIMUM_PHASE", "ExampleResult", "example_parameters", "run_example", "beam_paths", "platform"]
 
 EXAMPLES = ("nmp_beam", "coupled_2x2", "paper_state_space")
-# In the report and the bench: the paper's plant tunes for minutes (its structure's optimum
-# is 63 dB down, Fig. 8) and its FxLMS costs 40 000 multiply-adds a sample.
-REPORTED = EXAMPLES[:2]
+# The two non-minimum-phase plants, for which the hybrid is picked (and the bench's entries:
+# the paper's plant is benched as hardmount bench's main controller).
+NON_MINIMUM_PHASE = EXAMPLES[:2]
 N_FREQ = 2**12  # Wiener grid: 0.24 Hz at 2 kHz, against the beam modes 1.8 Hz wide
 
 
@@ -181,10 +181,12 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     except ValueError as err:
         refusal = str(err)
     n = int(p["quick_samples"] if quick else p["samples"])
-    x = np.random.default_rng(seed).standard_normal((picked.n_ref, n + la))
-    a0_plant, a0_meas = (x[:, :n], x[:, la:]) if la else (x, None)
+    # FxLMS may run shorter where its filtered reference is expensive (the paper's plant)
+    n_fx = int(p.get("fxlms_quick_samples" if quick else "fxlms_samples", n))
+    x = np.random.default_rng(seed).standard_normal((picked.n_ref, max(n, n_fx) + la))
     out, curves = {}, {}
-    for d, cost in ((picked, "felms" if picked.algorithm != "fxlms" else "plant"), (fx, "plant")):
+    for d, cost, m in ((picked, "felms" if picked.algorithm != "fxlms" else "plant", n), (fx, "plant", n_fx)):
+        a0_plant, a0_meas = (x[:, :m], x[:, la:la + m]) if la else (x[:, :m], None)
         kw = d.kernel_arguments()
         opt = wiener_weights(kw, P1=P1, S=S, dt=1 / fs, cost=cost, n_freq=N_FREQ)
         run = general_closed_loop(d, plant).run(a0_plant, a0_override=a0_meas, decimate=0)
@@ -206,6 +208,7 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         "samples_to_3db": a["to_3db"],
         "fxlms_samples_to_3db": b["to_3db"],
         "samples_run": n,
+        "fxlms_samples_run": n_fx,
         "plant_attenuation_db": float(10 * np.log10(plant_opt.J0 / plant_opt.cost(a["w"]))),
         "picked": picked.picked,
         "refused_algorithm": refused,

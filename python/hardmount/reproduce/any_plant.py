@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..examples.any_plant import REPORTED as EXAMPLES, run_example
+from ..examples.any_plant import EXAMPLES, run_example
 from .claims import Claim
 
 __all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO"]
@@ -14,11 +14,12 @@ __all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO"]
 TITLES = {
     "nmp_beam": "SISO beam, non-collocated (a zero pair in the right half-plane), 2-sample actuator delay",
     "coupled_2x2": "2x2 coupled platform, actuators lagging by Pade delays (zeros at z = 3 and 2)",
+    "paper_state_space": "the paper's 6x6 plant given as a plain continuous state space",
 }
 
 INTRO = (
     "Plants that are not a MechanicalModel, built in code from python/hardmount/data/any_plant_examples.toml. "
-    "hardmount.design picks the algorithm from the plant: both P2hat are non-minimum phase, so FeLMS cannot "
+    "hardmount.design picks the algorithm from the plant: the first two P2hat are non-minimum phase, so FeLMS cannot "
     "invert them (its one-line refusal is in the table) and the hybrid Fx-Fe-LMS is picked: P2cl = Po Pi, the "
     "outer factor Po inverted in the error filter, the inner (all-pass) factor Pi filtering the regressor "
     "(docs/kernel.md, 'Non-minimum-phase P2hat'). FxLMS tunes the same basis on the same plant for comparison. "
@@ -29,7 +30,8 @@ INTRO = (
     "the disturbance 10 samples before it reaches the beam. The paper's own plant given as a plain state space "
     "(hardmount.examples.any_plant, 'paper_state_space') gets the paper's FeLMS with its three banks from the "
     "state-space path, the same error filter, weights and bias as the MechanicalModel path "
-    "(tests/test_paper_state_space.py); its learning curve is Fig. 8's."
+    "(tests/test_paper_state_space.py); the hybrid is refused for it (the accelerometers' zeros at z = 1 "
+    "have no outer factor) and its FxLMS, at 40 000 multiply-adds a sample, runs two thirds of FeLMS's span."
 )
 
 
@@ -48,7 +50,7 @@ class AnyPlantStudy:
         rows = []
         for name, r in self.examples.items():
             fx = r["fxlms_samples_to_3db"]
-            fx_text = f"{fx}" if fx is not None else f"not within {r['samples_run']}"
+            fx_text = f"{fx}" if fx is not None else f"not within {r['fxlms_samples_run']}"
             rows.append([f"{name}: {TITLES[name]}", r["algorithm"], f"{r['basis']}, {r['n_weights']}",
                          f"{r['attenuation_db']:.1f} / {r['wiener_db']:.1f}", f"{r['plant_attenuation_db']:.1f}",
                          f"{r['fxlms_attenuation_db']:.1f} / {r['fxlms_wiener_db']:.1f}",
@@ -62,7 +64,7 @@ def _ratio(r: dict):
         return None, None
     if r["fxlms_samples_to_3db"] is not None:
         return r["fxlms_samples_to_3db"] / r["samples_to_3db"], None
-    return None, r["samples_run"] / r["samples_to_3db"]
+    return None, r["fxlms_samples_run"] / r["samples_to_3db"]
 
 
 def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
@@ -77,11 +79,12 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
         r["fxlms_ratio"], r["fxlms_ratio_lower_bound"] = _ratio(r)
         examples[name] = r
         curves[name] = res
-    fig, axes = new_figure(ncols=len(EXAMPLES), figsize=(10, 3.6))
+    fig, axes = new_figure(ncols=len(EXAMPLES), figsize=(13, 3.6))
     for ax, name in zip(np.atleast_1d(axes), EXAMPLES):
         res, r = curves[name], examples[name]
         for alg, style in ((r["algorithm"], dict(color="C0")), ("fxlms", dict(color="C3"))):
-            ax.semilogx(res.t_samples, 10 * np.log10(res.J[alg]), label=alg, **style)
+            J = res.J[alg]  # FxLMS may run shorter: its own sample axis, same block
+            ax.semilogx(res.t_samples[0] * (np.arange(J.size) + 1), 10 * np.log10(J), label=alg, **style)
             opt = r["wiener_db"] if alg == r["algorithm"] else r["fxlms_wiener_db"]
             ax.axhline(-opt, ls="--", lw=0.8, **style)
         ax.set_title(name, fontsize="small")
@@ -90,7 +93,7 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize="small")
     caption = ("Learning curves (block means of each algorithm's own cost, relative to its untuned value) of the "
-               "picked hybrid and of FxLMS on the same plant and basis; dashed: the causal Wiener optimum of "
+               "picked algorithm and of FxLMS on the same plant and basis; dashed: the causal Wiener optimum of "
                "each cost.")
     claims = []
     for name, r in examples.items():
@@ -98,12 +101,14 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
         claims.append(Claim(f"any_plant_{name}_wiener", f"{name}: the tuned {r['algorithm']} lies within 1 dB of "
                             "the causal Wiener optimum of its cost", {"gap_db": gap}, "gap_db <= 1",
                             bool(gap <= 1.0), "Beyond the paper"))
+        # FxLMS not within 3 dB counts as slower only if its run was at least as long
         faster = r["samples_to_3db"] is not None and (
-            r["fxlms_samples_to_3db"] is None or r["samples_to_3db"] < r["fxlms_samples_to_3db"])
+            r["samples_to_3db"] < r["fxlms_samples_to_3db"] if r["fxlms_samples_to_3db"] is not None
+            else r["fxlms_samples_run"] >= r["samples_to_3db"])
         claims.append(Claim(f"any_plant_{name}_faster", f"{name}: the {r['algorithm']} converges faster than "
                             "FxLMS on the same plant and basis", {
                                 "samples_to_3db": r["samples_to_3db"], "fxlms_samples_to_3db":
-                                r["fxlms_samples_to_3db"], "samples_run": r["samples_run"]},
-                            "samples_to_3db < fxlms_samples_to_3db (FxLMS: none within the run counts as more)",
+                                r["fxlms_samples_to_3db"], "fxlms_samples_run": r["fxlms_samples_run"]},
+                            "samples_to_3db < fxlms_samples_to_3db (FxLMS: none within a run of at least samples_to_3db counts as more)",
                             bool(faster), "Beyond the paper", unit="samples"))
     return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims)
