@@ -2,7 +2,11 @@
 
 use alloc::{vec, vec::Vec};
 
+use crate::simd::{Arith, Plain};
 use crate::{first_non_finite, FilterError};
+
+/// Channels per group of the interleaved bank layout ([`Cascade::new_interleaved_state`]).
+pub const LANES: usize = 4;
 
 /// One second-order section `H(z) = (b0 + b1 z^-1 + b2 z^-2) / (1 + a1 z^-1 + a2 z^-2)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,10 +54,17 @@ impl Biquad {
     /// the next output, `s[1]` to the next `s[0]`.
     #[inline]
     pub fn process(&self, state: &mut [f64; 2], x: f64) -> f64 {
+        self.process_with(Plain, state, x)
+    }
+
+    /// [`Self::process`] with the arithmetic of a dispatched path: `s0 <- (b1 x + s1) -
+    /// a1 y`, `s1 <- b2 x - a2 y`, so that only one multiply-add waits on `y`.
+    #[inline(always)]
+    pub fn process_with<A: Arith>(&self, a: A, state: &mut [f64; 2], x: f64) -> f64 {
         let [b0, b1, b2, a1, a2] = self.ba;
-        let y = b0 * x + state[0];
-        state[0] = b1 * x - a1 * y + state[1];
-        state[1] = b2 * x - a2 * y;
+        let y = a.mul_add(b0, x, state[0]);
+        state[0] = a.mul_add(-a1, y, a.mul_add(b1, x, state[1]));
+        state[1] = a.mul_add(-a2, y, b2 * x);
         y
     }
 }
@@ -240,6 +251,119 @@ impl Cascade {
         }
     }
 
+    /// Zero state of a bank of `n_channels` in the interleaved layout, for the `*_interleaved`
+    /// methods: channels in groups of [`LANES`] (the last padded with idle lanes), and per
+    /// group and section the `s0` of the four lanes, then their `s1`: group `g`, section `i`
+    /// at flat values `[(g * n_sections + i) * 8..][..8]` (`as_flattened`). Each lane's
+    /// arithmetic is that of [`Self::process`] on one channel, so the four lanes are one
+    /// SIMD register on a dispatched path.
+    pub fn new_interleaved_state(&self, n_channels: usize) -> Vec<[f64; 2]> {
+        vec![[0.0; 2]; n_channels.div_ceil(LANES) * LANES * self.sections.len()]
+    }
+
+    /// One sample of an interleaved bank (`states` from [`Self::new_interleaved_state`]):
+    /// `y[ch]` from `x[ch]`. [`Plain`] gives exactly [`Self::process`] per channel.
+    #[inline(always)]
+    pub fn process_interleaved_with<A: Arith>(
+        &self,
+        a: A,
+        states: &mut [[f64; 2]],
+        x: &[f64],
+        y: &mut [f64],
+    ) {
+        debug_assert_eq!(x.len(), y.len());
+        let ns = self.sections.len();
+        if ns == 0 {
+            y.copy_from_slice(x);
+            return;
+        }
+        debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * LANES * ns);
+        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        for ((z, x), y) in z.zip(x.chunks(LANES)).zip(y.chunks_mut(LANES)) {
+            let v = self.group_with(a, z, load(x));
+            y.copy_from_slice(&v[..y.len()]);
+        }
+    }
+
+    /// [`Self::process_interleaved_with`] in place.
+    #[inline(always)]
+    pub fn process_interleaved_in_place_with<A: Arith>(
+        &self,
+        a: A,
+        states: &mut [[f64; 2]],
+        xy: &mut [f64],
+    ) {
+        let ns = self.sections.len();
+        if ns == 0 {
+            return;
+        }
+        debug_assert_eq!(states.len(), xy.len().div_ceil(LANES) * LANES * ns);
+        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        for (z, v) in z.zip(xy.chunks_mut(LANES)) {
+            let y = self.group_with(a, z, load(v));
+            let n = v.len();
+            v.copy_from_slice(&y[..n]);
+        }
+    }
+
+    /// Advance an interleaved bank by one sample of `x` without producing outputs.
+    #[inline(always)]
+    pub fn update_interleaved_with<A: Arith>(&self, a: A, states: &mut [[f64; 2]], x: &[f64]) {
+        let ns = self.sections.len();
+        if ns == 0 {
+            return;
+        }
+        debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * LANES * ns);
+        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        for (z, x) in z.zip(x.chunks(LANES)) {
+            self.group_with(a, z, load(x));
+        }
+    }
+
+    /// Every channel's output for zero input ([`Self::free_output`]) of an interleaved bank,
+    /// state unchanged.
+    #[inline(always)]
+    pub fn free_output_interleaved_with<A: Arith>(
+        &self,
+        a: A,
+        states: &[[f64; 2]],
+        f0: &mut [f64],
+    ) {
+        let ns = self.sections.len();
+        if ns == 0 {
+            f0.fill(0.0);
+            return;
+        }
+        let z = states.as_flattened().chunks_exact(2 * LANES * ns);
+        for (z, f) in z.zip(f0.chunks_mut(LANES)) {
+            let mut y = [0.0; LANES];
+            for (s, z) in self.sections.iter().zip(z.chunks_exact(2 * LANES)) {
+                y = a.mul_add4([s.ba[0]; LANES], y, lanes(z));
+            }
+            let n = f.len();
+            f.copy_from_slice(&y[..n]);
+        }
+    }
+
+    /// One group of [`LANES`] channels (`z`: its `ns` sections' `[s0; 4], [s1; 4]`) one
+    /// sample on, section by section.
+    #[inline(always)]
+    fn group_with<A: Arith>(&self, a: A, z: &mut [f64], mut v: [f64; LANES]) -> [f64; LANES] {
+        for (s, z) in self.sections.iter().zip(z.chunks_exact_mut(2 * LANES)) {
+            let [b0, b1, b2, a1, a2] = s.ba;
+            let (z0, z1) = z.split_at_mut(LANES);
+            let (s0, s1) = (lanes(z0), lanes(z1));
+            let y = a.mul_add4([b0; LANES], v, s0);
+            let n0 = a.mul_add4([-a1; LANES], y, a.mul_add4([b1; LANES], v, s1));
+            let b2v = [b2 * v[0], b2 * v[1], b2 * v[2], b2 * v[3]];
+            let n1 = a.mul_add4([-a2; LANES], y, b2v);
+            z0.copy_from_slice(&n0);
+            z1.copy_from_slice(&n1);
+            v = y;
+        }
+        v
+    }
+
     /// Zero state for `n_channels` channels, channel `ch` at `[ch * n_sections..][..n_sections]`.
     pub fn new_state(&self, n_channels: usize) -> Vec<[f64; 2]> {
         vec![[0.0; 2]; n_channels * self.sections.len()]
@@ -286,6 +410,20 @@ impl Cascade {
             );
         }
     }
+}
+
+/// The first [`LANES`] values of `z`.
+#[inline(always)]
+fn lanes(z: &[f64]) -> [f64; LANES] {
+    [z[0], z[1], z[2], z[3]]
+}
+
+/// Up to [`LANES`] channels of `x`, idle lanes zero.
+#[inline(always)]
+fn load(x: &[f64]) -> [f64; LANES] {
+    let mut v = [0.0; LANES];
+    v[..x.len()].copy_from_slice(x);
+    v
 }
 
 #[cfg(test)]

@@ -10,6 +10,7 @@
 use alloc::vec::Vec;
 
 use crate::{
+    simd::{Arith, Plain},
     state_space::{check_abcd, dimensions},
     FilterError, StateSpaceState,
 };
@@ -61,7 +62,7 @@ impl Panels {
     /// `y = M[:, ..x.len() + u.len()] [x; u]`: the leading columns times `x`, the next ones
     /// times `u`, any further columns taken as zero.
     #[inline(always)]
-    fn mul(&self, x: &[f64], u: &[f64], y: &mut [f64]) {
+    fn mul<A: Arith>(&self, a: A, x: &[f64], u: &[f64], y: &mut [f64]) {
         let cols = self.cols;
         if cols == 0 {
             y.fill(0.0);
@@ -75,8 +76,8 @@ impl Panels {
         {
             let mut acc = [[0.0; PANEL]; 2];
             let (px, pu) = panel.split_at((PANEL * x.len()).min(panel.len()));
-            accumulate(px, x, &mut acc);
-            accumulate(pu, u, &mut acc);
+            accumulate(a, px, x, &mut acc);
+            accumulate(a, pu, u, &mut acc);
             for ((y, a0), a1) in y.iter_mut().zip(acc[0]).zip(acc[1]) {
                 *y = a0 + a1;
             }
@@ -86,23 +87,26 @@ impl Panels {
 
 /// `acc += panel[:, ..x.len()] x`, two columns at a time into two sets of sums so that
 /// consecutive additions do not wait on each other.
+/// With [`crate::simd::Fused`] each column is one 4-lane FMA.
 #[inline(always)]
-fn accumulate(panel: &[f64], x: &[f64], acc: &mut [[f64; PANEL]; 2]) {
+fn accumulate<A: Arith>(a: A, panel: &[f64], x: &[f64], acc: &mut [[f64; PANEL]; 2]) {
     let mut pairs = panel.chunks_exact(2 * PANEL).zip(x.chunks_exact(2));
     for (c, x) in &mut pairs {
-        for i in 0..PANEL {
-            acc[0][i] += c[i] * x[0];
-            acc[1][i] += c[PANEL + i] * x[1];
-        }
+        acc[0] = a.mul_add4(col(&c[..PANEL]), [x[0]; PANEL], acc[0]);
+        acc[1] = a.mul_add4(col(&c[PANEL..]), [x[1]; PANEL], acc[1]);
     }
     if x.len() % 2 == 1 {
         let j = x.len() - 1;
         if let Some(c) = panel.get(PANEL * j..PANEL * (j + 1)) {
-            for i in 0..PANEL {
-                acc[0][i] += c[i] * x[j];
-            }
+            acc[0] = a.mul_add4(col(c), [x[j]; PANEL], acc[0]);
         }
     }
+}
+
+/// One panel column.
+#[inline(always)]
+fn col(c: &[f64]) -> [f64; PANEL] {
+    [c[0], c[1], c[2], c[3]]
 }
 
 /// Column-major copy of a row-major `rows x cols` matrix.
@@ -122,7 +126,7 @@ fn cd_rows(n: usize, p: usize, q: usize, c: &[f64], d: &[f64]) -> Vec<f64> {
 
 /// `y += M x` for `M` column-major with `y.len()` rows. Each column is one contiguous axpy.
 #[inline(always)]
-pub(crate) fn add_mul(m_cols: &[f64], x: &[f64], y: &mut [f64]) {
+pub(crate) fn add_mul<A: Arith>(a: A, m_cols: &[f64], x: &[f64], y: &mut [f64]) {
     let rows = y.len();
     if rows == 0 {
         return;
@@ -130,7 +134,7 @@ pub(crate) fn add_mul(m_cols: &[f64], x: &[f64], y: &mut [f64]) {
     debug_assert_eq!(m_cols.len(), rows * x.len());
     for (col, &xi) in m_cols.chunks_exact(rows).zip(x) {
         for (y, &m) in y.iter_mut().zip(col) {
-            *y += m * xi;
+            *y = a.mul_add(m, xi, *y);
         }
     }
 }
@@ -244,8 +248,21 @@ impl BlockDiagonal {
     /// One sample: writes `y[k]` from `x[k]` and `u[k]`, then advances `x` to `x[k+1]`.
     #[inline]
     pub fn process(&self, state: &mut StateSpaceState, u: &[f64], y: &mut [f64]) {
-        self.output(state, u, y);
-        self.update(state, u);
+        self.process_with(Plain, state, u, y);
+    }
+
+    /// [`Self::process`] with the arithmetic of a dispatched path ([`crate::simd`]).
+    #[inline(always)]
+    pub fn process_with<A: Arith>(
+        &self,
+        a: A,
+        state: &mut StateSpaceState,
+        u: &[f64],
+        y: &mut [f64],
+    ) {
+        debug_assert_eq!(u.len(), self.n_inputs);
+        self.free_output_with(a, state, u, y);
+        self.update_with(a, state, u);
     }
 
     /// `y = C x + D u` from the current state, which is not changed.
@@ -260,30 +277,48 @@ impl BlockDiagonal {
     /// the part of the plant output that does not depend on the actuator input.
     #[inline]
     pub fn free_output(&self, state: &StateSpaceState, u_head: &[f64], y: &mut [f64]) {
+        self.free_output_with(Plain, state, u_head, y);
+    }
+
+    /// [`Self::free_output`] with the arithmetic of a dispatched path.
+    #[inline(always)]
+    pub fn free_output_with<A: Arith>(
+        &self,
+        a: A,
+        state: &StateSpaceState,
+        u_head: &[f64],
+        y: &mut [f64],
+    ) {
         debug_assert_eq!(y.len(), self.n_outputs);
         debug_assert!(u_head.len() <= self.n_inputs);
         debug_assert_eq!(state.x.len(), self.n_states);
-        self.cd.mul(&state.x, u_head, y);
+        self.cd.mul(a, &state.x, u_head, y);
     }
 
     /// `x <- A x + B u`.
     #[inline]
     pub fn update(&self, state: &mut StateSpaceState, u: &[f64]) {
+        self.update_with(Plain, state, u);
+    }
+
+    /// [`Self::update`] with the arithmetic of a dispatched path.
+    #[inline(always)]
+    pub fn update_with<A: Arith>(&self, a: A, state: &mut StateSpaceState, u: &[f64]) {
         debug_assert_eq!(u.len(), self.n_inputs);
         debug_assert_eq!(state.x.len(), self.n_states);
         let StateSpaceState { x, scratch } = state;
         if x.is_empty() {
             return;
         }
-        self.b.mul(u, &[], scratch);
-        for ((s, &a), &x) in scratch.iter_mut().zip(&self.diag).zip(x.iter()) {
-            *s += a * x;
+        self.b.mul(a, u, &[], scratch);
+        for ((s, &d), &x) in scratch.iter_mut().zip(&self.diag).zip(x.iter()) {
+            *s = a.mul_add(d, x, *s);
         }
-        for ((s, &a), &x) in scratch.iter_mut().zip(&self.upper).zip(&x[1..]) {
-            *s += a * x;
+        for ((s, &d), &x) in scratch.iter_mut().zip(&self.upper).zip(&x[1..]) {
+            *s = a.mul_add(d, x, *s);
         }
-        for ((s, &a), &x) in scratch[1..].iter_mut().zip(&self.lower).zip(x.iter()) {
-            *s += a * x;
+        for ((s, &d), &x) in scratch[1..].iter_mut().zip(&self.lower).zip(x.iter()) {
+            *s = a.mul_add(d, x, *s);
         }
         core::mem::swap(x, scratch);
     }

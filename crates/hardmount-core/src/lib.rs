@@ -15,6 +15,8 @@
 //! - [`Controller`]: the deployable controller that both bindings wrap; [`container`] and
 //!   [`selftuning::file`]: the versioned controller file and weight checkpoint
 //!   (docs/export-format.md), parsed without panics.
+//! - [`simd`]: runtime CPU dispatch (feature `simd`): the step and the closed loop run with
+//!   AVX-512 or AVX2 + FMA where the CPU has them, else on the portable scalar path.
 //! - `fsio` (feature `std`): the atomic writer and the bounded reader of those files.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
@@ -29,6 +31,7 @@ mod error;
 pub mod fsio;
 mod linalg;
 pub mod selftuning;
+pub mod simd;
 mod state_space;
 
 pub use biquad::{Biquad, Cascade};

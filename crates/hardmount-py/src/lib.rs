@@ -394,11 +394,52 @@ fn sos_filter<'py>(
 }
 
 /// Real-time kernels of hardmount, implemented in Rust.
+/// The instruction set the core's kernels run with now: ``"avx512"``, ``"avx2"`` or ``"scalar"``.
+#[pyfunction]
+fn kernel_path() -> &'static str {
+    hardmount_core::simd::active().name()
+}
+
+/// Force the kernels onto ``"scalar"`` (or ``"avx2"``) for every later call in this process,
+/// or ``"auto"``: back to the best the CPU has.
+#[pyfunction]
+fn set_kernel_path(path: &str) -> PyResult<()> {
+    use hardmount_core::simd::{force, KernelPath};
+    force(match path {
+        "auto" => None,
+        "scalar" => Some(KernelPath::Scalar),
+        "avx2" => Some(KernelPath::Avx2),
+        "avx512" => Some(KernelPath::Avx512),
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "path must be one of 'auto', 'scalar', 'avx2', 'avx512', got {other:?}"
+            )))
+        }
+    });
+    Ok(())
+}
+
+/// The machine's multiply-add peak on the current kernel path, multiply-adds per ns:
+/// independent FMA chains over full SIMD registers, best of ``repeats`` timings.
+#[pyfunction]
+#[pyo3(signature = (*, iterations = 200_000, repeats = 5))]
+fn bench_fma_peak(py: Python<'_>, iterations: usize, repeats: usize) -> PyResult<f64> {
+    if iterations == 0 || repeats == 0 {
+        return Err(PyValueError::new_err(format!(
+            "iterations and repeats must be at least 1, got {iterations} and {repeats}"
+        )));
+    }
+    Ok(py.detach(|| hardmount_core::simd::fma_peak(iterations, repeats)))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(ss_filter, m)?)?;
     m.add_function(wrap_pyfunction!(sos_filter, m)?)?;
+    m.add_function(wrap_pyfunction!(kernel_path, m)?)?;
+    m.add_function(wrap_pyfunction!(set_kernel_path, m)?)?;
+    m.add_function(wrap_pyfunction!(bench_fma_peak, m)?)?;
     selftuning::register(m)?;
     guard::register(m)?;
     file::register(m)

@@ -4,6 +4,7 @@
 
 use super::spec::{Dims, SpecField};
 use crate::container::{Container, FormatError, Writer};
+use crate::simd::Arith;
 use crate::ConfigError;
 
 /// A feedforward basis: `psi(k)` from `a0(k)` and `u_FF(k)` from `W(k)` and `psi(k)`.
@@ -42,6 +43,26 @@ pub trait Basis: Sized + Clone + core::fmt::Debug + PartialEq {
     fn output(&self, state: &mut Self::State, w: &[f64], psi: &[f64], u_ff: &mut [f64]);
     /// Multiply-adds of `regressor` and `output` per sample.
     fn macs(&self, dims: Dims) -> usize;
+    /// [`Self::regressor`] with the arithmetic `a` of a dispatched path ([`crate::simd`]);
+    /// by default the plain one.
+    #[inline(always)]
+    fn regressor_with<A: Arith>(&self, a: A, state: &mut Self::State, a0: &[f64], psi: &mut [f64]) {
+        let _ = a;
+        self.regressor(state, a0, psi);
+    }
+    /// [`Self::output`] with the arithmetic of a dispatched path; by default the plain one.
+    #[inline(always)]
+    fn output_with<A: Arith>(
+        &self,
+        a: A,
+        state: &mut Self::State,
+        w: &[f64],
+        psi: &[f64],
+        u_ff: &mut [f64],
+    ) {
+        let _ = a;
+        self.output(state, w, psi, u_ff);
+    }
 }
 
 registry! {
@@ -72,12 +93,25 @@ impl FeedforwardBasis {
     }
 
     #[inline(always)]
-    pub(crate) fn regressor(&self, st: &mut BasisState, a0: &[f64], psi: &mut [f64]) {
-        each_basis!(self, st, (b, s) => b.regressor(s, a0, psi), ())
+    pub(crate) fn regressor<A: Arith>(
+        &self,
+        a: A,
+        st: &mut BasisState,
+        a0: &[f64],
+        psi: &mut [f64],
+    ) {
+        each_basis!(self, st, (b, s) => b.regressor_with(a, s, a0, psi), ())
     }
 
     #[inline(always)]
-    pub(crate) fn output(&self, st: &mut BasisState, w: &[f64], psi: &[f64], u_ff: &mut [f64]) {
-        each_basis!(self, st, (b, s) => b.output(s, w, psi, u_ff), ())
+    pub(crate) fn output<A: Arith>(
+        &self,
+        a: A,
+        st: &mut BasisState,
+        w: &[f64],
+        psi: &[f64],
+        u_ff: &mut [f64],
+    ) {
+        each_basis!(self, st, (b, s) => b.output_with(a, s, w, psi, u_ff), ())
     }
 }

@@ -4,6 +4,7 @@
 use alloc::{vec, vec::Vec};
 
 use super::{copy, gather, guard, n_snapshots, SelfTuningConfig, SelfTuningState, SsMatrices};
+use crate::simd::{self, Arith, Kernel};
 use crate::{block_diagonal::add_mul, linalg, BlockDiagonal, ConfigError, StateSpaceState};
 
 /// Validated controller plus plant (P1 and P2 of eq. (7), discretized, inputs
@@ -310,7 +311,15 @@ impl ClosedLoopConfig {
         }
         s.o0.fill(f64::INFINITY);
         s.o1.fill(f64::INFINITY);
-        self.sample(state)
+        struct Sample<'a>(&'a ClosedLoopConfig, &'a mut ClosedLoopState);
+        impl Kernel for Sample<'_> {
+            type Output = f64;
+            #[inline(always)]
+            fn run<A: Arith>(self, a: A) -> f64 {
+                self.0.sample(a, self.1)
+            }
+        }
+        simd::dispatch(Sample(self, state))
     }
 
     /// The sample order of docs/kernel.md, guarded (docs/guard-rails.md), from the frames in
@@ -323,8 +332,8 @@ impl ClosedLoopConfig {
     /// 5. plant update with `[a0; u]`.
     ///
     /// A bad `a0m` or `a1m` makes `u` the bad-data policy's output and `a1 = y0 + D_u u`.
-    #[inline]
-    fn sample(&self, state: &mut ClosedLoopState) -> f64 {
+    #[inline(always)]
+    fn sample<A: Arith>(&self, a: A, state: &mut ClosedLoopState) -> f64 {
         let c = &self.controller;
         let ClosedLoopState {
             controller: cs,
@@ -333,30 +342,36 @@ impl ClosedLoopConfig {
             ..
         } = state;
         measured(&mut s.a0m, &s.o0, &s.a0, &s.n0);
-        self.plant.free_output(ps, &s.a0, &mut s.y0);
-        let mut bad = c.feedforward(cs, &s.a0m);
+        self.plant.free_output_with(a, ps, &s.a0, &mut s.y0);
+        let mut bad = c.feedforward_with(a, cs, &s.a0m);
         let overridden = s.o1.iter().any(|o| o.is_finite());
         if bad == 0 {
             s.fixed.fill(false);
             let scale = c.guard.resume_scale(&cs.guard);
-            self.solve(cs, s, scale, overridden || scale != 1.0);
+            self.solve(a, cs, s, scale, overridden || scale != 1.0);
             bad = c.check_measurement(cs, &s.a1m);
         }
         let j = if bad != 0 {
             let j = c.hold(cs, bad, &mut s.plant_in[self.n_floor..]);
-            self.open_response(s);
+            self.open_response(a, s);
             j
         } else {
-            self.good_sample(cs, s, overridden)
+            self.good_sample(a, cs, s, overridden)
         };
         s.plant_in[..self.n_floor].copy_from_slice(&s.a0);
-        self.plant.update(ps, &s.plant_in);
+        self.plant.update_with(a, ps, &s.plant_in);
         j
     }
 
     /// Steps 3-4 of [`Self::sample`] after a good `a1m`: limits, update, feedback bank.
-    #[inline]
-    fn good_sample(&self, cs: &mut SelfTuningState, s: &mut Scratch, overridden: bool) -> f64 {
+    #[inline(always)]
+    fn good_sample<A: Arith>(
+        &self,
+        a: A,
+        cs: &mut SelfTuningState,
+        s: &mut Scratch,
+        overridden: bool,
+    ) -> f64 {
         let c = &self.controller;
         let g = &c.guard;
         let nf = self.n_floor;
@@ -388,18 +403,18 @@ impl ClosedLoopConfig {
                 break;
             }
             saturated = s.fixed.iter().any(|&f| f);
-            self.solve(cs, s, scale, overridden || saturated || scale != 1.0);
+            self.solve(a, cs, s, scale, overridden || saturated || scale != 1.0);
         }
         g.resumed(&mut cs.guard);
         let u = &mut s.plant_in[nf..];
-        let j = c.adapt(cs, &s.a1m, u, saturated);
+        let j = c.adapt_with(a, cs, &s.a1m, u, saturated);
         if cs.guard.faults() & guard::flags::NONFINITE_OUTPUT != 0 {
             // `u` is the policy's output now: the plant answers to it.
-            self.open_response(s);
+            self.open_response(a, s);
             return j;
         }
         if let Some(fb) = c.feedback() {
-            fb.cascade.update_lanes(&mut cs.fb, &s.a1m);
+            fb.cascade.update_interleaved_with(a, &mut cs.fb, &s.a1m);
         }
         j
     }
@@ -414,22 +429,29 @@ impl ClosedLoopConfig {
     /// (a numerically singular system falls back to `a1 = ` the right-hand side). `general`
     /// says which: some actuator fixed, some sensor overridden or `s < 1`.
     #[inline(always)]
-    fn solve(&self, cs: &SelfTuningState, s: &mut Scratch, scale: f64, general: bool) {
+    fn solve<A: Arith>(
+        &self,
+        a: A,
+        cs: &SelfTuningState,
+        s: &mut Scratch,
+        scale: f64,
+        general: bool,
+    ) {
         let c = &self.controller;
         let (ns, na) = (c.dims.n_sens, c.dims.n_act);
         let fb = c.feedback();
         let d = fb.map_or(0.0, |f| f.d_fb);
         match fb {
-            Some(fb) => fb.free_output(&cs.fb, &mut s.f0),
+            Some(fb) => fb.free_output(a, &cs.fb, &mut s.f0),
             None => s.f0.fill(0.0),
         }
         // f0 + d m0 (m0 = override or n1) into a1m (scratch); t = the output with it.
         for (((m, f), n), o) in s.a1m.iter_mut().zip(&s.f0).zip(&s.n1).zip(&s.o1) {
-            *m = f + d * if o.is_finite() { *o } else { *n };
+            *m = a.mul_add(d, if o.is_finite() { *o } else { *n }, *f);
         }
-        self.output(cs, s, scale, false, general);
+        self.output(a, cs, s, scale, false, general);
         s.y.copy_from_slice(&s.y0);
-        add_mul(&self.d_u, &s.plant_in[self.n_floor..], &mut s.y);
+        add_mul(a, &self.d_u, &s.plant_in[self.n_floor..], &mut s.y);
         if general {
             // M = I + s d D_u F G P, row-major.
             let m = &mut s.mat;
@@ -454,7 +476,7 @@ impl ClosedLoopConfig {
             match &self.loop_inv {
                 Some(inv) => {
                     s.a1.fill(0.0);
-                    add_mul(inv, &s.y, &mut s.a1);
+                    add_mul(a, inv, &s.y, &mut s.a1);
                 }
                 None => s.a1.copy_from_slice(&s.y),
             }
@@ -462,16 +484,17 @@ impl ClosedLoopConfig {
         measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
         // The output with f0 + d a1m.
         for (f, m) in s.f0.iter_mut().zip(&s.a1m) {
-            *f += d * m;
+            *f = a.mul_add(d, *m, *f);
         }
-        self.output(cs, s, scale, true, general);
+        self.output(a, cs, s, scale, true, general);
     }
 
     /// The control law `t = s (u_FF - G m) + (1 - s) u_from` with `m = s.f0` (`final`) or
     /// `m = s.a1m`, and the output `u = F t + (I - F) uc` into the plant input.
     #[inline(always)]
-    fn output(
+    fn output<A: Arith>(
         &self,
+        a: A,
         cs: &SelfTuningState,
         s: &mut Scratch,
         scale: f64,
@@ -480,7 +503,12 @@ impl ClosedLoopConfig {
     ) {
         s.t.copy_from_slice(&cs.u_ff);
         if let Some(fb) = self.controller.feedback() {
-            add_mul(&fb.neg_gain, if final_ { &s.f0 } else { &s.a1m }, &mut s.t);
+            add_mul(
+                a,
+                &fb.neg_gain,
+                if final_ { &s.f0 } else { &s.a1m },
+                &mut s.t,
+            );
         }
         let u = &mut s.plant_in[self.n_floor..];
         if !shaped {
@@ -500,9 +528,10 @@ impl ClosedLoopConfig {
 
     /// With `u` given (the controller is not looking at `a1`): `a1 = y0 + D_u u` and the
     /// measured `a1m` (override or `a1 + n1`), for the record.
-    fn open_response(&self, s: &mut Scratch) {
+    #[inline(always)]
+    fn open_response<A: Arith>(&self, a: A, s: &mut Scratch) {
         s.a1.copy_from_slice(&s.y0);
-        add_mul(&self.d_u, &s.plant_in[self.n_floor..], &mut s.a1);
+        add_mul(a, &self.d_u, &s.plant_in[self.n_floor..], &mut s.a1);
         measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
     }
 
@@ -589,16 +618,71 @@ impl ClosedLoopConfig {
                 });
             }
         }
-        let mut stats = RunStats::default();
         if n_samples == 0 {
-            return Ok(stats);
+            return Ok(RunStats::default());
         }
         let s = &mut state.s;
         s.n0.fill(0.0);
         s.n1.fill(0.0);
         s.o0.fill(f64::INFINITY);
         s.o1.fill(f64::INFINITY);
-        let mut snaps = w_out.chunks_exact_mut(nw);
+        struct Loop<'a, 'b, 'c> {
+            c: &'a ClosedLoopConfig,
+            state: &'a mut ClosedLoopState,
+            a0: &'a [f64],
+            inj: &'a Injection<'b>,
+            j_out: &'a mut [f64],
+            w_out: &'a mut [f64],
+            decimate: usize,
+            rec: &'a mut Record<'c>,
+        }
+        impl Kernel for Loop<'_, '_, '_> {
+            type Output = RunStats;
+            #[inline(always)]
+            fn run<A: Arith>(self, a: A) -> RunStats {
+                let Loop {
+                    c,
+                    state,
+                    a0,
+                    inj,
+                    j_out,
+                    w_out,
+                    decimate,
+                    rec,
+                } = self;
+                c.run_loop(a, state, a0, inj, j_out, w_out, decimate, rec)
+            }
+        }
+        // One dispatch for the whole run.
+        Ok(simd::dispatch(Loop {
+            c: self,
+            state,
+            a0,
+            inj,
+            j_out,
+            w_out,
+            decimate,
+            rec,
+        }))
+    }
+
+    /// The sample loop of [`Self::run_with`], sizes checked.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub(crate) fn run_loop<A: Arith>(
+        &self,
+        a: A,
+        state: &mut ClosedLoopState,
+        a0: &[f64],
+        inj: &Injection<'_>,
+        j_out: &mut [f64],
+        w_out: &mut [f64],
+        decimate: usize,
+        rec: &mut Record<'_>,
+    ) -> RunStats {
+        let n_samples = j_out.len();
+        let mut stats = RunStats::default();
+        let mut snaps = w_out.chunks_exact_mut(self.controller.n_weights());
         for (k, j) in j_out.iter_mut().enumerate() {
             let s = &mut state.s;
             gather(a0, n_samples, k, &mut s.a0);
@@ -612,7 +696,7 @@ impl ClosedLoopConfig {
                     gather(src, n_samples, k, dst);
                 }
             }
-            *j = self.sample(state);
+            *j = self.sample(a, state);
             let u = state.u();
             if u.iter().any(|v| !v.is_finite()) {
                 stats.nonfinite_u += 1;
@@ -641,7 +725,7 @@ impl ClosedLoopConfig {
                 }
             }
         }
-        Ok(stats)
+        stats
     }
 
     /// Multiply-adds per closed-loop sample as implemented: the controller without its

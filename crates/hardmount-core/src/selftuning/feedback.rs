@@ -3,6 +3,7 @@
 use alloc::vec::Vec;
 
 use super::spec::{Dims, FeedbackSpec};
+use crate::simd::Arith;
 use crate::{block_diagonal::add_mul, Cascade, ConfigError};
 
 /// The feedback path of Fig. 2, subtracted from the feedforward: `u = u_FF - u_FB`.
@@ -67,30 +68,25 @@ impl SkyhookFeedback {
         self.d_fb
     }
 
-    /// `u -= fb_gain bank(a1)`, advancing the bank; `f` is `n_sens` scratch.
-    #[inline]
-    pub(crate) fn subtract(
+    /// `u -= fb_gain bank(a1)`, advancing the bank (interleaved states,
+    /// [`Cascade::new_interleaved_state`]); `f` is `n_sens` scratch.
+    #[inline(always)]
+    pub(crate) fn subtract<A: Arith>(
         &self,
+        a: A,
         states: &mut [[f64; 2]],
         a1: &[f64],
         f: &mut [f64],
         u: &mut [f64],
     ) {
-        self.cascade.process_lanes(states, a1, f);
-        add_mul(&self.neg_gain, f, u);
+        self.cascade.process_interleaved_with(a, states, a1, f);
+        add_mul(a, &self.neg_gain, f, u);
     }
 
     /// `f0[ch]`: the bank's output for zero input, state unchanged.
-    #[inline]
-    pub(crate) fn free_output(&self, states: &[[f64; 2]], f0: &mut [f64]) {
-        let ns = self.cascade.len();
-        if ns == 0 {
-            f0.fill(0.0);
-            return;
-        }
-        for (f, z) in f0.iter_mut().zip(states.chunks_exact(ns)) {
-            *f = self.cascade.free_output(z);
-        }
+    #[inline(always)]
+    pub(crate) fn free_output<A: Arith>(&self, a: A, states: &[[f64; 2]], f0: &mut [f64]) {
+        self.cascade.free_output_interleaved_with(a, states, f0);
     }
 
     /// Multiply-adds of [`Self::subtract`] per sample.

@@ -9,8 +9,10 @@
 use alloc::{vec, vec::Vec};
 
 use super::spec::{read_sos, write_sos, Dims, Matrices, SpecField, SpecKind};
-use super::update::{norm2, Update, UpdateCtx};
+use super::update::{norm2_with, Update, UpdateCtx};
+use crate::biquad::LANES;
 use crate::container::{Container, FormatError, Limit, Shape, Writer};
+use crate::simd::{Arith, Plain};
 use crate::{BlockDiagonal, Cascade, ConfigError, StateSpaceState};
 
 /// Largest number of error-filter banks.
@@ -49,7 +51,8 @@ pub struct FeLmsSpec {
     pub mixing: Matrices,
 }
 
-/// States and scratch of [`FeLms`].
+/// States and scratch of [`FeLms`] (the banks' states interleaved,
+/// [`Cascade::new_interleaved_state`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeLmsState {
     n: Vec<[f64; 2]>,
@@ -192,8 +195,9 @@ impl Update for FeLms {
         );
         let banks: u64 = spec.deriv_sos.iter().map(|b| b.len() as u64).sum();
         let k = spec.deriv_sos.len() as u64;
-        2 * spec.n_sos.len() as u64 * nr
-            + 2 * banks * ns
+        let lanes = |n: u64| n.div_ceil(LANES as u64) * LANES as u64;
+        2 * spec.n_sos.len() as u64 * lanes(nr)
+            + 2 * banks * lanes(ns)
             + 2 * spec.mixing.n_states as u64
             + nr
             + k * ns
@@ -229,8 +233,12 @@ impl Update for FeLms {
     fn new_state(&self, ctx: UpdateCtx) -> Self::State {
         let ns = ctx.dims.n_sens;
         FeLmsState {
-            n: self.n_filter.new_state(ctx.n_regressor),
-            banks: self.banks.iter().map(|b| b.new_state(ns)).collect(),
+            n: self.n_filter.new_interleaved_state(ctx.n_regressor),
+            banks: self
+                .banks
+                .iter()
+                .map(|b| b.new_interleaved_state(ns))
+                .collect(),
             mixing: self.mixing.new_state(),
             phi: vec![0.0; ctx.n_regressor],
             v: vec![0.0; self.banks.len() * ns],
@@ -252,7 +260,25 @@ impl Update for FeLms {
     /// `J = e^T e`, `p = phi^T phi`.
     #[inline]
     fn measure(&self, s: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64) {
-        self.n_filter.process_lanes(&mut s.n, psi, &mut s.phi);
+        self.measure_with(Plain, s, psi, a1)
+    }
+
+    /// Eq. (34): `W <- W - mu e phi^T`.
+    #[inline]
+    fn update(&self, s: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+        self.update_with(Plain, s, w, mu)
+    }
+
+    #[inline(always)]
+    fn measure_with<A: Arith>(
+        &self,
+        a: A,
+        s: &mut Self::State,
+        psi: &[f64],
+        a1: &[f64],
+    ) -> (f64, f64) {
+        self.n_filter
+            .process_interleaved_with(a, &mut s.n, psi, &mut s.phi);
         let p = a1.len();
         for ((bank, z), v) in self
             .banks
@@ -260,17 +286,19 @@ impl Update for FeLms {
             .zip(&mut s.banks)
             .zip(s.v.chunks_exact_mut(p))
         {
-            bank.process_lanes(z, a1, v);
+            bank.process_interleaved_with(a, z, a1, v);
         }
-        self.mixing.process(&mut s.mixing, &s.v, &mut s.e);
-        (super::dot(&s.e, &s.e), super::dot(&s.phi, &s.phi))
+        self.mixing.process_with(a, &mut s.mixing, &s.v, &mut s.e);
+        (
+            super::dot_with(a, &s.e, &s.e),
+            super::dot_with(a, &s.phi, &s.phi),
+        )
     }
 
-    /// Eq. (34): `W <- W - mu e phi^T`.
-    #[inline]
-    fn update(&self, s: &Self::State, w: &mut [f64], mu: f64) -> f64 {
-        rank_one_update(w, &s.e, &s.phi, mu);
-        norm2(w)
+    #[inline(always)]
+    fn update_with<A: Arith>(&self, a: A, s: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+        rank_one_update_with(a, w, &s.e, &s.phi, mu);
+        norm2_with(a, w)
     }
 
     fn error<'s>(&self, s: &'s Self::State) -> &'s [f64] {
@@ -294,17 +322,18 @@ impl Update for FeLms {
 }
 
 /// `W <- W - mu e phi^T`, `W` row-major (`e.len()` rows of `phi.len()`).
-#[inline]
-pub(crate) fn rank_one_update(w: &mut [f64], e: &[f64], phi: &[f64], mu: f64) {
+/// With the arithmetic of a dispatched path: one multiply-add per weight.
+#[inline(always)]
+pub(crate) fn rank_one_update_with<A: Arith>(a: A, w: &mut [f64], e: &[f64], phi: &[f64], mu: f64) {
     let n = phi.len();
     debug_assert_eq!(w.len(), n * e.len());
     if n == 0 {
         return;
     }
     for (row, &e) in w.chunks_exact_mut(n).zip(e) {
-        let g = mu * e;
+        let g = -(mu * e);
         for (w, &p) in row.iter_mut().zip(phi) {
-            *w -= g * p;
+            *w = a.mul_add(g, p, *w);
         }
     }
 }

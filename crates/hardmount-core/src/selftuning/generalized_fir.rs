@@ -6,6 +6,7 @@ use alloc::vec::Vec;
 use super::basis::Basis;
 use super::spec::{read_sos, write_sos, Dims, SpecField, SpecKind};
 use crate::container::{Container, FormatError, Writer};
+use crate::simd::{Arith, Plain};
 use crate::{Cascade, ConfigError};
 
 /// `u_FF(k) = H(q) (W(k) psi(k))` with the regressor `psi(k) = [a0(k); beta H(q) a0(k)]`
@@ -27,7 +28,8 @@ pub struct GeneralizedFirSpec {
     pub beta: f64,
 }
 
-/// `H` bank states over the `n_ref` reference channels and over the `n_act` outputs.
+/// `H` bank states over the `n_ref` reference channels and over the `n_act` outputs
+/// (interleaved, [`Cascade::new_interleaved_state`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct GeneralizedFirState {
     h: Vec<[f64; 2]>,
@@ -82,7 +84,8 @@ impl Basis for GeneralizedFir {
     fn state_values(spec: &Self::Spec, dims: Dims) -> u64 {
         let sections = spec.h_sos.len() as u64;
         let (nr, na) = (dims.n_ref as u64, dims.n_act as u64);
-        2 * sections * (nr + na) + 2 * nr + na
+        let lanes = |n: u64| n.div_ceil(crate::biquad::LANES as u64) * crate::biquad::LANES as u64;
+        2 * sections * (lanes(nr) + lanes(na)) + 2 * nr + na
     }
 
     fn regressor_len(_: &Self::Spec, dims: Dims) -> u64 {
@@ -108,8 +111,8 @@ impl Basis for GeneralizedFir {
 
     fn new_state(&self, dims: Dims) -> Self::State {
         GeneralizedFirState {
-            h: self.h.new_state(dims.n_ref),
-            uff: self.h.new_state(dims.n_act),
+            h: self.h.new_interleaved_state(dims.n_ref),
+            uff: self.h.new_interleaved_state(dims.n_act),
         }
     }
 
@@ -121,20 +124,38 @@ impl Basis for GeneralizedFir {
     /// Eq. (25): `psi = [a0; beta H a0]`, advancing the `H` bank over the `n_ref` channels.
     #[inline]
     fn regressor(&self, state: &mut Self::State, a0: &[f64], psi: &mut [f64]) {
-        debug_assert_eq!(psi.len(), 2 * a0.len());
-        let (head, tail) = psi.split_at_mut(psi.len() / 2);
-        super::copy(head, a0);
-        self.h.process_lanes(&mut state.h, a0, tail);
-        for v in tail {
-            *v *= self.beta;
-        }
+        self.regressor_with(Plain, state, a0, psi);
     }
 
     /// Eq. (27): `u_FF = H (W psi)`, advancing the `H` bank over the `n_act` channels.
     #[inline]
     fn output(&self, state: &mut Self::State, w: &[f64], psi: &[f64], u_ff: &mut [f64]) {
-        super::mat_vec(w, psi, u_ff);
-        self.h.process_lanes_in_place(&mut state.uff, u_ff);
+        self.output_with(Plain, state, w, psi, u_ff);
+    }
+
+    #[inline(always)]
+    fn regressor_with<A: Arith>(&self, a: A, state: &mut Self::State, a0: &[f64], psi: &mut [f64]) {
+        debug_assert_eq!(psi.len(), 2 * a0.len());
+        let (head, tail) = psi.split_at_mut(psi.len() / 2);
+        super::copy(head, a0);
+        self.h.process_interleaved_with(a, &mut state.h, a0, tail);
+        for v in tail {
+            *v *= self.beta;
+        }
+    }
+
+    #[inline(always)]
+    fn output_with<A: Arith>(
+        &self,
+        a: A,
+        state: &mut Self::State,
+        w: &[f64],
+        psi: &[f64],
+        u_ff: &mut [f64],
+    ) {
+        super::mat_vec_with(a, w, psi, u_ff);
+        self.h
+            .process_interleaved_in_place_with(a, &mut state.uff, u_ff);
     }
 
     fn macs(&self, dims: Dims) -> usize {

@@ -140,6 +140,7 @@ pub mod update;
 
 use alloc::{vec, vec::Vec};
 
+use crate::simd::{self, Arith, Kernel, Plain};
 use crate::{first_non_finite, Cascade, ConfigError};
 use basis::{BasisState, FeedforwardBasis};
 use feedback::SkyhookFeedback;
@@ -466,11 +467,13 @@ impl SelfTuningConfig {
             n_sens,
             n_act,
         } = self.dims;
-        let nfb = self.feedback.as_ref().map_or(0, |f| f.cascade.len());
         SelfTuningState {
             basis: self.basis.new_state(self.dims),
             update: self.update.new_state(self.update_ctx()),
-            fb: vec![[0.0; 2]; nfb * n_sens],
+            fb: self
+                .feedback
+                .as_ref()
+                .map_or_else(Vec::new, |f| f.cascade.new_interleaved_state(n_sens)),
             w: vec![0.0; self.n_weights()],
             adapting: true,
             psi: vec![0.0; self.n_regressor],
@@ -487,11 +490,45 @@ impl SelfTuningConfig {
     /// `a1(k)` (`n_sens`) write `u(k)` (`n_act`) and return `J(k)`:
     /// [`Self::feedforward`], then `u = u_FF - u_FB(a1)` (feedback bank advanced), then
     /// [`Self::adapt`]. `u` is always finite.
+    /// Runs on the dispatched path ([`crate::simd`]), chosen once for the whole step.
     #[inline]
     pub fn step(&self, state: &mut SelfTuningState, a0: &[f64], a1: &[f64], u: &mut [f64]) -> f64 {
+        struct Step<'a> {
+            c: &'a SelfTuningConfig,
+            state: &'a mut SelfTuningState,
+            a0: &'a [f64],
+            a1: &'a [f64],
+            u: &'a mut [f64],
+        }
+        impl Kernel for Step<'_> {
+            type Output = f64;
+            #[inline(always)]
+            fn run<A: Arith>(self, a: A) -> f64 {
+                self.c.step_with(a, self.state, self.a0, self.a1, self.u)
+            }
+        }
+        simd::dispatch(Step {
+            c: self,
+            state,
+            a0,
+            a1,
+            u,
+        })
+    }
+
+    /// [`Self::step`] with the arithmetic `a` of the path it runs on.
+    #[inline(always)]
+    pub(crate) fn step_with<A: Arith>(
+        &self,
+        a: A,
+        state: &mut SelfTuningState,
+        a0: &[f64],
+        a1: &[f64],
+        u: &mut [f64],
+    ) -> f64 {
         debug_assert_eq!(u.len(), self.dims.n_act);
         let g = &self.guard;
-        let bad = self.feedforward(state, a0);
+        let bad = self.feedforward_with(a, state, a0);
         if bad != 0 {
             return g.hold(&mut state.guard, bad, u);
         }
@@ -501,10 +538,10 @@ impl SelfTuningConfig {
         }
         copy(u, &state.u_ff);
         if let Some(fb) = &self.feedback {
-            fb.subtract(&mut state.fb, a1, &mut state.f, u);
+            fb.subtract(a, &mut state.fb, a1, &mut state.f, u);
         }
         g.blend(&mut state.guard, u);
-        self.adapt(state, a1, u, false)
+        self.adapt_with(a, state, a1, u, false)
     }
 
     /// The part of a sample before the plant: the guard's check of `a0(k)`, then the
@@ -513,14 +550,25 @@ impl SelfTuningConfig {
     /// is the bad-data policy's, see [`Self::hold`]), or 0.
     #[inline]
     pub fn feedforward(&self, st: &mut SelfTuningState, a0: &[f64]) -> u32 {
+        self.feedforward_with(Plain, st, a0)
+    }
+
+    /// [`Self::feedforward`] with the arithmetic of a dispatched path.
+    #[inline(always)]
+    pub(crate) fn feedforward_with<A: Arith>(
+        &self,
+        a: A,
+        st: &mut SelfTuningState,
+        a0: &[f64],
+    ) -> u32 {
         debug_assert_eq!(a0.len(), self.dims.n_ref);
         let bad = self.guard.check_input(&mut st.guard, a0, 0);
         if bad != 0 {
             return bad;
         }
-        self.basis.regressor(&mut st.basis, a0, &mut st.psi);
+        self.basis.regressor(a, &mut st.basis, a0, &mut st.psi);
         self.basis
-            .output(&mut st.basis, &st.w, &st.psi, &mut st.u_ff);
+            .output(a, &mut st.basis, &st.w, &st.psi, &mut st.u_ff);
         0
     }
 
@@ -553,6 +601,19 @@ impl SelfTuningConfig {
         u: &mut [f64],
         saturated: bool,
     ) -> f64 {
+        self.adapt_with(Plain, st, a1, u, saturated)
+    }
+
+    /// [`Self::adapt`] with the arithmetic of a dispatched path.
+    #[inline(always)]
+    pub(crate) fn adapt_with<A: Arith>(
+        &self,
+        a: A,
+        st: &mut SelfTuningState,
+        a1: &[f64],
+        u: &mut [f64],
+        saturated: bool,
+    ) -> f64 {
         debug_assert_eq!(a1.len(), self.dims.n_sens);
         let g = &self.guard;
         let (clamped, nonfinite) = g.limit(u);
@@ -565,7 +626,7 @@ impl SelfTuningConfig {
                 u,
             );
         }
-        let (j, power) = self.update.measure(&mut st.update, &st.psi, a1);
+        let (j, power) = self.update.measure(a, &mut st.update, &st.psi, a1);
         let mu = self.mu_bar / (self.eps + power);
         if !(j.is_finite() && mu.is_finite() && mu > 0.0) {
             // The error filter or the regressor overflowed: as a non-finite output.
@@ -582,7 +643,7 @@ impl SelfTuningConfig {
         g.observe(&mut st.guard, j * mu);
         let adapt = st.adapting && g.may_adapt(&st.guard, sat);
         let norm2 = if adapt {
-            self.update.update(&st.update, &mut st.w, mu)
+            self.update.update(a, &st.update, &mut st.w, mu)
         } else {
             0.0
         };
@@ -634,26 +695,64 @@ impl SelfTuningConfig {
         if n_samples == 0 {
             return Ok(());
         }
-        let mut snaps = w_out.chunks_exact_mut(nw);
-        let (mut fa0, mut fa1, mut fu) = (
-            core::mem::take(&mut state.frame_a0),
-            core::mem::take(&mut state.frame_a1),
-            core::mem::take(&mut state.frame_u),
-        );
-        for (k, j) in j_out.iter_mut().enumerate() {
-            gather(a0, n_samples, k, &mut fa0);
-            gather(a1, n_samples, k, &mut fa1);
-            *j = self.step(state, &fa0, &fa1, &mut fu);
-            for (u, row) in fu.iter().zip(u_out.chunks_exact_mut(n_samples)) {
-                row[k] = *u;
-            }
-            if decimate != 0 && (k + 1) % decimate == 0 {
-                if let Some(s) = snaps.next() {
-                    s.copy_from_slice(&state.w);
+        struct Run<'a> {
+            c: &'a SelfTuningConfig,
+            state: &'a mut SelfTuningState,
+            a0: &'a [f64],
+            a1: &'a [f64],
+            u_out: &'a mut [f64],
+            j_out: &'a mut [f64],
+            w_out: &'a mut [f64],
+            decimate: usize,
+        }
+        impl Kernel for Run<'_> {
+            type Output = ();
+            #[inline(always)]
+            fn run<A: Arith>(self, a: A) {
+                let Run {
+                    c,
+                    state,
+                    a0,
+                    a1,
+                    u_out,
+                    j_out,
+                    w_out,
+                    decimate,
+                } = self;
+                let n_samples = j_out.len();
+                let mut snaps = w_out.chunks_exact_mut(c.n_weights());
+                let (mut fa0, mut fa1, mut fu) = (
+                    core::mem::take(&mut state.frame_a0),
+                    core::mem::take(&mut state.frame_a1),
+                    core::mem::take(&mut state.frame_u),
+                );
+                for (k, j) in j_out.iter_mut().enumerate() {
+                    gather(a0, n_samples, k, &mut fa0);
+                    gather(a1, n_samples, k, &mut fa1);
+                    *j = c.step_with(a, state, &fa0, &fa1, &mut fu);
+                    for (u, row) in fu.iter().zip(u_out.chunks_exact_mut(n_samples)) {
+                        row[k] = *u;
+                    }
+                    if decimate != 0 && (k + 1) % decimate == 0 {
+                        if let Some(s) = snaps.next() {
+                            s.copy_from_slice(&state.w);
+                        }
+                    }
                 }
+                (state.frame_a0, state.frame_a1, state.frame_u) = (fa0, fa1, fu);
             }
         }
-        (state.frame_a0, state.frame_a1, state.frame_u) = (fa0, fa1, fu);
+        // One dispatch for the whole block.
+        simd::dispatch(Run {
+            c: self,
+            state,
+            a0,
+            a1,
+            u_out,
+            j_out,
+            w_out,
+            decimate,
+        });
         Ok(())
     }
 
@@ -686,11 +785,17 @@ fn gather(src: &[f64], n: usize, k: usize, dst: &mut [f64]) {
 /// `y = M x` with `M` row-major (`y.len()` rows of `x.len()`).
 #[inline(always)]
 pub(crate) fn mat_vec(m: &[f64], x: &[f64], y: &mut [f64]) {
+    mat_vec_with(Plain, m, x, y);
+}
+
+/// [`mat_vec`] with the arithmetic of a dispatched path.
+#[inline(always)]
+pub(crate) fn mat_vec_with<A: Arith>(a: A, m: &[f64], x: &[f64], y: &mut [f64]) {
     let n = x.len();
     debug_assert_eq!(m.len(), n * y.len());
     if n > 0 {
         for (r, row) in y.iter_mut().zip(m.chunks_exact(n)) {
-            *r = dot(row, x);
+            *r = dot_with(a, row, x);
         }
     }
 }
@@ -699,17 +804,22 @@ pub(crate) fn mat_vec(m: &[f64], x: &[f64], y: &mut [f64]) {
 /// (a single running sum fixes the order of the additions and cannot be vectorized).
 #[inline(always)]
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    dot_with(Plain, a, b)
+}
+
+/// [`dot`] with the arithmetic of a dispatched path: the four partial sums are one 4-lane
+/// FMA per chunk.
+#[inline(always)]
+pub(crate) fn dot_with<A: Arith>(m: A, a: &[f64], b: &[f64]) -> f64 {
     let mut acc = [0.0; 4];
     let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ra, rb) = (a4.remainder(), b4.remainder());
     for (a, b) in a4.zip(b4) {
-        for l in 0..4 {
-            acc[l] += a[l] * b[l];
-        }
+        acc = m.mul_add4([a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]], acc);
     }
     let mut tail = 0.0;
     for (a, b) in ra.iter().zip(rb) {
-        tail += a * b;
+        tail = m.mul_add(*a, *b, tail);
     }
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }

@@ -1,8 +1,9 @@
 use super::*;
-use crate::{test_noise, BlockDiagonal, ClosedLoopConfig, StateSpace};
+use crate::{test_noise, BlockDiagonal, ClosedLoopConfig, StateSpace, StateSpaceState};
 
 mod bases;
 mod faults;
+mod paths;
 
 /// `n` stable sections with poles of radius 0.3..0.9 and random zeros.
 fn stable_sos(seed: u64, n: usize) -> Vec<[f64; 6]> {
@@ -328,14 +329,37 @@ fn closed_loop_without_feedback_is_plain_composition() {
     let mut j = vec![0.0; n];
     cl.run(&mut cst, &a0, None, None, &mut j, &mut [], 0)
         .unwrap();
-    let (mut u, mut a1) = ([0.0; 2], [0.0; 2]);
-    for k in 0..n {
-        let a0k: Vec<f64> = (0..3).map(|ch| a0[ch * n + k]).collect();
-        bd.free_output(&pst, &a0k, &mut a1);
-        let jk = ctrl.step(&mut ost, &a0k, &a1, &mut u);
-        assert_eq!(jk, j[k], "k={k}");
-        bd.update(&mut pst, &[&a0k[..], &u].concat());
+    // The composition on the run's path (bitwise within a path).
+    struct Compose<'a> {
+        bd: &'a BlockDiagonal,
+        ctrl: &'a SelfTuningConfig,
+        ost: &'a mut SelfTuningState,
+        pst: &'a mut StateSpaceState,
+        a0: &'a [f64],
+        j: &'a [f64],
     }
+    impl crate::simd::Kernel for Compose<'_> {
+        type Output = ();
+        fn run<A: crate::simd::Arith>(self, a: A) {
+            let n = self.j.len();
+            let (mut u, mut a1) = ([0.0; 2], [0.0; 2]);
+            for k in 0..n {
+                let a0k: Vec<f64> = (0..3).map(|ch| self.a0[ch * n + k]).collect();
+                self.bd.free_output_with(a, self.pst, &a0k, &mut a1);
+                let jk = self.ctrl.step_with(a, self.ost, &a0k, &a1, &mut u);
+                assert_eq!(jk, self.j[k], "k={k}");
+                self.bd.update_with(a, self.pst, &[&a0k[..], &u].concat());
+            }
+        }
+    }
+    crate::simd::dispatch(Compose {
+        bd: &bd,
+        ctrl: &ctrl,
+        ost: &mut ost,
+        pst: &mut pst,
+        a0: &a0,
+        j: &j,
+    });
     assert_eq!(cst.controller().weights(), ost.weights());
     assert_eq!(cst.plant().x(), pst.x());
 }

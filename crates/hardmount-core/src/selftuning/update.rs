@@ -6,6 +6,7 @@
 
 use super::spec::{Dims, SpecField};
 use crate::container::{Container, FormatError, Writer};
+use crate::simd::Arith;
 use crate::ConfigError;
 
 /// Sizes an update algorithm is built for: the controller's and the basis's regressor.
@@ -61,6 +62,25 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
     fn filtered_regressor<'s>(&self, state: &'s Self::State) -> &'s [f64];
     /// Multiply-adds of `measure` and `update` per sample.
     fn macs(&self, ctx: UpdateCtx) -> usize;
+    /// [`Self::measure`] with the arithmetic `a` of a dispatched path ([`crate::simd`]); by
+    /// default the plain one.
+    #[inline(always)]
+    fn measure_with<A: Arith>(
+        &self,
+        a: A,
+        state: &mut Self::State,
+        psi: &[f64],
+        a1: &[f64],
+    ) -> (f64, f64) {
+        let _ = a;
+        self.measure(state, psi, a1)
+    }
+    /// [`Self::update`] with the arithmetic of a dispatched path; by default the plain one.
+    #[inline(always)]
+    fn update_with<A: Arith>(&self, a: A, state: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+        let _ = a;
+        self.update(state, w, mu)
+    }
 }
 
 registry! {
@@ -75,13 +95,19 @@ registry! {
 
 impl UpdateAlgorithm {
     #[inline(always)]
-    pub(crate) fn measure(&self, st: &mut UpdateState, psi: &[f64], a1: &[f64]) -> (f64, f64) {
-        each_update!(self, st, (a, s) => a.measure(s, psi, a1), (0.0, 0.0))
+    pub(crate) fn measure<A: Arith>(
+        &self,
+        m: A,
+        st: &mut UpdateState,
+        psi: &[f64],
+        a1: &[f64],
+    ) -> (f64, f64) {
+        each_update!(self, st, (a, s) => a.measure_with(m, s, psi, a1), (0.0, 0.0))
     }
 
     #[inline(always)]
-    pub(crate) fn update(&self, st: &UpdateState, w: &mut [f64], mu: f64) -> f64 {
-        each_update!(self, st, (a, s) => a.update(s, w, mu), 0.0)
+    pub(crate) fn update<A: Arith>(&self, m: A, st: &UpdateState, w: &mut [f64], mu: f64) -> f64 {
+        each_update!(self, st, (a, s) => a.update_with(m, s, w, mu), 0.0)
     }
 
     /// The error of the last measurement.
@@ -99,4 +125,10 @@ impl UpdateAlgorithm {
 #[inline]
 pub(crate) fn norm2(w: &[f64]) -> f64 {
     super::dot(w, w)
+}
+
+/// [`norm2`] with the arithmetic of a dispatched path.
+#[inline(always)]
+pub(crate) fn norm2_with<A: Arith>(a: A, w: &[f64]) -> f64 {
+    super::dot_with(a, w, w)
 }

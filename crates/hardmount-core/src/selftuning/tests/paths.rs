@@ -1,0 +1,302 @@
+//! The dispatched kernel paths (`crate::simd`) against the scalar one: every kernel, a whole
+//! controller run and a whole closed loop agree to 1e-12 relative (FMA rounds once where the
+//! scalar path rounds twice, so never bitwise across paths), and each path is bitwise
+//! deterministic.
+
+use super::*;
+use crate::simd::{detected, run_on, Arith, Kernel, KernelPath};
+
+/// `max |a - b| <= tol * max |b|`: relative to the signal's scale, since single entries
+/// near a zero crossing have no relative accuracy of their own.
+fn assert_rel(a: &[f64], b: &[f64], tol: f64, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}");
+    let scale = b.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+    let err = a
+        .iter()
+        .zip(b)
+        .fold(0.0f64, |s, (x, y)| s.max((x - y).abs()));
+    assert!(
+        err <= tol * scale,
+        "{what}: max difference {err:e} at scale {scale:e} (relative {:e})",
+        err / scale
+    );
+    assert!(scale > 0.0, "{what}: all zero, nothing compared");
+}
+
+/// Both paths of one kernel: the best this CPU has and the scalar one.
+fn both<K: Kernel + Clone>(k: K) -> (K::Output, K::Output) {
+    (run_on(detected(), k.clone()), run_on(KernelPath::Scalar, k))
+}
+
+#[derive(Clone)]
+struct Bank<'a> {
+    c: &'a Cascade,
+    n_ch: usize,
+    x: &'a [f64],
+}
+
+impl Kernel for Bank<'_> {
+    type Output = (Vec<f64>, Vec<f64>, Vec<[f64; 2]>);
+    fn run<A: Arith>(self, a: A) -> Self::Output {
+        let (mut z, mut zi, mut zu) = (
+            self.c.new_interleaved_state(self.n_ch),
+            self.c.new_interleaved_state(self.n_ch),
+            self.c.new_interleaved_state(self.n_ch),
+        );
+        let mut y = vec![0.0; self.x.len()];
+        let mut free = vec![0.0; self.x.len()];
+        for ((x, y), f) in self
+            .x
+            .chunks_exact(self.n_ch)
+            .zip(y.chunks_exact_mut(self.n_ch))
+            .zip(free.chunks_exact_mut(self.n_ch))
+        {
+            self.c.free_output_interleaved_with(a, &z, f);
+            self.c.process_interleaved_with(a, &mut z, x, y);
+            let mut xy = x.to_vec();
+            self.c
+                .process_interleaved_in_place_with(a, &mut zi, &mut xy);
+            assert_eq!(&xy[..], &y[..], "in place is the same");
+            self.c.update_interleaved_with(a, &mut zu, x);
+        }
+        assert_eq!(z, zi);
+        assert_eq!(z, zu);
+        (y, free, z)
+    }
+}
+
+#[test]
+fn interleaved_bank_is_per_channel_process_and_paths_agree() {
+    let c = Cascade::from_sos(&stable_sos(60, 5)).unwrap();
+    for n_ch in [1, 4, 6, 12, 18] {
+        let n = 400;
+        let x = test_noise(61, n * n_ch);
+        let k = Bank { c: &c, n_ch, x: &x };
+        let ((y, free, _), (ys, frees, zs)) = both(k.clone());
+        // The scalar path is Cascade::process channel by channel, bitwise.
+        let mut single: Vec<_> = (0..n_ch).map(|_| c.new_state(1)).collect();
+        for (k, x) in x.chunks_exact(n_ch).enumerate() {
+            for ch in 0..n_ch {
+                let f = c.free_output(&single[ch]);
+                assert!((frees[k * n_ch + ch] - f).abs() <= 1e-15 * (1.0 + f.abs()));
+                assert_eq!(ys[k * n_ch + ch], c.process(&mut single[ch], x[ch]));
+            }
+        }
+        // Idle lanes stay zero.
+        let ns = c.len();
+        for (g, z) in zs.as_flattened().chunks_exact(8 * ns).enumerate() {
+            for lane in 0..4 {
+                if 4 * g + lane >= n_ch {
+                    assert!(z.iter().skip(lane).step_by(4).all(|&v| v == 0.0));
+                }
+            }
+        }
+        assert_rel(&y, &ys, 1e-12, "bank output");
+        assert_rel(&free, &frees, 1e-12, "bank free output");
+        // Bitwise within a path.
+        assert_eq!(run_on(detected(), k).0, y);
+    }
+}
+
+#[derive(Clone)]
+struct Modal<'a> {
+    bd: &'a BlockDiagonal,
+    u: &'a [f64],
+}
+
+impl Kernel for Modal<'_> {
+    type Output = (Vec<f64>, Vec<f64>);
+    fn run<A: Arith>(self, a: A) -> Self::Output {
+        let (p, q) = (self.bd.n_inputs(), self.bd.n_outputs());
+        let mut s = self.bd.new_state();
+        let mut y = vec![0.0; self.u.len() / p * q];
+        let mut free = vec![0.0; q];
+        for (u, y) in self.u.chunks_exact(p).zip(y.chunks_exact_mut(q)) {
+            self.bd.free_output_with(a, &s, &u[..1], &mut free);
+            self.bd.process_with(a, &mut s, u, y);
+        }
+        (y, s.x().to_vec())
+    }
+}
+
+#[test]
+fn block_diagonal_paths_agree() {
+    // Odd sizes: panel padding and the odd column of `accumulate`.
+    for (n, p, q) in [(6, 5, 2), (9, 7, 5), (18, 18, 6)] {
+        let m = [
+            modal_a(70 + n as u64, n),
+            test_noise(71, n * p),
+            test_noise(72, q * n),
+            test_noise(73, q * p),
+        ];
+        let bd = BlockDiagonal::new(n, p, q, &m[0], &m[1], &m[2], &m[3]).unwrap();
+        let u = test_noise(74, 1000 * p);
+        let k = Modal { bd: &bd, u: &u };
+        let ((y, x), (ys, xs)) = both(k.clone());
+        assert_rel(&y, &ys, 1e-12, "output");
+        assert_rel(&x, &xs, 1e-12, "state");
+        // The scalar path is the plain `process`.
+        let mut s = bd.new_state();
+        let mut yp = vec![0.0; ys.len()];
+        for (u, y) in u.chunks_exact(p).zip(yp.chunks_exact_mut(q)) {
+            bd.process(&mut s, u, y);
+        }
+        assert_eq!(yp, ys);
+        assert_eq!(run_on(detected(), k).0, y);
+    }
+}
+
+#[derive(Clone)]
+struct Dense<'a> {
+    m: &'a [f64],
+    x: &'a [f64],
+    e: &'a [f64],
+}
+
+impl Kernel for Dense<'_> {
+    type Output = (Vec<f64>, f64, Vec<f64>, f64);
+    fn run<A: Arith>(self, a: A) -> Self::Output {
+        let mut y = vec![0.0; self.m.len() / self.x.len()];
+        mat_vec_with(a, self.m, self.x, &mut y);
+        let d = dot_with(a, self.x, self.x);
+        let mut w = self.m.to_vec();
+        crate::selftuning::felms::rank_one_update_with(a, &mut w, self.e, self.x, 0.37);
+        (y, d, w, crate::selftuning::update::norm2_with(a, self.m))
+    }
+}
+
+#[test]
+fn dense_products_agree() {
+    for (rows, cols) in [(6, 12), (5, 7), (1, 3)] {
+        let (m, x, e) = (
+            test_noise(80, rows * cols),
+            test_noise(81, cols),
+            test_noise(82, rows),
+        );
+        let ((y, d, w, n2), (ys, ds, ws, n2s)) = both(Dense {
+            m: &m,
+            x: &x,
+            e: &e,
+        });
+        assert_rel(&y, &ys, 1e-12, "W psi");
+        assert_rel(&[d, n2], &[ds, n2s], 1e-12, "dot");
+        assert_rel(&w, &ws, 1e-12, "update");
+        // Against a plain loop.
+        for r in 0..rows {
+            let v: f64 = (0..cols).map(|c| m[r * cols + c] * x[c]).sum();
+            assert!((ys[r] - v).abs() <= 1e-14 * cols as f64);
+            for c in 0..cols {
+                let want = m[r * cols + c] - 0.37 * e[r] * x[c];
+                assert!((ws[r * cols + c] - want).abs() <= 1e-15);
+            }
+        }
+    }
+}
+
+#[derive(Clone)]
+struct Steps<'a> {
+    c: &'a SelfTuningConfig,
+    a0: &'a [f64],
+    a1: &'a [f64],
+}
+
+impl Kernel for Steps<'_> {
+    type Output = (Vec<f64>, Vec<f64>, Vec<f64>);
+    fn run<A: Arith>(self, a: A) -> Self::Output {
+        let (nr, ns, na) = (self.c.n_ref(), self.c.n_sens(), self.c.n_act());
+        let mut st = self.c.new_state();
+        let (mut u, mut j) = (vec![0.0; na * self.a0.len() / nr], Vec::new());
+        for ((a0, a1), u) in self
+            .a0
+            .chunks_exact(nr)
+            .zip(self.a1.chunks_exact(ns))
+            .zip(u.chunks_exact_mut(na))
+        {
+            j.push(self.c.step_with(a, &mut st, a0, a1, u));
+        }
+        (u, j, st.weights().to_vec())
+    }
+}
+
+#[test]
+fn controller_step_paths_agree() {
+    let ctrl = mimo().build().unwrap();
+    let n = 3000;
+    let (a0, a1) = (test_noise(90, 3 * n), test_noise(91, 2 * n));
+    let k = Steps {
+        c: &ctrl,
+        a0: &a0,
+        a1: &a1,
+    };
+    let ((u, j, w), (us, js, ws)) = both(k.clone());
+    assert_rel(&u, &us, 1e-12, "u");
+    assert_rel(&j, &js, 1e-12, "J");
+    assert_rel(&w, &ws, 1e-12, "W");
+    assert!(ws.iter().any(|&v| v != 0.0), "the weights moved");
+    assert_eq!(run_on(detected(), k).1, j, "bitwise within a path");
+    // The public step runs the active path: with nothing forced, the detected one.
+    let mut st = ctrl.new_state();
+    let mut uk = [0.0; 2];
+    for k in 0..50 {
+        let jk = ctrl.step(
+            &mut st,
+            &a0[3 * k..3 * k + 3],
+            &a1[2 * k..2 * k + 2],
+            &mut uk,
+        );
+        assert_eq!(jk, j[k]);
+    }
+}
+
+#[derive(Clone)]
+struct Loop<'a> {
+    cl: &'a ClosedLoopConfig,
+    a0: &'a [f64],
+    n1: &'a [f64],
+}
+
+impl Kernel for Loop<'_> {
+    type Output = (Vec<f64>, Vec<f64>, Vec<f64>);
+    fn run<A: Arith>(self, a: A) -> Self::Output {
+        let n = self.a0.len() / 3;
+        let mut st = self.cl.new_state();
+        let mut j = vec![0.0; n];
+        let mut u = vec![0.0; 2 * n];
+        let inj = crate::Injection {
+            n1: Some(self.n1),
+            ..Default::default()
+        };
+        let mut rec = crate::Record {
+            u: Some(&mut u),
+            ..Default::default()
+        };
+        self.cl
+            .run_loop(a, &mut st, self.a0, &inj, &mut j, &mut [], 0, &mut rec);
+        (j, u, st.controller().weights().to_vec())
+    }
+}
+
+#[test]
+fn closed_loop_paths_agree() {
+    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), matrices(&mimo_plant(), 6)).unwrap();
+    assert!(cl.has_algebraic_loop());
+    let n = 3000;
+    let (a0, n1) = (test_noise(95, 3 * n), test_noise(96, 2 * n));
+    let n1: Vec<f64> = n1.iter().map(|v| 1e-3 * v).collect();
+    let k = Loop {
+        cl: &cl,
+        a0: &a0,
+        n1: &n1,
+    };
+    let ((j, u, w), (js, us, ws)) = both(k.clone());
+    assert_rel(&j, &js, 1e-12, "J");
+    assert_rel(&u, &us, 1e-12, "u");
+    assert_rel(&w, &ws, 1e-12, "W");
+    assert_eq!(run_on(detected(), k).0, j, "bitwise within a path");
+    // `run` dispatches to the active path.
+    let mut st = cl.new_state();
+    let mut jr = vec![0.0; n];
+    cl.run(&mut st, &a0, None, Some(&n1), &mut jr, &mut [], 0)
+        .unwrap();
+    assert_eq!(jr, j);
+}

@@ -1,0 +1,306 @@
+//! Runtime CPU dispatch: one kernel source, compiled for AVX-512, for AVX2 + FMA and for the
+//! portable scalar path, the best chosen when a controller step or a closed-loop run starts.
+//!
+//! A kernel is generic over [`Arith`], the one thing the paths differ in: [`Plain`] rounds
+//! `a * b + c` twice (the scalar path, and the only path without the `simd` feature or off
+//! x86_64), [`Fused`] rounds once (`f64::mul_add`, a hardware FMA). [`dispatch`] runs a
+//! [`Kernel`] inside pulp's `WithSimd::with_simd` for the detected instruction set, so the
+//! whole step or loop body, `#[inline(always)]` down to the leaf products, is compiled with
+//! that set's target features: LLVM turns the fixed-size lane arrays of the kernels into
+//! 256-bit FMAs. `Fused` is only made here, inside that call; a `mul_add` outside target
+//! features would be a slow software routine. Dispatch happens once per step or run, never
+//! per filter.
+//!
+//! Paths agree to rounding (about 1e-15 relative per operation, tested to 1e-12 on whole
+//! steps and runs); within one path results are bitwise deterministic.
+
+use core::sync::atomic::{AtomicU8, Ordering};
+
+/// The instruction set the kernels run with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KernelPath {
+    /// x86-64-v4: AVX-512 F/BW/CD/DQ/VL with FMA.
+    Avx512,
+    /// x86-64-v3: AVX2 with FMA.
+    Avx2,
+    /// Portable scalar code, no FMA (the only path without the `simd` feature).
+    Scalar,
+}
+
+impl KernelPath {
+    /// `"avx512"`, `"avx2"` or `"scalar"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Avx512 => "avx512",
+            Self::Avx2 => "avx2",
+            Self::Scalar => "scalar",
+        }
+    }
+
+    fn code(self) -> u8 {
+        match self {
+            Self::Avx512 => 3,
+            Self::Avx2 => 2,
+            Self::Scalar => 1,
+        }
+    }
+}
+
+/// 0: not detected yet; else [`KernelPath::code`] of the best the CPU has.
+static DETECTED: AtomicU8 = AtomicU8::new(0);
+/// 0: automatic; else the code of the path forced by [`force`].
+static FORCED: AtomicU8 = AtomicU8::new(0);
+
+/// The best path this build and CPU support (cpuid once, then cached).
+pub fn detected() -> KernelPath {
+    match DETECTED.load(Ordering::Relaxed) {
+        3 => KernelPath::Avx512,
+        2 => KernelPath::Avx2,
+        1 => KernelPath::Scalar,
+        _ => {
+            let p = detect();
+            DETECTED.store(p.code(), Ordering::Relaxed);
+            p
+        }
+    }
+}
+
+#[cfg(all(feature = "simd", target_arch = "x86_64"))]
+fn detect() -> KernelPath {
+    if pulp::x86::V4::try_new().is_some() {
+        KernelPath::Avx512
+    } else if pulp::x86::V3::try_new().is_some() {
+        KernelPath::Avx2
+    } else {
+        KernelPath::Scalar
+    }
+}
+
+#[cfg(not(all(feature = "simd", target_arch = "x86_64")))]
+fn detect() -> KernelPath {
+    KernelPath::Scalar
+}
+
+/// The path [`dispatch`] takes now: the forced one if it is available, else the detected one.
+pub fn active() -> KernelPath {
+    let best = detected();
+    match FORCED.load(Ordering::Relaxed) {
+        1 => KernelPath::Scalar,
+        2 if best != KernelPath::Scalar => KernelPath::Avx2,
+        _ => best,
+    }
+}
+
+/// Force a path for every later dispatch in this process (`None`: back to automatic), for
+/// tests and benchmarks. Forcing a path the CPU lacks gives the best it has below it
+/// ([`active`] says which runs). A step or run already under way finishes on its path.
+pub fn force(path: Option<KernelPath>) {
+    FORCED.store(path.map_or(0, KernelPath::code), Ordering::Relaxed);
+}
+
+/// How a kernel multiplies and adds: `a * b + c`, rounded twice ([`Plain`]) or once
+/// ([`Fused`]).
+pub trait Arith: Copy + core::fmt::Debug + private::Sealed {
+    /// `a * b + c`.
+    fn mul_add(self, a: f64, b: f64, c: f64) -> f64;
+
+    /// `[a[l] * b[l] + c[l]]` for four lanes: written lane by lane so that LLVM packs it
+    /// into one 256-bit instruction under the dispatched target features.
+    #[inline(always)]
+    fn mul_add4(self, a: [f64; 4], b: [f64; 4], c: [f64; 4]) -> [f64; 4] {
+        [
+            self.mul_add(a[0], b[0], c[0]),
+            self.mul_add(a[1], b[1], c[1]),
+            self.mul_add(a[2], b[2], c[2]),
+            self.mul_add(a[3], b[3], c[3]),
+        ]
+    }
+}
+
+mod private {
+    pub trait Sealed {}
+    impl Sealed for super::Plain {}
+    impl Sealed for super::Fused {}
+}
+
+/// The scalar path: separate multiply and add, as without the `simd` feature.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Plain;
+
+impl Arith for Plain {
+    #[inline(always)]
+    fn mul_add(self, a: f64, b: f64, c: f64) -> f64 {
+        a * b + c
+    }
+}
+
+/// The dispatched paths: one rounding per multiply-add. Only [`dispatch`] makes one, inside
+/// target features that have a hardware FMA.
+#[derive(Debug, Clone, Copy)]
+pub struct Fused(());
+
+impl Arith for Fused {
+    #[inline(always)]
+    fn mul_add(self, a: f64, b: f64, c: f64) -> f64 {
+        #[cfg(feature = "std")]
+        {
+            a.mul_add(b, c)
+        }
+        #[cfg(not(feature = "std"))]
+        {
+            // Not reached: `Fused` exists only with `simd`, which implies `std`.
+            libm::fma(a, b, c)
+        }
+    }
+}
+
+/// A computation to run on the dispatched path: `run` is `#[inline(always)]` and generic over
+/// [`Arith`], so that its body is compiled inside the target-feature context.
+pub trait Kernel {
+    /// What it returns.
+    type Output;
+    /// The body, with `a` the path's arithmetic.
+    fn run<A: Arith>(self, a: A) -> Self::Output;
+}
+
+/// Run `k` on the [`active`] path.
+#[inline(always)]
+pub fn dispatch<K: Kernel>(k: K) -> K::Output {
+    run_on(active(), k)
+}
+
+/// Run `k` on `path` (or on the scalar path when this build or CPU lacks it).
+#[inline(always)]
+pub fn run_on<K: Kernel>(path: KernelPath, k: K) -> K::Output {
+    #[cfg(all(feature = "simd", target_arch = "x86_64"))]
+    {
+        match path {
+            KernelPath::Avx512 => {
+                if let Some(s) = pulp::x86::V4::try_new() {
+                    return pulp::Simd::vectorize(s, Vectorized(k));
+                }
+            }
+            KernelPath::Avx2 => {
+                if let Some(s) = pulp::x86::V3::try_new() {
+                    return pulp::Simd::vectorize(s, Vectorized(k));
+                }
+            }
+            KernelPath::Scalar => {}
+        }
+    }
+    let _ = path;
+    k.run(Plain)
+}
+
+#[cfg(all(feature = "simd", target_arch = "x86_64"))]
+struct Vectorized<K>(K);
+
+#[cfg(all(feature = "simd", target_arch = "x86_64"))]
+impl<K: Kernel> pulp::WithSimd for Vectorized<K> {
+    type Output = K::Output;
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) -> K::Output {
+        self.0.run(Fused(()))
+    }
+}
+
+/// Chains of the FMA peak measurement: two FMA units with a latency of four cycles need eight
+/// independent registers in flight; more hides the loop overhead.
+#[cfg(feature = "simd")]
+const PEAK_CHAINS: usize = 12;
+
+/// The machine's multiply-add peak on the [`active`] path, in multiply-adds per ns:
+/// [`PEAK_CHAINS`] independent FMA chains over full SIMD registers (8 lanes on AVX-512, 4 on
+/// AVX2; the scalar path runs the same chains as separate multiply and add on SSE2 pairs),
+/// the best of `repeats` timings of `iterations` steps each.
+#[cfg(feature = "simd")]
+pub fn fma_peak(iterations: usize, repeats: usize) -> f64 {
+    struct Peak(usize);
+    impl pulp::WithSimd for Peak {
+        type Output = (f64, usize);
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, simd: S) -> (f64, usize) {
+            let lanes = core::mem::size_of::<S::f64s>() / 8;
+            let (b, c) = (
+                simd.splat_f64s(core::hint::black_box(0.999_999)),
+                simd.splat_f64s(core::hint::black_box(1e-9)),
+            );
+            let mut acc = [simd.splat_f64s(1.0); PEAK_CHAINS];
+            // pulp's scalar `mul_add` is a software FMA: the scalar path multiplies and adds.
+            let fused = lanes > 1;
+            for _ in 0..self.0 {
+                for a in &mut acc {
+                    *a = if fused {
+                        simd.mul_add_f64s(*a, b, c)
+                    } else {
+                        simd.add_f64s(simd.mul_f64s(*a, b), c)
+                    };
+                }
+                acc = core::hint::black_box(acc);
+            }
+            let s = acc.iter().fold(0.0, |s, a| s + simd.reduce_sum_f64s(*a));
+            (s, lanes)
+        }
+    }
+    let mut best = f64::INFINITY;
+    let mut lanes = 1;
+    for _ in 0..repeats.max(1) {
+        let t = std::time::Instant::now();
+        let (s, l) = match active() {
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512 => pulp::x86::V4::try_new()
+                .map(|v| pulp::Simd::vectorize(v, Peak(iterations)))
+                .unwrap_or_else(|| pulp::Simd::vectorize(pulp::Scalar, Peak(iterations))),
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx2 => pulp::x86::V3::try_new()
+                .map(|v| pulp::Simd::vectorize(v, Peak(iterations)))
+                .unwrap_or_else(|| pulp::Simd::vectorize(pulp::Scalar, Peak(iterations))),
+            _ => pulp::Simd::vectorize(pulp::Scalar, Peak(iterations)),
+        };
+        let ns = t.elapsed().as_secs_f64() * 1e9;
+        core::hint::black_box(s);
+        lanes = l;
+        best = best.min(ns);
+    }
+    (iterations * PEAK_CHAINS * lanes) as f64 / best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plain_and_fused_differ_only_in_rounding() {
+        // 1 + 2^-30 squared minus its rounded square: zero unfused, 2^-60 fused.
+        let x = 1.0 + f64::powi(2.0, -30);
+        let p = x * x;
+        assert_eq!(Plain.mul_add(x, x, -p), 0.0);
+        assert_eq!(Fused(()).mul_add(x, x, -p), f64::powi(2.0, -60));
+    }
+
+    #[test]
+    fn names_and_forcing() {
+        assert_eq!(KernelPath::Avx512.name(), "avx512");
+        let best = detected();
+        if cfg!(all(feature = "simd", target_arch = "x86_64")) {
+            // This project's machines have at least AVX2.
+            assert_ne!(best, KernelPath::Scalar);
+        } else {
+            assert_eq!(best, KernelPath::Scalar);
+        }
+        // Which arithmetic a dispatched kernel gets.
+        struct Which;
+        impl Kernel for Which {
+            type Output = f64;
+            #[inline(always)]
+            fn run<A: Arith>(self, a: A) -> f64 {
+                let x = 1.0 + f64::powi(2.0, -30);
+                a.mul_add(x, x, -(x * x))
+            }
+        }
+        assert_eq!(run_on(KernelPath::Scalar, Which), 0.0);
+        let fused = run_on(best, Which) != 0.0;
+        assert_eq!(fused, best != KernelPath::Scalar);
+    }
+}
