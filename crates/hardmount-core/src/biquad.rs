@@ -5,8 +5,9 @@ use alloc::{vec, vec::Vec};
 use crate::simd::{Arith, Plain};
 use crate::{first_non_finite, FilterError};
 
-/// Channels per group of the interleaved bank layout ([`Cascade::new_interleaved_state`]).
-pub const LANES: usize = 4;
+/// Channels per group of the interleaved bank layout ([`Cascade::new_interleaved_state`]):
+/// one AVX-512 register, two AVX2 ones.
+pub const LANES: usize = 8;
 
 /// One second-order section `H(z) = (b0 + b1 z^-1 + b2 z^-2) / (1 + a1 z^-1 + a2 z^-2)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -105,12 +106,21 @@ impl From<Biquad> for [f64; 6] {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Cascade {
     sections: Vec<Biquad>,
+    /// `[b0, b1, b2, -a1, -a2]` per section: the interleaved kernels' multiply-add operands.
+    negated: Vec<[f64; 5]>,
 }
 
 impl Cascade {
     /// Sections applied first to last.
     pub fn new(sections: Vec<Biquad>) -> Self {
-        Self { sections }
+        let negated = sections
+            .iter()
+            .map(|s| {
+                let [b0, b1, b2, a1, a2] = s.ba;
+                [b0, b1, b2, -a1, -a2]
+            })
+            .collect();
+        Self { sections, negated }
     }
 
     /// From scipy's `sos` array (n_sections, 6); errors carry the section or flat index.
@@ -129,7 +139,7 @@ impl Cascade {
                 })
             })
             .collect::<Result<_, _>>()?;
-        Ok(Self { sections })
+        Ok(Self::new(sections))
     }
 
     /// The sections, first to last.
@@ -253,10 +263,10 @@ impl Cascade {
 
     /// Zero state of a bank of `n_channels` in the interleaved layout, for the `*_interleaved`
     /// methods: channels in groups of [`LANES`] (the last padded with idle lanes), and per
-    /// group and section the `s0` of the four lanes, then their `s1`: group `g`, section `i`
-    /// at flat values `[(g * n_sections + i) * 8..][..8]` (`as_flattened`). Each lane's
-    /// arithmetic is that of [`Self::process`] on one channel, so the four lanes are one
-    /// SIMD register on a dispatched path.
+    /// group and section the `s0` of the group's lanes, then their `s1`: group `g`, section
+    /// `i` at flat values `[(g * n_sections + i) * 2 LANES..][..2 LANES]` (`as_flattened`).
+    /// Each lane's arithmetic is that of [`Self::process`] on one channel, so a group's lanes
+    /// are SIMD registers on a dispatched path.
     pub fn new_interleaved_state(&self, n_channels: usize) -> Vec<[f64; 2]> {
         vec![[0.0; 2]; n_channels.div_ceil(LANES) * LANES * self.sections.len()]
     }
@@ -280,8 +290,7 @@ impl Cascade {
         debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * LANES * ns);
         let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
         for ((z, x), y) in z.zip(x.chunks(LANES)).zip(y.chunks_mut(LANES)) {
-            let v = self.group_with(a, z, load(x));
-            y.copy_from_slice(&v[..y.len()]);
+            store(y, self.group_with(a, z, load(x)));
         }
     }
 
@@ -301,8 +310,7 @@ impl Cascade {
         let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
         for (z, v) in z.zip(xy.chunks_mut(LANES)) {
             let y = self.group_with(a, z, load(v));
-            let n = v.len();
-            v.copy_from_slice(&y[..n]);
+            store(v, y);
         }
     }
 
@@ -338,25 +346,24 @@ impl Cascade {
         for (z, f) in z.zip(f0.chunks_mut(LANES)) {
             let mut y = [0.0; LANES];
             for (s, z) in self.sections.iter().zip(z.chunks_exact(2 * LANES)) {
-                y = a.mul_add4([s.ba[0]; LANES], y, lanes(z));
+                y = a.mul_add_lanes([s.ba[0]; LANES], y, lanes(z));
             }
-            let n = f.len();
-            f.copy_from_slice(&y[..n]);
+            store(f, y);
         }
     }
 
-    /// One group of [`LANES`] channels (`z`: its `ns` sections' `[s0; 4], [s1; 4]`) one
+    /// One group of [`LANES`] channels (`z`: its `ns` sections' `[s0; LANES], [s1; LANES]`) one
     /// sample on, section by section.
     #[inline(always)]
     fn group_with<A: Arith>(&self, a: A, z: &mut [f64], mut v: [f64; LANES]) -> [f64; LANES] {
-        for (s, z) in self.sections.iter().zip(z.chunks_exact_mut(2 * LANES)) {
-            let [b0, b1, b2, a1, a2] = s.ba;
+        for (c, z) in self.negated.iter().zip(z.chunks_exact_mut(2 * LANES)) {
+            let &[b0, b1, b2, na1, na2] = c;
             let (z0, z1) = z.split_at_mut(LANES);
             let (s0, s1) = (lanes(z0), lanes(z1));
-            let y = a.mul_add4([b0; LANES], v, s0);
-            let n0 = a.mul_add4([-a1; LANES], y, a.mul_add4([b1; LANES], v, s1));
-            let b2v = [b2 * v[0], b2 * v[1], b2 * v[2], b2 * v[3]];
-            let n1 = a.mul_add4([-a2; LANES], y, b2v);
+            let y = a.mul_add_lanes([b0; LANES], v, s0);
+            let n0 = a.mul_add_lanes([na1; LANES], y, a.mul_add_lanes([b1; LANES], v, s1));
+            let b2v = v.map(|v| b2 * v);
+            let n1 = a.mul_add_lanes([na2; LANES], y, b2v);
             z0.copy_from_slice(&n0);
             z1.copy_from_slice(&n1);
             v = y;
@@ -415,15 +422,36 @@ impl Cascade {
 /// The first [`LANES`] values of `z`.
 #[inline(always)]
 fn lanes(z: &[f64]) -> [f64; LANES] {
-    [z[0], z[1], z[2], z[3]]
+    let mut v = [0.0; LANES];
+    v.copy_from_slice(&z[..LANES]);
+    v
 }
 
-/// Up to [`LANES`] channels of `x`, idle lanes zero.
+/// Up to [`LANES`] channels of `x`, idle lanes zero (lane by lane: a variable-length copy
+/// would be a call to `memcpy`).
 #[inline(always)]
 fn load(x: &[f64]) -> [f64; LANES] {
     let mut v = [0.0; LANES];
-    v[..x.len()].copy_from_slice(x);
+    if x.len() == LANES {
+        v.copy_from_slice(x);
+    } else {
+        for (v, x) in v.iter_mut().zip(x) {
+            *v = *x;
+        }
+    }
     v
+}
+
+/// The first `y.len()` (at most [`LANES`]) lanes of `v` into `y`.
+#[inline(always)]
+fn store(y: &mut [f64], v: [f64; LANES]) {
+    if y.len() == LANES {
+        y.copy_from_slice(&v);
+    } else {
+        for (y, v) in y.iter_mut().zip(v) {
+            *y = v;
+        }
+    }
 }
 
 #[cfg(test)]

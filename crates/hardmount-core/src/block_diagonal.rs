@@ -2,8 +2,8 @@
 //!
 //! `x[k+1] = A x[k] + B u[k]`, `y[k] = C x[k] + D u[k]`, the output computed from the old
 //! state. `A` costs three multiply-adds per state (a tridiagonal sweep) instead of `n`.
-//! `[C D]` and `B` are repacked in panels of four rows, column after column, so the products
-//! stream through memory once with the four row sums held in registers (SIMD lanes): a
+//! `[C D]` and `B` are repacked in panels of eight rows, column after column, so the products
+//! stream through memory once with the eight row sums held in registers (SIMD lanes): a
 //! dot product's strict float order cannot be vectorized, and a column axpy reloads and
 //! stores the output for every column.
 
@@ -37,19 +37,19 @@ pub struct BlockDiagonal {
     d_cols: Vec<f64>,
 }
 
-/// Rows per panel.
-const PANEL: usize = 4;
+/// Rows per panel: one AVX-512 register, two AVX2 ones.
+const PANEL: usize = 8;
 
 /// A row-major `rows x cols` matrix in panels of [`PANEL`] rows (the last one padded with
 /// zeros): panel `b` holds column `j` of rows `4b..4b+4` at `[(b * cols + j) * 4..][..4]`.
 #[derive(Debug, Clone, PartialEq)]
-struct Panels {
+pub(crate) struct Panels {
     cols: usize,
     data: Vec<f64>,
 }
 
 impl Panels {
-    fn new(rows: usize, cols: usize, m: &[f64]) -> Self {
+    pub(crate) fn new(rows: usize, cols: usize, m: &[f64]) -> Self {
         let mut data = alloc::vec![0.0; rows.div_ceil(PANEL) * PANEL * cols];
         for r in 0..rows {
             for j in 0..cols {
@@ -57,6 +57,35 @@ impl Panels {
             }
         }
         Self { cols, data }
+    }
+
+    /// From a column-major `rows x cols` matrix.
+    pub(crate) fn from_columns(rows: usize, cols: usize, m_cols: &[f64]) -> Self {
+        let row_major: Vec<f64> = (0..rows * cols)
+            .map(|k| m_cols[(k % cols) * rows + k / cols])
+            .collect();
+        Self::new(rows, cols, &row_major)
+    }
+
+    /// `y += M x` (`y.len()` rows, `x.len()` columns): as [`Self::mul`], the sums then added.
+    #[inline(always)]
+    pub(crate) fn add_mul<A: Arith>(&self, a: A, x: &[f64], y: &mut [f64]) {
+        debug_assert!(x.len() <= self.cols);
+        let cols = self.cols;
+        if cols == 0 {
+            return;
+        }
+        for (panel, y) in self
+            .data
+            .chunks_exact(PANEL * cols)
+            .zip(y.chunks_mut(PANEL))
+        {
+            let mut acc = [[0.0; PANEL]; 2];
+            accumulate(a, panel, x, &mut acc);
+            for ((y, a0), a1) in y.iter_mut().zip(acc[0]).zip(acc[1]) {
+                *y += a0 + a1;
+            }
+        }
     }
 
     /// `y = M[:, ..x.len() + u.len()] [x; u]`: the leading columns times `x`, the next ones
@@ -92,13 +121,13 @@ impl Panels {
 fn accumulate<A: Arith>(a: A, panel: &[f64], x: &[f64], acc: &mut [[f64; PANEL]; 2]) {
     let mut pairs = panel.chunks_exact(2 * PANEL).zip(x.chunks_exact(2));
     for (c, x) in &mut pairs {
-        acc[0] = a.mul_add4(col(&c[..PANEL]), [x[0]; PANEL], acc[0]);
-        acc[1] = a.mul_add4(col(&c[PANEL..]), [x[1]; PANEL], acc[1]);
+        acc[0] = a.mul_add_lanes(col(&c[..PANEL]), [x[0]; PANEL], acc[0]);
+        acc[1] = a.mul_add_lanes(col(&c[PANEL..]), [x[1]; PANEL], acc[1]);
     }
     if x.len() % 2 == 1 {
         let j = x.len() - 1;
         if let Some(c) = panel.get(PANEL * j..PANEL * (j + 1)) {
-            acc[0] = a.mul_add4(col(c), [x[j]; PANEL], acc[0]);
+            acc[0] = a.mul_add_lanes(col(c), [x[j]; PANEL], acc[0]);
         }
     }
 }
@@ -106,7 +135,9 @@ fn accumulate<A: Arith>(a: A, panel: &[f64], x: &[f64], acc: &mut [[f64; PANEL];
 /// One panel column.
 #[inline(always)]
 fn col(c: &[f64]) -> [f64; PANEL] {
-    [c[0], c[1], c[2], c[3]]
+    let mut v = [0.0; PANEL];
+    v.copy_from_slice(&c[..PANEL]);
+    v
 }
 
 /// Column-major copy of a row-major `rows x cols` matrix.
@@ -122,21 +153,6 @@ fn cd_rows(n: usize, p: usize, q: usize, c: &[f64], d: &[f64]) -> Vec<f64> {
         .flat_map(|r| c[r * n..(r + 1) * n].iter().chain(&d[r * p..(r + 1) * p]))
         .copied()
         .collect()
-}
-
-/// `y += M x` for `M` column-major with `y.len()` rows. Each column is one contiguous axpy.
-#[inline(always)]
-pub(crate) fn add_mul<A: Arith>(a: A, m_cols: &[f64], x: &[f64], y: &mut [f64]) {
-    let rows = y.len();
-    if rows == 0 {
-        return;
-    }
-    debug_assert_eq!(m_cols.len(), rows * x.len());
-    for (col, &xi) in m_cols.chunks_exact(rows).zip(x) {
-        for (y, &m) in y.iter_mut().zip(col) {
-            *y = a.mul_add(m, xi, *y);
-        }
-    }
 }
 
 impl BlockDiagonal {
@@ -325,7 +341,7 @@ impl BlockDiagonal {
 
     /// Multiply-adds per [`Self::process`] of the structure: `q (n + p)` for the output,
     /// `n p` for `B u` and `3 n - 2` for the tridiagonal `A x`. (The panels pad `q` and `n`
-    /// to multiples of 4 rows; the padding rows run in otherwise idle SIMD lanes.)
+    /// to multiples of 8 rows; the padding rows run in otherwise idle SIMD lanes.)
     pub fn macs_per_sample(&self) -> usize {
         let (n, p, q) = (self.n_states, self.n_inputs, self.n_outputs);
         q * (n + p) + n * p + (3 * n).saturating_sub(2)

@@ -104,16 +104,16 @@ pub trait Arith: Copy + core::fmt::Debug + private::Sealed {
     /// `a * b + c`.
     fn mul_add(self, a: f64, b: f64, c: f64) -> f64;
 
-    /// `[a[l] * b[l] + c[l]]` for four lanes: written lane by lane so that LLVM packs it
-    /// into one 256-bit instruction under the dispatched target features.
+    /// `[a[l] * b[l] + c[l]]` for `N` lanes: written lane by lane so that LLVM packs it into
+    /// SIMD instructions under the dispatched target features (8 lanes: one AVX-512
+    /// register, two AVX2 ones).
     #[inline(always)]
-    fn mul_add4(self, a: [f64; 4], b: [f64; 4], c: [f64; 4]) -> [f64; 4] {
-        [
-            self.mul_add(a[0], b[0], c[0]),
-            self.mul_add(a[1], b[1], c[1]),
-            self.mul_add(a[2], b[2], c[2]),
-            self.mul_add(a[3], b[3], c[3]),
-        ]
+    fn mul_add_lanes<const N: usize>(self, a: [f64; N], b: [f64; N], c: [f64; N]) -> [f64; N] {
+        let mut y = c;
+        for l in 0..N {
+            y[l] = self.mul_add(a[l], b[l], c[l]);
+        }
+        y
     }
 }
 

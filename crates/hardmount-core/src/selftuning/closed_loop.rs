@@ -5,7 +5,7 @@ use alloc::{vec, vec::Vec};
 
 use super::{copy, gather, guard, n_snapshots, SelfTuningConfig, SelfTuningState, SsMatrices};
 use crate::simd::{self, Arith, Kernel};
-use crate::{block_diagonal::add_mul, linalg, BlockDiagonal, ConfigError, StateSpaceState};
+use crate::{block_diagonal::Panels, linalg, BlockDiagonal, ConfigError, StateSpaceState};
 
 /// Validated controller plus plant (P1 and P2 of eq. (7), discretized, inputs
 /// `[a0 (n_floor); u (n_act)]`, outputs `a1 (n_sens)`), with the loop inverse built once.
@@ -16,8 +16,10 @@ pub struct ClosedLoopConfig {
     n_floor: usize,
     /// `D_u`, the plant feedthrough from `u`, column-major `n_sens x n_act`.
     d_u: Vec<f64>,
-    /// `(I + d_fb D_u fb_gain)^-1` column-major; `None` when the loop has no direct path.
-    loop_inv: Option<Vec<f64>>,
+    /// `D_u` in panels, for `y += D_u u`.
+    d_u_panels: Panels,
+    /// `(I + d_fb D_u fb_gain)^-1` in panels; `None` when the loop has no direct path.
+    loop_inv: Option<Panels>,
 }
 
 /// Measured-signal faults for [`ClosedLoopConfig::run_with`], each channel-major
@@ -200,7 +202,7 @@ impl ClosedLoopConfig {
                 }
                 let inv = linalg::invert(ns, &m)
                     .map_err(|(step, pivot)| ConfigError::SingularLoop { step, pivot })?;
-                Some((0..ns * ns).map(|k| inv[(k % ns) * ns + k / ns]).collect())
+                Some(Panels::new(ns, ns, &inv))
             }
             _ => None,
         };
@@ -208,6 +210,7 @@ impl ClosedLoopConfig {
             controller,
             plant,
             n_floor,
+            d_u_panels: Panels::from_columns(ns, na, &d_u),
             d_u,
             loop_inv,
         })
@@ -451,7 +454,8 @@ impl ClosedLoopConfig {
         }
         self.output(a, cs, s, scale, false, general);
         s.y.copy_from_slice(&s.y0);
-        add_mul(a, &self.d_u, &s.plant_in[self.n_floor..], &mut s.y);
+        self.d_u_panels
+            .add_mul(a, &s.plant_in[self.n_floor..], &mut s.y);
         if general {
             // M = I + s d D_u F G P, row-major.
             let m = &mut s.mat;
@@ -476,7 +480,7 @@ impl ClosedLoopConfig {
             match &self.loop_inv {
                 Some(inv) => {
                     s.a1.fill(0.0);
-                    add_mul(a, inv, &s.y, &mut s.a1);
+                    inv.add_mul(a, &s.y, &mut s.a1);
                 }
                 None => s.a1.copy_from_slice(&s.y),
             }
@@ -503,12 +507,8 @@ impl ClosedLoopConfig {
     ) {
         s.t.copy_from_slice(&cs.u_ff);
         if let Some(fb) = self.controller.feedback() {
-            add_mul(
-                a,
-                &fb.neg_gain,
-                if final_ { &s.f0 } else { &s.a1m },
-                &mut s.t,
-            );
+            fb.neg_gain
+                .add_mul(a, if final_ { &s.f0 } else { &s.a1m }, &mut s.t);
         }
         let u = &mut s.plant_in[self.n_floor..];
         if !shaped {
@@ -531,7 +531,8 @@ impl ClosedLoopConfig {
     #[inline(always)]
     fn open_response<A: Arith>(&self, a: A, s: &mut Scratch) {
         s.a1.copy_from_slice(&s.y0);
-        add_mul(a, &self.d_u, &s.plant_in[self.n_floor..], &mut s.a1);
+        self.d_u_panels
+            .add_mul(a, &s.plant_in[self.n_floor..], &mut s.a1);
         measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
     }
 

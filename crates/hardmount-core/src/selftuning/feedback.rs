@@ -4,15 +4,15 @@ use alloc::vec::Vec;
 
 use super::spec::{Dims, FeedbackSpec};
 use crate::simd::Arith;
-use crate::{block_diagonal::add_mul, Cascade, ConfigError};
+use crate::{block_diagonal::Panels, Cascade, ConfigError};
 
 /// The feedback path of Fig. 2, subtracted from the feedforward: `u = u_FF - u_FB`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SkyhookFeedback {
     /// Applied to every `a1` channel (for the paper `kv wi / (s + wi)`, discretized).
     pub(crate) cascade: Cascade,
-    /// `-fb_gain` column-major (`n_act x n_sens`), negated so `u_FF - G f` is one `y += M x`.
-    pub(crate) neg_gain: Vec<f64>,
+    /// `-fb_gain` in panels (`n_act x n_sens`), negated so `u_FF - G f` is one `y += M x`.
+    pub(crate) neg_gain: Panels,
     /// `fb_gain` row-major, as given.
     pub(crate) gain: Vec<f64>,
     /// The cascade's direct gain `d_fb` (product of its `b0`).
@@ -42,9 +42,8 @@ impl SkyhookFeedback {
                 })
             }
         };
-        let neg_gain = (0..n_act * n_sens)
-            .map(|i| -gain[(i % n_act) * n_sens + i / n_act])
-            .collect();
+        let neg: Vec<f64> = gain.iter().map(|g| -g).collect();
+        let neg_gain = Panels::new(n_act, n_sens, &neg);
         Ok(Self {
             d_fb: cascade.direct_gain(),
             cascade,
@@ -80,7 +79,7 @@ impl SkyhookFeedback {
         u: &mut [f64],
     ) {
         self.cascade.process_interleaved_with(a, states, a1, f);
-        add_mul(a, &self.neg_gain, f, u);
+        self.neg_gain.add_mul(a, f, u);
     }
 
     /// `f0[ch]`: the bank's output for zero input, state unchanged.

@@ -815,7 +815,7 @@ pub(crate) fn dot_with<A: Arith>(m: A, a: &[f64], b: &[f64]) -> f64 {
     let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ra, rb) = (a4.remainder(), b4.remainder());
     for (a, b) in a4.zip(b4) {
-        acc = m.mul_add4([a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]], acc);
+        acc = m.mul_add_lanes([a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]], acc);
     }
     let mut tail = 0.0;
     for (a, b) in ra.iter().zip(rb) {

@@ -84,10 +84,11 @@ fn interleaved_bank_is_per_channel_process_and_paths_agree() {
         }
         // Idle lanes stay zero.
         let ns = c.len();
-        for (g, z) in zs.as_flattened().chunks_exact(8 * ns).enumerate() {
-            for lane in 0..4 {
-                if 4 * g + lane >= n_ch {
-                    assert!(z.iter().skip(lane).step_by(4).all(|&v| v == 0.0));
+        let lanes = crate::biquad::LANES;
+        for (g, z) in zs.as_flattened().chunks_exact(2 * lanes * ns).enumerate() {
+            for lane in 0..lanes {
+                if lanes * g + lane >= n_ch {
+                    assert!(z.iter().skip(lane).step_by(lanes).all(|&v| v == 0.0));
                 }
             }
         }
