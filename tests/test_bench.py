@@ -4,7 +4,8 @@ import subprocess
 import sys
 
 KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor",
-        "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum"}
+        "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum",
+        "kernel_path", "fma_peak_macs_per_ns", "sim_peak_ratio"}
 
 
 def test_bench_writes_json(tmp_path):
@@ -16,3 +17,7 @@ def test_bench_writes_json(tmp_path):
     assert KEYS <= set(r)
     assert r["macs_per_sample"] >= r["macs_per_sample_minimum"] > 0
     assert "real-time factor" in proc.stdout
+    assert r["kernel_path"] in ("avx512", "avx2", "scalar")
+    assert f"kernels {r['kernel_path']}" in proc.stdout.splitlines()[0]
+    # The loop cannot beat the machine's peak for its own multiply-adds.
+    assert r["fma_peak_macs_per_ns"] > 0 and r["sim_peak_ratio"] > 1.0

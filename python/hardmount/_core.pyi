@@ -1,5 +1,5 @@
 """Type stubs of the Rust extension (crates/hardmount-py)."""
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -284,3 +284,14 @@ def bench_controller_step(controller: SelfTuningController, inputs: ArrayLike) -
 def bench_closed_loop(closed_loop: ClosedLoop, a0: ArrayLike, *, repeats: int = 3) -> float:
     """Best wall seconds of closed_loop.run(a0) (decimate=64) over repeats, each on a copy of
     the state (the object is unchanged)."""
+
+def kernel_path() -> Literal["avx512", "avx2", "scalar"]:
+    """The instruction set the core's kernels run with now (runtime CPU dispatch, docs/kernel.md)."""
+
+def set_kernel_path(path: Literal["auto", "scalar", "avx2", "avx512"]) -> None:
+    """Force the kernels onto a path for every later call in this process ("auto": the best the CPU
+    has; a path the CPU lacks gives the best below it). For tests and benchmarks."""
+
+def bench_fma_peak(*, iterations: int = 200_000, repeats: int = 5) -> float:
+    """The machine's multiply-add peak on the current kernel path, multiply-adds per ns: independent
+    FMA chains over full SIMD registers, best of repeats timings of iterations steps."""

@@ -6,7 +6,9 @@ Everything is measured side by side in one run on this machine, one core:
 - the closed-loop simulation of the paper's plant, as a real-time factor at 6400 Hz;
 - the same closed loop in the plain NumPy reference (hardmount.selftuning.reference),
   timed on a shorter span, as a speed ratio;
-- multiply-adds per sample of the implemented structure beside a lower bound.
+- multiply-adds per sample of the implemented structure beside a lower bound;
+- the kernel path the core dispatched to (avx512, avx2, scalar) and the machine's FMA peak on
+  it, with the closed loop's time per sample as a multiple of its multiply-adds at that peak.
 """
 from __future__ import annotations
 
@@ -80,10 +82,16 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
     n_ref_samples = max(64, int(round(reference_seconds * design.fs)))
     numpy_per_sample = _reference_time_per_sample(design, plant, a0[:, :n_ref_samples])
     lower = minimum_macs(design)
+    fma_peak = float(_core.bench_fma_peak())
+    loop_macs = int(loop.macs_per_sample())
     return {
         "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version(),
                     "hardmount": _core.__version__},
         "controller": "6x6, n = 5, bilinear, fs = 6400 Hz",
+        "kernel_path": _core.kernel_path(),
+        "fma_peak_macs_per_ns": fma_peak,
+        # Closed-loop time per sample over its multiply-adds at the FMA peak (1 = at peak).
+        "sim_peak_ratio": rust_per_sample * 1e9 / (loop_macs / fma_peak),
         "controller_step_ns_median": float(np.median(ns)),
         "controller_step_ns_p999": float(np.percentile(ns, 99.9)),
         "controller_step_ns_mean": float(np.mean(ns)),
@@ -96,7 +104,7 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
         "numpy_reference_samples": n_ref_samples,
         "numpy_reference_speed_ratio": numpy_per_sample / rust_per_sample,
         "macs_per_sample": int(ctrl.macs_per_sample()),
-        "macs_per_sample_closed_loop": int(loop.macs_per_sample()),
+        "macs_per_sample_closed_loop": loop_macs,
         "macs_per_sample_minimum": lower["total"],
         "macs_minimum_parts": lower["parts"],
         "targets": {"controller_step_ns_median_max": 500.0, "sim_realtime_factor_min": 200.0,
@@ -113,11 +121,13 @@ def format_table(r: dict) -> str:
         ("closed loop, ns per sample", f"{r['sim_ns_per_sample']:.0f} ns",
          f"{r['macs_per_sample_closed_loop']} multiply-adds"),
         ("closed loop, real-time factor at 6400 Hz", f"{r['sim_realtime_factor']:.0f}x", ">= 200x (stretch 500x)"),
+        ("closed loop / FMA peak", f"{r['sim_peak_ratio']:.1f}x",
+         f"peak {r['fma_peak_macs_per_ns']:.1f} multiply-adds per ns"),
         ("NumPy reference, ns per sample", f"{r['numpy_reference_ns_per_sample']:.0f} ns", ""),
         ("Rust / NumPy speed ratio", f"{r['numpy_reference_speed_ratio']:.0f}x", "same run"),
     ]
     w = max(len(a) for a, _, _ in rows)
-    lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']})"]
+    lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']}; kernels {r['kernel_path']})"]
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]
     return "\n".join(lines)
 
