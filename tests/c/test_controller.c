@@ -289,6 +289,36 @@ static void test_from_params(void) {
     CHECK(need > 1 && strstr(msg, "mu_bar") != NULL, "message: %s", msg);
 }
 
+/* The kernel path: named, forced to scalar and back; the paper's controller on the scalar path
+ * agrees with the fixture (written on the dispatched path) to rounding. */
+static void test_kernel_paths(void) {
+    const char *best = hm_kernel_path();
+    CHECK(!strcmp(best, "avx512") || !strcmp(best, "avx2") || !strcmp(best, "scalar"), "path %s", best);
+    CHECK(hm_set_kernel_path("scalar") == HM_OK && !strcmp(hm_kernel_path(), "scalar"), "force scalar");
+    int32_t st = -1;
+    HmController *h = hm_controller_create_from_file(path_of("paper.hmc"), &st);
+    if (h) {
+        static double u_all[MAX_SAMPLES * NA], u_ref[MAX_SAMPLES * NA];
+        for (int k = 0; k < n_samples; k++) {
+            const double *row = &in[k * (1 + NR + NS)];
+            hm_controller_step(h, row + 1, row + 1 + NR, &u_all[k * NA]);
+            memcpy(&u_ref[k * NA], &want_u[k * (1 + NA) + 1], sizeof(double) * NA);
+        }
+        double e = rel_err(u_all, u_ref, n_samples * NA);
+        /* Not 1e-12: this controller (mu_bar = 0.05) lifts any change of rounding to about 1e-11
+       of max |u| over 2000 samples; changing only the order of additions (the scalar path
+       before and after the dispatch work) moves u by 1.1e-11 (docs/kernel.md). */
+    CHECK(e <= 1e-10, "u on the scalar path differs from the fixture: %g relative", e);
+        hm_controller_destroy(h);
+    }
+    CHECK(hm_set_kernel_path("auto") == HM_OK && !strcmp(hm_kernel_path(), best), "back to auto");
+    char msg[256];
+    CHECK(hm_set_kernel_path("sse") == HM_ERR_CONFIG, "an unknown path is refused");
+    hm_last_error(msg, sizeof msg);
+    CHECK(strstr(msg, "\"sse\"") != NULL && strstr(msg, "\"scalar\"") != NULL, "message: %s", msg);
+    CHECK(hm_set_kernel_path(NULL) == HM_ERR_NULL, "NULL is refused");
+}
+
 int main(int argc, char **argv) {
     if (argc < 2) {
         fprintf(stderr, "usage: %s FIXTURE_DIR\n", argv[0]);
@@ -303,6 +333,7 @@ int main(int argc, char **argv) {
     if (n_samples > 900 && nu == n_samples && nw == NW) {
         test_matches_python();
         test_guard_and_state();
+        test_kernel_paths();
     }
     test_from_params();
     printf("controller: %d passed, %d failed\n", passed, failed);

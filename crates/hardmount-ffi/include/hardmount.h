@@ -367,6 +367,29 @@ size_t hm_last_error(char *buf, size_t len);
 const char *hm_status_message(int32_t status);
 
 /*
+ The instruction set the controller's kernels run with now: `"avx512"`, `"avx2"` or
+ `"scalar"` (static, never NULL, never to be freed).
+
+ Built for x86_64, the library picks the best of AVX-512 and AVX2 + FMA the CPU reports
+ at run time (cpuid), once per controller step, and falls back to the portable scalar
+ code; built for any other target it has the scalar code only. Results of the paths agree
+ to rounding (about 1e-12 relative), each path is bitwise reproducible. To choose, call
+ [`hm_set_kernel_path`].
+ */
+const char *hm_kernel_path(void);
+
+/*
+ Force the kernels onto a path for every later call in this process: `scalar` (for
+ example to reproduce results of a build for another target bitwise), `avx2`, `avx512`
+ (where the CPU lacks it, the best below it), or `auto` (the default: the best the CPU
+ has). `HM_ERR_NULL` for NULL, `HM_ERR_CONFIG` for any other name (see `hm_last_error`).
+
+ # Safety
+ `path` must be NULL or a NUL-terminated string.
+ */
+int32_t hm_set_kernel_path(const char *path);
+
+/*
  Create a filter `x[k+1] = A x[k] + B u[k]`, `y[k] = C x[k] + D u[k]` with zero state.
 
  The coefficients are copied. Returns NULL on error; `*status_out` (if `status_out` is

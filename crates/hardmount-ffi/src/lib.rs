@@ -175,6 +175,58 @@ pub extern "C" fn hm_status_message(status: i32) -> *const c_char {
     s.as_ptr().cast()
 }
 
+/// The instruction set the controller's kernels run with now: `"avx512"`, `"avx2"` or
+/// `"scalar"` (static, never NULL, never to be freed).
+///
+/// Built for x86_64, the library picks the best of AVX-512 and AVX2 + FMA the CPU reports
+/// at run time (cpuid), once per controller step, and falls back to the portable scalar
+/// code; built for any other target it has the scalar code only. Results of the paths agree
+/// to rounding (about 1e-12 relative), each path is bitwise reproducible. To choose, call
+/// [`hm_set_kernel_path`].
+#[no_mangle]
+pub extern "C" fn hm_kernel_path() -> *const c_char {
+    let s: &'static str = match hardmount_core::simd::active() {
+        hardmount_core::simd::KernelPath::Avx512 => "avx512\0",
+        hardmount_core::simd::KernelPath::Avx2 => "avx2\0",
+        hardmount_core::simd::KernelPath::Scalar => "scalar\0",
+    };
+    s.as_ptr().cast()
+}
+
+/// Force the kernels onto a path for every later call in this process: `scalar` (for
+/// example to reproduce results of a build for another target bitwise), `avx2`, `avx512`
+/// (where the CPU lacks it, the best below it), or `auto` (the default: the best the CPU
+/// has). `HM_ERR_NULL` for NULL, `HM_ERR_CONFIG` for any other name (see `hm_last_error`).
+///
+/// # Safety
+/// `path` must be NULL or a NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn hm_set_kernel_path(path: *const c_char) -> i32 {
+    use hardmount_core::simd::{force, KernelPath};
+    if path.is_null() {
+        return fail(HM_ERR_NULL, "path is NULL; give \"auto\", \"scalar\", \"avx2\" or \"avx512\"");
+    }
+    // SAFETY: the caller passes a NUL-terminated string.
+    let name = unsafe { std::ffi::CStr::from_ptr(path) }.to_bytes();
+    let p = match name {
+        b"auto" => None,
+        b"scalar" => Some(KernelPath::Scalar),
+        b"avx2" => Some(KernelPath::Avx2),
+        b"avx512" => Some(KernelPath::Avx512),
+        other => {
+            return fail(
+                HM_ERR_CONFIG,
+                format_args!(
+                    "path must be \"auto\", \"scalar\", \"avx2\" or \"avx512\", got {:?}",
+                    String::from_utf8_lossy(other)
+                ),
+            )
+        }
+    };
+    force(p);
+    HM_OK
+}
+
 fn status(r: Result<(), i32>) -> i32 {
     r.err().unwrap_or(HM_OK)
 }
