@@ -189,6 +189,14 @@ pub fn run_on<K: Kernel>(path: KernelPath, k: K) -> K::Output {
         }
     }
     let _ = path;
+    scalar(k)
+}
+
+/// The scalar path in a function of its own, as pulp's `vectorize` gives each SIMD path: the
+/// kernel body is inlined here rather than into every caller of [`dispatch`] (a body that
+/// large would leave the iterator adapters inside it outlined).
+#[inline(never)]
+fn scalar<K: Kernel>(k: K) -> K::Output {
     k.run(Plain)
 }
 
