@@ -55,9 +55,9 @@ def test_closed_loop_agrees_across_paths(auto_path):
     plain, plain_path = run()
     assert plain_path == "scalar"
     # W to 1e-12 of its scale. J = e^T e is a small difference of large error-filter signals
-    # (the s^2 of P2hat^-1 cancels between the banks and the mixing), which lifts any change of
-    # rounding to about 2e-12 of max J: the implementation before the dispatch and the scalar
-    # path, which differ only in the order of additions, are 2.5e-12 apart (docs/kernel.md).
+    # (the s^2 of P2hat^-1 cancels between the banks and the mixing): perturbing a0 by one ulp
+    # alone moves J by 1.4e-12 of max J on one path, as much as the paths differ (1.4e-12),
+    # so J is compared at 1e-11 (docs/kernel.md, "Kernel paths").
     for key, tol in (("w_hist", 1e-12), ("J", 1e-11)):
         a, b = np.asarray(fast[key]), np.asarray(plain[key])
         np.testing.assert_array_equal(a, np.asarray(again[key]))  # bitwise within a path

@@ -292,6 +292,6 @@ def set_kernel_path(path: Literal["auto", "scalar", "avx2", "avx512"]) -> None:
     """Force the kernels onto a path for every later call in this process ("auto": the best the CPU
     has; a path the CPU lacks gives the best below it). For tests and benchmarks."""
 
-def bench_fma_peak(*, iterations: int = 200_000, repeats: int = 5) -> float:
+def bench_fma_peak(*, iterations: int = 20_000, repeats: int = 200) -> float:
     """The machine's multiply-add peak on the current kernel path, multiply-adds per ns: independent
     FMA chains over full SIMD registers, best of repeats timings of iterations steps."""

@@ -305,10 +305,9 @@ static void test_kernel_paths(void) {
             memcpy(&u_ref[k * NA], &want_u[k * (1 + NA) + 1], sizeof(double) * NA);
         }
         double e = rel_err(u_all, u_ref, n_samples * NA);
-        /* Not 1e-12: this controller (mu_bar = 0.05) lifts any change of rounding to about 1e-11
-       of max |u| over 2000 samples; changing only the order of additions (the scalar path
-       before and after the dispatch work) moves u by 1.1e-11 (docs/kernel.md). */
-    CHECK(e <= 1e-10, "u on the scalar path differs from the fixture: %g relative", e);
+        /* Not 1e-12: the paths differ by 8e-12 of max |u| on this controller (mu_bar = 0.05), and
+       perturbing the measured a1 by one ulp alone moves u by up to 2.4e-12 (docs/kernel.md). */
+    CHECK(e <= 5e-11, "u on the scalar path differs from the fixture: %g relative", e);
         hm_controller_destroy(h);
     }
     CHECK(hm_set_kernel_path("auto") == HM_OK && !strcmp(hm_kernel_path(), best), "back to auto");

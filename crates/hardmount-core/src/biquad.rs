@@ -58,13 +58,14 @@ impl Biquad {
         self.process_with(Plain, state, x)
     }
 
-    /// [`Self::process`] with the arithmetic of a dispatched path: `s0 <- (b1 x + s1) -
-    /// a1 y`, `s1 <- b2 x - a2 y`, so that only one multiply-add waits on `y`.
+    /// [`Self::process`] with the arithmetic of a dispatched path: `s0 <- (b1 x - a1 y) + s1`,
+    /// `s1 <- b2 x - a2 y`, the order of scipy's `lfilter` and of the NumPy reference (the
+    /// closed loop with clamping amplifies a change of that order to 2e-9 of max |a1|).
     #[inline(always)]
     pub fn process_with<A: Arith>(&self, a: A, state: &mut [f64; 2], x: f64) -> f64 {
         let [b0, b1, b2, a1, a2] = self.ba;
         let y = a.mul_add(b0, x, state[0]);
-        state[0] = a.mul_add(-a1, y, a.mul_add(b1, x, state[1]));
+        state[0] = a.mul_add(-a1, y, b1 * x) + state[1];
         state[1] = a.mul_add(-a2, y, b2 * x);
         y
     }
@@ -361,9 +362,11 @@ impl Cascade {
             let (z0, z1) = z.split_at_mut(LANES);
             let (s0, s1) = (lanes(z0), lanes(z1));
             let y = a.mul_add_lanes([b0; LANES], v, s0);
-            let n0 = a.mul_add_lanes([na1; LANES], y, a.mul_add_lanes([b1; LANES], v, s1));
-            let b2v = v.map(|v| b2 * v);
-            let n1 = a.mul_add_lanes([na2; LANES], y, b2v);
+            let mut n0 = a.mul_add_lanes([na1; LANES], y, v.map(|v| b1 * v));
+            for (n, s) in n0.iter_mut().zip(s1) {
+                *n += s;
+            }
+            let n1 = a.mul_add_lanes([na2; LANES], y, v.map(|v| b2 * v));
             z0.copy_from_slice(&n0);
             z1.copy_from_slice(&n1);
             v = y;

@@ -422,7 +422,7 @@ fn set_kernel_path(path: &str) -> PyResult<()> {
 /// The machine's multiply-add peak on the current kernel path, multiply-adds per ns:
 /// independent FMA chains over full SIMD registers, best of ``repeats`` timings.
 #[pyfunction]
-#[pyo3(signature = (*, iterations = 200_000, repeats = 5))]
+#[pyo3(signature = (*, iterations = 20_000, repeats = 200))]
 fn bench_fma_peak(py: Python<'_>, iterations: usize, repeats: usize) -> PyResult<f64> {
     if iterations == 0 || repeats == 0 {
         return Err(PyValueError::new_err(format!(
