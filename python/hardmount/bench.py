@@ -82,7 +82,8 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
     n_ref_samples = max(64, int(round(reference_seconds * design.fs)))
     numpy_per_sample = _reference_time_per_sample(design, plant, a0[:, :n_ref_samples])
     lower = minimum_macs(design)
-    fma_peak = float(_core.bench_fma_peak())
+    # The best of three: the first 512-bit FMAs after idle run below the steady rate.
+    fma_peak = max(float(_core.bench_fma_peak()) for _ in range(3))
     loop_macs = int(loop.macs_per_sample())
     return {
         "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version(),

@@ -204,7 +204,10 @@ pub extern "C" fn hm_kernel_path() -> *const c_char {
 pub unsafe extern "C" fn hm_set_kernel_path(path: *const c_char) -> i32 {
     use hardmount_core::simd::{force, KernelPath};
     if path.is_null() {
-        return fail(HM_ERR_NULL, "path is NULL; give \"auto\", \"scalar\", \"avx2\" or \"avx512\"");
+        return fail(
+            HM_ERR_NULL,
+            "path is NULL; give \"auto\", \"scalar\", \"avx2\" or \"avx512\"",
+        );
     }
     // SAFETY: the caller passes a NUL-terminated string.
     let name = unsafe { std::ffi::CStr::from_ptr(path) }.to_bytes();
