@@ -13,7 +13,7 @@ from hardmount import bench
 
 KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor", "sim_ns_per_sample",
         "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum",
-        "lanes_realtime_factor_per_core", "any_plant"}
+        "lanes_realtime_factor_per_core", "any_plant", "kernel_path", "fma_peak_macs_per_ns", "sim_peak_ratio"}
 NUMBA_KEYS = {"numba_ns_per_sample", "numba_speed_ratio", "numba_compile_seconds", "numba_version"}
 HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,6 +35,12 @@ def test_bench_writes_json(tmp_path):
     for name, e in r["any_plant"].items():
         assert e["macs_per_sample"] >= e["macs_per_sample_minimum"] > 0, name
         assert f"{name} ({e['algorithm']}" in proc.stdout
+    assert r["kernel_path"] in ("avx512", "avx2", "scalar")
+    assert f"kernels {r['kernel_path']}" in proc.stdout.splitlines()[0]
+    # The loop cannot beat the machine's peak for its own multiply-adds.
+    assert r["fma_peak_macs_per_ns"] > 0 and r["sim_peak_ratio"] > 1.0
+    assert r["sim_peak_ratio"] == pytest.approx(
+        r["sim_ns_per_sample"] * r["fma_peak_macs_per_ns"] / r["macs_per_sample_closed_loop"], rel=1e-12)
     n_sim = round(r["sim_seconds_simulated"] * 6400)
     assert r["sim_ns_per_sample"] == pytest.approx(r["sim_wall_seconds"] / n_sim * 1e9, rel=1e-12)
     if HAVE_NUMBA:

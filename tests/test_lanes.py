@@ -74,7 +74,7 @@ def _plants(flexible12, design, k):
 @pytest.mark.parametrize("sigmas", [(1.0, 0.0, 0.0), (1.0, 0.1, 0.01)])
 def test_every_lane_is_its_closed_loop(flexible12, design, sigmas):
     """K = 5 (not a multiple of the lane group): each lane against ClosedLoop with that
-    plant and the signals of its seed, to 1e-12 relative, over chunked calls."""
+    plant and the signals of its seed, to rounding (see below), over chunked calls."""
     k, n = 5, 3200
     models, plants = _plants(flexible12, design, k)
     seeds = [11, 3, 7, 100, 5]
@@ -86,12 +86,23 @@ def test_every_lane_is_its_closed_loop(flexible12, design, sigmas):
     J = np.concatenate([o["J"] for o in outs], axis=1)
     w = np.concatenate([o["w_hist"] for o in outs], axis=1)
     assert J.shape == (k, n) and w.shape == (k, n // 32, design.w_star().size)
-    for i in range(k):
-        a0, n0, n1 = white_excitation(design, *sigmas, seed=seeds[i])(n)
-        ref = build_closed_loop(design, models[i]).run(a0, n0=n0, n1=n1, decimate=32)
-        assert np.max(np.abs(J[i] - ref["J"])) <= 1e-12 * np.max(np.abs(ref["J"]))
-        assert np.max(np.abs(w[i] - ref["w_hist"])) <= 1e-12 * np.max(np.abs(ref["w_hist"]))
-        assert np.max(np.abs(lanes.weights[i] - ref["w_final"])) <= 1e-12 * np.max(np.abs(ref["w_final"]))
+    # The lanes run the single loop's algorithm in plain a * b + c, but not its kernels' order of
+    # additions (panel sums in two accumulators; FMA on the dispatched paths), and this loop
+    # amplifies rounding: the tolerance is what one rounding unit in a0 does to the single loop
+    # itself, measured here, times 100 (the lanes round differently in every product, not in one
+    # input), or 1e-12 of the signal's size where that is larger; and it must stay at rounding
+    # level, 1e-9 of the signal's size.
+    def single(i, a0, n0, n1):
+        return build_closed_loop(design, models[i]).run(a0, n0=n0, n1=n1, decimate=32)
+
+    for i, s in enumerate(seeds):
+        a0, n0, n1 = white_excitation(design, *sigmas, seed=s)(n)
+        ref, nudged = single(i, a0, n0, n1), single(i, np.nextafter(a0, np.inf), n0, n1)
+        for got, key in ((J[i], "J"), (w[i], "w_hist"), (lanes.weights[i], "w_final")):
+            ulp_effect = np.max(np.abs(nudged[key] - ref[key]))
+            tol = max(100 * ulp_effect, 1e-12 * np.max(np.abs(ref[key])))
+            assert tol <= 1e-9 * np.max(np.abs(ref[key])), (key, ulp_effect)  # the loop is not chaotic
+            assert np.max(np.abs(got - ref[key])) <= tol, (i, key)
         assert np.max(np.abs(ref["w_final"])) > 0.1  # the weights did adapt
     assert lanes.faults_latched == [0] * k
 
@@ -112,14 +123,17 @@ def test_lanes_refuse_bad_plants(flexible12, design):
 
 
 def test_tune_lanes_is_simulate(flexible12, design):
-    """The sweep's lane runs are simulate's runs, block for block."""
+    """The sweep's lane runs are simulate's runs, block for block: the same plants, seeds and
+    signals (another seed or plant differs at order one). simulate runs the dispatched kernels
+    (FMA), the lanes plain arithmetic: the rounding-level agreement of the two kernels is
+    test_every_lane_is_its_closed_loop's; here 1e-9 of the signal's size."""
     models, plants = _plants(flexible12, design, 3)
     J, w_hist, w_final = tune_lanes(design, build_controller(design), plants, [4, 5, 6], 0.6, chunk_s=0.25)
     for i, s in enumerate([4, 5, 6]):
         r = simulate(design, 0.6, plant=models[i], seed=s, chunk_s=0.25)
-        assert np.max(np.abs(J[i] - r.J)) <= 1e-12 * np.max(np.abs(r.J))
-        assert np.max(np.abs(w_hist[i] - r.w_hist)) <= 1e-12 * np.max(np.abs(r.w_hist))
-        assert np.max(np.abs(w_final[i] - r.w_final)) <= 1e-12 * np.max(np.abs(r.w_final))
+        assert np.max(np.abs(J[i] - r.J)) <= 1e-9 * np.max(np.abs(r.J))
+        assert np.max(np.abs(w_hist[i] - r.w_hist)) <= 1e-9 * np.max(np.abs(r.w_hist))
+        assert np.max(np.abs(w_final[i] - r.w_final)) <= 1e-9 * np.max(np.abs(r.w_final))
 
 
 def test_batches_do_not_change_results():

@@ -9,7 +9,9 @@ Everything is measured side by side in one run on this machine, one core:
   the ratio of their ns per sample;
 - the same closed loop in the plain NumPy reference (hardmount.selftuning.reference),
   timed on a shorter span, as a speed ratio;
-- multiply-adds per sample of the implemented structure beside a lower bound.
+- multiply-adds per sample of the implemented structure beside a lower bound;
+- the kernel path the core dispatched to (avx512, avx2, scalar) and the machine's FMA peak on
+  it, with the closed loop's time per sample as a multiple of its multiply-adds at that peak.
 """
 from __future__ import annotations
 
@@ -186,6 +188,14 @@ def _lanes(b: _Run) -> dict:
     return {"lanes_realtime_factor_per_core": r["lanes_realtime_factor_per_core"], "lanes": r}
 
 
+def _kernel(b: _Run) -> dict:
+    """The path the core dispatched to, the machine's FMA peak on it, and the closed loop's
+    time per sample as a multiple of its multiply-adds at that peak (1 = at peak)."""
+    # The best of three: the first 512-bit FMAs after idle run below the steady rate.
+    fma_peak = max(float(_core.bench_fma_peak()) for _ in range(3))
+    return {"kernel_path": _core.kernel_path(), "fma_peak_macs_per_ns": fma_peak}
+
+
 def _numpy_reference(b: _Run) -> dict:
     """The plain NumPy loop on the first `reference_seconds` of a0 (it is slow)."""
     ctrl = ReferenceController(**b.design.kernel_arguments())
@@ -204,7 +214,7 @@ def _macs_minimum(b: _Run) -> dict:
 
 
 # Each measurement adds its keys to the result, in this order.
-MEASUREMENTS = (_controller_step, _closed_loop, _lanes, _numpy_reference, _macs_minimum, _any_plant)
+MEASUREMENTS = (_kernel, _controller_step, _closed_loop, _lanes, _numpy_reference, _macs_minimum, _any_plant)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
@@ -222,6 +232,7 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
     for measure in MEASUREMENTS:
         r.update(measure(b))
     r["numpy_reference_speed_ratio"] = r["numpy_reference_ns_per_sample"] / r["sim_ns_per_sample"]
+    r["sim_peak_ratio"] = r["sim_ns_per_sample"] / (r["macs_per_sample_closed_loop"] / r["fma_peak_macs_per_ns"])
     r["targets"] = {"controller_step_ns_median_max": 500.0, "sim_realtime_factor_min": 200.0,
                     "sim_realtime_factor_stretch": 500.0}
     return r
@@ -238,6 +249,8 @@ ROWS = (
      "{macs_per_sample_closed_loop} multiply-adds"),
     ("sim_realtime_factor", "closed loop, real-time factor at 6400 Hz", "{sim_realtime_factor:.0f}x",
      ">= 200x (stretch 500x)"),
+    ("sim_peak_ratio", "closed loop / FMA peak", "{sim_peak_ratio:.1f}x",
+     "peak {fma_peak_macs_per_ns:.1f} multiply-adds per ns"),
     ("numba_ns_per_sample", "numba closed loop, ns per sample", "{numba_ns_per_sample:.0f} ns",
      "numba {numba_version}, compile {numba_compile_seconds:.1f} s excluded"),
     ("numba_speed_ratio", "numba / Rust closed loop, ns per sample", "{numba_speed_ratio:.2f}x",
@@ -255,7 +268,7 @@ def format_table(r: dict) -> str:
         rows.append((f"{name} ({e['algorithm']}, {e['basis']}), step median", f"{e['controller_step_ns_median']:.0f} ns",
                      f"{e['macs_per_sample']} multiply-adds, lower bound {e['macs_per_sample_minimum']}"))
     w = max(len(a) for a, _, _ in rows)
-    lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']})"]
+    lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']}; kernels {r['kernel_path']})"]
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]
     return "\n".join(lines)
 

@@ -2,7 +2,12 @@
 
 use alloc::{vec, vec::Vec};
 
+use crate::simd::{Arith, Plain};
 use crate::{first_non_finite, FilterError};
+
+/// Channels per group of the interleaved bank layout ([`Cascade::new_interleaved_state`]):
+/// one AVX-512 register, two AVX2 ones.
+pub const LANES: usize = 8;
 
 /// One second-order section `H(z) = (b0 + b1 z^-1 + b2 z^-2) / (1 + a1 z^-1 + a2 z^-2)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,10 +55,18 @@ impl Biquad {
     /// the next output, `s[1]` to the next `s[0]`.
     #[inline]
     pub fn process(&self, state: &mut [f64; 2], x: f64) -> f64 {
+        self.process_with(Plain, state, x)
+    }
+
+    /// [`Self::process`] with the arithmetic of a dispatched path: `s0 <- (b1 x - a1 y) + s1`,
+    /// `s1 <- b2 x - a2 y`, the order of scipy's `lfilter` and of the NumPy reference (the
+    /// closed loop with clamping amplifies a change of that order to 2e-9 of max |a1|).
+    #[inline(always)]
+    pub fn process_with<A: Arith>(&self, a: A, state: &mut [f64; 2], x: f64) -> f64 {
         let [b0, b1, b2, a1, a2] = self.ba;
-        let y = b0 * x + state[0];
-        state[0] = b1 * x - a1 * y + state[1];
-        state[1] = b2 * x - a2 * y;
+        let y = a.mul_add(b0, x, state[0]);
+        state[0] = a.mul_add(-a1, y, b1 * x) + state[1];
+        state[1] = a.mul_add(-a2, y, b2 * x);
         y
     }
 }
@@ -94,12 +107,21 @@ impl From<Biquad> for [f64; 6] {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Cascade {
     sections: Vec<Biquad>,
+    /// `[b0, b1, b2, -a1, -a2]` per section: the interleaved kernels' multiply-add operands.
+    negated: Vec<[f64; 5]>,
 }
 
 impl Cascade {
     /// Sections applied first to last.
     pub fn new(sections: Vec<Biquad>) -> Self {
-        Self { sections }
+        let negated = sections
+            .iter()
+            .map(|s| {
+                let [b0, b1, b2, a1, a2] = s.ba;
+                [b0, b1, b2, -a1, -a2]
+            })
+            .collect();
+        Self { sections, negated }
     }
 
     /// From scipy's `sos` array (n_sections, 6); errors carry the section or flat index.
@@ -118,7 +140,7 @@ impl Cascade {
                 })
             })
             .collect::<Result<_, _>>()?;
-        Ok(Self { sections })
+        Ok(Self::new(sections))
     }
 
     /// The sections, first to last.
@@ -240,6 +262,118 @@ impl Cascade {
         }
     }
 
+    /// Zero state of a bank of `n_channels` in the interleaved layout, for the `*_interleaved`
+    /// methods: channels in groups of [`LANES`] (the last padded with idle lanes), and per
+    /// group and section the `s0` of the group's lanes, then their `s1`: group `g`, section
+    /// `i` at flat values `[(g * n_sections + i) * 2 LANES..][..2 LANES]` (`as_flattened`).
+    /// Each lane's arithmetic is that of [`Self::process`] on one channel, so a group's lanes
+    /// are SIMD registers on a dispatched path.
+    pub fn new_interleaved_state(&self, n_channels: usize) -> Vec<[f64; 2]> {
+        vec![[0.0; 2]; n_channels.div_ceil(LANES) * LANES * self.sections.len()]
+    }
+
+    /// One sample of an interleaved bank (`states` from [`Self::new_interleaved_state`]):
+    /// `y[ch]` from `x[ch]`. [`Plain`] gives exactly [`Self::process`] per channel.
+    #[inline(always)]
+    pub fn process_interleaved_with<A: Arith>(
+        &self,
+        a: A,
+        states: &mut [[f64; 2]],
+        x: &[f64],
+        y: &mut [f64],
+    ) {
+        debug_assert_eq!(x.len(), y.len());
+        let ns = self.sections.len();
+        if ns == 0 {
+            y.copy_from_slice(x);
+            return;
+        }
+        debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * LANES * ns);
+        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        for ((z, x), y) in z.zip(x.chunks(LANES)).zip(y.chunks_mut(LANES)) {
+            store(y, self.group_with(a, z, load(x)));
+        }
+    }
+
+    /// [`Self::process_interleaved_with`] in place.
+    #[inline(always)]
+    pub fn process_interleaved_in_place_with<A: Arith>(
+        &self,
+        a: A,
+        states: &mut [[f64; 2]],
+        xy: &mut [f64],
+    ) {
+        let ns = self.sections.len();
+        if ns == 0 {
+            return;
+        }
+        debug_assert_eq!(states.len(), xy.len().div_ceil(LANES) * LANES * ns);
+        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        for (z, v) in z.zip(xy.chunks_mut(LANES)) {
+            let y = self.group_with(a, z, load(v));
+            store(v, y);
+        }
+    }
+
+    /// Advance an interleaved bank by one sample of `x` without producing outputs.
+    #[inline(always)]
+    pub fn update_interleaved_with<A: Arith>(&self, a: A, states: &mut [[f64; 2]], x: &[f64]) {
+        let ns = self.sections.len();
+        if ns == 0 {
+            return;
+        }
+        debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * LANES * ns);
+        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        for (z, x) in z.zip(x.chunks(LANES)) {
+            self.group_with(a, z, load(x));
+        }
+    }
+
+    /// Every channel's output for zero input ([`Self::free_output`]) of an interleaved bank,
+    /// state unchanged.
+    #[inline(always)]
+    pub fn free_output_interleaved_with<A: Arith>(
+        &self,
+        a: A,
+        states: &[[f64; 2]],
+        f0: &mut [f64],
+    ) {
+        let ns = self.sections.len();
+        if ns == 0 {
+            f0.fill(0.0);
+            return;
+        }
+        let z = states.as_flattened().chunks_exact(2 * LANES * ns);
+        for (z, f) in z.zip(f0.chunks_mut(LANES)) {
+            let mut y = [0.0; LANES];
+            for (s, z) in self.sections.iter().zip(z.chunks_exact(2 * LANES)) {
+                y = a.mul_add_lanes([s.ba[0]; LANES], y, lanes(z));
+            }
+            store(f, y);
+        }
+    }
+
+    /// One group of [`LANES`] channels (`z`: its `ns` sections' `[s0; LANES], [s1; LANES]`) one
+    /// sample on, section by section.
+    #[inline(always)]
+    fn group_with<A: Arith>(&self, a: A, z: &mut [f64], mut v: [f64; LANES]) -> [f64; LANES] {
+        for (c, z) in self.negated.iter().zip(z.chunks_exact_mut(2 * LANES)) {
+            let &[b0, b1, b2, na1, na2] = c;
+            let (z0, z1) = z.split_at_mut(LANES);
+            let (s0, s1) = (lanes(z0), lanes(z1));
+            let y = a.mul_add_lanes([b0; LANES], v, s0);
+            let mut n0 = a.mul_add_lanes([na1; LANES], y, v.map(|v| b1 * v));
+            for (n, s) in n0.iter_mut().zip(s1) {
+                *n += s;
+            }
+            let n1 = a.mul_add_lanes([na2; LANES], y, v.map(|v| b2 * v));
+            z0.copy_from_slice(&n0);
+            z1.copy_from_slice(&n1);
+            v = y;
+        }
+        v
+    }
+
     /// Zero state for `n_channels` channels, channel `ch` at `[ch * n_sections..][..n_sections]`.
     pub fn new_state(&self, n_channels: usize) -> Vec<[f64; 2]> {
         vec![[0.0; 2]; n_channels * self.sections.len()]
@@ -284,6 +418,41 @@ impl Cascade {
                 &x[lane.clone()],
                 &mut y[lane],
             );
+        }
+    }
+}
+
+/// The first [`LANES`] values of `z`.
+#[inline(always)]
+fn lanes(z: &[f64]) -> [f64; LANES] {
+    let mut v = [0.0; LANES];
+    v.copy_from_slice(&z[..LANES]);
+    v
+}
+
+/// Up to [`LANES`] channels of `x`, idle lanes zero (lane by lane: a variable-length copy
+/// would be a call to `memcpy`).
+#[inline(always)]
+fn load(x: &[f64]) -> [f64; LANES] {
+    let mut v = [0.0; LANES];
+    if x.len() == LANES {
+        v.copy_from_slice(x);
+    } else {
+        for (v, x) in v.iter_mut().zip(x) {
+            *v = *x;
+        }
+    }
+    v
+}
+
+/// The first `y.len()` (at most [`LANES`]) lanes of `v` into `y`.
+#[inline(always)]
+fn store(y: &mut [f64], v: [f64; LANES]) {
+    if y.len() == LANES {
+        y.copy_from_slice(&v);
+    } else {
+        for (y, v) in y.iter_mut().zip(v) {
+            *y = v;
         }
     }
 }

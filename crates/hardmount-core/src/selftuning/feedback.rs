@@ -3,15 +3,16 @@
 use alloc::vec::Vec;
 
 use super::spec::{Dims, FeedbackSpec};
-use crate::{block_diagonal::add_mul, Cascade, ConfigError};
+use crate::simd::Arith;
+use crate::{block_diagonal::Panels, Cascade, ConfigError};
 
 /// The feedback path of Fig. 2, subtracted from the feedforward: `u = u_FF - u_FB`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SkyhookFeedback {
     /// Applied to every `a1` channel (for the paper `kv wi / (s + wi)`, discretized).
     pub(crate) cascade: Cascade,
-    /// `-fb_gain` column-major (`n_act x n_sens`), negated so `u_FF - G f` is one `y += M x`.
-    pub(crate) neg_gain: Vec<f64>,
+    /// `-fb_gain` in panels (`n_act x n_sens`), negated so `u_FF - G f` is one `y += M x`.
+    pub(crate) neg_gain: Panels,
     /// `fb_gain` row-major, as given.
     pub(crate) gain: Vec<f64>,
     /// The cascade's direct gain `d_fb` (product of its `b0`).
@@ -41,9 +42,8 @@ impl SkyhookFeedback {
                 })
             }
         };
-        let neg_gain = (0..n_act * n_sens)
-            .map(|i| -gain[(i % n_act) * n_sens + i / n_act])
-            .collect();
+        let neg: Vec<f64> = gain.iter().map(|g| -g).collect();
+        let neg_gain = Panels::new(n_act, n_sens, &neg);
         Ok(Self {
             d_fb: cascade.direct_gain(),
             cascade,
@@ -67,30 +67,25 @@ impl SkyhookFeedback {
         self.d_fb
     }
 
-    /// `u -= fb_gain bank(a1)`, advancing the bank; `f` is `n_sens` scratch.
-    #[inline]
-    pub(crate) fn subtract(
+    /// `u -= fb_gain bank(a1)`, advancing the bank (interleaved states,
+    /// [`Cascade::new_interleaved_state`]); `f` is `n_sens` scratch.
+    #[inline(always)]
+    pub(crate) fn subtract<A: Arith>(
         &self,
+        a: A,
         states: &mut [[f64; 2]],
         a1: &[f64],
         f: &mut [f64],
         u: &mut [f64],
     ) {
-        self.cascade.process_lanes(states, a1, f);
-        add_mul(&self.neg_gain, f, u);
+        self.cascade.process_interleaved_with(a, states, a1, f);
+        self.neg_gain.add_mul(a, f, u);
     }
 
     /// `f0[ch]`: the bank's output for zero input, state unchanged.
-    #[inline]
-    pub(crate) fn free_output(&self, states: &[[f64; 2]], f0: &mut [f64]) {
-        let ns = self.cascade.len();
-        if ns == 0 {
-            f0.fill(0.0);
-            return;
-        }
-        for (f, z) in f0.iter_mut().zip(states.chunks_exact(ns)) {
-            *f = self.cascade.free_output(z);
-        }
+    #[inline(always)]
+    pub(crate) fn free_output<A: Arith>(&self, a: A, states: &[[f64; 2]], f0: &mut [f64]) {
+        self.cascade.free_output_interleaved_with(a, states, f0);
     }
 
     /// Multiply-adds of [`Self::subtract`] per sample.

@@ -148,7 +148,20 @@ fn accumulate<const L: usize, C: Coef<L>>(acc: &mut [V<L>; 2], c: &[C], x: &[V<L
     }
 }
 
-/// `y += M x`, `M` column-major (`add_mul` of the core).
+/// `y += M x` for one lane's scalars, `M` column-major.
+fn scalar_add_mul(m_cols: &[f64], x: &[f64], y: &mut [f64]) {
+    let rows = y.len();
+    if rows == 0 {
+        return;
+    }
+    for (col, &xi) in m_cols.chunks_exact(rows).zip(x) {
+        for (y, &m) in y.iter_mut().zip(col) {
+            *y += m * xi;
+        }
+    }
+}
+
+/// `y += M x`, `M` column-major.
 #[inline(always)]
 fn add_mul<const L: usize, C: Coef<L>>(m_cols: &[C], x: &[V<L>], y: &mut [V<L>]) {
     let rows = y.len();
@@ -565,7 +578,8 @@ impl<const L: usize> LanesConfig<L> {
         let mixing = LaneModal::new(&[mix], k * ns, na, ["mix_a", "mix_b", "mix_c", "mix_d"])?;
         let fb = c.feedback().map(|f| Feedback {
             sections: sections(f.cascade()),
-            neg_gain: f.neg_gain.clone(),
+            // column-major, from the row-major n_act x n_sens gain
+            neg_gain: (0..na * ns).map(|k| -f.gain[(k % na) * ns + k / na]).collect(),
             gain: f.gain.clone(),
             d_fb: f.d_fb,
         });
@@ -780,23 +794,58 @@ impl<const L: usize> LanesConfig<L> {
             saved,
             lane,
         } = state;
-        for (gi, (g, st)) in self.groups.iter().zip(groups.iter_mut()).enumerate() {
-            let real = (k - gi * L).min(L);
-            let mut snap = 0;
-            for s in 0..n_samples {
-                let j = self.sample(g, st, *adapting, frame, saved, lane);
-                for (l, j) in j.iter().take(real).enumerate() {
-                    j_out[(gi * L + l) * n_samples + s] = *j;
-                }
-                if decimate != 0 && (s + 1) % decimate == 0 && snap < n_snap {
-                    for l in 0..real {
-                        let row = ((gi * L + l) * n_snap + snap) * nw;
-                        get_lane(&st.w, l, &mut w_out[row..row + nw]);
+        // One dispatch for the whole run: the lane loops (plain `a * b + c`, so every path
+        // rounds alike) are compiled for the CPU's widest SIMD registers.
+        struct Run<'r, const L: usize> {
+            cfg: &'r LanesConfig<L>,
+            groups: &'r mut [GroupState<L>],
+            adapting: bool,
+            frame: &'r mut [f64],
+            saved: &'r mut [f64],
+            lane: &'r mut LaneScratch,
+            j_out: &'r mut [f64],
+            w_out: &'r mut [f64],
+            n_samples: usize,
+            decimate: usize,
+        }
+        impl<const L: usize> crate::simd::Kernel for Run<'_, L> {
+            type Output = ();
+            #[inline(always)]
+            fn run<A: crate::simd::Arith>(self, _: A) {
+                let Run { cfg, groups, adapting, frame, saved, lane, j_out, w_out, n_samples, decimate } = self;
+                let (k, nw) = (cfg.n_lanes, cfg.n_weights());
+                let n_snap = n_snapshots(n_samples, decimate);
+                for (gi, (g, st)) in cfg.groups.iter().zip(groups.iter_mut()).enumerate() {
+                    let real = (k - gi * L).min(L);
+                    let mut snap = 0;
+                    for s in 0..n_samples {
+                        let j = cfg.sample(g, st, adapting, frame, saved, lane);
+                        for (l, j) in j.iter().take(real).enumerate() {
+                            j_out[(gi * L + l) * n_samples + s] = *j;
+                        }
+                        if decimate != 0 && (s + 1) % decimate == 0 && snap < n_snap {
+                            for l in 0..real {
+                                let row = ((gi * L + l) * n_snap + snap) * nw;
+                                get_lane(&st.w, l, &mut w_out[row..row + nw]);
+                            }
+                            snap += 1;
+                        }
                     }
-                    snap += 1;
                 }
             }
         }
+        crate::simd::dispatch(Run {
+            cfg: self,
+            groups,
+            adapting: *adapting,
+            frame,
+            saved,
+            lane,
+            j_out,
+            w_out,
+            n_samples,
+            decimate,
+        });
         Ok(())
     }
 
@@ -1117,7 +1166,7 @@ impl<const L: usize> LanesConfig<L> {
                 t[i] = at(&st.u_ff, i);
             }
             if let Some(fb) = fb {
-                crate::block_diagonal::add_mul(&fb.neg_gain, m, t);
+                scalar_add_mul(&fb.neg_gain, m, t);
             }
             for (t, &from) in t.iter_mut().zip(u_from) {
                 *t = from + scale * (*t - from);

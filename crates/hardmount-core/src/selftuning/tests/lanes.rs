@@ -68,13 +68,15 @@ fn single(
     (j, w, st.controller().faults_latched())
 }
 
+/// Within 1e-12 of the series' own scale. The lanes run the single loop's algorithm in plain
+/// `a * b + c`, but not the order of additions of its kernel path (FMA, panel sums in two
+/// accumulators), and one rounding unit in a0 moves J and W by about 1e-12 relative: a weight
+/// crossing zero is therefore compared against the size of the weights, not its own.
 fn close(a: &[f64], b: &[f64], what: &str) {
     assert_eq!(a.len(), b.len(), "{what}");
+    let scale = a.iter().chain(b).fold(1e-300_f64, |m, x| m.max(x.abs()));
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
-        assert!(
-            (x - y).abs() <= 1e-12 * x.abs().max(y.abs()).max(1e-300),
-            "{what}[{i}]: {x} vs {y}"
-        );
+        assert!((x - y).abs() <= 1e-12 * scale, "{what}[{i}]: {x} vs {y} (scale {scale})");
     }
 }
 
