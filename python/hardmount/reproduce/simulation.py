@@ -30,6 +30,8 @@ class SimulationStudy:
     noise_duration_s: float
     slowest_time_constant_s: float
     spr: dict = field(default_factory=dict)
+    # bias of n = 5 (no noise) for other realizations of a0 (seed: bias), full runs only
+    bias_n5_other_seeds: dict = field(default_factory=dict)
     claims: list = field(default_factory=list)
     figures: dict = field(default_factory=dict)
 
@@ -55,6 +57,7 @@ class SimulationStudy:
             "cost_simulated_tail": {k: float(np.mean(v.J[-max(1, len(v.J) // 10):])) for k, v in r.items()},
             "zoh": self.zoh,
             "slowest_time_constant_s_n5": self.slowest_time_constant_s,
+            "bias_n5_other_seeds": {str(k): v for k, v in self.bias_n5_other_seeds.items()},
             "tail_drift": {k: r[k].tail_drift() for k in ("n1", "n3", "n5", "n5_noise")},
         }
         spr = {"freq_hz": next(iter(self.spr.values())).freq_hz.tolist(), "closed_loop": True, "cases": {
@@ -103,6 +106,11 @@ def run_simulation_study(quick: bool = False, progress=None, method: str = "bili
     study = SimulationStudy(runs, w_opt, cost, float(duration), method, zoh, float(noise_duration),
                             _slowest_time_constant(designs[5]))
     study.spr = spr
+    if not quick:
+        # the n = 5 bias is mostly the weights' jitter around w_opt averaged over the run's
+        # tail, so it depends on the realization of a0: the same run for five other seeds
+        study.bias_n5_other_seeds = {s: simulate(designs[5], duration, seed=s, chunk_s=chunk).bias("w_star")
+                                     for s in range(seed + 1, seed + 6)}
     study.claims = _claims(study, quick)
     study.figures = _figures(study)
     return study
@@ -178,6 +186,15 @@ def _convergence_time(result, factor=2.0):
     return float(t[below[0]]) if below.size else float("inf")
 
 
+def _other_seeds(s: SimulationStudy) -> str:
+    b = s.bias_n5_other_seeds
+    if not b:
+        return ""
+    held = sum(v < 1e-4 for v in b.values())
+    return (f" The same run with {len(b)} other seeds of a0: {min(b.values()):.2g} to {max(b.values()):.2g} "
+            f"(below 1e-4 in {held} of {len(b)}).")
+
+
 def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
     r = s.runs
     bias = {n: r[f"n{n}"].bias("w_star") for n in ORDERS}
@@ -191,7 +208,9 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
         Claim("bias_n5_below_1e-4", "For n = 5 the average relative bias is below 0.01 % (Fig. 9).",
               float(f"{bias[5]:.3g}"), "< 1e-4", bool(bias[5] < 1e-4), "Sec. 5.4",
               f"bilinear discretization of plant and controller; w_opt itself lies "
-              f"{np.mean(np.abs(s.w_opt['n5'] - r['n5'].w_star) / np.abs(r['n5'].w_star)):.2g} from w*." + note_q,
+              f"{np.mean(np.abs(s.w_opt['n5'] - r['n5'].w_star) / np.abs(r['n5'].w_star)):.2g} from w*, and the "
+              f"tuned weights {r['n5'].bias('w_opt'):.2g} from w_opt (their jitter around it, averaged over the "
+              "last 10 % of the run, so the value depends on the realization of a0)." + _other_seeds(s) + note_q,
               paper_only=True),
     ]
     b_noise = r["n5_noise"].bias("w_star")
