@@ -191,8 +191,8 @@ def _lanes(b: _Run) -> dict:
 def _kernel(b: _Run) -> dict:
     """The path the core dispatched to, the machine's FMA peak on it, and the closed loop's
     time per sample as a multiple of its multiply-adds at that peak (1 = at peak)."""
-    # The best of three: the first 512-bit FMAs after idle run below the steady rate.
-    fma_peak = max(float(_core.bench_fma_peak()) for _ in range(3))
+    # The best of five: the first 512-bit FMAs after idle run below the steady rate.
+    fma_peak = max(float(_core.bench_fma_peak()) for _ in range(5))
     return {"kernel_path": _core.kernel_path(), "fma_peak_macs_per_ns": fma_peak}
 
 
@@ -214,7 +214,8 @@ def _macs_minimum(b: _Run) -> dict:
 
 
 # Each measurement adds its keys to the result, in this order.
-MEASUREMENTS = (_kernel, _controller_step, _closed_loop, _lanes, _numpy_reference, _macs_minimum, _any_plant)
+# The FMA peak last: measured first, 512-bit FMAs after idle ran at 40 % of the steady rate.
+MEASUREMENTS = (_controller_step, _closed_loop, _lanes, _numpy_reference, _macs_minimum, _any_plant, _kernel)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
