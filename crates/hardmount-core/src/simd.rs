@@ -245,8 +245,10 @@ pub fn fma_peak(iterations: usize, repeats: usize) -> f64 {
                         simd.add_f64s(simd.mul_f64s(*a, b), c)
                     };
                 }
-                acc = core::hint::black_box(acc);
             }
+            // No black_box inside the loop: it would store and reload the chains every step
+            // (a memory round trip, not the FMA units, would be measured). The chains cannot be
+            // folded without reassociation, and the sum below is kept.
             let s = acc.iter().fold(0.0, |s, a| s + simd.reduce_sum_f64s(*a));
             (s, lanes)
         }
