@@ -17,6 +17,7 @@ import pytest
 
 from hardmount import _core
 from hardmount.controllers import SkyhookFeedback
+from hardmount.examples.any_plant import platform as shipped_platform
 from hardmount.lti import StateSpace, Zpk
 from hardmount.plant_forms import discrete_tf
 from hardmount.selftuning.general import design_general, general_closed_loop
@@ -27,31 +28,9 @@ PLATFORM = dict(m=20.0, J=1.2, k=(1e6, 1.5e6), l=(-0.4, 0.6), zeta=0.05, blend_h
 
 
 def platform(m, J, k, l, zeta, blend_hz, actuator_delay_s=0.0):
-    """[a0 (n); u (n)] -> a1 (n), continuous, in the coordinates q = x - x0; n = len(k):
-    2 is heave and pitch of a platform on mounts at l, 1 is heave of a mass on one mount.
-    ``actuator_delay_s``: each actuator's force lags by a first-order Pade delay
-    (1 - s tau/2)/(1 + s tau/2), a zero in the right half-plane."""
-    n = len(k)
-    T = np.vstack([np.ones(n), l]) if n == 2 else np.ones((1, 1))
-    M = np.diag([m, J]) if n == 2 else np.array([[m]])
-    K = T @ np.diag(k) @ T.T
-    C = 2 * zeta / (2 * np.pi * 50.0) * K  # stiffness-proportional damping, zeta at 50 Hz
-    Mi = np.linalg.inv(M)
-    wb = 2 * np.pi * np.asarray(blend_hz[:n])
-    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Mi @ K, -Mi @ C]])
-    B = np.hstack([np.vstack([np.zeros((n, n)), -np.eye(n)]), np.vstack([np.zeros((n, n)), Mi @ T])])
-    Cy = np.hstack([-Mi @ K + np.diag(wb**2), -Mi @ C + np.diag(2 * 0.7 * wb)])
-    D = np.hstack([np.zeros((n, n)), Mi @ T])  # q'' = -a0 + ..., a1 = q'' + a0 + ...
-    sys = StateSpace(A, B, Cy, D)
-    if actuator_delay_s:
-        p = 2.0 / actuator_delay_s  # (p - s)/(p + s) = -1 + 2p/(s + p)
-        act = StateSpace(-p * np.eye(n), np.eye(n), 2 * p * np.eye(n), -np.eye(n))
-        pass_a0 = StateSpace(np.zeros((0, 0)), np.zeros((0, n)), np.zeros((n, 0)), np.eye(n))
-        inputs = StateSpace(act.A, np.hstack([np.zeros((n, n)), act.B]),
-                            np.vstack([np.zeros((n, n)), act.C]),
-                            np.block([[pass_a0.D, np.zeros((n, n))], [np.zeros((n, n)), act.D]]))
-        sys = sys * inputs
-    return sys
+    """The shipped example's platform (hardmount.examples.any_plant.platform: heave and pitch on
+    two mounts, or heave on one), every actuator lagging by the same Pade delay when given."""
+    return shipped_platform(m, J, k, l, zeta, blend_hz, [actuator_delay_s] * len(k) if actuator_delay_s else None)
 
 
 def secondary(plant: StateSpace, n_ref: int) -> StateSpace:
