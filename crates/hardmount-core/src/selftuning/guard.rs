@@ -282,21 +282,6 @@ impl Weights for [f64] {
     }
 }
 
-impl Weights for Vec<f64> {
-    #[inline]
-    fn at(&self, i: usize) -> f64 {
-        self[i]
-    }
-    #[inline]
-    fn load(&mut self, src: &[f64]) {
-        self.copy_from_slice(src);
-    }
-    #[inline]
-    fn store(&self, dst: &mut [f64]) {
-        dst.copy_from_slice(self);
-    }
-}
-
 /// A validated [`GuardConfig`] with the per-sample constants precomputed.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Guard {

@@ -621,7 +621,7 @@ impl SelfTuningConfig {
         let (clamped, nonfinite) = g.limit(u);
         if nonfinite {
             st.reset_filters();
-            g.roll_back(&mut st.guard, &mut st.w);
+            g.roll_back(&mut st.guard, st.w.as_mut_slice());
             return g.hold(
                 &mut st.guard,
                 flags::NONFINITE_OUTPUT | flags::ROLLED_BACK,
@@ -633,7 +633,7 @@ impl SelfTuningConfig {
         if !(j.is_finite() && mu.is_finite() && mu > 0.0) {
             // The error filter or the regressor overflowed: as a non-finite output.
             st.reset_filters();
-            g.roll_back(&mut st.guard, &mut st.w);
+            g.roll_back(&mut st.guard, st.w.as_mut_slice());
             return g.hold(
                 &mut st.guard,
                 flags::NONFINITE_OUTPUT | flags::ROLLED_BACK,
@@ -651,7 +651,7 @@ impl SelfTuningConfig {
         };
         g.good(
             &mut st.guard,
-            &mut st.w,
+            st.w.as_mut_slice(),
             u,
             j,
             norm2,
