@@ -29,7 +29,10 @@ pub struct BlockDiagonal {
     lower: Vec<f64>,
     /// First state of every 2x2 block.
     pairs: Vec<usize>,
-    /// `B` (n x p) in panels.
+    /// The inputs `B` reads: its columns outside this range are zero and skipped (the
+    /// error filter's mixing is driven by `v''` alone, 6 of its 18 inputs).
+    b_inputs: core::ops::Range<usize>,
+    /// `B[:, b_inputs]` (n x b_inputs.len()) in panels.
     b: Panels,
     /// `[C D]` (q x (n + p)) in panels.
     cd: Panels,
@@ -147,6 +150,16 @@ fn columns(rows: usize, cols: usize, m: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// The smallest range of columns outside which a row-major `rows x cols` matrix is zero
+/// (empty when all of it is).
+fn nonzero_columns(rows: usize, cols: usize, m: &[f64]) -> core::ops::Range<usize> {
+    let used = |j: usize| (0..rows).any(|r| m[r * cols + j] != 0.0);
+    match (0..cols).find(|&j| used(j)) {
+        None => 0..0,
+        Some(first) => first..(first..cols).rfind(|&j| used(j)).map_or(first, |j| j + 1),
+    }
+}
+
 /// `[C D]` row-major from row-major `C` (q x n) and `D` (q x p).
 fn cd_rows(n: usize, p: usize, q: usize, c: &[f64], d: &[f64]) -> Vec<f64> {
     (0..q)
@@ -233,6 +246,10 @@ impl BlockDiagonal {
         // `upper`/`lower` hold n - 1 couplings; the last pushed entry is a padding zero.
         upper.truncate(n.saturating_sub(1));
         lower.truncate(n.saturating_sub(1));
+        let b_inputs = nonzero_columns(n, p, b);
+        let b_used: Vec<f64> = (0..n)
+            .flat_map(|r| b[r * p..(r + 1) * p][b_inputs.clone()].iter().copied())
+            .collect();
         Ok(Self {
             n_states: n,
             n_inputs: p,
@@ -241,7 +258,8 @@ impl BlockDiagonal {
             upper,
             lower,
             pairs,
-            b: Panels::new(n, p, b),
+            b: Panels::new(n, b_inputs.len(), &b_used),
+            b_inputs,
             cd: Panels::new(q, n + p, &cd_rows(n, p, q, c, d)),
             d_cols: columns(q, p, d),
         })
@@ -326,7 +344,7 @@ impl BlockDiagonal {
         if x.is_empty() {
             return;
         }
-        self.b.mul(a, u, &[], scratch);
+        self.b.mul(a, &u[self.b_inputs.clone()], &[], scratch);
         for ((s, &d), &x) in scratch.iter_mut().zip(&self.diag).zip(x.iter()) {
             *s = a.mul_add(d, x, *s);
         }
@@ -340,11 +358,12 @@ impl BlockDiagonal {
     }
 
     /// Multiply-adds per [`Self::process`] of the structure: `q (n + p)` for the output,
-    /// `n p` for `B u` and `3 n - 2` for the tridiagonal `A x`. (The panels pad `q` and `n`
-    /// to multiples of 8 rows; the padding rows run in otherwise idle SIMD lanes.)
+    /// `n p'` for `B u` (`p'` the inputs between `B`'s first and last nonzero column) and
+    /// `3 n - 2` for the tridiagonal `A x`. (The panels pad `q` and `n` to multiples of 8
+    /// rows; the padding rows run in otherwise idle SIMD lanes.)
     pub fn macs_per_sample(&self) -> usize {
         let (n, p, q) = (self.n_states, self.n_inputs, self.n_outputs);
-        q * (n + p) + n * p + (3 * n).saturating_sub(2)
+        q * (n + p) + n * self.b_inputs.len() + (3 * n).saturating_sub(2)
     }
 }
 
@@ -396,6 +415,41 @@ mod tests {
         for (x1, x2) in s1.x().iter().zip(s2.x()) {
             assert!((x1 - x2).abs() < 1e-13);
         }
+    }
+
+    /// `B`'s zero columns outside its first and last nonzero one are skipped, with the
+    /// same results as the dense product and the multiply-adds counted for the used ones.
+    #[test]
+    fn zero_input_columns_are_skipped() {
+        let (n, p, q) = (6, 5, 2);
+        let mut b = test_noise(1, n * p);
+        for r in 0..n {
+            // columns 0 and 4 zero, column 2 zero but inside the used range
+            for j in [0, 2, 4] {
+                b[r * p + j] = 0.0;
+            }
+        }
+        let (c, d) = (test_noise(2, q * n), test_noise(3, q * p));
+        let a = modal_a();
+        let bd = BlockDiagonal::new(n, p, q, &a, &b, &c, &d).unwrap();
+        assert_eq!(bd.b_inputs, 1..4);
+        assert_eq!(bd.macs_per_sample(), q * (n + p) + n * 3 + 3 * n - 2);
+        let ss = StateSpace::new(n, p, q, &a, &b, &c, &d).unwrap();
+        let (mut s1, mut s2) = (bd.new_state(), ss.new_state());
+        let (mut y1, mut y2) = ([0.0; 2], [0.0; 2]);
+        for u in test_noise(4, p * 2000).chunks_exact(p) {
+            bd.process(&mut s1, u, &mut y1);
+            ss.process(&mut s2, u, &mut y2);
+            for (y1, y2) in y1.iter().zip(&y2) {
+                assert!((y1 - y2).abs() < 1e-13, "{y1} vs {y2}");
+            }
+        }
+        let none = BlockDiagonal::new(n, p, q, &a, &[0.0; 30], &c, &d).unwrap();
+        assert_eq!(none.b_inputs, 0..0);
+        let mut s = none.new_state();
+        none.process(&mut s, &[1.0; 5], &mut y1);
+        none.process(&mut s, &[1.0; 5], &mut y1);
+        assert!(s.x().iter().all(|&x| x == 0.0));
     }
 
     #[test]
