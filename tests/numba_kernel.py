@@ -4,7 +4,8 @@ against the Rust core (`hardmount bench` reports the ratio of the two).
 A comparison, not part of the package. It runs the same algorithm as
 crates/hardmount-core/src/selftuning/closed_loop.rs for the paper's structure (docs/kernel.md):
 the generalized FIR basis (H on a0, beta, eq. (25); u_FF = H (W psi), eq. (27)), the skyhook
-feedback (5), the FeLMS error filter (31) and update (34) with the normalized step (45), and
+feedback (5), the FeLMS error filter (31) (for a bilinear design the core's minimal form, one bank
+and its taps on the differences; otherwise a bank per output) and update (34) with the normalized step (45), and
 the plant as a real modal form, with the algebraic loop through D_u and d_fb solved by the
 inverse built once. The same structures as the core: DF2T cascades, block-diagonal state
 space (a tridiagonal sweep for A), no dense A.
@@ -121,10 +122,10 @@ def _bad(x, limit):
 
 @njit
 def _run(a0, decimate, j_out, w_out, a1_out,
-         h_sos, beta, n_sos, deriv_sos, mix_diag, mix_upper, mix_lower, mix_bt, mix_cdt,
+         h_sos, beta, n_sos, deriv_sos, taps, mix_diag, mix_upper, mix_lower, mix_bt, mix_cdt,
          fb_sos, neg_gain_t, d_fb, mu_bar, eps,
          p_diag, p_upper, p_lower, p_bt, p_cdt, d_u_t, loop_inv_t, guard, adapting,
-         w, z_h, z_uff, z_n, z_deriv, x_mix, z_fb, x_plant, g_w_good, g_w_cand, g_scalars, status):
+         w, z_h, z_uff, z_n, z_deriv, z_last, x_mix, z_fb, x_plant, g_w_good, g_w_cand, g_scalars, status):
     """`ClosedLoopConfig::run` for the paper's structure; the state arrays (`w` to
     `g_scalars`) carry over. Matrices come transposed (`*_t`, `*_bt = B^T`, `*_cdt =
     [C D]^T`) so that every product is a run of contiguous axpys. `a1_out` (n_sens, N)
@@ -134,6 +135,8 @@ def _run(a0, decimate, j_out, w_out, a1_out,
     n_reg = 2 * n_ref
     n_w = w.shape[0]
     n_k = deriv_sos.shape[0]
+    n_out = taps.shape[0] if taps.shape[0] > 0 else n_k
+    n_col = taps.shape[1]
     n_floor = n_ref
     # Per-sample scratch, allocated once per run.
     a0k = np.empty(n_ref)
@@ -145,7 +148,8 @@ def _run(a0, decimate, j_out, w_out, a1_out,
     y = np.empty(n_sens)
     f0 = np.empty(n_sens)
     a1 = np.empty(n_sens)
-    v = np.empty(n_k * n_sens)
+    v = np.empty(n_out * n_sens)
+    diffs = np.empty((max(n_col, 1), n_sens))
     e = np.empty(n_act)
     plant_in = np.empty(n_floor + n_act)
     s_plant = np.empty(x_plant.shape[0])
@@ -217,11 +221,29 @@ def _run(a0, decimate, j_out, w_out, a1_out,
         power = 0.0
         for i in range(n_reg):
             power += phi[i] * phi[i]
-        for b in range(n_k):
-            vb = v[b * n_sens:(b + 1) * n_sens]
+        if n_col > 0:
+            # one bank u, its differences D^j u, v_k = sum_j taps[k, j] D^j u
             for i in range(n_sens):
-                vb[i] = a1[i]
-            _bank_step(deriv_sos[b], z_deriv[b], vb)
+                diffs[0, i] = a1[i]
+            _bank_step(deriv_sos[0], z_deriv[0], diffs[0])
+            for jd in range(1, n_col):
+                for i in range(n_sens):
+                    diffs[jd, i] = diffs[jd - 1, i] - z_last[jd - 1, i]
+                    z_last[jd - 1, i] = diffs[jd - 1, i]
+            for b in range(n_out):
+                for i in range(n_sens):
+                    v[b * n_sens + i] = 0.0
+                for jd in range(n_col):
+                    t = taps[b, jd]
+                    if t != 0.0:
+                        for i in range(n_sens):
+                            v[b * n_sens + i] = t * diffs[jd, i] + v[b * n_sens + i]
+        else:
+            for b in range(n_k):
+                vb = v[b * n_sens:(b + 1) * n_sens]
+                for i in range(n_sens):
+                    vb[i] = a1[i]
+                _bank_step(deriv_sos[b], z_deriv[b], vb)
         _ss_output(mix_cdt, x_mix, v, v.shape[0], e)
         _ss_update(mix_diag, mix_upper, mix_lower, mix_bt, x_mix, v, s_mix)
         j = 0.0
@@ -345,6 +367,8 @@ class NumbaClosedLoop:
         self.beta = float(kw["beta"])
         self.n_sos = _c(np.reshape(kw["n_sos"], (-1, 6)))
         self.deriv_sos = _c(kw["deriv_sos"])
+        taps = kw.get("deriv_taps")
+        self.taps = np.zeros((0, 0)) if taps is None else _c(np.atleast_2d(taps))
         self.mix = _modal_ss("mix", kw["mix_a"], kw["mix_b"], kw["mix_c"], kw["mix_d"])
         self.fb_sos = _c(np.reshape(kw["fb_sos"], (-1, 6)))
         fb_gain = np.reshape(np.asarray(kw["fb_gain"], dtype=float), (na, ns))
@@ -372,6 +396,7 @@ class NumbaClosedLoop:
         self.z_uff = np.zeros((self.h_sos.shape[0], 2, na))
         self.z_n = np.zeros((self.n_sos.shape[0], 2, 2 * nr))
         self.z_deriv = np.zeros((self.deriv_sos.shape[0], self.deriv_sos.shape[1], 2, ns))
+        self.z_last = np.zeros((max(self.taps.shape[1] - 1, 0), ns))
         self.x_mix = np.zeros(self.mix[0].shape[0])
         self.z_fb = np.zeros((self.fb_sos.shape[0], 2, ns))
         self.x_plant = np.zeros(self.plant[0].shape[0])
@@ -382,10 +407,10 @@ class NumbaClosedLoop:
     def _call(self, a0, j_out, w_out, a1_out, decimate):
         status = np.zeros(2, dtype=np.int64)
         _run(a0, decimate, j_out, w_out, a1_out,
-             self.h_sos, self.beta, self.n_sos, self.deriv_sos, *self.mix,
+             self.h_sos, self.beta, self.n_sos, self.deriv_sos, self.taps, *self.mix,
              self.fb_sos, self.neg_gain_t, self.d_fb, self.mu_bar, self.eps,
              *self.plant, self.d_u_t, self.loop_inv_t, self.guard, self.adapting,
-             self.w, self.z_h, self.z_uff, self.z_n, self.z_deriv, self.x_mix, self.z_fb, self.x_plant,
+             self.w, self.z_h, self.z_uff, self.z_n, self.z_deriv, self.z_last, self.x_mix, self.z_fb, self.x_plant,
              self.w_good, self.w_cand, self.g_scalars, status)
         done, stop = int(status[0]), int(status[1])
         if stop:

@@ -35,6 +35,10 @@ def test_bench_writes_json(tmp_path):
     for name, e in r["any_plant"].items():
         assert e["macs_per_sample"] >= e["macs_per_sample_minimum"] > 0, name
         assert f"{name} ({e['algorithm']}" in proc.stdout
+    o = r["one_bank"]  # the one-bank error filter, timed beside the three banks
+    assert o["macs_per_sample"] < r["macs_per_sample"] and o["macs_per_sample_closed_loop"] < r["macs_per_sample_closed_loop"]
+    assert o["speed_ratio"] == pytest.approx(o["three_banks_sim_ns_per_sample"] / o["sim_ns_per_sample"], rel=1e-12)
+    assert "one-bank error filter, closed loop" in proc.stdout
     assert r["kernel_path"] in ("avx512", "avx2", "scalar")
     assert f"kernels {r['kernel_path']}" in proc.stdout.splitlines()[0]
     # The loop cannot beat the machine's peak for its own multiply-adds.

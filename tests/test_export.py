@@ -68,6 +68,7 @@ def test_file_holds_everything_the_kernel_needs(design_n5, paper_bytes, tmp_path
         assert np.array_equal(entries[name], kw[name]), name
     for k in range(3):
         assert np.array_equal(entries[f"deriv_sos.{k}"], kw["deriv_sos"][k])
+    assert "deriv_taps" not in entries
     for name in ("beta", "mu_bar", "eps", "n_ref", "n_sens", "n_act"):
         assert entries[name] == kw[name], name
     assert entries["fs"] == 6400.0
@@ -216,7 +217,7 @@ def test_files_of_the_first_writer_still_load(tmp_path):
     controller's entries were described by the core's field tables (w_star at the top level,
     no guard.resume_samples, no basis or update entry, the Python writer): it still loads,
     with the defaults for what it lacks, and steps exactly like the controller built today
-    from the same design."""
+    from the same design; within rounding like the design's one-bank form (banks="one")."""
     import hardmount as hm
 
     path = Path(__file__).parent / "data" / "controller_format1_v0.1.hmc"
@@ -226,15 +227,26 @@ def test_files_of_the_first_writer_still_load(tmp_path):
     assert (old.basis, old.update, old.fs) == ("generalized_fir", "felms", 6400.0)
     assert old.guard["resume_samples"] == _core.guard_defaults()["resume_samples"]
     assert old.guard["on_bad_data"] == "hold" and old.guard["u_max"] == [800.0] * 6
+    assert all(f"deriv_sos.{k}" in entries for k in range(3)) and "deriv_taps" not in entries
     d = design_self_tuning(hm.stewart_flexible(), n=3)
-    new = _core.SelfTuningController(**d.kernel_arguments(), w0=0.5 * d.w_star(), fs=d.fs,
-                                     guard={"u_max": 800.0, "on_bad_data": "hold"})
+    one = design_self_tuning(hm.stewart_flexible(), n=3, banks="one")
+    run = {"w0": 0.5 * d.w_star(), "fs": d.fs, "guard": {"u_max": 800.0, "on_bad_data": "hold"}}
+    same = _core.SelfTuningController(**d.kernel_arguments(), **run)
+    new = _core.SelfTuningController(**one.kernel_arguments(), **run)
     rng = np.random.default_rng(0)
+    us, js = [], []
     for _ in range(300):
         a0, a1 = rng.standard_normal(6), 1e-3 * rng.standard_normal(6)
         u_old, j_old = old.step(a0, a1)
+        u_same, j_same = same.step(a0, a1)
+        assert np.array_equal(u_old, u_same) and j_old == j_same
         u_new, j_new = new.step(a0, a1)
-        assert np.array_equal(u_old, u_new) and j_old == j_new
+        us.append((u_old, u_new))
+        js.append((j_old, j_new))
+    u = np.array(us)
+    j = np.array(js)
+    assert np.max(np.abs(u[:, 0] - u[:, 1])) <= 1e-9 * np.max(np.abs(u[:, 0]))
+    assert np.max(np.abs(j[:, 0] - j[:, 1])) <= 1e-9 * np.max(np.abs(j[:, 0]))
     # Saved again, it is a file of today's writer that reads back as the same controller.
     again = tmp_path / "again.hmc"
     old.save(str(again))

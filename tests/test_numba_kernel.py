@@ -124,3 +124,11 @@ def test_refuses_what_it_does_not_run(design, plant):
         NumbaClosedLoop({**kw, "guard": {"u_max": 1.0}}, **matrices)
     with pytest.raises(ValueError, match="needs the skyhook feedback"):
         NumbaClosedLoop({**kw, "fb_sos": None, "fb_gain": None}, **matrices)
+
+
+def test_numba_loop_matches_rust_with_one_bank(design, plant, flexible12):
+    """The error filter as one bank and its taps (banks="one"): the same agreement."""
+    one = design_self_tuning(flexible12, n=5, method="bilinear", banks="one")
+    rust, nb = _loops(one, plant)
+    a0 = np.random.default_rng(4).standard_normal((one.n_ref, N))
+    _assert_agree(rust.run(a0, decimate=64, record=True), nb.run(a0, decimate=64))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hardmount import _core
+from hardmount.selftuning.banks import bank_sections
 from hardmount.selftuning.design import design_self_tuning, discrete_plant
 from hardmount.selftuning.reference import FLAGS, ReferenceClosedLoop, ReferenceController
 
@@ -301,14 +302,16 @@ def test_open_loop_controller_paths(design):
 
 
 def test_any_number_of_error_filter_banks(design):
-    """The update takes K banks of deriv_sos: a fourth bank with zero mixing columns changes
-    nothing against the core's three."""
+    """The update takes K banks of deriv_sos: the core's one bank with its taps against the
+    taps written out as three cascades (each the bank and one FIR section), plus a fourth bank
+    with zero mixing columns, which changes nothing."""
     rng = np.random.default_rng(11)
     a0, a1 = rng.standard_normal((6, 500)), rng.standard_normal((6, 500))
-    kw = design.kernel_arguments()
+    kw = design_self_tuning(design.model, n=design.weak_integrator.n, banks="one").kernel_arguments()
+    assert len(kw["deriv_sos"]) == 1 and kw["deriv_taps"].shape == (3, 3)
     out = _core.SelfTuningController(**kw).run(a0, a1, decimate=25)
     extra = np.array([[0.5, 0.2, 0.0, 1.0, -0.3, 0.0]])
-    kw4 = {**kw, "deriv_sos": list(kw["deriv_sos"]) + [extra],
+    kw4 = {**kw, "deriv_sos": bank_sections(kw["deriv_sos"], kw["deriv_taps"]) + [extra], "deriv_taps": None,
            "mix_b": np.hstack([kw["mix_b"], np.zeros((kw["mix_b"].shape[0], 6))]),
            "mix_d": np.hstack([kw["mix_d"], np.zeros((kw["mix_d"].shape[0], 6))])}
     ref = ReferenceController(**kw4).run(a0, a1, decimate=25)

@@ -4,6 +4,7 @@ import pytest
 import hardmount as hm
 from conftest import A_PAPER
 from hardmount.discrete import modal_freqresp, sos_freqresp
+from hardmount.selftuning.banks import banks_freqresp
 from hardmount.selftuning.design import design_self_tuning, discrete_plant
 from hardmount.selftuning.wopt import optimal_weights
 
@@ -25,7 +26,8 @@ def test_bilinear_design_is_consistent(flexible12, designs):
     P2 = P[:, 6:]
     S = np.moveaxis(np.linalg.inv(np.moveaxis(np.eye(6)[:, :, None] + _mm(P2, d.feedback_freqresp(f)), -1, 0)), 0, -1)
     mix = modal_freqresp(d.error_filter.mixing, f)
-    F = sum(mix[:, 6 * k:6 * (k + 1)] * sos_freqresp(s, f, d.dt) for k, s in enumerate(d.deriv_sos))
+    banks = banks_freqresp(d.deriv_sos, d.deriv_taps, f, d.dt)
+    F = sum(mix[:, 6 * k:6 * (k + 1)] * b for k, b in enumerate(banks))
     G = _mm(_mm(F, S), P2) * d.h_freqresp(f)
     assert np.allclose(G, d.n_freqresp(f) * np.eye(6)[:, :, None], rtol=0, atol=1e-9 * np.abs(d.n_freqresp(f)).max())
 

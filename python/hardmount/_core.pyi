@@ -28,8 +28,8 @@ kind (count, scalar, array, array list, text), shape, optional (what absence mea
 None), doc and owner ("controller", "basis=<name>", "update=<name>"). The controller-level
 ones: n_ref, n_sens, n_act, basis, update, fb_sos, fb_gain, mu_bar, eps; basis
 generalized_fir: h_sos, beta; basis tapped_delay: fir_taps; basis laguerre: laguerre_pole,
-laguerre_order; basis kautz: kautz_poles; update felms: n_sos, deriv_sos, mix_a, mix_b, mix_c,
-mix_d; update fxlms: sec_sos; update hybrid: n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
+laguerre_order; basis kautz: kautz_poles; update felms: n_sos, deriv_sos, deriv_taps, mix_a, mix_b,
+mix_c, mix_d; update fxlms: sec_sos; update hybrid: n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
 sec_sos."""
 BASES: list[str]
 """Registered feedforward bases; the first is the default."""
@@ -79,7 +79,7 @@ class SelfTuningController:
     (docs/export-format.md; the table is SPEC_FIELDS): n_ref, n_sens, n_act; basis
     ("generalized_fir": h_sos, beta; "tapped_delay": fir_taps; "laguerre": laguerre_pole,
     laguerre_order; "kautz": kautz_poles; docs/kernel.md) and update ("felms": n_sos, deriv_sos as a list of K
-    sos arrays, mix_a, mix_b, mix_c, mix_d; "fxlms": sec_sos; "hybrid": the felms entries for N, N Hout^-1
+    sos arrays, deriv_taps (optional: one bank's K outputs from its differences), mix_a, mix_b, mix_c, mix_d; "fxlms": sec_sos; "hybrid": the felms entries for N, N Hout^-1
     and Po^-1, and sec_sos for the inner factor Pi); fb_sos, fb_gain (optional;
     fb_gain defaults to the identity when only fb_sos is given, fb_sos to no cascade when only
     fb_gain is; both absent: no feedback); mu_bar, eps. Second-order sections are scipy's
@@ -110,6 +110,7 @@ class SelfTuningController:
         kautz_poles: ArrayLike = ...,
         n_sos: ArrayLike = ...,
         deriv_sos: list[ArrayLike] = ...,
+        deriv_taps: ArrayLike | None = None,
         mix_a: ArrayLike = ...,
         mix_b: ArrayLike = ...,
         mix_c: ArrayLike = ...,

@@ -208,6 +208,32 @@ def _numpy_reference(b: _Run) -> dict:
     return {"numpy_reference_ns_per_sample": (time.perf_counter() - t0) / n * 1e9, "numpy_reference_samples": n}
 
 
+def _one_bank(b: _Run, repeats: int = 3) -> dict:
+    """The same design with its error filter as one bank and its differences (banks="one",
+    hardmount.selftuning.banks), against the paper's three banks: the controller step and the
+    closed loop of each, timed alternately in this run (best of `repeats`)."""
+    one = design_self_tuning(b.model, n=b.design.weak_integrator.n, method=b.design.method, banks="one")
+    loops = {k: build_closed_loop(d, b.model) for k, d in (("three", b.design), ("one", one))}
+    ctrls = {k: build_controller(d) for k, d in (("three", b.design), ("one", one))}
+    n = max(1000, b.controller_samples // 4)
+    x = np.random.default_rng(b.seed).uniform(-1.0, 1.0, (n, ctrls["one"].n_ref + ctrls["one"].n_sens))
+    wall = {k: np.inf for k in loops}
+    step = {k: np.inf for k in loops}
+    for _ in range(repeats):
+        for k in loops:
+            wall[k] = min(wall[k], float(_core.bench_closed_loop(loops[k], b.a0, repeats=1)))
+            step[k] = min(step[k], float(np.median(_core.bench_controller_step(ctrls[k], x))))
+    n_sim = b.a0.shape[1]
+    return {"one_bank": {
+        "controller_step_ns_median": step["one"], "three_banks_controller_step_ns_median": step["three"],
+        "sim_ns_per_sample": wall["one"] / n_sim * 1e9, "three_banks_sim_ns_per_sample": wall["three"] / n_sim * 1e9,
+        "sim_realtime_factor": (n_sim / one.fs) / wall["one"],
+        "macs_per_sample": int(ctrls["one"].macs_per_sample()),
+        "macs_per_sample_closed_loop": int(loops["one"].macs_per_sample()),
+        "speed_ratio": wall["three"] / wall["one"],
+    }}
+
+
 def _macs_minimum(b: _Run) -> dict:
     lower = minimum_macs(b.design)
     return {"macs_per_sample_minimum": lower["total"], "macs_minimum_parts": lower["parts"]}
@@ -215,7 +241,8 @@ def _macs_minimum(b: _Run) -> dict:
 
 # Each measurement adds its keys to the result, in this order.
 # The FMA peak last: measured first, 512-bit FMAs after idle ran at 40 % of the steady rate.
-MEASUREMENTS = (_controller_step, _closed_loop, _lanes, _numpy_reference, _macs_minimum, _any_plant, _kernel)
+MEASUREMENTS = (_controller_step, _closed_loop, _one_bank, _lanes, _numpy_reference, _macs_minimum, _any_plant,
+                _kernel)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
@@ -234,30 +261,31 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
         r.update(measure(b))
     r["numpy_reference_speed_ratio"] = r["numpy_reference_ns_per_sample"] / r["sim_ns_per_sample"]
     r["sim_peak_ratio"] = r["sim_ns_per_sample"] / (r["macs_per_sample_closed_loop"] / r["fma_peak_macs_per_ns"])
-    r["targets"] = {"controller_step_ns_median_max": 500.0, "sim_realtime_factor_min": 200.0,
-                    "sim_realtime_factor_stretch": 500.0}
+    r["targets"] = {"controller_step_ns_median_max": 150.0, "sim_realtime_factor_min": 800.0,
+                    "sim_realtime_factor_stretch": 2000.0, "numba_speed_ratio_min": 4.0,
+                    "lanes_realtime_factor_per_core_min": 4000.0, "sim_peak_ratio_max": 4.0}
     return r
 
 
 # The table: (key, label, value, note), value and note formatted with the result's keys; a
 # row whose key is absent (numba not installed) is left out.
 ROWS = (
-    ("controller_step_ns_median", "controller step, median", "{controller_step_ns_median:.0f} ns", "<= 500 ns"),
+    ("controller_step_ns_median", "controller step, median", "{controller_step_ns_median:.0f} ns", "target <= 150 ns"),
     ("controller_step_ns_p999", "controller step, 99.9th percentile", "{controller_step_ns_p999:.0f} ns", ""),
     ("macs_per_sample", "multiply-adds per controller sample", "{macs_per_sample}",
      "lower bound {macs_per_sample_minimum}"),
     ("sim_ns_per_sample", "closed loop, ns per sample", "{sim_ns_per_sample:.0f} ns",
      "{macs_per_sample_closed_loop} multiply-adds"),
     ("sim_realtime_factor", "closed loop, real-time factor at 6400 Hz", "{sim_realtime_factor:.0f}x",
-     ">= 200x (stretch 500x)"),
+     "target >= 800x (stretch 2000x)"),
     ("sim_peak_ratio", "closed loop / FMA peak", "{sim_peak_ratio:.1f}x",
-     "peak {fma_peak_macs_per_ns:.1f} multiply-adds per ns"),
+     "peak {fma_peak_macs_per_ns:.1f} multiply-adds per ns; target <= 4x"),
     ("numba_ns_per_sample", "numba closed loop, ns per sample", "{numba_ns_per_sample:.0f} ns",
      "numba {numba_version}, compile {numba_compile_seconds:.1f} s excluded"),
     ("numba_speed_ratio", "numba / Rust closed loop, ns per sample", "{numba_speed_ratio:.2f}x",
-     "same run, alternated (above 1: Rust is faster)"),
+     "same run, alternated (above 1: Rust is faster); target >= 4x"),
     ("lanes_realtime_factor_per_core", "lanes (16 perturbed plants per call), real time per core",
-     "{lanes_realtime_factor_per_core:.0f}x", "plant-seconds per CPU second"),
+     "{lanes_realtime_factor_per_core:.0f}x", "plant-seconds per CPU second; target >= 4000x"),
     ("numpy_reference_ns_per_sample", "NumPy reference, ns per sample", "{numpy_reference_ns_per_sample:.0f} ns", ""),
     ("numpy_reference_speed_ratio", "Rust / NumPy speed ratio", "{numpy_reference_speed_ratio:.0f}x", "same run"),
 )
@@ -265,6 +293,13 @@ ROWS = (
 
 def format_table(r: dict) -> str:
     rows = [(label, value.format(**r), note.format(**r)) for key, label, value, note in ROWS if key in r]
+    if "one_bank" in r:
+        o = r["one_bank"]
+        rows.append(("one-bank error filter, controller step median", f"{o['controller_step_ns_median']:.0f} ns",
+                     f"{o['macs_per_sample']} multiply-adds; three banks {o['three_banks_controller_step_ns_median']:.0f} ns"))
+        rows.append(("one-bank error filter, closed loop", f"{o['sim_ns_per_sample']:.0f} ns",
+                     f"{o['sim_realtime_factor']:.0f}x real time, {o['speed_ratio']:.2f}x the three banks' "
+                     f"{o['three_banks_sim_ns_per_sample']:.0f} ns (same run)"))
     for name, e in r.get("any_plant", {}).items():
         rows.append((f"{name} ({e['algorithm']}, {e['basis']}), step median", f"{e['controller_step_ns_median']:.0f} ns",
                      f"{e['macs_per_sample']} multiply-adds, lower bound {e['macs_per_sample_minimum']}"))

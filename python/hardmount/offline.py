@@ -19,6 +19,7 @@ import numpy as np
 
 from .filtering import lsim_discrete, sosfilt
 from .recording import Recording
+from .selftuning.banks import banks_filter
 from .selftuning.design import SelfTuningDesign
 
 __all__ = ["OfflineEstimate", "offline_weights", "filtered_signals"]
@@ -38,7 +39,7 @@ def filtered_signals(design: SelfTuningDesign, a0: np.ndarray, a1: np.ndarray):
     h, _ = sosfilt(design.h_sos, a0)
     psi = np.vstack([a0, design.beta * h])
     phi, _ = sosfilt(design.n_sos, psi)
-    v = np.vstack([sosfilt(s, a1)[0] for s in design.deriv_sos])
+    v = np.vstack(banks_filter(design.deriv_sos, design.deriv_taps, a1))
     e0, _ = lsim_discrete(design.error_filter.mixing, v)
     return np.asarray(phi), np.asarray(e0)
 

@@ -90,6 +90,7 @@ fn setup() -> (SelfTuningConfig, ClosedLoopConfig) {
         update: UpdateSpec::FeLms(FeLmsSpec {
             n_sos: n,
             deriv_sos: derivs,
+            deriv_taps: None,
             mixing: Matrices {
                 n_states: nm,
                 a,

@@ -18,6 +18,7 @@ from ..error_filter import ErrorFilter, error_filter
 from ..lti import DISCRETIZATION_METHODS, StateSpace, Zpk, siso_bank
 from ..model import MechanicalModel
 from ..plant import paths_ss
+from .banks import bank_sections, derivative_banks
 
 __all__ = ["SelfTuningDesign", "WeakIntegratorBasis", "design_self_tuning", "discrete_plant", "skyhook_sos",
            "weak_integrator_basis"]
@@ -66,10 +67,11 @@ class SelfTuningDesign(WeakIntegratorDesign):
     beta: float
     n_sos: np.ndarray
     error_filter: ErrorFilter  # discrete, mixing in modal form
-    deriv_sos: tuple  # sections of psi, s psi, s^2 psi (the error filter's derivative_filters)
+    deriv_sos: tuple  # the error filter's banks (selftuning.banks): one for bilinear, psi, s psi, s^2 psi for zoh
     fb_sos: np.ndarray | None
     fb_gain: np.ndarray | None
     picked: str = ""  # why this design (hardmount.design says it)
+    deriv_taps: np.ndarray | None = None  # bilinear: v, v', v'' from the one bank's differences
 
     algorithm = "felms"  # the update algorithm, as GeneralDesign.algorithm
     basis = "generalized_fir"
@@ -107,7 +109,7 @@ class SelfTuningDesign(WeakIntegratorDesign):
         return dict(
             n_ref=self.n_ref, n_sens=self.n_sens, n_act=self.n_act,
             h_sos=self.h_sos, beta=self.beta, n_sos=self.n_sos,
-            deriv_sos=list(self.deriv_sos),
+            deriv_sos=list(self.deriv_sos), deriv_taps=self.deriv_taps,
             mix_a=mix.A, mix_b=mix.B, mix_c=mix.C, mix_d=mix.D,
             fb_sos=self.fb_sos, fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps,
         )
@@ -157,7 +159,8 @@ def design_self_tuning(model: MechanicalModel, *, a_hz: float = 2.0, n: int = 5,
                        fs: float = 6400.0, method: str = "bilinear",
                        noise_shaping: Zpk | None = None,
                        feedback: SkyhookFeedback | None | str = "skyhook",
-                       mu_bar: float = 1e-3, eps: float = 1e-3, a: float | None = None) -> SelfTuningDesign:
+                       mu_bar: float = 1e-3, eps: float = 1e-3, a: float | None = None,
+                       banks: str = "three") -> SelfTuningDesign:
     """Discretize H (16)-(17), N (48), the error filter F (31) and the skyhook feedback (5).
 
     ``model`` is the nominal model P2hat comes from. ``a_hz`` is the weak integrator's
@@ -165,6 +168,10 @@ def design_self_tuning(model: MechanicalModel, *, a_hz: float = 2.0, n: int = 5,
     builds eq. (5) with kv = 2000 N s/m, wi = 1 rad/s for the model's R1; pass a
     SkyhookFeedback to choose, or None. ``method`` ("bilinear" or "zoh") is used for every
     filter. ``a`` (rad/s) is the former name of the corner, kept for old callers.
+    ``banks`` realizes the error filter's psi, s psi, s^2 psi: "three" cascades (the paper's
+    form, exact at low frequency), or "one" cascade and its differences (bilinear only: a
+    third of the banks' multiply-adds, with more rounding noise below a few Hz;
+    hardmount.selftuning.banks says how much).
     """
     if a is not None:
         warnings.warn("design_self_tuning(a=...) in rad/s is deprecated: pass a_hz= in Hz "
@@ -180,11 +187,13 @@ def design_self_tuning(model: MechanicalModel, *, a_hz: float = 2.0, n: int = 5,
     w, N = basis.weak_integrator, basis.noise_shaping
     F = error_filter(model, w, N, feedback)
     mixing = discretize_modal(modal_form(F.mixing), dt, method)
-    deriv_sos = tuple(zpk_to_sos(F.psi * Zpk(np.zeros(k), [], 1.0), dt, method) for k in range(3))
-    F_d = ErrorFilter(F.psi, tuple(sos_to_ss(sos, dt, method) for sos in deriv_sos), mixing, F.n_channels)
+    deriv_sos, deriv_taps = derivative_banks(F.psi, dt, method, banks=banks)
+    F_d = ErrorFilter(F.psi, tuple(sos_to_ss(sos, dt, method) for sos in bank_sections(deriv_sos, deriv_taps)),
+                      mixing, F.n_channels)
     fb_sos, fb_gain = skyhook_sos(feedback, dt, method) if feedback is not None else (None, None)
     return SelfTuningDesign(model, w, N, feedback, float(fs), method, float(mu_bar), float(eps),
-                            basis.h_sos, basis.beta, basis.n_sos, F_d, deriv_sos, fb_sos, fb_gain)
+                            basis.h_sos, basis.beta, basis.n_sos, F_d, deriv_sos, fb_sos, fb_gain,
+                            deriv_taps=deriv_taps)
 
 
 def discrete_plant(model: MechanicalModel, fs: float, method: str, sensor_filter: Zpk | None = None) -> StateSpace:

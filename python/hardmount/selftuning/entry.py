@@ -104,7 +104,7 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
         return _said(d, "felms: P2cl is square, biproper and minimum phase, so the error filter inverts it"
                      if d.deriv_sos is None else
                      "felms: P2hat has a double zero at s = 0 per channel (accelerometers on a hard-mounted machine) "
-                     "and is otherwise minimum phase: the paper's three banks psi, s psi, s^2 psi take it (eq. 31)")
+                     "and is otherwise minimum phase: the paper's error filter psi, s psi, s^2 psi takes it (eq. 31)")
     except ValueError as felms_err:
         refused = _first_clause(felms_err)
     try:

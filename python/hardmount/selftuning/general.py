@@ -33,6 +33,7 @@ from ..controllers import SkyhookFeedback, WeakIntegrator
 from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
 from ..lti import StateSpace, Zpk, siso_bank
 from ..plant_forms import as_state_space, to_modal
+from .banks import banks_freqresp, derivative_banks
 from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
 from .inner_outer import InnerOuter, inner_outer
 from .wiener import basis_freqresp
@@ -73,7 +74,8 @@ class GeneralDesign(WeakIntegratorDesign):
     basis_entries: dict | None = None  # the basis's kernel entries (fir_taps, ...) other than h_sos, beta
     factors: InnerOuter | None = None  # hybrid: P2cl = Po Pi
     picked: str = ""  # why this update and basis (hardmount.design says it)
-    deriv_sos: tuple | None = None  # felms for a double zero at s = 0: psi, s psi, s^2 psi (eq. 31)
+    deriv_sos: tuple | None = None  # felms for a double zero at s = 0: the banks of psi, s psi, s^2 psi (eq. 31)
+    deriv_taps: np.ndarray | None = None  # with one bank (bilinear): the outputs from its differences
 
     def __repr__(self) -> str:
         w = self.weak_integrator
@@ -126,6 +128,8 @@ class GeneralDesign(WeakIntegratorDesign):
             m = self.mixing
             banks = list(self.deriv_sos) if self.deriv_sos is not None else [self.nh_sos]
             kw.update(n_sos=self.n_sos, deriv_sos=banks, mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
+            if self.deriv_taps is not None:
+                kw.update(deriv_taps=self.deriv_taps)
         if self.update in ("fxlms", "hybrid"):
             kw.update(sec_sos=self.sec_sos)
         return kw
@@ -145,7 +149,8 @@ class GeneralDesign(WeakIntegratorDesign):
         if self.deriv_sos is None:
             return self.mixing.freqresp(freq_hz) * sos_freqresp(self.nh_sos, freq_hz, self.dt)
         M, p = self.mixing.freqresp(freq_hz), self.n_sens
-        return sum(M[:, k * p:(k + 1) * p] * sos_freqresp(b, freq_hz, self.dt) for k, b in enumerate(self.deriv_sos))
+        banks = banks_freqresp(self.deriv_sos, self.deriv_taps, freq_hz, self.dt)
+        return sum(M[:, k * p:(k + 1) * p] * b for k, b in enumerate(banks))
 
     def secondary_path_freqresp(self, freq_hz) -> np.ndarray:
         """S(e^jw) (fxlms) or Pi(e^jw) (hybrid) from sec_sos, element by element."""
@@ -430,7 +435,7 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
     banks = _double_zero_banks(p2hat, basis, feedback, common, wb if basis == "generalized_fir" else None, dt, method) \
         if update == "felms" else None
     if banks is not None:
-        design = GeneralDesign(**common, nh_sos=nh, deriv_sos=banks[0], mixing=banks[1])
+        design = GeneralDesign(**common, nh_sos=nh, deriv_sos=banks[0], deriv_taps=banks[1], mixing=banks[2])
     elif update == "felms":
         design = GeneralDesign(**common, nh_sos=nh, mixing=_inverse_p2cl(P, C))
     elif update == "fxlms":
@@ -510,8 +515,7 @@ def _double_zero_banks(p2hat, basis, feedback, common, wb, dt, method):
 
     mixing = discretize_modal(modal_form(mixing_c), dt, method)
     psi = (wb.weak_integrator.H_inverse_zpk() * wb.noise_shaping).divide_by_s(2)
-    deriv = tuple(zpk_to_sos(psi * Zpk(np.zeros(j), [], 1.0), dt, method) for j in range(3))
-    return deriv, mixing
+    return (*derivative_banks(psi, dt, method), mixing)
 
 
 def _factor(P2cl: StateSpace) -> InnerOuter:

@@ -242,17 +242,25 @@ def make_basis(basis, n_ref, n_act, **entries):
 
 class FilteredErrorLms:
     """Filtered-error LMS, eqs. (31), (34), (45): `phi = N psi`, `e = mixing([bank_0 a1; ..;
-    bank_{K-1} a1])` for the K cascades of `deriv_sos`, `W -= mu e phi^T`."""
+    bank_{K-1} a1])` for the K cascades of `deriv_sos`, `W -= mu e phi^T`. With `deriv_taps`
+    (one bank, output u): the K outputs `sum_j taps[k, j] D^j u`, `D^j u` the j-th backward
+    difference, each one subtraction of this sample's and the last sample's `D^(j-1) u`."""
 
-    def __init__(self, *, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d, n_regressor, n_sens, mu_bar, eps):
+    def __init__(self, *, n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d, n_regressor, n_sens, mu_bar, eps,
+                 deriv_taps=None):
         self.mu_bar, self.eps = float(mu_bar), float(eps)
         self.n_bank = SosBank(n_sos, n_regressor)
         self.derivs = [SosBank(s, n_sens) for s in deriv_sos]
+        self.taps = None if deriv_taps is None else np.atleast_2d(np.asarray(deriv_taps, dtype=float))
+        if self.taps is not None and len(self.derivs) != 1:
+            raise ValueError(f"deriv_taps take exactly one bank deriv_sos, got {len(self.derivs)}")
+        n_out = len(self.derivs) if self.taps is None else self.taps.shape[0]
+        self.last = np.zeros((0 if self.taps is None else self.taps.shape[1] - 1, n_sens))
         self.mixing = Dense(mix_a, mix_b, mix_c, mix_d)
-        k = len(self.derivs) * n_sens
+        k = n_out * n_sens
         if self.mixing.B.shape[1] != k or self.mixing.D.shape[1] != k:
-            raise ValueError(f"mix_b and mix_d must have {len(self.derivs)} * n_sens = {k} columns "
-                             f"(one per channel of each deriv_sos bank), got {self.mixing.B.shape[1]}")
+            raise ValueError(f"mix_b and mix_d must have {n_out} * n_sens = {k} columns "
+                             f"(one per channel of each error-filter output), got {self.mixing.B.shape[1]}")
         self.phi = np.zeros(n_regressor)
         self.e = np.zeros(self.mixing.C.shape[0])
 
@@ -260,6 +268,7 @@ class FilteredErrorLms:
         self.n_bank.reset()
         for d in self.derivs:
             d.reset()
+        self.last = np.zeros_like(self.last)
         self.mixing.reset()
         self.phi = np.zeros_like(self.phi)
         self.e = np.zeros_like(self.e)
@@ -267,7 +276,19 @@ class FilteredErrorLms:
     def measure(self, psi, a1):
         """Steps 3-4: returns `(J, mu)` with `J = e^T e`, `mu = mu_bar / (eps + phi^T phi)`."""
         self.phi = self.n_bank.step(psi)
-        v = np.concatenate([d.step(a1) for d in self.derivs])
+        if self.taps is None:
+            v = np.concatenate([d.step(a1) for d in self.derivs])
+        else:
+            diffs = [self.derivs[0].step(a1)]
+            for j in range(self.last.shape[0]):
+                diffs.append(diffs[j] - self.last[j])
+                self.last[j] = diffs[j]
+            v = np.zeros((self.taps.shape[0], a1.size))
+            for k, row in enumerate(self.taps):
+                for t, d in zip(row, diffs):
+                    if t != 0.0:  # the core's order: v_k = t d + v_k, zero taps skipped
+                        v[k] = t * d + v[k]
+            v = v.ravel()
         self.e = self.mixing.step(v)
         mu = self.mu_bar / (self.eps + self.phi @ self.phi)
         return float(self.e @ self.e), float(mu)
@@ -609,13 +630,13 @@ class ReferenceController:
 
     def __init__(self, *, n_ref, n_sens, n_act, basis="generalized_fir", h_sos=None, beta=None, fir_taps=None,
                  laguerre_pole=None, laguerre_order=None, kautz_poles=None, n_sos=None, deriv_sos=None,
-                 mix_a=None, mix_b=None, mix_c=None, mix_d=None, fb_sos=None, fb_gain=None, mu_bar, eps,
+                 deriv_taps=None, mix_a=None, mix_b=None, mix_c=None, mix_d=None, fb_sos=None, fb_gain=None, mu_bar, eps,
                  w0=None, guard=None, update="felms", sec_sos=None):
         entries = dict(h_sos=h_sos, beta=beta, fir_taps=fir_taps, laguerre_pole=laguerre_pole,
                        laguerre_order=laguerre_order, kautz_poles=kautz_poles)
         self._arguments = dict(n_ref=n_ref, n_sens=n_sens, n_act=n_act, basis=basis, **entries, n_sos=n_sos,
-                               deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c, mix_d=mix_d,
-                               fb_sos=fb_sos, fb_gain=fb_gain, mu_bar=mu_bar, eps=eps, guard=guard,
+                               deriv_sos=deriv_sos, deriv_taps=deriv_taps, mix_a=mix_a, mix_b=mix_b,
+                               mix_c=mix_c, mix_d=mix_d, fb_sos=fb_sos, fb_gain=fb_gain, mu_bar=mu_bar, eps=eps, guard=guard,
                                update=update, sec_sos=sec_sos)
         if not 0 < mu_bar < 2:
             raise ValueError(f"mu_bar must be in (0, 2), got {mu_bar}")
@@ -627,7 +648,7 @@ class ReferenceController:
         if update == "felms":
             self.lms = FilteredErrorLms(n_sos=n_sos, deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c,
                                         mix_d=mix_d, n_regressor=self.basis.n_regressor, n_sens=n_sens,
-                                        mu_bar=mu_bar, eps=eps)
+                                        mu_bar=mu_bar, eps=eps, deriv_taps=deriv_taps)
         elif update == "fxlms":
             self.lms = FilteredReferenceLms(sec_sos=sec_sos, n_regressor=self.basis.n_regressor, n_sens=n_sens,
                                             n_act=n_act, mu_bar=mu_bar, eps=eps)

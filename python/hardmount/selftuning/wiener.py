@@ -43,6 +43,7 @@ import numpy as np
 
 from ..discrete import block_sizes, modal_freqresp, sos_freqresp
 from ..lti import StateSpace
+from .banks import banks_freqresp
 
 __all__ = ["BasisResponse", "WienerWeights", "basis_freqresp", "felms_error_freqresp", "wiener_weights"]
 
@@ -106,7 +107,7 @@ def felms_error_freqresp(kernel_arguments: dict, freq_hz, dt: float) -> np.ndarr
         M = modal_freqresp(mix, f)
     except ValueError:
         M = mix.freqresp(f)
-    banks = [sos_freqresp(np.asarray(s, dtype=float).reshape(-1, 6), f, dt) for s in kw["deriv_sos"]]
+    banks = banks_freqresp(kw["deriv_sos"], kw.get("deriv_taps"), f, dt)
     return sum(M[:, k * ns:(k + 1) * ns] * h for k, h in enumerate(banks))
 
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..discrete import modal_freqresp, sos_freqresp
 from ..model import MechanicalModel
+from .banks import banks_freqresp
 from .design import SelfTuningDesign, discrete_plant
 
 __all__ = ["OptimalWeights", "optimal_weights"]
@@ -64,7 +65,7 @@ def _design_response(design: SelfTuningDesign, n_freq: int):
     f = (np.arange(n_freq) + 0.5) / n_freq * (0.5 / dt)  # midpoint rule on (0, fs/2)
     C = np.moveaxis(design.feedback_freqresp(f), -1, 0)
     mix = np.moveaxis(modal_freqresp(design.error_filter.mixing, f), -1, 0)
-    derivs = [sos_freqresp(s, f, dt) for s in design.deriv_sos]
+    derivs = banks_freqresp(design.deriv_sos, design.deriv_taps, f, dt)
     F = sum(mix[:, :, k * p:(k + 1) * p] * d[:, None, None] for k, d in enumerate(derivs))
     H = design.h_freqresp(f)
     eye = np.eye(nr)

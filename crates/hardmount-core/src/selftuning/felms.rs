@@ -5,6 +5,14 @@
 //! `K n_sens` outputs a block-diagonal state-space system mixes into the `n_act` filtered
 //! errors. For the paper `K = 3`: `psi`, `s psi`, `s^2 psi` with `psi = H^-1 N / s^2`, so
 //! that the `s^2` of `P2hat^-1` cancels exactly; any discrete `F` fits with `K = 1`.
+//!
+//! The paper's filter can also run as one bank instead of three: with the bilinear map
+//! `s = c (1 - q^-1) / (1 + q^-1)`, `s^k psi = c^k D^k (2 - D)^(2-k) u` for `D = 1 - q^-1`
+//! and `u = psi (1 + q^-1)^-2 a1`, so one cascade gives `u` and the taps ([`DerivTaps`])
+//! combine `u`, `D u` and `D^2 u`: the banks' cost falls from `3 x 5` to `5` multiply-adds
+//! per section and channel. The differences after the cascade amplify its rounding noise at
+//! low frequency (python/hardmount/selftuning/banks.py gives the measurements), so the
+//! paper's design keeps three banks unless asked (docs/kernel.md).
 
 use alloc::{vec, vec::Vec};
 
@@ -28,6 +36,25 @@ const BANK_NAMES: [&str; MAX_BANKS] = [
     "deriv_sos.7",
 ];
 
+/// The error filter's outputs from one bank: `v_k = sum_j taps[k, j] D^j u` per channel, `u`
+/// the bank's output and `D^j u` its `j`-th backward difference (`D = 1 - q^-1`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DerivTaps {
+    /// Outputs `K` per channel (the mixing system's inputs are `K n_sens`).
+    pub outputs: usize,
+    /// Differences used plus one (`D^0 u = u` ... `D^(columns-1) u`).
+    pub columns: usize,
+    /// `outputs x columns`, row-major.
+    pub values: Vec<f64>,
+}
+
+impl DerivTaps {
+    /// Nonzero taps (the multiply-adds per channel of [`combine_taps_with`]).
+    pub fn nonzero(&self) -> usize {
+        self.values.iter().filter(|&&t| t != 0.0).count()
+    }
+}
+
 /// The filters of the update: `N(q)` for the regressor and `F` for the error.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeLms {
@@ -35,6 +62,8 @@ pub struct FeLms {
     pub(crate) n_filter: Cascade,
     /// The error filter's banks, each applied to every `a1` channel.
     pub(crate) banks: Vec<Cascade>,
+    /// With one bank: its outputs from the bank's differences.
+    pub(crate) taps: Option<DerivTaps>,
     /// Mixes the `K n_sens` bank outputs into the `n_act` filtered errors.
     pub(crate) mixing: BlockDiagonal,
 }
@@ -46,6 +75,8 @@ pub struct FeLmsSpec {
     pub n_sos: Vec<[f64; 6]>,
     /// The `K` error-filter banks (`deriv_sos.0` ... in files).
     pub deriv_sos: Vec<Vec<[f64; 6]>>,
+    /// With one bank, the outputs from its differences; `None`: each bank's output is one.
+    pub deriv_taps: Option<DerivTaps>,
     /// The mixing system: `K n_sens` inputs (all channels of bank 0, then of bank 1, ...)
     /// to `n_act` outputs, `A` block diagonal in 1x1 and 2x2 blocks.
     pub mixing: Matrices,
@@ -62,6 +93,10 @@ pub struct FeLmsState {
     phi: Vec<f64>,
     /// Bank outputs (`K n_sens`).
     v: Vec<f64>,
+    /// With taps: `D^j u` of this sample, `j`-major (`columns n_sens`).
+    diffs: Vec<f64>,
+    /// With taps: `D^j u` of the last sample for `j < columns - 1`.
+    last: Vec<f64>,
     /// `e(k)`, eq. (31) (`n_act`).
     e: Vec<f64>,
 }
@@ -80,6 +115,56 @@ impl FeLms {
     /// The mixing state space.
     pub fn mixing(&self) -> &BlockDiagonal {
         &self.mixing
+    }
+
+    /// The taps of a one-bank error filter.
+    pub fn taps(&self) -> Option<&DerivTaps> {
+        self.taps.as_ref()
+    }
+
+    /// Error-filter outputs per channel (the mixing system's inputs over `n_sens`).
+    pub fn outputs(&self) -> usize {
+        self.taps.as_ref().map_or(self.banks.len(), |t| t.outputs)
+    }
+}
+
+/// `D^j x` for `j = 1 ..` from `D^0 x` (the leading `p` values of `diffs`), `j`-major, and
+/// `last` set to this sample's `D^j x` (`j < columns - 1`). Each difference is one
+/// subtraction of consecutive samples: exact when they are within a factor of two.
+#[inline(always)]
+pub(crate) fn differences(diffs: &mut [f64], last: &mut [f64], p: usize) {
+    for (j, last) in last.chunks_exact_mut(p).enumerate() {
+        let (done, next) = diffs.split_at_mut((j + 1) * p);
+        let cur = &done[j * p..];
+        for ((d, &x), old) in next[..p].iter_mut().zip(cur).zip(last.iter_mut()) {
+            *d = x - *old;
+            *old = x;
+        }
+    }
+}
+
+/// `v_k = sum_j taps[k, j] D^j x` per channel (`v` output-major), zero taps skipped.
+#[inline(always)]
+pub(crate) fn combine_taps_with<A: Arith>(a: A, t: &DerivTaps, diffs: &[f64], v: &mut [f64]) {
+    let p = v.len() / t.outputs.max(1);
+    for (row, v) in t.values.chunks_exact(t.columns).zip(v.chunks_exact_mut(p)) {
+        v.fill(0.0);
+        for (&c, d) in row.iter().zip(diffs.chunks_exact(p)) {
+            if c != 0.0 {
+                for (v, &d) in v.iter_mut().zip(d) {
+                    *v = a.mul_add(c, d, *v);
+                }
+            }
+        }
+    }
+}
+
+impl FeLmsSpec {
+    /// Error-filter outputs per channel: the taps' rows, or one per bank.
+    pub fn outputs(&self) -> usize {
+        self.deriv_taps
+            .as_ref()
+            .map_or(self.deriv_sos.len(), |t| t.outputs)
     }
 }
 
@@ -101,6 +186,13 @@ impl Update for FeLms {
             shape: "K x (n_sections, 6)",
             optional: None,
             doc: "the error filter's K <= 8 banks (the paper: psi, s psi, s^2 psi), each applied to every a1 channel",
+        },
+        SpecField {
+            name: "deriv_taps",
+            kind: SpecKind::Array,
+            shape: "(K, m)",
+            optional: Some("each of the K banks gives one output"),
+            doc: "with one bank u = deriv_sos.0 a1: K <= 8 outputs v_k = sum_j deriv_taps[k, j] (1 - q^-1)^j u per channel, m <= 8 (the paper's minimal form: psi, s psi, s^2 psi from one cascade)",
         },
         SpecField {
             name: "mix_a",
@@ -147,7 +239,33 @@ impl Update for FeLms {
                 name: BANK_NAMES[k.min(MAX_BANKS - 1)],
             });
         }
-        let inputs = (deriv_sos.len() * dims.n_sens) as u64;
+        let deriv_taps = match c.get("deriv_taps") {
+            None => None,
+            Some(_) => {
+                let (values, st) = c.f64_array("deriv_taps", &[Shape::ANY, Shape::ANY])?;
+                let (outputs, columns) = (st.dims()[0], st.dims()[1]);
+                let max = MAX_BANKS as u64;
+                if !(1..=max).contains(&outputs) || !(1..=max).contains(&columns) {
+                    return Err(FormatError::Value {
+                        name: "deriv_taps",
+                        need: "a (K, m) array with 1 <= K <= 8 outputs and 1 <= m <= 8 differences",
+                    });
+                }
+                if k != 1 {
+                    return Err(FormatError::Value {
+                        name: "deriv_taps",
+                        need: "given with exactly one bank deriv_sos.0 (the taps combine that bank's differences)",
+                    });
+                }
+                Some(DerivTaps {
+                    outputs: outputs as usize,
+                    columns: columns as usize,
+                    values,
+                })
+            }
+        };
+        let outputs = deriv_taps.as_ref().map_or(k, |t| t.outputs);
+        let inputs = (outputs * dims.n_sens) as u64;
         let (a, sa) = c.f64_array("mix_a", &[Shape::ANY, Shape::ANY])?;
         let nm = sa.dims()[0];
         c.limits().check(Limit::States, "mix_a", nm)?;
@@ -162,6 +280,7 @@ impl Update for FeLms {
         Ok(FeLmsSpec {
             n_sos: read_sos(c, "n_sos")?,
             deriv_sos,
+            deriv_taps,
             mixing: Matrices {
                 n_states: nm as usize,
                 a,
@@ -177,9 +296,16 @@ impl Update for FeLms {
         for (sos, name) in spec.deriv_sos.iter().zip(BANK_NAMES) {
             write_sos(f, name, sos);
         }
+        if let Some(t) = &spec.deriv_taps {
+            f.f64(
+                "deriv_taps",
+                &[t.outputs as u64, t.columns as u64],
+                &t.values,
+            );
+        }
         let m = &spec.mixing;
         let (nm, na) = (m.n_states as u64, dims.n_act as u64);
-        let inputs = (spec.deriv_sos.len() * dims.n_sens) as u64;
+        let inputs = (spec.outputs() * dims.n_sens) as u64;
         f.f64("mix_a", &[nm, nm], &m.a)
             .f64("mix_b", &[nm, inputs], &m.b)
             .f64("mix_c", &[na, nm], &m.c)
@@ -194,13 +320,17 @@ impl Update for FeLms {
             dims.n_act as u64,
         );
         let banks: u64 = spec.deriv_sos.iter().map(|b| b.len() as u64).sum();
-        let k = spec.deriv_sos.len() as u64;
+        let k = spec.outputs() as u64;
+        let diffs = spec
+            .deriv_taps
+            .as_ref()
+            .map_or(0, |t| 2 * t.columns as u64 - 1);
         let lanes = |n: u64| n.div_ceil(LANES as u64) * LANES as u64;
         2 * spec.n_sos.len() as u64 * lanes(nr)
             + 2 * banks * lanes(ns)
             + 2 * spec.mixing.n_states as u64
             + nr
-            + k * ns
+            + (k + diffs) * ns
             + na
     }
 
@@ -219,13 +349,30 @@ impl Update for FeLms {
             .zip(BANK_NAMES)
             .map(|(sos, name)| super::stable_cascade(name, sos))
             .collect::<Result<Vec<_>, _>>()?;
+        if let Some(t) = &spec.deriv_taps {
+            if k != 1 || t.values.len() != t.outputs * t.columns {
+                return Err(ConfigError::Size {
+                    what: "deriv_taps",
+                    expected: 1,
+                    got: k,
+                });
+            }
+            if let Some(index) = t.values.iter().position(|v| !v.is_finite()) {
+                return Err(ConfigError::NonFinite {
+                    what: "deriv_taps",
+                    index,
+                });
+            }
+        }
         let m = &spec.mixing;
         let (ns, na) = (ctx.dims.n_sens, ctx.dims.n_act);
-        let mixing = BlockDiagonal::new(m.n_states, k * ns, na, &m.a, &m.b, &m.c, &m.d)
-            .map_err(ConfigError::matrices(["mix_a", "mix_b", "mix_c", "mix_d"]))?;
+        let mixing =
+            BlockDiagonal::new(m.n_states, spec.outputs() * ns, na, &m.a, &m.b, &m.c, &m.d)
+                .map_err(ConfigError::matrices(["mix_a", "mix_b", "mix_c", "mix_d"]))?;
         Ok(Self {
             n_filter: super::stable_cascade("n_sos", &spec.n_sos)?,
             banks,
+            taps: spec.deriv_taps.clone(),
             mixing,
         })
     }
@@ -241,7 +388,9 @@ impl Update for FeLms {
                 .collect(),
             mixing: self.mixing.new_state(),
             phi: vec![0.0; ctx.n_regressor],
-            v: vec![0.0; self.banks.len() * ns],
+            v: vec![0.0; self.outputs() * ns],
+            diffs: vec![0.0; self.taps.as_ref().map_or(0, |t| t.columns * ns)],
+            last: vec![0.0; self.taps.as_ref().map_or(0, |t| (t.columns - 1) * ns)],
             e: vec![0.0; ctx.dims.n_act],
         }
     }
@@ -253,6 +402,8 @@ impl Update for FeLms {
         s.mixing.scratch.fill(0.0);
         s.phi.fill(0.0);
         s.v.fill(0.0);
+        s.diffs.fill(0.0);
+        s.last.fill(0.0);
         s.e.fill(0.0);
     }
 
@@ -280,13 +431,19 @@ impl Update for FeLms {
         self.n_filter
             .process_interleaved_with(a, &mut s.n, psi, &mut s.phi);
         let p = a1.len();
-        for ((bank, z), v) in self
-            .banks
-            .iter()
-            .zip(&mut s.banks)
-            .zip(s.v.chunks_exact_mut(p))
-        {
-            bank.process_interleaved_with(a, z, a1, v);
+        if let Some(t) = &self.taps {
+            self.banks[0].process_interleaved_with(a, &mut s.banks[0], a1, &mut s.diffs[..p]);
+            differences(&mut s.diffs, &mut s.last, p);
+            combine_taps_with(a, t, &s.diffs, &mut s.v);
+        } else {
+            for ((bank, z), v) in self
+                .banks
+                .iter()
+                .zip(&mut s.banks)
+                .zip(s.v.chunks_exact_mut(p))
+            {
+                bank.process_interleaved_with(a, z, a1, v);
+            }
         }
         self.mixing.process_with(a, &mut s.mixing, &s.v, &mut s.e);
         (
@@ -312,8 +469,12 @@ impl Update for FeLms {
     fn macs(&self, ctx: UpdateCtx) -> usize {
         let (nr, ns, na) = (ctx.n_regressor, ctx.dims.n_sens, ctx.dims.n_act);
         let banks: usize = self.banks.iter().map(Cascade::len).sum();
+        let taps = self
+            .taps
+            .as_ref()
+            .map_or(0, |t| t.nonzero() + t.columns - 1);
         nr * 5 * self.n_filter.len()
-            + ns * 5 * banks
+            + ns * (5 * banks + taps)
             + self.mixing.macs_per_sample()
             + na
             + nr

@@ -77,9 +77,9 @@ impl Update for Hybrid {
             optional: None,
             doc: "mixing system A of Po^-1, the inverse of the outer factor of P2cl = Po Pi, block diagonal in 1x1 and 2x2 blocks",
         },
-        FE[3],
         FE[4],
         FE[5],
+        FE[6],
         SpecField {
             name: "sec_sos",
             kind: SpecKind::Array,

@@ -26,6 +26,7 @@ use alloc::{vec, vec::Vec};
 
 use super::basis::FeedforwardBasis;
 use super::controller::Controller;
+use super::felms::DerivTaps;
 use super::guard::{flags, Guard, GuardState, Weights};
 use super::update::{UpdateAlgorithm, UpdateSpec};
 use super::{n_snapshots, SsMatrices};
@@ -218,6 +219,8 @@ struct LaneModal<const L: usize, C> {
     lower: Vec<C>,
     /// `B` row-major (`n x p`).
     b: Vec<C>,
+    /// The columns of `B` that are nonzero in some lane ([`BlockDiagonal`] skips the same).
+    b_inputs: core::ops::Range<usize>,
     /// `[C D]` row-major (`q x (n + p)`).
     cd: Vec<C>,
 }
@@ -240,8 +243,17 @@ impl<const L: usize, C: Coef<L>> LaneModal<L, C> {
             upper: zeros(n.saturating_sub(1)),
             lower: zeros(n.saturating_sub(1)),
             b: zeros(n * p),
+            b_inputs: 0..0,
             cd: zeros(q * (n + p)),
         };
+        let used = |j: usize| {
+            lanes
+                .iter()
+                .any(|m| (0..n).any(|r| m.b.get(r * p + j).is_some_and(|&v| v != 0.0)))
+        };
+        if let Some(first) = (0..p).find(|&j| used(j)) {
+            s.b_inputs = first..(first..p).rfind(|&j| used(j)).map_or(first, |j| j + 1);
+        }
         for (l, m) in lanes.iter().enumerate() {
             if m.n_states != n {
                 return Err(ConfigError::Size {
@@ -303,9 +315,10 @@ impl<const L: usize, C: Coef<L>> LaneModal<L, C> {
         if self.p == 0 {
             scratch.fill([0.0; L]);
         } else {
+            let used = self.b_inputs.clone();
             for (s, row) in scratch.iter_mut().zip(self.b.chunks_exact(self.p)) {
                 let mut acc = [[0.0; L]; 2];
-                accumulate(&mut acc, row, u);
+                accumulate(&mut acc, &row[used.clone()], &u[used.clone()]);
                 for l in 0..L {
                     s[l] = acc[0][l] + acc[1][l];
                 }
@@ -366,6 +379,8 @@ pub struct LanesConfig<const L: usize = LANES> {
     beta: f64,
     n_filter: Vec<[f64; 5]>,
     banks: Vec<Vec<[f64; 5]>>,
+    /// The one bank's taps (`FeLms::taps`).
+    taps: Option<DerivTaps>,
     mixing: LaneModal<L, f64>,
     fb: Option<Feedback>,
     groups: Vec<GroupPlant<L>>,
@@ -384,6 +399,8 @@ struct GroupState<const L: usize> {
     mix_scratch: Vec<V<L>>,
     phi: Vec<V<L>>,
     v: Vec<V<L>>,
+    diffs: Vec<V<L>>,
+    last: Vec<V<L>>,
     e: Vec<V<L>>,
     fb_z: Vec<[V<L>; 2]>,
     w: Vec<V<L>>,
@@ -485,6 +502,8 @@ impl<const L: usize> GroupState<L> {
                 f(&mut self.mix_x);
                 f(&mut self.phi);
                 f(&mut self.v);
+                f(&mut self.diffs);
+                f(&mut self.last);
                 f(&mut self.e);
             }
             Skip::Feedback => f(self.fb_z.as_flattened_mut()),
@@ -567,7 +586,7 @@ impl<const L: usize> LanesConfig<L> {
             });
         }
         let m = &felms_spec.mixing;
-        let k = felms.banks().len();
+        let k = felms.outputs();
         let mix = SsMatrices {
             n_states: m.n_states,
             a: &m.a,
@@ -579,7 +598,9 @@ impl<const L: usize> LanesConfig<L> {
         let fb = c.feedback().map(|f| Feedback {
             sections: sections(f.cascade()),
             // column-major, from the row-major n_act x n_sens gain
-            neg_gain: (0..na * ns).map(|k| -f.gain[(k % na) * ns + k / na]).collect(),
+            neg_gain: (0..na * ns)
+                .map(|k| -f.gain[(k % na) * ns + k / na])
+                .collect(),
             gain: f.gain.clone(),
             d_fb: f.d_fb,
         });
@@ -646,6 +667,7 @@ impl<const L: usize> LanesConfig<L> {
             beta: basis.beta(),
             n_filter: sections(felms.n_filter()),
             banks: felms.banks().iter().map(sections).collect(),
+            taps: felms.taps().cloned(),
             mixing,
             fb,
             groups,
@@ -687,6 +709,7 @@ impl<const L: usize> LanesConfig<L> {
         let (nr, ns, na) = (self.nr, self.ns, self.na);
         let nreg = 2 * nr;
         let nw = self.n_weights();
+        let k = self.taps.as_ref().map_or(self.banks.len(), |t| t.outputs);
         let cs = self.controller.state();
         let zeros = |n: usize| vec![[0.0; L]; n];
         let zz = |n: usize| vec![[[0.0; L]; 2]; n];
@@ -713,7 +736,9 @@ impl<const L: usize> LanesConfig<L> {
                 mix_x: zeros(self.mixing.n),
                 mix_scratch: zeros(self.mixing.n),
                 phi: zeros(nreg),
-                v: zeros(self.banks.len() * ns),
+                v: zeros(k * ns),
+                diffs: zeros(self.taps.as_ref().map_or(0, |t| t.columns * ns)),
+                last: zeros(self.taps.as_ref().map_or(0, |t| (t.columns - 1) * ns)),
                 e: zeros(na),
                 fb_z: zz(ns * self.fb.as_ref().map_or(0, |f| f.sections.len())),
                 w,
@@ -812,7 +837,18 @@ impl<const L: usize> LanesConfig<L> {
             type Output = ();
             #[inline(always)]
             fn run<A: crate::simd::Arith>(self, _: A) {
-                let Run { cfg, groups, adapting, frame, saved, lane, j_out, w_out, n_samples, decimate } = self;
+                let Run {
+                    cfg,
+                    groups,
+                    adapting,
+                    frame,
+                    saved,
+                    lane,
+                    j_out,
+                    w_out,
+                    n_samples,
+                    decimate,
+                } = self;
                 let (k, nw) = (cfg.n_lanes, cfg.n_weights());
                 let n_snap = n_snapshots(n_samples, decimate);
                 for (gi, (g, st)) in cfg.groups.iter().zip(groups.iter_mut()).enumerate() {
@@ -1067,13 +1103,52 @@ impl<const L: usize> LanesConfig<L> {
     fn measure(&self, st: &mut GroupState<L>) {
         bank(&self.n_filter, &mut st.n_z, &st.psi, &mut st.phi);
         let ns = self.ns;
-        for ((b, z), v) in self
-            .banks
-            .iter()
-            .zip(&mut st.bank_z)
-            .zip(st.v.chunks_exact_mut(ns))
-        {
-            bank(b, z, &st.a1m, v);
+        if let Some(t) = &self.taps {
+            bank(
+                &self.banks[0],
+                &mut st.bank_z[0],
+                &st.a1m,
+                &mut st.diffs[..ns],
+            );
+            // As felms::differences and felms::combine_taps_with, lane by lane.
+            for (j, last) in st.last.chunks_exact_mut(ns).enumerate() {
+                let (done, next) = st.diffs.split_at_mut((j + 1) * ns);
+                for ((d, x), old) in next[..ns]
+                    .iter_mut()
+                    .zip(&done[j * ns..])
+                    .zip(last.iter_mut())
+                {
+                    for l in 0..L {
+                        d[l] = x[l] - old[l];
+                    }
+                    *old = *x;
+                }
+            }
+            for (row, v) in t
+                .values
+                .chunks_exact(t.columns)
+                .zip(st.v.chunks_exact_mut(ns))
+            {
+                v.fill([0.0; L]);
+                for (&c, d) in row.iter().zip(st.diffs.chunks_exact(ns)) {
+                    if c != 0.0 {
+                        for (v, d) in v.iter_mut().zip(d) {
+                            for l in 0..L {
+                                v[l] += c * d[l];
+                            }
+                        }
+                    }
+                }
+            }
+        } else {
+            for ((b, z), v) in self
+                .banks
+                .iter()
+                .zip(&mut st.bank_z)
+                .zip(st.v.chunks_exact_mut(ns))
+            {
+                bank(b, z, &st.a1m, v);
+            }
         }
         self.mixing.free_output(&st.mix_x, &st.v, &mut st.e);
         self.mixing

@@ -270,6 +270,7 @@ impl ControllerSpec {
             update: UpdateSpec::FeLms(FeLmsSpec {
                 n_sos,
                 deriv_sos,
+                deriv_taps: None,
                 mixing,
             }),
             feedback,

@@ -53,6 +53,7 @@ struct Owned {
     beta: f64,
     n: Vec<[f64; 6]>,
     derivs: Vec<Vec<[f64; 6]>>,
+    taps: Option<felms::DerivTaps>,
     mix_n: usize,
     mix: [Vec<f64>; 4],
     fb_sos: Option<Vec<[f64; 6]>>,
@@ -78,6 +79,7 @@ impl Owned {
             update: update::UpdateSpec::FeLms(felms::FeLmsSpec {
                 n_sos: self.n.clone(),
                 deriv_sos: self.derivs.clone(),
+                deriv_taps: self.taps.clone(),
                 mixing: Matrices {
                     n_states: self.mix_n,
                     a,
@@ -113,6 +115,7 @@ fn mimo() -> Owned {
         beta: 0.7,
         n: stable_sos(2, 2),
         derivs: vec![stable_sos(3, 2), stable_sos(4, 1), stable_sos(5, 3)],
+        taps: None,
         mix_n: nm,
         mix: [
             modal_a(6, nm),
@@ -170,6 +173,7 @@ fn felms_converges_to_wiener_solution() {
         beta,
         n: vec![],
         derivs: vec![vec![h_inv], vec![], vec![]],
+        taps: None,
         mix_n: 0,
         mix: [vec![], vec![], vec![], vec![1.0, 0.0, 0.0]],
         fb_sos: None,
@@ -228,6 +232,7 @@ fn felms_is_unbiased_with_uncorrelated_disturbance() {
         beta,
         n: vec![],
         derivs: vec![vec![[1.0, -0.9, 0.0, 1.0, -0.5, 0.0]], vec![], vec![]],
+        taps: None,
         mix_n: 0,
         mix: [vec![], vec![], vec![], vec![1.0, 0.0, 0.0]],
         fb_sos: None,
@@ -762,6 +767,7 @@ fn macs_count_the_structure() {
         beta: 1.0,
         n: vec![],
         derivs: vec![vec![[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]], vec![], vec![]],
+        taps: None,
         mix_n: 0,
         mix: [vec![], vec![], vec![], vec![1.0, 0.0, 0.0]],
         fb_sos: None,
@@ -772,4 +778,99 @@ fn macs_count_the_structure() {
     let c = o.build().unwrap();
     // h bank 5 + beta 1; W psi 2 + u_FF bank 5; derivs 5; mixing D 3; update 2 + 1 * 3; J 1.
     assert_eq!(c.macs_per_sample(), 6 + 7 + 5 + 3 + 5 + 1);
+}
+
+/// One bank with taps against its independent form: three banks, each the same cascade
+/// followed by the FIR section `sum_j taps[k, j] (1 - q^-1)^j` written out. The controllers
+/// agree to rounding on `u`, `J` and the weights over a run with the weights adapting, and the
+/// taps' form counts one cascade instead of three.
+#[test]
+fn one_bank_with_taps_is_three_banks() {
+    let mut three = mimo();
+    let q = stable_sos(3, 2);
+    let c = 7.5; // as the paper's taps [[4, -4, 1], [0, 2c, -c], [0, 0, c^2]]
+    let taps = [4.0, -4.0, 1.0, 0.0, 2.0 * c, -c, 0.0, 0.0, c * c];
+    // (1 - q^-1)^j as coefficients of q^0, q^-1, q^-2
+    let powers = [[1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [1.0, -2.0, 1.0]];
+    three.derivs = (0..3)
+        .map(|k| {
+            let mut fir = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+            for (j, pw) in powers.iter().enumerate() {
+                for i in 0..3 {
+                    fir[i] += taps[3 * k + j] * pw[i];
+                }
+            }
+            let mut b = q.clone();
+            b.push(fir);
+            b
+        })
+        .collect();
+    let mut one = three.clone();
+    one.derivs = vec![q];
+    one.taps = Some(felms::DerivTaps {
+        outputs: 3,
+        columns: 3,
+        values: taps.to_vec(),
+    });
+    let (c3, c1) = (three.build().unwrap(), one.build().unwrap());
+    let (mut s3, mut s1) = (c3.new_state(), c1.new_state());
+    let n = 4000;
+    let x = test_noise(30, 5 * n);
+    let (mut u3, mut u1) = ([0.0; 2], [0.0; 2]);
+    for k in 0..n {
+        let (a0, a1) = x[5 * k..5 * k + 5].split_at(3);
+        let j3 = c3.step(&mut s3, a0, a1, &mut u3);
+        let j1 = c1.step(&mut s1, a0, a1, &mut u1);
+        assert!(
+            (j3 - j1).abs() <= 1e-11 * (1.0 + j3.abs()),
+            "J at {k}: {j3} vs {j1}"
+        );
+        assert_close(&u1, &u3, 1e-11);
+    }
+    assert_close(s1.weights(), s3.weights(), 1e-11);
+    assert!(s1.weights().iter().any(|&w| w != 0.0));
+    // 3 x (5 + 5 sections per channel) against 5 x 2 sections plus 6 taps and 2 differences
+    let per_sample = |cfg: &SelfTuningConfig| cfg.macs_per_sample();
+    assert_eq!(
+        per_sample(&c3) - per_sample(&c1),
+        2 * (3 * 15 - (10 + 6 + 2))
+    );
+}
+
+/// Taps are refused with more than one bank, out of their size limits, or not finite.
+#[test]
+fn taps_are_checked() {
+    let mut o = mimo();
+    o.taps = Some(felms::DerivTaps {
+        outputs: 3,
+        columns: 3,
+        values: vec![1.0; 9],
+    });
+    assert!(matches!(
+        o.build().unwrap_err(),
+        ConfigError::Size {
+            what: "deriv_taps",
+            ..
+        }
+    ));
+    o.derivs.truncate(1);
+    o.build().unwrap();
+    // a file keeps them, and a file with taps and two banks is refused when read
+    let c =
+        controller::Controller::new(o.spec(), guard::GuardConfig::default(), None, None).unwrap();
+    let back = controller::Controller::from_bytes(&c.to_bytes()).unwrap();
+    assert_eq!(back.spec(), c.spec());
+    let mut two = o.clone();
+    two.derivs.push(stable_sos(9, 1));
+    let bytes = controller::Controller::new(two.spec(), guard::GuardConfig::default(), None, None)
+        .map(|c| c.to_bytes());
+    assert!(bytes.is_err());
+    o.taps.as_mut().unwrap().values[4] = f64::NAN;
+    assert_eq!(
+        o.build().unwrap_err(),
+        ConfigError::NonFinite {
+            what: "deriv_taps",
+            index: 4
+        }
+    );
 }
