@@ -95,6 +95,14 @@ def derivative_banks(psi: Zpk, dt: float, method: str, k: int = 3,
     return (q,), taps
 
 
+def _banks(deriv_sos, deriv_taps) -> list[np.ndarray]:
+    """The banks as (n_sections, 6) arrays; with taps there must be exactly one."""
+    banks = [np.asarray(s, dtype=float).reshape(-1, 6) for s in deriv_sos]
+    if deriv_taps is not None and len(banks) != 1:
+        raise ValueError(f"deriv_taps take exactly one bank deriv_sos, got {len(banks)}")
+    return banks
+
+
 def _tap_sections(deriv_taps: np.ndarray) -> list[np.ndarray]:
     """Each row of taps as one FIR section sum_j t_j (1 - q^-1)^j (its order at most 2)."""
     taps = np.atleast_2d(np.asarray(deriv_taps, dtype=float))
@@ -114,22 +122,18 @@ def bank_sections(deriv_sos, deriv_taps=None) -> list[np.ndarray]:
     """The filter from a1 to each error-filter output as one cascade: the banks themselves,
     or the one bank followed by each row of the taps written out (for frequency responses;
     ``banks_filter`` keeps the exact differences in time)."""
-    banks = [np.asarray(s, dtype=float).reshape(-1, 6) for s in deriv_sos]
+    banks = _banks(deriv_sos, deriv_taps)
     if deriv_taps is None:
         return banks
-    if len(banks) != 1:
-        raise ValueError(f"deriv_taps take exactly one bank deriv_sos, got {len(banks)}")
     return [np.vstack([banks[0], fir[None]]) for fir in _tap_sections(deriv_taps)]
 
 
 def banks_freqresp(deriv_sos, deriv_taps, freq_hz, dt: float) -> np.ndarray:
     """Each output's response, ``(K, n_freq)``: a bank's cascade, or with taps the one bank's
     response times ``sum_j taps[k, j] (1 - e^-jw)^j`` evaluated directly."""
-    banks = [np.asarray(s, dtype=float).reshape(-1, 6) for s in deriv_sos]
+    banks = _banks(deriv_sos, deriv_taps)
     if deriv_taps is None:
         return np.array([sos_freqresp(b, freq_hz, dt) for b in banks])
-    if len(banks) != 1:
-        raise ValueError(f"deriv_taps take exactly one bank deriv_sos, got {len(banks)}")
     taps = np.atleast_2d(np.asarray(deriv_taps, dtype=float))
     w = 2 * np.pi * np.atleast_1d(np.asarray(freq_hz, dtype=float)) * dt
     d = -np.expm1(-1j * w)  # 1 - e^-jw without cancellation at low frequency
@@ -142,11 +146,9 @@ def banks_filter(deriv_sos, deriv_taps, x) -> np.ndarray:
     from ..filtering import sosfilt
 
     x = np.atleast_2d(np.asarray(x, dtype=float))
-    banks = [np.asarray(s, dtype=float).reshape(-1, 6) for s in deriv_sos]
+    banks = _banks(deriv_sos, deriv_taps)
     if deriv_taps is None:
         return np.array([sosfilt(b, x)[0] for b in banks])
-    if len(banks) != 1:
-        raise ValueError(f"deriv_taps take exactly one bank deriv_sos, got {len(banks)}")
     taps = np.atleast_2d(np.asarray(deriv_taps, dtype=float))
     diffs = [np.asarray(sosfilt(banks[0], x)[0])]
     for _ in range(1, taps.shape[1]):
