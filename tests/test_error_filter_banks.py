@@ -129,3 +129,18 @@ def test_lanes_run_the_one_bank_form(flexible12, designs):
         assert tol <= 1e-7 * np.max(np.abs(ref[key]))
         assert np.max(np.abs(got - ref[key])) <= tol, key
     assert np.max(np.abs(ref["w_final"])) > 0.1
+
+
+def test_bad_taps_are_refused_in_one_line(designs):
+    """Taps with three banks, out of their size, of the wrong shape or not finite, and taps
+    whose outputs do not match the mixing system: a ValueError of one line naming the entry."""
+    three, one = designs["three"].kernel_arguments(), designs["one"].kernel_arguments()
+    cases = [({**three, "deriv_taps": one["deriv_taps"]}, "exactly one bank"),
+             ({**one, "deriv_taps": np.zeros((3, 9))}, "1 <= m <= 8"),
+             ({**one, "deriv_taps": np.zeros(3)}, "deriv_taps"),
+             ({**one, "deriv_taps": np.where(np.eye(3) > 0, np.nan, 0.0)}, "deriv_taps.*not finite"),
+             ({**one, "deriv_taps": np.zeros((2, 3))}, "mix_b")]
+    for kw, match in cases:
+        with pytest.raises(ValueError, match=match) as err:
+            _core.SelfTuningController(**kw)
+        assert "\n" not in str(err.value)

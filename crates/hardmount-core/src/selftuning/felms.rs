@@ -192,7 +192,7 @@ impl Update for FeLms {
             kind: SpecKind::Array,
             shape: "(K, m)",
             optional: Some("each of the K banks gives one output"),
-            doc: "with one bank u = deriv_sos.0 a1: K <= 8 outputs v_k = sum_j deriv_taps[k, j] (1 - q^-1)^j u per channel, m <= 8 (the paper's minimal form: psi, s psi, s^2 psi from one cascade)",
+            doc: "with one bank u = deriv_sos.0 a1: K <= 8 outputs v_k = sum_j deriv_taps[k, j] (1 - q^-1)^j u per channel, m <= 8 (psi, s psi, s^2 psi from one cascade, design_self_tuning(banks=\"one\"))",
         },
         SpecField {
             name: "mix_a",
@@ -350,11 +350,29 @@ impl Update for FeLms {
             .map(|(sos, name)| super::stable_cascade(name, sos))
             .collect::<Result<Vec<_>, _>>()?;
         if let Some(t) = &spec.deriv_taps {
-            if k != 1 || t.values.len() != t.outputs * t.columns {
+            if k != 1 {
+                return Err(ConfigError::OutOfRange {
+                    what: "deriv_sos",
+                    index: 0,
+                    got: k as f64,
+                    need: "a single bank when deriv_taps is given",
+                });
+            }
+            for (index, n) in [t.outputs, t.columns].into_iter().enumerate() {
+                if !(1..=MAX_BANKS).contains(&n) {
+                    return Err(ConfigError::OutOfRange {
+                        what: "deriv_taps shape",
+                        index,
+                        got: n as f64,
+                        need: "1..=8 (outputs, differences + 1)",
+                    });
+                }
+            }
+            if t.values.len() != t.outputs * t.columns {
                 return Err(ConfigError::Size {
                     what: "deriv_taps",
-                    expected: 1,
-                    got: k,
+                    expected: t.outputs * t.columns,
+                    got: t.values.len(),
                 });
             }
             if let Some(index) = t.values.iter().position(|v| !v.is_finite()) {

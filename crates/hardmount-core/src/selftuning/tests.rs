@@ -848,13 +848,36 @@ fn taps_are_checked() {
     });
     assert!(matches!(
         o.build().unwrap_err(),
-        ConfigError::Size {
-            what: "deriv_taps",
+        ConfigError::OutOfRange {
+            what: "deriv_sos",
             ..
         }
     ));
     o.derivs.truncate(1);
     o.build().unwrap();
+    let mut empty = o.clone();
+    empty.taps = Some(felms::DerivTaps {
+        outputs: 3,
+        columns: 0,
+        values: vec![],
+    });
+    assert!(matches!(
+        empty.build().unwrap_err(),
+        ConfigError::OutOfRange {
+            what: "deriv_taps shape",
+            index: 1,
+            ..
+        }
+    ));
+    empty.taps.as_mut().unwrap().columns = 3;
+    assert_eq!(
+        empty.build().unwrap_err(),
+        ConfigError::Size {
+            what: "deriv_taps",
+            expected: 9,
+            got: 0
+        }
+    );
     // a file keeps them, and a file with taps and two banks is refused when read
     let c =
         controller::Controller::new(o.spec(), guard::GuardConfig::default(), None, None).unwrap();
