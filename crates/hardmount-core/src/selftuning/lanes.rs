@@ -10,8 +10,9 @@
 //! with copies of its last lane, whose results are dropped.
 //!
 //! Per lane the result is that of [`super::closed_loop::ClosedLoopConfig`] with that lane's
-//! plant and the signals of its seed: the same operations in the same order (so the same
-//! numbers), the guard rails included. The lane-wide steps run for every lane; a lane whose
+//! plant and the signals of its seed: the same operations, with the multiply-adds of the
+//! path [`crate::simd`] dispatches to (fused on AVX2 and AVX-512), so the same numbers to
+//! rounding, the guard rails included. The lane-wide steps run for every lane; a lane whose
 //! sample takes a guard path (bad data, a bumpless resume, a non-finite output) has that
 //! step undone or redone on its own, with the scalar guard code, so the common sample costs
 //! nothing extra. Supported: the generalized FIR basis, the FeLMS update, skyhook feedback
@@ -31,6 +32,7 @@ use super::guard::{flags, Guard, GuardState, Weights};
 use super::update::{UpdateAlgorithm, UpdateSpec};
 use super::{n_snapshots, SsMatrices};
 use crate::excitation::LoopExcitation;
+use crate::simd::Arith;
 use crate::{linalg, BlockDiagonal, Cascade, ConfigError};
 
 /// Lanes per group of the bindings: 4 `f64`, one AVX2 register.
@@ -76,75 +78,142 @@ fn sections(c: &Cascade) -> Vec<[f64; 5]> {
     c.sections().iter().map(|s| *s.ba()).collect()
 }
 
-/// One DF2T section on `L` lanes, the operations of `Biquad::process`.
+/// `acc + c x` on `L` lanes, with the path's multiply-add.
 #[inline(always)]
-fn biquad<const L: usize>(ba: &[f64; 5], z: &mut [V<L>; 2], x: V<L>) -> V<L> {
+fn madd<const L: usize, A: Arith, C: Coef<L>>(a: A, c: C, x: V<L>, acc: V<L>) -> V<L> {
+    let mut y = acc;
+    for l in 0..L {
+        y[l] = a.mul_add(c.at(l), x[l], acc[l]);
+    }
+    y
+}
+
+/// One DF2T section on `L` lanes, the operations of the core's bank kernel
+/// (`Cascade::process_interleaved_with`).
+#[inline(always)]
+fn biquad<const L: usize, A: Arith>(a: A, ba: &[f64; 5], z: &mut [V<L>; 2], x: V<L>) -> V<L> {
     let [b0, b1, b2, a1, a2] = *ba;
     let mut y = [0.0; L];
     for l in 0..L {
-        y[l] = b0 * x[l] + z[0][l];
-        z[0][l] = b1 * x[l] - a1 * y[l] + z[1][l];
-        z[1][l] = b2 * x[l] - a2 * y[l];
+        y[l] = a.mul_add(b0, x[l], z[0][l]);
+        z[0][l] = a.mul_add(-a1, y[l], b1 * x[l]) + z[1][l];
+        z[1][l] = a.mul_add(-a2, y[l], b2 * x[l]);
     }
     y
 }
 
 /// `y[ch] = cascade(x[ch])` for every channel, states `channels x sections`.
 #[inline(always)]
-fn bank<const L: usize>(s: &[[f64; 5]], z: &mut [[V<L>; 2]], x: &[V<L>], y: &mut [V<L>]) {
+fn bank<const L: usize, A: Arith>(
+    a: A,
+    s: &[[f64; 5]],
+    z: &mut [[V<L>; 2]],
+    x: &[V<L>],
+    y: &mut [V<L>],
+) {
     y.copy_from_slice(x);
-    bank_in_place(s, z, y);
+    bank_in_place(a, s, z, y);
 }
 
-/// [`bank`] in place.
+/// [`bank`] in place. Section by section across the channels: each channel's cascade is a
+/// chain of dependent multiply-adds, and this order puts the channels' independent chains
+/// side by side, so the FMA units overlap them (channel by channel, each section waited for
+/// the one before). Per channel the operations and their order are the same.
 #[inline(always)]
-fn bank_in_place<const L: usize>(s: &[[f64; 5]], z: &mut [[V<L>; 2]], xy: &mut [V<L>]) {
+fn bank_in_place<const L: usize, A: Arith>(
+    a: A,
+    s: &[[f64; 5]],
+    z: &mut [[V<L>; 2]],
+    xy: &mut [V<L>],
+) {
     let ns = s.len();
     if ns == 0 {
         return;
     }
-    for (v, z) in xy.iter_mut().zip(z.chunks_exact_mut(ns)) {
-        for (ba, z) in s.iter().zip(z) {
-            *v = biquad(ba, z, *v);
+    for (k, ba) in s.iter().enumerate() {
+        for (v, z) in xy.iter_mut().zip(z.chunks_exact_mut(ns)) {
+            *v = biquad(a, ba, &mut z[k], *v);
         }
     }
 }
 
-/// The bank's output for zero input (`Cascade::free_output` per channel).
+/// The bank's output for zero input (`Cascade::free_output` per channel), section by
+/// section across the channels as [`bank_in_place`].
 #[inline(always)]
-fn bank_free<const L: usize>(s: &[[f64; 5]], z: &[[V<L>; 2]], f: &mut [V<L>]) {
+fn bank_free<const L: usize, A: Arith>(a: A, s: &[[f64; 5]], z: &[[V<L>; 2]], f: &mut [V<L>]) {
+    f.fill([0.0; L]);
     let ns = s.len();
     if ns == 0 {
-        f.fill([0.0; L]);
         return;
     }
-    for (f, z) in f.iter_mut().zip(z.chunks_exact(ns)) {
-        let mut y = [0.0; L];
-        for (ba, z) in s.iter().zip(z) {
-            for l in 0..L {
-                y[l] = ba[0] * y[l] + z[0][l];
-            }
+    for (k, ba) in s.iter().enumerate() {
+        for (f, z) in f.iter_mut().zip(z.chunks_exact(ns)) {
+            *f = madd(a, ba[0], *f, z[k][0]);
         }
-        *f = y;
     }
 }
 
-/// `acc += row . x` in the order of the core's panel product: even columns into `acc[0]`,
-/// odd into `acc[1]`, an odd last column into `acc[0]`.
+/// Rows of a row-major matrix processed together by [`row_products`]: four rows' two
+/// partial sums are eight independent multiply-add chains.
+const ROWS: usize = 4;
+
+/// `acc[r] += rows[r] . x` for `R` rows at once, in the order of the core's panel product:
+/// even columns into `acc[r][0]`, odd into `acc[r][1]`, an odd last column into `acc[r][0]`.
 #[inline(always)]
-fn accumulate<const L: usize, C: Coef<L>>(acc: &mut [V<L>; 2], c: &[C], x: &[V<L>]) {
-    for (c, x) in c.chunks_exact(2).zip(x.chunks_exact(2)) {
-        let (c0, c1) = (c[0], c[1]);
-        for l in 0..L {
-            acc[0][l] += c0.at(l) * x[0][l];
-            acc[1][l] += c1.at(l) * x[1][l];
+fn accumulate<const L: usize, const R: usize, A: Arith, C: Coef<L>>(
+    a: A,
+    acc: &mut [[V<L>; 2]; R],
+    rows: [&[C]; R],
+    x: &[V<L>],
+) {
+    let pairs = x.len() / 2;
+    for j in 0..pairs {
+        let (x0, x1) = (x[2 * j], x[2 * j + 1]);
+        for r in 0..R {
+            acc[r][0] = madd(a, rows[r][2 * j], x0, acc[r][0]);
+            acc[r][1] = madd(a, rows[r][2 * j + 1], x1, acc[r][1]);
         }
     }
     if x.len() % 2 == 1 {
         let j = x.len() - 1;
-        let cj = c[j];
+        for r in 0..R {
+            acc[r][0] = madd(a, rows[r][j], x[j], acc[r][0]);
+        }
+    }
+}
+
+/// `y[r] = sum over parts (offset, x) of m[r, offset..offset + x.len()] . x`, `m` row-major
+/// with `cols` columns, [`ROWS`] rows at a time (then one by one).
+#[inline(always)]
+fn row_products<const L: usize, A: Arith, C: Coef<L>>(
+    a: A,
+    m: &[C],
+    cols: usize,
+    parts: &[(usize, &[V<L>])],
+    y: &mut [V<L>],
+) {
+    let blocks = y.len() / ROWS;
+    for (b, yb) in y.chunks_exact_mut(ROWS).enumerate() {
+        let mut acc = [[[0.0; L]; 2]; ROWS];
+        for &(off, x) in parts {
+            let start = b * ROWS * cols + off;
+            let row = |r: usize| &m[start + r * cols..start + r * cols + x.len()];
+            accumulate(a, &mut acc, [row(0), row(1), row(2), row(3)], x);
+        }
+        for (y, acc) in yb.iter_mut().zip(&acc) {
+            for l in 0..L {
+                y[l] = acc[0][l] + acc[1][l];
+            }
+        }
+    }
+    for (i, y) in y.iter_mut().enumerate().skip(blocks * ROWS) {
+        let mut acc = [[[0.0; L]; 2]; 1];
+        for &(off, x) in parts {
+            let start = i * cols + off;
+            accumulate(a, &mut acc, [&m[start..start + x.len()]], x);
+        }
         for l in 0..L {
-            acc[0][l] += cj.at(l) * x[j][l];
+            y[l] = acc[0][0][l] + acc[0][1][l];
         }
     }
 }
@@ -164,41 +233,32 @@ fn scalar_add_mul(m_cols: &[f64], x: &[f64], y: &mut [f64]) {
 
 /// `y += M x`, `M` column-major.
 #[inline(always)]
-fn add_mul<const L: usize, C: Coef<L>>(m_cols: &[C], x: &[V<L>], y: &mut [V<L>]) {
+fn add_mul<const L: usize, A: Arith, C: Coef<L>>(a: A, m_cols: &[C], x: &[V<L>], y: &mut [V<L>]) {
     let rows = y.len();
     if rows == 0 {
         return;
     }
     for (col, xi) in m_cols.chunks_exact(rows).zip(x) {
-        let xi = *xi;
         for (y, m) in y.iter_mut().zip(col) {
-            let (mut v, m) = (*y, *m);
-            for l in 0..L {
-                v[l] += m.at(l) * xi[l];
-            }
-            *y = v;
+            *y = madd(a, *m, *xi, *y);
         }
     }
 }
 
 /// Dot product with four partial sums, the order of the core's `dot`.
 #[inline(always)]
-fn dot<const L: usize>(a: &[V<L>], b: &[V<L>]) -> V<L> {
+fn dot<const L: usize, A: Arith>(m: A, a: &[V<L>], b: &[V<L>]) -> V<L> {
     let mut acc = [[0.0; L]; 4];
     let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ra, rb) = (a4.remainder(), b4.remainder());
     for (a, b) in a4.zip(b4) {
         for (k, acc) in acc.iter_mut().enumerate() {
-            for l in 0..L {
-                acc[l] += a[k][l] * b[k][l];
-            }
+            *acc = madd(m, a[k], b[k], *acc);
         }
     }
     let mut tail = [0.0; L];
     for (a, b) in ra.iter().zip(rb) {
-        for l in 0..L {
-            tail[l] += a[l] * b[l];
-        }
+        tail = madd(m, *a, *b, tail);
     }
     let mut out = [0.0; L];
     for l in 0..L {
@@ -289,25 +349,18 @@ impl<const L: usize, C: Coef<L>> LaneModal<L, C> {
 
     /// `y = C x + D[:, ..u_head.len()] u_head`.
     #[inline(always)]
-    fn free_output(&self, x: &[V<L>], u_head: &[V<L>], y: &mut [V<L>]) {
+    fn free_output<A: Arith>(&self, a: A, x: &[V<L>], u_head: &[V<L>], y: &mut [V<L>]) {
         let cols = self.n + self.p;
         if cols == 0 {
             y.fill([0.0; L]);
             return;
         }
-        for (y, row) in y.iter_mut().zip(self.cd.chunks_exact(cols)) {
-            let mut acc = [[0.0; L]; 2];
-            accumulate(&mut acc, &row[..self.n], x);
-            accumulate(&mut acc, &row[self.n..], u_head);
-            for l in 0..L {
-                y[l] = acc[0][l] + acc[1][l];
-            }
-        }
+        row_products(a, &self.cd, cols, &[(0, x), (self.n, u_head)], y);
     }
 
     /// `x = A x + B u` (`scratch`: `n`).
     #[inline(always)]
-    fn update(&self, x: &mut [V<L>], scratch: &mut [V<L>], u: &[V<L>]) {
+    fn update<A: Arith>(&self, a: A, x: &mut [V<L>], scratch: &mut [V<L>], u: &[V<L>]) {
         let n = self.n;
         if n == 0 {
             return;
@@ -316,31 +369,16 @@ impl<const L: usize, C: Coef<L>> LaneModal<L, C> {
             scratch.fill([0.0; L]);
         } else {
             let used = self.b_inputs.clone();
-            for (s, row) in scratch.iter_mut().zip(self.b.chunks_exact(self.p)) {
-                let mut acc = [[0.0; L]; 2];
-                accumulate(&mut acc, &row[used.clone()], &u[used.clone()]);
-                for l in 0..L {
-                    s[l] = acc[0][l] + acc[1][l];
-                }
-            }
+            row_products(a, &self.b, self.p, &[(used.start, &u[used])], scratch);
         }
         for i in 0..n {
-            let a = self.diag[i];
-            for l in 0..L {
-                scratch[i][l] += a.at(l) * x[i][l];
-            }
+            scratch[i] = madd(a, self.diag[i], x[i], scratch[i]);
         }
         for i in 0..n - 1 {
-            let a = self.upper[i];
-            for l in 0..L {
-                scratch[i][l] += a.at(l) * x[i + 1][l];
-            }
+            scratch[i] = madd(a, self.upper[i], x[i + 1], scratch[i]);
         }
         for i in 0..n - 1 {
-            let a = self.lower[i];
-            for l in 0..L {
-                scratch[i + 1][l] += a.at(l) * x[i][l];
-            }
+            scratch[i + 1] = madd(a, self.lower[i], x[i], scratch[i + 1]);
         }
         x.copy_from_slice(scratch);
     }
@@ -797,6 +835,26 @@ impl<const L: usize> LanesConfig<L> {
         n_samples: usize,
         decimate: usize,
     ) -> Result<(), ConfigError> {
+        self.run_on(
+            crate::simd::active(),
+            state,
+            j_out,
+            w_out,
+            n_samples,
+            decimate,
+        )
+    }
+
+    /// [`Self::run`] on a given kernel path (the tests compare paths).
+    pub(crate) fn run_on(
+        &self,
+        path: crate::simd::KernelPath,
+        state: &mut LanesState<L>,
+        j_out: &mut [f64],
+        w_out: &mut [f64],
+        n_samples: usize,
+        decimate: usize,
+    ) -> Result<(), ConfigError> {
         let (k, nw) = (self.n_lanes, self.n_weights());
         let n_snap = n_snapshots(n_samples, decimate);
         for (what, expected, got) in [
@@ -819,8 +877,8 @@ impl<const L: usize> LanesConfig<L> {
             saved,
             lane,
         } = state;
-        // One dispatch for the whole run: the lane loops (plain `a * b + c`, so every path
-        // rounds alike) are compiled for the CPU's widest SIMD registers.
+        // One dispatch for the whole run: the lane loops are compiled for the CPU's widest
+        // SIMD registers, with its fused multiply-add (`a`) on the dispatched paths.
         struct Run<'r, const L: usize> {
             cfg: &'r LanesConfig<L>,
             groups: &'r mut [GroupState<L>],
@@ -836,7 +894,7 @@ impl<const L: usize> LanesConfig<L> {
         impl<const L: usize> crate::simd::Kernel for Run<'_, L> {
             type Output = ();
             #[inline(always)]
-            fn run<A: crate::simd::Arith>(self, _: A) {
+            fn run<A: Arith>(self, a: A) {
                 let Run {
                     cfg,
                     groups,
@@ -855,7 +913,7 @@ impl<const L: usize> LanesConfig<L> {
                     let real = (k - gi * L).min(L);
                     let mut snap = 0;
                     for s in 0..n_samples {
-                        let j = cfg.sample(g, st, adapting, frame, saved, lane);
+                        let j = cfg.sample(a, g, st, adapting, frame, saved, lane);
                         for (l, j) in j.iter().take(real).enumerate() {
                             j_out[(gi * L + l) * n_samples + s] = *j;
                         }
@@ -870,18 +928,21 @@ impl<const L: usize> LanesConfig<L> {
                 }
             }
         }
-        crate::simd::dispatch(Run {
-            cfg: self,
-            groups,
-            adapting: *adapting,
-            frame,
-            saved,
-            lane,
-            j_out,
-            w_out,
-            n_samples,
-            decimate,
-        });
+        crate::simd::run_on(
+            path,
+            Run {
+                cfg: self,
+                groups,
+                adapting: *adapting,
+                frame,
+                saved,
+                lane,
+                j_out,
+                w_out,
+                n_samples,
+                decimate,
+            },
+        );
         Ok(())
     }
 
@@ -897,40 +958,69 @@ impl<const L: usize> LanesConfig<L> {
         &state.groups[lane / L].guard[lane % L]
     }
 
-    /// Lane-wide step `f` on every lane, with the lanes that skip it (`what`) put back as
-    /// they were: the basis is skipped by lanes with a bad `a0`, the update and the
-    /// feedback bank by every lane on a guard path.
+    /// Before a lane-wide step: the lanes that skip it (`what`) saved into `saved`; `true` if
+    /// there are any, for [`Self::put_back`] after the step. The basis is skipped by lanes
+    /// with a bad `a0`, the update and the feedback bank by every lane on a guard path.
+    /// (Two calls around the step rather than one taking the step as a closure: a closure is
+    /// compiled with its own function's target features, not the dispatched ones, so the
+    /// step inside it would run without AVX and with a software `mul_add`.)
     #[inline(always)]
-    fn masked(
+    fn set_aside(
         st: &mut GroupState<L>,
         skips: &[Option<Skip>; L],
         what: Skip,
         saved: &mut [f64],
-        f: impl FnOnce(&mut GroupState<L>),
-    ) {
-        let hit = |s: Option<Skip>| match what {
-            Skip::Basis => s == Some(Skip::Basis),
-            _ => s.is_some(),
-        };
-        if !skips.iter().any(|s| hit(*s)) {
-            f(st);
-            return;
+    ) -> bool {
+        if !skips.iter().any(|s| Self::skips(*s, what)) {
+            return false;
         }
         // Rare: a guard path on some lane.
-        let n = st.count(what);
-        for l in (0..L).filter(|&l| hit(skips[l])) {
-            st.keep(what, l, &mut saved[l * n..(l + 1) * n], true);
+        Self::keep_skipped(st, skips, what, saved, true);
+        true
+    }
+
+    /// After the step: the lanes [`Self::set_aside`] saved put back as they were.
+    #[inline(always)]
+    fn put_back(
+        st: &mut GroupState<L>,
+        skips: &[Option<Skip>; L],
+        what: Skip,
+        saved: &mut [f64],
+        aside: bool,
+    ) {
+        if aside {
+            Self::keep_skipped(st, skips, what, saved, false);
         }
-        f(st);
-        for l in (0..L).filter(|&l| hit(skips[l])) {
-            st.keep(what, l, &mut saved[l * n..(l + 1) * n], false);
+    }
+
+    #[inline(always)]
+    fn skips(s: Option<Skip>, what: Skip) -> bool {
+        match what {
+            Skip::Basis => s == Some(Skip::Basis),
+            _ => s.is_some(),
+        }
+    }
+
+    #[inline(never)]
+    fn keep_skipped(
+        st: &mut GroupState<L>,
+        skips: &[Option<Skip>; L],
+        what: Skip,
+        saved: &mut [f64],
+        save: bool,
+    ) {
+        let n = st.count(what);
+        for l in (0..L).filter(|&l| Self::skips(skips[l], what)) {
+            st.keep(what, l, &mut saved[l * n..(l + 1) * n], save);
         }
     }
 
     /// One sample of a group: the order of `ClosedLoopConfig::sample` on every lane.
     #[inline(always)]
-    fn sample(
+    #[allow(clippy::too_many_arguments)]
+    fn sample<A: Arith>(
         &self,
+        a: A,
         g: &GroupPlant<L>,
         st: &mut GroupState<L>,
         adapting: bool,
@@ -959,7 +1049,7 @@ impl<const L: usize> LanesConfig<L> {
                 m[l] = a[l] + n[l];
             }
         }
-        g.ss.free_output(&st.x, &st.a0, &mut st.y0);
+        g.ss.free_output(a, &st.x, &st.a0, &mut st.y0);
         // 1. a0m checked; the basis gives u_FF where it is good.
         let mut skip = [None; L];
         let mut bits = [0u32; L];
@@ -970,16 +1060,18 @@ impl<const L: usize> LanesConfig<L> {
                 skip[l] = Some(Skip::Basis);
             }
         }
-        Self::masked(st, &skip, Skip::Basis, saved, |st| self.basis(st));
+        let aside = Self::set_aside(st, &skip, Skip::Basis, saved);
+        self.basis(a, st);
+        Self::put_back(st, &skip, Skip::Basis, saved, aside);
         // 2-3. The loop solved on every lane; a resuming lane solves it on its own.
-        self.solve(g, st);
+        self.solve(a, g, st);
         for l in 0..L {
             if bits[l] != 0 {
                 continue;
             }
             let scale = guard.resume_scale(&st.guard[l]);
             if scale != 1.0 {
-                self.solve_general(g, st, l, scale, ls);
+                self.solve_general(a, g, st, l, scale, ls);
             }
             get_lane(&st.a1m, l, &mut frame[..ns]);
             bits[l] = guard.check_input(&mut st.guard[l], &frame[..ns], 1);
@@ -1004,9 +1096,11 @@ impl<const L: usize> LanesConfig<L> {
             }
         }
         // 4. The update algorithm measures on the good lanes.
-        Self::masked(st, &skip, Skip::Update, saved, |st| self.measure(st));
-        let jj = dot(&st.e, &st.e);
-        let power = dot(&st.phi, &st.phi);
+        let aside = Self::set_aside(st, &skip, Skip::Update, saved);
+        self.measure(a, st);
+        Self::put_back(st, &skip, Skip::Update, saved, aside);
+        let jj = dot(a, &st.e, &st.e);
+        let power = dot(a, &st.phi, &st.phi);
         let mut mu = [0.0; L];
         let mut adapt = [false; L];
         let c = self.controller.config();
@@ -1035,13 +1129,13 @@ impl<const L: usize> LanesConfig<L> {
                 }
                 for (w, p) in row.iter_mut().zip(&st.phi) {
                     for l in 0..L {
-                        let new = w[l] - gm[l] * p[l];
+                        let new = a.mul_add(-gm[l], p[l], w[l]);
                         w[l] = if adapt[l] { new } else { w[l] };
                     }
                 }
             }
         }
-        let norm2 = dot(&st.w, &st.w);
+        let norm2 = dot(a, &st.w, &st.w);
         for l in 0..L {
             if skip[l].is_some() {
                 continue;
@@ -1061,31 +1155,31 @@ impl<const L: usize> LanesConfig<L> {
         }
         // 5. The feedback bank advanced with a1m on the good lanes.
         if let Some(fb) = &self.fb {
-            Self::masked(st, &skip, Skip::Feedback, saved, |st| {
-                let n = fb.sections.len();
-                if n > 0 {
-                    for (z, x) in st.fb_z.chunks_exact_mut(n).zip(&st.a1m) {
-                        let mut v = *x;
-                        for (ba, z) in fb.sections.iter().zip(z) {
-                            v = biquad(ba, z, v);
-                        }
+            let aside = Self::set_aside(st, &skip, Skip::Feedback, saved);
+            let n = fb.sections.len();
+            if n > 0 {
+                for (z, x) in st.fb_z.chunks_exact_mut(n).zip(&st.a1m) {
+                    let mut v = *x;
+                    for (ba, z) in fb.sections.iter().zip(z) {
+                        v = biquad(a, ba, z, v);
                     }
                 }
-            });
+            }
+            Self::put_back(st, &skip, Skip::Feedback, saved, aside);
         }
         // 6. The plant with [a0; u].
         st.plant_in[..nr].copy_from_slice(&st.a0);
-        g.ss.update(&mut st.x, &mut st.x_scratch, &st.plant_in);
+        g.ss.update(a, &mut st.x, &mut st.x_scratch, &st.plant_in);
         j
     }
 
     /// Eq. (25) and (27) on every lane: `psi = [a0m; beta H a0m]`, `u_FF = H (W psi)`.
     #[inline(always)]
-    fn basis(&self, st: &mut GroupState<L>) {
+    fn basis<A: Arith>(&self, a: A, st: &mut GroupState<L>) {
         let nr = self.nr;
         let (head, tail) = st.psi.split_at_mut(nr);
         head.copy_from_slice(&st.a0m);
-        bank(&self.h, &mut st.h_z, &st.a0m, tail);
+        bank(a, &self.h, &mut st.h_z, &st.a0m, tail);
         for v in tail.iter_mut() {
             for l in 0..L {
                 v[l] *= self.beta;
@@ -1093,18 +1187,19 @@ impl<const L: usize> LanesConfig<L> {
         }
         let nreg = 2 * nr;
         for (u, row) in st.u_ff.iter_mut().zip(st.w.chunks_exact(nreg)) {
-            *u = dot(row, &st.psi);
+            *u = dot(a, row, &st.psi);
         }
-        bank_in_place(&self.h, &mut st.uff_z, &mut st.u_ff);
+        bank_in_place(a, &self.h, &mut st.uff_z, &mut st.u_ff);
     }
 
     /// The FeLMS measurement (31) on every lane: `phi = N psi`, `e = F a1m`.
     #[inline(always)]
-    fn measure(&self, st: &mut GroupState<L>) {
-        bank(&self.n_filter, &mut st.n_z, &st.psi, &mut st.phi);
+    fn measure<A: Arith>(&self, a: A, st: &mut GroupState<L>) {
+        bank(a, &self.n_filter, &mut st.n_z, &st.psi, &mut st.phi);
         let ns = self.ns;
         if let Some(t) = &self.taps {
             bank(
+                a,
                 &self.banks[0],
                 &mut st.bank_z[0],
                 &st.a1m,
@@ -1133,9 +1228,7 @@ impl<const L: usize> LanesConfig<L> {
                 for (&c, d) in row.iter().zip(st.diffs.chunks_exact(ns)) {
                     if c != 0.0 {
                         for (v, d) in v.iter_mut().zip(d) {
-                            for l in 0..L {
-                                v[l] += c * d[l];
-                            }
+                            *v = madd(a, c, *d, *v);
                         }
                     }
                 }
@@ -1147,21 +1240,22 @@ impl<const L: usize> LanesConfig<L> {
                 .zip(&mut st.bank_z)
                 .zip(st.v.chunks_exact_mut(ns))
             {
-                bank(b, z, &st.a1m, v);
+                bank(a, b, z, &st.a1m, v);
             }
         }
-        self.mixing.free_output(&st.mix_x, &st.v, &mut st.e);
+        self.mixing.free_output(a, &st.mix_x, &st.v, &mut st.e);
         self.mixing
-            .update(&mut st.mix_x, &mut st.mix_scratch, &st.v);
+            .update(a, &mut st.mix_x, &mut st.mix_scratch, &st.v);
     }
 
     /// The control law `t = u_FF - G m` into `u` (no clamp, no resume).
     #[inline(always)]
-    fn law(&self, st: &mut GroupState<L>, from_f0: bool) {
+    fn law<A: Arith>(&self, a: A, st: &mut GroupState<L>, from_f0: bool) {
         let nr = self.nr;
         st.t.copy_from_slice(&st.u_ff);
         if let Some(fb) = &self.fb {
             add_mul(
+                a,
                 &fb.neg_gain,
                 if from_f0 { &st.f0 } else { &st.a1m },
                 &mut st.t,
@@ -1172,25 +1266,23 @@ impl<const L: usize> LanesConfig<L> {
 
     /// The loop of `ClosedLoopConfig::solve` with every actuator free, no override, `s = 1`.
     #[inline(always)]
-    fn solve(&self, g: &GroupPlant<L>, st: &mut GroupState<L>) {
+    fn solve<A: Arith>(&self, a: A, g: &GroupPlant<L>, st: &mut GroupState<L>) {
         let nr = self.nr;
         let d = self.fb.as_ref().map_or(0.0, |f| f.d_fb);
         match &self.fb {
-            Some(fb) => bank_free(&fb.sections, &st.fb_z, &mut st.f0),
+            Some(fb) => bank_free(a, &fb.sections, &st.fb_z, &mut st.f0),
             None => st.f0.fill([0.0; L]),
         }
         for ((m, f), n) in st.a1m.iter_mut().zip(&st.f0).zip(&st.n1) {
-            for l in 0..L {
-                m[l] = f[l] + d * n[l];
-            }
+            *m = madd(a, d, *n, *f);
         }
-        self.law(st, false);
+        self.law(a, st, false);
         st.y.copy_from_slice(&st.y0);
-        add_mul(&g.d_u, &st.plant_in[nr..], &mut st.y);
+        add_mul(a, &g.d_u, &st.plant_in[nr..], &mut st.y);
         match &g.loop_inv {
             Some(inv) => {
                 st.a1.fill([0.0; L]);
-                add_mul(inv, &st.y, &mut st.a1);
+                add_mul(a, inv, &st.y, &mut st.a1);
             }
             None => st.a1.copy_from_slice(&st.y),
         }
@@ -1200,17 +1292,16 @@ impl<const L: usize> LanesConfig<L> {
             }
         }
         for (f, m) in st.f0.iter_mut().zip(&st.a1m) {
-            for l in 0..L {
-                f[l] += d * m[l];
-            }
+            *f = madd(a, d, *m, *f);
         }
-        self.law(st, true);
+        self.law(a, st, true);
     }
 
     /// `ClosedLoopConfig::solve` for lane `l` alone with the resume weight `scale < 1`
     /// (every actuator free, no override): elimination in place.
-    fn solve_general(
+    fn solve_general<A: Arith>(
         &self,
+        a: A,
         g: &GroupPlant<L>,
         st: &mut GroupState<L>,
         l: usize,
@@ -1226,7 +1317,7 @@ impl<const L: usize> LanesConfig<L> {
                 let n = fb.sections.len();
                 let mut f = [[0.0; L]; 1];
                 for i in 0..ns {
-                    bank_free(&fb.sections, &st.fb_z[i * n..(i + 1) * n], &mut f);
+                    bank_free(a, &fb.sections, &st.fb_z[i * n..(i + 1) * n], &mut f);
                     ls.f0[i] = f[0][l];
                 }
             }

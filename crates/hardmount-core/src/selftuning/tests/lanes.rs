@@ -4,6 +4,7 @@
 use super::*;
 use crate::excitation::LoopExcitation;
 use crate::selftuning::lanes::LanesConfig;
+use crate::simd::{detected, KernelPath};
 use crate::{ClosedLoopConfig, Controller, GuardConfig};
 
 /// `mimo_plant` with lane `i`'s coefficients moved off nominal (same structure and sizes).
@@ -138,6 +139,35 @@ fn every_lane_is_its_single_loop() {
     assert!(faults.iter().all(|&f| f == 0), "{faults:?}");
     // Eight lanes per group, K = 3 (one padded group), white floor motion only.
     check::<8>(&ctl, 3, [1.0, 0.0, 0.0], 2000, 1);
+}
+
+#[test]
+fn lanes_agree_across_kernel_paths() {
+    // The dispatched path fuses its multiply-adds, the scalar path does not: the same run
+    // on both agrees to rounding, and within a path it is bitwise reproducible.
+    let ctl = controller(GuardConfig::default(), None);
+    let plants: Vec<_> = (0..5).map(perturbed).collect();
+    let views: Vec<_> = plants.iter().map(|p| matrices(p, 6)).collect();
+    let lanes = LanesConfig::<4>::new(&ctl, &views).unwrap();
+    let (n, dec) = (2000, 50);
+    let nw = lanes.n_weights();
+    let run = |path| {
+        let mut st = lanes
+            .new_state(&[3, 4, 5, 6, 7], [1.0, 0.05, 0.02], None)
+            .unwrap();
+        let mut j = vec![0.0; 5 * n];
+        let mut w = vec![0.0; 5 * n_snapshots(n, dec) * nw];
+        lanes.run_on(path, &mut st, &mut j, &mut w, n, dec).unwrap();
+        (j, w)
+    };
+    let (js, ws) = run(KernelPath::Scalar);
+    let (jd, wd) = run(detected());
+    close(&jd, &js, "J across paths");
+    close(&wd, &ws, "w across paths");
+    assert_eq!(run(detected()), (jd, wd), "bitwise within a path");
+    if detected() != KernelPath::Scalar {
+        assert_ne!(js, run(detected()).0, "the dispatched path is not fused");
+    }
 }
 
 #[test]
