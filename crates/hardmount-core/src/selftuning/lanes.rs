@@ -1122,16 +1122,17 @@ impl<const L: usize> LanesConfig<L> {
         // The rank-one update (34) on the adapting lanes, ||w||^2 for the guard.
         if adapt.iter().any(|a| *a) {
             let nreg = 2 * nr;
+            // A lane that does not adapt gets the step 0: `w + (-0) p` is `w` for the finite
+            // `phi` every lane has here (a non-finite one took the `fail` path, which zeroes
+            // it), but for the sign of a zero weight. A select per weight instead compiles to
+            // a branch per lane and weight.
             for (row, e) in st.w.chunks_exact_mut(nreg).zip(&st.e) {
-                let mut gm = [0.0; L];
+                let mut g = [0.0; L];
                 for l in 0..L {
-                    gm[l] = mu[l] * e[l];
+                    g[l] = if adapt[l] { -(mu[l] * e[l]) } else { -0.0 };
                 }
                 for (w, p) in row.iter_mut().zip(&st.phi) {
-                    for l in 0..L {
-                        let new = a.mul_add(-gm[l], p[l], w[l]);
-                        w[l] = if adapt[l] { new } else { w[l] };
-                    }
+                    *w = madd(a, g, *p, *w);
                 }
             }
         }
