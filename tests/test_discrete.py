@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.signal
 
 import hardmount as hm
@@ -57,6 +58,24 @@ def test_modal_form_and_block_discretization(flexible12):
         block_sizes(Md.A)  # exact zero pattern kept
         assert Md.method == method
         assert rel_err(modal_freqresp(Md, f), P2.discretize(DT, method).freqresp(f)) < 1e-6
+
+
+@pytest.mark.parametrize("dt", [None, DT])
+def test_modal_freqresp_is_the_resolvent(dt):
+    """1x1 and 2x2 blocks against C (zI - A)^-1 B + D solved densely, and a gain."""
+    rng = np.random.default_rng(4)
+    A = scipy.linalg.block_diag([[-2.0]], [[-1.0, 50.0], [-70.0, -3.0]], [[-400.0]], [[-5.0, 9.0], [-9.0, -5.0]])
+    B, C, D = rng.normal(size=(6, 3)), rng.normal(size=(2, 6)), rng.normal(size=(2, 3))
+    sys = hm.StateSpace(A, B, C, D)
+    if dt is not None:
+        sys = discretize_modal(sys, dt, "bilinear")
+    f = hm.log_frequencies(1e-3, 3000, 40)
+    z = np.exp(2j * np.pi * f * dt) if dt else 2j * np.pi * f
+    direct = np.stack([sys.C @ np.linalg.solve(zz * np.eye(6) - sys.A, sys.B) + sys.D for zz in z], axis=-1)
+    assert modal_freqresp(sys, f).shape == (2, 3, f.size)
+    assert rel_err(modal_freqresp(sys, f), direct) < 1e-12
+    gain = hm.StateSpace(np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((2, 0)), D)
+    assert np.array_equal(modal_freqresp(gain, f), np.broadcast_to(D[:, :, None], (2, 3, f.size)))
 
 
 def test_block_sizes_refuses_dense():

@@ -169,22 +169,38 @@ def discretize_modal(sys: StateSpace, dt: float, method: str) -> StateSpace:
 
 def modal_freqresp(sys: StateSpace, freq_hz) -> np.ndarray:
     """Frequency response of a block-diagonal (modal) system, block by block: O(n) per
-    frequency instead of a dense solve; shape (n_outputs, n_inputs, n_freq)."""
+    frequency instead of a dense solve; shape (n_outputs, n_inputs, n_freq).
+
+    A block's resolvent ``(zI - A_b)^-1`` is its scalars ``r_jk(z)`` (``1 / (z - a)``, or
+    the adjugate over the determinant of a 2x2 block), so ``C_b (zI - A_b)^-1 B_b`` is
+    ``sum_jk r_jk(z) C_b[:, j] B_b[k, :]``: every block's terms are one product of the
+    ``(n_freq, terms)`` scalars with the real ``(terms, n_outputs n_inputs)`` outer
+    products, a real matrix product on the real and imaginary parts."""
     f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
     z = np.exp(2j * np.pi * f * sys.dt) if sys.is_discrete else 2j * np.pi * f
-    X = np.empty((f.size, sys.n_states, sys.n_inputs), dtype=complex)  # (zI - A)^-1 B
+    A, B, C = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C))
+    scalars, outer = [], []
     i = 0
-    for s in block_sizes(sys.A):
-        A, B = sys.A[i:i + s, i:i + s], sys.B[i:i + s]
+    for s in block_sizes(A):
         if s == 1:
-            X[:, i, :] = B[0][None, :] / (z - A[0, 0])[:, None]
+            scalars.append(1.0 / (z - A[i, i]))
+            outer.append(np.outer(C[:, i], B[i]))
         else:
-            d11, d12, d21, d22 = z - A[0, 0], -A[0, 1], -A[1, 0], z - A[1, 1]
-            det = (d11 * d22 - d12 * d21)[:, None]
-            X[:, i, :] = (d22[:, None] * B[0] - d12 * B[1]) / det
-            X[:, i + 1, :] = (-d21 * B[0] + d11[:, None] * B[1]) / det
+            d11, d12, d21, d22 = z - A[i, i], -A[i, i + 1], -A[i + 1, i], z - A[i + 1, i + 1]
+            det = d11 * d22 - d12 * d21
+            for (j, k), r in zip(((0, 0), (0, 1), (1, 0), (1, 1)), (d22, -d12, -d21, d11)):
+                scalars.append(r / det)
+                outer.append(np.outer(C[:, i + j], B[i + k]))
         i += s
-    return np.moveaxis(np.einsum("qn,fnp->fqp", sys.C, X) + sys.D, 0, -1)
+    q, p = sys.n_outputs, sys.n_inputs
+    if not scalars:
+        return np.broadcast_to(np.asarray(sys.D, dtype=complex)[:, :, None], (q, p, f.size)).copy()
+    R = np.stack(scalars)  # (terms, n_freq)
+    M = np.stack(outer).reshape(len(outer), q * p)
+    Y = np.empty((f.size, q * p), dtype=complex)
+    Y.real, Y.imag = R.real.T @ M, R.imag.T @ M
+    Y = Y.reshape(f.size, q, p) + np.asarray(sys.D)[None]
+    return np.moveaxis(Y, 0, -1)
 
 
 def series_modal(first: StateSpace, second: StateSpace) -> StateSpace:
