@@ -1,4 +1,5 @@
 """Robustness sweeps: cases are seeded and independent, so any scheduler gives the same rows."""
+import re
 import subprocess
 import sys
 
@@ -51,6 +52,9 @@ def test_sweep_command(tmp_path):
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "sweep.csv").read_text().count("\n") == 3
     assert "cases stayed finite" in p.stdout
+    # the throughput line: 2 cases of 2 s each tuned
+    assert re.search(r"^2 cases \(4 plant-seconds tuned, with their design work\) in [0-9.]+ s: [0-9]+x real time$",
+                     p.stdout, re.M), p.stdout
 
 
 def test_scheduler_address(two_cases):

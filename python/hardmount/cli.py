@@ -494,6 +494,9 @@ def _sweep(args) -> int:
           f"{summary['bias_vs_true_wstar']['median']:.3g} (worst {summary['bias_vs_true_wstar']['worst']:.3g}); "
           f"median reduction self-tuned {summary['reduction_db_selftuned']['median']:.1f} dB vs model-based "
           f"{summary['reduction_db_model_based']['median']:.1f} dB")
+    meta = result.meta
+    print(f"{summary['cases']} cases ({meta['plant_seconds']:.0f} plant-seconds tuned, with their design work) in "
+          f"{meta['seconds']:.1f} s: {meta['plant_seconds'] / meta['seconds']:.0f}x real time")
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.png'}, {out / 'summary.json'}")
     return 0
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import os
+import time
 from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
@@ -281,6 +282,7 @@ def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True, wor
     if workers is not None and (int(workers) != workers or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     tasks = batches(cases, batch)
+    start = time.perf_counter()
     if scheduler in ("processes", "threads", "synchronous"):
         import dask
 
@@ -322,7 +324,10 @@ def run_sweep(cases, *, scheduler: str = "processes", progress: bool = True, wor
                          f"(host:port), got {scheduler!r}")
     rows = [r for part in parts for r in part]
     rows.sort(key=lambda r: r["seed"])
-    return SweepResult(rows, scheduler, meta={"tasks": len(tasks), "batch": batch, "workers": workers})
+    seconds = time.perf_counter() - start
+    plant_s = float(sum(c.duration_s for c in cases))
+    return SweepResult(rows, scheduler, meta={"tasks": len(tasks), "batch": batch, "workers": workers,
+                                              "seconds": seconds, "plant_seconds": plant_s})
 
 
 def lanes_realtime_factor_per_core(*, n_lanes: int = 16, seconds: float = 2.0, n: int = 5,
