@@ -13,7 +13,8 @@ from hardmount import bench
 
 KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor", "sim_ns_per_sample",
         "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum",
-        "lanes_realtime_factor_per_core", "any_plant", "kernel_path", "fma_peak_macs_per_ns", "sim_peak_ratio"}
+        "lanes_realtime_factor_per_core", "any_plant", "kernel_path", "fma_peak_macs_per_ns", "sim_peak_ratio",
+        "realtime_factor_at_fma_peak"}
 NUMBA_KEYS = {"numba_ns_per_sample", "numba_speed_ratio", "numba_compile_seconds", "numba_version"}
 HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,6 +46,12 @@ def test_bench_writes_json(tmp_path):
     assert r["fma_peak_macs_per_ns"] > 0 and r["sim_peak_ratio"] > 1.0
     assert r["sim_peak_ratio"] == pytest.approx(
         r["sim_ns_per_sample"] * r["fma_peak_macs_per_ns"] / r["macs_per_sample_closed_loop"], rel=1e-12)
+    # The real-time factor no kernel of this multiply-add count can beat here, and every loop
+    # (single, lanes) below it: 6400 samples per second of the plant.
+    peak_rt = r["fma_peak_macs_per_ns"] * 1e9 / r["macs_per_sample_closed_loop"] / 6400
+    assert r["realtime_factor_at_fma_peak"] == pytest.approx(peak_rt, rel=1e-12)
+    assert r["sim_realtime_factor"] < peak_rt and r["lanes_realtime_factor_per_core"] < peak_rt
+    assert f"at the FMA peak {peak_rt:.0f}x" in proc.stdout
     n_sim = round(r["sim_seconds_simulated"] * 6400)
     assert r["sim_ns_per_sample"] == pytest.approx(r["sim_wall_seconds"] / n_sim * 1e9, rel=1e-12)
     if HAVE_NUMBA:

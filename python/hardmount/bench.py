@@ -261,6 +261,9 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
         r.update(measure(b))
     r["numpy_reference_speed_ratio"] = r["numpy_reference_ns_per_sample"] / r["sim_ns_per_sample"]
     r["sim_peak_ratio"] = r["sim_ns_per_sample"] / (r["macs_per_sample_closed_loop"] / r["fma_peak_macs_per_ns"])
+    # What no kernel of this multiply-add count can beat on this machine: one closed-loop
+    # sample (a lane's, too) at the FMA peak, as a real-time factor.
+    r["realtime_factor_at_fma_peak"] = (r["fma_peak_macs_per_ns"] * 1e9 / r["macs_per_sample_closed_loop"]) / design.fs
     r["targets"] = {"controller_step_ns_median_max": 150.0, "sim_realtime_factor_min": 800.0,
                     "sim_realtime_factor_stretch": 2000.0, "numba_speed_ratio_min": 4.0,
                     "lanes_realtime_factor_per_core_min": 4000.0, "sim_peak_ratio_max": 4.0}
@@ -285,7 +288,8 @@ ROWS = (
     ("numba_speed_ratio", "numba / Rust closed loop, ns per sample", "{numba_speed_ratio:.2f}x",
      "same run, alternated (above 1: Rust is faster); target >= 4x"),
     ("lanes_realtime_factor_per_core", "lanes (16 perturbed plants per call), real time per core",
-     "{lanes_realtime_factor_per_core:.0f}x", "plant-seconds per CPU second; target >= 4000x"),
+     "{lanes_realtime_factor_per_core:.0f}x",
+     "plant-seconds per CPU second; target >= 4000x; at the FMA peak {realtime_factor_at_fma_peak:.0f}x"),
     ("numpy_reference_ns_per_sample", "NumPy reference, ns per sample", "{numpy_reference_ns_per_sample:.0f} ns", ""),
     ("numpy_reference_speed_ratio", "Rust / NumPy speed ratio", "{numpy_reference_speed_ratio:.0f}x", "same run"),
 )
