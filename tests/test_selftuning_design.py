@@ -64,6 +64,19 @@ def test_w_star_layout(flexible12, designs):
     assert np.allclose(W[:, :6], -wiener.Dbar) and np.allclose(W[:, 6:] * d.beta, -wiener.Kbar)
 
 
+def test_w_star_of_another_model_is_its_own_designs(flexible12, designs):
+    """The sweep's w* of a perturbed plant: the nominal design's basis on the other model is
+    exactly the w* of that model's own design (beta depends on the basis alone)."""
+    from hardmount.experiment.rig import perturbed_model
+
+    d = designs[(5, "bilinear")]
+    other = perturbed_model(flexible12, 0.1, 7)
+    own = hm.design_self_tuning(other, n=5, method="bilinear")
+    assert own.beta == d.beta
+    assert np.array_equal(d.w_star(other), own.w_star())
+    assert not np.allclose(d.w_star(other), d.w_star(), rtol=1e-3)
+
+
 def test_w_opt_minimizes_predicted_cost(designs):
     d = designs[(3, "bilinear")]
     o = optimal_weights(d, n_freq=2**12)

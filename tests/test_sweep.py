@@ -70,6 +70,8 @@ def test_local_processes_and_batches_agree(two_cases):
     """Two worker processes, one case per task: the rows of the synchronous run."""
     procs = run_sweep(two_cases, scheduler="processes", workers=2, batch=1, progress=False)
     assert procs.rows == run_sweep(two_cases, scheduler="synchronous", progress=False).rows
-    assert procs.meta == {"tasks": 2, "batch": 1, "workers": 2}
+    meta = dict(procs.meta)
+    assert meta.pop("seconds") > 0
+    assert meta == {"tasks": 2, "batch": 1, "workers": 2, "plant_seconds": sum(c.duration_s for c in two_cases)}
     with pytest.raises(ValueError, match="workers"):
         run_sweep(two_cases, workers=0)

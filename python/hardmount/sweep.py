@@ -64,14 +64,16 @@ def make_cases(n_cases: int, *, rel: float = 0.1, n: int = 5, duration_s: float 
     return [SweepCase(first_seed + i, rel, n, duration_s, mu_bar, method, model) for i in range(n_cases)]
 
 
-def _reduction_db(design, true_model, w) -> float:
-    """Median over 10-100 Hz of |T_FB| / |T_FF| (largest singular values, dB), frozen w, true plant."""
-    from .discrete import modal_freqresp
-    from .experiment.protocol import frozen_controller
-    from .selftuning.design import discrete_plant
+#: Frequencies of the transmissibility comparison (10-100 Hz).
+REDUCTION_HZ = np.logspace(1, 2, 60)
 
-    f = np.logspace(1, 2, 60)
-    P = modal_freqresp(discrete_plant(true_model, design.fs, design.method), f)
+
+def _reduction_db(design, P, w) -> float:
+    """Median over 10-100 Hz of |T_FB| / |T_FF| (largest singular values, dB), frozen w, the
+    true plant's response ``P`` (``modal_freqresp`` of its discrete plant at REDUCTION_HZ)."""
+    from .experiment.protocol import frozen_controller
+
+    f = REDUCTION_HZ
     nr = design.n_ref
     P1, P2 = P[:, :nr], P[:, nr:]
     K = frozen_controller(design, w).freqresp(f)
@@ -120,17 +122,21 @@ def _tuning(c: SweepCase) -> tuple:
 
 
 def _plant_work(design, nominal, case: SweepCase) -> dict:
-    """Design work once per plant: the true plant, its own design's w*, its discrete modal
-    form (what the lanes run) and the discrete optimum w_opt of the nominal design on it."""
+    """Design work once per plant: the true plant, its own w* (with the design's basis, as
+    its own design would give), its discrete modal form (what the lanes run) and that form's
+    response at REDUCTION_HZ, and the discrete optimum w_opt of the nominal design on it."""
+    from .discrete import modal_freqresp
     from .experiment.rig import perturbed_model
-    from .selftuning.design import design_self_tuning, discrete_plant
+    from .selftuning.design import discrete_plant
     from .selftuning.wopt import optimal_weights
 
     true = perturbed_model(nominal, case.rel, case.seed)
+    P = discrete_plant(true, design.fs, design.method)
     return {
         "true": true,
-        "w_star_true": design_self_tuning(true, n=case.n, mu_bar=case.mu_bar, method=case.method).w_star(),
-        "P": discrete_plant(true, design.fs, design.method),
+        "w_star_true": design.w_star(true),
+        "P": P,
+        "P_response": modal_freqresp(P, REDUCTION_HZ),
         "w_opt": optimal_weights(design, true, n_freq=2**13).w_opt,
     }
 
@@ -192,8 +198,8 @@ def evaluate_batch(cases) -> list[dict]:
                 bias_vs_wopt=average_relative_bias(w, p["w_opt"]) if finite else float("nan"),
                 nominal_error=average_relative_bias(w_star, p["w_star_true"]),
                 J_tail=float(np.mean(J[i, -max(1, J.shape[1] // 10):])),
-                reduction_db_selftuned=_reduction_db(design, p["true"], w) if finite else float("nan"),
-                reduction_db_model_based=_reduction_db(design, p["true"], w_star),
+                reduction_db_selftuned=_reduction_db(design, p["P_response"], w) if finite else float("nan"),
+                reduction_db_model_based=_reduction_db(design, p["P_response"], w_star),
             )
             rows[id(case)] = out
     return [rows[id(c)] for c in cases]

@@ -95,9 +95,12 @@ class SelfTuningDesign(WeakIntegratorDesign):
     def n_sens(self) -> int:
         return self.model.n_platform
 
-    def w_star(self) -> np.ndarray:
-        """Model-based weights: W* = [-Dbar, -Kbar / beta] row by row (eqs. 25-27)."""
-        wiener = WienerFeedforward.for_model(self.model)
+    def w_star(self, model: MechanicalModel | None = None) -> np.ndarray:
+        """Model-based weights: W* = [-Dbar, -Kbar / beta] row by row (eqs. 25-27), of the
+        design's model, or of ``model`` with this design's basis (beta depends on the basis
+        alone, so this is the w* of ``model``'s own design with the same basis: what a sweep
+        compares the tuned weights of each perturbed plant against)."""
+        wiener = WienerFeedforward.for_model(self.model if model is None else model)
         return np.hstack([-wiener.Dbar, -wiener.Kbar / self.beta]).ravel()
 
     def weights_matrix(self, w) -> np.ndarray:
