@@ -76,3 +76,22 @@ def test_without_numba_the_comparison_is_absent(monkeypatch):
 def test_numba_kernel_is_the_tests_one():
     kernel = bench.numba_kernel()
     assert Path(kernel.__file__).resolve() == ROOT / "tests" / "numba_kernel.py"
+
+
+def test_sweep_scaling_is_run_sweep_timed():
+    """`hardmount bench --sweep`: run_sweep's own wall time per worker count, the speedup
+    their ratio, and the table rows."""
+    r = bench.sweep_scaling(4, duration_s=0.5, workers=(1, 2), repeats=1)["sweep"]
+    assert r["cases"] == 4 and set(r["seconds"]) == {"1", "2"}
+    assert all(t > 0 for t in r["seconds"].values())
+    assert r["speedup"]["1"] == 1.0
+    assert r["speedup"]["2"] == pytest.approx(r["seconds"]["1"] / r["seconds"]["2"], rel=1e-12)
+    table = bench.format_table({**bench.run_bench(controller_samples=200, sim_seconds=0.05, reference_seconds=0.01),
+                                "sweep": r})
+    assert "sweep of 4 cases of 0.5 s, 2 worker(s)" in table
+
+
+def test_bench_sweep_option_is_checked():
+    proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "bench", "--sweep", "0"], capture_output=True,
+                          text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2 and "--sweep" in proc.stderr and "Traceback" not in proc.stderr

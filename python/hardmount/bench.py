@@ -234,6 +234,26 @@ def _one_bank(b: _Run, repeats: int = 3) -> dict:
     }}
 
 
+def sweep_scaling(n_cases: int = 64, *, duration_s: float = 60.0, workers: tuple = (1, 2),
+                  repeats: int = 2) -> dict:
+    """``hardmount.sweep.run_sweep`` of ``n_cases`` cases of ``duration_s`` on local worker
+    processes, each count of ``workers`` timed in turn, best of ``repeats`` (wall seconds of
+    the call: the design work and the lanes, the pool's start included); ``speedup`` is the
+    first count's time over each other's."""
+    from .sweep import make_cases, run_sweep
+
+    cases = make_cases(int(n_cases), duration_s=duration_s)
+    best = {int(w): np.inf for w in workers}
+    for _ in range(max(1, int(repeats))):
+        for w in best:
+            r = run_sweep(cases, workers=w, progress=False)
+            best[w] = min(best[w], r.meta["seconds"])
+    first = next(iter(best))
+    return {"sweep": {"cases": int(n_cases), "duration_s": float(duration_s),
+                      "seconds": {str(w): t for w, t in best.items()},
+                      "speedup": {str(w): best[first] / t for w, t in best.items()}}}
+
+
 def _macs_minimum(b: _Run) -> dict:
     lower = minimum_macs(b.design)
     return {"macs_per_sample_minimum": lower["total"], "macs_minimum_parts": lower["parts"]}
@@ -304,6 +324,13 @@ def format_table(r: dict) -> str:
         rows.append(("one-bank error filter, closed loop", f"{o['sim_ns_per_sample']:.0f} ns",
                      f"{o['sim_realtime_factor']:.0f}x real time, {o['speed_ratio']:.2f}x the three banks' "
                      f"{o['three_banks_sim_ns_per_sample']:.0f} ns (same run)"))
+    if "sweep" in r:
+        sw = r["sweep"]
+        first = next(iter(sw["seconds"]))
+        for w, t in sw["seconds"].items():
+            note = ("run_sweep, best of two, alternated" if w == first else
+                    f"{sw['speedup'][w]:.2f}x faster than {first}" + ("; target >= 1.8x for 64 cases" if w == "2" else ""))
+            rows.append((f"sweep of {sw['cases']} cases of {sw['duration_s']:g} s, {w} worker(s)", f"{t:.1f} s", note))
     for name, e in r.get("any_plant", {}).items():
         rows.append((f"{name} ({e['algorithm']}, {e['basis']}), step median", f"{e['controller_step_ns_median']:.0f} ns",
                      f"{e['macs_per_sample']} multiply-adds, lower bound {e['macs_per_sample_minimum']}"))
@@ -315,6 +342,8 @@ def format_table(r: dict) -> str:
 
 def main(args) -> int:
     r = run_bench(controller_samples=args.samples, sim_seconds=args.seconds)
+    if getattr(args, "sweep", None):
+        r.update(sweep_scaling(args.sweep))
     print(format_table(r))
     if args.json:
         with open(args.json, "w") as fh:

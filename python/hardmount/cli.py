@@ -291,6 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", metavar="FILE", help="also write the measurements as JSON")
     b.add_argument("--samples", type=int, default=200_000, help="controller steps to time (default 200000)")
     b.add_argument("--seconds", type=float, default=40.0, help="simulated seconds of the closed loop (default 40)")
+    b.add_argument("--sweep", type=int, default=None, metavar="CASES",
+                   help="also time a sweep of CASES cases of 60 s (hardmount.sweep.run_sweep) with one local "
+                        "worker and with two, alternately, best of two each (64: about a minute here)")
     b.set_defaults(func=_bench)
     _check_when_parsed(parser, sub)
     return parser
@@ -309,7 +312,8 @@ _OPTION_TYPES = {
     ("sweep", "duration"): float_range(0.0, 86_400.0), ("sweep", "workers"): int_range(1, 4096),
     ("sweep", "batch"): int_range(1, 4096), ("sweep", "out"): output_dir, ("sweep", "scheduler"): scheduler,
     ("bench", "json"): output_file, ("bench", "samples"): int_range(1, 10**9),
-    ("bench", "seconds"): float_range(0.0, 3600.0), ("reproduce", "out"): output_dir,
+    ("bench", "seconds"): float_range(0.0, 3600.0), ("bench", "sweep"): int_range(1, 100_000),
+    ("reproduce", "out"): output_dir,
 }
 
 
