@@ -57,12 +57,40 @@ impl Hybrid {
 
 const FE: &[SpecField] = <FeLms as Update>::FIELDS;
 
+/// FeLMS's field `name`, looked up when the crate is built: a field the hybrid shares is
+/// named, not indexed, so FeLMS's table may gain or reorder entries (a name it loses fails
+/// the build).
+const fn fe(name: &str) -> SpecField {
+    let mut i = 0;
+    while i < FE.len() {
+        if same(FE[i].name.as_bytes(), name.as_bytes()) {
+            return FE[i];
+        }
+        i += 1;
+    }
+    panic!("the hybrid shares a field FeLMS does not have")
+}
+
+const fn same(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
 impl Update for Hybrid {
     type Spec = HybridSpec;
     type State = HybridState;
     const NAME: &'static str = "hybrid";
     const FIELDS: &'static [SpecField] = &[
-        FE[0],
+        fe("n_sos"),
         SpecField {
             name: "deriv_sos",
             kind: SpecKind::ArrayList,
@@ -77,9 +105,9 @@ impl Update for Hybrid {
             optional: None,
             doc: "mixing system A of Po^-1, the inverse of the outer factor of P2cl = Po Pi, block diagonal in 1x1 and 2x2 blocks",
         },
-        FE[4],
-        FE[5],
-        FE[6],
+        fe("mix_b"),
+        fe("mix_c"),
+        fe("mix_d"),
         SpecField {
             name: "sec_sos",
             kind: SpecKind::Array,
