@@ -302,9 +302,11 @@ class Lanes:
     signals of seeds[i] generated in the core (streams 0, 1, 2 of Excitation: a0 with
     sigma_a0, optionally shaped by shape_sos, n0 with sigma_n0, n1 with sigma_n1); per lane
     the result is ClosedLoop's with that plant and those signals. Runs the lanes in groups
-    of group_lanes, the lane index innermost (SIMD); no actuator limits (u_max)."""
+    of group_lanes (8 when built on the avx512 kernel path, else 4; a lane's numbers do not
+    depend on it), the lane index innermost (SIMD); no actuator limits (u_max)."""
 
-    group_lanes: int
+    @property
+    def group_lanes(self) -> int: ...
 
     def __init__(
         self,

@@ -87,7 +87,7 @@ def _reduction_db(design, P, w) -> float:
     return float(np.median(20 * np.log10(sv(mm(S, P1)) / sv(mm(S, P1 + mm(P2, C_ff))))))
 
 
-#: Cases per task: a multiple of the kernel's lane group (4), small enough that 64 cases
+#: Cases per task: a multiple of the kernel's lane group (4; 8 on AVX-512), small enough that 64 cases
 #: give every one of a few workers several tasks.
 BATCH = 8
 #: Environment of worker processes: one BLAS/OpenMP thread each (a worker per core).
@@ -381,7 +381,7 @@ def lanes_realtime_factor_per_core(*, n_lanes: int = 16, seconds: float = 2.0, n
         "lanes_realtime_factor_wall": plant_s / min(t[1] for t in lanes_t),
         "single_loop_realtime_factor_per_core": (m / design.fs) / min(t[0] for t in single_t),
         "n_lanes": int(n_lanes),
-        "group_lanes": int(_core.Lanes.group_lanes),
+        "group_lanes": int(lanes.group_lanes),
         "seconds": m / design.fs,
         "macs_per_lane_sample": int(loop.macs_per_sample()),
     }
