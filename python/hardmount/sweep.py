@@ -11,10 +11,10 @@ The nominal model is the paper's Appendix E model unless a case carries another
 (``make_cases(..., model=...)``, ``hardmount sweep --model FILE``).
 
 Cases run in batches (``batch`` per task): the nominal design is done once per worker
-process, the per-plant work (the true plant's design, its w_opt) once per plant, and the
-batch's closed loops are tuned together in the core's lanes (hardmount._core.Lanes: one
-kernel call runs every plant of the batch, each lane exactly the run ``simulate`` would
-give for that plant and seed). Batches run on Dask: local processes by default (one BLAS
+process, the per-plant work (the true plant's w* with the design's basis, its w_opt and
+response) once per plant, and the batch's closed loops are tuned together in the core's
+lanes (hardmount._core.Lanes: one kernel call runs every plant of the batch, each lane the
+run ``simulate`` would give for that plant and seed, to rounding). Batches run on Dask: local processes by default (one BLAS
 thread each), or a Dask scheduler address for a cluster (``scheduler="tcp://host:8786"``);
 "threads" and "synchronous" are there for tests and debugging. Every case is independent
 and seeded, so results depend neither on the scheduler nor on the batching.
