@@ -95,3 +95,15 @@ def test_bench_sweep_option_is_checked():
     proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "bench", "--sweep", "0"], capture_output=True,
                           text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 2 and "--sweep" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_missed_targets_are_named():
+    r = {"targets": {"controller_step_ns_median_max": 150.0, "sim_realtime_factor_min": 800.0,
+                     "sim_peak_ratio_max": 4.0, "numba_speed_ratio_min": 4.0,
+                     "lanes_realtime_factor_per_core_min": 4000.0},
+         "controller_step_ns_median": 149.0, "sim_realtime_factor": 799.0, "sim_peak_ratio": 4.0,
+         "lanes_realtime_factor_per_core": 4001.0}
+    assert bench.missed_targets(r) == ["closed loop real time"]  # numba absent: not judged
+    r["numba_speed_ratio"] = 1.5
+    assert bench.missed_targets(r) == ["closed loop real time", "numba ratio"]
+    assert bench.missed_targets({}) == []

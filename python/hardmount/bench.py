@@ -337,7 +337,22 @@ def format_table(r: dict) -> str:
     w = max(len(a) for a, _, _ in rows)
     lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']}; kernels {r['kernel_path']})"]
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]
+    missed = missed_targets(r)
+    if missed:
+        lines.append(f"  not met: {', '.join(missed)}; what limits them, measured: docs/kernel.md "
+                     "(\"Kernel paths\", \"Many plants per call: lanes\")")
     return "\n".join(lines)
+
+
+def missed_targets(r: dict) -> list[str]:
+    """The issue's targets the result ``r`` misses (``r["targets"]``), by name."""
+    t = r.get("targets", {})
+    checks = (("controller step", "controller_step_ns_median", lambda v: v <= t["controller_step_ns_median_max"]),
+              ("closed loop real time", "sim_realtime_factor", lambda v: v >= t["sim_realtime_factor_min"]),
+              ("distance from the FMA peak", "sim_peak_ratio", lambda v: v <= t["sim_peak_ratio_max"]),
+              ("numba ratio", "numba_speed_ratio", lambda v: v >= t["numba_speed_ratio_min"]),
+              ("lanes", "lanes_realtime_factor_per_core", lambda v: v >= t["lanes_realtime_factor_per_core_min"]))
+    return [name for name, key, ok in checks if t and key in r and not ok(r[key])]
 
 
 def main(args) -> int:
