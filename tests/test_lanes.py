@@ -157,5 +157,5 @@ def test_batches_do_not_change_results():
 def test_lanes_realtime_factor_runs():
     r = lanes_realtime_factor_per_core(n_lanes=5, seconds=0.05, repeats=1)
     assert r["n_lanes"] == 5 and r["macs_per_lane_sample"] > 1000
-    assert r["group_lanes"] == (8 if _core.kernel_path() == "avx512" else 4)
+    assert r["group_lanes"] == 8
     assert r["lanes_realtime_factor_per_core"] > 0 and r["single_loop_realtime_factor_per_core"] > 0

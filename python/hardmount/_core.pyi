@@ -302,11 +302,10 @@ class Lanes:
     signals of seeds[i] generated in the core (streams 0, 1, 2 of Excitation: a0 with
     sigma_a0, optionally shaped by shape_sos, n0 with sigma_n0, n1 with sigma_n1); per lane
     the result is ClosedLoop's with that plant and those signals. Runs the lanes in groups
-    of group_lanes (8 when built on the avx512 kernel path, else 4; a lane's numbers do not
-    depend on it), the lane index innermost (SIMD); no actuator limits (u_max)."""
+    of group_lanes (8: one AVX-512 register, two AVX2 ones; a lane's numbers do not depend
+    on it), the lane index innermost (SIMD); no actuator limits (u_max)."""
 
-    @property
-    def group_lanes(self) -> int: ...
+    group_lanes: int
 
     def __init__(
         self,

@@ -87,7 +87,7 @@ def _reduction_db(design, P, w) -> float:
     return float(np.median(20 * np.log10(sv(mm(S, P1)) / sv(mm(S, P1 + mm(P2, C_ff))))))
 
 
-#: Cases per task: a multiple of the kernel's lane group (4; 8 on AVX-512), small enough that 64 cases
+#: Cases per task: a multiple of the kernel's lane group (8), small enough that 64 cases
 #: give every one of a few workers several tasks.
 BATCH = 8
 #: Environment of worker processes: one BLAS/OpenMP thread each (a worker per core).

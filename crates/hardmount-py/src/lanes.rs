@@ -4,7 +4,10 @@
 
 use hardmount_core::{
     excitation,
-    selftuning::{lanes::AnyLanes, n_snapshots},
+    selftuning::{
+        lanes::{LanesConfig, LanesState, LANES},
+        n_snapshots,
+    },
     Cascade, SsMatrices,
 };
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
@@ -80,7 +83,8 @@ impl Excitation {
 /// Per lane the result is that of ``ClosedLoop`` with that plant and those signals.
 #[pyclass(module = "hardmount._core")]
 pub struct Lanes {
-    inner: AnyLanes,
+    config: LanesConfig<LANES>,
+    state: LanesState<LANES>,
 }
 
 #[pymethods]
@@ -143,11 +147,13 @@ impl Lanes {
                 }
             })
             .collect();
+        let config = LanesConfig::new(ctl, &plants).map_err(Error::from)?;
         let sigmas = [sigma_a0, sigma_n0, sigma_n1];
         let shape = shape_cascade("shape_sos", shape_sos)?;
-        let inner =
-            AnyLanes::new(ctl, &plants, &seeds, sigmas, shape.as_ref()).map_err(Error::from)?;
-        Ok(Self { inner })
+        let state = config
+            .new_state(&seeds, sigmas, shape.as_ref())
+            .map_err(Error::from)?;
+        Ok(Self { config, state })
     }
 
     /// Run every lane ``n_samples`` samples on. Returns dict(J=(K, N), w_hist=(K, N //
@@ -160,13 +166,13 @@ impl Lanes {
         n_samples: usize,
         decimate: usize,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let (k, nw) = (self.inner.n_lanes(), self.inner.n_weights());
+        let (k, nw) = (self.config.n_lanes(), self.config.n_weights());
         let snaps = n_snapshots(n_samples, decimate);
-        let inner = &mut self.inner;
+        let (config, state) = (&self.config, &mut self.state);
         let (j, w) = py
             .detach(|| {
                 let (mut j, mut w) = (vec![0.0; k * n_samples], vec![0.0; k * snaps * nw]);
-                inner.run(&mut j, &mut w, n_samples, decimate)?;
+                config.run(state, &mut j, &mut w, n_samples, decimate)?;
                 Ok::<_, hardmount_core::ConfigError>((j, w))
             })
             .map_err(Error::from)?;
@@ -179,37 +185,39 @@ impl Lanes {
     /// The weights of every lane now, (K, n_w).
     #[getter]
     fn weights<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let (k, nw) = (self.inner.n_lanes(), self.inner.n_weights());
-        let w: Vec<f64> = (0..k).flat_map(|i| self.inner.weights(i)).collect();
+        let (k, nw) = (self.config.n_lanes(), self.config.n_weights());
+        let w: Vec<f64> = (0..k)
+            .flat_map(|i| self.config.weights(&self.state, i))
+            .collect();
         Ok(PyArray1::from_vec(py, w).reshape([k, nw])?.into_any())
     }
 
     /// Fault bits raised on each lane since it started (K,).
     #[getter]
     fn faults_latched(&self) -> Vec<u32> {
-        (0..self.inner.n_lanes())
-            .map(|i| self.inner.guard_state(i).latched())
+        (0..self.config.n_lanes())
+            .map(|i| self.config.guard_state(&self.state, i).latched())
             .collect()
     }
 
     /// Number of lanes K.
     #[getter]
     fn n_lanes(&self) -> usize {
-        self.inner.n_lanes()
+        self.config.n_lanes()
     }
 
-    /// Lanes per group of the kernel: 8 when built on the AVX-512 path, else 4.
-    #[getter]
-    fn group_lanes(&self) -> usize {
-        self.inner.group_lanes()
+    /// Lanes per group of the kernel (the SIMD width it is written for).
+    #[classattr]
+    fn group_lanes() -> usize {
+        LANES
     }
 
     fn __repr__(&self) -> String {
         format!(
             "Lanes(K={}, n_weights={}, group={})",
-            self.inner.n_lanes(),
-            self.inner.n_weights(),
-            self.inner.group_lanes()
+            self.config.n_lanes(),
+            self.config.n_weights(),
+            LANES
         )
     }
 }

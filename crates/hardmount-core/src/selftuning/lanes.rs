@@ -3,7 +3,8 @@
 //! (a sweep's perturbed plants), each driven by its own seeded excitation
 //! ([`crate::excitation`]).
 //!
-//! The lanes are run in groups of `L` (4: one AVX2 register of `f64`; 8 for AVX-512), the
+//! The lanes are run in groups of `L` (the bindings' [`LANES`], 8: one AVX-512 register of
+//! `f64`, two AVX2 ones), the
 //! lane index innermost in every state and coefficient (`[f64; L]` per value), so that each
 //! step of the per-sample order of docs/kernel.md is one loop over `L` independent lanes
 //! that the compiler vectorizes. K need not be a multiple of `L`: the last group is padded
@@ -35,12 +36,10 @@ use crate::excitation::LoopExcitation;
 use crate::simd::Arith;
 use crate::{linalg, BlockDiagonal, Cascade, ConfigError};
 
-/// Lanes per group off AVX-512: 4 `f64`, one AVX2 register.
-pub const LANES: usize = 4;
-
-/// Lanes per group on AVX-512: 8 `f64`, one register (measured 14 % faster per lane than
-/// groups of 4 on the paper's plant; a lane's numbers do not depend on the group width).
-pub const LANES_AVX512: usize = 8;
+/// Lanes per group of the bindings: 8 `f64`, one AVX-512 register, two AVX2 ones. Measured
+/// on the paper's plant against groups of 4: 14-16 % faster per lane on AVX-512, about 10 %
+/// on AVX2, the same on the scalar path; a lane's numbers do not depend on the width.
+pub const LANES: usize = 8;
 
 type V<const L: usize> = [f64; L];
 
@@ -1453,123 +1452,5 @@ fn loop_inverse(
             ))
         }
         _ => Ok(None),
-    }
-}
-
-/// [`LanesConfig`] and its [`LanesState`] with the group width chosen for the kernel path
-/// active when built ([`crate::simd::active`]): [`LANES_AVX512`] on AVX-512, [`LANES`]
-/// otherwise. What the bindings hold; a lane's results are the same for either width.
-#[derive(Debug, Clone)]
-pub enum AnyLanes {
-    /// Groups of [`LANES`].
-    Four(LanesConfig<LANES>, LanesState<LANES>),
-    /// Groups of [`LANES_AVX512`].
-    Eight(LanesConfig<LANES_AVX512>, LanesState<LANES_AVX512>),
-}
-
-/// `f` on the config and state of either width.
-macro_rules! either {
-    ($self:expr, |$c:ident, $s:ident| $body:expr) => {
-        match $self {
-            AnyLanes::Four($c, $s) => $body,
-            AnyLanes::Eight($c, $s) => $body,
-        }
-    };
-}
-
-impl AnyLanes {
-    /// [`LanesConfig::new`] and [`LanesConfig::new_state`] in one, the group width that of
-    /// the active kernel path.
-    pub fn new(
-        controller: &Controller,
-        plants: &[SsMatrices<'_>],
-        seeds: &[u64],
-        sigmas: [f64; 3],
-        shape: Option<&Cascade>,
-    ) -> Result<Self, ConfigError> {
-        Self::with_width(
-            Self::width_for(crate::simd::active()),
-            controller,
-            plants,
-            seeds,
-            sigmas,
-            shape,
-        )
-    }
-
-    /// The group width for kernel path `path`.
-    pub fn width_for(path: crate::simd::KernelPath) -> usize {
-        match path {
-            crate::simd::KernelPath::Avx512 => LANES_AVX512,
-            _ => LANES,
-        }
-    }
-
-    /// [`Self::new`] with the group width given ([`LANES`] or [`LANES_AVX512`]).
-    pub fn with_width(
-        width: usize,
-        controller: &Controller,
-        plants: &[SsMatrices<'_>],
-        seeds: &[u64],
-        sigmas: [f64; 3],
-        shape: Option<&Cascade>,
-    ) -> Result<Self, ConfigError> {
-        match width {
-            LANES_AVX512 => {
-                let c = LanesConfig::new(controller, plants)?;
-                let s = c.new_state(seeds, sigmas, shape)?;
-                Ok(Self::Eight(c, s))
-            }
-            LANES => {
-                let c = LanesConfig::new(controller, plants)?;
-                let s = c.new_state(seeds, sigmas, shape)?;
-                Ok(Self::Four(c, s))
-            }
-            _ => Err(ConfigError::OutOfRange {
-                what: "group width",
-                index: 0,
-                got: width as f64,
-                need: "4 or 8 lanes per group",
-            }),
-        }
-    }
-
-    /// [`LanesConfig::run`].
-    pub fn run(
-        &mut self,
-        j_out: &mut [f64],
-        w_out: &mut [f64],
-        n_samples: usize,
-        decimate: usize,
-    ) -> Result<(), ConfigError> {
-        either!(self, |c, s| c.run(s, j_out, w_out, n_samples, decimate))
-    }
-
-    /// Lanes per group.
-    pub fn group_lanes(&self) -> usize {
-        match self {
-            Self::Four(..) => LANES,
-            Self::Eight(..) => LANES_AVX512,
-        }
-    }
-
-    /// Number of lanes K.
-    pub fn n_lanes(&self) -> usize {
-        either!(self, |c, _s| c.n_lanes())
-    }
-
-    /// Number of weights per lane.
-    pub fn n_weights(&self) -> usize {
-        either!(self, |c, _s| c.n_weights())
-    }
-
-    /// The weights of lane `lane` now.
-    pub fn weights(&self, lane: usize) -> Vec<f64> {
-        either!(self, |c, s| c.weights(s, lane))
-    }
-
-    /// The guard state of lane `lane`.
-    pub fn guard_state(&self, lane: usize) -> &GuardState {
-        either!(self, |c, s| c.guard_state(s, lane))
     }
 }

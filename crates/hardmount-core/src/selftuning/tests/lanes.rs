@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::excitation::LoopExcitation;
-use crate::selftuning::lanes::{AnyLanes, LanesConfig, LANES, LANES_AVX512};
+use crate::selftuning::lanes::{LanesConfig, LANES};
 use crate::simd::{detected, KernelPath};
 use crate::{ClosedLoopConfig, Controller, GuardConfig};
 
@@ -172,28 +172,28 @@ fn lanes_agree_across_kernel_paths() {
 
 #[test]
 fn group_width_does_not_change_a_lane() {
-    // Groups of 4 and of 8 (what AnyLanes picks on AVX-512): per lane the same operations,
-    // so the same numbers bitwise on one path; K = 5 pads the last group of either.
+    // Groups of 4 and of 8 (the bindings' width): per lane the same operations, so the same
+    // numbers bitwise on one path; K = 5 pads the last group of either.
+    fn run<const L: usize>(
+        ctl: &Controller,
+        views: &[SsMatrices<'_>],
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let (n, dec) = (1500, 30);
+        let lanes = LanesConfig::<L>::new(ctl, views).unwrap();
+        let mut st = lanes
+            .new_state(&[11, 12, 13, 14, 15], [1.0, 0.05, 0.02], None)
+            .unwrap();
+        let nw = lanes.n_weights();
+        let mut j = vec![0.0; 5 * n];
+        let mut w = vec![0.0; 5 * n_snapshots(n, dec) * nw];
+        lanes.run(&mut st, &mut j, &mut w, n, dec).unwrap();
+        let last = (0..5).flat_map(|i| lanes.weights(&st, i)).collect();
+        (j, w, last)
+    }
     let ctl = controller(GuardConfig::default(), None);
     let plants: Vec<_> = (0..5).map(perturbed).collect();
     let views: Vec<_> = plants.iter().map(|p| matrices(p, 6)).collect();
-    let seeds = [11, 12, 13, 14, 15];
-    let (n, dec) = (1500, 30);
-    let run = |width| {
-        let mut l =
-            AnyLanes::with_width(width, &ctl, &views, &seeds, [1.0, 0.05, 0.02], None).unwrap();
-        assert_eq!(l.group_lanes(), width);
-        let nw = l.n_weights();
-        let mut j = vec![0.0; 5 * n];
-        let mut w = vec![0.0; 5 * n_snapshots(n, dec) * nw];
-        l.run(&mut j, &mut w, n, dec).unwrap();
-        let last: Vec<f64> = (0..5).flat_map(|i| l.weights(i)).collect();
-        (j, w, last)
-    };
-    assert_eq!(run(LANES), run(LANES_AVX512));
-    assert!(AnyLanes::with_width(3, &ctl, &views, &seeds, [1.0, 0.0, 0.0], None).is_err());
-    assert_eq!(AnyLanes::width_for(KernelPath::Avx512), LANES_AVX512);
-    assert_eq!(AnyLanes::width_for(KernelPath::Avx2), LANES);
+    assert_eq!(run::<4>(&ctl, &views), run::<LANES>(&ctl, &views));
 }
 
 #[test]
