@@ -249,7 +249,7 @@ def sweep_scaling(n_cases: int = 64, *, duration_s: float = 60.0, workers: tuple
             r = run_sweep(cases, workers=w, progress=False)
             best[w] = min(best[w], r.meta["seconds"])
     first = next(iter(best))
-    return {"sweep": {"cases": int(n_cases), "duration_s": float(duration_s),
+    return {"sweep": {"cases": int(n_cases), "duration_s": float(duration_s), "repeats": max(1, int(repeats)),
                       "seconds": {str(w): t for w, t in best.items()},
                       "speedup": {str(w): best[first] / t for w, t in best.items()}}}
 
@@ -328,7 +328,7 @@ def format_table(r: dict) -> str:
         sw = r["sweep"]
         first = next(iter(sw["seconds"]))
         for w, t in sw["seconds"].items():
-            note = ("run_sweep, best of two, alternated" if w == first else
+            note = (f"run_sweep, best of {sw.get('repeats', 1)}, alternated" if w == first else
                     f"{sw['speedup'][w]:.2f}x faster than {first}" + ("; target >= 1.8x for 64 cases" if w == "2" else ""))
             rows.append((f"sweep of {sw['cases']} cases of {sw['duration_s']:g} s, {w} worker(s)", f"{t:.1f} s", note))
     for name, e in r.get("any_plant", {}).items():
@@ -345,7 +345,7 @@ def format_table(r: dict) -> str:
 
 
 def missed_targets(r: dict) -> list[str]:
-    """The issue's targets the result ``r`` misses (``r["targets"]``), by name."""
+    """The targets (``r["targets"]``) the result ``r`` misses, by name."""
     t = r.get("targets", {})
     checks = (("controller step", "controller_step_ns_median", lambda v: v <= t["controller_step_ns_median_max"]),
               ("closed loop real time", "sim_realtime_factor", lambda v: v >= t["sim_realtime_factor_min"]),

@@ -14,10 +14,11 @@ Cases run in batches (``batch`` per task): the nominal design is done once per w
 process, the per-plant work (the true plant's w* with the design's basis, its w_opt and
 response) once per plant, and the batch's closed loops are tuned together in the core's
 lanes (hardmount._core.Lanes: one kernel call runs every plant of the batch, each lane the
-run ``simulate`` would give for that plant and seed, to rounding). Batches run on Dask: local processes by default (one BLAS
-thread each), or a Dask scheduler address for a cluster (``scheduler="tcp://host:8786"``);
-"threads" and "synchronous" are there for tests and debugging. Every case is independent
-and seeded, so results depend neither on the scheduler nor on the batching.
+run ``simulate`` would give for that plant and seed, to rounding). Batches run on Dask:
+local processes by default (one BLAS thread each), or a Dask scheduler address for a cluster
+(``scheduler="tcp://host:8786"``); "threads" and "synchronous" are there for tests and
+debugging. Every case is independent and seeded, so results depend neither on the scheduler
+nor on the batching.
 """
 from __future__ import annotations
 
@@ -122,8 +123,8 @@ def _tuning(c: SweepCase) -> tuple:
 
 
 def _plant_work(design, nominal, case: SweepCase) -> dict:
-    """Design work once per plant: the true plant, its own w* (with the design's basis, as
-    its own design would give), its discrete modal form (what the lanes run) and that form's
+    """Design work once per plant: the true plant's own w* (with the design's basis, as its
+    own design would give), its discrete modal form (what the lanes run) and that form's
     response at REDUCTION_HZ, and the discrete optimum w_opt of the nominal design on it."""
     from .discrete import modal_freqresp
     from .experiment.rig import perturbed_model
@@ -133,7 +134,6 @@ def _plant_work(design, nominal, case: SweepCase) -> dict:
     true = perturbed_model(nominal, case.rel, case.seed)
     P = discrete_plant(true, design.fs, design.method)
     return {
-        "true": true,
         "w_star_true": design.w_star(true),
         "P": P,
         "P_response": modal_freqresp(P, REDUCTION_HZ),

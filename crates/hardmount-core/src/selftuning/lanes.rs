@@ -4,10 +4,9 @@
 //! ([`crate::excitation`]).
 //!
 //! The lanes are run in groups of `L` (the bindings' [`LANES`], 8: one AVX-512 register of
-//! `f64`, two AVX2 ones), the
-//! lane index innermost in every state and coefficient (`[f64; L]` per value), so that each
-//! step of the per-sample order of docs/kernel.md is one loop over `L` independent lanes
-//! that the compiler vectorizes. K need not be a multiple of `L`: the last group is padded
+//! `f64`, two AVX2 ones), the lane index innermost in every state and coefficient (`[f64;
+//! L]` per value), so that each step of the per-sample order of docs/kernel.md is one loop
+//! over `L` independent lanes that the compiler vectorizes. K need not be a multiple of `L`: the last group is padded
 //! with copies of its last lane, whose results are dropped.
 //!
 //! Per lane the result is that of [`super::closed_loop::ClosedLoopConfig`] with that lane's
@@ -200,8 +199,9 @@ fn row_products<const L: usize, A: Arith, C: Coef<L>>(
         let mut acc = [[[0.0; L]; 2]; ROWS];
         for &(off, x) in parts {
             let start = b * ROWS * cols + off;
-            let row = |r: usize| &m[start + r * cols..start + r * cols + x.len()];
-            accumulate(a, &mut acc, [row(0), row(1), row(2), row(3)], x);
+            let rows: [&[C]; ROWS] =
+                core::array::from_fn(|r| &m[start + r * cols..start + r * cols + x.len()]);
+            accumulate(a, &mut acc, rows, x);
         }
         for (y, acc) in yb.iter_mut().zip(&acc) {
             for l in 0..L {
@@ -996,6 +996,7 @@ impl<const L: usize> LanesConfig<L> {
         }
     }
 
+    /// Whether a lane marked `s` skips the step `what`.
     #[inline(always)]
     fn skips(s: Option<Skip>, what: Skip) -> bool {
         match what {
