@@ -362,11 +362,9 @@ impl Cascade {
             let (z0, z1) = z.split_at_mut(LANES);
             let (s0, s1) = (lanes(z0), lanes(z1));
             let y = a.mul_add_lanes([b0; LANES], v, s0);
-            let mut n0 = a.mul_add_lanes([na1; LANES], y, v.map(|v| b1 * v));
-            for (n, s) in n0.iter_mut().zip(s1) {
-                *n += s;
-            }
-            let n1 = a.mul_add_lanes([na2; LANES], y, v.map(|v| b2 * v));
+            let n0 = a.mul_add_lanes([na1; LANES], y, a.mul_lanes([b1; LANES], v));
+            let n0 = a.add_lanes(n0, s1);
+            let n1 = a.mul_add_lanes([na2; LANES], y, a.mul_lanes([b2; LANES], v));
             z0.copy_from_slice(&n0);
             z1.copy_from_slice(&n1);
             v = y;

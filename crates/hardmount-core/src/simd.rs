@@ -3,13 +3,14 @@
 //!
 //! A kernel is generic over [`Arith`], the one thing the paths differ in: [`Plain`] rounds
 //! `a * b + c` twice (the scalar path, and the only path without the `simd` feature or off
-//! x86_64), [`Fused`] rounds once (`f64::mul_add`, a hardware FMA). [`dispatch`] runs a
+//! x86_64), `Fused` rounds once (`f64::mul_add`, a hardware FMA). [`dispatch`] runs a
 //! [`Kernel`] inside pulp's `WithSimd::with_simd` for the detected instruction set, so the
 //! whole step or loop body, `#[inline(always)]` down to the leaf products, is compiled with
-//! that set's target features: LLVM turns the fixed-size lane arrays of the kernels into
-//! 256-bit FMAs. `Fused` is only made here, inside that call; a `mul_add` outside target
-//! features would be a slow software routine. Dispatch happens once per step or run, never
-//! per filter.
+//! that set's target features. `Fused` carries pulp's token for that set: its lane
+//! operations ([`Arith::mul_add_lanes`], [`Arith::mul_lanes`], [`Arith::add_lanes`]) are that
+//! set's SIMD instructions on whole registers. `Fused` is only made here, inside that call; a
+//! `mul_add` outside target features would be a slow software routine. Dispatch happens once
+//! per step or run, never per filter.
 //!
 //! Paths agree to rounding (about 1e-15 relative per operation, tested to 1e-12 on whole
 //! steps and runs); within one path results are bitwise deterministic.
@@ -104,9 +105,9 @@ pub trait Arith: Copy + core::fmt::Debug + private::Sealed {
     /// `a * b + c`.
     fn mul_add(self, a: f64, b: f64, c: f64) -> f64;
 
-    /// `[a[l] * b[l] + c[l]]` for `N` lanes: written lane by lane so that LLVM packs it into
-    /// SIMD instructions under the dispatched target features (8 lanes: one AVX-512
-    /// register, two AVX2 ones).
+    /// `[a[l] * b[l] + c[l]]` for `N` lanes. [`Plain`] writes it lane by lane (LLVM packs it
+    /// into SSE2 pairs); [`Fused`] as whole SIMD registers where `N` is a multiple of the
+    /// register's width (8 lanes: one AVX-512 register, two AVX2 ones).
     #[inline(always)]
     fn mul_add_lanes<const N: usize>(self, a: [f64; N], b: [f64; N], c: [f64; N]) -> [f64; N] {
         let mut y = c;
@@ -115,12 +116,25 @@ pub trait Arith: Copy + core::fmt::Debug + private::Sealed {
         }
         y
     }
+
+    /// `[a[l] * b[l]]` for `N` lanes, as [`Arith::mul_add_lanes`].
+    #[inline(always)]
+    fn mul_lanes<const N: usize>(self, a: [f64; N], b: [f64; N]) -> [f64; N] {
+        core::array::from_fn(|l| a[l] * b[l])
+    }
+
+    /// `[a[l] + b[l]]` for `N` lanes, as [`Arith::mul_add_lanes`].
+    #[inline(always)]
+    fn add_lanes<const N: usize>(self, a: [f64; N], b: [f64; N]) -> [f64; N] {
+        core::array::from_fn(|l| a[l] + b[l])
+    }
 }
 
 mod private {
     pub trait Sealed {}
     impl Sealed for super::Plain {}
-    impl Sealed for super::Fused {}
+    #[cfg(all(feature = "simd", target_arch = "x86_64"))]
+    impl<S: pulp::Simd> Sealed for super::Fused<S> {}
 }
 
 /// The scalar path: separate multiply and add, as without the `simd` feature.
@@ -134,24 +148,71 @@ impl Arith for Plain {
     }
 }
 
-/// The dispatched paths: one rounding per multiply-add. Only [`dispatch`] makes one, inside
-/// target features that have a hardware FMA.
+/// The dispatched paths: one rounding per multiply-add, with the instruction set `S` that
+/// [`dispatch`] found. Only [`dispatch`] makes one, inside `S`'s target features.
+///
+/// Its lane operations are SIMD instructions of `S` (pulp's), not lane-by-lane code left for
+/// LLVM to pack: LLVM's loop vectorizer took loops over `[f64; 8]` values (a weight row, a
+/// matrix column) as loops of eight scalars and vectorized them across iterations, two at a
+/// time with shuffles, before the whole-value packing could run. A loop over SIMD values is
+/// left as written.
+#[cfg(all(feature = "simd", target_arch = "x86_64"))]
 #[derive(Debug, Clone, Copy)]
-pub struct Fused(());
+pub struct Fused<S>(S);
 
-impl Arith for Fused {
+#[cfg(all(feature = "simd", target_arch = "x86_64"))]
+impl<S: pulp::Simd> Arith for Fused<S> {
     #[inline(always)]
     fn mul_add(self, a: f64, b: f64, c: f64) -> f64 {
-        #[cfg(feature = "std")]
-        {
-            a.mul_add(b, c)
+        a.mul_add(b, c)
+    }
+
+    #[inline(always)]
+    fn mul_add_lanes<const N: usize>(self, a: [f64; N], b: [f64; N], c: [f64; N]) -> [f64; N] {
+        let s = self.0;
+        registers::<S, 3, N>(
+            [a, b, c],
+            |[a, b, c]| s.mul_add_f64s(a, b, c),
+            |[a, b, c]| a.mul_add(b, c),
+        )
+    }
+
+    #[inline(always)]
+    fn mul_lanes<const N: usize>(self, a: [f64; N], b: [f64; N]) -> [f64; N] {
+        let s = self.0;
+        registers::<S, 2, N>([a, b], |[a, b]| s.mul_f64s(a, b), |[a, b]| a * b)
+    }
+
+    #[inline(always)]
+    fn add_lanes<const N: usize>(self, a: [f64; N], b: [f64; N]) -> [f64; N] {
+        let s = self.0;
+        registers::<S, 2, N>([a, b], |[a, b]| s.add_f64s(a, b), |[a, b]| a + b)
+    }
+}
+
+/// `[f(args[..][l])]` for `N` lanes: `simd` on each register's worth of lanes where `N` is a
+/// multiple of `S`'s width, else `scalar` lane by lane.
+#[cfg(all(feature = "simd", target_arch = "x86_64"))]
+#[inline(always)]
+fn registers<S: pulp::Simd, const K: usize, const N: usize>(
+    args: [[f64; N]; K],
+    simd: impl Fn([S::f64s; K]) -> S::f64s,
+    scalar: impl Fn([f64; K]) -> f64,
+) -> [f64; N] {
+    let mut y = [0.0; N];
+    if N >= S::F64_LANES && N.is_multiple_of(S::F64_LANES) {
+        let ys: &mut [S::f64s] = pulp::bytemuck::cast_slice_mut(&mut y[..]);
+        for (r, y) in ys.iter_mut().enumerate() {
+            *y = simd(core::array::from_fn(|k| {
+                pulp::bytemuck::cast_slice::<f64, S::f64s>(&args[k][..])[r]
+            }));
         }
-        #[cfg(not(feature = "std"))]
-        {
-            // Not reached: `Fused` exists only with `simd`, which implies `std`.
-            libm::fma(a, b, c)
+    } else {
+        for (l, y) in y.iter_mut().enumerate() {
+            *y = scalar(core::array::from_fn(|k| args[k][l]));
         }
     }
+    y
 }
 
 /// A computation to run on the dispatched path: `run` is `#[inline(always)]` and generic over
@@ -208,8 +269,8 @@ impl<K: Kernel> pulp::WithSimd for Vectorized<K> {
     type Output = K::Output;
 
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) -> K::Output {
-        self.0.run(Fused(()))
+    fn with_simd<S: pulp::Simd>(self, simd: S) -> K::Output {
+        self.0.run(Fused(simd))
     }
 }
 
@@ -286,7 +347,49 @@ mod tests {
         let x = 1.0 + f64::powi(2.0, -30);
         let p = x * x;
         assert_eq!(Plain.mul_add(x, x, -p), 0.0);
-        assert_eq!(Fused(()).mul_add(x, x, -p), f64::powi(2.0, -60));
+        #[cfg(all(feature = "simd", target_arch = "x86_64"))]
+        if let Some(v) = pulp::x86::V3::try_new() {
+            assert_eq!(Fused(v).mul_add(x, x, -p), f64::powi(2.0, -60));
+        }
+    }
+
+    /// The lane operation of each arithmetic against its scalar `mul_add`, lane by lane, for
+    /// widths below, at and above a register (and not a multiple of it).
+    #[test]
+    fn lane_products_are_the_scalar_ones() {
+        fn check<A: Arith, const N: usize>(a: A) {
+            let x = 1.0 + f64::powi(2.0, -30);
+            let u: [f64; N] = core::array::from_fn(|l| x + l as f64);
+            let v: [f64; N] = core::array::from_fn(|l| x - 0.5 * l as f64);
+            let w: [f64; N] = core::array::from_fn(|l| -(u[l] * v[l]) + l as f64 * 1e-3);
+            let y = a.mul_add_lanes(u, v, w);
+            for l in 0..N {
+                assert_eq!(
+                    y[l].to_bits(),
+                    a.mul_add(u[l], v[l], w[l]).to_bits(),
+                    "lane {l} of {N}"
+                );
+            }
+        }
+        fn all<A: Arith>(a: A) {
+            check::<A, 1>(a);
+            check::<A, 2>(a);
+            check::<A, 4>(a);
+            check::<A, 6>(a);
+            check::<A, 8>(a);
+            check::<A, 12>(a);
+            check::<A, 16>(a);
+        }
+        all(Plain);
+        #[cfg(all(feature = "simd", target_arch = "x86_64"))]
+        {
+            if let Some(v) = pulp::x86::V3::try_new() {
+                all(Fused(v));
+            }
+            if let Some(v) = pulp::x86::V4::try_new() {
+                all(Fused(v));
+            }
+        }
     }
 
     #[test]

@@ -40,7 +40,31 @@ use crate::{linalg, BlockDiagonal, Cascade, ConfigError};
 /// on AVX2, the same on the scalar path; a lane's numbers do not depend on the width.
 pub const LANES: usize = 8;
 
-type V<const L: usize> = [f64; L];
+/// `L` lanes of one value (a state, a signal, a plant's coefficient), aligned to a cache
+/// line. At the 8 bytes of a plain `[f64; 8]`, nearly every AVX-512 load and store of a value
+/// split across two cache lines (the allocator aligns to 16), and a split store is not
+/// forwarded to the next step's load. Aligned, the lanes ran 1.19x faster on AVX-512 (332 →
+/// 280 ns per lane-sample, the paper's plant) and 1.07x on AVX2.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+struct V<const L: usize>([f64; L]);
+impl<const L: usize> core::ops::Deref for V<L> {
+    type Target = [f64; L];
+    #[inline(always)]
+    fn deref(&self) -> &[f64; L] {
+        &self.0
+    }
+}
+impl<const L: usize> core::ops::DerefMut for V<L> {
+    #[inline(always)]
+    fn deref_mut(&mut self) -> &mut [f64; L] {
+        &mut self.0
+    }
+}
+
+impl<const L: usize> V<L> {
+    const ZERO: Self = Self([0.0; L]);
+}
 
 /// A coefficient of a lane kernel: one per lane (`[f64; L]`, a plant's) or shared by every
 /// lane (`f64`, the controller's, broadcast; stored once so the group's working set stays
@@ -63,7 +87,7 @@ impl<const L: usize> Coef<L> for f64 {
     const ZERO: Self = 0.0;
 }
 
-impl<const L: usize> Coef<L> for [f64; L] {
+impl<const L: usize> Coef<L> for V<L> {
     #[inline(always)]
     fn at(self, l: usize) -> f64 {
         self[l]
@@ -72,7 +96,7 @@ impl<const L: usize> Coef<L> for [f64; L] {
     fn set(&mut self, l: usize, v: f64) {
         self[l] = v;
     }
-    const ZERO: Self = [0.0; L];
+    const ZERO: Self = V::ZERO;
 }
 
 /// Sections `[b0, b1, b2, a1, a2]` of a cascade shared by every lane.
@@ -80,14 +104,11 @@ fn sections(c: &Cascade) -> Vec<[f64; 5]> {
     c.sections().iter().map(|s| *s.ba()).collect()
 }
 
-/// `acc + c x` on `L` lanes, with the path's multiply-add.
+/// `acc + c x` on `L` lanes, with the path's multiply-add (whole SIMD registers on the
+/// dispatched paths, [`Arith::mul_add_lanes`]).
 #[inline(always)]
 fn madd<const L: usize, A: Arith, C: Coef<L>>(a: A, c: C, x: V<L>, acc: V<L>) -> V<L> {
-    let mut y = acc;
-    for l in 0..L {
-        y[l] = a.mul_add(c.at(l), x[l], acc[l]);
-    }
-    y
+    V(a.mul_add_lanes(core::array::from_fn(|l| c.at(l)), x.0, acc.0))
 }
 
 /// One DF2T section on `L` lanes, the operations of the core's bank kernel
@@ -95,12 +116,10 @@ fn madd<const L: usize, A: Arith, C: Coef<L>>(a: A, c: C, x: V<L>, acc: V<L>) ->
 #[inline(always)]
 fn biquad<const L: usize, A: Arith>(a: A, ba: &[f64; 5], z: &mut [V<L>; 2], x: V<L>) -> V<L> {
     let [b0, b1, b2, a1, a2] = *ba;
-    let mut y = [0.0; L];
-    for l in 0..L {
-        y[l] = a.mul_add(b0, x[l], z[0][l]);
-        z[0][l] = a.mul_add(-a1, y[l], b1 * x[l]) + z[1][l];
-        z[1][l] = a.mul_add(-a2, y[l], b2 * x[l]);
-    }
+    let y = madd(a, b0, x, z[0]);
+    let s0 = madd(a, -a1, y, V(a.mul_lanes([b1; L], x.0)));
+    z[0] = V(a.add_lanes(s0.0, z[1].0));
+    z[1] = madd(a, -a2, y, V(a.mul_lanes([b2; L], x.0)));
     y
 }
 
@@ -143,7 +162,7 @@ fn bank_in_place<const L: usize, A: Arith>(
 /// section across the channels as [`bank_in_place`].
 #[inline(always)]
 fn bank_free<const L: usize, A: Arith>(a: A, s: &[[f64; 5]], z: &[[V<L>; 2]], f: &mut [V<L>]) {
-    f.fill([0.0; L]);
+    f.fill(V::ZERO);
     let ns = s.len();
     if ns == 0 {
         return;
@@ -196,7 +215,7 @@ fn row_products<const L: usize, A: Arith, C: Coef<L>>(
 ) {
     let blocks = y.len() / ROWS;
     for (b, yb) in y.chunks_exact_mut(ROWS).enumerate() {
-        let mut acc = [[[0.0; L]; 2]; ROWS];
+        let mut acc = [[V::ZERO; 2]; ROWS];
         for &(off, x) in parts {
             let start = b * ROWS * cols + off;
             let rows: [&[C]; ROWS] =
@@ -210,7 +229,7 @@ fn row_products<const L: usize, A: Arith, C: Coef<L>>(
         }
     }
     for (i, y) in y.iter_mut().enumerate().skip(blocks * ROWS) {
-        let mut acc = [[[0.0; L]; 2]; 1];
+        let mut acc = [[V::ZERO; 2]; 1];
         for &(off, x) in parts {
             let start = i * cols + off;
             accumulate(a, &mut acc, [&m[start..start + x.len()]], x);
@@ -251,7 +270,7 @@ fn add_mul<const L: usize, A: Arith, C: Coef<L>>(a: A, m_cols: &[C], x: &[V<L>],
 /// Dot product with four partial sums, the order of the core's `dot`.
 #[inline(always)]
 fn dot<const L: usize, A: Arith>(m: A, a: &[V<L>], b: &[V<L>]) -> V<L> {
-    let mut acc = [[0.0; L]; 4];
+    let mut acc = [V::ZERO; 4];
     let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ra, rb) = (a4.remainder(), b4.remainder());
     for (a, b) in a4.zip(b4) {
@@ -259,11 +278,11 @@ fn dot<const L: usize, A: Arith>(m: A, a: &[V<L>], b: &[V<L>]) -> V<L> {
             *acc = madd(m, a[k], b[k], *acc);
         }
     }
-    let mut tail = [0.0; L];
+    let mut tail = V::ZERO;
     for (a, b) in ra.iter().zip(rb) {
         tail = madd(m, *a, *b, tail);
     }
-    let mut out = [0.0; L];
+    let mut out = V::ZERO;
     for l in 0..L {
         out[l] = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]) + tail[l];
     }
@@ -355,7 +374,7 @@ impl<const L: usize, C: Coef<L>> LaneModal<L, C> {
     fn free_output<A: Arith>(&self, a: A, x: &[V<L>], u_head: &[V<L>], y: &mut [V<L>]) {
         let cols = self.n + self.p;
         if cols == 0 {
-            y.fill([0.0; L]);
+            y.fill(V::ZERO);
             return;
         }
         row_products(a, &self.cd, cols, &[(0, x), (self.n, u_head)], y);
@@ -369,7 +388,7 @@ impl<const L: usize, C: Coef<L>> LaneModal<L, C> {
             return;
         }
         if self.p == 0 {
-            scratch.fill([0.0; L]);
+            scratch.fill(V::ZERO);
         } else {
             let used = self.b_inputs.clone();
             row_products(a, &self.b, self.p, &[(used.start, &u[used])], scratch);
@@ -664,7 +683,7 @@ impl<const L: usize> LanesConfig<L> {
                 });
             }
             let ss = LaneModal::new(&lanes, nr + na, ns, names)?;
-            let mut d_u = vec![[0.0; L]; ns * na];
+            let mut d_u = vec![V::ZERO; ns * na];
             let mut invs: Vec<Option<Vec<f64>>> = Vec::with_capacity(L);
             for (l, p) in lanes.iter().enumerate() {
                 // D_u column-major, as ClosedLoopConfig builds it.
@@ -690,7 +709,7 @@ impl<const L: usize> LanesConfig<L> {
             }
             direct = Some(has);
             let loop_inv = has.then(|| {
-                let mut inv = vec![[0.0; L]; ns * ns];
+                let mut inv = vec![V::ZERO; ns * ns];
                 for (l, i) in invs.iter().enumerate() {
                     set_lane(&mut inv, l, i.as_deref().unwrap_or(&[]));
                 }
@@ -752,8 +771,8 @@ impl<const L: usize> LanesConfig<L> {
         let nw = self.n_weights();
         let k = self.taps.as_ref().map_or(self.banks.len(), |t| t.outputs);
         let cs = self.controller.state();
-        let zeros = |n: usize| vec![[0.0; L]; n];
-        let zz = |n: usize| vec![[[0.0; L]; 2]; n];
+        let zeros = |n: usize| vec![V::ZERO; n];
+        let zz = |n: usize| vec![[V::ZERO; 2]; n];
         let mut groups = Vec::with_capacity(self.groups.len());
         for (g, chunk) in self.groups.iter().zip(seeds.chunks(L)) {
             let mut guard = Vec::with_capacity(L);
@@ -1131,7 +1150,7 @@ impl<const L: usize> LanesConfig<L> {
             // it), but for the sign of a zero weight. A select per weight instead compiles to
             // a branch per lane and weight.
             for (row, e) in st.w.chunks_exact_mut(nreg).zip(&st.e) {
-                let mut g = [0.0; L];
+                let mut g = V::ZERO;
                 for l in 0..L {
                     g[l] = if adapt[l] { -(mu[l] * e[l]) } else { -0.0 };
                 }
@@ -1229,7 +1248,7 @@ impl<const L: usize> LanesConfig<L> {
                 .chunks_exact(t.columns)
                 .zip(st.v.chunks_exact_mut(ns))
             {
-                v.fill([0.0; L]);
+                v.fill(V::ZERO);
                 for (&c, d) in row.iter().zip(st.diffs.chunks_exact(ns)) {
                     if c != 0.0 {
                         for (v, d) in v.iter_mut().zip(d) {
@@ -1276,7 +1295,7 @@ impl<const L: usize> LanesConfig<L> {
         let d = self.fb.as_ref().map_or(0.0, |f| f.d_fb);
         match &self.fb {
             Some(fb) => bank_free(a, &fb.sections, &st.fb_z, &mut st.f0),
-            None => st.f0.fill([0.0; L]),
+            None => st.f0.fill(V::ZERO),
         }
         for ((m, f), n) in st.a1m.iter_mut().zip(&st.f0).zip(&st.n1) {
             *m = madd(a, d, *n, *f);
@@ -1286,7 +1305,7 @@ impl<const L: usize> LanesConfig<L> {
         add_mul(a, &g.d_u, &st.plant_in[nr..], &mut st.y);
         match &g.loop_inv {
             Some(inv) => {
-                st.a1.fill([0.0; L]);
+                st.a1.fill(V::ZERO);
                 add_mul(a, inv, &st.y, &mut st.a1);
             }
             None => st.a1.copy_from_slice(&st.y),
@@ -1320,7 +1339,7 @@ impl<const L: usize> LanesConfig<L> {
         match fb {
             Some(fb) => {
                 let n = fb.sections.len();
-                let mut f = [[0.0; L]; 1];
+                let mut f = [V::ZERO; 1];
                 for i in 0..ns {
                     bank_free(a, &fb.sections, &st.fb_z[i * n..(i + 1) * n], &mut f);
                     ls.f0[i] = f[0][l];
