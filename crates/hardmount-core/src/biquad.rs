@@ -9,6 +9,19 @@ use crate::{first_non_finite, FilterError};
 /// one AVX-512 register, two AVX2 ones.
 pub const LANES: usize = 8;
 
+/// One section's state for a group of [`LANES`] channels of an interleaved bank
+/// ([`Cascade::new_interleaved_state`]): the lanes' `s0`, then their `s1`, aligned to a cache
+/// line so that each is one whole AVX-512 load and store (at the allocator's 16 bytes nearly
+/// every one split across two lines).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+pub struct SectionLanes(pub [[f64; LANES]; 2]);
+
+impl SectionLanes {
+    /// Zero state.
+    pub const ZERO: Self = Self([[0.0; LANES]; 2]);
+}
+
 /// One second-order section `H(z) = (b0 + b1 z^-1 + b2 z^-2) / (1 + a1 z^-1 + a2 z^-2)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Biquad {
@@ -263,13 +276,12 @@ impl Cascade {
     }
 
     /// Zero state of a bank of `n_channels` in the interleaved layout, for the `*_interleaved`
-    /// methods: channels in groups of [`LANES`] (the last padded with idle lanes), and per
-    /// group and section the `s0` of the group's lanes, then their `s1`: group `g`, section
-    /// `i` at flat values `[(g * n_sections + i) * 2 LANES..][..2 LANES]` (`as_flattened`).
-    /// Each lane's arithmetic is that of [`Self::process`] on one channel, so a group's lanes
-    /// are SIMD registers on a dispatched path.
-    pub fn new_interleaved_state(&self, n_channels: usize) -> Vec<[f64; 2]> {
-        vec![[0.0; 2]; n_channels.div_ceil(LANES) * LANES * self.sections.len()]
+    /// methods: channels in groups of [`LANES`] (the last padded with idle lanes), one
+    /// [`SectionLanes`] per group and section, group `g`, section `i` at `[g * n_sections +
+    /// i]`. Each lane's arithmetic is that of [`Self::process`] on one channel, so a group's
+    /// lanes are SIMD registers on a dispatched path.
+    pub fn new_interleaved_state(&self, n_channels: usize) -> Vec<SectionLanes> {
+        vec![SectionLanes::ZERO; n_channels.div_ceil(LANES) * self.sections.len()]
     }
 
     /// One sample of an interleaved bank (`states` from [`Self::new_interleaved_state`]):
@@ -278,7 +290,7 @@ impl Cascade {
     pub fn process_interleaved_with<A: Arith>(
         &self,
         a: A,
-        states: &mut [[f64; 2]],
+        states: &mut [SectionLanes],
         x: &[f64],
         y: &mut [f64],
     ) {
@@ -288,8 +300,8 @@ impl Cascade {
             y.copy_from_slice(x);
             return;
         }
-        debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * LANES * ns);
-        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * ns);
+        let z = states.chunks_exact_mut(ns);
         for ((z, x), y) in z.zip(x.chunks(LANES)).zip(y.chunks_mut(LANES)) {
             store(y, self.group_with(a, z, load(x)));
         }
@@ -300,15 +312,15 @@ impl Cascade {
     pub fn process_interleaved_in_place_with<A: Arith>(
         &self,
         a: A,
-        states: &mut [[f64; 2]],
+        states: &mut [SectionLanes],
         xy: &mut [f64],
     ) {
         let ns = self.sections.len();
         if ns == 0 {
             return;
         }
-        debug_assert_eq!(states.len(), xy.len().div_ceil(LANES) * LANES * ns);
-        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        debug_assert_eq!(states.len(), xy.len().div_ceil(LANES) * ns);
+        let z = states.chunks_exact_mut(ns);
         for (z, v) in z.zip(xy.chunks_mut(LANES)) {
             let y = self.group_with(a, z, load(v));
             store(v, y);
@@ -317,13 +329,13 @@ impl Cascade {
 
     /// Advance an interleaved bank by one sample of `x` without producing outputs.
     #[inline(always)]
-    pub fn update_interleaved_with<A: Arith>(&self, a: A, states: &mut [[f64; 2]], x: &[f64]) {
+    pub fn update_interleaved_with<A: Arith>(&self, a: A, states: &mut [SectionLanes], x: &[f64]) {
         let ns = self.sections.len();
         if ns == 0 {
             return;
         }
-        debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * LANES * ns);
-        let z = states.as_flattened_mut().chunks_exact_mut(2 * LANES * ns);
+        debug_assert_eq!(states.len(), x.len().div_ceil(LANES) * ns);
+        let z = states.chunks_exact_mut(ns);
         for (z, x) in z.zip(x.chunks(LANES)) {
             self.group_with(a, z, load(x));
         }
@@ -335,7 +347,7 @@ impl Cascade {
     pub fn free_output_interleaved_with<A: Arith>(
         &self,
         a: A,
-        states: &[[f64; 2]],
+        states: &[SectionLanes],
         f0: &mut [f64],
     ) {
         let ns = self.sections.len();
@@ -343,11 +355,11 @@ impl Cascade {
             f0.fill(0.0);
             return;
         }
-        let z = states.as_flattened().chunks_exact(2 * LANES * ns);
+        let z = states.chunks_exact(ns);
         for (z, f) in z.zip(f0.chunks_mut(LANES)) {
             let mut y = [0.0; LANES];
-            for (s, z) in self.sections.iter().zip(z.chunks_exact(2 * LANES)) {
-                y = a.mul_add_lanes([s.ba[0]; LANES], y, lanes(z));
+            for (s, z) in self.sections.iter().zip(z) {
+                y = a.mul_add_lanes([s.ba[0]; LANES], y, z.0[0]);
             }
             store(f, y);
         }
@@ -356,17 +368,20 @@ impl Cascade {
     /// One group of [`LANES`] channels (`z`: its `ns` sections' `[s0; LANES], [s1; LANES]`) one
     /// sample on, section by section.
     #[inline(always)]
-    fn group_with<A: Arith>(&self, a: A, z: &mut [f64], mut v: [f64; LANES]) -> [f64; LANES] {
-        for (c, z) in self.negated.iter().zip(z.chunks_exact_mut(2 * LANES)) {
+    fn group_with<A: Arith>(
+        &self,
+        a: A,
+        z: &mut [SectionLanes],
+        mut v: [f64; LANES],
+    ) -> [f64; LANES] {
+        for (c, z) in self.negated.iter().zip(z) {
             let &[b0, b1, b2, na1, na2] = c;
-            let (z0, z1) = z.split_at_mut(LANES);
-            let (s0, s1) = (lanes(z0), lanes(z1));
+            let [s0, s1] = z.0;
             let y = a.mul_add_lanes([b0; LANES], v, s0);
             let n0 = a.mul_add_lanes([na1; LANES], y, a.mul_lanes([b1; LANES], v));
             let n0 = a.add_lanes(n0, s1);
             let n1 = a.mul_add_lanes([na2; LANES], y, a.mul_lanes([b2; LANES], v));
-            z0.copy_from_slice(&n0);
-            z1.copy_from_slice(&n1);
+            z.0 = [n0, n1];
             v = y;
         }
         v
@@ -418,14 +433,6 @@ impl Cascade {
             );
         }
     }
-}
-
-/// The first [`LANES`] values of `z`.
-#[inline(always)]
-fn lanes(z: &[f64]) -> [f64; LANES] {
-    let mut v = [0.0; LANES];
-    v.copy_from_slice(&z[..LANES]);
-    v
 }
 
 /// Up to [`LANES`] channels of `x`, idle lanes zero (lane by lane: a variable-length copy

@@ -35,7 +35,7 @@ pub mod selftuning;
 pub mod simd;
 mod state_space;
 
-pub use biquad::{Biquad, Cascade};
+pub use biquad::{Biquad, Cascade, SectionLanes};
 pub use block_diagonal::BlockDiagonal;
 pub use container::FormatError;
 pub use error::{ConfigError, FilterError};

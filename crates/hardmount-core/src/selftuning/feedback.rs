@@ -4,7 +4,7 @@ use alloc::vec::Vec;
 
 use super::spec::{Dims, FeedbackSpec};
 use crate::simd::Arith;
-use crate::{block_diagonal::Panels, Cascade, ConfigError};
+use crate::{block_diagonal::Panels, Cascade, ConfigError, SectionLanes};
 
 /// The feedback path of Fig. 2, subtracted from the feedforward: `u = u_FF - u_FB`.
 #[derive(Debug, Clone, PartialEq)]
@@ -73,7 +73,7 @@ impl SkyhookFeedback {
     pub(crate) fn subtract<A: Arith>(
         &self,
         a: A,
-        states: &mut [[f64; 2]],
+        states: &mut [SectionLanes],
         a1: &[f64],
         f: &mut [f64],
         u: &mut [f64],
@@ -84,7 +84,7 @@ impl SkyhookFeedback {
 
     /// `f0[ch]`: the bank's output for zero input, state unchanged.
     #[inline(always)]
-    pub(crate) fn free_output<A: Arith>(&self, a: A, states: &[[f64; 2]], f0: &mut [f64]) {
+    pub(crate) fn free_output<A: Arith>(&self, a: A, states: &[SectionLanes], f0: &mut [f64]) {
         self.cascade.free_output_interleaved_with(a, states, f0);
     }
 

@@ -21,7 +21,7 @@ use super::update::{norm2_with, Update, UpdateCtx};
 use crate::biquad::LANES;
 use crate::container::{Container, FormatError, Limit, Shape, Writer};
 use crate::simd::{Arith, Plain};
-use crate::{BlockDiagonal, Cascade, ConfigError, StateSpaceState};
+use crate::{BlockDiagonal, Cascade, ConfigError, SectionLanes, StateSpaceState};
 
 /// Largest number of error-filter banks.
 pub const MAX_BANKS: usize = 8;
@@ -86,8 +86,8 @@ pub struct FeLmsSpec {
 /// [`Cascade::new_interleaved_state`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeLmsState {
-    n: Vec<[f64; 2]>,
-    banks: Vec<Vec<[f64; 2]>>,
+    n: Vec<SectionLanes>,
+    banks: Vec<Vec<SectionLanes>>,
     mixing: StateSpaceState,
     /// `phi(k) = N psi(k)`.
     phi: Vec<f64>,
@@ -414,8 +414,8 @@ impl Update for FeLms {
     }
 
     fn reset(s: &mut Self::State) {
-        s.n.fill([0.0; 2]);
-        s.banks.iter_mut().for_each(|b| b.fill([0.0; 2]));
+        s.n.fill(SectionLanes::ZERO);
+        s.banks.iter_mut().for_each(|b| b.fill(SectionLanes::ZERO));
         s.mixing.reset();
         s.mixing.scratch.fill(0.0);
         s.phi.fill(0.0);

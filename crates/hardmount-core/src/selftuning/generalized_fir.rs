@@ -7,7 +7,7 @@ use super::basis::Basis;
 use super::spec::{read_sos, write_sos, Dims, SpecField, SpecKind};
 use crate::container::{Container, FormatError, Writer};
 use crate::simd::{Arith, Plain};
-use crate::{Cascade, ConfigError};
+use crate::{Cascade, ConfigError, SectionLanes};
 
 /// `u_FF(k) = H(q) (W(k) psi(k))` with the regressor `psi(k) = [a0(k); beta H(q) a0(k)]`
 /// (`2 n_ref` entries).
@@ -32,8 +32,8 @@ pub struct GeneralizedFirSpec {
 /// (interleaved, [`Cascade::new_interleaved_state`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct GeneralizedFirState {
-    h: Vec<[f64; 2]>,
-    uff: Vec<[f64; 2]>,
+    h: Vec<SectionLanes>,
+    uff: Vec<SectionLanes>,
 }
 
 impl GeneralizedFir {
@@ -117,8 +117,8 @@ impl Basis for GeneralizedFir {
     }
 
     fn reset(state: &mut Self::State) {
-        state.h.fill([0.0; 2]);
-        state.uff.fill([0.0; 2]);
+        state.h.fill(SectionLanes::ZERO);
+        state.uff.fill(SectionLanes::ZERO);
     }
 
     /// Eq. (25): `psi = [a0; beta H a0]`, advancing the `H` bank over the `n_ref` channels.

@@ -143,7 +143,7 @@ pub mod update;
 use alloc::{vec, vec::Vec};
 
 use crate::simd::{self, Arith, Kernel, Plain};
-use crate::{first_non_finite, Cascade, ConfigError};
+use crate::{first_non_finite, Cascade, ConfigError, SectionLanes};
 use basis::{BasisState, FeedforwardBasis};
 use feedback::SkyhookFeedback;
 use guard::{flags, Guard, GuardConfig, GuardState};
@@ -198,7 +198,7 @@ pub struct SelfTuningConfig {
 pub struct SelfTuningState {
     basis: BasisState,
     update: UpdateState,
-    fb: Vec<[f64; 2]>,
+    fb: Vec<SectionLanes>,
     /// `W` row by row: `w[i * n_regressor + j] = W[i, j]`.
     pub(crate) w: Vec<f64>,
     adapting: bool,
@@ -287,7 +287,7 @@ impl SelfTuningState {
     pub(crate) fn reset_filters(&mut self) {
         self.basis.reset();
         self.update.reset();
-        self.fb.fill([0.0; 2]);
+        self.fb.fill(SectionLanes::ZERO);
         for v in [
             &mut self.psi,
             &mut self.u_ff,

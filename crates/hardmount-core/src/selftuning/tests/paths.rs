@@ -36,7 +36,7 @@ struct Bank<'a> {
 }
 
 impl Kernel for Bank<'_> {
-    type Output = (Vec<f64>, Vec<f64>, Vec<[f64; 2]>);
+    type Output = (Vec<f64>, Vec<f64>, Vec<crate::SectionLanes>);
     fn run<A: Arith>(self, a: A) -> Self::Output {
         let (mut z, mut zi, mut zu) = (
             self.c.new_interleaved_state(self.n_ch),
@@ -85,10 +85,11 @@ fn interleaved_bank_is_per_channel_process_and_paths_agree() {
         // Idle lanes stay zero.
         let ns = c.len();
         let lanes = crate::biquad::LANES;
-        for (g, z) in zs.as_flattened().chunks_exact(2 * lanes * ns).enumerate() {
+        assert_eq!(zs.len(), n_ch.div_ceil(lanes) * ns);
+        for (g, z) in zs.chunks_exact(ns).enumerate() {
             for lane in 0..lanes {
                 if lanes * g + lane >= n_ch {
-                    assert!(z.iter().skip(lane).step_by(lanes).all(|&v| v == 0.0));
+                    assert!(z.iter().all(|s| s.0[0][lane] == 0.0 && s.0[1][lane] == 0.0));
                 }
             }
         }
