@@ -435,19 +435,18 @@ impl Cascade {
     }
 }
 
-/// Up to [`LANES`] channels of `x`, idle lanes zero (lane by lane: a variable-length copy
-/// would be a call to `memcpy`).
+/// Up to [`LANES`] channels of `x`, idle lanes zero: each lane chosen on its own, since a
+/// copy of a variable length (a loop over `x` included, which LLVM recognizes) is a call to
+/// `memcpy`, seven per closed-loop sample of the paper's 6-channel plant.
 #[inline(always)]
 fn load(x: &[f64]) -> [f64; LANES] {
-    let mut v = [0.0; LANES];
     if x.len() == LANES {
+        let mut v = [0.0; LANES];
         v.copy_from_slice(x);
+        v
     } else {
-        for (v, x) in v.iter_mut().zip(x) {
-            *v = *x;
-        }
+        core::array::from_fn(|l| x.get(l).copied().unwrap_or(0.0))
     }
-    v
 }
 
 /// The first `y.len()` (at most [`LANES`]) lanes of `v` into `y`.

@@ -117,6 +117,55 @@ impl Panels {
     }
 }
 
+/// `s += A x` for the tridiagonal `A` (`diag`, `upper[i] = A[i, i + 1]`, `lower[i] = A[i + 1,
+/// i]`), in one pass: per row the diagonal, then the upper, then the lower coupling (the
+/// order of three separate sweeps, so the same numbers), the inner rows [`TRI`] at a time as
+/// whole-register multiply-adds. Three sweeps had three loops' set-up and alias checks.
+#[inline(always)]
+fn tridiagonal<A: Arith>(
+    a: A,
+    diag: &[f64],
+    upper: &[f64],
+    lower: &[f64],
+    x: &[f64],
+    s: &mut [f64],
+) {
+    let n = x.len();
+    let couplings = n.saturating_sub(1);
+    debug_assert!(diag.len() == n && s.len() == n);
+    debug_assert!(upper.len() == couplings && lower.len() == couplings);
+    match n {
+        0 => return,
+        1 => {
+            s[0] = a.mul_add(diag[0], x[0], s[0]);
+            return;
+        }
+        _ => {}
+    }
+    s[0] = a.mul_add(upper[0], x[1], a.mul_add(diag[0], x[0], s[0]));
+    // Rows 1..n-1 have all three terms.
+    let inner = n - 2;
+    let mut i = 1;
+    for _ in 0..inner / TRI {
+        let at = |v: &[f64], k: usize| -> [f64; TRI] { core::array::from_fn(|j| v[k + j]) };
+        let r = a.mul_add_lanes(at(diag, i), at(x, i), at(s, i));
+        let r = a.mul_add_lanes(at(upper, i), at(x, i + 1), r);
+        let r = a.mul_add_lanes(at(lower, i - 1), at(x, i - 1), r);
+        s[i..i + TRI].copy_from_slice(&r);
+        i += TRI;
+    }
+    for i in i..n - 1 {
+        let v = a.mul_add(diag[i], x[i], s[i]);
+        let v = a.mul_add(upper[i], x[i + 1], v);
+        s[i] = a.mul_add(lower[i - 1], x[i - 1], v);
+    }
+    let l = n - 1;
+    s[l] = a.mul_add(lower[l - 1], x[l - 1], a.mul_add(diag[l], x[l], s[l]));
+}
+
+/// Rows per step of [`tridiagonal`]: one AVX2 register.
+const TRI: usize = 4;
+
 /// `acc += panel[:, ..x.len()] x`, two columns at a time into two sets of sums so that
 /// consecutive additions do not wait on each other.
 /// With [`crate::simd::Fused`] each column is one 4-lane FMA.
@@ -345,15 +394,7 @@ impl BlockDiagonal {
             return;
         }
         self.b.mul(a, &u[self.b_inputs.clone()], &[], scratch);
-        for ((s, &d), &x) in scratch.iter_mut().zip(&self.diag).zip(x.iter()) {
-            *s = a.mul_add(d, x, *s);
-        }
-        for ((s, &d), &x) in scratch.iter_mut().zip(&self.upper).zip(&x[1..]) {
-            *s = a.mul_add(d, x, *s);
-        }
-        for ((s, &d), &x) in scratch[1..].iter_mut().zip(&self.lower).zip(x.iter()) {
-            *s = a.mul_add(d, x, *s);
-        }
+        tridiagonal(a, &self.diag, &self.upper, &self.lower, x, scratch);
         core::mem::swap(x, scratch);
     }
 
@@ -372,6 +413,45 @@ mod tests {
     use super::*;
     use crate::{test_noise, StateSpace};
     use alloc::vec;
+
+    /// The one-pass tridiagonal product against the three sweeps it replaced (diagonal,
+    /// upper, lower), bitwise, on the scalar and the dispatched path, for sizes around the
+    /// register width.
+    #[test]
+    fn tridiagonal_is_the_three_sweeps() {
+        struct Both(usize);
+        impl crate::simd::Kernel for Both {
+            type Output = (Vec<f64>, Vec<f64>);
+            #[inline(always)]
+            fn run<A: Arith>(self, a: A) -> (Vec<f64>, Vec<f64>) {
+                let n = self.0;
+                let v = test_noise(70 + n as u64, 5 * n + 2);
+                let (d, x, s0) = (&v[..n], &v[n..2 * n], &v[2 * n..3 * n]);
+                let up = &v[3 * n..4 * n + 1][..n.saturating_sub(1)];
+                let lo = &v[4 * n + 1..5 * n + 2][..n.saturating_sub(1)];
+                let mut one = s0.to_vec();
+                tridiagonal(a, d, up, lo, x, &mut one);
+                let mut three = s0.to_vec();
+                for ((s, &d), &x) in three.iter_mut().zip(d).zip(x) {
+                    *s = a.mul_add(d, x, *s);
+                }
+                for ((s, &d), &x) in three.iter_mut().zip(up).zip(x.iter().skip(1)) {
+                    *s = a.mul_add(d, x, *s);
+                }
+                for ((s, &d), &x) in three.iter_mut().skip(1).zip(lo).zip(x) {
+                    *s = a.mul_add(d, x, *s);
+                }
+                (one, three)
+            }
+        }
+        for n in 0..=14 {
+            for path in [crate::simd::KernelPath::Scalar, crate::simd::detected()] {
+                let (one, three) = crate::simd::run_on(path, Both(n));
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&one), bits(&three), "n = {n}, {path:?}");
+            }
+        }
+    }
 
     /// Rotation-like 2x2 block with radius `r` and angle `t`, plus one 1x1 block, in the
     /// order [1x1, 2x2, 2x2, 1x1]: 6 states.
