@@ -143,18 +143,22 @@ fn tridiagonal<A: Arith>(
         _ => {}
     }
     s[0] = a.mul_add(upper[0], x[1], a.mul_add(diag[0], x[0], s[0]));
-    // Rows 1..n-1 have all three terms.
+    // Rows 1..n-1 have all three terms: `TRI` at a time, from whole chunks (no index checks).
     let inner = n - 2;
-    let mut i = 1;
-    for _ in 0..inner / TRI {
-        let at = |v: &[f64], k: usize| -> [f64; TRI] { core::array::from_fn(|j| v[k + j]) };
-        let r = a.mul_add_lanes(at(diag, i), at(x, i), at(s, i));
-        let r = a.mul_add_lanes(at(upper, i), at(x, i + 1), r);
-        let r = a.mul_add_lanes(at(lower, i - 1), at(x, i - 1), r);
-        s[i..i + TRI].copy_from_slice(&r);
-        i += TRI;
+    let (sc, _) = s[1..n - 1].as_chunks_mut::<TRI>();
+    let (dc, _) = diag[1..n - 1].as_chunks::<TRI>();
+    let (uc, _) = upper[1..].as_chunks::<TRI>();
+    let (lc, _) = lower[..inner].as_chunks::<TRI>();
+    let (xp, _) = x[..inner].as_chunks::<TRI>();
+    let (xc, _) = x[1..n - 1].as_chunks::<TRI>();
+    let (xn, _) = x[2..].as_chunks::<TRI>();
+    let rows = sc.iter_mut().zip(dc.iter().zip(uc).zip(lc));
+    for ((s, ((d, u), l)), ((xp, xc), xn)) in rows.zip(xp.iter().zip(xc).zip(xn)) {
+        let r = a.mul_add_lanes(*d, *xc, *s);
+        let r = a.mul_add_lanes(*u, *xn, r);
+        *s = a.mul_add_lanes(*l, *xp, r);
     }
-    for i in i..n - 1 {
+    for i in 1 + inner / TRI * TRI..n - 1 {
         let v = a.mul_add(diag[i], x[i], s[i]);
         let v = a.mul_add(upper[i], x[i + 1], v);
         s[i] = a.mul_add(lower[i - 1], x[i - 1], v);
