@@ -9,7 +9,7 @@ use crate::{first_non_finite, FilterError};
 /// one AVX-512 register, two AVX2 ones.
 pub const LANES: usize = 8;
 
-/// One section's state for a group of [`LANES`] channels of an interleaved bank
+/// One section's state for a group of `LANES` (8) channels of an interleaved bank
 /// ([`Cascade::new_interleaved_state`]): the lanes' `s0`, then their `s1`, aligned to a cache
 /// line so that each is one whole AVX-512 load and store (at the allocator's 16 bytes nearly
 /// every one split across two lines).

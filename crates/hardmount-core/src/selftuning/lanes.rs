@@ -4,10 +4,11 @@
 //! ([`crate::excitation`]).
 //!
 //! The lanes are run in groups of `L` (the bindings' [`LANES`], 8: one AVX-512 register of
-//! `f64`, two AVX2 ones), the lane index innermost in every state and coefficient (`[f64;
-//! L]` per value), so that each step of the per-sample order of docs/kernel.md is one loop
-//! over `L` independent lanes that the compiler vectorizes. K need not be a multiple of `L`: the last group is padded
-//! with copies of its last lane, whose results are dropped.
+//! `f64`, two AVX2 ones), the lane index innermost in every state and coefficient (a
+//! cache-line aligned `V<L>` per value), so that each step of the per-sample order of
+//! docs/kernel.md is a run of whole-register operations on `L` independent lanes
+//! ([`crate::simd::Arith::mul_add_lanes`] and its siblings). K need not be a multiple of
+//! `L`: the last group is padded with copies of its last lane, whose results are dropped.
 //!
 //! Per lane the result is that of [`super::closed_loop::ClosedLoopConfig`] with that lane's
 //! plant and the signals of its seed: the same operations, with the multiply-adds of the
@@ -19,8 +20,8 @@
 //! or none, every guard rail except actuator limits. Allocates in [`LanesConfig::new`] and
 //! [`LanesConfig::new_state`], never in [`LanesConfig::run`].
 
-// Lane loops index `[f64; L]` arrays side by side on purpose: one `for l in 0..L` per
-// operation is the form the compiler vectorizes.
+// The per-lane scalar steps (guards, transposes) index lane arrays side by side on purpose;
+// the lane-wide arithmetic goes through the `Arith` lane operations.
 #![allow(clippy::needless_range_loop)]
 
 use alloc::{vec, vec::Vec};
