@@ -353,7 +353,7 @@ mod tests {
         }
     }
 
-    /// The lane operation of each arithmetic against its scalar `mul_add`, lane by lane, for
+    /// The lane operations of each arithmetic against their scalar forms, lane by lane, for
     /// widths below, at and above a register (and not a multiple of it).
     #[test]
     fn lane_products_are_the_scalar_ones() {
@@ -362,12 +362,23 @@ mod tests {
             let u: [f64; N] = core::array::from_fn(|l| x + l as f64);
             let v: [f64; N] = core::array::from_fn(|l| x - 0.5 * l as f64);
             let w: [f64; N] = core::array::from_fn(|l| -(u[l] * v[l]) + l as f64 * 1e-3);
-            let y = a.mul_add_lanes(u, v, w);
+            let (y, p, s) = (
+                a.mul_add_lanes(u, v, w),
+                a.mul_lanes(u, v),
+                a.add_lanes(u, w),
+            );
             for l in 0..N {
+                let fma = a.mul_add(u[l], v[l], w[l]);
+                assert_eq!(y[l].to_bits(), fma.to_bits(), "lane {l} of {N}");
                 assert_eq!(
-                    y[l].to_bits(),
-                    a.mul_add(u[l], v[l], w[l]).to_bits(),
-                    "lane {l} of {N}"
+                    p[l].to_bits(),
+                    (u[l] * v[l]).to_bits(),
+                    "product, lane {l} of {N}"
+                );
+                assert_eq!(
+                    s[l].to_bits(),
+                    (u[l] + w[l]).to_bits(),
+                    "sum, lane {l} of {N}"
                 );
             }
         }
