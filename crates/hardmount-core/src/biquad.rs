@@ -375,16 +375,14 @@ impl Cascade {
         mut v: [f64; LANES],
     ) -> [f64; LANES] {
         for (c, z) in self.negated.iter().zip(z) {
-            let &[b0, b1, b2, na1, na2] = c;
-            let [s0, s1] = z.0;
-            let y = a.mul_add_lanes([b0; LANES], v, s0);
-            let n0 = a.mul_add_lanes([na1; LANES], y, a.mul_lanes([b1; LANES], v));
-            let n0 = a.add_lanes(n0, s1);
-            let n1 = a.mul_add_lanes([na2; LANES], y, a.mul_lanes([b2; LANES], v));
-            z.0 = [n0, n1];
-            v = y;
+            v = section_lanes(a, c, &mut z.0, v);
         }
         v
+    }
+
+    /// `[b0, b1, b2, -a1, -a2]` per section, the operands of [`section_lanes`].
+    pub(crate) fn negated(&self) -> &[[f64; 5]] {
+        &self.negated
     }
 
     /// Zero state for `n_channels` channels, channel `ch` at `[ch * n_sections..][..n_sections]`.
@@ -433,6 +431,28 @@ impl Cascade {
             );
         }
     }
+}
+
+/// One DF2T section on `N` lanes (`c`: `[b0, b1, b2, -a1, -a2]`, `z`: the lanes' `s0` and
+/// `s1`): `y = b0 x + s0`, `s0 <- (b1 x - a1 y) + s1`, `s1 <- b2 x - a2 y`, the order of
+/// [`Biquad::process`] and of scipy's `lfilter`. The interleaved banks and the lanes of
+/// `selftuning::lanes` both run it.
+#[inline(always)]
+pub(crate) fn section_lanes<A: Arith, const N: usize>(
+    a: A,
+    c: &[f64; 5],
+    z: &mut [[f64; N]; 2],
+    x: [f64; N],
+) -> [f64; N] {
+    let &[b0, b1, b2, na1, na2] = c;
+    let [s0, s1] = *z;
+    let y = a.mul_add_lanes([b0; N], x, s0);
+    let n0 = a.mul_add_lanes([na1; N], y, a.mul_lanes([b1; N], x));
+    *z = [
+        a.add_lanes(n0, s1),
+        a.mul_add_lanes([na2; N], y, a.mul_lanes([b2; N], x)),
+    ];
+    y
 }
 
 /// Up to [`LANES`] channels of `x`, idle lanes zero: each lane chosen on its own, since a

@@ -172,7 +172,7 @@ const TRI: usize = 4;
 
 /// `acc += panel[:, ..x.len()] x`, two columns at a time into two sets of sums so that
 /// consecutive additions do not wait on each other.
-/// With [`crate::simd::Fused`] each column is one 4-lane FMA.
+/// On a dispatched path each column is one whole-register multiply-add of `PANEL` lanes.
 #[inline(always)]
 fn accumulate<A: Arith>(a: A, panel: &[f64], x: &[f64], acc: &mut [[f64; PANEL]; 2]) {
     let mut pairs = panel.chunks_exact(2 * PANEL).zip(x.chunks_exact(2));

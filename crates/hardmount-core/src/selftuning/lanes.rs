@@ -67,7 +67,7 @@ impl<const L: usize> V<L> {
     const ZERO: Self = Self([0.0; L]);
 }
 
-/// A coefficient of a lane kernel: one per lane (`[f64; L]`, a plant's) or shared by every
+/// A coefficient of a lane kernel: one per lane (`V<L>`, a plant's) or shared by every
 /// lane (`f64`, the controller's, broadcast; stored once so the group's working set stays
 /// in L1).
 trait Coef<const L: usize>: Copy {
@@ -100,9 +100,10 @@ impl<const L: usize> Coef<L> for V<L> {
     const ZERO: Self = V::ZERO;
 }
 
-/// Sections `[b0, b1, b2, a1, a2]` of a cascade shared by every lane.
+/// Sections `[b0, b1, b2, -a1, -a2]` of a cascade shared by every lane (the operands of
+/// `biquad::section_lanes`).
 fn sections(c: &Cascade) -> Vec<[f64; 5]> {
-    c.sections().iter().map(|s| *s.ba()).collect()
+    c.negated().to_vec()
 }
 
 /// `acc + c x` on `L` lanes, with the path's multiply-add (whole SIMD registers on the
@@ -112,16 +113,14 @@ fn madd<const L: usize, A: Arith, C: Coef<L>>(a: A, c: C, x: V<L>, acc: V<L>) ->
     V(a.mul_add_lanes(core::array::from_fn(|l| c.at(l)), x.0, acc.0))
 }
 
-/// One DF2T section on `L` lanes, the operations of the core's bank kernel
-/// (`Cascade::process_interleaved_with`).
+/// One DF2T section on `L` lanes: the interleaved bank's section (`biquad::section_lanes`),
+/// `c` its `[b0, b1, b2, -a1, -a2]`.
 #[inline(always)]
-fn biquad<const L: usize, A: Arith>(a: A, ba: &[f64; 5], z: &mut [V<L>; 2], x: V<L>) -> V<L> {
-    let [b0, b1, b2, a1, a2] = *ba;
-    let y = madd(a, b0, x, z[0]);
-    let s0 = madd(a, -a1, y, V(a.mul_lanes([b1; L], x.0)));
-    z[0] = V(a.add_lanes(s0.0, z[1].0));
-    z[1] = madd(a, -a2, y, V(a.mul_lanes([b2; L], x.0)));
-    y
+fn biquad<const L: usize, A: Arith>(a: A, c: &[f64; 5], z: &mut [V<L>; 2], x: V<L>) -> V<L> {
+    let mut zz = [z[0].0, z[1].0];
+    let y = crate::biquad::section_lanes(a, c, &mut zz, x.0);
+    *z = [V(zz[0]), V(zz[1])];
+    V(y)
 }
 
 /// `y[ch] = cascade(x[ch])` for every channel, states `channels x sections`.
