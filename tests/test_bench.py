@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from hardmount import bench
+from hardmount import _core, bench
 
 KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor", "sim_ns_per_sample",
         "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum",
         "lanes_realtime_factor_per_core", "any_plant", "kernel_path", "fma_peak_macs_per_ns", "sim_peak_ratio",
-        "realtime_factor_at_fma_peak"}
+        "realtime_factor_at_fma_peak", "sim_ns_per_sample_by_path"}
 NUMBA_KEYS = {"numba_ns_per_sample", "numba_speed_ratio", "numba_compile_seconds", "numba_version"}
 HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,6 +42,12 @@ def test_bench_writes_json(tmp_path):
     assert "one-bank error filter, closed loop" in proc.stdout
     assert r["kernel_path"] in ("avx512", "avx2", "scalar")
     assert f"kernels {r['kernel_path']}" in proc.stdout.splitlines()[0]
+    # Every path the machine has, the default one among them, timed on its own.
+    by_path = r["sim_ns_per_sample_by_path"]
+    assert r["kernel_path"] in by_path and "scalar" in by_path
+    assert set(by_path) <= {"avx512", "avx2", "scalar"} and all(ns > 0 for ns in by_path.values())
+    for p, ns in by_path.items():
+        assert f"closed loop on the {p} path" in proc.stdout
     # The loop cannot beat the machine's peak for its own multiply-adds.
     assert r["fma_peak_macs_per_ns"] > 0 and r["sim_peak_ratio"] > 1.0
     assert r["sim_peak_ratio"] == pytest.approx(
@@ -66,7 +72,9 @@ def test_bench_writes_json(tmp_path):
 def test_without_numba_the_comparison_is_absent(monkeypatch):
     monkeypatch.setitem(sys.modules, "numba", None)  # as if not installed
     assert bench.numba_kernel() is None
+    before = _core.kernel_path()
     r = bench.run_bench(controller_samples=200, sim_seconds=0.05, reference_seconds=0.01)
+    assert _core.kernel_path() == before  # the paths timed one by one, the default one back
     assert KEYS <= set(r) and not NUMBA_KEYS & set(r)
     table = bench.format_table(r)
     assert "closed loop, ns per sample" in table and "numba" not in table
@@ -107,3 +115,26 @@ def test_missed_targets_are_named():
     r["numba_speed_ratio"] = 1.5
     assert bench.missed_targets(r) == ["closed loop real time", "numba ratio"]
     assert bench.missed_targets({}) == []
+
+
+def test_forced_path_survives_the_bench():
+    """A path forced before the bench is forced again after it."""
+    try:
+        _core.set_kernel_path("scalar")
+        r = bench.run_bench(controller_samples=200, sim_seconds=0.05, reference_seconds=0.01)
+        assert _core.kernel_path() == "scalar" and r["kernel_path"] == "scalar"
+    finally:
+        _core.set_kernel_path("auto")
+
+
+def test_limits_say_what_the_run_measured():
+    r = {"targets": {"lanes_realtime_factor_per_core_min": 4000.0}, "realtime_factor_at_fma_peak": 3675.0,
+         "macs_per_sample_closed_loop": 2306, "sim_ns_per_sample_by_path": {"avx512": 430.0, "avx2": 440.0}}
+    lines = bench.limits(r, ["closed loop real time", "lanes"])
+    assert "above this machine's FMA peak, at most 3675x for 2306 multiply-adds" in lines[0]
+    assert "440 ns per sample on the avx2 path, 430 ns on avx512 (avx2 / avx512 1.02x)" in lines[1]
+    assert "docs/kernel.md" in lines[-1]
+    # A lanes target below the peak is not called unreachable; without both SIMD paths no ratio.
+    r["realtime_factor_at_fma_peak"] = 5000.0
+    r["sim_ns_per_sample_by_path"] = {"scalar": 600.0}
+    assert len(bench.limits(r, ["closed loop real time", "lanes"])) == 1

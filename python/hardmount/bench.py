@@ -11,7 +11,10 @@ Everything is measured side by side in one run on this machine, one core:
   timed on a shorter span, as a speed ratio;
 - multiply-adds per sample of the implemented structure beside a lower bound;
 - the kernel path the core dispatched to (avx512, avx2, scalar) and the machine's FMA peak on
-  it, with the closed loop's time per sample as a multiple of its multiply-adds at that peak.
+  it, with the closed loop's time per sample as a multiple of its multiply-adds at that peak;
+- the closed loop on every kernel path the machine has, each forced in turn (what the
+  register width buys);
+- for each missed target, what these numbers say about it (``limits``).
 """
 from __future__ import annotations
 
@@ -140,6 +143,31 @@ def _closed_loop(b: _Run, repeats: int = 3) -> dict:
     return out
 
 
+def _by_path(b: _Run, repeats: int = 3) -> dict:
+    """The closed loop on every kernel path this machine has (avx512, avx2, scalar), each forced
+    in turn and alternated, best of `repeats`: what the register width buys. A path the CPU
+    lacks is left out. The path that ran before (forced or automatic) is restored."""
+    loop = build_closed_loop(b.design, b.model)
+    n_sim = b.a0.shape[1]
+    before = _core.kernel_path()
+    _core.set_kernel_path("auto")
+    restore = "auto" if _core.kernel_path() == before else before
+    try:
+        paths = []
+        for p in ("avx512", "avx2", "scalar"):
+            _core.set_kernel_path(p)
+            if _core.kernel_path() == p:
+                paths.append(p)
+        best = dict.fromkeys(paths, np.inf)
+        for _ in range(repeats):
+            for p in paths:
+                _core.set_kernel_path(p)
+                best[p] = min(best[p], float(_core.bench_closed_loop(loop, b.a0, repeats=1)))
+    finally:
+        _core.set_kernel_path(restore)
+    return {"sim_ns_per_sample_by_path": {p: t / n_sim * 1e9 for p, t in best.items()}}
+
+
 def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
     """The controller step of the shipped examples beyond the paper (hardmount.examples.
     any_plant: nmp_beam, the hybrid with a 200-tap delay line; coupled_2x2, the hybrid with
@@ -261,8 +289,8 @@ def _macs_minimum(b: _Run) -> dict:
 
 # Each measurement adds its keys to the result, in this order.
 # The FMA peak last: measured first, 512-bit FMAs after idle ran at 40 % of the steady rate.
-MEASUREMENTS = (_controller_step, _closed_loop, _one_bank, _lanes, _numpy_reference, _macs_minimum, _any_plant,
-                _kernel)
+MEASUREMENTS = (_controller_step, _closed_loop, _by_path, _one_bank, _lanes, _numpy_reference, _macs_minimum,
+                _any_plant, _kernel)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
@@ -324,6 +352,8 @@ def format_table(r: dict) -> str:
         rows.append(("one-bank error filter, closed loop", f"{o['sim_ns_per_sample']:.0f} ns",
                      f"{o['sim_realtime_factor']:.0f}x real time, {o['speed_ratio']:.2f}x the three banks' "
                      f"{o['three_banks_sim_ns_per_sample']:.0f} ns (same run)"))
+    for p, ns in r.get("sim_ns_per_sample_by_path", {}).items():
+        rows.append((f"closed loop on the {p} path", f"{ns:.0f} ns", "forced, the paths alternated in this run"))
     if "sweep" in r:
         sw = r["sweep"]
         first = next(iter(sw["seconds"]))
@@ -339,9 +369,27 @@ def format_table(r: dict) -> str:
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]
     missed = missed_targets(r)
     if missed:
-        lines.append(f"  not met: {', '.join(missed)}; what limits them, measured: docs/kernel.md "
-                     "(\"Kernel paths\", \"Many plants per call: lanes\")")
+        lines.append(f"  not met: {', '.join(missed)}")
+        lines += [f"    {line}" for line in limits(r, missed)]
     return "\n".join(lines)
+
+
+def limits(r: dict, missed: list[str]) -> list[str]:
+    """What this run's own numbers say about the missed targets, and where the profiles are."""
+    out = []
+    t = r.get("targets", {})
+    if "lanes" in missed and r.get("realtime_factor_at_fma_peak", np.inf) < t["lanes_realtime_factor_per_core_min"]:
+        peak = r["realtime_factor_at_fma_peak"]
+        out.append(f"lanes: the target is above this machine's FMA peak, at most {peak:.0f}x "
+                   f"for {r['macs_per_sample_closed_loop']} multiply-adds per sample")
+    by_path = r.get("sim_ns_per_sample_by_path", {})
+    if set(missed) - {"lanes"} and {"avx512", "avx2"} <= set(by_path):
+        wide, narrow = by_path["avx512"], by_path["avx2"]
+        out.append(f"closed loop: {narrow:.0f} ns per sample on the avx2 path, {wide:.0f} ns on avx512 "
+                   f"(avx2 / avx512 {narrow / wide:.2f}x): what the register width buys")
+    out.append("what limits them, measured (instruction counts, profiles): docs/kernel.md "
+               "(\"Kernel paths\", \"Many plants per call: lanes\")")
+    return out
 
 
 def missed_targets(r: dict) -> list[str]:
