@@ -892,22 +892,11 @@ impl<const L: usize> LanesConfig<L> {
                 });
             }
         }
-        let LanesState {
-            groups,
-            adapting,
-            frame,
-            saved,
-            lane,
-        } = state;
         // One dispatch for the whole run: the lane loops are compiled for the CPU's widest
         // SIMD registers, with its fused multiply-add (`a`) on the dispatched paths.
         struct Run<'r, const L: usize> {
             cfg: &'r LanesConfig<L>,
-            groups: &'r mut [GroupState<L>],
-            adapting: bool,
-            frame: &'r mut [f64],
-            saved: &'r mut [f64],
-            lane: &'r mut LaneScratch,
+            state: &'r mut LanesState<L>,
             j_out: &'r mut [f64],
             w_out: &'r mut [f64],
             n_samples: usize,
@@ -919,23 +908,26 @@ impl<const L: usize> LanesConfig<L> {
             fn run<A: Arith>(self, a: A) {
                 let Run {
                     cfg,
-                    groups,
-                    adapting,
-                    frame,
-                    saved,
-                    lane,
+                    state,
                     j_out,
                     w_out,
                     n_samples,
                     decimate,
                 } = self;
+                let LanesState {
+                    groups,
+                    adapting,
+                    frame,
+                    saved,
+                    lane,
+                } = state;
                 let (k, nw) = (cfg.n_lanes, cfg.n_weights());
                 let n_snap = n_snapshots(n_samples, decimate);
                 for (gi, (g, st)) in cfg.groups.iter().zip(groups.iter_mut()).enumerate() {
                     let real = (k - gi * L).min(L);
                     let mut snap = 0;
                     for s in 0..n_samples {
-                        let j = cfg.sample(a, g, st, adapting, frame, saved, lane);
+                        let j = cfg.sample(a, g, st, *adapting, frame, saved, lane);
                         for (l, j) in j.iter().take(real).enumerate() {
                             j_out[(gi * L + l) * n_samples + s] = *j;
                         }
@@ -954,11 +946,7 @@ impl<const L: usize> LanesConfig<L> {
             path,
             Run {
                 cfg: self,
-                groups,
-                adapting: *adapting,
-                frame,
-                saved,
-                lane,
+                state,
                 j_out,
                 w_out,
                 n_samples,
