@@ -212,7 +212,12 @@ class ClosedLoop:
     """Controller plus plant [a0 (n_ref); u (n_act)] -> a1 (n_sens) (plant_a block diagonal
     in 1x1 and 2x2 blocks, stable), driven by the floor motion the controller measures, with
     the algebraic loop through D_u and the feedback's direct gain solved exactly. Copies the
-    controller's configuration, current weights and adapt flag; states start at zero."""
+    controller's configuration, current weights and adapt flag; states start at zero.
+
+    ``plant_lags`` (n_taps, 2) of [input, lag]: delay lines on the plant's inputs. The
+    plant's state-space inputs are then [a0 (n_ref); taps (n_taps); u (n_act)], tap m
+    reading input plant_lags[m, 0] of [a0; u] plant_lags[m, 1] (1 to 65536) samples ago:
+    pure delays and FIR tails of any length without states (hardmount.to_lagged_modal)."""
 
     def __init__(
         self,
@@ -222,6 +227,7 @@ class ClosedLoop:
         plant_b: ArrayLike,
         plant_c: ArrayLike,
         plant_d: ArrayLike,
+        plant_lags: ArrayLike | None = None,
     ) -> None: ...
     def run(
         self,
@@ -243,8 +249,8 @@ class ClosedLoop:
         a0_override (n_ref, N) / a1_override (n_sens, N) replace the measured value where
         finite (NaN: no override), e.g. a stuck sensor. a0 itself must be finite."""
     def set_plant(self, *, plant_a: ArrayLike, plant_b: ArrayLike, plant_c: ArrayLike, plant_d: ArrayLike) -> None:
-        """Swap the plant for one with as many states (a step change of its parameters); the
-        controller, guard and all states carry on."""
+        """Swap the plant for one with as many states and the same taps (a step change of its
+        parameters); the controller, guard and all states carry on."""
     @property
     def guard(self) -> dict[str, Any]:
         """The controller's guard parameters."""

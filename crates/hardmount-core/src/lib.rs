@@ -30,6 +30,7 @@ mod error;
 pub mod excitation;
 #[cfg(any(test, feature = "std"))]
 pub mod fsio;
+pub mod input_lags;
 mod linalg;
 pub mod selftuning;
 pub mod simd;
@@ -39,6 +40,7 @@ pub use biquad::{Biquad, Cascade, SectionLanes};
 pub use block_diagonal::BlockDiagonal;
 pub use container::FormatError;
 pub use error::{ConfigError, FilterError};
+pub use input_lags::InputLags;
 pub use selftuning::{
     closed_loop::{ClosedLoopConfig, ClosedLoopState, Injection, Record, RunStats},
     controller::Controller,

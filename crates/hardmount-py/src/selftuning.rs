@@ -25,7 +25,7 @@ use pyo3::{
 use crate::{count, float_array, guard, real, view, ArrayLike, Dim, Error};
 
 /// A closed loop's plant (A, B, C, D), checked to be n_plant x n_plant,
-/// n_plant x (n_ref + n_act), n_sens x n_plant and n_sens x (n_ref + n_act).
+/// n_plant x (n_ref + n_taps + n_act), n_sens x n_plant and n_sens x (n_ref + n_taps + n_act).
 struct Plant<'a> {
     n_plant: usize,
     abcd: [Cow<'a, [f64]>; 4],
@@ -38,7 +38,7 @@ impl<'a> Plant<'a> {
         n_in: usize,
         n_sens: usize,
     ) -> Result<Self, Error> {
-        const IN: &str = "n_ref + n_act";
+        const IN: &str = "n_ref + n_taps + n_act";
         let (np, ni, ns) = (Dim::Is(n_plant), Dim::Is(n_in), Dim::Is(n_sens));
         let abcd = [
             view("plant_a", a, &["n_plant", "n_plant"], &[np, np])?,
@@ -59,6 +59,34 @@ impl<'a> Plant<'a> {
             d,
         }
     }
+}
+
+/// `plant_lags` (n_taps, 2) of whole numbers `[input, lag]` as the core's flat pairs;
+/// `None` or empty: no taps. Their ranges are the core's to check.
+fn lag_pairs(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<usize>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(Vec::new());
+    };
+    let arr = float_array("plant_lags", obj)?;
+    if arr.shape().first() == Some(&0) {
+        return Ok(Vec::new());
+    }
+    let v = view("plant_lags", &arr, &["n_taps", "2"], &[Dim::Any, Dim::Is(2)])?;
+    v.iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            if x.fract() == 0.0 && (0.0..4.0e9).contains(&x) {
+                Ok(x as usize)
+            } else {
+                Err(Error::Shape(format!(
+                    "plant_lags[{}, {}] must be a whole number >= 0 (an input index or a lag in samples), got {x}",
+                    i / 2,
+                    i % 2
+                ))
+                .into())
+            }
+        })
+        .collect()
 }
 
 /// Refuse NaN and infinity in a signal (channels x n_samples, C order): one would poison
@@ -598,7 +626,9 @@ controller_pymethods! {
 /// Closed-loop simulation of a controller with a plant [a0 (n_ref); u (n_act)] -> a1
 /// (n_sens) driven by the floor motion the controller measures, A block diagonal in 1x1
 /// and 2x2 blocks. Copies the controller's configuration, current weights (its initial
-/// weights here) and adapt flag; the filter states start at zero.
+/// weights here) and adapt flag; the filter states start at zero. ``plant_lags`` (n_taps,
+/// 2) of [input, lag] are delay lines on the plant's inputs, whose state-space inputs are
+/// then [a0 (n_ref); taps (n_taps); u (n_act)].
 #[pyclass(module = "hardmount._core")]
 pub struct ClosedLoop {
     config: ClosedLoopConfig,
@@ -623,16 +653,18 @@ impl Parts for ClosedLoop {
 controller_pymethods! {
     ClosedLoop, {
     #[new]
-    #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d))]
+    #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d, plant_lags=None))]
     fn new(
         controller: PyRef<'_, SelfTuningController>,
         plant_a: &Bound<'_, PyAny>,
         plant_b: &Bound<'_, PyAny>,
         plant_c: &Bound<'_, PyAny>,
         plant_d: &Bound<'_, PyAny>,
+        plant_lags: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let c = controller.ctl.config();
-        let n_floor = c.n_ref();
+        let lags = lag_pairs(plant_lags)?;
+        let n_in = c.n_ref() + lags.len() / 2 + c.n_act();
         let m = [
             float_array("plant_a", plant_a)?,
             float_array("plant_b", plant_b)?,
@@ -640,9 +672,9 @@ controller_pymethods! {
             float_array("plant_d", plant_d)?,
         ];
         let rows = m[0].shape().first().copied().unwrap_or(0);
-        let plant = Plant::new([&m[0], &m[1], &m[2], &m[3]], rows, n_floor + c.n_act(), c.n_sens())?;
-        let config =
-            ClosedLoopConfig::new(c.clone(), plant.matrices()).map_err(Error::from)?;
+        let plant = Plant::new([&m[0], &m[1], &m[2], &m[3]], rows, n_in, c.n_sens())?;
+        let config = ClosedLoopConfig::with_lags(c.clone(), plant.matrices(), &lags)
+            .map_err(Error::from)?;
         let state = config
             .state_from(controller.ctl.state())
             .map_err(Error::from)?;
@@ -770,7 +802,7 @@ controller_pymethods! {
         let plant = Plant::new(
             [&m[0], &m[1], &m[2], &m[3]],
             self.config.plant().n_states(),
-            self.config.n_floor() + c.n_act(),
+            self.config.n_floor() + self.config.lags().n_taps() + c.n_act(),
             c.n_sens(),
         )?;
         self.config = self.config.with_plant(plant.matrices()).map_err(Error::from)?;

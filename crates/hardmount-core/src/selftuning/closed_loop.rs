@@ -5,15 +5,23 @@ use alloc::{vec, vec::Vec};
 
 use super::{copy, gather, guard, n_snapshots, SelfTuningConfig, SelfTuningState, SsMatrices};
 use crate::simd::{self, Arith, Kernel};
+use crate::input_lags::{InputLags, InputLagsState};
 use crate::{block_diagonal::Panels, linalg, BlockDiagonal, ConfigError, StateSpaceState};
 
 /// Validated controller plus plant (P1 and P2 of eq. (7), discretized, inputs
 /// `[a0 (n_floor); u (n_act)]`, outputs `a1 (n_sens)`), with the loop inverse built once.
+///
+/// The plant may read past inputs through delay lines ([`InputLags`]): its state-space
+/// inputs are then `[a0 (n_floor); taps (n_taps); u (n_act)]`, tap `m` being input
+/// `taps[m].0` of `[a0; u]` delayed by `taps[m].1 >= 1` samples.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClosedLoopConfig {
     controller: SelfTuningConfig,
     plant: BlockDiagonal,
     n_floor: usize,
+    lags: InputLags,
+    /// `n_floor + n_taps`: the plant inputs known before `u(k)` is.
+    n_known: usize,
     /// `D_u`, the plant feedthrough from `u`, column-major `n_sens x n_act`.
     d_u: Vec<f64>,
     /// `D_u` in panels, for `y += D_u u`.
@@ -64,6 +72,7 @@ pub struct ClosedLoopState {
     /// The weights it started from: [`ClosedLoopState::reset`] returns to them.
     w0: Vec<f64>,
     plant: StateSpaceState,
+    lags: InputLagsState,
     s: Scratch,
 }
 
@@ -90,7 +99,7 @@ struct Scratch {
     /// True and measured platform acceleration (`n_sens`).
     a1: Vec<f64>,
     a1m: Vec<f64>,
-    /// Plant input `[a0(k); u(k)]`.
+    /// Plant input `[a0(k); taps(k); u(k)]`.
     plant_in: Vec<f64>,
     /// The general loop solve: which `u` are fixed (clamped) and to what, the matrix and
     /// right-hand side.
@@ -132,8 +141,8 @@ impl ClosedLoopState {
 
     /// `u(k)` of the last sample, the actuator input given to the plant.
     pub fn u(&self) -> &[f64] {
-        let nf = self.s.a0.len();
-        &self.s.plant_in[nf..]
+        let na = self.s.t.len();
+        &self.s.plant_in[self.s.plant_in.len() - na..]
     }
 
     /// Back to how it started: the plant and every controller filter state zeroed, the
@@ -144,6 +153,7 @@ impl ClosedLoopState {
         let _ = self.controller.set_weights(&self.w0);
         self.plant.reset();
         self.plant.scratch.fill(0.0);
+        self.lags.reset();
         let s = &mut self.s;
         for v in [
             &mut s.a0,
@@ -181,13 +191,26 @@ impl ClosedLoopConfig {
     /// controller measures the floor signals the plant is driven by): a block-diagonal
     /// stable plant `A`, and an invertible loop `I + d_fb D_u fb_gain`.
     pub fn new(controller: SelfTuningConfig, plant: SsMatrices<'_>) -> Result<Self, ConfigError> {
+        Self::with_lags(controller, plant, &[])
+    }
+
+    /// [`Self::new`] for a plant that also reads past inputs: `lags` are flat pairs
+    /// `[input, lag, ...]` ([`InputLags::new`]) and the plant's inputs are
+    /// `[a0 (n_floor); taps (lags.len() / 2); u (n_act)]`.
+    pub fn with_lags(
+        controller: SelfTuningConfig,
+        plant: SsMatrices<'_>,
+        lags: &[usize],
+    ) -> Result<Self, ConfigError> {
         let n_floor = controller.dims.n_ref;
         let (ns, na) = (controller.dims.n_sens, controller.dims.n_act);
+        let lags = InputLags::new(n_floor + na, lags)?;
+        let n_known = n_floor + lags.n_taps();
         let p = plant;
-        let plant = BlockDiagonal::new(p.n_states, n_floor + na, ns, p.a, p.b, p.c, p.d).map_err(
+        let plant = BlockDiagonal::new(p.n_states, n_known + na, ns, p.a, p.b, p.c, p.d).map_err(
             ConfigError::matrices(["plant_a", "plant_b", "plant_c", "plant_d"]),
         )?;
-        let d_u: Vec<f64> = (n_floor..n_floor + na)
+        let d_u: Vec<f64> = (n_known..n_known + na)
             .flat_map(|l| plant.d_column(l).iter().copied())
             .collect();
         let loop_inv = match controller.feedback() {
@@ -210,6 +233,8 @@ impl ClosedLoopConfig {
             controller,
             plant,
             n_floor,
+            lags,
+            n_known,
             d_u_panels: Panels::from_columns(ns, na, &d_u),
             d_u,
             loop_inv,
@@ -237,9 +262,15 @@ impl ClosedLoopConfig {
         self.n_floor
     }
 
-    /// The same loop around another plant with as many states (e.g. a step change of the
-    /// plant's parameters mid-run): a [`ClosedLoopState`] of `self` runs on the result as it
-    /// is, the plant state carried over in the new plant's coordinates.
+    /// The plant's delay lines.
+    pub fn lags(&self) -> &InputLags {
+        &self.lags
+    }
+
+    /// The same loop around another plant with as many states and the same delay lines
+    /// (e.g. a step change of the plant's parameters mid-run): a [`ClosedLoopState`] of
+    /// `self` runs on the result as it is, the plant state carried over in the new plant's
+    /// coordinates.
     pub fn with_plant(&self, plant: SsMatrices<'_>) -> Result<Self, ConfigError> {
         if plant.n_states != self.plant.n_states() {
             return Err(ConfigError::Size {
@@ -248,7 +279,8 @@ impl ClosedLoopConfig {
                 got: plant.a.len(),
             });
         }
-        Self::new(self.controller.clone(), plant)
+        let flat: Vec<usize> = self.lags.taps().iter().flat_map(|&(i, l)| [i, l]).collect();
+        Self::with_lags(self.controller.clone(), plant, &flat)
     }
 
     /// Zero states, `w = 0`, adapting.
@@ -259,6 +291,7 @@ impl ClosedLoopConfig {
             controller: c.new_state(),
             w0: vec![0.0; c.n_weights()],
             plant: self.plant.new_state(),
+            lags: self.lags.new_state(),
             s: Scratch {
                 a0: vec![0.0; nf],
                 n0: vec![0.0; c.dims.n_ref],
@@ -272,7 +305,7 @@ impl ClosedLoopConfig {
                 t: vec![0.0; na],
                 a1: vec![0.0; ns],
                 a1m: vec![0.0; ns],
-                plant_in: vec![0.0; nf + na],
+                plant_in: vec![0.0; self.n_known + na],
                 fixed: vec![false; na],
                 uc: vec![0.0; na],
                 mat: vec![0.0; ns * ns],
@@ -332,7 +365,7 @@ impl ClosedLoopConfig {
     /// 3. the loop solved for `a1`, `a1m` (override or `a1 + n1`) and `u`; `a1m` checked;
     ///    `u` clamped, the loop solved again with the clamped channels fixed;
     /// 4. the controller's update with `a1m`, and the feedback bank advanced with `a1m`;
-    /// 5. plant update with `[a0; u]`.
+    /// 5. plant update with `[a0; taps; u]`, and `[a0; u]` into the delay lines.
     ///
     /// A bad `a0m` or `a1m` makes `u` the bad-data policy's output and `a1 = y0 + D_u u`.
     #[inline(always)]
@@ -341,11 +374,16 @@ impl ClosedLoopConfig {
         let ClosedLoopState {
             controller: cs,
             plant: ps,
+            lags,
             s,
             ..
         } = state;
+        let (nf, nk) = (self.n_floor, self.n_known);
         measured(&mut s.a0m, &s.o0, &s.a0, &s.n0);
-        self.plant.free_output_with(a, ps, &s.a0, &mut s.y0);
+        s.plant_in[..nf].copy_from_slice(&s.a0);
+        self.lags.read(lags, &mut s.plant_in[nf..nk]);
+        self.plant
+            .free_output_with(a, ps, &s.plant_in[..nk], &mut s.y0);
         let mut bad = c.feedforward_with(a, cs, &s.a0m);
         let overridden = s.o1.iter().any(|o| o.is_finite());
         if bad == 0 {
@@ -355,14 +393,14 @@ impl ClosedLoopConfig {
             bad = c.check_measurement(cs, &s.a1m);
         }
         let j = if bad != 0 {
-            let j = c.hold(cs, bad, &mut s.plant_in[self.n_floor..]);
+            let j = c.hold(cs, bad, &mut s.plant_in[nk..]);
             self.open_response(a, s);
             j
         } else {
             self.good_sample(a, cs, s, overridden)
         };
-        s.plant_in[..self.n_floor].copy_from_slice(&s.a0);
         self.plant.update_with(a, ps, &s.plant_in);
+        self.lags.push(lags, &s.a0, &s.plant_in[nk..]);
         j
     }
 
@@ -377,7 +415,7 @@ impl ClosedLoopConfig {
     ) -> f64 {
         let c = &self.controller;
         let g = &c.guard;
-        let nf = self.n_floor;
+        let nk = self.n_known;
         let scale = g.resume_scale(&cs.guard);
         // Clamp: fix the channels whose output exceeds its limit at the limit, solve the
         // loop again, and repeat until the set of fixed channels and their values settle
@@ -409,7 +447,7 @@ impl ClosedLoopConfig {
             self.solve(a, cs, s, scale, overridden || saturated || scale != 1.0);
         }
         g.resumed(&mut cs.guard);
-        let u = &mut s.plant_in[nf..];
+        let u = &mut s.plant_in[nk..];
         let j = c.adapt_with(a, cs, &s.a1m, u, saturated);
         if cs.guard.faults() & guard::flags::NONFINITE_OUTPUT != 0 {
             // `u` is the policy's output now: the plant answers to it.
@@ -455,7 +493,7 @@ impl ClosedLoopConfig {
         self.output(a, cs, s, scale, false, general);
         s.y.copy_from_slice(&s.y0);
         self.d_u_panels
-            .add_mul(a, &s.plant_in[self.n_floor..], &mut s.y);
+            .add_mul(a, &s.plant_in[self.n_known..], &mut s.y);
         if general {
             // M = I + s d D_u F G P, row-major.
             let m = &mut s.mat;
@@ -510,7 +548,7 @@ impl ClosedLoopConfig {
             fb.neg_gain
                 .add_mul(a, if final_ { &s.f0 } else { &s.a1m }, &mut s.t);
         }
-        let u = &mut s.plant_in[self.n_floor..];
+        let u = &mut s.plant_in[self.n_known..];
         if !shaped {
             // Nothing clamped, no resume: the output is the law.
             u.copy_from_slice(&s.t);
@@ -532,7 +570,7 @@ impl ClosedLoopConfig {
     fn open_response<A: Arith>(&self, a: A, s: &mut Scratch) {
         s.a1.copy_from_slice(&s.y0);
         self.d_u_panels
-            .add_mul(a, &s.plant_in[self.n_floor..], &mut s.a1);
+            .add_mul(a, &s.plant_in[self.n_known..], &mut s.a1);
         measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
     }
 

@@ -897,3 +897,80 @@ fn taps_are_checked() {
         }
     );
 }
+
+/// Delay lines against the same delays as states: the MIMO plant plus an FIR of lags 1 and
+/// 2 on each of its five inputs, once on a chain of two states per input (`[[0, 0], [1, 0]]`
+/// blocks, which the modal form holds) and once as ten taps with those coefficients in
+/// `D`. With feedback, its direct term and adaptation on, the two loops are the same
+/// system, computed with other sums: J, the weights and a1 agree to rounding.
+#[test]
+fn lagged_plant_is_the_plant_with_delay_states() {
+    let ctrl = mimo().build().unwrap();
+    let [a6, b6, c6, d6] = mimo_plant();
+    let (n6, p, q) = (6, 5, 2);
+    let fir = test_noise(60, q * p * 2); // fir[(i * p + j) * 2 + l - 1]: output i, input j, lag l
+    // (a) states: 6 modal, then per input j the chain (x_j1, x_j2) at 6 + 2 j.
+    let n = n6 + 2 * p;
+    let mut a = vec![0.0; n * n];
+    let mut b = vec![0.0; n * p];
+    let mut c = vec![0.0; q * n];
+    for i in 0..n6 {
+        a[i * n..i * n + n6].copy_from_slice(&a6[i * n6..(i + 1) * n6]);
+        b[i * p..(i + 1) * p].copy_from_slice(&b6[i * p..(i + 1) * p]);
+    }
+    for j in 0..p {
+        let s = n6 + 2 * j;
+        a[(s + 1) * n + s] = 1.0;
+        b[s * p + j] = 1.0;
+        for i in 0..q {
+            c[i * n + s] = fir[(i * p + j) * 2];
+            c[i * n + s + 1] = fir[(i * p + j) * 2 + 1];
+        }
+    }
+    for i in 0..q {
+        c[i * n..i * n + n6].copy_from_slice(&c6[i * n6..(i + 1) * n6]);
+    }
+    let states = [a, b, c, d6.clone()];
+    // (b) taps: inputs [a0 (3); taps (10); u (2)], tap 2 j + l - 1 = (input j, lag l).
+    let taps: Vec<usize> = (0..p).flat_map(|j| [j, 1, j, 2]).collect();
+    let pe = p + 2 * p;
+    let mut bt = vec![0.0; n6 * pe];
+    let mut dt = vec![0.0; q * pe];
+    let col = |j: usize| if j < 3 { j } else { j + 2 * p }; // [a0; u] input j in the taps' layout
+    for r in 0..n6 {
+        for j in 0..p {
+            bt[r * pe + col(j)] = b6[r * p + j];
+        }
+    }
+    for i in 0..q {
+        for j in 0..p {
+            dt[i * pe + col(j)] = d6[i * p + j];
+            for l in 0..2 {
+                dt[i * pe + 3 + 2 * j + l] = fir[(i * p + j) * 2 + l];
+            }
+        }
+    }
+    let lagged = [a6, bt, c6, dt];
+    let cs = ClosedLoopConfig::new(ctrl.clone(), matrices(&states, n)).unwrap();
+    let cl = ClosedLoopConfig::with_lags(ctrl, matrices(&lagged, n6), &taps).unwrap();
+    assert_eq!(cl.lags().n_taps(), 10);
+    let (mut ss, mut sl) = (cs.new_state(), cl.new_state());
+    let a0 = test_noise(61, 3 * 400);
+    let n1 = test_noise(62, 2 * 400);
+    for k in 0..400 {
+        let frame = [a0[k], a0[400 + k], a0[800 + k]];
+        let noise = [0.1 * n1[k], 0.1 * n1[400 + k]];
+        let js = cs.step(&mut ss, &frame, None, Some(&noise));
+        let jl = cl.step(&mut sl, &frame, None, Some(&noise));
+        assert_close(&[jl], &[js], 1e-11);
+        assert_close(sl.a1(), ss.a1(), 1e-11);
+        assert_close(sl.u(), ss.u(), 1e-11);
+    }
+    assert_close(sl.controller().weights(), ss.controller().weights(), 1e-11);
+    // reset clears the delay lines too: the first sample again equals a fresh state's.
+    sl.reset();
+    let mut fresh = cl.new_state();
+    let f = [a0[0], a0[400], a0[800]];
+    assert_eq!(cl.step(&mut sl, &f, None, None), cl.step(&mut fresh, &f, None, None));
+    assert_eq!(sl, fresh);
+}
