@@ -38,7 +38,8 @@ from .controllers import (
 from .error_filter import ErrorFilter, RemarkOneError, error_filter
 from .filtering import lsim_discrete, sosfilt
 from .lti import StateSpace, Zpk, as_state_space, siso_bank
-from .plant_forms import DiscreteTf, FrfFit, as_state_space, discrete_tf, discrete_tf_matrix, fit_frf, to_modal
+from .plant_forms import (DiscreteTf, FrfFit, LaggedModal, as_state_space, discrete_tf, discrete_tf_matrix, fit_frf,
+                          to_lagged_modal, to_modal)
 from .model import MechanicalModel, ModelError, load_model, stewart_flexible, stewart_rigid
 from .frf import FrfEstimate, estimate_frf
 from .recording import Recording, load_recording, save_recording
@@ -82,9 +83,11 @@ __all__ = [
     "DesignCheckError",
     "DiscreteTf",
     "FrfFit",
+    "LaggedModal",
     "discrete_tf",
     "discrete_tf_matrix",
     "fit_frf",
+    "to_lagged_modal",
     "to_modal",
     "build_controller",
     "design_self_tuning",

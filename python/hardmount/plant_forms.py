@@ -7,6 +7,9 @@
   python-control's StateSpace or TransferFunction (continuous or discrete).
 - ``to_modal``: any stable realization in the real block-diagonal form (1x1 and 2x2 blocks)
   that the core's closed loop requires.
+- ``to_lagged_modal``: what the closed loop runs: that modal form driven by the plant's
+  inputs and by taps, past samples of them (the core's delay lines), so that pure delays
+  and FIR tails of any length need no states.
 - ``fit_frf``: a state-space model fitted to a measured frequency response (vector fitting).
 """
 from __future__ import annotations
@@ -22,8 +25,8 @@ from scipy.sparse.csgraph import connected_components
 from .discrete import block_sizes, sos_to_ss
 from .lti import StateSpace, _import_control
 
-__all__ = ["DiscreteTf", "FrfFit", "as_state_space", "discrete_tf", "discrete_tf_matrix", "fit_frf",
-           "to_modal"]
+__all__ = ["DiscreteTf", "FrfFit", "LaggedModal", "as_state_space", "discrete_tf", "discrete_tf_matrix",
+           "fit_frf", "to_lagged_modal", "to_modal"]
 
 
 # -- discrete transfer functions in z^-1 -------------------------------------------------
@@ -81,6 +84,30 @@ class _Element:
     def evaluate(self, zinv: np.ndarray) -> np.ndarray:
         # np.polyval takes the highest power first: b in ascending powers of z^-1, reversed
         return zinv ** self.delay * np.polyval(self.b[::-1], zinv) / np.polyval(self.a[::-1], zinv)
+
+    def lagged_parts(self) -> tuple[list, tuple | None]:
+        """z^-delay b/a as an FIR on past inputs and a rational part on one of them:
+        ``([(lag, coefficient), ...], (lag, R) or None)`` with b/a = Q + z^-m R/a, Q the first
+        m = len(b) - deg(a) samples of b/a's impulse response (none when b is shorter) and
+        deg R < deg a; every lag counts the element's delay. Q comes from the causal
+        recursion, so no large terms cancel (as dividing by a from its highest power would
+        for a fast pole: z^-3/(1 - 0.01 z^-1) = -1e6 - 1e4 z^-1 - 100 z^-2 + 1e6/(1 - 0.01 z^-1))."""
+        if self.gain == 0:
+            return [], None
+        nA = self.a.size - 1
+        m = max(self.b.size - nA, 0)
+        if nA == 0:
+            return [(self.delay + k, float(v)) for k, v in enumerate(self.b) if v != 0], None
+        impulse = np.zeros(m)
+        if m:
+            impulse[0] = 1.0
+        Q = scipy.signal.lfilter(self.b, self.a, impulse)
+        rem = np.zeros(max(self.b.size, m + nA))
+        rem[: self.b.size] = self.b
+        rem -= np.convolve(Q, self.a) if m else 0.0
+        R = _trim_trailing(rem[m: m + nA])
+        fir = [(self.delay + k, float(v)) for k, v in enumerate(Q) if v != 0]
+        return fir, ((self.delay + m, R) if np.any(R) else None)
 
     def to_state_space(self, dt: float) -> StateSpace:
         """A minimal realization: Q(z^-1) + R(z^-1)/a(z^-1) from z^-delay b = Q a + R, deg R < deg a.
@@ -292,26 +319,185 @@ def as_state_space(sys) -> StateSpace:
     raise TypeError(f"cannot make a state-space plant from a {type(sys).__name__}; accepted: {_ACCEPTED}")
 
 
+def _control_tf_to_discrete_tf(tf) -> DiscreteTf:
+    """A discrete python-control TransferFunction (descending powers of z) as a DiscreteTf."""
+    num, den = tf.num, tf.den
+    q, p = len(num), len(num[0])
+    B = [[np.trim_zeros(np.atleast_1d(num[i][j]), "f") for j in range(p)] for i in range(q)]
+    for i in range(q):
+        for j in range(p):
+            lag = len(den[i][j]) - len(B[i][j])
+            if lag < 0 and np.any(B[i][j]):
+                raise ValueError(f"element [{i}][{j}] of the transfer function is improper: a causal plant "
+                                 "needs a numerator degree in z no higher than the denominator's")
+            B[i][j] = np.concatenate([np.zeros(max(lag, 0)), B[i][j]]) if np.any(B[i][j]) else [0.0]
+    A = [[den[i][j] for j in range(p)] for i in range(q)]
+    return discrete_tf_matrix(B, A, dt=float(tf.dt))
+
+
 def _from_control_tf(tf, control) -> StateSpace:
     if tf.dt is True:
         raise ValueError("python-control system has unspecified sample time (dt=True); set dt")
     num, den = tf.num, tf.den
     q, p = len(num), len(num[0])
-    if tf.dt:
-        # H = N(z)/D(z) in descending powers of z = z^-(deg D - deg N) N/D in z^-1
-        B = [[np.trim_zeros(np.atleast_1d(num[i][j]), "f") for j in range(p)] for i in range(q)]
-        for i in range(q):
-            for j in range(p):
-                lag = len(den[i][j]) - len(B[i][j])
-                if lag < 0 and np.any(B[i][j]):
-                    raise ValueError(f"element [{i}][{j}] of the transfer function is improper: a causal plant "
-                                     "needs a numerator degree in z no higher than the denominator's")
-                B[i][j] = np.concatenate([np.zeros(max(lag, 0)), B[i][j]]) if np.any(B[i][j]) else [0.0]
-        A = [[den[i][j] for j in range(p)] for i in range(q)]
-        return discrete_tf_matrix(B, A, dt=float(tf.dt)).to_state_space()
+    if tf.dt:  # descending powers of z, as z^-1 coefficients with the delay counted
+        return _control_tf_to_discrete_tf(tf).to_state_space()
     elements = [[StateSpace.from_control(control.ss(control.tf(num[i][j], den[i][j]))) for j in range(p)]
                 for i in range(q)]
     return _assemble(elements, 0.0, None)
+
+
+# -- the closed loop's form: modal states and delay lines ---------------------------------
+@dataclass(frozen=True, eq=False)
+class LaggedModal:
+    """A discrete plant as the core's closed loop runs it: ``modal``, a real modal state
+    space (hardmount.to_modal) whose inputs are the plant's ``n_inputs`` inputs and then
+    one per tap, and ``taps`` (n_taps, 2) ``[input, lag]``, tap m being input taps[m, 0]
+    delayed by taps[m, 1] >= 1 samples: y = modal([u; u(k - lag_0)[input_0]; ...])."""
+
+    modal: StateSpace
+    taps: np.ndarray
+
+    @property
+    def n_inputs(self) -> int:
+        return self.modal.n_inputs - len(self.taps)
+
+    @property
+    def n_outputs(self) -> int:
+        return self.modal.n_outputs
+
+    @property
+    def n_states(self) -> int:
+        return self.modal.n_states
+
+    @property
+    def dt(self) -> float:
+        return self.modal.dt
+
+    def freqresp(self, freq_hz) -> np.ndarray:
+        """The plant's H(exp(j 2 pi f dt)), (n_outputs, n_inputs, n_freq): every tap's column
+        times z^-lag added to its input's."""
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
+        H = self.modal.freqresp(f)
+        p, zinv = self.n_inputs, np.exp(-2j * np.pi * f * self.dt)
+        out = H[:, :p].copy()
+        for m, (j, lag) in enumerate(self.taps):
+            out[:, j] += H[:, p + m] * zinv ** lag
+        return out
+
+    def loop_arguments(self, n_floor: int) -> dict:
+        """``plant_a`` ... ``plant_d``, ``plant_lags`` for hardmount._core.ClosedLoop, whose
+        plant inputs are [a0 (n_floor); taps; u]: the inputs after the first n_floor move
+        behind the taps."""
+        p, P = self.n_inputs, self.modal
+        order = np.r_[0:n_floor, p:p + len(self.taps), n_floor:p]
+        return dict(plant_a=P.A, plant_b=P.B[:, order], plant_c=P.C, plant_d=P.D[:, order],
+                    plant_lags=self.taps.reshape(-1, 2))
+
+    def __repr__(self) -> str:
+        longest = int(self.taps[:, 1].max()) if len(self.taps) else 0
+        return (f"LaggedModal({self.n_outputs}x{self.n_inputs}, {self.n_states} states, {len(self.taps)} taps "
+                f"up to {longest} samples, dt={self.dt:g})")
+
+
+def to_lagged_modal(sys) -> LaggedModal:
+    """Any stable discrete plant in the closed loop's form (hardmount.LaggedModal).
+
+    A DiscreteTf (from identification: hm.discrete_tf, hm.discrete_tf_matrix) or a discrete
+    python-control TransferFunction is realized element by element: its delay and its FIR
+    part (numerator longer than the denominator) on taps, the rest in modal form driven by
+    the tap of its delay. Any other system goes through hardmount.to_modal, where a block of
+    states that is an FIR (a chain at z = 0) becomes taps with its Markov parameters."""
+    if type(sys).__module__.split(".")[0] == "control" and not isinstance(sys, (StateSpace, DiscreteTf)):
+        control = _import_control()
+        if isinstance(sys, control.TransferFunction) and sys.dt not in (0, None, True):
+            sys = _control_tf_to_discrete_tf(sys)
+    if isinstance(sys, DiscreteTf):
+        return _lagged_tf(sys)
+    P = as_state_space(sys)
+    if not P.is_discrete:
+        raise ValueError("to_lagged_modal needs a discrete plant: discretize a continuous one first "
+                         "(hardmount.discretize_modal of hardmount.to_modal)")
+    return _lagged_ss(P)
+
+
+def _tap_index(taps: dict, j: int, lag: int, p: int) -> int:
+    """The column of input j delayed by lag: j itself for lag 0, else its tap's, added once."""
+    if lag == 0:
+        return j
+    return p + taps.setdefault((j, lag), len(taps))
+
+
+def _lagged_tf(tf: DiscreteTf) -> LaggedModal:
+    q, p, dt = tf.n_outputs, tf.n_inputs, tf.dt
+    bad = [(i, j, z) for i, row in enumerate(tf.elements) for j, e in enumerate(row) for z in e.poles()
+           if abs(z) >= 1]
+    if bad:
+        listed = ", ".join(f"{z:.6g} in element [{i}][{j}]" for i, j, z in bad)
+        raise ValueError(f"the plant must be stable; poles on or outside the unit circle: {listed}")
+    taps: dict = {}
+    fir_terms, parts = [], []
+    for i, row in enumerate(tf.elements):
+        for j, e in enumerate(row):
+            fir, rational = e.lagged_parts()
+            fir_terms += [(i, _tap_index(taps, j, lag, p), c) for lag, c in fir]
+            if rational is not None:
+                lag, R = rational
+                parts.append((i, _tap_index(taps, j, lag, p), to_modal(_companion(R, e.a, dt))))
+    n_in = p + len(taps)
+    n = sum(s.n_states for _, _, s in parts)
+    A, B, C, D = np.zeros((n, n)), np.zeros((n, n_in)), np.zeros((q, n)), np.zeros((q, n_in))
+    k = 0
+    for i, col, s in parts:
+        sl = slice(k, k + s.n_states)
+        A[sl, sl], B[sl, col], C[i, sl] = s.A, s.B[:, 0], s.C[0]
+        D[i, col] += s.D[0, 0]
+        k += s.n_states
+    for i, col, c in fir_terms:
+        D[i, col] += c
+    tap_list = sorted(taps, key=taps.get)
+    return LaggedModal(StateSpace(A, B, C, D, dt, "direct"), np.array(tap_list, dtype=int).reshape(-1, 2))
+
+
+def _companion(R: np.ndarray, a: np.ndarray, dt: float) -> StateSpace:
+    """R(z^-1)/a(z^-1), deg R < deg a, on exactly deg a states (scipy's controllable
+    canonical form; in powers of z the two are the same coefficient lists)."""
+    n = a.size - 1
+    num = np.zeros(n + 1)
+    num[: R.size] = R
+    A, B, C, D = scipy.signal.tf2ss(num, a)
+    return StateSpace(A, B, C, D, dt, "direct")
+
+
+def _lagged_ss(P: StateSpace) -> LaggedModal:
+    """to_modal's form, with every group of states that is an FIR (A nilpotent on it, a chain
+    at z = 0) replaced by taps carrying its Markov parameters C A^(k-1) B, exact."""
+    n, p = P.n_states, P.n_inputs
+    if n == 0:
+        return LaggedModal(P, np.zeros((0, 2), dtype=int))
+    n_groups, label = connected_components((P.A != 0) | (P.A != 0).T, directed=False)
+    keep, D_taps, taps = [], [], {}
+    for g in range(n_groups):
+        idx = np.flatnonzero(label == g)
+        Ag = P.A[np.ix_(idx, idx)]
+        if idx.size > 2 and not np.any(np.linalg.matrix_power(Ag, idx.size)):
+            CA = P.C[:, idx]  # C A^(lag - 1) on the group
+            for lag in range(1, idx.size + 1):
+                M = CA @ P.B[idx]
+                for j in np.flatnonzero(np.any(M != 0, axis=0)):
+                    D_taps.append((_tap_index(taps, int(j), lag, p), M[:, j]))
+                CA = CA @ Ag
+        else:
+            keep.extend(idx)
+    keep = np.array(keep, dtype=int)
+    rest = to_modal(StateSpace(P.A[np.ix_(keep, keep)], P.B[keep], P.C[:, keep], P.D, P.dt, P.method, P.name))
+    B = np.hstack([rest.B, np.zeros((rest.n_states, len(taps)))])
+    D = np.hstack([rest.D, np.zeros((P.n_outputs, len(taps)))])
+    for col, v in D_taps:
+        D[:, col] += v
+    tap_list = sorted(taps, key=taps.get)
+    return LaggedModal(StateSpace(rest.A, B, rest.C, D, P.dt, P.method, P.name),
+                       np.array(tap_list, dtype=int).reshape(-1, 2))
 
 
 # -- real modal form ---------------------------------------------------------------------
@@ -358,9 +544,9 @@ def to_modal(sys, max_condition: float = 1e8) -> StateSpace:
             T_parts.append(np.eye(idx.size))
         elif sys.is_discrete and not np.any(np.linalg.matrix_power(Ag, idx.size)):
             raise ValueError(
-                f"A holds a chain of {idx.size} states at z = 0 (a pure delay of {idx.size} samples beyond what "
-                "the poles carry); 1x1 and 2x2 blocks hold at most 2: shorten the delay to "
-                "deg(a) - deg(b) + 2 samples or less, or approximate the rest (e.g. by an all-pass)")
+                f"A holds a chain of {idx.size} states at z = 0 (a pure delay or FIR of {idx.size} samples); "
+                "1x1 and 2x2 blocks hold at most 2: hardmount.to_lagged_modal puts it on delay lines instead "
+                "(what hardmount.simulate does)")
         else:
             b, T = _modal_group(Ag, sys.is_discrete, max_condition)
             blocks += b

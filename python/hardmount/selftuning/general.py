@@ -32,7 +32,7 @@ from .. import _core
 from ..controllers import SkyhookFeedback, WeakIntegrator
 from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
 from ..lti import StateSpace, Zpk, siso_bank
-from ..plant_forms import as_state_space, to_modal
+from ..plant_forms import DiscreteTf, LaggedModal, as_state_space, to_lagged_modal, to_modal
 from .banks import banks_freqresp, derivative_banks
 from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
 from .inner_outer import InnerOuter, inner_outer
@@ -548,8 +548,9 @@ def transmission_zeros(P: StateSpace) -> np.ndarray:
 def general_closed_loop(design: GeneralDesign, plant, w0=None):
     """The core's ClosedLoop of ``design`` around ``plant`` [a0 (n_ref); u (n_act)] -> a1 (n_sens),
     any stable system hardmount.as_state_space takes: a continuous one is discretized with
-    the design's method, either brought to the real modal form (hardmount.to_modal)."""
-    P = to_modal(_discrete_p2(plant, design.dt, design.method))
+    the design's method, either brought to the closed loop's form (hardmount.to_lagged_modal:
+    modal states, delays and FIR tails on delay lines)."""
+    P = lagged_plant(plant, design.dt, design.method)
     want = (design.n_ref + design.n_act, design.n_sens)
     if (P.n_inputs, P.n_outputs) != want:
         raise ValueError(f"plant must map [a0 ({design.n_ref}); u ({design.n_act})] to a1 ({design.n_sens}): "
@@ -558,4 +559,17 @@ def general_closed_loop(design: GeneralDesign, plant, w0=None):
     if w0 is not None:
         kw["w0"] = np.asarray(w0, dtype=float)
     controller = _core.SelfTuningController(**kw, fs=design.fs)
-    return _core.ClosedLoop(controller=controller, plant_a=P.A, plant_b=P.B, plant_c=P.C, plant_d=P.D)
+    return _core.ClosedLoop(controller=controller, **P.loop_arguments(design.n_ref))
+
+
+def lagged_plant(plant, dt: float, method: str) -> LaggedModal:
+    """``plant`` in the closed loop's form at sample time ``dt``: a discrete one (a DiscreteTf
+    from identification keeps its delays on delay lines) must have that dt, a continuous one
+    is discretized with ``method``."""
+    if isinstance(plant, DiscreteTf) or getattr(plant, "dt", 0) not in (0, None, True):
+        pdt = float(plant.dt)
+        if abs(pdt - dt) > 1e-12 * dt:
+            raise ValueError(f"the plant is discrete with dt = {pdt:g} s; the design runs at dt = 1/fs = {dt:g} s: "
+                             "give a plant at the design's rate, or a continuous one")
+        return to_lagged_modal(plant)
+    return to_lagged_modal(discretize_modal(to_modal(as_state_space(plant)), dt, method))

@@ -6,13 +6,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import _core
-from ..discrete import discretize_modal
 from ..model import MechanicalModel
-from ..plant_forms import as_state_space, to_modal
+from ..plant_forms import as_state_space, to_lagged_modal
 from ..progress import Progress
 from .analysis import average_relative_bias
 from .checks import check_nominal
 from .design import SelfTuningDesign, discrete_plant
+from .general import lagged_plant
 
 __all__ = ["SimulationResult", "simulate", "white_excitation", "build_controller", "build_closed_loop"]
 
@@ -31,7 +31,8 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
     hardmount.as_state_space takes (hardmount or python-control state space or transfer
     function, a DiscreteTf from identification): a continuous one is discretized with the
     design's method, a discrete one must have the design's dt, and either is brought to
-    the real modal form the core runs (hardmount.to_modal).
+    the form the core runs (hardmount.to_lagged_modal: real modal states, with delays and
+    FIR tails on delay lines).
 
     The design is checked first (hardmount.check_design, once per design): an unstable
     skyhook loop around P2hat or a non-minimum-phase P2hat raises DesignCheckError."""
@@ -60,13 +61,10 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
             f"the design expects {design.n_ref}, {design.n_sens}, {design.n_act}"
         )
     if P is None:
-        P = discrete_plant(plant, design.fs, design.method)
-    elif P.is_discrete:
-        P = to_modal(P)
+        P = to_lagged_modal(discrete_plant(plant, design.fs, design.method))
     else:
-        P = discretize_modal(to_modal(P), design.dt, design.method)
-    return _core.ClosedLoop(controller=build_controller(design, w0), plant_a=P.A, plant_b=P.B,
-                            plant_c=P.C, plant_d=P.D)
+        P = lagged_plant(plant, design.dt, design.method)
+    return _core.ClosedLoop(controller=build_controller(design, w0), **P.loop_arguments(design.n_ref))
 
 
 @dataclass(eq=False)
