@@ -1,7 +1,9 @@
 PYTHON ?= python3
 PIP ?= $(PYTHON) -m pip
+PREFIX ?= /usr/local
+DESTDIR ?=
 
-.PHONY: test install-test test-rust test-c test-python reproduce
+.PHONY: test install-test test-rust test-c test-python reproduce install-c
 
 test: install-test test-rust test-c test-python
 
@@ -15,6 +17,11 @@ test-rust:
 
 test-c:
 	bash tests/c/run.sh
+
+# The C library for users: libhardmount_ffi.a and .so, hardmount.h and hardmount.pc under
+# $(DESTDIR)$(PREFIX) (examples/c/README.md).
+install-c:
+	PREFIX="$(PREFIX)" DESTDIR="$(DESTDIR)" bash scripts/install-c.sh
 
 test-python:
 	$(PYTHON) -m pytest -q tests
