@@ -25,6 +25,7 @@ SHELL = [line for line in SHELL if line]
 NOT_RUN = {
     "pip install . && hardmount reproduce": "builds the Rust core; tests/test_reproduce.py runs the study (--quick)",
     "make test": "the whole test suite, this test included",
+    "make install-c": "installs into /usr/local; tests/c/test_install.sh runs it into a temporary prefix",
     "hardmount sweep --cases 64 --rel 0.1": "minutes of Dask work; tests/test_sweep.py runs a small sweep",
     "hardmount sweep --cases 1000 --scheduler tcp://host:8786": "needs a Dask cluster",
     "hardmount reproduce --model my.toml --out my-report": "the full study (a minute); "
