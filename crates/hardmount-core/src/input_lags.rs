@@ -168,7 +168,11 @@ mod tests {
 
     #[test]
     fn bad_taps_are_refused() {
-        for (taps, index) in [(&[2, 1][..], 0), (&[0, 0][..], 1), (&[1, MAX_LAG + 1][..], 1)] {
+        for (taps, index) in [
+            (&[2, 1][..], 0),
+            (&[0, 0][..], 1),
+            (&[1, MAX_LAG + 1][..], 1),
+        ] {
             match InputLags::new(2, taps) {
                 Err(ConfigError::OutOfRange { index: i, .. }) => assert_eq!(i, index),
                 other => panic!("{taps:?}: {other:?}"),

@@ -4,8 +4,8 @@
 use alloc::{vec, vec::Vec};
 
 use super::{copy, gather, guard, n_snapshots, SelfTuningConfig, SelfTuningState, SsMatrices};
-use crate::simd::{self, Arith, Kernel};
 use crate::input_lags::{InputLags, InputLagsState};
+use crate::simd::{self, Arith, Kernel};
 use crate::{block_diagonal::Panels, linalg, BlockDiagonal, ConfigError, StateSpaceState};
 
 /// Validated controller plus plant (P1 and P2 of eq. (7), discretized, inputs

@@ -428,13 +428,13 @@ impl Update for FeLms {
     /// `phi = N psi` and eq. (31): `e = mixing([bank_0 a1; ...; bank_{K-1} a1])`;
     /// `J = e^T e`, `p = phi^T phi`.
     #[inline]
-    fn measure(&self, s: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64) {
-        self.measure_with(Plain, s, psi, a1)
+    fn measure(&self, s: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64) {
+        self.measure_with(Plain, s, psi, a1, w)
     }
 
     /// Eq. (34): `W <- W - mu e phi^T`.
     #[inline]
-    fn update(&self, s: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+    fn update(&self, s: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
         self.update_with(Plain, s, w, mu)
     }
 
@@ -445,6 +445,7 @@ impl Update for FeLms {
         s: &mut Self::State,
         psi: &[f64],
         a1: &[f64],
+        _w: &[f64],
     ) -> (f64, f64) {
         self.n_filter
             .process_interleaved_with(a, &mut s.n, psi, &mut s.phi);
@@ -471,7 +472,7 @@ impl Update for FeLms {
     }
 
     #[inline(always)]
-    fn update_with<A: Arith>(&self, a: A, s: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+    fn update_with<A: Arith>(&self, a: A, s: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
         rank_one_update_with(a, w, &s.e, &s.phi, mu);
         norm2_with(a, w)
     }

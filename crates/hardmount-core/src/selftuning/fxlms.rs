@@ -126,7 +126,7 @@ impl Update for FxLms {
 
     /// `r[s, j, :] = S[s, j] psi`, `e = a1`; `J = e^T e`, `p = r^T r`.
     #[inline]
-    fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64) {
+    fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64], _w: &[f64]) -> (f64, f64) {
         let nr = psi.len();
         let sections = self.sec.first().map_or(0, Cascade::len);
         for ((s, z), r) in self
@@ -143,7 +143,7 @@ impl Update for FxLms {
 
     /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
     #[inline]
-    fn update(&self, st: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+    fn update(&self, st: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
         let na = self.sec.len() / st.e.len().max(1);
         let nr = w.len() / na.max(1);
         if nr == 0 {

@@ -163,20 +163,20 @@ impl Update for Hybrid {
     /// `phi = N psi`, `e = mixing(bank a1)` (`N H^-1 Po^-1 a1`), `r[s, j, :] = Pi[s, j] phi`;
     /// `J = e^T e`, `p = r^T r`.
     #[inline]
-    fn measure(&self, s: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64) {
-        let (j, _) = self.outer.measure(&mut s.outer, psi, a1);
+    fn measure(&self, s: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64) {
+        let (j, _) = self.outer.measure(&mut s.outer, psi, a1, w);
         let (phi, e) = (
             self.outer.filtered_regressor(&s.outer),
             self.outer.error(&s.outer),
         );
-        let (_, p) = self.inner.measure(&mut s.inner, phi, e);
+        let (_, p) = self.inner.measure(&mut s.inner, phi, e, w);
         (j, p)
     }
 
     /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
     #[inline]
-    fn update(&self, s: &Self::State, w: &mut [f64], mu: f64) -> f64 {
-        self.inner.update(&s.inner, w, mu)
+    fn update(&self, s: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
+        self.inner.update(&mut s.inner, w, mu)
     }
 
     fn error<'s>(&self, s: &'s Self::State) -> &'s [f64] {

@@ -136,6 +136,7 @@ pub mod hybrid;
 pub mod kautz;
 pub mod laguerre;
 pub mod lanes;
+pub mod mfxrls;
 pub mod spec;
 pub mod tapped_delay;
 pub mod update;
@@ -628,8 +629,8 @@ impl SelfTuningConfig {
                 u,
             );
         }
-        let (j, power) = self.update.measure(a, &mut st.update, &st.psi, a1);
-        let mu = self.mu_bar / (self.eps + power);
+        let (j, power) = self.update.measure(a, &mut st.update, &st.psi, a1, &st.w);
+        let mu = self.update.step_size(self.mu_bar, self.eps, power);
         if !(j.is_finite() && mu.is_finite() && mu > 0.0) {
             // The error filter or the regressor overflowed: as a non-finite output.
             st.reset_filters();
@@ -641,11 +642,11 @@ impl SelfTuningConfig {
             );
         }
         let sat = saturated || clamped;
-        // Normalized cost: the same for any disturbance level.
-        g.observe(&mut st.guard, j * mu);
+        // Normalized cost: the same for any disturbance level, and for any algorithm.
+        g.observe(&mut st.guard, j * (self.mu_bar / (self.eps + power)));
         let adapt = st.adapting && g.may_adapt(&st.guard, sat);
         let norm2 = if adapt {
-            self.update.update(a, &st.update, &mut st.w, mu)
+            self.update.update(a, &mut st.update, &mut st.w, mu)
         } else {
             0.0
         };

@@ -909,7 +909,7 @@ fn lagged_plant_is_the_plant_with_delay_states() {
     let [a6, b6, c6, d6] = mimo_plant();
     let (n6, p, q) = (6, 5, 2);
     let fir = test_noise(60, q * p * 2); // fir[(i * p + j) * 2 + l - 1]: output i, input j, lag l
-    // (a) states: 6 modal, then per input j the chain (x_j1, x_j2) at 6 + 2 j.
+                                         // (a) states: 6 modal, then per input j the chain (x_j1, x_j2) at 6 + 2 j.
     let n = n6 + 2 * p;
     let mut a = vec![0.0; n * n];
     let mut b = vec![0.0; n * p];
@@ -971,6 +971,95 @@ fn lagged_plant_is_the_plant_with_delay_states() {
     sl.reset();
     let mut fresh = cl.new_state();
     let f = [a0[0], a0[400], a0[800]];
-    assert_eq!(cl.step(&mut sl, &f, None, None), cl.step(&mut fresh, &f, None, None));
+    assert_eq!(
+        cl.step(&mut sl, &f, None, None),
+        cl.step(&mut fresh, &f, None, None)
+    );
     assert_eq!(sl, fresh);
+}
+
+/// The delay-compensated RLS on a loop whose optimum is known: a tapped-delay basis of 8
+/// taps, the secondary path `P2 = 0.8 z^-4` (known to the controller), the disturbance path
+/// `P1 = -P2 C` with `C = sum c_i z^-i` in the basis, and a strongly coloured reference
+/// (a0 = white through 1 / (1 - 0.95 z^-1), eigenvalue spread of its 8-tap correlation
+/// about 1500). The a1 optimum is `w = c` (a1 = 0); RLS is within 1e-4 of it after 200
+/// samples (what is left is `P(0)`'s regularization, 1 / p0 against the data's weight).
+#[test]
+fn mfxrls_reaches_the_a1_optimum_at_once() {
+    use super::mfxrls::MfxRlsSpec;
+    use super::tapped_delay::TappedDelaySpec;
+    use super::update::UpdateSpec;
+    let (taps, lag) = (8usize, 4usize);
+    let c: Vec<f64> = (0..taps)
+        .map(|i| (0.7f64).powi(i as i32) * if i % 3 == 1 { -1.0 } else { 1.0 })
+        .collect();
+    let sec = vec![0.0, 0.0, 0.8, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]; // 0.8 z^-2 z^-2
+    let dims = Dims {
+        n_ref: 1,
+        n_sens: 1,
+        n_act: 1,
+    };
+    let spec = |update| ControllerSpec {
+        dims,
+        basis: super::basis::BasisSpec::TappedDelay(TappedDelaySpec { taps: taps as u64 }),
+        update,
+        feedback: None,
+        mu_bar: 1.0,
+        eps: 1e-6,
+    };
+    let fx = super::fxlms::FxLmsSpec {
+        n_sections: 2,
+        sec_sos: sec.clone(),
+    };
+    // The plant [a0; taps; u]: no states; a0 at lags 4..11 (-0.8 c_i), u at lag 4 (0.8).
+    let mut lags: Vec<usize> = (0..taps).flat_map(|i| [0, lag + i]).collect();
+    lags.extend([1, lag]);
+    let mut d = vec![0.0];
+    d.extend(c.iter().map(|ci| -0.8 * ci));
+    d.extend([0.8, 0.0]);
+    let none: [Vec<f64>; 4] = [vec![], vec![], vec![], d];
+    let n = 4000;
+    let white = test_noise(70, n);
+    let mut a0 = vec![0.0; n];
+    for k in 0..n {
+        a0[k] = white[k] + if k > 0 { 0.95 * a0[k - 1] } else { 0.0 };
+    }
+    let run = |update, mu_bar: f64, samples: usize| {
+        let mut s = spec(update);
+        s.mu_bar = mu_bar;
+        let cl = ClosedLoopConfig::with_lags(
+            SelfTuningConfig::new(&s).unwrap(),
+            matrices(&none, 0),
+            &lags,
+        )
+        .unwrap();
+        let mut st = cl.new_state();
+        let mut j = vec![0.0; samples];
+        cl.run(&mut st, &a0[..samples], None, None, &mut j, &mut [], 0)
+            .unwrap();
+        let w = st.controller().weights().to_vec();
+        let err = w
+            .iter()
+            .zip(&c)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        (err, st.controller().faults_latched())
+    };
+    let rls = UpdateSpec::MfxRls(MfxRlsSpec {
+        sec: fx.clone(),
+        forgetting: 0.999,
+        p0: 1e3,
+    });
+    let (err, faults) = run(rls, 1.0, 200);
+    assert!(err < 1e-3, "RLS: max |w - c| = {err}");
+    assert_eq!(faults, 0);
+    // FxLMS over a sweep of steps (0.5 diverges here): none is within 1e-2 after five
+    // times the samples (the best, 0.2, is 0.06 off after 1000 and 6e-6 after 4000).
+    for mu in [0.2, 0.1, 0.05, 0.02] {
+        let (err, f) = run(UpdateSpec::FxLms(fx.clone()), mu, 1000);
+        assert!(
+            err > 1e-2 && f == 0,
+            "FxLMS mu_bar {mu}: max |w - c| = {err}, faults {f:#x}"
+        );
+    }
 }

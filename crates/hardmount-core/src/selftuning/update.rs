@@ -1,7 +1,8 @@
 //! Update (gradient) algorithms: how the measurement `a1(k)` and the regressor `psi(k)`
-//! move the weights `W`. Every algorithm takes the normalized step of eq. (45),
-//! `mu = mu_bar / (eps + p)` with the power `p` it reports, and runs inside the guard
-//! rails. An algorithm is one file implementing [`Update`] plus one line in the
+//! move the weights `W`. Each algorithm owns its step ([`Update::step_size`]: by default
+//! the normalized step of eq. (45), `mu = mu_bar / (eps + p)` with the power `p` it
+//! reports) and runs inside the guard rails, which watch the normalized cost
+//! `J mu_bar / (eps + p)` whatever the algorithm. An algorithm is one file implementing [`Update`] plus one line in the
 //! `registry!` below.
 
 use super::spec::{Dims, SpecField};
@@ -50,12 +51,18 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
     fn new_state(&self, ctx: UpdateCtx) -> Self::State;
     /// Zero the states in place.
     fn reset(state: &mut Self::State);
-    /// After the measurement `a1(k)`, with the regressor `psi(k)`: filter what the gradient
-    /// needs. Returns `J(k)`, the cost the algorithm minimizes, and the power `p` of the
-    /// step normalization (45).
-    fn measure(&self, state: &mut Self::State, psi: &[f64], a1: &[f64]) -> (f64, f64);
+    /// After the measurement `a1(k)`, with the regressor `psi(k)` and the weights `w` that
+    /// gave this sample's output: filter what the gradient needs. Returns `J(k)`, the cost
+    /// the algorithm minimizes, and the power `p` of the step normalization (45).
+    fn measure(&self, state: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64);
+    /// The step of this sample from the controller's `mu_bar` and `eps` and the power `p`
+    /// of [`Self::measure`]: by default eq. (45), `mu_bar / (eps + p)`.
+    #[inline(always)]
+    fn step_size(&self, mu_bar: f64, eps: f64, p: f64) -> f64 {
+        mu_bar / (eps + p)
+    }
     /// `W <- W - mu * gradient` (row-major `W`); returns `||W||^2` after the update.
-    fn update(&self, state: &Self::State, w: &mut [f64], mu: f64) -> f64;
+    fn update(&self, state: &mut Self::State, w: &mut [f64], mu: f64) -> f64;
     /// The error of the last [`Self::measure`].
     fn error<'s>(&self, state: &'s Self::State) -> &'s [f64];
     /// The filtered regressor of the last [`Self::measure`].
@@ -71,13 +78,14 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
         state: &mut Self::State,
         psi: &[f64],
         a1: &[f64],
+        w: &[f64],
     ) -> (f64, f64) {
         let _ = a;
-        self.measure(state, psi, a1)
+        self.measure(state, psi, a1, w)
     }
     /// [`Self::update`] with the arithmetic of a dispatched path; by default the plain one.
     #[inline(always)]
-    fn update_with<A: Arith>(&self, a: A, state: &Self::State, w: &mut [f64], mu: f64) -> f64 {
+    fn update_with<A: Arith>(&self, a: A, state: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
         let _ = a;
         self.update(state, w, mu)
     }
@@ -94,6 +102,8 @@ registry! {
     /// Hybrid Fx-Fe-LMS: the outer factor of P2cl inverted in the error, the inner factor
     /// filtering the regressor (Remark 1, non-minimum-phase P2hat).
     Hybrid => super::hybrid::Hybrid,
+    /// Delay-compensated filtered-reference RLS: the a1 optimum at the RLS rate.
+    MfxRls => super::mfxrls::MfxRls,
 }
 
 impl UpdateAlgorithm {
@@ -104,12 +114,25 @@ impl UpdateAlgorithm {
         st: &mut UpdateState,
         psi: &[f64],
         a1: &[f64],
+        w: &[f64],
     ) -> (f64, f64) {
-        each_update!(self, st, (a, s) => a.measure_with(m, s, psi, a1), (0.0, 0.0))
+        each_update!(self, st, (a, s) => a.measure_with(m, s, psi, a1, w), (0.0, 0.0))
+    }
+
+    /// The algorithm's step ([`Update::step_size`]).
+    #[inline(always)]
+    pub(crate) fn step_size(&self, mu_bar: f64, eps: f64, p: f64) -> f64 {
+        each_update!(self, a => a.step_size(mu_bar, eps, p))
     }
 
     #[inline(always)]
-    pub(crate) fn update<A: Arith>(&self, m: A, st: &UpdateState, w: &mut [f64], mu: f64) -> f64 {
+    pub(crate) fn update<A: Arith>(
+        &self,
+        m: A,
+        st: &mut UpdateState,
+        w: &mut [f64],
+        mu: f64,
+    ) -> f64 {
         each_update!(self, st, (a, s) => a.update_with(m, s, w, mu), 0.0)
     }
 
