@@ -30,7 +30,7 @@ ones: n_ref, n_sens, n_act, basis, update, fb_sos, fb_gain, mu_bar, eps; basis
 generalized_fir: h_sos, beta; basis tapped_delay: fir_taps; basis laguerre: laguerre_pole,
 laguerre_order; basis kautz: kautz_poles; update felms: n_sos, deriv_sos, deriv_taps, mix_a, mix_b,
 mix_c, mix_d; update fxlms: sec_sos; update hybrid: n_sos, deriv_sos, mix_a, mix_b, mix_c, mix_d,
-sec_sos."""
+sec_sos; update mfxrls: sec_sos, rls_forgetting, rls_p0."""
 BASES: list[str]
 """Registered feedforward bases; the first is the default."""
 UPDATES: list[str]
@@ -80,7 +80,8 @@ class SelfTuningController:
     ("generalized_fir": h_sos, beta; "tapped_delay": fir_taps; "laguerre": laguerre_pole,
     laguerre_order; "kautz": kautz_poles; docs/kernel.md) and update ("felms": n_sos, deriv_sos as a list of K
     sos arrays, deriv_taps (optional: one bank's K outputs from its differences), mix_a, mix_b, mix_c, mix_d; "fxlms": sec_sos; "hybrid": the felms entries for N, N Hout^-1
-    and Po^-1, and sec_sos for the inner factor Pi); fb_sos, fb_gain (optional;
+    and Po^-1, and sec_sos for the inner factor Pi; "mfxrls": sec_sos, rls_forgetting,
+    rls_p0); fb_sos, fb_gain (optional;
     fb_gain defaults to the identity when only fb_sos is given, fb_sos to no cascade when only
     fb_gain is; both absent: no feedback); mu_bar, eps. Second-order sections are scipy's
     (n_sections, 6) with a0 = 1. Besides them: ``w0`` (n_act * n_regressor,) initial weights,
@@ -116,6 +117,8 @@ class SelfTuningController:
         mix_c: ArrayLike = ...,
         mix_d: ArrayLike = ...,
         sec_sos: ArrayLike = ...,
+        rls_forgetting: float = ...,
+        rls_p0: float = ...,
         fb_sos: ArrayLike | None = None,
         fb_gain: ArrayLike | None = None,
         w0: ArrayLike | None = None,

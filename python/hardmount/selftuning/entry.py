@@ -47,9 +47,9 @@ def _first_clause(err: Exception) -> str:
 
 def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs: float | None = None,
            a_hz: float = 2.0, n: int = 5, method: str = "bilinear", noise_shaping: Zpk | None = None,
-           feedback="default", n_ref: int | None = None, mu_bar: float = 1e-3, eps: float = 1e-3,
+           feedback="default", n_ref: int | None = None, mu_bar: float | None = None, eps: float = 1e-3,
            fir_taps: int | None = None, laguerre_pole: float | None = None, laguerre_order: int | None = None,
-           kautz_poles=None):
+           kautz_poles=None, rls_forgetting: float | None = None, rls_p0: float | None = None):
     """The self-tuning controller for ``plant``: a MechanicalModel or a P2hat (u -> a1), with
     the algorithm that works picked unless ``algorithm`` ("felms", "fxlms", "hybrid") or
     ``basis`` ("generalized_fir", "tapped_delay" with ``fir_taps``, "laguerre" with
@@ -71,6 +71,7 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
                    kautz_poles=kautz_poles)
     common = dict(a_hz=a_hz, n=n, method=method, noise_shaping=noise_shaping, mu_bar=mu_bar, eps=eps)
     if isinstance(plant, MechanicalModel):
+        common["mu_bar"] = 1e-3 if mu_bar is None else mu_bar  # the paper's (Sec. 5.4)
         fb = "skyhook" if isinstance(feedback, str) and feedback == "default" else feedback
         if algorithm in (None, "felms") and basis in (None, "generalized_fir") and \
                 not any(v is not None for v in entries.values()) and n_ref in (None, plant.n_floor):
@@ -97,7 +98,8 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
     fb = None if isinstance(feedback, str) and feedback == "default" else feedback
     kw = dict(basis=basis or "generalized_fir", fs=fs, feedback=fb, n_ref=n_ref, **common, **entries)
     if algorithm is not None:
-        d = _general(P, algorithm, **kw)
+        rls = {k: v for k, v in dict(rls_forgetting=rls_forgetting, rls_p0=rls_p0).items() if v is not None}
+        d = _general(P, algorithm, **kw, **rls)
         return _said(d, f"{algorithm} with the {d.basis} basis, as asked")
     try:
         d = design_general(P, update="felms", **kw)

@@ -13,6 +13,10 @@ one of three update algorithms (and the generalized FIR or any other basis of th
   (invertible D) and minimum phase (Remark 1).
 - ``"fxlms"``: the secondary path S = P2cl Hout, one cascade per element, for any P2hat
   (non-minimum phase and delays included).
+- ``"mfxrls"``: FxLMS's S, delay-compensated (the feedforward's modelled part taken out of
+  a1 and the current weights' put back), with the RLS update: its fixed point is the a1
+  Wiener optimum of the basis, reached in a few times N samples whatever the delay and
+  the reference's colour.
 - ``"hybrid"``: P2cl = Po Pi (selftuning/inner_outer.py), the error filter
   F = N Hout^-1 Po^-1 (bank N Hout^-1, mixing Po^-1) and the inner factor Pi on the
   regressor N psi, one cascade per element: square P2cl without zeros on the unit circle,
@@ -22,6 +26,7 @@ one of three update algorithms (and the generalized FIR or any other basis of th
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +45,9 @@ from .wiener import basis_freqresp
 
 __all__ = ["GeneralDesign", "design_general", "general_closed_loop", "transmission_zeros"]
 
-UPDATES = ("felms", "fxlms", "hybrid")
+UPDATES = ("felms", "fxlms", "hybrid", "mfxrls")
+#: The updates that filter the reference by S = P2cl Hout (sec_sos).
+FILTERED_REFERENCE = ("fxlms", "mfxrls")
 BASES = ("generalized_fir", "tapped_delay", "laguerre", "kautz")
 BASIS_ENTRIES = {"generalized_fir": (), "tapped_delay": ("fir_taps",), "laguerre": ("laguerre_pole", "laguerre_order"),
                  "kautz": ("kautz_poles",)}
@@ -76,6 +83,8 @@ class GeneralDesign(WeakIntegratorDesign):
     picked: str = ""  # why this update and basis (hardmount.design says it)
     deriv_sos: tuple | None = None  # felms for a double zero at s = 0: the banks of psi, s psi, s^2 psi (eq. 31)
     deriv_taps: np.ndarray | None = None  # with one bank (bilinear): the outputs from its differences
+    rls_forgetting: float | None = None  # mfxrls: lambda
+    rls_p0: float | None = None  # mfxrls: P(0) = rls_p0 I
 
     def __repr__(self) -> str:
         w = self.weak_integrator
@@ -130,8 +139,10 @@ class GeneralDesign(WeakIntegratorDesign):
             kw.update(n_sos=self.n_sos, deriv_sos=banks, mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
             if self.deriv_taps is not None:
                 kw.update(deriv_taps=self.deriv_taps)
-        if self.update in ("fxlms", "hybrid"):
+        if self.update in ("fxlms", "hybrid", "mfxrls"):
             kw.update(sec_sos=self.sec_sos)
+        if self.update == "mfxrls":
+            kw.update(rls_forgetting=self.rls_forgetting, rls_p0=self.rls_p0)
         return kw
 
     # -- frequency responses, each from its own pieces ----------------------------------
@@ -154,7 +165,7 @@ class GeneralDesign(WeakIntegratorDesign):
 
     def secondary_path_freqresp(self, freq_hz) -> np.ndarray:
         """S(e^jw) (fxlms) or Pi(e^jw) (hybrid) from sec_sos, element by element."""
-        if self.update not in ("fxlms", "hybrid"):
+        if self.update not in ("fxlms", "hybrid", "mfxrls"):
             raise ValueError("only update='fxlms' has secondary-path filters; this design filters the error (felms)")
         return np.array([[sos_freqresp(sec, freq_hz, self.dt) for sec in row] for row in self.sec_sos])
 
@@ -169,7 +180,7 @@ class GeneralDesign(WeakIntegratorDesign):
         if self.update == "felms":
             got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
             want = nh * np.eye(self.n_act)[:, :, None]
-        elif self.update == "fxlms":
+        elif self.update in FILTERED_REFERENCE:
             got, want = self.secondary_path_freqresp(f), P2cl * H
         else:
             got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
@@ -362,6 +373,27 @@ def _secondary_sos(P2cl: StateSpace, h_sos: np.ndarray) -> np.ndarray:
     return sec
 
 
+def _rls_constants(design: GeneralDesign, forgetting, p0) -> dict:
+    """mfxrls's lambda and P(0) (design_general's defaults, or checked as given)."""
+    n = design.n_weights
+    if forgetting is None:
+        forgetting = 1.0 - 1.0 / max(10.0 * n, design.fs)
+    if p0 is None:
+        f = np.linspace(0.0, design.fs / 2, 2049)[1:]
+        S = design.secondary_path_freqresp(f)  # (n_sens, n_act, n_freq)
+        psi = basis_freqresp(design._basis_kw(), f, design.dt).psi  # (n_regressor, n_ref, n_freq)
+        # r[s, j, i] = S[s, j] psi_i for unit white a0 on every reference: E r^2 is the mean
+        # of |S psi_i|^2 over [0, fs/2], summed over the references; summed over the sensors,
+        # the diagonal of the information matrix per sample.
+        power = np.mean(np.abs(S[:, :, None, None, :] * psi[None, None]) ** 2) * design.n_ref * design.n_sens
+        p0 = 100.0 / (design.eps + float(power))
+    if not (0.0 < forgetting <= 1.0):
+        raise ValueError(f"rls_forgetting must be in (0, 1] (1 - 1 / memory in samples), got {forgetting}")
+    if not (np.isfinite(p0) and p0 > 0):
+        raise ValueError(f"rls_p0 must be finite and > 0, got {p0}")
+    return dict(rls_forgetting=float(forgetting), rls_p0=float(p0))
+
+
 def _basis_entries(basis: str, fir_taps, laguerre_pole, laguerre_order, kautz_poles) -> dict:
     if basis not in BASES:
         raise ValueError(f"basis must be one of {BASES}, got {basis!r}")
@@ -382,16 +414,21 @@ def _basis_entries(basis: str, fir_taps, laguerre_pole, laguerre_order, kautz_po
 
 def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fir", a_hz: float = 2.0, n: int = 5,
                    fs: float, method: str = "bilinear", noise_shaping: Zpk | None = None, feedback=None,
-                   n_ref: int | None = None, mu_bar: float = 1e-3, eps: float = 1e-3, fir_taps: int | None = None,
-                   laguerre_pole: float | None = None, laguerre_order: int | None = None,
-                   kautz_poles=None) -> GeneralDesign:
+                   n_ref: int | None = None, mu_bar: float | None = None, eps: float = 1e-3,
+                   fir_taps: int | None = None, laguerre_pole: float | None = None, laguerre_order: int | None = None,
+                   kautz_poles=None, rls_forgetting: float | None = None, rls_p0: float | None = None) -> GeneralDesign:
     """The self-tuning controller for the secondary path ``p2hat`` (u -> a1, n_sens x n_act;
     any form hardmount.as_state_space accepts, continuous: discretized with ``method``, or
     discrete with dt = 1/fs).
 
     ``update`` "felms" (error filter F = N Hout^-1 P2cl^-1, eq. 31: P2cl square, biproper,
-    minimum phase), "fxlms" (S = P2cl Hout, any P2cl) or "hybrid" (P2cl = Po Pi, F = N
-    Hout^-1 Po^-1 and Pi on N psi: square P2cl without zeros on the unit circle).
+    minimum phase), "fxlms" (S = P2cl Hout, any P2cl), "mfxrls" (the same S,
+    delay-compensated, RLS: the a1 optimum, fast) or "hybrid" (P2cl = Po Pi, F = N Hout^-1
+    Po^-1 and Pi on N psi: square P2cl without zeros on the unit circle). ``mu_bar``
+    defaults to 1e-3 for the LMS updates (eq. 45) and to 1 (the full RLS step) for mfxrls;
+    mfxrls's ``rls_forgetting`` defaults to a memory of 10 N samples or one second,
+    whichever is longer, and ``rls_p0`` to 100 over the filtered reference's power per
+    weight for a0 of unit variance (scale it by 1 / var(a0) for another level).
     ``basis`` "generalized_fir" (H and N from ``a_hz``, ``n``, ``noise_shaping``, Hout = H)
     or "tapped_delay" (``fir_taps``), "laguerre" (``laguerre_pole``, ``laguerre_order``),
     "kautz" (``kautz_poles``), for which Hout = 1 and N = ``noise_shaping`` (default 1).
@@ -404,6 +441,9 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
     if update not in UPDATES:
         raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
     entries = _basis_entries(basis, fir_taps, laguerre_pole, laguerre_order, kautz_poles)
+    if (rls_forgetting is not None or rls_p0 is not None) and update != "mfxrls":
+        raise ValueError(f"rls_forgetting and rls_p0 belong to update='mfxrls', not {update!r}")
+    mu_bar = (1.0 if update == "mfxrls" else 1e-3) if mu_bar is None else mu_bar
     check_tuning(fs, method, mu_bar, eps)
     dt = 1.0 / fs
     P = _discrete_p2(p2hat, dt, method)
@@ -440,6 +480,9 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
         design = GeneralDesign(**common, nh_sos=nh, mixing=_inverse_p2cl(P, C))
     elif update == "fxlms":
         design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
+    elif update == "mfxrls":
+        design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
+        design = dataclasses.replace(design, **_rls_constants(design, rls_forgetting, rls_p0))
     else:
         io = _factor(P2cl)
         design = GeneralDesign(**common, nh_sos=nh, mixing=to_modal(io.outer_inverse),
@@ -449,7 +492,7 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
                          "(zeros too close to the unit circle for the Riccati equation): use update='fxlms'")
     miss = design.check_frequency()
     if not miss <= CHECK_TOLERANCE:
-        what = {"felms": "F P2cl misses N Hout^-1", "fxlms": "S misses P2cl Hout",
+        what = {"felms": "F P2cl misses N Hout^-1", "fxlms": "S misses P2cl Hout", "mfxrls": "S misses P2cl Hout",
                 "hybrid": "F P2cl misses N Hout^-1 Pi"}[update]
         raise ValueError(f"the realized filters are inaccurate: {what} by {miss:.3g} (relative) between 0.1 Hz and "
                          "fs/2: give a balanced minimal realization of p2hat (control.minreal or control.balred)")

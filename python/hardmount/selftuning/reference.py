@@ -273,7 +273,11 @@ class FilteredErrorLms:
         self.phi = np.zeros_like(self.phi)
         self.e = np.zeros_like(self.e)
 
-    def measure(self, psi, a1):
+    def normalized(self, j, mu):
+        """The guard's normalized cost, J mu_bar / (eps + p)."""
+        return j * mu
+
+    def measure(self, psi, a1, W=None):
         """Steps 3-4: returns `(J, mu)` with `J = e^T e`, `mu = mu_bar / (eps + phi^T phi)`."""
         self.phi = self.n_bank.step(psi)
         if self.taps is None:
@@ -321,7 +325,11 @@ class FilteredReferenceLms:
         self.r = np.zeros_like(self.r)
         self.e = np.zeros_like(self.e)
 
-    def measure(self, psi, a1):
+    def normalized(self, j, mu):
+        """The guard's normalized cost, J mu_bar / (eps + p)."""
+        return j * mu
+
+    def measure(self, psi, a1, W=None):
         for s, row in enumerate(self.banks):
             for j, bank in enumerate(row):
                 self.r[s, j] = bank.step(psi)
@@ -335,6 +343,62 @@ class FilteredReferenceLms:
             for i in range(n_reg):
                 W[j, i] -= mu * sum(self.e[s] * self.r[s, j, i] for s in range(n_sens))
         return float(np.sum(W * W))
+
+
+class DelayCompensatedRls:
+    """Delay-compensated filtered-reference RLS (crates/hardmount-core/src/selftuning/mfxrls.rs):
+    FxLMS's `r = S psi`, `d = a1 - S (W psi)` (each element filtering `v = W psi`), and per
+    sensor in turn `e' = d_s + r_s^T w`, `k = P r_s`, `alpha = lambda_s + r_s^T k`,
+    `w -= mu_bar e' k / alpha`, `P = (P - k k^T / alpha) / lambda_s` (`lambda_s` the
+    forgetting for the first sensor, 1 after), then `trace P <= N p0`."""
+
+    def __init__(self, *, sec_sos, n_regressor, n_sens, n_act, mu_bar, eps, rls_forgetting, rls_p0):
+        self.fx = FilteredReferenceLms(sec_sos=sec_sos, n_regressor=n_regressor, n_sens=n_sens, n_act=n_act,
+                                       mu_bar=mu_bar, eps=eps)
+        sec = np.asarray(sec_sos, dtype=float)
+        self.v_banks = [[SosBank(sec[s, j], 1) for j in range(n_act)] for s in range(n_sens)]
+        self.mu_bar, self.eps = float(mu_bar), float(eps)
+        self.lam, self.p0 = float(rls_forgetting), float(rls_p0)
+        self.n = n_act * n_regressor
+        self.reset()
+
+    def reset(self):
+        self.fx.reset()
+        for row in self.v_banks:
+            for b in row:
+                b.reset()
+        self.d = np.zeros(len(self.v_banks))
+        self.P = self.p0 * np.eye(self.n)
+        self.power = 0.0
+
+    def measure(self, psi, a1, W):
+        j, _ = self.fx.measure(psi, a1)
+        self.power = float(np.sum(self.fx.r * self.fx.r))
+        v = W @ psi
+        self.d = np.array([a1[s] - sum(float(b.step(v[jj:jj + 1])[0]) for jj, b in enumerate(row))
+                           for s, row in enumerate(self.v_banks)])
+        return j, self.mu_bar
+
+    def normalized(self, j, mu):
+        return j * (self.mu_bar / (self.eps + self.power))
+
+    def update(self, W, mu):
+        w = W.ravel()
+        for s in range(self.d.size):
+            r = self.fx.r[s].ravel()
+            lam = self.lam if s == 0 else 1.0
+            e = self.d[s] + r @ w
+            k = self.P @ r
+            alpha = lam + r @ k
+            if not (alpha > 0 and np.isfinite(alpha)):
+                continue
+            w -= mu * e * k / alpha
+            self.P = (self.P - np.outer(k, k) / alpha) / lam
+        trace = np.trace(self.P)
+        if trace > self.n * self.p0:
+            self.P *= self.n * self.p0 / trace
+        W[:] = w.reshape(W.shape)
+        return float(w @ w)
 
 
 class HybridLms:
@@ -361,7 +425,11 @@ class HybridLms:
     def e(self):
         return self.outer.e
 
-    def measure(self, psi, a1):
+    def normalized(self, j, mu):
+        """The guard's normalized cost, J mu_bar / (eps + p)."""
+        return j * mu
+
+    def measure(self, psi, a1, W=None):
         j, _ = self.outer.measure(psi, a1)
         _, mu = self.inner.measure(self.outer.phi, self.outer.e)
         return j, mu
@@ -631,13 +699,13 @@ class ReferenceController:
     def __init__(self, *, n_ref, n_sens, n_act, basis="generalized_fir", h_sos=None, beta=None, fir_taps=None,
                  laguerre_pole=None, laguerre_order=None, kautz_poles=None, n_sos=None, deriv_sos=None,
                  deriv_taps=None, mix_a=None, mix_b=None, mix_c=None, mix_d=None, fb_sos=None, fb_gain=None, mu_bar, eps,
-                 w0=None, guard=None, update="felms", sec_sos=None):
+                 w0=None, guard=None, update="felms", sec_sos=None, rls_forgetting=None, rls_p0=None):
         entries = dict(h_sos=h_sos, beta=beta, fir_taps=fir_taps, laguerre_pole=laguerre_pole,
                        laguerre_order=laguerre_order, kautz_poles=kautz_poles)
         self._arguments = dict(n_ref=n_ref, n_sens=n_sens, n_act=n_act, basis=basis, **entries, n_sos=n_sos,
                                deriv_sos=deriv_sos, deriv_taps=deriv_taps, mix_a=mix_a, mix_b=mix_b,
                                mix_c=mix_c, mix_d=mix_d, fb_sos=fb_sos, fb_gain=fb_gain, mu_bar=mu_bar, eps=eps, guard=guard,
-                               update=update, sec_sos=sec_sos)
+                               update=update, sec_sos=sec_sos, rls_forgetting=rls_forgetting, rls_p0=rls_p0)
         if not 0 < mu_bar < 2:
             raise ValueError(f"mu_bar must be in (0, 2), got {mu_bar}")
         if not (0 < eps < np.inf):
@@ -656,8 +724,12 @@ class ReferenceController:
             self.lms = HybridLms(n_sos=n_sos, deriv_sos=deriv_sos, mix_a=mix_a, mix_b=mix_b, mix_c=mix_c,
                                  mix_d=mix_d, sec_sos=sec_sos, n_regressor=self.basis.n_regressor, n_sens=n_sens,
                                  n_act=n_act, mu_bar=mu_bar, eps=eps)
+        elif update == "mfxrls":
+            self.lms = DelayCompensatedRls(sec_sos=sec_sos, n_regressor=self.basis.n_regressor, n_sens=n_sens,
+                                           n_act=n_act, mu_bar=mu_bar, eps=eps, rls_forgetting=rls_forgetting,
+                                           rls_p0=rls_p0)
         else:
-            raise ValueError(f"unknown update {update!r}; the reference knows 'felms', 'fxlms', 'hybrid'")
+            raise ValueError(f"unknown update {update!r}; the reference knows 'felms', 'fxlms', 'hybrid', 'mfxrls'")
         if fb_sos is None and fb_gain is None:
             self.fb, self.fb_gain = None, None
         else:
@@ -756,7 +828,7 @@ class ReferenceController:
         bad = g.check_input(a1, 1)
         if bad:
             return u, g.hold(bad, u)
-        j, mu = self.lms.measure(self.psi, a1)
+        j, mu = self.lms.measure(self.psi, a1, self.W)
         u[:] = self.u_ff
         if self.fb is not None:
             u -= self.fb_gain @ self.fb.step(a1)
@@ -783,7 +855,7 @@ class ReferenceController:
             self.W = w.reshape(self.W.shape)
             return g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
         sat = saturated or clamped
-        g.observe(j * mu)
+        g.observe(self.lms.normalized(j, mu))
         adapt = self.adapting and g.may_adapt(sat)
         norm2 = self.lms.update(self.W, mu) if adapt else 0.0
         w = self.W.ravel()
@@ -958,7 +1030,7 @@ class ReferenceClosedLoop:
             j = g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
             _, a1m = self.open_response(y0, u, n1, o1)
             return j, a1m, u
-        j, mu = c.lms.measure(c.psi, a1m)
+        j, mu = c.lms.measure(c.psi, a1m, c.W)
         j = c.finish(u, j, mu, saturated)
         if c.faults & NONFINITE_OUTPUT:
             _, a1m = self.open_response(y0, u, n1, o1)
