@@ -1,8 +1,9 @@
 """The shipped examples beyond the paper (hardmount.examples.any_plant), in their quick
-length: hardmount.design picks the hybrid for both non-minimum-phase plants and says why,
-FeLMS is refused naming the zeros or the delay, the tuned hybrid lies within 1 dB of the
-causal Wiener optimum of its cost (an independent frequency-domain computation) and gets
-within 3 dB of it sooner than FxLMS on the same plant and basis."""
+length: hardmount.design picks, with its defaults, an update whose fixed point is the a1
+optimum (mfxrls) for both non-minimum-phase plants and says why, FeLMS is refused naming the
+zeros or the delay, the tuned result lies within 1 dB of the causal Wiener optimum of a1 for
+its structure (an independent frequency-domain computation), gets within 3 dB of it sooner
+than FxLMS on the same plant and basis, and its default step is the best of a sweep."""
 import numpy as np
 import pytest
 
@@ -16,9 +17,9 @@ def result(request):
     return run_example(request.param, quick=True)
 
 
-def test_the_hybrid_is_picked_and_felms_refused_with_the_reason(result):
+def test_an_a1_optimal_update_is_picked_and_felms_refused_with_the_reason(result):
     r = result.summary
-    assert r["algorithm"] == "hybrid" and "felms was refused" in r["picked"]
+    assert r["algorithm"] == "mfxrls" and "a1 optimum" in r["picked"]
     if result.name == "nmp_beam":
         assert "singular" in r["refusal"] and "delay" in r["refusal"] and r["basis"] == "tapped_delay"
         assert r["n_weights"] == 200
@@ -27,12 +28,14 @@ def test_the_hybrid_is_picked_and_felms_refused_with_the_reason(result):
     assert r["refused_algorithm"] == "felms" and "algorithm='hybrid'" in r["refusal"]
 
 
-def test_the_hybrid_reaches_its_optimum_sooner_than_fxlms(result):
+def test_the_default_reaches_the_a1_optimum_sooner_than_fxlms(result):
     r = result.summary
-    assert r["wiener_db"] - r["attenuation_db"] <= 1.0, r
-    assert r["samples_to_3db"] is not None
-    assert r["fxlms_samples_to_3db"] is None or r["fxlms_samples_to_3db"] > r["samples_to_3db"]
-    assert r["plant_attenuation_db"] > 3.0  # the hybrid's weights also reduce a1 itself
+    assert r["a1_wiener_db"] - r["a1_attenuation_db"] <= 1.0, r
+    assert r["samples_to_3db_a1"] is not None
+    fx = r["fxlms_samples_to_3db_a1"]
+    assert fx is None or fx >= 10 * r["samples_to_3db_a1"], r
+    # the default step against steps a factor 3 either way: none reaches 3 dB sooner
+    assert r["default_vs_best_step_samples_ratio"] == pytest.approx(1.0), r["samples_to_3db_a1_by_mu_bar"]
 
 
 def test_the_beam_is_non_minimum_phase_with_a_delay():
@@ -49,5 +52,5 @@ def test_bench_reports_both_examples():
     r = any_plant_speed(samples=1000)
     assert set(r) == set(EXAMPLES)
     for b in r.values():
-        assert b["algorithm"] == "hybrid" and b["controller_step_ns_median"] > 0
+        assert b["algorithm"] == "hybrid" and b["controller_step_ns_median"] > 0  # the bench times the hybrid
         assert b["macs_per_sample"] >= b["macs_per_sample_minimum"] > 0

@@ -14,7 +14,7 @@ from hardmount import _core, bench
 KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor", "sim_ns_per_sample",
         "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum",
         "lanes_realtime_factor_per_core", "any_plant", "kernel_path", "fma_peak_macs_per_ns", "sim_peak_ratio",
-        "realtime_factor_at_fma_peak", "sim_ns_per_sample_by_path"}
+        "realtime_factor_at_fma_peak", "sim_ns_per_sample_by_path", "rls"}
 NUMBA_KEYS = {"numba_ns_per_sample", "numba_speed_ratio", "numba_compile_seconds", "numba_version"}
 HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,6 +36,12 @@ def test_bench_writes_json(tmp_path):
     for name, e in r["any_plant"].items():
         assert e["macs_per_sample"] >= e["macs_per_sample_minimum"] > 0, name
         assert f"{name} ({e['algorithm']}" in proc.stdout
+    # mfxrls where its N^2 is largest: the step and its load at 6400 Hz, as timed
+    assert set(r["rls"]) == {"siso_200_taps", "paper_6x6"}
+    for name, e in r["rls"].items():
+        assert e["realtime_load_at_6400_hz"] == pytest.approx(e["controller_step_ns_median"] * 6400e-9, rel=1e-12)
+        assert e["macs_per_sample"] > e["n_sens"] * 2 * e["n_weights"] ** 2
+        assert f"mfxrls {name.replace('_', ' ')}" in proc.stdout
     o = r["one_bank"]  # the one-bank error filter, timed beside the three banks
     assert o["macs_per_sample"] < r["macs_per_sample"] and o["macs_per_sample_closed_loop"] < r["macs_per_sample_closed_loop"]
     assert o["speed_ratio"] == pytest.approx(o["three_banks_sim_ns_per_sample"] / o["sim_ns_per_sample"], rel=1e-12)

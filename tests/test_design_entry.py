@@ -30,17 +30,36 @@ def test_a_mechanical_model_gets_the_papers_design(flexible12, caplog):
                               np.asarray(v, dtype=float) if v is not None else v) or k == "deriv_sos", k
 
 
-def test_each_p2hat_gets_what_works(nmp_plant, plant_2x2, caplog):
+def test_each_p2hat_gets_an_a1_optimal_update(nmp_plant, plant_2x2, caplog):
+    """Minimum phase or not, square or not: the default for a P2hat is an update whose fixed
+    point is the a1 optimum (mfxrls where RLS fits the real-time budget), and it says why."""
     with caplog.at_level(logging.INFO, logger="hardmount"):
         mp = hm.design(secondary(plant_2x2, 2), fs=FS, a_hz=A_HZ)
         nmp = hm.design(secondary(nmp_plant, 1), fs=FS, a_hz=A_HZ)
         wide = hm.design(hm.StateSpace(*(np.array(x) for x in ([[0.5]], [[1.0, 0.5]], [[1.0]], [[1.0, 0.0]])),
                                        dt=1 / FS, method="direct"), basis="tapped_delay", fir_taps=3)
-    assert mp.algorithm == "felms" and nmp.algorithm == "hybrid" and wide.algorithm == "fxlms"
-    # the reason names the zero that stopped FeLMS, from the plant itself
-    z = transmission_zeros(nmp.p2hat)
-    assert np.any(np.isclose(np.abs(z), 3.0, rtol=1e-6)) and "|z| = 3" in nmp.picked
-    assert "hybrid: felms was refused" in caplog.text and "square" in wide.picked
+    assert mp.algorithm == nmp.algorithm == wide.algorithm == "mfxrls"
+    assert "a1 optimum" in nmp.picked and "a1 optimum" in caplog.text
+    # no basis given and no disturbance: a tapped-delay line past P2hat's delay, said so
+    assert mp.basis == "tapped_delay" and "give disturbance=" in mp.picked
+    assert wide.basis == "tapped_delay" and wide.n_weights == 2 * 3 and "as asked" in wide.picked
+
+
+def test_the_basis_comes_from_the_disturbance(nmp_plant):
+    """With P1 the basis is the shortest tapped-delay line within 0.5 dB of the best a1
+    Wiener attenuation tried, and the design carries that attenuation."""
+    P2, n = secondary(nmp_plant, 1), 1
+    P1 = hm.StateSpace(nmp_plant.A, nmp_plant.B[:, :n], nmp_plant.C, nmp_plant.D[:, :n])
+    d = hm.design(P2, fs=FS, disturbance=P1)
+    assert d.algorithm == "mfxrls" and d.a1_wiener_db is not None and "shortest within 0.5 dB" in d.picked
+    best = hm.design(P2, fs=FS, algorithm="mfxrls", basis="tapped_delay", fir_taps=512)
+    from hardmount.selftuning.entry import _a1_attenuation, _disturbance_response
+    top = _a1_attenuation(best, _disturbance_response(P1, best))
+    assert d.a1_wiener_db >= top - 0.5 - 1e-9 and d.n_weights <= 512
+    # a disturbance the references cannot see ahead of a1: refused in one line
+    lagging = hm.StateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[0.0]])
+    with pytest.raises(ValueError, match="^no structure tried takes even 0.5 dB off a1"):
+        hm.design(P2, fs=FS, disturbance=lagging)
 
 
 def test_the_user_chooses_and_a_refusal_names_the_zeros(nmp_plant, flexible12):
@@ -66,4 +85,4 @@ def test_simulate_and_export_take_the_result(nmp_plant, tmp_path):
     with pytest.raises(ValueError, match="give plant="):
         hm.simulate(d, 1.0)
     back = _core.controller_from_bytes(controller_bytes(d))
-    assert back.update == "hybrid" and back.n_regressor == 2
+    assert back.update == "mfxrls" and back.n_regressor == d.n_weights

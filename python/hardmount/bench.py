@@ -33,7 +33,7 @@ from .selftuning.design import design_self_tuning, discrete_plant
 from .selftuning.reference import ReferenceClosedLoop, ReferenceController
 from .selftuning.simulate import build_closed_loop, build_controller
 
-__all__ = ["run_bench", "minimum_macs", "numba_kernel", "format_table", "any_plant_speed"]
+__all__ = ["run_bench", "minimum_macs", "numba_kernel", "format_table", "any_plant_speed", "rls_speed"]
 
 
 def minimum_macs(design) -> dict:
@@ -183,7 +183,7 @@ def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
     for name in NON_MINIMUM_PHASE:
         p = example_parameters()[name]
         p2hat, *_, opts = _setup(name, p)
-        d = pick(p2hat, fs=p["fs"], mu_bar=p["mu_bar"], **opts)
+        d = pick(p2hat, fs=p["fs"], algorithm="hybrid", mu_bar=p["mu_bar"], **opts)
         ctrl = _core.SelfTuningController(**d.kernel_arguments())
         x = np.random.default_rng(seed).uniform(-1.0, 1.0, (samples, ctrl.n_ref + ctrl.n_sens))
         ns = np.asarray(_core.bench_controller_step(ctrl, x))
@@ -206,6 +206,38 @@ def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
 
 def _any_plant(b: _Run) -> dict:
     return {"any_plant": any_plant_speed(max(1000, b.controller_samples // 10), b.seed)}
+
+
+def rls_speed(samples: int = 5_000, seed: int = 0) -> dict:
+    """The delay-compensated filtered-reference RLS (mfxrls) where its N^2 cost is largest in
+    what hardmount.design picks it for: 200 taps SISO (the nmp_beam example's P2hat) and
+    the paper's 6x6 structure (72 weights, 6 sensors; its P2hat as a plain state space),
+    each run at 6400 Hz: ns per controller step (median, timed inside Rust), multiply-adds
+    per sample and the real-time load at 6400 Hz (1 = one core's whole time)."""
+    from .examples.any_plant import _setup, example_parameters
+    from .model import stewart_flexible
+    from .plant import secondary_path_ss
+    from .selftuning.entry import design as pick
+
+    fs = 6400.0
+    p = example_parameters()["nmp_beam"]
+    beam = _setup("nmp_beam", {**p, "fs": fs})[0]
+    cases = {
+        "siso_200_taps": pick(beam, fs=fs, algorithm="mfxrls", basis="tapped_delay", fir_taps=200),
+        "paper_6x6": pick(secondary_path_ss(stewart_flexible()), fs=fs, algorithm="mfxrls", n=5),
+    }
+    out = {}
+    for name, d in cases.items():
+        ctrl = _core.SelfTuningController(**d.kernel_arguments())
+        x = np.random.default_rng(seed).uniform(-1.0, 1.0, (samples, ctrl.n_ref + ctrl.n_sens))
+        ns = float(np.median(np.asarray(_core.bench_controller_step(ctrl, x))))
+        out[name] = {"n_weights": int(d.n_weights), "n_sens": int(d.n_sens), "controller_step_ns_median": ns,
+                     "macs_per_sample": int(ctrl.macs_per_sample()), "realtime_load_at_6400_hz": ns * 1e-9 * fs}
+    return out
+
+
+def _rls(b: _Run) -> dict:
+    return {"rls": rls_speed(max(1000, b.controller_samples // 40), b.seed)}
 
 
 def _lanes(b: _Run) -> dict:
@@ -290,7 +322,7 @@ def _macs_minimum(b: _Run) -> dict:
 # Each measurement adds its keys to the result, in this order.
 # The FMA peak last: measured first, 512-bit FMAs after idle ran at 40 % of the steady rate.
 MEASUREMENTS = (_controller_step, _closed_loop, _by_path, _one_bank, _lanes, _numpy_reference, _macs_minimum,
-                _any_plant, _kernel)
+                _any_plant, _rls, _kernel)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
@@ -364,6 +396,10 @@ def format_table(r: dict) -> str:
     for name, e in r.get("any_plant", {}).items():
         rows.append((f"{name} ({e['algorithm']}, {e['basis']}), step median", f"{e['controller_step_ns_median']:.0f} ns",
                      f"{e['macs_per_sample']} multiply-adds, lower bound {e['macs_per_sample_minimum']}"))
+    for name, e in r.get("rls", {}).items():
+        rows.append((f"mfxrls {name.replace('_', ' ')} ({e['n_weights']} weights), step median",
+                     f"{e['controller_step_ns_median']:.0f} ns",
+                     f"{e['macs_per_sample']} multiply-adds, {100 * e['realtime_load_at_6400_hz']:.0f} % of a core at 6400 Hz"))
     w = max(len(a) for a, _, _ in rows)
     lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']}; kernels {r['kernel_path']})"]
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]

@@ -1,13 +1,15 @@
 """Shipped examples beyond the paper: plants that are not a MechanicalModel.
 
 Parameters: python/hardmount/data/any_plant_examples.toml. Each example builds its plant
-here, lets hardmount.design pick the algorithm (the hybrid Fx-Fe-LMS for the two
-non-minimum-phase P2hat, FeLMS for the paper's), records the one-line refusal of the
-algorithm that cannot handle the plant (FeLMS, or the hybrid for the paper's), tunes the picked
-design and FxLMS on the same plant and basis in the core's closed loop (white a0, unit
-variance), and compares each with the causal Wiener optimum of the cost it minimizes
-(hardmount.wiener_weights: the filtered error N Hout^-1 Po^-1 a1 for the hybrid, a1 itself
-for FxLMS).
+here, lets hardmount.design pick the algorithm with its defaults (the delay-compensated
+filtered-reference RLS for the two non-minimum-phase P2hat, the paper's FeLMS for the
+paper's plant), records the one-line refusal of the algorithm that cannot handle the plant
+(FeLMS, or the hybrid for the paper's), tunes the picked design and FxLMS on the same plant
+and basis in the core's closed loop (white a0, unit variance), and compares each with the
+causal Wiener optimum of the cost it minimizes (hardmount.wiener_weights: a1 itself for
+mfxrls and FxLMS, the filtered error for FeLMS) and the picked one also with the a1
+optimum of its structure, from the a1 it leaves (recorded). Its step is swept around the
+default (x 1/3, x 3) to say how far the default is from the best step.
 
 - ``nmp_beam`` (SISO): a non-collocated beam, a zero pair in the right half-plane, an
   actuator delay of 2 samples, a tapped-delay basis of L = 200;
@@ -18,7 +20,8 @@ for FxLMS).
   refused: it cannot factor zeros on the unit circle).
 
 Convergence is counted as the samples until a block mean of the learning curve J (the
-algorithm's own cost) first lies within 3 dB of that cost's Wiener optimum; attenuations
+algorithm's own cost) first lies within 3 dB of that cost's Wiener optimum, and for a1 as
+the samples until a block mean of a1^T a1 lies within 3 dB of its optimum; attenuations
 are those of the final weights, frozen, predicted exactly by the Wiener quadratic.
 """
 from __future__ import annotations
@@ -39,7 +42,7 @@ from ..selftuning.wiener import wiener_weights
 __all__ = ["EXAMPLES", "NON_MINIMUM_PHASE", "ExampleResult", "example_parameters", "run_example", "beam_paths", "platform"]
 
 EXAMPLES = ("nmp_beam", "coupled_2x2", "paper_state_space")
-# The two non-minimum-phase plants, for which the hybrid is picked (and the bench's entries:
+# The two non-minimum-phase plants, for which mfxrls is picked (and the bench's entries:
 # the paper's plant is benched as hardmount bench's main controller).
 NON_MINIMUM_PHASE = EXAMPLES[:2]
 N_FREQ = 2**12  # Wiener grid: 0.24 Hz at 2 kHz, against the beam modes 1.8 Hz wide
@@ -162,7 +165,8 @@ def _setup(name: str, p: dict):
     p2 = StateSpace(cont.A, cont.B[:, n:], cont.C, cont.D[:, n:])
     P1 = StateSpace(plant.A, plant.B[:, :n], plant.C, plant.D[:, :n], plant.dt, "direct")
     S = StateSpace(plant.A, plant.B[:, n:], plant.C, plant.D[:, n:], plant.dt, "direct")
-    return p2, plant, P1.freqresp, S.freqresp, 0, dict(a_hz=p["a_hz"], n=int(p["n"]))
+    # P1 known: hardmount.design picks the basis from the a1 Wiener attenuation it allows.
+    return p2, plant, P1.freqresp, S.freqresp, 0, dict(a_hz=p["a_hz"], n=int(p["n"]), disturbance=P1)
 
 
 def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
@@ -172,11 +176,13 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     p = example_parameters()[name]
     fs, block = p["fs"], int(p["block"])
     p2hat, plant, P1, S, la, opts = _setup(name, p)
-    picked = design(p2hat, fs=fs, mu_bar=p["mu_bar"], **opts)
-    fx = design(p2hat, fs=fs, algorithm="fxlms", mu_bar=p["fxlms_mu_bar"], **opts)
+    picked = design(p2hat, fs=fs, **opts)
+    # The others on the structure picked.
+    fixed = {k: v for k, v in opts.items() if k != "disturbance"}
+    fixed.update(basis=picked.basis, **(picked.basis_entries or {}))
     refused = "hybrid" if picked.algorithm == "felms" else "felms"
     try:
-        design(p2hat, fs=fs, algorithm=refused, **opts)
+        design(p2hat, fs=fs, algorithm=refused, **fixed)
         refusal = None
     except ValueError as err:
         refusal = str(err)
@@ -185,18 +191,48 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     n_fx = int(p.get("fxlms_quick_samples" if quick else "fxlms_samples", n))
     x = np.random.default_rng(seed).standard_normal((picked.n_ref, max(n, n_fx) + la))
     out, curves = {}, {}
-    for d, cost, m in ((picked, "felms" if picked.algorithm != "fxlms" else "plant", n), (fx, "plant", n_fx)):
+    # a1's own blocks a tenth as long: fast convergence shows within the first few (a block
+    # mean of 200 samples of white-driven a1 scatters by some 10 %, well inside 3 dB)
+    a1_block = max(block // 10, 100)
+    plant_opt = wiener_weights(picked.kernel_arguments(), P1=P1, S=S, dt=1 / fs, cost="plant", n_freq=N_FREQ)
+
+    def tune(d, m):
         a0_plant, a0_meas = (x[:, :m], x[:, la:la + m]) if la else (x[:, :m], None)
+        run = general_closed_loop(d, plant).run(a0_plant, a0_override=a0_meas, decimate=0, record=True)
+        a1 = np.sum(np.asarray(run["a1m"]) ** 2, axis=0)
+        return run, _samples_to_3db(_blocks(a1, a1_block), plant_opt.cost_min, a1_block)
+
+    # FxLMS, the comparison, at the best step of a sweep: the first within 3 dB of the a1
+    # optimum, else the one that took most off a1.
+    fx_sweep, fx, best = {}, None, None
+    for mu in p["fxlms_mu_bars"]:
+        d = design(p2hat, fs=fs, algorithm="fxlms", mu_bar=mu, **fixed)
+        run, hit = tune(d, n_fx)
+        att = float(10 * np.log10(plant_opt.J0 / plant_opt.cost(np.asarray(run["w_final"]))))
+        fx_sweep[f"{mu:.4g}"] = dict(samples_to_3db_a1=hit, a1_attenuation_db=att)
+        key = (hit if hit is not None else np.inf, -att)
+        if best is None or key < best:
+            best, fx = key, d
+    for d, cost, m in ((picked, "plant" if picked.algorithm in ("fxlms", "mfxrls") else "felms", n),
+                       (fx, "plant", n_fx)):
         kw = d.kernel_arguments()
         opt = wiener_weights(kw, P1=P1, S=S, dt=1 / fs, cost=cost, n_freq=N_FREQ)
-        run = general_closed_loop(d, plant).run(a0_plant, a0_override=a0_meas, decimate=0)
+        run, to_3db_a1 = tune(d, m)
         blocks = _blocks(np.asarray(run["J"]), block)
         w = np.asarray(run["w_final"])
         out[d.algorithm] = dict(opt=opt, w=w, to_3db=_samples_to_3db(blocks, opt.cost_min, block),
-                                att=float(10 * np.log10(opt.J0 / opt.cost(w))))
+                                att=float(10 * np.log10(opt.J0 / opt.cost(w))), to_3db_a1=to_3db_a1)
         curves[d.algorithm] = blocks / opt.J0
-    plant_opt = wiener_weights(picked.kernel_arguments(), P1=P1, S=S, dt=1 / fs, cost="plant", n_freq=N_FREQ)
     a, b = out[picked.algorithm], out["fxlms"]
+    # The default step against steps a factor 3 either way (mu_bar < 2 for every update).
+    swept = {}
+    for factor in (1 / 3, 3.0):
+        mu = picked.mu_bar * factor
+        if mu < 2.0:
+            swept[f"{mu:.4g}"] = tune(design(p2hat, fs=fs, algorithm=picked.algorithm, mu_bar=mu, **fixed), n)[1]
+    swept[f"{picked.mu_bar:.4g}"] = a["to_3db_a1"]
+    reached = [v for v in swept.values() if v is not None]
+    ratio = (a["to_3db_a1"] / min(reached)) if reached and a["to_3db_a1"] is not None else None
     summary = {
         "algorithm": picked.algorithm,
         "basis": picked.basis,
@@ -210,6 +246,15 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         "samples_run": n,
         "fxlms_samples_run": n_fx,
         "plant_attenuation_db": float(10 * np.log10(plant_opt.J0 / plant_opt.cost(a["w"]))),
+        "a1_attenuation_db": float(10 * np.log10(plant_opt.J0 / plant_opt.cost(a["w"]))),
+        "a1_wiener_db": plant_opt.attenuation_db,
+        "samples_to_3db_a1": a["to_3db_a1"],
+        "fxlms_samples_to_3db_a1": b["to_3db_a1"],
+        "fxlms_mu_bar": float(fx.mu_bar),
+        "fxlms_sweep": fx_sweep,
+        "mu_bar": float(picked.mu_bar),
+        "samples_to_3db_a1_by_mu_bar": swept,
+        "default_vs_best_step_samples_ratio": ratio,
         "picked": picked.picked,
         "refused_algorithm": refused,
         "refusal": refusal,

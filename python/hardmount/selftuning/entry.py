@@ -6,11 +6,19 @@ accepts and picks the design that works:
 - a MechanicalModel: the paper's (design_self_tuning: the generalized FIR basis, FeLMS with
   the error filter of eq. (31), whose derivative banks cancel the double zero at z = 1 of
   an accelerometer on a hard-mounted machine);
-- a P2hat whose closed-loop P2cl is square, biproper and minimum phase: FeLMS with
-  F = N Hout^-1 P2cl^-1 (design_general);
-- a square P2cl with zeros outside the unit circle or a delay: the hybrid Fx-Fe-LMS
-  (P2cl = Po Pi, docs/kernel.md);
-- anything else that is stable (non-square, zeros on the unit circle): FxLMS.
+- a continuous P2hat with the accelerometers' double zero at s = 0 per channel (the
+  paper's plant as a plain state space): the paper's FeLMS with its three banks, whose
+  structure holds the ideal feedforward, so that its fixed point is the a1 optimum;
+- any other stable P2hat: an update whose fixed point is the causal Wiener optimum of a1
+  itself (docs/kernel.md, "Update algorithms and their fixed points"): the
+  delay-compensated filtered-reference RLS (mfxrls) where its N^2 cost fits the real-time
+  budget at fs, else FxLMS with its step from the bound of its delay and length. The basis
+  and its length come from the plant: with ``disturbance=`` (P1, a0 -> a1) the shortest
+  tapped-delay line within 0.5 dB of the best a1 Wiener attenuation tried (and the
+  generalized FIR), else a tapped-delay line as long as P2hat's impulse response.
+
+FeLMS and the hybrid minimize a filtered error whose optimum, on a finite structure, is
+not a1's (tens of dB off on a lightly damped plant): they are there when asked for.
 
 It says what it picked and why in ``design.picked`` and on the ``hardmount`` logger (INFO).
 ``algorithm=`` and ``basis=`` choose instead; a combination that cannot work is refused
@@ -21,17 +29,28 @@ from __future__ import annotations
 import dataclasses
 import logging
 
+import numpy as np
+
 from ..controllers import SkyhookFeedback
 from ..lti import Zpk
 from ..model import MechanicalModel
 from ..plant import secondary_path_ss
 from .design import design_self_tuning
-from .general import BASES, UPDATES, design_general
+from .general import BASES, UPDATES, _discrete_p2, design_general
 
 __all__ = ["design"]
 
 log = logging.getLogger("hardmount")
 _DEFAULT_FS = 6400.0  # the paper's sample rate
+#: Multiply-adds per second of the update that one core sustains with room to spare: 40 % of
+#: the 2.6e9 the core's mfxrls step ran at for 64 and 200 taps (about 2.4 of it is needed by
+#: 200 taps SISO at 6400 Hz: 85 000 multiply-adds a sample, 33 us).
+RT_BUDGET_MACS_PER_S = 1e9
+#: The tapped-delay lengths tried, and how close to the best one the pick must come (dB).
+LENGTHS = (8, 16, 32, 64, 128, 256, 512)
+WITHIN_DB = 0.5
+#: The most weights a tried structure may have (the Wiener solve is N^2 per frequency).
+MAX_TRIED_WEIGHTS = 512
 
 
 def _general(p2hat, algorithm, **kw):
@@ -49,7 +68,8 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
            a_hz: float = 2.0, n: int = 5, method: str = "bilinear", noise_shaping: Zpk | None = None,
            feedback="default", n_ref: int | None = None, mu_bar: float | None = None, eps: float = 1e-3,
            fir_taps: int | None = None, laguerre_pole: float | None = None, laguerre_order: int | None = None,
-           kautz_poles=None, rls_forgetting: float | None = None, rls_p0: float | None = None):
+           kautz_poles=None, rls_forgetting: float | None = None, rls_p0: float | None = None,
+           disturbance=None):
     """The self-tuning controller for ``plant``: a MechanicalModel or a P2hat (u -> a1), with
     the algorithm that works picked unless ``algorithm`` ("felms", "fxlms", "hybrid") or
     ``basis`` ("generalized_fir", "tapped_delay" with ``fir_taps``, "laguerre" with
@@ -58,7 +78,11 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
     ``fs`` (Hz) defaults to the paper's 6400 Hz for a MechanicalModel and to 1/dt for a
     discrete P2hat (a continuous one needs it). ``feedback``: "default" is the paper's
     skyhook for a MechanicalModel and none for a P2hat; None, a SkyhookFeedback or the
-    forms design_general takes. The rest are design_self_tuning's and design_general's.
+    forms design_general takes. ``disturbance``: the path P1 from a0 to a1 (n_sens x
+    n_ref: a system with ``freqresp``, any form hardmount.as_state_space takes, or a
+    function of freq_hz giving (n_sens, n_ref, n_freq)), for
+    picking the basis from the a1 Wiener attenuation it allows (white a0). The rest are
+    design_self_tuning's and design_general's.
     Returns a SelfTuningDesign (the paper's path) or a GeneralDesign, either with
     ``algorithm``, ``basis`` and ``picked`` (why); hardmount.simulate (with plant= for a
     P2hat) and hardmount.export.export_controller take it.
@@ -97,26 +121,143 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
         fs = 1.0 / P.dt
     fb = None if isinstance(feedback, str) and feedback == "default" else feedback
     kw = dict(basis=basis or "generalized_fir", fs=fs, feedback=fb, n_ref=n_ref, **common, **entries)
+    if algorithm is None:
+        return _a1_optimal(P, kw, basis, disturbance, dict(rls_forgetting=rls_forgetting, rls_p0=rls_p0))
     if algorithm is not None:
         rls = {k: v for k, v in dict(rls_forgetting=rls_forgetting, rls_p0=rls_p0).items() if v is not None}
         d = _general(P, algorithm, **kw, **rls)
         return _said(d, f"{algorithm} with the {d.basis} basis, as asked")
+
+
+def _paper_felms(P, kw):
+    """The paper's FeLMS where P2hat carries the accelerometers' double zero at s = 0 per
+    channel (its three banks); None elsewhere."""
+    if kw["basis"] != "generalized_fir" or any(kw.get(k) is not None for k in ("fir_taps", "laguerre_pole",
+                                                                              "laguerre_order", "kautz_poles")):
+        return None
     try:
         d = design_general(P, update="felms", **kw)
-        return _said(d, "felms: P2cl is square, biproper and minimum phase, so the error filter inverts it"
-                     if d.deriv_sos is None else
-                     "felms: P2hat has a double zero at s = 0 per channel (accelerometers on a hard-mounted machine) "
-                     "and is otherwise minimum phase: the paper's error filter psi, s psi, s^2 psi takes it (eq. 31)")
-    except ValueError as felms_err:
-        refused = _first_clause(felms_err)
-    try:
-        d = design_general(P, update="hybrid", **kw)
-        return _said(d, f"hybrid: felms was refused ({refused}); P2cl = Po Pi, Po^-1 in the error filter, the "
-                        "inner factor Pi on the regressor")
-    except ValueError as hybrid_err:
-        refused_h = _first_clause(hybrid_err)
-    d = _general(P, "fxlms", **kw)
-    return _said(d, f"fxlms: felms was refused ({refused}) and so was hybrid ({refused_h})")
+    except ValueError:
+        return None
+    return d if d.deriv_sos is not None else None
+
+
+def _rls_fits(n_weights: int, n_sens: int, fs: float) -> bool:
+    return n_sens * (2 * n_weights**2 + 3 * n_weights) * fs <= RT_BUDGET_MACS_PER_S
+
+
+def _impulse_spans(P) -> tuple[int, int]:
+    """(delay, length) of a discrete P2hat's impulse response over all elements: the first and
+    the last sample above 1 % of its peak (the length counted from sample 0, so with the
+    delay), up to 65536 samples."""
+    X, h = P.B.copy(), [float(np.max(np.abs(P.D))) if P.D.size else 0.0]
+    for _ in range(65535):
+        h.append(float(np.max(np.abs(P.C @ X))) if X.size else 0.0)
+        if len(h) > 64 and max(h[-64:]) < 1e-6 * max(h):
+            break
+        X = P.A @ X
+    h = np.array(h)
+    above = np.flatnonzero(h > 0.01 * np.max(h)) if np.max(h) > 0 else np.array([0])
+    return int(above[0]), int(above[-1]) + 1
+
+
+def _disturbance_response(disturbance, design):
+    """P1 with the feedback loop closed, as wiener_weights takes it: a callable of freq_hz."""
+    from ..plant_forms import as_state_space
+
+    if callable(disturbance) and not hasattr(disturbance, "freqresp"):
+        D = disturbance  # a function of freq_hz, as wiener_weights takes it
+    else:
+        D = (disturbance if hasattr(disturbance, "freqresp") else as_state_space(disturbance)).freqresp
+
+    def response(f):
+        P1 = D(f)
+        if design.fb_gain is None:
+            return P1
+        P2 = np.moveaxis(design.p2hat.freqresp(f), -1, 0)
+        C = np.moveaxis(design.feedback_freqresp(f), -1, 0)
+        return np.moveaxis(np.linalg.solve(np.eye(P2.shape[1]) + P2 @ C, np.moveaxis(P1, -1, 0)), 0, -1)
+    return response
+
+
+def _a1_attenuation(design, P1) -> float:
+    from .wiener import wiener_weights
+
+    opt = wiener_weights(design.kernel_arguments(), P1=P1, S=design.p2cl_freqresp, dt=design.dt,
+                         cost="plant", n_freq=2**12)
+    return opt.attenuation_db if opt.J0 > 0 else 0.0  # no disturbance: nothing to take off
+
+
+def _a1_optimal(P, kw, basis, disturbance, rls):
+    """The default for a P2hat (module doc): an update with the a1 optimum as its fixed point,
+    on a basis picked from the plant."""
+    paper = _paper_felms(P, kw) if basis is None else None
+    if paper is not None:
+        return _said(paper, "felms: P2hat has a double zero at s = 0 per channel (accelerometers on a "
+                     "hard-mounted machine) and is otherwise minimum phase: the paper's error filter psi, s psi, "
+                     "s^2 psi takes it (eq. 31), and its structure holds the ideal feedforward, so its fixed point "
+                     "is the a1 optimum")
+    fs, ns = kw["fs"], P.n_outputs
+    delay, span = _impulse_spans(_discrete_p2(P, 1.0 / fs, kw["method"]))
+    if basis is not None:
+        candidates = [{}]
+        how = f"the {basis} basis, as asked"
+    elif disturbance is None:
+        # Without P1 the length the optimum needs is unknown (P2hat's own impulse response
+        # says little: a 1 % mode rings for thousands of samples while the controller, which
+        # cancels P1 against it, may need ten taps): 32 taps past P2hat's delay.
+        taps = int(min(2 ** int(np.ceil(np.log2(delay + 32))), 256))
+        candidates = [dict(basis="tapped_delay", fir_taps=taps)]
+        how = (f"a tapped-delay line of {taps} taps (32 past P2hat's delay of {delay} samples; its impulse response "
+               f"lasts {span}); give disturbance= (P1) to pick the basis from the a1 Wiener attenuation")
+    else:
+        # The lengths whose RLS fits the real-time budget at fs (and the Wiener solve's size).
+        n_ref = kw.get("n_ref") or ns
+        fits = [L for L in LENGTHS if L * n_ref * P.n_inputs <= MAX_TRIED_WEIGHTS
+                and _rls_fits(L * n_ref * P.n_inputs, ns, fs)]
+        candidates = [dict(basis="tapped_delay", fir_taps=L) for L in fits] + [dict(basis="generalized_fir")]
+        how = None
+    tried = []
+    for c in candidates:
+        ckw = {**kw, **c}
+        if "basis" in c:
+            ckw["fir_taps"] = c.get("fir_taps")
+        try:
+            d = _general(P, "mfxrls", **ckw, **{k: v for k, v in rls.items() if v is not None})
+            if not _rls_fits(d.n_weights, ns, fs):
+                # FxLMS at eq. (45)'s default step: no bound on its step from the delay holds
+                # for MIMO (a tenth of the SISO one, 0.2, diverged on a 2x2 platform).
+                d = _general(P, "fxlms", **ckw)
+        except ValueError as err:
+            tried.append((c, None, str(err)))
+            continue
+        att = _a1_attenuation(d, _disturbance_response(disturbance, d)) if disturbance is not None else None
+        tried.append((c, d, att))
+    ok = [(c, d, att) for c, d, att in tried if d is not None]
+    if not ok:
+        raise ValueError(f"no default design works for this P2hat: {tried[0][2]}")
+    if disturbance is not None:
+        best = max(att for _, _, att in ok)
+        if best < WITHIN_DB:
+            raise ValueError(f"no structure tried takes even {WITHIN_DB} dB off a1 (best {best:.2f} dB): the reference "
+                             "sensors do not see the disturbance early enough for feedforward; check which sensors "
+                             "lead, or give basis= to try another")
+        pick = next((c, d, att) for c, d, att in ok if att >= best - WITHIN_DB)
+        listed = ", ".join(f"{_label(c)} {att:.1f} dB" for c, _, att in ok)
+        how = (f"{_label(pick[0])}: the shortest within {WITHIN_DB} dB of the best a1 Wiener attenuation tried "
+               f"({listed})")
+        d = dataclasses.replace(pick[1], a1_wiener_db=float(pick[2]))
+    else:
+        d = ok[0][1]
+    why = ("mfxrls (delay-compensated filtered-reference RLS): its fixed point is the a1 optimum and it gets there "
+           "in a few times N samples whatever the delay" if d.update == "mfxrls" else
+           f"fxlms (its fixed point is the a1 optimum; RLS's N^2 = {d.n_weights ** 2} would not fit the real-time "
+           f"budget at {fs:g} Hz) with mu_bar {d.mu_bar:g}, eq. (45)'s default: slow, raise it with care")
+    return _said(d, f"{why}; basis: {how}")
+
+
+def _label(c: dict) -> str:
+    return f"{c['fir_taps']} taps" if c.get("basis") == "tapped_delay" else c["basis"]
 
 
 def _said(d, why: str):

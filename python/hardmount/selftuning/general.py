@@ -85,6 +85,7 @@ class GeneralDesign(WeakIntegratorDesign):
     deriv_taps: np.ndarray | None = None  # with one bank (bilinear): the outputs from its differences
     rls_forgetting: float | None = None  # mfxrls: lambda
     rls_p0: float | None = None  # mfxrls: P(0) = rls_p0 I
+    a1_wiener_db: float | None = None  # hardmount.design with disturbance=: the a1 optimum of this structure
 
     def __repr__(self) -> str:
         w = self.weak_integrator
@@ -377,7 +378,10 @@ def _rls_constants(design: GeneralDesign, forgetting, p0) -> dict:
     """mfxrls's lambda and P(0) (design_general's defaults, or checked as given)."""
     n = design.n_weights
     if forgetting is None:
-        forgetting = 1.0 - 1.0 / max(10.0 * n, design.fs)
+        # A memory of 100 N samples or 10 s: a shorter one winds P up in the directions
+        # the reference hardly excites, until rounding makes it indefinite (a 2x2 plant
+        # with 128 weights and 2000 samples of memory diverged after 40 000 samples).
+        forgetting = 1.0 - 1.0 / max(100.0 * n, 10.0 * design.fs)
     if p0 is None:
         f = np.linspace(0.0, design.fs / 2, 2049)[1:]
         S = design.secondary_path_freqresp(f)  # (n_sens, n_act, n_freq)
@@ -426,7 +430,7 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
     delay-compensated, RLS: the a1 optimum, fast) or "hybrid" (P2cl = Po Pi, F = N Hout^-1
     Po^-1 and Pi on N psi: square P2cl without zeros on the unit circle). ``mu_bar``
     defaults to 1e-3 for the LMS updates (eq. 45) and to 1 (the full RLS step) for mfxrls;
-    mfxrls's ``rls_forgetting`` defaults to a memory of 10 N samples or one second,
+    mfxrls's ``rls_forgetting`` defaults to a memory of 100 N samples or ten seconds,
     whichever is longer, and ``rls_p0`` to 100 over the filtered reference's power per
     weight for a0 of unit variance (scale it by 1 / var(a0) for another level).
     ``basis`` "generalized_fir" (H and N from ``a_hz``, ``n``, ``noise_shaping``, Hout = H)

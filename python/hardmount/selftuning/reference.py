@@ -273,6 +273,9 @@ class FilteredErrorLms:
         self.phi = np.zeros_like(self.phi)
         self.e = np.zeros_like(self.e)
 
+    def on_rollback(self):
+        """`Update::on_rollback`: nothing to forget."""
+
     def normalized(self, j, mu):
         """The guard's normalized cost, J mu_bar / (eps + p)."""
         return j * mu
@@ -324,6 +327,9 @@ class FilteredReferenceLms:
                 b.reset()
         self.r = np.zeros_like(self.r)
         self.e = np.zeros_like(self.e)
+
+    def on_rollback(self):
+        """`Update::on_rollback`: nothing to forget."""
 
     def normalized(self, j, mu):
         """The guard's normalized cost, J mu_bar / (eps + p)."""
@@ -382,6 +388,9 @@ class DelayCompensatedRls:
     def normalized(self, j, mu):
         return j * (self.mu_bar / (self.eps + self.power))
 
+    def on_rollback(self):
+        self.P = self.p0 * np.eye(self.n)
+
     def update(self, W, mu):
         w = W.ravel()
         for s in range(self.d.size):
@@ -424,6 +433,9 @@ class HybridLms:
     @property
     def e(self):
         return self.outer.e
+
+    def on_rollback(self):
+        """`Update::on_rollback`: nothing to forget."""
 
     def normalized(self, j, mu):
         """The guard's normalized cost, J mu_bar / (eps + p)."""
@@ -861,6 +873,8 @@ class ReferenceController:
         w = self.W.ravel()
         g.good(w, u, j, norm2, self.adapting, adapt, sat)
         self.W = w.reshape(self.W.shape)
+        if g.faults & ROLLED_BACK:
+            self.lms.on_rollback()
         return j
 
     def run(self, a0, a1, *, decimate=0):

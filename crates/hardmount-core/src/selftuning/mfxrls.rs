@@ -252,6 +252,12 @@ impl Update for MfxRls {
         norm2(w)
     }
 
+    /// `P` back to `p0 I`: after the weights diverged, `P` is no measure of them.
+    fn on_rollback(&self, st: &mut Self::State) {
+        let n = st.k.len();
+        start_p(&mut st.p, n, st.p0);
+    }
+
     /// `e'` of the last update: the error the step was taken on.
     fn error<'s>(&self, st: &'s Self::State) -> &'s [f64] {
         &st.e

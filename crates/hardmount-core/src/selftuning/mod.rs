@@ -660,6 +660,9 @@ impl SelfTuningConfig {
             adapt,
             sat,
         );
+        if st.guard.faults() & flags::ROLLED_BACK != 0 {
+            self.update.on_rollback(&mut st.update);
+        }
         j
     }
 

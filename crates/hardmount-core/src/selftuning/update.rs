@@ -63,6 +63,12 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
     }
     /// `W <- W - mu * gradient` (row-major `W`); returns `||W||^2` after the update.
     fn update(&self, state: &mut Self::State, w: &mut [f64], mu: f64) -> f64;
+    /// The guard restored the last good weights: forget what the update learnt with the
+    /// bad ones (by default nothing; RLS restarts its `P`, which diverging weights ruin too).
+    #[inline(always)]
+    fn on_rollback(&self, state: &mut Self::State) {
+        let _ = state;
+    }
     /// The error of the last [`Self::measure`].
     fn error<'s>(&self, state: &'s Self::State) -> &'s [f64];
     /// The filtered regressor of the last [`Self::measure`].
@@ -117,6 +123,12 @@ impl UpdateAlgorithm {
         w: &[f64],
     ) -> (f64, f64) {
         each_update!(self, st, (a, s) => a.measure_with(m, s, psi, a1, w), (0.0, 0.0))
+    }
+
+    /// After a rollback ([`Update::on_rollback`]).
+    #[inline(always)]
+    pub(crate) fn on_rollback(&self, st: &mut UpdateState) {
+        each_update!(self, st, (a, s) => a.on_rollback(s), ())
     }
 
     /// The algorithm's step ([`Update::step_size`]).
