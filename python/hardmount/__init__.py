@@ -40,6 +40,7 @@ from .filtering import lsim_discrete, sosfilt
 from .lti import StateSpace, Zpk, as_state_space, siso_bank
 from .plant_forms import (DiscreteTf, FrfFit, LaggedModal, as_state_space, discrete_tf, discrete_tf_matrix, fit_frf,
                           to_lagged_modal, to_modal)
+from .realization import Balanced, balred, minreal
 from .model import MechanicalModel, ModelError, load_model, stewart_flexible, stewart_rigid
 from .frf import FrfEstimate, estimate_frf
 from .recording import Recording, load_recording, save_recording
@@ -89,6 +90,9 @@ __all__ = [
     "fit_frf",
     "to_lagged_modal",
     "to_modal",
+    "Balanced",
+    "balred",
+    "minreal",
     "build_controller",
     "design_self_tuning",
     "GeneralDesign", "design_general", "general_closed_loop",
