@@ -238,8 +238,12 @@ def test_to_modal_refuses_defective():
     J = np.array([[0.5, 1.0, 0.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.5]])  # one Jordan block
     sys = hm.StateSpace(J, np.ones((3, 1)), np.ones((1, 3)), [[0.0]], DT, "direct")
     with pytest.raises(ValueError, match=r"defective or nearly repeated eigenvalues \(repeated: z = 0\.5.*"
-                                         r"perturb the repeated poles, reduce to a balanced minimal realization"):
+                                         r"the poles repeat in a minimal realization too: perturb the repeated poles"):
         hm.to_modal(sys)
+    assert hm.minreal(sys).n_states == 3  # minimal: hm.minreal would not help, and the refusal does not name it
+    J[1, 1], J[2, 2] = 0.501, 0.502  # the advice followed: three poles 1e-3 apart
+    perturbed = hm.StateSpace(J, np.ones((3, 1)), np.ones((1, 3)), [[0.0]], DT, "direct")
+    assert block_sizes(hm.to_modal(perturbed).A) == [1, 1, 1]
 
 
 def test_to_modal_refuses_a_delay_longer_than_two_blocks_hold():

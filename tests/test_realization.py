@@ -1,13 +1,16 @@
 """hm.minreal and hm.balred against independent forms: each element's b(x) / a(x) by
 numpy.polyval, C (xI - A)^-1 B + D solved point by point (no scaling, no StateSpace
 method), the McMillan degree from the ranks of the residue matrices, the Lyapunov
-equations of the result, and python-control's slycot routines where slycot is installed."""
+equations of the result, and python-control's slycot routines where slycot is installed.
+The refusals of to_modal and design_general name these functions; the tests follow that
+advice and show that it works."""
 import numpy as np
 import pytest
 import scipy.linalg
 import scipy.signal
 
 import hardmount as hm
+from hardmount.discrete import block_sizes
 from hardmount.lti import _balancing
 
 DT = 1 / 6400
@@ -234,3 +237,26 @@ def test_against_python_control_with_slycot(flexible12):
     assert np.max(np.abs(ours - theirs)) < 1e-6 * ours[0]
     theirs = hm.StateSpace.from_control(control.balred(P.to_control(), 12))
     assert _rel(_direct(hm.balred(P, order=12).sys, 0.0), _direct(theirs, 0.0)) < 1e-6
+
+
+# -- the refusals that name them, followed ------------------------------------------------
+def test_to_modal_refusal_of_a_redundant_realization_names_minreal():
+    num, den = _transfer_matrix(0.0, False)
+    S = _element_by_element(num, den, 0.0)
+    with pytest.raises(ValueError, match=r"modal basis condition number .*the realization is not minimal, 8 of its "
+                                         r"16 states .*hm\.to_modal\(hm\.minreal\(sys\)\) works"):
+        hm.to_modal(S)
+    M = hm.to_modal(hm.minreal(S))
+    block_sizes(M.A)
+    assert M.n_states == 8 and _rel(_direct(M, 0.0), _polyval(num, den, 0.0)) < 1e-10
+
+
+def test_to_modal_refusal_of_a_companion_form_names_balred():
+    num, den = _transfer_matrix(0.0, True)
+    a, b, c, d = scipy.signal.tf2ss(num[0][0], den)  # minimal, in ill-conditioned coordinates
+    S = hm.StateSpace(a, b, c, d)
+    with pytest.raises(ValueError, match=r"nearly dependent .*hm\.to_modal\(hm\.balred\(sys\)\.sys\) works"):
+        hm.to_modal(S)
+    M = hm.to_modal(hm.balred(S).sys)
+    block_sizes(M.A)
+    assert _rel(_direct(M, 0.0)[0, 0], _polyval(num, den, 0.0)[0, 0]) < 1e-10

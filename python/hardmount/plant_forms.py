@@ -516,10 +516,57 @@ def to_modal(sys, max_condition: float = 1e8) -> StateSpace:
     eigenvectors into 1x1 blocks (real poles) and 2x2 blocks [[s, w], [-w, s]] (pairs
     s +- j w), which needs eigenvalues that are not defective. Refused, with what would
     work: unstable poles, defective or nearly repeated eigenvalues within one coupled group
-    (modal basis condition number above ``max_condition``), a chain of more than two states
-    at z = 0 (a pole of order three or more at z = 0, which 2x2 blocks cannot hold).
+    (modal basis condition number above ``max_condition``; the refusal names
+    hm.minreal or hm.balred where the system's minimal or balanced realization goes
+    through, having tried it), a chain of more than two states at z = 0 (a pole of order
+    three or more at z = 0, which 2x2 blocks cannot hold).
     """
     sys = as_state_space(sys)
+    try:
+        return _to_modal(sys, max_condition)
+    except _NoModalBasis as err:
+        raise _NoModalBasis(err.head, _modal_advice(sys, max_condition)) from None
+
+
+class _NoModalBasis(ValueError):
+    """No well-conditioned real eigenvector basis for a coupled group of states: ``head``
+    says why, the message adds what works."""
+
+    def __init__(self, head: str, advice: str | None = None):
+        super().__init__(head if advice is None else f"{head}: {advice}")
+        self.head = head
+
+
+def _modal_advice(sys: StateSpace, max_condition: float) -> str:
+    """What works where _to_modal finds no modal basis, tried before it is named: the minimal
+    realization (copies of a pole removed), a balanced one (better coordinates), else the
+    poles themselves repeat."""
+    from .realization import balred, minreal
+
+    def works(candidate: StateSpace) -> bool:
+        try:
+            _to_modal(candidate, max_condition)
+        except ValueError:
+            return False
+        return True
+
+    n, m = sys.n_states, minreal(sys)
+    if m.n_states < n and works(m):
+        return (f"the realization is not minimal, {n - m.n_states} of its {n} states are uncontrollable or "
+                "unobservable (as the copies of a shared pole that a transfer matrix realized element by element "
+                f"keeps): hm.to_modal(hm.minreal(sys)) works, the same response on {m.n_states} states")
+    try:
+        b = balred(m)
+    except (ValueError, np.linalg.LinAlgError):
+        b = None
+    if b is not None and b.sys.n_states == m.n_states and works(b.sys):
+        return ("its coordinates make the eigenvector basis ill-conditioned (a companion form, for example): "
+                "hm.to_modal(hm.balred(sys).sys) works, a balanced minimal realization with the same response")
+    return ("the poles repeat in a minimal realization too: perturb the repeated poles, or give a delay as "
+            "hm.discrete_tf(b, a, delay=...), which keeps it on states of its own")
+
+
+def _to_modal(sys: StateSpace, max_condition: float) -> StateSpace:
     bad = _unstable(sys)
     if bad.size:
         where = "on or outside the unit circle" if sys.is_discrete else "in the closed right half-plane"
@@ -584,12 +631,14 @@ def _modal_group(A: np.ndarray, discrete: bool, max_condition: float):
     if not np.isfinite(cond) or cond > max_condition or residual > 1e-10:
         where = "z" if discrete else "s"
         near = _repeated(lam)
-        rep = f" (repeated: {where} = {', '.join(f'{x:.6g}' for x in near)})" if near.size else ""
-        raise ValueError(
-            f"A has defective or nearly repeated eigenvalues{rep}, modal basis condition number {cond:.3g}: "
-            "perturb the repeated poles, reduce to a balanced minimal realization first "
-            "(control.minreal or control.balred), or give a delay as hm.discrete_tf(b, a, delay=...), "
-            "which keeps it on states of its own")
+        if near.size:
+            raise _NoModalBasis(f"A has defective or nearly repeated eigenvalues (repeated: {where} = "
+                                f"{', '.join(f'{x:.6g}' for x in near)}), modal basis condition number {cond:.3g}")
+        if not cond <= max_condition:
+            raise _NoModalBasis(f"A's eigenvectors are nearly dependent (modal basis condition number {cond:.3g}, "
+                                f"above max_condition = {max_condition:.3g}; no eigenvalue repeats)")
+        raise _NoModalBasis(f"A's modal basis is inaccurate (relative residual |A T - T L| = {residual:.3g}, above "
+                            "1e-10; no eigenvalue repeats)")
     return blocks, T
 
 
