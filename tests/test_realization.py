@@ -12,6 +12,8 @@ import scipy.signal
 import hardmount as hm
 from hardmount.discrete import block_sizes
 from hardmount.lti import _balancing
+from hardmount.selftuning.general import design_general
+from test_general_design import A_HZ, FS, PLATFORM, platform, secondary
 
 DT = 1 / 6400
 W = 2 * np.pi * np.array([120.0, 700.0])  # two lightly damped pairs shared by every element
@@ -260,3 +262,52 @@ def test_to_modal_refusal_of_a_companion_form_names_balred():
     M = hm.to_modal(hm.balred(S).sys)
     block_sizes(M.A)
     assert _rel(_direct(M, 0.0)[0, 0], _polyval(num, den, 0.0)[0, 0]) < 1e-10
+
+
+def _platform_p2(copies: bool, seed: int = 0):
+    """The 2x2 platform's P2hat at FS, bilinear, scaled; ``copies``: realized element by
+    element (16 states, every pole four times) in dense coordinates."""
+    P = secondary(platform(**PLATFORM), 2).discretize(1 / FS, "bilinear")
+    t = _balancing(P.A)
+    P = hm.StateSpace(P.A * (t[None, :] / t[:, None]), P.B / t[:, None], P.C * t[None, :], P.D, P.dt, P.method)
+    if not copies:
+        return P
+    n = P.n_states
+    B, C = np.zeros((4 * n, 2)), np.zeros((2, 4 * n))
+    for e, (i, j) in enumerate([(0, 0), (0, 1), (1, 0), (1, 1)]):
+        B[e * n:(e + 1) * n, j], C[i, e * n:(e + 1) * n] = P.B[:, j], P.C[i]
+    R = hm.StateSpace(np.kron(np.eye(4), P.A), B, C, P.D, P.dt, P.method)
+    Q, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((4 * n, 4 * n)))
+    return hm.StateSpace(Q.T @ R.A @ Q, Q.T @ R.B, R.C @ Q, R.D, R.dt, R.method), P
+
+
+@pytest.mark.parametrize("update, refusal", [
+    ("felms", r"defective or nearly repeated eigenvalues .*, in P2cl\^-1: p2hat is not a minimal realization "
+              r"\(12 of its 16 states .*give hm\.minreal\(p2hat\)"),
+    ("fxlms", r"the realized filters are inaccurate: S misses P2cl Hout by .*: p2hat is not a minimal realization "
+              r"\(12 of its 16 states .*give hm\.minreal\(p2hat\)"),
+])
+def test_design_refusal_of_a_redundant_p2hat_names_minreal(update, refusal):
+    P16, P = _platform_p2(copies=True)
+    f = np.geomspace(0.1, FS / 2 - 1, 300)
+    assert _rel(_direct(P16, 1 / FS, f), _direct(P, 1 / FS, f)) < 1e-12
+    with pytest.raises(ValueError, match=refusal):
+        design_general(P16, update=update, fs=FS, a_hz=A_HZ)
+    M = hm.minreal(P16)
+    assert M.n_states == 4 and _rel(_direct(M, 1 / FS, f), _direct(P, 1 / FS, f)) < 1e-10
+    assert design_general(M, update=update, fs=FS, a_hz=A_HZ).check_frequency() < 1e-8
+
+
+def test_design_refusal_of_minimal_p2hat_in_poor_coordinates_names_balred():
+    P = _platform_p2(copies=False)
+    rng = np.random.default_rng(0)
+    U, _ = np.linalg.qr(rng.standard_normal((4, 4)))
+    V, _ = np.linalg.qr(rng.standard_normal((4, 4)))
+    T = U @ np.diag(np.geomspace(1.0, 1e4, 4)) @ V.T  # condition number 1e4
+    Ti = np.linalg.inv(T)
+    Pt = hm.StateSpace(Ti @ P.A @ T, Ti @ P.B, P.C @ T, P.D, P.dt, P.method)
+    for update in ("felms", "fxlms"):
+        with pytest.raises(ValueError, match=r"the realized filters are inaccurate: .*give p2hat in balanced "
+                                             r"coordinates, hm\.balred\(p2hat\)\.sys"):
+            design_general(Pt, update=update, fs=FS, a_hz=A_HZ)
+        assert design_general(hm.balred(Pt).sys, update=update, fs=FS, a_hz=A_HZ).check_frequency() < 1e-8

@@ -37,7 +37,8 @@ from .. import _core
 from ..controllers import SkyhookFeedback, WeakIntegrator
 from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
 from ..lti import StateSpace, Zpk, siso_bank
-from ..plant_forms import DiscreteTf, LaggedModal, as_state_space, to_lagged_modal, to_modal
+from ..plant_forms import DiscreteTf, LaggedModal, _NoModalBasis, as_state_space, to_lagged_modal, to_modal
+from ..realization import minreal
 from .banks import banks_freqresp, derivative_banks
 from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
 from .inner_outer import InnerOuter, inner_outer
@@ -308,7 +309,7 @@ def _inverse_p2cl(P: StateSpace, C: StateSpace | None) -> StateSpace:
         works = "update='fxlms'" if on.size else "update='hybrid' (inner-outer factorization) or update='fxlms'"
         raise ValueError("update='felms' inverts P2cl and needs it minimum phase (Remark 1), but it has zeros on or "
                          f"outside the unit circle at {_zeros_outside(bad)}: use {works}")
-    return to_modal(inv)
+    return _modal(inv, P, "P2cl^-1")
 
 
 def _delay_sections(d: int) -> list:
@@ -485,7 +486,7 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
         design = dataclasses.replace(design, **_rls_constants(design, rls_forgetting, rls_p0))
     else:
         io = _factor(P2cl)
-        design = GeneralDesign(**common, nh_sos=nh, mixing=to_modal(io.outer_inverse),
+        design = GeneralDesign(**common, nh_sos=nh, mixing=_modal(io.outer_inverse, P, "Po^-1"),
                                sec_sos=_secondary_sos(io.inner, no_sections), factors=io)
     if update == "hybrid" and not design.inner_deviation() <= INNER_TOLERANCE:
         raise ValueError(f"the inner factor of P2cl is not all-pass: |Pi Pi^H - I| reaches {design.inner_deviation():.3g} "
@@ -495,8 +496,30 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
         what = {"felms": "F P2cl misses N Hout^-1", "fxlms": "S misses P2cl Hout", "mfxrls": "S misses P2cl Hout",
                 "hybrid": "F P2cl misses N Hout^-1 Pi"}[update]
         raise ValueError(f"the realized filters are inaccurate: {what} by {miss:.3g} (relative) between 0.1 Hz and "
-                         "fs/2: give a balanced minimal realization of p2hat (control.minreal or control.balred)")
+                         f"fs/2: {_not_minimal(P) or 'give p2hat in balanced coordinates, hm.balred(p2hat).sys'}")
     return design
+
+
+def _not_minimal(P: StateSpace) -> str | None:
+    """What to do about a P2hat that is not a minimal realization, or None if it is one."""
+    k = minreal(P).n_states
+    if k == P.n_states:
+        return None
+    return (f"p2hat is not a minimal realization ({P.n_states - k} of its {P.n_states} states are uncontrollable or "
+            "unobservable, as the copies of a shared pole that a transfer matrix realized element by element "
+            "keeps): give hm.minreal(p2hat)")
+
+
+def _modal(sys: StateSpace, P: StateSpace, what: str) -> StateSpace:
+    """to_modal(sys) of a system built from P2hat; where it has no modal basis because P2hat is
+    not minimal, the refusal says so and names hm.minreal(p2hat)."""
+    try:
+        return to_modal(sys)
+    except _NoModalBasis as err:
+        hint = _not_minimal(P)
+        if hint is None:
+            raise
+        raise ValueError(f"{err.head}, in {what}: {hint}") from None
 
 
 def _double_zero_banks(p2hat, basis, feedback, common, wb, dt, method):
