@@ -286,6 +286,8 @@ def _platform_p2(copies: bool, seed: int = 0):
               r"\(12 of its 16 states .*give hm\.minreal\(p2hat\)"),
     ("fxlms", r"the realized filters are inaccurate: S misses P2cl Hout by .*: p2hat is not a minimal realization "
               r"\(12 of its 16 states .*give hm\.minreal\(p2hat\)"),
+    ("mfxrls", r"the realized filters are inaccurate: S misses P2cl Hout by .*: p2hat is not a minimal realization "
+               r"\(12 of its 16 states .*give hm\.minreal\(p2hat\)"),
 ])
 def test_design_refusal_of_a_redundant_p2hat_names_minreal(update, refusal):
     P16, P = _platform_p2(copies=True)
