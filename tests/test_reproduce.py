@@ -75,9 +75,11 @@ def test_results_schema(report):
     assert set(beyond) == {"nmp_beam", "coupled_2x2", "paper_state_space"}
     for name, r in beyond.items():
         assert {"algorithm", "basis", "n_weights", "attenuation_db", "wiener_db", "fxlms_attenuation_db",
-                "samples_to_3db", "fxlms_samples_to_3db"} <= set(r)
-        assert r["algorithm"] == ("felms" if name == "paper_state_space" else "hybrid")
+                "samples_to_3db", "fxlms_samples_to_3db", "a1_attenuation_db", "a1_wiener_db", "samples_to_3db_a1",
+                "default_vs_best_step_samples_ratio"} <= set(r)
+        assert r["algorithm"] == ("felms" if name == "paper_state_space" else "mfxrls")
         assert r["attenuation_db"] <= r["wiener_db"] + 1e-9
+        assert r["a1_attenuation_db"] <= r["a1_wiener_db"] + 1e-9
 
 
 def test_claims_of_sections_2_to_4_hold(report):

@@ -18,20 +18,24 @@ TITLES = {
 }
 
 INTRO = (
-    "Plants that are not a MechanicalModel, built in code from python/hardmount/data/any_plant_examples.toml. "
-    "hardmount.design picks the algorithm from the plant: the first two P2hat are non-minimum phase, so FeLMS cannot "
-    "invert them (its one-line refusal is in the table) and the hybrid Fx-Fe-LMS is picked: P2cl = Po Pi, the "
-    "outer factor Po inverted in the error filter, the inner (all-pass) factor Pi filtering the regressor "
-    "(docs/kernel.md, 'Non-minimum-phase P2hat'). FxLMS tunes the same basis on the same plant for comparison. "
-    "White a0 of unit variance; each algorithm is compared with the causal Wiener optimum of the cost it "
-    "minimizes (the hybrid: the filtered error N Hout^-1 Po^-1 a1; FxLMS: a1 itself), and its convergence "
-    "time is the samples until a block mean of its learning curve first lies within 3 dB of that optimum. "
-    "'a1 dB' is what the hybrid's final weights remove from a1 itself. The beam's reference sensor measures "
-    "the disturbance 10 samples before it reaches the beam. The paper's own plant given as a plain state space "
-    "(hardmount.examples.any_plant, 'paper_state_space') gets the paper's FeLMS with its three banks from the "
-    "state-space path, the same error filter, weights and bias as the MechanicalModel path "
-    "(tests/test_paper_state_space.py); the hybrid is refused for it (the accelerometers' zeros at z = 1 "
-    "have no outer factor) and its FxLMS, at 40 000 multiply-adds a sample, runs two thirds of FeLMS's span."
+    "Plants that are not a MechanicalModel, built in code from python/hardmount/data/any_plant_examples.toml, "
+    "each designed by hardmount.design with every default. For a P2hat it picks an update whose fixed point is "
+    "the causal Wiener optimum of a1 itself: the delay-compensated filtered-reference RLS (mfxrls: the "
+    "feedforward's modelled part taken out of a1 and the current weights' put back, so that the full RLS step "
+    "applies whatever the delay; docs/kernel.md, 'Update algorithms and their fixed points'). FeLMS and the "
+    "hybrid minimize a filtered error whose optimum on a finite structure is not a1's. The beam keeps the "
+    "tapped-delay line of 200 its parameters give; the 2x2 platform's basis is picked from its P1: the shortest "
+    "tapped-delay line within 0.5 dB of the best a1 Wiener attenuation tried. FxLMS tunes the same basis on the "
+    "same plant for comparison, at the best step of a sweep. White a0 of unit variance; 'a1 dB' is what the "
+    "final weights take off a1 against the causal Wiener optimum of a1 for the structure (an independent "
+    "frequency-domain computation); convergence is counted as the samples until a block mean of a1^T a1 first "
+    "lies within 3 dB of that optimum; the default step is compared with steps a factor 3 either way. The "
+    "beam's reference sensor measures the disturbance 10 samples before it reaches the beam. The paper's own "
+    "plant given as a plain state space gets the paper's FeLMS with its three banks (its structure holds the "
+    "ideal feedforward, so its fixed point is the a1 optimum there), the same error filter, weights and bias as "
+    "the MechanicalModel path (tests/test_paper_state_space.py); the hybrid is refused for it (the "
+    "accelerometers' zeros at z = 1 have no outer factor) and its FxLMS, at 40 000 multiply-adds a sample, runs "
+    "two thirds of FeLMS's span."
 )
 
 
@@ -45,26 +49,29 @@ class AnyPlantStudy:
         return {"any_plant": self.examples}
 
     def table(self):
-        head = ["example", "picked", "basis, weights", "attenuation / Wiener [dB]", "a1 [dB]",
-                "FxLMS / Wiener [dB]", "samples to 3 dB: picked, FxLMS", "refused"]
+        head = ["example", "picked", "basis, weights", "a1 / a1 Wiener [dB]", "FxLMS a1 [dB] (best step)",
+                "samples to 3 dB of a1: picked, FxLMS", "default step / best swept [samples]", "refused"]
         rows = []
         for name, r in self.examples.items():
-            fx = r["fxlms_samples_to_3db"]
+            fx = r["fxlms_samples_to_3db_a1"]
             fx_text = f"{fx}" if fx is not None else f"not within {r['fxlms_samples_run']}"
+            ratio = r["default_vs_best_step_samples_ratio"]
             rows.append([f"{name}: {TITLES[name]}", r["algorithm"], f"{r['basis']}, {r['n_weights']}",
-                         f"{r['attenuation_db']:.1f} / {r['wiener_db']:.1f}", f"{r['plant_attenuation_db']:.1f}",
-                         f"{r['fxlms_attenuation_db']:.1f} / {r['fxlms_wiener_db']:.1f}",
-                         f"{r['samples_to_3db']}, {fx_text}", r["refusal"] or "no"])
+                         f"{r['a1_attenuation_db']:.1f} / {r['a1_wiener_db']:.1f}",
+                         f"{r['fxlms_attenuation_db']:.1f} (mu_bar {r['fxlms_mu_bar']:g})",
+                         f"{r['samples_to_3db_a1']}, {fx_text}",
+                         f"{ratio:.2f}" if ratio is not None else "n/a", r["refusal"] or "no"])
         return head, rows
 
 
 def _ratio(r: dict):
-    """FxLMS's samples over the picked algorithm's, or its lower bound when FxLMS did not get there."""
-    if r["samples_to_3db"] is None:
+    """FxLMS's samples to 3 dB of the a1 optimum over the picked algorithm's, or its lower
+    bound when FxLMS did not get there."""
+    if r["samples_to_3db_a1"] is None:
         return None, None
-    if r["fxlms_samples_to_3db"] is not None:
-        return r["fxlms_samples_to_3db"] / r["samples_to_3db"], None
-    return None, r["fxlms_samples_run"] / r["samples_to_3db"]
+    if r["fxlms_samples_to_3db_a1"] is not None:
+        return r["fxlms_samples_to_3db_a1"] / r["samples_to_3db_a1"], None
+    return None, r["fxlms_samples_run"] / r["samples_to_3db_a1"]
 
 
 def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
@@ -92,23 +99,22 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
         ax.set_ylabel("J / J(0) [dB] (own cost)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize="small")
-    caption = ("Learning curves (block means of each algorithm's own cost, relative to its untuned value) of the "
-               "picked algorithm and of FxLMS on the same plant and basis; dashed: the causal Wiener optimum of "
-               "each cost.")
+    caption = ("Learning curves (block means of each algorithm's own cost, a1 itself for mfxrls and FxLMS, relative "
+               "to its untuned value) of the picked algorithm and of FxLMS (at the best step of its sweep) on the same "
+               "plant and basis; dashed: the causal Wiener optimum of each cost.")
     claims = []
     for name, r in examples.items():
-        gap = r["wiener_db"] - r["attenuation_db"]
-        claims.append(Claim(f"any_plant_{name}_wiener", f"{name}: the tuned {r['algorithm']} lies within 1 dB of "
-                            "the causal Wiener optimum of its cost", {"gap_db": gap}, "gap_db <= 1",
+        gap = r["a1_wiener_db"] - r["a1_attenuation_db"]
+        claims.append(Claim(f"any_plant_{name}_wiener", f"{name}: with every default, a1 lies within 1 dB of the "
+                            "causal Wiener optimum of a1 for the structure picked", {"gap_db": gap}, "gap_db <= 1",
                             bool(gap <= 1.0), "Beyond the paper"))
-        # FxLMS not within 3 dB counts as slower only if its run was at least as long
-        faster = r["samples_to_3db"] is not None and (
-            r["samples_to_3db"] < r["fxlms_samples_to_3db"] if r["fxlms_samples_to_3db"] is not None
-            else r["fxlms_samples_run"] >= r["samples_to_3db"])
-        claims.append(Claim(f"any_plant_{name}_faster", f"{name}: the {r['algorithm']} converges faster than "
-                            "FxLMS on the same plant and basis", {
-                                "samples_to_3db": r["samples_to_3db"], "fxlms_samples_to_3db":
-                                r["fxlms_samples_to_3db"], "fxlms_samples_run": r["fxlms_samples_run"]},
-                            "samples_to_3db < fxlms_samples_to_3db (FxLMS: none within a run of at least samples_to_3db counts as more)",
-                            bool(faster), "Beyond the paper", unit="samples"))
+        ratio, bound = r["fxlms_ratio"], r["fxlms_ratio_lower_bound"]
+        faster = (ratio is not None and ratio >= 10) or (bound is not None and bound >= 10)
+        claims.append(Claim(f"any_plant_{name}_faster", f"{name}: the {r['algorithm']} gets within 3 dB of the a1 "
+                            "optimum at least 10 times sooner than FxLMS at the best step of a sweep", {
+                                "samples_to_3db_a1": r["samples_to_3db_a1"],
+                                "fxlms_samples_to_3db_a1": r["fxlms_samples_to_3db_a1"],
+                                "fxlms_samples_run": r["fxlms_samples_run"]},
+                            "fxlms_samples_to_3db_a1 >= 10 samples_to_3db_a1 (FxLMS none within a run of at least "
+                            "10 samples_to_3db_a1 counts as more)", bool(faster), "Beyond the paper", unit="samples"))
     return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims)
