@@ -212,13 +212,42 @@ def test_cli_refuses_to_write_onto_a_device_or_folder(tmp_path, capsys):
     assert "is a folder" in capsys.readouterr().err
 
 
+def _kernel_arguments_of(entries: dict) -> dict:
+    """The constructor's keyword arguments from a controller file's entries (its own numbers)."""
+    kw = {k: entries[k] for k in ("h_sos", "n_sos", "mix_a", "mix_b", "mix_c", "mix_d", "fb_sos", "fb_gain")}
+    kw.update({k: int(entries[k]) for k in ("n_ref", "n_sens", "n_act")})
+    kw.update({k: float(entries[k]) for k in ("beta", "mu_bar", "eps")})
+    kw["deriv_sos"] = [entries[f"deriv_sos.{k}"] for k in range(3)]
+    return kw
+
+
+def _steps(controllers, n=300, seed=0):
+    """u (n, k, 6) and J (n, k) of the controllers stepped side by side on the same samples."""
+    rng = np.random.default_rng(seed)
+    us, js = [], []
+    for _ in range(n):
+        a0, a1 = rng.standard_normal(6), 1e-3 * rng.standard_normal(6)
+        out = [c.step(a0, a1) for c in controllers]
+        us.append([u for u, _ in out])
+        js.append([j for _, j in out])
+    return np.array(us), np.array(js)
+
+
+def _rel(x, ref):
+    return float(np.max(np.abs(np.asarray(x) - ref)) / np.max(np.abs(ref)))
+
+
 def test_files_of_the_first_writer_still_load(tmp_path):
     """tests/data/controller_format1_v0.1.hmc was written by hardmount 0.1.0 before the
     controller's entries were described by the core's field tables (w_star at the top level,
-    no guard.resume_samples, no basis or update entry, the Python writer): it still loads,
-    with the defaults for what it lacks, and steps exactly like the controller built today
-    from the same design; within rounding like the design's one-bank form (banks="one")."""
+    no guard.resume_samples, no basis or update entry, the Python writer), on another machine:
+    it still loads, with the defaults for what it lacks, and steps bit for bit like the
+    controller built today from its own numbers. Today's design of the same controller, on
+    this machine, is the same to the rounding of the machines' BLAS/LAPACK and kernels: its
+    numbers and its steps agree with the file's within tolerances derived below, in the
+    three-bank form and in the one-bank form (banks="one")."""
     import hardmount as hm
+    from hardmount.discrete import sos_to_ss
 
     path = Path(__file__).parent / "data" / "controller_format1_v0.1.hmc"
     old = export.controller_from_file(path)
@@ -228,25 +257,49 @@ def test_files_of_the_first_writer_still_load(tmp_path):
     assert old.guard["resume_samples"] == _core.guard_defaults()["resume_samples"]
     assert old.guard["on_bad_data"] == "hold" and old.guard["u_max"] == [800.0] * 6
     assert all(f"deriv_sos.{k}" in entries for k in range(3)) and "deriv_taps" not in entries
-    d = design_self_tuning(hm.stewart_flexible(), n=3)
-    one = design_self_tuning(hm.stewart_flexible(), n=3, banks="one")
-    run = {"w0": 0.5 * d.w_star(), "fs": d.fs, "guard": {"u_max": 800.0, "on_bad_data": "hold"}}
+    guard = {"u_max": 800.0, "on_bad_data": "hold"}
+    # Bit for bit where it holds: the file's own numbers and weights, this machine, this
+    # kernel path, the same samples.
+    own = _core.SelfTuningController(**_kernel_arguments_of(entries), w0=entries["w"].ravel(), fs=6400.0,
+                                     guard=guard)
+    u, j = _steps([old, own])
+    assert np.array_equal(u[:, 0], u[:, 1]) and np.array_equal(j[:, 0], j[:, 1])
+
+    model = hm.stewart_flexible()
+    d = design_self_tuning(model, n=3)
+    one = design_self_tuning(model, n=3, banks="one")
+    eps = np.finfo(float).eps
+    # beta = 1 / ||H||_2 (46) through the discrete Lyapunov solve A P A^T - P + B B^T = 0, whose
+    # operator I - A (x) A has condition kappa_L (7e8: H's triple pole at z = 0.998): a backward-
+    # stable solve puts P within about kappa_L eps of the exact one on each machine, and beta,
+    # P's -1/2 power, within half that; two machines differ by at most kappa_L eps.
+    A = sos_to_ss(d.h_sos, 1.0 / d.fs, d.method).A
+    kappa_l = np.linalg.cond(np.eye(A.size) - np.kron(A, A))
+    assert abs(d.beta - entries["beta"]) <= kappa_l * eps * d.beta
+    # w* = [-Dbar, -Kbar / beta] with Dbar, Kbar = B^-1 [D0, K0]: an LU solve of a 6 x 6 B is
+    # within n kappa(B) eps (n = 6) of the exact one; the Kbar / beta half adds beta's error.
+    w_file, w_now = entries["w_star"], d.w_star().reshape(6, 12)
+    model_tol = 6 * np.linalg.cond(model.B) * eps
+    assert _rel(w_file[:, :6], w_now[:, :6]) <= model_tol
+    assert _rel(w_file[:, 6:] * entries["beta"], w_now[:, 6:] * d.beta) <= model_tol
+    assert _rel(w_file[:, 6:], w_now[:, 6:]) <= model_tol + kappa_l * eps
+
+    run = {"w0": 0.5 * d.w_star(), "fs": d.fs, "guard": guard}
     same = _core.SelfTuningController(**d.kernel_arguments(), **run)
     new = _core.SelfTuningController(**one.kernel_arguments(), **run)
-    rng = np.random.default_rng(0)
-    us, js = [], []
-    for _ in range(300):
-        a0, a1 = rng.standard_normal(6), 1e-3 * rng.standard_normal(6)
-        u_old, j_old = old.step(a0, a1)
-        u_same, j_same = same.step(a0, a1)
-        assert np.array_equal(u_old, u_same) and j_old == j_same
-        u_new, j_new = new.step(a0, a1)
-        us.append((u_old, u_new))
-        js.append((j_old, j_new))
-    u = np.array(us)
-    j = np.array(js)
-    assert np.max(np.abs(u[:, 0] - u[:, 1])) <= 1e-9 * np.max(np.abs(u[:, 0]))
-    assert np.max(np.abs(j[:, 0] - j[:, 1])) <= 1e-9 * np.max(np.abs(j[:, 0]))
+    u, j = _steps([export.controller_from_file(path), same, new])  # a fresh copy of the file's
+    # The steps of today's designs against the file's. u = W psi meets beta twice: the Kbar / beta
+    # weights multiply the regressor's beta H a0, so beta's error cancels and u carries the
+    # model's (model_tol) and the kernels'. J = e^T e is a small difference of large error-
+    # filter signals: one ulp on a0 alone moves it by 1.5e-12 of max J on one path, and the
+    # kernel paths (FMA or not) differ by as much (docs/kernel.md, "Kernel paths"), so the
+    # kernels are held to 1e-11 of max J and 5e-11 of max |u| there, as across paths on one
+    # machine (tests/test_kernel_paths.py, tests/c). The mixing realization (modal form:
+    # eigenvectors from LAPACK) and the one-bank form's differences of one bank (deriv_taps)
+    # are other roundings of the same filter, at the same floor.
+    for k in (1, 2):
+        assert _rel(u[:, k], u[:, 0]) <= 5e-11 + model_tol, k
+        assert _rel(j[:, k], j[:, 0]) <= 1e-11, k
     # Saved again, it is a file of today's writer that reads back as the same controller.
     again = tmp_path / "again.hmc"
     old.save(str(again))
