@@ -69,7 +69,22 @@ def test_scheduler_address(two_cases):
 def test_local_processes_and_batches_agree(two_cases):
     """Two worker processes, one case per task: the rows of the synchronous run."""
     procs = run_sweep(two_cases, scheduler="processes", workers=2, batch=1, progress=False)
-    assert procs.rows == run_sweep(two_cases, scheduler="synchronous", progress=False).rows
+    sync = run_sweep(two_cases, scheduler="synchronous", progress=False)
+    # Not bit for bit: the workers run BLAS on one thread (sweep.WORKER_ENV) and on the kernel
+    # path they detect, this process on its default thread count and on the path it runs (a
+    # forced one in `make test-kernel-paths`). A threaded BLAS reduction sums in another order
+    # (rounding, relative n eps), and the closed loop carries rounding on at the floor
+    # docs/kernel.md measures: one ulp on a0 moves J by 1.5e-12 of max J, the kernel paths
+    # differ by 1e-12 of W. 1e-9 relative is that floor with a margin of 1000; a case that
+    # ran with another seed or model differs in the first digits.
+    assert len(procs.rows) == len(sync.rows) == len(two_cases)
+    for got, want in zip(procs.rows, sync.rows):
+        assert got.keys() == want.keys()
+        for key, v in want.items():
+            if isinstance(v, float):
+                assert got[key] == pytest.approx(v, rel=1e-9, abs=0), key
+            else:
+                assert got[key] == v, key
     meta = dict(procs.meta)
     assert meta.pop("seconds") > 0
     assert meta == {"tasks": 2, "batch": 1, "workers": 2, "plant_seconds": sum(c.duration_s for c in two_cases)}
