@@ -2,10 +2,14 @@
 
 In a log file a live bar is noise (a carriage-return update every few milliseconds on one
 endless line), so when the stream is not a terminal each step is written as its own line.
+So it is on a terminal whose width is unknown or 0 (a pseudo-terminal nobody sized, as
+under some CI runners and `script`): tqdm fits its bar into 0 columns, which prints
+nothing until the run ends.
 """
 from __future__ import annotations
 
 import io
+import os
 import sys
 import time
 
@@ -36,6 +40,17 @@ class _Lines(io.TextIOBase):
         self.stream.flush()
 
 
+def _terminal_width(stream) -> int:
+    """Columns of the terminal ``stream`` writes to; 0 where it is not a terminal or where its
+    width is unknown or 0."""
+    try:
+        if not stream.isatty():
+            return 0
+        return max(os.get_terminal_size(stream.fileno()).columns, 0)
+    except (AttributeError, OSError, ValueError):  # no isatty or fileno, closed, not a file
+        return 0
+
+
 class Progress:
     """Steps of a known total: ``with Progress(5, "reproduce") as p: p.step("Fig. 3")``.
 
@@ -54,7 +69,7 @@ class Progress:
 
     def _open(self, what: str, initial: int):
         """The tqdm bar, made at the first step so that its first line already says what runs."""
-        tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        tty = _terminal_width(self.stream) > 0
         kw = {} if tty else {"bar_format": "{desc}: {n_fmt}/{total_fmt} [{elapsed}]{postfix}",
                              "mininterval": 0.0}
         out = self.stream if tty else _Lines(self.stream)
