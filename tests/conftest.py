@@ -1,7 +1,37 @@
+import os
+
 import numpy as np
 import pytest
 
 import hardmount as hm
+from hardmount import _core
+
+# The kernel path every test starts on: HARDMOUNT_TEST_KERNEL_PATH=avx512|avx2|scalar forces
+# one for the whole session (`make test-kernel-paths` runs the kernels' tests on each path the
+# machine has); unset or "auto", the best this CPU has. Forcing is per process: what a test
+# runs in a subprocess or a worker process detects its own path.
+KERNEL_PATH = os.environ.get("HARDMOUNT_TEST_KERNEL_PATH", "auto") or "auto"
+
+
+def pytest_configure(config):
+    try:
+        _core.set_kernel_path(KERNEL_PATH)
+    except ValueError as exc:
+        raise pytest.UsageError(f"HARDMOUNT_TEST_KERNEL_PATH: {exc}") from None
+    if KERNEL_PATH != "auto" and _core.kernel_path() != KERNEL_PATH:
+        raise pytest.UsageError(f"HARDMOUNT_TEST_KERNEL_PATH={KERNEL_PATH}: this CPU has no {KERNEL_PATH} path "
+                                f"(the best it forces to is {_core.kernel_path()})")
+
+
+def pytest_report_header(config):
+    return f"hardmount kernel path: {_core.kernel_path()}" + ("" if KERNEL_PATH == "auto" else " (forced)")
+
+
+@pytest.fixture(autouse=True)
+def _session_kernel_path():
+    """A test that forces a path (or goes back to "auto") leaves the session's path behind it."""
+    yield
+    _core.set_kernel_path(KERNEL_PATH)
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,7 @@
 """Runtime CPU dispatch seen from Python: the path, forcing the scalar one, and the closed loop on
 both paths agreeing to rounding (FMA rounds once where the scalar path rounds twice)."""
+import os
+
 import numpy as np
 import pytest
 
@@ -9,13 +11,11 @@ from hardmount.selftuning.design import design_self_tuning
 from hardmount.selftuning.simulate import build_closed_loop
 
 
-@pytest.fixture
-def auto_path():
-    yield
+# tests/conftest.py puts the session's path (HARDMOUNT_TEST_KERNEL_PATH) back after each test.
+
+
+def test_path_names_and_forcing():
     _core.set_kernel_path("auto")
-
-
-def test_path_names_and_forcing(auto_path):
     best = _core.kernel_path()
     assert best in ("avx512", "avx2", "scalar")
     _core.set_kernel_path("scalar")
@@ -26,7 +26,8 @@ def test_path_names_and_forcing(auto_path):
         _core.set_kernel_path("sse")
 
 
-def test_fma_peak_is_higher_on_the_dispatched_path(auto_path):
+def test_fma_peak_is_higher_on_the_dispatched_path():
+    _core.set_kernel_path("auto")
     if _core.kernel_path() == "scalar":
         pytest.skip("this CPU has no AVX2/FMA: only the scalar path")
     fused = max(_core.bench_fma_peak() for _ in range(3))
@@ -39,7 +40,7 @@ def test_fma_peak_is_higher_on_the_dispatched_path(auto_path):
         _core.bench_fma_peak(iterations=0)
 
 
-def test_closed_loop_agrees_across_paths(auto_path):
+def test_closed_loop_agrees_across_paths():
     model = stewart_flexible()
     design = design_self_tuning(model, n=5, method="bilinear")
     a0 = np.random.default_rng(3).standard_normal((design.n_ref, 6400))
@@ -50,6 +51,8 @@ def test_closed_loop_agrees_across_paths(auto_path):
         return out, _core.kernel_path()
 
     fast, path = run()
+    session = os.environ.get("HARDMOUNT_TEST_KERNEL_PATH", "auto") or "auto"
+    assert session == "auto" or path == session  # the forced path, back after the tests before
     again, _ = run()
     _core.set_kernel_path("scalar")
     plain, plain_path = run()
