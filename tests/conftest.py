@@ -1,4 +1,6 @@
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -32,6 +34,18 @@ def _session_kernel_path():
     """A test that forces a path (or goes back to "auto") leaves the session's path behind it."""
     yield
     _core.set_kernel_path(KERNEL_PATH)
+
+
+@pytest.fixture(scope="session")
+def quick_report(tmp_path_factory):
+    """`hardmount reproduce --quick` as a user runs it (a subprocess; stderr is not a terminal,
+    so its progress is one line per step), run once for the session: (report folder, the
+    finished process). The tests read the folder; a test that adds files copies it first."""
+    out = tmp_path_factory.mktemp("quick-report")
+    proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "reproduce", "--quick", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return out, proc
 
 
 @pytest.fixture(scope="session")

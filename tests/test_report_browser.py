@@ -6,7 +6,6 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -73,11 +72,12 @@ def _chromium(*args, timeout=120):
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def report(tmp_path_factory, quick_report):
+    """The session's shortened study (tests/conftest.py), copied: the checked page and the
+    frames are written beside it. The report is one self-contained file."""
     out = tmp_path_factory.mktemp("browser-report")
-    proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "reproduce", "--quick", "--no-progress",
-                           "--out", str(out)], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
+    for name in ("report.html", "results.json"):
+        shutil.copy2(quick_report[0] / name, out / name)
     results = json.loads((out / "results.json").read_text())
     checked = out / "report-checked.html"
     checked.write_text((out / "report.html").read_text().replace("</body>", CHECKS + "</body>"))

@@ -17,14 +17,9 @@ FIG9_KEYS = {"discretization", "duration_s", "bias_n1", "bias_n3", "bias_n5", "b
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
-    out = tmp_path_factory.mktemp("report")
-    proc = subprocess.run(
-        [sys.executable, "-m", "hardmount.cli", "reproduce", "--quick", "--out", str(out)],
-        capture_output=True, text=True, timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr
-    return out, proc
+def report(quick_report):
+    """The shortened study, run once for the session (tests/conftest.py)."""
+    return quick_report
 
 
 def test_writes_report_figures_and_results(report):
