@@ -147,12 +147,20 @@ def test_reproduce_on_a_four_mount_model(tmp_path):
     assert r["fig11"]["axes"] == ["z", "Rx", "Ry"] and r["fig11"]["outputs"] == ["z", "Rx", "Ry", "tw"]
     assert np.shape(r["fig11"]["ff_n5_db"])[:2] == (4, 3)
     claims = {c["id"]: c for c in r["claims"]}
-    na = {k for k, c in claims.items() if c["pass"] is None}
+    na = {k for k, c in claims.items() if c["pass"] is None and not c.get("needs_full_run")}
+    short = {k for k, c in claims.items() if c["pass"] is None and c.get("needs_full_run")}
     assert {"suspension_modes", "bias_n5_below_1e-4", "n5_converges_in_20s", "exp_reduction_up_to_40db"} == na
     assert all(claims[k]["not_applicable"] for k in na)
-    assert all(isinstance(c["pass"], bool) and "not_applicable" not in c for k, c in claims.items() if k not in na)
+    # the shortened run does not judge what needs the full durations; a claim that does not
+    # apply to this model is reported as such, whatever the run's length
+    assert {"bias_decreases_with_n", "larger_n_lower_cost", "any_plant_paper_state_space_wiener"} <= short
+    assert not short & na and all(claims[k]["not_applicable"].startswith("not judged by the shortened") for k in short)
+    assert all(isinstance(c["pass"], bool) and "not_applicable" not in c for k, c in claims.items()
+               if k not in na | short)
     assert claims["static_gain"]["pass"] and claims["rolloff_n5"]["pass"]  # what eqs. (20)-(22) say holds here too
     html = (tmp_path / "report.html").read_text()
-    assert html.count(">n/a</td>") == len(na) and "do not apply to this model" in html
+    assert html.count(">n/a</td>") == len(na) + len(short) and "do not apply to this model" in html
+    assert f"{len(na)} of the paper&#x27;s claims do not apply" in html and f"run (--quick): {len(short)} claims" in html
     assert "on four-mount table with twist" in html
     assert f"not applying to four-mount table with twist: {', '.join(k for k in claims if k in na)}" in p.stdout
+    assert f"not judged by the shortened run: {', '.join(k for k in claims if k in short)}" in p.stdout

@@ -80,11 +80,51 @@ def test_claims_of_sections_2_to_4_hold(report):
     claims = {c["id"]: c for c in json.loads((out / "results.json").read_text())["claims"]}
     expected = {"suspension_modes", "rolloff_n1", "rolloff_n3", "rolloff_n5", "static_gain",
                 "parameter_error_1pct", "parameter_error_10pct", "sensor_filter_onset"}
-    # the time-domain claims need the full run (minutes); the quick run only checks they are reported
-    assert {"bias_decreases_with_n", "bias_n5_below_1e-4", "bias_n5_noise", "n5_reaches_model_based"} <= set(claims)
     assert expected <= set(claims)
     failed = [k for k in expected if not claims[k]["pass"]]
     assert not failed, failed
+
+
+# What takes the full run's durations to happen: converged weights and the time to converge
+# (Sec. 5.4: runs of 200 s, the noise run 2000 s; --quick runs 6 s), the depth the rig's tuning
+# reaches and the few H1 bins below 2 Hz (Sec. 6: 200 s tuning, 60 s measurement; --quick 10 s
+# and 8 s), and the example whose FeLMS converges in tens of seconds (--quick runs it 10 s).
+NEEDS_FULL_RUN = {"bias_decreases_with_n", "bias_n5_below_1e-4", "bias_n5_noise", "n5_reaches_model_based",
+                  "n5_converges_in_20s", "larger_n_lower_cost", "exp_reduction_up_to_40db",
+                  "exp_low_frequency_worse_than_passive", "any_plant_paper_state_space_wiener",
+                  "any_plant_paper_state_space_faster"}
+
+
+def test_the_shortened_run_holds_every_claim_it_judges(report):
+    """--quick judges the claims its durations can show, and holds every one of them; those
+    that need the full run's durations are measured and reported as not judged, in
+    results.json, on the command line and in the report (n/a, with the reason)."""
+    out, proc = report
+    claims = json.loads((out / "results.json").read_text())["claims"]
+    not_judged = [c["id"] for c in claims if c["pass"] is None]
+    assert set(not_judged) == NEEDS_FULL_RUN
+    for c in claims:
+        if c["pass"] is None:
+            assert c["needs_full_run"] is True and c["measured"] is not None, c["id"]
+            assert c["not_applicable"].startswith("not judged by the shortened run (--quick): "), c["id"]
+        else:
+            assert "needs_full_run" not in c and "not_applicable" not in c, c["id"]
+    judged = [c for c in claims if c["pass"] is not None]
+    assert [c["id"] for c in judged if not c["pass"]] == []
+    # judged as in the full run: the frequency domain, the frozen loop's cost, the rig's
+    # comparisons over 2-300 Hz, the guard rails and the examples that converge in the run
+    assert {"cost_prediction", "exp_self_tuned_beats_model_based", "exp_higher_n_more_rolloff",
+            "reliability_nan_burst", "any_plant_nmp_beam_faster", "any_plant_coupled_2x2_wiener"} <= {
+        c["id"] for c in judged}
+    lines = proc.stdout.splitlines()
+    assert lines[0].endswith(f"({len(judged)} of {len(judged)} claims and checks hold)"), lines
+    assert lines[1] == ("not judged by the shortened run: " + ", ".join(not_judged)
+                        + " (they need the full run's durations: run without --quick)"), lines
+    assert len(lines) == 2  # nothing "not holding", nothing "not applying"
+    html = (out / "report.html").read_text()
+    assert html.count(">n/a</td>") == len(not_judged)
+    assert f"This is a shortened run (--quick): {len(not_judged)} claims about what takes" in html
+    assert html.count("Not judged by the shortened run (--quick): ") == len(not_judged)
 
 
 def test_feedforward_orders_are_ordered(report):

@@ -213,9 +213,13 @@ def _reproduce(args) -> int:
     results = reproduce(args.out, quick=args.quick, show_progress=not args.no_progress, model=the_model(args.model))
     judged = [c for c in results["claims"] if c["pass"] is not None]
     failed = [c["id"] for c in judged if not c["pass"]]
-    na = [c["id"] for c in results["claims"] if c["pass"] is None]
+    short = [c["id"] for c in results["claims"] if c["pass"] is None and c.get("needs_full_run")]
+    na = [c["id"] for c in results["claims"] if c["pass"] is None and not c.get("needs_full_run")]
     n = len(judged)
     print(f"report: {args.out}/report.html ({n - len(failed)} of {n} claims and checks hold)")
+    if short:
+        print("not judged by the shortened run: " + ", ".join(short)
+              + " (they need the full run's durations: run without --quick)")
     if na:
         print(f"not applying to {results['meta']['model']}: " + ", ".join(na)
               + " (they compare with the paper's numbers for its own plant)")
@@ -237,7 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("reproduce", help="run the paper's study and write the report", formatter_class=_HelpFormatter)
     p.add_argument("--out", default="hardmount-report", help="output folder (default: ./hardmount-report)")
-    p.add_argument("--quick", action="store_true", help="a shortened run (for tests)")
+    p.add_argument("--quick", action="store_true", help="a shortened run (for tests); the claims that need the "
+                   "full run's durations are reported as not judged")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.add_argument("--model", metavar="FILE", help=MODEL_HELP + "; with another model the claims that compare with "
                    "the paper's numbers are reported as not applying")

@@ -65,9 +65,12 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
               model: MechanicalModel | None = None) -> dict:
     """Run the study, write the report into ``out_dir`` and return the results dict.
 
-    ``quick`` shortens the run for tests (fewer frequency points); the pipeline is the same.
-    ``model`` (default: the paper's Appendix E model) is the plant of Secs. 2-6; for another
-    model the claims that compare with the paper's numbers are reported as not applying.
+    ``quick`` shortens the run for tests (fewer frequency points, runs of seconds instead of
+    minutes); the pipeline is the same, and the claims about what takes the full durations to
+    happen (converged weights, convergence times, long measurements) are measured and reported
+    as not judged. ``model`` (default: the paper's Appendix E model) is the plant of Secs. 2-6;
+    for another model the claims that compare with the paper's numbers are reported as not
+    applying.
     """
     from .. import __version__
 
@@ -92,9 +95,11 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             png = figure_png(fig)
             (out / "figures" / f"{name}.png").write_bytes(png)
             figures[name] = (png, caption)
-        # the shipped examples are plants of their own: their claims hold whatever the model
+        # the shipped examples are plants of their own: their claims hold whatever the model;
+        # a shortened run judges only the claims its durations can show
         claims = [c.for_model(model.name or "this model", paper)
                   for c in freq.claims + sim.claims + exp.claims + rel.claims] + anyp.claims
+        claims = [c.for_run(quick) for c in claims]
         results = {
             "schema_version": SCHEMA_VERSION,
             "meta": {

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..examples.any_plant import EXAMPLES, run_example
+from ..examples.any_plant import EXAMPLES, example_parameters, run_example
 from .claims import Claim
 
 __all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO"]
@@ -33,6 +33,21 @@ INTRO = (
     "(tests/test_paper_state_space.py); the hybrid is refused for it (the accelerometers' zeros at z = 1 "
     "have no outer factor) and its FxLMS, at 40 000 multiply-adds a sample, runs two thirds of FeLMS's span."
 )
+
+
+# The examples whose shortened run (quick_samples) ends before the picked algorithm converges,
+# so that --quick cannot judge their claims (within 1 dB of the optimum, faster than FxLMS):
+# the paper's own plant and FeLMS, whose damping half of W converges last (Sec. 5.4, Fig. 8).
+# The other examples' shortened runs converge and are judged.
+SLOW = {"paper_state_space": "the paper's FeLMS takes tens of seconds to converge on its own plant (Sec. 5.4, Fig. 8)"}
+
+
+def _needs_full_run(name: str) -> str:
+    if name not in SLOW:
+        return ""
+    p = example_parameters()[name]
+    return (f"its shortened run is {p['quick_samples'] / p['fs']:g} s ({int(p['quick_samples'])} samples), "
+            f"the full one {p['samples'] / p['fs']:g} s, and {SLOW[name]}")
 
 
 @dataclass
@@ -100,7 +115,7 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
         gap = r["wiener_db"] - r["attenuation_db"]
         claims.append(Claim(f"any_plant_{name}_wiener", f"{name}: the tuned {r['algorithm']} lies within 1 dB of "
                             "the causal Wiener optimum of its cost", {"gap_db": gap}, "gap_db <= 1",
-                            bool(gap <= 1.0), "Beyond the paper"))
+                            bool(gap <= 1.0), "Beyond the paper", needs_full_run=_needs_full_run(name)))
         # FxLMS not within 3 dB counts as slower only if its run was at least as long
         faster = r["samples_to_3db"] is not None and (
             r["samples_to_3db"] < r["fxlms_samples_to_3db"] if r["fxlms_samples_to_3db"] is not None
@@ -110,5 +125,5 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
                                 "samples_to_3db": r["samples_to_3db"], "fxlms_samples_to_3db":
                                 r["fxlms_samples_to_3db"], "fxlms_samples_run": r["fxlms_samples_run"]},
                             "samples_to_3db < fxlms_samples_to_3db (FxLMS: none within a run of at least samples_to_3db counts as more)",
-                            bool(faster), "Beyond the paper", unit="samples"))
+                            bool(faster), "Beyond the paper", unit="samples", needs_full_run=_needs_full_run(name)))
     return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims)

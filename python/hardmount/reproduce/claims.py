@@ -35,10 +35,16 @@ class Claim:
     # the target is a number of the paper's own plant (its modes, levels, times): it says
     # nothing about another model, where the claim is measured but reported as not applying
     paper_only: bool = False
-    not_applicable: str = ""  # why the claim does not apply to the model of this run; "" where it does
+    not_applicable: str = ""  # why the claim is not judged in this run; "" where it is judged
+    # why a shortened run (--quick) cannot judge the claim: it is about what takes the full run's
+    # durations to happen (converged weights, a convergence time, a long measurement); "" where
+    # the shortened run judges it as the full one does
+    needs_full_run: str = ""
+    shortened: bool = False  # not judged because this run was shortened (not_applicable says why)
 
     @property
     def applies(self) -> bool:
+        """Whether this run judges the claim (it applies to the model and the run is long enough)."""
         return not self.not_applicable
 
     def for_model(self, model_name: str, paper: bool) -> "Claim":
@@ -48,13 +54,25 @@ class Claim:
         return replace(self, not_applicable=f"the target is a number of the paper's Stewart platform; "
                                             f"{model_name} is another plant, so the value is reported, not judged")
 
+    def for_run(self, quick: bool) -> "Claim":
+        """This claim for a shortened run (``quick``): one that needs the full run's durations is
+        measured and reported, not judged. A claim that does not apply to the model stays so."""
+        if not quick or not self.needs_full_run or not self.applies:
+            return self
+        return replace(self, not_applicable=f"not judged by the shortened run (--quick): {self.needs_full_run}",
+                       shortened=True)
+
     def to_json(self) -> dict:
         d = asdict(self)
         passed = bool(d.pop("passed"))
         d.pop("paper_only")
+        d.pop("needs_full_run")
         d["pass"] = passed if self.applies else None
         if self.applies:
             d.pop("not_applicable")
+        if self.shortened:
+            d["needs_full_run"] = True
+        d.pop("shortened")
         d["measured"] = _plain(self.measured)
         return d
 

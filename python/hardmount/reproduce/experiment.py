@@ -25,6 +25,9 @@ STYLES = {"passive": {"color": "tab:blue", "linestyle": "--"}, "feedback": {"col
 F_PLOT = (0.5, 3000.0)
 COHERENCE_MIN = 0.8  # H1 estimates with a lower multiple coherence are drawn faint, not as data
 N_LOG_GRID = 300  # results.json keeps the curves at about this many log-spaced frequencies
+# (tuning, measurement) in seconds of the full study and of the shortened one (--quick)
+FULL_DURATIONS = (200.0, 60.0)
+QUICK_DURATIONS = (10.0, 8.0)
 
 
 def log_grid_indices(f: np.ndarray, n: int = N_LOG_GRID) -> np.ndarray:
@@ -41,6 +44,7 @@ class ExperimentStudy:
     rig: VirtualRig
     claims: list = field(default_factory=list)
     figures: dict = field(default_factory=dict)
+    durations: tuple = FULL_DURATIONS  # (tuning, measurement) in seconds
 
     def _f(self):
         f = self.result.frf["passive"].freq_hz
@@ -101,9 +105,9 @@ def run_experiment_study(quick: bool = False, progress=None, model=None) -> Expe
     """Sec. 6 on the virtual rig of ``model`` (default: the paper's Appendix E model)."""
     model = model or stewart_flexible()
     rig = VirtualRig.paper(model)
-    tune_s, measure_s = (10.0, 8.0) if quick else (200.0, 60.0)
+    tune_s, measure_s = QUICK_DURATIONS if quick else FULL_DURATIONS
     res = run_experiment(rig, orders=ORDERS, tune_s=tune_s, measure_s=measure_s, progress=progress)
-    study = ExperimentStudy(res, rig)
+    study = ExperimentStudy(res, rig, durations=(tune_s, measure_s))
     study.claims = _claims(study, quick)
     study.figures = _figures(study)
     return study
@@ -114,6 +118,7 @@ def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
     f = frf["passive"].freq_hz
     band = (f >= 2) & (f <= 300)
     note_q = " (quick run: short tuning and measurement)" if quick else ""
+    tune_s, measure_s = s.durations
     pairs, names = s.pairs(), s.pair_names()
     reduction, median = [], []
     for i, j in pairs:
@@ -140,7 +145,9 @@ def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
         "out (noisier sensors, unmodeled dynamics, nonlinearity). Share of the 2-300 Hz bins where the n = 5 "
         f"estimate's multiple coherence is below {COHERENCE_MIN:g} (drawn faint in Figs. 10-11): {poor_text}; "
         "there the output is mostly sensor noise and a single bin says little, hence the running median."
-        + note_q, unit="dB", paper_only=True)]
+        + note_q, unit="dB", paper_only=True,
+        needs_full_run=f"the depth of the cancellation grows with the tuning time and has not levelled off after "
+                       f"{tune_s:g} s (the full run tunes for {FULL_DURATIONS[0]:g} s)")]
     low = f < 2.0
     excess = [float(np.max(_db(frf["ff_n5"], i, j)[low] - _db(frf["passive"], i, j)[low])) for i, j in pairs]
     claims.append(Claim(
@@ -150,7 +157,10 @@ def _claims(s: ExperimentStudy, quick: bool) -> list[Claim]:
         bool(all(0 < e < 6 for e in excess)), "Sec. 6",
         f"Largest excess over the H1 bins below 2 Hz (resolution {f[1] - f[0]:.2f} Hz), n = 5; the same statistic "
         "as the model-based claim of Fig. 3, which peaks near 0.7 Hz and turns negative above about 1.3 Hz."
-        + note_q, unit="dB"))
+        + note_q, unit="dB",
+        needs_full_run=f"below 2 Hz the {measure_s:g} s measurement has {int(np.sum(low))} H1 bins and the weights' "
+                       f"slow damping half has not converged in {tune_s:g} s of tuning (the full run: "
+                       f"{FULL_DURATIONS[0]:g} s tuning, {FULL_DURATIONS[1]:g} s measurement)"))
     better = [float(np.median((_db(frf["ff_n5"], i, j) - _db(frf["model_based_nominal"], i, j))[band]))
               for i, j in pairs]
     claims.append(Claim(

@@ -87,9 +87,10 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
     """``sections``: (heading, intro_text, [(name, png_bytes, caption), ...][, (header, rows)]);
     ``claims``: Claim objects."""
     e = html.escape
-    judged = [c for c in claims if getattr(c, "applies", True)]  # a claim that does not apply is not counted
+    judged = [c for c in claims if getattr(c, "applies", True)]  # a claim not judged here is not counted
     n_pass = sum(c.passed for c in judged)
-    n_na = len(claims) - len(judged)
+    n_short = sum(bool(getattr(c, "shortened", False)) for c in claims)
+    n_na = len(claims) - len(judged) - n_short
 
     def result(c) -> str:
         if not getattr(c, "applies", True):
@@ -98,7 +99,12 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
         return f"<td data-label='result' class='{'pass' if c.passed else 'fail'}'>{'pass' if c.passed else 'FAIL'}</td>"
 
     def note(c) -> str:
-        text = c.note if getattr(c, "applies", True) else f"Does not apply: {c.not_applicable}. {c.note}".strip()
+        if getattr(c, "applies", True):
+            text = c.note
+        elif getattr(c, "shortened", False):
+            text = f"Not judged by the shortened run (--quick): {c.needs_full_run}. {c.note}".strip()
+        else:
+            text = f"Does not apply: {c.not_applicable}. {c.note}".strip()
         opened = "" if c.passed or not getattr(c, "applies", True) else " open"
         return f"<details{opened}><summary>how measured</summary><p>{e(text)}</p></details>" if text else ""
 
@@ -112,6 +118,9 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
     not_applying = (f" {n_na} of the paper's claims do not apply to this model (marked n/a): their targets are "
                     "numbers of the paper's own plant, so the value measured here is given but not judged."
                     if n_na else "")
+    not_judged = (f" This is a shortened run (--quick): {n_short} claims about what takes the full run's durations "
+                  "to happen (converged weights, convergence times, long measurements) are measured but not judged "
+                  "(marked n/a); the full run judges them." if n_short else "")
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
         "<meta name='viewport' content='width=device-width, initial-scale=1'>",
@@ -121,7 +130,7 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
         f"<h2>Claims of the paper</h2><p>{n_pass} of {len(judged)} hold: the paper's claims, plus checks of this "
         "implementation (section 'validation' and 'reliability'). Every value was measured by this run; the "
         "numbers are also in <code>results.json</code> (curves on a log grid; full resolution in "
-        f"<code>results.npz</code>). Where a claim does not hold, 'how measured' under it says why.{e(not_applying)}</p>",
+        f"<code>results.npz</code>). Where a claim does not hold, 'how measured' under it says why.{e(not_applying)}{e(not_judged)}</p>",
         "<nav><ul>" + "".join(f"<li><a href='#s{i}'>{e(sec[0])}</a></li>" for i, sec in enumerate(sections))
         + "</ul></nav>",
         "<table class='claims cards' id='claims'><colgroup><col class='id'><col class='claim'><col class='measured'>"

@@ -199,19 +199,27 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
     r = s.runs
     bias = {n: r[f"n{n}"].bias("w_star") for n in ORDERS}
     note_q = " (quick run: too short to converge; see the full report)" if quick else ""
+    full, full_noise, _ = _durations(False)
+    # what a shortened run cannot show: the converged state and the time it takes to reach it
+    converged = (f"the {s.duration_s:g} s runs end before the weights converge: J settles after tens of "
+                 f"seconds (Fig. 8 of the full run, whose runs last {full:g} s)")
+    settled_noise = (f"the {s.noise_duration_s:g} s noise run cannot average the weights' jitter down to their bias "
+                     f"(the full run's lasts {full_noise:g} s)")
+    timed = (f"the time to converge is measured against the run's own tail, so a {s.duration_s:g} s run cannot "
+             "show one longer than itself")
     claims = [
         Claim("bias_decreases_with_n", "The average relative bias decreases as n grows (Fig. 9).",
               [float(f"{bias[n]:.3g}") for n in ORDERS], "bias(n=1) > bias(n=3) > bias(n=5)",
               bool(bias[1] > bias[3] > bias[5]), "Sec. 5.4",
               f"Mean |w - w*|/|w*| over the {r['n1'].w_final.size} weights, w averaged over the last 10 % of the "
-              "run." + note_q),
+              "run." + note_q, needs_full_run=converged),
         Claim("bias_n5_below_1e-4", "For n = 5 the average relative bias is below 0.01 % (Fig. 9).",
               float(f"{bias[5]:.3g}"), "< 1e-4", bool(bias[5] < 1e-4), "Sec. 5.4",
               f"bilinear discretization of plant and controller; w_opt itself lies "
               f"{np.mean(np.abs(s.w_opt['n5'] - r['n5'].w_star) / np.abs(r['n5'].w_star)):.2g} from w*, and the "
               f"tuned weights {r['n5'].bias('w_opt'):.2g} from w_opt (their jitter around it, averaged over the "
               "last 10 % of the run, so the value depends on the realization of a0)." + _other_seeds(s) + note_q,
-              paper_only=True),
+              paper_only=True, needs_full_run=converged),
     ]
     b_noise = r["n5_noise"].bias("w_star")
     predicted = bias_prediction(1.0, SIGMA_N0**2)
@@ -221,13 +229,15 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
         bool(5e-3 <= b_noise <= 2e-2), "Sec. 5.4",
         f"n = 5, {count_word(r['n5'].n_ref)} white n0 channels of variance 0.01 added to a0, {s.noise_duration_s:g} s run (mean w over "
         f"the last 10 %); the discrete optimum with this noise lies "
-        f"{np.mean(np.abs(s.w_opt['n5_noise'] - r['n5'].w_star) / np.abs(r['n5'].w_star)):.4f} from w*." + note_q))
+        f"{np.mean(np.abs(s.w_opt['n5_noise'] - r['n5'].w_star) / np.abs(r['n5'].w_star)):.4f} from w*." + note_q,
+        needs_full_run=settled_noise))
     J_st, J_mb = _tail(r["n5"].J), _tail(r["model_based_n5"].J)
     claims.append(Claim(
         "n5_reaches_model_based", "For n = 5 the self-tuned cost reaches the cost of the model-based controller (Fig. 8).",
         {"self_tuned": float(f"{J_st:.4g}"), "model_based": float(f"{J_mb:.4g}")},
         "self-tuned tail cost within 10 % of the model-based one", bool(abs(J_st - J_mb) <= 0.1 * J_mb), "Sec. 5.4",
-        "Mean of J over the last 10 % of the run; both runs see the same floor signal (same seed)." + note_q))
+        "Mean of J over the last 10 % of the run; both runs see the same floor signal (same seed)." + note_q,
+        needs_full_run=converged))
     t_conv = _convergence_time(r["n5"])
     tau = s.slowest_time_constant_s
     claims.append(Claim(
@@ -239,12 +249,12 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
         "decades of Fig. 8 take about "
         f"{0.5 * tau * np.log(r['n5'].J[:10].mean() / _tail(r['n5'].J)):.0f} s: the simulation follows the "
         "analysis, and the paper's 20 s would need a regressor with half the eigenvalue spread." + note_q,
-        paper_only=True))
+        paper_only=True, needs_full_run=timed))
     j1, j3, j5 = (_tail(r[f"n{n}"].J) for n in ORDERS)
     claims.append(Claim(
         "larger_n_lower_cost", "Larger n converges to a lower cost (Fig. 8).",
         [float(f"{j:.3g}") for j in (j1, j3, j5)], "J(n=1) > J(n=3) > J(n=5)", bool(j1 > j3 > j5), "Sec. 5.4",
-        "Mean of J over the last 10 % of each run." + note_q))
+        "Mean of J over the last 10 % of each run." + note_q, needs_full_run=converged))
     pred, sim = s.predicted_cost["model_based_n5"], J_mb
     claims.append(Claim(
         "cost_prediction", "Check (not a claim of the paper): the frequency-domain cost of the frozen loop "
