@@ -20,6 +20,22 @@ HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(scope="module")
+def short_bench_after_scalar():
+    """One short in-process bench run with the scalar path forced before it (each run compiles
+    numba's kernel anew: seconds), shared by the tests that need one: (result, the path that
+    runs after it). The path that ran before the fixture is put back."""
+    before = _core.kernel_path()
+    _core.set_kernel_path("auto")
+    restore = "auto" if _core.kernel_path() == before else before
+    try:
+        _core.set_kernel_path("scalar")
+        r = bench.run_bench(controller_samples=200, sim_seconds=0.05, reference_seconds=0.01)
+        return r, _core.kernel_path()
+    finally:
+        _core.set_kernel_path(restore)
+
+
 def test_bench_writes_json(tmp_path):
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, "-m", "hardmount.cli", "bench", "--samples", "2000", "--seconds", "0.5",
@@ -86,7 +102,7 @@ def test_numba_kernel_is_the_tests_one():
     assert Path(kernel.__file__).resolve() == ROOT / "tests" / "numba_kernel.py"
 
 
-def test_sweep_scaling_is_run_sweep_timed():
+def test_sweep_scaling_is_run_sweep_timed(short_bench_after_scalar):
     """`hardmount bench --sweep`: run_sweep's own wall time per worker count, the speedup
     their ratio, and the table rows."""
     r = bench.sweep_scaling(4, duration_s=0.5, workers=(1, 2), repeats=1)["sweep"]
@@ -94,8 +110,7 @@ def test_sweep_scaling_is_run_sweep_timed():
     assert all(t > 0 for t in r["seconds"].values())
     assert r["speedup"]["1"] == 1.0
     assert r["speedup"]["2"] == pytest.approx(r["seconds"]["1"] / r["seconds"]["2"], rel=1e-12)
-    table = bench.format_table({**bench.run_bench(controller_samples=200, sim_seconds=0.05, reference_seconds=0.01),
-                                "sweep": r})
+    table = bench.format_table({**short_bench_after_scalar[0], "sweep": r})
     assert "sweep of 4 cases of 0.5 s, 2 worker(s)" in table
 
 
@@ -117,14 +132,10 @@ def test_missed_targets_are_named():
     assert bench.missed_targets({}) == []
 
 
-def test_forced_path_survives_the_bench():
+def test_forced_path_survives_the_bench(short_bench_after_scalar):
     """A path forced before the bench is forced again after it."""
-    try:
-        _core.set_kernel_path("scalar")
-        r = bench.run_bench(controller_samples=200, sim_seconds=0.05, reference_seconds=0.01)
-        assert _core.kernel_path() == "scalar" and r["kernel_path"] == "scalar"
-    finally:
-        _core.set_kernel_path("auto")
+    r, after = short_bench_after_scalar
+    assert after == "scalar" and r["kernel_path"] == "scalar"
 
 
 def test_limits_say_what_the_run_measured():
