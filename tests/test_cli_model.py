@@ -160,7 +160,8 @@ def test_reproduce_on_a_four_mount_model(tmp_path):
     assert claims["static_gain"]["pass"] and claims["rolloff_n5"]["pass"]  # what eqs. (20)-(22) say holds here too
     html = (tmp_path / "report.html").read_text()
     assert html.count(">n/a</td>") == len(na) + len(short) and "do not apply to this model" in html
-    assert f"{len(na)} of the paper&#x27;s claims do not apply" in html and f"run (--quick): {len(short)} claims" in html
+    assert f"{len(na)} of the paper&#x27;s claims do not apply" in html
+    assert f"run (--quick): {len(short)} claims" in html
     assert "on four-mount table with twist" in html
     assert f"not applying to four-mount table with twist: {', '.join(k for k in claims if k in na)}" in p.stdout
     assert f"not judged by the shortened run: {', '.join(k for k in claims if k in short)}" in p.stdout

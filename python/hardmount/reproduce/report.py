@@ -130,7 +130,8 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
         f"<h2>Claims of the paper</h2><p>{n_pass} of {len(judged)} hold: the paper's claims, plus checks of this "
         "implementation (section 'validation' and 'reliability'). Every value was measured by this run; the "
         "numbers are also in <code>results.json</code> (curves on a log grid; full resolution in "
-        f"<code>results.npz</code>). Where a claim does not hold, 'how measured' under it says why.{e(not_applying)}{e(not_judged)}</p>",
+        f"<code>results.npz</code>). Where a claim does not hold, 'how measured' under it says why."
+        f"{e(not_applying)}{e(not_judged)}</p>",
         "<nav><ul>" + "".join(f"<li><a href='#s{i}'>{e(sec[0])}</a></li>" for i, sec in enumerate(sections))
         + "</ul></nav>",
         "<table class='claims cards' id='claims'><colgroup><col class='id'><col class='claim'><col class='measured'>"
