@@ -8,7 +8,9 @@ accepts and picks the design that works:
   an accelerometer on a hard-mounted machine);
 - a continuous P2hat with the accelerometers' double zero at s = 0 per channel (the
   paper's plant as a plain state space): the paper's FeLMS with its three banks, whose
-  structure holds the ideal feedforward, so that its fixed point is the a1 optimum;
+  structure holds the rigid plant's ideal feedforward w*, so that its fixed point (its
+  filtered cost's) lies near the a1 optimum (not at it where the plant is flexible: the
+  report's "Beyond the paper" measures how near);
 - any other stable P2hat: an update whose fixed point is the causal Wiener optimum of a1
   itself (docs/kernel.md, "Update algorithms and their fixed points"): the
   delay-compensated filtered-reference RLS (mfxrls) where its N^2 cost fits the real-time
@@ -195,8 +197,9 @@ def _a1_optimal(P, kw, basis, disturbance, rls):
     if paper is not None:
         return _said(paper, "felms: P2hat has a double zero at s = 0 per channel (accelerometers on a "
                      "hard-mounted machine) and is otherwise minimum phase: the paper's error filter psi, s psi, "
-                     "s^2 psi takes it (eq. 31), and its structure holds the ideal feedforward, so its fixed point "
-                     "is the a1 optimum")
+                     "s^2 psi takes it (eq. 31); its structure holds the rigid plant's ideal feedforward w*, so its "
+                     "fixed point, its filtered cost's, lies near the a1 optimum, not at it where the plant is "
+                     "flexible")
     fs, ns = kw["fs"], P.n_outputs
     delay, span = _impulse_spans(_discrete_p2(P, 1.0 / fs, kw["method"]))
     if basis is not None:
