@@ -21,7 +21,7 @@ GUARD_FIELDS: list[dict[str, Any]]
 """The guard parameters, described once in the core (GuardConfig::FIELDS): dicts of name,
 kind and doc, in documentation order: a0_max, a1_max, u_max, on_bad_data, ramp_samples,
 w_norm_max, cost_ratio, cost_window, cost_min_drift, cost_settle, cost_drift,
-snapshot_every, recover_after, stuck_after, resume_samples."""
+snapshot_every, recover_after, stuck_after, resume_samples, off_ratio."""
 SPEC_FIELDS: list[dict[str, Any]]
 """Every entry of a controller's specification, described once in the core: dicts of name,
 kind (count, scalar, array, array list, text), shape, optional (what absence means, or

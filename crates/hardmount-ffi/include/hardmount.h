@@ -204,6 +204,11 @@ typedef struct HmGuardParams {
    Samples over which the output returns to the control law after bad data (0: at once).
    */
   uint32_t resume_samples;
+  /*
+   Divergence when a1 stays above this times its estimate without feedforward, or its
+   level at the trusted weights (> 1, `INFINITY`: off).
+   */
+  double off_ratio;
 } HmGuardParams;
 
 /*

@@ -78,6 +78,9 @@ pub struct HmGuardParams {
     pub stuck_after: u32,
     /// Samples over which the output returns to the control law after bad data (0: at once).
     pub resume_samples: u32,
+    /// Divergence when a1 stays above this times its estimate without feedforward, or its
+    /// level at the trusted weights (> 1, `INFINITY`: off).
+    pub off_ratio: f64,
 }
 
 /// Every array of the paper's controller (generalized FIR basis, filtered-error LMS with
@@ -308,6 +311,7 @@ fn guard_params(g: &GuardConfig) -> HmGuardParams {
         recover_after: g.recover_after,
         stuck_after: g.stuck_after,
         resume_samples: g.resume_samples,
+        off_ratio: g.off_ratio,
     }
 }
 
@@ -376,6 +380,7 @@ unsafe fn guard_config(g: *const HmGuardParams, n_act: usize) -> Result<GuardCon
         recover_after: g.recover_after,
         stuck_after: g.stuck_after,
         resume_samples: g.resume_samples,
+        off_ratio: g.off_ratio,
     })
 }
 

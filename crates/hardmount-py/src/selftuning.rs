@@ -71,7 +71,12 @@ fn lag_pairs(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<usize>> {
     if arr.shape().first() == Some(&0) {
         return Ok(Vec::new());
     }
-    let v = view("plant_lags", &arr, &["n_taps", "2"], &[Dim::Any, Dim::Is(2)])?;
+    let v = view(
+        "plant_lags",
+        &arr,
+        &["n_taps", "2"],
+        &[Dim::Any, Dim::Is(2)],
+    )?;
     v.iter()
         .enumerate()
         .map(|(i, &x)| {

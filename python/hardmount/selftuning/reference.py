@@ -27,6 +27,8 @@ NONFINITE_INPUT, OUT_OF_RANGE, STUCK_INPUT, SATURATED, DIVERGED, ROLLED_BACK, NO
 
 U32_MAX = 2**32 - 1
 F64_MAX = float(np.finfo(float).max)
+MIN_STEP_SCALE = 1.0 / 1024.0  # guard.rs: the smallest step scale divergences leave
+LOCK_AFTER = 8  # guard.rs: runaways without a clean snapshot before adaptation stops
 
 
 def _fmin(a: float, b: float) -> float:
@@ -273,6 +275,10 @@ class FilteredErrorLms:
         self.phi = np.zeros_like(self.phi)
         self.e = np.zeros_like(self.e)
 
+    def disturbance(self):
+        """No model of the feedforward's part of a1."""
+        return None
+
     def on_rollback(self):
         """`Update::on_rollback`: nothing to forget."""
 
@@ -318,15 +324,22 @@ class FilteredReferenceLms:
             raise ValueError(f"sec_sos must have shape (n_sens, n_act, n_sections, 6) = "
                              f"({n_sens}, {n_act}, n_sections, 6), got {sec.shape}")
         self.banks = [[SosBank(sec[s, j], n_regressor) for j in range(n_act)] for s in range(n_sens)]
+        self.v_banks = [[SosBank(sec[s, j], 1) for j in range(n_act)] for s in range(n_sens)]
         self.r = np.zeros((n_sens, n_act, n_regressor))
         self.e = np.zeros(n_sens)
+        self.d = np.zeros(n_sens)
 
     def reset(self):
-        for row in self.banks:
+        for row in self.banks + self.v_banks:
             for b in row:
                 b.reset()
         self.r = np.zeros_like(self.r)
         self.e = np.zeros_like(self.e)
+        self.d = np.zeros_like(self.d)
+
+    def disturbance(self):
+        """`d = a1 - S (W psi)`: the estimate of a1 without feedforward."""
+        return self.d
 
     def on_rollback(self):
         """`Update::on_rollback`: nothing to forget."""
@@ -336,10 +349,16 @@ class FilteredReferenceLms:
         return j * mu
 
     def measure(self, psi, a1, W=None):
+        """`r = S psi`, `e = a1` and, given W (not for the hybrid's inner factor),
+        `d = a1 - S (W psi)`."""
         for s, row in enumerate(self.banks):
             for j, bank in enumerate(row):
                 self.r[s, j] = bank.step(psi)
         self.e = np.array(a1, dtype=float)
+        if W is not None:
+            v = W @ psi
+            self.d = np.array([a1[s] - sum(float(b.step(v[jj:jj + 1])[0]) for jj, b in enumerate(row))
+                               for s, row in enumerate(self.v_banks)])
         mu = self.mu_bar / (self.eps + np.sum(self.r * self.r))
         return float(self.e @ self.e), float(mu)
 
@@ -361,8 +380,6 @@ class DelayCompensatedRls:
     def __init__(self, *, sec_sos, n_regressor, n_sens, n_act, mu_bar, eps, rls_forgetting, rls_p0):
         self.fx = FilteredReferenceLms(sec_sos=sec_sos, n_regressor=n_regressor, n_sens=n_sens, n_act=n_act,
                                        mu_bar=mu_bar, eps=eps)
-        sec = np.asarray(sec_sos, dtype=float)
-        self.v_banks = [[SosBank(sec[s, j], 1) for j in range(n_act)] for s in range(n_sens)]
         self.mu_bar, self.eps = float(mu_bar), float(eps)
         self.lam, self.p0 = float(rls_forgetting), float(rls_p0)
         self.n = n_act * n_regressor
@@ -370,19 +387,15 @@ class DelayCompensatedRls:
 
     def reset(self):
         self.fx.reset()
-        for row in self.v_banks:
-            for b in row:
-                b.reset()
-        self.d = np.zeros(len(self.v_banks))
         self.P = self.p0 * np.eye(self.n)
         self.power = 0.0
 
+    def disturbance(self):
+        return self.fx.d
+
     def measure(self, psi, a1, W):
-        j, _ = self.fx.measure(psi, a1)
+        j, _ = self.fx.measure(psi, a1, W)
         self.power = float(np.sum(self.fx.r * self.fx.r))
-        v = W @ psi
-        self.d = np.array([a1[s] - sum(float(b.step(v[jj:jj + 1])[0]) for jj, b in enumerate(row))
-                           for s, row in enumerate(self.v_banks)])
         return j, self.mu_bar
 
     def normalized(self, j, mu):
@@ -393,10 +406,11 @@ class DelayCompensatedRls:
 
     def update(self, W, mu):
         w = W.ravel()
-        for s in range(self.d.size):
+        d = self.fx.d
+        for s in range(d.size):
             r = self.fx.r[s].ravel()
             lam = self.lam if s == 0 else 1.0
-            e = self.d[s] + r @ w
+            e = d[s] + r @ w
             k = self.P @ r
             alpha = lam + r @ k
             if not (alpha > 0 and np.isfinite(alpha)):
@@ -433,6 +447,10 @@ class HybridLms:
     @property
     def e(self):
         return self.outer.e
+
+    def disturbance(self):
+        """No model of the feedforward's part of a1."""
+        return None
 
     def on_rollback(self):
         """`Update::on_rollback`: nothing to forget."""
@@ -511,6 +529,7 @@ class Guard:
         self.alpha = 1.0 / c["cost_window"]
         self.leak = float(np.exp2(1.0 / c["cost_drift"]))
         self.warmup_len = min(4 * int(c["cost_window"]), U32_MAX)
+        self.worse_after = max(int(c["cost_window"]) // 4, 1)
         self.n_ref, self.n_sens = n_ref, n_sens
         self.u_good = np.zeros(n_act)
         self.u_from = np.zeros(n_act)
@@ -538,6 +557,14 @@ class Guard:
         self.prev = np.zeros(self.n_ref + self.n_sens)
         self.stuck = [0] * (self.n_ref + self.n_sens)
         self.samples = 0
+        self.a1_avg = 0.0
+        self.off_avg = 0.0
+        self.off_warmup = self.warmup_len
+        self.worse_run = 0
+        self.off_strikes = 0
+        self.off_in_range = False
+        self.step_scale = 1.0
+        self.locked = False
 
     def trust(self, w):
         """Weights set by the user: the last good, the candidate and the trusted ones."""
@@ -545,6 +572,8 @@ class Guard:
         self.w_cand = np.array(w, dtype=float)
         self.w_trusted = np.array(w, dtype=float)
         self.probation = self.NONE
+        self.locked = False
+        self.off_strikes = 0
 
     def check_input(self, x, which):
         """Fault bits of one frame of a0 (`which` 0) or a1 (1)."""
@@ -616,6 +645,7 @@ class Guard:
 
     def may_adapt(self, saturated):
         return (not saturated
+                and not self.locked
                 and _sat_add(self.good_run) >= self.config["recover_after"]
                 and self.probation == self.NONE
                 and not self.high())
@@ -646,6 +676,7 @@ class Guard:
                     self.high_run = 0
         if diverged:
             self.roll_back(w)
+            self.strike()
             bits |= DIVERGED | ROLLED_BACK
         if not adapted and adapting and not saturated:
             bits |= RECOVERING
@@ -659,6 +690,52 @@ class Guard:
         d2 = float(np.sum((w - self.w_good) ** 2))
         g2 = float(np.sum(self.w_good ** 2))
         return not d2 <= self.drift2 * g2
+
+    def strike(self):
+        self.off_strikes = _sat_add(self.off_strikes)
+        self.step_scale = max(self.step_scale * 0.5, MIN_STEP_SCALE)
+
+    def off_test(self, w, a1, d, adapting):
+        """`Guard::off_test`: a1 against the estimate without feedforward; a runaway rolls
+        back in place. Returns the bits."""
+        a2, d2 = float(np.sum(np.square(a1))), float(np.sum(np.square(d)))
+        self.off_in_range = bool(np.all(np.abs(d) <= self.a1_max))
+        self.a1_avg += self.alpha * (a2 - self.a1_avg)
+        self.off_avg += self.alpha * (d2 - self.off_avg)
+        if self.off_warmup > 0:
+            self.off_warmup -= 1
+            return 0
+        worse = self.a1_avg > self.config["off_ratio"] * self.off_avg
+        if worse:
+            self.window_clean = False
+        self.worse_run = _sat_add(self.worse_run) if worse and adapting else 0
+        if self.worse_run < self.worse_after:
+            return 0
+        bits = self.runaway(w)
+        self.raise_bits(bits)
+        return bits
+
+    def runaway(self, w):
+        self.roll_back(w)
+        self.strike()
+        if self.off_strikes >= 2:
+            w[:] = self.w_trusted
+            self.w_good = self.w_trusted.copy()
+            self.w_cand = self.w_trusted.copy()
+        if self.off_strikes >= LOCK_AFTER:
+            self.locked = True
+        self.worse_run = 0
+        self.a1_avg = 0.0
+        self.off_avg = 0.0
+        self.off_warmup = self.warmup_len
+        return DIVERGED | ROLLED_BACK
+
+    def raise_bits(self, bits):
+        new = bits & ~self.faults
+        self.faults |= bits
+        self.latched |= bits
+        for b in range(len(FLAG_NAMES)):
+            self.counts[b] += (new >> b) & 1
 
     def roll_back(self, w):
         w[:] = self.w_good
@@ -690,6 +767,7 @@ class Guard:
         if self.window_clean and self.warmup == 0 and self.probation == self.NONE:
             self.w_good = self.w_cand.copy()
             self.w_cand = np.array(w, dtype=float)
+            self.off_strikes = 0
         self.window_clean = True
 
     def record(self, bits):
@@ -837,7 +915,7 @@ class ReferenceController:
         if bad:
             return u, g.hold(bad, u)
         self.feedforward(a0)
-        bad = g.check_input(a1, 1)
+        bad = self.check_measurement(a1)
         if bad:
             return u, g.hold(bad, u)
         j, mu = self.lms.measure(self.psi, a1, self.W)
@@ -845,9 +923,21 @@ class ReferenceController:
         if self.fb is not None:
             u -= self.fb_gain @ self.fb.step(a1)
         g.blend(u)
-        return u, self.finish(u, j, mu, False)
+        return u, self.finish(u, j, mu, False, a1)
 
-    def finish(self, u, j, mu, saturated):
+    def check_measurement(self, a1):
+        """`SelfTuningConfig::check_measurement`: an a1 out of range while the estimate of a1
+        without feedforward was within it is the controller's doing: a runaway as well."""
+        g = self.guard
+        bits = g.check_input(a1, 1)
+        if bits & OUT_OF_RANGE and self.adapting and g.off_in_range:
+            w = self.W.ravel()
+            bits |= g.runaway(w)
+            self.W = w.reshape(self.W.shape)
+            self.lms.on_rollback()
+        return bits
+
+    def finish(self, u, j, mu, saturated, a1):
         """`SelfTuningConfig::finish`: clamp `u` in place, update unless frozen, saturated or
         recovering, then the guard's tests and snapshots. Returns J."""
         g = self.guard
@@ -858,6 +948,7 @@ class ReferenceController:
             g.roll_back(w)
             self.W = w.reshape(self.W.shape)
             return g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
+        mu0, mu = mu, mu * g.step_scale
         if not (np.isfinite(j) and np.isfinite(mu) and mu > 0.0):
             # The error filter overflowed (a non-finite J or step): treated as a non-finite
             # output.
@@ -867,11 +958,14 @@ class ReferenceController:
             self.W = w.reshape(self.W.shape)
             return g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
         sat = saturated or clamped
-        g.observe(self.lms.normalized(j, mu))
+        g.observe(self.lms.normalized(j, mu0))
+        d = self.lms.disturbance()
         adapt = self.adapting and g.may_adapt(sat)
         norm2 = self.lms.update(self.W, mu) if adapt else 0.0
         w = self.W.ravel()
         g.good(w, u, j, norm2, self.adapting, adapt, sat)
+        if d is not None:
+            g.off_test(w, a1, d, self.adapting)
         self.W = w.reshape(self.W.shape)
         if g.faults & ROLLED_BACK:
             self.lms.on_rollback()
@@ -1045,7 +1139,7 @@ class ReferenceClosedLoop:
             _, a1m = self.open_response(y0, u, n1, o1)
             return j, a1m, u
         j, mu = c.lms.measure(c.psi, a1m, c.W)
-        j = c.finish(u, j, mu, saturated)
+        j = c.finish(u, j, mu, saturated, a1m)
         if c.faults & NONFINITE_OUTPUT:
             _, a1m = self.open_response(y0, u, n1, o1)
             return j, a1m, u
@@ -1067,7 +1161,7 @@ class ReferenceClosedLoop:
             c.feedforward(a0m)
             self.fixed[:] = False
             a1, a1m, u = self.solve_any(y0, n1, o1, g.resume_scale())
-            bad = g.check_input(a1m, 1)
+            bad = c.check_measurement(a1m)
             if bad:
                 j = g.hold(bad, u)
                 _, a1m = self.open_response(y0, u, n1, o1)

@@ -319,7 +319,9 @@ fn controller_file_round_trip_and_missing_entries() {
         match name {
             // Optional: a pure-gain or a pure-cascade feedback; the ramp length is only
             // read for the ramp policy (the default).
-            "fb_sos" | "fb_gain" | "fs" | "guard.resume_samples" => assert!(r.is_ok(), "{name}"),
+            "fb_sos" | "fb_gain" | "fs" | "guard.resume_samples" | "guard.off_ratio" => {
+                assert!(r.is_ok(), "{name}")
+            }
             // Without its last bank the error filter has two: the mixing system's inputs
             // no longer fit, and that is what the error names.
             "deriv_sos.2" => {

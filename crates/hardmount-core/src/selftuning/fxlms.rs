@@ -37,6 +37,14 @@ pub struct FxLmsState {
     r: Vec<f64>,
     /// The error, `a1(k)`.
     e: Vec<f64>,
+    /// `S[s, j]` states on `v_j` (`n_sens n_act` cascades), `v = W psi` (`n_act`) and one
+    /// element's output (scratch).
+    zv: Vec<[f64; 2]>,
+    v: Vec<f64>,
+    sv: [f64; 1],
+    /// `d = a1 - S v` (`n_sens`): the measurement without the feedforward's modelled part,
+    /// an estimate of a1 with feedforward off.
+    pub(crate) d: Vec<f64>,
 }
 
 impl FxLms {
@@ -87,6 +95,11 @@ impl Update for FxLms {
         let n = (ns * ctx.dims.n_act as u64).saturating_mul(ctx.n_regressor as u64);
         n.saturating_mul(2 * spec.n_sections as u64 + 1)
             .saturating_add(ns)
+            .saturating_add(
+                ns.saturating_mul(ctx.dims.n_act as u64)
+                    .saturating_mul(2 * spec.n_sections as u64),
+            )
+            .saturating_add(ctx.dims.n_act as u64 + ns + 1)
     }
 
     fn build(spec: &Self::Spec, ctx: UpdateCtx) -> Result<Self, ConfigError> {
@@ -115,6 +128,10 @@ impl Update for FxLms {
             z: vec![[0.0; 2]; n * sections],
             r: vec![0.0; n],
             e: vec![0.0; ctx.dims.n_sens],
+            zv: vec![[0.0; 2]; self.sec.len() * sections],
+            v: vec![0.0; ctx.dims.n_act],
+            sv: [0.0],
+            d: vec![0.0; ctx.dims.n_sens],
         }
     }
 
@@ -122,11 +139,17 @@ impl Update for FxLms {
         s.z.fill([0.0; 2]);
         s.r.fill(0.0);
         s.e.fill(0.0);
+        s.zv.fill([0.0; 2]);
+        s.v.fill(0.0);
+        s.sv = [0.0];
+        s.d.fill(0.0);
     }
 
-    /// `r[s, j, :] = S[s, j] psi`, `e = a1`; `J = e^T e`, `p = r^T r`.
+    /// `r[s, j, :] = S[s, j] psi`, `e = a1`, and `d = a1 - S (W psi)` (left as it was when
+    /// `w` is empty: the hybrid's inner factor, whose `d` would mean nothing); `J = e^T e`,
+    /// `p = r^T r`.
     #[inline]
-    fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64], _w: &[f64]) -> (f64, f64) {
+    fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64) {
         let nr = psi.len();
         let sections = self.sec.first().map_or(0, Cascade::len);
         for ((s, z), r) in self
@@ -138,7 +161,29 @@ impl Update for FxLms {
             s.process_lanes(z, psi, r);
         }
         super::copy(&mut st.e, a1);
+        if w.is_empty() {
+            return (super::dot(&st.e, &st.e), super::dot(&st.r, &st.r));
+        }
+        let na = st.v.len();
+        for (v, row) in st.v.iter_mut().zip(w.chunks_exact(nr.max(1))) {
+            *v = super::dot(row, psi);
+        }
+        for (s, d) in st.d.iter_mut().enumerate() {
+            let mut y = 0.0;
+            for j in 0..na {
+                let k = s * na + j;
+                let z = &mut st.zv[k * sections..(k + 1) * sections];
+                self.sec[k].process_lanes(z, &st.v[j..j + 1], &mut st.sv);
+                y += st.sv[0];
+            }
+            *d = a1[s] - y;
+        }
         (super::dot(&st.e, &st.e), super::dot(&st.r, &st.r))
+    }
+
+    #[inline(always)]
+    fn disturbance<'s>(&self, st: &'s Self::State) -> Option<&'s [f64]> {
+        Some(&st.d)
     }
 
     /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
@@ -172,6 +217,12 @@ impl Update for FxLms {
     fn macs(&self, ctx: UpdateCtx) -> usize {
         let n = self.sec.len() * ctx.n_regressor;
         let sections = self.sec.first().map_or(0, Cascade::len);
-        n * 5 * sections + ctx.dims.n_sens + n + ctx.dims.n_sens * (1 + ctx.n_weights())
+        // the filtered reference, e, J and p, W psi and S (W psi), the update
+        n * 5 * sections
+            + ctx.dims.n_sens
+            + n
+            + ctx.n_weights()
+            + self.sec.len() * 5 * sections
+            + ctx.dims.n_sens * (1 + ctx.n_weights())
     }
 }

@@ -9,8 +9,11 @@
 //! - A non-finite, out-of-range (or, if enabled, stuck) sensor sample skips the sample: no
 //!   filter sees it, `W` is kept, and `u` follows [`BadDataPolicy`].
 //! - `u` is clamped to `+-u_max`; `W` is not updated on a saturated sample.
-//! - Divergence (a non-finite weight, `||w|| > w_norm_max`, or the normalized cost growing
-//!   past `cost_ratio` times its running reference) restores the last good weights.
+//! - Divergence (a non-finite weight, `||w|| > w_norm_max`, the normalized cost growing
+//!   past `cost_ratio` times its running reference, or a1 persistently above `off_ratio`
+//!   times the update's estimate of a1 without feedforward, or driven out of range by the
+//!   controller's own output) restores the last good weights; the last two also halve the
+//!   step.
 //! - After any of these, adaptation waits for `recover_after` consecutive good samples.
 
 // `!(x <= bound)` is meant: NaN must fail every test, which `x > bound` would let pass.
@@ -253,6 +256,11 @@ guard_config! {
     /// Samples over which the output returns from the bad-data policy's value to the
     /// control law when the data is good again (bumpless resume; 0: at once).
     resume_samples: U32 = 512, optional;
+    /// Divergence when a1's power, averaged over `cost_window` samples, stays above
+    /// `off_ratio` times that of the update's estimate of a1 without feedforward (the
+    /// filtered-reference updates: `a1 - S W psi`) for `cost_window / 4` samples: the
+    /// feedforward makes a1 worse than off (> 1; infinity: off).
+    off_ratio: F64 = 4.0, optional;
 }
 
 /// Where the guard reads and restores the weights: a plain slice, or one lane of the
@@ -303,7 +311,16 @@ pub(crate) struct Guard {
     leak: f64,
     /// Samples of cost averaging before the reference is armed.
     warmup: u32,
+    /// Samples of a1 above its bound that make a runaway (`cost_window / 4`, at least 1).
+    worse_after: u32,
 }
+
+/// The smallest step scale divergences leave (ten halvings).
+const MIN_STEP_SCALE: f64 = 1.0 / 1024.0;
+/// Runaways without a clean snapshot between them after which adaptation stops at the
+/// trusted weights until the user resets or sets weights: the model is wrong (a flipped
+/// sign, a large phase error), and no step makes the gradient right.
+const LOCK_AFTER: u32 = 8;
 
 fn positive(what: &'static str, v: f64) -> Result<(), ConfigError> {
     if v > 0.0 {
@@ -356,6 +373,13 @@ impl Guard {
             });
         }
         at_least_one("cost_drift", c.cost_drift)?;
+        if !(c.off_ratio > 1.0) {
+            return Err(ConfigError::Guard {
+                what: "off_ratio",
+                got: c.off_ratio,
+                need: "> 1 (infinity for off)",
+            });
+        }
         at_least_one("snapshot_every", c.snapshot_every)?;
         if c.on_bad_data == BadDataPolicy::RampToZero {
             at_least_one("ramp_samples", c.ramp_samples)?;
@@ -385,6 +409,7 @@ impl Guard {
             alpha: 1.0 / f64::from(c.cost_window),
             leak: libm::exp2(1.0 / f64::from(c.cost_drift)),
             warmup: c.cost_window.saturating_mul(4),
+            worse_after: (c.cost_window / 4).max(1),
             has_limits: u_max.iter().any(|u| u.is_finite()),
             u_max,
             config,
@@ -422,6 +447,15 @@ impl Guard {
             prev: vec![0.0; n_ref + n_sens],
             stuck: vec![0; n_ref + n_sens],
             samples: 0,
+            a1_avg: 0.0,
+            off_avg: 0.0,
+            off_warmup: self.warmup,
+            off_warmup_len: self.warmup,
+            worse_run: 0,
+            off_strikes: 0,
+            off_in_range: false,
+            step_scale: 1.0,
+            locked: false,
         }
     }
 
@@ -504,6 +538,7 @@ impl Guard {
     #[inline]
     pub(crate) fn may_adapt(&self, gs: &GuardState, saturated: bool) -> bool {
         !saturated
+            && !gs.locked
             && gs.good_run.saturating_add(1) >= self.config.recover_after
             && gs.probation == Probation::None
             && !(gs.cost_fast > self.config.cost_ratio * gs.cost_ref)
@@ -559,6 +594,7 @@ impl Guard {
         }
         if diverged {
             self.roll_back(gs, w);
+            gs.strike();
             bits |= flags::DIVERGED | flags::ROLLED_BACK;
         }
         if !adapted && adapting && !saturated {
@@ -570,6 +606,73 @@ impl Guard {
         }
         gs.record(bits);
         diverged
+    }
+
+    /// The off test, after [`Self::good`] on a good sample whose update estimates a1 without
+    /// feedforward (`d`): a1 averaged (over `cost_window`) above `off_ratio` times d
+    /// averaged, for `cost_window / 4` samples in a row while adapting, is a runaway
+    /// ([`Self::runaway`]). While a1 is above, no snapshot is promoted. The estimate is the
+    /// model's: a wrong model of the secondary path (a flipped sign) makes d as wrong as the
+    /// gradient, and that is left to the cost test. Returns the bits raised (recorded).
+    #[inline]
+    pub(crate) fn off_test<W: Weights + ?Sized>(
+        &self,
+        gs: &mut GuardState,
+        w: &mut W,
+        a1: &[f64],
+        d: &[f64],
+        adapting: bool,
+    ) -> u32 {
+        let (a2, d2): (f64, f64) = (
+            a1.iter().map(|v| v * v).sum(),
+            d.iter().map(|v| v * v).sum(),
+        );
+        gs.off_in_range = d.iter().all(|v| v.abs() <= self.a1_max);
+        gs.a1_avg += self.alpha * (a2 - gs.a1_avg);
+        gs.off_avg += self.alpha * (d2 - gs.off_avg);
+        if gs.off_warmup > 0 {
+            gs.off_warmup -= 1;
+            return 0;
+        }
+        let worse = gs.a1_avg > self.config.off_ratio * gs.off_avg;
+        if worse {
+            gs.window_clean = false;
+        }
+        gs.worse_run = if worse && adapting {
+            gs.worse_run.saturating_add(1)
+        } else {
+            0
+        };
+        if gs.worse_run < self.worse_after {
+            return 0;
+        }
+        let bits = self.runaway(gs, w);
+        gs.raise(bits);
+        bits
+    }
+
+    /// The controller made a1 worse than feedforward off, or drove it out of range: the
+    /// last good weights (the trusted ones at a second strike before a clean snapshot),
+    /// the step halved, the off averages started again. Returns the bits to record.
+    #[cold]
+    pub(crate) fn runaway<W: Weights + ?Sized>(&self, gs: &mut GuardState, w: &mut W) -> u32 {
+        self.roll_back(gs, w);
+        gs.strike();
+        if gs.off_strikes >= 2 {
+            // The last good weights failed too: back to the trusted ones, whose a1 level
+            // is taken afresh (the disturbance may have changed meanwhile).
+            w.load(&gs.w_trusted);
+            gs.w_good.copy_from_slice(&gs.w_trusted);
+            gs.w_cand.copy_from_slice(&gs.w_trusted);
+        }
+        if gs.off_strikes >= LOCK_AFTER {
+            gs.locked = true;
+        }
+        gs.worse_run = 0;
+        gs.a1_avg = 0.0;
+        gs.off_avg = 0.0;
+        gs.off_warmup = self.warmup;
+        flags::DIVERGED | flags::ROLLED_BACK
     }
 
     /// Whether `w` lies farther than `cost_min_drift ||w_good||` from the last good weights.
@@ -715,9 +818,40 @@ pub struct GuardState {
     prev: Vec<f64>,
     stuck: Vec<u32>,
     samples: u64,
+    /// The off test: a1's and the estimate without feedforward's averaged powers, samples
+    /// before it is armed, consecutive samples with a1 above, rollbacks since the last
+    /// clean snapshot, whether the last estimate was within `a1_max`.
+    a1_avg: f64,
+    off_avg: f64,
+    off_warmup: u32,
+    off_warmup_len: u32,
+    worse_run: u32,
+    off_strikes: u32,
+    off_in_range: bool,
+    /// The factor on the update's step: halved at each divergence, down to 1/1024.
+    step_scale: f64,
+    /// Adaptation stopped after `LOCK_AFTER` runaways, until [`Self::reset`] or new
+    /// trusted weights.
+    locked: bool,
 }
 
 impl GuardState {
+    /// The factor the guard puts on the update's step (1 until the weights diverged).
+    pub fn step_scale(&self) -> f64 {
+        self.step_scale
+    }
+
+    /// Whether adaptation is stopped after repeated runaways (until a reset or new weights).
+    pub fn locked(&self) -> bool {
+        self.locked
+    }
+
+    /// Whether the last estimate of a1 without feedforward lay within `a1_max`: an a1 out
+    /// of range is then the controller's doing.
+    pub(crate) fn off_in_range(&self) -> bool {
+        self.off_in_range
+    }
+
     /// End of a snapshot window: after a clean window (and an armed cost test) the
     /// candidate becomes the last good weights and `w` the next candidate.
     #[cold]
@@ -726,8 +860,28 @@ impl GuardState {
         if self.window_clean && self.warmup == 0 && self.probation == Probation::None {
             self.w_good.copy_from_slice(&self.w_cand);
             w.store(&mut self.w_cand);
+            self.off_strikes = 0;
         }
         self.window_clean = true;
+    }
+
+    /// A divergence: the step halved (down to 1/1024), one more strike since the last
+    /// clean snapshot.
+    #[cold]
+    fn strike(&mut self) {
+        self.off_strikes = self.off_strikes.saturating_add(1);
+        self.step_scale = (self.step_scale * 0.5).max(MIN_STEP_SCALE);
+    }
+
+    /// Raise `bits` on the sample already recorded (counted once per sample).
+    #[cold]
+    fn raise(&mut self, bits: u32) {
+        let new = bits & !self.faults;
+        self.faults |= bits;
+        self.latched |= bits;
+        for (b, c) in self.counts.iter_mut().enumerate() {
+            *c += u64::from((new >> b) & 1);
+        }
     }
 
     #[inline]
@@ -774,7 +928,7 @@ impl GuardState {
 
     /// Whether adaptation is suspended by the guard (waiting for good samples).
     pub fn recovering(&self, recover_after: u32) -> bool {
-        self.good_run < recover_after || self.probation != Probation::None
+        self.good_run < recover_after || self.probation != Probation::None || self.locked
     }
 
     /// New trusted weights (set by the user): both snapshots take them.
@@ -783,6 +937,8 @@ impl GuardState {
         self.w_cand.copy_from_slice(w);
         self.w_trusted.copy_from_slice(w);
         self.probation = Probation::None;
+        self.locked = false;
+        self.off_strikes = 0;
     }
 
     /// Back to the state after construction, except the snapshots (the last good weights).
@@ -806,5 +962,68 @@ impl GuardState {
         self.prev.fill(0.0);
         self.stuck.fill(0);
         self.samples = 0;
+        self.a1_avg = 0.0;
+        self.off_avg = 0.0;
+        self.off_warmup = self.off_warmup_len;
+        self.worse_run = 0;
+        self.off_strikes = 0;
+        self.off_in_range = false;
+        self.step_scale = 1.0;
+        self.locked = false;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The off test at its boundary: a1's power exactly `off_ratio` times d's (4: the
+    /// averages then stay exactly 4 apart, as scaling by 4 is exact) never trips it; a1 a
+    /// little above trips it `cost_window / 4` samples after the warm-up, rolls the weights
+    /// back, halves the step, and the eighth runaway without a clean snapshot stops
+    /// adaptation until new weights are trusted.
+    #[test]
+    fn off_test_boundary_rollback_and_lock() {
+        let config = GuardConfig {
+            cost_window: 8,
+            ..GuardConfig::default()
+        };
+        let g = Guard::new(config, 1).unwrap();
+        let mut gs = g.new_state(1, 1, 1, 2);
+        gs.trust(&[0.0, 0.0]);
+        let mut w = [0.3, -0.2];
+        for _ in 0..200 {
+            assert_eq!(g.off_test(&mut gs, &mut w[..], &[2.0], &[1.0], true), 0);
+        }
+        assert_eq!(w, [0.3, -0.2]);
+        let (warmup, after) = (g.warmup as usize, g.worse_after as usize);
+        let mut tripped = None;
+        for k in 0..400 {
+            if g.off_test(&mut gs, &mut w[..], &[2.0 * (1.0 + 1e-9)], &[1.0], true) != 0 {
+                tripped = Some(k);
+                break;
+            }
+        }
+        // armed already: the average crosses at once, so worse_after samples of it
+        assert_eq!(tripped, Some(after - 1));
+        assert_eq!(w, [0.0, 0.0]); // the last good weights: the trusted zeros
+        assert_eq!(gs.step_scale(), 0.5);
+        assert!(!gs.locked());
+        for strike in 2..=LOCK_AFTER {
+            let mut k = 0;
+            while g.off_test(&mut gs, &mut w[..], &[3.0], &[1.0], true) == 0 {
+                k += 1;
+                assert!(k <= warmup + after, "strike {strike} not called");
+            }
+        }
+        assert!(gs.locked() && !g.may_adapt(&gs, false));
+        assert_eq!(gs.step_scale(), 0.5f64.powi(LOCK_AFTER as i32));
+        gs.trust(&[0.0, 0.0]);
+        assert!(!gs.locked());
+        // not adapting (frozen by the user): a1 above off is the user's business
+        let mut gs = g.new_state(1, 1, 1, 2);
+        for _ in 0..400 {
+            assert_eq!(g.off_test(&mut gs, &mut w[..], &[3.0], &[1.0], false), 0);
+        }
     }
 }

@@ -169,7 +169,7 @@ impl Update for Hybrid {
             self.outer.filtered_regressor(&s.outer),
             self.outer.error(&s.outer),
         );
-        let (_, p) = self.inner.measure(&mut s.inner, phi, e, w);
+        let (_, p) = self.inner.measure(&mut s.inner, phi, e, &[]);
         (j, p)
     }
 

@@ -50,15 +50,9 @@ pub struct MfxRlsSpec {
 /// States and scratch of [`MfxRls`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct MfxRlsState {
-    /// FxLMS's filters: `r = S psi`, its error `a1`.
+    /// FxLMS's filters: `r = S psi`, its error `a1`, and `d = a1 - S (W psi)`, the
+    /// measurement without the feedforward's part.
     fx: FxLmsState,
-    /// `S[s, j]` states on `v_j` (`n_sens n_act` cascades).
-    zv: Vec<[f64; 2]>,
-    /// `v = W psi` (`n_act`), and `S[s, j] v_j` of one element (scratch).
-    v: Vec<f64>,
-    sv: [f64; 1],
-    /// `d = a1 - S v` (`n_sens`): the measurement without the feedforward's part.
-    d: Vec<f64>,
     /// `e'` of the last update (`n_sens`).
     e: Vec<f64>,
     /// `P` (`N x N`, row-major) and `k = P r_s` (`N`).
@@ -122,11 +116,9 @@ impl Update for MfxRls {
 
     fn state_values(spec: &Self::Spec, ctx: UpdateCtx) -> u64 {
         let n = ctx.n_weights() as u64;
-        let (ns, na) = (ctx.dims.n_sens as u64, ctx.dims.n_act as u64);
         FxLms::state_values(&spec.sec, ctx)
             .saturating_add(n.saturating_mul(n).saturating_add(n))
-            .saturating_add((ns * na).saturating_mul(2 * spec.sec.n_sections as u64))
-            .saturating_add(na + 2 * ns)
+            .saturating_add(ctx.dims.n_sens as u64)
     }
 
     fn build(spec: &Self::Spec, ctx: UpdateCtx) -> Result<Self, ConfigError> {
@@ -154,16 +146,11 @@ impl Update for MfxRls {
     }
 
     fn new_state(&self, ctx: UpdateCtx) -> Self::State {
-        let (ns, na, n) = (ctx.dims.n_sens, ctx.dims.n_act, ctx.n_weights());
-        let sections = self.sec.sec.first().map_or(0, Cascade::len);
+        let (ns, n) = (ctx.dims.n_sens, ctx.n_weights());
         let mut p = vec![0.0; n * n];
         start_p(&mut p, n, self.p0);
         MfxRlsState {
             fx: self.sec.new_state(ctx),
-            zv: vec![[0.0; 2]; ns * na * sections],
-            v: vec![0.0; na],
-            sv: [0.0],
-            d: vec![0.0; ns],
             e: vec![0.0; ns],
             p,
             k: vec![0.0; n],
@@ -173,36 +160,21 @@ impl Update for MfxRls {
 
     fn reset(s: &mut Self::State) {
         FxLms::reset(&mut s.fx);
-        s.zv.fill([0.0; 2]);
-        s.v.fill(0.0);
-        s.sv = [0.0];
-        s.d.fill(0.0);
         s.e.fill(0.0);
         let n = s.k.len();
         start_p(&mut s.p, n, s.p0);
         s.k.fill(0.0);
     }
 
-    /// `r = S psi` (FxLMS), `v = W psi`, `d = a1 - S v`; `J = a1^T a1`, `p = r^T r`.
+    /// FxLMS's: `r = S psi`, `d = a1 - S (W psi)`; `J = a1^T a1`, `p = r^T r`.
     #[inline]
     fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64) {
-        let (j, p) = self.sec.measure(&mut st.fx, psi, a1, w);
-        let (na, nr) = (st.v.len(), psi.len());
-        for (v, row) in st.v.iter_mut().zip(w.chunks_exact(nr.max(1))) {
-            *v = super::dot(row, psi);
-        }
-        let sections = self.sec.sec.first().map_or(0, Cascade::len);
-        for (s, d) in st.d.iter_mut().enumerate() {
-            let mut y = 0.0;
-            for jj in 0..na {
-                let k = s * na + jj;
-                let z = &mut st.zv[k * sections..(k + 1) * sections];
-                self.sec.sec[k].process_lanes(z, &st.v[jj..jj + 1], &mut st.sv);
-                y += st.sv[0];
-            }
-            *d = a1[s] - y;
-        }
-        (j, p)
+        self.sec.measure(&mut st.fx, psi, a1, w)
+    }
+
+    #[inline(always)]
+    fn disturbance<'s>(&self, st: &'s Self::State) -> Option<&'s [f64]> {
+        Some(&st.fx.d)
     }
 
     /// RLS takes its own gain: `mu_bar` scales the RLS correction (1: the plain RLS step).
@@ -218,8 +190,8 @@ impl Update for MfxRls {
         if n == 0 {
             return 0.0;
         }
-        let MfxRlsState { fx, d, e, p, k, .. } = st;
-        let r_all = self.sec.filtered_regressor(fx);
+        let MfxRlsState { fx, e, p, k, .. } = st;
+        let (r_all, d) = (self.sec.filtered_regressor(fx), &fx.d);
         for (s, (&ds, es)) in d.iter().zip(e.iter_mut()).enumerate() {
             let r = &r_all[s * n..(s + 1) * n];
             let lambda = if s == 0 { self.forgetting } else { 1.0 };
@@ -268,11 +240,9 @@ impl Update for MfxRls {
     }
 
     fn macs(&self, ctx: UpdateCtx) -> usize {
-        let (ns, na, n) = (ctx.dims.n_sens, ctx.dims.n_act, ctx.n_weights());
-        let sections = self.sec.sec.first().map_or(0, Cascade::len);
-        // FxLMS's filters and error, without its update; `W psi`; `S v`; the RLS steps.
-        let fx = self.sec.macs(ctx) - ns * (1 + n);
-        fx + n + ns * na * 5 * sections + ns * (2 * n * n + 3 * n) + n
+        let (ns, n) = (ctx.dims.n_sens, ctx.n_weights());
+        // FxLMS's filters, e and d, without its update; the RLS steps and the trace.
+        self.sec.macs(ctx) - ns * (1 + n) + ns * (2 * n * n + 3 * n) + n
     }
 }
 
@@ -334,7 +304,7 @@ mod tests {
                     z[1] = c[2] * v[j] - c[5] * out;
                     y += out;
                 }
-                assert!((st.d[s] - (a1[s] - y)).abs() < 1e-12, "d[{s}] at {k}");
+                assert!((st.fx.d[s] - (a1[s] - y)).abs() < 1e-12, "d[{s}] at {k}");
             }
             // The step, directly.
             let r = alg.filtered_regressor(&st).to_vec();
@@ -342,7 +312,7 @@ mod tests {
             for s in 0..2 {
                 let rs = &r[s * n..(s + 1) * n];
                 let lambda = if s == 0 { 0.9 } else { 1.0 };
-                let e: f64 = st.d[s] + (0..n).map(|i| rs[i] * w_want[i]).sum::<f64>();
+                let e: f64 = st.fx.d[s] + (0..n).map(|i| rs[i] * w_want[i]).sum::<f64>();
                 let pr: Vec<f64> = (0..n)
                     .map(|i| (0..n).map(|j| p[i * n + j] * rs[j]).sum())
                     .collect();

@@ -535,7 +535,7 @@ impl SelfTuningConfig {
         if bad != 0 {
             return g.hold(&mut state.guard, bad, u);
         }
-        let bad = g.check_input(&mut state.guard, a1, 1);
+        let bad = self.check_measurement(state, a1);
         if bad != 0 {
             return g.hold(&mut state.guard, bad, u);
         }
@@ -578,8 +578,17 @@ impl SelfTuningConfig {
     /// Whether `a1(k)` is good data for [`Self::adapt`]; the fault bits if not (then
     /// [`Self::hold`] gives the output).
     #[inline]
+    ///
+    /// An `a1` out of range while the update's estimate of a1 without feedforward was within
+    /// it is the controller's doing, not bad data: the weights roll back and the step is
+    /// halved as well (docs/guard-rails.md, the off test).
     pub fn check_measurement(&self, st: &mut SelfTuningState, a1: &[f64]) -> u32 {
-        self.guard.check_input(&mut st.guard, a1, 1)
+        let mut bits = self.guard.check_input(&mut st.guard, a1, 1);
+        if bits & flags::OUT_OF_RANGE != 0 && st.adapting && st.guard.off_in_range() {
+            bits |= self.guard.runaway(&mut st.guard, st.w.as_mut_slice());
+            self.update.on_rollback(&mut st.update);
+        }
+        bits
     }
 
     /// The output of a bad sample (`bits` from [`Self::feedforward`] or
@@ -630,7 +639,7 @@ impl SelfTuningConfig {
             );
         }
         let (j, power) = self.update.measure(a, &mut st.update, &st.psi, a1, &st.w);
-        let mu = self.update.step_size(self.mu_bar, self.eps, power);
+        let mu = self.update.step_size(self.mu_bar, self.eps, power) * st.guard.step_scale();
         if !(j.is_finite() && mu.is_finite() && mu > 0.0) {
             // The error filter or the regressor overflowed: as a non-finite output.
             st.reset_filters();
@@ -660,6 +669,9 @@ impl SelfTuningConfig {
             adapt,
             sat,
         );
+        if let Some(d) = self.update.disturbance(&st.update) {
+            g.off_test(&mut st.guard, st.w.as_mut_slice(), a1, d, st.adapting);
+        }
         if st.guard.faults() & flags::ROLLED_BACK != 0 {
             self.update.on_rollback(&mut st.update);
         }

@@ -983,7 +983,7 @@ fn lagged_plant_is_the_plant_with_delay_states() {
 /// `P1 = -P2 C` with `C = sum c_i z^-i` in the basis, and a strongly coloured reference
 /// (a0 = white through 1 / (1 - 0.95 z^-1), eigenvalue spread of its 8-tap correlation
 /// about 1500). The a1 optimum is `w = c` (a1 = 0); RLS is within 1e-4 of it after 200
-/// samples (what is left is `P(0)`'s regularization, 1 / p0 against the data's weight).
+/// samples of adaptation (what is left is `P(0)`'s regularization, 1 / p0 against the data's weight).
 #[test]
 fn mfxrls_reaches_the_a1_optimum_at_once() {
     use super::mfxrls::MfxRlsSpec;

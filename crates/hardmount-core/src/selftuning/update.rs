@@ -63,6 +63,14 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
     }
     /// `W <- W - mu * gradient` (row-major `W`); returns `||W||^2` after the update.
     fn update(&self, state: &mut Self::State, w: &mut [f64], mu: f64) -> f64;
+    /// The update's estimate of a1 without feedforward (`n_sens`) after [`Self::measure`],
+    /// where it has a model of the feedforward's part of a1 (the filtered-reference
+    /// updates: `a1 - S (W psi)`); the guard judges a1 against it. By default none.
+    #[inline(always)]
+    fn disturbance<'s>(&self, state: &'s Self::State) -> Option<&'s [f64]> {
+        let _ = state;
+        None
+    }
     /// The guard restored the last good weights: forget what the update learnt with the
     /// bad ones (by default nothing; RLS restarts its `P`, which diverging weights ruin too).
     #[inline(always)]
@@ -123,6 +131,12 @@ impl UpdateAlgorithm {
         w: &[f64],
     ) -> (f64, f64) {
         each_update!(self, st, (a, s) => a.measure_with(m, s, psi, a1, w), (0.0, 0.0))
+    }
+
+    /// The estimate of a1 without feedforward ([`Update::disturbance`]).
+    #[inline(always)]
+    pub(crate) fn disturbance<'s>(&self, st: &'s UpdateState) -> Option<&'s [f64]> {
+        each_update!(self, st, (a, s) => a.disturbance(s), None)
     }
 
     /// After a rollback ([`Update::on_rollback`]).

@@ -186,6 +186,7 @@ fn params_controller_equals_file_controller() {
         recover_after: 0,
         stuck_after: 0,
         resume_samples: 0,
+        off_ratio: 0.0,
     };
     let u_max = [5.0, 5.0];
     // SAFETY: `g0` is writable.
