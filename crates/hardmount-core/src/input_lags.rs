@@ -49,7 +49,7 @@ impl InputLags {
 
     /// Validate `taps` as flat pairs `[input, lag, input, lag, ...]` on `n_inputs` inputs.
     pub fn new(n_inputs: usize, taps: &[usize]) -> Result<Self, ConfigError> {
-        if taps.len() % 2 != 0 {
+        if !taps.len().is_multiple_of(2) {
             return Err(ConfigError::Size {
                 what: "plant_lags",
                 expected: taps.len() + 1,
