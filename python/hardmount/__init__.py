@@ -42,6 +42,7 @@ from .plant_forms import (DiscreteTf, FrfFit, LaggedModal, as_state_space, discr
                           to_lagged_modal, to_modal)
 from .realization import Balanced, balred, minreal
 from .model import MechanicalModel, ModelError, load_model, stewart_flexible, stewart_rigid
+from .plant_file import Plant, PlantError, load_plant, make_plant, save_plant
 from .frf import FrfEstimate, estimate_frf
 from .recording import Recording, load_recording, save_recording
 from .selftuning.analysis import SprResult, spr_check
@@ -93,6 +94,11 @@ __all__ = [
     "Balanced",
     "balred",
     "minreal",
+    "Plant",
+    "PlantError",
+    "load_plant",
+    "make_plant",
+    "save_plant",
     "build_controller",
     "design_self_tuning",
     "GeneralDesign", "design_general", "general_closed_loop",
