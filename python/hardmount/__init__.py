@@ -43,6 +43,7 @@ from .plant_forms import (DiscreteTf, FrfFit, LaggedModal, as_state_space, discr
 from .realization import Balanced, balred, minreal
 from .model import MechanicalModel, ModelError, load_model, stewart_flexible, stewart_rigid
 from .plant_file import Plant, PlantError, load_plant, make_plant, save_plant
+from .identify import Identification, identify
 from .frf import FrfEstimate, estimate_frf
 from .recording import Recording, load_recording, save_recording
 from .selftuning.analysis import SprResult, spr_check
@@ -99,6 +100,8 @@ __all__ = [
     "load_plant",
     "make_plant",
     "save_plant",
+    "Identification",
+    "identify",
     "build_controller",
     "design_self_tuning",
     "GeneralDesign", "design_general", "general_closed_loop",
