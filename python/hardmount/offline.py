@@ -10,6 +10,13 @@ minimize sum_k |e0(k) + W phi(k)|^2 are the least-squares solution
 
 the point the online update (34) converges to on the same data. All filtering runs in
 the Rust core.
+
+A design for a P2hat (hardmount.design of a plant file: hardmount.GeneralDesign, the
+generalized FIR basis) has the same structure, e = e0 + sum_ji W_ji r_ji with every
+filter taken from the design: FeLMS r_ji = N psi_i on row j (as above); FxLMS e0 = a1,
+r_ji = S[:, j] psi_i with S = P2cl H the design's secondary-path sections; the hybrid
+e0 = N H^-1 Po^-1 a1, r_ji = Pi[:, j] N psi_i. The weights solve the normal equations
+of sum_k |e0(k) + R(k) w|^2.
 """
 from __future__ import annotations
 
@@ -44,9 +51,10 @@ def filtered_signals(design: SelfTuningDesign, a0: np.ndarray, a1: np.ndarray):
     return np.asarray(phi), np.asarray(e0)
 
 
-def offline_weights(recording: Recording, design: SelfTuningDesign, *, skip_s: float = 1.0) -> OfflineEstimate:
+def offline_weights(recording: Recording, design, *, skip_s: float = 1.0) -> OfflineEstimate:
     """Least-squares weights from ``recording`` (feedforward off); the first ``skip_s`` seconds
-    are left out while the filters settle."""
+    are left out while the filters settle. ``design`` a SelfTuningDesign or a GeneralDesign
+    with the generalized FIR basis."""
     if abs(recording.fs - design.fs) > 1e-9 * design.fs:
         raise ValueError(f"the recording is sampled at {recording.fs:g} Hz but the design at {design.fs:g} Hz")
     if recording.a0.shape[0] != design.n_ref or recording.a1.shape[0] != design.n_sens:
@@ -54,6 +62,8 @@ def offline_weights(recording: Recording, design: SelfTuningDesign, *, skip_s: f
             f"the recording has {recording.a0.shape[0]} floor and {recording.a1.shape[0]} platform channels; "
             f"the design expects {design.n_ref} and {design.n_sens}"
         )
+    if not isinstance(design, SelfTuningDesign):
+        return _general_weights(recording, design, skip_s)
     phi, e0 = filtered_signals(design, recording.a0, recording.a1)
     k0 = int(round(skip_s * design.fs))
     if phi.shape[1] - k0 < 10 * phi.shape[0]:
@@ -72,3 +82,47 @@ def offline_weights(recording: Recording, design: SelfTuningDesign, *, skip_s: f
     e = e0 + W @ phi
     return OfflineEstimate(W.ravel(), float(np.mean(np.sum(e**2, axis=0))),
                            float(np.mean(np.sum(e0**2, axis=0))), cond, n)
+
+
+def _general_weights(recording: Recording, design, skip_s: float) -> OfflineEstimate:
+    """The least-squares weights of a GeneralDesign (module doc), normal equations over time."""
+    if design.basis != "generalized_fir":
+        raise ValueError(f"offline weights take the generalized FIR basis; this design has basis={design.basis!r}")
+    a0, a1 = recording.a0, recording.a1
+    h, _ = sosfilt(design.h_sos, a0)
+    psi = np.vstack([a0, design.beta * np.asarray(h)])
+    n_act, n_reg = design.n_act, psi.shape[0]
+    if design.update in ("felms", "hybrid"):
+        v = np.vstack(banks_filter(design.deriv_sos, design.deriv_taps, a1)) if design.deriv_sos is not None \
+            else np.asarray(sosfilt(design.nh_sos, a1)[0])
+        e0 = np.asarray(lsim_discrete(design.mixing, v)[0])
+        phi = np.asarray(sosfilt(design.n_sos, psi)[0])
+    else:
+        e0, phi = np.asarray(a1, dtype=float), psi
+    k0 = int(round(skip_s * design.fs))
+    n = e0.shape[1] - k0
+    n_w = n_act * n_reg
+    if n < 10 * n_w:
+        raise ValueError(f"the recording is too short: {e0.shape[1]} sample(s), need well over {k0 + 10 * n_w} "
+                         f"({skip_s:g} s to settle, then 10 per weight)")
+    G, g = np.zeros((n_w, n_w)), np.zeros(n_w)
+    if design.update == "felms":  # r_ji = N psi_i on row j: one block per actuator
+        P = phi[:, k0:]
+        R = P @ P.T
+        for j in range(n_act):
+            G[j * n_reg:(j + 1) * n_reg, j * n_reg:(j + 1) * n_reg] = R
+            g[j * n_reg:(j + 1) * n_reg] = P @ e0[j, k0:]
+    else:
+        for s_ in range(design.sec_sos.shape[0]):
+            Rs = np.vstack([np.asarray(sosfilt(design.sec_sos[s_, j], phi)[0])[:, k0:] for j in range(n_act)])
+            G += Rs @ Rs.T
+            g += Rs @ e0[s_, k0:]
+    cond = float(np.linalg.cond(G))
+    if not np.isfinite(cond) or cond > 1e12:
+        raise ValueError(f"the floor signals do not excite every regressor direction (condition number {cond:.3g}); "
+                         "shake more floor axes or fewer channels")
+    w = -np.linalg.solve(G, g)
+    e_tail = e0[:, k0:]
+    initial = float(np.mean(np.sum(e_tail ** 2, axis=0)))
+    residual = initial + float(2 * w @ g + w @ G @ w) / n
+    return OfflineEstimate(w, residual, initial, cond, n)
