@@ -10,6 +10,17 @@ reduction of the frozen controller against feedback only on the true plant.
 The nominal model is the paper's Appendix E model unless a case carries another
 (``make_cases(..., model=...)``, ``hardmount sweep --model FILE``).
 
+A case may carry a plant file's plant instead (``make_cases(..., plant=...)``, ``hardmount
+sweep --plant FILE``): the true plant moves the nominal one's poles and zeros
+(``perturbed_plant``: natural frequencies and damping ratios by up to ``rel``, real roots'
+radii and every element's gain likewise; zeros at z = 1 and delays stay), the controller is
+hardmount.design of the nominal P2hat and is tuned in the core's closed loop on the true
+plant (one loop per case, delays on its delay lines). With no model there is no w*: the
+biases are against the causal Wiener optimum of the design's basis on the true plant (of a1
+for ``bias_vs_true_wstar``, of the algorithm's own cost for ``bias_vs_wopt``), the
+reductions are of the a1 power with white a0 (the tuned weights, and the "model-based"
+optimum of the nominal plant frozen on the true one), predicted by the Wiener quadratic.
+
 Cases run in batches (``batch`` per task): the nominal design is done once per worker
 process, the per-plant work (the true plant's w* with the design's basis, its w_opt and
 response) once per plant, and the batch's closed loops are tuned together in the core's
@@ -32,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["SweepCase", "SweepResult", "evaluate_case", "evaluate_batch", "run_sweep", "make_cases", "batches",
-           "tune_lanes", "lanes_realtime_factor_per_core"]
+           "tune_lanes", "lanes_realtime_factor_per_core", "perturbed_plant"]
 
 
 @dataclass(frozen=True)
@@ -44,11 +55,12 @@ class SweepCase:
     mu_bar: float = 1e-3
     method: str = "bilinear"
     model: object = field(default=None, compare=False)  # nominal MechanicalModel; None: the paper's
+    plant: object = field(default=None, compare=False)  # nominal plant-file Plant instead of a model
 
     def row(self) -> dict:
-        """The case's settings as a result row: the model by its name."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "model"}
-        out["model"] = self.nominal().name
+        """The case's settings as a result row: the model (or plant) by its name."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("model", "plant")}
+        out["model"] = (self.plant.name or "plant file") if self.plant is not None else self.nominal().name
         return out
 
     def nominal(self):
@@ -58,11 +70,113 @@ class SweepCase:
 
 
 def make_cases(n_cases: int, *, rel: float = 0.1, n: int = 5, duration_s: float = 60.0,
-               mu_bar: float = 1e-3, method: str = "bilinear", first_seed: int = 0, model=None) -> list[SweepCase]:
-    """``n_cases`` seeded cases around the nominal ``model`` (default: the paper's)."""
+               mu_bar: float = 1e-3, method: str = "bilinear", first_seed: int = 0, model=None,
+               plant=None) -> list[SweepCase]:
+    """``n_cases`` seeded cases around the nominal ``model`` (default: the paper's) or the
+    nominal ``plant`` (a hardmount.Plant of a plant file; not both)."""
     if n_cases < 1:
         raise ValueError(f"n_cases must be >= 1, got {n_cases}")
-    return [SweepCase(first_seed + i, rel, n, duration_s, mu_bar, method, model) for i in range(n_cases)]
+    if model is not None and plant is not None:
+        raise ValueError("give a nominal model or a nominal plant, not both")
+    if plant is not None and plant.n_ref == 0:
+        raise ValueError("a sweep tunes against the floor's path a0 -> a1, and the plant file holds P2hat alone "
+                         "(n_ref = 0): give a plant with its reference inputs (hardmount identify writes one)")
+    return [SweepCase(first_seed + i, rel, n, duration_s, mu_bar, method, model, plant) for i in range(n_cases)]
+
+
+def _moved_root(z: complex, rel: float, rng, dt: float, pole: bool) -> complex:
+    """z with its natural frequency and damping ratio (a pair) or its radius (a real root)
+    scaled by factors drawn from [1 - rel, 1 + rel]; a pole stays stable."""
+    u1, u2 = rng.uniform(-rel, rel, 2)
+    if dt == 0:  # continuous: s itself
+        s = complex(z)
+    elif abs(z.imag) <= 1e-12 * max(abs(z), 1.0):
+        r = abs(z.real) * (1 + u1)
+        if pole:
+            r = min(r, 1 - 0.5 * (1 - abs(z.real)))  # halfway to the unit circle at most
+        return complex(np.copysign(r, z.real))
+    else:
+        s = complex(np.log(z)) / dt
+    if abs(s.imag) <= 1e-12 * max(abs(s), 1.0):
+        out = s.real * (1 + u1)
+        return complex(out if dt == 0 else np.exp(out * dt))
+    wn = abs(s)
+    zeta = -s.real / wn
+    wn, zeta = wn * (1 + u1), float(np.clip(zeta * (1 + u2), -0.999, 0.999))
+    s2 = complex(-zeta * wn, np.sign(s.imag) * wn * np.sqrt(1 - zeta ** 2))
+    if dt and abs(s2.imag) * dt >= np.pi:  # the pair stays below the Nyquist frequency
+        s2 = complex(s2.real, np.sign(s.imag) * 0.999 * np.pi / dt)
+    return s2 if dt == 0 else complex(np.exp(s2 * dt))
+
+
+def _moved_block(Ab: np.ndarray, move) -> np.ndarray:
+    """A 1x1 or 2x2 block of a real modal form with its eigenvalues moved, in the block's own
+    basis (A [vr, vi] = [vr, vi] [[s, w], [-w, s]] for a pair); a defective block (two
+    samples of delay) is kept."""
+    if Ab.shape == (1, 1):
+        return np.array([[move(complex(Ab[0, 0]), True).real]])
+    lam, V = np.linalg.eig(Ab)
+    if abs(lam[0].imag) > 0:
+        i = int(np.argmax(lam.imag))
+        T = np.column_stack([V[:, i].real, V[:, i].imag])
+        z = move(complex(lam[i].real, abs(lam[i].imag)), True)
+        L = np.array([[z.real, abs(z.imag)], [-abs(z.imag), z.real]])
+        return T @ L @ np.linalg.inv(T)
+    if np.linalg.cond(V) > 1e8:
+        return Ab
+    return (V @ np.diag([move(complex(x.real), True).real for x in lam]) @ np.linalg.inv(V)).real
+
+
+def perturbed_plant(plant, rel: float, seed: int):
+    """A plant drawn around ``plant`` (a hardmount.Plant; module doc): every distinct pole
+    and zero moved once (a shared mode moves alike in every element, a pair stays a pair),
+    zeros at z = 1 and z = 0 kept, every element's gain (state space: every input row of B)
+    scaled by 1 + U(-rel, rel). Seeded: the same seed gives the same plant."""
+    from .lti import StateSpace
+    from .plant_file import Plant
+    from .plant_forms import DiscreteTf, discrete_tf_matrix, to_modal
+
+    if not 0 <= rel < 1:
+        raise ValueError(f"rel must be in [0, 1), got {rel}")
+    rng = np.random.default_rng([int(seed), 20180301])
+    sysn, dt = plant.system, plant.dt
+    moved: dict = {}
+
+    def move(z: complex, pole: bool) -> complex:
+        if not pole and (abs(z - 1) < 1e-6 or abs(z) < 1e-12):
+            return z
+        key = (pole, round(z.real, 9), round(abs(z.imag), 9))
+        if key not in moved:
+            moved[key] = _moved_root(complex(z.real, abs(z.imag)), rel, rng, dt, pole)
+        m = moved[key]
+        return m if z.imag >= 0 else m.conjugate()
+
+    if isinstance(sysn, DiscreteTf):
+        B, A = [], []
+        for row in sysn.elements:
+            B.append([])
+            A.append([])
+            for e in row:
+                zs = [move(complex(z), False) for z in e.zeros()]
+                ps = [move(complex(z), True) for z in e.poles()]
+                B[-1].append(list(e.b[0] * (1 + rng.uniform(-rel, rel)) * np.real(np.poly(zs)) if zs else
+                                  e.b * (1 + rng.uniform(-rel, rel))))
+                A[-1].append(list(np.real(np.poly(ps))) if ps else [1.0])
+        system = discrete_tf_matrix(B, A, dt=dt, delay=sysn.delay, input_names=plant.input_names,
+                                    output_names=plant.output_names)
+    else:
+        from .discrete import block_sizes
+
+        M = to_modal(sysn)
+        Am, Bm = M.A.copy(), M.B.copy()
+        k = 0
+        for size in block_sizes(M.A):
+            sl = slice(k, k + size)
+            Am[sl, sl] = _moved_block(M.A[sl, sl], move)
+            Bm[sl] *= 1 + rng.uniform(-rel, rel)
+            k += size
+        system = StateSpace(Am, Bm, M.C, M.D, M.dt, M.method)
+    return Plant(system, plant.n_ref, plant.input_names, plant.output_names, plant.name)
 
 
 #: Frequencies of the transmissibility comparison (10-100 Hz).
@@ -117,9 +231,57 @@ def _shared(n: int, mu_bar: float, method: str):
 
 
 def _tuning(c: SweepCase) -> tuple:
-    """What cases must share to be tuned together: the nominal model (the same object:
-    cases of one task unpickle to one model) and the tuning."""
-    return (None if c.model is None else id(c.model), c.n, c.mu_bar, c.method, c.duration_s)
+    """What cases must share to be tuned together: the nominal model or plant (the same
+    object: cases of one task unpickle to one) and the tuning."""
+    nominal = c.plant if c.plant is not None else c.model
+    return (None if nominal is None else id(nominal), c.n, c.mu_bar, c.method, c.duration_s)
+
+
+def _plant_optima(design, plant) -> tuple:
+    """The Wiener optima of the design's basis on ``plant`` with white a0: of a1, and of the
+    algorithm's own cost (a1 for FxLMS, the filtered error F a1 otherwise)."""
+    from .selftuning.general import lagged_plant
+    from .selftuning.wiener import wiener_weights
+
+    L = lagged_plant(plant.system, design.dt, design.method)
+    nr = design.n_ref
+    kw = dict(P1=lambda f: L.freqresp(f)[:, :nr], S=lambda f: L.freqresp(f)[:, nr:], dt=design.dt, n_freq=2**12)
+    a1 = wiener_weights(design.kernel_arguments(), **kw)
+    own = a1 if design.update == "fxlms" else wiener_weights(design.kernel_arguments(),
+                                                             cost=design.error_filter_freqresp, **kw)
+    return a1, own
+
+
+def _evaluate_plant_group(group: list) -> dict:
+    """Cases around one nominal plant (module doc), each tuned in its own closed loop."""
+    from .plant_file import plant_design
+    from .selftuning.analysis import average_relative_bias
+    from .selftuning.simulate import simulate
+
+    c0 = group[0]
+    nominal = c0.plant
+    design = plant_design(nominal, n=c0.n, mu_bar=c0.mu_bar, method=c0.method)
+    _, nominal_own = _plant_optima(design, nominal)
+    w_nominal = nominal_own.w  # the "model-based" weights: the nominal plant's optimum
+    rows = {}
+    for case in group:
+        true = perturbed_plant(nominal, case.rel, case.seed)
+        res = simulate(design, case.duration_s, plant=true.system, seed=case.seed)
+        w = res.w_mean_tail
+        finite = bool(np.all(np.isfinite(res.J)) and np.all(np.isfinite(res.w_final)))
+        a1, own = _plant_optima(design, true)
+        out = case.row()
+        out.update(
+            finite=finite,
+            bias_vs_true_wstar=average_relative_bias(w, a1.w) if finite else float("nan"),
+            bias_vs_wopt=average_relative_bias(w, own.w) if finite else float("nan"),
+            nominal_error=average_relative_bias(w_nominal, own.w),
+            J_tail=float(np.mean(res.J[-max(1, res.J.size // 10):])),
+            reduction_db_selftuned=10 * np.log10(a1.J0 / a1.cost(w)) if finite else float("nan"),
+            reduction_db_model_based=10 * np.log10(a1.J0 / a1.cost(w_nominal)),
+        )
+        rows[id(case)] = out
+    return rows
 
 
 def _plant_work(design, nominal, case: SweepCase) -> dict:
@@ -180,6 +342,9 @@ def evaluate_batch(cases) -> list[dict]:
     for c in cases:
         groups.setdefault(_tuning(c), []).append(c)
     for (_, n, mu_bar, method, duration_s), group in groups.items():
+        if group[0].plant is not None:
+            rows.update(_evaluate_plant_group(group))
+            continue
         model = group[0].model
         nominal, design, controller = (_shared(n, mu_bar, method) if model is None
                                        else _design(model, n, mu_bar, method))
