@@ -104,6 +104,37 @@ def the_model(value):
     return value if isinstance(value, MechanicalModel) else load_model(value)
 
 
+def plant_file(text: str):
+    """An argparse type: a plant file (.toml, .npz, .mat) that loads and passes every check
+    of hardmount.load_plant; the parsed value is the Plant. A missing, unreadable or
+    invalid file is a usage error (exit 2) before anything runs."""
+    from .plant_file import PlantError, load_plant
+
+    input_file(text)
+    try:
+        return load_plant(text)
+    except PlantError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+PLANT_HELP = ("plant file (.toml, .npz or .mat; docs/plant-format.md: transfer functions, a state space or a "
+              "measured FRF, the first n_ref inputs a0, the others u), checked when the command line is read")
+
+
+def plant_design(plant, *, fs=None, **kw):
+    """hardmount.plant_file.plant_design (kept here for the commands)."""
+    from .plant_file import plant_design as design
+
+    return design(plant, fs=fs, **kw)
+
+
+def the_plant(value):
+    """The Plant of a --plant option: as parsed, or loaded from a path."""
+    from .plant_file import Plant, load_plant
+
+    return value if isinstance(value, Plant) else load_plant(value)
+
+
 def _writable_folder(folder: Path, text: str) -> None:
     """The nearest existing ancestor of ``folder`` must be a writable folder."""
     probe = folder
@@ -156,6 +187,16 @@ def output_dir(text: str) -> str:
 
 
 _WEIGHT_SUFFIXES = (".npz", ".txt", ".csv")
+_PLANT_SUFFIXES = (".toml", ".npz", ".mat")
+
+
+def plant_out_file(text: str) -> str:
+    """An argparse type: an output file for a plant, the format named by its suffix."""
+    output_file(text)
+    if Path(text).suffix.lower() not in _PLANT_SUFFIXES:
+        raise argparse.ArgumentTypeError(f"{text!r}: the suffix must name the format, one of "
+                                         f"{', '.join(_PLANT_SUFFIXES)}")
+    return text
 
 
 def weights_file(text: str) -> str:
@@ -253,14 +294,21 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--nperseg", type=int, default=2**14, help="Welch segment length (default 16384)")
     f.add_argument("--inputs", nargs="+", metavar="NAME", help="a0 channels to use (default: all)")
     f.add_argument("--outputs", nargs="+", metavar="NAME", help="a1 channels to use (default: all)")
-    f.add_argument("--model", metavar="FILE", help="model file (.toml, .npz or .mat) of the isolator recorded, checked "
-                   "when the command line is read: the recording must have one a0 channel per floor axis and one a1 "
-                   "channel per platform axis, and the channels are named by the model's axes")
+    fsrc = f.add_mutually_exclusive_group()
+    fsrc.add_argument("--model", metavar="FILE", help="model file (.toml, .npz or .mat) of the isolator recorded, "
+                      "checked when the command line is read: the recording must have one a0 channel per floor axis "
+                      "and one a1 channel per platform axis, and the channels are named by the model's axes")
+    fsrc.add_argument("--plant", metavar="FILE", help=PLANT_HELP + "; the channels are the plant's (a0 in, a1 out, "
+                      "and u in where the recording has them), named as it names them, and its response is drawn "
+                      "over the estimate and compared with it")
     f.set_defaults(func=_frf)
     t = sub.add_parser("tune", help="least-squares weights from a recording made with feedforward off",
                        formatter_class=_HelpFormatter)
     t.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1 and fs")
-    t.add_argument("--model", metavar="FILE", help=MODEL_HELP + "; the design's P2hat comes from it")
+    tsrc = t.add_mutually_exclusive_group()
+    tsrc.add_argument("--model", metavar="FILE", help=MODEL_HELP + "; the design's P2hat comes from it")
+    tsrc.add_argument("--plant", metavar="FILE", help=PLANT_HELP + "; the design is hardmount.design of its P2hat, "
+                      "at the recording's rate")
     t.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
     t.add_argument("--a-hz", type=_positive_hz, default="2.0", metavar="HZ",
                    help="weak-integrator corner a in Hz (default 2.0, the paper's)")
@@ -289,8 +337,44 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--batch", type=int, default=8,
                    help="cases per task, tuned together in the core's lanes (default 8)")
     w.add_argument("--out", default="hardmount-sweep", help="output folder (default ./hardmount-sweep)")
-    w.add_argument("--model", metavar="FILE", help=MODEL_HELP + "; the nominal model the plants are drawn around")
+    wsrc = w.add_mutually_exclusive_group()
+    wsrc.add_argument("--model", metavar="FILE", help=MODEL_HELP + "; the nominal model the plants are drawn around")
+    wsrc.add_argument("--plant", metavar="FILE", help=PLANT_HELP + "; the nominal plant: each case moves its poles "
+                      "and zeros by up to --rel (hardmount.sweep.perturbed_plant), the controller is designed for "
+                      "the nominal P2hat and tuned on the moved plant")
     w.set_defaults(func=_sweep)
+    g = sub.add_parser("design", help="design the controller for a plant file, say what was picked and why, and "
+                       "predict the a1 attenuation", formatter_class=_HelpFormatter)
+    g.add_argument("plant", metavar="FILE", help=PLANT_HELP)
+    g.add_argument("--out", default="hardmount-design", help="folder for learning_curve.png, attenuation.png and "
+                   "design.json (default ./hardmount-design)")
+    g.add_argument("--duration", type=float, default=60.0, help="tuning time simulated, in s (default 60)")
+    g.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
+    g.add_argument("--a-hz", type=_positive_hz, default="2.0", metavar="HZ",
+                   help="weak-integrator corner a in Hz (default 2.0, the paper's)")
+    g.add_argument("--mu-bar", type=float, default=1e-3, help="normalized step (45), in (0, 2) (default 1e-3)")
+    g.add_argument("--algorithm", choices=("felms", "fxlms", "hybrid"), help="the update (default: the one that "
+                   "works for the plant, picked by hardmount.design)")
+    g.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear", help="discretization of every filter")
+    g.add_argument("--fs", type=float, default=None, help="sample rate in Hz for a continuous plant (default 6400; "
+                   "a discrete plant runs at 1/dt)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the white floor motion simulated (default 0)")
+    g.add_argument("--export", metavar="FILE", help="also write the controller file (hardmount export format), "
+                   "weights zero")
+    g.set_defaults(func=_design)
+    d = sub.add_parser("identify", help="identify P1 (a0 -> a1) and P2hat (u -> a1) from a recording with excitation "
+                       "on u, and write a plant file", formatter_class=_HelpFormatter)
+    d.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1, u and fs (docs/plant-format.md)")
+    d.add_argument("--out", default="plant.toml", help="plant file to write, .toml, .npz or .mat (default plant.toml)")
+    d.add_argument("--structure", choices=("arx", "fir"), default="arx",
+                   help="arx (a denominator per output, Steiglitz-McBride) or fir")
+    d.add_argument("--max-order", type=int, default=8, help="largest na and nb tried (fir: 8 times as many taps) "
+                   "(default 8)")
+    d.add_argument("--holdout", type=float, default=0.3, help="fraction at the end held out to report the fit "
+                   "(default 0.3)")
+    d.add_argument("--zeros-at-one", choices=("auto", "0", "1", "2"), default="auto",
+                   help="zeros at z = 1 of the actuator paths (2: accelerometers on a hard-mounted machine)")
+    d.set_defaults(func=_identify)
     b = sub.add_parser("bench", help="time the controller step and the closed-loop simulation",
                        formatter_class=_HelpFormatter)
     b.add_argument("--json", metavar="FILE", help="also write the measurements as JSON")
@@ -319,6 +403,13 @@ _OPTION_TYPES = {
     ("bench", "json"): output_file, ("bench", "samples"): int_range(1, 10**9),
     ("bench", "seconds"): float_range(0.0, 3600.0), ("bench", "sweep"): int_range(1, 100_000),
     ("reproduce", "out"): output_dir,
+    ("frf", "plant"): plant_file, ("tune", "plant"): plant_file, ("sweep", "plant"): plant_file,
+    ("design", "plant"): plant_file, ("design", "out"): output_dir, ("design", "duration"): float_range(0.0, 86_400.0),
+    ("design", "n"): int_range(1, 20), ("design", "mu_bar"): float_range(0.0, 2.0, hi_open=True),
+    ("design", "fs"): float_range(0.0, 1e6), ("design", "seed"): int_range(0, 2**31 - 1),
+    ("design", "export"): output_file,
+    ("identify", "file"): input_file, ("identify", "out"): plant_out_file, ("identify", "max_order"): int_range(1, 30),
+    ("identify", "holdout"): float_range(0.05, 0.5, lo_open=False),
 }
 
 
@@ -351,6 +442,8 @@ def _frf(args) -> int:
 
     rec = load_recording(args.file)
     _check_scale(rec)
+    if args.plant is not None:
+        return _frf_plant(args, rec, the_plant(args.plant))
     names0, names1 = list(rec.a0_names), list(rec.a1_names)
     if args.model is not None:
         names0, names1 = _model_channels(args.file, rec, the_model(args.model))
@@ -375,6 +468,103 @@ def _frf(args) -> int:
     _write(out / "frf.npz", arrays.getvalue())
     print(f"{len(outs)}x{len(ins)} transmissibility from {args.file}: {est.n_averages:.0f} averages, "
           f"{est.freq_hz[1] - est.freq_hz[0]:.3g} Hz resolution, median coherence {np.median(est.coherence):.3f}")
+    print(f"wrote {out / 'frf.png'} and {out / 'frf.npz'}")
+    return 0
+
+
+def _plant_channels(file: str, rec, plant) -> tuple[list, list]:
+    """The recording's rows [a0; u] and a1 as the plant's inputs and outputs: (input rows,
+    each (group, row); output names). a0 must have one channel per reference input of the
+    plant and a1 one per output; u, where recorded, one per actuator. Channels the
+    recording names itself must carry the plant's names."""
+    from .plant_file import default_input_names, default_output_names
+    from .recording import _default_names
+
+    label = f"plant {plant.name!r}" if plant.name else "the plant"
+    rows = []
+    defaults_in = default_input_names(plant.n_ref, plant.n_act)
+    sides = [("a0", plant.a0_names, defaults_in[:plant.n_ref], "reference input")]
+    if rec.u is not None:
+        sides.append(("u", plant.u_names, defaults_in[plant.n_ref:], "actuator input"))
+    sides.append(("a1", plant.output_names, default_output_names(plant.n_sens), "output"))
+    for g, names, defaults, side in sides:
+        got = tuple(rec.names(g))
+        if g == "a0" and plant.n_ref == 0:
+            continue
+        if len(got) != len(names):
+            raise ValueError(f"{file} has {len(got)} {g} channel(s) but {label} has {len(names)} {side}s "
+                             f"({', '.join(names)}); record one {g} channel per {side}, in that order")
+        if got != tuple(names) and got != _default_names(len(got)) and tuple(names) != tuple(defaults):
+            raise ValueError(f"{file} names its {g} channels {', '.join(got)} but the {side}s of {label} are "
+                             f"{', '.join(names)}; name them so (or ch0, ch1, ...), in that order")
+        if g != "a1":
+            rows += [(g, k) for k in range(len(names))]
+    if not rows:
+        raise ValueError(f"{label} holds P2hat alone (n_ref = 0) and {file} has no u channels: nothing to "
+                         "estimate its response from; record the actuator signals as u:<name> columns")
+    return rows, list(plant.output_names)
+
+
+def _frf_plant(args, rec, plant) -> int:
+    import numpy as np
+
+    from .frf import estimate_frf
+
+    rows, names1 = _plant_channels(args.file, rec, plant)
+    names0 = [plant.input_names[k if g == "a0" else plant.n_ref + k] for g, k in rows]
+    cols = [plant.input_names.index(n) for n in names0]
+    ins = _channels("--inputs", "input", args.inputs, names0)
+    outs = _channels("--outputs", "a1", args.outputs, names1)
+    if rec.n_samples < 64:
+        raise ValueError(f"{args.file} has {rec.n_samples} sample(s); an FRF needs at least 64 (4 segments of 16)")
+    x = np.vstack([getattr(rec, g)[k] for g, k in rows])
+    nperseg = min(args.nperseg, rec.n_samples // 4)
+    est = estimate_frf(x[ins], rec.a1[outs], rec.fs, nperseg=nperseg, noverlap=nperseg // 2,
+                       input_names=[names0[i] for i in ins], output_names=[names1[i] for i in outs])
+    if not (np.all(np.isfinite(est.H)) and np.all(np.isfinite(est.coherence))):
+        raise ValueError(f"the FRF of {args.file} is not finite: an input channel is not excited; drop it with "
+                         "--inputs")
+    keep = est.freq_hz > 0
+    f = est.freq_hz[keep]
+    Hp = plant.freqresp(f)[np.ix_(outs, [cols[i] for i in ins])]
+    He = est.H[:, :, keep]
+    r = est.bound[:, :, keep]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        miss = np.abs(20 * np.log10(np.abs(He) / np.abs(Hp)))
+    precise = r < 0.1 * np.abs(He)  # the estimate within +-0.8 dB at the bound's confidence
+    inside = float(np.mean(np.abs(He - Hp) <= r))
+    judged = [(float(np.median(miss[o, i][precise[o, i]])), o, i) for o in range(len(outs)) for i in range(len(ins))
+              if np.any(precise[o, i]) and np.all(np.isfinite(miss[o, i][precise[o, i]]))]
+    from .plots import new_figure
+
+    n_out, n_in = est.shape
+    fig, axes = new_figure(n_out, n_in, figsize=(2.8 * n_in + 1.0, 2.2 * n_out + 0.6), sharex=True, squeeze=False)
+    for o in range(n_out):
+        for i in range(n_in):
+            axes[o, i].semilogx(f, 20 * np.log10(np.maximum(np.abs(Hp[o, i]), 1e-300)), color="k", lw=0.9, ls="--",
+                                label=f"plant file {plant.name or ''}".strip())
+    est.plot(axes=axes)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    png, arrays = io.BytesIO(), io.BytesIO()
+    fig.savefig(png, format="png", dpi=110)
+    np.savez(arrays, freq_hz=est.freq_hz, H=est.H, coherence=est.coherence, bound=est.bound,
+             inputs=np.array(est.input_names), outputs=np.array(est.output_names),
+             H_plant=plant.freqresp(est.freq_hz)[np.ix_(outs, [cols[i] for i in ins])])
+    _write(out / "frf.png", png.getvalue())
+    _write(out / "frf.npz", arrays.getvalue())
+    print(f"{len(outs)}x{len(ins)} response from {args.file} ({', '.join(est.input_names)} to "
+          f"{', '.join(est.output_names)}): {est.n_averages:.0f} averages, {f[1] - f[0]:.3g} Hz resolution, "
+          f"median coherence {np.median(est.coherence):.3f}")
+    print(f"against the plant file: its response lies inside the estimate's {est.confidence:.0%} confidence bound "
+          f"at {100 * inside:.1f} % of the frequencies and elements")
+    if judged:
+        worst = max(judged)
+        print(f"median |dB difference| where the estimate's bound is within 10 % of it: "
+              f"{np.median([j[0] for j in judged]):.2f} dB (largest, {est.output_names[worst[1]]} / "
+              f"{est.input_names[worst[2]]}: {worst[0]:.2f} dB)")
+    else:
+        print("no frequency where the estimate's bound is within 10 % of it: record longer to compare in dB")
     print(f"wrote {out / 'frf.png'} and {out / 'frf.npz'}")
     return 0
 
@@ -407,14 +597,27 @@ def _tune(args) -> int:
 
     rec = load_recording(args.file)
     _check_scale(rec)
-    model = the_model(args.model)
-    design = design_self_tuning(model, a_hz=args.a_hz, n=args.n, fs=rec.fs, method=args.method)
-    est = offline_weights(rec, design)
-    _save_weights(args.out, w=est.w, w_star=design.w_star(), n_act=design.n_act, n_ref=design.n_ref, n=args.n,
-             a_hz=args.a_hz, fs=rec.fs, method=args.method, model=model.name)
+    if args.plant is not None:
+        plant = the_plant(args.plant)
+        _plant_channels(args.file, rec, plant)
+        if plant.n_ref == 0 and rec.a0.shape[0] != plant.n_sens:
+            raise ValueError(f"{args.file} has {rec.a0.shape[0]} a0 channel(s); the plant file holds P2hat alone "
+                             f"(n_ref = 0), whose design takes one a0 channel per sensor ({plant.n_sens})")
+        design = plant_design(plant, fs=rec.fs, fs_from="the recording's rate", a_hz=args.a_hz, n=args.n,
+                              method=args.method)
+        print(f"picked {design.algorithm}: {design.picked}")
+        est = offline_weights(rec, design)
+        _save_weights(args.out, w=est.w, n_act=design.n_act, n_ref=design.n_ref, n=args.n, a_hz=args.a_hz, fs=rec.fs,
+                      method=args.method, algorithm=design.algorithm, plant=plant.name)
+    else:
+        model = the_model(args.model)
+        design = design_self_tuning(model, a_hz=args.a_hz, n=args.n, fs=rec.fs, method=args.method)
+        est = offline_weights(rec, design)
+        _save_weights(args.out, w=est.w, w_star=design.w_star(), n_act=design.n_act, n_ref=design.n_ref, n=args.n,
+                      a_hz=args.a_hz, fs=rec.fs, method=args.method, model=model.name)
     reduction = 10 * np.log10(est.initial_cost / est.residual_cost)
     print(f"least-squares weights from {est.n_samples} samples: filtered-error power down {reduction:.1f} dB")
-    print(f"wrote {args.out} (w, row by row: W is {design.n_act} x {2 * design.n_ref})")
+    print(f"wrote {args.out} (w, row by row: W is {design.n_act} x {design.n_weights // design.n_act})")
     if args.export:
         from .export import export_controller
 
@@ -439,10 +642,10 @@ def _channels(option: str, group: str, chosen, names: list) -> list:
 _MAX_ABS_SIGNAL = 1e100
 
 
-def _check_scale(rec) -> None:
+def _check_scale(rec, groups=("a0", "a1")) -> None:
     import numpy as np
 
-    for g in ("a0", "a1"):
+    for g in groups:
         peak = float(np.max(np.abs(getattr(rec, g))))
         if peak > _MAX_ABS_SIGNAL:
             raise ValueError(f"{g} reaches {peak:.3g}: too large for sums of squares in float64; record in units "
@@ -490,7 +693,8 @@ def _sweep(args) -> int:
     from .sweep import make_cases, run_sweep
 
     result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration,
-                                  model=the_model(args.model) if args.model is not None else None),
+                                  model=the_model(args.model) if args.model is not None else None,
+                                  plant=the_plant(args.plant) if args.plant is not None else None),
                        scheduler=args.scheduler, workers=args.workers, batch=args.batch)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -507,6 +711,145 @@ def _sweep(args) -> int:
     print(f"{summary['cases']} cases ({meta['plant_seconds']:.0f} plant-seconds tuned, with their design work) in "
           f"{meta['seconds']:.1f} s: {meta['plant_seconds'] / meta['seconds']:.0f}x real time")
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.png'}, {out / 'summary.json'}")
+    return 0
+
+
+def _design(args) -> int:
+    import json
+
+    from .selftuning.simulate import simulate
+
+    plant = the_plant(args.plant)
+    d = plant_design(plant, fs=args.fs, n=args.n, a_hz=args.a_hz, mu_bar=args.mu_bar, method=args.method,
+                     algorithm=args.algorithm)
+    label = f"{plant.name!r}" if plant.name else args.plant if isinstance(args.plant, str) else "the plant"
+    print(f"plant {label}: {plant.n_sens} sensor(s), {plant.n_act} actuator(s), {plant.n_ref} floor input(s), "
+          f"{'dt = %g s' % plant.dt if plant.is_discrete else 'continuous'} ({plant.form})")
+    print(f"design: {d.algorithm} with the {d.basis} basis (n = {args.n}, a = {args.a_hz:g} Hz), {d.n_weights} "
+          f"weights, fs = {d.fs:g} Hz, mu_bar = {d.mu_bar:g}")
+    print(f"why: {d.picked}")
+    out = Path(args.out)
+    summary = {"plant": plant.name, "algorithm": d.algorithm, "basis": d.basis, "picked": d.picked, "fs": d.fs,
+               "n": args.n, "a_hz": args.a_hz, "mu_bar": d.mu_bar, "n_weights": d.n_weights}
+    if plant.n_ref == 0:
+        print("no attenuation predicted: the file holds P2hat alone (n_ref = 0), and the a1 attenuation needs the "
+              "floor's path a0 -> a1 too (hardmount identify writes both)")
+        written = []
+    else:
+        res = simulate(d, args.duration, plant=plant.system, seed=args.seed)
+        pred = _predicted_attenuation(d, plant, res, args.seed)
+        summary.update({k: v for k, v in pred.items() if not k.startswith("_")}, duration_s=res.duration_s,
+                       w_final=res.w_final.tolist())
+        print(f"predicted a1 attenuation: {pred['attenuation_db']:.1f} dB after {res.duration_s:g} s of tuning on "
+              f"the file's plant (E[a1^T a1] with the feedforward off over that with the weights of the last 10 % "
+              f"of the run, frozen; white a0 of unit variance); {pred['simulated_db']:.1f} dB measured in a "
+              f"simulation of them; the best this basis reaches: {pred['best_db']:.1f} dB (the causal Wiener "
+              "optimum)")
+        if pred["still_falling_db"] > 0.5:
+            print(f"still converging: the last 10 % of the run is {pred['still_falling_db']:.1f} dB below the 10 % "
+                  "before it; simulate longer (--duration) or step faster (--mu-bar)")
+        out.mkdir(parents=True, exist_ok=True)
+        figs = _design_figures(d, res, pred, plant)
+        written = []
+        for name, fig in figs.items():
+            png = io.BytesIO()
+            fig.savefig(png, format="png", dpi=110)
+            _write(out / name, png.getvalue())
+            written.append(str(out / name))
+    out.mkdir(parents=True, exist_ok=True)
+    _write(out / "design.json", json.dumps(summary, indent=1).encode())
+    written.append(str(out / "design.json"))
+    print(f"wrote {', '.join(written)}")
+    if args.export:
+        from .export import export_controller
+
+        path = export_controller(d, args.export)
+        print(f"wrote {path}: load it with hm_controller_create_from_file or hardmount.export.controller_from_file")
+    return 0
+
+
+def _predicted_attenuation(d, plant, res, seed: int) -> dict:
+    """The tuned run's a1 attenuation against the feedforward off (the same white a0, weights
+    zero), the drift of its tail, the Wiener optimum of the basis on the plant, and the a1
+    spectra off and with the final weights frozen."""
+    import numpy as np
+    import scipy.signal
+
+    from .selftuning.general import lagged_plant
+    from .selftuning.simulate import build_closed_loop, white_excitation
+    from .selftuning.wiener import wiener_weights
+
+    m = min(int(round(res.duration_s * d.fs)), 2**18)
+    a0, _, _ = white_excitation(d, seed=seed + 1)(m)
+    runs = {}
+    for key, w in (("off", None), ("on", res.w_final)):
+        loop = build_closed_loop(d, plant.system, w0=w)
+        loop.freeze()
+        runs[key] = np.asarray(loop.run(a0, record=True, decimate=64)["a1m"])
+    k0 = min(m // 10, int(d.fs))  # the loop starting from rest
+    J_off = float(np.mean(np.sum(runs["off"][:, k0:] ** 2, axis=0)))
+    k = max(1, res.J.size // 10)
+    tail, before = float(np.mean(res.J[-k:])), float(np.mean(res.J[-2 * k:-k]))
+    L = lagged_plant(plant.system, d.dt, d.method)
+    H = lambda f: L.freqresp(f)  # noqa: E731
+    opt = wiener_weights(d.kernel_arguments(), P1=lambda f: H(f)[:, :d.n_ref], S=lambda f: H(f)[:, d.n_ref:],
+                         dt=d.dt, n_freq=2**12)
+    nper = min(4096, max(64, (m - k0) // 8))
+    f, P_off = scipy.signal.welch(runs["off"][:, k0:], d.fs, nperseg=nper)
+    _, P_on = scipy.signal.welch(runs["on"][:, k0:], d.fs, nperseg=nper)
+    J_on = float(np.mean(np.sum(runs["on"][:, k0:] ** 2, axis=0)))
+    return {"attenuation_db": 10 * np.log10(opt.J0 / opt.cost(res.w_mean_tail)),
+            "simulated_db": 10 * np.log10(J_off / J_on), "best_db": float(opt.attenuation_db),
+            "J_off": opt.J0, "J_best": float(opt.cost_min), "still_falling_db": 10 * np.log10(before / tail),
+            "_f": f, "_P_off": P_off, "_P_on": P_on}
+
+
+def _design_figures(d, res, pred, plant) -> dict:
+    import numpy as np
+
+    from .plots import legend_outside, new_figure
+
+    fig, ax = new_figure()
+    res.plot(ax=ax, label=f"{d.algorithm}, tuning", color="k", lw=0.9)
+    ax.axhline(pred["J_off"], color="C3", lw=0.9, ls="--", label="feedforward off")
+    ax.axhline(pred["J_best"], color="C0", lw=0.9, ls=":", label="the basis's best (Wiener)")
+    ax.set_title(f"Learning curve: {pred['attenuation_db']:.1f} dB at the end (best {pred['best_db']:.1f} dB)",
+                 fontsize="medium")
+    legend_outside(ax)
+    fig2, (a, b) = new_figure(2, 1, figsize=(7.0, 6.0), sharex=True)
+    f, Poff, Pon = pred["_f"], pred["_P_off"], pred["_P_on"]
+    keep = f > 0
+    for i, name in enumerate(plant.output_names):
+        a.semilogx(f[keep], 10 * np.log10(Poff[i, keep]), color=f"C{i}", lw=0.8, ls="--", label=f"{name}, off")
+        a.semilogx(f[keep], 10 * np.log10(Pon[i, keep]), color=f"C{i}", lw=0.9, label=f"{name}, tuned")
+        b.semilogx(f[keep], 10 * np.log10(Poff[i, keep] / Pon[i, keep]), color=f"C{i}", lw=0.9, label=name)
+    a.set_ylabel("a1 PSD [dB re 1/Hz]")
+    b.set_ylabel("attenuation [dB]")
+    b.set_xlabel("frequency [Hz]")
+    b.axhline(0.0, color="0.5", lw=0.6)
+    for x in (a, b):
+        x.grid(True, which="both", alpha=0.3)
+    legend_outside(a)
+    legend_outside(b)
+    fig2.suptitle("a1 spectrum, feedforward off and with the tuned weights frozen")
+    return {"learning_curve.png": fig, "attenuation.png": fig2}
+
+
+def _identify(args) -> int:
+    from .identify import identify
+    from .recording import load_recording
+
+    rec = load_recording(args.file)
+    _check_scale(rec, ("a0", "a1", "u") if rec.u is not None else ("a0", "a1"))
+    zeros = args.zeros_at_one if args.zeros_at_one == "auto" else int(args.zeros_at_one)
+    result = identify(rec, structure=args.structure, max_order=args.max_order, holdout=args.holdout,
+                      zeros_at_one=zeros)
+    print(result.report())
+    path = result.save(args.out)
+    p = result.plant
+    print(f"wrote {path}: {p.n_sens} output(s) from {p.n_ref} floor input(s) ({', '.join(p.a0_names)}) and "
+          f"{p.n_act} actuator input(s) ({', '.join(p.u_names)}), dt = {p.dt:g} s; "
+          f"hardmount design {path} designs for it")
     return 0
 
 

@@ -150,9 +150,15 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     from .cli import MODEL_HELP, float_range, int_range, model_file, output_file
 
     p.add_argument("out", type=output_file, help="controller file to write (e.g. paper.hmc)")
-    p.add_argument("--model", type=model_file, metavar="FILE", help=MODEL_HELP)
+    from .cli import PLANT_HELP, plant_file
+
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--model", type=model_file, metavar="FILE", help=MODEL_HELP)
+    source.add_argument("--plant", type=plant_file, metavar="FILE", help=PLANT_HELP + "; the controller is "
+                        "designed for its P2hat by hardmount.design, which picks the algorithm")
     p.add_argument("--n", type=int_range(1, 20), default=5, help="order n of the weak integrator (default 5)")
-    p.add_argument("--fs", type=float_range(0.0, 1e6), default=6400.0, help="sample rate in Hz (default 6400)")
+    p.add_argument("--fs", type=float_range(0.0, 1e6), default=None,
+                   help="sample rate in Hz (default 6400, or 1/dt of a discrete --plant)")
     p.add_argument("--method", default="bilinear", choices=["bilinear", "zoh"], help="discretization")
     p.add_argument("--mu-bar", type=float_range(0.0, 2.0, hi_open=True), default=1e-3,
                    help="normalized step (45), in (0, 2) (default 1e-3)")
@@ -167,11 +173,19 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from .cli import the_model
+    from .cli import plant_design, the_model
     from .selftuning.design import design_self_tuning
 
-    model = the_model(args.model)
-    design = design_self_tuning(model, n=args.n, fs=args.fs, method=args.method, mu_bar=args.mu_bar)
+    if args.plant is not None:
+        if args.weights == "w_star":
+            raise ValueError("--weights w_star is the model-based W* of a model file; a plant file has none: "
+                             "export zeros (the controller tunes itself) or tune offline first "
+                             "(hardmount tune REC --plant FILE --export OUT)")
+        design = plant_design(args.plant, fs=args.fs, n=args.n, method=args.method, mu_bar=args.mu_bar)
+        print(f"picked {design.algorithm}: {design.picked}")
+    else:
+        model = the_model(args.model)
+        design = design_self_tuning(model, n=args.n, fs=args.fs or 6400.0, method=args.method, mu_bar=args.mu_bar)
     guard = {}
     if args.u_max is not None:
         guard["u_max"] = args.u_max
@@ -185,7 +199,7 @@ def run(args) -> int:
     except OSError as exc:  # a failed write names the temporary file, or none: name the target
         raise OSError(exc.errno, exc.strerror, str(args.out)) from None
     print(f"wrote {path} ({path.stat().st_size} bytes, format version {FORMAT_VERSION}, "
-          f"{design.n_act}x{2 * design.n_ref} weights, fs = {design.fs:g} Hz)")
+          f"{design.n_act}x{design.n_weights // design.n_act} weights, fs = {design.fs:g} Hz)")
     return 0
 
 
