@@ -139,7 +139,7 @@ class _Output:
         for j in range(Xf.shape[0]):
             d = self.delays[j]
             cols += [Xf[j, rows.start - d - k:rows.stop - d - k] for k in range(nb)]
-        return np.column_stack(cols)
+        return np.vstack(cols)  # one regressor per row: R^T, contiguous for the products
 
     def fit(self, stop: int, na: int, nb: int):
         """(a, [b_j]) from samples before ``stop``: ARX, Steiglitz-McBride, then b with a fixed."""
@@ -169,16 +169,16 @@ class _Output:
         return out
 
 
-def _solve(R: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Least squares by the normal equations with the columns scaled to unit norm (fast for
-    these few columns), lstsq where they are nearly dependent."""
-    G = R.T @ R
+def _solve(Rt: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least squares min |Rt^T theta - y| by the normal equations with the regressors scaled
+    to unit norm (fast for these few regressors), lstsq where they are nearly dependent."""
+    G = Rt @ Rt.T
     scale = np.sqrt(np.diag(G))
     scale[scale == 0] = 1.0
     Gs = G / np.outer(scale, scale)
     if np.linalg.cond(Gs) > 1e10:
-        return np.linalg.lstsq(R, y, rcond=None)[0]
-    return np.linalg.solve(Gs, (R.T @ y) / scale) / scale
+        return np.linalg.lstsq(Rt.T, y, rcond=None)[0]
+    return np.linalg.solve(Gs, (Rt @ y) / scale) / scale
 
 
 def _check(rec: Recording) -> None:
