@@ -494,7 +494,8 @@ def _plant_channels(file: str, rec, plant) -> tuple[list, list]:
         if len(got) != len(names):
             raise ValueError(f"{file} has {len(got)} {g} channel(s) but {label} has {len(names)} {side}s "
                              f"({', '.join(names)}); record one {g} channel per {side}, in that order")
-        if got != tuple(names) and got != _default_names(len(got)) and tuple(names) != tuple(defaults):
+        bare = tuple(n[len(g) + 1:] if n.startswith(f"{g}:") else n for n in names)  # identify's a0:x, u:x
+        if got not in (tuple(names), bare, _default_names(len(got))) and tuple(names) != tuple(defaults):
             raise ValueError(f"{file} names its {g} channels {', '.join(got)} but the {side}s of {label} are "
                              f"{', '.join(names)}; name them so (or ch0, ch1, ...), in that order")
         if g != "a1":

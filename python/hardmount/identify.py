@@ -200,7 +200,8 @@ def identify(recording: Recording, *, structure: str = "arx", max_order: int = 8
              zeros_at_one="auto", name: str = "") -> Identification:
     """P1 (a0 -> a1) and P2hat (u -> a1) from ``recording`` (module doc): a Plant with
     the floor channels a0 as its reference inputs and the actuators u after them, named as
-    the recording names its channels, the fit on the held-out last ``holdout`` of the
+    the recording names its channels (a0:<name> and u:<name> where a name is in both), the
+    fit on the held-out last ``holdout`` of the
     samples. ``zeros_at_one`` "auto" or 0, 1, 2 (zeros at z = 1 of the actuator paths; the
     floor paths then get none); ``max_order`` bounds na and nb (ARX) or is the most taps
     divided by 8 (FIR: up to 8 max_order taps)."""
@@ -264,6 +265,8 @@ def identify(recording: Recording, *, structure: str = "arx", max_order: int = 8
         A.append([list(a)] * p)
         orders.append({"na": na, "nb": nb, "delay": tuple(int(d) for d in delays), "zeros_at_one": tuple(m)})
     names_in = list(recording.a0_names) + list(recording.u_names)
+    if len(set(names_in)) < len(names_in):  # a0 and u channels of one name (ch0, ...): told apart by group
+        names_in = [f"a0:{n}" for n in recording.a0_names] + [f"u:{n}" for n in recording.u_names]
     tf = discrete_tf_matrix(B, A, dt=1.0 / recording.fs, delay=np.array([o["delay"] for o in orders]))
     plant = make_plant(tf, n_ref=n_ref, input_names=names_in, output_names=list(recording.a1_names),
                        name=name or "identified")
