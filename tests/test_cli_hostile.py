@@ -34,7 +34,8 @@ def test_every_case_says_which_command_and_exits_by_kind(corpus):
 
 def test_full_disk_leaves_no_partial_or_temporary_files(corpus):
     summary, work = corpus
-    for name in ("subprocess-export-disk-full", "subprocess-tune-disk-full", "subprocess-frf-disk-full"):
+    for name in ("subprocess-export-disk-full", "subprocess-tune-disk-full", "subprocess-frf-disk-full",
+                 "subprocess-design-disk-full"):
         assert "File too large" in summary["cases"][name][1], summary["cases"][name]
     leftovers = sorted(p.name for p in work.rglob("*") if p.name.startswith(("full", ".full", "frf.", ".frf")))
     assert leftovers == []
@@ -46,7 +47,11 @@ def test_corpus_covers_the_named_cases(corpus):
                      "export--sensor-max='nan'", "bench--samples='0'", "bench--seconds='0'",
                      "frf-recording-one-sample.npz", "frf-inputs-unknown", "export-model-K-and-D-zero.toml",
                      "tune-recording-scaled-1e300.npz", "frf-recording-fs-true.npz", "tune-model-complex-B.npz",
-                     "export-out-folder", "export-out-dev-full", "export-out-proc"):
+                     "export-out-folder", "export-out-dev-full", "export-out-proc",
+                     "design-plant-unstable.toml", "design-plant-improper.mat", "design-plant-pickled.npz",
+                     "export-plant-and-model", "tune-plant-rate-differs", "frf-plant-channels-differ",
+                     "sweep-plant-p2-only", "identify-recording-no-u", "identify-recording-dependent-u",
+                     "subprocess-design-disk-full"):
         assert expected in names
 
 
@@ -58,6 +63,8 @@ def _run(capsys, *argv):
 
 @pytest.mark.parametrize("argv, message", [
     (["export", "x.hmc", "--fs", "0"], "--fs: must be a finite number in (0, 1e+06], got '0'"),
+    (["design", "/nonexistent/plant.toml"], "argument FILE: file '/nonexistent/plant.toml' does not exist"),
+    (["identify", "/dev/zero"], "'/dev/zero' is not a regular file; give a regular file"),
     (["export", "x.hmc", "--mu-bar", "2"], "--mu-bar: must be a finite number in (0, 2), got '2'"),
     (["bench", "--samples", "0"], "--samples: must be a whole number from 1 to 1000000000, got '0'"),
     (["frf", "/dev/zero"], "'/dev/zero' is not a regular file; give a regular file"),

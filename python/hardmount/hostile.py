@@ -335,6 +335,122 @@ def _models(d: Path) -> dict[str, Path]:
     return out
 
 
+_GOOD_PLANT = ('name = "rig"\ndt = 0.0005\nn_ref = 1\ninput_names = ["floor", "act"]\noutput_names = ["top"]\n'
+               'b = [[[0.01, 0.005], [0.5, -0.1, -1.3, 0.9]]]\n'
+               'a = [[[1.0, -1.2, 0.5], [1.0, -1.2, 0.5]]]\ndelay = [[1, 3]]\n')
+
+
+def _plants(d: Path) -> dict[str, Path]:
+    """Plant files by name: good ones ("good.toml" with a0, "good-p2.toml" P2hat alone) and
+    bad ones in every format."""
+    g = _GOOD_PLANT
+    toml = {
+        "good": g,
+        "good-p2": g.replace("n_ref = 1", "n_ref = 0").replace('["floor", "act"]', '["act1", "act2"]'),
+        "syntax": "b = [[[1.0]]\n",
+        "empty": "",
+        "no-dt": g.replace("dt = 0.0005\n", ""),
+        "dt-zero": g.replace("dt = 0.0005", "dt = 0"),
+        "dt-negative": g.replace("dt = 0.0005", "dt = -0.001"),
+        "dt-string": g.replace("dt = 0.0005", 'dt = "fast"'),
+        "unstable": g.replace("-1.2, 0.5], [1.0", "-2.2, 1.5], [1.0"),
+        "a0-zero": g.replace("[[[1.0, -1.2, 0.5],", "[[[0.0, -1.2, 0.5],"),
+        "nan": g.replace("0.01, 0.005", "nan, 0.005"),
+        "inf": g.replace("0.01, 0.005", "inf, 0.005"),
+        "bool": g.replace("0.01, 0.005", "true, 0.005"),
+        "string-coefficient": g.replace("0.01, 0.005", '"x", 0.005'),
+        "ragged-matrix": g.replace("[[[0.01, 0.005], [0.5, -0.1, -1.3, 0.9]]]", "[[[0.01, 0.005]]]"),
+        "two-d-b": g.replace("[[[0.01, 0.005], [0.5, -0.1, -1.3, 0.9]]]", "[[0.01, 0.005], [0.5, -0.1]]"),
+        "empty-b": g.replace("[[[0.01, 0.005], [0.5, -0.1, -1.3, 0.9]]]", "[[[], [0.5]]]"),
+        "delay-negative": g.replace("[[1, 3]]", "[[-1, 3]]"),
+        "delay-fraction": g.replace("[[1, 3]]", "[[1.5, 3]]"),
+        "delay-huge": g.replace("[[1, 3]]", "[[1, 100000]]"),
+        "delay-shape": g.replace("[[1, 3]]", "[1, 3, 4]"),
+        "n-ref-all": g.replace("n_ref = 1", "n_ref = 2"),
+        "n-ref-negative": g.replace("n_ref = 1", "n_ref = -1"),
+        "n-ref-fraction": g.replace("n_ref = 1", "n_ref = 0.5"),
+        "names-count": g.replace('["floor", "act"]', '["floor"]'),
+        "names-duplicate": g.replace('["floor", "act"]', '["x", "x"]'),
+        "names-comma": g.replace('["top"]', '["a,b"]'),
+        "names-number": g.replace('["top"]', "[5]"),
+        "reference-unknown": g.replace("n_ref = 1", 'reference_inputs = ["nosuch"]'),
+        "reference-and-n-ref": g + 'reference_inputs = ["floor"]\n',
+        "unknown-key": g + "delays = 3\n",
+        "mixed-forms": g + "A = [[0.5]]\n",
+        "coefficients-too-many": g.replace("[0.01, 0.005]", "[" + ", ".join(["0.001"] * 5000) + "]"),
+        "ss-shapes": "dt = 0.001\nA = [[0.5, 0.0], [0.0, 0.2]]\nB = [[1.0]]\nC = [[1.0, 1.0]]\nD = [[0.0]]\n",
+        "ss-unstable": "dt = 0.001\nA = [[1.5]]\nB = [[1.0, 1.0]]\nC = [[1.0]]\nD = [[0.0, 0.0]]\n",
+        "ss-continuous-unstable": "A = [[2.0]]\nB = [[1.0, 1.0]]\nC = [[1.0]]\nD = [[0.0, 0.0]]\n",
+        "ss-no-D": "dt = 0.001\nA = [[0.5]]\nB = [[1.0, 1.0]]\nC = [[1.0]]\n",
+        "ss-delay": "dt = 0.001\nA = [[0.5]]\nB = [[1.0, 1.0]]\nC = [[1.0]]\nD = [[0.0, 0.0]]\n"
+                    "input_delay = [0, 2]\n",
+        "frf-decreasing": "freq_hz = [4, 3, 2, 1]\nH_real = [1, 1, 1, 1]\nH_imag = [0, 0, 0, 0]\n",
+        "frf-shape": "freq_hz = [1, 2, 3, 4]\nH_real = [1, 1, 1]\nH_imag = [0, 0, 0]\n",
+        "frf-nyquist": "dt = 0.001\nfreq_hz = [1, 2, 3, 700]\nH_real = [1, 1, 1, 1]\nH_imag = [0, 0, 0, 0]\n",
+        "frf-order": "freq_hz = [1, 2, 3, 4]\nH_real = [1, 1, 1, 1]\nH_imag = [0, 0, 0, 0]\norder = 100\n",
+        "frf-too-few": "freq_hz = [1, 2]\nH_real = [1, 1]\nH_imag = [0, 0]\n",
+        "frf-no-imag": "freq_hz = [1, 2, 3, 4]\nH_real = [1, 1, 1, 1]\n",
+        "deep-nesting": "b = " + "[" * 5000 + "]" * 5000 + "\n",
+    }
+    out = {}
+    for name, text in toml.items():
+        path = d / f"plant-{name}.toml"
+        path.write_text(text)
+        out[f"{name}.toml"] = path
+    (d / "plant-latin1.toml").write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+    out["latin1.toml"] = d / "plant-latin1.toml"
+    base = {"b": np.array([0.5, 0.2]), "a": np.array([1.0, -0.5]), "dt": np.float64(0.001)}
+    npz = {
+        "complex-H": {"freq_hz": np.arange(1.0, 9.0), "H_real": np.ones(8), "H_imag": 1j * np.ones(8)},
+        "bool-b": {**base, "b": np.array([True, False])},
+        "string-a": {**base, "a": np.array(["1", "0.5"])},
+        "b-2d": {**base, "b": np.ones((2, 2))},
+        "structured": {**base, "b": np.zeros(2, dtype=[("x", "<f8")])},
+        "unknown-key": {**base, "extra": np.ones(2)},
+        "dt-array": {**base, "dt": np.array([0.001, 0.002])},
+    }
+    for name, arrays in npz.items():
+        out[f"{name}.npz"] = _npz(d / f"plant-{name}.npz", **arrays)
+    with open(d / "plant-states-too-many.npz", "wb") as fh:  # 1100 states: zeros, compressed to a few kB
+        np.savez_compressed(fh, A=np.zeros((1100, 1100)), B=np.zeros((1100, 1)), C=np.zeros((1, 1100)),
+                            D=np.zeros((1, 1)), dt=np.float64(0.001))
+    out["states-too-many.npz"] = d / "plant-states-too-many.npz"
+    out["pickled.npz"] = d / "plant-pickled.npz"
+    np.savez(out["pickled.npz"], b=np.array([[1, "a"]], dtype=object), a=np.ones(1), dt=0.001)
+    out["declares-huge.npz"] = _zip(d / "plant-declares-huge.npz", {"A.npy": _npy_bytes((10**6, 10**6))})
+    (d / "plant-not-zip.npz").write_bytes(b"not a zip")
+    out["not-zip.npz"] = d / "plant-not-zip.npz"
+
+    def cell(*items):
+        c = np.empty((1, len(items)), dtype=object)
+        for k, v in enumerate(items):
+            c[0, k] = v
+        return c
+
+    mat = {
+        "ts-unspecified": {"num": np.array([[1.0]]), "den": np.array([[1.0, -0.5]]), "Ts": -1.0},
+        "improper": {"num": np.array([[1.0, 2.0, 3.0]]), "den": np.array([[1.0, -0.5]]), "Ts": 0.001},
+        "no-den": {"num": np.array([[1.0]]), "Ts": 0.001},
+        "den-zero": {"num": np.array([[1.0]]), "den": np.array([[0.0, 0.0]]), "Ts": 0.001},
+        "cell-sizes": {"num": cell(np.ones(2), np.ones(2)), "den": cell(np.array([1.0, -0.5])), "Ts": 0.001},
+        "cell-char": {"num": cell("abc"), "den": cell(np.array([1.0, -0.5])), "Ts": 0.001},
+        "num-matrix": {"num": np.ones((2, 2)), "den": np.array([[1.0, -0.5]]), "Ts": 0.001},
+        "logical-A": {"A": np.ones((1, 1), dtype=bool), "B": np.ones((1, 1)), "C": np.ones((1, 1)),
+                      "D": np.ones((1, 1)), "Ts": 0.001},
+        "char-Ts": {"num": np.array([[1.0]]), "den": np.array([[1.0, -0.5]]), "Ts": "fast"},
+        "unit": {"Frequency": np.arange(1.0, 9.0), "FrequencyUnit": "rpm", "ResponseData": np.ones((1, 1, 8))},
+        "names-numbers": {"num": np.array([[1.0]]), "den": np.array([[1.0, -0.5]]), "Ts": 0.001,
+                          "InputName": np.array([[1.0]])},
+    }
+    for name, arrays in mat.items():
+        out[f"{name}.mat"] = _mat(d / f"plant-{name}.mat", **arrays)
+    (d / "plant-garbage.mat").write_bytes(b"\x01" * 300)
+    out["garbage.mat"] = d / "plant-garbage.mat"
+    (d / "plant.json").write_text("{}")
+    out["json"] = d / "plant.json"
+    return out
+
+
 def build_cases(d: Path) -> list[Case]:
     """Every case, with its files written under the folder ``d``."""
     d = Path(d)
@@ -471,12 +587,84 @@ def build_cases(d: Path) -> list[Case]:
     add("frf-model-unknown-axis", "frf", rec["three-channels.npz"], "--model", example, "--inputs", "x",
         "--out", d / "frf")
 
+    # -- plant files: refused when the command line is read (exit 2), on every command
+    plants = _plants(d)
+    goodp, p2only = str(plants["good.toml"]), str(plants["good-p2.toml"])
+    for key, path in plants.items():
+        if not key.startswith("good"):
+            add(f"design-plant-{key}", "design", path, "--out", d / "des")
+    plant_paths = {"missing": d / "missing-plant.toml", "folder": folder, "dev-zero": "/dev/zero", "fifo": fifo,
+                   "empty-name": "", "syntax.toml": plants["syntax.toml"], "unstable.toml": plants["unstable.toml"],
+                   "mixed-forms.toml": plants["mixed-forms.toml"], "pickled.npz": plants["pickled.npz"],
+                   "improper.mat": plants["improper.mat"]}
+    plant_commands = {"export": ("export", hmc), "tune": ("tune", good, "--out", d / "w.npz"),
+                      "frf": ("frf", good, "--out", d / "frf"),
+                      "sweep": ("sweep", "--cases", "1", "--duration", "1", "--scheduler", "synchronous",
+                                "--out", d / "sweep")}
+    for command, argv in plant_commands.items():
+        for label, path in plant_paths.items():
+            add(f"{command}-plant-{label}", *argv, "--plant", path)
+        add(f"{command}-plant-and-model", *argv, "--plant", goodp, "--model", d / "example-model.toml")
+    for label, path in {k: v for k, v in plant_paths.items() if not k.endswith((".toml", ".npz", ".mat"))}.items():
+        add(f"design-input-{label}", "design", path, "--out", d / "des")
+    for opt, values in {"--duration": ("0", "-1", "inf"), "--mu-bar": ("0", "2", "nan"), "--n": ("0", "21"),
+                        "--fs": ("0", "-1"), "--seed": ("-1", "x"), "--algorithm": ("lms",), "--method": ("rk4",),
+                        "--a-hz": ("0", "-2")}.items():
+        for v in values:
+            add(f"design{opt}={v!r}", "design", goodp, f"{opt}={v}", "--out", d / "des")
+    for label, path in {"file": file_, "proc": "/proc/hardmount-des", "dev-null": "/dev/null"}.items():
+        add(f"design-out-{label}", "design", goodp, "--out", path)
+    add("design-export-folder", "design", goodp, "--export", folder, "--out", d / "des")
+    # -- plant files that load but do not fit what they are used with (exit 1)
+    add("export-plant-fs-differs", "export", hmc, "--plant", goodp, "--fs", "6400")
+    add("export-plant-w-star", "export", hmc, "--plant", goodp, "--weights", "w_star")
+    add("design-plant-felms-refused", "design", goodp, "--algorithm", "felms", "--out", d / "des")
+    add("design-plant-fs-differs", "design", goodp, "--fs", "6400", "--out", d / "des")
+    add("tune-plant-channels-differ", "tune", good, "--plant", goodp, "--out", d / "w.npz")
+    add("frf-plant-channels-differ", "frf", good, "--plant", goodp, "--out", d / "frf")
+    add("frf-plant-p2-without-u", "frf", rec["good-1x1.npz"], "--plant", p2only, "--out", d / "frf")
+    add("sweep-plant-p2-only", "sweep", "--plant", p2only, "--cases", "1", "--duration", "1", "--scheduler",
+        "synchronous", "--out", d / "sweep")
+    a0n, a1n = _good_signals(n_samples=4000, channels=1)
+    from .recording import Recording as _Rec, save_recording as _save
+
+    rate = _save(_Rec(a0=a0n, a1=a1n, fs=6400.0, a0_names=["floor"], a1_names=["top"]), d / "floor-6400.npz")
+    add("tune-plant-rate-differs", "tune", rate, "--plant", goodp, "--out", d / "w.npz")
+    named = _save(_Rec(a0=a0n, a1=a1n, fs=2000.0, a0_names=["ground"], a1_names=["top"]), d / "floor-named.npz")
+    add("tune-plant-names-differ", "tune", named, "--plant", goodp, "--out", d / "w.npz")
+    # -- identify: recordings it cannot use, options out of range
+    rng = np.random.default_rng(4)
+    u_rec = {"no-u": rec["good-1x1.npz"],
+             "constant-u": _save(_Rec(a0=a0n, a1=a1n, u=np.ones((1, 4000)), fs=2000.0), d / "id-constant-u.npz"),
+             "short": _save(_Rec(a0=a0n[:, :300], a1=a1n[:, :300], u=rng.standard_normal((1, 300)), fs=2000.0),
+                            d / "id-short.npz"),
+             "dependent-u": _save(_Rec(a0=a0n, a1=a1n, u=2 * a0n, fs=2000.0), d / "id-dependent-u.npz"),
+             "huge-u": _save(_Rec(a0=a0n, a1=a1n, u=1e200 * rng.standard_normal((1, 4000)), fs=2000.0),
+                             d / "id-huge-u.npz")}
+    for label, path in u_rec.items():
+        add(f"identify-recording-{label}", "identify", path, "--out", d / "id.toml")
+    for key in ("missing", "folder", "dev-zero", "fifo", "empty-name"):
+        add(f"identify-input-{key}", "identify", {"missing": d / "missing.npz", "folder": folder,
+                                                  "dev-zero": "/dev/zero", "fifo": fifo, "empty-name": ""}[key],
+            "--out", d / "id.toml")
+    for key in ("one-sample.csv", "no-fs.csv", "a0-nan.npz", "garbage.mat", "declares-terabytes.npz"):
+        add(f"identify-recording-{key}", "identify", rec[key], "--out", d / "id.toml")
+    for opt, values in {"--max-order": ("0", "31", "x"), "--holdout": ("0", "0.9", "nan"),
+                        "--structure": ("oe",), "--zeros-at-one": ("3",),
+                        "--out": ("id.json", "", folder, "/proc/hardmount-id.toml")}.items():
+        for v in values:
+            add(f"identify{opt}={v!r}", "identify", u_rec["constant-u"], f"{opt}={v}")
+
     # -- a sample as a user runs it, in subprocesses; some with writes cut off as on a full disk
     add("subprocess-export-fs-0", "export", hmc, "--fs", "0", subprocess=True)
     add("subprocess-frf-one-sample", "frf", rec["one-sample.npz"], "--out", d / "frf", subprocess=True)
     add("subprocess-export-disk-full", "export", d / "full.hmc", subprocess=True, fsize_limit=512)
     add("subprocess-tune-disk-full", "tune", good, "--out", d / "full.npz", subprocess=True, fsize_limit=512)
     add("subprocess-frf-disk-full", "frf", rec["good-1x1.npz"], "--out", d / "frf-full", "--nperseg", "256",
+        subprocess=True, fsize_limit=4096)
+    add("subprocess-design-plant-unstable", "design", plants["unstable.toml"], subprocess=True)
+    add("subprocess-identify-no-u", "identify", rec["good-1x1.npz"], "--out", d / "id.toml", subprocess=True)
+    add("subprocess-design-disk-full", "design", goodp, "--duration", "2", "--out", d / "des-full",
         subprocess=True, fsize_limit=4096)
     return cases
 

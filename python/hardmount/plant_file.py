@@ -380,14 +380,18 @@ def _from_toml(path: Path, where: str, lim: PlantLimits) -> dict:
 
 
 def _declared_bounds(where: str, declared: dict, lim: PlantLimits, known: set) -> None:
+    from .model import _KIND_WORDS
+
     big = max(lim.max_states, lim.max_frequencies, lim.max_coefficients)
     for key, d in declared.items():
+        got = "true/false entries" if d.mclass == "logical" or d.kind == "b" else (
+            d.mclass or _KIND_WORDS.get(d.kind, f"dtype kind {d.kind!r}"))
         if key in _TEXT:
             if d.kind not in ("U", "O") or d.size > lim.max_channels * 256:
-                _fail(where, f"{key} must be a string or a list of at most {lim.max_channels} names")
+                _fail(where, f"{key} must be a string or a list of at most {lim.max_channels} names (a cell array "
+                             f"of char or a char matrix in MAT files), got {got} of shape {d.shape}")
             continue
         if key in known and d.kind not in ("i", "u", "f", "c", "O") or d.mclass == "logical":
-            got = "true/false entries" if d.mclass == "logical" or d.kind == "b" else (d.mclass or d.kind or "?")
             _fail(where, f"{key} must hold numbers, got {got}")
         if any(s > big for s in d.shape) or d.size > 2**24:
             _fail(where, f"{key} declares shape {d.shape}, more than the limits allow (PlantLimits)")
