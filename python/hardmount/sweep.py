@@ -143,7 +143,9 @@ def perturbed_plant(plant, rel: float, seed: int):
     moved: dict = {}
 
     def move(z: complex, pole: bool) -> complex:
-        if not pole and (abs(z - 1) < 1e-6 or abs(z) < 1e-12):
+        if not pole and abs(z - 1) < 1e-6:  # a double zero at 1 comes out of np.roots 1e-8 off: made exact
+            return 1.0 + 0j
+        if not pole and abs(z) < 1e-12:
             return z
         key = (pole, round(z.real, 9), round(abs(z.imag), 9))
         if key not in moved:
@@ -165,17 +167,28 @@ def perturbed_plant(plant, rel: float, seed: int):
         system = discrete_tf_matrix(B, A, dt=dt, delay=sysn.delay, input_names=plant.input_names,
                                     output_names=plant.output_names)
     else:
+        from scipy.sparse.csgraph import connected_components
+
         from .discrete import block_sizes
 
-        M = to_modal(sysn)
-        Am, Bm = M.A.copy(), M.B.copy()
-        k = 0
-        for size in block_sizes(M.A):
-            sl = slice(k, k + size)
-            Am[sl, sl] = _moved_block(M.A[sl, sl], move)
-            Bm[sl] *= 1 + rng.uniform(-rel, rel)
-            k += size
-        system = StateSpace(Am, Bm, M.C, M.D, M.dt, M.method)
+        # state by state group: a chain at z = 0 (a delay) stays, the others in modal form, moved
+        A2, B2, C2 = sysn.A.copy(), sysn.B.copy(), sysn.C.copy()
+        n_groups, label = connected_components((sysn.A != 0) | (sysn.A != 0).T, directed=False)
+        for g in range(n_groups):
+            idx = np.flatnonzero(label == g)
+            Ag = sysn.A[np.ix_(idx, idx)]
+            if dt and not np.any(np.linalg.matrix_power(Ag, idx.size)):
+                continue
+            M = to_modal(StateSpace(Ag, sysn.B[idx], sysn.C[:, idx], np.zeros_like(sysn.D), sysn.dt, sysn.method))
+            Am, Bm = M.A.copy(), M.B.copy()
+            k = 0
+            for size in block_sizes(M.A):
+                sl = slice(k, k + size)
+                Am[sl, sl] = _moved_block(M.A[sl, sl], move)
+                Bm[sl] *= 1 + rng.uniform(-rel, rel)
+                k += size
+            A2[np.ix_(idx, idx)], B2[idx], C2[:, idx] = Am, Bm, M.C
+        system = StateSpace(A2, B2, C2, sysn.D, sysn.dt, sysn.method)
     return Plant(system, plant.n_ref, plant.input_names, plant.output_names, plant.name)
 
 
