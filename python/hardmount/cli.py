@@ -746,9 +746,11 @@ def _design(args) -> int:
               f"of the run, frozen; white a0 of unit variance); {pred['simulated_db']:.1f} dB measured in a "
               f"simulation of them; the best this basis reaches: {pred['best_db']:.1f} dB (the causal Wiener "
               "optimum)")
-        if pred["still_falling_db"] > 0.5:
-            print(f"still converging: the last 10 % of the run is {pred['still_falling_db']:.1f} dB below the 10 % "
-                  "before it; simulate longer (--duration) or step faster (--mu-bar)")
+        short = pred["best_db"] - pred["attenuation_db"]
+        if pred["still_falling_db"] > 0.5 or short > 1.0:
+            print(f"not converged: {short:.1f} dB short of the best, and the weights of the last 10 % of the run "
+                  f"attenuate {pred['still_falling_db']:.1f} dB more than those of the 10 % before; simulate longer "
+                  "(--duration) or step faster (--mu-bar)")
         out.mkdir(parents=True, exist_ok=True)
         figs = _design_figures(d, res, pred, plant)
         written = []
@@ -789,8 +791,8 @@ def _predicted_attenuation(d, plant, res, seed: int) -> dict:
         runs[key] = np.asarray(loop.run(a0, record=True, decimate=64)["a1m"])
     k0 = min(m // 10, int(d.fs))  # the loop starting from rest
     J_off = float(np.mean(np.sum(runs["off"][:, k0:] ** 2, axis=0)))
-    k = max(1, res.J.size // 10)
-    tail, before = float(np.mean(res.J[-k:])), float(np.mean(res.J[-2 * k:-k]))
+    k = max(1, int(round(0.1 * len(res.w_hist))))
+    w_before = res.w_hist[-2 * k:-k].mean(axis=0) if len(res.w_hist) >= 2 * k else np.zeros_like(res.w_final)
     L = lagged_plant(plant.system, d.dt, d.method)
     H = lambda f: L.freqresp(f)  # noqa: E731
     opt = wiener_weights(d.kernel_arguments(), P1=lambda f: H(f)[:, :d.n_ref], S=lambda f: H(f)[:, d.n_ref:],
@@ -801,7 +803,8 @@ def _predicted_attenuation(d, plant, res, seed: int) -> dict:
     J_on = float(np.mean(np.sum(runs["on"][:, k0:] ** 2, axis=0)))
     return {"attenuation_db": 10 * np.log10(opt.J0 / opt.cost(res.w_mean_tail)),
             "simulated_db": 10 * np.log10(J_off / J_on), "best_db": float(opt.attenuation_db),
-            "J_off": opt.J0, "J_best": float(opt.cost_min), "still_falling_db": 10 * np.log10(before / tail),
+            "J_off": opt.J0, "J_best": float(opt.cost_min),
+            "still_falling_db": 10 * np.log10(opt.cost(w_before) / opt.cost(res.w_mean_tail)),
             "_f": f, "_P_off": P_off, "_P_on": P_on}
 
 
