@@ -243,3 +243,35 @@ def test_the_docs_list_the_keys_of_the_code():
 
     assert plant_file._NAMES == {k.name for k in KEYS if k.name}
     assert plant_file._MAT_NAMES == {k.mat for k in KEYS if k.mat}
+
+
+def test_a_measured_accelerometer_response_keeps_its_zeros_at_one(tmp_path):
+    """P2 = z^-3 (1 - z^-1)^2 (...) / a measured at 300 frequencies: with zeros_at_one = 2 the
+    fit's actuator column has the factor exactly (a transfer function), the design takes it
+    as it takes the true P2hat, and the tuned attenuation on the true plant is the same."""
+    from test_identify import _true
+
+    tf, _ = _true()
+    f = np.geomspace(2.0, 990.0, 300)
+    H = tf.freqresp(f)
+    path = tmp_path / "acc.toml"
+    path.write_text(f"dt = {DT!r}\nn_ref = 1\nzeros_at_one = 2\nfreq_hz = {f.tolist()!r}\n"
+                    f"H_real = {H.real.tolist()!r}\nH_imag = {H.imag.tolist()!r}\n")
+    plant = hm.load_plant(path)
+    assert plant.form == "frf" and plant.zeros_at_one == 2 and isinstance(plant.system, hm.DiscreteTf)
+    _, rem = np.polydiv(plant.p2hat.elements[0][0].b, [1.0, -2.0, 1.0])
+    assert np.max(np.abs(rem)) <= 1e-14 * np.max(np.abs(plant.p2hat.elements[0][0].b))
+    assert np.max(np.abs(plant.freqresp(F) - tf.freqresp(F))) <= 1e-8 * np.max(np.abs(tf.freqresp(F)))
+    back = hm.load_plant(hm.save_plant(tmp_path / "again.npz", plant))
+    assert back.zeros_at_one == 2 and np.allclose(back.freqresp(F), plant.freqresp(F), rtol=1e-9, atol=0)
+    from hardmount.plant_file import plant_design
+
+    out = []
+    for p2 in (plant, hm.make_plant(tf, n_ref=1)):
+        d = plant_design(p2, mu_bar=0.05)
+        tuned = hm.simulate(d, 10.0, plant=tf, seed=2)
+        out.append((d.algorithm, float(np.mean(tuned.J[-20:]))))
+    assert out[0][0] == out[1][0] == "fxlms" and out[0][1] == pytest.approx(out[1][1], rel=1e-3)
+    path.write_text(path.read_text().replace(f"dt = {DT!r}", "dt = 0"))
+    with pytest.raises(PlantError, match="zeros_at_one needs a discrete fit"):
+        hm.load_plant(path)

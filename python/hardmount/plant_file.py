@@ -99,6 +99,9 @@ KEYS = (
              "required"),
     PlantKey("order", "order", "frf", "whole number", "poles of the model fitted to the response (fit_frf)",
              "the order of 2 to 40 that best predicts every other frequency from the rest"),
+    PlantKey("zeros_at_one", "zeros_at_one", "frf", "whole number", "zeros at z = 1 of every actuator path (2 for "
+             "accelerometers on a hard-mounted machine): divided out before the fit and kept exact in the model, "
+             "then transfer functions (a discrete fit only)", "0"),
 )
 
 _NAMES = {k.name for k in KEYS if k.name}
@@ -138,6 +141,7 @@ class Plant:
     frf: tuple | None = None
     order: int | None = None
     fit_error: float | None = None
+    zeros_at_one: int = 0
 
     @property
     def form(self) -> str:
@@ -177,7 +181,15 @@ class Plant:
         if isinstance(s, DiscreteTf):
             return DiscreteTf(tuple(tuple(row[start:stop]) for row in s.elements), s.dt,
                               self.input_names[start:stop], self.output_names)
-        return StateSpace(s.A, s.B[:, start:stop], s.C, s.D[:, start:stop], s.dt, s.method, s.name)
+        # states of blocks of A that these inputs do not reach (another input's copy of the modes,
+        # as fit_frf and DiscreteTf.to_state_space give) are left out: exactly, by the zero pattern
+        from scipy.sparse.csgraph import connected_components
+
+        _, label = connected_components((s.A != 0) | (s.A != 0).T, directed=False) if s.n_states else (0, [])
+        reached = {g for g, row in zip(label, s.B[:, start:stop]) if np.any(row != 0)}
+        keep = np.array([k for k, g in enumerate(label) if g in reached], dtype=int)
+        return StateSpace(s.A[np.ix_(keep, keep)], s.B[keep, start:stop], s.C[:, keep], s.D[:, start:stop], s.dt,
+                          s.method, s.name)
 
     @property
     def p2hat(self):
@@ -510,7 +522,8 @@ def _from_mat(path: Path, where: str, lim: PlantLimits) -> dict:
 
 
 # -- the keys to a Plant ----------------------------------------------------------------------
-_MAIN = {"tf": {"b", "a"}, "ss": {"A", "B", "C", "D"}, "frf": {"freq_hz", "H_real", "H_imag", "H", "order"}}
+_MAIN = {"tf": {"b", "a"}, "ss": {"A", "B", "C", "D"},
+         "frf": {"freq_hz", "H_real", "H_imag", "H", "order", "zeros_at_one"}}
 _DELAYS = ("delay", "input_delay", "output_delay")
 
 
@@ -544,6 +557,7 @@ def _build(data: dict, where: str, lim: PlantLimits, default_name: str = "") -> 
     if dt is not None and dt < 0:
         _fail(where, f"dt must be the sample time in seconds (> 0; 0 for continuous time), got {dt:g}")
     frf = order = fit_error = None
+    zeros = 0
     if form == "tf":
         if dt is None or dt == 0:
             _fail(where, "a transfer function in z^-1 needs its sample time: give dt (MAT: Ts) in seconds, > 0")
@@ -634,18 +648,28 @@ def _build(data: dict, where: str, lim: PlantLimits, default_name: str = "") -> 
             order = _scalar(where, "order", data["order"], integer=True)
             if not 1 <= order <= lim.max_order:
                 _fail(where, f"order must be a whole number of poles from 1 to {lim.max_order}, got {order}")
-        system, order, fit_error = _fit(where, f, H, order, dt)
+        zeros = _scalar(where, "zeros_at_one", data["zeros_at_one"], integer=True) if "zeros_at_one" in data else 0
+        if not 0 <= zeros <= 4:
+            _fail(where, f"zeros_at_one must be a whole number from 0 to 4, got {zeros}")
+        if zeros and dt == 0:
+            _fail(where, "zeros_at_one needs a discrete fit (dt > 0): a continuous model times s^2 is not proper")
         frf = (f, H)
-    p, q = system.n_inputs, system.n_outputs
+        system = None  # fitted below, with the inputs in their order
+    if frf is None:
+        p, q = system.n_inputs, system.n_outputs
+    else:
+        q, p = frf[1].shape[:2]
     n_ref, names_in, order_in = _inputs(where, data, p)
     if order_in is not None:
-        system = _reorder(system, order_in)
+        system = None if system is None else _reorder(system, order_in)
         frf = None if frf is None else (frf[0], frf[1][:, order_in, :])
+    if frf is not None:
+        system, order, fit_error = _fit(where, frf[0], frf[1], order, dt, zeros, n_ref)
     names_out = _check_names(where, "output_names", _name_list(where, "output_names", data["output_names"]), q,
                              list(default_output_names(q))) if "output_names" in data else default_output_names(q)
     if isinstance(system, DiscreteTf):
         system = DiscreteTf(system.elements, system.dt, names_in, names_out)
-    return Plant(system, n_ref, names_in, names_out, name, frf, order, fit_error)
+    return Plant(system, n_ref, names_in, names_out, name, frf, order, fit_error, zeros)
 
 
 def _inputs(where: str, data: dict, p: int):
@@ -694,20 +718,26 @@ def _check_stable(where: str, system: StateSpace) -> None:
                      "needs a stable plant: identify the loop closed with a stabilizing feedback")
 
 
-def _fit(where: str, f: np.ndarray, H: np.ndarray, order, dt: float):
+def _fit(where: str, f: np.ndarray, H: np.ndarray, order, dt: float, zeros: int = 0, n_ref: int = 0):
     """fit_frf at ``order``, or the even order of 2..40 that best predicts the odd-numbered
     frequencies from a fit to the even-numbered ones (2 % better than a lower order to
-    count; the search ends three orders after the best, or at a miss below 1e-9)."""
+    count; the search ends three orders after the best, or at a miss below 1e-9). With
+    ``zeros`` > 0 the actuator columns (from ``n_ref`` on) are divided by (1 - z^-1)^zeros
+    before the fit, and the model, transfer functions then, has them again exactly."""
     from .plant_forms import fit_frf
 
     kw = dict(dt=dt or None)
+    factor = (1 - np.exp(-2j * np.pi * f * dt)) ** zeros if zeros else None
+    Hf = H.copy()
+    if factor is not None:
+        Hf[:, n_ref:, :] = H[:, n_ref:, :] / factor
     try:
         if order is None:
             best = None
             top = min(40, (f.size // 2 - 1) // (1 + 1.0 / max(1, H.shape[0] * H.shape[1])))
             for k in range(2, int(top) + 1, 2):
-                fit = fit_frf(f[::2], H[:, :, ::2], order=k, **kw)
-                miss = _relative_miss(fit.sys.freqresp(f[1::2]), H[:, :, 1::2])
+                fit = fit_frf(f[::2], Hf[:, :, ::2], order=k, **kw)
+                miss = _relative_miss(fit.sys.freqresp(f[1::2]), Hf[:, :, 1::2])
                 if best is None or miss < best[0] * 0.98:
                     best = (miss, k)
                 if best[0] < 1e-9 or k >= best[1] + 6:  # exact, or three orders without a gain
@@ -715,11 +745,47 @@ def _fit(where: str, f: np.ndarray, H: np.ndarray, order, dt: float):
             if best is None:
                 _fail(where, f"{f.size} frequencies are too few to fit a model; give at least 8 or an order")
             order = best[1]
-        fit = fit_frf(f, H, order=order, **kw)
+        fit = fit_frf(f, Hf, order=order, **kw)
     except ValueError as exc:
         _fail(where, f"cannot fit the measured response: {exc}")
     _check_stable(where, fit.sys)
-    return fit.sys, int(order), float(fit.error)
+    if not zeros:
+        return fit.sys, int(order), float(fit.error)
+    tf = _with_zeros_at_one(fit.sys, zeros, n_ref)
+    return tf, int(order), _relative_miss(tf.freqresp(f), H)
+
+
+def _cleaned(c: np.ndarray) -> np.ndarray:
+    """Coefficients from ss2tf with its rounding (1e-14 where a delay has exact zeros) set to 0:
+    a leading 1e-14 would be a zero at 1e14."""
+    return np.where(np.abs(c) <= 1e-10 * np.max(np.abs(c)), 0.0, c) if np.any(c) else c
+
+
+def _with_zeros_at_one(sys: StateSpace, zeros: int, n_ref: int) -> DiscreteTf:
+    """The fitted state space as transfer functions, the actuator columns times
+    (1 - z^-1)^zeros exactly: each column from the block of states it reaches (fit_frf's
+    realization keeps one copy of the poles per input)."""
+    import scipy.signal
+    from scipy.sparse.csgraph import connected_components
+
+    q, p = sys.n_outputs, sys.n_inputs
+    _, label = connected_components((sys.A != 0) | (sys.A != 0).T, directed=False)
+    F = np.real(np.poly(np.ones(zeros)))
+    B, A = [[None] * p for _ in range(q)], [[None] * p for _ in range(q)]
+    for j in range(p):
+        reach = {g for g, v in zip(label, sys.B[:, j]) if v != 0}
+        idx = np.array([k for k, g in enumerate(label) if g in reach], dtype=int)
+        if idx.size:
+            num, den = scipy.signal.ss2tf(sys.A[np.ix_(idx, idx)], sys.B[idx, j:j + 1], sys.C[:, idx],
+                                          sys.D[:, j:j + 1])
+        else:
+            num, den = sys.D[:, j:j + 1], np.ones(1)
+        den = _cleaned(np.asarray(den, dtype=float))
+        for i in range(q):
+            b = _cleaned(np.asarray(num[i], dtype=float))  # descending powers of z, as long as den: z^-1 too
+            B[i][j] = list(np.convolve(b, F) if j >= n_ref else b)
+            A[i][j] = list(den)
+    return discrete_tf_matrix(B, A, dt=sys.dt)
 
 
 def _relative_miss(got, want) -> float:
@@ -816,7 +882,7 @@ def save_plant(path: str | os.PathLike, plant, *, n_ref: int = 0, input_names=No
             "output_names": list(plant.output_names)}
     if plant.form == "frf":
         f, H = plant.frf
-        data.update(freq_hz=f, H_real=H.real, H_imag=H.imag, order=plant.order)
+        data.update(freq_hz=f, H_real=H.real, H_imag=H.imag, order=plant.order, zeros_at_one=plant.zeros_at_one)
     else:
         data.update({k: v for k, v in _keys_of(plant.system).items() if k != "dt"})
     if ext == ".toml":
@@ -857,8 +923,8 @@ def _toml(data: dict) -> str:
     for k, v in data.items():
         if k in head:
             continue
-        if k == "order":
-            lines.append(f"order = {int(v)}\n")
+        if k in ("order", "zeros_at_one"):
+            lines.append(f"{k} = {int(v)}\n")
         elif k == "delay":
             lines.append(f"delay = {nested(np.asarray(v, dtype=int).tolist())}\n")
         elif k in ("b", "a"):
@@ -893,7 +959,7 @@ def _npz(data: dict) -> dict:
             continue
         if k in ("b", "a"):
             out[k] = _padded(v)
-        elif k in ("delay", "order"):
+        elif k in ("delay", "order", "zeros_at_one"):
             out[k] = np.asarray(v, dtype=np.int64)
         else:
             out[k] = np.asarray(v, dtype=float)
@@ -926,5 +992,5 @@ def _mat(data: dict) -> dict:
     else:
         out.update(Frequency=np.asarray(data["freq_hz"], dtype=float)[:, None], FrequencyUnit="Hz",
                    ResponseData=np.asarray(data["H_real"]) + 1j * np.asarray(data["H_imag"]),
-                   order=float(data["order"]))
+                   order=float(data["order"]), zeros_at_one=float(data["zeros_at_one"]))
     return out
