@@ -18,17 +18,21 @@ floor moves a0. Every output a1_i is fitted on its own, from every input x = [a0
 - ``structure="fir"``: B_ij alone (A_i = 1), nb taps after the delay; unbiased for any
   noise on y, but long for lightly damped modes.
 
-Delays d_ij: the first tap of a 48-tap FIR fit that exceeds 4 standard errors. Zeros at
+Delays d_ij: the first of 48 numerator taps of an ARX fit with 2 ``max_order`` poles (the
+poles take up the modes, so that the residual is nearly white) that exceeds 3 standard
+errors; a delay found short costs a coefficient, one found long the fit. Zeros at
 z = 1, m_j: an accelerometer on a hard-mounted machine sees the actuators' forces through
 s^2 (two zeros at z = 1 in P2); ``zeros_at_one="auto"`` picks 0, 1 or 2 for the actuator
-inputs (and for the floor inputs) as the orders are picked, and the factor is kept exact.
+inputs (the floor paths get none) at the largest orders of the grid, and the factor is kept
+exact.
 
-Order selection: the part before the held-out tail is split 70/30; every (na, nb) up to
-``max_order`` (and every m) is fitted on the first part and simulated over the second; the
-model with the least mean-square simulation error there wins, the simplest one within
-0.2 % of it. The winner is fitted again on the whole part before the tail, and its fit is
-reported on the tail (``holdout``, the last 30 % by default), as the normalized RMS fit
-100 (1 - |y - y_sim| / |y - mean y|) per output, simulated from the first sample.
+Order selection: the part before the held-out tail is split 70/30; every (na, nb) of the
+grid, na = 1 .. ``max_order`` and nb = na - 2 .. na + 1 (FIR: 12 lengths up to 8
+``max_order``), is fitted on the first part and simulated over the second; the model with
+the least mean-square simulation error there wins, the one with the fewest parameters
+within 0.2 % of it. The winner is fitted again on the whole part before the tail, and its
+fit is reported on the tail (``holdout``, the last 30 % by default), as the normalized RMS
+fit 100 (1 - |y - y_sim| / |y - mean y|) per output, simulated from the first sample.
 """
 from __future__ import annotations
 
