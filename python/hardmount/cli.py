@@ -330,6 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--rel", type=float, default=0.1, help="largest relative mount/mass error (default 0.1)")
     w.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
     w.add_argument("--duration", type=float, default=60.0, help="tuning time per case in s (default 60)")
+    w.add_argument("--mu-bar", type=float, default=1e-3, help="normalized step (45), in (0, 2) (default 1e-3)")
     w.add_argument("--scheduler", default="processes",
                    help="processes (default), threads, synchronous, or a Dask scheduler address host:port")
     w.add_argument("--workers", type=int, default=None,
@@ -400,6 +401,7 @@ _OPTION_TYPES = {
     ("sweep", "rel"): float_range(0.0, 1.0, lo_open=False, hi_open=True),
     ("sweep", "duration"): float_range(0.0, 86_400.0), ("sweep", "workers"): int_range(1, 4096),
     ("sweep", "batch"): int_range(1, 4096), ("sweep", "out"): output_dir, ("sweep", "scheduler"): scheduler,
+    ("sweep", "mu_bar"): float_range(0.0, 2.0, hi_open=True),
     ("bench", "json"): output_file, ("bench", "samples"): int_range(1, 10**9),
     ("bench", "seconds"): float_range(0.0, 3600.0), ("bench", "sweep"): int_range(1, 100_000),
     ("reproduce", "out"): output_dir,
@@ -693,7 +695,7 @@ def _sweep(args) -> int:
 
     from .sweep import make_cases, run_sweep
 
-    result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration,
+    result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration, mu_bar=args.mu_bar,
                                   model=the_model(args.model) if args.model is not None else None,
                                   plant=the_plant(args.plant) if args.plant is not None else None),
                        scheduler=args.scheduler, workers=args.workers, batch=args.batch)
@@ -704,7 +706,8 @@ def _sweep(args) -> int:
     fig.savefig(out / "sweep.png", dpi=110)
     summary = result.summary()
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    print(f"{summary['finite']} of {summary['cases']} cases stayed finite; median bias vs the true w* "
+    versus = "the true plant's Wiener optimum" if args.plant is not None else "the true w*"
+    print(f"{summary['finite']} of {summary['cases']} cases stayed finite; median bias vs {versus} "
           f"{summary['bias_vs_true_wstar']['median']:.3g} (worst {summary['bias_vs_true_wstar']['worst']:.3g}); "
           f"median reduction self-tuned {summary['reduction_db_selftuned']['median']:.1f} dB vs model-based "
           f"{summary['reduction_db_model_based']['median']:.1f} dB")
@@ -745,12 +748,15 @@ def _design(args) -> int:
               f"the file's plant (E[a1^T a1] with the feedforward off over that with the weights of the last 10 % "
               f"of the run, frozen; white a0 of unit variance); {pred['simulated_db']:.1f} dB measured in a "
               f"simulation of them; the best this basis reaches: {pred['best_db']:.1f} dB (the causal Wiener "
-              "optimum)")
-        short = pred["best_db"] - pred["attenuation_db"]
-        if pred["still_falling_db"] > 0.5 or short > 1.0:
-            print(f"not converged: {short:.1f} dB short of the best, and the weights of the last 10 % of the run "
-                  f"attenuate {pred['still_falling_db']:.1f} dB more than those of the 10 % before; simulate longer "
-                  "(--duration) or step faster (--mu-bar)")
+              "optimum of a1)")
+        if d.algorithm != "fxlms":
+            print(f"{d.algorithm} minimizes its filtered error, not a1: its optimum attenuates a1 by "
+                  f"{pred['own_optimum_db']:.1f} dB")
+        if pred["still_falling_db"] > 0.5 or pred["short_db"] > 1.0:
+            print(f"not converged: its own cost ({'a1' if d.algorithm == 'fxlms' else 'the filtered error'}) is "
+                  f"{pred['short_db']:.1f} dB above its optimum with the weights of the last 10 % of the run, "
+                  f"{pred['still_falling_db']:.1f} dB below that of the 10 % before; simulate longer (--duration) or "
+                  "step faster (--mu-bar)")
         out.mkdir(parents=True, exist_ok=True)
         figs = _design_figures(d, res, pred, plant)
         written = []
@@ -778,14 +784,12 @@ def _predicted_attenuation(d, plant, res, seed: int) -> dict:
     import numpy as np
     import scipy.signal
 
-    from .selftuning.general import lagged_plant
     from .selftuning.simulate import build_closed_loop, white_excitation
-    from .selftuning.wiener import wiener_weights
 
     m = min(int(round(res.duration_s * d.fs)), 2**18)
     a0, _, _ = white_excitation(d, seed=seed + 1)(m)
     runs = {}
-    for key, w in (("off", None), ("on", res.w_final)):
+    for key, w in (("off", None), ("on", res.w_mean_tail)):
         loop = build_closed_loop(d, plant.system, w0=w)
         loop.freeze()
         runs[key] = np.asarray(loop.run(a0, record=True, decimate=64)["a1m"])
@@ -793,18 +797,19 @@ def _predicted_attenuation(d, plant, res, seed: int) -> dict:
     J_off = float(np.mean(np.sum(runs["off"][:, k0:] ** 2, axis=0)))
     k = max(1, int(round(0.1 * len(res.w_hist))))
     w_before = res.w_hist[-2 * k:-k].mean(axis=0) if len(res.w_hist) >= 2 * k else np.zeros_like(res.w_final)
-    L = lagged_plant(plant.system, d.dt, d.method)
-    H = lambda f: L.freqresp(f)  # noqa: E731
-    opt = wiener_weights(d.kernel_arguments(), P1=lambda f: H(f)[:, :d.n_ref], S=lambda f: H(f)[:, d.n_ref:],
-                         dt=d.dt, n_freq=2**12)
+    from .sweep import _plant_optima
+
+    opt, own = _plant_optima(d, plant)  # of a1, and of the algorithm's own cost
     nper = min(4096, max(64, (m - k0) // 8))
     f, P_off = scipy.signal.welch(runs["off"][:, k0:], d.fs, nperseg=nper)
     _, P_on = scipy.signal.welch(runs["on"][:, k0:], d.fs, nperseg=nper)
     J_on = float(np.mean(np.sum(runs["on"][:, k0:] ** 2, axis=0)))
     return {"attenuation_db": 10 * np.log10(opt.J0 / opt.cost(res.w_mean_tail)),
             "simulated_db": 10 * np.log10(J_off / J_on), "best_db": float(opt.attenuation_db),
+            "own_optimum_db": 10 * np.log10(opt.J0 / opt.cost(own.w)),
             "J_off": opt.J0, "J_best": float(opt.cost_min),
-            "still_falling_db": 10 * np.log10(opt.cost(w_before) / opt.cost(res.w_mean_tail)),
+            "still_falling_db": 10 * np.log10(own.cost(w_before) / own.cost(res.w_mean_tail)),
+            "short_db": 10 * np.log10(own.cost(res.w_mean_tail) / own.cost_min),
             "_f": f, "_P_off": P_off, "_P_on": P_on}
 
 
