@@ -275,3 +275,28 @@ def test_a_measured_accelerometer_response_keeps_its_zeros_at_one(tmp_path):
     path.write_text(path.read_text().replace(f"dt = {DT!r}", "dt = 0"))
     with pytest.raises(PlantError, match="zeros_at_one needs a discrete fit"):
         hm.load_plant(path)
+
+
+@pytest.mark.parametrize("ext", [".toml", ".npz", ".mat"])
+def test_the_writer_writes_only_keys_of_the_table(tmp_path, ext):
+    """Every variable save_plant writes is a key of KEYS under the name for its format."""
+    import tomllib
+
+    tf = _mimo()
+    f = np.geomspace(2.0, 900.0, 60)
+    frf = hm.load_plant(hm.save_plant(tmp_path / "m.toml", tf))  # written as tf, read back
+    fitted = tmp_path / "f.toml"
+    H = tf.freqresp(f)
+    fitted.write_text(f"dt = {DT!r}\nn_ref = 1\norder = 10\nfreq_hz = {f.tolist()!r}\nH_real = {H.real.tolist()!r}\n"
+                      f"H_imag = {H.imag.tolist()!r}\n")
+    names = {k.mat if ext == ".mat" else k.name for k in KEYS} - {""}
+    for k, plant in enumerate((frf, hm.make_plant(tf.to_state_space(), n_ref=1), hm.load_plant(fitted))):
+        path = hm.save_plant(tmp_path / f"w{k}{ext}", plant)
+        if ext == ".toml":
+            written = set(tomllib.loads(path.read_text()))
+        elif ext == ".npz":
+            written = set(np.load(path).files)
+        else:
+            written = {v for v in scipy.io.loadmat(path) if not v.startswith("__")}
+        assert written <= names, written - names
+        assert {"dt" if ext != ".mat" else "Ts", "n_ref"} <= written
