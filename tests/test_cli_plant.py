@@ -53,25 +53,27 @@ def test_identify_design_export(rig, capsys, tmp_path):
     assert "top: fit 95." in out and "na = 3, nb = 2; delays floor: 1, act: 3; zeros at z = 1 act: 2" in out
     plant = hm.load_plant(tmp_path / "id.toml")
     assert plant.input_names == ("floor", "act") and plant.n_ref == 1
-    rc, out, err = _run(capsys, "design", tmp_path / "id.toml", "--mu-bar", "0.05", "--duration", "40",
+    rc, out, err = _run(capsys, "design", tmp_path / "id.toml", "--duration", "40",
                         "--out", tmp_path / "des", "--export", tmp_path / "c.hmc")
     assert rc == 0, err
-    assert "design: fxlms with the generalized_fir basis" in out and "why: fxlms: felms was refused" in out
+    d = plant_design(plant)
+    assert f"design: {d.algorithm} with the {d.basis} basis" in out and f"why: {d.picked}" in out
+    assert "fixed point is the a1 optimum" in d.picked  # what the default picks for a P2hat
     got = float(out.split("predicted a1 attenuation: ")[1].split(" dB")[0])
     best = float(out.split("the best this basis reaches: ")[1].split(" dB")[0])
-    # independently: the optimum of this basis on the TRUE plant; 40 s at mu_bar 0.05 gets within 0.5 dB of it
-    truth = _optimum(plant_design(plant, mu_bar=0.05), tf)
+    # independently: the optimum of this basis on the TRUE plant; 40 s of tuning gets within 0.5 dB of it
+    truth = _optimum(d, tf)
     assert best == pytest.approx(truth.attenuation_db, abs=0.1)
     assert truth.attenuation_db - 0.5 < got <= truth.attenuation_db + 0.1
     summary = json.loads((tmp_path / "des" / "design.json").read_text())
-    assert summary["algorithm"] == "fxlms" and len(summary["w_final"]) == 2
+    assert summary["algorithm"] == d.algorithm and len(summary["w_final"]) == d.n_weights
     for png in ("learning_curve.png", "attenuation.png"):
         assert (tmp_path / "des" / png).stat().st_size > 10_000
     # the controller file: read back by the core, what was designed
     from hardmount import export
 
     c = export.controller_from_file(tmp_path / "c.hmc")
-    assert (c.update, c.fs, c.n_regressor) == ("fxlms", FS, 2)
+    assert (c.update, c.fs, c.n_regressor) == (d.algorithm, FS, d.n_regressor)
 
 
 def test_design_of_p2hat_alone_says_there_is_no_attenuation(rig, capsys, tmp_path):
@@ -97,6 +99,21 @@ def test_tune_with_a_plant_file_reaches_the_optimum(rig, capsys, tmp_path):
     from hardmount import export
 
     assert np.allclose(export.controller_from_file(tmp_path / "t.hmc").weights, w)
+
+
+def test_tune_with_p2hat_alone_on_a_tapped_delay_line(rig, capsys, tmp_path):
+    """A file with P2hat alone: the design's basis is a tapped-delay line (no P1 to pick one
+    from); the least-squares weights are that structure's Wiener optimum on the true plant."""
+    d, tf = rig
+    p2 = tf.elements[0][1]
+    hm.save_plant(tmp_path / "p2.mat", hm.discrete_tf(p2.b, p2.a, dt=DT, delay=p2.delay), output_names=["top"])
+    rc, out, err = _run(capsys, "tune", d / "off.npz", "--plant", tmp_path / "p2.mat", "--out", tmp_path / "w.npz")
+    assert rc == 0, err
+    design = plant_design(hm.load_plant(tmp_path / "p2.mat"))
+    assert design.basis == "tapped_delay"
+    w = np.load(tmp_path / "w.npz")["w"]
+    opt = _optimum(design, tf)
+    assert w.size == design.n_weights and np.linalg.norm(w - opt.w) <= 0.02 * np.linalg.norm(opt.w)
 
 
 def test_frf_with_a_plant_file_compares_it(rig, capsys, tmp_path):

@@ -112,18 +112,23 @@ def test_held_out_fit_reaches_the_noise_floor(identified):
 
 
 def test_attenuation_with_the_identified_p2hat_is_within_1_db_of_the_true(identified):
+    """hm.design of each plant's P2hat (its P1 picking the basis, as hardmount design does),
+    each tuned by hm.simulate on the TRUE plant: the identified one within 1 dB of the true."""
+    from hardmount.plant_file import plant_design
+    from hardmount.selftuning.general import FILTERED_REFERENCE
+
     idf, *_ = identified
     true, _ = _true()
     out = {}
-    for label, p2 in (("true", true.elements[0][1]), ("identified", idf.plant.p2hat.elements[0][0])):
-        d = hm.design(hm.discrete_tf(p2.b, p2.a, dt=DT, delay=p2.delay), mu_bar=0.05, n_ref=1)
+    for label, plant in (("true", hm.make_plant(true, n_ref=1)), ("identified", idf.plant)):
+        d = plant_design(plant)
         tuned = hm.simulate(d, 40.0, plant=true, seed=7)
         off = hm.simulate(d, 40.0, plant=true, seed=7, adapt=False)
         tail = max(1, tuned.J.size // 10)
-        out[label] = (d.algorithm, 10 * np.log10(np.mean(off.J[-tail:]) / np.mean(tuned.J[-tail:])))
-    assert out["true"][0] == out["identified"][0] == "fxlms"  # the zeros at 1 rule out felms and hybrid
-    assert out["true"][1] > 10.0
-    assert abs(out["identified"][1] - out["true"][1]) < 1.0, out
+        out[label] = (d.algorithm, d.basis, 10 * np.log10(np.mean(off.J[-tail:]) / np.mean(tuned.J[-tail:])))
+    assert out["true"][:2] == out["identified"][:2] and out["true"][0] in FILTERED_REFERENCE
+    assert out["true"][2] > 10.0
+    assert abs(out["identified"][2] - out["true"][2]) < 1.0, out
 
 
 def test_fir_structure_recovers_an_fir_plant():

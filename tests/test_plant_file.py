@@ -248,7 +248,8 @@ def test_the_docs_list_the_keys_of_the_code():
 def test_a_measured_accelerometer_response_keeps_its_zeros_at_one(tmp_path):
     """P2 = z^-3 (1 - z^-1)^2 (...) / a measured at 300 frequencies: with zeros_at_one = 2 the
     fit's actuator column has the factor exactly (a transfer function), the design takes it
-    as it takes the true P2hat, and the tuned attenuation on the true plant is the same."""
+    as it takes the true plant (the same update and basis), and the tuned run on the true
+    plant is the same."""
     from test_identify import _true
 
     tf, _ = _true()
@@ -268,10 +269,10 @@ def test_a_measured_accelerometer_response_keeps_its_zeros_at_one(tmp_path):
 
     out = []
     for p2 in (plant, hm.make_plant(tf, n_ref=1)):
-        d = plant_design(p2, mu_bar=0.05)
+        d = plant_design(p2)
         tuned = hm.simulate(d, 10.0, plant=tf, seed=2)
-        out.append((d.algorithm, float(np.mean(tuned.J[-20:]))))
-    assert out[0][0] == out[1][0] == "fxlms" and out[0][1] == pytest.approx(out[1][1], rel=1e-3)
+        out.append((d.algorithm, d.basis, float(np.mean(tuned.J[-20:]))))
+    assert out[0][:2] == out[1][:2] and out[0][2] == pytest.approx(out[1][2], rel=1e-3)
     path.write_text(path.read_text().replace(f"dt = {DT!r}", "dt = 0"))
     with pytest.raises(PlantError, match="zeros_at_one needs a discrete fit"):
         hm.load_plant(path)

@@ -330,7 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--rel", type=float, default=0.1, help="largest relative mount/mass error (default 0.1)")
     w.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
     w.add_argument("--duration", type=float, default=60.0, help="tuning time per case in s (default 60)")
-    w.add_argument("--mu-bar", type=float, default=1e-3, help="normalized step (45), in (0, 2) (default 1e-3)")
+    w.add_argument("--mu-bar", type=float, default=None, help="normalized step (45), in (0, 2) (default 1e-3 for a "
+                   "model; the design's for a --plant)")
     w.add_argument("--scheduler", default="processes",
                    help="processes (default), threads, synchronous, or a Dask scheduler address host:port")
     w.add_argument("--workers", type=int, default=None,
@@ -353,9 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--n", type=int, default=5, help="weak-integrator order (default 5)")
     g.add_argument("--a-hz", type=_positive_hz, default="2.0", metavar="HZ",
                    help="weak-integrator corner a in Hz (default 2.0, the paper's)")
-    g.add_argument("--mu-bar", type=float, default=1e-3, help="normalized step (45), in (0, 2) (default 1e-3)")
-    g.add_argument("--algorithm", choices=("felms", "fxlms", "hybrid"), help="the update (default: the one that "
-                   "works for the plant, picked by hardmount.design)")
+    g.add_argument("--mu-bar", type=float, default=None, help="normalized step, in (0, 2) (default: the design's, "
+                   "1e-3 for the LMS updates (45) and 1 for mfxrls)")
+    g.add_argument("--algorithm", choices=("felms", "fxlms", "hybrid", "mfxrls"), help="the update (default: the one "
+                   "hardmount.design picks for the plant)")
     g.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear", help="discretization of every filter")
     g.add_argument("--fs", type=float, default=None, help="sample rate in Hz for a continuous plant (default 6400; "
                    "a discrete plant runs at 1/dt)")
@@ -502,9 +504,6 @@ def _plant_channels(file: str, rec, plant) -> tuple[list, list]:
                              f"{', '.join(names)}; name them so (or ch0, ch1, ...), in that order")
         if g != "a1":
             rows += [(g, k) for k in range(len(names))]
-    if not rows:
-        raise ValueError(f"{label} holds P2hat alone (n_ref = 0) and {file} has no u channels: nothing to "
-                         "estimate its response from; record the actuator signals as u:<name> columns")
     return rows, list(plant.output_names)
 
 
@@ -514,6 +513,10 @@ def _frf_plant(args, rec, plant) -> int:
     from .frf import estimate_frf
 
     rows, names1 = _plant_channels(args.file, rec, plant)
+    if not rows:
+        label = f"plant {plant.name!r}" if plant.name else "the plant"
+        raise ValueError(f"{label} holds P2hat alone (n_ref = 0) and {args.file} has no u channels: nothing to "
+                         "estimate its response from; record the actuator signals as u:<name> columns")
     names0 = [plant.input_names[k if g == "a0" else plant.n_ref + k] for g, k in rows]
     cols = [plant.input_names.index(n) for n in names0]
     ins = _channels("--inputs", "input", args.inputs, names0)
@@ -695,7 +698,8 @@ def _sweep(args) -> int:
 
     from .sweep import make_cases, run_sweep
 
-    result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration, mu_bar=args.mu_bar,
+    mu_bar = args.mu_bar if args.mu_bar is not None or args.plant is not None else 1e-3
+    result = run_sweep(make_cases(args.cases, rel=args.rel, n=args.n, duration_s=args.duration, mu_bar=mu_bar,
                                   model=the_model(args.model) if args.model is not None else None,
                                   plant=the_plant(args.plant) if args.plant is not None else None),
                        scheduler=args.scheduler, workers=args.workers, batch=args.batch)
@@ -721,6 +725,8 @@ def _sweep(args) -> int:
 def _design(args) -> int:
     import json
 
+    import numpy as np
+
     from .selftuning.simulate import simulate
 
     plant = the_plant(args.plant)
@@ -729,12 +735,16 @@ def _design(args) -> int:
     label = f"{plant.name!r}" if plant.name else args.plant if isinstance(args.plant, str) else "the plant"
     print(f"plant {label}: {plant.n_sens} sensor(s), {plant.n_act} actuator(s), {plant.n_ref} floor input(s), "
           f"{'dt = %g s' % plant.dt if plant.is_discrete else 'continuous'} ({plant.form})")
-    print(f"design: {d.algorithm} with the {d.basis} basis (n = {args.n}, a = {args.a_hz:g} Hz), {d.n_weights} "
-          f"weights, fs = {d.fs:g} Hz, mu_bar = {d.mu_bar:g}")
+    entries = (f"n = {args.n}, a = {args.a_hz:g} Hz" if d.basis == "generalized_fir" else
+               ", ".join(f"{k} = {np.asarray(v).tolist()}" for k, v in (d.basis_entries or {}).items()))
+    print(f"design: {d.algorithm} with the {d.basis} basis ({entries}), {d.n_weights} weights, fs = {d.fs:g} Hz, "
+          f"mu_bar = {d.mu_bar:g}")
     print(f"why: {d.picked}")
     out = Path(args.out)
-    summary = {"plant": plant.name, "algorithm": d.algorithm, "basis": d.basis, "picked": d.picked, "fs": d.fs,
-               "n": args.n, "a_hz": args.a_hz, "mu_bar": d.mu_bar, "n_weights": d.n_weights}
+    summary = {"plant": plant.name, "algorithm": d.algorithm, "basis": d.basis,
+               "basis_entries": {k: np.asarray(v).tolist() for k, v in (d.basis_entries or {}).items()},
+               "picked": d.picked, "fs": d.fs, "n": args.n, "a_hz": args.a_hz, "mu_bar": d.mu_bar,
+               "n_weights": d.n_weights}
     if plant.n_ref == 0:
         print("no attenuation predicted: the file holds P2hat alone (n_ref = 0), and the a1 attenuation needs the "
               "floor's path a0 -> a1 too (hardmount identify writes both)")
@@ -749,11 +759,12 @@ def _design(args) -> int:
               f"of the run, frozen; white a0 of unit variance); {pred['simulated_db']:.1f} dB measured in a "
               f"simulation of them; the best this basis reaches: {pred['best_db']:.1f} dB (the causal Wiener "
               "optimum of a1)")
-        if d.algorithm != "fxlms":
+        own_a1 = d.algorithm in ("fxlms", "mfxrls")
+        if not own_a1:
             print(f"{d.algorithm} minimizes its filtered error, not a1: its optimum attenuates a1 by "
                   f"{pred['own_optimum_db']:.1f} dB")
         if pred["still_falling_db"] > 0.5 or pred["short_db"] > 1.0:
-            print(f"not converged: its own cost ({'a1' if d.algorithm == 'fxlms' else 'the filtered error'}) is "
+            print(f"not converged: its own cost ({'a1' if own_a1 else 'the filtered error'}) is "
                   f"{pred['short_db']:.1f} dB above its optimum with the weights of the last 10 % of the run, "
                   f"{pred['still_falling_db']:.1f} dB below that of the 10 % before; simulate longer (--duration) or "
                   "step faster (--mu-bar)")

@@ -160,8 +160,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--fs", type=float_range(0.0, 1e6), default=None,
                    help="sample rate in Hz (default 6400, or 1/dt of a discrete --plant)")
     p.add_argument("--method", default="bilinear", choices=["bilinear", "zoh"], help="discretization")
-    p.add_argument("--mu-bar", type=float_range(0.0, 2.0, hi_open=True), default=1e-3,
-                   help="normalized step (45), in (0, 2) (default 1e-3)")
+    p.add_argument("--mu-bar", type=float_range(0.0, 2.0, hi_open=True), default=None,
+                   help="normalized step (45), in (0, 2) (default 1e-3; for a --plant the design's)")
     p.add_argument("--weights", choices=["zero", "w_star"], default="zero",
                    help="initial weights: zeros (self-tune from scratch) or the model-based W*")
     p.add_argument("--u-max", type=float_range(0.0, 1e12),
@@ -185,7 +185,8 @@ def run(args) -> int:
         print(f"picked {design.algorithm}: {design.picked}")
     else:
         model = the_model(args.model)
-        design = design_self_tuning(model, n=args.n, fs=args.fs or 6400.0, method=args.method, mu_bar=args.mu_bar)
+        design = design_self_tuning(model, n=args.n, fs=args.fs or 6400.0, method=args.method,
+                                    mu_bar=1e-3 if args.mu_bar is None else args.mu_bar)
     guard = {}
     if args.u_max is not None:
         guard["u_max"] = args.u_max

@@ -12,11 +12,12 @@ the point the online update (34) converges to on the same data. All filtering ru
 the Rust core.
 
 A design for a P2hat (hardmount.design of a plant file: hardmount.GeneralDesign, the
-generalized FIR basis) has the same structure, e = e0 + sum_ji W_ji r_ji with every
-filter taken from the design: FeLMS r_ji = N psi_i on row j (as above); FxLMS e0 = a1,
-r_ji = S[:, j] psi_i with S = P2cl H the design's secondary-path sections; the hybrid
-e0 = N H^-1 Po^-1 a1, r_ji = Pi[:, j] N psi_i. The weights solve the normal equations
-of sum_k |e0(k) + R(k) w|^2.
+generalized FIR or the tapped-delay basis) has the same structure, e = e0 + sum_ji W_ji
+r_ji with every filter taken from the design: FeLMS r_ji = N psi_i on row j (as above);
+FxLMS and mfxrls e0 = a1, r_ji = S[:, j] psi_i with S = P2cl Hout the design's
+secondary-path sections; the hybrid e0 = N Hout^-1 Po^-1 a1, r_ji = Pi[:, j] N psi_i. The
+weights solve the normal equations of sum_k |e0(k) + R(k) w|^2, the fixed point of the
+updates on the same data (FeLMS's and the hybrid's of their filtered error).
 """
 from __future__ import annotations
 
@@ -84,13 +85,27 @@ def offline_weights(recording: Recording, design, *, skip_s: float = 1.0) -> Off
                            float(np.mean(np.sum(e0**2, axis=0))), cond, n)
 
 
+def _regressor(design, a0: np.ndarray) -> np.ndarray:
+    """psi of the design's basis from a0: [a0; beta H a0] (generalized FIR) or a0's last
+    fir_taps samples, psi[r L + i] = a0_r(k - i) (tapped delay)."""
+    if design.basis == "generalized_fir":
+        h, _ = sosfilt(design.h_sos, a0)
+        return np.vstack([a0, design.beta * np.asarray(h)])
+    if design.basis == "tapped_delay":
+        L = int(design.basis_entries["fir_taps"])
+        psi = np.zeros((a0.shape[0] * L, a0.shape[1]))
+        for r in range(a0.shape[0]):
+            for i in range(L):
+                psi[r * L + i, i:] = a0[r, :a0.shape[1] - i]
+        return psi
+    raise ValueError(f"offline weights take the generalized FIR or the tapped-delay basis; this design has "
+                     f"basis={design.basis!r}: give basis='tapped_delay' or 'generalized_fir'")
+
+
 def _general_weights(recording: Recording, design, skip_s: float) -> OfflineEstimate:
     """The least-squares weights of a GeneralDesign (module doc), normal equations over time."""
-    if design.basis != "generalized_fir":
-        raise ValueError(f"offline weights take the generalized FIR basis; this design has basis={design.basis!r}")
     a0, a1 = recording.a0, recording.a1
-    h, _ = sosfilt(design.h_sos, a0)
-    psi = np.vstack([a0, design.beta * np.asarray(h)])
+    psi = _regressor(design, a0)
     n_act, n_reg = design.n_act, psi.shape[0]
     if design.update in ("felms", "hybrid"):
         v = np.vstack(banks_filter(design.deriv_sos, design.deriv_taps, a1)) if design.deriv_sos is not None \

@@ -797,8 +797,9 @@ def _relative_miss(got, want) -> float:
 def plant_design(plant: Plant, *, fs: float | None = None, fs_from: str = "--fs", **kw):
     """hardmount.design for the P2hat of ``plant``: at 1/dt for a discrete plant (``fs``, where
     given, must agree; ``fs_from`` says where it came from), at ``fs`` (default 6400 Hz) for
-    a continuous one; the reference channels are the plant's a0 inputs (P2hat alone: one per
-    sensor). Keywords go to hardmount.design."""
+    a continuous one; the reference channels are the plant's a0 inputs, and its P1 the
+    ``disturbance`` the basis is picked for (P2hat alone: one reference per sensor, the
+    basis from P2hat). Keywords go to hardmount.design (None: its default)."""
     from .selftuning.entry import design
 
     if plant.is_discrete:
@@ -806,6 +807,9 @@ def plant_design(plant: Plant, *, fs: float | None = None, fs_from: str = "--fs"
             raise ValueError(f"{fs_from} {fs:g} Hz disagrees with the plant file's sample time dt = {plant.dt:g} s "
                              f"({1 / plant.dt:g} Hz): the plant runs at its own rate")
         fs = 1.0 / plant.dt
+    kw = {k: v for k, v in kw.items() if v is not None}
+    if plant.n_ref and "disturbance" not in kw:
+        kw["disturbance"] = plant.p1
     return design(plant.p2hat, fs=fs or 6400.0, n_ref=plant.n_ref or None, **kw)
 
 

@@ -252,7 +252,7 @@ def _tuning(c: SweepCase) -> tuple:
 
 def _plant_optima(design, plant) -> tuple:
     """The Wiener optima of the design's basis on ``plant`` with white a0: of a1, and of the
-    algorithm's own cost (a1 for FxLMS, the filtered error F a1 otherwise)."""
+    algorithm's own cost (a1 for FxLMS and mfxrls, the filtered error F a1 otherwise)."""
     from .selftuning.general import lagged_plant
     from .selftuning.wiener import wiener_weights
 
@@ -260,7 +260,7 @@ def _plant_optima(design, plant) -> tuple:
     nr = design.n_ref
     kw = dict(P1=lambda f: L.freqresp(f)[:, :nr], S=lambda f: L.freqresp(f)[:, nr:], dt=design.dt, n_freq=2**12)
     a1 = wiener_weights(design.kernel_arguments(), **kw)
-    own = a1 if design.update == "fxlms" else wiener_weights(design.kernel_arguments(),
+    own = a1 if design.update in ("fxlms", "mfxrls") else wiener_weights(design.kernel_arguments(),
                                                              cost=design.error_filter_freqresp, **kw)
     return a1, own
 
