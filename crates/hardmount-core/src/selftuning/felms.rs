@@ -524,3 +524,159 @@ pub(crate) fn rank_one_update_with<A: Arith>(a: A, w: &mut [f64], e: &[f64], phi
         }
     }
 }
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::test_noise;
+
+    /// `n` stable sections `[b0, b1, b2, 1, a1, a2]` with `b0 != 0`.
+    pub(crate) fn sections(seed: u64, n: usize) -> Vec<[f64; 6]> {
+        test_noise(seed, 5 * n)
+            .chunks_exact(5)
+            .map(|v| {
+                let (rad, ang) = (0.5 + 0.3 * v[3], 1.0 + v[4]);
+                [
+                    1.0 + 0.3 * v[0],
+                    0.6 * v[1],
+                    0.4 * v[2],
+                    1.0,
+                    -2.0 * rad * ang.cos(),
+                    rad * rad,
+                ]
+            })
+            .collect()
+    }
+
+    /// A cascade of DF2T sections on `x`, states `z` (one pair per section).
+    pub(crate) fn cascade(sos: &[[f64; 6]], z: &mut [[f64; 2]], x: f64) -> f64 {
+        let mut y = x;
+        for (c, z) in sos.iter().zip(z) {
+            let x = y;
+            y = c[0] * x + z[0];
+            z[0] = c[1] * x - c[4] * y + z[1];
+            z[1] = c[2] * x - c[5] * y;
+        }
+        y
+    }
+
+    /// A mixing system of 3 states (one 2x2 rotation block, one 1x1) from `inputs` inputs
+    /// to `outputs` outputs.
+    pub(crate) fn mixing(seed: u64, inputs: usize, outputs: usize) -> Matrices {
+        let (r, t) = (0.8f64, 0.7f64);
+        Matrices {
+            n_states: 3,
+            a: vec![
+                r * t.cos(),
+                -r * t.sin(),
+                0.0,
+                r * t.sin(),
+                r * t.cos(),
+                0.0,
+                0.0,
+                0.0,
+                -0.4,
+            ],
+            b: test_noise(seed, 3 * inputs),
+            c: test_noise(seed + 1, outputs * 3),
+            d: test_noise(seed + 2, outputs * inputs),
+        }
+    }
+
+    /// `y = C x + D v`, then `x <- A x + B v`, by plain loops.
+    pub(crate) fn state_space(m: &Matrices, x: &mut Vec<f64>, v: &[f64]) -> Vec<f64> {
+        let (n, p) = (m.n_states, v.len());
+        let q = m.c.len() / n;
+        let y = (0..q)
+            .map(|o| {
+                (0..n).map(|i| m.c[o * n + i] * x[i]).sum::<f64>()
+                    + (0..p).map(|i| m.d[o * p + i] * v[i]).sum::<f64>()
+            })
+            .collect();
+        *x = (0..n)
+            .map(|o| {
+                (0..n).map(|i| m.a[o * n + i] * x[i]).sum::<f64>()
+                    + (0..p).map(|i| m.b[o * p + i] * v[i]).sum::<f64>()
+            })
+            .collect();
+        y
+    }
+
+    /// 2 sensors, 3 actuators, 4 regressor entries, two banks of unequal length and a
+    /// 3-state mixing system: over several samples `phi = N psi` and the filtered error
+    /// `e = mixing([bank_0 a1; bank_1 a1])` are what DF2T recursions and the state space
+    /// written here give, `J = e^T e`, `p = phi^T phi`, and one update is
+    /// `W -= mu e phi^T` exactly (a halved or mis-signed step fails).
+    #[test]
+    fn one_step_is_the_lms_formula_with_a_direct_filtered_error() {
+        let (ns, na, nr) = (2, 3, 4);
+        let ctx = UpdateCtx {
+            dims: Dims {
+                n_ref: nr,
+                n_sens: ns,
+                n_act: na,
+            },
+            n_regressor: nr,
+        };
+        let spec = FeLmsSpec {
+            n_sos: sections(1, 2),
+            deriv_sos: vec![sections(2, 2), sections(3, 1)],
+            deriv_taps: None,
+            mixing: mixing(4, 2 * ns, na),
+        };
+        let alg = FeLms::build(&spec, ctx).unwrap();
+        let mut st = alg.new_state(ctx);
+        let mut w = test_noise(7, na * nr);
+        let mut zn = vec![vec![[0.0f64; 2]; 2]; nr];
+        let mut zb = [
+            vec![vec![[0.0f64; 2]; 2]; ns],
+            vec![vec![[0.0f64; 2]; 1]; ns],
+        ];
+        let mut x = vec![0.0; 3];
+        let mu = 0.05;
+        for k in 0..8 {
+            let psi = test_noise(100 + k, nr);
+            let a1 = test_noise(200 + k, ns);
+            let (j, p) = alg.measure(&mut st, &psi, &a1, &w);
+            let phi: Vec<f64> = (0..nr)
+                .map(|i| cascade(&spec.n_sos, &mut zn[i], psi[i]))
+                .collect();
+            let mut v = Vec::new();
+            for (b, z) in spec.deriv_sos.iter().zip(&mut zb) {
+                for s in 0..ns {
+                    v.push(cascade(b, &mut z[s], a1[s]));
+                }
+            }
+            let e = state_space(&spec.mixing, &mut x, &v);
+            for (i, (a, b)) in alg.filtered_regressor(&st).iter().zip(&phi).enumerate() {
+                assert!((a - b).abs() < 1e-12, "phi[{i}] at {k}: {a} vs {b}");
+            }
+            for (i, (a, b)) in alg.error(&st).iter().zip(&e).enumerate() {
+                assert!(
+                    (a - b).abs() < 1e-12 * (1.0 + b.abs()),
+                    "e[{i}] at {k}: {a} vs {b}"
+                );
+            }
+            let pp: f64 = phi.iter().map(|x| x * x).sum();
+            let ee: f64 = e.iter().map(|x| x * x).sum();
+            assert!((p - pp).abs() < 1e-12 * (1.0 + pp), "p at {k}");
+            assert!((j - ee).abs() < 1e-12 * (1.0 + ee), "J at {k}");
+            let mut want = w.clone();
+            for a in 0..na {
+                for i in 0..nr {
+                    want[a * nr + i] -= mu * e[a] * phi[i];
+                }
+            }
+            let norm2 = alg.update(&mut st, &mut w, mu);
+            for i in 0..na * nr {
+                assert!(
+                    (w[i] - want[i]).abs() < 1e-12 * (1.0 + want[i].abs()),
+                    "w[{i}] at {k}"
+                );
+            }
+            let n2: f64 = want.iter().map(|x| x * x).sum();
+            assert!((norm2 - n2).abs() < 1e-12 * n2);
+            assert_eq!(alg.step_size(0.3, 1e-3, pp), 0.3 / (1e-3 + pp));
+        }
+    }
+}
