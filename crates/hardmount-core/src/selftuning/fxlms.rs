@@ -226,3 +226,119 @@ impl Update for FxLms {
             + ctx.dims.n_sens * (1 + ctx.n_weights())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_noise;
+
+    /// Stable sections `[b0, b1, b2, 1, a1, a2]` with `b0 != 0`, two per element.
+    fn sections(seed: u64, n: usize) -> Vec<f64> {
+        test_noise(seed, 5 * n)
+            .chunks_exact(5)
+            .flat_map(|v| {
+                let (rad, ang) = (0.5 + 0.3 * v[3], 1.0 + v[4]);
+                [
+                    1.0 + 0.3 * v[0],
+                    0.6 * v[1],
+                    0.4 * v[2],
+                    1.0,
+                    -2.0 * rad * ang.cos(),
+                    rad * rad,
+                ]
+            })
+            .collect()
+    }
+
+    /// DF2T of one section on `x`, state `z`.
+    fn df2t(c: &[f64], z: &mut [f64; 2], x: f64) -> f64 {
+        let y = c[0] * x + z[0];
+        z[0] = c[1] * x - c[4] * y + z[1];
+        z[1] = c[2] * x - c[5] * y;
+        y
+    }
+
+    /// 2 sensors, 3 actuators, 4 regressor entries, two sections per element: over several
+    /// samples, `r[s, j, i]` is `S[s, j]` run on `psi_i` of this very sample by a DF2T
+    /// recursion written here (a reference one sample late fails), `e = a1`, `d = a1 - S (W
+    /// psi)`, and one update is `W -= mu sum_s e_s r[s]` exactly.
+    #[test]
+    fn one_step_is_the_lms_formula_with_a_direct_filtered_reference() {
+        let (ns, na, nr, nsec) = (2, 3, 4, 2);
+        let dims = Dims {
+            n_ref: nr,
+            n_sens: ns,
+            n_act: na,
+        };
+        let ctx = UpdateCtx {
+            dims,
+            n_regressor: nr,
+        };
+        let sos = sections(3, ns * na * nsec);
+        let spec = FxLmsSpec {
+            n_sections: nsec,
+            sec_sos: sos.clone(),
+        };
+        let alg = FxLms::build(&spec, ctx).unwrap();
+        let mut st = alg.new_state(ctx);
+        let mut w = test_noise(4, na * nr);
+        // Direct states: per element, per regressor entry, per section.
+        let mut zr = vec![[[0.0f64; 2]; 2]; ns * na * nr];
+        let mut zv = vec![[[0.0f64; 2]; 2]; ns * na];
+        let run = |k: usize, z: &mut [[f64; 2]; 2], x: f64| {
+            let c = &sos[k * nsec * 6..][..nsec * 6];
+            let y = df2t(&c[..6], &mut z[0], x);
+            df2t(&c[6..], &mut z[1], y)
+        };
+        let mu = 0.07;
+        for k in 0..8 {
+            let psi = test_noise(100 + k, nr);
+            let a1 = test_noise(200 + k, ns);
+            let (j, p) = alg.measure(&mut st, &psi, &a1, &w);
+            let mut r = vec![0.0; ns * na * nr];
+            for e in 0..ns * na {
+                for i in 0..nr {
+                    r[e * nr + i] = run(e, &mut zr[e * nr + i], psi[i]);
+                }
+            }
+            let got = alg.filtered_regressor(&st);
+            for (i, (a, b)) in got.iter().zip(&r).enumerate() {
+                assert!((a - b).abs() < 1e-12, "r[{i}] at {k}: {a} vs {b}");
+            }
+            assert_eq!(alg.error(&st), &a1[..]);
+            let rr: f64 = r.iter().map(|x| x * x).sum();
+            assert!((p - rr).abs() < 1e-12 * (1.0 + rr), "p at {k}");
+            let ee: f64 = a1.iter().map(|x| x * x).sum();
+            assert!((j - ee).abs() < 1e-12, "J at {k}");
+            // d = a1 - S (W psi).
+            let v: Vec<f64> = (0..na)
+                .map(|a| (0..nr).map(|i| w[a * nr + i] * psi[i]).sum())
+                .collect();
+            for s in 0..ns {
+                let y: f64 = (0..na)
+                    .map(|a| run(s * na + a, &mut zv[s * na + a], v[a]))
+                    .sum();
+                assert!((st.d[s] - (a1[s] - y)).abs() < 1e-12, "d[{s}] at {k}");
+            }
+            // The step, directly.
+            let mut want = w.clone();
+            for a in 0..na {
+                for i in 0..nr {
+                    for s in 0..ns {
+                        want[a * nr + i] -= mu * a1[s] * r[(s * na + a) * nr + i];
+                    }
+                }
+            }
+            let norm2 = alg.update(&mut st, &mut w, mu);
+            for i in 0..na * nr {
+                assert!(
+                    (w[i] - want[i]).abs() < 1e-12 * (1.0 + want[i].abs()),
+                    "w[{i}] at {k}"
+                );
+            }
+            let n2: f64 = want.iter().map(|x| x * x).sum();
+            assert!((norm2 - n2).abs() < 1e-12 * n2);
+            assert_eq!(alg.step_size(0.3, 1e-3, rr), 0.3 / (1e-3 + rr));
+        }
+    }
+}
