@@ -200,3 +200,95 @@ impl Update for Hybrid {
             + self.inner.macs(ctx)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::felms::tests::{cascade, mixing, sections, state_space};
+    use super::*;
+    use crate::test_noise;
+
+    /// 2 sensors, 2 actuators, 3 regressor entries: over several samples the hybrid's
+    /// error is `mixing(bank a1)` and its filtered regressor `Pi[s, j] (N psi)` of this
+    /// sample, both by recursions written here, and one update is
+    /// `W[j, i] -= mu sum_s e_s r[s, j, i]` exactly.
+    #[test]
+    fn one_step_is_the_gradient_of_the_filtered_error() {
+        let (ns, na, nr, nsec) = (2, 2, 3, 2);
+        let ctx = UpdateCtx {
+            dims: Dims {
+                n_ref: nr,
+                n_sens: ns,
+                n_act: na,
+            },
+            n_regressor: nr,
+        };
+        let pi = sections(5, ns * na * nsec);
+        let spec = HybridSpec {
+            outer: FeLmsSpec {
+                n_sos: sections(1, 1),
+                deriv_sos: vec![sections(2, 2)],
+                deriv_taps: None,
+                mixing: mixing(3, ns, na),
+            },
+            inner: FxLmsSpec {
+                n_sections: nsec,
+                sec_sos: pi.iter().flatten().copied().collect(),
+            },
+        };
+        let alg = Hybrid::build(&spec, ctx).unwrap();
+        let mut st = alg.new_state(ctx);
+        let mut w = test_noise(6, na * nr);
+        let mut zn = vec![vec![[0.0f64; 2]; 1]; nr];
+        let mut zb = vec![vec![[0.0f64; 2]; 2]; ns];
+        let mut zr = vec![vec![[0.0f64; 2]; nsec]; ns * na * nr];
+        let mut x = vec![0.0; 3];
+        let mu = 0.04;
+        for k in 0..8 {
+            let psi = test_noise(100 + k, nr);
+            let a1 = test_noise(200 + k, ns);
+            let (j, p) = alg.measure(&mut st, &psi, &a1, &w);
+            let phi: Vec<f64> = (0..nr)
+                .map(|i| cascade(&spec.outer.n_sos, &mut zn[i], psi[i]))
+                .collect();
+            let v: Vec<f64> = (0..ns)
+                .map(|s| cascade(&spec.outer.deriv_sos[0], &mut zb[s], a1[s]))
+                .collect();
+            let e = state_space(&spec.outer.mixing, &mut x, &v);
+            let mut r = vec![0.0; ns * na * nr];
+            for el in 0..ns * na {
+                for i in 0..nr {
+                    let sos = &pi[el * nsec..(el + 1) * nsec];
+                    r[el * nr + i] = cascade(sos, &mut zr[el * nr + i], phi[i]);
+                }
+            }
+            for (i, (a, b)) in alg.error(&st).iter().zip(&e).enumerate() {
+                assert!(
+                    (a - b).abs() < 1e-12 * (1.0 + b.abs()),
+                    "e[{i}] at {k}: {a} vs {b}"
+                );
+            }
+            for (i, (a, b)) in alg.filtered_regressor(&st).iter().zip(&r).enumerate() {
+                assert!((a - b).abs() < 1e-12, "r[{i}] at {k}: {a} vs {b}");
+            }
+            let rr: f64 = r.iter().map(|x| x * x).sum();
+            let ee: f64 = e.iter().map(|x| x * x).sum();
+            assert!((p - rr).abs() < 1e-12 * (1.0 + rr), "p at {k}");
+            assert!((j - ee).abs() < 1e-12 * (1.0 + ee), "J at {k}");
+            let mut want = w.clone();
+            for a in 0..na {
+                for i in 0..nr {
+                    for s in 0..ns {
+                        want[a * nr + i] -= mu * e[s] * r[(s * na + a) * nr + i];
+                    }
+                }
+            }
+            alg.update(&mut st, &mut w, mu);
+            for i in 0..na * nr {
+                assert!(
+                    (w[i] - want[i]).abs() < 1e-12 * (1.0 + want[i].abs()),
+                    "w[{i}] at {k}"
+                );
+            }
+        }
+    }
+}
