@@ -1063,3 +1063,72 @@ fn mfxrls_reaches_the_a1_optimum_at_once() {
         );
     }
 }
+
+/// The step the controller takes, for each gradient algorithm: after `measure`, `W` moves by
+/// `mu_bar / (eps + p)` times the gradient of the update's own error and filtered regressor
+/// (`p = ||filtered regressor||^2`), the step computed here from `mu_bar` and `eps` of the
+/// spec (a halved or otherwise rescaled step in the controller or the algorithm fails).
+#[test]
+fn controller_takes_the_normalized_step_of_each_algorithm() {
+    let base = mimo().spec();
+    let felms_spec = match &base.update {
+        update::UpdateSpec::FeLms(s) => s.clone(),
+        _ => unreachable!(),
+    };
+    let sec = fxlms::FxLmsSpec {
+        n_sections: 1,
+        sec_sos: stable_sos(21, 4).into_iter().flatten().collect(),
+    };
+    let updates = [
+        update::UpdateSpec::FeLms(felms_spec.clone()),
+        update::UpdateSpec::FxLms(sec.clone()),
+        update::UpdateSpec::Hybrid(hybrid::HybridSpec {
+            outer: felms_spec,
+            inner: sec,
+        }),
+    ];
+    for up in updates {
+        let spec = ControllerSpec {
+            update: up,
+            ..base.clone()
+        };
+        let (mu_bar, eps) = (spec.mu_bar, spec.eps);
+        let ctrl = SelfTuningConfig::new(&spec).unwrap();
+        let mut s = ctrl.new_state();
+        let mut u = [0.0; 2];
+        let (nr, na) = (ctrl.n_weights() / 2, 2);
+        let mut moved = 0;
+        for k in 0..40 {
+            let a0 = test_noise(300 + k, 3);
+            let a1 = test_noise(400 + k, 2);
+            let w0 = s.w.clone();
+            ctrl.step(&mut s, &a0, &a1, &mut u);
+            let e = ctrl.update.error(&s.update).to_vec();
+            let r = ctrl.update.filtered_regressor(&s.update).to_vec();
+            let p: f64 = r.iter().map(|x| x * x).sum();
+            let mu = mu_bar / (eps + p);
+            let mut want = w0.clone();
+            if r.len() == nr {
+                // FeLMS: W -= mu e phi^T.
+                for a in 0..na {
+                    for i in 0..nr {
+                        want[a * nr + i] -= mu * e[a] * r[i];
+                    }
+                }
+            } else {
+                // Filtered reference: W[a, i] -= mu sum_s e_s r[s, a, i].
+                for a in 0..na {
+                    for i in 0..nr {
+                        for (sn, es) in e.iter().enumerate() {
+                            want[a * nr + i] -= mu * es * r[(sn * na + a) * nr + i];
+                        }
+                    }
+                }
+            }
+            assert_eq!(s.guard.faults(), 0, "{spec:?} at {k}");
+            moved += usize::from(s.w != w0);
+            assert_close(&s.w, &want, 1e-12);
+        }
+        assert!(moved > 30, "the weights moved on {moved} samples of 40");
+    }
+}
