@@ -526,3 +526,116 @@ fn overflowing_cost_is_a_fault_not_an_infinity() {
     assert!(flagged > 0, "the overflow was flagged");
     assert!(s.weights().iter().all(|w| w.is_finite()));
 }
+
+/// Fault bits of a fresh controller guarded by `g` over `frames` (OR of every sample's),
+/// with the outputs of the last sample.
+fn run_frames(g: GuardConfig, w: &[f64], frames: &[([f64; 3], [f64; 2])]) -> (u32, [f64; 2]) {
+    let c = guarded(g);
+    let mut s = c.new_state();
+    s.set_weights(w).unwrap();
+    let (mut bits, mut u) = (0, [0.0; 2]);
+    for (a0, a1) in frames {
+        c.step(&mut s, a0, a1, &mut u);
+        bits |= s.faults();
+    }
+    (bits, u)
+}
+
+/// `a0_max` and `a1_max` bound `|a|` inclusively: a sample of either sign exactly at the
+/// limit is good, the next float above it is out of range.
+#[test]
+fn input_limits_hold_at_the_boundary() {
+    let (l0, l1) = (2.5, 0.75);
+    let g = GuardConfig {
+        a0_max: l0,
+        a1_max: l1,
+        ..GuardConfig::default()
+    };
+    let w = test_noise(3, 12);
+    let at = [([l0, -l0, 0.1], [0.1, 0.2]), ([0.3, 0.1, -0.2], [-l1, l1])];
+    let (bits, _) = run_frames(g.clone(), &w, &at);
+    assert_eq!(bits & flags::OUT_OF_RANGE, 0, "{bits:#x}");
+    for (a0, a1) in [
+        ([l0.next_up(), 0.0, 0.1], [0.1, 0.2]),
+        ([0.0, -l0.next_up(), 0.1], [0.1, 0.2]),
+        ([0.3, 0.1, -0.2], [l1.next_up(), 0.0]),
+        ([0.3, 0.1, -0.2], [0.0, -l1.next_up()]),
+    ] {
+        let (bits, _) = run_frames(g.clone(), &w, &[(a0, a1)]);
+        assert_ne!(bits & flags::OUT_OF_RANGE, 0, "{a0:?} {a1:?}: {bits:#x}");
+    }
+}
+
+/// `u_max` clamps to `|u_i| <= u_max[i]`: with the limit at the largest `|u_i|` of an
+/// unlimited run, every output passes unchanged and none is saturated; with the limit one
+/// float below it, the run is the same up to that sample, where the output is clamped to
+/// the limit and saturated (either actuator).
+#[test]
+fn output_limit_holds_at_the_boundary() {
+    let w = test_noise(3, 12);
+    let frames: Vec<_> = (0..8).map(frame).collect();
+    let run = |g: GuardConfig| {
+        let c = guarded(g);
+        let mut s = c.new_state();
+        s.set_weights(&w).unwrap();
+        let mut u = [0.0; 2];
+        frames
+            .iter()
+            .map(|(a0, a1)| {
+                c.step(&mut s, a0, a1, &mut u);
+                (u, s.faults())
+            })
+            .collect::<Vec<_>>()
+    };
+    let free = run(GuardConfig::default());
+    let limit = |m: [f64; 2]| GuardConfig {
+        u_max: m.to_vec(),
+        ..GuardConfig::default()
+    };
+    let peak = |i: usize| {
+        (0..free.len())
+            .max_by(|&a, &b| free[a].0[i].abs().total_cmp(&free[b].0[i].abs()))
+            .unwrap()
+    };
+    let m = [free[peak(0)].0[0].abs(), free[peak(1)].0[1].abs()];
+    assert!(m.iter().all(|&v| v > 1e-3), "{m:?}");
+    let at = run(limit(m));
+    for (k, ((u, bits), (u_free, _))) in at.iter().zip(&free).enumerate() {
+        assert_eq!(u, u_free, "at {k}");
+        assert_eq!(bits & flags::SATURATED, 0, "at {k}: {bits:#x}");
+    }
+    for i in 0..2 {
+        let mut lim = [f64::INFINITY; 2];
+        lim[i] = m[i].next_down();
+        let k = peak(i);
+        let below = run(limit(lim));
+        for q in 0..k {
+            assert_eq!(below[q], free[q], "actuator {i} at {q}");
+        }
+        assert_ne!(below[k].1 & flags::SATURATED, 0, "actuator {i} at {k}");
+        assert_eq!(below[k].0[i], lim[i].copysign(free[k].0[i]), "actuator {i}");
+    }
+}
+
+/// `w_norm_max` bounds `||w||` inclusively: weights of norm exactly 0.625 (dyadic, so the
+/// norm is exact in any arithmetic; `a0 = 0` keeps the regressor zero and the weights where
+/// they are while the update runs) do not trip it at 0.625, and do one float below.
+#[test]
+fn weight_norm_limit_holds_at_the_boundary() {
+    let mut w = vec![0.0; 12];
+    w[1] = 0.375;
+    w[7] = -0.5;
+    let frames: Vec<_> = (0..16).map(|k| ([0.0; 3], frame(k).1)).collect();
+    let g = |m: f64| GuardConfig {
+        w_norm_max: m,
+        ..GuardConfig::default()
+    };
+    let (bits, _) = run_frames(g(0.625), &w, &frames);
+    assert_eq!(
+        bits & (flags::DIVERGED | flags::ROLLED_BACK),
+        0,
+        "{bits:#x}"
+    );
+    let (bits, _) = run_frames(g(0.625f64.next_down()), &w, &frames);
+    assert_ne!(bits & flags::DIVERGED, 0, "{bits:#x}");
+}
