@@ -176,3 +176,43 @@ def test_tunes_to_the_wiener_optimum_of_its_cost():
     out = loop.run(a0, decimate=0)
     assert opt.cost(out["w_final"]) <= opt.cost_min * 10 ** 0.05, (opt.cost(out["w_final"]), opt.cost_min)
     assert opt.attenuation_db > 3.0
+
+
+def _mimo_plant(G):
+    """[a0 (1); u (2)] -> a1 (2) = P1 a0 + G u with P1 two delayed low-pass channels of
+    different delay and sign (a disturbance the 2x2 feedforward must shape per channel)."""
+    chans = [to_modal(as_state_space(discrete_tf([0.8], np.poly([0.6, 0.3]), dt=1 / FS, delay=3))),
+             to_modal(as_state_space(discrete_tf([-0.5], np.poly([0.5, -0.2]), dt=1 / FS, delay=2)))]
+    A1 = np.block([[chans[0].A, np.zeros((chans[0].n_states, chans[1].n_states))],
+                   [np.zeros((chans[1].n_states, chans[0].n_states)), chans[1].A]])
+    p1 = StateSpace(A1, np.vstack([c.B for c in chans]),
+                    np.block([[chans[0].C, np.zeros((1, chans[1].n_states))],
+                              [np.zeros((1, chans[0].n_states)), chans[1].C]]),
+                    np.vstack([c.D for c in chans]), 1 / FS, "direct")
+    g = to_modal(as_state_space(G))
+    n1, n2 = p1.n_states, g.n_states
+    plant = StateSpace(np.block([[p1.A, np.zeros((n1, n2))], [np.zeros((n2, n1)), g.A]]),
+                       np.block([[p1.B, np.zeros((n1, 2))], [np.zeros((n2, 1)), g.B]]),
+                       np.hstack([p1.C, g.C]), np.hstack([p1.D, g.D]), 1 / FS, "direct")
+    return plant, p1
+
+
+def test_mimo_hybrid_tunes_to_the_wiener_optimum_of_its_cost():
+    """The 2x2 non-minimum-phase plant: the hybrid, designed (Po on the left of P2cl = Po Pi)
+    and run in the core's closed loop, ends within 0.5 dB of the causal Wiener optimum of
+    the cost it minimizes, |N Hout^-1 Po^-1 a1|^2 (wiener_weights, cost='felms'). Only with
+    the outer factor on the left is that error d + sum W r with r = Pi N psi; factored on
+    the wrong side (P2cl = Pi Po), which SISO cannot tell apart, the update is not the
+    gradient of that cost and the weights end elsewhere."""
+    G = _mimo_nmp()
+    d = design_general(G, update="hybrid", fs=FS, basis="tapped_delay", fir_taps=6, n_ref=1,
+                       mu_bar=0.02)
+    kw = d.kernel_arguments()
+    assert (kw["n_ref"], kw["n_sens"], kw["n_act"]) == (1, 2, 2)
+    plant, p1 = _mimo_plant(G)
+    opt = wiener_weights(kw, P1=p1, S=G, dt=1 / FS, cost="felms")
+    a0 = np.random.default_rng(7).standard_normal((1, 200000))
+    out = general_closed_loop(d, plant).run(a0, decimate=0)
+    assert np.all(np.isfinite(out["w_final"]))
+    assert opt.cost(out["w_final"]) <= opt.cost_min * 10 ** 0.05, (opt.cost(out["w_final"]), opt.cost_min)
+    assert opt.attenuation_db > 3.0
