@@ -179,10 +179,12 @@ def _tail(J, frac=0.1):
     return float(np.mean(J[-max(1, int(len(J) * frac)):]))
 
 
-def _convergence_time(result, factor=2.0):
-    """First time the 1 s block mean of J falls below ``factor`` times its final level."""
+def _convergence_time(result, level: float, factor=2.0):
+    """First time the 1 s block mean of J falls below ``factor`` times ``level``, a cost
+    computed another way (not the run's own tail, which a run too short to converge would
+    reach at once)."""
     t, J = _block_mean(result, 1.0)
-    below = np.flatnonzero(J < factor * _tail(result.J))
+    below = np.flatnonzero(J < factor * level)
     return float(t[below[0]]) if below.size else float("inf")
 
 
@@ -205,8 +207,8 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
                  f"seconds (Fig. 8 of the full run, whose runs last {full:g} s)")
     settled_noise = (f"the {s.noise_duration_s:g} s noise run cannot average the weights' jitter down to their bias "
                      f"(the full run's lasts {full_noise:g} s)")
-    timed = (f"the time to converge is measured against the run's own tail, so a {s.duration_s:g} s run cannot "
-             "show one longer than itself")
+    timed = (f"the time to converge is the time to reach the model-based controller's cost, which a "
+             f"{s.duration_s:g} s run ends before")
     claims = [
         Claim("bias_decreases_with_n", "The average relative bias decreases as n grows (Fig. 9).",
               [float(f"{bias[n]:.3g}") for n in ORDERS], "bias(n=1) > bias(n=3) > bias(n=5)",
@@ -238,12 +240,13 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
         "self-tuned tail cost within 10 % of the model-based one", bool(abs(J_st - J_mb) <= 0.1 * J_mb), "Sec. 5.4",
         "Mean of J over the last 10 % of the run; both runs see the same floor signal (same seed)." + note_q,
         needs_full_run=converged))
-    t_conv = _convergence_time(r["n5"])
+    t_conv = _convergence_time(r["n5"], s.predicted_cost["model_based_n5"])
     tau = s.slowest_time_constant_s
     claims.append(Claim(
         "n5_converges_in_20s", "Even for n = 5 the algorithm needs only about 20 s to converge (Sec. 5.4).",
         round(t_conv, 1), "<= 30 s", bool(t_conv <= 30), "Sec. 5.4", unit="s", note=
-        "First time the 1 s mean of J falls below twice its mean over the last 10 % of the run. "
+        "First time the 1 s mean of J falls below twice the model-based controller's cost (the frequency-domain "
+        f"cost of the loop frozen at w*, {s.predicted_cost['model_based_n5']:.3g}; infinite: not within the run). "
         f"The mean update (41) with the N-filtered regressor of this design has its slowest weight time constant "
         f"at {tau:.1f} s (J decays twice as fast), so the {np.log10(r['n5'].J[:10].mean() / _tail(r['n5'].J)):.1f} "
         "decades of Fig. 8 take about "
