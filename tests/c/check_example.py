@@ -3,8 +3,11 @@
 Exports the paper's controller with the installed package's command line (`hardmount export`,
 as examples/c/README.md does), records closed-loop measurements of that controller on the
 paper's plant, runs each given build of the example on them and compares its outputs with
-Python's (`hardmount.export.controller_from_file(...).run`) for the same inputs; then checks
-that every error of the example is one line on stderr with a non-zero exit status.
+Python's (`hardmount.export.controller_from_file(...).run`) for the same inputs; then the
+same for the shipped identified example (hardmount.examples.identified_rig, quick: a 4000 Hz
+plant identified from its recording, designed, tuned and exported), its controller file
+stepped on closed-loop measurements of the true rig; then checks that every error of the
+example is one line on stderr with a non-zero exit status.
 
 Usage: check_example.py WORKDIR PC_VERSION EXE [EXE ...]
 """
@@ -16,6 +19,7 @@ import numpy as np
 
 import hardmount as hm
 from hardmount import _core, export
+from hardmount.examples.identified_rig import FS as RIG_FS, STEP_RTOL, tuned_controller_file
 from hardmount.selftuning.design import design_self_tuning
 from hardmount.selftuning.simulate import build_closed_loop
 
@@ -30,6 +34,7 @@ DESIGN = dict(n=5, fs=6400.0, method="bilinear", mu_bar=0.05)
 # kernel paths differ by up to 8e-12 of max |u| (docs/kernel.md), which is why the path is
 # required to match rather than the bound widened.
 RTOL = 1e-12
+assert STEP_RTOL == RTOL  # the identified example states the same bound for its file against memory
 
 
 def fail(msg):
@@ -46,6 +51,33 @@ def one_error_line(proc, what, status, needle):
     if proc.returncode != status or len(lines) != 1 or needle not in lines[0]:
         fail(f"{what}: want exit {status} and one stderr line with {needle!r}, got exit "
              f"{proc.returncode}, stderr {proc.stderr!r}")
+
+
+def frames_text(a0, a1, comment):
+    return comment + "\n\n" + "".join(",".join(f"{v:.17g}" for v in row) + "\n" for row in np.vstack([a0, a1]).T)
+
+
+def compare(exes, path, frames, want, pc_version, dims, what):
+    """Each build of the example on ``frames`` against Python's ``want`` (N, n_act): its
+    summary line, and u to RTOL of max |u|."""
+    n = want.shape[0]
+    for exe in exes:
+        proc = run(exe, [str(path)], frames)
+        if proc.returncode != 0:
+            fail(f"{what}{exe}: exit {proc.returncode}: {proc.stderr.strip()}")
+        got = np.loadtxt(proc.stdout.splitlines(), delimiter=",", ndmin=2)
+        if got.shape != want.shape:
+            fail(f"{what}{exe}: {got.shape[0]} x {got.shape[1]} outputs, want {want.shape[0]} x {want.shape[1]}")
+        err = np.max(np.abs(got - want)) / np.max(np.abs(want))
+        summary = proc.stderr.strip()
+        expect = (f"hardmount {pc_version}, {_core.kernel_path()} kernels, {dims}: "
+                  f"{n} samples, 0 bad, 0 saturated, 0 rollbacks, faults latched 0x0")
+        if summary.splitlines() != [f"step_controller: {expect}"]:
+            fail(f"{what}{exe}: summary {summary!r}, want {expect!r}")
+        if not err <= RTOL:
+            fail(f"{what}{exe}: u differs from Python by {err:.3g} of max |u| (bound {RTOL:g})")
+        print(f"{what}{Path(exe).name}: {n} samples match Python to {err:.3g} of max |u| = "
+              f"{np.max(np.abs(want)):.3g} (bound {RTOL:g}, {_core.kernel_path()} kernels)")
 
 
 def main():
@@ -66,25 +98,18 @@ def main():
         fail(f"the reference run is not a plain adapting one: faults {ctrl.faults_latched:#x}, "
              f"weights moved {moved:.2g} of max |w0|")
 
-    frames = "# a0[0..5], a1[0..5], one sample a line\n\n" + "".join(
-        ",".join(f"{v:.17g}" for v in row) + "\n" for row in np.vstack([a0, a1]).T)
-    for exe in exes:
-        proc = run(exe, [str(path)], frames)
-        if proc.returncode != 0:
-            fail(f"{exe}: exit {proc.returncode}: {proc.stderr.strip()}")
-        got = np.loadtxt(proc.stdout.splitlines(), delimiter=",", ndmin=2)
-        if got.shape != want.shape:
-            fail(f"{exe}: {got.shape[0]} x {got.shape[1]} outputs, want {want.shape[0]} x {want.shape[1]}")
-        err = np.max(np.abs(got - want)) / np.max(np.abs(want))
-        summary = proc.stderr.strip()
-        expect = (f"hardmount {pc_version}, {_core.kernel_path()} kernels, 6 a0 + 6 a1 -> 6 u at 6400 Hz: "
-                  f"{N} samples, 0 bad, 0 saturated, 0 rollbacks, faults latched 0x0")
-        if summary.splitlines() != [f"step_controller: {expect}"]:
-            fail(f"{exe}: summary {summary!r}, want {expect!r}")
-        if not err <= RTOL:
-            fail(f"{exe}: u differs from Python by {err:.3g} of max |u| (bound {RTOL:g})")
-        print(f"{Path(exe).name}: {N} samples match Python to {err:.3g} of max |u| = {np.max(np.abs(want)):.3g} "
-              f"(bound {RTOL:g}, {_core.kernel_path()} kernels)")
+    frames = frames_text(a0, a1, "# a0[0..5], a1[0..5], one sample a line")
+    compare(exes, path, frames, want, pc_version, "6 a0 + 6 a1 -> 6 u at 6400 Hz", "")
+
+    # The identified example's controller file (about 5 s: the identification of 8 s of recording).
+    rig = work / "identified_rig.hmc"
+    got = tuned_controller_file(rig, quick=True)
+    ra0, ra1 = got["frames"]
+    want_rig = np.asarray(export.controller_from_file(rig).run(ra0, ra1)["u"]).T
+    if not np.all(np.isfinite(want_rig)) or np.max(np.abs(want_rig)) == 0:
+        fail(f"identified_rig: Python's u is not a plain run (max |u| = {np.max(np.abs(want_rig)):.3g})")
+    compare(exes, rig, frames_text(ra0, ra1, "# a0 floor, a1 top"), want_rig, pc_version,
+            f"1 a0 + 1 a1 -> 1 u at {RIG_FS:g} Hz", "identified_rig ")
 
     exe = exes[0]
     one_error_line(run(exe, []), "no arguments", 2, "usage: step_controller CONTROLLER_FILE")

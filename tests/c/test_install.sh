@@ -2,7 +2,8 @@
 # The C library as a user gets it: `make install-c` into a temporary prefix (and once more
 # under a DESTDIR), examples/c/step_controller.c compiled against the installed copy with
 # pkg-config, shared and static, then run on a controller exported by the installed Python
-# package and checked against Python's outputs (tests/c/check_example.py).
+# package, and on the shipped identified example's controller file (hardmount.examples.
+# identified_rig), and checked against Python's outputs (tests/c/check_example.py).
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
