@@ -33,9 +33,10 @@ def test_writes_report_figures_and_results(report):
     assert "report.html" in proc.stdout
     lines = proc.stderr.splitlines()  # not a terminal: one plain line per step
     assert "\r" not in proc.stderr and "done" in lines[-1]
-    # the bar ends at n/n: every announced step was taken (one per example beyond the paper among them)
+    # the bar ends at n/n: every announced step was taken (one per example beyond the paper among
+    # them, the identified rig one of them)
     ends = re.match(r"hardmount reproduce: (\d+)/(\d+) ", lines[-1])
-    assert ends and ends[1] == ends[2] and sum("beyond the paper" in line for line in lines) == 3, lines
+    assert ends and ends[1] == ends[2] and sum("beyond the paper" in line for line in lines) == 4, lines
 
 
 def test_results_schema(report):
@@ -66,8 +67,14 @@ def test_results_schema(report):
         assert r["nonfinite_outputs"] == 0
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
-    beyond = results["any_plant"]
-    assert set(beyond) == {"nmp_beam", "coupled_2x2", "paper_state_space"}
+    beyond = dict(results["any_plant"])
+    assert set(beyond) == {"nmp_beam", "coupled_2x2", "paper_state_space", "identified_rig"}
+    rig = beyond.pop("identified_rig")
+    assert {"fs", "fit_percent", "fit_noise_floor_percent", "orders", "p2_frf_error_db", "algorithm", "basis",
+            "a1_attenuation_db", "a1_attenuation_true_p2_db", "identified_vs_true_db", "a1_wiener_db",
+            "samples_to_3db_a1", "step_max_rel_diff", "step_rtol", "step_matches"} <= set(rig)
+    assert rig["fs"] != 6400 and rig["orders"]["delay"][1] >= 3 and rig["orders"]["zeros_at_one"][1] == 2
+    assert rig["a1_attenuation_db"] <= rig["a1_wiener_db"] + 1e-9 and rig["step_matches"]
     for name, r in beyond.items():
         assert {"algorithm", "basis", "n_weights", "attenuation_db", "wiener_db", "fxlms_attenuation_db",
                 "samples_to_3db", "fxlms_samples_to_3db", "a1_attenuation_db", "a1_wiener_db", "samples_to_3db_a1",
@@ -116,7 +123,8 @@ def test_the_shortened_run_holds_every_claim_it_judges(report):
     # judged as in the full run: the frequency domain, the frozen loop's cost, the rig's
     # comparisons over 2-300 Hz, the guard rails and the examples that converge in the run
     assert {"cost_prediction", "exp_self_tuned_beats_model_based", "exp_higher_n_more_rolloff",
-            "reliability_nan_burst", "any_plant_nmp_beam_faster", "any_plant_coupled_2x2_wiener"} <= {
+            "reliability_nan_burst", "any_plant_nmp_beam_faster", "any_plant_coupled_2x2_wiener",
+            "any_plant_identified_rig_p2hat", "any_plant_identified_rig_file"} <= {
         c["id"] for c in judged}
     lines = proc.stdout.splitlines()
     assert lines[0].endswith(f"({len(judged)} of {len(judged)} claims and checks hold)"), lines

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..model import MechanicalModel, stewart_flexible
 from ..progress import Progress
-from .any_plant import EXAMPLES as ANY_PLANT_EXAMPLES, INTRO as ANY_PLANT_INTRO, run_any_plant_study
+from .any_plant import IDENTIFIED_INTRO, INTRO as ANY_PLANT_INTRO, N_STEPS as ANY_PLANT_STEPS, run_any_plant_study
 from .claims import Claim, count_word, is_paper_model
 from .frequency import run_frequency_study
 from .reliability import run_reliability_study
@@ -82,7 +82,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     n_freq = 200 if quick else 400
     # steps: 4 frequency-domain figures, 6 simulation runs, the rig (passive and feedback,
     # then one per order), fault injection, writing the report
-    n_steps = 4 + 6 + 1 + len(EXPERIMENT_ORDERS) + 1 + len(ANY_PLANT_EXAMPLES) + 1
+    n_steps = 4 + 6 + 1 + len(EXPERIMENT_ORDERS) + 1 + ANY_PLANT_STEPS + 1
     with Progress(n_steps, "hardmount reproduce", enabled=show_progress) as progress:
         freq = run_frequency_study(model, n_freq=n_freq, progress=progress)
         sim = run_simulation_study(quick=quick, progress=progress, model=model)
@@ -162,6 +162,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "Beyond the paper: any plant, non-minimum phase",
             ANY_PLANT_INTRO,
             [("any_plant", figures["any_plant"][0], figures["any_plant"][1])], anyp.table(),
+            [(IDENTIFIED_INTRO, anyp.identified_table())],
         )]
         title = ("hardmount: reproduction of Beijen et al. (2018)" if paper
                  else f"hardmount: the study of Beijen et al. (2018) on {model.name}")

@@ -1,5 +1,7 @@
 """Beyond the paper: the shipped examples for plants that are not a MechanicalModel
-(python/hardmount/examples/any_plant.py), as a report section and results.json "any_plant"."""
+(python/hardmount/examples/any_plant.py) and the identified rig
+(python/hardmount/examples/identified_rig.py), as a report section and results.json
+"any_plant"."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -7,9 +9,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..examples.any_plant import EXAMPLES, example_parameters, run_example
+from ..examples.identified_rig import run_identified_example
 from .claims import Claim
 
-__all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO"]
+__all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO", "IDENTIFIED_INTRO", "N_STEPS"]
+
+# progress steps of the study: one per example, one for the identified rig
+N_STEPS = len(EXAMPLES) + 1
 
 TITLES = {
     "nmp_beam": "SISO beam, non-collocated (a zero pair in the right half-plane), 2-sample actuator delay",
@@ -40,6 +46,17 @@ INTRO = (
     "two thirds of FeLMS's span."
 )
 
+IDENTIFIED_INTRO = (
+    "Your identified plant, end to end (python/hardmount/examples/identified_rig.py): a rig at 4000 Hz whose "
+    "actuator path has the accelerometer's two zeros at z = 1, a delay of 4 samples and a zero at z = 5/3, "
+    "outside the unit circle. Its recording (feedforward off: white floor motion, a random binary excitation on "
+    "the actuator, 5 % sensor noise on a1) is identified by hardmount.identify (fit on the held-out last 30 %, "
+    "against the 95.0 % the noise allows), P2hat compared with the true P2 over 1 Hz to 0.95 fs/2; "
+    "hardmount.design(P2hat, disturbance=P1hat) with every other default, tuned on the TRUE plant, beside the "
+    "same with the design of the true P2; attenuations of a1 from the final weights, frozen, on the true plant. "
+    "The tuned controller is exported, the file loaded back and stepped beside the in-memory controller "
+    "(tests/c/check_example.py steps the same file from C)."
+)
 
 # The examples whose shortened run (quick_samples) ends before the picked algorithm converges,
 # so that --quick cannot judge their claims (within 1 dB of the optimum, faster than FxLMS):
@@ -61,9 +78,26 @@ class AnyPlantStudy:
     examples: dict
     figures: dict = field(default_factory=dict)
     claims: list = field(default_factory=list)
+    identified: dict | None = None
 
     def results(self) -> dict:
-        return {"any_plant": self.examples}
+        extra = {"identified_rig": self.identified} if self.identified is not None else {}
+        return {"any_plant": {**self.examples, **extra}}
+
+    def identified_table(self):
+        r = self.identified
+        head = ["example", "held-out fit [%] (noise floor)", "delays, zeros at z = 1 found (P2)",
+                "P2hat vs P2 [dB, deg]", "picked", "a1 [dB]: identified P2hat / true P2 / Wiener",
+                "samples to 3 dB of a1", "controller file stepped vs in memory"]
+        rows = [[f"identified_rig: {r['fs']:g} Hz, {r['record_s']:g} s recording",
+                 f"{r['fit_percent']:.2f} ({r['fit_noise_floor_percent']:.2f})",
+                 f"{r['orders']['delay'][1]} (true {r['true_delay'][1]}), {r['orders']['zeros_at_one'][1]}",
+                 f"{r['p2_frf_error_db']:.3f}, {r['p2_frf_phase_error_deg']:.2f}",
+                 f"{r['algorithm']}, {r['basis']}, {r['n_weights']}",
+                 f"{r['a1_attenuation_db']:.2f} / {r['a1_attenuation_true_p2_db']:.2f} / {r['a1_wiener_db']:.2f}",
+                 f"{r['samples_to_3db_a1']}",
+                 f"{r['step_samples']} samples, max diff {r['step_max_rel_diff']:.3g} of max |u|"]]
+        return head, rows
 
     def table(self):
         head = ["example", "picked", "basis, weights", "a1 / a1 Wiener [dB]", "FxLMS a1 [dB] (best step)",
@@ -103,6 +137,9 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
         r["fxlms_ratio"], r["fxlms_ratio_lower_bound"] = _ratio(r)
         examples[name] = r
         curves[name] = res
+    if progress is not None:
+        progress.step("beyond the paper: identified_rig")
+    ident = run_identified_example(quick=quick)
     fig, axes = new_figure(ncols=len(EXAMPLES), figsize=(13, 3.6))
     for ax, name in zip(np.atleast_1d(axes), EXAMPLES):
         res, r = curves[name], examples[name]
@@ -145,4 +182,16 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
                             f"fxlms_samples_to_3db_a1 {'>= 10' if times > 1 else '>'} samples_to_3db_a1 (FxLMS none "
                             f"within a run of at least {'10 ' if times > 1 else ''}samples_to_3db_a1 counts as more)",
                             bool(faster), "Beyond the paper", unit="samples", needs_full_run=_needs_full_run(name)))
-    return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims)
+    claims += [
+        Claim("any_plant_identified_rig_p2hat", "identified_rig: tuned with the P2hat hardmount.identify finds in the "
+              "rig's recording, a1 lies within 1 dB of tuned with the true P2 (both on the true plant)",
+              {"a1_attenuation_db": ident["a1_attenuation_db"],
+               "a1_attenuation_true_p2_db": ident["a1_attenuation_true_p2_db"]},
+              "|a1_attenuation_true_p2_db - a1_attenuation_db| <= 1",
+              bool(abs(ident["identified_vs_true_db"]) <= 1.0), "Beyond the paper"),
+        Claim("any_plant_identified_rig_file", "identified_rig: the exported controller file, loaded back, steps "
+              f"like the in-memory controller (to {ident['step_rtol']:g} of max |u|)",
+              {"step_max_rel_diff": ident["step_max_rel_diff"]}, f"step_max_rel_diff <= {ident['step_rtol']:g}",
+              bool(ident["step_matches"]), "Beyond the paper", unit="of max |u|"),
+    ]
+    return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims, ident)

@@ -84,7 +84,9 @@ def _id(text: str) -> str:
 
 
 def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
-    """``sections``: (heading, intro_text, [(name, png_bytes, caption), ...][, (header, rows)]);
+    """``sections``: (heading, intro_text, [(name, png_bytes, caption), ...][, (header, rows)
+    [, [(paragraph, (header, rows)), ...]]]), the last: more tables after the figures, each
+    after its paragraph;
     ``claims``: Claim objects."""
     e = html.escape
     judged = [c for c in claims if getattr(c, "applies", True)]  # a claim not judged here is not counted
@@ -142,18 +144,26 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
     for i, section in enumerate(sections):
         heading, intro, figs = section[:3]
         table = section[3] if len(section) > 3 else None
+        more = section[4] if len(section) > 4 else ()
         parts.append(f"<h2 id='s{i}'>{e(heading)}</h2>")
+
+        def add_table(table):
+            head, body = table
+            parts.append("<table class='cards'><tr>" + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr>")
+            parts.extend("<tr>" + "".join(f"<td data-label='{e(h)}'>{e(c)}</td>" for h, c in zip(head, row))
+                         + "</tr>" for row in body)
+            parts.append("</table>")
+
         if intro:
             parts.append(f"<p>{e(intro)}</p>")
         if table is not None:
-            head, body = table
-            parts.append("<table class='cards'><tr>" + "".join(f"<th>{e(h)}</th>" for h in head) + "</tr>")
-            parts += ["<tr>" + "".join(f"<td data-label='{e(h)}'>{e(c)}</td>" for h, c in zip(head, row)) + "</tr>"
-                      for row in body]
-            parts.append("</table>")
+            add_table(table)
         for name, png, caption in figs:
             b64 = base64.b64encode(png).decode("ascii")
             parts.append(f"<figure id='{e(name)}'><img alt='{e(name)}' src='data:image/png;base64,{b64}'>"
                          f"<figcaption>{e(caption)}</figcaption></figure>")
+        for paragraph, extra in more:
+            parts.append(f"<p>{e(paragraph)}</p>")
+            add_table(extra)
     parts.append("</body></html>")
     return "\n".join(parts)
