@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.signal
 
 from .. import _core
 from ..model import MechanicalModel
@@ -69,8 +70,16 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
 
 @dataclass(eq=False)
 class SimulationResult:
-    """Learning curve and weights of one run. ``J`` is e^T e averaged over each ``decimate``
-    block; ``w_hist[i]`` is w after sample (i + 1) * decimate - 1."""
+    """Learning curve and weights of one run. ``J`` is the update's own cost (e^T e of its
+    error: a1^T a1 for FxLMS and mfxrls, the filtered error for FeLMS) averaged over each
+    ``decimate`` block; ``w_hist[i]`` is w after sample (i + 1) * decimate - 1.
+
+    What the user measures, where the run compared it (``simulate(..., compare_off=True)``,
+    the default for a design of a P2hat): ``a1_power`` and ``a1_off_power``, a1^T a1 per
+    block with the feedforward tuning and with it off (w = 0, frozen, the same floor
+    signal), ``attenuation_db`` over time, and the power spectra of a1 both ways over the
+    last quarter of the run (``psd_freq_hz``, ``a1_psd``, ``a1_off_psd``, summed over the
+    sensors, one-sided per Hz)."""
 
     t_s: np.ndarray
     J: np.ndarray
@@ -85,11 +94,74 @@ class SimulationResult:
     adapting: bool
     w_opt: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    a1_power: np.ndarray | None = None
+    a1_off_power: np.ndarray | None = None
+    psd_freq_hz: np.ndarray | None = None
+    a1_psd: np.ndarray | None = None
+    a1_off_psd: np.ndarray | None = None
+
+    def _compared(self):
+        if self.a1_power is None:
+            raise ValueError("this run did not compare a1 with feedforward off: simulate(..., compare_off=True)")
+
+    @property
+    def attenuation_db(self) -> np.ndarray:
+        """What the feedforward takes off a1 per block, 10 log10(a1_off / a1) (positive: less)."""
+        self._compared()
+        return 10 * np.log10(self.a1_off_power / self.a1_power)
+
+    @property
+    def a1_attenuation_db(self) -> float:
+        """The same over the last 10 % of the run."""
+        self._compared()
+        k = max(1, self.a1_power.size // 10)
+        return float(10 * np.log10(np.mean(self.a1_off_power[-k:]) / np.mean(self.a1_power[-k:])))
+
+    @property
+    def attenuation_spectrum_db(self) -> np.ndarray:
+        """10 log10(a1_off_psd / a1_psd) over the last quarter of the run, per frequency."""
+        self._compared()
+        return 10 * np.log10(self.a1_off_psd / self.a1_psd)
+
+    def plot_attenuation(self, ax=None):
+        """The power spectra of a1 with and without feedforward (last quarter of the run) and
+        the attenuation between them; returns (fig, axes)."""
+        from ..plots import new_figure
+
+        self._compared()
+        if ax is None:
+            fig, axes = new_figure(nrows=2, figsize=(7, 6), sharex=True)
+        else:
+            axes, fig = ax, ax[0].figure
+        f = self.psd_freq_hz
+        axes[0].loglog(f[1:], self.a1_off_psd[1:], label="feedforward off", color="C3")
+        axes[0].loglog(f[1:], self.a1_psd[1:], label="feedforward on", color="C0")
+        axes[0].set_ylabel("PSD of a1 [(m/s^2)^2/Hz]")
+        axes[0].legend(fontsize="small")
+        axes[1].semilogx(f[1:], self.attenuation_spectrum_db[1:], color="k")
+        axes[1].axhline(0.0, color="0.5", lw=0.8)
+        axes[1].set_ylabel("attenuation [dB]")
+        axes[1].set_xlabel("frequency [Hz]")
+        for a in axes:
+            a.grid(True, which="both", alpha=0.3)
+        return fig, axes
+
+    def plot_weights(self, ax=None):
+        """Every weight against time; returns (fig, ax)."""
+        from ..plots import new_figure
+
+        fig, ax = new_figure() if ax is None else (ax.figure, ax)
+        ax.plot(self.t_s[:len(self.w_hist)], self.w_hist, lw=0.8)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("weights w")
+        ax.grid(True, alpha=0.3)
+        return fig, ax
 
     def __repr__(self) -> str:
         tail = float(np.mean(self.J[-max(1, self.J.size // 10):])) if self.J.size else float("nan")
+        a1 = f"a1 {self.a1_attenuation_db:.1f} dB below feedforward off, " if self.a1_power is not None else ""
         return (f"SimulationResult({self.duration_s:g} s at {self.fs:g} Hz, n={self.n}, {self.method}, "
-                f"{self.w_final.size} weights, adapting={self.adapting}, J tail mean {tail:.3g}, "
+                f"{self.w_final.size} weights, adapting={self.adapting}, {a1}J tail mean {tail:.3g}, "
                 + (f"bias vs w* {self.bias('w_star'):.3g}" if self.w_star is not None else "no w*")
                 + f"{'' if self.w_opt is None else ', w_opt known'})")
 
@@ -134,7 +206,7 @@ class SimulationResult:
             fig = ax.figure
         ax.semilogy(self.t_s, self.J, label=label or f"S-T, n = {self.n}", **style)
         ax.set_xlabel("time [s]")
-        ax.set_ylabel(r"$J = e^T e$")
+        ax.set_ylabel(r"$J = e^T e$ (the update's own cost)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize="small")
         return fig, ax
@@ -168,14 +240,17 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
              sigma_a0: float = 1.0, sigma_n0: float = 0.0, sigma_n1: float = 0.0, seed: int = 0,
              w0=None, adapt: bool = True, decimate: int = 64, chunk_s: float = 5.0,
              excitation=None, compute_w_opt: bool = False, progress: bool | Progress = False,
-             label: str = "simulate") -> SimulationResult:
+             label: str = "simulate", compare_off: bool | None = None) -> SimulationResult:
     """Sec. 5.4: white floor accelerations (six uncorrelated channels, variance sigma_a0^2),
     optional white sensor noises n0, n1, w(0) = w0 (zeros by default); ``adapt=False`` freezes
     the weights (e.g. w0 = w* for the model-based reference of Fig. 8).
 
     ``excitation(m) -> (a0, n0, n1)`` replaces the white signals: called once per chunk
     with the chunk length, it returns the next m samples of each (n0, n1 may be None).
-    ``compute_w_opt`` fills ``result.w_opt`` (white signals and a MechanicalModel plant only)."""
+    ``compute_w_opt`` fills ``result.w_opt`` (white signals and a MechanicalModel plant only).
+    ``compare_off`` (default: for a design of a P2hat, not for the paper's
+    SelfTuningDesign, whose study has its own references) runs the same loop with the
+    feedforward off beside it and fills the result's a1 comparison (SimulationResult)."""
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration_s must be positive, got {duration_s}")
     if int(decimate) != decimate or decimate < 1:
@@ -183,6 +258,13 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     loop = build_closed_loop(design, plant, w0)
     if not adapt:
         loop.freeze()
+    if compare_off is None:
+        compare_off = not isinstance(design, SelfTuningDesign)
+    off = None
+    if compare_off:
+        off = build_closed_loop(design, plant, np.zeros(design.n_weights))
+        off.freeze()
+    a1_on, a1_off, tail_on, tail_off = [], [], [], []
     excitation_given = excitation is not None
     if excitation is None:
         excitation = white_excitation(design, sigma_a0, sigma_n0, sigma_n1, seed)
@@ -197,11 +279,19 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
         if isinstance(progress, Progress) or progress:
             bar.step(f"{done / design.fs:.0f}-{(done + m) / design.fs:.0f} s")
         a0, n0, n1 = excitation(m)
-        out = loop.run(a0, n0=n0, n1=n1, decimate=decimate)
+        out = loop.run(a0, n0=n0, n1=n1, decimate=decimate, record=off is not None)
         J = np.asarray(out["J"])
         usable = J.size // decimate * decimate
         J_blocks.append(J[:usable].reshape(-1, decimate).mean(axis=1))
         w_blocks.append(np.asarray(out["w_hist"]))
+        if off is not None:
+            ref = off.run(a0, n0=n0, n1=n1, decimate=0, record=True)
+            for rec, blocks, tail in ((out, a1_on, tail_on), (ref, a1_off, tail_off)):
+                a1 = np.asarray(rec["a1m"])
+                blocks.append(np.sum(a1[:, :usable] ** 2, axis=0).reshape(-1, decimate).mean(axis=1))
+                keep = max(0, done + m - (3 * n_total) // 4) - max(0, done - (3 * n_total) // 4)
+                if keep > 0:  # the last quarter of the run, for the spectra
+                    tail.append(a1[:, m - keep:])
         done += m
     if not isinstance(progress, Progress):
         bar.close()  # the run's own bar ends at n/n; a caller's bar is the caller's to close
@@ -215,7 +305,16 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
         from .wopt import optimal_weights
 
         w_opt = optimal_weights(design, plant, sigma_a0=sigma_a0, sigma_n0=sigma_n0, sigma_n1=sigma_n1).w_opt
+    compared = {}
+    if off is not None:
+        compared = dict(a1_power=np.concatenate(a1_on), a1_off_power=np.concatenate(a1_off))
+        on_t, off_t = np.concatenate(tail_on, axis=1), np.concatenate(tail_off, axis=1)
+        nper = int(min(4096, on_t.shape[1]))
+        f, p_on = scipy.signal.welch(on_t, fs=design.fs, nperseg=nper, axis=-1)
+        _, p_off = scipy.signal.welch(off_t, fs=design.fs, nperseg=nper, axis=-1)
+        compared.update(psd_freq_hz=f, a1_psd=p_on.sum(axis=0), a1_off_psd=p_off.sum(axis=0))
     return SimulationResult(
+        **compared,
         t_s=t, J=J, w_hist=w_hist, w_opt=w_opt, w_final=np.asarray(loop.weights),
         w_star=design.w_star() if isinstance(design, SelfTuningDesign) else None,
         method=design.method, fs=design.fs, duration_s=n_total / design.fs,

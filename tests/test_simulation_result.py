@@ -1,0 +1,51 @@
+"""What a simulation shows of a1, the error the user measures: with and without feedforward,
+over time and over frequency, each checked another way (the feedforward-off run against a
+frozen run of its own, the spectra against the block powers by Parseval, the tuned level
+against the a1 Wiener optimum from impulse responses)."""
+import numpy as np
+
+import hardmount as hm
+from hardmount.selftuning.general import general_closed_loop
+from hardmount.selftuning.simulate import white_excitation
+from test_update_optimum import FS, TAPS, _normal_equations, two_modes  # noqa: F401 (fixture)
+
+
+def test_a1_with_and_without_feedforward(two_modes):
+    plant, p2 = two_modes
+    d = hm.design(p2, algorithm="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    r = hm.simulate(d, 20.0, plant=plant, decimate=200, seed=3)
+    # without feedforward: the same loop frozen at w = 0 on the same floor signal, run alone
+    off = general_closed_loop(d, plant, np.zeros(d.n_weights))
+    off.freeze()
+    a0 = white_excitation(d, seed=3)(int(20 * FS))[0]
+    a1 = np.sum(np.asarray(off.run(a0, decimate=0, record=True)["a1m"]) ** 2, axis=0)
+    assert np.allclose(r.a1_off_power, a1.reshape(-1, 200).mean(axis=1), rtol=1e-12)
+    # the tuned level against the optimum of a1 for this structure (normal equations). The
+    # measured one is a ratio of two 2 s means of a lightly damped response, whose power
+    # scatters by some 20 % from seed to seed (0.8 to 1.2 of the model's at w = 0): 1.5 dB.
+    w_opt, cost = _normal_equations(plant, TAPS)
+    limit = 10 * np.log10(cost(np.zeros(TAPS)) / cost(w_opt))
+    assert abs(r.a1_attenuation_db - limit) < 1.5, (r.a1_attenuation_db, limit)
+    assert r.attenuation_db[0] < r.a1_attenuation_db - 10  # it tunes: the first block is far from the end
+    # Parseval: the one-sided spectra integrate to the power of the last quarter
+    df = r.psd_freq_hz[1] - r.psd_freq_hz[0]
+    quarter = r.a1_off_power[-r.a1_off_power.size // 4:].mean()
+    assert abs(np.sum(r.a1_off_psd) * df / quarter - 1) < 0.1
+    assert np.max(r.attenuation_spectrum_db) > limit
+    assert "below feedforward off" in repr(r)
+    fig, axes = r.plot_attenuation()
+    assert len(axes) == 2 and axes[0].get_ylabel().startswith("PSD")
+    fig, ax = r.plot_weights()
+    assert len(ax.lines) == d.n_weights
+
+
+def test_the_papers_study_keeps_its_own_references():
+    d = hm.design_self_tuning(hm.stewart_flexible(), n=1)
+    r = hm.simulate(d, 0.2)
+    assert r.a1_power is None
+    try:
+        r.attenuation_db
+    except ValueError as err:
+        assert "compare_off=True" in str(err)
+    else:
+        raise AssertionError("no comparison was run")
