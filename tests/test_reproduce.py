@@ -34,9 +34,9 @@ def test_writes_report_figures_and_results(report):
     lines = proc.stderr.splitlines()  # not a terminal: one plain line per step
     assert "\r" not in proc.stderr and "done" in lines[-1]
     # the bar ends at n/n: every announced step was taken (one per example beyond the paper among
-    # them, the identified rig one of them)
+    # them, the identified rig and the divergence tests two of them)
     ends = re.match(r"hardmount reproduce: (\d+)/(\d+) ", lines[-1])
-    assert ends and ends[1] == ends[2] and sum("beyond the paper" in line for line in lines) == 4, lines
+    assert ends and ends[1] == ends[2] and sum("beyond the paper" in line for line in lines) == 5, lines
 
 
 def test_results_schema(report):
@@ -68,8 +68,12 @@ def test_results_schema(report):
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
     beyond = dict(results["any_plant"])
-    assert set(beyond) == {"nmp_beam", "coupled_2x2", "paper_state_space", "identified_rig"}
+    assert set(beyond) == {"nmp_beam", "coupled_2x2", "paper_state_space", "identified_rig", "divergence_tests"}
     rig = beyond.pop("identified_rig")
+    div = beyond.pop("divergence_tests")
+    assert all(r["nonfinite_u_samples"] == 0 for r in div.values()) and {
+        "update", "what", "contained_by_design", "a1_over_off", "contained_from_s", "diverged_reported"} <= set(
+        div["fxlms_step_19x"])
     assert {"fs", "fit_percent", "fit_noise_floor_percent", "orders", "p2_frf_error_db", "algorithm", "basis",
             "a1_attenuation_db", "a1_attenuation_true_p2_db", "identified_vs_true_db", "a1_wiener_db",
             "samples_to_3db_a1", "step_max_rel_diff", "step_rtol", "step_matches"} <= set(rig)
@@ -124,7 +128,7 @@ def test_the_shortened_run_holds_every_claim_it_judges(report):
     # comparisons over 2-300 Hz, the guard rails and the examples that converge in the run
     assert {"cost_prediction", "exp_self_tuned_beats_model_based", "exp_higher_n_more_rolloff",
             "reliability_nan_burst", "any_plant_nmp_beam_faster", "any_plant_coupled_2x2_wiener",
-            "any_plant_identified_rig_p2hat", "any_plant_identified_rig_file"} <= {
+            "any_plant_identified_rig_p2hat", "any_plant_identified_rig_file", "any_plant_divergence_contained"} <= {
         c["id"] for c in judged}
     lines = proc.stdout.splitlines()
     assert lines[0].endswith(f"({len(judged)} of {len(judged)} claims and checks hold)"), lines

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..model import MechanicalModel, stewart_flexible
 from ..progress import Progress
-from .any_plant import IDENTIFIED_INTRO, INTRO as ANY_PLANT_INTRO, N_STEPS as ANY_PLANT_STEPS, run_any_plant_study
+from .any_plant import DIVERGENCE_INTRO, IDENTIFIED_INTRO, INTRO as ANY_PLANT_INTRO, N_STEPS as ANY_PLANT_STEPS, run_any_plant_study
 from .claims import Claim, count_word, is_paper_model
 from .frequency import run_frequency_study
 from .reliability import run_reliability_study
@@ -162,7 +162,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             "Beyond the paper: any plant, non-minimum phase",
             ANY_PLANT_INTRO,
             [("any_plant", figures["any_plant"][0], figures["any_plant"][1])], anyp.table(),
-            [(IDENTIFIED_INTRO, anyp.identified_table())],
+            [(IDENTIFIED_INTRO, anyp.identified_table()), (DIVERGENCE_INTRO, anyp.divergence_table())],
         )]
         title = ("hardmount: reproduction of Beijen et al. (2018)" if paper
                  else f"hardmount: the study of Beijen et al. (2018) on {model.name}")

@@ -9,13 +9,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..examples.any_plant import EXAMPLES, example_parameters, run_example
+from ..examples.divergence import run_divergence_tests
 from ..examples.identified_rig import run_identified_example
 from .claims import Claim
 
-__all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO", "IDENTIFIED_INTRO", "N_STEPS"]
+__all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO", "IDENTIFIED_INTRO", "DIVERGENCE_INTRO", "N_STEPS"]
+
+DIVERGENCE_INTRO = (
+    "Runaways, judged by a1 against feedforward off (hardmount.examples.divergence; docs/guard-rails.md, 'Worse "
+    "than feedforward off'): a two-mode SISO plant (40 and 230 Hz, 2 samples of actuator delay, 2 kHz, 32 taps) "
+    "and the 2x2 platform, 20 s each (12 s for the platform) in one-second blocks, the guard's defaults.")
 
 # progress steps of the study: one per example, one for the identified rig
-N_STEPS = len(EXAMPLES) + 1
+N_STEPS = len(EXAMPLES) + 2
 
 TITLES = {
     "nmp_beam": "SISO beam, non-collocated (a zero pair in the right half-plane), 2-sample actuator delay",
@@ -79,10 +85,23 @@ class AnyPlantStudy:
     figures: dict = field(default_factory=dict)
     claims: list = field(default_factory=list)
     identified: dict | None = None
+    divergence: dict | None = None
 
     def results(self) -> dict:
         extra = {"identified_rig": self.identified} if self.identified is not None else {}
+        if self.divergence is not None:
+            extra["divergence_tests"] = self.divergence
         return {"any_plant": {**self.examples, **extra}}
+
+    def divergence_table(self):
+        head = ["scenario", "update", "what is wrong", "a1 / feedforward off, last second",
+                "no worse than off from [s]", "DIVERGED reported", "non-finite u", "contained by design"]
+        rows = [[name, r["update"], r["what"], f"{r['a1_over_off'][-1]:.3g}",
+                 "never" if r["contained_from_s"] is None else str(r["contained_from_s"]),
+                 "yes" if r["diverged_reported"] else "no", str(r["nonfinite_u_samples"]),
+                 "yes" if r["contained_by_design"] else "no (docs/guard-rails.md)"]
+                for name, r in self.divergence.items()]
+        return head, rows
 
     def identified_table(self):
         r = self.identified
@@ -140,6 +159,9 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
     if progress is not None:
         progress.step("beyond the paper: identified_rig")
     ident = run_identified_example(quick=quick)
+    if progress is not None:
+        progress.step("beyond the paper: divergence tests")
+    divergence = run_divergence_tests()
     fig, axes = new_figure(ncols=len(EXAMPLES), figsize=(13, 3.6))
     for ax, name in zip(np.atleast_1d(axes), EXAMPLES):
         res, r = curves[name], examples[name]
@@ -194,4 +216,17 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
               {"step_max_rel_diff": ident["step_max_rel_diff"]}, f"step_max_rel_diff <= {ident['step_rtol']:g}",
               bool(ident["step_matches"]), "Beyond the paper", unit="of max |u|"),
     ]
-    return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims, ident)
+    held = [n for n, r in divergence.items() if r["contained_by_design"]]
+    bad = [n for n in held if not divergence[n]["diverged_reported"] or divergence[n]["contained_from_s"] is None
+           or divergence[n]["contained_from_s"] > 5]
+    nonfinite = sum(r["nonfinite_u_samples"] for r in divergence.values())
+    claims.append(Claim(
+        "any_plant_divergence_contained", "Check (not a claim of the paper): the runaways the guard is built to "
+        "contain (a step 10 and 19 times a stable one, SISO and MIMO; a flipped model and the plant's gain x5 under "
+        "mfxrls) are reported and leave a1 no worse than feedforward off within 5 s, and no scenario puts a "
+        "non-finite value on the plant",
+        {"not_contained": bad, "nonfinite_u_samples": nonfinite}, "not_contained empty, nonfinite_u_samples == 0",
+        bool(not bad and nonfinite == 0), "Beyond the paper",
+        "hardmount.examples.divergence; the scenarios it does not contain (a wrong model under FxLMS, 86 degrees of "
+        "phase error, the gain x5 under FxLMS) are in the table, and docs/guard-rails.md says why."))
+    return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims, ident, divergence)

@@ -244,9 +244,11 @@ def _claims(s: SimulationStudy, quick: bool) -> list[Claim]:
     tau = s.slowest_time_constant_s
     claims.append(Claim(
         "n5_converges_in_20s", "Even for n = 5 the algorithm needs only about 20 s to converge (Sec. 5.4).",
-        round(t_conv, 1), "<= 30 s", bool(t_conv <= 30), "Sec. 5.4", unit="s", note=
+        {"time_s": round(t_conv, 1) if np.isfinite(t_conv) else None, "run_s": s.duration_s}, "time_s <= 30 s",
+        bool(t_conv <= 30), "Sec. 5.4", unit="s", note=
         "First time the 1 s mean of J falls below twice the model-based controller's cost (the frequency-domain "
-        f"cost of the loop frozen at w*, {s.predicted_cost['model_based_n5']:.3g}; infinite: not within the run). "
+        f"cost of the loop frozen at w*, {s.predicted_cost['model_based_n5']:.3g}; time_s none: not within the run "
+        "of run_s). "
         f"The mean update (41) with the N-filtered regressor of this design has its slowest weight time constant "
         f"at {tau:.1f} s (J decays twice as fast), so the {np.log10(r['n5'].J[:10].mean() / _tail(r['n5'].J)):.1f} "
         "decades of Fig. 8 take about "
