@@ -1,11 +1,24 @@
-"""A self-contained HTML report: figures embedded as base64 PNG, the claims table, metadata."""
+"""A self-contained HTML report: figures embedded as base64 PNG, the claims table, metadata.
+
+Every figure links to its full-size PNG (``figures/<name>.png`` beside report.html) and is
+never drawn smaller than the scale at which its tick labels are ``LEGIBLE_PX`` high: where
+the page is narrower than that, the figure scrolls sideways in its own box instead of
+shrinking (the page itself never scrolls sideways). The scale comes from the PNG itself:
+its dpi (pHYs chunk) and the tick label size matplotlib drew (a tEXt chunk ``figure_png``
+writes).
+"""
 from __future__ import annotations
 
 import base64
 import html
 import io
+import math
+import struct
 
-__all__ = ["render_html", "figure_png"]
+__all__ = ["render_html", "figure_png", "png_info", "tick_label_points", "LEGIBLE_PX", "TICK_KEY"]
+
+LEGIBLE_PX = 9.5  # smallest tick label height (CSS px) a figure is drawn at: 9 px and a margin for rounding
+TICK_KEY = "hardmount:tick_label_pt"  # PNG tEXt key: the smallest tick label font size of the figure, points
 
 _CSS = """
 *{box-sizing:border-box}
@@ -16,6 +29,7 @@ table{border-collapse:collapse;width:100%;font-size:.9em}th,td{border:1px solid 
 vertical-align:top;text-align:left}th{background:#f4f4f4}td.pass{background:#e6f4ea;color:#137333;font-weight:600}
 td.fail{background:#fce8e6;color:#a50e0e;font-weight:600}figure{margin:1.2em 0}
 figure img{max-width:100%;height:auto;display:block}
+div.figscroll{overflow-x:auto;max-width:100%}div.figscroll a{display:inline-block}
 figcaption{font-size:.9em;color:#555}code{background:#f4f4f4;padding:0 .2em;overflow-wrap:anywhere}
 td code.id{overflow-wrap:normal;word-break:normal}
 details summary{cursor:pointer;color:#555;font-size:.9em}details p{margin:.3em 0;color:#444}
@@ -36,10 +50,53 @@ span.v{white-space:nowrap}
 _UNITS = (("_db", "dB"), ("_hz", "Hz"), ("_s", "s"))
 
 
+def tick_label_points(fig) -> float | None:
+    """The smallest font size (points) of the tick labels the figure draws, None without any."""
+    fig.draw_without_rendering()  # tick labels get their text (and visibility) when drawn
+    sizes = [t.get_fontsize() for ax in fig.axes for axis in (ax.xaxis, ax.yaxis)
+             for t in axis.get_ticklabels(which="both") if t.get_visible() and t.get_text()]
+    return min(sizes) if sizes else None
+
+
 def figure_png(fig, dpi: int = 110) -> bytes:
+    """The figure as PNG; the PNG records its dpi and its smallest tick label size (``TICK_KEY``)."""
+    pt = tick_label_points(fig)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    fig.savefig(buf, format="png", dpi=dpi, metadata={TICK_KEY: f"{pt:g}"} if pt else None)
     return buf.getvalue()
+
+
+def png_info(png: bytes) -> dict:
+    """Width and height (px), dpi (from pHYs; None without it) and the tick label size in
+    points (``TICK_KEY``; None without it) of a PNG."""
+    if png[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError("not a PNG")
+    info = {"width": None, "height": None, "dpi": None, "tick_pt": None}
+    pos = 8
+    while pos + 8 <= len(png):
+        n, kind = struct.unpack(">I4s", png[pos:pos + 8])
+        data = png[pos + 8:pos + 8 + n]
+        if kind == b"IHDR":
+            info["width"], info["height"] = struct.unpack(">II", data[:8])
+        elif kind == b"pHYs" and data[8] == 1:  # unit: metre
+            info["dpi"] = round(struct.unpack(">I", data[:4])[0] * 0.0254, 1)
+        elif kind == b"tEXt":
+            key, _, value = data.partition(b"\0")
+            if key.decode("latin-1") == TICK_KEY:
+                info["tick_pt"] = float(value)
+        elif kind in (b"IDAT", b"IEND"):
+            break  # matplotlib writes its chunks before the image data
+        pos += 12 + n
+    return info
+
+
+def _legible_width(info: dict) -> int | None:
+    """The narrowest width (CSS px) at which the figure's tick labels are LEGIBLE_PX high,
+    never more than its natural width; None when the PNG does not say."""
+    if not (info["dpi"] and info["tick_pt"] and info["width"]):
+        return None
+    natural_px = info["tick_pt"] * info["dpi"] / 72.0
+    return min(info["width"], math.ceil(info["width"] * LEGIBLE_PX / natural_px))
 
 
 def _number(x, unit: str = "") -> str:
@@ -83,9 +140,24 @@ def _id(text: str) -> str:
     return "_<wbr>".join(html.escape(part) for part in text.split("_"))
 
 
-def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
+def _figure(name: str, png: bytes, caption: str, href: str) -> str:
+    e = html.escape
+    info = png_info(png)
+    b64 = base64.b64encode(png).decode("ascii")
+    legible = _legible_width(info)
+    size = f" width='{info['width']}' height='{info['height']}'" if info["width"] else ""
+    style = f" style='min-width:{legible}px'" if legible else ""
+    data = "".join(f" data-{k}='{info[key]:g}'" for k, key in (("dpi", "dpi"), ("tick-pt", "tick_pt")) if info[key])
+    full = f"full-size image, {info['width']} x {info['height']} px" if info["width"] else "full-size image"
+    return (f"<figure id='{e(name)}'><div class='figscroll'><a href='{e(href)}' title='{e(full)}'>"
+            f"<img alt='{e(name)}' src='data:image/png;base64,{b64}'{size}{style}{data}></a></div>"
+            f"<figcaption>{e(caption)} <a href='{e(href)}'>({e(full)})</a></figcaption></figure>")
+
+
+def render_html(title: str, meta: dict, claims: list, sections: list, figure_href: str = "figures/{name}.png") -> str:
     """``sections``: (heading, intro_text, [(name, png_bytes, caption), ...][, (header, rows)]);
-    ``claims``: Claim objects."""
+    ``claims``: Claim objects; ``figure_href``: where each figure's full-size PNG is, relative
+    to the report (``{name}`` is the figure's name)."""
     e = html.escape
     judged = [c for c in claims if getattr(c, "applies", True)]  # a claim not judged here is not counted
     n_pass = sum(c.passed for c in judged)
@@ -152,8 +224,6 @@ def render_html(title: str, meta: dict, claims: list, sections: list) -> str:
                       for row in body]
             parts.append("</table>")
         for name, png, caption in figs:
-            b64 = base64.b64encode(png).decode("ascii")
-            parts.append(f"<figure id='{e(name)}'><img alt='{e(name)}' src='data:image/png;base64,{b64}'>"
-                         f"<figcaption>{e(caption)}</figcaption></figure>")
+            parts.append(_figure(name, png, caption, figure_href.format(name=name)))
     parts.append("</body></html>")
     return "\n".join(parts)
