@@ -63,7 +63,7 @@ def test_bench_writes_json(tmp_path):
     assert o["speed_ratio"] == pytest.approx(o["three_banks_sim_ns_per_sample"] / o["sim_ns_per_sample"], rel=1e-12)
     assert "one-bank error filter, closed loop" in proc.stdout
     assert r["kernel_path"] in ("avx512", "avx2", "scalar")
-    assert f"kernels {r['kernel_path']}" in proc.stdout.splitlines()[0]
+    assert f"{r['kernel_path']} kernels" in proc.stdout.splitlines()[0]
     # Every path the machine has, the default one among them, timed on its own.
     by_path = r["sim_ns_per_sample_by_path"]
     assert r["kernel_path"] in by_path and "scalar" in by_path
@@ -100,6 +100,10 @@ def test_without_numba_the_comparison_is_absent(monkeypatch):
     assert KEYS <= set(r) and not NUMBA_KEYS & set(r)
     table = bench.format_table(r)
     assert "closed loop, ns per sample" in table and "numba" not in table
+    # what the timings depend on, printed with them
+    m = r["machine"]
+    assert m["cores"] >= 1 and m["kernel_path"] == r["kernel_path"]
+    assert f"{m['cores']} core" in table.splitlines()[0] and f"{m['kernel_path']} kernels" in table.splitlines()[0]
 
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed")

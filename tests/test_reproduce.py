@@ -122,7 +122,11 @@ def test_the_shortened_run_holds_every_claim_it_judges(report):
     assert lines[0].endswith(f"({len(judged)} of {len(judged)} claims and checks hold)"), lines
     assert lines[1] == ("not judged by the shortened run: " + ", ".join(not_judged)
                         + " (they need the full run's durations: run without --quick)"), lines
-    assert len(lines) == 2  # nothing "not holding", nothing "not applying"
+    assert re.fullmatch(r"study time: \d+ s on this machine \(.+, \d+ cores?, (avx512|avx2|scalar) kernels; .+\)",
+                        lines[2]), lines  # the time of this run on this machine, from the run, with what it depends on
+    assert len(lines) == 3  # nothing "not holding", nothing "not applying"
+    meta = json.loads((out / "results.json").read_text())["meta"]
+    assert meta["seconds"] > 0 and meta["machine"]["cores"] >= 1 and meta["machine"]["kernel_path"]
     html = (out / "report.html").read_text()
     assert html.count(">n/a</td>") == len(not_judged)
     assert f"This is a shortened run (--quick): {len(not_judged)} claims about what takes" in html

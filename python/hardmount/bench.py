@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import platform
 import time
 from dataclasses import dataclass
@@ -34,6 +35,22 @@ from .selftuning.reference import ReferenceClosedLoop, ReferenceController
 from .selftuning.simulate import build_closed_loop, build_controller
 
 __all__ = ["run_bench", "minimum_macs", "numba_kernel", "format_table", "any_plant_speed", "rls_speed"]
+
+
+def machine() -> dict:
+    """What a timing depends on: the processor, the cores this process may run on, the
+    kernel path the core dispatched to, and the versions."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return {"processor": platform.processor() or platform.machine(), "cores": cores,
+            "kernel_path": _core.kernel_path(), "python": platform.python_version(), "hardmount": _core.__version__}
+
+
+def machine_words(m: dict) -> str:
+    """The machine in words: 'x86_64, 2 cores, avx512 kernels'."""
+    return f"{m['processor']}, {m['cores']} core{'s' if m['cores'] != 1 else ''}, {m['kernel_path']} kernels"
 
 
 def minimum_macs(design) -> dict:
@@ -333,8 +350,7 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
     b = _Run(model=model, design=design, a0=a0, controller_samples=controller_samples,
              reference_seconds=reference_seconds, seed=seed)
     r = {
-        "machine": {"processor": platform.processor() or platform.machine(), "python": platform.python_version(),
-                    "hardmount": _core.__version__},
+        "machine": machine(),
         "controller": "6x6, n = 5, bilinear, fs = 6400 Hz",
     }
     for measure in MEASUREMENTS:
@@ -401,7 +417,9 @@ def format_table(r: dict) -> str:
                      f"{e['controller_step_ns_median']:.0f} ns",
                      f"{e['macs_per_sample']} multiply-adds, {100 * e['realtime_load_at_6400_hz']:.0f} % of a core at 6400 Hz"))
     w = max(len(a) for a, _, _ in rows)
-    lines = [f"hardmount bench ({r['controller']}; {r['machine']['processor']}; kernels {r['kernel_path']})"]
+    m = r["machine"]
+    where = machine_words(m) if "cores" in m else f"{m['processor']}; kernels {r['kernel_path']}"
+    lines = [f"hardmount bench ({r['controller']}; {where})"]
     lines += [f"  {a:<{w}}  {b:>12}  {c}" for a, b, c in rows]
     missed = missed_targets(r)
     if missed:

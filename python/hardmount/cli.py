@@ -266,6 +266,11 @@ def _reproduce(args) -> int:
               + " (they compare with the paper's numbers for its own plant)")
     if failed:
         print("not holding: " + ", ".join(failed) + " (the report says why)")
+    from .bench import machine_words
+
+    meta = results["meta"]
+    print(f"study time: {meta['seconds']:.0f} s on this machine ({machine_words(meta['machine'])}; "
+          "it depends on the cores, the kernel path and what else runs)")
     return 0
 
 

@@ -9,10 +9,12 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import platform
+import time
 from pathlib import Path
 
 import numpy as np
 
+from ..bench import machine, machine_words
 from ..model import MechanicalModel, stewart_flexible
 from ..progress import Progress
 from .any_plant import EXAMPLES as ANY_PLANT_EXAMPLES, INTRO as ANY_PLANT_INTRO, run_any_plant_study
@@ -74,6 +76,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
     """
     from .. import __version__
 
+    t0 = time.perf_counter()
     model = model if model is not None else stewart_flexible()
     paper = is_paper_model(model)
 
@@ -100,6 +103,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
         claims = [c.for_model(model.name or "this model", paper)
                   for c in freq.claims + sim.claims + exp.claims + rel.claims] + anyp.claims
         claims = [c.for_run(quick) for c in claims]
+        seconds = time.perf_counter() - t0  # the study, up to writing its files
         results = {
             "schema_version": SCHEMA_VERSION,
             "meta": {
@@ -111,6 +115,8 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
                 "a_hz": 2.0,
                 "feedback": {"kv": 2000.0, "wi_hz": 1 / (2 * np.pi)},
                 "n_freq": n_freq,
+                "seconds": round(seconds, 1),
+                "machine": machine(),
             },
             **freq.results(),
             **sim.results(),
@@ -124,7 +130,8 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
         np.savez_compressed(out / "results.npz", **_arrays(full))
         meta = {"hardmount": __version__, "created (UTC)": results["meta"]["created_utc"],
                 "model": results["meta"]["model"], "a": "2 Hz", "kv": "2000 N s/m", "wi": "1 rad/s (0.159 Hz)",
-                "mode": "quick" if quick else "full"}
+                "mode": "quick" if quick else "full",
+                "study time": f"{seconds:.0f} s on this machine ({machine_words(results['meta']['machine'])})"}
         which = "flexible 12-DOF model" if paper else f"{model.n_dof}-DOF model {model.name}"
         sections = [(
             "Sections 2-4: model-based feedforward in the frequency domain",
