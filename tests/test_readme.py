@@ -28,7 +28,7 @@ NOT_RUN = {
     "make install-c": "installs into /usr/local; tests/c/test_install.sh runs it into a temporary prefix",
     "hardmount sweep --cases 64 --rel 0.1": "minutes of Dask work; tests/test_sweep.py runs a small sweep",
     "hardmount sweep --cases 1000 --scheduler tcp://host:8786": "needs a Dask cluster",
-    "hardmount reproduce --model my.toml --out my-report": "the full study (a minute); "
+    "hardmount reproduce --model my.toml --out my-report": "the full study; "
                                                            "tests/test_cli_model.py runs it --quick on a model",
 }
 
