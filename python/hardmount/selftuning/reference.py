@@ -242,7 +242,22 @@ def make_basis(basis, n_ref, n_act, **entries):
     return build(entries, n_ref, n_act)
 
 
-class FilteredErrorLms:
+class _Update:
+    """The defaults of the core's `Update` trait (update.rs) that an update may override."""
+
+    def disturbance(self):
+        """`Update::disturbance`: no model of the feedforward's part of a1."""
+        return None
+
+    def on_rollback(self):
+        """`Update::on_rollback`: nothing to forget."""
+
+    def normalized(self, j, mu):
+        """The guard's normalized cost, J mu_bar / (eps + p) (mu is eq. (45)'s step)."""
+        return j * mu
+
+
+class FilteredErrorLms(_Update):
     """Filtered-error LMS, eqs. (31), (34), (45): `phi = N psi`, `e = mixing([bank_0 a1; ..;
     bank_{K-1} a1])` for the K cascades of `deriv_sos`, `W -= mu e phi^T`. With `deriv_taps`
     (one bank, output u): the K outputs `sum_j taps[k, j] D^j u`, `D^j u` the j-th backward
@@ -275,17 +290,6 @@ class FilteredErrorLms:
         self.phi = np.zeros_like(self.phi)
         self.e = np.zeros_like(self.e)
 
-    def disturbance(self):
-        """No model of the feedforward's part of a1."""
-        return None
-
-    def on_rollback(self):
-        """`Update::on_rollback`: nothing to forget."""
-
-    def normalized(self, j, mu):
-        """The guard's normalized cost, J mu_bar / (eps + p)."""
-        return j * mu
-
     def measure(self, psi, a1, W=None):
         """Steps 3-4: returns `(J, mu)` with `J = e^T e`, `mu = mu_bar / (eps + phi^T phi)`."""
         self.phi = self.n_bank.step(psi)
@@ -312,7 +316,7 @@ class FilteredErrorLms:
         return float(np.sum(W * W))
 
 
-class FilteredReferenceLms:
+class FilteredReferenceLms(_Update):
     """Filtered-reference LMS (crates/hardmount-core/src/selftuning/fxlms.rs): every regressor
     entry filtered by every secondary-path element, `r[s, j, i] = S[s, j] psi_i`, the error
     `e = a1`, `W[j, i] -= mu sum_s e[s] r[s, j, i]`, `mu = mu_bar / (eps + r^T r)`."""
@@ -341,13 +345,6 @@ class FilteredReferenceLms:
         """`d = a1 - S (W psi)`: the estimate of a1 without feedforward."""
         return self.d
 
-    def on_rollback(self):
-        """`Update::on_rollback`: nothing to forget."""
-
-    def normalized(self, j, mu):
-        """The guard's normalized cost, J mu_bar / (eps + p)."""
-        return j * mu
-
     def measure(self, psi, a1, W=None):
         """`r = S psi`, `e = a1` and, given W (not for the hybrid's inner factor),
         `d = a1 - S (W psi)`."""
@@ -370,7 +367,7 @@ class FilteredReferenceLms:
         return float(np.sum(W * W))
 
 
-class DelayCompensatedRls:
+class DelayCompensatedRls(_Update):
     """Delay-compensated filtered-reference RLS (crates/hardmount-core/src/selftuning/mfxrls.rs):
     FxLMS's `r = S psi`, `d = a1 - S (W psi)` (each element filtering `v = W psi`), and per
     sensor in turn `e' = d_s + r_s^T w`, `k = P r_s`, `alpha = lambda_s + r_s^T k`,
@@ -424,7 +421,7 @@ class DelayCompensatedRls:
         return float(w @ w)
 
 
-class HybridLms:
+class HybridLms(_Update):
     """Hybrid Fx-Fe-LMS (crates/hardmount-core/src/selftuning/hybrid.rs): FeLMS's filters give
     `phi = N psi` and the filtered error `e = mixing(bank a1)` (N Hout^-1 Po^-1 a1), the inner
     factor filters phi, `r[s, j, i] = Pi[s, j] phi_i`, and `W[j, i] -= mu sum_s e[s] r[s, j, i]`,
@@ -447,17 +444,6 @@ class HybridLms:
     @property
     def e(self):
         return self.outer.e
-
-    def disturbance(self):
-        """No model of the feedforward's part of a1."""
-        return None
-
-    def on_rollback(self):
-        """`Update::on_rollback`: nothing to forget."""
-
-    def normalized(self, j, mu):
-        """The guard's normalized cost, J mu_bar / (eps + p)."""
-        return j * mu
 
     def measure(self, psi, a1, W=None):
         j, _ = self.outer.measure(psi, a1)
