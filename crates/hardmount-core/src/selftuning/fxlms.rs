@@ -232,21 +232,11 @@ mod tests {
     use super::*;
     use crate::test_noise;
 
-    /// Stable sections `[b0, b1, b2, 1, a1, a2]` with `b0 != 0`, two per element.
+    /// FeLMS's test sections, flat (two per element where used).
     fn sections(seed: u64, n: usize) -> Vec<f64> {
-        test_noise(seed, 5 * n)
-            .chunks_exact(5)
-            .flat_map(|v| {
-                let (rad, ang) = (0.5 + 0.3 * v[3], 1.0 + v[4]);
-                [
-                    1.0 + 0.3 * v[0],
-                    0.6 * v[1],
-                    0.4 * v[2],
-                    1.0,
-                    -2.0 * rad * ang.cos(),
-                    rad * rad,
-                ]
-            })
+        super::super::felms::tests::sections(seed, n)
+            .into_iter()
+            .flatten()
             .collect()
     }
 
