@@ -78,17 +78,22 @@ def input_file(text: str) -> str:
     return text
 
 
+def _loaded(text: str, load, error):
+    """``load(text)`` of a readable input file, its ``error`` as an argparse usage error."""
+    input_file(text)
+    try:
+        return load(text)
+    except error as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def model_file(text: str):
     """An argparse type: a model file (.toml, .npz, .mat) that loads and passes every check of
     hardmount.load_model; the parsed value is the MechanicalModel. A missing, unreadable or
     invalid file is a usage error (exit 2) before anything runs."""
     from .model import ModelError, load_model
 
-    input_file(text)
-    try:
-        return load_model(text)
-    except ModelError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return _loaded(text, load_model, ModelError)
 
 
 MODEL_HELP = ("model file (.toml, .npz or .mat; docs/model-format.md), checked when the command line is read; "
@@ -110,11 +115,7 @@ def plant_file(text: str):
     invalid file is a usage error (exit 2) before anything runs."""
     from .plant_file import PlantError, load_plant
 
-    input_file(text)
-    try:
-        return load_plant(text)
-    except PlantError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return _loaded(text, load_plant, PlantError)
 
 
 PLANT_HELP = ("plant file (.toml, .npz or .mat; docs/plant-format.md: transfer functions, a state space or a "
