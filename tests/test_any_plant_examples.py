@@ -33,7 +33,10 @@ def test_the_default_reaches_the_a1_optimum_sooner_than_fxlms(result):
     assert r["a1_wiener_db"] - r["a1_attenuation_db"] <= 1.0, r
     assert r["samples_to_3db_a1"] is not None
     fx = r["fxlms_samples_to_3db_a1"]
-    assert fx is None or fx >= 10 * r["samples_to_3db_a1"], r
+    # counted after the guard's measuring phase, which holds both updates alike at the start
+    assert 0 < r["guard_held_samples"] == r["fxlms_guard_held_samples"] < r["samples_to_3db_a1"]
+    held = r["guard_held_samples"]
+    assert fx is None or fx - held >= 10 * (r["samples_to_3db_a1"] - held), r
     # the default step against steps a factor 3 either way: none reaches 3 dB sooner
     assert r["default_vs_best_step_samples_ratio"] == pytest.approx(1.0), r["samples_to_3db_a1_by_mu_bar"]
 

@@ -119,3 +119,26 @@ def test_file_round_trip_keeps_the_algorithm(tmp_path):
     assert np.array_equal(back.initial_weights, np.arange(8.0))
     with pytest.raises(ValueError, match="sec_sos"):
         _core.SelfTuningController(**{**_kwargs(), "sec_sos": np.zeros((2, 2, 1, 5))})
+
+
+def test_a_flipped_model_is_caught_by_the_floor_test_alike():
+    """The model's sign flipped: d = a1 - S W psi grows with the runaway, so only the floor
+    test (a1 per unit a0 against the level measured before adapting) sees it. The core and
+    the NumPy guard agree sample for sample: the measuring phase holds the update, the
+    floor-test runaways restore the trusted weights, and the second stops adaptation."""
+    rng = np.random.default_rng(4)
+    kw = _kwargs(n_ref=1, n_sens=1, n_act=1, g=np.array([[-0.8]]), mu_bar=0.2)
+    m = dict(plant_a=np.array([[0.9]]), plant_b=np.array([[1.0, 0.0]]), plant_c=np.array([[0.4]]),
+             plant_d=np.array([[0.0, 0.8]]))
+    rust = _core.ClosedLoop(controller=_core.SelfTuningController(**kw), **m)
+    ref = ReferenceClosedLoop(controller=ReferenceController(**kw), **m)
+    a0 = rng.standard_normal((1, 20000))
+    got, want = rust.run(a0, record=True, decimate=100), ref.run(a0, record=True, decimate=100)
+    assert np.array_equal(got["fault_mask"], want["fault_mask"])
+    for key in ("u", "J", "w_hist", "w_final"):
+        assert _rel(got[key], want[key]) < 1e-9, key
+    recovering = (np.asarray(got["fault_mask"]) & _core.FAULT_FLAGS["RECOVERING"]) != 0
+    assert np.all(recovering[:1024]) and not recovering[1024]  # the measuring phase, then adapting
+    diverged = np.flatnonzero(np.asarray(got["fault_mask"]) & _core.FAULT_FLAGS["DIVERGED"])
+    assert diverged.size >= 2
+    assert np.all(recovering[diverged[-1] + 1:]) and np.all(np.asarray(got["w_final"]) == 0)  # stopped, trusted w

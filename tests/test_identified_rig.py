@@ -40,7 +40,9 @@ def test_tuned_with_the_identified_p2hat_within_1_db_of_the_true(result):
     # and within 1 dB of the causal Wiener optimum of a1 for the structure, reached quickly
     assert r["a1_attenuation_db"] <= r["a1_wiener_db"] + 1e-9
     assert r["a1_wiener_db"] - r["a1_attenuation_db"] < 1.0
-    assert r["samples_to_3db_a1"] is not None and r["samples_to_3db_a1"] <= 0.1 * r["tune_s"] * FS
+    # counted after the guard's measuring phase (docs/guard-rails.md, the floor test)
+    assert 0 < r["guard_held_samples"] < r["samples_to_3db_a1"]
+    assert r["samples_to_3db_a1"] - r["guard_held_samples"] <= 0.1 * r["tune_s"] * FS
 
 
 def test_the_exported_file_steps_like_the_in_memory_controller(result):

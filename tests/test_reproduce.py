@@ -72,7 +72,7 @@ def test_results_schema(report):
     rig = beyond.pop("identified_rig")
     div = beyond.pop("divergence_tests")
     assert all(r["nonfinite_u_samples"] == 0 for r in div.values()) and {
-        "update", "what", "contained_by_design", "a1_over_off", "contained_from_s", "diverged_reported"} <= set(
+        "update", "what", "within_s", "a1_over_off", "peak_a1_over_off", "contained_from_s", "diverged_reported"} <= set(
         div["fxlms_step_19x"])
     assert {"fs", "fit_percent", "fit_noise_floor_percent", "orders", "p2_frf_error_db", "algorithm", "basis",
             "a1_attenuation_db", "a1_attenuation_true_p2_db", "identified_vs_true_db", "a1_wiener_db",

@@ -57,9 +57,9 @@ def frames_text(a0, a1, comment):
     return comment + "\n\n" + "".join(",".join(f"{v:.17g}" for v in row) + "\n" for row in np.vstack([a0, a1]).T)
 
 
-def compare(exes, path, frames, want, pc_version, dims, what):
+def compare(exes, path, frames, want, pc_version, dims, what, latched=0):
     """Each build of the example on ``frames`` against Python's ``want`` (N, n_act): its
-    summary line, and u to RTOL of max |u|."""
+    summary line (with the fault bits ``latched``), and u to RTOL of max |u|."""
     n = want.shape[0]
     for exe in exes:
         proc = run(exe, [str(path)], frames)
@@ -71,7 +71,7 @@ def compare(exes, path, frames, want, pc_version, dims, what):
         err = np.max(np.abs(got - want)) / np.max(np.abs(want))
         summary = proc.stderr.strip()
         expect = (f"hardmount {pc_version}, {_core.kernel_path()} kernels, {dims}: "
-                  f"{n} samples, 0 bad, 0 saturated, 0 rollbacks, faults latched 0x0")
+                  f"{n} samples, 0 bad, 0 saturated, 0 rollbacks, faults latched {latched:#x}")
         if summary.splitlines() != [f"step_controller: {expect}"]:
             fail(f"{what}{exe}: summary {summary!r}, want {expect!r}")
         if not err <= RTOL:
@@ -108,8 +108,10 @@ def main():
     want_rig = np.asarray(export.controller_from_file(rig).run(ra0, ra1)["u"]).T
     if not np.all(np.isfinite(want_rig)) or np.max(np.abs(want_rig)) == 0:
         fail(f"identified_rig: Python's u is not a plain run (max |u| = {np.max(np.abs(want_rig)):.3g})")
+    # RECOVERING: the guard holds the filtered-reference update while it measures the level
+    # without feedforward (docs/guard-rails.md, the floor test), nothing else
     compare(exes, rig, frames_text(ra0, ra1, "# a0 floor, a1 top"), want_rig, pc_version,
-            f"1 a0 + 1 a1 -> 1 u at {RIG_FS:g} Hz", "identified_rig ")
+            f"1 a0 + 1 a1 -> 1 u at {RIG_FS:g} Hz", "identified_rig ", latched=_core.FAULT_FLAGS["RECOVERING"])
 
     exe = exes[0]
     one_error_line(run(exe, []), "no arguments", 2, "usage: step_controller CONTROLLER_FILE")

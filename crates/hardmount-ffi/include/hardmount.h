@@ -205,8 +205,8 @@ typedef struct HmGuardParams {
    */
   uint32_t resume_samples;
   /*
-   Divergence when a1 stays above this times its estimate without feedforward, or its
-   level at the trusted weights (> 1, `INFINITY`: off).
+   Divergence when a1 stays above this times its estimate without feedforward, or times
+   its level per unit floor power measured before adapting (> 1, `INFINITY`: off).
    */
   double off_ratio;
 } HmGuardParams;

@@ -78,8 +78,8 @@ pub struct HmGuardParams {
     pub stuck_after: u32,
     /// Samples over which the output returns to the control law after bad data (0: at once).
     pub resume_samples: u32,
-    /// Divergence when a1 stays above this times its estimate without feedforward, or its
-    /// level at the trusted weights (> 1, `INFINITY`: off).
+    /// Divergence when a1 stays above this times its estimate without feedforward, or times
+    /// its level per unit floor power measured before adapting (> 1, `INFINITY`: off).
     pub off_ratio: f64,
 }
 

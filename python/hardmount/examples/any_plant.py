@@ -33,6 +33,7 @@ from importlib import resources
 import numpy as np
 import scipy.signal
 
+from .. import _core
 from ..lti import StateSpace
 from ..plant_forms import as_state_space, discrete_tf_matrix, to_modal
 from ..selftuning.entry import design
@@ -115,6 +116,15 @@ class ExampleResult:
 
 def _blocks(J: np.ndarray, block: int) -> np.ndarray:
     return J[: J.size // block * block].reshape(-1, block).mean(axis=1)
+
+
+def held_at_start(run) -> int:
+    """Samples at the start of a recorded closed-loop run on which the guard held the update
+    (RECOVERING: the floor test's measuring phase, docs/guard-rails.md; the same for every
+    filtered-reference update, none for FeLMS and the hybrid)."""
+    mask = np.asarray(run["fault_mask"])
+    free = np.flatnonzero((mask & _core.FAULT_FLAGS["RECOVERING"]) == 0)
+    return int(free[0]) if free.size else int(mask.size)
 
 
 def _samples_to_3db(blocks: np.ndarray, j_opt: float, block: int):
@@ -202,6 +212,7 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         a1 = np.sum(np.asarray(run["a1m"]) ** 2, axis=0)
         return run, _samples_to_3db(_blocks(a1, a1_block), plant_opt.cost_min, a1_block)
 
+
     # FxLMS, the comparison, at the best step of a sweep: the first within 3 dB of the a1
     # optimum, else the one that took most off a1.
     fx_sweep, fx, best = {}, None, None
@@ -221,7 +232,8 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         blocks = _blocks(np.asarray(run["J"]), block)
         w = np.asarray(run["w_final"])
         out[d.algorithm] = dict(opt=opt, w=w, to_3db=_samples_to_3db(blocks, opt.cost_min, block),
-                                att=float(10 * np.log10(opt.J0 / opt.cost(w))), to_3db_a1=to_3db_a1)
+                                att=float(10 * np.log10(opt.J0 / opt.cost(w))), to_3db_a1=to_3db_a1,
+                                held=held_at_start(run))
         curves[d.algorithm] = blocks / opt.J0
     a, b = out[picked.algorithm], out["fxlms"]
     # The default step against steps a factor 3 either way (mu_bar < 2 for every update).
@@ -250,6 +262,8 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         "a1_wiener_db": plant_opt.attenuation_db,
         "samples_to_3db_a1": a["to_3db_a1"],
         "fxlms_samples_to_3db_a1": b["to_3db_a1"],
+        "guard_held_samples": a["held"],
+        "fxlms_guard_held_samples": b["held"],
         "fxlms_mu_bar": float(fx.mu_bar),
         "fxlms_sweep": fx_sweep,
         "mu_bar": float(picked.mu_bar),
@@ -266,6 +280,5 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
 
 
 def _core_macs(d) -> int:
-    from .. import _core
 
     return _core.SelfTuningController(**d.kernel_arguments()).macs_per_sample()

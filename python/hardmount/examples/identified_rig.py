@@ -42,7 +42,7 @@ from ..plant_forms import discrete_tf_matrix
 from ..recording import Recording
 from ..selftuning.general import general_closed_loop
 from ..selftuning.wiener import wiener_weights
-from .any_plant import _blocks, _samples_to_3db
+from .any_plant import _blocks, _samples_to_3db, held_at_start
 
 __all__ = ["FS", "BAND_HZ", "STEP_RTOL", "true_plant", "make_recording", "run_identified_example",
            "tuned_controller_file"]
@@ -58,7 +58,9 @@ N_FREQ = 2**12
 # The file and the in-memory controller run the same Rust core on the same kernel path, so
 # they agree bit for bit; the bound is tests/c/check_example.py's.
 STEP_RTOL = 1e-12
-STEP_SAMPLES = 2000
+# Long enough for the loaded controller to adapt: with its converged weights trusted, the
+# guard measures the level without feedforward first (up to 5 x 4 cost_window samples).
+STEP_SAMPLES = 8000
 
 
 def true_plant():
@@ -94,9 +96,10 @@ def _responses(tf):
 
 
 def _tune(d, plant, a0):
-    """Tune ``d`` on ``plant`` over a0; (final weights, a1^T a1 per sample)."""
+    """Tune ``d`` on ``plant`` over a0; (final weights, a1^T a1 per sample, samples the
+    guard held the update at the start)."""
     run = general_closed_loop(d, plant).run(a0, decimate=0, record=True)
-    return np.asarray(run["w_final"]), np.sum(np.asarray(run["a1m"]) ** 2, axis=0)
+    return np.asarray(run["w_final"]), np.sum(np.asarray(run["a1m"]) ** 2, axis=0), held_at_start(run)
 
 
 def _closed_loop_frames(d, plant, w, n, seed):
@@ -118,10 +121,11 @@ def tuned_controller_file(path, quick: bool = True, seed: int = 0) -> dict:
     idf = identify(rec)
     d_id = plant_design(idf.plant)
     a0 = np.random.default_rng(seed + 1).standard_normal((1, int(round(TUNE_S[quick] * FS))))
-    w_id, a1_id = _tune(d_id, true, a0)
+    w_id, a1_id, held = _tune(d_id, true, a0)
     export_controller(d_id, path, weights=w_id)
     frames = _closed_loop_frames(d_id, true, w_id, STEP_SAMPLES, seed + 2)
-    return dict(identification=idf, design=d_id, weights=w_id, a1_curve=a1_id, a0_tune=a0, frames=frames)
+    return dict(identification=idf, design=d_id, weights=w_id, a1_curve=a1_id, guard_held_samples=held, a0_tune=a0,
+                frames=frames)
 
 
 def _step_check(path, design, w, frames) -> dict:
@@ -152,7 +156,7 @@ def run_identified_example(quick: bool = False, seed: int = 0, out_dir=None) -> 
         step = _step_check(path, d_id, w_id, got["frames"])
     # the same tuning with the design of the true plant
     d_true = plant_design(make_plant(true, n_ref=1))
-    w_true, _ = _tune(d_true, true, got["a0_tune"])
+    w_true, _, _ = _tune(d_true, true, got["a0_tune"])
     P1, S = _responses(true)
     opt_id = wiener_weights(d_id.kernel_arguments(), P1=P1, S=S, dt=1 / FS, cost="plant", n_freq=N_FREQ)
     opt_true = wiener_weights(d_true.kernel_arguments(), P1=P1, S=S, dt=1 / FS, cost="plant", n_freq=N_FREQ)
@@ -185,5 +189,6 @@ def run_identified_example(quick: bool = False, seed: int = 0, out_dir=None) -> 
         "identified_vs_true_db": att_true - att_id,
         "a1_wiener_db": float(opt_id.attenuation_db),
         "samples_to_3db_a1": to_3db,
+        "guard_held_samples": got["guard_held_samples"],
         **step,
     }

@@ -9,16 +9,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..examples.any_plant import EXAMPLES, example_parameters, run_example
-from ..examples.divergence import run_divergence_tests
+from ..examples.divergence import SECONDS, contained, run_divergence_tests
 from ..examples.identified_rig import run_identified_example
 from .claims import Claim
 
 __all__ = ["AnyPlantStudy", "run_any_plant_study", "INTRO", "IDENTIFIED_INTRO", "DIVERGENCE_INTRO", "N_STEPS"]
 
 DIVERGENCE_INTRO = (
-    "Runaways, judged by a1 against feedforward off (hardmount.examples.divergence; docs/guard-rails.md, 'Worse "
-    "than feedforward off'): a two-mode SISO plant (40 and 230 Hz, 2 samples of actuator delay, 2 kHz, 32 taps) "
-    "and the 2x2 platform, 20 s each (12 s for the platform) in one-second blocks, the guard's defaults.")
+    "Runaways, judged by a1 against feedforward off on the same floor signal (hardmount.examples.divergence; "
+    "docs/guard-rails.md, 'Worse than feedforward off'): a two-mode SISO plant (40 and 230 Hz, 2 samples of "
+    f"actuator delay, 2 kHz, 32 taps) and the 2x2 platform (16 taps), {SECONDS} s each in one-second blocks, the "
+    "guard's defaults.")
 
 # progress steps of the study: one per example, one for the identified rig
 N_STEPS = len(EXAMPLES) + 2
@@ -94,12 +95,12 @@ class AnyPlantStudy:
         return {"any_plant": {**self.examples, **extra}}
 
     def divergence_table(self):
-        head = ["scenario", "update", "what is wrong", "a1 / feedforward off, last second",
-                "no worse than off from [s]", "DIVERGED reported", "non-finite u", "contained by design"]
-        rows = [[name, r["update"], r["what"], f"{r['a1_over_off'][-1]:.3g}",
-                 "never" if r["contained_from_s"] is None else str(r["contained_from_s"]),
-                 "yes" if r["diverged_reported"] else "no", str(r["nonfinite_u_samples"]),
-                 "yes" if r["contained_by_design"] else "no (docs/guard-rails.md)"]
+        head = ["scenario", "update", "what is wrong", "peak a1 / off (one-second block)", "a1 / off, last second",
+                "no worse than off from [s] (stated)", "DIVERGED reported", "non-finite u"]
+        rows = [[name, r["update"], r["what"], f"{r['peak_a1_over_off']:.3g}", f"{r['a1_over_off'][-1]:.3g}",
+                 ("never" if r["contained_from_s"] is None else str(r["contained_from_s"])) + f" ({r['within_s']})",
+                 "yes" if r["diverged_reported"] else ("no" if r["rose_above_off"] else "no (a1 never rose above off)"),
+                 str(r["nonfinite_u_samples"])]
                 for name, r in self.divergence.items()]
         return head, rows
 
@@ -120,11 +121,13 @@ class AnyPlantStudy:
 
     def table(self):
         head = ["example", "picked", "basis, weights", "a1 / a1 Wiener [dB]", "FxLMS a1 [dB] (best step)",
-                "samples to 3 dB of a1: picked, FxLMS", "default step / best swept [samples]", "refused"]
+                "samples to 3 dB of a1: picked, FxLMS (of them held by the guard at the start)",
+                "default step / best swept [samples]", "refused"]
         rows = []
         for name, r in self.examples.items():
             fx = r["fxlms_samples_to_3db_a1"]
-            fx_text = f"{fx}" if fx is not None else f"not within {r['fxlms_samples_run']}"
+            fx_text = (f"{fx}" if fx is not None else f"not within {r['fxlms_samples_run']}") + \
+                f" ({r['guard_held_samples']}, {r['fxlms_guard_held_samples']})"
             ratio = r["default_vs_best_step_samples_ratio"]
             rows.append([f"{name}: {TITLES[name]}", r["algorithm"], f"{r['basis']}, {r['n_weights']}",
                          f"{r['a1_attenuation_db']:.1f} / {r['a1_wiener_db']:.1f}",
@@ -135,13 +138,16 @@ class AnyPlantStudy:
 
 
 def _ratio(r: dict):
-    """FxLMS's samples to 3 dB of the a1 optimum over the picked algorithm's, or its lower
-    bound when FxLMS did not get there."""
+    """FxLMS's samples of adaptation to 3 dB of the a1 optimum over the picked algorithm's,
+    or its lower bound when FxLMS did not get there. Samples of adaptation: after the
+    guard's measuring phase, which holds every filtered-reference update for the same
+    samples at the start (`guard_held_samples`; docs/guard-rails.md, the floor test)."""
     if r["samples_to_3db_a1"] is None:
         return None, None
+    own = max(r["samples_to_3db_a1"] - r["guard_held_samples"], 1)
     if r["fxlms_samples_to_3db_a1"] is not None:
-        return r["fxlms_samples_to_3db_a1"] / r["samples_to_3db_a1"], None
-    return None, r["fxlms_samples_run"] / r["samples_to_3db_a1"]
+        return (r["fxlms_samples_to_3db_a1"] - r["fxlms_guard_held_samples"]) / own, None
+    return None, (r["fxlms_samples_run"] - r["fxlms_guard_held_samples"]) / own
 
 
 def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
@@ -200,9 +206,12 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
                             f"optimum {sooner} than FxLMS at the best step of a sweep", {
                                 "samples_to_3db_a1": r["samples_to_3db_a1"],
                                 "fxlms_samples_to_3db_a1": r["fxlms_samples_to_3db_a1"],
-                                "fxlms_samples_run": r["fxlms_samples_run"]},
-                            f"fxlms_samples_to_3db_a1 {'>= 10' if times > 1 else '>'} samples_to_3db_a1 (FxLMS none "
-                            f"within a run of at least {'10 ' if times > 1 else ''}samples_to_3db_a1 counts as more)",
+                                "fxlms_samples_run": r["fxlms_samples_run"],
+                                "guard_held_samples": r["guard_held_samples"],
+                                "fxlms_guard_held_samples": r["fxlms_guard_held_samples"]},
+                            f"fxlms_samples_to_3db_a1 {'>= 10' if times > 1 else '>'} samples_to_3db_a1, each counted "
+                            "after the guard's measuring phase (guard_held_samples) (FxLMS none within a run of at "
+                            f"least {'10 ' if times > 1 else ''}samples_to_3db_a1 counts as more)",
                             bool(faster), "Beyond the paper", unit="samples", needs_full_run=_needs_full_run(name)))
     claims += [
         Claim("any_plant_identified_rig_p2hat", "identified_rig: tuned with the P2hat hardmount.identify finds in the "
@@ -216,17 +225,16 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
               {"step_max_rel_diff": ident["step_max_rel_diff"]}, f"step_max_rel_diff <= {ident['step_rtol']:g}",
               bool(ident["step_matches"]), "Beyond the paper", unit="of max |u|"),
     ]
-    held = [n for n, r in divergence.items() if r["contained_by_design"]]
-    bad = [n for n in held if not divergence[n]["diverged_reported"] or divergence[n]["contained_from_s"] is None
-           or divergence[n]["contained_from_s"] > 5]
+    bad = [n for n, r in divergence.items() if not contained(r)]
     nonfinite = sum(r["nonfinite_u_samples"] for r in divergence.values())
     claims.append(Claim(
-        "any_plant_divergence_contained", "Check (not a claim of the paper): the runaways the guard is built to "
-        "contain (a step 10 and 19 times a stable one, SISO and MIMO; a flipped model and the plant's gain x5 under "
-        "mfxrls) are reported and leave a1 no worse than feedforward off within 5 s, and no scenario puts a "
-        "non-finite value on the plant",
+        "any_plant_divergence_contained", "Check (not a claim of the paper): every runaway scenario, SISO and MIMO, "
+        "FxLMS and mfxrls (a step 10 and 19 times a stable one; P2hat with its sign flipped; P2hat with about 90 "
+        "degrees of phase error at the dominant mode; the plant's gain x5 in mid-run) leaves a1 no worse than "
+        "feedforward off from the second stated for it on, is reported where a1 was worse, and puts nothing "
+        "non-finite on the plant",
         {"not_contained": bad, "nonfinite_u_samples": nonfinite}, "not_contained empty, nonfinite_u_samples == 0",
         bool(not bad and nonfinite == 0), "Beyond the paper",
-        "hardmount.examples.divergence; the scenarios it does not contain (a wrong model under FxLMS, 86 degrees of "
-        "phase error, the gain x5 under FxLMS) are in the table, and docs/guard-rails.md says why."))
+        "hardmount.examples.divergence; the table gives each scenario's peak, and docs/guard-rails.md the tests "
+        "that catch each (the off test, the floor test)."))
     return AnyPlantStudy(examples, {"any_plant": (fig, caption)}, claims, ident, divergence)

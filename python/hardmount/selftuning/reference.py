@@ -29,6 +29,8 @@ U32_MAX = 2**32 - 1
 F64_MAX = float(np.finfo(float).max)
 MIN_STEP_SCALE = 1.0 / 1024.0  # guard.rs: the smallest step scale divergences leave
 LOCK_AFTER = 8  # guard.rs: runaways without a clean snapshot before adaptation stops
+# guard.rs: the floor test's window (in cost windows), share, wait, lock and forgiveness
+FLOOR_WINDOWS_PER_COST, FLOOR_SHARE, FLOOR_WAIT, FLOOR_LOCK, FLOOR_FORGIVE = 16, 16.0, 4, 2, 16
 
 
 def _fmin(a: float, b: float) -> float:
@@ -498,6 +500,15 @@ def guard_config(guard: dict | None, n_act: int) -> dict:
     return g
 
 
+class _FloorTest:
+    """guard.rs `FloorTest`: the floor test's state."""
+
+    def __init__(self):
+        self.a0_power = self.a1 = self.a0 = self.y = self.d = 0.0
+        self.level_d = self.level_a0 = 0.0
+        self.measured = self.waited = self.settle = self.worse_run = self.quiet = self.strikes = 0
+
+
 class Guard:
     """crates/hardmount-core/src/selftuning/guard.rs: `Guard` (the constants) and its
     `GuardState` (everything else) in one object."""
@@ -516,6 +527,10 @@ class Guard:
         self.leak = float(np.exp2(1.0 / c["cost_drift"]))
         self.warmup_len = min(4 * int(c["cost_window"]), U32_MAX)
         self.worse_after = max(int(c["cost_window"]) // 4, 1)
+        floor_window = min(FLOOR_WINDOWS_PER_COST * int(c["cost_window"]), U32_MAX)
+        self.floor_beta = 1.0 / floor_window
+        self.floor_forgive = min(floor_window * FLOOR_FORGIVE, U32_MAX)
+        self.floor_wait = min(FLOOR_WAIT * self.warmup_len, U32_MAX)
         self.n_ref, self.n_sens = n_ref, n_sens
         self.u_good = np.zeros(n_act)
         self.u_from = np.zeros(n_act)
@@ -551,6 +566,7 @@ class Guard:
         self.off_in_range = False
         self.step_scale = 1.0
         self.locked = False
+        self.floor = _FloorTest()
 
     def trust(self, w):
         """Weights set by the user: the last good, the candidate and the trusted ones."""
@@ -560,6 +576,7 @@ class Guard:
         self.probation = self.NONE
         self.locked = False
         self.off_strikes = 0
+        self.floor = _FloorTest()
 
     def check_input(self, x, which):
         """Fault bits of one frame of a0 (`which` 0) or a1 (1)."""
@@ -567,6 +584,11 @@ class Guard:
         nonfinite = bool(np.any(~np.isfinite(x)))
         out = bool(np.any(np.abs(x) > limit))
         bits = (NONFINITE_INPUT if nonfinite else 0) | (OUT_OF_RANGE if out and not nonfinite else 0)
+        if which == 0:
+            p = 0.0
+            for v in x:
+                p += float(v) * float(v)
+            self.floor.a0_power = p
         after = self.config["stuck_after"]
         if after > 0:
             offset = 0 if which == 0 else self.n_ref
@@ -688,6 +710,13 @@ class Guard:
         self.off_in_range = bool(np.all(np.abs(d) <= self.a1_max))
         self.a1_avg += self.alpha * (a2 - self.a1_avg)
         self.off_avg += self.alpha * (d2 - self.off_avg)
+        y2 = 0.0
+        for a, e in zip(np.asarray(a1, dtype=float), np.asarray(d, dtype=float)):
+            y2 += (a - e) * (a - e)
+        bits = self.floor_test(w, a2, d2, y2, adapting)
+        if bits:
+            self.raise_bits(bits)
+            return bits
         if self.off_warmup > 0:
             self.off_warmup -= 1
             return 0
@@ -700,6 +729,60 @@ class Guard:
         bits = self.runaway(w)
         self.raise_bits(bits)
         return bits
+
+    def measuring(self):
+        """`Guard::measuring`: the floor test still measures its level."""
+        return self.floor.measured < self.warmup_len and np.isfinite(self.config["off_ratio"])
+
+    def floor_test(self, w, a2, d2, y2, adapting):
+        """`Guard::floor_test`: a1 per unit floor power against the level without
+        feedforward measured before adapting. Returns the bits (not yet recorded)."""
+        f, beta = self.floor, self.floor_beta
+        f.a1 += beta * (a2 - f.a1)
+        f.a0 += beta * (f.a0_power - f.a0)
+        f.y += self.alpha * (y2 - f.y)
+        f.d += self.alpha * (d2 - f.d)
+        small = FLOOR_SHARE * f.y <= f.d
+        n = self.warmup_len
+        if f.measured < n:
+            f.waited = _sat_add(f.waited)
+            if not small and f.waited < self.floor_wait:
+                return 0
+            f.level_d += d2
+            f.level_a0 += f.a0_power
+            f.measured += 1
+            if f.measured == n:
+                f.level_d /= float(n)
+                f.level_a0 /= float(n)
+        elif small:
+            f.level_d += beta * (d2 - f.level_d)
+            f.level_a0 += beta * (f.a0_power - f.level_a0)
+        if f.settle > 0:
+            f.settle -= 1
+            f.a1 = 0.0
+            f.a0 = 0.0
+        f.quiet = _sat_add(f.quiet)
+        if f.quiet >= self.floor_forgive:
+            f.quiet = 0
+            f.strikes = max(f.strikes - 1, 0)
+        seen = self.a1_avg > self.config["off_ratio"] * self.off_avg
+        worse = (adapting and not seen and f.measured >= n
+                 and f.a1 * f.level_a0 > self.config["off_ratio"] * f.level_d * f.a0)
+        f.worse_run = _sat_add(f.worse_run) if worse else 0
+        if f.worse_run < self.worse_after:
+            return 0
+        strikes = _sat_add(f.strikes)
+        self.floor = _FloorTest()
+        self.floor.a0_power, self.floor.strikes = f.a0_power, strikes
+        self.w_good = self.w_trusted.copy()
+        self.roll_back(w)
+        self.strike()
+        self.locked |= strikes >= FLOOR_LOCK
+        self.worse_run = 0
+        self.a1_avg = 0.0
+        self.off_avg = 0.0
+        self.off_warmup = self.warmup_len
+        return DIVERGED | ROLLED_BACK
 
     def runaway(self, w):
         self.roll_back(w)
@@ -731,6 +814,9 @@ class Guard:
         self.since_snapshot = 0
         self.warmup = self.warmup_len
         self.probation = self.LAST_GOOD
+        self.floor.a1 = 0.0
+        self.floor.a0 = 0.0
+        self.floor.settle = self.warmup_len
 
     def end_probation(self, w):
         high = not self.cost_fast <= self.config["cost_ratio"] * self.cost_ref
@@ -946,7 +1032,8 @@ class ReferenceController:
         sat = saturated or clamped
         g.observe(self.lms.normalized(j, mu0))
         d = self.lms.disturbance()
-        adapt = self.adapting and g.may_adapt(sat)
+        measuring = d is not None and g.measuring()
+        adapt = self.adapting and not measuring and g.may_adapt(sat)
         norm2 = self.lms.update(self.W, mu) if adapt else 0.0
         w = self.W.ravel()
         g.good(w, u, j, norm2, self.adapting, adapt, sat)

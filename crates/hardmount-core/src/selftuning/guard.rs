@@ -11,9 +11,9 @@
 //! - `u` is clamped to `+-u_max`; `W` is not updated on a saturated sample.
 //! - Divergence (a non-finite weight, `||w|| > w_norm_max`, the normalized cost growing
 //!   past `cost_ratio` times its running reference, or a1 persistently above `off_ratio`
-//!   times the update's estimate of a1 without feedforward, or driven out of range by the
-//!   controller's own output) restores the last good weights; the last two also halve the
-//!   step.
+//!   times the update's estimate of a1 without feedforward, or above `off_ratio` times its
+//!   level per unit floor power measured before adapting, or driven out of range by the
+//!   controller's own output) restores the last good weights and halves the step.
 //! - After any of these, adaptation waits for `recover_after` consecutive good samples.
 
 // `!(x <= bound)` is meant: NaN must fail every test, which `x > bound` would let pass.
@@ -258,8 +258,10 @@ guard_config! {
     resume_samples: U32 = 512, optional;
     /// Divergence when a1's power, averaged over `cost_window` samples, stays above
     /// `off_ratio` times that of the update's estimate of a1 without feedforward (the
-    /// filtered-reference updates: `a1 - S W psi`) for `cost_window / 4` samples: the
-    /// feedforward makes a1 worse than off (> 1; infinity: off).
+    /// filtered-reference updates: `a1 - S W psi`) for `cost_window / 4` samples (the off
+    /// test), or a1's power per unit floor power above `off_ratio` times its level measured
+    /// before adapting (the floor test): the feedforward makes a1 worse than off (> 1;
+    /// infinity: both off).
     off_ratio: F64 = 4.0, optional;
 }
 
@@ -313,6 +315,10 @@ pub(crate) struct Guard {
     warmup: u32,
     /// Samples of a1 above its bound that make a runaway (`cost_window / 4`, at least 1).
     worse_after: u32,
+    /// `1 / (FLOOR_WINDOWS_PER_COST * cost_window)`: the floor test's averaging.
+    floor_beta: f64,
+    /// Samples after which one floor-test strike is forgiven.
+    floor_forgive: u32,
 }
 
 /// The smallest step scale divergences leave (ten halvings).
@@ -321,6 +327,21 @@ const MIN_STEP_SCALE: f64 = 1.0 / 1024.0;
 /// trusted weights until the user resets or sets weights: the model is wrong (a flipped
 /// sign, a large phase error), and no step makes the gradient right.
 const LOCK_AFTER: u32 = 8;
+/// The floor test's window, in cost windows: long enough that one window's mean of a
+/// narrow-band a1 scatters by tens of percent, not by factors.
+const FLOOR_WINDOWS_PER_COST: u32 = 16;
+/// The floor test measures its level while the model's share of a1 is below `1 /
+/// FLOOR_SHARE` of `d` in power: a model error of a factor `g` in the gain (a flipped sign:
+/// `g = -1`) then biases the level by at most `(1 + |g - 1| / 4)^2`.
+const FLOOR_SHARE: f64 = 16.0;
+/// Warm-ups after which the measuring phase counts every sample, the model's share small
+/// or not.
+const FLOOR_WAIT: u32 = 4;
+/// Floor-test runaways without `FLOOR_FORGIVE` quiet windows between them after which
+/// adaptation stops at the trusted weights: no step makes the model's gradient right.
+const FLOOR_LOCK: u32 = 2;
+/// Quiet windows of the floor test after which one of its strikes is forgiven.
+const FLOOR_FORGIVE: u32 = 16;
 
 fn positive(what: &'static str, v: f64) -> Result<(), ConfigError> {
     if v > 0.0 {
@@ -410,6 +431,11 @@ impl Guard {
             leak: libm::exp2(1.0 / f64::from(c.cost_drift)),
             warmup: c.cost_window.saturating_mul(4),
             worse_after: (c.cost_window / 4).max(1),
+            floor_beta: 1.0 / f64::from(c.cost_window.saturating_mul(FLOOR_WINDOWS_PER_COST)),
+            floor_forgive: c
+                .cost_window
+                .saturating_mul(FLOOR_WINDOWS_PER_COST)
+                .saturating_mul(FLOOR_FORGIVE),
             has_limits: u_max.iter().any(|u| u.is_finite()),
             u_max,
             config,
@@ -456,6 +482,7 @@ impl Guard {
             off_in_range: false,
             step_scale: 1.0,
             locked: false,
+            floor: FloorTest::default(),
         }
     }
 
@@ -464,10 +491,14 @@ impl Guard {
     #[inline]
     pub(crate) fn check_input(&self, gs: &mut GuardState, x: &[f64], which: usize) -> u32 {
         let max = if which == 0 { self.a0_max } else { self.a1_max };
-        let (mut nonfinite, mut out) = (false, false);
+        let (mut nonfinite, mut out, mut p) = (false, false, 0.0);
         for &v in x {
             nonfinite |= !v.is_finite();
             out |= v.abs() > max;
+            p += v * v;
+        }
+        if which == 0 {
+            gs.floor.a0_power = p;
         }
         let mut bits = (u32::from(nonfinite) * flags::NONFINITE_INPUT)
             | (u32::from(out && !nonfinite) * flags::OUT_OF_RANGE);
@@ -630,6 +661,12 @@ impl Guard {
         gs.off_in_range = d.iter().all(|v| v.abs() <= self.a1_max);
         gs.a1_avg += self.alpha * (a2 - gs.a1_avg);
         gs.off_avg += self.alpha * (d2 - gs.off_avg);
+        let y2: f64 = a1.iter().zip(d).map(|(a, d)| (a - d) * (a - d)).sum();
+        let bits = self.floor_test(gs, w, a2, d2, y2, adapting);
+        if bits != 0 {
+            gs.raise(bits);
+            return bits;
+        }
         if gs.off_warmup > 0 {
             gs.off_warmup -= 1;
             return 0;
@@ -649,6 +686,118 @@ impl Guard {
         let bits = self.runaway(gs, w);
         gs.raise(bits);
         bits
+    }
+
+    /// The floor test, on every good sample of an update that estimates `d` (see
+    /// [`FloorTest`]): a1's power over `floor_window` samples, per unit power of the floor
+    /// signals `a0`, above `off_ratio` times the level without feedforward for
+    /// `cost_window / 4` samples in a row is a runaway that the off test cannot see (the
+    /// model's gradient and its estimate `d` are wrong together: a flipped sign, a large
+    /// phase error, a plant whose gain changed). The level is `d`'s power per unit `a0`,
+    /// measured first over `4 cost_window` samples with the trusted weights (the off test's
+    /// warm-up, so that no update runs unwatched), before the
+    /// update adapts ([`Self::measuring`]), then followed on the samples where the model's
+    /// share of a1 (`a1 - d`) is below a sixteenth of `d` in power, where no model error
+    /// can bias it by more than a small factor. The trusted
+    /// weights return, the step is halved, the level is measured afresh (the floor may
+    /// have changed) and at the second such runaway within `FLOOR_FORGIVE` windows
+    /// adaptation stops. Returns the bits (not yet recorded).
+    #[inline]
+    fn floor_test<W: Weights + ?Sized>(
+        &self,
+        gs: &mut GuardState,
+        w: &mut W,
+        a2: f64,
+        d2: f64,
+        y2: f64,
+        adapting: bool,
+    ) -> u32 {
+        let f = &mut gs.floor;
+        let beta = self.floor_beta;
+        f.a1 += beta * (a2 - f.a1);
+        f.a0 += beta * (f.a0_power - f.a0);
+        f.y += self.alpha * (y2 - f.y);
+        f.d += self.alpha * (d2 - f.d);
+        let small = FLOOR_SHARE * f.y <= f.d;
+        if f.measured < self.warmup {
+            // The measuring phase: adaptation waits (see `Self::measuring`) with the trusted
+            // weights, and d is the level without feedforward the user had before (d = a1
+            // exactly when they are zero). A sample counts once the model's share is small
+            // (the plant's ring-down after a rollback is over), or after `FLOOR_WAIT`
+            // warm-ups (trusted weights that are not zero keep the share large).
+            f.waited = f.waited.saturating_add(1);
+            if !small && f.waited < FLOOR_WAIT.saturating_mul(self.warmup) {
+                return 0;
+            }
+            f.level_d += d2;
+            f.level_a0 += f.a0_power;
+            f.measured += 1;
+            if f.measured == self.warmup {
+                f.level_d /= f64::from(self.warmup);
+                f.level_a0 /= f64::from(self.warmup);
+            }
+        } else if small {
+            f.level_d += beta * (d2 - f.level_d);
+            f.level_a0 += beta * (f.a0_power - f.level_a0);
+        }
+        if f.settle > 0 {
+            // after a rollback: the plant's ring-down, neither averaged nor judged
+            f.settle -= 1;
+            f.a1 = 0.0;
+            f.a0 = 0.0;
+        }
+        f.quiet = f.quiet.saturating_add(1);
+        if f.quiet >= self.floor_forgive {
+            f.quiet = 0;
+            f.strikes = f.strikes.saturating_sub(1);
+        }
+        // Where a1 is also above the model's estimate, the off test acts (its rollbacks keep
+        // the step that a right model's runaway needs halved, not the adaptation stopped).
+        let seen = gs.a1_avg > self.config.off_ratio * gs.off_avg;
+        let f = &mut gs.floor;
+        let worse = adapting
+            && !seen
+            && f.measured >= self.warmup
+            && f.a1 * f.level_a0 > self.config.off_ratio * f.level_d * f.a0;
+        f.worse_run = if worse {
+            f.worse_run.saturating_add(1)
+        } else {
+            0
+        };
+        if f.worse_run < self.worse_after {
+            return 0;
+        }
+        self.floor_runaway(gs, w)
+    }
+
+    /// Whether the floor test is still measuring its level (the first `4 cost_window` good
+    /// samples after a start, a reset, new trusted weights or a floor-test runaway; never
+    /// with `off_ratio` infinite, which turns the test off): an update that estimates a1
+    /// without feedforward does not adapt meanwhile.
+    #[inline]
+    pub(crate) fn measuring(&self, gs: &GuardState) -> bool {
+        gs.floor.measured < self.warmup && self.config.off_ratio.is_finite()
+    }
+
+    /// A runaway seen by the floor test: the trusted weights, the step halved, the level
+    /// measured afresh, adaptation stopped at the second within `FLOOR_FORGIVE` windows.
+    #[cold]
+    fn floor_runaway<W: Weights + ?Sized>(&self, gs: &mut GuardState, w: &mut W) -> u32 {
+        let strikes = gs.floor.strikes.saturating_add(1);
+        gs.floor = FloorTest {
+            a0_power: gs.floor.a0_power,
+            strikes,
+            ..FloorTest::default()
+        };
+        gs.w_good.copy_from_slice(&gs.w_trusted);
+        self.roll_back(gs, w);
+        gs.strike();
+        gs.locked |= strikes >= FLOOR_LOCK;
+        gs.worse_run = 0;
+        gs.a1_avg = 0.0;
+        gs.off_avg = 0.0;
+        gs.off_warmup = self.warmup;
+        flags::DIVERGED | flags::ROLLED_BACK
     }
 
     /// The controller made a1 worse than feedforward off, or drove it out of range: the
@@ -698,6 +847,10 @@ impl Guard {
         gs.since_snapshot = 0;
         gs.warmup = self.warmup;
         gs.probation = Probation::LastGood;
+        // The floor test's averages start again after the plant has rung down.
+        gs.floor.a1 = 0.0;
+        gs.floor.a0 = 0.0;
+        gs.floor.settle = self.warmup;
     }
 
     /// After a rollback the cost is watched with the restored weights for one warm-up.
@@ -833,6 +986,37 @@ pub struct GuardState {
     /// Adaptation stopped after `LOCK_AFTER` runaways, until [`Self::reset`] or new
     /// trusted weights.
     locked: bool,
+    floor: FloorTest,
+}
+
+/// The floor test's state (see [`Guard::floor_test`]): a1 judged against the level without
+/// feedforward per unit power of the floor signals, a level that a wrong model cannot
+/// raise, where the off test compares a1 with the model's own estimate.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct FloorTest {
+    /// `|a0|^2` of the last floor frame (set by the range check).
+    a0_power: f64,
+    /// `|a1|^2` and `|a0|^2` averaged over `floor_window` samples.
+    a1: f64,
+    a0: f64,
+    /// `|a1 - d|^2` and `|d|^2` averaged over `cost_window` samples.
+    y: f64,
+    d: f64,
+    /// `|d|^2` and `|a0|^2`: summed over the measuring phase (its first `4 cost_window`
+    /// samples, counted by `measured`), then averaged over `floor_window` samples on which
+    /// the model's share was small.
+    level_d: f64,
+    level_a0: f64,
+    measured: u32,
+    /// Samples since the measuring phase began; samples after a rollback before `a1` and
+    /// `a0` are averaged again.
+    waited: u32,
+    settle: u32,
+    /// Consecutive samples above the level, samples since the last strike was forgiven,
+    /// strikes.
+    worse_run: u32,
+    quiet: u32,
+    strikes: u32,
 }
 
 impl GuardState {
@@ -939,6 +1123,7 @@ impl GuardState {
         self.probation = Probation::None;
         self.locked = false;
         self.off_strikes = 0;
+        self.floor = FloorTest::default();
     }
 
     /// Back to the state after construction, except the snapshots (the last good weights).
@@ -970,6 +1155,7 @@ impl GuardState {
         self.off_in_range = false;
         self.step_scale = 1.0;
         self.locked = false;
+        self.floor = FloorTest::default();
     }
 }
 
@@ -1025,5 +1211,94 @@ mod tests {
         for _ in 0..400 {
             assert_eq!(g.off_test(&mut gs, &mut w[..], &[3.0], &[1.0], false), 0);
         }
+    }
+
+    /// The floor test: the first `4 cost_window` samples measure the level (the update held),
+    /// counting only samples where the model's share is small; a1 at `off_ratio` times that
+    /// level per unit a0 never trips it, a little above it does once the averages cross,
+    /// with a1 and d alike (the off test blind), restoring the trusted weights, halving the
+    /// step and measuring again; the second such runaway stops adaptation. Where the off
+    /// test sees a1 above d, the floor test leaves it to the off test.
+    #[test]
+    fn floor_test_measures_first_then_catches_what_the_off_test_cannot() {
+        let config = GuardConfig {
+            cost_window: 8,
+            ..GuardConfig::default()
+        };
+        let g = Guard::new(config, 1).unwrap();
+        let warmup = g.warmup as usize;
+        let mut gs = g.new_state(1, 1, 1, 2);
+        gs.trust(&[0.0, 0.0]);
+        let mut w = [0.3, -0.2];
+        let mut sample = |gs: &mut GuardState, w: &mut [f64; 2], a1: f64, d: f64| {
+            assert_eq!(g.check_input(gs, &[2.0], 0), 0); // |a0|^2 = 4
+            g.off_test(gs, &mut w[..], &[a1], &[d], true)
+        };
+        // a large share of the model (a1 - d = -1, d = 2): not counted, held
+        for _ in 0..warmup {
+            assert_eq!(sample(&mut gs, &mut w, 1.0, 2.0), 0);
+        }
+        assert!(g.measuring(&gs) && gs.floor.measured == 0);
+        // the share gone once its average decays below a sixteenth: counted from then on
+        let mut k = 0;
+        while g.measuring(&gs) {
+            assert_eq!(sample(&mut gs, &mut w, 1.0, 1.0), 0);
+            k += 1;
+            assert!(k < 4 * warmup);
+        }
+        assert_eq!(gs.floor.measured as usize, warmup);
+        assert_eq!(gs.floor.level_d / gs.floor.level_a0, 0.25);
+        // a1 at off_ratio times the level, d twice a1 (a flipped model: d = a1 + S W psi),
+        // so that the model's share is large and the level stays: no trip, however long
+        for _ in 0..20 * warmup {
+            assert_eq!(sample(&mut gs, &mut w, 2.0, 4.0), 0);
+        }
+        assert_eq!(gs.floor.level_d / gs.floor.level_a0, 0.25);
+        assert_eq!(w, [0.3, -0.2]);
+        // above: trips once the window's average crosses, the off test blind (a1 < d)
+        let mut tripped = None;
+        for k in 0..20 * warmup {
+            if sample(&mut gs, &mut w, 2.2, 4.4) != 0 {
+                tripped = Some(k);
+                break;
+            }
+        }
+        assert!(tripped.is_some());
+        assert_eq!(w, [0.0, 0.0]); // the trusted weights
+        assert_eq!(gs.step_scale(), 0.5);
+        assert!(g.measuring(&gs) && !gs.locked() && gs.floor.strikes == 1);
+        // measured afresh (the plant rung down: a1 = d = 1 again), then the second runaway
+        // stops adaptation
+        while g.measuring(&gs) {
+            assert_eq!(sample(&mut gs, &mut w, 1.0, 1.0), 0);
+        }
+        let mut k = 0;
+        while sample(&mut gs, &mut w, 4.0, 8.0) == 0 {
+            k += 1;
+            assert!(k < 20 * warmup, "second floor runaway not called");
+        }
+        assert!(gs.locked() && !g.may_adapt(&gs, false));
+        // a1 and d rising together with no share of the model (the floor got louder): the
+        // level follows, nothing trips
+        let mut gs = g.new_state(1, 1, 1, 2);
+        while g.measuring(&gs) {
+            assert_eq!(sample(&mut gs, &mut w, 1.0, 1.0), 0);
+        }
+        for _ in 0..40 * warmup {
+            assert_eq!(sample(&mut gs, &mut w, 3.0, 3.0), 0);
+        }
+        assert!((gs.floor.level_d / gs.floor.level_a0 - 2.25).abs() < 0.01);
+        // where the off test sees a1 above d, it acts, not the floor test
+        let mut gs = g.new_state(1, 1, 1, 2);
+        while g.measuring(&gs) {
+            sample(&mut gs, &mut w, 1.0, 1.0);
+        }
+        let mut k = 0;
+        while sample(&mut gs, &mut w, 3.0, 1.0) == 0 {
+            k += 1;
+            assert!(k < 20 * warmup);
+        }
+        assert_eq!(gs.floor.strikes, 0);
+        assert_eq!(gs.step_scale(), 0.5);
     }
 }

@@ -653,7 +653,10 @@ impl SelfTuningConfig {
         let sat = saturated || clamped;
         // Normalized cost: the same for any disturbance level, and for any algorithm.
         g.observe(&mut st.guard, j * (self.mu_bar / (self.eps + power)));
-        let adapt = st.adapting && g.may_adapt(&st.guard, sat);
+        // An update that estimates a1 without feedforward waits while the guard measures
+        // that level with the trusted weights (the floor test, docs/guard-rails.md).
+        let measuring = self.update.disturbance(&st.update).is_some() && g.measuring(&st.guard);
+        let adapt = st.adapting && !measuring && g.may_adapt(&st.guard, sat);
         let norm2 = if adapt {
             self.update.update(a, &mut st.update, &mut st.w, mu)
         } else {

@@ -1027,8 +1027,14 @@ fn mfxrls_reaches_the_a1_optimum_at_once() {
     let run = |update, mu_bar: f64, samples: usize| {
         let mut s = spec(update);
         s.mu_bar = mu_bar;
+        // The guard's floor test off: its measuring phase would hold the update for the
+        // first 4 cost windows, and this counts the update's own samples.
+        let no_floor = GuardConfig {
+            off_ratio: f64::INFINITY,
+            ..GuardConfig::default()
+        };
         let cl = ClosedLoopConfig::with_lags(
-            SelfTuningConfig::new(&s).unwrap(),
+            SelfTuningConfig::new(&s).unwrap().with_guard(no_floor).unwrap(),
             matrices(&none, 0),
             &lags,
         )
@@ -1093,7 +1099,15 @@ fn controller_takes_the_normalized_step_of_each_algorithm() {
             ..base.clone()
         };
         let (mu_bar, eps) = (spec.mu_bar, spec.eps);
-        let ctrl = SelfTuningConfig::new(&spec).unwrap();
+        // The floor test off (its measuring phase holds the filtered-reference updates).
+        let no_floor = GuardConfig {
+            off_ratio: f64::INFINITY,
+            ..GuardConfig::default()
+        };
+        let ctrl = SelfTuningConfig::new(&spec)
+            .unwrap()
+            .with_guard(no_floor)
+            .unwrap();
         let mut s = ctrl.new_state();
         let mut u = [0.0; 2];
         let (nr, na) = (ctrl.n_weights() / 2, 2);
