@@ -1230,7 +1230,7 @@ mod tests {
         let mut gs = g.new_state(1, 1, 1, 2);
         gs.trust(&[0.0, 0.0]);
         let mut w = [0.3, -0.2];
-        let mut sample = |gs: &mut GuardState, w: &mut [f64; 2], a1: f64, d: f64| {
+        let sample = |gs: &mut GuardState, w: &mut [f64; 2], a1: f64, d: f64| {
             assert_eq!(g.check_input(gs, &[2.0], 0), 0); // |a0|^2 = 4
             g.off_test(gs, &mut w[..], &[a1], &[d], true)
         };

@@ -651,8 +651,11 @@ impl SelfTuningConfig {
             );
         }
         let sat = saturated || clamped;
-        // Normalized cost: the same for any disturbance level, and for any algorithm.
-        g.observe(&mut st.guard, j * (self.mu_bar / (self.eps + power)));
+        // Normalized cost: the same for any disturbance level (the update says how).
+        g.observe(
+            &mut st.guard,
+            self.update.normalized_cost(j, self.mu_bar, self.eps, power),
+        );
         // An update that estimates a1 without feedforward waits while the guard measures
         // that level with the trusted weights (the floor test, docs/guard-rails.md).
         let measuring = self.update.disturbance(&st.update).is_some() && g.measuring(&st.guard);

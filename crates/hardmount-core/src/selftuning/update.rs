@@ -61,6 +61,13 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
     fn step_size(&self, mu_bar: f64, eps: f64, p: f64) -> f64 {
         mu_bar / (eps + p)
     }
+    /// The cost the guard watches for growth (its cost test): `J(k)` made independent of the
+    /// disturbance's level, by default `J mu_bar / (eps + p)` (eq. (45)'s normalization), the
+    /// same for an algorithm whose own step is not normalized (RLS).
+    #[inline(always)]
+    fn normalized_cost(&self, j: f64, mu_bar: f64, eps: f64, p: f64) -> f64 {
+        j * (mu_bar / (eps + p))
+    }
     /// `W <- W - mu * gradient` (row-major `W`); returns `||W||^2` after the update.
     fn update(&self, state: &mut Self::State, w: &mut [f64], mu: f64) -> f64;
     /// The update's estimate of a1 without feedforward (`n_sens`) after [`Self::measure`],
@@ -149,6 +156,12 @@ impl UpdateAlgorithm {
     #[inline(always)]
     pub(crate) fn step_size(&self, mu_bar: f64, eps: f64, p: f64) -> f64 {
         each_update!(self, a => a.step_size(mu_bar, eps, p))
+    }
+
+    /// The cost the guard watches ([`Update::normalized_cost`]).
+    #[inline(always)]
+    pub(crate) fn normalized_cost(&self, j: f64, mu_bar: f64, eps: f64, p: f64) -> f64 {
+        each_update!(self, a => a.normalized_cost(j, mu_bar, eps, p))
     }
 
     #[inline(always)]
