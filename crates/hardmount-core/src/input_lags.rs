@@ -21,18 +21,20 @@ pub struct InputLags {
     taps: Vec<(usize, usize)>,
 }
 
-/// The inputs' last `depth` frames, in a ring.
+/// The inputs' last `depth` frames, in a ring. A value is one input's sample: an `f64` for
+/// one loop, or one sample of several loops side by side (the lanes kernel's lane vector),
+/// whose rings then share one `head` because every loop pushes on every sample.
 #[derive(Debug, Clone, PartialEq)]
-pub struct InputLagsState {
+pub struct InputLagsState<T = f64> {
     /// `depth` frames of `n_inputs` values; frame `head` is the most recent one.
-    hist: Vec<f64>,
+    hist: Vec<T>,
     head: usize,
 }
 
-impl InputLagsState {
+impl<T: Copy + Default> InputLagsState<T> {
     /// Back to zero history.
     pub fn reset(&mut self) {
-        self.hist.fill(0.0);
+        self.hist.fill(T::default());
         self.head = 0;
     }
 }
@@ -93,17 +95,17 @@ impl InputLags {
         &self.taps
     }
 
-    /// Zero history.
-    pub fn new_state(&self) -> InputLagsState {
+    /// Zero history (`T::default()` is zero).
+    pub fn new_state<T: Copy + Default>(&self) -> InputLagsState<T> {
         InputLagsState {
-            hist: vec![0.0; self.depth * self.n_inputs],
+            hist: vec![T::default(); self.depth * self.n_inputs],
             head: 0,
         }
     }
 
     /// `out[m]` = the value tap `m` reads now (`out.len() == n_taps`).
     #[inline(always)]
-    pub fn read(&self, state: &InputLagsState, out: &mut [f64]) {
+    pub fn read<T: Copy>(&self, state: &InputLagsState<T>, out: &mut [T]) {
         debug_assert_eq!(out.len(), self.taps.len());
         let (d, n) = (self.depth, self.n_inputs);
         for (o, &(input, lag)) in out.iter_mut().zip(&self.taps) {
@@ -121,7 +123,7 @@ impl InputLags {
     /// Push the current inputs, given in two parts (`first` then `second`, together
     /// `n_inputs` values), as the most recent frame.
     #[inline(always)]
-    pub fn push(&self, state: &mut InputLagsState, first: &[f64], second: &[f64]) {
+    pub fn push<T: Copy>(&self, state: &mut InputLagsState<T>, first: &[T], second: &[T]) {
         if self.depth == 0 {
             return;
         }

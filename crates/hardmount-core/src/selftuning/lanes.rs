@@ -17,7 +17,8 @@
 //! sample takes a guard path (bad data, a bumpless resume, a non-finite output) has that
 //! step undone or redone on its own, with the scalar guard code, so the common sample costs
 //! nothing extra. Supported: the generalized FIR basis, the FeLMS update, skyhook feedback
-//! or none, every guard rail except actuator limits. Allocates in [`LanesConfig::new`] and
+//! or none, every guard rail except actuator limits, and plants that read past inputs on
+//! delay lines ([`LanesConfig::with_lags`], one tap structure for all lanes). Allocates in [`LanesConfig::new`] and
 //! [`LanesConfig::new_state`], never in [`LanesConfig::run`].
 
 // The per-lane scalar steps (guards, transposes) index lane arrays side by side on purpose;
@@ -33,6 +34,7 @@ use super::guard::{flags, Guard, GuardState, Weights};
 use super::update::{UpdateAlgorithm, UpdateSpec};
 use super::{n_snapshots, SsMatrices};
 use crate::excitation::LoopExcitation;
+use crate::input_lags::{InputLags, InputLagsState};
 use crate::simd::Arith;
 use crate::{linalg, BlockDiagonal, Cascade, ConfigError};
 
@@ -65,6 +67,13 @@ impl<const L: usize> core::ops::DerefMut for V<L> {
 
 impl<const L: usize> V<L> {
     const ZERO: Self = Self([0.0; L]);
+}
+
+/// Zero, the delay lines' empty history.
+impl<const L: usize> Default for V<L> {
+    fn default() -> Self {
+        Self::ZERO
+    }
 }
 
 /// A coefficient of a lane kernel: one per lane (`V<L>`, a plant's) or shared by every
@@ -435,6 +444,10 @@ pub struct LanesConfig<const L: usize = LANES> {
     nr: usize,
     ns: usize,
     na: usize,
+    /// The delay lines on `[a0; u]`, one structure for every lane (see [`Self::with_lags`]).
+    lags: InputLags,
+    /// `nr + n_taps`: the plant inputs known before `u(k)` is.
+    nk: usize,
     h: Vec<[f64; 5]>,
     beta: f64,
     n_filter: Vec<[f64; 5]>,
@@ -476,8 +489,10 @@ struct GroupState<const L: usize> {
     t: Vec<V<L>>,
     a1: Vec<V<L>>,
     a1m: Vec<V<L>>,
-    /// `[a0; u]`.
+    /// `[a0; taps; u]`.
     plant_in: Vec<V<L>>,
+    /// The delay lines' history, every lane's side by side.
+    lags: InputLagsState<V<L>>,
     guard: Vec<GuardState>,
     exc: Vec<LoopExcitation>,
 }
@@ -611,10 +626,32 @@ enum Skip {
 impl<const L: usize> LanesConfig<L> {
     /// `controller` (its design, guard rails, initial weights and adapt flag) around each of
     /// `plants` (`[a0 (n_ref); u (n_act)] -> a1 (n_sens)`, block-diagonal stable `A`, the
-    /// same number of states for all).
+    /// same number of states for all), without delay lines.
     pub fn new(controller: &Controller, plants: &[SsMatrices<'_>]) -> Result<Self, ConfigError> {
+        Self::with_lags(controller, plants, &[])
+    }
+
+    /// [`Self::new`] for plants that also read past inputs, as
+    /// [`super::closed_loop::ClosedLoopConfig::with_lags`]: `lags` are flat pairs `[input,
+    /// lag, ...]` ([`InputLags::new`]) and every plant's inputs are `[a0 (n_ref); taps
+    /// (lags.len() / 2); u (n_act)]`.
+    ///
+    /// One tap structure for all lanes, each lane with its own history: a tap is then the
+    /// same input column of every plant, so `B` and `D` keep lining up lane by lane, and as
+    /// every lane pushes on every sample the lanes' rings share one head, so reading a tap
+    /// is one copy of a lane vector. What a tap is weighted by, the FIR coefficients and the
+    /// delayed modes' input gains, sits in the plants' `B` and `D` columns of that tap and
+    /// so is per lane already. Plants whose delays differ in structure run in lanes of their
+    /// own (or with the union of the taps, zero columns where a plant lacks one).
+    pub fn with_lags(
+        controller: &Controller,
+        plants: &[SsMatrices<'_>],
+        lags: &[usize],
+    ) -> Result<Self, ConfigError> {
         let c = controller.config();
         let (nr, ns, na) = (c.n_ref(), c.n_sens(), c.n_act());
+        let lags = InputLags::new(nr + na, lags)?;
+        let nk = nr + lags.n_taps();
         if plants.is_empty() {
             return Err(ConfigError::Empty { what: "plants" });
         }
@@ -682,13 +719,13 @@ impl<const L: usize> LanesConfig<L> {
                         .pow(2),
                 });
             }
-            let ss = LaneModal::new(&lanes, nr + na, ns, names)?;
+            let ss = LaneModal::new(&lanes, nk + na, ns, names)?;
             let mut d_u = vec![V::ZERO; ns * na];
             let mut invs: Vec<Option<Vec<f64>>> = Vec::with_capacity(L);
             for (l, p) in lanes.iter().enumerate() {
                 // D_u column-major, as ClosedLoopConfig builds it.
-                let du: Vec<f64> = (nr..nr + na)
-                    .flat_map(|j| (0..ns).map(move |i| p.d[i * (nr + na) + j]))
+                let du: Vec<f64> = (nk..nk + na)
+                    .flat_map(|j| (0..ns).map(move |i| p.d[i * (nk + na) + j]))
                     .collect();
                 set_lane(&mut d_u, l, &du);
                 invs.push(loop_inverse(
@@ -723,6 +760,8 @@ impl<const L: usize> LanesConfig<L> {
             nr,
             ns,
             na,
+            lags,
+            nk,
             h: sections(basis.h()),
             beta: basis.beta(),
             n_filter: sections(felms.n_filter()),
@@ -814,7 +853,8 @@ impl<const L: usize> LanesConfig<L> {
                 t: zeros(na),
                 a1: zeros(ns),
                 a1m: zeros(ns),
-                plant_in: zeros(nr + na),
+                plant_in: zeros(self.nk + na),
+                lags: self.lags.new_state(),
                 guard,
                 exc,
             });
@@ -1060,7 +1100,9 @@ impl<const L: usize> LanesConfig<L> {
                 m[l] = a[l] + n[l];
             }
         }
-        g.ss.free_output(a, &st.x, &st.a0, &mut st.y0);
+        st.plant_in[..nr].copy_from_slice(&st.a0);
+        self.lags.read(&st.lags, &mut st.plant_in[nr..self.nk]);
+        g.ss.free_output(a, &st.x, &st.plant_in[..self.nk], &mut st.y0);
         // 1. a0m checked; the basis gives u_FF where it is good.
         let mut skip = [None; L];
         let mut bits = [0u32; L];
@@ -1092,14 +1134,14 @@ impl<const L: usize> LanesConfig<L> {
         for l in 0..L {
             if bits[l] != 0 {
                 skip[l] = Some(skip[l].unwrap_or(Skip::Update));
-                get_lane(&st.plant_in[nr..], l, &mut ls.u);
+                get_lane(&st.plant_in[self.nk..], l, &mut ls.u);
                 j[l] = guard.hold(&mut st.guard[l], bits[l], &mut ls.u);
-                set_lane(&mut st.plant_in[nr..], l, &ls.u);
+                set_lane(&mut st.plant_in[self.nk..], l, &ls.u);
                 self.open_response(g, st, l, ls);
                 continue;
             }
             guard.resumed(&mut st.guard[l]);
-            get_lane(&st.plant_in[nr..], l, &mut ls.u);
+            get_lane(&st.plant_in[self.nk..], l, &mut ls.u);
             let (_, nonfinite) = guard.limit(&mut ls.u);
             if nonfinite {
                 j[l] = self.fail(g, st, l, ls);
@@ -1152,7 +1194,7 @@ impl<const L: usize> LanesConfig<L> {
             if skip[l].is_some() {
                 continue;
             }
-            get_lane(&st.plant_in[nr..], l, &mut ls.u);
+            get_lane(&st.plant_in[self.nk..], l, &mut ls.u);
             let mut w = LaneWeights { w: &mut st.w, l };
             guard.good(
                 &mut st.guard[l],
@@ -1179,9 +1221,10 @@ impl<const L: usize> LanesConfig<L> {
             }
             Self::put_back(st, &skip, Skip::Feedback, saved, aside);
         }
-        // 6. The plant with [a0; u].
-        st.plant_in[..nr].copy_from_slice(&st.a0);
+        // 6. The plant with [a0; taps; u], then [a0; u] into the delay lines.
         g.ss.update(a, &mut st.x, &mut st.x_scratch, &st.plant_in);
+        self.lags
+            .push(&mut st.lags, &st.a0, &st.plant_in[self.nk..]);
         j
     }
 
@@ -1263,7 +1306,7 @@ impl<const L: usize> LanesConfig<L> {
     /// The control law `t = u_FF - G m` into `u` (no clamp, no resume).
     #[inline(always)]
     fn law<A: Arith>(&self, a: A, st: &mut GroupState<L>, from_f0: bool) {
-        let nr = self.nr;
+        let nk = self.nk;
         st.t.copy_from_slice(&st.u_ff);
         if let Some(fb) = &self.fb {
             add_mul(
@@ -1273,13 +1316,13 @@ impl<const L: usize> LanesConfig<L> {
                 &mut st.t,
             );
         }
-        st.plant_in[nr..].copy_from_slice(&st.t);
+        st.plant_in[nk..].copy_from_slice(&st.t);
     }
 
     /// The loop of `ClosedLoopConfig::solve` with every actuator free, no override, `s = 1`.
     #[inline(always)]
     fn solve<A: Arith>(&self, a: A, g: &GroupPlant<L>, st: &mut GroupState<L>) {
-        let nr = self.nr;
+        let nk = self.nk;
         let d = self.fb.as_ref().map_or(0.0, |f| f.d_fb);
         match &self.fb {
             Some(fb) => bank_free(a, &fb.sections, &st.fb_z, &mut st.f0),
@@ -1290,7 +1333,7 @@ impl<const L: usize> LanesConfig<L> {
         }
         self.law(a, st, false);
         st.y.copy_from_slice(&st.y0);
-        add_mul(a, &g.d_u, &st.plant_in[nr..], &mut st.y);
+        add_mul(a, &g.d_u, &st.plant_in[nk..], &mut st.y);
         match &g.loop_inv {
             Some(inv) => {
                 st.a1.fill(V::ZERO);
@@ -1320,7 +1363,7 @@ impl<const L: usize> LanesConfig<L> {
         scale: f64,
         ls: &mut LaneScratch,
     ) {
-        let (nr, ns, na) = (self.nr, self.ns, self.na);
+        let (nk, ns, na) = (self.nk, self.ns, self.na);
         let fb = self.fb.as_ref();
         let d = fb.map_or(0.0, |f| f.d_fb);
         let at = |v: &[V<L>], i: usize| v[i][l];
@@ -1386,7 +1429,7 @@ impl<const L: usize> LanesConfig<L> {
         set_lane(&mut st.a1m, l, &ls.a1m);
         set_lane(&mut st.f0, l, &ls.f0);
         set_lane(&mut st.t, l, &ls.t);
-        set_lane(&mut st.plant_in[nr..], l, &ls.u);
+        set_lane(&mut st.plant_in[nk..], l, &ls.u);
     }
 
     /// With `u` given: `a1 = y0 + D_u u`, `a1m = a1 + n1` for lane `l`.
@@ -1397,9 +1440,9 @@ impl<const L: usize> LanesConfig<L> {
         l: usize,
         ls: &mut LaneScratch,
     ) {
-        let (nr, ns) = (self.nr, self.ns);
+        let (nk, ns) = (self.nk, self.ns);
         get_lane(&st.y0, l, &mut ls.a1);
-        get_lane(&st.plant_in[nr..], l, &mut ls.u);
+        get_lane(&st.plant_in[nk..], l, &mut ls.u);
         for (j, &u) in ls.u.iter().enumerate() {
             for i in 0..ns {
                 ls.a1[i] += g.d_u[j * ns + i][l] * u;
@@ -1421,16 +1464,16 @@ impl<const L: usize> LanesConfig<L> {
         l: usize,
         ls: &mut LaneScratch,
     ) -> f64 {
-        let nr = self.nr;
+        let nk = self.nk;
         st.reset_lane(l);
         let gs = &mut st.guard[l];
         self.guard
             .roll_back(gs, &mut LaneWeights { w: &mut st.w, l });
-        get_lane(&st.plant_in[nr..], l, &mut ls.u);
+        get_lane(&st.plant_in[nk..], l, &mut ls.u);
         let j = self
             .guard
             .hold(gs, flags::NONFINITE_OUTPUT | flags::ROLLED_BACK, &mut ls.u);
-        set_lane(&mut st.plant_in[nr..], l, &ls.u);
+        set_lane(&mut st.plant_in[nk..], l, &ls.u);
         self.open_response(g, st, l, ls);
         j
     }

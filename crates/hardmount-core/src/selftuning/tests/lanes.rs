@@ -26,6 +26,34 @@ fn perturbed(i: usize) -> [Vec<f64>; 4] {
     ]
 }
 
+/// `perturbed(i)` reading `n_taps` delay-line taps too: lane `i`'s own coefficients for them
+/// in the tap columns of `B` and `D` (plant inputs `[a0 (3); taps; u (2)]`).
+fn lagged(i: usize, n_taps: usize) -> [Vec<f64>; 4] {
+    let [a, b, c, d] = perturbed(i);
+    let (nr, p) = (3, 5);
+    let widen = |m: &[f64], rows: usize, seed: u64, scale: f64| -> Vec<f64> {
+        let r = test_noise(seed, rows * n_taps);
+        m.chunks_exact(p)
+            .enumerate()
+            .flat_map(|(row, v)| {
+                let taps = r[row * n_taps..(row + 1) * n_taps]
+                    .iter()
+                    .map(move |x| scale * x);
+                v[..nr]
+                    .iter()
+                    .copied()
+                    .chain(taps)
+                    .chain(v[nr..].iter().copied())
+            })
+            .collect()
+    };
+    let (b, d) = (
+        widen(&b, 6, 300 + i as u64, 0.2),
+        widen(&d, 2, 400 + i as u64, 0.1),
+    );
+    [a, b, c, d]
+}
+
 fn controller(guard: GuardConfig, w0: Option<&[f64]>) -> Controller {
     Controller::new(mimo().spec(), guard, w0, None).unwrap()
 }
@@ -34,12 +62,13 @@ fn controller(guard: GuardConfig, w0: Option<&[f64]>) -> Controller {
 fn single(
     ctl: &Controller,
     plant: &[Vec<f64>; 4],
+    lags: &[usize],
     seed: u64,
     sigmas: [f64; 3],
     n: usize,
     dec: usize,
 ) -> (Vec<f64>, Vec<f64>, u32) {
-    let cl = ClosedLoopConfig::new(ctl.config().clone(), matrices(plant, 6)).unwrap();
+    let cl = ClosedLoopConfig::with_lags(ctl.config().clone(), matrices(plant, 6), lags).unwrap();
     let mut st = cl.state_from(ctl.state()).unwrap();
     let c = ctl.config();
     let mut ex = LoopExcitation::new(c.n_ref(), c.n_sens(), sigmas, seed, None).unwrap();
@@ -92,10 +121,22 @@ fn check<const L: usize>(
     n: usize,
     chunks: usize,
 ) -> Vec<u32> {
-    let plants: Vec<_> = (0..k).map(perturbed).collect();
+    check_lagged::<L>(ctl, k, sigmas, n, chunks, &[])
+}
+
+/// [`check`] with the plants of [`lagged`] on the delay lines `lags` (flat `[input, lag]`).
+fn check_lagged<const L: usize>(
+    ctl: &Controller,
+    k: usize,
+    sigmas: [f64; 3],
+    n: usize,
+    chunks: usize,
+    lags: &[usize],
+) -> Vec<u32> {
+    let plants: Vec<_> = (0..k).map(|i| lagged(i, lags.len() / 2)).collect();
     let views: Vec<_> = plants.iter().map(|p| matrices(p, 6)).collect();
     let seeds: Vec<u64> = (0..k as u64).map(|i| 1000 + 17 * i).collect();
-    let lanes = LanesConfig::<L>::new(ctl, &views).unwrap();
+    let lanes = LanesConfig::<L>::with_lags(ctl, &views, lags).unwrap();
     let mut st = lanes.new_state(&seeds, sigmas, None).unwrap();
     let (dec, nw) = (8, lanes.n_weights());
     let m = n / chunks;
@@ -113,7 +154,7 @@ fn check<const L: usize>(
     }
     let mut latched = Vec::new();
     for i in 0..k {
-        let (js, ws, faults) = single(ctl, &plants[i], seeds[i], sigmas, n, dec);
+        let (js, ws, faults) = single(ctl, &plants[i], lags, seeds[i], sigmas, n, dec);
         close(&j[i], &js, &format!("lane {i} J"));
         close(&w[i], &ws, &format!("lane {i} w_hist"));
         close(
@@ -139,6 +180,34 @@ fn every_lane_is_its_single_loop() {
     assert!(faults.iter().all(|&f| f == 0), "{faults:?}");
     // Eight lanes per group, K = 3 (one padded group), white floor motion only.
     check::<8>(&ctl, 3, [1.0, 0.0, 0.0], 2000, 1);
+}
+
+#[test]
+fn lanes_with_delay_lines_are_their_single_loops() {
+    // Taps on a0 and on u (lags 1 to 9, one input tapped twice), the ring wrapping many times
+    // over and across chunk boundaries; K = 6 pads the second group of 4. The lags change
+    // the run: the same plants with their tap columns and no delay lines are other loops.
+    let lags = [0, 2, 4, 1, 2, 9, 3, 1, 0, 5];
+    let ctl = controller(GuardConfig::default(), None);
+    let faults = check_lagged::<4>(&ctl, 6, [1.0, 0.05, 0.02], 3000, 3, &lags);
+    assert!(faults.iter().all(|&f| f == 0), "{faults:?}");
+    check_lagged::<LANES>(&ctl, 3, [1.0, 0.0, 0.0], 2000, 1, &lags);
+    let plant = lagged(0, lags.len() / 2);
+    let with = single(&ctl, &plant, &lags, 1000, [1.0, 0.0, 0.0], 500, 8).0;
+    let shifted = single(
+        &ctl,
+        &plant,
+        &[0, 1, 4, 1, 2, 9, 3, 1, 0, 5],
+        1000,
+        [1.0, 0.0, 0.0],
+        500,
+        8,
+    )
+    .0;
+    assert!(with
+        .iter()
+        .zip(&shifted)
+        .any(|(a, b)| (a - b).abs() > 1e-6 * a.abs().max(1e-300)));
 }
 
 #[test]
@@ -257,6 +326,25 @@ fn builder_refuses_what_lanes_cannot_run() {
         LanesConfig::<4>::new(&ctl, &[matrices(&p, 6), matrices(&bad, 6)]).unwrap_err(),
         ConfigError::NotBlockDiagonal {
             what: "plant_a",
+            ..
+        }
+    ));
+    let wide = lagged(0, 2);
+    for (lags, index) in [(&[0, 2, 5, 1][..], 2), (&[0, 0, 1, 3][..], 1)] {
+        match LanesConfig::<4>::with_lags(&ctl, &[matrices(&wide, 6)], lags).unwrap_err() {
+            ConfigError::OutOfRange {
+                what: "plant_lags",
+                index: i,
+                ..
+            } => assert_eq!(i, index, "{lags:?}"),
+            other => panic!("{lags:?}: {other:?}"),
+        }
+    }
+    // Two taps in plant_b's columns, one in plant_lags: the plant's sizes are refused.
+    assert!(matches!(
+        LanesConfig::<4>::with_lags(&ctl, &[matrices(&wide, 6)], &[0, 2]).unwrap_err(),
+        ConfigError::Size {
+            what: "plant_b",
             ..
         }
     ));
