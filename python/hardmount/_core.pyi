@@ -310,7 +310,10 @@ class Lanes:
     (K, n_sens, n_ref + n_act), each block diagonal and stable. Lane i is driven by the
     signals of seeds[i] generated in the core (streams 0, 1, 2 of Excitation: a0 with
     sigma_a0, optionally shaped by shape_sos, n0 with sigma_n0, n1 with sigma_n1); per lane
-    the result is ClosedLoop's with that plant and those signals. Runs the lanes in groups
+    the result is ClosedLoop's with that plant and those signals. ``plant_lags`` (n_taps, 2)
+    of [input, lag]: delay lines on every plant's inputs, as ClosedLoop's (one structure for
+    all lanes, each lane its own history); plant_b and plant_d then have n_ref + n_taps +
+    n_act columns, [a0; taps; u]. Runs the lanes in groups
     of group_lanes (8: one AVX-512 register, two AVX2 ones; a lane's numbers do not depend
     on it), the lane index innermost (SIMD); no actuator limits (u_max)."""
 
@@ -329,6 +332,7 @@ class Lanes:
         sigma_n0: float = 0.0,
         sigma_n1: float = 0.0,
         shape_sos: ArrayLike | None = None,
+        plant_lags: ArrayLike | None = None,
     ) -> None: ...
     def run(self, n_samples: int, *, decimate: int = 64) -> dict[str, np.ndarray]:
         """Every lane n_samples on: dict(J=(K, N), w_hist=(K, N // decimate, n_w)); w_hist[i, s]

@@ -13,7 +13,11 @@ use hardmount_core::{
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::{prelude::*, types::PyDict};
 
-use crate::{float_array, selftuning::SelfTuningController, view, ArrayLike, Dim, Error};
+use crate::{
+    float_array,
+    selftuning::{lag_pairs, SelfTuningController},
+    view, ArrayLike, Dim, Error,
+};
 
 /// A cascade from an optional `(n_sections, 6)` argument.
 fn shape_cascade(name: &str, sos: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Cascade>> {
@@ -80,6 +84,9 @@ impl Excitation {
 /// + n_act), each block-diagonal stable (a real modal form). Lane i is driven by the
 /// signals of ``seeds[i]`` (streams 0, 1, 2: a0 with ``sigma_a0``, optionally shaped by
 /// ``shape_sos``, n0 with ``sigma_n0``, n1 with ``sigma_n1``), generated in the core.
+/// ``plant_lags`` (n_taps, 2) of [input, lag]: delay lines on every plant's inputs, as
+/// ``ClosedLoop``'s (one structure for all lanes, each lane its own history); ``plant_b``
+/// and ``plant_d`` then have n_ref + n_taps + n_act columns, [a0; taps; u].
 /// Per lane the result is that of ``ClosedLoop`` with that plant and those signals.
 #[pyclass(module = "hardmount._core")]
 pub struct Lanes {
@@ -91,7 +98,8 @@ pub struct Lanes {
 impl Lanes {
     #[new]
     #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d, seeds,
-                        sigma_a0 = 1.0, sigma_n0 = 0.0, sigma_n1 = 0.0, shape_sos = None))]
+                        sigma_a0 = 1.0, sigma_n0 = 0.0, sigma_n1 = 0.0, shape_sos = None,
+                        plant_lags = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         controller: PyRef<'_, SelfTuningController>,
@@ -104,10 +112,13 @@ impl Lanes {
         sigma_n0: f64,
         sigma_n1: f64,
         shape_sos: Option<&Bound<'_, PyAny>>,
+        plant_lags: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let ctl = controller.core();
         let c = ctl.config();
         let (nr, ns, na) = (c.n_ref(), c.n_sens(), c.n_act());
+        let lags = lag_pairs(plant_lags)?;
+        let nt = lags.len() / 2;
         let m: [ArrayLike<'_>; 4] = [
             float_array("plant_a", plant_a)?,
             float_array("plant_b", plant_b)?,
@@ -116,8 +127,8 @@ impl Lanes {
         ];
         let k = m[0].shape().first().copied().unwrap_or(0);
         let n = m[0].shape().get(1).copied().unwrap_or(0);
-        let (kk, np, ni, nsd) = (Dim::Is(k), Dim::Is(n), Dim::Is(nr + na), Dim::Is(ns));
-        const IN: &str = "n_ref + n_act";
+        let (kk, np, ni, nsd) = (Dim::Is(k), Dim::Is(n), Dim::Is(nr + nt + na), Dim::Is(ns));
+        const IN: &str = "n_ref + n_taps + n_act";
         let abcd = [
             view(
                 "plant_a",
@@ -134,7 +145,7 @@ impl Lanes {
             )?,
             view("plant_d", &m[3], &["K", "n_sens", IN], &[kk, nsd, ni])?,
         ];
-        let sizes = [n * n, n * (nr + na), ns * n, ns * (nr + na)];
+        let sizes = [n * n, n * (nr + nt + na), ns * n, ns * (nr + nt + na)];
         let plants: Vec<SsMatrices<'_>> = (0..k)
             .map(|i| {
                 let part = |j: usize| &abcd[j][i * sizes[j]..(i + 1) * sizes[j]];
@@ -147,7 +158,7 @@ impl Lanes {
                 }
             })
             .collect();
-        let config = LanesConfig::new(ctl, &plants).map_err(Error::from)?;
+        let config = LanesConfig::with_lags(ctl, &plants, &lags).map_err(Error::from)?;
         let sigmas = [sigma_a0, sigma_n0, sigma_n1];
         let shape = shape_cascade("shape_sos", shape_sos)?;
         let state = config

@@ -63,7 +63,7 @@ impl<'a> Plant<'a> {
 
 /// `plant_lags` (n_taps, 2) of whole numbers `[input, lag]` as the core's flat pairs;
 /// `None` or empty: no taps. Their ranges are the core's to check.
-fn lag_pairs(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<usize>> {
+pub(crate) fn lag_pairs(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<usize>> {
     let Some(obj) = obj.filter(|o| !o.is_none()) else {
         return Ok(Vec::new());
     };
