@@ -107,6 +107,55 @@ def test_every_lane_is_its_closed_loop(flexible12, design, sigmas):
     assert lanes.faults_latched == [0] * k
 
 
+def test_lanes_with_delay_lines_are_their_closed_loops(flexible12, design):
+    """Plants reading past inputs (a0 channel 0 three samples back, u channel 1 two back, each
+    lane its own tap coefficients in B and D): each lane against ClosedLoop with the same
+    plant_lags, to the tolerance of test_every_lane_is_its_closed_loop, over chunked calls."""
+    k, n, nr = 3, 3200, design.n_ref
+    _, plants = _plants(flexible12, design, k)
+    lags = np.array([[0, 3], [nr + 1, 2]])
+    rng = np.random.default_rng(3)
+
+    def with_taps(P):
+        # the delayed copies, scaled: the u tap small, as the controller's P2hat lacks it
+        scale = np.array([0.3, 0.03]) * rng.uniform(0.5, 1.0, len(lags))
+        tb, td = P.B[:, lags[:, 0]] * scale, P.D[:, lags[:, 0]] * scale
+        return dict(plant_a=P.A, plant_b=np.hstack([P.B[:, :nr], tb, P.B[:, nr:]]), plant_c=P.C,
+                    plant_d=np.hstack([P.D[:, :nr], td, P.D[:, nr:]]))
+
+    args = [with_taps(P) for P in plants]
+    seeds = [8, 2, 9]
+    lanes = _core.Lanes(controller=build_controller(design), seeds=seeds, plant_lags=lags,
+                        **{key: np.stack([a[key] for a in args]) for key in args[0]})
+    outs = [lanes.run(m, decimate=32) for m in (1024, 2176)]
+    J = np.concatenate([o["J"] for o in outs], axis=1)
+    w = np.concatenate([o["w_hist"] for o in outs], axis=1)
+
+    def single(i, a0, lags=lags):
+        loop = _core.ClosedLoop(controller=build_controller(design), plant_lags=lags, **args[i])
+        return loop.run(a0, decimate=32)
+
+    for i, s in enumerate(seeds):
+        a0, _, _ = white_excitation(design, seed=s)(n)
+        ref, nudged = single(i, a0), single(i, np.nextafter(a0, np.inf))
+        for got, key in ((J[i], "J"), (w[i], "w_hist"), (lanes.weights[i], "w_final")):
+            ulp_effect = np.max(np.abs(nudged[key] - ref[key]))
+            tol = max(100 * ulp_effect, 1e-12 * np.max(np.abs(ref[key])))
+            assert tol <= 1e-9 * np.max(np.abs(ref[key])), (key, ulp_effect)
+            assert np.max(np.abs(got - ref[key])) <= tol, (i, key)
+        assert np.max(np.abs(ref["w_final"])) > 0.1  # the weights did adapt
+        # the delay lines are in the run: other lags are another loop
+        other = single(i, a0, lags=np.array([[0, 4], [nr + 1, 2]]))
+        assert np.max(np.abs(other["J"] - ref["J"])) > 1e-6 * np.max(np.abs(ref["J"]))
+    assert lanes.faults_latched == [0] * k
+    with pytest.raises(ValueError, match="plant_b must have shape"):
+        _core.Lanes(controller=build_controller(design), seeds=seeds, plant_lags=lags[:1],
+                    **{key: np.stack([a[key] for a in args]) for key in args[0]})
+    with pytest.raises(ValueError, match="plant_lags"):
+        _core.Lanes(controller=build_controller(design), seeds=seeds, plant_lags=[[0, 0], [nr + 1, 2]],
+                    **{key: np.stack([a[key] for a in args]) for key in args[0]})
+
+
 def test_lanes_refuse_bad_plants(flexible12, design):
     _, plants = _plants(flexible12, design, 2)
     A = np.stack([P.A for P in plants])
