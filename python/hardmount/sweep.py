@@ -15,7 +15,10 @@ sweep --plant FILE``): the true plant moves the nominal one's poles and zeros
 (``perturbed_plant``: natural frequencies and damping ratios by up to ``rel``, real roots'
 radii and every element's gain likewise; zeros at z = 1 and delays stay), the controller is
 hardmount.design of the nominal P2hat and is tuned in the core's closed loop on the true
-plant (one loop per case, delays on its delay lines). With no model there is no w*: the
+plant (one loop per case, delays on its delay lines). The lanes have delay lines too
+(``Lanes(..., plant_lags=...)``), but they run the FeLMS update only, and what hardmount.design
+picks for a plant file's P2hat with a delay is another (mfxrls or fxlms: FeLMS needs a
+biproper P2hat, so no delay on u). With no model there is no w*: the
 biases are against the causal Wiener optimum of the design's basis on the true plant (of a1
 for ``bias_vs_true_wstar``, of the algorithm's own cost for ``bias_vs_wopt``), the
 reductions are of the a1 power with white a0 (the tuned weights, and the "model-based"
@@ -266,7 +269,8 @@ def _plant_optima(design, plant) -> tuple:
 
 
 def _evaluate_plant_group(group: list) -> dict:
-    """Cases around one nominal plant (module doc), each tuned in its own closed loop."""
+    """Cases around one nominal plant (module doc), each tuned in its own closed loop: the
+    design's update is not one the lanes run (module doc)."""
     from .plant_file import plant_design
     from .selftuning.analysis import average_relative_bias
     from .selftuning.simulate import simulate
