@@ -283,7 +283,9 @@ def _evaluate_plant_group(group: list) -> dict:
     rows = {}
     for case in group:
         true = perturbed_plant(nominal, case.rel, case.seed)
-        res = simulate(design, case.duration_s, plant=true.system, seed=case.seed)
+        # the row judges a1 from the weights against the true plant's optimum, so the frozen
+        # loop that simulate runs beside it for a1 without feedforward is not needed
+        res = simulate(design, case.duration_s, plant=true.system, seed=case.seed, compare_off=False)
         w = res.w_mean_tail
         finite = bool(np.all(np.isfinite(res.J)) and np.all(np.isfinite(res.w_final)))
         a1, own = _plant_optima(design, true)
