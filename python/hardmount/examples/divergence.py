@@ -29,28 +29,29 @@ WORSE = 2.0
 #: Step of FxLMS where the model is wrong: one that is stable with the right model.
 MODEL_MU = 0.01
 #: name -> (update, what is wrong, the second from which a1 stays no worse than
-#: feedforward off, as stated: measured on this run with 1 to 5 s to spare). mu_bar >= 2
+#: feedforward off, as stated: measured on this machine with 3 s or half of it to spare:
+#: runaways are chaotic, and another machine's rounding takes another path). mu_bar >= 2
 #: is refused by design (eq. 45), so 19 times a stable step is the largest that can be
 #: asked for. The MIMO FxLMS with 90 degrees of phase error creeps up slowly and is caught
-#: when a1 reaches off_ratio (4) times feedforward off.
+#: when a1 stays sqrt(off_ratio) (2) times feedforward off.
 SCENARIOS = {
-    "fxlms_step_10x": ("fxlms", "mu_bar 1.0, ten times a stable step", 6),
-    "fxlms_step_19x": ("fxlms", "mu_bar 1.9, 19 times a stable step", 8),
-    "fxlms_sign_flipped": ("fxlms", f"P2hat with its sign flipped (mu_bar {MODEL_MU})", 5),
-    "mfxrls_sign_flipped": ("mfxrls", "P2hat with its sign flipped", 4),
-    "fxlms_lag_86deg": ("fxlms", f"P2hat 12 samples late: 86 degrees at 40 Hz (mu_bar {MODEL_MU})", 6),
-    "mfxrls_lag_86deg": ("mfxrls", "P2hat 12 samples late: 86 degrees at 40 Hz", 6),
-    "fxlms_gain_x5": ("fxlms", f"the plant's gain x5 in mid-run (mu_bar {MODEL_MU})", 3),
-    "mfxrls_gain_x5": ("mfxrls", "the plant's gain x5 in mid-run", 5),
-    "mimo_fxlms_step_10x": ("fxlms", "2x2 platform, 16 taps, mu_bar 1.0", 4),
-    "mimo_fxlms_step_19x": ("fxlms", "2x2 platform, 16 taps, mu_bar 1.9", 4),
-    "mimo_fxlms_sign_flipped": ("fxlms", f"2x2 platform, P2hat with its sign flipped (mu_bar {MODEL_MU})", 7),
-    "mimo_mfxrls_sign_flipped": ("mfxrls", "2x2 platform, P2hat with its sign flipped", 5),
+    "fxlms_step_10x": ("fxlms", "mu_bar 1.0, ten times a stable step", 9),
+    "fxlms_step_19x": ("fxlms", "mu_bar 1.9, 19 times a stable step", 7),
+    "fxlms_sign_flipped": ("fxlms", f"P2hat with its sign flipped (mu_bar {MODEL_MU})", 7),
+    "mfxrls_sign_flipped": ("mfxrls", "P2hat with its sign flipped", 7),
+    "fxlms_lag_86deg": ("fxlms", f"P2hat 12 samples late: 86 degrees at 40 Hz (mu_bar {MODEL_MU})", 8),
+    "mfxrls_lag_86deg": ("mfxrls", "P2hat 12 samples late: 86 degrees at 40 Hz", 5),
+    "fxlms_gain_x5": ("fxlms", f"the plant's gain x5 in mid-run (mu_bar {MODEL_MU})", 4),
+    "mfxrls_gain_x5": ("mfxrls", "the plant's gain x5 in mid-run", 7),
+    "mimo_fxlms_step_10x": ("fxlms", "2x2 platform, 16 taps, mu_bar 1.0", 5),
+    "mimo_fxlms_step_19x": ("fxlms", "2x2 platform, 16 taps, mu_bar 1.9", 5),
+    "mimo_fxlms_sign_flipped": ("fxlms", f"2x2 platform, P2hat with its sign flipped (mu_bar {MODEL_MU})", 9),
+    "mimo_mfxrls_sign_flipped": ("mfxrls", "2x2 platform, P2hat with its sign flipped", 6),
     "mimo_fxlms_lag_90deg": ("fxlms", "2x2 platform, P2hat's actuators 90 degrees late at the heave mode "
-                             f"(mu_bar {MODEL_MU})", 32),
-    "mimo_mfxrls_lag_90deg": ("mfxrls", "2x2 platform, P2hat's actuators 90 degrees late at the heave mode", 4),
-    "mimo_fxlms_gain_x5": ("fxlms", f"2x2 platform, the plant's gain x5 in mid-run (mu_bar {MODEL_MU})", 3),
-    "mimo_mfxrls_gain_x5": ("mfxrls", "2x2 platform, the plant's gain x5 in mid-run", 4),
+                             f"(mu_bar {MODEL_MU})", 27),
+    "mimo_mfxrls_lag_90deg": ("mfxrls", "2x2 platform, P2hat's actuators 90 degrees late at the heave mode", 11),
+    "mimo_fxlms_gain_x5": ("fxlms", f"2x2 platform, the plant's gain x5 in mid-run (mu_bar {MODEL_MU})", 4),
+    "mimo_mfxrls_gain_x5": ("mfxrls", "2x2 platform, the plant's gain x5 in mid-run", 5),
 }
 #: Seconds of each run (the mid-run changes at half of it).
 SECONDS = 40

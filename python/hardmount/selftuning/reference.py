@@ -251,6 +251,10 @@ class _Update:
         """`Update::disturbance`: no model of the feedforward's part of a1."""
         return None
 
+    def learns_while_held(self):
+        """`Update::learns_while_held`: by default not."""
+        return False
+
     def on_rollback(self):
         """`Update::on_rollback`: nothing to forget."""
 
@@ -389,6 +393,9 @@ class DelayCompensatedRls(_Update):
         self.P = self.p0 * np.eye(self.n)
         self.power = 0.0
 
+    def learns_while_held(self):
+        return True
+
     def disturbance(self):
         return self.fx.d
 
@@ -506,7 +513,7 @@ class _FloorTest:
     def __init__(self):
         self.a0_power = self.a1 = self.a0 = self.y = self.d = 0.0
         self.level_d = self.level_a0 = 0.0
-        self.measured = self.waited = self.settle = self.worse_run = self.quiet = self.strikes = 0
+        self.measured = self.waited = self.worse_run = self.quiet = self.strikes = 0
 
 
 class Guard:
@@ -531,6 +538,8 @@ class Guard:
         self.floor_beta = 1.0 / floor_window
         self.floor_forgive = min(floor_window * FLOOR_FORGIVE, U32_MAX)
         self.floor_wait = min(FLOOR_WAIT * self.warmup_len, U32_MAX)
+        self.floor_ratio = float(np.sqrt(c["off_ratio"]))
+        self.floor_after = self.warmup_len
         self.n_ref, self.n_sens = n_ref, n_sens
         self.u_good = np.zeros(n_act)
         self.u_from = np.zeros(n_act)
@@ -757,19 +766,15 @@ class Guard:
         elif small:
             f.level_d += beta * (d2 - f.level_d)
             f.level_a0 += beta * (f.a0_power - f.level_a0)
-        if f.settle > 0:
-            f.settle -= 1
-            f.a1 = 0.0
-            f.a0 = 0.0
         f.quiet = _sat_add(f.quiet)
         if f.quiet >= self.floor_forgive:
             f.quiet = 0
             f.strikes = max(f.strikes - 1, 0)
         seen = self.a1_avg > self.config["off_ratio"] * self.off_avg
         worse = (adapting and not seen and f.measured >= n
-                 and f.a1 * f.level_a0 > self.config["off_ratio"] * f.level_d * f.a0)
+                 and f.a1 * f.level_a0 > self.floor_ratio * f.level_d * f.a0)
         f.worse_run = _sat_add(f.worse_run) if worse else 0
-        if f.worse_run < self.worse_after:
+        if f.worse_run < self.floor_after:
             return 0
         strikes = _sat_add(f.strikes)
         self.floor = _FloorTest()
@@ -816,7 +821,6 @@ class Guard:
         self.probation = self.LAST_GOOD
         self.floor.a1 = 0.0
         self.floor.a0 = 0.0
-        self.floor.settle = self.warmup_len
 
     def end_probation(self, w):
         high = not self.cost_fast <= self.config["cost_ratio"] * self.cost_ref
@@ -973,10 +977,19 @@ class ReferenceController:
         return c
 
     # -- the kernel ---------------------------------------------------------------------------
+    def output_held(self):
+        """`SelfTuningConfig::output_held`: the output formed with the trusted weights while
+        the floor test measures, for an update that learns meanwhile."""
+        return self.lms.learns_while_held() and self.adapting and self.guard.measuring()
+
+    def output_weights(self):
+        """The weights this sample's output is formed with."""
+        return self.guard.w_trusted.reshape(self.W.shape) if self.output_held() else self.W
+
     def feedforward(self, a0):
         """Steps 1-2: regressor and u_FF with W(k)."""
         self.psi = self.basis.regressor(a0)
-        self.u_ff = self.basis.output(self.W, self.psi)
+        self.u_ff = self.basis.output(self.output_weights(), self.psi)
 
     def step(self, a0, a1):
         """`SelfTuningConfig::step`: returns (u, J)."""
@@ -990,7 +1003,7 @@ class ReferenceController:
         bad = self.check_measurement(a1)
         if bad:
             return u, g.hold(bad, u)
-        j, mu = self.lms.measure(self.psi, a1, self.W)
+        j, mu = self.lms.measure(self.psi, a1, self.output_weights())
         u[:] = self.u_ff
         if self.fb is not None:
             u -= self.fb_gain @ self.fb.step(a1)
@@ -1033,10 +1046,11 @@ class ReferenceController:
         g.observe(self.lms.normalized(j, mu0))
         d = self.lms.disturbance()
         measuring = d is not None and g.measuring()
-        adapt = self.adapting and not measuring and g.may_adapt(sat)
-        norm2 = self.lms.update(self.W, mu) if adapt else 0.0
+        held = self.output_held()
+        adapt = self.adapting and g.may_adapt(sat)
+        norm2 = self.lms.update(self.W, 0.0 if measuring and not held else mu) if adapt else 0.0
         w = self.W.ravel()
-        g.good(w, u, j, norm2, self.adapting, adapt, sat)
+        g.good(w, u, j, norm2, self.adapting, adapt and not measuring, sat)
         if d is not None:
             g.off_test(w, a1, d, self.adapting)
         self.W = w.reshape(self.W.shape)
@@ -1211,7 +1225,7 @@ class ReferenceClosedLoop:
             j = g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
             _, a1m = self.open_response(y0, u, n1, o1)
             return j, a1m, u
-        j, mu = c.lms.measure(c.psi, a1m, c.W)
+        j, mu = c.lms.measure(c.psi, a1m, c.output_weights())
         j = c.finish(u, j, mu, saturated, a1m)
         if c.faults & NONFINITE_OUTPUT:
             _, a1m = self.open_response(y0, u, n1, o1)

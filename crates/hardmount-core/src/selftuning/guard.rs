@@ -319,6 +319,13 @@ pub(crate) struct Guard {
     floor_beta: f64,
     /// Samples after which one floor-test strike is forgiven.
     floor_forgive: u32,
+    /// Samples of a1 above the floor test's bound that make a runaway (`16 cost_window`): a
+    /// transient of the update (a changed plant it is tuning to) passes, a wrong model's
+    /// persistent level does not.
+    floor_after: u32,
+    /// `sqrt(off_ratio)`: the floor test's bound. Its averages are 16 times longer than the
+    /// off test's, so it judges at the square root of the same factor (3 dB at 6 dB).
+    floor_ratio: f64,
 }
 
 /// The smallest step scale divergences leave (ten halvings).
@@ -432,6 +439,8 @@ impl Guard {
             warmup: c.cost_window.saturating_mul(4),
             worse_after: (c.cost_window / 4).max(1),
             floor_beta: 1.0 / f64::from(c.cost_window.saturating_mul(FLOOR_WINDOWS_PER_COST)),
+            floor_ratio: libm::sqrt(c.off_ratio),
+            floor_after: c.cost_window.saturating_mul(4),
             floor_forgive: c
                 .cost_window
                 .saturating_mul(FLOOR_WINDOWS_PER_COST)
@@ -690,8 +699,8 @@ impl Guard {
 
     /// The floor test, on every good sample of an update that estimates `d` (see
     /// [`FloorTest`]): a1's power over `floor_window` samples, per unit power of the floor
-    /// signals `a0`, above `off_ratio` times the level without feedforward for
-    /// `cost_window / 4` samples in a row is a runaway that the off test cannot see (the
+    /// signals `a0`, above `sqrt(off_ratio)` times the level without feedforward for
+    /// `4 cost_window` samples in a row is a runaway that the off test cannot see (the
     /// model's gradient and its estimate `d` are wrong together: a flipped sign, a large
     /// phase error, a plant whose gain changed). The level is `d`'s power per unit `a0`,
     /// measured first over `4 cost_window` samples with the trusted weights (the off test's
@@ -740,12 +749,6 @@ impl Guard {
             f.level_d += beta * (d2 - f.level_d);
             f.level_a0 += beta * (f.a0_power - f.level_a0);
         }
-        if f.settle > 0 {
-            // after a rollback: the plant's ring-down, neither averaged nor judged
-            f.settle -= 1;
-            f.a1 = 0.0;
-            f.a0 = 0.0;
-        }
         f.quiet = f.quiet.saturating_add(1);
         if f.quiet >= self.floor_forgive {
             f.quiet = 0;
@@ -758,13 +761,13 @@ impl Guard {
         let worse = adapting
             && !seen
             && f.measured >= self.warmup
-            && f.a1 * f.level_a0 > self.config.off_ratio * f.level_d * f.a0;
+            && f.a1 * f.level_a0 > self.floor_ratio * f.level_d * f.a0;
         f.worse_run = if worse {
             f.worse_run.saturating_add(1)
         } else {
             0
         };
-        if f.worse_run < self.worse_after {
+        if f.worse_run < self.floor_after {
             return 0;
         }
         self.floor_runaway(gs, w)
@@ -847,10 +850,11 @@ impl Guard {
         gs.since_snapshot = 0;
         gs.warmup = self.warmup;
         gs.probation = Probation::LastGood;
-        // The floor test's averages start again after the plant has rung down.
+        // The floor test's averages start again with the restored weights (a runaway caught
+        // is not counted twice: during the ring-down of a right model's runaway the off test
+        // sees a1 above d, and the floor test leaves it to the off test).
         gs.floor.a1 = 0.0;
         gs.floor.a0 = 0.0;
-        gs.floor.settle = self.warmup;
     }
 
     /// After a rollback the cost is watched with the restored weights for one warm-up.
@@ -1008,10 +1012,8 @@ struct FloorTest {
     level_d: f64,
     level_a0: f64,
     measured: u32,
-    /// Samples since the measuring phase began; samples after a rollback before `a1` and
-    /// `a0` are averaged again.
+    /// Samples since the measuring phase began.
     waited: u32,
-    settle: u32,
     /// Consecutive samples above the level, samples since the last strike was forgiven,
     /// strikes.
     worse_run: u32,
@@ -1108,6 +1110,12 @@ impl GuardState {
     /// The weights a rollback would restore.
     pub fn last_good_weights(&self) -> &[f64] {
         &self.w_good
+    }
+
+    /// The weights last set by the user (what the output is formed with while the floor
+    /// test measures, for an update that learns meanwhile).
+    pub(crate) fn trusted_weights(&self) -> &[f64] {
+        &self.w_trusted
     }
 
     /// Whether adaptation is suspended by the guard (waiting for good samples).
@@ -1214,15 +1222,17 @@ mod tests {
     }
 
     /// The floor test: the first `4 cost_window` samples measure the level (the update held),
-    /// counting only samples where the model's share is small; a1 at `off_ratio` times that
-    /// level per unit a0 never trips it, a little above it does once the averages cross,
+    /// counting only samples where the model's share is small; a1 at `sqrt(off_ratio)` times
+    /// that level per unit a0 never trips it, a little above it does once the averages cross,
     /// with a1 and d alike (the off test blind), restoring the trusted weights, halving the
     /// step and measuring again; the second such runaway stops adaptation. Where the off
     /// test sees a1 above d, the floor test leaves it to the off test.
     #[test]
     fn floor_test_measures_first_then_catches_what_the_off_test_cannot() {
+        // off_ratio 16: the floor test's bound is its square root, 4, exactly
         let config = GuardConfig {
             cost_window: 8,
+            off_ratio: 16.0,
             ..GuardConfig::default()
         };
         let g = Guard::new(config, 1).unwrap();
@@ -1294,7 +1304,7 @@ mod tests {
             sample(&mut gs, &mut w, 1.0, 1.0);
         }
         let mut k = 0;
-        while sample(&mut gs, &mut w, 3.0, 1.0) == 0 {
+        while sample(&mut gs, &mut w, 5.0, 1.0) == 0 {
             k += 1;
             assert!(k < 20 * warmup);
         }

@@ -177,6 +177,13 @@ impl Update for MfxRls {
         Some(&st.fx.d)
     }
 
+    /// Its error `d + r^T w` needs only the estimate d (made with the weights that gave the
+    /// output) and its own weights: it learns while the guard holds the output.
+    #[inline(always)]
+    fn learns_while_held(&self) -> bool {
+        true
+    }
+
     /// RLS takes its own gain: `mu_bar` scales the RLS correction (1: the plain RLS step).
     #[inline(always)]
     fn step_size(&self, mu_bar: f64, _eps: f64, _p: f64) -> f64 {

@@ -557,6 +557,17 @@ impl SelfTuningConfig {
     }
 
     /// [`Self::feedforward`] with the arithmetic of a dispatched path.
+    /// Whether this sample's output is formed with the trusted weights rather than `W`: while
+    /// the guard's floor test measures the level without feedforward, for an update that
+    /// learns meanwhile ([`update::Update::learns_while_held`]); its weights take over when
+    /// the measuring ends.
+    #[inline(always)]
+    fn output_held(&self, st: &SelfTuningState) -> bool {
+        self.update.learns_while_held()
+            && st.adapting
+            && self.guard.measuring(&st.guard)
+    }
+
     #[inline(always)]
     pub(crate) fn feedforward_with<A: Arith>(
         &self,
@@ -570,8 +581,12 @@ impl SelfTuningConfig {
             return bad;
         }
         self.basis.regressor(a, &mut st.basis, a0, &mut st.psi);
-        self.basis
-            .output(a, &mut st.basis, &st.w, &st.psi, &mut st.u_ff);
+        let w = if self.output_held(st) {
+            st.guard.trusted_weights()
+        } else {
+            &st.w
+        };
+        self.basis.output(a, &mut st.basis, w, &st.psi, &mut st.u_ff);
         0
     }
 
@@ -638,7 +653,15 @@ impl SelfTuningConfig {
                 u,
             );
         }
-        let (j, power) = self.update.measure(a, &mut st.update, &st.psi, a1, &st.w);
+        // While the guard measures, an update that learns meanwhile learns on `st.w` while
+        // the output was formed with the trusted weights (`Self::output_held`).
+        let held = self.output_held(st);
+        let w_out = if held {
+            st.guard.trusted_weights()
+        } else {
+            &st.w
+        };
+        let (j, power) = self.update.measure(a, &mut st.update, &st.psi, a1, w_out);
         let mu = self.update.step_size(self.mu_bar, self.eps, power) * st.guard.step_scale();
         if !(j.is_finite() && mu.is_finite() && mu > 0.0) {
             // The error filter or the regressor overflowed: as a non-finite output.
@@ -658,9 +681,12 @@ impl SelfTuningConfig {
         );
         // An update that estimates a1 without feedforward waits while the guard measures
         // that level with the trusted weights (the floor test, docs/guard-rails.md).
+        // An update that learns while held does (on weights the output does not use yet);
+        // any other takes a step of zero, so that W stays exactly as it is.
         let measuring = self.update.disturbance(&st.update).is_some() && g.measuring(&st.guard);
-        let adapt = st.adapting && !measuring && g.may_adapt(&st.guard, sat);
+        let adapt = st.adapting && g.may_adapt(&st.guard, sat);
         let norm2 = if adapt {
+            let mu = if measuring && !held { 0.0 } else { mu };
             self.update.update(a, &mut st.update, &mut st.w, mu)
         } else {
             0.0
@@ -672,7 +698,7 @@ impl SelfTuningConfig {
             j,
             norm2,
             st.adapting,
-            adapt,
+            adapt && !measuring,
             sat,
         );
         if let Some(d) = self.update.disturbance(&st.update) {

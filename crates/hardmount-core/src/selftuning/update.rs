@@ -78,6 +78,15 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
         let _ = state;
         None
     }
+    /// Whether the update's error is formed from its estimate of a1 without feedforward and
+    /// its own weights (`d + S W psi`, delay-compensated), so that it learns rightly while
+    /// the output is formed with other weights (the guard's measuring phase: the trusted
+    /// ones). By default not: an update whose error is the measured a1 learns only from
+    /// the weights that made it, and takes a step of zero meanwhile.
+    #[inline(always)]
+    fn learns_while_held(&self) -> bool {
+        false
+    }
     /// The guard restored the last good weights: forget what the update learnt with the
     /// bad ones (by default nothing; RLS restarts its `P`, which diverging weights ruin too).
     #[inline(always)]
@@ -144,6 +153,12 @@ impl UpdateAlgorithm {
     #[inline(always)]
     pub(crate) fn disturbance<'s>(&self, st: &'s UpdateState) -> Option<&'s [f64]> {
         each_update!(self, st, (a, s) => a.disturbance(s), None)
+    }
+
+    /// [`Update::learns_while_held`].
+    #[inline(always)]
+    pub(crate) fn learns_while_held(&self) -> bool {
+        each_update!(self, a => a.learns_while_held())
     }
 
     /// After a rollback ([`Update::on_rollback`]).
