@@ -1,4 +1,5 @@
-//! State space with `A` block diagonal in 1x1 and 2x2 blocks (a real modal form).
+//! State space with `A` block diagonal in 1x1 and 2x2 blocks (a real modal form), or
+//! block triangular with consecutive blocks coupled one way (a chain, for repeated poles).
 //!
 //! `x[k+1] = A x[k] + B u[k]`, `y[k] = C x[k] + D u[k]`, the output computed from the old
 //! state. `A` costs three multiply-adds per state (a tridiagonal sweep) instead of `n`.
@@ -23,7 +24,8 @@ pub struct BlockDiagonal {
     n_outputs: usize,
     /// `A[i, i]`.
     diag: Vec<f64>,
-    /// `A[i, i + 1]`, zero unless states `i, i + 1` form a 2x2 block (`n - 1` values).
+    /// `A[i, i + 1]` (`n - 1` values): inside a 2x2 block, or a one-way coupling of two
+    /// consecutive blocks of a chain.
     upper: Vec<f64>,
     /// `A[i + 1, i]`, likewise.
     lower: Vec<f64>,
@@ -224,9 +226,16 @@ fn cd_rows(n: usize, p: usize, q: usize, c: &[f64], d: &[f64]) -> Vec<f64> {
 impl BlockDiagonal {
     /// Validate and copy row-major coefficients (shapes of [`crate::StateSpace::new`]).
     ///
-    /// `A` must be zero outside 1x1 and 2x2 diagonal blocks, found from its zero pattern:
-    /// states `i, i + 1` form a block when `A[i, i+1]` or `A[i+1, i]` is nonzero. Every block
-    /// must be stable: `|a| < 1`, or for 2x2 `|det| < 1` and `|trace| < 1 + det`.
+    /// `A` must be tridiagonal, in 1x1 and 2x2 diagonal blocks found from its zero pattern:
+    /// states `i, i + 1` form a 2x2 block when `A[i, i+1]` and `A[i+1, i]` are both nonzero.
+    /// A coupling with one of the two zero is one way and joins consecutive blocks into a
+    /// chain (a Jordan chain of a repeated pole, a cascade of sections): `A` is then block
+    /// triangular, its eigenvalues those of its diagonal blocks, since a tridiagonal
+    /// matrix's characteristic polynomial depends on its couplings only through the
+    /// products `A[i, i+1] A[i+1, i]`. Two consecutive two-way couplings are a coupled group
+    /// of three states and are refused. Every block must be stable: `|a| < 1`, or for 2x2
+    /// `|det| < 1` and `|trace| < 1 + det`. The sweep computes `A x` from the old `x` only,
+    /// so a chain needs no order of its own.
     pub fn new(
         n_states: usize,
         n_inputs: usize,
@@ -245,24 +254,17 @@ impl BlockDiagonal {
                 col: k % n,
             });
         }
-        let coupled = |i: usize| i + 1 < n && (at(i, i + 1) != 0.0 || at(i + 1, i) != 0.0);
-        let (mut diag, mut upper, mut lower) = (
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-        );
+        let two_way = |i: usize| i + 1 < n && at(i, i + 1) != 0.0 && at(i + 1, i) != 0.0;
         let mut pairs = Vec::new();
         let mut i = 0;
         while i < n {
-            if coupled(i) {
-                if coupled(i + 1) {
-                    // States i, i+1, i+2 chained: a 3x3 (or larger) block.
-                    let (row, col) = if at(i + 1, i + 2) != 0.0 {
-                        (i + 1, i + 2)
-                    } else {
-                        (i + 2, i + 1)
-                    };
-                    return Err(FilterError::NotBlockDiagonal { row, col });
+            if two_way(i) {
+                if two_way(i + 1) {
+                    // States i, i+1, i+2 coupled both ways: a 3x3 (or larger) block.
+                    return Err(FilterError::NotBlockDiagonal {
+                        row: i + 1,
+                        col: i + 2,
+                    });
                 }
                 let (trace, det) = (
                     at(i, i) + at(i + 1, i + 1),
@@ -277,9 +279,6 @@ impl BlockDiagonal {
                     });
                 }
                 pairs.push(i);
-                diag.extend([at(i, i), at(i + 1, i + 1)]);
-                upper.extend([at(i, i + 1), 0.0]);
-                lower.extend([at(i + 1, i), 0.0]);
                 i += 2;
             } else {
                 if at(i, i).abs() >= 1.0 {
@@ -290,15 +289,12 @@ impl BlockDiagonal {
                         det: 0.0,
                     });
                 }
-                diag.push(at(i, i));
-                upper.push(0.0);
-                lower.push(0.0);
                 i += 1;
             }
         }
-        // `upper`/`lower` hold n - 1 couplings; the last pushed entry is a padding zero.
-        upper.truncate(n.saturating_sub(1));
-        lower.truncate(n.saturating_sub(1));
+        let diag: Vec<f64> = (0..n).map(|i| at(i, i)).collect();
+        let upper: Vec<f64> = (1..n).map(|i| at(i - 1, i)).collect();
+        let lower: Vec<f64> = (1..n).map(|i| at(i, i - 1)).collect();
         let b_inputs = nonzero_columns(n, p, b);
         let b_used: Vec<f64> = (0..n)
             .flat_map(|r| b[r * p..(r + 1) * p][b_inputs.clone()].iter().copied())
@@ -501,6 +497,114 @@ mod tests {
         }
     }
 
+    /// A chain of 13 states: a triple pole as a Jordan chain (couplings below the diagonal),
+    /// fed into a 2x2 block, which is fed by the next 2x2 block through `A[4, 5]` (above),
+    /// then a 1x1 block and a 2x2 block each fed by the block before, and a triple pole
+    /// chained above the diagonal: every kind of one-way coupling, across the sweep's
+    /// chunks of [`TRI`] rows.
+    fn chain_a() -> (usize, Vec<f64>) {
+        let n = 13;
+        let mut a = vec![0.0; n * n];
+        let mut set = |i: usize, j: usize, v: f64| a[i * n + j] = v;
+        for i in 0..3 {
+            set(i, i, 0.9);
+        }
+        set(1, 0, 1.0);
+        set(2, 1, 0.7);
+        for (i, (r, t)) in [
+            (3usize, (0.97f64, 0.2f64)),
+            (5, (0.9, 0.9)),
+            (8, (0.6, 2.0)),
+        ] {
+            let (c, s) = (r * t.cos(), r * t.sin());
+            set(i, i, c);
+            set(i, i + 1, -s * 0.5);
+            set(i + 1, i, s * 2.0);
+            set(i + 1, i + 1, c);
+        }
+        set(3, 2, 0.4);
+        set(4, 5, -1.3);
+        set(7, 7, -0.5);
+        set(7, 6, 0.8);
+        set(8, 7, 2.0);
+        for i in 10..13 {
+            set(i, i, -0.8);
+        }
+        set(10, 11, 0.6);
+        set(11, 12, -1.1);
+        (n, a)
+    }
+
+    /// The chain stepped by the kernel, on the scalar and the dispatched path, against a
+    /// plain dense `x' = A x + B u`, `y = C x + D u` loop.
+    #[test]
+    fn chain_matches_dense_loop() {
+        #[derive(Clone)]
+        struct Run<'a>(&'a BlockDiagonal, &'a [f64]);
+        impl crate::simd::Kernel for Run<'_> {
+            type Output = (Vec<f64>, Vec<f64>);
+            #[inline(always)]
+            fn run<A: Arith>(self, a: A) -> (Vec<f64>, Vec<f64>) {
+                let (bd, u) = (self.0, self.1);
+                let mut s = bd.new_state();
+                let mut y = vec![0.0; bd.n_outputs() * (u.len() / bd.n_inputs())];
+                for (u, y) in u
+                    .chunks_exact(bd.n_inputs())
+                    .zip(y.chunks_exact_mut(bd.n_outputs()))
+                {
+                    bd.process_with(a, &mut s, u, y);
+                }
+                (y, s.x().to_vec())
+            }
+        }
+        let (n, a) = chain_a();
+        let (p, q) = (3, 2);
+        let (b, c, d) = (
+            test_noise(31, n * p),
+            test_noise(32, q * n),
+            test_noise(33, q * p),
+        );
+        let bd = BlockDiagonal::new(n, p, q, &a, &b, &c, &d).unwrap();
+        assert_eq!(bd.pairs(), &[3, 5, 8]);
+        let steps = 3000;
+        let u = test_noise(34, p * steps);
+        let (mut x, mut y_ref) = (vec![0.0; n], Vec::with_capacity(q * steps));
+        for u in u.chunks_exact(p) {
+            for r in 0..q {
+                let cx: f64 = (0..n).map(|j| c[r * n + j] * x[j]).sum();
+                let du: f64 = (0..p).map(|j| d[r * p + j] * u[j]).sum();
+                y_ref.push(cx + du);
+            }
+            x = (0..n)
+                .map(|i| {
+                    let ax: f64 = (0..n).map(|j| a[i * n + j] * x[j]).sum();
+                    ax + (0..p).map(|j| b[i * p + j] * u[j]).sum::<f64>()
+                })
+                .collect();
+        }
+        let rel = |got: &[f64], want: &[f64]| {
+            let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let err = got
+                .iter()
+                .zip(want)
+                .fold(0.0f64, |m, (g, w)| m.max((g - w).abs()));
+            assert!(
+                scale > 1.0,
+                "the chain's states must grow past the input's scale"
+            );
+            err / scale
+        };
+        for path in [crate::simd::KernelPath::Scalar, crate::simd::detected()] {
+            let (y, xk) = crate::simd::run_on(path, Run(&bd, &u));
+            assert!(
+                rel(&y, &y_ref) < 1e-12,
+                "y, {path:?}: {:e}",
+                rel(&y, &y_ref)
+            );
+            assert!(rel(&xk, &x) < 1e-12, "x, {path:?}: {:e}", rel(&xk, &x));
+        }
+    }
+
     /// `B`'s zero columns outside its first and last nonzero one are skipped, with the
     /// same results as the dense product and the multiply-adds counted for the used ones.
     #[test]
@@ -570,9 +674,12 @@ mod tests {
         // Far off-diagonal entry.
         let e = d3(&[0.5, 0.0, 0.1, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5]).unwrap_err();
         assert_eq!(e, FilterError::NotBlockDiagonal { row: 0, col: 2 });
-        // Tridiagonal chain 0-1-2: a 3x3 block.
-        let e = d3(&[0.5, 0.1, 0.0, 0.0, 0.5, 0.0, 0.0, 0.2, 0.5]).unwrap_err();
-        assert_eq!(e, FilterError::NotBlockDiagonal { row: 2, col: 1 });
+        // Chain 0-1-2 coupled both ways at 0-1 and at 1-2: a 3x3 block.
+        let e = d3(&[0.5, 0.1, 0.0, 0.3, 0.5, 0.4, 0.0, 0.2, 0.5]).unwrap_err();
+        assert_eq!(e, FilterError::NotBlockDiagonal { row: 1, col: 2 });
+        assert!(e.to_string().contains("one way only"), "{e}");
+        // The same couplings one way each (a[0, 1] and a[2, 1]): triangular, accepted.
+        assert!(d3(&[0.5, 0.1, 0.0, 0.0, 0.5, 0.0, 0.0, 0.2, 0.5]).is_ok());
         // A dense random matrix.
         let e = d3(&test_noise(8, 9)).unwrap_err();
         assert_eq!(e, FilterError::NotBlockDiagonal { row: 0, col: 2 });
@@ -598,8 +705,8 @@ mod tests {
             }
         ));
         assert!(e.to_string().contains("|det| < 1"), "{e}");
-        // 2x2 with real poles 0.5 and -1.2 (trace -0.7, det -0.6: |trace| < 1 + det fails).
-        let e = d3(&[0.5, 0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, -1.2]).unwrap_err();
+        // 2x2 with real poles 0.44 and -1.14 (trace -0.7, det -0.5: |trace| < 1 + det fails).
+        let e = d3(&[0.5, 0.0, 0.0, 0.0, 0.5, 1.0, 0.0, -0.1, -1.2]).unwrap_err();
         assert!(matches!(
             e,
             FilterError::UnstableBlock {
@@ -608,6 +715,20 @@ mod tests {
                 ..
             }
         ));
+        // Upper triangular, poles 0.5 and -1.2 on the diagonal: the 1x1 block at 2.
+        let e = d3(&[0.5, 0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, -1.2]).unwrap_err();
+        assert!(matches!(
+            e,
+            FilterError::UnstableBlock {
+                state: 2,
+                size: 1,
+                ..
+            }
+        ));
+        // A Jordan chain's repeated pole just inside the circle, where 1 - trace + det of
+        // its triangular 2x2 (1e-20) is lost to rounding: judged entry by entry, accepted.
+        let r = 1.0 - 1e-10;
+        assert!(d3(&[r, 0.0, 0.0, 1.0, r, 0.0, 0.0, 1.0, r]).is_ok());
         // Stable real 2x2 (upper triangular: poles 0.5, -0.9) is accepted.
         assert!(d3(&[0.5, 0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, -0.9]).is_ok());
         assert!(matches!(

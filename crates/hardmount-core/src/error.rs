@@ -24,7 +24,8 @@ pub enum FilterError {
         /// Index of the section in the cascade.
         section: usize,
     },
-    /// `A[row, col]` is nonzero but lies outside every 1x1 or 2x2 diagonal block.
+    /// `A[row, col]` is nonzero off the tridiagonal, or (`|row - col| = 1`) couples a 2x2
+    /// block both ways to a third state.
     NotBlockDiagonal {
         /// Row of the offending entry.
         row: usize,
@@ -69,10 +70,16 @@ impl fmt::Display for FilterError {
             Self::NotNormalized { section } => {
                 write!(f, "section {section}: a0 must be 1 (divide the row by a0)")
             }
+            Self::NotBlockDiagonal { row, col } if row.abs_diff(col) == 1 => write!(
+                f,
+                "a[{row}, {col}] and a[{col}, {row}] couple a 2x2 block both ways to the next \
+                 state, a coupled group of 3 or more (consecutive blocks may be coupled one \
+                 way only, by a[i+1, i] or a[i, i+1] alone, e.g. a Jordan chain)"
+            ),
             Self::NotBlockDiagonal { row, col } => write!(
                 f,
-                "a[{row}, {col}] is nonzero outside the 1x1/2x2 diagonal blocks \
-                 (a must be block diagonal, e.g. a real modal form)"
+                "a[{row}, {col}] is nonzero off the tridiagonal (a must be 1x1/2x2 diagonal \
+                 blocks, consecutive ones coupled at most one way, e.g. a real modal form)"
             ),
             Self::UnstableBlock {
                 state,
@@ -145,7 +152,8 @@ pub enum ConfigError {
         /// Its `a2`.
         a2: f64,
     },
-    /// A state matrix is not block diagonal in 1x1 and 2x2 blocks.
+    /// A state matrix is not 1x1 and 2x2 diagonal blocks coupled at most one way between
+    /// consecutive blocks ([`FilterError::NotBlockDiagonal`]).
     NotBlockDiagonal {
         /// The matrix.
         what: &'static str,
@@ -323,10 +331,18 @@ impl fmt::Display for ConfigError {
                 "{what}: section {section} has a1 = {a1}, a2 = {a2}, a pole on or outside the \
                  unit circle (need |a2| < 1 and |a1| < 1 + a2)"
             ),
+            Self::NotBlockDiagonal { what, row, col } if row.abs_diff(col) == 1 => write!(
+                f,
+                "{what}[{row}, {col}] and {what}[{col}, {row}] couple a 2x2 block both ways to \
+                 the next state, a coupled group of 3 or more (consecutive blocks may be \
+                 coupled one way only, by {what}[i+1, i] or {what}[i, i+1] alone, e.g. a \
+                 Jordan chain)"
+            ),
             Self::NotBlockDiagonal { what, row, col } => write!(
                 f,
-                "{what}[{row}, {col}] is nonzero outside the 1x1/2x2 diagonal blocks \
-                 ({what} must be block diagonal, e.g. a real modal form)"
+                "{what}[{row}, {col}] is nonzero off the tridiagonal ({what} must be 1x1/2x2 \
+                 diagonal blocks, consecutive ones coupled at most one way, e.g. a real modal \
+                 form)"
             ),
             Self::UnstableBlock {
                 what,

@@ -39,7 +39,7 @@ fn single(
     n: usize,
     dec: usize,
 ) -> (Vec<f64>, Vec<f64>, u32) {
-    let cl = ClosedLoopConfig::new(ctl.config().clone(), matrices(plant, 6)).unwrap();
+    let cl = ClosedLoopConfig::new(ctl.config().clone(), matrices(plant, n_states(plant))).unwrap();
     let mut st = cl.state_from(ctl.state()).unwrap();
     let c = ctl.config();
     let mut ex = LoopExcitation::new(c.n_ref(), c.n_sens(), sigmas, seed, None).unwrap();
@@ -93,7 +93,26 @@ fn check<const L: usize>(
     chunks: usize,
 ) -> Vec<u32> {
     let plants: Vec<_> = (0..k).map(perturbed).collect();
-    let views: Vec<_> = plants.iter().map(|p| matrices(p, 6)).collect();
+    check_plants::<L>(ctl, &plants, sigmas, n, chunks)
+}
+
+/// The states of a plant from its `A` (`n x n`).
+fn n_states(plant: &[Vec<f64>; 4]) -> usize {
+    (0..=plant[0].len())
+        .find(|n| n * n == plant[0].len())
+        .unwrap()
+}
+
+/// [`check`] for the given plants, one per lane.
+fn check_plants<const L: usize>(
+    ctl: &Controller,
+    plants: &[[Vec<f64>; 4]],
+    sigmas: [f64; 3],
+    n: usize,
+    chunks: usize,
+) -> Vec<u32> {
+    let k = plants.len();
+    let views: Vec<_> = plants.iter().map(|p| matrices(p, n_states(p))).collect();
     let seeds: Vec<u64> = (0..k as u64).map(|i| 1000 + 17 * i).collect();
     let lanes = LanesConfig::<L>::new(ctl, &views).unwrap();
     let mut st = lanes.new_state(&seeds, sigmas, None).unwrap();
@@ -139,6 +158,81 @@ fn every_lane_is_its_single_loop() {
     assert!(faults.iter().all(|&f| f == 0), "{faults:?}");
     // Eight lanes per group, K = 3 (one padded group), white floor motion only.
     check::<8>(&ctl, 3, [1.0, 0.0, 0.0], 2000, 1);
+}
+
+/// Lane `i`'s plant with a triple pole at `0.8 + 0.03 i` on three more states: a Jordan
+/// chain below the diagonal fed by the last 2x2 block (`A[6, 5]`) in even lanes; in odd
+/// ones the states in reverse order, the chain above the diagonal, feeding that block
+/// (`A[5, 6]`).
+fn chained(i: usize) -> [Vec<f64>; 4] {
+    let [a6, b6, c6, d] = perturbed(i);
+    let (n6, p, q) = (6, 5, 2);
+    let n = n6 + 3;
+    let (bj, cj) = (
+        test_noise(200 + i as u64, 3 * p),
+        test_noise(300 + i as u64, q * 3),
+    );
+    let mut a = vec![0.0; n * n];
+    let (mut b, mut c) = (vec![0.0; n * p], vec![0.0; q * n]);
+    for r in 0..n6 {
+        a[r * n..r * n + n6].copy_from_slice(&a6[r * n6..(r + 1) * n6]);
+        b[r * p..(r + 1) * p].copy_from_slice(&b6[r * p..(r + 1) * p]);
+    }
+    let pole = 0.8 + 0.03 * i as f64;
+    // chain position m (0 first, fed by the input) on state st(m)
+    let st = |m: usize| {
+        if i.is_multiple_of(2) {
+            n6 + m
+        } else {
+            n - 1 - m
+        }
+    };
+    for m in 0..3 {
+        a[st(m) * n + st(m)] = pole;
+        if m > 0 {
+            a[st(m) * n + st(m - 1)] = 1.0;
+        }
+        b[st(m) * p..(st(m) + 1) * p].copy_from_slice(&bj[m * p..(m + 1) * p]);
+    }
+    if i.is_multiple_of(2) {
+        a[n6 * n + n6 - 1] = 0.3;
+    } else {
+        a[(n6 - 1) * n + n6] = 0.003; // the chain's end is large: a weak feed
+    }
+    for r in 0..q {
+        c[r * n..r * n + n6].copy_from_slice(&c6[r * n6..(r + 1) * n6]);
+        for m in 0..3 {
+            // scaled so that the triple pole (a gain near 1 / (1 - pole)^3) leaves the loop
+            // unfaulted and adapting
+            c[r * n + n6 + m] = 0.005 * cj[r * 3 + m];
+        }
+    }
+    [a, b, c, d]
+}
+
+#[test]
+fn chained_lanes_are_their_single_loops() {
+    // The lanes' own tridiagonal sweep on chains coupled below and above the diagonal.
+    let ctl = controller(GuardConfig::default(), None);
+    let plants: Vec<_> = (0..5).map(chained).collect();
+    let faults = check_plants::<4>(&ctl, &plants, [1.0, 0.05, 0.02], 2000, 2);
+    assert!(faults.iter().all(|&f| f == 0), "{faults:?}");
+    // and on the scalar path against the dispatched one
+    let views: Vec<_> = plants.iter().map(|p| matrices(p, n_states(p))).collect();
+    let lanes = LanesConfig::<4>::new(&ctl, &views).unwrap();
+    let (n, dec) = (1000, 50);
+    let run = |path| {
+        let mut st = lanes
+            .new_state(&[3, 4, 5, 6, 7], [1.0, 0.05, 0.02], None)
+            .unwrap();
+        let mut j = vec![0.0; 5 * n];
+        let mut w = vec![0.0; 5 * n_snapshots(n, dec) * lanes.n_weights()];
+        lanes.run_on(path, &mut st, &mut j, &mut w, n, dec).unwrap();
+        (j, w)
+    };
+    let ((js, ws), (jd, wd)) = (run(KernelPath::Scalar), run(detected()));
+    close(&jd, &js, "J across paths");
+    close(&wd, &ws, "w across paths");
 }
 
 #[test]

@@ -302,3 +302,103 @@ fn closed_loop_paths_agree() {
         .unwrap();
     assert_eq!(jr, j);
 }
+
+/// A plant whose `A` is a chain (one-way couplings between consecutive blocks) in the
+/// closed loop, on every path: the MIMO plant's 2x2 blocks feed a triple pole at 0.85 (a
+/// Jordan chain below the diagonal), and each of the five inputs drives an FIR of lags 1 to
+/// 3 on a chain of three states at z = 0, chained below the diagonal for even inputs and
+/// above it (states in reverse order) for odd ones. The same loop with those FIRs on taps
+/// instead (fifteen delay-line taps, their coefficients in `D`) is the same system computed
+/// with other sums: J, u and the weights agree to rounding on each path.
+#[test]
+fn chain_plant_states_are_its_taps_on_every_path() {
+    let [a6, b6, c6, d6] = mimo_plant();
+    let (n6, p, q, lags) = (6, 5, 2, 3);
+    let nm = n6 + 3; // the modal part: the MIMO plant and the triple pole
+    let n = nm + lags * p;
+    let fir = test_noise(70, q * p * lags); // fir[(i * p + j) * lags + l - 1]
+    let (bj, cj) = (test_noise(71, 3 * p), test_noise(72, q * 3));
+    let mut a = vec![0.0; n * n];
+    let (mut b, mut c) = (vec![0.0; n * p], vec![0.0; q * n]);
+    for i in 0..n6 {
+        a[i * n..i * n + n6].copy_from_slice(&a6[i * n6..(i + 1) * n6]);
+        b[i * p..(i + 1) * p].copy_from_slice(&b6[i * p..(i + 1) * p]);
+    }
+    a[n6 * n + n6 - 1] = 0.3; // the last 2x2 block feeds the triple pole
+    for s in n6..nm {
+        a[s * n + s] = 0.85;
+        if s > n6 {
+            a[s * n + s - 1] = 1.0;
+        }
+        b[s * p..(s + 1) * p].copy_from_slice(&bj[(s - n6) * p..(s - n6 + 1) * p]);
+    }
+    for i in 0..q {
+        c[i * n..i * n + n6].copy_from_slice(&c6[i * n6..(i + 1) * n6]);
+        c[i * n + n6..i * n + nm].copy_from_slice(&cj[i * 3..(i + 1) * 3]);
+    }
+    for j in 0..p {
+        // state of lag l (1..=lags) of input j
+        let st = |l: usize| nm + lags * j + if j % 2 == 0 { l - 1 } else { lags - l };
+        b[st(1) * p + j] = 1.0;
+        for l in 2..=lags {
+            a[st(l) * n + st(l - 1)] = 1.0;
+        }
+        for i in 0..q {
+            for l in 1..=lags {
+                c[i * n + st(l)] = fir[(i * p + j) * lags + l - 1];
+            }
+        }
+    }
+    let states = [a.clone(), b.clone(), c.clone(), d6.clone()];
+    // Taps: inputs [a0 (3); taps (15); u (2)], tap lags j + l - 1 = (input j, lag l).
+    let taps: Vec<usize> = (0..p)
+        .flat_map(|j| (1..=lags).flat_map(move |l| [j, l]))
+        .collect();
+    let pe = p + lags * p;
+    let col = |j: usize| if j < 3 { j } else { j + lags * p };
+    let (mut at, mut bt, mut ct, mut dt) = (
+        vec![0.0; nm * nm],
+        vec![0.0; nm * pe],
+        vec![0.0; q * nm],
+        vec![0.0; q * pe],
+    );
+    for r in 0..nm {
+        at[r * nm..(r + 1) * nm].copy_from_slice(&a[r * n..r * n + nm]);
+        for j in 0..p {
+            bt[r * pe + col(j)] = b[r * p + j];
+        }
+    }
+    for i in 0..q {
+        ct[i * nm..(i + 1) * nm].copy_from_slice(&c[i * n..i * n + nm]);
+        for j in 0..p {
+            dt[i * pe + col(j)] = d6[i * p + j];
+            for l in 0..lags {
+                dt[i * pe + 3 + lags * j + l] = fir[(i * p + j) * lags + l];
+            }
+        }
+    }
+    let lagged = [at, bt, ct, dt];
+    let cs = ClosedLoopConfig::new(mimo().build().unwrap(), matrices(&states, n)).unwrap();
+    let cl =
+        ClosedLoopConfig::with_lags(mimo().build().unwrap(), matrices(&lagged, nm), &taps).unwrap();
+    assert_eq!(cs.plant().pairs(), &[0, 2, 4]);
+    let steps = 2000;
+    let (a0, n1) = (test_noise(73, 3 * steps), test_noise(74, 2 * steps));
+    let n1: Vec<f64> = n1.iter().map(|v| 1e-3 * v).collect();
+    for path in [KernelPath::Scalar, detected()] {
+        let run = |cl| {
+            run_on(
+                path,
+                Loop {
+                    cl,
+                    a0: &a0,
+                    n1: &n1,
+                },
+            )
+        };
+        let ((j, u, w), (jt, ut, wt)) = (run(&cs), run(&cl));
+        assert_rel(&j, &jt, 1e-12, &format!("J, {path:?}"));
+        assert_rel(&u, &ut, 1e-12, &format!("u, {path:?}"));
+        assert_rel(&w, &wt, 1e-12, &format!("W, {path:?}"));
+    }
+}
