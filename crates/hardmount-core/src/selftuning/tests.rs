@@ -1034,10 +1034,7 @@ fn mfxrls_reaches_the_a1_optimum_at_once() {
             ..GuardConfig::default()
         };
         let cl = ClosedLoopConfig::with_lags(
-            SelfTuningConfig::new(&s)
-                .unwrap()
-                .with_guard(no_floor)
-                .unwrap(),
+            SelfTuningConfig::new(&s).unwrap().with_guard(no_floor).unwrap(),
             matrices(&none, 0),
             &lags,
         )
