@@ -170,3 +170,77 @@ def test_bad_lags_are_refused_in_one_line():
     # taps change the plant's input count: a plant without the tap's columns is refused
     with pytest.raises(ValueError, match="plant_b"):
         _core.ClosedLoop(controller=_core.SelfTuningController(**kw), plant_lags=[[0, 1], [1, 2]], **m)
+
+
+def _pair(zeta, f_hz):
+    """The denominator of one pair of damping ``zeta`` at ``f_hz``, in z^-1."""
+    wn = 2 * np.pi * f_hz
+    p = np.exp((-zeta * wn + 1j * wn * np.sqrt(1 - zeta ** 2)) * DT)
+    return np.poly([p, p.conjugate()]).real
+
+
+#: Denominators with repeated poles, as identified ARX models and cascaded identical
+#: filters have them: no modal basis, realized as chains (hardmount.to_modal). The 1 %
+#: pair is at 300 Hz: at 60 Hz (2 kHz sampling) the coefficients of a, rounded to doubles,
+#: already move the peak response by 8e-10 (against 40-digit evaluation), so no realization
+#: and no direct evaluation can agree there to 1e-10.
+REPEATED = {
+    "double real": np.poly([0.9, 0.9]),
+    "triple real": np.poly([0.95, 0.95, 0.95]),
+    "double pair, 1 % damped": np.convolve(_pair(0.01, 300.0), _pair(0.01, 300.0)),
+    "double real and a double pair": np.convolve(np.poly([0.8, 0.8]), np.convolve(_pair(0.05, 200.0),
+                                                                                 _pair(0.05, 200.0))),
+}
+
+
+@pytest.mark.parametrize("name", list(REPEATED))
+def test_repeated_poles_frequency_response_is_the_transfer_function(name):
+    rng = np.random.default_rng(len(name))
+    a = REPEATED[name]
+    tf = hm.discrete_tf(rng.standard_normal(a.size - 1), a, dt=DT, delay=2)
+    L = hm.to_lagged_modal(tf)
+    assert L.n_states == a.size - 1  # the repeated poles once each: no extra states
+    f = np.linspace(0.0, 0.5 / DT, 2001)
+    want = tf.freqresp(f)
+    assert np.max(np.abs(L.freqresp(f) - want)) <= 1e-10 * np.max(np.abs(want))
+
+
+@pytest.mark.parametrize("name", list(REPEATED))
+def test_repeated_poles_simulate_as_lfilter(name):
+    """A 2 x 3 plant [a0; u (2)] -> a1 (2) whose every element has the repeated poles (so the
+    MIMO plant repeats them across elements too), different numerators and delays, weights
+    frozen at a nonzero w0: the a1 the core's closed loop records is lfilter's."""
+    rng = np.random.default_rng(7 + len(name))
+    a = REPEATED[name]
+    nb = a.size - 1
+    B = [[list(rng.standard_normal(nb)) for _ in range(3)] for _ in range(2)]
+    A = [[list(a) for _ in range(3)] for _ in range(2)]
+    tf = hm.discrete_tf_matrix(B, A, dt=DT, delay=[[1, 0, 2], [0, 3, 1]])
+    L = hm.to_lagged_modal(tf)
+    kw = _fxlms(1, 2, 2)
+    ctrl = _core.SelfTuningController(**kw, w0=rng.standard_normal(4))
+    ctrl.freeze()
+    loop = _core.ClosedLoop(controller=ctrl, **L.loop_arguments(1))
+    a0 = rng.standard_normal((1, 4000))
+    out = loop.run(a0, record=True, decimate=100)
+    x = np.vstack([a0, out["u"]])
+    want = _lfilter(tf, x)
+    assert np.max(np.abs(out["u"])) > 0.1
+    assert np.max(np.abs(out["a1m"] - want)) <= 1e-10 * np.max(np.abs(want))
+
+
+@pytest.mark.parametrize("name", list(REPEATED))
+def test_repeated_poles_in_dense_coordinates_are_no_longer_refused(name):
+    """The same denominators in a dense realization (an orthogonal similarity of the element's
+    own): to_modal used to refuse them ("perturb the repeated poles"); it now gives chains
+    with the transfer function's response."""
+    rng = np.random.default_rng(20 + len(name))
+    a = REPEATED[name]
+    tf = hm.discrete_tf(rng.standard_normal(a.size - 1), a, dt=DT)
+    P = tf.to_state_space()
+    Q, _ = np.linalg.qr(rng.standard_normal((P.n_states, P.n_states)))
+    dense = hm.StateSpace(Q.T @ P.A @ Q, Q.T @ P.B, P.C @ Q, P.D, DT, "direct")
+    M = hm.to_modal(dense)
+    f = np.linspace(0.0, 0.5 / DT, 2001)
+    want = tf.freqresp(f)
+    assert np.max(np.abs(M.freqresp(f) - want)) <= 1e-10 * np.max(np.abs(want))

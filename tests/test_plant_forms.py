@@ -234,23 +234,29 @@ def test_to_modal_refuses_unstable():
                                   np.ones((3, 1)), np.ones((1, 3)), [[0.0]]))
 
 
-def test_to_modal_refuses_defective():
+def test_to_modal_realizes_a_defective_group_as_a_chain():
+    """A triple pole as a Jordan block, in coordinates where it is dense (an orthogonal
+    similarity): no modal basis, so a chain of three 1x1 blocks coupled one way; the old
+    advice to perturb the poles is gone, and the frequency response is the original's."""
     J = np.array([[0.5, 1.0, 0.0], [0.0, 0.5, 1.0], [0.0, 0.0, 0.5]])  # one Jordan block
-    sys = hm.StateSpace(J, np.ones((3, 1)), np.ones((1, 3)), [[0.0]], DT, "direct")
-    with pytest.raises(ValueError, match=r"defective or nearly repeated eigenvalues \(repeated: z = 0\.5.*"
-                                         r"the poles repeat in a minimal realization too: perturb the repeated poles"):
-        hm.to_modal(sys)
-    assert hm.minreal(sys).n_states == 3  # minimal: hm.minreal would not help, and the refusal does not name it
-    J[1, 1], J[2, 2] = 0.501, 0.502  # the advice followed: three poles 1e-3 apart
-    perturbed = hm.StateSpace(J, np.ones((3, 1)), np.ones((1, 3)), [[0.0]], DT, "direct")
-    assert block_sizes(hm.to_modal(perturbed).A) == [1, 1, 1]
+    Q, _ = np.linalg.qr(np.random.default_rng(5).standard_normal((3, 3)))
+    sys = hm.StateSpace(Q.T @ J @ Q, Q.T @ np.ones((3, 1)), np.ones((1, 3)) @ Q, [[0.0]], DT, "direct")
+    M = hm.to_modal(sys)
+    assert M.n_states == 3 and np.allclose(np.diag(M.A), 0.5, rtol=1e-6)
+    assert not np.any(np.triu(M.A, 1)) and np.all(np.diag(M.A, -1) != 0)  # one-way, below the diagonal
+    f = np.linspace(0.0, 0.5 / DT, 301)
+    z = np.exp(2j * np.pi * f * DT)
+    want = 3 / (z - 0.5) + 2 / (z - 0.5) ** 2 + 1 / (z - 0.5) ** 3  # 1^T (zI - J)^-1 1
+    assert np.max(np.abs(M.freqresp(f)[0, 0] - want)) <= 1e-10 * np.max(np.abs(want))
+    assert hm.to_modal(M) is M  # a chain is the core's form already
 
 
-def test_to_modal_refuses_a_delay_longer_than_two_blocks_hold():
+def test_to_modal_keeps_a_delay_chain():
+    """A delay's shift register is a one-way chain at z = 0: the core runs it as it is."""
     ok = hm.discrete_tf([1.0, 0.5], [1.0], dt=DT, delay=1).to_state_space()  # z^-1 + 0.5 z^-2
     assert block_sizes(hm.to_modal(ok).A) == [2]
-    with pytest.raises(ValueError, match="chain of 5 states at z = 0"):
-        hm.to_modal(hm.discrete_tf([1.0], [1.0], dt=DT, delay=5))
+    shift = hm.discrete_tf([1.0], [1.0], dt=DT, delay=5).to_state_space()
+    assert hm.to_modal(shift) is shift
 
 
 # -- fit_frf -------------------------------------------------------------------------

@@ -282,7 +282,7 @@ def _platform_p2(copies: bool, seed: int = 0):
 
 
 @pytest.mark.parametrize("update, refusal", [
-    ("felms", r"defective or nearly repeated eigenvalues .*, in P2cl\^-1: p2hat is not a minimal realization "
+    ("felms", r"A's repeated eigenvalues .*chain realization .*, in P2cl\^-1: p2hat is not a minimal realization "
               r"\(12 of its 16 states .*give hm\.minreal\(p2hat\)"),
     ("fxlms", r"the realized filters are inaccurate: S misses P2cl Hout by .*: p2hat is not a minimal realization "
               r"\(12 of its 16 states .*give hm\.minreal\(p2hat\)"),

@@ -5,8 +5,8 @@
   matrix of them. The delay and the gain are kept: H = gain z^-delay prod(sos).
 - ``as_state_space``: a hardmount StateSpace from hardmount's StateSpace or DiscreteTf, or
   python-control's StateSpace or TransferFunction (continuous or discrete).
-- ``to_modal``: any stable realization in the real block-diagonal form (1x1 and 2x2 blocks)
-  that the core's closed loop requires.
+- ``to_modal``: any stable realization in the form the core's closed loop runs: real 1x1
+  and 2x2 blocks, repeated poles as chains of them coupled one way.
 - ``to_lagged_modal``: what the closed loop runs: that modal form driven by the plant's
   inputs and by taps, past samples of them (the core's delay lines), so that pure delays
   and FIR tails of any length need no states.
@@ -511,15 +511,19 @@ def to_modal(sys, max_condition: float = 1e8) -> StateSpace:
     """The real modal form the core's closed loop runs: A block diagonal in 1x1 and 2x2
     blocks, continuous or discrete, the frequency response unchanged to rounding.
 
-    States already coupled in groups of at most two are kept as they are (a delay of up to
-    two samples is such a group); each larger group is transformed with its real
-    eigenvectors into 1x1 blocks (real poles) and 2x2 blocks [[s, w], [-w, s]] (pairs
-    s +- j w), which needs eigenvalues that are not defective. Refused, with what would
-    work: unstable poles, defective or nearly repeated eigenvalues within one coupled group
-    (modal basis condition number above ``max_condition``; the refusal names
-    hm.minreal or hm.balred where the system's minimal or balanced realization goes
-    through, having tried it), a chain of more than two states at z = 0 (a pole of order
-    three or more at z = 0, which 2x2 blocks cannot hold).
+    States already in the core's form are kept as they are: groups of at most two, and
+    chains of 1x1 / 2x2 blocks coupled one way between consecutive blocks (a delay's shift
+    register is one). Each larger group is transformed with its real eigenvectors into 1x1
+    blocks (real poles) and 2x2 blocks [[s, w], [-w, s]] (pairs s +- j w). Where its
+    eigenvalues repeat (defective: a double pole 1/(1 - 0.9 z^-1)^2, cascaded identical
+    sections, copies of a pole) there is no such basis, and the group becomes chains
+    (_chains): a repeated real pole a Jordan-like chain, a repeated pair a cascade of 2x2
+    blocks, each fed by the one before through one entry A[i+1, i]. Refused, with what
+    would work: unstable poles, an ill-conditioned eigenvector basis without repeats or a
+    chain that misses the response by more than rounding (the refusal names hm.minreal or
+    hm.balred where the system's minimal or balanced realization goes through, having
+    tried it), a dense group of more than two states at z = 0 (to_lagged_modal puts it on
+    delay lines).
     """
     sys = as_state_space(sys)
     try:
@@ -562,8 +566,9 @@ def _modal_advice(sys: StateSpace, max_condition: float) -> str:
     if b is not None and b.sys.n_states == m.n_states and works(b.sys):
         return ("its coordinates make the eigenvector basis ill-conditioned (a companion form, for example): "
                 "hm.to_modal(hm.balred(sys).sys) works, a balanced minimal realization with the same response")
-    return ("the poles repeat in a minimal realization too: perturb the repeated poles, or give a delay as "
-            "hm.discrete_tf(b, a, delay=...), which keeps it on states of its own")
+    return ("no chain realization of the repeated poles reaches rounding accuracy in this, the minimal or a "
+            "balanced realization: give the plant as hm.discrete_tf(b, a, delay=...), whose elements are "
+            "realized from their own coefficients")
 
 
 def _to_modal(sys: StateSpace, max_condition: float) -> StateSpace:
@@ -580,33 +585,41 @@ def _to_modal(sys: StateSpace, max_condition: float) -> StateSpace:
         return sys
     except ValueError:
         pass
+    if _is_chain(sys.A):
+        return sys
     n_groups, label = connected_components((sys.A != 0) | (sys.A != 0).T, directed=False)
-    blocks, T_parts, perm = [], [], []
+    parts = []
     for g in range(n_groups):
         idx = np.flatnonzero(label == g)
-        perm.extend(idx)
         Ag = sys.A[np.ix_(idx, idx)]
         if idx.size <= 2:
-            blocks.append(Ag)
-            T_parts.append(np.eye(idx.size))
+            parts.append((Ag, sys.B[idx], sys.C[:, idx]))
         elif sys.is_discrete and not np.any(np.linalg.matrix_power(Ag, idx.size)):
             raise ValueError(
                 f"A holds a chain of {idx.size} states at z = 0 (a pure delay or FIR of {idx.size} samples); "
-                "1x1 and 2x2 blocks hold at most 2: hardmount.to_lagged_modal puts it on delay lines instead "
+                "to_modal leaves those to delay lines: hardmount.to_lagged_modal puts it on taps instead "
                 "(what hardmount.simulate does)")
         else:
-            b, T = _modal_group(Ag, sys.is_discrete, max_condition)
-            blocks += b
-            T_parts.append(T)
-    perm = np.array(perm)
-    T = scipy.linalg.block_diag(*T_parts)
-    Bp, Cp = sys.B[perm], sys.C[:, perm]
-    return StateSpace(scipy.linalg.block_diag(*blocks), np.linalg.solve(T, Bp), Cp @ T, sys.D, sys.dt,
-                      sys.method, sys.name)
+            parts.append(_modal_group(Ag, sys.B[idx], sys.C[:, idx], sys.is_discrete, max_condition))
+    A = scipy.linalg.block_diag(*(a for a, _, _ in parts))
+    B = np.vstack([b for _, b, _ in parts])
+    C = np.hstack([c for _, _, c in parts])
+    return StateSpace(A, B, C, sys.D, sys.dt, sys.method, sys.name)
 
 
-def _modal_group(A: np.ndarray, discrete: bool, max_condition: float):
-    """Real eigenvector basis T and the 1x1 / 2x2 blocks of T^-1 A T."""
+def _is_chain(A: np.ndarray) -> bool:
+    """A in the form the core runs (hardmount-core BlockDiagonal::new): tridiagonal, 2x2
+    blocks where both couplings of two states are nonzero, no two such in a row."""
+    n = A.shape[0]
+    if np.any(np.triu(A, 2)) or np.any(np.tril(A, -2)):
+        return False
+    two_way = (np.diag(A, 1) != 0) & (np.diag(A, -1) != 0)
+    return not np.any(two_way[1:] & two_way[:-1]) if n > 2 else True
+
+
+def _modal_group(A: np.ndarray, B: np.ndarray, C: np.ndarray, discrete: bool, max_condition: float):
+    """The group (A, B, C) in the core's form: T^-1 A T in 1x1 / 2x2 blocks from a real
+    eigenvector basis T; where the eigenvalues repeat (no such basis), chains (_chains)."""
     _, scale = scipy.linalg.matrix_balance(A, permute=False, separate=True)
     s = scale[0] if isinstance(scale, tuple) else np.asarray(scale)
     lam, V = np.linalg.eig(A * (s[None, :] / s[:, None]))
@@ -628,24 +641,159 @@ def _modal_group(A: np.ndarray, discrete: bool, max_condition: float):
     cond = np.linalg.cond(T)
     L = scipy.linalg.block_diag(*blocks)
     residual = np.linalg.norm(A @ T - T @ L) / max(np.linalg.norm(A), 1e-300)
-    if not np.isfinite(cond) or cond > max_condition or residual > 1e-10:
-        where = "z" if discrete else "s"
-        near = _repeated(lam)
-        if near.size:
-            raise _NoModalBasis(f"A has defective or nearly repeated eigenvalues (repeated: {where} = "
-                                f"{', '.join(f'{x:.6g}' for x in near)}), modal basis condition number {cond:.3g}")
-        if not cond <= max_condition:
-            raise _NoModalBasis(f"A's eigenvectors are nearly dependent (modal basis condition number {cond:.3g}, "
-                                f"above max_condition = {max_condition:.3g}; no eigenvalue repeats)")
-        raise _NoModalBasis(f"A's modal basis is inaccurate (relative residual |A T - T L| = {residual:.3g}, above "
-                            "1e-10; no eigenvalue repeats)")
-    return blocks, T
+    if np.isfinite(cond) and cond <= max_condition and residual <= 1e-10:
+        return L, np.linalg.solve(T, B), C @ T
+    where = "z" if discrete else "s"
+    if any(m > 1 for _, m in _clusters(lam)):
+        return _chains(A, B, C, discrete, max_condition, where)
+    if not cond <= max_condition:
+        raise _NoModalBasis(f"A's eigenvectors are nearly dependent (modal basis condition number {cond:.3g}, "
+                            f"above max_condition = {max_condition:.3g}; no eigenvalue repeats)")
+    raise _NoModalBasis(f"A's modal basis is inaccurate (relative residual |A T - T L| = {residual:.3g}, above "
+                        "1e-10; no eigenvalue repeats)")
 
 
-def _repeated(lam: np.ndarray) -> np.ndarray:
-    out = [lam[i] for i in range(lam.size) for j in range(i)
-           if abs(lam[i] - lam[j]) <= 1e-6 * max(abs(lam[i]), 1e-3) and lam[i].imag >= 0]
-    return np.unique(np.round(np.array(out, dtype=complex), 9))
+def _clusters(lam: np.ndarray) -> list:
+    """Eigenvalues grouped where they repeat, within 1e-4 relative (a defective eigenvalue
+    of multiplicity m spreads by about eps^(1/m) in rounding, a double real one even into a
+    pair), one entry per real pole or pair (positive imaginary part): [(mean, multiplicity)];
+    a cluster merged wrongly fails _chain's fit."""
+    out, used = [], np.zeros(lam.size, bool)
+    for i in range(lam.size):
+        if used[i]:
+            continue
+        tol = 1e-4 * max(abs(lam[i]), 1e-3)
+        near = ~used & (np.abs(lam - lam[i]) <= tol)
+        used |= near
+        c = complex(np.mean(lam[near]))
+        if abs(c.imag) <= tol:
+            c = complex(c.real, 0.0)
+        else:
+            c = complex(c.real, abs(c.imag))
+            used |= ~used & (np.abs(lam - np.conj(c)) <= tol)
+        out.append((c, int(near.sum())))
+    return out
+
+
+#: A chain realization's largest relative miss of its group's response (rounding).
+_CHAIN_MISS = 1e-10
+
+
+def _chains(A, B, C, discrete: bool, max_condition: float, where: str):
+    """(A, B, C) of a coupled group with repeated poles as chains the core runs: its
+    eigenvalue clusters are split apart (a real Schur form ordered by cluster, the couplings
+    between clusters removed by Sylvester equations, as the clusters are well apart), and
+    each cluster is realized per input column from its response, C_k (zI - T_k)^-1 B_k[:, j]:
+    a real pole of multiplicity m as a Jordan-like chain of m 1x1 blocks, a pair as m 2x2
+    blocks [[s, w], [-w, s]], each block's first state fed by the last state of the one
+    before through A[i+1, i] (a cascade of sections), so the coupling is one way and the
+    first block alone is driven by u_j. The couplings are r, the cluster's distance to the
+    stability boundary (1 - |z|, or |Re s|), so every state of the chain has the size of
+    the first on that scale; the output matrix comes from a least-squares fit on a circle
+    of radius r around the pole, where that basis is well conditioned. A chain's trailing
+    states that no output sees are dropped (they feed nothing back). Refused where the
+    result misses the group's frequency response by more than rounding."""
+    n = A.shape[0]
+    clusters = _clusters(np.linalg.eigvals(A))
+    # real Schur form with the clusters in turn at the top left of what is left
+    Z, T = np.eye(n), A.copy()
+    sizes, k = [], 0
+    for c, m in clusters:
+        size = m if c.imag == 0 else 2 * m
+        if k + size < n:
+            tol = 1e-4 * max(abs(c), 1e-3)
+            Tk, Zk, sdim = scipy.linalg.schur(T[k:, k:], output="real",
+                                              sort=lambda x, y, c=c, tol=tol: abs(complex(x, y) - c) <= tol
+                                              or abs(complex(x, y) - np.conj(c)) <= tol)
+            if sdim != size:
+                raise _NoModalBasis(f"A's repeated eigenvalues ({where} = {c:.6g}) do not separate from the others")
+            T[k:, k:], T[:k, k:] = Tk, T[:k, k:] @ Zk
+            Z[:, k:] = Z[:, k:] @ Zk
+        sizes.append(size)
+        k += size
+    Bt, Ct = Z.T @ B, C @ Z
+    # remove the couplings above the diagonal blocks, cluster after cluster
+    edges = np.cumsum([0] + sizes)
+    for a in range(len(sizes)):
+        i0, i1 = edges[a], edges[a + 1]
+        if i1 == n:
+            break
+        A11, A12, A22 = T[i0:i1, i0:i1], T[i0:i1, i1:], T[i1:, i1:]
+        X = scipy.linalg.solve_sylvester(A11, -A22, -A12)  # A11 X - X A22 = -A12
+        if not np.all(np.isfinite(X)) or np.linalg.norm(X) > max_condition:
+            raise _NoModalBasis(f"A's repeated eigenvalues ({where} = {clusters[a][0]:.6g}) are too close to its "
+                                f"others to split them apart (|X| = {np.linalg.norm(X):.3g})")
+        # x = [[I, X], [0, I]] x': B' = [B1 - X B2; B2], C' = [C1, C1 X + C2]
+        T[i0:i1, i1:] = 0.0
+        Bt[i0:i1] -= X @ Bt[i1:]
+        Ct[:, i1:] += Ct[:, i0:i1] @ X
+    parts = []
+    for (c, m), i0, i1 in zip(clusters, edges[:-1], edges[1:]):
+        Tk, Bk, Ck = T[i0:i1, i0:i1], Bt[i0:i1], Ct[:, i0:i1]
+        if m == 1:  # one real pole or one pair: its modal block
+            parts.append(_modal_group(Tk, Bk, Ck, discrete, max_condition) if Tk.shape[0] > 1
+                         else (Tk, Bk, Ck))
+            continue
+        for j in range(Bk.shape[1]):
+            if np.any(Bk[:, j]):
+                parts.append(_chain(Tk, Bk[:, j], Ck, c, m, discrete, where))
+    A2 = scipy.linalg.block_diag(*(a for a, _, _ in parts))
+    B2 = np.vstack([b for _, b, _ in parts])
+    C2 = np.hstack([c for _, _, c in parts])
+    # the whole group against the original off the poles (|z| = 1.5, Re s = max |s|), where
+    # both evaluate to rounding: the splitting and the fits near the poles are checked above
+    rho = max(np.abs(np.linalg.eigvals(A)).max(), 1e-300)
+    t = np.linspace(-1.0, 1.0, 65)
+    zs = 1.5 * np.exp(1j * np.pi * t) if discrete else rho * (1 + 3j * t)
+
+    def response(a, b, c):
+        eye = np.eye(a.shape[0])
+        return np.stack([c @ np.linalg.solve(zi * eye - a, b) for zi in zs])
+
+    want = response(A, B, C)
+    miss = np.linalg.norm(response(A2, B2, C2) - want) / max(np.linalg.norm(want), 1e-300)
+    if not miss <= _CHAIN_MISS:
+        raise _NoModalBasis(f"A has repeated eigenvalues ({where} = {', '.join(f'{c:.6g}' for c, m in clusters if m > 1)}) "
+                            f"and their chain realization misses the response by {miss:.3g} relative")
+    return A2, B2, C2
+
+
+def _chain(Tk, bk, Ck, c: complex, m: int, discrete: bool, where: str):
+    """One input column of a cluster of m repeated poles at c (or pairs c, c*) as a chain;
+    _chains says how."""
+    real = c.imag == 0
+    r = (1 - abs(c)) if discrete else abs(c.real)
+    r = max(r, 1e-3 * max(abs(c), 1e-300))
+    if real:
+        Ach = np.diag(np.full(m, c.real)) + np.diag(np.full(m - 1, r), -1)
+    else:
+        s, w = c.real, abs(c.imag)
+        Ach = scipy.linalg.block_diag(*([np.array([[s, w], [-w, s]])] * m))
+        for k in range(1, m):
+            Ach[2 * k, 2 * k - 1] = r
+    nc = Ach.shape[0]
+    bch = np.zeros(nc)
+    bch[0] = 1.0
+    # both responses on circles of radius r around the pole (and its conjugate)
+    theta = 2 * np.pi * (np.arange(4 * nc) + 0.5) / (4 * nc)
+    # a pair's two states differ in their response near c by the radius over w: at w / 2
+    z = c + (r if real else max(r, 0.5 * abs(c.imag))) * np.exp(1j * theta)
+    if not real:
+        z = np.concatenate([z, np.conj(z)])
+    I_k, I_c = np.eye(Tk.shape[0]), np.eye(nc)
+    G = np.column_stack([Ck @ np.linalg.solve(zi * I_k - Tk, bk) for zi in z])  # (q, n_z)
+    X = np.column_stack([np.linalg.solve(zi * I_c - Ach, bch) for zi in z])  # (nc, n_z)
+    M = np.hstack([X.real, X.imag]).T
+    rhs = np.hstack([G.real, G.imag]).T
+    Cch = np.linalg.lstsq(M, rhs, rcond=None)[0].T  # (q, nc)
+    miss = np.linalg.norm(Cch @ X - G) / max(np.linalg.norm(G), 1e-300)
+    if not miss <= _CHAIN_MISS:
+        raise _NoModalBasis(f"A's repeated eigenvalues ({where} = {c:.6g}, {m} times) give a chain realization "
+                            f"that misses the response by {miss:.3g} relative")
+    step = 1 if real else 2
+    seen = np.flatnonzero(np.any(np.abs(Cch) > 1e-14 * max(np.abs(Cch).max(), 1e-300), axis=0))
+    keep = 0 if seen.size == 0 else (seen[-1] // step + 1) * step
+    return Ach[:keep, :keep], bch[:keep, None], Cch[:, :keep]
 
 
 # -- FRF fitting -------------------------------------------------------------------------
