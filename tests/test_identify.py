@@ -164,3 +164,39 @@ def test_a_short_recording_is_refused_with_what_it_needs():
                        u=rng.standard_normal((1, 500)), fs=1000.0)
     with pytest.raises(ValueError, match=r"has 500 samples; .* needs at least \d+ \(or a lower max_order\)"):
         identify(rec)
+
+
+def _weak_floor_path_recording(level_db, delay, seed=0, seconds=8.0):
+    """The shipped rig's poles and P2 (delay 4, zeros at 1, 1 and 5/3) with a floor path
+    P1 = g z^-delay (1 + 0.5 z^-1) / A, g setting |P1|_2 = level_db below |P2|_2 (the norms
+    of the impulse responses, the paths' shares of a1 for unit white a0 and +-1 u)."""
+    from hardmount.examples.identified_rig import FS as RIG_FS, SIGMA_V as RIG_SIGMA, true_plant
+
+    _, e2 = true_plant().elements[0]
+    imp = np.r_[1.0, np.zeros(40000)]
+    b1 = np.array([1.0, 0.5])
+    b1 *= 10 ** (level_db / 20) * np.linalg.norm(sig.lfilter(e2.b, e2.a, imp)) / np.linalg.norm(
+        sig.lfilter(b1, e2.a, imp))
+    tf = hm.discrete_tf_matrix([[list(b1), list(e2.b)]], [[list(e2.a), list(e2.a)]], dt=1 / RIG_FS,
+                               delay=[[delay, e2.delay]])
+    n = int(seconds * RIG_FS)
+    rng = np.random.default_rng(seed)
+    a0, u = rng.standard_normal((1, n)), np.sign(rng.standard_normal((1, n)))
+    y = sum(sig.lfilter(np.r_[np.zeros(e.delay), e.b], e.a, x) for e, x in zip(tf.elements[0], (a0[0], u[0])))
+    rec = hm.Recording(a0=a0, a1=(y + RIG_SIGMA * np.std(y) * rng.standard_normal(n))[None], u=u, fs=RIG_FS)
+    return tf, rec
+
+
+@pytest.mark.parametrize("level_db, tol_db", [(-10.0, 0.5), (-20.0, 2.0)])
+def test_a_weak_floor_path_gets_its_own_delay(level_db, tol_db):
+    """P1 10 and 20 dB below P2 with a delay of 3 samples: the delay scan alone took 5 and 6
+    here (the floor taps drown in the actuator paths' equation error); chosen again with the
+    other paths modelled it is 3, and P1's response matches the true one over 1 Hz .. 0.95
+    fs/2 within tol_db (over seeds 0 to 2 the largest errors were 0.42 and 1.7 dB), P2's
+    within 0.1 dB."""
+    tf, rec = _weak_floor_path_recording(level_db, 3)
+    idf = identify(rec)
+    assert idf.orders[0]["delay"] == (3, 4)
+    f = np.geomspace(1.0, 0.95 * rec.fs / 2, 400)
+    err = np.abs(20 * np.log10(np.abs(idf.plant.freqresp(f)[0] / tf.freqresp(f)[0])))
+    assert np.max(err[0]) < tol_db and np.max(err[1]) < 0.1, np.max(err, axis=1)

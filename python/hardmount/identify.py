@@ -18,9 +18,15 @@ floor moves a0. Every output a1_i is fitted on its own, from every input x = [a0
 - ``structure="fir"``: B_ij alone (A_i = 1), nb taps after the delay; unbiased for any
   noise on y, but long for lightly damped modes.
 
-Delays d_ij: the first of 48 numerator taps of an ARX fit with 2 ``max_order`` poles (the
-poles take up the modes, so that the residual is nearly white) that exceeds 3 standard
-errors; a delay found short costs a coefficient, one found long the fit. Zeros at
+Delays d_ij: a first guess is the first of 48 numerator taps of an ARX fit with 2
+``max_order`` poles that exceeds 3 standard errors. That guess fails for a weak path (a
+floor path 10 dB or more below the actuator paths): its taps drown in the equation error,
+which the strong paths and A_i times the noise dominate. So, with the orders chosen, every
+input's delay is chosen again on its own: y less the other inputs' simulated paths, fitted
+by nb taps of that input through 1 / A_i from each lag 0 .. 47; the least residual wins, and
+the delay grows while the first tap is below 3 standard errors (where nb exceeds what the
+path needs, a shorter delay fits as well). The orders are chosen again with the new delays,
+until they stay (3 rounds at most). Zeros at
 z = 1, m_j: an accelerometer on a hard-mounted machine sees the actuators' forces through
 s^2 (two zeros at z = 1 in P2); ``zeros_at_one="auto"`` picks 0, 1 or 2 for the actuator
 inputs (the floor paths get none) at the largest orders of the grid, and the factor is kept
@@ -117,6 +123,44 @@ def _delays(y: np.ndarray, X: np.ndarray, taps: int, na: int) -> np.ndarray:
         above = np.flatnonzero(z[na + j * taps:na + (j + 1) * taps] > 3.0)
         out[j] = int(above[0]) if above.size else 0
     return out
+
+
+def _refined_delay(r: np.ndarray, xf: np.ndarray, nb: int, start: int) -> int:
+    """One input's delay from ``r``, y less every other input's simulated path, and ``xf``,
+    the input through the output's poles 1 / A: the least squares fit of r by nb taps of xf
+    from lag d, for d = 0 .. _FIR_SCAN - 1. The fit with the least residual wins; from it the
+    delay grows while its first tap is below 3 standard errors, since where nb exceeds what
+    this path needs, shorter delays with a first tap near zero fit as well as the true one.
+    The residual here is the sensors' noise, whitened by the poles, not the equation error
+    or the other paths: a weak path's delay is seen as a strong one's is."""
+    L = _FIR_SCAN + nb
+    lag = np.column_stack([_shift(xf, k) for k in range(L)])[start:]
+    rr = r[start:]
+    G, c = lag.T @ lag, lag.T @ rr
+    fits = []
+    for d in range(_FIR_SCAN):
+        g_inv = np.linalg.pinv(G[d:d + nb, d:d + nb])
+        theta = g_inv @ c[d:d + nb]
+        fits.append((rr @ rr - c[d:d + nb] @ theta, theta[0] ** 2 / max(g_inv[0, 0], 1e-300)))
+    best = min(range(_FIR_SCAN), key=lambda d: fits[d][0])
+    s2 = fits[best][0] / max(1, rr.size - nb)
+    while best + 1 < _FIR_SCAN and fits[best][1] < 9.0 * s2:
+        best += 1
+    return best
+
+
+def _delays_on_their_own(out: "_Output", stop: int, na: int, nb: int) -> np.ndarray:
+    """Every input's delay chosen with the other inputs' paths in the model (_refined_delay):
+    the model of ``out`` at (na, nb) fitted on the samples before ``stop``, then per input
+    the residual of y after the others' simulated paths against that input through 1 / A."""
+    a, bs = out.fit(stop, na, nb)
+    paths = np.array([scipy.signal.lfilter(np.r_[np.zeros(d), b], a, x[:stop])
+                      for d, b, x in zip(out.delays, bs, out.Xm)])
+    y = out.y[:stop]
+    total = paths.sum(axis=0)
+    start = min(stop // 2, _FIR_SCAN + nb + na)
+    return np.array([_refined_delay(y - (total - paths[j]), scipy.signal.lfilter([1.0], a, out.Xm[j, :stop]), nb,
+                                    start) for j in range(out.Xm.shape[0])])
 
 
 def _stable(a: np.ndarray) -> np.ndarray:
@@ -259,6 +303,15 @@ def identify(recording: Recording, *, structure: str = "arx", max_order: int = 8
         m = pick([score([m0] * n_ref + [m1] * (p - n_ref), *top) for m0, m1 in m_choices])[4]
         best = pick([score(m, na, nb) for na, nb in grid])
         _, _, na, nb, m = best
+        # the scan's delays are a first guess: a weak path's taps drown in the strong paths'
+        # residual, so each input's delay is chosen again with the others modelled, and the
+        # orders with the new delays, until the delays stay
+        for _ in range(3):
+            new = _delays_on_their_own(_Output(y, X, delays, m), n_fit, na, nb)
+            if np.array_equal(new, delays):
+                break
+            delays = new
+            _, _, na, nb, m = pick([score(m, na, nb) for na, nb in grid])
         out = _Output(y, X, delays, m)
         a, bs = out.fit(n_fit, na, nb)
         ysim = out.simulate(a, bs)
