@@ -200,3 +200,49 @@ def test_a_weak_floor_path_gets_its_own_delay(level_db, tol_db):
     f = np.geomspace(1.0, 0.95 * rec.fs / 2, 400)
     err = np.abs(20 * np.log10(np.abs(idf.plant.freqresp(f)[0] / tf.freqresp(f)[0])))
     assert np.max(err[0]) < tol_db and np.max(err[1]) < 0.1, np.max(err, axis=1)
+
+
+@pytest.fixture(scope="module")
+def identified_by_frf():
+    from hardmount.examples.identified_rig import make_recording
+
+    rec = make_recording(0, 8.0)
+    return identify(rec, structure="frf"), rec
+
+
+def test_frf_structure_fits_the_rig(identified_by_frf):
+    """The rig's P2 through the H1 estimate (3.9 Hz bins) and fit_frf: within 2 dB of the true
+    P2 from 10 Hz (2.5 bins) to 0.95 fs/2 (measured 1.5 dB); the window's bias at the 45 Hz
+    mode keeps the held-out fit below ARX's (measured 88.8 %, the noise floor 95.0 %)."""
+    from hardmount.examples.identified_rig import SIGMA_V as RIG_SIGMA, true_plant
+
+    idf, rec = identified_by_frf
+    f = np.geomspace(10.0, 0.95 * rec.fs / 2, 400)
+    err = np.abs(20 * np.log10(np.abs(idf.plant.freqresp(f)[0, 1] / true_plant().freqresp(f)[0, 1])))
+    assert np.max(err) < 2.0, np.max(err)
+    floor = 100 * (1 - RIG_SIGMA / np.sqrt(1 + RIG_SIGMA ** 2))
+    assert 85.0 < idf.fit_percent[0] < floor + 0.3
+    assert idf.structure == "frf" and idf.orders[0]["delay"][1] == 4
+    assert idf.n_holdout == rec.a1.shape[1] - idf.n_estimation
+
+
+def test_frf_structure_refuses_a_recording_too_short_for_its_resolution():
+    from hardmount.examples.identified_rig import make_recording
+
+    rec = make_recording(0, 4.0)
+    with pytest.raises(ValueError, match=r"too short for a resolution of 0\.977 Hz \(nperseg 4096\).*smaller nperseg"):
+        identify(rec, structure="frf", nperseg=4096)
+    with pytest.raises(ValueError, match="structure 'arx' takes none"):
+        identify(rec, nperseg=256)
+
+
+def test_cli_identify_frf_writes_a_plant_design_loads(tmp_path):
+    from hardmount.cli import main
+    from hardmount.examples.identified_rig import make_recording
+
+    hm.save_recording(make_recording(0, 8.0), tmp_path / "rec.csv")
+    out = tmp_path / "p.toml"
+    assert main(["identify", str(tmp_path / "rec.csv"), "--structure", "frf", "--out", str(out)]) == 0
+    plant = hm.load_plant(out)
+    assert plant.n_ref == 1 and plant.dt == pytest.approx(1 / 4000.0)
+    assert main(["design", str(out), "--duration", "1", "--out", str(tmp_path / "d")]) == 0

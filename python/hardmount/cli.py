@@ -375,8 +375,11 @@ def build_parser() -> argparse.ArgumentParser:
                        "on u, and write a plant file", formatter_class=_HelpFormatter)
     d.add_argument("file", help="recording (.csv, .npz or .mat) with a0, a1, u and fs (docs/plant-format.md)")
     d.add_argument("--out", default="plant.toml", help="plant file to write, .toml, .npz or .mat (default plant.toml)")
-    d.add_argument("--structure", choices=("arx", "fir"), default="arx",
-                   help="arx (a denominator per output, Steiglitz-McBride) or fir")
+    d.add_argument("--structure", choices=("arx", "fir", "frf"), default="arx",
+                   help="arx (a denominator per output, Steiglitz-McBride), fir, or frf (the H1 estimate fitted by "
+                   "vector fitting)")
+    d.add_argument("--nperseg", type=int, default=None, help="frf: segment length of the H1 estimate, fs / nperseg "
+                   "its resolution (default: the longest power of two to 4096 with 8 averages per input)")
     d.add_argument("--max-order", type=int, default=8, help="largest na and nb tried (fir: 8 times as many taps) "
                    "(default 8)")
     d.add_argument("--holdout", type=float, default=0.3, help="fraction at the end held out to report the fit "
@@ -419,6 +422,7 @@ _OPTION_TYPES = {
     ("design", "fs"): float_range(0.0, 1e6), ("design", "seed"): int_range(0, 2**31 - 1),
     ("design", "export"): output_file,
     ("identify", "file"): input_file, ("identify", "out"): plant_out_file, ("identify", "max_order"): int_range(1, 30),
+    ("identify", "nperseg"): int_range(16, 2**24),
     ("identify", "holdout"): float_range(0.05, 0.5, lo_open=False),
 }
 
@@ -869,7 +873,7 @@ def _identify(args) -> int:
     _check_scale(rec, ("a0", "a1", "u") if rec.u is not None else ("a0", "a1"))
     zeros = args.zeros_at_one if args.zeros_at_one == "auto" else int(args.zeros_at_one)
     result = identify(rec, structure=args.structure, max_order=args.max_order, holdout=args.holdout,
-                      zeros_at_one=zeros)
+                      zeros_at_one=zeros, nperseg=args.nperseg)
     print(result.report())
     path = result.save(args.out)
     p = result.plant

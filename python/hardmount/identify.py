@@ -48,12 +48,14 @@ import numpy as np
 import scipy.signal
 
 from .plant_file import Plant, make_plant, save_plant
-from .plant_forms import discrete_tf_matrix
+from .frf import effective_averages, estimate_frf
+from .plant_forms import discrete_tf_matrix, fit_frf
 from .recording import Recording
 
 __all__ = ["Identification", "identify"]
 
-STRUCTURES = ("arx", "fir")
+STRUCTURES = ("arx", "fir", "frf")
+_FRF_AVERAGES = 8       # effective averages per input of the H1 estimate, at least
 _FIR_SCAN = 48          # taps of the delay scan
 _SM_ITERATIONS = 5
 _TIE = 0.002            # simulation-error margin within which the simpler model wins
@@ -149,18 +151,43 @@ def _refined_delay(r: np.ndarray, xf: np.ndarray, nb: int, start: int) -> int:
     return best
 
 
-def _delays_on_their_own(out: "_Output", stop: int, na: int, nb: int) -> np.ndarray:
+def _delays_on_their_own(out: "_Output", a: np.ndarray, bs: list, stop: int) -> np.ndarray:
     """Every input's delay chosen with the other inputs' paths in the model (_refined_delay):
-    the model of ``out`` at (na, nb) fitted on the samples before ``stop``, then per input
-    the residual of y after the others' simulated paths against that input through 1 / A."""
-    a, bs = out.fit(stop, na, nb)
+    the model (a, bs) of ``out`` fitted on the samples before ``stop``, then per input the
+    residual of y after the others' simulated paths against that input through 1 / A."""
+    nb = max(b.size for b in bs)
     paths = np.array([scipy.signal.lfilter(np.r_[np.zeros(d), b], a, x[:stop])
                       for d, b, x in zip(out.delays, bs, out.Xm)])
     y = out.y[:stop]
     total = paths.sum(axis=0)
-    start = min(stop // 2, _FIR_SCAN + nb + na)
+    start = min(stop // 2, _FIR_SCAN + nb + a.size)
     return np.array([_refined_delay(y - (total - paths[j]), scipy.signal.lfilter([1.0], a, out.Xm[j, :stop]), nb,
                                     start) for j in range(out.Xm.shape[0])])
+
+
+def _frf_fit(out: "_Output", fs: float, nperseg: int, stop: int, order: int):
+    """(a, [b_j]) of one output from its H1 estimate over the samples before ``stop``
+    (frf.estimate_frf, Hann windows half overlapping), then ``order`` poles shared by the
+    paths fitted by plant_forms.fit_frf (the relative error). The estimate is from the inputs
+    through their zeros at z = 1, (1 - q^-1)^m_j x_j, not from x_j with the zeros divided out
+    after: there the window's leakage, not the path, makes the few per cent of a response
+    that falls as f^2 at the lowest bins. Each path's delay is taken out exactly."""
+    est = estimate_frf(out.Xm[:, :stop], out.y[:stop], fs, nperseg=nperseg, noverlap=nperseg // 2,
+                       f_range=(fs / nperseg, fs / 2 - fs / nperseg), rcond=1e-14)
+    zi = np.exp(-2j * np.pi * est.freq_hz / fs)
+    H = est.H[0] / np.array([zi ** d for d in out.delays])
+    # each path's relative error, down to its random error: one weight per frequency for all
+    # paths would leave a weak path (a floor path beside a resonant actuator path) unfitted
+    W = 1 / np.maximum(np.abs(H), np.maximum(est.bound[0], 1e-300))
+    sys = fit_frf(est.freq_hz, H[None], order=order, dt=1 / fs, weights=W[None]).sys
+    n = sys.A.shape[0] // H.shape[0]
+    a1, bs = None, []
+    for j in range(H.shape[0]):
+        sl = slice(j * n, (j + 1) * n)
+        num, den = scipy.signal.ss2tf(sys.A[sl, sl], sys.B[sl, j:j + 1], sys.C[:, sl], sys.D[:, j:j + 1])
+        a1 = den if a1 is None else a1
+        bs.append(np.real(num[0]))
+    return np.real(a1), bs
 
 
 def _stable(a: np.ndarray) -> np.ndarray:
@@ -229,6 +256,35 @@ def _solve(Rt: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.linalg.solve(Gs, (Rt @ y) / scale) / scale
 
 
+def _check_nperseg(nperseg, n: int, p: int, max_order: int, fs: float) -> int:
+    """The FRF structure's segment length: checked against the ``n`` samples order selection
+    estimates from (each estimate needs _FRF_AVERAGES averages per input, and fit_frf 4
+    frequencies per pole), or the default."""
+    def averages(L):
+        return effective_averages(scipy.signal.get_window("hann", L), 1 + (n - L) // (L // 2), L // 2) if L <= n else 0
+
+    if nperseg is None:
+        fitting = [L for L in (2 ** k for k in range(6, 13)) if averages(L) >= _FRF_AVERAGES * p]
+        if not fitting:
+            raise ValueError(f"the recording is too short for the frf structure: order selection estimates the FRF "
+                             f"from {n} samples, which give {averages(64):.1f} averages of 64 samples, fewer than "
+                             f"{_FRF_AVERAGES * p} ({_FRF_AVERAGES} per input); record longer or use structure arx")
+        nperseg = fitting[-1]
+    if isinstance(nperseg, bool) or int(nperseg) != nperseg or not 16 <= nperseg <= 2 ** 24 or nperseg % 2:
+        raise ValueError(f"nperseg must be an even whole number of samples from 16 to 2^24, got {nperseg!r}")
+    nperseg = int(nperseg)
+    if averages(nperseg) < _FRF_AVERAGES * p:
+        raise ValueError(f"the recording is too short for a resolution of {fs / nperseg:.3g} Hz (nperseg {nperseg}): "
+                         f"order selection estimates the FRF from {n} samples, {averages(nperseg):.1f} averages, "
+                         f"fewer than {_FRF_AVERAGES * p} ({_FRF_AVERAGES} per input); record longer or give a "
+                         "smaller nperseg")
+    if nperseg // 2 - 1 < 4 * max_order:
+        raise ValueError(f"nperseg {nperseg} gives {nperseg // 2 - 1} frequencies, too few to fit up to "
+                         f"{max_order} poles (4 per pole); give nperseg of at least {8 * max_order + 2} or a lower "
+                         "max_order")
+    return nperseg
+
+
 def _check(rec: Recording) -> None:
     if rec.u is None:
         raise ValueError("the recording has no u channels: identification needs the excitation on the actuators "
@@ -245,14 +301,16 @@ def _check(rec: Recording) -> None:
 
 
 def identify(recording: Recording, *, structure: str = "arx", max_order: int = 8, holdout: float = 0.3,
-             zeros_at_one="auto", name: str = "") -> Identification:
+             zeros_at_one="auto", nperseg: int | None = None, name: str = "") -> Identification:
     """P1 (a0 -> a1) and P2hat (u -> a1) from ``recording`` (module doc): a Plant with
     the floor channels a0 as its reference inputs and the actuators u after them, named as
     the recording names its channels (a0:<name> and u:<name> where a name is in both), the
     fit on the held-out last ``holdout`` of the
     samples. ``zeros_at_one`` "auto" or 0, 1, 2 (zeros at z = 1 of the actuator paths; the
     floor paths then get none); ``max_order`` bounds na and nb (ARX) or is the most taps
-    divided by 8 (FIR: up to 8 max_order taps)."""
+    divided by 8 (FIR: up to 8 max_order taps) or bounds the poles (FRF). ``nperseg``: the
+    FRF structure's segment length, fs / nperseg its resolution (default: the longest power
+    of two from 64 to 4096 that leaves _FRF_AVERAGES averages per input)."""
     if structure not in STRUCTURES:
         raise ValueError(f"structure must be one of {', '.join(STRUCTURES)}, got {structure!r}")
     if isinstance(max_order, bool) or int(max_order) != max_order or not 1 <= max_order <= 30:
@@ -278,11 +336,20 @@ def identify(recording: Recording, *, structure: str = "arx", max_order: int = 8
     if not np.isfinite(cond) or cond > 1e10:
         raise ValueError(f"the inputs [a0; u] are (nearly) linearly dependent (condition number {cond:.3g}): excite "
                          "the actuators with signals independent of the floor and of each other")
+    if structure == "frf":
+        nperseg = _check_nperseg(nperseg, n_sel, p, max_order, recording.fs)
+    elif nperseg is not None:
+        raise ValueError(f"nperseg is the frf structure's segment length; structure {structure!r} takes none")
     m_choices = [(0, 0), (0, 1), (0, 2)] if zeros_at_one == "auto" else [(0, int(zeros_at_one))]
     if structure == "fir":
         grid = [(0, nb) for nb in sorted({max(1, int(round(k))) for k in np.geomspace(1, 8 * max_order, 12)})]
+    elif structure == "frf":  # n poles, a proper numerator of n + 1 taps per path
+        grid = [(na, na + 1) for na in range(1, max_order + 1)]
     else:
         grid = [(na, nb) for na in range(1, max_order + 1) for nb in range(max(1, na - 2), na + 2)]
+    def fitted(out, stop, na, nb):
+        return _frf_fit(out, recording.fs, nperseg, stop, na) if structure == "frf" else out.fit(stop, na, nb)
+
     B, A, orders, fits, resid = [], [], [], [], []
     for i in range(Y.shape[0]):
         y = Y[i]
@@ -290,7 +357,7 @@ def identify(recording: Recording, *, structure: str = "arx", max_order: int = 8
 
         def score(m, na, nb):
             out = _Output(y[:n_fit], X[:, :n_fit], delays, m)
-            a, bs = out.fit(n_sel, na, nb)
+            a, bs = fitted(out, n_sel, na, nb)
             e = y[n_sel:n_fit] - out.simulate(a, bs)[n_sel:]
             return (float(e @ e / e.size), na + p * nb - sum(m), na, nb, m)
 
@@ -307,13 +374,14 @@ def identify(recording: Recording, *, structure: str = "arx", max_order: int = 8
         # residual, so each input's delay is chosen again with the others modelled, and the
         # orders with the new delays, until the delays stay
         for _ in range(3):
-            new = _delays_on_their_own(_Output(y, X, delays, m), n_fit, na, nb)
+            out = _Output(y, X, delays, m)
+            new = _delays_on_their_own(out, *fitted(out, n_fit, na, nb), n_fit)
             if np.array_equal(new, delays):
                 break
             delays = new
             _, _, na, nb, m = pick([score(m, na, nb) for na, nb in grid])
         out = _Output(y, X, delays, m)
-        a, bs = out.fit(n_fit, na, nb)
+        a, bs = fitted(out, n_fit, na, nb)
         ysim = out.simulate(a, bs)
         fits.append(_fit_percent(y[n_fit:], ysim[n_fit:]))
         resid.append(float(np.std(y[n_fit:] - ysim[n_fit:])))
