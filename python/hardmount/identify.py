@@ -17,6 +17,12 @@ floor moves a0. Every output a1_i is fitted on its own, from every input x = [a0
   are then solved once more with the poles fixed, a linear output-error fit.
 - ``structure="fir"``: B_ij alone (A_i = 1), nb taps after the delay; unbiased for any
   noise on y, but long for lightly damped modes.
+- ``structure="frf"``: the H1 estimate of each path (frf.estimate_frf, Hann windows of
+  ``nperseg`` samples half overlapping, the inputs through their zeros at z = 1, the delays
+  taken out), fitted with na poles shared by the paths by plant_forms.fit_frf, each path
+  weighted by its own relative error down to its random error. The window's bias at lightly
+  damped modes (a mode narrower than a few bins) limits it; a recording with fewer than
+  _FRF_AVERAGES averages per input at the resolution asked is refused.
 
 Delays d_ij: a first guess is the first of 48 numerator taps of an ARX fit with 2
 ``max_order`` poles that exceeds 3 standard errors. That guess fails for a weak path (a
@@ -34,8 +40,9 @@ exact.
 
 Order selection: the part before the held-out tail is split 70/30; every (na, nb) of the
 grid, na = 1 .. ``max_order`` and nb = na - 2 .. na + 1 (FIR: 12 lengths up to 8
-``max_order``), is fitted on the first part and simulated over the second; the model with
-the least mean-square simulation error there wins, the one with the fewest parameters
+``max_order``; FRF: na = 1 .. ``max_order``, nb = na + 1), is fitted on the first part
+and simulated over the second; the model with the least mean-square simulation error there
+wins, the one with the fewest parameters
 within 0.2 % of it. The winner is fitted again on the whole part before the tail, and its
 fit is reported on the tail (``holdout``, the last 30 % by default), as the normalized RMS
 fit 100 (1 - |y - y_sim| / |y - mean y|) per output, simulated from the first sample.
