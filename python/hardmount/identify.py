@@ -42,8 +42,7 @@ Order selection: the part before the held-out tail is split 70/30; every (na, nb
 grid, na = 1 .. ``max_order`` and nb = na - 2 .. na + 1 (FIR: 12 lengths up to 8
 ``max_order``; FRF: na = 1 .. ``max_order``, nb = na + 1), is fitted on the first part
 and simulated over the second; the model with the least mean-square simulation error there
-wins, the one with the fewest parameters
-within 0.2 % of it. The winner is fitted again on the whole part before the tail, and its
+wins, the one with the fewest parameters within 0.2 % of it. The winner is fitted again on the whole part before the tail, and its
 fit is reported on the tail (``holdout``, the last 30 % by default), as the normalized RMS
 fit 100 (1 - |y - y_sim| / |y - mean y|) per output, simulated from the first sample.
 """
