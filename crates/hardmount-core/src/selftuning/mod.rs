@@ -563,9 +563,7 @@ impl SelfTuningConfig {
     /// the measuring ends.
     #[inline(always)]
     fn output_held(&self, st: &SelfTuningState) -> bool {
-        self.update.learns_while_held()
-            && st.adapting
-            && self.guard.measuring(&st.guard)
+        self.update.learns_while_held() && st.adapting && self.guard.measuring(&st.guard)
     }
 
     #[inline(always)]
@@ -586,7 +584,8 @@ impl SelfTuningConfig {
         } else {
             &st.w
         };
-        self.basis.output(a, &mut st.basis, w, &st.psi, &mut st.u_ff);
+        self.basis
+            .output(a, &mut st.basis, w, &st.psi, &mut st.u_ff);
         0
     }
 

@@ -68,12 +68,9 @@ fn single(
     n: usize,
     dec: usize,
 ) -> (Vec<f64>, Vec<f64>, u32) {
-    let cl = ClosedLoopConfig::with_lags(
-        ctl.config().clone(),
-        matrices(plant, n_states(plant)),
-        lags,
-    )
-    .unwrap();
+    let cl =
+        ClosedLoopConfig::with_lags(ctl.config().clone(), matrices(plant, n_states(plant)), lags)
+            .unwrap();
     let mut st = cl.state_from(ctl.state()).unwrap();
     let c = ctl.config();
     let mut ex = LoopExcitation::new(c.n_ref(), c.n_sens(), sigmas, seed, None).unwrap();
