@@ -607,6 +607,20 @@ def _to_modal(sys: StateSpace, max_condition: float) -> StateSpace:
     return StateSpace(A, B, C, sys.D, sys.dt, sys.method, sys.name)
 
 
+def diagonal_block_sizes(A: np.ndarray) -> list[int]:
+    """Sizes of the diagonal blocks of an A in the core's form (``_is_chain``): a 2x2 block
+    where both couplings of two states are nonzero, else 1x1. A block-triangular A has the
+    eigenvalues of its diagonal blocks, so moving a block moves its poles alone."""
+    if not _is_chain(A):
+        raise ValueError("A is not in the core's form (1x1 and 2x2 diagonal blocks, chained one way)")
+    n, sizes, i = A.shape[0], [], 0
+    while i < n:
+        size = 2 if i + 1 < n and A[i, i + 1] != 0 and A[i + 1, i] != 0 else 1
+        sizes.append(size)
+        i += size
+    return sizes
+
+
 def _is_chain(A: np.ndarray) -> bool:
     """A in the form the core runs (hardmount-core BlockDiagonal::new): tridiagonal, 2x2
     blocks where both couplings of two states are nonzero, no two such in a row."""

@@ -172,7 +172,7 @@ def perturbed_plant(plant, rel: float, seed: int):
     else:
         from scipy.sparse.csgraph import connected_components
 
-        from .discrete import block_sizes
+        from .plant_forms import diagonal_block_sizes
 
         # state by state group: a chain at z = 0 (a delay) stays, the others in modal form, moved
         A2, B2, C2 = sysn.A.copy(), sysn.B.copy(), sysn.C.copy()
@@ -185,7 +185,9 @@ def perturbed_plant(plant, rel: float, seed: int):
             M = to_modal(StateSpace(Ag, sysn.B[idx], sysn.C[:, idx], np.zeros_like(sysn.D), sysn.dt, sysn.method))
             Am, Bm = M.A.copy(), M.B.copy()
             k = 0
-            for size in block_sizes(M.A):
+            # the core's form: 1x1 and 2x2 diagonal blocks, chained one way where poles repeat
+            # or a register feeds a mode; the blocks carry the poles, the chain links stay
+            for size in diagonal_block_sizes(M.A):
                 sl = slice(k, k + size)
                 Am[sl, sl] = _moved_block(M.A[sl, sl], move)
                 Bm[sl] *= 1 + rng.uniform(-rel, rel)
