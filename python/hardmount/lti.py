@@ -24,9 +24,26 @@ __all__ = [
 DISCRETIZATION_METHODS = ("zoh", "bilinear")
 
 
+def _real(name: str, value) -> np.ndarray:
+    """``value`` as a float array; complex entries are refused, not cast (numpy would drop
+    their imaginary parts), and so is what is not a number."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be an array of real numbers: {err}") from None
+    if np.iscomplexobj(arr):
+        if np.any(arr.imag != 0):
+            raise ValueError(f"{name} has complex entries; hardmount's systems are real: give real values (a pole "
+                             "pair as a real second-order section, or as the real 2x2 block [[s, w], [-w, s]])")
+        arr = arr.real
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be an array of real numbers, got dtype {arr.dtype}")
+    return arr.astype(float)
+
+
 def _as_matrix(name: str, value, shape: tuple[int | None, int | None]) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0 and shape == (1, 1):
+    arr = _real(name, value)
+    if arr.ndim == 0:  # a scalar is the 1x1 matrix (a first-order SISO system), as in python-control
         arr = arr.reshape(1, 1)
     if arr.ndim != 2:
         raise ValueError(f"{name} must be a 2-D array, got {arr.ndim}-D with shape {arr.shape}")
@@ -56,19 +73,18 @@ class StateSpace:
     __array_ufunc__ = None
 
     def __post_init__(self):
-        A = np.asarray(self.A, dtype=float)
+        A, B, C, D = (_real(k, getattr(self, k)) for k in "ABCD")
+        A, B, C, D = (x.reshape(1, 1) if x.ndim == 0 else x for x in (A, B, C, D))
         n = A.shape[0] if A.ndim == 2 else 0
-        B = np.asarray(self.B, dtype=float)
-        C = np.asarray(self.C, dtype=float)
-        p = B.shape[1] if B.ndim == 2 else np.asarray(self.D).shape[-1]
-        q = C.shape[0] if C.ndim == 2 else np.asarray(self.D).shape[0]
+        p = B.shape[1] if B.ndim == 2 else (D.shape[-1] if D.ndim else 1)
+        q = C.shape[0] if C.ndim == 2 else (D.shape[0] if D.ndim else 1)
         object.__setattr__(self, "A", _as_matrix("A", A.reshape(n, n) if A.size == 0 else A, (n, n)))
         object.__setattr__(self, "B", _as_matrix("B", B.reshape(n, p) if B.size == 0 else B, (n, None)))
         p = self.B.shape[1]
         object.__setattr__(self, "C", _as_matrix("C", C.reshape(q, n) if C.size == 0 else C, (None, n)))
         q = self.C.shape[0]
-        object.__setattr__(self, "D", _as_matrix("D", self.D, (q, p)))
-        if not (np.isfinite(self.dt) and self.dt >= 0):
+        object.__setattr__(self, "D", _as_matrix("D", D, (q, p)))
+        if isinstance(self.dt, bool) or not (np.isfinite(self.dt) and self.dt >= 0):
             raise ValueError(f"dt must be 0 (continuous) or a positive sample time, got {self.dt}")
         if self.dt == 0 and self.method is not None:
             raise ValueError("a continuous-time system has no discretization method")
@@ -235,13 +251,32 @@ class StateSpace:
         return control.ss(self.A, self.B, self.C, self.D, self.dt)
 
     @classmethod
-    def from_control(cls, sys, method: str | None = None) -> "StateSpace":
-        dt = sys.dt if sys.dt not in (None, True) else 0.0
-        if sys.dt is True:
-            raise ValueError("python-control system has unspecified sample time (dt=True); set dt")
+    def from_control(cls, sys, method: str | None = None, dt: float | None = None) -> "StateSpace":
+        """A python-control StateSpace with its sample time kept (control_dt says how);
+        ``dt`` is the sample time of one with dt=True (discrete, sample time unspecified)."""
+        dt = control_dt(sys.dt, dt)
         if dt and method is None:
             method = "direct"
-        return cls(np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C), np.asarray(sys.D), float(dt), method)
+        return cls(np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C), np.asarray(sys.D), dt, method)
+
+
+def control_dt(sys_dt, dt: float | None = None) -> float:
+    """hardmount's dt of a python-control system's ``sys_dt``, as python-control means it:
+    0 continuous, a number > 0 discrete with that sample time, True discrete with the
+    sample time unspecified (then ``dt``, the caller's, is it; refused without one), None no
+    timebase at all (refused: it may be either). ``True == 1`` in Python, so True is told
+    from a sample time of 1 s by identity, never by ``in`` or ``==``."""
+    if sys_dt is True:
+        if dt is None:
+            raise ValueError("the python-control system is discrete with an unspecified sample time (dt=True): "
+                             "give its sample time, control.sample_system or sys.dt = T, or fs= (Hz) to hm.design")
+        return float(dt)
+    if sys_dt is None:
+        raise ValueError("the python-control system has no timebase (dt=None): give it dt=0 (continuous) or its "
+                         "sample time in seconds")
+    if isinstance(sys_dt, bool) or not (np.isfinite(sys_dt) and sys_dt >= 0):
+        raise ValueError(f"the python-control system's dt must be 0, a sample time > 0 or True, got {sys_dt!r}")
+    return float(sys_dt)
 
 
 def _balancing(A: np.ndarray) -> np.ndarray:
@@ -260,15 +295,16 @@ def _import_control():
     return control
 
 
-def as_state_space(sys) -> StateSpace:
-    """Accept a hardmount StateSpace or a python-control StateSpace/TransferFunction."""
+def as_state_space(sys, dt: float | None = None) -> StateSpace:
+    """Accept a hardmount StateSpace or a python-control StateSpace/TransferFunction (its
+    sample time kept; ``dt`` for one with dt=True)."""
     if isinstance(sys, StateSpace):
         return sys
     if all(hasattr(sys, attr) for attr in ("A", "B", "C", "D", "dt")):
-        return StateSpace.from_control(sys)
+        return StateSpace.from_control(sys, dt=dt)
     if hasattr(sys, "dt") and hasattr(sys, "num"):
         control = _import_control()
-        return StateSpace.from_control(control.ss(sys))
+        return StateSpace.from_control(control.ss(sys), dt=dt)
     raise TypeError(f"expected a StateSpace (hardmount or python-control), got {type(sys).__name__}")
 
 

@@ -23,15 +23,37 @@ import scipy.signal
 from scipy.sparse.csgraph import connected_components
 
 from .discrete import block_sizes, sos_to_ss
-from .lti import StateSpace, _import_control
+from .lti import StateSpace, _import_control, _real, control_dt
 
-__all__ = ["DiscreteTf", "FrfFit", "LaggedModal", "as_state_space", "discrete_tf", "discrete_tf_matrix",
+__all__ = ["DiscreteTf", "FrfFit", "LaggedModal", "MAX_LAG", "as_state_space", "discrete_tf", "discrete_tf_matrix",
            "fit_frf", "to_lagged_modal", "to_modal"]
+
+#: The longest delay, in samples, a plant element may have: the core's delay-line limit
+#: (hardmount-core input_lags.rs MAX_LAG, which the bindings do not expose; a test checks
+#: the two agree). Checked before anything of that length is built.
+MAX_LAG = 1 << 16
+
+
+def _whole(name: str, value, low: int, high: int, what: str, why: str = "") -> int:
+    """``value`` as a whole number from ``low`` to ``high``, refused (not truncated) otherwise,
+    before anything of that size is built: one line naming the argument, its value and the
+    range (``why``: the reason for ``high``)."""
+    try:
+        ok = not isinstance(value, bool) and np.ndim(value) == 0 and bool(np.isreal(value)) \
+            and bool(np.isfinite(value)) and float(np.real(value)) == int(np.real(value))
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    kind = f"a positive whole number of {what}" if low == 1 else f"a whole number of {what} >= {low}"
+    if not ok or int(np.real(value)) < low:
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
+    if int(np.real(value)) > high:
+        raise ValueError(f"{name} = {int(np.real(value))} {what} is above the limit of {high}" + (f": {why}" if why else ""))
+    return int(np.real(value))
 
 
 # -- discrete transfer functions in z^-1 -------------------------------------------------
 def _poly(name: str, value) -> np.ndarray:
-    c = np.atleast_1d(np.asarray(value, dtype=float))
+    c = np.atleast_1d(_real(name, value))
     if c.ndim != 1 or c.size == 0:
         raise ValueError(f"{name} must be a non-empty 1-D coefficient list in powers of z^-1, got shape {c.shape}")
     if not np.all(np.isfinite(c)):
@@ -57,13 +79,15 @@ class _Element:
         b, a = _poly(f"b{where}", b), _poly(f"a{where}", a)
         if a[0] == 0:
             raise ValueError(f"a{where}[0] must be nonzero (a causal denominator 1 + a1 z^-1 + ...), got {a.tolist()}")
-        if int(delay) != delay or delay < 0:
-            raise ValueError(f"delay{where} must be a whole number of samples >= 0, got {delay}")
+        delay = _whole(f"delay{where}", delay, 0, MAX_LAG, "samples", "the core's delay-line limit MAX_LAG")
         b, a = b / a[0], _trim_trailing(a / a[0])
         nz = np.flatnonzero(b)
         if nz.size == 0:
             return cls(np.zeros(1), np.ones(1), 0)
-        return cls(_trim_trailing(b[nz[0]:]), a, int(delay) + int(nz[0]))
+        if delay + int(nz[0]) > MAX_LAG:
+            raise ValueError(f"delay{where} = {delay} plus b{where}'s {int(nz[0])} leading zeros is "
+                             f"{delay + int(nz[0])} samples, above the core's delay-line limit MAX_LAG = {MAX_LAG}")
+        return cls(_trim_trailing(b[nz[0]:]), a, delay + int(nz[0]))
 
     @property
     def gain(self) -> float:
@@ -267,13 +291,15 @@ def discrete_tf_matrix(B, A, *, dt: float, delay=0, input_names=None, output_nam
     if not (isinstance(B, (list, tuple)) and B and all(isinstance(r, (list, tuple)) for r in B)):
         raise ValueError("B must be a list of rows, each a list of numerator coefficient lists")
     q, p = len(B), len(B[0])
+    if p == 0:
+        raise ValueError(f"B is {q} x 0: a plant needs at least one input (one numerator per row)")
     if any(len(r) != p for r in B):
         raise ValueError(f"every row of B must have {p} elements, got {[len(r) for r in B]}")
     if not isinstance(A, (list, tuple)) or len(A) != q or any(len(r) != p for r in A):
         raise ValueError(f"A must be a {q} x {p} list of lists of denominator coefficient lists, like B")
-    D = np.asarray(delay)
+    D = np.asarray(delay, dtype=object)
     if D.ndim == 0:
-        D = np.full((q, p), delay)
+        D = np.full((q, p), delay, dtype=object)
     if D.shape != (q, p):
         raise ValueError(f"delay must be one number or a {q} x {p} matrix, got shape {D.shape}")
     els = tuple(tuple(_Element.make(B[i][j], A[i][j], D[i, j], f"[{i}][{j}]") for j in range(p)) for i in range(q))
@@ -302,10 +328,12 @@ _ACCEPTED = ("a hardmount StateSpace or DiscreteTf (hm.discrete_tf, hm.discrete_
              "or a python-control StateSpace or TransferFunction")
 
 
-def as_state_space(sys) -> StateSpace:
+def as_state_space(sys, dt: float | None = None) -> StateSpace:
     """A hardmount StateSpace from hardmount's StateSpace or DiscreteTf, or python-control's
-    StateSpace or TransferFunction (continuous or discrete). python-control is imported
-    only when one of its systems is given."""
+    StateSpace or TransferFunction (continuous or discrete, its sample time kept as
+    hardmount.lti.control_dt says; ``dt`` is the sample time of one with dt=True, which
+    python-control leaves unspecified). python-control is imported only when one of its
+    systems is given."""
     if isinstance(sys, StateSpace):
         return sys
     if isinstance(sys, DiscreteTf):
@@ -313,14 +341,15 @@ def as_state_space(sys) -> StateSpace:
     if type(sys).__module__.split(".")[0] == "control":
         control = _import_control()
         if isinstance(sys, control.StateSpace):
-            return StateSpace.from_control(sys)
+            return StateSpace.from_control(sys, dt=dt)
         if isinstance(sys, control.TransferFunction):
-            return _from_control_tf(sys, control)
+            return _from_control_tf(sys, control, dt)
     raise TypeError(f"cannot make a state-space plant from a {type(sys).__name__}; accepted: {_ACCEPTED}")
 
 
-def _control_tf_to_discrete_tf(tf) -> DiscreteTf:
-    """A discrete python-control TransferFunction (descending powers of z) as a DiscreteTf."""
+def _control_tf_to_discrete_tf(tf, dt: float | None = None) -> DiscreteTf:
+    """A discrete python-control TransferFunction (descending powers of z) as a DiscreteTf;
+    ``dt`` is its sample time where tf.dt is True."""
     num, den = tf.num, tf.den
     q, p = len(num), len(num[0])
     B = [[np.trim_zeros(np.atleast_1d(num[i][j]), "f") for j in range(p)] for i in range(q)]
@@ -332,16 +361,14 @@ def _control_tf_to_discrete_tf(tf) -> DiscreteTf:
                                  "needs a numerator degree in z no higher than the denominator's")
             B[i][j] = np.concatenate([np.zeros(max(lag, 0)), B[i][j]]) if np.any(B[i][j]) else [0.0]
     A = [[den[i][j] for j in range(p)] for i in range(q)]
-    return discrete_tf_matrix(B, A, dt=float(tf.dt))
+    return discrete_tf_matrix(B, A, dt=control_dt(tf.dt, dt))
 
 
-def _from_control_tf(tf, control) -> StateSpace:
-    if tf.dt is True:
-        raise ValueError("python-control system has unspecified sample time (dt=True); set dt")
+def _from_control_tf(tf, control, dt: float | None = None) -> StateSpace:
     num, den = tf.num, tf.den
     q, p = len(num), len(num[0])
-    if tf.dt:  # descending powers of z, as z^-1 coefficients with the delay counted
-        return _control_tf_to_discrete_tf(tf).to_state_space()
+    if control_dt(tf.dt, dt):  # descending powers of z, as z^-1 coefficients with the delay counted
+        return _control_tf_to_discrete_tf(tf, dt).to_state_space()
     elements = [[StateSpace.from_control(control.ss(control.tf(num[i][j], den[i][j]))) for j in range(p)]
                 for i in range(q)]
     return _assemble(elements, 0.0, None)
@@ -400,7 +427,7 @@ class LaggedModal:
                 f"up to {longest} samples, dt={self.dt:g})")
 
 
-def to_lagged_modal(sys) -> LaggedModal:
+def to_lagged_modal(sys, dt: float | None = None) -> LaggedModal:
     """Any stable discrete plant in the closed loop's form (hardmount.LaggedModal).
 
     A DiscreteTf (from identification: hm.discrete_tf, hm.discrete_tf_matrix) or a discrete
@@ -410,11 +437,11 @@ def to_lagged_modal(sys) -> LaggedModal:
     states that is an FIR (a chain at z = 0) becomes taps with its Markov parameters."""
     if type(sys).__module__.split(".")[0] == "control" and not isinstance(sys, (StateSpace, DiscreteTf)):
         control = _import_control()
-        if isinstance(sys, control.TransferFunction) and sys.dt not in (0, None, True):
-            sys = _control_tf_to_discrete_tf(sys)
+        if isinstance(sys, control.TransferFunction) and control_dt(sys.dt, dt):
+            sys = _control_tf_to_discrete_tf(sys, dt)
     if isinstance(sys, DiscreteTf):
         return _lagged_tf(sys)
-    P = as_state_space(sys)
+    P = as_state_space(sys, dt)
     if not P.is_discrete:
         raise ValueError("to_lagged_modal needs a discrete plant: discretize a continuous one first "
                          "(hardmount.discretize_modal of hardmount.to_modal)")
@@ -817,15 +844,20 @@ def fit_frf(freq_hz, H, *, order: int, dt: float | None = None, weights=None, n_
     sigma = 1 + sum c~_k / (x - a_k) from sum c_k / (x - a_k) + d - H sigma~ = H (x = s or
     z); the zeros of sigma, eig(A - b c~^T), are the next poles, unstable ones reflected
     (s -> -conj(s), z -> 1/conj(z)). The last step fits the residues with the poles fixed.
-    Rows are weighted by ``weights`` ((n_freq,) or H's shape); the default 1/max_ij |H_ij|
-    per frequency fits the relative error, as a response over several decades needs.
+    Rows are weighted by ``weights`` ((n_freq,) or H's shape, finite and >= 0: a 0 leaves
+    a frequency out, but enough must stay in to fit); the default 1/max_ij |H_ij| per
+    frequency fits the relative error, as a response over several decades needs. H that is
+    zero wherever it is weighted is refused: there is nothing to fit (the error would be 0/0).
 
     Starting poles: pairs with damping 0.01 at log-spaced frequencies over the data's band.
     The result is in real modal form (states per input column), ``error`` is
     sqrt(sum |w (H_fit - H)|^2 / sum |w H|^2).
     """
-    f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
-    Hd = np.asarray(H, dtype=complex)
+    f = np.atleast_1d(_real("freq_hz", freq_hz))
+    try:
+        Hd = np.asarray(H, dtype=complex)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"H must be an array of complex numbers: {err}") from None
     if Hd.ndim == 1:
         Hd = Hd[None, None, :]
     if f.ndim != 1 or Hd.ndim != 3 or Hd.shape[2] != f.size:
@@ -837,15 +869,28 @@ def fit_frf(freq_hz, H, *, order: int, dt: float | None = None, weights=None, n_
         dt = _check_dt(dt)
         if np.any(f >= 0.5 / dt):
             raise ValueError(f"freq_hz must stay below the Nyquist frequency {0.5 / dt:g} Hz for dt = {dt:g} s")
-    if int(order) != order or order < 1:
-        raise ValueError(f"order must be a positive whole number of poles, got {order}")
     q, p, nf = Hd.shape
-    if 2 * nf * q * p < q * p * (order + 1) + order:
-        raise ValueError(f"{nf} frequencies are too few to fit {order} poles; give at least {order + 1}")
-    W = (1 / np.maximum(np.abs(Hd).max(axis=(0, 1)), 1e-300))[None, None, :] * np.ones(Hd.shape) \
-        if weights is None else np.broadcast_to(np.asarray(weights, dtype=float), Hd.shape)
-    if np.any(W < 0) or not np.all(np.isfinite(W)):
-        raise ValueError("weights must be finite and >= 0")
+    if q == 0 or p == 0:
+        raise ValueError(f"H is {q} x {p} x {nf}: a response needs at least one output and one input")
+    order = _whole("order", order, 1, 2**31, "poles")
+    n_iter = _whole("n_iter", n_iter, 0, 1000, "iterations")
+    if weights is None:
+        W = (1 / np.maximum(np.abs(Hd).max(axis=(0, 1)), 1e-300))[None, None, :] * np.ones(Hd.shape)
+    else:
+        w = _real("weights", weights)
+        if w.shape not in ((nf,), Hd.shape):
+            raise ValueError(f"weights must have shape ({nf},) (one per frequency) or H's {Hd.shape}, got {w.shape}")
+        if np.any(w < 0) or not np.all(np.isfinite(w)):
+            raise ValueError("weights must be finite and >= 0")
+        W = np.broadcast_to(w, Hd.shape)
+    seen = np.any((W > 0) & (Hd != 0), axis=(0, 1))
+    if not np.any(seen):
+        raise ValueError("H is zero at every frequency with a nonzero weight: there is nothing to fit (give the "
+                         "measured response, and weights > 0 where it was measured)")
+    kept = int(np.sum(np.any(W > 0, axis=(0, 1))))
+    if 2 * kept * q * p < q * p * (order + 1) + order:
+        raise ValueError(f"{kept} frequencies with a nonzero weight are too few to fit {order} poles; "
+                         f"give at least {order + 1}")
     x = np.exp(2j * np.pi * f * dt) if dt else 2j * np.pi * f
     poles = _start_poles(f, int(order), dt)
     Hf, Wf = Hd.reshape(q * p, nf), W.reshape(q * p, nf)
