@@ -86,3 +86,31 @@ def test_simulate_and_export_take_the_result(nmp_plant, tmp_path):
         hm.simulate(d, 1.0)
     back = _core.controller_from_bytes(controller_bytes(d))
     assert back.update == "mfxrls" and back.n_regressor == d.n_weights
+
+
+def test_a_python_control_system_at_dt_1_is_designed_for_as_discrete():
+    """control's dt = 1 compares equal to True: the plant with its pole at z = -0.5 became
+    one at s = -0.5, and design() designed for another plant."""
+    control = pytest.importorskip("control")
+    d = hm.design(control.ss(control.tf([1.0], [1.0, 0.5], 1)), algorithm="fxlms", basis="tapped_delay", fir_taps=4)
+    assert d.fs == 1.0 and d.p2hat.dt == 1.0 and np.allclose(d.p2hat.poles(), [-0.5])
+    with pytest.raises(ValueError, match=r"dt=True.*fs= \(Hz\) to hm.design"):
+        hm.design(control.tf([1.0], [1.0, 0.5], True), algorithm="fxlms", basis="tapped_delay", fir_taps=4)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(plant="delay"), r"delay = 1000000000 samples is above the limit of 65536"),
+    (dict(plant="long"), r"p2hat's delay of 400 samples is above the limit of 24 the design takes"),
+    (dict(n=10**6), r"n = 1000000 lags .* above the limit of 64"),
+    (dict(fs=float("nan")), r"fs must be the sample rate in Hz, a positive number, got nan"),
+])
+def test_design_refuses_sizes_it_cannot_build_at_once(kw, match):
+    plant = kw.pop("plant", "short")
+    with pytest.raises(ValueError, match=match):
+        delay = {"delay": 10**9, "long": 400, "short": 2}[plant]
+        hm.design(hm.discrete_tf([1.0], [1.0, -0.5], dt=1 / FS, delay=delay), **kw)
+
+
+def test_the_papers_path_checks_the_integrator_order_too(flexible12):
+    with pytest.raises(ValueError, match=r"n = 1000000 lags"):
+        hm.design(flexible12, n=10**6)

@@ -370,3 +370,6 @@ def test_axis_index_names_the_axes_the_model_has(model_3dof):
     assert m.axis_index("platform", ["Ry", "z"]) == [1, 0]
     with pytest.raises(ModelError, match=r"model 'three dof' has no platform axis 'Rx'; its platform axes are z, Ry"):
         m.axis_index("platform", ["Rx"])
+    # an unknown side is refused, not read as "floor"
+    with pytest.raises(ModelError, match=r"side must be 'platform' or 'floor', got 'roof'"):
+        m.axis_index("roof", ["z"])

@@ -274,6 +274,8 @@ class MechanicalModel:
     def axis_index(self, side: str, names) -> list[int]:
         """Indices of the named ``side`` ("platform" or "floor") coordinates; an unknown name
         is a one-line ModelError that lists the axes the model has."""
+        if side not in ("platform", "floor"):
+            raise ModelError(f"side must be 'platform' or 'floor', got {side!r}")
         axes = self.platform_axes if side == "platform" else self.floor_axes
         out = []
         for a in names:

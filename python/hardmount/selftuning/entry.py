@@ -38,7 +38,7 @@ from ..lti import Zpk
 from ..model import MechanicalModel
 from ..plant import secondary_path_ss
 from .design import design_self_tuning
-from .general import BASES, UPDATES, _discrete_p2, design_general
+from .general import BASES, UPDATES, _design_delay, _discrete_p2, check_integrator_order, design_general
 
 __all__ = ["design"]
 
@@ -95,6 +95,9 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
         raise ValueError(f"basis must be one of {BASES} or None (generalized_fir), got {basis!r}")
     entries = dict(fir_taps=fir_taps, laguerre_pole=laguerre_pole, laguerre_order=laguerre_order,
                    kautz_poles=kautz_poles)
+    n = check_integrator_order(n)
+    if fs is not None and (isinstance(fs, bool) or not np.isreal(fs) or not np.isfinite(np.real(fs)) or fs <= 0):
+        raise ValueError(f"fs must be the sample rate in Hz, a positive number, got {fs!r}")
     common = dict(a_hz=a_hz, n=n, method=method, noise_shaping=noise_shaping, mu_bar=mu_bar, eps=eps)
     if isinstance(plant, MechanicalModel):
         common["mu_bar"] = 1e-3 if mu_bar is None else mu_bar  # the paper's (Sec. 5.4)
@@ -116,7 +119,8 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
         return _said(d, f"{algorithm} with the {d.basis} basis, as asked, on the model's P2hat")
     from ..plant_forms import as_state_space
 
-    P = as_state_space(plant)
+    _design_delay(plant, None if fs is None else 1.0 / fs)  # before its delay is built as states
+    P = as_state_space(plant, None if fs is None else 1.0 / fs)  # fs gives a dt=True system its sample time
     if fs is None:
         if not P.is_discrete:
             raise ValueError("a continuous P2hat needs fs= (Hz), the rate the controller runs at")

@@ -37,7 +37,8 @@ from .. import _core
 from ..controllers import SkyhookFeedback, WeakIntegrator
 from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
 from ..lti import StateSpace, Zpk, siso_bank
-from ..plant_forms import DiscreteTf, LaggedModal, _NoModalBasis, as_state_space, to_lagged_modal, to_modal
+from ..lti import control_dt
+from ..plant_forms import DiscreteTf, LaggedModal, _NoModalBasis, _whole, as_state_space, to_lagged_modal, to_modal
 from ..realization import minreal
 from .banks import banks_freqresp, derivative_banks
 from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
@@ -55,6 +56,23 @@ BASIS_ENTRIES = {"generalized_fir": (), "tapped_delay": ("fir_taps",), "laguerre
 IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
 CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
 INNER_TOLERANCE = 1e-4  # hybrid: |Pi Pi^H - I|, which only sets how close its cost is to FeLMS's
+#: The longest pure delay of a P2hat the design takes, in samples. The design realizes a
+#: delay as a chain of states at z = 0 and takes its filters from that realization's zeros
+#: and responses, which a chain of d states perturbs by about eps^(1/d): at 25 samples the
+#: filters miss their pieces by more than CHECK_TOLERANCE (measured: 2.6e-8), and the cost
+#: grows as states^3 per frequency (a hybrid with 400 did not finish in minutes). The closed
+#: loop itself runs delays up to hardmount.MAX_LAG on delay lines.
+MAX_DESIGN_DELAY = 24
+#: The most states of P2hat a hybrid design takes: its inner-outer factorization evaluates
+#: the factors at 2560 frequencies, one dense solve each, for every order it tries (n^3
+#: each: 300 states took 80 s, 128 take a few).
+MAX_HYBRID_STATES = 128
+#: The weak integrator's highest order n: H's n cascaded lags, discretized, stay accurate to
+#: about n = 90 (at 100 their H2 norm, eq. 46, no longer converges); 64 leaves room.
+MAX_INTEGRATOR_ORDER = 64
+#: The most regressors a basis may have per reference (fir_taps, laguerre_order, twice the
+#: Kautz pairs): the design evaluates each on 2048 frequencies and mfxrls keeps N^2 values.
+MAX_BASIS_LENGTH = 1024
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,8 +230,28 @@ def _miss(got: np.ndarray, want: np.ndarray) -> float:
     return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
 
 
+def _design_delay(p2hat, dt: float):
+    """Refuse a P2hat whose pure delay the design cannot realize (MAX_DESIGN_DELAY), before
+    the states that hold it are built; python-control's transfer functions are read as a
+    DiscreteTf (their delay is their degree difference)."""
+    tf = p2hat
+    if type(p2hat).__module__.split(".")[0] == "control" and hasattr(p2hat, "num") and control_dt(p2hat.dt, dt):
+        from ..plant_forms import _control_tf_to_discrete_tf
+
+        tf = _control_tf_to_discrete_tf(p2hat, dt)
+    if isinstance(tf, DiscreteTf):
+        d = int(tf.delay.max())
+        if d > MAX_DESIGN_DELAY:
+            raise ValueError(f"p2hat's delay of {d} samples is above the limit of {MAX_DESIGN_DELAY} the design takes: "
+                             "it realizes a delay as states at z = 0, whose zeros lose the design's 1e-8 accuracy "
+                             "beyond that: identify P2hat at a lower rate, where its delay is fewer samples")
+
+
 def _discrete_p2(p2hat, dt: float, method: str) -> StateSpace:
-    P = as_state_space(p2hat)
+    _design_delay(p2hat, dt)
+    P = as_state_space(p2hat, dt)
+    if P.n_inputs == 0 or P.n_outputs == 0:
+        raise ValueError(f"p2hat is {P.n_outputs} x {P.n_inputs}: it needs at least one sensor and one actuator")
     if P.is_discrete:
         if abs(P.dt - dt) > 1e-12 * dt:
             raise ValueError(f"p2hat is discrete with dt = {P.dt:g} s; the design runs at dt = 1/fs = {dt:g} s: "
@@ -412,9 +450,30 @@ def _basis_entries(basis: str, fir_taps, laguerre_pole, laguerre_order, kautz_po
         raise ValueError(f"basis={basis!r} {what}; got {', '.join(k for k, v in given.items() if v is not None) or 'none'}")
     out = {}
     for k in need:
-        v = np.asarray(given[k], dtype=float)
-        out[k] = int(v) if k in ("fir_taps", "laguerre_order") else (float(v) if v.ndim == 0 else v.reshape(-1, 2))
+        if k in ("fir_taps", "laguerre_order"):
+            out[k] = _whole(k, given[k], 1, MAX_BASIS_LENGTH, "regressors", "MAX_BASIS_LENGTH per reference")
+            continue
+        v = np.asarray(given[k])
+        if np.iscomplexobj(v) or v.dtype.kind not in "biuf" or not np.all(np.isfinite(v)):
+            what = "one real number" if k == "laguerre_pole" else "rows [s, w] of real numbers (a pair s +- j w)"
+            raise ValueError(f"{k} must be {what}, got {given[k]!r}")
+        v = v.astype(float)
+        if k == "kautz_poles":
+            if v.size == 0 or v.size % 2:
+                raise ValueError(f"kautz_poles must be rows [s, w] (a pair s +- j w each), at least one, got shape "
+                                 f"{v.shape}")
+            if v.size > MAX_BASIS_LENGTH:  # two regressors per pair
+                raise ValueError(f"kautz_poles has {v.size // 2} pairs, {v.size} regressors, above the limit of "
+                                 f"{MAX_BASIS_LENGTH} (MAX_BASIS_LENGTH per reference)")
+        out[k] = float(v) if v.ndim == 0 else v.reshape(-1, 2)
     return out
+
+
+def check_integrator_order(n) -> int:
+    """The weak integrator's order n (eqs. 16-17) as a whole number up to MAX_INTEGRATOR_ORDER,
+    refused before H's sections are built."""
+    return _whole("n", n, 1, MAX_INTEGRATOR_ORDER, "lags (the weak integrator's order)",
+                  "H's cascaded lags lose accuracy beyond it (MAX_INTEGRATOR_ORDER)")
 
 
 def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fir", a_hz: float = 2.0, n: int = 5,
@@ -446,6 +505,8 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
     if update not in UPDATES:
         raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
     entries = _basis_entries(basis, fir_taps, laguerre_pole, laguerre_order, kautz_poles)
+    if basis == "generalized_fir":
+        n = check_integrator_order(n)
     if (rls_forgetting is not None or rls_p0 is not None) and update != "mfxrls":
         raise ValueError(f"rls_forgetting and rls_p0 belong to update='mfxrls', not {update!r}")
     mu_bar = (1.0 if update == "mfxrls" else 1e-3) if mu_bar is None else mu_bar
@@ -454,9 +515,12 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
     P = _discrete_p2(p2hat, dt, method)
     if not P.is_stable():
         raise ValueError("p2hat must be stable: stabilize the plant with feedback first and give the stable loop")
+    if update == "hybrid" and P.n_states > MAX_HYBRID_STATES:
+        raise ValueError(f"p2hat has {P.n_states} states, above the limit of {MAX_HYBRID_STATES} a hybrid design takes "
+                         "(its inner-outer factorization costs states^3 per frequency): give hm.balred(p2hat, order=...)"
+                         ".sys or use update='fxlms'")
     n_ref = P.n_outputs if n_ref is None else n_ref
-    if int(n_ref) != n_ref or n_ref < 1:
-        raise ValueError(f"n_ref must be a positive number of reference channels, got {n_ref}")
+    n_ref = _whole("n_ref", n_ref, 1, 1024, "reference channels")
     fb_sos, fb_gain = _feedback(feedback, dt, method, P.n_outputs, P.n_inputs)
     C = _feedback_ss(fb_sos, fb_gain, dt, P.n_outputs) if fb_gain is not None else None
     common = dict(p2hat=P, update=update, n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar),
@@ -534,7 +598,7 @@ def _double_zero_banks(p2hat, basis, feedback, common, wb, dt, method):
     stable: the other zeros), so that F = psi L2 + s psi L1 + s^2 psi (R + C_FB) = N H^-1
     P2cl^-1 with nothing unstable left to cancel. None where it does not apply (a discrete
     or non-square P2hat, no double zero at s = 0, another basis)."""
-    P = as_state_space(p2hat)
+    P = as_state_space(p2hat, dt)
     if P.is_discrete or basis != "generalized_fir" or P.n_outputs != P.n_inputs or P.n_states == 0:
         return None
     q = P.n_outputs
@@ -636,10 +700,13 @@ def lagged_plant(plant, dt: float, method: str) -> LaggedModal:
     """``plant`` in the closed loop's form at sample time ``dt``: a discrete one (a DiscreteTf
     from identification keeps its delays on delay lines) must have that dt, a continuous one
     is discretized with ``method``."""
-    if isinstance(plant, DiscreteTf) or getattr(plant, "dt", 0) not in (0, None, True):
-        pdt = float(plant.dt)
+    pdt = plant.dt if isinstance(plant, DiscreteTf) else getattr(plant, "dt", 0)
+    if type(plant).__module__.split(".")[0] == "control":
+        pdt = control_dt(pdt, dt)
+    if pdt:
+        pdt = float(pdt)
         if abs(pdt - dt) > 1e-12 * dt:
             raise ValueError(f"the plant is discrete with dt = {pdt:g} s; the design runs at dt = 1/fs = {dt:g} s: "
                              "give a plant at the design's rate, or a continuous one")
-        return to_lagged_modal(plant)
-    return to_lagged_modal(discretize_modal(to_modal(as_state_space(plant)), dt, method))
+        return to_lagged_modal(plant, dt)
+    return to_lagged_modal(discretize_modal(to_modal(as_state_space(plant, dt)), dt, method))
