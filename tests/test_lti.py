@@ -146,3 +146,37 @@ def test_python_control_round_trip(random_3x2_5state):
     assert np.isclose(tf.dcgain()[0, 0], 0.5)
     with pytest.raises(TypeError):
         hm.as_state_space("not a system")
+
+
+def test_scalars_are_1x1_and_complex_entries_are_refused():
+    # a first-order SISO system given as scalars, as python-control takes it
+    sys = hm.StateSpace(-2.0, 1.0, 3.0, 0.5)
+    assert (sys.n_states, sys.n_inputs, sys.n_outputs) == (1, 1, 1)
+    assert np.allclose(sys.evaluate([1j])[0, 0, 0], 3.0 / (1j + 2.0) + 0.5)
+    # complex matrices would lose their imaginary parts in a cast to float: refused
+    with pytest.raises(ValueError, match="A has complex entries.*give real values"):
+        hm.StateSpace(np.array([[-1 + 1j]]), [[1.0]], [[1.0]], [[0.0]])
+    with pytest.raises(ValueError, match="D has complex entries"):
+        hm.StateSpace([[-1.0]], [[1.0]], [[1.0]], [[1j]])
+    with pytest.raises(ValueError, match="dt must be 0"):
+        hm.StateSpace(-1.0, 1.0, 1.0, 0.0, dt=True)
+
+
+@pytest.mark.parametrize("dt", [0, 1, 0.5, True])
+def test_python_control_sample_time_means_what_python_control_says(dt):
+    """dt = 0 continuous, dt > 0 discrete with that sample time (1 included: True == 1 in
+    Python), dt = True discrete with the caller's sample time, refused without one."""
+    control = pytest.importorskip("control")
+    sys = control.ss(control.tf([1.0], [1.0, 0.5], dt))
+    if dt is True:
+        with pytest.raises(ValueError, match=r"unspecified sample time \(dt=True\): give its sample time.*fs="):
+            hm.lti.as_state_space(sys)
+        got = hm.lti.as_state_space(sys, dt=0.25)
+        assert got.dt == 0.25 and got.is_discrete
+    else:
+        got = hm.lti.as_state_space(sys)
+        assert got.dt == float(dt) and got.is_discrete == (dt > 0)
+    # the pole stays where python-control has it: z = -0.5 or s = -0.5
+    assert np.allclose(got.poles(), [-0.5])
+    with pytest.raises(ValueError, match=r"no timebase \(dt=None\)"):
+        hm.lti.as_state_space(control.ss(-1.0, 1.0, 1.0, 0.0, None))

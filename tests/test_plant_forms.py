@@ -369,3 +369,96 @@ def test_closed_loop_refuses_wrong_dt_and_unstable_plant():
     unstable = hm.discrete_tf_matrix([[[1.0], [1.0]]], [[[1.0, -0.5], [1.0, -1.1]]], dt=d.dt)
     with pytest.raises(ValueError, match="poles on or outside the unit circle: 1.1"):
         build_closed_loop(d, unstable)
+
+
+# -- hostile input: refused in one line, before anything is built ------------------------
+def test_max_lag_is_the_cores_delay_line_limit():
+    """hm.MAX_LAG states the core's MAX_LAG once in Python (the bindings do not expose it)."""
+    import pathlib
+    import re
+
+    src = (pathlib.Path(__file__).parents[1] / "crates" / "hardmount-core" / "src" / "input_lags.rs").read_text()
+    m = re.search(r"pub const MAX_LAG: usize = 1 << (\d+);", src)
+    assert m is not None and hm.MAX_LAG == 1 << int(m.group(1))
+
+
+@pytest.mark.parametrize("delay, match", [
+    (10**9, r"delay = 1000000000 samples is above the limit of 65536: the core's delay-line limit MAX_LAG"),
+    (10**6, r"delay = 1000000 samples is above the limit of 65536"),
+    (float("inf"), r"delay must be a whole number of samples >= 0, got inf"),
+    (2.5, r"delay must be a whole number of samples >= 0, got 2.5"),
+    (-1, r"delay must be a whole number of samples >= 0, got -1"),
+    (2 + 1j, r"delay must be a whole number of samples >= 0"),
+])
+def test_delays_beyond_the_delay_line_or_not_whole_are_refused(delay, match):
+    with pytest.raises(ValueError, match=match):
+        hm.discrete_tf([1.0], [1.0, -0.5], dt=DT, delay=delay)
+    with pytest.raises(ValueError, match=match.replace("delay", r"delay\[0\]\[0\]", 1)):
+        hm.discrete_tf_matrix([[[1.0]]], [[[1.0, -0.5]]], dt=DT, delay=[[delay]])
+
+
+def test_leading_zeros_count_in_the_delay_limit():
+    b = np.zeros(10)
+    b[-1] = 1.0
+    with pytest.raises(ValueError, match=r"delay = 65530 plus b's 9 leading zeros is 65539 samples, above .* 65536"):
+        hm.discrete_tf(b, [1.0], dt=DT, delay=hm.MAX_LAG - 6)
+    assert hm.discrete_tf([1.0], [1.0, -0.5], dt=DT, delay=hm.MAX_LAG).delay[0, 0] == hm.MAX_LAG
+
+
+def test_complex_coefficients_and_empty_matrices_are_refused():
+    with pytest.raises(ValueError, match="b has complex entries"):
+        hm.discrete_tf(np.array([1.0 + 0.5j]), [1.0, -0.5], dt=DT)
+    with pytest.raises(ValueError, match=r"a\[0\]\[1\] has complex entries"):
+        hm.discrete_tf_matrix([[[1.0], [1.0]]], [[[1.0], [1.0, 0.2j]]], dt=DT)
+    with pytest.raises(ValueError, match="B is 1 x 0: a plant needs at least one input"):
+        hm.discrete_tf_matrix([[]], [[]], dt=DT)
+
+
+@pytest.mark.parametrize("dt", [0, 1, True])
+def test_python_control_transfer_functions_keep_their_sample_time(dt):
+    """z = -0.5 at dt = 1 stays a discrete pole (True == 1 in Python must not make it s = -0.5)."""
+    control = pytest.importorskip("control")
+    tf = control.tf([1.0], [1.0, 0.5], dt)
+    if dt is True:
+        with pytest.raises(ValueError, match=r"dt=True.*give its sample time"):
+            hm.as_state_space(tf)
+        with pytest.raises(ValueError, match=r"dt=True"):
+            hm.to_lagged_modal(tf)
+        P = hm.as_state_space(tf, dt=0.5)
+        assert P.dt == 0.5 and hm.to_lagged_modal(tf, dt=0.5).dt == 0.5
+    else:
+        P = hm.as_state_space(tf)
+        assert P.dt == float(dt)
+    assert np.allclose(P.poles(), [-0.5])
+    if dt is not True and dt > 0:
+        f = np.array([0.05, 0.2])
+        assert np.allclose(P.freqresp(f)[0, 0], 1 / (np.exp(2j * np.pi * f) + 0.5))
+
+
+def _frf_data():
+    f = np.geomspace(1.0, 100.0, 40)
+    return f, 1.0 / (1.0 + 2j * np.pi * f / 20.0)
+
+
+@pytest.mark.parametrize("H, weights, match", [
+    ("zeros", None, "H is zero at every frequency with a nonzero weight: there is nothing to fit"),
+    ("data", "zeros", "H is zero at every frequency with a nonzero weight"),
+    ("data", "negative", r"weights must be finite and >= 0"),
+    ("data", "short", r"weights must have shape \(40,\) \(one per frequency\) or H's \(1, 1, 40\), got \(7,\)"),
+    ("data", "few", r"2 frequencies with a nonzero weight are too few to fit 4 poles; give at least 5"),
+])
+def test_fit_frf_refuses_data_with_nothing_to_fit(H, weights, match):
+    f, h = _frf_data()
+    H = np.zeros_like(h) if H == "zeros" else h
+    w = {None: None, "zeros": np.zeros(f.size), "negative": -np.ones(f.size), "short": np.ones(7),
+         "few": np.r_[1.0, 1.0, np.zeros(f.size - 2)]}[weights]
+    with pytest.raises(ValueError, match=match):
+        hm.fit_frf(f, H, order=4, weights=w)
+    # the same data with proper weights fits
+    assert hm.fit_frf(f, h, order=1).error < 1e-8
+
+
+def test_fit_frf_order_must_be_whole():
+    f, h = _frf_data()
+    with pytest.raises(ValueError, match="order must be a positive whole number of poles, got 1.5"):
+        hm.fit_frf(f, h, order=1.5)

@@ -38,8 +38,8 @@ from .controllers import (
 from .error_filter import ErrorFilter, RemarkOneError, error_filter
 from .filtering import lsim_discrete, sosfilt
 from .lti import StateSpace, Zpk, as_state_space, siso_bank
-from .plant_forms import (DiscreteTf, FrfFit, LaggedModal, as_state_space, discrete_tf, discrete_tf_matrix, fit_frf,
-                          to_lagged_modal, to_modal)
+from .plant_forms import (MAX_LAG, DiscreteTf, FrfFit, LaggedModal, as_state_space, discrete_tf, discrete_tf_matrix,
+                          fit_frf, to_lagged_modal, to_modal)
 from .realization import Balanced, balred, minreal
 from .model import MechanicalModel, ModelError, load_model, stewart_flexible, stewart_rigid
 from .plant_file import Plant, PlantError, load_plant, make_plant, save_plant
@@ -87,6 +87,7 @@ __all__ = [
     "DiscreteTf",
     "FrfFit",
     "LaggedModal",
+    "MAX_LAG",
     "discrete_tf",
     "discrete_tf_matrix",
     "fit_frf",
