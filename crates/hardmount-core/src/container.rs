@@ -148,6 +148,14 @@ pub enum Limit {
     States,
     /// [`Limits::max_state_values`].
     StateValues,
+    /// [`Limits::max_lanes`].
+    Lanes,
+    /// [`Limits::max_samples`].
+    Samples,
+    /// [`Limits::max_values`].
+    Values,
+    /// [`Limits::max_stream`].
+    Stream,
 }
 
 impl Limit {
@@ -162,6 +170,10 @@ impl Limit {
             Self::Sections => "max_sections",
             Self::States => "max_states",
             Self::StateValues => "max_state_values",
+            Self::Lanes => "max_lanes",
+            Self::Samples => "max_samples",
+            Self::Values => "max_values",
+            Self::Stream => "max_stream",
         }
     }
 
@@ -173,17 +185,23 @@ impl Limit {
             Self::Channels => "channels",
             Self::Sections => "sections",
             Self::States => "states",
-            Self::StateValues => "values",
+            Self::StateValues | Self::Values => "values",
+            Self::Lanes => "lanes",
+            Self::Samples => "samples",
+            Self::Stream => "streams",
         }
     }
 }
 
-/// Sizes a file may declare (docs/export-format.md, "Limits"). The parser checks each
-/// against its bound before it allocates anything of that size; the loaders of controller
-/// files and checkpoints check the channel, section and state counts before they build
-/// filters. The defaults fit a real isolator with room to spare (the paper's controller
-/// has 6 channels of each kind and is about 10.6 kB).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Sizes a file may declare and a caller may ask for (docs/export-format.md, "Limits").
+/// The parser checks each declared size against its bound before it allocates anything of
+/// that size; the loaders of controller files and checkpoints check the channel, section
+/// and state counts before they build filters, and the weights before they are used. The
+/// simulation entry points ([`crate::selftuning::lanes`], [`crate::excitation`]) check the
+/// lanes, samples and streams a caller asks for the same way, before they allocate or run.
+/// The defaults fit a real isolator with room to spare (the paper's controller has 6
+/// channels of each kind and is about 10.6 kB).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Limits {
     /// Largest file, in bytes (readers refuse a larger file before reading it).
     pub max_file_bytes: u64,
@@ -202,11 +220,31 @@ pub struct Limits {
     /// Most `f64` values of coefficients and state a controller may need, as its loader
     /// computes it from the declared sizes (see [`Limits::product`]).
     pub max_state_values: u64,
+    /// Largest `||w||_2` of weights a controller is loaded with (a file's `w`, a
+    /// checkpoint, `w0`), on top of the guard's `w_norm_max`: that is off by default, and
+    /// finite weights of 1e300 would drive the output to 1e305 without a fault.
+    pub max_w_norm: f64,
+    /// Most lanes of one [`crate::selftuning::lanes::LanesConfig`] (about 20 kB of state
+    /// each for the paper's controller).
+    pub max_lanes: u64,
+    /// Most samples of one call that allocates its output (a lanes run, an excitation
+    /// block), and the largest decimation; longer runs go in chunks, which continue.
+    pub max_samples: u64,
+    /// Most `f64` values such a call returns, all outputs together (`K x N` costs plus the
+    /// weight snapshots of a lanes run).
+    pub max_values: u64,
+    /// Largest stream index of an excitation: stream `s` of a seed is `s` jumps of 2^128
+    /// steps, about 0.3 us each, so this bounds the time a constructor may take.
+    pub max_stream: u64,
 }
 
 impl Limits {
     /// The defaults: 16 MiB, 1024 entries, names of 128 bytes, 2 Mi elements (16 MiB of
-    /// `f64`), 64 channels, 512 sections, 1024 states, 4 Mi state values (32 MiB).
+    /// `f64`), 64 channels, 512 sections, 1024 states, 4 Mi state values (32 MiB); weights
+    /// of norm 1e12 (the paper's `w*` has norm 1.2e3 in SI units, so this leaves nine
+    /// decades for other units, and `1e12 x a0_max` is still far from overflow); 4096 lanes
+    /// (80 MiB of state), 16 Mi samples per call (44 min at 6.4 kHz), 128 Mi values per call
+    /// (1 GiB of `f64`), stream 65535 (20 ms of jumps).
     pub const DEFAULT: Self = Self {
         max_file_bytes: 16 << 20,
         max_entries: MAX_ENTRIES,
@@ -216,6 +254,11 @@ impl Limits {
         max_sections: 512,
         max_states: 1024,
         max_state_values: 4 << 20,
+        max_w_norm: 1e12,
+        max_lanes: 4096,
+        max_samples: 16 << 20,
+        max_values: 128 << 20,
+        max_stream: 65535,
     };
 
     /// The value of bound `limit`.
@@ -229,6 +272,10 @@ impl Limits {
             Limit::Sections => self.max_sections,
             Limit::States => self.max_states,
             Limit::StateValues => self.max_state_values,
+            Limit::Lanes => self.max_lanes,
+            Limit::Samples => self.max_samples,
+            Limit::Values => self.max_values,
+            Limit::Stream => self.max_stream,
         }
     }
 
@@ -261,6 +308,79 @@ impl Limits {
             .try_fold(1u64, |p, &f| p.checked_mul(f))
             .unwrap_or(u64::MAX);
         self.check(Limit::StateValues, what, p)
+    }
+}
+
+/// Bounds on what a caller asks for at run time: the same table, errors of the run
+/// ([`ConfigError`]) rather than of a file.
+impl Limits {
+    /// `got` as a `usize` if it is within `limit`, else [`ConfigError::TooLarge`] naming
+    /// the argument `what` and the bound.
+    pub fn check_arg(
+        &self,
+        limit: Limit,
+        what: &'static str,
+        got: u64,
+    ) -> Result<usize, ConfigError> {
+        let max = self.get(limit);
+        match usize::try_from(got) {
+            Ok(n) if got <= max => Ok(n),
+            _ => Err(ConfigError::TooLarge {
+                what,
+                got,
+                limit,
+                max,
+            }),
+        }
+    }
+
+    /// The sum of the products `terms` (each a list of factors) as a `usize` if it is
+    /// within [`Limits::max_values`] (an overflow is refused as too large): what a call
+    /// will allocate for its outputs, checked before it allocates.
+    pub fn check_values(&self, what: &'static str, terms: &[&[u64]]) -> Result<usize, ConfigError> {
+        let total = terms
+            .iter()
+            .try_fold(0u64, |sum, t| {
+                let p = t.iter().try_fold(1u64, |p, &f| p.checked_mul(f))?;
+                sum.checked_add(p)
+            })
+            .unwrap_or(u64::MAX);
+        self.check_arg(Limit::Values, what, total)
+    }
+
+    /// Weights `w` a controller is to be loaded with: finite, and `||w||_2` within both
+    /// `w_norm_max` (the guard's bound on adapted weights, infinity when off) and
+    /// [`Limits::max_w_norm`], so that loaded weights pass what adapted ones must.
+    pub fn check_weights(
+        &self,
+        what: &'static str,
+        w: &[f64],
+        w_norm_max: f64,
+    ) -> Result<(), ConfigError> {
+        if let Some(index) = crate::first_non_finite(w) {
+            return Err(ConfigError::NonFinite { what, index });
+        }
+        // Scaled by the largest |w_i|, so finite weights near f64::MAX get a finite norm.
+        let scale = w.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let norm = if scale > 0.0 {
+            scale * libm::sqrt(w.iter().map(|v| (v / scale) * (v / scale)).sum::<f64>())
+        } else {
+            0.0
+        };
+        for (max, bound) in [
+            (w_norm_max, "the guard's w_norm_max"),
+            (self.max_w_norm, "Limits::max_w_norm"),
+        ] {
+            if norm > max {
+                return Err(ConfigError::WeightNorm {
+                    what,
+                    norm,
+                    max,
+                    bound,
+                });
+            }
+        }
+        Ok(())
     }
 }
 

@@ -1,5 +1,7 @@
 use core::fmt;
 
+use crate::container::Limit;
+
 /// Why a filter could not be built. Returned by constructors only, never by `process`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FilterError {
@@ -233,6 +235,28 @@ pub enum ConfigError {
         /// This controller's identity.
         want: u32,
     },
+    /// A size a caller asked for exceeds its bound in [`crate::container::Limits`].
+    TooLarge {
+        /// The argument, e.g. `"n_samples"`.
+        what: &'static str,
+        /// The value given.
+        got: u64,
+        /// The bound it exceeds.
+        limit: Limit,
+        /// The bound's value.
+        max: u64,
+    },
+    /// Weights to load are beyond a bound on `||w||_2`.
+    WeightNorm {
+        /// The argument or entry, e.g. `"w"`.
+        what: &'static str,
+        /// Their norm.
+        norm: f64,
+        /// The bound.
+        max: f64,
+        /// Which bound: the guard's `w_norm_max` or `Limits::max_w_norm`.
+        bound: &'static str,
+    },
     /// The algebraic loop `I + d_fb D_u fb_gain` of the closed loop is singular.
     SingularLoop {
         /// Elimination step at which no usable pivot was left.
@@ -408,6 +432,34 @@ impl fmt::Display for ConfigError {
                 f,
                 "checkpoint belongs to controller file {got:#010x}, this is {want:#010x} \
                  (load it into the controller it was saved from)"
+            ),
+            Self::TooLarge {
+                what,
+                got,
+                limit,
+                max,
+            } => write!(
+                f,
+                "{what} is {got}, more than the limit of {max} (Limits::{}); {}",
+                limit.field(),
+                match limit {
+                    Limit::Samples | Limit::Values => {
+                        "run it in chunks (each call continues from the state)"
+                    }
+                    Limit::Lanes => "run the other plants in another Lanes",
+                    Limit::Stream => "streams of one seed are 0 to the limit; take another seed",
+                    _ => "a larger one needs a larger limit",
+                }
+            ),
+            Self::WeightNorm {
+                what,
+                norm,
+                max,
+                bound,
+            } => write!(
+                f,
+                "{what} has ||w||_2 = {norm:e}, more than {bound} = {max:e}: weights beyond it \
+                 are a divergence, not a tuned controller"
             ),
             Self::SingularLoop { step, pivot } => write!(
                 f,

@@ -7,21 +7,24 @@
 //! frame: sample `k` of channel `c` is draw `k n + c` of its stream, so a block drawn in
 //! chunks of any length is the same signal. A closed loop's signals ([`LoopExcitation`]:
 //! floor motion `a0`, sensor noises `n0`, `n1`) use streams 0, 1 and 2 of one seed; lanes
-//! of a sweep differ in the seed. Allocates when built, never per sample.
+//! of a sweep differ in the seed. Allocates when built, never per sample. The channels,
+//! stream and block lengths a caller asks for are checked against
+//! [`Limits`](crate::container::Limits) first.
 
 use alloc::{vec, vec::Vec};
 
 use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::{rand_core::SeedableRng, Xoshiro256PlusPlus};
 
+use crate::container::{Limit, Limits};
 use crate::{Cascade, ConfigError};
 
 /// Streams of one seed used by [`LoopExcitation`]: floor motion, then the two sensor noises.
-pub const STREAM_A0: u32 = 0;
+pub const STREAM_A0: u64 = 0;
 /// The noise on the measured `a0`.
-pub const STREAM_N0: u32 = 1;
+pub const STREAM_N0: u64 = 1;
 /// The noise on the measured `a1`.
-pub const STREAM_N1: u32 = 2;
+pub const STREAM_N1: u64 = 2;
 
 /// An `n_channels` signal: `sigma` times white standard normal noise, optionally through
 /// `shape` (the same cascade on every channel, one state per channel).
@@ -37,17 +40,21 @@ pub struct Excitation {
 
 impl Excitation {
     /// White noise of standard deviation `sigma` (finite, >= 0) on `n_channels` channels
-    /// from stream `stream` of `seed`; `shape` filters each channel (a stable cascade).
+    /// (1 to [`Limits::max_channels`]) from stream `stream` (at most
+    /// [`Limits::max_stream`]) of `seed`; `shape` filters each channel (a stable cascade).
     pub fn new(
         n_channels: usize,
         sigma: f64,
         seed: u64,
-        stream: u32,
+        stream: u64,
         shape: Option<Cascade>,
     ) -> Result<Self, ConfigError> {
         if n_channels == 0 {
             return Err(ConfigError::Empty { what: "n_channels" });
         }
+        let limits = Limits::DEFAULT;
+        limits.check_arg(Limit::Channels, "n_channels", n_channels as u64)?;
+        limits.check_arg(Limit::Stream, "stream", stream)?;
         if !(sigma >= 0.0 && sigma.is_finite()) {
             return Err(ConfigError::OutOfRange {
                 what: "sigma",
@@ -110,14 +117,27 @@ impl Excitation {
         }
     }
 
-    /// The next `n_samples` samples into `out`, channel-major (`n_channels x n_samples`):
-    /// the same values as `n_samples` calls of [`Self::frame`].
+    /// The length of a block of `n_samples` (`n_channels x n_samples`), if `n_samples` is
+    /// within [`Limits::max_samples`] and the block within [`Limits::max_values`]: what to
+    /// allocate for [`Self::fill`], checked before it is allocated.
+    pub fn block_len(&self, n_samples: u64) -> Result<usize, ConfigError> {
+        let limits = Limits::DEFAULT;
+        limits.check_arg(Limit::Samples, "n_samples", n_samples)?;
+        limits.check_values(
+            "n_channels x n_samples",
+            &[&[self.n_channels as u64, n_samples]],
+        )
+    }
+
+    /// The next `n_samples` samples into `out`, channel-major (`n_channels x n_samples`,
+    /// [`Self::block_len`]): the same values as `n_samples` calls of [`Self::frame`].
     pub fn fill(&mut self, out: &mut [f64], n_samples: usize) -> Result<(), ConfigError> {
         let n = self.n_channels;
-        if out.len() != n * n_samples {
+        let len = self.block_len(n_samples as u64)?;
+        if out.len() != len {
             return Err(ConfigError::Size {
                 what: "out",
-                expected: n * n_samples,
+                expected: len,
                 got: out.len(),
             });
         }
@@ -175,7 +195,7 @@ mod tests {
     use super::*;
     use crate::Biquad;
 
-    fn draw(seed: u64, stream: u32, n: usize) -> Vec<f64> {
+    fn draw(seed: u64, stream: u64, n: usize) -> Vec<f64> {
         let mut e = Excitation::new(1, 1.0, seed, stream, None).unwrap();
         let mut out = vec![0.0; n];
         e.fill(&mut out, n).unwrap();
@@ -286,5 +306,37 @@ mod tests {
         }
         let unstable = Cascade::new(vec![Biquad::new([1.0, 0.0, 0.0, 0.0, 1.5]).unwrap()]);
         assert!(Excitation::new(1, 1.0, 0, 0, Some(unstable)).is_err());
+    }
+
+    #[test]
+    fn sizes_beyond_the_limits_are_refused_before_allocating() {
+        let l = Limits::DEFAULT;
+        let too_large = |r: Result<usize, ConfigError>, name: &str, field: Limit| match r {
+            Err(ConfigError::TooLarge { what, limit, .. }) => {
+                assert_eq!((what, limit), (name, field))
+            }
+            other => panic!("{name}: {other:?}"),
+        };
+        let channels = Excitation::new(l.max_channels as usize + 1, 1.0, 0, 0, None).map(|_| 0);
+        too_large(channels, "n_channels", Limit::Channels);
+        let stream = Excitation::new(1, 1.0, 0, l.max_stream + 1, None).map(|_| 0);
+        too_large(stream, "stream", Limit::Stream);
+        // The last stream allowed is built (and is not stream 0).
+        let mut last = Excitation::new(1, 1.0, 0, l.max_stream, None).unwrap();
+        let mut x = [0.0; 4];
+        last.fill(&mut x, 4).unwrap();
+        assert_ne!(x[..], draw(0, 0, 4)[..]);
+        let e = Excitation::new(l.max_channels as usize, 1.0, 0, 0, None).unwrap();
+        for n in [1 << 61, 10_000_000_000, u64::MAX, l.max_samples + 1] {
+            too_large(e.block_len(n), "n_samples", Limit::Samples);
+        }
+        // Within the samples, beyond the values: channels x samples is checked, not wrapped.
+        let err = e.block_len(l.max_samples).unwrap_err();
+        too_large(Err(err), "n_channels x n_samples", Limit::Values);
+        assert!(err.to_string().contains("Limits::max_values"), "{err}");
+        assert_eq!(e.block_len(1000), Ok(l.max_channels as usize * 1000));
+        // fill refuses a size that would have wrapped instead of indexing out of bounds.
+        let mut e = Excitation::new(4, 1.0, 0, 0, None).unwrap();
+        assert!(e.fill(&mut [], 1 << 62).is_err());
     }
 }

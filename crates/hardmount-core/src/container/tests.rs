@@ -360,6 +360,107 @@ fn checkpoint_round_trip() {
     assert!(file::load_checkpoint(&file::checkpoint_bytes(&nan)).is_err());
 }
 
+/// Weights a controller is loaded with pass the bounds of adapted ones: the guard's
+/// `w_norm_max` and `Limits::max_w_norm` (finite weights of 1e300 drove u to 1e305 without a
+/// fault), from a controller file, a checkpoint and `w0` alike; nothing changes on error.
+#[test]
+fn loaded_weights_must_be_within_the_weight_bounds() {
+    let bytes = spec_bytes();
+    let good = Controller::from_bytes(&bytes).unwrap();
+    let w = good.initial_weights().to_vec();
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let refused = |r: Result<Controller, FormatError>, which: &str| match r {
+        Err(FormatError::Config(ConfigError::WeightNorm { bound, .. })) => {
+            assert_eq!(bound, which)
+        }
+        other => panic!("{which}: {other:?}"),
+    };
+    // A controller file whose w is 1e300 times the good one (re-written, so well formed).
+    let c = Container::parse(&bytes).unwrap();
+    let mut f = Writer::new(KIND_CONTROLLER);
+    for e in c.entries() {
+        let dims = e.shape().dims().to_vec();
+        match (e.name(), e.dtype()) {
+            ("w", _) => f.f64("w", &dims, &w.iter().map(|v| 1e300 * v).collect::<Vec<_>>()),
+            (n, Dtype::F64) => f.f64(n, &dims, &e.f64_values().unwrap()),
+            (n, Dtype::I64) => f.i64(n, e.i64_values().unwrap()[0]),
+            (n, Dtype::Text) => f.text(n, e.text().unwrap()),
+        };
+    }
+    let absurd = f.finish();
+    refused(Controller::from_bytes(&absurd), "Limits::max_w_norm");
+    let msg = Controller::from_bytes(&absurd).unwrap_err().to_string();
+    // The norm is scaled, so finite weights near f64::MAX are not reported as infinite.
+    assert!(
+        msg.contains("||w||_2 = ") && !msg.contains("inf ") && msg.contains("1e12"),
+        "{msg}"
+    );
+    // The bound is inclusive, and it is the one given.
+    let at = Limits {
+        max_w_norm: 1e300 * norm(&w) * 1.001,
+        ..Limits::DEFAULT
+    };
+    assert!(Controller::from_bytes_with(&absurd, &at).is_ok());
+    // A checkpoint of such weights, alone and into a controller.
+    let mut ctl = good.clone();
+    let n_regressor = ctl.config().n_regressor();
+    let cp = |weights: Vec<f64>| {
+        file::checkpoint_bytes(&Checkpoint {
+            weights,
+            n_regressor,
+            n_act: 2,
+            samples: 0,
+            faults_latched: 0,
+            controller_crc: 0,
+        })
+    };
+    let big = cp(w.iter().map(|v| 1e300 * v).collect());
+    assert!(matches!(
+        file::load_checkpoint(&big),
+        Err(FormatError::Config(ConfigError::WeightNorm { .. }))
+    ));
+    let before = ctl.state().weights().to_vec();
+    assert!(ctl.restore(&big).is_err());
+    assert_eq!(
+        ctl.state().weights(),
+        &before[..],
+        "nothing changes on error"
+    );
+    // With the guard's w_norm_max: weights of norm 0.625 exactly (dyadic) are within 0.625
+    // and beyond the next float below, from w0, a file and a checkpoint.
+    let mut w5 = vec![0.0; w.len()];
+    w5[1] = 0.375;
+    w5[3] = -0.5;
+    let guard = |m: f64| GuardConfig {
+        w_norm_max: m,
+        ..GuardConfig::default()
+    };
+    let spec = good.spec().clone();
+    let at = Controller::new(spec.clone(), guard(0.625), Some(&w5), None).unwrap();
+    assert!(Controller::from_bytes(&at.to_bytes()).is_ok());
+    let below = 0.625f64.next_down();
+    refused(
+        Controller::new(spec.clone(), guard(below), Some(&w5), None),
+        "the guard's w_norm_max",
+    );
+    let mut tight = Controller::new(spec, guard(below), None, None).unwrap();
+    refused(
+        Controller::from_bytes(&tight.file_bytes(&w5, |_| {})),
+        "the guard's w_norm_max",
+    );
+    let small = cp(w5.clone());
+    assert!(file::load_checkpoint(&small).is_ok());
+    match tight.restore(&small) {
+        Err(FormatError::Config(ConfigError::WeightNorm { bound, norm, .. })) => {
+            assert_eq!((bound, norm), ("the guard's w_norm_max", 0.625))
+        }
+        other => panic!("{other:?}"),
+    }
+    let mut loose = Controller::new(good.spec().clone(), guard(0.625), None, None).unwrap();
+    loose.restore(&small).unwrap();
+    assert_eq!(loose.state().weights(), &w5[..]);
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
 

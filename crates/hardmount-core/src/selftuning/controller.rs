@@ -36,8 +36,9 @@ fn check_fs(fs: Option<f64>) -> Result<(), FormatError> {
 }
 
 impl Controller {
-    /// Build from a spec, guard rails, initial weights (`None`: zeros) and the sample rate
-    /// the filters were designed for. Its identity is the CRC-32 of [`Self::to_bytes`].
+    /// Build from a spec, guard rails, initial weights (`None`: zeros; else finite and
+    /// within [`Limits::check_weights`]) and the sample rate the filters were designed for.
+    /// Its identity is the CRC-32 of [`Self::to_bytes`].
     pub fn new(
         spec: ControllerSpec,
         guard: GuardConfig,
@@ -49,6 +50,7 @@ impl Controller {
         let mut state = config.new_state();
         let w0 = match w0 {
             Some(w) => {
+                Limits::DEFAULT.check_weights("w0", w, config.guard().w_norm_max)?;
                 state.set_weights(w).map_err(|e| match e {
                     ConfigError::NonFinite { index, .. } => {
                         ConfigError::NonFinite { what: "w0", index }
@@ -84,7 +86,8 @@ impl Controller {
     }
 
     /// [`Self::from_bytes`] within `limits` (docs/export-format.md): every size the file
-    /// declares, and the run-time state they call for, is checked before it is allocated.
+    /// declares, and the run-time state they call for, is checked before it is allocated;
+    /// the weights must pass [`Limits::check_weights`] with the file's `w_norm_max`.
     pub fn from_bytes_with(bytes: &[u8], limits: &Limits) -> Result<Self, FormatError> {
         let c = Container::parse_kind_with(bytes, KIND_CONTROLLER, limits)?;
         let spec = ControllerSpec::read(&c)?;
@@ -98,6 +101,7 @@ impl Controller {
         let config = SelfTuningConfig::new(&spec)?.with_guard(guard)?;
         let shape = [spec.dims.n_act as u64, config.n_regressor() as u64];
         let (w, _) = c.f64_array("w", &shape)?;
+        limits.check_weights("w", &w, config.guard().w_norm_max)?;
         let mut state = config.new_state();
         state.set_weights(&w)?;
         Ok(Self {
@@ -147,7 +151,8 @@ impl Controller {
     }
 
     /// Load the weights of a checkpoint: it must be well formed, of this controller's sizes
-    /// and, when it records one, of this controller's identity. The weights become the last
+    /// and, when it records one, of this controller's identity, and its weights within this
+    /// controller's `w_norm_max` ([`Limits::check_weights`]). The weights become the last
     /// good weights; nothing changes on error.
     pub fn restore(&mut self, bytes: &[u8]) -> Result<(), FormatError> {
         let cp = file::load_checkpoint(bytes)?;
@@ -168,6 +173,8 @@ impl Controller {
             }
             .into());
         }
+        let w_norm_max = self.config.guard().w_norm_max;
+        Limits::DEFAULT.check_weights("w", &cp.weights, w_norm_max)?;
         Ok(self.state.set_weights(&cp.weights)?)
     }
 

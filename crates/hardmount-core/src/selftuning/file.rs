@@ -7,7 +7,7 @@
 use alloc::vec::Vec;
 
 use super::guard::{BadDataPolicy, FieldKind, GuardConfig, GuardValue};
-use crate::container::{Container, FormatError, Shape, Writer, KIND_WEIGHTS};
+use crate::container::{Container, FormatError, Limits, Shape, Writer, KIND_WEIGHTS};
 
 /// Read the `guard.*` entries; a parameter newer than the file's format keeps its default.
 pub fn read_guard(c: &Container<'_>, n_act: usize) -> Result<GuardConfig, FormatError> {
@@ -87,7 +87,8 @@ pub fn checkpoint_bytes(cp: &Checkpoint) -> Vec<u8> {
     f.finish()
 }
 
-/// Read a checkpoint (kind 2); the weights must be finite and `W` non-empty.
+/// Read a checkpoint (kind 2); `W` must be non-empty and its weights finite and within
+/// [`Limits::max_w_norm`].
 pub fn load_checkpoint(bytes: &[u8]) -> Result<Checkpoint, FormatError> {
     let c = Container::parse_kind(bytes, KIND_WEIGHTS)?;
     let (w, shape) = c.f64_array("w", &[Shape::ANY, Shape::ANY])?;
@@ -99,9 +100,9 @@ pub fn load_checkpoint(bytes: &[u8]) -> Result<Checkpoint, FormatError> {
             got: shape,
         });
     }
-    if let Some(index) = crate::first_non_finite(&w) {
-        return Err(crate::ConfigError::NonFinite { what: "w", index }.into());
-    }
+    // No controller here, so no w_norm_max: the bound of every load (`restore` adds the
+    // controller's).
+    Limits::DEFAULT.check_weights("w", &w, f64::INFINITY)?;
     let u32_count = |name| c.count(name, u64::from(u32::MAX)).map(|v| v as u32);
     Ok(Checkpoint {
         weights: w,

@@ -19,7 +19,9 @@
 //! nothing extra. Supported: the generalized FIR basis, the FeLMS update, skyhook feedback
 //! or none, every guard rail except actuator limits, and plants that read past inputs on
 //! delay lines ([`LanesConfig::with_lags`], one tap structure for all lanes). Allocates in [`LanesConfig::new`] and
-//! [`LanesConfig::new_state`], never in [`LanesConfig::run`].
+//! [`LanesConfig::new_state`], never in [`LanesConfig::run`]. The lanes, samples and
+//! decimation a caller asks for are checked against [`Limits`] before anything is built,
+//! and [`LanesConfig::output_lens`] sizes a run's outputs within them.
 
 // The per-lane scalar steps (guards, transposes) index lane arrays side by side on purpose;
 // the lane-wide arithmetic goes through the `Arith` lane operations.
@@ -33,6 +35,7 @@ use super::felms::DerivTaps;
 use super::guard::{flags, Guard, GuardState, Weights};
 use super::update::{UpdateAlgorithm, UpdateSpec};
 use super::{n_snapshots, SsMatrices};
+use crate::container::{Limit, Limits};
 use crate::excitation::LoopExcitation;
 use crate::input_lags::{InputLags, InputLagsState};
 use crate::simd::Arith;
@@ -648,6 +651,7 @@ impl<const L: usize> LanesConfig<L> {
         plants: &[SsMatrices<'_>],
         lags: &[usize],
     ) -> Result<Self, ConfigError> {
+        Limits::DEFAULT.check_arg(Limit::Lanes, "plants", plants.len() as u64)?;
         let c = controller.config();
         let (nr, ns, na) = (c.n_ref(), c.n_sens(), c.n_act());
         let lags = InputLags::new(nr + na, lags)?;
@@ -885,10 +889,30 @@ impl<const L: usize> LanesConfig<L> {
         })
     }
 
+    /// The lengths of `j_out` and `w_out` of a run of `n_samples` with `decimate`
+    /// ([`Self::run`]), if `n_samples` and `decimate` are within [`Limits::max_samples`]
+    /// and both outputs together within [`Limits::max_values`]: what to allocate, checked
+    /// before it is allocated (no size of a caller's can wrap).
+    pub fn output_lens(
+        &self,
+        n_samples: u64,
+        decimate: u64,
+    ) -> Result<(usize, usize), ConfigError> {
+        let limits = Limits::DEFAULT;
+        let n = limits.check_arg(Limit::Samples, "n_samples", n_samples)?;
+        let d = limits.check_arg(Limit::Samples, "decimate", decimate)?;
+        let (k, nw) = (self.n_lanes as u64, self.n_weights() as u64);
+        let snaps = n_snapshots(n, d) as u64;
+        limits.check_values("J and w_hist", &[&[k, n_samples], &[k, snaps, nw]])?;
+        // Within max_values, so neither product overflows.
+        Ok(((k * n_samples) as usize, (k * snaps * nw) as usize))
+    }
+
     /// Run every lane `n_samples` samples on: `j_out` (`K x N`) gets `J(k)` of each lane,
     /// `w_out` (`K x n_snapshots(N, decimate) x n_weights`) the weights after sample `k`
-    /// whenever `(k + 1) % decimate == 0` (as [`super::closed_loop::ClosedLoopConfig::run`]).
-    /// The states and the excitation carry over between calls.
+    /// whenever `(k + 1) % decimate == 0` (as [`super::closed_loop::ClosedLoopConfig::run`]);
+    /// the lengths are [`Self::output_lens`]. The states and the excitation carry over
+    /// between calls.
     pub fn run(
         &self,
         state: &mut LanesState<L>,
@@ -917,11 +941,10 @@ impl<const L: usize> LanesConfig<L> {
         n_samples: usize,
         decimate: usize,
     ) -> Result<(), ConfigError> {
-        let (k, nw) = (self.n_lanes, self.n_weights());
-        let n_snap = n_snapshots(n_samples, decimate);
+        let (j_len, w_len) = self.output_lens(n_samples as u64, decimate as u64)?;
         for (what, expected, got) in [
-            ("j_out", k * n_samples, j_out.len()),
-            ("w_out", k * n_snap * nw, w_out.len()),
+            ("j_out", j_len, j_out.len()),
+            ("w_out", w_len, w_out.len()),
             ("state", self.groups.len(), state.groups.len()),
         ] {
             if expected != got {

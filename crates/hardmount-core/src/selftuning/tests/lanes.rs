@@ -450,3 +450,59 @@ fn builder_refuses_what_lanes_cannot_run() {
     let mut st = lanes.new_state(&[1], [1.0, 0.0, 0.0], None).unwrap();
     assert!(lanes.run(&mut st, &mut [0.0; 3], &mut [], 4, 0).is_err());
 }
+
+/// Every size a caller gives the lanes is checked against `Limits` before it is allocated
+/// or run: a count that would overflow, wrap or exhaust memory is an error naming it.
+#[test]
+fn sizes_beyond_the_limits_are_refused() {
+    use crate::container::{Limit, Limits};
+    let l = Limits::DEFAULT;
+    let ctl = controller(GuardConfig::default(), None);
+    let p = perturbed(0);
+    let too_large = |e: ConfigError, name: &str, field: Limit| match e {
+        ConfigError::TooLarge { what, limit, .. } => assert_eq!((what, limit), (name, field)),
+        other => panic!("{name}: {other:?}"),
+    };
+    // One lane too many: refused before any lane is built (the views are borrowed).
+    let many = vec![matrices(&p, 6); l.max_lanes as usize + 1];
+    match LanesConfig::<4>::new(&ctl, &many) {
+        Err(e) => too_large(e, "plants", Limit::Lanes),
+        Ok(_) => panic!("{} lanes built", many.len()),
+    }
+    let k = 3;
+    let lanes = LanesConfig::<4>::new(&ctl, &many[..k]).unwrap();
+    let nw = lanes.n_weights();
+    assert_eq!(lanes.output_lens(100, 8), Ok((k * 100, k * 12 * nw)));
+    assert_eq!(lanes.output_lens(100, 0), Ok((k * 100, 0)));
+    for n in [1 << 61, 1 << 62, u64::MAX, l.max_samples + 1] {
+        too_large(
+            lanes.output_lens(n, 1).unwrap_err(),
+            "n_samples",
+            Limit::Samples,
+        );
+    }
+    too_large(
+        lanes.output_lens(10, l.max_samples + 1).unwrap_err(),
+        "decimate",
+        Limit::Samples,
+    );
+    // Within the samples, the weight snapshots of every sample are beyond the values.
+    too_large(
+        lanes.output_lens(l.max_samples, 1).unwrap_err(),
+        "J and w_hist",
+        Limit::Values,
+    );
+    // A run asked for a size that would have wrapped refuses it, it does not index past
+    // its outputs.
+    let mut st = lanes.new_state(&[1, 2, 3], [1.0, 0.0, 0.0], None).unwrap();
+    let n = usize::MAX / k + 2; // k * n wraps to a small number
+    assert!(lanes.run(&mut st, &mut [0.0; 8], &mut [], n, 0).is_err());
+    let msg = lanes.output_lens(1 << 61, 64).unwrap_err().to_string();
+    assert!(
+        msg.contains("n_samples is 2305843009213693952")
+            && msg.contains(&format!("limit of {}", l.max_samples))
+            && msg.contains("Limits::max_samples")
+            && !msg.contains('\n'),
+        "{msg}"
+    );
+}
