@@ -304,3 +304,50 @@ def test_files_of_the_first_writer_still_load(tmp_path):
     again = tmp_path / "again.hmc"
     old.save(str(again))
     assert np.array_equal(export.controller_from_file(again).initial_weights, old.initial_weights)
+
+
+def _with_weights(paper_bytes, w_old, w_new) -> bytes:
+    """paper_bytes with its weights w_old (the file's w, stored row by row) replaced by w_new."""
+    old = np.ascontiguousarray(w_old, dtype="<f8").tobytes()
+    i = paper_bytes.index(old)
+    return _reseal(paper_bytes[:i] + np.ascontiguousarray(w_new, dtype="<f8").tobytes()
+                   + paper_bytes[i + len(old):])
+
+
+def test_absurd_finite_weights_are_refused_on_load(design_n5, paper_bytes):
+    """Finite weights of 1e300 (they drove u to 1e305 without a fault) from a controller file
+    or a checkpoint: refused with one line naming the bound, nothing changed."""
+    w0 = 0.5 * design_n5.w_star()
+    absurd = _with_weights(paper_bytes, w0, 1e300 * w0)
+    with pytest.raises(ValueError, match=r"Limits::max_w_norm") as e:
+        export.controller_from_bytes(absurd)
+    assert "\n" not in str(e.value) and "||w||_2 = " in str(e.value)
+    ctrl = export.controller_from_bytes(paper_bytes)
+    before = np.array(ctrl.weights)
+    data = _core.checkpoint_bytes(np.reshape(1e300 * w0, (6, 12)))
+    with pytest.raises(ValueError, match=r"Limits::max_w_norm"):
+        ctrl.restore(data)
+    with pytest.raises(ValueError, match=r"Limits::max_w_norm"):
+        _core.checkpoint_from_bytes(data)
+    assert np.array_equal(ctrl.weights, before)
+    with pytest.raises(ValueError, match=r"Limits::max_w_norm"):
+        export.controller_bytes(design_n5, weights=1e300 * w0)
+    # Sane weights of the same file load as before.
+    ctrl.restore(_core.checkpoint_bytes(np.reshape(2 * w0, (6, 12))))
+    assert np.array_equal(ctrl.weights, 2 * w0)
+
+
+def test_loaded_weights_must_be_within_the_guards_w_norm_max(design_n5):
+    """The guard's bound on adapted weights also holds for loaded ones: the file's w, w0 and
+    a checkpoint beyond w_norm_max are refused, at the bound they load."""
+    w0 = 0.5 * design_n5.w_star()
+    norm = float(np.linalg.norm(w0))
+    with pytest.raises(ValueError, match="w_norm_max"):
+        export.controller_bytes(design_n5, weights=w0, guard={"w_norm_max": 0.5 * norm})
+    tight = export.controller_from_bytes(export.controller_bytes(design_n5, guard={"w_norm_max": 0.5 * norm}))
+    with pytest.raises(ValueError, match="the guard's w_norm_max"):
+        tight.restore(_core.checkpoint_bytes(np.reshape(w0, (6, 12))))
+    assert np.array_equal(tight.weights, np.zeros_like(w0))
+    ok = export.controller_from_bytes(export.controller_bytes(design_n5, weights=w0,
+                                                              guard={"w_norm_max": 1.01 * norm}))
+    assert np.array_equal(ok.weights, w0)

@@ -1,8 +1,11 @@
 //! `Lanes` (K closed loops per call, the core's `LanesConfig`) and `Excitation` (the
 //! core's seeded white or shaped noise): arguments converted and checked for shape here,
-//! everything else is the core's.
+//! everything else is the core's, the limits on lanes, samples and streams included
+//! (`hardmount_core::container::Limits`); outputs are allocated fallibly at the sizes the
+//! core has checked.
 
 use hardmount_core::{
+    container::{Limit, Limits},
     excitation,
     selftuning::{
         lanes::{LanesConfig, LanesState, LANES},
@@ -14,9 +17,9 @@ use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::{prelude::*, types::PyDict};
 
 use crate::{
-    float_array,
+    count, float_array,
     selftuning::{lag_pairs, SelfTuningController},
-    view, ArrayLike, Dim, Error,
+    view, zeros, ArrayLike, Dim, Error,
 };
 
 /// A cascade from an optional `(n_sections, 6)` argument.
@@ -46,24 +49,39 @@ pub struct Excitation {
 #[pymethods]
 impl Excitation {
     #[new]
-    #[pyo3(signature = (*, n_channels, sigma = 1.0, seed = 0, stream = 0, shape_sos = None))]
+    // seed and stream default to 0 (None here: a default must be of the argument's type,
+    // and they are taken as objects so that a negative one is a ValueError naming it).
+    #[pyo3(signature = (*, n_channels, sigma = 1.0, seed = None, stream = None, shape_sos = None))]
     fn new(
-        n_channels: usize,
+        n_channels: &Bound<'_, PyAny>,
         sigma: f64,
-        seed: u64,
-        stream: u32,
+        seed: Option<&Bound<'_, PyAny>>,
+        stream: Option<&Bound<'_, PyAny>>,
         shape_sos: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
+        // Too many channels for a usize is too many for the core's limit.
+        let nc = usize::try_from(count("n_channels", n_channels)?).unwrap_or(usize::MAX);
+        let seed = seed.map_or(Ok(0), |v| count("seed", v))?;
+        let stream = stream.map_or(Ok(0), |v| count("stream", v))?;
         let shape = shape_cascade("shape_sos", shape_sos)?;
-        let inner = excitation::Excitation::new(n_channels, sigma, seed, stream, shape)
-            .map_err(Error::from)?;
+        let inner =
+            excitation::Excitation::new(nc, sigma, seed, stream, shape).map_err(Error::from)?;
         Ok(Self { inner })
     }
 
     /// The next ``n_samples`` samples, (n_channels, n_samples).
-    fn next<'py>(&mut self, py: Python<'py>, n_samples: usize) -> PyResult<Bound<'py, PyAny>> {
+    fn next<'py>(
+        &mut self,
+        py: Python<'py>,
+        n_samples: &Bound<'_, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let n = self.inner.n_channels();
-        let mut out = vec![0.0; n * n_samples];
+        let len = self
+            .inner
+            .block_len(count("n_samples", n_samples)?)
+            .map_err(Error::from)?;
+        let n_samples = len / n;
+        let mut out = zeros(len, "the excitation block")?;
         let inner = &mut self.inner;
         py.detach(|| inner.fill(&mut out, n_samples))
             .map_err(Error::from)?;
@@ -107,7 +125,7 @@ impl Lanes {
         plant_b: &Bound<'_, PyAny>,
         plant_c: &Bound<'_, PyAny>,
         plant_d: &Bound<'_, PyAny>,
-        seeds: Vec<u64>,
+        seeds: &Bound<'_, PyAny>,
         sigma_a0: f64,
         sigma_n0: f64,
         sigma_n1: f64,
@@ -126,6 +144,15 @@ impl Lanes {
             float_array("plant_d", plant_d)?,
         ];
         let k = m[0].shape().first().copied().unwrap_or(0);
+        // Before the plants and their lane states are built.
+        Limits::DEFAULT
+            .check_arg(Limit::Lanes, "K (plant_a.shape[0])", k as u64)
+            .map_err(Error::from)?;
+        let seeds = seeds
+            .try_iter()?
+            .enumerate()
+            .map(|(i, s)| count(&format!("seeds[{i}]"), &s?))
+            .collect::<PyResult<Vec<u64>>>()?;
         let n = m[0].shape().get(1).copied().unwrap_or(0);
         let (kk, np, ni, nsd) = (Dim::Is(k), Dim::Is(n), Dim::Is(nr + nt + na), Dim::Is(ns));
         const IN: &str = "n_ref + n_taps + n_act";
@@ -170,22 +197,24 @@ impl Lanes {
     /// Run every lane ``n_samples`` samples on. Returns dict(J=(K, N), w_hist=(K, N //
     /// decimate, n_w)); ``w_hist[i, s]`` is lane i's w after sample (s + 1) decimate - 1 of
     /// this call. Chunked calls continue from the state.
-    #[pyo3(signature = (n_samples, *, decimate = 64))]
+    // decimate defaults to 64 (None here, as Excitation's seed).
+    #[pyo3(signature = (n_samples, *, decimate = None))]
     fn run<'py>(
         &mut self,
         py: Python<'py>,
-        n_samples: usize,
-        decimate: usize,
+        n_samples: &Bound<'_, PyAny>,
+        decimate: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        let n = count("n_samples", n_samples)?;
+        let d = decimate.map_or(Ok(64), |v| count("decimate", v))?;
+        let (j_len, w_len) = self.config.output_lens(n, d).map_err(Error::from)?;
+        // Within the core's limits, so these fit a usize.
+        let (n_samples, decimate) = (n as usize, d as usize);
         let (k, nw) = (self.config.n_lanes(), self.config.n_weights());
         let snaps = n_snapshots(n_samples, decimate);
+        let (mut j, mut w) = (zeros(j_len, "J")?, zeros(w_len, "w_hist")?);
         let (config, state) = (&self.config, &mut self.state);
-        let (j, w) = py
-            .detach(|| {
-                let (mut j, mut w) = (vec![0.0; k * n_samples], vec![0.0; k * snaps * nw]);
-                config.run(state, &mut j, &mut w, n_samples, decimate)?;
-                Ok::<_, hardmount_core::ConfigError>((j, w))
-            })
+        py.detach(|| config.run(state, &mut j, &mut w, n_samples, decimate))
             .map_err(Error::from)?;
         let out = PyDict::new(py);
         out.set_item("J", PyArray1::from_vec(py, j).reshape([k, n_samples])?)?;

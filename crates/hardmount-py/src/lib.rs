@@ -176,7 +176,8 @@ fn real(name: &str, v: &Bound<'_, PyAny>) -> PyResult<f64> {
     })
 }
 
-/// A count argument (a non-negative int, not bool, not a float).
+/// A count argument (an int from 0 to 2**64 - 1, not bool, not a float); a bound below
+/// that is the core's to check.
 fn count(name: &str, v: &Bound<'_, PyAny>) -> PyResult<u64> {
     let is_int = v.is_instance_of::<PyInt>() && !v.is_instance_of::<PyBool>();
     let np_int = v
@@ -188,18 +189,26 @@ fn count(name: &str, v: &Bound<'_, PyAny>) -> PyResult<u64> {
             && !v.is_instance_of::<PyFloat>();
     if !(is_int || np_int) {
         return Err(Error::Shape(format!(
-            "{name} must be a non-negative integer, got {}",
+            "{name} must be an integer from 0 to 2**64 - 1, got {}",
             v.repr()?
         ))
         .into());
     }
     v.extract::<u64>().map_err(|_| {
         Error::Shape(format!(
-            "{name} must be a non-negative integer, got {}",
+            "{name} must be an integer from 0 to 2**64 - 1, got {}",
             v.repr().map(|r| r.to_string()).unwrap_or_default()
         ))
         .into()
     })
+}
+
+/// `n` zeros for the output `what`, allocated fallibly: `n` comes from a caller (sized
+/// within the core's limits), and memory the system refuses is an error, not an abort.
+fn zeros(n: usize, what: &'static str) -> Result<Vec<f64>, Error> {
+    let mut v = hardmount_core::container::try_vec(n, what)?;
+    v.resize(n, 0.0);
+    Ok(v)
 }
 
 /// A `meta.*` entry's value: text, an integer, a float or a float array.

@@ -484,9 +484,11 @@ controller_pymethods! {
             Some(w) => view("weights", &w, &["n_w"], &[Dim::Is(nw)])?.into_owned(),
             None => self.ctl.initial_weights().to_vec(),
         };
-        if let Some(i) = w.iter().position(|v| !v.is_finite()) {
-            return Err(Error::Shape(format!("weights[{i}] is not finite")).into());
-        }
+        // What a loader would refuse is not written: finite, within the weight bounds.
+        let w_norm_max = self.ctl.config().guard().w_norm_max;
+        LIMITS
+            .check_weights("weights", &w, w_norm_max)
+            .map_err(Error::from)?;
         let mut entries = Vec::new();
         if let Some(m) = meta {
             for (k, v) in m.iter() {
