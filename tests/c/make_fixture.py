@@ -3,15 +3,19 @@ hardmount.export, closed-loop measurements to drive it, and the outputs and fina
 the Python/Rust path (build_controller(design).run) on them.
 
 Writes into the folder given as argv[1]: paper.hmc, inputs.csv (k, a0[6], a1[6]),
-expected_u.csv (k, u[6]), expected_w.csv (72 values, one a line).
+expected_u.csv (k, u[6]), expected_w.csv (72 values, one a line), and two well-formed files
+of finite but absurd weights (1e300 times w0) that must be refused on load: absurd.hmc (a
+controller file) and absurd.hmw (a checkpoint).
 """
+import struct
+import zlib
 import sys
 from pathlib import Path
 
 import numpy as np
 
 import hardmount as hm
-from hardmount import export
+from hardmount import _core, export
 from hardmount.selftuning.design import design_self_tuning
 from hardmount.selftuning.simulate import build_closed_loop, build_controller
 
@@ -35,4 +39,11 @@ k = np.arange(N)[:, None]
 np.savetxt(out / "inputs.csv", np.hstack([k, a0.T, a1.T]), fmt=fmt, delimiter=",")
 np.savetxt(out / "expected_u.csv", np.hstack([k, u.T]), fmt=fmt, delimiter=",")
 np.savetxt(out / "expected_w.csv", np.asarray(ctrl.weights), fmt=fmt)
+# paper.hmc with its weights (stored row by row, as w0) scaled by 1e300, re-sealed.
+data = (out / "paper.hmc").read_bytes()
+old = np.ascontiguousarray(w0, dtype="<f8").tobytes()
+i = data.index(old)
+body = data[:i] + np.ascontiguousarray(1e300 * w0, dtype="<f8").tobytes() + data[i + len(old):-4]
+(out / "absurd.hmc").write_bytes(body + struct.pack("<I", zlib.crc32(body)))
+(out / "absurd.hmw").write_bytes(_core.checkpoint_bytes(np.reshape(1e300 * w0, (design.n_act, -1))))
 print(f"fixture: {out}/paper.hmc, {N} samples, max |u| = {np.max(np.abs(u)):.3g}")

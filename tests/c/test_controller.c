@@ -227,6 +227,13 @@ static void test_guard_and_state(void) {
     hm_controller_get_weights(h, w2, NW);
     CHECK(memcmp(w, w2, sizeof w) == 0, "checkpoint weights differ");
     CHECK(hm_checkpoint_save(h, ck) == HM_OK, "checkpoint save over the old one");
+    /* Finite but absurd weights (1e300 w0) in a well-formed checkpoint: refused, unchanged. */
+    char msg[256];
+    CHECK(hm_checkpoint_load(h, path_of("absurd.hmw")) == HM_ERR_CONFIG, "absurd checkpoint loaded");
+    hm_last_error(msg, sizeof msg);
+    CHECK(strstr(msg, "max_w_norm") != NULL && strchr(msg, '\n') == NULL, "message: %s", msg);
+    hm_controller_get_weights(h, w2, NW);
+    CHECK(memcmp(w, w2, sizeof w) == 0, "weights changed by a refused checkpoint");
     CHECK(hm_checkpoint_load(h, path_of("paper.hmc")) == HM_ERR_FORMAT, "controller file as checkpoint");
 
     CHECK(hm_controller_reset(h) == HM_OK, "reset");
@@ -241,6 +248,12 @@ static void test_guard_and_state(void) {
     CHECK(hm_checkpoint_save(h, NULL) == HM_ERR_NULL, "checkpoint NULL path");
     CHECK(hm_controller_faults(NULL) == 0 && hm_controller_n_weights(NULL) == 0, "getters NULL");
     CHECK(hm_controller_create_from_file(NULL, &st) == NULL && st == HM_ERR_NULL, "create NULL path");
+    /* A controller file of finite but absurd weights (they drove |u| to 1e305): refused. */
+    CHECK(hm_controller_create_from_file(path_of("absurd.hmc"), &st) == NULL && st == HM_ERR_CONFIG,
+          "absurd weights: status %d", st);
+    char why[256];
+    hm_last_error(why, sizeof why);
+    CHECK(strstr(why, "||w||_2") != NULL && strstr(why, "max_w_norm") != NULL, "message: %s", why);
     hm_controller_destroy(NULL);
     hm_controller_destroy(h);
 }
