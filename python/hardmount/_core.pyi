@@ -299,7 +299,8 @@ class Excitation:
         shape_sos: ArrayLike | None = None,
     ) -> None: ...
     def next(self, n_samples: int) -> np.ndarray:
-        """The next n_samples samples, (n_channels, n_samples)."""
+        """The next n_samples samples, (n_channels, n_samples); at most the core's
+        Limits::max_samples and max_values, else ValueError."""
     @property
     def n_channels(self) -> int: ...
 
