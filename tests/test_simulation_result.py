@@ -3,6 +3,7 @@ over time and over frequency, each checked another way (the feedforward-off run 
 frozen run of its own, the spectra against the block powers by Parseval, the tuned level
 against the a1 Wiener optimum from impulse responses)."""
 import numpy as np
+import pytest
 
 import hardmount as hm
 from hardmount.selftuning.general import general_closed_loop
@@ -49,3 +50,45 @@ def test_the_papers_study_keeps_its_own_references():
         assert "compare_off=True" in str(err)
     else:
         raise AssertionError("no comparison was run")
+
+
+def test_a_run_whose_outputs_were_held_is_not_judged(two_modes):
+    """A plant of gain 1e300 overflows a1 at once: the guard holds every output and J stays
+    at its last good value (0), which must not read as a perfect cancellation."""
+    plant, p2 = two_modes
+    d = hm.design(p2, algorithm="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    huge = hm.discrete_tf_matrix([[e.b * 1e300 for e in plant.elements[0]]], [[e.a for e in plant.elements[0]]],
+                                 dt=plant.dt, delay=[[e.delay for e in plant.elements[0]]])
+    r = hm.simulate(d, 1.0, plant=huge, decimate=200)
+    assert r.samples == int(FS)
+    held = r.fault_counts["HOLDING"]
+    assert held > 0.99 * r.samples and "HOLDING" in r.fault_names
+    assert r.off_fault_counts["HOLDING"] > 0.99 * r.samples
+    assert np.all(r.J == 0)  # what the guard reports for held samples: the last good J
+    reason = rf"the guard raised HOLDING on {held} of {r.samples} samples \(.* %, more than 1 %\)"
+    for name in ("attenuation_db", "a1_attenuation_db", "attenuation_spectrum_db", "w_mean_tail"):
+        with pytest.raises(ValueError, match=reason):
+            getattr(r, name)
+    with pytest.raises(ValueError, match=reason):
+        r.tail_drift()
+    assert "not judged: the guard raised HOLDING" in repr(r) and "\n" not in r.problem
+
+
+def test_a_healthy_run_counts_no_held_outputs(two_modes):
+    plant, p2 = two_modes
+    d = hm.design(p2, algorithm="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    r = hm.simulate(d, 2.0, plant=plant, decimate=200)
+    assert r.problem is None
+    assert r.fault_counts["HOLDING"] == r.fault_counts["NONFINITE_OUTPUT"] == 0
+    # the floor test's measuring phase at the start (docs/guard-rails.md) is counted, not judged
+    assert 0 < r.fault_counts["RECOVERING"] < r.samples and "RECOVERING" in r.fault_names
+    assert np.isfinite(r.a1_attenuation_db)
+
+
+def test_duration_is_bounded_before_anything_runs(two_modes):
+    plant, p2 = two_modes
+    d = hm.design(p2, algorithm="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    limit = hm.selftuning.simulate.MAX_SAMPLES
+    with pytest.raises(ValueError, match=rf"^duration_s = 1e\+09 s at fs = 2000 Hz is 2e\+12 samples, more than "
+                                         rf"the limit of {limit} \(MAX_SAMPLES\): simulate at most 50000 s$"):
+        hm.simulate(d, 1e9, plant=plant)

@@ -15,7 +15,18 @@ from .checks import check_nominal
 from .design import SelfTuningDesign, discrete_plant
 from .general import lagged_plant
 
-__all__ = ["SimulationResult", "simulate", "white_excitation", "build_controller", "build_closed_loop"]
+__all__ = ["SimulationResult", "simulate", "white_excitation", "build_controller", "build_closed_loop",
+           "MAX_SAMPLES", "MAX_HELD_FRACTION"]
+
+#: The longest run simulate takes, in samples (duration_s * fs): 4.3 hours at the paper's
+#: 6.4 kHz, some forty times the longest study of the report, and a minute or two of run
+#: time; the histories it keeps stay within some hundreds of MB. Longer runs are refused
+#: before anything is built.
+MAX_SAMPLES = 100_000_000
+#: A run whose outputs the guard held (HOLDING) or found non-finite (NONFINITE_OUTPUT) on
+#: more than this fraction of its samples is not judged: the outputs were the bad-data
+#: policy's, not the controller's, so no attenuation, bias or convergence is read from it.
+MAX_HELD_FRACTION = 0.01
 
 
 def build_controller(design: SelfTuningDesign, w0=None):
@@ -79,7 +90,16 @@ class SimulationResult:
     block with the feedforward tuning and with it off (w = 0, frozen, the same floor
     signal), ``attenuation_db`` over time, and the power spectra of a1 both ways over the
     last quarter of the run (``psd_freq_hz``, ``a1_psd``, ``a1_off_psd``, summed over the
-    sensors, one-sided per Hz)."""
+    sensors, one-sided per Hz).
+
+    What the guard did (docs/guard-rails.md): ``fault_counts`` {flag: samples} and
+    ``faults_latched`` (bits; ``fault_names`` spells them) of the run, and of the run with
+    the feedforward off where there was one (``off_fault_counts``), over ``samples`` samples.
+    A run whose outputs were held (HOLDING) or non-finite (NONFINITE_OUTPUT) on more than
+    MAX_HELD_FRACTION of its samples, or whose a1 was not finite, is not judged: the
+    attenuations, ``bias``, ``w_mean_tail`` and ``tail_drift`` raise ValueError with the
+    reason (``problem`` gives it, None for a run that can be judged). Such a run's J is the
+    last good J repeated (often 0): it is no sign of cancellation."""
 
     t_s: np.ndarray
     J: np.ndarray
@@ -99,10 +119,46 @@ class SimulationResult:
     psd_freq_hz: np.ndarray | None = None
     a1_psd: np.ndarray | None = None
     a1_off_psd: np.ndarray | None = None
+    samples: int = 0
+    fault_counts: dict = field(default_factory=dict)
+    faults_latched: int = 0
+    off_fault_counts: dict | None = None
+
+    @property
+    def fault_names(self) -> list[str]:
+        """The latched fault flags by name."""
+        return list(_core.fault_names(int(self.faults_latched)))
+
+    @property
+    def problem(self) -> str | None:
+        """Why this run is not judged (class docstring), or None."""
+        runs = [("", self.fault_counts)]
+        if self.off_fault_counts is not None:
+            runs.append((" with feedforward off", self.off_fault_counts))
+        for where, counts in runs:
+            for flag in ("NONFINITE_OUTPUT", "HOLDING"):
+                k = int(counts.get(flag, 0))
+                if self.samples and k > MAX_HELD_FRACTION * self.samples:
+                    return (f"the guard raised {flag} on {k} of {self.samples} samples{where} "
+                            f"({100 * k / self.samples:.3g} %, more than {100 * MAX_HELD_FRACTION:g} %): "
+                            "its outputs were held, not the controller's; nothing is judged from this run "
+                            "(result.fault_counts)")
+        for name in ("a1_power", "a1_off_power"):
+            x = getattr(self, name)
+            if x is not None and not np.all(np.isfinite(x)):
+                return (f"{name} is not finite on {int(np.sum(~np.isfinite(x)))} of {x.size} blocks: the plant's "
+                        "response overflowed; nothing is judged from this run")
+        return None
+
+    def _judged(self):
+        reason = self.problem
+        if reason is not None:
+            raise ValueError(reason)
 
     def _compared(self):
         if self.a1_power is None:
             raise ValueError("this run did not compare a1 with feedforward off: simulate(..., compare_off=True)")
+        self._judged()
 
     @property
     def attenuation_db(self) -> np.ndarray:
@@ -158,16 +214,20 @@ class SimulationResult:
         return fig, ax
 
     def __repr__(self) -> str:
+        head = (f"SimulationResult({self.duration_s:g} s at {self.fs:g} Hz, n={self.n}, {self.method}, "
+                f"{self.w_final.size} weights, adapting={self.adapting}, ")
+        if self.problem is not None:
+            return head + f"not judged: {self.problem})"
         tail = float(np.mean(self.J[-max(1, self.J.size // 10):])) if self.J.size else float("nan")
         a1 = f"a1 {self.a1_attenuation_db:.1f} dB below feedforward off, " if self.a1_power is not None else ""
-        return (f"SimulationResult({self.duration_s:g} s at {self.fs:g} Hz, n={self.n}, {self.method}, "
-                f"{self.w_final.size} weights, adapting={self.adapting}, {a1}J tail mean {tail:.3g}, "
+        return (head + f"{a1}J tail mean {tail:.3g}, "
                 + (f"bias vs w* {self.bias('w_star'):.3g}" if self.w_star is not None else "no w*")
                 + f"{'' if self.w_opt is None else ', w_opt known'})")
 
     @property
     def w_mean_tail(self) -> np.ndarray:
         """w averaged over the last 10 % of the run."""
+        self._judged()
         k = max(1, int(round(0.1 * len(self.w_hist))))
         return self.w_hist[-k:].mean(axis=0)
 
@@ -189,6 +249,7 @@ class SimulationResult:
         """Relative change of the mean weights between the last two 10 % windows, per half of W
         (damping: the a0 columns, stiffness: the H a0 columns). Small means converged; the
         damping half settles last."""
+        self._judged()
         k = max(1, int(round(0.1 * len(self.w_hist))))
         last, prev = self.w_hist[-k:].mean(axis=0), self.w_hist[-2 * k:-k].mean(axis=0)
         cols = np.arange(last.size) % (2 * self.n_ref)
@@ -210,6 +271,12 @@ class SimulationResult:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize="small")
         return fig, ax
+
+
+def _add_counts(total: dict, chunk: dict) -> None:
+    """Sum a chunk's {flag: samples} into ``total`` (the core counts per run call)."""
+    for k, v in chunk.items():
+        total[k] = total.get(k, 0) + int(v)
 
 
 def white_excitation(design: SelfTuningDesign, sigma_a0: float = 1.0, sigma_n0: float = 0.0,
@@ -255,6 +322,10 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
         raise ValueError(f"duration_s must be positive, got {duration_s}")
     if int(decimate) != decimate or decimate < 1:
         raise ValueError(f"decimate must be a positive integer, got {decimate}")
+    if duration_s * design.fs > MAX_SAMPLES:
+        raise ValueError(f"duration_s = {duration_s:g} s at fs = {design.fs:g} Hz is {duration_s * design.fs:.3g} "
+                         f"samples, more than the limit of {MAX_SAMPLES} (MAX_SAMPLES): simulate at most "
+                         f"{MAX_SAMPLES / design.fs:.6g} s")
     loop = build_closed_loop(design, plant, w0)
     if not adapt:
         loop.freeze()
@@ -271,6 +342,7 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     n_total = int(round(duration_s * design.fs))
     chunk = max(decimate, int(round(chunk_s * design.fs)) // decimate * decimate)
     J_blocks, w_blocks = [], []
+    counts, off_counts, latched = {}, {}, 0
     n_chunks = -(-n_total // chunk)
     bar = progress if isinstance(progress, Progress) else Progress(n_chunks, label, enabled=bool(progress))
     done = 0
@@ -280,15 +352,19 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
             bar.step(f"{done / design.fs:.0f}-{(done + m) / design.fs:.0f} s")
         a0, n0, n1 = excitation(m)
         out = loop.run(a0, n0=n0, n1=n1, decimate=decimate, record=off is not None)
+        _add_counts(counts, out["fault_counts"])
+        latched |= int(out["faults_latched"])
         J = np.asarray(out["J"])
         usable = J.size // decimate * decimate
         J_blocks.append(J[:usable].reshape(-1, decimate).mean(axis=1))
         w_blocks.append(np.asarray(out["w_hist"]))
         if off is not None:
             ref = off.run(a0, n0=n0, n1=n1, decimate=0, record=True)
+            _add_counts(off_counts, ref["fault_counts"])
             for rec, blocks, tail in ((out, a1_on, tail_on), (ref, a1_off, tail_off)):
                 a1 = np.asarray(rec["a1m"])
-                blocks.append(np.sum(a1[:, :usable] ** 2, axis=0).reshape(-1, decimate).mean(axis=1))
+                with np.errstate(over="ignore"):  # an overflowing plant: SimulationResult.problem says so
+                    blocks.append(np.sum(a1[:, :usable] ** 2, axis=0).reshape(-1, decimate).mean(axis=1))
                 keep = max(0, done + m - (3 * n_total) // 4) - max(0, done - (3 * n_total) // 4)
                 if keep > 0:  # the last quarter of the run, for the spectra
                     tail.append(a1[:, m - keep:])
@@ -310,8 +386,9 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
         compared = dict(a1_power=np.concatenate(a1_on), a1_off_power=np.concatenate(a1_off))
         on_t, off_t = np.concatenate(tail_on, axis=1), np.concatenate(tail_off, axis=1)
         nper = int(min(4096, on_t.shape[1]))
-        f, p_on = scipy.signal.welch(on_t, fs=design.fs, nperseg=nper, axis=-1)
-        _, p_off = scipy.signal.welch(off_t, fs=design.fs, nperseg=nper, axis=-1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            f, p_on = scipy.signal.welch(on_t, fs=design.fs, nperseg=nper, axis=-1)
+            _, p_off = scipy.signal.welch(off_t, fs=design.fs, nperseg=nper, axis=-1)
         compared.update(psd_freq_hz=f, a1_psd=p_on.sum(axis=0), a1_off_psd=p_off.sum(axis=0))
     return SimulationResult(
         **compared,
@@ -320,6 +397,8 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
         method=design.method, fs=design.fs, duration_s=n_total / design.fs,
         n=design.weak_integrator.n if design.weak_integrator is not None else 0,
         n_ref=design.n_ref, adapting=adapt,
+        samples=n_total, fault_counts=counts, faults_latched=latched,
+        off_fault_counts=off_counts if off is not None else None,
         meta={"sigma_a0": sigma_a0, "sigma_n0": sigma_n0, "sigma_n1": sigma_n1, "seed": seed,
               "mu_bar": design.mu_bar, "eps": design.eps, "decimate": decimate},
     )
