@@ -43,6 +43,7 @@ def folder(tmp_path):
     ("bad.toml", r"argument --model: cannot read model file '.*bad\.toml'"),
     ("no-b.toml", r"argument --model: matrix B is missing in no-b\.toml"),
     ("axes.toml", r"argument --model: floor_axes in axes\.toml must name 3 coordinates"),
+    ("typo.toml", r"argument --model: typo\.toml has an unknown key 'KO'; did you mean 'K0'\?"),
 ])
 def test_a_bad_model_is_one_line_with_exit_2(capsys, folder, command, model, message):
     (folder / "m.json").write_text("{}")
@@ -50,6 +51,7 @@ def test_a_bad_model_is_one_line_with_exit_2(capsys, folder, command, model, mes
     text = hm.example_model_path().read_text()
     (folder / "no-b.toml").write_text(text[: text.index("\nB = [")] + "\n")
     (folder / "axes.toml").write_text(text.replace('floor_axes = ["z", "Rx", "Ry"]', 'floor_axes = ["z"]'))
+    (folder / "typo.toml").write_text(text.replace("\nK0 = [", "\nKO = ["))
     rc, out, err = _run(capsys, *COMMANDS[command](folder), "--model", folder / model)
     assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert err.startswith(f"hardmount {command}: error: ")

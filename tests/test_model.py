@@ -370,3 +370,95 @@ def test_axis_index_names_the_axes_the_model_has(model_3dof):
     assert m.axis_index("platform", ["Ry", "z"]) == [1, 0]
     with pytest.raises(ModelError, match=r"model 'three dof' has no platform axis 'Rx'; its platform axes are z, Ry"):
         m.axis_index("platform", ["Rx"])
+
+
+# -- keys the loader does not know, sizes beyond the file, empty matrices ------------------------
+
+
+@pytest.mark.parametrize("ext", EXTS)
+def test_an_unknown_key_is_refused_with_the_nearest(tmp_path, model_3dof, ext):
+    data = {("KO" if k == "K0" else k): v for k, v in model_3dof.to_dict().items()}
+    path = tmp_path / f"m{ext}"
+    if ext == ".toml":
+        _write_toml(path, data)
+    elif ext == ".npz":
+        np.savez(path, **data)
+    else:
+        scipy.io.savemat(path, data)
+    with pytest.raises(ModelError, match=rf"^m\{ext} has an unknown key 'KO'; did you mean 'K0'\? the keys are M / Mf"):
+        load_model(path)
+
+
+def test_a_key_like_none_is_refused_without_a_guess(tmp_path, model_3dof):
+    _write_toml(tmp_path / "m.toml", {**model_3dof.to_dict(), "notes": "x" * 1000})
+    with pytest.raises(ModelError, match=r"^m\.toml has an unknown key 'notes'; the keys are "):
+        load_model(tmp_path / "m.toml")
+
+
+def test_a_toml_file_over_the_limit_is_refused_before_parsing(tmp_path, monkeypatch):
+    from hardmount.model import DEFAULT_LIMITS
+
+    path = tmp_path / "m.toml"
+    with path.open("wb") as fh:  # sparse: no 8 MiB written
+        fh.truncate(DEFAULT_LIMITS.max_toml_bytes + 1)
+    monkeypatch.setattr("hardmount.model.tomllib.loads", lambda *a, **k: pytest.fail("parsed"))
+    with pytest.raises(ModelError, match=rf"has {DEFAULT_LIMITS.max_toml_bytes + 1} bytes, more than the limit of "
+                                         rf"{DEFAULT_LIMITS.max_toml_bytes}$"):
+        load_model(path)
+
+
+def test_an_empty_matrix_is_one_line(tmp_path, matrices_3dof):
+    np.savez(tmp_path / "m.npz", **{**matrices_3dof, "M": np.zeros((0, 0))})
+    with pytest.raises(ModelError, match=r"^M in m\.npz is empty \(shape \(0, 0\)\); a model has at least one"):
+        load_model(tmp_path / "m.npz")
+
+
+def _mat_with_real_part_declaring(path, matrices, nbytes):
+    """A .mat file (v5, uncompressed) whose first matrix's data tag declares ``nbytes``."""
+    import struct
+
+    scipy.io.savemat(path, matrices)
+    raw = bytearray(path.read_bytes())
+    p = 128 + 8  # inside the first miMATRIX: flags, dims, name, then the real part
+    for _ in range(3):
+        w0, w1 = struct.unpack_from("<II", raw, p)
+        p += 8 if w0 >> 16 else 8 + w1 + (-w1 % 8)
+    assert struct.unpack_from("<I", raw, p)[0] == 9  # miDOUBLE
+    struct.pack_into("<I", raw, p + 4, nbytes)
+    path.write_bytes(bytes(raw))
+    return path, p
+
+
+def test_a_mat_tag_declaring_more_than_the_file_is_refused_before_loading(tmp_path, matrices_3dof, monkeypatch):
+    path, at = _mat_with_real_part_declaring(tmp_path / "m.mat", matrices_3dof, 3_200_000_000)
+    monkeypatch.setattr(scipy.io, "loadmat", lambda *a, **k: pytest.fail("loadmat called"))
+    with pytest.raises(ModelError, match=rf"not a readable MATLAB file: an element at byte {at} declares 3200000000 "
+                                         r"bytes but only \d+ follow: the file is truncated or corrupt$"):
+        load_model(path)
+
+
+def test_a_compressed_mat_variable_is_unpacked_within_the_limit(tmp_path, matrices_3dof):
+    from hardmount.model import ModelLimits
+
+    path = tmp_path / "m.mat"
+    scipy.io.savemat(path, {**matrices_3dof, "K": np.zeros((200, 200))}, do_compression=True)
+    assert path.stat().st_size < 20_000  # 320 kB of zeros packed
+    with pytest.raises(ModelError, match=r"its compressed variables unpack to more than 100000 bytes$"):
+        load_model(path, limits=ModelLimits(max_file_bytes=100_000))
+    scipy.io.savemat(path, matrices_3dof, do_compression=True)
+    assert_same_matrices(load_model(path, limits=ModelLimits(max_file_bytes=100_000)),
+                         MechanicalModel(**matrices_3dof))
+
+
+@pytest.mark.parametrize("fmt", ["4", "5"])
+def test_mat_sizes_of_good_files_pass(tmp_path, model_3dof, fmt):
+    from hardmount._files import mat_check_sizes
+
+    path = tmp_path / "m.mat"
+    scipy.io.savemat(path, {**model_3dof.to_dict(), **({} if fmt == "4" else {
+        "cell": np.array([np.ones(2), np.ones(3)], dtype=object), "s": {"x": 1.0}})}, format=fmt)
+    mat_check_sizes(path)  # nested cells and structs walked, v4 headers read
+    raw = path.read_bytes()
+    path.write_bytes(raw[:-3])
+    with pytest.raises(ValueError, match="the file is truncated or corrupt|truncated"):
+        mat_check_sizes(path)

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Declared", "check_regular_file", "npz_declared", "mat_declared"]
+__all__ = ["Declared", "check_regular_file", "npz_declared", "mat_declared", "mat_check_sizes",
+           "write_atomic", "save_figure"]
 
 _MAX_MEMBERS = 64
 
@@ -111,10 +112,115 @@ _MAT_KINDS = {"double": "f", "single": "f", "int8": "i", "int16": "i", "int32": 
               "uint8": "u", "uint16": "u", "uint32": "u", "uint64": "u", "char": "U", "cell": "O"}
 
 
-def mat_declared(path: Path) -> dict[str, Declared]:
-    """{name: Declared} of every variable in a MATLAB v4/v5 file, from scipy.io.whosmat."""
+_MI_MATRIX, _MI_COMPRESSED = 14, 15
+_MAX_DEPTH = 16
+#: What a .mat file's compressed variables may unpack to in all, by default: the largest
+#: recording the recording limits allow (2**28 float64 values) and 1 MiB.
+MAX_UNPACKED = 8 * 2**28 + 2**20
+# MATLAB v4 precisions (the P of the MOPT header word) and their bytes per value
+_V4_BYTES = {0: 8, 1: 4, 2: 4, 3: 2, 4: 2, 5: 1}
+
+
+def _walk_v5(read, start: int, end: int, order: str, depth: int, budget: list) -> None:
+    """Every element tag in [start, end) declares at most the bytes left in its parent;
+    miMATRIX elements are walked into, miCOMPRESSED ones unpacked (within ``budget``) and
+    walked. So no read that scipy.io.loadmat makes is larger than the file's data."""
+    import struct
+
+    if depth > _MAX_DEPTH:
+        raise ValueError(f"variables are nested more than {_MAX_DEPTH} deep")
+    p = start
+    while p < end:
+        if end - p < 8:
+            if depth == 0 or not any(read(p, end - p)):
+                return  # padding after the last element
+            raise ValueError(f"a truncated element tag at byte {p}")
+        w0, w1 = struct.unpack(order + "II", read(p, 8))
+        if w0 >> 16:  # the small data element format: up to 4 bytes in the tag itself
+            if w0 >> 16 > 4:
+                raise ValueError(f"a small element at byte {p} declares {w0 >> 16} bytes, more than 4")
+            p += 8
+            continue
+        if w1 > end - p - 8:
+            raise ValueError(f"an element at byte {p} declares {w1} bytes but only {end - p - 8} follow: "
+                             "the file is truncated or corrupt")
+        if w0 == _MI_MATRIX:
+            _walk_v5(read, p + 8, p + 8 + w1, order, depth + 1, budget)
+        elif w0 == _MI_COMPRESSED:
+            if depth:
+                raise ValueError(f"a compressed element inside a variable at byte {p}")
+            data = _unpack(read(p + 8, w1), budget)
+            _walk_v5(lambda q, n: data[q:q + n], 0, len(data), order, depth + 1, budget)
+        p += 8 + w1 + (-w1 % 8 if depth else 0)
+
+
+def _unpack(packed: bytes, budget: list) -> bytes:
+    """zlib data unpacked to at most ``budget[0]`` bytes, what is left of ``budget[1]`` (the
+    limit, for the message); the rest is kept in budget[0]."""
+    import zlib
+
+    z = zlib.decompressobj()
+    try:
+        data = z.decompress(packed, budget[0] + 1)
+    except zlib.error as exc:
+        raise ValueError(f"a compressed variable does not unpack ({exc})") from None
+    if len(data) > budget[0]:
+        raise ValueError(f"its compressed variables unpack to more than {budget[1]} bytes")
+    budget[0] -= len(data)
+    return data
+
+
+def _walk_v4(read, size: int) -> None:
+    """Each v4 matrix's header (20 bytes: MOPT, rows, columns, imaginary flag, name length)
+    declares at most the bytes that follow it."""
+    import struct
+
+    p = 0
+    while p < size:
+        if size - p < 20:
+            raise ValueError(f"a truncated matrix header at byte {p}")
+        head = read(p, 20)
+        for order in "<>":
+            mopt, rows, cols, imag, namlen = struct.unpack(order + "5I", head)
+            if mopt < 5000 and mopt // 1000 == (order == ">") and (mopt // 10) % 10 in _V4_BYTES:
+                break
+        else:
+            raise ValueError(f"no MATLAB v4 matrix header at byte {p}")
+        need = namlen + rows * cols * _V4_BYTES[(mopt // 10) % 10] * (2 if imag else 1)
+        if need > size - p - 20:
+            raise ValueError(f"a matrix at byte {p} declares {rows} x {cols} ({need} bytes with its name) but "
+                             f"only {size - p - 20} follow: the file is truncated or corrupt")
+        p += 20 + need
+
+
+def mat_check_sizes(path: Path, max_unpacked: int = MAX_UNPACKED) -> None:
+    """Refuse a MATLAB v4/v5 file whose element tags declare more bytes than the file holds
+    (scipy.io.loadmat allocates what a tag declares before it reads: a 5 kB file can ask for
+    gigabytes) or whose compressed variables unpack to more than ``max_unpacked`` bytes;
+    the controller-file reader of the core checks its sizes the same way."""
+    size = os.stat(path).st_size
+    with open(path, "rb") as fh:
+        def read(q: int, n: int) -> bytes:
+            fh.seek(q)
+            return fh.read(n)
+
+        head = read(0, 128)
+        if len(head) == 128 and head[126:128] in (b"IM", b"MI"):
+            if head[124:126] in (b"\x00\x01", b"\x01\x00"):  # v5; v7.3 (HDF5) is whosmat's to refuse
+                _walk_v5(read, 128, size, "<" if head[126:128] == b"IM" else ">", 0, [int(max_unpacked)] * 2)
+        else:
+            _walk_v4(read, size)
+
+
+def mat_declared(path: Path, max_unpacked: int = MAX_UNPACKED) -> dict[str, Declared]:
+    """{name: Declared} of every variable in a MATLAB v4/v5 file, from scipy.io.whosmat, after
+    :func:`mat_check_sizes`."""
     from scipy.io import whosmat
 
+    try:
+        mat_check_sizes(path, max_unpacked)
+    except ValueError as exc:
+        raise ValueError(f"not a readable MATLAB file: {exc}") from None
     try:
         listing = whosmat(path)
     except NotImplementedError:

@@ -12,9 +12,11 @@ coordinate x0), given in the file or derived (``x1_1, x1_2, ...`` and ``x0_1, ..
 takes the platform's names when it has as many coordinates and only one side is named).
 
 Model files are bounded (``ModelLimits``: 256 degrees of freedom, 64 platform, floor and
-actuator channels, 64 MiB, TOML 16 MiB) and checked from their headers before any matrix is
-read. Matrices must hold real numbers: booleans, strings, complex, masked and structured
-arrays are refused, not converted.
+actuator channels, 64 MiB, TOML 8 MiB) and checked from their headers before any matrix is
+read (a .mat file's element sizes against its bytes as well). Matrices must hold real
+numbers: booleans, strings, complex, masked, structured and empty arrays are refused, not
+converted. A key the loader does not know is refused with the nearest known one (a
+misspelt ``K0`` is not left out silently).
 """
 from __future__ import annotations
 
@@ -56,8 +58,11 @@ class ModelLimits:
 
     max_dof: int = 256
     max_channels: int = 64            # platform coordinates, floor inputs, actuators
-    max_file_bytes: int = 64 * 2**20
-    max_toml_bytes: int = 16 * 2**20  # parsed TOML takes some 30 bytes per number
+    max_file_bytes: int = 64 * 2**20  # also what a .mat file's compressed variables unpack to
+    # The largest model the other limits allow, as save writes it (256 DOF, 17 digits a
+    # number), is 4.5 MiB of TOML; tomllib parses some 1 MiB/s on a busy core, so a file of
+    # the limit is refused or read within seconds (parsed TOML takes some 30 bytes a number).
+    max_toml_bytes: int = 8 * 2**20
 
 
 DEFAULT_LIMITS = ModelLimits()
@@ -99,6 +104,9 @@ def _matrix(name: str, value) -> np.ndarray:
         raise ModelError(f"{name} must be a numeric matrix (rows of equal length): {exc}") from None
     if arr.ndim != 2:
         raise ModelError(f"{name} must be a 2-D matrix, got shape {arr.shape}")
+    if arr.size == 0:
+        raise ModelError(f"{name} is empty (shape {arr.shape}); a model has at least one coordinate, floor input "
+                         "and actuator")
     if not np.all(np.isfinite(arr)):
         raise ModelError(f"{name} contains NaN or Inf")
     return arr
@@ -344,8 +352,31 @@ _LOAD_NAMES = {n for key in MATRIX_NAMES for n in _ALIASES.get(key, (key,))}
 _TEXT_KEYS = {"name", *AXIS_KEYS}
 
 
+def _known_keys_words() -> str:
+    return ", ".join(" / ".join(_ALIASES.get(k, (k,))) for k in MATRIX_NAMES) + ", name, " + ", ".join(AXIS_KEYS)
+
+
+def _check_keys(where: str, keys) -> None:
+    """Every key is one the loader reads: an unknown one is a misspelling or a wrong file,
+    refused with the nearest known key the file does not give already (``KO`` beside ``K``
+    is a misspelt ``K0``)."""
+    import difflib
+
+    keys = list(keys)
+    given = {k for k in keys if k in _LOAD_NAMES or k in _TEXT_KEYS}
+    taken = {n for names in (_ALIASES.get(k, (k,)) for k in MATRIX_NAMES) if given & set(names) for n in names}
+    free = sorted((_LOAD_NAMES | _TEXT_KEYS) - taken - given)
+    for key in keys:
+        if key in given:
+            continue
+        near = difflib.get_close_matches(str(key), free, n=1, cutoff=0.5)
+        hint = f"did you mean {near[0]!r}? " if near else ""
+        raise ModelError(f"{where} has an unknown key {str(key)[:40]!r}; {hint}the keys are {_known_keys_words()}")
+
+
 def _check_declared(where: str, declared: dict, lim: ModelLimits) -> None:
     """Shapes and types of a .npz or .mat model from its headers, before anything is read."""
+    _check_keys(where, declared)
     for key, d in declared.items():
         if key == "name":
             if d.kind != "U" or d.size > 1 or d.itemsize > 4 * 1024:
@@ -357,8 +388,6 @@ def _check_declared(where: str, declared: dict, lim: ModelLimits) -> None:
                 raise ModelError(f"{key} in {where} must be a list of at most {lim.max_channels} names of at most "
                                  f"{_MAX_AXIS_NAME} characters")
             continue
-        if key not in _LOAD_NAMES:
-            continue  # ignored on load, but still bounded
         if not d.kind or d.kind not in "iuf":
             got = "true/false entries" if d.mclass == "logical" else (
                 d.mclass or _KIND_WORDS.get(d.kind, f"dtype kind {d.kind!r}"))
@@ -369,8 +398,6 @@ def _check_declared(where: str, declared: dict, lim: ModelLimits) -> None:
         if key in _LOAD_NAMES and any(s > lim.max_dof for s in d.shape):
             raise ModelError(f"{key} in {where} declares shape {d.shape}; the limit is {lim.max_dof} "
                              f"per dimension (ModelLimits.max_dof)")
-        if key not in _TEXT_KEYS and d.size > lim.max_dof**2:  # ignored on load, but not read unbounded
-            raise ModelError(f"{key} in {where} declares {d.size} values, more than {lim.max_dof**2}")
 
 
 def _check_toml_sizes(where: str, data: dict, lim: ModelLimits) -> None:
@@ -401,6 +428,7 @@ def load_model(path: str | os.PathLike, *, limits: ModelLimits | None = None) ->
     try:
         if ext == ".toml":
             data = tomllib.loads(path.read_text(encoding="utf-8"))
+            _check_keys(path.name, data)
             _check_toml_sizes(path.name, data, lim)
         elif ext == ".npz":
             try:
@@ -415,7 +443,7 @@ def load_model(path: str | os.PathLike, *, limits: ModelLimits | None = None) ->
             import scipy.io
 
             try:
-                declared = mat_declared(path)
+                declared = mat_declared(path, max_unpacked=lim.max_file_bytes)
             except ValueError as exc:
                 raise ModelError(f"cannot read model file {str(path)!r}: {exc}") from None
             _check_declared(path.name, declared, lim)
@@ -430,8 +458,6 @@ def load_model(path: str | os.PathLike, *, limits: ModelLimits | None = None) ->
         if arr.dtype.kind != "U" or arr.size > 1:
             raise ModelError(f"name in {path.name} must be a string, got {arr.dtype} of shape {arr.shape}")
         name = str(arr.squeeze()) if arr.size else ""
-    for key in [k for k in data if k not in _LOAD_NAMES and k not in AXIS_KEYS]:
-        del data[key]
     model = MechanicalModel.from_dict(data, name=name, source=path.name)
     n = max(model.n_platform, model.n_floor, model.n_actuators)
     if n > lim.max_channels:
