@@ -90,3 +90,59 @@ def test_local_processes_and_batches_agree(two_cases):
     assert meta == {"tasks": 2, "batch": 1, "workers": 2, "plant_seconds": sum(c.duration_s for c in two_cases)}
     with pytest.raises(ValueError, match="workers"):
         run_sweep(two_cases, workers=0)
+
+
+def _failing_savefig(self, fname, *args, **kwargs):
+    """Fails midway: some bytes of the image are out, then the rendering dies."""
+    fname.write(b"\x89PNG\r\n\x1a\n half an image")
+    raise RuntimeError("rendering died midway")
+
+
+def test_a_plot_that_fails_midway_leaves_the_old_file(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from hardmount._files import save_figure
+    from hardmount.plots import new_figure
+
+    path = tmp_path / "sweep.png"
+    fig, ax = new_figure()
+    ax.plot([0, 1], [0, 1])
+    save_figure(fig, path, dpi=50)
+    old = path.read_bytes()
+    assert old.startswith(b"\x89PNG") and len(old) > 1000
+    monkeypatch.setattr(Figure, "savefig", _failing_savefig)
+    with pytest.raises(RuntimeError, match="midway"):
+        save_figure(fig, path, dpi=50)
+    assert path.read_bytes() == old
+    with pytest.raises(RuntimeError, match="midway"):
+        save_figure(fig, tmp_path / "new.png")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.png"]  # no new file, no temporary
+
+
+def test_the_sweep_command_writes_whole_files_or_none(tmp_path, monkeypatch, capsys):
+    from matplotlib.figure import Figure
+
+    from hardmount import cli
+
+    monkeypatch.setattr(Figure, "savefig", _failing_savefig)
+    rc = cli.main(["sweep", "--cases", "1", "--duration", "0.5", "--scheduler", "synchronous", "--out",
+                   str(tmp_path)])
+    last = capsys.readouterr().err.splitlines()[-1]  # after the progress lines
+    assert rc == 3 and last.startswith("hardmount sweep: unexpected RuntimeError: rendering died midway"), last
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv"]  # no 0-byte sweep.png beside it
+    assert (tmp_path / "sweep.csv").read_text().count("\n") == 2
+
+
+def test_a_csv_that_fails_midway_leaves_the_old_file(tmp_path):
+    from hardmount.sweep import SweepResult
+
+    class Unprintable:
+        def __str__(self):
+            raise RuntimeError("a value that cannot be written")
+
+    path = SweepResult([{"seed": 0, "finite": True}], "synchronous").to_csv(tmp_path / "sweep.csv")
+    old = path.read_bytes()
+    with pytest.raises(RuntimeError, match="cannot be written"):
+        SweepResult([{"seed": 1, "finite": True}, {"seed": 2, "finite": Unprintable()}], "s").to_csv(path)
+    assert path.read_bytes() == old == b"seed,finite\r\n0,True\r\n"  # csv's own line ends, as before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv"]

@@ -233,3 +233,31 @@ def mat_declared(path: Path, max_unpacked: int = MAX_UNPACKED) -> dict[str, Decl
     for name, shape, mclass in listing:
         out[name] = Declared(tuple(int(s) for s in shape), _MAT_KINDS.get(mclass, ""), 8, mclass)
     return out
+
+
+# -- writing: whole or not at all -----------------------------------------------------------------
+
+
+def write_atomic(path, data: bytes) -> Path:
+    """Write ``data`` to exactly ``path`` so that a crash or a kill at any moment leaves the
+    old file or the new one, never a part (the core's writer: a temporary name unique to this
+    write, fsync, rename, fsync of the folder); a path that is not a regular file is refused
+    (OSError naming the path). Every file a command writes goes through here."""
+    from . import _core
+
+    try:
+        _core.write_atomic(str(path), bytes(data))
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
+    return Path(path)
+
+
+def save_figure(fig, path, **kwargs) -> Path:
+    """``fig.savefig`` into memory first, then :func:`write_atomic`: a failed or killed
+    rendering leaves no half-written image. The format is the path's suffix's unless given."""
+    import io
+
+    buf = io.BytesIO()
+    kwargs.setdefault("format", Path(path).suffix.lstrip(".").lower() or "png")
+    fig.savefig(buf, **kwargs)
+    return write_atomic(path, buf.getvalue())

@@ -463,7 +463,8 @@ def main(args) -> int:
         r.update(sweep_scaling(args.sweep))
     print(format_table(r))
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(r, fh, indent=1)
+        from ._files import write_atomic
+
+        write_atomic(args.json, json.dumps(r, indent=1).encode())
         print(f"wrote {args.json}")
     return 0

@@ -672,13 +672,10 @@ def _check_scale(rec, groups=("a0", "a1")) -> None:
 
 def _write(path, data: bytes) -> None:
     """Write ``data`` to exactly ``path``, whole or not at all (a failed write leaves no partial
-    file), an OSError naming ``path``."""
-    from .export import atomic_write
+    file), an OSError naming ``path`` (hardmount._files.write_atomic)."""
+    from ._files import write_atomic
 
-    try:
-        atomic_write(path, data)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
+    write_atomic(path, data)
 
 
 def _save_weights(path: str, **arrays) -> None:
@@ -706,6 +703,7 @@ def _sweep(args) -> int:
     import json
     from pathlib import Path
 
+    from ._files import save_figure
     from .sweep import make_cases, run_sweep
 
     mu_bar = args.mu_bar if args.mu_bar is not None or args.plant is not None else 1e-3
@@ -717,9 +715,9 @@ def _sweep(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     result.to_csv(out / "sweep.csv")
     fig, _ = result.plot()
-    fig.savefig(out / "sweep.png", dpi=110)
+    save_figure(fig, out / "sweep.png", dpi=110)
     summary = result.summary()
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    _write(out / "summary.json", json.dumps(summary, indent=1).encode())
     versus = "the true plant's Wiener optimum" if args.plant is not None else "the true w*"
     print(f"{summary['finite']} of {summary['cases']} cases stayed finite; median bias vs {versus} "
           f"{summary['bias_vs_true_wstar']['median']:.3g} (worst {summary['bias_vs_true_wstar']['worst']:.3g}); "

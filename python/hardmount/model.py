@@ -299,22 +299,28 @@ class MechanicalModel:
         return {k: np.array(getattr(self, k)) for k in MATRIX_NAMES}
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write to .toml, .npz or .mat (chosen by the extension)."""
+        """Write to .toml, .npz or .mat (chosen by the extension), whole or not at all
+        (hardmount._files.write_atomic: a crash leaves the old file or the new one)."""
+        import io
+
+        from ._files import write_atomic
+
         path = Path(path)
         ext = path.suffix.lower()
         data = self.to_dict()
         axes = {k: np.array(getattr(self, k)) for k in AXIS_KEYS}
+        buf = io.BytesIO()
         if ext == ".toml":
-            path.write_text(self._toml(data))
+            buf.write(self._toml(data).encode("utf-8"))
         elif ext == ".npz":
-            np.savez(path, name=np.array(self.name), **data, **axes)
+            np.savez(buf, name=np.array(self.name), **data, **axes)
         elif ext == ".mat":
             import scipy.io
 
-            scipy.io.savemat(path, {"name": self.name, **data, **axes})
+            scipy.io.savemat(buf, {"name": self.name, **data, **axes})
         else:
             raise ModelError(f"unknown model file type {ext!r}: use .toml, .npz or .mat")
-        return path
+        return write_atomic(path, buf.getvalue())
 
     def _toml(self, data: dict) -> str:
         """TOML text: one array per matrix row, numbers in repr form (a reload is exact)."""

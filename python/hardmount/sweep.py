@@ -430,12 +430,16 @@ class SweepResult:
         return out
 
     def to_csv(self, path) -> Path:
-        path = Path(path)
-        with path.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
-            w.writeheader()
-            w.writerows(self.rows)
-        return path
+        """One row per case, written whole or not at all (hardmount._files.write_atomic)."""
+        import io
+
+        from ._files import write_atomic
+
+        fh = io.StringIO(newline="")
+        w = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
+        w.writeheader()
+        w.writerows(self.rows)
+        return write_atomic(path, fh.getvalue().encode("utf-8"))
 
     def plot(self, label: str = "perturbed plants", **kwargs):
         """Histogram of the bias and self-tuned against model-based reduction, one point per

@@ -7,6 +7,7 @@ applying. The reliability section always runs the paper's controller."""
 from __future__ import annotations
 
 import datetime as _dt
+import io
 import json
 import platform
 import time
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import write_atomic
 from ..bench import machine, machine_words
 from ..model import MechanicalModel, stewart_flexible
 from ..progress import Progress
@@ -96,7 +98,7 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
         figures = {}
         for name, (fig, caption) in {**freq.figures, **sim.figures, **exp.figures, **anyp.figures}.items():
             png = figure_png(fig)
-            (out / "figures" / f"{name}.png").write_bytes(png)
+            write_atomic(out / "figures" / f"{name}.png", png)
             figures[name] = (png, caption)
         # the shipped examples are plants of their own: their claims hold whatever the model;
         # a shortened run judges only the claims its durations can show
@@ -125,9 +127,11 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
             **anyp.results(),
             "claims": [c.to_json() for c in claims],
         }
-        (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False))
+        write_atomic(out / "results.json", json.dumps(results, indent=1, allow_nan=False).encode())
         full = {**results, **exp.results(decimate=False)}
-        np.savez_compressed(out / "results.npz", **_arrays(full))
+        packed = io.BytesIO()
+        np.savez_compressed(packed, **_arrays(full))
+        write_atomic(out / "results.npz", packed.getvalue())
         meta = {"hardmount": __version__, "created (UTC)": results["meta"]["created_utc"],
                 "model": results["meta"]["model"], "a": "2 Hz", "kv": "2000 N s/m", "wi": "1 rad/s (0.159 Hz)",
                 "mode": "quick" if quick else "full",
@@ -174,5 +178,5 @@ def reproduce(out_dir: str | Path = "hardmount-report", quick: bool = False, sho
         title = ("hardmount: reproduction of Beijen et al. (2018)" if paper
                  else f"hardmount: the study of Beijen et al. (2018) on {model.name}")
         html_text = render_html(title, meta, claims, sections)
-        (out / "report.html").write_text(html_text, encoding="utf-8")
+        write_atomic(out / "report.html", html_text.encode("utf-8"))
     return results
