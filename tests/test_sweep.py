@@ -146,3 +146,40 @@ def test_a_csv_that_fails_midway_leaves_the_old_file(tmp_path):
         SweepResult([{"seed": 1, "finite": True}, {"seed": 2, "finite": Unprintable()}], "s").to_csv(path)
     assert path.read_bytes() == old == b"seed,finite\r\n0,True\r\n"  # csv's own line ends, as before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv"]
+
+
+def _two_mode_plant(gain):
+    from test_update_optimum import DT, _modes
+
+    from hardmount import discrete_tf_matrix
+    from hardmount.plant_file import Plant
+
+    a = _modes((40.0, 0.02), (230.0, 0.01))
+    b2, b1 = np.array([0.02, 0.03, -0.01, 0.005]), np.array([0.01, -0.004, 0.006])
+    return Plant(discrete_tf_matrix([[b1 * gain, b2 * gain]], [[a, a]], dt=DT, delay=[[1, 2]]), 1,
+                 ("floor", "act"), ("top",), "two modes")
+
+
+def test_rows_report_the_guard_and_a_held_run_is_not_judged(monkeypatch):
+    """A true plant 1e100 times the nominal one puts a1 beyond a1_max from the first sample:
+    every output is held and J stays 0. The row says so and judges nothing from it."""
+    import hardmount.sweep as sweep
+
+    case = make_cases(1, duration_s=1.0, plant=_two_mode_plant(1.0))[0]
+    good = evaluate_case(case)
+    assert good["judged"] and good["held_samples"] == good["nonfinite_output_samples"] == 0
+    assert "HOLDING" not in good["faults"].split() and np.isfinite(good["bias_vs_true_wstar"])
+    monkeypatch.setattr(sweep, "perturbed_plant", lambda plant, rel, seed: _two_mode_plant(1e100))
+    held = evaluate_case(case)
+    assert held["finite"] and not held["judged"]  # finite numbers, none of them the controller's
+    assert held["held_samples"] > 0.99 * 2000 and {"HOLDING", "OUT_OF_RANGE"} <= set(held["faults"].split())
+    assert held["J_tail"] == 0.0
+    for key in ("bias_vs_true_wstar", "bias_vs_wopt", "reduction_db_selftuned"):
+        assert np.isnan(held[key]), key
+    assert held.keys() == good.keys()
+
+
+def test_lane_rows_name_the_latched_flags(two_cases):
+    row = evaluate_case(two_cases[0])
+    assert row["judged"] and row["held_samples"] is None  # the lanes latch flags, they do not count them
+    assert "HOLDING" not in row["faults"].split() and "NONFINITE_OUTPUT" not in row["faults"].split()

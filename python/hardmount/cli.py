@@ -719,7 +719,8 @@ def _sweep(args) -> int:
     summary = result.summary()
     _write(out / "summary.json", json.dumps(summary, indent=1).encode())
     versus = "the true plant's Wiener optimum" if args.plant is not None else "the true w*"
-    print(f"{summary['finite']} of {summary['cases']} cases stayed finite; median bias vs {versus} "
+    print(f"{summary['finite']} of {summary['cases']} cases stayed finite, {summary['judged']} judged (outputs not "
+          f"held by the guard: sweep.csv's faults, held_samples); median bias vs {versus} "
           f"{summary['bias_vs_true_wstar']['median']:.3g} (worst {summary['bias_vs_true_wstar']['worst']:.3g}); "
           f"median reduction self-tuned {summary['reduction_db_selftuned']['median']:.1f} dB vs model-based "
           f"{summary['reduction_db_model_based']['median']:.1f} dB")

@@ -5,7 +5,13 @@ off nominal by up to ``rel``), designs the controller from the nominal model (P2
 as on a real machine), tunes it in closed loop on the true plant (white floor motion,
 Sec. 5.4) and reports: the bias against the true plant's w* and against its discrete
 optimum w_opt, the tail cost, whether the run stayed finite, and the transmissibility
-reduction of the frozen controller against feedback only on the true plant.
+reduction of the frozen controller against feedback only on the true plant, and what the
+guard did: ``faults`` (the flags latched during the tuning, by name), ``held_samples`` and
+``nonfinite_output_samples`` (samples with HOLDING and NONFINITE_OUTPUT; None where the
+lanes ran the case: they latch the flags but do not count them). A case whose outputs were
+held is not ``judged``: its self-tuned bias and reduction are NaN, as for a run that did
+not stay finite (single loops: SimulationResult.problem, more than 1 % of the samples;
+lanes: either flag latched at all, since their share is not known).
 
 The nominal model is the paper's Appendix E model unless a case carries another
 (``make_cases(..., model=...)``, ``hardmount sweep --model FILE``).
@@ -253,6 +259,24 @@ def _tuning(c: SweepCase) -> tuple:
     return (None if nominal is None else id(nominal), c.n, c.mu_bar, c.method, c.duration_s)
 
 
+def _held_bits() -> int:
+    from . import _core
+
+    return _core.FAULT_FLAGS["HOLDING"] | _core.FAULT_FLAGS["NONFINITE_OUTPUT"]
+
+
+_HELD_BITS = _held_bits()
+
+
+def _fault_columns(latched: int, counts: dict | None) -> dict:
+    """A row's record of the guard (module doc): counts None where only the bits are known."""
+    from . import _core
+
+    return dict(faults=" ".join(_core.fault_names(int(latched))),
+                held_samples=None if counts is None else int(counts.get("HOLDING", 0)),
+                nonfinite_output_samples=None if counts is None else int(counts.get("NONFINITE_OUTPUT", 0)))
+
+
 def _plant_optima(design, plant) -> tuple:
     """The Wiener optima of the design's basis on ``plant`` with white a0: of a1, and of the
     algorithm's own cost (a1 for FxLMS and mfxrls, the filtered error F a1 otherwise)."""
@@ -286,17 +310,20 @@ def _evaluate_plant_group(group: list) -> dict:
         # the row judges a1 from the weights against the true plant's optimum, so the frozen
         # loop that simulate runs beside it for a1 without feedforward is not needed
         res = simulate(design, case.duration_s, plant=true.system, seed=case.seed, compare_off=False)
-        w = res.w_mean_tail
         finite = bool(np.all(np.isfinite(res.J)) and np.all(np.isfinite(res.w_final)))
+        ok = finite and res.problem is None
+        w = res.w_mean_tail if ok else None
         a1, own = _plant_optima(design, true)
         out = case.row()
         out.update(
             finite=finite,
-            bias_vs_true_wstar=average_relative_bias(w, a1.w) if finite else float("nan"),
-            bias_vs_wopt=average_relative_bias(w, own.w) if finite else float("nan"),
+            judged=ok,
+            **_fault_columns(res.faults_latched, res.fault_counts),
+            bias_vs_true_wstar=average_relative_bias(w, a1.w) if ok else float("nan"),
+            bias_vs_wopt=average_relative_bias(w, own.w) if ok else float("nan"),
             nominal_error=average_relative_bias(w_nominal, own.w),
             J_tail=float(np.mean(res.J[-max(1, res.J.size // 10):])),
-            reduction_db_selftuned=10 * np.log10(a1.J0 / a1.cost(w)) if finite else float("nan"),
+            reduction_db_selftuned=10 * np.log10(a1.J0 / a1.cost(w)) if ok else float("nan"),
             reduction_db_model_based=10 * np.log10(a1.J0 / a1.cost(w_nominal)),
         )
         rows[id(case)] = out
@@ -329,7 +356,7 @@ def tune_lanes(design, controller, plants, seeds, duration_s: float, *, decimate
     white floor motion of ``seeds[i]``: the same runs as ``simulate(design, duration_s,
     plant=..., seed=seeds[i])``, chunk for chunk. Returns (J, w_hist, w_final): J (K,
     n_blocks) e^T e averaged over each ``decimate`` block, w_hist (K, n_blocks, n_w),
-    w_final (K, n_w)."""
+    w_final (K, n_w), faults_latched (K,) the fault bits each lane raised."""
     from . import _core
 
     stack = lambda name: np.stack([np.asarray(getattr(P, name), dtype=float) for P in plants])  # noqa: E731
@@ -346,7 +373,8 @@ def tune_lanes(design, controller, plants, seeds, duration_s: float, *, decimate
         J_blocks.append(J[:, :usable].reshape(J.shape[0], -1, decimate).mean(axis=2))
         w_blocks.append(out["w_hist"])
         done += m
-    return np.concatenate(J_blocks, axis=1), np.concatenate(w_blocks, axis=1), lanes.weights
+    return (np.concatenate(J_blocks, axis=1), np.concatenate(w_blocks, axis=1), lanes.weights,
+            np.asarray(lanes.faults_latched, dtype=np.int64))
 
 
 def evaluate_batch(cases) -> list[dict]:
@@ -368,21 +396,25 @@ def evaluate_batch(cases) -> list[dict]:
         nominal, design, controller = (_shared(n, mu_bar, method) if model is None
                                        else _design(model, n, mu_bar, method))
         work = [_plant_work(design, nominal, c) for c in group]
-        J, w_hist, w_final = tune_lanes(design, controller, [p["P"] for p in work], [c.seed for c in group],
+        J, w_hist, w_final, latched = tune_lanes(design, controller, [p["P"] for p in work], [c.seed for c in group],
                                         duration_s)
         w_star = design.w_star()
         for i, (case, p) in enumerate(zip(group, work)):
             finite = bool(np.all(np.isfinite(J[i])) and np.all(np.isfinite(w_final[i])))
+            held = bool(int(latched[i]) & _HELD_BITS)
+            ok = finite and not held
             k = max(1, int(round(0.1 * w_hist.shape[1])))
             w = w_hist[i, -k:].mean(axis=0)  # SimulationResult.w_mean_tail
             out = case.row()
             out.update(
                 finite=finite,
-                bias_vs_true_wstar=average_relative_bias(w, p["w_star_true"]) if finite else float("nan"),
-                bias_vs_wopt=average_relative_bias(w, p["w_opt"]) if finite else float("nan"),
+                judged=ok,
+                **_fault_columns(int(latched[i]), None),
+                bias_vs_true_wstar=average_relative_bias(w, p["w_star_true"]) if ok else float("nan"),
+                bias_vs_wopt=average_relative_bias(w, p["w_opt"]) if ok else float("nan"),
                 nominal_error=average_relative_bias(w_star, p["w_star_true"]),
                 J_tail=float(np.mean(J[i, -max(1, J.shape[1] // 10):])),
-                reduction_db_selftuned=_reduction_db(design, p["P_response"], w) if finite else float("nan"),
+                reduction_db_selftuned=_reduction_db(design, p["P_response"], w) if ok else float("nan"),
                 reduction_db_model_based=_reduction_db(design, p["P_response"], w_star),
             )
             rows[id(case)] = out
@@ -423,7 +455,8 @@ class SweepResult:
         return np.array([r[name] for r in self.rows], dtype=float)
 
     def summary(self) -> dict:
-        out = {"cases": len(self.rows), "finite": int(sum(r["finite"] for r in self.rows))}
+        out = {"cases": len(self.rows), "finite": int(sum(r["finite"] for r in self.rows)),
+               "judged": int(sum(r["judged"] for r in self.rows))}
         for k in ("bias_vs_true_wstar", "bias_vs_wopt", "reduction_db_selftuned", "reduction_db_model_based"):
             x = self.column(k)
             out[k] = {"median": float(np.nanmedian(x)), "worst": float(np.nanmax(x) if "bias" in k else np.nanmin(x))}
