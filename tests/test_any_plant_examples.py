@@ -57,3 +57,13 @@ def test_bench_reports_both_examples():
     for b in r.values():
         assert b["algorithm"] == "hybrid" and b["controller_step_ns_median"] > 0  # the bench times the hybrid
         assert b["macs_per_sample"] >= b["macs_per_sample_minimum"] > 0
+
+
+def test_the_summary_reports_what_the_guard_did(result):
+    r = result.summary
+    for prefix in ("", "fxlms_"):
+        counts = r[f"{prefix}guard_fault_counts"]
+        assert counts["HOLDING"] == counts["NONFINITE_OUTPUT"] == 0 and r[f"{prefix}guard_held_fraction"] == 0.0
+        # the measuring phase at the start is the guard's RECOVERING, counted like every flag
+        assert counts["RECOVERING"] >= r[f"{prefix}guard_held_samples"] > 0
+        assert "RECOVERING" in r[f"{prefix}guard_faults"] and "HOLDING" not in r[f"{prefix}guard_faults"]

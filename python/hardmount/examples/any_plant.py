@@ -38,6 +38,7 @@ from ..lti import StateSpace
 from ..plant_forms import as_state_space, discrete_tf_matrix, to_modal
 from ..selftuning.entry import design
 from ..selftuning.general import general_closed_loop
+from ..selftuning.simulate import MAX_HELD_FRACTION
 from ..selftuning.wiener import wiener_weights
 
 __all__ = ["EXAMPLES", "NON_MINIMUM_PHASE", "ExampleResult", "example_parameters", "run_example", "beam_paths", "platform"]
@@ -127,6 +128,14 @@ def held_at_start(run) -> int:
     return int(free[0]) if free.size else int(mask.size)
 
 
+def held_fraction(run) -> float:
+    """The share of a closed-loop run's samples whose outputs the guard held (HOLDING) or
+    found non-finite (NONFINITE_OUTPUT): beyond MAX_HELD_FRACTION the run's a1 and J are the
+    bad-data policy's, and no convergence is read from them (SimulationResult.problem)."""
+    counts, n = run["fault_counts"], max(1, np.asarray(run["J"]).size)
+    return max(int(counts.get("HOLDING", 0)), int(counts.get("NONFINITE_OUTPUT", 0))) / n
+
+
 def _samples_to_3db(blocks: np.ndarray, j_opt: float, block: int):
     hit = np.flatnonzero(blocks <= 10**0.3 * j_opt)
     return int((hit[0] + 1) * block) if hit.size else None
@@ -209,6 +218,8 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     def tune(d, m):
         a0_plant, a0_meas = (x[:, :m], x[:, la:la + m]) if la else (x[:, :m], None)
         run = general_closed_loop(d, plant).run(a0_plant, a0_override=a0_meas, decimate=0, record=True)
+        if held_fraction(run) > MAX_HELD_FRACTION:
+            return run, None  # the outputs were held: a1 says nothing of the tuning
         a1 = np.sum(np.asarray(run["a1m"]) ** 2, axis=0)
         return run, _samples_to_3db(_blocks(a1, a1_block), plant_opt.cost_min, a1_block)
 
@@ -231,9 +242,12 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         run, to_3db_a1 = tune(d, m)
         blocks = _blocks(np.asarray(run["J"]), block)
         w = np.asarray(run["w_final"])
-        out[d.algorithm] = dict(opt=opt, w=w, to_3db=_samples_to_3db(blocks, opt.cost_min, block),
+        judged = held_fraction(run) <= MAX_HELD_FRACTION
+        out[d.algorithm] = dict(opt=opt, w=w, to_3db=_samples_to_3db(blocks, opt.cost_min, block) if judged else None,
                                 att=float(10 * np.log10(opt.J0 / opt.cost(w))), to_3db_a1=to_3db_a1,
-                                held=held_at_start(run))
+                                held=held_at_start(run), faults=list(_core.fault_names(int(run["faults_latched"]))),
+                                counts={k: int(v) for k, v in run["fault_counts"].items()},
+                                held_fraction=held_fraction(run))
         curves[d.algorithm] = blocks / opt.J0
     a, b = out[picked.algorithm], out["fxlms"]
     # The default step against steps a factor 3 either way (mu_bar < 2 for every update).
@@ -264,6 +278,12 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         "fxlms_samples_to_3db_a1": b["to_3db_a1"],
         "guard_held_samples": a["held"],
         "fxlms_guard_held_samples": b["held"],
+        "guard_faults": a["faults"],
+        "guard_fault_counts": a["counts"],
+        "guard_held_fraction": a["held_fraction"],
+        "fxlms_guard_faults": b["faults"],
+        "fxlms_guard_fault_counts": b["counts"],
+        "fxlms_guard_held_fraction": b["held_fraction"],
         "fxlms_mu_bar": float(fx.mu_bar),
         "fxlms_sweep": fx_sweep,
         "mu_bar": float(picked.mu_bar),
