@@ -90,3 +90,96 @@ def test_local_processes_and_batches_agree(two_cases):
     assert meta == {"tasks": 2, "batch": 1, "workers": 2, "plant_seconds": sum(c.duration_s for c in two_cases)}
     with pytest.raises(ValueError, match="workers"):
         run_sweep(two_cases, workers=0)
+
+
+def _failing_savefig(self, fname, *args, **kwargs):
+    """Fails midway: some bytes of the image are out, then the rendering dies."""
+    fname.write(b"\x89PNG\r\n\x1a\n half an image")
+    raise RuntimeError("rendering died midway")
+
+
+def test_a_plot_that_fails_midway_leaves_the_old_file(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from hardmount._files import save_figure
+    from hardmount.plots import new_figure
+
+    path = tmp_path / "sweep.png"
+    fig, ax = new_figure()
+    ax.plot([0, 1], [0, 1])
+    save_figure(fig, path, dpi=50)
+    old = path.read_bytes()
+    assert old.startswith(b"\x89PNG") and len(old) > 1000
+    monkeypatch.setattr(Figure, "savefig", _failing_savefig)
+    with pytest.raises(RuntimeError, match="midway"):
+        save_figure(fig, path, dpi=50)
+    assert path.read_bytes() == old
+    with pytest.raises(RuntimeError, match="midway"):
+        save_figure(fig, tmp_path / "new.png")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.png"]  # no new file, no temporary
+
+
+def test_the_sweep_command_writes_whole_files_or_none(tmp_path, monkeypatch, capsys):
+    from matplotlib.figure import Figure
+
+    from hardmount import cli
+
+    monkeypatch.setattr(Figure, "savefig", _failing_savefig)
+    rc = cli.main(["sweep", "--cases", "1", "--duration", "0.5", "--scheduler", "synchronous", "--out",
+                   str(tmp_path)])
+    last = capsys.readouterr().err.splitlines()[-1]  # after the progress lines
+    assert rc == 3 and last.startswith("hardmount sweep: unexpected RuntimeError: rendering died midway"), last
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv"]  # no 0-byte sweep.png beside it
+    assert (tmp_path / "sweep.csv").read_text().count("\n") == 2
+
+
+def test_a_csv_that_fails_midway_leaves_the_old_file(tmp_path):
+    from hardmount.sweep import SweepResult
+
+    class Unprintable:
+        def __str__(self):
+            raise RuntimeError("a value that cannot be written")
+
+    path = SweepResult([{"seed": 0, "finite": True}], "synchronous").to_csv(tmp_path / "sweep.csv")
+    old = path.read_bytes()
+    with pytest.raises(RuntimeError, match="cannot be written"):
+        SweepResult([{"seed": 1, "finite": True}, {"seed": 2, "finite": Unprintable()}], "s").to_csv(path)
+    assert path.read_bytes() == old == b"seed,finite\r\n0,True\r\n"  # csv's own line ends, as before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.csv"]
+
+
+def _two_mode_plant(gain):
+    from test_update_optimum import DT, _modes
+
+    from hardmount import discrete_tf_matrix
+    from hardmount.plant_file import Plant
+
+    a = _modes((40.0, 0.02), (230.0, 0.01))
+    b2, b1 = np.array([0.02, 0.03, -0.01, 0.005]), np.array([0.01, -0.004, 0.006])
+    return Plant(discrete_tf_matrix([[b1 * gain, b2 * gain]], [[a, a]], dt=DT, delay=[[1, 2]]), 1,
+                 ("floor", "act"), ("top",), "two modes")
+
+
+def test_rows_report_the_guard_and_a_held_run_is_not_judged(monkeypatch):
+    """A true plant 1e100 times the nominal one puts a1 beyond a1_max from the first sample:
+    every output is held and J stays 0. The row says so and judges nothing from it."""
+    import hardmount.sweep as sweep
+
+    case = make_cases(1, duration_s=1.0, plant=_two_mode_plant(1.0))[0]
+    good = evaluate_case(case)
+    assert good["judged"] and good["held_samples"] == good["nonfinite_output_samples"] == 0
+    assert "HOLDING" not in good["faults"].split() and np.isfinite(good["bias_vs_true_wstar"])
+    monkeypatch.setattr(sweep, "perturbed_plant", lambda plant, rel, seed: _two_mode_plant(1e100))
+    held = evaluate_case(case)
+    assert held["finite"] and not held["judged"]  # finite numbers, none of them the controller's
+    assert held["held_samples"] > 0.99 * 2000 and {"HOLDING", "OUT_OF_RANGE"} <= set(held["faults"].split())
+    assert held["J_tail"] == 0.0
+    for key in ("bias_vs_true_wstar", "bias_vs_wopt", "reduction_db_selftuned"):
+        assert np.isnan(held[key]), key
+    assert held.keys() == good.keys()
+
+
+def test_lane_rows_name_the_latched_flags(two_cases):
+    row = evaluate_case(two_cases[0])
+    assert row["judged"] and row["held_samples"] is None  # the lanes latch flags, they do not count them
+    assert "HOLDING" not in row["faults"].split() and "NONFINITE_OUTPUT" not in row["faults"].split()
