@@ -97,20 +97,24 @@ def test_mimo_delays_per_element_simulate_as_lfilter():
     rng = np.random.default_rng(3)
     delays = [[2, 0, 5], [9, 3, 1]]
     tf = _plant(rng, 2, 3, delays)
-    L = hm.to_lagged_modal(tf)
-    assert L.n_states == 2 * 3 * 3  # each element's three poles, nothing for the delays
-    kw = _fxlms(1, 2, 2)
-    ctrl = _core.SelfTuningController(**kw, w0=rng.standard_normal(4))
-    ctrl.freeze()
-    loop = _core.ClosedLoop(controller=ctrl, **L.loop_arguments(1))
-    a0 = rng.standard_normal((1, 3000))
-    out = loop.run(a0, record=True, decimate=100)
-    x = np.vstack([a0, out["u"]])
-    want = _lfilter(tf, x)
-    assert np.max(np.abs(out["u"])) > 0.1
+    assert hm.to_lagged_modal(tf).n_states == 2 * 3 * 3  # each element's three poles, nothing for the delays
+    out, want = _frozen_loop_and_lfilter(tf, rng, 3000)
     # lfilter's direct form and the modal form round differently; both are within a few
     # hundred eps of the exact output for these stable, moderately damped elements.
     assert np.max(np.abs(out["a1m"] - want)) <= 1e-10 * np.max(np.abs(want))
+
+
+def _frozen_loop_and_lfilter(tf, rng, n):
+    """The core's closed loop around ``tf`` (1 floor input, 2 actuators, 2 sensors) with
+    FxLMS frozen at a random nonzero w0, over n samples of white a0; and lfilter's a1 of the
+    recorded [a0; u]."""
+    ctrl = _core.SelfTuningController(**_fxlms(1, 2, 2), w0=rng.standard_normal(4))
+    ctrl.freeze()
+    loop = _core.ClosedLoop(controller=ctrl, **hm.to_lagged_modal(tf).loop_arguments(1))
+    a0 = rng.standard_normal((1, n))
+    out = loop.run(a0, record=True, decimate=100)
+    assert np.max(np.abs(out["u"])) > 0.1
+    return out, _lfilter(tf, np.vstack([a0, out["u"]]))
 
 
 def test_adapting_loop_is_the_numpy_loop_with_delay_states():
@@ -216,16 +220,7 @@ def test_repeated_poles_simulate_as_lfilter(name):
     B = [[list(rng.standard_normal(nb)) for _ in range(3)] for _ in range(2)]
     A = [[list(a) for _ in range(3)] for _ in range(2)]
     tf = hm.discrete_tf_matrix(B, A, dt=DT, delay=[[1, 0, 2], [0, 3, 1]])
-    L = hm.to_lagged_modal(tf)
-    kw = _fxlms(1, 2, 2)
-    ctrl = _core.SelfTuningController(**kw, w0=rng.standard_normal(4))
-    ctrl.freeze()
-    loop = _core.ClosedLoop(controller=ctrl, **L.loop_arguments(1))
-    a0 = rng.standard_normal((1, 4000))
-    out = loop.run(a0, record=True, decimate=100)
-    x = np.vstack([a0, out["u"]])
-    want = _lfilter(tf, x)
-    assert np.max(np.abs(out["u"])) > 0.1
+    out, want = _frozen_loop_and_lfilter(tf, rng, 4000)
     assert np.max(np.abs(out["a1m"] - want)) <= 1e-10 * np.max(np.abs(want))
 
 
