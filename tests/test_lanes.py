@@ -177,13 +177,15 @@ def test_tune_lanes_is_simulate(flexible12, design):
     (FMA), the lanes plain arithmetic: the rounding-level agreement of the two kernels is
     test_every_lane_is_its_closed_loop's; here 1e-9 of the signal's size."""
     models, plants = _plants(flexible12, design, 3)
-    J, w_hist, w_final, latched = tune_lanes(design, build_controller(design), plants, [4, 5, 6], 0.6, chunk_s=0.25)
+    J, w_hist, w_final, latched, counts = tune_lanes(design, build_controller(design), plants, [4, 5, 6], 0.6,
+                                                     chunk_s=0.25)
     for i, s in enumerate([4, 5, 6]):
         r = simulate(design, 0.6, plant=models[i], seed=s, chunk_s=0.25)
         assert np.max(np.abs(J[i] - r.J)) <= 1e-9 * np.max(np.abs(r.J))
         assert np.max(np.abs(w_hist[i] - r.w_hist)) <= 1e-9 * np.max(np.abs(r.w_hist))
         assert np.max(np.abs(w_final[i] - r.w_final)) <= 1e-9 * np.max(np.abs(r.w_final))
         assert latched[i] == r.faults_latched  # the guard raised the same flags in both
+        assert counts[i] == r.fault_counts  # on the same samples
 
 
 def test_batches_do_not_change_results():

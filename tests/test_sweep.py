@@ -181,5 +181,5 @@ def test_rows_report_the_guard_and_a_held_run_is_not_judged(monkeypatch):
 
 def test_lane_rows_name_the_latched_flags(two_cases):
     row = evaluate_case(two_cases[0])
-    assert row["judged"] and row["held_samples"] is None  # the lanes latch flags, they do not count them
+    assert row["judged"] and row["held_samples"] == 0 and row["nonfinite_output_samples"] == 0  # counted per lane
     assert "HOLDING" not in row["faults"].split() and "NONFINITE_OUTPUT" not in row["faults"].split()

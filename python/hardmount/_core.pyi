@@ -345,6 +345,9 @@ class Lanes:
     def faults_latched(self) -> list[int]:
         """Fault bits raised on each lane since it started (K,)."""
     @property
+    def fault_counts(self) -> list[dict[str, int]]:
+        """Samples on which each fault flag was raised, per lane since it started (K dicts)."""
+    @property
     def n_lanes(self) -> int: ...
 
 def bench_controller_step(controller: SelfTuningController, inputs: ArrayLike) -> np.ndarray:

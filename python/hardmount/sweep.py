@@ -7,11 +7,10 @@ Sec. 5.4) and reports: the bias against the true plant's w* and against its disc
 optimum w_opt, the tail cost, whether the run stayed finite, and the transmissibility
 reduction of the frozen controller against feedback only on the true plant, and what the
 guard did: ``faults`` (the flags latched during the tuning, by name), ``held_samples`` and
-``nonfinite_output_samples`` (samples with HOLDING and NONFINITE_OUTPUT; None where the
-lanes ran the case: they latch the flags but do not count them). A case whose outputs were
-held is not ``judged``: its self-tuned bias and reduction are NaN, as for a run that did
-not stay finite (single loops: SimulationResult.problem, more than 1 % of the samples;
-lanes: either flag latched at all, since their share is not known).
+``nonfinite_output_samples`` (samples with HOLDING and NONFINITE_OUTPUT, counted by the
+guard of the single loop or of each lane). A case whose outputs were held on more than
+simulate's MAX_HELD_FRACTION (1 %) of its samples is not ``judged``: its self-tuned bias
+and reduction are NaN, as for a run that did not stay finite (SimulationResult.problem).
 
 The nominal model is the paper's Appendix E model unless a case carries another
 (``make_cases(..., model=...)``, ``hardmount sweep --model FILE``).
@@ -261,22 +260,20 @@ def _tuning(c: SweepCase) -> tuple:
     return (None if nominal is None else id(nominal), c.n, c.mu_bar, c.method, c.duration_s)
 
 
-def _held_bits() -> int:
+def _held(counts: dict, n_samples: int) -> bool:
+    """Whether the guard held a run's outputs on more than simulate's MAX_HELD_FRACTION of
+    its samples (HOLDING or NONFINITE_OUTPUT): such a run is not judged, as in simulate."""
+    from .selftuning.simulate import MAX_HELD_FRACTION
+
+    return any(counts.get(f, 0) > MAX_HELD_FRACTION * n_samples for f in ("HOLDING", "NONFINITE_OUTPUT"))
+
+
+def _fault_columns(latched: int, counts: dict) -> dict:
+    """A row's record of the guard (module doc)."""
     from . import _core
 
-    return _core.FAULT_FLAGS["HOLDING"] | _core.FAULT_FLAGS["NONFINITE_OUTPUT"]
-
-
-_HELD_BITS = _held_bits()
-
-
-def _fault_columns(latched: int, counts: dict | None) -> dict:
-    """A row's record of the guard (module doc): counts None where only the bits are known."""
-    from . import _core
-
-    return dict(faults=" ".join(_core.fault_names(int(latched))),
-                held_samples=None if counts is None else int(counts.get("HOLDING", 0)),
-                nonfinite_output_samples=None if counts is None else int(counts.get("NONFINITE_OUTPUT", 0)))
+    return dict(faults=" ".join(_core.fault_names(int(latched))), held_samples=int(counts.get("HOLDING", 0)),
+                nonfinite_output_samples=int(counts.get("NONFINITE_OUTPUT", 0)))
 
 
 def _plant_optima(design, plant) -> tuple:
@@ -358,7 +355,8 @@ def tune_lanes(design, controller, plants, seeds, duration_s: float, *, decimate
     white floor motion of ``seeds[i]``: the same runs as ``simulate(design, duration_s,
     plant=..., seed=seeds[i])``, chunk for chunk. Returns (J, w_hist, w_final): J (K,
     n_blocks) e^T e averaged over each ``decimate`` block, w_hist (K, n_blocks, n_w),
-    w_final (K, n_w), faults_latched (K,) the fault bits each lane raised."""
+    w_final (K, n_w), faults_latched (K,) the fault bits each lane raised, fault_counts (K
+    dicts, {flag: samples})."""
     from . import _core
 
     stack = lambda name: np.stack([np.asarray(getattr(P, name), dtype=float) for P in plants])  # noqa: E731
@@ -376,7 +374,7 @@ def tune_lanes(design, controller, plants, seeds, duration_s: float, *, decimate
         w_blocks.append(out["w_hist"])
         done += m
     return (np.concatenate(J_blocks, axis=1), np.concatenate(w_blocks, axis=1), lanes.weights,
-            np.asarray(lanes.faults_latched, dtype=np.int64))
+            np.asarray(lanes.faults_latched, dtype=np.int64), lanes.fault_counts)
 
 
 def evaluate_batch(cases) -> list[dict]:
@@ -398,12 +396,13 @@ def evaluate_batch(cases) -> list[dict]:
         nominal, design, controller = (_shared(n, mu_bar, method) if model is None
                                        else _design(model, n, mu_bar, method))
         work = [_plant_work(design, nominal, c) for c in group]
-        J, w_hist, w_final, latched = tune_lanes(design, controller, [p["P"] for p in work], [c.seed for c in group],
-                                        duration_s)
+        J, w_hist, w_final, latched, counts = tune_lanes(design, controller, [p["P"] for p in work],
+                                                         [c.seed for c in group], duration_s)
+        n_samples = int(round(duration_s * design.fs))
         w_star = design.w_star()
         for i, (case, p) in enumerate(zip(group, work)):
             finite = bool(np.all(np.isfinite(J[i])) and np.all(np.isfinite(w_final[i])))
-            held = bool(int(latched[i]) & _HELD_BITS)
+            held = _held(counts[i], n_samples)
             ok = finite and not held
             k = max(1, int(round(0.1 * w_hist.shape[1])))
             w = w_hist[i, -k:].mean(axis=0)  # SimulationResult.w_mean_tail
@@ -411,7 +410,7 @@ def evaluate_batch(cases) -> list[dict]:
             out.update(
                 finite=finite,
                 judged=ok,
-                **_fault_columns(int(latched[i]), None),
+                **_fault_columns(int(latched[i]), counts[i]),
                 bias_vs_true_wstar=average_relative_bias(w, p["w_star_true"]) if ok else float("nan"),
                 bias_vs_wopt=average_relative_bias(w, p["w_opt"]) if ok else float("nan"),
                 nominal_error=average_relative_bias(w_star, p["w_star_true"]),

@@ -18,6 +18,7 @@ use pyo3::{prelude::*, types::PyDict};
 
 use crate::{
     count, float_array,
+    guard::counts_dict,
     selftuning::{lag_pairs, SelfTuningController},
     view, zeros, ArrayLike, Dim, Error,
 };
@@ -237,6 +238,15 @@ impl Lanes {
     fn faults_latched(&self) -> Vec<u32> {
         (0..self.config.n_lanes())
             .map(|i| self.config.guard_state(&self.state, i).latched())
+            .collect()
+    }
+
+    /// Samples on which each fault flag was raised, per lane since it started: a list of K
+    /// `{flag: samples}` dicts, as `ClosedLoop.run`'s `fault_counts`.
+    #[getter]
+    fn fault_counts<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        (0..self.config.n_lanes())
+            .map(|i| counts_dict(py, self.config.guard_state(&self.state, i).counts()))
             .collect()
     }
 
