@@ -332,6 +332,10 @@ def test_absurd_finite_weights_are_refused_on_load(design_n5, paper_bytes):
     assert np.array_equal(ctrl.weights, before)
     with pytest.raises(ValueError, match=r"Limits::max_w_norm"):
         export.controller_bytes(design_n5, weights=1e300 * w0)
+    # ... and given directly, as a file's weights are
+    with pytest.raises(ValueError, match=r"Limits::max_w_norm"):
+        ctrl.weights = 1e300 * w0
+    assert np.array_equal(ctrl.weights, before)
     # Sane weights of the same file load as before.
     ctrl.restore(_core.checkpoint_bytes(np.reshape(2 * w0, (6, 12))))
     assert np.array_equal(ctrl.weights, 2 * w0)

@@ -223,6 +223,17 @@ static void test_guard_and_state(void) {
     CHECK(hm_controller_set_weights(h, zeros, NW - 1) == HM_ERR_DIMENSION, "set_weights length");
     zeros[5] = NAN;
     CHECK(hm_controller_set_weights(h, zeros, NW) == HM_ERR_NONFINITE, "set_weights NaN");
+    /* Finite but absurd weights given directly: refused as a file's are, nothing changed. */
+    zeros[5] = 1e300;
+    CHECK(hm_controller_set_weights(h, zeros, NW) == HM_ERR_CONFIG, "set_weights absurd");
+    {
+        char m[256];
+        hm_last_error(m, sizeof m);
+        CHECK(strstr(m, "max_w_norm") != NULL, "set_weights absurd message: %s", m);
+    }
+    hm_controller_get_weights(h, w2, NW);
+    CHECK(w2[5] == 0.0, "weights changed by refused set_weights");
+    zeros[5] = 0.0;
     CHECK(hm_checkpoint_load(h, ck) == HM_OK, "checkpoint load");
     hm_controller_get_weights(h, w2, NW);
     CHECK(memcmp(w, w2, sizeof w) == 0, "checkpoint weights differ");

@@ -548,7 +548,8 @@ int32_t hm_controller_get_weights(struct HmController *h, double *out, size_t le
 /*
  Replace the weights between samples (bumpless; they become the last good weights).
  `HM_ERR_DIMENSION` when `len` is not `n_weights`, `HM_ERR_NONFINITE` for a NaN or
- infinity (nothing changed).
+ infinity, `HM_ERR_CONFIG` for weights beyond the bounds a loaded file's pass (the guard's
+ `w_norm_max`, `Limits::max_w_norm`); nothing changed on an error.
 
  # Safety
  `h` must be NULL or a live handle used by no other thread; `w` must hold `len` doubles.

@@ -640,7 +640,8 @@ pub unsafe extern "C" fn hm_controller_get_weights(
 
 /// Replace the weights between samples (bumpless; they become the last good weights).
 /// `HM_ERR_DIMENSION` when `len` is not `n_weights`, `HM_ERR_NONFINITE` for a NaN or
-/// infinity (nothing changed).
+/// infinity, `HM_ERR_CONFIG` for weights beyond the bounds a loaded file's pass (the guard's
+/// `w_norm_max`, `Limits::max_w_norm`); nothing changed on an error.
 ///
 /// # Safety
 /// `h` must be NULL or a live handle used by no other thread; `w` must hold `len` doubles.
@@ -655,10 +656,14 @@ pub unsafe extern "C" fn hm_controller_set_weights(
         with(h, |c| {
             check_weights_len(c, len)?;
             let w = input(w, len).map_err(|e| fail(e, "w is NULL"))?;
+            let w_norm_max = c.ctl.config().guard().w_norm_max;
             c.ctl
                 .state_mut()
-                .set_weights(w)
-                .map_err(|e| fail(HM_ERR_NONFINITE, e))
+                .set_weights_within(w, w_norm_max)
+                .map_err(|e| match e {
+                    ConfigError::WeightNorm { .. } => fail(HM_ERR_CONFIG, e),
+                    _ => fail(HM_ERR_NONFINITE, e),
+                })
         })
     }
 }

@@ -284,8 +284,9 @@ macro_rules! controller_pymethods {
         impl $class {
             $($own)*
 
-            /// The weights w (n_w,), W row by row; setting checks length and finiteness and
-            /// leaves the filter states alone (the new weights become the last good ones).
+            /// The weights w (n_w,), W row by row; setting checks length, finiteness and the
+            /// weight bounds loaded weights pass (the guard's w_norm_max, Limits::max_w_norm)
+            /// and leaves the filter states alone (the new weights become the last good ones).
             #[getter]
             fn weights<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
                 PyArray1::from_slice(py, self.state().weights())
@@ -296,7 +297,11 @@ macro_rules! controller_pymethods {
                 let nw = self.config().n_weights();
                 let w = float_array("weights", w)?;
                 let w = view("weights", &w, &["n_w"], &[Dim::Is(nw)])?;
-                Ok(self.state_mut().set_weights(&w).map_err(Error::from)?)
+                let w_norm_max = self.config().guard().w_norm_max;
+                Ok(self
+                    .state_mut()
+                    .set_weights_within(&w, w_norm_max)
+                    .map_err(Error::from)?)
             }
 
             /// Stop adapting: W stays bit-identical while every filter keeps running.

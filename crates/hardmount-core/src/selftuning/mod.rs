@@ -241,6 +241,16 @@ impl SelfTuningState {
         Ok(())
     }
 
+    /// [`Self::set_weights`] for weights a user gives: checked as loaded weights are
+    /// ([`crate::container::Limits::check_weights`]: finite, `||w||` within the guard's
+    /// `w_norm_max` (the configuration's) and `Limits::max_w_norm`), nothing changed if not.
+    pub fn set_weights_within(&mut self, w: &[f64], w_norm_max: f64) -> Result<(), ConfigError> {
+        if w.len() == self.w.len() {
+            crate::container::Limits::DEFAULT.check_weights("w", w, w_norm_max)?;
+        }
+        self.set_weights(w)
+    }
+
     /// The guard's state: fault flags, counters, last good weights.
     pub fn guard(&self) -> &GuardState {
         &self.guard
