@@ -170,13 +170,13 @@ def test_python_control_sample_time_means_what_python_control_says(dt):
     sys = control.ss(control.tf([1.0], [1.0, 0.5], dt))
     if dt is True:
         with pytest.raises(ValueError, match=r"unspecified sample time \(dt=True\): give its sample time.*fs="):
-            hm.lti.as_state_space(sys)
-        got = hm.lti.as_state_space(sys, dt=0.25)
+            hm.as_state_space(sys)
+        got = hm.as_state_space(sys, dt=0.25)
         assert got.dt == 0.25 and got.is_discrete
     else:
-        got = hm.lti.as_state_space(sys)
+        got = hm.as_state_space(sys)
         assert got.dt == float(dt) and got.is_discrete == (dt > 0)
     # the pole stays where python-control has it: z = -0.5 or s = -0.5
     assert np.allclose(got.poles(), [-0.5])
     with pytest.raises(ValueError, match=r"no timebase \(dt=None\)"):
-        hm.lti.as_state_space(control.ss(-1.0, 1.0, 1.0, 0.0, None))
+        hm.as_state_space(control.ss(-1.0, 1.0, 1.0, 0.0, None))

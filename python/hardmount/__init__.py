@@ -37,7 +37,7 @@ from .controllers import (
 )
 from .error_filter import ErrorFilter, RemarkOneError, error_filter
 from .filtering import lsim_discrete, sosfilt
-from .lti import StateSpace, Zpk, as_state_space, siso_bank
+from .lti import StateSpace, Zpk, siso_bank
 from .plant_forms import (MAX_LAG, DiscreteTf, FrfFit, LaggedModal, as_state_space, discrete_tf, discrete_tf_matrix,
                           fit_frf, to_lagged_modal, to_modal)
 from .realization import Balanced, balred, minreal

@@ -23,7 +23,8 @@ import numpy as np
 import scipy.linalg
 
 from .controllers import SkyhookFeedback, WeakIntegrator, noise_shaping_filter
-from .lti import StateSpace, Zpk, as_state_space, siso_bank
+from .lti import StateSpace, Zpk, siso_bank
+from .plant_forms import as_state_space
 from .model import MechanicalModel
 
 __all__ = ["ErrorFilter", "error_filter", "error_filter_scalar", "RemarkOneError"]

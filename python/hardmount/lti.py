@@ -16,7 +16,6 @@ import scipy.signal
 __all__ = [
     "StateSpace",
     "Zpk",
-    "as_state_space",
     "siso_bank",
     "DISCRETIZATION_METHODS",
 ]
@@ -293,19 +292,6 @@ def _import_control():
             "python-control is an optional dependency: pip install 'hardmount[control]'"
         ) from exc
     return control
-
-
-def as_state_space(sys, dt: float | None = None) -> StateSpace:
-    """Accept a hardmount StateSpace or a python-control StateSpace/TransferFunction (its
-    sample time kept; ``dt`` for one with dt=True)."""
-    if isinstance(sys, StateSpace):
-        return sys
-    if all(hasattr(sys, attr) for attr in ("A", "B", "C", "D", "dt")):
-        return StateSpace.from_control(sys, dt=dt)
-    if hasattr(sys, "dt") and hasattr(sys, "num"):
-        control = _import_control()
-        return StateSpace.from_control(control.ss(sys), dt=dt)
-    raise TypeError(f"expected a StateSpace (hardmount or python-control), got {type(sys).__name__}")
 
 
 def siso_bank(sys: StateSpace, n_channels: int) -> StateSpace:
