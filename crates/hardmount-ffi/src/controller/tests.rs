@@ -716,9 +716,13 @@ proptest! {
         if len != 8 {
             prop_assert_eq!(set, HM_ERR_DIMENSION);
             prop_assert_eq!(get, HM_ERR_DIMENSION);
-        } else if v.is_finite() {
+        } else if v.is_finite() && v.abs() * 8f64.sqrt() <= Limits::DEFAULT.max_w_norm {
             prop_assert_eq!(set, HM_OK);
             prop_assert_eq!(out, w);
+        } else if v.is_finite() {
+            // beyond the bound loaded weights pass: refused, nothing changed
+            prop_assert_eq!(set, HM_ERR_CONFIG);
+            prop_assert_eq!(&out[..], &W0[..]);
         } else {
             prop_assert_eq!(set, HM_ERR_NONFINITE);
             prop_assert_eq!(&out[..], &W0[..]);
