@@ -32,6 +32,8 @@ __all__ = ["DiscreteTf", "FrfFit", "LaggedModal", "MAX_LAG", "as_state_space", "
 #: (hardmount-core input_lags.rs MAX_LAG, which the bindings do not expose; a test checks
 #: the two agree). Checked before anything of that length is built.
 MAX_LAG = 1 << 16
+#: The most coefficients a numerator or denominator may have (plant files: max_coefficients).
+MAX_COEFFICIENTS = 4096
 
 
 def _whole(name: str, value, low: int, high: int, what: str, why: str = "") -> int:
@@ -56,6 +58,9 @@ def _poly(name: str, value) -> np.ndarray:
     c = np.atleast_1d(_real(name, value))
     if c.ndim != 1 or c.size == 0:
         raise ValueError(f"{name} must be a non-empty 1-D coefficient list in powers of z^-1, got shape {c.shape}")
+    if c.size > MAX_COEFFICIENTS:  # the roots of a longer list take its size squared in memory
+        raise ValueError(f"{name} has {c.size} coefficients, more than the limit of {MAX_COEFFICIENTS} "
+                         "(MAX_COEFFICIENTS, as a plant file's max_coefficients)")
     if not np.all(np.isfinite(c)):
         raise ValueError(f"{name} contains non-finite coefficients")
     return c
@@ -274,7 +279,11 @@ def _names(name: str, names, n: int):
 
 
 def _check_dt(dt) -> float:
-    if dt is None or not (np.isfinite(dt) and dt > 0):
+    try:  # True is python-control's "discrete, sample time unspecified", not 1 s
+        good = dt is not None and not isinstance(dt, (bool, np.bool_)) and bool(np.isfinite(dt) and dt > 0)
+    except TypeError:
+        good = False
+    if not good:
         raise ValueError(f"dt must be the positive sample time in seconds of the identified model, got {dt}")
     return float(dt)
 
