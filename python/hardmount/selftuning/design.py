@@ -147,6 +147,9 @@ def weak_integrator_basis(a_hz: float, n: int, noise_shaping: Zpk | None, dt: fl
     """H (16)-(17) and N (48, the default for ``a_hz`` when ``noise_shaping`` is None) as
     sections, and beta = 1 / ||H(q)||_2 (46), for any plant."""
     w = WeakIntegrator(a_hz, n)
+    if w.a_hz >= 0.5 / dt:  # a corner the sampled H cannot have (bilinear would fold it below Nyquist)
+        raise ValueError(f"a_hz = {w.a_hz:g} Hz must lie below the Nyquist frequency {0.5 / dt:g} Hz of fs = "
+                         f"{1 / dt:g} Hz")
     N = noise_shaping if noise_shaping is not None else noise_shaping_filter(a_hz)
     h_sos = zpk_to_sos(w.H_zpk(), dt, method)
     beta = 1.0 / sos_to_ss(h_sos, dt, method).h2norm()  # eq. (46)

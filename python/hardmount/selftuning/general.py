@@ -465,6 +465,12 @@ def _basis_entries(basis: str, fir_taps, laguerre_pole, laguerre_order, kautz_po
             if v.size > MAX_BASIS_LENGTH:  # two regressors per pair
                 raise ValueError(f"kautz_poles has {v.size // 2} pairs, {v.size} regressors, above the limit of "
                                  f"{MAX_BASIS_LENGTH} (MAX_BASIS_LENGTH per reference)")
+        if k == "laguerre_pole" and not (v.ndim == 0 and abs(float(v)) < 1):
+            raise ValueError(f"laguerre_pole must be one real number inside the unit circle, -1 < p < 1 "
+                             f"(a discrete pole), got {given[k]!r}")
+        if k == "kautz_poles" and not np.all(np.hypot(*v.reshape(-1, 2).T) < 1):
+            raise ValueError(f"kautz_poles must be discrete pole pairs [s, w] inside the unit circle (radius "
+                             f"sqrt(s^2 + w^2) below 1), got radii {np.round(np.hypot(*v.reshape(-1, 2).T), 6).tolist()}")
         out[k] = float(v) if v.ndim == 0 else v.reshape(-1, 2)
     return out
 
