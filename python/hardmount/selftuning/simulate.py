@@ -303,6 +303,17 @@ def white_excitation(design: SelfTuningDesign, sigma_a0: float = 1.0, sigma_n0: 
     return next_chunk
 
 
+def _seconds(name: str, value) -> float:
+    """A positive, finite time in seconds; anything else (a string, NaN, True) refused in one line."""
+    try:
+        good = not isinstance(value, (bool, np.bool_)) and bool(np.isfinite(value) and value > 0)
+    except TypeError:
+        good = False
+    if not good:
+        raise ValueError(f"{name} must be positive, a finite number of seconds, got {value!r}")
+    return float(value)
+
+
 def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
              sigma_a0: float = 1.0, sigma_n0: float = 0.0, sigma_n1: float = 0.0, seed: int = 0,
              w0=None, adapt: bool = True, decimate: int = 64, chunk_s: float = 5.0,
@@ -318,8 +329,7 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     ``compare_off`` (default: for a design of a P2hat, not for the paper's
     SelfTuningDesign, whose study has its own references) runs the same loop with the
     feedforward off beside it and fills the result's a1 comparison (SimulationResult)."""
-    if not (np.isfinite(duration_s) and duration_s > 0):
-        raise ValueError(f"duration_s must be positive, got {duration_s}")
+    duration_s, chunk_s = _seconds("duration_s", duration_s), _seconds("chunk_s", chunk_s)
     if int(decimate) != decimate or decimate < 1:
         raise ValueError(f"decimate must be a positive integer, got {decimate}")
     if duration_s * design.fs > MAX_SAMPLES:
