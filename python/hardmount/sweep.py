@@ -50,6 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .plant_forms import _whole
+
 __all__ = ["SweepCase", "SweepResult", "evaluate_case", "evaluate_batch", "run_sweep", "make_cases", "batches",
            "tune_lanes", "lanes_realtime_factor_per_core", "perturbed_plant"]
 
@@ -77,13 +79,21 @@ class SweepCase:
         return self.model if self.model is not None else stewart_flexible()
 
 
+MAX_CASES = 100_000  # as the command line's --cases
+
+
 def make_cases(n_cases: int, *, rel: float = 0.1, n: int = 5, duration_s: float = 60.0,
                mu_bar: float = 1e-3, method: str = "bilinear", first_seed: int = 0, model=None,
                plant=None) -> list[SweepCase]:
     """``n_cases`` seeded cases around the nominal ``model`` (default: the paper's) or the
     nominal ``plant`` (a hardmount.Plant of a plant file; not both)."""
-    if n_cases < 1:
-        raise ValueError(f"n_cases must be >= 1, got {n_cases}")
+    n_cases = _whole("n_cases", n_cases, 1, MAX_CASES, "cases", "MAX_CASES; run more in several sweeps")
+    if not (0 <= rel < 1):
+        raise ValueError(f"rel must be in [0, 1), got {rel}")
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration_s must be positive, got {duration_s}")
+    if not (0 < mu_bar < 2):  # refused here, not in every worker
+        raise ValueError(f"mu_bar must lie in (0, 2) (eq. 45), got {mu_bar}")
     if model is not None and plant is not None:
         raise ValueError("give a nominal model or a nominal plant, not both")
     if plant is not None and plant.n_ref == 0:
