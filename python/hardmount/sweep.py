@@ -92,7 +92,7 @@ def make_cases(n_cases: int, *, rel: float = 0.1, n: int = 5, duration_s: float 
         raise ValueError(f"rel must be in [0, 1), got {rel}")
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration_s must be positive, got {duration_s}")
-    if not (0 < mu_bar < 2):  # refused here, not in every worker
+    if mu_bar is not None and not (0 < mu_bar < 2):  # refused here, not in every worker (None: the design's)
         raise ValueError(f"mu_bar must lie in (0, 2) (eq. 45), got {mu_bar}")
     if model is not None and plant is not None:
         raise ValueError("give a nominal model or a nominal plant, not both")
