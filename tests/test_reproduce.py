@@ -67,6 +67,12 @@ def test_results_schema(report):
         assert r["nonfinite_outputs"] == 0
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
+    api = results["hostile_inputs"]["api"]  # run from the source tree: the API corpus is found
+    assert set(api["by_class"]) == {"clean", "ok", "traceback", "crash", "timeout", "memory", "wrong"}
+    assert api["tried"] == sum(api["by_class"].values()) >= 60
+    assert {k: v for k, v in api["by_class"].items() if k not in ("clean", "ok")} == dict.fromkeys(
+        ("traceback", "crash", "timeout", "memory", "wrong"), 0), api["not_clean_or_ok"]
+    assert next(c for c in results["claims"] if c["id"] == "hostile_api")["pass"] is True
     beyond = dict(results["any_plant"])
     assert set(beyond) == {"nmp_beam", "coupled_2x2", "paper_state_space", "identified_rig", "divergence_tests"}
     rig = beyond.pop("identified_rig")

@@ -1,7 +1,11 @@
 """Fault injection on the guarded controller: the reliability section of the report."""
 from __future__ import annotations
 
+import importlib.util
+import os
+import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from ..selftuning.faults import RESUME_STEP_LIMIT, SCENARIOS, run_fault_scenarios
 from .claims import Claim
@@ -47,7 +51,8 @@ def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStud
     from ..hostile import run_corpus  # the command line on bad options, paths, models, recordings
 
     hostile = run_corpus(subprocesses=not quick)
-    study = ReliabilityStudy(scenarios, timings, hostile_inputs={k: hostile[k] for k in HOSTILE_KEYS})
+    api, api_missing = run_api_corpus()
+    study = ReliabilityStudy(scenarios, timings, hostile_inputs={**{k: hostile[k] for k in HOSTILE_KEYS}, "api": api})
     study.claims = [Claim(
         f"reliability_{name}",
         f"Guard rails: {DESCRIPTIONS.get(name, name)}; no NaN or Inf reaches the actuators and the weights "
@@ -74,10 +79,54 @@ def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStud
         study.hostile_inputs, "every case refused cleanly, 0 crashes, 0 tracebacks",
         bool(hostile["refused_cleanly"] == hostile["tried"] and hostile["crashes"] == 0 and hostile["tracebacks"] == 0),
         "reliability", "Not refused: " + (", ".join(hostile["not_refused"]) or "none") + "."))
+    faults = {k: v for k, v in api.get("by_class", {}).items() if k not in ("clean", "ok")}
+    study.claims.append(Claim(
+        "hostile_api", "The Python API refuses hostile input (plant forms, design parameters, the core's Lanes and "
+        "Excitation, simulate, sweeps, model and plant files; the source tree's tests/hostile_api.py) with one "
+        "ValueError of one line, and accepts the valid edge cases with a result that passes its check (a robustness "
+        "requirement, not a claim of the paper).",
+        {k: api[k] for k in ("tried", "by_class")} if not api_missing else {},
+        "every case clean or ok: 0 traceback, crash, timeout, memory, wrong",
+        bool(not api_missing and not any(faults.values())), "reliability",
+        "Not clean or ok: " + (", ".join(api.get("not_clean_or_ok", [])) or "none") + ".",
+        not_applicable=api_missing))
     return study
 
 
+def find_api_corpus() -> Path | None:
+    """The API corpus of the source tree: $HARDMOUNT_HOSTILE_API, else tests/hostile_api.py in
+    the working folder, else next to this package in a source checkout (an installed package
+    has no tests/)."""
+    given = os.environ.get("HARDMOUNT_HOSTILE_API")
+    if given:
+        return Path(given) if Path(given).is_file() else None
+    for root in (Path.cwd(), Path(__file__).resolve().parents[3]):
+        path = root / "tests" / "hostile_api.py"
+        if path.is_file():
+            return path
+    return None
+
+
+def run_api_corpus() -> tuple[dict, str]:
+    """hostile_inputs["api"] and, where the corpus is not found, why it was not run ("" where it ran)."""
+    path = find_api_corpus()
+    if path is None:
+        why = ("the API corpus is the source tree's tests/hostile_api.py, not part of the installed package: "
+               "run from the repository root or set HARDMOUNT_HOSTILE_API to the file")
+        return {"not_run": why}, why
+    spec = importlib.util.spec_from_file_location("hardmount_hostile_api", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    try:
+        spec.loader.exec_module(module)
+        summary = module.run_corpus()
+    finally:
+        del sys.modules[spec.name]
+    return {k: summary[k] for k in API_KEYS}, ""
+
+
 HOSTILE_KEYS = ("tried", "refused_cleanly", "crashes", "tracebacks")
+API_KEYS = ("tried", "by_class", "not_clean_or_ok", "known_failures", "skipped")
 
 
 assert set(DESCRIPTIONS) == set(SCENARIOS)
