@@ -169,6 +169,35 @@ def test_divergence_is_rolled_back(design_n5):
     assert np.all(np.isfinite(out["w_final"]))
 
 
+def test_a1_driven_out_of_range_by_a_felms_runaway_is_rolled_back(design_n5):
+    """FeLMS has no estimate of a1 without feedforward, so an a1 it drives out of range
+    (mu_bar 1.9, the top of eq. 45's range, on the paper's plant: the weights reach 1e10
+    within the cost test's warm-up) was held as bad data forever, the ruined weights kept. Out
+    of range for cost_window / 4 samples in a row while a0 is in range, it is a runaway:
+    DIVERGED, rolled back, the held output zeroed, adaptation stopped after repeated strikes
+    at the trusted weights; and once the plant has rung down, a1 is back in range. The NumPy
+    guard does the same, sample for sample."""
+    kw = {**design_n5.kernel_arguments(), "mu_bar": 1.9}
+    P = discrete_plant(design_n5.model, design_n5.fs, design_n5.method)
+    a0 = np.random.default_rng(5).standard_normal((6, 6400))
+    c = _core.SelfTuningController(**kw)
+    loop = _core.ClosedLoop(controller=c, plant_a=P.A, plant_b=P.B, plant_c=P.C, plant_d=P.D)
+    out = loop.run(a0, decimate=64, record=True)
+    counts, mask = out["fault_counts"], np.asarray(out["fault_mask"])
+    assert counts["DIVERGED"] > 0 and counts["OUT_OF_RANGE"] > 0 and out["nonfinite_u"] == 0
+    assert np.all(np.asarray(out["w_final"]) == 0)  # the trusted weights of a new controller
+    # the first rollback ends a run of cost_window / 4 out-of-range frames
+    k = int(np.flatnonzero(mask & _core.FAULT_FLAGS["DIVERGED"])[0])
+    assert np.all(mask[k - 63:k + 1] & _core.FAULT_FLAGS["OUT_OF_RANGE"])
+    from hardmount.selftuning.reference import ReferenceClosedLoop, ReferenceController
+    ref = ReferenceClosedLoop(controller=ReferenceController(**kw), plant_a=P.A, plant_b=P.B, plant_c=P.C,
+                              plant_d=P.D)
+    want = ref.run(a0[:, :2000], decimate=64, record=True)
+    got = _core.ClosedLoop(controller=_core.SelfTuningController(**kw), plant_a=P.A, plant_b=P.B, plant_c=P.C,
+                           plant_d=P.D).run(a0[:, :2000], decimate=64, record=True)
+    assert np.array_equal(np.asarray(got["fault_mask"]), np.asarray(want["fault_mask"]))
+
+
 def test_weight_norm_bound(design_n5):
     bound = 1.05 * np.linalg.norm(design_n5.w_star())
     loop = _loop(design_n5, w0=design_n5.w_star(), guard={"w_norm_max": bound, "snapshot_every": 256})

@@ -576,6 +576,7 @@ class Guard:
         self.step_scale = 1.0
         self.locked = False
         self.floor = _FloorTest()
+        self.a1_out_run = 0
 
     def trust(self, w):
         """Weights set by the user: the last good, the candidate and the trusted ones."""
@@ -788,6 +789,14 @@ class Guard:
         self.off_avg = 0.0
         self.off_warmup = self.warmup_len
         return DIVERGED | ROLLED_BACK
+
+    def out_of_range_too_long(self):
+        """`Guard::out_of_range_too_long`."""
+        self.a1_out_run = _sat_add(self.a1_out_run)
+        if self.a1_out_run >= self.worse_after:
+            self.a1_out_run = 0
+            return True
+        return False
 
     def runaway(self, w):
         self.roll_back(w)
@@ -1015,11 +1024,20 @@ class ReferenceController:
         without feedforward was within it is the controller's doing: a runaway as well."""
         g = self.guard
         bits = g.check_input(a1, 1)
-        if bits & OUT_OF_RANGE and self.adapting and g.off_in_range:
-            w = self.W.ravel()
-            bits |= g.runaway(w)
-            self.W = w.reshape(self.W.shape)
-            self.lms.on_rollback()
+        if bits & OUT_OF_RANGE and self.adapting:
+            if g.off_in_range:
+                w = self.W.ravel()
+                bits |= g.runaway(w)
+                self.W = w.reshape(self.W.shape)
+                self.lms.on_rollback()
+            elif g.out_of_range_too_long():
+                w = self.W.ravel()
+                bits |= g.runaway(w)
+                self.W = w.reshape(self.W.shape)
+                g.u_good = np.zeros_like(g.u_good)
+                self.lms.on_rollback()
+        elif not bits & OUT_OF_RANGE:
+            g.a1_out_run = 0
         return bits
 
     def finish(self, u, j, mu, saturated, a1):

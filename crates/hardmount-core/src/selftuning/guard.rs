@@ -492,6 +492,7 @@ impl Guard {
             step_scale: 1.0,
             locked: false,
             floor: FloorTest::default(),
+            a1_out_run: 0,
         }
     }
 
@@ -803,6 +804,24 @@ impl Guard {
         flags::DIVERGED | flags::ROLLED_BACK
     }
 
+    /// One more `a1` frame out of range while adapting: whether that makes `cost_window / 4`
+    /// in a row (then a runaway, [`super::SelfTuningConfig::check_measurement`]).
+    #[cold]
+    pub(crate) fn out_of_range_too_long(&self, gs: &mut GuardState) -> bool {
+        gs.a1_out_run = gs.a1_out_run.saturating_add(1);
+        if gs.a1_out_run >= self.worse_after {
+            gs.a1_out_run = 0;
+            return true;
+        }
+        false
+    }
+
+    /// An `a1` frame within range: the run of out-of-range frames ends.
+    #[inline]
+    pub(crate) fn in_range(&self, gs: &mut GuardState) {
+        gs.a1_out_run = 0;
+    }
+
     /// The controller made a1 worse than feedforward off, or drove it out of range: the
     /// last good weights (the trusted ones at a second strike before a clean snapshot),
     /// the step halved, the off averages started again. Returns the bits to record.
@@ -991,6 +1010,8 @@ pub struct GuardState {
     /// trusted weights.
     locked: bool,
     floor: FloorTest,
+    /// Consecutive `a1` frames out of range while adapting.
+    a1_out_run: u32,
 }
 
 /// The floor test's state (see [`Guard::floor_test`]): a1 judged against the level without
@@ -1164,6 +1185,7 @@ impl GuardState {
         self.step_scale = 1.0;
         self.locked = false;
         self.floor = FloorTest::default();
+        self.a1_out_run = 0;
     }
 }
 

@@ -606,11 +606,24 @@ impl SelfTuningConfig {
     /// An `a1` out of range while the update's estimate of a1 without feedforward was within
     /// it is the controller's doing, not bad data: the weights roll back and the step is
     /// halved as well (docs/guard-rails.md, the off test).
+    ///
+    /// An `a1` out of range for `cost_window / 4` samples in a row while adapting (with `a0`
+    /// in range: this runs after it was checked) is a runaway too, for every update, with
+    /// or without an estimate of a1 without feedforward: the held output was the runaway's
+    /// (it is zeroed), and holding it would keep a1 out of range.
     pub fn check_measurement(&self, st: &mut SelfTuningState, a1: &[f64]) -> u32 {
         let mut bits = self.guard.check_input(&mut st.guard, a1, 1);
-        if bits & flags::OUT_OF_RANGE != 0 && st.adapting && st.guard.off_in_range() {
-            bits |= self.guard.runaway(&mut st.guard, st.w.as_mut_slice());
-            self.update.on_rollback(&mut st.update);
+        if bits & flags::OUT_OF_RANGE != 0 && st.adapting {
+            if st.guard.off_in_range() {
+                bits |= self.guard.runaway(&mut st.guard, st.w.as_mut_slice());
+                self.update.on_rollback(&mut st.update);
+            } else if self.guard.out_of_range_too_long(&mut st.guard) {
+                bits |= self.guard.runaway(&mut st.guard, st.w.as_mut_slice());
+                st.guard.u_good.fill(0.0);
+                self.update.on_rollback(&mut st.update);
+            }
+        } else if bits & flags::OUT_OF_RANGE == 0 {
+            self.guard.in_range(&mut st.guard);
         }
         bits
     }
