@@ -790,13 +790,21 @@ class Guard:
         self.off_warmup = self.warmup_len
         return DIVERGED | ROLLED_BACK
 
-    def out_of_range_too_long(self):
-        """`Guard::out_of_range_too_long`."""
-        self.a1_out_run = _sat_add(self.a1_out_run)
-        if self.a1_out_run >= self.worse_after:
+    def out_of_range_test(self, w, bits, adapting):
+        """`Guard::out_of_range_test`: a1 out of range for cost_window / 4 frames in a row
+        while adapting is a runaway; the held output is zeroed. Returns the bits raised."""
+        if not bits & OUT_OF_RANGE:
             self.a1_out_run = 0
-            return True
-        return False
+            return 0
+        if not adapting:
+            return 0
+        self.a1_out_run = _sat_add(self.a1_out_run)
+        if self.a1_out_run < self.worse_after:
+            return 0
+        self.a1_out_run = 0
+        raised = self.runaway(w)
+        self.u_good = np.zeros_like(self.u_good)
+        return raised
 
     def runaway(self, w):
         self.roll_back(w)
@@ -1024,20 +1032,15 @@ class ReferenceController:
         without feedforward was within it is the controller's doing: a runaway as well."""
         g = self.guard
         bits = g.check_input(a1, 1)
-        if bits & OUT_OF_RANGE and self.adapting:
-            if g.off_in_range:
-                w = self.W.ravel()
-                bits |= g.runaway(w)
-                self.W = w.reshape(self.W.shape)
-                self.lms.on_rollback()
-            elif g.out_of_range_too_long():
-                w = self.W.ravel()
-                bits |= g.runaway(w)
-                self.W = w.reshape(self.W.shape)
-                g.u_good = np.zeros_like(g.u_good)
-                self.lms.on_rollback()
-        elif not bits & OUT_OF_RANGE:
-            g.a1_out_run = 0
+        w = self.W.ravel()
+        if bits & OUT_OF_RANGE and self.adapting and g.off_in_range:
+            raised = g.runaway(w)
+        else:
+            raised = g.out_of_range_test(w, bits, self.adapting)
+        self.W = w.reshape(self.W.shape)
+        if raised:
+            bits |= raised
+            self.lms.on_rollback()
         return bits
 
     def finish(self, u, j, mu, saturated, a1):

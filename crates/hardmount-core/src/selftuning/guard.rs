@@ -804,22 +804,34 @@ impl Guard {
         flags::DIVERGED | flags::ROLLED_BACK
     }
 
-    /// One more `a1` frame out of range while adapting: whether that makes `cost_window / 4`
-    /// in a row (then a runaway, [`super::SelfTuningConfig::check_measurement`]).
-    #[cold]
-    pub(crate) fn out_of_range_too_long(&self, gs: &mut GuardState) -> bool {
-        gs.a1_out_run = gs.a1_out_run.saturating_add(1);
-        if gs.a1_out_run >= self.worse_after {
-            gs.a1_out_run = 0;
-            return true;
-        }
-        false
-    }
-
-    /// An `a1` frame within range: the run of out-of-range frames ends.
+    /// After the range check of `a1` (`bits`): `a1` out of range for `cost_window / 4`
+    /// frames in a row while adapting (`a0` was in range: it is checked first) is a runaway
+    /// for every update ([`Self::runaway`]), and the output the bad-data policy holds is
+    /// zeroed: it was the runaway's, and holding it would keep a1 out of range. Returns the
+    /// bits raised (the rollback's, or 0).
     #[inline]
-    pub(crate) fn in_range(&self, gs: &mut GuardState) {
+    pub(crate) fn out_of_range_test<W: Weights + ?Sized>(
+        &self,
+        gs: &mut GuardState,
+        w: &mut W,
+        bits: u32,
+        adapting: bool,
+    ) -> u32 {
+        if bits & flags::OUT_OF_RANGE == 0 {
+            gs.a1_out_run = 0;
+            return 0;
+        }
+        if !adapting {
+            return 0;
+        }
+        gs.a1_out_run = gs.a1_out_run.saturating_add(1);
+        if gs.a1_out_run < self.worse_after {
+            return 0;
+        }
         gs.a1_out_run = 0;
+        let raised = self.runaway(gs, w);
+        gs.u_good.fill(0.0);
+        raised
     }
 
     /// The controller made a1 worse than feedforward off, or drove it out of range: the

@@ -1151,6 +1151,12 @@ impl<const L: usize> LanesConfig<L> {
             }
             get_lane(&st.a1m, l, &mut frame[..ns]);
             bits[l] = guard.check_input(&mut st.guard[l], &frame[..ns], 1);
+            bits[l] |= guard.out_of_range_test(
+                &mut st.guard[l],
+                &mut LaneWeights { w: &mut st.w, l },
+                bits[l],
+                adapting,
+            );
         }
         // Bad data: the policy's output, the plant's answer to it.
         let mut j = [0.0; L];

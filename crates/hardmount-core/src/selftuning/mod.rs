@@ -613,17 +613,15 @@ impl SelfTuningConfig {
     /// (it is zeroed), and holding it would keep a1 out of range.
     pub fn check_measurement(&self, st: &mut SelfTuningState, a1: &[f64]) -> u32 {
         let mut bits = self.guard.check_input(&mut st.guard, a1, 1);
-        if bits & flags::OUT_OF_RANGE != 0 && st.adapting {
-            if st.guard.off_in_range() {
-                bits |= self.guard.runaway(&mut st.guard, st.w.as_mut_slice());
-                self.update.on_rollback(&mut st.update);
-            } else if self.guard.out_of_range_too_long(&mut st.guard) {
-                bits |= self.guard.runaway(&mut st.guard, st.w.as_mut_slice());
-                st.guard.u_good.fill(0.0);
-                self.update.on_rollback(&mut st.update);
-            }
-        } else if bits & flags::OUT_OF_RANGE == 0 {
-            self.guard.in_range(&mut st.guard);
+        let raised = if bits & flags::OUT_OF_RANGE != 0 && st.adapting && st.guard.off_in_range() {
+            self.guard.runaway(&mut st.guard, st.w.as_mut_slice())
+        } else {
+            self.guard
+                .out_of_range_test(&mut st.guard, st.w.as_mut_slice(), bits, st.adapting)
+        };
+        if raised != 0 {
+            bits |= raised;
+            self.update.on_rollback(&mut st.update);
         }
         bits
     }

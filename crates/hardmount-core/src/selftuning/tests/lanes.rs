@@ -381,7 +381,9 @@ fn lanes_start_from_the_controllers_weights_and_adapt_flag() {
 #[test]
 fn guard_paths_per_lane_match() {
     // Tight sensor ranges: some samples of some lanes are bad (a0 or a1 out of range), so
-    // lanes hold, ramp and resume on their own while the others adapt.
+    // lanes hold, ramp and resume on their own while the others adapt. The cost window is
+    // long enough (cost_window / 4 = 32 frames) that no out-of-range stretch of a1 is taken
+    // for a runaway: this is about holds; rollbacks in the lanes are not compared here.
     let guard = GuardConfig {
         a0_max: 2.6,
         a1_max: 3.0,
@@ -389,7 +391,7 @@ fn guard_paths_per_lane_match() {
         recover_after: 16,
         ramp_samples: 50,
         snapshot_every: 256,
-        cost_window: 32,
+        cost_window: 128,
         ..GuardConfig::default()
     };
     let ctl = controller(guard, None);

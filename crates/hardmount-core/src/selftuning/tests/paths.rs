@@ -316,8 +316,12 @@ fn chain_plant_states_are_its_taps_on_every_path() {
     let (n6, p, q, lags) = (6, 5, 2, 3);
     let nm = n6 + 3; // the modal part: the MIMO plant and the triple pole
     let n = nm + lags * p;
-    let fir = test_noise(70, q * p * lags); // fir[(i * p + j) * lags + l - 1]
-    let (bj, cj) = (test_noise(71, 3 * p), test_noise(72, q * 3));
+    // The chains small beside the MIMO plant the controller is designed for: with them at
+    // full size its FeLMS runs away, a1 leaves its range and the guard rolls W back to zero,
+    // leaving nothing of W to compare.
+    let small = |v: Vec<f64>| v.into_iter().map(|x| 1e-2 * x).collect::<Vec<f64>>();
+    let fir = small(test_noise(70, q * p * lags)); // fir[(i * p + j) * lags + l - 1]
+    let (bj, cj) = (small(test_noise(71, 3 * p)), small(test_noise(72, q * 3)));
     let mut a = vec![0.0; n * n];
     let (mut b, mut c) = (vec![0.0; n * p], vec![0.0; q * n]);
     for i in 0..n6 {
