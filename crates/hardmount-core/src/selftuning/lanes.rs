@@ -1198,7 +1198,8 @@ impl<const L: usize> LanesConfig<L> {
             }
             guard.observe(&mut st.guard[l], jj[l] * m);
             adapt[l] = adapting && guard.may_adapt(&st.guard[l], false);
-            mu[l] = m;
+            // the guard's factor on the step, halved at every divergence (as the single loop)
+            mu[l] = m * st.guard[l].step_scale();
             j[l] = jj[l];
         }
         // The rank-one update (34) on the adapting lanes, ||w||^2 for the guard.

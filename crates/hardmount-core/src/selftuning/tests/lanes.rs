@@ -381,9 +381,9 @@ fn lanes_start_from_the_controllers_weights_and_adapt_flag() {
 #[test]
 fn guard_paths_per_lane_match() {
     // Tight sensor ranges: some samples of some lanes are bad (a0 or a1 out of range), so
-    // lanes hold, ramp and resume on their own while the others adapt. The cost window is
-    // long enough (cost_window / 4 = 32 frames) that no out-of-range stretch of a1 is taken
-    // for a runaway: this is about holds; rollbacks in the lanes are not compared here.
+    // lanes hold, ramp and resume on their own while the others adapt; a1 out of range for
+    // cost_window / 4 frames in a row is a runaway, rolled back and the step halved, on a
+    // lane as in its single loop.
     let guard = GuardConfig {
         a0_max: 2.6,
         a1_max: 3.0,
@@ -391,13 +391,14 @@ fn guard_paths_per_lane_match() {
         recover_after: 16,
         ramp_samples: 50,
         snapshot_every: 256,
-        cost_window: 128,
+        cost_window: 32,
         ..GuardConfig::default()
     };
     let ctl = controller(guard, None);
     let faults = check::<4>(&ctl, 7, [1.0, 0.0, 0.3], 4000, 2);
     let out = flags::OUT_OF_RANGE | flags::HOLDING;
     assert!(faults.iter().all(|f| f & out == out), "{faults:?}");
+    assert!(faults.iter().any(|f| f & flags::ROLLED_BACK != 0), "{faults:?}");
 }
 
 #[test]
