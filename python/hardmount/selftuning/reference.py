@@ -784,6 +784,10 @@ class Guard:
         self.roll_back(w)
         self.strike()
         self.locked |= strikes >= FLOOR_LOCK
+        return self.restart_off_test()
+
+    def restart_off_test(self):
+        """`Guard::restart_off_test`: the off test starts again after a warm-up."""
         self.worse_run = 0
         self.a1_avg = 0.0
         self.off_avg = 0.0
@@ -815,11 +819,7 @@ class Guard:
             self.w_cand = self.w_trusted.copy()
         if self.off_strikes >= LOCK_AFTER:
             self.locked = True
-        self.worse_run = 0
-        self.a1_avg = 0.0
-        self.off_avg = 0.0
-        self.off_warmup = self.warmup_len
-        return DIVERGED | ROLLED_BACK
+        return self.restart_off_test()
 
     def raise_bits(self, bits):
         new = bits & ~self.faults

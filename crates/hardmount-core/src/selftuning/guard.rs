@@ -797,6 +797,13 @@ impl Guard {
         self.roll_back(gs, w);
         gs.strike();
         gs.locked |= strikes >= FLOOR_LOCK;
+        self.restart_off_test(gs)
+    }
+
+    /// After a runaway: the off test's averages and run start again after a warm-up.
+    /// Returns the bits of a runaway.
+    #[cold]
+    fn restart_off_test(&self, gs: &mut GuardState) -> u32 {
         gs.worse_run = 0;
         gs.a1_avg = 0.0;
         gs.off_avg = 0.0;
@@ -851,11 +858,7 @@ impl Guard {
         if gs.off_strikes >= LOCK_AFTER {
             gs.locked = true;
         }
-        gs.worse_run = 0;
-        gs.a1_avg = 0.0;
-        gs.off_avg = 0.0;
-        gs.off_warmup = self.warmup;
-        flags::DIVERGED | flags::ROLLED_BACK
+        self.restart_off_test(gs)
     }
 
     /// Whether `w` lies farther than `cost_min_drift ||w_good||` from the last good weights.
