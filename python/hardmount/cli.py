@@ -256,7 +256,10 @@ def _reproduce(args) -> int:
     judged = [c for c in results["claims"] if c["pass"] is not None]
     failed = [c["id"] for c in judged if not c["pass"]]
     short = [c["id"] for c in results["claims"] if c["pass"] is None and c.get("needs_full_run")]
-    na = [c["id"] for c in results["claims"] if c["pass"] is None and not c.get("needs_full_run")]
+    unjudged = [c for c in results["claims"] if c["pass"] is None and not c.get("needs_full_run")]
+    paper_only = "the target is a number of the paper's"  # Claim.for_model's reason
+    na = [c["id"] for c in unjudged if c.get("not_applicable", "").startswith(paper_only)]
+    not_run = [c for c in unjudged if not c.get("not_applicable", "").startswith(paper_only)]
     n = len(judged)
     print(f"report: {args.out}/report.html ({n - len(failed)} of {n} claims and checks hold)")
     if short:
@@ -265,6 +268,8 @@ def _reproduce(args) -> int:
     if na:
         print(f"not applying to {results['meta']['model']}: " + ", ".join(na)
               + " (they compare with the paper's numbers for its own plant)")
+    for c in not_run:
+        print(f"not judged: {c['id']} ({c.get('not_applicable', '')})")
     if failed:
         print("not holding: " + ", ".join(failed) + " (the report says why)")
     from .bench import machine_words

@@ -163,7 +163,11 @@ def render_html(title: str, meta: dict, claims: list, sections: list, figure_hre
     judged = [c for c in claims if getattr(c, "applies", True)]  # a claim not judged here is not counted
     n_pass = sum(c.passed for c in judged)
     n_short = sum(bool(getattr(c, "shortened", False)) for c in claims)
-    n_na = len(claims) - len(judged) - n_short
+    # not judged for another reason than the model or a shortened run (a check whose input is
+    # not at hand, e.g. the source tree's API corpus): each says why
+    others = [c for c in claims if not getattr(c, "applies", True) and not getattr(c, "shortened", False)
+              and not getattr(c, "paper_only", True)]
+    n_na = len(claims) - len(judged) - n_short - len(others)
 
     def result(c) -> str:
         if not getattr(c, "applies", True):
@@ -191,6 +195,7 @@ def render_html(title: str, meta: dict, claims: list, sections: list, figure_hre
     not_applying = (f" {n_na} of the paper's claims do not apply to this model (marked n/a): their targets are "
                     "numbers of the paper's own plant, so the value measured here is given but not judged."
                     if n_na else "")
+    not_run = "".join(f" {c.id} is not judged (marked n/a): {c.not_applicable}." for c in others)
     not_judged = (f" This is a shortened run (--quick): {n_short} claims about what takes the full run's durations "
                   "to happen (converged weights, convergence times, long measurements) are measured but not judged "
                   "(marked n/a); the full run judges them." if n_short else "")
@@ -204,7 +209,7 @@ def render_html(title: str, meta: dict, claims: list, sections: list, figure_hre
         "implementation (section 'validation' and 'reliability'). Every value was measured by this run; the "
         "numbers are also in <code>results.json</code> (curves on a log grid; full resolution in "
         f"<code>results.npz</code>). Where a claim does not hold, 'how measured' under it says why."
-        f"{e(not_applying)}{e(not_judged)}</p>",
+        f"{e(not_applying)}{e(not_run)}{e(not_judged)}</p>",
         "<nav><ul>" + "".join(f"<li><a href='#s{i}'>{e(sec[0])}</a></li>" for i, sec in enumerate(sections))
         + "</ul></nav>",
         "<table class='claims cards' id='claims'><colgroup><col class='id'><col class='claim'><col class='measured'>"
