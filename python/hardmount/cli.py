@@ -191,22 +191,22 @@ _WEIGHT_SUFFIXES = (".npz", ".txt", ".csv")
 _PLANT_SUFFIXES = (".toml", ".npz", ".mat")
 
 
+def _suffixed_output(text: str, suffixes: tuple) -> str:
+    """An output file whose suffix names its format, one of ``suffixes``."""
+    output_file(text)
+    if Path(text).suffix.lower() not in suffixes:
+        raise argparse.ArgumentTypeError(f"{text!r}: the suffix must name the format, one of {', '.join(suffixes)}")
+    return text
+
+
 def plant_out_file(text: str) -> str:
     """An argparse type: an output file for a plant, the format named by its suffix."""
-    output_file(text)
-    if Path(text).suffix.lower() not in _PLANT_SUFFIXES:
-        raise argparse.ArgumentTypeError(f"{text!r}: the suffix must name the format, one of "
-                                         f"{', '.join(_PLANT_SUFFIXES)}")
-    return text
+    return _suffixed_output(text, _PLANT_SUFFIXES)
 
 
 def weights_file(text: str) -> str:
     """An argparse type: an output file for weights, the format named by its suffix."""
-    output_file(text)
-    if Path(text).suffix.lower() not in _WEIGHT_SUFFIXES:
-        raise argparse.ArgumentTypeError(f"{text!r}: the suffix must name the format, one of "
-                                         f"{', '.join(_WEIGHT_SUFFIXES)}")
-    return text
+    return _suffixed_output(text, _WEIGHT_SUFFIXES)
 
 
 def scheduler(text: str) -> str:
