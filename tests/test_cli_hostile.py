@@ -6,7 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from hardmount import cli, hostile
+import hostile_cli as hostile
+from hardmount import cli
 from hardmount.recording import Recording, save_recording
 
 

@@ -67,7 +67,10 @@ def test_results_schema(report):
         assert r["nonfinite_outputs"] == 0
     for claim in results["claims"]:
         assert {"id", "statement", "measured", "target", "pass"} <= set(claim)
-    api = results["hostile_inputs"]["api"]  # run from the source tree: the API corpus is found
+    cli = results["hostile_inputs"]  # run from the source tree: both corpora are found
+    assert cli["tried"] == cli["refused_cleanly"] >= 100 and cli["crashes"] == cli["tracebacks"] == 0
+    assert next(c for c in results["claims"] if c["id"] == "hostile_inputs")["pass"] is True
+    api = results["hostile_inputs"]["api"]
     assert set(api["by_class"]) == {"clean", "ok", "traceback", "crash", "timeout", "memory", "wrong"}
     assert api["tried"] == sum(api["by_class"].values()) >= 60
     assert {k: v for k, v in api["by_class"].items() if k not in ("clean", "ok")} == dict.fromkeys(
@@ -184,3 +187,18 @@ def test_claims_table_gives_units(report):
     html = (out / "report.html").read_text()
     assert "{&quot;" not in html and '{"' not in html.split("<table")[1]  # no raw JSON in the table
     assert "passive peak: " in html and "&nbsp;dB" in html and "&nbsp;Hz" in html
+
+
+def test_the_corpora_are_not_shipped_and_say_why_when_missing(tmp_path, monkeypatch):
+    """The hostile-input corpora live with the tests: the package holds none, and reproduce run
+    where they are not found marks their claims n/a with the reason."""
+    import importlib.util
+
+    from hardmount.reproduce import reliability
+
+    assert importlib.util.find_spec("hardmount.hostile") is None
+    assert reliability.find_corpus("cli").name == "hostile_cli.py"  # found from the source tree
+    monkeypatch.setenv("HARDMOUNT_TESTS", str(tmp_path))
+    for which in ("cli", "api"):
+        summary, why = reliability.run_corpus(which)
+        assert summary == {"not_run": why} and "HARDMOUNT_TESTS" in why and reliability.CORPORA[which] in why

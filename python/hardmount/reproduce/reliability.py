@@ -48,11 +48,11 @@ def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStud
         progress.step("reliability: fault injection on the guarded controller")
     timings: dict = {}
     scenarios = run_fault_scenarios(quick, timings=timings)
-    from ..hostile import run_corpus  # the command line on bad options, paths, models, recordings
-
-    hostile = run_corpus(subprocesses=not quick)
-    api, api_missing = run_api_corpus()
-    study = ReliabilityStudy(scenarios, timings, hostile_inputs={**{k: hostile[k] for k in HOSTILE_KEYS}, "api": api})
+    hostile, cli_missing = run_corpus("cli", subprocesses=not quick)  # bad options, paths, models, recordings
+    api, api_missing = run_corpus("api")
+    cli = hostile if cli_missing else {k: hostile[k] for k in HOSTILE_KEYS}
+    api = api if api_missing else {k: api[k] for k in API_KEYS}
+    study = ReliabilityStudy(scenarios, timings, hostile_inputs={**cli, "api": api})
     study.claims = [Claim(
         f"reliability_{name}",
         f"Guard rails: {DESCRIPTIONS.get(name, name)}; no NaN or Inf reaches the actuators and the weights "
@@ -75,10 +75,13 @@ def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStud
             "without it (resume_samples = 0) the first good sample jumps by without_blend_max_step."))
     study.claims.append(Claim(
         "hostile_inputs", "The command line refuses hostile input (bad options, paths, models, recordings; "
-        "hardmount.hostile) with one line on stderr and a non-zero exit (a robustness requirement, not a claim of the paper).",
-        study.hostile_inputs, "every case refused cleanly, 0 crashes, 0 tracebacks",
-        bool(hostile["refused_cleanly"] == hostile["tried"] and hostile["crashes"] == 0 and hostile["tracebacks"] == 0),
-        "reliability", "Not refused: " + (", ".join(hostile["not_refused"]) or "none") + "."))
+        "the source tree's tests/hostile_cli.py) with one line on stderr and a non-zero exit (a robustness "
+        "requirement, not a claim of the paper).",
+        cli if not cli_missing else {}, "every case refused cleanly, 0 crashes, 0 tracebacks",
+        bool(not cli_missing and hostile["refused_cleanly"] == hostile["tried"] and hostile["crashes"] == 0
+             and hostile["tracebacks"] == 0),
+        "reliability", "Not refused: " + (", ".join(hostile.get("not_refused", [])) or "none") + ".",
+        not_applicable=cli_missing))
     faults = {k: v for k, v in api.get("by_class", {}).items() if k not in ("clean", "ok")}
     study.claims.append(Claim(
         "hostile_api", "The Python API refuses hostile input (plant forms, design parameters, the core's Lanes and "
@@ -93,36 +96,37 @@ def run_reliability_study(quick: bool = False, progress=None) -> ReliabilityStud
     return study
 
 
-def find_api_corpus() -> Path | None:
-    """The API corpus of the source tree: $HARDMOUNT_HOSTILE_API, else tests/hostile_api.py in
-    the working folder, else next to this package in a source checkout (an installed package
-    has no tests/)."""
-    given = os.environ.get("HARDMOUNT_HOSTILE_API")
-    if given:
-        return Path(given) if Path(given).is_file() else None
-    for root in (Path.cwd(), Path(__file__).resolve().parents[3]):
-        path = root / "tests" / "hostile_api.py"
-        if path.is_file():
-            return path
-    return None
+#: The corpora of hostile input: development tools of the source tree's tests/, not part of the
+#: installed package (so that reproduce does not ship a fuzz corpus nor import the command line).
+CORPORA = {"cli": "hostile_cli.py", "api": "hostile_api.py"}
 
 
-def run_api_corpus() -> tuple[dict, str]:
-    """hostile_inputs["api"] and, where the corpus is not found, why it was not run ("" where it ran)."""
-    path = find_api_corpus()
+def find_corpus(which: str) -> Path | None:
+    """The source tree's tests/<CORPORA[which]>: in $HARDMOUNT_TESTS, else in tests/ of the
+    working folder, else next to this package in a source checkout (an installed package has
+    no tests/)."""
+    name = CORPORA[which]
+    given = os.environ.get("HARDMOUNT_TESTS")
+    roots = [Path(given)] if given else [Path.cwd() / "tests", Path(__file__).resolve().parents[3] / "tests"]
+    return next((root / name for root in roots if (root / name).is_file()), None)
+
+
+def run_corpus(which: str, **kwargs) -> tuple[dict, str]:
+    """The summary of one corpus and, where it is not found, why it was not run ("" where it
+    ran; the summary is then {"not_run": why})."""
+    path = find_corpus(which)
     if path is None:
-        why = ("the API corpus is the source tree's tests/hostile_api.py, not part of the installed package: "
-               "run from the repository root or set HARDMOUNT_HOSTILE_API to the file")
+        why = (f"the {which.upper()} corpus is the source tree's tests/{CORPORA[which]}, not part of the installed "
+               "package: run from the repository root or set HARDMOUNT_TESTS to the tests folder")
         return {"not_run": why}, why
-    spec = importlib.util.spec_from_file_location("hardmount_hostile_api", path)
+    spec = importlib.util.spec_from_file_location(f"hardmount_hostile_{which}", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # its dataclasses look their module up there
     try:
         spec.loader.exec_module(module)
-        summary = module.run_corpus()
+        return module.run_corpus(**kwargs), ""
     finally:
         del sys.modules[spec.name]
-    return {k: summary[k] for k in API_KEYS}, ""
 
 
 HOSTILE_KEYS = ("tried", "refused_cleanly", "crashes", "tracebacks")

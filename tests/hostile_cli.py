@@ -1,5 +1,9 @@
 """Hostile input for the command line: bad options, paths, models and recordings.
 
+A development tool of the source tree, not part of the installed package: the tests
+(tests/test_cli_hostile.py) and ``hardmount reproduce`` run from the repository root load it
+from here.
+
 ``run_corpus()`` builds every case in a temporary folder, runs the ``hardmount`` command
 line on it and counts how each run ended. Most cases run ``hardmount.cli.main`` in this
 process with stdout and stderr captured; a sample runs as a user runs it, ``python -m
@@ -25,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+import hardmount
 
 __all__ = ["Case", "build_cases", "run_case", "run_corpus"]
 
@@ -105,7 +111,7 @@ GOOD_CSV = "# fs = 1000\nt,a0:x,a0:z,a1:z\n0.0,1,2,3\n0.001,4,5,6\n0.002,7,8,9\n
 
 def _recordings(d: Path) -> dict[str, Path]:
     """Bad recordings by name (and two good ones, "good.npz" and "good.csv", for option cases)."""
-    from .recording import Recording, save_recording
+    from hardmount.recording import Recording, save_recording
 
     a0, a1 = _good_signals()
     names = list("xyzabc")
@@ -252,7 +258,7 @@ def _recordings(d: Path) -> dict[str, Path]:
 def _models(d: Path) -> dict[str, Path]:
     import tomli_w
 
-    from .model import stewart_flexible
+    from hardmount.model import stewart_flexible
 
     m = stewart_flexible()
     good = {k: np.array(v) for k, v in m.to_dict().items()}
@@ -573,8 +579,8 @@ def build_cases(d: Path) -> list[Case]:
                 continue  # tune-model-missing above
             add(f"{command}-model-{label}", *argv, "--model", path)
     example = d / "example-model.toml"
-    from . import example_model_path
-    from .recording import Recording, save_recording
+    from hardmount import example_model_path
+    from hardmount.recording import Recording, save_recording
 
     example.write_text(example_model_path().read_text())
     # a valid model whose sizes do not match the recording (6 channels, the example has 3 axes)
@@ -626,7 +632,7 @@ def build_cases(d: Path) -> list[Case]:
     add("sweep-plant-p2-only", "sweep", "--plant", p2only, "--cases", "1", "--duration", "1", "--scheduler",
         "synchronous", "--out", d / "sweep")
     a0n, a1n = _good_signals(n_samples=4000, channels=1)
-    from .recording import Recording as _Rec, save_recording as _save
+    from hardmount.recording import Recording as _Rec, save_recording as _save
 
     rate = _save(_Rec(a0=a0n, a1=a1n, fs=6400.0, a0_names=["floor"], a1_names=["top"]), d / "floor-6400.npz")
     add("tune-plant-rate-differs", "tune", rate, "--plant", goodp, "--out", d / "w.npz")
@@ -682,7 +688,7 @@ def run_case(case: Case, timeout: float = 120.0) -> Outcome:
     """Run one case and say how it ended."""
     if case.subprocess:
         env = dict(os.environ)
-        here = str(Path(__file__).resolve().parent.parent)
+        here = str(Path(hardmount.__file__).resolve().parent.parent)  # the hardmount under test
         env["PYTHONPATH"] = here + os.pathsep + env.get("PYTHONPATH", "") if env.get("PYTHONPATH") else here
         env["MPLBACKEND"] = "Agg"
         try:
@@ -692,7 +698,7 @@ def run_case(case: Case, timeout: float = 120.0) -> Outcome:
         except subprocess.TimeoutExpired as exc:
             return Outcome(None, str(exc.stderr or ""), crashed=True)
         return Outcome(proc.returncode, proc.stderr, crashed=proc.returncode < 0 or proc.returncode == 3)
-    from .cli import main
+    from hardmount.cli import main
 
     out, err = io.StringIO(), io.StringIO()
     try:
