@@ -40,6 +40,27 @@ def test_a1_with_and_without_feedforward(two_modes):
     assert len(ax.lines) == d.n_weights
 
 
+
+def test_the_attenuation_comes_with_its_scatter(two_modes):
+    """a1_attenuation_db is a ratio of two means of a lightly damped response: its stated
+    standard deviation is checked against the scatter over 16 floor signals, and each run's
+    estimate against the a1 optimum from the normal equations, within 4 of its deviations."""
+    plant, p2 = two_modes
+    d = hm.design(p2, algorithm="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    w_opt, cost = _normal_equations(plant, TAPS)
+    limit = 10 * np.log10(cost(np.zeros(TAPS)) / cost(w_opt))
+    spread = {}
+    for seconds in (10.0, 40.0):
+        runs = [hm.simulate(d, seconds, plant=plant, decimate=64, seed=s) for s in range(16)]
+        att = np.array([r.a1_attenuation_db for r in runs])
+        sd = np.array([r.a1_attenuation_sd_db for r in runs])
+        assert 0.6 < np.std(att, ddof=1) / np.mean(sd) < 1.6, (np.std(att, ddof=1), np.mean(sd))
+        spread[seconds] = np.mean(sd)
+        if seconds == 40.0:  # tuned: the estimates scatter about the optimum
+            assert np.all(np.abs(att - limit) < 4 * sd), (att, sd, limit)
+            assert "+-" in repr(runs[0])
+    assert spread[40.0] < 0.7 * spread[10.0]  # a longer window, a tighter estimate
+
 def test_the_papers_study_keeps_its_own_references():
     d = hm.design_self_tuning(hm.stewart_flexible(), n=1)
     r = hm.simulate(d, 0.2)

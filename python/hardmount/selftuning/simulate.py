@@ -174,6 +174,24 @@ class SimulationResult:
         return float(10 * np.log10(np.mean(self.a1_off_power[-k:]) / np.mean(self.a1_power[-k:])))
 
     @property
+    def a1_attenuation_sd_db(self) -> float:
+        """The standard deviation of a1_attenuation_db as an estimate of the attenuation the
+        tuned controller gives (its expectation over floor signals): a mean over a window
+        of a lightly damped response scatters from run to run, by a few dB where the window
+        holds few of its correlation times. From the delta method on the two means, each
+        mean's variance the block powers' variance times their integrated autocorrelation
+        time (Sokal's window), the off run's taken from its whole stationary part (after
+        its first 10 %, the plant's start from rest), the tuned run's from the window
+        itself (conservative: the two means' covariance, positive where the residual
+        follows the disturbance, is left out)."""
+        self._compared()
+        k = max(1, self.a1_power.size // 10)
+        on, off = self.a1_power[-k:], self.a1_off_power[self.a1_off_power.size // 10:]
+        rel_var = (_mean_variance(on, k) / np.mean(on) ** 2
+                   + _mean_variance(off, k) / np.mean(off) ** 2)
+        return float(10 / np.log(10) * np.sqrt(rel_var))
+
+    @property
     def attenuation_spectrum_db(self) -> np.ndarray:
         """10 log10(a1_off_psd / a1_psd) over the last quarter of the run, per frequency."""
         self._compared()
@@ -219,7 +237,8 @@ class SimulationResult:
         if self.problem is not None:
             return head + f"not judged: {self.problem})"
         tail = float(np.mean(self.J[-max(1, self.J.size // 10):])) if self.J.size else float("nan")
-        a1 = f"a1 {self.a1_attenuation_db:.1f} dB below feedforward off, " if self.a1_power is not None else ""
+        a1 = (f"a1 {self.a1_attenuation_db:.1f} +- {self.a1_attenuation_sd_db:.1f} dB below feedforward off, "
+              if self.a1_power is not None else "")
         return (head + f"{a1}J tail mean {tail:.3g}, "
                 + (f"bias vs w* {self.bias('w_star'):.3g}" if self.w_star is not None else "no w*")
                 + f"{'' if self.w_opt is None else ', w_opt known'})")
@@ -271,6 +290,29 @@ class SimulationResult:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize="small")
         return fig, ax
+
+
+def _mean_variance(x: np.ndarray, m: int) -> float:
+    """The variance of a mean of ``m`` consecutive values of the stationary series of which
+    ``x`` is a sample: var(x) tau / m with tau the integrated autocorrelation time
+    1 + 2 sum rho_j, summed up to the first lag j >= 5 tau (Sokal's window), and the
+    variance of m values at most (tau <= m, a single block at least)."""
+    x = np.asarray(x, dtype=float)
+    if x.size < 2:
+        return float("inf")
+    y = x - x.mean()
+    var = float(np.mean(y * y))
+    if var == 0:
+        return 0.0
+    n = y.size
+    spec = np.fft.rfft(y, 2 * n)
+    rho = np.fft.irfft(spec * np.conj(spec))[:n] / (var * np.arange(n, 0, -1))
+    tau = 1.0
+    for j in range(1, n):
+        tau += 2 * rho[j]
+        if j >= 5 * tau:
+            break
+    return var * min(max(tau, 1.0), m) / m
 
 
 def _add_counts(total: dict, chunk: dict) -> None:
