@@ -109,6 +109,14 @@ def _csv(path: Path, text: str) -> Path:
 GOOD_CSV = "# fs = 1000\nt,a0:x,a0:z,a1:z\n0.0,1,2,3\n0.001,4,5,6\n0.002,7,8,9\n"
 
 
+def _mat_files(d: Path, kind: str, mat: dict) -> dict[str, Path]:
+    """The .mat files of ``mat`` (name: arrays), a garbage .mat and a .json, as ``kind``-* in d."""
+    out = {f"{name}.mat": _mat(d / f"{kind}-{name}.mat", **arrays) for name, arrays in mat.items()}
+    (d / f"{kind}-garbage.mat").write_bytes(b"\x01" * 300)
+    (d / f"{kind}.json").write_text("{}")
+    return {**out, "garbage.mat": d / f"{kind}-garbage.mat", "json": d / f"{kind}.json"}
+
+
 def _recordings(d: Path) -> dict[str, Path]:
     """Bad recordings by name (and two good ones, "good.npz" and "good.csv", for option cases)."""
     from hardmount.recording import Recording, save_recording
@@ -325,12 +333,7 @@ def _models(d: Path) -> dict[str, Path]:
         "cell-M": {**good, "M": np.array([np.ones(2), np.ones(3)], dtype=object)},
         "struct-D": {**good, "D": {"x": 1.0}},
     }
-    for name, arrays in mat.items():
-        out[f"{name}.mat"] = _mat(d / f"model-{name}.mat", **arrays)
-    (d / "model-garbage.mat").write_bytes(b"\x01" * 300)
-    out["garbage.mat"] = d / "model-garbage.mat"
-    (d / "model.json").write_text("{}")
-    out["json"] = d / "model.json"
+    out.update(_mat_files(d, "model", mat))
     axes = {"axes-count": doc(platform_axes=["x", "y", "z"]),
             "axes-duplicate": doc(floor_axes=["x", "x", "z", "Rx", "Ry", "Rz"])}
     for name, data in axes.items():
@@ -448,12 +451,7 @@ def _plants(d: Path) -> dict[str, Path]:
         "names-numbers": {"num": np.array([[1.0]]), "den": np.array([[1.0, -0.5]]), "Ts": 0.001,
                           "InputName": np.array([[1.0]])},
     }
-    for name, arrays in mat.items():
-        out[f"{name}.mat"] = _mat(d / f"plant-{name}.mat", **arrays)
-    (d / "plant-garbage.mat").write_bytes(b"\x01" * 300)
-    out["garbage.mat"] = d / "plant-garbage.mat"
-    (d / "plant.json").write_text("{}")
-    out["json"] = d / "plant.json"
+    out.update(_mat_files(d, "plant", mat))
     return out
 
 
