@@ -401,7 +401,7 @@ class DelayCompensatedRls(_Update):
 
     def measure(self, psi, a1, W):
         j, _ = self.fx.measure(psi, a1, W)
-        self.power = float(np.sum(self.fx.r * self.fx.r))
+        self.power = float(np.dot(np.ravel(psi), np.ravel(psi)))  # mfxrls.rs: psi^T psi, not r^T r
         return j, self.mu_bar
 
     def normalized(self, j, mu):

@@ -166,10 +166,16 @@ impl Update for MfxRls {
         s.k.fill(0.0);
     }
 
-    /// FxLMS's: `r = S psi`, `d = a1 - S (W psi)`; `J = a1^T a1`, `p = r^T r`.
+    /// FxLMS's filters: `r = S psi`, `d = a1 - S (W psi)`; `J = a1^T a1`. RLS takes no
+    /// power for its step, so `p` is only the guard's normalization of `J`: `psi^T psi`,
+    /// the reference's power (`J` and `p` both scale with the disturbance). Not FxLMS's
+    /// `r^T r`: a lightly damped `S` gives `r` the slowly fading envelope of its mode
+    /// (seconds at 20 kHz for a 0.2 % mode), whose dips made `J / r^T r` rise a
+    /// hundredfold over its running minimum on a tuned loop, a false cost-test runaway.
     #[inline]
     fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64) {
-        self.sec.measure(&mut st.fx, psi, a1, w)
+        let (j, _) = self.sec.measure(&mut st.fx, psi, a1, w);
+        (j, super::dot(psi, psi))
     }
 
     #[inline(always)]
