@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hardmount import _core, export
+from hardmount import _core, cli, export
 from hardmount.selftuning.design import design_self_tuning
 from hardmount.selftuning.simulate import build_controller
 
@@ -182,7 +182,7 @@ def test_half_written_checkpoint_is_refused(tmp_path):
 
 def test_cli_writes_a_loadable_file(tmp_path, capsys):
     out = tmp_path / "cli.hmc"
-    assert export.main([str(out), "--weights", "w_star", "--u-max", "800", "--on-bad-data", "hold"]) == 0
+    assert cli.main(["export", str(out), "--weights", "w_star", "--u-max", "800", "--on-bad-data", "hold"]) == 0
     assert "format version 1" in capsys.readouterr().out
     ctrl = export.controller_from_file(out)
     assert ctrl.guard["on_bad_data"] == "hold" and ctrl.guard["u_max"] == [800.0] * 6
@@ -197,7 +197,7 @@ def test_cli_writes_a_loadable_file(tmp_path, capsys):
 ])
 def test_cli_refuses_bad_options_when_parsed(tmp_path, capsys, option, value, message):
     out = tmp_path / "x.hmc"
-    assert export.main([str(out), option, value]) == 2
+    assert cli.main(["export", str(out), option, value]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not out.exists()
@@ -205,10 +205,10 @@ def test_cli_refuses_bad_options_when_parsed(tmp_path, capsys, option, value, me
 
 def test_cli_refuses_to_write_onto_a_device_or_folder(tmp_path, capsys):
     """Run as root, a rename onto /dev/null would replace the device node with a regular file."""
-    assert export.main(["/dev/null"]) == 2
+    assert cli.main(["export", "/dev/null"]) == 2
     assert "not a regular file" in capsys.readouterr().err
     assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
-    assert export.main([str(tmp_path)]) == 2
+    assert cli.main(["export", str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
 
 

@@ -14,8 +14,6 @@ loadable.
 """
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +31,6 @@ __all__ = [
     "save_controller_checkpoint",
     "load_weights_checkpoint",
     "atomic_write",
-    "main",
 ]
 
 FORMAT_VERSION = _core.FORMAT_VERSION
@@ -143,73 +140,3 @@ def load_weights_checkpoint(path) -> dict:
         return dict(_core.checkpoint_from_bytes(data))
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
-
-
-# -- command line: `hardmount export` ---------------------------------------------------------
-def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    from .cli import MODEL_HELP, float_range, int_range, model_file, output_file
-
-    p.add_argument("out", type=output_file, help="controller file to write (e.g. paper.hmc)")
-    from .cli import PLANT_HELP, plant_file
-
-    source = p.add_mutually_exclusive_group()
-    source.add_argument("--model", type=model_file, metavar="FILE", help=MODEL_HELP)
-    source.add_argument("--plant", type=plant_file, metavar="FILE", help=PLANT_HELP + "; the controller is "
-                        "designed for its P2hat by hardmount.design, which picks the algorithm")
-    p.add_argument("--n", type=int_range(1, 20), default=5, help="order n of the weak integrator (default 5)")
-    p.add_argument("--fs", type=float_range(0.0, 1e6), default=None,
-                   help="sample rate in Hz (default 6400, or 1/dt of a discrete --plant)")
-    p.add_argument("--method", default="bilinear", choices=["bilinear", "zoh"], help="discretization")
-    p.add_argument("--mu-bar", type=float_range(0.0, 2.0, hi_open=True), default=None,
-                   help="normalized step (45), in (0, 2) (default 1e-3; for a --plant the design's)")
-    p.add_argument("--weights", choices=["zero", "w_star"], default="zero",
-                   help="initial weights: zeros (self-tune from scratch) or the model-based W*")
-    p.add_argument("--u-max", type=float_range(0.0, 1e12),
-                   help="actuator limit |u_i| <= U_MAX for every actuator (default: none)")
-    p.add_argument("--sensor-max", type=float_range(0.0, 1e12),
-                   help="sensor range |a0|, |a1| <= SENSOR_MAX (default 1e6)")
-    p.add_argument("--on-bad-data", choices=["hold", "ramp_to_zero"], help="output policy on bad sensor data")
-    return p
-
-
-def run(args) -> int:
-    from .cli import plant_design, the_model
-    from .selftuning.design import design_self_tuning
-
-    if args.plant is not None:
-        if args.weights == "w_star":
-            raise ValueError("--weights w_star is the model-based W* of a model file; a plant file has none: "
-                             "export zeros (the controller tunes itself) or tune offline first "
-                             "(hardmount tune REC --plant FILE --export OUT)")
-        design = plant_design(args.plant, fs=args.fs, n=args.n, method=args.method, mu_bar=args.mu_bar)
-        print(f"picked {design.algorithm}: {design.picked}")
-    else:
-        model = the_model(args.model)
-        design = design_self_tuning(model, n=args.n, fs=args.fs or 6400.0, method=args.method,
-                                    mu_bar=1e-3 if args.mu_bar is None else args.mu_bar)
-    guard = {}
-    if args.u_max is not None:
-        guard["u_max"] = args.u_max
-    if args.sensor_max is not None:
-        guard["a0_max"] = guard["a1_max"] = args.sensor_max
-    if args.on_bad_data is not None:
-        guard["on_bad_data"] = args.on_bad_data
-    w = design.w_star() if args.weights == "w_star" else None
-    try:
-        path = export_controller(design, args.out, weights=w, guard=guard)
-    except OSError as exc:  # a failed write names the temporary file, or none: name the target
-        raise OSError(exc.errno, exc.strerror, str(args.out)) from None
-    print(f"wrote {path} ({path.stat().st_size} bytes, format version {FORMAT_VERSION}, "
-          f"{design.n_act}x{design.n_weights // design.n_act} weights, fs = {design.fs:g} Hz)")
-    return 0
-
-
-def main(argv=None) -> int:
-    """``hardmount export``, with the command line's one-line errors."""
-    from .cli import main as cli_main
-
-    return cli_main(["export", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
