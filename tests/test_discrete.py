@@ -5,7 +5,7 @@ import scipy.signal
 
 import hardmount as hm
 from conftest import A_PAPER, rel_err
-from hardmount.discrete import (block_sizes, discretize_modal, modal_form, modal_freqresp, sos_freqresp,
+from hardmount.discrete import (block_sizes, discretize_modal, modal_freqresp, sos_freqresp,
                                 sos_to_ss, zpk_to_sos)
 
 DT = 1 / 6400
@@ -46,9 +46,9 @@ def test_sos_to_ss_matches_sos(bandpass_zpk, method):
     assert rel_err(sos_to_ss(sos, DT, method).freqresp(f)[0, 0], sos_freqresp(sos, f, DT)) < 1e-8
 
 
-def test_modal_form_and_block_discretization(flexible12):
+def test_to_modal_and_block_discretization(flexible12):
     P2 = hm.secondary_path_ss(flexible12)
-    M = modal_form(P2)
+    M = hm.to_modal(P2)
     assert block_sizes(M.A) == [2] * 12
     f = hm.log_frequencies(0.1, 3000, 200)
     assert rel_err(M.freqresp(f), P2.freqresp(f)) < 1e-8
@@ -83,7 +83,12 @@ def test_block_sizes_refuses_dense():
         block_sizes(np.ones((3, 3)))
 
 
-def test_modal_form_refuses_defective():
+def test_a_defective_pair_is_kept_and_discretized_as_a_block():
+    """A double pole has no modal basis; to_modal keeps a coupled pair as it is (one 2x2
+    block), which discretize_modal takes: the same response as the whole discretized."""
     jordan = hm.StateSpace([[-1.0, 1.0], [0.0, -1.0]], [[0], [1]], [[1, 0]], [[0]])
-    with pytest.raises(ValueError, match="defective"):
-        modal_form(jordan)
+    M = hm.to_modal(jordan)
+    assert M is jordan and block_sizes(M.A) == [2]
+    f = hm.log_frequencies(0.01, 100, 40)
+    for method in ("zoh", "bilinear"):
+        assert rel_err(discretize_modal(M, DT, method).freqresp(f), jordan.discretize(DT, method).freqresp(f)) < 1e-10

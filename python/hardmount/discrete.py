@@ -8,8 +8,9 @@
   from the Rosenbrock pencil, gives the same w_opt bias for the paper's design, 38 % on
   the damping half for n = 5, but its sampling zeros come out of an ill-conditioned
   eigenproblem when poles repeat; the section form is exact.)
-- ``modal_form`` / ``discretize_modal``: block-diagonal A (1x1 and 2x2 real blocks),
-  discretized block by block so that the zero pattern the core relies on is exact.
+- ``discretize_modal``: a continuous system with block-diagonal A (1x1 and 2x2 real blocks,
+  hardmount.to_modal's form), discretized block by block so that the zero pattern the
+  core relies on is exact.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import scipy.signal
 
 from .lti import DISCRETIZATION_METHODS, StateSpace, Zpk, _pair_sections, _section_ss
 
-__all__ = ["zpk_to_sos", "sos_freqresp", "sos_to_ss", "modal_form", "discretize_modal", "block_sizes",
+__all__ = ["zpk_to_sos", "sos_freqresp", "sos_to_ss", "discretize_modal", "block_sizes",
            "modal_freqresp", "series_modal"]
 
 
@@ -99,40 +100,6 @@ def block_sizes(A: np.ndarray) -> list[int]:
     if np.any(A[mask == 0] != 0):
         raise ValueError("A is not block diagonal with 1x1 and 2x2 blocks")
     return sizes
-
-
-def modal_form(sys: StateSpace, max_condition: float = 1e10) -> StateSpace:
-    """Real modal realization of a continuous system: A with 2x2 blocks [[s, w], [-w, s]] per
-    complex pair and 1x1 blocks per real pole. Refuses defective or ill-conditioned A."""
-    if sys.is_discrete:
-        raise ValueError("modal_form takes a continuous system; discretize the result")
-    n = sys.n_states
-    if n == 0:
-        return sys
-    lam, V = np.linalg.eig(sys.A)
-    order = np.lexsort((lam.imag, np.abs(lam)))
-    lam, V = lam[order], V[:, order]
-    cols, blocks, used = [], [], np.zeros(n, bool)
-    for i in range(n):
-        if used[i]:
-            continue
-        if abs(lam[i].imag) <= 1e-12 * max(abs(lam[i]), 1.0):
-            cols.append(np.real(V[:, i]))
-            blocks.append(np.array([[lam[i].real]]))
-            used[i] = True
-            continue
-        j = next(j for j in range(n) if not used[j] and j != i and np.isclose(lam[j], np.conj(lam[i]), rtol=1e-9, atol=1e-12))
-        v = V[:, i] if lam[i].imag > 0 else V[:, j]
-        s, w = lam[i].real, abs(lam[i].imag)
-        cols += [np.real(v), np.imag(v)]
-        blocks.append(np.array([[s, w], [-w, s]]))
-        used[i] = used[j] = True
-    T = np.column_stack(cols)
-    cond = np.linalg.cond(T)
-    if not np.isfinite(cond) or cond > max_condition:
-        raise ValueError(f"A is defective or nearly so (modal basis condition number {cond:.3g})")
-    Tinv = np.linalg.inv(T)
-    return StateSpace(scipy.linalg.block_diag(*blocks), Tinv @ sys.B, sys.C @ T, sys.D, name=sys.name)
 
 
 def discretize_modal(sys: StateSpace, dt: float, method: str) -> StateSpace:

@@ -13,7 +13,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ..controllers import SkyhookFeedback, WeakIntegrator, WienerFeedforward, noise_shaping_filter
-from ..discrete import discretize_modal, modal_form, series_modal, sos_freqresp, sos_to_ss, zpk_to_sos
+from ..discrete import discretize_modal, series_modal, sos_freqresp, sos_to_ss, zpk_to_sos
+from ..plant_forms import to_modal as modal_form
 from ..error_filter import ErrorFilter, error_filter
 from ..lti import DISCRETIZATION_METHODS, StateSpace, Zpk, siso_bank
 from ..model import MechanicalModel

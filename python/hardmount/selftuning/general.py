@@ -651,7 +651,7 @@ def _double_zero_banks(p2hat, basis, feedback, common, wb, dt, method):
         R = R + Cc
     Z2 = np.zeros((R.n_states, q))
     mixing_c = StateSpace(R.A, np.hstack([Z2, Z2, R.B]), R.C, np.hstack([L2, L1, R.D]))
-    from ..discrete import modal_form
+    from ..plant_forms import to_modal as modal_form
 
     mixing = discretize_modal(modal_form(mixing_c), dt, method)
     psi = (wb.weak_integrator.H_inverse_zpk() * wb.noise_shaping).divide_by_s(2)
