@@ -1,6 +1,7 @@
 """The optimum of a structure (selftuning/wiener.py) against independent forms: the core's
-own bases run sample by sample, the paper's w_opt (selftuning/wopt.py), plants whose optimum
-is known in closed form, and the core's closed loop in the time domain."""
+own bases run sample by sample, a plain least-squares fit of the frequency-domain residual,
+the paper's w_opt (selftuning/wopt.py, which builds its loop and asks wiener_weights),
+plants whose optimum is known in closed form, and the core's closed loop in the time domain."""
 import numpy as np
 import pytest
 from scipy import signal
@@ -9,7 +10,7 @@ import hardmount as hm
 from hardmount import _core
 from hardmount.discrete import modal_freqresp
 from hardmount.lti import StateSpace
-from hardmount.selftuning.wiener import basis_freqresp, wiener_weights
+from hardmount.selftuning.wiener import basis_freqresp, felms_error_freqresp, wiener_weights
 
 FS = 1000.0
 DT = 1.0 / FS
@@ -68,19 +69,49 @@ def _closed_loop_paths(design, model):
     return (lambda f: paths(f)[:, :nr]), (lambda f: paths(f)[:, nr:])
 
 
+def _least_squares_optimum(design, P1, S, n_freq):
+    """The optimum of the FeLMS cost for white unit a0 as a plain least-squares problem: the
+    residual e_f = D_f + G_f W Psi_f on the midpoint grid, every frequency weighted alike,
+    linear in W (column (i, j) of the design matrix is G_f[:, i] Psi_f[j, :]), real and
+    imaginary parts stacked; numpy.linalg.lstsq solves it without forming normal equations.
+    Returns w and the mean of |e_f|^2 at w and at w = 0."""
+    f = (np.arange(n_freq) + 0.5) / n_freq * (0.5 * design.fs)
+    kw = design.kernel_arguments()
+    F = np.moveaxis(felms_error_freqresp(kw, f, design.dt), -1, 0)  # (nf, n_act, n_sens)
+    H = design.h_freqresp(f)
+    eye = np.eye(design.n_ref)
+    Psi = np.concatenate([np.broadcast_to(eye, (n_freq, *eye.shape)), design.beta * H[:, None, None] * eye], axis=1)
+    D = F @ np.moveaxis(P1(f), -1, 0)
+    G = (F @ np.moveaxis(S(f), -1, 0)) * H[:, None, None]
+    M = np.einsum("fei,fjr->ferij", G, Psi).reshape(n_freq * D.shape[1] * D.shape[2], -1)
+    d = D.reshape(-1)
+    w = np.linalg.lstsq(np.vstack([M.real, M.imag]), -np.concatenate([d.real, d.imag]), rcond=None)[0]
+    J = lambda w: float(np.sum(np.abs(d + M @ w) ** 2)) / n_freq  # noqa: E731
+    return w, J(w), J(np.zeros_like(w))
+
+
 def test_paper_structure_reproduces_w_opt():
     """Generalized FIR + FeLMS on the paper's plant: the optimum of the FeLMS cost E = F is
-    the w_opt that wopt.py finds from its own assembly of the same loop."""
+    a least-squares fit of the residual solved by numpy alone, and the w_opt that
+    hm.optimal_weights finds from its own assembly of the same loop."""
     model = hm.stewart_flexible()
     design = hm.design_self_tuning(model, n=3)
-    ref = hm.optimal_weights(design)
+    n_freq = 2**11
     P1, S = _closed_loop_paths(design, model)
-    got = wiener_weights(design.kernel_arguments(), P1=P1, S=S, dt=design.dt, cost="felms")
+    w_ls, j_ls, j0_ls = _least_squares_optimum(design, P1, S, n_freq)
+    f = (np.arange(n_freq) + 0.5) / n_freq * (0.5 * design.fs)
+    got = wiener_weights(design.kernel_arguments(), P1=P1, S=S, dt=design.dt, cost="felms", freq_hz=f)
     assert got.w.shape == (design.n_weights,)
-    assert np.max(np.abs(got.w - ref.w_opt)) < 1e-6 * np.max(np.abs(ref.w_opt))
-    assert got.cost_min == pytest.approx(ref.cost_min, rel=1e-6)
-    assert got.J0 == pytest.approx(ref.c, rel=1e-9)
-    assert got.attenuation_db > 20.0
+    assert np.max(np.abs(got.w - w_ls)) < 1e-6 * np.max(np.abs(w_ls))
+    assert got.cost_min == pytest.approx(j_ls, rel=1e-6)
+    assert got.J0 == pytest.approx(j0_ls, rel=1e-9)
+    ref = hm.optimal_weights(design, n_freq=n_freq)
+    assert np.max(np.abs(ref.w_opt - w_ls)) < 1e-6 * np.max(np.abs(w_ls))
+    assert ref.cost_min == pytest.approx(j_ls, rel=1e-6)
+    assert ref.c == pytest.approx(j0_ls, rel=1e-9)
+    full = wiener_weights(design.kernel_arguments(), P1=P1, S=S, dt=design.dt, cost="felms")
+    assert np.max(np.abs(full.w - hm.optimal_weights(design).w_opt)) < 1e-6 * np.max(np.abs(full.w))
+    assert full.attenuation_db > 20.0
 
 
 def _siso_s(f):

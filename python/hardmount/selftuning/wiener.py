@@ -1,5 +1,11 @@
 """The causal Wiener optimum of a feedforward structure: any basis, any update cost.
 
+This is the one solver of the frozen-weight optimum. hardmount.optimal_weights
+(selftuning/wopt.py) is its case for the paper's design on a MechanicalModel: it closes that
+loop and asks wiener_weights with the FeLMS cost and white densities. The paper's W*
+(eq. 33, SelfTuningDesign.w_star) is a different quantity, the model-based continuous
+optimum, against which both are reported.
+
 A controller's weights W (n_act x n_regressor) act through its basis (docs/kernel.md,
 "Feedforward bases"): psi = Psi(z) a0 and u_FF = Hout(z) W psi, with Hout = H I for the
 paper's generalized FIR (eq. 27) and I for the others. On a plant whose loop is closed by
@@ -230,20 +236,20 @@ def wiener_weights(kernel_arguments: dict, *, P1, S, Phi_a0=None, dt: float, fre
     D = E @ P1
     G = (E @ S) * Hout[:, None, None]
     n_reg = Psi.shape[1]
-    # A = sum_f q_f kron(GtG_f, Psi_f (Phi + Phi_n0)_f Psi_f^H) = Re Z Z^H with Z's columns
-    # sqrt(q_f) kron(G_f^T, Psi_f L_f), L_f L_f^H = (Phi + Phi_n0)_f: one matrix product per
-    # block of frequencies (BLAS; a tapped delay of 200 taps takes 0.1 s on 4096 points)
+    # A[(i, j), (k, l)] = sum_f q_f Re[(G_f^T conj(G_f))_ik (Y_f Y_f^H)_jl], Y_f = Psi_f L_f with
+    # L_f L_f^H = (Phi + Phi_n0)_f: over a block of frequencies, one real matrix product of
+    # the na^2 and n_reg^2 entries (BLAS), the blocks sized to bound the memory of a long basis
     lam, V = np.linalg.eigh(0.5 * (Phi + Phi0 + np.conj(np.swapaxes(Phi + Phi0, 1, 2))))
     L = V * np.sqrt(np.clip(lam, 0.0, None))[:, None, :]
-    Y = Psi @ L  # (nf, n_reg, nr)
-    Gt = np.swapaxes(G, 1, 2)  # (nf, na, n_e)
-    A = np.zeros((na * n_reg, na * n_reg))
-    step = max(1, 2**24 // max(1, na * n_reg * Gt.shape[2] * nr))
+    A4 = np.zeros((na * na, n_reg * n_reg))
+    step = max(1, 2**22 // (na * na + n_reg * n_reg))
     for k in range(0, nf, step):
         sl = slice(k, k + step)
-        Kf = np.einsum("fie,far->fiaer", Gt[sl], Y[sl]).reshape(-1, na * n_reg, Gt.shape[2] * nr)
-        Z = np.swapaxes(Kf * np.sqrt(q[sl])[:, None, None], 0, 1).reshape(na * n_reg, -1)
-        A += (Z @ np.conj(Z).T).real
+        X = (q[sl, None, None] * (np.swapaxes(G[sl], 1, 2) @ np.conj(G[sl]))).reshape(-1, na * na)
+        Y = Psi[sl] @ L[sl]
+        Y = (Y @ np.conj(np.swapaxes(Y, 1, 2))).reshape(-1, n_reg * n_reg)
+        A4 += X.real.T @ Y.real - X.imag.T @ Y.imag
+    A = A4.reshape(na, na, n_reg, n_reg).transpose(0, 2, 1, 3).reshape(na * n_reg, na * n_reg)
     A = 0.5 * (A + A.T)
     Bm = np.conj(np.swapaxes(G, 1, 2)) @ D @ Phi @ np.conj(np.swapaxes(Psi, 1, 2))
     b = np.einsum("f,fij->ij", q, Bm).real.ravel()
