@@ -90,10 +90,10 @@ def sos_to_ss(sos: np.ndarray, dt: float, method: str) -> StateSpace:
 
 def block_sizes(A: np.ndarray) -> list[int]:
     """Sizes of the 1x1 / 2x2 diagonal blocks of a block-diagonal A (exact zero pattern)."""
-    n = A.shape[0]
+    n_states = A.shape[0]
     sizes, i = [], 0
-    while i < n:
-        size = 2 if i + 1 < n and (A[i, i + 1] != 0 or A[i + 1, i] != 0) else 1
+    while i < n_states:
+        size = 2 if i + 1 < n_states and (A[i, i + 1] != 0 or A[i + 1, i] != 0) else 1
         sizes.append(size)
         i += size
     mask = scipy.linalg.block_diag(*(np.ones((s, s)) for s in sizes)) if sizes else np.zeros((0, 0))
@@ -111,8 +111,8 @@ def discretize_modal(sys: StateSpace, dt: float, method: str) -> StateSpace:
     """
     _check_method(method)
     sizes = block_sizes(sys.A)
-    n, p = sys.n_states, sys.n_inputs
-    Ad, Bd, Cd = np.zeros((n, n)), np.zeros((n, p)), np.zeros_like(sys.C)
+    n_states, p = sys.n_states, sys.n_inputs
+    Ad, Bd, Cd = np.zeros((n_states, n_states)), np.zeros((n_states, p)), np.zeros_like(sys.C)
     Dd = sys.D.copy()
     i = 0
     for s in sizes:

@@ -74,13 +74,14 @@ class StateSpace:
     def __post_init__(self):
         A, B, C, D = (_real(k, getattr(self, k)) for k in "ABCD")
         A, B, C, D = (x.reshape(1, 1) if x.ndim == 0 else x for x in (A, B, C, D))
-        n = A.shape[0] if A.ndim == 2 else 0
+        n_states = A.shape[0] if A.ndim == 2 else 0
         p = B.shape[1] if B.ndim == 2 else (D.shape[-1] if D.ndim else 1)
         q = C.shape[0] if C.ndim == 2 else (D.shape[0] if D.ndim else 1)
-        object.__setattr__(self, "A", _as_matrix("A", A.reshape(n, n) if A.size == 0 else A, (n, n)))
-        object.__setattr__(self, "B", _as_matrix("B", B.reshape(n, p) if B.size == 0 else B, (n, None)))
+        object.__setattr__(self, "A", _as_matrix("A", A.reshape(n_states, n_states) if A.size == 0 else A,
+                                                 (n_states, n_states)))
+        object.__setattr__(self, "B", _as_matrix("B", B.reshape(n_states, p) if B.size == 0 else B, (n_states, None)))
         p = self.B.shape[1]
-        object.__setattr__(self, "C", _as_matrix("C", C.reshape(q, n) if C.size == 0 else C, (None, n)))
+        object.__setattr__(self, "C", _as_matrix("C", C.reshape(q, n_states) if C.size == 0 else C, (None, n_states)))
         q = self.C.shape[0]
         object.__setattr__(self, "D", _as_matrix("D", D, (q, p)))
         if isinstance(self.dt, bool) or not (np.isfinite(self.dt) and self.dt >= 0):
@@ -121,9 +122,9 @@ class StateSpace:
     def evaluate(self, points) -> np.ndarray:
         """C (s I - A)^-1 B + D at complex points s (or z); shape (q, p, len(points))."""
         pts = np.atleast_1d(np.asarray(points, dtype=complex))
-        n = self.n_states
+        n_states = self.n_states
         out = np.empty((pts.size, self.n_outputs, self.n_inputs), dtype=complex)
-        if n == 0:
+        if n_states == 0:
             out[:] = self.D
         else:
             # Balance once, then one LU solve per point: accurate for stiff mechanics.
@@ -131,7 +132,7 @@ class StateSpace:
             Ab = self.A * (T[None, :] / T[:, None])  # T^-1 A T with T diagonal
             Bb = self.B / T[:, None]
             Cb = self.C * T[None, :]
-            eye = np.eye(n)
+            eye = np.eye(n_states)
             for i, s in enumerate(pts):
                 out[i] = Cb @ np.linalg.solve(s * eye - Ab, Bb) + self.D
         return np.moveaxis(out, 0, -1)
@@ -216,15 +217,15 @@ class StateSpace:
             raise ValueError(f"method must be one of {DISCRETIZATION_METHODS}, got {method!r}")
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive sample time, got {dt}")
-        n = self.n_states
-        if n == 0:
+        n_states = self.n_states
+        if n_states == 0:
             return StateSpace(self.A, self.B, self.C, self.D, dt, method, self.name)
         if method == "zoh":
             p = self.n_inputs
-            M = np.zeros((n + p, n + p))
-            M[:n, :n], M[:n, n:] = self.A, self.B
+            M = np.zeros((n_states + p, n_states + p))
+            M[:n_states, :n_states], M[:n_states, n_states:] = self.A, self.B
             E = scipy.linalg.expm(M * dt)
-            return StateSpace(E[:n, :n], E[:n, n:], self.C, self.D, dt, method, self.name)
+            return StateSpace(E[:n_states, :n_states], E[:n_states, n_states:], self.C, self.D, dt, method, self.name)
         Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete(
             (self.A, self.B, self.C, self.D), dt, method="bilinear"
         )

@@ -321,8 +321,8 @@ def _assemble(systems: list, dt: float, method) -> StateSpace:
     C row i carry element (i, j)."""
     q, p = len(systems), len(systems[0])
     flat = [s for row in systems for s in row]
-    n = sum(s.n_states for s in flat)
-    A, B, C, D = np.zeros((n, n)), np.zeros((n, p)), np.zeros((q, n)), np.zeros((q, p))
+    n_states = sum(s.n_states for s in flat)
+    A, B, C, D = np.zeros((n_states, n_states)), np.zeros((n_states, p)), np.zeros((q, n_states)), np.zeros((q, p))
     k = 0
     for i, row in enumerate(systems):
         for j, s in enumerate(row):
@@ -481,8 +481,9 @@ def _lagged_tf(tf: DiscreteTf) -> LaggedModal:
                 lag, R = rational
                 parts.append((i, _tap_index(taps, j, lag, p), to_modal(_companion(R, e.a, dt))))
     n_in = p + len(taps)
-    n = sum(s.n_states for _, _, s in parts)
-    A, B, C, D = np.zeros((n, n)), np.zeros((n, n_in)), np.zeros((q, n)), np.zeros((q, n_in))
+    n_states = sum(s.n_states for _, _, s in parts)
+    A, B, C = np.zeros((n_states, n_states)), np.zeros((n_states, n_in)), np.zeros((q, n_states))
+    D = np.zeros((q, n_in))
     k = 0
     for i, col, s in parts:
         sl = slice(k, k + s.n_states)
@@ -508,8 +509,8 @@ def _companion(R: np.ndarray, a: np.ndarray, dt: float) -> StateSpace:
 def _lagged_ss(P: StateSpace) -> LaggedModal:
     """to_modal's form, with every group of states that is an FIR (A nilpotent on it, a chain
     at z = 0) replaced by taps carrying its Markov parameters C A^(k-1) B, exact."""
-    n, p = P.n_states, P.n_inputs
-    if n == 0:
+    n_states, p = P.n_states, P.n_inputs
+    if n_states == 0:
         return LaggedModal(P, np.zeros((0, 2), dtype=int))
     n_groups, label = connected_components((P.A != 0) | (P.A != 0).T, directed=False)
     keep, D_taps, taps = [], [], {}
@@ -590,11 +591,12 @@ def _modal_advice(sys: StateSpace, max_condition: float) -> str:
             return False
         return True
 
-    n, m = sys.n_states, minreal(sys)
-    if m.n_states < n and works(m):
-        return (f"the realization is not minimal, {n - m.n_states} of its {n} states are uncontrollable or "
-                "unobservable (as the copies of a shared pole that a transfer matrix realized element by element "
-                f"keeps): hm.to_modal(hm.minreal(sys)) works, the same response on {m.n_states} states")
+    n_states, m = sys.n_states, minreal(sys)
+    if m.n_states < n_states and works(m):
+        return (f"the realization is not minimal, {n_states - m.n_states} of its {n_states} states are "
+                "uncontrollable or unobservable (as the copies of a shared pole that a transfer matrix realized "
+                f"element by element keeps): hm.to_modal(hm.minreal(sys)) works, the same response on {m.n_states} "
+                "states")
     try:
         b = balred(m)
     except (ValueError, np.linalg.LinAlgError):
@@ -613,8 +615,8 @@ def _to_modal(sys: StateSpace, max_condition: float) -> StateSpace:
         where = "on or outside the unit circle" if sys.is_discrete else "in the closed right half-plane"
         listed = ", ".join(f"{x:.6g}" for x in bad)
         raise ValueError(f"to_modal needs a stable system; poles {where}: {listed}")
-    n = sys.n_states
-    if n == 0:
+    n_states = sys.n_states
+    if n_states == 0:
         return sys
     try:
         block_sizes(sys.A)
@@ -649,9 +651,9 @@ def diagonal_block_sizes(A: np.ndarray) -> list[int]:
     eigenvalues of its diagonal blocks, so moving a block moves its poles alone."""
     if not _is_chain(A):
         raise ValueError("A is not in the core's form (1x1 and 2x2 diagonal blocks, chained one way)")
-    n, sizes, i = A.shape[0], [], 0
-    while i < n:
-        size = 2 if i + 1 < n and A[i, i + 1] != 0 and A[i + 1, i] != 0 else 1
+    n_states, sizes, i = A.shape[0], [], 0
+    while i < n_states:
+        size = 2 if i + 1 < n_states and A[i, i + 1] != 0 and A[i + 1, i] != 0 else 1
         sizes.append(size)
         i += size
     return sizes
@@ -660,11 +662,11 @@ def diagonal_block_sizes(A: np.ndarray) -> list[int]:
 def _is_chain(A: np.ndarray) -> bool:
     """A in the form the core runs (hardmount-core BlockDiagonal::new): tridiagonal, 2x2
     blocks where both couplings of two states are nonzero, no two such in a row."""
-    n = A.shape[0]
+    n_states = A.shape[0]
     if np.any(np.triu(A, 2)) or np.any(np.tril(A, -2)):
         return False
     two_way = (np.diag(A, 1) != 0) & (np.diag(A, -1) != 0)
-    return not np.any(two_way[1:] & two_way[:-1]) if n > 2 else True
+    return not np.any(two_way[1:] & two_way[:-1]) if n_states > 2 else True
 
 
 def _modal_group(A: np.ndarray, B: np.ndarray, C: np.ndarray, discrete: bool, max_condition: float):
@@ -743,14 +745,14 @@ def _chains(A, B, C, discrete: bool, max_condition: float, where: str):
     of radius r around the pole, where that basis is well conditioned. A chain's trailing
     states that no output sees are dropped (they feed nothing back). Refused where the
     result misses the group's frequency response by more than rounding."""
-    n = A.shape[0]
+    n_states = A.shape[0]
     clusters = _clusters(np.linalg.eigvals(A))
     # real Schur form with the clusters in turn at the top left of what is left
-    Z, T = np.eye(n), A.copy()
+    Z, T = np.eye(n_states), A.copy()
     sizes, k = [], 0
     for c, m in clusters:
         size = m if c.imag == 0 else 2 * m
-        if k + size < n:
+        if k + size < n_states:
             tol = 1e-4 * max(abs(c), 1e-3)
             Tk, Zk, sdim = scipy.linalg.schur(T[k:, k:], output="real",
                                               sort=lambda x, y, c=c, tol=tol: abs(complex(x, y) - c) <= tol
@@ -766,7 +768,7 @@ def _chains(A, B, C, discrete: bool, max_condition: float, where: str):
     edges = np.cumsum([0] + sizes)
     for a in range(len(sizes)):
         i0, i1 = edges[a], edges[a + 1]
-        if i1 == n:
+        if i1 == n_states:
             break
         A11, A12, A22 = T[i0:i1, i0:i1], T[i0:i1, i1:], T[i1:, i1:]
         X = scipy.linalg.solve_sylvester(A11, -A22, -A12)  # A11 X - X A22 = -A12

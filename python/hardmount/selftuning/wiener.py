@@ -178,15 +178,15 @@ def _response(name: str, X, f: np.ndarray, shape: tuple) -> np.ndarray:
     return X
 
 
-def _density(name: str, Phi, f: np.ndarray, n: int, default: float) -> np.ndarray:
+def _density(name: str, Phi, f: np.ndarray, n_channels: int, default: float) -> np.ndarray:
     """A two-sided density per sample: None (``default`` sigma^2, white), a scalar sigma^2
-    (white), or (n, n, n_freq) on the grid, a callable or a system."""
+    (white), or (n_channels, n_channels, n_freq) on the grid, a callable or a system."""
     if Phi is None or (not callable(Phi) and not hasattr(Phi, "freqresp") and np.ndim(Phi) == 0):
         s2 = default if Phi is None else float(Phi)
         if not (np.isfinite(s2) and s2 >= 0):
             raise ValueError(f"{name} as a scalar is a variance sigma^2 >= 0, got {s2}")
-        return np.broadcast_to((s2 * np.eye(n))[:, :, None], (n, n, f.size))
-    return _response(name, Phi, f, (n, n, f.size))
+        return np.broadcast_to((s2 * np.eye(n_channels))[:, :, None], (n_channels, n_channels, f.size))
+    return _response(name, Phi, f, (n_channels, n_channels, f.size))
 
 
 def wiener_weights(kernel_arguments: dict, *, P1, S, Phi_a0=None, dt: float, freq_hz=None,
