@@ -88,12 +88,10 @@ def test_debug_shows_the_traceback(tmp_path, capsys):
 
 
 def test_unexpected_failure_is_one_line_with_exit_3(monkeypatch, capsys, tmp_path):
-    from hardmount import export
-
     def broken(args):
         return {}["no such key"]
 
-    monkeypatch.setattr(export, "run", broken)
+    monkeypatch.setattr(cli, "_export", broken)
     rc, _, err = _run(capsys, "export", tmp_path / "x.hmc")
     assert rc == 3 and "unexpected KeyError" in err and "--debug" in err and err.count("\n") == 1
 

@@ -15,11 +15,6 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "python" / "hardmount"
 
-#: Modules left out of the check for now. hardmount.hostile (the hostile-input catalogue)
-#: imports most of the package and is imported back by reproduce.reliability; it is on its
-#: way out of the package, and this list empties when it has gone.
-EXCEPTIONS = {"hardmount.hostile"}
-
 #: Cycles known and allowed for now, each exactly as it is (a new module in one fails).
 #: plant_forms <-> realization, both imports inside functions: realization's functions take
 #: every form plant_forms.as_state_space takes, and to_modal's refusals try minreal and
@@ -104,10 +99,8 @@ def import_graph() -> dict[str, set[str]]:
     return graph
 
 
-def cycles(graph: dict[str, set[str]], excluded=()) -> list[list[str]]:
-    """The strongly connected components of more than one module (Tarjan), each sorted,
-    with the modules in ``excluded`` and their edges removed."""
-    graph = {m: {t for t in e if t not in excluded} for m, e in graph.items() if m not in excluded}
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
     index, low, stack, on_stack, out = {}, {}, [], set(), []
 
     def visit(v):
@@ -143,13 +136,13 @@ def _edges_within(graph, comp):
 
 def test_no_import_cycle():
     graph = import_graph()
-    found = [c for c in cycles(graph, EXCEPTIONS) if set(c) not in KNOWN_CYCLES]
+    found = [c for c in cycles(graph) if set(c) not in KNOWN_CYCLES]
     assert not found, "import cycles: " + "; ".join(", ".join(_edges_within(graph, c)) for c in found)
 
 
 def test_known_cycles_are_still_there():
     """An allowed cycle that has been broken fails here: remove its entry instead."""
-    found = [set(c) for c in cycles(import_graph(), EXCEPTIONS)]
+    found = [set(c) for c in cycles(import_graph())]
     assert all(c in found for c in KNOWN_CYCLES)
 
 
@@ -164,8 +157,3 @@ def test_the_graph_sees_function_level_and_relative_imports():
     assert "hardmount._core" in graph["hardmount.export"]
     assert "hardmount.selftuning.design" in graph["hardmount.selftuning.simulate"]
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
-
-
-def test_exceptions_are_modules_that_exist():
-    """An entry left over after its module has gone fails here: empty the list instead."""
-    assert EXCEPTIONS <= set(_modules())
