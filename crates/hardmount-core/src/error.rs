@@ -1,6 +1,7 @@
 use core::fmt;
 
-use crate::container::Limit;
+use crate::container::{FormatError, Limit};
+use crate::selftuning::spec::SpecKind;
 
 /// Why a filter could not be built. Returned by constructors only, never by `process`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -471,3 +472,119 @@ impl fmt::Display for ConfigError {
 }
 
 impl core::error::Error for ConfigError {}
+
+/// Why a controller spec given argument by argument ([`crate::selftuning::spec::SpecBuilder`])
+/// was refused: a name or kind that does not fit the table of entries
+/// ([`crate::ControllerSpec::fields`]), or entries that do not make a valid spec (the same
+/// [`FormatError`] a controller file with those entries gets).
+#[derive(Debug, Clone, PartialEq)]
+pub enum SpecError {
+    /// No entry of any basis or update algorithm has this name.
+    UnknownName {
+        /// The name given.
+        name: alloc::string::String,
+    },
+    /// The entry is of another kind (a count given as an array, ...).
+    WrongKind {
+        /// The entry.
+        name: &'static str,
+        /// Its kind.
+        kind: SpecKind,
+        /// The kind it was given as.
+        given: SpecKind,
+    },
+    /// The entry belongs to a basis or update algorithm that was not chosen.
+    NotAnArgument {
+        /// The entry.
+        name: &'static str,
+        /// The basis chosen (or the default).
+        basis: &'static str,
+        /// The update algorithm chosen (or the default).
+        update: &'static str,
+    },
+    /// An array's values do not fill its shape, or it has more axes than a file holds.
+    Shape {
+        /// The entry.
+        name: &'static str,
+        /// Its axes.
+        ndim: usize,
+        /// Values the shape calls for (saturating).
+        expected: u64,
+        /// Values given.
+        got: usize,
+    },
+    /// The entries do not make a valid spec.
+    Invalid(FormatError),
+}
+
+impl From<FormatError> for SpecError {
+    fn from(e: FormatError) -> Self {
+        Self::Invalid(e)
+    }
+}
+
+/// A kind as a message names it.
+fn kind_name(kind: SpecKind) -> &'static str {
+    match kind {
+        SpecKind::Count => "a count (a whole number)",
+        SpecKind::Scalar => "a scalar (a real number)",
+        SpecKind::Array => "an array",
+        SpecKind::ArrayList => "a list of arrays",
+        SpecKind::Text => "text",
+    }
+}
+
+impl fmt::Display for SpecError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::UnknownName { name } => {
+                write!(f, "unknown argument {name:?}; the controller takes ")?;
+                let mut seen = alloc::vec::Vec::new();
+                for field in crate::ControllerSpec::fields() {
+                    if !seen.contains(&field.name) {
+                        write!(
+                            f,
+                            "{}{}",
+                            if seen.is_empty() { "" } else { ", " },
+                            field.name
+                        )?;
+                        seen.push(field.name);
+                    }
+                }
+                write!(f, ", w0, guard, fs")
+            }
+            Self::WrongKind { name, kind, given } => write!(
+                f,
+                "{name} is {}, not {}; give it as {}",
+                kind_name(*kind),
+                kind_name(*given),
+                kind_name(*kind)
+            ),
+            Self::NotAnArgument {
+                name,
+                basis,
+                update,
+            } => write!(
+                f,
+                "{name} is not an argument of basis={basis:?} with update={update:?}"
+            ),
+            Self::Shape {
+                name,
+                ndim,
+                expected,
+                got,
+            } if *ndim <= crate::container::MAX_NDIM => write!(
+                f,
+                "{name}: its shape calls for {expected} values, got {got}"
+            ),
+            Self::Shape { name, ndim, .. } => write!(
+                f,
+                "{name} has {ndim} axes; a controller file holds arrays of at most {}",
+                crate::container::MAX_NDIM
+            ),
+            Self::Invalid(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl core::error::Error for SpecError {}

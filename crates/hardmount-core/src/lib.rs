@@ -39,7 +39,7 @@ mod state_space;
 pub use biquad::{Biquad, Cascade, SectionLanes};
 pub use block_diagonal::BlockDiagonal;
 pub use container::FormatError;
-pub use error::{ConfigError, FilterError};
+pub use error::{ConfigError, FilterError, SpecError};
 pub use input_lags::InputLags;
 pub use selftuning::{
     closed_loop::{ClosedLoopConfig, ClosedLoopState, Injection, Record, RunStats},

@@ -12,6 +12,9 @@ use super::basis::BasisSpec;
 use super::update::{UpdateCtx, UpdateSpec};
 use crate::container::{Container, FormatError, Limit, Limits, Writer};
 
+mod builder;
+pub use builder::SpecBuilder;
+
 /// How an entry is stored, and so how a binding converts its argument.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SpecKind {
