@@ -8,7 +8,8 @@
 use std::{borrow::Cow, fmt, path::Path};
 
 use hardmount_core::{
-    container::Writer, Cascade, ConfigError, FilterError, FormatError, Layout, StateSpace,
+    container::Writer, Cascade, ConfigError, FilterError, FormatError, Layout, SpecError,
+    StateSpace,
 };
 use numpy::{
     AllowTypeChange, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayLikeDyn,
@@ -33,6 +34,7 @@ enum Error {
     Filter(FilterError),
     Config(ConfigError),
     Format(FormatError),
+    Spec(SpecError),
     Shape(String),
     /// errno (if any), the reason, the path.
     Io(Option<i32>, String, String),
@@ -60,6 +62,12 @@ impl From<FormatError> for Error {
     }
 }
 
+impl From<SpecError> for Error {
+    fn from(e: SpecError) -> Self {
+        Self::Spec(e)
+    }
+}
+
 impl From<FilterError> for Error {
     fn from(e: FilterError) -> Self {
         Self::Filter(e)
@@ -79,6 +87,7 @@ impl From<Error> for PyErr {
             Error::Filter(e) => PyValueError::new_err(e.to_string()),
             Error::Config(e) => PyValueError::new_err(e.to_string()),
             Error::Format(e) => PyValueError::new_err(e.to_string()),
+            Error::Spec(e) => PyValueError::new_err(e.to_string()),
             Error::Shape(msg) => PyValueError::new_err(msg),
             // OSError(errno, strerror, filename), as Python's own I/O errors.
             Error::Io(errno, reason, path) => match errno {

@@ -5,13 +5,11 @@
 use std::{borrow::Cow, hint::black_box, path::PathBuf, time::Instant};
 
 use hardmount_core::{
-    container::{Container, Limits, Writer, KIND_CONTROLLER},
+    container::Limits,
     fsio,
     selftuning::{
-        basis::BasisSpec,
         n_snapshots,
-        spec::{self, SpecKind},
-        update::UpdateSpec,
+        spec::{SpecBuilder, SpecKind},
     },
     ClosedLoopConfig, ClosedLoopState, Controller, ControllerSpec, Injection, Record,
     SelfTuningConfig, SelfTuningState, SsMatrices,
@@ -130,139 +128,80 @@ fn opt_array<'py>(name: &str, x: Option<&Bound<'py, PyAny>>) -> PyResult<Option<
     }
 }
 
-/// The keyword arguments of a controller as the entries of a controller file, following
-/// the core's table of fields ([`ControllerSpec::fields`]); `w0`, `guard` and `fs` are
-/// taken out. Refuses unknown names and the arguments of an algorithm not chosen.
+/// The keyword arguments of a controller, given to the core's [`SpecBuilder`] by the kind
+/// of each entry ([`ControllerSpec::field`]); `w0`, `guard` and `fs` are taken out.
 fn controller_from_kwargs(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Controller> {
-    let mut f = Writer::new(KIND_CONTROLLER);
-    let (mut w0, mut guard, mut fs, mut given) = (None, None, None, Vec::new());
-    let mut n_act = 0usize;
-    let mut choice = [None::<String>, None::<String>];
-    if let Some(kw) = kwargs {
-        for (k, v) in kw.iter() {
-            let key: String = k.extract()?;
-            match key.as_str() {
-                "w0" => {
-                    if !v.is_none() {
-                        w0 = Some(
-                            float_array("w0", &v)?
-                                .as_array()
-                                .iter()
-                                .copied()
-                                .collect::<Vec<_>>(),
-                        );
-                    }
-                    continue;
-                }
-                "guard" => {
-                    if !v.is_none() {
-                        guard = Some(
-                            v.cast::<PyDict>()
-                                .map_err(|_| {
-                                    Error::Shape("guard must be a dict of guard parameters".into())
-                                })?
-                                .clone(),
-                        );
-                    }
-                    continue;
-                }
-                "fs" => {
-                    if !v.is_none() {
-                        fs = Some(real("fs", &v)?);
-                    }
-                    continue;
-                }
-                _ => {}
+    let mut b = SpecBuilder::new();
+    let (mut w0, mut guard, mut fs) = (None, None, None);
+    for (k, v) in kwargs.into_iter().flat_map(|kw| kw.iter()) {
+        let key: String = k.extract()?;
+        if v.is_none() {
+            // None leaves an argument out; an unknown name is refused all the same.
+            if !matches!(key.as_str(), "w0" | "guard" | "fs") {
+                ControllerSpec::field(&key).map_err(Error::from)?;
             }
-            let Some(field) = ControllerSpec::fields().find(|f| f.name == key) else {
-                let names: Vec<&str> = ControllerSpec::fields().map(|f| f.name).collect();
-                return Err(Error::Shape(format!(
-                    "unknown argument {key:?}; the controller takes {}, w0, guard, fs",
-                    names.join(", ")
-                ))
-                .into());
-            };
-            if v.is_none() {
-                continue;
+            continue;
+        }
+        match key.as_str() {
+            "w0" => {
+                w0 = Some(
+                    float_array("w0", &v)?
+                        .as_array()
+                        .iter()
+                        .copied()
+                        .collect::<Vec<_>>(),
+                )
             }
-            given.push(field.name);
-            match field.kind {
-                SpecKind::Count => {
-                    let n = count(field.name, &v)?;
-                    if field.name == "n_act" {
-                        n_act = n as usize;
-                    }
-                    f.i64(field.name, i64::try_from(n).unwrap_or(i64::MAX));
-                }
-                SpecKind::Scalar => {
-                    f.f64(field.name, &[], &[real(field.name, &v)?]);
-                }
-                SpecKind::Array => {
-                    let a = float_array(field.name, &v)?;
-                    write_array(&mut f, field.name, &a);
-                }
-                SpecKind::ArrayList => {
-                    let list = v.cast::<PyList>().map_err(|_| {
-                        Error::Shape(format!(
-                            "{} must be a list of arrays ({})",
-                            field.name, field.shape
-                        ))
-                    })?;
-                    for (i, item) in list.iter().enumerate() {
-                        let name = format!("{}.{i}", field.name);
-                        let a = float_array(&name, &item)?;
-                        write_array(&mut f, &name, &a);
-                    }
-                }
-                SpecKind::Text => {
-                    let t: String = v
-                        .extract()
-                        .map_err(|_| Error::Shape(format!("{} must be a string", field.name)))?;
-                    choice[usize::from(field.name == "update")] = Some(t.clone());
-                    f.text(field.name, &t);
-                }
+            "guard" => {
+                let d = v
+                    .cast::<PyDict>()
+                    .map_err(|_| Error::Shape("guard must be a dict of guard parameters".into()))?;
+                guard = Some(d.clone());
             }
+            "fs" => fs = Some(real("fs", &v)?),
+            _ => set_entry(&mut b, &key, &v)?,
         }
     }
-    refuse_other_algorithms(&given, &choice)?;
-    let bytes = f.finish();
-    let c = Container::parse_kind(&bytes, KIND_CONTROLLER).map_err(Error::from)?;
-    let spec = ControllerSpec::read(&c).map_err(Error::from)?;
-    let g = guard::from_dict(guard.as_ref(), n_act)?;
+    let spec = b.build().map_err(Error::from)?;
+    let g = guard::from_dict(guard.as_ref(), spec.dims.n_act)?;
     Ok(Controller::new(spec, g, w0.as_deref(), fs).map_err(Error::from)?)
 }
 
-/// An array entry of its own shape (at most 4 axes, as files hold).
-fn write_array(f: &mut Writer, name: &str, a: &ArrayLike<'_>) {
-    let dims: Vec<u64> = a.shape().iter().map(|&d| d as u64).collect();
-    let data: Vec<f64> = a.as_array().iter().copied().collect();
-    f.f64(name, &dims, &data);
-}
-
-/// Each given argument must belong to the controller, the chosen basis or the chosen update.
-fn refuse_other_algorithms(given: &[&str], choice: &[Option<String>; 2]) -> Result<(), Error> {
-    let pick = |names: &[&str], chosen: &Option<String>| {
-        let name = chosen.as_deref().unwrap_or(names[0]);
-        names.iter().position(|n| *n == name)
+/// The argument `key` converted by its entry's kind and given to `b`.
+fn set_entry(b: &mut SpecBuilder, key: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
+    let field = ControllerSpec::field(key).map_err(Error::from)?;
+    let name = field.name;
+    let array = |name: &str, v: &Bound<'_, PyAny>| -> PyResult<(Vec<u64>, Vec<f64>)> {
+        let a = float_array(name, v)?;
+        let dims = a.shape().iter().map(|&d| d as u64).collect();
+        Ok((dims, a.as_array().iter().copied().collect()))
     };
-    let (Some(b), Some(u)) = (
-        pick(BasisSpec::NAMES, &choice[0]),
-        pick(UpdateSpec::NAMES, &choice[1]),
-    ) else {
-        return Ok(()); // an unknown name: the core's reader says which names exist
-    };
-    for name in given {
-        let own = spec::FIELDS.iter().any(|f| f.name == *name)
-            || BasisSpec::FIELDS[b].iter().any(|f| f.name == *name)
-            || UpdateSpec::FIELDS[u].iter().any(|f| f.name == *name);
-        if !own {
-            return Err(Error::Shape(format!(
-                "{name} is not an argument of basis={:?} with update={:?}",
-                BasisSpec::NAMES[b],
-                UpdateSpec::NAMES[u]
-            )));
+    let r = match field.kind {
+        SpecKind::Count => b.set_count(name, count(name, v)?),
+        SpecKind::Scalar => b.set_scalar(name, real(name, v)?),
+        SpecKind::Array => {
+            let (dims, data) = array(name, v)?;
+            b.set_array(name, &dims, &data)
         }
-    }
+        SpecKind::ArrayList => {
+            let list = v.cast::<PyList>().map_err(|_| {
+                Error::Shape(format!("{name} must be a list of arrays ({})", field.shape))
+            })?;
+            b.start_array_list(name).map_err(Error::from)?;
+            for (i, item) in list.iter().enumerate() {
+                let (dims, data) = array(&format!("{name}.{i}"), &item)?;
+                b.push_array_item(name, &dims, &data).map_err(Error::from)?;
+            }
+            Ok(&mut *b)
+        }
+        SpecKind::Text => {
+            let t: String = v
+                .extract()
+                .map_err(|_| Error::Shape(format!("{name} must be a string")))?;
+            b.set_text(name, &t)
+        }
+    };
+    r.map_err(Error::from)?;
     Ok(())
 }
 
