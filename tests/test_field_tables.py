@@ -44,6 +44,19 @@ def test_every_entry_is_documented_and_stubbed(name):
     assert f"{name}:" in STUBS or f"{name}," in STUBS, f"_core.pyi misses {name}"
 
 
+# The C spec builder's setter of each kind of entry.
+C_SETTERS = {"count": "hm_spec_set_count", "scalar": "hm_spec_set_scalar", "array": "hm_spec_set_array",
+             "array list": "hm_spec_push_array", "text": "hm_spec_set_text"}
+
+
+def test_every_kind_of_entry_has_a_c_setter_and_the_builder_is_documented():
+    assert {f["kind"] for f in _core.SPEC_FIELDS} == set(C_SETTERS)
+    declared = set(re.findall(r"\b(hm_spec_\w+)\(", HEADER))
+    assert set(C_SETTERS.values()) | {"hm_spec_create", "hm_spec_build_controller", "hm_spec_destroy"} <= declared
+    for name in sorted(declared):
+        assert f"`{name}(" in EXPORT_DOC, f"docs/export-format.md misses {name}"
+
+
 def test_the_binding_refuses_what_is_not_in_the_table(design_kw):
     with pytest.raises(ValueError, match='unknown argument "h_soss"'):
         _core.SelfTuningController(**design_kw, h_soss=design_kw["h_sos"])

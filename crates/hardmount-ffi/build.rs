@@ -6,6 +6,7 @@ fn main() {
     let dir = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").expect("set by cargo"));
     println!("cargo:rerun-if-changed=src/lib.rs");
     println!("cargo:rerun-if-changed=src/controller.rs");
+    println!("cargo:rerun-if-changed=src/spec.rs");
     println!("cargo:rerun-if-changed=cbindgen.toml");
     let config =
         cbindgen::Config::from_file(dir.join("cbindgen.toml")).expect("valid cbindgen.toml");

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Build the C ABI in release and run the C tests against the static and shared library:
-# tests/c/test_ss.c (state-space filter) and tests/c/test_controller.c (the paper's
+# tests/c/test_ss.c (state-space filter), tests/c/test_controller.c (the paper's
 # self-tuning controller loaded from a file exported by Python, checked against the
-# Python/Rust outputs that tests/c/make_fixture.py writes).
+# Python/Rust outputs that tests/c/make_fixture.py writes) and tests/c/test_spec.c (the spec
+# builder: other bases and update algorithms, against files of the same specs).
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -16,14 +17,14 @@ cargo build --manifest-path "$root/Cargo.toml" -p hardmount-ffi --release
 mkdir -p "$out"
 "$python" "$root/tests/c/make_fixture.py" "$out"
 
-for t in test_ss test_controller; do
+for t in test_ss test_controller test_spec; do
     "$cc" "${cflags[@]}" "$root/tests/c/$t.c" "$lib/libhardmount_ffi.a" \
         -lm -lpthread -ldl -o "$out/${t}_static"
     "$cc" "${cflags[@]}" "$root/tests/c/$t.c" -L "$lib" -lhardmount_ffi \
         -Wl,-rpath,"$lib" -lm -o "$out/${t}_shared"
 done
 
-for t in test_ss test_controller; do
+for t in test_ss test_controller test_spec; do
     for kind in static shared; do
         echo "$t ($kind):" && "$out/${t}_$kind" "$out"
     done

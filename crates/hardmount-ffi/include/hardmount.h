@@ -75,6 +75,12 @@
 #define HM_ERR_HANDLE 10
 
 /*
+ A spec entry (`hm_spec_*`) that does not fit: a name no entry has, a value of another
+ kind than the entry's, or an entry of a basis or update algorithm that was not chosen.
+ */
+#define HM_ERR_ARGUMENT 11
+
+/*
  A sensor sample was NaN or infinite (the sample was skipped).
  */
 #define HM_FAULT_NONFINITE_INPUT (1 << 0)
@@ -134,6 +140,11 @@
  initial weights, guard rails and identity).
  */
 typedef struct HmController HmController;
+
+/*
+ Opaque controller spec under construction: the entries given so far.
+ */
+typedef struct HmSpec HmSpec;
 
 /*
  Opaque state-space filter: coefficients plus one state vector.
@@ -216,7 +227,9 @@ typedef struct HmGuardParams {
  three error-filter banks), as `hardmount.selftuning.design.SelfTuningDesign.
  kernel_arguments()` gives them: sections are rows `[b0, b1, b2, 1, a1, a2]` (scipy sos),
  matrices row-major. Any other controller (another basis, update algorithm or number of
- banks) is built from its controller file (`hm_controller_create_from_file`).
+ banks) is built from its controller file (`hm_controller_create_from_file`) or entry by
+ entry (`hm_spec_create`, `hm_spec_build_controller`), through which this struct is built
+ too.
  */
 typedef struct HmControllerParams {
   /*
@@ -659,6 +672,125 @@ int32_t hm_checkpoint_save(struct HmController *h, const char *path);
  NUL-terminated string.
  */
 int32_t hm_checkpoint_load(struct HmController *h, const char *path);
+
+/*
+ A new, empty spec in `*out`. Give its entries with `hm_spec_set_*` and
+ `hm_spec_push_array`, build controllers with `hm_spec_build_controller` (as many as
+ wanted), and free it with `hm_spec_destroy`.
+
+ # Safety
+ `out` must be NULL or point to a writable `HmSpec *`.
+ */
+int32_t hm_spec_create(struct HmSpec **out);
+
+/*
+ Set the count entry `name` (`n_ref`, `fir_taps`, `laguerre_order`, ...). Refused with
+ `HM_ERR_ARGUMENT` when no entry has this name or it is not a count; its range is checked
+ when the controller is built. Setting an entry again replaces it.
+
+ # Safety
+ `spec` must be NULL or a live handle used by no other thread; `name` NULL or a
+ NUL-terminated string.
+ */
+int32_t hm_spec_set_count(struct HmSpec *spec, const char *name, uint64_t value);
+
+/*
+ Set the scalar entry `name` (`mu_bar`, `eps`, `beta`, `laguerre_pole`, ...); refusals as
+ `hm_spec_set_count`.
+
+ # Safety
+ As `hm_spec_set_count`.
+ */
+int32_t hm_spec_set_scalar(struct HmSpec *spec, const char *name, double value);
+
+/*
+ Set the array entry `name` to the `rows x cols` row-major doubles at `data` (copied):
+ `h_sos` (sections x 6), `mix_b`, `fb_gain`, ... Refused with `HM_ERR_ARGUMENT` as
+ `hm_spec_set_count`; the shape the entry needs is checked when the controller is built
+ (`HM_ERR_DIMENSION`). Entries of more axes: `hm_spec_set_array_nd`.
+
+ # Safety
+ As `hm_spec_set_count`; `data` must point to `rows * cols` doubles (or be NULL when
+ that is 0).
+ */
+int32_t hm_spec_set_array(struct HmSpec *spec,
+                          const char *name,
+                          const double *data,
+                          size_t rows,
+                          size_t cols);
+
+/*
+ Set the array entry `name` of `ndim` axes (at most 4) of the sizes at `shape` to the
+ row-major doubles at `data`: `sec_sos` is (n_sens, n_act, n_sections, 6). Otherwise as
+ `hm_spec_set_array`.
+
+ # Safety
+ As `hm_spec_set_count`; `shape` must point to `ndim` sizes (or be NULL with `ndim` 0)
+ and `data` to their product of doubles (or be NULL when that is 0).
+ */
+int32_t hm_spec_set_array_nd(struct HmSpec *spec,
+                             const char *name,
+                             const double *data,
+                             const size_t *shape,
+                             size_t ndim);
+
+/*
+ Append one `rows x cols` array to the list entry `name`: the error-filter banks
+ `deriv_sos` (sections x 6 each, in order; stored as `deriv_sos.0`, `deriv_sos.1`, ...).
+ Otherwise as `hm_spec_set_array`.
+
+ # Safety
+ As `hm_spec_set_array`.
+ */
+int32_t hm_spec_push_array(struct HmSpec *spec,
+                           const char *name,
+                           const double *data,
+                           size_t rows,
+                           size_t cols);
+
+/*
+ Set the text entry `name`: `basis` (`"generalized_fir"`, the default, `"tapped_delay"`,
+ `"laguerre"`, `"kautz"`) or `update` (`"felms"`, the default, `"fxlms"`, `"hybrid"`,
+ `"mfxrls"`). Refusals as `hm_spec_set_count`; an unknown algorithm is refused when the
+ controller is built (`HM_ERR_CONFIG`, with the names this library knows).
+
+ # Safety
+ As `hm_spec_set_count`; `value` must be NULL or a NUL-terminated string.
+ */
+int32_t hm_spec_set_text(struct HmSpec *spec, const char *name, const char *value);
+
+/*
+ Build a controller from the spec into `*out` (the spec is unchanged and may build
+ more). Refused: an entry of a basis or update algorithm that was not chosen
+ (`HM_ERR_ARGUMENT`), an entry of the wrong shape (`HM_ERR_DIMENSION`), a missing entry or
+ one that does not make a valid controller (`HM_ERR_CONFIG`), each with its reason in
+ `hm_last_error`; `*out` is untouched then. The checks are those of a controller file's
+ entries.
+
+ `guard` NULL: the default guard rails (`hm_guard_defaults`). `w0` NULL (with `w0_len`
+ 0): zero initial weights; else `w0_len` must be the controller's number of weights.
+ `fs`: the sample rate in Hz the filters were designed for, or 0 if unknown.
+
+ # Safety
+ `spec` must be NULL or a live handle used by no other thread; `guard` NULL or a valid
+ `HmGuardParams` whose `u_max` is NULL or holds `n_act` doubles; `w0` NULL or `w0_len`
+ doubles; `out` NULL or a writable `HmController *`.
+ */
+int32_t hm_spec_build_controller(struct HmSpec *spec,
+                                 const struct HmGuardParams *guard_params,
+                                 const double *w0,
+                                 size_t w0_len,
+                                 double fs,
+                                 struct HmController **out);
+
+/*
+ Free a spec: `HM_OK`; NULL is ignored. A destroyed or foreign handle is refused with
+ `HM_ERR_HANDLE` and nothing is freed.
+
+ # Safety
+ `spec` must be NULL or point to at least 8 readable bytes; it is invalid afterwards.
+ */
+int32_t hm_spec_destroy(struct HmSpec *spec);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -10,14 +10,14 @@ use std::{
 };
 
 use hardmount_core::{
-    container::Limits, flags, fsio, BadDataPolicy, ConfigError, Controller, ControllerSpec, Dims,
-    FeedbackSpec, FormatError, GuardConfig, Matrices, SelfTuningState,
+    container::Limits, flags, fsio, selftuning::spec::SpecBuilder, BadDataPolicy, ConfigError,
+    Controller, ControllerSpec, FormatError, GuardConfig, SelfTuningState,
 };
 
 use crate::{
-    create_handle, destroy_handle, fail, guard, handle_mut, handle_ref, input, len, output, Handle,
-    HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT, HM_ERR_IO, HM_ERR_MISMATCH, HM_ERR_NONFINITE,
-    HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
+    create_handle, destroy_handle, fail, guard, handle_mut, handle_ref, input, len, output, spec,
+    Handle, HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT, HM_ERR_IO, HM_ERR_MISMATCH,
+    HM_ERR_NONFINITE, HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
 };
 
 /// A sensor sample was NaN or infinite (the sample was skipped).
@@ -87,7 +87,9 @@ pub struct HmGuardParams {
 /// three error-filter banks), as `hardmount.selftuning.design.SelfTuningDesign.
 /// kernel_arguments()` gives them: sections are rows `[b0, b1, b2, 1, a1, a2]` (scipy sos),
 /// matrices row-major. Any other controller (another basis, update algorithm or number of
-/// banks) is built from its controller file (`hm_controller_create_from_file`).
+/// banks) is built from its controller file (`hm_controller_create_from_file`) or entry by
+/// entry (`hm_spec_create`, `hm_spec_build_controller`), through which this struct is built
+/// too.
 #[repr(C)]
 #[derive(Debug, Clone, Copy)]
 pub struct HmControllerParams {
@@ -169,12 +171,21 @@ pub struct HmController {
     poisoned: bool,
 }
 
+impl HmController {
+    pub(crate) fn new(ctl: Controller) -> Self {
+        Self {
+            ctl,
+            poisoned: false,
+        }
+    }
+}
+
 impl Handle for HmController {
     const MAGIC: u64 = u64::from_le_bytes(*b"hm:ctl:1");
     const WHAT: &'static str = "controller";
 }
 
-fn format_err(e: FormatError) -> i32 {
+pub(crate) fn format_err(e: FormatError) -> i32 {
     let code = match e {
         FormatError::UnsupportedVersion { .. } => HM_ERR_VERSION,
         FormatError::Config(
@@ -192,10 +203,9 @@ fn io_err(path: &Path) -> impl FnOnce(io::Error) -> i32 + '_ {
 }
 
 fn from_bytes(bytes: &[u8]) -> Result<HmController, i32> {
-    Ok(HmController {
-        ctl: Controller::from_bytes(bytes).map_err(format_err)?,
-        poisoned: false,
-    })
+    Ok(HmController::new(
+        Controller::from_bytes(bytes).map_err(format_err)?,
+    ))
 }
 
 /// A Rust path from a C string.
@@ -315,33 +325,13 @@ fn guard_params(g: &GuardConfig) -> HmGuardParams {
     }
 }
 
-/// `n_sections` rows of six at `p`.
-///
-/// # Safety
-/// As [`input`] for `6 n` doubles.
-unsafe fn sos_rows(what: &str, p: *const f64, n: usize) -> Result<Vec<[f64; 6]>, i32> {
-    // SAFETY: forwarded from the caller.
-    let v = unsafe { input(p, len(n, 6)?) }.map_err(|c| fail(c, format!("{what} is NULL")))?;
-    Ok(v.as_chunks::<6>().0.to_vec())
-}
-
-/// # Safety
-/// As [`input`] for `rows * cols` doubles.
-unsafe fn matrix<'a>(
-    what: &str,
-    p: *const f64,
-    rows: usize,
-    cols: usize,
-) -> Result<&'a [f64], i32> {
-    let n = len(rows, cols).map_err(|c| fail(c, format!("{what}: size overflows")))?;
-    // SAFETY: forwarded from the caller.
-    unsafe { input(p, n) }.map_err(|c| fail(c, format!("{what} is NULL")))
-}
-
 /// # Safety
 /// `g` must be NULL or point to a valid `HmGuardParams` whose `u_max` is NULL or holds
 /// `n_act` doubles.
-unsafe fn guard_config(g: *const HmGuardParams, n_act: usize) -> Result<GuardConfig, i32> {
+pub(crate) unsafe fn guard_config(
+    g: *const HmGuardParams,
+    n_act: usize,
+) -> Result<GuardConfig, i32> {
     // SAFETY: the caller guarantees `g` is NULL or valid.
     let Some(g) = (unsafe { g.as_ref() }) else {
         return Ok(GuardConfig::default());
@@ -400,69 +390,78 @@ pub unsafe extern "C" fn hm_controller_create(
     let made = || {
         // SAFETY: the caller guarantees `params` is NULL or valid.
         let p = unsafe { params.as_ref() }.ok_or_else(|| fail(HM_ERR_NULL, "params is NULL"))?;
-        let (nr, ns, na, nm) = (p.n_ref, p.n_sens, p.n_act, p.mix_states);
-        let ns3 = ns
-            .checked_mul(3)
-            .ok_or_else(|| fail(HM_ERR_DIMENSION, "n_sens overflows"))?;
         // SAFETY: the caller guarantees each pointer holds the documented count.
-        let (h, n, d, ma, mb, mc, md, fb, g, w0, gc) = unsafe {
-            (
-                sos_rows("h_sos", p.h_sos, p.h_sections)?,
-                sos_rows("n_sos", p.n_sos, p.n_sections)?,
-                [
-                    sos_rows("deriv_sos[0]", p.deriv_sos[0], p.deriv_sections[0])?,
-                    sos_rows("deriv_sos[1]", p.deriv_sos[1], p.deriv_sections[1])?,
-                    sos_rows("deriv_sos[2]", p.deriv_sos[2], p.deriv_sections[2])?,
-                ],
-                matrix("mix_a", p.mix_a, nm, nm)?,
-                matrix("mix_b", p.mix_b, nm, ns3)?,
-                matrix("mix_c", p.mix_c, na, nm)?,
-                matrix("mix_d", p.mix_d, na, ns3)?,
-                match (p.fb_sos.is_null(), p.fb_sections) {
-                    (true, 0) => None,
-                    _ => Some(sos_rows("fb_sos", p.fb_sos, p.fb_sections)?),
-                },
-                match p.fb_gain.is_null() {
-                    true => None,
-                    false => Some(matrix("fb_gain", p.fb_gain, na, ns)?),
-                },
-                match p.w0.is_null() {
-                    true => None,
-                    false => Some(matrix("w0", p.w0, na, 2usize.saturating_mul(nr))?),
-                },
-                guard_config(p.guard, na)?,
-            )
+        let spec = unsafe { paper_spec(p) }?;
+        let w0 = match p.w0.is_null() {
+            true => None,
+            false => {
+                let n = usize::try_from(spec.basis.n_regressor(spec.dims))
+                    .ok()
+                    .and_then(|r| len(spec.dims.n_act, r).ok())
+                    .ok_or_else(|| fail(HM_ERR_DIMENSION, "w0: size overflows"))?;
+                // SAFETY: `n` doubles at `w0` by the caller's guarantee.
+                Some(unsafe { input(p.w0, n) }?)
+            }
         };
-        let spec = ControllerSpec::generalized_fir_felms(
-            Dims {
-                n_ref: nr,
-                n_sens: ns,
-                n_act: na,
-            },
-            h,
-            p.beta,
-            n,
-            d.to_vec(),
-            Matrices {
-                n_states: nm,
-                a: ma.to_vec(),
-                b: mb.to_vec(),
-                c: mc.to_vec(),
-                d: md.to_vec(),
-            },
-            FeedbackSpec::from_parts(fb, g.map(<[f64]>::to_vec)),
-            p.mu_bar,
-            p.eps,
-        );
         let fs = (p.fs.is_finite() && p.fs > 0.0).then_some(p.fs);
-        let ctl = Controller::new(spec, gc, w0, fs).map_err(format_err)?;
-        Ok(HmController {
-            ctl,
-            poisoned: false,
-        })
+        // SAFETY: the caller guarantees `guard` is NULL or valid.
+        unsafe { spec::controller(spec, p.guard, w0, fs) }
     };
     // SAFETY: forwarded from the caller.
     unsafe { create_handle(status_out, made) }
+}
+
+/// The spec of `p`, given entry by entry to the core's builder (the route of
+/// `hm_spec_build_controller` and of a controller file).
+///
+/// # Safety
+/// Every pointer of `p` must hold the count documented on its field.
+unsafe fn paper_spec(p: &HmControllerParams) -> Result<ControllerSpec, i32> {
+    let mut b = SpecBuilder::new();
+    let (ns, na, nm) = (p.n_sens, p.n_act, p.mix_states);
+    let ns3 = ns
+        .checked_mul(3)
+        .ok_or_else(|| fail(HM_ERR_DIMENSION, "n_sens overflows"))?;
+    for (name, n) in [("n_ref", p.n_ref), ("n_sens", ns), ("n_act", na)] {
+        b.set_count(name, n as u64).map_err(spec::spec_err)?;
+    }
+    for (name, v) in [("beta", p.beta), ("mu_bar", p.mu_bar), ("eps", p.eps)] {
+        b.set_scalar(name, v).map_err(spec::spec_err)?;
+    }
+    let mut arrays = vec![
+        ("h_sos", p.h_sos, p.h_sections, 6),
+        ("n_sos", p.n_sos, p.n_sections, 6),
+        ("mix_a", p.mix_a, nm, nm),
+        ("mix_b", p.mix_b, nm, ns3),
+        ("mix_c", p.mix_c, na, nm),
+        ("mix_d", p.mix_d, na, ns3),
+    ];
+    if !(p.fb_sos.is_null() && p.fb_sections == 0) {
+        arrays.push(("fb_sos", p.fb_sos, p.fb_sections, 6));
+    }
+    if !p.fb_gain.is_null() {
+        arrays.push(("fb_gain", p.fb_gain, na, ns));
+    }
+    for (name, data, rows, cols) in arrays {
+        // SAFETY: forwarded from the caller.
+        let v = unsafe { spec::matrix(name, data, rows, cols) }?;
+        b.set_array(name, &[rows as u64, cols as u64], v)
+            .map_err(spec::spec_err)?;
+    }
+    for (k, (&data, &rows)) in p.deriv_sos.iter().zip(&p.deriv_sections).enumerate() {
+        // SAFETY: forwarded from the caller.
+        let v = unsafe {
+            spec::matrix(
+                ["deriv_sos[0]", "deriv_sos[1]", "deriv_sos[2]"][k],
+                data,
+                rows,
+                6,
+            )
+        }?;
+        b.push_array_item("deriv_sos", &[rows as u64, 6], v)
+            .map_err(spec::spec_err)?;
+    }
+    b.build().map_err(spec::spec_err)
 }
 
 /// Borrow a live handle (`HM_ERR_NULL`, or `HM_ERR_HANDLE` for a destroyed or foreign

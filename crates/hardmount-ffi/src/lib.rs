@@ -1,7 +1,7 @@
 //! C ABI for hardmount-core: the self-tuning controller (`hm_controller_*`, loaded from an
 //! exported controller file or built from arrays, with its guard rails and weight
-//! checkpoints, `controller.rs`) and a discrete state-space filter (`hm_ss_*`), each behind
-//! an opaque handle.
+//! checkpoints, `controller.rs`), its spec given entry by entry (`hm_spec_*`, `spec.rs`) and
+//! a discrete state-space filter (`hm_ss_*`), each behind an opaque handle.
 //!
 //! Conventions: matrices are row-major `double` arrays with python-control's shapes
 //! (A n x n, B n x p, C q x n, D q x p). A pointer may be NULL only where its array has zero
@@ -59,9 +59,14 @@ pub const HM_ERR_MISMATCH: i32 = 9;
 /// (NULL excepted); one handle used by two threads at once, or destroyed while another
 /// thread uses it.
 pub const HM_ERR_HANDLE: i32 = 10;
+/// A spec entry (`hm_spec_*`) that does not fit: a name no entry has, a value of another
+/// kind than the entry's, or an entry of a basis or update algorithm that was not chosen.
+pub const HM_ERR_ARGUMENT: i32 = 11;
 
 mod controller;
+mod spec;
 pub use controller::*;
+pub use spec::*;
 
 /// Opaque state-space filter: coefficients plus one state vector.
 pub struct HmStateSpace {
@@ -170,6 +175,7 @@ pub extern "C" fn hm_status_message(status: i32) -> *const c_char {
         HM_ERR_CONFIG => "not a valid controller\0",
         HM_ERR_MISMATCH => "checkpoint does not fit this controller\0",
         HM_ERR_HANDLE => "not a live handle of this type (destroyed or foreign)\0",
+        HM_ERR_ARGUMENT => "not an entry of the controller spec, or not of this kind\0",
         _ => "unknown status\0",
     };
     s.as_ptr().cast()

@@ -7,7 +7,7 @@ use hardmount_core::selftuning::{
     file::{self, Checkpoint},
     guard::{FieldKind, GuardValue},
 };
-use hardmount_core::SelfTuningConfig;
+use hardmount_core::{Dims, FeedbackSpec, Matrices, SelfTuningConfig};
 use proptest::prelude::*;
 
 use super::*;
