@@ -18,11 +18,14 @@
 //! - [`simd`]: runtime CPU dispatch (feature `simd`): the step and the closed loop run with
 //!   AVX-512 or AVX2 + FMA where the CPU has them, else on the portable scalar path.
 //! - `fsio` (feature `std`): the atomic writer and the bounded reader of those files.
+//! - `bench` (feature `std`): the timing loops of `hardmount bench`.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
 
 extern crate alloc;
 
+#[cfg(any(test, feature = "std"))]
+pub mod bench;
 mod biquad;
 mod block_diagonal;
 pub mod container;

@@ -2,9 +2,10 @@
 //! timing helpers: arguments are converted and checked for shape here, everything else is
 //! the core's.
 
-use std::{borrow::Cow, hint::black_box, path::PathBuf, time::Instant};
+use std::{borrow::Cow, path::PathBuf};
 
 use hardmount_core::{
+    bench,
     container::Limits,
     fsio,
     selftuning::{
@@ -798,35 +799,11 @@ fn bench_controller_step<'py>(
     inputs: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let c = controller.ctl.config();
-    let mut state = controller.ctl.state().clone();
-    let (nr, ns) = (c.n_ref(), c.n_sens());
     let x = float_array("inputs", inputs)?;
-    let x = view(
-        "inputs",
-        &x,
-        &["n_samples", "n_ref + n_sens"],
-        &[Dim::Any, Dim::Is(nr + ns)],
-    )?;
-    let times = py.detach(|| {
-        let mut u = vec![0.0; c.n_act()];
-        let mut empty: Vec<f64> = (0..1001)
-            .map(|_| {
-                let t = Instant::now();
-                black_box(&t);
-                t.elapsed().as_nanos() as f64
-            })
-            .collect();
-        empty.sort_by(f64::total_cmp);
-        let overhead = empty[empty.len() / 2];
-        let mut times = Vec::with_capacity(x.len() / (nr + ns));
-        for x in x.chunks_exact(nr + ns) {
-            let (a0, a1) = x.split_at(nr);
-            let t = Instant::now();
-            black_box(c.step(&mut state, black_box(a0), black_box(a1), &mut u));
-            times.push(t.elapsed().as_nanos() as f64 - overhead);
-        }
-        times
-    });
+    let want = [Dim::Any, Dim::Is(c.n_ref() + c.n_sens())];
+    let x = view("inputs", &x, &["n_samples", "n_ref + n_sens"], &want)?;
+    let state = controller.ctl.state();
+    let times = py.detach(|| bench::controller_step_ns(c, state, &x));
     Ok(PyArray1::from_vec(py, times))
 }
 
@@ -842,32 +819,13 @@ fn bench_closed_loop(
 ) -> PyResult<f64> {
     let c = &closed_loop.config;
     let a0 = float_array("a0", a0)?;
-    let a0_ = view(
-        "a0",
-        &a0,
-        &["n_ref", "n_samples"],
-        &[Dim::Is(c.n_floor()), Dim::Any],
-    )?;
+    let want = [Dim::Is(c.n_floor()), Dim::Any];
+    let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &want)?;
     let n = a0.shape()[1];
     finite("a0", &a0_, n)?;
-    let decimate = 64;
-    let nw = c.controller().n_weights();
-    let base = &closed_loop.state;
-    let best = py
-        .detach(|| {
-            let (mut j, mut w) = (vec![0.0; n], vec![0.0; n_snapshots(n, decimate) * nw]);
-            let mut best = f64::INFINITY;
-            for _ in 0..repeats.max(1) {
-                let mut state = base.clone();
-                let t = Instant::now();
-                c.run(&mut state, &a0_, None, None, &mut j, &mut w, decimate)?;
-                best = best.min(t.elapsed().as_secs_f64());
-                black_box(&j);
-            }
-            Ok::<_, hardmount_core::ConfigError>(best)
-        })
-        .map_err(Error::from)?;
-    Ok(best)
+    let state = &closed_loop.state;
+    let best = py.detach(|| bench::closed_loop_seconds(c, state, &a0_, n, repeats));
+    Ok(best.map_err(Error::from)?)
 }
 
 /// Add the classes and functions of this file to the module.

@@ -1149,3 +1149,20 @@ fn controller_takes_the_normalized_step_of_each_algorithm() {
         assert!(moved > 30, "the weights moved on {moved} samples of 40");
     }
 }
+
+/// The bench's timing loops run on copies: what they time is unchanged.
+#[test]
+fn bench_timers_leave_the_states_alone() {
+    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), matrices(&mimo_plant(), 6)).unwrap();
+    let state = cl.new_state();
+    let c = cl.controller();
+    let inputs = vec![0.1; 50 * (c.n_ref() + c.n_sens())];
+    let times = crate::bench::controller_step_ns(c, state.controller(), &inputs);
+    assert_eq!(times.len(), 50);
+    assert!(times.iter().all(|t| t.is_finite()));
+    let a0 = test_noise(3, cl.n_floor() * 200);
+    let before = state.clone();
+    let s = crate::bench::closed_loop_seconds(&cl, &state, &a0, 200, 2).unwrap();
+    assert!(s.is_finite() && s >= 0.0);
+    assert_eq!(state, before);
+}

@@ -1,0 +1,67 @@
+//! Timing loops of `hardmount bench` (feature `std`: they read the clock): the controller's
+//! step one sample at a time, and the closed loop's run. They work on copies of the states
+//! they are given, so what is timed is unchanged.
+
+use std::{hint::black_box, time::Instant, vec, vec::Vec};
+
+use crate::selftuning::n_snapshots;
+use crate::{ClosedLoopConfig, ClosedLoopState, ConfigError, SelfTuningConfig, SelfTuningState};
+
+/// Decimation of the weight history in [`closed_loop_seconds`]'s runs.
+pub const CLOSED_LOOP_DECIMATE: usize = 64;
+
+/// Nanoseconds of each step of `config` over `inputs`, rows of `n_ref + n_sens` values
+/// `[a0(k), a1(k)]`, timed one by one from a copy of `state`. Each step is bracketed by two
+/// `Instant::now()` calls; the median cost of an empty pair (measured just before) is
+/// subtracted, so single entries may be slightly negative. A last partial row is ignored.
+pub fn controller_step_ns(
+    config: &SelfTuningConfig,
+    state: &SelfTuningState,
+    inputs: &[f64],
+) -> Vec<f64> {
+    let mut state = state.clone();
+    let (nr, ns) = (config.n_ref(), config.n_sens());
+    let mut u = vec![0.0; config.n_act()];
+    let mut empty: Vec<f64> = (0..1001)
+        .map(|_| {
+            let t = Instant::now();
+            black_box(&t);
+            t.elapsed().as_nanos() as f64
+        })
+        .collect();
+    empty.sort_by(f64::total_cmp);
+    let overhead = empty[empty.len() / 2];
+    let mut times = Vec::with_capacity(inputs.len() / (nr + ns));
+    for x in inputs.chunks_exact(nr + ns) {
+        let (a0, a1) = x.split_at(nr);
+        let t = Instant::now();
+        black_box(config.step(&mut state, black_box(a0), black_box(a1), &mut u));
+        times.push(t.elapsed().as_nanos() as f64 - overhead);
+    }
+    times
+}
+
+/// Best wall-clock seconds of `config.run` on `a0` (`n_floor x n_samples`, channel-major;
+/// decimation [`CLOSED_LOOP_DECIMATE`]) over `repeats` runs (at least one), each from a
+/// fresh copy of `state`.
+pub fn closed_loop_seconds(
+    config: &ClosedLoopConfig,
+    state: &ClosedLoopState,
+    a0: &[f64],
+    n_samples: usize,
+    repeats: usize,
+) -> Result<f64, ConfigError> {
+    let decimate = CLOSED_LOOP_DECIMATE;
+    let nw = config.controller().n_weights();
+    let mut j = vec![0.0; n_samples];
+    let mut w = vec![0.0; n_snapshots(n_samples, decimate) * nw];
+    let mut best = f64::INFINITY;
+    for _ in 0..repeats.max(1) {
+        let mut s = state.clone();
+        let t = Instant::now();
+        config.run(&mut s, a0, None, None, &mut j, &mut w, decimate)?;
+        best = best.min(t.elapsed().as_secs_f64());
+        black_box(&j);
+    }
+    Ok(best)
+}
