@@ -45,7 +45,7 @@ pub use container::FormatError;
 pub use error::{ConfigError, FilterError, SpecError};
 pub use input_lags::InputLags;
 pub use selftuning::{
-    closed_loop::{ClosedLoopConfig, ClosedLoopState, Injection, Record, RunStats},
+    closed_loop::{ClosedLoopConfig, ClosedLoopState, Injection, Record, RunOutput, RunStats},
     controller::Controller,
     guard::{flags, BadDataPolicy, GuardConfig, GuardState},
     ControllerSpec, Dims, FeedbackSpec, Matrices, SelfTuningConfig, SelfTuningState, SsMatrices,

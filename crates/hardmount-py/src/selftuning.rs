@@ -12,8 +12,8 @@ use hardmount_core::{
         n_snapshots,
         spec::{SpecBuilder, SpecKind},
     },
-    ClosedLoopConfig, ClosedLoopState, Controller, ControllerSpec, Injection, Record,
-    SelfTuningConfig, SelfTuningState, SsMatrices,
+    ClosedLoopConfig, ClosedLoopState, Controller, ControllerSpec, Injection, SelfTuningConfig,
+    SelfTuningState, SsMatrices,
 };
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::{
@@ -672,57 +672,31 @@ controller_pymethods! {
         let n1_ = optional_signal("n1", &n1, "n_sens", ns, n)?;
         let o0_ = optional_signal("a0_override", &o0, "n_ref", nr, n)?;
         let o1_ = optional_signal("a1_override", &o1, "n_sens", ns, n)?;
-        let nw = ctrl.n_weights();
-        let snaps = n_snapshots(n, decimate);
-        let counts_before = *self.state.controller().guard().counts();
+        let inj = Injection {
+            n0: n0_.as_deref(),
+            n1: n1_.as_deref(),
+            a0_override: o0_.as_deref(),
+            a1_override: o1_.as_deref(),
+        };
         let state = &mut self.state;
-        let rec_n = if record { n } else { 0 };
-        let (j, w, peak, u, a1m, masks, stats) = py
-            .detach(|| {
-                let (mut j, mut w) = (vec![0.0; n], vec![0.0; snaps * nw]);
-                let mut peak = vec![0.0; na];
-                let (mut u, mut a1m, mut masks) = (
-                    vec![0.0; na * rec_n],
-                    vec![0.0; ns * rec_n],
-                    vec![0u32; rec_n],
-                );
-                let inj = Injection {
-                    n0: n0_.as_deref(),
-                    n1: n1_.as_deref(),
-                    a0_override: o0_.as_deref(),
-                    a1_override: o1_.as_deref(),
-                };
-                let mut rec = Record {
-                    u: record.then_some(&mut u[..]),
-                    a1m: record.then_some(&mut a1m[..]),
-                    faults: record.then_some(&mut masks[..]),
-                    u_max_abs: Some(&mut peak),
-                };
-                let stats = c.run_with(state, &a0_, &inj, &mut j, &mut w, decimate, &mut rec)?;
-                Ok::<_, hardmount_core::ConfigError>((j, w, peak, u, a1m, masks, stats))
-            })
+        let r = py
+            .detach(|| c.run_collected(state, &a0_, &inj, decimate, record))
             .map_err(Error::from)?;
-        let cs = self.state.controller();
-        let delta: Vec<u64> = cs
-            .guard()
-            .counts()
-            .iter()
-            .zip(&counts_before)
-            .map(|(a, b)| a - b)
-            .collect();
+        let (nw, cs) = (ctrl.n_weights(), self.state.controller());
         let out = PyDict::new(py);
-        out.set_item("J", PyArray1::from_vec(py, j))?;
-        out.set_item("w_hist", PyArray1::from_vec(py, w).reshape([snaps, nw])?)?;
+        out.set_item("J", PyArray1::from_vec(py, r.j))?;
+        let snaps = n_snapshots(n, decimate);
+        out.set_item("w_hist", PyArray1::from_vec(py, r.w_hist).reshape([snaps, nw])?)?;
         out.set_item("w_final", PyArray1::from_slice(py, cs.weights()))?;
-        out.set_item("u_max_abs", PyArray1::from_vec(py, peak))?;
-        out.set_item("nonfinite_u", stats.nonfinite_u)?;
-        out.set_item("fault_counts", guard::counts_dict(py, &delta)?)?;
+        out.set_item("u_max_abs", PyArray1::from_vec(py, r.u_max_abs))?;
+        out.set_item("nonfinite_u", r.stats.nonfinite_u)?;
+        out.set_item("fault_counts", guard::counts_dict(py, &r.fault_counts)?)?;
         out.set_item("faults", cs.faults())?;
         out.set_item("faults_latched", cs.faults_latched())?;
         if record {
-            out.set_item("u", PyArray1::from_vec(py, u).reshape([na, n])?)?;
-            out.set_item("a1m", PyArray1::from_vec(py, a1m).reshape([ns, n])?)?;
-            out.set_item("fault_mask", PyArray1::from_vec(py, masks))?;
+            out.set_item("u", PyArray1::from_vec(py, r.u).reshape([na, n])?)?;
+            out.set_item("a1m", PyArray1::from_vec(py, r.a1m).reshape([ns, n])?)?;
+            out.set_item("fault_mask", PyArray1::from_vec(py, r.fault_mask))?;
         }
         Ok(out)
     }

@@ -65,6 +65,27 @@ pub struct RunStats {
     pub nonfinite_u: u64,
 }
 
+/// Everything [`ClosedLoopConfig::run_collected`] returns, allocated at the sizes of its run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RunOutput {
+    /// The normalized cost per sample (`N`).
+    pub j: Vec<f64>,
+    /// The weight snapshots (`n_snapshots(N, decimate) x n_weights`).
+    pub w_hist: Vec<f64>,
+    /// The largest `|u_i|` given to the plant, per actuator (`n_act`).
+    pub u_max_abs: Vec<f64>,
+    /// With `record`: `u` given to the plant (`n_act x N`); else empty.
+    pub u: Vec<f64>,
+    /// With `record`: the measured `a1` (`n_sens x N`); else empty.
+    pub a1m: Vec<f64>,
+    /// With `record`: the fault bits of each sample (`N`); else empty.
+    pub fault_mask: Vec<u32>,
+    /// Samples on which each fault flag was raised in this run.
+    pub fault_counts: [u64; guard::flags::COUNT],
+    /// What the run counted.
+    pub stats: RunStats,
+}
+
 /// Controller state, plant state and the per-sample scratch of one closed loop.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClosedLoopState {
@@ -572,6 +593,56 @@ impl ClosedLoopConfig {
         self.d_u_panels
             .add_mul(a, &s.plant_in[self.n_known..], &mut s.a1);
         measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
+    }
+
+    /// [`Self::run_with`] with its outputs allocated here, for `a0` (`n_floor x N`): the
+    /// record (`u`, `a1m`, the fault bits) only when `record`, `u_max_abs` always.
+    pub fn run_collected(
+        &self,
+        state: &mut ClosedLoopState,
+        a0: &[f64],
+        inj: &Injection<'_>,
+        decimate: usize,
+        record: bool,
+    ) -> Result<RunOutput, ConfigError> {
+        let c = &self.controller;
+        let n = a0.len() / self.n_floor.max(1);
+        let (ns, na) = (c.dims.n_sens, c.dims.n_act);
+        let rec_n = if record { n } else { 0 };
+        let before = *state.controller.guard().counts();
+        let mut out = RunOutput {
+            j: vec![0.0; n],
+            w_hist: vec![0.0; n_snapshots(n, decimate) * c.n_weights()],
+            u_max_abs: vec![0.0; na],
+            u: vec![0.0; na * rec_n],
+            a1m: vec![0.0; ns * rec_n],
+            fault_mask: vec![0; rec_n],
+            ..RunOutput::default()
+        };
+        let mut rec = Record {
+            u: record.then_some(&mut out.u[..]),
+            a1m: record.then_some(&mut out.a1m[..]),
+            faults: record.then_some(&mut out.fault_mask[..]),
+            u_max_abs: Some(&mut out.u_max_abs),
+        };
+        out.stats = self.run_with(
+            state,
+            a0,
+            inj,
+            &mut out.j,
+            &mut out.w_hist,
+            decimate,
+            &mut rec,
+        )?;
+        for ((d, a), b) in out
+            .fault_counts
+            .iter_mut()
+            .zip(state.controller.guard().counts())
+            .zip(&before)
+        {
+            *d = a - b;
+        }
+        Ok(out)
     }
 
     /// [`Self::step`] over a block: `a0` (`n_floor x N`), `n0` (`n_ref x N`), `n1`

@@ -1166,3 +1166,60 @@ fn bench_timers_leave_the_states_alone() {
     assert!(s.is_finite() && s >= 0.0);
     assert_eq!(state, before);
 }
+
+/// `run_collected` is `run_with` with its outputs allocated, and counts this run's faults.
+#[test]
+fn a_collected_run_is_the_run_with_its_outputs() {
+    use crate::{Injection, Record};
+    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), matrices(&mimo_plant(), 6)).unwrap();
+    let c = cl.controller();
+    let (n, d) = (300, 64);
+    let a0 = test_noise(5, cl.n_floor() * n);
+    let mut n1 = test_noise(6, c.n_sens() * n);
+    n1[7] = f64::NAN; // a fault in the second run
+    let (mut s1, mut s2) = (cl.new_state(), cl.new_state());
+    for inj in [
+        Injection::default(),
+        Injection {
+            n1: Some(&n1),
+            ..Injection::default()
+        },
+    ] {
+        let before = *s1.controller().guard().counts();
+        let got = cl.run_collected(&mut s1, &a0, &inj, d, true).unwrap();
+        let (mut j, mut w) = (vec![0.0; n], vec![0.0; n_snapshots(n, d) * c.n_weights()]);
+        let (mut u, mut a1m, mut f, mut peak) = (
+            vec![0.0; c.n_act() * n],
+            vec![0.0; c.n_sens() * n],
+            vec![0; n],
+            vec![0.0; c.n_act()],
+        );
+        let mut rec = Record {
+            u: Some(&mut u),
+            a1m: Some(&mut a1m),
+            faults: Some(&mut f),
+            u_max_abs: Some(&mut peak),
+        };
+        let stats = cl
+            .run_with(&mut s2, &a0, &inj, &mut j, &mut w, d, &mut rec)
+            .unwrap();
+        assert_eq!((got.j, got.w_hist, got.stats), (j, w, stats));
+        assert_eq!((got.u, got.fault_mask, got.u_max_abs), (u, f, peak));
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got.a1m), bits(&a1m), "a1m, its NaN included");
+        assert_eq!(s1, s2);
+        let after = s1.controller().guard().counts();
+        for (i, delta) in got.fault_counts.iter().enumerate() {
+            assert_eq!(*delta, after[i] - before[i]);
+        }
+    }
+    assert!(
+        s1.controller().guard().counts().iter().any(|&k| k > 0),
+        "the NaN was a fault"
+    );
+    let quiet = cl
+        .run_collected(&mut s1, &a0, &Injection::default(), 0, false)
+        .unwrap();
+    assert!(quiet.u.is_empty() && quiet.a1m.is_empty() && quiet.fault_mask.is_empty());
+    assert!(quiet.w_hist.is_empty() && quiet.j.len() == n && quiet.u_max_abs.len() == c.n_act());
+}
