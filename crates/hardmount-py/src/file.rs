@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use hardmount_core::container::{Container, Dtype};
-use hardmount_core::selftuning::{basis::BasisSpec, file, spec::SpecKind, update::UpdateSpec};
+use hardmount_core::selftuning::{basis::BasisSpec, file, spec::Owner, update::UpdateSpec};
 use hardmount_core::{fsio, Controller, ControllerSpec};
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::{
@@ -147,49 +147,25 @@ fn checkpoint_bytes<'py>(
     Ok(pyo3::types::PyBytes::new(py, &file::checkpoint_bytes(&cp)))
 }
 
-fn kind_name(k: SpecKind) -> &'static str {
-    match k {
-        SpecKind::Count => "count",
-        SpecKind::Scalar => "scalar",
-        SpecKind::Array => "array",
-        SpecKind::ArrayList => "array list",
-        SpecKind::Text => "text",
-    }
-}
-
 /// The core's table of controller entries, as a list of dicts (name, kind, shape,
 /// optional, doc, owner: "controller", "basis=<name>" or "update=<name>").
 fn spec_fields(py: Python<'_>) -> PyResult<Bound<'_, PyList>> {
     let out = PyList::empty(py);
-    let owners = std::iter::once((
-        "controller".to_string(),
-        hardmount_core::selftuning::spec::FIELDS,
-    ))
-    .chain(
-        BasisSpec::NAMES
-            .iter()
-            .zip(BasisSpec::FIELDS)
-            .map(|(n, f)| (format!("basis={n}"), *f)),
-    )
-    .chain(
-        UpdateSpec::NAMES
-            .iter()
-            .zip(UpdateSpec::FIELDS)
-            .map(|(n, f)| (format!("update={n}"), *f)),
-    );
-    for (owner, fields) in owners {
-        for f in fields {
-            let d = PyDict::new(py);
-            d.set_item("name", f.name)?;
-            d.set_item("kind", kind_name(f.kind))?;
-            d.set_item("shape", f.shape)?;
-            d.set_item("optional", f.optional)?;
-            d.set_item("doc", f.doc)?;
-            d.set_item("owner", &owner)?;
-            out.append(d)?;
-        }
+    for (owner, f) in ControllerSpec::fields_by_owner() {
+        let owner = match owner {
+            Owner::Controller => "controller".to_string(),
+            Owner::Basis(n) => format!("basis={n}"),
+            Owner::Update(n) => format!("update={n}"),
+        };
+        let d = PyDict::new(py);
+        d.set_item("name", f.name)?;
+        d.set_item("kind", f.kind.name())?;
+        d.set_item("shape", f.shape)?;
+        d.set_item("optional", f.optional)?;
+        d.set_item("doc", f.doc)?;
+        d.set_item("owner", owner)?;
+        out.append(d)?;
     }
-    debug_assert_eq!(out.len(), ControllerSpec::fields().count());
     Ok(out)
 }
 

@@ -30,6 +30,31 @@ pub enum SpecKind {
     Text,
 }
 
+impl SpecKind {
+    /// Its name in the bindings' tables: `"count"`, `"scalar"`, `"array"`, `"array list"`,
+    /// `"text"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Count => "count",
+            Self::Scalar => "scalar",
+            Self::Array => "array",
+            Self::ArrayList => "array list",
+            Self::Text => "text",
+        }
+    }
+}
+
+/// Whose entry a [`SpecField`] is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Owner {
+    /// The controller's own ([`FIELDS`]).
+    Controller,
+    /// The feedforward basis of this name.
+    Basis(&'static str),
+    /// The update algorithm of this name.
+    Update(&'static str),
+}
+
 /// One entry of the specification.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SpecField {
@@ -216,6 +241,18 @@ impl ControllerSpec {
             .iter()
             .chain(BasisSpec::FIELDS.iter().flat_map(|f| f.iter()))
             .chain(UpdateSpec::FIELDS.iter().flat_map(|f| f.iter()))
+    }
+
+    /// [`Self::fields`] with their owners, an entry shared by several algorithms once for
+    /// each.
+    pub fn fields_by_owner() -> impl Iterator<Item = (Owner, &'static SpecField)> {
+        let basis = BasisSpec::NAMES.iter().zip(BasisSpec::FIELDS);
+        let update = UpdateSpec::NAMES.iter().zip(UpdateSpec::FIELDS);
+        FIELDS
+            .iter()
+            .map(|f| (Owner::Controller, f))
+            .chain(basis.flat_map(|(n, fs)| fs.iter().map(|f| (Owner::Basis(n), f))))
+            .chain(update.flat_map(|(n, fs)| fs.iter().map(|f| (Owner::Update(n), f))))
     }
 
     /// Read the spec's entries from a controller file; entries of other algorithms and

@@ -293,3 +293,20 @@ fn what_the_reader_refuses_is_refused_as_from_a_file() {
         }))
     ));
 }
+
+#[test]
+fn every_entry_has_its_owner() {
+    use crate::selftuning::spec::Owner;
+    let owned: Vec<_> = ControllerSpec::fields_by_owner().collect();
+    assert_eq!(owned.len(), ControllerSpec::fields().count());
+    assert!(owned
+        .iter()
+        .zip(ControllerSpec::fields())
+        .all(|((_, a), b)| a == &b));
+    assert_eq!(owned[0], (Owner::Controller, &FIELDS[0]));
+    assert!(owned.contains(&(Owner::Basis("tapped_delay"), &BasisSpec::FIELDS[1][0])));
+    assert!(owned
+        .iter()
+        .any(|(o, f)| *o == Owner::Update("mfxrls") && f.name == "rls_p0"));
+    assert_eq!(SpecKind::ArrayList.name(), "array list");
+}
