@@ -2,19 +2,18 @@
 //! timing helpers: arguments are converted and checked for shape here, everything else is
 //! the core's.
 
-use std::{borrow::Cow, hint::black_box, path::PathBuf, time::Instant};
+use std::{borrow::Cow, path::PathBuf};
 
 use hardmount_core::{
-    container::{Container, Limits, Writer, KIND_CONTROLLER},
+    bench,
+    container::Limits,
     fsio,
     selftuning::{
-        basis::BasisSpec,
         n_snapshots,
-        spec::{self, SpecKind},
-        update::UpdateSpec,
+        spec::{SpecBuilder, SpecKind},
     },
-    ClosedLoopConfig, ClosedLoopState, Controller, ControllerSpec, Injection, Record,
-    SelfTuningConfig, SelfTuningState, SsMatrices,
+    ClosedLoopConfig, ClosedLoopState, Controller, ControllerSpec, Injection, SelfTuningConfig,
+    SelfTuningState, SsMatrices,
 };
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::{
@@ -130,139 +129,80 @@ fn opt_array<'py>(name: &str, x: Option<&Bound<'py, PyAny>>) -> PyResult<Option<
     }
 }
 
-/// The keyword arguments of a controller as the entries of a controller file, following
-/// the core's table of fields ([`ControllerSpec::fields`]); `w0`, `guard` and `fs` are
-/// taken out. Refuses unknown names and the arguments of an algorithm not chosen.
+/// The keyword arguments of a controller, given to the core's [`SpecBuilder`] by the kind
+/// of each entry ([`ControllerSpec::field`]); `w0`, `guard` and `fs` are taken out.
 fn controller_from_kwargs(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Controller> {
-    let mut f = Writer::new(KIND_CONTROLLER);
-    let (mut w0, mut guard, mut fs, mut given) = (None, None, None, Vec::new());
-    let mut n_act = 0usize;
-    let mut choice = [None::<String>, None::<String>];
-    if let Some(kw) = kwargs {
-        for (k, v) in kw.iter() {
-            let key: String = k.extract()?;
-            match key.as_str() {
-                "w0" => {
-                    if !v.is_none() {
-                        w0 = Some(
-                            float_array("w0", &v)?
-                                .as_array()
-                                .iter()
-                                .copied()
-                                .collect::<Vec<_>>(),
-                        );
-                    }
-                    continue;
-                }
-                "guard" => {
-                    if !v.is_none() {
-                        guard = Some(
-                            v.cast::<PyDict>()
-                                .map_err(|_| {
-                                    Error::Shape("guard must be a dict of guard parameters".into())
-                                })?
-                                .clone(),
-                        );
-                    }
-                    continue;
-                }
-                "fs" => {
-                    if !v.is_none() {
-                        fs = Some(real("fs", &v)?);
-                    }
-                    continue;
-                }
-                _ => {}
+    let mut b = SpecBuilder::new();
+    let (mut w0, mut guard, mut fs) = (None, None, None);
+    for (k, v) in kwargs.into_iter().flat_map(|kw| kw.iter()) {
+        let key: String = k.extract()?;
+        if v.is_none() {
+            // None leaves an argument out; an unknown name is refused all the same.
+            if !matches!(key.as_str(), "w0" | "guard" | "fs") {
+                ControllerSpec::field(&key).map_err(Error::from)?;
             }
-            let Some(field) = ControllerSpec::fields().find(|f| f.name == key) else {
-                let names: Vec<&str> = ControllerSpec::fields().map(|f| f.name).collect();
-                return Err(Error::Shape(format!(
-                    "unknown argument {key:?}; the controller takes {}, w0, guard, fs",
-                    names.join(", ")
-                ))
-                .into());
-            };
-            if v.is_none() {
-                continue;
+            continue;
+        }
+        match key.as_str() {
+            "w0" => {
+                w0 = Some(
+                    float_array("w0", &v)?
+                        .as_array()
+                        .iter()
+                        .copied()
+                        .collect::<Vec<_>>(),
+                )
             }
-            given.push(field.name);
-            match field.kind {
-                SpecKind::Count => {
-                    let n = count(field.name, &v)?;
-                    if field.name == "n_act" {
-                        n_act = n as usize;
-                    }
-                    f.i64(field.name, i64::try_from(n).unwrap_or(i64::MAX));
-                }
-                SpecKind::Scalar => {
-                    f.f64(field.name, &[], &[real(field.name, &v)?]);
-                }
-                SpecKind::Array => {
-                    let a = float_array(field.name, &v)?;
-                    write_array(&mut f, field.name, &a);
-                }
-                SpecKind::ArrayList => {
-                    let list = v.cast::<PyList>().map_err(|_| {
-                        Error::Shape(format!(
-                            "{} must be a list of arrays ({})",
-                            field.name, field.shape
-                        ))
-                    })?;
-                    for (i, item) in list.iter().enumerate() {
-                        let name = format!("{}.{i}", field.name);
-                        let a = float_array(&name, &item)?;
-                        write_array(&mut f, &name, &a);
-                    }
-                }
-                SpecKind::Text => {
-                    let t: String = v
-                        .extract()
-                        .map_err(|_| Error::Shape(format!("{} must be a string", field.name)))?;
-                    choice[usize::from(field.name == "update")] = Some(t.clone());
-                    f.text(field.name, &t);
-                }
+            "guard" => {
+                let d = v
+                    .cast::<PyDict>()
+                    .map_err(|_| Error::Shape("guard must be a dict of guard parameters".into()))?;
+                guard = Some(d.clone());
             }
+            "fs" => fs = Some(real("fs", &v)?),
+            _ => set_entry(&mut b, &key, &v)?,
         }
     }
-    refuse_other_algorithms(&given, &choice)?;
-    let bytes = f.finish();
-    let c = Container::parse_kind(&bytes, KIND_CONTROLLER).map_err(Error::from)?;
-    let spec = ControllerSpec::read(&c).map_err(Error::from)?;
-    let g = guard::from_dict(guard.as_ref(), n_act)?;
+    let spec = b.build().map_err(Error::from)?;
+    let g = guard::from_dict(guard.as_ref(), spec.dims.n_act)?;
     Ok(Controller::new(spec, g, w0.as_deref(), fs).map_err(Error::from)?)
 }
 
-/// An array entry of its own shape (at most 4 axes, as files hold).
-fn write_array(f: &mut Writer, name: &str, a: &ArrayLike<'_>) {
-    let dims: Vec<u64> = a.shape().iter().map(|&d| d as u64).collect();
-    let data: Vec<f64> = a.as_array().iter().copied().collect();
-    f.f64(name, &dims, &data);
-}
-
-/// Each given argument must belong to the controller, the chosen basis or the chosen update.
-fn refuse_other_algorithms(given: &[&str], choice: &[Option<String>; 2]) -> Result<(), Error> {
-    let pick = |names: &[&str], chosen: &Option<String>| {
-        let name = chosen.as_deref().unwrap_or(names[0]);
-        names.iter().position(|n| *n == name)
+/// The argument `key` converted by its entry's kind and given to `b`.
+fn set_entry(b: &mut SpecBuilder, key: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
+    let field = ControllerSpec::field(key).map_err(Error::from)?;
+    let name = field.name;
+    let array = |name: &str, v: &Bound<'_, PyAny>| -> PyResult<(Vec<u64>, Vec<f64>)> {
+        let a = float_array(name, v)?;
+        let dims = a.shape().iter().map(|&d| d as u64).collect();
+        Ok((dims, a.as_array().iter().copied().collect()))
     };
-    let (Some(b), Some(u)) = (
-        pick(BasisSpec::NAMES, &choice[0]),
-        pick(UpdateSpec::NAMES, &choice[1]),
-    ) else {
-        return Ok(()); // an unknown name: the core's reader says which names exist
-    };
-    for name in given {
-        let own = spec::FIELDS.iter().any(|f| f.name == *name)
-            || BasisSpec::FIELDS[b].iter().any(|f| f.name == *name)
-            || UpdateSpec::FIELDS[u].iter().any(|f| f.name == *name);
-        if !own {
-            return Err(Error::Shape(format!(
-                "{name} is not an argument of basis={:?} with update={:?}",
-                BasisSpec::NAMES[b],
-                UpdateSpec::NAMES[u]
-            )));
+    let r = match field.kind {
+        SpecKind::Count => b.set_count(name, count(name, v)?),
+        SpecKind::Scalar => b.set_scalar(name, real(name, v)?),
+        SpecKind::Array => {
+            let (dims, data) = array(name, v)?;
+            b.set_array(name, &dims, &data)
         }
-    }
+        SpecKind::ArrayList => {
+            let list = v.cast::<PyList>().map_err(|_| {
+                Error::Shape(format!("{name} must be a list of arrays ({})", field.shape))
+            })?;
+            b.start_array_list(name).map_err(Error::from)?;
+            for (i, item) in list.iter().enumerate() {
+                let (dims, data) = array(&format!("{name}.{i}"), &item)?;
+                b.push_array_item(name, &dims, &data).map_err(Error::from)?;
+            }
+            Ok(&mut *b)
+        }
+        SpecKind::Text => {
+            let t: String = v
+                .extract()
+                .map_err(|_| Error::Shape(format!("{name} must be a string")))?;
+            b.set_text(name, &t)
+        }
+    };
+    r.map_err(Error::from)?;
     Ok(())
 }
 
@@ -732,57 +672,31 @@ controller_pymethods! {
         let n1_ = optional_signal("n1", &n1, "n_sens", ns, n)?;
         let o0_ = optional_signal("a0_override", &o0, "n_ref", nr, n)?;
         let o1_ = optional_signal("a1_override", &o1, "n_sens", ns, n)?;
-        let nw = ctrl.n_weights();
-        let snaps = n_snapshots(n, decimate);
-        let counts_before = *self.state.controller().guard().counts();
+        let inj = Injection {
+            n0: n0_.as_deref(),
+            n1: n1_.as_deref(),
+            a0_override: o0_.as_deref(),
+            a1_override: o1_.as_deref(),
+        };
         let state = &mut self.state;
-        let rec_n = if record { n } else { 0 };
-        let (j, w, peak, u, a1m, masks, stats) = py
-            .detach(|| {
-                let (mut j, mut w) = (vec![0.0; n], vec![0.0; snaps * nw]);
-                let mut peak = vec![0.0; na];
-                let (mut u, mut a1m, mut masks) = (
-                    vec![0.0; na * rec_n],
-                    vec![0.0; ns * rec_n],
-                    vec![0u32; rec_n],
-                );
-                let inj = Injection {
-                    n0: n0_.as_deref(),
-                    n1: n1_.as_deref(),
-                    a0_override: o0_.as_deref(),
-                    a1_override: o1_.as_deref(),
-                };
-                let mut rec = Record {
-                    u: record.then_some(&mut u[..]),
-                    a1m: record.then_some(&mut a1m[..]),
-                    faults: record.then_some(&mut masks[..]),
-                    u_max_abs: Some(&mut peak),
-                };
-                let stats = c.run_with(state, &a0_, &inj, &mut j, &mut w, decimate, &mut rec)?;
-                Ok::<_, hardmount_core::ConfigError>((j, w, peak, u, a1m, masks, stats))
-            })
+        let r = py
+            .detach(|| c.run_collected(state, &a0_, &inj, decimate, record))
             .map_err(Error::from)?;
-        let cs = self.state.controller();
-        let delta: Vec<u64> = cs
-            .guard()
-            .counts()
-            .iter()
-            .zip(&counts_before)
-            .map(|(a, b)| a - b)
-            .collect();
+        let (nw, cs) = (ctrl.n_weights(), self.state.controller());
         let out = PyDict::new(py);
-        out.set_item("J", PyArray1::from_vec(py, j))?;
-        out.set_item("w_hist", PyArray1::from_vec(py, w).reshape([snaps, nw])?)?;
+        out.set_item("J", PyArray1::from_vec(py, r.j))?;
+        let snaps = n_snapshots(n, decimate);
+        out.set_item("w_hist", PyArray1::from_vec(py, r.w_hist).reshape([snaps, nw])?)?;
         out.set_item("w_final", PyArray1::from_slice(py, cs.weights()))?;
-        out.set_item("u_max_abs", PyArray1::from_vec(py, peak))?;
-        out.set_item("nonfinite_u", stats.nonfinite_u)?;
-        out.set_item("fault_counts", guard::counts_dict(py, &delta)?)?;
+        out.set_item("u_max_abs", PyArray1::from_vec(py, r.u_max_abs))?;
+        out.set_item("nonfinite_u", r.stats.nonfinite_u)?;
+        out.set_item("fault_counts", guard::counts_dict(py, &r.fault_counts)?)?;
         out.set_item("faults", cs.faults())?;
         out.set_item("faults_latched", cs.faults_latched())?;
         if record {
-            out.set_item("u", PyArray1::from_vec(py, u).reshape([na, n])?)?;
-            out.set_item("a1m", PyArray1::from_vec(py, a1m).reshape([ns, n])?)?;
-            out.set_item("fault_mask", PyArray1::from_vec(py, masks))?;
+            out.set_item("u", PyArray1::from_vec(py, r.u).reshape([na, n])?)?;
+            out.set_item("a1m", PyArray1::from_vec(py, r.a1m).reshape([ns, n])?)?;
+            out.set_item("fault_mask", PyArray1::from_vec(py, r.fault_mask))?;
         }
         Ok(out)
     }
@@ -859,35 +773,11 @@ fn bench_controller_step<'py>(
     inputs: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let c = controller.ctl.config();
-    let mut state = controller.ctl.state().clone();
-    let (nr, ns) = (c.n_ref(), c.n_sens());
     let x = float_array("inputs", inputs)?;
-    let x = view(
-        "inputs",
-        &x,
-        &["n_samples", "n_ref + n_sens"],
-        &[Dim::Any, Dim::Is(nr + ns)],
-    )?;
-    let times = py.detach(|| {
-        let mut u = vec![0.0; c.n_act()];
-        let mut empty: Vec<f64> = (0..1001)
-            .map(|_| {
-                let t = Instant::now();
-                black_box(&t);
-                t.elapsed().as_nanos() as f64
-            })
-            .collect();
-        empty.sort_by(f64::total_cmp);
-        let overhead = empty[empty.len() / 2];
-        let mut times = Vec::with_capacity(x.len() / (nr + ns));
-        for x in x.chunks_exact(nr + ns) {
-            let (a0, a1) = x.split_at(nr);
-            let t = Instant::now();
-            black_box(c.step(&mut state, black_box(a0), black_box(a1), &mut u));
-            times.push(t.elapsed().as_nanos() as f64 - overhead);
-        }
-        times
-    });
+    let want = [Dim::Any, Dim::Is(c.n_ref() + c.n_sens())];
+    let x = view("inputs", &x, &["n_samples", "n_ref + n_sens"], &want)?;
+    let state = controller.ctl.state();
+    let times = py.detach(|| bench::controller_step_ns(c, state, &x));
     Ok(PyArray1::from_vec(py, times))
 }
 
@@ -903,32 +793,13 @@ fn bench_closed_loop(
 ) -> PyResult<f64> {
     let c = &closed_loop.config;
     let a0 = float_array("a0", a0)?;
-    let a0_ = view(
-        "a0",
-        &a0,
-        &["n_ref", "n_samples"],
-        &[Dim::Is(c.n_floor()), Dim::Any],
-    )?;
+    let want = [Dim::Is(c.n_floor()), Dim::Any];
+    let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &want)?;
     let n = a0.shape()[1];
     finite("a0", &a0_, n)?;
-    let decimate = 64;
-    let nw = c.controller().n_weights();
-    let base = &closed_loop.state;
-    let best = py
-        .detach(|| {
-            let (mut j, mut w) = (vec![0.0; n], vec![0.0; n_snapshots(n, decimate) * nw]);
-            let mut best = f64::INFINITY;
-            for _ in 0..repeats.max(1) {
-                let mut state = base.clone();
-                let t = Instant::now();
-                c.run(&mut state, &a0_, None, None, &mut j, &mut w, decimate)?;
-                best = best.min(t.elapsed().as_secs_f64());
-                black_box(&j);
-            }
-            Ok::<_, hardmount_core::ConfigError>(best)
-        })
-        .map_err(Error::from)?;
-    Ok(best)
+    let state = &closed_loop.state;
+    let best = py.detach(|| bench::closed_loop_seconds(c, state, &a0_, n, repeats));
+    Ok(best.map_err(Error::from)?)
 }
 
 /// Add the classes and functions of this file to the module.
