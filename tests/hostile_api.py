@@ -94,7 +94,7 @@ def paper_small():
 @functools.lru_cache(None)
 def general():
     """A design for a P2hat given as a transfer function, and its plant [a0; u] -> a1."""
-    d = hm.design(tf(), fs=FS, algorithm="fxlms", basis="tapped_delay", fir_taps=4)
+    d = hm.design(tf(), fs=FS, update="fxlms", basis="tapped_delay", fir_taps=4)
     plant = hm.discrete_tf_matrix([[[0.5, 0.2], [1.0, 0.3]]], [[[1.0, -0.6], [1.0, -0.5]]], dt=DT, delay=[[0, 2]])
     return d, plant
 
@@ -301,19 +301,19 @@ CASES = [
     refuse("design-n-ref-fraction", f"{_DG}, {_TD}, n_ref=1.5)", "n_ref must be a positive whole number"),
     ok("design-n-ref-beyond-sensors", f"d = hm.design(hm.StateSpace(0.5 * np.eye(2), *(np.eye(2),) * 3, dt=DT, "
        f"method='direct'), fs=FS, {_TD}, n_ref=5)", "d.n_ref == 5 and d.n_weights == 5 * 4 * 2"),
-    refuse("design-algorithm", "hm.design(tf(), fs=FS, algorithm='lms')", "algorithm must be one of"),
+    refuse("design-algorithm", "hm.design(tf(), fs=FS, update='lms')", "update must be one of"),
     refuse("design-basis", "hm.design(tf(), fs=FS, basis='wavelet')", "basis"),
     refuse("design-update", f"design_general(tf(), update='lms', fs=FS)", "update must be one of"),
     refuse("design-a-hz-zero", f"{_DG}, a_hz=0.0)", "a_hz"),
     refuse("design-a-hz-nan", f"{_DG}, a_hz=float('nan'))", "a_hz"),
     refuse("design-a-hz-past-nyquist", f"{_DG}, a_hz=FS)", "below the Nyquist frequency 1000 Hz"),
-    refuse("design-rls-forgetting-zero", f"hm.design(tf(), fs=FS, algorithm='mfxrls', {_TD}, rls_forgetting=0.0)",
+    refuse("design-rls-forgetting-zero", f"hm.design(tf(), fs=FS, update='mfxrls', {_TD}, rls_forgetting=0.0)",
            "rls_forgetting"),
-    refuse("design-rls-forgetting-above-one", f"hm.design(tf(), fs=FS, algorithm='mfxrls', {_TD}, "
+    refuse("design-rls-forgetting-above-one", f"hm.design(tf(), fs=FS, update='mfxrls', {_TD}, "
            "rls_forgetting=1.5)", "rls_forgetting"),
-    refuse("design-rls-p0-negative", f"hm.design(tf(), fs=FS, algorithm='mfxrls', {_TD}, rls_p0=-1.0)", "rls_p0"),
+    refuse("design-rls-p0-negative", f"hm.design(tf(), fs=FS, update='mfxrls', {_TD}, rls_p0=-1.0)", "rls_p0"),
     refuse("design-continuous-no-fs", "hm.design(hm.StateSpace(-10.0, 1.0, 1.0, 1.0))", "needs fs="),
-    refuse("design-control-dt-true-no-fs", "hm.design(control.tf([1.0], [1.0, 0.5], True), algorithm='fxlms', "
+    refuse("design-control-dt-true-no-fs", "hm.design(control.tf([1.0], [1.0, 0.5], True), update='fxlms', "
            f"{_TD})", "dt=True"),
     refuse("design-ndarray", "hm.design(np.eye(2), fs=FS)", "cannot make", kind="TypeError"),
     refuse("design-paper-n-1e6", "hm.design(SMALL, n=10**6)", "n = 1000000 lags"),
@@ -322,7 +322,7 @@ CASES = [
        "d.check_frequency() <= 1e-8"),
     ok("design-control-dt-true-with-fs", f"d = design_general(control.tf([1.0, 0.3], [1.0, -0.5, 0.0], True), "
        f"update='fxlms', fs=FS, {_TD})", "d.p2hat.dt == DT and d.fs == FS"),
-    ok("design-control-dt-1", f"d = hm.design(control.ss(control.tf([1.0], [1.0, 0.5], 1)), algorithm='fxlms', {_TD})",
+    ok("design-control-dt-1", f"d = hm.design(control.ss(control.tf([1.0], [1.0, 0.5], 1)), update='fxlms', {_TD})",
        "d.fs == 1.0 and np.allclose(d.p2hat.poles(), [-0.5])"),
     # -- the core's Lanes and Excitation --------------------------------------------------
     refuse("lanes-run-negative", "lanes().run(-1)", "n_samples must be an integer from 0 to 2**64 - 1, got -1"),

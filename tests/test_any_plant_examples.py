@@ -19,13 +19,13 @@ def result(request):
 
 def test_an_a1_optimal_update_is_picked_and_felms_refused_with_the_reason(result):
     r = result.summary
-    assert r["algorithm"] == "mfxrls" and "a1 optimum" in r["picked"]
+    assert r["update"] == "mfxrls" and "a1 optimum" in r["picked"]
     if result.name == "nmp_beam":
         assert "singular" in r["refusal"] and "delay" in r["refusal"] and r["basis"] == "tapped_delay"
         assert r["n_weights"] == 200
     else:
         assert "|z| = 3" in r["refusal"] and "|z| = 2" in r["refusal"]
-    assert r["refused_algorithm"] == "felms" and "algorithm='hybrid'" in r["refusal"]
+    assert r["refused_update"] == "felms" and "update='hybrid'" in r["refusal"]
 
 
 def test_the_default_reaches_the_a1_optimum_sooner_than_fxlms(result):
@@ -55,7 +55,7 @@ def test_bench_reports_both_examples():
     r = any_plant_speed(samples=1000)
     assert set(r) == set(EXAMPLES)
     for b in r.values():
-        assert b["algorithm"] == "hybrid" and b["controller_step_ns_median"] > 0  # the bench times the hybrid
+        assert b["update"] == "hybrid" and b["controller_step_ns_median"] > 0  # the bench times the hybrid
         assert b["macs_per_sample"] >= b["macs_per_sample_minimum"] > 0
 
 

@@ -51,7 +51,7 @@ def test_bench_writes_json(tmp_path):
     assert plant_seconds / r["lanes_realtime_factor_per_core"] > 0  # CPU seconds of the call
     for name, e in r["any_plant"].items():
         assert e["macs_per_sample"] >= e["macs_per_sample_minimum"] > 0, name
-        assert f"{name} ({e['algorithm']}" in proc.stdout
+        assert f"{name} ({e['update']}" in proc.stdout
     # mfxrls where its N^2 is largest: the step and its load at 6400 Hz, as timed
     assert set(r["rls"]) == {"siso_200_taps", "paper_6x6"}
     for name, e in r["rls"].items():

@@ -57,7 +57,7 @@ def test_identify_design_export(rig, capsys, tmp_path):
                         "--out", tmp_path / "des", "--export", tmp_path / "c.hmc")
     assert rc == 0, err
     d = plant_design(plant)
-    assert f"design: {d.algorithm} with the {d.basis} basis" in out and f"why: {d.picked}" in out
+    assert f"design: {d.update} with the {d.basis} basis" in out and f"why: {d.picked}" in out
     assert "fixed point is the a1 optimum" in d.picked  # what the default picks for a P2hat
     got = float(out.split("predicted a1 attenuation: ")[1].split(" dB")[0])
     best = float(out.split("the best this basis reaches: ")[1].split(" dB")[0])
@@ -66,14 +66,14 @@ def test_identify_design_export(rig, capsys, tmp_path):
     assert best == pytest.approx(truth.attenuation_db, abs=0.1)
     assert truth.attenuation_db - 0.5 < got <= truth.attenuation_db + 0.1
     summary = json.loads((tmp_path / "des" / "design.json").read_text())
-    assert summary["algorithm"] == d.algorithm and len(summary["w_final"]) == d.n_weights
+    assert summary["update"] == d.update and len(summary["w_final"]) == d.n_weights
     for png in ("learning_curve.png", "attenuation.png"):
         assert (tmp_path / "des" / png).stat().st_size > 10_000
     # the controller file: read back by the core, what was designed
     from hardmount import export
 
     c = export.controller_from_file(tmp_path / "c.hmc")
-    assert (c.update, c.fs, c.n_regressor) == (d.algorithm, FS, d.n_regressor)
+    assert (c.update, c.fs, c.n_regressor) == (d.update, FS, d.n_regressor)
 
 
 def test_design_of_p2hat_alone_says_there_is_no_attenuation(rig, capsys, tmp_path):

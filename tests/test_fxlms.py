@@ -110,7 +110,7 @@ def test_converges_to_the_known_optimum():
     assert out["faults_latched"] & _core.FAULT_FLAGS["DIVERGED"] == 0
 
 
-def test_file_round_trip_keeps_the_algorithm(tmp_path):
+def test_file_round_trip_keeps_the_update(tmp_path):
     c = _core.SelfTuningController(**_kwargs(), fs=FS, w0=np.arange(8.0))
     path = tmp_path / "fx.hmc"
     c.save(str(path))

@@ -137,7 +137,7 @@ def test_with_a_unit_inner_factor_the_hybrid_is_felms():
     assert _rel(out[1]["u"], out[0]["u"]) < 1e-9 and sign != 0
 
 
-def test_file_round_trip_keeps_the_algorithm(tmp_path):
+def test_file_round_trip_keeps_the_update(tmp_path):
     _, kw = _hybrid_kwargs()
     c = _core.SelfTuningController(**kw, fs=FS)
     path = tmp_path / "hy.hmc"

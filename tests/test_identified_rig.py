@@ -34,7 +34,7 @@ def test_identification_finds_the_structure_and_fits_to_the_noise_floor(result):
 
 def test_tuned_with_the_identified_p2hat_within_1_db_of_the_true(result):
     r = result
-    assert (r["algorithm"], r["basis"]) == (r["true_algorithm"], r["true_basis"]) == ("mfxrls", "generalized_fir")
+    assert (r["update"], r["basis"]) == (r["true_update"], r["true_basis"]) == ("mfxrls", "generalized_fir")
     assert r["a1_attenuation_true_p2_db"] > 10.0
     assert abs(r["identified_vs_true_db"]) < 1.0, r
     # and within 1 dB of the causal Wiener optimum of a1 for the structure, reached quickly

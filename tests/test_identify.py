@@ -125,7 +125,7 @@ def test_attenuation_with_the_identified_p2hat_is_within_1_db_of_the_true(identi
         tuned = hm.simulate(d, 40.0, plant=true, seed=7)
         off = hm.simulate(d, 40.0, plant=true, seed=7, adapt=False)
         tail = max(1, tuned.J.size // 10)
-        out[label] = (d.algorithm, d.basis, 10 * np.log10(np.mean(off.J[-tail:]) / np.mean(tuned.J[-tail:])))
+        out[label] = (d.update, d.basis, 10 * np.log10(np.mean(off.J[-tail:]) / np.mean(tuned.J[-tail:])))
     assert out["true"][:2] == out["identified"][:2] and out["true"][0] in FILTERED_REFERENCE
     assert out["true"][2] > 10.0
     assert abs(out["identified"][2] - out["true"][2]) < 1.0, out

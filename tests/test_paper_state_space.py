@@ -22,7 +22,7 @@ def both(flexible12):
 
 def test_the_state_space_path_finds_the_double_zero_and_the_papers_filter(both):
     ref, ss = both
-    assert isinstance(ss, hm.GeneralDesign) and ss.algorithm == "felms" and len(ss.deriv_sos) == 3
+    assert isinstance(ss, hm.GeneralDesign) and ss.update == "felms" and len(ss.deriv_sos) == 3
     assert "double zero at s = 0" in ss.picked
     f = np.geomspace(0.1, 3000.0, 300)
     Fr = felms_error_freqresp(ref.kernel_arguments(), f, ref.dt)
@@ -53,6 +53,6 @@ def test_same_weights_and_same_bias(both, flexible12):
 
 
 def test_the_hybrid_is_refused_naming_the_zeros_at_one(flexible12):
-    with pytest.raises(ValueError, match=r"algorithm='hybrid' cannot factor.*z = 1 \(\|z\| = 1\) x12: use algorithm='fxlms'"):
+    with pytest.raises(ValueError, match=r"update='hybrid' cannot factor.*z = 1 \(\|z\| = 1\) x12: use update='fxlms'"):
         hm.design(hm.secondary_path_ss(flexible12), fs=6400.0, feedback=hm.SkyhookFeedback.for_model(flexible12),
-                  n_ref=flexible12.n_floor, algorithm="hybrid")
+                  n_ref=flexible12.n_floor, update="hybrid")

@@ -271,7 +271,7 @@ def test_a_measured_accelerometer_response_keeps_its_zeros_at_one(tmp_path):
     for p2 in (plant, hm.make_plant(tf, n_ref=1)):
         d = plant_design(p2)
         tuned = hm.simulate(d, 10.0, plant=tf, seed=2)
-        out.append((d.algorithm, d.basis, float(np.mean(tuned.J[-20:]))))
+        out.append((d.update, d.basis, float(np.mean(tuned.J[-20:]))))
     assert out[0][:2] == out[1][:2] and out[0][2] == pytest.approx(out[1][2], rel=1e-3)
     path.write_text(path.read_text().replace(f"dt = {DT!r}", "dt = 0"))
     with pytest.raises(PlantError, match="zeros_at_one needs a discrete fit"):

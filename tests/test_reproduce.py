@@ -80,16 +80,16 @@ def test_results_schema(report):
     assert all(r["nonfinite_u_samples"] == 0 for r in div.values()) and {
         "update", "what", "within_s", "a1_over_off", "peak_a1_over_off", "contained_from_s", "diverged_reported"} <= set(
         div["fxlms_step_19x"])
-    assert {"fs", "fit_percent", "fit_noise_floor_percent", "orders", "p2_frf_error_db", "algorithm", "basis",
+    assert {"fs", "fit_percent", "fit_noise_floor_percent", "orders", "p2_frf_error_db", "update", "basis",
             "a1_attenuation_db", "a1_attenuation_true_p2_db", "identified_vs_true_db", "a1_wiener_db",
             "samples_to_3db_a1", "step_max_rel_diff", "step_rtol", "step_matches"} <= set(rig)
     assert rig["fs"] != 6400 and rig["orders"]["delay"][1] >= 3 and rig["orders"]["zeros_at_one"][1] == 2
     assert rig["a1_attenuation_db"] <= rig["a1_wiener_db"] + 1e-9 and rig["step_matches"]
     for name, r in beyond.items():
-        assert {"algorithm", "basis", "n_weights", "attenuation_db", "wiener_db", "fxlms_attenuation_db",
+        assert {"update", "basis", "n_weights", "attenuation_db", "wiener_db", "fxlms_attenuation_db",
                 "samples_to_3db", "fxlms_samples_to_3db", "a1_attenuation_db", "a1_wiener_db", "samples_to_3db_a1",
                 "default_vs_best_step_samples_ratio"} <= set(r)
-        assert r["algorithm"] == ("felms" if name == "paper_state_space" else "mfxrls")
+        assert r["update"] == ("felms" if name == "paper_state_space" else "mfxrls")
         assert r["attenuation_db"] <= r["wiener_db"] + 1e-9
         assert r["a1_attenuation_db"] <= r["a1_wiener_db"] + 1e-9
 

@@ -65,7 +65,7 @@ def test_mfxrls_and_fxlms_converge_to_the_a1_optimum(two_modes):
     off = cost(np.zeros(TAPS))
     limit_db = 10 * np.log10(cost(w_opt) / off)
     assert limit_db < -10  # a structure worth tuning
-    rls = hm.design(p2, algorithm="mfxrls", basis="tapped_delay", fir_taps=TAPS,
+    rls = hm.design(p2, update="mfxrls", basis="tapped_delay", fir_taps=TAPS,
                     rls_forgetting=1 - 1 / 40000)
     r = _run(rls, plant, 40.0)
     got_db = 10 * np.log10(cost(r.w_final) / off)
@@ -85,16 +85,16 @@ def test_fixed_points_started_at_the_a1_optimum(two_modes):
     off = cost(np.zeros(TAPS))
     limit_db = 10 * np.log10(cost(w_opt) / off)
     # (mu_bar 0.001: a step ten times larger wanders up to 9 dB off in the weak directions)
-    fx = hm.design(p2, algorithm="fxlms", basis="tapped_delay", fir_taps=TAPS, mu_bar=0.001)
+    fx = hm.design(p2, update="fxlms", basis="tapped_delay", fir_taps=TAPS, mu_bar=0.001)
     f = hm.simulate(fx, 40.0, plant=plant, w0=w_opt, decimate=256)
     assert abs(10 * np.log10(cost(f.w_final) / off) - limit_db) < 0.1
-    hy = hm.design(p2, algorithm="hybrid", basis="tapped_delay", fir_taps=TAPS, mu_bar=0.05)
+    hy = hm.design(p2, update="hybrid", basis="tapped_delay", fir_taps=TAPS, mu_bar=0.05)
     h = hm.simulate(hy, 40.0, plant=plant, w0=w_opt, decimate=256)
     assert 10 * np.log10(cost(h.w_final) / off) > limit_db + 3
 
 
 def _kwargs(p2, taps=6):
-    d = hm.design(p2, algorithm="mfxrls", basis="tapped_delay", fir_taps=taps, rls_forgetting=0.999)
+    d = hm.design(p2, update="mfxrls", basis="tapped_delay", fir_taps=taps, rls_forgetting=0.999)
     return d.kernel_arguments()
 
 
@@ -141,8 +141,8 @@ def test_rls_constants_are_checked(two_modes):
     _, p2 = two_modes
     for kw, words in [(dict(rls_forgetting=1.5), "rls_forgetting must be in"),
                       (dict(rls_p0=-1.0), "rls_p0 must be finite"),
-                      (dict(algorithm="fxlms", rls_p0=1.0), "belong to algorithm='mfxrls'")]:
-        kw = {"algorithm": "mfxrls", **kw}
+                      (dict(update="fxlms", rls_p0=1.0), "belong to update='mfxrls'")]:
+        kw = {"update": "mfxrls", **kw}
         with pytest.raises(ValueError, match=words):
             hm.design(p2, basis="tapped_delay", fir_taps=4, **kw)
     kw = _kwargs(p2)

@@ -200,7 +200,7 @@ def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
     for name in NON_MINIMUM_PHASE:
         p = example_parameters()[name]
         p2hat, *_, opts = _setup(name, p)
-        d = pick(p2hat, fs=p["fs"], algorithm="hybrid", mu_bar=p["mu_bar"], **opts)
+        d = pick(p2hat, fs=p["fs"], update="hybrid", mu_bar=p["mu_bar"], **opts)
         ctrl = _core.SelfTuningController(**d.kernel_arguments())
         x = np.random.default_rng(seed).uniform(-1.0, 1.0, (samples, ctrl.n_ref + ctrl.n_sens))
         ns = np.asarray(_core.bench_controller_step(ctrl, x))
@@ -215,7 +215,7 @@ def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
             "inner factor on N psi": n_reg * na * (2 * n_pi + n_pi + nsn * n_pi + nsn),
             "gradient and step": na * n_reg * nsn + na * n_reg + 1,
         }
-        out[name] = {"algorithm": d.algorithm, "basis": d.basis, "n_weights": int(d.n_weights),
+        out[name] = {"update": d.update, "basis": d.basis, "n_weights": int(d.n_weights),
                      "controller_step_ns_median": float(np.median(ns)), "macs_per_sample": int(ctrl.macs_per_sample()),
                      "macs_per_sample_minimum": int(sum(parts.values())), "macs_minimum_parts": parts}
     return out
@@ -240,8 +240,8 @@ def rls_speed(samples: int = 5_000, seed: int = 0) -> dict:
     p = example_parameters()["nmp_beam"]
     beam = _setup("nmp_beam", {**p, "fs": fs})[0]
     cases = {
-        "siso_200_taps": pick(beam, fs=fs, algorithm="mfxrls", basis="tapped_delay", fir_taps=200),
-        "paper_6x6": pick(secondary_path_ss(stewart_flexible()), fs=fs, algorithm="mfxrls", n=5),
+        "siso_200_taps": pick(beam, fs=fs, update="mfxrls", basis="tapped_delay", fir_taps=200),
+        "paper_6x6": pick(secondary_path_ss(stewart_flexible()), fs=fs, update="mfxrls", n=5),
     }
     out = {}
     for name, d in cases.items():
@@ -410,7 +410,7 @@ def format_table(r: dict) -> str:
                     f"{sw['speedup'][w]:.2f}x faster than {first}" + ("; target >= 1.8x for 64 cases" if w == "2" else ""))
             rows.append((f"sweep of {sw['cases']} cases of {sw['duration_s']:g} s, {w} worker(s)", f"{t:.1f} s", note))
     for name, e in r.get("any_plant", {}).items():
-        rows.append((f"{name} ({e['algorithm']}, {e['basis']}), step median", f"{e['controller_step_ns_median']:.0f} ns",
+        rows.append((f"{name} ({e['update']}, {e['basis']}), step median", f"{e['controller_step_ns_median']:.0f} ns",
                      f"{e['macs_per_sample']} multiply-adds, lower bound {e['macs_per_sample_minimum']}"))
     for name, e in r.get("rls", {}).items():
         rows.append((f"mfxrls {name.replace('_', ' ')} ({e['n_weights']} weights), step median",

@@ -367,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weak-integrator corner a in Hz (default 2.0, the paper's)")
     g.add_argument("--mu-bar", type=float, default=None, help="normalized step, in (0, 2) (default: the design's, "
                    "1e-3 for the LMS updates (45) and 1 for mfxrls)")
-    g.add_argument("--algorithm", choices=("felms", "fxlms", "hybrid", "mfxrls"), help="the update (default: the one "
+    g.add_argument("--update", choices=("felms", "fxlms", "hybrid", "mfxrls"), help="the update (default: the one "
                    "hardmount.design picks for the plant)")
     g.add_argument("--method", choices=("bilinear", "zoh"), default="bilinear", help="discretization of every filter")
     g.add_argument("--fs", type=float, default=None, help="sample rate in Hz for a continuous plant (default 6400; "
@@ -626,10 +626,10 @@ def _tune(args) -> int:
                              f"(n_ref = 0), whose design takes one a0 channel per sensor ({plant.n_sens})")
         design = plant_design(plant, fs=rec.fs, fs_from="the recording's rate", a_hz=args.a_hz, n=args.n,
                               method=args.method)
-        print(f"picked {design.algorithm}: {design.picked}")
+        print(f"picked {design.update}: {design.picked}")
         est = offline_weights(rec, design)
         _save_weights(args.out, w=est.w, n_act=design.n_act, n_ref=design.n_ref, n=args.n, a_hz=args.a_hz, fs=rec.fs,
-                      method=args.method, algorithm=design.algorithm, plant=plant.name)
+                      method=args.method, update=design.update, plant=plant.name)
     else:
         model = the_model(args.model)
         design = design_self_tuning(model, a_hz=args.a_hz, n=args.n, fs=rec.fs, method=args.method)
@@ -745,17 +745,17 @@ def _design(args) -> int:
 
     plant = the_plant(args.plant)
     d = plant_design(plant, fs=args.fs, n=args.n, a_hz=args.a_hz, mu_bar=args.mu_bar, method=args.method,
-                     algorithm=args.algorithm)
+                     update=args.update)
     label = f"{plant.name!r}" if plant.name else args.plant if isinstance(args.plant, str) else "the plant"
     print(f"plant {label}: {plant.n_sens} sensor(s), {plant.n_act} actuator(s), {plant.n_ref} floor input(s), "
           f"{'dt = %g s' % plant.dt if plant.is_discrete else 'continuous'} ({plant.form})")
     entries = (f"n = {args.n}, a = {args.a_hz:g} Hz" if d.basis == "generalized_fir" else
                ", ".join(f"{k} = {np.asarray(v).tolist()}" for k, v in (d.basis_entries or {}).items()))
-    print(f"design: {d.algorithm} with the {d.basis} basis ({entries}), {d.n_weights} weights, fs = {d.fs:g} Hz, "
+    print(f"design: {d.update} with the {d.basis} basis ({entries}), {d.n_weights} weights, fs = {d.fs:g} Hz, "
           f"mu_bar = {d.mu_bar:g}")
     print(f"why: {d.picked}")
     out = Path(args.out)
-    summary = {"plant": plant.name, "algorithm": d.algorithm, "basis": d.basis,
+    summary = {"plant": plant.name, "update": d.update, "basis": d.basis,
                "basis_entries": {k: np.asarray(v).tolist() for k, v in (d.basis_entries or {}).items()},
                "picked": d.picked, "fs": d.fs, "n": args.n, "a_hz": args.a_hz, "mu_bar": d.mu_bar,
                "n_weights": d.n_weights}
@@ -773,9 +773,9 @@ def _design(args) -> int:
               f"of the run, frozen; white a0 of unit variance); {pred['simulated_db']:.1f} dB measured in a "
               f"simulation of them; the best this basis reaches: {pred['best_db']:.1f} dB (the causal Wiener "
               "optimum of a1)")
-        own_a1 = d.algorithm in ("fxlms", "mfxrls")
+        own_a1 = d.update in ("fxlms", "mfxrls")
         if not own_a1:
-            print(f"{d.algorithm} minimizes its filtered error, not a1: its optimum attenuates a1 by "
+            print(f"{d.update} minimizes its filtered error, not a1: its optimum attenuates a1 by "
                   f"{pred['own_optimum_db']:.1f} dB")
         if pred["still_falling_db"] > 0.5 or pred["short_db"] > 1.0:
             print(f"not converged: its own cost ({'a1' if own_a1 else 'the filtered error'}) is "
@@ -824,7 +824,7 @@ def _predicted_attenuation(d, plant, res, seed: int) -> dict:
     w_before = res.w_hist[-2 * k:-k].mean(axis=0) if len(res.w_hist) >= 2 * k else np.zeros_like(res.w_final)
     from .sweep import _plant_optima
 
-    opt, own = _plant_optima(d, plant)  # of a1, and of the algorithm's own cost
+    opt, own = _plant_optima(d, plant)  # of a1, and of the update's own cost
     nper = min(4096, max(64, (m - k0) // 8))
     f, P_off = scipy.signal.welch(runs["off"][:, k0:], d.fs, nperseg=nper)
     _, P_on = scipy.signal.welch(runs["on"][:, k0:], d.fs, nperseg=nper)
@@ -844,7 +844,7 @@ def _design_figures(d, res, pred, plant) -> dict:
     from .plots import legend_outside, new_figure
 
     fig, ax = new_figure()
-    res.plot(ax=ax, label=f"{d.algorithm}, tuning", color="k", lw=0.9)
+    res.plot(ax=ax, label=f"{d.update}, tuning", color="k", lw=0.9)
     ax.axhline(pred["J_off"], color="C3", lw=0.9, ls="--", label="feedforward off")
     ax.axhline(pred["J_best"], color="C0", lw=0.9, ls=":", label="the basis's best (Wiener)")
     ax.set_title(f"Learning curve: {pred['attenuation_db']:.1f} dB at the end (best {pred['best_db']:.1f} dB)",

@@ -182,7 +182,7 @@ def run(args) -> int:
                              "export zeros (the controller tunes itself) or tune offline first "
                              "(hardmount tune REC --plant FILE --export OUT)")
         design = plant_design(args.plant, fs=args.fs, n=args.n, method=args.method, mu_bar=args.mu_bar)
-        print(f"picked {design.algorithm}: {design.picked}")
+        print(f"picked {design.update}: {design.picked}")
     else:
         model = the_model(args.model)
         design = design_self_tuning(model, n=args.n, fs=args.fs or 6400.0, method=args.method,

@@ -608,7 +608,7 @@ def build_cases(d: Path) -> list[Case]:
     for label, path in {k: v for k, v in plant_paths.items() if not k.endswith((".toml", ".npz", ".mat"))}.items():
         add(f"design-input-{label}", "design", path, "--out", d / "des")
     for opt, values in {"--duration": ("0", "-1", "inf"), "--mu-bar": ("0", "2", "nan"), "--n": ("0", "21"),
-                        "--fs": ("0", "-1"), "--seed": ("-1", "x"), "--algorithm": ("lms",), "--method": ("rk4",),
+                        "--fs": ("0", "-1"), "--seed": ("-1", "x"), "--update": ("lms",), "--method": ("rk4",),
                         "--a-hz": ("0", "-2")}.items():
         for v in values:
             add(f"design{opt}={v!r}", "design", goodp, f"{opt}={v}", "--out", d / "des")
@@ -618,7 +618,7 @@ def build_cases(d: Path) -> list[Case]:
     # -- plant files that load but do not fit what they are used with (exit 1)
     add("export-plant-fs-differs", "export", hmc, "--plant", goodp, "--fs", "6400")
     add("export-plant-w-star", "export", hmc, "--plant", goodp, "--weights", "w_star")
-    add("design-plant-felms-refused", "design", goodp, "--algorithm", "felms", "--out", d / "des")
+    add("design-plant-felms-refused", "design", goodp, "--update", "felms", "--out", d / "des")
     add("design-plant-fs-differs", "design", goodp, "--fs", "6400", "--out", d / "des")
     add("tune-plant-channels-differ", "tune", good, "--plant", goodp, "--out", d / "w.npz")
     add("frf-plant-channels-differ", "frf", good, "--plant", goodp, "--out", d / "frf")

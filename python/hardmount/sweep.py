@@ -25,7 +25,7 @@ plant (one loop per case, delays on its delay lines). The lanes have delay lines
 picks for a plant file's P2hat with a delay is another (mfxrls or fxlms: FeLMS needs a
 biproper P2hat, so no delay on u). With no model there is no w*: the
 biases are against the causal Wiener optimum of the design's basis on the true plant (of a1
-for ``bias_vs_true_wstar``, of the algorithm's own cost for ``bias_vs_wopt``), the
+for ``bias_vs_true_wstar``, of the update's own cost for ``bias_vs_wopt``), the
 reductions are of the a1 power with white a0 (the tuned weights, and the "model-based"
 optimum of the nominal plant frozen on the true one), predicted by the Wiener quadratic.
 
@@ -288,7 +288,7 @@ def _fault_columns(latched: int, counts: dict) -> dict:
 
 def _plant_optima(design, plant) -> tuple:
     """The Wiener optima of the design's basis on ``plant`` with white a0: of a1, and of the
-    algorithm's own cost (a1 for FxLMS and mfxrls, the filtered error F a1 otherwise)."""
+    update's own cost (a1 for FxLMS and mfxrls, the filtered error F a1 otherwise)."""
     from .selftuning.general import lagged_plant
     from .selftuning.wiener import wiener_weights
 

@@ -1,9 +1,9 @@
 """Shipped examples beyond the paper: plants that are not a MechanicalModel.
 
 Parameters: python/hardmount/data/any_plant_examples.toml. Each example builds its plant
-here, lets hardmount.design pick the algorithm with its defaults (the delay-compensated
+here, lets hardmount.design pick the update with its defaults (the delay-compensated
 filtered-reference RLS for the two non-minimum-phase P2hat, the paper's FeLMS for the
-paper's plant), records the one-line refusal of the algorithm that cannot handle the plant
+paper's plant), records the one-line refusal of the update that cannot handle the plant
 (FeLMS, or the hybrid for the paper's), tunes the picked design and FxLMS on the same plant
 and basis in the core's closed loop (white a0, unit variance), and compares each with the
 causal Wiener optimum of the cost it minimizes (hardmount.wiener_weights: a1 itself for
@@ -20,7 +20,7 @@ default (x 1/3, x 3) to say how far the default is from the best step.
   refused: it cannot factor zeros on the unit circle).
 
 Convergence is counted as the samples until a block mean of the learning curve J (the
-algorithm's own cost) first lies within 3 dB of that cost's Wiener optimum, and for a1 as
+update's own cost) first lies within 3 dB of that cost's Wiener optimum, and for a1 as
 the samples until a block mean of a1^T a1 lies within 3 dB of its optimum; attenuations
 are those of the final weights, frozen, predicted exactly by the Wiener quadratic.
 """
@@ -112,7 +112,7 @@ class ExampleResult:
     name: str
     summary: dict
     t_samples: np.ndarray  # block ends
-    J: dict = field(default_factory=dict)  # algorithm -> block means / its Wiener optimum
+    J: dict = field(default_factory=dict)  # update -> block means / its Wiener optimum
 
 
 def _blocks(J: np.ndarray, block: int) -> np.ndarray:
@@ -199,9 +199,9 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     # The others on the structure picked.
     fixed = {k: v for k, v in opts.items() if k != "disturbance"}
     fixed.update(basis=picked.basis, **(picked.basis_entries or {}))
-    refused = "hybrid" if picked.algorithm == "felms" else "felms"
+    refused = "hybrid" if picked.update == "felms" else "felms"
     try:
-        design(p2hat, fs=fs, algorithm=refused, **fixed)
+        design(p2hat, fs=fs, update=refused, **fixed)
         refusal = None
     except ValueError as err:
         refusal = str(err)
@@ -228,14 +228,14 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     # optimum, else the one that took most off a1.
     fx_sweep, fx, best = {}, None, None
     for mu in p["fxlms_mu_bars"]:
-        d = design(p2hat, fs=fs, algorithm="fxlms", mu_bar=mu, **fixed)
+        d = design(p2hat, fs=fs, update="fxlms", mu_bar=mu, **fixed)
         run, hit = tune(d, n_fx)
         att = float(10 * np.log10(plant_opt.J0 / plant_opt.cost(np.asarray(run["w_final"]))))
         fx_sweep[f"{mu:.4g}"] = dict(samples_to_3db_a1=hit, a1_attenuation_db=att)
         key = (hit if hit is not None else np.inf, -att)
         if best is None or key < best:
             best, fx = key, d
-    for d, cost, m in ((picked, "plant" if picked.algorithm in ("fxlms", "mfxrls") else "felms", n),
+    for d, cost, m in ((picked, "plant" if picked.update in ("fxlms", "mfxrls") else "felms", n),
                        (fx, "plant", n_fx)):
         kw = d.kernel_arguments()
         opt = wiener_weights(kw, P1=P1, S=S, dt=1 / fs, cost=cost, n_freq=N_FREQ)
@@ -243,24 +243,24 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         blocks = _blocks(np.asarray(run["J"]), block)
         w = np.asarray(run["w_final"])
         judged = held_fraction(run) <= MAX_HELD_FRACTION
-        out[d.algorithm] = dict(opt=opt, w=w, to_3db=_samples_to_3db(blocks, opt.cost_min, block) if judged else None,
+        out[d.update] = dict(opt=opt, w=w, to_3db=_samples_to_3db(blocks, opt.cost_min, block) if judged else None,
                                 att=float(10 * np.log10(opt.J0 / opt.cost(w))), to_3db_a1=to_3db_a1,
                                 held=held_at_start(run), faults=list(_core.fault_names(int(run["faults_latched"]))),
                                 counts={k: int(v) for k, v in run["fault_counts"].items()},
                                 held_fraction=held_fraction(run))
-        curves[d.algorithm] = blocks / opt.J0
-    a, b = out[picked.algorithm], out["fxlms"]
+        curves[d.update] = blocks / opt.J0
+    a, b = out[picked.update], out["fxlms"]
     # The default step against steps a factor 3 either way (mu_bar < 2 for every update).
     swept = {}
     for factor in (1 / 3, 3.0):
         mu = picked.mu_bar * factor
         if mu < 2.0:
-            swept[f"{mu:.4g}"] = tune(design(p2hat, fs=fs, algorithm=picked.algorithm, mu_bar=mu, **fixed), n)[1]
+            swept[f"{mu:.4g}"] = tune(design(p2hat, fs=fs, update=picked.update, mu_bar=mu, **fixed), n)[1]
     swept[f"{picked.mu_bar:.4g}"] = a["to_3db_a1"]
     reached = [v for v in swept.values() if v is not None]
     ratio = (a["to_3db_a1"] / min(reached)) if reached and a["to_3db_a1"] is not None else None
     summary = {
-        "algorithm": picked.algorithm,
+        "update": picked.update,
         "basis": picked.basis,
         "n_weights": int(picked.n_weights),
         "attenuation_db": a["att"],
@@ -290,12 +290,12 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
         "samples_to_3db_a1_by_mu_bar": swept,
         "default_vs_best_step_samples_ratio": ratio,
         "picked": picked.picked,
-        "refused_algorithm": refused,
+        "refused_update": refused,
         "refusal": refusal,
         "macs_per_sample": int(_core_macs(picked)),
         "fxlms_macs_per_sample": int(_core_macs(fx)),
     }
-    t = (np.arange(curves[picked.algorithm].size) + 1) * block
+    t = (np.arange(curves[picked.update].size) + 1) * block
     return ExampleResult(name, summary, t, curves)
 
 

@@ -159,7 +159,7 @@ def run_scenario(name: str, seconds: int = SECONDS) -> dict:
 
         p = example_parameters()["coupled_2x2"]
         _, plant, *_ = _setup("coupled_2x2", p)
-        d = design(_platform_model(p, name), fs=p["fs"], algorithm=update, basis="tapped_delay", fir_taps=16,
+        d = design(_platform_model(p, name), fs=p["fs"], update=update, basis="tapped_delay", fir_taps=16,
                    **step)
     else:
         plant, p2 = two_mode_plant()
@@ -169,7 +169,7 @@ def run_scenario(name: str, seconds: int = SECONDS) -> dict:
             model = discrete_tf(-e.b, e.a, dt=1 / FS, delay=e.delay)
         elif "lag_86deg" in name:
             model = discrete_tf(e.b, e.a, dt=1 / FS, delay=e.delay + 12)
-        d = design(model, algorithm=update, basis="tapped_delay", fir_taps=TAPS, **step)
+        d = design(model, update=update, basis="tapped_delay", fir_taps=TAPS, **step)
     if name.endswith("gain_x5"):
         change = _gain_x5(plant, d.n_ref)
     ratio, nonfinite, latched = _blocks(d, plant, seconds, change)

@@ -65,7 +65,7 @@ IDENTIFIED_INTRO = (
     "(tests/c/check_example.py steps the same file from C)."
 )
 
-# The examples whose shortened run (quick_samples) ends before the picked algorithm converges,
+# The examples whose shortened run (quick_samples) ends before the picked update converges,
 # so that --quick cannot judge their claims (within 1 dB of the optimum, faster than FxLMS):
 # the paper's own plant and FeLMS, whose damping half of W converges last (Sec. 5.4, Fig. 8).
 # The other examples' shortened runs converge and are judged.
@@ -113,7 +113,7 @@ class AnyPlantStudy:
                  f"{r['fit_percent']:.2f} ({r['fit_noise_floor_percent']:.2f})",
                  f"{r['orders']['delay'][1]} (true {r['true_delay'][1]}), {r['orders']['zeros_at_one'][1]}",
                  f"{r['p2_frf_error_db']:.3f}, {r['p2_frf_phase_error_deg']:.2f}",
-                 f"{r['algorithm']}, {r['basis']}, {r['n_weights']}",
+                 f"{r['update']}, {r['basis']}, {r['n_weights']}",
                  f"{r['a1_attenuation_db']:.2f} / {r['a1_attenuation_true_p2_db']:.2f} / {r['a1_wiener_db']:.2f}",
                  f"{r['samples_to_3db_a1']}",
                  f"{r['step_samples']} samples, max diff {r['step_max_rel_diff']:.3g} of max |u|"]]
@@ -129,7 +129,7 @@ class AnyPlantStudy:
             fx_text = (f"{fx}" if fx is not None else f"not within {r['fxlms_samples_run']}") + \
                 f" ({r['guard_held_samples']}, {r['fxlms_guard_held_samples']})"
             ratio = r["default_vs_best_step_samples_ratio"]
-            rows.append([f"{name}: {TITLES[name]}", r["algorithm"], f"{r['basis']}, {r['n_weights']}",
+            rows.append([f"{name}: {TITLES[name]}", r["update"], f"{r['basis']}, {r['n_weights']}",
                          f"{r['a1_attenuation_db']:.1f} / {r['a1_wiener_db']:.1f}",
                          f"{r['fxlms_attenuation_db']:.1f} (mu_bar {r['fxlms_mu_bar']:g})",
                          f"{r['samples_to_3db_a1']}, {fx_text}",
@@ -138,7 +138,7 @@ class AnyPlantStudy:
 
 
 def _ratio(r: dict):
-    """FxLMS's samples of adaptation to 3 dB of the a1 optimum over the picked algorithm's,
+    """FxLMS's samples of adaptation to 3 dB of the a1 optimum over the picked update's,
     or its lower bound when FxLMS did not get there. Samples of adaptation: after the
     guard's measuring phase, which holds every filtered-reference update for the same
     samples at the start (`guard_held_samples`; docs/guard-rails.md, the floor test)."""
@@ -171,38 +171,38 @@ def run_any_plant_study(quick: bool = False, progress=None) -> AnyPlantStudy:
     fig, axes = new_figure(ncols=len(EXAMPLES), figsize=(13, 3.6))
     for ax, name in zip(np.atleast_1d(axes), EXAMPLES):
         res, r = curves[name], examples[name]
-        for alg, style in ((r["algorithm"], dict(color="C0")), ("fxlms", dict(color="C3"))):
+        for alg, style in ((r["update"], dict(color="C0")), ("fxlms", dict(color="C3"))):
             J = res.J[alg]  # FxLMS may run shorter: its own sample axis, same block
             ax.semilogx(res.t_samples[0] * (np.arange(J.size) + 1), 10 * np.log10(J), label=alg, **style)
-            opt = r["wiener_db"] if alg == r["algorithm"] else r["fxlms_wiener_db"]
+            opt = r["wiener_db"] if alg == r["update"] else r["fxlms_wiener_db"]
             ax.axhline(-opt, ls="--", lw=0.8, **style)
         ax.set_title(name, fontsize="small")
         ax.set_xlabel("samples")
         ax.set_ylabel("J / J(0) [dB] (own cost)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize="small")
-    caption = ("Learning curves (block means of each algorithm's own cost, a1 itself for mfxrls and FxLMS, relative "
-               "to its untuned value) of the picked algorithm and of FxLMS (at the best step of its sweep) on the same "
+    caption = ("Learning curves (block means of each update's own cost, a1 itself for mfxrls and FxLMS, relative "
+               "to its untuned value) of the picked update and of FxLMS (at the best step of its sweep) on the same "
                "plant and basis; dashed: the causal Wiener optimum of each cost.")
     claims = []
     for name, r in examples.items():
         # An update whose fixed point is a1's is judged on a1; the paper's FeLMS on its own
         # cost (its fixed point; the table gives what it leaves of a1's optimum).
-        own = r["algorithm"] not in ("mfxrls", "fxlms")
+        own = r["update"] not in ("mfxrls", "fxlms")
         gap = (r["wiener_db"] - r["attenuation_db"]) if own else (r["a1_wiener_db"] - r["a1_attenuation_db"])
         of = "of its own cost" if own else "of a1 for the structure picked"
-        claims.append(Claim(f"any_plant_{name}_wiener", f"{name}: with every default, the tuned {r['algorithm']} "
+        claims.append(Claim(f"any_plant_{name}_wiener", f"{name}: with every default, the tuned {r['update']} "
                             f"lies within 1 dB of the causal Wiener optimum {of}", {"gap_db": gap}, "gap_db <= 1",
                             bool(gap <= 1.0), "Beyond the paper", needs_full_run=_needs_full_run(name)))
         # The fast update is to be ten times sooner; the paper's FeLMS, sooner.
-        times = 10 if r["algorithm"] == "mfxrls" else 1
+        times = 10 if r["update"] == "mfxrls" else 1
         ratio, bound = r["fxlms_ratio"], r["fxlms_ratio_lower_bound"]
         if ratio is not None:
             faster = ratio >= times if times > 1 else ratio > 1
         else:
             faster = bound is not None and bound >= times
         sooner = "at least 10 times sooner" if times > 1 else "sooner"
-        claims.append(Claim(f"any_plant_{name}_faster", f"{name}: the {r['algorithm']} gets within 3 dB of the a1 "
+        claims.append(Claim(f"any_plant_{name}_faster", f"{name}: the {r['update']} gets within 3 dB of the a1 "
                             f"optimum {sooner} than FxLMS at the best step of a sweep", {
                                 "samples_to_3db_a1": r["samples_to_3db_a1"],
                                 "fxlms_samples_to_3db_a1": r["fxlms_samples_to_3db_a1"],

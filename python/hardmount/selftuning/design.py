@@ -73,7 +73,7 @@ class SelfTuningDesign(WeakIntegratorDesign):
     picked: str = ""  # why this design (hardmount.design says it)
     deriv_taps: np.ndarray | None = None  # bilinear: v, v', v'' from the one bank's differences
 
-    algorithm = "felms"  # the update algorithm, as GeneralDesign.algorithm
+    update = "felms"  # the update algorithm, as GeneralDesign.update
     basis = "generalized_fir"
 
     def __repr__(self) -> str:

@@ -23,7 +23,7 @@ FeLMS and the hybrid minimize a filtered error whose optimum, on a finite struct
 not a1's (tens of dB off on a lightly damped plant): they are there when asked for.
 
 It says what it picked and why in ``design.picked`` and on the ``hardmount`` logger (INFO).
-``algorithm=`` and ``basis=`` choose instead; a combination that cannot work is refused
+``update=`` and ``basis=`` choose instead; a combination that cannot work is refused
 with a one-line ValueError naming the offending zeros and what would work.
 """
 from __future__ import annotations
@@ -55,25 +55,18 @@ WITHIN_DB = 0.5
 MAX_TRIED_WEIGHTS = 512
 
 
-def _general(p2hat, algorithm, **kw):
-    try:
-        return design_general(p2hat, update=algorithm, **kw)
-    except ValueError as err:
-        raise ValueError(str(err).replace("update=", "algorithm=")) from None
-
-
 def _first_clause(err: Exception) -> str:
     return str(err).split(": use ")[0]
 
 
-def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs: float | None = None,
+def design(plant, *, update: str | None = None, basis: str | None = None, fs: float | None = None,
            a_hz: float = 2.0, n: int = 5, method: str = "bilinear", noise_shaping: Zpk | None = None,
            feedback="default", n_ref: int | None = None, mu_bar: float | None = None, eps: float = 1e-3,
            fir_taps: int | None = None, laguerre_pole: float | None = None, laguerre_order: int | None = None,
            kautz_poles=None, rls_forgetting: float | None = None, rls_p0: float | None = None,
            disturbance=None):
     """The self-tuning controller for ``plant``: a MechanicalModel or a P2hat (u -> a1), with
-    the algorithm that works picked unless ``algorithm`` ("felms", "fxlms", "hybrid") or
+    the update that works picked unless ``update`` ("felms", "fxlms", "hybrid", "mfxrls") or
     ``basis`` ("generalized_fir", "tapped_delay" with ``fir_taps``, "laguerre" with
     ``laguerre_pole`` and ``laguerre_order``, "kautz" with ``kautz_poles``) say otherwise.
 
@@ -86,11 +79,11 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
     picking the basis from the a1 Wiener attenuation it allows (white a0). The rest are
     design_self_tuning's and design_general's.
     Returns a SelfTuningDesign (the paper's path) or a GeneralDesign, either with
-    ``algorithm``, ``basis`` and ``picked`` (why); hardmount.simulate (with plant= for a
+    ``update``, ``basis`` and ``picked`` (why); hardmount.simulate (with plant= for a
     P2hat) and hardmount.export.export_controller take it.
     """
-    if algorithm is not None and algorithm not in UPDATES:
-        raise ValueError(f"algorithm must be one of {UPDATES} or None (picked for the plant), got {algorithm!r}")
+    if update is not None and update not in UPDATES:
+        raise ValueError(f"update must be one of {UPDATES} or None (picked for the plant), got {update!r}")
     if basis is not None and basis not in BASES:
         raise ValueError(f"basis must be one of {BASES} or None (generalized_fir), got {basis!r}")
     entries = dict(fir_taps=fir_taps, laguerre_pole=laguerre_pole, laguerre_order=laguerre_order,
@@ -102,21 +95,21 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
     if isinstance(plant, MechanicalModel):
         common["mu_bar"] = 1e-3 if mu_bar is None else mu_bar  # the paper's (Sec. 5.4)
         fb = "skyhook" if isinstance(feedback, str) and feedback == "default" else feedback
-        if algorithm in (None, "felms") and basis in (None, "generalized_fir") and \
+        if update in (None, "felms") and basis in (None, "generalized_fir") and \
                 not any(v is not None for v in entries.values()) and n_ref in (None, plant.n_floor):
             d = design_self_tuning(plant, fs=fs or _DEFAULT_FS, feedback=fb, **common)
             why = ("felms with the generalized FIR basis: the paper's design for a MechanicalModel (its error "
                    "filter's derivative banks cancel P2hat's double zero at z = 1)")
             return _said(d, why)
         fb = SkyhookFeedback.for_model(plant) if isinstance(fb, str) and fb == "skyhook" else fb
-        algorithm = algorithm or "felms"
+        update = update or "felms"
         try:
-            d = _general(secondary_path_ss(plant), algorithm, basis=basis or "generalized_fir",
+            d = design_general(secondary_path_ss(plant), update=update, basis=basis or "generalized_fir",
                          fs=fs or _DEFAULT_FS, feedback=fb, n_ref=n_ref or plant.n_floor, **common, **entries)
         except ValueError as err:
-            raise ValueError(f"{err}; for a MechanicalModel, algorithm='felms' with basis='generalized_fir' is the "
+            raise ValueError(f"{err}; for a MechanicalModel, update='felms' with basis='generalized_fir' is the "
                              "paper's path, whose derivative banks cancel the double zero at z = 1") from None
-        return _said(d, f"{algorithm} with the {d.basis} basis, as asked, on the model's P2hat")
+        return _said(d, f"{update} with the {d.basis} basis, as asked, on the model's P2hat")
     from ..plant_forms import as_state_space
 
     _design_delay(plant, None if fs is None else 1.0 / fs)  # before its delay is built as states
@@ -127,12 +120,11 @@ def design(plant, *, algorithm: str | None = None, basis: str | None = None, fs:
         fs = 1.0 / P.dt
     fb = None if isinstance(feedback, str) and feedback == "default" else feedback
     kw = dict(basis=basis or "generalized_fir", fs=fs, feedback=fb, n_ref=n_ref, **common, **entries)
-    if algorithm is None:
+    if update is None:
         return _a1_optimal(P, kw, basis, disturbance, dict(rls_forgetting=rls_forgetting, rls_p0=rls_p0))
-    if algorithm is not None:
-        rls = {k: v for k, v in dict(rls_forgetting=rls_forgetting, rls_p0=rls_p0).items() if v is not None}
-        d = _general(P, algorithm, **kw, **rls)
-        return _said(d, f"{algorithm} with the {d.basis} basis, as asked")
+    rls = {k: v for k, v in dict(rls_forgetting=rls_forgetting, rls_p0=rls_p0).items() if v is not None}
+    d = design_general(P, update=update, **kw, **rls)
+    return _said(d, f"{update} with the {d.basis} basis, as asked")
 
 
 def _paper_felms(P, kw):
@@ -230,11 +222,11 @@ def _a1_optimal(P, kw, basis, disturbance, rls):
         if "basis" in c:
             ckw["fir_taps"] = c.get("fir_taps")
         try:
-            d = _general(P, "mfxrls", **ckw, **{k: v for k, v in rls.items() if v is not None})
+            d = design_general(P, update="mfxrls", **ckw, **{k: v for k, v in rls.items() if v is not None})
             if not _rls_fits(d.n_weights, ns, fs):
                 # FxLMS at eq. (45)'s default step: no bound on its step from the delay holds
                 # for MIMO (a tenth of the SISO one, 0.2, diverged on a 2x2 platform).
-                d = _general(P, "fxlms", **ckw)
+                d = design_general(P, update="fxlms", **ckw)
         except ValueError as err:
             tried.append((c, None, str(err)))
             continue

@@ -47,9 +47,9 @@ from .wiener import basis_freqresp
 
 __all__ = ["GeneralDesign", "design_general", "general_closed_loop", "transmission_zeros"]
 
-UPDATES = ("felms", "fxlms", "hybrid", "mfxrls")
 #: The updates that filter the reference by S = P2cl Hout (sec_sos).
 FILTERED_REFERENCE = ("fxlms", "mfxrls")
+UPDATES = ("felms", "fxlms", "hybrid", "mfxrls")
 BASES = ("generalized_fir", "tapped_delay", "laguerre", "kautz")
 BASIS_ENTRIES = {"generalized_fir": (), "tapped_delay": ("fir_taps",), "laguerre": ("laguerre_pole", "laguerre_order"),
                  "kautz": ("kautz_poles",)}
@@ -114,11 +114,6 @@ class GeneralDesign(WeakIntegratorDesign):
         return (f"GeneralDesign({self.update}, {self.basis} {b}, {self.n_sens}x{self.n_act} P2hat, "
                 f"n_ref={self.n_ref}, {self.n_weights} weights, fs={self.fs:g} Hz, {self.method}, "
                 f"mu_bar={self.mu_bar:g}, {fb})")
-
-    @property
-    def algorithm(self) -> str:
-        """The update algorithm (hardmount.design's ``algorithm``)."""
-        return self.update
 
     @property
     def n_regressor(self) -> int:
