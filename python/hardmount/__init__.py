@@ -51,6 +51,8 @@ from .selftuning.checks import DesignCheck, DesignCheckError, check_design
 from .selftuning.design import SelfTuningDesign, design_self_tuning, discrete_plant
 from .selftuning.general import GeneralDesign, design_general, general_closed_loop
 from .selftuning.entry import design
+from .spec import BASES, UPDATES, BasisSpec, ControllerSpec, UpdateSpec
+from .spec import BASIS_SPECS as _BASIS_SPECS, UPDATE_SPECS as _UPDATE_SPECS
 from .selftuning.simulate import SimulationResult, build_closed_loop, build_controller, simulate
 from .selftuning.wopt import OptimalWeights, optimal_weights
 from .selftuning.wiener import WienerWeights, basis_freqresp, wiener_weights
@@ -63,6 +65,8 @@ from .plant import (
     secondary_path_ss,
 )
 
+#: One class per basis and update of the core (hardmount.spec: TappedDelay, Laguerre, ...).
+globals().update({_c.__name__: _c for _c in (*_BASIS_SPECS.values(), *_UPDATE_SPECS.values())})
 
 
 def example_model_path() -> _Path:
@@ -150,4 +154,6 @@ __all__ = [
     "stewart_flexible",
     "stewart_rigid",
     "transmissibility",
+    "BASES", "UPDATES", "BasisSpec", "UpdateSpec", "ControllerSpec",
+    *(_c.__name__ for _c in (*_BASIS_SPECS.values(), *_UPDATE_SPECS.values())),
 ]

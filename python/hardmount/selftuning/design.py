@@ -42,6 +42,14 @@ class WeakIntegratorDesign:
     def n_freqresp(self, freq_hz) -> np.ndarray:
         return sos_freqresp(self.n_sos, freq_hz, self.dt)
 
+    @property
+    def spec(self):
+        """The controller's whole specification, typed (hardmount.spec.ControllerSpec):
+        every entry of kernel_arguments() under its basis and update."""
+        from ..spec import ControllerSpec
+
+        return ControllerSpec.from_entries(self.kernel_arguments())
+
     def feedback_freqresp(self, freq_hz) -> np.ndarray:
         """C_FB(e^jw), u_FB = C_FB a1; (n_act, n_sens, n_freq)."""
         f = np.atleast_1d(np.asarray(freq_hz, dtype=float))

@@ -40,6 +40,7 @@ from ..lti import StateSpace, Zpk, siso_bank
 from ..lti import control_dt
 from ..plant_forms import DiscreteTf, LaggedModal, _NoModalBasis, _whole, as_state_space, to_lagged_modal, to_modal
 from ..realization import minreal
+from ..spec import BASES, UPDATES
 from .banks import banks_freqresp, derivative_banks
 from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
 from .inner_outer import InnerOuter, inner_outer
@@ -49,8 +50,6 @@ __all__ = ["GeneralDesign", "design_general", "general_closed_loop", "transmissi
 
 #: The updates that filter the reference by S = P2cl Hout (sec_sos).
 FILTERED_REFERENCE = ("fxlms", "mfxrls")
-UPDATES = ("felms", "fxlms", "hybrid", "mfxrls")
-BASES = ("generalized_fir", "tapped_delay", "laguerre", "kautz")
 BASIS_ENTRIES = {"generalized_fir": (), "tapped_delay": ("fir_taps",), "laguerre": ("laguerre_pole", "laguerre_order"),
                  "kautz": ("kautz_poles",)}
 IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
