@@ -94,7 +94,7 @@ def paper_small():
 @functools.lru_cache(None)
 def general():
     """A design for a P2hat given as a transfer function, and its plant [a0; u] -> a1."""
-    d = hm.design(tf(), fs=FS, update="fxlms", basis="tapped_delay", fir_taps=4)
+    d = hm.design(tf(), fs=FS, update="fxlms", basis=hm.TappedDelay(taps=4))
     plant = hm.discrete_tf_matrix([[[0.5, 0.2], [1.0, 0.3]]], [[[1.0, -0.6], [1.0, -0.5]]], dt=DT, delay=[[0, 2]])
     return d, plant
 
@@ -132,7 +132,7 @@ GOOD_PLANT = "b = [[[0.1], [1.0, 0.2]]]\\na = [[[1.0, -0.5], [1.0, -0.5]]]\\ndt 
 
 _TF = "hm.discrete_tf([1.0], [1.0, -0.5], dt=DT"
 _DG = "design_general(tf(), update='fxlms', fs=FS"
-_TD = "basis='tapped_delay', fir_taps=4"
+_TD = "basis=hm.TappedDelay(taps=4)"
 
 CASES = [
     # -- discrete transfer functions ------------------------------------------------------
@@ -271,29 +271,29 @@ CASES = [
     refuse("design-fs-string", "hm.design(tf(), fs='2000')", "fs must be the sample rate in Hz"),
     refuse("design-fs-differs", f"design_general(tf().to_state_space(), update='fxlms', fs=FS / 2, {_TD})",
            "1/fs"),
-    refuse("design-fir-taps-fraction", f"{_DG}, basis='tapped_delay', fir_taps=4.5)",
-           "fir_taps must be a positive whole number of regressors, got 4.5"),
-    refuse("design-fir-taps-1e9", f"{_DG}, basis='tapped_delay', fir_taps=10**9)", "above the limit of 1024"),
-    refuse("design-fir-taps-zero", f"{_DG}, basis='tapped_delay', fir_taps=0)", "fir_taps must be a positive"),
+    refuse("design-fir-taps-fraction", f"{_DG}, basis=hm.TappedDelay(taps=4.5))",
+           "TappedDelay taps (entry fir_taps) must be a whole number, got 4.5"),
+    refuse("design-fir-taps-1e9", f"{_DG}, basis=hm.TappedDelay(taps=10**9))", "above the limit of 1024"),
+    refuse("design-fir-taps-zero", f"{_DG}, basis=hm.TappedDelay(taps=0))", "fir_taps must be a positive"),
     refuse("design-fir-taps-missing", "hm.design(tf(), fs=FS, basis='tapped_delay')", "needs fir_taps"),
-    refuse("design-laguerre-order-fraction", f"{_DG}, basis='laguerre', laguerre_pole=0.5, laguerre_order=3.5)",
-           "laguerre_order must be a positive whole"),
-    refuse("design-laguerre-order-1e9", f"{_DG}, basis='laguerre', laguerre_pole=0.5, laguerre_order=10**9)",
+    refuse("design-laguerre-order-fraction", f"{_DG}, basis=hm.Laguerre(pole=0.5, order=3.5))",
+           "Laguerre order (entry laguerre_order) must be a whole"),
+    refuse("design-laguerre-order-1e9", f"{_DG}, basis=hm.Laguerre(pole=0.5, order=10**9))",
            "above the limit"),
-    refuse("design-laguerre-pole-complex", f"{_DG}, basis='laguerre', laguerre_pole=0.5 + 0.1j, laguerre_order=3)",
-           "laguerre_pole must be one real number"),
-    refuse("design-laguerre-pole-nan", f"{_DG}, basis='laguerre', laguerre_pole=float('nan'), laguerre_order=3)",
+    refuse("design-laguerre-pole-complex", f"{_DG}, basis=hm.Laguerre(pole=0.5 + 0.1j, order=3))",
+           "Laguerre pole (entry laguerre_pole) must be a real number"),
+    refuse("design-laguerre-pole-nan", f"{_DG}, basis=hm.Laguerre(pole=float('nan'), order=3))",
            "laguerre_pole"),
-    refuse("design-laguerre-pole-one", f"{_DG}, basis='laguerre', laguerre_pole=1.0, laguerre_order=3)",
+    refuse("design-laguerre-pole-one", f"{_DG}, basis=hm.Laguerre(pole=1.0, order=3))",
            "laguerre_pole"),
-    refuse("design-laguerre-pole-two", f"{_DG}, basis='laguerre', laguerre_pole=2.0, laguerre_order=3)",
+    refuse("design-laguerre-pole-two", f"{_DG}, basis=hm.Laguerre(pole=2.0, order=3))",
            "laguerre_pole"),
-    refuse("design-kautz-600-pairs", f"{_DG}, basis='kautz', kautz_poles=np.ones((600, 2)))",
+    refuse("design-kautz-600-pairs", f"{_DG}, basis=hm.Kautz(poles=np.ones((600, 2))))",
            "kautz_poles has 600 pairs, 1200 regressors"),
-    refuse("design-kautz-shape", f"{_DG}, basis='kautz', kautz_poles=[0.5, 0.2, 0.1])",
+    refuse("design-kautz-shape", f"{_DG}, basis=hm.Kautz(poles=[0.5, 0.2, 0.1]))",
            "kautz_poles must be rows [s, w]"),
-    refuse("design-kautz-nan", f"{_DG}, basis='kautz', kautz_poles=[[np.nan, 1.0]])", "kautz_poles"),
-    refuse("design-kautz-unstable", f"{_DG}, basis='kautz', kautz_poles=[[1.0, 10.0]])", "kautz_poles"),
+    refuse("design-kautz-nan", f"{_DG}, basis=hm.Kautz(poles=[[np.nan, 1.0]]))", "kautz_poles"),
+    refuse("design-kautz-unstable", f"{_DG}, basis=hm.Kautz(poles=[[1.0, 10.0]]))", "kautz_poles"),
     refuse("design-mu-bar-zero", f"{_DG}, {_TD}, mu_bar=0.0)", "mu_bar"),
     refuse("design-mu-bar-two", f"{_DG}, {_TD}, mu_bar=2.0)", "mu_bar"),
     refuse("design-mu-bar-nan", f"{_DG}, {_TD}, mu_bar=float('nan'))", "mu_bar"),
@@ -307,11 +307,11 @@ CASES = [
     refuse("design-a-hz-zero", f"{_DG}, a_hz=0.0)", "a_hz"),
     refuse("design-a-hz-nan", f"{_DG}, a_hz=float('nan'))", "a_hz"),
     refuse("design-a-hz-past-nyquist", f"{_DG}, a_hz=FS)", "below the Nyquist frequency 1000 Hz"),
-    refuse("design-rls-forgetting-zero", f"hm.design(tf(), fs=FS, update='mfxrls', {_TD}, rls_forgetting=0.0)",
+    refuse("design-rls-forgetting-zero", f"hm.design(tf(), fs=FS, update=hm.Mfxrls(rls_forgetting=0.0), {_TD})",
            "rls_forgetting"),
-    refuse("design-rls-forgetting-above-one", f"hm.design(tf(), fs=FS, update='mfxrls', {_TD}, "
-           "rls_forgetting=1.5)", "rls_forgetting"),
-    refuse("design-rls-p0-negative", f"hm.design(tf(), fs=FS, update='mfxrls', {_TD}, rls_p0=-1.0)", "rls_p0"),
+    refuse("design-rls-forgetting-above-one", f"hm.design(tf(), fs=FS, update=hm.Mfxrls("
+           f"rls_forgetting=1.5), {_TD})", "rls_forgetting"),
+    refuse("design-rls-p0-negative", f"hm.design(tf(), fs=FS, update=hm.Mfxrls(rls_p0=-1.0), {_TD})", "rls_p0"),
     refuse("design-continuous-no-fs", "hm.design(hm.StateSpace(-10.0, 1.0, 1.0, 1.0))", "needs fs="),
     refuse("design-control-dt-true-no-fs", "hm.design(control.tf([1.0], [1.0, 0.5], True), update='fxlms', "
            f"{_TD})", "dt=True"),

@@ -37,7 +37,7 @@ def test_each_p2hat_gets_an_a1_optimal_update(nmp_plant, plant_2x2, caplog):
         mp = hm.design(secondary(plant_2x2, 2), fs=FS, a_hz=A_HZ)
         nmp = hm.design(secondary(nmp_plant, 1), fs=FS, a_hz=A_HZ)
         wide = hm.design(hm.StateSpace(*(np.array(x) for x in ([[0.5]], [[1.0, 0.5]], [[1.0]], [[1.0, 0.0]])),
-                                       dt=1 / FS, method="direct"), basis="tapped_delay", fir_taps=3)
+                                       dt=1 / FS, method="direct"), basis=hm.TappedDelay(taps=3))
     assert mp.update == nmp.update == wide.update == "mfxrls"
     assert "a1 optimum" in nmp.picked and "a1 optimum" in caplog.text
     # no basis given and no disturbance: a tapped-delay line past P2hat's delay, said so
@@ -52,7 +52,7 @@ def test_the_basis_comes_from_the_disturbance(nmp_plant):
     P1 = hm.StateSpace(nmp_plant.A, nmp_plant.B[:, :n], nmp_plant.C, nmp_plant.D[:, :n])
     d = hm.design(P2, fs=FS, disturbance=P1)
     assert d.update == "mfxrls" and d.a1_wiener_db is not None and "shortest within 0.5 dB" in d.picked
-    best = hm.design(P2, fs=FS, update="mfxrls", basis="tapped_delay", fir_taps=512)
+    best = hm.design(P2, fs=FS, update="mfxrls", basis=hm.TappedDelay(taps=512))
     from hardmount.selftuning.entry import _a1_attenuation, _disturbance_response
     top = _a1_attenuation(best, _disturbance_response(P1, best))
     assert d.a1_wiener_db >= top - 0.5 - 1e-9 and d.n_weights <= 512
@@ -64,7 +64,7 @@ def test_the_basis_comes_from_the_disturbance(nmp_plant):
 
 def test_the_user_chooses_and_a_refusal_names_the_zeros(nmp_plant, flexible12):
     P2 = secondary(nmp_plant, 1)
-    fx = hm.design(P2, fs=FS, update="fxlms", basis="laguerre", laguerre_pole=0.99, laguerre_order=4)
+    fx = hm.design(P2, fs=FS, update="fxlms", basis=hm.Laguerre(pole=0.99, order=4))
     assert (fx.update, fx.basis, fx.n_weights) == ("fxlms", "laguerre", 4)
     with pytest.raises(ValueError, match=r"^update='felms' .*\|z\| = 3\): use update='hybrid'.*'fxlms'$"):
         hm.design(P2, fs=FS, update="felms")
@@ -92,10 +92,10 @@ def test_a_python_control_system_at_dt_1_is_designed_for_as_discrete():
     """control's dt = 1 compares equal to True: the plant with its pole at z = -0.5 became
     one at s = -0.5, and design() designed for another plant."""
     control = pytest.importorskip("control")
-    d = hm.design(control.ss(control.tf([1.0], [1.0, 0.5], 1)), update="fxlms", basis="tapped_delay", fir_taps=4)
+    d = hm.design(control.ss(control.tf([1.0], [1.0, 0.5], 1)), update="fxlms", basis=hm.TappedDelay(taps=4))
     assert d.fs == 1.0 and d.p2hat.dt == 1.0 and np.allclose(d.p2hat.poles(), [-0.5])
     with pytest.raises(ValueError, match=r"dt=True.*fs= \(Hz\) to hm.design"):
-        hm.design(control.tf([1.0], [1.0, 0.5], True), update="fxlms", basis="tapped_delay", fir_taps=4)
+        hm.design(control.tf([1.0], [1.0, 0.5], True), update="fxlms", basis=hm.TappedDelay(taps=4))
 
 
 @pytest.mark.parametrize("kw, match", [

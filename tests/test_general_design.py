@@ -15,6 +15,7 @@ design_self_tuning cancels it symbolically.)
 import numpy as np
 import pytest
 
+import hardmount as hm
 from hardmount import _core
 from hardmount.controllers import SkyhookFeedback
 from hardmount.examples.any_plant import platform as shipped_platform
@@ -210,8 +211,8 @@ def test_a_delay_the_design_cannot_realize_is_refused_at_once(update):
     from hardmount.selftuning.general import MAX_DESIGN_DELAY
 
     with pytest.raises(ValueError, match=rf"p2hat's delay of 400 samples is above the limit of {MAX_DESIGN_DELAY}"):
-        design_general(_tf(400), update=update, fs=FS, basis="tapped_delay", fir_taps=4)
-    d = design_general(_tf(MAX_DESIGN_DELAY), update=update, fs=FS, basis="tapped_delay", fir_taps=4)
+        design_general(_tf(400), update=update, fs=FS, basis=hm.TappedDelay(taps=4))
+    d = design_general(_tf(MAX_DESIGN_DELAY), update=update, fs=FS, basis=hm.TappedDelay(taps=4))
     assert d.check_frequency() <= 1e-8
 
 
@@ -221,29 +222,32 @@ def test_a_hybrid_on_too_many_states_is_refused():
     n = MAX_HYBRID_STATES + 1
     P = StateSpace(np.diag(np.linspace(0.1, 0.5, n)), np.ones((n, 1)), np.ones((1, n)) / n, [[1.0]], 1 / FS, "direct")
     with pytest.raises(ValueError, match=rf"p2hat has {n} states, above the limit of {MAX_HYBRID_STATES} a hybrid"):
-        design_general(P, update="hybrid", fs=FS, basis="tapped_delay", fir_taps=4)
+        design_general(P, update="hybrid", fs=FS, basis=hm.TappedDelay(taps=4))
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(basis="tapped_delay", fir_taps=4.5), r"fir_taps must be a positive whole number of regressors, got 4.5"),
-    (dict(basis="tapped_delay", fir_taps=10**9), r"fir_taps = 1000000000 regressors is above the limit of 1024"),
-    (dict(basis="laguerre", laguerre_pole=0.5, laguerre_order=3.5), r"laguerre_order must be a positive whole"),
-    (dict(basis="laguerre", laguerre_pole=0.5 + 0.1j, laguerre_order=3), r"laguerre_pole must be one real number"),
-    (dict(basis="kautz", kautz_poles=np.ones((600, 2))), r"kautz_poles has 600 pairs, 1200 regressors, above .* 1024"),
-    (dict(basis="kautz", kautz_poles=[0.5, 0.2, 0.1]), r"kautz_poles must be rows \[s, w\]"),
-    (dict(n=10**6), r"n = 1000000 lags \(the weak integrator's order\) is above the limit of 64"),
-    (dict(n=2.5), r"n must be a positive whole number of lags"),
-    (dict(n_ref=1.5), r"n_ref must be a positive whole number of reference channels, got 1.5"),
+    (lambda: dict(basis=hm.TappedDelay(taps=4.5)), r"TappedDelay taps \(entry fir_taps\) must be a whole number, got 4.5"),
+    (lambda: dict(basis=hm.TappedDelay(taps=0)), r"fir_taps must be a positive whole number of regressors, got 0"),
+    (lambda: dict(basis=hm.TappedDelay(taps=10**9)), r"fir_taps = 1000000000 regressors is above the limit of 1024"),
+    (lambda: dict(basis=hm.Laguerre(pole=0.5, order=3.5)), r"Laguerre order \(entry laguerre_order\) must be a whole"),
+    (lambda: dict(basis=hm.Laguerre(pole=0.5, order=0)), r"laguerre_order must be a positive whole"),
+    (lambda: dict(basis=hm.Laguerre(pole=0.5 + 0.1j, order=3)), r"Laguerre pole \(entry laguerre_pole\) must be a real"),
+    (lambda: dict(basis=hm.Laguerre(pole=1.5, order=3)), r"laguerre_pole must be one real number inside the unit"),
+    (lambda: dict(basis=hm.Kautz(poles=np.ones((600, 2)))), r"kautz_poles has 600 pairs, 1200 regressors, above .* 1024"),
+    (lambda: dict(basis=hm.Kautz(poles=[0.5, 0.2, 0.1])), r"kautz_poles must be rows \[s, w\]"),
+    (lambda: dict(n=10**6), r"n = 1000000 lags \(the weak integrator's order\) is above the limit of 64"),
+    (lambda: dict(n=2.5), r"n must be a positive whole number of lags"),
+    (lambda: dict(n_ref=1.5), r"n_ref must be a positive whole number of reference channels, got 1.5"),
 ])
 def test_orders_and_lengths_are_whole_and_bounded(kw, match):
     with pytest.raises(ValueError, match=match):
-        design_general(_tf(), update="fxlms", fs=FS, **kw)
+        design_general(_tf(), update="fxlms", fs=FS, **kw())
 
 
 def test_python_control_dt_true_takes_the_design_rate():
     control = pytest.importorskip("control")
     tf = control.tf([1.0, 0.3], [1.0, -0.5, 0.0], True)
-    d = design_general(tf, update="fxlms", fs=FS, basis="tapped_delay", fir_taps=4)
-    ref = design_general(_tf(1), update="fxlms", fs=FS, basis="tapped_delay", fir_taps=4)
+    d = design_general(tf, update="fxlms", fs=FS, basis=hm.TappedDelay(taps=4))
+    ref = design_general(_tf(1), update="fxlms", fs=FS, basis=hm.TappedDelay(taps=4))
     f = np.array([10.0, 300.0])
     assert d.p2hat.dt == 1 / FS and np.allclose(d.p2hat.freqresp(f), ref.p2hat.freqresp(f), rtol=1e-12, atol=0)

@@ -6,6 +6,7 @@ against the causal Wiener optimum of the cost it minimizes."""
 import numpy as np
 import pytest
 
+import hardmount as hm
 from hardmount import _core
 from hardmount.lti import StateSpace
 from hardmount.plant_forms import as_state_space, discrete_tf, to_modal
@@ -75,7 +76,7 @@ def test_mimo_factorization_is_outer_times_inner():
 def test_a_zero_on_the_unit_circle_is_refused():
     G = as_state_space(discrete_tf(np.poly([1.0, 0.5]), np.poly([0.9, 0.2]), dt=1 / FS))
     with pytest.raises(ValueError, match="unit circle"):
-        design_general(G, update="hybrid", fs=FS, basis="tapped_delay", fir_taps=4)
+        design_general(G, update="hybrid", fs=FS, basis=hm.TappedDelay(taps=4))
 
 
 def _hybrid_kwargs():
@@ -102,7 +103,7 @@ def test_open_loop_steps_match_the_numpy_update():
 def test_closed_loop_matches_the_numpy_loop():
     rng = np.random.default_rng(2)
     G = as_state_space(_siso_nmp())
-    d = design_general(G, update="hybrid", fs=FS, basis="tapped_delay", fir_taps=6, mu_bar=0.1)
+    d = design_general(G, update="hybrid", fs=FS, basis=hm.TappedDelay(taps=6), mu_bar=0.1)
     kw = {**d.kernel_arguments(), "guard": {"u_max": 2.0}}
     # the true plant [a0; u] -> a1: the disturbance through a first-order path, u through G
     A = np.array([[0.8]])
@@ -167,7 +168,7 @@ def test_tunes_to_the_wiener_optimum_of_its_cost():
     within 0.5 dB of the causal Wiener optimum of that cost (wiener_weights, cost='felms':
     the filtered error of the same entries)."""
     G = as_state_space(_siso_nmp())
-    d = design_general(G, update="hybrid", fs=FS, basis="tapped_delay", fir_taps=8, mu_bar=0.02)
+    d = design_general(G, update="hybrid", fs=FS, basis=hm.TappedDelay(taps=8), mu_bar=0.02)
     kw = d.kernel_arguments()
     plant, p1 = _stack(G, delay=3)
     opt = wiener_weights(kw, P1=p1, S=G, dt=1 / FS, cost="felms")
@@ -205,7 +206,7 @@ def test_mimo_hybrid_tunes_to_the_wiener_optimum_of_its_cost():
     the wrong side (P2cl = Pi Po), which SISO cannot tell apart, the update is not the
     gradient of that cost and the weights end elsewhere."""
     G = _mimo_nmp()
-    d = design_general(G, update="hybrid", fs=FS, basis="tapped_delay", fir_taps=6, n_ref=1,
+    d = design_general(G, update="hybrid", fs=FS, basis=hm.TappedDelay(taps=6), n_ref=1,
                        mu_bar=0.02)
     kw = d.kernel_arguments()
     assert (kw["n_ref"], kw["n_sens"], kw["n_act"]) == (1, 2, 2)

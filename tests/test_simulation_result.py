@@ -13,7 +13,7 @@ from test_update_optimum import FS, TAPS, _normal_equations, two_modes  # noqa: 
 
 def test_a1_with_and_without_feedforward(two_modes):
     plant, p2 = two_modes
-    d = hm.design(p2, update="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    d = hm.design(p2, update="mfxrls", basis=hm.TappedDelay(taps=TAPS))
     r = hm.simulate(d, 20.0, plant=plant, decimate=200, seed=3)
     # without feedforward: the same loop frozen at w = 0 on the same floor signal, run alone
     off = general_closed_loop(d, plant, np.zeros(d.n_weights))
@@ -56,7 +56,7 @@ def test_a_run_whose_outputs_were_held_is_not_judged(two_modes):
     """A plant of gain 1e300 overflows a1 at once: the guard holds every output and J stays
     at its last good value (0), which must not read as a perfect cancellation."""
     plant, p2 = two_modes
-    d = hm.design(p2, update="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    d = hm.design(p2, update="mfxrls", basis=hm.TappedDelay(taps=TAPS))
     huge = hm.discrete_tf_matrix([[e.b * 1e300 for e in plant.elements[0]]], [[e.a for e in plant.elements[0]]],
                                  dt=plant.dt, delay=[[e.delay for e in plant.elements[0]]])
     r = hm.simulate(d, 1.0, plant=huge, decimate=200)
@@ -76,7 +76,7 @@ def test_a_run_whose_outputs_were_held_is_not_judged(two_modes):
 
 def test_a_healthy_run_counts_no_held_outputs(two_modes):
     plant, p2 = two_modes
-    d = hm.design(p2, update="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    d = hm.design(p2, update="mfxrls", basis=hm.TappedDelay(taps=TAPS))
     r = hm.simulate(d, 2.0, plant=plant, decimate=200)
     assert r.problem is None
     assert r.fault_counts["HOLDING"] == r.fault_counts["NONFINITE_OUTPUT"] == 0
@@ -87,7 +87,7 @@ def test_a_healthy_run_counts_no_held_outputs(two_modes):
 
 def test_duration_is_bounded_before_anything_runs(two_modes):
     plant, p2 = two_modes
-    d = hm.design(p2, update="mfxrls", basis="tapped_delay", fir_taps=TAPS)
+    d = hm.design(p2, update="mfxrls", basis=hm.TappedDelay(taps=TAPS))
     limit = hm.selftuning.simulate.MAX_SAMPLES
     with pytest.raises(ValueError, match=rf"^duration_s = 1e\+09 s at fs = 2000 Hz is 2e\+12 samples, more than "
                                          rf"the limit of {limit} \(MAX_SAMPLES\): simulate at most 50000 s$"):

@@ -9,7 +9,6 @@ import pytest
 
 import hardmount as hm
 from hardmount import _core, spec
-from hardmount.selftuning import general
 
 
 def _owner(owner):
@@ -17,8 +16,7 @@ def _owner(owner):
 
 
 def test_every_basis_and_update_of_the_core_has_its_class():
-    assert hm.BASES == general.BASES == tuple(_core.BASES)
-    assert hm.UPDATES == general.UPDATES == tuple(_core.UPDATES)
+    assert hm.BASES == tuple(_core.BASES) and hm.UPDATES == tuple(_core.UPDATES)
     for family, names, specs in (("basis", _core.BASES, spec.BASIS_SPECS), ("update", _core.UPDATES,
                                                                              spec.UPDATE_SPECS)):
         assert list(specs) == list(names)
@@ -64,9 +62,8 @@ def test_specs_are_frozen_typed_and_convert_only():
 def _designs(flexible12):
     p2 = hm.secondary_path_ss(flexible12)
     return [hm.design_self_tuning(flexible12, n=1),
-            hm.design(p2, fs=6400.0, update="fxlms", basis="tapped_delay", fir_taps=4, n_ref=flexible12.n_floor),
-            hm.design(p2, fs=6400.0, update="mfxrls", basis="laguerre", laguerre_pole=0.9, laguerre_order=3,
-                      n_ref=flexible12.n_floor)]
+            hm.design(p2, fs=6400.0, update="fxlms", basis=hm.TappedDelay(taps=4), n_ref=flexible12.n_floor),
+            hm.design(p2, fs=6400.0, update=hm.Mfxrls, basis=hm.Laguerre(pole=0.9, order=3), n_ref=flexible12.n_floor)]
 
 
 def test_a_designs_spec_holds_every_entry_and_the_core_validates_it(flexible12):
@@ -116,3 +113,24 @@ def test_a_basis_added_in_the_core_appears_with_no_python_edit(monkeypatch):
     w = mod.Wavelet(levels=3, mother=[1.0, -1.0])
     assert mod.BASES[-1] == "wavelet" and w.entries()["wavelet_levels"] == 3 and w.name == "wavelet"
     assert mod.basis_spec("wavelet") == mod.Wavelet()
+
+
+def test_the_design_functions_take_the_typed_objects():
+    p2 = hm.StateSpace(0.5, 1.0, 1.0, 1.0, dt=1 / 2000, method="direct")
+    for basis in (hm.TappedDelay(taps=4), hm.Laguerre(pole=0.5, order=4), hm.Kautz(poles=[[0.5, 0.3], [0.2, 0.0]])):
+        for update in ("fxlms", hm.Fxlms, hm.Fxlms(), hm.Mfxrls(rls_forgetting=0.999)):
+            d = hm.design(p2, basis=basis, update=update)
+            assert d.basis == basis.name and type(basis).from_entries(d.basis_entries) == basis and d.n_weights == 4
+            assert d.update == spec.update_spec(update).name
+    assert hm.design(p2, update=hm.Mfxrls(rls_forgetting=0.999), basis=hm.TappedDelay(taps=4)).rls_forgetting == 0.999
+    assert hm.design(p2, update="fxlms", basis=hm.GeneralizedFir, n=2).basis == "generalized_fir"
+    for kw, what in ((dict(basis=hm.GeneralizedFir(beta=1.0)), r"is designed \(h_sos and beta from a_hz and n\)"),
+                     (dict(basis=hm.TappedDelay()), r"^basis='tapped_delay' needs fir_taps: give hm\.TappedDelay\(taps"),
+                     (dict(basis="wavelet"), r"^basis must be one of .* or None \(generalized_fir, or picked"),
+                     (dict(basis=4), r"^basis must be one of .*got 4$"),
+                     (dict(update=hm.Laguerre), r"^update must be one of .*or None \(picked for the plant\)"),
+                     (dict(update=hm.Fxlms(sec_sos=np.ones((1, 1, 1, 6)))), r"gives sec_sos, which the design computes")):
+        with pytest.raises(ValueError, match=what):
+            hm.design(p2, **{"update": "fxlms", **kw})
+    with pytest.raises(TypeError, match="fir_taps"):
+        hm.design(p2, basis="tapped_delay", fir_taps=4)

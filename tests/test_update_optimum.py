@@ -65,8 +65,7 @@ def test_mfxrls_and_fxlms_converge_to_the_a1_optimum(two_modes):
     off = cost(np.zeros(TAPS))
     limit_db = 10 * np.log10(cost(w_opt) / off)
     assert limit_db < -10  # a structure worth tuning
-    rls = hm.design(p2, update="mfxrls", basis="tapped_delay", fir_taps=TAPS,
-                    rls_forgetting=1 - 1 / 40000)
+    rls = hm.design(p2, update=hm.Mfxrls(rls_forgetting=1 - 1 / 40000), basis=hm.TappedDelay(taps=TAPS))
     r = _run(rls, plant, 40.0)
     got_db = 10 * np.log10(cost(r.w_final) / off)
     # The weights' noise after a memory of 40 000 samples leaves a1 within 0.1 dB. (The
@@ -85,16 +84,16 @@ def test_fixed_points_started_at_the_a1_optimum(two_modes):
     off = cost(np.zeros(TAPS))
     limit_db = 10 * np.log10(cost(w_opt) / off)
     # (mu_bar 0.001: a step ten times larger wanders up to 9 dB off in the weak directions)
-    fx = hm.design(p2, update="fxlms", basis="tapped_delay", fir_taps=TAPS, mu_bar=0.001)
+    fx = hm.design(p2, update="fxlms", basis=hm.TappedDelay(taps=TAPS), mu_bar=0.001)
     f = hm.simulate(fx, 40.0, plant=plant, w0=w_opt, decimate=256)
     assert abs(10 * np.log10(cost(f.w_final) / off) - limit_db) < 0.1
-    hy = hm.design(p2, update="hybrid", basis="tapped_delay", fir_taps=TAPS, mu_bar=0.05)
+    hy = hm.design(p2, update="hybrid", basis=hm.TappedDelay(taps=TAPS), mu_bar=0.05)
     h = hm.simulate(hy, 40.0, plant=plant, w0=w_opt, decimate=256)
     assert 10 * np.log10(cost(h.w_final) / off) > limit_db + 3
 
 
 def _kwargs(p2, taps=6):
-    d = hm.design(p2, update="mfxrls", basis="tapped_delay", fir_taps=taps, rls_forgetting=0.999)
+    d = hm.design(p2, update=hm.Mfxrls(rls_forgetting=0.999), basis=hm.TappedDelay(taps=taps))
     return d.kernel_arguments()
 
 
@@ -139,12 +138,13 @@ def test_closed_loop_mfxrls_is_the_numpy_loop(two_modes):
 
 def test_rls_constants_are_checked(two_modes):
     _, p2 = two_modes
-    for kw, words in [(dict(rls_forgetting=1.5), "rls_forgetting must be in"),
-                      (dict(rls_p0=-1.0), "rls_p0 must be finite"),
-                      (dict(update="fxlms", rls_p0=1.0), "belong to update='mfxrls'")]:
-        kw = {"update": "mfxrls", **kw}
+    for update, words in [(hm.Mfxrls(rls_forgetting=1.5), "rls_forgetting must be in"),
+                          (hm.Mfxrls(rls_p0=-1.0), "rls_p0 must be finite"),
+                          (hm.Fxlms(sec_sos=np.ones((1, 1, 1, 6))), r"gives sec_sos, which the design computes")]:
         with pytest.raises(ValueError, match=words):
-            hm.design(p2, basis="tapped_delay", fir_taps=4, **kw)
+            hm.design(p2, basis=hm.TappedDelay(taps=4), update=update)
+    with pytest.raises(TypeError, match="rls_p0"):  # the RLS constants belong to mfxrls alone
+        hm.Fxlms(rls_p0=1.0)
     kw = _kwargs(p2)
     for key, bad in [("rls_forgetting", 0.0), ("rls_p0", np.inf)]:
         with pytest.raises(ValueError, match=key):

@@ -232,7 +232,7 @@ def test_sensor_noise_in_the_cost_matches_a_simulated_frozen_run(update, cost):
     fs, g = 1000.0, 0.1
     P2 = as_state_space(discrete_tf(np.poly([2.0, 0.4]), np.poly([0.8, -0.3]), dt=1 / fs, delay=1))
     P1o = as_state_space(discrete_tf([0.5, 0.2], np.poly([0.9, 0.4]), dt=1 / fs, delay=2))
-    d = design_general(P2, update=update, fs=fs, basis="tapped_delay", fir_taps=6, mu_bar=0.1,
+    d = design_general(P2, update=update, fs=fs, basis=hm.TappedDelay(taps=6), mu_bar=0.1,
                        feedback=(np.array([[1.0, 0, 0, 1, 0, 0]]), np.array([[g]])))
     kw = d.kernel_arguments()
     p1m, p2m = to_modal(P1o), to_modal(P2)

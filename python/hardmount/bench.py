@@ -195,6 +195,7 @@ def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
     outputs) on each entry of N psi, the basis's own filters at their order."""
     from .examples.any_plant import NON_MINIMUM_PHASE, _setup, example_parameters
     from .selftuning.entry import design as pick
+    from .spec import TappedDelay
 
     out = {}
     for name in NON_MINIMUM_PHASE:
@@ -235,12 +236,13 @@ def rls_speed(samples: int = 5_000, seed: int = 0) -> dict:
     from .model import stewart_flexible
     from .plant import secondary_path_ss
     from .selftuning.entry import design as pick
+    from .spec import TappedDelay
 
     fs = 6400.0
     p = example_parameters()["nmp_beam"]
     beam = _setup("nmp_beam", {**p, "fs": fs})[0]
     cases = {
-        "siso_200_taps": pick(beam, fs=fs, update="mfxrls", basis="tapped_delay", fir_taps=200),
+        "siso_200_taps": pick(beam, fs=fs, update="mfxrls", basis=TappedDelay(taps=200)),
         "paper_6x6": pick(secondary_path_ss(stewart_flexible()), fs=fs, update="mfxrls", n=5),
     }
     out = {}

@@ -37,6 +37,7 @@ from .. import _core
 from ..lti import StateSpace
 from ..plant_forms import as_state_space, discrete_tf_matrix, to_modal
 from ..selftuning.entry import design
+from ..spec import BASIS_SPECS, TappedDelay
 from ..selftuning.general import general_closed_loop
 from ..selftuning.simulate import MAX_HELD_FRACTION
 from ..selftuning.wiener import wiener_weights
@@ -154,7 +155,7 @@ def _setup(name: str, p: dict):
         def P1(f):
             return p1.freqresp(f) * np.exp(-2j * np.pi * np.asarray(f) / fs * la)
 
-        return p2, plant, P1, p2.freqresp, la, dict(basis="tapped_delay", fir_taps=int(p["fir_taps"]))
+        return p2, plant, P1, p2.freqresp, la, dict(basis=TappedDelay(taps=int(p["fir_taps"])))
     if name == "paper_state_space":
         from ..controllers import SkyhookFeedback
         from ..model import stewart_flexible
@@ -198,7 +199,7 @@ def run_example(name: str, quick: bool = False, seed: int = 0) -> ExampleResult:
     picked = design(p2hat, fs=fs, **opts)
     # The others on the structure picked.
     fixed = {k: v for k, v in opts.items() if k != "disturbance"}
-    fixed.update(basis=picked.basis, **(picked.basis_entries or {}))
+    fixed.update(basis=BASIS_SPECS[picked.basis].from_entries(picked.basis_entries or {}))
     refused = "hybrid" if picked.update == "felms" else "felms"
     try:
         design(p2hat, fs=fs, update=refused, **fixed)

@@ -16,6 +16,7 @@ from .. import _core
 from ..lti import StateSpace
 from ..plant_forms import discrete_tf, discrete_tf_matrix, to_lagged_modal
 from ..selftuning.entry import design
+from ..spec import TappedDelay
 from ..selftuning.general import general_closed_loop
 
 __all__ = ["SCENARIOS", "SECONDS", "two_mode_plant", "run_scenario", "run_divergence_tests", "contained_from", "contained",
@@ -159,7 +160,7 @@ def run_scenario(name: str, seconds: int = SECONDS) -> dict:
 
         p = example_parameters()["coupled_2x2"]
         _, plant, *_ = _setup("coupled_2x2", p)
-        d = design(_platform_model(p, name), fs=p["fs"], update=update, basis="tapped_delay", fir_taps=16,
+        d = design(_platform_model(p, name), fs=p["fs"], update=update, basis=TappedDelay(taps=16),
                    **step)
     else:
         plant, p2 = two_mode_plant()
@@ -169,7 +170,7 @@ def run_scenario(name: str, seconds: int = SECONDS) -> dict:
             model = discrete_tf(-e.b, e.a, dt=1 / FS, delay=e.delay)
         elif "lag_86deg" in name:
             model = discrete_tf(e.b, e.a, dt=1 / FS, delay=e.delay + 12)
-        d = design(model, update=update, basis="tapped_delay", fir_taps=TAPS, **step)
+        d = design(model, update=update, basis=TappedDelay(taps=TAPS), **step)
     if name.endswith("gain_x5"):
         change = _gain_x5(plant, d.n_ref)
     ratio, nonfinite, latched = _blocks(d, plant, seconds, change)

@@ -38,7 +38,8 @@ from ..lti import Zpk
 from ..model import MechanicalModel
 from ..plant import secondary_path_ss
 from .design import design_self_tuning
-from .general import BASES, UPDATES, _design_delay, _discrete_p2, check_integrator_order, design_general
+from ..spec import Felms, GeneralizedFir, TappedDelay, basis_spec, update_spec
+from .general import _design_delay, _discrete_p2, check_integrator_order, design_general
 
 __all__ = ["design"]
 
@@ -59,16 +60,19 @@ def _first_clause(err: Exception) -> str:
     return str(err).split(": use ")[0]
 
 
-def design(plant, *, update: str | None = None, basis: str | None = None, fs: float | None = None,
-           a_hz: float = 2.0, n: int = 5, method: str = "bilinear", noise_shaping: Zpk | None = None,
-           feedback="default", n_ref: int | None = None, mu_bar: float | None = None, eps: float = 1e-3,
-           fir_taps: int | None = None, laguerre_pole: float | None = None, laguerre_order: int | None = None,
-           kautz_poles=None, rls_forgetting: float | None = None, rls_p0: float | None = None,
-           disturbance=None):
+def design(plant, *, update=None, basis=None, fs: float | None = None, a_hz: float = 2.0, n: int = 5,
+           method: str = "bilinear", noise_shaping: Zpk | None = None, feedback="default", n_ref: int | None = None,
+           mu_bar: float | None = None, eps: float = 1e-3, disturbance=None):
     """The self-tuning controller for ``plant``: a MechanicalModel or a P2hat (u -> a1), with
-    the update that works picked unless ``update`` ("felms", "fxlms", "hybrid", "mfxrls") or
-    ``basis`` ("generalized_fir", "tapped_delay" with ``fir_taps``, "laguerre" with
-    ``laguerre_pole`` and ``laguerre_order``, "kautz" with ``kautz_poles``) say otherwise.
+    the update that works picked unless ``update`` or ``basis`` say otherwise.
+
+    ``update``: None (picked for the plant), a name ("felms", "fxlms", "hybrid", "mfxrls")
+    or the typed object of hardmount.spec (hm.Felms, hm.Fxlms, hm.Hybrid, hm.Mfxrls, a class
+    or an instance: hm.Mfxrls(rls_forgetting=..., rls_p0=...) gives the RLS constants, the
+    design computes the rest). ``basis``: None (generalized_fir for a MechanicalModel,
+    picked for a P2hat), "generalized_fir" or hm.GeneralizedFir() (its H from ``a_hz`` and
+    ``n``), or a basis object with its entries: hm.TappedDelay(taps=...),
+    hm.Laguerre(pole=..., order=...), hm.Kautz(poles=...).
 
     ``fs`` (Hz) defaults to the paper's 6400 Hz for a MechanicalModel and to 1/dt for a
     discrete P2hat (a continuous one needs it). ``feedback``: "default" is the paper's
@@ -82,12 +86,8 @@ def design(plant, *, update: str | None = None, basis: str | None = None, fs: fl
     ``update``, ``basis`` and ``picked`` (why); hardmount.simulate (with plant= for a
     P2hat) and hardmount.export.export_controller take it.
     """
-    if update is not None and update not in UPDATES:
-        raise ValueError(f"update must be one of {UPDATES} or None (picked for the plant), got {update!r}")
-    if basis is not None and basis not in BASES:
-        raise ValueError(f"basis must be one of {BASES} or None (generalized_fir), got {basis!r}")
-    entries = dict(fir_taps=fir_taps, laguerre_pole=laguerre_pole, laguerre_order=laguerre_order,
-                   kautz_poles=kautz_poles)
+    update = None if update is None else update_spec(update, none="picked for the plant")
+    basis = None if basis is None else basis_spec(basis, none="generalized_fir, or picked for a P2hat")
     n = check_integrator_order(n)
     if fs is not None and (isinstance(fs, bool) or not np.isreal(fs) or not np.isfinite(np.real(fs)) or fs <= 0):
         raise ValueError(f"fs must be the sample rate in Hz, a positive number, got {fs!r}")
@@ -95,21 +95,21 @@ def design(plant, *, update: str | None = None, basis: str | None = None, fs: fl
     if isinstance(plant, MechanicalModel):
         common["mu_bar"] = 1e-3 if mu_bar is None else mu_bar  # the paper's (Sec. 5.4)
         fb = "skyhook" if isinstance(feedback, str) and feedback == "default" else feedback
-        if update in (None, "felms") and basis in (None, "generalized_fir") and \
-                not any(v is not None for v in entries.values()) and n_ref in (None, plant.n_floor):
+        if (update is None or update == Felms()) and (basis is None or basis == GeneralizedFir()) and \
+                n_ref in (None, plant.n_floor):
             d = design_self_tuning(plant, fs=fs or _DEFAULT_FS, feedback=fb, **common)
             why = ("felms with the generalized FIR basis: the paper's design for a MechanicalModel (its error "
                    "filter's derivative banks cancel P2hat's double zero at z = 1)")
             return _said(d, why)
         fb = SkyhookFeedback.for_model(plant) if isinstance(fb, str) and fb == "skyhook" else fb
-        update = update or "felms"
+        update = update or Felms()
         try:
-            d = design_general(secondary_path_ss(plant), update=update, basis=basis or "generalized_fir",
-                         fs=fs or _DEFAULT_FS, feedback=fb, n_ref=n_ref or plant.n_floor, **common, **entries)
+            d = design_general(secondary_path_ss(plant), update=update, basis=basis or GeneralizedFir(),
+                               fs=fs or _DEFAULT_FS, feedback=fb, n_ref=n_ref or plant.n_floor, **common)
         except ValueError as err:
             raise ValueError(f"{err}; for a MechanicalModel, update='felms' with basis='generalized_fir' is the "
                              "paper's path, whose derivative banks cancel the double zero at z = 1") from None
-        return _said(d, f"{update} with the {d.basis} basis, as asked, on the model's P2hat")
+        return _said(d, f"{update.name} with the {d.basis} basis, as asked, on the model's P2hat")
     from ..plant_forms import as_state_space
 
     _design_delay(plant, None if fs is None else 1.0 / fs)  # before its delay is built as states
@@ -119,19 +119,17 @@ def design(plant, *, update: str | None = None, basis: str | None = None, fs: fl
             raise ValueError("a continuous P2hat needs fs= (Hz), the rate the controller runs at")
         fs = 1.0 / P.dt
     fb = None if isinstance(feedback, str) and feedback == "default" else feedback
-    kw = dict(basis=basis or "generalized_fir", fs=fs, feedback=fb, n_ref=n_ref, **common, **entries)
+    kw = dict(basis=basis or GeneralizedFir(), fs=fs, feedback=fb, n_ref=n_ref, **common)
     if update is None:
-        return _a1_optimal(P, kw, basis, disturbance, dict(rls_forgetting=rls_forgetting, rls_p0=rls_p0))
-    rls = {k: v for k, v in dict(rls_forgetting=rls_forgetting, rls_p0=rls_p0).items() if v is not None}
-    d = design_general(P, update=update, **kw, **rls)
-    return _said(d, f"{update} with the {d.basis} basis, as asked")
+        return _a1_optimal(P, kw, basis, disturbance)
+    d = design_general(P, update=update, **kw)
+    return _said(d, f"{update.name} with the {d.basis} basis, as asked")
 
 
 def _paper_felms(P, kw):
     """The paper's FeLMS where P2hat carries the accelerometers' double zero at s = 0 per
     channel (its three banks); None elsewhere."""
-    if kw["basis"] != "generalized_fir" or any(kw.get(k) is not None for k in ("fir_taps", "laguerre_pole",
-                                                                              "laguerre_order", "kautz_poles")):
+    if kw["basis"] != GeneralizedFir():
         return None
     try:
         d = design_general(P, update="felms", **kw)
@@ -186,7 +184,7 @@ def _a1_attenuation(design, P1) -> float:
     return opt.attenuation_db if opt.J0 > 0 else 0.0  # no disturbance: nothing to take off
 
 
-def _a1_optimal(P, kw, basis, disturbance, rls):
+def _a1_optimal(P, kw, basis, disturbance):
     """The default for a P2hat (module doc): an update with the a1 optimum as its fixed point,
     on a basis picked from the plant."""
     paper = _paper_felms(P, kw) if basis is None else None
@@ -200,13 +198,13 @@ def _a1_optimal(P, kw, basis, disturbance, rls):
     delay, span = _impulse_spans(_discrete_p2(P, 1.0 / fs, kw["method"]))
     if basis is not None:
         candidates = [{}]
-        how = f"the {basis} basis, as asked"
+        how = f"the {basis.name} basis, as asked"
     elif disturbance is None:
         # Without P1 the length the optimum needs is unknown (P2hat's own impulse response
         # says little: a 1 % mode rings for thousands of samples while the controller, which
         # cancels P1 against it, may need ten taps): 32 taps past P2hat's delay.
         taps = int(min(2 ** int(np.ceil(np.log2(delay + 32))), 256))
-        candidates = [dict(basis="tapped_delay", fir_taps=taps)]
+        candidates = [dict(basis=TappedDelay(taps=taps))]
         how = (f"a tapped-delay line of {taps} taps (32 past P2hat's delay of {delay} samples; its impulse response "
                f"lasts {span}); give disturbance= (P1) to pick the basis from the a1 Wiener attenuation")
     else:
@@ -214,15 +212,13 @@ def _a1_optimal(P, kw, basis, disturbance, rls):
         n_ref = kw.get("n_ref") or ns
         fits = [L for L in LENGTHS if L * n_ref * P.n_inputs <= MAX_TRIED_WEIGHTS
                 and _rls_fits(L * n_ref * P.n_inputs, ns, fs)]
-        candidates = [dict(basis="tapped_delay", fir_taps=L) for L in fits] + [dict(basis="generalized_fir")]
+        candidates = [dict(basis=TappedDelay(taps=L)) for L in fits] + [dict(basis=GeneralizedFir())]
         how = None
     tried = []
     for c in candidates:
         ckw = {**kw, **c}
-        if "basis" in c:
-            ckw["fir_taps"] = c.get("fir_taps")
         try:
-            d = design_general(P, update="mfxrls", **ckw, **{k: v for k, v in rls.items() if v is not None})
+            d = design_general(P, update="mfxrls", **ckw)
             if not _rls_fits(d.n_weights, ns, fs):
                 # FxLMS at eq. (45)'s default step: no bound on its step from the delay holds
                 # for MIMO (a tenth of the SISO one, 0.2, diverged on a 2x2 platform).
@@ -256,7 +252,7 @@ def _a1_optimal(P, kw, basis, disturbance, rls):
 
 
 def _label(c: dict) -> str:
-    return f"{c['fir_taps']} taps" if c.get("basis") == "tapped_delay" else c["basis"]
+    return f"{c['basis'].taps} taps" if isinstance(c["basis"], TappedDelay) else c["basis"].name
 
 
 def _said(d, why: str):

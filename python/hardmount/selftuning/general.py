@@ -40,7 +40,7 @@ from ..lti import StateSpace, Zpk, siso_bank
 from ..lti import control_dt
 from ..plant_forms import DiscreteTf, LaggedModal, _NoModalBasis, _whole, as_state_space, to_lagged_modal, to_modal
 from ..realization import minreal
-from ..spec import BASES, UPDATES
+from ..spec import BasisSpec, UpdateSpec, basis_spec, update_spec
 from .banks import banks_freqresp, derivative_banks
 from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
 from .inner_outer import InnerOuter, inner_outer
@@ -50,8 +50,6 @@ __all__ = ["GeneralDesign", "design_general", "general_closed_loop", "transmissi
 
 #: The updates that filter the reference by S = P2cl Hout (sec_sos).
 FILTERED_REFERENCE = ("fxlms", "mfxrls")
-BASIS_ENTRIES = {"generalized_fir": (), "tapped_delay": ("fir_taps",), "laguerre": ("laguerre_pole", "laguerre_order"),
-                 "kautz": ("kautz_poles",)}
 IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
 CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
 INNER_TOLERANCE = 1e-4  # hybrid: |Pi Pi^H - I|, which only sets how close its cost is to FeLMS's
@@ -431,27 +429,32 @@ def _rls_constants(design: GeneralDesign, forgetting, p0) -> dict:
     return dict(rls_forgetting=float(forgetting), rls_p0=float(p0))
 
 
-def _basis_entries(basis: str, fir_taps, laguerre_pole, laguerre_order, kautz_poles) -> dict:
-    if basis not in BASES:
-        raise ValueError(f"basis must be one of {BASES}, got {basis!r}")
-    given = dict(fir_taps=fir_taps, laguerre_pole=laguerre_pole, laguerre_order=laguerre_order,
-                 kautz_poles=kautz_poles)
-    need = BASIS_ENTRIES[basis]
-    missing = [k for k in need if given[k] is None]
-    extra = [k for k, v in given.items() if v is not None and k not in need]
-    if missing or extra:
-        what = f"needs {', '.join(need)}" if need else "takes none of fir_taps, laguerre_*, kautz_poles"
-        raise ValueError(f"basis={basis!r} {what}; got {', '.join(k for k, v in given.items() if v is not None) or 'none'}")
-    out = {}
-    for k in need:
+def _basis_entries(basis: BasisSpec) -> dict:
+    """The entries the design takes from ``basis`` (under the core's names): the
+    generalized FIR's are designed (from a_hz and n), every other basis's are the user's,
+    each needed; lengths above MAX_BASIS_LENGTH and poles outside the unit circle refused
+    before anything of their size is built."""
+    cls = type(basis)
+    if basis.name == "generalized_fir":
+        if basis.entries():
+            raise ValueError(f"basis=hm.{cls.__name__}(...) is designed (h_sos and beta from a_hz and n): give "
+                             f"hm.{cls.__name__}() or {basis.name!r}, with a_hz= and n=")
+        return {}
+    missing = [row["name"] for f, row in cls.FIELDS.items() if getattr(basis, f) is None]
+    if missing:
+        give = ", ".join(f"{f}=..." for f in cls.FIELDS)
+        raise ValueError(f"basis={basis.name!r} needs {', '.join(cls.entry_names())}: give hm.{cls.__name__}({give})")
+    out = basis.entries()
+    for k, v in out.items():
         if k in ("fir_taps", "laguerre_order"):
-            out[k] = _whole(k, given[k], 1, MAX_BASIS_LENGTH, "regressors", "MAX_BASIS_LENGTH per reference")
+            out[k] = _whole(k, v, 1, MAX_BASIS_LENGTH, "regressors", "MAX_BASIS_LENGTH per reference")
             continue
-        v = np.asarray(given[k])
-        if np.iscomplexobj(v) or v.dtype.kind not in "biuf" or not np.all(np.isfinite(v)):
+        if k not in ("laguerre_pole", "kautz_poles"):
+            continue  # a basis the design knows no limits of: the core checks its entries
+        v = np.asarray(v, dtype=float)
+        if not np.all(np.isfinite(v)):
             what = "one real number" if k == "laguerre_pole" else "rows [s, w] of real numbers (a pair s +- j w)"
-            raise ValueError(f"{k} must be {what}, got {given[k]!r}")
-        v = v.astype(float)
+            raise ValueError(f"{k} must be {what}, got {out[k]!r}")
         if k == "kautz_poles":
             if v.size == 0 or v.size % 2:
                 raise ValueError(f"kautz_poles must be rows [s, w] (a pair s +- j w each), at least one, got shape "
@@ -461,12 +464,29 @@ def _basis_entries(basis: str, fir_taps, laguerre_pole, laguerre_order, kautz_po
                                  f"{MAX_BASIS_LENGTH} (MAX_BASIS_LENGTH per reference)")
         if k == "laguerre_pole" and not (v.ndim == 0 and abs(float(v)) < 1):
             raise ValueError(f"laguerre_pole must be one real number inside the unit circle, -1 < p < 1 "
-                             f"(a discrete pole), got {given[k]!r}")
+                             f"(a discrete pole), got {out[k]!r}")
         if k == "kautz_poles" and not np.all(np.hypot(*v.reshape(-1, 2).T) < 1):
             raise ValueError(f"kautz_poles must be discrete pole pairs [s, w] inside the unit circle (radius "
                              f"sqrt(s^2 + w^2) below 1), got radii {np.round(np.hypot(*v.reshape(-1, 2).T), 6).tolist()}")
         out[k] = float(v) if v.ndim == 0 else v.reshape(-1, 2)
     return out
+
+
+#: The entries of an update that its user chooses; every other one the design computes.
+UPDATE_CHOICES = {"mfxrls": ("rls_forgetting", "rls_p0")}
+
+
+def _update_choices(update: UpdateSpec) -> dict:
+    """The entries the design takes from ``update`` (UPDATE_CHOICES), refusing the ones it computes."""
+    given = update.entries()
+    computed = [k for k in given if k not in UPDATE_CHOICES.get(update.name, ())]
+    if computed:
+        cls = type(update).__name__
+        raise ValueError(f"update=hm.{cls}(...) gives {', '.join(computed)}, which the design computes from p2hat: "
+                         f"give hm.{cls}() or {update.name!r}" + (
+                             f" (it takes {', '.join(UPDATE_CHOICES[update.name])})" if update.name in UPDATE_CHOICES
+                             else ""))
+    return given
 
 
 def check_integrator_order(n) -> int:
@@ -476,39 +496,41 @@ def check_integrator_order(n) -> int:
                   "H's cascaded lags lose accuracy beyond it (MAX_INTEGRATOR_ORDER)")
 
 
-def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fir", a_hz: float = 2.0, n: int = 5,
-                   fs: float, method: str = "bilinear", noise_shaping: Zpk | None = None, feedback=None,
-                   n_ref: int | None = None, mu_bar: float | None = None, eps: float = 1e-3,
-                   fir_taps: int | None = None, laguerre_pole: float | None = None, laguerre_order: int | None = None,
-                   kautz_poles=None, rls_forgetting: float | None = None, rls_p0: float | None = None) -> GeneralDesign:
+def design_general(p2hat, *, update: str | UpdateSpec = "felms", basis: str | BasisSpec = "generalized_fir",
+                   a_hz: float = 2.0, n: int = 5, fs: float, method: str = "bilinear",
+                   noise_shaping: Zpk | None = None, feedback=None, n_ref: int | None = None,
+                   mu_bar: float | None = None, eps: float = 1e-3) -> GeneralDesign:
     """The self-tuning controller for the secondary path ``p2hat`` (u -> a1, n_sens x n_act;
     any form hardmount.as_state_space accepts, continuous: discretized with ``method``, or
     discrete with dt = 1/fs).
 
-    ``update`` "felms" (error filter F = N Hout^-1 P2cl^-1, eq. 31: P2cl square, biproper,
-    minimum phase), "fxlms" (S = P2cl Hout, any P2cl), "mfxrls" (the same S,
-    delay-compensated, RLS: the a1 optimum, fast) or "hybrid" (P2cl = Po Pi, F = N Hout^-1
-    Po^-1 and Pi on N psi: square P2cl without zeros on the unit circle). ``mu_bar``
-    defaults to 1e-3 for the LMS updates (eq. 45) and to 1 (the full RLS step) for mfxrls;
-    mfxrls's ``rls_forgetting`` defaults to a memory of 100 N samples or ten seconds,
-    whichever is longer, and ``rls_p0`` to 100 over the filtered reference's power per
-    weight for a0 of unit variance (scale it by 1 / var(a0) for another level).
-    ``basis`` "generalized_fir" (H and N from ``a_hz``, ``n``, ``noise_shaping``, Hout = H)
-    or "tapped_delay" (``fir_taps``), "laguerre" (``laguerre_pole``, ``laguerre_order``),
-    "kautz" (``kautz_poles``), for which Hout = 1 and N = ``noise_shaping`` (default 1).
+    ``update`` (a name or the typed object of hardmount.spec: hm.Felms, hm.Fxlms, ...)
+    "felms" (error filter F = N Hout^-1 P2cl^-1, eq. 31: P2cl square, biproper, minimum
+    phase), "fxlms" (S = P2cl Hout, any P2cl), "mfxrls" (the same S, delay-compensated, RLS:
+    the a1 optimum, fast) or "hybrid" (P2cl = Po Pi, F = N Hout^-1 Po^-1 and Pi on N psi:
+    square P2cl without zeros on the unit circle); the design computes every entry of an
+    update but mfxrls's ``rls_forgetting`` and ``rls_p0``, which hm.Mfxrls(...) may give
+    (UPDATE_CHOICES). ``mu_bar`` defaults to 1e-3 for the LMS updates (eq. 45) and to 1 (the
+    full RLS step) for mfxrls; ``rls_forgetting`` defaults to a memory of 100 N samples or
+    ten seconds, whichever is longer, and ``rls_p0`` to 100 over the filtered reference's
+    power per weight for a0 of unit variance (scale it by 1 / var(a0) for another level).
+    ``basis``: "generalized_fir" or hm.GeneralizedFir() (H and N from ``a_hz``, ``n``,
+    ``noise_shaping``, Hout = H: its entries h_sos and beta are designed, so the object gives
+    none), or a basis object with its entries, hm.TappedDelay(taps=...),
+    hm.Laguerre(pole=..., order=...), hm.Kautz(poles=...), for which Hout = 1 and N =
+    ``noise_shaping`` (default 1).
     ``feedback`` None, a SkyhookFeedback, a tuple (scalar Zpk or discrete sos, gain n_act x
     n_sens) or a static gain: u = u_FF - C_FB a1, C_FB = gain * scalar on every sensor
     channel. ``n_ref`` reference channels (default n_sens). The design checks its filters
     against the pieces' frequency responses (GeneralDesign.check_frequency) and refuses a
     miss above 1e-8.
     """
-    if update not in UPDATES:
-        raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
-    entries = _basis_entries(basis, fir_taps, laguerre_pole, laguerre_order, kautz_poles)
+    choices = _update_choices(update_spec(update))
+    update = update_spec(update).name
+    entries = _basis_entries(basis_spec(basis))
+    basis = basis_spec(basis).name
     if basis == "generalized_fir":
         n = check_integrator_order(n)
-    if (rls_forgetting is not None or rls_p0 is not None) and update != "mfxrls":
-        raise ValueError(f"rls_forgetting and rls_p0 belong to update='mfxrls', not {update!r}")
     mu_bar = (1.0 if update == "mfxrls" else 1e-3) if mu_bar is None else mu_bar
     check_tuning(fs, method, mu_bar, eps)
     dt = 1.0 / fs
@@ -551,7 +573,8 @@ def design_general(p2hat, *, update: str = "felms", basis: str = "generalized_fi
         design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
     elif update == "mfxrls":
         design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
-        design = dataclasses.replace(design, **_rls_constants(design, rls_forgetting, rls_p0))
+        design = dataclasses.replace(design, **_rls_constants(design, choices.get("rls_forgetting"),
+                                                              choices.get("rls_p0")))
     else:
         io = _factor(P2cl)
         design = GeneralDesign(**common, nh_sos=nh, mixing=_modal(io.outer_inverse, P, "Po^-1"),
