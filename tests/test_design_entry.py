@@ -22,7 +22,7 @@ def test_a_mechanical_model_gets_the_papers_design(flexible12, caplog):
     with caplog.at_level(logging.INFO, logger="hardmount"):
         d = hm.design(flexible12, n=1)
     ref = hm.design_self_tuning(flexible12, n=1)
-    assert isinstance(d, hm.SelfTuningDesign) and (d.update, d.basis) == ("felms", "generalized_fir")
+    assert d.model is flexible12 and (d.update, d.basis) == ("felms", "generalized_fir")
     assert "paper" in d.picked and "paper" in caplog.text
     for k, v in ref.kernel_arguments().items():
         got = d.kernel_arguments()[k]

@@ -22,7 +22,7 @@ def both(flexible12):
 
 def test_the_state_space_path_finds_the_double_zero_and_the_papers_filter(both):
     ref, ss = both
-    assert isinstance(ss, hm.GeneralDesign) and ss.update == "felms" and len(ss.deriv_sos) == 3
+    assert ss.p2hat is not None and ss.model is None and ss.update == "felms" and len(ss.deriv_sos) == 3
     assert "double zero at s = 0" in ss.picked
     f = np.geomspace(0.1, 3000.0, 300)
     Fr = felms_error_freqresp(ref.kernel_arguments(), f, ref.dt)

@@ -134,3 +134,18 @@ def test_the_design_functions_take_the_typed_objects():
             hm.design(p2, **{"update": "fxlms", **kw})
     with pytest.raises(TypeError, match="fir_taps"):
         hm.design(p2, basis="tapped_delay", fir_taps=4)
+
+
+def test_one_design_type_whatever_the_plant(flexible12):
+    paper, fx, rls = _designs(flexible12)
+    assert type(paper) is type(fx) is type(rls) is hm.SelfTuningDesign and not hasattr(hm, "GeneralDesign")
+    assert paper.model is flexible12 and paper.p2hat is None and fx.model is None and fx.p2hat is not None
+    assert paper.w_star().shape == (paper.n_weights,) and fx.w_star() is None
+    assert fx.check_nominal() is None and paper.check_nominal() is None
+    for d in (paper, fx, rls):
+        assert d.n_regressor == _core.SelfTuningController(**d.kernel_arguments(), fs=d.fs).n_regressor
+    assert (paper.n_regressor, fx.n_regressor, rls.n_regressor) == (2 * 6, 4 * 6, 3 * 6)
+    with pytest.raises(ValueError, match="give plant="):
+        fx.closed_loop()
+    with pytest.raises(TypeError, match="of a MechanicalModel"):
+        hm.check_design(fx)

@@ -49,7 +49,7 @@ from .recording import Recording, load_recording, save_recording
 from .selftuning.analysis import SprResult, spr_check
 from .selftuning.checks import DesignCheck, DesignCheckError, check_design
 from .selftuning.design import SelfTuningDesign, design_self_tuning, discrete_plant
-from .selftuning.general import GeneralDesign, design_general, general_closed_loop
+from .selftuning.general import design_general, general_closed_loop
 from .selftuning.entry import design
 from .spec import BASES, UPDATES, BasisSpec, ControllerSpec, UpdateSpec
 from .spec import BASIS_SPECS as _BASIS_SPECS, UPDATE_SPECS as _UPDATE_SPECS
@@ -109,7 +109,7 @@ __all__ = [
     "identify",
     "build_controller",
     "design_self_tuning",
-    "GeneralDesign", "design_general", "general_closed_loop",
+    "design_general", "general_closed_loop",
     "discrete_plant",
     "estimate_frf",
     "example_model_path",

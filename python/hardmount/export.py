@@ -42,8 +42,8 @@ KIND_WEIGHTS = 2
 
 
 def controller_bytes(design, *, weights=None, guard: dict | None = None) -> bytes:
-    """The bytes of the controller file of ``design`` (a SelfTuningDesign, or a GeneralDesign
-    of hardmount.design / design_general for a P2hat).
+    """The bytes of the controller file of ``design`` (a SelfTuningDesign: of a model, or of a P2hat
+    by hardmount.design / design_general).
 
     ``weights`` (n_w,) or (n_act, 2 n_ref) are the initial weights (zeros by default);
     ``guard`` overrides guard-rail parameters (keys of ``hardmount._core.guard_defaults()``).
@@ -51,13 +51,7 @@ def controller_bytes(design, *, weights=None, guard: dict | None = None) -> byte
     its design-time checks (hardmount.check_design: an unstable skyhook loop around P2hat,
     a non-minimum-phase P2hat) is refused with DesignCheckError before anything is written.
     """
-    from .selftuning.checks import check_nominal
-
-    from .selftuning.design import SelfTuningDesign
-
-    paper = isinstance(design, SelfTuningDesign)
-    if paper:  # a GeneralDesign is checked when it is designed
-        check_nominal(design).raise_if_failed()
+    design.check_nominal()  # a design of a P2hat was checked when it was designed
     kw = design.kernel_arguments()
     n_w = design.n_weights
     w = None if weights is None else np.asarray(weights, dtype=float)
@@ -65,12 +59,13 @@ def controller_bytes(design, *, weights=None, guard: dict | None = None) -> byte
         raise ValueError(f"weights must have n_act * n_regressor = {n_w} values, got shape {w.shape}")
     ctrl = _core.SelfTuningController(**kw, guard=guard, fs=design.fs)
     wi = design.weak_integrator
-    meta = {"method": design.method, "model": design.model.name or "unnamed" if paper else "p2hat",
+    meta = {"method": design.method, "model": "p2hat" if design.model is None else design.model.name or "unnamed",
             "hardmount_version": _core.__version__}
     if wi is not None:
         meta.update(n=int(wi.n), a_hz=float(wi.a_hz))
-    if paper:
-        meta["w_star"] = design.w_star().reshape(design.n_act, 2 * design.n_ref)
+    w_star = design.w_star()
+    if w_star is not None:
+        meta["w_star"] = w_star.reshape(design.n_act, 2 * design.n_ref)
     return bytes(ctrl.to_bytes(weights=None if w is None else w.ravel(), meta=meta))
 
 

@@ -11,7 +11,7 @@ minimize sum_k |e0(k) + W phi(k)|^2 are the least-squares solution
 the point the online update (34) converges to on the same data. All filtering runs in
 the Rust core.
 
-A design for a P2hat (hardmount.design of a plant file: hardmount.GeneralDesign, the
+A design for a P2hat (hardmount.design of a plant file: a SelfTuningDesign without a model, the
 generalized FIR or the tapped-delay basis) has the same structure, e = e0 + sum_ji W_ji
 r_ji with every filter taken from the design: FeLMS r_ji = N psi_i on row j (as above);
 FxLMS and mfxrls e0 = a1, r_ji = S[:, j] psi_i with S = P2cl Hout the design's
@@ -54,7 +54,7 @@ def filtered_signals(design: SelfTuningDesign, a0: np.ndarray, a1: np.ndarray):
 
 def offline_weights(recording: Recording, design, *, skip_s: float = 1.0) -> OfflineEstimate:
     """Least-squares weights from ``recording`` (feedforward off); the first ``skip_s`` seconds
-    are left out while the filters settle. ``design`` a SelfTuningDesign or a GeneralDesign
+    are left out while the filters settle. ``design`` a SelfTuningDesign (of a model, or of a P2hat)
     with the generalized FIR basis."""
     if abs(recording.fs - design.fs) > 1e-9 * design.fs:
         raise ValueError(f"the recording is sampled at {recording.fs:g} Hz but the design at {design.fs:g} Hz")
@@ -63,7 +63,7 @@ def offline_weights(recording: Recording, design, *, skip_s: float = 1.0) -> Off
             f"the recording has {recording.a0.shape[0]} floor and {recording.a1.shape[0]} platform channels; "
             f"the design expects {design.n_ref} and {design.n_sens}"
         )
-    if not isinstance(design, SelfTuningDesign):
+    if design.model is None:  # a design of a P2hat
         return _general_weights(recording, design, skip_s)
     phi, e0 = filtered_signals(design, recording.a0, recording.a1)
     k0 = int(round(skip_s * design.fs))
@@ -103,7 +103,7 @@ def _regressor(design, a0: np.ndarray) -> np.ndarray:
 
 
 def _general_weights(recording: Recording, design, skip_s: float) -> OfflineEstimate:
-    """The least-squares weights of a GeneralDesign (module doc), normal equations over time."""
+    """The least-squares weights of a design of a P2hat (module doc), normal equations over time."""
     a0, a1 = recording.a0, recording.a1
     psi = _regressor(design, a0)
     n_act, n_reg = design.n_act, psi.shape[0]

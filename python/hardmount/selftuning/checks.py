@@ -331,8 +331,9 @@ def check_design(design: SelfTuningDesign, plant=None, *, frf=None, freq_hz=None
     400 log-spaced points from 0.1 Hz to the Nyquist frequency). ``frf=(freq_hz, H)``: a
     measured P2, H of shape (n_sens, n_act, n_freq), for (43) on its own grid (Remark 2).
     """
-    if not isinstance(design, SelfTuningDesign):
-        raise TypeError(f"design must be a SelfTuningDesign (hm.design_self_tuning), got {type(design).__name__}")
+    if design.model is None:
+        raise TypeError("design must be one of a MechanicalModel (hm.design_self_tuning, or hm.design of a model); "
+                        "this one is of a P2hat, whose filters were checked against their pieces when designed")
     P2c, P2d, Cc, Cd = _nominal(design)
     loops = [_loop("P2hat", P2c, Cc), _loop("P2hat", P2d, Cd)]
     problems = _loop_problems(loops, design, P2c, P2d, True)

@@ -82,7 +82,7 @@ def design(plant, *, update=None, basis=None, fs: float | None = None, a_hz: flo
     function of freq_hz giving (n_sens, n_ref, n_freq)), for
     picking the basis from the a1 Wiener attenuation it allows (white a0). The rest are
     design_self_tuning's and design_general's.
-    Returns a SelfTuningDesign (the paper's path) or a GeneralDesign, either with
+    Returns a SelfTuningDesign (of the model, the paper's path, or of the P2hat) with
     ``update``, ``basis`` and ``picked`` (why); hardmount.simulate (with plant= for a
     P2hat) and hardmount.export.export_controller take it.
     """

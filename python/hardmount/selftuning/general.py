@@ -22,31 +22,32 @@ one of three update algorithms (and the generalized FIR or any other basis of th
   regressor N psi, one cascade per element: square P2cl without zeros on the unit circle,
   non-minimum phase and delays included (Remark 1).
 
-``general_closed_loop`` closes the core's loop around a true plant [a0; u] -> a1.
+It returns a SelfTuningDesign (selftuning/design.py), the one design type, whose
+provenance is ``p2hat``. ``general_closed_loop`` closes the core's loop around a true
+plant [a0; u] -> a1.
 """
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 import scipy.signal
 
 from .. import _core
-from ..controllers import SkyhookFeedback, WeakIntegrator
-from ..discrete import discretize_modal, sos_freqresp, sos_to_ss, zpk_to_sos
+from ..controllers import SkyhookFeedback
+from ..discrete import discretize_modal, sos_to_ss, zpk_to_sos
 from ..lti import StateSpace, Zpk, siso_bank
 from ..lti import control_dt
 from ..plant_forms import DiscreteTf, LaggedModal, _NoModalBasis, _whole, as_state_space, to_lagged_modal, to_modal
 from ..realization import minreal
 from ..spec import BasisSpec, UpdateSpec, basis_spec, update_spec
-from .banks import banks_freqresp, derivative_banks
-from .design import WeakIntegratorDesign, check_tuning, skyhook_sos, weak_integrator_basis
+from .banks import derivative_banks
+from .design import SelfTuningDesign, check_tuning, skyhook_sos, weak_integrator_basis
 from .inner_outer import InnerOuter, inner_outer
 from .wiener import basis_freqresp
 
-__all__ = ["GeneralDesign", "design_general", "general_closed_loop", "transmission_zeros"]
+__all__ = ["design_general", "general_closed_loop", "transmission_zeros"]
 
 #: The updates that filter the reference by S = P2cl Hout (sec_sos).
 FILTERED_REFERENCE = ("fxlms", "mfxrls")
@@ -70,151 +71,6 @@ MAX_INTEGRATOR_ORDER = 64
 #: The most regressors a basis may have per reference (fir_taps, laguerre_order, twice the
 #: Kautz pairs): the design evaluates each on 2048 frequencies and mfxrls keeps N^2 values.
 MAX_BASIS_LENGTH = 1024
-
-
-@dataclass(frozen=True, eq=False)
-class GeneralDesign(WeakIntegratorDesign):
-    """A self-tuning controller for any P2hat: the discrete filters and where they came from."""
-
-    p2hat: StateSpace  # discrete, dt = 1 / fs
-    update: str
-    weak_integrator: WeakIntegrator | None  # generalized_fir's H; None for the other bases
-    noise_shaping: Zpk | None  # None: N = 1 (a basis other than generalized_fir)
-    n_ref: int
-    fs: float
-    method: str
-    mu_bar: float
-    eps: float
-    h_sos: np.ndarray | None  # generalized_fir: H; None for the other bases
-    beta: float | None
-    n_sos: np.ndarray
-    fb_sos: np.ndarray | None
-    fb_gain: np.ndarray | None
-    nh_sos: np.ndarray | None = None  # felms, hybrid: N Hout^-1, the one bank
-    mixing: StateSpace | None = None  # felms: P2cl^-1, hybrid: Po^-1, in real modal form
-    sec_sos: np.ndarray | None = None  # fxlms: P2cl Hout, hybrid: Pi; (n_sens, n_act, n_sections, 6)
-    basis: str = "generalized_fir"
-    basis_entries: dict | None = None  # the basis's kernel entries (fir_taps, ...) other than h_sos, beta
-    factors: InnerOuter | None = None  # hybrid: P2cl = Po Pi
-    picked: str = ""  # why this update and basis (hardmount.design says it)
-    deriv_sos: tuple | None = None  # felms for a double zero at s = 0: the banks of psi, s psi, s^2 psi (eq. 31)
-    deriv_taps: np.ndarray | None = None  # with one bank (bilinear): the outputs from its differences
-    rls_forgetting: float | None = None  # mfxrls: lambda
-    rls_p0: float | None = None  # mfxrls: P(0) = rls_p0 I
-    a1_wiener_db: float | None = None  # hardmount.design with disturbance=: the a1 optimum of this structure
-
-    def __repr__(self) -> str:
-        w = self.weak_integrator
-        fb = "feedback" if self.fb_gain is not None else "no feedback"
-        b = f"n={w.n}, a_hz={w.a_hz:g}" if self.basis == "generalized_fir" else \
-            ", ".join(f"{k}={np.asarray(v).tolist()}" for k, v in self.basis_entries.items())
-        return (f"GeneralDesign({self.update}, {self.basis} {b}, {self.n_sens}x{self.n_act} P2hat, "
-                f"n_ref={self.n_ref}, {self.n_weights} weights, fs={self.fs:g} Hz, {self.method}, "
-                f"mu_bar={self.mu_bar:g}, {fb})")
-
-    @property
-    def n_regressor(self) -> int:
-        return basis_freqresp(self._basis_kw(), [1.0], self.dt).psi.shape[0]
-
-    @property
-    def n_weights(self) -> int:
-        return self.n_act * self.n_regressor
-
-    def _basis_kw(self) -> dict:
-        kw = dict(n_ref=self.n_ref, basis=self.basis)
-        if self.basis == "generalized_fir":
-            kw.update(h_sos=self.h_sos, beta=self.beta)
-        else:
-            kw.update(self.basis_entries)
-        return kw
-
-    def hout_freqresp(self, freq_hz) -> np.ndarray:
-        """Hout, the filter after W psi: H for generalized_fir, 1 for the other bases."""
-        f = np.atleast_1d(np.asarray(freq_hz, dtype=float))
-        return self.h_freqresp(f) if self.basis == "generalized_fir" else np.ones(f.size, dtype=complex)
-
-    @property
-    def n_sens(self) -> int:
-        return self.p2hat.n_outputs
-
-    @property
-    def n_act(self) -> int:
-        return self.p2hat.n_inputs
-
-    def kernel_arguments(self) -> dict:
-        """Keyword arguments of hardmount._core.SelfTuningController."""
-        kw = dict(n_sens=self.n_sens, n_act=self.n_act, **self._basis_kw(), update=self.update,
-                  fb_sos=self.fb_sos, fb_gain=self.fb_gain, mu_bar=self.mu_bar, eps=self.eps)
-        if self.update in ("felms", "hybrid"):
-            m = self.mixing
-            banks = list(self.deriv_sos) if self.deriv_sos is not None else [self.nh_sos]
-            kw.update(n_sos=self.n_sos, deriv_sos=banks, mix_a=m.A, mix_b=m.B, mix_c=m.C, mix_d=m.D)
-            if self.deriv_taps is not None:
-                kw.update(deriv_taps=self.deriv_taps)
-        if self.update in ("fxlms", "hybrid", "mfxrls"):
-            kw.update(sec_sos=self.sec_sos)
-        if self.update == "mfxrls":
-            kw.update(rls_forgetting=self.rls_forgetting, rls_p0=self.rls_p0)
-        return kw
-
-    # -- frequency responses, each from its own pieces ----------------------------------
-    def p2cl_freqresp(self, freq_hz) -> np.ndarray:
-        """(I + P2hat C_FB)^-1 P2hat, evaluated pointwise; (n_sens, n_act, n_freq)."""
-        P = np.moveaxis(self.p2hat.freqresp(freq_hz), -1, 0)
-        C = np.moveaxis(self.feedback_freqresp(freq_hz), -1, 0)
-        eye = np.eye(self.n_sens)
-        return np.moveaxis(np.linalg.solve(eye + P @ C, P), 0, -1)
-
-    def error_filter_freqresp(self, freq_hz) -> np.ndarray:
-        """F(e^jw) as the core runs it: the mixing system after the bank N Hout^-1."""
-        if self.update not in ("felms", "hybrid"):
-            raise ValueError("only update='felms' has an error filter; this design filters the reference (fxlms)")
-        if self.deriv_sos is None:
-            return self.mixing.freqresp(freq_hz) * sos_freqresp(self.nh_sos, freq_hz, self.dt)
-        M, p = self.mixing.freqresp(freq_hz), self.n_sens
-        banks = banks_freqresp(self.deriv_sos, self.deriv_taps, freq_hz, self.dt)
-        return sum(M[:, k * p:(k + 1) * p] * b for k, b in enumerate(banks))
-
-    def secondary_path_freqresp(self, freq_hz) -> np.ndarray:
-        """S(e^jw) (fxlms) or Pi(e^jw) (hybrid) from sec_sos, element by element."""
-        if self.update not in ("fxlms", "hybrid", "mfxrls"):
-            raise ValueError("only update='fxlms' has secondary-path filters; this design filters the error (felms)")
-        return np.array([[sos_freqresp(sec, freq_hz, self.dt) for sec in row] for row in self.sec_sos])
-
-    def check_frequency(self, freq_hz=None) -> float:
-        """Largest relative error, per frequency against the largest element, of F P2cl
-        against N Hout^-1 I (felms), of S against P2cl Hout (fxlms), or of F P2cl against
-        N Hout^-1 Pi (hybrid: the gradient is exact when it holds); 0.1 Hz (1 Hz for a P2hat
-        with zeros at z = 1) to fs/2 by default."""
-        f = np.geomspace(self._check_from_hz(), self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
-        P2cl, H = self.p2cl_freqresp(f), self.hout_freqresp(f)
-        nh = sos_freqresp(self.n_sos, f, self.dt) / H
-        if self.update == "felms":
-            got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
-            want = nh * np.eye(self.n_act)[:, :, None]
-        elif self.update in FILTERED_REFERENCE:
-            got, want = self.secondary_path_freqresp(f), P2cl * H
-        else:
-            got = np.einsum("ijf,jkf->ikf", self.error_filter_freqresp(f), P2cl)
-            want = nh * self.secondary_path_freqresp(f)
-        return _miss(got, want)
-
-    def _check_from_hz(self) -> float:
-        """0.1 Hz, or 1 Hz for a P2hat with zeros at z = 1 (accelerometers on a hard-mounted
-        machine), whose pointwise response near DC is a difference of large numbers: its
-        relative rounding grows as (f_max / f)^2 and reaches 1e-8 at 0.1 Hz."""
-        if self.deriv_sos is not None:
-            return 1.0
-        z = transmission_zeros(self.p2hat) if self.p2hat.n_inputs == self.p2hat.n_outputs else np.empty(0)
-        return 1.0 if np.any(np.abs(z - 1.0) < 1e-6) else 0.1
-
-    def inner_deviation(self, freq_hz=None) -> float:
-        """Hybrid: the largest |Pi Pi^H - I| of the realized inner factor, 0.1 Hz to fs/2. It
-        sets how closely the hybrid's cost |N Hout^-1 Po^-1 a1|^2 is FeLMS's; zeros near the
-        unit circle make the Riccati solution, and so this, less accurate than 1e-8."""
-        f = np.geomspace(0.1, self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
-        Pi = self.secondary_path_freqresp(f)
-        return float(np.max(np.abs(np.einsum("ijf,kjf->ikf", Pi, Pi.conj()) - np.eye(self.n_sens)[:, :, None])))
 
 
 def _miss(got: np.ndarray, want: np.ndarray) -> float:
@@ -405,7 +261,7 @@ def _secondary_sos(P2cl: StateSpace, h_sos: np.ndarray) -> np.ndarray:
     return sec
 
 
-def _rls_constants(design: GeneralDesign, forgetting, p0) -> dict:
+def _rls_constants(design: SelfTuningDesign, forgetting, p0) -> dict:
     """mfxrls's lambda and P(0) (design_general's defaults, or checked as given)."""
     n = design.n_weights
     if forgetting is None:
@@ -499,7 +355,7 @@ def check_integrator_order(n) -> int:
 def design_general(p2hat, *, update: str | UpdateSpec = "felms", basis: str | BasisSpec = "generalized_fir",
                    a_hz: float = 2.0, n: int = 5, fs: float, method: str = "bilinear",
                    noise_shaping: Zpk | None = None, feedback=None, n_ref: int | None = None,
-                   mu_bar: float | None = None, eps: float = 1e-3) -> GeneralDesign:
+                   mu_bar: float | None = None, eps: float = 1e-3) -> SelfTuningDesign:
     """The self-tuning controller for the secondary path ``p2hat`` (u -> a1, n_sens x n_act;
     any form hardmount.as_state_space accepts, continuous: discretized with ``method``, or
     discrete with dt = 1/fs).
@@ -522,7 +378,7 @@ def design_general(p2hat, *, update: str | UpdateSpec = "felms", basis: str | Ba
     ``feedback`` None, a SkyhookFeedback, a tuple (scalar Zpk or discrete sos, gain n_act x
     n_sens) or a static gain: u = u_FF - C_FB a1, C_FB = gain * scalar on every sensor
     channel. ``n_ref`` reference channels (default n_sens). The design checks its filters
-    against the pieces' frequency responses (GeneralDesign.check_frequency) and refuses a
+    against the pieces' frequency responses (SelfTuningDesign.check_frequency) and refuses a
     miss above 1e-8.
     """
     choices = _update_choices(update_spec(update))
@@ -545,7 +401,7 @@ def design_general(p2hat, *, update: str | UpdateSpec = "felms", basis: str | Ba
     n_ref = _whole("n_ref", n_ref, 1, 1024, "reference channels")
     fb_sos, fb_gain = _feedback(feedback, dt, method, P.n_outputs, P.n_inputs)
     C = _feedback_ss(fb_sos, fb_gain, dt, P.n_outputs) if fb_gain is not None else None
-    common = dict(p2hat=P, update=update, n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar),
+    common = dict(p2hat=P, n_sens=P.n_outputs, n_act=P.n_inputs, update=update, n_ref=int(n_ref), fs=float(fs), method=method, mu_bar=float(mu_bar),
                   eps=float(eps), fb_sos=fb_sos, fb_gain=fb_gain, basis=basis, basis_entries=entries)
     no_sections = np.zeros((0, 6))
     if basis == "generalized_fir":
@@ -566,18 +422,18 @@ def design_general(p2hat, *, update: str | UpdateSpec = "felms", basis: str | Ba
     banks = _double_zero_banks(p2hat, basis, feedback, common, wb if basis == "generalized_fir" else None, dt, method) \
         if update == "felms" else None
     if banks is not None:
-        design = GeneralDesign(**common, nh_sos=nh, deriv_sos=banks[0], deriv_taps=banks[1], mixing=banks[2])
+        design = SelfTuningDesign(**common, nh_sos=nh, deriv_sos=banks[0], deriv_taps=banks[1], mixing=banks[2])
     elif update == "felms":
-        design = GeneralDesign(**common, nh_sos=nh, mixing=_inverse_p2cl(P, C))
+        design = SelfTuningDesign(**common, nh_sos=nh, mixing=_inverse_p2cl(P, C))
     elif update == "fxlms":
-        design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
+        design = SelfTuningDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
     elif update == "mfxrls":
-        design = GeneralDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
+        design = SelfTuningDesign(**common, sec_sos=_secondary_sos(P2cl, hout_sos))
         design = dataclasses.replace(design, **_rls_constants(design, choices.get("rls_forgetting"),
                                                               choices.get("rls_p0")))
     else:
         io = _factor(P2cl)
-        design = GeneralDesign(**common, nh_sos=nh, mixing=_modal(io.outer_inverse, P, "Po^-1"),
+        design = SelfTuningDesign(**common, nh_sos=nh, mixing=_modal(io.outer_inverse, P, "Po^-1"),
                                sec_sos=_secondary_sos(io.inner, no_sections), factors=io)
     if update == "hybrid" and not design.inner_deviation() <= INNER_TOLERANCE:
         raise ValueError(f"the inner factor of P2cl is not all-pass: |Pi Pi^H - I| reaches {design.inner_deviation():.3g} "
@@ -702,7 +558,7 @@ def transmission_zeros(P: StateSpace) -> np.ndarray:
     return lam[np.isfinite(lam) & (np.abs(lam) < 1e8)]
 
 
-def general_closed_loop(design: GeneralDesign, plant, w0=None):
+def general_closed_loop(design: SelfTuningDesign, plant, w0=None):
     """The core's ClosedLoop of ``design`` around ``plant`` [a0 (n_ref); u (n_act)] -> a1 (n_sens),
     any stable system hardmount.as_state_space takes: a continuous one is discretized with
     the design's method, either brought to the closed loop's form (hardmount.to_lagged_modal:

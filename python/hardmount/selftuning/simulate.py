@@ -11,7 +11,6 @@ from ..model import MechanicalModel
 from ..plant_forms import as_state_space, to_lagged_modal
 from ..progress import Progress
 from .analysis import average_relative_bias
-from .checks import check_nominal
 from .design import SelfTuningDesign, discrete_plant
 from .general import lagged_plant
 
@@ -46,18 +45,16 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
     the form the core runs (hardmount.to_lagged_modal: real modal states, with delays and
     FIR tails on delay lines).
 
-    The design is checked first (hardmount.check_design, once per design): an unstable
-    skyhook loop around P2hat or a non-minimum-phase P2hat raises DesignCheckError."""
-    if not isinstance(design, SelfTuningDesign):  # a GeneralDesign: checked when designed
-        from .general import general_closed_loop
+    The design is checked first (``design.check_nominal()``: hardmount.check_design of a
+    model's design, once per design: an unstable skyhook loop around P2hat or a
+    non-minimum-phase P2hat raises DesignCheckError; a design of a P2hat was checked when
+    designed); ``design.closed_loop`` builds it."""
+    return design.closed_loop(plant, w0)
 
-        if plant is None:
-            raise ValueError("a design for a P2hat (hardmount.design of a state space or transfer function) has no "
-                             "model to simulate: give plant=, the true [a0; u] -> a1")
-        if isinstance(plant, MechanicalModel):
-            plant = discrete_plant(plant, design.fs, design.method)
-        return general_closed_loop(design, plant, w0)
-    check_nominal(design).raise_if_failed()
+
+def model_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
+    """build_closed_loop of a design of a MechanicalModel (SelfTuningDesign.closed_loop)."""
+    design.check_nominal()
     plant = plant if plant is not None else design.model
     if isinstance(plant, MechanicalModel):
         dims = (plant.n_floor, plant.n_platform, plant.n_actuators)
@@ -340,7 +337,7 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     if not adapt:
         loop.freeze()
     if compare_off is None:
-        compare_off = not isinstance(design, SelfTuningDesign)
+        compare_off = design.model is None
     off = None
     if compare_off:
         off = build_closed_loop(design, plant, np.zeros(design.n_weights))
@@ -403,7 +400,7 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     return SimulationResult(
         **compared,
         t_s=t, J=J, w_hist=w_hist, w_opt=w_opt, w_final=np.asarray(loop.weights),
-        w_star=design.w_star() if isinstance(design, SelfTuningDesign) else None,
+        w_star=design.w_star(),
         method=design.method, fs=design.fs, duration_s=n_total / design.fs,
         n=design.weak_integrator.n if design.weak_integrator is not None else 0,
         n_ref=design.n_ref, adapting=adapt,
