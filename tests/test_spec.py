@@ -141,11 +141,11 @@ def test_one_design_type_whatever_the_plant(flexible12):
     assert type(paper) is type(fx) is type(rls) is hm.SelfTuningDesign and not hasattr(hm, "GeneralDesign")
     assert paper.model is flexible12 and paper.p2hat is None and fx.model is None and fx.p2hat is not None
     assert paper.w_star().shape == (paper.n_weights,) and fx.w_star() is None
-    assert fx.check_nominal() is None and paper.check_nominal() is None
+    assert fx.checked and not paper.checked
     for d in (paper, fx, rls):
         assert d.n_regressor == _core.SelfTuningController(**d.kernel_arguments(), fs=d.fs).n_regressor
     assert (paper.n_regressor, fx.n_regressor, rls.n_regressor) == (2 * 6, 4 * 6, 3 * 6)
     with pytest.raises(ValueError, match="give plant="):
-        fx.closed_loop()
+        hm.build_closed_loop(fx)
     with pytest.raises(TypeError, match="of a MechanicalModel"):
         hm.check_design(fx)

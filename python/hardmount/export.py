@@ -51,7 +51,10 @@ def controller_bytes(design, *, weights=None, guard: dict | None = None) -> byte
     its design-time checks (hardmount.check_design: an unstable skyhook loop around P2hat,
     a non-minimum-phase P2hat) is refused with DesignCheckError before anything is written.
     """
-    design.check_nominal()  # a design of a P2hat was checked when it was designed
+    from .selftuning.checks import check_nominal
+
+    if not design.checked:  # a design of a P2hat was checked when it was designed
+        check_nominal(design).raise_if_failed()
     kw = design.kernel_arguments()
     n_w = design.n_weights
     w = None if weights is None else np.asarray(weights, dtype=float)

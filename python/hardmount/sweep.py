@@ -246,11 +246,12 @@ def _design(nominal, n: int, mu_bar: float, method: str):
     """Design work shared by every case of one nominal model and tuning: the controller
     designed from the nominal model, checked (hardmount.check_design), and its real-time
     controller."""
+    from .selftuning.checks import check_nominal
     from .selftuning.design import design_self_tuning
     from .selftuning.simulate import build_controller
 
     design = design_self_tuning(nominal, n=n, mu_bar=mu_bar, method=method)
-    design.check_nominal()
+    check_nominal(design).raise_if_failed()
     return nominal, design, build_controller(design)
 
 

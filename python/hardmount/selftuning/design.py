@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import scipy.linalg
 
 from .. import _core
 from ..controllers import SkyhookFeedback, WeakIntegrator, WienerFeedforward, noise_shaping_filter
@@ -39,9 +40,9 @@ class SelfTuningDesign:
     it was built) and design_general (any P2hat: ``p2hat``, ``factors``), both through
     hardmount.design, which says in ``picked`` why. What depends on the provenance is the
     design's own: ``w_star()`` (the model-based weights, None without a model),
-    ``check_nominal()`` (the model's design-time checks; a P2hat's filters were checked
-    when designed), ``closed_loop()``, ``kernel_arguments()``; the per-P2hat frequency
-    responses (``p2cl_freqresp``, ``check_frequency``, ...) need ``p2hat``.
+    ``checked`` (whether its design-time checks are made: a P2hat's when designed, a
+    model's by check_design), ``kernel_arguments()``; the per-P2hat frequency responses
+    (``p2cl_freqresp``, ``check_frequency``, ...) need ``p2hat``.
     """
 
     fs: float
@@ -158,34 +159,14 @@ class SelfTuningDesign:
     def weights_matrix(self, w) -> np.ndarray:
         return np.asarray(w, dtype=float).reshape(self.n_act, self.n_regressor)
 
-    def check_nominal(self) -> None:
-        """The design-time checks export and simulation run first: for a design of a model,
-        hardmount.selftuning.checks.check_nominal, raising DesignCheckError where it fails
-        (an unstable skyhook loop around P2hat, a non-minimum-phase P2hat); a design of a
-        P2hat had its filters checked against their pieces when designed (check_frequency,
-        within 1e-8), so nothing is left to do."""
-        if self.model is None:
-            return
-        from .checks import check_nominal
-
-        check_nominal(self).raise_if_failed()
-
-    def closed_loop(self, plant=None, w0=None):
-        """The core's ClosedLoop of this design around ``plant`` (hardmount.build_closed_loop;
-        default: the design's model; a design of a P2hat needs it, the true [a0; u] -> a1, and
-        discretizes a MechanicalModel like the design), checked first (check_nominal)."""
-        if self.model is None:
-            from .general import general_closed_loop
-
-            if plant is None:
-                raise ValueError("a design for a P2hat (hardmount.design of a state space or transfer function) has "
-                                 "no model to simulate: give plant=, the true [a0; u] -> a1")
-            if isinstance(plant, MechanicalModel):
-                plant = discrete_plant(plant, self.fs, self.method)
-            return general_closed_loop(self, plant, w0)
-        from .simulate import model_closed_loop
-
-        return model_closed_loop(self, plant, w0)
+    @property
+    def checked(self) -> bool:
+        """Whether every design-time check of this design has been made: a design of a P2hat
+        had its filters checked against their pieces when designed (check_frequency, within
+        1e-8); one of a model has its checks in hardmount.check_design (check_nominal: an
+        unstable skyhook loop around P2hat, a non-minimum-phase P2hat), which export and
+        simulation run first."""
+        return self.model is None
 
     # -- frequency responses of the discrete filters (for w_opt and checks) --------------
     def h_freqresp(self, freq_hz) -> np.ndarray:
@@ -236,8 +217,6 @@ class SelfTuningDesign:
         against N Hout^-1 I (felms), of S against P2cl Hout (fxlms), or of F P2cl against
         N Hout^-1 Pi (hybrid: the gradient is exact when it holds); 0.1 Hz (1 Hz for a P2hat
         with zeros at z = 1) to fs/2 by default."""
-        from .general import FILTERED_REFERENCE, _miss
-
         f = np.geomspace(self._check_from_hz(), self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
         P2cl, H = self.p2cl_freqresp(f), self.hout_freqresp(f)
         nh = sos_freqresp(self.n_sos, f, self.dt) / H
@@ -255,8 +234,6 @@ class SelfTuningDesign:
         """0.1 Hz, or 1 Hz for a P2hat with zeros at z = 1 (accelerometers on a hard-mounted
         machine), whose pointwise response near DC is a difference of large numbers: its
         relative rounding grows as (f_max / f)^2 and reaches 1e-8 at 0.1 Hz."""
-        from .general import transmission_zeros
-
         if self.deriv_sos is not None:
             return 1.0
         z = transmission_zeros(self.p2hat) if self.p2hat.n_inputs == self.p2hat.n_outputs else np.empty(0)
@@ -274,6 +251,25 @@ class SelfTuningDesign:
 
 
 _UNIT_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+#: The updates that filter the reference by S = P2cl Hout (sec_sos).
+FILTERED_REFERENCE = ("fxlms", "mfxrls")
+
+
+def _miss(got: np.ndarray, want: np.ndarray) -> float:
+    scale = np.max(np.abs(want), axis=(0, 1))
+    return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
+
+
+def transmission_zeros(P: StateSpace) -> np.ndarray:
+    """Finite transmission zeros of a square system from its Rosenbrock pencil."""
+    n, m = P.n_states, P.n_inputs
+    M = np.block([[P.A, P.B], [P.C, P.D]])
+    E = np.zeros_like(M)
+    E[:n, :n] = np.eye(n)
+    lam = scipy.linalg.eigvals(M, E)
+    return lam[np.isfinite(lam) & (np.abs(lam) < 1e8)]
+
+
 
 
 class WeakIntegratorBasis(NamedTuple):

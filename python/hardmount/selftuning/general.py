@@ -43,14 +43,13 @@ from ..plant_forms import DiscreteTf, LaggedModal, _NoModalBasis, _whole, as_sta
 from ..realization import minreal
 from ..spec import BasisSpec, UpdateSpec, basis_spec, update_spec
 from .banks import derivative_banks
-from .design import SelfTuningDesign, check_tuning, skyhook_sos, weak_integrator_basis
+from .design import (FILTERED_REFERENCE, SelfTuningDesign, check_tuning, skyhook_sos, transmission_zeros,
+                     weak_integrator_basis)
 from .inner_outer import InnerOuter, inner_outer
 from .wiener import basis_freqresp
 
 __all__ = ["design_general", "general_closed_loop", "transmission_zeros"]
 
-#: The updates that filter the reference by S = P2cl Hout (sec_sos).
-FILTERED_REFERENCE = ("fxlms", "mfxrls")
 IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
 CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
 INNER_TOLERANCE = 1e-4  # hybrid: |Pi Pi^H - I|, which only sets how close its cost is to FeLMS's
@@ -71,11 +70,6 @@ MAX_INTEGRATOR_ORDER = 64
 #: The most regressors a basis may have per reference (fir_taps, laguerre_order, twice the
 #: Kautz pairs): the design evaluates each on 2048 frequencies and mfxrls keeps N^2 values.
 MAX_BASIS_LENGTH = 1024
-
-
-def _miss(got: np.ndarray, want: np.ndarray) -> float:
-    scale = np.max(np.abs(want), axis=(0, 1))
-    return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
 
 
 def _design_delay(p2hat, dt: float):
@@ -546,16 +540,6 @@ def _factor(P2cl: StateSpace) -> InnerOuter:
         why = f"it has zeros on the unit circle{where}" if on.size else str(err)
         raise ValueError(f"update='hybrid' cannot factor P2cl into outer and inner parts: {why}: "
                          "use update='fxlms'") from None
-
-
-def transmission_zeros(P: StateSpace) -> np.ndarray:
-    """Finite transmission zeros of a square system from its Rosenbrock pencil."""
-    n, m = P.n_states, P.n_inputs
-    M = np.block([[P.A, P.B], [P.C, P.D]])
-    E = np.zeros_like(M)
-    E[:n, :n] = np.eye(n)
-    lam = scipy.linalg.eigvals(M, E)
-    return lam[np.isfinite(lam) & (np.abs(lam) < 1e8)]
 
 
 def general_closed_loop(design: SelfTuningDesign, plant, w0=None):

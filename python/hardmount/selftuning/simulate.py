@@ -11,8 +11,9 @@ from ..model import MechanicalModel
 from ..plant_forms import as_state_space, to_lagged_modal
 from ..progress import Progress
 from .analysis import average_relative_bias
+from .checks import check_nominal
 from .design import SelfTuningDesign, discrete_plant
-from .general import lagged_plant
+from .general import general_closed_loop, lagged_plant
 
 __all__ = ["SimulationResult", "simulate", "white_excitation", "build_controller", "build_closed_loop",
            "MAX_SAMPLES", "MAX_HELD_FRACTION"]
@@ -45,16 +46,18 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
     the form the core runs (hardmount.to_lagged_modal: real modal states, with delays and
     FIR tails on delay lines).
 
-    The design is checked first (``design.check_nominal()``: hardmount.check_design of a
-    model's design, once per design: an unstable skyhook loop around P2hat or a
-    non-minimum-phase P2hat raises DesignCheckError; a design of a P2hat was checked when
-    designed); ``design.closed_loop`` builds it."""
-    return design.closed_loop(plant, w0)
-
-
-def model_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
-    """build_closed_loop of a design of a MechanicalModel (SelfTuningDesign.closed_loop)."""
-    design.check_nominal()
+    A design not yet ``checked`` (one of a model) is checked first (hardmount.check_design,
+    once per design): an unstable skyhook loop around P2hat or a non-minimum-phase P2hat
+    raises DesignCheckError. A design of a P2hat has no model: it needs ``plant``."""
+    if design.model is None:
+        if plant is None:
+            raise ValueError("a design for a P2hat (hardmount.design of a state space or transfer function) has no "
+                             "model to simulate: give plant=, the true [a0; u] -> a1")
+        if isinstance(plant, MechanicalModel):
+            plant = discrete_plant(plant, design.fs, design.method)
+        return general_closed_loop(design, plant, w0)
+    if not design.checked:
+        check_nominal(design).raise_if_failed()
     plant = plant if plant is not None else design.model
     if isinstance(plant, MechanicalModel):
         dims = (plant.n_floor, plant.n_platform, plant.n_actuators)
