@@ -13,7 +13,7 @@ from ..progress import Progress
 from .analysis import average_relative_bias
 from .checks import check_nominal
 from .design import SelfTuningDesign, discrete_plant
-from .general import lagged_plant
+from .general import general_closed_loop, lagged_plant
 
 __all__ = ["SimulationResult", "simulate", "white_excitation", "build_controller", "build_closed_loop",
            "MAX_SAMPLES", "MAX_HELD_FRACTION"]
@@ -46,18 +46,18 @@ def build_closed_loop(design: SelfTuningDesign, plant=None, w0=None):
     the form the core runs (hardmount.to_lagged_modal: real modal states, with delays and
     FIR tails on delay lines).
 
-    The design is checked first (hardmount.check_design, once per design): an unstable
-    skyhook loop around P2hat or a non-minimum-phase P2hat raises DesignCheckError."""
-    if not isinstance(design, SelfTuningDesign):  # a GeneralDesign: checked when designed
-        from .general import general_closed_loop
-
+    A design not yet ``checked`` (one of a model) is checked first (hardmount.check_design,
+    once per design): an unstable skyhook loop around P2hat or a non-minimum-phase P2hat
+    raises DesignCheckError. A design of a P2hat has no model: it needs ``plant``."""
+    if design.model is None:
         if plant is None:
             raise ValueError("a design for a P2hat (hardmount.design of a state space or transfer function) has no "
                              "model to simulate: give plant=, the true [a0; u] -> a1")
         if isinstance(plant, MechanicalModel):
             plant = discrete_plant(plant, design.fs, design.method)
         return general_closed_loop(design, plant, w0)
-    check_nominal(design).raise_if_failed()
+    if not design.checked:
+        check_nominal(design).raise_if_failed()
     plant = plant if plant is not None else design.model
     if isinstance(plant, MechanicalModel):
         dims = (plant.n_floor, plant.n_platform, plant.n_actuators)
@@ -382,7 +382,7 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     if not adapt:
         loop.freeze()
     if compare_off is None:
-        compare_off = not isinstance(design, SelfTuningDesign)
+        compare_off = design.model is None
     off = None
     if compare_off:
         off = build_closed_loop(design, plant, np.zeros(design.n_weights))
@@ -445,7 +445,7 @@ def simulate(design: SelfTuningDesign, duration_s: float = 40.0, *, plant=None,
     return SimulationResult(
         **compared,
         t_s=t, J=J, w_hist=w_hist, w_opt=w_opt, w_final=np.asarray(loop.weights),
-        w_star=design.w_star() if isinstance(design, SelfTuningDesign) else None,
+        w_star=design.w_star(),
         method=design.method, fs=design.fs, duration_s=n_total / design.fs,
         n=design.weak_integrator.n if design.weak_integrator is not None else 0,
         n_ref=design.n_ref, adapting=adapt,
