@@ -114,3 +114,36 @@ def test_design_refuses_sizes_it_cannot_build_at_once(kw, match):
 def test_the_papers_path_checks_the_integrator_order_too(flexible12):
     with pytest.raises(ValueError, match=r"n = 1000000 lags"):
         hm.design(flexible12, n=10**6)
+
+
+def _spans_by_powers(P):
+    """(delay, length) of the impulse response, by powers of A in a plain NumPy loop."""
+    X, h = P.B.copy(), [float(np.max(np.abs(P.D))) if P.D.size else 0.0]
+    for _ in range(65535):
+        h.append(float(np.max(np.abs(P.C @ X))) if X.size else 0.0)
+        if len(h) > 64 and max(h[-64:]) < 1e-6 * max(h):
+            break
+        X = P.A @ X
+    h = np.array(h)
+    above = np.flatnonzero(h > 0.01 * np.max(h)) if np.max(h) > 0 else np.array([0])
+    return int(above[0]), int(above[-1]) + 1
+
+
+def test_impulse_spans_run_in_the_core_and_agree_with_powers_of_a():
+    """The default basis length comes from P2hat's impulse response, which for a 0.1 % mode
+    rings for 30 000 samples (at 6.4 kHz): run in the core, as a loop over powers of A gives it."""
+    from hardmount.selftuning.entry import _impulse_spans
+    from hardmount.selftuning.general import _discrete_p2
+
+    def mode(fs, f, zeta):
+        s = -zeta * 2 * np.pi * f + 1j * 2 * np.pi * f * np.sqrt(1 - zeta * zeta)
+        return np.poly([np.exp(s / fs), np.exp(np.conj(s) / fs)]).real
+
+    cases = [hm.discrete_tf([0.01, 0.02, -0.005], np.convolve(mode(fs, 100, z), mode(fs, 31, 0.02)), dt=1 / fs,
+                            delay=d) for fs, z, d in ((800.0, 0.02, 1), (6400.0, 0.01, 5), (2000.0, 0.05, 0))]
+    cases.append(hm.discrete_tf_matrix([[[0.01, 0.02], [0.003]], [[0.001], [0.02, -0.01]]],
+                                       [[mode(2000.0, 40, 0.01)] * 2] * 2, dt=1 / 2000.0, delay=[[1, 2], [3, 1]]))
+    for tf in cases:
+        P = _discrete_p2(tf, tf.dt, "bilinear")
+        assert _impulse_spans(P, chunk=1000) == _spans_by_powers(P)
+    assert _impulse_spans(P) == _spans_by_powers(P)

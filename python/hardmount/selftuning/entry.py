@@ -33,6 +33,7 @@ import logging
 
 import numpy as np
 
+from .. import _core
 from ..controllers import SkyhookFeedback
 from ..lti import Zpk
 from ..model import MechanicalModel
@@ -142,17 +143,34 @@ def _rls_fits(n_weights: int, n_sens: int, fs: float) -> bool:
     return n_sens * (2 * n_weights**2 + 3 * n_weights) * fs <= RT_BUDGET_MACS_PER_S
 
 
-def _impulse_spans(P) -> tuple[int, int]:
+def _impulse_spans(P, limit: int = 65536, chunk: int = 8192) -> tuple[int, int]:
     """(delay, length) of a discrete P2hat's impulse response over all elements: the first and
     the last sample above 1 % of its peak (the length counted from sample 0, so with the
-    delay), up to 65536 samples."""
-    X, h = P.B.copy(), [float(np.max(np.abs(P.D))) if P.D.size else 0.0]
-    for _ in range(65535):
-        h.append(float(np.max(np.abs(P.C @ X))) if X.size else 0.0)
-        if len(h) > 64 and max(h[-64:]) < 1e-6 * max(h):
-            break
-        X = P.A @ X
-    h = np.array(h)
+    delay), up to ``limit`` samples, ended 64 samples after the response fell below 1e-6 of
+    its peak. The responses run in the core (``_core.ss_filter``), ``chunk`` samples at a
+    time: a lightly damped mode rings for tens of thousands of samples."""
+    n_in = P.B.shape[1]
+    if P.A.shape[0] == 0 or n_in == 0:
+        return 0, 1
+    x = np.zeros((n_in, P.A.shape[0]))
+    peaks = []
+    for start in range(0, limit, chunk):
+        m = min(chunk, limit - start)
+        h = np.zeros(m)
+        for j in range(n_in):
+            u = np.zeros((n_in, m))
+            if start == 0:
+                u[j, 0] = 1.0
+            y, x[j] = _core.ss_filter(P.A, P.B, P.C, P.D, u, x0=x[j])
+            h = np.maximum(h, np.max(np.abs(y), axis=0))
+        peaks.append(h)
+        h = np.concatenate(peaks)
+        if h.size > 64:  # the first sample k >= 64 whose last 64 lie below 1e-6 of the peak so far
+            recent = np.lib.stride_tricks.sliding_window_view(h, 64).max(axis=1)[1:]  # samples 64, 65, ...
+            quiet = np.flatnonzero(recent < 1e-6 * np.maximum.accumulate(h)[64:])
+            if quiet.size:
+                h = h[: 64 + quiet[0] + 1]
+                break
     above = np.flatnonzero(h > 0.01 * np.max(h)) if np.max(h) > 0 else np.array([0])
     return int(above[0]), int(above[-1]) + 1
 
