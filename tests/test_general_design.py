@@ -12,6 +12,8 @@ is biproper and minimum phase. (The platform's plain acceleration has P2hat = s^
 whose double zero at s = 0 the general inversion cannot take; the MechanicalModel path of
 design_self_tuning cancels it symbolically.)
 """
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -251,3 +253,36 @@ def test_python_control_dt_true_takes_the_design_rate():
     ref = design_general(_tf(1), update="fxlms", fs=FS, basis=hm.TappedDelay(taps=4))
     f = np.array([10.0, 300.0])
     assert d.p2hat.dt == 1 / FS and np.allclose(d.p2hat.freqresp(f), ref.p2hat.freqresp(f), rtol=1e-12, atol=0)
+
+
+def test_filters_are_checked_against_what_double_precision_knows_of_p2cl():
+    """A plant with poles near z = 1 given as a polynomial (modes at 37 and 120 Hz sampled at
+    20 kHz): every realization of it misses the polynomial's own response by about 3e-7,
+    measured here in extended precision, so the 1e-8 check of the realized S cannot hold.
+    The design accepts S within 10 times P2cl's rounding floor (check_floor, two
+    realizations compared) instead, and still refuses an S that is off by 1e-5."""
+    import hardmount.selftuning.general as general
+
+    def mode(fs, f, zeta):
+        s = -zeta * 2 * np.pi * f + 1j * 2 * np.pi * f * np.sqrt(1 - zeta * zeta)
+        return np.poly([np.exp(s / fs), np.exp(np.conj(s) / fs)]).real
+
+    fs = 20000.0
+    a = np.convolve(mode(fs, 120, 0.005), mode(fs, 37.2, 0.02))
+    b = np.array([0.01, 0.02, -0.005, 0.004, 0.002, -0.001])
+    d = hm.design(hm.discrete_tf(b, a, dt=1 / fs, delay=1))
+    miss, floor = d.check_frequency(), d.check_floor()
+    assert general.CHECK_TOLERANCE < miss <= general.FLOOR_FACTOR * floor
+    # the floor against the truth: the polynomial evaluated in extended precision
+    f = np.geomspace(0.1, fs / 2, 400)
+    z = np.exp(2j * np.pi * f.astype(np.longdouble) / np.longdouble(fs)).astype(np.clongdouble)
+    bl, al = b.astype(np.longdouble), a.astype(np.longdouble)
+    exact = (np.polyval(bl[::-1], 1 / z) / np.polyval(al[::-1], 1 / z) / z).astype(complex)
+    error = np.max(np.abs(d.p2cl_freqresp(f)[0, 0] - exact) / np.abs(exact))
+    assert floor / 10 < error < 10 * floor, (floor, error)
+    # a realization error is still refused: S off by 1e-5 misses by far more than the floor
+    bad = dataclasses.replace(d, sec_sos=d.sec_sos * np.r_[1 + 1e-5, np.ones(5)])
+    assert bad.check_frequency() > general.FLOOR_FACTOR * floor
+    # at a moderate rate the floor is far below the 1e-8 the check asks for
+    p2 = hm.discrete_tf(b, np.convolve(mode(2000.0, 120, 0.005), mode(2000.0, 37.2, 0.02)), dt=1 / 2000.0, delay=1)
+    assert hm.design(p2).check_floor() < 1e-10

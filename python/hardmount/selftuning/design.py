@@ -231,6 +231,30 @@ class SelfTuningDesign:
             want = nh * self.secondary_path_freqresp(f)
         return _miss(got, want)
 
+    def check_floor(self, freq_hz=None) -> float:
+        """The rounding floor of check_frequency: how far P2cl's response from P2hat's state
+        space and from its modal form (hardmount.to_modal: the same system in other
+        coordinates) differ, relative per frequency to the largest element, on the same
+        frequencies. Both are exact up to rounding, so their difference is what double
+        precision knows of P2cl: a filter realized from it cannot be checked closer. It grows
+        as P2cl's poles near z = 1: 1e-11 for modes at 37 and 120 Hz sampled at 2 kHz, 1e-7
+        for the same modes sampled at 20 kHz and given as a polynomial, where every
+        realization of the polynomial loses that much. 0 where no modal form is found."""
+        f = np.geomspace(self._check_from_hz(), self.fs / 2, 400) if freq_hz is None else np.atleast_1d(freq_hz)
+        if self.p2hat is None:
+            return 0.0
+        try:
+            alt = modal_form(self.p2hat)
+        except ValueError:
+            return 0.0
+        P = np.moveaxis(self.p2hat.freqresp(f), -1, 0)
+        Q = np.moveaxis(alt.freqresp(f), -1, 0)
+        C = np.moveaxis(self.feedback_freqresp(f), -1, 0)
+        eye = np.eye(self.n_sens)
+        got, want = (np.moveaxis(np.linalg.solve(eye + X @ C, X), 0, -1) for X in (Q, P))
+        scale = np.max(np.abs(want), axis=(0, 1))
+        return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
+
     def _check_from_hz(self) -> float:
         """0.1 Hz, or 1 Hz for a P2hat with zeros at z = 1 (accelerometers on a hard-mounted
         machine), whose pointwise response near DC is a difference of large numbers: its

@@ -52,6 +52,12 @@ __all__ = ["design_general", "general_closed_loop", "transmission_zeros"]
 
 IDENTITY_SECTION = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
 CHECK_TOLERANCE = 1e-8  # relative, F P2cl against N H^-1 and S against P2cl H
+#: Where P2cl itself is known less accurately than CHECK_TOLERANCE in double precision
+#: (SelfTuningDesign.check_floor: poles near z = 1 given as a polynomial), the filters
+#: realized from it are accepted within this factor of that floor instead: they come from
+#: eigenvalues of P2cl's pencil, which carry its modal form's rounding, to within an order
+#: of magnitude. A realization error (a lost section, a wrong gain) misses by far more.
+FLOOR_FACTOR = 10.0
 INNER_TOLERANCE = 1e-4  # hybrid: |Pi Pi^H - I|, which only sets how close its cost is to FeLMS's
 #: The longest pure delay of a P2hat the design takes, in samples. The design realizes a
 #: delay as a chain of states at z = 0 and takes its filters from that realization's zeros
@@ -433,11 +439,13 @@ def design_general(p2hat, *, update: str | UpdateSpec = "felms", basis: str | Ba
         raise ValueError(f"the inner factor of P2cl is not all-pass: |Pi Pi^H - I| reaches {design.inner_deviation():.3g} "
                          "(zeros too close to the unit circle for the Riccati equation): use update='fxlms'")
     miss = design.check_frequency()
-    if not miss <= CHECK_TOLERANCE:
+    floor = design.check_floor() if not miss <= CHECK_TOLERANCE else 0.0
+    if not miss <= max(CHECK_TOLERANCE, FLOOR_FACTOR * floor):
         what = {"felms": "F P2cl misses N Hout^-1", "fxlms": "S misses P2cl Hout", "mfxrls": "S misses P2cl Hout",
                 "hybrid": "F P2cl misses N Hout^-1 Pi"}[update]
         raise ValueError(f"the realized filters are inaccurate: {what} by {miss:.3g} (relative) between 0.1 Hz and "
-                         f"fs/2: {_not_minimal(P) or 'give p2hat in balanced coordinates, hm.balred(p2hat).sys'}")
+                         f"fs/2, above {CHECK_TOLERANCE:g} and {FLOOR_FACTOR:g} times P2cl's rounding floor "
+                         f"{floor:.2g}: {_not_minimal(P) or 'give p2hat in balanced coordinates, hm.balred(p2hat).sys'}")
     return design
 
 
