@@ -258,7 +258,7 @@ class _Update:
     def on_rollback(self):
         """`Update::on_rollback`: nothing to forget."""
 
-    def normalized(self, j, mu):
+    def normalized(self, j, mu, psi):
         """The guard's normalized cost, J mu_bar / (eps + p) (mu is eq. (45)'s step)."""
         return j * mu
 
@@ -401,11 +401,12 @@ class DelayCompensatedRls(_Update):
 
     def measure(self, psi, a1, W):
         j, _ = self.fx.measure(psi, a1, W)
-        self.power = float(np.dot(np.ravel(psi), np.ravel(psi)))  # mfxrls.rs: psi^T psi, not r^T r
+        self.power = float(np.sum(self.fx.r * self.fx.r))
         return j, self.mu_bar
 
-    def normalized(self, j, mu):
-        return j * (self.mu_bar / (self.eps + self.power))
+    def normalized(self, j, mu, psi):
+        """mfxrls.rs: J over the reference's power psi^T psi, not over r^T r."""
+        return j * (self.mu_bar / (self.eps + float(np.dot(psi, psi))))
 
     def on_rollback(self):
         self.P = self.p0 * np.eye(self.n)
@@ -1064,7 +1065,7 @@ class ReferenceController:
             self.W = w.reshape(self.W.shape)
             return g.hold(NONFINITE_OUTPUT | ROLLED_BACK, u)
         sat = saturated or clamped
-        g.observe(self.lms.normalized(j, mu0))
+        g.observe(self.lms.normalized(j, mu0, self.psi))
         d = self.lms.disturbance()
         measuring = d is not None and g.measuring()
         held = self.output_held()

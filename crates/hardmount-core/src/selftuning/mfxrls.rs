@@ -166,16 +166,19 @@ impl Update for MfxRls {
         s.k.fill(0.0);
     }
 
-    /// FxLMS's filters: `r = S psi`, `d = a1 - S (W psi)`; `J = a1^T a1`. RLS takes no
-    /// power for its step, so `p` is only the guard's normalization of `J`: `psi^T psi`,
-    /// the reference's power (`J` and `p` both scale with the disturbance). Not FxLMS's
-    /// `r^T r`: a lightly damped `S` gives `r` the slowly fading envelope of its mode
-    /// (seconds at 20 kHz for a 0.2 % mode), whose dips made `J / r^T r` rise a
-    /// hundredfold over its running minimum on a tuned loop, a false cost-test runaway.
+    /// FxLMS's: `r = S psi`, `d = a1 - S (W psi)`; `J = a1^T a1`, `p = r^T r`.
     #[inline]
     fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64) {
-        let (j, _) = self.sec.measure(&mut st.fx, psi, a1, w);
-        (j, super::dot(psi, psi))
+        self.sec.measure(&mut st.fx, psi, a1, w)
+    }
+
+    /// `J` over the reference's power `psi^T psi`, not over `p = r^T r` (which RLS's step
+    /// does not use): a lightly damped `S` gives `r` the slowly fading envelope of its mode
+    /// (seconds at 20 kHz for a 0.2 % mode), whose dips made `J / r^T r` rise a hundredfold
+    /// over its running minimum on a loop tuning well, a false cost-test runaway.
+    #[inline(always)]
+    fn normalized_cost(&self, j: f64, mu_bar: f64, eps: f64, _p: f64, psi: &[f64]) -> f64 {
+        j * (mu_bar / (eps + super::dot(psi, psi)))
     }
 
     #[inline(always)]

@@ -62,10 +62,12 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
         mu_bar / (eps + p)
     }
     /// The cost the guard watches for growth (its cost test): `J(k)` made independent of the
-    /// disturbance's level, by default `J mu_bar / (eps + p)` (eq. (45)'s normalization), the
-    /// same for an algorithm whose own step is not normalized (RLS).
+    /// disturbance's level, by default `J mu_bar / (eps + p)` (eq. (45)'s normalization).
+    /// `psi` is this sample's regressor, for an update whose `p` is not a steady measure of
+    /// the disturbance's level (docs/guard-rails.md, "The normalized cost").
     #[inline(always)]
-    fn normalized_cost(&self, j: f64, mu_bar: f64, eps: f64, p: f64) -> f64 {
+    fn normalized_cost(&self, j: f64, mu_bar: f64, eps: f64, p: f64, psi: &[f64]) -> f64 {
+        let _ = psi;
         j * (mu_bar / (eps + p))
     }
     /// `W <- W - mu * gradient` (row-major `W`); returns `||W||^2` after the update.
@@ -175,8 +177,8 @@ impl UpdateAlgorithm {
 
     /// The cost the guard watches ([`Update::normalized_cost`]).
     #[inline(always)]
-    pub(crate) fn normalized_cost(&self, j: f64, mu_bar: f64, eps: f64, p: f64) -> f64 {
-        each_update!(self, a => a.normalized_cost(j, mu_bar, eps, p))
+    pub(crate) fn normalized_cost(&self, j: f64, mu_bar: f64, eps: f64, p: f64, psi: &[f64]) -> f64 {
+        each_update!(self, a => a.normalized_cost(j, mu_bar, eps, p, psi))
     }
 
     #[inline(always)]
