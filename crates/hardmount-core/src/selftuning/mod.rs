@@ -697,7 +697,8 @@ impl SelfTuningConfig {
         // Normalized cost: the same for any disturbance level (the update says how).
         g.observe(
             &mut st.guard,
-            self.update.normalized_cost(j, self.mu_bar, self.eps, power, &st.psi),
+            self.update
+                .normalized_cost(j, self.mu_bar, self.eps, power, &st.psi),
         );
         // An update that estimates a1 without feedforward waits while the guard measures
         // that level with the trusted weights (the floor test, docs/guard-rails.md).

@@ -177,7 +177,14 @@ impl UpdateAlgorithm {
 
     /// The cost the guard watches ([`Update::normalized_cost`]).
     #[inline(always)]
-    pub(crate) fn normalized_cost(&self, j: f64, mu_bar: f64, eps: f64, p: f64, psi: &[f64]) -> f64 {
+    pub(crate) fn normalized_cost(
+        &self,
+        j: f64,
+        mu_bar: f64,
+        eps: f64,
+        p: f64,
+        psi: &[f64],
+    ) -> f64 {
         each_update!(self, a => a.normalized_cost(j, mu_bar, eps, p, psi))
     }
 

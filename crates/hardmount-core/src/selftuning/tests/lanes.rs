@@ -398,7 +398,10 @@ fn guard_paths_per_lane_match() {
     let faults = check::<4>(&ctl, 7, [1.0, 0.0, 0.3], 4000, 2);
     let out = flags::OUT_OF_RANGE | flags::HOLDING;
     assert!(faults.iter().all(|f| f & out == out), "{faults:?}");
-    assert!(faults.iter().any(|f| f & flags::ROLLED_BACK != 0), "{faults:?}");
+    assert!(
+        faults.iter().any(|f| f & flags::ROLLED_BACK != 0),
+        "{faults:?}"
+    );
 }
 
 #[test]
