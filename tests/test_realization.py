@@ -301,6 +301,7 @@ def test_design_refusal_of_a_redundant_p2hat_names_minreal(update, refusal):
 
 
 def test_design_refusal_of_minimal_p2hat_in_poor_coordinates_names_balred():
+    """A minimal P2hat in coordinates of condition number 1e4."""
     P = _platform_p2(copies=False)
     rng = np.random.default_rng(0)
     U, _ = np.linalg.qr(rng.standard_normal((4, 4)))
@@ -308,8 +309,16 @@ def test_design_refusal_of_minimal_p2hat_in_poor_coordinates_names_balred():
     T = U @ np.diag(np.geomspace(1.0, 1e4, 4)) @ V.T  # condition number 1e4
     Ti = np.linalg.inv(T)
     Pt = hm.StateSpace(Ti @ P.A @ T, Ti @ P.B, P.C @ T, P.D, P.dt, P.method)
+    # FxLMS's secondary path from the pencil's zeros is lost in these coordinates: refused,
+    # with the advice that works
+    with pytest.raises(ValueError, match=r"the realized filters are inaccurate: .*give p2hat in balanced "
+                                         r"coordinates, hm\.balred\(p2hat\)\.sys"):
+        design_general(Pt, update="fxlms", fs=FS, a_hz=A_HZ)
+    # FeLMS's error filter misses by some 1e-5, within what these coordinates know of P2cl
+    # themselves (check_floor: their response against their modal form's): accepted
+    import hardmount.selftuning.general as general
+
+    d = design_general(Pt, update="felms", fs=FS, a_hz=A_HZ)
+    assert 1e-6 < d.check_floor() and general.CHECK_TOLERANCE < d.check_frequency() <= general.FLOOR_FACTOR * d.check_floor()
     for update in ("felms", "fxlms"):
-        with pytest.raises(ValueError, match=r"the realized filters are inaccurate: .*give p2hat in balanced "
-                                             r"coordinates, hm\.balred\(p2hat\)\.sys"):
-            design_general(Pt, update=update, fs=FS, a_hz=A_HZ)
         assert design_general(hm.balred(Pt).sys, update=update, fs=FS, a_hz=A_HZ).check_frequency() < 1e-8
