@@ -208,10 +208,30 @@ pub unsafe extern "C" fn hm_spec_set_array(
     cols: usize,
 ) -> i32 {
     // SAFETY: forwarded from the caller.
+    unsafe { matrix_entry(spec, name, data, rows, cols, SpecBuilder::set_array) }
+}
+
+/// How a matrix entry goes to the builder: set, or appended to a list entry.
+type PutArray =
+    for<'b> fn(&'b mut SpecBuilder, &str, &[u64], &[f64]) -> Result<&'b mut SpecBuilder, SpecError>;
+
+/// A `rows x cols` entry given to the builder by `put` (set, or append to a list).
+///
+/// # Safety
+/// As `hm_spec_set_array`.
+unsafe fn matrix_entry(
+    spec: *mut HmSpec,
+    name: *const c_char,
+    data: *const f64,
+    rows: usize,
+    cols: usize,
+    put: PutArray,
+) -> i32 {
+    // SAFETY: forwarded from the caller.
     unsafe {
         with(spec, name, |b, n| {
             let v = matrix(n, data, rows, cols)?;
-            b.set_array(n, &[rows as u64, cols as u64], v)
+            put(b, n, &[rows as u64, cols as u64], v)
                 .map(drop)
                 .map_err(spec_err)
         })
@@ -277,14 +297,7 @@ pub unsafe extern "C" fn hm_spec_push_array(
     cols: usize,
 ) -> i32 {
     // SAFETY: forwarded from the caller.
-    unsafe {
-        with(spec, name, |b, n| {
-            let v = matrix(n, data, rows, cols)?;
-            b.push_array_item(n, &[rows as u64, cols as u64], v)
-                .map(drop)
-                .map_err(spec_err)
-        })
-    }
+    unsafe { matrix_entry(spec, name, data, rows, cols, SpecBuilder::push_array_item) }
 }
 
 /// Set the text entry `name`: `basis` (`"generalized_fir"`, the default, `"tapped_delay"`,
