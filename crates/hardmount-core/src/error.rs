@@ -555,10 +555,9 @@ impl fmt::Display for SpecError {
             }
             Self::WrongKind { name, kind, given } => write!(
                 f,
-                "{name} is {}, not {}; give it as {}",
+                "{name} is {}, not {}",
                 kind_name(*kind),
-                kind_name(*given),
-                kind_name(*kind)
+                kind_name(*given)
             ),
             Self::NotAnArgument {
                 name,

@@ -198,7 +198,7 @@ fn a_value_of_another_kind_is_refused() {
     );
     assert_eq!(
         e.to_string(),
-        "fir_taps is a count (a whole number), not an array; give it as a count (a whole number)"
+        "fir_taps is a count (a whole number), not an array"
     );
     assert!(b.set_count("mu_bar", 1).is_err());
     assert!(b.set_text("n_ref", "2").is_err());
