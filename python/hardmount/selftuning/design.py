@@ -190,9 +190,10 @@ class SelfTuningDesign:
         return self.h_freqresp(f) if self.basis == "generalized_fir" else np.ones(f.size, dtype=complex)
 
     # -- a design of a P2hat: frequency responses, each from its own pieces -------------
-    def p2cl_freqresp(self, freq_hz) -> np.ndarray:
-        """(I + P2hat C_FB)^-1 P2hat, evaluated pointwise; (n_sens, n_act, n_freq)."""
-        P = np.moveaxis(self.p2hat.freqresp(freq_hz), -1, 0)
+    def p2cl_freqresp(self, freq_hz, p2hat=None) -> np.ndarray:
+        """(I + P2hat C_FB)^-1 P2hat, evaluated pointwise; (n_sens, n_act, n_freq).
+        ``p2hat``: another realization of P2hat to evaluate it from (default the design's)."""
+        P = np.moveaxis((self.p2hat if p2hat is None else p2hat).freqresp(freq_hz), -1, 0)
         C = np.moveaxis(self.feedback_freqresp(freq_hz), -1, 0)
         eye = np.eye(self.n_sens)
         return np.moveaxis(np.linalg.solve(eye + P @ C, P), 0, -1)
@@ -247,13 +248,7 @@ class SelfTuningDesign:
             alt = modal_form(self.p2hat)
         except ValueError:
             return 0.0
-        P = np.moveaxis(self.p2hat.freqresp(f), -1, 0)
-        Q = np.moveaxis(alt.freqresp(f), -1, 0)
-        C = np.moveaxis(self.feedback_freqresp(f), -1, 0)
-        eye = np.eye(self.n_sens)
-        got, want = (np.moveaxis(np.linalg.solve(eye + X @ C, X), 0, -1) for X in (Q, P))
-        scale = np.max(np.abs(want), axis=(0, 1))
-        return float(np.max(np.max(np.abs(got - want), axis=(0, 1)) / scale))
+        return _miss(self.p2cl_freqresp(f, alt), self.p2cl_freqresp(f))
 
     def _check_from_hz(self) -> float:
         """0.1 Hz, or 1 Hz for a P2hat with zeros at z = 1 (accelerometers on a hard-mounted
