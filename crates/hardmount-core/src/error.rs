@@ -265,6 +265,15 @@ pub enum ConfigError {
         /// Largest remaining pivot magnitude.
         pivot: f64,
     },
+    /// A form of a kernel asked for a controller it does not run.
+    NotInForm {
+        /// The form.
+        form: &'static str,
+        /// What it runs.
+        runs: &'static str,
+        /// The form that runs any controller.
+        instead: &'static str,
+    },
 }
 
 impl ConfigError {
@@ -411,6 +420,14 @@ impl fmt::Display for ConfigError {
             } => write!(
                 f,
                 "{what}[{index}] (row-major): {got} is out of range; it must be {need}"
+            ),
+            Self::NotInForm {
+                form,
+                runs,
+                instead,
+            } => write!(
+                f,
+                "the {form} form runs {runs} only; form {instead:?} runs any controller"
             ),
             Self::UnknownName { what, known } => {
                 write!(f, "unknown {what}; this build knows")?;

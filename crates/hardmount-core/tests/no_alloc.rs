@@ -7,8 +7,8 @@ use std::{
 };
 
 use hardmount_core::selftuning::{
-    basis::BasisSpec, fxlms::FxLmsSpec, kautz::KautzSpec, laguerre::LaguerreSpec,
-    tapped_delay::TappedDelaySpec, update::UpdateSpec,
+    basis::BasisSpec, fxlms::FxLmsSpec, guard::flags, kautz::KautzSpec, laguerre::LaguerreSpec,
+    lanes::LanesConfig, tapped_delay::TappedDelaySpec, update::UpdateSpec,
 };
 use hardmount_core::{
     ClosedLoopConfig, Controller, ControllerSpec, Dims, FeedbackSpec, GuardConfig, Injection,
@@ -140,6 +140,23 @@ fn steps_and_runs_do_not_allocate() {
         })
         .unwrap();
     let cl_lim = ClosedLoopConfig::new(limited, plant).unwrap();
+    // Lanes of an FxLMS controller with actuator limits: the per-lane controllers, clamps
+    // and lane solves.
+    let fx_limited = Controller::new(
+        fx_spec.clone(),
+        GuardConfig {
+            u_max: vec![0.05; na],
+            ..GuardConfig::default()
+        },
+        None,
+        None,
+    )
+    .unwrap();
+    let lanes = LanesConfig::<4>::new(&fx_limited, &[plant; 5]).unwrap();
+    let mut lanes_st = lanes
+        .new_state(&[1, 2, 3, 4, 5], [1.0, 0.01, 0.01], None)
+        .unwrap();
+    let (mut lanes_j, mut lanes_w) = (vec![0.0; 5 * 200], vec![0.0; 5 * 20 * lanes.n_weights()]);
 
     // Every other feedforward basis, tuned by FeLMS and by FxLMS.
     let other_bases = [
@@ -245,7 +262,14 @@ fn steps_and_runs_do_not_allocate() {
     st.freeze();
     st.set_weights(&[0.0; 8]).unwrap();
     st.reset();
+    lanes
+        .run(&mut lanes_st, &mut lanes_j, &mut lanes_w, 200, 10)
+        .unwrap();
     assert_eq!(allocations(), before, "the hot path allocated");
+    assert!(
+        (0..5).any(|l| lanes.guard_state(&lanes_st, l).latched() & flags::SATURATED != 0),
+        "the lanes reached their limits"
+    );
     assert_eq!(stats.nonfinite_u, 0);
     assert!(masks.iter().any(|&m| m != 0), "faults were injected");
     assert!(j.iter().all(|j| j.is_finite()));

@@ -3,6 +3,8 @@
 
 use alloc::{vec, vec::Vec};
 
+use super::feedback::SkyhookFeedback;
+use super::loop_kernel::{Frames, LaneScratch, Loop, LoopPlant, LoopState};
 use super::{copy, gather, guard, n_snapshots, SelfTuningConfig, SelfTuningState, SsMatrices};
 use crate::input_lags::{InputLags, InputLagsState};
 use crate::simd::{self, Arith, Kernel};
@@ -94,39 +96,8 @@ pub struct ClosedLoopState {
     w0: Vec<f64>,
     plant: StateSpaceState,
     lags: InputLagsState,
-    s: Scratch,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-struct Scratch {
-    /// Frames of `a0(k)` (`n_floor`), `n0(k)` (`n_ref`), `n1(k)` (`n_sens`).
-    a0: Vec<f64>,
-    n0: Vec<f64>,
-    n1: Vec<f64>,
-    /// Overrides of the measured `a0`, `a1` (non-finite: none; infinity when unset) (`n_ref`, `n_sens`).
-    o0: Vec<f64>,
-    o1: Vec<f64>,
-    /// Measured `a0m`: the override where finite, else `a0 + n0`.
-    a0m: Vec<f64>,
-    /// Plant free output `y0 = C x + D_a0 a0` (`n_sens`).
-    y0: Vec<f64>,
-    /// `y0 + D_u t` (`n_sens`).
-    y: Vec<f64>,
-    /// Feedback bank free output `f0`, then `f0 + d_fb (.)` (`n_sens`).
-    f0: Vec<f64>,
-    /// `u_FF - fb_gain (f0 + d_fb n1)`, after a general solve the control law
-    /// `u_FF - fb_gain (f0 + d_fb a1m)` (`n_act`).
-    t: Vec<f64>,
-    /// True and measured platform acceleration (`n_sens`).
-    a1: Vec<f64>,
-    a1m: Vec<f64>,
-    /// Plant input `[a0(k); taps(k); u(k)]`.
-    plant_in: Vec<f64>,
-    /// The general loop solve: which `u` are fixed (clamped) and to what, the matrix and
-    /// right-hand side.
-    fixed: Vec<bool>,
-    uc: Vec<f64>,
-    mat: Vec<f64>,
+    fr: Frames<f64>,
+    ls: LaneScratch,
 }
 
 impl ClosedLoopState {
@@ -147,23 +118,23 @@ impl ClosedLoopState {
 
     /// True `a1(k)` of the last sample.
     pub fn a1(&self) -> &[f64] {
-        &self.s.a1
+        &self.fr.a1
     }
 
     /// Measured `a0m(k)` of the last sample, as the controller saw it.
     pub fn a0m(&self) -> &[f64] {
-        &self.s.a0m
+        &self.fr.a0m
     }
 
     /// Measured `a1m(k)` of the last sample, as the controller saw it.
     pub fn a1m(&self) -> &[f64] {
-        &self.s.a1m
+        &self.fr.a1m
     }
 
     /// `u(k)` of the last sample, the actuator input given to the plant.
     pub fn u(&self) -> &[f64] {
-        let na = self.s.t.len();
-        &self.s.plant_in[self.s.plant_in.len() - na..]
+        let na = self.fr.t.len();
+        &self.fr.plant_in[self.fr.plant_in.len() - na..]
     }
 
     /// Back to how it started: the plant and every controller filter state zeroed, the
@@ -175,35 +146,7 @@ impl ClosedLoopState {
         self.plant.reset();
         self.plant.scratch.fill(0.0);
         self.lags.reset();
-        let s = &mut self.s;
-        for v in [
-            &mut s.a0,
-            &mut s.n0,
-            &mut s.n1,
-            &mut s.a0m,
-            &mut s.y0,
-            &mut s.y,
-            &mut s.f0,
-            &mut s.t,
-            &mut s.a1,
-            &mut s.a1m,
-            &mut s.plant_in,
-            &mut s.uc,
-            &mut s.mat,
-        ] {
-            v.fill(0.0);
-        }
-        s.o0.fill(f64::INFINITY);
-        s.o1.fill(f64::INFINITY);
-        s.fixed.fill(false);
-    }
-}
-
-/// The measured signal: the override where it is finite, else the true value plus noise.
-#[inline(always)]
-fn measured(m: &mut [f64], over: &[f64], truth: &[f64], noise: &[f64]) {
-    for (((m, o), a), n) in m.iter_mut().zip(over).zip(truth).zip(noise) {
-        *m = if o.is_finite() { *o } else { a + n };
+        self.fr.reset(f64::INFINITY);
     }
 }
 
@@ -313,24 +256,8 @@ impl ClosedLoopConfig {
             w0: vec![0.0; c.n_weights()],
             plant: self.plant.new_state(),
             lags: self.lags.new_state(),
-            s: Scratch {
-                a0: vec![0.0; nf],
-                n0: vec![0.0; c.dims.n_ref],
-                n1: vec![0.0; ns],
-                o0: vec![f64::INFINITY; c.dims.n_ref],
-                o1: vec![f64::INFINITY; ns],
-                a0m: vec![0.0; c.dims.n_ref],
-                y0: vec![0.0; ns],
-                y: vec![0.0; ns],
-                f0: vec![0.0; ns],
-                t: vec![0.0; na],
-                a1: vec![0.0; ns],
-                a1m: vec![0.0; ns],
-                plant_in: vec![0.0; self.n_known + na],
-                fixed: vec![false; na],
-                uc: vec![0.0; na],
-                mat: vec![0.0; ns * ns],
-            },
+            fr: Frames::new(nf, c.dims.n_ref, ns, na, self.n_known + na, f64::INFINITY),
+            ls: LaneScratch::new(c.dims.n_ref, ns, na, 1),
         }
     }
 
@@ -356,7 +283,7 @@ impl ClosedLoopConfig {
         n1: Option<&[f64]>,
     ) -> f64 {
         debug_assert_eq!(a0.len(), self.n_floor);
-        let s = &mut state.s;
+        let s = &mut state.fr;
         copy(&mut s.a0, a0);
         match n0 {
             Some(n0) => copy(&mut s.n0, n0),
@@ -368,6 +295,7 @@ impl ClosedLoopConfig {
         }
         s.o0.fill(f64::INFINITY);
         s.o1.fill(f64::INFINITY);
+        s.overrides = false;
         struct Sample<'a>(&'a ClosedLoopConfig, &'a mut ClosedLoopState);
         impl Kernel for Sample<'_> {
             type Output = f64;
@@ -379,220 +307,26 @@ impl ClosedLoopConfig {
         simd::dispatch(Sample(self, state))
     }
 
-    /// The sample order of docs/kernel.md, guarded (docs/guard-rails.md), from the frames in
-    /// `state.s`:
-    /// 1. `a0m` (override or `a0 + n0`) checked; the controller's feedforward gives `u_FF`;
-    /// 2. plant free output `y0 = C x + D_a0 a0`, feedback bank free output `f0`;
-    /// 3. the loop solved for `a1`, `a1m` (override or `a1 + n1`) and `u`; `a1m` checked;
-    ///    `u` clamped, the loop solved again with the clamped channels fixed;
-    /// 4. the controller's update with `a1m`, and the feedback bank advanced with `a1m`;
-    /// 5. plant update with `[a0; taps; u]`, and `[a0; u]` into the delay lines.
-    ///
-    /// A bad `a0m` or `a1m` makes `u` the bad-data policy's output and `a1 = y0 + D_u u`.
+    /// One sample from the frames in `state.fr`: the order of docs/kernel.md, guarded
+    /// (docs/guard-rails.md), as [`super::loop_kernel`] runs it for one loop and for lanes.
     #[inline(always)]
     fn sample<A: Arith>(&self, a: A, state: &mut ClosedLoopState) -> f64 {
-        let c = &self.controller;
-        let ClosedLoopState {
-            controller: cs,
-            plant: ps,
-            lags,
-            s,
-            ..
-        } = state;
-        let (nf, nk) = (self.n_floor, self.n_known);
-        measured(&mut s.a0m, &s.o0, &s.a0, &s.n0);
-        s.plant_in[..nf].copy_from_slice(&s.a0);
-        self.lags.read(lags, &mut s.plant_in[nf..nk]);
-        self.plant
-            .free_output_with(a, ps, &s.plant_in[..nk], &mut s.y0);
-        let mut bad = c.feedforward_with(a, cs, &s.a0m);
-        let overridden = s.o1.iter().any(|o| o.is_finite());
-        if bad == 0 {
-            s.fixed.fill(false);
-            let scale = c.guard.resume_scale(&cs.guard);
-            self.solve(a, cs, s, scale, overridden || scale != 1.0);
-            bad = c.check_measurement(cs, &s.a1m);
-        }
-        let j = if bad != 0 {
-            let j = c.hold(cs, bad, &mut s.plant_in[nk..]);
-            self.open_response(a, s);
-            j
-        } else {
-            self.good_sample(a, cs, s, overridden)
+        let lp = Loop {
+            plant: self,
+            controller: &self.controller,
+            lags: &self.lags,
+            n_known: self.n_known,
         };
-        self.plant.update_with(a, ps, &s.plant_in);
-        self.lags.push(lags, &s.a0, &s.plant_in[nk..]);
-        j
-    }
-
-    /// Steps 3-4 of [`Self::sample`] after a good `a1m`: limits, update, feedback bank.
-    #[inline(always)]
-    fn good_sample<A: Arith>(
-        &self,
-        a: A,
-        cs: &mut SelfTuningState,
-        s: &mut Scratch,
-        overridden: bool,
-    ) -> f64 {
-        let c = &self.controller;
-        let g = &c.guard;
-        let nk = self.n_known;
-        let scale = g.resume_scale(&cs.guard);
-        // Clamp: fix the channels whose output exceeds its limit at the limit, solve the
-        // loop again, and repeat until the set of fixed channels and their values settle
-        // (the output `s.t` is then within limits on every free channel). Bounded, as a
-        // pathological loop could cycle; the last solve stands.
-        let mut saturated = false;
-        let passes = if g.has_limits() {
-            2 * c.dims.n_act + 2
-        } else {
-            0
+        let mut st = LoopState::<Self> {
+            cs: core::slice::from_mut(&mut state.controller),
+            plant: &mut state.plant,
+            lags: &mut state.lags,
+            fr: &mut state.fr,
+            ls: &mut state.ls,
         };
-        for _ in 0..passes {
-            let mut changed = false;
-            for (((&v, &m), f), uc) in
-                s.t.iter()
-                    .zip(g.u_max())
-                    .zip(s.fixed.iter_mut())
-                    .zip(s.uc.iter_mut())
-            {
-                let fix = v.abs() > m;
-                let val = if fix { v.clamp(-m, m) } else { 0.0 };
-                changed |= fix != *f || (fix && val != *uc);
-                (*f, *uc) = (fix, val);
-            }
-            if !changed {
-                break;
-            }
-            saturated = s.fixed.iter().any(|&f| f);
-            self.solve(a, cs, s, scale, overridden || saturated || scale != 1.0);
-        }
-        g.resumed(&mut cs.guard);
-        let u = &mut s.plant_in[nk..];
-        let j = c.adapt_with(a, cs, &s.a1m, u, saturated);
-        if cs.guard.faults() & guard::flags::NONFINITE_OUTPUT != 0 {
-            // `u` is the policy's output now: the plant answers to it.
-            self.open_response(a, s);
-            return j;
-        }
-        if let Some(fb) = c.feedback() {
-            fb.cascade.update_interleaved_with(a, &mut cs.fb, &s.a1m);
-        }
-        j
-    }
-
-    /// The loop of docs/kernel.md: with `F` the free actuators (not in `s.fixed`, which are
-    /// held at `s.uc`), `P` the sensors without an override in `s.o1`, `s` the weight of the
-    /// control law in a bumpless resume (1 otherwise) and `u_from` where the resume started,
-    /// `u = F (s (u_FF - G (f0 + d a1m)) + (1 - s) u_from) + (I - F) uc` and
-    /// `(I + s d D_u F G P) a1 = y0 + D_u (F (s (u_FF - G (f0 + d m0)) + (1 - s) u_from)
-    /// + (I - F) uc)`, `m0` the override where given, else `n1`. With everything free, no
-    /// override and `s = 1` the inverse built once solves it; otherwise elimination in place
-    /// (a numerically singular system falls back to `a1 = ` the right-hand side). `general`
-    /// says which: some actuator fixed, some sensor overridden or `s < 1`.
-    #[inline(always)]
-    fn solve<A: Arith>(
-        &self,
-        a: A,
-        cs: &SelfTuningState,
-        s: &mut Scratch,
-        scale: f64,
-        general: bool,
-    ) {
-        let c = &self.controller;
-        let (ns, na) = (c.dims.n_sens, c.dims.n_act);
-        let fb = c.feedback();
-        let d = fb.map_or(0.0, |f| f.d_fb);
-        match fb {
-            Some(fb) => fb.free_output(a, &cs.fb, &mut s.f0),
-            None => s.f0.fill(0.0),
-        }
-        // f0 + d m0 (m0 = override or n1) into a1m (scratch); t = the output with it.
-        for (((m, f), n), o) in s.a1m.iter_mut().zip(&s.f0).zip(&s.n1).zip(&s.o1) {
-            *m = a.mul_add(d, if o.is_finite() { *o } else { *n }, *f);
-        }
-        self.output(a, cs, s, scale, false, general);
-        s.y.copy_from_slice(&s.y0);
-        self.d_u_panels
-            .add_mul(a, &s.plant_in[self.n_known..], &mut s.y);
-        if general {
-            // M = I + s d D_u F G P, row-major.
-            let m = &mut s.mat;
-            for i in 0..ns {
-                for j in 0..ns {
-                    let mut v = f64::from(i == j);
-                    if let (Some(fb), false) = (fb, s.o1[j].is_finite()) {
-                        let dg: f64 = (0..na)
-                            .filter(|&l| !s.fixed[l])
-                            .map(|l| self.d_u[l * ns + i] * fb.gain[l * ns + j])
-                            .sum();
-                        v += scale * d * dg;
-                    }
-                    m[i * ns + j] = v;
-                }
-            }
-            s.a1.copy_from_slice(&s.y);
-            if !linalg::solve_in_place(ns, m, &mut s.a1) {
-                s.a1.copy_from_slice(&s.y);
-            }
-        } else {
-            match &self.loop_inv {
-                Some(inv) => {
-                    s.a1.fill(0.0);
-                    inv.add_mul(a, &s.y, &mut s.a1);
-                }
-                None => s.a1.copy_from_slice(&s.y),
-            }
-        }
-        measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
-        // The output with f0 + d a1m.
-        for (f, m) in s.f0.iter_mut().zip(&s.a1m) {
-            *f = a.mul_add(d, *m, *f);
-        }
-        self.output(a, cs, s, scale, true, general);
-    }
-
-    /// The control law `t = s (u_FF - G m) + (1 - s) u_from` with `m = s.f0` (`final`) or
-    /// `m = s.a1m`, and the output `u = F t + (I - F) uc` into the plant input.
-    #[inline(always)]
-    fn output<A: Arith>(
-        &self,
-        a: A,
-        cs: &SelfTuningState,
-        s: &mut Scratch,
-        scale: f64,
-        final_: bool,
-        shaped: bool,
-    ) {
-        s.t.copy_from_slice(&cs.u_ff);
-        if let Some(fb) = self.controller.feedback() {
-            fb.neg_gain
-                .add_mul(a, if final_ { &s.f0 } else { &s.a1m }, &mut s.t);
-        }
-        let u = &mut s.plant_in[self.n_known..];
-        if !shaped {
-            // Nothing clamped, no resume: the output is the law.
-            u.copy_from_slice(&s.t);
-            return;
-        }
-        if scale != 1.0 {
-            for (t, &from) in s.t.iter_mut().zip(&cs.guard.u_from) {
-                *t = from + scale * (*t - from);
-            }
-        }
-        for (((u, &t), &f), &uc) in u.iter_mut().zip(&s.t).zip(&s.fixed).zip(&s.uc) {
-            *u = if f { uc } else { t };
-        }
-    }
-
-    /// With `u` given (the controller is not looking at `a1`): `a1 = y0 + D_u u` and the
-    /// measured `a1m` (override or `a1 + n1`), for the record.
-    #[inline(always)]
-    fn open_response<A: Arith>(&self, a: A, s: &mut Scratch) {
-        s.a1.copy_from_slice(&s.y0);
-        self.d_u_panels
-            .add_mul(a, &s.plant_in[self.n_known..], &mut s.a1);
-        measured(&mut s.a1m, &s.o1, &s.a1, &s.n1);
+        let mut j = [0.0];
+        lp.sample(a, &mut st, &mut j);
+        j[0]
     }
 
     /// [`Self::run_with`] with its outputs allocated here, for `a0` (`n_floor x N`): the
@@ -731,11 +465,12 @@ impl ClosedLoopConfig {
         if n_samples == 0 {
             return Ok(RunStats::default());
         }
-        let s = &mut state.s;
+        let s = &mut state.fr;
         s.n0.fill(0.0);
         s.n1.fill(0.0);
         s.o0.fill(f64::INFINITY);
         s.o1.fill(f64::INFINITY);
+        s.overrides = inj.a0_override.is_some() || inj.a1_override.is_some();
         struct Loop<'a, 'b, 'c> {
             c: &'a ClosedLoopConfig,
             state: &'a mut ClosedLoopState,
@@ -794,7 +529,7 @@ impl ClosedLoopConfig {
         let mut stats = RunStats::default();
         let mut snaps = w_out.chunks_exact_mut(self.controller.n_weights());
         for (k, j) in j_out.iter_mut().enumerate() {
-            let s = &mut state.s;
+            let s = &mut state.fr;
             gather(a0, n_samples, k, &mut s.a0);
             for (src, dst) in [
                 (inj.n0, &mut s.n0),
@@ -822,7 +557,7 @@ impl ClosedLoopConfig {
                 }
             }
             if let Some(out) = rec.a1m.as_deref_mut() {
-                for (v, row) in state.s.a1m.iter().zip(out.chunks_exact_mut(n_samples)) {
+                for (v, row) in state.fr.a1m.iter().zip(out.chunks_exact_mut(n_samples)) {
                     row[k] = *v;
                 }
             }
@@ -858,5 +593,83 @@ impl ClosedLoopConfig {
             None => ns * na,
         };
         ctrl + self.plant.macs_per_sample() + loop_ + nr
+    }
+}
+
+/// One loop: values `f64`, the plant in its block-diagonal form, `D_u` and the loop inverse
+/// in panels.
+impl LoopPlant for ClosedLoopConfig {
+    type V = f64;
+    type State = StateSpaceState;
+    const W: usize = 1;
+
+    #[inline(always)]
+    fn get(v: &f64, _: usize) -> f64 {
+        *v
+    }
+    #[inline(always)]
+    fn put(v: &mut f64, _: usize, x: f64) {
+        *v = x;
+    }
+    #[inline(always)]
+    fn view<'a>(v: &'a [f64], _: usize, _: &'a mut [f64]) -> &'a [f64] {
+        v
+    }
+    #[inline(always)]
+    fn view_mut<'a>(v: &'a mut [f64], _: usize, _: &'a mut [f64]) -> &'a mut [f64] {
+        v
+    }
+    #[inline(always)]
+    fn scatter(_: &mut [f64], _: usize, _: &[f64]) {}
+    #[inline(always)]
+    fn set_lane(v: &mut [f64], _: usize, src: &[f64]) {
+        v.copy_from_slice(src);
+    }
+    #[inline(always)]
+    fn u_ff<'a>(_: &'a [f64], cs: &'a [SelfTuningState]) -> &'a [f64] {
+        cs[0].u_ff()
+    }
+    #[inline(always)]
+    fn madd<A: Arith>(a: A, c: f64, x: f64, acc: f64) -> f64 {
+        a.mul_add(c, x, acc)
+    }
+    #[inline(always)]
+    fn add(x: f64, y: f64) -> f64 {
+        x + y
+    }
+    #[inline(always)]
+    fn free_output<A: Arith>(&self, a: A, st: &StateSpaceState, u_head: &[f64], y: &mut [f64]) {
+        self.plant.free_output_with(a, st, u_head, y);
+    }
+    #[inline(always)]
+    fn update<A: Arith>(&self, a: A, st: &mut StateSpaceState, u: &[f64]) {
+        self.plant.update_with(a, st, u);
+    }
+    #[inline(always)]
+    fn du_add_mul<A: Arith>(&self, a: A, u: &[f64], y: &mut [f64]) {
+        self.d_u_panels.add_mul(a, u, y);
+    }
+    #[inline(always)]
+    fn du_add_mul_lane<A: Arith>(&self, a: A, _: usize, u: &[f64], y: &mut [f64]) {
+        self.d_u_panels.add_mul(a, u, y);
+    }
+    #[inline(always)]
+    fn du(&self, _: usize, i: usize, j: usize) -> f64 {
+        self.d_u[j * self.controller.dims.n_sens + i]
+    }
+    #[inline(always)]
+    fn loop_inverse<A: Arith>(&self, a: A, y: &[f64], a1: &mut [f64]) -> bool {
+        match &self.loop_inv {
+            Some(inv) => {
+                a1.fill(0.0);
+                inv.add_mul(a, y, a1);
+                true
+            }
+            None => false,
+        }
+    }
+    #[inline(always)]
+    fn gain_sub<A: Arith>(&self, a: A, fb: &SkyhookFeedback, m: &[f64], t: &mut [f64]) {
+        fb.neg_gain.add_mul(a, m, t);
     }
 }

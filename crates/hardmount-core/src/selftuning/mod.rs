@@ -136,6 +136,7 @@ pub mod hybrid;
 pub mod kautz;
 pub mod laguerre;
 pub mod lanes;
+mod loop_kernel;
 pub mod mfxrls;
 pub mod spec;
 pub mod tapped_delay;

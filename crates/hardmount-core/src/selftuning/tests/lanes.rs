@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::excitation::LoopExcitation;
-use crate::selftuning::lanes::{LanesConfig, LANES};
+use crate::selftuning::lanes::{LanesConfig, LanesForm, LANES};
 use crate::simd::{detected, KernelPath};
 use crate::{ClosedLoopConfig, Controller, GuardConfig};
 
@@ -158,40 +158,50 @@ fn check_plants<const L: usize>(
     let k = plants.len();
     let views: Vec<_> = plants.iter().map(|p| matrices(p, n_states(p))).collect();
     let seeds: Vec<u64> = (0..k as u64).map(|i| 1000 + 17 * i).collect();
-    let lanes = LanesConfig::<L>::with_lags(ctl, &views, lags).unwrap();
-    let mut st = lanes.new_state(&seeds, sigmas, None).unwrap();
-    let (dec, nw) = (8, lanes.n_weights());
-    let m = n / chunks;
-    let mut j = vec![vec![]; k];
-    let mut w = vec![vec![]; k];
-    for _ in 0..chunks {
-        let mut jc = vec![0.0; k * m];
-        let mut wc = vec![0.0; k * n_snapshots(m, dec) * nw];
-        lanes.run(&mut st, &mut jc, &mut wc, m, dec).unwrap();
-        for i in 0..k {
-            j[i].extend_from_slice(&jc[i * m..(i + 1) * m]);
-            let s = n_snapshots(m, dec) * nw;
-            w[i].extend_from_slice(&wc[i * s..(i + 1) * s]);
+    let dec = 8;
+    let singles: Vec<_> = (0..k)
+        .map(|i| single(ctl, &plants[i], lags, seeds[i], sigmas, n, dec))
+        .collect();
+    // Every form that runs this controller: the paper's also runs per lane.
+    let forms: &[LanesForm] = match LanesForm::best(ctl) {
+        LanesForm::Vector => &[LanesForm::Vector, LanesForm::PerLane],
+        LanesForm::PerLane => &[LanesForm::PerLane],
+    };
+    for &form in forms {
+        let lanes = LanesConfig::<L>::with_form(ctl, &views, lags, form).unwrap();
+        assert_eq!(lanes.form(), form);
+        let mut st = lanes.new_state(&seeds, sigmas, None).unwrap();
+        let nw = lanes.n_weights();
+        let m = n / chunks;
+        let mut j = vec![vec![]; k];
+        let mut w = vec![vec![]; k];
+        for _ in 0..chunks {
+            let mut jc = vec![0.0; k * m];
+            let mut wc = vec![0.0; k * n_snapshots(m, dec) * nw];
+            lanes.run(&mut st, &mut jc, &mut wc, m, dec).unwrap();
+            for i in 0..k {
+                j[i].extend_from_slice(&jc[i * m..(i + 1) * m]);
+                let s = n_snapshots(m, dec) * nw;
+                w[i].extend_from_slice(&wc[i * s..(i + 1) * s]);
+            }
+        }
+        let name = form.name();
+        for (i, (js, ws, faults)) in singles.iter().enumerate() {
+            close(&j[i], js, &format!("{name} lane {i} J"));
+            close(&w[i], ws, &format!("{name} lane {i} w_hist"));
+            close(
+                &lanes.weights(&st, i),
+                &ws[ws.len() - nw..],
+                &format!("{name} lane {i} w"),
+            );
+            assert_eq!(
+                lanes.guard_state(&st, i).latched(),
+                *faults,
+                "{name} lane {i} faults"
+            );
         }
     }
-    let mut latched = Vec::new();
-    for i in 0..k {
-        let (js, ws, faults) = single(ctl, &plants[i], lags, seeds[i], sigmas, n, dec);
-        close(&j[i], &js, &format!("lane {i} J"));
-        close(&w[i], &ws, &format!("lane {i} w_hist"));
-        close(
-            &lanes.weights(&st, i),
-            &ws[ws.len() - nw..],
-            &format!("lane {i} w"),
-        );
-        assert_eq!(
-            lanes.guard_state(&st, i).latched(),
-            faults,
-            "lane {i} faults"
-        );
-        latched.push(faults);
-    }
-    latched
+    singles.into_iter().map(|(_, _, f)| f).collect()
 }
 
 #[test]
@@ -404,6 +414,80 @@ fn guard_paths_per_lane_match() {
     );
 }
 
+/// Every basis with every update algorithm, and actuator limits: the lanes run the single
+/// loop's controller, so each lane is its single loop whatever the controller is.
+#[test]
+fn every_basis_and_update_runs_in_lanes_as_its_single_loop() {
+    use super::basis::BasisSpec;
+    use super::fxlms::FxLmsSpec;
+    use super::hybrid::HybridSpec;
+    use super::kautz::KautzSpec;
+    use super::laguerre::LaguerreSpec;
+    use super::mfxrls::MfxRlsSpec;
+    use super::tapped_delay::TappedDelaySpec;
+    use super::update::UpdateSpec;
+    let base = mimo().spec();
+    let UpdateSpec::FeLms(felms) = &base.update else {
+        unreachable!()
+    };
+    // S: one section per sensor and actuator pair (n_sens x n_act = 4).
+    let sec = FxLmsSpec {
+        n_sections: 1,
+        sec_sos: stable_sos(21, 4).into_iter().flatten().collect(),
+    };
+    let bases = [
+        base.basis.clone(),
+        BasisSpec::TappedDelay(TappedDelaySpec { taps: 6 }),
+        BasisSpec::Laguerre(LaguerreSpec {
+            pole: 0.8,
+            order: 3,
+        }),
+        BasisSpec::Kautz(KautzSpec {
+            poles: vec![[0.9 * 0.3f64.cos(), 0.9 * 0.3f64.sin()]],
+        }),
+    ];
+    let updates = [
+        base.update.clone(),
+        UpdateSpec::FxLms(sec.clone()),
+        UpdateSpec::Hybrid(HybridSpec {
+            outer: felms.clone(),
+            inner: sec.clone(),
+        }),
+        UpdateSpec::MfxRls(MfxRlsSpec {
+            sec,
+            forgetting: 0.999,
+            p0: 10.0,
+        }),
+    ];
+    let mut ran = 0;
+    for (bi, basis) in bases.iter().enumerate() {
+        for (ui, update) in updates.iter().enumerate() {
+            let spec = ControllerSpec {
+                basis: basis.clone(),
+                update: update.clone(),
+                mu_bar: if ui == 3 { 1.0 } else { base.mu_bar },
+                ..base.clone()
+            };
+            // Actuator limits on every other pair: lanes clamp and re-solve as the loop does.
+            let limited = (bi + ui) % 2 == 1;
+            let guard = GuardConfig {
+                u_max: if limited { vec![0.4, 0.3] } else { vec![] },
+                ..GuardConfig::default()
+            };
+            let ctl = Controller::new(spec, guard, None, None).unwrap();
+            let faults = check::<4>(&ctl, 5, [1.0, 0.05, 0.05], 640, 2);
+            if limited {
+                assert!(
+                    faults.iter().any(|f| f & flags::SATURATED != 0),
+                    "basis {bi}, update {ui}: no lane reached its limits ({faults:?})"
+                );
+            }
+            ran += 1;
+        }
+    }
+    assert_eq!(ran, 16);
+}
+
 #[test]
 fn builder_refuses_what_lanes_cannot_run() {
     let ctl = controller(GuardConfig::default(), None);
@@ -411,6 +495,8 @@ fn builder_refuses_what_lanes_cannot_run() {
         LanesConfig::<4>::new(&ctl, &[]).unwrap_err(),
         ConfigError::Empty { what: "plants" }
     ));
+    let p = perturbed(0);
+    // The vector form runs the paper's controller only; any controller runs per lane.
     let limited = controller(
         GuardConfig {
             u_max: vec![1.0, 2.0],
@@ -418,11 +504,14 @@ fn builder_refuses_what_lanes_cannot_run() {
         },
         None,
     );
-    let p = perturbed(0);
+    assert_eq!(LanesForm::best(&limited), LanesForm::PerLane);
     assert!(matches!(
-        LanesConfig::<4>::new(&limited, &[matrices(&p, 6)]).unwrap_err(),
-        ConfigError::OutOfRange { what: "u_max", .. }
+        LanesConfig::<4>::with_form(&limited, &[matrices(&p, 6)], &[], LanesForm::Vector)
+            .unwrap_err(),
+        ConfigError::NotInForm { form: "vector", .. }
     ));
+    let lanes = LanesConfig::<4>::new(&limited, &[matrices(&p, 6)]).unwrap();
+    assert_eq!(lanes.form(), LanesForm::PerLane);
     let mut bad = perturbed(1);
     bad[0][2] = 0.3; // outside the 2x2 blocks
     assert!(matches!(
