@@ -335,6 +335,8 @@ CASES = [
     refuse("lanes-seed-negative", "lanes(2, seeds=[3, -1])", "seeds[1] must be an integer from 0 to 2**64 - 1"),
     refuse("lanes-seed-2^64", "lanes(2, seeds=[3, 2**64])", "seeds[1] must be an integer"),
     refuse("lanes-seeds-count", "lanes(2, seeds=[3])", "seeds"),
+    refuse("lanes-form-unknown", "lanes(2, form='simd')", 'unknown lanes form; this build knows "vector", "per_lane"'),
+    refuse("lanes-form-int", "lanes(2, form=1)", "is not an instance of 'str'", kind="TypeError"),
     refuse("lanes-zero", "lanes(0)", ""),
     refuse("lanes-plant-counts-differ", "p = plant_abcd(); lanes(2, plant_b=np.stack([p['B']] * 3))", ""),
     refuse("lanes-plant-nan", "p = plant_abcd(); A = np.stack([p['A']] * 2); A[1, 0, 0] = np.nan; lanes(2, plant_a=A)",

@@ -49,6 +49,8 @@ def test_bench_writes_json(tmp_path):
     plant_seconds = lanes["n_lanes"] * lanes["seconds"]
     assert r["lanes_realtime_factor_per_core"] == lanes["lanes_realtime_factor_per_core"]
     assert plant_seconds / r["lanes_realtime_factor_per_core"] > 0  # CPU seconds of the call
+    assert r["lanes_form"] == "vector" and r["lanes_per_lane_realtime_factor_per_core"] > 0
+    assert "each lane's controller on its own" in proc.stdout
     for name, e in r["any_plant"].items():
         assert e["macs_per_sample"] >= e["macs_per_sample_minimum"] > 0, name
         assert f"{name} ({e['update']}" in proc.stdout

@@ -71,17 +71,20 @@ def _plants(flexible12, design, k):
     return models, [discrete_plant(m, design.fs, design.method) for m in models]
 
 
+@pytest.mark.parametrize("form", [None, "per_lane"])
 @pytest.mark.parametrize("sigmas", [(1.0, 0.0, 0.0), (1.0, 0.1, 0.01)])
-def test_every_lane_is_its_closed_loop(flexible12, design, sigmas):
+def test_every_lane_is_its_closed_loop(flexible12, design, sigmas, form):
     """K = 5 (not a multiple of the lane group): each lane against ClosedLoop with that
-    plant and the signals of its seed, to rounding (see below), over chunked calls."""
+    plant and the signals of its seed, to rounding (see below), over chunked calls; in both
+    forms of the kernel (the paper's controller runs on lane vectors by default)."""
     k, n = 5, 3200
     models, plants = _plants(flexible12, design, k)
     seeds = [11, 3, 7, 100, 5]
     stack = lambda name: np.stack([getattr(P, name) for P in plants])  # noqa: E731
     lanes = _core.Lanes(controller=build_controller(design), plant_a=stack("A"), plant_b=stack("B"),
                         plant_c=stack("C"), plant_d=stack("D"), seeds=seeds, sigma_a0=sigmas[0],
-                        sigma_n0=sigmas[1], sigma_n1=sigmas[2])
+                        sigma_n0=sigmas[1], sigma_n1=sigmas[2], form=form)
+    assert lanes.form == (form or "vector")
     outs = [lanes.run(m, decimate=32) for m in (1600, 1600)]
     J = np.concatenate([o["J"] for o in outs], axis=1)
     w = np.concatenate([o["w_hist"] for o in outs], axis=1)
@@ -156,6 +159,54 @@ def test_lanes_with_delay_lines_are_their_closed_loops(flexible12, design):
                     **{key: np.stack([a[key] for a in args]) for key in args[0]})
 
 
+def test_any_controller_runs_in_lanes(flexible12):
+    """An FxLMS controller on a tapped-delay basis, with actuator limits that clamp: not the
+    paper's controller, so it runs per lane, each lane its ClosedLoop to rounding; the vector
+    form refuses it in one line."""
+    import hardmount as hm
+
+    d = hm.design(flexible12, update="fxlms", basis=hm.TappedDelay(taps=6), mu_bar=0.5)
+    k, n = 3, 4800
+    models, plants = _plants(flexible12, d, k)
+    seeds = [2, 9, 4]
+    abcd = dict(plant_a=[P.A for P in plants], plant_b=[P.B for P in plants],
+                plant_c=[P.C for P in plants], plant_d=[P.D for P in plants])
+
+    def controller(u_max=None):
+        return _core.SelfTuningController(**d.kernel_arguments(), fs=d.fs,
+                                          guard=None if u_max is None else {"u_max": u_max})
+
+    def single(i, a0, u_max):
+        loop = _core.ClosedLoop(controller=controller(u_max), **{key: v[i] for key, v in abcd.items()})
+        return loop.run(a0, decimate=32)
+
+    free = single(0, white_excitation(d, seed=seeds[0])(n)[0], None)
+    u_max = 0.5 * float(np.max(free["u_max_abs"]))  # half the largest output: some samples clamp
+    lanes = _core.Lanes(controller=controller(u_max), seeds=seeds, **{key: np.stack(v) for key, v in abcd.items()})
+    assert lanes.form == "per_lane"
+    out = lanes.run(n, decimate=32)
+    saturated = 0
+    for i, s in enumerate(seeds):
+        a0 = white_excitation(d, seed=s)(n)[0]
+        ref, nudged = single(i, a0, u_max), single(i, np.nextafter(a0, np.inf), u_max)
+        saturated += ref["fault_counts"]["SATURATED"]
+        assert lanes.fault_counts[i] == ref["fault_counts"]  # the guard on the same samples
+        for got, key in ((out["J"][i], "J"), (out["w_hist"][i], "w_hist"), (lanes.weights[i], "w_final")):
+            # the tolerance of test_every_lane_is_its_closed_loop; a clamp is a discontinuity,
+            # so one rounding unit in a0 moves this loop more (measured 2e-10 to 4e-10 of the
+            # weights' size), and rounding level here is 1e-7 of the signal's size
+            ulp_effect = np.max(np.abs(nudged[key] - ref[key]))
+            tol = max(100 * ulp_effect, 1e-12 * np.max(np.abs(ref[key])))
+            assert tol <= 1e-7 * np.max(np.abs(ref[key])), (key, ulp_effect)
+            assert np.max(np.abs(got - ref[key])) <= tol, (i, key)
+    assert saturated > 1000  # the limits were reached
+    with pytest.raises(ValueError, match='the vector form runs .* only; form "per_lane" runs any controller'):
+        _core.Lanes(controller=controller(u_max), seeds=seeds, form="vector",
+                    **{key: np.stack(v) for key, v in abcd.items()})
+    with pytest.raises(ValueError, match='unknown lanes form; this build knows "vector", "per_lane"'):
+        _core.Lanes(controller=controller(), seeds=seeds, form="simd", **{key: np.stack(v) for key, v in abcd.items()})
+
+
 def test_lanes_refuse_bad_plants(flexible12, design):
     _, plants = _plants(flexible12, design, 2)
     A = np.stack([P.A for P in plants])
@@ -211,3 +262,4 @@ def test_lanes_realtime_factor_runs():
     assert r["n_lanes"] == 5 and r["macs_per_lane_sample"] > 1000
     assert r["group_lanes"] == 8
     assert r["lanes_realtime_factor_per_core"] > 0 and r["single_loop_realtime_factor_per_core"] > 0
+    assert r["lanes_form"] == "vector" and r["lanes_per_lane_realtime_factor_per_core"] > 0

@@ -316,7 +316,11 @@ class Lanes:
     all lanes, each lane its own history); plant_b and plant_d then have n_ref + n_taps +
     n_act columns, [a0; taps; u]. Runs the lanes in groups
     of group_lanes (8: one AVX-512 register, two AVX2 ones; a lane's numbers do not depend
-    on it), the lane index innermost (SIMD); no actuator limits (u_max)."""
+    on it), the lane index innermost (SIMD). Any controller runs, actuator limits included;
+    ``form`` ("vector": the controller's step on lane vectors, the paper's controller
+    without actuator limits only; "per_lane": each lane's controller on its own, any
+    controller; default the fastest that runs it) picks the kernel's form, which ``form``
+    then says."""
 
     group_lanes: int
 
@@ -334,7 +338,11 @@ class Lanes:
         sigma_n1: float = 0.0,
         shape_sos: ArrayLike | None = None,
         plant_lags: ArrayLike | None = None,
+        form: str | None = None,
     ) -> None: ...
+    @property
+    def form(self) -> str:
+        """The kernel's form that runs the lanes: "vector" or "per_lane"."""
     def run(self, n_samples: int, *, decimate: int = 64) -> dict[str, np.ndarray]:
         """Every lane n_samples on: dict(J=(K, N), w_hist=(K, N // decimate, n_w)); w_hist[i, s]
         is lane i's w after sample (s + 1) * decimate - 1 of this call. Chunked calls continue."""

@@ -264,7 +264,9 @@ def _lanes(b: _Run) -> dict:
     from .sweep import lanes_realtime_factor_per_core
 
     r = lanes_realtime_factor_per_core()
-    return {"lanes_realtime_factor_per_core": r["lanes_realtime_factor_per_core"], "lanes": r}
+    return {"lanes_realtime_factor_per_core": r["lanes_realtime_factor_per_core"],
+            "lanes_form": r["lanes_form"],
+            "lanes_per_lane_realtime_factor_per_core": r["lanes_per_lane_realtime_factor_per_core"], "lanes": r}
 
 
 def _kernel(b: _Run) -> dict:
@@ -387,7 +389,10 @@ ROWS = (
      "same run, alternated (above 1: Rust is faster); target >= 4x"),
     ("lanes_realtime_factor_per_core", "lanes (16 perturbed plants per call), real time per core",
      "{lanes_realtime_factor_per_core:.0f}x",
-     "plant-seconds per CPU second; target >= 4000x; at the FMA peak {realtime_factor_at_fma_peak:.0f}x"),
+     "{lanes_form} form; plant-seconds per CPU second; target >= 4000x; at the FMA peak "
+     "{realtime_factor_at_fma_peak:.0f}x"),
+    ("lanes_per_lane_realtime_factor_per_core", "the same lanes, each lane's controller on its own",
+     "{lanes_per_lane_realtime_factor_per_core:.0f}x", "per_lane form (any controller), same run"),
     ("numpy_reference_ns_per_sample", "NumPy reference, ns per sample", "{numpy_reference_ns_per_sample:.0f} ns", ""),
     ("numpy_reference_speed_ratio", "Rust / NumPy speed ratio", "{numpy_reference_speed_ratio:.0f}x", "same run"),
 )

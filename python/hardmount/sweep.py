@@ -21,9 +21,10 @@ sweep --plant FILE``): the true plant moves the nominal one's poles and zeros
 radii and every element's gain likewise; zeros at z = 1 and delays stay), the controller is
 hardmount.design of the nominal P2hat and is tuned in the core's closed loop on the true
 plant (one loop per case, delays on its delay lines). The lanes have delay lines too
-(``Lanes(..., plant_lags=...)``), but they run the FeLMS update only, and what hardmount.design
-picks for a plant file's P2hat with a delay is another (mfxrls or fxlms: FeLMS needs a
-biproper P2hat, so no delay on u). With no model there is no w*: the
+(``Lanes(..., plant_lags=...)``) and run every update, but what hardmount.design picks for a
+plant file's P2hat with a delay is not FeLMS (mfxrls or fxlms: FeLMS needs a biproper P2hat,
+so no delay on u), and the lanes run such a controller lane by lane, no faster than one loop
+per case (docs/kernel.md, "Many plants per call: lanes"). With no model there is no w*: the
 biases are against the causal Wiener optimum of the design's basis on the true plant (of a1
 for ``bias_vs_true_wstar``, of the update's own cost for ``bias_vs_wopt``), the
 reductions are of the a1 power with white a0 (the tuned weights, and the "model-based"
@@ -303,7 +304,7 @@ def _plant_optima(design, plant) -> tuple:
 
 def _evaluate_plant_group(group: list) -> dict:
     """Cases around one nominal plant (module doc), each tuned in its own closed loop: the
-    design's update is not one the lanes run (module doc)."""
+    design's update is not one the lanes run faster than that (module doc)."""
     from .plant_file import plant_design
     from .selftuning.analysis import average_relative_bias
     from .selftuning.simulate import simulate
@@ -600,17 +601,22 @@ def lanes_realtime_factor_per_core(*, n_lanes: int = 16, seconds: float = 2.0, n
         f()
         return time.thread_time() - c, time.perf_counter() - t
 
-    lanes_t, single_t = [], []
+    lanes_t, per_lane_t, single_t = [], [], []
     for _ in range(max(1, int(repeats))):
-        lanes = _core.Lanes(controller=controller, plant_a=stack("A"), plant_b=stack("B"), plant_c=stack("C"),
-                            plant_d=stack("D"), seeds=list(range(n_lanes)))
-        lanes_t.append(timed(lambda: lanes.run(m, decimate=64)))
+        for form, times in ((None, lanes_t), ("per_lane", per_lane_t)):
+            lanes = _core.Lanes(controller=controller, plant_a=stack("A"), plant_b=stack("B"), plant_c=stack("C"),
+                                plant_d=stack("D"), seeds=list(range(n_lanes)), form=form)
+            times.append(timed(lambda: lanes.run(m, decimate=64)))
         loop = build_closed_loop(design, models[0])
         single_t.append(timed(lambda: loop.run(a0, decimate=64)))
     plant_s = n_lanes * m / design.fs
+    best = _core.Lanes(controller=controller, plant_a=stack("A"), plant_b=stack("B"), plant_c=stack("C"),
+                       plant_d=stack("D"), seeds=list(range(n_lanes))).form
     return {
         "lanes_realtime_factor_per_core": plant_s / min(t[0] for t in lanes_t),
         "lanes_realtime_factor_wall": plant_s / min(t[1] for t in lanes_t),
+        "lanes_form": best,
+        "lanes_per_lane_realtime_factor_per_core": plant_s / min(t[0] for t in per_lane_t),
         "single_loop_realtime_factor_per_core": (m / design.fs) / min(t[0] for t in single_t),
         "n_lanes": int(n_lanes),
         "group_lanes": int(lanes.group_lanes),

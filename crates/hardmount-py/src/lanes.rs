@@ -8,7 +8,7 @@ use hardmount_core::{
     container::{Limit, Limits},
     excitation,
     selftuning::{
-        lanes::{LanesConfig, LanesState, LANES},
+        lanes::{LanesConfig, LanesForm, LanesState, LANES},
         n_snapshots,
     },
     Cascade, SsMatrices,
@@ -106,7 +106,9 @@ impl Excitation {
 /// ``plant_lags`` (n_taps, 2) of [input, lag]: delay lines on every plant's inputs, as
 /// ``ClosedLoop``'s (one structure for all lanes, each lane its own history); ``plant_b``
 /// and ``plant_d`` then have n_ref + n_taps + n_act columns, [a0; taps; u].
-/// Per lane the result is that of ``ClosedLoop`` with that plant and those signals.
+/// Per lane the result is that of ``ClosedLoop`` with that plant and those signals. Any
+/// controller runs; ``form`` ("vector" or "per_lane", default the fastest that runs it)
+/// picks the kernel's form (the core's ``LanesForm``; ``form`` says which runs).
 #[pyclass(module = "hardmount._core")]
 pub struct Lanes {
     config: LanesConfig<LANES>,
@@ -118,7 +120,7 @@ impl Lanes {
     #[new]
     #[pyo3(signature = (*, controller, plant_a, plant_b, plant_c, plant_d, seeds,
                         sigma_a0 = 1.0, sigma_n0 = 0.0, sigma_n1 = 0.0, shape_sos = None,
-                        plant_lags = None))]
+                        plant_lags = None, form = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         controller: PyRef<'_, SelfTuningController>,
@@ -132,6 +134,7 @@ impl Lanes {
         sigma_n1: f64,
         shape_sos: Option<&Bound<'_, PyAny>>,
         plant_lags: Option<&Bound<'_, PyAny>>,
+        form: Option<&str>,
     ) -> PyResult<Self> {
         let ctl = controller.core();
         let c = ctl.config();
@@ -186,7 +189,11 @@ impl Lanes {
                 }
             })
             .collect();
-        let config = LanesConfig::with_lags(ctl, &plants, &lags).map_err(Error::from)?;
+        let form = match form {
+            Some(name) => LanesForm::from_name(name).map_err(Error::from)?,
+            None => LanesForm::best(ctl),
+        };
+        let config = LanesConfig::with_form(ctl, &plants, &lags, form).map_err(Error::from)?;
         let sigmas = [sigma_a0, sigma_n0, sigma_n1];
         let shape = shape_cascade("shape_sos", shape_sos)?;
         let state = config
@@ -250,6 +257,12 @@ impl Lanes {
             .collect()
     }
 
+    /// The kernel's form that runs the lanes: "vector" or "per_lane".
+    #[getter]
+    fn form(&self) -> &'static str {
+        self.config.form().name()
+    }
+
     /// Number of lanes K.
     #[getter]
     fn n_lanes(&self) -> usize {
@@ -264,10 +277,11 @@ impl Lanes {
 
     fn __repr__(&self) -> String {
         format!(
-            "Lanes(K={}, n_weights={}, group={})",
+            "Lanes(K={}, n_weights={}, group={}, form={:?})",
             self.config.n_lanes(),
             self.config.n_weights(),
-            LANES
+            LANES,
+            self.config.form().name()
         )
     }
 }
