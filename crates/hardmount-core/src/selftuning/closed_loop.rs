@@ -4,7 +4,7 @@
 use alloc::{vec, vec::Vec};
 
 use super::feedback::SkyhookFeedback;
-use super::loop_kernel::{Frames, LaneScratch, Loop, LoopPlant, LoopState};
+use super::loop_kernel::{EachLane, Frames, LaneScratch, Loop, LoopPlant, LoopState};
 use super::{copy, gather, guard, n_snapshots, SelfTuningConfig, SelfTuningState, SsMatrices};
 use crate::input_lags::{InputLags, InputLagsState};
 use crate::simd::{self, Arith, Kernel};
@@ -318,14 +318,14 @@ impl ClosedLoopConfig {
             n_known: self.n_known,
         };
         let mut st = LoopState::<Self> {
-            cs: core::slice::from_mut(&mut state.controller),
             plant: &mut state.plant,
             lags: &mut state.lags,
             fr: &mut state.fr,
             ls: &mut state.ls,
         };
         let mut j = [0.0];
-        lp.sample(a, &mut st, &mut j);
+        let mut ctrl = EachLane(core::slice::from_mut(&mut state.controller));
+        lp.sample(a, &mut ctrl, &mut st, &mut j);
         j[0]
     }
 

@@ -14,14 +14,15 @@
 //! low frequency (python/hardmount/selftuning/banks.py gives the measurements), so the
 //! paper's design keeps three banks unless asked (docs/kernel.md).
 
-use alloc::{vec, vec::Vec};
+use alloc::vec::Vec;
 
 use super::spec::{read_sos, write_sos, Dims, Matrices, SpecField, SpecKind};
 use super::update::{norm2_with, Update, UpdateCtx};
+use super::value::{Modal, Val};
 use crate::biquad::LANES;
 use crate::container::{Container, FormatError, Limit, Shape, Writer};
 use crate::simd::{Arith, Plain};
-use crate::{BlockDiagonal, Cascade, ConfigError, SectionLanes, StateSpaceState};
+use crate::{BlockDiagonal, Cascade, ConfigError, StateSpaceState};
 
 /// Largest number of error-filter banks.
 pub const MAX_BANKS: usize = 8;
@@ -85,20 +86,21 @@ pub struct FeLmsSpec {
 /// States and scratch of [`FeLms`] (the banks' states interleaved,
 /// [`Cascade::new_interleaved_state`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct FeLmsState {
-    n: Vec<SectionLanes>,
-    banks: Vec<Vec<SectionLanes>>,
-    mixing: StateSpaceState,
+#[allow(private_bounds)]
+pub struct FeLmsState<T: Val = f64, M = StateSpaceState> {
+    pub(crate) n: Vec<T::Bank>,
+    pub(crate) banks: Vec<Vec<T::Bank>>,
+    pub(crate) mixing: M,
     /// `phi(k) = N psi(k)`.
-    phi: Vec<f64>,
+    pub(crate) phi: Vec<T>,
     /// Bank outputs (`K n_sens`).
-    v: Vec<f64>,
+    pub(crate) v: Vec<T>,
     /// With taps: `D^j u` of this sample, `j`-major (`columns n_sens`).
-    diffs: Vec<f64>,
+    pub(crate) diffs: Vec<T>,
     /// With taps: `D^j u` of the last sample for `j < columns - 1`.
-    last: Vec<f64>,
+    pub(crate) last: Vec<T>,
     /// `e(k)`, eq. (31) (`n_act`).
-    e: Vec<f64>,
+    pub(crate) e: Vec<T>,
 }
 
 impl FeLms {
@@ -132,12 +134,12 @@ impl FeLms {
 /// `last` set to this sample's `D^j x` (`j < columns - 1`). Each difference is one
 /// subtraction of consecutive samples: exact when they are within a factor of two.
 #[inline(always)]
-pub(crate) fn differences(diffs: &mut [f64], last: &mut [f64], p: usize) {
+pub(crate) fn differences<T: Val>(diffs: &mut [T], last: &mut [T], p: usize) {
     for (j, last) in last.chunks_exact_mut(p).enumerate() {
         let (done, next) = diffs.split_at_mut((j + 1) * p);
         let cur = &done[j * p..];
         for ((d, &x), old) in next[..p].iter_mut().zip(cur).zip(last.iter_mut()) {
-            *d = x - *old;
+            *d = T::sub(x, *old);
             *old = x;
         }
     }
@@ -145,17 +147,83 @@ pub(crate) fn differences(diffs: &mut [f64], last: &mut [f64], p: usize) {
 
 /// `v_k = sum_j taps[k, j] D^j x` per channel (`v` output-major), zero taps skipped.
 #[inline(always)]
-pub(crate) fn combine_taps_with<A: Arith>(a: A, t: &DerivTaps, diffs: &[f64], v: &mut [f64]) {
+pub(crate) fn combine_taps_with<A: Arith, T: Val>(a: A, t: &DerivTaps, diffs: &[T], v: &mut [T]) {
     let p = v.len() / t.outputs.max(1);
     for (row, v) in t.values.chunks_exact(t.columns).zip(v.chunks_exact_mut(p)) {
-        v.fill(0.0);
+        v.fill(T::default());
         for (&c, d) in row.iter().zip(diffs.chunks_exact(p)) {
             if c != 0.0 {
                 for (v, &d) in v.iter_mut().zip(d) {
-                    *v = a.mul_add(c, d, *v);
+                    *v = T::madd(a, c, d, *v);
                 }
             }
         }
+    }
+}
+
+impl FeLms {
+    /// Zero states on values `T` for a regressor of `n_regressor` and `dims`, the mixing
+    /// system's state `mixing`.
+    pub(crate) fn state_of<T: Val, M>(
+        &self,
+        n_regressor: usize,
+        dims: Dims,
+        mixing: M,
+    ) -> FeLmsState<T, M> {
+        let ns = dims.n_sens;
+        let z = |n: usize| alloc::vec![T::default(); n];
+        FeLmsState {
+            n: T::bank_state(&self.n_filter, n_regressor),
+            banks: self.banks.iter().map(|b| T::bank_state(b, ns)).collect(),
+            mixing,
+            phi: z(n_regressor),
+            v: z(self.outputs() * ns),
+            diffs: z(self.taps.as_ref().map_or(0, |t| t.columns * ns)),
+            last: z(self.taps.as_ref().map_or(0, |t| (t.columns - 1) * ns)),
+            e: z(dims.n_act),
+        }
+    }
+
+    /// `phi = N psi` and eq. (31), `e = mixing([bank_0 a1; ...; bank_{K-1} a1])`, on values
+    /// `T`, the mixing system `mixing` stepped on them.
+    #[inline(always)]
+    pub(crate) fn measure_of<A: Arith, T: Val, M: Modal<T>>(
+        &self,
+        a: A,
+        mixing: &M,
+        s: &mut FeLmsState<T, M::State>,
+        psi: &[T],
+        a1: &[T],
+    ) {
+        T::bank(a, &self.n_filter, &mut s.n, psi, &mut s.phi);
+        let p = a1.len();
+        if let Some(t) = &self.taps {
+            T::bank(a, &self.banks[0], &mut s.banks[0], a1, &mut s.diffs[..p]);
+            differences(&mut s.diffs, &mut s.last, p);
+            combine_taps_with(a, t, &s.diffs, &mut s.v);
+        } else {
+            for ((bank, z), v) in self
+                .banks
+                .iter()
+                .zip(&mut s.banks)
+                .zip(s.v.chunks_exact_mut(p))
+            {
+                T::bank(a, bank, z, a1, v);
+            }
+        }
+        mixing.process(a, &mut s.mixing, &s.v, &mut s.e);
+    }
+
+    /// Eq. (34) on values `T`: `W <- W - mu e phi^T`.
+    #[inline(always)]
+    pub(crate) fn update_of<A: Arith, T: Val, S>(
+        &self,
+        a: A,
+        s: &FeLmsState<T, S>,
+        w: &mut [T],
+        mu: T,
+    ) {
+        T::rank_one(a, w, &s.e, &s.phi, mu);
     }
 }
 
@@ -396,26 +464,12 @@ impl Update for FeLms {
     }
 
     fn new_state(&self, ctx: UpdateCtx) -> Self::State {
-        let ns = ctx.dims.n_sens;
-        FeLmsState {
-            n: self.n_filter.new_interleaved_state(ctx.n_regressor),
-            banks: self
-                .banks
-                .iter()
-                .map(|b| b.new_interleaved_state(ns))
-                .collect(),
-            mixing: self.mixing.new_state(),
-            phi: vec![0.0; ctx.n_regressor],
-            v: vec![0.0; self.outputs() * ns],
-            diffs: vec![0.0; self.taps.as_ref().map_or(0, |t| t.columns * ns)],
-            last: vec![0.0; self.taps.as_ref().map_or(0, |t| (t.columns - 1) * ns)],
-            e: vec![0.0; ctx.dims.n_act],
-        }
+        self.state_of(ctx.n_regressor, ctx.dims, self.mixing.new_state())
     }
 
     fn reset(s: &mut Self::State) {
-        s.n.fill(SectionLanes::ZERO);
-        s.banks.iter_mut().for_each(|b| b.fill(SectionLanes::ZERO));
+        s.n.fill(f64::BANK_ZERO);
+        s.banks.iter_mut().for_each(|b| b.fill(f64::BANK_ZERO));
         s.mixing.reset();
         s.mixing.scratch.fill(0.0);
         s.phi.fill(0.0);
@@ -447,24 +501,7 @@ impl Update for FeLms {
         a1: &[f64],
         _w: &[f64],
     ) -> (f64, f64) {
-        self.n_filter
-            .process_interleaved_with(a, &mut s.n, psi, &mut s.phi);
-        let p = a1.len();
-        if let Some(t) = &self.taps {
-            self.banks[0].process_interleaved_with(a, &mut s.banks[0], a1, &mut s.diffs[..p]);
-            differences(&mut s.diffs, &mut s.last, p);
-            combine_taps_with(a, t, &s.diffs, &mut s.v);
-        } else {
-            for ((bank, z), v) in self
-                .banks
-                .iter()
-                .zip(&mut s.banks)
-                .zip(s.v.chunks_exact_mut(p))
-            {
-                bank.process_interleaved_with(a, z, a1, v);
-            }
-        }
-        self.mixing.process_with(a, &mut s.mixing, &s.v, &mut s.e);
+        self.measure_of(a, &self.mixing, s, psi, a1);
         (
             super::dot_with(a, &s.e, &s.e),
             super::dot_with(a, &s.phi, &s.phi),
@@ -473,7 +510,7 @@ impl Update for FeLms {
 
     #[inline(always)]
     fn update_with<A: Arith>(&self, a: A, s: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
-        rank_one_update_with(a, w, &s.e, &s.phi, mu);
+        self.update_of(a, s, w, mu);
         norm2_with(a, w)
     }
 

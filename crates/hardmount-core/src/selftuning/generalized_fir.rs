@@ -5,9 +5,10 @@ use alloc::vec::Vec;
 
 use super::basis::Basis;
 use super::spec::{read_sos, write_sos, Dims, SpecField, SpecKind};
+use super::value::Val;
 use crate::container::{Container, FormatError, Writer};
 use crate::simd::{Arith, Plain};
-use crate::{Cascade, ConfigError, SectionLanes};
+use crate::{Cascade, ConfigError};
 
 /// `u_FF(k) = H(q) (W(k) psi(k))` with the regressor `psi(k) = [a0(k); beta H(q) a0(k)]`
 /// (`2 n_ref` entries).
@@ -29,11 +30,13 @@ pub struct GeneralizedFirSpec {
 }
 
 /// `H` bank states over the `n_ref` reference channels and over the `n_act` outputs
-/// (interleaved, [`Cascade::new_interleaved_state`]).
+/// (interleaved, [`Cascade::new_interleaved_state`]); of values `T` (`f64`, or a lane
+/// vector of several controllers: `selftuning/value.rs`).
 #[derive(Debug, Clone, PartialEq)]
-pub struct GeneralizedFirState {
-    h: Vec<SectionLanes>,
-    uff: Vec<SectionLanes>,
+#[allow(private_bounds)]
+pub struct GeneralizedFirState<T: Val = f64> {
+    pub(crate) h: Vec<T::Bank>,
+    pub(crate) uff: Vec<T::Bank>,
 }
 
 impl GeneralizedFir {
@@ -45,6 +48,46 @@ impl GeneralizedFir {
     /// The scaling `beta` of eq. (46).
     pub fn beta(&self) -> f64 {
         self.beta
+    }
+
+    /// Zero states on values `T`.
+    pub(crate) fn state_of<T: Val>(&self, dims: Dims) -> GeneralizedFirState<T> {
+        GeneralizedFirState {
+            h: T::bank_state(&self.h, dims.n_ref),
+            uff: T::bank_state(&self.h, dims.n_act),
+        }
+    }
+
+    /// Eq. (25) on values `T`: `psi = [a0; beta H a0]`, advancing the `H` bank over the
+    /// `n_ref` channels.
+    #[inline(always)]
+    pub(crate) fn regressor_of<A: Arith, T: Val>(
+        &self,
+        a: A,
+        state: &mut GeneralizedFirState<T>,
+        a0: &[T],
+        psi: &mut [T],
+    ) {
+        debug_assert_eq!(psi.len(), 2 * a0.len());
+        let (head, tail) = psi.split_at_mut(psi.len() / 2);
+        super::copy(head, a0);
+        T::bank(a, &self.h, &mut state.h, a0, tail);
+        T::scale(tail, self.beta);
+    }
+
+    /// Eq. (27) on values `T`: `u_FF = H (W psi)`, advancing the `H` bank over the `n_act`
+    /// channels.
+    #[inline(always)]
+    pub(crate) fn output_of<A: Arith, T: Val>(
+        &self,
+        a: A,
+        state: &mut GeneralizedFirState<T>,
+        w: &[T],
+        psi: &[T],
+        u_ff: &mut [T],
+    ) {
+        T::mat_vec(a, w, psi, u_ff);
+        T::bank_in_place(a, &self.h, &mut state.uff, u_ff);
     }
 }
 
@@ -110,15 +153,12 @@ impl Basis for GeneralizedFir {
     }
 
     fn new_state(&self, dims: Dims) -> Self::State {
-        GeneralizedFirState {
-            h: self.h.new_interleaved_state(dims.n_ref),
-            uff: self.h.new_interleaved_state(dims.n_act),
-        }
+        self.state_of(dims)
     }
 
     fn reset(state: &mut Self::State) {
-        state.h.fill(SectionLanes::ZERO);
-        state.uff.fill(SectionLanes::ZERO);
+        state.h.fill(f64::BANK_ZERO);
+        state.uff.fill(f64::BANK_ZERO);
     }
 
     /// Eq. (25): `psi = [a0; beta H a0]`, advancing the `H` bank over the `n_ref` channels.
@@ -135,13 +175,7 @@ impl Basis for GeneralizedFir {
 
     #[inline(always)]
     fn regressor_with<A: Arith>(&self, a: A, state: &mut Self::State, a0: &[f64], psi: &mut [f64]) {
-        debug_assert_eq!(psi.len(), 2 * a0.len());
-        let (head, tail) = psi.split_at_mut(psi.len() / 2);
-        super::copy(head, a0);
-        self.h.process_interleaved_with(a, &mut state.h, a0, tail);
-        for v in tail {
-            *v *= self.beta;
-        }
+        self.regressor_of(a, state, a0, psi);
     }
 
     #[inline(always)]
@@ -153,9 +187,7 @@ impl Basis for GeneralizedFir {
         psi: &[f64],
         u_ff: &mut [f64],
     ) {
-        super::mat_vec_with(a, w, psi, u_ff);
-        self.h
-            .process_interleaved_in_place_with(a, &mut state.uff, u_ff);
+        self.output_of(a, state, w, psi, u_ff);
     }
 
     fn macs(&self, dims: Dims) -> usize {

@@ -3,7 +3,7 @@
 //! own seeded excitation ([`crate::excitation`]).
 //!
 //! A lane is a closed loop of [`super::closed_loop::ClosedLoopConfig`]: the sample is the
-//! one of [`super::loop_kernel`], and each lane runs its own controller state through the
+//! one of `selftuning/loop_kernel.rs`, and each lane runs its own controller state through the
 //! one controller configuration, so every basis, update, feedback and guard rail (actuator
 //! limits included) runs in lanes, and a lane is its single loop to rounding. What the lanes
 //! add is the plant side on lane vectors: the lanes are run in groups of `L` (the
@@ -15,8 +15,9 @@
 //! is padded with copies of its last lane, whose results are dropped.
 //!
 //! The paper's controller (the generalized FIR basis and FeLMS, without actuator limits)
-//! runs its controller step on lane vectors too ([`felms`]), 1.8x faster per lane than its
-//! controllers one by one; [`LanesForm`] says which form a [`LanesConfig`] runs.
+//! runs its controller step on lane vectors too (`lanes/felms.rs`: the basis's and the update's own
+//! steps on lane vectors, `Val`), 1.8x faster per lane than its controllers one by one;
+//! [`LanesForm`] says which form a [`LanesConfig`] runs.
 //!
 //! Plants may read past inputs on delay lines ([`LanesConfig::with_lags`], one tap
 //! structure for all lanes). Allocates in [`LanesConfig::new`] and
@@ -33,7 +34,7 @@ use alloc::{vec, vec::Vec};
 use super::controller::Controller;
 use super::feedback::SkyhookFeedback;
 use super::guard::GuardState;
-use super::loop_kernel::{Frames, LaneScratch, Loop, LoopPlant, LoopState};
+use super::loop_kernel::{Controllers, EachLane, Frames, LaneScratch, Loop, LoopPlant, LoopState};
 use super::{n_snapshots, SelfTuningState, SsMatrices};
 use crate::container::{Limit, Limits};
 use crate::excitation::LoopExcitation;
@@ -45,6 +46,7 @@ mod felms;
 
 use super::basis::FeedforwardBasis;
 use super::update::UpdateAlgorithm;
+use super::value::{Modal, Val};
 
 /// Lanes per group of the bindings: 8 `f64`, one AVX-512 register, two AVX2 ones. Measured
 /// on the paper's plant against groups of 4: 14-16 % faster per lane on AVX-512, about 10 %
@@ -122,6 +124,166 @@ impl<const L: usize> Coef<L> for V<L> {
 #[inline(always)]
 fn madd<const L: usize, A: Arith, C: Coef<L>>(a: A, c: C, x: V<L>, acc: V<L>) -> V<L> {
     V(a.mul_add_lanes(core::array::from_fn(|l| c.at(l)), x.0, acc.0))
+}
+
+/// One DF2T section on `L` lanes: the interleaved bank's section (`biquad::section_lanes`),
+/// `c` its `[b0, b1, b2, -a1, -a2]`.
+#[inline(always)]
+fn biquad<const L: usize, A: Arith>(a: A, c: &[f64; 5], z: &mut [V<L>; 2], x: V<L>) -> V<L> {
+    let mut zz = [z[0].0, z[1].0];
+    let y = crate::biquad::section_lanes(a, c, &mut zz, x.0);
+    *z = [V(zz[0]), V(zz[1])];
+    V(y)
+}
+
+/// `y[ch] = cascade(x[ch])` for every channel, states `channels x sections`.
+#[inline(always)]
+fn bank<const L: usize, A: Arith>(
+    a: A,
+    s: &[[f64; 5]],
+    z: &mut [[V<L>; 2]],
+    x: &[V<L>],
+    y: &mut [V<L>],
+) {
+    y.copy_from_slice(x);
+    bank_in_place(a, s, z, y);
+}
+
+/// [`bank`] in place. Section by section across the channels: each channel's cascade is a
+/// chain of dependent multiply-adds, and this order puts the channels' independent chains
+/// side by side, so the FMA units overlap them (channel by channel, each section waited for
+/// the one before). Per channel the operations and their order are the same.
+#[inline(always)]
+fn bank_in_place<const L: usize, A: Arith>(
+    a: A,
+    s: &[[f64; 5]],
+    z: &mut [[V<L>; 2]],
+    xy: &mut [V<L>],
+) {
+    let ns = s.len();
+    if ns == 0 {
+        return;
+    }
+    for (k, ba) in s.iter().enumerate() {
+        for (v, z) in xy.iter_mut().zip(z.chunks_exact_mut(ns)) {
+            *v = biquad(a, ba, &mut z[k], *v);
+        }
+    }
+}
+
+/// The bank's output for zero input (`Cascade::free_output` per channel), section by
+/// section across the channels as [`bank_in_place`].
+#[inline(always)]
+fn bank_free<const L: usize, A: Arith>(a: A, s: &[[f64; 5]], z: &[[V<L>; 2]], f: &mut [V<L>]) {
+    f.fill(V::ZERO);
+    let ns = s.len();
+    if ns == 0 {
+        return;
+    }
+    for (k, ba) in s.iter().enumerate() {
+        for (f, z) in f.iter_mut().zip(z.chunks_exact(ns)) {
+            *f = madd(a, ba[0], *f, z[k][0]);
+        }
+    }
+}
+
+/// Dot product with four partial sums, the order of the core's `dot`.
+#[inline(always)]
+fn dot<const L: usize, A: Arith>(m: A, a: &[V<L>], b: &[V<L>]) -> V<L> {
+    let mut acc = [V::ZERO; 4];
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    for (a, b) in a4.zip(b4) {
+        for (k, acc) in acc.iter_mut().enumerate() {
+            *acc = madd(m, a[k], b[k], *acc);
+        }
+    }
+    let mut tail = V::ZERO;
+    for (a, b) in ra.iter().zip(rb) {
+        tail = madd(m, *a, *b, tail);
+    }
+    let mut out = V::ZERO;
+    for l in 0..L {
+        out[l] = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]) + tail[l];
+    }
+    out
+}
+
+/// Lane vectors as the values of a controller's step ([`super::value`]): a bank's state is
+/// `[s0, s1]` per channel and section (`channels x sections`), its sections advance across
+/// the channels, and every product is the scalar one on each lane.
+impl<const L: usize> Val for V<L> {
+    type Bank = [V<L>; 2];
+    const BANK_ZERO: [V<L>; 2] = [V::ZERO; 2];
+
+    fn bank_state(c: &Cascade, n: usize) -> Vec<[V<L>; 2]> {
+        vec![[V::ZERO; 2]; n * c.len()]
+    }
+
+    #[inline(always)]
+    fn bank<A: Arith>(a: A, c: &Cascade, z: &mut [[V<L>; 2]], x: &[V<L>], y: &mut [V<L>]) {
+        bank(a, c.negated(), z, x, y);
+    }
+
+    #[inline(always)]
+    fn bank_in_place<A: Arith>(a: A, c: &Cascade, z: &mut [[V<L>; 2]], xy: &mut [V<L>]) {
+        bank_in_place(a, c.negated(), z, xy);
+    }
+
+    #[inline(always)]
+    fn scale(v: &mut [V<L>], k: f64) {
+        for v in v {
+            for l in 0..L {
+                v[l] *= k;
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn mat_vec<A: Arith>(a: A, m: &[V<L>], x: &[V<L>], y: &mut [V<L>]) {
+        let n = x.len();
+        if n == 0 {
+            y.fill(V::ZERO);
+            return;
+        }
+        for (y, row) in y.iter_mut().zip(m.chunks_exact(n)) {
+            *y = dot(a, row, x);
+        }
+    }
+
+    #[inline(always)]
+    fn sub(x: V<L>, y: V<L>) -> V<L> {
+        let mut out = x;
+        for l in 0..L {
+            out[l] = x[l] - y[l];
+        }
+        out
+    }
+
+    #[inline(always)]
+    fn madd<A: Arith>(a: A, c: f64, x: V<L>, acc: V<L>) -> V<L> {
+        madd(a, c, x, acc)
+    }
+
+    /// A lane whose `mu` is 0 gets the step `w + (-0) phi`, which is `w` for a finite `phi`
+    /// but for the sign of a zero weight; a select per weight instead compiled to a branch
+    /// per lane and weight.
+    #[inline(always)]
+    fn rank_one<A: Arith>(a: A, w: &mut [V<L>], e: &[V<L>], phi: &[V<L>], mu: V<L>) {
+        let n = phi.len();
+        if n == 0 {
+            return;
+        }
+        for (row, e) in w.chunks_exact_mut(n).zip(e) {
+            let mut g = V::ZERO;
+            for l in 0..L {
+                g[l] = -(mu[l] * e[l]);
+            }
+            for (w, p) in row.iter_mut().zip(phi) {
+                *w = madd(a, g, *p, *w);
+            }
+        }
+    }
 }
 
 /// Rows of a row-major matrix processed together by [`row_products`]: four rows' two
@@ -321,6 +483,17 @@ impl<const L: usize, C: Coef<L>> LaneModal<L, C> {
     }
 }
 
+/// The FeLMS error filter's mixing on lane vectors: one system, every lane's state.
+impl<const L: usize> Modal<V<L>> for LaneModal<L, f64> {
+    type State = LaneStates<L>;
+
+    #[inline(always)]
+    fn process<A: Arith>(&self, a: A, st: &mut LaneStates<L>, u: &[V<L>], y: &mut [V<L>]) {
+        self.free_output(a, &st.x, u, y);
+        self.update(a, &mut st.x, &mut st.scratch, u);
+    }
+}
+
 /// The plant of one group: its system, `D_u` (column-major `n_sens x n_act`), the loop
 /// inverse `(I + d_fb D_u G)^-1` (column-major) when the loop has a direct path, and the
 /// feedback gain `-G` (column-major `n_act x n_sens`, the same in every lane).
@@ -434,11 +607,14 @@ impl<const L: usize> LoopPlant for GroupPlant<L> {
     }
 }
 
-/// The lanes' per-lane form: each lane's controller run by the one controller
-/// configuration, the plant side on lane vectors ([`super::loop_kernel`]).
+/// The controller design shared by every lane and the K plants, validated: the plant side
+/// of each group of `L` lanes on lane vectors, and the controllers in one of the two forms
+/// ([`LanesForm`]).
 #[derive(Debug, Clone)]
-struct PerLane<const L: usize> {
+pub struct LanesConfig<const L: usize = LANES> {
     controller: Controller,
+    /// The vector form's controller; `None`: each lane's own.
+    vector: Option<felms::VectorFeLms<L>>,
     n_lanes: usize,
     nr: usize,
     ns: usize,
@@ -450,11 +626,21 @@ struct PerLane<const L: usize> {
     groups: Vec<GroupPlant<L>>,
 }
 
+/// The controllers of one group.
+// One per group of `L` lanes: boxing the larger one would buy nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+enum GroupControllers<const L: usize> {
+    /// Each lane's own.
+    EachLane(Vec<SelfTuningState>),
+    /// The vector form's.
+    Vector(felms::VectorState<L>),
+}
+
 /// The states of one group of `L` lanes.
 #[derive(Debug, Clone)]
 struct GroupState<const L: usize> {
-    /// Each lane's controller.
-    cs: Vec<SelfTuningState>,
+    ctrl: GroupControllers<L>,
     plant: LaneStates<L>,
     /// The delay lines' history, every lane's side by side.
     lags: InputLagsState<V<L>>,
@@ -462,22 +648,111 @@ struct GroupState<const L: usize> {
     exc: Vec<LoopExcitation>,
 }
 
-/// The states of every lane of [`PerLane`], the excitation generators included.
+/// The states of every lane, the excitation generators included; made by
+/// [`LanesConfig::new_state`].
 #[derive(Debug, Clone)]
-struct PerLaneState<const L: usize> {
+pub struct LanesState<const L: usize = LANES> {
     groups: Vec<GroupState<L>>,
     /// A frame of one lane's signals, and the per-lane scratch of a sample.
     frame: Vec<f64>,
     ls: LaneScratch,
 }
 
-impl<const L: usize> PerLane<L> {
-    /// As [`LanesConfig::with_lags`].
-    fn with_lags(
+/// Which form of the lanes' kernel runs a controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LanesForm {
+    /// The controller's step on lane vectors: the paper's controller (the generalized FIR
+    /// basis, FeLMS, no actuator limits) only.
+    Vector,
+    /// Each lane's controller on its own, the plant side on lane vectors: any controller.
+    PerLane,
+}
+
+impl LanesForm {
+    /// The names of the forms, in the order of the variants.
+    pub const NAMES: &'static [&'static str] = &["vector", "per_lane"];
+
+    /// Its name in the bindings and the bench.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Vector => Self::NAMES[0],
+            Self::PerLane => Self::NAMES[1],
+        }
+    }
+
+    /// The form named `name`.
+    pub fn from_name(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "vector" => Ok(Self::Vector),
+            "per_lane" => Ok(Self::PerLane),
+            _ => Err(ConfigError::UnknownName {
+                what: "lanes form",
+                known: Self::NAMES,
+            }),
+        }
+    }
+
+    /// The fastest form that runs `controller`.
+    pub fn best(controller: &Controller) -> Self {
+        let c = controller.config();
+        let paper = matches!(c.basis(), FeedforwardBasis::GeneralizedFir(_))
+            && matches!(c.update(), UpdateAlgorithm::FeLms(_))
+            && !c.guard.has_limits();
+        if paper {
+            Self::Vector
+        } else {
+            Self::PerLane
+        }
+    }
+}
+
+impl<const L: usize> LanesConfig<L> {
+    /// `controller` (its design, guard rails, initial weights and adapt flag) around each of
+    /// `plants` (`[a0 (n_ref); u (n_act)] -> a1 (n_sens)`, block-diagonal stable `A`, the
+    /// same number of states for all), without delay lines, in the best form for it.
+    pub fn new(controller: &Controller, plants: &[SsMatrices<'_>]) -> Result<Self, ConfigError> {
+        Self::with_lags(controller, plants, &[])
+    }
+
+    /// [`Self::new`] for plants that also read past inputs, as
+    /// [`super::closed_loop::ClosedLoopConfig::with_lags`]: `lags` are flat pairs `[input,
+    /// lag, ...]` ([`InputLags::new`]) and every plant's inputs are `[a0 (n_ref); taps
+    /// (lags.len() / 2); u (n_act)]`.
+    ///
+    /// One tap structure for all lanes, each lane with its own history: a tap is then the
+    /// same input column of every plant, so `B` and `D` keep lining up lane by lane, and as
+    /// every lane pushes on every sample the lanes' rings share one head, so reading a tap
+    /// is one copy of a lane vector. What a tap is weighted by, the FIR coefficients and the
+    /// delayed modes' input gains, sits in the plants' `B` and `D` columns of that tap and
+    /// so is per lane already. Plants whose delays differ in structure run in lanes of their
+    /// own (or with the union of the taps, zero columns where a plant lacks one).
+    pub fn with_lags(
         controller: &Controller,
         plants: &[SsMatrices<'_>],
         lags: &[usize],
     ) -> Result<Self, ConfigError> {
+        Self::with_form(controller, plants, lags, LanesForm::best(controller))
+    }
+
+    /// [`Self::with_lags`] in the form `form` ([`LanesForm::Vector`] only for a controller
+    /// it runs: [`LanesForm::best`] says which).
+    pub fn with_form(
+        controller: &Controller,
+        plants: &[SsMatrices<'_>],
+        lags: &[usize],
+        form: LanesForm,
+    ) -> Result<Self, ConfigError> {
+        let vector = match form {
+            LanesForm::Vector if LanesForm::best(controller) != LanesForm::Vector => {
+                return Err(ConfigError::NotInForm {
+                    form: "vector",
+                    runs: "the generalized FIR basis with FeLMS and no actuator limits",
+                    instead: LanesForm::PerLane.name(),
+                })
+            }
+            LanesForm::Vector => Some(felms::VectorFeLms::new(controller)?),
+            LanesForm::PerLane => None,
+        };
         Limits::DEFAULT.check_arg(Limit::Lanes, "plants", plants.len() as u64)?;
         let c = controller.config();
         let (nr, ns, na) = (c.n_ref(), c.n_sens(), c.n_act());
@@ -552,6 +827,7 @@ impl<const L: usize> PerLane<L> {
             });
         }
         Ok(Self {
+            vector,
             n_lanes: plants.len(),
             nr,
             ns,
@@ -563,30 +839,39 @@ impl<const L: usize> PerLane<L> {
         })
     }
 
+    /// The form this runs.
+    pub fn form(&self) -> LanesForm {
+        if self.vector.is_some() {
+            LanesForm::Vector
+        } else {
+            LanesForm::PerLane
+        }
+    }
+
     /// Number of lanes K.
-    fn n_lanes(&self) -> usize {
+    pub fn n_lanes(&self) -> usize {
         self.n_lanes
     }
 
     /// Number of weights per lane.
-    fn n_weights(&self) -> usize {
+    pub fn n_weights(&self) -> usize {
         self.controller.config().n_weights()
     }
 
     /// The controller all lanes share.
-    fn controller(&self) -> &Controller {
+    pub fn controller(&self) -> &Controller {
         &self.controller
     }
 
     /// Every lane at the controller's state (weights, adapt flag), plant and filters at
     /// zero, lane `i` driven by [`LoopExcitation::new`] of `seeds[i]` with standard
     /// deviations `sigmas = [a0, n0, n1]` and `a0` optionally shaped by `shape`.
-    fn new_state(
+    pub fn new_state(
         &self,
         seeds: &[u64],
         sigmas: [f64; 3],
         shape: Option<&Cascade>,
-    ) -> Result<PerLaneState<L>, ConfigError> {
+    ) -> Result<LanesState<L>, ConfigError> {
         if seeds.len() != self.n_lanes {
             return Err(ConfigError::Size {
                 what: "seeds",
@@ -612,8 +897,12 @@ impl<const L: usize> PerLane<L> {
                 let seed = chunk[l.min(chunk.len() - 1)];
                 exc.push(LoopExcitation::new(nr, ns, sigmas, seed, shape.cloned())?);
             }
+            let ctrl = match &self.vector {
+                Some(v) => GroupControllers::Vector(v.new_state(c, &start)),
+                None => GroupControllers::EachLane(vec![start.clone(); L]),
+            };
             groups.push(GroupState {
-                cs: vec![start.clone(); L],
+                ctrl,
                 plant: LaneStates {
                     x: vec![V::ZERO; g.ss.n],
                     scratch: vec![V::ZERO; g.ss.n],
@@ -623,319 +912,11 @@ impl<const L: usize> PerLane<L> {
                 exc,
             });
         }
-        Ok(PerLaneState {
+        Ok(LanesState {
             groups,
             frame: vec![0.0; nr.max(ns)],
             ls: LaneScratch::new(nr, ns, na, L),
         })
-    }
-
-    /// As [`LanesConfig::output_lens`].
-    fn output_lens(&self, n_samples: u64, decimate: u64) -> Result<(usize, usize), ConfigError> {
-        let limits = Limits::DEFAULT;
-        let n = limits.check_arg(Limit::Samples, "n_samples", n_samples)?;
-        let d = limits.check_arg(Limit::Samples, "decimate", decimate)?;
-        let (k, nw) = (self.n_lanes as u64, self.n_weights() as u64);
-        let snaps = n_snapshots(n, d) as u64;
-        limits.check_values("J and w_hist", &[&[k, n_samples], &[k, snaps, nw]])?;
-        // Within max_values, so neither product overflows.
-        Ok(((k * n_samples) as usize, (k * snaps * nw) as usize))
-    }
-
-    /// [`LanesConfig::run`] on a given kernel path.
-    fn run_on(
-        &self,
-        path: crate::simd::KernelPath,
-        state: &mut PerLaneState<L>,
-        j_out: &mut [f64],
-        w_out: &mut [f64],
-        n_samples: usize,
-        decimate: usize,
-    ) -> Result<(), ConfigError> {
-        let (j_len, w_len) = self.output_lens(n_samples as u64, decimate as u64)?;
-        for (what, expected, got) in [
-            ("j_out", j_len, j_out.len()),
-            ("w_out", w_len, w_out.len()),
-            ("state", self.groups.len(), state.groups.len()),
-        ] {
-            if expected != got {
-                return Err(ConfigError::Size {
-                    what,
-                    expected,
-                    got,
-                });
-            }
-        }
-        // One dispatch for the whole run: the lane loops are compiled for the CPU's widest
-        // SIMD registers, with its fused multiply-add (`a`) on the dispatched paths.
-        struct Run<'r, const L: usize> {
-            cfg: &'r PerLane<L>,
-            state: &'r mut PerLaneState<L>,
-            j_out: &'r mut [f64],
-            w_out: &'r mut [f64],
-            n_samples: usize,
-            decimate: usize,
-        }
-        impl<const L: usize> crate::simd::Kernel for Run<'_, L> {
-            type Output = ();
-            #[inline(always)]
-            fn run<A: Arith>(self, a: A) {
-                let Run {
-                    cfg,
-                    state,
-                    j_out,
-                    w_out,
-                    n_samples,
-                    decimate,
-                } = self;
-                let PerLaneState { groups, frame, ls } = state;
-                let (k, nw) = (cfg.n_lanes, cfg.n_weights());
-                let n_snap = n_snapshots(n_samples, decimate);
-                let (nr, ns) = (cfg.nr, cfg.ns);
-                for (gi, (g, st)) in cfg.groups.iter().zip(groups.iter_mut()).enumerate() {
-                    let real = (k - gi * L).min(L);
-                    let lp = Loop {
-                        plant: g,
-                        controller: cfg.controller.config(),
-                        lags: &cfg.lags,
-                        n_known: cfg.nk,
-                    };
-                    let mut snap = 0;
-                    let mut j = [0.0; L];
-                    for s in 0..n_samples {
-                        let fr = &mut st.fr;
-                        for (l, e) in st.exc.iter_mut().enumerate() {
-                            e.a0.frame(&mut frame[..nr]);
-                            GroupPlant::<L>::set_lane(&mut fr.a0, l, &frame[..nr]);
-                            if let Some(n0) = &mut e.n0 {
-                                n0.frame(&mut frame[..nr]);
-                                GroupPlant::<L>::set_lane(&mut fr.n0, l, &frame[..nr]);
-                            }
-                            if let Some(n1) = &mut e.n1 {
-                                n1.frame(&mut frame[..ns]);
-                                GroupPlant::<L>::set_lane(&mut fr.n1, l, &frame[..ns]);
-                            }
-                        }
-                        let mut ls_ = LoopState::<GroupPlant<L>> {
-                            cs: &mut st.cs,
-                            plant: &mut st.plant,
-                            lags: &mut st.lags,
-                            fr: &mut st.fr,
-                            ls,
-                        };
-                        lp.sample(a, &mut ls_, &mut j);
-                        for (l, j) in j.iter().take(real).enumerate() {
-                            j_out[(gi * L + l) * n_samples + s] = *j;
-                        }
-                        if decimate != 0 && (s + 1) % decimate == 0 && snap < n_snap {
-                            for (l, cs) in st.cs.iter().take(real).enumerate() {
-                                let row = ((gi * L + l) * n_snap + snap) * nw;
-                                w_out[row..row + nw].copy_from_slice(cs.weights());
-                            }
-                            snap += 1;
-                        }
-                    }
-                }
-            }
-        }
-        crate::simd::run_on(
-            path,
-            Run {
-                cfg: self,
-                state,
-                j_out,
-                w_out,
-                n_samples,
-                decimate,
-            },
-        );
-        Ok(())
-    }
-
-    /// The weights of lane `lane` now.
-    fn weights(&self, state: &PerLaneState<L>, lane: usize) -> Vec<f64> {
-        state.groups[lane / L].cs[lane % L].weights().to_vec()
-    }
-
-    /// The guard state of lane `lane`.
-    fn guard_of(state: &PerLaneState<L>, lane: usize) -> &GuardState {
-        state.groups[lane / L].cs[lane % L].guard()
-    }
-}
-
-/// Which form of the lanes' kernel runs a controller.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LanesForm {
-    /// The controller's step on lane vectors: the paper's controller (the generalized FIR
-    /// basis, FeLMS, no actuator limits) only.
-    Vector,
-    /// Each lane's controller on its own, the plant side on lane vectors: any controller.
-    PerLane,
-}
-
-impl LanesForm {
-    /// The names of the forms, in the order of the variants.
-    pub const NAMES: &'static [&'static str] = &["vector", "per_lane"];
-
-    /// Its name in the bindings and the bench.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Vector => Self::NAMES[0],
-            Self::PerLane => Self::NAMES[1],
-        }
-    }
-
-    /// The form named `name`.
-    pub fn from_name(name: &str) -> Result<Self, ConfigError> {
-        match name {
-            "vector" => Ok(Self::Vector),
-            "per_lane" => Ok(Self::PerLane),
-            _ => Err(ConfigError::UnknownName {
-                what: "lanes form",
-                known: Self::NAMES,
-            }),
-        }
-    }
-
-    /// The fastest form that runs `controller`.
-    pub fn best(controller: &Controller) -> Self {
-        let c = controller.config();
-        let paper = matches!(c.basis(), FeedforwardBasis::GeneralizedFir(_))
-            && matches!(c.update(), UpdateAlgorithm::FeLms(_))
-            && !c.guard.has_limits();
-        if paper {
-            Self::Vector
-        } else {
-            Self::PerLane
-        }
-    }
-}
-
-// One per lanes configuration, never in an array: boxing would buy nothing.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone)]
-enum Form<const L: usize> {
-    Vector(felms::FeLmsLanes<L>),
-    PerLane(PerLane<L>),
-}
-
-#[derive(Debug, Clone)]
-enum FormState<const L: usize> {
-    Vector(felms::FeLmsLanesState<L>),
-    PerLane(PerLaneState<L>),
-}
-
-/// The controller design shared by every lane and the K plants, validated.
-#[derive(Debug, Clone)]
-pub struct LanesConfig<const L: usize = LANES> {
-    form: Form<L>,
-}
-
-/// The states of every lane, the excitation generators included; made by
-/// [`LanesConfig::new_state`].
-#[derive(Debug, Clone)]
-pub struct LanesState<const L: usize = LANES> {
-    form: FormState<L>,
-}
-
-macro_rules! each_form {
-    ($self:expr, $f:ident => $e:expr) => {
-        match &$self.form {
-            Form::Vector($f) => $e,
-            Form::PerLane($f) => $e,
-        }
-    };
-}
-
-impl<const L: usize> LanesConfig<L> {
-    /// `controller` (its design, guard rails, initial weights and adapt flag) around each of
-    /// `plants` (`[a0 (n_ref); u (n_act)] -> a1 (n_sens)`, block-diagonal stable `A`, the
-    /// same number of states for all), without delay lines, in the best form for it.
-    pub fn new(controller: &Controller, plants: &[SsMatrices<'_>]) -> Result<Self, ConfigError> {
-        Self::with_lags(controller, plants, &[])
-    }
-
-    /// [`Self::new`] for plants that also read past inputs, as
-    /// [`super::closed_loop::ClosedLoopConfig::with_lags`]: `lags` are flat pairs `[input,
-    /// lag, ...]` ([`InputLags::new`]) and every plant's inputs are `[a0 (n_ref); taps
-    /// (lags.len() / 2); u (n_act)]`.
-    ///
-    /// One tap structure for all lanes, each lane with its own history: a tap is then the
-    /// same input column of every plant, so `B` and `D` keep lining up lane by lane, and as
-    /// every lane pushes on every sample the lanes' rings share one head, so reading a tap
-    /// is one copy of a lane vector. What a tap is weighted by, the FIR coefficients and the
-    /// delayed modes' input gains, sits in the plants' `B` and `D` columns of that tap and
-    /// so is per lane already. Plants whose delays differ in structure run in lanes of their
-    /// own (or with the union of the taps, zero columns where a plant lacks one).
-    pub fn with_lags(
-        controller: &Controller,
-        plants: &[SsMatrices<'_>],
-        lags: &[usize],
-    ) -> Result<Self, ConfigError> {
-        Self::with_form(controller, plants, lags, LanesForm::best(controller))
-    }
-
-    /// [`Self::with_lags`] in the form `form` ([`LanesForm::Vector`] only for a controller
-    /// it runs: [`LanesForm::best`] says which).
-    pub fn with_form(
-        controller: &Controller,
-        plants: &[SsMatrices<'_>],
-        lags: &[usize],
-        form: LanesForm,
-    ) -> Result<Self, ConfigError> {
-        let form = match form {
-            LanesForm::Vector if LanesForm::best(controller) != LanesForm::Vector => {
-                return Err(ConfigError::NotInForm {
-                    form: "vector",
-                    runs: "the generalized FIR basis with FeLMS and no actuator limits",
-                    instead: LanesForm::PerLane.name(),
-                })
-            }
-            LanesForm::Vector => {
-                Form::Vector(felms::FeLmsLanes::with_lags(controller, plants, lags)?)
-            }
-            LanesForm::PerLane => Form::PerLane(PerLane::with_lags(controller, plants, lags)?),
-        };
-        Ok(Self { form })
-    }
-
-    /// The form this runs.
-    pub fn form(&self) -> LanesForm {
-        match &self.form {
-            Form::Vector(_) => LanesForm::Vector,
-            Form::PerLane(_) => LanesForm::PerLane,
-        }
-    }
-
-    /// Number of lanes K.
-    pub fn n_lanes(&self) -> usize {
-        each_form!(self, f => f.n_lanes())
-    }
-
-    /// Number of weights per lane.
-    pub fn n_weights(&self) -> usize {
-        each_form!(self, f => f.n_weights())
-    }
-
-    /// The controller all lanes share.
-    pub fn controller(&self) -> &Controller {
-        each_form!(self, f => f.controller())
-    }
-
-    /// Every lane at the controller's state (weights, adapt flag), plant and filters at
-    /// zero, lane `i` driven by [`LoopExcitation::new`] of `seeds[i]` with standard
-    /// deviations `sigmas = [a0, n0, n1]` and `a0` optionally shaped by `shape`.
-    pub fn new_state(
-        &self,
-        seeds: &[u64],
-        sigmas: [f64; 3],
-        shape: Option<&Cascade>,
-    ) -> Result<LanesState<L>, ConfigError> {
-        let form = match &self.form {
-            Form::Vector(f) => FormState::Vector(f.new_state(seeds, sigmas, shape)?),
-            Form::PerLane(f) => FormState::PerLane(f.new_state(seeds, sigmas, shape)?),
-        };
-        Ok(LanesState { form })
     }
 
     /// The lengths of `j_out` and `w_out` of a run of `n_samples` with `decimate`
@@ -947,7 +928,14 @@ impl<const L: usize> LanesConfig<L> {
         n_samples: u64,
         decimate: u64,
     ) -> Result<(usize, usize), ConfigError> {
-        each_form!(self, f => f.output_lens(n_samples, decimate))
+        let limits = Limits::DEFAULT;
+        let n = limits.check_arg(Limit::Samples, "n_samples", n_samples)?;
+        let d = limits.check_arg(Limit::Samples, "decimate", decimate)?;
+        let (k, nw) = (self.n_lanes as u64, self.n_weights() as u64);
+        let snaps = n_snapshots(n, d) as u64;
+        limits.check_values("J and w_hist", &[&[k, n_samples], &[k, snaps, nw]])?;
+        // Within max_values, so neither product overflows.
+        Ok(((k * n_samples) as usize, (k * snaps * nw) as usize))
     }
 
     /// Run every lane `n_samples` samples on: `j_out` (`K x N`) gets `J(k)` of each lane,
@@ -983,35 +971,208 @@ impl<const L: usize> LanesConfig<L> {
         n_samples: usize,
         decimate: usize,
     ) -> Result<(), ConfigError> {
-        match (&self.form, &mut state.form) {
-            (Form::Vector(f), FormState::Vector(s)) => {
-                f.run_on(path, s, j_out, w_out, n_samples, decimate)
+        let (j_len, w_len) = self.output_lens(n_samples as u64, decimate as u64)?;
+        for (what, expected, got) in [
+            ("j_out", j_len, j_out.len()),
+            ("w_out", w_len, w_out.len()),
+            ("state", self.groups.len(), state.groups.len()),
+        ] {
+            if expected != got {
+                return Err(ConfigError::Size {
+                    what,
+                    expected,
+                    got,
+                });
             }
-            (Form::PerLane(f), FormState::PerLane(s)) => {
-                f.run_on(path, s, j_out, w_out, n_samples, decimate)
+        }
+        // One dispatch for the whole run: the lane loops are compiled for the CPU's widest
+        // SIMD registers, with its fused multiply-add (`a`) on the dispatched paths.
+        struct Run<'r, const L: usize> {
+            cfg: &'r LanesConfig<L>,
+            state: &'r mut LanesState<L>,
+            j_out: &'r mut [f64],
+            w_out: &'r mut [f64],
+            n_samples: usize,
+            decimate: usize,
+        }
+        impl<const L: usize> crate::simd::Kernel for Run<'_, L> {
+            type Output = ();
+            #[inline(always)]
+            fn run<A: Arith>(self, a: A) {
+                let Run {
+                    cfg,
+                    state,
+                    j_out,
+                    w_out,
+                    n_samples,
+                    decimate,
+                } = self;
+                let LanesState { groups, frame, ls } = state;
+                let (k, nw) = (cfg.n_lanes, cfg.n_weights());
+                let n_snap = n_snapshots(n_samples, decimate);
+                for (gi, (g, st)) in cfg.groups.iter().zip(groups.iter_mut()).enumerate() {
+                    let out = GroupOut {
+                        first: gi * L,
+                        real: (k - gi * L).min(L),
+                        n_samples,
+                        decimate,
+                        n_snap,
+                        nw,
+                    };
+                    let GroupState {
+                        ctrl,
+                        plant,
+                        lags,
+                        fr,
+                        exc,
+                    } = st;
+                    let mut lst = LoopState::<GroupPlant<L>> {
+                        plant,
+                        lags,
+                        fr,
+                        ls,
+                    };
+                    match (ctrl, &cfg.vector) {
+                        (GroupControllers::Vector(v), Some(vc)) => cfg.run_group(
+                            a,
+                            g,
+                            &mut felms::Vector { cfg: vc, st: v },
+                            &mut lst,
+                            exc,
+                            frame,
+                            &out,
+                            j_out,
+                            w_out,
+                        ),
+                        (GroupControllers::EachLane(cs), _) => cfg.run_group(
+                            a,
+                            g,
+                            &mut EachLane(cs),
+                            &mut lst,
+                            exc,
+                            frame,
+                            &out,
+                            j_out,
+                            w_out,
+                        ),
+                        // A vector state is made only with the vector form's controller.
+                        (GroupControllers::Vector(_), None) => {}
+                    }
+                }
             }
-            _ => Err(ConfigError::UnknownName {
-                what: "lanes state of this form",
-                known: &["vector", "per_lane"],
-            }),
+        }
+        crate::simd::run_on(
+            path,
+            Run {
+                cfg: self,
+                state,
+                j_out,
+                w_out,
+                n_samples,
+                decimate,
+            },
+        );
+        Ok(())
+    }
+
+    /// Every sample of one group's run, its controllers `ctrl`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn run_group<A: Arith, C: GroupCtrl<L>>(
+        &self,
+        a: A,
+        g: &GroupPlant<L>,
+        ctrl: &mut C,
+        st: &mut LoopState<'_, GroupPlant<L>>,
+        exc: &mut [LoopExcitation],
+        frame: &mut [f64],
+        out: &GroupOut,
+        j_out: &mut [f64],
+        w_out: &mut [f64],
+    ) {
+        let (nr, ns) = (self.nr, self.ns);
+        let lp = Loop {
+            plant: g,
+            controller: self.controller.config(),
+            lags: &self.lags,
+            n_known: self.nk,
+        };
+        let (n, nw) = (out.n_samples, out.nw);
+        let mut snap = 0;
+        let mut j = [0.0; L];
+        for s in 0..n {
+            let fr = &mut *st.fr;
+            for (l, e) in exc.iter_mut().enumerate() {
+                e.a0.frame(&mut frame[..nr]);
+                GroupPlant::<L>::set_lane(&mut fr.a0, l, &frame[..nr]);
+                if let Some(n0) = &mut e.n0 {
+                    n0.frame(&mut frame[..nr]);
+                    GroupPlant::<L>::set_lane(&mut fr.n0, l, &frame[..nr]);
+                }
+                if let Some(n1) = &mut e.n1 {
+                    n1.frame(&mut frame[..ns]);
+                    GroupPlant::<L>::set_lane(&mut fr.n1, l, &frame[..ns]);
+                }
+            }
+            lp.sample(a, ctrl, st, &mut j);
+            for (l, j) in j.iter().take(out.real).enumerate() {
+                j_out[(out.first + l) * n + s] = *j;
+            }
+            if out.decimate != 0 && (s + 1) % out.decimate == 0 && snap < out.n_snap {
+                for l in 0..out.real {
+                    let row = ((out.first + l) * out.n_snap + snap) * nw;
+                    ctrl.weights_into(l, &mut w_out[row..row + nw]);
+                }
+                snap += 1;
+            }
         }
     }
 
     /// The weights of lane `lane` now.
     pub fn weights(&self, state: &LanesState<L>, lane: usize) -> Vec<f64> {
-        match (&self.form, &state.form) {
-            (Form::Vector(f), FormState::Vector(s)) => f.weights(s, lane),
-            (Form::PerLane(f), FormState::PerLane(s)) => f.weights(s, lane),
-            _ => Vec::new(),
+        match &state.groups[lane / L].ctrl {
+            GroupControllers::EachLane(cs) => cs[lane % L].weights().to_vec(),
+            GroupControllers::Vector(v) => felms::VectorFeLms::weights(v, lane % L),
         }
     }
 
     /// The guard state of lane `lane` (fault counts, latched bits).
     pub fn guard_state<'s>(&self, state: &'s LanesState<L>, lane: usize) -> &'s GuardState {
-        match &state.form {
-            FormState::Vector(s) => felms::FeLmsLanes::<L>::guard_of(s, lane),
-            FormState::PerLane(s) => PerLane::<L>::guard_of(s, lane),
+        match &state.groups[lane / L].ctrl {
+            GroupControllers::EachLane(cs) => cs[lane % L].guard(),
+            GroupControllers::Vector(v) => felms::VectorFeLms::guard_of(v, lane % L),
         }
+    }
+}
+
+/// Where a group's outputs go in a run's.
+struct GroupOut {
+    /// Its first lane, and its lanes that are real (not padding).
+    first: usize,
+    real: usize,
+    n_samples: usize,
+    decimate: usize,
+    n_snap: usize,
+    nw: usize,
+}
+
+/// A group's controllers as the run reads their weights.
+trait GroupCtrl<const L: usize>: Controllers<GroupPlant<L>> {
+    /// Lane `l`'s weights into `dst`.
+    fn weights_into(&self, l: usize, dst: &mut [f64]);
+}
+
+impl<const L: usize> GroupCtrl<L> for EachLane<'_> {
+    #[inline(always)]
+    fn weights_into(&self, l: usize, dst: &mut [f64]) {
+        dst.copy_from_slice(self.0[l].weights());
+    }
+}
+
+impl<const L: usize> GroupCtrl<L> for felms::Vector<'_, L> {
+    #[inline(always)]
+    fn weights_into(&self, l: usize, dst: &mut [f64]) {
+        self.weights_into(l, dst);
     }
 }
 

@@ -171,23 +171,28 @@ impl<V: Copy + Default> Frames<V> {
 /// One lane's values as `f64` (the lanes' gathers), the general solve's and the clamp's.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub(crate) struct LaneScratch {
-    a0m: Vec<f64>,
+    pub a0m: Vec<f64>,
     n1: Vec<f64>,
     o1: Vec<f64>,
     y0: Vec<f64>,
     y: Vec<f64>,
-    f0: Vec<f64>,
+    pub f0: Vec<f64>,
     a1: Vec<f64>,
-    a1m: Vec<f64>,
+    pub a1m: Vec<f64>,
     t: Vec<f64>,
-    u: Vec<f64>,
+    pub u: Vec<f64>,
     /// The general solve: which `u` are fixed (clamped) and to what, the matrix.
     fixed: Vec<bool>,
     uc: Vec<f64>,
     mat: Vec<f64>,
-    /// Per lane: the fault bits of the sample, whether it is solved on its own.
-    bad: Vec<u32>,
+    /// Lane `l`'s `u_FF`, gathered.
+    u_ff: Vec<f64>,
+    /// Per lane: the fault bits of the sample (0: good data), whether it is solved on its
+    /// own, whether its output was clamped, whether the guard replaced its output.
+    pub bad: Vec<u32>,
     general: Vec<bool>,
+    pub saturated: Vec<bool>,
+    pub failed: Vec<bool>,
 }
 
 impl LaneScratch {
@@ -208,8 +213,11 @@ impl LaneScratch {
             fixed: vec![false; n_act],
             uc: z(n_act),
             mat: z(n_sens * n_sens),
+            u_ff: z(n_act),
             bad: vec![0; w],
             general: vec![false; w],
+            saturated: vec![false; w],
+            failed: vec![false; w],
         }
     }
 }
@@ -223,14 +231,167 @@ pub(crate) struct Loop<'a, P> {
     pub n_known: usize,
 }
 
-/// The mutable side of a sample.
+/// The mutable side of a sample besides the controllers.
 pub(crate) struct LoopState<'a, P: LoopPlant> {
-    /// Each lane's controller (`W` of them).
-    pub cs: &'a mut [SelfTuningState],
     pub plant: &'a mut P::State,
     pub lags: &'a mut InputLagsState<P::V>,
     pub fr: &'a mut Frames<P::V>,
     pub ls: &'a mut LaneScratch,
+}
+
+/// The controllers of the `W` lanes: each lane's own [`SelfTuningState`] ([`EachLane`]), or
+/// one controller step on lane vectors (the lanes' vector form). The loop calls them in the
+/// order of the module doc; the guard rails run per lane in both.
+pub(crate) trait Controllers<P: LoopPlant> {
+    /// Each lane's controller state where each lane has one (else none): the one loop's
+    /// `u_FF` is read from it ([`LoopPlant::u_ff`]).
+    fn states(&self) -> &[SelfTuningState];
+    /// Step 1: check each lane's `a0m` (`fr.a0m`) and run the feedforward of the good ones:
+    /// `ls.bad[l]` the fault bits of a bad `a0m`, else 0 and lane `l` of `fr.u_ff` its
+    /// `u_FF`; `fr.f0` gets each good lane's feedback bank's free output (0 without one).
+    fn feedforward<A: Arith>(
+        &mut self,
+        a: A,
+        c: &SelfTuningConfig,
+        fr: &mut Frames<P::V>,
+        ls: &mut LaneScratch,
+    );
+    /// Lane `l`'s weight of the control law in a bumpless resume (1 otherwise).
+    fn resume_scale(&self, c: &SelfTuningConfig, l: usize) -> f64;
+    /// Lane `l`'s `u_FF` (from `u_ff`, the frame, gathered into `buf` where need be).
+    fn u_ff_lane<'a>(&'a self, u_ff: &'a [P::V], l: usize, buf: &'a mut [f64]) -> &'a [f64];
+    /// Where lane `l`'s resume started.
+    fn u_from(&self, l: usize) -> &[f64];
+    /// Lane `l`'s feedback bank's free output into `f0`.
+    fn fb_free<A: Arith>(&self, a: A, c: &SelfTuningConfig, l: usize, f0: &mut [f64]);
+    /// Whether lane `l`'s `a1m` is good data; the fault bits if not.
+    fn check_measurement(&mut self, c: &SelfTuningConfig, l: usize, a1m: &[f64]) -> u32;
+    /// Lane `l`'s output `u` of a bad sample; returns its `J`.
+    fn hold(&mut self, c: &SelfTuningConfig, l: usize, bits: u32, u: &mut [f64]) -> f64;
+    /// Lane `l` had good data (after its clamps): a resume goes on.
+    fn resumed(&mut self, c: &SelfTuningConfig, l: usize);
+    /// Step 4: the update of every lane with good data (`ls.bad[l] == 0`, clamped if
+    /// `ls.saturated[l]`) from its `a1m` and its `u` in `fr`: `j[l]`; `ls.failed[l]` where the
+    /// guard replaced the output (a non-finite one: the plant then answers to the held
+    /// output); the other good lanes' feedback banks advance with `a1m`.
+    fn adapt<A: Arith>(
+        &mut self,
+        a: A,
+        c: &SelfTuningConfig,
+        fr: &mut Frames<P::V>,
+        ls: &mut LaneScratch,
+        n_known: usize,
+        j: &mut [f64],
+    );
+}
+
+/// Each lane's own controller state, run by the one [`SelfTuningConfig`]: the single loop's
+/// controller (`W = 1`) and the lanes' per-lane form.
+pub(crate) struct EachLane<'a>(pub &'a mut [SelfTuningState]);
+
+impl<P: LoopPlant> Controllers<P> for EachLane<'_> {
+    #[inline(always)]
+    fn states(&self) -> &[SelfTuningState] {
+        self.0
+    }
+
+    #[inline(always)]
+    fn feedforward<A: Arith>(
+        &mut self,
+        a: A,
+        c: &SelfTuningConfig,
+        fr: &mut Frames<P::V>,
+        ls: &mut LaneScratch,
+    ) {
+        debug_assert_eq!(self.0.len(), P::W);
+        for l in 0..P::W {
+            let cs = &mut self.0[l];
+            let a0m = P::view(&fr.a0m, l, &mut ls.a0m);
+            let bad = c.feedforward_with(a, cs, a0m);
+            ls.bad[l] = bad;
+            if bad != 0 {
+                continue;
+            }
+            if P::W > 1 {
+                P::set_lane(&mut fr.u_ff, l, cs.u_ff());
+            }
+            let f0 = P::view_mut(&mut fr.f0, l, &mut ls.f0);
+            match c.feedback() {
+                Some(fb) => fb.free_output(a, &cs.fb, f0),
+                None => f0.fill(0.0),
+            }
+            P::scatter(&mut fr.f0, l, &ls.f0);
+        }
+    }
+
+    #[inline(always)]
+    fn resume_scale(&self, c: &SelfTuningConfig, l: usize) -> f64 {
+        c.guard.resume_scale(&self.0[l].guard)
+    }
+
+    #[inline(always)]
+    fn u_ff_lane<'a>(&'a self, _: &'a [P::V], l: usize, _: &'a mut [f64]) -> &'a [f64] {
+        self.0[l].u_ff()
+    }
+
+    #[inline(always)]
+    fn u_from(&self, l: usize) -> &[f64] {
+        &self.0[l].guard.u_from
+    }
+
+    #[inline(always)]
+    fn fb_free<A: Arith>(&self, a: A, c: &SelfTuningConfig, l: usize, f0: &mut [f64]) {
+        match c.feedback() {
+            Some(fb) => fb.free_output(a, &self.0[l].fb, f0),
+            None => f0.fill(0.0),
+        }
+    }
+
+    #[inline(always)]
+    fn check_measurement(&mut self, c: &SelfTuningConfig, l: usize, a1m: &[f64]) -> u32 {
+        c.check_measurement(&mut self.0[l], a1m)
+    }
+
+    #[inline(always)]
+    fn hold(&mut self, c: &SelfTuningConfig, l: usize, bits: u32, u: &mut [f64]) -> f64 {
+        c.hold(&mut self.0[l], bits, u)
+    }
+
+    #[inline(always)]
+    fn resumed(&mut self, c: &SelfTuningConfig, l: usize) {
+        c.guard.resumed(&mut self.0[l].guard);
+    }
+
+    #[inline(always)]
+    fn adapt<A: Arith>(
+        &mut self,
+        a: A,
+        c: &SelfTuningConfig,
+        fr: &mut Frames<P::V>,
+        ls: &mut LaneScratch,
+        nk: usize,
+        j: &mut [f64],
+    ) {
+        for l in 0..P::W {
+            if ls.bad[l] != 0 {
+                continue;
+            }
+            let cs = &mut self.0[l];
+            j[l] = {
+                let a1m = P::view(&fr.a1m, l, &mut ls.a1m);
+                let u = P::view_mut(&mut fr.plant_in[nk..], l, &mut ls.u);
+                c.adapt_with(a, cs, a1m, u, ls.saturated[l])
+            };
+            P::scatter(&mut fr.plant_in[nk..], l, &ls.u);
+            ls.failed[l] = cs.guard.faults() & guard::flags::NONFINITE_OUTPUT != 0;
+            if !ls.failed[l] {
+                if let Some(fb) = c.feedback() {
+                    let a1m = P::view(&fr.a1m, l, &mut ls.a1m);
+                    fb.cascade.update_interleaved_with(a, &mut cs.fb, a1m);
+                }
+            }
+        }
+    }
 }
 
 /// `m = override where finite, else x + n`, every lane; without overrides `x + n`.
@@ -267,9 +428,16 @@ fn measured_lane(m: &mut [f64], o: &[f64], x: &[f64], n: &[f64]) {
 }
 
 impl<P: LoopPlant> Loop<'_, P> {
-    /// One sample of every lane (the order of the module doc); `j[l]` gets lane `l`'s `J(k)`.
+    /// One sample of every lane (the order of the module doc), the controllers `ctrl`;
+    /// `j[l]` gets lane `l`'s `J(k)`.
     #[inline(always)]
-    pub fn sample<A: Arith>(&self, a: A, st: &mut LoopState<'_, P>, j: &mut [f64]) {
+    pub fn sample<A: Arith, C: Controllers<P>>(
+        &self,
+        a: A,
+        ctrl: &mut C,
+        st: &mut LoopState<'_, P>,
+        j: &mut [f64],
+    ) {
         let c = self.controller;
         let (nf, nk) = (st.fr.a0.len(), self.n_known);
         let fr = &mut *st.fr;
@@ -281,86 +449,80 @@ impl<P: LoopPlant> Loop<'_, P> {
         self.plant
             .free_output(a, st.plant, &fr.plant_in[..nk], &mut fr.y0);
         // 1. The feedforward of each lane, and its feedback bank's free output.
+        ctrl.feedforward(a, c, fr, ls);
         let mut any_fast = false;
-        debug_assert_eq!(st.cs.len(), P::W);
         for l in 0..P::W {
-            let cs = &mut st.cs[l];
-            let a0m = P::view(&fr.a0m, l, &mut ls.a0m);
-            let bad = c.feedforward_with(a, cs, a0m);
-            ls.bad[l] = bad;
             ls.general[l] = false;
-            if bad != 0 {
+            ls.saturated[l] = false;
+            ls.failed[l] = false;
+            if ls.bad[l] != 0 {
                 continue;
-            }
-            if P::W > 1 {
-                P::set_lane(&mut fr.u_ff, l, cs.u_ff());
             }
             let overridden =
                 overrides && (0..fr.o1.len()).any(|i| P::get(&fr.o1[i], l).is_finite());
-            ls.general[l] = overridden || c.guard.resume_scale(&cs.guard) != 1.0;
+            ls.general[l] = overridden || ctrl.resume_scale(c, l) != 1.0;
             any_fast |= !ls.general[l];
-            let f0 = P::view_mut(&mut fr.f0, l, &mut ls.f0);
-            match c.feedback() {
-                Some(fb) => fb.free_output(a, &cs.fb, f0),
-                None => f0.fill(0.0),
-            }
-            P::scatter(&mut fr.f0, l, &ls.f0);
         }
         // 2-3. The loop solved on every lane at once; a lane off the common path on its own.
         if any_fast {
-            self.solve_all(a, fr, st.cs, overrides);
+            self.solve_all(a, fr, ctrl.states(), overrides);
         }
         for l in 0..P::W {
-            let cs = &mut st.cs[l];
             if ls.bad[l] != 0 {
                 continue;
             }
             if ls.general[l] {
                 ls.fixed.fill(false);
-                let scale = c.guard.resume_scale(&cs.guard);
-                self.solve_lane(a, cs, fr, ls, l, scale);
+                let scale = ctrl.resume_scale(c, l);
+                self.solve_lane(a, ctrl, fr, ls, l, scale);
             }
             let a1m = P::view(&fr.a1m, l, &mut ls.a1m);
-            ls.bad[l] = c.check_measurement(cs, a1m);
+            ls.bad[l] = ctrl.check_measurement(c, l, a1m);
         }
-        // 4. The update, or the bad-data policy's output and the plant's answer to it.
+        // 4. The bad-data policy's output and the plant's answer to it; the clamps, then the
+        // update of the lanes with good data.
         for l in 0..P::W {
-            let cs = &mut st.cs[l];
-            j[l] = if ls.bad[l] != 0 {
+            if ls.bad[l] != 0 {
                 let u = P::view_mut(&mut fr.plant_in[nk..], l, &mut ls.u);
-                let jl = c.hold(cs, ls.bad[l], u);
+                j[l] = ctrl.hold(c, l, ls.bad[l], u);
                 P::scatter(&mut fr.plant_in[nk..], l, &ls.u);
                 self.open_response(a, fr, ls, l);
-                jl
             } else {
-                self.good_lane(a, cs, fr, ls, l)
-            };
+                ls.saturated[l] = self.clamp_lane(a, ctrl, fr, ls, l);
+                ctrl.resumed(c, l);
+            }
+        }
+        ctrl.adapt(a, c, fr, ls, nk, j);
+        for l in 0..P::W {
+            if ls.bad[l] == 0 && ls.failed[l] {
+                // `u` is the policy's output now: the plant answers to it.
+                self.open_response(a, fr, ls, l);
+            }
         }
         // 5. The plant with [a0; taps; u], then [a0; u] into the delay lines.
         self.plant.update(a, st.plant, &fr.plant_in);
         self.lags.push(st.lags, &fr.a0, &fr.plant_in[nk..]);
     }
 
-    /// Steps 3-4 of a lane after a good `a1m`: limits, update, feedback bank.
+    /// Step 3's clamps of a lane with good data: fix the channels whose output exceeds its
+    /// limit at the limit, solve the loop again, and repeat until the set of fixed channels
+    /// and their values settle (the output `t` is then within limits on every free
+    /// channel). Bounded, as a pathological loop could cycle; the last solve stands.
+    /// Returns whether some channel is clamped.
     #[inline(always)]
-    fn good_lane<A: Arith>(
+    fn clamp_lane<A: Arith, C: Controllers<P>>(
         &self,
         a: A,
-        cs: &mut SelfTuningState,
+        ctrl: &C,
         fr: &mut Frames<P::V>,
         ls: &mut LaneScratch,
         l: usize,
-    ) -> f64 {
+    ) -> bool {
         let c = self.controller;
         let g = &c.guard;
-        let nk = self.n_known;
-        let scale = g.resume_scale(&cs.guard);
-        // Clamp: fix the channels whose output exceeds its limit at the limit, solve the
-        // loop again, and repeat until the set of fixed channels and their values settle
-        // (the output `t` is then within limits on every free channel). Bounded, as a
-        // pathological loop could cycle; the last solve stands.
         let mut saturated = false;
         if g.has_limits() {
+            let scale = ctrl.resume_scale(c, l);
             ls.fixed.fill(false);
             for _ in 0..2 * c.dims.n_act + 2 {
                 let mut changed = false;
@@ -380,26 +542,10 @@ impl<P: LoopPlant> Loop<'_, P> {
                     break;
                 }
                 saturated = ls.fixed.iter().any(|&f| f);
-                self.solve_lane(a, cs, fr, ls, l, scale);
+                self.solve_lane(a, ctrl, fr, ls, l, scale);
             }
         }
-        g.resumed(&mut cs.guard);
-        let j = {
-            let a1m = P::view(&fr.a1m, l, &mut ls.a1m);
-            let u = P::view_mut(&mut fr.plant_in[nk..], l, &mut ls.u);
-            c.adapt_with(a, cs, a1m, u, saturated)
-        };
-        P::scatter(&mut fr.plant_in[nk..], l, &ls.u);
-        if cs.guard.faults() & guard::flags::NONFINITE_OUTPUT != 0 {
-            // `u` is the policy's output now: the plant answers to it.
-            self.open_response(a, fr, ls, l);
-            return j;
-        }
-        if let Some(fb) = c.feedback() {
-            let a1m = P::view(&fr.a1m, l, &mut ls.a1m);
-            fb.cascade.update_interleaved_with(a, &mut cs.fb, a1m);
-        }
-        j
+        saturated
     }
 
     /// The loop of every lane with every actuator free, no override in effect and the
@@ -464,10 +610,10 @@ impl<P: LoopPlant> Loop<'_, P> {
     /// + (I - F) uc)`, `m0` the override where given, else `n1`, solved by elimination in
     /// place (a numerically singular system falls back to `a1 = ` the right-hand side).
     #[inline(never)]
-    fn solve_lane<A: Arith>(
+    fn solve_lane<A: Arith, C: Controllers<P>>(
         &self,
         a: A,
-        cs: &SelfTuningState,
+        ctrl: &C,
         fr: &mut Frames<P::V>,
         ls: &mut LaneScratch,
         l: usize,
@@ -490,8 +636,11 @@ impl<P: LoopPlant> Loop<'_, P> {
             fixed,
             uc,
             mat,
+            u_ff: u_ff_buf,
             ..
         } = ls;
+        let u_ff = ctrl.u_ff_lane(&fr.u_ff, l, u_ff_buf);
+        let u_from = ctrl.u_from(l);
         let n1 = P::view(&fr.n1, l, n1_buf);
         let o1 = P::view(&fr.o1, l, o1_buf);
         let y0 = P::view(&fr.y0, l, y0_buf);
@@ -501,20 +650,17 @@ impl<P: LoopPlant> Loop<'_, P> {
         let a1m = P::view_mut(&mut fr.a1m, l, a1m_buf);
         let t = P::view_mut(&mut fr.t, l, t_buf);
         let u = P::view_mut(&mut fr.plant_in[nk..], l, u_buf);
-        match fb {
-            Some(fb) => fb.free_output(a, &cs.fb, f0),
-            None => f0.fill(0.0),
-        }
+        ctrl.fb_free(a, c, l, f0);
         for (((m, f), n), o) in a1m.iter_mut().zip(f0.iter()).zip(n1).zip(o1) {
             *m = a.mul_add(d, if o.is_finite() { *o } else { *n }, *f);
         }
         let law = |a: A, m: &[f64], t: &mut [f64], u: &mut [f64]| {
-            t.copy_from_slice(cs.u_ff());
+            t.copy_from_slice(u_ff);
             if let Some(fb) = fb {
                 fb.neg_gain.add_mul(a, m, t);
             }
             if scale != 1.0 {
-                for (t, &from) in t.iter_mut().zip(&cs.guard.u_from) {
+                for (t, &from) in t.iter_mut().zip(u_from) {
                     *t = from + scale * (*t - from);
                 }
             }

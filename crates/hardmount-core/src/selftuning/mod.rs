@@ -141,6 +141,7 @@ pub mod mfxrls;
 pub mod spec;
 pub mod tapped_delay;
 pub mod update;
+mod value;
 
 use alloc::{vec, vec::Vec};
 
@@ -840,7 +841,7 @@ impl SelfTuningConfig {
 /// `dst = src` over the common length: no panic on a caller's wrong length (debug builds
 /// assert the lengths where the caller's slices come in).
 #[inline(always)]
-pub(crate) fn copy(dst: &mut [f64], src: &[f64]) {
+pub(crate) fn copy<T: Copy>(dst: &mut [T], src: &[T]) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d = *s;
     }
