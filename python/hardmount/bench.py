@@ -34,7 +34,7 @@ from .selftuning.design import design_self_tuning, discrete_plant
 from .selftuning.reference import ReferenceClosedLoop, ReferenceController
 from .selftuning.simulate import build_closed_loop, build_controller
 
-__all__ = ["run_bench", "minimum_macs", "numba_kernel", "format_table", "any_plant_speed", "rls_speed"]
+__all__ = ["run_bench", "minimum_macs", "numba_kernel", "format_table", "any_plant_speed", "rls_speed", "anc_speed"]
 
 
 def machine() -> dict:
@@ -255,6 +255,39 @@ def rls_speed(samples: int = 5_000, seed: int = 0) -> dict:
     return out
 
 
+def anc_speed(seconds: float = 2.0, seed: int = 0, repeats: int = 3) -> dict:
+    """The common active-noise case: SISO, a 200-tap tapped-delay basis, tuned by FxLMS and by
+    mfxrls (the delay-compensated filtered-reference RLS), around the nmp_beam example's
+    plant (hardmount.examples.any_plant, its delay on the plant's delay lines) at 800 Hz and
+    2 kHz: the closed loop's ns per sample (timed inside Rust, best of ``repeats``) and its
+    multiply-adds per sample, keyed "fxlms_800_hz" and so on. run_bench adds the time those
+    multiply-adds take at the machine's FMA peak and the ratio of the two."""
+    from .examples.any_plant import _setup, example_parameters
+    from .selftuning.entry import design as pick
+    from .spec import TappedDelay
+
+    out = {}
+    for fs in (800.0, 2000.0):
+        p = example_parameters()["nmp_beam"]
+        p2hat, plant, *_ = _setup("nmp_beam", {**p, "fs": fs})
+        for update in ("fxlms", "mfxrls"):
+            d = pick(p2hat, fs=fs, update=update, basis=TappedDelay(taps=200))
+            loop = build_closed_loop(d, plant)
+            a0 = np.random.default_rng(seed).standard_normal((d.n_ref, int(round(seconds * fs))))
+            wall = min(float(_core.bench_closed_loop(loop, a0, repeats=1)) for _ in range(max(1, repeats)))
+            out[f"{update}_{fs:.0f}_hz"] = {
+                "update": update, "fs": fs, "taps": 200, "n_weights": int(d.n_weights),
+                "sim_ns_per_sample": wall / a0.shape[1] * 1e9,
+                "macs_per_sample_closed_loop": int(loop.macs_per_sample()),
+                "realtime_factor": (a0.shape[1] / fs) / wall,
+            }
+    return out
+
+
+def _anc(b: _Run) -> dict:
+    return {"anc": anc_speed(seconds=min(2.0, max(0.25, b.controller_samples / 1e5)), seed=b.seed)}
+
+
 def _rls(b: _Run) -> dict:
     return {"rls": rls_speed(max(1000, b.controller_samples // 40), b.seed)}
 
@@ -343,7 +376,7 @@ def _macs_minimum(b: _Run) -> dict:
 # Each measurement adds its keys to the result, in this order.
 # The FMA peak last: measured first, 512-bit FMAs after idle ran at 40 % of the steady rate.
 MEASUREMENTS = (_controller_step, _closed_loop, _by_path, _one_bank, _lanes, _numpy_reference, _macs_minimum,
-                _any_plant, _rls, _kernel)
+                _any_plant, _rls, _anc, _kernel)
 
 
 def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
@@ -364,9 +397,15 @@ def run_bench(*, controller_samples: int = 200_000, sim_seconds: float = 40.0,
     # What no kernel of this multiply-add count can beat on this machine: one closed-loop
     # sample (a lane's, too) at the FMA peak, as a real-time factor.
     r["realtime_factor_at_fma_peak"] = (r["fma_peak_macs_per_ns"] * 1e9 / r["macs_per_sample_closed_loop"]) / design.fs
+    # The lanes run this loop per lane: their fraction of what the FMA peak allows it.
+    r["lanes_peak_fraction"] = r["lanes_realtime_factor_per_core"] / r["realtime_factor_at_fma_peak"]
+    for e in r.get("anc", {}).values():
+        e["peak_ns_per_sample"] = e["macs_per_sample_closed_loop"] / r["fma_peak_macs_per_ns"]
+        e["peak_ratio"] = e["sim_ns_per_sample"] / e["peak_ns_per_sample"]
     r["targets"] = {"controller_step_ns_median_max": 150.0, "sim_realtime_factor_min": 800.0,
                     "sim_realtime_factor_stretch": 2000.0, "numba_speed_ratio_min": 4.0,
-                    "lanes_realtime_factor_per_core_min": 4000.0, "sim_peak_ratio_max": 4.0}
+                    "lanes_realtime_factor_per_core_min": 4000.0, "sim_peak_ratio_max": 4.0,
+                    "lanes_peak_fraction_min": 0.5}
     return r
 
 
@@ -391,6 +430,8 @@ ROWS = (
      "{lanes_realtime_factor_per_core:.0f}x",
      "{lanes_form} form; plant-seconds per CPU second; target >= 4000x; at the FMA peak "
      "{realtime_factor_at_fma_peak:.0f}x"),
+    ("lanes_peak_fraction", "lanes / their FMA peak bound", "{lanes_peak_fraction:.2f}",
+     "fraction of the real time a lane of these multiply-adds reaches at the peak; target >= 0.5"),
     ("lanes_per_lane_realtime_factor_per_core", "the same lanes, each lane's controller on its own",
      "{lanes_per_lane_realtime_factor_per_core:.0f}x", "per_lane form (any controller), same run"),
     ("numpy_reference_ns_per_sample", "NumPy reference, ns per sample", "{numpy_reference_ns_per_sample:.0f} ns", ""),
@@ -419,6 +460,10 @@ def format_table(r: dict) -> str:
     for name, e in r.get("any_plant", {}).items():
         rows.append((f"{name} ({e['update']}, {e['basis']}), step median", f"{e['controller_step_ns_median']:.0f} ns",
                      f"{e['macs_per_sample']} multiply-adds, lower bound {e['macs_per_sample_minimum']}"))
+    for name, e in r.get("anc", {}).items():
+        rows.append((f"SISO {e['update']} 200 taps at {e['fs']:.0f} Hz, closed loop", f"{e['sim_ns_per_sample']:.0f} ns",
+                     f"{e['macs_per_sample_closed_loop']} multiply-adds, {e['peak_ns_per_sample']:.0f} ns at the FMA "
+                     f"peak ({e['peak_ratio']:.1f}x from it), {e['realtime_factor']:.0f}x real time"))
     for name, e in r.get("rls", {}).items():
         rows.append((f"mfxrls {name.replace('_', ' ')} ({e['n_weights']} weights), step median",
                      f"{e['controller_step_ns_median']:.0f} ns",
@@ -460,7 +505,8 @@ def missed_targets(r: dict) -> list[str]:
               ("closed loop real time", "sim_realtime_factor", lambda v: v >= t["sim_realtime_factor_min"]),
               ("distance from the FMA peak", "sim_peak_ratio", lambda v: v <= t["sim_peak_ratio_max"]),
               ("numba ratio", "numba_speed_ratio", lambda v: v >= t["numba_speed_ratio_min"]),
-              ("lanes", "lanes_realtime_factor_per_core", lambda v: v >= t["lanes_realtime_factor_per_core_min"]))
+              ("lanes", "lanes_realtime_factor_per_core", lambda v: v >= t["lanes_realtime_factor_per_core_min"]),
+              ("lanes' peak fraction", "lanes_peak_fraction", lambda v: v >= t.get("lanes_peak_fraction_min", 0.0)))
     return [name for name, key, ok in checks if t and key in r and not ok(r[key])]
 
 

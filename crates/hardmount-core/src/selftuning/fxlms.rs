@@ -8,9 +8,11 @@
 use alloc::{vec, vec::Vec};
 
 use super::spec::{Dims, SpecField, SpecKind};
-use super::update::{norm2, Update, UpdateCtx};
+use super::update::{norm2_with, Update, UpdateCtx};
+use crate::biquad::LANES;
 use crate::container::{Container, FormatError, Limit, Shape, Writer};
-use crate::{Cascade, ConfigError};
+use crate::simd::{Arith, Plain};
+use crate::{Cascade, ConfigError, SectionLanes};
 
 /// The secondary-path model, one cascade per element `S[s, j]` (sensor `s`, actuator `j`).
 #[derive(Debug, Clone, PartialEq)]
@@ -31,8 +33,9 @@ pub struct FxLmsSpec {
 /// States and scratch of [`FxLms`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct FxLmsState {
-    /// Per element, per regressor entry, the cascade's states.
-    z: Vec<[f64; 2]>,
+    /// Per element, its cascade's states over the regressor entries (interleaved,
+    /// [`Cascade::new_interleaved_state`]: the entries are the bank's channels).
+    z: Vec<SectionLanes>,
     /// Filtered reference `r[s, j, i] = S[s, j] psi_i` (`n_sens n_act n_regressor`).
     r: Vec<f64>,
     /// The error, `a1(k)`.
@@ -92,8 +95,14 @@ impl Update for FxLms {
     fn state_values(spec: &Self::Spec, ctx: UpdateCtx) -> u64 {
         let ns = ctx.dims.n_sens as u64;
         // Declared sizes may be huge: saturate, the limit check refuses the result.
-        let n = (ns * ctx.dims.n_act as u64).saturating_mul(ctx.n_regressor as u64);
-        n.saturating_mul(2 * spec.n_sections as u64 + 1)
+        let elements = ns * ctx.dims.n_act as u64;
+        let n = elements.saturating_mul(ctx.n_regressor as u64);
+        // the interleaved states pad the entries to whole groups of lanes
+        let padded =
+            elements.saturating_mul((ctx.n_regressor as u64).div_ceil(LANES as u64) * LANES as u64);
+        padded
+            .saturating_mul(2 * spec.n_sections as u64)
+            .saturating_add(n)
             .saturating_add(ns)
             .saturating_add(
                 ns.saturating_mul(ctx.dims.n_act as u64)
@@ -125,7 +134,11 @@ impl Update for FxLms {
         let n = self.sec.len() * ctx.n_regressor;
         let sections = self.sec.first().map_or(0, Cascade::len);
         FxLmsState {
-            z: vec![[0.0; 2]; n * sections],
+            z: self
+                .sec
+                .iter()
+                .flat_map(|c| c.new_interleaved_state(ctx.n_regressor))
+                .collect(),
             r: vec![0.0; n],
             e: vec![0.0; ctx.dims.n_sens],
             zv: vec![[0.0; 2]; self.sec.len() * sections],
@@ -136,7 +149,7 @@ impl Update for FxLms {
     }
 
     fn reset(s: &mut Self::State) {
-        s.z.fill([0.0; 2]);
+        s.z.fill(SectionLanes::ZERO);
         s.r.fill(0.0);
         s.e.fill(0.0);
         s.zv.fill([0.0; 2]);
@@ -150,23 +163,42 @@ impl Update for FxLms {
     /// `p = r^T r`.
     #[inline]
     fn measure(&self, st: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64) {
+        self.measure_with(Plain, st, psi, a1, w)
+    }
+
+    /// [`Self::measure`] with the arithmetic of a dispatched path: each element's bank runs
+    /// over the regressor entries as SIMD lanes ([`Cascade::process_interleaved_with`],
+    /// exactly [`Cascade::process`] per entry on the plain path).
+    #[inline(always)]
+    fn measure_with<A: Arith>(
+        &self,
+        a: A,
+        st: &mut Self::State,
+        psi: &[f64],
+        a1: &[f64],
+        w: &[f64],
+    ) -> (f64, f64) {
         let nr = psi.len();
         let sections = self.sec.first().map_or(0, Cascade::len);
+        let per = (nr.div_ceil(LANES) * sections).max(1);
         for ((s, z), r) in self
             .sec
             .iter()
-            .zip(st.z.chunks_exact_mut((nr * sections).max(1)))
+            .zip(st.z.chunks_exact_mut(per))
             .zip(st.r.chunks_exact_mut(nr.max(1)))
         {
-            s.process_lanes(z, psi, r);
+            s.process_interleaved_with(a, z, psi, r);
         }
         super::copy(&mut st.e, a1);
         if w.is_empty() {
-            return (super::dot(&st.e, &st.e), super::dot(&st.r, &st.r));
+            return (
+                super::dot_with(a, &st.e, &st.e),
+                super::dot_with(a, &st.r, &st.r),
+            );
         }
         let na = st.v.len();
         for (v, row) in st.v.iter_mut().zip(w.chunks_exact(nr.max(1))) {
-            *v = super::dot(row, psi);
+            *v = super::dot_with(a, row, psi);
         }
         for (s, d) in st.d.iter_mut().enumerate() {
             let mut y = 0.0;
@@ -178,7 +210,10 @@ impl Update for FxLms {
             }
             *d = a1[s] - y;
         }
-        (super::dot(&st.e, &st.e), super::dot(&st.r, &st.r))
+        (
+            super::dot_with(a, &st.e, &st.e),
+            super::dot_with(a, &st.r, &st.r),
+        )
     }
 
     #[inline(always)]
@@ -189,21 +224,33 @@ impl Update for FxLms {
     /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
     #[inline]
     fn update(&self, st: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
+        self.update_with(Plain, st, w, mu)
+    }
+
+    /// [`Self::update`] with the arithmetic of a dispatched path: one multiply-add per weight
+    /// and sensor, four weights at a time.
+    #[inline(always)]
+    fn update_with<A: Arith>(&self, a: A, st: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
         let na = self.sec.len() / st.e.len().max(1);
         let nr = w.len() / na.max(1);
         if nr == 0 {
             return 0.0;
         }
         for (s, &e) in st.e.iter().enumerate() {
-            let g = mu * e;
+            let g = -(mu * e);
             let rows = st.r[s * na * nr..(s + 1) * na * nr].chunks_exact(nr);
             for (wrow, rrow) in w.chunks_exact_mut(nr).zip(rows) {
-                for (w, &r) in wrow.iter_mut().zip(rrow) {
-                    *w -= g * r;
+                let (w4, w_tail) = wrow.as_chunks_mut::<4>();
+                let (r4, r_tail) = rrow.as_chunks::<4>();
+                for (w, r) in w4.iter_mut().zip(r4) {
+                    *w = a.mul_add_lanes([g; 4], *r, *w);
+                }
+                for (w, &r) in w_tail.iter_mut().zip(r_tail) {
+                    *w = a.mul_add(g, r, *w);
                 }
             }
         }
-        norm2(w)
+        norm2_with(a, w)
     }
 
     fn error<'s>(&self, st: &'s Self::State) -> &'s [f64] {

@@ -15,6 +15,7 @@ use super::fxlms::{FxLms, FxLmsSpec, FxLmsState};
 use super::spec::{Dims, SpecField, SpecKind};
 use super::update::{Update, UpdateCtx};
 use crate::container::{Container, FormatError, Writer};
+use crate::simd::{Arith, Plain};
 use crate::{Cascade, ConfigError};
 
 /// The outer inverse in the error and the inner factor on the regressor.
@@ -164,19 +165,38 @@ impl Update for Hybrid {
     /// `J = e^T e`, `p = r^T r`.
     #[inline]
     fn measure(&self, s: &mut Self::State, psi: &[f64], a1: &[f64], w: &[f64]) -> (f64, f64) {
-        let (j, _) = self.outer.measure(&mut s.outer, psi, a1, w);
+        self.measure_with(Plain, s, psi, a1, w)
+    }
+
+    /// [`Self::measure`] with the arithmetic of a dispatched path (FeLMS's and FxLMS's own).
+    #[inline(always)]
+    fn measure_with<A: Arith>(
+        &self,
+        a: A,
+        s: &mut Self::State,
+        psi: &[f64],
+        a1: &[f64],
+        w: &[f64],
+    ) -> (f64, f64) {
+        let (j, _) = self.outer.measure_with(a, &mut s.outer, psi, a1, w);
         let (phi, e) = (
             self.outer.filtered_regressor(&s.outer),
             self.outer.error(&s.outer),
         );
-        let (_, p) = self.inner.measure(&mut s.inner, phi, e, &[]);
+        let (_, p) = self.inner.measure_with(a, &mut s.inner, phi, e, &[]);
         (j, p)
     }
 
     /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
     #[inline]
     fn update(&self, s: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
-        self.inner.update(&mut s.inner, w, mu)
+        self.update_with(Plain, s, w, mu)
+    }
+
+    /// [`Self::update`] with the arithmetic of a dispatched path (FxLMS's).
+    #[inline(always)]
+    fn update_with<A: Arith>(&self, a: A, s: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
+        self.inner.update_with(a, &mut s.inner, w, mu)
     }
 
     fn error<'s>(&self, s: &'s Self::State) -> &'s [f64] {

@@ -23,8 +23,9 @@ use alloc::{vec, vec::Vec};
 
 use super::fxlms::{FxLms, FxLmsSpec, FxLmsState};
 use super::spec::{Dims, SpecField, SpecKind};
-use super::update::{norm2, Update, UpdateCtx};
+use super::update::{Update, UpdateCtx};
 use crate::container::{Container, FormatError, Writer};
+use crate::simd::{Arith, Plain};
 use crate::{Cascade, ConfigError};
 
 /// The secondary-path model and the RLS constants.
@@ -172,6 +173,19 @@ impl Update for MfxRls {
         self.sec.measure(&mut st.fx, psi, a1, w)
     }
 
+    /// [`Self::measure`] with the arithmetic of a dispatched path (FxLMS's).
+    #[inline(always)]
+    fn measure_with<A: Arith>(
+        &self,
+        a: A,
+        st: &mut Self::State,
+        psi: &[f64],
+        a1: &[f64],
+        w: &[f64],
+    ) -> (f64, f64) {
+        self.sec.measure_with(a, &mut st.fx, psi, a1, w)
+    }
+
     /// `J` over the reference's power `psi^T psi`, not over `p = r^T r` (which RLS's step
     /// does not use): a lightly damped `S` gives `r` the slowly fading envelope of its mode
     /// (seconds at 20 kHz for a 0.2 % mode), whose dips made `J / r^T r` rise a hundredfold
@@ -202,6 +216,15 @@ impl Update for MfxRls {
     /// The sequential rank-one RLS steps of the module docs, one per sensor.
     #[inline]
     fn update(&self, st: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
+        self.update_with(Plain, st, w, mu)
+    }
+
+    /// [`Self::update`] with the arithmetic of a dispatched path: `P r` four rows at a time
+    /// (each row's dot product in the order of `dot`, four rows' chains side by side) and
+    /// `P`'s rank-one step four entries at a time, both as whole-register multiply-adds. On
+    /// the plain path the same operations as one row and one entry at a time.
+    #[inline(always)]
+    fn update_with<A: Arith>(&self, a: A, st: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
         let n = w.len();
         if n == 0 {
             return 0.0;
@@ -211,11 +234,9 @@ impl Update for MfxRls {
         for (s, (&ds, es)) in d.iter().zip(e.iter_mut()).enumerate() {
             let r = &r_all[s * n..(s + 1) * n];
             let lambda = if s == 0 { self.forgetting } else { 1.0 };
-            *es = ds + super::dot(r, w);
-            for (ki, row) in k.iter_mut().zip(p.chunks_exact(n)) {
-                *ki = super::dot(row, r);
-            }
-            let alpha = lambda + super::dot(r, k);
+            *es = ds + super::dot_with(a, r, w);
+            mat_vec_rows(a, p, r, k);
+            let alpha = lambda + super::dot_with(a, r, k);
             if !(alpha > 0.0 && alpha.is_finite()) {
                 continue;
             }
@@ -224,10 +245,22 @@ impl Update for MfxRls {
                 *wi -= g * ki;
             }
             let (inv_a, inv_l) = (1.0 / alpha, 1.0 / lambda);
+            let (k4, k_tail) = k.as_chunks::<4>();
             for (row, &ki) in p.chunks_exact_mut(n).zip(k.iter()) {
-                let c = ki * inv_a;
-                for (pij, &kj) in row.iter_mut().zip(k.iter()) {
-                    *pij = (*pij - c * kj) * inv_l;
+                let c = -(ki * inv_a);
+                let (p4, p_tail) = row.as_chunks_mut::<4>();
+                if lambda == 1.0 {
+                    // (p - c k) * 1 is p - c k
+                    for (p, k) in p4.iter_mut().zip(k4) {
+                        *p = a.mul_add_lanes([c; 4], *k, *p);
+                    }
+                } else {
+                    for (p, k) in p4.iter_mut().zip(k4) {
+                        *p = a.mul_lanes(a.mul_add_lanes([c; 4], *k, *p), [inv_l; 4]);
+                    }
+                }
+                for (pij, &kj) in p_tail.iter_mut().zip(k_tail) {
+                    *pij = a.mul_add(c, kj, *pij) * inv_l;
                 }
             }
         }
@@ -237,7 +270,7 @@ impl Update for MfxRls {
             let scale = bound / trace;
             p.iter_mut().for_each(|v| *v *= scale);
         }
-        norm2(w)
+        super::update::norm2_with(a, w)
     }
 
     /// `P` back to `p0 I`: after the weights diverged, `P` is no measure of them.
@@ -259,6 +292,38 @@ impl Update for MfxRls {
         let (ns, n) = (ctx.dims.n_sens, ctx.n_weights());
         // FxLMS's filters, e and d, without its update; the RLS steps and the trace.
         self.sec.macs(ctx) - ns * (1 + n) + ns * (2 * n * n + 3 * n) + n
+    }
+}
+
+/// `k = P r` (`P` row-major, `k.len()` rows of `r.len()`): each row's dot product in the
+/// order of `dot_with` (four partial sums over chunks of four, then the tail), four rows at
+/// a time so that their chains of multiply-adds overlap (one row's chain alone waits on the
+/// multiply-add's latency at every chunk).
+#[inline(always)]
+fn mat_vec_rows<A: Arith>(a: A, p: &[f64], r: &[f64], k: &mut [f64]) {
+    let n = r.len();
+    let (r4, r_tail) = r.as_chunks::<4>();
+    let mut rows = p.chunks_exact(n);
+    let mut ks = k.chunks_exact_mut(4);
+    for k4 in &mut ks {
+        let m: [&[f64]; 4] = core::array::from_fn(|_| rows.next().unwrap_or(&[]));
+        let mut acc = [[0.0; 4]; 4];
+        for (j, rj) in r4.iter().enumerate() {
+            for (acc, row) in acc.iter_mut().zip(&m) {
+                let x = [row[4 * j], row[4 * j + 1], row[4 * j + 2], row[4 * j + 3]];
+                *acc = a.mul_add_lanes(x, *rj, *acc);
+            }
+        }
+        for ((k, acc), row) in k4.iter_mut().zip(&acc).zip(&m) {
+            let mut tail = 0.0;
+            for (x, y) in row[4 * r4.len()..].iter().zip(r_tail) {
+                tail = a.mul_add(*x, *y, tail);
+            }
+            *k = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
+        }
+    }
+    for (k, row) in ks.into_remainder().iter_mut().zip(rows) {
+        *k = super::dot_with(a, row, r);
     }
 }
 

@@ -210,13 +210,7 @@ impl UpdateAlgorithm {
     }
 }
 
-/// `||w||^2` with four partial sums.
-#[inline]
-pub(crate) fn norm2(w: &[f64]) -> f64 {
-    super::dot(w, w)
-}
-
-/// [`norm2`] with the arithmetic of a dispatched path.
+/// `||w||^2` with four partial sums, with the arithmetic of a dispatched path.
 #[inline(always)]
 pub(crate) fn norm2_with<A: Arith>(a: A, w: &[f64]) -> f64 {
     super::dot_with(a, w, w)

@@ -250,6 +250,74 @@ fn controller_step_paths_agree() {
     }
 }
 
+/// mfxrls's RLS step (`P r` four rows at a time, `P`'s rank-one step four entries at a
+/// time) on the dispatched path agrees with the plain one to rounding, with a regressor of
+/// 2 x 7 = 14 weights (rows and entries beyond the multiples of four included), and is
+/// bitwise the same on one path run twice. "To rounding" for a recursion that amplifies it:
+/// the RLS gain divides by `lambda + r^T P r`, so one rounding unit moves this run by far
+/// more than one unit; the tolerance is what one unit in `a0` does to the plain run itself,
+/// measured here, times 100, and that must stay small (1e-6 of the signal's size).
+#[test]
+fn rls_step_paths_agree() {
+    use super::fxlms::FxLmsSpec;
+    use super::mfxrls::MfxRlsSpec;
+    use super::tapped_delay::TappedDelaySpec;
+    use super::update::UpdateSpec;
+    let spec = ControllerSpec {
+        basis: super::basis::BasisSpec::TappedDelay(TappedDelaySpec { taps: 7 }),
+        update: UpdateSpec::MfxRls(MfxRlsSpec {
+            sec: FxLmsSpec {
+                n_sections: 1,
+                sec_sos: stable_sos(21, 4).into_iter().flatten().collect(),
+            },
+            forgetting: 0.995,
+            p0: 10.0,
+        }),
+        mu_bar: 1.0,
+        dims: Dims {
+            n_ref: 1,
+            ..mimo().spec().dims
+        },
+        ..mimo().spec()
+    };
+    let ctrl = SelfTuningConfig::new(&spec).unwrap();
+    assert_eq!(ctrl.n_weights(), 14);
+    let n = 3000;
+    let (a0, a1) = (test_noise(92, n), test_noise(93, 2 * n));
+    let nudged: Vec<f64> = a0.iter().map(|v| v.next_up()).collect();
+    let k = Steps {
+        c: &ctrl,
+        a0: &a0,
+        a1: &a1,
+    };
+    let ((u, j, w), (us, js, ws)) = both(k.clone());
+    let (un, jn, wn) = run_on(
+        KernelPath::Scalar,
+        Steps {
+            a0: &nudged,
+            ..k.clone()
+        },
+    );
+    for (what, got, plain, moved) in [
+        ("u", &u, &us, &un),
+        ("J", &j, &js, &jn),
+        ("W", &w, &ws, &wn),
+    ] {
+        let scale = plain.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+        let ulp_effect = plain
+            .iter()
+            .zip(moved)
+            .fold(0.0f64, |s, (x, y)| s.max((x - y).abs()));
+        assert!(
+            ulp_effect <= 1e-6 * scale,
+            "{what}: {ulp_effect:e} at {scale:e}"
+        );
+        assert_rel(got, plain, (100.0 * ulp_effect / scale).max(1e-12), what);
+    }
+    assert!(ws.iter().any(|&v| v.abs() > 1e-3), "the weights moved");
+    assert_eq!(run_on(detected(), k).1, j, "bitwise within a path");
+}
+
 #[derive(Clone)]
 struct Loop<'a> {
     cl: &'a ClosedLoopConfig,
