@@ -50,6 +50,14 @@ def test_bench_writes_json(tmp_path):
     assert r["lanes_realtime_factor_per_core"] == lanes["lanes_realtime_factor_per_core"]
     assert plant_seconds / r["lanes_realtime_factor_per_core"] > 0  # CPU seconds of the call
     assert r["lanes_form"] == "vector" and r["lanes_per_lane_realtime_factor_per_core"] > 0
+    # no loop beats the FMA peak for its multiply-adds
+    assert 0 < r["lanes_peak_fraction"] < 1
+    assert set(r["anc"]) == {f"{u}_{f}_hz" for u in ("fxlms", "mfxrls") for f in (800, 2000)}
+    for name, e in r["anc"].items():
+        assert e["taps"] == 200 and e["n_weights"] == 200, name
+        assert e["peak_ratio"] > 1 and e["macs_per_sample_closed_loop"] > 2 * 200, name
+        assert e["sim_ns_per_sample"] == pytest.approx(e["peak_ratio"] * e["peak_ns_per_sample"], rel=1e-12)
+        assert f"SISO {e['update']} 200 taps at {e['fs']:.0f} Hz" in proc.stdout
     assert "each lane's controller on its own" in proc.stdout
     for name, e in r["any_plant"].items():
         assert e["macs_per_sample"] >= e["macs_per_sample_minimum"] > 0, name
