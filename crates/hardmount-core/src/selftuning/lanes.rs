@@ -753,7 +753,22 @@ impl<const L: usize> LanesConfig<L> {
             LanesForm::Vector => Some(felms::VectorFeLms::new(controller)?),
             LanesForm::PerLane => None,
         };
-        Limits::DEFAULT.check_arg(Limit::Lanes, "plants", plants.len() as u64)?;
+        let limits = Limits::DEFAULT;
+        limits.check_arg(Limit::Lanes, "plants", plants.len() as u64)?;
+        // Every lane holds a controller's state: all of them within max_values, before any
+        // is made (a large RLS controller's is N^2 per lane).
+        let per_lane =
+            controller
+                .spec()
+                .state_values(&limits)
+                .map_err(|_| ConfigError::TooLarge {
+                    what: "the controller's state",
+                    got: u64::MAX,
+                    limit: Limit::StateValues,
+                    max: limits.max_state_values,
+                })?;
+        let padded = (plants.len() as u64).div_ceil(L as u64) * L as u64;
+        limits.check_values("the lanes' controller states", &[&[padded, per_lane]])?;
         let c = controller.config();
         let (nr, ns, na) = (c.n_ref(), c.n_sens(), c.n_act());
         let lags = InputLags::new(nr + na, lags)?;

@@ -322,6 +322,15 @@ impl ControllerSpec {
     /// Refuse a spec whose run-time state would exceed `limits.max_state_values` (the
     /// weights, their snapshots, every filter state and scratch vector).
     pub fn check_state_size(&self, limits: &Limits) -> Result<(), FormatError> {
+        let total = self.state_values(limits)?;
+        limits.check(Limit::StateValues, "controller state", total)?;
+        Ok(())
+    }
+
+    /// The run-time state values of one controller of this spec, an upper bound from the
+    /// declared sizes (saturating), for [`Self::check_state_size`] and for the lanes, which
+    /// hold one per lane.
+    pub fn state_values(&self, limits: &Limits) -> Result<u64, FormatError> {
         let d = self.dims;
         let n_regressor = limits.check(
             Limit::StateValues,
@@ -333,13 +342,11 @@ impl ControllerSpec {
             dims: d,
             n_regressor: n_regressor as usize,
         };
-        let total = self
+        Ok(self
             .basis
             .state_values(d)
             .saturating_add(self.update.state_values(ctx))
-            .saturating_add(weights.saturating_mul(5));
-        limits.check(Limit::StateValues, "controller state", total)?;
-        Ok(())
+            .saturating_add(weights.saturating_mul(5)))
     }
 
     /// Write the spec's entries. The basis and update names are written only when they

@@ -564,6 +564,39 @@ fn sizes_beyond_the_limits_are_refused() {
         Err(e) => too_large(e, "plants", Limit::Lanes),
         Ok(_) => panic!("{} lanes built", many.len()),
     }
+    // Lanes of a large RLS controller (about 1.05 Mi state values each, its P): every lane's
+    // state together beyond max_values, refused before any lane's is made.
+    let rls = {
+        use super::basis::BasisSpec;
+        use super::fxlms::FxLmsSpec;
+        use super::mfxrls::MfxRlsSpec;
+        use super::tapped_delay::TappedDelaySpec;
+        use super::update::UpdateSpec;
+        let spec = ControllerSpec {
+            basis: BasisSpec::TappedDelay(TappedDelaySpec { taps: 170 }),
+            update: UpdateSpec::MfxRls(MfxRlsSpec {
+                sec: FxLmsSpec {
+                    n_sections: 1,
+                    sec_sos: stable_sos(21, 4).into_iter().flatten().collect(),
+                },
+                forgetting: 0.999,
+                p0: 10.0,
+            }),
+            mu_bar: 1.0,
+            ..mimo().spec()
+        };
+        Controller::new(spec, GuardConfig::default(), None, None).unwrap()
+    };
+    let per_lane = rls.spec().state_values(&l).unwrap();
+    assert!(
+        per_lane > 1 << 20 && per_lane < l.max_state_values,
+        "{per_lane}"
+    );
+    let fits = (l.max_values / per_lane) as usize / 4 * 4;
+    match LanesConfig::<4>::new(&rls, &many[..fits + 1]) {
+        Err(e) => too_large(e, "the lanes' controller states", Limit::Values),
+        Ok(_) => panic!("{} lanes of {per_lane} state values built", fits + 1),
+    }
     let k = 3;
     let lanes = LanesConfig::<4>::new(&ctl, &many[..k]).unwrap();
     let nw = lanes.n_weights();
