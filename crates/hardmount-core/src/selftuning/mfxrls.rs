@@ -303,20 +303,22 @@ impl Update for MfxRls {
 fn mat_vec_rows<A: Arith>(a: A, p: &[f64], r: &[f64], k: &mut [f64]) {
     let n = r.len();
     let (r4, r_tail) = r.as_chunks::<4>();
+    let len = r4.len();
     let mut rows = p.chunks_exact(n);
     let mut ks = k.chunks_exact_mut(4);
     for k4 in &mut ks {
         let m: [&[f64]; 4] = core::array::from_fn(|_| rows.next().unwrap_or(&[]));
+        // Each row's chunks, cut to the regressor's: no bounds check in the loop below.
+        let m4: [&[[f64; 4]]; 4] = core::array::from_fn(|i| &m[i].as_chunks::<4>().0[..len]);
         let mut acc = [[0.0; 4]; 4];
         for (j, rj) in r4.iter().enumerate() {
-            for (acc, row) in acc.iter_mut().zip(&m) {
-                let x = [row[4 * j], row[4 * j + 1], row[4 * j + 2], row[4 * j + 3]];
-                *acc = a.mul_add_lanes(x, *rj, *acc);
+            for (acc, row) in acc.iter_mut().zip(&m4) {
+                *acc = a.mul_add_lanes(row[j], *rj, *acc);
             }
         }
         for ((k, acc), row) in k4.iter_mut().zip(&acc).zip(&m) {
             let mut tail = 0.0;
-            for (x, y) in row[4 * r4.len()..].iter().zip(r_tail) {
+            for (x, y) in row[4 * len..].iter().zip(r_tail) {
                 tail = a.mul_add(*x, *y, tail);
             }
             *k = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
