@@ -43,7 +43,7 @@ KERNEL_TESTS = tests/test_kernel_paths.py tests/test_selftuning_sim.py tests/tes
 	tests/test_fxlms.py tests/test_guard_rails.py
 
 test-kernel-paths:
-	cargo test -p hardmount-core
+	cargo test -p hardmount-core --features simd
 	paths="$$($(PYTHON) tests/kernel_paths.py)" && test -n "$$paths" && for path in $$paths; do \
 		echo "kernel path $$path:"; \
 		HARDMOUNT_TEST_KERNEL_PATH=$$path $(PYTHON) -m pytest -q $(KERNEL_TESTS) || exit 1; \
