@@ -130,6 +130,29 @@ fn mimo() -> Owned {
     }
 }
 
+/// A secondary path for [`mimo`]'s sizes: one stable section per sensor and actuator pair.
+fn mimo_sec() -> fxlms::FxLmsSpec {
+    fxlms::FxLmsSpec {
+        n_sections: 1,
+        sec_sos: stable_sos(21, 4).into_iter().flatten().collect(),
+    }
+}
+
+/// [`mimo`]'s sizes tuned by mfxrls (`p0` 10, the plain RLS step) through [`mimo_sec`] on a
+/// delay line of `taps` taps per reference channel.
+fn mimo_rls(taps: u64, forgetting: f64) -> ControllerSpec {
+    ControllerSpec {
+        basis: basis::BasisSpec::TappedDelay(tapped_delay::TappedDelaySpec { taps }),
+        update: update::UpdateSpec::MfxRls(mfxrls::MfxRlsSpec {
+            sec: mimo_sec(),
+            forgetting,
+            p0: 10.0,
+        }),
+        mu_bar: 1.0,
+        ..mimo().spec()
+    }
+}
+
 /// A stable plant `[a0 (3); u (2)] -> a1 (2)` with 6 states and nonzero `D_u`.
 fn mimo_plant() -> [Vec<f64>; 4] {
     let (n, p, q) = (6, 5, 2);

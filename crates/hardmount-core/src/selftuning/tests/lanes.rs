@@ -419,22 +419,16 @@ fn guard_paths_per_lane_match() {
 #[test]
 fn every_basis_and_update_runs_in_lanes_as_its_single_loop() {
     use super::basis::BasisSpec;
-    use super::fxlms::FxLmsSpec;
     use super::hybrid::HybridSpec;
     use super::kautz::KautzSpec;
     use super::laguerre::LaguerreSpec;
-    use super::mfxrls::MfxRlsSpec;
     use super::tapped_delay::TappedDelaySpec;
     use super::update::UpdateSpec;
     let base = mimo().spec();
     let UpdateSpec::FeLms(felms) = &base.update else {
         unreachable!()
     };
-    // S: one section per sensor and actuator pair (n_sens x n_act = 4).
-    let sec = FxLmsSpec {
-        n_sections: 1,
-        sec_sos: stable_sos(21, 4).into_iter().flatten().collect(),
-    };
+    let sec = mimo_sec();
     let bases = [
         base.basis.clone(),
         BasisSpec::TappedDelay(TappedDelaySpec { taps: 6 }),
@@ -453,11 +447,7 @@ fn every_basis_and_update_runs_in_lanes_as_its_single_loop() {
             outer: felms.clone(),
             inner: sec.clone(),
         }),
-        UpdateSpec::MfxRls(MfxRlsSpec {
-            sec,
-            forgetting: 0.999,
-            p0: 10.0,
-        }),
+        mimo_rls(6, 0.999).update,
     ];
     let mut ran = 0;
     for (bi, basis) in bases.iter().enumerate() {
@@ -566,27 +556,7 @@ fn sizes_beyond_the_limits_are_refused() {
     }
     // Lanes of a large RLS controller (about 1.05 Mi state values each, its P): every lane's
     // state together beyond max_values, refused before any lane's is made.
-    let rls = {
-        use super::basis::BasisSpec;
-        use super::fxlms::FxLmsSpec;
-        use super::mfxrls::MfxRlsSpec;
-        use super::tapped_delay::TappedDelaySpec;
-        use super::update::UpdateSpec;
-        let spec = ControllerSpec {
-            basis: BasisSpec::TappedDelay(TappedDelaySpec { taps: 170 }),
-            update: UpdateSpec::MfxRls(MfxRlsSpec {
-                sec: FxLmsSpec {
-                    n_sections: 1,
-                    sec_sos: stable_sos(21, 4).into_iter().flatten().collect(),
-                },
-                forgetting: 0.999,
-                p0: 10.0,
-            }),
-            mu_bar: 1.0,
-            ..mimo().spec()
-        };
-        Controller::new(spec, GuardConfig::default(), None, None).unwrap()
-    };
+    let rls = Controller::new(mimo_rls(170, 0.999), GuardConfig::default(), None, None).unwrap();
     let per_lane = rls.spec().state_values(&l).unwrap();
     assert!(
         per_lane > 1 << 20 && per_lane < l.max_state_values,

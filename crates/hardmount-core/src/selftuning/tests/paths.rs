@@ -259,27 +259,8 @@ fn controller_step_paths_agree() {
 /// measured here, times 100, and that must stay small (1e-6 of the signal's size).
 #[test]
 fn rls_step_paths_agree() {
-    use super::fxlms::FxLmsSpec;
-    use super::mfxrls::MfxRlsSpec;
-    use super::tapped_delay::TappedDelaySpec;
-    use super::update::UpdateSpec;
-    let spec = ControllerSpec {
-        basis: super::basis::BasisSpec::TappedDelay(TappedDelaySpec { taps: 7 }),
-        update: UpdateSpec::MfxRls(MfxRlsSpec {
-            sec: FxLmsSpec {
-                n_sections: 1,
-                sec_sos: stable_sos(21, 4).into_iter().flatten().collect(),
-            },
-            forgetting: 0.995,
-            p0: 10.0,
-        }),
-        mu_bar: 1.0,
-        dims: Dims {
-            n_ref: 1,
-            ..mimo().spec().dims
-        },
-        ..mimo().spec()
-    };
+    let mut spec = mimo_rls(7, 0.995);
+    spec.dims.n_ref = 1;
     let ctrl = SelfTuningConfig::new(&spec).unwrap();
     assert_eq!(ctrl.n_weights(), 14);
     let n = 3000;
