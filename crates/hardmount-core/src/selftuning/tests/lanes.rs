@@ -59,6 +59,7 @@ fn controller(guard: GuardConfig, w0: Option<&[f64]>) -> Controller {
 }
 
 /// The single loop of lane `i`: its plant, the signals of its seed, J and the snapshots.
+#[allow(clippy::too_many_arguments)]
 fn single(
     ctl: &Controller,
     plant: &[Vec<f64>; 4],
@@ -67,6 +68,7 @@ fn single(
     sigmas: [f64; 3],
     n: usize,
     dec: usize,
+    nudge: bool,
 ) -> (Vec<f64>, Vec<f64>, u32) {
     let cl =
         ClosedLoopConfig::with_lags(ctl.config().clone(), matrices(plant, n_states(plant)), lags)
@@ -76,6 +78,9 @@ fn single(
     let mut ex = LoopExcitation::new(c.n_ref(), c.n_sens(), sigmas, seed, None).unwrap();
     let mut a0 = vec![0.0; c.n_ref() * n];
     ex.a0.fill(&mut a0, n).unwrap();
+    if nudge {
+        a0.iter_mut().for_each(|v| *v = v.next_up());
+    }
     let noise = |e: &mut Option<crate::excitation::Excitation>, ch: usize| {
         e.as_mut().map(|e| {
             let mut x = vec![0.0; ch * n];
@@ -100,17 +105,31 @@ fn single(
     (j, w, st.controller().faults_latched())
 }
 
-/// Within 1e-12 of the series' own scale. The lanes run the single loop's algorithm in plain
-/// `a * b + c`, but not the order of additions of its kernel path (FMA, panel sums in two
-/// accumulators), and one rounding unit in a0 moves J and W by about 1e-12 relative: a weight
-/// crossing zero is therefore compared against the size of the weights, not its own.
-fn close(a: &[f64], b: &[f64], what: &str) {
+/// Within what one rounding unit does, against the series' own scale. The lanes run the
+/// single loop's algorithm, but not the order of additions of its plant's kernels (panel sums
+/// in two accumulators), so they differ from it as a loop whose input moved by rounding
+/// does: the tolerance is 100 times what one unit in a0 does to the single loop itself
+/// (`moved`: that run; `b` itself for the fixed 1e-12 of a plain loop across kernel paths),
+/// measured, or 1e-12 of the scale where that is larger; and it must
+/// stay at rounding level, 1e-6 of the scale (a clamp or an RLS recursion amplifies one unit
+/// far more than a plain loop, 1e-14 or so). A weight crossing zero is compared against the
+/// size of the weights, not its own.
+fn close(a: &[f64], b: &[f64], moved: &[f64], what: &str) {
     assert_eq!(a.len(), b.len(), "{what}");
     let scale = a.iter().chain(b).fold(1e-300_f64, |m, x| m.max(x.abs()));
+    let ulp_effect = b
+        .iter()
+        .zip(moved)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    assert!(
+        ulp_effect <= 1e-6 * scale,
+        "{what}: one unit in a0 moves it by {ulp_effect:e}"
+    );
+    let tol = (100.0 * ulp_effect).max(1e-12 * scale);
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
         assert!(
-            (x - y).abs() <= 1e-12 * scale,
-            "{what}[{i}]: {x} vs {y} (scale {scale})"
+            (x - y).abs() <= tol,
+            "{what}[{i}]: {x} vs {y} (scale {scale}, tolerance {tol:e})"
         );
     }
 }
@@ -159,9 +178,12 @@ fn check_plants<const L: usize>(
     let views: Vec<_> = plants.iter().map(|p| matrices(p, n_states(p))).collect();
     let seeds: Vec<u64> = (0..k as u64).map(|i| 1000 + 17 * i).collect();
     let dec = 8;
-    let singles: Vec<_> = (0..k)
-        .map(|i| single(ctl, &plants[i], lags, seeds[i], sigmas, n, dec))
-        .collect();
+    let run = |nudge: bool| -> Vec<_> {
+        (0..k)
+            .map(|i| single(ctl, &plants[i], lags, seeds[i], sigmas, n, dec, nudge))
+            .collect()
+    };
+    let (singles, nudged) = (run(false), run(true));
     // Every form that runs this controller: the paper's also runs per lane.
     let forms: &[LanesForm] = match LanesForm::best(ctl) {
         LanesForm::Vector => &[LanesForm::Vector, LanesForm::PerLane],
@@ -186,12 +208,13 @@ fn check_plants<const L: usize>(
             }
         }
         let name = form.name();
-        for (i, (js, ws, faults)) in singles.iter().enumerate() {
-            close(&j[i], js, &format!("{name} lane {i} J"));
-            close(&w[i], ws, &format!("{name} lane {i} w_hist"));
+        for (i, ((js, ws, faults), (jm, wm, _))) in singles.iter().zip(&nudged).enumerate() {
+            close(&j[i], js, jm, &format!("{name} lane {i} J"));
+            close(&w[i], ws, wm, &format!("{name} lane {i} w_hist"));
             close(
                 &lanes.weights(&st, i),
                 &ws[ws.len() - nw..],
+                &wm[wm.len() - nw..],
                 &format!("{name} lane {i} w"),
             );
             assert_eq!(
@@ -285,8 +308,8 @@ fn chained_lanes_are_their_single_loops() {
         (j, w)
     };
     let ((js, ws), (jd, wd)) = (run(KernelPath::Scalar), run(detected()));
-    close(&jd, &js, "J across paths");
-    close(&wd, &ws, "w across paths");
+    close(&jd, &js, &js, "J across paths");
+    close(&wd, &ws, &ws, "w across paths");
 }
 
 #[test]
@@ -300,7 +323,7 @@ fn lanes_with_delay_lines_are_their_single_loops() {
     assert!(faults.iter().all(|&f| f == 0), "{faults:?}");
     check_lagged::<LANES>(&ctl, 3, [1.0, 0.0, 0.0], 2000, 1, &lags);
     let plant = lagged(0, lags.len() / 2);
-    let with = single(&ctl, &plant, &lags, 1000, [1.0, 0.0, 0.0], 500, 8).0;
+    let with = single(&ctl, &plant, &lags, 1000, [1.0, 0.0, 0.0], 500, 8, false).0;
     let shifted = single(
         &ctl,
         &plant,
@@ -309,6 +332,7 @@ fn lanes_with_delay_lines_are_their_single_loops() {
         [1.0, 0.0, 0.0],
         500,
         8,
+        false,
     )
     .0;
     assert!(with
@@ -338,8 +362,8 @@ fn lanes_agree_across_kernel_paths() {
     };
     let (js, ws) = run(KernelPath::Scalar);
     let (jd, wd) = run(detected());
-    close(&jd, &js, "J across paths");
-    close(&wd, &ws, "w across paths");
+    close(&jd, &js, &js, "J across paths");
+    close(&wd, &ws, &ws, "w across paths");
     assert_eq!(run(detected()), (jd, wd), "bitwise within a path");
     if detected() != KernelPath::Scalar {
         assert_ne!(js, run(detected()).0, "the dispatched path is not fused");
