@@ -7,7 +7,8 @@
 use std::hint::black_box;
 
 use hardmount_core::selftuning::{
-    basis::BasisSpec, felms::FeLmsSpec, generalized_fir::GeneralizedFirSpec, update::UpdateSpec,
+    basis::BasisSpec, felms::FeLmsSpec, fxlms::FxLmsSpec, generalized_fir::GeneralizedFirSpec,
+    tapped_delay::TappedDelaySpec, update::UpdateSpec,
 };
 use hardmount_core::{
     ClosedLoopConfig, ControllerSpec, Dims, FeedbackSpec, Matrices, SelfTuningConfig, SsMatrices,
@@ -132,14 +133,62 @@ fn setup() -> (SelfTuningConfig, ClosedLoopConfig) {
     (ctrl, cl)
 }
 
+/// The common active-noise controller: SISO FxLMS on a 200-tap delay line with a
+/// 5-section secondary path, in the short form (each channel's newest entry filtered, the
+/// rest shifted: what `SelfTuningConfig::new` builds) or filtering every entry.
+fn anc(per_entry: bool) -> SelfTuningConfig {
+    let mut rng = Rng::new(0xa2c);
+    let spec = ControllerSpec {
+        dims: Dims {
+            n_ref: 1,
+            n_sens: 1,
+            n_act: 1,
+        },
+        basis: BasisSpec::TappedDelay(TappedDelaySpec { taps: 200 }),
+        update: UpdateSpec::FxLms(FxLmsSpec {
+            n_sections: 5,
+            sec_sos: rng.sos(5).into_iter().flatten().collect(),
+        }),
+        feedback: None,
+        mu_bar: 1e-3,
+        eps: 1e-3,
+    };
+    let build = if per_entry {
+        SelfTuningConfig::new_per_entry
+    } else {
+        SelfTuningConfig::new
+    };
+    build(&spec).expect("synthetic controller is valid")
+}
+
 fn main() {
     let (ctrl, cl) = setup();
     println!(
-        "multiply-adds per sample: controller step {}, closed loop {} (48-state plant)",
+        "multiply-adds per sample: controller step {}, closed loop {} (48-state plant); \
+         200-tap SISO FxLMS step {} (every entry filtered: {})",
         ctrl.macs_per_sample(),
-        cl.macs_per_sample()
+        cl.macs_per_sample(),
+        anc(false).macs_per_sample(),
+        anc(true).macs_per_sample()
     );
     divan::main();
+}
+
+/// The 200-tap SISO FxLMS step, the delay line's short form (`false`) and every entry
+/// filtered (`true`) side by side.
+#[divan::bench(args = [false, true])]
+fn anc_fxlms_200_taps_step(bencher: divan::Bencher, per_entry: bool) {
+    let ctrl = anc(per_entry);
+    let mut st = ctrl.new_state();
+    let mut rng = Rng::new(9);
+    let inputs = rng.vec(2 * 4096, 1e-3);
+    let mut u = [0.0; 1];
+    let mut k = 0;
+    bencher.bench_local(|| {
+        let x = &inputs[2 * (k % 4096)..][..2];
+        k += 1;
+        black_box(ctrl.step(&mut st, black_box(&x[..1]), black_box(&x[1..]), &mut u))
+    });
 }
 
 /// One controller step (6x6, n = 5) on fresh noise inputs.

@@ -258,6 +258,9 @@ class _Update:
     def on_rollback(self):
         """`Update::on_rollback`: nothing to forget."""
 
+    def held(self, psi):
+        """`Update::held`: a sample with bad a1 after psi(k) was formed; nothing to run."""
+
     def normalized(self, j, mu, psi):
         """The guard's normalized cost, J mu_bar / (eps + p) (mu is eq. (45)'s step)."""
         return j * mu
@@ -351,12 +354,16 @@ class FilteredReferenceLms(_Update):
         """`d = a1 - S (W psi)`: the estimate of a1 without feedforward."""
         return self.d
 
-    def measure(self, psi, a1, W=None):
-        """`r = S psi`, `e = a1` and, given W (not for the hybrid's inner factor),
-        `d = a1 - S (W psi)`."""
+    def held(self, psi):
+        """`Update::held`: the filtered reference takes psi(k), so that r stays S psi."""
         for s, row in enumerate(self.banks):
             for j, bank in enumerate(row):
                 self.r[s, j] = bank.step(psi)
+
+    def measure(self, psi, a1, W=None):
+        """`r = S psi`, `e = a1` and, given W (not for the hybrid's inner factor),
+        `d = a1 - S (W psi)`."""
+        self.held(psi)
         self.e = np.array(a1, dtype=float)
         if W is not None:
             v = W @ psi
@@ -410,6 +417,9 @@ class DelayCompensatedRls(_Update):
 
     def on_rollback(self):
         self.P = self.p0 * np.eye(self.n)
+
+    def held(self, psi):
+        self.fx.held(psi)
 
     def update(self, W, mu):
         w = W.ravel()
@@ -1033,6 +1043,8 @@ class ReferenceController:
         without feedforward was within it is the controller's doing: a runaway as well."""
         g = self.guard
         bits = g.check_input(a1, 1)
+        if bits:
+            self.lms.held(self.psi)
         w = self.W.ravel()
         if bits & OUT_OF_RANGE and self.adapting and g.off_in_range:
             raised = g.runaway(w)

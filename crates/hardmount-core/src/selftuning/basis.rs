@@ -43,6 +43,13 @@ pub trait Basis: Sized + Clone + core::fmt::Debug + PartialEq {
     fn output(&self, state: &mut Self::State, w: &[f64], psi: &[f64], u_ff: &mut [f64]);
     /// Multiply-adds of `regressor` and `output` per sample.
     fn macs(&self, dims: Dims) -> usize;
+    /// `Some(L)` when `psi` is a tapped delay line of `L` taps per reference channel:
+    /// `psi[c L + i](k) = psi[c L + i - 1](k - 1)` for `i >= 1`, and zero before the first
+    /// sample and after a reset ([`super::update::UpdateCtx::delay_line`]). By default none.
+    #[inline(always)]
+    fn delay_line(&self) -> Option<usize> {
+        None
+    }
     /// [`Self::regressor`] with the arithmetic `a` of a dispatched path ([`crate::simd`]);
     /// by default the plain one.
     #[inline(always)]
@@ -90,6 +97,11 @@ impl FeedforwardBasis {
     /// Length of `psi`.
     pub fn n_regressor(&self, dims: Dims) -> usize {
         each_basis!(self, b => b.n_regressor(dims))
+    }
+
+    /// Taps per channel if `psi` is a tapped delay line ([`Basis::delay_line`]).
+    pub fn delay_line(&self) -> Option<usize> {
+        each_basis!(self, b => b.delay_line())
     }
 
     #[inline(always)]

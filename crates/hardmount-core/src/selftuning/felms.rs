@@ -654,6 +654,7 @@ pub(crate) mod tests {
                 n_act: na,
             },
             n_regressor: nr,
+            delay_line: None,
         };
         let spec = FeLmsSpec {
             n_sos: sections(1, 2),

@@ -19,6 +19,10 @@ use crate::{Cascade, ConfigError, SectionLanes};
 pub struct FxLms {
     /// `S[s, j]` at index `s n_act + j`.
     pub(crate) sec: Vec<Cascade>,
+    /// Taps per reference channel when `psi` is a tapped delay line
+    /// ([`UpdateCtx::delay_line`]): `r[s, j, c L + i](k) = r[s, j, c L + i - 1](k - 1)`, so
+    /// only each channel's newest entry is filtered and the rest shift by one.
+    taps: Option<usize>,
 }
 
 /// The coefficients of [`FxLms`] as a file holds them.
@@ -34,8 +38,13 @@ pub struct FxLmsSpec {
 #[derive(Debug, Clone, PartialEq)]
 pub struct FxLmsState {
     /// Per element, its cascade's states over the regressor entries (interleaved,
-    /// [`Cascade::new_interleaved_state`]: the entries are the bank's channels).
+    /// [`Cascade::new_interleaved_state`]: the entries are the bank's channels), or on a
+    /// delay line over each reference channel's newest entry.
     z: Vec<SectionLanes>,
+    /// On a delay line: each channel's newest entry and its filtered value (scratch,
+    /// `n_ref`); empty otherwise.
+    newest: Vec<f64>,
+    newest_r: Vec<f64>,
     /// Filtered reference `r[s, j, i] = S[s, j] psi_i` (`n_sens n_act n_regressor`).
     r: Vec<f64>,
     /// The error, `a1(k)`.
@@ -54,6 +63,40 @@ impl FxLms {
     /// The secondary-path elements, `S[s, j]` at `s n_act + j`.
     pub fn secondary_path(&self) -> &[Cascade] {
         &self.sec
+    }
+
+    /// Regressor entries each element's cascade filters per sample: every entry, or on a
+    /// delay line each channel's newest.
+    fn filtered_channels(&self, n_regressor: usize) -> usize {
+        self.taps.map_or(n_regressor, |l| n_regressor / l)
+    }
+
+    /// `r[s, j, :] = S[s, j] psi(k)`: every entry through the element's bank, or on a delay
+    /// line each channel's newest entry through it and the older ones moved up by one
+    /// (exactly what filtering them gives: the same inputs one sample later, from zero).
+    #[inline(always)]
+    fn filter_regressor<A: Arith>(&self, a: A, st: &mut FxLmsState, psi: &[f64]) {
+        let nr = psi.len();
+        let sections = self.sec.first().map_or(0, Cascade::len);
+        let rows = st.r.chunks_exact_mut(nr.max(1));
+        let Some(l) = self.taps else {
+            let per = (nr.div_ceil(LANES) * sections).max(1);
+            for ((s, z), r) in self.sec.iter().zip(st.z.chunks_exact_mut(per)).zip(rows) {
+                s.process_interleaved_with(a, z, psi, r);
+            }
+            return;
+        };
+        for (x, line) in st.newest.iter_mut().zip(psi.chunks_exact(l)) {
+            *x = line[0];
+        }
+        let per = (st.newest.len().div_ceil(LANES) * sections).max(1);
+        for ((s, z), r) in self.sec.iter().zip(st.z.chunks_exact_mut(per)).zip(rows) {
+            s.process_interleaved_with(a, z, &st.newest, &mut st.newest_r);
+            for (line, &y) in r.chunks_exact_mut(l).zip(&st.newest_r) {
+                line.copy_within(..l - 1, 1);
+                line[0] = y;
+            }
+        }
     }
 }
 
@@ -127,18 +170,26 @@ impl Update for FxLms {
                 super::stable_cascade("sec_sos", &rows[k * spec.n_sections..][..spec.n_sections])
             })
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self { sec })
+        // A delay line of L taps holds n_regressor / L channels.
+        let taps = ctx
+            .delay_line
+            .filter(|&l| l > 0 && ctx.n_regressor.is_multiple_of(l));
+        Ok(Self { sec, taps })
     }
 
     fn new_state(&self, ctx: UpdateCtx) -> Self::State {
         let n = self.sec.len() * ctx.n_regressor;
         let sections = self.sec.first().map_or(0, Cascade::len);
+        let channels = self.filtered_channels(ctx.n_regressor);
+        let newest = if self.taps.is_some() { channels } else { 0 };
         FxLmsState {
             z: self
                 .sec
                 .iter()
-                .flat_map(|c| c.new_interleaved_state(ctx.n_regressor))
+                .flat_map(|c| c.new_interleaved_state(channels))
                 .collect(),
+            newest: vec![0.0; newest],
+            newest_r: vec![0.0; newest],
             r: vec![0.0; n],
             e: vec![0.0; ctx.dims.n_sens],
             zv: vec![[0.0; 2]; self.sec.len() * sections],
@@ -150,6 +201,8 @@ impl Update for FxLms {
 
     fn reset(s: &mut Self::State) {
         s.z.fill(SectionLanes::ZERO);
+        s.newest.fill(0.0);
+        s.newest_r.fill(0.0);
         s.r.fill(0.0);
         s.e.fill(0.0);
         s.zv.fill([0.0; 2]);
@@ -178,17 +231,9 @@ impl Update for FxLms {
         a1: &[f64],
         w: &[f64],
     ) -> (f64, f64) {
+        self.filter_regressor(a, st, psi);
         let nr = psi.len();
         let sections = self.sec.first().map_or(0, Cascade::len);
-        let per = (nr.div_ceil(LANES) * sections).max(1);
-        for ((s, z), r) in self
-            .sec
-            .iter()
-            .zip(st.z.chunks_exact_mut(per))
-            .zip(st.r.chunks_exact_mut(nr.max(1)))
-        {
-            s.process_interleaved_with(a, z, psi, r);
-        }
         super::copy(&mut st.e, a1);
         if w.is_empty() {
             return (
@@ -219,6 +264,13 @@ impl Update for FxLms {
     #[inline(always)]
     fn disturbance<'s>(&self, st: &'s Self::State) -> Option<&'s [f64]> {
         Some(&st.d)
+    }
+
+    /// The filtered reference takes `psi(k)` as on a measured sample (the error, `d` and
+    /// `S v` wait for good data).
+    #[inline(always)]
+    fn held(&self, st: &mut Self::State, psi: &[f64]) {
+        self.filter_regressor(Plain, st, psi);
     }
 
     /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
@@ -264,8 +316,9 @@ impl Update for FxLms {
     fn macs(&self, ctx: UpdateCtx) -> usize {
         let n = self.sec.len() * ctx.n_regressor;
         let sections = self.sec.first().map_or(0, Cascade::len);
+        let filtered = self.sec.len() * self.filtered_channels(ctx.n_regressor);
         // the filtered reference, e, J and p, W psi and S (W psi), the update
-        n * 5 * sections
+        filtered * 5 * sections
             + ctx.dims.n_sens
             + n
             + ctx.n_weights()
@@ -310,6 +363,7 @@ mod tests {
         let ctx = UpdateCtx {
             dims,
             n_regressor: nr,
+            delay_line: None,
         };
         let sos = sections(3, ns * na * nsec);
         let spec = FxLmsSpec {
@@ -377,5 +431,96 @@ mod tests {
             assert!((norm2 - n2).abs() < 1e-12 * n2);
             assert_eq!(alg.step_size(0.3, 1e-3, rr), 0.3 / (1e-3 + rr));
         }
+    }
+
+    /// A delay line of 5 taps on 2 reference channels, 2 sensors and 3 actuators: the form
+    /// that filters each channel's newest entry and shifts the rest gives, bit for bit, what
+    /// filtering every entry gives (the same operations on the same numbers, one sample
+    /// later), and both are `S[s, j] psi_i` by a direct recursion on every sample, held ones
+    /// (no measurement, `a1` bad) included; the first does a fifth of the filtering.
+    #[test]
+    fn a_delay_line_filters_its_newest_entries_and_shifts_the_rest() {
+        let (nref, ns, na, l, nsec) = (2, 2, 3, 5, 2);
+        let nr = nref * l;
+        let dims = Dims {
+            n_ref: nref,
+            n_sens: ns,
+            n_act: na,
+        };
+        let ctx = UpdateCtx {
+            dims,
+            n_regressor: nr,
+            delay_line: None,
+        };
+        let line = UpdateCtx {
+            delay_line: Some(l),
+            ..ctx
+        };
+        let sos = sections(7, ns * na * nsec);
+        let spec = FxLmsSpec {
+            n_sections: nsec,
+            sec_sos: sos.clone(),
+        };
+        let (full, short) = (
+            FxLms::build(&spec, ctx).unwrap(),
+            FxLms::build(&spec, line).unwrap(),
+        );
+        let sec_macs = |c: UpdateCtx| full.sec.len() * 5 * nsec * c.n_regressor;
+        assert_eq!(
+            full.macs(ctx) - FxLms::build(&spec, line).unwrap().macs(line),
+            sec_macs(ctx) - sec_macs(ctx) / l,
+            "the filtering of the older entries is saved"
+        );
+        let (mut sf, mut ss) = (full.new_state(ctx), short.new_state(line));
+        let (mut wf, mut ws) = (test_noise(8, na * nr), test_noise(8, na * nr));
+        let mut zr = vec![[[0.0f64; 2]; 2]; ns * na * nr];
+        let run = |k: usize, z: &mut [[f64; 2]; 2], x: f64| {
+            let c = &sos[k * nsec * 6..][..nsec * 6];
+            let y = df2t(&c[..6], &mut z[0], x);
+            df2t(&c[6..], &mut z[1], y)
+        };
+        let a0: Vec<Vec<f64>> = (0..nref).map(|c| test_noise(30 + c as u64, 40)).collect();
+        for k in 0..40 {
+            // psi[c L + i] = a0_c(k - i), zero before the start.
+            let psi: Vec<f64> = (0..nr)
+                .map(|e| {
+                    let (c, i) = (e / l, e % l);
+                    if i <= k {
+                        a0[c][k - i]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            if k % 7 == 3 {
+                full.held(&mut sf, &psi);
+                short.held(&mut ss, &psi);
+            } else {
+                let a1 = test_noise(300 + k as u64, ns);
+                assert_eq!(
+                    full.measure(&mut sf, &psi, &a1, &wf),
+                    short.measure(&mut ss, &psi, &a1, &ws),
+                    "J and p at {k}"
+                );
+                assert_eq!(sf.d, ss.d, "d at {k}");
+                assert_eq!(
+                    full.update(&mut sf, &mut wf, 0.05),
+                    short.update(&mut ss, &mut ws, 0.05)
+                );
+                assert_eq!(wf, ws, "W at {k}");
+            }
+            assert_eq!(sf.r, ss.r, "r at {k}");
+            for e in 0..ns * na {
+                for i in 0..nr {
+                    let want = run(e, &mut zr[e * nr + i], psi[i]);
+                    let got = ss.r[e * nr + i];
+                    assert!(
+                        (got - want).abs() < 1e-12,
+                        "r[{e}, {i}] at {k}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+        assert!(ss.r.iter().all(|v| v.is_finite()) && ss.r.iter().any(|&v| v != 0.0));
     }
 }

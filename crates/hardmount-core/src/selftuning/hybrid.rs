@@ -145,7 +145,14 @@ impl Update for Hybrid {
         }
         Ok(Self {
             outer: FeLms::build(&spec.outer, ctx)?,
-            inner: FxLms::build(&spec.inner, ctx)?,
+            // Its input `N psi` is FeLMS's, filtered entry by entry: no delay line assumed.
+            inner: FxLms::build(
+                &spec.inner,
+                UpdateCtx {
+                    delay_line: None,
+                    ..ctx
+                },
+            )?,
         })
     }
 
@@ -241,6 +248,7 @@ mod tests {
                 n_act: na,
             },
             n_regressor: nr,
+            delay_line: None,
         };
         let pi = sections(5, ns * na * nsec);
         let spec = HybridSpec {

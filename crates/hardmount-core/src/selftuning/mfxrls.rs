@@ -195,6 +195,12 @@ impl Update for MfxRls {
         j * (mu_bar / (eps + super::dot(psi, psi)))
     }
 
+    /// FxLMS's: the filtered reference takes `psi(k)`.
+    #[inline(always)]
+    fn held(&self, st: &mut Self::State, psi: &[f64]) {
+        self.sec.held(&mut st.fx, psi);
+    }
+
     #[inline(always)]
     fn disturbance<'s>(&self, st: &'s Self::State) -> Option<&'s [f64]> {
         Some(&st.fx.d)
@@ -348,6 +354,7 @@ mod tests {
         let ctx = UpdateCtx {
             dims,
             n_regressor: 3,
+            delay_line: None,
         };
         let sec: Vec<f64> = (0..4)
             .flat_map(|k| {

@@ -188,6 +188,8 @@ impl Matrices {
 pub struct SelfTuningConfig {
     dims: Dims,
     n_regressor: usize,
+    /// The basis's delay line as the update was built for it ([`UpdateCtx::delay_line`]).
+    delay_line: Option<usize>,
     basis: FeedforwardBasis,
     update: UpdateAlgorithm,
     feedback: Option<SkyhookFeedback>,
@@ -349,6 +351,17 @@ impl SelfTuningConfig {
     /// stable, `mu_bar` in (0, 2), `eps > 0`. The guard rails are the defaults
     /// ([`Self::with_guard`] sets others).
     pub fn new(spec: &ControllerSpec) -> Result<Self, ConfigError> {
+        Self::build(spec, true)
+    }
+
+    /// [`Self::new`] with every regressor entry filtered on its own by the update, whatever
+    /// the basis's structure ([`UpdateCtx::delay_line`] off): the same controller to
+    /// rounding with more work per sample, the comparison for tests and benchmarks.
+    pub fn new_per_entry(spec: &ControllerSpec) -> Result<Self, ConfigError> {
+        Self::build(spec, false)
+    }
+
+    fn build(spec: &ControllerSpec, structure: bool) -> Result<Self, ConfigError> {
         let dims = spec.dims;
         let Dims {
             n_ref,
@@ -362,7 +375,12 @@ impl SelfTuningConfig {
         }
         let basis = FeedforwardBasis::build(&spec.basis, dims)?;
         let n_regressor = basis.n_regressor(dims);
-        let ctx = UpdateCtx { dims, n_regressor };
+        let delay_line = basis.delay_line().filter(|_| structure);
+        let ctx = UpdateCtx {
+            dims,
+            n_regressor,
+            delay_line,
+        };
         let update = UpdateAlgorithm::build(&spec.update, ctx)?;
         let feedback = spec
             .feedback
@@ -378,6 +396,7 @@ impl SelfTuningConfig {
         Ok(Self {
             dims,
             n_regressor,
+            delay_line,
             basis,
             update,
             feedback,
@@ -472,6 +491,7 @@ impl SelfTuningConfig {
         UpdateCtx {
             dims: self.dims,
             n_regressor: self.n_regressor,
+            delay_line: self.delay_line,
         }
     }
 
@@ -613,8 +633,14 @@ impl SelfTuningConfig {
     /// in range: this runs after it was checked) is a runaway too, for every update, with
     /// or without an estimate of a1 without feedforward: the held output was the runaway's
     /// (it is zeroed), and holding it would keep a1 out of range.
+    ///
+    /// It runs after [`Self::feedforward`] formed `psi(k)`: for bad data the update's filters
+    /// on `psi` still take this sample ([`update::Update::held`]).
     pub fn check_measurement(&self, st: &mut SelfTuningState, a1: &[f64]) -> u32 {
         let mut bits = self.guard.check_input(&mut st.guard, a1, 1);
+        if bits != 0 {
+            self.update.held(&mut st.update, &st.psi);
+        }
         let raised = if bits & flags::OUT_OF_RANGE != 0 && st.adapting && st.guard.off_in_range() {
             self.guard.runaway(&mut st.guard, st.w.as_mut_slice())
         } else {

@@ -341,6 +341,8 @@ impl ControllerSpec {
         let ctx = UpdateCtx {
             dims: d,
             n_regressor: n_regressor as usize,
+            // the states of no structure, the most any form holds
+            delay_line: None,
         };
         Ok(self
             .basis

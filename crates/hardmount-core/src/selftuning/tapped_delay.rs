@@ -132,4 +132,11 @@ impl Basis for TappedDelay {
     fn macs(&self, dims: Dims) -> usize {
         dims.n_act * self.taps * dims.n_ref
     }
+
+    /// Entry `i` of a channel is its entry `i - 1` of the sample before: the ring moves
+    /// by one place per sample and starts (and resets) at zero.
+    #[inline(always)]
+    fn delay_line(&self) -> Option<usize> {
+        Some(self.taps)
+    }
 }

@@ -17,6 +17,12 @@ pub struct UpdateCtx {
     pub dims: Dims,
     /// Length of `psi` (from the basis).
     pub n_regressor: usize,
+    /// `Some(L)` when `psi` is a tapped delay line of `L` taps per reference channel
+    /// ([`super::basis::Basis::delay_line`]: `psi[c L + i](k) = psi[c L + i - 1](k - 1)`,
+    /// zero before the first sample): an update may then filter each channel's newest
+    /// entry alone and shift the older ones, the same numbers for `L` times less work.
+    /// `None`: no structure assumed, every entry filtered on its own.
+    pub delay_line: Option<usize>,
 }
 
 impl UpdateCtx {
@@ -95,6 +101,14 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
     fn on_rollback(&self, state: &mut Self::State) {
         let _ = state;
     }
+    /// A sample whose `a1(k)` is bad data (the guard holds the output, nothing is
+    /// measured) after the basis formed `psi(k)`: an update whose filters run on `psi` keeps
+    /// them in step with it (by default nothing), so that what it filtered stays the
+    /// filtered `psi` through the gap.
+    #[inline(always)]
+    fn held(&self, state: &mut Self::State, psi: &[f64]) {
+        let _ = (state, psi);
+    }
     /// The error of the last [`Self::measure`].
     fn error<'s>(&self, state: &'s Self::State) -> &'s [f64];
     /// The filtered regressor of the last [`Self::measure`].
@@ -167,6 +181,12 @@ impl UpdateAlgorithm {
     #[inline(always)]
     pub(crate) fn on_rollback(&self, st: &mut UpdateState) {
         each_update!(self, st, (a, s) => a.on_rollback(s), ())
+    }
+
+    /// A held sample ([`Update::held`]).
+    #[inline(always)]
+    pub(crate) fn held(&self, st: &mut UpdateState, psi: &[f64]) {
+        each_update!(self, st, (a, s) => a.held(s, psi), ())
     }
 
     /// The algorithm's step ([`Update::step_size`]).

@@ -299,6 +299,52 @@ fn rls_step_paths_agree() {
     assert_eq!(run_on(detected(), k).1, j, "bitwise within a path");
 }
 
+/// A controller on a tapped-delay basis whose update filters only each reference channel's
+/// newest entry ([`SelfTuningConfig::new`]) against the same controller filtering every
+/// entry ([`SelfTuningConfig::new_per_entry`]): FxLMS and mfxrls, 3 channels of 7 taps
+/// (groups of lanes part filled), with bad `a1` samples (held, the filters run on) and a
+/// bad `a0` sample (nothing runs) among them. On each path the two do the same operations
+/// on the same numbers, so they agree bit for bit; the short form filters a seventh.
+#[test]
+fn delay_line_form_is_the_per_entry_form_on_every_path() {
+    let fx = ControllerSpec {
+        update: update::UpdateSpec::FxLms(mimo_sec()),
+        mu_bar: 0.2,
+        ..mimo_rls(7, 0.995)
+    };
+    let n = 1500;
+    let mut a0 = test_noise(94, 3 * n);
+    let mut a1 = test_noise(95, 2 * n);
+    for k in [40, 41, 300, 777] {
+        a1[2 * k] = f64::NAN;
+    }
+    a0[3 * 500 + 1] = f64::INFINITY;
+    for spec in [fx, mimo_rls(7, 0.995)] {
+        let (short, full) = (
+            SelfTuningConfig::new(&spec).unwrap(),
+            SelfTuningConfig::new_per_entry(&spec).unwrap(),
+        );
+        assert!(short.macs_per_sample() < full.macs_per_sample());
+        let run = |c, path| {
+            run_on(
+                path,
+                Steps {
+                    c,
+                    a0: &a0,
+                    a1: &a1,
+                },
+            )
+        };
+        for path in [detected(), KernelPath::Scalar] {
+            let (u, j, w) = run(&short, path);
+            let (uf, jf, wf) = run(&full, path);
+            assert!(u == uf && j == jf && w == wf, "{path:?}: the forms differ");
+            assert!(w.iter().any(|&v| v != 0.0), "the weights moved");
+            assert!(j.iter().all(|v| v.is_finite()));
+        }
+    }
+}
+
 #[derive(Clone)]
 struct Loop<'a> {
     cl: &'a ClosedLoopConfig,
