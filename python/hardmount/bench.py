@@ -192,7 +192,9 @@ def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
     sample and a lower bound for the same algorithm: W psi and the gradient once each, the
     error filter N Hout^-1 Po^-1 as one state space of its McMillan degree in modal form,
     each column of the inner factor Pi at its degree (as one state space with n_sens
-    outputs) on each entry of N psi, the basis's own filters at their order."""
+    outputs) on each entry of N psi that is filtered (on a tapped delay line each channel's
+    newest: the older entries are its earlier values), the basis's own filters at their
+    order."""
     from .examples.any_plant import NON_MINIMUM_PHASE, _setup, example_parameters
     from .selftuning.entry import design as pick
     from .spec import TappedDelay
@@ -209,11 +211,12 @@ def any_plant_speed(samples: int = 20_000, seed: int = 0) -> dict:
         n_f = d.mixing.n_states + (d.nh_sos.shape[0] * 2 if np.any(d.nh_sos[:, 1:3] != 0) else 0)
         n_pi = d.factors.inner.n_states
         basis = 0 if d.basis != "generalized_fir" else (nr + na) * (2 * d.weak_integrator.n + d.weak_integrator.n)
+        filtered = nr if d.basis == "tapped_delay" else n_reg
         parts = {
             "basis filters": basis,
             "W psi": na * n_reg,
             "error filter (modal, McMillan degree)": 2 * n_f + n_f * nsn + na * n_f + na * nsn,
-            "inner factor on N psi": n_reg * na * (2 * n_pi + n_pi + nsn * n_pi + nsn),
+            "inner factor on N psi": filtered * na * (2 * n_pi + n_pi + nsn * n_pi + nsn),
             "gradient and step": na * n_reg * nsn + na * n_reg + 1,
         }
         out[name] = {"update": d.update, "basis": d.basis, "n_weights": int(d.n_weights),

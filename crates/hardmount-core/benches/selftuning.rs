@@ -133,11 +133,31 @@ fn setup() -> (SelfTuningConfig, ClosedLoopConfig) {
     (ctrl, cl)
 }
 
-/// The common active-noise controller: SISO FxLMS on a 200-tap delay line with a
-/// 5-section secondary path, in the short form (each channel's newest entry filtered, the
-/// rest shifted: what `SelfTuningConfig::new` builds) or filtering every entry.
-fn anc(per_entry: bool) -> SelfTuningConfig {
+/// The common active-noise controller: SISO on a 200-tap delay line, FxLMS with a
+/// 5-section secondary path or FeLMS with a 2-section `N` and a 2-section error filter, in
+/// the short form (each channel's newest entry filtered, the rest shifted: what
+/// `SelfTuningConfig::new` builds) or filtering every entry.
+fn anc(felms: bool, per_entry: bool) -> SelfTuningConfig {
     let mut rng = Rng::new(0xa2c);
+    let update = if felms {
+        UpdateSpec::FeLms(FeLmsSpec {
+            n_sos: rng.sos(2),
+            deriv_sos: vec![rng.sos(2)],
+            deriv_taps: None,
+            mixing: Matrices {
+                n_states: 1,
+                a: vec![0.5],
+                b: vec![1.0],
+                c: vec![0.2],
+                d: vec![1.0],
+            },
+        })
+    } else {
+        UpdateSpec::FxLms(FxLmsSpec {
+            n_sections: 5,
+            sec_sos: rng.sos(5).into_iter().flatten().collect(),
+        })
+    };
     let spec = ControllerSpec {
         dims: Dims {
             n_ref: 1,
@@ -145,10 +165,7 @@ fn anc(per_entry: bool) -> SelfTuningConfig {
             n_act: 1,
         },
         basis: BasisSpec::TappedDelay(TappedDelaySpec { taps: 200 }),
-        update: UpdateSpec::FxLms(FxLmsSpec {
-            n_sections: 5,
-            sec_sos: rng.sos(5).into_iter().flatten().collect(),
-        }),
+        update,
         feedback: None,
         mu_bar: 1e-3,
         eps: 1e-3,
@@ -165,11 +182,13 @@ fn main() {
     let (ctrl, cl) = setup();
     println!(
         "multiply-adds per sample: controller step {}, closed loop {} (48-state plant); \
-         200-tap SISO FxLMS step {} (every entry filtered: {})",
+         200-tap SISO FxLMS step {} (every entry filtered: {}), FeLMS {} ({})",
         ctrl.macs_per_sample(),
         cl.macs_per_sample(),
-        anc(false).macs_per_sample(),
-        anc(true).macs_per_sample()
+        anc(false, false).macs_per_sample(),
+        anc(false, true).macs_per_sample(),
+        anc(true, false).macs_per_sample(),
+        anc(true, true).macs_per_sample()
     );
     divan::main();
 }
@@ -178,7 +197,16 @@ fn main() {
 /// filtered (`true`) side by side.
 #[divan::bench(args = [false, true])]
 fn anc_fxlms_200_taps_step(bencher: divan::Bencher, per_entry: bool) {
-    let ctrl = anc(per_entry);
+    anc_step(bencher, anc(false, per_entry));
+}
+
+/// [`anc_fxlms_200_taps_step`] with FeLMS.
+#[divan::bench(args = [false, true])]
+fn anc_felms_200_taps_step(bencher: divan::Bencher, per_entry: bool) {
+    anc_step(bencher, anc(true, per_entry));
+}
+
+fn anc_step(bencher: divan::Bencher, ctrl: SelfTuningConfig) {
     let mut st = ctrl.new_state();
     let mut rng = Rng::new(9);
     let inputs = rng.vec(2 * 4096, 1e-3);

@@ -299,9 +299,13 @@ class FilteredErrorLms(_Update):
         self.phi = np.zeros_like(self.phi)
         self.e = np.zeros_like(self.e)
 
+    def held(self, psi):
+        """`Update::held`: phi = N psi(k) as on a measured sample."""
+        self.phi = self.n_bank.step(psi)
+
     def measure(self, psi, a1, W=None):
         """Steps 3-4: returns `(J, mu)` with `J = e^T e`, `mu = mu_bar / (eps + phi^T phi)`."""
-        self.phi = self.n_bank.step(psi)
+        self.held(psi)
         if self.taps is None:
             v = np.concatenate([d.step(a1) for d in self.derivs])
         else:
@@ -464,6 +468,11 @@ class HybridLms(_Update):
     @property
     def e(self):
         return self.outer.e
+
+    def held(self, psi):
+        """`Update::held`: phi = N psi(k) and r = Pi phi as on a measured sample."""
+        self.outer.held(psi)
+        self.inner.held(self.outer.phi)
 
     def measure(self, psi, a1, W=None):
         j, _ = self.outer.measure(psi, a1)

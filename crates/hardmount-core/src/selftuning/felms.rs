@@ -67,6 +67,10 @@ pub struct FeLms {
     pub(crate) taps: Option<DerivTaps>,
     /// Mixes the `K n_sens` bank outputs into the `n_act` filtered errors.
     pub(crate) mixing: BlockDiagonal,
+    /// Taps per reference channel when `psi` is a tapped delay line
+    /// ([`UpdateCtx::delay_line`]): `N` runs on each channel's newest entry and the older
+    /// entries of `phi` move up by one.
+    pub(crate) line: Option<usize>,
 }
 
 /// The coefficients of [`FeLms`] as a file holds them.
@@ -88,7 +92,13 @@ pub struct FeLmsSpec {
 #[derive(Debug, Clone, PartialEq)]
 #[allow(private_bounds)]
 pub struct FeLmsState<T: Val = f64, M = StateSpaceState> {
+    /// `N`'s states over the regressor entries, or on a delay line over each channel's
+    /// newest entry.
     pub(crate) n: Vec<T::Bank>,
+    /// On a delay line: each channel's newest entry and its `N` output (scratch); empty
+    /// otherwise.
+    pub(crate) newest: Vec<T>,
+    pub(crate) newest_phi: Vec<T>,
     pub(crate) banks: Vec<Vec<T::Bank>>,
     pub(crate) mixing: M,
     /// `phi(k) = N psi(k)`.
@@ -172,8 +182,11 @@ impl FeLms {
     ) -> FeLmsState<T, M> {
         let ns = dims.n_sens;
         let z = |n: usize| alloc::vec![T::default(); n];
+        let newest = self.line.map_or(0, |l| n_regressor / l);
         FeLmsState {
-            n: T::bank_state(&self.n_filter, n_regressor),
+            n: T::bank_state(&self.n_filter, self.line.map_or(n_regressor, |_| newest)),
+            newest: z(newest),
+            newest_phi: z(newest),
             banks: self.banks.iter().map(|b| T::bank_state(b, ns)).collect(),
             mixing,
             phi: z(n_regressor),
@@ -195,7 +208,7 @@ impl FeLms {
         psi: &[T],
         a1: &[T],
     ) {
-        T::bank(a, &self.n_filter, &mut s.n, psi, &mut s.phi);
+        self.filter_regressor_of(a, s, psi);
         let p = a1.len();
         if let Some(t) = &self.taps {
             T::bank(a, &self.banks[0], &mut s.banks[0], a1, &mut s.diffs[..p]);
@@ -212,6 +225,36 @@ impl FeLms {
             }
         }
         mixing.process(a, &mut s.mixing, &s.v, &mut s.e);
+    }
+
+    /// Regressor entries `N` filters per sample: every entry, or on a delay line each
+    /// channel's newest.
+    pub(crate) fn filtered_entries(&self, n_regressor: usize) -> usize {
+        self.line.map_or(n_regressor, |l| n_regressor / l)
+    }
+
+    /// `phi = N psi` on values `T`: every entry through `N`, or on a delay line each
+    /// channel's newest entry through it and the older ones moved up by one (exactly what
+    /// filtering them gives: the same inputs one sample later, from zero).
+    #[inline(always)]
+    pub(crate) fn filter_regressor_of<A: Arith, T: Val, M>(
+        &self,
+        a: A,
+        s: &mut FeLmsState<T, M>,
+        psi: &[T],
+    ) {
+        let Some(l) = self.line else {
+            T::bank(a, &self.n_filter, &mut s.n, psi, &mut s.phi);
+            return;
+        };
+        for (x, line) in s.newest.iter_mut().zip(psi.chunks_exact(l)) {
+            *x = line[0];
+        }
+        T::bank(a, &self.n_filter, &mut s.n, &s.newest, &mut s.newest_phi);
+        for (line, &y) in s.phi.chunks_exact_mut(l).zip(&s.newest_phi) {
+            line.copy_within(..l - 1, 1);
+            line[0] = y;
+        }
     }
 
     /// Eq. (34) on values `T`: `W <- W - mu e phi^T`.
@@ -460,6 +503,10 @@ impl Update for FeLms {
             banks,
             taps: spec.deriv_taps.clone(),
             mixing,
+            // A delay line of L taps holds n_regressor / L channels.
+            line: ctx
+                .delay_line
+                .filter(|&l| l > 0 && ctx.n_regressor.is_multiple_of(l)),
         })
     }
 
@@ -469,6 +516,8 @@ impl Update for FeLms {
 
     fn reset(s: &mut Self::State) {
         s.n.fill(f64::BANK_ZERO);
+        s.newest.fill(0.0);
+        s.newest_phi.fill(0.0);
         s.banks.iter_mut().for_each(|b| b.fill(f64::BANK_ZERO));
         s.mixing.reset();
         s.mixing.scratch.fill(0.0);
@@ -514,6 +563,12 @@ impl Update for FeLms {
         norm2_with(a, w)
     }
 
+    /// `phi = N psi(k)` as on a measured sample (the error filter waits for good data).
+    #[inline(always)]
+    fn held<A: Arith>(&self, a: A, s: &mut Self::State, psi: &[f64]) {
+        self.filter_regressor_of(a, s, psi);
+    }
+
     fn error<'s>(&self, s: &'s Self::State) -> &'s [f64] {
         &s.e
     }
@@ -529,7 +584,7 @@ impl Update for FeLms {
             .taps
             .as_ref()
             .map_or(0, |t| t.nonzero() + t.columns - 1);
-        nr * 5 * self.n_filter.len()
+        self.filtered_entries(nr) * 5 * self.n_filter.len()
             + ns * (5 * banks + taps)
             + self.mixing.macs_per_sample()
             + na

@@ -269,8 +269,8 @@ impl Update for FxLms {
     /// The filtered reference takes `psi(k)` as on a measured sample (the error, `d` and
     /// `S v` wait for good data).
     #[inline(always)]
-    fn held(&self, st: &mut Self::State, psi: &[f64]) {
-        self.filter_regressor(Plain, st, psi);
+    fn held<A: Arith>(&self, a: A, st: &mut Self::State, psi: &[f64]) {
+        self.filter_regressor(a, st, psi);
     }
 
     /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
@@ -493,8 +493,8 @@ mod tests {
                 })
                 .collect();
             if k % 7 == 3 {
-                full.held(&mut sf, &psi);
-                short.held(&mut ss, &psi);
+                full.held(Plain, &mut sf, &psi);
+                short.held(Plain, &mut ss, &psi);
             } else {
                 let a1 = test_noise(300 + k as u64, ns);
                 assert_eq!(

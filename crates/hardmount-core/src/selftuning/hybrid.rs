@@ -145,14 +145,9 @@ impl Update for Hybrid {
         }
         Ok(Self {
             outer: FeLms::build(&spec.outer, ctx)?,
-            // Its input `N psi` is FeLMS's, filtered entry by entry: no delay line assumed.
-            inner: FxLms::build(
-                &spec.inner,
-                UpdateCtx {
-                    delay_line: None,
-                    ..ctx
-                },
-            )?,
+            // Its input `N psi` is a delay line when `psi` is one: `N` runs on every sample
+            // `psi` moves on (`held` included), from zero.
+            inner: FxLms::build(&spec.inner, ctx)?,
         })
     }
 
@@ -194,6 +189,14 @@ impl Update for Hybrid {
         (j, p)
     }
 
+    /// `phi = N psi(k)` and `r = Pi phi` as on a measured sample.
+    #[inline(always)]
+    fn held<A: Arith>(&self, a: A, s: &mut Self::State, psi: &[f64]) {
+        self.outer.held(a, &mut s.outer, psi);
+        self.inner
+            .held(a, &mut s.inner, self.outer.filtered_regressor(&s.outer));
+    }
+
     /// `W[j, i] <- W[j, i] - mu sum_s e_s r[s, j, i]`.
     #[inline]
     fn update(&self, s: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
@@ -219,7 +222,7 @@ impl Update for Hybrid {
     fn macs(&self, ctx: UpdateCtx) -> usize {
         let (nr, ns, na) = (ctx.n_regressor, ctx.dims.n_sens, ctx.dims.n_act);
         let banks: usize = self.outer.banks().iter().map(Cascade::len).sum();
-        nr * 5 * self.outer.n_filter().len()
+        self.outer.filtered_entries(nr) * 5 * self.outer.n_filter().len()
             + ns * 5 * banks
             + self.outer.mixing().macs_per_sample()
             + na

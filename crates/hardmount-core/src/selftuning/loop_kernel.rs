@@ -265,7 +265,13 @@ pub(crate) trait Controllers<P: LoopPlant> {
     /// Lane `l`'s feedback bank's free output into `f0`.
     fn fb_free<A: Arith>(&self, a: A, c: &SelfTuningConfig, l: usize, f0: &mut [f64]);
     /// Whether lane `l`'s `a1m` is good data; the fault bits if not.
-    fn check_measurement(&mut self, c: &SelfTuningConfig, l: usize, a1m: &[f64]) -> u32;
+    fn check_measurement<A: Arith>(
+        &mut self,
+        a: A,
+        c: &SelfTuningConfig,
+        l: usize,
+        a1m: &[f64],
+    ) -> u32;
     /// Lane `l`'s output `u` of a bad sample; returns its `J`.
     fn hold(&mut self, c: &SelfTuningConfig, l: usize, bits: u32, u: &mut [f64]) -> f64;
     /// Lane `l` had good data (after its clamps): a resume goes on.
@@ -348,8 +354,14 @@ impl<P: LoopPlant> Controllers<P> for EachLane<'_> {
     }
 
     #[inline(always)]
-    fn check_measurement(&mut self, c: &SelfTuningConfig, l: usize, a1m: &[f64]) -> u32 {
-        c.check_measurement(&mut self.0[l], a1m)
+    fn check_measurement<A: Arith>(
+        &mut self,
+        a: A,
+        c: &SelfTuningConfig,
+        l: usize,
+        a1m: &[f64],
+    ) -> u32 {
+        c.check_measurement_with(a, &mut self.0[l], a1m)
     }
 
     #[inline(always)]
@@ -477,7 +489,7 @@ impl<P: LoopPlant> Loop<'_, P> {
                 self.solve_lane(a, ctrl, fr, ls, l, scale);
             }
             let a1m = P::view(&fr.a1m, l, &mut ls.a1m);
-            ls.bad[l] = ctrl.check_measurement(c, l, a1m);
+            ls.bad[l] = ctrl.check_measurement(a, c, l, a1m);
         }
         // 4. The bad-data policy's output and the plant's answer to it; the clamps, then the
         // update of the lanes with good data.

@@ -197,8 +197,8 @@ impl Update for MfxRls {
 
     /// FxLMS's: the filtered reference takes `psi(k)`.
     #[inline(always)]
-    fn held(&self, st: &mut Self::State, psi: &[f64]) {
-        self.sec.held(&mut st.fx, psi);
+    fn held<A: Arith>(&self, a: A, st: &mut Self::State, psi: &[f64]) {
+        self.sec.held(a, &mut st.fx, psi);
     }
 
     #[inline(always)]

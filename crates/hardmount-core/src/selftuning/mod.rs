@@ -567,7 +567,7 @@ impl SelfTuningConfig {
         if bad != 0 {
             return g.hold(&mut state.guard, bad, u);
         }
-        let bad = self.check_measurement(state, a1);
+        let bad = self.check_measurement_with(a, state, a1);
         if bad != 0 {
             return g.hold(&mut state.guard, bad, u);
         }
@@ -637,9 +637,20 @@ impl SelfTuningConfig {
     /// It runs after [`Self::feedforward`] formed `psi(k)`: for bad data the update's filters
     /// on `psi` still take this sample ([`update::Update::held`]).
     pub fn check_measurement(&self, st: &mut SelfTuningState, a1: &[f64]) -> u32 {
+        self.check_measurement_with(Plain, st, a1)
+    }
+
+    /// [`Self::check_measurement`] with the arithmetic of a dispatched path.
+    #[inline(always)]
+    pub(crate) fn check_measurement_with<A: Arith>(
+        &self,
+        a: A,
+        st: &mut SelfTuningState,
+        a1: &[f64],
+    ) -> u32 {
         let mut bits = self.guard.check_input(&mut st.guard, a1, 1);
         if bits != 0 {
-            self.update.held(&mut st.update, &st.psi);
+            self.update.held(a, &mut st.update, &st.psi);
         }
         let raised = if bits & flags::OUT_OF_RANGE != 0 && st.adapting && st.guard.off_in_range() {
             self.guard.runaway(&mut st.guard, st.w.as_mut_slice())

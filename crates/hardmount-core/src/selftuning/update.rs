@@ -106,8 +106,8 @@ pub trait Update: Sized + Clone + core::fmt::Debug + PartialEq {
     /// them in step with it (by default nothing), so that what it filtered stays the
     /// filtered `psi` through the gap.
     #[inline(always)]
-    fn held(&self, state: &mut Self::State, psi: &[f64]) {
-        let _ = (state, psi);
+    fn held<A: Arith>(&self, a: A, state: &mut Self::State, psi: &[f64]) {
+        let _ = (a, state, psi);
     }
     /// The error of the last [`Self::measure`].
     fn error<'s>(&self, state: &'s Self::State) -> &'s [f64];
@@ -185,8 +185,8 @@ impl UpdateAlgorithm {
 
     /// A held sample ([`Update::held`]).
     #[inline(always)]
-    pub(crate) fn held(&self, st: &mut UpdateState, psi: &[f64]) {
-        each_update!(self, st, (a, s) => a.held(s, psi), ())
+    pub(crate) fn held<A: Arith>(&self, m: A, st: &mut UpdateState, psi: &[f64]) {
+        each_update!(self, st, (a, s) => a.held(m, s, psi), ())
     }
 
     /// The algorithm's step ([`Update::step_size`]).

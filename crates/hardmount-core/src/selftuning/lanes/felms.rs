@@ -55,8 +55,13 @@ pub(super) struct VectorState<const L: usize> {
     psi: Vec<V<L>>,
     guard: Vec<GuardState>,
     adapting: bool,
-    /// Per-lane scratch: the saved states of the lanes that skip a step, a frame.
+    /// The lanes whose `psi` did not move on this sample (bad `a0m`): their `N` does not
+    /// either. A lane with a bad `a1m` (held) runs `N` on its `psi` (`Update::held`).
+    no_psi: [bool; L],
+    /// Per-lane scratch: the saved states of the lanes that skip a step (`N`'s apart, it is
+    /// set aside with the update's), a frame.
     saved: Vec<f64>,
+    saved_regressor: Vec<f64>,
     frame: Vec<f64>,
 }
 
@@ -108,14 +113,19 @@ impl<const L: usize> VectorState<L> {
                 f(self.basis.uff.as_flattened_mut());
                 f(&mut self.psi);
             }
-            Skip::Update => {
+            Skip::Regressor => {
                 let u = &mut self.update;
                 f(u.n.as_flattened_mut());
+                f(&mut u.newest);
+                f(&mut u.newest_phi);
+                f(&mut u.phi);
+            }
+            Skip::Update => {
+                let u = &mut self.update;
                 for b in &mut u.banks {
                     f(b.as_flattened_mut());
                 }
                 f(&mut u.mixing.x);
-                f(&mut u.phi);
                 f(&mut u.v);
                 f(&mut u.diffs);
                 f(&mut u.last);
@@ -149,7 +159,7 @@ impl<const L: usize> VectorState<L> {
 
     /// `reset_filters` of the scalar controller for lane `l`: every filter state zeroed.
     fn reset_lane(&mut self, l: usize) {
-        for what in [Skip::Basis, Skip::Update, Skip::Feedback] {
+        for what in [Skip::Basis, Skip::Regressor, Skip::Update, Skip::Feedback] {
             self.visit(what, &mut |a| a.iter_mut().for_each(|v| v[l] = 0.0));
         }
     }
@@ -159,6 +169,8 @@ impl<const L: usize> VectorState<L> {
 #[derive(Clone, Copy, PartialEq)]
 enum Skip {
     Basis,
+    /// `N psi`: skipped only where `psi` did not move on.
+    Regressor,
     Update,
     Feedback,
 }
@@ -245,7 +257,9 @@ impl<const L: usize> VectorFeLms<L> {
             psi: vec![V::ZERO; nreg],
             guard,
             adapting: start.is_adapting(),
+            no_psi: [false; L],
             saved: Vec::new(),
+            saved_regressor: Vec::new(),
             frame: vec![0.0; nr.max(ns).max(na)],
         };
         let per_lane = [Skip::Basis, Skip::Update, Skip::Feedback]
@@ -254,6 +268,7 @@ impl<const L: usize> VectorFeLms<L> {
             .max()
             .unwrap_or(0);
         st.saved = vec![0.0; L * per_lane];
+        st.saved_regressor = vec![0.0; L * st.count(Skip::Regressor)];
         st
     }
 
@@ -295,11 +310,20 @@ impl<const L: usize> VectorFeLms<L> {
     #[inline(never)]
     fn keep_skipped(st: &mut VectorState<L>, skip: &[bool], what: Skip, save: bool) {
         let n = st.count(what);
-        let mut saved = core::mem::take(&mut st.saved);
+        let buf = if what == Skip::Regressor {
+            &mut st.saved_regressor
+        } else {
+            &mut st.saved
+        };
+        let mut saved = core::mem::take(buf);
         for l in (0..L).filter(|&l| skip[l]) {
             st.keep(what, l, &mut saved[l * n..(l + 1) * n], save);
         }
-        st.saved = saved;
+        if what == Skip::Regressor {
+            st.saved_regressor = saved;
+        } else {
+            st.saved = saved;
+        }
     }
 
     /// Eq. (25) and (27) on every lane: the basis's own steps on lane vectors.
@@ -361,6 +385,7 @@ impl<const L: usize> Controllers<GroupPlant<L>> for Vector<'_, L> {
             ls.bad[l] = cfg.guard.check_input(&mut st.guard[l], &st.frame[..nr], 0);
             skip[l] = ls.bad[l] != 0;
         }
+        st.no_psi = skip;
         let aside = VectorFeLms::set_aside(st, &skip, Skip::Basis);
         cfg.basis(a, st, &fr.a0m, &mut fr.u_ff);
         VectorFeLms::put_back(st, &skip, Skip::Basis, aside);
@@ -400,7 +425,13 @@ impl<const L: usize> Controllers<GroupPlant<L>> for Vector<'_, L> {
     }
 
     #[inline(always)]
-    fn check_measurement(&mut self, _: &SelfTuningConfig, l: usize, a1m: &[f64]) -> u32 {
+    fn check_measurement<A: Arith>(
+        &mut self,
+        _: A,
+        _: &SelfTuningConfig,
+        l: usize,
+        a1m: &[f64],
+    ) -> u32 {
         let (g, st) = (&self.cfg.guard, &mut *self.st);
         let bits = g.check_input(&mut st.guard[l], a1m, 1);
         bits | g.out_of_range_test(
@@ -437,6 +468,8 @@ impl<const L: usize> Controllers<GroupPlant<L>> for Vector<'_, L> {
         let (cfg, st) = (self.cfg, &mut *self.st);
         let guard = &cfg.guard;
         let mut skip = [false; L];
+        // `N` runs on every lane whose psi moved on, held ones included.
+        let mut skip_n = st.no_psi;
         for l in 0..L {
             skip[l] = ls.bad[l] != 0;
             if skip[l] {
@@ -449,12 +482,15 @@ impl<const L: usize> Controllers<GroupPlant<L>> for Vector<'_, L> {
                 set_lane(&mut fr.plant_in[nk..], l, &ls.u);
                 ls.failed[l] = true;
                 skip[l] = true;
+                skip_n[l] = true;
             }
         }
+        let aside_n = VectorFeLms::set_aside(st, &skip_n, Skip::Regressor);
         let aside = VectorFeLms::set_aside(st, &skip, Skip::Update);
         cfg.update
             .measure_of(a, &cfg.mixing, &mut st.update, &st.psi, &fr.a1m);
         VectorFeLms::put_back(st, &skip, Skip::Update, aside);
+        VectorFeLms::put_back(st, &skip_n, Skip::Regressor, aside_n);
         let jj = dot(a, &st.update.e, &st.update.e);
         let power = dot(a, &st.update.phi, &st.update.phi);
         let mut mu = V::ZERO;

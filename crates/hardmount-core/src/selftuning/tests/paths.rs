@@ -301,16 +301,35 @@ fn rls_step_paths_agree() {
 
 /// A controller on a tapped-delay basis whose update filters only each reference channel's
 /// newest entry ([`SelfTuningConfig::new`]) against the same controller filtering every
-/// entry ([`SelfTuningConfig::new_per_entry`]): FxLMS and mfxrls, 3 channels of 7 taps
-/// (groups of lanes part filled), with bad `a1` samples (held, the filters run on) and a
-/// bad `a0` sample (nothing runs) among them. On each path the two do the same operations
-/// on the same numbers, so they agree bit for bit; the short form filters a seventh.
+/// entry ([`SelfTuningConfig::new_per_entry`]): FxLMS, mfxrls, FeLMS (`N psi`) and the
+/// hybrid (`N psi`, then `Pi N psi`), 3 channels of 7 taps (groups of lanes part filled),
+/// with bad `a1` samples (held, the filters run on) and a bad `a0` sample (nothing runs)
+/// among them. On each path the two do the same operations on the same numbers, so they
+/// agree bit for bit; the short form filters a seventh.
 #[test]
 fn delay_line_form_is_the_per_entry_form_on_every_path() {
     let fx = ControllerSpec {
         update: update::UpdateSpec::FxLms(mimo_sec()),
         mu_bar: 0.2,
         ..mimo_rls(7, 0.995)
+    };
+    let fe = ControllerSpec {
+        mu_bar: 0.02,
+        ..mimo_rls(7, 0.995)
+    };
+    let fe = ControllerSpec {
+        update: mimo().spec().update,
+        ..fe
+    };
+    let update::UpdateSpec::FeLms(outer) = fe.update.clone() else {
+        unreachable!("mimo is FeLMS")
+    };
+    let hybrid = ControllerSpec {
+        update: update::UpdateSpec::Hybrid(hybrid::HybridSpec {
+            outer,
+            inner: mimo_sec(),
+        }),
+        ..fe.clone()
     };
     let n = 1500;
     let mut a0 = test_noise(94, 3 * n);
@@ -319,7 +338,12 @@ fn delay_line_form_is_the_per_entry_form_on_every_path() {
         a1[2 * k] = f64::NAN;
     }
     a0[3 * 500 + 1] = f64::INFINITY;
-    for spec in [fx, mimo_rls(7, 0.995)] {
+    for (name, spec) in [
+        ("fxlms", fx),
+        ("mfxrls", mimo_rls(7, 0.995)),
+        ("felms", fe),
+        ("hybrid", hybrid),
+    ] {
         let (short, full) = (
             SelfTuningConfig::new(&spec).unwrap(),
             SelfTuningConfig::new_per_entry(&spec).unwrap(),
@@ -338,7 +362,12 @@ fn delay_line_form_is_the_per_entry_form_on_every_path() {
         for path in [detected(), KernelPath::Scalar] {
             let (u, j, w) = run(&short, path);
             let (uf, jf, wf) = run(&full, path);
-            assert!(u == uf && j == jf && w == wf, "{path:?}: the forms differ");
+            let first = |a: &[f64], b: &[f64]| a.iter().zip(b).position(|(x, y)| x != y);
+            assert!(
+                u == uf && j == jf && w == wf,
+                "{name} on {path:?}: the forms differ, first at sample {:?} of J",
+                first(&j, &jf)
+            );
             assert!(w.iter().any(|&v| v != 0.0), "the weights moved");
             assert!(j.iter().all(|v| v.is_finite()));
         }
