@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 
 from hardmount import _core, bench
+from hardmount.model import stewart_flexible
+from hardmount.selftuning.design import design_self_tuning, discrete_plant
 
 KEYS = {"controller_step_ns_median", "controller_step_ns_p999", "sim_realtime_factor", "sim_ns_per_sample",
         "numpy_reference_speed_ratio", "macs_per_sample", "macs_per_sample_minimum",
@@ -92,6 +94,19 @@ def test_bench_writes_json(tmp_path):
     assert f"at the FMA peak {peak_rt:.0f}x" in proc.stdout
     n_sim = round(r["sim_seconds_simulated"] * 6400)
     assert r["sim_ns_per_sample"] == pytest.approx(r["sim_wall_seconds"] / n_sim * 1e9, rel=1e-12)
+    # The work on a0 alone: the controller's part timed (a part of the loop's sample), the
+    # plant's a0 columns counted from the discrete plant, and the block form's bound from both.
+    model = stewart_flexible()
+    d = design_self_tuning(model, n=5, method="bilinear")
+    n_states = discrete_plant(model, d.fs, d.method).A.shape[0]
+    assert r["floor_driven_plant_macs_per_sample"] == d.n_ref * (n_states + d.n_sens)
+    assert 0 < r["floor_driven_controller_ns_per_sample"] < r["floor_driven_ns_per_sample"] < r["sim_ns_per_sample"]
+    assert r["floor_driven_ns_per_sample"] == pytest.approx(
+        r["floor_driven_controller_ns_per_sample"]
+        + r["floor_driven_plant_macs_per_sample"] * r["sim_ns_per_sample"] / r["macs_per_sample_closed_loop"], rel=1e-9)
+    assert r["block_form_speedup_bound"] == pytest.approx(
+        r["sim_ns_per_sample"] / (r["sim_ns_per_sample"] - r["floor_driven_ns_per_sample"]), rel=1e-9)
+    assert "its work on a0 alone" in proc.stdout
     if HAVE_NUMBA:
         assert NUMBA_KEYS <= set(r)
         assert r["numba_speed_ratio"] == pytest.approx(r["numba_ns_per_sample"] / r["sim_ns_per_sample"], rel=1e-12)
@@ -169,3 +184,7 @@ def test_limits_say_what_the_run_measured():
     r["realtime_factor_at_fma_peak"] = 5000.0
     r["sim_ns_per_sample_by_path"] = {"scalar": 600.0}
     assert len(bench.limits(r, ["closed loop real time", "lanes"])) == 1
+    # With the work on a0 alone measured: what a block form of it could give at most.
+    r.update(floor_driven_ns_per_sample=65.0, sim_ns_per_sample=346.0, block_form_speedup_bound=346 / 281)
+    line = bench.limits(r, ["closed loop real time"])[-2]
+    assert "65 of 346 ns" in line and "at most 1.23x faster" in line

@@ -367,6 +367,11 @@ def bench_closed_loop(closed_loop: ClosedLoop, a0: ArrayLike, *, repeats: int = 
     """Best wall seconds of closed_loop.run(a0) (decimate=64) over repeats, each on a copy of
     the state (the object is unchanged)."""
 
+def bench_floor_driven(closed_loop: ClosedLoop, a0: ArrayLike, *, repeats: int = 3) -> float:
+    """Best wall seconds over repeats of the closed loop's controller work that depends on a0
+    alone (the basis's regressor and the update's filters on it, sample by sample, on a copy
+    of the state): what a block form could move out of the per-sample loop."""
+
 def kernel_path() -> Literal["avx512", "avx2", "scalar"]:
     """The instruction set the core's kernels run with now (runtime CPU dispatch, docs/kernel.md)."""
 

@@ -129,8 +129,14 @@ def _closed_loop(b: _Run, repeats: int = 3) -> dict:
     loop = build_closed_loop(b.design, b.model)
     n_sim = b.a0.shape[1]
     kernel = numba_kernel()
+    # The controller's work on a0 alone, alternated with the loop: what a block form could
+    # move out of the per-sample loop.
+    floor_wall = np.inf
     if kernel is None:
-        sim_wall = float(_core.bench_closed_loop(loop, b.a0, repeats=repeats))
+        sim_wall = np.inf
+        for _ in range(repeats):
+            sim_wall = min(sim_wall, float(_core.bench_closed_loop(loop, b.a0, repeats=1)))
+            floor_wall = min(floor_wall, float(_core.bench_floor_driven(loop, b.a0, repeats=1)))
         numba_wall = None
     else:
         plant = discrete_plant(b.model, b.design.fs, b.design.method)
@@ -140,13 +146,24 @@ def _closed_loop(b: _Run, repeats: int = 3) -> dict:
         sim_wall = numba_wall = np.inf
         for _ in range(repeats):
             sim_wall = min(sim_wall, float(_core.bench_closed_loop(loop, b.a0, repeats=1)))
+            floor_wall = min(floor_wall, float(_core.bench_floor_driven(loop, b.a0, repeats=1)))
             numba_wall = min(numba_wall, nb.time_run(b.a0))
+    n_states = discrete_plant(b.model, b.design.fs, b.design.method).A.shape[0]
+    macs = int(loop.macs_per_sample())
+    # The plant's a0 columns (B and D): counted, at the loop's mean time per multiply-add.
+    plant_floor_macs = b.design.n_ref * (n_states + b.design.n_sens)
+    floor_ns = floor_wall / n_sim * 1e9 + plant_floor_macs * (sim_wall / n_sim * 1e9) / macs
     out = {
         "sim_seconds_simulated": n_sim / b.design.fs,
         "sim_wall_seconds": sim_wall,
         "sim_realtime_factor": (n_sim / b.design.fs) / sim_wall,
         "sim_ns_per_sample": sim_wall / n_sim * 1e9,
-        "macs_per_sample_closed_loop": int(loop.macs_per_sample()),
+        "macs_per_sample_closed_loop": macs,
+        "floor_driven_controller_ns_per_sample": floor_wall / n_sim * 1e9,
+        "floor_driven_plant_macs_per_sample": plant_floor_macs,
+        "floor_driven_ns_per_sample": floor_ns,
+        # If the work on a0 alone cost nothing: the most a block form can speed the loop up.
+        "block_form_speedup_bound": (sim_wall / n_sim * 1e9) / max(sim_wall / n_sim * 1e9 - floor_ns, 1e-9),
     }
     if numba_wall is not None:
         import numba
@@ -425,6 +442,10 @@ ROWS = (
      "target >= 800x (stretch 2000x)"),
     ("sim_peak_ratio", "closed loop / FMA peak", "{sim_peak_ratio:.1f}x",
      "peak {fma_peak_macs_per_ns:.1f} multiply-adds per ns; target <= 4x"),
+    ("floor_driven_ns_per_sample", "closed loop, its work on a0 alone", "{floor_driven_ns_per_sample:.0f} ns",
+     "controller {floor_driven_controller_ns_per_sample:.0f} ns timed, plant's a0 columns "
+     "{floor_driven_plant_macs_per_sample} multiply-adds at the loop's mean rate; a block form of it: at most "
+     "{block_form_speedup_bound:.2f}x (target 2x)"),
     ("numba_ns_per_sample", "numba closed loop, ns per sample", "{numba_ns_per_sample:.0f} ns",
      "numba {numba_version}, compile {numba_compile_seconds:.1f} s excluded"),
     ("numba_speed_ratio", "numba / Rust closed loop, ns per sample", "{numba_speed_ratio:.2f}x",
@@ -496,6 +517,10 @@ def limits(r: dict, missed: list[str]) -> list[str]:
         wide, narrow = by_path["avx512"], by_path["avx2"]
         out.append(f"closed loop: {narrow:.0f} ns per sample on the avx2 path, {wide:.0f} ns on avx512 "
                    f"(avx2 / avx512 {narrow / wide:.2f}x): what the register width buys")
+    if set(missed) & {"closed loop real time", "distance from the FMA peak"} and "block_form_speedup_bound" in r:
+        out.append(f"closed loop: its work on a0 alone (the regressor, the update's filters on it, the plant's a0 "
+                   f"columns) is {r['floor_driven_ns_per_sample']:.0f} of {r['sim_ns_per_sample']:.0f} ns: doing it "
+                   f"in blocks could make the loop at most {r['block_form_speedup_bound']:.2f}x faster")
     out.append("what limits them, measured (instruction counts, profiles): docs/kernel.md "
                "(\"Kernel paths\", \"Many plants per call: lanes\")")
     return out

@@ -5,6 +5,7 @@
 use std::{hint::black_box, time::Instant, vec, vec::Vec};
 
 use crate::selftuning::n_snapshots;
+use crate::simd::{dispatch, Arith, Kernel};
 use crate::{ClosedLoopConfig, ClosedLoopState, ConfigError, SelfTuningConfig, SelfTuningState};
 
 /// Decimation of the weight history in [`closed_loop_seconds`]'s runs.
@@ -62,6 +63,65 @@ pub fn closed_loop_seconds(
         config.run(&mut s, a0, None, None, &mut j, &mut w, decimate)?;
         best = best.min(t.elapsed().as_secs_f64());
         black_box(&j);
+    }
+    Ok(best)
+}
+
+/// Best wall-clock seconds over `repeats` runs (at least one) of the work of `config`'s
+/// controller that depends on the floor signal alone, sample by sample on the active kernel
+/// path as the closed loop runs it: each sample's `a0(k)` gathered from `a0` (`n_ref x
+/// n_samples`, channel-major), the basis's regressor and the update's filters on it. The
+/// controller's share of what a block form could move out of the per-sample loop (the
+/// plant's part, its `a0` columns, is counted, not timed: it is not a kernel of its own).
+pub fn floor_driven_seconds(
+    config: &ClosedLoopConfig,
+    state: &ClosedLoopState,
+    a0: &[f64],
+    n_samples: usize,
+    repeats: usize,
+) -> Result<f64, ConfigError> {
+    struct Run<'a> {
+        c: &'a SelfTuningConfig,
+        st: &'a mut SelfTuningState,
+        a0: &'a [f64],
+        n: usize,
+        frame: &'a mut [f64],
+    }
+    impl Kernel for Run<'_> {
+        type Output = ();
+        #[inline(always)]
+        fn run<A: Arith>(self, a: A) {
+            for k in 0..self.n {
+                for (ch, x) in self.frame.iter_mut().enumerate() {
+                    *x = self.a0[ch * self.n + k];
+                }
+                self.c.floor_driven_with(a, self.st, self.frame);
+            }
+            black_box(&self.st);
+        }
+    }
+    let c = config.controller();
+    let nr = c.n_ref();
+    if a0.len() != nr * n_samples {
+        return Err(ConfigError::Size {
+            what: "a0",
+            expected: nr * n_samples,
+            got: a0.len(),
+        });
+    }
+    let mut frame = vec![0.0; nr];
+    let mut best = f64::INFINITY;
+    for _ in 0..repeats.max(1) {
+        let mut st = state.controller().clone();
+        let t = Instant::now();
+        dispatch(Run {
+            c,
+            st: &mut st,
+            a0,
+            n: n_samples,
+            frame: &mut frame,
+        });
+        best = best.min(t.elapsed().as_secs_f64());
     }
     Ok(best)
 }

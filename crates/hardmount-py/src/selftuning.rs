@@ -802,11 +802,34 @@ fn bench_closed_loop(
     Ok(best.map_err(Error::from)?)
 }
 
+/// Best wall-clock seconds over ``repeats`` runs of the closed loop's controller work that
+/// depends on ``a0`` alone (the basis's regressor and the update's filters on it, sample by
+/// sample, from a copy of the current state).
+#[pyfunction]
+#[pyo3(signature = (closed_loop, a0, *, repeats = 3))]
+fn bench_floor_driven(
+    py: Python<'_>,
+    closed_loop: PyRef<'_, ClosedLoop>,
+    a0: &Bound<'_, PyAny>,
+    repeats: usize,
+) -> PyResult<f64> {
+    let c = &closed_loop.config;
+    let a0 = float_array("a0", a0)?;
+    let want = [Dim::Is(c.n_floor()), Dim::Any];
+    let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &want)?;
+    let n = a0.shape()[1];
+    finite("a0", &a0_, n)?;
+    let state = &closed_loop.state;
+    let best = py.detach(|| bench::floor_driven_seconds(c, state, &a0_, n, repeats));
+    Ok(best.map_err(Error::from)?)
+}
+
 /// Add the classes and functions of this file to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<SelfTuningController>()?;
     m.add_class::<ClosedLoop>()?;
     m.add_function(wrap_pyfunction!(bench_controller_step, m)?)?;
     m.add_function(wrap_pyfunction!(bench_closed_loop, m)?)?;
+    m.add_function(wrap_pyfunction!(bench_floor_driven, m)?)?;
     Ok(())
 }

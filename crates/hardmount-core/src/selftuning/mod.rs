@@ -621,6 +621,16 @@ impl SelfTuningConfig {
         0
     }
 
+    /// The part of a sample that depends on the floor signal alone: the basis's `psi(k)` from
+    /// `a0(k)` and the update's filters on it (what a held sample runs, [`update::Update::held`]),
+    /// nothing else (no output, no guard). The work a block form could take out of the
+    /// per-sample loop on the controller's side, timed by [`crate::bench`].
+    #[inline(always)]
+    pub(crate) fn floor_driven_with<A: Arith>(&self, a: A, st: &mut SelfTuningState, a0: &[f64]) {
+        self.basis.regressor(a, &mut st.basis, a0, &mut st.psi);
+        self.update.held(a, &mut st.update, &st.psi);
+    }
+
     /// Whether `a1(k)` is good data for [`Self::adapt`]; the fault bits if not (then
     /// [`Self::hold`] gives the output).
     #[inline]
