@@ -12,8 +12,8 @@ use hardmount_core::{
         n_snapshots,
         spec::{SpecBuilder, SpecKind},
     },
-    ClosedLoopConfig, ClosedLoopState, Controller, ControllerSpec, Injection, SelfTuningConfig,
-    SelfTuningState, SsMatrices,
+    ClosedLoopConfig, ClosedLoopState, ConfigError, Controller, ControllerSpec, Injection,
+    SelfTuningConfig, SelfTuningState, SsMatrices,
 };
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::{
@@ -781,6 +781,28 @@ fn bench_controller_step<'py>(
     Ok(PyArray1::from_vec(py, times))
 }
 
+/// A timer of `bench` on the closed loop, its `a0` (n_floor x n_samples) checked first.
+type LoopTimer =
+    fn(&ClosedLoopConfig, &ClosedLoopState, &[f64], usize, usize) -> Result<f64, ConfigError>;
+
+fn time_loop(
+    py: Python<'_>,
+    closed_loop: &ClosedLoop,
+    a0: &Bound<'_, PyAny>,
+    repeats: usize,
+    timer: LoopTimer,
+) -> PyResult<f64> {
+    let c = &closed_loop.config;
+    let a0 = float_array("a0", a0)?;
+    let want = [Dim::Is(c.n_floor()), Dim::Any];
+    let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &want)?;
+    let n = a0.shape()[1];
+    finite("a0", &a0_, n)?;
+    let state = &closed_loop.state;
+    let best = py.detach(|| timer(c, state, &a0_, n, repeats));
+    Ok(best.map_err(Error::from)?)
+}
+
 /// Best wall-clock seconds of ``closed_loop.run(a0)`` (decimate = 64) over ``repeats``
 /// runs, each on a fresh copy of the current state, so the object is unchanged.
 #[pyfunction]
@@ -791,15 +813,7 @@ fn bench_closed_loop(
     a0: &Bound<'_, PyAny>,
     repeats: usize,
 ) -> PyResult<f64> {
-    let c = &closed_loop.config;
-    let a0 = float_array("a0", a0)?;
-    let want = [Dim::Is(c.n_floor()), Dim::Any];
-    let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &want)?;
-    let n = a0.shape()[1];
-    finite("a0", &a0_, n)?;
-    let state = &closed_loop.state;
-    let best = py.detach(|| bench::closed_loop_seconds(c, state, &a0_, n, repeats));
-    Ok(best.map_err(Error::from)?)
+    time_loop(py, &closed_loop, a0, repeats, bench::closed_loop_seconds)
 }
 
 /// Best wall-clock seconds over ``repeats`` runs of the closed loop's controller work that
@@ -813,15 +827,7 @@ fn bench_floor_driven(
     a0: &Bound<'_, PyAny>,
     repeats: usize,
 ) -> PyResult<f64> {
-    let c = &closed_loop.config;
-    let a0 = float_array("a0", a0)?;
-    let want = [Dim::Is(c.n_floor()), Dim::Any];
-    let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &want)?;
-    let n = a0.shape()[1];
-    finite("a0", &a0_, n)?;
-    let state = &closed_loop.state;
-    let best = py.detach(|| bench::floor_driven_seconds(c, state, &a0_, n, repeats));
-    Ok(best.map_err(Error::from)?)
+    time_loop(py, &closed_loop, a0, repeats, bench::floor_driven_seconds)
 }
 
 /// Add the classes and functions of this file to the module.
