@@ -340,6 +340,19 @@ mod tests {
             .collect()
     }
 
+    /// Sizes `n_ref`, `n_sens`, `n_act` with a regressor of `nr` entries, no delay line.
+    fn ctx(n_ref: usize, n_sens: usize, n_act: usize, nr: usize) -> UpdateCtx {
+        UpdateCtx {
+            dims: Dims {
+                n_ref,
+                n_sens,
+                n_act,
+            },
+            n_regressor: nr,
+            delay_line: None,
+        }
+    }
+
     /// DF2T of one section on `x`, state `z`.
     fn df2t(c: &[f64], z: &mut [f64; 2], x: f64) -> f64 {
         let y = c[0] * x + z[0];
@@ -355,16 +368,7 @@ mod tests {
     #[test]
     fn one_step_is_the_lms_formula_with_a_direct_filtered_reference() {
         let (ns, na, nr, nsec) = (2, 3, 4, 2);
-        let dims = Dims {
-            n_ref: nr,
-            n_sens: ns,
-            n_act: na,
-        };
-        let ctx = UpdateCtx {
-            dims,
-            n_regressor: nr,
-            delay_line: None,
-        };
+        let ctx = ctx(nr, ns, na, nr);
         let sos = sections(3, ns * na * nsec);
         let spec = FxLmsSpec {
             n_sections: nsec,
@@ -442,16 +446,7 @@ mod tests {
     fn a_delay_line_filters_its_newest_entries_and_shifts_the_rest() {
         let (nref, ns, na, l, nsec) = (2, 2, 3, 5, 2);
         let nr = nref * l;
-        let dims = Dims {
-            n_ref: nref,
-            n_sens: ns,
-            n_act: na,
-        };
-        let ctx = UpdateCtx {
-            dims,
-            n_regressor: nr,
-            delay_line: None,
-        };
+        let ctx = ctx(nref, ns, na, nr);
         let line = UpdateCtx {
             delay_line: Some(l),
             ..ctx
