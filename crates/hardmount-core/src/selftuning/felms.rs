@@ -18,7 +18,7 @@ use alloc::vec::Vec;
 
 use super::spec::{read_sos, write_sos, Dims, Matrices, SpecField, SpecKind};
 use super::update::{norm2_with, Update, UpdateCtx};
-use super::value::{Modal, Val};
+use super::value::{newest_entries, shift_in, Modal, Val};
 use crate::biquad::LANES;
 use crate::container::{Container, FormatError, Limit, Shape, Writer};
 use crate::simd::{Arith, Plain};
@@ -234,8 +234,7 @@ impl FeLms {
     }
 
     /// `phi = N psi` on values `T`: every entry through `N`, or on a delay line each
-    /// channel's newest entry through it and the older ones moved up by one (exactly what
-    /// filtering them gives: the same inputs one sample later, from zero).
+    /// channel's newest entry through it and the older ones moved up by one ([`shift_in`]).
     #[inline(always)]
     pub(crate) fn filter_regressor_of<A: Arith, T: Val, M>(
         &self,
@@ -247,14 +246,9 @@ impl FeLms {
             T::bank(a, &self.n_filter, &mut s.n, psi, &mut s.phi);
             return;
         };
-        for (x, line) in s.newest.iter_mut().zip(psi.chunks_exact(l)) {
-            *x = line[0];
-        }
+        newest_entries(psi, l, &mut s.newest);
         T::bank(a, &self.n_filter, &mut s.n, &s.newest, &mut s.newest_phi);
-        for (line, &y) in s.phi.chunks_exact_mut(l).zip(&s.newest_phi) {
-            line.copy_within(..l - 1, 1);
-            line[0] = y;
-        }
+        shift_in(&mut s.phi, l, &s.newest_phi);
     }
 
     /// Eq. (34) on values `T`: `W <- W - mu e phi^T`.
@@ -503,10 +497,7 @@ impl Update for FeLms {
             banks,
             taps: spec.deriv_taps.clone(),
             mixing,
-            // A delay line of L taps holds n_regressor / L channels.
-            line: ctx
-                .delay_line
-                .filter(|&l| l > 0 && ctx.n_regressor.is_multiple_of(l)),
+            line: ctx.line(),
         })
     }
 

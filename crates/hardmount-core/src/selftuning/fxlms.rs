@@ -9,6 +9,7 @@ use alloc::{vec, vec::Vec};
 
 use super::spec::{Dims, SpecField, SpecKind};
 use super::update::{norm2_with, Update, UpdateCtx};
+use super::value::{newest_entries, shift_in};
 use crate::biquad::LANES;
 use crate::container::{Container, FormatError, Limit, Shape, Writer};
 use crate::simd::{Arith, Plain};
@@ -22,7 +23,7 @@ pub struct FxLms {
     /// Taps per reference channel when `psi` is a tapped delay line
     /// ([`UpdateCtx::delay_line`]): `r[s, j, c L + i](k) = r[s, j, c L + i - 1](k - 1)`, so
     /// only each channel's newest entry is filtered and the rest shift by one.
-    taps: Option<usize>,
+    line: Option<usize>,
 }
 
 /// The coefficients of [`FxLms`] as a file holds them.
@@ -68,34 +69,29 @@ impl FxLms {
     /// Regressor entries each element's cascade filters per sample: every entry, or on a
     /// delay line each channel's newest.
     fn filtered_channels(&self, n_regressor: usize) -> usize {
-        self.taps.map_or(n_regressor, |l| n_regressor / l)
+        self.line.map_or(n_regressor, |l| n_regressor / l)
     }
 
     /// `r[s, j, :] = S[s, j] psi(k)`: every entry through the element's bank, or on a delay
     /// line each channel's newest entry through it and the older ones moved up by one
-    /// (exactly what filtering them gives: the same inputs one sample later, from zero).
+    /// ([`shift_in`]).
     #[inline(always)]
     fn filter_regressor<A: Arith>(&self, a: A, st: &mut FxLmsState, psi: &[f64]) {
         let nr = psi.len();
         let sections = self.sec.first().map_or(0, Cascade::len);
         let rows = st.r.chunks_exact_mut(nr.max(1));
-        let Some(l) = self.taps else {
+        let Some(l) = self.line else {
             let per = (nr.div_ceil(LANES) * sections).max(1);
             for ((s, z), r) in self.sec.iter().zip(st.z.chunks_exact_mut(per)).zip(rows) {
                 s.process_interleaved_with(a, z, psi, r);
             }
             return;
         };
-        for (x, line) in st.newest.iter_mut().zip(psi.chunks_exact(l)) {
-            *x = line[0];
-        }
+        newest_entries(psi, l, &mut st.newest);
         let per = (st.newest.len().div_ceil(LANES) * sections).max(1);
         for ((s, z), r) in self.sec.iter().zip(st.z.chunks_exact_mut(per)).zip(rows) {
             s.process_interleaved_with(a, z, &st.newest, &mut st.newest_r);
-            for (line, &y) in r.chunks_exact_mut(l).zip(&st.newest_r) {
-                line.copy_within(..l - 1, 1);
-                line[0] = y;
-            }
+            shift_in(r, l, &st.newest_r);
         }
     }
 }
@@ -170,18 +166,17 @@ impl Update for FxLms {
                 super::stable_cascade("sec_sos", &rows[k * spec.n_sections..][..spec.n_sections])
             })
             .collect::<Result<Vec<_>, _>>()?;
-        // A delay line of L taps holds n_regressor / L channels.
-        let taps = ctx
-            .delay_line
-            .filter(|&l| l > 0 && ctx.n_regressor.is_multiple_of(l));
-        Ok(Self { sec, taps })
+        Ok(Self {
+            sec,
+            line: ctx.line(),
+        })
     }
 
     fn new_state(&self, ctx: UpdateCtx) -> Self::State {
         let n = self.sec.len() * ctx.n_regressor;
         let sections = self.sec.first().map_or(0, Cascade::len);
         let channels = self.filtered_channels(ctx.n_regressor);
-        let newest = if self.taps.is_some() { channels } else { 0 };
+        let newest = if self.line.is_some() { channels } else { 0 };
         FxLmsState {
             z: self
                 .sec

@@ -30,6 +30,13 @@ impl UpdateCtx {
     pub fn n_weights(&self) -> usize {
         self.dims.n_act * self.n_regressor
     }
+
+    /// [`Self::delay_line`]'s taps `L` where they cut the regressor into whole channels
+    /// (`n_regressor / L` of them): what an update's short form runs on.
+    pub fn line(&self) -> Option<usize> {
+        self.delay_line
+            .filter(|&l| l > 0 && self.n_regressor.is_multiple_of(l))
+    }
 }
 
 /// An update algorithm. Coefficients live in `Self`, filter states and scratch in

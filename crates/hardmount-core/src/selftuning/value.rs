@@ -97,3 +97,23 @@ impl Modal<f64> for BlockDiagonal {
         self.process_with(a, st, u, y);
     }
 }
+
+/// On a tapped delay line of `l` taps per channel (`x[c l + i](k) = x[c l + i - 1](k - 1)`):
+/// each channel's newest entry of `x` into `newest`.
+#[inline(always)]
+pub(crate) fn newest_entries<T: Copy>(x: &[T], l: usize, newest: &mut [T]) {
+    for (n, line) in newest.iter_mut().zip(x.chunks_exact(l)) {
+        *n = line[0];
+    }
+}
+
+/// The filtered delay line's step: each channel's `l` entries of `y` moved up by one and its
+/// newest filtered value `new[c]` in front (exactly what filtering the older entries gives:
+/// the same inputs one sample later, from zero).
+#[inline(always)]
+pub(crate) fn shift_in<T: Copy>(y: &mut [T], l: usize, new: &[T]) {
+    for (line, &v) in y.chunks_exact_mut(l).zip(new) {
+        line.copy_within(..l - 1, 1);
+        line[0] = v;
+    }
+}
