@@ -157,6 +157,15 @@ impl<const L: usize> VectorState<L> {
         });
     }
 
+    /// Where the lanes that skip `what` are set aside: `N`'s states apart from the rest, as
+    /// they are set aside together with the update's.
+    fn saved_for(&mut self, what: Skip) -> &mut Vec<f64> {
+        match what {
+            Skip::Regressor => &mut self.saved_regressor,
+            _ => &mut self.saved,
+        }
+    }
+
     /// `reset_filters` of the scalar controller for lane `l`: every filter state zeroed.
     fn reset_lane(&mut self, l: usize) {
         for what in [Skip::Basis, Skip::Regressor, Skip::Update, Skip::Feedback] {
@@ -310,20 +319,11 @@ impl<const L: usize> VectorFeLms<L> {
     #[inline(never)]
     fn keep_skipped(st: &mut VectorState<L>, skip: &[bool], what: Skip, save: bool) {
         let n = st.count(what);
-        let buf = if what == Skip::Regressor {
-            &mut st.saved_regressor
-        } else {
-            &mut st.saved
-        };
-        let mut saved = core::mem::take(buf);
+        let mut saved = core::mem::take(st.saved_for(what));
         for l in (0..L).filter(|&l| skip[l]) {
             st.keep(what, l, &mut saved[l * n..(l + 1) * n], save);
         }
-        if what == Skip::Regressor {
-            st.saved_regressor = saved;
-        } else {
-            st.saved = saved;
-        }
+        *st.saved_for(what) = saved;
     }
 
     /// Eq. (25) and (27) on every lane: the basis's own steps on lane vectors.

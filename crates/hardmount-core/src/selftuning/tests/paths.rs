@@ -304,8 +304,10 @@ fn rls_step_paths_agree() {
 /// entry ([`SelfTuningConfig::new_per_entry`]): FxLMS, mfxrls, FeLMS (`N psi`) and the
 /// hybrid (`N psi`, then `Pi N psi`), 3 channels of 7 taps (groups of lanes part filled),
 /// with bad `a1` samples (held, the filters run on) and a bad `a0` sample (nothing runs)
-/// among them. On each path the two do the same operations on the same numbers, so they
-/// agree bit for bit; the short form filters a seventh.
+/// among them. On each path the two do the same operations on the same numbers (every
+/// group of an interleaved bank, a part-filled one too, runs the same vector code, so which
+/// lane a channel is in does not matter), so they agree bit for bit; the short form
+/// filters a seventh.
 #[test]
 fn delay_line_form_is_the_per_entry_form_on_every_path() {
     let fx = ControllerSpec {
@@ -359,7 +361,8 @@ fn delay_line_form_is_the_per_entry_form_on_every_path() {
                 },
             )
         };
-        for path in [detected(), KernelPath::Scalar] {
+        // AVX2 as well where the CPU has more: the path an AVX2-only machine detects.
+        for path in [detected(), KernelPath::Avx2, KernelPath::Scalar] {
             let (u, j, w) = run(&short, path);
             let (uf, jf, wf) = run(&full, path);
             let first = |a: &[f64], b: &[f64]| a.iter().zip(b).position(|(x, y)| x != y);
