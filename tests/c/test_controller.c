@@ -269,8 +269,8 @@ static void test_guard_and_state(void) {
     hm_controller_destroy(h);
 }
 
-/* A 1x1x1 controller from parameters with an actuator limit. */
-static void test_from_params(void) {
+/* A 1x1x1 controller of the paper's structure, given entry by entry, with an actuator limit. */
+static void test_from_spec(void) {
     const double sec[6] = {0.5, 0.1, 0.0, 1.0, -0.5, 0.0};
     const double mix_a[1] = {0.5}, mix_b[3] = {1.0, 0.5, 0.1}, mix_c[1] = {1.0}, mix_d[3] = {0.1, 0, 0};
     const double w0[2] = {0.3, -0.2}, u_max[1] = {0.05};
@@ -278,19 +278,24 @@ static void test_from_params(void) {
     CHECK(hm_guard_defaults(&g) == HM_OK && g.u_max == NULL && g.recover_after == 64, "guard defaults");
     g.u_max = u_max;
     g.on_bad_data = HM_BAD_DATA_HOLD;
-    HmControllerParams p = {
-        .n_ref = 1, .n_sens = 1, .n_act = 1,
-        .h_sos = sec, .h_sections = 1, .beta = 0.5,
-        .n_sos = sec, .n_sections = 1,
-        .deriv_sos = {sec, sec, sec}, .deriv_sections = {1, 1, 1},
-        .mix_states = 1, .mix_a = mix_a, .mix_b = mix_b, .mix_c = mix_c, .mix_d = mix_d,
-        .fb_sos = NULL, .fb_sections = 0, .fb_gain = NULL,
-        .mu_bar = 0.01, .eps = 1e-3, .w0 = w0, .fs = 1000.0, .guard = &g,
-    };
-    int32_t st = -1;
-    HmController *h = hm_controller_create(&p, &st);
-    CHECK(h != NULL && st == HM_OK, "create from params: status %d", st);
-    if (!h) return;
+    HmSpec *s = NULL;
+    int ok = hm_spec_create(&s) == HM_OK;
+    ok &= hm_spec_set_count(s, "n_ref", 1) == HM_OK && hm_spec_set_count(s, "n_sens", 1) == HM_OK &&
+          hm_spec_set_count(s, "n_act", 1) == HM_OK;
+    ok &= hm_spec_set_scalar(s, "beta", 0.5) == HM_OK && hm_spec_set_scalar(s, "mu_bar", 0.01) == HM_OK &&
+          hm_spec_set_scalar(s, "eps", 1e-3) == HM_OK;
+    ok &= hm_spec_set_array(s, "h_sos", sec, 1, 6) == HM_OK && hm_spec_set_array(s, "n_sos", sec, 1, 6) == HM_OK;
+    for (int k = 0; k < 3; k++) ok &= hm_spec_push_array(s, "deriv_sos", sec, 1, 6) == HM_OK;
+    ok &= hm_spec_set_array(s, "mix_a", mix_a, 1, 1) == HM_OK && hm_spec_set_array(s, "mix_b", mix_b, 1, 3) == HM_OK &&
+          hm_spec_set_array(s, "mix_c", mix_c, 1, 1) == HM_OK && hm_spec_set_array(s, "mix_d", mix_d, 1, 3) == HM_OK;
+    CHECK(ok, "spec entries");
+    HmController *h = NULL;
+    int32_t st = hm_spec_build_controller(s, &g, w0, 2, 1000.0, &h);
+    CHECK(h != NULL && st == HM_OK, "build from the spec: status %d", st);
+    if (!h) {
+        hm_spec_destroy(s);
+        return;
+    }
     double u = 0, last = 0;
     int within = 1, saturated = 0;
     for (int k = 0; k < 300; k++) {
@@ -306,11 +311,14 @@ static void test_from_params(void) {
     hm_controller_step(h, &nan, &a1, &u);
     CHECK(u == last, "hold policy: %g vs %g", u, last);
     hm_controller_destroy(h);
-    p.mu_bar = 3.0;
-    CHECK(hm_controller_create(&p, &st) == NULL && st == HM_ERR_CONFIG, "mu_bar 3: status %d", st);
+    h = NULL;
+    CHECK(hm_spec_set_scalar(s, "mu_bar", 3.0) == HM_OK, "mu_bar 3 is set");
+    st = hm_spec_build_controller(s, &g, w0, 2, 1000.0, &h);
+    CHECK(h == NULL && st == HM_ERR_CONFIG, "mu_bar 3: status %d", st);
     char msg[256];
     size_t need = hm_last_error(msg, sizeof msg);
     CHECK(need > 1 && strstr(msg, "mu_bar") != NULL, "message: %s", msg);
+    hm_spec_destroy(s);
 }
 
 /* The kernel path: named, forced to scalar and back; the paper's controller on the scalar path
@@ -358,7 +366,7 @@ int main(int argc, char **argv) {
         test_guard_and_state();
         test_kernel_paths();
     }
-    test_from_params();
+    test_from_spec();
     printf("controller: %d passed, %d failed\n", passed, failed);
     return failed != 0;
 }

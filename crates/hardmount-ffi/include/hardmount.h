@@ -223,110 +223,6 @@ typedef struct HmGuardParams {
 } HmGuardParams;
 
 /*
- Every array of the paper's controller (generalized FIR basis, filtered-error LMS with
- three error-filter banks), as `hardmount.selftuning.design.SelfTuningDesign.
- kernel_arguments()` gives them: sections are rows `[b0, b1, b2, 1, a1, a2]` (scipy sos),
- matrices row-major. Any other controller (another basis, update algorithm or number of
- banks) is built from its controller file (`hm_controller_create_from_file`) or entry by
- entry (`hm_spec_create`, `hm_spec_build_controller`), through which this struct is built
- too.
- */
-typedef struct HmControllerParams {
-  /*
-   Floor sensors a0.
-   */
-  size_t n_ref;
-  /*
-   Platform sensors a1.
-   */
-  size_t n_sens;
-  /*
-   Actuators u.
-   */
-  size_t n_act;
-  /*
-   Weak integrator H(q): `h_sections x 6`.
-   */
-  const double *h_sos;
-  /*
-   Sections of `h_sos`.
-   */
-  size_t h_sections;
-  /*
-   Scaling (46).
-   */
-  double beta;
-  /*
-   Noise shaping N(q): `n_sections x 6`.
-   */
-  const double *n_sos;
-  /*
-   Sections of `n_sos`.
-   */
-  size_t n_sections;
-  /*
-   psi, s psi, s^2 psi of the error filter, `deriv_sections[k] x 6` each.
-   */
-  const double *deriv_sos[3];
-  /*
-   Sections of each `deriv_sos[k]`.
-   */
-  size_t deriv_sections[3];
-  /*
-   States of the mixing system.
-   */
-  size_t mix_states;
-  /*
-   `mix_states x mix_states`, block diagonal in 1x1 and 2x2 blocks.
-   */
-  const double *mix_a;
-  /*
-   `mix_states x 3 n_sens`.
-   */
-  const double *mix_b;
-  /*
-   `n_act x mix_states`.
-   */
-  const double *mix_c;
-  /*
-   `n_act x 3 n_sens`.
-   */
-  const double *mix_d;
-  /*
-   Skyhook cascade `fb_sections x 6`, or NULL with `fb_sections` 0.
-   */
-  const double *fb_sos;
-  /*
-   Sections of `fb_sos`.
-   */
-  size_t fb_sections;
-  /*
-   `n_act x n_sens` feedback gain, or NULL (identity when `fb_sos` is given).
-   */
-  const double *fb_gain;
-  /*
-   Normalized step (45), in (0, 2).
-   */
-  double mu_bar;
-  /*
-   Regularization (45), > 0.
-   */
-  double eps;
-  /*
-   `n_act * 2 n_ref` initial weights (the generalized FIR's regressor), or NULL for zeros.
-   */
-  const double *w0;
-  /*
-   Sample rate in Hz the filters were designed for (informational; 0 if unknown).
-   */
-  double fs;
-  /*
-   Guard rails, or NULL for the defaults.
-   */
-  const struct HmGuardParams *guard;
-} HmControllerParams;
-
-/*
  Status of a controller, filled by `hm_controller_status`.
  */
 typedef struct HmStatus {
@@ -495,19 +391,6 @@ struct HmController *hm_controller_create_from_bytes(const uint8_t *data,
  `out` must be NULL or point to a writable `HmGuardParams`.
  */
 int32_t hm_guard_defaults(struct HmGuardParams *out);
-
-/*
- Build a controller from its arrays (copied), validated as the Python constructor does.
- Returns NULL on error with `*status_out` set (`HM_ERR_NULL`, `HM_ERR_DIMENSION`,
- `HM_ERR_CONFIG`) and the reason in `hm_last_error`.
-
- # Safety
- `params` must be NULL or point to a valid `HmControllerParams` whose pointers hold the
- counts documented on its fields; `status_out` must be NULL or point to a writable
- `int32_t`.
- */
-struct HmController *hm_controller_create(const struct HmControllerParams *params,
-                                          int32_t *status_out);
 
 /*
  One sample: measured `a0` (`n_ref` doubles) and `a1` (`n_sens` doubles) in, `u`

@@ -1,6 +1,6 @@
 //! `hm_controller_*` and `hm_checkpoint_*`: the self-tuning controller with its guard rails
 //! behind an opaque handle, loaded from an exported controller file (docs/export-format.md)
-//! or built from arrays, and its weights saved atomically.
+//! or built entry by entry (`hm_spec_*`, spec.rs), and its weights saved atomically.
 
 use std::{
     ffi::{c_char, CStr},
@@ -10,14 +10,14 @@ use std::{
 };
 
 use hardmount_core::{
-    container::Limits, flags, fsio, selftuning::spec::SpecBuilder, BadDataPolicy, ConfigError,
-    Controller, ControllerSpec, FormatError, GuardConfig, SelfTuningState,
+    container::Limits, flags, fsio, BadDataPolicy, ConfigError, Controller, FormatError,
+    GuardConfig, SelfTuningState,
 };
 
 use crate::{
-    create_handle, destroy_handle, fail, guard, handle_mut, handle_ref, input, len, output, spec,
-    Handle, HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT, HM_ERR_IO, HM_ERR_MISMATCH,
-    HM_ERR_NONFINITE, HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
+    create_handle, destroy_handle, fail, guard, handle_mut, handle_ref, input, output, Handle,
+    HM_ERR_CONFIG, HM_ERR_DIMENSION, HM_ERR_FORMAT, HM_ERR_IO, HM_ERR_MISMATCH, HM_ERR_NONFINITE,
+    HM_ERR_NULL, HM_ERR_PANIC, HM_ERR_VERSION, HM_OK,
 };
 
 /// A sensor sample was NaN or infinite (the sample was skipped).
@@ -81,64 +81,6 @@ pub struct HmGuardParams {
     /// Divergence when a1 stays above this times its estimate without feedforward, or times
     /// its level per unit floor power measured before adapting (> 1, `INFINITY`: off).
     pub off_ratio: f64,
-}
-
-/// Every array of the paper's controller (generalized FIR basis, filtered-error LMS with
-/// three error-filter banks), as `hardmount.selftuning.design.SelfTuningDesign.
-/// kernel_arguments()` gives them: sections are rows `[b0, b1, b2, 1, a1, a2]` (scipy sos),
-/// matrices row-major. Any other controller (another basis, update algorithm or number of
-/// banks) is built from its controller file (`hm_controller_create_from_file`) or entry by
-/// entry (`hm_spec_create`, `hm_spec_build_controller`), through which this struct is built
-/// too.
-#[repr(C)]
-#[derive(Debug, Clone, Copy)]
-pub struct HmControllerParams {
-    /// Floor sensors a0.
-    pub n_ref: usize,
-    /// Platform sensors a1.
-    pub n_sens: usize,
-    /// Actuators u.
-    pub n_act: usize,
-    /// Weak integrator H(q): `h_sections x 6`.
-    pub h_sos: *const f64,
-    /// Sections of `h_sos`.
-    pub h_sections: usize,
-    /// Scaling (46).
-    pub beta: f64,
-    /// Noise shaping N(q): `n_sections x 6`.
-    pub n_sos: *const f64,
-    /// Sections of `n_sos`.
-    pub n_sections: usize,
-    /// psi, s psi, s^2 psi of the error filter, `deriv_sections[k] x 6` each.
-    pub deriv_sos: [*const f64; 3],
-    /// Sections of each `deriv_sos[k]`.
-    pub deriv_sections: [usize; 3],
-    /// States of the mixing system.
-    pub mix_states: usize,
-    /// `mix_states x mix_states`, block diagonal in 1x1 and 2x2 blocks.
-    pub mix_a: *const f64,
-    /// `mix_states x 3 n_sens`.
-    pub mix_b: *const f64,
-    /// `n_act x mix_states`.
-    pub mix_c: *const f64,
-    /// `n_act x 3 n_sens`.
-    pub mix_d: *const f64,
-    /// Skyhook cascade `fb_sections x 6`, or NULL with `fb_sections` 0.
-    pub fb_sos: *const f64,
-    /// Sections of `fb_sos`.
-    pub fb_sections: usize,
-    /// `n_act x n_sens` feedback gain, or NULL (identity when `fb_sos` is given).
-    pub fb_gain: *const f64,
-    /// Normalized step (45), in (0, 2).
-    pub mu_bar: f64,
-    /// Regularization (45), > 0.
-    pub eps: f64,
-    /// `n_act * 2 n_ref` initial weights (the generalized FIR's regressor), or NULL for zeros.
-    pub w0: *const f64,
-    /// Sample rate in Hz the filters were designed for (informational; 0 if unknown).
-    pub fs: f64,
-    /// Guard rails, or NULL for the defaults.
-    pub guard: *const HmGuardParams,
 }
 
 /// Status of a controller, filled by `hm_controller_status`.
@@ -372,96 +314,6 @@ pub(crate) unsafe fn guard_config(
         resume_samples: g.resume_samples,
         off_ratio: g.off_ratio,
     })
-}
-
-/// Build a controller from its arrays (copied), validated as the Python constructor does.
-/// Returns NULL on error with `*status_out` set (`HM_ERR_NULL`, `HM_ERR_DIMENSION`,
-/// `HM_ERR_CONFIG`) and the reason in `hm_last_error`.
-///
-/// # Safety
-/// `params` must be NULL or point to a valid `HmControllerParams` whose pointers hold the
-/// counts documented on its fields; `status_out` must be NULL or point to a writable
-/// `int32_t`.
-#[no_mangle]
-pub unsafe extern "C" fn hm_controller_create(
-    params: *const HmControllerParams,
-    status_out: *mut i32,
-) -> *mut HmController {
-    let made = || {
-        // SAFETY: the caller guarantees `params` is NULL or valid.
-        let p = unsafe { params.as_ref() }.ok_or_else(|| fail(HM_ERR_NULL, "params is NULL"))?;
-        // SAFETY: the caller guarantees each pointer holds the documented count.
-        let spec = unsafe { paper_spec(p) }?;
-        let w0 = match p.w0.is_null() {
-            true => None,
-            false => {
-                let n = usize::try_from(spec.basis.n_regressor(spec.dims))
-                    .ok()
-                    .and_then(|r| len(spec.dims.n_act, r).ok())
-                    .ok_or_else(|| fail(HM_ERR_DIMENSION, "w0: size overflows"))?;
-                // SAFETY: `n` doubles at `w0` by the caller's guarantee.
-                Some(unsafe { input(p.w0, n) }?)
-            }
-        };
-        let fs = (p.fs.is_finite() && p.fs > 0.0).then_some(p.fs);
-        // SAFETY: the caller guarantees `guard` is NULL or valid.
-        unsafe { spec::controller(spec, p.guard, w0, fs) }
-    };
-    // SAFETY: forwarded from the caller.
-    unsafe { create_handle(status_out, made) }
-}
-
-/// The spec of `p`, given entry by entry to the core's builder (the route of
-/// `hm_spec_build_controller` and of a controller file).
-///
-/// # Safety
-/// Every pointer of `p` must hold the count documented on its field.
-unsafe fn paper_spec(p: &HmControllerParams) -> Result<ControllerSpec, i32> {
-    let mut b = SpecBuilder::new();
-    let (ns, na, nm) = (p.n_sens, p.n_act, p.mix_states);
-    let ns3 = ns
-        .checked_mul(3)
-        .ok_or_else(|| fail(HM_ERR_DIMENSION, "n_sens overflows"))?;
-    for (name, n) in [("n_ref", p.n_ref), ("n_sens", ns), ("n_act", na)] {
-        b.set_count(name, n as u64).map_err(spec::spec_err)?;
-    }
-    for (name, v) in [("beta", p.beta), ("mu_bar", p.mu_bar), ("eps", p.eps)] {
-        b.set_scalar(name, v).map_err(spec::spec_err)?;
-    }
-    let mut arrays = vec![
-        ("h_sos", p.h_sos, p.h_sections, 6),
-        ("n_sos", p.n_sos, p.n_sections, 6),
-        ("mix_a", p.mix_a, nm, nm),
-        ("mix_b", p.mix_b, nm, ns3),
-        ("mix_c", p.mix_c, na, nm),
-        ("mix_d", p.mix_d, na, ns3),
-    ];
-    if !(p.fb_sos.is_null() && p.fb_sections == 0) {
-        arrays.push(("fb_sos", p.fb_sos, p.fb_sections, 6));
-    }
-    if !p.fb_gain.is_null() {
-        arrays.push(("fb_gain", p.fb_gain, na, ns));
-    }
-    for (name, data, rows, cols) in arrays {
-        // SAFETY: forwarded from the caller.
-        let v = unsafe { spec::matrix(name, data, rows, cols) }?;
-        b.set_array(name, &[rows as u64, cols as u64], v)
-            .map_err(spec::spec_err)?;
-    }
-    for (k, (&data, &rows)) in p.deriv_sos.iter().zip(&p.deriv_sections).enumerate() {
-        // SAFETY: forwarded from the caller.
-        let v = unsafe {
-            spec::matrix(
-                ["deriv_sos[0]", "deriv_sos[1]", "deriv_sos[2]"][k],
-                data,
-                rows,
-                6,
-            )
-        }?;
-        b.push_array_item("deriv_sos", &[rows as u64, 6], v)
-            .map_err(spec::spec_err)?;
-    }
-    b.build().map_err(spec::spec_err)
 }
 
 /// Borrow a live handle (`HM_ERR_NULL`, or `HM_ERR_HANDLE` for a destroyed or foreign

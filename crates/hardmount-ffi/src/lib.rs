@@ -1,5 +1,5 @@
 //! C ABI for hardmount-core: the self-tuning controller (`hm_controller_*`, loaded from an
-//! exported controller file or built from arrays, with its guard rails and weight
+//! exported controller file or built from its spec, with its guard rails and weight
 //! checkpoints, `controller.rs`), its spec given entry by entry (`hm_spec_*`, `spec.rs`) and
 //! a discrete state-space filter (`hm_ss_*`), each behind an opaque handle.
 //!

@@ -28,7 +28,7 @@ impl Handle for HmSpec {
 /// The code of a refused spec, with its message: `HM_ERR_ARGUMENT` for a name, kind or
 /// algorithm that does not fit, `HM_ERR_DIMENSION` for a shape, `HM_ERR_CONFIG` for entries
 /// that do not make a valid controller.
-pub(crate) fn spec_err(e: SpecError) -> i32 {
+fn spec_err(e: SpecError) -> i32 {
     let code = match e {
         SpecError::UnknownName { .. }
         | SpecError::WrongKind { .. }
@@ -108,7 +108,7 @@ unsafe fn values<'a>(name: &str, data: *const f64, n: usize) -> Result<&'a [f64]
 ///
 /// # Safety
 /// `data` must be NULL or point to `rows * cols` doubles.
-pub(crate) unsafe fn matrix<'a>(
+unsafe fn matrix<'a>(
     name: &str,
     data: *const f64,
     rows: usize,

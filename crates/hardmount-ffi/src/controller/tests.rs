@@ -7,11 +7,11 @@ use hardmount_core::selftuning::{
     file::{self, Checkpoint},
     guard::{FieldKind, GuardValue},
 };
-use hardmount_core::{Dims, FeedbackSpec, Matrices, SelfTuningConfig};
+use hardmount_core::{ControllerSpec, Dims, FeedbackSpec, Matrices, SelfTuningConfig};
 use proptest::prelude::*;
 
 use super::*;
-use crate::hm_last_error;
+use crate::{hm_last_error, spec::*};
 
 /// Stable sections `[b0, b1, b2, 1, a1, a2]`.
 fn sec(p: f64) -> [f64; 6] {
@@ -165,11 +165,51 @@ fn file_controller_steps_like_the_core() {
     }
 }
 
-#[test]
-fn params_controller_equals_file_controller() {
-    let a = arrays();
+/// `a`'s spec given entry by entry to a new `hm_spec_*` handle.
+///
+/// # Safety
+/// None beyond the ABI's: every pointer passed is a live array of the length given.
+unsafe fn spec_of(a: &Arrays) -> *mut HmSpec {
     let flat = |s: &[[f64; 6]]| s.iter().flatten().copied().collect::<Vec<_>>();
-    let (h, n, d, fb) = (flat(&a.h), flat(&a.n), flat(&a.d), flat(&a.fb));
+    let mut s = ptr::null_mut();
+    // SAFETY: as the function's; each name is a C string, each array its rows x cols.
+    unsafe {
+        assert_eq!(hm_spec_create(&mut s), HM_OK);
+        for name in [c"n_ref", c"n_sens", c"n_act"] {
+            assert_eq!(hm_spec_set_count(s, name.as_ptr(), 2), HM_OK);
+        }
+        for (name, v) in [(c"beta", 0.5), (c"mu_bar", 0.05), (c"eps", 1e-3)] {
+            assert_eq!(hm_spec_set_scalar(s, name.as_ptr(), v), HM_OK);
+        }
+        let sos = [
+            (c"h_sos", flat(&a.h)),
+            (c"n_sos", flat(&a.n)),
+            (c"fb_sos", flat(&a.fb)),
+        ];
+        let mats = [
+            (c"mix_a", &a.a, 3),
+            (c"mix_b", &a.b, 3),
+            (c"mix_c", &a.c, 2),
+            (c"mix_d", &a.dd, 2),
+            (c"fb_gain", &a.gain, 2),
+        ];
+        let rows = sos.iter().map(|(n, v)| (*n, v, v.len() / 6));
+        for (name, v, r) in rows.chain(mats) {
+            let st = hm_spec_set_array(s, name.as_ptr(), v.as_ptr(), r, v.len() / r);
+            assert_eq!(st, HM_OK, "{name:?}: {}", last_error());
+        }
+        let d = flat(&a.d);
+        for _ in 0..3 {
+            let st = hm_spec_push_array(s, c"deriv_sos".as_ptr(), d.as_ptr(), d.len() / 6, 6);
+            assert_eq!(st, HM_OK);
+        }
+    }
+    s
+}
+
+#[test]
+fn a_spec_built_with_guard_parameters_steps_as_its_file() {
+    let a = arrays();
     let mut g0 = HmGuardParams {
         a0_max: 0.0,
         a1_max: 0.0,
@@ -195,35 +235,11 @@ fn params_controller_equals_file_controller() {
         u_max: u_max.as_ptr(),
         ..g0
     };
-    let p = HmControllerParams {
-        n_ref: 2,
-        n_sens: 2,
-        n_act: 2,
-        h_sos: h.as_ptr(),
-        h_sections: 2,
-        beta: 0.5,
-        n_sos: n.as_ptr(),
-        n_sections: 2,
-        deriv_sos: [d.as_ptr(); 3],
-        deriv_sections: [2; 3],
-        mix_states: 3,
-        mix_a: a.a.as_ptr(),
-        mix_b: a.b.as_ptr(),
-        mix_c: a.c.as_ptr(),
-        mix_d: a.dd.as_ptr(),
-        fb_sos: fb.as_ptr(),
-        fb_sections: 1,
-        fb_gain: a.gain.as_ptr(),
-        mu_bar: 0.05,
-        eps: 1e-3,
-        w0: W0.as_ptr(),
-        fs: 1000.0,
-        guard: &g,
-    };
-    let mut st = -1;
-    // SAFETY: every pointer of `p` holds the documented count.
+    // SAFETY: every pointer holds the count given with it.
     unsafe {
-        let hp = hm_controller_create(&p, &mut st);
+        let s = spec_of(&a);
+        let mut hp = ptr::null_mut();
+        let st = hm_spec_build_controller(s, &g, W0.as_ptr(), W0.len(), 1000.0, &mut hp);
         assert_eq!(st, HM_OK, "{}", last_error());
         let (hf, _) = from(&file_bytes());
         for k in 0..300 {
@@ -235,32 +251,30 @@ fn params_controller_equals_file_controller() {
         }
         hm_controller_destroy(hp);
         hm_controller_destroy(hf);
-        // A bad parameter: unstable section.
-        let bad = flat(&[[1.0, 0.0, 0.0, 1.0, -2.5, 1.5]]);
-        let p2 = HmControllerParams {
-            n_sos: bad.as_ptr(),
-            n_sections: 1,
-            ..p
-        };
-        assert!(hm_controller_create(&p2, &mut st).is_null());
-        assert_eq!(st, HM_ERR_CONFIG);
-        assert!(last_error().contains("n_sos"), "{}", last_error());
-        let p3 = HmControllerParams {
-            mix_a: ptr::null(),
-            ..p
-        };
-        assert!(hm_controller_create(&p3, &mut st).is_null());
-        assert_eq!(st, HM_ERR_NULL);
-        let g2 = HmGuardParams {
-            cost_ratio: 0.5,
-            ..g
-        };
-        let p4 = HmControllerParams { guard: &g2, ..p };
-        assert!(hm_controller_create(&p4, &mut st).is_null());
-        assert_eq!(st, HM_ERR_CONFIG);
-        assert!(last_error().contains("cost_ratio"), "{}", last_error());
-        assert!(hm_controller_create(ptr::null(), &mut st).is_null());
-        assert_eq!(st, HM_ERR_NULL);
+        // A guard parameter out of its range, and a bad-data policy no code has.
+        let mut c = ptr::null_mut();
+        for (bad, what) in [
+            (
+                HmGuardParams {
+                    cost_ratio: 0.5,
+                    ..g
+                },
+                "cost_ratio",
+            ),
+            (
+                HmGuardParams {
+                    on_bad_data: 7,
+                    ..g
+                },
+                "on_bad_data",
+            ),
+        ] {
+            let st = hm_spec_build_controller(s, &bad, ptr::null(), 0, 0.0, &mut c);
+            assert_eq!(st, HM_ERR_CONFIG);
+            assert!(c.is_null());
+            assert!(last_error().contains(what), "{}", last_error());
+        }
+        hm_spec_destroy(s);
     }
 }
 
