@@ -171,6 +171,18 @@ def test_failed_checkpoint_write_keeps_the_old_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.hmw", "w.hmw"]
 
 
+@pytest.mark.parametrize("w, match", [
+    (np.full((2, 3), np.nan), r"w\[0\] \(row-major\) is not finite"),
+    (np.array([[1.0, 2.0], [3.0, np.inf]]), r"w\[3\] \(row-major\) is not finite"),
+    (np.zeros((0, 3)), "n_act must be at least 1"),
+    (np.zeros((2, 0)), "n_regressor must be at least 1"),
+    (np.zeros(6), r"w must have shape \(n_act, n_regressor\), got \(6,\)"),
+])
+def test_a_checkpoint_of_bad_weights_is_refused_by_the_core(w, match):
+    with pytest.raises(ValueError, match=match):
+        _core.checkpoint_bytes(w)
+
+
 def test_half_written_checkpoint_is_refused(tmp_path):
     data = _core.checkpoint_bytes(np.ones((6, 12)))
     for cut in (10, len(data) // 2, len(data) - 1):

@@ -1,6 +1,8 @@
 """Guard rails of the real-time controller (docs/guard-rails.md) in the paper's closed loop:
 every fault-injection scenario keeps the outputs finite and bounded, raises and clears its
 flags, and leaves the weights recovered; divergence is rolled back."""
+import re
+
 import numpy as np
 import pytest
 
@@ -103,6 +105,21 @@ def test_nan_measurements_hold_then_clear(design_n5):
     assert loop.faults == 0 and loop.faults_latched & FLAGS["NONFINITE_INPUT"]
     loop.clear_faults()
     assert loop.faults_latched == 0
+
+
+def test_a_nan_in_the_true_floor_motion_is_refused_before_the_run(design_n5):
+    """The true a0 drives the plant, which no guard protects: a NaN there is refused by the core
+    before the run, naming its channel and sample, and the loop is left as it was. The same
+    fault in a measurement (n0) is the guard's to handle, above."""
+    loop = build_closed_loop(design_n5)
+    a0 = np.random.default_rng(1).standard_normal((6, 200))
+    a0[4, 17] = np.nan
+    w_before = np.asarray(loop.weights).copy()
+    with pytest.raises(ValueError, match=re.escape("a0[4, 17] is not finite: the true floor motion")):
+        loop.run(a0)
+    assert np.array_equal(loop.weights, w_before) and sum(loop.fault_counts.values()) == 0
+    with pytest.raises(ValueError, match=re.escape("a0[4, 17] is not finite")):
+        _core.bench_floor_driven(loop, a0)
 
 
 def test_open_loop_step_accepts_bad_samples(design_n5):

@@ -22,7 +22,7 @@ def test_path_names_and_forcing():
     assert _core.kernel_path() == "scalar"
     _core.set_kernel_path("auto")
     assert _core.kernel_path() == best
-    with pytest.raises(ValueError, match="'auto', 'scalar', 'avx2', 'avx512'"):
+    with pytest.raises(ValueError, match='"auto", "scalar", "avx2" or "avx512", got "sse"'):
         _core.set_kernel_path("sse")
 
 

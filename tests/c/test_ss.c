@@ -125,7 +125,7 @@ static void test_every_failure_sets_last_error(void) {
     CHECK(hm_ss_step(h, NULL, y) == HM_ERR_NULL && last_error_has("u is NULL"), "step NULL u");
     CHECK(hm_ss_step(h, &u, NULL) == HM_ERR_NULL && last_error_has("y is NULL"), "step NULL y");
     double bad = -INFINITY;
-    CHECK(hm_ss_step(h, &bad, y) == HM_ERR_NONFINITE && last_error_has("u[0] is -inf"),
+    CHECK(hm_ss_step(h, &bad, y) == HM_ERR_NONFINITE && last_error_has("u[0] (row-major) is not finite; the state and y are unchanged"),
           "step -inf u");
     CHECK(hm_ss_reset(NULL) == HM_ERR_NULL && last_error_has("state-space handle is NULL"),
           "reset NULL");

@@ -109,6 +109,7 @@ pub fn floor_driven_seconds(
             got: a0.len(),
         });
     }
+    crate::selftuning::closed_loop::check_floor_signal(a0, n_samples)?;
     let mut frame = vec![0.0; nr];
     let mut best = f64::INFINITY;
     for _ in 0..repeats.max(1) {

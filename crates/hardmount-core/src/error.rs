@@ -247,6 +247,17 @@ pub enum ConfigError {
         /// The bound's value.
         max: u64,
     },
+    /// A sample of a signal that must be finite is NaN or infinite: the true floor motion
+    /// of a simulation, which drives the plant (a measurement fault is injected through the
+    /// sensor noises or overrides instead, where the guard sees it).
+    NonFiniteSample {
+        /// The signal, e.g. `"a0"`.
+        what: &'static str,
+        /// Its channel.
+        channel: usize,
+        /// Its sample.
+        sample: usize,
+    },
     /// Weights to load are beyond a bound on `||w||_2`.
     WeightNorm {
         /// The argument or entry, e.g. `"w"`.
@@ -468,6 +479,15 @@ impl fmt::Display for ConfigError {
                     Limit::Stream => "streams of one seed are 0 to the limit; take another seed",
                     _ => "a larger one needs a larger limit",
                 }
+            ),
+            Self::NonFiniteSample {
+                what,
+                channel,
+                sample,
+            } => write!(
+                f,
+                "{what}[{channel}, {sample}] is not finite: the true floor motion drives the \
+                 plant; a faulty measurement goes in n0 (NaN) or a0_override"
             ),
             Self::WeightNorm {
                 what,

@@ -99,6 +99,33 @@ pub fn force(path: Option<KernelPath>) {
     FORCED.store(path.map_or(0, KernelPath::code), Ordering::Relaxed);
 }
 
+/// [`force`] by name, as the bindings take it: `"auto"` (the best the CPU has), `"scalar"`,
+/// `"avx2"` or `"avx512"`; any other name is refused and changes nothing.
+pub fn force_named(name: &str) -> Result<(), UnknownPath<'_>> {
+    force(match name {
+        "auto" => None,
+        "scalar" => Some(KernelPath::Scalar),
+        "avx2" => Some(KernelPath::Avx2),
+        "avx512" => Some(KernelPath::Avx512),
+        _ => return Err(UnknownPath(name)),
+    });
+    Ok(())
+}
+
+/// A kernel path's name that [`force_named`] does not know.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnknownPath<'a>(pub &'a str);
+
+impl core::fmt::Display for UnknownPath<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "path must be \"auto\", \"scalar\", \"avx2\" or \"avx512\", got {:?}",
+            self.0
+        )
+    }
+}
+
 /// How a kernel multiplies and adds: `a * b + c`, rounded twice ([`Plain`]) or once
 /// ([`Fused`]).
 pub trait Arith: Copy + core::fmt::Debug + private::Sealed {
@@ -282,9 +309,14 @@ const PEAK_CHAINS: usize = 12;
 /// The machine's multiply-add peak on the [`active`] path, in multiply-adds per ns:
 /// [`PEAK_CHAINS`] independent FMA chains over full SIMD registers (8 lanes on AVX-512, 4 on
 /// AVX2; the scalar path runs the same chains as separate multiply and add on SSE2 pairs),
-/// the best of `repeats` timings of `iterations` steps each.
+/// the best of `repeats` timings of `iterations` steps each; both must be at least 1.
 #[cfg(feature = "simd")]
-pub fn fma_peak(iterations: usize, repeats: usize) -> f64 {
+pub fn fma_peak(iterations: usize, repeats: usize) -> Result<f64, crate::ConfigError> {
+    for (what, n) in [("iterations", iterations), ("repeats", repeats)] {
+        if n == 0 {
+            return Err(crate::ConfigError::Empty { what });
+        }
+    }
     struct Peak(usize);
     impl pulp::WithSimd for Peak {
         type Output = (f64, usize);
@@ -316,7 +348,7 @@ pub fn fma_peak(iterations: usize, repeats: usize) -> f64 {
     }
     let mut best = f64::INFINITY;
     let mut lanes = 1;
-    for _ in 0..repeats.max(1) {
+    for _ in 0..repeats {
         let t = std::time::Instant::now();
         let (s, l) = match active() {
             #[cfg(target_arch = "x86_64")]
@@ -334,7 +366,7 @@ pub fn fma_peak(iterations: usize, repeats: usize) -> f64 {
         lanes = l;
         best = best.min(ns);
     }
-    (iterations * PEAK_CHAINS * lanes) as f64 / best
+    Ok((iterations * PEAK_CHAINS * lanes) as f64 / best)
 }
 
 #[cfg(test)]

@@ -160,6 +160,22 @@ impl StateSpace {
         self.step(state, |l| u[l], |j, v| y[j] = v);
     }
 
+    /// [`Self::process`] for a sample from outside, which may be bad: a NaN or infinite
+    /// `u[i]` is refused ([`FilterError::NonFinite`] naming `"u"`) and leaves the state and
+    /// `y` as they were, so that one bad sample cannot poison the state.
+    pub fn process_checked(
+        &self,
+        state: &mut StateSpaceState,
+        u: &[f64],
+        y: &mut [f64],
+    ) -> Result<(), FilterError> {
+        if let Some(index) = first_non_finite(u) {
+            return Err(FilterError::NonFinite { what: "u", index });
+        }
+        self.process(state, u, y);
+        Ok(())
+    }
+
     /// `n_samples` samples of `n_inputs` channels in, `n_outputs` channels out, in `layout`.
     /// Bit-identical to calling [`Self::process`] once per sample.
     pub fn process_block(

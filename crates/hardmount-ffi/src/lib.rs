@@ -208,7 +208,6 @@ pub extern "C" fn hm_kernel_path() -> *const c_char {
 /// `path` must be NULL or a NUL-terminated string.
 #[no_mangle]
 pub unsafe extern "C" fn hm_set_kernel_path(path: *const c_char) -> i32 {
-    use hardmount_core::simd::{force, KernelPath};
     if path.is_null() {
         return fail(
             HM_ERR_NULL,
@@ -216,24 +215,11 @@ pub unsafe extern "C" fn hm_set_kernel_path(path: *const c_char) -> i32 {
         );
     }
     // SAFETY: the caller passes a NUL-terminated string.
-    let name = unsafe { std::ffi::CStr::from_ptr(path) }.to_bytes();
-    let p = match name {
-        b"auto" => None,
-        b"scalar" => Some(KernelPath::Scalar),
-        b"avx2" => Some(KernelPath::Avx2),
-        b"avx512" => Some(KernelPath::Avx512),
-        other => {
-            return fail(
-                HM_ERR_CONFIG,
-                format_args!(
-                    "path must be \"auto\", \"scalar\", \"avx2\" or \"avx512\", got {:?}",
-                    String::from_utf8_lossy(other)
-                ),
-            )
-        }
-    };
-    force(p);
-    HM_OK
+    let name = unsafe { std::ffi::CStr::from_ptr(path) }.to_string_lossy();
+    match hardmount_core::simd::force_named(&name) {
+        Ok(()) => HM_OK,
+        Err(e) => fail(HM_ERR_CONFIG, e),
+    }
 }
 
 fn status(r: Result<(), i32>) -> i32 {
@@ -484,17 +470,9 @@ pub unsafe extern "C" fn hm_ss_step(h: *mut HmStateSpace, u: *const f64, y: *mut
                 })?,
             )
         };
-        if let Some(i) = u.iter().position(|v| !v.is_finite()) {
-            return Err(fail(
-                HM_ERR_NONFINITE,
-                format_args!(
-                    "u[{i}] is {}: inputs must be finite; the state and y are unchanged",
-                    u[i]
-                ),
-            ));
-        }
-        h.sys.process(&mut h.state, u, y);
-        Ok(())
+        h.sys
+            .process_checked(&mut h.state, u, y)
+            .map_err(|e| fail(code(e), format_args!("{e}; the state and y are unchanged")))
     }))
 }
 

@@ -125,7 +125,7 @@ fn every_failure_sets_its_own_message() {
                 "step, inf u",
                 Box::new(move || hm_ss_step(h, &f64::INFINITY, &mut 0.0)),
                 HM_ERR_NONFINITE,
-                "u[0] is inf: inputs must be finite",
+                "u[0] (row-major) is not finite; the state and y are unchanged",
             ),
             (
                 "reset, NULL",

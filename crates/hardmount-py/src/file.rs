@@ -14,7 +14,7 @@ use pyo3::{
 
 use crate::{
     selftuning::{SelfTuningController, LIMITS},
-    Error,
+    Dim, Error,
 };
 
 /// A SelfTuningController from the bytes of a controller file (``hardmount.export``):
@@ -32,7 +32,7 @@ fn controller_from_bytes(data: &[u8]) -> PyResult<SelfTuningController> {
 fn controller_from_file(path: PathBuf) -> PyResult<SelfTuningController> {
     let data = fsio::read_bounded(&path, LIMITS.max_file_bytes).map_err(Error::io(&path))?;
     let c = Controller::from_bytes_with(&data, &LIMITS)
-        .map_err(|e| Error::Shape(format!("{}: {e}", path.display())))?;
+        .map_err(|e| Error::Value(format!("{}: {e}", path.display())))?;
     Ok(SelfTuningController::from_core(c))
 }
 
@@ -81,7 +81,7 @@ fn read_container<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDi
             Dtype::Text => match e.text() {
                 Some(t) => t.into_pyobject(py)?.into_any(),
                 None => {
-                    return Err(Error::Shape(format!(
+                    return Err(Error::Value(format!(
                         "entry {:?} is not valid UTF-8 text",
                         e.name()
                     ))
@@ -113,7 +113,7 @@ fn checkpoint_from_bytes<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'p
     Ok(out)
 }
 
-/// The bytes of a weight checkpoint of ``w`` (n_act, n_regressor), finite.
+/// The bytes of a weight checkpoint of ``w`` (n_act, n_regressor), finite, both at least 1.
 #[pyfunction]
 #[pyo3(signature = (w, *, samples = 0, faults_latched = 0, controller_crc = 0))]
 fn checkpoint_bytes<'py>(
@@ -124,25 +124,13 @@ fn checkpoint_bytes<'py>(
     controller_crc: u32,
 ) -> PyResult<Bound<'py, pyo3::types::PyBytes>> {
     let a = crate::float_array("w", w)?;
-    let shape = a.shape().to_vec();
-    if shape.len() != 2 || shape.contains(&0) {
-        return Err(Error::Shape(format!(
-            "w must have shape (n_act, n_regressor), both at least 1, got {}",
-            crate::Shape(&shape)
-        ))
-        .into());
-    }
-    let weights: Vec<f64> = a.as_array().iter().copied().collect();
-    if let Some(i) = weights.iter().position(|v| !v.is_finite()) {
-        return Err(Error::Shape(format!("w must be finite (entry {i} is not)")).into());
-    }
+    let w = crate::view("w", &a, &["n_act", "n_regressor"], &[Dim::Any, Dim::Any])?;
+    let (n_act, n_regressor) = (a.shape()[0], a.shape()[1]);
     let cp = file::Checkpoint {
-        weights,
-        n_regressor: shape[1],
-        n_act: shape[0],
         samples,
         faults_latched,
         controller_crc,
+        ..file::Checkpoint::of(w.into_owned(), n_act, n_regressor).map_err(Error::from)?
     };
     Ok(pyo3::types::PyBytes::new(py, &file::checkpoint_bytes(&cp)))
 }

@@ -42,7 +42,7 @@ pub fn from_dict(guard: Option<&Bound<'_, PyDict>>, n_act: usize) -> PyResult<Gu
             FieldKind::U32 => {
                 let n = count(&what, &v)?;
                 GuardValue::U32(u32::try_from(n).map_err(|_| {
-                    Error::Shape(format!("{what} must be at most {}, got {n}", u32::MAX))
+                    Error::Value(format!("{what} must be at most {}, got {n}", u32::MAX))
                 })?)
             }
             FieldKind::PerActuator if v.is_none() => GuardValue::PerActuator(Vec::new()),
@@ -54,10 +54,10 @@ pub fn from_dict(guard: Option<&Bound<'_, PyDict>>, n_act: usize) -> PyResult<Gu
             ),
             FieldKind::Policy => {
                 let name: String = v.extract().map_err(|_| {
-                    Error::Shape(format!("{what} must be 'hold' or 'ramp_to_zero'"))
+                    Error::Value(format!("{what} must be 'hold' or 'ramp_to_zero'"))
                 })?;
                 GuardValue::Policy(BadDataPolicy::from_name(&name).ok_or_else(|| {
-                    Error::Shape(format!(
+                    Error::Value(format!(
                         "{what} must be 'hold' or 'ramp_to_zero', got {name:?}"
                     ))
                 })?)

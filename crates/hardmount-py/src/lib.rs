@@ -29,13 +29,10 @@ mod guard;
 mod lanes;
 mod selftuning;
 
-/// Every error this module raises.
+/// Every error this module raises: a refused value (ValueError, worded by the core or by a
+/// shape check here) or a failed read or write (OSError).
 enum Error {
-    Filter(FilterError),
-    Config(ConfigError),
-    Format(FormatError),
-    Spec(SpecError),
-    Shape(String),
+    Value(String),
     /// errno (if any), the reason, the path.
     Io(Option<i32>, String, String),
 }
@@ -56,39 +53,23 @@ impl Error {
     }
 }
 
-impl From<FormatError> for Error {
-    fn from(e: FormatError) -> Self {
-        Self::Format(e)
-    }
+/// The core's errors say what was wrong and what would be right: their text is the message.
+macro_rules! value_errors {
+    ($($t:ty),*) => {$(
+        impl From<$t> for Error {
+            fn from(e: $t) -> Self {
+                Self::Value(e.to_string())
+            }
+        }
+    )*};
 }
-
-impl From<SpecError> for Error {
-    fn from(e: SpecError) -> Self {
-        Self::Spec(e)
-    }
-}
-
-impl From<FilterError> for Error {
-    fn from(e: FilterError) -> Self {
-        Self::Filter(e)
-    }
-}
-
-impl From<ConfigError> for Error {
-    fn from(e: ConfigError) -> Self {
-        Self::Config(e)
-    }
-}
+value_errors!(FilterError, ConfigError, FormatError, SpecError);
 
 /// The one place errors become Python exceptions.
 impl From<Error> for PyErr {
     fn from(e: Error) -> Self {
         match e {
-            Error::Filter(e) => PyValueError::new_err(e.to_string()),
-            Error::Config(e) => PyValueError::new_err(e.to_string()),
-            Error::Format(e) => PyValueError::new_err(e.to_string()),
-            Error::Spec(e) => PyValueError::new_err(e.to_string()),
-            Error::Shape(msg) => PyValueError::new_err(msg),
+            Error::Value(msg) => PyValueError::new_err(msg),
             // OSError(errno, strerror, filename), as Python's own I/O errors.
             Error::Io(errno, reason, path) => match errno {
                 Some(n) => PyOSError::new_err((n, reason, path)),
@@ -139,7 +120,7 @@ fn kind_refused(kind: u8) -> Option<&'static str> {
 fn float_array<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<ArrayLike<'py>> {
     let py = obj.py();
     if obj.hasattr("mask")? && obj.hasattr("filled")? {
-        return Err(Error::Shape(format!(
+        return Err(Error::Value(format!(
             "{name} is a masked array; pass the data (e.g. x.filled(np.nan)) so that \
              masked samples are seen as missing"
         ))
@@ -155,7 +136,7 @@ fn float_array<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<ArrayLike<'
             .map_err(PyErr::from)?,
     };
     if let Some(what) = kind_refused(arr.dtype().kind()) {
-        return Err(Error::Shape(format!(
+        return Err(Error::Value(format!(
             "{name} must hold real numbers, got {what} (dtype {})",
             arr.dtype()
         ))
@@ -168,16 +149,16 @@ fn float_array<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<ArrayLike<'
 fn real(name: &str, v: &Bound<'_, PyAny>) -> PyResult<f64> {
     if v.is_instance_of::<PyBool>() || v.is_instance_of::<PyString>() {
         return Err(
-            Error::Shape(format!("{name} must be a real number, got {}", v.repr()?)).into(),
+            Error::Value(format!("{name} must be a real number, got {}", v.repr()?)).into(),
         );
     }
     if let Ok(a) = v.cast::<PyUntypedArray>() {
         if let Some(what) = kind_refused(a.dtype().kind()) {
-            return Err(Error::Shape(format!("{name} must be a real number, got {what}")).into());
+            return Err(Error::Value(format!("{name} must be a real number, got {what}")).into());
         }
     }
     v.extract::<f64>().map_err(|_| {
-        Error::Shape(format!(
+        Error::Value(format!(
             "{name} must be a real number, got {}",
             v.repr().map(|r| r.to_string()).unwrap_or_default()
         ))
@@ -197,14 +178,14 @@ fn count(name: &str, v: &Bound<'_, PyAny>) -> PyResult<u64> {
             && !v.is_instance_of::<PyBool>()
             && !v.is_instance_of::<PyFloat>();
     if !(is_int || np_int) {
-        return Err(Error::Shape(format!(
+        return Err(Error::Value(format!(
             "{name} must be an integer from 0 to 2**64 - 1, got {}",
             v.repr()?
         ))
         .into());
     }
     v.extract::<u64>().map_err(|_| {
-        Error::Shape(format!(
+        Error::Value(format!(
             "{name} must be an integer from 0 to 2**64 - 1, got {}",
             v.repr().map(|r| r.to_string()).unwrap_or_default()
         ))
@@ -278,7 +259,7 @@ fn view<'a>(
         } else {
             format!(" = {named}")
         };
-        return Err(Error::Shape(format!(
+        return Err(Error::Value(format!(
             "{name} must have shape {labels}{value}, got {}",
             Shape(got)
         )));
@@ -423,19 +404,7 @@ fn kernel_path() -> &'static str {
 /// or ``"auto"``: back to the best the CPU has.
 #[pyfunction]
 fn set_kernel_path(path: &str) -> PyResult<()> {
-    use hardmount_core::simd::{force, KernelPath};
-    force(match path {
-        "auto" => None,
-        "scalar" => Some(KernelPath::Scalar),
-        "avx2" => Some(KernelPath::Avx2),
-        "avx512" => Some(KernelPath::Avx512),
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "path must be one of 'auto', 'scalar', 'avx2', 'avx512', got {other:?}"
-            )))
-        }
-    });
-    Ok(())
+    hardmount_core::simd::force_named(path).map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
 /// The machine's multiply-add peak on the current kernel path, multiply-adds per ns:
@@ -443,12 +412,9 @@ fn set_kernel_path(path: &str) -> PyResult<()> {
 #[pyfunction]
 #[pyo3(signature = (*, iterations = 20_000, repeats = 200))]
 fn bench_fma_peak(py: Python<'_>, iterations: usize, repeats: usize) -> PyResult<f64> {
-    if iterations == 0 || repeats == 0 {
-        return Err(PyValueError::new_err(format!(
-            "iterations and repeats must be at least 1, got {iterations} and {repeats}"
-        )));
-    }
-    Ok(py.detach(|| hardmount_core::simd::fma_peak(iterations, repeats)))
+    Ok(py
+        .detach(|| hardmount_core::simd::fma_peak(iterations, repeats))
+        .map_err(Error::from)?)
 }
 
 #[pymodule]

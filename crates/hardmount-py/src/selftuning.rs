@@ -82,7 +82,7 @@ pub(crate) fn lag_pairs(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<usize>> 
             if x.fract() == 0.0 && (0.0..4.0e9).contains(&x) {
                 Ok(x as usize)
             } else {
-                Err(Error::Shape(format!(
+                Err(Error::Value(format!(
                     "plant_lags[{}, {}] must be a whole number >= 0 (an input index or a lag in samples), got {x}",
                     i / 2,
                     i % 2
@@ -91,20 +91,6 @@ pub(crate) fn lag_pairs(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<usize>> 
             }
         })
         .collect()
-}
-
-/// Refuse NaN and infinity in a signal (channels x n_samples, C order): one would poison
-/// every state and weight.
-fn finite(name: &str, x: &[f64], n_samples: usize) -> Result<(), Error> {
-    let n = n_samples.max(1);
-    match x.iter().position(|v| !v.is_finite()) {
-        Some(i) => Err(Error::Shape(format!(
-            "{name}[{}, {}] is not finite",
-            i / n,
-            i % n
-        ))),
-        None => Ok(()),
-    }
 }
 
 /// An optional `(channels, n_samples)` signal, checked for shape (not for finiteness: a
@@ -156,7 +142,7 @@ fn controller_from_kwargs(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Contro
             "guard" => {
                 let d = v
                     .cast::<PyDict>()
-                    .map_err(|_| Error::Shape("guard must be a dict of guard parameters".into()))?;
+                    .map_err(|_| Error::Value("guard must be a dict of guard parameters".into()))?;
                 guard = Some(d.clone());
             }
             "fs" => fs = Some(real("fs", &v)?),
@@ -186,7 +172,7 @@ fn set_entry(b: &mut SpecBuilder, key: &str, v: &Bound<'_, PyAny>) -> PyResult<(
         }
         SpecKind::ArrayList => {
             let list = v.cast::<PyList>().map_err(|_| {
-                Error::Shape(format!("{name} must be a list of arrays ({})", field.shape))
+                Error::Value(format!("{name} must be a list of arrays ({})", field.shape))
             })?;
             b.start_array_list(name).map_err(Error::from)?;
             for (i, item) in list.iter().enumerate() {
@@ -198,7 +184,7 @@ fn set_entry(b: &mut SpecBuilder, key: &str, v: &Bound<'_, PyAny>) -> PyResult<(
         SpecKind::Text => {
             let t: String = v
                 .extract()
-                .map_err(|_| Error::Shape(format!("{name} must be a string")))?;
+                .map_err(|_| Error::Value(format!("{name} must be a string")))?;
             b.set_text(name, &t)
         }
     };
@@ -439,7 +425,7 @@ controller_pymethods! {
             for (k, v) in m.iter() {
                 let key: String = k.extract()?;
                 if key.is_empty() || !key.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_') {
-                    return Err(Error::Shape(format!(
+                    return Err(Error::Value(format!(
                         "meta key {key:?} must be letters, digits and '_'"
                     ))
                     .into());
@@ -484,7 +470,7 @@ controller_pymethods! {
         let data = fsio::read_bounded(&path, LIMITS.max_file_bytes).map_err(Error::io(&path))?;
         self.ctl
             .restore(&data)
-            .map_err(|e| Error::Shape(format!("{}: {e}", path.display())).into())
+            .map_err(|e| Error::Value(format!("{}: {e}", path.display())).into())
     }
 
     fn __repr__(&self) -> String {
@@ -666,7 +652,6 @@ controller_pymethods! {
         let (o0, o1) = (opt_array("a0_override", a0_override)?, opt_array("a1_override", a1_override)?);
         let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &[Dim::Is(c.n_floor()), Dim::Any])?;
         let n = a0.shape()[1];
-        finite("a0", &a0_, n)?;
         let (nr, ns, na) = (ctrl.n_ref(), ctrl.n_sens(), ctrl.n_act());
         let n0_ = optional_signal("n0", &n0, "n_ref", nr, n)?;
         let n1_ = optional_signal("n1", &n1, "n_sens", ns, n)?;
@@ -797,7 +782,6 @@ fn time_loop(
     let want = [Dim::Is(c.n_floor()), Dim::Any];
     let a0_ = view("a0", &a0, &["n_ref", "n_samples"], &want)?;
     let n = a0.shape()[1];
-    finite("a0", &a0_, n)?;
     let state = &closed_loop.state;
     let best = py.detach(|| timer(c, state, &a0_, n, repeats));
     Ok(best.map_err(Error::from)?)

@@ -462,6 +462,7 @@ impl ClosedLoopConfig {
                 });
             }
         }
+        check_floor_signal(a0, n_samples)?;
         if n_samples == 0 {
             return Ok(RunStats::default());
         }
@@ -671,5 +672,18 @@ impl LoopPlant for ClosedLoopConfig {
     #[inline(always)]
     fn gain_sub<A: Arith>(&self, a: A, fb: &SkyhookFeedback, m: &[f64], t: &mut [f64]) {
         fb.neg_gain.add_mul(a, m, t);
+    }
+}
+
+/// Refuse a non-finite sample of the true floor motion `a0` (channels x `n_samples`,
+/// channel-major): it would poison the plant's state, which no guard protects.
+pub(crate) fn check_floor_signal(a0: &[f64], n_samples: usize) -> Result<(), ConfigError> {
+    match crate::first_non_finite(a0) {
+        Some(i) => Err(ConfigError::NonFiniteSample {
+            what: "a0",
+            channel: i / n_samples.max(1),
+            sample: i % n_samples.max(1),
+        }),
+        None => Ok(()),
     }
 }

@@ -6,6 +6,8 @@
 
 use alloc::vec::Vec;
 
+use crate::ConfigError;
+
 use super::guard::{BadDataPolicy, FieldKind, GuardConfig, GuardValue};
 use crate::container::{Container, FormatError, Limits, Shape, Writer, KIND_WEIGHTS};
 
@@ -75,6 +77,38 @@ pub struct Checkpoint {
     /// Identity (CRC-32 of the controller file) of the controller it came from, 0 if
     /// unknown.
     pub controller_crc: u32,
+}
+
+impl Checkpoint {
+    /// A checkpoint of `weights` (`n_act x n_regressor`, row by row) with no samples, faults
+    /// or controller identity: both sizes at least 1, that many weights, each finite. Their
+    /// norm is not bounded here: a load checks it against its controller's bounds.
+    pub fn of(weights: Vec<f64>, n_act: usize, n_regressor: usize) -> Result<Self, ConfigError> {
+        for (what, n) in [("n_act", n_act), ("n_regressor", n_regressor)] {
+            if n == 0 {
+                return Err(ConfigError::Empty { what });
+            }
+        }
+        let expected = n_act.saturating_mul(n_regressor);
+        if weights.len() != expected {
+            return Err(ConfigError::Size {
+                what: "w",
+                expected,
+                got: weights.len(),
+            });
+        }
+        if let Some(index) = crate::first_non_finite(&weights) {
+            return Err(ConfigError::NonFinite { what: "w", index });
+        }
+        Ok(Self {
+            weights,
+            n_regressor,
+            n_act,
+            samples: 0,
+            faults_latched: 0,
+            controller_crc: 0,
+        })
+    }
 }
 
 /// The bytes of a checkpoint of `cp`.

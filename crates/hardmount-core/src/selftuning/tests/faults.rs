@@ -639,3 +639,30 @@ fn weight_norm_limit_holds_at_the_boundary() {
     let (bits, _) = run_frames(g(0.625f64.next_down()), &w, &frames);
     assert_ne!(bits & flags::DIVERGED, 0, "{bits:#x}");
 }
+
+/// A NaN in the true floor motion is refused before the run, naming its channel and sample:
+/// it would poison the plant, which no guard protects. The state is left as it was.
+#[test]
+fn non_finite_floor_motion_is_refused_before_the_run() {
+    let cl = ClosedLoopConfig::new(mimo().build().unwrap(), matrices(&mimo_plant(), 6)).unwrap();
+    let n = 50;
+    let mut a0 = test_noise(21, cl.n_floor() * n);
+    a0[n + 7] = f64::NAN;
+    let mut st = cl.new_state();
+    let before = st.clone();
+    let (mut j, mut w) = (vec![0.0; n], Vec::new());
+    let e = cl
+        .run(&mut st, &a0, None, None, &mut j, &mut w, 0)
+        .unwrap_err();
+    assert_eq!(
+        e,
+        ConfigError::NonFiniteSample {
+            what: "a0",
+            channel: 1,
+            sample: 7
+        }
+    );
+    assert!(e.to_string().starts_with("a0[1, 7] is not finite"), "{e}");
+    assert_eq!(st.controller().weights(), before.controller().weights());
+    assert_eq!(st.controller().guard().samples(), 0);
+}
