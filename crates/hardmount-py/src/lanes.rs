@@ -19,8 +19,8 @@ use pyo3::{prelude::*, types::PyDict};
 use crate::{
     count, float_array,
     guard::counts_dict,
-    selftuning::{lag_pairs, SelfTuningController},
-    view, zeros, ArrayLike, Dim, Error,
+    selftuning::{lag_pairs, plant_arrays, Plants, SelfTuningController},
+    view, zeros, Dim, Error,
 };
 
 /// A cascade from an optional `(n_sections, 6)` argument.
@@ -141,14 +141,9 @@ impl Lanes {
         let (nr, ns, na) = (c.n_ref(), c.n_sens(), c.n_act());
         let lags = lag_pairs(plant_lags)?;
         let nt = lags.len() / 2;
-        let m: [ArrayLike<'_>; 4] = [
-            float_array("plant_a", plant_a)?,
-            float_array("plant_b", plant_b)?,
-            float_array("plant_c", plant_c)?,
-            float_array("plant_d", plant_d)?,
-        ];
-        let k = m[0].shape().first().copied().unwrap_or(0);
+        let m = plant_arrays([plant_a, plant_b, plant_c, plant_d])?;
         // Before the plants and their lane states are built.
+        let k = m[0].shape().first().copied().unwrap_or(0);
         Limits::DEFAULT
             .check_arg(Limit::Lanes, "K (plant_a.shape[0])", k as u64)
             .map_err(Error::from)?;
@@ -157,38 +152,8 @@ impl Lanes {
             .enumerate()
             .map(|(i, s)| count(&format!("seeds[{i}]"), &s?))
             .collect::<PyResult<Vec<u64>>>()?;
-        let n = m[0].shape().get(1).copied().unwrap_or(0);
-        let (kk, np, ni, nsd) = (Dim::Is(k), Dim::Is(n), Dim::Is(nr + nt + na), Dim::Is(ns));
-        const IN: &str = "n_ref + n_taps + n_act";
-        let abcd = [
-            view(
-                "plant_a",
-                &m[0],
-                &["K", "n_plant", "n_plant"],
-                &[kk, np, np],
-            )?,
-            view("plant_b", &m[1], &["K", "n_plant", IN], &[kk, np, ni])?,
-            view(
-                "plant_c",
-                &m[2],
-                &["K", "n_sens", "n_plant"],
-                &[kk, nsd, np],
-            )?,
-            view("plant_d", &m[3], &["K", "n_sens", IN], &[kk, nsd, ni])?,
-        ];
-        let sizes = [n * n, n * (nr + nt + na), ns * n, ns * (nr + nt + na)];
-        let plants: Vec<SsMatrices<'_>> = (0..k)
-            .map(|i| {
-                let part = |j: usize| &abcd[j][i * sizes[j]..(i + 1) * sizes[j]];
-                SsMatrices {
-                    n_states: n,
-                    a: part(0),
-                    b: part(1),
-                    c: part(2),
-                    d: part(3),
-                }
-            })
-            .collect();
+        let p = Plants::new(&m, true, None, nr + nt + na, ns)?;
+        let plants: Vec<SsMatrices<'_>> = (0..k).map(|i| p.matrices(i)).collect();
         let form = match form {
             Some(name) => LanesForm::from_name(name).map_err(Error::from)?,
             None => LanesForm::best(ctl),

@@ -23,39 +23,79 @@ use pyo3::{
 
 use crate::{count, float_array, guard, real, view, ArrayLike, Dim, Error};
 
-/// A closed loop's plant (A, B, C, D), checked to be n_plant x n_plant,
-/// n_plant x (n_ref + n_taps + n_act), n_sens x n_plant and n_sens x (n_ref + n_taps + n_act).
-struct Plant<'a> {
+/// The arguments `plant_a` to `plant_d`, converted strictly.
+pub(crate) fn plant_arrays<'py>(abcd: [&Bound<'py, PyAny>; 4]) -> PyResult<[ArrayLike<'py>; 4]> {
+    let [a, b, c, d] = abcd;
+    Ok([
+        float_array("plant_a", a)?,
+        float_array("plant_b", b)?,
+        float_array("plant_c", c)?,
+        float_array("plant_d", d)?,
+    ])
+}
+
+/// K closed loops' plants (A, B, C, D) from [`plant_arrays`], checked to be [K x] n_plant x
+/// n_plant, n_plant x (n_ref + n_taps + n_act), n_sens x n_plant and n_sens x (n_ref + n_taps +
+/// n_act): with the leading axis K for the lanes (`lanes` true), one plant without it.
+/// `n_plant` `None`: as many states as `plant_a` has rows.
+pub(crate) struct Plants<'a> {
     n_plant: usize,
+    /// K, or 1 for one plant.
+    count: usize,
     abcd: [Cow<'a, [f64]>; 4],
 }
 
-impl<'a> Plant<'a> {
-    fn new(
-        [a, b, c, d]: [&'a ArrayLike<'_>; 4],
-        n_plant: usize,
+impl<'a> Plants<'a> {
+    pub(crate) fn new(
+        m: &'a [ArrayLike<'_>; 4],
+        lanes: bool,
+        n_plant: Option<usize>,
         n_in: usize,
         n_sens: usize,
     ) -> Result<Self, Error> {
         const IN: &str = "n_ref + n_taps + n_act";
+        let lead = usize::from(lanes);
+        let at = |axis: usize| m[0].shape().get(axis).copied().unwrap_or(0);
+        let n_plant = n_plant.unwrap_or(at(lead));
         let (np, ni, ns) = (Dim::Is(n_plant), Dim::Is(n_in), Dim::Is(n_sens));
-        let abcd = [
-            view("plant_a", a, &["n_plant", "n_plant"], &[np, np])?,
-            view("plant_b", b, &["n_plant", IN], &[np, ni])?,
-            view("plant_c", c, &["n_sens", "n_plant"], &[ns, np])?,
-            view("plant_d", d, &["n_sens", IN], &[ns, ni])?,
-        ];
-        Ok(Self { n_plant, abcd })
+        let (k, ka) = (Dim::Is(at(0)), ["K"]);
+        let mut abcd = Vec::with_capacity(4);
+        for (j, (name, rows, cols)) in [
+            ("plant_a", ("n_plant", np), ("n_plant", np)),
+            ("plant_b", ("n_plant", np), (IN, ni)),
+            ("plant_c", ("n_sens", ns), ("n_plant", np)),
+            ("plant_d", ("n_sens", ns), (IN, ni)),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let labels = [ka[0], rows.0, cols.0];
+            let want = [k, rows.1, cols.1];
+            abcd.push(view(name, &m[j], &labels[1 - lead..], &want[1 - lead..])?);
+        }
+        let abcd = abcd
+            .try_into()
+            .unwrap_or_else(|_| unreachable!("four matrices"));
+        let count = if lanes { at(0) } else { 1 };
+        Ok(Self {
+            n_plant,
+            count,
+            abcd,
+        })
     }
 
-    fn matrices(&self) -> SsMatrices<'_> {
-        let [a, b, c, d] = &self.abcd;
+    /// Plant `i`'s matrices (the one plant's: `i` 0).
+    pub(crate) fn matrices(&self, i: usize) -> SsMatrices<'_> {
+        let part = |j: usize| {
+            let n = self.abcd[j].len() / self.count;
+            &self.abcd[j][i * n..(i + 1) * n]
+        };
         SsMatrices {
             n_states: self.n_plant,
-            a,
-            b,
-            c,
-            d,
+            a: part(0),
+            b: part(1),
+            c: part(2),
+            d: part(3),
         }
     }
 }
@@ -603,15 +643,9 @@ controller_pymethods! {
         let c = controller.ctl.config();
         let lags = lag_pairs(plant_lags)?;
         let n_in = c.n_ref() + lags.len() / 2 + c.n_act();
-        let m = [
-            float_array("plant_a", plant_a)?,
-            float_array("plant_b", plant_b)?,
-            float_array("plant_c", plant_c)?,
-            float_array("plant_d", plant_d)?,
-        ];
-        let rows = m[0].shape().first().copied().unwrap_or(0);
-        let plant = Plant::new([&m[0], &m[1], &m[2], &m[3]], rows, n_in, c.n_sens())?;
-        let config = ClosedLoopConfig::with_lags(c.clone(), plant.matrices(), &lags)
+        let m = plant_arrays([plant_a, plant_b, plant_c, plant_d])?;
+        let plant = Plants::new(&m, false, None, n_in, c.n_sens())?;
+        let config = ClosedLoopConfig::with_lags(c.clone(), plant.matrices(0), &lags)
             .map_err(Error::from)?;
         let state = config
             .state_from(controller.ctl.state())
@@ -704,19 +738,15 @@ controller_pymethods! {
         plant_d: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
         let c = self.config.controller();
-        let m = [
-            float_array("plant_a", plant_a)?,
-            float_array("plant_b", plant_b)?,
-            float_array("plant_c", plant_c)?,
-            float_array("plant_d", plant_d)?,
-        ];
-        let plant = Plant::new(
-            [&m[0], &m[1], &m[2], &m[3]],
-            self.config.plant().n_states(),
+        let m = plant_arrays([plant_a, plant_b, plant_c, plant_d])?;
+        let plant = Plants::new(
+            &m,
+            false,
+            Some(self.config.plant().n_states()),
             self.config.n_floor() + self.config.lags().n_taps() + c.n_act(),
             c.n_sens(),
         )?;
-        self.config = self.config.with_plant(plant.matrices()).map_err(Error::from)?;
+        self.config = self.config.with_plant(plant.matrices(0)).map_err(Error::from)?;
         Ok(())
     }
 
