@@ -132,6 +132,18 @@ pub trait Arith: Copy + core::fmt::Debug + private::Sealed {
     /// `a * b + c`.
     fn mul_add(self, a: f64, b: f64, c: f64) -> f64;
 
+    /// `sum_i a[i] b[i]` of two slices of one length, in a fixed order per path: four
+    /// partial sums over chunks of four, then the tail ([`dot4`]), on [`Plain`], on
+    /// four-lane registers and for fewer than two registers' worth; with eight-lane
+    /// registers (AVX-512) [`Fused`] keeps two whole registers of partial sums and takes the
+    /// tail as one masked register. Four lanes there are half a register, which LLVM split
+    /// into SSE2 pairs with shuffles: a 200-entry dot product took the larger part of a
+    /// 200-tap step that way.
+    #[inline(always)]
+    fn dot(self, a: &[f64], b: &[f64]) -> f64 {
+        dot4(self, a, b)
+    }
+
     /// `[a[l] * b[l] + c[l]]` for `N` lanes. [`Plain`] writes it lane by lane (LLVM packs it
     /// into SSE2 pairs); [`Fused`] as whole SIMD registers where `N` is a multiple of the
     /// register's width (8 lanes: one AVX-512 register, two AVX2 ones).
@@ -164,6 +176,24 @@ mod private {
     impl<S: pulp::Simd> Sealed for super::Fused<S> {}
 }
 
+/// [`Arith::dot`]'s order with four partial sums: one 4-lane multiply-add per chunk of four,
+/// then the tail, then `(s0 + s1) + (s2 + s3) + tail`.
+#[inline(always)]
+pub fn dot4<A: Arith>(m: A, a: &[f64], b: &[f64]) -> f64 {
+    debug_assert_eq!(a.len(), b.len());
+    let mut acc = [0.0; 4];
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    for (a, b) in a4.zip(b4) {
+        acc = m.mul_add_lanes([a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]], acc);
+    }
+    let mut tail = 0.0;
+    for (a, b) in ra.iter().zip(rb) {
+        tail = m.mul_add(*a, *b, tail);
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// The scalar path: separate multiply and add, as without the `simd` feature.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Plain;
@@ -192,6 +222,35 @@ impl<S: pulp::Simd> Arith for Fused<S> {
     #[inline(always)]
     fn mul_add(self, a: f64, b: f64, c: f64) -> f64 {
         a.mul_add(b, c)
+    }
+
+    #[inline(always)]
+    fn dot(self, a: &[f64], b: &[f64]) -> f64 {
+        let n = a.len().min(b.len());
+        // Short ones (a few sensors, a 12-entry regressor row) would cost more in the
+        // register's final sum than they gain.
+        if S::F64_LANES < 8 || n < 2 * S::F64_LANES {
+            return dot4(self, a, b);
+        }
+        let s = self.0;
+        let m = n - n % S::F64_LANES;
+        let av: &[S::f64s] = pulp::bytemuck::cast_slice(&a[..m]);
+        let bv: &[S::f64s] = pulp::bytemuck::cast_slice(&b[..m]);
+        let ((a2, ar), (b2, br)) = (av.as_chunks::<2>(), bv.as_chunks::<2>());
+        let mut acc = [s.splat_f64s(0.0); 2];
+        for (x, y) in a2.iter().zip(b2) {
+            acc[0] = s.mul_add_f64s(x[0], y[0], acc[0]);
+            acc[1] = s.mul_add_f64s(x[1], y[1], acc[1]);
+        }
+        for (x, y) in ar.iter().zip(br) {
+            acc[0] = s.mul_add_f64s(*x, *y, acc[0]);
+        }
+        // The tail as one masked register (its other lanes are zeros, which add nothing).
+        if m < n {
+            let (x, y) = (s.partial_load_f64s(&a[m..n]), s.partial_load_f64s(&b[m..n]));
+            acc[1] = s.mul_add_f64s(x, y, acc[1]);
+        }
+        s.reduce_sum_f64s(s.add_f64s(acc[0], acc[1]))
     }
 
     #[inline(always)]

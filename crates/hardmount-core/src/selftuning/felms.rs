@@ -593,14 +593,14 @@ pub(crate) fn rank_one_update_with<A: Arith>(a: A, w: &mut [f64], e: &[f64], phi
     if n == 0 {
         return;
     }
-    // Four weights at a time as whole-register multiply-adds (a plain loop was vectorized
+    // Eight weights at a time as whole-register multiply-adds (a plain loop was vectorized
     // with a run-time alias check and a remainder loop per row).
-    let (p4, p_tail) = phi.as_chunks::<4>();
+    let (p4, p_tail) = phi.as_chunks::<8>();
     for (row, &e) in w.chunks_exact_mut(n).zip(e) {
         let g = -(mu * e);
-        let (w4, w_tail) = row.as_chunks_mut::<4>();
+        let (w4, w_tail) = row.as_chunks_mut::<8>();
         for (w, p) in w4.iter_mut().zip(p4) {
-            *w = a.mul_add_lanes([g; 4], *p, *w);
+            *w = a.mul_add_lanes([g; 8], *p, *w);
         }
         for (w, &p) in w_tail.iter_mut().zip(p_tail) {
             *w = a.mul_add(g, p, *w);

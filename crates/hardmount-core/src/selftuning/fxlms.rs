@@ -275,7 +275,7 @@ impl Update for FxLms {
     }
 
     /// [`Self::update`] with the arithmetic of a dispatched path: one multiply-add per weight
-    /// and sensor, four weights at a time.
+    /// and sensor, eight weights at a time (one AVX-512 register, two AVX2 ones).
     #[inline(always)]
     fn update_with<A: Arith>(&self, a: A, st: &mut Self::State, w: &mut [f64], mu: f64) -> f64 {
         let na = self.sec.len() / st.e.len().max(1);
@@ -287,10 +287,10 @@ impl Update for FxLms {
             let g = -(mu * e);
             let rows = st.r[s * na * nr..(s + 1) * na * nr].chunks_exact(nr);
             for (wrow, rrow) in w.chunks_exact_mut(nr).zip(rows) {
-                let (w4, w_tail) = wrow.as_chunks_mut::<4>();
-                let (r4, r_tail) = rrow.as_chunks::<4>();
+                let (w4, w_tail) = wrow.as_chunks_mut::<8>();
+                let (r4, r_tail) = rrow.as_chunks::<8>();
                 for (w, r) in w4.iter_mut().zip(r4) {
-                    *w = a.mul_add_lanes([g; 4], *r, *w);
+                    *w = a.mul_add_lanes([g; 8], *r, *w);
                 }
                 for (w, &r) in w_tail.iter_mut().zip(r_tail) {
                     *w = a.mul_add(g, r, *w);

@@ -251,18 +251,18 @@ impl Update for MfxRls {
                 *wi -= g * ki;
             }
             let (inv_a, inv_l) = (1.0 / alpha, 1.0 / lambda);
-            let (k4, k_tail) = k.as_chunks::<4>();
+            let (k4, k_tail) = k.as_chunks::<8>();
             for (row, &ki) in p.chunks_exact_mut(n).zip(k.iter()) {
                 let c = -(ki * inv_a);
-                let (p4, p_tail) = row.as_chunks_mut::<4>();
+                let (p4, p_tail) = row.as_chunks_mut::<8>();
                 if lambda == 1.0 {
                     // (p - c k) * 1 is p - c k
                     for (p, k) in p4.iter_mut().zip(k4) {
-                        *p = a.mul_add_lanes([c; 4], *k, *p);
+                        *p = a.mul_add_lanes([c; 8], *k, *p);
                     }
                 } else {
                     for (p, k) in p4.iter_mut().zip(k4) {
-                        *p = a.mul_lanes(a.mul_add_lanes([c; 4], *k, *p), [inv_l; 4]);
+                        *p = a.mul_lanes(a.mul_add_lanes([c; 8], *k, *p), [inv_l; 8]);
                     }
                 }
                 for (pij, &kj) in p_tail.iter_mut().zip(k_tail) {
@@ -302,7 +302,7 @@ impl Update for MfxRls {
 }
 
 /// `k = P r` (`P` row-major, `k.len()` rows of `r.len()`): each row's dot product in the
-/// order of `dot_with` (four partial sums over chunks of four, then the tail), four rows at
+/// order of [`crate::simd::dot4`] (four partial sums over chunks of four, then the tail), four rows at
 /// a time so that their chains of multiply-adds overlap (one row's chain alone waits on the
 /// multiply-add's latency at every chunk).
 #[inline(always)]
@@ -331,7 +331,7 @@ fn mat_vec_rows<A: Arith>(a: A, p: &[f64], r: &[f64], k: &mut [f64]) {
         }
     }
     for (k, row) in ks.into_remainder().iter_mut().zip(rows) {
-        *k = super::dot_with(a, row, r);
+        *k = crate::simd::dot4(a, row, r);
     }
 }
 

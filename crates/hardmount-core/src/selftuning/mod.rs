@@ -927,21 +927,10 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     dot_with(Plain, a, b)
 }
 
-/// [`dot`] with the arithmetic of a dispatched path: the four partial sums are one 4-lane
-/// FMA per chunk.
+/// [`dot`] with the arithmetic and the order of a dispatched path ([`Arith::dot`]).
 #[inline(always)]
 pub(crate) fn dot_with<A: Arith>(m: A, a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ra, rb) = (a4.remainder(), b4.remainder());
-    for (a, b) in a4.zip(b4) {
-        acc = m.mul_add_lanes([a[0], a[1], a[2], a[3]], [b[0], b[1], b[2], b[3]], acc);
-    }
-    let mut tail = 0.0;
-    for (a, b) in ra.iter().zip(rb) {
-        tail = m.mul_add(*a, *b, tail);
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+    m.dot(a, b)
 }
 
 #[cfg(test)]

@@ -169,7 +169,8 @@ impl Kernel for Dense<'_> {
 
 #[test]
 fn dense_products_agree() {
-    for (rows, cols) in [(6, 12), (5, 7), (1, 3)] {
+    // 203 columns: pairs of AVX-512 registers, one more register and a tail of three.
+    for (rows, cols) in [(6, 12), (5, 7), (1, 3), (3, 203)] {
         let (m, x, e) = (
             test_noise(80, rows * cols),
             test_noise(81, cols),
