@@ -58,24 +58,20 @@ impl<'a> Plants<'a> {
         let at = |axis: usize| m[0].shape().get(axis).copied().unwrap_or(0);
         let n_plant = n_plant.unwrap_or(at(lead));
         let (np, ni, ns) = (Dim::Is(n_plant), Dim::Is(n_in), Dim::Is(n_sens));
-        let (k, ka) = (Dim::Is(at(0)), ["K"]);
-        let mut abcd = Vec::with_capacity(4);
-        for (j, (name, rows, cols)) in [
+        let k = Dim::Is(at(0));
+        let shapes = [
             ("plant_a", ("n_plant", np), ("n_plant", np)),
             ("plant_b", ("n_plant", np), (IN, ni)),
             ("plant_c", ("n_sens", ns), ("n_plant", np)),
             ("plant_d", ("n_sens", ns), (IN, ni)),
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            let labels = [ka[0], rows.0, cols.0];
-            let want = [k, rows.1, cols.1];
-            abcd.push(view(name, &m[j], &labels[1 - lead..], &want[1 - lead..])?);
-        }
-        let abcd = abcd
-            .try_into()
-            .unwrap_or_else(|_| unreachable!("four matrices"));
+        ];
+        // Plant j's view, its labels and extents without the K axis for one plant.
+        let one = |j: usize| {
+            let (name, rows, cols) = shapes[j];
+            let (labels, want) = (["K", rows.0, cols.0], [k, rows.1, cols.1]);
+            view(name, &m[j], &labels[1 - lead..], &want[1 - lead..])
+        };
+        let abcd = [one(0)?, one(1)?, one(2)?, one(3)?];
         let count = if lanes { at(0) } else { 1 };
         Ok(Self {
             n_plant,
