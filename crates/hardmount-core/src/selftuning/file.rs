@@ -6,10 +6,9 @@
 
 use alloc::vec::Vec;
 
-use crate::ConfigError;
-
 use super::guard::{BadDataPolicy, FieldKind, GuardConfig, GuardValue};
 use crate::container::{Container, FormatError, Limits, Shape, Writer, KIND_WEIGHTS};
+use crate::ConfigError;
 
 /// Read the `guard.*` entries; a parameter newer than the file's format keeps its default.
 pub fn read_guard(c: &Container<'_>, n_act: usize) -> Result<GuardConfig, FormatError> {
